@@ -1,0 +1,7 @@
+//! mavarm-sitl: the simulated arm, water, contact and vehicle, speaking the real protocols.
+//!
+//! The plant uses the library's model with its OWN (true) parameters; the controller only ever
+//! sees it through the serial protocols and MAVLink, exactly as it sees a real vehicle.
+
+pub mod io;
+pub mod pty;

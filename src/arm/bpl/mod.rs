@@ -1,0 +1,1 @@
+//! Reach Robotics serial protocol (BPL).

@@ -1,0 +1,1 @@
+//! ROBOTIS Dynamixel Protocol 2.0.

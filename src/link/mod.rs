@@ -1,0 +1,1 @@
+//! MAVLink component (dialect bindings, connections, telemetry).

@@ -1,0 +1,1 @@
+//! Arm model: kinematics, rigid-body and hydrodynamic dynamics. Pure, allocation-free per call.
