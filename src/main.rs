@@ -1,1 +1,89 @@
-fn main() {}
+//! The `mavarm` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+
+#[derive(Parser)]
+#[command(
+    name = "mavarm",
+    version,
+    about = "Position/force controller for underwater manipulators"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Decode captured serial bytes, one JSON object per frame on stdout (exit 1 if any frame is bad).
+    Decode {
+        protocol: DecodeProtocol,
+        /// Hex bytes; spaces optional; several arguments are joined.
+        #[arg(required = true)]
+        hex: Vec<String>,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DecodeProtocol {
+    /// Reach Robotics serial protocol (COBS frames ending in 00)
+    Bpl,
+    /// ROBOTIS Dynamixel Protocol 2.0
+    Dxl,
+}
+
+fn parse_hex(parts: &[String]) -> Result<Vec<u8>> {
+    let s: String = parts
+        .iter()
+        .flat_map(|p| p.chars())
+        .filter(|c| !c.is_whitespace() && *c != ':' && *c != ',')
+        .collect();
+    let s = s.strip_prefix("0x").unwrap_or(&s);
+    if s.len() % 2 != 0 {
+        bail!("odd number of hex digits ({})", s.len());
+    }
+    (0..s.len())
+        .step_by(2)
+        .map(|i| {
+            u8::from_str_radix(&s[i..i + 2], 16)
+                .with_context(|| format!("not a hex byte at digit {i}: {:?}", &s[i..i + 2]))
+        })
+        .collect()
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Decode { protocol, hex } => {
+            let bytes = parse_hex(&hex)?;
+            let frames = match protocol {
+                DecodeProtocol::Bpl => mavarm::arm::bpl::decode_report(&bytes),
+                DecodeProtocol::Dxl => mavarm::arm::dynamixel::decode_report(&bytes),
+            };
+            let mut ok = true;
+            for f in &frames {
+                ok &= f.get("error").is_none();
+                println!("{f}");
+            }
+            Ok(if ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

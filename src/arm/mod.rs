@@ -214,3 +214,158 @@ pub trait ArmBus {
     /// Counters since the bus was opened.
     fn stats(&self) -> BusStats;
 }
+
+/// Which protocol a bus speaks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// Reach Robotics serial protocol (Alpha 5, Bravo 7).
+    Bpl,
+    /// ROBOTIS Dynamixel Protocol 2.0.
+    Dxl,
+}
+
+fn default_one() -> f64 {
+    1.0
+}
+fn default_read_timeout_s() -> f64 {
+    0.01
+}
+fn default_backoff_max_s() -> f64 {
+    2.0
+}
+fn default_safe_mode() -> ArmMode {
+    ArmMode::Hold
+}
+fn default_stream_hz() -> f64 {
+    0.0
+}
+
+/// One joint on the bus. The joint value the controller sees is
+/// `direction * scale * device_value + offset` (offset in rad, or m for the jaws), where
+/// `device_value` is already SI (the codec converts mm, ticks, 0.229 rpm, ...).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusJoint {
+    /// Joint name, as in the arm description ("E", "G", ..., "jaw").
+    pub name: String,
+    pub device_id: u8,
+    #[serde(default = "default_one")]
+    pub scale: f64,
+    #[serde(default)]
+    pub offset: f64,
+    /// +1 or -1.
+    #[serde(default = "default_one")]
+    pub direction: f64,
+    /// The jaws: a linear axis (m, m/s; BPL reports mm).
+    #[serde(default)]
+    pub linear: bool,
+}
+
+impl BusJoint {
+    /// Device (SI) position to joint position.
+    pub fn position_from_device(&self, device: f64) -> f64 {
+        self.direction * self.scale * device + self.offset
+    }
+    /// Joint position to device (SI) position.
+    pub fn position_to_device(&self, joint: f64) -> f64 {
+        (joint - self.offset) / (self.direction * self.scale)
+    }
+    /// Device velocity (or current: any quantity without an offset) to the joint's sense.
+    pub fn rate_from_device(&self, device: f64) -> f64 {
+        self.direction * self.scale * device
+    }
+    /// Joint velocity to device velocity.
+    pub fn rate_to_device(&self, joint: f64) -> f64 {
+        joint / (self.direction * self.scale)
+    }
+    /// Motor currents carry only the direction (their scale is the device's own).
+    pub fn current_from_device(&self, device_a: f64) -> f64 {
+        self.direction * device_a
+    }
+    pub fn current_to_device(&self, joint_a: f64) -> f64 {
+        self.direction * joint_a
+    }
+}
+
+/// The `[bus]` section of the controller's config.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    pub protocol: Protocol,
+    /// Serial device; prefer `/dev/serial/by-id/...`, which survives re-enumeration.
+    pub port: String,
+    pub baud: u32,
+    /// RS-485 half duplex: one request in flight at a time, never the broadcast id for reads.
+    #[serde(default)]
+    pub half_duplex: bool,
+    /// Bound on every reply wait, s.
+    #[serde(default = "default_read_timeout_s")]
+    pub read_timeout_s: f64,
+    /// Longest pause between reopen attempts after a disconnect, s.
+    #[serde(default = "default_backoff_max_s")]
+    pub reconnect_backoff_max_s: f64,
+    /// BPL only: ask the devices to stream position/velocity/current at this rate (Hz)
+    /// instead of polling them (0 = poll).
+    #[serde(default = "default_stream_hz")]
+    pub stream_rate_hz: f64,
+    /// The mode the arm is left in when the driver is dropped or faults.
+    #[serde(default = "default_safe_mode")]
+    pub safe_mode: ArmMode,
+    /// Joints in controller order: base to tip, then the jaws.
+    pub joints: Vec<BusJoint>,
+}
+
+impl BusConfig {
+    /// Structural checks; the messages name the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.joints.is_empty() {
+            return Err("bus.joints: at least one joint is needed".into());
+        }
+        if self.joints.len() > MAX_JOINTS {
+            return Err(format!(
+                "bus.joints: {} joints, at most {MAX_JOINTS}",
+                self.joints.len()
+            ));
+        }
+        if self.baud == 0 {
+            return Err("bus.baud: must be > 0".into());
+        }
+        if !(self.read_timeout_s > 0.0 && self.read_timeout_s.is_finite()) {
+            return Err(format!(
+                "bus.read_timeout_s: must be > 0, got {}",
+                self.read_timeout_s
+            ));
+        }
+        if !(self.stream_rate_hz >= 0.0 && self.stream_rate_hz <= 255.0) {
+            return Err(format!(
+                "bus.stream_rate_hz: must be in [0, 255], got {}",
+                self.stream_rate_hz
+            ));
+        }
+        if !matches!(self.safe_mode, ArmMode::Hold | ArmMode::Passive) {
+            return Err("bus.safe_mode: must be \"hold\" or \"passive\"".into());
+        }
+        for (i, j) in self.joints.iter().enumerate() {
+            if j.direction != 1.0 && j.direction != -1.0 {
+                return Err(format!(
+                    "bus.joints[{i}].direction: must be 1 or -1, got {}",
+                    j.direction
+                ));
+            }
+            if !(j.scale.is_finite() && j.scale > 0.0) {
+                return Err(format!(
+                    "bus.joints[{i}].scale: must be > 0, got {}",
+                    j.scale
+                ));
+            }
+            if self.joints[..i].iter().any(|o| o.device_id == j.device_id) {
+                return Err(format!(
+                    "bus.joints[{i}].device_id: {} is used twice",
+                    j.device_id
+                ));
+            }
+        }
+        Ok(())
+    }
+}
