@@ -1,6 +1,5 @@
 //! The `mavarm` command line.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
