@@ -2,6 +2,8 @@
 
 use std::process::ExitCode;
 
+use std::path::PathBuf;
+
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -18,6 +20,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Validate a configuration and print it resolved (exit 2 with the field named on error).
+    CheckConfig {
+        #[arg(long, default_value = "config/mavarm.toml")]
+        config: PathBuf,
+    },
     /// Decode captured serial bytes, one JSON object per frame on stdout (exit 1 if any frame is bad).
     Decode {
         protocol: DecodeProtocol,
@@ -54,8 +61,22 @@ fn parse_hex(parts: &[String]) -> Result<Vec<u8>> {
         .collect()
 }
 
+/// Print a line to stdout; a closed pipe (`| head`) ends the program quietly.
+fn print_out(line: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    if writeln!(out, "{line}").is_err() {
+        std::process::exit(0);
+    }
+}
+
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
+        Command::CheckConfig { config } => {
+            let cfg = mavarm::config::Config::load(&config)?;
+            print_out(&toml::to_string_pretty(&cfg).context("printing the configuration")?);
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Decode { protocol, hex } => {
             let bytes = parse_hex(&hex)?;
             let frames = match protocol {
@@ -65,7 +86,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let mut ok = true;
             for f in &frames {
                 ok &= f.get("error").is_none();
-                println!("{f}");
+                print_out(&f.to_string());
             }
             Ok(if ok {
                 ExitCode::SUCCESS

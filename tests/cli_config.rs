@@ -1,0 +1,103 @@
+//! `mavarm check-config`: the shipped configs pass, bad ones name the file and the field.
+
+use std::path::Path;
+use std::process::Command;
+
+fn mavarm(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_mavarm"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run mavarm");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn shipped_configs_resolve() {
+    for cfg in ["config/mavarm.toml", "config/sitl.toml"] {
+        let (code, out, err) = mavarm(&["check-config", "--config", cfg]);
+        assert_eq!(code, 0, "{cfg}: {err}");
+        assert!(out.contains("arms/bravo7.toml"), "{out}");
+        assert!(out.contains("motor_torque_constant_nm_per_a"), "{out}");
+    }
+}
+
+fn write_case(dir: &Path, name: &str, arm_edit: (&str, &str), bus_joints: &str) -> String {
+    let arm = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("config/arms/alpha5.toml"),
+    )
+    .unwrap()
+    .replacen(arm_edit.0, arm_edit.1, 1);
+    let arm_path = dir.join(format!("{name}-arm.toml"));
+    std::fs::write(&arm_path, arm).unwrap();
+    let cfg = format!(
+        "[arm]\nfile = {:?}\n[bus]\nprotocol = \"bpl\"\nport = \"/dev/null\"\nbaud = 115200\njoints = [{bus_joints}]\n",
+        arm_path
+    );
+    let cfg_path = dir.join(format!("{name}.toml"));
+    std::fs::write(&cfg_path, cfg).unwrap();
+    cfg_path.to_string_lossy().into_owned()
+}
+
+#[test]
+fn bad_configs_name_file_and_field() {
+    let dir = std::env::temp_dir().join(format!("mavarm-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let all = r#"{name="E",device_id=5},{name="D",device_id=4},{name="C",device_id=3},{name="B",device_id=2},{name="jaw",device_id=1,linear=true}"#;
+    let cases = [
+        (
+            "mass",
+            ("mass_kg = 0.38", "mass_kg = -0.38"),
+            all,
+            "link[2].mass_kg",
+            "-0.38",
+        ),
+        (
+            "limits",
+            ("position_max_rad = 3.49", "position_max_rad = -1.0"),
+            all,
+            "joint[1].position_min_rad",
+            "-1",
+        ),
+        (
+            "unknown-key",
+            ("gear_ratio = 340.4", "gear_ration = 340.4"),
+            all,
+            "gear_ration",
+            "arm.toml",
+        ),
+        (
+            "unknown-joint",
+            ("name = \"alpha5\"", "name = \"alpha5\""),
+            r#"{name="E",device_id=5},{name="Z",device_id=9}"#,
+            "bus.joints[1].name",
+            "\"Z\"",
+        ),
+        (
+            "missing-joint",
+            ("name = \"alpha5\"", "name = \"alpha5\""),
+            r#"{name="E",device_id=5}"#,
+            "bus.joints",
+            "\"D\"",
+        ),
+    ];
+    for (name, edit, joints, field, value) in cases {
+        let cfg = write_case(&dir, name, edit, joints);
+        let (code, _out, err) = mavarm(&["check-config", "--config", &cfg]);
+        assert_eq!(code, 2, "{name}: exit code; stderr {err}");
+        assert!(
+            err.contains(field),
+            "{name}: field {field} not named in {err}"
+        );
+        assert!(err.contains(value), "{name}: value {value} not in {err}");
+        assert!(err.contains(".toml"), "{name}: file not named in {err}");
+    }
+    let (code, _out, err) = mavarm(&["check-config", "--config", "/nonexistent/x.toml"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("/nonexistent/x.toml"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
