@@ -1,0 +1,298 @@
+//! Closed-form checks beside the code (property tests are in tests/model_*.rs).
+
+use super::*;
+use nalgebra::Vector3;
+
+const G: f64 = 9.81;
+
+fn planar2(l1: f64, l2: f64, m1: f64, m2: f64) -> Model {
+    Model::new(&sample::planar(&[l1, l2], &[m1, m2])).unwrap()
+}
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
+}
+
+#[test]
+fn planar2_fk_jacobian_closed_form() {
+    let (l1, l2) = (0.7, 0.4);
+    let model = planar2(l1, l2, 1.3, 0.8);
+    let mut ws = model.workspace();
+    let mut jac = Jacobian::zeros();
+    for &(q1, q2) in &[(0.0, 0.0), (0.3, -1.1), (2.0, 0.7), (-2.5, 3.0)] {
+        let q = [q1, q2];
+        let pose = model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();
+        let (c1, s1, c12, s12) = (
+            f64::cos(q1),
+            f64::sin(q1),
+            f64::cos(q1 + q2),
+            f64::sin(q1 + q2),
+        );
+        let p = Vector3::new(l1 * c1 + l2 * c12, l1 * s1 + l2 * s12, 0.0);
+        assert!(
+            (pose.translation - p).norm() < 1e-12,
+            "fk {:?} vs {p:?}",
+            pose.translation
+        );
+        // tool x axis along the last link
+        assert!((pose.rotation.column(0) - Vector3::new(c12, s12, 0.0)).norm() < 1e-12);
+        let expect = [
+            [-l1 * s1 - l2 * s12, -l2 * s12],
+            [l1 * c1 + l2 * c12, l2 * c12],
+            [0.0, 0.0],
+            [0.0, 0.0],
+            [0.0, 0.0],
+            [1.0, 1.0],
+        ];
+        for r in 0..6 {
+            for c in 0..2 {
+                assert!(
+                    (jac[(r, c)] - expect[r][c]).abs() < 1e-12,
+                    "J[{r},{c}] = {} vs {}",
+                    jac[(r, c)],
+                    expect[r][c]
+                );
+            }
+            for c in 2..MAX_DOF {
+                assert_eq!(jac[(r, c)], 0.0);
+            }
+        }
+    }
+}
+
+#[test]
+fn planar2_mass_matrix_bias_gravity_closed_form() {
+    let (l1, l2, m1, m2) = (0.7, 0.4, 1.3, 0.8);
+    let model = planar2(l1, l2, m1, m2);
+    let mut ws = model.workspace();
+    let mut m = JointMatrix::zeros();
+    let grav = Vector3::new(0.0, -G, 0.0);
+    for &(q1, q2, qd1, qd2, qdd1, qdd2) in &[
+        (0.2, 0.9, 0.5, -1.2, 0.3, 2.0),
+        (-1.0, -2.2, 2.0, 1.0, -1.0, 0.0),
+    ] {
+        let q = [q1, q2];
+        model
+            .mass_matrix(&q, Terms::rigid(), &mut ws, &mut m)
+            .unwrap();
+        let c2 = f64::cos(q2);
+        let s2 = f64::sin(q2);
+        let m11 = m1 * l1 * l1 + m2 * (l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * c2);
+        let m12 = m2 * (l2 * l2 + l1 * l2 * c2);
+        let m22 = m2 * l2 * l2;
+        assert!(
+            close(m[(0, 0)], m11, 1e-12)
+                && close(m[(0, 1)], m12, 1e-12)
+                && close(m[(1, 0)], m12, 1e-12)
+        );
+        assert!(close(m[(1, 1)], m22, 1e-12), "{m}");
+        let c1 = f64::cos(q1);
+        let c12 = f64::cos(q1 + q2);
+        let g1 = (m1 + m2) * G * l1 * c1 + m2 * G * l2 * c12;
+        let g2 = m2 * G * l2 * c12;
+        let mut g = [0.0; 2];
+        model
+            .gravity_torques(&q, &grav, Terms::rigid(), &mut ws, &mut g)
+            .unwrap();
+        assert!(
+            close(g[0], g1, 1e-12) && close(g[1], g2, 1e-12),
+            "{g:?} vs {g1} {g2}"
+        );
+        let h1 = -m2 * l1 * l2 * s2 * (2.0 * qd1 * qd2 + qd2 * qd2);
+        let h2 = m2 * l1 * l2 * s2 * qd1 * qd1;
+        let mut tau = [0.0; 2];
+        model
+            .inverse_dynamics(
+                &q,
+                &[qd1, qd2],
+                &[qdd1, qdd2],
+                &BaseMotion::fixed(grav),
+                Terms::rigid(),
+                &mut ws,
+                &mut tau,
+            )
+            .unwrap();
+        let t1 = m11 * qdd1 + m12 * qdd2 + h1 + g1;
+        let t2 = m12 * qdd1 + m22 * qdd2 + h2 + g2;
+        assert!(
+            close(tau[0], t1, 1e-11) && close(tau[1], t2, 1e-11),
+            "{tau:?} vs {t1} {t2}"
+        );
+        // Coriolis matrix: C q̇ = h without gravity; closed form of the Christoffel C.
+        let mut c = JointMatrix::zeros();
+        model
+            .coriolis_matrix(&q, &[qd1, qd2], Terms::rigid(), &mut ws, &mut c)
+            .unwrap();
+        let k = m2 * l1 * l2 * s2;
+        let cc = [[-k * qd2, -k * (qd1 + qd2)], [k * qd1, 0.0]];
+        for r in 0..2 {
+            for s in 0..2 {
+                assert!(
+                    (c[(r, s)] - cc[r][s]).abs() < 1e-11,
+                    "C[{r},{s}] {} vs {}",
+                    c[(r, s)],
+                    cc[r][s]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn one_link_with_inertia_friction_armature() {
+    // A single uniform rod about z, COM at l/2, in the base x-y plane with gravity along -y.
+    let (l, m) = (0.5, 2.0);
+    let mut p = sample::planar(&[l], &[m]);
+    let izz = m * l * l / 12.0;
+    p.joints[0].bodies[0].com_m = Vector3::new(l / 2.0, 0.0, 0.0);
+    p.joints[0].bodies[0].inertia_com_kg_m2 = Matrix3::from_diagonal(&Vector3::new(1e-6, izz, izz));
+    p.joints[0].armature_kg_m2 = 0.01;
+    p.joints[0].friction_viscous = 0.3;
+    p.joints[0].friction_coulomb = 0.2;
+    p.joints[0].friction_smoothing_velocity = 0.05;
+    let model = Model::new(&p).unwrap();
+    let mut ws = model.workspace();
+    let (q, qd, qdd) = (0.6, 0.4, -1.5);
+    let mut mm = JointMatrix::zeros();
+    model
+        .mass_matrix(&[q], Terms::all(), &mut ws, &mut mm)
+        .unwrap();
+    let i_o = m * l * l / 3.0 + 0.01;
+    assert!(close(mm[(0, 0)], i_o, 1e-12));
+    let mut tau = [0.0];
+    let grav = Vector3::new(0.0, -G, 0.0);
+    model
+        .inverse_dynamics(
+            &[q],
+            &[qd],
+            &[qdd],
+            &BaseMotion::fixed(grav),
+            Terms::dry(),
+            &mut ws,
+            &mut tau,
+        )
+        .unwrap();
+    let expect = i_o * qdd + m * G * l / 2.0 * q.cos() + 0.3 * qd + 0.2 * (qd / 0.05).tanh();
+    assert!(close(tau[0], expect, 1e-12), "{} vs {expect}", tau[0]);
+}
+
+#[test]
+fn validation_names_the_field() {
+    let mut p = sample::alpha_like();
+    p.joints[2].bodies[0].mass_kg = -1.0;
+    let e = Model::new(&p).unwrap_err().to_string();
+    assert!(e.contains("joints[2]") && e.contains("mass_kg"), "{e}");
+
+    let mut p = sample::alpha_like();
+    p.joints[1].parent = Some(3);
+    assert!(matches!(
+        Model::new(&p),
+        Err(ModelError::ParentOrder { joint: 1, .. })
+    ));
+
+    let mut p = sample::alpha_like();
+    p.joints[0].bodies[0].inertia_com_kg_m2 = Matrix3::from_diagonal(&Vector3::new(1.0, 0.1, 0.1));
+    let e = Model::new(&p).unwrap_err().to_string();
+    assert!(e.contains("triangle"), "{e}");
+
+    let mut p = sample::alpha_like();
+    p.joints[0].bodies[0].inertia_com_kg_m2[(0, 1)] = 1e-3;
+    assert!(Model::new(&p)
+        .unwrap_err()
+        .to_string()
+        .contains("symmetric"));
+
+    let mut p = sample::alpha_like();
+    if let Some(c) = p.joints[1].bodies[0].cylinder.as_mut() {
+        c.axis = Vector3::new(1.0, 1.0, 0.0);
+    }
+    assert!(Model::new(&p).unwrap_err().to_string().contains("unit"));
+
+    let mut p = sample::alpha_like();
+    p.joints[3].bodies[0].com_m.x = f64::NAN;
+    assert!(matches!(Model::new(&p), Err(ModelError::NotFinite { .. })));
+
+    let mut p = sample::alpha_like();
+    p.tool_parent = 4;
+    assert!(matches!(Model::new(&p), Err(ModelError::ToolParent(4))));
+
+    let mut p = sample::alpha_like();
+    p.joints[0].friction_smoothing_velocity = 0.0;
+    assert!(Model::new(&p).is_err());
+
+    let p = sample::alpha_like();
+    let model = Model::new(&p).unwrap();
+    let mut ws = model.workspace();
+    assert!(matches!(
+        model.forward_kinematics(&[0.0; 3], &mut ws),
+        Err(ModelError::Dimension {
+            expected: 4,
+            got: 3,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn cholesky_rejects_indefinite() {
+    let mut m = JointMatrix::zeros();
+    m[(0, 0)] = 1.0;
+    m[(1, 1)] = -1.0;
+    let mut b = [1.0, 1.0];
+    assert!(matches!(
+        cholesky_solve(&mut m, 2, &mut b),
+        Err(ModelError::NotPositiveDefinite { pivot: 1, .. })
+    ));
+}
+
+#[test]
+fn added_mass_matches_newman_for_a_transverse_cylinder() {
+    // One link about z with a cylinder along body x from 0 to L: transverse added mass m_n spread
+    // uniformly, so M gains ∫ Ca ρ π r² s² ds = m_n L² / 3 about z.
+    let (l, r) = (0.4, 0.03);
+    let mut p = sample::planar(&[l], &[0.5]);
+    p.joints[0].bodies[0].cylinder = Some(Cylinder {
+        radius_m: r,
+        length_m: l,
+        axis: Vector3::x(),
+        center_m: Vector3::new(l / 2.0, 0.0, 0.0),
+    });
+    let model = Model::new(&p).unwrap();
+    let mut ws = model.workspace();
+    let mut m_dry = JointMatrix::zeros();
+    let mut m_wet = JointMatrix::zeros();
+    model
+        .mass_matrix(&[0.3], Terms::rigid(), &mut ws, &mut m_dry)
+        .unwrap();
+    model
+        .mass_matrix(&[0.3], Terms::all(), &mut ws, &mut m_wet)
+        .unwrap();
+    let m_n = 1000.0 * std::f64::consts::PI * r * r * l;
+    assert!(close(
+        m_wet[(0, 0)] - m_dry[(0, 0)],
+        m_n * l * l / 3.0,
+        1e-12
+    ));
+}
+
+#[test]
+fn urdf_has_links_joints_inertials_and_limits() {
+    let p = sample::alpha_like();
+    let lim: Vec<JointLimit> = (0..4)
+        .map(|i| JointLimit {
+            lower: -1.0 - i as f64,
+            upper: 2.0,
+            velocity: 0.5,
+            effort: 9.0,
+        })
+        .collect();
+    let s = to_urdf(&p, "alpha<5>", Some(&lim));
+    assert!(s.contains("<robot name=\"alpha&lt;5&gt;\">"));
+    assert_eq!(s.matches("<joint ").count(), 5);
+    assert_eq!(s.matches("type=\"revolute\"").count(), 4);
+    assert_eq!(s.matches("<inertial>").count(), 4);
+    assert!(s.contains("lower=\"-4.000000000\""));
+    assert!(s.contains(&format!("<mass value=\"{:.9}\"/>", 0.38)));
+    let s2 = to_urdf(&p, "a", None);
+    assert_eq!(s2.matches("type=\"continuous\"").count(), 4);
+}
