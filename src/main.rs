@@ -1,5 +1,7 @@
 //! The `mavarm` command line.
 
+mod model_cli;
+
 use std::process::ExitCode;
 
 use std::path::PathBuf;
@@ -25,12 +27,58 @@ enum Command {
         #[arg(long, default_value = "config/mavarm.toml")]
         config: PathBuf,
     },
+    /// The arm model: URDF export and evaluation of its terms.
+    Model {
+        #[command(subcommand)]
+        what: ModelCommand,
+    },
     /// Decode captured serial bytes, one JSON object per frame on stdout (exit 1 if any frame is bad).
     Decode {
         protocol: DecodeProtocol,
         /// Hex bytes; spaces optional; several arguments are joined.
         #[arg(required = true)]
         hex: Vec<String>,
+    },
+}
+
+#[derive(Subcommand)]
+enum ModelCommand {
+    /// Print the arm as URDF: links, joints, limits, rigid-body inertials (added mass, buoyancy
+    /// and drag are not representable in URDF and are left out).
+    Urdf {
+        /// alpha5, bravo7, or the path of an arm description (.toml)
+        #[arg(long)]
+        arm: String,
+    },
+    /// Evaluate the model at one state: tool pose and Jacobian (base frame, rows linear then
+    /// angular), M(q), g(q) (gravity + buoyancy) and the inverse-dynamics torques for q, q̇, q̈
+    /// with the base at rest. Joint order is base to tip, jaws excluded (alpha5: E,D,C,B;
+    /// bravo7: G,F,E,D,C,B); units rad, rad/s, rad/s², N·m.
+    Eval {
+        /// alpha5, bravo7, or the path of an arm description (.toml)
+        #[arg(long)]
+        arm: String,
+        /// Joint positions, comma separated, rad.
+        #[arg(long, allow_hyphen_values = true)]
+        q: String,
+        /// Joint velocities, rad/s (default 0).
+        #[arg(long, allow_hyphen_values = true)]
+        qd: Option<String>,
+        /// Joint accelerations, rad/s² (default 0).
+        #[arg(long, allow_hyphen_values = true)]
+        qdd: Option<String>,
+        /// Gravity vector in the base frame, m/s² (default: the arm's mounting, vehicle level).
+        #[arg(long, allow_hyphen_values = true)]
+        gravity: Option<String>,
+        /// Leave out buoyancy, added mass and drag (to compare with dry-land tools).
+        #[arg(long)]
+        no_hydro: bool,
+        /// Water density, kg/m³ (default 1025, sea water).
+        #[arg(long)]
+        density_kg_m3: Option<f64>,
+        /// One JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -77,6 +125,38 @@ fn run(cli: Cli) -> Result<ExitCode> {
             print_out(&toml::to_string_pretty(&cfg).context("printing the configuration")?);
             Ok(ExitCode::SUCCESS)
         }
+        Command::Model { what } => match what {
+            ModelCommand::Urdf { arm } => {
+                print_out(&model_cli::urdf(&arm)?);
+                Ok(ExitCode::SUCCESS)
+            }
+            ModelCommand::Eval {
+                arm,
+                q,
+                qd,
+                qdd,
+                gravity,
+                no_hydro,
+                density_kg_m3,
+                json,
+            } => {
+                let v = model_cli::eval(&model_cli::EvalArgs {
+                    arm: &arm,
+                    q: &q,
+                    qd: qd.as_deref(),
+                    qdd: qdd.as_deref(),
+                    gravity: gravity.as_deref(),
+                    no_hydro,
+                    density: density_kg_m3,
+                })?;
+                if json {
+                    print_out(&v.to_string());
+                } else {
+                    print_out(&model_cli::eval_text(&v));
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+        },
         Command::Decode { protocol, hex } => {
             let bytes = parse_hex(&hex)?;
             let frames = match protocol {

@@ -419,7 +419,7 @@ impl ArmFile {
             positive(f("cylinder.radius_m"), c.radius_m)?;
             positive(f("cylinder.length_m"), c.length_m)?;
             let n = (c.axis[0].powi(2) + c.axis[1].powi(2) + c.axis[2].powi(2)).sqrt();
-            if !((n - 1.0).abs() < 1e-6) {
+            if n.is_nan() || (n - 1.0).abs() >= 1e-6 {
                 return Err(FieldError::new(
                     f("cylinder.axis"),
                     format!("must be a unit vector, has length {n}"),

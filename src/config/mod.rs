@@ -7,6 +7,7 @@
 //! [`ConfigError`] always names the file.
 
 mod arm;
+pub mod to_model;
 
 use std::path::{Path, PathBuf};
 

@@ -107,7 +107,8 @@ fn body_spec(link: &super::LinkConfig, t: &Isometry3<f64>) -> BodySpec {
 pub fn model_params(arm: &ArmFile, water_density_kg_m3: f64) -> Result<ModelParams, FieldError> {
     // For every DH frame j: (owner joint index or None for the base, pose of DH{j} in the
     // owner's body frame or in the base frame).
-    let mut frame_owner: Vec<(Option<usize>, Isometry3<f64>)> = Vec::with_capacity(arm.dh.len() + 1);
+    let mut frame_owner: Vec<(Option<usize>, Isometry3<f64>)> =
+        Vec::with_capacity(arm.dh.len() + 1);
     let mut joints: Vec<JointSpec> = Vec::new();
     let mut owner: Option<usize> = None;
     let mut pose = Isometry3::identity(); // DH{r} in the current owner's frame
@@ -118,7 +119,10 @@ pub fn model_params(arm: &ArmFile, water_density_kg_m3: f64) -> Result<ModelPara
         } else {
             let name = row.joint.clone().unwrap_or_default();
             let jc = arm.joint.iter().find(|j| j.name == name).ok_or_else(|| {
-                FieldError::new(format!("dh[{r}].joint"), format!("no [[joint]] named {name:?}"))
+                FieldError::new(
+                    format!("dh[{r}].joint"),
+                    format!("no [[joint]] named {name:?}"),
+                )
             })?;
             joints.push(JointSpec {
                 name,
