@@ -5,3 +5,6 @@
 
 pub mod io;
 pub mod pty;
+pub mod autopilot;
+pub mod hub;
+pub mod vehicle_motion;

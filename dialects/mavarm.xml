@@ -1,0 +1,192 @@
+<?xml version="1.0"?>
+<!--
+  mavarm dialect: the messages and enums of the mavarm manipulator controller.
+
+  Everything of common.xml (and so standard.xml and minimal.xml) is included: one dialect type
+  serves the whole project. Our message ids live in 61000-61099 (unused in the MAVLink
+  repository); MAVLink 2 only. See dialects/README.md for the compatibility rules: never
+  renumber or reorder fields, add new fields only as <extensions/> at the end of a message.
+
+  Frames: the arm base frame is the frame of the arm's first (fixed) link, as in the arm's
+  model; the vehicle body frame is FRD, the world frame NED, as everywhere in MAVLink.
+  Quaternions are [w, x, y, z], Hamilton convention, rotating vectors of the child frame into
+  the parent frame (q_parent_child). Units are SI; a force is in N and a torque in N.m (the
+  MAVLink schema has no unit name for them, so the description states it).
+-->
+<mavlink>
+  <include>common.xml</include>
+  <version>1</version>
+  <dialect>0</dialect>
+  <enums>
+    <enum name="MANIPULATOR_STATE">
+      <description>State of the manipulator controller's supervisor.</description>
+      <entry value="0" name="MANIPULATOR_STATE_INIT">
+        <description>Starting: configuration loaded, arm bus not yet read. Outputs off.</description>
+      </entry>
+      <entry value="1" name="MANIPULATOR_STATE_STANDBY">
+        <description>Arm bus up, joints read, outputs off (limp or device-held, as configured).</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_STATE_HOLD">
+        <description>Holding the current pose (the safe active state).</description>
+      </entry>
+      <entry value="3" name="MANIPULATOR_STATE_ACTIVE">
+        <description>Tracking setpoints in the selected MANIPULATOR_MODE.</description>
+      </entry>
+      <entry value="4" name="MANIPULATOR_STATE_FAULT">
+        <description>A fault is latched (see MANIPULATOR_FAULT); the arm is in its safe state until the faults are cleared.</description>
+      </entry>
+    </enum>
+    <enum name="MANIPULATOR_MODE">
+      <description>Control law used in MANIPULATOR_STATE_ACTIVE.</description>
+      <entry value="0" name="MANIPULATOR_MODE_NONE">
+        <description>No mode selected.</description>
+      </entry>
+      <entry value="1" name="MANIPULATOR_MODE_JOINT">
+        <description>Joint-space PD (baseline), joint setpoints.</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_MODE_TASK_POSITION">
+        <description>Operational-space position/orientation control, no force control.</description>
+      </entry>
+      <entry value="3" name="MANIPULATOR_MODE_TASK_POSITION_FORCE">
+        <description>Parallel position/force control in operational space (sliding mode): position everywhere, force along the contact normal.</description>
+      </entry>
+      <entry value="4" name="MANIPULATOR_MODE_IMPEDANCE">
+        <description>Operational-space impedance control (baseline).</description>
+      </entry>
+    </enum>
+    <enum name="MANIPULATOR_FAULT" bitmask="true">
+      <description>Fault flags of the manipulator controller. A set flag is latched until cleared with MANIPULATOR_COMMAND_CLEAR_FAULTS (if its cause is gone).</description>
+      <entry value="1" name="MANIPULATOR_FAULT_BUS_TIMEOUT">
+        <description>The arm bus stopped answering.</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_FAULT_DEVICE">
+        <description>An arm device reported a hardware error.</description>
+      </entry>
+      <entry value="4" name="MANIPULATOR_FAULT_DEADLINE">
+        <description>Control cycle deadlines were missed beyond the configured tolerance.</description>
+      </entry>
+      <entry value="8" name="MANIPULATOR_FAULT_JOINT_LIMIT">
+        <description>A joint left its position, velocity or current envelope.</description>
+      </entry>
+      <entry value="16" name="MANIPULATOR_FAULT_FORCE_LIMIT">
+        <description>The (estimated or measured) contact force exceeded its limit.</description>
+      </entry>
+      <entry value="32" name="MANIPULATOR_FAULT_VEHICLE_MOTION_STALE">
+        <description>The vehicle's motion (ATTITUDE/HIGHRES_IMU from the autopilot) is too old for compensation.</description>
+      </entry>
+      <entry value="64" name="MANIPULATOR_FAULT_SETPOINT_STALE">
+        <description>Setpoint stream from the ground station stopped while ACTIVE.</description>
+      </entry>
+      <entry value="128" name="MANIPULATOR_FAULT_GCS_LOST">
+        <description>Ground station heartbeat lost.</description>
+      </entry>
+      <entry value="256" name="MANIPULATOR_FAULT_ESTOP">
+        <description>Emergency stop requested.</description>
+      </entry>
+    </enum>
+    <enum name="MANIPULATOR_FRAME">
+      <description>Frame of a manipulator setpoint.</description>
+      <entry value="0" name="MANIPULATOR_FRAME_BASE">
+        <description>Arm base frame (fixed to the vehicle).</description>
+      </entry>
+      <entry value="1" name="MANIPULATOR_FRAME_VEHICLE_FRD">
+        <description>Vehicle body frame, FRD, origin at the vehicle's reference point.</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_FRAME_LOCAL_NED">
+        <description>World frame NED of LOCAL_POSITION_NED: the target stays put while the vehicle moves.</description>
+      </entry>
+      <entry value="3" name="MANIPULATOR_FRAME_TOOL">
+        <description>Tool frame at the current tool pose (relative motion).</description>
+      </entry>
+    </enum>
+    <enum name="MANIPULATOR_SETPOINT_TYPE_MASK" bitmask="true">
+      <description>Fields of MANIPULATOR_SETPOINT to ignore (a set bit means ignore, as in POSITION_TARGET_TYPEMASK).</description>
+      <entry value="1" name="MANIPULATOR_SETPOINT_TYPE_MASK_POSITION_IGNORE">
+        <description>Ignore x, y, z.</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_SETPOINT_TYPE_MASK_ORIENTATION_IGNORE">
+        <description>Ignore q.</description>
+      </entry>
+      <entry value="4" name="MANIPULATOR_SETPOINT_TYPE_MASK_LINEAR_VELOCITY_IGNORE">
+        <description>Ignore vx, vy, vz.</description>
+      </entry>
+      <entry value="8" name="MANIPULATOR_SETPOINT_TYPE_MASK_ANGULAR_VELOCITY_IGNORE">
+        <description>Ignore wx, wy, wz.</description>
+      </entry>
+      <entry value="16" name="MANIPULATOR_SETPOINT_TYPE_MASK_FORCE_IGNORE">
+        <description>Ignore force_normal (keep the current force setpoint).</description>
+      </entry>
+    </enum>
+    <enum name="MANIPULATOR_COMMAND">
+      <description>Commands of the manipulator controller. They travel as COMMAND_LONG (or COMMAND_INT) with the command field set to the MAV_CMD_USER_n of common.xml that has the same value (our dialect never adds entries to MAV_CMD: a receiver whose dialect does not know a MAV_CMD value drops the whole message), addressed to the manipulator's component id, and are answered with COMMAND_ACK.</description>
+      <entry value="31010" name="MANIPULATOR_COMMAND_SET_MODE">
+        <description>Sent as MAV_CMD_USER_1. Select the control mode and enter ACTIVE (from HOLD) or stay in HOLD. param1: MANIPULATOR_MODE. param2: 1 = enter ACTIVE now, 0 = only select. Other params unused (0). Denied in FAULT.</description>
+      </entry>
+      <entry value="31011" name="MANIPULATOR_COMMAND_ENABLE">
+        <description>Sent as MAV_CMD_USER_2. param1: 0 = go to STANDBY (outputs off), 1 = go to HOLD (hold the current pose). Other params unused (0).</description>
+      </entry>
+      <entry value="31012" name="MANIPULATOR_COMMAND_CLEAR_FAULTS">
+        <description>Sent as MAV_CMD_USER_3. Clear the latched faults whose cause is gone; the controller then goes to STANDBY. ACK is DENIED if a cause remains. Params unused (0).</description>
+      </entry>
+      <entry value="31013" name="MANIPULATOR_COMMAND_TARE_FORCE">
+        <description>Sent as MAV_CMD_USER_4. Take the current contact-force estimate as zero (bias removal, arm out of contact). Params unused (0).</description>
+      </entry>
+    </enum>
+  </enums>
+  <messages>
+    <message id="61000" name="MANIPULATOR_STATUS">
+      <description>State of the manipulator controller, streamed by the manipulator component (default 5 Hz).</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since the controller started).</field>
+      <field type="uint8_t" name="state" enum="MANIPULATOR_STATE">Supervisor state.</field>
+      <field type="uint8_t" name="mode" enum="MANIPULATOR_MODE">Selected control mode.</field>
+      <field type="uint32_t" name="fault_flags" enum="MANIPULATOR_FAULT" display="bitmask">Latched faults.</field>
+      <field type="float" name="x" units="m">Tool position in the arm base frame, x.</field>
+      <field type="float" name="y" units="m">Tool position in the arm base frame, y.</field>
+      <field type="float" name="z" units="m">Tool position in the arm base frame, z.</field>
+      <field type="float[4]" name="q">Tool orientation q_base_tool [w, x, y, z].</field>
+      <field type="float[3]" name="force">Estimated (or measured) contact force on the tool, arm base frame [N]. NaN if unknown.</field>
+      <field type="float[3]" name="torque">Estimated (or measured) contact torque on the tool about the tool point, arm base frame [N.m]. NaN if unknown.</field>
+      <field type="float" name="force_setpoint">Current normal force setpoint [N] (0 if no force control).</field>
+      <field type="float" name="cycle_rate" units="Hz">Measured control cycle rate.</field>
+      <field type="uint32_t" name="deadline_misses">Control cycles that missed their deadline since start.</field>
+    </message>
+    <message id="61001" name="MANIPULATOR_JOINT_STATE">
+      <description>Joint state of the arm as read from the bus (up to 8 joints), streamed by the manipulator component (default 10 Hz).</description>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp (time since the controller started) of the bus read.</field>
+      <field type="uint8_t" name="count">Number of valid joints (entries beyond it are NaN).</field>
+      <field type="float[8]" name="position">Joint positions, from the base outwards: rad (rotary) or m (linear, e.g. jaws).</field>
+      <field type="float[8]" name="velocity">Joint velocities: rad/s (rotary) or m/s (linear).</field>
+      <field type="float[8]" name="current">Motor currents [A].</field>
+    </message>
+    <message id="61002" name="MANIPULATOR_SETPOINT">
+      <description>Task-space setpoint of the tool: pose, velocity feed-forward and normal force. Sent by the ground station (or a script) at the rate it wants; the controller holds the last one and faults with MANIPULATOR_FAULT_SETPOINT_STALE if the stream stops while ACTIVE.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Sender's timestamp.</field>
+      <field type="uint8_t" name="target_system">System ID of the manipulator.</field>
+      <field type="uint8_t" name="target_component">Component ID of the manipulator.</field>
+      <field type="uint8_t" name="frame" enum="MANIPULATOR_FRAME">Frame of the pose and velocities.</field>
+      <field type="uint16_t" name="type_mask" enum="MANIPULATOR_SETPOINT_TYPE_MASK" display="bitmask">Fields to ignore.</field>
+      <field type="float" name="x" units="m">Tool position, x.</field>
+      <field type="float" name="y" units="m">Tool position, y.</field>
+      <field type="float" name="z" units="m">Tool position, z.</field>
+      <field type="float[4]" name="q">Tool orientation q_frame_tool [w, x, y, z].</field>
+      <field type="float" name="vx" units="m/s">Tool linear velocity feed-forward, x.</field>
+      <field type="float" name="vy" units="m/s">Tool linear velocity feed-forward, y.</field>
+      <field type="float" name="vz" units="m/s">Tool linear velocity feed-forward, z.</field>
+      <field type="float" name="wx" units="rad/s">Tool angular velocity feed-forward, x.</field>
+      <field type="float" name="wy" units="rad/s">Tool angular velocity feed-forward, y.</field>
+      <field type="float" name="wz" units="rad/s">Tool angular velocity feed-forward, z.</field>
+      <field type="float" name="force_normal">Normal force setpoint [N], pushing along the contact normal set by MANIPULATOR_FORCE_SETPOINT (or the tool's approach axis if none).</field>
+    </message>
+    <message id="61003" name="MANIPULATOR_FORCE_SETPOINT">
+      <description>Force-control setpoint: the desired contact wrench and how to approach the contact. Used in MANIPULATOR_MODE_TASK_POSITION_FORCE.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Sender's timestamp.</field>
+      <field type="uint8_t" name="target_system">System ID of the manipulator.</field>
+      <field type="uint8_t" name="target_component">Component ID of the manipulator.</field>
+      <field type="uint8_t" name="frame" enum="MANIPULATOR_FRAME">Frame of the vectors.</field>
+      <field type="float[3]" name="force">Desired contact force exerted by the tool [N]; its direction is the contact normal.</field>
+      <field type="float[3]" name="torque">Desired contact torque [N.m] (usually 0).</field>
+      <field type="float" name="approach_speed" units="m/s">Speed along the normal while seeking contact (0 = controller default).</field>
+      <field type="float" name="max_force">Force limit for this task [N], at most the configured limit (0 = configured limit).</field>
+    </message>
+  </messages>
+</mavlink>

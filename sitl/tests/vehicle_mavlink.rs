@@ -1,0 +1,393 @@
+//! The simulated vehicle over real MAVLink on loopback: pymavlink as the ground station over
+//! UDP, the mavlink crate as a component over TCP.
+
+use mavarm::link::dialect::{self as d, MavMessage};
+use mavarm_sitl::autopilot::{spawn_motion_publisher, Autopilot, AutopilotConfig, SimClock, WallClock};
+use mavarm_sitl::hub::{Hub, HubConfig, RawFrame};
+use mavarm_sitl::vehicle_motion::{VehicleMotion, VehicleMotionConfig};
+use mavlink::{AsyncMavConnection, MavHeader, MavlinkVersion};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::time::timeout;
+
+fn python() -> PathBuf {
+    if let Ok(p) = std::env::var("MAVARM_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let p = root.join(".venv/bin/python");
+    assert!(
+        p.exists(),
+        "no Python interpreter: set MAVARM_PYTHON or run scripts/setup-python (looked for {})",
+        p.display()
+    );
+    p
+}
+
+fn loopback_hub() -> HubConfig {
+    HubConfig {
+        udp_listen: Some(SocketAddr::from(([127, 0, 0, 1], 0))),
+        tcp_listen: Some(SocketAddr::from(([127, 0, 0, 1], 0))),
+        ..HubConfig::default()
+    }
+}
+
+fn known_motion() -> VehicleMotionConfig {
+    VehicleMotionConfig {
+        seed: 42,
+        significant_height_m: 1.5,
+        peak_period_s: 5.0,
+        roll_gain: 6.0,
+        pitch_gain: 6.0,
+        yaw_gain: 3.0,
+        heading_rad: 1.0,
+        mean_position_ned_m: [0.0, 0.0, 2.0],
+        ..VehicleMotionConfig::default()
+    }
+}
+
+/// Runs a Python script with arguments, bounded in time; returns its stdout.
+fn run_python(script: &str, args: &[String], limit: Duration) -> String {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/py").join(script);
+    let mut child = std::process::Command::new(python())
+        .arg(&path)
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("cannot start python (MAVARM_PYTHON / .venv)");
+    let mut stdout = child.stdout.take().unwrap();
+    let mut stderr = child.stderr.take().unwrap();
+    let out_t = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut stdout, &mut s).unwrap();
+        s
+    });
+    let err_t = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut stderr, &mut s).unwrap();
+        s
+    });
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if start.elapsed() > limit {
+            child.kill().unwrap();
+            let _ = child.wait();
+            panic!("{script} took more than {limit:?}; stderr: {}", err_t.join().unwrap());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let out = out_t.join().unwrap();
+    let err = err_t.join().unwrap();
+    assert!(status.success(), "{script} failed ({status}): stdout {out} stderr {err}");
+    out
+}
+
+fn within(measured: f64, expected: f64, rel: f64, what: &str) {
+    assert!(
+        (measured - expected).abs() <= rel * expected,
+        "{what}: measured {measured:.3} Hz, expected {expected} Hz +-{:.0}%",
+        rel * 100.0
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pymavlink_gcs_sees_default_rates_raises_highres_imu_and_reads_the_motion() {
+    let hub = Hub::start(&loopback_hub()).await.unwrap();
+    let udp = hub.udp_local_addr().unwrap();
+    let motion = VehicleMotion::new(known_motion()).unwrap();
+    let clock = Arc::new(WallClock::new());
+    let (tx, rx) = tokio::sync::watch::channel(motion.sample(0.0));
+    let _publisher = spawn_motion_publisher(motion.clone(), clock.clone(), tx, 500.0);
+    let _ap = Autopilot::spawn(hub.attach(), rx, clock.clone(), AutopilotConfig::default());
+
+    let args = vec![udp.to_string()];
+    let out = tokio::task::spawn_blocking(move || run_python("gcs_rates.py", &args, Duration::from_secs(40)))
+        .await
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert!(v.get("error").is_none(), "{v}");
+
+    assert_eq!(v["heartbeat"]["type"], 12, "MAV_TYPE_SUBMARINE");
+    assert_eq!(v["heartbeat"]["autopilot"], 3, "MAV_AUTOPILOT_ARDUPILOTMEGA");
+    within(v["heartbeat_hz"].as_f64().unwrap(), 1.0, 0.15, "HEARTBEAT");
+    assert!(v["heartbeat_count"].as_u64().unwrap() >= 5);
+    within(v["attitude_hz"].as_f64().unwrap(), 10.0, 0.10, "ATTITUDE");
+    within(v["local_position_ned_hz"].as_f64().unwrap(), 3.0, 0.15, "LOCAL_POSITION_NED");
+    assert_eq!(v["highres_before"], 0, "HIGHRES_IMU must be off by default");
+
+    let acks = v["set_interval_acks"].as_array().unwrap();
+    assert_eq!(acks.len(), 1, "{acks:?}");
+    assert_eq!(acks[0][0], 511);
+    assert_eq!(acks[0][1], 0, "MAV_RESULT_ACCEPTED");
+    within(v["highres_hz"].as_f64().unwrap(), 50.0, 0.10, "HIGHRES_IMU");
+
+    let others = v["other_acks"].as_array().unwrap();
+    assert_eq!(others.len(), 1, "only the command addressed to 1/1 is answered: {others:?}");
+    assert_eq!(others[0][1], 3, "MAV_RESULT_UNSUPPORTED for a message not streamed");
+
+    // What the ground station read is the published motion at the stamped time.
+    let samples = v["attitude_samples"].as_array().unwrap();
+    assert!(samples.len() > 40);
+    let mut max_roll = 0.0f64;
+    for s in samples {
+        let t = s[0].as_f64().unwrap() / 1000.0;
+        let k = motion.sample(t);
+        let got: Vec<f64> = (1..7).map(|i| s[i].as_f64().unwrap()).collect();
+        let want = [k.roll_rad, k.pitch_rad, k.yaw_rad, k.omega_body_rad_s.x, k.omega_body_rad_s.y, k.omega_body_rad_s.z];
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            // ms stamps and f32: allow 2 ms of motion plus rounding.
+            assert!((g - w).abs() < 2e-3, "ATTITUDE field {i} at t={t}: {g} vs {w}");
+        }
+        max_roll = max_roll.max(k.roll_rad.abs());
+    }
+    assert!(max_roll > 0.01, "the motion must be visible (max roll {max_roll})");
+    for s in v["highres_samples"].as_array().unwrap() {
+        let t = s[0].as_f64().unwrap() / 1e6;
+        let k = motion.sample(t);
+        let f = k.specific_force_body_m_s2;
+        for (i, w) in [f.x, f.y, f.z].into_iter().enumerate() {
+            let g = s[1 + i].as_f64().unwrap();
+            assert!((g - w).abs() < 1e-3, "HIGHRES_IMU acc {i} at t={t}: {g} vs {w}");
+        }
+    }
+}
+
+async fn recv_until<F: Fn(&MavHeader, &MavMessage) -> bool>(
+    conn: &mavlink::AsyncConnection<MavMessage>,
+    limit: Duration,
+    pred: F,
+) -> Option<(MavHeader, MavMessage)> {
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        match timeout(left, conn.recv()).await {
+            Err(_) => return None,
+            Ok(Ok((h, m))) if pred(&h, &m) => return Some((h, m)),
+            Ok(_) => {}
+        }
+    }
+}
+
+fn status_msg() -> MavMessage {
+    MavMessage::MANIPULATOR_STATUS(d::MANIPULATOR_STATUS_DATA {
+        time_boot_ms: 1234,
+        state: d::ManipulatorState::MANIPULATOR_STATE_HOLD,
+        mode: d::ManipulatorMode::MANIPULATOR_MODE_TASK_POSITION,
+        q: [1.0, 0.0, 0.0, 0.0],
+        x: 0.3,
+        cycle_rate: 500.0,
+        ..Default::default()
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tcp_component_and_udp_ground_station_reach_each_other() {
+    let hub = Hub::start(&loopback_hub()).await.unwrap();
+    let (udp, tcp) = (hub.udp_local_addr().unwrap(), hub.tcp_local_addr().unwrap());
+    let clock = Arc::new(WallClock::new());
+    let motion = VehicleMotion::new(known_motion()).unwrap();
+    let (tx, rx) = tokio::sync::watch::channel(motion.sample(clock.now_s()));
+    let _publisher = spawn_motion_publisher(motion, clock.clone(), tx, 100.0);
+    let _ap = Autopilot::spawn(hub.attach(), rx, clock, AutopilotConfig::default());
+
+    let mut gcs = timeout(Duration::from_secs(2), mavlink::connect_async::<MavMessage>(&format!("udpout:{udp}")))
+        .await
+        .unwrap()
+        .unwrap();
+    gcs.set_protocol_version(MavlinkVersion::V2);
+    let mut comp = timeout(Duration::from_secs(2), mavlink::connect_async::<MavMessage>(&format!("tcpout:{tcp}")))
+        .await
+        .unwrap()
+        .unwrap();
+    comp.set_protocol_version(MavlinkVersion::V2);
+    let gcs_h = MavHeader { system_id: 255, component_id: 190, sequence: 0 };
+    let comp_h = MavHeader { system_id: 1, component_id: 25, sequence: 0 };
+    let gcs_hb = MavMessage::HEARTBEAT(d::HEARTBEAT_DATA {
+        mavtype: d::MavType::MAV_TYPE_GCS,
+        autopilot: d::MavAutopilot::MAV_AUTOPILOT_INVALID,
+        ..Default::default()
+    });
+    timeout(Duration::from_secs(1), gcs.send(&gcs_h, &gcs_hb)).await.unwrap().unwrap();
+
+    // Component -> ground station: our dialect's message (resent until seen: registration of
+    // the endpoints races with the first frames).
+    let comp2 = &comp;
+    let sender = async {
+        for _ in 0..50 {
+            let _ = timeout(Duration::from_secs(1), comp2.send(&comp_h, &status_msg())).await;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    };
+    let got = tokio::select! {
+        r = recv_until(&gcs, Duration::from_secs(5), |h, m| h.component_id == 25 && matches!(m, MavMessage::MANIPULATOR_STATUS(_))) => r,
+        _ = sender => None,
+    };
+    let (h, m) = got.expect("the ground station never got MANIPULATOR_STATUS from the TCP component");
+    assert_eq!((h.system_id, h.component_id), (1, 25));
+    assert_eq!(m, status_msg());
+
+    // Ground station -> component: a command to component 25.
+    let cmd = MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+        target_system: 1,
+        target_component: 25,
+        command: d::MavCmd::MAV_CMD_USER_1,
+        param1: d::ManipulatorMode::MANIPULATOR_MODE_TASK_POSITION_FORCE as u32 as f32,
+        param2: 1.0,
+        ..Default::default()
+    });
+    let gcs2 = &gcs;
+    let sender = async {
+        for _ in 0..50 {
+            let _ = timeout(Duration::from_secs(1), gcs2.send(&gcs_h, &cmd)).await;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    };
+    let got = tokio::select! {
+        r = recv_until(&comp, Duration::from_secs(5), |h, m| h.system_id == 255 && matches!(m, MavMessage::COMMAND_LONG(_))) => r,
+        _ = sender => None,
+    };
+    assert_eq!(got.expect("the component never got the COMMAND_LONG").1, cmd);
+
+    // The component also hears the autopilot (1/1) through the hub.
+    let hb = recv_until(&comp, Duration::from_secs(3), |h, m| {
+        (h.system_id, h.component_id) == (1, 1) && matches!(m, MavMessage::HEARTBEAT(_))
+    })
+    .await
+    .expect("no autopilot HEARTBEAT on TCP");
+    let MavMessage::HEARTBEAT(hb) = hb.1 else { unreachable!() };
+    assert_eq!(hb.mavtype, d::MavType::MAV_TYPE_SUBMARINE);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unknown_and_signed_frames_are_forwarded_untouched() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let hub = Hub::start(&loopback_hub()).await.unwrap();
+    let (udp, tcp) = (hub.udp_local_addr().unwrap(), hub.tcp_local_addr().unwrap());
+
+    // A raw UDP ground station (registers with one datagram) and a raw TCP component.
+    let gs = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    gs.connect(udp).await.unwrap();
+    let hello = RawFrame::encode_v2(
+        MavHeader { system_id: 255, component_id: 190, sequence: 0 },
+        &MavMessage::HEARTBEAT(d::HEARTBEAT_DATA::default()),
+    )
+    .unwrap();
+    gs.send(hello.as_bytes()).await.unwrap();
+    let mut comp = timeout(Duration::from_secs(1), tokio::net::TcpStream::connect(tcp)).await.unwrap().unwrap();
+
+    // The component gets the ground station's hello, byte for byte.
+    let mut buf = [0u8; 512];
+    let n = timeout(Duration::from_secs(3), async {
+        loop {
+            // the hello was sent before the TCP client registered: resend until it arrives
+            gs.send(hello.as_bytes()).await.unwrap();
+            if let Ok(r) = timeout(Duration::from_millis(200), comp.read(&mut buf)).await {
+                break r.unwrap();
+            }
+        }
+    })
+    .await
+    .unwrap();
+    assert_eq!(&buf[..n], hello.as_bytes());
+
+    // Message id 42424 is in no dialect; and a signed frame with a (fake) signature.
+    let unknown = [0xFD, 3, 0, 0, 9, 1, 25, 0xB8, 0xA5, 0x00, 1, 2, 3, 0x12, 0x34];
+    let mut signed = hello.as_bytes().to_vec();
+    signed[2] |= 0x01;
+    let end = signed.len() - 2;
+    let crc = x25(&signed[1..end], 50); // HEARTBEAT's CRC extra
+    signed[end..].copy_from_slice(&crc.to_le_bytes());
+    signed.extend_from_slice(&[0x5A; 13]);
+    let mut burst = Vec::new();
+    for _ in 0..200 {
+        burst.extend_from_slice(&unknown);
+    }
+    burst.extend_from_slice(&signed);
+    timeout(Duration::from_secs(2), comp.write_all(&burst)).await.unwrap().unwrap();
+
+    let mut got = Vec::new();
+    let t0 = Instant::now();
+    timeout(Duration::from_secs(5), async {
+        while got.len() < 201 {
+            let mut d = [0u8; 300];
+            let n = gs.recv(&mut d).await.unwrap();
+            got.push(d[..n].to_vec());
+        }
+    })
+    .await
+    .expect("the UDP ground station did not get every frame");
+    assert!(t0.elapsed() < Duration::from_secs(2));
+    assert!(got[..200].iter().all(|f| f[..] == unknown[..]));
+    assert_eq!(got[200], signed);
+    assert_eq!(hub.stats().frames_dropped_full, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stuck_tcp_client_loses_frames_and_never_slows_the_others() {
+    use tokio::io::AsyncReadExt;
+    let hub = Hub::start(&HubConfig { queue_frames: 2048, ..loopback_hub() }).await.unwrap();
+    let tcp = hub.tcp_local_addr().unwrap();
+    // Connected, tiny receive buffer, never reads.
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    let _stuck = timeout(Duration::from_secs(1), sock.connect(tcp)).await.unwrap().unwrap();
+    // A TCP client that reads everything.
+    let mut reader = timeout(Duration::from_secs(1), tokio::net::TcpStream::connect(tcp)).await.unwrap().unwrap();
+    while hub.stats().tcp_clients < 2 {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(50)).await;
+
+    // 40000 maximum-size frames of an unknown message id (11 MB) from an in-process endpoint.
+    let mut raw = vec![0xFD, 255, 0, 0, 0, 7, 7, 0xB8, 0xA5, 0x00];
+    raw.extend((0..255).map(|i| i as u8));
+    raw.extend_from_slice(&[0x55, 0xAA]);
+    let frame = RawFrame::from_bytes(&raw).unwrap();
+    let n_frames = 40_000usize;
+    let total = n_frames * raw.len();
+    let src = hub.attach();
+    let read_all = async {
+        let mut n = 0usize;
+        let mut buf = vec![0u8; 65536];
+        while n < total {
+            let k = reader.read(&mut buf).await.unwrap();
+            assert!(k > 0);
+            n += k;
+        }
+        n
+    };
+    let send_all = async {
+        for chunk in 0..n_frames / 50 {
+            for _ in 0..50 {
+                src.send(&frame);
+            }
+            let _ = chunk;
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    };
+    let t0 = Instant::now();
+    let (n, ()) = timeout(Duration::from_secs(20), async { tokio::join!(read_all, send_all) })
+        .await
+        .expect("the reading client did not get its frames: the stuck one blocked it?");
+    assert_eq!(n, total);
+    let stats = hub.stats();
+    assert!(stats.frames_dropped_full > 0, "the stuck client should have lost frames: {stats:?}");
+    eprintln!("40000 frames in {:?}; {stats:?}", t0.elapsed());
+}
+
+fn x25(data: &[u8], extra: u8) -> u16 {
+    let mut crc = 0xFFFFu16;
+    for &b in data.iter().chain(std::iter::once(&extra)) {
+        let mut t = b ^ (crc & 0xFF) as u8;
+        t ^= t << 4;
+        let t = t as u16;
+        crc = (crc >> 8) ^ (t << 8) ^ (t << 3) ^ (t >> 4);
+    }
+    crc
+}
