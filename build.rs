@@ -25,9 +25,10 @@ fn main() -> ExitCode {
         println!("cargo:rerun-if-changed={}", dialects.join(file).display());
     }
     println!("cargo:rerun-if-changed=build.rs");
+    // The generated code has `cfg(feature = ...)` gates for options we do not enable.
+    println!("cargo::rustc-check-cfg=cfg(feature, values(\"serde\", \"arbitrary\", \"ts-rs\"))");
 
-    let definitions =
-        mavlink_bindgen::XmlDefinitions::Files(vec![dialects.join("mavarm.xml")]);
+    let definitions = mavlink_bindgen::XmlDefinitions::Files(vec![dialects.join("mavarm.xml")]);
     if let Err(e) = mavlink_bindgen::generate(definitions, &out_dir) {
         eprintln!("mavlink-bindgen failed on dialects/mavarm.xml: {e}");
         return ExitCode::FAILURE;

@@ -20,7 +20,8 @@
 //! - MAV_CMD_SET_MESSAGE_INTERVAL (param1 message id, param2 interval in us; -1 = off,
 //!   0 = default rate): ACCEPTED; UNSUPPORTED for a message we do not stream; DENIED for a bad
 //!   interval.
-//! - MAV_CMD_GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL, then ACCEPTED.
+//! - MAV_CMD_GET_MESSAGE_INTERVAL, or MAV_CMD_REQUEST_MESSAGE for MESSAGE_INTERVAL (param2 the
+//!   message id): MESSAGE_INTERVAL, then ACCEPTED.
 //! - MAV_CMD_REQUEST_MESSAGE (param1 message id): ACCEPTED and one instance of the message
 //!   (also AUTOPILOT_VERSION), UNSUPPORTED otherwise.
 //! - anything else: UNSUPPORTED.
@@ -30,7 +31,9 @@
 //! (`VehicleKinematics::t_s`, same clock).
 
 use crate::hub::{Hub, HubConfig, HubError, HubPort, HubSender, RawFrame};
-use crate::vehicle_motion::{VehicleKinematics, VehicleMotion, VehicleMotionConfig, VehicleMotionError};
+use crate::vehicle_motion::{
+    VehicleKinematics, VehicleMotion, VehicleMotionConfig, VehicleMotionError,
+};
 use mavarm::link::dialect::{self as d, MavMessage};
 use mavlink::{MavHeader, MessageData};
 use nalgebra::Vector3;
@@ -57,7 +60,9 @@ pub struct WallClock {
 impl WallClock {
     /// Starts at 0 now.
     pub fn new() -> Self {
-        Self { start: Instant::now() }
+        Self {
+            start: Instant::now(),
+        }
     }
 
     /// The instant of time 0.
@@ -184,7 +189,8 @@ impl MessageBuilder<'_> {
         let ms = |t: f64| (t.max(0.0) * 1000.0) as u32;
         let us = |t: f64| (t.max(0.0) * 1e6) as u64;
         let r_body_ned = k.q_ned_body.inverse();
-        let mag_body_gauss: Vector3<f64> = r_body_ned * Vector3::from(self.config.mag_field_ned_gauss);
+        let mag_body_gauss: Vector3<f64> =
+            r_body_ned * Vector3::from(self.config.mag_field_ned_gauss);
         let w = k.omega_body_rad_s;
         let f = k.specific_force_body_m_s2;
         Some(match msg_id {
@@ -220,15 +226,17 @@ impl MessageBuilder<'_> {
                     ..Default::default()
                 })
             }
-            d::LOCAL_POSITION_NED_DATA::ID => MavMessage::LOCAL_POSITION_NED(d::LOCAL_POSITION_NED_DATA {
-                time_boot_ms: ms(k.t_s),
-                x: k.position_ned_m.x as f32,
-                y: k.position_ned_m.y as f32,
-                z: k.position_ned_m.z as f32,
-                vx: k.velocity_ned_m_s.x as f32,
-                vy: k.velocity_ned_m_s.y as f32,
-                vz: k.velocity_ned_m_s.z as f32,
-            }),
+            d::LOCAL_POSITION_NED_DATA::ID => {
+                MavMessage::LOCAL_POSITION_NED(d::LOCAL_POSITION_NED_DATA {
+                    time_boot_ms: ms(k.t_s),
+                    x: k.position_ned_m.x as f32,
+                    y: k.position_ned_m.y as f32,
+                    z: k.position_ned_m.z as f32,
+                    vx: k.velocity_ned_m_s.x as f32,
+                    vy: k.velocity_ned_m_s.y as f32,
+                    vz: k.velocity_ned_m_s.z as f32,
+                })
+            }
             d::RAW_IMU_DATA::ID => {
                 let mg = f / crate::vehicle_motion::GRAVITY_M_S2 * 1000.0;
                 let mrad = w * 1000.0;
@@ -251,7 +259,8 @@ impl MessageBuilder<'_> {
             d::HIGHRES_IMU_DATA::ID => {
                 let depth = k.position_ned_m.z.max(0.0);
                 let pressure_hpa = self.config.surface_pressure_hpa
-                    + self.config.water_density_kg_m3 * crate::vehicle_motion::GRAVITY_M_S2 * depth / 100.0;
+                    + self.config.water_density_kg_m3 * crate::vehicle_motion::GRAVITY_M_S2 * depth
+                        / 100.0;
                 MavMessage::HIGHRES_IMU(d::HIGHRES_IMU_DATA {
                     time_usec: us(k.t_s),
                     xacc: f.x as f32,
@@ -268,7 +277,9 @@ impl MessageBuilder<'_> {
                     pressure_alt: -(depth as f32),
                     temperature: self.config.temperature_degc as f32,
                     // accel, gyro, mag (9 bits), abs pressure, pressure alt, temperature.
-                    fields_updated: d::HighresImuUpdatedFlags::from_bits_truncate(0x01FF | 0x0200 | 0x0800 | 0x1000),
+                    fields_updated: d::HighresImuUpdatedFlags::from_bits_truncate(
+                        0x01FF | 0x0200 | 0x0800 | 0x1000,
+                    ),
                     id: 0,
                 })
             }
@@ -277,15 +288,20 @@ impl MessageBuilder<'_> {
                     .duration_since(std::time::UNIX_EPOCH)
                     .map(|d| d.as_micros() as u64)
                     .unwrap_or(0);
-                MavMessage::SYSTEM_TIME(d::SYSTEM_TIME_DATA { time_unix_usec: unix_us, time_boot_ms: ms(now_s) })
+                MavMessage::SYSTEM_TIME(d::SYSTEM_TIME_DATA {
+                    time_unix_usec: unix_us,
+                    time_boot_ms: ms(now_s),
+                })
             }
-            d::AUTOPILOT_VERSION_DATA::ID => MavMessage::AUTOPILOT_VERSION(d::AUTOPILOT_VERSION_DATA {
-                capabilities: d::MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                    | d::MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
-                // ArduPilot packs major.minor.patch.type: 4.5.0 official.
-                flight_sw_version: (4 << 24) | (5 << 16) | 0xFF,
-                ..Default::default()
-            }),
+            d::AUTOPILOT_VERSION_DATA::ID => {
+                MavMessage::AUTOPILOT_VERSION(d::AUTOPILOT_VERSION_DATA {
+                    capabilities: d::MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                        | d::MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+                    // ArduPilot packs major.minor.patch.type: 4.5.0 official.
+                    flight_sw_version: (4 << 24) | (5 << 16) | 0xFF,
+                    ..Default::default()
+                })
+            }
             _ => return None,
         })
     }
@@ -372,10 +388,18 @@ impl State {
     }
 
     fn addressed_to_us(&self, target_system: u8, target_component: u8) -> bool {
-        target_system == self.config.system_id && (target_component == self.config.component_id || target_component == 0)
+        target_system == self.config.system_id
+            && (target_component == self.config.component_id || target_component == 0)
     }
 
-    fn handle_command(&mut self, from: &MavHeader, command: d::MavCmd, p: [f32; 4], k: &VehicleKinematics, now_s: f64) {
+    fn handle_command(
+        &mut self,
+        from: &MavHeader,
+        command: d::MavCmd,
+        p: [f32; 4],
+        k: &VehicleKinematics,
+        now_s: f64,
+    ) {
         match command {
             d::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let (id, interval_us) = (p[0], p[1]);
@@ -397,21 +421,24 @@ impl State {
                 s.next = Instant::now();
                 self.ack(from, command, d::MavResult::MAV_RESULT_ACCEPTED);
             }
+            // Superseded by REQUEST_MESSAGE(MESSAGE_INTERVAL) but still sent by ground stations.
+            #[allow(deprecated)]
             d::MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
-                let Some(idx) = stream_index(p[0]) else {
-                    return self.ack(from, command, d::MavResult::MAV_RESULT_UNSUPPORTED);
-                };
-                let s = self.streams[idx];
-                let interval_us = s.interval.map(|i| i.as_micros().min(i32::MAX as u128) as i32).unwrap_or(-1);
-                self.send(&MavMessage::MESSAGE_INTERVAL(d::MESSAGE_INTERVAL_DATA {
-                    message_id: s.msg_id as u16,
-                    interval_us,
-                }));
-                self.ack(from, command, d::MavResult::MAV_RESULT_ACCEPTED);
+                let result = self.send_message_interval(p[0]);
+                self.ack(from, command, result);
+            }
+            d::MavCmd::MAV_CMD_REQUEST_MESSAGE if p[0] == d::MESSAGE_INTERVAL_DATA::ID as f32 => {
+                let result = self.send_message_interval(p[1]);
+                self.ack(from, command, result);
             }
             d::MavCmd::MAV_CMD_REQUEST_MESSAGE => {
                 let msg = (p[0].is_finite() && p[0] >= 0.0)
-                    .then(|| MessageBuilder { config: &self.config }.build(p[0] as u32, k, now_s))
+                    .then(|| {
+                        MessageBuilder {
+                            config: &self.config,
+                        }
+                        .build(p[0] as u32, k, now_s)
+                    })
                     .flatten();
                 match msg {
                     Some(m) => {
@@ -425,6 +452,23 @@ impl State {
         }
     }
 
+    /// Sends MESSAGE_INTERVAL for stream `id` (as a float param).
+    fn send_message_interval(&mut self, id: f32) -> d::MavResult {
+        let Some(idx) = stream_index(id) else {
+            return d::MavResult::MAV_RESULT_UNSUPPORTED;
+        };
+        let s = self.streams[idx];
+        let interval_us = s
+            .interval
+            .map(|i| i.as_micros().min(i32::MAX as u128) as i32)
+            .unwrap_or(-1);
+        self.send(&MavMessage::MESSAGE_INTERVAL(d::MESSAGE_INTERVAL_DATA {
+            message_id: s.msg_id as u16,
+            interval_us,
+        }));
+        d::MavResult::MAV_RESULT_ACCEPTED
+    }
+
     fn handle_frame(&mut self, frame: &RawFrame, k: &VehicleKinematics, now_s: f64) {
         let (from, msg) = match frame.decode() {
             Ok(x) => x,
@@ -436,16 +480,29 @@ impl State {
         match msg {
             MavMessage::COMMAND_LONG(c) => {
                 if self.addressed_to_us(c.target_system, c.target_component) {
-                    self.handle_command(&from, c.command, [c.param1, c.param2, c.param3, c.param4], k, now_s);
+                    self.handle_command(
+                        &from,
+                        c.command,
+                        [c.param1, c.param2, c.param3, c.param4],
+                        k,
+                        now_s,
+                    );
                 }
             }
             MavMessage::COMMAND_INT(c) => {
                 if self.addressed_to_us(c.target_system, c.target_component) {
-                    self.handle_command(&from, c.command, [c.param1, c.param2, c.param3, c.param4], k, now_s);
+                    self.handle_command(
+                        &from,
+                        c.command,
+                        [c.param1, c.param2, c.param3, c.param4],
+                        k,
+                        now_s,
+                    );
                 }
             }
             MavMessage::TIMESYNC(t) => {
-                let for_us = t.target_system == 0 || self.addressed_to_us(t.target_system, t.target_component);
+                let for_us = t.target_system == 0
+                    || self.addressed_to_us(t.target_system, t.target_component);
                 if t.tc1 == 0 && for_us {
                     self.send(&MavMessage::TIMESYNC(d::TIMESYNC_DATA {
                         tc1: (now_s * 1e9) as i64,
@@ -478,11 +535,26 @@ async fn run(
     let start = Instant::now();
     let streams = STREAMS
         .iter()
-        .map(|&msg_id| Stream { msg_id, interval: config.default_interval(msg_id), next: start })
+        .map(|&msg_id| Stream {
+            msg_id,
+            interval: config.default_interval(msg_id),
+            next: start,
+        })
         .collect();
-    let mut st = State { sender, config, seq: 0, streams, stats: AutopilotStats::default() };
+    let mut st = State {
+        sender,
+        config,
+        seq: 0,
+        streams,
+        stats: AutopilotStats::default(),
+    };
     loop {
-        let next_due = st.streams.iter().filter(|s| s.interval.is_some()).map(|s| s.next).min();
+        let next_due = st
+            .streams
+            .iter()
+            .filter(|s| s.interval.is_some())
+            .map(|s| s.next)
+            .min();
         let sleep_until = next_due.unwrap_or_else(|| Instant::now() + Duration::from_secs(1));
         tokio::select! {
             frame = rx.recv() => {
@@ -500,7 +572,8 @@ async fn run(
                     if s.next > now {
                         continue;
                     }
-                    if let Some(msg) = (MessageBuilder { config: &st.config }).build(s.msg_id, &k, now_s) {
+                    let msg = MessageBuilder { config: &st.config }.build(s.msg_id, &k, now_s);
+                    if let Some(msg) = msg {
                         st.send(&msg);
                     }
                     // Absolute schedule (no drift); after a stall, restart from now.
@@ -591,18 +664,38 @@ pub async fn serve_vehicle(config: &VehicleServeConfig) -> Result<VehicleHandle,
     let hub = Hub::start(&config.hub).await?;
     let clock = Arc::new(WallClock::new());
     let (tx, kinematics) = watch::channel(motion.sample(0.0));
-    let rate = if config.publish_hz > 0.0 { config.publish_hz } else { 200.0 };
+    let rate = if config.publish_hz > 0.0 {
+        config.publish_hz
+    } else {
+        200.0
+    };
     let publisher = spawn_motion_publisher(motion, clock.clone(), tx, rate);
-    let autopilot = Autopilot::spawn(hub.attach(), kinematics.clone(), clock.clone(), config.autopilot.clone());
+    let autopilot = Autopilot::spawn(
+        hub.attach(),
+        kinematics.clone(),
+        clock.clone(),
+        config.autopilot.clone(),
+    );
     let sys = config.autopilot.system_id;
     if let Some(a) = hub.udp_local_addr() {
-        println!("vehicle: MAVLink UDP server on {a} (ground stations: udpout:{a}, QGC: UDP link to it)");
+        println!(
+            "vehicle: MAVLink UDP server on {a} (ground stations: udpout:{a}, QGC: UDP link to it)"
+        );
     }
     if let Some(a) = hub.tcp_local_addr() {
         println!("vehicle: MAVLink TCP server on {a} (components: tcpout:{a})");
     }
-    println!("vehicle: ArduSub-like autopilot, system {sys} component {}", config.autopilot.component_id);
-    Ok(VehicleHandle { hub, autopilot, kinematics, clock, publisher })
+    println!(
+        "vehicle: ArduSub-like autopilot, system {sys} component {}",
+        config.autopilot.component_id
+    );
+    Ok(VehicleHandle {
+        hub,
+        autopilot,
+        kinematics,
+        clock,
+        publisher,
+    })
 }
 
 #[cfg(test)]
@@ -611,34 +704,60 @@ mod tests {
     use crate::vehicle_motion::GRAVITY_M_S2;
 
     fn level() -> VehicleKinematics {
-        VehicleKinematics { t_s: 2.5, ..VehicleKinematics::at_rest() }
+        VehicleKinematics {
+            t_s: 2.5,
+            ..VehicleKinematics::at_rest()
+        }
     }
 
     #[test]
     fn raw_imu_units_at_rest_level() {
         let cfg = AutopilotConfig::default();
         let b = MessageBuilder { config: &cfg };
-        let Some(MavMessage::RAW_IMU(r)) = b.build(d::RAW_IMU_DATA::ID, &level(), 2.5) else { panic!() };
+        let Some(MavMessage::RAW_IMU(r)) = b.build(d::RAW_IMU_DATA::ID, &level(), 2.5) else {
+            panic!()
+        };
         assert_eq!((r.xacc, r.yacc, r.zacc), (0, 0, -1000));
         assert_eq!(r.time_usec, 2_500_000);
         assert_eq!((r.xmag, r.ymag, r.zmag), (200, 0, 450));
-        let Some(MavMessage::HIGHRES_IMU(h)) = b.build(d::HIGHRES_IMU_DATA::ID, &level(), 2.5) else { panic!() };
+        let Some(MavMessage::HIGHRES_IMU(h)) = b.build(d::HIGHRES_IMU_DATA::ID, &level(), 2.5)
+        else {
+            panic!()
+        };
         assert!((h.zacc as f64 + GRAVITY_M_S2).abs() < 1e-5);
     }
 
     #[test]
     fn messages_follow_the_kinematics() {
-        let m = VehicleMotion::new(VehicleMotionConfig { significant_height_m: 2.0, roll_gain: 5.0, ..Default::default() }).unwrap();
+        let m = VehicleMotion::new(VehicleMotionConfig {
+            significant_height_m: 2.0,
+            roll_gain: 5.0,
+            ..Default::default()
+        })
+        .unwrap();
         let k = m.sample(12.34);
         let cfg = AutopilotConfig::default();
         let b = MessageBuilder { config: &cfg };
-        let Some(MavMessage::ATTITUDE(a)) = b.build(d::ATTITUDE_DATA::ID, &k, 13.0) else { panic!() };
+        let Some(MavMessage::ATTITUDE(a)) = b.build(d::ATTITUDE_DATA::ID, &k, 13.0) else {
+            panic!()
+        };
         assert_eq!(a.time_boot_ms, 12_340);
-        assert!((a.roll as f64 - k.roll_rad).abs() < 1e-6 && (a.yawspeed as f64 - k.omega_body_rad_s.z).abs() < 1e-6);
-        let Some(MavMessage::RAW_IMU(r)) = b.build(d::RAW_IMU_DATA::ID, &k, 13.0) else { panic!() };
+        assert!(
+            (a.roll as f64 - k.roll_rad).abs() < 1e-6
+                && (a.yawspeed as f64 - k.omega_body_rad_s.z).abs() < 1e-6
+        );
+        let Some(MavMessage::RAW_IMU(r)) = b.build(d::RAW_IMU_DATA::ID, &k, 13.0) else {
+            panic!()
+        };
         assert!((r.xgyro as f64 - 1000.0 * k.omega_body_rad_s.x).abs() <= 0.5);
-        assert!((r.zacc as f64 - 1000.0 * k.specific_force_body_m_s2.z / GRAVITY_M_S2).abs() <= 0.5);
-        let Some(MavMessage::ATTITUDE_QUATERNION(q)) = b.build(d::ATTITUDE_QUATERNION_DATA::ID, &k, 13.0) else { panic!() };
+        assert!(
+            (r.zacc as f64 - 1000.0 * k.specific_force_body_m_s2.z / GRAVITY_M_S2).abs() <= 0.5
+        );
+        let Some(MavMessage::ATTITUDE_QUATERNION(q)) =
+            b.build(d::ATTITUDE_QUATERNION_DATA::ID, &k, 13.0)
+        else {
+            panic!()
+        };
         assert!((q.q1 as f64 - k.q_ned_body.w).abs() < 1e-6);
         assert!(b.build(d::GPS_RAW_INT_DATA::ID, &k, 0.0).is_none());
     }

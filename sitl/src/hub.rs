@@ -22,7 +22,6 @@ use tokio::net::{TcpListener, TcpStream, UdpSocket};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
-
 /// Hub configuration.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -134,7 +133,9 @@ impl Inner {
                     self.counters.frames_out.fetch_add(1, Ordering::Relaxed);
                 }
                 Err(mpsc::error::TrySendError::Full(_)) => {
-                    self.counters.frames_dropped_full.fetch_add(1, Ordering::Relaxed);
+                    self.counters
+                        .frames_dropped_full
+                        .fetch_add(1, Ordering::Relaxed);
                 }
                 // The endpoint is going away; its task unregisters it.
                 Err(mpsc::error::TrySendError::Closed(_)) => {}
@@ -218,7 +219,10 @@ impl Hub {
             return Err(HubError::Config("max_udp_clients must be > 0".into()));
         }
         let inner = Arc::new(Inner {
-            registry: Mutex::new(Registry { next_id: 1, endpoints: HashMap::new() }),
+            registry: Mutex::new(Registry {
+                next_id: 1,
+                endpoints: HashMap::new(),
+            }),
             counters: Counters::default(),
             queue_frames: config.queue_frames,
         });
@@ -228,18 +232,43 @@ impl Hub {
         if let Some(addr) = config.udp_listen {
             let sock = UdpSocket::bind(addr)
                 .await
-                .map_err(|source| HubError::Bind { what: "UDP", addr, source })?;
-            udp_addr = Some(sock.local_addr().map_err(|source| HubError::Bind { what: "UDP", addr, source })?);
-            tasks.push(tokio::spawn(udp_server(inner.clone(), Arc::new(sock), config.max_udp_clients)));
+                .map_err(|source| HubError::Bind {
+                    what: "UDP",
+                    addr,
+                    source,
+                })?;
+            udp_addr = Some(sock.local_addr().map_err(|source| HubError::Bind {
+                what: "UDP",
+                addr,
+                source,
+            })?);
+            tasks.push(tokio::spawn(udp_server(
+                inner.clone(),
+                Arc::new(sock),
+                config.max_udp_clients,
+            )));
         }
         if let Some(addr) = config.tcp_listen {
             let listener = TcpListener::bind(addr)
                 .await
-                .map_err(|source| HubError::Bind { what: "TCP", addr, source })?;
-            tcp_addr = Some(listener.local_addr().map_err(|source| HubError::Bind { what: "TCP", addr, source })?);
+                .map_err(|source| HubError::Bind {
+                    what: "TCP",
+                    addr,
+                    source,
+                })?;
+            tcp_addr = Some(listener.local_addr().map_err(|source| HubError::Bind {
+                what: "TCP",
+                addr,
+                source,
+            })?);
             tasks.push(tokio::spawn(tcp_server(inner.clone(), listener)));
         }
-        Ok(Self { inner, udp_addr, tcp_addr, tasks })
+        Ok(Self {
+            inner,
+            udp_addr,
+            tcp_addr,
+            tasks,
+        })
     }
 
     /// The bound UDP address (with the actual port when 0 was asked).
@@ -255,7 +284,13 @@ impl Hub {
     /// A new in-process endpoint.
     pub fn attach(&self) -> HubPort {
         let (id, rx) = self.inner.register();
-        HubPort { reg: Arc::new(Registration { id, inner: self.inner.clone() }), rx }
+        HubPort {
+            reg: Arc::new(Registration {
+                id,
+                inner: self.inner.clone(),
+            }),
+            rx,
+        }
     }
 
     /// The counters.
@@ -306,7 +341,11 @@ async fn udp_server(inner: Arc<Inner>, sock: Arc<UdpSocket>, max_clients: usize)
             }
             None => {
                 if clients.len() >= max_clients {
-                    if let Some(oldest) = clients.iter().min_by_key(|(_, c)| c.last_heard).map(|(a, _)| *a) {
+                    if let Some(oldest) = clients
+                        .iter()
+                        .min_by_key(|(_, c)| c.last_heard)
+                        .map(|(a, _)| *a)
+                    {
                         if let Some(old) = clients.remove(&oldest) {
                             old.writer.abort();
                             inner.unregister(old.id);
@@ -318,7 +357,14 @@ async fn udp_server(inner: Arc<Inner>, sock: Arc<UdpSocket>, max_clients: usize)
                 inner.counters.udp_clients.fetch_add(1, Ordering::Relaxed);
                 log::info!("hub: new UDP client {from}");
                 let writer = tokio::spawn(udp_writer(sock.clone(), from, rx));
-                clients.insert(from, UdpClient { id, last_heard: Instant::now(), writer });
+                clients.insert(
+                    from,
+                    UdpClient {
+                        id,
+                        last_heard: Instant::now(),
+                        writer,
+                    },
+                );
                 id
             }
         };
@@ -496,7 +542,8 @@ impl RawFrame {
     pub fn encode_v2(header: MavHeader, msg: &MavMessage) -> Result<Self, FrameError> {
         let mut buf = [0u8; MAX_FRAME_LEN];
         let mut w: &mut [u8] = &mut buf;
-        let n = mavlink::write_v2_msg(&mut w, header, msg).map_err(|e| FrameError::Encode(e.to_string()))?;
+        let n = mavlink::write_v2_msg(&mut w, header, msg)
+            .map_err(|e| FrameError::Encode(e.to_string()))?;
         Ok(Self { buf, len: n as u16 })
     }
 
@@ -504,7 +551,8 @@ impl RawFrame {
     pub fn encode_v1(header: MavHeader, msg: &MavMessage) -> Result<Self, FrameError> {
         let mut buf = [0u8; MAX_FRAME_LEN];
         let mut w: &mut [u8] = &mut buf;
-        let n = mavlink::write_v1_msg(&mut w, header, msg).map_err(|e| FrameError::Encode(e.to_string()))?;
+        let n = mavlink::write_v1_msg(&mut w, header, msg)
+            .map_err(|e| FrameError::Encode(e.to_string()))?;
         Ok(Self { buf, len: n as u16 })
     }
 
@@ -596,12 +644,19 @@ impl RawFrame {
     /// Decodes the message with our dialect (CRC checked).
     pub fn decode(&self) -> Result<(MavHeader, MavMessage), FrameError> {
         let msg_id = self.msg_id();
-        let extra = known_extra_crc(msg_id).ok_or(FrameError::Decode { msg_id, reason: "unknown message id".into() })?;
+        let extra = known_extra_crc(msg_id).ok_or(FrameError::Decode {
+            msg_id,
+            reason: "unknown message id".into(),
+        })?;
         if !self.crc_ok(extra) {
             return Err(FrameError::BadCrc { msg_id });
         }
-        let msg = MavMessage::parse(self.version(), msg_id, self.payload())
-            .map_err(|e| FrameError::Decode { msg_id, reason: e.to_string() })?;
+        let msg = MavMessage::parse(self.version(), msg_id, self.payload()).map_err(|e| {
+            FrameError::Decode {
+                msg_id,
+                reason: e.to_string(),
+            }
+        })?;
         let header = MavHeader {
             system_id: self.sys_id() as u32,
             component_id: self.comp_id(),
@@ -626,7 +681,10 @@ impl Default for Framer {
 impl Framer {
     /// An empty framer.
     pub fn new() -> Self {
-        Self { buf: [0; 2 * MAX_FRAME_LEN], len: 0 }
+        Self {
+            buf: [0; 2 * MAX_FRAME_LEN],
+            len: 0,
+        }
     }
 
     /// Forgets buffered bytes.
@@ -659,7 +717,9 @@ impl Framer {
 
     fn drain(&mut self, on: &mut impl FnMut(Result<&RawFrame, FrameError>)) {
         loop {
-            let start = self.buf[..self.len].iter().position(|&b| b == STX_V1 || b == STX_V2);
+            let start = self.buf[..self.len]
+                .iter()
+                .position(|&b| b == STX_V1 || b == STX_V2);
             match start {
                 None => {
                     if self.len > 0 {
@@ -680,7 +740,10 @@ impl Framer {
             if self.len < total {
                 return;
             }
-            let mut frame = RawFrame { buf: [0; MAX_FRAME_LEN], len: total as u16 };
+            let mut frame = RawFrame {
+                buf: [0; MAX_FRAME_LEN],
+                len: total as u16,
+            };
             frame.buf[..total].copy_from_slice(&self.buf[..total]);
             let msg_id = frame.msg_id();
             match known_extra_crc(msg_id) {
@@ -715,7 +778,11 @@ mod tests {
     }
 
     fn header() -> MavHeader {
-        MavHeader { system_id: 1, component_id: 1, sequence: 7 }
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 7,
+        }
     }
 
     fn collect(framer: &mut Framer, bytes: &[u8]) -> (Vec<Vec<u8>>, usize) {
@@ -723,7 +790,8 @@ mod tests {
         let mut errors = 0;
         framer.push(bytes, |r| match r {
             Ok(f) => frames.push(f.as_bytes().to_vec()),
-            Err(_) => errors += 1,
+            Err(FrameError::Garbage(n)) => errors += n,
+            Err(_) => errors += 1000,
         });
         (frames, errors)
     }
@@ -736,8 +804,13 @@ mod tests {
         assert_eq!(v1.as_bytes().len(), 9 + 8);
         // An unknown message id (42424) with a made-up CRC, and a signed frame (fake signature:
         // the hub does not check signatures, the endpoints do).
-        let mut unknown = vec![0xFD, 3, 0, 0, 9, 5, 6, 0xB8, 0xA5, 0x00, 1, 2, 3, 0x12, 0x34];
-        assert_eq!(u32::from_le_bytes([unknown[7], unknown[8], unknown[9], 0]), 42424);
+        let mut unknown = vec![
+            0xFD, 3, 0, 0, 9, 5, 6, 0xB8, 0xA5, 0x00, 1, 2, 3, 0x12, 0x34,
+        ];
+        assert_eq!(
+            u32::from_le_bytes([unknown[7], unknown[8], unknown[9], 0]),
+            42424
+        );
         let mut signed = v2.as_bytes().to_vec();
         signed[2] |= INCOMPAT_SIGNED;
         // The incompat flags are covered by the CRC: recompute it.
@@ -764,7 +837,7 @@ mod tests {
                 frames.extend(fr);
                 errors += e;
             }
-            assert_eq!(errors, 1, "chunk {chunk}");
+            assert_eq!(errors, 2, "two garbage bytes, nothing else, chunk {chunk}");
             assert_eq!(frames.len(), 4, "chunk {chunk}");
             assert_eq!(frames[0], v2.as_bytes());
             assert_eq!(frames[1], unknown);
@@ -790,7 +863,10 @@ mod tests {
         let (frames, errors) = collect(&mut f, &stream);
         assert_eq!(frames, vec![v2.as_bytes().to_vec()]);
         assert!(errors >= 1);
-        assert!(matches!(RawFrame::from_bytes(&bad).unwrap().decode(), Err(FrameError::BadCrc { msg_id: 0 })));
+        assert!(matches!(
+            RawFrame::from_bytes(&bad).unwrap().decode(),
+            Err(FrameError::BadCrc { msg_id: 0 })
+        ));
     }
 
     #[test]
@@ -804,14 +880,22 @@ mod tests {
 
     #[tokio::test]
     async fn internal_ports_forward_to_each_other_not_to_self() {
-        let hub = Hub::start(&HubConfig { udp_listen: None, tcp_listen: None, queue_frames: 4, max_udp_clients: 1 })
-            .await
-            .unwrap();
+        let hub = Hub::start(&HubConfig {
+            udp_listen: None,
+            tcp_listen: None,
+            queue_frames: 4,
+            max_udp_clients: 1,
+        })
+        .await
+        .unwrap();
         let mut a = hub.attach();
         let mut b = hub.attach();
         let f = RawFrame::encode_v2(header(), &hb()).unwrap();
         a.send(&f);
-        let got = tokio::time::timeout(std::time::Duration::from_secs(1), b.recv()).await.unwrap().unwrap();
+        let got = tokio::time::timeout(std::time::Duration::from_secs(1), b.recv())
+            .await
+            .unwrap()
+            .unwrap();
         assert_eq!(got.as_bytes(), f.as_bytes());
         assert!(a.try_recv().is_none());
         // b never reads: its queue of 4 fills, the rest is dropped, a is unaffected.

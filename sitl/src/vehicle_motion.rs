@@ -145,7 +145,9 @@ impl VehicleMotionConfig {
                 })
             }
         }
-        let bad = |field: &'static str, reason: String| Err(VehicleMotionError::Invalid { field, reason });
+        let bad = |field: &'static str, reason: String| {
+            Err(VehicleMotionError::Invalid { field, reason })
+        };
         for (field, v) in [
             ("significant_height_m", self.significant_height_m),
             ("peak_period_s", self.peak_period_s),
@@ -183,7 +185,10 @@ impl VehicleMotionConfig {
             return bad("jonswap_gamma", "must be >= 1".into());
         }
         if !(1..=1024).contains(&self.wave_components) {
-            return bad("wave_components", format!("{} not in 1..=1024", self.wave_components));
+            return bad(
+                "wave_components",
+                format!("{} not in 1..=1024", self.wave_components),
+            );
         }
         if self.wave_spreading_rad < 0.0 || self.wave_spreading_rad > PI {
             return bad("wave_spreading_rad", "must be in [0, pi]".into());
@@ -195,7 +200,10 @@ impl VehicleMotionConfig {
             return bad("current_follow_fraction", "must be in [0, 1]".into());
         }
         if self.trim_pitch_rad.abs() >= 1.4 {
-            return bad("trim_pitch_rad", "must be within +-1.4 rad (away from the Euler singularity)".into());
+            return bad(
+                "trim_pitch_rad",
+                "must be within +-1.4 rad (away from the Euler singularity)".into(),
+            );
         }
         Ok(())
     }
@@ -364,7 +372,11 @@ impl VehicleMotion {
         } else {
             0.0
         };
-        let drift_phases: [f64; 3] = [rng.gen::<f64>() * TAU, rng.gen::<f64>() * TAU, rng.gen::<f64>() * TAU];
+        let drift_phases: [f64; 3] = [
+            rng.gen::<f64>() * TAU,
+            rng.gen::<f64>() * TAU,
+            rng.gen::<f64>() * TAU,
+        ];
 
         let depth = config.mean_position_ned_m[2].max(0.0);
         let psi0 = config.heading_rad;
@@ -378,11 +390,23 @@ impl VehicleMotion {
             let rel = c.beta - psi0;
             let push = |v: &mut Vec<Harmonic>, amp: f64, phase: f64| {
                 if amp != 0.0 {
-                    v.push(Harmonic { amp, omega: c.w, phase });
+                    v.push(Harmonic {
+                        amp,
+                        omega: c.w,
+                        phase,
+                    });
                 }
             };
-            push(&mut dof[0], config.horizontal_gain * e * a * c.beta.cos(), sind);
-            push(&mut dof[1], config.horizontal_gain * e * a * c.beta.sin(), sind);
+            push(
+                &mut dof[0],
+                config.horizontal_gain * e * a * c.beta.cos(),
+                sind,
+            );
+            push(
+                &mut dof[1],
+                config.horizontal_gain * e * a * c.beta.sin(),
+                sind,
+            );
             push(&mut dof[2], -config.heave_gain * e * a, cosd);
             push(&mut dof[3], config.roll_gain * e * k * a * rel.sin(), sind);
             push(&mut dof[4], config.pitch_gain * e * k * a * rel.cos(), sind);
@@ -390,17 +414,42 @@ impl VehicleMotion {
         }
         let wd = TAU / config.drift_period_s;
         if config.drift_amplitude_m != 0.0 {
-            dof[0].push(Harmonic { amp: config.drift_amplitude_m, omega: wd, phase: drift_phases[0] });
+            dof[0].push(Harmonic {
+                amp: config.drift_amplitude_m,
+                omega: wd,
+                phase: drift_phases[0],
+            });
             // An incommensurate period, so the wander does not trace a closed curve.
-            dof[1].push(Harmonic { amp: config.drift_amplitude_m, omega: wd * 0.618, phase: drift_phases[1] });
+            dof[1].push(Harmonic {
+                amp: config.drift_amplitude_m,
+                omega: wd * 0.618,
+                phase: drift_phases[1],
+            });
         }
         if config.yaw_drift_amplitude_rad != 0.0 {
-            dof[5].push(Harmonic { amp: config.yaw_drift_amplitude_rad, omega: wd * 0.77, phase: drift_phases[2] });
+            dof[5].push(Harmonic {
+                amp: config.yaw_drift_amplitude_rad,
+                omega: wd * 0.77,
+                phase: drift_phases[2],
+            });
         }
         let p = config.mean_position_ned_m;
-        let mean = [p[0], p[1], p[2], config.trim_roll_rad, config.trim_pitch_rad, config.heading_rad];
-        let drift_velocity_ned = Vector3::from(config.current_ned_m_s) * config.current_follow_fraction;
-        Ok(Self { config, dof, mean, drift_velocity_ned })
+        let mean = [
+            p[0],
+            p[1],
+            p[2],
+            config.trim_roll_rad,
+            config.trim_pitch_rad,
+            config.heading_rad,
+        ];
+        let drift_velocity_ned =
+            Vector3::from(config.current_ned_m_s) * config.current_follow_fraction;
+        Ok(Self {
+            config,
+            dof,
+            mean,
+            drift_velocity_ned,
+        })
     }
 
     /// The configuration.
@@ -439,8 +488,7 @@ impl VehicleMotion {
         );
         let alpha_body_rad_s2 = Vector3::new(
             ddphi - ddpsi * sth - dpsi * dtheta * cth,
-            ddtheta * cphi - dtheta * dphi * sphi + ddpsi * sphi * cth
-                + dpsi * dphi * cphi * cth
+            ddtheta * cphi - dtheta * dphi * sphi + ddpsi * sphi * cth + dpsi * dphi * cphi * cth
                 - dpsi * dtheta * sphi * sth,
             -ddtheta * sphi - dtheta * dphi * cphi + ddpsi * cphi * cth
                 - dpsi * dphi * sphi * cth
@@ -520,12 +568,32 @@ mod tests {
         for k in 0..200 {
             let t = 13.7 + k as f64 * 1.37;
             let (a, b, c) = (m.sample(t - h), m.sample(t), m.sample(t + h));
-            assert_close((c.position_ned_m - a.position_ned_m) / (2.0 * h), b.velocity_ned_m_s, 1e-6, "velocity");
-            assert_close((c.velocity_ned_m_s - a.velocity_ned_m_s) / (2.0 * h), b.accel_ned_m_s2, 1e-6, "accel");
+            assert_close(
+                (c.position_ned_m - a.position_ned_m) / (2.0 * h),
+                b.velocity_ned_m_s,
+                1e-6,
+                "velocity",
+            );
+            assert_close(
+                (c.velocity_ned_m_s - a.velocity_ned_m_s) / (2.0 * h),
+                b.accel_ned_m_s2,
+                1e-6,
+                "accel",
+            );
             // Body rates: q(t+h) = q(t-h) * exp(omega 2h) in the body frame.
             let dq = a.q_ned_body.inverse() * c.q_ned_body;
-            assert_close(dq.scaled_axis() / (2.0 * h), b.omega_body_rad_s, 1e-6, "omega");
-            assert_close((c.omega_body_rad_s - a.omega_body_rad_s) / (2.0 * h), b.alpha_body_rad_s2, 1e-6, "alpha");
+            assert_close(
+                dq.scaled_axis() / (2.0 * h),
+                b.omega_body_rad_s,
+                1e-6,
+                "omega",
+            );
+            assert_close(
+                (c.omega_body_rad_s - a.omega_body_rad_s) / (2.0 * h),
+                b.alpha_body_rad_s2,
+                1e-6,
+                "alpha",
+            );
             // Body-axes velocity: d/dt v_body = a_body - omega x v_body.
             let dvb = (c.velocity_body_m_s - a.velocity_body_m_s) / (2.0 * h);
             assert_close(
@@ -535,7 +603,12 @@ mod tests {
                 "v_body rate",
             );
             // Consistency of frames.
-            assert_close(b.q_ned_body * b.velocity_body_m_s, b.velocity_ned_m_s, 1e-12, "v frames");
+            assert_close(
+                b.q_ned_body * b.velocity_body_m_s,
+                b.velocity_ned_m_s,
+                1e-12,
+                "v frames",
+            );
             assert_close(
                 b.q_ned_body * b.specific_force_body_m_s2,
                 b.accel_ned_m_s2 - Vector3::new(0.0, 0.0, GRAVITY_M_S2),
@@ -586,17 +659,31 @@ mod tests {
             }
             let mean = s / n as f64;
             let std = (s2 / n as f64 - mean * mean).sqrt();
-            assert!((std - hs / 4.0).abs() < 0.05 * hs / 4.0, "Hs {hs}: heave std {std}");
+            assert!(
+                (std - hs / 4.0).abs() < 0.05 * hs / 4.0,
+                "Hs {hs}: heave std {std}"
+            );
             assert!(mean.abs() < 0.05 * hs, "mean heave {mean}");
         }
     }
 
     #[test]
     fn depth_attenuates_and_calm_is_at_rest() {
-        let shallow = VehicleMotion::new(VehicleMotionConfig { mean_position_ned_m: [0.0, 0.0, 0.0], ..rough() }).unwrap();
-        let deep = VehicleMotion::new(VehicleMotionConfig { mean_position_ned_m: [0.0, 0.0, 30.0], ..rough() }).unwrap();
+        let shallow = VehicleMotion::new(VehicleMotionConfig {
+            mean_position_ned_m: [0.0, 0.0, 0.0],
+            ..rough()
+        })
+        .unwrap();
+        let deep = VehicleMotion::new(VehicleMotionConfig {
+            mean_position_ned_m: [0.0, 0.0, 30.0],
+            ..rough()
+        })
+        .unwrap();
         let rms = |m: &VehicleMotion| {
-            (0..2000).map(|k| m.heave_m(k as f64 * 0.3).powi(2)).sum::<f64>().sqrt()
+            (0..2000)
+                .map(|k| m.heave_m(k as f64 * 0.3).powi(2))
+                .sum::<f64>()
+                .sqrt()
         };
         assert!(rms(&deep) < 0.5 * rms(&shallow));
 
@@ -609,7 +696,12 @@ mod tests {
         let k = calm.sample(42.0);
         assert_eq!(k.velocity_ned_m_s, Vector3::zeros());
         assert_eq!(k.position_ned_m, Vector3::new(0.0, 0.0, 2.0));
-        assert_close(k.specific_force_body_m_s2, Vector3::new(0.0, 0.0, -GRAVITY_M_S2), 1e-12, "at rest");
+        assert_close(
+            k.specific_force_body_m_s2,
+            Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
+            1e-12,
+            "at rest",
+        );
     }
 
     #[test]
@@ -621,18 +713,45 @@ mod tests {
         };
         let m = VehicleMotion::new(cfg).unwrap();
         let (a, b) = (m.sample(0.0), m.sample(100.0));
-        assert_close(b.position_ned_m - a.position_ned_m, Vector3::new(10.0, 5.0, 0.0), 1e-9, "drift");
-        assert_close(b.water_velocity_body_m_s, Vector3::new(0.3, 0.15, 0.0), 1e-9, "relative water");
+        assert_close(
+            b.position_ned_m - a.position_ned_m,
+            Vector3::new(10.0, 5.0, 0.0),
+            1e-9,
+            "drift",
+        );
+        assert_close(
+            b.water_velocity_body_m_s,
+            Vector3::new(0.3, 0.15, 0.0),
+            1e-9,
+            "relative water",
+        );
     }
 
     #[test]
     fn config_rejects_bad_fields_and_unknown_keys() {
-        let e = VehicleMotion::new(VehicleMotionConfig { peak_period_s: 0.0, ..Default::default() }).unwrap_err();
-        assert!(matches!(e, VehicleMotionError::Invalid { field: "peak_period_s", .. }));
-        let e = VehicleMotionConfig { significant_height_m: f64::NAN, ..Default::default() }.validate().unwrap_err();
+        let e = VehicleMotion::new(VehicleMotionConfig {
+            peak_period_s: 0.0,
+            ..Default::default()
+        })
+        .unwrap_err();
+        assert!(matches!(
+            e,
+            VehicleMotionError::Invalid {
+                field: "peak_period_s",
+                ..
+            }
+        ));
+        let e = VehicleMotionConfig {
+            significant_height_m: f64::NAN,
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err();
         assert!(e.to_string().contains("significant_height_m"));
-        let parsed: VehicleMotionConfig =
-            toml::from_str("significant_height_m = 1.5\npeak_period_s = 9.0\ncurrent_ned_m_s = [0.1, 0.0, 0.0]").unwrap();
+        let parsed: VehicleMotionConfig = toml::from_str(
+            "significant_height_m = 1.5\npeak_period_s = 9.0\ncurrent_ned_m_s = [0.1, 0.0, 0.0]",
+        )
+        .unwrap();
         assert_eq!(parsed.significant_height_m, 1.5);
         assert_eq!(parsed.current_ned_m_s, [0.1, 0.0, 0.0]);
         assert!(toml::from_str::<VehicleMotionConfig>("significant_height = 1.5").is_err());

@@ -2,7 +2,9 @@
 //! UDP, the mavlink crate as a component over TCP.
 
 use mavarm::link::dialect::{self as d, MavMessage};
-use mavarm_sitl::autopilot::{spawn_motion_publisher, Autopilot, AutopilotConfig, SimClock, WallClock};
+use mavarm_sitl::autopilot::{
+    spawn_motion_publisher, Autopilot, AutopilotConfig, SimClock, WallClock,
+};
 use mavarm_sitl::hub::{Hub, HubConfig, RawFrame};
 use mavarm_sitl::vehicle_motion::{VehicleMotion, VehicleMotionConfig};
 use mavlink::{AsyncMavConnection, MavHeader, MavlinkVersion};
@@ -50,7 +52,9 @@ fn known_motion() -> VehicleMotionConfig {
 
 /// Runs a Python script with arguments, bounded in time; returns its stdout.
 fn run_python(script: &str, args: &[String], limit: Duration) -> String {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/py").join(script);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/py")
+        .join(script);
     let mut child = std::process::Command::new(python())
         .arg(&path)
         .args(args)
@@ -78,13 +82,19 @@ fn run_python(script: &str, args: &[String], limit: Duration) -> String {
         if start.elapsed() > limit {
             child.kill().unwrap();
             let _ = child.wait();
-            panic!("{script} took more than {limit:?}; stderr: {}", err_t.join().unwrap());
+            panic!(
+                "{script} took more than {limit:?}; stderr: {}",
+                err_t.join().unwrap()
+            );
         }
         std::thread::sleep(Duration::from_millis(50));
     };
     let out = out_t.join().unwrap();
     let err = err_t.join().unwrap();
-    assert!(status.success(), "{script} failed ({status}): stdout {out} stderr {err}");
+    assert!(
+        status.success(),
+        "{script} failed ({status}): stdout {out} stderr {err}"
+    );
     out
 }
 
@@ -107,18 +117,29 @@ async fn pymavlink_gcs_sees_default_rates_raises_highres_imu_and_reads_the_motio
     let _ap = Autopilot::spawn(hub.attach(), rx, clock.clone(), AutopilotConfig::default());
 
     let args = vec![udp.to_string()];
-    let out = tokio::task::spawn_blocking(move || run_python("gcs_rates.py", &args, Duration::from_secs(40)))
-        .await
-        .unwrap();
-    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    let out = tokio::task::spawn_blocking(move || {
+        run_python("gcs_rates.py", &args, Duration::from_secs(40))
+    })
+    .await
+    .unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
     assert!(v.get("error").is_none(), "{v}");
 
     assert_eq!(v["heartbeat"]["type"], 12, "MAV_TYPE_SUBMARINE");
-    assert_eq!(v["heartbeat"]["autopilot"], 3, "MAV_AUTOPILOT_ARDUPILOTMEGA");
+    assert_eq!(
+        v["heartbeat"]["autopilot"], 3,
+        "MAV_AUTOPILOT_ARDUPILOTMEGA"
+    );
     within(v["heartbeat_hz"].as_f64().unwrap(), 1.0, 0.15, "HEARTBEAT");
     assert!(v["heartbeat_count"].as_u64().unwrap() >= 5);
     within(v["attitude_hz"].as_f64().unwrap(), 10.0, 0.10, "ATTITUDE");
-    within(v["local_position_ned_hz"].as_f64().unwrap(), 3.0, 0.15, "LOCAL_POSITION_NED");
+    within(
+        v["local_position_ned_hz"].as_f64().unwrap(),
+        3.0,
+        0.15,
+        "LOCAL_POSITION_NED",
+    );
     assert_eq!(v["highres_before"], 0, "HIGHRES_IMU must be off by default");
 
     let acks = v["set_interval_acks"].as_array().unwrap();
@@ -128,8 +149,15 @@ async fn pymavlink_gcs_sees_default_rates_raises_highres_imu_and_reads_the_motio
     within(v["highres_hz"].as_f64().unwrap(), 50.0, 0.10, "HIGHRES_IMU");
 
     let others = v["other_acks"].as_array().unwrap();
-    assert_eq!(others.len(), 1, "only the command addressed to 1/1 is answered: {others:?}");
-    assert_eq!(others[0][1], 3, "MAV_RESULT_UNSUPPORTED for a message not streamed");
+    assert_eq!(
+        others.len(),
+        1,
+        "only the command addressed to 1/1 is answered: {others:?}"
+    );
+    assert_eq!(
+        others[0][1], 3,
+        "MAV_RESULT_UNSUPPORTED for a message not streamed"
+    );
 
     // What the ground station read is the published motion at the stamped time.
     let samples = v["attitude_samples"].as_array().unwrap();
@@ -139,21 +167,37 @@ async fn pymavlink_gcs_sees_default_rates_raises_highres_imu_and_reads_the_motio
         let t = s[0].as_f64().unwrap() / 1000.0;
         let k = motion.sample(t);
         let got: Vec<f64> = (1..7).map(|i| s[i].as_f64().unwrap()).collect();
-        let want = [k.roll_rad, k.pitch_rad, k.yaw_rad, k.omega_body_rad_s.x, k.omega_body_rad_s.y, k.omega_body_rad_s.z];
+        let want = [
+            k.roll_rad,
+            k.pitch_rad,
+            k.yaw_rad,
+            k.omega_body_rad_s.x,
+            k.omega_body_rad_s.y,
+            k.omega_body_rad_s.z,
+        ];
         for (i, (g, w)) in got.iter().zip(want).enumerate() {
             // ms stamps and f32: allow 2 ms of motion plus rounding.
-            assert!((g - w).abs() < 2e-3, "ATTITUDE field {i} at t={t}: {g} vs {w}");
+            assert!(
+                (g - w).abs() < 2e-3,
+                "ATTITUDE field {i} at t={t}: {g} vs {w}"
+            );
         }
         max_roll = max_roll.max(k.roll_rad.abs());
     }
-    assert!(max_roll > 0.01, "the motion must be visible (max roll {max_roll})");
+    assert!(
+        max_roll > 0.01,
+        "the motion must be visible (max roll {max_roll})"
+    );
     for s in v["highres_samples"].as_array().unwrap() {
         let t = s[0].as_f64().unwrap() / 1e6;
         let k = motion.sample(t);
         let f = k.specific_force_body_m_s2;
         for (i, w) in [f.x, f.y, f.z].into_iter().enumerate() {
             let g = s[1 + i].as_f64().unwrap();
-            assert!((g - w).abs() < 1e-3, "HIGHRES_IMU acc {i} at t={t}: {g} vs {w}");
+            assert!(
+                (g - w).abs() < 1e-3,
+                "HIGHRES_IMU acc {i} at t={t}: {g} vs {w}"
+            );
         }
     }
 }
@@ -196,24 +240,41 @@ async fn tcp_component_and_udp_ground_station_reach_each_other() {
     let _publisher = spawn_motion_publisher(motion, clock.clone(), tx, 100.0);
     let _ap = Autopilot::spawn(hub.attach(), rx, clock, AutopilotConfig::default());
 
-    let mut gcs = timeout(Duration::from_secs(2), mavlink::connect_async::<MavMessage>(&format!("udpout:{udp}")))
-        .await
-        .unwrap()
-        .unwrap();
+    let mut gcs = timeout(
+        Duration::from_secs(2),
+        mavlink::connect_async::<MavMessage>(&format!("udpout:{udp}")),
+    )
+    .await
+    .unwrap()
+    .unwrap();
     gcs.set_protocol_version(MavlinkVersion::V2);
-    let mut comp = timeout(Duration::from_secs(2), mavlink::connect_async::<MavMessage>(&format!("tcpout:{tcp}")))
-        .await
-        .unwrap()
-        .unwrap();
+    let mut comp = timeout(
+        Duration::from_secs(2),
+        mavlink::connect_async::<MavMessage>(&format!("tcpout:{tcp}")),
+    )
+    .await
+    .unwrap()
+    .unwrap();
     comp.set_protocol_version(MavlinkVersion::V2);
-    let gcs_h = MavHeader { system_id: 255, component_id: 190, sequence: 0 };
-    let comp_h = MavHeader { system_id: 1, component_id: 25, sequence: 0 };
+    let gcs_h = MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    };
+    let comp_h = MavHeader {
+        system_id: 1,
+        component_id: 25,
+        sequence: 0,
+    };
     let gcs_hb = MavMessage::HEARTBEAT(d::HEARTBEAT_DATA {
         mavtype: d::MavType::MAV_TYPE_GCS,
         autopilot: d::MavAutopilot::MAV_AUTOPILOT_INVALID,
         ..Default::default()
     });
-    timeout(Duration::from_secs(1), gcs.send(&gcs_h, &gcs_hb)).await.unwrap().unwrap();
+    timeout(Duration::from_secs(1), gcs.send(&gcs_h, &gcs_hb))
+        .await
+        .unwrap()
+        .unwrap();
 
     // Component -> ground station: our dialect's message (resent until seen: registration of
     // the endpoints races with the first frames).
@@ -228,7 +289,8 @@ async fn tcp_component_and_udp_ground_station_reach_each_other() {
         r = recv_until(&gcs, Duration::from_secs(5), |h, m| h.component_id == 25 && matches!(m, MavMessage::MANIPULATOR_STATUS(_))) => r,
         _ = sender => None,
     };
-    let (h, m) = got.expect("the ground station never got MANIPULATOR_STATUS from the TCP component");
+    let (h, m) =
+        got.expect("the ground station never got MANIPULATOR_STATUS from the TCP component");
     assert_eq!((h.system_id, h.component_id), (1, 25));
     assert_eq!(m, status_msg());
 
@@ -252,7 +314,10 @@ async fn tcp_component_and_udp_ground_station_reach_each_other() {
         r = recv_until(&comp, Duration::from_secs(5), |h, m| h.system_id == 255 && matches!(m, MavMessage::COMMAND_LONG(_))) => r,
         _ = sender => None,
     };
-    assert_eq!(got.expect("the component never got the COMMAND_LONG").1, cmd);
+    assert_eq!(
+        got.expect("the component never got the COMMAND_LONG").1,
+        cmd
+    );
 
     // The component also hears the autopilot (1/1) through the hub.
     let hb = recv_until(&comp, Duration::from_secs(3), |h, m| {
@@ -260,7 +325,9 @@ async fn tcp_component_and_udp_ground_station_reach_each_other() {
     })
     .await
     .expect("no autopilot HEARTBEAT on TCP");
-    let MavMessage::HEARTBEAT(hb) = hb.1 else { unreachable!() };
+    let MavMessage::HEARTBEAT(hb) = hb.1 else {
+        unreachable!()
+    };
     assert_eq!(hb.mavtype, d::MavType::MAV_TYPE_SUBMARINE);
 }
 
@@ -274,12 +341,19 @@ async fn unknown_and_signed_frames_are_forwarded_untouched() {
     let gs = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     gs.connect(udp).await.unwrap();
     let hello = RawFrame::encode_v2(
-        MavHeader { system_id: 255, component_id: 190, sequence: 0 },
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        },
         &MavMessage::HEARTBEAT(d::HEARTBEAT_DATA::default()),
     )
     .unwrap();
     gs.send(hello.as_bytes()).await.unwrap();
-    let mut comp = timeout(Duration::from_secs(1), tokio::net::TcpStream::connect(tcp)).await.unwrap().unwrap();
+    let mut comp = timeout(Duration::from_secs(1), tokio::net::TcpStream::connect(tcp))
+        .await
+        .unwrap()
+        .unwrap();
 
     // The component gets the ground station's hello, byte for byte.
     let mut buf = [0u8; 512];
@@ -294,10 +368,15 @@ async fn unknown_and_signed_frames_are_forwarded_untouched() {
     })
     .await
     .unwrap();
-    assert_eq!(&buf[..n], hello.as_bytes());
+    // (one or more copies of it, as it may have been resent)
+    let hl = hello.as_bytes().len();
+    assert!(n >= hl && n % hl == 0, "{n} bytes");
+    assert!(buf[..n].chunks(hl).all(|c| c == hello.as_bytes()));
 
     // Message id 42424 is in no dialect; and a signed frame with a (fake) signature.
-    let unknown = [0xFD, 3, 0, 0, 9, 1, 25, 0xB8, 0xA5, 0x00, 1, 2, 3, 0x12, 0x34];
+    let unknown = [
+        0xFD, 3, 0, 0, 9, 1, 25, 0xB8, 0xA5, 0x00, 1, 2, 3, 0x12, 0x34,
+    ];
     let mut signed = hello.as_bytes().to_vec();
     signed[2] |= 0x01;
     let end = signed.len() - 2;
@@ -309,7 +388,10 @@ async fn unknown_and_signed_frames_are_forwarded_untouched() {
         burst.extend_from_slice(&unknown);
     }
     burst.extend_from_slice(&signed);
-    timeout(Duration::from_secs(2), comp.write_all(&burst)).await.unwrap().unwrap();
+    timeout(Duration::from_secs(2), comp.write_all(&burst))
+        .await
+        .unwrap()
+        .unwrap();
 
     let mut got = Vec::new();
     let t0 = Instant::now();
@@ -331,14 +413,25 @@ async fn unknown_and_signed_frames_are_forwarded_untouched() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stuck_tcp_client_loses_frames_and_never_slows_the_others() {
     use tokio::io::AsyncReadExt;
-    let hub = Hub::start(&HubConfig { queue_frames: 2048, ..loopback_hub() }).await.unwrap();
+    let hub = Hub::start(&HubConfig {
+        queue_frames: 2048,
+        ..loopback_hub()
+    })
+    .await
+    .unwrap();
     let tcp = hub.tcp_local_addr().unwrap();
     // Connected, tiny receive buffer, never reads.
     let sock = tokio::net::TcpSocket::new_v4().unwrap();
     sock.set_recv_buffer_size(4096).unwrap();
-    let _stuck = timeout(Duration::from_secs(1), sock.connect(tcp)).await.unwrap().unwrap();
+    let _stuck = timeout(Duration::from_secs(1), sock.connect(tcp))
+        .await
+        .unwrap()
+        .unwrap();
     // A TCP client that reads everything.
-    let mut reader = timeout(Duration::from_secs(1), tokio::net::TcpStream::connect(tcp)).await.unwrap().unwrap();
+    let mut reader = timeout(Duration::from_secs(1), tokio::net::TcpStream::connect(tcp))
+        .await
+        .unwrap()
+        .unwrap();
     while hub.stats().tcp_clients < 2 {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
@@ -363,21 +456,25 @@ async fn a_stuck_tcp_client_loses_frames_and_never_slows_the_others() {
         n
     };
     let send_all = async {
-        for chunk in 0..n_frames / 50 {
+        for _ in 0..n_frames / 50 {
             for _ in 0..50 {
                 src.send(&frame);
             }
-            let _ = chunk;
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
     };
     let t0 = Instant::now();
-    let (n, ()) = timeout(Duration::from_secs(20), async { tokio::join!(read_all, send_all) })
-        .await
-        .expect("the reading client did not get its frames: the stuck one blocked it?");
+    let (n, ()) = timeout(Duration::from_secs(20), async {
+        tokio::join!(read_all, send_all)
+    })
+    .await
+    .expect("the reading client did not get its frames: the stuck one blocked it?");
     assert_eq!(n, total);
     let stats = hub.stats();
-    assert!(stats.frames_dropped_full > 0, "the stuck client should have lost frames: {stats:?}");
+    assert!(
+        stats.frames_dropped_full > 0,
+        "the stuck client should have lost frames: {stats:?}"
+    );
     eprintln!("40000 frames in {:?}; {stats:?}", t0.elapsed());
 }
 

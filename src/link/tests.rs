@@ -4,12 +4,18 @@ use super::dialect::{self as d, MavMessage};
 use mavlink::{MavHeader, MavlinkVersion, Message, MessageData};
 
 fn round_trip(msg: &MavMessage) -> MavMessage {
-    let header = MavHeader { system_id: 1, component_id: 25, sequence: 3 };
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 25,
+        sequence: 3,
+    };
     let mut buf = Vec::new();
     let n = mavlink::write_v2_msg(&mut buf, header, msg).unwrap();
     assert_eq!(n, buf.len());
     let mut reader = mavlink::MavlinkReader::new(&buf[..]);
-    let (h, parsed) = reader.read_message::<MavMessage>(MavlinkVersion::V2).unwrap();
+    let (h, parsed) = reader
+        .read_message::<MavMessage>(MavlinkVersion::V2)
+        .unwrap();
     assert_eq!(h, header);
     parsed
 }
@@ -38,7 +44,9 @@ fn our_messages_round_trip() {
     // NaN != NaN: compare the status through its bits.
     match round_trip(&status()) {
         MavMessage::MANIPULATOR_STATUS(s) => {
-            let MavMessage::MANIPULATOR_STATUS(orig) = status() else { unreachable!() };
+            let MavMessage::MANIPULATOR_STATUS(orig) = status() else {
+                unreachable!()
+            };
             assert_eq!(s.torque[2].to_bits(), f32::NAN.to_bits());
             let mut a = s.clone();
             let mut b = orig.clone();
@@ -63,7 +71,8 @@ fn our_messages_round_trip() {
         target_system: 1,
         target_component: 25,
         frame: d::ManipulatorFrame::MANIPULATOR_FRAME_LOCAL_NED,
-        type_mask: d::ManipulatorSetpointTypeMask::MANIPULATOR_SETPOINT_TYPE_MASK_ANGULAR_VELOCITY_IGNORE,
+        type_mask:
+            d::ManipulatorSetpointTypeMask::MANIPULATOR_SETPOINT_TYPE_MASK_ANGULAR_VELOCITY_IGNORE,
         x: 0.4,
         y: 0.0,
         z: 0.2,
@@ -112,9 +121,21 @@ fn ids_are_in_our_range_and_common_is_reachable() {
     assert_eq!(d::HIGHRES_IMU_DATA::ID, 105);
     assert_eq!(d::COMMAND_LONG_DATA::ID, 76);
     // Our commands are the MAV_CMD_USER_n values.
-    assert_eq!(d::ManipulatorCommand::MANIPULATOR_COMMAND_SET_MODE as u32, d::MavCmd::MAV_CMD_USER_1 as u32);
-    assert_eq!(d::ManipulatorCommand::MANIPULATOR_COMMAND_TARE_FORCE as u32, d::MavCmd::MAV_CMD_USER_4 as u32);
-    let att = MavMessage::ATTITUDE(d::ATTITUDE_DATA { time_boot_ms: 5, roll: 0.1, pitch: -0.2, yaw: 3.0, ..Default::default() });
+    assert_eq!(
+        d::ManipulatorCommand::MANIPULATOR_COMMAND_SET_MODE as u32,
+        d::MavCmd::MAV_CMD_USER_1 as u32
+    );
+    assert_eq!(
+        d::ManipulatorCommand::MANIPULATOR_COMMAND_TARE_FORCE as u32,
+        d::MavCmd::MAV_CMD_USER_4 as u32
+    );
+    let att = MavMessage::ATTITUDE(d::ATTITUDE_DATA {
+        time_boot_ms: 5,
+        roll: 0.1,
+        pitch: -0.2,
+        yaw: 3.0,
+        ..Default::default()
+    });
     assert_eq!(round_trip(&att), att);
 }
 
@@ -124,5 +145,7 @@ fn corrupted_frame_is_rejected() {
     mavlink::write_v2_msg(&mut buf, MavHeader::default(), &status()).unwrap();
     buf[14] ^= 0x40;
     let mut reader = mavlink::MavlinkReader::new(&buf[..]);
-    assert!(reader.read_message::<MavMessage>(MavlinkVersion::V2).is_err());
+    assert!(reader
+        .read_message::<MavMessage>(MavlinkVersion::V2)
+        .is_err());
 }
