@@ -126,6 +126,11 @@ async fn pymavlink_gcs_sees_default_rates_raises_highres_imu_and_reads_the_motio
         serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
     assert!(v.get("error").is_none(), "{v}");
 
+    eprintln!(
+        "measured by pymavlink: HEARTBEAT {:.3} Hz, ATTITUDE {:.3} Hz, LOCAL_POSITION_NED {:.3} Hz, \
+         HIGHRES_IMU after SET_MESSAGE_INTERVAL 20000 us: {:.3} Hz",
+        v["heartbeat_hz"], v["attitude_hz"], v["local_position_ned_hz"], v["highres_hz"]
+    );
     assert_eq!(v["heartbeat"]["type"], 12, "MAV_TYPE_SUBMARINE");
     assert_eq!(
         v["heartbeat"]["autopilot"], 3,

@@ -106,7 +106,7 @@ def main():
     pump(time.monotonic() + 0.5, phase2)  # let the new rate settle
     hi_t.clear()
     pump(time.monotonic() + 3.0, phase2)
-    out["set_interval_acks"] = acks
+    out["set_interval_acks"] = list(acks)
     out["highres_hz"] = rate(hi_t)
     out["highres_samples"] = hi[-20:]
 
