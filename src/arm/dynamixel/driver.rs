@@ -1,0 +1,882 @@
+//! [`DxlBus`]: an [`ArmBus`] for a chain of Dynamixel X-series servos on one serial line.
+//!
+//! One control cycle is one SYNC_READ of Present Current, Velocity and Position (addresses
+//! 126..136, 10 bytes) for every servo and one SYNC_WRITE per command kind in use (Goal
+//! Current 102, Goal Velocity 104, Goal Position 116): with one kind, one SYNC_WRITE.
+//!
+//! - Command kinds: current, velocity and position are all supported, per joint. A servo's
+//!   Operating Mode follows the kind it is commanded with (0 current, 1 velocity, 3 position);
+//!   a switch is torque off -> write the mode -> the goal -> torque on, each confirmed by the
+//!   servo's status reply.
+//! - Modes: `Enabled` = torque on in the operating mode of the joint's last commands (position
+//!   mode holding the present position when none came yet), each with a neutral goal written
+//!   before the torque goes on (0 A, 0 rad/s or the present position); `Disabled` and
+//!   `Passive` = torque off; `Hold` = position mode holding the present position. `write`
+//!   acts only while `Enabled`: in the other (safe) modes commands are dropped.
+//! - Units: position 4096 ticks per turn with tick 2048 = 0 rad (the centre of the single-turn
+//!   range; [`BusJoint`]'s offset moves the zero anywhere else), velocity 0.229 rpm per unit,
+//!   current 2.69 mA per unit (XM430), all signed. Conversion lives in [`super::codec`].
+//! - Every wait is bounded: the reply deadline is `read_timeout_s` plus the wire time of the
+//!   expected replies at the configured baud. A servo missing from a SYNC_READ's replies is
+//!   marked stale (its last values are kept with their old stamp, never passed off as new) and
+//!   counted as a timeout. Bytes already waiting before a request (late replies) are dropped.
+//! - A disconnect (read `Ok(0)`, an I/O error, the device gone) drops the port and returns
+//!   [`BusError::Disconnected`]; later calls reopen it with exponential back-off up to
+//!   `reconnect_backoff_max_s`, counting reconnects. The servos' modes are then re-checked.
+//! - Dropping the driver leaves the arm in `safe_mode`, best effort and without waiting:
+//!   `Passive` = torque off; `Hold` = position mode holding the last positions read (torque
+//!   off when they are not known).
+
+use std::time::{Duration, Instant};
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio_serial::{SerialPortBuilderExt, SerialStream};
+
+use super::codec::{self, addr, mode, Decoder, Event, Frame, Packet, PresentCvp};
+use crate::arm::{
+    ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusJoint, BusStats, CommandKinds,
+    DeviceHealth, DeviceInfo, JointCommand, JointState, MAX_JOINTS,
+};
+
+/// Round-trip times kept for the percentiles.
+const RTT_WINDOW: usize = 256;
+/// First pause before a reopen after a failed attempt.
+const BACKOFF_MIN: Duration = Duration::from_millis(20);
+
+/// Fixed ring of the last round-trip times, s.
+#[derive(Debug, Clone)]
+struct RttRing {
+    buf: [f64; RTT_WINDOW],
+    next: usize,
+    len: usize,
+}
+
+impl RttRing {
+    fn new() -> Self {
+        Self {
+            buf: [0.0; RTT_WINDOW],
+            next: 0,
+            len: 0,
+        }
+    }
+    fn push(&mut self, s: f64) {
+        self.buf[self.next] = s;
+        self.next = (self.next + 1) % RTT_WINDOW;
+        self.len = (self.len + 1).min(RTT_WINDOW);
+    }
+    /// (p50, p99, max)
+    fn percentiles(&self) -> (f64, f64, f64) {
+        if self.len == 0 {
+            return (0.0, 0.0, 0.0);
+        }
+        let mut v = [0.0f64; RTT_WINDOW];
+        v[..self.len].copy_from_slice(&self.buf[..self.len]);
+        let v = &mut v[..self.len];
+        v.sort_unstable_by(f64::total_cmp);
+        let at = |p: usize| v[((v.len() - 1) * p + 50) / 100];
+        (at(50), at(99), v[v.len() - 1])
+    }
+}
+
+/// What the driver knows of one servo (None = unknown, e.g. after a reconnect).
+#[derive(Debug, Clone, Copy, Default)]
+struct ServoKnown {
+    operating_mode: Option<u8>,
+    torque: Option<bool>,
+}
+
+fn op_mode_of(c: &JointCommand) -> Option<u8> {
+    match c {
+        JointCommand::Current(_) => Some(mode::CURRENT),
+        JointCommand::Velocity(_) => Some(mode::VELOCITY),
+        JointCommand::Position(_) => Some(mode::POSITION),
+        JointCommand::None => None,
+    }
+}
+
+/// A Dynamixel Protocol 2.0 bus.
+pub struct DxlBus {
+    cfg: BusConfig,
+    read_timeout: Duration,
+    backoff_max: Duration,
+    port: Option<SerialStream>,
+    decoder: Decoder,
+    stats: BusStats,
+    rtt: RttRing,
+    mode: ArmMode,
+    known: [ServoKnown; MAX_JOINTS],
+    /// The operating mode of each joint's last command.
+    wanted: [Option<u8>; MAX_JOINTS],
+    last: [JointState; MAX_JOINTS],
+    next_attempt: Instant,
+    backoff: Duration,
+    rx: [u8; 512],
+}
+
+fn is_gone(e: &std::io::Error) -> bool {
+    !matches!(
+        e.kind(),
+        std::io::ErrorKind::Interrupted | std::io::ErrorKind::WouldBlock
+    )
+}
+
+impl DxlBus {
+    /// Open the port. Opening does not move the arm (it does not even talk to it).
+    pub fn open(cfg: &BusConfig) -> Result<Self, BusError> {
+        cfg.validate().map_err(BusError::Config)?;
+        if cfg.protocol != crate::arm::Protocol::Dxl {
+            return Err(BusError::Config(
+                "bus.protocol: DxlBus needs \"dxl\"".into(),
+            ));
+        }
+        if let Some(j) = cfg.joints.iter().find(|j| j.device_id > codec::MAX_ID) {
+            return Err(BusError::Config(format!(
+                "bus.joints: joint {} device_id {} is above {}",
+                j.name,
+                j.device_id,
+                codec::MAX_ID
+            )));
+        }
+        let port = Self::open_port(cfg)?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            read_timeout: Duration::from_secs_f64(cfg.read_timeout_s),
+            backoff_max: Duration::from_secs_f64(cfg.reconnect_backoff_max_s.max(0.0)),
+            port: Some(port),
+            decoder: Decoder::new(),
+            stats: BusStats::default(),
+            rtt: RttRing::new(),
+            mode: ArmMode::Disabled,
+            known: [ServoKnown::default(); MAX_JOINTS],
+            wanted: [None; MAX_JOINTS],
+            last: [JointState::default(); MAX_JOINTS],
+            next_attempt: Instant::now(),
+            backoff: BACKOFF_MIN,
+            rx: [0; 512],
+        })
+    }
+
+    fn open_port(cfg: &BusConfig) -> Result<SerialStream, BusError> {
+        tokio_serial::new(&cfg.port, cfg.baud)
+            .open_native_async()
+            .map_err(|source| BusError::Open {
+                port: cfg.port.clone(),
+                source,
+            })
+    }
+
+    fn n(&self) -> usize {
+        self.cfg.joints.len()
+    }
+
+    fn joint(&self, i: usize) -> &BusJoint {
+        &self.cfg.joints[i]
+    }
+
+    /// Wire time of `bytes` bytes at the configured baud (10 bits per byte).
+    fn wire_time(&self, bytes: usize) -> Duration {
+        Duration::from_secs_f64(bytes as f64 * 10.0 / self.cfg.baud as f64)
+    }
+
+    fn disconnected(&mut self, reason: String) -> BusError {
+        if self.port.take().is_some() {
+            log::warn!("dynamixel bus {}: disconnected: {reason}", self.cfg.port);
+            self.next_attempt = Instant::now();
+            self.backoff = BACKOFF_MIN;
+        }
+        self.decoder.reset();
+        self.known = [ServoKnown::default(); MAX_JOINTS];
+        BusError::Disconnected {
+            port: self.cfg.port.clone(),
+            reason,
+        }
+    }
+
+    /// The open port, reopening it (with back-off) if it was lost.
+    fn ensure_port(&mut self) -> Result<(), BusError> {
+        if self.port.is_some() {
+            return Ok(());
+        }
+        let now = Instant::now();
+        if now < self.next_attempt {
+            return Err(BusError::Disconnected {
+                port: self.cfg.port.clone(),
+                reason: format!(
+                    "reconnecting; next attempt in {:?}",
+                    self.next_attempt - now
+                ),
+            });
+        }
+        match Self::open_port(&self.cfg) {
+            Ok(p) => {
+                log::info!("dynamixel bus {}: reconnected", self.cfg.port);
+                self.port = Some(p);
+                self.stats.reconnects += 1;
+                self.backoff = BACKOFF_MIN;
+                self.decoder.reset();
+                Ok(())
+            }
+            Err(e) => {
+                self.next_attempt = now + self.backoff;
+                self.backoff = (self.backoff * 2).min(self.backoff_max.max(BACKOFF_MIN));
+                Err(BusError::Disconnected {
+                    port: self.cfg.port.clone(),
+                    reason: format!("reopen failed: {e}"),
+                })
+            }
+        }
+    }
+
+    /// Drop whatever is already waiting (late replies); count what was wrong in it.
+    fn drain(&mut self) -> Result<(), BusError> {
+        loop {
+            let Some(port) = self.port.as_mut() else {
+                return Ok(());
+            };
+            match port.try_read(&mut self.rx) {
+                Ok(0) => return Err(self.disconnected("end of file".into())),
+                Ok(n) => self.decoder.push(&self.rx[..n], |_| {}),
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(self.disconnected(format!("read: {e}"))),
+            }
+        }
+        self.decoder.reset();
+        Ok(())
+    }
+
+    async fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        self.ensure_port()?;
+        self.drain()?;
+        let limit = self.read_timeout + self.wire_time(frame.len());
+        let Some(port) = self.port.as_mut() else {
+            return Err(self.disconnected("port closed".into()));
+        };
+        let res =
+            tokio::time::timeout(limit, AsyncWriteExt::write_all(port, frame.as_bytes())).await;
+        match res {
+            Ok(Ok(())) => {
+                self.stats.frames_sent += 1;
+                Ok(())
+            }
+            Ok(Err(e)) => Err(self.disconnected(format!("write: {e}"))),
+            Err(_) => Err(self.disconnected("write did not complete in time".into())),
+        }
+    }
+
+    /// Read until `on_packet` says it has all it wants (returns true) or `deadline` passes.
+    /// Returns whether it completed.
+    async fn receive(
+        &mut self,
+        deadline: Instant,
+        mut on_packet: impl FnMut(&Packet) -> bool,
+    ) -> Result<bool, BusError> {
+        let mut done = false;
+        // Events already buffered first.
+        while let Some(ev) = self.decoder.next_event() {
+            if let Event::Packet(p) = ev {
+                self.stats.frames_received += 1;
+                done |= on_packet(&p);
+            }
+        }
+        while !done {
+            let Some(port) = self.port.as_mut() else {
+                return Err(self.disconnected("port closed".into()));
+            };
+            let res =
+                tokio::time::timeout_at(deadline.into(), AsyncReadExt::read(port, &mut self.rx))
+                    .await;
+            let n = match res {
+                Err(_elapsed) => return Ok(false),
+                Ok(Ok(0)) => return Err(self.disconnected("end of file".into())),
+                Ok(Ok(n)) => n,
+                Ok(Err(e)) if is_gone(&e) => return Err(self.disconnected(format!("read: {e}"))),
+                Ok(Err(_)) => continue,
+            };
+            let Self {
+                decoder, stats, rx, ..
+            } = self;
+            decoder.push(&rx[..n], |ev| {
+                if let Event::Packet(p) = ev {
+                    stats.frames_received += 1;
+                    if !done {
+                        done |= on_packet(&p);
+                    }
+                }
+            });
+        }
+        Ok(true)
+    }
+
+    fn deadline_for(&self, reply_bytes: usize) -> Instant {
+        Instant::now() + self.read_timeout + self.wire_time(reply_bytes)
+    }
+
+    /// One request to joint `i` and its status reply. `Ok(None)` when it did not answer in
+    /// time (counted).
+    async fn transact(
+        &mut self,
+        i: usize,
+        frame: &Frame,
+        reply_data: usize,
+    ) -> Result<Option<Packet>, BusError> {
+        let id = self.joint(i).device_id;
+        let t0 = Instant::now();
+        self.send(frame).await?;
+        let deadline = t0 + self.read_timeout + self.wire_time(frame.len() + 11 + reply_data);
+        let mut reply = None;
+        let complete = self
+            .receive(deadline, |p| {
+                if p.is_status() && p.id == id {
+                    reply = Some(p.clone());
+                    true
+                } else {
+                    false
+                }
+            })
+            .await?;
+        if complete {
+            self.rtt.push(t0.elapsed().as_secs_f64());
+        } else {
+            self.stats.timeouts += 1;
+        }
+        Ok(reply)
+    }
+
+    fn timeout_error(&self, i: usize) -> BusError {
+        let j = self.joint(i);
+        BusError::Timeout {
+            joint: j.name.clone(),
+            device_id: j.device_id,
+            timeout: self.read_timeout,
+        }
+    }
+
+    fn device_error(&self, i: usize, reason: String) -> BusError {
+        let j = self.joint(i);
+        BusError::Device {
+            joint: j.name.clone(),
+            device_id: j.device_id,
+            reason,
+        }
+    }
+
+    /// Check a status reply's ERR byte: the code must be 0 (the alert bit alone is reported
+    /// by `health`).
+    fn check_status(&self, i: usize, p: &Packet) -> Result<(), BusError> {
+        let err = p.status_error().unwrap_or(0);
+        if err & 0x7F != 0 {
+            return Err(self.device_error(i, codec::describe_err(err)));
+        }
+        Ok(())
+    }
+
+    /// WRITE to joint `i`, confirmed by its status reply.
+    async fn write_reg(&mut self, i: usize, address: u16, data: &[u8]) -> Result<(), BusError> {
+        let frame = codec::write(self.joint(i).device_id, address, data)
+            .map_err(|e| self.device_error(i, format!("cannot encode WRITE: {e}")))?;
+        match self.transact(i, &frame, 0).await? {
+            Some(p) => self.check_status(i, &p),
+            None => Err(self.timeout_error(i)),
+        }
+    }
+
+    /// READ from joint `i`: its data bytes.
+    async fn read_reg(&mut self, i: usize, address: u16, len: u16) -> Result<Packet, BusError> {
+        let frame = codec::read(self.joint(i).device_id, address, len)
+            .map_err(|e| self.device_error(i, format!("cannot encode READ: {e}")))?;
+        match self.transact(i, &frame, len as usize).await? {
+            Some(p) => {
+                self.check_status(i, &p)?;
+                if p.data().len() != len as usize {
+                    return Err(self.device_error(
+                        i,
+                        format!(
+                            "READ {address}: {} bytes returned, {len} asked",
+                            p.data().len()
+                        ),
+                    ));
+                }
+                Ok(p)
+            }
+            None => Err(self.timeout_error(i)),
+        }
+    }
+
+    async fn set_torque(&mut self, i: usize, on: bool) -> Result<(), BusError> {
+        self.write_reg(i, addr::TORQUE_ENABLE, &[on as u8]).await?;
+        self.known[i].torque = Some(on);
+        Ok(())
+    }
+
+    /// Put joint `i` in `op` (torque off first when it changes); leaves the torque off if it
+    /// had to switch.
+    async fn ensure_operating_mode(&mut self, i: usize, op: u8) -> Result<bool, BusError> {
+        if self.known[i].operating_mode == Some(op) {
+            return Ok(false);
+        }
+        if self.known[i].torque != Some(false) {
+            self.set_torque(i, false).await?;
+        }
+        self.write_reg(i, addr::OPERATING_MODE, &[op]).await?;
+        self.known[i].operating_mode = Some(op);
+        Ok(true)
+    }
+
+    /// Present position of joint `i`, raw ticks.
+    async fn present_position_raw(&mut self, i: usize) -> Result<i32, BusError> {
+        let p = self.read_reg(i, addr::PRESENT_POSITION, 4).await?;
+        let d = p.data();
+        Ok(i32::from_le_bytes([d[0], d[1], d[2], d[3]]))
+    }
+
+    /// Torque on in `op` with a neutral goal (0 A, 0 rad/s, the present position).
+    async fn enable_joint(&mut self, i: usize, op: u8) -> Result<(), BusError> {
+        let switched = self.ensure_operating_mode(i, op).await?;
+        if switched || self.known[i].torque != Some(true) {
+            match op {
+                mode::CURRENT => {
+                    self.write_reg(i, addr::GOAL_CURRENT, &0i16.to_le_bytes())
+                        .await?
+                }
+                mode::VELOCITY => {
+                    self.write_reg(i, addr::GOAL_VELOCITY, &0i32.to_le_bytes())
+                        .await?
+                }
+                _ => {
+                    let pos = self.present_position_raw(i).await?;
+                    self.write_reg(i, addr::GOAL_POSITION, &pos.to_le_bytes())
+                        .await?
+                }
+            }
+            self.set_torque(i, true).await?;
+        }
+        Ok(())
+    }
+
+    /// Run `f` on every joint; the first error is returned after all were tried (a safe-mode
+    /// change must reach every servo it can).
+    async fn for_all_joints(&mut self, what: ArmMode) -> Result<(), BusError> {
+        let mut first_err = None;
+        for i in 0..self.n() {
+            let r = match what {
+                ArmMode::Enabled => {
+                    let op = self.wanted[i].unwrap_or(mode::POSITION);
+                    self.enable_joint(i, op).await
+                }
+                ArmMode::Hold => {
+                    // Always re-anchor the goal at the present position.
+                    self.known[i].torque = None;
+                    self.enable_joint(i, mode::POSITION).await
+                }
+                ArmMode::Disabled | ArmMode::Passive => self.set_torque(i, false).await,
+            };
+            if let Err(e) = r {
+                if matches!(e, BusError::Disconnected { .. }) {
+                    return Err(e);
+                }
+                log::warn!("dynamixel: set_mode {what:?}: {e}");
+                first_err.get_or_insert(e);
+            }
+        }
+        first_err.map_or(Ok(()), Err)
+    }
+
+    /// The best-effort safe state without awaiting (for `Drop`).
+    fn safe_state_now(&mut self) {
+        let Some(port) = self.port.as_mut() else {
+            return;
+        };
+        let n = self.cfg.joints.len();
+        let ids: Vec<u8> = self.cfg.joints.iter().map(|j| j.device_id).collect();
+        let off = [0u8];
+        let mut frames = Vec::new();
+        if let Ok(f) =
+            codec::sync_write(addr::TORQUE_ENABLE, 1, ids.iter().map(|&id| (id, &off[..])))
+        {
+            frames.push(f);
+        }
+        let positions_known = self.last[..n].iter().all(|s| s.stamp.is_some());
+        if self.cfg.safe_mode == ArmMode::Hold && positions_known {
+            let m = [mode::POSITION];
+            let on = [1u8];
+            let goals: Vec<[u8; 4]> = (0..n)
+                .map(|i| {
+                    let j = &self.cfg.joints[i];
+                    let dev = j.position_to_device(self.last[i].position);
+                    codec::rad_to_position(dev).to_le_bytes()
+                })
+                .collect();
+            let f1 = codec::sync_write(addr::OPERATING_MODE, 1, ids.iter().map(|&id| (id, &m[..])));
+            let f2 = codec::sync_write(
+                addr::GOAL_POSITION,
+                4,
+                ids.iter().zip(goals.iter()).map(|(&id, g)| (id, &g[..])),
+            );
+            let f3 = codec::sync_write(addr::TORQUE_ENABLE, 1, ids.iter().map(|&id| (id, &on[..])));
+            if let (Ok(f1), Ok(f2), Ok(f3)) = (f1, f2, f3) {
+                frames.extend([f1, f2, f3]);
+            }
+        }
+        for f in &frames {
+            let _ = std::io::Write::write_all(port, f.as_bytes());
+        }
+        let _ = std::io::Write::flush(port);
+    }
+}
+
+impl Drop for DxlBus {
+    fn drop(&mut self) {
+        self.safe_state_now();
+    }
+}
+
+impl ArmBus for DxlBus {
+    async fn identify(&mut self) -> Result<Vec<DeviceInfo>, BusError> {
+        let mut out = Vec::with_capacity(self.n());
+        for i in 0..self.n() {
+            let j = self.joint(i).clone();
+            let frame = codec::ping(j.device_id)
+                .map_err(|e| self.device_error(i, format!("cannot encode PING: {e}")))?;
+            let mut info = DeviceInfo {
+                joint: j.name.clone(),
+                device_id: j.device_id,
+                ..Default::default()
+            };
+            match self.transact(i, &frame, 3).await? {
+                Some(p) if p.data().len() >= 3 && p.status_error().unwrap_or(0) & 0x7F == 0 => {
+                    let d = p.data();
+                    let model = u16::from_le_bytes([d[0], d[1]]);
+                    info.model = Some(match codec::model_name(model) {
+                        Some(name) => format!("{name} ({model})"),
+                        None => format!("model {model}"),
+                    });
+                    info.firmware = Some(format!("v{}", d[2]));
+                }
+                Some(p) => log::warn!(
+                    "dynamixel: joint {} (id {}): bad PING reply {p:?}",
+                    j.name,
+                    j.device_id
+                ),
+                None => log::warn!(
+                    "dynamixel: joint {} (id {}) did not answer PING",
+                    j.name,
+                    j.device_id
+                ),
+            }
+            out.push(info);
+        }
+        Ok(out)
+    }
+
+    async fn read_state(&mut self, out: &mut ArmState) -> Result<(), BusError> {
+        let n = self.n();
+        let mut ids = [0u8; MAX_JOINTS];
+        for (k, j) in self.cfg.joints.iter().enumerate() {
+            ids[k] = j.device_id;
+        }
+        let frame = codec::sync_read(addr::PRESENT_CURRENT, codec::PRESENT_CVP_LEN, &ids[..n])
+            .map_err(|e| BusError::Config(format!("cannot encode SYNC_READ: {e}")))?;
+        let t0 = Instant::now();
+        let result = self.send(&frame).await;
+        if let Err(e) = result {
+            for s in &mut self.last[..n] {
+                s.stale = true;
+            }
+            out.n = n;
+            out.joints = self.last;
+            return Err(e);
+        }
+        let deadline = self.deadline_for(n * (codec::OVERHEAD + 11));
+        let mut got = [None::<(PresentCvp, Instant)>; MAX_JOINTS];
+        let mut count = 0;
+        let ids_ref = &ids[..n];
+        let complete = self
+            .receive(deadline, |p| {
+                if !p.is_status() {
+                    return false;
+                }
+                let Some(k) = ids_ref.iter().position(|&id| id == p.id) else {
+                    return false;
+                };
+                // An error code means the data is not valid; the alert bit alone does not.
+                if p.status_error().unwrap_or(0) & 0x7F != 0 {
+                    return false;
+                }
+                if let (None, Some(v)) = (got[k], PresentCvp::parse(p.data())) {
+                    got[k] = Some((v, Instant::now()));
+                    count += 1;
+                }
+                count == n
+            })
+            .await;
+        if let Err(e) = complete {
+            for s in &mut self.last[..n] {
+                s.stale = true;
+            }
+            out.n = n;
+            out.joints = self.last;
+            return Err(e);
+        }
+        if count == n {
+            self.rtt.push(t0.elapsed().as_secs_f64());
+        }
+        for (i, g) in got.iter().enumerate().take(n) {
+            let j = &self.cfg.joints[i];
+            match g {
+                Some((v, stamp)) => {
+                    self.last[i] = JointState {
+                        position: j.position_from_device(codec::position_to_rad(v.position)),
+                        velocity: j.rate_from_device(codec::velocity_to_rad_s(v.velocity)),
+                        current_a: j.current_from_device(codec::current_to_a(v.current)),
+                        stamp: Some(*stamp),
+                        stale: false,
+                    };
+                }
+                None => {
+                    self.stats.timeouts += 1;
+                    self.last[i].stale = true;
+                }
+            }
+        }
+        out.n = n;
+        out.joints = self.last;
+        Ok(())
+    }
+
+    async fn write(&mut self, commands: &[JointCommand]) -> Result<(), BusError> {
+        let n = self.n();
+        if commands.len() > n {
+            return Err(BusError::Config(format!(
+                "{} commands for {n} joints",
+                commands.len()
+            )));
+        }
+        for (i, c) in commands.iter().enumerate() {
+            if let Some(op) = op_mode_of(c) {
+                self.wanted[i] = Some(op);
+            }
+            let finite = match c {
+                JointCommand::Current(v)
+                | JointCommand::Velocity(v)
+                | JointCommand::Position(v) => v.is_finite(),
+                JointCommand::None => true,
+            };
+            if !finite {
+                return Err(self.device_error(i, format!("command {c:?} is not finite")));
+            }
+        }
+        if self.mode != ArmMode::Enabled {
+            return Ok(());
+        }
+        // Switch the operating modes that do not match the commands (rare: torque off, mode).
+        let mut switched = [false; MAX_JOINTS];
+        for (i, c) in commands.iter().enumerate() {
+            if let Some(op) = op_mode_of(c) {
+                if self.known[i].operating_mode != Some(op) || self.known[i].torque != Some(true) {
+                    self.ensure_operating_mode(i, op).await?;
+                    switched[i] = true;
+                }
+            }
+        }
+        // One SYNC_WRITE per kind in use.
+        let mut cur = [(0u8, [0u8; 2]); MAX_JOINTS];
+        let mut vel = [(0u8, [0u8; 4]); MAX_JOINTS];
+        let mut pos = [(0u8, [0u8; 4]); MAX_JOINTS];
+        let (mut nc, mut nv, mut np) = (0, 0, 0);
+        for (i, c) in commands.iter().enumerate() {
+            let j = &self.cfg.joints[i];
+            match *c {
+                JointCommand::Current(a) => {
+                    cur[nc] = (
+                        j.device_id,
+                        codec::a_to_current(j.current_to_device(a)).to_le_bytes(),
+                    );
+                    nc += 1;
+                }
+                JointCommand::Velocity(v) => {
+                    vel[nv] = (
+                        j.device_id,
+                        codec::rad_s_to_velocity(j.rate_to_device(v)).to_le_bytes(),
+                    );
+                    nv += 1;
+                }
+                JointCommand::Position(p) => {
+                    pos[np] = (
+                        j.device_id,
+                        codec::rad_to_position(j.position_to_device(p)).to_le_bytes(),
+                    );
+                    np += 1;
+                }
+                JointCommand::None => {}
+            }
+        }
+        let enc =
+            |e: codec::EncodeError| BusError::Config(format!("cannot encode SYNC_WRITE: {e}"));
+        if nc > 0 {
+            let f = codec::sync_write(
+                addr::GOAL_CURRENT,
+                2,
+                cur[..nc].iter().map(|(id, d)| (*id, &d[..])),
+            )
+            .map_err(enc)?;
+            self.send(&f).await?;
+        }
+        if nv > 0 {
+            let f = codec::sync_write(
+                addr::GOAL_VELOCITY,
+                4,
+                vel[..nv].iter().map(|(id, d)| (*id, &d[..])),
+            )
+            .map_err(enc)?;
+            self.send(&f).await?;
+        }
+        if np > 0 {
+            let f = codec::sync_write(
+                addr::GOAL_POSITION,
+                4,
+                pos[..np].iter().map(|(id, d)| (*id, &d[..])),
+            )
+            .map_err(enc)?;
+            self.send(&f).await?;
+        }
+        for (i, s) in switched.iter().enumerate().take(n) {
+            if *s {
+                self.set_torque(i, true).await?;
+            }
+        }
+        Ok(())
+    }
+
+    async fn set_mode(&mut self, mode: ArmMode) -> Result<(), BusError> {
+        // Until every servo confirmed, the driver is not Enabled (commands stay dropped).
+        if mode != ArmMode::Enabled {
+            self.mode = mode;
+        }
+        self.for_all_joints(mode).await?;
+        self.mode = mode;
+        Ok(())
+    }
+
+    async fn health(&mut self) -> Result<ArmHealth, BusError> {
+        let n = self.n();
+        let mut devices: Vec<DeviceHealth> = self
+            .cfg
+            .joints
+            .iter()
+            .map(|j| DeviceHealth {
+                device_id: j.device_id,
+                ..Default::default()
+            })
+            .collect();
+        let ids: Vec<u8> = self.cfg.joints.iter().map(|j| j.device_id).collect();
+        // Voltage (144, 2 bytes) and temperature (146, 1 byte) in one SYNC_READ; the hardware
+        // error status (70) in a second.
+        for (address, len) in [
+            (addr::PRESENT_INPUT_VOLTAGE, 3u16),
+            (addr::HARDWARE_ERROR_STATUS, 1),
+        ] {
+            let frame = codec::sync_read(address, len, &ids)
+                .map_err(|e| BusError::Config(format!("cannot encode SYNC_READ: {e}")))?;
+            self.send(&frame).await?;
+            let deadline = self.deadline_for(n * (codec::OVERHEAD + 1 + len as usize));
+            let mut seen = [false; MAX_JOINTS];
+            let mut count = 0;
+            let ids_ref = &ids;
+            let devs = &mut devices;
+            self.receive(deadline, |p| {
+                let Some(k) = ids_ref.iter().position(|&id| id == p.id) else {
+                    return false;
+                };
+                let d = p.data();
+                if !p.is_status() || seen[k] || d.len() != len as usize {
+                    return false;
+                }
+                if p.status_error().unwrap_or(0) & 0x7F != 0 {
+                    return false;
+                }
+                seen[k] = true;
+                count += 1;
+                if len == 3 {
+                    devs[k].supply_voltage_v =
+                        Some(codec::voltage_to_v(u16::from_le_bytes([d[0], d[1]])));
+                    devs[k].temperature_c = Some(d[2] as i8 as f64);
+                } else {
+                    devs[k].hardware_flags = d[0] as u32;
+                }
+                count == n
+            })
+            .await?;
+            self.stats.timeouts += (n - count) as u64;
+        }
+        Ok(ArmHealth {
+            devices,
+            force_torque: None,
+        })
+    }
+
+    fn command_kinds(&self) -> CommandKinds {
+        CommandKinds {
+            current: true,
+            velocity: true,
+            position: true,
+        }
+    }
+
+    fn stats(&self) -> BusStats {
+        let d = self.decoder.stats();
+        let (p50, p99, max) = self.rtt.percentiles();
+        BusStats {
+            crc_errors: d.crc_errors,
+            framing_errors: d.framing_errors,
+            rtt_p50_s: p50,
+            rtt_p99_s: p99,
+            rtt_max_s: max,
+            ..self.stats
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rtt_percentiles() {
+        let mut r = RttRing::new();
+        assert_eq!(r.percentiles(), (0.0, 0.0, 0.0));
+        for i in 1..=1000 {
+            r.push(i as f64);
+        }
+        // The window keeps the last 256: 745..=1000.
+        let (p50, p99, max) = r.percentiles();
+        assert_eq!(max, 1000.0);
+        assert!((p50 - 872.0).abs() <= 1.0, "{p50}");
+        assert!((p99 - 997.0).abs() <= 1.0, "{p99}");
+    }
+
+    #[test]
+    fn open_refuses_a_bpl_config_and_a_missing_port() {
+        let mut cfg = BusConfig {
+            protocol: crate::arm::Protocol::Bpl,
+            port: "/nonexistent/mavarm-dxl".into(),
+            baud: 1_000_000,
+            half_duplex: true,
+            read_timeout_s: 0.01,
+            reconnect_backoff_max_s: 1.0,
+            stream_rate_hz: 0.0,
+            safe_mode: ArmMode::Passive,
+            joints: vec![BusJoint {
+                name: "a".into(),
+                device_id: 1,
+                scale: 1.0,
+                offset: 0.0,
+                direction: 1.0,
+                linear: false,
+            }],
+        };
+        assert!(matches!(DxlBus::open(&cfg), Err(BusError::Config(_))));
+        cfg.protocol = crate::arm::Protocol::Dxl;
+        assert!(matches!(DxlBus::open(&cfg), Err(BusError::Open { .. })));
+    }
+}
