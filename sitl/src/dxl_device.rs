@@ -22,8 +22,7 @@
 //!   here [`DEFAULT_RETURN_DELAY`]) after the line went quiet, SYNC_READ replies follow one
 //!   another in the order of the ids in the request, and each is written whole at the moment
 //!   its last byte would have left. Deadlines are absolute (late work does not push the wire
-//!   clock), and waits under ~1.5 ms are spun with `yield_now` because tokio's timer has
-//!   millisecond granularity.
+//!   clock); see [`pace_until`] for how microsecond waits are made.
 //! - Faults ([`WireFaults`], changeable while serving through [`DxlEmulator::faults`]): dropped
 //!   replies, one flipped bit in a reply, added latency, silent ids (which neither answer nor
 //!   act), drawn from a seeded ChaCha RNG so that runs repeat.
@@ -598,16 +597,22 @@ impl DxlEmulator {
     }
 }
 
-/// Wait until `deadline`: the timer for the bulk, then yield-spinning for the last stretch
-/// (tokio's timer only has millisecond resolution; the wire needs microseconds).
+/// Wait until `deadline`: tokio's timer for the bulk (it has millisecond resolution), then a
+/// short blocking sleep (the wire needs tens of microseconds), then yields for the last few.
+/// The blocking part is under 1.5 ms; run the emulator on a multi-thread runtime or its own
+/// thread so that it does not hold up other tasks.
 pub async fn pace_until(deadline: Instant) {
     loop {
         let now = Instant::now();
         if now >= deadline {
             return;
         }
-        if deadline - now > Duration::from_micros(1500) {
+        let left = deadline - now;
+        if left > Duration::from_micros(1500) {
             tokio::time::sleep_until((deadline - Duration::from_millis(1)).into()).await;
+        } else if left > Duration::from_micros(80) {
+            // nanosleep overshoots by its timer slack (~50 µs): aim that much early.
+            std::thread::sleep(left - Duration::from_micros(60));
         } else {
             tokio::task::yield_now().await;
         }

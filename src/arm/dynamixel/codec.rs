@@ -931,7 +931,7 @@ pub fn a_to_current(a: f64) -> i16 {
 }
 /// Present Input Voltage units (0.1 V) to V.
 pub fn voltage_to_v(units: u16) -> f64 {
-    units as f64 * VOLTAGE_UNIT_V
+    units as f64 / 10.0
 }
 pub fn v_to_voltage(v: f64) -> u16 {
     (v / VOLTAGE_UNIT_V).round().clamp(0.0, u16::MAX as f64) as u16

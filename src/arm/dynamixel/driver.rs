@@ -653,9 +653,6 @@ impl ArmBus for DxlBus {
             )));
         }
         for (i, c) in commands.iter().enumerate() {
-            if let Some(op) = op_mode_of(c) {
-                self.wanted[i] = Some(op);
-            }
             let finite = match c {
                 JointCommand::Current(v)
                 | JointCommand::Velocity(v)
@@ -668,6 +665,11 @@ impl ArmBus for DxlBus {
         }
         if self.mode != ArmMode::Enabled {
             return Ok(());
+        }
+        for (i, c) in commands.iter().enumerate() {
+            if let Some(op) = op_mode_of(c) {
+                self.wanted[i] = Some(op);
+            }
         }
         // Switch the operating modes that do not match the commands (rare: torque off, mode).
         let mut switched = [false; MAX_JOINTS];
