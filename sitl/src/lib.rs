@@ -3,5 +3,6 @@
 //! The plant uses the library's model with its OWN (true) parameters; the controller only ever
 //! sees it through the serial protocols and MAVLink, exactly as it sees a real vehicle.
 
+pub mod bpl_device;
 pub mod io;
 pub mod pty;

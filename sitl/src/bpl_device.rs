@@ -1,0 +1,730 @@
+//! An emulated bus of Reach "BPL" devices on a pty, backed by [`SharedArm`].
+//!
+//! The emulator reads the measured state of each [`SimDevice`](crate::io::SimDevice) and
+//! writes its commanded `mode` from the control packets it receives, with the device's rules:
+//! any control packet (POSITION, VELOCITY, CURRENT) switches the mode, and control packets
+//! are ignored in disable and passive. It answers REQUEST (one packet per id, from the
+//! addressed device; every device for the broadcast id), streams HEARTBEAT_SET packets at
+//! HEARTBEAT_FREQUENCY, sends HARDWARE_STATUS_FLAGS at 1 Hz while a flag is set, and answers
+//! FORCE_TORQUE from the router (0x0D) when the arm has a sensor.
+//!
+//! Wire time: a pty delivers at once, so the emulator keeps the line's clocks itself. Every
+//! received byte takes 10 bit times at the configured baud (host-to-device clock); a packet is
+//! acted on when its last byte would have arrived; every reply starts when the
+//! device-to-host line is free (plus the half-duplex turnaround and any injected latency) and
+//! is written when its last byte would have left. All times are absolute deadlines on those
+//! two clocks, so sleep error never accumulates.
+//!
+//! Faults come from [`WireFaults`] (shared, changeable while serving) with a seeded ChaCha RNG,
+//! so a run is deterministic for a given seed and input.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::future::Future;
+use std::io;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use mavarm::arm::bpl::codec::{
+    self, status_flags, Decoder, Mode, Packet, PacketId, BROADCAST, MAX_PACKET, MAX_WIRE,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+use tokio::time::Instant;
+
+use crate::io::{DeviceMode, SharedArm, SimArm, WireFaults};
+use crate::pty::{PtyMaster, PtyPort};
+
+/// The router / force-torque sensor id of Bravo arms.
+pub const FT_DEVICE: u8 = 0x0D;
+/// MODEL_NUMBER every emulated device reports.
+pub const MODEL_NUMBER: u32 = 5005;
+/// SOFTWARE_VERSION every emulated device reports.
+pub const SOFTWARE_VERSION: [u8; 3] = [1, 12, 5];
+
+/// SERIAL_NUMBER the emulated device `id` reports.
+pub fn serial_number_of(id: u8) -> u32 {
+    40_000 + id as u32
+}
+
+/// Counters of what the emulator saw and did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EmuStats {
+    pub frames_received: u64,
+    pub frames_sent: u64,
+    pub crc_errors: u64,
+    pub framing_errors: u64,
+    /// Replies sent with a corrupted byte.
+    pub corrupted: u64,
+    /// Replies not sent (dropped or from a silent device).
+    pub dropped: u64,
+    /// REQUESTs to the broadcast id (they collide on RS-485).
+    pub broadcast_reads: u64,
+    /// Control packets ignored because the device was disabled or passive.
+    pub ignored_commands: u64,
+    /// Bytes received and sent.
+    pub bytes_received: u64,
+    pub bytes_sent: u64,
+}
+
+/// Protocol-side state of one emulated device.
+#[derive(Debug, Clone)]
+struct DevState {
+    mode: Mode,
+    heartbeat_set: [u8; 10],
+    heartbeat_hz: u8,
+    next_heartbeat: Option<Instant>,
+    position_limits: (f32, f32),
+    velocity_limits: (f32, f32),
+    current_limits: (f32, f32),
+}
+
+impl Default for DevState {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Standby,
+            heartbeat_set: [0; 10],
+            heartbeat_hz: 0,
+            next_heartbeat: None,
+            position_limits: (0.0, 0.0),
+            velocity_limits: (0.0, 0.0),
+            current_limits: (0.0, 0.0),
+        }
+    }
+}
+
+/// One frame waiting for its wire time.
+struct Outgoing {
+    due: Instant,
+    len: usize,
+    bytes: [u8; MAX_WIRE],
+}
+
+/// The emulated bus.
+pub struct BplEmulator {
+    arm: SharedArm,
+    baud: u32,
+    faults: Arc<Mutex<WireFaults>>,
+    stats: Arc<Mutex<EmuStats>>,
+    rng: ChaCha8Rng,
+    half_duplex_turnaround: Option<Duration>,
+    corrupt_every: Option<u64>,
+    replies: u64,
+    precise: bool,
+    decoder: Decoder,
+    devices: BTreeMap<u8, DevState>,
+    /// When the host-to-device line finishes the bytes received so far.
+    rx_clock: Instant,
+    /// When the device-to-host line is free.
+    tx_clock: Instant,
+    rx_queue: VecDeque<(Instant, Packet)>,
+    tx_queue: VecDeque<Outgoing>,
+    next_status: Instant,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl BplEmulator {
+    /// An emulator of every device in `arm` (plus the F/T sensor at 0x0D when the arm has
+    /// one), at `baud`, with `faults` drawn from a ChaCha RNG seeded with `seed`.
+    pub fn new(arm: SharedArm, baud: u32, faults: WireFaults, seed: u64) -> Self {
+        let now = Instant::now();
+        Self {
+            arm,
+            baud: baud.max(1),
+            faults: Arc::new(Mutex::new(faults)),
+            stats: Arc::new(Mutex::new(EmuStats::default())),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            half_duplex_turnaround: None,
+            corrupt_every: None,
+            replies: 0,
+            precise: true,
+            decoder: Decoder::new(),
+            devices: BTreeMap::new(),
+            rx_clock: now,
+            tx_clock: now,
+            rx_queue: VecDeque::new(),
+            tx_queue: VecDeque::new(),
+            next_status: now + Duration::from_secs(1),
+        }
+    }
+
+    /// RS-485: one shared line; a reply starts `turnaround` after the request's last byte and
+    /// not before the line is free in both directions.
+    pub fn with_half_duplex(mut self, turnaround: Duration) -> Self {
+        self.half_duplex_turnaround = Some(turnaround);
+        self
+    }
+
+    /// Corrupt one byte of every `n`-th reply (deterministic, on top of the random rate).
+    pub fn with_corrupt_every(mut self, n: u64) -> Self {
+        self.corrupt_every = (n > 0).then_some(n);
+        self
+    }
+
+    /// Sub-millisecond pacing (the tokio timer has 1 ms resolution: the last part of each wait
+    /// is spent yielding). On by default; off saves CPU where exact timing does not matter.
+    pub fn with_precise_timing(mut self, on: bool) -> Self {
+        self.precise = on;
+        self
+    }
+
+    /// The faults, changeable while serving.
+    pub fn faults(&self) -> Arc<Mutex<WireFaults>> {
+        self.faults.clone()
+    }
+
+    /// The counters, readable while serving.
+    pub fn stats_handle(&self) -> Arc<Mutex<EmuStats>> {
+        self.stats.clone()
+    }
+
+    pub fn stats(&self) -> EmuStats {
+        *lock(&self.stats)
+    }
+
+    fn wire(&self, bytes: usize) -> Duration {
+        Duration::from_secs_f64(codec::wire_time_s(bytes, self.baud))
+    }
+
+    /// Serve until the master fails or `stop` completes; gives the master back so that the
+    /// caller can unplug it.
+    pub async fn serve_until<F: Future<Output = ()>>(
+        &mut self,
+        mut master: PtyMaster,
+        stop: F,
+    ) -> io::Result<PtyMaster> {
+        tokio::pin!(stop);
+        let now = Instant::now();
+        self.rx_clock = now;
+        self.tx_clock = now;
+        self.decoder.clear();
+        self.rx_queue.clear();
+        self.tx_queue.clear();
+        let mut buf = [0u8; 1024];
+        loop {
+            let wake = self.next_event();
+            let precise = self.precise;
+            tokio::select! {
+                biased;
+                _ = &mut stop => return Ok(master),
+                _ = wait_until(wake, precise) => {
+                    self.run_due(&mut master).await?;
+                }
+                r = master.read(&mut buf) => {
+                    let n = r?;
+                    if n == 0 {
+                        return Ok(master);
+                    }
+                    self.on_bytes(&buf[..n], Instant::now());
+                }
+            }
+        }
+    }
+
+    /// Serve until the master fails (or is closed from the other side and reads EOF).
+    pub async fn serve(&mut self, master: PtyMaster) -> io::Result<()> {
+        self.serve_until(master, std::future::pending()).await?;
+        Ok(())
+    }
+
+    fn next_event(&self) -> Instant {
+        let mut t = self.next_status;
+        if let Some((due, _)) = self.rx_queue.front() {
+            t = t.min(*due);
+        }
+        if let Some(o) = self.tx_queue.front() {
+            t = t.min(o.due);
+        }
+        for d in self.devices.values() {
+            if let Some(h) = d.next_heartbeat {
+                t = t.min(h);
+            }
+        }
+        t
+    }
+
+    /// Received bytes: each takes its wire time on the host-to-device clock; a packet is
+    /// queued for the moment its last byte arrives.
+    fn on_bytes(&mut self, bytes: &[u8], now: Instant) {
+        let byte = self.wire(1);
+        self.rx_clock = self.rx_clock.max(now);
+        lock(&self.stats).bytes_received += bytes.len() as u64;
+        for i in 0..bytes.len() {
+            self.rx_clock += byte;
+            let mut one = &bytes[i..i + 1];
+            while let Some(ev) = self.decoder.next_event(&mut one) {
+                if let Ok(p) = ev {
+                    self.rx_queue.push_back((self.rx_clock, p));
+                }
+            }
+        }
+        let mut s = lock(&self.stats);
+        s.crc_errors = self.decoder.crc_errors();
+        s.framing_errors = self.decoder.framing_errors();
+    }
+
+    /// Handle everything due by now, in time order.
+    async fn run_due(&mut self, master: &mut PtyMaster) -> io::Result<()> {
+        loop {
+            let now = Instant::now();
+            if let Some(o) = self.tx_queue.front() {
+                if o.due <= now {
+                    if let Some(o) = self.tx_queue.pop_front() {
+                        AsyncWriteExt::write_all(master, &o.bytes[..o.len]).await?;
+                        let mut s = lock(&self.stats);
+                        s.frames_sent += 1;
+                        s.bytes_sent += o.len as u64;
+                    }
+                    continue;
+                }
+            }
+            if let Some(&(due, p)) = self.rx_queue.front() {
+                if due <= now {
+                    self.rx_queue.pop_front();
+                    lock(&self.stats).frames_received += 1;
+                    self.on_packet(&p, due);
+                    continue;
+                }
+            }
+            let hb = self
+                .devices
+                .iter()
+                .filter_map(|(id, d)| d.next_heartbeat.map(|t| (t, *id)))
+                .min();
+            if let Some((due, id)) = hb {
+                if due <= now {
+                    self.heartbeat(id, due, now);
+                    continue;
+                }
+            }
+            if self.next_status <= now {
+                let due = self.next_status;
+                self.status_flags(due);
+                self.next_status = if now - due > Duration::from_secs(1) {
+                    now + Duration::from_secs(1)
+                } else {
+                    due + Duration::from_secs(1)
+                };
+                continue;
+            }
+            return Ok(());
+        }
+    }
+
+    fn exists(arm: &SimArm, id: u8) -> bool {
+        arm.device(id).is_some() || (id == FT_DEVICE && arm.force_torque.is_some())
+    }
+
+    fn silent(&self, id: u8) -> bool {
+        lock(&self.faults).silent_devices.contains(&id)
+    }
+
+    /// One packet from the host, at the time its last byte arrived.
+    fn on_packet(&mut self, p: &Packet, at: Instant) {
+        let targets: Vec<u8> = {
+            let arm = lock(&self.arm);
+            if p.device_id == BROADCAST {
+                let mut ids: Vec<u8> = arm.devices.iter().map(|d| d.device_id).collect();
+                if arm.force_torque.is_some() && !ids.contains(&FT_DEVICE) {
+                    ids.push(FT_DEVICE);
+                }
+                ids
+            } else if Self::exists(&arm, p.device_id) {
+                vec![p.device_id]
+            } else {
+                Vec::new()
+            }
+        };
+        if p.device_id == BROADCAST && p.packet_id == PacketId::REQUEST {
+            lock(&self.stats).broadcast_reads += 1;
+        }
+        for id in targets {
+            if self.silent(id) {
+                continue;
+            }
+            self.device_packet(id, p, at);
+        }
+    }
+
+    fn device_packet(&mut self, id: u8, p: &Packet, at: Instant) {
+        let data = p.data();
+        let state = self.devices.entry(id).or_default();
+        match p.packet_id {
+            PacketId::REQUEST => {
+                let mut ids = [0u8; codec::MAX_REQUEST_IDS];
+                let n = data.len().min(ids.len());
+                ids[..n].copy_from_slice(&data[..n]);
+                for &rid in &ids[..n] {
+                    self.reply(id, PacketId(rid), at);
+                }
+            }
+            PacketId::MODE => {
+                if let Some(m) = data.first().and_then(|b| Mode::from_u8(*b)) {
+                    state.mode = m;
+                    let mut arm = lock(&self.arm);
+                    if let Some(d) = arm.device_mut(id) {
+                        d.mode = match m {
+                            Mode::Standby | Mode::Disable | Mode::Passive => DeviceMode::Off,
+                            Mode::ZeroVelocity | Mode::PositionHold => DeviceMode::Hold,
+                            Mode::Position => DeviceMode::Position(d.position),
+                            Mode::Velocity => DeviceMode::Velocity(0.0),
+                            Mode::Current => DeviceMode::Current(0.0),
+                        };
+                    }
+                }
+            }
+            PacketId::POSITION | PacketId::VELOCITY | PacketId::CURRENT => {
+                let Some(v) = p.f32() else { return };
+                if state.mode.ignores_control() {
+                    lock(&self.stats).ignored_commands += 1;
+                    return;
+                }
+                let mut arm = lock(&self.arm);
+                let Some(d) = arm.device_mut(id) else { return };
+                let (mode, dm) = match p.packet_id {
+                    PacketId::POSITION => (
+                        Mode::Position,
+                        DeviceMode::Position(codec::motion_to_si(v, d.linear)),
+                    ),
+                    PacketId::VELOCITY => (
+                        Mode::Velocity,
+                        DeviceMode::Velocity(codec::motion_to_si(v, d.linear)),
+                    ),
+                    _ => (Mode::Current, DeviceMode::Current(codec::current_to_si(v))),
+                };
+                state.mode = mode;
+                d.mode = dm;
+            }
+            PacketId::POSITION_LIMITS | PacketId::VELOCITY_LIMITS | PacketId::CURRENT_LIMITS => {
+                let Some((max, min)) = codec::parse_limits(data) else {
+                    return;
+                };
+                let mut arm = lock(&self.arm);
+                let Some(d) = arm.device_mut(id) else { return };
+                match p.packet_id {
+                    PacketId::POSITION_LIMITS => {
+                        state.position_limits = (max, min);
+                        d.position_limits = Some((
+                            codec::motion_to_si(min, d.linear),
+                            codec::motion_to_si(max, d.linear),
+                        ));
+                    }
+                    PacketId::VELOCITY_LIMITS => {
+                        state.velocity_limits = (max, min);
+                        d.velocity_limit = Some(codec::motion_to_si(max, d.linear));
+                    }
+                    _ => {
+                        state.current_limits = (max, min);
+                        d.current_limit_a = Some(codec::current_to_si(max));
+                    }
+                }
+            }
+            PacketId::HEARTBEAT_SET => {
+                let mut set = [0u8; 10];
+                let n = data.len().min(10);
+                set[..n].copy_from_slice(&data[..n]);
+                state.heartbeat_set = set;
+            }
+            PacketId::HEARTBEAT_FREQUENCY => {
+                if let Some(&hz) = data.first() {
+                    state.heartbeat_hz = hz;
+                    state.next_heartbeat =
+                        (hz > 0).then(|| at + Duration::from_secs_f64(1.0 / hz as f64));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// The payload device `id` answers for `rid`, or None when it has no such packet.
+    fn payload(&self, id: u8, rid: PacketId, out: &mut [u8; MAX_PACKET]) -> Option<usize> {
+        let arm = lock(&self.arm);
+        let state = self.devices.get(&id).cloned().unwrap_or_default();
+        let f = |out: &mut [u8; MAX_PACKET], v: &[f32]| codec::put_f32s(v, out);
+        if rid == PacketId::FORCE_TORQUE {
+            let ft = arm.force_torque.filter(|_| id == FT_DEVICE)?;
+            let v = ft.map(|x| x as f32);
+            return Some(f(out, &v));
+        }
+        match rid {
+            PacketId::SERIAL_NUMBER => return Some(f(out, &[serial_number_of(id) as f32])),
+            PacketId::MODEL_NUMBER => return Some(f(out, &[MODEL_NUMBER as f32])),
+            PacketId::SOFTWARE_VERSION => {
+                out[..3].copy_from_slice(&SOFTWARE_VERSION);
+                return Some(3);
+            }
+            PacketId::DEVICE_ID => {
+                out[0] = id;
+                return Some(1);
+            }
+            _ => {}
+        }
+        let d = arm.device(id)?;
+        Some(match rid {
+            PacketId::POSITION => f(out, &[codec::motion_from_si(d.position, d.linear)]),
+            PacketId::VELOCITY => f(out, &[codec::motion_from_si(d.velocity, d.linear)]),
+            PacketId::CURRENT => f(out, &[codec::current_from_si(d.current_a)]),
+            PacketId::MODE => {
+                out[0] = state.mode as u8;
+                1
+            }
+            PacketId::TEMPERATURE => f(out, &[d.temperature_c as f32]),
+            PacketId::VOLTAGE => f(out, &[d.supply_voltage_v as f32]),
+            PacketId::HARDWARE_STATUS_FLAGS => {
+                let mut w = 0u32;
+                if d.over_temperature {
+                    w |= status_flags::OVER_TEMPERATURE;
+                }
+                if d.stalled {
+                    w |= status_flags::STALLED;
+                }
+                out[..4].copy_from_slice(&w.to_le_bytes());
+                4
+            }
+            PacketId::HEARTBEAT_SET => {
+                out[..10].copy_from_slice(&state.heartbeat_set);
+                10
+            }
+            PacketId::HEARTBEAT_FREQUENCY => {
+                out[0] = state.heartbeat_hz;
+                1
+            }
+            PacketId::POSITION_LIMITS => {
+                f(out, &[state.position_limits.0, state.position_limits.1])
+            }
+            PacketId::VELOCITY_LIMITS => {
+                f(out, &[state.velocity_limits.0, state.velocity_limits.1])
+            }
+            PacketId::CURRENT_LIMITS => f(out, &[state.current_limits.0, state.current_limits.1]),
+            _ => return None,
+        })
+    }
+
+    /// Queue device `id`'s answer for `rid`, ready at `ready`.
+    fn reply(&mut self, id: u8, rid: PacketId, ready: Instant) {
+        let mut data = [0u8; MAX_PACKET];
+        let Some(n) = self.payload(id, rid, &mut data) else {
+            return;
+        };
+        self.send_packet(id, rid, &data[..n], ready);
+    }
+
+    /// Encode (with faults) and schedule one packet on the device-to-host line.
+    fn send_packet(&mut self, id: u8, pid: PacketId, data: &[u8], ready: Instant) {
+        let faults = lock(&self.faults).clone();
+        if faults.silent_devices.contains(&id) {
+            return;
+        }
+        if faults.drop_reply_rate > 0.0 && self.rng.gen_bool(faults.drop_reply_rate.min(1.0)) {
+            lock(&self.stats).dropped += 1;
+            return;
+        }
+        let mut raw = [0u8; MAX_PACKET];
+        let Ok(n) = codec::build_raw(id, pid, data, &mut raw) else {
+            return;
+        };
+        self.replies += 1;
+        let every = self.corrupt_every.is_some_and(|k| self.replies % k == 0);
+        let random =
+            faults.corrupt_byte_rate > 0.0 && self.rng.gen_bool(faults.corrupt_byte_rate.min(1.0));
+        if every || random {
+            // One flipped bit in the raw packet: the CRC always catches it.
+            let at = self.rng.gen_range(0..n);
+            let bit = self.rng.gen_range(0..8);
+            raw[at] ^= 1 << bit;
+            lock(&self.stats).corrupted += 1;
+        }
+        let mut o = Outgoing {
+            due: ready,
+            len: 0,
+            bytes: [0; MAX_WIRE],
+        };
+        let Ok(len) = codec::encode_raw(&raw[..n], &mut o.bytes) else {
+            return;
+        };
+        o.len = len;
+        let mut start = ready + Duration::from_secs_f64(faults.added_latency_s.max(0.0));
+        if let Some(t) = self.half_duplex_turnaround {
+            start = start.max(self.rx_clock) + t;
+        }
+        start = start.max(self.tx_clock);
+        o.due = start + self.wire(len);
+        self.tx_clock = o.due;
+        self.tx_queue.push_back(o);
+    }
+
+    /// Device `id`'s heartbeat is due: send its HEARTBEAT_SET packets, schedule the next.
+    fn heartbeat(&mut self, id: u8, due: Instant, now: Instant) {
+        let Some(state) = self.devices.get(&id).cloned() else {
+            return;
+        };
+        let next = (state.heartbeat_hz > 0).then(|| {
+            let period = Duration::from_secs_f64(1.0 / state.heartbeat_hz as f64);
+            let next = due + period;
+            // Fell behind by more than a period (a saturated line): restart the grid.
+            if next < now {
+                now + period
+            } else {
+                next
+            }
+        });
+        if let Some(d) = self.devices.get_mut(&id) {
+            d.next_heartbeat = next;
+        }
+        if self.silent(id) {
+            return;
+        }
+        // A saturated line: the device's transmit buffer would overflow; skip this beat.
+        if self.tx_clock > now + Duration::from_millis(50) {
+            lock(&self.stats).dropped += 1;
+            return;
+        }
+        for &rid in state.heartbeat_set.iter().filter(|&&b| b != 0) {
+            self.reply(id, PacketId(rid), due);
+        }
+    }
+
+    /// HARDWARE_STATUS_FLAGS from every device that has a flag set.
+    fn status_flags(&mut self, due: Instant) {
+        let flagged: Vec<u8> = lock(&self.arm)
+            .devices
+            .iter()
+            .filter(|d| d.over_temperature || d.stalled)
+            .map(|d| d.device_id)
+            .collect();
+        for id in flagged {
+            self.reply(id, PacketId::HARDWARE_STATUS_FLAGS, due);
+        }
+    }
+}
+
+/// Sleep until `t`; with `precise`, the last millisecond is spent yielding.
+async fn wait_until(t: Instant, precise: bool) {
+    const SLACK: Duration = Duration::from_micros(1100);
+    if !precise {
+        tokio::time::sleep_until(t).await;
+        return;
+    }
+    if t > Instant::now() + SLACK {
+        tokio::time::sleep_until(t - SLACK).await;
+    }
+    while Instant::now() < t {
+        tokio::task::yield_now().await;
+    }
+}
+
+type Served = (BplEmulator, io::Result<PtyMaster>);
+
+/// A [`BplEmulator`] serving on a [`PtyPort`] link (a stable path, like
+/// `/dev/serial/by-id/...`), which can be unplugged and replugged.
+pub struct BplLink {
+    port: PtyPort,
+    task: Option<(oneshot::Sender<()>, JoinHandle<Served>)>,
+    idle: Option<BplEmulator>,
+    faults: Arc<Mutex<WireFaults>>,
+    stats: Arc<Mutex<EmuStats>>,
+}
+
+impl BplLink {
+    /// Create the pty behind `link` and start serving. Must be called inside a tokio runtime.
+    pub fn start(link: impl Into<PathBuf>, emulator: BplEmulator) -> io::Result<Self> {
+        let (port, master) = PtyPort::create(link)?;
+        let mut me = Self {
+            port,
+            task: None,
+            faults: emulator.faults(),
+            stats: emulator.stats_handle(),
+            idle: Some(emulator),
+        };
+        me.spawn(master);
+        Ok(me)
+    }
+
+    fn spawn(&mut self, master: PtyMaster) {
+        let Some(mut emu) = self.idle.take() else {
+            return;
+        };
+        let (tx, rx) = oneshot::channel();
+        let h = tokio::spawn(async move {
+            let r = emu
+                .serve_until(master, async {
+                    let _ = rx.await;
+                })
+                .await;
+            (emu, r)
+        });
+        self.task = Some((tx, h));
+    }
+
+    /// The path a client opens.
+    pub fn path(&self) -> &Path {
+        self.port.link()
+    }
+
+    pub fn faults(&self) -> Arc<Mutex<WireFaults>> {
+        self.faults.clone()
+    }
+
+    pub fn stats(&self) -> EmuStats {
+        *lock(&self.stats)
+    }
+
+    /// Stop serving; returns the master if the emulator still had it.
+    async fn halt(&mut self) -> io::Result<Option<PtyMaster>> {
+        let Some((stop, h)) = self.task.take() else {
+            return Ok(None);
+        };
+        let _ = stop.send(());
+        let (emu, r) = h.await.map_err(io::Error::other)?;
+        self.idle = Some(emu);
+        r.map(Some)
+    }
+
+    /// Pull the plug: the client's reads end, its writes fail, the link disappears.
+    pub async fn unplug(&mut self) -> io::Result<()> {
+        if let Some(master) = self.halt().await? {
+            self.port.unplug(master);
+        }
+        Ok(())
+    }
+
+    /// Plug a fresh pty in behind the link and serve it with the same emulator state.
+    pub fn replug(&mut self) -> io::Result<()> {
+        if self.task.is_some() {
+            return Ok(());
+        }
+        let master = self.port.plug()?;
+        self.spawn(master);
+        Ok(())
+    }
+
+    /// Stop serving and give the emulator back.
+    pub async fn stop(mut self) -> io::Result<BplEmulator> {
+        self.halt().await?;
+        self.idle
+            .take()
+            .ok_or_else(|| io::Error::other("BPL emulator task lost"))
+    }
+}
+
+/// Serve a BPL bus for `arm` on a new pty behind `link` until `stop` completes.
+pub async fn run_on_link(
+    link: impl Into<PathBuf>,
+    arm: SharedArm,
+    baud: u32,
+    faults: WireFaults,
+    seed: u64,
+    stop: impl Future<Output = ()>,
+) -> io::Result<()> {
+    let (port, master) = PtyPort::create(link)?;
+    let mut emu = BplEmulator::new(arm, baud, faults, seed);
+    let master = emu.serve_until(master, stop).await?;
+    port.unplug(master);
+    Ok(())
+}
