@@ -37,7 +37,14 @@ fn position_vector() {
 #[test]
 fn request_vector_and_several_frames() {
     // Hex arguments are joined: the position vector split oddly, then the request vector.
-    let (code, f, err) = decode(&["099E", "EF83", "4003", "0108", "B800", "06 03 60 01 05 52 00"]);
+    let (code, f, err) = decode(&[
+        "099E",
+        "EF83",
+        "4003",
+        "0108",
+        "B800",
+        "06 03 60 01 05 52 00",
+    ]);
     assert_eq!(code, 0, "{err}");
     assert_eq!(f.len(), 2, "{f:?}");
     assert_eq!(f[0]["packet_name"], "POSITION");
@@ -71,5 +78,8 @@ fn length_and_framing_errors_are_named() {
     let (code, f, _) = decode(&[&hex, "09 9E EF"]);
     assert_eq!(code, 1);
     assert!(f[0]["error"].as_str().unwrap().contains("LENGTH"), "{f:?}");
-    assert!(f[1]["error"].as_str().unwrap().contains("truncated"), "{f:?}");
+    assert!(
+        f[1]["error"].as_str().unwrap().contains("truncated"),
+        "{f:?}"
+    );
 }

@@ -22,8 +22,8 @@ fuzz_target!(|input: &[u8]| {
                 let n = p.encode(&mut w).expect("re-encode");
                 assert!(bytes.windows(n).any(|win| win == &w[..n]));
                 let mut raw = [0u8; MAX_PACKET];
-                let m = codec::build_raw(p.device_id, p.packet_id, p.data(), &mut raw)
-                    .expect("raw");
+                let m =
+                    codec::build_raw(p.device_id, p.packet_id, p.data(), &mut raw).expect("raw");
                 assert_eq!(codec::parse_raw(&raw[..m]), Ok(p));
             }
         }

@@ -6,7 +6,9 @@ use std::time::Duration;
 
 use mavarm::arm::bpl::codec::{self, Decoder, Mode, PacketId, MAX_WIRE};
 use mavarm::arm::bpl::BplBus;
-use mavarm::arm::{ArmBus, ArmMode, ArmState, BusConfig, BusError, BusJoint, JointCommand, Protocol};
+use mavarm::arm::{
+    ArmBus, ArmMode, ArmState, BusConfig, BusError, BusJoint, JointCommand, Protocol,
+};
 use mavarm_sitl::bpl_device::{self, BplEmulator, BplLink};
 use mavarm_sitl::io::{DeviceMode, SharedArm, SimArm, SimDevice, WireFaults};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -69,8 +71,13 @@ fn config(path: &std::path::Path) -> BusConfig {
 
 fn start(name: &str, arm: &SharedArm, emu: impl FnOnce(BplEmulator) -> BplEmulator) -> BplLink {
     // Tests run in parallel on a small machine: no sub-millisecond spinning here.
-    let e = emu(BplEmulator::new(arm.clone(), 115_200, WireFaults::default(), 7))
-        .with_precise_timing(false);
+    let e = emu(BplEmulator::new(
+        arm.clone(),
+        115_200,
+        WireFaults::default(),
+        7,
+    ))
+    .with_precise_timing(false);
     BplLink::start(link_path(name), e).unwrap()
 }
 
@@ -91,7 +98,11 @@ async fn until_arm(arm: &SharedArm, what: &str, f: impl Fn(&SimArm) -> bool) {
         if f(&arm.lock().unwrap()) {
             return;
         }
-        assert!(t0.elapsed() < T, "timed out waiting for {what}: {:?}", arm.lock().unwrap());
+        assert!(
+            t0.elapsed() < T,
+            "timed out waiting for {what}: {:?}",
+            arm.lock().unwrap()
+        );
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
 }
@@ -110,7 +121,11 @@ async fn identify_reports_serial_model_and_firmware() {
     for info in &infos {
         assert_eq!(
             info.serial_number.as_deref(),
-            Some(bpl_device::serial_number_of(info.device_id).to_string().as_str()),
+            Some(
+                bpl_device::serial_number_of(info.device_id)
+                    .to_string()
+                    .as_str()
+            ),
             "{info:?}"
         );
         assert_eq!(info.model.as_deref(), Some("5005"));
@@ -138,7 +153,10 @@ async fn read_state_converts_units_and_stamps() {
     }
     let jaw = &s.joints[4];
     assert!((jaw.position - 0.025).abs() < 1e-7, "jaws mm -> m: {jaw:?}");
-    assert!((jaw.velocity - 0.004).abs() < 1e-7, "jaws mm/s -> m/s: {jaw:?}");
+    assert!(
+        (jaw.velocity - 0.004).abs() < 1e-7,
+        "jaws mm/s -> m/s: {jaw:?}"
+    );
     assert!((jaw.current_a - 0.3).abs() < 1e-6, "mA -> A: {jaw:?}");
     let st = bus.stats();
     assert_eq!(st.frames_sent, 5, "one REQUEST per device: {st:?}");
@@ -219,7 +237,10 @@ async fn commands_and_modes_reach_the_arm() {
     let r = timeout(T, bus.write(&cmds)).await.unwrap();
     assert!(matches!(r, Err(BusError::Unsupported { .. })), "{r:?}");
 
-    timeout(T, bus.set_mode(ArmMode::Enabled)).await.unwrap().unwrap();
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
     until_arm(&arm, "hold after enable", |a| {
         a.devices.iter().all(|d| d.mode == DeviceMode::Hold)
     })
@@ -234,15 +255,30 @@ async fn commands_and_modes_reach_the_arm() {
     })
     .await;
 
-    timeout(T, bus.set_mode(ArmMode::Passive)).await.unwrap().unwrap();
-    until_arm(&arm, "passive", |a| a.devices.iter().all(|d| d.mode == DeviceMode::Off)).await;
+    timeout(T, bus.set_mode(ArmMode::Passive))
+        .await
+        .unwrap()
+        .unwrap();
+    until_arm(&arm, "passive", |a| {
+        a.devices.iter().all(|d| d.mode == DeviceMode::Off)
+    })
+    .await;
     let r = timeout(T, bus.write(&cmds)).await.unwrap();
     assert!(matches!(r, Err(BusError::Unsupported { .. })), "{r:?}");
 
-    timeout(T, bus.set_mode(ArmMode::Hold)).await.unwrap().unwrap();
-    until_arm(&arm, "hold", |a| a.devices.iter().all(|d| d.mode == DeviceMode::Hold)).await;
+    timeout(T, bus.set_mode(ArmMode::Hold))
+        .await
+        .unwrap()
+        .unwrap();
+    until_arm(&arm, "hold", |a| {
+        a.devices.iter().all(|d| d.mode == DeviceMode::Hold)
+    })
+    .await;
 
-    timeout(T, bus.set_mode(ArmMode::Enabled)).await.unwrap().unwrap();
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
     timeout(T, bus.write(&cmds)).await.unwrap().unwrap();
     until_arm(&arm, "current again", |a| {
         a.device(5).unwrap().mode == DeviceMode::Current(0.5)
@@ -270,7 +306,10 @@ async fn a_silent_device_goes_stale_the_others_stay_fresh() {
     let took = t0.elapsed();
     let c = &s1.joints[2];
     assert!(c.stale, "{c:?}");
-    assert_eq!(c.stamp, s0.joints[2].stamp, "stale keeps the stamp of arrival");
+    assert_eq!(
+        c.stamp, s0.joints[2].stamp,
+        "stale keeps the stamp of arrival"
+    );
     assert_eq!(c.position, s0.joints[2].position);
     for i in [0, 1, 3, 4] {
         assert!(!s1.joints[i].stale, "joint {i}: {:?}", s1.joints[i]);
@@ -300,7 +339,10 @@ async fn corrupted_frames_are_counted_and_dropped() {
     assert_eq!(emu.corrupted, 24 * 15 / 40, "{emu:?}");
     // A flipped bit is a CRC error, or a length error when it hits the LENGTH byte.
     let bad = st.crc_errors + st.framing_errors;
-    assert_eq!(bad, emu.corrupted, "every corrupted frame is caught: {st:?}");
+    assert_eq!(
+        bad, emu.corrupted,
+        "every corrupted frame is caught: {st:?}"
+    );
     assert!(st.crc_errors > 0);
     assert_eq!(st.frames_received + bad, emu.frames_sent);
     // Each corrupted reply costs exactly one joint one cycle; the next frames are good.
@@ -349,7 +391,10 @@ async fn streaming_mode_reads_without_requests() {
     let mut bus = open(&cfg).await;
     assert!(bus.is_streaming());
     let sent_after_open = bus.stats().frames_sent;
-    assert_eq!(sent_after_open, 10, "HEARTBEAT_SET + HEARTBEAT_FREQUENCY per device");
+    assert_eq!(
+        sent_after_open, 10,
+        "HEARTBEAT_SET + HEARTBEAT_FREQUENCY per device"
+    );
     let t0 = std::time::Instant::now();
     let mut fresh = 0;
     for _ in 0..10 {
@@ -359,18 +404,28 @@ async fn streaming_mode_reads_without_requests() {
     }
     let dt = t0.elapsed().as_secs_f64();
     assert!(fresh >= 9, "{fresh}");
-    assert_eq!(bus.stats().frames_sent, sent_after_open, "no requests while streaming");
+    assert_eq!(
+        bus.stats().frames_sent,
+        sent_after_open,
+        "no requests while streaming"
+    );
     // 10 fresh sets at 50 Hz take about 0.2 s.
     assert!(dt > 0.12 && dt < 1.0, "{dt}");
     // Disable stops the stream.
-    timeout(T, bus.set_mode(ArmMode::Disabled)).await.unwrap().unwrap();
+    timeout(T, bus.set_mode(ArmMode::Disabled))
+        .await
+        .unwrap()
+        .unwrap();
     assert!(!bus.is_streaming());
     tokio::time::sleep(Duration::from_millis(100)).await;
     let a = link.stats().frames_sent;
     tokio::time::sleep(Duration::from_millis(150)).await;
     assert_eq!(link.stats().frames_sent, a, "stream stopped");
     // Enabling starts it again; dropping stops it.
-    timeout(T, bus.set_mode(ArmMode::Enabled)).await.unwrap().unwrap();
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
     assert!(read(&mut bus).await.all_fresh());
     drop(bus);
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -401,7 +456,11 @@ async fn health_and_force_torque() {
     assert_eq!(e.temperature_c, Some(25.0));
     assert_eq!(e.hardware_flags, 0);
     assert!(h.force_torque.is_none(), "Alpha 5 has no F/T sensor");
-    assert_eq!(bus.stats().timeouts, 0, "a missing F/T sensor is not a timeout");
+    assert_eq!(
+        bus.stats().timeouts,
+        0,
+        "a missing F/T sensor is not a timeout"
+    );
 
     arm.lock().unwrap().force_torque = Some([1.0, -2.0, 3.0, 0.1, -0.2, 0.3]);
     let h = timeout(T, bus.health()).await.unwrap().unwrap();
@@ -415,7 +474,9 @@ async fn health_and_force_torque() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn half_duplex_one_device_at_a_time() {
     let arm = alpha5();
-    let link = start("rs485", &arm, |e| e.with_half_duplex(Duration::from_micros(200)));
+    let link = start("rs485", &arm, |e| {
+        e.with_half_duplex(Duration::from_micros(200))
+    });
     let mut cfg = config(link.path());
     cfg.half_duplex = true;
     let mut bus = open(&cfg).await;
@@ -444,15 +505,24 @@ async fn status_flags_are_sent_at_1_hz_while_set() {
     let t0 = tokio::time::Instant::now();
     let mut seen = Vec::new();
     while seen.len() < 2 {
-        let n = timeout(Duration::from_secs(3), port.read(&mut buf)).await.unwrap().unwrap();
+        let n = timeout(Duration::from_secs(3), port.read(&mut buf))
+            .await
+            .unwrap()
+            .unwrap();
         let mut rest = &buf[..n];
         while let Some(p) = dec.next_packet(&mut rest) {
             assert_eq!(p.packet_id, PacketId::HARDWARE_STATUS_FLAGS);
             assert_eq!(p.device_id, 2);
-            assert_eq!(codec::parse_status_flags(p.data()), Some(codec::status_flags::STALLED));
+            assert_eq!(
+                codec::parse_status_flags(p.data()),
+                Some(codec::status_flags::STALLED)
+            );
             seen.push(t0.elapsed());
         }
     }
     let gap = seen[1] - seen[0];
-    assert!(gap > Duration::from_millis(900) && gap < Duration::from_millis(1100), "{gap:?}");
+    assert!(
+        gap > Duration::from_millis(900) && gap < Duration::from_millis(1100),
+        "{gap:?}"
+    );
 }

@@ -237,7 +237,10 @@ impl BplBus {
     }
 
     fn joint_index(&self, device_id: u8) -> Option<usize> {
-        self.cfg.joints.iter().position(|j| j.device_id == device_id)
+        self.cfg
+            .joints
+            .iter()
+            .position(|j| j.device_id == device_id)
     }
 
     /// The port went away: drop it and schedule a reopen.
@@ -521,7 +524,8 @@ impl BplBus {
             .filter_map(|w| w.got.map(|(_, t)| t))
             .max();
         if let Some(t) = last {
-            self.rtt.push(t.saturating_duration_since(sent).as_secs_f64());
+            self.rtt
+                .push(t.saturating_duration_since(sent).as_secs_f64());
         }
     }
 
@@ -608,11 +612,7 @@ impl BplBus {
         Ok(())
     }
 
-    fn command_packet(
-        j: &BusJoint,
-        cmd: JointCommand,
-        tx: &mut Tx,
-    ) -> Result<(), BusError> {
+    fn command_packet(j: &BusJoint, cmd: JointCommand, tx: &mut Tx) -> Result<(), BusError> {
         let d = j.device_id;
         let bad = |v: f64| -> Result<(), BusError> {
             if v.is_finite() {
@@ -698,8 +698,7 @@ impl ArmBus for BplBus {
             let mut ask: [(u8, &[PacketId]); MAX_JOINTS] = [(0, &IDS); MAX_JOINTS];
             let mut k = 0;
             for (i, info) in infos.iter().enumerate() {
-                if info.serial_number.is_none() || info.model.is_none() || info.firmware.is_none()
-                {
+                if info.serial_number.is_none() || info.model.is_none() || info.firmware.is_none() {
                     ask[k] = reqs[i];
                     k += 1;
                 }
@@ -890,7 +889,10 @@ impl Drop for BplBus {
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e) => {
-                    log::warn!("BPL port {}: safe mode on drop not sent: {e}", self.cfg.port);
+                    log::warn!(
+                        "BPL port {}: safe mode on drop not sent: {e}",
+                        self.cfg.port
+                    );
                     return;
                 }
             }

@@ -109,13 +109,19 @@ fn specific_errors_are_named() {
     let mut wire = hex("09 9E EF 83 40 03 01 08 B9");
     assert!(matches!(
         decode_frame(&wire),
-        Err(FrameError::Crc { computed: 0xB8, received: 0xB9 })
+        Err(FrameError::Crc {
+            computed: 0xB8,
+            received: 0xB9
+        })
     ));
     wire[8] = 0xB8;
     wire[7] = 0x07; // LENGTH
     assert!(matches!(
         decode_frame(&wire),
-        Err(FrameError::LengthMismatch { field: 7, actual: 8 })
+        Err(FrameError::LengthMismatch {
+            field: 7,
+            actual: 8
+        })
     ));
     assert!(matches!(
         decode_frame(&hex("09 9E EF")),
