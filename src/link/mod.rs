@@ -8,5 +8,7 @@
 // `pub mod dialect;` with the generated file as its path.
 include!(concat!(env!("OUT_DIR"), "/dialect_mod.rs"));
 
+pub mod vehicle;
+
 #[cfg(test)]
 mod tests;

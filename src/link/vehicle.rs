@@ -1,0 +1,342 @@
+//! The vehicle's motion as the autopilot streams it, folded into a snapshot the control cycle
+//! reads without waiting.
+//!
+//! [`VehicleMotion::fold`] is pure: it takes one decoded message and the time it arrived.
+//! [`VehicleLink`] is the I/O around it: one MAVLink connection to the vehicle's router, our
+//! HEARTBEAT at 1 Hz, the stream requests ArduSub needs (ATTITUDE and HIGHRES_IMU are not sent
+//! fast enough, or at all, by default), renewed now and then because ground stations reset rates.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mavlink::{AsyncConnection, AsyncMavConnection, MavHeader};
+use nalgebra::{UnitQuaternion, Vector3};
+use tokio::sync::watch;
+
+use super::dialect::{self as d, MavMessage};
+use crate::model::BaseMotion;
+
+/// Standard gravity, m/s².
+const G: f64 = 9.80665;
+
+/// What the controller knows of the vehicle's motion, body frame FRD / world NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleMotion {
+    /// Attitude, NED <- body.
+    pub q_ned_body: UnitQuaternion<f64>,
+    /// Body angular velocity, rad/s, FRD.
+    pub omega_body: Vector3<f64>,
+    /// Specific force measured by the IMU, m/s², FRD (reads (0, 0, -9.81) at rest, level).
+    pub specific_force_body: Option<Vector3<f64>>,
+    /// Velocity, m/s, NED (from LOCAL_POSITION_NED).
+    pub velocity_ned: Option<Vector3<f64>>,
+    /// When the attitude last arrived; `None` before the first ATTITUDE.
+    pub attitude_stamp: Option<Instant>,
+    pub imu_stamp: Option<Instant>,
+    /// Messages folded in, by kind.
+    pub attitude_count: u64,
+    pub imu_count: u64,
+}
+
+impl Default for VehicleMotion {
+    fn default() -> Self {
+        Self {
+            q_ned_body: UnitQuaternion::identity(),
+            omega_body: Vector3::zeros(),
+            specific_force_body: None,
+            velocity_ned: None,
+            attitude_stamp: None,
+            imu_stamp: None,
+            attitude_count: 0,
+            imu_count: 0,
+        }
+    }
+}
+
+impl VehicleMotion {
+    /// Fold one message from the autopilot in. Returns true when it changed the snapshot.
+    pub fn fold(&mut self, msg: &MavMessage, now: Instant) -> bool {
+        match msg {
+            MavMessage::ATTITUDE(a) => {
+                let (r, p, y) = (a.roll as f64, a.pitch as f64, a.yaw as f64);
+                if !(r.is_finite() && p.is_finite() && y.is_finite()) {
+                    return false;
+                }
+                self.q_ned_body = UnitQuaternion::from_euler_angles(r, p, y);
+                let w = Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64);
+                if w.iter().all(|v| v.is_finite()) {
+                    self.omega_body = w;
+                }
+                self.attitude_stamp = Some(now);
+                self.attitude_count += 1;
+                true
+            }
+            MavMessage::HIGHRES_IMU(m) => {
+                let f = Vector3::new(m.xacc as f64, m.yacc as f64, m.zacc as f64);
+                if !f.iter().all(|v| v.is_finite()) {
+                    return false;
+                }
+                self.specific_force_body = Some(f);
+                self.imu_stamp = Some(now);
+                self.imu_count += 1;
+                true
+            }
+            MavMessage::LOCAL_POSITION_NED(m) => {
+                let v = Vector3::new(m.vx as f64, m.vy as f64, m.vz as f64);
+                if !v.iter().all(|x| x.is_finite()) {
+                    return false;
+                }
+                self.velocity_ned = Some(v);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Age of the attitude at `now`; `None` if none has arrived.
+    pub fn attitude_age(&self, now: Instant) -> Option<Duration> {
+        self.attitude_stamp
+            .map(|t| now.saturating_duration_since(t))
+    }
+
+    /// The base's motion for the model, given the mount rotation R_body_base. Gravity comes
+    /// from the attitude; the base's linear acceleration from the IMU's specific force
+    /// (a = f + g) when there is one; the angular acceleration is not observed (zero).
+    pub fn base_motion(&self, r_body_base: &UnitQuaternion<f64>) -> BaseMotion {
+        let r_base_body = r_body_base.inverse();
+        let g_body = self.q_ned_body.inverse() * Vector3::new(0.0, 0.0, G);
+        let a_body = self
+            .specific_force_body
+            .map(|f| f + g_body)
+            .unwrap_or_else(Vector3::zeros);
+        let v_body = self
+            .velocity_ned
+            .map(|v| self.q_ned_body.inverse() * v)
+            .unwrap_or_else(Vector3::zeros);
+        BaseMotion {
+            omega: r_base_body * self.omega_body,
+            domega: Vector3::zeros(),
+            linear_velocity: r_base_body * v_body,
+            linear_acceleration: r_base_body * a_body,
+            gravity: r_base_body * g_body,
+            water_velocity: Vector3::zeros(),
+        }
+    }
+}
+
+/// Our identity on the vehicle's MAVLink network.
+#[derive(Debug, Clone)]
+pub struct LinkIdentity {
+    pub system_id: u8,
+    pub component_id: u8,
+    /// The autopilot to ask for streams.
+    pub autopilot_system_id: u8,
+    pub autopilot_component_id: u8,
+    /// Rates asked of the autopilot, Hz.
+    pub attitude_hz: f64,
+    pub imu_hz: f64,
+}
+
+impl Default for LinkIdentity {
+    fn default() -> Self {
+        Self {
+            system_id: 1,
+            component_id: d::MavComponent::MAV_COMP_ID_USER1 as u8,
+            autopilot_system_id: 1,
+            autopilot_component_id: 1,
+            attitude_hz: 50.0,
+            imu_hz: 50.0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("MAVLink connection {address}: {source}")]
+    Connect {
+        address: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// How often stream requests are renewed.
+const RENEW_STREAMS: Duration = Duration::from_secs(10);
+
+/// One MAVLink connection to the vehicle: it keeps a [`VehicleMotion`] up to date in a watch
+/// channel and sends our heartbeat.
+pub struct VehicleLink {
+    conn: Arc<AsyncConnection<MavMessage>>,
+    id: LinkIdentity,
+}
+
+impl VehicleLink {
+    /// Connect to `address` (mavlink crate syntax: `tcpout:127.0.0.1:5777`, `udpout:...`).
+    pub async fn connect(address: &str, id: LinkIdentity) -> Result<Self, LinkError> {
+        let conn = mavlink::connect_async::<MavMessage>(address)
+            .await
+            .map_err(|source| LinkError::Connect {
+                address: address.to_owned(),
+                source,
+            })?;
+        Ok(Self {
+            conn: Arc::from(conn),
+            id,
+        })
+    }
+
+    fn header(&self) -> MavHeader {
+        MavHeader {
+            system_id: u32::from(self.id.system_id),
+            component_id: self.id.component_id,
+            sequence: 0,
+        }
+    }
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(d::HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: d::MavType::MAV_TYPE_GENERIC,
+            autopilot: d::MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: d::MavModeFlag::empty(),
+            system_status: d::MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn interval_request(&self, msg_id: u32, hz: f64) -> MavMessage {
+        MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+            target_system: self.id.autopilot_system_id,
+            target_component: self.id.autopilot_component_id,
+            command: d::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            confirmation: 0,
+            param1: msg_id as f32,
+            param2: if hz > 0.0 { (1e6 / hz) as f32 } else { -1.0 },
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+        })
+    }
+
+    /// Run until `stop` flips to true: receive and fold, heartbeat at 1 Hz, renew the stream
+    /// requests every 10 s. Send errors are logged (rate-limited by their 1 Hz cadence) and
+    /// the loop goes on; the snapshot's stamps tell the cycle how old the data is.
+    pub async fn run(self, tx: watch::Sender<VehicleMotion>, mut stop: watch::Receiver<bool>) {
+        let sender = self.conn.clone();
+        let header = self.header();
+        let requests = [
+            self.interval_request(30, self.id.attitude_hz), // ATTITUDE
+            self.interval_request(105, self.id.imu_hz),     // HIGHRES_IMU
+        ];
+        let mut beat = tokio::time::interval(Duration::from_secs(1));
+        let mut renew = tokio::time::interval(RENEW_STREAMS);
+        loop {
+            tokio::select! {
+                _ = stop.changed() => {
+                    if *stop.borrow() { return; }
+                }
+                _ = beat.tick() => {
+                    if let Err(e) = sender.send(&header, &Self::heartbeat()).await {
+                        log::warn!("MAVLink heartbeat not sent: {e}");
+                    }
+                }
+                _ = renew.tick() => {
+                    for r in &requests {
+                        if let Err(e) = sender.send(&header, r).await {
+                            log::warn!("MAVLink stream request not sent: {e}");
+                        }
+                    }
+                }
+                got = self.conn.recv() => {
+                    match got {
+                        Ok((h, msg)) => {
+                            if h.system_id == u32::from(self.id.autopilot_system_id)
+                                && h.component_id == self.id.autopilot_component_id
+                            {
+                                let now = Instant::now();
+                                tx.send_if_modified(|m| m.fold(&msg, now));
+                            }
+                        }
+                        Err(e) => {
+                            log::debug!("MAVLink receive: {e}");
+                            tokio::time::sleep(Duration::from_millis(10)).await;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn attitude(r: f32, p: f32, y: f32) -> MavMessage {
+        MavMessage::ATTITUDE(d::ATTITUDE_DATA {
+            time_boot_ms: 0,
+            roll: r,
+            pitch: p,
+            yaw: y,
+            rollspeed: 0.1,
+            pitchspeed: -0.2,
+            yawspeed: 0.0,
+        })
+    }
+
+    #[test]
+    fn level_vehicle_gives_the_mounted_gravity() {
+        let mut m = VehicleMotion::default();
+        assert!(m.fold(&attitude(0.0, 0.0, 1.0), Instant::now()));
+        // base z up (mount roll pi): gravity along -z of the base
+        let mount = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
+        let b = m.base_motion(&mount);
+        assert!(
+            (b.gravity - Vector3::new(0.0, 0.0, -G)).norm() < 1e-9,
+            "{:?}",
+            b.gravity
+        );
+        // rates turn with the mount: body (0.1, -0.2, 0) -> base (0.1, 0.2, 0)
+        assert!(
+            (b.omega - Vector3::new(0.1, 0.2, 0.0)).norm() < 1e-6,
+            "{:?}",
+            b.omega
+        );
+    }
+
+    #[test]
+    fn rolled_vehicle_tilts_gravity_and_imu_gives_acceleration() {
+        let mut m = VehicleMotion::default();
+        let roll = 0.3_f32;
+        m.fold(&attitude(roll, 0.0, 0.0), Instant::now());
+        let mount = UnitQuaternion::identity();
+        let g = m.base_motion(&mount).gravity;
+        // rolled right: gravity has a +y body component
+        assert!(
+            (g.y - G * (roll as f64).sin()).abs() < 1e-6 && g.z > 0.0,
+            "{g:?}"
+        );
+        // an IMU reading exactly -g (at rest) means zero linear acceleration
+        let f = -g;
+        m.fold(
+            &MavMessage::HIGHRES_IMU(d::HIGHRES_IMU_DATA {
+                xacc: f.x as f32,
+                yacc: f.y as f32,
+                zacc: f.z as f32,
+                ..Default::default()
+            }),
+            Instant::now(),
+        );
+        assert!(m.base_motion(&mount).linear_acceleration.norm() < 1e-5);
+        assert_eq!((m.attitude_count, m.imu_count), (1, 1));
+    }
+
+    #[test]
+    fn non_finite_values_are_not_folded() {
+        let mut m = VehicleMotion::default();
+        assert!(!m.fold(&attitude(f32::NAN, 0.0, 0.0), Instant::now()));
+        assert!(m.attitude_stamp.is_none());
+    }
+}
