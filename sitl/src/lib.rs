@@ -5,3 +5,8 @@
 
 pub mod io;
 pub mod pty;
+pub mod contact;
+pub mod hold;
+pub mod plant;
+pub mod report;
+pub mod scenario;
