@@ -586,8 +586,17 @@ impl Plant {
             cfg,
         };
         for i in 0..=n {
-            let x = if i < n { p.q[i] } else { p.jaw_x };
-            p.dev[i].hold_position = x;
+            let (x, res) = if i < n {
+                (p.q[i], p.cfg.sensors.position_resolution_rad)
+            } else {
+                (p.jaw_x, p.cfg.sensors.position_resolution_m)
+            };
+            let d = &mut p.dev[i];
+            d.hold_position = x;
+            d.enc_pos = quantise(x, res);
+            d.enc_prev = d.enc_pos;
+            d.enc_init = true;
+            d.delay = [Measured { position: d.enc_pos, velocity: 0.0, current_a: 0.0 }; MAX_DELAY];
         }
         Ok(p)
     }
@@ -658,6 +667,10 @@ impl Plant {
         self.q[..n].copy_from_slice(&q[..n]);
         self.qd[..n].copy_from_slice(&qd[..n]);
         self.stuck = [false; MAX_DOF];
+    }
+
+    fn has_friction(&self, k: usize) -> bool {
+        self.cfg.params.joints[k].friction_coulomb > 0.0 || self.cfg.actuators[k].friction_static_nm > 0.0
     }
 
     fn stalled(&self, j: usize) -> bool {
@@ -833,9 +846,7 @@ impl Plant {
             }
             let v0 = self.qd[k];
             let mut v1 = v0 + qdd[k] * dt;
-            let has_friction = friction_on
-                && (self.cfg.params.joints[k].friction_coulomb > 0.0 || self.cfg.actuators[k].friction_static_nm > 0.0);
-            if has_friction && v0 != 0.0 && v1 * v0 < 0.0 {
+            if friction_on && self.has_friction(k) && v0 != 0.0 && v1 * v0 < 0.0 {
                 v1 = 0.0;
                 self.stuck[k] = true;
             }
@@ -911,8 +922,10 @@ impl Plant {
             if self.stalled(k) {
                 locked[k] = true;
                 self.stuck[k] = true;
-            } else if self.stuck[k] {
+            } else if self.stuck[k] || (friction_on && self.qd[k] == 0.0 && self.has_friction(k)) {
+                // at rest: held unless the holding torque exceeds the static friction
                 locked[k] = true;
+                self.stuck[k] = true;
             } else if friction_on {
                 fric[k] = -j.friction_coulomb * sign(self.qd[k]) - j.friction_viscous * self.qd[k];
             }
