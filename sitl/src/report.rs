@@ -1,1 +1,365 @@
-//! placeholder
+//! Metrics and the run report: per-phase errors from the sampled log, `report.json`, SVG plots
+//! (plotters, SVG backend only) and a plain-text summary table.
+
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+use serde::Serialize;
+
+use mavarm::model::MAX_DOF;
+
+/// One logged instant of a run (what the report is computed from). Positions of the tool and its
+/// target are in the active phase's frame (world or base).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ReportSample {
+    pub t_s: f64,
+    /// Index of the active phase.
+    pub phase: usize,
+    pub n: usize,
+    pub q_rad: [f64; MAX_DOF],
+    pub q_target_rad: [f64; MAX_DOF],
+    pub tool_m: [f64; 3],
+    pub tool_target_m: Option<[f64; 3]>,
+    pub orientation_error_rad: Option<f64>,
+    /// True normal contact force, N.
+    pub force_true_n: f64,
+    pub force_setpoint_n: f64,
+    /// The controller's estimate of the contact force, N (if it has one).
+    pub force_estimate_n: Option<f64>,
+    pub base_position_world_m: [f64; 3],
+    pub base_rpy_rad: [f64; 3],
+    /// Measured controller cycle period, s.
+    pub cycle_period_s: Option<f64>,
+}
+
+impl ReportSample {
+    pub fn position_error_m(&self) -> Option<f64> {
+        self.tool_target_m.map(|t| {
+            let d = [t[0] - self.tool_m[0], t[1] - self.tool_m[1], t[2] - self.tool_m[2]];
+            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+        })
+    }
+}
+
+/// A phase of the run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PhaseInfo {
+    pub name: String,
+    pub kind: String,
+    pub start_s: f64,
+    pub duration_s: f64,
+    pub force_setpoint_n: f64,
+}
+
+/// Run-level facts for the report's header.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunMeta {
+    pub controller: String,
+    pub arm: String,
+    pub scenario: String,
+    pub seed: u64,
+    pub cycle_rate_hz: f64,
+    pub deadline_misses: u64,
+}
+
+/// Metrics of one phase. `None` (JSON null) where the quantity does not exist (no tool target,
+/// no orientation target, no force estimate, never settled).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PhaseMetrics {
+    pub phase: String,
+    pub kind: String,
+    pub duration_s: f64,
+    pub position_rms_error_m: Option<f64>,
+    pub position_max_error_m: Option<f64>,
+    pub orientation_rms_error_rad: Option<f64>,
+    pub force_setpoint_n: f64,
+    pub force_rms_error_n: f64,
+    pub force_estimate_rms_error_n: Option<f64>,
+    pub peak_force_n: f64,
+    pub settling_time_s: Option<f64>,
+}
+
+/// The report (`report.json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    pub controller: String,
+    pub arm: String,
+    pub scenario: String,
+    pub seed: u64,
+    pub cycle_rate_hz: f64,
+    pub deadline_misses: u64,
+    pub phases: Vec<PhaseMetrics>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("plot {path}: {reason}")]
+    Plot { path: String, reason: String },
+    #[error("json: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// Position error band for settling, m.
+pub const SETTLE_POSITION_M: f64 = 0.005;
+/// Force error band for settling: the larger of this and 10 % of the set-point, N.
+pub const SETTLE_FORCE_N: f64 = 1.0;
+
+fn rms(sum_sq: f64, n: usize) -> Option<f64> {
+    (n > 0).then(|| (sum_sq / n as f64).sqrt())
+}
+
+fn finite(x: Option<f64>) -> Option<f64> {
+    x.filter(|v| v.is_finite())
+}
+
+/// Per-phase metrics from the samples.
+pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -> Report {
+    let mut out = Vec::with_capacity(phases.len());
+    for (k, ph) in phases.iter().enumerate() {
+        let s: Vec<&ReportSample> = samples.iter().filter(|x| x.phase == k).collect();
+        let (mut pe2, mut pn, mut pmax) = (0.0, 0usize, None::<f64>);
+        let (mut oe2, mut on) = (0.0, 0usize);
+        let (mut fe2, mut fest2, mut festn, mut peak) = (0.0, 0.0, 0usize, 0.0f64);
+        let force_band = SETTLE_FORCE_N.max(0.1 * ph.force_setpoint_n);
+        let mut last_out: Option<f64> = None;
+        let mut any_metric = false;
+        for x in &s {
+            let mut outside = false;
+            if let Some(e) = x.position_error_m() {
+                pe2 += e * e;
+                pn += 1;
+                pmax = Some(pmax.map_or(e, |m| m.max(e)));
+                outside |= e > SETTLE_POSITION_M;
+                any_metric = true;
+            }
+            if let Some(o) = x.orientation_error_rad {
+                oe2 += o * o;
+                on += 1;
+            }
+            let fe = x.force_true_n - ph.force_setpoint_n;
+            fe2 += fe * fe;
+            peak = peak.max(x.force_true_n.abs());
+            if ph.force_setpoint_n > 0.0 {
+                outside |= fe.abs() > force_band;
+                any_metric = true;
+            }
+            if let Some(est) = x.force_estimate_n {
+                let d = est - x.force_true_n;
+                fest2 += d * d;
+                festn += 1;
+            }
+            if outside {
+                last_out = Some(x.t_s);
+            }
+        }
+        let dt = if s.len() >= 2 { s[1].t_s - s[0].t_s } else { 0.0 };
+        let settling = if !any_metric || s.is_empty() {
+            None
+        } else {
+            match last_out {
+                None => Some(0.0),
+                Some(t) if s.last().is_some_and(|l| l.t_s <= t) => None,
+                Some(t) => Some(t + dt - ph.start_s),
+            }
+        };
+        out.push(PhaseMetrics {
+            phase: ph.name.clone(),
+            kind: ph.kind.clone(),
+            duration_s: ph.duration_s,
+            position_rms_error_m: finite(rms(pe2, pn)),
+            position_max_error_m: finite(pmax),
+            orientation_rms_error_rad: finite(rms(oe2, on)),
+            force_setpoint_n: ph.force_setpoint_n,
+            force_rms_error_n: rms(fe2, s.len()).filter(|v| v.is_finite()).unwrap_or(0.0),
+            force_estimate_rms_error_n: finite(rms(fest2, festn)),
+            peak_force_n: if peak.is_finite() { peak } else { 0.0 },
+            settling_time_s: finite(settling),
+        });
+    }
+    Report {
+        controller: meta.controller.clone(),
+        arm: meta.arm.clone(),
+        scenario: meta.scenario.clone(),
+        seed: meta.seed,
+        cycle_rate_hz: if meta.cycle_rate_hz.is_finite() { meta.cycle_rate_hz } else { 0.0 },
+        deadline_misses: meta.deadline_misses,
+        phases: out,
+    }
+}
+
+pub fn to_json(report: &Report) -> Result<String, ReportError> {
+    Ok(serde_json::to_string_pretty(report)?)
+}
+
+/// Write `dir/report.json` and the plots; returns the files written.
+pub fn write(dir: &Path, report: &Report, phases: &[PhaseInfo], samples: &[ReportSample]) -> Result<Vec<PathBuf>, ReportError> {
+    std::fs::create_dir_all(dir).map_err(|source| ReportError::Io { path: dir.display().to_string(), source })?;
+    let mut files = Vec::new();
+    let json = dir.join("report.json");
+    std::fs::write(&json, to_json(report)? + "\n").map_err(|source| ReportError::Io { path: json.display().to_string(), source })?;
+    files.push(json);
+    files.extend(plots(dir, phases, samples)?);
+    Ok(files)
+}
+
+/// A plain-text table of the phase metrics.
+pub fn summary_table(report: &Report) -> String {
+    fn o(v: Option<f64>, scale: f64, prec: usize) -> String {
+        v.map_or("-".into(), |x| format!("{:.*}", prec, x * scale))
+    }
+    let mut s = format!(
+        "{} on {} ({}), seed {}, cycle {:.1} Hz, deadline misses {}\n",
+        report.controller, report.arm, report.scenario, report.seed, report.cycle_rate_hz, report.deadline_misses
+    );
+    s += &format!(
+        "{:<16} {:<9} {:>7} {:>9} {:>9} {:>9} {:>7} {:>8} {:>8} {:>7} {:>8}\n",
+        "phase", "kind", "dur_s", "pos_rms_mm", "pos_max_mm", "ori_rms_deg", "F_sp_N", "F_rms_N", "Fest_rms", "F_pk_N", "settle_s"
+    );
+    for p in &report.phases {
+        s += &format!(
+            "{:<16} {:<9} {:>7.2} {:>9} {:>9} {:>9} {:>7.2} {:>8.2} {:>8} {:>7.2} {:>8}\n",
+            p.phase,
+            p.kind,
+            p.duration_s,
+            o(p.position_rms_error_m, 1e3, 2),
+            o(p.position_max_error_m, 1e3, 2),
+            o(p.orientation_rms_error_rad, 180.0 / std::f64::consts::PI, 2),
+            p.force_setpoint_n,
+            p.force_rms_error_n,
+            o(p.force_estimate_rms_error_n, 1.0, 2),
+            p.peak_force_n,
+            o(p.settling_time_s, 1.0, 2),
+        );
+    }
+    s
+}
+
+type Series = (String, Vec<(f64, f64)>);
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> ReportError {
+    ReportError::Plot { path: path.display().to_string(), reason: e.to_string() }
+}
+
+/// One SVG with stacked panels, each a set of line series.
+fn panel_plot(path: &Path, title: &str, panels: &[(String, Vec<Series>)]) -> Result<(), ReportError> {
+    let h = 260 * panels.len().max(1) as u32;
+    let root = SVGBackend::new(path, (1000, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    let root = root.titled(title, ("sans-serif", 20)).map_err(|e| plot_err(path, e))?;
+    let areas = root.split_evenly((panels.len().max(1), 1));
+    let colors = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK, RGBColor(255, 140, 0), RGBColor(128, 0, 128)];
+    for (area, (label, series)) in areas.iter().zip(panels) {
+        let pts = series.iter().flat_map(|(_, v)| v.iter());
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for (x, y) in pts {
+            if x.is_finite() && y.is_finite() {
+                x0 = x0.min(*x);
+                x1 = x1.max(*x);
+                y0 = y0.min(*y);
+                y1 = y1.max(*y);
+            }
+        }
+        if !x0.is_finite() {
+            (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+        }
+        if x1 - x0 < 1e-9 {
+            x1 = x0 + 1.0;
+        }
+        let pad = ((y1 - y0) * 0.05).max(1e-6);
+        let mut chart = ChartBuilder::on(area)
+            .caption(label, ("sans-serif", 14))
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+            .map_err(|e| plot_err(path, e))?;
+        chart.configure_mesh().x_desc("t [s]").draw().map_err(|e| plot_err(path, e))?;
+        for (i, (name, v)) in series.iter().enumerate() {
+            let c = colors[i % colors.len()];
+            chart
+                .draw_series(LineSeries::new(v.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()), c))
+                .map_err(|e| plot_err(path, e))?
+                .label(name.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
+    }
+    root.present().map_err(|e| plot_err(path, e))?;
+    Ok(())
+}
+
+/// joints.svg, tool.svg, force.svg, vehicle.svg, timing.svg.
+pub fn plots(dir: &Path, _phases: &[PhaseInfo], samples: &[ReportSample]) -> Result<Vec<PathBuf>, ReportError> {
+    let mut files = Vec::new();
+    let n = samples.first().map_or(0, |s| s.n);
+    let ser = |name: &str, f: &dyn Fn(&ReportSample) -> Option<f64>| -> Series {
+        (name.to_string(), samples.iter().filter_map(|s| f(s).map(|y| (s.t_s, y))).collect())
+    };
+    // joints
+    let mut panels = Vec::new();
+    for j in 0..n {
+        panels.push((
+            format!("joint {j} [rad]"),
+            vec![ser("measured (true)", &|s| Some(s.q_rad[j])), ser("target", &|s| Some(s.q_target_rad[j]))],
+        ));
+    }
+    let p = dir.join("joints.svg");
+    panel_plot(&p, "Joint tracking", &panels)?;
+    files.push(p);
+    // tool
+    let axes = ["x", "y", "z"];
+    let panels: Vec<(String, Vec<Series>)> = (0..3)
+        .map(|a| {
+            (
+                format!("tool {} [m] (phase frame)", axes[a]),
+                vec![ser("true", &|s| Some(s.tool_m[a])), ser("target", &|s| s.tool_target_m.map(|t| t[a]))],
+            )
+        })
+        .collect();
+    let p = dir.join("tool.svg");
+    panel_plot(&p, "Tool-point tracking", &panels)?;
+    files.push(p);
+    // force
+    let panels = vec![(
+        "normal contact force [N]".to_string(),
+        vec![
+            ser("commanded", &|s| Some(s.force_setpoint_n)),
+            ser("estimated", &|s| s.force_estimate_n),
+            ser("true", &|s| Some(s.force_true_n)),
+        ],
+    )];
+    let p = dir.join("force.svg");
+    panel_plot(&p, "Contact force", &panels)?;
+    files.push(p);
+    // vehicle
+    let panels = vec![
+        (
+            "base position, world [m]".to_string(),
+            vec![
+                ser("x", &|s| Some(s.base_position_world_m[0])),
+                ser("y", &|s| Some(s.base_position_world_m[1])),
+                ser("z (down)", &|s| Some(s.base_position_world_m[2])),
+            ],
+        ),
+        (
+            "base attitude [rad]".to_string(),
+            vec![ser("roll", &|s| Some(s.base_rpy_rad[0])), ser("pitch", &|s| Some(s.base_rpy_rad[1])), ser("yaw", &|s| Some(s.base_rpy_rad[2]))],
+        ),
+    ];
+    let p = dir.join("vehicle.svg");
+    panel_plot(&p, "Vehicle (arm base) motion", &panels)?;
+    files.push(p);
+    // timing
+    let panels = vec![("controller cycle period [ms]".to_string(), vec![ser("period", &|s| s.cycle_period_s.map(|x| x * 1e3))])];
+    let p = dir.join("timing.svg");
+    panel_plot(&p, "Cycle timing", &panels)?;
+    files.push(p);
+    Ok(files)
+}

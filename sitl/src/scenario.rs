@@ -1,1 +1,875 @@
-//! placeholder
+//! Scenario files (`sitl/scenarios/*.toml`): the arm, the seed, the model mismatch, the water,
+//! the vehicle (opaque table for the vehicle-motion model), the contact environment, the faults
+//! and the task as a list of phases; and an in-process runner of a scenario with the built-in
+//! [`HoldController`] (the sim-only demo, and the tests' end-to-end check).
+//!
+//! Frames: `world` is NED with the vehicle's nominal start position at the origin (yaw 0);
+//! `base` is the arm's base frame (DH {0}, as mounted on the vehicle). Every key carries its unit.
+
+use std::path::Path;
+
+use nalgebra::{Matrix3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Deserialize;
+
+use mavarm::model::{Model, ModelError, ModelParams, MAX_DOF};
+
+use crate::contact::{rpy, ContactFrame, Environment, Obstacle, Shape, SurfaceParams};
+use crate::hold::{ik_dls, HoldController, IkOptions};
+use crate::io::{DeviceMode, WireFaults};
+use crate::plant::{
+    ActuatorSpec, BaseMotionSource, JawSpec, Plant, PlantConfig, PlantError, PlantFault, PlantFaultKind, GRAVITY_M_S2,
+};
+use crate::report::{PhaseInfo, ReportSample};
+
+/// Errors loading, validating or running a scenario; they name the file or field.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("{path}: {source}")]
+    Parse { path: String, source: Box<toml::de::Error> },
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("phase {phase:?}: tool target not reachable (IK residual {residual_m:.4} m)")]
+    Unreachable { phase: String, residual_m: f64 },
+    #[error("plant: {0}")]
+    Plant(#[from] PlantError),
+    #[error("model: {0}")]
+    Model(#[from] ModelError),
+}
+
+fn invalid(field: impl Into<String>, reason: impl Into<String>) -> ScenarioError {
+    ScenarioError::Invalid { field: field.into(), reason: reason.into() }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmName {
+    Alpha5,
+    Bravo7,
+}
+
+impl ArmName {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ArmName::Alpha5 => "alpha5",
+            ArmName::Bravo7 => "bravo7",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    Bpl,
+    Dxl,
+}
+
+/// A number, or a `[lo, hi]` range drawn uniformly from the seed.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum Draw {
+    Fixed(f64),
+    Range([f64; 2]),
+}
+
+impl Draw {
+    fn draw(&self, rng: &mut ChaCha8Rng) -> f64 {
+        match *self {
+            Draw::Fixed(v) => v,
+            Draw::Range([lo, hi]) => {
+                let u: f64 = rng.gen();
+                lo + (hi - lo) * u
+            }
+        }
+    }
+    fn check(&self, field: &str, min: f64) -> Result<(), ScenarioError> {
+        let ok = match *self {
+            Draw::Fixed(v) => v.is_finite() && v >= min,
+            Draw::Range([lo, hi]) => lo.is_finite() && hi.is_finite() && lo <= hi && lo >= min,
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(invalid(format!("mismatch.{field}"), format!("must be finite, >= {min} (ranges lo <= hi)")))
+        }
+    }
+}
+
+fn one() -> Draw {
+    Draw::Fixed(1.0)
+}
+fn zero() -> Draw {
+    Draw::Fixed(0.0)
+}
+
+/// `[mismatch]`: how the TRUE arm differs from the controller's config. Scales multiply, the
+/// centre-of-buoyancy offset adds (per axis, body frame). Per-body / per-joint draws.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Mismatch {
+    pub mass_scale: Draw,
+    pub inertia_scale: Draw,
+    pub volume_scale: Draw,
+    pub cob_offset_m: Draw,
+    pub drag_coefficient_scale: Draw,
+    pub added_mass_scale: Draw,
+    pub friction_scale: Draw,
+    pub torque_constant_scale: Draw,
+    /// Static / Coulomb friction of the true joints.
+    pub static_friction_ratio: f64,
+}
+
+impl Default for Mismatch {
+    fn default() -> Self {
+        Self {
+            mass_scale: one(),
+            inertia_scale: one(),
+            volume_scale: one(),
+            cob_offset_m: zero(),
+            drag_coefficient_scale: one(),
+            added_mass_scale: one(),
+            friction_scale: one(),
+            torque_constant_scale: one(),
+            static_friction_ratio: 1.3,
+        }
+    }
+}
+
+impl Mismatch {
+    fn validate(&self) -> Result<(), ScenarioError> {
+        self.mass_scale.check("mass_scale", 0.0)?;
+        self.inertia_scale.check("inertia_scale", 0.0)?;
+        self.volume_scale.check("volume_scale", 0.0)?;
+        self.cob_offset_m.check("cob_offset_m", f64::NEG_INFINITY)?;
+        self.drag_coefficient_scale.check("drag_coefficient_scale", 0.0)?;
+        self.added_mass_scale.check("added_mass_scale", 0.0)?;
+        self.friction_scale.check("friction_scale", 0.0)?;
+        self.torque_constant_scale.check("torque_constant_scale", 0.0)?;
+        if !(self.static_friction_ratio.is_finite() && self.static_friction_ratio >= 1.0) {
+            return Err(invalid("mismatch.static_friction_ratio", "must be >= 1"));
+        }
+        Ok(())
+    }
+
+    /// The true model and actuators from the nominal ones; deterministic in `seed`.
+    pub fn apply(&self, nominal: &ModelParams, actuators: &[ActuatorSpec], seed: u64) -> (ModelParams, Vec<ActuatorSpec>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d69_736d_6174_6368);
+        let mut p = nominal.clone();
+        for j in &mut p.joints {
+            for b in &mut j.bodies {
+                b.mass_kg *= self.mass_scale.draw(&mut rng);
+                b.inertia_com_kg_m2 *= self.inertia_scale.draw(&mut rng);
+                b.volume_m3 *= self.volume_scale.draw(&mut rng);
+                for k in 0..3 {
+                    b.cob_m[k] += self.cob_offset_m.draw(&mut rng);
+                }
+            }
+            let f = self.friction_scale.draw(&mut rng);
+            j.friction_viscous *= f;
+            j.friction_coulomb *= f;
+        }
+        let d = self.drag_coefficient_scale.draw(&mut rng);
+        p.water.drag_coefficient_normal *= d;
+        p.water.drag_coefficient_axial *= d;
+        p.water.linear_drag_n_s_per_m2 *= d;
+        p.water.added_mass_coefficient *= self.added_mass_scale.draw(&mut rng);
+        let acts = actuators
+            .iter()
+            .zip(&p.joints)
+            .map(|(a, j)| ActuatorSpec {
+                torque_per_amp_nm_per_a: a.torque_per_amp_nm_per_a * self.torque_constant_scale.draw(&mut rng),
+                friction_static_nm: j.friction_coulomb * self.static_friction_ratio,
+                ..a.clone()
+            })
+            .collect();
+        (p, acts)
+    }
+}
+
+/// `[initial]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Initial {
+    pub joint_positions_rad: Vec<f64>,
+    #[serde(default)]
+    pub jaw_position_m: f64,
+}
+
+/// `[water]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Water {
+    /// Current relative to the earth, world (NED) frame.
+    pub current_world_m_s: [f64; 3],
+}
+
+/// `[plant]`: sensor and stop details of the simulated devices.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantSection {
+    pub position_resolution_rad: f64,
+    pub velocity_filter_hz: f64,
+    pub current_noise_std_a: f64,
+    pub sensor_delay_steps: usize,
+    pub stop_stiffness_nm_per_rad: f64,
+    pub stop_damping_nm_s_per_rad: f64,
+    pub temperature_c: f64,
+    pub supply_voltage_v: f64,
+}
+
+impl Default for PlantSection {
+    fn default() -> Self {
+        let s = crate::plant::SensorSpec::default();
+        let st = crate::plant::StopSpec::default();
+        Self {
+            position_resolution_rad: s.position_resolution_rad,
+            velocity_filter_hz: s.velocity_filter_hz,
+            current_noise_std_a: s.current_noise_std_a,
+            sensor_delay_steps: s.delay_steps,
+            stop_stiffness_nm_per_rad: st.stiffness_nm_per_rad,
+            stop_damping_nm_s_per_rad: st.damping_nm_s_per_rad,
+            temperature_c: s.temperature_c,
+            supply_voltage_v: s.supply_voltage_v,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObstacleKind {
+    Plane,
+    Box,
+}
+
+/// `[[contact.obstacle]]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleConfig {
+    pub name: String,
+    pub kind: ObstacleKind,
+    #[serde(default)]
+    pub frame: ContactFrame,
+    /// Plane: a point on it. Box: its centre.
+    pub position_m: [f64; 3],
+    /// Plane: the outward normal (into free space).
+    #[serde(default)]
+    pub normal: Option<[f64; 3]>,
+    /// Box: half extents and orientation.
+    #[serde(default)]
+    pub half_extents_m: Option<[f64; 3]>,
+    #[serde(default)]
+    pub rpy_rad: [f64; 3],
+    /// Overrides `[contact.surface]` for this obstacle.
+    #[serde(default)]
+    pub surface: Option<SurfaceParams>,
+}
+
+/// `[contact]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactSection {
+    pub surface: SurfaceParams,
+    pub obstacle: Vec<ObstacleConfig>,
+}
+
+impl ContactSection {
+    pub fn environment(&self) -> Result<Environment, ScenarioError> {
+        let mut obs = Vec::new();
+        for (i, o) in self.obstacle.iter().enumerate() {
+            let f = |k: &str| format!("contact.obstacle[{i}].{k}");
+            let p = Vector3::from(o.position_m);
+            let shape = match o.kind {
+                ObstacleKind::Plane => {
+                    let n = Vector3::from(o.normal.ok_or_else(|| invalid(f("normal"), "a plane needs a normal"))?);
+                    if !(n.norm() > 1e-9) {
+                        return Err(invalid(f("normal"), "must be non-zero"));
+                    }
+                    Shape::Plane { point: p, normal: n.normalize() }
+                }
+                ObstacleKind::Box => {
+                    let h = o.half_extents_m.ok_or_else(|| invalid(f("half_extents_m"), "a box needs half extents"))?;
+                    if h.iter().any(|x| !(*x > 0.0)) {
+                        return Err(invalid(f("half_extents_m"), "must be > 0"));
+                    }
+                    Shape::Box { center: p, rotation: rpy(o.rpy_rad), half_extents: Vector3::from(h) }
+                }
+            };
+            let surface = o.surface.unwrap_or(self.surface);
+            if !(surface.stiffness_n_per_m > 0.0 && surface.damping_n_s_per_m >= 0.0 && surface.friction_coefficient >= 0.0) {
+                return Err(invalid(f("surface"), "stiffness must be > 0, damping and friction >= 0"));
+            }
+            obs.push(Obstacle { name: o.name.clone(), frame: o.frame, shape, surface });
+        }
+        Ok(Environment::new(obs))
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// The device answers nothing from `start_s` to `end_s` (the emulator's).
+    Silent,
+    /// The serial port disappears at `start_s` (and comes back at `end_s`, if given) (the pty's).
+    Unplug,
+    /// The joint locks mechanically and reports a stall (the plant's).
+    Stall,
+    /// The device reports over-temperature (the plant's).
+    OverTemperature,
+}
+
+/// `[[faults.event]]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultEvent {
+    pub kind: FaultKind,
+    pub start_s: f64,
+    #[serde(default)]
+    pub end_s: Option<f64>,
+    /// Joint name (stall, over_temperature) ...
+    #[serde(default)]
+    pub joint: Option<String>,
+    /// ... or device id (silent, over_temperature).
+    #[serde(default)]
+    pub device_id: Option<u8>,
+}
+
+impl FaultEvent {
+    pub fn active_at(&self, t: f64) -> bool {
+        t >= self.start_s && self.end_s.is_none_or(|e| t < e)
+    }
+}
+
+/// `[faults]`
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Faults {
+    pub wire: WireFaults,
+    pub event: Vec<FaultEvent>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PhaseKind {
+    Free,
+    Approach,
+    Contact,
+    Slide,
+    Retract,
+    Hold,
+}
+
+impl PhaseKind {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            PhaseKind::Free => "free",
+            PhaseKind::Approach => "approach",
+            PhaseKind::Contact => "contact",
+            PhaseKind::Slide => "slide",
+            PhaseKind::Retract => "retract",
+            PhaseKind::Hold => "hold",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Trajectory {
+    /// Minimum-jerk line from where the phase starts to the target, over `move_time_s`.
+    #[default]
+    Line,
+    /// The target at once.
+    Step,
+    /// A circle (see [`Circle`]), entered from the start with a line over `move_time_s`.
+    Circle,
+}
+
+/// A circular tool path: `c + r (cos φ u + sin φ v)`, `φ = 2π t / period`, u, v ⟂ normal.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Circle {
+    pub center_m: [f64; 3],
+    pub radius_m: f64,
+    pub normal: [f64; 3],
+    pub period_s: f64,
+}
+
+impl Circle {
+    fn point(&self, t: f64) -> Vector3<f64> {
+        let n = Vector3::from(self.normal).normalize();
+        let a = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let u = (a - n * a.dot(&n)).normalize();
+        let v = n.cross(&u);
+        let ph = std::f64::consts::TAU * t / self.period_s;
+        Vector3::from(self.center_m) + (u * ph.cos() + v * ph.sin()) * self.radius_m
+    }
+}
+
+/// `[[phase]]`: one step of the task.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Phase {
+    pub name: String,
+    pub kind: PhaseKind,
+    pub duration_s: f64,
+    /// Frame of `tool_position_m`, `tool_rpy_rad` and `circle`.
+    #[serde(default)]
+    pub frame: ContactFrame,
+    #[serde(default)]
+    pub tool_position_m: Option<[f64; 3]>,
+    #[serde(default)]
+    pub tool_rpy_rad: Option<[f64; 3]>,
+    /// A joint-space target instead of a tool target (chain order).
+    #[serde(default)]
+    pub joint_positions_rad: Option<Vec<f64>>,
+    /// Normal force to regulate (0 in free space), N.
+    #[serde(default)]
+    pub force_setpoint_n: f64,
+    #[serde(default)]
+    pub trajectory: Trajectory,
+    /// Time to reach the target (default: 60 % of the phase), s.
+    #[serde(default)]
+    pub move_time_s: Option<f64>,
+    #[serde(default)]
+    pub circle: Option<Circle>,
+    #[serde(default)]
+    pub jaw_position_m: Option<f64>,
+}
+
+impl Phase {
+    fn move_time(&self) -> f64 {
+        self.move_time_s.unwrap_or(0.6 * self.duration_s).clamp(1e-3, self.duration_s.max(1e-3))
+    }
+
+    /// Tool target (phase frame) `tau` s into the phase, starting from `start`.
+    pub fn tool_target(&self, tau: f64, start: &Vector3<f64>) -> Option<Vector3<f64>> {
+        let s = min_jerk(tau / self.move_time());
+        match self.trajectory {
+            Trajectory::Circle => {
+                let c = self.circle?;
+                let p0 = c.point(0.0);
+                let tm = self.move_time();
+                if tau < tm {
+                    Some(start + (p0 - start) * s)
+                } else {
+                    Some(c.point(tau - tm))
+                }
+            }
+            Trajectory::Step => self.tool_position_m.map(Vector3::from),
+            Trajectory::Line => self.tool_position_m.map(|p| start + (Vector3::from(p) - start) * s),
+        }
+    }
+
+    pub fn tool_rotation(&self) -> Option<Matrix3<f64>> {
+        self.tool_rpy_rad.map(rpy)
+    }
+}
+
+/// `5s⁴ − … `: the minimum-jerk profile 10s³ − 15s⁴ + 6s⁵ on [0, 1], clamped.
+pub fn min_jerk(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+}
+
+fn d_physics() -> f64 {
+    2000.0
+}
+fn d_controller() -> f64 {
+    200.0
+}
+fn d_log() -> f64 {
+    100.0
+}
+fn d_rho() -> f64 {
+    1025.0
+}
+
+/// A scenario file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub arm: ArmName,
+    pub protocol: Protocol,
+    pub seed: u64,
+    #[serde(default = "d_physics")]
+    pub physics_rate_hz: f64,
+    /// Rate of the built-in hold controller in the sim-only runner.
+    #[serde(default = "d_controller")]
+    pub controller_rate_hz: f64,
+    #[serde(default = "d_log")]
+    pub log_rate_hz: f64,
+    /// Default: the sum of the phases.
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+    #[serde(default = "d_rho")]
+    pub water_density_kg_m3: f64,
+    pub initial: Initial,
+    #[serde(default)]
+    pub mismatch: Mismatch,
+    #[serde(default)]
+    pub water: Water,
+    #[serde(default)]
+    pub plant: PlantSection,
+    /// The vehicle-motion model's own section (waves, heave, pitch ...), passed through.
+    #[serde(default)]
+    pub vehicle: toml::Table,
+    #[serde(default)]
+    pub contact: ContactSection,
+    #[serde(default)]
+    pub faults: Faults,
+    pub phase: Vec<Phase>,
+}
+
+impl Scenario {
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: path.display().to_string(), source })?;
+        Self::parse(&text).map_err(|e| match e {
+            ScenarioError::Parse { source, .. } => ScenarioError::Parse { path: path.display().to_string(), source },
+            ScenarioError::Invalid { field, reason } => ScenarioError::Invalid { field: format!("{}: {field}", path.display()), reason },
+            other => other,
+        })
+    }
+
+    pub fn parse(text: &str) -> Result<Self, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse { path: "<text>".into(), source: Box::new(e) })?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Structural checks (the arm-dependent ones are in [`Scenario::joint_targets`]).
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        if !(self.physics_rate_hz >= 1000.0 && self.physics_rate_hz <= 1.0e5) {
+            return Err(invalid("physics_rate_hz", "must be in [1000, 100000]"));
+        }
+        if !(self.controller_rate_hz > 0.0 && self.controller_rate_hz <= self.physics_rate_hz) {
+            return Err(invalid("controller_rate_hz", "must be in (0, physics_rate_hz]"));
+        }
+        if !(self.log_rate_hz > 0.0 && self.log_rate_hz <= self.physics_rate_hz) {
+            return Err(invalid("log_rate_hz", "must be in (0, physics_rate_hz]"));
+        }
+        if !(self.water_density_kg_m3 >= 0.0 && self.water_density_kg_m3 < 2000.0) {
+            return Err(invalid("water_density_kg_m3", "must be in [0, 2000)"));
+        }
+        if self.duration_s.is_some_and(|d| !(d > 0.0)) {
+            return Err(invalid("duration_s", "must be > 0"));
+        }
+        self.mismatch.validate()?;
+        self.contact.environment()?;
+        if self.phase.is_empty() {
+            return Err(invalid("phase", "at least one [[phase]] is needed"));
+        }
+        for (i, p) in self.phase.iter().enumerate() {
+            let f = |k: &str| format!("phase[{i}] ({}).{k}", p.name);
+            if !(p.duration_s > 0.0 && p.duration_s.is_finite()) {
+                return Err(invalid(f("duration_s"), "must be > 0"));
+            }
+            if !(p.force_setpoint_n >= 0.0 && p.force_setpoint_n.is_finite()) {
+                return Err(invalid(f("force_setpoint_n"), "must be >= 0"));
+            }
+            let has_tool = p.tool_position_m.is_some() || (p.trajectory == Trajectory::Circle && p.circle.is_some());
+            if !has_tool && p.joint_positions_rad.is_none() {
+                return Err(invalid(f("tool_position_m"), "every phase needs a tool target or joint_positions_rad"));
+            }
+            if p.trajectory == Trajectory::Circle {
+                let c = p.circle.ok_or_else(|| invalid(f("circle"), "trajectory = \"circle\" needs [phase.circle]"))?;
+                if !(c.radius_m > 0.0 && c.period_s > 0.0 && Vector3::from(c.normal).norm() > 1e-9) {
+                    return Err(invalid(f("circle"), "radius_m and period_s must be > 0, normal non-zero"));
+                }
+            }
+            if p.kind == PhaseKind::Contact || p.kind == PhaseKind::Slide {
+                if self.contact.obstacle.is_empty() {
+                    return Err(invalid(f("kind"), "a contact/slide phase needs a [[contact.obstacle]]"));
+                }
+            } else if p.force_setpoint_n != 0.0 {
+                return Err(invalid(f("force_setpoint_n"), "only contact and slide phases have a force set-point"));
+            }
+        }
+        for (i, e) in self.faults.event.iter().enumerate() {
+            let f = |k: &str| format!("faults.event[{i}].{k}");
+            if !(e.start_s >= 0.0) || e.end_s.is_some_and(|x| !(x > e.start_s)) {
+                return Err(invalid(f("end_s"), "need 0 <= start_s < end_s"));
+            }
+            match e.kind {
+                FaultKind::Stall if e.joint.is_none() => return Err(invalid(f("joint"), "a stall names its joint")),
+                FaultKind::Silent if e.device_id.is_none() => return Err(invalid(f("device_id"), "silent needs a device_id")),
+                FaultKind::OverTemperature if e.joint.is_none() && e.device_id.is_none() => {
+                    return Err(invalid(f("joint"), "over_temperature needs a joint or device_id"))
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    pub fn total_duration_s(&self) -> f64 {
+        self.duration_s.unwrap_or_else(|| self.phase.iter().map(|p| p.duration_s).sum())
+    }
+
+    /// Phase starts and metadata.
+    pub fn phase_infos(&self) -> Vec<PhaseInfo> {
+        let mut t = 0.0;
+        self.phase
+            .iter()
+            .map(|p| {
+                let i = PhaseInfo { name: p.name.clone(), kind: p.kind.as_str().into(), start_s: t, duration_s: p.duration_s, force_setpoint_n: p.force_setpoint_n };
+                t += p.duration_s;
+                i
+            })
+            .collect()
+    }
+
+    /// Index of the phase active at `t` (the last one after the end).
+    pub fn phase_at(&self, t: f64) -> usize {
+        let mut end = 0.0;
+        for (i, p) in self.phase.iter().enumerate() {
+            end += p.duration_s;
+            if t < end {
+                return i;
+            }
+        }
+        self.phase.len() - 1
+    }
+
+    /// The plant's faults, resolved against the joint names (chain order) and device ids
+    /// (`device_ids[k]` for joint k, `jaw_device_id` for the jaws).
+    pub fn plant_faults(&self, joint_names: &[String], device_ids: &[u8], jaw_device_id: Option<u8>) -> Result<Vec<PlantFault>, ScenarioError> {
+        let mut out = Vec::new();
+        for (i, e) in self.faults.event.iter().enumerate() {
+            let by_name = |name: &str| joint_names.iter().position(|j| j == name);
+            let idx = match (&e.joint, e.device_id) {
+                (Some(j), _) => Some(by_name(j).ok_or_else(|| invalid(format!("faults.event[{i}].joint"), format!("no joint {j:?}")))?),
+                (None, Some(id)) => device_ids.iter().position(|d| *d == id).or((jaw_device_id == Some(id)).then_some(joint_names.len())),
+                _ => None,
+            };
+            let kind = match e.kind {
+                FaultKind::Stall => idx.map(|joint| PlantFaultKind::Stall { joint }),
+                FaultKind::OverTemperature => idx.map(|device| PlantFaultKind::OverTemperature { device }),
+                FaultKind::Silent | FaultKind::Unplug => None,
+            };
+            if let Some(kind) = kind {
+                out.push(PlantFault { kind, start_s: e.start_s, end_s: e.end_s });
+            }
+        }
+        Ok(out)
+    }
+
+    /// The events the emulator / pty carry out (silent device, unplug).
+    pub fn wire_events(&self) -> impl Iterator<Item = &FaultEvent> {
+        self.faults.event.iter().filter(|e| matches!(e.kind, FaultKind::Silent | FaultKind::Unplug))
+    }
+
+    /// The plant configuration of this scenario around the TRUE model and actuators.
+    pub fn plant_config(&self, true_params: ModelParams, true_actuators: Vec<ActuatorSpec>, jaw: Option<JawSpec>, faults: Vec<PlantFault>) -> Result<PlantConfig, ScenarioError> {
+        let n = true_params.joints.len();
+        if self.initial.joint_positions_rad.len() != n {
+            return Err(invalid("initial.joint_positions_rad", format!("{} values for {n} joints", self.initial.joint_positions_rad.len())));
+        }
+        let mut cfg = PlantConfig::new(true_params, true_actuators);
+        cfg.jaw = jaw;
+        cfg.physics_rate_hz = self.physics_rate_hz;
+        cfg.log_rate_hz = self.log_rate_hz;
+        cfg.log_capacity = (self.total_duration_s() * self.log_rate_hz).ceil() as usize + 2;
+        let ps = &self.plant;
+        cfg.sensors.position_resolution_rad = ps.position_resolution_rad;
+        cfg.sensors.velocity_filter_hz = ps.velocity_filter_hz;
+        cfg.sensors.current_noise_std_a = ps.current_noise_std_a;
+        cfg.sensors.delay_steps = ps.sensor_delay_steps;
+        cfg.sensors.temperature_c = ps.temperature_c;
+        cfg.sensors.supply_voltage_v = ps.supply_voltage_v;
+        cfg.stops.stiffness_nm_per_rad = ps.stop_stiffness_nm_per_rad;
+        cfg.stops.damping_nm_s_per_rad = ps.stop_damping_nm_s_per_rad;
+        cfg.environment = self.contact.environment()?;
+        cfg.water_current_world_m_s = Vector3::from(self.water.current_world_m_s);
+        cfg.faults = faults;
+        cfg.seed = self.seed;
+        cfg.q0 = self.initial.joint_positions_rad.clone();
+        cfg.jaw0_m = self.initial.jaw_position_m;
+        Ok(cfg)
+    }
+
+    /// Joint target at the END of every phase, by DLS IK from the previous one, with the base at
+    /// `t_world_base` (its nominal pose): fails with the phase's name if a target is unreachable.
+    pub fn joint_targets(&self, model: &Model, t_world_base: &nalgebra::Isometry3<f64>, limits: &[Option<(f64, f64)>]) -> Result<Vec<[f64; MAX_DOF]>, ScenarioError> {
+        let n = model.dof();
+        let mut ws = model.workspace();
+        let mut q = [0.0; MAX_DOF];
+        q[..n].copy_from_slice(&self.initial.joint_positions_rad[..n.min(self.initial.joint_positions_rad.len())]);
+        let mut out = Vec::new();
+        for p in &self.phase {
+            if let Some(j) = &p.joint_positions_rad {
+                if j.len() != n {
+                    return Err(invalid(format!("phase {:?}.joint_positions_rad", p.name), format!("{} values for {n} joints", j.len())));
+                }
+                q[..n].copy_from_slice(j);
+            } else {
+                let end = p.tool_target(p.duration_s, &Vector3::zeros()).ok_or_else(|| invalid(format!("phase {:?}", p.name), "no target"))?;
+                let (pos, rot) = to_base(p, &end, t_world_base);
+                let rot = if n >= 6 { rot } else { None };
+                let sol = ik_dls(model, &mut ws, &q[..n], &pos, rot.as_ref(), limits, &IkOptions::default())?;
+                if sol.position_error_m > 2e-3 || sol.orientation_error_rad > 0.02 {
+                    return Err(ScenarioError::Unreachable { phase: p.name.clone(), residual_m: sol.position_error_m });
+                }
+                q = sol.q;
+            }
+            out.push(q);
+        }
+        Ok(out)
+    }
+}
+
+/// A phase-frame position (and the phase's orientation) in the base frame.
+fn to_base(p: &Phase, pos: &Vector3<f64>, t_world_base: &nalgebra::Isometry3<f64>) -> (Vector3<f64>, Option<Matrix3<f64>>) {
+    match p.frame {
+        ContactFrame::Base => (*pos, p.tool_rotation()),
+        ContactFrame::World => {
+            let inv = t_world_base.inverse();
+            let r = inv.rotation.to_rotation_matrix().into_inner();
+            ((inv * nalgebra::Point3::from(*pos)).coords, p.tool_rotation().map(|rw| r * rw))
+        }
+    }
+}
+
+/// What the sim-only runner needs besides the scenario: the controller's (nominal) arm.
+#[derive(Debug, Clone)]
+pub struct SimSetup {
+    pub nominal: ModelParams,
+    pub actuators: Vec<ActuatorSpec>,
+    pub jaw: Option<JawSpec>,
+    pub joint_device_ids: Vec<u8>,
+    pub jaw_device_id: Option<u8>,
+}
+
+/// The result of a sim-only run.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    pub phases: Vec<PhaseInfo>,
+    pub samples: Vec<ReportSample>,
+    pub controller_rate_hz: f64,
+}
+
+/// Run a scenario in-process: plant (true arm) + the built-in [`HoldController`] on the
+/// measured states at `controller_rate_hz`, commanding `DeviceMode::Current` directly (what the
+/// real driver's `JointCommand::Current` does through the emulator). World-frame targets are
+/// re-solved every cycle against the base pose the plant last saw (a real controller would use
+/// the vehicle's navigation estimate).
+pub fn run_offline(scn: &Scenario, setup: &SimSetup, base: &mut dyn BaseMotionSource) -> Result<RunOutput, ScenarioError> {
+    let n = setup.nominal.joints.len();
+    let (true_params, true_acts) = scn.mismatch.apply(&setup.nominal, &setup.actuators, scn.seed);
+    let names: Vec<String> = setup.nominal.joints.iter().map(|j| j.name.clone()).collect();
+    let faults = scn.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)?;
+    let cfg = scn.plant_config(true_params, true_acts, setup.jaw.clone(), faults)?;
+    let mut plant = Plant::new(cfg)?;
+    let mut arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
+    let nominal = Model::new(&setup.nominal)?;
+    let mut ws = nominal.workspace();
+    let limits: Vec<Option<(f64, f64)>> = setup.actuators.iter().map(|a| a.position_limits_rad).collect();
+    let t0 = base.sample(0.0).t_world_base;
+    let _end_targets = scn.joint_targets(&nominal, &t0, &limits)?;
+    let mut hold = HoldController::new(&setup.nominal, &setup.actuators, &scn.initial.joint_positions_rad, None)?;
+
+    let phases = scn.phase_infos();
+    let total = scn.total_duration_s();
+    let ctrl_every = (scn.physics_rate_hz / scn.controller_rate_hz).round().max(1.0) as u64;
+    let log_every = (scn.physics_rate_hz / scn.log_rate_hz).round().max(1.0) as u64;
+    let steps = (total * scn.physics_rate_hz).round() as u64;
+    let mut samples = Vec::with_capacity((steps / log_every + 2) as usize);
+
+    let mut q_target = [0.0; MAX_DOF];
+    q_target[..n].copy_from_slice(&scn.initial.joint_positions_rad);
+    let mut q_phase_start = q_target;
+    let mut current_phase = usize::MAX;
+    let mut phase_start_tool = Vector3::zeros();
+    let mut q_meas = [0.0; MAX_DOF];
+    let mut qd_meas = [0.0; MAX_DOF];
+    let mut tool_target: Option<Vector3<f64>> = None;
+    let g_world = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+    let ik_opt = IkOptions { max_iterations: 10, ..IkOptions::default() };
+
+    for step in 0..steps {
+        let t = step as f64 / scn.physics_rate_hz;
+        if step % ctrl_every == 0 {
+            let k = scn.phase_at(t);
+            let ph = &scn.phase[k];
+            let t_wb = if step == 0 { t0 } else { plant.truth().t_world_base };
+            if k != current_phase {
+                current_phase = k;
+                q_phase_start = q_target;
+                // where the tool target starts: the previous target (or the initial pose)
+                let pose = nominal.forward_kinematics(&q_target[..n], &mut ws)?;
+                phase_start_tool = match ph.frame {
+                    ContactFrame::Base => pose.translation,
+                    ContactFrame::World => (t_wb * nalgebra::Point3::from(pose.translation)).coords,
+                };
+            }
+            let tau = t - phases[k].start_s;
+            if let Some(jt) = &ph.joint_positions_rad {
+                let s = min_jerk(tau / ph.move_time());
+                for i in 0..n {
+                    q_target[i] = q_phase_start[i] + (jt[i] - q_phase_start[i]) * s;
+                }
+                tool_target = None;
+            } else if let Some(p) = ph.tool_target(tau, &phase_start_tool) {
+                let (pb, rb) = to_base(ph, &p, &t_wb);
+                let rb = if n >= 6 { rb } else { None };
+                let sol = ik_dls(&nominal, &mut ws, &q_target[..n], &pb, rb.as_ref(), &limits, &ik_opt)?;
+                q_target = sol.q;
+                tool_target = Some(p);
+            }
+            for i in 0..n {
+                q_meas[i] = arm.devices[i].position;
+                qd_meas[i] = arm.devices[i].velocity;
+            }
+            let r_wb = t_wb.rotation.to_rotation_matrix().into_inner();
+            hold.set_gravity_base(r_wb.transpose() * g_world);
+            let cur = hold.currents(t, &q_meas[..n], &qd_meas[..n], &q_target[..n]);
+            for i in 0..n {
+                arm.devices[i].mode = DeviceMode::Current(cur[i]);
+            }
+            if let (Some(jp), Some(_)) = (ph.jaw_position_m, &setup.jaw) {
+                if let Some(d) = arm.devices.get_mut(n) {
+                    d.mode = DeviceMode::Position(jp);
+                }
+            }
+        }
+        plant.step(&mut arm, base)?;
+        if step % log_every == 0 {
+            let k = scn.phase_at(t);
+            let ph = &scn.phase[k];
+            let tr = plant.truth();
+            let tool = match ph.frame {
+                ContactFrame::Base => tr.t_base_tool.translation.vector,
+                ContactFrame::World => tr.t_world_tool.translation.vector,
+            };
+            let orientation_error_rad = ph.tool_rotation().filter(|_| n >= 6 && ph.joint_positions_rad.is_none()).map(|rt| {
+                let r_now = match ph.frame {
+                    ContactFrame::Base => tr.t_base_tool.rotation.to_rotation_matrix().into_inner(),
+                    ContactFrame::World => tr.t_world_tool.rotation.to_rotation_matrix().into_inner(),
+                };
+                nalgebra::Rotation3::from_matrix_unchecked(rt * r_now.transpose()).angle()
+            });
+            let (roll, pitch, yaw) = tr.t_world_base.rotation.euler_angles();
+            samples.push(ReportSample {
+                t_s: tr.t_s,
+                phase: k,
+                n,
+                q_rad: tr.q,
+                q_target_rad: q_target,
+                tool_m: tool.into(),
+                tool_target_m: tool_target.map(Into::into),
+                orientation_error_rad,
+                force_true_n: tr.contact.normal_force_n,
+                force_setpoint_n: ph.force_setpoint_n,
+                force_estimate_n: None,
+                base_position_world_m: tr.t_world_base.translation.vector.into(),
+                base_rpy_rad: [roll, pitch, yaw],
+                cycle_period_s: Some(1.0 / scn.controller_rate_hz),
+            });
+        }
+    }
+    Ok(RunOutput { phases, samples, controller_rate_hz: scn.physics_rate_hz / ctrl_every as f64 })
+}
