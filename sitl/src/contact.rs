@@ -41,7 +41,12 @@ pub struct SurfaceParams {
 
 impl Default for SurfaceParams {
     fn default() -> Self {
-        Self { stiffness_n_per_m: 5000.0, damping_n_s_per_m: 50.0, friction_coefficient: 0.3, stick_velocity_m_s: 0.005 }
+        Self {
+            stiffness_n_per_m: 5000.0,
+            damping_n_s_per_m: 50.0,
+            friction_coefficient: 0.3,
+            stick_velocity_m_s: 0.005,
+        }
     }
 }
 
@@ -49,9 +54,16 @@ impl Default for SurfaceParams {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Shape {
     /// The half-space `(p − point)·normal ≤ 0` is solid; `normal` (unit) points into free space.
-    Plane { point: Vector3<f64>, normal: Vector3<f64> },
+    Plane {
+        point: Vector3<f64>,
+        normal: Vector3<f64>,
+    },
     /// A solid box: centre, orientation (box axes in the frame), half extents.
-    Box { center: Vector3<f64>, rotation: Matrix3<f64>, half_extents: Vector3<f64> },
+    Box {
+        center: Vector3<f64>,
+        rotation: Matrix3<f64>,
+        half_extents: Vector3<f64>,
+    },
 }
 
 /// One obstacle.
@@ -70,7 +82,11 @@ pub fn penetration(shape: &Shape, p: &Vector3<f64>) -> Option<(f64, Vector3<f64>
             let d = -(p - point).dot(normal);
             (d > 0.0).then_some((d, *normal))
         }
-        Shape::Box { center, rotation, half_extents } => {
+        Shape::Box {
+            center,
+            rotation,
+            half_extents,
+        } => {
             let local = rotation.tr_mul(&(p - center));
             let mut best: Option<(f64, Vector3<f64>)> = None;
             for k in 0..3 {
@@ -137,7 +153,9 @@ impl Environment {
                 ContactFrame::World => (p_world.coords, v_world),
                 ContactFrame::Base => (*p_base, *v_base),
             };
-            let Some((depth, n)) = penetration(&ob.shape, &p) else { continue };
+            let Some((depth, n)) = penetration(&ob.shape, &p) else {
+                continue;
+            };
             let s = &ob.surface;
             let rate = -v.dot(&n);
             let fn_mag = (s.stiffness_n_per_m * depth + s.damping_n_s_per_m * rate).max(0.0);
@@ -173,35 +191,70 @@ mod tests {
         Environment::new(vec![Obstacle {
             name: "wall".into(),
             frame: ContactFrame::World,
-            shape: Shape::Plane { point: Vector3::new(1.0, 0.0, 0.0), normal: Vector3::new(-1.0, 0.0, 0.0) },
-            surface: SurfaceParams { stiffness_n_per_m: 1000.0, damping_n_s_per_m: 10.0, ..Default::default() },
+            shape: Shape::Plane {
+                point: Vector3::new(1.0, 0.0, 0.0),
+                normal: Vector3::new(-1.0, 0.0, 0.0),
+            },
+            surface: SurfaceParams {
+                stiffness_n_per_m: 1000.0,
+                damping_n_s_per_m: 10.0,
+                ..Default::default()
+            },
         }])
     }
 
     #[test]
     fn static_penetration_gives_k_delta() {
         let e = wall();
-        let c = e.evaluate(&Vector3::new(1.004, 0.0, 0.0), &Vector3::zeros(), &Isometry3::identity(), &Vector3::zeros(), &Vector3::zeros());
+        let c = e.evaluate(
+            &Vector3::new(1.004, 0.0, 0.0),
+            &Vector3::zeros(),
+            &Isometry3::identity(),
+            &Vector3::zeros(),
+            &Vector3::zeros(),
+        );
         assert!(c.active);
         assert!((c.normal_force_n - 4.0).abs() < 1e-9);
         assert!((c.force_on_env_base.x - 4.0).abs() < 1e-9);
-        let free = e.evaluate(&Vector3::new(0.99, 0.0, 0.0), &Vector3::zeros(), &Isometry3::identity(), &Vector3::zeros(), &Vector3::zeros());
+        let free = e.evaluate(
+            &Vector3::new(0.99, 0.0, 0.0),
+            &Vector3::zeros(),
+            &Isometry3::identity(),
+            &Vector3::zeros(),
+            &Vector3::zeros(),
+        );
         assert!(!free.active && free.normal_force_n == 0.0);
     }
 
     #[test]
     fn leaving_fast_never_pulls_and_friction_opposes_slip() {
         let e = wall();
-        let c = e.evaluate(&Vector3::new(1.001, 0.0, 0.0), &Vector3::new(-1.0, 0.0, 0.0), &Isometry3::identity(), &Vector3::zeros(), &Vector3::zeros());
+        let c = e.evaluate(
+            &Vector3::new(1.001, 0.0, 0.0),
+            &Vector3::new(-1.0, 0.0, 0.0),
+            &Isometry3::identity(),
+            &Vector3::zeros(),
+            &Vector3::zeros(),
+        );
         assert_eq!(c.normal_force_n, 0.0);
-        let s = e.evaluate(&Vector3::new(1.01, 0.0, 0.0), &Vector3::new(0.0, 1.0, 0.0), &Isometry3::identity(), &Vector3::zeros(), &Vector3::zeros());
+        let s = e.evaluate(
+            &Vector3::new(1.01, 0.0, 0.0),
+            &Vector3::new(0.0, 1.0, 0.0),
+            &Isometry3::identity(),
+            &Vector3::zeros(),
+            &Vector3::zeros(),
+        );
         assert!((s.normal_force_n - 10.0).abs() < 1e-9);
         assert!(s.force_on_tool_world.y < -2.99 && s.force_on_tool_world.y > -3.0);
     }
 
     #[test]
     fn box_depth_is_nearest_face() {
-        let shape = Shape::Box { center: Vector3::zeros(), rotation: Matrix3::identity(), half_extents: Vector3::new(0.1, 0.2, 0.3) };
+        let shape = Shape::Box {
+            center: Vector3::zeros(),
+            rotation: Matrix3::identity(),
+            half_extents: Vector3::new(0.1, 0.2, 0.3),
+        };
         let (d, n) = penetration(&shape, &Vector3::new(0.09, 0.0, 0.0)).unwrap();
         assert!((d - 0.01).abs() < 1e-12 && n == Vector3::x());
         assert!(penetration(&shape, &Vector3::new(0.11, 0.0, 0.0)).is_none());

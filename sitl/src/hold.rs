@@ -8,7 +8,9 @@
 
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 
-use mavarm::model::{Jacobian, JointMatrix, Model, ModelError, ModelParams, Terms, Workspace, MAX_DOF};
+use mavarm::model::{
+    Jacobian, JointMatrix, Model, ModelError, ModelParams, Terms, Workspace, MAX_DOF,
+};
 
 use crate::plant::ActuatorSpec;
 
@@ -40,11 +42,20 @@ pub struct HoldController {
 impl HoldController {
     /// From the controller's nominal model and actuator constants, with gains from
     /// [`HoldController::auto_gains`] at `q_ref` unless given.
-    pub fn new(nominal: &ModelParams, actuators: &[ActuatorSpec], q_ref: &[f64], gains: Option<HoldGains>) -> Result<Self, ModelError> {
+    pub fn new(
+        nominal: &ModelParams,
+        actuators: &[ActuatorSpec],
+        q_ref: &[f64],
+        gains: Option<HoldGains>,
+    ) -> Result<Self, ModelError> {
         let model = Model::new(nominal)?;
         let n = model.dof();
         if actuators.len() != n || q_ref.len() != n {
-            return Err(ModelError::Dimension { what: "actuators / q_ref", expected: n, got: actuators.len().min(q_ref.len()) });
+            return Err(ModelError::Dimension {
+                what: "actuators / q_ref",
+                expected: n,
+                got: actuators.len().min(q_ref.len()),
+            });
         }
         let mut ws = model.workspace();
         let gains = match gains {
@@ -55,7 +66,11 @@ impl HoldController {
         let mut imax = [0.0; MAX_DOF];
         let mut emax = [0.0; MAX_DOF];
         for (k, a) in actuators.iter().enumerate() {
-            tpa[k] = if a.torque_per_amp_nm_per_a > 0.0 { a.torque_per_amp_nm_per_a } else { 1.0 };
+            tpa[k] = if a.torque_per_amp_nm_per_a > 0.0 {
+                a.torque_per_amp_nm_per_a
+            } else {
+                1.0
+            };
             imax[k] = a.current_max_a;
             emax[k] = a.effort_max_nm;
         }
@@ -70,18 +85,32 @@ impl HoldController {
             gains,
             integral: [0.0; MAX_DOF],
             last_t: None,
-            terms: Terms { gravity: true, buoyancy: true, ..Terms::none() },
+            terms: Terms {
+                gravity: true,
+                buoyancy: true,
+                ..Terms::none()
+            },
         })
     }
 
     /// Gains placing each joint near 2 Hz with ζ ≈ 0.8 on the nominal M's diagonal (with added
     /// mass), with a stiffness floor of 25 N·m/rad (light wrist joints are friction-dominated),
     /// `Ki = Kp · 1 /s` and an integral limit of half the joint's effort.
-    pub fn auto_gains(model: &Model, ws: &mut Workspace, q_ref: &[f64], actuators: &[ActuatorSpec]) -> Result<HoldGains, ModelError> {
+    pub fn auto_gains(
+        model: &Model,
+        ws: &mut Workspace,
+        q_ref: &[f64],
+        actuators: &[ActuatorSpec],
+    ) -> Result<HoldGains, ModelError> {
         let mut m = JointMatrix::zeros();
         model.mass_matrix(q_ref, Terms::all(), ws, &mut m)?;
         let w = std::f64::consts::TAU * 2.0;
-        let mut g = HoldGains { kp: [0.0; MAX_DOF], kd: [0.0; MAX_DOF], ki: [0.0; MAX_DOF], integral_limit_nm: [0.0; MAX_DOF] };
+        let mut g = HoldGains {
+            kp: [0.0; MAX_DOF],
+            kd: [0.0; MAX_DOF],
+            ki: [0.0; MAX_DOF],
+            integral_limit_nm: [0.0; MAX_DOF],
+        };
         for k in 0..model.dof() {
             let mk = m[(k, k)].max(1e-4);
             let kp = (mk * w * w).max(25.0);
@@ -107,7 +136,13 @@ impl HoldController {
     }
 
     /// Joint torques, N·m (the first n entries).
-    pub fn torques(&mut self, t_s: f64, q_meas: &[f64], qd_meas: &[f64], target: &[f64]) -> [f64; MAX_DOF] {
+    pub fn torques(
+        &mut self,
+        t_s: f64,
+        q_meas: &[f64],
+        qd_meas: &[f64],
+        target: &[f64],
+    ) -> [f64; MAX_DOF] {
         let n = self.n;
         let mut out = [0.0; MAX_DOF];
         if q_meas.len() < n || qd_meas.len() < n || target.len() < n {
@@ -116,25 +151,47 @@ impl HoldController {
         let dt = self.last_t.map_or(0.0, |l| (t_s - l).clamp(0.0, 0.1));
         self.last_t = Some(t_s);
         let mut g = [0.0; MAX_DOF];
-        if self.model.gravity_torques(&q_meas[..n], &self.gravity_base, self.terms, &mut self.ws, &mut g[..n]).is_err() {
+        if self
+            .model
+            .gravity_torques(
+                &q_meas[..n],
+                &self.gravity_base,
+                self.terms,
+                &mut self.ws,
+                &mut g[..n],
+            )
+            .is_err()
+        {
             g = [0.0; MAX_DOF];
         }
         for k in 0..n {
             let e = target[k] - q_meas[k];
             let lim = self.gains.integral_limit_nm[k];
             self.integral[k] = (self.integral[k] + self.gains.ki[k] * e * dt).clamp(-lim, lim);
-            let tau = self.gains.kp[k] * e - self.gains.kd[k] * qd_meas[k] + self.integral[k] + g[k];
-            out[k] = if tau.is_finite() { tau.clamp(-self.effort_max[k], self.effort_max[k]) } else { 0.0 };
+            let tau =
+                self.gains.kp[k] * e - self.gains.kd[k] * qd_meas[k] + self.integral[k] + g[k];
+            out[k] = if tau.is_finite() {
+                tau.clamp(-self.effort_max[k], self.effort_max[k])
+            } else {
+                0.0
+            };
         }
         out
     }
 
     /// Motor currents, A (the first n entries), for `JointCommand::Current`.
-    pub fn currents(&mut self, t_s: f64, q_meas: &[f64], qd_meas: &[f64], target: &[f64]) -> [f64; MAX_DOF] {
+    pub fn currents(
+        &mut self,
+        t_s: f64,
+        q_meas: &[f64],
+        qd_meas: &[f64],
+        target: &[f64],
+    ) -> [f64; MAX_DOF] {
         let tau = self.torques(t_s, q_meas, qd_meas, target);
         let mut i = [0.0; MAX_DOF];
         for k in 0..self.n {
-            i[k] = (tau[k] / self.torque_per_amp[k]).clamp(-self.current_max[k], self.current_max[k]);
+            i[k] =
+                (tau[k] / self.torque_per_amp[k]).clamp(-self.current_max[k], self.current_max[k]);
         }
         i
     }
@@ -192,7 +249,13 @@ pub fn ik_dls(
     let mut q = [0.0; MAX_DOF];
     q[..n].copy_from_slice(&q_init[..n.min(q_init.len())]);
     let mut jac = Jacobian::zeros();
-    let mut sol = IkSolution { q, position_error_m: f64::INFINITY, orientation_error_rad: 0.0, iterations: 0, converged: false };
+    let mut sol = IkSolution {
+        q,
+        position_error_m: f64::INFINITY,
+        orientation_error_rad: 0.0,
+        iterations: 0,
+        converged: false,
+    };
     let wo = opt.orientation_weight_m_per_rad;
     for it in 0..=opt.max_iterations {
         let pose = model.tool_jacobian(&q[..n], ws, &mut jac)?;
@@ -204,7 +267,13 @@ pub fn ik_dls(
             }
             None => Vector3::zeros(),
         };
-        sol = IkSolution { q, position_error_m: ep.norm(), orientation_error_rad: eo.norm(), iterations: it, converged: false };
+        sol = IkSolution {
+            q,
+            position_error_m: ep.norm(),
+            orientation_error_rad: eo.norm(),
+            iterations: it,
+            converged: false,
+        };
         if ep.norm() < opt.position_tolerance_m && eo.norm() < opt.orientation_tolerance_rad {
             sol.converged = true;
             return Ok(sol);
@@ -224,10 +293,16 @@ pub fn ik_dls(
         for r in 0..6 {
             a[(r, r)] += lam2;
         }
-        let Some(y) = a.cholesky().map(|c| c.solve(&e)) else { break };
+        let Some(y) = a.cholesky().map(|c| c.solve(&e)) else {
+            break;
+        };
         let dq = jw.transpose() * y;
         let big = (0..n).map(|k| dq[k].abs()).fold(0.0, f64::max);
-        let s = if big > opt.max_step_rad { opt.max_step_rad / big } else { 1.0 };
+        let s = if big > opt.max_step_rad {
+            opt.max_step_rad / big
+        } else {
+            1.0
+        };
         for k in 0..n {
             q[k] += dq[k] * s;
             if let Some(Some((lo, hi))) = limits.get(k) {

@@ -3,10 +3,10 @@
 //! The plant uses the library's model with its OWN (true) parameters; the controller only ever
 //! sees it through the serial protocols and MAVLink, exactly as it sees a real vehicle.
 
-pub mod io;
-pub mod pty;
 pub mod contact;
 pub mod hold;
+pub mod io;
 pub mod plant;
+pub mod pty;
 pub mod report;
 pub mod scenario;

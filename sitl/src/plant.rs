@@ -32,8 +32,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use mavarm::model::{
-    cholesky_solve, BaseMotion, Jacobian, JointMatrix, Model, ModelError, ModelParams, Terms, Workspace, Wrench,
-    MAX_DOF,
+    cholesky_solve, BaseMotion, Jacobian, JointMatrix, Model, ModelError, ModelParams, Terms,
+    Workspace, Wrench, MAX_DOF,
 };
 
 use crate::contact::{ContactState, Environment};
@@ -52,11 +52,19 @@ pub enum PlantError {
     #[error("device for joint {joint:?} is missing from the simulated arm")]
     MissingDevice { joint: String },
     #[error("simulation diverged at t = {t_s:.4} s (joint {joint}: q = {q}, q̇ = {qd})")]
-    Diverged { t_s: f64, joint: usize, q: f64, qd: f64 },
+    Diverged {
+        t_s: f64,
+        joint: usize,
+        q: f64,
+        qd: f64,
+    },
 }
 
 fn cfg_err(field: impl Into<String>, reason: impl Into<String>) -> PlantError {
-    PlantError::Config { field: field.into(), reason: reason.into() }
+    PlantError::Config {
+        field: field.into(),
+        reason: reason.into(),
+    }
 }
 
 /// One joint's actuator and limits (the TRUE values in the plant; the nominal ones in a controller).
@@ -135,7 +143,12 @@ pub struct StopSpec {
 
 impl Default for StopSpec {
     fn default() -> Self {
-        Self { stiffness_nm_per_rad: 2000.0, damping_nm_s_per_rad: 5.0, jaw_stiffness_n_per_m: 2.0e4, jaw_damping_n_s_per_m: 100.0 }
+        Self {
+            stiffness_nm_per_rad: 2000.0,
+            damping_nm_s_per_rad: 5.0,
+            jaw_stiffness_n_per_m: 2.0e4,
+            jaw_damping_n_s_per_m: 100.0,
+        }
     }
 }
 
@@ -156,10 +169,24 @@ pub struct DeviceLoopGains {
 
 impl DeviceLoopGains {
     pub fn joints_default() -> Self {
-        Self { hold_kp: 300.0, hold_kd: 3.0, position_kp: 150.0, position_kd: 2.0, velocity_kp: 10.0, velocity_ki: 100.0 }
+        Self {
+            hold_kp: 300.0,
+            hold_kd: 3.0,
+            position_kp: 150.0,
+            position_kd: 2.0,
+            velocity_kp: 10.0,
+            velocity_ki: 100.0,
+        }
     }
     pub fn jaw_default() -> Self {
-        Self { hold_kp: 2.0e4, hold_kd: 100.0, position_kp: 1.0e4, position_kd: 80.0, velocity_kp: 200.0, velocity_ki: 5000.0 }
+        Self {
+            hold_kp: 2.0e4,
+            hold_kd: 100.0,
+            position_kp: 1.0e4,
+            position_kd: 80.0,
+            velocity_kp: 200.0,
+            velocity_ki: 5000.0,
+        }
     }
 }
 
@@ -303,14 +330,20 @@ pub struct FixedBase {
 impl FixedBase {
     /// A base whose frame is the world's, gravity `gravity_base` in it.
     pub fn with_gravity(gravity_base: Vector3<f64>) -> Self {
-        Self { t_world_base: Isometry3::identity(), gravity_world: gravity_base }
+        Self {
+            t_world_base: Isometry3::identity(),
+            gravity_world: gravity_base,
+        }
     }
 }
 
 impl BaseMotionSource for FixedBase {
     fn sample(&mut self, _t: f64) -> BaseSample {
         let g = self.t_world_base.rotation.inverse() * self.gravity_world;
-        BaseSample { motion: BaseMotion::fixed(g), t_world_base: self.t_world_base }
+        BaseSample {
+            motion: BaseMotion::fixed(g),
+            t_world_base: self.t_world_base,
+        }
     }
 }
 
@@ -329,7 +362,13 @@ pub struct SinusoidalVehicle {
 }
 
 impl SinusoidalVehicle {
-    pub fn new(t_vehicle_base: Isometry3<f64>, heave_amplitude_m: f64, heave_period_s: f64, pitch_amplitude_rad: f64, pitch_period_s: f64) -> Self {
+    pub fn new(
+        t_vehicle_base: Isometry3<f64>,
+        heave_amplitude_m: f64,
+        heave_period_s: f64,
+        pitch_amplitude_rad: f64,
+        pitch_period_s: f64,
+    ) -> Self {
         Self {
             t_world_vehicle0: Isometry3::identity(),
             t_vehicle_base,
@@ -356,7 +395,11 @@ impl BaseMotionSource for SinusoidalVehicle {
     fn sample(&mut self, t: f64) -> BaseSample {
         let (z, zd, zdd) = sine(self.heave_amplitude_m, self.heave_period_s, t);
         let (th, thd, thdd) = sine(self.pitch_amplitude_rad, self.pitch_period_s, t);
-        let r0 = self.t_world_vehicle0.rotation.to_rotation_matrix().into_inner();
+        let r0 = self
+            .t_world_vehicle0
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
         let r_wv = r0 * *nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), th).matrix();
         let p_wv = self.t_world_vehicle0.translation.vector + Vector3::new(0.0, 0.0, z);
         let v_wv = Vector3::new(0.0, 0.0, zd);
@@ -364,7 +407,11 @@ impl BaseMotionSource for SinusoidalVehicle {
         let w_v = Vector3::new(0.0, thd, 0.0);
         let al_v = Vector3::new(0.0, thdd, 0.0);
         let p_vb = self.t_vehicle_base.translation.vector;
-        let r_vb = self.t_vehicle_base.rotation.to_rotation_matrix().into_inner();
+        let r_vb = self
+            .t_vehicle_base
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
         let p_wb = p_wv + r_wv * p_vb;
         let v_wb = v_wv + r_wv * w_v.cross(&p_vb);
         let a_wb = a_wv + r_wv * (al_v.cross(&p_vb) + w_v.cross(&w_v.cross(&p_vb)));
@@ -378,7 +425,10 @@ impl BaseMotionSource for SinusoidalVehicle {
             gravity: r_wb.transpose() * self.gravity_world,
             water_velocity: Vector3::zeros(),
         };
-        BaseSample { motion, t_world_base: Isometry3::from_parts(p_wb.into(), rot) }
+        BaseSample {
+            motion,
+            t_world_base: Isometry3::from_parts(p_wb.into(), rot),
+        }
     }
 }
 
@@ -521,16 +571,28 @@ impl Plant {
         let model = Model::new(&cfg.params)?;
         let n = model.dof();
         if cfg.actuators.len() != n {
-            return Err(cfg_err("actuators", format!("{} given for {n} joints", cfg.actuators.len())));
+            return Err(cfg_err(
+                "actuators",
+                format!("{} given for {n} joints", cfg.actuators.len()),
+            ));
         }
         if !(cfg.physics_rate_hz >= 1000.0 && cfg.physics_rate_hz.is_finite()) {
-            return Err(cfg_err("physics_rate_hz", format!("must be >= 1000, got {}", cfg.physics_rate_hz)));
+            return Err(cfg_err(
+                "physics_rate_hz",
+                format!("must be >= 1000, got {}", cfg.physics_rate_hz),
+            ));
         }
         if cfg.q0.len() != n {
-            return Err(cfg_err("q0", format!("{} values for {n} joints", cfg.q0.len())));
+            return Err(cfg_err(
+                "q0",
+                format!("{} values for {n} joints", cfg.q0.len()),
+            ));
         }
         if cfg.sensors.delay_steps >= MAX_DELAY {
-            return Err(cfg_err("sensors.delay_steps", format!("must be < {MAX_DELAY}")));
+            return Err(cfg_err(
+                "sensors.delay_steps",
+                format!("must be < {MAX_DELAY}"),
+            ));
         }
         for (i, a) in cfg.actuators.iter().enumerate() {
             for (k, v) in [
@@ -540,7 +602,10 @@ impl Plant {
                 ("friction_static_nm", a.friction_static_nm),
             ] {
                 if !(v.is_finite() && v >= 0.0) {
-                    return Err(cfg_err(format!("actuators[{i}].{k}"), format!("must be finite and >= 0, got {v}")));
+                    return Err(cfg_err(
+                        format!("actuators[{i}].{k}"),
+                        format!("must be finite and >= 0, got {v}"),
+                    ));
                 }
             }
         }
@@ -550,13 +615,20 @@ impl Plant {
                     return Err(cfg_err("faults", format!("stall: no joint {joint}")))
                 }
                 PlantFaultKind::OverTemperature { device } if device > n => {
-                    return Err(cfg_err("faults", format!("over_temperature: no device {device}")))
+                    return Err(cfg_err(
+                        "faults",
+                        format!("over_temperature: no device {device}"),
+                    ))
                 }
                 _ => {}
             }
         }
         let dt = 1.0 / cfg.physics_rate_hz;
-        let log_every = if cfg.log_rate_hz > 0.0 { (cfg.physics_rate_hz / cfg.log_rate_hz).round().max(1.0) as u64 } else { 0 };
+        let log_every = if cfg.log_rate_hz > 0.0 {
+            (cfg.physics_rate_hz / cfg.log_rate_hz).round().max(1.0) as u64
+        } else {
+            0
+        };
         let mut q = [0.0; MAX_DOF];
         q[..n].copy_from_slice(&cfg.q0);
         let names = cfg.params.joints.iter().map(|j| j.name.clone()).collect();
@@ -596,15 +668,26 @@ impl Plant {
             d.enc_pos = quantise(x, res);
             d.enc_prev = d.enc_pos;
             d.enc_init = true;
-            d.delay = [Measured { position: d.enc_pos, velocity: 0.0, current_a: 0.0 }; MAX_DELAY];
+            d.delay = [Measured {
+                position: d.enc_pos,
+                velocity: 0.0,
+                current_a: 0.0,
+            }; MAX_DELAY];
         }
         Ok(p)
     }
 
     /// A `SimArm` with one device per joint (ids given, chain order) and the jaws if configured.
-    pub fn make_sim_arm(&self, joint_device_ids: &[u8], jaw_device_id: Option<u8>) -> Result<SimArm, PlantError> {
+    pub fn make_sim_arm(
+        &self,
+        joint_device_ids: &[u8],
+        jaw_device_id: Option<u8>,
+    ) -> Result<SimArm, PlantError> {
         if joint_device_ids.len() != self.n {
-            return Err(cfg_err("joint_device_ids", format!("{} ids for {} joints", joint_device_ids.len(), self.n)));
+            return Err(cfg_err(
+                "joint_device_ids",
+                format!("{} ids for {} joints", joint_device_ids.len(), self.n),
+            ));
         }
         let mut arm = SimArm::default();
         for (i, id) in joint_device_ids.iter().enumerate() {
@@ -670,25 +753,40 @@ impl Plant {
     }
 
     fn has_friction(&self, k: usize) -> bool {
-        self.cfg.params.joints[k].friction_coulomb > 0.0 || self.cfg.actuators[k].friction_static_nm > 0.0
+        self.cfg.params.joints[k].friction_coulomb > 0.0
+            || self.cfg.actuators[k].friction_static_nm > 0.0
     }
 
     fn stalled(&self, j: usize) -> bool {
-        self.cfg.faults.iter().any(|f| f.kind == PlantFaultKind::Stall { joint: j } && f.active_at(self.t))
+        self.cfg
+            .faults
+            .iter()
+            .any(|f| f.kind == PlantFaultKind::Stall { joint: j } && f.active_at(self.t))
     }
     fn over_temperature(&self, d: usize) -> bool {
-        self.cfg.faults.iter().any(|f| f.kind == PlantFaultKind::OverTemperature { device: d } && f.active_at(self.t))
+        self.cfg
+            .faults
+            .iter()
+            .any(|f| f.kind == PlantFaultKind::OverTemperature { device: d } && f.active_at(self.t))
     }
 
     fn resolve(&mut self, arm: &SimArm) -> Result<(), PlantError> {
         let count = self.n + usize::from(self.cfg.jaw.is_some());
         for k in 0..count {
-            let name = if k < self.n { self.names[k].as_str() } else { self.cfg.jaw.as_ref().map_or("jaw", |j| j.name.as_str()) };
-            let ok = self.dev[k].index.is_some_and(|i| arm.devices.get(i).is_some_and(|d| d.joint == name));
+            let name = if k < self.n {
+                self.names[k].as_str()
+            } else {
+                self.cfg.jaw.as_ref().map_or("jaw", |j| j.name.as_str())
+            };
+            let ok = self.dev[k]
+                .index
+                .is_some_and(|i| arm.devices.get(i).is_some_and(|d| d.joint == name));
             if !ok {
                 let idx = arm.devices.iter().position(|d| d.joint == name);
                 if idx.is_none() {
-                    return Err(PlantError::MissingDevice { joint: name.to_string() });
+                    return Err(PlantError::MissingDevice {
+                        joint: name.to_string(),
+                    });
                 }
                 self.dev[k].index = idx;
             }
@@ -701,19 +799,31 @@ impl Plant {
         let linear = k >= self.n;
         let (gains, x_true, max_a) = if linear {
             let j = self.cfg.jaw.as_ref();
-            (self.cfg.jaw_loops, self.jaw_x, j.map_or(0.0, |j| j.current_max_a))
+            (
+                self.cfg.jaw_loops,
+                self.jaw_x,
+                j.map_or(0.0, |j| j.current_max_a),
+            )
         } else {
-            (self.cfg.joint_loops, self.q[k], self.cfg.actuators[k].current_max_a)
+            (
+                self.cfg.joint_loops,
+                self.q[k],
+                self.cfg.actuators[k].current_max_a,
+            )
         };
         let k_out = if linear {
-            self.cfg.jaw.as_ref().map_or(1.0, |j| j.force_per_amp_n_per_a)
+            self.cfg
+                .jaw
+                .as_ref()
+                .map_or(1.0, |j| j.force_per_amp_n_per_a)
         } else {
             self.cfg.actuators[k].torque_per_amp_nm_per_a
         };
         let k_out = if k_out > 0.0 { k_out } else { 1.0 };
         let limit = dev.current_limit_a.map_or(max_a, |l| l.abs().min(max_a));
         let st = &mut self.dev[k];
-        let mode_changed = std::mem::discriminant(&st.last_mode) != std::mem::discriminant(&dev.mode);
+        let mode_changed =
+            std::mem::discriminant(&st.last_mode) != std::mem::discriminant(&dev.mode);
         if mode_changed {
             st.integral = 0.0;
             if dev.mode == DeviceMode::Hold {
@@ -726,15 +836,22 @@ impl Plant {
         let i = match dev.mode {
             DeviceMode::Off => 0.0,
             DeviceMode::Current(i) => i,
-            DeviceMode::Hold => (gains.hold_kp * (st.hold_position - x) - gains.hold_kd * v) / k_out,
+            DeviceMode::Hold => {
+                (gains.hold_kp * (st.hold_position - x) - gains.hold_kd * v) / k_out
+            }
             DeviceMode::Position(p) => {
-                let p = dev.position_limits.map_or(p, |(lo, hi)| if lo < hi { p.clamp(lo, hi) } else { p });
+                let p = dev
+                    .position_limits
+                    .map_or(p, |(lo, hi)| if lo < hi { p.clamp(lo, hi) } else { p });
                 (gains.position_kp * (p - x) - gains.position_kd * v) / k_out
             }
             DeviceMode::Velocity(vs) => {
-                let vs = dev.velocity_limit.map_or(vs, |l| vs.clamp(-l.abs(), l.abs()));
+                let vs = dev
+                    .velocity_limit
+                    .map_or(vs, |l| vs.clamp(-l.abs(), l.abs()));
                 let e = vs - v;
-                let unclamped = (gains.velocity_kp * e + gains.velocity_ki * (st.integral + e * dt)) / k_out;
+                let unclamped =
+                    (gains.velocity_kp * e + gains.velocity_ki * (st.integral + e * dt)) / k_out;
                 // anti-windup: integrate only while not saturated in the same direction
                 if unclamped.abs() < limit || unclamped.signum() != e.signum() {
                     st.integral += e * dt;
@@ -742,13 +859,21 @@ impl Plant {
                 (gains.velocity_kp * e + gains.velocity_ki * st.integral) / k_out
             }
         };
-        let i = if i.is_finite() { i.clamp(-limit, limit) } else { 0.0 };
+        let i = if i.is_finite() {
+            i.clamp(-limit, limit)
+        } else {
+            0.0
+        };
         st.current_a = i;
         i
     }
 
     /// One physics step: read the devices' commands, integrate, write the sensors back.
-    pub fn step(&mut self, arm: &mut SimArm, base: &mut dyn BaseMotionSource) -> Result<(), PlantError> {
+    pub fn step(
+        &mut self,
+        arm: &mut SimArm,
+        base: &mut dyn BaseMotionSource,
+    ) -> Result<(), PlantError> {
         self.resolve(arm)?;
         let n = self.n;
         let dt = self.dt;
@@ -776,9 +901,11 @@ impl Plant {
                 let s = &self.cfg.stops;
                 let (q, qd) = (self.q[k], self.qd[k]);
                 if q > hi {
-                    tau[k] -= (s.stiffness_nm_per_rad * (q - hi) + s.damping_nm_s_per_rad * qd).max(0.0);
+                    tau[k] -=
+                        (s.stiffness_nm_per_rad * (q - hi) + s.damping_nm_s_per_rad * qd).max(0.0);
                 } else if q < lo {
-                    tau[k] += (s.stiffness_nm_per_rad * (lo - q) - s.damping_nm_s_per_rad * qd).max(0.0);
+                    tau[k] +=
+                        (s.stiffness_nm_per_rad * (lo - q) - s.damping_nm_s_per_rad * qd).max(0.0);
                 }
             }
         }
@@ -786,7 +913,9 @@ impl Plant {
         // --- kinematics and contact at the present state
         let q = self.q;
         let qd = self.qd;
-        let pose = self.model.tool_jacobian(&q[..n], &mut self.ws, &mut self.jac)?;
+        let pose = self
+            .model
+            .tool_jacobian(&q[..n], &mut self.ws, &mut self.jac)?;
         let mut tw = [0.0; 6];
         for (r, tr) in tw.iter_mut().enumerate() {
             *tr = (0..n).map(|c| self.jac[(r, c)] * qd[c]).sum();
@@ -795,7 +924,13 @@ impl Plant {
         let v_tool = Vector3::new(tw[0], tw[1], tw[2]);
         let w_base_world = r_wb * motion.omega;
         let v_base_world = r_wb * motion.linear_velocity;
-        let contact = self.cfg.environment.evaluate(&p_tool, &v_tool, &bs.t_world_base, &v_base_world, &w_base_world);
+        let contact = self.cfg.environment.evaluate(
+            &p_tool,
+            &v_tool,
+            &bs.t_world_base,
+            &v_base_world,
+            &w_base_world,
+        );
         let fe = contact.force_on_env_base;
         let wrench = Wrench::new(fe.x, fe.y, fe.z, 0.0, 0.0, 0.0);
 
@@ -822,15 +957,23 @@ impl Plant {
             tr.contact = contact;
             tr.t_world_base = bs.t_world_base;
         }
-        if self.log_every > 0 && self.steps % self.log_every == 0 && self.log.len() < self.log.capacity() {
+        if self.log_every > 0
+            && self.steps % self.log_every == 0
+            && self.log.len() < self.log.capacity()
+        {
             self.log.push(self.truth);
         }
 
         // --- dynamics: M q̈ = τ + τ_f − h − Jᵀ F  (h without friction)
-        let terms = Terms { friction: false, ..self.cfg.terms };
+        let terms = Terms {
+            friction: false,
+            ..self.cfg.terms
+        };
         let mut h = [0.0; MAX_DOF];
-        self.model.bias(&q[..n], &qd[..n], &motion, terms, &mut self.ws, &mut h[..n])?;
-        self.model.mass_matrix(&q[..n], terms, &mut self.ws, &mut self.m)?;
+        self.model
+            .bias(&q[..n], &qd[..n], &motion, terms, &mut self.ws, &mut h[..n])?;
+        self.model
+            .mass_matrix(&q[..n], terms, &mut self.ws, &mut self.m)?;
         let mut ext = [0.0; MAX_DOF];
         for k in 0..n {
             ext[k] = tau[k] - h[k] - self.jac.column(k).dot(&wrench);
@@ -853,7 +996,12 @@ impl Plant {
             self.qd[k] = v1;
             self.q[k] += v1 * dt;
             if !self.q[k].is_finite() || !v1.is_finite() || v1.abs() > 1.0e3 {
-                return Err(PlantError::Diverged { t_s: t, joint: k, q: self.q[k], qd: v1 });
+                return Err(PlantError::Diverged {
+                    t_s: t,
+                    joint: k,
+                    q: self.q[k],
+                    qd: v1,
+                });
             }
         }
 
@@ -892,7 +1040,11 @@ impl Plant {
             }
             st.enc_prev = xq;
             st.enc_pos = xq;
-            let m = Measured { position: xq, velocity: st.enc_vel, current_a: i + sens.current_noise_std_a * noise };
+            let m = Measured {
+                position: xq,
+                velocity: st.enc_vel,
+                current_a: i + sens.current_noise_std_a * noise,
+            };
             st.delay_head = (st.delay_head + 1) % MAX_DELAY;
             st.delay[st.delay_head] = m;
             let out = st.delay[(st.delay_head + MAX_DELAY - sens.delay_steps) % MAX_DELAY];
@@ -902,7 +1054,11 @@ impl Plant {
                 d.position = out.position;
                 d.velocity = out.velocity;
                 d.current_a = out.current_a;
-                d.temperature_c = if hot { sens.over_temperature_c } else { sens.temperature_c };
+                d.temperature_c = if hot {
+                    sens.over_temperature_c
+                } else {
+                    sens.temperature_c
+                };
                 d.over_temperature = hot;
                 d.stalled = stalled;
                 d.supply_voltage_v = sens.supply_voltage_v;
@@ -912,7 +1068,11 @@ impl Plant {
     }
 
     /// Accelerations with the stick/slip friction model (see the module doc).
-    fn solve_friction(&mut self, ext: &[f64; MAX_DOF], _t: f64) -> Result<[f64; MAX_DOF], PlantError> {
+    fn solve_friction(
+        &mut self,
+        ext: &[f64; MAX_DOF],
+        _t: f64,
+    ) -> Result<[f64; MAX_DOF], PlantError> {
         let n = self.n;
         let friction_on = self.cfg.terms.friction;
         let mut fric = [0.0; MAX_DOF];
@@ -957,7 +1117,9 @@ impl Plant {
                 let mq: f64 = (0..n).map(|c| self.m[(k, c)] * qdd[c]).sum();
                 let need = mq - ext[k];
                 let fs = if friction_on {
-                    self.cfg.actuators[k].friction_static_nm.max(self.cfg.params.joints[k].friction_coulomb)
+                    self.cfg.actuators[k]
+                        .friction_static_nm
+                        .max(self.cfg.params.joints[k].friction_coulomb)
                 } else {
                     0.0
                 };
@@ -971,7 +1133,11 @@ impl Plant {
                 Some((k, _, need)) => {
                     locked[k] = false;
                     self.stuck[k] = false;
-                    fric[k] = if friction_on { self.cfg.params.joints[k].friction_coulomb * sign(need) } else { 0.0 };
+                    fric[k] = if friction_on {
+                        self.cfg.params.joints[k].friction_coulomb * sign(need)
+                    } else {
+                        0.0
+                    };
                 }
             }
         }
@@ -984,15 +1150,19 @@ impl Plant {
     }
 
     fn step_jaw(&mut self, current_a: f64) {
-        let Some(j) = self.cfg.jaw.clone() else { return };
+        let Some(j) = self.cfg.jaw.clone() else {
+            return;
+        };
         let dt = self.dt;
         let s = &self.cfg.stops;
         let mut f = current_a * j.force_per_amp_n_per_a;
         let (x, v) = (self.jaw_x, self.jaw_v);
         if x > j.position_max_m {
-            f -= (s.jaw_stiffness_n_per_m * (x - j.position_max_m) + s.jaw_damping_n_s_per_m * v).max(0.0);
+            f -= (s.jaw_stiffness_n_per_m * (x - j.position_max_m) + s.jaw_damping_n_s_per_m * v)
+                .max(0.0);
         } else if x < j.position_min_m {
-            f += (s.jaw_stiffness_n_per_m * (j.position_min_m - x) - s.jaw_damping_n_s_per_m * v).max(0.0);
+            f += (s.jaw_stiffness_n_per_m * (j.position_min_m - x) - s.jaw_damping_n_s_per_m * v)
+                .max(0.0);
         }
         let m = j.moving_mass_kg.max(1e-6);
         if self.jaw_stuck {
@@ -1065,7 +1235,14 @@ impl CloneMode for SimDevice {
 /// Energy of the arm relative to a fixed base (kinetic with the model's inertia, including added
 /// mass when `terms.added_mass`, and the potential of gravity and buoyancy), J. For tests and
 /// diagnostics.
-pub fn mechanical_energy(model: &Model, q: &[f64], qd: &[f64], gravity_base: &Vector3<f64>, terms: Terms, ws: &mut Workspace) -> Result<f64, ModelError> {
+pub fn mechanical_energy(
+    model: &Model,
+    q: &[f64],
+    qd: &[f64],
+    gravity_base: &Vector3<f64>,
+    terms: Terms,
+    ws: &mut Workspace,
+) -> Result<f64, ModelError> {
     let n = model.dof();
     let mut m = JointMatrix::zeros();
     model.mass_matrix(q, terms, ws, &mut m)?;

@@ -35,7 +35,11 @@ pub struct ReportSample {
 impl ReportSample {
     pub fn position_error_m(&self) -> Option<f64> {
         self.tool_target_m.map(|t| {
-            let d = [t[0] - self.tool_m[0], t[1] - self.tool_m[1], t[2] - self.tool_m[2]];
+            let d = [
+                t[0] - self.tool_m[0],
+                t[1] - self.tool_m[1],
+                t[2] - self.tool_m[2],
+            ];
             (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
         })
     }
@@ -94,7 +98,10 @@ pub struct Report {
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("plot {path}: {reason}")]
     Plot { path: String, reason: String },
     #[error("json: {0}")]
@@ -154,7 +161,11 @@ pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -
                 last_out = Some(x.t_s);
             }
         }
-        let dt = if s.len() >= 2 { s[1].t_s - s[0].t_s } else { 0.0 };
+        let dt = if s.len() >= 2 {
+            s[1].t_s - s[0].t_s
+        } else {
+            0.0
+        };
         let settling = if !any_metric || s.is_empty() {
             None
         } else {
@@ -183,7 +194,11 @@ pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -
         arm: meta.arm.clone(),
         scenario: meta.scenario.clone(),
         seed: meta.seed,
-        cycle_rate_hz: if meta.cycle_rate_hz.is_finite() { meta.cycle_rate_hz } else { 0.0 },
+        cycle_rate_hz: if meta.cycle_rate_hz.is_finite() {
+            meta.cycle_rate_hz
+        } else {
+            0.0
+        },
         deadline_misses: meta.deadline_misses,
         phases: out,
     }
@@ -194,11 +209,22 @@ pub fn to_json(report: &Report) -> Result<String, ReportError> {
 }
 
 /// Write `dir/report.json` and the plots; returns the files written.
-pub fn write(dir: &Path, report: &Report, phases: &[PhaseInfo], samples: &[ReportSample]) -> Result<Vec<PathBuf>, ReportError> {
-    std::fs::create_dir_all(dir).map_err(|source| ReportError::Io { path: dir.display().to_string(), source })?;
+pub fn write(
+    dir: &Path,
+    report: &Report,
+    phases: &[PhaseInfo],
+    samples: &[ReportSample],
+) -> Result<Vec<PathBuf>, ReportError> {
+    std::fs::create_dir_all(dir).map_err(|source| ReportError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
     let mut files = Vec::new();
     let json = dir.join("report.json");
-    std::fs::write(&json, to_json(report)? + "\n").map_err(|source| ReportError::Io { path: json.display().to_string(), source })?;
+    std::fs::write(&json, to_json(report)? + "\n").map_err(|source| ReportError::Io {
+        path: json.display().to_string(),
+        source,
+    })?;
     files.push(json);
     files.extend(plots(dir, phases, samples)?);
     Ok(files)
@@ -211,11 +237,26 @@ pub fn summary_table(report: &Report) -> String {
     }
     let mut s = format!(
         "{} on {} ({}), seed {}, cycle {:.1} Hz, deadline misses {}\n",
-        report.controller, report.arm, report.scenario, report.seed, report.cycle_rate_hz, report.deadline_misses
+        report.controller,
+        report.arm,
+        report.scenario,
+        report.seed,
+        report.cycle_rate_hz,
+        report.deadline_misses
     );
     s += &format!(
         "{:<16} {:<9} {:>7} {:>9} {:>9} {:>9} {:>7} {:>8} {:>8} {:>7} {:>8}\n",
-        "phase", "kind", "dur_s", "pos_rms_mm", "pos_max_mm", "ori_rms_deg", "F_sp_N", "F_rms_N", "Fest_rms", "F_pk_N", "settle_s"
+        "phase",
+        "kind",
+        "dur_s",
+        "pos_rms_mm",
+        "pos_max_mm",
+        "ori_rms_deg",
+        "F_sp_N",
+        "F_rms_N",
+        "Fest_rms",
+        "F_pk_N",
+        "settle_s"
     );
     for p in &report.phases {
         s += &format!(
@@ -239,20 +280,43 @@ pub fn summary_table(report: &Report) -> String {
 type Series = (String, Vec<(f64, f64)>);
 
 fn plot_err(path: &Path, e: impl std::fmt::Display) -> ReportError {
-    ReportError::Plot { path: path.display().to_string(), reason: e.to_string() }
+    ReportError::Plot {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    }
 }
 
 /// One SVG with stacked panels, each a set of line series.
-fn panel_plot(path: &Path, title: &str, panels: &[(String, Vec<Series>)]) -> Result<(), ReportError> {
+fn panel_plot(
+    path: &Path,
+    title: &str,
+    panels: &[(String, Vec<Series>)],
+) -> Result<(), ReportError> {
     let h = 260 * panels.len().max(1) as u32;
     let root = SVGBackend::new(path, (1000, h)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
-    let root = root.titled(title, ("sans-serif", 20)).map_err(|e| plot_err(path, e))?;
+    let root = root
+        .titled(title, ("sans-serif", 20))
+        .map_err(|e| plot_err(path, e))?;
     let areas = root.split_evenly((panels.len().max(1), 1));
-    let colors = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK, RGBColor(255, 140, 0), RGBColor(128, 0, 128)];
+    let colors = [
+        BLUE,
+        RED,
+        GREEN,
+        MAGENTA,
+        CYAN,
+        BLACK,
+        RGBColor(255, 140, 0),
+        RGBColor(128, 0, 128),
+    ];
     for (area, (label, series)) in areas.iter().zip(panels) {
         let pts = series.iter().flat_map(|(_, v)| v.iter());
-        let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        let (mut x0, mut x1, mut y0, mut y1) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
         for (x, y) in pts {
             if x.is_finite() && y.is_finite() {
                 x0 = x0.min(*x);
@@ -275,11 +339,20 @@ fn panel_plot(path: &Path, title: &str, panels: &[(String, Vec<Series>)]) -> Res
             .y_label_area_size(60)
             .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
             .map_err(|e| plot_err(path, e))?;
-        chart.configure_mesh().x_desc("t [s]").draw().map_err(|e| plot_err(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
         for (i, (name, v)) in series.iter().enumerate() {
             let c = colors[i % colors.len()];
             chart
-                .draw_series(LineSeries::new(v.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()), c))
+                .draw_series(LineSeries::new(
+                    v.iter()
+                        .copied()
+                        .filter(|(x, y)| x.is_finite() && y.is_finite()),
+                    c,
+                ))
                 .map_err(|e| plot_err(path, e))?
                 .label(name.clone())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c));
@@ -296,18 +369,31 @@ fn panel_plot(path: &Path, title: &str, panels: &[(String, Vec<Series>)]) -> Res
 }
 
 /// joints.svg, tool.svg, force.svg, vehicle.svg, timing.svg.
-pub fn plots(dir: &Path, _phases: &[PhaseInfo], samples: &[ReportSample]) -> Result<Vec<PathBuf>, ReportError> {
+pub fn plots(
+    dir: &Path,
+    _phases: &[PhaseInfo],
+    samples: &[ReportSample],
+) -> Result<Vec<PathBuf>, ReportError> {
     let mut files = Vec::new();
     let n = samples.first().map_or(0, |s| s.n);
     let ser = |name: &str, f: &dyn Fn(&ReportSample) -> Option<f64>| -> Series {
-        (name.to_string(), samples.iter().filter_map(|s| f(s).map(|y| (s.t_s, y))).collect())
+        (
+            name.to_string(),
+            samples
+                .iter()
+                .filter_map(|s| f(s).map(|y| (s.t_s, y)))
+                .collect(),
+        )
     };
     // joints
     let mut panels = Vec::new();
     for j in 0..n {
         panels.push((
             format!("joint {j} [rad]"),
-            vec![ser("measured (true)", &|s| Some(s.q_rad[j])), ser("target", &|s| Some(s.q_target_rad[j]))],
+            vec![
+                ser("measured (true)", &|s| Some(s.q_rad[j])),
+                ser("target", &|s| Some(s.q_target_rad[j])),
+            ],
         ));
     }
     let p = dir.join("joints.svg");
@@ -319,7 +405,10 @@ pub fn plots(dir: &Path, _phases: &[PhaseInfo], samples: &[ReportSample]) -> Res
         .map(|a| {
             (
                 format!("tool {} [m] (phase frame)", axes[a]),
-                vec![ser("true", &|s| Some(s.tool_m[a])), ser("target", &|s| s.tool_target_m.map(|t| t[a]))],
+                vec![
+                    ser("true", &|s| Some(s.tool_m[a])),
+                    ser("target", &|s| s.tool_target_m.map(|t| t[a])),
+                ],
             )
         })
         .collect();
@@ -350,14 +439,21 @@ pub fn plots(dir: &Path, _phases: &[PhaseInfo], samples: &[ReportSample]) -> Res
         ),
         (
             "base attitude [rad]".to_string(),
-            vec![ser("roll", &|s| Some(s.base_rpy_rad[0])), ser("pitch", &|s| Some(s.base_rpy_rad[1])), ser("yaw", &|s| Some(s.base_rpy_rad[2]))],
+            vec![
+                ser("roll", &|s| Some(s.base_rpy_rad[0])),
+                ser("pitch", &|s| Some(s.base_rpy_rad[1])),
+                ser("yaw", &|s| Some(s.base_rpy_rad[2])),
+            ],
         ),
     ];
     let p = dir.join("vehicle.svg");
     panel_plot(&p, "Vehicle (arm base) motion", &panels)?;
     files.push(p);
     // timing
-    let panels = vec![("controller cycle period [ms]".to_string(), vec![ser("period", &|s| s.cycle_period_s.map(|x| x * 1e3))])];
+    let panels = vec![(
+        "controller cycle period [ms]".to_string(),
+        vec![ser("period", &|s| s.cycle_period_s.map(|x| x * 1e3))],
+    )];
     let p = dir.join("timing.svg");
     panel_plot(&p, "Cycle timing", &panels)?;
     files.push(p);

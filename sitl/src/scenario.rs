@@ -19,7 +19,8 @@ use crate::contact::{rpy, ContactFrame, Environment, Obstacle, Shape, SurfacePar
 use crate::hold::{ik_dls, HoldController, IkOptions};
 use crate::io::{DeviceMode, WireFaults};
 use crate::plant::{
-    ActuatorSpec, BaseMotionSource, JawSpec, Plant, PlantConfig, PlantError, PlantFault, PlantFaultKind, GRAVITY_M_S2,
+    ActuatorSpec, BaseMotionSource, JawSpec, Plant, PlantConfig, PlantError, PlantFault,
+    PlantFaultKind, GRAVITY_M_S2,
 };
 use crate::report::{PhaseInfo, ReportSample};
 
@@ -27,9 +28,15 @@ use crate::report::{PhaseInfo, ReportSample};
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     #[error("{path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: {source}")]
-    Parse { path: String, source: Box<toml::de::Error> },
+    Parse {
+        path: String,
+        source: Box<toml::de::Error>,
+    },
     #[error("{field}: {reason}")]
     Invalid { field: String, reason: String },
     #[error("phase {phase:?}: tool target not reachable (IK residual {residual_m:.4} m)")]
@@ -41,7 +48,10 @@ pub enum ScenarioError {
 }
 
 fn invalid(field: impl Into<String>, reason: impl Into<String>) -> ScenarioError {
-    ScenarioError::Invalid { field: field.into(), reason: reason.into() }
+    ScenarioError::Invalid {
+        field: field.into(),
+        reason: reason.into(),
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -93,7 +103,10 @@ impl Draw {
         if ok {
             Ok(())
         } else {
-            Err(invalid(format!("mismatch.{field}"), format!("must be finite, >= {min} (ranges lo <= hi)")))
+            Err(invalid(
+                format!("mismatch.{field}"),
+                format!("must be finite, >= {min} (ranges lo <= hi)"),
+            ))
         }
     }
 }
@@ -144,10 +157,12 @@ impl Mismatch {
         self.inertia_scale.check("inertia_scale", 0.0)?;
         self.volume_scale.check("volume_scale", 0.0)?;
         self.cob_offset_m.check("cob_offset_m", f64::NEG_INFINITY)?;
-        self.drag_coefficient_scale.check("drag_coefficient_scale", 0.0)?;
+        self.drag_coefficient_scale
+            .check("drag_coefficient_scale", 0.0)?;
         self.added_mass_scale.check("added_mass_scale", 0.0)?;
         self.friction_scale.check("friction_scale", 0.0)?;
-        self.torque_constant_scale.check("torque_constant_scale", 0.0)?;
+        self.torque_constant_scale
+            .check("torque_constant_scale", 0.0)?;
         if !(self.static_friction_ratio.is_finite() && self.static_friction_ratio >= 1.0) {
             return Err(invalid("mismatch.static_friction_ratio", "must be >= 1"));
         }
@@ -155,7 +170,12 @@ impl Mismatch {
     }
 
     /// The true model and actuators from the nominal ones; deterministic in `seed`.
-    pub fn apply(&self, nominal: &ModelParams, actuators: &[ActuatorSpec], seed: u64) -> (ModelParams, Vec<ActuatorSpec>) {
+    pub fn apply(
+        &self,
+        nominal: &ModelParams,
+        actuators: &[ActuatorSpec],
+        seed: u64,
+    ) -> (ModelParams, Vec<ActuatorSpec>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d69_736d_6174_6368);
         let mut p = nominal.clone();
         for j in &mut p.joints {
@@ -180,7 +200,8 @@ impl Mismatch {
             .iter()
             .zip(&p.joints)
             .map(|(a, j)| ActuatorSpec {
-                torque_per_amp_nm_per_a: a.torque_per_amp_nm_per_a * self.torque_constant_scale.draw(&mut rng),
+                torque_per_amp_nm_per_a: a.torque_per_amp_nm_per_a
+                    * self.torque_constant_scale.draw(&mut rng),
                 friction_static_nm: j.friction_coulomb * self.static_friction_ratio,
                 ..a.clone()
             })
@@ -283,25 +304,48 @@ impl ContactSection {
             let p = Vector3::from(o.position_m);
             let shape = match o.kind {
                 ObstacleKind::Plane => {
-                    let n = Vector3::from(o.normal.ok_or_else(|| invalid(f("normal"), "a plane needs a normal"))?);
+                    let n = Vector3::from(
+                        o.normal
+                            .ok_or_else(|| invalid(f("normal"), "a plane needs a normal"))?,
+                    );
                     if !(n.norm() > 1e-9) {
                         return Err(invalid(f("normal"), "must be non-zero"));
                     }
-                    Shape::Plane { point: p, normal: n.normalize() }
+                    Shape::Plane {
+                        point: p,
+                        normal: n.normalize(),
+                    }
                 }
                 ObstacleKind::Box => {
-                    let h = o.half_extents_m.ok_or_else(|| invalid(f("half_extents_m"), "a box needs half extents"))?;
+                    let h = o
+                        .half_extents_m
+                        .ok_or_else(|| invalid(f("half_extents_m"), "a box needs half extents"))?;
                     if h.iter().any(|x| !(*x > 0.0)) {
                         return Err(invalid(f("half_extents_m"), "must be > 0"));
                     }
-                    Shape::Box { center: p, rotation: rpy(o.rpy_rad), half_extents: Vector3::from(h) }
+                    Shape::Box {
+                        center: p,
+                        rotation: rpy(o.rpy_rad),
+                        half_extents: Vector3::from(h),
+                    }
                 }
             };
             let surface = o.surface.unwrap_or(self.surface);
-            if !(surface.stiffness_n_per_m > 0.0 && surface.damping_n_s_per_m >= 0.0 && surface.friction_coefficient >= 0.0) {
-                return Err(invalid(f("surface"), "stiffness must be > 0, damping and friction >= 0"));
+            if !(surface.stiffness_n_per_m > 0.0
+                && surface.damping_n_s_per_m >= 0.0
+                && surface.friction_coefficient >= 0.0)
+            {
+                return Err(invalid(
+                    f("surface"),
+                    "stiffness must be > 0, damping and friction >= 0",
+                ));
             }
-            obs.push(Obstacle { name: o.name.clone(), frame: o.frame, shape, surface });
+            obs.push(Obstacle {
+                name: o.name.clone(),
+                frame: o.frame,
+                shape,
+                surface,
+            });
         }
         Ok(Environment::new(obs))
     }
@@ -399,7 +443,11 @@ pub struct Circle {
 impl Circle {
     fn point(&self, t: f64) -> Vector3<f64> {
         let n = Vector3::from(self.normal).normalize();
-        let a = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let a = if n.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
         let u = (a - n * a.dot(&n)).normalize();
         let v = n.cross(&u);
         let ph = std::f64::consts::TAU * t / self.period_s;
@@ -414,7 +462,8 @@ pub struct Phase {
     pub name: String,
     pub kind: PhaseKind,
     pub duration_s: f64,
-    /// Frame of `tool_position_m`, `tool_rpy_rad` and `circle`.
+    /// Frame of `tool_position_m`, `tool_rpy_rad` and `circle`. (Joint-target phases are scored
+    /// in the base frame, against the tool point of the joint target.)
     #[serde(default)]
     pub frame: ContactFrame,
     #[serde(default)]
@@ -440,7 +489,9 @@ pub struct Phase {
 
 impl Phase {
     fn move_time(&self) -> f64 {
-        self.move_time_s.unwrap_or(0.6 * self.duration_s).clamp(1e-3, self.duration_s.max(1e-3))
+        self.move_time_s
+            .unwrap_or(0.6 * self.duration_s)
+            .clamp(1e-3, self.duration_s.max(1e-3))
     }
 
     /// Tool target (phase frame) `tau` s into the phase, starting from `start`.
@@ -458,7 +509,9 @@ impl Phase {
                 }
             }
             Trajectory::Step => self.tool_position_m.map(Vector3::from),
-            Trajectory::Line => self.tool_position_m.map(|p| start + (Vector3::from(p) - start) * s),
+            Trajectory::Line => self
+                .tool_position_m
+                .map(|p| start + (Vector3::from(p) - start) * s),
         }
     }
 
@@ -527,16 +580,28 @@ pub struct Scenario {
 
 impl Scenario {
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: path.display().to_string(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::parse(&text).map_err(|e| match e {
-            ScenarioError::Parse { source, .. } => ScenarioError::Parse { path: path.display().to_string(), source },
-            ScenarioError::Invalid { field, reason } => ScenarioError::Invalid { field: format!("{}: {field}", path.display()), reason },
+            ScenarioError::Parse { source, .. } => ScenarioError::Parse {
+                path: path.display().to_string(),
+                source,
+            },
+            ScenarioError::Invalid { field, reason } => ScenarioError::Invalid {
+                field: format!("{}: {field}", path.display()),
+                reason,
+            },
             other => other,
         })
     }
 
     pub fn parse(text: &str) -> Result<Self, ScenarioError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse { path: "<text>".into(), source: Box::new(e) })?;
+        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            path: "<text>".into(),
+            source: Box::new(e),
+        })?;
         s.validate()?;
         Ok(s)
     }
@@ -547,7 +612,10 @@ impl Scenario {
             return Err(invalid("physics_rate_hz", "must be in [1000, 100000]"));
         }
         if !(self.controller_rate_hz > 0.0 && self.controller_rate_hz <= self.physics_rate_hz) {
-            return Err(invalid("controller_rate_hz", "must be in (0, physics_rate_hz]"));
+            return Err(invalid(
+                "controller_rate_hz",
+                "must be in (0, physics_rate_hz]",
+            ));
         }
         if !(self.log_rate_hz > 0.0 && self.log_rate_hz <= self.physics_rate_hz) {
             return Err(invalid("log_rate_hz", "must be in (0, physics_rate_hz]"));
@@ -571,22 +639,38 @@ impl Scenario {
             if !(p.force_setpoint_n >= 0.0 && p.force_setpoint_n.is_finite()) {
                 return Err(invalid(f("force_setpoint_n"), "must be >= 0"));
             }
-            let has_tool = p.tool_position_m.is_some() || (p.trajectory == Trajectory::Circle && p.circle.is_some());
+            let has_tool = p.tool_position_m.is_some()
+                || (p.trajectory == Trajectory::Circle && p.circle.is_some());
             if !has_tool && p.joint_positions_rad.is_none() {
-                return Err(invalid(f("tool_position_m"), "every phase needs a tool target or joint_positions_rad"));
+                return Err(invalid(
+                    f("tool_position_m"),
+                    "every phase needs a tool target or joint_positions_rad",
+                ));
             }
             if p.trajectory == Trajectory::Circle {
-                let c = p.circle.ok_or_else(|| invalid(f("circle"), "trajectory = \"circle\" needs [phase.circle]"))?;
-                if !(c.radius_m > 0.0 && c.period_s > 0.0 && Vector3::from(c.normal).norm() > 1e-9) {
-                    return Err(invalid(f("circle"), "radius_m and period_s must be > 0, normal non-zero"));
+                let c = p.circle.ok_or_else(|| {
+                    invalid(f("circle"), "trajectory = \"circle\" needs [phase.circle]")
+                })?;
+                if !(c.radius_m > 0.0 && c.period_s > 0.0 && Vector3::from(c.normal).norm() > 1e-9)
+                {
+                    return Err(invalid(
+                        f("circle"),
+                        "radius_m and period_s must be > 0, normal non-zero",
+                    ));
                 }
             }
             if p.kind == PhaseKind::Contact || p.kind == PhaseKind::Slide {
                 if self.contact.obstacle.is_empty() {
-                    return Err(invalid(f("kind"), "a contact/slide phase needs a [[contact.obstacle]]"));
+                    return Err(invalid(
+                        f("kind"),
+                        "a contact/slide phase needs a [[contact.obstacle]]",
+                    ));
                 }
             } else if p.force_setpoint_n != 0.0 {
-                return Err(invalid(f("force_setpoint_n"), "only contact and slide phases have a force set-point"));
+                return Err(invalid(
+                    f("force_setpoint_n"),
+                    "only contact and slide phases have a force set-point",
+                ));
             }
         }
         for (i, e) in self.faults.event.iter().enumerate() {
@@ -595,10 +679,17 @@ impl Scenario {
                 return Err(invalid(f("end_s"), "need 0 <= start_s < end_s"));
             }
             match e.kind {
-                FaultKind::Stall if e.joint.is_none() => return Err(invalid(f("joint"), "a stall names its joint")),
-                FaultKind::Silent if e.device_id.is_none() => return Err(invalid(f("device_id"), "silent needs a device_id")),
+                FaultKind::Stall if e.joint.is_none() => {
+                    return Err(invalid(f("joint"), "a stall names its joint"))
+                }
+                FaultKind::Silent if e.device_id.is_none() => {
+                    return Err(invalid(f("device_id"), "silent needs a device_id"))
+                }
                 FaultKind::OverTemperature if e.joint.is_none() && e.device_id.is_none() => {
-                    return Err(invalid(f("joint"), "over_temperature needs a joint or device_id"))
+                    return Err(invalid(
+                        f("joint"),
+                        "over_temperature needs a joint or device_id",
+                    ))
                 }
                 _ => {}
             }
@@ -607,7 +698,8 @@ impl Scenario {
     }
 
     pub fn total_duration_s(&self) -> f64 {
-        self.duration_s.unwrap_or_else(|| self.phase.iter().map(|p| p.duration_s).sum())
+        self.duration_s
+            .unwrap_or_else(|| self.phase.iter().map(|p| p.duration_s).sum())
     }
 
     /// Phase starts and metadata.
@@ -616,7 +708,13 @@ impl Scenario {
         self.phase
             .iter()
             .map(|p| {
-                let i = PhaseInfo { name: p.name.clone(), kind: p.kind.as_str().into(), start_s: t, duration_s: p.duration_s, force_setpoint_n: p.force_setpoint_n };
+                let i = PhaseInfo {
+                    name: p.name.clone(),
+                    kind: p.kind.as_str().into(),
+                    start_s: t,
+                    duration_s: p.duration_s,
+                    force_setpoint_n: p.force_setpoint_n,
+                };
                 t += p.duration_s;
                 i
             })
@@ -637,22 +735,41 @@ impl Scenario {
 
     /// The plant's faults, resolved against the joint names (chain order) and device ids
     /// (`device_ids[k]` for joint k, `jaw_device_id` for the jaws).
-    pub fn plant_faults(&self, joint_names: &[String], device_ids: &[u8], jaw_device_id: Option<u8>) -> Result<Vec<PlantFault>, ScenarioError> {
+    pub fn plant_faults(
+        &self,
+        joint_names: &[String],
+        device_ids: &[u8],
+        jaw_device_id: Option<u8>,
+    ) -> Result<Vec<PlantFault>, ScenarioError> {
         let mut out = Vec::new();
         for (i, e) in self.faults.event.iter().enumerate() {
             let by_name = |name: &str| joint_names.iter().position(|j| j == name);
             let idx = match (&e.joint, e.device_id) {
-                (Some(j), _) => Some(by_name(j).ok_or_else(|| invalid(format!("faults.event[{i}].joint"), format!("no joint {j:?}")))?),
-                (None, Some(id)) => device_ids.iter().position(|d| *d == id).or((jaw_device_id == Some(id)).then_some(joint_names.len())),
+                (Some(j), _) => Some(by_name(j).ok_or_else(|| {
+                    invalid(
+                        format!("faults.event[{i}].joint"),
+                        format!("no joint {j:?}"),
+                    )
+                })?),
+                (None, Some(id)) => device_ids
+                    .iter()
+                    .position(|d| *d == id)
+                    .or((jaw_device_id == Some(id)).then_some(joint_names.len())),
                 _ => None,
             };
             let kind = match e.kind {
                 FaultKind::Stall => idx.map(|joint| PlantFaultKind::Stall { joint }),
-                FaultKind::OverTemperature => idx.map(|device| PlantFaultKind::OverTemperature { device }),
+                FaultKind::OverTemperature => {
+                    idx.map(|device| PlantFaultKind::OverTemperature { device })
+                }
                 FaultKind::Silent | FaultKind::Unplug => None,
             };
             if let Some(kind) = kind {
-                out.push(PlantFault { kind, start_s: e.start_s, end_s: e.end_s });
+                out.push(PlantFault {
+                    kind,
+                    start_s: e.start_s,
+                    end_s: e.end_s,
+                });
             }
         }
         Ok(out)
@@ -660,14 +777,29 @@ impl Scenario {
 
     /// The events the emulator / pty carry out (silent device, unplug).
     pub fn wire_events(&self) -> impl Iterator<Item = &FaultEvent> {
-        self.faults.event.iter().filter(|e| matches!(e.kind, FaultKind::Silent | FaultKind::Unplug))
+        self.faults
+            .event
+            .iter()
+            .filter(|e| matches!(e.kind, FaultKind::Silent | FaultKind::Unplug))
     }
 
     /// The plant configuration of this scenario around the TRUE model and actuators.
-    pub fn plant_config(&self, true_params: ModelParams, true_actuators: Vec<ActuatorSpec>, jaw: Option<JawSpec>, faults: Vec<PlantFault>) -> Result<PlantConfig, ScenarioError> {
+    pub fn plant_config(
+        &self,
+        true_params: ModelParams,
+        true_actuators: Vec<ActuatorSpec>,
+        jaw: Option<JawSpec>,
+        faults: Vec<PlantFault>,
+    ) -> Result<PlantConfig, ScenarioError> {
         let n = true_params.joints.len();
         if self.initial.joint_positions_rad.len() != n {
-            return Err(invalid("initial.joint_positions_rad", format!("{} values for {n} joints", self.initial.joint_positions_rad.len())));
+            return Err(invalid(
+                "initial.joint_positions_rad",
+                format!(
+                    "{} values for {n} joints",
+                    self.initial.joint_positions_rad.len()
+                ),
+            ));
         }
         let mut cfg = PlantConfig::new(true_params, true_actuators);
         cfg.jaw = jaw;
@@ -694,27 +826,66 @@ impl Scenario {
 
     /// Joint target at the END of every phase, by DLS IK from the previous one, with the base at
     /// `t_world_base` (its nominal pose): fails with the phase's name if a target is unreachable.
-    pub fn joint_targets(&self, model: &Model, t_world_base: &nalgebra::Isometry3<f64>, limits: &[Option<(f64, f64)>]) -> Result<Vec<[f64; MAX_DOF]>, ScenarioError> {
+    pub fn joint_targets(
+        &self,
+        model: &Model,
+        t_world_base: &nalgebra::Isometry3<f64>,
+        limits: &[Option<(f64, f64)>],
+    ) -> Result<Vec<[f64; MAX_DOF]>, ScenarioError> {
         let n = model.dof();
         let mut ws = model.workspace();
         let mut q = [0.0; MAX_DOF];
-        q[..n].copy_from_slice(&self.initial.joint_positions_rad[..n.min(self.initial.joint_positions_rad.len())]);
+        q[..n].copy_from_slice(
+            &self.initial.joint_positions_rad[..n.min(self.initial.joint_positions_rad.len())],
+        );
         let mut out = Vec::new();
         for p in &self.phase {
             if let Some(j) = &p.joint_positions_rad {
                 if j.len() != n {
-                    return Err(invalid(format!("phase {:?}.joint_positions_rad", p.name), format!("{} values for {n} joints", j.len())));
+                    return Err(invalid(
+                        format!("phase {:?}.joint_positions_rad", p.name),
+                        format!("{} values for {n} joints", j.len()),
+                    ));
                 }
                 q[..n].copy_from_slice(j);
             } else {
-                let end = p.tool_target(p.duration_s, &Vector3::zeros()).ok_or_else(|| invalid(format!("phase {:?}", p.name), "no target"))?;
-                let (pos, rot) = to_base(p, &end, t_world_base);
-                let rot = if n >= 6 { rot } else { None };
-                let sol = ik_dls(model, &mut ws, &q[..n], &pos, rot.as_ref(), limits, &IkOptions::default())?;
-                if sol.position_error_m > 2e-3 || sol.orientation_error_rad > 0.02 {
-                    return Err(ScenarioError::Unreachable { phase: p.name.clone(), residual_m: sol.position_error_m });
+                // the end target, and for a circle points all around it
+                let mut points = Vec::new();
+                if let (Trajectory::Circle, Some(c)) = (p.trajectory, p.circle) {
+                    points.extend((0..=16).map(|k| c.point(c.period_s * k as f64 / 16.0)));
+                } else {
+                    points.push(
+                        p.tool_target(p.duration_s, &Vector3::zeros())
+                            .ok_or_else(|| invalid(format!("phase {:?}", p.name), "no target"))?,
+                    );
                 }
-                q = sol.q;
+                let mut q_end = q;
+                for (k, end) in points.iter().enumerate() {
+                    let (pos, rot) = to_base(p, end, t_world_base);
+                    let rot = if n >= 6 { rot } else { None };
+                    let sol = ik_dls(
+                        model,
+                        &mut ws,
+                        &q_end[..n],
+                        &pos,
+                        rot.as_ref(),
+                        limits,
+                        &IkOptions::default(),
+                    )?;
+                    if sol.position_error_m > 2e-3 || sol.orientation_error_rad > 0.02 {
+                        return Err(ScenarioError::Unreachable {
+                            phase: p.name.clone(),
+                            residual_m: sol.position_error_m,
+                        });
+                    }
+                    q_end = sol.q;
+                    if k == 0 {
+                        q = sol.q;
+                    }
+                }
+                if points.len() == 1 {
+                    q = q_end;
+                }
             }
             out.push(q);
         }
@@ -723,13 +894,20 @@ impl Scenario {
 }
 
 /// A phase-frame position (and the phase's orientation) in the base frame.
-fn to_base(p: &Phase, pos: &Vector3<f64>, t_world_base: &nalgebra::Isometry3<f64>) -> (Vector3<f64>, Option<Matrix3<f64>>) {
+fn to_base(
+    p: &Phase,
+    pos: &Vector3<f64>,
+    t_world_base: &nalgebra::Isometry3<f64>,
+) -> (Vector3<f64>, Option<Matrix3<f64>>) {
     match p.frame {
         ContactFrame::Base => (*pos, p.tool_rotation()),
         ContactFrame::World => {
             let inv = t_world_base.inverse();
             let r = inv.rotation.to_rotation_matrix().into_inner();
-            ((inv * nalgebra::Point3::from(*pos)).coords, p.tool_rotation().map(|rw| r * rw))
+            (
+                (inv * nalgebra::Point3::from(*pos)).coords,
+                p.tool_rotation().map(|rw| r * rw),
+            )
         }
     }
 }
@@ -757,24 +935,46 @@ pub struct RunOutput {
 /// real driver's `JointCommand::Current` does through the emulator). World-frame targets are
 /// re-solved every cycle against the base pose the plant last saw (a real controller would use
 /// the vehicle's navigation estimate).
-pub fn run_offline(scn: &Scenario, setup: &SimSetup, base: &mut dyn BaseMotionSource) -> Result<RunOutput, ScenarioError> {
+pub fn run_offline(
+    scn: &Scenario,
+    setup: &SimSetup,
+    base: &mut dyn BaseMotionSource,
+) -> Result<RunOutput, ScenarioError> {
     let n = setup.nominal.joints.len();
-    let (true_params, true_acts) = scn.mismatch.apply(&setup.nominal, &setup.actuators, scn.seed);
-    let names: Vec<String> = setup.nominal.joints.iter().map(|j| j.name.clone()).collect();
+    let (true_params, true_acts) = scn
+        .mismatch
+        .apply(&setup.nominal, &setup.actuators, scn.seed);
+    let names: Vec<String> = setup
+        .nominal
+        .joints
+        .iter()
+        .map(|j| j.name.clone())
+        .collect();
     let faults = scn.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)?;
     let cfg = scn.plant_config(true_params, true_acts, setup.jaw.clone(), faults)?;
     let mut plant = Plant::new(cfg)?;
     let mut arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
     let nominal = Model::new(&setup.nominal)?;
     let mut ws = nominal.workspace();
-    let limits: Vec<Option<(f64, f64)>> = setup.actuators.iter().map(|a| a.position_limits_rad).collect();
+    let limits: Vec<Option<(f64, f64)>> = setup
+        .actuators
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
     let t0 = base.sample(0.0).t_world_base;
     let _end_targets = scn.joint_targets(&nominal, &t0, &limits)?;
-    let mut hold = HoldController::new(&setup.nominal, &setup.actuators, &scn.initial.joint_positions_rad, None)?;
+    let mut hold = HoldController::new(
+        &setup.nominal,
+        &setup.actuators,
+        &scn.initial.joint_positions_rad,
+        None,
+    )?;
 
     let phases = scn.phase_infos();
     let total = scn.total_duration_s();
-    let ctrl_every = (scn.physics_rate_hz / scn.controller_rate_hz).round().max(1.0) as u64;
+    let ctrl_every = (scn.physics_rate_hz / scn.controller_rate_hz)
+        .round()
+        .max(1.0) as u64;
     let log_every = (scn.physics_rate_hz / scn.log_rate_hz).round().max(1.0) as u64;
     let steps = (total * scn.physics_rate_hz).round() as u64;
     let mut samples = Vec::with_capacity((steps / log_every + 2) as usize);
@@ -788,14 +988,21 @@ pub fn run_offline(scn: &Scenario, setup: &SimSetup, base: &mut dyn BaseMotionSo
     let mut qd_meas = [0.0; MAX_DOF];
     let mut tool_target: Option<Vector3<f64>> = None;
     let g_world = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
-    let ik_opt = IkOptions { max_iterations: 10, ..IkOptions::default() };
+    let ik_opt = IkOptions {
+        max_iterations: 10,
+        ..IkOptions::default()
+    };
 
     for step in 0..steps {
         let t = step as f64 / scn.physics_rate_hz;
         if step % ctrl_every == 0 {
             let k = scn.phase_at(t);
             let ph = &scn.phase[k];
-            let t_wb = if step == 0 { t0 } else { plant.truth().t_world_base };
+            let t_wb = if step == 0 {
+                t0
+            } else {
+                plant.truth().t_world_base
+            };
             if k != current_phase {
                 current_phase = k;
                 q_phase_start = q_target;
@@ -812,11 +1019,24 @@ pub fn run_offline(scn: &Scenario, setup: &SimSetup, base: &mut dyn BaseMotionSo
                 for i in 0..n {
                     q_target[i] = q_phase_start[i] + (jt[i] - q_phase_start[i]) * s;
                 }
-                tool_target = None;
+                // scored in the base frame: the tool point of the joint target
+                tool_target = Some(
+                    nominal
+                        .forward_kinematics(&q_target[..n], &mut ws)?
+                        .translation,
+                );
             } else if let Some(p) = ph.tool_target(tau, &phase_start_tool) {
                 let (pb, rb) = to_base(ph, &p, &t_wb);
                 let rb = if n >= 6 { rb } else { None };
-                let sol = ik_dls(&nominal, &mut ws, &q_target[..n], &pb, rb.as_ref(), &limits, &ik_opt)?;
+                let sol = ik_dls(
+                    &nominal,
+                    &mut ws,
+                    &q_target[..n],
+                    &pb,
+                    rb.as_ref(),
+                    &limits,
+                    &ik_opt,
+                )?;
                 q_target = sol.q;
                 tool_target = Some(p);
             }
@@ -841,17 +1061,29 @@ pub fn run_offline(scn: &Scenario, setup: &SimSetup, base: &mut dyn BaseMotionSo
             let k = scn.phase_at(t);
             let ph = &scn.phase[k];
             let tr = plant.truth();
-            let tool = match ph.frame {
+            let frame = if ph.joint_positions_rad.is_some() {
+                ContactFrame::Base
+            } else {
+                ph.frame
+            };
+            let tool = match frame {
                 ContactFrame::Base => tr.t_base_tool.translation.vector,
                 ContactFrame::World => tr.t_world_tool.translation.vector,
             };
-            let orientation_error_rad = ph.tool_rotation().filter(|_| n >= 6 && ph.joint_positions_rad.is_none()).map(|rt| {
-                let r_now = match ph.frame {
-                    ContactFrame::Base => tr.t_base_tool.rotation.to_rotation_matrix().into_inner(),
-                    ContactFrame::World => tr.t_world_tool.rotation.to_rotation_matrix().into_inner(),
-                };
-                nalgebra::Rotation3::from_matrix_unchecked(rt * r_now.transpose()).angle()
-            });
+            let orientation_error_rad = ph
+                .tool_rotation()
+                .filter(|_| n >= 6 && ph.joint_positions_rad.is_none())
+                .map(|rt| {
+                    let r_now = match ph.frame {
+                        ContactFrame::Base => {
+                            tr.t_base_tool.rotation.to_rotation_matrix().into_inner()
+                        }
+                        ContactFrame::World => {
+                            tr.t_world_tool.rotation.to_rotation_matrix().into_inner()
+                        }
+                    };
+                    nalgebra::Rotation3::from_matrix_unchecked(rt * r_now.transpose()).angle()
+                });
             let (roll, pitch, yaw) = tr.t_world_base.rotation.euler_angles();
             samples.push(ReportSample {
                 t_s: tr.t_s,
@@ -871,5 +1103,9 @@ pub fn run_offline(scn: &Scenario, setup: &SimSetup, base: &mut dyn BaseMotionSo
             });
         }
     }
-    Ok(RunOutput { phases, samples, controller_rate_hz: scn.physics_rate_hz / ctrl_every as f64 })
+    Ok(RunOutput {
+        phases,
+        samples,
+        controller_rate_hz: scn.physics_rate_hz / ctrl_every as f64,
+    })
 }

@@ -1,0 +1,147 @@
+//! Scenario files: parsing, validation, reachability, and the sim-only run end to end.
+
+mod plant_common;
+
+use mavarm::model::Model;
+use mavarm_sitl::report::{compute, to_json, RunMeta};
+use mavarm_sitl::scenario::{run_offline, Scenario, ScenarioError};
+use plant_common::*;
+
+const FILES: [&str; 4] = [
+    "contact.toml",
+    "tracking.toml",
+    "station_keeping.toml",
+    "faults.toml",
+];
+
+#[test]
+fn every_scenario_parses_and_every_phase_is_reachable() {
+    let setup = bravo_setup();
+    let model = Model::new(&setup.nominal).unwrap();
+    let limits: Vec<_> = setup
+        .actuators
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
+    for f in FILES {
+        let s = Scenario::load(&scenario_path(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        let targets = s
+            .joint_targets(&model, &mount(), &limits)
+            .unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert_eq!(targets.len(), s.phase.len());
+        for q in &targets {
+            for (k, l) in limits.iter().enumerate() {
+                if let Some((lo, hi)) = l {
+                    assert!(
+                        q[k] >= *lo && q[k] <= *hi,
+                        "{f}: joint {k} target {} outside its limits",
+                        q[k]
+                    );
+                }
+            }
+        }
+    }
+    let c = Scenario::load(&scenario_path("contact.toml")).unwrap();
+    assert_eq!(
+        c.phase
+            .iter()
+            .map(|p| p.force_setpoint_n)
+            .fold(0.0, f64::max),
+        10.0
+    );
+    assert!(c.mismatch.mass_scale != mavarm_sitl::scenario::Draw::Fixed(1.0));
+    let faults = Scenario::load(&scenario_path("faults.toml")).unwrap();
+    let names: Vec<String> = NAMES.iter().map(|s| s.to_string()).collect();
+    let pf = faults
+        .plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)
+        .unwrap();
+    assert_eq!(pf.len(), 2, "stall and over-temperature are the plant's");
+    assert_eq!(
+        faults.wire_events().count(),
+        2,
+        "silent and unplug are the wire's"
+    );
+}
+
+#[test]
+fn bad_files_are_rejected_with_the_field() {
+    let text = std::fs::read_to_string(scenario_path("contact.toml")).unwrap();
+    let typo = text.replace("force_setpoint_n = 10.0", "force_set_point_n = 10.0");
+    assert!(matches!(
+        Scenario::parse(&typo),
+        Err(ScenarioError::Parse { .. })
+    ));
+    let no_target = text.replace("tool_position_m = [0.62, 0.0, 0.30]", "");
+    let e = Scenario::parse(&no_target).unwrap_err().to_string();
+    assert!(e.contains("approach") && e.contains("tool target"), "{e}");
+    let slow = text.replace("physics_rate_hz = 2000.0", "physics_rate_hz = 500.0");
+    assert!(Scenario::parse(&slow)
+        .unwrap_err()
+        .to_string()
+        .contains("physics_rate_hz"));
+    let far = text.replace(
+        "tool_position_m = [0.62, 0.0, 0.30]",
+        "tool_position_m = [2.0, 0.0, 0.30]",
+    );
+    let s = Scenario::parse(&far).unwrap();
+    let setup = bravo_setup();
+    let model = Model::new(&setup.nominal).unwrap();
+    let limits: Vec<_> = setup
+        .actuators
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
+    let e = s.joint_targets(&model, &mount(), &limits).unwrap_err();
+    assert!(
+        matches!(&e, ScenarioError::Unreachable { phase, .. } if phase == "approach"),
+        "{e}"
+    );
+}
+
+fn run_contact(seed: u64, duration: f64) -> (String, mavarm_sitl::scenario::RunOutput, Scenario) {
+    let mut s = Scenario::load(&scenario_path("contact.toml")).unwrap();
+    s.seed = seed;
+    s.duration_s = Some(duration);
+    let out = run_offline(&s, &bravo_setup(), &mut waves()).unwrap();
+    let meta = RunMeta {
+        controller: "hold".into(),
+        arm: s.arm.as_str().into(),
+        scenario: s.name.clone(),
+        seed,
+        cycle_rate_hz: out.controller_rate_hz,
+        deadline_misses: 0,
+    };
+    let r = compute(&meta, &out.phases, &out.samples);
+    (to_json(&r).unwrap(), out, s)
+}
+
+#[test]
+fn same_scenario_and_seed_give_a_bit_identical_report() {
+    let (a, out_a, _) = run_contact(1, 2.0);
+    let (b, out_b, _) = run_contact(1, 2.0);
+    assert_eq!(a, b);
+    assert!(out_a.samples == out_b.samples, "logs differ");
+    let (c, _, _) = run_contact(2, 2.0);
+    assert_ne!(a, c, "a different seed must draw a different true arm");
+}
+
+#[test]
+fn contact_scenario_reaches_the_wall_and_pushes() {
+    let (_, out, s) = run_contact(1, 8.0);
+    let approach_end = s.phase[0].duration_s;
+    // at the end of the approach the tool is near its target, off the wall
+    let last_approach = out.samples.iter().filter(|x| x.phase == 0).last().unwrap();
+    let e = last_approach.position_error_m().unwrap();
+    assert!(e < 0.03, "approach error {e} m");
+    assert_eq!(last_approach.force_true_n, 0.0);
+    // in the contact phase the tool touches the wall and pushes
+    let pushing: Vec<f64> = out
+        .samples
+        .iter()
+        .filter(|x| x.t_s > approach_end + 2.5)
+        .map(|x| x.force_true_n)
+        .collect();
+    assert!(!pushing.is_empty());
+    let mean = pushing.iter().sum::<f64>() / pushing.len() as f64;
+    assert!(mean > 2.0 && mean < 60.0, "mean contact force {mean} N");
+}
