@@ -6,6 +6,9 @@
 //! controller's rate on measured (quantised, delayed) states and commands currents, so it works
 //! through `JointCommand::Current` on the real driver.
 
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 
 use mavarm::model::{

@@ -26,6 +26,9 @@
 //! Joint quantities and the model's outputs are in the arm BASE frame; the world is NED with
 //! the vehicle's nominal start position at the origin; [`BaseSample::t_world_base`] places the base.
 
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use nalgebra::{Isometry3, Matrix3, Point3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -1,6 +1,9 @@
 //! Metrics and the run report: per-phase errors from the sampled log, `report.json`, SVG plots
 //! (plotters, SVG backend only) and a plain-text summary table.
 
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;

@@ -6,6 +6,11 @@
 //! Frames: `world` is NED with the vehicle's nominal start position at the origin (yaw 0);
 //! `base` is the arm's base frame (DH {0}, as mounted on the vehicle). Every key carries its unit.
 
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+// Checks are written `!(x > lo)` on purpose: NaN must fail them.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};

@@ -24,7 +24,7 @@ fn hold_run(base: &mut dyn BaseMotionSource, seconds: f64) -> (Vec<f64>, Vec<f64
     };
     let (true_params, true_acts) = mismatch.apply(&nominal, &acts, 11);
     assert_ne!(true_params, nominal);
-    let q0 = vec![3.1416, 2.4, 1.0, 0.0, 2.6, 0.0];
+    let q0 = vec![std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0];
     let target = [3.3, 2.1, 1.4, 0.3, 2.3, 0.4];
     let mut cfg = PlantConfig::new(true_params, true_acts);
     cfg.terms = Terms::all();

@@ -10,6 +10,7 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 
 const G: f64 = 9.81;
 
+#[allow(clippy::too_many_arguments)]
 /// One joint carrying one solid cylinder (axis `axis`, centre `center`) of mass `mass`.
 fn one_body(
     kind: JointKind,

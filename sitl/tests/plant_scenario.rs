@@ -130,7 +130,7 @@ fn contact_scenario_reaches_the_wall_and_pushes() {
     let (_, out, s) = run_contact(1, 8.0);
     let approach_end = s.phase[0].duration_s;
     // at the end of the approach the tool is near its target, off the wall
-    let last_approach = out.samples.iter().filter(|x| x.phase == 0).last().unwrap();
+    let last_approach = out.samples.iter().rfind(|x| x.phase == 0).unwrap();
     let e = last_approach.position_error_m().unwrap();
     assert!(e < 0.03, "approach error {e} m");
     assert_eq!(last_approach.force_true_n, 0.0);
