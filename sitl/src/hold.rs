@@ -96,8 +96,8 @@ impl HoldController {
         })
     }
 
-    /// Gains placing each joint near 2 Hz with ζ ≈ 0.8 on the nominal M's diagonal (with added
-    /// mass), with a stiffness floor of 25 N·m/rad (light wrist joints are friction-dominated),
+    /// Gains placing each joint near 4 Hz with ζ ≈ 0.8 on the nominal M's diagonal (with added
+    /// mass), with a stiffness floor of 40 N·m/rad (light wrist joints are friction-dominated),
     /// `Ki = Kp · 1 /s` and an integral limit of half the joint's effort.
     pub fn auto_gains(
         model: &Model,
@@ -107,7 +107,7 @@ impl HoldController {
     ) -> Result<HoldGains, ModelError> {
         let mut m = JointMatrix::zeros();
         model.mass_matrix(q_ref, Terms::all(), ws, &mut m)?;
-        let w = std::f64::consts::TAU * 2.0;
+        let w = std::f64::consts::TAU * 4.0;
         let mut g = HoldGains {
             kp: [0.0; MAX_DOF],
             kd: [0.0; MAX_DOF],
@@ -116,7 +116,7 @@ impl HoldController {
         };
         for k in 0..model.dof() {
             let mk = m[(k, k)].max(1e-4);
-            let kp = (mk * w * w).max(25.0);
+            let kp = (mk * w * w).max(40.0);
             g.kp[k] = kp;
             g.kd[k] = 2.0 * 0.8 * (kp * mk).sqrt();
             g.ki[k] = kp;

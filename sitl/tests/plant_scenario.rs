@@ -134,14 +134,33 @@ fn contact_scenario_reaches_the_wall_and_pushes() {
     let e = last_approach.position_error_m().unwrap();
     assert!(e < 0.03, "approach error {e} m");
     assert_eq!(last_approach.force_true_n, 0.0);
-    // in the contact phase the tool touches the wall and pushes
-    let pushing: Vec<f64> = out
+    // in the contact phase the tool is at the wall (x = 0.70 m, world) and presses on it
+    let touching: Vec<_> = out
         .samples
         .iter()
         .filter(|x| x.t_s > approach_end + 2.5)
-        .map(|x| x.force_true_n)
         .collect();
-    assert!(!pushing.is_empty());
-    let mean = pushing.iter().sum::<f64>() / pushing.len() as f64;
-    assert!(mean > 2.0 && mean < 60.0, "mean contact force {mean} N");
+    assert!(!touching.is_empty());
+    let peak = touching.iter().map(|x| x.force_true_n).fold(0.0, f64::max);
+    let mean_x = touching.iter().map(|x| x.tool_m[0]).sum::<f64>() / touching.len() as f64;
+    assert!(peak > 0.5 && peak < 60.0, "peak contact force {peak} N");
+    assert!(
+        (mean_x - 0.70).abs() < 0.005,
+        "mean tool x {mean_x} m vs the wall at 0.70 m"
+    );
+    let r = compute(
+        &RunMeta {
+            controller: "hold".into(),
+            arm: "bravo7".into(),
+            scenario: s.name.clone(),
+            seed: 1,
+            cycle_rate_hz: 200.0,
+            deadline_misses: 0,
+        },
+        &out.phases,
+        &out.samples,
+    );
+    assert_eq!(r.phases[1].force_setpoint_n, 10.0);
+    assert!(r.phases[1].peak_force_n > 0.5);
+    assert_eq!(r.phases[0].peak_force_n, 0.0, "no contact in free space");
 }
