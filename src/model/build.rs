@@ -2,7 +2,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::spatial::{Inertia, Xform};
+use super::spatial::{Inertia, RigidInertia, Xform};
 use super::types::*;
 use super::{CylDrag, JointData, Model};
 
@@ -228,6 +228,7 @@ pub(super) fn build(p: &ModelParams) -> Result<Model, ModelError> {
                 r: r0,
                 p: js.origin.translation.vector,
             },
+            rigid: RigidInertia { m: mass, h: first_moment, i: rigid.ang },
             inertia_rigid: rigid,
             inertia_total: total,
             mass,

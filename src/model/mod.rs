@@ -43,7 +43,7 @@ pub use urdf::to_urdf;
 use nalgebra::{
     Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
 };
-use spatial::{skew, Force, Inertia, Motion, Xform};
+use spatial::{skew, Force, Inertia, Motion, RigidInertia, Xform};
 
 /// Per-joint data derived from the params at build time.
 #[derive(Debug, Clone)]
@@ -51,7 +51,8 @@ pub(crate) struct JointData {
     kind: JointKind,
     parent: Option<usize>,
     origin: Xform,
-    /// Merged rigid inertia at the body origin, body axes.
+    /// Merged rigid inertia at the body origin, body axes (compact and general forms).
+    rigid: RigidInertia,
     inertia_rigid: Inertia,
     /// Rigid + added mass of the body's cylinders.
     inertia_total: Inertia,
@@ -118,6 +119,7 @@ pub struct Workspace {
     g: [Vector3<f64>; MAX_DOF],
     u: [Vector3<f64>; MAX_DOF],
     ic: [Inertia; MAX_DOF],
+    icr: [RigidInertia; MAX_DOF],
     // Coriolis scratch (base frame)
     s6: [Vector6<f64>; MAX_DOF],
     sd6: [Vector6<f64>; MAX_DOF],
@@ -243,6 +245,7 @@ impl Model {
             g: [Vector3::zeros(); MAX_DOF],
             u: [Vector3::zeros(); MAX_DOF],
             ic: [Inertia::zero(); MAX_DOF],
+            icr: [RigidInertia::zero(); MAX_DOF],
             s6: [Vector6::zeros(); MAX_DOF],
             sd6: [Vector6::zeros(); MAX_DOF],
             i6: [Matrix6::zeros(); MAX_DOF],
@@ -438,42 +441,71 @@ impl Model {
     fn crba_inner(&self, q: &[f64], terms: Terms, ws: &mut Workspace, m: &mut JointMatrix) {
         let n = self.n;
         self.local_transforms(q, ws);
-        for (i, j) in self.joints.iter().enumerate() {
-            ws.ic[i] = if terms.added_mass {
-                j.inertia_total
-            } else {
-                j.inertia_rigid
-            };
-        }
-        for i in (0..n).rev() {
-            if let Some(p) = self.joints[i].parent {
-                let t = ws.ic[i].to_parent(&ws.x[i]);
-                ws.ic[p] = ws.ic[p].add(&t);
-            }
-        }
         m.fill(0.0);
-        for i in 0..n {
-            let ji = &self.joints[i];
-            let ic = &ws.ic[i];
-            let mut f = match ji.kind {
-                JointKind::Revolute => Force {
-                    n: ic.ang.column(2).into_owned(),
-                    f: Vector3::new(ic.cross[(2, 0)], ic.cross[(2, 1)], ic.cross[(2, 2)]),
-                },
-                JointKind::Prismatic => Force {
-                    n: ic.cross.column(2).into_owned(),
-                    f: ic.lin.column(2).into_owned(),
-                },
-            };
-            m[(i, i)] = s_dot(ji.kind, &f) + ji.armature;
-            let mut k = i;
-            while let Some(p) = self.joints[k].parent {
-                f = ws.x[k].force_to_parent(&f);
-                k = p;
-                let v = s_dot(self.joints[k].kind, &f);
-                m[(i, k)] = v;
-                m[(k, i)] = v;
+        if terms.added_mass {
+            for (i, j) in self.joints.iter().enumerate() {
+                ws.ic[i] = j.inertia_total;
             }
+            for i in (0..n).rev() {
+                if let Some(p) = self.joints[i].parent {
+                    let t = ws.ic[i].to_parent(&ws.x[i]);
+                    ws.ic[p] = ws.ic[p].add(&t);
+                }
+            }
+            for i in 0..n {
+                let ic = &ws.ic[i];
+                let f = match self.joints[i].kind {
+                    JointKind::Revolute => Force {
+                        n: ic.ang.column(2).into_owned(),
+                        f: Vector3::new(ic.cross[(2, 0)], ic.cross[(2, 1)], ic.cross[(2, 2)]),
+                    },
+                    JointKind::Prismatic => Force {
+                        n: ic.cross.column(2).into_owned(),
+                        f: ic.lin.column(2).into_owned(),
+                    },
+                };
+                self.crba_column(i, f, ws, m);
+            }
+        } else {
+            for (i, j) in self.joints.iter().enumerate() {
+                ws.icr[i] = j.rigid;
+            }
+            for i in (0..n).rev() {
+                if let Some(p) = self.joints[i].parent {
+                    let t = ws.icr[i].to_parent(&ws.x[i]);
+                    ws.icr[p] = ws.icr[p].add(&t);
+                }
+            }
+            for i in 0..n {
+                let ic = &ws.icr[i];
+                let h = ic.h;
+                let f = match self.joints[i].kind {
+                    JointKind::Revolute => Force {
+                        n: ic.i.column(2).into_owned(),
+                        f: Vector3::new(-h.y, h.x, 0.0),
+                    },
+                    JointKind::Prismatic => Force {
+                        n: Vector3::new(h.y, -h.x, 0.0),
+                        f: Vector3::new(0.0, 0.0, ic.m),
+                    },
+                };
+                self.crba_column(i, f, ws, m);
+            }
+        }
+    }
+
+    /// Column i of M from `F = I_i^c S_i`, carried to the root.
+    #[inline(always)]
+    fn crba_column(&self, i: usize, mut f: Force, ws: &Workspace, m: &mut JointMatrix) {
+        let ji = &self.joints[i];
+        m[(i, i)] = s_dot(ji.kind, &f) + ji.armature;
+        let mut k = i;
+        while let Some(p) = self.joints[k].parent {
+            f = ws.x[k].force_to_parent(&f);
+            k = p;
+            let v = s_dot(self.joints[k].kind, &f);
+            m[(i, k)] = v;
+            m[(k, i)] = v;
         }
     }
 
@@ -594,13 +626,13 @@ impl Model {
                     a.v.y -= v.w.x * qdi;
                 }
             }
-            let inertia = if terms.added_mass {
-                &j.inertia_total
+            let mut f = if terms.added_mass {
+                let iv = j.inertia_total.mul(&v);
+                j.inertia_total.mul(&a).add(&v.cross_f(&iv))
             } else {
-                &j.inertia_rigid
+                let iv = j.rigid.mul(&v);
+                j.rigid.mul(&a).add(&v.cross_f(&iv))
             };
-            let iv = inertia.mul(&v);
-            let mut f = inertia.mul(&a).add(&v.cross_f(&iv));
             if restoring {
                 let w = wg * j.mass - wb * j.buoy;
                 let h = j.first_moment * wg - j.buoy_moment * wb;

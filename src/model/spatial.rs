@@ -158,3 +158,47 @@ impl Inertia {
         }
     }
 }
+
+/// Rigid-body spatial inertia at a frame's origin: mass, first moment `h = m c` and the
+/// rotational inertia about the origin. Cheaper to apply and to transform than [`Inertia`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct RigidInertia {
+    pub m: f64,
+    pub h: Vector3<f64>,
+    pub i: Matrix3<f64>,
+}
+
+impl RigidInertia {
+    pub fn zero() -> Self {
+        Self { m: 0.0, h: Vector3::zeros(), i: Matrix3::zeros() }
+    }
+    #[inline(always)]
+    pub fn mul(&self, m: &Motion) -> Force {
+        Force { n: self.i * m.w + self.h.cross(&m.v), f: m.v * self.m - self.h.cross(&m.w) }
+    }
+    #[inline(always)]
+    pub fn add(&self, o: &RigidInertia) -> RigidInertia {
+        RigidInertia { m: self.m + o.m, h: self.h + o.h, i: self.i + o.i }
+    }
+    /// This inertia (in child frame C) expressed in the parent frame P of `x`.
+    #[inline(always)]
+    pub fn to_parent(&self, x: &Xform) -> RigidInertia {
+        let r = &x.r;
+        let p = &x.p;
+        let hr = r * self.h;
+        // R I Rᵀ − ([hr][p] + [p][hr]) − m [p][p], with [a][b] + [b][a] = b aᵀ + a bᵀ − 2 (a·b) 1
+        let mut i = r * self.i * r.transpose();
+        let d = 2.0 * p.dot(&hr) + self.m * p.dot(p);
+        let mp = p * self.m;
+        for a in 0..3 {
+            for b in 0..3 {
+                i[(a, b)] -= hr[a] * p[b] + p[a] * hr[b] + mp[a] * p[b];
+            }
+            i[(a, a)] += d;
+        }
+        RigidInertia { m: self.m, h: hr + p * self.m, i }
+    }
+    pub fn general(&self) -> Inertia {
+        Inertia { ang: self.i, cross: skew(&self.h), lin: Matrix3::identity() * self.m }
+    }
+}
