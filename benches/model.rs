@@ -1,5 +1,5 @@
 //! Model term timings: FK + Jacobian, CRBA, RNEA rigid and with hydrodynamics, forward dynamics,
-//! Coriolis matrix, for a 6-DOF (Bravo 7 geometry) and a 4-DOF (Alpha 5 geometry) arm.
+//! Coriolis matrix, for the configured Bravo 7 (6-DOF) and Alpha 5 (4-DOF) arms.
 //! `cargo bench --bench model -- --quick`
 
 use std::hint::black_box;
@@ -29,44 +29,93 @@ fn bench_arm(c: &mut Criterion, label: &str, params: &ModelParams) {
     };
     let mut g = c.benchmark_group(label);
     g.bench_function("fk+jacobian", |b| {
-        b.iter(|| model.tool_jacobian(black_box(q), &mut ws, &mut jac).unwrap())
+        b.iter(|| {
+            model
+                .tool_jacobian(black_box(q), &mut ws, &mut jac)
+                .unwrap()
+        })
     });
     g.bench_function("crba", |b| {
-        b.iter(|| model.mass_matrix(black_box(q), Terms::rigid(), &mut ws, &mut m).unwrap())
+        b.iter(|| {
+            model
+                .mass_matrix(black_box(q), Terms::rigid(), &mut ws, &mut m)
+                .unwrap()
+        })
     });
     g.bench_function("crba_added_mass", |b| {
-        b.iter(|| model.mass_matrix(black_box(q), Terms::all(), &mut ws, &mut m).unwrap())
+        b.iter(|| {
+            model
+                .mass_matrix(black_box(q), Terms::all(), &mut ws, &mut m)
+                .unwrap()
+        })
     });
     g.bench_function("rnea_rigid", |b| {
         b.iter(|| {
             model
-                .inverse_dynamics(black_box(q), qd, qdd, &base, Terms::rigid(), &mut ws, &mut out[..n])
+                .inverse_dynamics(
+                    black_box(q),
+                    qd,
+                    qdd,
+                    &base,
+                    Terms::rigid(),
+                    &mut ws,
+                    &mut out[..n],
+                )
                 .unwrap()
         })
     });
     g.bench_function("rnea_hydro", |b| {
         b.iter(|| {
             model
-                .inverse_dynamics(black_box(q), qd, qdd, &base, Terms::all(), &mut ws, &mut out[..n])
+                .inverse_dynamics(
+                    black_box(q),
+                    qd,
+                    qdd,
+                    &base,
+                    Terms::all(),
+                    &mut ws,
+                    &mut out[..n],
+                )
                 .unwrap()
         })
     });
     g.bench_function("forward_dynamics_hydro", |b| {
         b.iter(|| {
             model
-                .forward_dynamics(black_box(q), qd, qdd, None, &base, Terms::all(), &mut ws, &mut out[..n])
+                .forward_dynamics(
+                    black_box(q),
+                    qd,
+                    qdd,
+                    None,
+                    &base,
+                    Terms::all(),
+                    &mut ws,
+                    &mut out[..n],
+                )
                 .unwrap()
         })
     });
     g.bench_function("coriolis_matrix", |b| {
-        b.iter(|| model.coriolis_matrix(black_box(q), qd, Terms::all(), &mut ws, &mut m).unwrap())
+        b.iter(|| {
+            model
+                .coriolis_matrix(black_box(q), qd, Terms::all(), &mut ws, &mut m)
+                .unwrap()
+        })
     });
     g.finish();
 }
 
+fn configured(name: &str) -> ModelParams {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config/arms")
+        .join(format!("{name}.toml"));
+    let arm = mavarm::config::ArmFile::load(&path).expect("arm file");
+    mavarm::config::to_model::model_params(&arm, 1000.0).expect("model params")
+}
+
 fn benches(c: &mut Criterion) {
-    bench_arm(c, "6dof", &sample::bravo_like());
-    bench_arm(c, "4dof", &sample::alpha_like());
+    bench_arm(c, "bravo7_6dof", &configured("bravo7"));
+    bench_arm(c, "alpha5_4dof", &configured("alpha5"));
 }
 
 criterion_group! {

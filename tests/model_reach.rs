@@ -121,7 +121,9 @@ const BRAVO_FK: &[FkCheck] = &[
 ];
 
 fn load(name: &str) -> (ArmFile, ModelParams, Model) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/arms").join(format!("{name}.toml"));
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config/arms")
+        .join(format!("{name}.toml"));
     let arm = ArmFile::load(&path).unwrap();
     let params = to_model::model_params(&arm, 1000.0).unwrap();
     let model = Model::new(&params).unwrap();
@@ -130,7 +132,12 @@ fn load(name: &str) -> (ArmFile, ModelParams, Model) {
 
 /// DH row index of each model joint (the moving rows, in order).
 fn joint_rows(arm: &ArmFile) -> Vec<usize> {
-    arm.dh.iter().enumerate().filter(|(_, r)| r.kind != mavarm::config::DhKind::Fixed).map(|(i, _)| i).collect()
+    arm.dh
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.kind != mavarm::config::DhKind::Fixed)
+        .map(|(i, _)| i)
+        .collect()
 }
 
 fn check_fk(name: &str, checks: &[FkCheck], dof: usize) {
@@ -141,15 +148,27 @@ fn check_fk(name: &str, checks: &[FkCheck], dof: usize) {
     for (k, c) in checks.iter().enumerate() {
         let tool = model.forward_kinematics(c.q, &mut ws).unwrap();
         let tp = Vector3::from(c.tool_position);
-        assert!((tool.translation - tp).norm() < 1e-9, "{name} check {k}: tool {:?} vs {tp:?}", tool.translation);
+        assert!(
+            (tool.translation - tp).norm() < 1e-9,
+            "{name} check {k}: tool {:?} vs {tp:?}",
+            tool.translation
+        );
         let r = Matrix3::from_fn(|i, j| c.tool_rotation[i][j]);
-        assert!((tool.rotation - r).abs().max() < 1e-9, "{name} check {k}: tool rotation {} vs {r}", tool.rotation);
+        assert!(
+            (tool.rotation - r).abs().max() < 1e-9,
+            "{name} check {k}: tool rotation {} vs {r}",
+            tool.rotation
+        );
         assert!((c.frame_origins.last().map(|p| Vector3::from(*p)).unwrap() - tp).norm() < 1e-12);
         // every joint frame's origin is the origin of its DH frame; its z axis is the joint axis
         for (j, &row) in rows.iter().enumerate() {
             let o = Vector3::from(c.frame_origins[row]);
             let bp = ws.body_pose(j);
-            assert!((bp.translation - o).norm() < 1e-9, "{name} check {k}: joint {j} origin {:?} vs {o:?}", bp.translation);
+            assert!(
+                (bp.translation - o).norm() < 1e-9,
+                "{name} check {k}: joint {j} origin {:?} vs {o:?}",
+                bp.translation
+            );
         }
         // the Jacobian's tool pose agrees with FK
         let mut jac = Jacobian::zeros();
@@ -187,7 +206,11 @@ fn check_mass(name: &str, mass: f64, volume: f64, com: [f64; 3], cob: [f64; 3], 
     }
     assert!((model.total_mass() - m).abs() < 1e-12);
     assert!((model.total_volume() - v).abs() < 1e-12);
-    assert!((m - (mass - base_mass)).abs() < 1e-9, "{name}: moving mass {m} vs {}", mass - base_mass);
+    assert!(
+        (m - (mass - base_mass)).abs() < 1e-9,
+        "{name}: moving mass {m} vs {}",
+        mass - base_mass
+    );
     // the base links, from their DH frames at q = 0
     let frames = to_model::dh_frames(&arm, &vec![0.0; n]);
     let first_moving = joint_rows(&arm)[0];
@@ -199,10 +222,19 @@ fn check_mass(name: &str, mass: f64, volume: f64, com: [f64; 3], cob: [f64; 3], 
         vb += t.transform_point(&Vector3::from(l.cob_m).into()).coords * l.volume_m3;
     }
     assert!((m - mass).abs() < 1e-9, "{name}: total mass {m} vs {mass}");
-    assert!((v - volume).abs() < 1e-9, "{name}: total volume {v} vs {volume}");
+    assert!(
+        (v - volume).abs() < 1e-9,
+        "{name}: total volume {v} vs {volume}"
+    );
     let (c, b) = (mc / m, vb / v);
-    assert!((c - Vector3::from(com)).norm() < 1e-6, "{name}: COM {c:?} vs {com:?}");
-    assert!((b - Vector3::from(cob)).norm() < 1e-6, "{name}: COB {b:?} vs {cob:?}");
+    assert!(
+        (c - Vector3::from(com)).norm() < 1e-6,
+        "{name}: COM {c:?} vs {com:?}"
+    );
+    assert!(
+        (b - Vector3::from(cob)).norm() < 1e-6,
+        "{name}: COB {b:?} vs {cob:?}"
+    );
 }
 
 #[test]
@@ -239,13 +271,19 @@ fn configured_arms_have_spd_mass_matrix_and_consistent_dynamics() {
         let qd: Vec<f64> = (0..n).map(|i| 0.2 - 0.1 * i as f64).collect();
         let qdd: Vec<f64> = (0..n).map(|i| 1.0 - 0.4 * i as f64).collect();
         let mut m = JointMatrix::zeros();
-        model.mass_matrix(&q, Terms::all(), &mut ws, &mut m).unwrap();
+        model
+            .mass_matrix(&q, Terms::all(), &mut ws, &mut m)
+            .unwrap();
         let e = m.view((0, 0), (n, n)).into_owned().symmetric_eigenvalues();
         assert!(e.min() > 0.0, "{name}: M eigenvalues {e}");
         let base = BaseMotion::fixed(params.gravity_base_default);
         let (mut tau, mut h) = (vec![0.0; n], vec![0.0; n]);
-        model.inverse_dynamics(&q, &qd, &qdd, &base, Terms::all(), &mut ws, &mut tau).unwrap();
-        model.bias(&q, &qd, &base, Terms::all(), &mut ws, &mut h).unwrap();
+        model
+            .inverse_dynamics(&q, &qd, &qdd, &base, Terms::all(), &mut ws, &mut tau)
+            .unwrap();
+        model
+            .bias(&q, &qd, &base, Terms::all(), &mut ws, &mut h)
+            .unwrap();
         for i in 0..n {
             let mq: f64 = (0..n).map(|k| m[(i, k)] * qdd[k]).sum();
             assert!((tau[i] - mq - h[i]).abs() < 1e-9, "{name} joint {i}");

@@ -228,7 +228,11 @@ pub(super) fn build(p: &ModelParams) -> Result<Model, ModelError> {
                 r: r0,
                 p: js.origin.translation.vector,
             },
-            rigid: RigidInertia { m: mass, h: first_moment, i: rigid.ang },
+            rigid: RigidInertia {
+                m: mass,
+                h: first_moment,
+                i: rigid.ang,
+            },
             inertia_rigid: rigid,
             inertia_total: total,
             mass,

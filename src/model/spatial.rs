@@ -170,15 +170,26 @@ pub(crate) struct RigidInertia {
 
 impl RigidInertia {
     pub fn zero() -> Self {
-        Self { m: 0.0, h: Vector3::zeros(), i: Matrix3::zeros() }
+        Self {
+            m: 0.0,
+            h: Vector3::zeros(),
+            i: Matrix3::zeros(),
+        }
     }
     #[inline(always)]
     pub fn mul(&self, m: &Motion) -> Force {
-        Force { n: self.i * m.w + self.h.cross(&m.v), f: m.v * self.m - self.h.cross(&m.w) }
+        Force {
+            n: self.i * m.w + self.h.cross(&m.v),
+            f: m.v * self.m - self.h.cross(&m.w),
+        }
     }
     #[inline(always)]
     pub fn add(&self, o: &RigidInertia) -> RigidInertia {
-        RigidInertia { m: self.m + o.m, h: self.h + o.h, i: self.i + o.i }
+        RigidInertia {
+            m: self.m + o.m,
+            h: self.h + o.h,
+            i: self.i + o.i,
+        }
     }
     /// This inertia (in child frame C) expressed in the parent frame P of `x`.
     #[inline(always)]
@@ -196,9 +207,18 @@ impl RigidInertia {
             }
             i[(a, a)] += d;
         }
-        RigidInertia { m: self.m, h: hr + p * self.m, i }
+        RigidInertia {
+            m: self.m,
+            h: hr + p * self.m,
+            i,
+        }
     }
+    #[cfg(test)]
     pub fn general(&self) -> Inertia {
-        Inertia { ang: self.i, cross: skew(&self.h), lin: Matrix3::identity() * self.m }
+        Inertia {
+            ang: self.i,
+            cross: skew(&self.h),
+            lin: Matrix3::identity() * self.m,
+        }
     }
 }

@@ -302,22 +302,39 @@ fn rigid_inertia_fast_path_matches_general_form() {
     use super::spatial::{Inertia, Motion, RigidInertia, Xform};
     let c = Vector3::new(0.1, -0.2, 0.05);
     let m = 1.7;
-    let i_com = Matrix3::new(0.02, 0.001, -0.002, 0.001, 0.03, 0.0005, -0.002, 0.0005, 0.025);
+    let i_com = Matrix3::new(
+        0.02, 0.001, -0.002, 0.001, 0.03, 0.0005, -0.002, 0.0005, 0.025,
+    );
     let g = Inertia::rigid(m, &c, &i_com);
-    let r = RigidInertia { m, h: c * m, i: g.ang };
+    let r = RigidInertia {
+        m,
+        h: c * m,
+        i: g.ang,
+    };
     let rg = r.general();
     assert!((rg.ang - g.ang).abs().max() < 1e-15 && (rg.cross - g.cross).abs().max() < 1e-15);
     let rot = nalgebra::Rotation3::from_euler_angles(0.3, -1.2, 2.0).into_inner();
-    let x = Xform { r: rot, p: Vector3::new(0.3, 0.1, -0.4) };
+    let x = Xform {
+        r: rot,
+        p: Vector3::new(0.3, 0.1, -0.4),
+    };
     let (gp, rp) = (g.to_parent(&x), r.to_parent(&x).general());
-    assert!((gp.ang - rp.ang).abs().max() < 1e-14, "{} vs {}", gp.ang, rp.ang);
+    assert!(
+        (gp.ang - rp.ang).abs().max() < 1e-14,
+        "{} vs {}",
+        gp.ang,
+        rp.ang
+    );
     assert!((gp.cross - rp.cross).abs().max() < 1e-14);
     assert!((gp.lin - rp.lin).abs().max() < 1e-14);
     // parallel axis in the parent: ang = R I_com Rᵀ − m [c'][c'] with c' = R c + p
     let cp = rot * c + x.p;
     let expect = Inertia::rigid(m, &cp, &(rot * i_com * rot.transpose()));
     assert!((gp.ang - expect.ang).abs().max() < 1e-14);
-    let v = Motion { w: Vector3::new(0.5, -1.0, 2.0), v: Vector3::new(-0.3, 0.7, 0.1) };
+    let v = Motion {
+        w: Vector3::new(0.5, -1.0, 2.0),
+        v: Vector3::new(-0.3, 0.7, 0.1),
+    };
     let (fg, fr) = (g.mul(&v), r.mul(&v));
     assert!((fg.n - fr.n).norm() < 1e-15 && (fg.f - fr.f).norm() < 1e-15);
 }
