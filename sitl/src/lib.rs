@@ -3,10 +3,15 @@
 //! The plant uses the library's model with its OWN (true) parameters; the controller only ever
 //! sees it through the serial protocols and MAVLink, exactly as it sees a real vehicle.
 
+pub mod autopilot;
+pub mod bpl_device;
 pub mod contact;
+pub mod dxl_device;
 pub mod hold;
+pub mod hub;
 pub mod io;
 pub mod plant;
 pub mod pty;
 pub mod report;
 pub mod scenario;
+pub mod vehicle_motion;
