@@ -5,8 +5,13 @@
 
 pub mod autopilot;
 pub mod bpl_device;
+pub mod contact;
 pub mod dxl_device;
+pub mod hold;
 pub mod hub;
 pub mod io;
+pub mod plant;
 pub mod pty;
+pub mod report;
+pub mod scenario;
 pub mod vehicle_motion;
