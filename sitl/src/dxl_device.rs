@@ -598,9 +598,10 @@ impl DxlEmulator {
 }
 
 /// Wait until `deadline`: tokio's timer for the bulk (it has millisecond resolution), then a
-/// short blocking sleep (the wire needs tens of microseconds), then yields for the last few.
-/// The blocking part is under 1.5 ms; run the emulator on a multi-thread runtime or its own
-/// thread so that it does not hold up other tasks.
+/// short blocking sleep with the thread's timer slack cut to 1 ns (the wire needs microseconds;
+/// spinning instead would take a core from the kernel work that moves pty bytes), then yields
+/// for the last few microseconds. The blocking part is under 1.5 ms: run the emulator on its own
+/// thread or a multi-thread runtime so that it does not hold up other tasks.
 pub async fn pace_until(deadline: Instant) {
     loop {
         let now = Instant::now();
@@ -610,9 +611,12 @@ pub async fn pace_until(deadline: Instant) {
         let left = deadline - now;
         if left > Duration::from_micros(1500) {
             tokio::time::sleep_until((deadline - Duration::from_millis(1)).into()).await;
-        } else if left > Duration::from_micros(80) {
-            // nanosleep overshoots by its timer slack (~50 µs): aim that much early.
-            std::thread::sleep(left - Duration::from_micros(60));
+        } else if left > Duration::from_micros(15) {
+            // SAFETY: PR_SET_TIMERSLACK only changes this thread's timer slack.
+            unsafe {
+                nix::libc::prctl(nix::libc::PR_SET_TIMERSLACK, 1 as nix::libc::c_ulong);
+            }
+            std::thread::sleep(left - Duration::from_micros(8));
         } else {
             tokio::task::yield_now().await;
         }
