@@ -9,7 +9,7 @@
 //! `cargo run --release -p mavarm-sitl --example bpl_rate [seconds]`
 
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use mavarm::arm::bpl::codec::{self, PacketId, MAX_WIRE};
 use mavarm::arm::bpl::BplBus;
