@@ -477,42 +477,38 @@ impl State {
                 return;
             }
         };
-        match msg {
-            MavMessage::COMMAND_LONG(c) => {
-                if self.addressed_to_us(c.target_system, c.target_component) {
-                    self.handle_command(
-                        &from,
-                        c.command,
-                        [c.param1, c.param2, c.param3, c.param4],
-                        k,
-                        now_s,
-                    );
-                }
+        let command = match &msg {
+            MavMessage::COMMAND_LONG(c) => Some((
+                c.target_system,
+                c.target_component,
+                c.command,
+                [c.param1, c.param2, c.param3, c.param4],
+            )),
+            MavMessage::COMMAND_INT(c) => Some((
+                c.target_system,
+                c.target_component,
+                c.command,
+                [c.param1, c.param2, c.param3, c.param4],
+            )),
+            _ => None,
+        };
+        if let Some((ts, tc, command, params)) = command {
+            if self.addressed_to_us(ts, tc) {
+                self.handle_command(&from, command, params, k, now_s);
             }
-            MavMessage::COMMAND_INT(c) => {
-                if self.addressed_to_us(c.target_system, c.target_component) {
-                    self.handle_command(
-                        &from,
-                        c.command,
-                        [c.param1, c.param2, c.param3, c.param4],
-                        k,
-                        now_s,
-                    );
-                }
+            return;
+        }
+        if let MavMessage::TIMESYNC(t) = msg {
+            let for_us =
+                t.target_system == 0 || self.addressed_to_us(t.target_system, t.target_component);
+            if t.tc1 == 0 && for_us {
+                self.send(&MavMessage::TIMESYNC(d::TIMESYNC_DATA {
+                    tc1: (now_s * 1e9) as i64,
+                    ts1: t.ts1,
+                    target_system: from.system_id as u8,
+                    target_component: from.component_id,
+                }));
             }
-            MavMessage::TIMESYNC(t) => {
-                let for_us = t.target_system == 0
-                    || self.addressed_to_us(t.target_system, t.target_component);
-                if t.tc1 == 0 && for_us {
-                    self.send(&MavMessage::TIMESYNC(d::TIMESYNC_DATA {
-                        tc1: (now_s * 1e9) as i64,
-                        ts1: t.ts1,
-                        target_system: from.system_id as u8,
-                        target_component: from.component_id,
-                    }));
-                }
-            }
-            _ => {}
         }
     }
 }

@@ -457,8 +457,8 @@ impl VehicleMotion {
         &self.config
     }
 
-    /// The water elevation's contribution to heave alone is not exposed; this is the heave
-    /// (down displacement from the mean depth) at `t_s` [m].
+    /// The wave part of the heave at `t_s`: down displacement from the mean depth [m]
+    /// (without the followed current).
     pub fn heave_m(&self, t_s: f64) -> f64 {
         eval(&self.dof[2], t_s).x
     }

@@ -493,3 +493,132 @@ fn x25(data: &[u8], extra: u8) -> u16 {
     }
     crc
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
+    let hub = Hub::start(&loopback_hub()).await.unwrap();
+    let udp = hub.udp_local_addr().unwrap();
+    let mut comp = hub.attach();
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 25,
+        sequence: 0,
+    };
+    let status = MavMessage::MANIPULATOR_STATUS(d::MANIPULATOR_STATUS_DATA {
+        time_boot_ms: 987_654,
+        state: d::ManipulatorState::MANIPULATOR_STATE_ACTIVE,
+        mode: d::ManipulatorMode::MANIPULATOR_MODE_TASK_POSITION_FORCE,
+        fault_flags: d::ManipulatorFault::MANIPULATOR_FAULT_FORCE_LIMIT,
+        x: 0.25,
+        y: -0.5,
+        z: 0.125,
+        q: [0.5, 0.5, 0.5, 0.5],
+        force: [1.5, -2.0, 30.0],
+        torque: [0.25, 0.0, -0.75],
+        force_setpoint: 20.0,
+        cycle_rate: 500.0,
+        deadline_misses: 7,
+    });
+    let joints = MavMessage::MANIPULATOR_JOINT_STATE(d::MANIPULATOR_JOINT_STATE_DATA {
+        time_usec: 123_456_789,
+        count: 5,
+        position: [0.5, -1.0, 1.5, 0.25, 0.015625, 0.0, 0.0, 0.0],
+        velocity: [0.0, 0.5, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+        current: [0.25, 0.5, 0.75, 1.0, 1.25, 0.0, 0.0, 0.0],
+    });
+    let frames = [
+        RawFrame::encode_v2(header, &status).unwrap(),
+        RawFrame::encode_v2(header, &joints).unwrap(),
+    ];
+    let xml = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../dialects/mavarm.xml");
+    let out_dir = std::env::temp_dir().join(format!("mavarm-dialect-py-{}", std::process::id()));
+    let args = vec![
+        udp.to_string(),
+        xml.display().to_string(),
+        out_dir.display().to_string(),
+    ];
+    let py = tokio::task::spawn_blocking(move || {
+        run_python("mavarm_dialect.py", &args, Duration::from_secs(120))
+    });
+    // Stream our messages at 20 Hz while the script runs; collect what comes back.
+    let mut setpoint = None;
+    let mut tick = tokio::time::interval(Duration::from_millis(50));
+    tokio::pin!(py);
+    let out = loop {
+        tokio::select! {
+            r = &mut py => break r.unwrap(),
+            _ = tick.tick() => {
+                for f in &frames {
+                    comp.send(f);
+                }
+            }
+            f = comp.recv() => {
+                if let Some(f) = f {
+                    if let Ok((h, MavMessage::MANIPULATOR_SETPOINT(s))) = f.decode() {
+                        setpoint = Some((h, s));
+                    }
+                }
+            }
+        }
+    };
+    // The last message of the script may still be in flight.
+    if setpoint.is_none() {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+        while let Ok(Some(f)) = tokio::time::timeout_at(deadline, comp.recv()).await {
+            if let Ok((h, MavMessage::MANIPULATOR_SETPOINT(s))) = f.decode() {
+                setpoint = Some((h, s));
+                break;
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&out_dir);
+    let v: serde_json::Value =
+        serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert!(v.get("error").is_none(), "{v}");
+    let s = &v["status"];
+    assert!(
+        !s.is_null(),
+        "pymavlink never decoded MANIPULATOR_STATUS (CRC_EXTRA mismatch?): {v}"
+    );
+    assert_eq!(s["time_boot_ms"], 987_654);
+    assert_eq!(s["state"], 3);
+    assert_eq!(s["mode"], 3);
+    assert_eq!(s["fault_flags"], 16);
+    assert_eq!(
+        (s["x"].as_f64(), s["y"].as_f64(), s["z"].as_f64()),
+        (Some(0.25), Some(-0.5), Some(0.125))
+    );
+    assert_eq!(s["q"], serde_json::json!([0.5, 0.5, 0.5, 0.5]));
+    assert_eq!(s["force"], serde_json::json!([1.5, -2.0, 30.0]));
+    assert_eq!(s["torque"], serde_json::json!([0.25, 0.0, -0.75]));
+    assert_eq!(s["force_setpoint"], 20.0);
+    assert_eq!(s["cycle_rate"], 500.0);
+    assert_eq!(s["deadline_misses"], 7);
+    assert_eq!((s["sys"].as_u64(), s["comp"].as_u64()), (Some(1), Some(25)));
+    let j = &v["joints"];
+    assert!(!j.is_null(), "no MANIPULATOR_JOINT_STATE: {v}");
+    assert_eq!(j["time_usec"], 123_456_789);
+    assert_eq!(j["count"], 5);
+    assert_eq!(
+        j["position"],
+        serde_json::json!([0.5, -1.0, 1.5, 0.25, 0.015625, 0.0, 0.0, 0.0])
+    );
+    assert_eq!(
+        j["current"],
+        serde_json::json!([0.25, 0.5, 0.75, 1.0, 1.25, 0.0, 0.0, 0.0])
+    );
+    assert_eq!(
+        v["enum"]["MANIPULATOR_COMMAND_SET_MODE"],
+        v["enum"]["MAV_CMD_USER_1"]
+    );
+
+    let (h, sp) = setpoint.expect("no MANIPULATOR_SETPOINT from pymavlink");
+    assert_eq!((h.system_id, h.component_id), (255, 190));
+    assert_eq!(sp.time_boot_ms, 77);
+    assert_eq!((sp.target_system, sp.target_component), (1, 25));
+    assert_eq!(sp.frame, d::ManipulatorFrame::MANIPULATOR_FRAME_LOCAL_NED);
+    assert_eq!(sp.type_mask.bits(), 8);
+    assert_eq!((sp.x, sp.y, sp.z), (0.5, -0.25, 1.5));
+    assert_eq!((sp.vx, sp.vy, sp.vz), (0.1, 0.2, 0.3));
+    assert_eq!(sp.force_normal, 12.5);
+}
