@@ -7,7 +7,7 @@ use mavarm_sitl::autopilot::{
 };
 use mavarm_sitl::hub::{Hub, HubConfig, RawFrame};
 use mavarm_sitl::vehicle_motion::{VehicleMotion, VehicleMotionConfig};
-use mavlink::{AsyncMavConnection, MavHeader, MavlinkVersion};
+use mavlink::{AsyncMavConnection, MavHeader, MavlinkVersion, MessageData};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -243,6 +243,7 @@ async fn tcp_component_and_udp_ground_station_reach_each_other() {
     let motion = VehicleMotion::new(known_motion()).unwrap();
     let (tx, rx) = tokio::sync::watch::channel(motion.sample(clock.now_s()));
     let _publisher = spawn_motion_publisher(motion, clock.clone(), tx, 100.0);
+    let clock2 = *clock;
     let _ap = Autopilot::spawn(hub.attach(), rx, clock, AutopilotConfig::default());
 
     let mut gcs = timeout(
@@ -334,6 +335,80 @@ async fn tcp_component_and_udp_ground_station_reach_each_other() {
         unreachable!()
     };
     assert_eq!(hb.mavtype, d::MavType::MAV_TYPE_SUBMARINE);
+
+    // TIMESYNC: the autopilot answers with its boot clock (the sim clock, in ns).
+    let ts = MavMessage::TIMESYNC(d::TIMESYNC_DATA {
+        tc1: 0,
+        ts1: 424242,
+        target_system: 1,
+        target_component: 1,
+    });
+    let before = clock_now_ns(&clock2);
+    timeout(Duration::from_secs(1), comp.send(&comp_h, &ts))
+        .await
+        .unwrap()
+        .unwrap();
+    let (_, reply) = recv_until(&comp, Duration::from_secs(3), |h, m| {
+        (h.system_id, h.component_id) == (1, 1)
+            && matches!(m, MavMessage::TIMESYNC(t) if t.ts1 == 424242)
+    })
+    .await
+    .expect("no TIMESYNC reply");
+    let after = clock_now_ns(&clock2);
+    let MavMessage::TIMESYNC(reply) = reply else {
+        unreachable!()
+    };
+    assert!(
+        reply.tc1 >= before && reply.tc1 <= after,
+        "tc1 {} not in [{before}, {after}]",
+        reply.tc1
+    );
+    assert_eq!((reply.target_system, reply.target_component), (1, 25));
+
+    // REQUEST_MESSAGE: ACK then the message; an unknown id is UNSUPPORTED.
+    for (id, expect) in [
+        (
+            d::AUTOPILOT_VERSION_DATA::ID,
+            d::MavResult::MAV_RESULT_ACCEPTED,
+        ),
+        (60999, d::MavResult::MAV_RESULT_UNSUPPORTED),
+    ] {
+        let req = MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 0,
+            command: d::MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            param1: id as f32,
+            ..Default::default()
+        });
+        timeout(Duration::from_secs(1), comp.send(&comp_h, &req))
+            .await
+            .unwrap()
+            .unwrap();
+        let (_, ack) = recv_until(&comp, Duration::from_secs(3), |_, m| {
+            matches!(m, MavMessage::COMMAND_ACK(_))
+        })
+        .await
+        .expect("no COMMAND_ACK");
+        let MavMessage::COMMAND_ACK(ack) = ack else {
+            unreachable!()
+        };
+        assert_eq!(
+            (ack.command, ack.result),
+            (d::MavCmd::MAV_CMD_REQUEST_MESSAGE, expect)
+        );
+        assert_eq!((ack.target_system, ack.target_component), (1, 25));
+        if expect == d::MavResult::MAV_RESULT_ACCEPTED {
+            recv_until(&comp, Duration::from_secs(3), |_, m| {
+                matches!(m, MavMessage::AUTOPILOT_VERSION(_))
+            })
+            .await
+            .expect("no AUTOPILOT_VERSION after REQUEST_MESSAGE");
+        }
+    }
+}
+
+fn clock_now_ns(c: &WallClock) -> i64 {
+    (c.now_s() * 1e9) as i64
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
