@@ -3,8 +3,8 @@
 //! The plant uses the library's model with its OWN (true) parameters; the controller only ever
 //! sees it through the serial protocols and MAVLink, exactly as it sees a real vehicle.
 
-pub mod io;
-pub mod pty;
 pub mod autopilot;
 pub mod hub;
+pub mod io;
+pub mod pty;
 pub mod vehicle_motion;
