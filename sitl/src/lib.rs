@@ -6,6 +6,7 @@
 pub mod autopilot;
 pub mod bpl_device;
 pub mod contact;
+pub mod demo;
 pub mod dxl_device;
 pub mod hold;
 pub mod hub;
@@ -14,4 +15,6 @@ pub mod plant;
 pub mod pty;
 pub mod report;
 pub mod scenario;
+pub mod system;
+pub mod targets;
 pub mod vehicle_motion;

@@ -493,7 +493,7 @@ pub struct Phase {
 }
 
 impl Phase {
-    fn move_time(&self) -> f64 {
+    pub fn move_time(&self) -> f64 {
         self.move_time_s
             .unwrap_or(0.6 * self.duration_s)
             .clamp(1e-3, self.duration_s.max(1e-3))

@@ -369,3 +369,65 @@ impl BusConfig {
         Ok(())
     }
 }
+
+/// Either driver, chosen by `bus.protocol` at run time (the trait's async methods make it
+/// unusable as a trait object; this enum is the dispatch).
+pub enum Driver {
+    Bpl(bpl::BplBus),
+    Dxl(dynamixel::DxlBus),
+}
+
+impl Driver {
+    /// Open the bus `cfg` describes. Opening never moves the arm.
+    pub async fn open(cfg: &BusConfig) -> Result<Self, BusError> {
+        Ok(match cfg.protocol {
+            Protocol::Bpl => Driver::Bpl(bpl::BplBus::open(cfg).await?),
+            Protocol::Dxl => Driver::Dxl(dynamixel::DxlBus::open(cfg)?),
+        })
+    }
+}
+
+impl ArmBus for Driver {
+    async fn identify(&mut self) -> Result<Vec<DeviceInfo>, BusError> {
+        match self {
+            Driver::Bpl(b) => b.identify().await,
+            Driver::Dxl(b) => b.identify().await,
+        }
+    }
+    async fn read_state(&mut self, out: &mut ArmState) -> Result<(), BusError> {
+        match self {
+            Driver::Bpl(b) => b.read_state(out).await,
+            Driver::Dxl(b) => b.read_state(out).await,
+        }
+    }
+    async fn write(&mut self, commands: &[JointCommand]) -> Result<(), BusError> {
+        match self {
+            Driver::Bpl(b) => b.write(commands).await,
+            Driver::Dxl(b) => b.write(commands).await,
+        }
+    }
+    async fn set_mode(&mut self, mode: ArmMode) -> Result<(), BusError> {
+        match self {
+            Driver::Bpl(b) => b.set_mode(mode).await,
+            Driver::Dxl(b) => b.set_mode(mode).await,
+        }
+    }
+    async fn health(&mut self) -> Result<ArmHealth, BusError> {
+        match self {
+            Driver::Bpl(b) => b.health().await,
+            Driver::Dxl(b) => b.health().await,
+        }
+    }
+    fn command_kinds(&self) -> CommandKinds {
+        match self {
+            Driver::Bpl(b) => b.command_kinds(),
+            Driver::Dxl(b) => b.command_kinds(),
+        }
+    }
+    fn stats(&self) -> BusStats {
+        match self {
+            Driver::Bpl(b) => b.stats(),
+            Driver::Dxl(b) => b.stats(),
+        }
+    }
+}

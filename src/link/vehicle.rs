@@ -30,6 +30,8 @@ pub struct VehicleMotion {
     pub specific_force_body: Option<Vector3<f64>>,
     /// Velocity, m/s, NED (from LOCAL_POSITION_NED).
     pub velocity_ned: Option<Vector3<f64>>,
+    /// Position, m, local NED (from LOCAL_POSITION_NED).
+    pub position_ned: Option<Vector3<f64>>,
     /// When the attitude last arrived; `None` before the first ATTITUDE.
     pub attitude_stamp: Option<Instant>,
     pub imu_stamp: Option<Instant>,
@@ -45,6 +47,7 @@ impl Default for VehicleMotion {
             omega_body: Vector3::zeros(),
             specific_force_body: None,
             velocity_ned: None,
+            position_ned: None,
             attitude_stamp: None,
             imu_stamp: None,
             attitude_count: 0,
@@ -83,10 +86,12 @@ impl VehicleMotion {
             }
             MavMessage::LOCAL_POSITION_NED(m) => {
                 let v = Vector3::new(m.vx as f64, m.vy as f64, m.vz as f64);
-                if !v.iter().all(|x| x.is_finite()) {
+                let p = Vector3::new(m.x as f64, m.y as f64, m.z as f64);
+                if !(v.iter().chain(p.iter()).all(|x| x.is_finite())) {
                     return false;
                 }
                 self.velocity_ned = Some(v);
+                self.position_ned = Some(p);
                 true
             }
             _ => false,
@@ -135,6 +140,7 @@ pub struct LinkIdentity {
     /// Rates asked of the autopilot, Hz.
     pub attitude_hz: f64,
     pub imu_hz: f64,
+    pub position_hz: f64,
 }
 
 impl Default for LinkIdentity {
@@ -146,6 +152,7 @@ impl Default for LinkIdentity {
             autopilot_component_id: 1,
             attitude_hz: 50.0,
             imu_hz: 50.0,
+            position_hz: 10.0,
         }
     }
 }
@@ -229,6 +236,7 @@ impl VehicleLink {
         let requests = [
             self.interval_request(30, self.id.attitude_hz), // ATTITUDE
             self.interval_request(105, self.id.imu_hz),     // HIGHRES_IMU
+            self.interval_request(32, self.id.position_hz), // LOCAL_POSITION_NED
         ];
         let mut beat = tokio::time::interval(Duration::from_secs(1));
         let mut renew = tokio::time::interval(RENEW_STREAMS);

@@ -1,1 +1,178 @@
-fn main() {}
+//! `mavarm-sitl`: the simulated vehicle and arm (`serve`), or the whole system with a report
+//! (`demo`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use mavarm::config::{arm_path, ArmFile};
+use mavarm_sitl::demo::{self, DemoOptions};
+use mavarm_sitl::hub::HubConfig;
+use mavarm_sitl::scenario::{ArmName, Protocol, Scenario};
+use mavarm_sitl::system::{SimSystem, SystemOptions};
+
+#[derive(Parser)]
+#[command(name = "mavarm-sitl", version, about = "Simulated underwater arm, water, contact and vehicle for mavarm")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ArmArg {
+    Alpha5,
+    Bravo7,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ProtocolArg {
+    Bpl,
+    Dxl,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The simulator alone: the arm on a pty, the vehicle behind a MAVLink hub (UDP for ground
+    /// stations, TCP for components), in real time until Ctrl-C.
+    Serve {
+        #[arg(long, default_value = "sitl/scenarios/contact.toml")]
+        scenario: PathBuf,
+        /// Override the scenario's arm.
+        #[arg(long)]
+        arm: Option<ArmArg>,
+        /// Override the scenario's protocol.
+        #[arg(long)]
+        protocol: Option<ProtocolArg>,
+        /// Where the arm's serial device appears (a symlink to the pty).
+        #[arg(long, default_value = "/tmp/mavarm-sitl/arm")]
+        link: PathBuf,
+        #[arg(long, default_value = "0.0.0.0:14550")]
+        udp: std::net::SocketAddr,
+        #[arg(long, default_value = "127.0.0.1:5777")]
+        tcp: std::net::SocketAddr,
+        /// Serial speed of the emulated arm.
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
+    },
+    /// The whole system in one process: the simulator, and a controller that reaches it through
+    /// the real serial protocol and real MAVLink; runs the scenario and writes a report.
+    Demo {
+        #[arg(long, default_value = "sitl/scenarios/contact.toml")]
+        scenario: PathBuf,
+        #[arg(long)]
+        arm: Option<ArmArg>,
+        #[arg(long)]
+        protocol: Option<ProtocolArg>,
+        /// Write report.json and SVG plots here.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Run only the first N seconds of the scenario.
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+}
+
+fn load(
+    scenario: &PathBuf,
+    arm: Option<ArmArg>,
+    protocol: Option<ProtocolArg>,
+) -> Result<(Scenario, ArmFile)> {
+    let mut scn = Scenario::load(scenario)?;
+    if let Some(a) = arm {
+        scn.arm = match a {
+            ArmArg::Alpha5 => ArmName::Alpha5,
+            ArmArg::Bravo7 => ArmName::Bravo7,
+        };
+    }
+    if let Some(p) = protocol {
+        scn.protocol = match p {
+            ProtocolArg::Bpl => Protocol::Bpl,
+            ProtocolArg::Dxl => Protocol::Dxl,
+        };
+    }
+    let arm_file = ArmFile::load(&arm_path(scn.arm.as_str()))?;
+    Ok((scn, arm_file))
+}
+
+async fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Serve {
+            scenario,
+            arm,
+            protocol,
+            link,
+            udp,
+            tcp,
+            baud,
+        } => {
+            let (scn, arm_file) = load(&scenario, arm, protocol)?;
+            let sys = SimSystem::start(
+                scn,
+                arm_file,
+                SystemOptions {
+                    link: link.clone(),
+                    hub: HubConfig {
+                        udp_listen: Some(udp),
+                        tcp_listen: Some(tcp),
+                        ..HubConfig::default()
+                    },
+                    baud,
+                    start_holding: true,
+                },
+            )
+            .await?;
+            println!(
+                "arm: {} ({:?}, {baud} baud) on {}",
+                sys.arm_file.description,
+                sys.scenario.protocol,
+                link.display()
+            );
+            println!("vehicle: MAVLink UDP {udp} (ground stations), TCP {tcp} (components)");
+            println!("controller: mavarm run --config config/sitl.toml   (Ctrl-C stops the simulator)");
+            tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+            let _ = sys.stop();
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Demo {
+            scenario,
+            arm,
+            protocol,
+            report,
+            seconds,
+        } => {
+            let (scn, arm_file) = load(&scenario, arm, protocol)?;
+            demo::run(
+                scn,
+                arm_file,
+                &DemoOptions {
+                    report_dir: report,
+                    seconds,
+                    link: demo::temp_link("arm"),
+                    progress_every_s: 5.0,
+                },
+            )
+            .await?;
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let rt = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the runtime: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match rt.block_on(run(Cli::parse())) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

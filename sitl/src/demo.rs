@@ -1,0 +1,309 @@
+//! `mavarm-sitl demo`: the simulated vehicle + arm and a controller that reaches them only
+//! through the arm's serial protocol (the library's driver on the pty) and MAVLink (the
+//! library's vehicle link through the hub), for a whole scenario, then the report.
+//!
+//! Until mavarm's own control law and runtime exist, the controller here is the simulator's
+//! built-in joint hold (PD + gravity/buoyancy compensation from the nominal model, tool
+//! targets by IK). It says so in its output and in the report's `controller` field.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use tokio::sync::watch;
+
+use mavarm::arm::{ArmBus, ArmMode, ArmState, Driver, JointCommand, MAX_JOINTS};
+use mavarm::config::{to_model, ArmFile};
+use mavarm::link::vehicle::{LinkIdentity, VehicleLink, VehicleMotion};
+use mavarm::model::{Model, MAX_DOF};
+
+use crate::hold::HoldController;
+use crate::hub::HubConfig;
+use crate::report::{self, RunMeta};
+use crate::scenario::Scenario;
+use crate::system::{ControllerNote, SimSystem, SystemOptions};
+use crate::targets::PhaseTracker;
+
+/// What the report calls the controller that ran.
+pub const HOLD_CONTROLLER: &str = "sitl-joint-hold (built-in placeholder: mavarm's control law is not built yet)";
+
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    #[error(transparent)]
+    System(#[from] crate::system::SystemError),
+    #[error("arm bus: {0}")]
+    Bus(#[from] mavarm::arm::BusError),
+    #[error("vehicle link: {0}")]
+    Link(#[from] mavarm::link::vehicle::LinkError),
+    #[error("model: {0}")]
+    Model(#[from] mavarm::model::ModelError),
+    #[error("report: {0}")]
+    Report(#[from] crate::report::ReportError),
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Options of one demo run.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    pub report_dir: Option<PathBuf>,
+    /// Run only this long (default: the scenario's duration).
+    pub seconds: Option<f64>,
+    /// Where the arm's pty appears.
+    pub link: PathBuf,
+    /// Print a progress line every this many seconds (0 = never).
+    pub progress_every_s: f64,
+}
+
+/// Statistics of the controller's cycle.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CycleStats {
+    pub cycles: u64,
+    pub stale_cycles: u64,
+    pub bus_errors: u64,
+    pub deadline_misses: u64,
+    pub rate_hz: f64,
+    pub attitude_messages: u64,
+}
+
+/// The base pose in the scenario's world as the controller reconstructs it from MAVLink:
+/// LOCAL_POSITION_NED and ATTITUDE, the mount, and the world origin it was told.
+fn base_pose_from_link(
+    vm: &VehicleMotion,
+    t_body_base: &Isometry3<f64>,
+    world_origin_ned: &Vector3<f64>,
+) -> Isometry3<f64> {
+    let p = vm.position_ned.unwrap_or(*world_origin_ned) - world_origin_ned;
+    Isometry3::from_parts(Translation3::from(p), vm.q_ned_body) * t_body_base
+}
+
+/// Run the built-in joint hold against the system until `end_s` (simulated time).
+async fn run_hold_controller(
+    sys: &SimSystem,
+    end_s: f64,
+    mavlink_address: &str,
+    progress_every_s: f64,
+) -> Result<CycleStats, DemoError> {
+    let scn = &sys.scenario;
+    let arm: &ArmFile = &sys.arm_file;
+    let n = sys.setup.nominal.joints.len();
+    let bus_cfg = sys.bus_config();
+    let mut bus = Driver::open(&bus_cfg).await?;
+    let infos = bus.identify().await?;
+    println!(
+        "controller: {} devices on {} ({:?}): {}",
+        infos.len(),
+        bus_cfg.port,
+        bus_cfg.protocol,
+        infos
+            .iter()
+            .map(|d| format!("{}={}", d.joint, d.device_id))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    bus.set_mode(ArmMode::Enabled).await?;
+
+    let (vm_tx, vm_rx) = watch::channel(VehicleMotion::default());
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let link = VehicleLink::connect(mavlink_address, LinkIdentity::default()).await?;
+    let link_task = tokio::spawn(link.run(vm_tx, stop_rx));
+
+    let model = Model::new(&sys.setup.nominal)?;
+    let limits: Vec<Option<(f64, f64)>> =
+        sys.setup.actuators.iter().map(|a| a.position_limits_rad).collect();
+    let mut tracker = PhaseTracker::new(scn, model, limits)?;
+    let mut hold = HoldController::new(
+        &sys.setup.nominal,
+        &sys.setup.actuators,
+        &scn.initial.joint_positions_rad,
+        None,
+    )?;
+    let t_body_base = to_model::mount_pose(arm);
+    let r_body_base: UnitQuaternion<f64> = t_body_base.rotation;
+    let origin = sys.base.world_origin_ned();
+
+    let period = Duration::from_secs_f64(1.0 / scn.controller_rate_hz.max(1.0));
+    let mut next = Instant::now();
+    let mut state = ArmState::default();
+    let mut commands = [JointCommand::None; MAX_JOINTS];
+    let mut stats = CycleStats::default();
+    let mut last = Instant::now();
+    let started = Instant::now();
+    let t_start = sys.now_s();
+    let mut next_progress = progress_every_s;
+    let n_bus = bus_cfg.joints.len();
+    let mut q_meas = [0.0; MAX_DOF];
+    let mut qd_meas = [0.0; MAX_DOF];
+    loop {
+        let t = sys.now_s();
+        if t >= end_s {
+            break;
+        }
+        match bus.read_state(&mut state).await {
+            Ok(()) => {}
+            Err(e) => {
+                stats.bus_errors += 1;
+                log::warn!("controller: reading the arm failed: {e}");
+                tokio::time::sleep(period).await;
+                continue;
+            }
+        }
+        let vm = *vm_rx.borrow();
+        let t_wb = base_pose_from_link(&vm, &t_body_base, &origin);
+        let target = tracker.update(scn, t, &t_wb)?;
+        let fresh = state.joints()[..n].iter().all(|j| !j.stale);
+        if fresh {
+            for i in 0..n {
+                q_meas[i] = state.joints[i].position;
+                qd_meas[i] = state.joints[i].velocity;
+            }
+            hold.set_gravity_base(vm.base_motion(&r_body_base).gravity);
+            let cur = hold.currents(t, &q_meas[..n], &qd_meas[..n], &target.q_rad[..n]);
+            for i in 0..n {
+                commands[i] = JointCommand::Current(cur[i]);
+            }
+            if n_bus > n {
+                commands[n] = target
+                    .jaw_m
+                    .map(JointCommand::Position)
+                    .unwrap_or(JointCommand::None);
+            }
+            if let Err(e) = bus.write(&commands[..n_bus]).await {
+                stats.bus_errors += 1;
+                log::warn!("controller: writing the arm failed: {e}");
+            }
+        } else {
+            // never act on stale joints: the devices keep their last current, bounded by
+            // their own limits; the supervisor (a later issue) will decide hold/limp here.
+            stats.stale_cycles += 1;
+        }
+        let now = Instant::now();
+        let dt = now.duration_since(last).as_secs_f64();
+        last = now;
+        stats.cycles += 1;
+        {
+            let mut note = match sys.note.lock() {
+                Ok(g) => g,
+                Err(p) => p.into_inner(),
+            };
+            *note = ControllerNote {
+                q_target_rad: target.q_rad,
+                tool_target_m: target.tool_m.map(Into::into),
+                force_estimate_n: None,
+                cycle_period_s: Some(dt),
+            };
+        }
+        if progress_every_s > 0.0 && t >= next_progress {
+            next_progress += progress_every_s;
+            let wall = started.elapsed().as_secs_f64();
+            println!(
+                "t = {t:6.1} s / {end_s:.1} s  phase {:<10}  cycle {:5.1} Hz  real-time factor {:.2}",
+                scn.phase[target.phase].name,
+                stats.cycles as f64 / wall.max(1e-9),
+                t / (wall + t_start).max(1e-9),
+            );
+        }
+        next += period;
+        let now = Instant::now();
+        if next > now {
+            tokio::time::sleep_until(next.into()).await;
+        } else {
+            if now.duration_since(next) > period {
+                stats.deadline_misses += 1;
+            }
+            // a bus slower than the configured rate sets the pace: resynchronise
+            next = now;
+        }
+    }
+    stats.rate_hz = stats.cycles as f64 / started.elapsed().as_secs_f64().max(1e-9);
+    stats.attitude_messages = vm_rx.borrow().attitude_count;
+    if let Err(e) = bus.set_mode(ArmMode::Hold).await {
+        log::warn!("controller: could not leave the arm holding: {e}");
+    }
+    let _ = stop_tx.send(true);
+    let _ = tokio::time::timeout(Duration::from_secs(2), link_task).await;
+    Ok(stats)
+}
+
+/// The whole demo: system, controller, report. Returns the report.
+pub async fn run(
+    scenario: Scenario,
+    arm_file: ArmFile,
+    opts: &DemoOptions,
+) -> Result<report::Report, DemoError> {
+    let hub = HubConfig {
+        udp_listen: Some(([127, 0, 0, 1], 0).into()),
+        tcp_listen: Some(([127, 0, 0, 1], 0).into()),
+        ..HubConfig::default()
+    };
+    let end = opts
+        .seconds
+        .unwrap_or_else(|| scenario.total_duration_s())
+        .min(scenario.total_duration_s());
+    let sys = SimSystem::start(
+        scenario,
+        arm_file,
+        SystemOptions {
+            link: opts.link.clone(),
+            hub,
+            baud: default_baud(),
+            start_holding: true,
+        },
+    )
+    .await?;
+    let tcp = sys
+        .hub
+        .tcp_local_addr()
+        .ok_or_else(|| DemoError::Other("the hub has no TCP server".into()))?;
+    println!(
+        "sim: {} on {} ({} arm, {:?}), vehicle on MAVLink tcp {tcp}, {:.0} s scenario {:?}",
+        sys.arm_file.description,
+        sys.link.display(),
+        sys.arm_file.name,
+        sys.scenario.protocol,
+        end,
+        sys.scenario.name,
+    );
+    println!("controller: {HOLD_CONTROLLER}");
+    let stats = run_hold_controller(&sys, end, &format!("tcpout:{tcp}"), opts.progress_every_s).await;
+    let scn = sys.scenario.clone();
+    let arm_name = sys.arm_file.name.clone();
+    let samples = sys.stop();
+    let stats = stats?;
+    println!(
+        "controller: {} cycles at {:.1} Hz, {} with stale joints, {} bus errors, {} deadline misses, {} ATTITUDE messages",
+        stats.cycles, stats.rate_hz, stats.stale_cycles, stats.bus_errors, stats.deadline_misses, stats.attitude_messages
+    );
+    let meta = RunMeta {
+        controller: HOLD_CONTROLLER.into(),
+        arm: arm_name,
+        scenario: scn.name.clone(),
+        seed: scn.seed,
+        cycle_rate_hz: stats.rate_hz,
+        deadline_misses: stats.deadline_misses,
+    };
+    let phases: Vec<_> = scn
+        .phase_infos()
+        .into_iter()
+        .filter(|p| p.start_s < end)
+        .collect();
+    let rep = report::compute(&meta, &phases, &samples);
+    println!("{}", report::summary_table(&rep));
+    if let Some(dir) = &opts.report_dir {
+        report::write(dir, &rep, &phases, &samples)?;
+        println!("report: {}", dir.join("report.json").display());
+    }
+    Ok(rep)
+}
+
+/// 115200 for the Reach arms' serial link.
+fn default_baud() -> u32 {
+    115_200
+}
+
+/// A fresh link path for this process.
+pub fn temp_link(tag: &str) -> PathBuf {
+    Path::new("/tmp")
+        .join(format!("mavarm-sitl-{}", std::process::id()))
+        .join(tag)
+}

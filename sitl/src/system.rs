@@ -1,0 +1,549 @@
+//! The whole simulated vehicle in real time: the plant on its own thread, the arm's devices on a
+//! pty (BPL or Dynamixel), the ArduSub-like autopilot behind a MAVLink hub, all on one clock.
+//! `mavarm-sitl serve` runs this alone; `mavarm-sitl demo` adds a controller that sees it only
+//! through the serial protocol and MAVLink.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use tokio::sync::watch;
+
+use mavarm::arm::{BusConfig, BusJoint, Protocol as BusProtocol};
+use mavarm::config::{to_model, ArmFile};
+use mavarm::model::{BaseMotion, ModelParams, MAX_DOF};
+
+use crate::autopilot::{Autopilot, AutopilotConfig, SimClock, WallClock};
+use crate::bpl_device::{BplEmulator, BplLink};
+use crate::dxl_device::DxlEmulator;
+use crate::hub::{Hub, HubConfig};
+use crate::io::{DeviceMode, SharedArm, WireFaults};
+use crate::plant::{ActuatorSpec, BaseSample, JawSpec, Plant, Truth};
+use crate::pty::PtyPort;
+use crate::report::ReportSample;
+use crate::contact::ContactFrame;
+use crate::scenario::{FaultKind, Protocol, Scenario, SimSetup};
+use crate::vehicle_motion::{VehicleKinematics, VehicleMotion, VehicleMotionConfig};
+
+/// Errors while building or running the simulated system, with what failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SystemError {
+    #[error("arm description: {0}")]
+    Arm(String),
+    #[error("scenario: {0}")]
+    Scenario(#[from] crate::scenario::ScenarioError),
+    #[error("plant: {0}")]
+    Plant(#[from] crate::plant::PlantError),
+    #[error("vehicle motion: {0}")]
+    Vehicle(#[from] crate::vehicle_motion::VehicleMotionError),
+    #[error(transparent)]
+    Hub(#[from] crate::hub::HubError),
+    #[error("serial device {path}: {source}")]
+    Pty {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Static friction = this × the Coulomb level, for the nominal actuators.
+const NOMINAL_STATIC_RATIO: f64 = 1.0;
+
+/// The controller's (nominal) view of the arm, from its description.
+pub fn setup_from_arm(arm: &ArmFile, water_density: f64) -> Result<SimSetup, SystemError> {
+    let nominal = to_model::model_params(arm, water_density)
+        .map_err(|e| SystemError::Arm(format!("{}: {}", e.field, e.message)))?;
+    let actuators = arm
+        .joint
+        .iter()
+        .map(|j| {
+            ActuatorSpec::new(
+                j.motor_torque_constant_nm_per_a,
+                j.gear_ratio,
+                j.efficiency,
+                j.current_max_a,
+                j.effort_max_nm,
+                match (j.position_min_rad, j.position_max_rad) {
+                    (Some(lo), Some(hi)) => Some((lo, hi)),
+                    _ => None,
+                },
+                j.friction_coulomb_nm * NOMINAL_STATIC_RATIO,
+            )
+        })
+        .collect();
+    let jaw = arm
+        .jaw
+        .as_ref()
+        .map(|j| JawSpec::new(j.position_min_m, j.position_max_m, j.current_max_a));
+    Ok(SimSetup {
+        nominal,
+        actuators,
+        jaw,
+        joint_device_ids: arm.joint.iter().map(|j| j.device_id).collect(),
+        jaw_device_id: arm.jaw.as_ref().map(|j| j.device_id),
+    })
+}
+
+/// The vehicle-motion configuration of a scenario: its `[vehicle]` table, with the scenario's
+/// seed and water current (so the plant's water and the vehicle's agree).
+pub fn vehicle_config(scn: &Scenario) -> Result<VehicleMotionConfig, SystemError> {
+    let mut table = scn.vehicle.clone();
+    table
+        .entry("seed")
+        .or_insert(toml::Value::Integer(scn.seed as i64));
+    let mut cfg: VehicleMotionConfig = toml::Value::Table(table).try_into().map_err(|e| {
+        SystemError::Scenario(crate::scenario::ScenarioError::Invalid {
+            field: "vehicle".into(),
+            reason: format!("{e}"),
+        })
+    })?;
+    cfg.current_ned_m_s = scn.water.current_world_m_s;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Turns the vehicle's kinematics into the arm base's motion, for the plant. The scenario's
+/// world frame is NED with its origin at the vehicle's mean position.
+#[derive(Debug, Clone)]
+pub struct MountedBase {
+    motion: VehicleMotion,
+    /// The arm base in the vehicle body frame.
+    t_body_base: Isometry3<f64>,
+    world_origin_ned: Vector3<f64>,
+}
+
+impl MountedBase {
+    pub fn new(motion: VehicleMotion, t_body_base: Isometry3<f64>) -> Self {
+        let o = motion.config().mean_position_ned_m;
+        Self {
+            motion,
+            t_body_base,
+            world_origin_ned: Vector3::new(o[0], o[1], o[2]),
+        }
+    }
+
+    /// Where the scenario's world origin is in NED.
+    pub fn world_origin_ned(&self) -> Vector3<f64> {
+        self.world_origin_ned
+    }
+
+    pub fn kinematics(&self, t_s: f64) -> VehicleKinematics {
+        self.motion.sample(t_s)
+    }
+
+    /// The base sample for a given vehicle state.
+    pub fn base_of(&self, k: &VehicleKinematics) -> BaseSample {
+        base_sample(k, &self.t_body_base, &self.world_origin_ned)
+    }
+}
+
+/// The arm base's motion (base frame) and pose in the world, for a vehicle state: rigid-body
+/// kinematics of the mount point p (body frame): v_p = v + ω×p, a_p = a + α×p + ω×(ω×p).
+pub fn base_sample(
+    k: &VehicleKinematics,
+    t_body_base: &Isometry3<f64>,
+    world_origin_ned: &Vector3<f64>,
+) -> BaseSample {
+    let r_bb = t_body_base.rotation;
+    let p = t_body_base.translation.vector;
+    let w = k.omega_body_rad_s;
+    let a = k.alpha_body_rad_s2;
+    let v_p = k.velocity_body_m_s + w.cross(&p);
+    let a_p = k.accel_body_m_s2 + a.cross(&p) + w.cross(&w.cross(&p));
+    let g_body = k.q_ned_body.inverse() * Vector3::new(0.0, 0.0, crate::vehicle_motion::GRAVITY_M_S2);
+    let inv = r_bb.inverse();
+    let t_world_body = Isometry3::from_parts(
+        Translation3::from(k.position_ned_m - world_origin_ned),
+        k.q_ned_body,
+    );
+    BaseSample {
+        motion: BaseMotion {
+            omega: inv * w,
+            domega: inv * a,
+            linear_velocity: inv * v_p,
+            linear_acceleration: inv * a_p,
+            gravity: inv * g_body,
+            // the plant adds the scenario's water current itself
+            water_velocity: Vector3::zeros(),
+        },
+        t_world_base: t_world_body * t_body_base,
+    }
+}
+
+/// What the controller tells the logger each cycle (targets, estimates, timing).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControllerNote {
+    pub q_target_rad: [f64; MAX_DOF],
+    /// In the active phase's frame.
+    pub tool_target_m: Option<[f64; 3]>,
+    pub force_estimate_n: Option<f64>,
+    pub cycle_period_s: Option<f64>,
+}
+
+pub type SharedNote = Arc<Mutex<ControllerNote>>;
+
+/// Options of a simulated system.
+#[derive(Debug, Clone)]
+pub struct SystemOptions {
+    /// The symlink the arm's serial device appears at.
+    pub link: PathBuf,
+    pub hub: HubConfig,
+    /// Serial speed of the emulated bus.
+    pub baud: u32,
+    /// Devices start in their hold mode (as a powered arm does) rather than off.
+    pub start_holding: bool,
+}
+
+/// A running simulated vehicle + arm.
+pub struct SimSystem {
+    pub scenario: Scenario,
+    pub arm_file: ArmFile,
+    pub setup: SimSetup,
+    pub clock: Arc<WallClock>,
+    pub arm: SharedArm,
+    pub hub: Hub,
+    pub autopilot: Autopilot,
+    pub base: MountedBase,
+    pub note: SharedNote,
+    pub link: PathBuf,
+    pub baud: u32,
+    samples: Arc<Mutex<Vec<ReportSample>>>,
+    stop: Arc<AtomicBool>,
+    physics: Option<std::thread::JoinHandle<Result<Truth, crate::plant::PlantError>>>,
+    serial: tokio::task::JoinHandle<()>,
+    faults: tokio::task::JoinHandle<()>,
+}
+
+impl SimSystem {
+    /// Start everything. Must be called inside a multi-threaded tokio runtime.
+    pub async fn start(
+        scenario: Scenario,
+        arm_file: ArmFile,
+        opts: SystemOptions,
+    ) -> Result<Self, SystemError> {
+        let setup = setup_from_arm(&arm_file, scenario.water_density_kg_m3)?;
+        let (true_params, true_acts) =
+            scenario
+                .mismatch
+                .apply(&setup.nominal, &setup.actuators, scenario.seed);
+        let names: Vec<String> = setup.nominal.joints.iter().map(|j| j.name.clone()).collect();
+        let plant_faults =
+            scenario.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)?;
+        let cfg = scenario.plant_config(true_params, true_acts, setup.jaw.clone(), plant_faults)?;
+        let mut plant = Plant::new(cfg)?;
+        let mut sim_arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
+        if opts.start_holding {
+            for d in &mut sim_arm.devices {
+                d.mode = DeviceMode::Hold;
+            }
+        }
+        let arm: SharedArm = Arc::new(Mutex::new(sim_arm));
+
+        let motion = VehicleMotion::new(vehicle_config(&scenario)?)?;
+        let base = MountedBase::new(motion, to_model::mount_pose(&arm_file));
+        let clock = Arc::new(WallClock::new());
+        let (kin_tx, kin_rx) = watch::channel(base.kinematics(0.0));
+
+        let hub = Hub::start(&opts.hub).await?;
+        let autopilot = Autopilot::spawn(
+            hub.attach(),
+            kin_rx,
+            clock.clone(),
+            AutopilotConfig {
+                water_density_kg_m3: scenario.water_density_kg_m3,
+                ..AutopilotConfig::default()
+            },
+        );
+
+        // the arm's serial device
+        let seed = scenario.seed;
+        let wire = scenario.faults.wire.clone();
+        let serial_faults: Arc<Mutex<Option<Arc<Mutex<WireFaults>>>>> = Arc::new(Mutex::new(None));
+        let pty_err = |source| SystemError::Pty {
+            path: opts.link.display().to_string(),
+            source,
+        };
+        let serial = match scenario.protocol {
+            Protocol::Bpl => {
+                let emu = BplEmulator::new(arm.clone(), opts.baud, wire, seed);
+                let mut link = BplLink::start(&opts.link, emu).map_err(pty_err)?;
+                *lock(&serial_faults) = Some(link.faults());
+                let events: Vec<_> = scenario
+                    .wire_events()
+                    .filter(|e| e.kind == FaultKind::Unplug)
+                    .cloned()
+                    .collect();
+                let clock = clock.clone();
+                tokio::spawn(async move {
+                    for e in events {
+                        sleep_until_sim(&*clock, e.start_s).await;
+                        log::warn!("fault: unplugging the arm's serial port at t = {:.1} s", e.start_s);
+                        let _ = link.unplug().await;
+                        if let Some(end) = e.end_s {
+                            sleep_until_sim(&*clock, end).await;
+                            log::warn!("fault: replugging the arm's serial port at t = {end:.1} s");
+                            let _ = link.replug();
+                        }
+                    }
+                    // keep the device alive for the rest of the run
+                    std::future::pending::<()>().await;
+                })
+            }
+            Protocol::Dxl => {
+                let (port, master) = PtyPort::create(&opts.link).map_err(pty_err)?;
+                let mut emu = DxlEmulator::new(arm.clone(), opts.baud, wire, seed);
+                *lock(&serial_faults) = Some(emu.faults());
+                tokio::spawn(async move {
+                    let _keep = port;
+                    if let Err(e) = emu.serve(master).await {
+                        log::warn!("Dynamixel emulator stopped: {e}");
+                    }
+                })
+            }
+        };
+
+        // timed wire faults: silent devices
+        let silent: Vec<_> = scenario
+            .wire_events()
+            .filter(|e| e.kind == FaultKind::Silent)
+            .cloned()
+            .collect();
+        let faults_handle = lock(&serial_faults).clone();
+        let fclock = clock.clone();
+        let faults = tokio::spawn(async move {
+            let Some(handle) = faults_handle else { return };
+            let mut edges: Vec<(f64, u8, bool)> = Vec::new();
+            for e in &silent {
+                if let Some(id) = e.device_id {
+                    edges.push((e.start_s, id, true));
+                    if let Some(end) = e.end_s {
+                        edges.push((end, id, false));
+                    }
+                }
+            }
+            edges.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for (t, id, on) in edges {
+                sleep_until_sim(&*fclock, t).await;
+                let mut f = lock(&handle);
+                if on {
+                    log::warn!("fault: device {id} goes silent at t = {t:.1} s");
+                    f.silent_devices.push(id);
+                } else {
+                    log::warn!("fault: device {id} answers again at t = {t:.1} s");
+                    f.silent_devices.retain(|d| *d != id);
+                }
+            }
+        });
+
+        let note: SharedNote = Arc::new(Mutex::new(ControllerNote::default()));
+        let samples = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let physics = {
+            let (arm, base, clock, note, samples, stop, scn) = (
+                arm.clone(),
+                base.clone(),
+                clock.clone(),
+                note.clone(),
+                samples.clone(),
+                stop.clone(),
+                scenario.clone(),
+            );
+            std::thread::Builder::new()
+                .name("plant".into())
+                .spawn(move || {
+                    physics_loop(&mut plant, &arm, &base, &*clock, &kin_tx, &note, &samples, &stop, &scn)
+                })
+                .map_err(|e| SystemError::Pty {
+                    path: "plant thread".into(),
+                    source: e,
+                })?
+        };
+        Ok(Self {
+            scenario,
+            arm_file,
+            setup,
+            clock,
+            arm,
+            hub,
+            autopilot,
+            base,
+            note,
+            link: opts.link,
+            baud: opts.baud,
+            samples,
+            stop,
+            physics: Some(physics),
+            serial,
+            faults,
+        })
+    }
+
+    /// The bus configuration a controller uses to reach this arm.
+    pub fn bus_config(&self) -> BusConfig {
+        let mut joints: Vec<BusJoint> = self
+            .arm_file
+            .joint
+            .iter()
+            .map(|j| BusJoint {
+                name: j.name.clone(),
+                device_id: j.device_id,
+                scale: 1.0,
+                offset: 0.0,
+                direction: 1.0,
+                linear: false,
+            })
+            .collect();
+        if let Some(j) = &self.arm_file.jaw {
+            joints.push(BusJoint {
+                name: mavarm::config::JAW_NAME.into(),
+                device_id: j.device_id,
+                scale: 1.0,
+                offset: 0.0,
+                direction: 1.0,
+                linear: true,
+            });
+        }
+        BusConfig {
+            protocol: match self.scenario.protocol {
+                Protocol::Bpl => BusProtocol::Bpl,
+                Protocol::Dxl => BusProtocol::Dxl,
+            },
+            port: self.link.display().to_string(),
+            baud: self.baud,
+            half_duplex: false,
+            read_timeout_s: 0.02,
+            reconnect_backoff_max_s: 0.5,
+            stream_rate_hz: 0.0,
+            safe_mode: mavarm::arm::ArmMode::Hold,
+            joints,
+        }
+    }
+
+    /// Simulated time now, s.
+    pub fn now_s(&self) -> f64 {
+        self.clock.now_s()
+    }
+
+    /// Stop the physics and the devices; returns the logged samples.
+    pub fn stop(mut self) -> Vec<ReportSample> {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(h) = self.physics.take() {
+            match h.join() {
+                Ok(Ok(_)) => {}
+                Ok(Err(e)) => log::error!("plant stopped with an error: {e}"),
+                Err(_) => log::error!("plant thread panicked"),
+            }
+        }
+        self.serial.abort();
+        self.faults.abort();
+        std::mem::take(&mut *lock(&self.samples))
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    match m.lock() {
+        Ok(g) => g,
+        Err(p) => p.into_inner(),
+    }
+}
+
+async fn sleep_until_sim(clock: &dyn SimClock, t_s: f64) {
+    let now = clock.now_s();
+    if t_s > now {
+        tokio::time::sleep(Duration::from_secs_f64(t_s - now)).await;
+    }
+}
+
+/// The plant in real time: step up to the clock, publish the vehicle's state, log.
+#[allow(clippy::too_many_arguments)]
+fn physics_loop(
+    plant: &mut Plant,
+    arm: &SharedArm,
+    base: &MountedBase,
+    clock: &dyn SimClock,
+    kin_tx: &watch::Sender<VehicleKinematics>,
+    note: &SharedNote,
+    samples: &Mutex<Vec<ReportSample>>,
+    stop: &AtomicBool,
+    scn: &Scenario,
+) -> Result<Truth, crate::plant::PlantError> {
+    let log_dt = 1.0 / scn.log_rate_hz.max(1.0);
+    let mut next_log = 0.0;
+    let mut source = |t: f64| base.base_of(&base.kinematics(t));
+    let phases = scn.phase_infos();
+    while !stop.load(Ordering::SeqCst) {
+        let t = clock.now_s();
+        plant.run_until(t, arm, &mut source)?;
+        let _ = kin_tx.send(base.kinematics(plant.time_s()));
+        let tr = *plant.truth();
+        if tr.t_s >= next_log {
+            next_log += log_dt;
+            let k = scn.phase_at(tr.t_s);
+            let ph = &scn.phase[k];
+            let n = tr.n;
+            let c = *lock(note);
+            let frame = if ph.joint_positions_rad.is_some() {
+                ContactFrame::Base
+            } else {
+                ph.frame
+            };
+            let tool = match frame {
+                ContactFrame::Base => tr.t_base_tool.translation.vector,
+                ContactFrame::World => tr.t_world_tool.translation.vector,
+            };
+            let orientation_error_rad = ph
+                .tool_rotation()
+                .filter(|_| n >= 6 && ph.joint_positions_rad.is_none())
+                .map(|rt| {
+                    let r_now = match ph.frame {
+                        ContactFrame::Base => tr.t_base_tool.rotation.to_rotation_matrix(),
+                        ContactFrame::World => tr.t_world_tool.rotation.to_rotation_matrix(),
+                    };
+                    nalgebra::Rotation3::from_matrix_unchecked(rt * r_now.matrix().transpose())
+                        .angle()
+                });
+            let (roll, pitch, yaw) = tr.t_world_base.rotation.euler_angles();
+            let _ = &phases;
+            lock(samples).push(ReportSample {
+                t_s: tr.t_s,
+                phase: k,
+                n,
+                q_rad: tr.q,
+                q_target_rad: c.q_target_rad,
+                tool_m: tool.into(),
+                tool_target_m: c.tool_target_m,
+                orientation_error_rad,
+                force_true_n: tr.contact.normal_force_n,
+                force_setpoint_n: ph.force_setpoint_n,
+                force_estimate_n: c.force_estimate_n,
+                base_position_world_m: tr.t_world_base.translation.vector.into(),
+                base_rpy_rad: [roll, pitch, yaw],
+                cycle_period_s: c.cycle_period_s,
+            });
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    Ok(*plant.truth())
+}
+
+/// A world point of the scenario in the base frame, for a base pose.
+pub fn world_to_base(p: &Vector3<f64>, t_world_base: &Isometry3<f64>) -> Vector3<f64> {
+    (t_world_base.inverse() * Point3::from(*p)).coords
+}
+
+/// The mount rotation (base in body) of an arm.
+pub fn mount_rotation(arm: &ArmFile) -> UnitQuaternion<f64> {
+    to_model::mount_rotation(arm)
+}
+
+/// The default link path of the arm's serial device.
+pub fn default_link() -> PathBuf {
+    Path::new("/tmp/mavarm-sitl/arm").to_owned()
+}
+
+/// Nominal model params, for callers that need them without a setup.
+pub fn nominal_params(arm: &ArmFile, water_density: f64) -> Result<ModelParams, SystemError> {
+    Ok(setup_from_arm(arm, water_density)?.nominal)
+}

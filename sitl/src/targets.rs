@@ -1,0 +1,133 @@
+//! The scenario's phases turned into joint targets, cycle by cycle: the built-in joint hold's
+//! reference (tool targets through damped-least-squares IK on the nominal model).
+
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use mavarm::model::{Model, ModelError, Workspace, MAX_DOF};
+
+use crate::contact::ContactFrame;
+use crate::hold::{ik_dls, IkOptions};
+use crate::scenario::{min_jerk, Phase, Scenario};
+
+/// Where the arm should be now.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    pub phase: usize,
+    pub q_rad: [f64; MAX_DOF],
+    /// The tool target in the phase's frame (base for joint-space phases).
+    pub tool_m: Option<Vector3<f64>>,
+    pub jaw_m: Option<f64>,
+}
+
+/// Follows the phases of a scenario.
+pub struct PhaseTracker {
+    model: Model,
+    ws: Workspace,
+    limits: Vec<Option<(f64, f64)>>,
+    starts: Vec<f64>,
+    q_target: [f64; MAX_DOF],
+    q_phase_start: [f64; MAX_DOF],
+    phase_start_tool: Vector3<f64>,
+    current: usize,
+    ik: IkOptions,
+}
+
+impl PhaseTracker {
+    pub fn new(
+        scn: &Scenario,
+        model: Model,
+        limits: Vec<Option<(f64, f64)>>,
+    ) -> Result<Self, ModelError> {
+        let n = model.dof();
+        let mut q = [0.0; MAX_DOF];
+        let m = n.min(scn.initial.joint_positions_rad.len());
+        q[..m].copy_from_slice(&scn.initial.joint_positions_rad[..m]);
+        let ws = model.workspace();
+        let starts = scn.phase_infos().iter().map(|p| p.start_s).collect();
+        Ok(Self {
+            model,
+            ws,
+            limits,
+            starts,
+            q_target: q,
+            q_phase_start: q,
+            phase_start_tool: Vector3::zeros(),
+            current: usize::MAX,
+            ik: IkOptions {
+                max_iterations: 10,
+                ..IkOptions::default()
+            },
+        })
+    }
+
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The target at time `t_s` with the base at `t_world_base` (world-frame targets are solved
+    /// against it).
+    pub fn update(
+        &mut self,
+        scn: &Scenario,
+        t_s: f64,
+        t_world_base: &Isometry3<f64>,
+    ) -> Result<Target, ModelError> {
+        let n = self.model.dof();
+        let k = scn.phase_at(t_s);
+        let ph: &Phase = &scn.phase[k];
+        if k != self.current {
+            self.current = k;
+            self.q_phase_start = self.q_target;
+            let pose = self
+                .model
+                .forward_kinematics(&self.q_target[..n], &mut self.ws)?;
+            self.phase_start_tool = match ph.frame {
+                ContactFrame::Base => pose.translation,
+                ContactFrame::World => (t_world_base * Point3::from(pose.translation)).coords,
+            };
+        }
+        let tau = t_s - self.starts.get(k).copied().unwrap_or(0.0);
+        let mut tool = None;
+        if let Some(jt) = &ph.joint_positions_rad {
+            let s = min_jerk(tau / ph.move_time());
+            for i in 0..n.min(jt.len()) {
+                self.q_target[i] = self.q_phase_start[i] + (jt[i] - self.q_phase_start[i]) * s;
+            }
+            tool = Some(
+                self.model
+                    .forward_kinematics(&self.q_target[..n], &mut self.ws)?
+                    .translation,
+            );
+        } else if let Some(p) = ph.tool_target(tau, &self.phase_start_tool) {
+            let (pb, rb) = match ph.frame {
+                ContactFrame::Base => (p, ph.tool_rotation()),
+                ContactFrame::World => {
+                    let inv = t_world_base.inverse();
+                    let r = inv.rotation.to_rotation_matrix().into_inner();
+                    (
+                        (inv * Point3::from(p)).coords,
+                        ph.tool_rotation().map(|rw| r * rw),
+                    )
+                }
+            };
+            let rb = if n >= 6 { rb } else { None };
+            let sol = ik_dls(
+                &self.model,
+                &mut self.ws,
+                &self.q_target[..n],
+                &pb,
+                rb.as_ref(),
+                &self.limits,
+                &self.ik,
+            )?;
+            self.q_target = sol.q;
+            tool = Some(p);
+        }
+        Ok(Target {
+            phase: k,
+            q_rad: self.q_target,
+            tool_m: tool,
+            jaw_m: ph.jaw_position_m,
+        })
+    }
+}
