@@ -1114,3 +1114,91 @@ pub fn run_offline(
         controller_rate_hz: scn.physics_rate_hz / ctrl_every as f64,
     })
 }
+
+/// The vehicle-motion model as the plant's base: the vehicle (FRD body, NED world) carries the
+/// arm base at `t_vehicle_base` (the arm config's mount). The world frame of the plant is NED
+/// with its origin at the vehicle's MEAN position (`mean_position_ned_m`), so scenario targets
+/// are written relative to where the vehicle holds station. The model's water current (NED) is
+/// passed as the base's water velocity; the scenario's `[water]` current adds to it.
+#[derive(Debug, Clone)]
+pub struct VehicleBase {
+    pub motion: crate::vehicle_motion::VehicleMotion,
+    pub t_vehicle_base: nalgebra::Isometry3<f64>,
+    origin_ned: Vector3<f64>,
+}
+
+impl VehicleBase {
+    pub fn new(
+        motion: crate::vehicle_motion::VehicleMotion,
+        t_vehicle_base: nalgebra::Isometry3<f64>,
+    ) -> Self {
+        let origin_ned = Vector3::from(motion.config().mean_position_ned_m);
+        Self {
+            motion,
+            t_vehicle_base,
+            origin_ned,
+        }
+    }
+}
+
+impl BaseMotionSource for VehicleBase {
+    fn sample(&mut self, t_s: f64) -> crate::plant::BaseSample {
+        let k = self.motion.sample(t_s);
+        let r_nb = k.q_ned_body.to_rotation_matrix().into_inner();
+        let r_vb = self
+            .t_vehicle_base
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
+        let p_vb = self.t_vehicle_base.translation.vector;
+        let (w, al) = (k.omega_body_rad_s, k.alpha_body_rad_s2);
+        let r_wb = r_nb * r_vb;
+        let p_wb = k.position_ned_m - self.origin_ned + r_nb * p_vb;
+        let v_wb = k.velocity_ned_m_s + r_nb * w.cross(&p_vb);
+        let a_wb = k.accel_ned_m_s2 + r_nb * (al.cross(&p_vb) + w.cross(&w.cross(&p_vb)));
+        let motion = mavarm::model::BaseMotion {
+            omega: r_vb.transpose() * w,
+            domega: r_vb.transpose() * al,
+            linear_velocity: r_wb.transpose() * v_wb,
+            linear_acceleration: r_wb.transpose() * a_wb,
+            gravity: r_wb.transpose() * Vector3::new(0.0, 0.0, GRAVITY_M_S2),
+            water_velocity: r_wb.transpose() * k.current_ned_m_s,
+        };
+        let rot = nalgebra::UnitQuaternion::from_matrix(&r_wb);
+        crate::plant::BaseSample {
+            motion,
+            t_world_base: nalgebra::Isometry3::from_parts(p_wb.into(), rot),
+        }
+    }
+}
+
+impl Scenario {
+    /// The `[vehicle]` table as the vehicle-motion model's config; its seed defaults to the
+    /// scenario's.
+    pub fn vehicle_config(
+        &self,
+    ) -> Result<crate::vehicle_motion::VehicleMotionConfig, ScenarioError> {
+        let mut t = self.vehicle.clone();
+        if !t.contains_key("seed") {
+            let seed = i64::try_from(self.seed)
+                .map_err(|_| invalid("seed", "must fit in an i64 for the vehicle model"))?;
+            t.insert("seed".into(), toml::Value::Integer(seed));
+        }
+        let cfg: crate::vehicle_motion::VehicleMotionConfig = toml::Value::Table(t)
+            .try_into()
+            .map_err(|e: toml::de::Error| invalid("vehicle", e.to_string()))?;
+        cfg.validate()
+            .map_err(|e| invalid("vehicle", e.to_string()))?;
+        Ok(cfg)
+    }
+
+    /// The vehicle as the plant's base, the arm mounted at `t_vehicle_base`.
+    pub fn vehicle_base(
+        &self,
+        t_vehicle_base: nalgebra::Isometry3<f64>,
+    ) -> Result<VehicleBase, ScenarioError> {
+        let m = crate::vehicle_motion::VehicleMotion::new(self.vehicle_config()?)
+            .map_err(|e| invalid("vehicle", e.to_string()))?;
+        Ok(VehicleBase::new(m, t_vehicle_base))
+    }
+}

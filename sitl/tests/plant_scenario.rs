@@ -29,6 +29,8 @@ fn every_scenario_parses_and_every_phase_is_reachable() {
             .joint_targets(&model, &mount(), &limits)
             .unwrap_or_else(|e| panic!("{f}: {e}"));
         assert_eq!(targets.len(), s.phase.len());
+        s.vehicle_base(mount())
+            .unwrap_or_else(|e| panic!("{f}: vehicle: {e}"));
         for q in &targets {
             for (k, l) in limits.iter().enumerate() {
                 if let Some((lo, hi)) = l {
@@ -163,4 +165,44 @@ fn contact_scenario_reaches_the_wall_and_pushes() {
     assert_eq!(r.phases[1].force_setpoint_n, 10.0);
     assert!(r.phases[1].peak_force_n > 0.5);
     assert_eq!(r.phases[0].peak_force_n, 0.0, "no contact in free space");
+}
+
+#[test]
+fn vehicle_base_motion_is_consistent_with_its_pose() {
+    use mavarm_sitl::plant::BaseMotionSource;
+    let s = Scenario::load(&scenario_path("station_keeping.toml")).unwrap();
+    let mut b = s.vehicle_base(mount()).unwrap();
+    let h = 1e-4;
+    let mut moved = 0.0f64;
+    for k in 0..20 {
+        let t = 0.37 * k as f64 + 1.0;
+        let (m, p, a) = (b.sample(t - h), b.sample(t), b.sample(t + h));
+        let r = p.t_world_base.rotation.to_rotation_matrix().into_inner();
+        let v_fd =
+            (a.t_world_base.translation.vector - m.t_world_base.translation.vector) / (2.0 * h);
+        let v = r * p.motion.linear_velocity;
+        assert!(
+            (v - v_fd).norm() < 1e-5 * (1.0 + v.norm()),
+            "t {t}: v {v:?} vs finite difference {v_fd:?}"
+        );
+        let ra = a.t_world_base.rotation.to_rotation_matrix().into_inner();
+        let rm = m.t_world_base.rotation.to_rotation_matrix().into_inner();
+        let acc_fd = (ra * a.motion.linear_velocity - rm * m.motion.linear_velocity) / (2.0 * h);
+        let acc = r * p.motion.linear_acceleration;
+        assert!(
+            (acc - acc_fd).norm() < 1e-5 * (1.0 + acc.norm()),
+            "t {t}: a {acc:?} vs {acc_fd:?}"
+        );
+        // angular velocity (base frame) from R(t)ᵀ Ṙ(t)
+        let w_hat = r.transpose() * (ra - rm) / (2.0 * h);
+        let w_fd = nalgebra::Vector3::new(w_hat[(2, 1)], w_hat[(0, 2)], w_hat[(1, 0)]);
+        assert!(
+            (p.motion.omega - w_fd).norm() < 1e-5,
+            "t {t}: ω {:?} vs {w_fd:?}",
+            p.motion.omega
+        );
+        assert!((p.motion.gravity.norm() - 9.80665).abs() < 1e-9);
+        moved = moved.max(p.t_world_base.translation.vector.z - 0.2);
+    }
+    assert!(moved > 0.01, "the vehicle should heave");
 }
