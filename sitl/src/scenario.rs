@@ -967,7 +967,11 @@ pub fn run_offline(
         .map(|a| a.position_limits_rad)
         .collect();
     let t0 = base.sample(0.0).t_world_base;
-    let _end_targets = scn.joint_targets(&nominal, &t0, &limits)?;
+    // Reachability against the base's pose at t = 0 (the waves may have it displaced from its
+    // nominal pose, against which `joint_targets` is the hard check): warn only.
+    if let Err(e) = scn.joint_targets(&nominal, &t0, &limits) {
+        log::warn!("scenario {}: {e} (base pose at t = 0)", scn.name);
+    }
     let mut hold = HoldController::new(
         &setup.nominal,
         &setup.actuators,
@@ -1200,5 +1204,54 @@ impl Scenario {
         let m = crate::vehicle_motion::VehicleMotion::new(self.vehicle_config()?)
             .map_err(|e| invalid("vehicle", e.to_string()))?;
         Ok(VehicleBase::new(m, t_vehicle_base))
+    }
+}
+
+impl SimSetup {
+    /// The controller's arm from its config file: the model (`config::to_model::model_params`),
+    /// the actuators (Kt × gear ratio × efficiency, current and effort limits, stops, a static
+    /// friction of 1.3 × the Coulomb level; the plant's true value comes from the mismatch), the
+    /// jaws and the device ids.
+    pub fn from_arm(
+        arm: &mavarm::config::ArmFile,
+        water_density_kg_m3: f64,
+    ) -> Result<Self, ScenarioError> {
+        let nominal = mavarm::config::to_model::model_params(arm, water_density_kg_m3)
+            .map_err(|e| invalid(format!("arm {}: {}", arm.name, e.field), e.message))?;
+        let mut actuators = Vec::new();
+        let mut ids = Vec::new();
+        for j in &nominal.joints {
+            let jc = arm.joint.iter().find(|c| c.name == j.name).ok_or_else(|| {
+                invalid(
+                    format!("arm {}", arm.name),
+                    format!("no [[joint]] {}", j.name),
+                )
+            })?;
+            let limits = match (jc.continuous, jc.position_min_rad, jc.position_max_rad) {
+                (false, Some(lo), Some(hi)) => Some((lo, hi)),
+                _ => None,
+            };
+            actuators.push(ActuatorSpec::new(
+                jc.motor_torque_constant_nm_per_a,
+                jc.gear_ratio,
+                jc.efficiency,
+                jc.current_max_a,
+                jc.effort_max_nm,
+                limits,
+                1.3 * jc.friction_coulomb_nm,
+            ));
+            ids.push(jc.device_id);
+        }
+        let jaw = arm
+            .jaw
+            .as_ref()
+            .map(|c| JawSpec::new(c.position_min_m, c.position_max_m, c.current_max_a));
+        Ok(Self {
+            nominal,
+            actuators,
+            jaw,
+            joint_device_ids: ids,
+            jaw_device_id: arm.jaw.as_ref().map(|c| c.device_id),
+        })
     }
 }

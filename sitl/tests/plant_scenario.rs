@@ -206,3 +206,35 @@ fn vehicle_base_motion_is_consistent_with_its_pose() {
     }
     assert!(moved > 0.01, "the vehicle should heave");
 }
+
+/// The shipped Bravo 7 config drives the same pipeline: every phase of every scenario is
+/// reachable with the configured arm and mount, and a short contact run on the vehicle model works.
+#[test]
+fn shipped_bravo7_config_runs_the_scenarios() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let arm = mavarm::config::ArmFile::load(&root.join("config/arms/bravo7.toml")).unwrap();
+    let setup = mavarm_sitl::scenario::SimSetup::from_arm(&arm, 1025.0).unwrap();
+    assert_eq!(setup.joint_device_ids, vec![7, 6, 5, 4, 3, 2]);
+    let model = Model::new(&setup.nominal).unwrap();
+    let limits: Vec<_> = setup
+        .actuators
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
+    let t_vehicle_base = mavarm::config::to_model::mount_pose(&arm);
+    for f in FILES {
+        let s = Scenario::load(&scenario_path(f)).unwrap();
+        s.joint_targets(&model, &t_vehicle_base, &limits)
+            .unwrap_or_else(|e| panic!("{f}: {e}"));
+    }
+    let mut s = Scenario::load(&scenario_path("contact.toml")).unwrap();
+    s.duration_s = Some(3.0);
+    let mut base = s.vehicle_base(t_vehicle_base).unwrap();
+    let out = run_offline(&s, &setup, &mut base).unwrap();
+    let last = out.samples.last().unwrap();
+    assert!(
+        last.position_error_m().unwrap() < 0.1,
+        "tracking error {:?}",
+        last.position_error_m()
+    );
+}
