@@ -3,29 +3,29 @@
 //! `mavarm-sitl serve` runs this alone; `mavarm-sitl demo` adds a controller that sees it only
 //! through the serial protocol and MAVLink.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use tokio::sync::watch;
 
 use mavarm::arm::{BusConfig, BusJoint, Protocol as BusProtocol};
 use mavarm::config::{to_model, ArmFile};
-use mavarm::model::{BaseMotion, ModelParams, MAX_DOF};
+use mavarm::model::MAX_DOF;
 
 use crate::autopilot::{Autopilot, AutopilotConfig, SimClock, WallClock};
 use crate::bpl_device::{BplEmulator, BplLink};
 use crate::dxl_device::DxlEmulator;
 use crate::hub::{Hub, HubConfig};
 use crate::io::{DeviceMode, SharedArm, WireFaults};
-use crate::plant::{ActuatorSpec, BaseSample, JawSpec, Plant, Truth};
+use crate::plant::{Plant, Truth};
 use crate::pty::PtyPort;
 use crate::report::ReportSample;
 use crate::contact::ContactFrame;
-use crate::scenario::{FaultKind, Protocol, Scenario, SimSetup};
-use crate::vehicle_motion::{VehicleKinematics, VehicleMotion, VehicleMotionConfig};
+use crate::scenario::{FaultKind, Protocol, Scenario, SimSetup, VehicleBase};
+use crate::vehicle_motion::VehicleKinematics;
 
 /// Errors while building or running the simulated system, with what failed.
 #[derive(Debug, thiserror::Error)]
@@ -48,127 +48,33 @@ pub enum SystemError {
     },
 }
 
-/// Static friction = this × the Coulomb level, for the nominal actuators.
-const NOMINAL_STATIC_RATIO: f64 = 1.0;
-
-/// The controller's (nominal) view of the arm, from its description.
-pub fn setup_from_arm(arm: &ArmFile, water_density: f64) -> Result<SimSetup, SystemError> {
-    let nominal = to_model::model_params(arm, water_density)
-        .map_err(|e| SystemError::Arm(format!("{}: {}", e.field, e.message)))?;
-    let actuators = arm
-        .joint
-        .iter()
-        .map(|j| {
-            ActuatorSpec::new(
-                j.motor_torque_constant_nm_per_a,
-                j.gear_ratio,
-                j.efficiency,
-                j.current_max_a,
-                j.effort_max_nm,
-                match (j.position_min_rad, j.position_max_rad) {
-                    (Some(lo), Some(hi)) => Some((lo, hi)),
-                    _ => None,
-                },
-                j.friction_coulomb_nm * NOMINAL_STATIC_RATIO,
-            )
-        })
-        .collect();
-    let jaw = arm
-        .jaw
-        .as_ref()
-        .map(|j| JawSpec::new(j.position_min_m, j.position_max_m, j.current_max_a));
-    Ok(SimSetup {
-        nominal,
-        actuators,
-        jaw,
-        joint_device_ids: arm.joint.iter().map(|j| j.device_id).collect(),
-        jaw_device_id: arm.jaw.as_ref().map(|j| j.device_id),
-    })
-}
-
-/// The vehicle-motion configuration of a scenario: its `[vehicle]` table, with the scenario's
-/// seed and water current (so the plant's water and the vehicle's agree).
-pub fn vehicle_config(scn: &Scenario) -> Result<VehicleMotionConfig, SystemError> {
-    let mut table = scn.vehicle.clone();
-    table
-        .entry("seed")
-        .or_insert(toml::Value::Integer(scn.seed as i64));
-    let mut cfg: VehicleMotionConfig = toml::Value::Table(table).try_into().map_err(|e| {
-        SystemError::Scenario(crate::scenario::ScenarioError::Invalid {
-            field: "vehicle".into(),
-            reason: format!("{e}"),
-        })
-    })?;
-    cfg.current_ned_m_s = scn.water.current_world_m_s;
-    cfg.validate()?;
-    Ok(cfg)
-}
-
-/// Turns the vehicle's kinematics into the arm base's motion, for the plant. The scenario's
-/// world frame is NED with its origin at the vehicle's mean position.
-#[derive(Debug, Clone)]
+/// The vehicle as the plant sees it and as the autopilot reports it: one motion model.
+#[derive(Clone)]
 pub struct MountedBase {
-    motion: VehicleMotion,
-    /// The arm base in the vehicle body frame.
-    t_body_base: Isometry3<f64>,
+    base: VehicleBase,
     world_origin_ned: Vector3<f64>,
 }
 
 impl MountedBase {
-    pub fn new(motion: VehicleMotion, t_body_base: Isometry3<f64>) -> Self {
-        let o = motion.config().mean_position_ned_m;
+    pub fn new(base: VehicleBase) -> Self {
+        let world_origin_ned = Vector3::from(base.motion.config().mean_position_ned_m);
         Self {
-            motion,
-            t_body_base,
-            world_origin_ned: Vector3::new(o[0], o[1], o[2]),
+            base,
+            world_origin_ned,
         }
     }
 
-    /// Where the scenario's world origin is in NED.
+    /// Where the scenario's world origin is in NED (the vehicle's mean position).
     pub fn world_origin_ned(&self) -> Vector3<f64> {
         self.world_origin_ned
     }
 
     pub fn kinematics(&self, t_s: f64) -> VehicleKinematics {
-        self.motion.sample(t_s)
+        self.base.motion.sample(t_s)
     }
 
-    /// The base sample for a given vehicle state.
-    pub fn base_of(&self, k: &VehicleKinematics) -> BaseSample {
-        base_sample(k, &self.t_body_base, &self.world_origin_ned)
-    }
-}
-
-/// The arm base's motion (base frame) and pose in the world, for a vehicle state: rigid-body
-/// kinematics of the mount point p (body frame): v_p = v + ω×p, a_p = a + α×p + ω×(ω×p).
-pub fn base_sample(
-    k: &VehicleKinematics,
-    t_body_base: &Isometry3<f64>,
-    world_origin_ned: &Vector3<f64>,
-) -> BaseSample {
-    let r_bb = t_body_base.rotation;
-    let p = t_body_base.translation.vector;
-    let w = k.omega_body_rad_s;
-    let a = k.alpha_body_rad_s2;
-    let v_p = k.velocity_body_m_s + w.cross(&p);
-    let a_p = k.accel_body_m_s2 + a.cross(&p) + w.cross(&w.cross(&p));
-    let g_body = k.q_ned_body.inverse() * Vector3::new(0.0, 0.0, crate::vehicle_motion::GRAVITY_M_S2);
-    let inv = r_bb.inverse();
-    let t_world_body = Isometry3::from_parts(
-        Translation3::from(k.position_ned_m - world_origin_ned),
-        k.q_ned_body,
-    );
-    BaseSample {
-        motion: BaseMotion {
-            omega: inv * w,
-            domega: inv * a,
-            linear_velocity: inv * v_p,
-            linear_acceleration: inv * a_p,
-            gravity: inv * g_body,
-            // the plant adds the scenario's water current itself
-            water_velocity: Vector3::zeros(),
-        },
-        t_world_base: t_world_body * t_body_base,
+    pub fn source(&self) -> VehicleBase {
+        self.base.clone()
     }
 }
 
@@ -223,7 +129,7 @@ impl SimSystem {
         arm_file: ArmFile,
         opts: SystemOptions,
     ) -> Result<Self, SystemError> {
-        let setup = setup_from_arm(&arm_file, scenario.water_density_kg_m3)?;
+        let setup = SimSetup::from_arm(&arm_file, scenario.water_density_kg_m3)?;
         let (true_params, true_acts) =
             scenario
                 .mismatch
@@ -241,8 +147,7 @@ impl SimSystem {
         }
         let arm: SharedArm = Arc::new(Mutex::new(sim_arm));
 
-        let motion = VehicleMotion::new(vehicle_config(&scenario)?)?;
-        let base = MountedBase::new(motion, to_model::mount_pose(&arm_file));
+        let base = MountedBase::new(scenario.vehicle_base(to_model::mount_pose(&arm_file))?);
         let clock = Arc::new(WallClock::new());
         let (kin_tx, kin_rx) = watch::channel(base.kinematics(0.0));
 
@@ -471,7 +376,7 @@ fn physics_loop(
 ) -> Result<Truth, crate::plant::PlantError> {
     let log_dt = 1.0 / scn.log_rate_hz.max(1.0);
     let mut next_log = 0.0;
-    let mut source = |t: f64| base.base_of(&base.kinematics(t));
+    let mut source = base.source();
     let phases = scn.phase_infos();
     while !stop.load(Ordering::SeqCst) {
         let t = clock.now_s();
@@ -528,22 +433,3 @@ fn physics_loop(
     Ok(*plant.truth())
 }
 
-/// A world point of the scenario in the base frame, for a base pose.
-pub fn world_to_base(p: &Vector3<f64>, t_world_base: &Isometry3<f64>) -> Vector3<f64> {
-    (t_world_base.inverse() * Point3::from(*p)).coords
-}
-
-/// The mount rotation (base in body) of an arm.
-pub fn mount_rotation(arm: &ArmFile) -> UnitQuaternion<f64> {
-    to_model::mount_rotation(arm)
-}
-
-/// The default link path of the arm's serial device.
-pub fn default_link() -> PathBuf {
-    Path::new("/tmp/mavarm-sitl/arm").to_owned()
-}
-
-/// Nominal model params, for callers that need them without a setup.
-pub fn nominal_params(arm: &ArmFile, water_density: f64) -> Result<ModelParams, SystemError> {
-    Ok(setup_from_arm(arm, water_density)?.nominal)
-}
