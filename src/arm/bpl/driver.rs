@@ -180,6 +180,13 @@ impl BplBus {
                 cfg.protocol
             )));
         }
+        if let Some(j) = cfg.joints.iter().find(|j| j.device_id == codec::BROADCAST) {
+            return Err(BusError::Config(format!(
+                "bus.joints: joint {} uses the broadcast id {:#04x}",
+                j.name,
+                codec::BROADCAST
+            )));
+        }
         let port = open_port(cfg).map_err(|source| BusError::Open {
             port: cfg.port.clone(),
             source,
@@ -483,7 +490,6 @@ impl BplBus {
         let timeout = self.timeout();
         if self.cfg.half_duplex {
             for &(dev, ids) in reqs {
-                debug_assert_ne!(dev, codec::BROADCAST, "no broadcast reads on RS-485");
                 let mut tx = Tx::new();
                 tx.push(|o| codec::encode_request(dev, ids, o))?;
                 let reply: usize = ids.iter().map(|i| Self::reply_wire(*i)).sum();
