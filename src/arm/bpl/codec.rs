@@ -503,17 +503,16 @@ impl Decoder {
             self.packets += 1;
             return Some(Ok(p));
         }
-        while let Some((&b, rest)) = input.split_first() {
-            *input = rest;
-            if b != 0 {
-                if self.len == MAX_ENCODED {
-                    self.buf.copy_within(1.., 0);
-                    self.len -= 1;
-                    self.slid = true;
-                }
-                self.buf[self.len] = b;
-                self.len += 1;
-                continue;
+        while !input.is_empty() {
+            // Take the bytes up to the next delimiter in bulk.
+            let (body, found) = match input.iter().position(|&b| b == 0) {
+                Some(z) => (&input[..z], true),
+                None => (*input, false),
+            };
+            *input = &input[body.len() + usize::from(found)..];
+            self.append(body);
+            if !found {
+                break;
             }
             // A delimiter.
             let len = core::mem::replace(&mut self.len, 0);
@@ -540,6 +539,24 @@ impl Decoder {
             }
         }
         None
+    }
+
+    /// Append non-zero bytes; beyond the window, the oldest slide out.
+    fn append(&mut self, body: &[u8]) {
+        if self.len + body.len() <= MAX_ENCODED {
+            self.buf[self.len..self.len + body.len()].copy_from_slice(body);
+            self.len += body.len();
+            return;
+        }
+        self.slid = true;
+        if body.len() >= MAX_ENCODED {
+            self.buf.copy_from_slice(&body[body.len() - MAX_ENCODED..]);
+        } else {
+            let keep = MAX_ENCODED - body.len();
+            self.buf.copy_within(self.len - keep..self.len, 0);
+            self.buf[keep..].copy_from_slice(body);
+        }
+        self.len = MAX_ENCODED;
     }
 
     /// The longest proper suffix of the window that is a good packet: a good frame whose start
