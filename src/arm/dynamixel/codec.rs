@@ -570,6 +570,8 @@ pub struct DecoderStats {
 }
 
 /// One thing the decoder found in the byte stream.
+// The packet is carried inline on purpose: boxing it would allocate per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Event {
     Packet(Packet),
@@ -605,6 +607,7 @@ impl Default for Decoder {
     }
 }
 
+#[allow(clippy::large_enum_variant)]
 enum Parse {
     /// A packet, `n` bytes long, at the start.
     Packet(Packet, usize),
