@@ -697,3 +697,55 @@ async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
     assert_eq!((sp.vx, sp.vy, sp.vz), (0.1, 0.2, 0.3));
     assert_eq!(sp.force_normal, 12.5);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serve_vehicle_runs_hub_autopilot_and_motion() {
+    use mavarm_sitl::autopilot::{serve_vehicle, VehicleServeConfig};
+    let cfg = VehicleServeConfig {
+        hub: loopback_hub(),
+        motion: known_motion(),
+        ..VehicleServeConfig::default()
+    };
+    let v = serve_vehicle(&cfg).await.unwrap();
+    let udp = v.hub.udp_local_addr().unwrap();
+    let gs = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    gs.connect(udp).await.unwrap();
+    let hello = RawFrame::encode_v2(
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        },
+        &MavMessage::HEARTBEAT(d::HEARTBEAT_DATA::default()),
+    )
+    .unwrap();
+    gs.send(hello.as_bytes()).await.unwrap();
+    let mut attitude = None;
+    timeout(Duration::from_secs(3), async {
+        let mut buf = [0u8; 512];
+        while attitude.is_none() {
+            let n = gs.recv(&mut buf).await.unwrap();
+            if let Ok((h, MavMessage::ATTITUDE(a))) =
+                RawFrame::from_bytes(&buf[..n]).unwrap().decode()
+            {
+                assert_eq!((h.system_id, h.component_id), (1, 1));
+                attitude = Some(a);
+            }
+        }
+    })
+    .await
+    .expect("no ATTITUDE from serve_vehicle");
+    // The published kinematics advance in real time and are the configured motion.
+    let mut rx = v.kinematics.clone();
+    let t0 = rx.borrow_and_update().t_s;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let k = *rx.borrow_and_update();
+    assert!(k.t_s > t0 + 0.1, "{t0} -> {}", k.t_s);
+    let want = VehicleMotion::new(known_motion()).unwrap().sample(k.t_s);
+    assert_eq!(k, want);
+    let a = attitude.unwrap();
+    let at = VehicleMotion::new(known_motion())
+        .unwrap()
+        .sample(a.time_boot_ms as f64 / 1000.0);
+    assert!((a.roll as f64 - at.roll_rad).abs() < 2e-3);
+}
