@@ -331,6 +331,8 @@ async fn udp_server(inner: Arc<Inner>, sock: Arc<UdpSocket>, max_clients: usize)
             Err(e) => {
                 // e.g. ICMP port unreachable reported on Linux: keep serving.
                 log::debug!("hub: UDP receive error: {e}");
+                // Do not spin if the error persists.
+                tokio::time::sleep(std::time::Duration::from_millis(1)).await;
                 continue;
             }
         };
