@@ -25,7 +25,8 @@ use crate::system::{ControllerNote, SimSystem, SystemOptions};
 use crate::targets::PhaseTracker;
 
 /// What the report calls the controller that ran.
-pub const HOLD_CONTROLLER: &str = "sitl-joint-hold (built-in placeholder: mavarm's control law is not built yet)";
+pub const HOLD_CONTROLLER: &str =
+    "sitl-joint-hold (built-in placeholder: mavarm's control law is not built yet)";
 
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
@@ -109,8 +110,12 @@ async fn run_hold_controller(
     let link_task = tokio::spawn(link.run(vm_tx, stop_rx));
 
     let model = Model::new(&sys.setup.nominal)?;
-    let limits: Vec<Option<(f64, f64)>> =
-        sys.setup.actuators.iter().map(|a| a.position_limits_rad).collect();
+    let limits: Vec<Option<(f64, f64)>> = sys
+        .setup
+        .actuators
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
     let mut tracker = PhaseTracker::new(scn, model, limits)?;
     let mut hold = HoldController::new(
         &sys.setup.nominal,
@@ -122,7 +127,11 @@ async fn run_hold_controller(
     let r_body_base: UnitQuaternion<f64> = t_body_base.rotation;
     let origin = sys.base.world_origin_ned();
 
-    let period = Duration::from_secs_f64(1.0 / scn.controller_rate_hz.max(1.0));
+    // The configured rate, unless the bus cannot carry it: the first cycles run unpaced to
+    // measure what a read + write costs on this wire, and the period is then set from it.
+    let mut period = Duration::from_secs_f64(1.0 / scn.controller_rate_hz.max(1.0));
+    const PROBE_CYCLES: u64 = 10;
+    let mut probe_start = Instant::now();
     let mut next = Instant::now();
     let mut state = ArmState::default();
     let mut commands = [JointCommand::None; MAX_JOINTS];
@@ -203,6 +212,26 @@ async fn run_hold_controller(
                 t / (wall + t_start).max(1e-9),
             );
         }
+        if stats.cycles == 1 {
+            probe_start = Instant::now();
+        }
+        if stats.cycles <= PROBE_CYCLES {
+            if stats.cycles == PROBE_CYCLES {
+                let per = probe_start.elapsed() / (PROBE_CYCLES as u32 - 1);
+                let bus_period = per.mul_f64(1.15);
+                if bus_period > period {
+                    println!(
+                        "controller: the bus carries a cycle every {:.1} ms: running at {:.1} Hz instead of {:.0} Hz",
+                        per.as_secs_f64() * 1e3,
+                        1.0 / bus_period.as_secs_f64(),
+                        scn.controller_rate_hz
+                    );
+                    period = bus_period;
+                }
+                next = Instant::now();
+            }
+            continue;
+        }
         next += period;
         let now = Instant::now();
         if next > now {
@@ -265,7 +294,8 @@ pub async fn run(
         sys.scenario.name,
     );
     println!("controller: {HOLD_CONTROLLER}");
-    let stats = run_hold_controller(&sys, end, &format!("tcpout:{tcp}"), opts.progress_every_s).await;
+    let stats =
+        run_hold_controller(&sys, end, &format!("tcpout:{tcp}"), opts.progress_every_s).await;
     let scn = sys.scenario.clone();
     let arm_name = sys.arm_file.name.clone();
     let samples = sys.stop();

@@ -17,13 +17,13 @@ use mavarm::model::MAX_DOF;
 
 use crate::autopilot::{Autopilot, AutopilotConfig, SimClock, WallClock};
 use crate::bpl_device::{BplEmulator, BplLink};
+use crate::contact::ContactFrame;
 use crate::dxl_device::DxlEmulator;
 use crate::hub::{Hub, HubConfig};
 use crate::io::{DeviceMode, SharedArm, WireFaults};
 use crate::plant::{Plant, Truth};
 use crate::pty::PtyPort;
 use crate::report::ReportSample;
-use crate::contact::ContactFrame;
 use crate::scenario::{FaultKind, Protocol, Scenario, SimSetup, VehicleBase};
 use crate::vehicle_motion::VehicleKinematics;
 
@@ -134,7 +134,12 @@ impl SimSystem {
             scenario
                 .mismatch
                 .apply(&setup.nominal, &setup.actuators, scenario.seed);
-        let names: Vec<String> = setup.nominal.joints.iter().map(|j| j.name.clone()).collect();
+        let names: Vec<String> = setup
+            .nominal
+            .joints
+            .iter()
+            .map(|j| j.name.clone())
+            .collect();
         let plant_faults =
             scenario.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)?;
         let cfg = scenario.plant_config(true_params, true_acts, setup.jaw.clone(), plant_faults)?;
@@ -184,7 +189,10 @@ impl SimSystem {
                 tokio::spawn(async move {
                     for e in events {
                         sleep_until_sim(&*clock, e.start_s).await;
-                        log::warn!("fault: unplugging the arm's serial port at t = {:.1} s", e.start_s);
+                        log::warn!(
+                            "fault: unplugging the arm's serial port at t = {:.1} s",
+                            e.start_s
+                        );
                         let _ = link.unplug().await;
                         if let Some(end) = e.end_s {
                             sleep_until_sim(&*clock, end).await;
@@ -258,7 +266,9 @@ impl SimSystem {
             std::thread::Builder::new()
                 .name("plant".into())
                 .spawn(move || {
-                    physics_loop(&mut plant, &arm, &base, &*clock, &kin_tx, &note, &samples, &stop, &scn)
+                    physics_loop(
+                        &mut plant, &arm, &base, &*clock, &kin_tx, &note, &samples, &stop, &scn,
+                    )
                 })
                 .map_err(|e| SystemError::Pty {
                     path: "plant thread".into(),
@@ -432,4 +442,3 @@ fn physics_loop(
     }
     Ok(*plant.truth())
 }
-

@@ -373,16 +373,16 @@ impl BusConfig {
 /// Either driver, chosen by `bus.protocol` at run time (the trait's async methods make it
 /// unusable as a trait object; this enum is the dispatch).
 pub enum Driver {
-    Bpl(bpl::BplBus),
-    Dxl(dynamixel::DxlBus),
+    Bpl(Box<bpl::BplBus>),
+    Dxl(Box<dynamixel::DxlBus>),
 }
 
 impl Driver {
     /// Open the bus `cfg` describes. Opening never moves the arm.
     pub async fn open(cfg: &BusConfig) -> Result<Self, BusError> {
         Ok(match cfg.protocol {
-            Protocol::Bpl => Driver::Bpl(bpl::BplBus::open(cfg).await?),
-            Protocol::Dxl => Driver::Dxl(dynamixel::DxlBus::open(cfg)?),
+            Protocol::Bpl => Driver::Bpl(Box::new(bpl::BplBus::open(cfg).await?)),
+            Protocol::Dxl => Driver::Dxl(Box::new(dynamixel::DxlBus::open(cfg)?)),
         })
     }
 }

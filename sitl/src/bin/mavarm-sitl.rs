@@ -14,7 +14,11 @@ use mavarm_sitl::scenario::{ArmName, Protocol, Scenario};
 use mavarm_sitl::system::{SimSystem, SystemOptions};
 
 #[derive(Parser)]
-#[command(name = "mavarm-sitl", version, about = "Simulated underwater arm, water, contact and vehicle for mavarm")]
+#[command(
+    name = "mavarm-sitl",
+    version,
+    about = "Simulated underwater arm, water, contact and vehicle for mavarm"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -130,8 +134,12 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                 link.display()
             );
             println!("vehicle: MAVLink UDP {udp} (ground stations), TCP {tcp} (components)");
-            println!("controller: mavarm run --config config/sitl.toml   (Ctrl-C stops the simulator)");
-            tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+            println!(
+                "controller: mavarm run --config config/sitl.toml   (Ctrl-C stops the simulator)"
+            );
+            tokio::signal::ctrl_c()
+                .await
+                .context("waiting for Ctrl-C")?;
             let _ = sys.stop();
             Ok(ExitCode::SUCCESS)
         }
@@ -161,7 +169,10 @@ async fn run(cli: Cli) -> Result<ExitCode> {
 
 fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
-    let rt = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+    let rt = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
         Ok(rt) => rt,
         Err(e) => {
             eprintln!("error: cannot start the runtime: {e}");
