@@ -1,14 +1,92 @@
 //! Model term timings: FK + Jacobian, CRBA, RNEA rigid and with hydrodynamics, forward dynamics,
 //! Coriolis matrix, for the configured Bravo 7 (6-DOF) and Alpha 5 (4-DOF) arms.
-//! `cargo bench --bench model -- --quick`
+//! `cargo bench --bench model -- --quick`. Times are the thread's CPU time (see `CpuTime`).
 
 use std::hint::black_box;
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::measurement::{Measurement, ValueFormatter};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use mavarm::model::*;
 use nalgebra::Vector3;
 
-fn bench_arm(c: &mut Criterion, label: &str, params: &ModelParams) {
+/// The calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), in ns: on a shared, loaded
+/// machine wall time mostly measures the other processes; CPU time measures this code.
+struct CpuTime;
+
+#[repr(C)]
+struct Timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+extern "C" {
+    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+}
+
+const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+
+fn thread_cpu_ns() -> f64 {
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec into the pointer we pass; the clock id is valid
+    // on Linux.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64
+}
+
+struct NsFormatter;
+
+impl ValueFormatter for NsFormatter {
+    fn scale_values(&self, typical: f64, values: &mut [f64]) -> &'static str {
+        if typical < 1e3 {
+            "ns"
+        } else {
+            for v in values.iter_mut() {
+                *v /= 1e3;
+            }
+            "µs"
+        }
+    }
+    fn scale_throughputs(
+        &self,
+        _typical: f64,
+        _t: &Throughput,
+        _values: &mut [f64],
+    ) -> &'static str {
+        "ns"
+    }
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+impl Measurement for CpuTime {
+    type Intermediate = f64;
+    type Value = f64;
+    fn start(&self) -> f64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: f64) -> f64 {
+        thread_cpu_ns() - start
+    }
+    fn add(&self, a: &f64, b: &f64) -> f64 {
+        a + b
+    }
+    fn zero(&self) -> f64 {
+        0.0
+    }
+    fn to_f64(&self, v: &f64) -> f64 {
+        *v
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &NsFormatter
+    }
+}
+
+fn bench_arm(c: &mut Criterion<CpuTime>, label: &str, params: &ModelParams) {
     let model = Model::new(params).expect("valid arm");
     let n = model.dof();
     let mut ws = model.workspace();
@@ -113,7 +191,7 @@ fn configured(name: &str) -> ModelParams {
     mavarm::config::to_model::model_params(&arm, 1000.0).expect("model params")
 }
 
-fn benches(c: &mut Criterion) {
+fn benches(c: &mut Criterion<CpuTime>) {
     bench_arm(c, "bravo7_6dof", &configured("bravo7"));
     bench_arm(c, "alpha5_4dof", &configured("alpha5"));
 }
@@ -121,6 +199,7 @@ fn benches(c: &mut Criterion) {
 criterion_group! {
     name = model;
     config = Criterion::default()
+        .with_measurement(CpuTime)
         .warm_up_time(std::time::Duration::from_millis(300))
         .measurement_time(std::time::Duration::from_secs(1));
     targets = benches

@@ -205,7 +205,7 @@ pub(super) fn build(p: &ModelParams) -> Result<Model, ModelError> {
                     r: Matrix3::identity(),
                     p: c.center_m,
                 };
-                added = added.add(&at_center.to_parent(&shift));
+                added = added.add(&at_center.in_parent(&shift));
                 let ds = l / DRAG_STRIPS as f64;
                 cylinders.push(CylDrag {
                     joint: ji,

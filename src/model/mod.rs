@@ -31,6 +31,9 @@
 //! Hydrodynamic model: see [`WaterParams`]. Every call takes a `&mut Workspace` for its scratch
 //! and writes into caller buffers; nothing allocates after [`Model::workspace`].
 
+// Index loops over joints read better than iterator chains in this numeric code.
+#![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+
 mod build;
 pub mod sample;
 mod spatial;
@@ -273,13 +276,6 @@ impl Model {
     }
 
     #[inline(always)]
-    fn local_transforms(&self, q: &[f64], ws: &mut Workspace) {
-        for (i, j) in self.joints.iter().enumerate() {
-            ws.x[i] = joint_xform(j, q[i]);
-        }
-    }
-
-    #[inline(always)]
     fn fk_inner(&self, q: &[f64], ws: &mut Workspace) {
         for (i, j) in self.joints.iter().enumerate() {
             let x = joint_xform(j, q[i]);
@@ -437,73 +433,67 @@ impl Model {
         Ok(())
     }
 
+    /// CRBA with the composite inertias summed in the base frame: each body's inertia is
+    /// carried to the base once, and `M_ij = S_iᵀ (I_j^c S_j)` with base-frame motion
+    /// subspaces is a dot product (no force transforms up the chain).
     #[inline(always)]
     fn crba_inner(&self, q: &[f64], terms: Terms, ws: &mut Workspace, m: &mut JointMatrix) {
         let n = self.n;
-        self.local_transforms(q, ws);
+        self.fk_inner(q, ws);
         m.fill(0.0);
+        for (i, j) in self.joints.iter().enumerate() {
+            let xb = &ws.x_base[i];
+            let z: Vector3<f64> = xb.r.column(2).into_owned();
+            ws.v[i] = match j.kind {
+                JointKind::Revolute => Motion {
+                    w: z,
+                    v: xb.p.cross(&z),
+                },
+                JointKind::Prismatic => Motion {
+                    w: Vector3::zeros(),
+                    v: z,
+                },
+            };
+        }
         if terms.added_mass {
             for (i, j) in self.joints.iter().enumerate() {
-                ws.ic[i] = j.inertia_total;
+                ws.ic[i] = j.inertia_total.in_parent(&ws.x_base[i]);
             }
             for i in (0..n).rev() {
                 if let Some(p) = self.joints[i].parent {
-                    let t = ws.ic[i].to_parent(&ws.x[i]);
+                    let t = ws.ic[i];
                     ws.ic[p] = ws.ic[p].add(&t);
                 }
             }
             for i in 0..n {
-                let ic = &ws.ic[i];
-                let f = match self.joints[i].kind {
-                    JointKind::Revolute => Force {
-                        n: ic.ang.column(2).into_owned(),
-                        f: Vector3::new(ic.cross[(2, 0)], ic.cross[(2, 1)], ic.cross[(2, 2)]),
-                    },
-                    JointKind::Prismatic => Force {
-                        n: ic.cross.column(2).into_owned(),
-                        f: ic.lin.column(2).into_owned(),
-                    },
-                };
-                self.crba_column(i, f, ws, m);
+                let f = ws.ic[i].mul(&ws.v[i]);
+                self.crba_column(i, &f, ws, m);
             }
         } else {
             for (i, j) in self.joints.iter().enumerate() {
-                ws.icr[i] = j.rigid;
+                ws.icr[i] = j.rigid.in_parent(&ws.x_base[i]);
             }
             for i in (0..n).rev() {
                 if let Some(p) = self.joints[i].parent {
-                    let t = ws.icr[i].to_parent(&ws.x[i]);
+                    let t = ws.icr[i];
                     ws.icr[p] = ws.icr[p].add(&t);
                 }
             }
             for i in 0..n {
-                let ic = &ws.icr[i];
-                let h = ic.h;
-                let f = match self.joints[i].kind {
-                    JointKind::Revolute => Force {
-                        n: ic.i.column(2).into_owned(),
-                        f: Vector3::new(-h.y, h.x, 0.0),
-                    },
-                    JointKind::Prismatic => Force {
-                        n: Vector3::new(h.y, -h.x, 0.0),
-                        f: Vector3::new(0.0, 0.0, ic.m),
-                    },
-                };
-                self.crba_column(i, f, ws, m);
+                let f = ws.icr[i].mul(&ws.v[i]);
+                self.crba_column(i, &f, ws, m);
             }
         }
     }
 
-    /// Column i of M from `F = I_i^c S_i`, carried to the root.
+    /// Column i of M from `F = I_i^c S_i` (base frame).
     #[inline(always)]
-    fn crba_column(&self, i: usize, mut f: Force, ws: &Workspace, m: &mut JointMatrix) {
-        let ji = &self.joints[i];
-        m[(i, i)] = s_dot(ji.kind, &f) + ji.armature;
+    fn crba_column(&self, i: usize, f: &Force, ws: &Workspace, m: &mut JointMatrix) {
+        m[(i, i)] = ws.v[i].dot_f(f) + self.joints[i].armature;
         let mut k = i;
         while let Some(p) = self.joints[k].parent {
-            f = ws.x[k].force_to_parent(&f);
             k = p;
-            let v = s_dot(self.joints[k].kind, &f);
+            let v = ws.v[k].dot_f(f);
             m[(i, k)] = v;
             m[(k, i)] = v;
         }
@@ -705,7 +695,7 @@ impl Model {
             } else {
                 &j.inertia_rigid
             };
-            let ib = inertia.to_parent(xb);
+            let ib = inertia.in_parent(xb);
             let i6 = inertia6(&ib);
             let iv = i6 * v;
             let crf = -crm6(&v).transpose();
@@ -808,7 +798,7 @@ pub fn cholesky_solve(m: &mut JointMatrix, n: usize, b: &mut [f64]) -> Result<()
         for k in 0..j {
             d -= m[(j, k)] * m[(j, k)];
         }
-        if !(d > 0.0) || !d.is_finite() {
+        if d <= 0.0 || !d.is_finite() {
             return Err(ModelError::NotPositiveDefinite { pivot: j, value: d });
         }
         let l = d.sqrt();

@@ -37,6 +37,11 @@ impl Motion {
             f: self.w.cross(&f.f),
         }
     }
+    /// Power pairing `m · f`.
+    #[inline(always)]
+    pub fn dot_f(&self, f: &Force) -> f64 {
+        self.w.dot(&f.n) + self.v.dot(&f.f)
+    }
 }
 
 impl Force {
@@ -143,7 +148,7 @@ impl Inertia {
     }
     /// This inertia (expressed in child frame C) expressed in the parent frame P of `x`.
     #[inline(always)]
-    pub fn to_parent(&self, x: &Xform) -> Inertia {
+    pub fn in_parent(&self, x: &Xform) -> Inertia {
         let r = &x.r;
         let a = r * self.ang * r.transpose();
         let b = r * self.cross * r.transpose();
@@ -193,7 +198,7 @@ impl RigidInertia {
     }
     /// This inertia (in child frame C) expressed in the parent frame P of `x`.
     #[inline(always)]
-    pub fn to_parent(&self, x: &Xform) -> RigidInertia {
+    pub fn in_parent(&self, x: &Xform) -> RigidInertia {
         let r = &x.r;
         let p = &x.p;
         let hr = r * self.h;

@@ -318,7 +318,7 @@ fn rigid_inertia_fast_path_matches_general_form() {
         r: rot,
         p: Vector3::new(0.3, 0.1, -0.4),
     };
-    let (gp, rp) = (g.to_parent(&x), r.to_parent(&x).general());
+    let (gp, rp) = (g.in_parent(&x), r.in_parent(&x).general());
     assert!(
         (gp.ang - rp.ang).abs().max() < 1e-14,
         "{} vs {}",
