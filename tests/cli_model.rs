@@ -32,6 +32,7 @@ fn vecf(v: &serde_json::Value) -> Vec<f64> {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)] // matrix indices read clearer here
 fn eval_prints_consistent_terms() {
     let q = [0.5, 1.0, 1.5, 0.3, 2.0, -0.4];
     let qs = |q: &[f64]| {

@@ -90,8 +90,12 @@ impl PhaseTracker {
         let mut tool = None;
         if let Some(jt) = &ph.joint_positions_rad {
             let s = min_jerk(tau / ph.move_time());
-            for i in 0..n.min(jt.len()) {
-                self.q_target[i] = self.q_phase_start[i] + (jt[i] - self.q_phase_start[i]) * s;
+            for ((t, q0), j) in self.q_target[..n]
+                .iter_mut()
+                .zip(&self.q_phase_start[..n])
+                .zip(jt)
+            {
+                *t = q0 + (j - q0) * s;
             }
             tool = Some(
                 self.model

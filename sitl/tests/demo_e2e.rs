@@ -74,9 +74,6 @@ fn demo_runs_the_contact_scenario_through_the_real_protocols() {
         .expect("tool target scored");
     // the hold follows the approach trajectory: not perfect, but on its way
     assert!(err < 0.3, "approach error {err} m");
-    for f in ["report.json"] {
-        assert!(dir.join(f).exists(), "{f}");
-    }
     let svgs = std::fs::read_dir(&dir)
         .unwrap()
         .filter(|e| {

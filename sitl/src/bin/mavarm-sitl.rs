@@ -79,7 +79,7 @@ enum Command {
 }
 
 fn load(
-    scenario: &PathBuf,
+    scenario: &std::path::Path,
     arm: Option<ArmArg>,
     protocol: Option<ProtocolArg>,
 ) -> Result<(Scenario, ArmFile)> {
