@@ -118,6 +118,8 @@ ESTIMATES = {
         viscous={"E": 0.5, "D": 0.5, "C": 0.5, "B": 0.1},
         coulomb={"E": 0.3, "D": 0.3, "C": 0.3, "B": 0.05},
         jaw_current=0.4,
+        # reflected rotor inertia Jm * Gr^2 with Jm ~ 1e-7 kg m^2 (a 13 mm motor), Gr 1754 / 340
+        armature={"E": 0.3, "D": 0.3, "C": 0.3, "B": 0.01},
         mount_rpy=[math.pi, 0.0, 0.0],
         mount_pos=[0.2, 0.0, 0.15],
     ),
@@ -128,6 +130,8 @@ ESTIMATES = {
         coulomb={k: 0.8 for k in "GFEDCB"},
         velocity=0.5,
         jaw_current=1.0,
+        # reflected rotor inertia Jm * Gr^2 with Jm ~ 1e-5 kg m^2, Gr 120
+        armature={k: 0.15 for k in "GFEDCB"},
         mount_rpy=[math.pi, 0.0, 0.0],
         mount_pos=[0.25, 0.0, 0.2],
     ),
@@ -211,7 +215,7 @@ def write(arm, d, title):
             w("efficiency = 0.8   # estimate (not in the datasheet)")
         w(f"friction_viscous_nm_s_per_rad = {fmt(est['viscous'][name])}   # estimate")
         w(f"friction_coulomb_nm = {fmt(est['coulomb'][name])}   # estimate")
-        w("armature_kg_m2 = 0.0   # rotor inertia x gear ratio^2: unknown")
+        w(f"armature_kg_m2 = {fmt(est['armature'][name])}   # estimate: rotor inertia x gear ratio^2 (rotor inertia not in the datasheet)")
         w("")
     jaw = d["jaw"]
     w("[jaw]")

@@ -108,7 +108,22 @@ async fn run_hold_controller(
     let (stop_tx, stop_rx) = watch::channel(false);
     let link = VehicleLink::connect(mavlink_address, LinkIdentity::default()).await?;
     let link_task = tokio::spawn(link.run(vm_tx, stop_rx));
+    // Do not act before the vehicle's attitude and position are known: world-frame targets
+    // and the gravity direction come from them.
+    let mut vm_wait = vm_rx.clone();
+    let ready = tokio::time::timeout(
+        Duration::from_secs(10),
+        vm_wait.wait_for(|m| m.attitude_stamp.is_some() && m.position_ned.is_some()),
+    )
+    .await
+    .is_ok_and(|r| r.is_ok());
+    if !ready {
+        return Err(DemoError::Other(format!(
+            "no ATTITUDE and LOCAL_POSITION_NED from the autopilot on {mavlink_address} within 10 s"
+        )));
+    }
 
+    let n_bus = bus_cfg.joints.len();
     let model = Model::new(&sys.setup.nominal)?;
     let limits: Vec<Option<(f64, f64)>> = sys
         .setup
@@ -117,21 +132,35 @@ async fn run_hold_controller(
         .map(|a| a.position_limits_rad)
         .collect();
     let mut tracker = PhaseTracker::new(scn, model, limits)?;
-    let mut hold = HoldController::new(
-        &sys.setup.nominal,
-        &sys.setup.actuators,
-        &scn.initial.joint_positions_rad,
-        None,
-    )?;
     let t_body_base = to_model::mount_pose(arm);
     let r_body_base: UnitQuaternion<f64> = t_body_base.rotation;
     let origin = sys.base.world_origin_ned();
 
-    // The configured rate, unless the bus cannot carry it: the first cycles run unpaced to
-    // measure what a read + write costs on this wire, and the period is then set from it.
+    // The configured rate, unless the bus cannot carry it: a few cycles that read the state and
+    // command the arm to stay where it is measure what a cycle costs on this wire.
     let mut period = Duration::from_secs_f64(1.0 / scn.controller_rate_hz.max(1.0));
-    const PROBE_CYCLES: u64 = 10;
-    let mut probe_start = Instant::now();
+    let probe = probe_bus(&mut bus, n_bus).await?;
+    let bus_period = probe.mul_f64(1.15);
+    if bus_period > period {
+        println!(
+            "controller: the bus carries a cycle every {:.1} ms: running at {:.1} Hz instead of {:.0} Hz",
+            probe.as_secs_f64() * 1e3,
+            1.0 / bus_period.as_secs_f64(),
+            scn.controller_rate_hz
+        );
+        period = bus_period;
+    }
+    let mut hold = HoldController::new(
+        &sys.setup.nominal,
+        &sys.setup.actuators,
+        &scn.initial.joint_positions_rad,
+        Some(gains_for_period(
+            tracker.model(),
+            &sys.setup.actuators,
+            &scn.initial.joint_positions_rad,
+            period.as_secs_f64(),
+        )?),
+    )?;
     let mut next = Instant::now();
     let mut state = ArmState::default();
     let mut commands = [JointCommand::None; MAX_JOINTS];
@@ -140,7 +169,6 @@ async fn run_hold_controller(
     let started = Instant::now();
     let t_start = sys.now_s();
     let mut next_progress = progress_every_s;
-    let n_bus = bus_cfg.joints.len();
     let mut q_meas = [0.0; MAX_DOF];
     let mut qd_meas = [0.0; MAX_DOF];
     loop {
@@ -168,6 +196,14 @@ async fn run_hold_controller(
             }
             hold.set_gravity_base(vm.base_motion(&r_body_base).gravity);
             let cur = hold.currents(t, &q_meas[..n], &qd_meas[..n], &target.q_rad[..n]);
+            if stats.cycles % 20 == 0 {
+                log::debug!(
+                    "t {t:.2} q {:?} target {:?} current {:?}",
+                    &q_meas[..n],
+                    &target.q_rad[..n],
+                    &cur[..n]
+                );
+            }
             for i in 0..n {
                 commands[i] = JointCommand::Current(cur[i]);
             }
@@ -182,6 +218,13 @@ async fn run_hold_controller(
                 log::warn!("controller: writing the arm failed: {e}");
             }
         } else {
+            log::debug!(
+                "stale joints: {:?}",
+                state.joints()[..n]
+                    .iter()
+                    .map(|j| j.stale)
+                    .collect::<Vec<_>>()
+            );
             // never act on stale joints: the devices keep their last current, bounded by
             // their own limits; the supervisor (a later issue) will decide hold/limp here.
             stats.stale_cycles += 1;
@@ -212,26 +255,6 @@ async fn run_hold_controller(
                 t / (wall + t_start).max(1e-9),
             );
         }
-        if stats.cycles == 1 {
-            probe_start = Instant::now();
-        }
-        if stats.cycles <= PROBE_CYCLES {
-            if stats.cycles == PROBE_CYCLES {
-                let per = probe_start.elapsed() / (PROBE_CYCLES as u32 - 1);
-                let bus_period = per.mul_f64(1.15);
-                if bus_period > period {
-                    println!(
-                        "controller: the bus carries a cycle every {:.1} ms: running at {:.1} Hz instead of {:.0} Hz",
-                        per.as_secs_f64() * 1e3,
-                        1.0 / bus_period.as_secs_f64(),
-                        scn.controller_rate_hz
-                    );
-                    period = bus_period;
-                }
-                next = Instant::now();
-            }
-            continue;
-        }
         next += period;
         let now = Instant::now();
         if next > now {
@@ -252,6 +275,56 @@ async fn run_hold_controller(
     let _ = stop_tx.send(true);
     let _ = tokio::time::timeout(Duration::from_secs(2), link_task).await;
     Ok(stats)
+}
+
+/// Time one cycle of this bus: read the state, then command every joint to stay where it is
+/// (a position command at the measured position), ten times.
+async fn probe_bus(bus: &mut Driver, n_bus: usize) -> Result<Duration, DemoError> {
+    const CYCLES: u32 = 10;
+    let mut state = ArmState::default();
+    let mut commands = [JointCommand::None; MAX_JOINTS];
+    bus.read_state(&mut state).await?;
+    let t0 = Instant::now();
+    for _ in 0..CYCLES {
+        bus.read_state(&mut state).await?;
+        for (c, j) in commands[..n_bus].iter_mut().zip(state.joints()) {
+            *c = if j.stale {
+                JointCommand::None
+            } else {
+                JointCommand::Position(j.position)
+            };
+        }
+        bus.write(&commands[..n_bus]).await?;
+    }
+    Ok(t0.elapsed() / CYCLES)
+}
+
+/// The hold's gains for a loop period T: the automatic ones (about 4 Hz), softened so that
+/// each joint's closed loop stays well inside what a sampled loop with one period of delay
+/// can carry: natural frequency ω ≤ 0.25/T and derivative gain kd ≤ 0.5·M_kk/T.
+fn gains_for_period(
+    model: &Model,
+    actuators: &[crate::plant::ActuatorSpec],
+    q_ref: &[f64],
+    period_s: f64,
+) -> Result<crate::hold::HoldGains, DemoError> {
+    let mut ws = model.workspace();
+    let mut g = HoldController::auto_gains(model, &mut ws, q_ref, actuators)?;
+    let mut m = mavarm::model::JointMatrix::zeros();
+    model.mass_matrix(q_ref, mavarm::model::Terms::all(), &mut ws, &mut m)?;
+    let w_max = 0.25 / period_s;
+    for k in 0..model.dof() {
+        let mk = m[(k, k)].max(1e-4);
+        let kp_max = mk * w_max * w_max;
+        if g.kp[k] > kp_max {
+            g.ki[k] *= kp_max / g.kp[k];
+            g.kp[k] = kp_max;
+        }
+        g.kd[k] = g.kd[k]
+            .min(2.0 * 0.8 * (g.kp[k] * mk).sqrt())
+            .min(0.5 * mk / period_s);
+    }
+    Ok(g)
 }
 
 /// The whole demo: system, controller, report. Returns the report.

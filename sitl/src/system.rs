@@ -177,7 +177,10 @@ impl SimSystem {
         };
         let serial = match scenario.protocol {
             Protocol::Bpl => {
-                let emu = BplEmulator::new(arm.clone(), opts.baud, wire, seed);
+                // tokio timers pace the wire (1 ms resolution): spinning for the last
+                // millisecond would compete with the plant thread for the CPU
+                let emu =
+                    BplEmulator::new(arm.clone(), opts.baud, wire, seed).with_precise_timing(false);
                 let mut link = BplLink::start(&opts.link, emu).map_err(pty_err)?;
                 *lock(&serial_faults) = Some(link.faults());
                 let events: Vec<_> = scenario
@@ -328,7 +331,7 @@ impl SimSystem {
             port: self.link.display().to_string(),
             baud: self.baud,
             half_duplex: false,
-            read_timeout_s: 0.02,
+            read_timeout_s: 0.05,
             reconnect_backoff_max_s: 0.5,
             stream_rate_hz: 0.0,
             safe_mode: mavarm::arm::ArmMode::Hold,
@@ -388,9 +391,39 @@ fn physics_loop(
     let mut next_log = 0.0;
     let mut source = base.source();
     let phases = scn.phase_infos();
+    // The plant steps on its own copy of the devices; the shared one is locked once per batch
+    // to exchange commands and measurements, so the emulators never wait on a physics step.
+    let mut local = lock(arm).clone();
+    let dt = plant.dt_s();
     while !stop.load(Ordering::SeqCst) {
         let t = clock.now_s();
-        plant.run_until(t, arm, &mut source)?;
+        {
+            let shared = lock(arm);
+            for (l, s) in local.devices.iter_mut().zip(&shared.devices) {
+                l.mode = s.mode;
+                l.position_limits = s.position_limits;
+                l.velocity_limit = s.velocity_limit;
+                l.current_limit_a = s.current_limit_a;
+            }
+        }
+        // at most 50 ms of simulated time per batch: a slow machine lags, it does not stall
+        let until = t.min(plant.time_s() + 0.05);
+        while plant.time_s() + 0.5 * dt < until {
+            plant.step(&mut local, &mut source)?;
+        }
+        {
+            let mut shared = lock(arm);
+            for (l, s) in local.devices.iter().zip(shared.devices.iter_mut()) {
+                s.position = l.position;
+                s.velocity = l.velocity;
+                s.current_a = l.current_a;
+                s.temperature_c = l.temperature_c;
+                s.supply_voltage_v = l.supply_voltage_v;
+                s.over_temperature = l.over_temperature;
+                s.stalled = l.stalled;
+            }
+            shared.force_torque = local.force_torque;
+        }
         let _ = kin_tx.send(base.kinematics(plant.time_s()));
         let tr = *plant.truth();
         if tr.t_s >= next_log {

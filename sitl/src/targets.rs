@@ -1,7 +1,7 @@
 //! The scenario's phases turned into joint targets, cycle by cycle: the built-in joint hold's
 //! reference (tool targets through damped-least-squares IK on the nominal model).
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3};
 
 use mavarm::model::{Model, ModelError, Workspace, MAX_DOF};
 
@@ -28,6 +28,8 @@ pub struct PhaseTracker {
     q_target: [f64; MAX_DOF],
     q_phase_start: [f64; MAX_DOF],
     phase_start_tool: Vector3<f64>,
+    /// Tool rotation at the phase start, in the phase's frame.
+    phase_start_rot: UnitQuaternion<f64>,
     current: usize,
     ik: IkOptions,
 }
@@ -52,6 +54,7 @@ impl PhaseTracker {
             q_target: q,
             q_phase_start: q,
             phase_start_tool: Vector3::zeros(),
+            phase_start_rot: UnitQuaternion::identity(),
             current: usize::MAX,
             ik: IkOptions {
                 max_iterations: 10,
@@ -81,9 +84,15 @@ impl PhaseTracker {
             let pose = self
                 .model
                 .forward_kinematics(&self.q_target[..n], &mut self.ws)?;
-            self.phase_start_tool = match ph.frame {
-                ContactFrame::Base => pose.translation,
-                ContactFrame::World => (t_world_base * Point3::from(pose.translation)).coords,
+            let r_base_tool = UnitQuaternion::from_rotation_matrix(
+                &Rotation3::from_matrix_unchecked(pose.rotation),
+            );
+            (self.phase_start_tool, self.phase_start_rot) = match ph.frame {
+                ContactFrame::Base => (pose.translation, r_base_tool),
+                ContactFrame::World => (
+                    (t_world_base * Point3::from(pose.translation)).coords,
+                    t_world_base.rotation * r_base_tool,
+                ),
             };
         }
         let tau = t_s - self.starts.get(k).copied().unwrap_or(0.0);
@@ -103,15 +112,24 @@ impl PhaseTracker {
                     .translation,
             );
         } else if let Some(p) = ph.tool_target(tau, &self.phase_start_tool) {
+            // the orientation turns from where the phase started to its target on the same
+            // minimum-jerk profile as the position (a step would snap the wrist)
+            let s = min_jerk(tau / ph.move_time());
+            let r_goal = ph.tool_rotation().map(|r| {
+                let goal =
+                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+                self.phase_start_rot
+                    .try_slerp(&goal, s, 1e-9)
+                    .unwrap_or(goal)
+                    .to_rotation_matrix()
+                    .into_inner()
+            });
             let (pb, rb) = match ph.frame {
-                ContactFrame::Base => (p, ph.tool_rotation()),
+                ContactFrame::Base => (p, r_goal),
                 ContactFrame::World => {
                     let inv = t_world_base.inverse();
                     let r = inv.rotation.to_rotation_matrix().into_inner();
-                    (
-                        (inv * Point3::from(p)).coords,
-                        ph.tool_rotation().map(|rw| r * rw),
-                    )
+                    ((inv * Point3::from(p)).coords, r_goal.map(|rw| r * rw))
                 }
             };
             let rb = if n >= 6 { rb } else { None };
