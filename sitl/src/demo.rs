@@ -342,13 +342,14 @@ pub async fn run(
         .seconds
         .unwrap_or_else(|| scenario.total_duration_s())
         .min(scenario.total_duration_s());
+    let baud = default_baud(scenario.protocol);
     let sys = SimSystem::start(
         scenario,
         arm_file,
         SystemOptions {
             link: opts.link.clone(),
             hub,
-            baud: default_baud(),
+            baud,
             start_holding: true,
         },
     )
@@ -399,9 +400,12 @@ pub async fn run(
     Ok(rep)
 }
 
-/// 115200 for the Reach arms' serial link.
-fn default_baud() -> u32 {
-    115_200
+/// 115200 for the Reach arms' serial link; 1 Mbaud for a Dynamixel bus.
+fn default_baud(protocol: crate::scenario::Protocol) -> u32 {
+    match protocol {
+        crate::scenario::Protocol::Bpl => 115_200,
+        crate::scenario::Protocol::Dxl => 1_000_000,
+    }
 }
 
 /// A fresh link path for this process.
