@@ -917,6 +917,55 @@ fn to_base(
     }
 }
 
+impl Scenario {
+    /// One logged instant for the report: the true state scored in the active phase's frame
+    /// (joint-space phases in the base frame), with what the controller said of itself.
+    pub fn report_sample(
+        &self,
+        tr: &crate::plant::Truth,
+        q_target_rad: [f64; MAX_DOF],
+        tool_target_m: Option<[f64; 3]>,
+        force_estimate_n: Option<f64>,
+        cycle_period_s: Option<f64>,
+    ) -> ReportSample {
+        let k = self.phase_at(tr.t_s);
+        let ph = &self.phase[k];
+        let frame = if ph.joint_positions_rad.is_some() {
+            ContactFrame::Base
+        } else {
+            ph.frame
+        };
+        let t_tool = match frame {
+            ContactFrame::Base => &tr.t_base_tool,
+            ContactFrame::World => &tr.t_world_tool,
+        };
+        let orientation_error_rad = ph
+            .tool_rotation()
+            .filter(|_| tr.n >= 6 && ph.joint_positions_rad.is_none())
+            .map(|rt| {
+                let r_now = t_tool.rotation.to_rotation_matrix().into_inner();
+                nalgebra::Rotation3::from_matrix_unchecked(rt * r_now.transpose()).angle()
+            });
+        let (roll, pitch, yaw) = tr.t_world_base.rotation.euler_angles();
+        ReportSample {
+            t_s: tr.t_s,
+            phase: k,
+            n: tr.n,
+            q_rad: tr.q,
+            q_target_rad,
+            tool_m: t_tool.translation.vector.into(),
+            tool_target_m,
+            orientation_error_rad,
+            force_true_n: tr.contact.normal_force_n,
+            force_setpoint_n: ph.force_setpoint_n,
+            force_estimate_n,
+            base_position_world_m: tr.t_world_base.translation.vector.into(),
+            base_rpy_rad: [roll, pitch, yaw],
+            cycle_period_s,
+        }
+    }
+}
+
 /// What the sim-only runner needs besides the scenario: the controller's (nominal) arm.
 #[derive(Debug, Clone)]
 pub struct SimSetup {
@@ -1067,49 +1116,13 @@ pub fn run_offline(
         }
         plant.step(&mut arm, base)?;
         if step % log_every == 0 {
-            let k = scn.phase_at(t);
-            let ph = &scn.phase[k];
-            let tr = plant.truth();
-            let frame = if ph.joint_positions_rad.is_some() {
-                ContactFrame::Base
-            } else {
-                ph.frame
-            };
-            let tool = match frame {
-                ContactFrame::Base => tr.t_base_tool.translation.vector,
-                ContactFrame::World => tr.t_world_tool.translation.vector,
-            };
-            let orientation_error_rad = ph
-                .tool_rotation()
-                .filter(|_| n >= 6 && ph.joint_positions_rad.is_none())
-                .map(|rt| {
-                    let r_now = match ph.frame {
-                        ContactFrame::Base => {
-                            tr.t_base_tool.rotation.to_rotation_matrix().into_inner()
-                        }
-                        ContactFrame::World => {
-                            tr.t_world_tool.rotation.to_rotation_matrix().into_inner()
-                        }
-                    };
-                    nalgebra::Rotation3::from_matrix_unchecked(rt * r_now.transpose()).angle()
-                });
-            let (roll, pitch, yaw) = tr.t_world_base.rotation.euler_angles();
-            samples.push(ReportSample {
-                t_s: tr.t_s,
-                phase: k,
-                n,
-                q_rad: tr.q,
-                q_target_rad: q_target,
-                tool_m: tool.into(),
-                tool_target_m: tool_target.map(Into::into),
-                orientation_error_rad,
-                force_true_n: tr.contact.normal_force_n,
-                force_setpoint_n: ph.force_setpoint_n,
-                force_estimate_n: None,
-                base_position_world_m: tr.t_world_base.translation.vector.into(),
-                base_rpy_rad: [roll, pitch, yaw],
-                cycle_period_s: Some(1.0 / scn.controller_rate_hz),
-            });
+            samples.push(scn.report_sample(
+                plant.truth(),
+                q_target,
+                tool_target.map(Into::into),
+                None,
+                Some(1.0 / scn.controller_rate_hz),
+            ));
         }
     }
     Ok(RunOutput {

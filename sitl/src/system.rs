@@ -17,7 +17,6 @@ use mavarm::model::MAX_DOF;
 
 use crate::autopilot::{Autopilot, AutopilotConfig, SimClock, WallClock};
 use crate::bpl_device::{BplEmulator, BplLink};
-use crate::contact::ContactFrame;
 use crate::dxl_device::DxlEmulator;
 use crate::hub::{Hub, HubConfig};
 use crate::io::{DeviceMode, SharedArm, WireFaults};
@@ -390,7 +389,6 @@ fn physics_loop(
     let log_dt = 1.0 / scn.log_rate_hz.max(1.0);
     let mut next_log = 0.0;
     let mut source = base.source();
-    let phases = scn.phase_infos();
     // The plant steps on its own copy of the devices; the shared one is locked once per batch
     // to exchange commands and measurements, so the emulators never wait on a physics step.
     let mut local = lock(arm).clone();
@@ -428,48 +426,14 @@ fn physics_loop(
         let tr = *plant.truth();
         if tr.t_s >= next_log {
             next_log += log_dt;
-            let k = scn.phase_at(tr.t_s);
-            let ph = &scn.phase[k];
-            let n = tr.n;
             let c = *lock(note);
-            let frame = if ph.joint_positions_rad.is_some() {
-                ContactFrame::Base
-            } else {
-                ph.frame
-            };
-            let tool = match frame {
-                ContactFrame::Base => tr.t_base_tool.translation.vector,
-                ContactFrame::World => tr.t_world_tool.translation.vector,
-            };
-            let orientation_error_rad = ph
-                .tool_rotation()
-                .filter(|_| n >= 6 && ph.joint_positions_rad.is_none())
-                .map(|rt| {
-                    let r_now = match ph.frame {
-                        ContactFrame::Base => tr.t_base_tool.rotation.to_rotation_matrix(),
-                        ContactFrame::World => tr.t_world_tool.rotation.to_rotation_matrix(),
-                    };
-                    nalgebra::Rotation3::from_matrix_unchecked(rt * r_now.matrix().transpose())
-                        .angle()
-                });
-            let (roll, pitch, yaw) = tr.t_world_base.rotation.euler_angles();
-            let _ = &phases;
-            lock(samples).push(ReportSample {
-                t_s: tr.t_s,
-                phase: k,
-                n,
-                q_rad: tr.q,
-                q_target_rad: c.q_target_rad,
-                tool_m: tool.into(),
-                tool_target_m: c.tool_target_m,
-                orientation_error_rad,
-                force_true_n: tr.contact.normal_force_n,
-                force_setpoint_n: ph.force_setpoint_n,
-                force_estimate_n: c.force_estimate_n,
-                base_position_world_m: tr.t_world_base.translation.vector.into(),
-                base_rpy_rad: [roll, pitch, yaw],
-                cycle_period_s: c.cycle_period_s,
-            });
+            lock(samples).push(scn.report_sample(
+                &tr,
+                c.q_target_rad,
+                c.tool_target_m,
+                c.force_estimate_n,
+                c.cycle_period_s,
+            ));
         }
         std::thread::sleep(Duration::from_micros(500));
     }

@@ -215,6 +215,43 @@ pub trait ArmBus {
     fn stats(&self) -> BusStats;
 }
 
+/// Round-trip times kept for the percentiles in [`BusStats`].
+pub(crate) const RTT_WINDOW: usize = 256;
+
+/// The last [`RTT_WINDOW`] round-trip times, s, in a fixed ring (no allocation).
+#[derive(Debug, Clone)]
+pub(crate) struct RttRing {
+    buf: [f64; RTT_WINDOW],
+    next: usize,
+    len: usize,
+}
+
+impl RttRing {
+    pub(crate) fn new() -> Self {
+        Self {
+            buf: [0.0; RTT_WINDOW],
+            next: 0,
+            len: 0,
+        }
+    }
+    pub(crate) fn push(&mut self, s: f64) {
+        self.buf[self.next] = s;
+        self.next = (self.next + 1) % RTT_WINDOW;
+        self.len = (self.len + 1).min(RTT_WINDOW);
+    }
+    /// (p50, p99, max); zeros when empty.
+    pub(crate) fn percentiles(&self) -> (f64, f64, f64) {
+        if self.len == 0 {
+            return (0.0, 0.0, 0.0);
+        }
+        let mut v = self.buf;
+        let v = &mut v[..self.len];
+        v.sort_unstable_by(f64::total_cmp);
+        let at = |p: usize| v[((v.len() - 1) * p + 50) / 100];
+        (at(50), at(99), v[v.len() - 1])
+    }
+}
+
 /// Which protocol a bus speaks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -429,5 +466,48 @@ impl ArmBus for Driver {
             Driver::Bpl(b) => b.stats(),
             Driver::Dxl(b) => b.stats(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rtt_percentiles_over_the_window() {
+        let mut r = RttRing::new();
+        assert_eq!(r.percentiles(), (0.0, 0.0, 0.0));
+        for i in 1..=100 {
+            r.push(i as f64);
+        }
+        let (p50, p99, max) = r.percentiles();
+        assert!((p50 - 50.0).abs() <= 1.0, "{p50}");
+        assert!((p99 - 99.0).abs() <= 1.0, "{p99}");
+        assert_eq!(max, 100.0);
+        for i in 101..=1000 {
+            r.push(i as f64);
+        }
+        // the window keeps the last 256: 745..=1000
+        let (p50, p99, max) = r.percentiles();
+        assert_eq!(max, 1000.0);
+        assert!((p50 - 872.0).abs() <= 1.0, "{p50}");
+        assert!((p99 - 997.0).abs() <= 1.0, "{p99}");
+    }
+
+    #[test]
+    fn joint_mapping_round_trips() {
+        let j = BusJoint {
+            name: "E".into(),
+            device_id: 5,
+            scale: 2.0,
+            offset: 0.3,
+            direction: -1.0,
+            linear: false,
+        };
+        let q = 1.234;
+        assert!((j.position_from_device(j.position_to_device(q)) - q).abs() < 1e-12);
+        assert!((j.rate_from_device(j.rate_to_device(q)) - q).abs() < 1e-12);
+        assert_eq!(j.position_from_device(0.0), 0.3);
+        assert_eq!(j.current_from_device(1.0), -1.0);
     }
 }

@@ -23,7 +23,7 @@ use tokio_serial::{SerialPortBuilderExt, SerialStream};
 use super::codec::{self, Decoder, Mode, Packet, PacketId, MAX_WIRE};
 use crate::arm::{
     ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusJoint, BusStats, CommandKinds,
-    DeviceHealth, DeviceInfo, JointCommand, JointState, Protocol, Wrench, MAX_JOINTS,
+    DeviceHealth, DeviceInfo, JointCommand, JointState, Protocol, RttRing, Wrench, MAX_JOINTS,
 };
 
 /// The router of Bravo arms, which also carries the optional force/torque sensor.
@@ -31,7 +31,6 @@ pub const FT_DEVICE: u8 = 0x0D;
 /// What one poll asks of each joint.
 pub const POLL_IDS: [PacketId; 3] = [PacketId::POSITION, PacketId::VELOCITY, PacketId::CURRENT];
 
-const RTT_WINDOW: usize = 256;
 const MAX_WANTED: usize = 4 * MAX_JOINTS + 1;
 const TX_CAP: usize = 3 * MAX_JOINTS * MAX_WIRE;
 /// Wire bytes of a reply carrying one f32 (raw 8 bytes, COBS 9, delimiter 1).
@@ -45,40 +44,6 @@ const POS: u8 = 1;
 const VEL: u8 = 2;
 const CUR: u8 = 4;
 const ALL: u8 = POS | VEL | CUR;
-
-/// Round-trip times over a recent window (fixed ring).
-#[derive(Debug, Clone)]
-struct RttRing {
-    buf: [f64; RTT_WINDOW],
-    len: usize,
-    next: usize,
-}
-
-impl RttRing {
-    fn new() -> Self {
-        Self {
-            buf: [0.0; RTT_WINDOW],
-            len: 0,
-            next: 0,
-        }
-    }
-    fn push(&mut self, s: f64) {
-        self.buf[self.next] = s;
-        self.next = (self.next + 1) % RTT_WINDOW;
-        self.len = (self.len + 1).min(RTT_WINDOW);
-    }
-    /// (p50, p99, max), zeros when empty.
-    fn percentiles(&self) -> (f64, f64, f64) {
-        if self.len == 0 {
-            return (0.0, 0.0, 0.0);
-        }
-        let mut v = self.buf;
-        let v = &mut v[..self.len];
-        v.sort_by(f64::total_cmp);
-        let at = |q: f64| v[((q * (self.len - 1) as f64).round() as usize).min(self.len - 1)];
-        (at(0.5), at(0.99), v[self.len - 1])
-    }
-}
 
 /// The last values received from one joint, in protocol units.
 #[derive(Debug, Clone, Copy, Default)]
@@ -917,23 +882,6 @@ impl Drop for BplBus {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn rtt_percentiles() {
-        let mut r = RttRing::new();
-        assert_eq!(r.percentiles(), (0.0, 0.0, 0.0));
-        for i in 1..=100 {
-            r.push(i as f64);
-        }
-        let (p50, p99, max) = r.percentiles();
-        assert!((p50 - 50.0).abs() <= 1.0, "{p50}");
-        assert!((p99 - 99.0).abs() <= 1.0, "{p99}");
-        assert_eq!(max, 100.0);
-        for _ in 0..RTT_WINDOW {
-            r.push(1.0);
-        }
-        assert_eq!(r.percentiles(), (1.0, 1.0, 1.0));
-    }
 
     #[test]
     fn modes_map_to_protocol() {

@@ -35,48 +35,11 @@ use tokio_serial::{SerialPortBuilderExt, SerialStream};
 use super::codec::{self, addr, mode, Decoder, Event, Frame, Packet, PresentCvp};
 use crate::arm::{
     ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusJoint, BusStats, CommandKinds,
-    DeviceHealth, DeviceInfo, JointCommand, JointState, MAX_JOINTS,
+    DeviceHealth, DeviceInfo, JointCommand, JointState, RttRing, MAX_JOINTS,
 };
 
-/// Round-trip times kept for the percentiles.
-const RTT_WINDOW: usize = 256;
 /// First pause before a reopen after a failed attempt.
 const BACKOFF_MIN: Duration = Duration::from_millis(20);
-
-/// Fixed ring of the last round-trip times, s.
-#[derive(Debug, Clone)]
-struct RttRing {
-    buf: [f64; RTT_WINDOW],
-    next: usize,
-    len: usize,
-}
-
-impl RttRing {
-    fn new() -> Self {
-        Self {
-            buf: [0.0; RTT_WINDOW],
-            next: 0,
-            len: 0,
-        }
-    }
-    fn push(&mut self, s: f64) {
-        self.buf[self.next] = s;
-        self.next = (self.next + 1) % RTT_WINDOW;
-        self.len = (self.len + 1).min(RTT_WINDOW);
-    }
-    /// (p50, p99, max)
-    fn percentiles(&self) -> (f64, f64, f64) {
-        if self.len == 0 {
-            return (0.0, 0.0, 0.0);
-        }
-        let mut v = [0.0f64; RTT_WINDOW];
-        v[..self.len].copy_from_slice(&self.buf[..self.len]);
-        let v = &mut v[..self.len];
-        v.sort_unstable_by(f64::total_cmp);
-        let at = |p: usize| v[((v.len() - 1) * p + 50) / 100];
-        (at(50), at(99), v[v.len() - 1])
-    }
-}
 
 /// What the driver knows of one servo (None = unknown, e.g. after a reconnect).
 #[derive(Debug, Clone, Copy, Default)]
@@ -842,20 +805,6 @@ impl ArmBus for DxlBus {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn rtt_percentiles() {
-        let mut r = RttRing::new();
-        assert_eq!(r.percentiles(), (0.0, 0.0, 0.0));
-        for i in 1..=1000 {
-            r.push(i as f64);
-        }
-        // The window keeps the last 256: 745..=1000.
-        let (p50, p99, max) = r.percentiles();
-        assert_eq!(max, 1000.0);
-        assert!((p50 - 872.0).abs() <= 1.0, "{p50}");
-        assert!((p99 - 997.0).abs() <= 1.0, "{p99}");
-    }
 
     #[test]
     fn open_refuses_a_bpl_config_and_a_missing_port() {
