@@ -135,7 +135,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             );
             println!("vehicle: MAVLink UDP {udp} (ground stations), TCP {tcp} (components)");
             println!(
-                "controller: mavarm run --config config/sitl.toml   (Ctrl-C stops the simulator)"
+                "controller: connect one to the arm link above (config/sitl.toml describes that bus); Ctrl-C stops the simulator"
             );
             tokio::signal::ctrl_c()
                 .await
