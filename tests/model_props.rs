@@ -38,7 +38,13 @@ fn check_spd(m: &JointMatrix, n: usize) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(96))]
+    // A fixed seed: CI runs the same 96 arms every time, and a failure reproduces.
+    #![proptest_config(ProptestConfig {
+        cases: 96,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x4D0D_E15),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn mass_matrix_spd(seed in any::<u64>()) {

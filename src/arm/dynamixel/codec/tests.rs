@@ -288,7 +288,31 @@ fn wire_of(id: u8, ins: u8, params: &[u8]) -> Vec<u8> {
     encode(id, ins, params).unwrap().as_bytes().to_vec()
 }
 
+/// A fixed seed: CI runs the same cases every time, and a failure reproduces.
+fn fixed(cases: u32) -> ProptestConfig {
+    ProptestConfig {
+        cases,
+        rng_seed: prop::test_runner::RngSeed::Fixed(0xD71_C0DE),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
+/// Whether a header at `at` that does not start a good packet still parses as a whole packet
+/// with a good CRC, using the bytes that follow it (a damaged packet re-completed by chance,
+/// e.g. a truncated CRC byte followed by garbage equal to it). Such a wire is ambiguous: no
+/// decoder can tell it from a good packet.
+fn damaged_header_completes(wire: &[u8], good_starts: &[usize]) -> bool {
+    (0..wire.len().saturating_sub(3)).any(|at| {
+        wire[at..at + 4] == HEADER
+            && !good_starts.contains(&at)
+            && matches!(parse_at(&wire[at..], false), Parse::Packet(..))
+    })
+}
+
 proptest! {
+    #![proptest_config(fixed(512))]
+
     #[test]
     fn round_trip((id, ins, params) in arb_packet()) {
         let f = encode(id, ins, &params).unwrap();
@@ -322,6 +346,7 @@ proptest! {
     ) {
         let mut wire = Vec::new();
         let mut want = Vec::new();
+        let mut good_starts = Vec::new();
         for (i, (id, ins, params)) in pkts.iter().enumerate() {
             wire.extend_from_slice(&garbage[i]);
             let mut w = wire_of(*id, *ins, params);
@@ -333,10 +358,12 @@ proptest! {
                 w.truncate(w.len() - 1 - (i % 4));
                 wire.extend_from_slice(&w);
             } else {
+                good_starts.push(wire.len());
                 wire.extend_from_slice(&w);
                 want.push(decode_one(&w));
             }
         }
+        prop_assume!(!damaged_header_completes(&wire, &good_starts));
         let mut chunks: Vec<&[u8]> = Vec::new();
         let mut rest = &wire[..];
         for c in cuts {
@@ -347,8 +374,6 @@ proptest! {
         }
         chunks.push(rest);
         let got = events(&chunks);
-        // A corrupted or truncated packet can, by chance, combine with what follows into
-        // something valid only with a 16-bit CRC collision; the good ones all come out.
         let got = packets(&got);
         prop_assert_eq!(got, want);
     }
