@@ -62,9 +62,140 @@ pub struct CycleStats {
     pub cycles: u64,
     pub stale_cycles: u64,
     pub bus_errors: u64,
+    /// Faults answered with the safe mode (a lost link, stale joints, a device flag).
+    pub faults: u64,
+    /// Cycles spent in the safe mode.
+    pub safe_cycles: u64,
+    /// Reopens of the serial port by the driver.
+    pub reconnects: u64,
     pub deadline_misses: u64,
     pub rate_hz: f64,
     pub attitude_messages: u64,
+}
+
+/// Why the arm went to its safe mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Fault {
+    /// The serial link failed (the port vanished, a write or read error).
+    LinkLost,
+    /// Some joint's state was not refreshed for longer than the grace time.
+    Stale,
+    /// A device reported a hardware status flag (over-temperature, stall, ...).
+    DeviceFlags { device_id: u8, flags: u32 },
+}
+
+impl std::fmt::Display for Fault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Fault::LinkLost => write!(f, "the arm's serial link is lost"),
+            Fault::Stale => write!(f, "joint states are stale"),
+            Fault::DeviceFlags { device_id, flags } => {
+                write!(f, "device {device_id} reports hardware flags {flags:#010x}")
+            }
+        }
+    }
+}
+
+/// What the controller does this cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// Compute and send commands.
+    Control,
+    /// Send nothing this cycle (a stale read inside the grace time).
+    Skip,
+    /// Put the arm in its safe mode now.
+    Enter(Fault),
+    /// Stay in the safe mode.
+    Holding,
+    /// The fault has cleared for long enough: enable the arm and control again.
+    Resume,
+}
+
+/// The demo's fault policy, a stand-in for the runtime's supervisor: the configured safe mode
+/// on a lost link, on joints stale for longer than `grace_s`, or on a device's hardware flag;
+/// back to control after `resume_after` fresh cycles with no fault (stale blips shorter than
+/// the grace time in between are tolerated, as they are while controlling). Pure: time comes
+/// in as `t_s`.
+#[derive(Debug, Clone)]
+pub struct SafetyLatch {
+    pub grace_s: f64,
+    pub resume_after: u32,
+    safe: Option<Fault>,
+    stale_since: Option<f64>,
+    clean: u32,
+}
+
+impl SafetyLatch {
+    pub fn new(grace_s: f64, resume_after: u32) -> Self {
+        Self {
+            grace_s,
+            resume_after,
+            safe: None,
+            stale_since: None,
+            clean: 0,
+        }
+    }
+
+    /// The fault the arm is held for, if it is.
+    pub fn fault(&self) -> Option<Fault> {
+        self.safe
+    }
+
+    /// One cycle: was the link usable, were all joints fresh, does a device report a flag.
+    pub fn assess(
+        &mut self,
+        t_s: f64,
+        link_ok: bool,
+        fresh: bool,
+        flags: Option<(u8, u32)>,
+    ) -> Verdict {
+        if link_ok && fresh {
+            self.stale_since = None;
+        } else if link_ok {
+            self.stale_since.get_or_insert(t_s);
+        }
+        let fault = if !link_ok {
+            Some(Fault::LinkLost)
+        } else if let Some((device_id, flags)) = flags {
+            Some(Fault::DeviceFlags { device_id, flags })
+        } else {
+            match self.stale_since {
+                Some(since) if t_s - since > self.grace_s => Some(Fault::Stale),
+                _ => None,
+            }
+        };
+        match (self.safe, fault) {
+            (None, None) if fresh => Verdict::Control,
+            (None, None) => Verdict::Skip,
+            (None, Some(f)) => {
+                self.safe = Some(f);
+                self.clean = 0;
+                Verdict::Enter(f)
+            }
+            (Some(cur), Some(f)) => {
+                self.clean = 0;
+                if f == cur {
+                    Verdict::Holding
+                } else {
+                    // a new fault while held: said, and the safe mode asked for again
+                    self.safe = Some(f);
+                    Verdict::Enter(f)
+                }
+            }
+            (Some(_), None) if fresh => {
+                self.clean += 1;
+                if self.clean >= self.resume_after {
+                    self.safe = None;
+                    self.clean = 0;
+                    Verdict::Resume
+                } else {
+                    Verdict::Holding
+                }
+            }
+            // a stale blip inside the grace time neither counts nor restarts the count
+            (Some(_), None) => Verdict::Holding,
+        }
+    }
 }
 
 /// The base pose in the scenario's world as the controller reconstructs it from MAVLink:
@@ -77,6 +208,13 @@ fn base_pose_from_link(
     let p = vm.position_ned.unwrap_or(*world_origin_ned) - world_origin_ned;
     Isometry3::from_parts(Translation3::from(p), vm.q_ned_body) * t_body_base
 }
+
+/// Joints may miss this long of reads before the arm is put in its safe mode, s.
+const STALE_GRACE_S: f64 = 0.25;
+/// Clean cycles in a row after a fault before the arm is controlled again.
+const RESUME_AFTER: u32 = 5;
+/// How often the devices' health (temperature, flags) is polled, simulated s.
+const HEALTH_EVERY_S: f64 = 1.0;
 
 /// Run the built-in joint hold against the system until `end_s` (simulated time).
 async fn run_hold_controller(
@@ -167,43 +305,98 @@ async fn run_hold_controller(
     let mut stats = CycleStats::default();
     let mut last = Instant::now();
     let started = Instant::now();
-    let t_start = sys.now_s();
     let mut next_progress = progress_every_s;
     let mut q_meas = [0.0; MAX_DOF];
     let mut qd_meas = [0.0; MAX_DOF];
+    let safe_mode = bus_cfg.safe_mode;
+    let mut latch = SafetyLatch::new(STALE_GRACE_S, RESUME_AFTER);
+    let mut safe_pending = false;
+    let mut link_down = false;
+    let mut flags: Option<(u8, u32)> = None;
+    let mut next_health = 0.0;
     loop {
         let t = sys.now_s();
         if t >= end_s {
             break;
         }
-        match bus.read_state(&mut state).await {
-            Ok(()) => {}
+        let link_ok = match bus.read_state(&mut state).await {
+            Ok(()) => {
+                if link_down {
+                    log::info!("controller: the arm's serial link is back");
+                    link_down = false;
+                }
+                true
+            }
             Err(e) => {
                 stats.bus_errors += 1;
-                log::warn!("controller: reading the arm failed: {e}");
-                tokio::time::sleep(period).await;
-                continue;
+                if !link_down {
+                    log::warn!("controller: reading the arm failed: {e}");
+                    link_down = true;
+                }
+                false
             }
+        };
+        // The devices' own flags, once a second (each poll costs a round of the bus).
+        if link_ok && t >= next_health {
+            next_health = t + HEALTH_EVERY_S;
+            match bus.health().await {
+                Ok(h) => {
+                    flags = h
+                        .devices
+                        .iter()
+                        .find(|d| d.hardware_flags != 0)
+                        .map(|d| (d.device_id, d.hardware_flags));
+                }
+                Err(e) => log::debug!("controller: health poll failed: {e}"),
+            }
+        }
+        let fresh = link_ok && state.joints()[..n].iter().all(|j| !j.stale);
+        if link_ok && !fresh {
+            stats.stale_cycles += 1;
         }
         let vm = *vm_rx.borrow();
         let t_wb = base_pose_from_link(&vm, &t_body_base, &origin);
         let target = tracker.update(scn, t, &t_wb)?;
-        let fresh = state.joints()[..n].iter().all(|j| !j.stale);
-        if fresh {
+        let mut control = false;
+        match latch.assess(t, link_ok, fresh, flags) {
+            Verdict::Control => control = true,
+            Verdict::Skip => {}
+            Verdict::Enter(f) => {
+                stats.faults += 1;
+                log::warn!("controller: {f}: arm to {safe_mode:?}");
+                safe_pending = true;
+            }
+            Verdict::Holding => {}
+            Verdict::Resume => match bus.set_mode(ArmMode::Enabled).await {
+                Ok(()) => {
+                    log::info!("controller: fault cleared, controlling again");
+                    hold.reset();
+                    control = true;
+                }
+                Err(e) => {
+                    log::warn!("controller: could not enable the arm again: {e}");
+                    latch = SafetyLatch::new(STALE_GRACE_S, RESUME_AFTER);
+                    safe_pending = true;
+                }
+            },
+        }
+        if latch.fault().is_some() {
+            stats.safe_cycles += 1;
+            // Until the safe mode is known to be set (the link may be down), ask again.
+            if safe_pending && link_ok {
+                match bus.set_mode(safe_mode).await {
+                    Ok(()) => safe_pending = false,
+                    Err(e) => log::debug!("controller: safe mode not set yet: {e}"),
+                }
+            }
+        }
+        if control {
             for i in 0..n {
                 q_meas[i] = state.joints[i].position;
                 qd_meas[i] = state.joints[i].velocity;
             }
             hold.set_gravity_base(vm.base_motion(&r_body_base).gravity);
             let cur = hold.currents(t, &q_meas[..n], &qd_meas[..n], &target.q_rad[..n]);
-            if stats.cycles % 20 == 0 {
-                log::debug!(
-                    "t {t:.2} q {:?} target {:?} current {:?}",
-                    &q_meas[..n],
-                    &target.q_rad[..n],
-                    &cur[..n]
-                );
-            }
             for i in 0..n {
                 commands[i] = JointCommand::Current(cur[i]);
             }
@@ -217,17 +410,10 @@ async fn run_hold_controller(
                 stats.bus_errors += 1;
                 log::warn!("controller: writing the arm failed: {e}");
             }
-        } else {
-            log::debug!(
-                "stale joints: {:?}",
-                state.joints()[..n]
-                    .iter()
-                    .map(|j| j.stale)
-                    .collect::<Vec<_>>()
-            );
-            // never act on stale joints: the devices keep their last current, bounded by
-            // their own limits; the supervisor (a later issue) will decide hold/limp here.
-            stats.stale_cycles += 1;
+        }
+        if !link_ok {
+            // the driver reconnects with its own back-off; do not spin on a dead port
+            tokio::time::sleep(period).await;
         }
         let now = Instant::now();
         let dt = now.duration_since(last).as_secs_f64();
@@ -252,7 +438,7 @@ async fn run_hold_controller(
                 "t = {t:6.1} s / {end_s:.1} s  phase {:<10}  cycle {:5.1} Hz  real-time factor {:.2}",
                 scn.phase[target.phase].name,
                 stats.cycles as f64 / wall.max(1e-9),
-                t / (wall + t_start).max(1e-9),
+                sys.clock.real_time_factor(),
             );
         }
         next += period;
@@ -268,6 +454,7 @@ async fn run_hold_controller(
         }
     }
     stats.rate_hz = stats.cycles as f64 / started.elapsed().as_secs_f64().max(1e-9);
+    stats.reconnects = bus.stats().reconnects;
     stats.attitude_messages = vm_rx.borrow().attitude_count;
     if let Err(e) = bus.set_mode(ArmMode::Hold).await {
         log::warn!("controller: could not leave the arm holding: {e}");
@@ -370,6 +557,7 @@ pub async fn run(
     println!("controller: {HOLD_CONTROLLER}");
     let stats =
         run_hold_controller(&sys, end, &format!("tcpout:{tcp}"), opts.progress_every_s).await;
+    let sys_time = (sys.now_s(), sys.clock.wall_s());
     let scn = sys.scenario.clone();
     let arm_name = sys.arm_file.name.clone();
     let samples = sys.stop();
@@ -377,6 +565,16 @@ pub async fn run(
     println!(
         "controller: {} cycles at {:.1} Hz, {} with stale joints, {} bus errors, {} deadline misses, {} ATTITUDE messages",
         stats.cycles, stats.rate_hz, stats.stale_cycles, stats.bus_errors, stats.deadline_misses, stats.attitude_messages
+    );
+    println!(
+        "sim: {:.1} s simulated in {:.1} s (real-time factor {:.2})",
+        sys_time.0,
+        sys_time.1,
+        sys_time.0 / sys_time.1.max(1e-9)
+    );
+    println!(
+        "controller: {} faults answered with the safe mode, {} cycles in it, {} reconnects of the serial port",
+        stats.faults, stats.safe_cycles, stats.reconnects
     );
     let meta = RunMeta {
         controller: HOLD_CONTROLLER.into(),
@@ -413,4 +611,105 @@ pub fn temp_link(tag: &str) -> PathBuf {
     Path::new("/tmp")
         .join(format!("mavarm-sitl-{}", std::process::id()))
         .join(tag)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 0.02;
+
+    #[test]
+    fn fresh_cycles_are_controlled() {
+        let mut l = SafetyLatch::new(0.25, 5);
+        for k in 0..10 {
+            assert_eq!(l.assess(k as f64 * DT, true, true, None), Verdict::Control);
+        }
+        assert_eq!(l.fault(), None);
+    }
+
+    #[test]
+    fn a_short_stale_spell_is_skipped_a_long_one_holds_the_arm() {
+        let mut l = SafetyLatch::new(0.25, 5);
+        assert_eq!(l.assess(0.0, true, true, None), Verdict::Control);
+        // 0.2 s of stale reads: inside the grace time, nothing is commanded
+        for k in 1..=10 {
+            assert_eq!(l.assess(k as f64 * DT, true, false, None), Verdict::Skip);
+        }
+        assert_eq!(l.assess(0.22, true, true, None), Verdict::Control);
+        // stale from 0.24 s on: held once more than 0.25 s have passed
+        let mut entered = None;
+        for k in 12..40 {
+            if let Verdict::Enter(f) = l.assess(k as f64 * DT, true, false, None) {
+                entered = Some((k, f));
+                break;
+            }
+        }
+        let (k, f) = entered.expect("held");
+        assert_eq!(f, Fault::Stale);
+        let held_after = (k - 12) as f64 * DT;
+        assert!(
+            held_after > 0.25 && held_after <= 0.25 + 2.0 * DT,
+            "{held_after}"
+        );
+        assert_eq!(l.fault(), Some(Fault::Stale));
+    }
+
+    #[test]
+    fn a_lost_link_holds_at_once_and_resumes_after_clean_cycles() {
+        let mut l = SafetyLatch::new(0.25, 5);
+        assert_eq!(
+            l.assess(0.0, false, false, None),
+            Verdict::Enter(Fault::LinkLost)
+        );
+        assert_eq!(l.assess(DT, false, false, None), Verdict::Holding);
+        // back: a stale blip does not count, a fault restarts the count
+        for k in 2..5 {
+            assert_eq!(l.assess(k as f64 * DT, true, true, None), Verdict::Holding);
+        }
+        assert_eq!(l.assess(5.0 * DT, true, false, None), Verdict::Holding);
+        assert_eq!(l.assess(6.0 * DT, true, true, None), Verdict::Holding);
+        assert_eq!(l.assess(7.0 * DT, false, false, None), Verdict::Holding);
+        for k in 8..12 {
+            assert_eq!(l.assess(k as f64 * DT, true, true, None), Verdict::Holding);
+        }
+        assert_eq!(l.assess(12.0 * DT, true, true, None), Verdict::Resume);
+        assert_eq!(l.fault(), None);
+        assert_eq!(l.assess(12.0 * DT, true, true, None), Verdict::Control);
+    }
+
+    #[test]
+    fn a_new_fault_while_held_is_entered_again() {
+        let mut l = SafetyLatch::new(0.0, 3);
+        assert_eq!(l.assess(0.0, true, false, None), Verdict::Skip);
+        assert_eq!(
+            l.assess(DT, true, false, None),
+            Verdict::Enter(Fault::Stale)
+        );
+        assert_eq!(l.assess(2.0 * DT, true, false, None), Verdict::Holding);
+        assert_eq!(
+            l.assess(3.0 * DT, false, false, None),
+            Verdict::Enter(Fault::LinkLost)
+        );
+        assert_eq!(l.assess(4.0 * DT, false, false, None), Verdict::Holding);
+        assert_eq!(l.fault(), Some(Fault::LinkLost));
+    }
+
+    #[test]
+    fn a_device_flag_holds_until_it_clears() {
+        let mut l = SafetyLatch::new(0.25, 2);
+        let flag = Some((3u8, 0x4u32));
+        assert_eq!(
+            l.assess(0.0, true, true, flag),
+            Verdict::Enter(Fault::DeviceFlags {
+                device_id: 3,
+                flags: 4
+            })
+        );
+        for k in 1..20 {
+            assert_eq!(l.assess(k as f64 * DT, true, true, flag), Verdict::Holding);
+        }
+        assert_eq!(l.assess(0.5, true, true, None), Verdict::Holding);
+        assert_eq!(l.assess(0.52, true, true, None), Verdict::Resume);
+    }
 }

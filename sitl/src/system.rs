@@ -4,7 +4,7 @@
 //! through the serial protocol and MAVLink.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -106,7 +106,7 @@ pub struct SimSystem {
     pub scenario: Scenario,
     pub arm_file: ArmFile,
     pub setup: SimSetup,
-    pub clock: Arc<WallClock>,
+    pub clock: Arc<PlantClock>,
     pub arm: SharedArm,
     pub hub: Hub,
     pub autopilot: Autopilot,
@@ -152,7 +152,7 @@ impl SimSystem {
         let arm: SharedArm = Arc::new(Mutex::new(sim_arm));
 
         let base = MountedBase::new(scenario.vehicle_base(to_model::mount_pose(&arm_file))?);
-        let clock = Arc::new(WallClock::new());
+        let clock = Arc::new(PlantClock::new());
         let (kin_tx, kin_rx) = watch::channel(base.kinematics(0.0));
 
         let hub = Hub::start(&opts.hub).await?;
@@ -366,20 +366,71 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     }
 }
 
-async fn sleep_until_sim(clock: &dyn SimClock, t_s: f64) {
-    let now = clock.now_s();
-    if t_s > now {
-        tokio::time::sleep(Duration::from_secs_f64(t_s - now)).await;
+/// The simulation's clock: the plant's own time. It follows real time while the machine keeps
+/// up and lags (never runs ahead) when it does not, so that everything that speaks of simulated
+/// time (the autopilot's timestamps, the scheduled faults, the controller's phases and the
+/// report) agrees with the physics even on a slow or loaded machine.
+#[derive(Debug)]
+pub struct PlantClock {
+    bits: AtomicU64,
+    wall: WallClock,
+}
+
+impl PlantClock {
+    /// At 0, with the real-time reference starting now.
+    pub fn new() -> Self {
+        Self {
+            bits: AtomicU64::new(0f64.to_bits()),
+            wall: WallClock::new(),
+        }
+    }
+
+    /// Real time since the clock was made, s: where the plant should be.
+    pub fn wall_s(&self) -> f64 {
+        self.wall.now_s()
+    }
+
+    /// Simulated time over real time so far (1 when the plant keeps up).
+    pub fn real_time_factor(&self) -> f64 {
+        self.now_s() / self.wall_s().max(1e-9)
+    }
+
+    fn set(&self, t_s: f64) {
+        self.bits.store(t_s.to_bits(), Ordering::Release);
     }
 }
 
-/// The plant in real time: step up to the clock, publish the vehicle's state, log.
+impl Default for PlantClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl SimClock for PlantClock {
+    fn now_s(&self) -> f64 {
+        f64::from_bits(self.bits.load(Ordering::Acquire))
+    }
+}
+
+/// Until the simulated time reaches `t_s` (polled: the plant may lag real time).
+async fn sleep_until_sim(clock: &dyn SimClock, t_s: f64) {
+    loop {
+        let now = clock.now_s();
+        if now >= t_s {
+            return;
+        }
+        tokio::time::sleep(Duration::from_secs_f64((t_s - now).min(0.02))).await;
+    }
+}
+
+/// The plant in real time: step towards real time, publish the plant's time on the clock and
+/// the vehicle's state, log.
 #[allow(clippy::too_many_arguments)]
 fn physics_loop(
     plant: &mut Plant,
     arm: &SharedArm,
     base: &MountedBase,
-    clock: &dyn SimClock,
+    clock: &PlantClock,
     kin_tx: &watch::Sender<VehicleKinematics>,
     note: &SharedNote,
     samples: &Mutex<Vec<ReportSample>>,
@@ -394,7 +445,7 @@ fn physics_loop(
     let mut local = lock(arm).clone();
     let dt = plant.dt_s();
     while !stop.load(Ordering::SeqCst) {
-        let t = clock.now_s();
+        let t = clock.wall_s();
         {
             let shared = lock(arm);
             for (l, s) in local.devices.iter_mut().zip(&shared.devices) {
@@ -422,6 +473,7 @@ fn physics_loop(
             }
             shared.force_torque = local.force_torque;
         }
+        clock.set(plant.time_s());
         let _ = kin_tx.send(base.kinematics(plant.time_s()));
         let tr = *plant.truth();
         if tr.t_s >= next_log {

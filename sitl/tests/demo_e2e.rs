@@ -4,7 +4,13 @@
 use std::process::Command;
 use std::time::Duration;
 
-fn run_demo(args: &[&str], dir: &std::path::Path) -> (String, serde_json::Value) {
+/// The demos run in real time with a plant thread each: one at a time, so that they do not
+/// compete for the machine's cores.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Run `mavarm-sitl demo ARGS --report DIR`: stdout, stderr and the report.
+fn run_demo(args: &[&str], dir: &std::path::Path) -> (String, String, serde_json::Value) {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let mut child = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
         .arg("demo")
         .args(args)
@@ -37,6 +43,7 @@ fn run_demo(args: &[&str], dir: &std::path::Path) -> (String, serde_json::Value)
     let json = std::fs::read_to_string(dir.join("report.json")).expect("report.json written");
     (
         stdout,
+        stderr,
         serde_json::from_str(&json).expect("report.json is JSON"),
     )
 }
@@ -44,7 +51,7 @@ fn run_demo(args: &[&str], dir: &std::path::Path) -> (String, serde_json::Value)
 #[test]
 fn demo_runs_the_contact_scenario_through_the_real_protocols() {
     let dir = std::env::temp_dir().join(format!("mavarm-demo-{}", std::process::id()));
-    let (stdout, rep) = run_demo(&["--seconds", "6"], &dir);
+    let (stdout, _, rep) = run_demo(&["--seconds", "6"], &dir);
     // it says what controller ran, and that it reached the arm over the pty
     assert!(stdout.contains("built-in placeholder"), "{stdout}");
     assert!(
@@ -85,5 +92,66 @@ fn demo_runs_the_contact_scenario_through_the_real_protocols() {
         })
         .count();
     assert!(svgs >= 3, "plots written: {svgs}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The number in `text` right before `suffix` (e.g. "entered 5 times" with suffix " times").
+fn count_before(text: &str, suffix: &str) -> u64 {
+    text.split(suffix)
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no count before {suffix:?} in {text}"))
+}
+
+#[test]
+fn demo_puts_the_arm_in_its_safe_mode_on_every_fault_and_recovers() {
+    let dir = std::env::temp_dir().join(format!("mavarm-demo-faults-{}", std::process::id()));
+    let (stdout, stderr, rep) = run_demo(&["--scenario", "sitl/scenarios/faults.toml"], &dir);
+    assert_eq!(rep["scenario"], "faults");
+    // Each of the four faults of faults.toml is seen and answered with the safe mode:
+    // device 4 silent (stale joints), the port unplugged (the link), joint E stalled
+    // (device 5's flag), joint F over-temperature (device 6's flag).
+    for what in [
+        "joint states are stale: arm to Hold",
+        "the arm's serial link is lost: arm to Hold",
+        "device 5 reports hardware flags 0x00000002: arm to Hold",
+        "device 6 reports hardware flags 0x00000001: arm to Hold",
+        "the arm's serial link is back",
+    ] {
+        assert!(stderr.contains(what), "{what:?} not in\n{stderr}");
+    }
+    let safe_line = stdout
+        .lines()
+        .find(|l| l.contains("faults answered with the safe mode"))
+        .unwrap_or_else(|| panic!("no safe-mode line in {stdout}"));
+    let entries = count_before(safe_line, " faults answered");
+    let reconnects = count_before(safe_line, " reconnects");
+    assert!(entries >= 4, "{safe_line}");
+    assert!(reconnects >= 1, "{safe_line}");
+    // every fault cleared, and control came back after the last one
+    let last_hold = stderr.rfind("arm to Hold").expect("held");
+    let last_resume = stderr
+        .rfind("fault cleared, controlling again")
+        .expect("resumed");
+    assert!(last_resume > last_hold, "{stderr}");
+    let cycles = count_before(
+        stdout
+            .lines()
+            .find(|l| l.contains("cycles at"))
+            .expect("cycle line"),
+        " cycles at",
+    );
+    let held = count_before(safe_line, " cycles in it");
+    assert!(
+        held > 10 && held < cycles / 2,
+        "{held} of {cycles} cycles held"
+    );
+    // back in control at the end: the rest pose is held again
+    let phases = rep["phases"].as_array().unwrap();
+    let rest = phases.last().unwrap();
+    assert_eq!(rest["phase"], "rest");
+    let rms = rest["position_rms_error_m"].as_f64().unwrap();
+    assert!(rms < 0.1, "rest pose error {rms} m");
     let _ = std::fs::remove_dir_all(&dir);
 }

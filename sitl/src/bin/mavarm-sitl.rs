@@ -168,7 +168,10 @@ async fn run(cli: Cli) -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    env_logger::Builder::from_env(
+        env_logger::Env::default().default_filter_or("warn,mavarm_sitl::demo=info"),
+    )
+    .init();
     let rt = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

@@ -1,6 +1,6 @@
-//! Generates the Rust bindings of our MAVLink dialect (dialects/mavarm.xml, which includes
-//! common.xml, standard.xml and minimal.xml from the same directory) into OUT_DIR with
-//! mavlink-bindgen. The standard definitions are vendored in dialects/: no network at build time.
+//! Generates the Rust bindings of our MAVLink dialect (mavarm.xml, which includes common.xml,
+//! standard.xml and minimal.xml from the same directory) into OUT_DIR with mavlink-bindgen. The
+//! standard definitions are vendored here: no network at build time.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -20,7 +20,7 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let dialects = manifest_dir.join("dialects");
+    let dialects = manifest_dir;
     for file in ["mavarm.xml", "common.xml", "standard.xml", "minimal.xml"] {
         println!("cargo:rerun-if-changed={}", dialects.join(file).display());
     }
