@@ -9,7 +9,8 @@
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+use serde::Deserialize;
 
 use mavarm::model::{
     Jacobian, JointMatrix, Model, ModelError, ModelParams, Terms, Workspace, MAX_DOF,
@@ -200,6 +201,35 @@ impl HoldController {
     }
 }
 
+/// How a tool target's orientation (`tool_rpy_rad`) is treated by the IK.
+///
+/// - `full`: position and orientation together, one 6-D least-squares task (the orientation
+///   error weighted by [`IkOptions::orientation_weight_m_per_rad`]). Needs 6 joints: an arm with
+///   fewer cannot reach an arbitrary 6-D pose and the least-squares compromise would move the
+///   tool point off its target.
+/// - `position_first`: the position is the primary task; the orientation is a secondary task
+///   solved only in the null space of the position Jacobian, so it never costs position accuracy.
+///   On the 4-joint Alpha 5 that leaves the wrist roll (B) free to match the target's roll as
+///   well as it can; the approach direction follows from where the tool point is.
+/// - `free`: the orientation is ignored (position-only IK).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OrientationMode {
+    Full,
+    PositionFirst,
+    Free,
+}
+
+impl OrientationMode {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            OrientationMode::Full => "full",
+            OrientationMode::PositionFirst => "position_first",
+            OrientationMode::Free => "free",
+        }
+    }
+}
+
 /// Options of the damped-least-squares IK.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IkOptions {
@@ -210,8 +240,12 @@ pub struct IkOptions {
     pub max_step_rad: f64,
     pub position_tolerance_m: f64,
     pub orientation_tolerance_rad: f64,
-    /// Weight of the orientation error against the position error, m/rad.
+    /// Weight of the orientation error against the position error, m/rad (`full` only).
     pub orientation_weight_m_per_rad: f64,
+    /// With a target rotation: `true` solves it as a secondary task in the position's null space
+    /// ([`OrientationMode::PositionFirst`]), `false` as one weighted 6-D task
+    /// ([`OrientationMode::Full`]).
+    pub position_first: bool,
 }
 
 impl Default for IkOptions {
@@ -223,6 +257,7 @@ impl Default for IkOptions {
             position_tolerance_m: 1e-4,
             orientation_tolerance_rad: 1e-3,
             orientation_weight_m_per_rad: 0.2,
+            position_first: false,
         }
     }
 }
@@ -239,6 +274,12 @@ pub struct IkSolution {
 
 /// Damped least squares on the model's FK/Jacobian (base frame): `Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e`,
 /// position only when `target_rotation` is `None`; joints are clamped to `limits` (None = free).
+///
+/// With `opt.position_first` and a target rotation, each step is the two-level task-priority
+/// update `Δq = J_p# e_p + N (J_o N)# (e_o − J_o J_p# e_p)`, `N = I − J_p# J_p`, with `#` the
+/// damped pseudo-inverse `Jᵀ (J Jᵀ + λ² I)⁻¹`: the orientation only uses the motion that leaves the
+/// tool point where it is. It then converges when the position does and the orientation stops
+/// improving (its residual is what the arm cannot do).
 pub fn ik_dls(
     model: &Model,
     ws: &mut Workspace,
@@ -264,10 +305,7 @@ pub fn ik_dls(
         let pose = model.tool_jacobian(&q[..n], ws, &mut jac)?;
         let ep = target_position - pose.translation;
         let eo = match target_rotation {
-            Some(rt) => {
-                let r_err = Rotation3::from_matrix_unchecked(rt * pose.rotation.transpose());
-                r_err.scaled_axis()
-            }
+            Some(rt) => rotation_error(&(rt * pose.rotation.transpose())),
             None => Vector3::zeros(),
         };
         sol = IkSolution {
@@ -283,6 +321,37 @@ pub fn ik_dls(
         }
         if it == opt.max_iterations {
             break;
+        }
+        if opt.position_first && target_rotation.is_some() {
+            let dq = priority_step(&jac, n, &ep, &eo, opt.damping);
+            let big = (0..n).map(|k| dq[k].abs()).fold(0.0, f64::max);
+            let s = if big > opt.max_step_rad {
+                opt.max_step_rad / big
+            } else {
+                1.0
+            };
+            for k in 0..n {
+                q[k] += dq[k] * s;
+                if let Some(Some((lo, hi))) = limits.get(k) {
+                    q[k] = q[k].clamp(*lo, *hi);
+                }
+            }
+            if ep.norm() < opt.position_tolerance_m && big * s < 1e-7 {
+                // the orientation has settled on what the null space allows
+                let pose = model.forward_kinematics(&q[..n], ws)?;
+                let eo = target_rotation.map_or(Vector3::zeros(), |rt| {
+                    rotation_error(&(rt * pose.rotation.transpose()))
+                });
+                sol = IkSolution {
+                    q,
+                    position_error_m: (target_position - pose.translation).norm(),
+                    orientation_error_rad: eo.norm(),
+                    iterations: it + 1,
+                    converged: true,
+                };
+                return Ok(sol);
+            }
+            continue;
         }
         let e = Vector6::new(ep.x, ep.y, ep.z, eo.x * wo, eo.y * wo, eo.z * wo);
         let mut jw = jac;
@@ -314,4 +383,84 @@ pub fn ik_dls(
         }
     }
     Ok(sol)
+}
+
+/// One task-priority step (see [`ik_dls`]): position primary, orientation in its null space.
+fn priority_step(
+    jac: &Jacobian,
+    n: usize,
+    ep: &Vector3<f64>,
+    eo: &Vector3<f64>,
+    damping: f64,
+) -> [f64; MAX_DOF] {
+    type J3 = SMatrix<f64, 3, MAX_DOF>;
+    let lam2 = damping * damping;
+    let jp: J3 = jac.fixed_rows::<3>(0).into_owned();
+    let jo: J3 = jac.fixed_rows::<3>(3).into_owned();
+    // damped pseudo-inverse of a 3 x n task; None when the damped Gram matrix is not SPD
+    let pinv = |j: &J3| -> Option<SMatrix<f64, MAX_DOF, 3>> {
+        let mut a: Matrix3<f64> = j * j.transpose();
+        for r in 0..3 {
+            a[(r, r)] += lam2;
+        }
+        a.cholesky().map(|c| j.transpose() * c.inverse())
+    };
+    let mut out = [0.0; MAX_DOF];
+    let Some(jp_pinv) = pinv(&jp) else {
+        return out;
+    };
+    let dq1 = jp_pinv * ep;
+    let mut null = JointMatrix::identity() - jp_pinv * jp;
+    // joints past n do not exist
+    for r in n..MAX_DOF {
+        for c in 0..MAX_DOF {
+            null[(r, c)] = 0.0;
+            null[(c, r)] = 0.0;
+        }
+    }
+    let jo_n: J3 = jo * null;
+    let dq = match pinv(&jo_n) {
+        Some(p) => dq1 + null * (p * (eo - jo * dq1)),
+        None => dq1,
+    };
+    for k in 0..n {
+        out[k] = if dq[k].is_finite() { dq[k] } else { 0.0 };
+    }
+    out
+}
+
+/// The rotation vector (axis × angle, rad) of a rotation matrix `r`, robust near the identity,
+/// where `acos` of a trace rounded past 3 would give NaN: the angle is
+/// `atan2(|v|, (tr r − 1) / 2)` with `v` the axial vector of `(r − rᵀ) / 2` (`sin θ` × axis).
+pub fn rotation_error(r: &Matrix3<f64>) -> Vector3<f64> {
+    let v = 0.5
+        * Vector3::new(
+            r[(2, 1)] - r[(1, 2)],
+            r[(0, 2)] - r[(2, 0)],
+            r[(1, 0)] - r[(0, 1)],
+        );
+    let c = (0.5 * (r.trace() - 1.0)).clamp(-1.0, 1.0);
+    let s = v.norm();
+    let theta = s.atan2(c);
+    if s > 1e-6 {
+        v * (theta / s)
+    } else if c > 0.0 {
+        // θ ≈ sin θ
+        v
+    } else {
+        // near a half turn: the axis from the symmetric part, r ≈ 2 a aᵀ − I
+        let d = Vector3::new(r[(0, 0)], r[(1, 1)], r[(2, 2)]);
+        let k = d.imax();
+        let mut a = Vector3::zeros();
+        a[k] = (0.5 * (d[k] + 1.0)).max(0.0).sqrt();
+        if a[k] < 1e-12 {
+            return Vector3::zeros();
+        }
+        for i in 0..3 {
+            if i != k {
+                a[i] = 0.25 * (r[(i, k)] + r[(k, i)]) / a[k];
+            }
+        }
+        a.normalize() * theta
+    }
 }

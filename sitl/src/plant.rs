@@ -226,6 +226,42 @@ impl Default for SensorSpec {
     }
 }
 
+/// The wrist force/torque sensor (the Bravo 7's option).
+///
+/// Its reading is the wrench the environment applies to the TOOL at the contact point (the tool
+/// point), referred to the sensor origin and expressed in the sensor frame:
+/// `f_s = R_base_sensorᵀ f`, `τ_s = R_base_sensorᵀ ((p_tool − p_sensor) × f)` with `f` the contact
+/// force on the tool (base frame); then `bias` is added and white Gaussian noise (per axis).
+/// Force in N, torque in N·m, ordered fx, fy, fz, tx, ty, tz as in the BPL FORCE_TORQUE packet.
+/// The jaws' weight and buoyancy are not included (as after a tare). The reading is of the
+/// state at the start of the step, like [`Truth::contact`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceTorqueSpec {
+    /// The sensor frame in the tool frame (`T_tool_sensor`).
+    pub t_tool_sensor: Isometry3<f64>,
+    pub force_noise_std_n: f64,
+    pub torque_noise_std_nm: f64,
+    /// Constant offset, N (first three) and N·m (last three), sensor frame.
+    pub bias: [f64; 6],
+}
+
+impl ForceTorqueSpec {
+    /// The noise- and bias-free reading for a contact force on the tool `f_on_tool_base` (base
+    /// frame) with the tool at `t_base_tool`.
+    pub fn ideal_reading(
+        &self,
+        t_base_tool: &Isometry3<f64>,
+        f_on_tool_base: &Vector3<f64>,
+    ) -> [f64; 6] {
+        let t_base_sensor = t_base_tool * self.t_tool_sensor;
+        let r_bs = t_base_sensor.rotation.to_rotation_matrix().into_inner();
+        let lever = t_base_tool.translation.vector - t_base_sensor.translation.vector;
+        let f = r_bs.transpose() * f_on_tool_base;
+        let t = r_bs.transpose() * lever.cross(f_on_tool_base);
+        [f.x, f.y, f.z, t.x, t.y, t.z]
+    }
+}
+
 /// A fault the plant itself produces (wire faults are the emulators').
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PlantFaultKind {
@@ -272,6 +308,8 @@ pub struct PlantConfig {
     /// Water current relative to the earth, world (NED) frame, m/s; added to the base source's.
     pub water_current_world_m_s: Vector3<f64>,
     pub faults: Vec<PlantFault>,
+    /// The wrist force/torque sensor, if the arm has one.
+    pub force_torque: Option<ForceTorqueSpec>,
     /// Seeds the sensor noise.
     pub seed: u64,
     /// Initial joint positions, rad (chain order); velocities start at zero.
@@ -298,6 +336,7 @@ impl PlantConfig {
             environment: Environment::default(),
             water_current_world_m_s: Vector3::zeros(),
             faults: Vec::new(),
+            force_torque: None,
             seed: 0,
             q0: vec![0.0; n],
             jaw0_m: 0.0,
@@ -544,6 +583,8 @@ pub struct Plant {
     dev: [DevState; MAX_DOF + 1],
     names: Vec<String>,
     rng: ChaCha8Rng,
+    /// The F/T sensor's noise: its own stream, so that the sensor leaves the others' draws alone.
+    ft_rng: ChaCha8Rng,
     truth: Truth,
     log: Vec<Truth>,
     log_every: u64,
@@ -637,6 +678,21 @@ impl Plant {
         let names = cfg.params.joints.iter().map(|j| j.name.clone()).collect();
         let ws = model.workspace();
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let ft_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6674_5f73_656e_736f);
+        if let Some(ft) = &cfg.force_torque {
+            let ok = ft.force_noise_std_n.is_finite()
+                && ft.force_noise_std_n >= 0.0
+                && ft.torque_noise_std_nm.is_finite()
+                && ft.torque_noise_std_nm >= 0.0
+                && ft.bias.iter().all(|b| b.is_finite())
+                && ft.t_tool_sensor.translation.vector.iter().all(|x| x.is_finite());
+            if !ok {
+                return Err(cfg_err(
+                    "force_torque",
+                    "noise must be finite and >= 0, bias and pose finite",
+                ));
+            }
+        }
         let mut p = Self {
             model,
             ws,
@@ -653,6 +709,7 @@ impl Plant {
             dev: [DevState::default(); MAX_DOF + 1],
             names,
             rng,
+            ft_rng,
             truth: Truth::default(),
             log: Vec::with_capacity(cfg.log_capacity),
             log_every,
@@ -705,6 +762,8 @@ impl Plant {
             d.position_limits = Some((j.position_min_m, j.position_max_m));
             arm.devices.push(d);
         }
+        // no contact yet: the sensor reads its bias
+        arm.force_torque = self.cfg.force_torque.map(|ft| ft.bias);
         Ok(arm)
     }
 
@@ -936,6 +995,19 @@ impl Plant {
         );
         let fe = contact.force_on_env_base;
         let wrench = Wrench::new(fe.x, fe.y, fe.z, 0.0, 0.0, 0.0);
+        if let Some(ft) = &self.cfg.force_torque {
+            let mut r = ft.ideal_reading(&pose.isometry(), &(-fe));
+            for (k, v) in r.iter_mut().enumerate() {
+                let std = if k < 3 {
+                    ft.force_noise_std_n
+                } else {
+                    ft.torque_noise_std_nm
+                };
+                let z: f64 = StandardNormal.sample(&mut self.ft_rng);
+                *v += ft.bias[k] + std * z;
+            }
+            arm.force_torque = Some(r);
+        }
 
         // truth at the start of the step
         {

@@ -21,13 +21,14 @@ use serde::Deserialize;
 use mavarm::model::{Model, ModelError, ModelParams, MAX_DOF};
 
 use crate::contact::{rpy, ContactFrame, Environment, Obstacle, Shape, SurfaceParams};
-use crate::hold::{ik_dls, HoldController, IkOptions};
+use crate::hold::{ik_dls, HoldController, IkOptions, OrientationMode};
 use crate::io::{DeviceMode, WireFaults};
 use crate::plant::{
     ActuatorSpec, BaseMotionSource, JawSpec, Plant, PlantConfig, PlantError, PlantFault,
     PlantFaultKind, GRAVITY_M_S2,
 };
 use crate::report::{PhaseInfo, ReportSample};
+use crate::targets::PhaseTracker;
 
 /// Errors loading, validating or running a scenario; they name the file or field.
 #[derive(Debug, thiserror::Error)]
@@ -67,11 +68,31 @@ pub enum ArmName {
 }
 
 impl ArmName {
+    pub const ALL: [ArmName; 2] = [ArmName::Alpha5, ArmName::Bravo7];
+
     pub fn as_str(&self) -> &'static str {
         match self {
             ArmName::Alpha5 => "alpha5",
             ArmName::Bravo7 => "bravo7",
         }
+    }
+
+    /// The name as written in a scenario (`"alpha5"`, `"bravo7"`).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|a| a.as_str() == name)
+    }
+
+    /// Joints of the arm's chain (jaws excluded), as in `config/arms/<name>.toml`.
+    pub fn dof(&self) -> usize {
+        match self {
+            ArmName::Alpha5 => 4,
+            ArmName::Bravo7 => 6,
+        }
+    }
+
+    /// Whether the arm can carry the wrist force/torque sensor (an option of the Bravo arms).
+    pub fn has_force_torque_option(&self) -> bool {
+        matches!(self, ArmName::Bravo7)
     }
 }
 
@@ -230,6 +251,92 @@ pub struct Initial {
 pub struct Water {
     /// Current relative to the earth, world (NED) frame.
     pub current_world_m_s: [f64; 3],
+}
+
+/// `[sensors]`: optional sensors of the simulated arm.
+///
+/// `force_torque = true` fits the Bravo 7's optional wrist force/torque sensor (refused for an
+/// arm without that option: the Alpha 5). The plant then fills `SimArm::force_torque` every
+/// physics step and the BPL emulator answers FORCE_TORQUE (0xD8) for device 0x0D with it.
+/// What it reads: the wrench the environment (contact) applies to the tool, referred to the
+/// sensor origin and expressed in the sensor frame, force N then torque N·m (the order of the
+/// FORCE_TORQUE packet: fx, fy, fz, tx, ty, tz). The sensor frame has the TOOL frame's axes and
+/// its origin at `ft_origin_tool_m` (tool frame), by default the Bravo 7's wrist flange, 0.12 m
+/// behind the tool point along the tool x axis (the last, fixed DH row of
+/// `config/arms/bravo7.toml`): the sensor sits between the wrist-rotate joint and the jaws. The
+/// jaws' own weight and buoyancy are not in the reading (as after a tare); `ft_*_bias` add a
+/// constant offset, `ft_*_noise_std` white Gaussian noise per axis drawn from the scenario's
+/// seed (its own stream: switching the sensor on does not change any other draw).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Sensors {
+    pub force_torque: bool,
+    pub ft_origin_tool_m: [f64; 3],
+    pub ft_force_noise_std_n: f64,
+    pub ft_torque_noise_std_nm: f64,
+    pub ft_force_bias_n: [f64; 3],
+    pub ft_torque_bias_nm: [f64; 3],
+}
+
+/// Default sensor origin in the tool frame: the Bravo 7's wrist flange.
+pub const BRAVO7_FT_ORIGIN_TOOL_M: [f64; 3] = [-0.12, 0.0, 0.0];
+
+impl Default for Sensors {
+    fn default() -> Self {
+        Self {
+            force_torque: false,
+            ft_origin_tool_m: BRAVO7_FT_ORIGIN_TOOL_M,
+            ft_force_noise_std_n: 0.0,
+            ft_torque_noise_std_nm: 0.0,
+            ft_force_bias_n: [0.0; 3],
+            ft_torque_bias_nm: [0.0; 3],
+        }
+    }
+}
+
+impl Sensors {
+    fn validate(&self) -> Result<(), ScenarioError> {
+        let finite = |k: &str, v: &[f64]| {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(invalid(format!("sensors.{k}"), "must be finite"))
+            }
+        };
+        finite("ft_origin_tool_m", &self.ft_origin_tool_m)?;
+        finite("ft_force_bias_n", &self.ft_force_bias_n)?;
+        finite("ft_torque_bias_nm", &self.ft_torque_bias_nm)?;
+        for (k, v) in [
+            ("ft_force_noise_std_n", self.ft_force_noise_std_n),
+            ("ft_torque_noise_std_nm", self.ft_torque_noise_std_nm),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(format!("sensors.{k}"), "must be finite and >= 0"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The plant's sensor, when there is one.
+    pub fn force_torque_spec(&self) -> Option<crate::plant::ForceTorqueSpec> {
+        self.force_torque.then(|| crate::plant::ForceTorqueSpec {
+            t_tool_sensor: nalgebra::Isometry3::translation(
+                self.ft_origin_tool_m[0],
+                self.ft_origin_tool_m[1],
+                self.ft_origin_tool_m[2],
+            ),
+            force_noise_std_n: self.ft_force_noise_std_n,
+            torque_noise_std_nm: self.ft_torque_noise_std_nm,
+            bias: [
+                self.ft_force_bias_n[0],
+                self.ft_force_bias_n[1],
+                self.ft_force_bias_n[2],
+                self.ft_torque_bias_nm[0],
+                self.ft_torque_bias_nm[1],
+                self.ft_torque_bias_nm[2],
+            ],
+        })
+    }
 }
 
 /// `[plant]`: sensor and stop details of the simulated devices.
@@ -475,6 +582,12 @@ pub struct Phase {
     pub tool_position_m: Option<[f64; 3]>,
     #[serde(default)]
     pub tool_rpy_rad: Option<[f64; 3]>,
+    /// How the IK treats `tool_rpy_rad` (see [`OrientationMode`]): `"full"` (6-D pose, needs
+    /// 6 joints), `"position_first"` (the position exactly, the orientation only with the
+    /// motion left over) or `"free"` (ignored). Default: `"full"` on a 6-joint arm,
+    /// `"position_first"` on a smaller one, `"free"` without `tool_rpy_rad`.
+    #[serde(default)]
+    pub orientation: Option<OrientationMode>,
     /// A joint-space target instead of a tool target (chain order).
     #[serde(default)]
     pub joint_positions_rad: Option<Vec<f64>>,
@@ -522,6 +635,38 @@ impl Phase {
 
     pub fn tool_rotation(&self) -> Option<Matrix3<f64>> {
         self.tool_rpy_rad.map(rpy)
+    }
+
+    /// The orientation mode on an arm of `n` joints (the default when not given, see
+    /// [`Phase::orientation`]).
+    pub fn orientation_mode(&self, n: usize) -> OrientationMode {
+        match (self.tool_rpy_rad, self.orientation) {
+            (None, _) => OrientationMode::Free,
+            (Some(_), Some(m)) => m,
+            (Some(_), None) if n >= 6 => OrientationMode::Full,
+            (Some(_), None) => OrientationMode::PositionFirst,
+        }
+    }
+
+    /// What the IK gets for this phase on an `n`-joint arm: the target rotation (base frame)
+    /// if the orientation counts, and the options (`base` with the priority set).
+    pub fn ik_request(
+        &self,
+        n: usize,
+        rotation_base: Option<Matrix3<f64>>,
+        base: &IkOptions,
+    ) -> (Option<Matrix3<f64>>, IkOptions) {
+        let mode = self.orientation_mode(n);
+        let opt = IkOptions {
+            position_first: mode == OrientationMode::PositionFirst,
+            ..*base
+        };
+        let rot = if mode == OrientationMode::Free {
+            None
+        } else {
+            rotation_base
+        };
+        (rot, opt)
     }
 }
 
@@ -580,18 +725,68 @@ pub struct Scenario {
     pub contact: ContactSection,
     #[serde(default)]
     pub faults: Faults,
+    #[serde(default)]
+    pub sensors: Sensors,
     pub phase: Vec<Phase>,
+    /// `[arm_override.<arm>]`: partial scenario tables deep-merged into the file when that arm
+    /// is selected (see [`Scenario::parse_for_arm`]). Kept as written, for reference.
+    #[serde(default)]
+    pub arm_override: toml::Table,
+}
+
+/// Deep merge of an override into a scenario table: tables merge key by key, recursively; an
+/// array of tables that all have a string `name` (`[[phase]]`, `[[contact.obstacle]]`) merges
+/// element by element on `name` (a new name is appended); anything else (values, other arrays,
+/// an empty override array) replaces.
+pub fn merge_override(base: &mut toml::Value, over: toml::Value) {
+    fn name_of(v: &toml::Value) -> Option<&str> {
+        v.as_table()?.get("name")?.as_str()
+    }
+    fn named(a: &[toml::Value]) -> bool {
+        a.iter().all(|v| name_of(v).is_some())
+    }
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(bv) => merge_override(bv, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (toml::Value::Array(b), toml::Value::Array(o))
+            if !o.is_empty() && named(b) && named(&o) =>
+        {
+            for item in o {
+                let name = name_of(&item).unwrap_or_default().to_string();
+                match b.iter_mut().find(|x| name_of(x) == Some(name.as_str())) {
+                    Some(bi) => merge_override(bi, item),
+                    None => b.push(item),
+                }
+            }
+        }
+        (b, o) => *b = o,
+    }
 }
 
 impl Scenario {
+    /// [`Scenario::load_for_arm`] with the file's own arm.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        Self::load_for_arm(path, None)
+    }
+
+    /// Read and parse a scenario file for `arm` (`None`: the file's `arm`); see
+    /// [`Scenario::parse_for_arm`]. Errors name the file.
+    pub fn load_for_arm(path: &Path, arm: Option<ArmName>) -> Result<Self, ScenarioError> {
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
             path: path.display().to_string(),
             source,
         })?;
-        Self::parse(&text).map_err(|e| match e {
-            ScenarioError::Parse { source, .. } => ScenarioError::Parse {
-                path: path.display().to_string(),
+        Self::parse_for_arm(&text, arm).map_err(|e| match e {
+            ScenarioError::Parse { path: p, source } => ScenarioError::Parse {
+                path: p.replacen("<text>", &path.display().to_string(), 1),
                 source,
             },
             ScenarioError::Invalid { field, reason } => ScenarioError::Invalid {
@@ -602,13 +797,169 @@ impl Scenario {
         })
     }
 
+    /// [`Scenario::parse_for_arm`] with the file's own arm.
     pub fn parse(text: &str) -> Result<Self, ScenarioError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
-            path: "<text>".into(),
-            source: Box::new(e),
-        })?;
+        Self::parse_for_arm(text, None)
+    }
+
+    /// Parse a scenario for `arm` (`None`: the file's `arm`). When the file has an
+    /// `[arm_override.<arm>]` table for the selected arm, it is deep-merged into the file first
+    /// ([`merge_override`]) and `arm` is set to the selected one; then the scenario is checked,
+    /// structurally and against the arm (joint counts, orientation modes, sensors). The
+    /// overrides of the OTHER arms are checked the same way, so a broken override is found
+    /// whichever arm runs (their errors name `arm_override.<arm>`).
+    pub fn parse_for_arm(text: &str, arm: Option<ArmName>) -> Result<Self, ScenarioError> {
+        let parse_err = |path: String| {
+            move |e: toml::de::Error| ScenarioError::Parse {
+                path,
+                source: Box::new(e),
+            }
+        };
+        let table: toml::Table = toml::from_str(text).map_err(parse_err("<text>".into()))?;
+        let overrides = match table.get("arm_override") {
+            None => toml::Table::new(),
+            Some(toml::Value::Table(t)) => t.clone(),
+            Some(_) => {
+                return Err(invalid(
+                    "arm_override",
+                    "must be a table of [arm_override.<arm>] tables",
+                ))
+            }
+        };
+        for (k, v) in &overrides {
+            if ArmName::from_name(k).is_none() {
+                return Err(invalid(
+                    format!("arm_override.{k}"),
+                    format!(
+                        "no arm {k:?} (one of {})",
+                        ArmName::ALL.map(|a| a.as_str()).join(", ")
+                    ),
+                ));
+            }
+            if !v.is_table() {
+                return Err(invalid(format!("arm_override.{k}"), "must be a table"));
+            }
+            if let Some(t) = v.as_table() {
+                if t.contains_key("arm") || t.contains_key("arm_override") {
+                    return Err(invalid(
+                        format!("arm_override.{k}"),
+                        "cannot set arm or arm_override",
+                    ));
+                }
+            }
+        }
+        let own = match table.get("arm").and_then(|v| v.as_str()) {
+            Some(a) => ArmName::from_name(a),
+            None => None,
+        };
+        let selected = arm.or(own);
+        let s = match selected {
+            // the file as written: deserialised from the text, so errors carry line numbers
+            Some(a) if Some(a) == own && !overrides.contains_key(a.as_str()) => {
+                toml::from_str::<Scenario>(text).map_err(parse_err("<text>".into()))?
+            }
+            Some(a) => Self::merged(&table, &overrides, a)?,
+            None => toml::from_str::<Scenario>(text).map_err(parse_err("<text>".into()))?,
+        };
         s.validate()?;
+        s.validate_arm()?;
+        for other in ArmName::ALL {
+            if Some(other) == selected || !overrides.contains_key(other.as_str()) {
+                continue;
+            }
+            let f = |field: String| format!("arm_override.{}: {field}", other.as_str());
+            let o = Self::merged(&table, &overrides, other).map_err(|e| match e {
+                ScenarioError::Parse { path, source } => ScenarioError::Parse {
+                    path: f(path),
+                    source,
+                },
+                e => e,
+            })?;
+            o.validate()
+                .and_then(|_| o.validate_arm())
+                .map_err(|e| match e {
+                    ScenarioError::Invalid { field, reason } => ScenarioError::Invalid {
+                        field: f(field),
+                        reason,
+                    },
+                    e => e,
+                })?;
+        }
         Ok(s)
+    }
+
+    /// The file's table with `arm` selected and its override merged in, deserialised.
+    fn merged(
+        table: &toml::Table,
+        overrides: &toml::Table,
+        arm: ArmName,
+    ) -> Result<Self, ScenarioError> {
+        let mut v = toml::Value::Table(table.clone());
+        if let Some(o) = overrides.get(arm.as_str()) {
+            merge_override(&mut v, o.clone());
+        }
+        if let toml::Value::Table(t) = &mut v {
+            t.insert("arm".into(), toml::Value::String(arm.as_str().into()));
+        }
+        v.try_into().map_err(|e| ScenarioError::Parse {
+            path: format!("<text> [arm_override.{}]", arm.as_str()),
+            source: Box::new(e),
+        })
+    }
+
+    /// Checks against the selected arm: joint counts, orientation modes, sensors. (Reachability
+    /// needs the arm's model: [`Scenario::joint_targets`].)
+    pub fn validate_arm(&self) -> Result<(), ScenarioError> {
+        let n = self.arm.dof();
+        let arm = self.arm.as_str();
+        let hint = if self.arm_override.contains_key(arm) {
+            String::new()
+        } else {
+            format!(" (an [arm_override.{arm}] table can give them)")
+        };
+        if self.initial.joint_positions_rad.len() != n {
+            return Err(invalid(
+                "initial.joint_positions_rad",
+                format!(
+                    "{} values for the {arm}'s {n} joints{hint}",
+                    self.initial.joint_positions_rad.len()
+                ),
+            ));
+        }
+        for (i, p) in self.phase.iter().enumerate() {
+            let f = |k: &str| format!("phase[{i}] ({}).{k}", p.name);
+            if let Some(j) = &p.joint_positions_rad {
+                if j.len() != n {
+                    return Err(invalid(
+                        f("joint_positions_rad"),
+                        format!("{} values for the {arm}'s {n} joints{hint}", j.len()),
+                    ));
+                }
+            }
+            if p.orientation == Some(OrientationMode::Full) && n < 6 {
+                return Err(invalid(
+                    f("orientation"),
+                    format!(
+                        "\"full\" needs 6 joints, the {arm} has {n}: use \"position_first\" or \"free\""
+                    ),
+                ));
+            }
+            if p.orientation.is_some_and(|m| m != OrientationMode::Free)
+                && p.tool_rpy_rad.is_none()
+            {
+                return Err(invalid(
+                    f("orientation"),
+                    "an orientation mode other than \"free\" needs tool_rpy_rad",
+                ));
+            }
+        }
+        if self.sensors.force_torque && !self.arm.has_force_torque_option() {
+            return Err(invalid(
+                "sensors.force_torque",
+                format!("the {arm} has no force/torque sensor"),
+            ));
+        }
+        Ok(())
     }
 
     /// Structural checks (the arm-dependent ones are in [`Scenario::joint_targets`]).
@@ -632,6 +983,7 @@ impl Scenario {
             return Err(invalid("duration_s", "must be > 0"));
         }
         self.mismatch.validate()?;
+        self.sensors.validate()?;
         self.contact.environment()?;
         if self.phase.is_empty() {
             return Err(invalid("phase", "at least one [[phase]] is needed"));
@@ -826,6 +1178,7 @@ impl Scenario {
         cfg.seed = self.seed;
         cfg.q0 = self.initial.joint_positions_rad.clone();
         cfg.jaw0_m = self.initial.jaw_position_m;
+        cfg.force_torque = self.sensors.force_torque_spec();
         Ok(cfg)
     }
 
@@ -867,17 +1220,11 @@ impl Scenario {
                 let mut q_end = q;
                 for (k, end) in points.iter().enumerate() {
                     let (pos, rot) = to_base(p, end, t_world_base);
-                    let rot = if n >= 6 { rot } else { None };
-                    let sol = ik_dls(
-                        model,
-                        &mut ws,
-                        &q_end[..n],
-                        &pos,
-                        rot.as_ref(),
-                        limits,
-                        &IkOptions::default(),
-                    )?;
-                    if sol.position_error_m > 2e-3 || sol.orientation_error_rad > 0.02 {
+                    let (rot, opt) = p.ik_request(n, rot, &IkOptions::default());
+                    let sol = ik_dls(model, &mut ws, &q_end[..n], &pos, rot.as_ref(), limits, &opt)?;
+                    // position_first: the orientation residual is what the arm cannot do
+                    let full = p.orientation_mode(n) == OrientationMode::Full;
+                    if sol.position_error_m > 2e-3 || (full && sol.orientation_error_rad > 0.02) {
                         return Err(ScenarioError::Unreachable {
                             phase: p.name.clone(),
                             residual_m: sol.position_error_m,
@@ -939,9 +1286,13 @@ impl Scenario {
             ContactFrame::Base => &tr.t_base_tool,
             ContactFrame::World => &tr.t_world_tool,
         };
+        // scored only where the orientation is a hard target
         let orientation_error_rad = ph
             .tool_rotation()
-            .filter(|_| tr.n >= 6 && ph.joint_positions_rad.is_none())
+            .filter(|_| {
+                ph.orientation_mode(tr.n) == OrientationMode::Full
+                    && ph.joint_positions_rad.is_none()
+            })
             .map(|rt| {
                 let r_now = t_tool.rotation.to_rotation_matrix().into_inner();
                 nalgebra::Rotation3::from_matrix_unchecked(rt * r_now.transpose()).angle()
@@ -1009,7 +1360,6 @@ pub fn run_offline(
     let mut plant = Plant::new(cfg)?;
     let mut arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
     let nominal = Model::new(&setup.nominal)?;
-    let mut ws = nominal.workspace();
     let limits: Vec<Option<(f64, f64)>> = setup
         .actuators
         .iter()
@@ -1027,6 +1377,7 @@ pub fn run_offline(
         &scn.initial.joint_positions_rad,
         None,
     )?;
+    let mut tracker = PhaseTracker::new(scn, nominal, limits)?;
 
     let phases = scn.phase_infos();
     let total = scn.total_duration_s();
@@ -1039,65 +1390,22 @@ pub fn run_offline(
 
     let mut q_target = [0.0; MAX_DOF];
     q_target[..n].copy_from_slice(&scn.initial.joint_positions_rad);
-    let mut q_phase_start = q_target;
-    let mut current_phase = usize::MAX;
-    let mut phase_start_tool = Vector3::zeros();
     let mut q_meas = [0.0; MAX_DOF];
     let mut qd_meas = [0.0; MAX_DOF];
     let mut tool_target: Option<Vector3<f64>> = None;
     let g_world = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
-    let ik_opt = IkOptions {
-        max_iterations: 10,
-        ..IkOptions::default()
-    };
 
     for step in 0..steps {
         let t = step as f64 / scn.physics_rate_hz;
         if step % ctrl_every == 0 {
-            let k = scn.phase_at(t);
-            let ph = &scn.phase[k];
             let t_wb = if step == 0 {
                 t0
             } else {
                 plant.truth().t_world_base
             };
-            if k != current_phase {
-                current_phase = k;
-                q_phase_start = q_target;
-                // where the tool target starts: the previous target (or the initial pose)
-                let pose = nominal.forward_kinematics(&q_target[..n], &mut ws)?;
-                phase_start_tool = match ph.frame {
-                    ContactFrame::Base => pose.translation,
-                    ContactFrame::World => (t_wb * nalgebra::Point3::from(pose.translation)).coords,
-                };
-            }
-            let tau = t - phases[k].start_s;
-            if let Some(jt) = &ph.joint_positions_rad {
-                let s = min_jerk(tau / ph.move_time());
-                for i in 0..n {
-                    q_target[i] = q_phase_start[i] + (jt[i] - q_phase_start[i]) * s;
-                }
-                // scored in the base frame: the tool point of the joint target
-                tool_target = Some(
-                    nominal
-                        .forward_kinematics(&q_target[..n], &mut ws)?
-                        .translation,
-                );
-            } else if let Some(p) = ph.tool_target(tau, &phase_start_tool) {
-                let (pb, rb) = to_base(ph, &p, &t_wb);
-                let rb = if n >= 6 { rb } else { None };
-                let sol = ik_dls(
-                    &nominal,
-                    &mut ws,
-                    &q_target[..n],
-                    &pb,
-                    rb.as_ref(),
-                    &limits,
-                    &ik_opt,
-                )?;
-                q_target = sol.q;
-                tool_target = Some(p);
-            }
+            let target = tracker.update(scn, t, &t_wb)?;
+            q_target = target.q_rad;
+            tool_target = target.tool_m;
             for i in 0..n {
                 q_meas[i] = arm.devices[i].position;
                 qd_meas[i] = arm.devices[i].velocity;
@@ -1108,7 +1416,7 @@ pub fn run_offline(
             for i in 0..n {
                 arm.devices[i].mode = DeviceMode::Current(cur[i]);
             }
-            if let (Some(jp), Some(_)) = (ph.jaw_position_m, &setup.jaw) {
+            if let (Some(jp), Some(_)) = (target.jaw_m, &setup.jaw) {
                 if let Some(d) = arm.devices.get_mut(n) {
                     d.mode = DeviceMode::Position(jp);
                 }

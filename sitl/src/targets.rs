@@ -1,5 +1,7 @@
 //! The scenario's phases turned into joint targets, cycle by cycle: the built-in joint hold's
-//! reference (tool targets through damped-least-squares IK on the nominal model).
+//! reference (tool targets through damped-least-squares IK on the nominal model, with each
+//! phase's orientation mode). The one source of phase targets of the sim-only runner
+//! ([`crate::scenario::run_offline`]) and the demo's controller.
 
 use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3};
 
@@ -132,7 +134,8 @@ impl PhaseTracker {
                     ((inv * Point3::from(p)).coords, r_goal.map(|rw| r * rw))
                 }
             };
-            let rb = if n >= 6 { rb } else { None };
+            // the phase's orientation mode decides whether and how the rotation counts
+            let (rb, opt) = ph.ik_request(n, rb, &self.ik);
             let sol = ik_dls(
                 &self.model,
                 &mut self.ws,
@@ -140,7 +143,7 @@ impl PhaseTracker {
                 &pb,
                 rb.as_ref(),
                 &self.limits,
-                &self.ik,
+                &opt,
             )?;
             self.q_target = sol.q;
             tool = Some(p);
