@@ -410,7 +410,19 @@ fn priority_step(
         return out;
     };
     let dq1 = jp_pinv * ep;
-    let mut null = JointMatrix::identity() - jp_pinv * jp;
+    // the EXACT null space of the position task (from its SVD): the damped inverse's own
+    // projector would leak the secondary task into the position
+    let mut null = JointMatrix::identity();
+    let svd = jp.svd(false, true);
+    if let Some(vt) = svd.v_t {
+        let smax = svd.singular_values.max();
+        for (i, sv) in svd.singular_values.iter().enumerate() {
+            if *sv > 1e-9 * smax.max(1e-12) {
+                let v = vt.row(i).transpose();
+                null -= v * v.transpose();
+            }
+        }
+    }
     // joints past n do not exist
     for r in n..MAX_DOF {
         for c in 0..MAX_DOF {
