@@ -685,7 +685,12 @@ impl Plant {
                 && ft.torque_noise_std_nm.is_finite()
                 && ft.torque_noise_std_nm >= 0.0
                 && ft.bias.iter().all(|b| b.is_finite())
-                && ft.t_tool_sensor.translation.vector.iter().all(|x| x.is_finite());
+                && ft
+                    .t_tool_sensor
+                    .translation
+                    .vector
+                    .iter()
+                    .all(|x| x.is_finite());
             if !ok {
                 return Err(cfg_err(
                     "force_torque",

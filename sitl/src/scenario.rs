@@ -5,6 +5,14 @@
 //!
 //! Frames: `world` is NED with the vehicle's nominal start position at the origin (yaw 0);
 //! `base` is the arm's base frame (DH {0}, as mounted on the vehicle). Every key carries its unit.
+//!
+//! One file serves several arms: `[arm_override.<arm>]` (`alpha5`, `bravo7`) holds a partial
+//! scenario that is deep-merged into the file when that arm is selected
+//! ([`Scenario::load_for_arm`], [`merge_override`]): tables merge key by key, `[[phase]]` and
+//! `[[contact.obstacle]]` element by element on their `name`, anything else replaces. A tool
+//! target's orientation is treated per phase as `orientation = "full" | "position_first" |
+//! "free"` ([`OrientationMode`]; an arm with fewer than 6 joints cannot take "full"). `[sensors]`
+//! switches on the Bravo 7's wrist force/torque sensor ([`Sensors`]).
 
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -944,8 +952,7 @@ impl Scenario {
                     ),
                 ));
             }
-            if p.orientation.is_some_and(|m| m != OrientationMode::Free)
-                && p.tool_rpy_rad.is_none()
+            if p.orientation.is_some_and(|m| m != OrientationMode::Free) && p.tool_rpy_rad.is_none()
             {
                 return Err(invalid(
                     f("orientation"),
@@ -1221,7 +1228,15 @@ impl Scenario {
                 for (k, end) in points.iter().enumerate() {
                     let (pos, rot) = to_base(p, end, t_world_base);
                     let (rot, opt) = p.ik_request(n, rot, &IkOptions::default());
-                    let sol = ik_dls(model, &mut ws, &q_end[..n], &pos, rot.as_ref(), limits, &opt)?;
+                    let sol = ik_dls(
+                        model,
+                        &mut ws,
+                        &q_end[..n],
+                        &pos,
+                        rot.as_ref(),
+                        limits,
+                        &opt,
+                    )?;
                     // position_first: the orientation residual is what the arm cannot do
                     let full = p.orientation_mode(n) == OrientationMode::Full;
                     if sol.position_error_m > 2e-3 || (full && sol.orientation_error_rad > 0.02) {

@@ -16,7 +16,7 @@ use mavarm_sitl::plant::{FixedBase, ForceTorqueSpec, Plant, PlantConfig, Truth};
 use nalgebra::{Isometry3, Vector3};
 use plant_common::*;
 
-const Q0: [f64; 6] = [3.1416, 2.4, 1.0, 0.0, 2.6, 0.0];
+const Q0: [f64; 6] = [std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0];
 /// The sensor origin in the tool frame (the Bravo's wrist flange).
 const ORIGIN_TOOL: [f64; 3] = [-0.12, 0.0, 0.0];
 
@@ -91,7 +91,11 @@ fn spec(force_std: f64, torque_std: f64, bias: [f64; 6]) -> ForceTorqueSpec {
 fn noise_free_reading_is_the_contact_wrench_in_the_sensor_frame_plus_bias() {
     let bias = [0.5, -0.25, 1.0, 0.01, -0.02, 0.03];
     let (mut p, mut arm) = plant_in_contact(Some(spec(0.0, 0.0, bias)), 3);
-    assert_eq!(arm.force_torque, Some(bias), "before contact: the bias alone");
+    assert_eq!(
+        arm.force_torque,
+        Some(bias),
+        "before contact: the bias alone"
+    );
     let mut b = base();
     let (mut checked, mut big_torque) = (0, 0);
     let mut max_fm = (0.0f64, 0.0f64);
@@ -182,7 +186,10 @@ fn noisy_reading_has_the_configured_noise_and_bias_and_its_own_seeded_stream() {
 #[test]
 fn scenario_sensor_reaches_the_plant_config() {
     let s = mavarm_sitl::scenario::Scenario::load(&scenario_path("contact.toml")).unwrap();
-    assert!(s.sensors.force_torque, "contact.toml fits the Bravo's F/T sensor");
+    assert!(
+        s.sensors.force_torque,
+        "contact.toml fits the Bravo's F/T sensor"
+    );
     let setup = bravo_setup();
     let cfg = s
         .plant_config(
@@ -193,7 +200,10 @@ fn scenario_sensor_reaches_the_plant_config() {
         )
         .unwrap();
     let ft = cfg.force_torque.unwrap();
-    assert_eq!(ft.t_tool_sensor.translation.vector, Vector3::from(ORIGIN_TOOL));
+    assert_eq!(
+        ft.t_tool_sensor.translation.vector,
+        Vector3::from(ORIGIN_TOOL)
+    );
     assert_eq!(ft.force_noise_std_n, s.sensors.ft_force_noise_std_n);
     assert!(ft.force_noise_std_n > 0.0);
     let text = std::fs::read_to_string(scenario_path("contact.toml")).unwrap();
@@ -240,8 +250,8 @@ async fn driver_reads_the_plant_wrench_over_the_bpl_pty() {
     let link_path = std::env::temp_dir()
         .join(format!("mavarm-ft-{}", std::process::id()))
         .join("bravo");
-    let emu = BplEmulator::new(arm.clone(), 115_200, WireFaults::default(), 7)
-        .with_precise_timing(false);
+    let emu =
+        BplEmulator::new(arm.clone(), 115_200, WireFaults::default(), 7).with_precise_timing(false);
     let link = BplLink::start(&link_path, emu).unwrap();
     let t = Duration::from_secs(5);
     let mut bus = tokio::time::timeout(t, BplBus::open(&bravo_bus(link.path())))
@@ -259,7 +269,10 @@ async fn driver_reads_the_plant_wrench_over_the_bpl_pty() {
         assert!(tr.contact.active && tr.contact.normal_force_n > 1.0);
         let want = expected(&tr);
         let shared = arm.lock().unwrap().force_torque.unwrap();
-        let h = tokio::time::timeout(t, bus.health()).await.unwrap().unwrap();
+        let h = tokio::time::timeout(t, bus.health())
+            .await
+            .unwrap()
+            .unwrap();
         let w = h
             .force_torque
             .unwrap_or_else(|| panic!("round {round}: no F/T reading"));

@@ -78,3 +78,138 @@ fn hold_keeps_the_target_while_the_vehicle_heaves_and_pitches() {
         );
     }
 }
+
+fn alpha5() -> (mavarm::model::Model, Vec<Option<(f64, f64)>>) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let arm = mavarm::config::ArmFile::load(&root.join("config/arms/alpha5.toml")).unwrap();
+    let setup = mavarm_sitl::scenario::SimSetup::from_arm(&arm, 1025.0).unwrap();
+    let limits = setup
+        .actuators
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
+    (mavarm::model::Model::new(&setup.nominal).unwrap(), limits)
+}
+
+/// On the 4-joint Alpha 5 a full 6-D pose is out of reach: the weighted 6-D IK gives up tool
+/// position for orientation, position-first keeps the position exact and still matches what the
+/// wrist roll can (better than ignoring the orientation).
+#[test]
+fn position_first_ik_keeps_the_position_and_uses_the_wrist_roll() {
+    use mavarm_sitl::hold::{ik_dls, rotation_error, IkOptions};
+    let (model, limits) = alpha5();
+    let mut ws = model.workspace();
+    // a reachable point in front of the arm (base frame), and a rotation it cannot fully take:
+    // the pose of another posture, turned 0.4 rad about base y
+    let q_goal = [3.0, 0.6, 2.0, 2.2];
+    let goal = model.forward_kinematics(&q_goal, &mut ws).unwrap();
+    let r_target =
+        nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), 0.4).into_inner() * goal.rotation;
+    let p_target = goal.translation + Vector3::new(0.01, -0.02, 0.015);
+    let q0 = [std::f64::consts::PI, 0.9, 1.6, 1.0];
+    let solve = |rot: Option<&nalgebra::Matrix3<f64>>, position_first: bool| {
+        let mut ws = model.workspace();
+        let opt = IkOptions {
+            position_first,
+            ..IkOptions::default()
+        };
+        let s = ik_dls(&model, &mut ws, &q0, &p_target, rot, &limits, &opt).unwrap();
+        let pose = model.forward_kinematics(&s.q[..4], &mut ws).unwrap();
+        let o = rotation_error(&(r_target * pose.rotation.transpose())).norm();
+        ((p_target - pose.translation).norm(), o, s)
+    };
+    let (p_free, o_free, _) = solve(None, false);
+    let (p_full, _, _) = solve(Some(&r_target), false);
+    let (p_pf, o_pf, s_pf) = solve(Some(&r_target), true);
+    assert!(
+        p_free < 1e-4,
+        "position-only IK reaches the point: {p_free}"
+    );
+    assert!(
+        p_full > 5e-3,
+        "the weighted 6-D IK trades position away: {p_full}"
+    );
+    assert!(p_pf < 1e-4, "position first: {p_pf} m");
+    assert!(
+        o_pf < o_free - 0.05,
+        "the wrist roll takes what it can of the orientation: {o_pf} vs {o_free} rad"
+    );
+    assert!((s_pf.orientation_error_rad - o_pf).abs() < 1e-6);
+    // what is left is out of the arm's reach: it is not a failure to converge
+    assert!(s_pf.converged, "{s_pf:?}");
+    assert!(o_pf > 0.1);
+}
+
+/// Position-first on an arm that CAN take the pose (the 6-joint Bravo) reaches both.
+#[test]
+fn position_first_ik_reaches_a_reachable_pose_fully() {
+    use mavarm_sitl::hold::{ik_dls, IkOptions};
+    let model = mavarm::model::Model::new(&bravo_params()).unwrap();
+    let limits: Vec<_> = bravo_actuators()
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
+    let mut ws = model.workspace();
+    let goal = model
+        .forward_kinematics(&[3.3, 2.1, 1.4, 0.3, 2.3, 0.4], &mut ws)
+        .unwrap();
+    let opt = IkOptions {
+        position_first: true,
+        ..IkOptions::default()
+    };
+    let s = ik_dls(
+        &model,
+        &mut ws,
+        &[std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0],
+        &goal.translation,
+        Some(&goal.rotation),
+        &limits,
+        &opt,
+    )
+    .unwrap();
+    assert!(s.position_error_m < 1e-4, "{s:?}");
+    assert!(s.orientation_error_rad < 1e-3, "{s:?}");
+}
+
+/// The rotation error is finite at (and near) the identity, where `acos` of a trace rounded past
+/// 3 gives NaN, and matches the axis-angle of the rotation elsewhere, up to a half turn.
+#[test]
+fn rotation_error_is_the_rotation_vector_and_finite_at_the_identity() {
+    use mavarm_sitl::hold::rotation_error;
+    use nalgebra::{Matrix3, Rotation3, Unit};
+    // a product that is the identity up to rounding
+    let r = Rotation3::from_euler_angles(0.3, -1.2, 2.0).into_inner();
+    let near_i: Matrix3<f64> = r * r.transpose() * (1.0 + 1e-15);
+    let v = rotation_error(&near_i);
+    assert!(v.iter().all(|x| x.is_finite()) && v.norm() < 1e-12, "{v:?}");
+    let axis = Unit::new_normalize(Vector3::new(0.3, -0.5, 0.8));
+    for angle in [1e-9, 1e-4, 0.3, 1.5, 3.0, std::f64::consts::PI - 1e-7] {
+        let m = Rotation3::from_axis_angle(&axis, angle).into_inner();
+        let v = rotation_error(&m);
+        assert!(
+            (v - axis.into_inner() * angle).norm() < 1e-6 * (1.0 + angle),
+            "angle {angle}: {v:?}"
+        );
+    }
+}
+
+/// The phase tracker's first target is the start posture itself (it was NaN when the IK's
+/// rotation error took `acos` of a trace rounded past 3).
+#[test]
+fn phase_tracker_starts_at_the_initial_posture() {
+    let s = mavarm_sitl::scenario::Scenario::load(&scenario_path("contact.toml")).unwrap();
+    let limits: Vec<_> = bravo_actuators()
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
+    let model = mavarm::model::Model::new(&bravo_params()).unwrap();
+    let mut tr = mavarm_sitl::targets::PhaseTracker::new(&s, model, limits).unwrap();
+    let t = tr.update(&s, 0.0, &mount()).unwrap();
+    for k in 0..6 {
+        assert!(
+            (t.q_rad[k] - s.initial.joint_positions_rad[k]).abs() < 1e-3,
+            "joint {k}: {:?}",
+            &t.q_rad[..6]
+        );
+    }
+}

@@ -154,7 +154,12 @@ fn every_scenario_on_the_alpha5_is_reachable_with_its_config_and_mount() {
             .joint_targets(&model, &mount, &limits)
             .unwrap_or_else(|e| panic!("{f} on the alpha5: {e}"));
         assert_eq!(targets.len(), s.phase.len());
-        let names: Vec<String> = setup.nominal.joints.iter().map(|j| j.name.clone()).collect();
+        let names: Vec<String> = setup
+            .nominal
+            .joints
+            .iter()
+            .map(|j| j.name.clone())
+            .collect();
         s.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)
             .unwrap_or_else(|e| panic!("{f}: faults: {e}"));
         s.vehicle_base(mount).unwrap();
@@ -267,5 +272,8 @@ fn contact_runs_on_the_alpha5_reaches_the_wall_and_pushes() {
         "mean tool x {mean_x} m vs the wall at 0.52 m"
     );
     // a position-first target is not scored on its orientation
-    assert!(out.samples.iter().all(|x| x.orientation_error_rad.is_none()));
+    assert!(out
+        .samples
+        .iter()
+        .all(|x| x.orientation_error_rad.is_none()));
 }
