@@ -117,7 +117,7 @@ fn contact_on_the_alpha5_takes_its_override_and_the_bravo_keeps_the_file() {
     assert!(!a.sensors.force_torque, "the Alpha 5 has no F/T sensor");
     // merged by name: the wall moved, the rest of it (kind, normal, frame) kept
     assert_eq!(a.contact.obstacle.len(), 1);
-    assert_eq!(a.contact.obstacle[0].position_m, [0.52, 0.0, 0.20]);
+    assert_eq!(a.contact.obstacle[0].position_m, [0.51, 0.0, 0.10]);
     assert_eq!(a.contact.obstacle[0].normal, b.contact.obstacle[0].normal);
     // phases: same names, order, kinds, durations and set-points; Alpha targets
     assert_eq!(a.phase.len(), b.phase.len());
@@ -177,7 +177,7 @@ fn per_arm_checks_name_the_field() {
     let text = std::fs::read_to_string(scenario_path("contact.toml")).unwrap();
     let alpha = Some(ArmName::Alpha5);
     // a 6-D orientation on a 4-joint arm
-    let approach = "tool_position_m = [0.48, 0.0, 0.20]\ntool_rpy_rad = [-1.5707963, 0.0, 0.0]\n";
+    let approach = "tool_position_m = [0.46, 0.0, 0.10]\ntool_rpy_rad = [-1.5707963, 0.0, 0.0]\n";
     let pf = format!("{approach}orientation = \"position_first\"");
     assert!(text.contains(&pf));
     let full = text.replace(&pf, &format!("{approach}orientation = \"full\""));
@@ -241,7 +241,7 @@ fn per_arm_checks_name_the_field() {
 }
 
 /// The seed's experiment on the Alpha 5: the shipped config, its mount on the vehicle model,
-/// the hold controller: it reaches the wall (x = 0.52 m, world) and presses on it.
+/// the hold controller: it reaches the wall (x = 0.51 m, world) and presses on it.
 #[test]
 fn contact_runs_on_the_alpha5_reaches_the_wall_and_pushes() {
     let (arm, setup) = shipped("alpha5");
@@ -257,7 +257,7 @@ fn contact_runs_on_the_alpha5_reaches_the_wall_and_pushes() {
     let last_approach = out.samples.iter().rfind(|x| x.phase == 0).unwrap();
     let e = last_approach.position_error_m().unwrap();
     assert!(e < 0.03, "approach error {e} m");
-    assert_eq!(last_approach.force_true_n, 0.0, "off the wall at 0.48 m");
+    assert_eq!(last_approach.force_true_n, 0.0, "off the wall at 0.46 m");
     let touching: Vec<_> = out
         .samples
         .iter()
@@ -268,12 +268,35 @@ fn contact_runs_on_the_alpha5_reaches_the_wall_and_pushes() {
     let mean_x = touching.iter().map(|x| x.tool_m[0]).sum::<f64>() / touching.len() as f64;
     assert!(peak > 0.5 && peak < 60.0, "peak contact force {peak} N");
     assert!(
-        (mean_x - 0.52).abs() < 0.01,
-        "mean tool x {mean_x} m vs the wall at 0.52 m"
+        (mean_x - 0.51).abs() < 0.01,
+        "mean tool x {mean_x} m vs the wall at 0.51 m"
     );
     // a position-first target is not scored on its orientation
     assert!(out
         .samples
         .iter()
         .all(|x| x.orientation_error_rad.is_none()));
+}
+
+/// The free-space scenarios on the Alpha 5 (its config and mount, the vehicle model): at the end
+/// of the first phase the tool is at its target.
+#[test]
+fn free_space_scenarios_run_on_the_alpha5() {
+    let (arm, setup) = shipped("alpha5");
+    for f in ["tracking.toml", "station_keeping.toml"] {
+        let mut s = Scenario::load_for_arm(&scenario_path(f), Some(ArmName::Alpha5)).unwrap();
+        let first = s.phase[0].duration_s;
+        s.duration_s = Some(first + 0.1);
+        let mut base = s
+            .vehicle_base(mavarm::config::to_model::mount_pose(&arm))
+            .unwrap();
+        let out = run_offline(&s, &setup, &mut base).unwrap();
+        let last = out.samples.iter().rfind(|x| x.phase == 0).unwrap();
+        let e = last.position_error_m().unwrap();
+        assert!(
+            e < 0.03,
+            "{f} on the alpha5: error {e} m at the end of the first phase"
+        );
+        assert!(out.samples.iter().all(|x| x.force_true_n == 0.0));
+    }
 }
