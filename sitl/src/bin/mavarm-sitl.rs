@@ -83,13 +83,14 @@ fn load(
     arm: Option<ArmArg>,
     protocol: Option<ProtocolArg>,
 ) -> Result<(Scenario, ArmFile)> {
-    let mut scn = Scenario::load(scenario)?;
-    if let Some(a) = arm {
-        scn.arm = match a {
+    // the scenario's [arm_override.<arm>] tables apply to the chosen arm
+    let mut scn = Scenario::load_for_arm(
+        scenario,
+        arm.map(|a| match a {
             ArmArg::Alpha5 => ArmName::Alpha5,
             ArmArg::Bravo7 => ArmName::Bravo7,
-        };
-    }
+        }),
+    )?;
     if let Some(p) = protocol {
         scn.protocol = match p {
             ProtocolArg::Bpl => Protocol::Bpl,
