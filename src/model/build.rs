@@ -2,7 +2,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::spatial::{Inertia, RigidInertia, Xform};
+use super::spatial::{Inertia, RigidInertia, Sym3, Xform};
 use super::types::*;
 use super::{CylDrag, JointData, Model};
 
@@ -231,7 +231,7 @@ pub(super) fn build(p: &ModelParams) -> Result<Model, ModelError> {
             rigid: RigidInertia {
                 m: mass,
                 h: first_moment,
-                i: rigid.ang,
+                i: Sym3::from_matrix(&rigid.ang),
             },
             inertia_rigid: rigid,
             inertia_total: total,

@@ -37,6 +37,7 @@
 mod build;
 pub mod sample;
 mod spatial;
+mod trig;
 mod types;
 mod urdf;
 
@@ -164,7 +165,7 @@ pub struct Model {
 fn joint_xform(j: &JointData, q: f64) -> Xform {
     match j.kind {
         JointKind::Revolute => {
-            let (s, c) = q.sin_cos();
+            let (s, c) = trig::sin_cos(q);
             let r0 = &j.origin.r;
             let c0 = r0.column(0);
             let c1 = r0.column(1);
@@ -433,67 +434,63 @@ impl Model {
         Ok(())
     }
 
-    /// CRBA with the composite inertias summed in the base frame: each body's inertia is
-    /// carried to the base once, and `M_ij = S_iᵀ (I_j^c S_j)` with base-frame motion
-    /// subspaces is a dot product (no force transforms up the chain).
+    /// CRBA in local body frames (Featherstone §6.2): the joint transforms, then from the leaves
+    /// up, column i from `F = I_i^c S_i` carried up the chain of ancestors with the force
+    /// transforms (`M_ki = S_kᵀ F` in frame k), and `I_i^c` added into the parent's composite.
     #[inline(always)]
     fn crba_inner(&self, q: &[f64], terms: Terms, ws: &mut Workspace, m: &mut JointMatrix) {
-        let n = self.n;
-        self.fk_inner(q, ws);
-        m.fill(0.0);
         for (i, j) in self.joints.iter().enumerate() {
-            let xb = &ws.x_base[i];
-            let z: Vector3<f64> = xb.r.column(2).into_owned();
-            ws.v[i] = match j.kind {
-                JointKind::Revolute => Motion {
-                    w: z,
-                    v: xb.p.cross(&z),
-                },
-                JointKind::Prismatic => Motion {
-                    w: Vector3::zeros(),
-                    v: z,
-                },
-            };
+            ws.x[i] = joint_xform(j, q[i]);
         }
+        self.crba_from_xforms(terms, ws, m);
+    }
+
+    /// The CRBA from the joint transforms already in `ws.x`.
+    #[inline(always)]
+    fn crba_from_xforms(&self, terms: Terms, ws: &mut Workspace, m: &mut JointMatrix) {
+        let n = self.n;
+        m.fill(0.0);
         if terms.added_mass {
             for (i, j) in self.joints.iter().enumerate() {
-                ws.ic[i] = j.inertia_total.in_parent(&ws.x_base[i]);
+                ws.ic[i] = j.inertia_total;
             }
             for i in (0..n).rev() {
-                if let Some(p) = self.joints[i].parent {
-                    let t = ws.ic[i];
+                let j = &self.joints[i];
+                let ic = ws.ic[i];
+                let f = ic.mul_ez(j.kind == JointKind::Revolute);
+                self.crba_column(i, f, ws, m);
+                if let Some(p) = j.parent {
+                    let t = ic.in_parent(&ws.x[i]);
                     ws.ic[p] = ws.ic[p].add(&t);
                 }
             }
-            for i in 0..n {
-                let f = ws.ic[i].mul(&ws.v[i]);
-                self.crba_column(i, &f, ws, m);
-            }
         } else {
             for (i, j) in self.joints.iter().enumerate() {
-                ws.icr[i] = j.rigid.in_parent(&ws.x_base[i]);
+                ws.icr[i] = j.rigid;
             }
             for i in (0..n).rev() {
-                if let Some(p) = self.joints[i].parent {
-                    let t = ws.icr[i];
+                let j = &self.joints[i];
+                let ic = ws.icr[i];
+                let f = ic.mul_ez(j.kind == JointKind::Revolute);
+                self.crba_column(i, f, ws, m);
+                if let Some(p) = j.parent {
+                    let t = ic.in_parent(&ws.x[i]);
                     ws.icr[p] = ws.icr[p].add(&t);
                 }
-            }
-            for i in 0..n {
-                let f = ws.icr[i].mul(&ws.v[i]);
-                self.crba_column(i, &f, ws, m);
             }
         }
     }
 
-    /// Column i of M from `F = I_i^c S_i` (base frame).
+    /// Column (and row) i of M from `F = I_i^c S_i` in body frame i.
     #[inline(always)]
-    fn crba_column(&self, i: usize, f: &Force, ws: &Workspace, m: &mut JointMatrix) {
-        m[(i, i)] = ws.v[i].dot_f(f) + self.joints[i].armature;
+    fn crba_column(&self, i: usize, mut f: Force, ws: &Workspace, m: &mut JointMatrix) {
+        let j = &self.joints[i];
+        m[(i, i)] = s_dot(j.kind, &f) + j.armature;
         let mut k = i;
         while let Some(p) = self.joints[k].parent {
+            f = ws.x[k].force_to_parent(&f);
             k = p;
-            let v = ws.v[k].dot_f(f);
+            let v = s_dot(self.joints[k].kind, &f);
             m[(i, k)] = v;
             m[(k, i)] = v;
         }
@@ -784,7 +781,8 @@ impl Model {
             ws.jac = jac;
         }
         let mut m = ws.m;
-        self.crba_inner(q, terms, ws, &mut m);
+        // ws.x holds the joint transforms at q (from the RNEA above).
+        self.crba_from_xforms(terms, ws, &mut m);
         let r = cholesky_solve(&mut m, n, qdd);
         ws.m = m;
         r

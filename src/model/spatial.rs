@@ -37,11 +37,6 @@ impl Motion {
             f: self.w.cross(&f.f),
         }
     }
-    /// Power pairing `m · f`.
-    #[inline(always)]
-    pub fn dot_f(&self, f: &Force) -> f64 {
-        self.w.dot(&f.n) + self.v.dot(&f.f)
-    }
 }
 
 impl Force {
@@ -139,6 +134,21 @@ impl Inertia {
             f: self.cross.tr_mul(&m.w) + self.lin * m.v,
         }
     }
+    /// `I S` for a revolute (`S = ez` angular) or prismatic (`S = ez` linear) joint axis.
+    #[inline(always)]
+    pub fn mul_ez(&self, revolute: bool) -> Force {
+        if revolute {
+            Force {
+                n: self.ang.column(2).into_owned(),
+                f: self.cross.row(2).transpose(),
+            }
+        } else {
+            Force {
+                n: self.cross.column(2).into_owned(),
+                f: self.lin.column(2).into_owned(),
+            }
+        }
+    }
     pub fn add(&self, o: &Inertia) -> Inertia {
         Inertia {
             ang: self.ang + o.ang,
@@ -164,13 +174,89 @@ impl Inertia {
     }
 }
 
+/// Symmetric 3 x 3 matrix stored by its 6 independent entries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Sym3 {
+    pub xx: f64,
+    pub yy: f64,
+    pub zz: f64,
+    pub xy: f64,
+    pub xz: f64,
+    pub yz: f64,
+}
+
+impl Sym3 {
+    pub const ZERO: Sym3 = Sym3 {
+        xx: 0.0,
+        yy: 0.0,
+        zz: 0.0,
+        xy: 0.0,
+        xz: 0.0,
+        yz: 0.0,
+    };
+    /// The symmetric part of `m`.
+    pub fn from_matrix(m: &Matrix3<f64>) -> Sym3 {
+        Sym3 {
+            xx: m[(0, 0)],
+            yy: m[(1, 1)],
+            zz: m[(2, 2)],
+            xy: 0.5 * (m[(0, 1)] + m[(1, 0)]),
+            xz: 0.5 * (m[(0, 2)] + m[(2, 0)]),
+            yz: 0.5 * (m[(1, 2)] + m[(2, 1)]),
+        }
+    }
+    #[cfg(test)]
+    pub fn matrix(&self) -> Matrix3<f64> {
+        Matrix3::new(
+            self.xx, self.xy, self.xz, self.xy, self.yy, self.yz, self.xz, self.yz, self.zz,
+        )
+    }
+    #[inline(always)]
+    pub fn mul(&self, w: &Vector3<f64>) -> Vector3<f64> {
+        Vector3::new(
+            self.xx * w.x + self.xy * w.y + self.xz * w.z,
+            self.xy * w.x + self.yy * w.y + self.yz * w.z,
+            self.xz * w.x + self.yz * w.y + self.zz * w.z,
+        )
+    }
+    #[inline(always)]
+    pub fn add(&self, o: &Sym3) -> Sym3 {
+        Sym3 {
+            xx: self.xx + o.xx,
+            yy: self.yy + o.yy,
+            zz: self.zz + o.zz,
+            xy: self.xy + o.xy,
+            xz: self.xz + o.xz,
+            yz: self.yz + o.yz,
+        }
+    }
+    /// `R S Rᵀ`: with `t_a = S r_a` for the rows `r_a` of R, entry (a, b) is `t_a · r_b`.
+    #[inline(always)]
+    pub fn rotate(&self, r: &Matrix3<f64>) -> Sym3 {
+        let r0 = Vector3::new(r[(0, 0)], r[(0, 1)], r[(0, 2)]);
+        let r1 = Vector3::new(r[(1, 0)], r[(1, 1)], r[(1, 2)]);
+        let r2 = Vector3::new(r[(2, 0)], r[(2, 1)], r[(2, 2)]);
+        let t0 = self.mul(&r0);
+        let t1 = self.mul(&r1);
+        let t2 = self.mul(&r2);
+        Sym3 {
+            xx: t0.dot(&r0),
+            yy: t1.dot(&r1),
+            zz: t2.dot(&r2),
+            xy: t0.dot(&r1),
+            xz: t0.dot(&r2),
+            yz: t1.dot(&r2),
+        }
+    }
+}
+
 /// Rigid-body spatial inertia at a frame's origin: mass, first moment `h = m c` and the
 /// rotational inertia about the origin. Cheaper to apply and to transform than [`Inertia`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct RigidInertia {
     pub m: f64,
     pub h: Vector3<f64>,
-    pub i: Matrix3<f64>,
+    pub i: Sym3,
 }
 
 impl RigidInertia {
@@ -178,13 +264,13 @@ impl RigidInertia {
         Self {
             m: 0.0,
             h: Vector3::zeros(),
-            i: Matrix3::zeros(),
+            i: Sym3::ZERO,
         }
     }
     #[inline(always)]
     pub fn mul(&self, m: &Motion) -> Force {
         Force {
-            n: self.i * m.w + self.h.cross(&m.v),
+            n: self.i.mul(&m.w) + self.h.cross(&m.v),
             f: m.v * self.m - self.h.cross(&m.w),
         }
     }
@@ -193,35 +279,51 @@ impl RigidInertia {
         RigidInertia {
             m: self.m + o.m,
             h: self.h + o.h,
-            i: self.i + o.i,
+            i: self.i.add(&o.i),
         }
     }
     /// This inertia (in child frame C) expressed in the parent frame P of `x`.
     #[inline(always)]
     pub fn in_parent(&self, x: &Xform) -> RigidInertia {
-        let r = &x.r;
         let p = &x.p;
-        let hr = r * self.h;
-        // R I Rᵀ − ([hr][p] + [p][hr]) − m [p][p], with [a][b] + [b][a] = b aᵀ + a bᵀ − 2 (a·b) 1
-        let mut i = r * self.i * r.transpose();
-        let d = 2.0 * p.dot(&hr) + self.m * p.dot(p);
-        let mp = p * self.m;
-        for a in 0..3 {
-            for b in 0..3 {
-                i[(a, b)] -= hr[a] * p[b] + p[a] * hr[b] + mp[a] * p[b];
-            }
-            i[(a, a)] += d;
-        }
+        let hr = x.r * self.h;
+        // R I Rᵀ − ([hr][p] + [p][hr]) − m [p][p]; with u = hr + (m/2) p and
+        // [a][b] + [b][a] = b aᵀ + a bᵀ − 2 (a·b) 1 the correction is 2 (u·p) 1 − (u pᵀ + p uᵀ).
+        let ri = self.i.rotate(&x.r);
+        let u = hr + p * (0.5 * self.m);
+        let d = 2.0 * u.dot(p);
         RigidInertia {
             m: self.m,
             h: hr + p * self.m,
-            i,
+            i: Sym3 {
+                xx: ri.xx + d - 2.0 * u.x * p.x,
+                yy: ri.yy + d - 2.0 * u.y * p.y,
+                zz: ri.zz + d - 2.0 * u.z * p.z,
+                xy: ri.xy - (u.x * p.y + p.x * u.y),
+                xz: ri.xz - (u.x * p.z + p.x * u.z),
+                yz: ri.yz - (u.y * p.z + p.y * u.z),
+            },
+        }
+    }
+    /// `I S` for a revolute (`S = ez` angular) or prismatic (`S = ez` linear) joint axis.
+    #[inline(always)]
+    pub fn mul_ez(&self, revolute: bool) -> Force {
+        if revolute {
+            Force {
+                n: Vector3::new(self.i.xz, self.i.yz, self.i.zz),
+                f: Vector3::new(-self.h.y, self.h.x, 0.0),
+            }
+        } else {
+            Force {
+                n: Vector3::new(self.h.y, -self.h.x, 0.0),
+                f: Vector3::new(0.0, 0.0, self.m),
+            }
         }
     }
     #[cfg(test)]
     pub fn general(&self) -> Inertia {
         Inertia {
-            ang: self.i,
+            ang: self.i.matrix(),
             cross: skew(&self.h),
             lin: Matrix3::identity() * self.m,
         }

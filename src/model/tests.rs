@@ -299,7 +299,7 @@ fn urdf_has_links_joints_inertials_and_limits() {
 
 #[test]
 fn rigid_inertia_fast_path_matches_general_form() {
-    use super::spatial::{Inertia, Motion, RigidInertia, Xform};
+    use super::spatial::{Inertia, Motion, RigidInertia, Sym3, Xform};
     let c = Vector3::new(0.1, -0.2, 0.05);
     let m = 1.7;
     let i_com = Matrix3::new(
@@ -309,8 +309,9 @@ fn rigid_inertia_fast_path_matches_general_form() {
     let r = RigidInertia {
         m,
         h: c * m,
-        i: g.ang,
+        i: Sym3::from_matrix(&g.ang),
     };
+    assert_eq!(r.i.matrix(), g.ang);
     let rg = r.general();
     assert!((rg.ang - g.ang).abs().max() < 1e-15 && (rg.cross - g.cross).abs().max() < 1e-15);
     let rot = nalgebra::Rotation3::from_euler_angles(0.3, -1.2, 2.0).into_inner();
@@ -337,4 +338,28 @@ fn rigid_inertia_fast_path_matches_general_form() {
     };
     let (fg, fr) = (g.mul(&v), r.mul(&v));
     assert!((fg.n - fr.n).norm() < 1e-15 && (fg.f - fr.f).norm() < 1e-15);
+    // I S for a joint axis ez (angular for a revolute, linear for a prismatic joint)
+    for (revolute, s) in [
+        (
+            true,
+            Motion {
+                w: Vector3::z(),
+                v: Vector3::zeros(),
+            },
+        ),
+        (
+            false,
+            Motion {
+                w: Vector3::zeros(),
+                v: Vector3::z(),
+            },
+        ),
+    ] {
+        let (fr, fg, fe) = (r.mul_ez(revolute), g.mul(&s), g.mul_ez(revolute));
+        assert!((fr.n - fg.n).norm() < 1e-15 && (fr.f - fg.f).norm() < 1e-15);
+        assert!((fe.n - fg.n).norm() < 1e-15 && (fe.f - fg.f).norm() < 1e-15);
+    }
+    // R S Rᵀ on the 6 stored entries
+    let rs = r.i.rotate(&rot).matrix();
+    assert!((rs - rot * g.ang * rot.transpose()).abs().max() < 1e-15);
 }
