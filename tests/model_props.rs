@@ -41,7 +41,7 @@ proptest! {
     // A fixed seed: CI runs the same 96 arms every time, and a failure reproduces.
     #![proptest_config(ProptestConfig {
         cases: 96,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(0x4D0D_E15),
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x04D0_DE15),
         failure_persistence: None,
         ..ProptestConfig::default()
     })]

@@ -7,6 +7,9 @@
 //! quadrant k mod 4. Error ≤ 1 ulp, or ≤ 1e-20 absolute next to a zero (tested against the
 //! standard library below); larger or non-finite angles fall back to `f64::sin_cos`.
 
+// The constants are written with more digits than a double holds (they name the exact values).
+#![allow(clippy::excessive_precision)]
+
 /// Largest |x| handled by the fast reduction; beyond it (or for NaN/∞) `f64::sin_cos` is used.
 pub(crate) const FAST_LIMIT: f64 = 1.0e5;
 
@@ -36,8 +39,9 @@ const C6: f64 = -1.135_964_755_778_819_482_65e-11;
 /// `(sin x, cos x)`.
 #[inline(always)]
 pub(crate) fn sin_cos(x: f64) -> (f64, f64) {
-    // `!(a <= b)` is also true for NaN.
-    if !(x.abs() <= FAST_LIMIT) {
+    // False for NaN too.
+    let fast = x.abs() <= FAST_LIMIT;
+    if !fast {
         return x.sin_cos();
     }
     let kf = (x * TWO_OVER_PI + ROUND_MAGIC) - ROUND_MAGIC;
@@ -169,7 +173,7 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig {
             cases: 20_000,
-            rng_seed: proptest::test_runner::RngSeed::Fixed(0x51_4C05),
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x0051_4C05),
             failure_persistence: None,
             ..ProptestConfig::default()
         })]
