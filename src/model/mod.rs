@@ -318,7 +318,7 @@ impl Model {
         self.fk_inner(q, ws);
         let tool = self.tool_pose_inner(ws);
         let pt = tool.translation;
-        jac.fill(0.0);
+        jac.as_mut_slice().fill(0.0);
         let mask = self.anc[self.tool_parent];
         for (k, j) in self.joints.iter().enumerate() {
             if mask & (1 << k) == 0 {
@@ -449,7 +449,7 @@ impl Model {
     #[inline(always)]
     fn crba_from_xforms(&self, terms: Terms, ws: &mut Workspace, m: &mut JointMatrix) {
         let n = self.n;
-        m.fill(0.0);
+        m.as_mut_slice().fill(0.0);
         if terms.added_mass {
             for (i, j) in self.joints.iter().enumerate() {
                 ws.ic[i] = j.inertia_total;
@@ -707,7 +707,7 @@ impl Model {
                 ws.b6[p] += bi;
             }
         }
-        c.fill(0.0);
+        c.as_mut_slice().fill(0.0);
         for j in 0..n {
             // k = j and its ancestors
             let ic = &ws.i6[j];
