@@ -37,7 +37,6 @@
 mod build;
 pub mod sample;
 mod spatial;
-mod trig;
 mod types;
 mod urdf;
 
@@ -165,7 +164,7 @@ pub struct Model {
 fn joint_xform(j: &JointData, q: f64) -> Xform {
     match j.kind {
         JointKind::Revolute => {
-            let (s, c) = trig::sin_cos(q);
+            let (s, c) = q.sin_cos();
             let r0 = &j.origin.r;
             let c0 = r0.column(0);
             let c1 = r0.column(1);
