@@ -269,7 +269,7 @@ impl SimSystem {
                 .name("plant".into())
                 .spawn(move || {
                     physics_loop(
-                        &mut plant, &arm, &base, &*clock, &kin_tx, &note, &samples, &stop, &scn,
+                        &mut plant, &arm, &base, &clock, &kin_tx, &note, &samples, &stop, &scn,
                     )
                 })
                 .map_err(|e| SystemError::Pty {
