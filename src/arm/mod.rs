@@ -8,6 +8,7 @@
 
 pub mod bpl;
 pub mod dynamixel;
+mod reconnect;
 
 use std::time::{Duration, Instant};
 
@@ -33,6 +34,15 @@ pub struct CommandKinds {
     pub current: bool,
     pub velocity: bool,
     pub position: bool,
+}
+
+impl CommandKinds {
+    /// Current, velocity and position.
+    pub const ALL: CommandKinds = CommandKinds {
+        current: true,
+        velocity: true,
+        position: true,
+    };
 }
 
 /// The bus-wide mode the arm is put in.
@@ -152,6 +162,29 @@ pub struct BusStats {
     pub rtt_p50_s: f64,
     pub rtt_p99_s: f64,
     pub rtt_max_s: f64,
+}
+
+impl BusStats {
+    /// These counters completed with what a driver keeps elsewhere: its decoder's error
+    /// counts, its reconnects and its round-trip times.
+    pub(crate) fn with(
+        self,
+        crc_errors: u64,
+        framing_errors: u64,
+        reconnects: u64,
+        rtt: &RttRing,
+    ) -> BusStats {
+        let (rtt_p50_s, rtt_p99_s, rtt_max_s) = rtt.percentiles();
+        BusStats {
+            crc_errors,
+            framing_errors,
+            reconnects,
+            rtt_p50_s,
+            rtt_p99_s,
+            rtt_max_s,
+            ..self
+        }
+    }
 }
 
 /// Errors at the arm boundary, with the joint or device they concern.

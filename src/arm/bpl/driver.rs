@@ -18,9 +18,10 @@
 use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio_serial::{SerialPortBuilderExt, SerialStream};
+use tokio_serial::SerialStream;
 
 use super::codec::{self, Decoder, Mode, Packet, PacketId, MAX_WIRE};
+use crate::arm::reconnect::{write_unawaited, Reconnect};
 use crate::arm::{
     ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusJoint, BusStats, CommandKinds,
     DeviceHealth, DeviceInfo, JointCommand, JointState, Protocol, RttRing, Wrench, MAX_JOINTS,
@@ -35,6 +36,7 @@ const MAX_WANTED: usize = 4 * MAX_JOINTS + 1;
 const TX_CAP: usize = 3 * MAX_JOINTS * MAX_WIRE;
 /// Wire bytes of a reply carrying one f32 (raw 8 bytes, COBS 9, delimiter 1).
 const F32_REPLY_WIRE: usize = 10;
+/// The pause between a disconnect and the first reopen attempt (then doubled per failure).
 const FIRST_BACKOFF: Duration = Duration::from_millis(50);
 /// After this many unanswered asks, the F/T sensor is asked only every `FT_RETRY_EVERY` calls.
 const FT_MISSES_BEFORE_BACKOFF: u32 = 3;
@@ -76,7 +78,7 @@ struct Wanted {
 /// Reach Alpha/Bravo on one serial port.
 pub struct BplBus {
     cfg: BusConfig,
-    port: Option<SerialStream>,
+    link: Reconnect<SerialStream>,
     decoder: Decoder,
     joints: [JointCache; MAX_JOINTS],
     health: [HealthCache; MAX_JOINTS],
@@ -91,17 +93,6 @@ pub struct BplBus {
     mode: Option<ArmMode>,
     stream_hz: u8,
     streaming: bool,
-    backoff: Duration,
-    next_attempt: Instant,
-}
-
-fn open_port(cfg: &BusConfig) -> Result<SerialStream, tokio_serial::Error> {
-    tokio_serial::new(&cfg.port, cfg.baud)
-        .data_bits(tokio_serial::DataBits::Eight)
-        .parity(tokio_serial::Parity::None)
-        .stop_bits(tokio_serial::StopBits::One)
-        .flow_control(tokio_serial::FlowControl::None)
-        .open_native_async()
 }
 
 /// Fixed transmit buffer for one burst of packets.
@@ -152,13 +143,9 @@ impl BplBus {
                 codec::BROADCAST
             )));
         }
-        let port = open_port(cfg).map_err(|source| BusError::Open {
-            port: cfg.port.clone(),
-            source,
-        })?;
         let mut bus = Self {
             cfg: cfg.clone(),
-            port: Some(port),
+            link: Reconnect::open(cfg, "BPL", FIRST_BACKOFF)?,
             decoder: Decoder::new(),
             joints: [JointCache::default(); MAX_JOINTS],
             health: [HealthCache::default(); MAX_JOINTS],
@@ -172,8 +159,6 @@ impl BplBus {
             mode: None,
             stream_hz: cfg.stream_rate_hz.round() as u8,
             streaming: false,
-            backoff: FIRST_BACKOFF,
-            next_attempt: Instant::now(),
         };
         if bus.stream_hz > 0 {
             bus.start_streaming().await?;
@@ -188,7 +173,7 @@ impl BplBus {
 
     /// True while the port is open (false between a disconnect and a successful reopen).
     pub fn is_connected(&self) -> bool {
-        self.port.is_some()
+        self.link.is_open()
     }
 
     /// True while the devices were told to stream.
@@ -217,58 +202,20 @@ impl BplBus {
 
     /// The port went away: drop it and schedule a reopen.
     fn lost(&mut self, reason: String) -> BusError {
-        log::warn!("BPL port {} lost: {reason}", self.cfg.port);
-        self.port = None;
         self.streaming = false;
         self.decoder.clear();
-        self.backoff = FIRST_BACKOFF.min(self.backoff_max());
-        self.next_attempt = Instant::now() + self.backoff;
-        BusError::Disconnected {
-            port: self.cfg.port.clone(),
-            reason,
-        }
+        self.link.lose(Instant::now(), reason)
     }
 
-    fn backoff_max(&self) -> Duration {
-        Duration::from_secs_f64(self.cfg.reconnect_backoff_max_s.max(0.0))
-    }
-
-    /// Reopen a lost port if its back-off has run out.
+    /// Reopen a lost port if its back-off has run out; streams are asked for again.
     async fn ensure_open(&mut self) -> Result<(), BusError> {
-        if self.port.is_some() {
-            return Ok(());
-        }
-        let now = Instant::now();
-        if now < self.next_attempt {
-            return Err(BusError::Disconnected {
-                port: self.cfg.port.clone(),
-                reason: format!(
-                    "reconnecting, next attempt in {:.3} s",
-                    (self.next_attempt - now).as_secs_f64()
-                ),
-            });
-        }
-        match open_port(&self.cfg) {
-            Ok(p) => {
-                log::info!("BPL port {} reopened", self.cfg.port);
-                self.port = Some(p);
-                self.stats.reconnects += 1;
-                self.backoff = FIRST_BACKOFF.min(self.backoff_max());
-                self.decoder.clear();
-                if self.stream_hz > 0 && self.mode != Some(ArmMode::Disabled) {
-                    self.start_streaming().await?;
-                }
-                Ok(())
-            }
-            Err(e) => {
-                self.next_attempt = now + self.backoff;
-                self.backoff = (self.backoff * 2).min(self.backoff_max());
-                Err(BusError::Disconnected {
-                    port: self.cfg.port.clone(),
-                    reason: format!("reopen failed: {e}"),
-                })
+        if self.link.reopen_if_due(&self.cfg)? {
+            self.decoder.clear();
+            if self.stream_hz > 0 && self.mode != Some(ArmMode::Disabled) {
+                self.start_streaming().await?;
             }
         }
+        Ok(())
     }
 
     async fn send(&mut self, tx: &Tx) -> Result<(), BusError> {
@@ -276,7 +223,7 @@ impl BplBus {
             return Ok(());
         }
         let bound = self.timeout() + self.wire(tx.len) * 2;
-        let Some(port) = self.port.as_mut() else {
+        let Some(port) = self.link.port() else {
             return Err(self.lost("port not open".into()));
         };
         match tokio::time::timeout(bound, AsyncWriteExt::write_all(port, tx.bytes())).await {
@@ -406,7 +353,7 @@ impl BplBus {
             if now >= deadline {
                 return Ok(());
             }
-            let Some(port) = self.port.as_mut() else {
+            let Some(port) = self.link.port() else {
                 return Err(self.lost("port not open".into()));
             };
             match tokio::time::timeout(deadline - now, port.read(&mut buf)).await {
@@ -422,7 +369,7 @@ impl BplBus {
     fn drain(&mut self) -> Result<(), BusError> {
         let mut buf = [0u8; 512];
         loop {
-            let Some(port) = self.port.as_mut() else {
+            let Some(port) = self.link.port() else {
                 return Err(self.lost("port not open".into()));
             };
             match port.try_read(&mut buf) {
@@ -812,23 +759,16 @@ impl ArmBus for BplBus {
     }
 
     fn command_kinds(&self) -> CommandKinds {
-        CommandKinds {
-            current: true,
-            velocity: true,
-            position: true,
-        }
+        CommandKinds::ALL
     }
 
     fn stats(&self) -> BusStats {
-        let (p50, p99, max) = self.rtt.percentiles();
-        BusStats {
-            crc_errors: self.decoder.crc_errors(),
-            framing_errors: self.decoder.framing_errors(),
-            rtt_p50_s: p50,
-            rtt_p99_s: p99,
-            rtt_max_s: max,
-            ..self.stats
-        }
+        self.stats.with(
+            self.decoder.crc_errors(),
+            self.decoder.framing_errors(),
+            self.link.reconnects(),
+            &self.rtt,
+        )
     }
 }
 
@@ -836,7 +776,7 @@ impl Drop for BplBus {
     /// Best effort, without an executor: stop the streams and put every device in the safe
     /// mode with non-blocking writes, so a dropped driver leaves the arm holding or limp.
     fn drop(&mut self) {
-        let Some(port) = self.port.as_mut() else {
+        let Some(port) = self.link.port() else {
             return;
         };
         let mut tx = Tx::new();
@@ -848,33 +788,17 @@ impl Drop for BplBus {
             }
             let _ = tx.push(|o| codec::encode_mode(d, safe, o));
         }
-        let mut at = 0;
-        for _ in 0..50 {
-            if at >= tx.len {
-                break;
-            }
-            match port.try_write(&tx.bytes()[at..]) {
-                Ok(n) => at += n,
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    std::thread::sleep(Duration::from_millis(1))
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => {
-                    log::warn!(
-                        "BPL port {}: safe mode on drop not sent: {e}",
-                        self.cfg.port
-                    );
-                    return;
-                }
-            }
-        }
-        if at < tx.len {
-            log::warn!(
-                "BPL port {}: safe mode on drop: {} of {} bytes sent",
+        match write_unawaited(port, tx.bytes()) {
+            Ok(n) if n < tx.len => log::warn!(
+                "BPL port {}: safe mode on drop: {n} of {} bytes sent",
                 self.cfg.port,
-                at,
                 tx.len
-            );
+            ),
+            Ok(_) => {}
+            Err(e) => log::warn!(
+                "BPL port {}: safe mode on drop not sent: {e}",
+                self.cfg.port
+            ),
         }
     }
 }

@@ -30,15 +30,16 @@
 use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio_serial::{SerialPortBuilderExt, SerialStream};
+use tokio_serial::SerialStream;
 
 use super::codec::{self, addr, mode, Decoder, Event, Frame, Packet, PresentCvp};
+use crate::arm::reconnect::{write_unawaited, Reconnect};
 use crate::arm::{
     ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusJoint, BusStats, CommandKinds,
     DeviceHealth, DeviceInfo, JointCommand, JointState, RttRing, MAX_JOINTS,
 };
 
-/// First pause before a reopen after a failed attempt.
+/// The pause between a disconnect and the first reopen attempt (then doubled per failure).
 const BACKOFF_MIN: Duration = Duration::from_millis(20);
 
 /// What the driver knows of one servo (None = unknown, e.g. after a reconnect).
@@ -61,8 +62,7 @@ fn op_mode_of(c: &JointCommand) -> Option<u8> {
 pub struct DxlBus {
     cfg: BusConfig,
     read_timeout: Duration,
-    backoff_max: Duration,
-    port: Option<SerialStream>,
+    link: Reconnect<SerialStream>,
     decoder: Decoder,
     stats: BusStats,
     rtt: RttRing,
@@ -71,8 +71,6 @@ pub struct DxlBus {
     /// The operating mode of each joint's last command.
     wanted: [Option<u8>; MAX_JOINTS],
     last: [JointState; MAX_JOINTS],
-    next_attempt: Instant,
-    backoff: Duration,
     rx: [u8; 512],
 }
 
@@ -100,12 +98,10 @@ impl DxlBus {
                 codec::MAX_ID
             )));
         }
-        let port = Self::open_port(cfg)?;
         Ok(Self {
             cfg: cfg.clone(),
             read_timeout: Duration::from_secs_f64(cfg.read_timeout_s),
-            backoff_max: Duration::from_secs_f64(cfg.reconnect_backoff_max_s.max(0.0)),
-            port: Some(port),
+            link: Reconnect::open(cfg, "dynamixel", BACKOFF_MIN)?,
             decoder: Decoder::new(),
             stats: BusStats::default(),
             rtt: RttRing::new(),
@@ -113,19 +109,8 @@ impl DxlBus {
             known: [ServoKnown::default(); MAX_JOINTS],
             wanted: [None; MAX_JOINTS],
             last: [JointState::default(); MAX_JOINTS],
-            next_attempt: Instant::now(),
-            backoff: BACKOFF_MIN,
             rx: [0; 512],
         })
-    }
-
-    fn open_port(cfg: &BusConfig) -> Result<SerialStream, BusError> {
-        tokio_serial::new(&cfg.port, cfg.baud)
-            .open_native_async()
-            .map_err(|source| BusError::Open {
-                port: cfg.port.clone(),
-                source,
-            })
     }
 
     fn n(&self) -> usize {
@@ -141,59 +126,26 @@ impl DxlBus {
         Duration::from_secs_f64(bytes as f64 * 10.0 / self.cfg.baud as f64)
     }
 
+    /// The port went away: drop it (reopened with back-off by later calls) and forget what
+    /// the servos were doing.
     fn disconnected(&mut self, reason: String) -> BusError {
-        if self.port.take().is_some() {
-            log::warn!("dynamixel bus {}: disconnected: {reason}", self.cfg.port);
-            self.next_attempt = Instant::now();
-            self.backoff = BACKOFF_MIN;
-        }
         self.decoder.reset();
         self.known = [ServoKnown::default(); MAX_JOINTS];
-        BusError::Disconnected {
-            port: self.cfg.port.clone(),
-            reason,
-        }
+        self.link.lose(Instant::now(), reason)
     }
 
     /// The open port, reopening it (with back-off) if it was lost.
     fn ensure_port(&mut self) -> Result<(), BusError> {
-        if self.port.is_some() {
-            return Ok(());
+        if self.link.reopen_if_due(&self.cfg)? {
+            self.decoder.reset();
         }
-        let now = Instant::now();
-        if now < self.next_attempt {
-            return Err(BusError::Disconnected {
-                port: self.cfg.port.clone(),
-                reason: format!(
-                    "reconnecting; next attempt in {:?}",
-                    self.next_attempt - now
-                ),
-            });
-        }
-        match Self::open_port(&self.cfg) {
-            Ok(p) => {
-                log::info!("dynamixel bus {}: reconnected", self.cfg.port);
-                self.port = Some(p);
-                self.stats.reconnects += 1;
-                self.backoff = BACKOFF_MIN;
-                self.decoder.reset();
-                Ok(())
-            }
-            Err(e) => {
-                self.next_attempt = now + self.backoff;
-                self.backoff = (self.backoff * 2).min(self.backoff_max.max(BACKOFF_MIN));
-                Err(BusError::Disconnected {
-                    port: self.cfg.port.clone(),
-                    reason: format!("reopen failed: {e}"),
-                })
-            }
-        }
+        Ok(())
     }
 
     /// Drop whatever is already waiting (late replies); count what was wrong in it.
     fn drain(&mut self) -> Result<(), BusError> {
         loop {
-            let Some(port) = self.port.as_mut() else {
+            let Some(port) = self.link.port() else {
                 return Ok(());
             };
             match port.try_read(&mut self.rx) {
@@ -212,7 +164,7 @@ impl DxlBus {
         self.ensure_port()?;
         self.drain()?;
         let limit = self.read_timeout + self.wire_time(frame.len());
-        let Some(port) = self.port.as_mut() else {
+        let Some(port) = self.link.port() else {
             return Err(self.disconnected("port closed".into()));
         };
         let res =
@@ -243,7 +195,7 @@ impl DxlBus {
             }
         }
         while !done {
-            let Some(port) = self.port.as_mut() else {
+            let Some(port) = self.link.port() else {
                 return Err(self.disconnected("port closed".into()));
             };
             let res =
@@ -447,7 +399,7 @@ impl DxlBus {
 
     /// The best-effort safe state without awaiting (for `Drop`).
     fn safe_state_now(&mut self) {
-        let Some(port) = self.port.as_mut() else {
+        let Some(port) = self.link.port() else {
             return;
         };
         let n = self.cfg.joints.len();
@@ -482,9 +434,25 @@ impl DxlBus {
             }
         }
         for f in &frames {
-            let _ = std::io::Write::write_all(port, f.as_bytes());
+            match write_unawaited(port, f.as_bytes()) {
+                Ok(k) if k == f.len() => {}
+                Ok(k) => {
+                    log::warn!(
+                        "dynamixel bus {}: safe state on drop: {k} of {} bytes of a frame sent",
+                        self.cfg.port,
+                        f.len()
+                    );
+                    return;
+                }
+                Err(e) => {
+                    log::warn!(
+                        "dynamixel bus {}: safe state on drop not sent: {e}",
+                        self.cfg.port
+                    );
+                    return;
+                }
+            }
         }
-        let _ = std::io::Write::flush(port);
     }
 }
 
@@ -781,24 +749,17 @@ impl ArmBus for DxlBus {
     }
 
     fn command_kinds(&self) -> CommandKinds {
-        CommandKinds {
-            current: true,
-            velocity: true,
-            position: true,
-        }
+        CommandKinds::ALL
     }
 
     fn stats(&self) -> BusStats {
         let d = self.decoder.stats();
-        let (p50, p99, max) = self.rtt.percentiles();
-        BusStats {
-            crc_errors: d.crc_errors,
-            framing_errors: d.framing_errors,
-            rtt_p50_s: p50,
-            rtt_p99_s: p99,
-            rtt_max_s: max,
-            ..self.stats
-        }
+        self.stats.with(
+            d.crc_errors,
+            d.framing_errors,
+            self.link.reconnects(),
+            &self.rtt,
+        )
     }
 }
 
