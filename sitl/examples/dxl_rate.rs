@@ -1,9 +1,13 @@
 //! Achieved control-cycle rate of `DxlBus` against the emulated servos, versus the wire limit.
 //!
-//! `cargo run --release -p mavarm-sitl --example dxl_rate -- [BAUD] [SERVOS] [SECONDS] [RETURN_DELAY_UNITS]`
+//! `cargo run --release -p mavarm-sitl --example dxl_rate -- [BAUD] [SERVOS] [SECONDS] [RETURN_DELAY_UNITS] [--busy-poll] [--spin-us N]`
 //! (defaults 4000000, 7, 3, 2). One cycle = one SYNC_READ of present current+velocity+position
 //! for every servo + one SYNC_WRITE of goal current, back to back. The limit is the wire time
 //! of those bytes at 10 bits per byte plus every servo's return delay.
+//!
+//! `--busy-poll`: the emulated servos poll the line in a spin loop instead of sleeping, as a
+//! servo's MCU does ([`DxlEmulator::with_busy_poll`]). `--spin-us N`: the driver busy-waits up
+//! to N µs for each reply before it sleeps ([`DxlBus::set_reply_spin`]). Both cost a core.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -15,7 +19,20 @@ use mavarm_sitl::io::{SimArm, SimDevice, WireFaults};
 use mavarm_sitl::pty::PtyPort;
 
 fn main() -> anyhow::Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    let all: Vec<String> = std::env::args().skip(1).collect();
+    let busy_poll = all.iter().any(|a| a == "--busy-poll");
+    let spin_us: u64 = all
+        .iter()
+        .position(|a| a == "--spin-us")
+        .and_then(|i| all.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let args: Vec<&String> = all
+        .iter()
+        .enumerate()
+        .filter(|(i, a)| !a.starts_with("--") && (*i == 0 || all[i - 1] != "--spin-us"))
+        .map(|(_, a)| a)
+        .collect();
     let arg = |i: usize, d: f64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(d);
     let baud = arg(0, 4_000_000.0) as u32;
     let n = arg(1, 7.0) as usize;
@@ -42,8 +59,9 @@ fn main() -> anyhow::Result<()> {
             .expect("runtime");
         rt.block_on(async move {
             let (port, master) = PtyPort::create(&link2).expect("pty");
-            let mut emu =
-                DxlEmulator::new(emu_arm, baud, WireFaults::default(), 1).with_return_delay(rdt);
+            let mut emu = DxlEmulator::new(emu_arm, baud, WireFaults::default(), 1)
+                .with_return_delay(rdt)
+                .with_busy_poll(busy_poll);
             tx.send(()).expect("ready");
             let _port = port;
             let _ = emu.serve(master).await;
@@ -77,6 +95,7 @@ fn main() -> anyhow::Result<()> {
                 .collect(),
         };
         let mut bus = DxlBus::open(&cfg)?;
+        bus.set_reply_spin(Duration::from_micros(spin_us));
         bus.set_mode(ArmMode::Enabled).await?;
         let cmd = vec![JointCommand::Current(0.05); n];
         bus.write(&cmd).await?; // switches to current mode
@@ -121,10 +140,14 @@ fn main() -> anyhow::Result<()> {
         periods.sort_unstable_by(f64::total_cmp);
         let median = periods[periods.len() / 2];
         let p90 = periods[periods.len() * 9 / 10];
+        let p99 = periods[periods.len() * 99 / 100];
+        let slow = periods.iter().filter(|&&p| p > 2e-3).count();
         println!(
-            "baud {baud}, {n} servos, return delay {} us: {cycles} cycles in {dt:.2} s = {rate:.0} Hz; \
+            "baud {baud}, {n} servos, return delay {} us, emulator busy-poll {busy_poll}, driver spin {spin_us} us: \
+             {cycles} cycles in {dt:.2} s = {rate:.0} Hz; \
              wire limit {limit:.0} Hz ({bytes} bytes + delays = {:.0} us per cycle); {:.1}% of the limit; \
-             median cycle {:.0} us ({:.0} Hz, {:.1}% of the limit), p90 cycle {:.0} us; stale joint reads {stale}, timeouts {}, crc {}, rtt p50 {:.0} us p99 {:.0} us max {:.0} us",
+             median cycle {:.0} us ({:.0} Hz, {:.1}% of the limit), p90 cycle {:.0} us, p99 {:.0} us, \
+             {:.1}% of cycles over 2 ms; stale joint reads {stale}, timeouts {}, crc {}, rtt p50 {:.0} us p99 {:.0} us max {:.0} us",
             rdt as u32 * 2,
             wire_s * 1e6,
             100.0 * rate / limit,
@@ -132,6 +155,8 @@ fn main() -> anyhow::Result<()> {
             1.0 / median,
             100.0 / median / limit,
             p90 * 1e6,
+            p99 * 1e6,
+            100.0 * slow as f64 / periods.len() as f64,
             after.timeouts - before.timeouts,
             after.crc_errors - before.crc_errors,
             after.rtt_p50_s * 1e6,

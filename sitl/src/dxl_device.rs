@@ -22,7 +22,8 @@
 //!   here [`DEFAULT_RETURN_DELAY`]) after the line went quiet, SYNC_READ replies follow one
 //!   another in the order of the ids in the request, and each is written whole at the moment
 //!   its last byte would have left. Deadlines are absolute (late work does not push the wire
-//!   clock); see [`pace_until`] for how microsecond waits are made.
+//!   clock); see [`pace_until`] for how microsecond waits are made, and
+//!   [`DxlEmulator::with_busy_poll`] for a servo that polls instead of sleeping.
 //! - Faults ([`WireFaults`], changeable while serving through [`DxlEmulator::faults`]): dropped
 //!   replies, one flipped bit in a reply, added latency, silent ids (which neither answer nor
 //!   act), drawn from a seeded ChaCha RNG so that runs repeat.
@@ -141,6 +142,9 @@ pub struct DxlEmulator {
     decoder: Decoder,
     /// When the last byte on the (half-duplex) line is, or was, done.
     wire_free_at: Instant,
+    /// Poll the line and the clock in a spin loop instead of sleeping (see
+    /// [`DxlEmulator::with_busy_poll`]).
+    busy_poll: bool,
 }
 
 /// A reply to send: which servo, what.
@@ -192,6 +196,7 @@ impl DxlEmulator {
             servos,
             decoder: Decoder::new(),
             wire_free_at: Instant::now(),
+            busy_poll: false,
         }
     }
 
@@ -200,6 +205,17 @@ impl DxlEmulator {
         for s in &mut self.servos {
             s.put(addr::RETURN_DELAY_TIME, &[units]);
         }
+        self
+    }
+
+    /// Busy-poll, as a servo's MCU polls its UART: the emulator never sleeps while it serves,
+    /// it checks the line and the clock in a spin loop (yielding to the runtime between checks,
+    /// so that the reactor looks at the pty each turn). Replies then leave within microseconds
+    /// of their wire time even where waking a sleeping thread takes milliseconds (an idle
+    /// virtual CPU), at the cost of one core kept busy. Off by default; run a busy-polling
+    /// emulator on a thread (or runtime) of its own.
+    pub fn with_busy_poll(mut self, on: bool) -> Self {
+        self.busy_poll = on;
         self
     }
 
@@ -229,9 +245,18 @@ impl DxlEmulator {
         let mut buf = [0u8; 512];
         let mut replies: Vec<Reply> = Vec::with_capacity(16);
         loop {
-            let n = tokio::select! {
-                _ = &mut stop => return Ok(master),
-                r = master.read(&mut buf) => r?,
+            let n = if self.busy_poll {
+                tokio::select! {
+                    biased;
+                    _ = &mut stop => return Ok(master),
+                    r = master.read(&mut buf) => r?,
+                    _ = spin_once() => continue,
+                }
+            } else {
+                tokio::select! {
+                    _ = &mut stop => return Ok(master),
+                    r = master.read(&mut buf) => r?,
+                }
             };
             if n == 0 {
                 continue;
@@ -246,12 +271,20 @@ impl DxlEmulator {
             if events.is_empty() {
                 continue;
             }
-            pace_until(request_end).await;
+            self.pace(request_end).await;
             for ev in events {
                 replies.clear();
                 self.handle(ev, &mut replies);
                 self.send_replies(&mut master, &mut replies).await?;
             }
+        }
+    }
+
+    async fn pace(&self, deadline: Instant) {
+        if self.busy_poll {
+            spin_until(deadline).await
+        } else {
+            pace_until(deadline).await
         }
     }
 
@@ -293,7 +326,7 @@ impl DxlEmulator {
                 st.replies_dropped += 1;
                 self.wire_free_at = start;
             } else {
-                pace_until(end).await;
+                self.pace(end).await;
                 master.write_all(&bytes[..len]).await?;
                 self.wire_free_at = end;
                 st.replies += 1;
@@ -620,6 +653,20 @@ pub async fn pace_until(deadline: Instant) {
         } else {
             tokio::task::yield_now().await;
         }
+    }
+}
+
+/// One turn of a busy-poll loop: a spin hint, then a yield (the runtime polls its reactor
+/// before it resumes the task).
+async fn spin_once() {
+    std::hint::spin_loop();
+    tokio::task::yield_now().await;
+}
+
+/// Wait until `deadline` without sleeping: spin, yielding to the runtime between checks.
+pub async fn spin_until(deadline: Instant) {
+    while Instant::now() < deadline {
+        spin_once().await;
     }
 }
 

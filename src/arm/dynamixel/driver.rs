@@ -71,6 +71,8 @@ pub struct DxlBus {
     /// The operating mode of each joint's last command.
     wanted: [Option<u8>; MAX_JOINTS],
     last: [JointState; MAX_JOINTS],
+    /// How long a reply wait spins on non-blocking reads before it sleeps (zero: never).
+    reply_spin: Duration,
     rx: [u8; 512],
 }
 
@@ -109,8 +111,18 @@ impl DxlBus {
             known: [ServoKnown::default(); MAX_JOINTS],
             wanted: [None; MAX_JOINTS],
             last: [JointState::default(); MAX_JOINTS],
+            reply_spin: Duration::ZERO,
             rx: [0; 512],
         })
+    }
+
+    /// Busy-wait for replies: each wait for a status reply first spins on non-blocking reads
+    /// for up to `spin` (bounded by the reply deadline), then sleeps on the port as usual.
+    /// Zero (the default) never spins. This costs a core for `spin` per request; it pays
+    /// where waking a sleeping thread takes longer than the reply does (see the README's
+    /// figures for a virtual machine).
+    pub fn set_reply_spin(&mut self, spin: Duration) {
+        self.reply_spin = spin;
     }
 
     fn n(&self) -> usize {
@@ -194,19 +206,36 @@ impl DxlBus {
                 done |= on_packet(&p);
             }
         }
+        // The bounded busy-wait: non-blocking reads in a spin loop until then.
+        let spin_end =
+            (!self.reply_spin.is_zero()).then(|| (Instant::now() + self.reply_spin).min(deadline));
         while !done {
             let Some(port) = self.link.port() else {
                 return Err(self.disconnected("port closed".into()));
             };
-            let res =
-                tokio::time::timeout_at(deadline.into(), AsyncReadExt::read(port, &mut self.rx))
-                    .await;
+            let res = match spin_end {
+                Some(end) if Instant::now() < end => match port.try_read(&mut self.rx) {
+                    Err(e) if !is_gone(&e) => {
+                        std::hint::spin_loop();
+                        continue;
+                    }
+                    r => r,
+                },
+                _ => match tokio::time::timeout_at(
+                    deadline.into(),
+                    AsyncReadExt::read(port, &mut self.rx),
+                )
+                .await
+                {
+                    Err(_elapsed) => return Ok(false),
+                    Ok(r) => r,
+                },
+            };
             let n = match res {
-                Err(_elapsed) => return Ok(false),
-                Ok(Ok(0)) => return Err(self.disconnected("end of file".into())),
-                Ok(Ok(n)) => n,
-                Ok(Err(e)) if is_gone(&e) => return Err(self.disconnected(format!("read: {e}"))),
-                Ok(Err(_)) => continue,
+                Ok(0) => return Err(self.disconnected("end of file".into())),
+                Ok(n) => n,
+                Err(e) if is_gone(&e) => return Err(self.disconnected(format!("read: {e}"))),
+                Err(_) => continue,
             };
             let Self {
                 decoder, stats, rx, ..
