@@ -430,3 +430,61 @@ async fn unplug_gives_disconnected_then_the_bus_recovers() {
         "{m:?}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reply_spin_against_a_busy_polling_emulator_reads_times_out_and_sees_an_unplug() {
+    // The harness's plant, pty and config, with its emulator moved to a thread of its own and
+    // busy-polling there (as `dxl_rate --busy-poll` runs it).
+    let mut h = Harness::start("spin", &[1, 2, 3], 1_000_000);
+    let emu = h.unplug().await;
+    let master = h.port.plug().unwrap();
+    let (stop_tx, stop_rx) = oneshot::channel::<()>();
+    let emu_thread = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async move {
+            let mut emu = emu.with_busy_poll(true);
+            emu.serve_until(master, async {
+                let _ = stop_rx.await;
+            })
+            .await
+        })
+    });
+    let mut bus = DxlBus::open(&h.cfg).unwrap();
+    bus.set_reply_spin(Duration::from_millis(2));
+    let mut st = ArmState::default();
+    h.arm.lock().unwrap().devices[2].position = -0.7;
+    for _ in 0..20 {
+        timeout(T, bus.read_state(&mut st)).await.unwrap().unwrap();
+        assert!(st.all_fresh(), "{st:?}");
+    }
+    assert!((st.joints[2].position + 0.7).abs() <= POS_Q);
+    assert_eq!(bus.stats().timeouts, 0);
+
+    // A silent servo: the spin gives up at its bound, the wait at the deadline.
+    h.faults.lock().unwrap().silent_devices = vec![3];
+    let t0 = std::time::Instant::now();
+    timeout(T, bus.read_state(&mut st)).await.unwrap().unwrap();
+    let took = t0.elapsed();
+    assert!(st.joints[2].stale && !st.joints[0].stale && !st.joints[1].stale);
+    assert_eq!(bus.stats().timeouts, 1);
+    // read_timeout_s is 0.2 s: the wait ends near it, not at the 5 s test bound.
+    assert!(took >= Duration::from_millis(200) && took < Duration::from_secs(1), "{took:?}");
+    h.faults.lock().unwrap().silent_devices.clear();
+
+    // Unplugged while spinning: the non-blocking reads see the hang-up.
+    let _ = stop_tx.send(());
+    let master = emu_thread.join().unwrap().unwrap();
+    h.port.unplug(master);
+    let mut saw = false;
+    for _ in 0..5 {
+        if let Err(e) = timeout(T, bus.read_state(&mut st)).await.unwrap() {
+            assert!(matches!(e, BusError::Disconnected { .. }), "{e}");
+            saw = true;
+            break;
+        }
+    }
+    assert!(saw, "no disconnect seen");
+}

@@ -116,11 +116,12 @@ impl DxlBus {
         })
     }
 
-    /// Busy-wait for replies: each wait for a status reply first spins on non-blocking reads
+    /// Busy-wait for replies: each wait for status replies first spins on non-blocking reads
     /// for up to `spin` (bounded by the reply deadline), then sleeps on the port as usual.
-    /// Zero (the default) never spins. This costs a core for `spin` per request; it pays
-    /// where waking a sleeping thread takes longer than the reply does (see the README's
-    /// figures for a virtual machine).
+    /// Zero (the default) never spins. It costs CPU: the calling thread stays busy for up to
+    /// `spin` per request (the whole reply window, for a SYNC_READ), taking that core from
+    /// anything else. It pays only where waking a sleeping thread takes longer than the
+    /// replies do (an idle virtual CPU, deep C-states) and a core can be spared for the bus.
     pub fn set_reply_spin(&mut self, spin: Duration) {
         self.reply_spin = spin;
     }
