@@ -34,6 +34,7 @@ fn config(path: &std::path::Path, stream_hz: f64) -> BusConfig {
         read_timeout_s: 0.05,
         reconnect_backoff_max_s: 1.0,
         stream_rate_hz: stream_hz,
+        reply_spin_s: 0.0,
         safe_mode: ArmMode::Hold,
         joints: IDS
             .iter()

@@ -7,7 +7,7 @@
 //!
 //! `--busy-poll`: the emulated servos poll the line in a spin loop instead of sleeping, as a
 //! servo's MCU does ([`DxlEmulator::with_busy_poll`]). `--spin-us N`: the driver busy-waits up
-//! to N µs for each reply before it sleeps ([`DxlBus::set_reply_spin`]). Both cost a core.
+//! to N µs for each reply before it sleeps (`bus.reply_spin_s`). Both cost a core.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -81,6 +81,7 @@ fn main() -> anyhow::Result<()> {
             read_timeout_s: 0.05,
             reconnect_backoff_max_s: 1.0,
             stream_rate_hz: 0.0,
+            reply_spin_s: spin_us as f64 * 1e-6,
             safe_mode: ArmMode::Passive,
             joints: ids
                 .iter()
@@ -95,7 +96,6 @@ fn main() -> anyhow::Result<()> {
                 .collect(),
         };
         let mut bus = DxlBus::open(&cfg)?;
-        bus.set_reply_spin(Duration::from_micros(spin_us));
         bus.set_mode(ArmMode::Enabled).await?;
         let cmd = vec![JointCommand::Current(0.05); n];
         bus.write(&cmd).await?; // switches to current mode

@@ -333,6 +333,7 @@ impl SimSystem {
             read_timeout_s: 0.05,
             reconnect_backoff_max_s: 0.5,
             stream_rate_hz: 0.0,
+            reply_spin_s: 0.0,
             safe_mode: mavarm::arm::ArmMode::Hold,
             joints,
         }

@@ -58,6 +58,7 @@ fn config(path: &std::path::Path) -> BusConfig {
         read_timeout_s: 0.1,
         reconnect_backoff_max_s: 0.2,
         stream_rate_hz: 0.0,
+        reply_spin_s: 0.0,
         safe_mode: ArmMode::Hold,
         joints: vec![
             j("E", 5, false),

@@ -68,6 +68,7 @@ impl Harness {
             read_timeout_s: 0.2,
             reconnect_backoff_max_s: 0.1,
             stream_rate_hz: 0.0,
+            reply_spin_s: 0.0,
             safe_mode: ArmMode::Passive,
             joints: ids
                 .iter()
@@ -452,8 +453,9 @@ async fn reply_spin_against_a_busy_polling_emulator_reads_times_out_and_sees_an_
             .await
         })
     });
-    let mut bus = DxlBus::open(&h.cfg).unwrap();
-    bus.set_reply_spin(Duration::from_millis(2));
+    let mut cfg = h.cfg.clone();
+    cfg.reply_spin_s = 0.002;
+    let mut bus = DxlBus::open(&cfg).unwrap();
     let mut st = ArmState::default();
     h.arm.lock().unwrap().devices[2].position = -0.7;
     for _ in 0..20 {
@@ -471,7 +473,10 @@ async fn reply_spin_against_a_busy_polling_emulator_reads_times_out_and_sees_an_
     assert!(st.joints[2].stale && !st.joints[0].stale && !st.joints[1].stale);
     assert_eq!(bus.stats().timeouts, 1);
     // read_timeout_s is 0.2 s: the wait ends near it, not at the 5 s test bound.
-    assert!(took >= Duration::from_millis(200) && took < Duration::from_secs(1), "{took:?}");
+    assert!(
+        took >= Duration::from_millis(200) && took < Duration::from_secs(1),
+        "{took:?}"
+    );
     h.faults.lock().unwrap().silent_devices.clear();
 
     // Unplugged while spinning: the non-blocking reads see the hang-up.

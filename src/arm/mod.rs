@@ -379,6 +379,13 @@ pub struct BusConfig {
     /// instead of polling them (0 = poll).
     #[serde(default = "default_stream_hz")]
     pub stream_rate_hz: f64,
+    /// Dynamixel only: how long each wait for status replies busy-waits (non-blocking reads in
+    /// a spin loop) before it sleeps on the port, s; 0 (the default) never spins. This costs
+    /// CPU, up to a whole core while replies are awaited; it pays only where waking a sleeping
+    /// thread takes longer than the replies do (a virtual machine's idle vCPU, deep C-states).
+    /// At most 0.01.
+    #[serde(default)]
+    pub reply_spin_s: f64,
     /// The mode the arm is left in when the driver is dropped or faults.
     #[serde(default = "default_safe_mode")]
     pub safe_mode: ArmMode,
@@ -411,6 +418,12 @@ impl BusConfig {
             return Err(format!(
                 "bus.stream_rate_hz: must be in [0, 255], got {}",
                 self.stream_rate_hz
+            ));
+        }
+        if !(self.reply_spin_s >= 0.0 && self.reply_spin_s <= 0.01) {
+            return Err(format!(
+                "bus.reply_spin_s: must be in [0, 0.01], got {}",
+                self.reply_spin_s
             ));
         }
         if !matches!(self.safe_mode, ArmMode::Hold | ArmMode::Passive) {
@@ -525,6 +538,26 @@ mod tests {
         assert_eq!(max, 1000.0);
         assert!((p50 - 872.0).abs() <= 1.0, "{p50}");
         assert!((p99 - 997.0).abs() <= 1.0, "{p99}");
+    }
+
+    #[test]
+    fn reply_spin_defaults_to_off_and_is_bounded() {
+        let text = r#"
+            protocol = "dxl"
+            port = "/dev/ttyUSB0"
+            baud = 4000000
+            joints = [{ name = "E", device_id = 1 }]
+        "#;
+        let mut cfg: BusConfig = toml::from_str(text).unwrap();
+        assert_eq!(cfg.reply_spin_s, 0.0);
+        assert_eq!(cfg.validate(), Ok(()));
+        cfg.reply_spin_s = 0.001;
+        assert_eq!(cfg.validate(), Ok(()));
+        for bad in [-1e-6, 0.011, f64::NAN] {
+            cfg.reply_spin_s = bad;
+            let e = cfg.validate().unwrap_err();
+            assert!(e.contains("bus.reply_spin_s"), "{e}");
+        }
     }
 
     #[test]

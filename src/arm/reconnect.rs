@@ -334,6 +334,7 @@ mod tests {
             read_timeout_s: 0.01,
             reconnect_backoff_max_s: 1.5,
             stream_rate_hz: 0.0,
+            reply_spin_s: 0.0,
             safe_mode: super::super::ArmMode::Hold,
             joints: Vec::new(),
         };

@@ -71,7 +71,8 @@ pub struct DxlBus {
     /// The operating mode of each joint's last command.
     wanted: [Option<u8>; MAX_JOINTS],
     last: [JointState; MAX_JOINTS],
-    /// How long a reply wait spins on non-blocking reads before it sleeps (zero: never).
+    /// How long a reply wait spins on non-blocking reads before it sleeps (zero: never);
+    /// `reply_spin_s`.
     reply_spin: Duration,
     rx: [u8; 512],
 }
@@ -111,19 +112,9 @@ impl DxlBus {
             known: [ServoKnown::default(); MAX_JOINTS],
             wanted: [None; MAX_JOINTS],
             last: [JointState::default(); MAX_JOINTS],
-            reply_spin: Duration::ZERO,
+            reply_spin: Duration::from_secs_f64(cfg.reply_spin_s),
             rx: [0; 512],
         })
-    }
-
-    /// Busy-wait for replies: each wait for status replies first spins on non-blocking reads
-    /// for up to `spin` (bounded by the reply deadline), then sleeps on the port as usual.
-    /// Zero (the default) never spins. It costs CPU: the calling thread stays busy for up to
-    /// `spin` per request (the whole reply window, for a SYNC_READ), taking that core from
-    /// anything else. It pays only where waking a sleeping thread takes longer than the
-    /// replies do (an idle virtual CPU, deep C-states) and a core can be spared for the bus.
-    pub fn set_reply_spin(&mut self, spin: Duration) {
-        self.reply_spin = spin;
     }
 
     fn n(&self) -> usize {
@@ -807,6 +798,7 @@ mod tests {
             read_timeout_s: 0.01,
             reconnect_backoff_max_s: 1.0,
             stream_rate_hz: 0.0,
+            reply_spin_s: 0.0,
             safe_mode: ArmMode::Passive,
             joints: vec![BusJoint {
                 name: "a".into(),
