@@ -10,7 +10,9 @@
 //! Every wait is bounded: a round of requests waits at most `read_timeout_s` plus the wire
 //! time of the bytes it sends and expects. Joints not refreshed are marked stale and counted
 //! as timeouts (per device). A disconnect (EOF, a failed read or write, the device file gone)
-//! gives [`BusError::Disconnected`]; later calls reopen the port with exponential back-off.
+//! gives [`BusError::Disconnected`]; later calls reopen the port with exponential back-off
+//! (50 ms after the loss, the pause doubling per failed attempt up to
+//! `reconnect_backoff_max_s`; the policy both drivers share, in `arm::reconnect`).
 //!
 //! The driver converts protocol units (mm, mm/s, mA) to SI through [`codec`] and applies the
 //! joint mapping of [`BusJoint`]; nothing above it sees protocol units.

@@ -20,9 +20,14 @@
 //!   expected replies at the configured baud. A servo missing from a SYNC_READ's replies is
 //!   marked stale (its last values are kept with their old stamp, never passed off as new) and
 //!   counted as a timeout. Bytes already waiting before a request (late replies) are dropped.
+//! - `reply_spin_s` > 0 (default 0): each reply wait first spins on non-blocking reads for
+//!   that long (within the deadline), then sleeps on the port. It keeps a core busy while
+//!   replies are awaited; it is for hosts where waking a sleeping thread costs more than the
+//!   replies take (see the `dxl_rate` example for the trade).
 //! - A disconnect (read `Ok(0)`, an I/O error, the device gone) drops the port and returns
-//!   [`BusError::Disconnected`]; later calls reopen it with exponential back-off up to
-//!   `reconnect_backoff_max_s`, counting reconnects. The servos' modes are then re-checked.
+//!   [`BusError::Disconnected`]; later calls reopen it with exponential back-off (20 ms
+//!   after the loss, the pause doubling per failed attempt up to `reconnect_backoff_max_s`; the
+//!   policy both drivers share, in `arm::reconnect`), counting reconnects. The servos' modes are then re-checked.
 //! - Dropping the driver leaves the arm in `safe_mode`, best effort and without waiting:
 //!   `Passive` = torque off; `Hold` = position mode holding the last positions read (torque
 //!   off when they are not known).
