@@ -1,13 +1,16 @@
 //! Achieved control-cycle rate of `DxlBus` against the emulated servos, versus the wire limit.
 //!
-//! `cargo run --release -p mavarm-sitl --example dxl_rate -- [BAUD] [SERVOS] [SECONDS] [RETURN_DELAY_UNITS] [--busy-poll] [--spin-us N]`
+//! `cargo run --release -p mavarm-sitl --example dxl_rate -- [BAUD] [SERVOS] [SECONDS] [RETURN_DELAY_UNITS] [--no-busy-poll] [--spin-us N]`
 //! (defaults 4000000, 7, 3, 2). One cycle = one SYNC_READ of present current+velocity+position
 //! for every servo + one SYNC_WRITE of goal current, back to back. The limit is the wire time
 //! of those bytes at 10 bits per byte plus every servo's return delay.
 //!
-//! `--busy-poll`: the emulated servos poll the line in a spin loop instead of sleeping, as a
-//! servo's MCU does ([`DxlEmulator::with_busy_poll`]). `--spin-us N`: the driver busy-waits up
-//! to N µs for each reply before it sleeps (`bus.reply_spin_s`). Both cost a core.
+//! The emulated servos busy-poll the line, as a servo's MCU polls its UART
+//! ([`DxlEmulator::with_busy_poll`]), so that what is measured is the driver, not how fast
+//! this host wakes a sleeping emulator thread; `--no-busy-poll` lets them sleep between bytes
+//! instead. `--spin-us N`: the driver busy-waits up to N µs for each reply before it sleeps
+//! (`bus.reply_spin_s`, off by default in the driver). Each spin costs a core: on a loaded
+//! machine they lower the rate.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -20,7 +23,7 @@ use mavarm_sitl::pty::PtyPort;
 
 fn main() -> anyhow::Result<()> {
     let all: Vec<String> = std::env::args().skip(1).collect();
-    let busy_poll = all.iter().any(|a| a == "--busy-poll");
+    let busy_poll = !all.iter().any(|a| a == "--no-busy-poll");
     let spin_us: u64 = all
         .iter()
         .position(|a| a == "--spin-us")
