@@ -20,9 +20,14 @@
 //!   expected replies at the configured baud. A servo missing from a SYNC_READ's replies is
 //!   marked stale (its last values are kept with their old stamp, never passed off as new) and
 //!   counted as a timeout. Bytes already waiting before a request (late replies) are dropped.
+//! - `reply_spin_s` > 0 (default 0): each reply wait first spins on non-blocking reads for
+//!   that long (within the deadline), then sleeps on the port. It keeps a core busy while
+//!   replies are awaited; it is for hosts where waking a sleeping thread costs more than the
+//!   replies take (see the `dxl_rate` example for the trade).
 //! - A disconnect (read `Ok(0)`, an I/O error, the device gone) drops the port and returns
-//!   [`BusError::Disconnected`]; later calls reopen it with exponential back-off up to
-//!   `reconnect_backoff_max_s`, counting reconnects. The servos' modes are then re-checked.
+//!   [`BusError::Disconnected`]; later calls reopen it with exponential back-off (20 ms
+//!   after the loss, the pause doubling per failed attempt up to `reconnect_backoff_max_s`; the
+//!   policy both drivers share, in `arm::reconnect`), counting reconnects. The servos' modes are then re-checked.
 //! - Dropping the driver leaves the arm in `safe_mode`, best effort and without waiting:
 //!   `Passive` = torque off; `Hold` = position mode holding the last positions read (torque
 //!   off when they are not known).
@@ -30,15 +35,16 @@
 use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio_serial::{SerialPortBuilderExt, SerialStream};
+use tokio_serial::SerialStream;
 
 use super::codec::{self, addr, mode, Decoder, Event, Frame, Packet, PresentCvp};
+use crate::arm::reconnect::{write_unawaited, Reconnect};
 use crate::arm::{
     ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusJoint, BusStats, CommandKinds,
     DeviceHealth, DeviceInfo, JointCommand, JointState, RttRing, MAX_JOINTS,
 };
 
-/// First pause before a reopen after a failed attempt.
+/// The pause between a disconnect and the first reopen attempt (then doubled per failure).
 const BACKOFF_MIN: Duration = Duration::from_millis(20);
 
 /// What the driver knows of one servo (None = unknown, e.g. after a reconnect).
@@ -61,8 +67,7 @@ fn op_mode_of(c: &JointCommand) -> Option<u8> {
 pub struct DxlBus {
     cfg: BusConfig,
     read_timeout: Duration,
-    backoff_max: Duration,
-    port: Option<SerialStream>,
+    link: Reconnect<SerialStream>,
     decoder: Decoder,
     stats: BusStats,
     rtt: RttRing,
@@ -71,8 +76,9 @@ pub struct DxlBus {
     /// The operating mode of each joint's last command.
     wanted: [Option<u8>; MAX_JOINTS],
     last: [JointState; MAX_JOINTS],
-    next_attempt: Instant,
-    backoff: Duration,
+    /// How long a reply wait spins on non-blocking reads before it sleeps (zero: never);
+    /// `reply_spin_s`.
+    reply_spin: Duration,
     rx: [u8; 512],
 }
 
@@ -100,12 +106,10 @@ impl DxlBus {
                 codec::MAX_ID
             )));
         }
-        let port = Self::open_port(cfg)?;
         Ok(Self {
             cfg: cfg.clone(),
             read_timeout: Duration::from_secs_f64(cfg.read_timeout_s),
-            backoff_max: Duration::from_secs_f64(cfg.reconnect_backoff_max_s.max(0.0)),
-            port: Some(port),
+            link: Reconnect::open(cfg, "dynamixel", BACKOFF_MIN)?,
             decoder: Decoder::new(),
             stats: BusStats::default(),
             rtt: RttRing::new(),
@@ -113,19 +117,9 @@ impl DxlBus {
             known: [ServoKnown::default(); MAX_JOINTS],
             wanted: [None; MAX_JOINTS],
             last: [JointState::default(); MAX_JOINTS],
-            next_attempt: Instant::now(),
-            backoff: BACKOFF_MIN,
+            reply_spin: Duration::from_secs_f64(cfg.reply_spin_s),
             rx: [0; 512],
         })
-    }
-
-    fn open_port(cfg: &BusConfig) -> Result<SerialStream, BusError> {
-        tokio_serial::new(&cfg.port, cfg.baud)
-            .open_native_async()
-            .map_err(|source| BusError::Open {
-                port: cfg.port.clone(),
-                source,
-            })
     }
 
     fn n(&self) -> usize {
@@ -141,59 +135,26 @@ impl DxlBus {
         Duration::from_secs_f64(bytes as f64 * 10.0 / self.cfg.baud as f64)
     }
 
+    /// The port went away: drop it (reopened with back-off by later calls) and forget what
+    /// the servos were doing.
     fn disconnected(&mut self, reason: String) -> BusError {
-        if self.port.take().is_some() {
-            log::warn!("dynamixel bus {}: disconnected: {reason}", self.cfg.port);
-            self.next_attempt = Instant::now();
-            self.backoff = BACKOFF_MIN;
-        }
         self.decoder.reset();
         self.known = [ServoKnown::default(); MAX_JOINTS];
-        BusError::Disconnected {
-            port: self.cfg.port.clone(),
-            reason,
-        }
+        self.link.lose(Instant::now(), reason)
     }
 
     /// The open port, reopening it (with back-off) if it was lost.
     fn ensure_port(&mut self) -> Result<(), BusError> {
-        if self.port.is_some() {
-            return Ok(());
+        if self.link.reopen_if_due(&self.cfg)? {
+            self.decoder.reset();
         }
-        let now = Instant::now();
-        if now < self.next_attempt {
-            return Err(BusError::Disconnected {
-                port: self.cfg.port.clone(),
-                reason: format!(
-                    "reconnecting; next attempt in {:?}",
-                    self.next_attempt - now
-                ),
-            });
-        }
-        match Self::open_port(&self.cfg) {
-            Ok(p) => {
-                log::info!("dynamixel bus {}: reconnected", self.cfg.port);
-                self.port = Some(p);
-                self.stats.reconnects += 1;
-                self.backoff = BACKOFF_MIN;
-                self.decoder.reset();
-                Ok(())
-            }
-            Err(e) => {
-                self.next_attempt = now + self.backoff;
-                self.backoff = (self.backoff * 2).min(self.backoff_max.max(BACKOFF_MIN));
-                Err(BusError::Disconnected {
-                    port: self.cfg.port.clone(),
-                    reason: format!("reopen failed: {e}"),
-                })
-            }
-        }
+        Ok(())
     }
 
     /// Drop whatever is already waiting (late replies); count what was wrong in it.
     fn drain(&mut self) -> Result<(), BusError> {
         loop {
-            let Some(port) = self.port.as_mut() else {
+            let Some(port) = self.link.port() else {
                 return Ok(());
             };
             match port.try_read(&mut self.rx) {
@@ -212,7 +173,7 @@ impl DxlBus {
         self.ensure_port()?;
         self.drain()?;
         let limit = self.read_timeout + self.wire_time(frame.len());
-        let Some(port) = self.port.as_mut() else {
+        let Some(port) = self.link.port() else {
             return Err(self.disconnected("port closed".into()));
         };
         let res =
@@ -242,19 +203,36 @@ impl DxlBus {
                 done |= on_packet(&p);
             }
         }
+        // The bounded busy-wait: non-blocking reads in a spin loop until then.
+        let spin_end =
+            (!self.reply_spin.is_zero()).then(|| (Instant::now() + self.reply_spin).min(deadline));
         while !done {
-            let Some(port) = self.port.as_mut() else {
+            let Some(port) = self.link.port() else {
                 return Err(self.disconnected("port closed".into()));
             };
-            let res =
-                tokio::time::timeout_at(deadline.into(), AsyncReadExt::read(port, &mut self.rx))
-                    .await;
+            let res = match spin_end {
+                Some(end) if Instant::now() < end => match port.try_read(&mut self.rx) {
+                    Err(e) if !is_gone(&e) => {
+                        std::hint::spin_loop();
+                        continue;
+                    }
+                    r => r,
+                },
+                _ => match tokio::time::timeout_at(
+                    deadline.into(),
+                    AsyncReadExt::read(port, &mut self.rx),
+                )
+                .await
+                {
+                    Err(_elapsed) => return Ok(false),
+                    Ok(r) => r,
+                },
+            };
             let n = match res {
-                Err(_elapsed) => return Ok(false),
-                Ok(Ok(0)) => return Err(self.disconnected("end of file".into())),
-                Ok(Ok(n)) => n,
-                Ok(Err(e)) if is_gone(&e) => return Err(self.disconnected(format!("read: {e}"))),
-                Ok(Err(_)) => continue,
+                Ok(0) => return Err(self.disconnected("end of file".into())),
+                Ok(n) => n,
+                Err(e) if is_gone(&e) => return Err(self.disconnected(format!("read: {e}"))),
+                Err(_) => continue,
             };
             let Self {
                 decoder, stats, rx, ..
@@ -447,7 +425,7 @@ impl DxlBus {
 
     /// The best-effort safe state without awaiting (for `Drop`).
     fn safe_state_now(&mut self) {
-        let Some(port) = self.port.as_mut() else {
+        let Some(port) = self.link.port() else {
             return;
         };
         let n = self.cfg.joints.len();
@@ -482,9 +460,25 @@ impl DxlBus {
             }
         }
         for f in &frames {
-            let _ = std::io::Write::write_all(port, f.as_bytes());
+            match write_unawaited(port, f.as_bytes()) {
+                Ok(k) if k == f.len() => {}
+                Ok(k) => {
+                    log::warn!(
+                        "dynamixel bus {}: safe state on drop: {k} of {} bytes of a frame sent",
+                        self.cfg.port,
+                        f.len()
+                    );
+                    return;
+                }
+                Err(e) => {
+                    log::warn!(
+                        "dynamixel bus {}: safe state on drop not sent: {e}",
+                        self.cfg.port
+                    );
+                    return;
+                }
+            }
         }
-        let _ = std::io::Write::flush(port);
     }
 }
 
@@ -781,24 +775,17 @@ impl ArmBus for DxlBus {
     }
 
     fn command_kinds(&self) -> CommandKinds {
-        CommandKinds {
-            current: true,
-            velocity: true,
-            position: true,
-        }
+        CommandKinds::ALL
     }
 
     fn stats(&self) -> BusStats {
         let d = self.decoder.stats();
-        let (p50, p99, max) = self.rtt.percentiles();
-        BusStats {
-            crc_errors: d.crc_errors,
-            framing_errors: d.framing_errors,
-            rtt_p50_s: p50,
-            rtt_p99_s: p99,
-            rtt_max_s: max,
-            ..self.stats
-        }
+        self.stats.with(
+            d.crc_errors,
+            d.framing_errors,
+            self.link.reconnects(),
+            &self.rtt,
+        )
     }
 }
 
@@ -816,6 +803,7 @@ mod tests {
             read_timeout_s: 0.01,
             reconnect_backoff_max_s: 1.0,
             stream_rate_hz: 0.0,
+            reply_spin_s: 0.0,
             safe_mode: ArmMode::Passive,
             joints: vec![BusJoint {
                 name: "a".into(),
