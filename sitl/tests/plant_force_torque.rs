@@ -232,6 +232,7 @@ fn bravo_bus(path: &std::path::Path) -> BusConfig {
         read_timeout_s: 0.1,
         reconnect_backoff_max_s: 0.2,
         stream_rate_hz: 0.0,
+        reply_spin_s: 0.0,
         safe_mode: ArmMode::Hold,
         joints: ["G", "F", "E", "D", "C", "B"]
             .iter()
