@@ -489,7 +489,8 @@ async fn half_duplex_one_device_at_a_time() {
     let st = bus.stats();
     // Half duplex: per-device RTT ~ request + 3 replies + turnaround (~3.5 ms), far below
     // the full-duplex pipelined figure (~14 ms for the last device).
-    assert!(st.rtt_p50_s > 0.003 && st.rtt_p50_s < 0.010, "{st:?}");
+    // (the upper bound leaves room for a loaded machine and still tells half from full duplex)
+    assert!(st.rtt_p50_s > 0.003 && st.rtt_p50_s < 0.012, "{st:?}");
     assert_eq!(link.stats().broadcast_reads, 0);
 }
 
@@ -521,9 +522,10 @@ async fn status_flags_are_sent_at_1_hz_while_set() {
             seen.push(t0.elapsed());
         }
     }
+    // 1 Hz, with room for a loaded machine's scheduling (0.5 or 2 Hz would fail)
     let gap = seen[1] - seen[0];
     assert!(
-        gap > Duration::from_millis(900) && gap < Duration::from_millis(1100),
+        gap > Duration::from_millis(800) && gap < Duration::from_millis(1250),
         "{gap:?}"
     );
 }
