@@ -583,6 +583,15 @@ pub async fn run(
         seed: scn.seed,
         cycle_rate_hz: stats.rate_hz,
         deadline_misses: stats.deadline_misses,
+        link: Some(report::LinkSummary {
+            stale_cycles: stats.stale_cycles,
+            bus_errors: stats.bus_errors,
+            faults: stats.faults,
+            safe_cycles: stats.safe_cycles,
+            reconnects: stats.reconnects,
+            attitude_messages: stats.attitude_messages,
+            real_time_factor: sys_time.0 / sys_time.1.max(1e-9),
+        }),
     };
     let phases: Vec<_> = scn
         .phase_infos()

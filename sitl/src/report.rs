@@ -67,6 +67,22 @@ pub struct RunMeta {
     pub seed: u64,
     pub cycle_rate_hz: f64,
     pub deadline_misses: u64,
+    /// What the controller saw of its links (real-time runs only).
+    pub link: Option<LinkSummary>,
+}
+
+/// The controller's view of its links over a real-time run: how often the arm's state was
+/// stale, the bus failed, a fault put the arm in its safe mode, the port was reopened; how much
+/// the autopilot said; and how well the plant kept real time.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct LinkSummary {
+    pub stale_cycles: u64,
+    pub bus_errors: u64,
+    pub faults: u64,
+    pub safe_cycles: u64,
+    pub reconnects: u64,
+    pub attitude_messages: u64,
+    pub real_time_factor: f64,
 }
 
 /// Metrics of one phase. `None` (JSON null) where the quantity does not exist (no tool target,
@@ -95,6 +111,9 @@ pub struct Report {
     pub seed: u64,
     pub cycle_rate_hz: f64,
     pub deadline_misses: u64,
+    /// Absent for offline runs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link: Option<LinkSummary>,
     pub phases: Vec<PhaseMetrics>,
 }
 
@@ -203,6 +222,7 @@ pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -
             0.0
         },
         deadline_misses: meta.deadline_misses,
+        link: meta.link,
         phases: out,
     }
 }

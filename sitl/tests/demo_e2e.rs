@@ -70,6 +70,7 @@ fn demo_runs_the_contact_scenario_through_the_real_protocols() {
         "the controller heard the autopilot over MAVLink: {attitude}"
     );
     assert_eq!(rep["scenario"], "contact");
+    assert_eq!(rep["link"]["attitude_messages"].as_u64(), Some(attitude));
     assert_eq!(rep["arm"], "bravo7");
     assert!(rep["controller"].as_str().unwrap().contains("placeholder"));
     let rate = rep["cycle_rate_hz"].as_f64().unwrap();
@@ -147,6 +148,13 @@ fn demo_puts_the_arm_in_its_safe_mode_on_every_fault_and_recovers() {
         held > 10 && held < cycles / 2,
         "{held} of {cycles} cycles held"
     );
+    // report.json carries the same counts
+    let link = &rep["link"];
+    assert_eq!(link["faults"].as_u64(), Some(entries), "{link}");
+    assert_eq!(link["reconnects"].as_u64(), Some(reconnects), "{link}");
+    assert_eq!(link["safe_cycles"].as_u64(), Some(held), "{link}");
+    assert!(link["stale_cycles"].as_u64().unwrap() > 0, "{link}");
+    assert!(link["real_time_factor"].as_f64().unwrap() > 0.5, "{link}");
     // back in control at the end: the rest pose is held again
     let phases = rep["phases"].as_array().unwrap();
     let rest = phases.last().unwrap();

@@ -31,6 +31,7 @@ fn meta() -> RunMeta {
         seed: 9,
         cycle_rate_hz: 200.0,
         deadline_misses: 3,
+        link: None,
     }
 }
 

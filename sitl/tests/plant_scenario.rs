@@ -112,6 +112,7 @@ fn run_contact(seed: u64, duration: f64) -> (String, mavarm_sitl::scenario::RunO
         seed,
         cycle_rate_hz: out.controller_rate_hz,
         deadline_misses: 0,
+        link: None,
     };
     let r = compute(&meta, &out.phases, &out.samples);
     (to_json(&r).unwrap(), out, s)
@@ -158,6 +159,7 @@ fn contact_scenario_reaches_the_wall_and_pushes() {
             seed: 1,
             cycle_rate_hz: 200.0,
             deadline_misses: 0,
+            link: None,
         },
         &out.phases,
         &out.samples,
