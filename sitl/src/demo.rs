@@ -136,6 +136,13 @@ impl SafetyLatch {
         }
     }
 
+    /// Hold the arm for `f` from now on, whatever the latch thought (e.g. enabling it again
+    /// failed); the clean count starts again.
+    pub fn hold(&mut self, f: Fault) {
+        self.safe = Some(f);
+        self.clean = 0;
+    }
+
     /// The fault the arm is held for, if it is.
     pub fn fault(&self) -> Option<Fault> {
         self.safe
@@ -375,7 +382,7 @@ async fn run_hold_controller(
                 }
                 Err(e) => {
                     log::warn!("controller: could not enable the arm again: {e}");
-                    latch = SafetyLatch::new(STALE_GRACE_S, RESUME_AFTER);
+                    latch.hold(Fault::LinkLost);
                     safe_pending = true;
                 }
             },
@@ -702,6 +709,19 @@ mod tests {
         );
         assert_eq!(l.assess(4.0 * DT, false, false, None), Verdict::Holding);
         assert_eq!(l.fault(), Some(Fault::LinkLost));
+    }
+
+    #[test]
+    fn a_failed_resume_holds_again() {
+        let mut l = SafetyLatch::new(0.25, 1);
+        assert_eq!(
+            l.assess(0.0, false, false, None),
+            Verdict::Enter(Fault::LinkLost)
+        );
+        assert_eq!(l.assess(DT, true, true, None), Verdict::Resume);
+        l.hold(Fault::LinkLost);
+        assert_eq!(l.fault(), Some(Fault::LinkLost));
+        assert_eq!(l.assess(2.0 * DT, true, true, None), Verdict::Resume);
     }
 
     #[test]
