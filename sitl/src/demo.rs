@@ -564,7 +564,11 @@ pub async fn run(
     println!("controller: {HOLD_CONTROLLER}");
     let stats =
         run_hold_controller(&sys, end, &format!("tcpout:{tcp}"), opts.progress_every_s).await;
-    let sys_time = (sys.now_s(), sys.clock.wall_s());
+    let (sim_s, wall_s, rtf) = (
+        sys.now_s(),
+        sys.clock.wall_s(),
+        sys.clock.real_time_factor(),
+    );
     let scn = sys.scenario.clone();
     let arm_name = sys.arm_file.name.clone();
     let samples = sys.stop();
@@ -575,9 +579,7 @@ pub async fn run(
     );
     println!(
         "sim: {:.1} s simulated in {:.1} s (real-time factor {:.2})",
-        sys_time.0,
-        sys_time.1,
-        sys_time.0 / sys_time.1.max(1e-9)
+        sim_s, wall_s, rtf
     );
     println!(
         "controller: {} faults answered with the safe mode, {} cycles in it, {} reconnects of the serial port",
@@ -597,7 +599,7 @@ pub async fn run(
             safe_cycles: stats.safe_cycles,
             reconnects: stats.reconnects,
             attitude_messages: stats.attitude_messages,
-            real_time_factor: sys_time.0 / sys_time.1.max(1e-9),
+            real_time_factor: rtf,
         }),
     };
     let phases: Vec<_> = scn
