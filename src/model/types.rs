@@ -5,6 +5,12 @@ use nalgebra::{Isometry3, Matrix3, SMatrix, Vector3, Vector6};
 /// Most joints a model holds.
 pub const MAX_DOF: usize = 8;
 
+/// Standard gravity, m/s² (the one definition in the project).
+pub const STANDARD_GRAVITY_M_S2: f64 = 9.80665;
+
+/// Density of sea water, kg/m³ (the default water; fresh water is 1000).
+pub const SEA_WATER_DENSITY_KG_M3: f64 = 1025.0;
+
 /// Strips per cylinder in the quadratic normal drag (midpoint rule along the axis).
 pub const DRAG_STRIPS: usize = 4;
 
