@@ -23,5 +23,8 @@
 
 pub mod arm;
 pub mod config;
+pub mod control;
+pub mod joints;
 pub mod link;
 pub mod model;
+pub mod runtime;

@@ -7,6 +7,8 @@
 //! [`ConfigError`] always names the file.
 
 mod arm;
+mod bus;
+mod joint_map;
 pub mod to_model;
 
 use std::path::{Path, PathBuf};
@@ -14,8 +16,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 pub use arm::*;
-
-use crate::arm::BusConfig;
+pub use bus::{BusConfig, BusJoint, Protocol};
+pub use joint_map::{JointMap, JointRole, MappedJoint};
 
 /// A configuration error: which file, which field, what is wrong.
 #[derive(Debug, thiserror::Error)]
@@ -50,7 +52,8 @@ impl FieldError {
             message: message.into(),
         }
     }
-    fn in_file(self, file: &Path) -> ConfigError {
+    /// This error in `file`.
+    pub fn in_file(self, file: &Path) -> ConfigError {
         ConfigError::Invalid {
             file: file.to_owned(),
             field: self.field,
@@ -58,6 +61,14 @@ impl FieldError {
         }
     }
 }
+
+impl std::fmt::Display for FieldError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.field, self.message)
+    }
+}
+
+impl std::error::Error for FieldError {}
 
 pub(crate) fn read_toml<T: for<'de> Deserialize<'de>>(file: &Path) -> Result<T, ConfigError> {
     let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Read {
@@ -71,7 +82,7 @@ pub(crate) fn read_toml<T: for<'de> Deserialize<'de>>(file: &Path) -> Result<T, 
 }
 
 fn default_density() -> f64 {
-    1025.0
+    crate::model::SEA_WATER_DENSITY_KG_M3
 }
 fn default_true() -> bool {
     true
@@ -122,6 +133,67 @@ impl Default for ModelConfig {
     }
 }
 
+fn default_stale_grace_s() -> f64 {
+    0.25
+}
+fn default_resume_after_cycles() -> u32 {
+    5
+}
+fn default_health_poll_s() -> f64 {
+    1.0
+}
+
+/// `[supervisor]`: when the arm goes to its safe mode and when it comes back.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupervisorConfig {
+    /// Joints may go unrefreshed this long before the arm is put in its safe mode, s (shorter
+    /// stale spells only skip the cycle's commands).
+    #[serde(default = "default_stale_grace_s")]
+    pub stale_grace_s: f64,
+    /// Clean cycles in a row after a fault before the arm is controlled again.
+    #[serde(default = "default_resume_after_cycles")]
+    pub resume_after_cycles: u32,
+    /// How often the devices' health (temperatures, hardware flags) is polled, s.
+    #[serde(default = "default_health_poll_s")]
+    pub health_poll_s: f64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            stale_grace_s: default_stale_grace_s(),
+            resume_after_cycles: default_resume_after_cycles(),
+            health_poll_s: default_health_poll_s(),
+        }
+    }
+}
+
+impl SupervisorConfig {
+    /// Range checks; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if !(self.stale_grace_s.is_finite() && (0.0..=10.0).contains(&self.stale_grace_s)) {
+            return Err(FieldError::new(
+                "supervisor.stale_grace_s",
+                format!("must be in [0, 10], got {}", self.stale_grace_s),
+            ));
+        }
+        if self.resume_after_cycles == 0 {
+            return Err(FieldError::new(
+                "supervisor.resume_after_cycles",
+                "must be >= 1",
+            ));
+        }
+        if !(self.health_poll_s.is_finite() && self.health_poll_s > 0.0) {
+            return Err(FieldError::new(
+                "supervisor.health_poll_s",
+                format!("must be > 0, got {}", self.health_poll_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The controller's configuration file as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -131,6 +203,8 @@ pub struct ConfigFile {
     pub water: WaterConfig,
     #[serde(default)]
     pub model: ModelConfig,
+    #[serde(default)]
+    pub supervisor: SupervisorConfig,
     pub bus: BusConfig,
 }
 
@@ -140,9 +214,12 @@ pub struct Config {
     pub file: PathBuf,
     pub water: WaterConfig,
     pub model: ModelConfig,
+    pub supervisor: SupervisorConfig,
     pub bus: BusConfig,
     pub arm_file: PathBuf,
     pub arm: ArmFile,
+    /// The bus's joints resolved against the arm's, once (see [`JointMap`]).
+    pub joint_map: JointMap,
 }
 
 impl Config {
@@ -166,51 +243,18 @@ impl Config {
             .in_file(file));
         }
         let bus = raw.bus;
-        bus.validate().map_err(|m| {
-            let (field, message) = m.split_once(": ").unwrap_or(("bus", m.as_str()));
-            FieldError::new(field, message).in_file(file)
-        })?;
-        // Every bus joint must be one of the arm's joints (or its jaws), and every arm joint
-        // must be on the bus.
-        let known: Vec<&str> = arm
-            .joint
-            .iter()
-            .map(|j| j.name.as_str())
-            .chain(arm.jaw.as_ref().map(|_| JAW_NAME))
-            .collect();
-        for (i, j) in bus.joints.iter().enumerate() {
-            if !known.contains(&j.name.as_str()) {
-                return Err(FieldError::new(
-                    format!("bus.joints[{i}].name"),
-                    format!(
-                        "unknown joint {:?}: the arm {} has {}",
-                        j.name,
-                        arm.name,
-                        known.join(", ")
-                    ),
-                )
-                .in_file(file));
-            }
-        }
-        for j in &arm.joint {
-            if !bus.joints.iter().any(|b| b.name == j.name) {
-                return Err(FieldError::new(
-                    "bus.joints",
-                    format!(
-                        "joint {:?} of the arm {} is not on the bus",
-                        j.name, arm.name
-                    ),
-                )
-                .in_file(file));
-            }
-        }
+        bus.validate().map_err(|e| e.in_file(file))?;
+        raw.supervisor.validate().map_err(|e| e.in_file(file))?;
+        let joint_map = JointMap::resolve(&arm, &bus, &arm_file).map_err(|e| e.in_file(file))?;
         Ok(Self {
             file: file.to_owned(),
             water,
             model: raw.model,
+            supervisor: raw.supervisor,
             bus,
             arm_file,
             arm,
+            joint_map,
         })
     }
 }

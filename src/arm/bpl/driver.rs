@@ -131,7 +131,8 @@ impl BplBus {
     /// Open the port. With streaming configured, the devices are told to stream position,
     /// velocity and current. Opening never moves the arm.
     pub async fn open(cfg: &BusConfig) -> Result<Self, BusError> {
-        cfg.validate().map_err(BusError::Config)?;
+        cfg.validate()
+            .map_err(|e| BusError::Config(e.to_string()))?;
         if cfg.protocol != Protocol::Bpl {
             return Err(BusError::Config(format!(
                 "bus.protocol: {:?} given to the BPL driver",

@@ -92,7 +92,8 @@ fn is_gone(e: &std::io::Error) -> bool {
 impl DxlBus {
     /// Open the port. Opening does not move the arm (it does not even talk to it).
     pub fn open(cfg: &BusConfig) -> Result<Self, BusError> {
-        cfg.validate().map_err(BusError::Config)?;
+        cfg.validate()
+            .map_err(|e| BusError::Config(e.to_string()))?;
         if cfg.protocol != crate::arm::Protocol::Dxl {
             return Err(BusError::Config(
                 "bus.protocol: DxlBus needs \"dxl\"".into(),

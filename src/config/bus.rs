@@ -1,0 +1,326 @@
+//! `[bus]`: which wire the arm is on, and its joints in BUS order (the order the devices are
+//! addressed in, which need not be the arm description's base-to-tip order: the
+//! [`JointMap`](super::JointMap) resolves one into the other at load, by name).
+
+use serde::{Deserialize, Serialize};
+
+use super::FieldError;
+use crate::joints::{ArmMode, Transmission, MAX_JOINTS};
+
+/// Which protocol a bus speaks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// Reach Robotics serial protocol (Alpha 5, Bravo 7).
+    Bpl,
+    /// ROBOTIS Dynamixel Protocol 2.0.
+    Dxl,
+}
+
+fn default_one() -> f64 {
+    1.0
+}
+fn default_read_timeout_s() -> f64 {
+    0.01
+}
+fn default_backoff_max_s() -> f64 {
+    2.0
+}
+fn default_safe_mode() -> ArmMode {
+    ArmMode::Hold
+}
+
+/// One joint on the bus. The joint value the controller sees is
+/// `direction * scale * device_value + offset` (offset in rad, or m for the jaws), where
+/// `device_value` is already SI (the codec converts mm, ticks, 0.229 rpm, ...).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusJoint {
+    /// Joint name, as in the arm description ("E", "G", ..., "jaw").
+    pub name: String,
+    /// Must agree with the arm description's `device_id` for this joint.
+    pub device_id: u8,
+    #[serde(default = "default_one")]
+    pub scale: f64,
+    #[serde(default)]
+    pub offset: f64,
+    /// +1 or -1.
+    #[serde(default = "default_one")]
+    pub direction: f64,
+    /// The jaws: a linear axis (m, m/s; BPL reports mm). Must be true for the jaws and only
+    /// for them.
+    #[serde(default)]
+    pub linear: bool,
+}
+
+impl BusJoint {
+    /// A rotary joint with the identity mapping.
+    pub fn new(name: &str, device_id: u8) -> Self {
+        Self {
+            name: name.into(),
+            device_id,
+            scale: 1.0,
+            offset: 0.0,
+            direction: 1.0,
+            linear: false,
+        }
+    }
+    /// The jaws (a linear axis) with the identity mapping.
+    pub fn jaw(device_id: u8) -> Self {
+        Self {
+            linear: true,
+            ..Self::new(super::JAW_NAME, device_id)
+        }
+    }
+    /// The device half of this joint's transmission (no torque constant: that is the arm's).
+    pub fn transmission(&self) -> Transmission {
+        Transmission::device(self.scale, self.offset, self.direction)
+    }
+    /// Device (SI) position to joint position.
+    pub fn position_from_device(&self, device: f64) -> f64 {
+        self.transmission().position_from_device(device)
+    }
+    /// Joint position to device (SI) position.
+    pub fn position_to_device(&self, joint: f64) -> f64 {
+        self.transmission().position_to_device(joint)
+    }
+    /// Device velocity to the joint's sense.
+    pub fn rate_from_device(&self, device: f64) -> f64 {
+        self.transmission().rate_from_device(device)
+    }
+    /// Joint velocity to device velocity.
+    pub fn rate_to_device(&self, joint: f64) -> f64 {
+        self.transmission().rate_to_device(joint)
+    }
+    /// Motor currents carry only the direction (their scale is the device's own).
+    pub fn current_from_device(&self, device_a: f64) -> f64 {
+        self.transmission().current_from_device(device_a)
+    }
+    pub fn current_to_device(&self, joint_a: f64) -> f64 {
+        self.transmission().current_to_device(joint_a)
+    }
+}
+
+/// The `[bus]` section of the controller's config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    pub protocol: Protocol,
+    /// Serial device; prefer `/dev/serial/by-id/...`, which survives re-enumeration.
+    pub port: String,
+    pub baud: u32,
+    /// RS-485 half duplex: one request in flight at a time, never the broadcast id for reads.
+    #[serde(default)]
+    pub half_duplex: bool,
+    /// Bound on every reply wait, s.
+    #[serde(default = "default_read_timeout_s")]
+    pub read_timeout_s: f64,
+    /// Longest pause between reopen attempts after a disconnect, s.
+    #[serde(default = "default_backoff_max_s")]
+    pub reconnect_backoff_max_s: f64,
+    /// BPL only: ask the devices to stream position/velocity/current at this rate (Hz)
+    /// instead of polling them (0 = poll).
+    #[serde(default)]
+    pub stream_rate_hz: f64,
+    /// Dynamixel only: how long each wait for status replies busy-waits (non-blocking reads in
+    /// a spin loop) before it sleeps on the port, s; 0 (the default) never spins. This costs
+    /// CPU, up to a whole core while replies are awaited; it pays only where waking a sleeping
+    /// thread takes longer than the replies do (a virtual machine's idle vCPU, deep C-states).
+    /// At most 0.01.
+    #[serde(default)]
+    pub reply_spin_s: f64,
+    /// The mode the arm is left in when the driver is dropped or faults.
+    #[serde(default = "default_safe_mode")]
+    pub safe_mode: ArmMode,
+    /// Joints in bus order (any order: they are matched to the arm's joints by name).
+    pub joints: Vec<BusJoint>,
+}
+
+impl BusConfig {
+    /// A bus with the defaults of a config file that gives only these three keys, and no
+    /// joints yet (add them with [`BusConfig::joint`] or by pushing to `joints`).
+    pub fn new(protocol: Protocol, port: impl Into<String>, baud: u32) -> Self {
+        Self {
+            protocol,
+            port: port.into(),
+            baud,
+            half_duplex: false,
+            read_timeout_s: default_read_timeout_s(),
+            reconnect_backoff_max_s: default_backoff_max_s(),
+            stream_rate_hz: 0.0,
+            reply_spin_s: 0.0,
+            safe_mode: default_safe_mode(),
+            joints: Vec::new(),
+        }
+    }
+
+    /// This bus with one more joint.
+    pub fn joint(mut self, j: BusJoint) -> Self {
+        self.joints.push(j);
+        self
+    }
+
+    /// Structural checks; the error names the field (`bus.…`).
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if self.joints.is_empty() {
+            return Err(FieldError::new(
+                "bus.joints",
+                "at least one joint is needed",
+            ));
+        }
+        if self.joints.len() > MAX_JOINTS {
+            return Err(FieldError::new(
+                "bus.joints",
+                format!("{} joints, at most {MAX_JOINTS}", self.joints.len()),
+            ));
+        }
+        if self.baud == 0 {
+            return Err(FieldError::new("bus.baud", "must be > 0"));
+        }
+        if !(self.read_timeout_s > 0.0 && self.read_timeout_s.is_finite()) {
+            return Err(FieldError::new(
+                "bus.read_timeout_s",
+                format!("must be > 0, got {}", self.read_timeout_s),
+            ));
+        }
+        if !(self.reconnect_backoff_max_s >= 0.0 && self.reconnect_backoff_max_s.is_finite()) {
+            return Err(FieldError::new(
+                "bus.reconnect_backoff_max_s",
+                format!("must be >= 0, got {}", self.reconnect_backoff_max_s),
+            ));
+        }
+        if !(self.stream_rate_hz >= 0.0 && self.stream_rate_hz <= 255.0) {
+            return Err(FieldError::new(
+                "bus.stream_rate_hz",
+                format!("must be in [0, 255], got {}", self.stream_rate_hz),
+            ));
+        }
+        if !(self.reply_spin_s >= 0.0 && self.reply_spin_s <= 0.01) {
+            return Err(FieldError::new(
+                "bus.reply_spin_s",
+                format!("must be in [0, 0.01], got {}", self.reply_spin_s),
+            ));
+        }
+        if !matches!(self.safe_mode, ArmMode::Hold | ArmMode::Passive) {
+            return Err(FieldError::new(
+                "bus.safe_mode",
+                "must be \"hold\" or \"passive\"",
+            ));
+        }
+        for (i, j) in self.joints.iter().enumerate() {
+            if j.direction != 1.0 && j.direction != -1.0 {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].direction"),
+                    format!("must be 1 or -1, got {}", j.direction),
+                ));
+            }
+            if !(j.scale.is_finite() && j.scale > 0.0) {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].scale"),
+                    format!("must be > 0, got {}", j.scale),
+                ));
+            }
+            if !j.offset.is_finite() {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].offset"),
+                    format!("must be finite, got {}", j.offset),
+                ));
+            }
+            if let Some(k) = self.joints[..i]
+                .iter()
+                .position(|o| o.device_id == j.device_id)
+            {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].device_id"),
+                    format!("{} is also bus.joints[{k}]'s device id", j.device_id),
+                ));
+            }
+            if let Some(k) = self.joints[..i].iter().position(|o| o.name == j.name) {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].name"),
+                    format!("{:?} is also bus.joints[{k}]'s name", j.name),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reply_spin_defaults_to_off_and_is_bounded() {
+        let text = r#"
+            protocol = "dxl"
+            port = "/dev/ttyUSB0"
+            baud = 4000000
+            joints = [{ name = "E", device_id = 1 }]
+        "#;
+        let mut cfg: BusConfig = toml::from_str(text).unwrap();
+        assert_eq!(cfg.reply_spin_s, 0.0);
+        assert_eq!(cfg.validate(), Ok(()));
+        cfg.reply_spin_s = 0.001;
+        assert_eq!(cfg.validate(), Ok(()));
+        for bad in [-1e-6, 0.011, f64::NAN] {
+            cfg.reply_spin_s = bad;
+            let e = cfg.validate().unwrap_err();
+            assert_eq!(e.field, "bus.reply_spin_s", "{e:?}");
+        }
+    }
+
+    #[test]
+    fn the_builder_matches_a_minimal_file() {
+        let text = r#"
+            protocol = "bpl"
+            port = "/dev/ttyUSB0"
+            baud = 115200
+            joints = [{ name = "E", device_id = 5 }, { name = "jaw", device_id = 1, linear = true }]
+        "#;
+        let from_file: BusConfig = toml::from_str(text).unwrap();
+        let built = BusConfig::new(Protocol::Bpl, "/dev/ttyUSB0", 115200)
+            .joint(BusJoint::new("E", 5))
+            .joint(BusJoint::jaw(1));
+        assert_eq!(from_file, built);
+    }
+
+    #[test]
+    fn each_structural_error_names_its_field() {
+        let good = BusConfig::new(Protocol::Bpl, "p", 115200)
+            .joint(BusJoint::new("E", 5))
+            .joint(BusJoint::new("D", 4));
+        assert_eq!(good.validate(), Ok(()));
+        let cases: [(&str, fn(&mut BusConfig)); 8] = [
+            ("bus.joints", |c| c.joints.clear()),
+            ("bus.baud", |c| c.baud = 0),
+            ("bus.read_timeout_s", |c| c.read_timeout_s = 0.0),
+            ("bus.stream_rate_hz", |c| c.stream_rate_hz = 300.0),
+            ("bus.safe_mode", |c| c.safe_mode = ArmMode::Enabled),
+            ("bus.joints[1].direction", |c| c.joints[1].direction = 2.0),
+            ("bus.joints[1].device_id", |c| c.joints[1].device_id = 5),
+            ("bus.joints[1].name", |c| c.joints[1].name = "E".into()),
+        ];
+        for (field, edit) in cases {
+            let mut c = good.clone();
+            edit(&mut c);
+            let e = c.validate().unwrap_err();
+            assert_eq!(e.field, field, "{e:?}");
+        }
+    }
+
+    #[test]
+    fn joint_mapping_round_trips() {
+        let j = BusJoint {
+            scale: 2.0,
+            offset: 0.3,
+            direction: -1.0,
+            ..BusJoint::new("E", 5)
+        };
+        let q = 1.234;
+        assert!((j.position_from_device(j.position_to_device(q)) - q).abs() < 1e-12);
+        assert!((j.rate_from_device(j.rate_to_device(q)) - q).abs() < 1e-12);
+        assert_eq!(j.position_from_device(0.0), 0.3);
+        assert_eq!(j.current_from_device(1.0), -1.0);
+    }
+}

@@ -1,0 +1,406 @@
+//! The joint map: the arm description's joints (model order, base to tip), the jaws and the
+//! bus's joints (bus order) resolved into one another ONCE, at load, by name.
+//!
+//! Policy: the bus may list its joints in any order (a daisy chain's order is the wiring's, not
+//! the kinematics'); each bus joint is matched to the arm's joint of the same name and the map
+//! carries the permutation, so bus index `i` is never taken for model joint `i`. What cannot be
+//! mapped is refused, naming the field and both values: a name the arm does not have, an arm
+//! joint missing from the bus, a device id that differs from the arm description's, a `linear`
+//! flag that does not fit the joint's role. The jaws are found by their role (the arm's `[jaw]`,
+//! named `jaw` on the bus), wherever they sit on the bus; a bus without them is allowed.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::{ArmFile, BusConfig, FieldError, JAW_NAME};
+use crate::joints::{ArmState, JointCommand, JointLimits, JointVec, Transmission, MAX_JOINTS};
+
+/// What a bus joint is to the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum JointRole {
+    /// Joint `k` of the model (the arm description's `joint[k]`).
+    Model(usize),
+    /// The jaws.
+    Jaw,
+}
+
+/// One bus joint, resolved.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MappedJoint {
+    pub name: String,
+    pub device_id: u8,
+    /// Its index in `[bus].joints`.
+    pub bus_index: usize,
+    pub role: JointRole,
+    /// Device units and motor current to joint units and torque.
+    pub transmission: Transmission,
+    pub limits: JointLimits,
+}
+
+/// The resolved joint map of one arm on one bus.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointMap {
+    dof: usize,
+    /// Bus order.
+    joints: Vec<MappedJoint>,
+    /// `model_to_bus[k]`: the bus index of model joint `k`.
+    model_to_bus: [usize; MAX_JOINTS],
+    jaw: Option<usize>,
+}
+
+impl JointMap {
+    /// Match `bus` to `arm`; `arm_file` names the arm description in the messages.
+    pub fn resolve(arm: &ArmFile, bus: &BusConfig, arm_file: &Path) -> Result<Self, FieldError> {
+        let dof = arm.joint.len();
+        if dof > MAX_JOINTS {
+            return Err(FieldError::new(
+                "arm.file",
+                format!("{}: {dof} joints, at most {MAX_JOINTS}", arm_file.display()),
+            ));
+        }
+        let mut model_to_bus = [usize::MAX; MAX_JOINTS];
+        let mut jaw = None;
+        let mut joints = Vec::with_capacity(bus.joints.len());
+        for (i, b) in bus.joints.iter().enumerate() {
+            let field = |f: &str| format!("bus.joints[{i}].{f}");
+            let (role, arm_id, transmission, limits) = if b.name == JAW_NAME {
+                let Some(j) = &arm.jaw else {
+                    return Err(FieldError::new(
+                        field("name"),
+                        format!(
+                            "\"jaw\": the arm {} ({}) has no [jaw]",
+                            arm.name,
+                            arm_file.display()
+                        ),
+                    ));
+                };
+                if !b.linear {
+                    return Err(FieldError::new(
+                        field("linear"),
+                        "false, but the jaws are a linear axis: set linear = true",
+                    ));
+                }
+                jaw = Some(i);
+                let limits = JointLimits::default()
+                    .with_position(j.position_min_m, j.position_max_m)
+                    .with_velocity(j.velocity_max_m_s)
+                    .with_current(j.current_max_a);
+                (JointRole::Jaw, j.device_id, b.transmission(), limits)
+            } else {
+                let Some(k) = arm.joint.iter().position(|j| j.name == b.name) else {
+                    let mut known: Vec<&str> = arm.joint.iter().map(|j| j.name.as_str()).collect();
+                    if arm.jaw.is_some() {
+                        known.push(JAW_NAME);
+                    }
+                    return Err(FieldError::new(
+                        field("name"),
+                        format!(
+                            "unknown joint {:?}: the arm {} has {}",
+                            b.name,
+                            arm.name,
+                            known.join(", ")
+                        ),
+                    ));
+                };
+                if b.linear {
+                    return Err(FieldError::new(
+                        field("linear"),
+                        format!(
+                            "true, but joint {:?} is rotary (only the jaws are linear)",
+                            b.name
+                        ),
+                    ));
+                }
+                let a = &arm.joint[k];
+                model_to_bus[k] = i;
+                let mut limits = JointLimits::default()
+                    .with_velocity(a.velocity_max_rad_s)
+                    .with_effort(a.effort_max_nm)
+                    .with_current(a.current_max_a);
+                if let (false, Some(lo), Some(hi)) =
+                    (a.continuous, a.position_min_rad, a.position_max_rad)
+                {
+                    limits = limits.with_position(lo, hi);
+                }
+                let transmission = Transmission {
+                    motor_torque_constant_nm_per_a: a.motor_torque_constant_nm_per_a,
+                    gear_ratio: a.gear_ratio,
+                    efficiency: a.efficiency,
+                    ..b.transmission()
+                };
+                (JointRole::Model(k), a.device_id, transmission, limits)
+            };
+            if b.device_id != arm_id {
+                return Err(FieldError::new(
+                    field("device_id"),
+                    format!(
+                        "{}, but {} gives joint {:?} device_id {arm_id}: a device id given twice must agree",
+                        b.device_id,
+                        arm_file.display(),
+                        b.name
+                    ),
+                ));
+            }
+            joints.push(MappedJoint {
+                name: b.name.clone(),
+                device_id: b.device_id,
+                bus_index: i,
+                role,
+                transmission,
+                limits,
+            });
+        }
+        for (k, j) in arm.joint.iter().enumerate() {
+            if model_to_bus[k] == usize::MAX {
+                return Err(FieldError::new(
+                    "bus.joints",
+                    format!(
+                        "joint {:?} of the arm {} ({}) is not on the bus",
+                        j.name,
+                        arm.name,
+                        arm_file.display()
+                    ),
+                ));
+            }
+        }
+        Ok(Self {
+            dof,
+            joints,
+            model_to_bus,
+            jaw,
+        })
+    }
+
+    /// Joints of the model (the jaws excluded).
+    pub fn dof(&self) -> usize {
+        self.dof
+    }
+    /// Joints on the bus (the jaws included when they are on it).
+    pub fn bus_len(&self) -> usize {
+        self.joints.len()
+    }
+    /// The bus joints, in bus order.
+    pub fn bus_joints(&self) -> &[MappedJoint] {
+        &self.joints
+    }
+    /// Model joint `k` (panics past [`JointMap::dof`], a programming error).
+    pub fn model_joint(&self, k: usize) -> &MappedJoint {
+        &self.joints[self.model_to_bus[k]]
+    }
+    /// The bus index of model joint `k`.
+    pub fn bus_index(&self, k: usize) -> usize {
+        self.model_to_bus[k]
+    }
+    /// The jaws, when they are on the bus.
+    pub fn jaw(&self) -> Option<&MappedJoint> {
+        self.jaw.map(|i| &self.joints[i])
+    }
+
+    /// The model joints' limits, in model order.
+    pub fn model_limits(&self) -> [JointLimits; MAX_JOINTS] {
+        let mut out = [JointLimits::default(); MAX_JOINTS];
+        for (k, o) in out.iter_mut().enumerate().take(self.dof) {
+            *o = self.model_joint(k).limits;
+        }
+        out
+    }
+    /// The model joints' transmissions, in model order.
+    pub fn model_transmissions(&self) -> [Transmission; MAX_JOINTS] {
+        let mut out = [Transmission::default(); MAX_JOINTS];
+        for (k, o) in out.iter_mut().enumerate().take(self.dof) {
+            *o = self.model_joint(k).transmission;
+        }
+        out
+    }
+
+    /// The model joints' positions, velocities and motor currents out of a bus-order state.
+    /// Returns true when every model joint is fresh.
+    pub fn model_state(
+        &self,
+        s: &ArmState,
+        q: &mut JointVec,
+        qd: &mut JointVec,
+        current_a: &mut JointVec,
+    ) -> bool {
+        *q = JointVec::zeros(self.dof);
+        *qd = JointVec::zeros(self.dof);
+        *current_a = JointVec::zeros(self.dof);
+        let mut fresh = true;
+        for k in 0..self.dof {
+            let j = &s.joints[self.model_to_bus[k]];
+            q[k] = j.position;
+            qd[k] = j.velocity;
+            current_a[k] = j.current_a;
+            fresh &= !j.stale && self.model_to_bus[k] < s.n;
+        }
+        fresh
+    }
+
+    /// Bus-order commands from model-order ones and the jaws' command (`None` leaves a joint
+    /// as it is). Entries past [`JointMap::bus_len`] are set to `None`.
+    pub fn bus_commands(
+        &self,
+        model: &[JointCommand],
+        jaw: JointCommand,
+        out: &mut [JointCommand; MAX_JOINTS],
+    ) {
+        *out = [JointCommand::None; MAX_JOINTS];
+        for (k, c) in model.iter().enumerate().take(self.dof) {
+            out[self.model_to_bus[k]] = *c;
+        }
+        if let Some(i) = self.jaw {
+            out[i] = jaw;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{BusJoint, Protocol};
+    use crate::joints::JointState;
+
+    fn alpha5() -> ArmFile {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/arms/alpha5.toml");
+        ArmFile::load(&p).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn bus(joints: &[(&str, u8)]) -> BusConfig {
+        let mut b = BusConfig::new(Protocol::Bpl, "/dev/null", 115200);
+        for (name, id) in joints {
+            b = b.joint(if *name == "jaw" {
+                BusJoint::jaw(*id)
+            } else {
+                BusJoint::new(name, *id)
+            });
+        }
+        b
+    }
+
+    const FILE: &str = "arms/alpha5.toml";
+
+    #[test]
+    fn a_reversed_bus_maps_each_joint_to_its_model_index() {
+        let arm = alpha5();
+        // model order E D C B (ids 5 4 3 2), the jaws (1) first on the bus
+        let b = bus(&[("jaw", 1), ("B", 2), ("C", 3), ("D", 4), ("E", 5)]);
+        let map = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap();
+        assert_eq!(map.dof(), 4);
+        assert_eq!(map.bus_len(), 5);
+        assert_eq!(map.jaw().map(|j| j.bus_index), Some(0));
+        for (k, name) in ["E", "D", "C", "B"].iter().enumerate() {
+            assert_eq!(map.model_joint(k).name, *name);
+            assert_eq!(map.model_joint(k).role, JointRole::Model(k));
+            assert_eq!(map.bus_index(k), 4 - k);
+        }
+        // a bus-order state becomes model order
+        let mut s = ArmState {
+            n: 5,
+            ..ArmState::default()
+        };
+        for (i, j) in s.joints.iter_mut().enumerate().take(5) {
+            *j = JointState {
+                position: i as f64,
+                velocity: 10.0 * i as f64,
+                current_a: 0.1 * i as f64,
+                stamp: None,
+                stale: false,
+            };
+        }
+        let (mut q, mut qd, mut ia) = (JointVec::zeros(0), JointVec::zeros(0), JointVec::zeros(0));
+        assert!(map.model_state(&s, &mut q, &mut qd, &mut ia));
+        assert_eq!(&q[..], &[4.0, 3.0, 2.0, 1.0]);
+        assert_eq!(&qd[..], &[40.0, 30.0, 20.0, 10.0]);
+        s.joints[0].stale = true; // the jaws' staleness does not matter to the model
+        assert!(map.model_state(&s, &mut q, &mut qd, &mut ia));
+        s.joints[4].stale = true; // E's does
+        assert!(!map.model_state(&s, &mut q, &mut qd, &mut ia));
+        // model-order commands land on the right bus slots
+        let model = [
+            JointCommand::Current(1.0),
+            JointCommand::Current(2.0),
+            JointCommand::Current(3.0),
+            JointCommand::Current(4.0),
+        ];
+        let mut out = [JointCommand::None; MAX_JOINTS];
+        map.bus_commands(&model, JointCommand::Position(0.01), &mut out);
+        assert_eq!(out[0], JointCommand::Position(0.01));
+        assert_eq!(out[4], JointCommand::Current(1.0)); // E
+        assert_eq!(out[1], JointCommand::Current(4.0)); // B
+        assert_eq!(out[5], JointCommand::None);
+    }
+
+    #[test]
+    fn transmissions_and_limits_come_from_both_files() {
+        let arm = alpha5();
+        let mut b = bus(&[("E", 5), ("D", 4), ("C", 3), ("B", 2), ("jaw", 1)]);
+        b.joints[1].direction = -1.0;
+        let map = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap();
+        let d = map.model_joint(1);
+        assert_eq!(d.transmission.direction, -1.0);
+        let a = &arm.joint[1];
+        assert!(
+            (d.transmission.torque_per_amp_nm_per_a() - a.torque_per_amp_nm_per_a()).abs() < 1e-12
+        );
+        assert_eq!(d.limits.max_effort, a.effort_max_nm);
+        assert_eq!(d.limits.max_current, a.current_max_a);
+        let jaw = map.jaw().unwrap();
+        assert_eq!(jaw.role, JointRole::Jaw);
+        assert!(jaw.limits.has_position_limits && !jaw.limits.has_effort_limits);
+    }
+
+    #[test]
+    fn every_mismatch_is_refused_with_its_field_and_both_values() {
+        let arm = alpha5();
+        let cases: [(&[(&str, u8)], &str, &[&str]); 4] = [
+            (
+                &[("E", 5), ("D", 4), ("C", 9), ("B", 2)],
+                "bus.joints[2].device_id",
+                &["9", "device_id 3", FILE],
+            ),
+            (
+                &[("E", 5), ("D", 4), ("C", 3), ("Z", 2)],
+                "bus.joints[3].name",
+                &["\"Z\"", "E, D, C, B, jaw"],
+            ),
+            (
+                &[("E", 5), ("D", 4), ("C", 3)],
+                "bus.joints",
+                &["\"B\"", "not on the bus"],
+            ),
+            (
+                &[("E", 5), ("D", 4), ("C", 3), ("B", 2), ("jaw", 7)],
+                "bus.joints[4].device_id",
+                &["7", "device_id 1"],
+            ),
+        ];
+        for (joints, field, words) in cases {
+            let e = JointMap::resolve(&arm, &bus(joints), Path::new(FILE)).unwrap_err();
+            assert_eq!(e.field, field, "{e:?}");
+            for w in words {
+                assert!(e.message.contains(w), "{w:?} not in {e:?}");
+            }
+        }
+        // the linear flag must fit the role
+        let mut b = bus(&[("E", 5), ("D", 4), ("C", 3), ("B", 2), ("jaw", 1)]);
+        b.joints[4].linear = false;
+        let e = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap_err();
+        assert_eq!(e.field, "bus.joints[4].linear");
+        b.joints[4].linear = true;
+        b.joints[0].linear = true;
+        let e = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap_err();
+        assert_eq!(e.field, "bus.joints[0].linear");
+        // the jaws on an arm without them
+        let mut no_jaw = arm.clone();
+        no_jaw.jaw = None;
+        let b = bus(&[("E", 5), ("D", 4), ("C", 3), ("B", 2), ("jaw", 1)]);
+        let e = JointMap::resolve(&no_jaw, &b, Path::new(FILE)).unwrap_err();
+        assert_eq!(e.field, "bus.joints[4].name");
+        // a bus without the jaws is fine
+        let b = bus(&[("B", 2), ("E", 5), ("D", 4), ("C", 3)]);
+        let map = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap();
+        assert!(map.jaw().is_none());
+        assert_eq!(map.bus_index(0), 1);
+    }
+}

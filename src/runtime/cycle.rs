@@ -1,0 +1,376 @@
+//! The control cycle: read the arm, let the supervisor judge, update the law, limit, write —
+//! generic over the bus ([`ArmBus`]) and the clock ([`Clock`]), so the simulator runs exactly
+//! the code that runs on the vehicle.
+//!
+//! [`Cycle::step`] is one cycle. [`run`] paces cycles on absolute deadlines ([`Pacer`]) and
+//! asks a [`Commander`] for each cycle's setpoint and the vehicle's motion: the simulator's
+//! scenario, or (on the vehicle) the MAVLink intent.
+
+use nalgebra::{Isometry3, Vector3};
+
+use crate::arm::{ArmBus, BusError};
+use crate::config::{JointMap, SupervisorConfig};
+use crate::control::{ControlInput, ControlOutput, Controller, Setpoint};
+use crate::joints::{ArmMode, ArmState, JointCommand, JointVec, MAX_JOINTS};
+use crate::link::vehicle::VehicleMotion;
+use crate::model::BaseMotion;
+
+use super::clock::{sleep_until, Clock, Pacer};
+use super::supervisor::{Fault, Supervisor, Verdict};
+use super::vehicle::base_motion;
+
+/// What the cycle needs besides the joint map and the law.
+#[derive(Debug, Clone)]
+pub struct CycleConfig {
+    /// The mode the arm is put in on a fault and at the end (`[bus].safe_mode`).
+    pub safe_mode: ArmMode,
+    pub supervisor: SupervisorConfig,
+    /// The arm's mount: its base frame in the vehicle's FRD body frame.
+    pub t_body_base: Isometry3<f64>,
+}
+
+/// Counters of the cycle since it started.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct CycleStats {
+    pub cycles: u64,
+    /// Cycles whose read left some model joint stale.
+    pub stale_cycles: u64,
+    pub bus_errors: u64,
+    /// Faults answered with the safe mode (a lost link, stale joints, a device flag).
+    pub faults: u64,
+    /// Cycles spent in the safe mode.
+    pub safe_cycles: u64,
+    /// Cycles the law computed and wrote commands.
+    pub controlled_cycles: u64,
+    /// Deadlines skipped after an overrun.
+    pub deadline_misses: u64,
+    /// Joint commands the limiter clamped.
+    pub clamped_commands: u64,
+}
+
+/// One cycle's command: the setpoint, the jaws, and the latest vehicle motion.
+#[derive(Debug, Clone, Copy)]
+pub struct Command {
+    pub setpoint: Setpoint,
+    pub jaw: JointCommand,
+    pub vehicle: VehicleMotion,
+}
+
+impl Command {
+    /// Hold `q` with the vehicle at rest, the jaws left alone.
+    pub fn hold(q: JointVec) -> Self {
+        Self {
+            setpoint: Setpoint::hold(q),
+            jaw: JointCommand::None,
+            vehicle: VehicleMotion::default(),
+        }
+    }
+}
+
+/// What one cycle did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// The bus answered the read.
+    pub link_ok: bool,
+    /// Every model joint was fresh.
+    pub fresh: bool,
+    /// The law ran and its commands were written.
+    pub controlled: bool,
+    /// The fault the arm is held for, if it is.
+    pub fault: Option<Fault>,
+    /// A fault was entered this cycle.
+    pub entered: Option<Fault>,
+}
+
+/// The cycle's state: the bus-side buffers, the supervisor and the law.
+pub struct Cycle<C: Controller> {
+    map: JointMap,
+    controller: C,
+    supervisor: Supervisor,
+    cfg: CycleConfig,
+    state: ArmState,
+    q: JointVec,
+    qd: JointVec,
+    current_a: JointVec,
+    tau_measured: JointVec,
+    base: BaseMotion,
+    out: ControlOutput,
+    model_cmds: [JointCommand; MAX_JOINTS],
+    bus_cmds: [JointCommand; MAX_JOINTS],
+    last_control_t: Option<f64>,
+    safe_pending: bool,
+    link_down: bool,
+    flags: Option<(u8, u32)>,
+    next_health_s: f64,
+    stats: CycleStats,
+}
+
+impl<C: Controller> Cycle<C> {
+    pub fn new(map: JointMap, controller: C, cfg: CycleConfig) -> Self {
+        let n = map.dof();
+        Self {
+            supervisor: Supervisor::from_config(&cfg.supervisor),
+            controller,
+            cfg,
+            state: ArmState::default(),
+            q: JointVec::zeros(n),
+            qd: JointVec::zeros(n),
+            current_a: JointVec::zeros(n),
+            tau_measured: JointVec::zeros(n),
+            base: BaseMotion::fixed(Vector3::zeros()),
+            out: ControlOutput::zeros(n),
+            model_cmds: [JointCommand::None; MAX_JOINTS],
+            bus_cmds: [JointCommand::None; MAX_JOINTS],
+            last_control_t: None,
+            safe_pending: false,
+            link_down: false,
+            flags: None,
+            next_health_s: 0.0,
+            stats: CycleStats::default(),
+            map,
+        }
+    }
+
+    pub fn stats(&self) -> CycleStats {
+        self.stats
+    }
+    pub fn map(&self) -> &JointMap {
+        &self.map
+    }
+    pub fn controller(&self) -> &C {
+        &self.controller
+    }
+    /// The last state read, bus order.
+    pub fn arm_state(&self) -> &ArmState {
+        &self.state
+    }
+    /// The last measured joint positions, model order.
+    pub fn q(&self) -> &JointVec {
+        &self.q
+    }
+    /// The last torques the law asked for (before the limiter), model order.
+    pub fn torque_nm(&self) -> &JointVec {
+        &self.out.torque_nm
+    }
+    /// The commands last written, bus order.
+    pub fn bus_commands(&self) -> &[JointCommand] {
+        &self.bus_cmds[..self.map.bus_len()]
+    }
+
+    /// One cycle at time `t_s`.
+    pub async fn step<B: ArmBus>(&mut self, bus: &mut B, t_s: f64, cmd: &Command) -> Step {
+        let link_ok = match bus.read_state(&mut self.state).await {
+            Ok(()) => {
+                if self.link_down {
+                    log::info!("cycle: the arm's link is back");
+                    self.link_down = false;
+                }
+                true
+            }
+            Err(e) => {
+                self.stats.bus_errors += 1;
+                if !self.link_down {
+                    log::warn!("cycle: reading the arm failed: {e}");
+                    self.link_down = true;
+                }
+                false
+            }
+        };
+        // the devices' own flags, now and then (each poll costs a round of the bus)
+        if link_ok && t_s >= self.next_health_s {
+            self.next_health_s = t_s + self.cfg.supervisor.health_poll_s;
+            match bus.health().await {
+                Ok(h) => {
+                    self.flags = h
+                        .devices
+                        .iter()
+                        .find(|d| d.hardware_flags != 0)
+                        .map(|d| (d.device_id, d.hardware_flags));
+                }
+                Err(e) => log::debug!("cycle: health poll failed: {e}"),
+            }
+        }
+        let fresh = link_ok
+            && self
+                .map
+                .model_state(&self.state, &mut self.q, &mut self.qd, &mut self.current_a);
+        if link_ok && !fresh {
+            self.stats.stale_cycles += 1;
+        }
+        let mut entered = None;
+        let mut control = false;
+        match self.supervisor.assess(t_s, link_ok, fresh, self.flags) {
+            Verdict::Control => control = true,
+            Verdict::Skip | Verdict::Holding => {}
+            Verdict::Enter(f) => {
+                self.stats.faults += 1;
+                log::warn!("cycle: {f}: arm to {:?}", self.cfg.safe_mode);
+                self.safe_pending = true;
+                entered = Some(f);
+            }
+            Verdict::Resume => match bus.set_mode(ArmMode::Enabled).await {
+                Ok(()) => {
+                    log::info!("cycle: fault cleared, controlling again");
+                    self.controller.reset();
+                    self.last_control_t = None;
+                    control = true;
+                }
+                Err(e) => {
+                    log::warn!("cycle: could not enable the arm again: {e}");
+                    self.supervisor.hold(Fault::LinkLost);
+                    self.safe_pending = true;
+                }
+            },
+        }
+        if self.supervisor.fault().is_some() {
+            self.stats.safe_cycles += 1;
+            // until the safe mode is known to be set (the link may be down), ask again
+            if self.safe_pending && link_ok {
+                match bus.set_mode(self.cfg.safe_mode).await {
+                    Ok(()) => self.safe_pending = false,
+                    Err(e) => log::debug!("cycle: safe mode not set yet: {e}"),
+                }
+            }
+        }
+        let mut controlled = false;
+        if control {
+            controlled = self.control(bus, t_s, cmd).await;
+        }
+        self.stats.cycles += 1;
+        Step {
+            link_ok,
+            fresh,
+            controlled,
+            fault: self.supervisor.fault(),
+            entered,
+        }
+    }
+
+    /// The law, the limiter and the write. False when nothing was written.
+    async fn control<B: ArmBus>(&mut self, bus: &mut B, t_s: f64, cmd: &Command) -> bool {
+        let n = self.map.dof();
+        self.base = base_motion(&cmd.vehicle, &self.cfg.t_body_base, &Vector3::zeros());
+        for k in 0..n {
+            let tr = &self.map.model_joint(k).transmission;
+            self.tau_measured[k] = tr.torque_from_current(self.current_a[k]);
+        }
+        let dt = self.last_control_t.map_or(0.0, |l| (t_s - l).max(0.0));
+        self.last_control_t = Some(t_s);
+        let input = ControlInput {
+            dt_s: dt,
+            q: &self.q,
+            qd: &self.qd,
+            tau_measured: &self.tau_measured,
+            base: &self.base,
+            setpoint: &cmd.setpoint,
+        };
+        if let Err(e) = self.controller.update(&input, &mut self.out) {
+            log::warn!("cycle: the {} law failed: {e}", self.controller.name());
+            return false;
+        }
+        // the limiter: torque within the effort limit, then current within the current limit
+        for k in 0..n {
+            let j = self.map.model_joint(k);
+            let tau = self.out.torque_nm[k];
+            let tau_l = j.limits.clamp_effort(tau);
+            let (c, clamped) = j.limits.enforce(JointCommand::Current(
+                j.transmission.current_for_torque(tau_l),
+            ));
+            if clamped.any() || tau_l != tau {
+                self.stats.clamped_commands += 1;
+            }
+            self.model_cmds[k] = c;
+        }
+        let jaw = match self.map.jaw() {
+            Some(j) => {
+                let (c, clamped) = j.limits.enforce(cmd.jaw);
+                if clamped.any() {
+                    self.stats.clamped_commands += 1;
+                }
+                c
+            }
+            None => JointCommand::None,
+        };
+        self.map
+            .bus_commands(&self.model_cmds[..n], jaw, &mut self.bus_cmds);
+        let nb = self.map.bus_len();
+        if let Err(e) = bus.write(&self.bus_cmds[..nb]).await {
+            self.stats.bus_errors += 1;
+            log::warn!("cycle: writing the arm failed: {e}");
+            return false;
+        }
+        self.stats.controlled_cycles += 1;
+        true
+    }
+
+    /// Leave the arm in the configured safe mode (at the end of a run).
+    pub async fn finish<B: ArmBus>(&mut self, bus: &mut B) -> Result<(), BusError> {
+        bus.set_mode(self.cfg.safe_mode).await
+    }
+}
+
+/// What the cycle reports to its [`Commander`] after each step.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleReport<'a> {
+    pub step: Step,
+    /// Time since the previous cycle's start, s (0 on the first).
+    pub period_s: f64,
+    pub stats: &'a CycleStats,
+    /// Model-order measured positions.
+    pub q: &'a JointVec,
+}
+
+/// Who tells the cycle what to do: the simulator's scenario, or the MAVLink intent.
+pub trait Commander {
+    /// Fill the command for the cycle at `t_s`; false ends the run.
+    fn command(&mut self, t_s: f64, cmd: &mut Command) -> bool;
+    /// What the cycle did (for logs, telemetry and reports).
+    fn observe(&mut self, _t_s: f64, _report: &CycleReport<'_>) {}
+}
+
+/// Cycles every `period_s` of `clock` until the commander ends the run; the stats at the end.
+/// The arm is left in the configured safe mode.
+pub async fn run<B, C, K, M>(
+    cycle: &mut Cycle<C>,
+    bus: &mut B,
+    clock: &K,
+    period_s: f64,
+    commander: &mut M,
+) -> CycleStats
+where
+    B: ArmBus,
+    C: Controller,
+    K: Clock + ?Sized,
+    M: Commander,
+{
+    let mut cmd = Command::hold(JointVec::zeros(cycle.map.dof()));
+    let mut pacer = Pacer::new(clock.now_s(), period_s);
+    let mut last: Option<f64> = None;
+    loop {
+        let t = clock.now_s();
+        if !commander.command(t, &mut cmd) {
+            break;
+        }
+        let step = cycle.step(bus, t, &cmd).await;
+        let period = last.map_or(0.0, |l| t - l);
+        last = Some(t);
+        cycle.stats.deadline_misses = pacer.missed();
+        let report = CycleReport {
+            step,
+            period_s: period,
+            stats: &cycle.stats,
+            q: &cycle.q,
+        };
+        commander.observe(t, &report);
+        let deadline = pacer.next_deadline(clock.now_s());
+        sleep_until(clock, deadline).await;
+    }
+    cycle.stats.deadline_misses = pacer.missed();
+    if let Err(e) = cycle.finish(bus).await {
+        log::warn!(
+            "cycle: could not leave the arm in {:?}: {e}",
+            cycle.cfg.safe_mode
+        );
+    }
+    cycle.stats
+}

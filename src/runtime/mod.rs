@@ -1,0 +1,17 @@
+//! The runtime: the only part of mavarm that owns time and wires the others.
+//!
+//! - [`clock`]: the [`Clock`] trait (the vehicle's monotonic clock, or the simulator's plant
+//!   time) and the [`Pacer`] of absolute deadlines.
+//! - [`supervisor`]: when the arm is controlled, skipped or put in its safe mode.
+//! - [`vehicle`]: the vehicle's reported motion turned into the arm base's motion.
+//! - [`cycle`]: read -> assess -> update -> limit -> write, generic over the bus and the clock.
+
+pub mod clock;
+pub mod cycle;
+pub mod supervisor;
+pub mod vehicle;
+
+pub use clock::{sleep_until, Clock, MonotonicClock, Pacer};
+pub use cycle::{run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats, Step};
+pub use supervisor::{Fault, Supervisor, Verdict};
+pub use vehicle::base_motion;
