@@ -27,7 +27,7 @@
 //! - anything else: UNSUPPORTED.
 //!
 //! TIMESYNC requests (tc1 = 0) are answered with tc1 = the boot clock in ns. The boot clock is
-//! the [`SimClock`]; motion messages are stamped with the time of their kinematics sample
+//! the [`Clock`]; motion messages are stamped with the time of their kinematics sample
 //! (`VehicleKinematics::t_s`, same clock).
 
 use crate::hub::{Hub, HubConfig, HubError, HubPort, HubSender, RawFrame};
@@ -45,43 +45,9 @@ use tokio::task::JoinHandle;
 /// ArduSub's MANUAL flight mode number (HEARTBEAT custom_mode).
 pub const ARDUSUB_MODE_MANUAL: u32 = 19;
 
-/// The simulation time source (the autopilot's boot clock).
-pub trait SimClock: Send + Sync + 'static {
-    /// Time since boot [s]; never goes backwards.
-    fn now_s(&self) -> f64;
-}
-
-/// Real time since creation.
-#[derive(Debug, Clone, Copy)]
-pub struct WallClock {
-    start: Instant,
-}
-
-impl WallClock {
-    /// Starts at 0 now.
-    pub fn new() -> Self {
-        Self {
-            start: Instant::now(),
-        }
-    }
-
-    /// The instant of time 0.
-    pub fn start(&self) -> Instant {
-        self.start
-    }
-}
-
-impl Default for WallClock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl SimClock for WallClock {
-    fn now_s(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
-    }
-}
+/// The simulation's time source is the library's [`Clock`]; real time is
+/// [`MonotonicClock`] (the plant's own time is `system::PlantClock`).
+pub use mavarm::runtime::{Clock, MonotonicClock};
 
 /// Autopilot configuration. Rates in Hz; 0 = not streamed.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -329,7 +295,7 @@ impl Autopilot {
     pub fn spawn(
         port: HubPort,
         kinematics: watch::Receiver<VehicleKinematics>,
-        clock: Arc<dyn SimClock>,
+        clock: Arc<dyn Clock>,
         config: AutopilotConfig,
     ) -> Self {
         let (stats_tx, stats) = watch::channel(AutopilotStats::default());
@@ -524,7 +490,7 @@ async fn run(
     sender: HubSender,
     mut rx: mpsc::Receiver<RawFrame>,
     kinematics: watch::Receiver<VehicleKinematics>,
-    clock: Arc<dyn SimClock>,
+    clock: Arc<dyn Clock>,
     config: AutopilotConfig,
     stats_tx: watch::Sender<AutopilotStats>,
 ) {
@@ -623,7 +589,7 @@ pub struct VehicleHandle {
     /// The vehicle's kinematics as published (the plant reads its base motion here).
     pub kinematics: watch::Receiver<VehicleKinematics>,
     /// The simulation clock (time 0 = start).
-    pub clock: Arc<WallClock>,
+    pub clock: Arc<MonotonicClock>,
     publisher: JoinHandle<()>,
 }
 
@@ -636,7 +602,7 @@ impl Drop for VehicleHandle {
 /// Publishes `motion.sample(clock)` into `tx` at `rate_hz` until every receiver is gone.
 pub fn spawn_motion_publisher(
     motion: VehicleMotion,
-    clock: Arc<dyn SimClock>,
+    clock: Arc<dyn Clock>,
     tx: watch::Sender<VehicleKinematics>,
     rate_hz: f64,
 ) -> JoinHandle<()> {
@@ -658,7 +624,7 @@ pub fn spawn_motion_publisher(
 pub async fn serve_vehicle(config: &VehicleServeConfig) -> Result<VehicleHandle, ServeError> {
     let motion = VehicleMotion::new(config.motion.clone())?;
     let hub = Hub::start(&config.hub).await?;
-    let clock = Arc::new(WallClock::new());
+    let clock = Arc::new(MonotonicClock::new());
     let (tx, kinematics) = watch::channel(motion.sample(0.0));
     let rate = if config.publish_hz > 0.0 {
         config.publish_hz

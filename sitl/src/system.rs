@@ -15,7 +15,7 @@ use mavarm::arm::{BusConfig, BusJoint, Protocol as BusProtocol};
 use mavarm::config::{to_model, ArmFile};
 use mavarm::model::MAX_DOF;
 
-use crate::autopilot::{Autopilot, AutopilotConfig, SimClock, WallClock};
+use crate::autopilot::{Autopilot, AutopilotConfig, Clock, MonotonicClock};
 use crate::bpl_device::{BplEmulator, BplLink};
 use crate::dxl_device::DxlEmulator;
 use crate::hub::{Hub, HubConfig};
@@ -374,7 +374,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 #[derive(Debug)]
 pub struct PlantClock {
     bits: AtomicU64,
-    wall: WallClock,
+    wall: MonotonicClock,
 }
 
 impl PlantClock {
@@ -382,7 +382,7 @@ impl PlantClock {
     pub fn new() -> Self {
         Self {
             bits: AtomicU64::new(0f64.to_bits()),
-            wall: WallClock::new(),
+            wall: MonotonicClock::new(),
         }
     }
 
@@ -407,21 +407,20 @@ impl Default for PlantClock {
     }
 }
 
-impl SimClock for PlantClock {
+impl Clock for PlantClock {
     fn now_s(&self) -> f64 {
         f64::from_bits(self.bits.load(Ordering::Acquire))
     }
+    /// Polled in steps of at most 20 ms: the plant may lag real time.
+    fn wait_hint(&self, t_s: f64) -> Option<Duration> {
+        let now = self.now_s();
+        (now < t_s).then(|| Duration::from_secs_f64((t_s - now).min(0.02)))
+    }
 }
 
-/// Until the simulated time reaches `t_s` (polled: the plant may lag real time).
-async fn sleep_until_sim(clock: &dyn SimClock, t_s: f64) {
-    loop {
-        let now = clock.now_s();
-        if now >= t_s {
-            return;
-        }
-        tokio::time::sleep(Duration::from_secs_f64((t_s - now).min(0.02))).await;
-    }
+/// Until the simulated time reaches `t_s`.
+async fn sleep_until_sim(clock: &PlantClock, t_s: f64) {
+    mavarm::runtime::sleep_until(clock, t_s).await
 }
 
 /// The plant in real time: step towards real time, publish the plant's time on the clock and

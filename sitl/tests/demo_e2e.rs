@@ -118,7 +118,7 @@ fn demo_puts_the_arm_in_its_safe_mode_on_every_fault_and_recovers() {
         "the arm's serial link is lost: arm to Hold",
         "device 5 reports hardware flags 0x00000002: arm to Hold",
         "device 6 reports hardware flags 0x00000001: arm to Hold",
-        "the arm's serial link is back",
+        "the arm's link is back",
     ] {
         assert!(stderr.contains(what), "{what:?} not in\n{stderr}");
     }

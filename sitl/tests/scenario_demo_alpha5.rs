@@ -1,6 +1,7 @@
 //! `contact.toml` on the Alpha 5 through the whole system (what `mavarm-sitl demo --arm alpha5`
 //! runs once the binary loads with `Scenario::load_for_arm`): the simulator with the Alpha 5's
-//! override, the controller over BPL on a pty and MAVLink, in real time for the approach.
+//! override, the controller over BPL on a pty and MAVLink, in real time for the approach, with
+//! the controller's bus joints listed in reverse order.
 
 use mavarm_sitl::demo::{self, DemoOptions};
 use mavarm_sitl::scenario::{ArmName, Scenario};
@@ -19,6 +20,9 @@ async fn contact_on_the_alpha5_runs_through_the_real_protocols() {
         seconds: Some(5.5),
         link: demo::temp_link("alpha5-contact"),
         progress_every_s: 0.0,
+        // the bus lists the jaws first and the joints tip to base: the joint map must put each
+        // back in its place, or the approach below goes nowhere near its target
+        reverse_bus: true,
     };
     let rep = tokio::time::timeout(
         std::time::Duration::from_secs(120),

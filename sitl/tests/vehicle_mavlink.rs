@@ -3,7 +3,7 @@
 
 use mavarm::link::dialect::{self as d, MavMessage};
 use mavarm_sitl::autopilot::{
-    spawn_motion_publisher, Autopilot, AutopilotConfig, SimClock, WallClock,
+    spawn_motion_publisher, Autopilot, AutopilotConfig, Clock, MonotonicClock,
 };
 use mavarm_sitl::hub::{Hub, HubConfig, RawFrame};
 use mavarm_sitl::vehicle_motion::{VehicleMotion, VehicleMotionConfig};
@@ -111,7 +111,7 @@ async fn pymavlink_gcs_sees_default_rates_raises_highres_imu_and_reads_the_motio
     let hub = Hub::start(&loopback_hub()).await.unwrap();
     let udp = hub.udp_local_addr().unwrap();
     let motion = VehicleMotion::new(known_motion()).unwrap();
-    let clock = Arc::new(WallClock::new());
+    let clock = Arc::new(MonotonicClock::new());
     let (tx, rx) = tokio::sync::watch::channel(motion.sample(0.0));
     let _publisher = spawn_motion_publisher(motion.clone(), clock.clone(), tx, 500.0);
     let _ap = Autopilot::spawn(hub.attach(), rx, clock.clone(), AutopilotConfig::default());
@@ -239,7 +239,7 @@ fn status_msg() -> MavMessage {
 async fn tcp_component_and_udp_ground_station_reach_each_other() {
     let hub = Hub::start(&loopback_hub()).await.unwrap();
     let (udp, tcp) = (hub.udp_local_addr().unwrap(), hub.tcp_local_addr().unwrap());
-    let clock = Arc::new(WallClock::new());
+    let clock = Arc::new(MonotonicClock::new());
     let motion = VehicleMotion::new(known_motion()).unwrap();
     let (tx, rx) = tokio::sync::watch::channel(motion.sample(clock.now_s()));
     let _publisher = spawn_motion_publisher(motion, clock.clone(), tx, 100.0);
@@ -407,7 +407,7 @@ async fn tcp_component_and_udp_ground_station_reach_each_other() {
     }
 }
 
-fn clock_now_ns(c: &WallClock) -> i64 {
+fn clock_now_ns(c: &MonotonicClock) -> i64 {
     (c.now_s() * 1e9) as i64
 }
 

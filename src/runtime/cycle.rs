@@ -309,6 +309,33 @@ impl<C: Controller> Cycle<C> {
     }
 }
 
+/// What one cycle costs on this bus: read the state, then command every joint to stay where it
+/// is (a position command at the measured position, stale joints left alone), ten times. The
+/// runtime's period must not be shorter.
+pub async fn probe_bus_period<B: ArmBus>(
+    bus: &mut B,
+    n_bus: usize,
+) -> Result<std::time::Duration, BusError> {
+    const CYCLES: u32 = 10;
+    let mut state = ArmState::default();
+    let mut commands = [JointCommand::None; MAX_JOINTS];
+    let n_bus = n_bus.min(MAX_JOINTS);
+    bus.read_state(&mut state).await?;
+    let t0 = std::time::Instant::now();
+    for _ in 0..CYCLES {
+        bus.read_state(&mut state).await?;
+        for (c, j) in commands[..n_bus].iter_mut().zip(state.joints()) {
+            *c = if j.stale {
+                JointCommand::None
+            } else {
+                JointCommand::Position(j.position)
+            };
+        }
+        bus.write(&commands[..n_bus]).await?;
+    }
+    Ok(t0.elapsed() / CYCLES)
+}
+
 /// What the cycle reports to its [`Commander`] after each step.
 #[derive(Debug, Clone, Copy)]
 pub struct CycleReport<'a> {

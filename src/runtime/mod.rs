@@ -12,6 +12,8 @@ pub mod supervisor;
 pub mod vehicle;
 
 pub use clock::{sleep_until, Clock, MonotonicClock, Pacer};
-pub use cycle::{run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats, Step};
+pub use cycle::{
+    probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats, Step,
+};
 pub use supervisor::{Fault, Supervisor, Verdict};
 pub use vehicle::base_motion;

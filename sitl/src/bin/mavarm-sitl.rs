@@ -75,6 +75,10 @@ enum Command {
         /// Run only the first N seconds of the scenario.
         #[arg(long)]
         seconds: Option<f64>,
+        /// List the controller's bus joints in reverse order (the joint map puts each back in
+        /// its place: the run must be the same).
+        #[arg(long)]
+        reverse_bus: bool,
     },
 }
 
@@ -150,6 +154,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             protocol,
             report,
             seconds,
+            reverse_bus,
         } => {
             let (scn, arm_file) = load(&scenario, arm, protocol)?;
             demo::run(
@@ -160,6 +165,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     seconds,
                     link: demo::temp_link("arm"),
                     progress_every_s: 5.0,
+                    reverse_bus,
                 },
             )
             .await?;
@@ -170,7 +176,8 @@ async fn run(cli: Cli) -> Result<ExitCode> {
 
 fn main() -> ExitCode {
     env_logger::Builder::from_env(
-        env_logger::Env::default().default_filter_or("warn,mavarm_sitl::demo=info"),
+        env_logger::Env::default()
+            .default_filter_or("warn,mavarm_sitl::demo=info,mavarm::runtime=info"),
     )
     .init();
     let rt = match tokio::runtime::Builder::new_multi_thread()
