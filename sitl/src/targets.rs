@@ -1,15 +1,19 @@
 //! The scenario's phases turned into joint targets, cycle by cycle: the built-in joint hold's
 //! reference (tool targets through damped-least-squares IK on the nominal model, with each
 //! phase's orientation mode). The one source of phase targets of the sim-only runner
-//! ([`crate::scenario::run_offline`]) and the demo's controller.
+//! ([`crate::scenario::run_offline`]) and the demo's controller; also the up-front reachability
+//! check of every phase ([`Scenario::joint_targets`]) and the minimum-jerk profile.
+//!
+//! Only the scenario's schema types are used here: the runner imports this module, never the
+//! other way round.
 
-use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 
 use mavarm::model::{Model, ModelError, Workspace, MAX_DOF};
 
 use crate::contact::ContactFrame;
-use crate::hold::{ik_dls, IkOptions};
-use crate::scenario::{min_jerk, Phase, Scenario};
+use crate::hold::{ik_dls, IkOptions, OrientationMode};
+use crate::scenario::{Phase, Scenario, ScenarioError, Trajectory};
 
 /// Where the arm should be now.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -154,5 +158,105 @@ impl PhaseTracker {
             tool_m: tool,
             jaw_m: ph.jaw_position_m,
         })
+    }
+}
+
+/// `5s⁴ − … `: the minimum-jerk profile 10s³ − 15s⁴ + 6s⁵ on [0, 1], clamped.
+pub fn min_jerk(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+}
+
+/// Reachability of a scenario's phases on the nominal model.
+impl Scenario {
+    /// Joint target at the END of every phase, by DLS IK from the previous one, with the base at
+    /// `t_world_base` (its nominal pose): fails with the phase's name if a target is unreachable.
+    pub fn joint_targets(
+        &self,
+        model: &Model,
+        t_world_base: &nalgebra::Isometry3<f64>,
+        limits: &[Option<(f64, f64)>],
+    ) -> Result<Vec<[f64; MAX_DOF]>, ScenarioError> {
+        let n = model.dof();
+        let mut ws = model.workspace();
+        let mut q = [0.0; MAX_DOF];
+        q[..n].copy_from_slice(
+            &self.initial.joint_positions_rad[..n.min(self.initial.joint_positions_rad.len())],
+        );
+        let mut out = Vec::new();
+        for p in &self.phase {
+            if let Some(j) = &p.joint_positions_rad {
+                if j.len() != n {
+                    return Err(ScenarioError::Invalid {
+                        field: format!("phase {:?}.joint_positions_rad", p.name),
+                        reason: format!("{} values for {n} joints", j.len()),
+                    });
+                }
+                q[..n].copy_from_slice(j);
+            } else {
+                // the end target, and for a circle points all around it
+                let mut points = Vec::new();
+                if let (Trajectory::Circle, Some(c)) = (p.trajectory, p.circle) {
+                    points.extend((0..=16).map(|k| c.point(c.period_s * k as f64 / 16.0)));
+                } else {
+                    points.push(p.tool_target(p.duration_s, &Vector3::zeros()).ok_or_else(
+                        || ScenarioError::Invalid {
+                            field: format!("phase {:?}", p.name),
+                            reason: "no target".into(),
+                        },
+                    )?);
+                }
+                let mut q_end = q;
+                for (k, end) in points.iter().enumerate() {
+                    let (pos, rot) = to_base(p, end, t_world_base);
+                    let (rot, opt) = p.ik_request(n, rot, &IkOptions::default());
+                    let sol = ik_dls(
+                        model,
+                        &mut ws,
+                        &q_end[..n],
+                        &pos,
+                        rot.as_ref(),
+                        limits,
+                        &opt,
+                    )?;
+                    // position_first: the orientation residual is what the arm cannot do
+                    let full = p.orientation_mode(n) == OrientationMode::Full;
+                    if sol.position_error_m > 2e-3 || (full && sol.orientation_error_rad > 0.02) {
+                        return Err(ScenarioError::Unreachable {
+                            phase: p.name.clone(),
+                            residual_m: sol.position_error_m,
+                        });
+                    }
+                    q_end = sol.q;
+                    if k == 0 {
+                        q = sol.q;
+                    }
+                }
+                if points.len() == 1 {
+                    q = q_end;
+                }
+            }
+            out.push(q);
+        }
+        Ok(out)
+    }
+}
+
+/// A phase-frame position (and the phase's orientation) in the base frame.
+fn to_base(
+    p: &Phase,
+    pos: &Vector3<f64>,
+    t_world_base: &nalgebra::Isometry3<f64>,
+) -> (Vector3<f64>, Option<Matrix3<f64>>) {
+    match p.frame {
+        ContactFrame::Base => (*pos, p.tool_rotation()),
+        ContactFrame::World => {
+            let inv = t_world_base.inverse();
+            let r = inv.rotation.to_rotation_matrix().into_inner();
+            (
+                (inv * nalgebra::Point3::from(*pos)).coords,
+                p.tool_rotation().map(|rw| r * rw),
+            )
+        }
     }
 }

@@ -1,0 +1,127 @@
+//! The sim-only runner: a scenario played in-process against the plant with the built-in
+//! hold controller, no serial protocol or MAVLink in between.
+
+use nalgebra::Vector3;
+
+use mavarm::model::{Model, MAX_DOF};
+
+use crate::hold::HoldController;
+use crate::io::DeviceMode;
+use crate::plant::{BaseMotionSource, Plant, GRAVITY_M_S2};
+use crate::report::{PhaseInfo, ReportSample};
+use crate::targets::PhaseTracker;
+
+use super::{Scenario, ScenarioError, SimSetup};
+
+/// The result of a sim-only run.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    pub phases: Vec<PhaseInfo>,
+    pub samples: Vec<ReportSample>,
+    pub controller_rate_hz: f64,
+}
+
+/// Run a scenario in-process: plant (true arm) + the built-in [`HoldController`] on the
+/// measured states at `controller_rate_hz`, commanding `DeviceMode::Current` directly (what the
+/// real driver's `JointCommand::Current` does through the emulator). World-frame targets are
+/// re-solved every cycle against the base pose the plant last saw (a real controller would use
+/// the vehicle's navigation estimate).
+pub fn run_offline(
+    scn: &Scenario,
+    setup: &SimSetup,
+    base: &mut dyn BaseMotionSource,
+) -> Result<RunOutput, ScenarioError> {
+    let n = setup.nominal.joints.len();
+    let (true_params, true_acts) = scn
+        .mismatch
+        .apply(&setup.nominal, &setup.actuators, scn.seed);
+    let names: Vec<String> = setup
+        .nominal
+        .joints
+        .iter()
+        .map(|j| j.name.clone())
+        .collect();
+    let faults = scn.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)?;
+    let cfg = scn.plant_config(true_params, true_acts, setup.jaw.clone(), faults)?;
+    let mut plant = Plant::new(cfg)?;
+    let mut arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
+    let nominal = Model::new(&setup.nominal)?;
+    let limits: Vec<Option<(f64, f64)>> = setup
+        .actuators
+        .iter()
+        .map(|a| a.position_limits_rad)
+        .collect();
+    let t0 = base.sample(0.0).t_world_base;
+    // Reachability against the base's pose at t = 0 (the waves may have it displaced from its
+    // nominal pose, against which `joint_targets` is the hard check): warn only.
+    if let Err(e) = scn.joint_targets(&nominal, &t0, &limits) {
+        log::warn!("scenario {}: {e} (base pose at t = 0)", scn.name);
+    }
+    let mut hold = HoldController::new(
+        &setup.nominal,
+        &setup.actuators,
+        &scn.initial.joint_positions_rad,
+        None,
+    )?;
+    let mut tracker = PhaseTracker::new(scn, nominal, limits)?;
+
+    let phases = scn.phase_infos();
+    let total = scn.total_duration_s();
+    let ctrl_every = (scn.physics_rate_hz / scn.controller_rate_hz)
+        .round()
+        .max(1.0) as u64;
+    let log_every = (scn.physics_rate_hz / scn.log_rate_hz).round().max(1.0) as u64;
+    let steps = (total * scn.physics_rate_hz).round() as u64;
+    let mut samples = Vec::with_capacity((steps / log_every + 2) as usize);
+
+    let mut q_target = [0.0; MAX_DOF];
+    q_target[..n].copy_from_slice(&scn.initial.joint_positions_rad);
+    let mut q_meas = [0.0; MAX_DOF];
+    let mut qd_meas = [0.0; MAX_DOF];
+    let mut tool_target: Option<Vector3<f64>> = None;
+    let g_world = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+
+    for step in 0..steps {
+        let t = step as f64 / scn.physics_rate_hz;
+        if step % ctrl_every == 0 {
+            let t_wb = if step == 0 {
+                t0
+            } else {
+                plant.truth().t_world_base
+            };
+            let target = tracker.update(scn, t, &t_wb)?;
+            q_target = target.q_rad;
+            tool_target = target.tool_m;
+            for i in 0..n {
+                q_meas[i] = arm.devices[i].position;
+                qd_meas[i] = arm.devices[i].velocity;
+            }
+            let r_wb = t_wb.rotation.to_rotation_matrix().into_inner();
+            hold.set_gravity_base(r_wb.transpose() * g_world);
+            let cur = hold.currents(t, &q_meas[..n], &qd_meas[..n], &q_target[..n]);
+            for i in 0..n {
+                arm.devices[i].mode = DeviceMode::Current(cur[i]);
+            }
+            if let (Some(jp), Some(_)) = (target.jaw_m, &setup.jaw) {
+                if let Some(d) = arm.devices.get_mut(n) {
+                    d.mode = DeviceMode::Position(jp);
+                }
+            }
+        }
+        plant.step(&mut arm, base)?;
+        if step % log_every == 0 {
+            samples.push(scn.report_sample(
+                plant.truth(),
+                q_target,
+                tool_target.map(Into::into),
+                None,
+                Some(1.0 / scn.controller_rate_hz),
+            ));
+        }
+    }
+    Ok(RunOutput {
+        phases,
+        samples,
+        controller_rate_hz: scn.physics_rate_hz / ctrl_every as f64,
+    })
+}
