@@ -129,7 +129,7 @@ impl Default for AutopilotConfig {
             attitude_quaternion_hz: 0.0,
             mag_field_ned_gauss: [0.2, 0.0, 0.45],
             surface_pressure_hpa: 1013.25,
-            water_density_kg_m3: 1025.0,
+            water_density_kg_m3: mavarm::model::SEA_WATER_DENSITY_KG_M3,
             temperature_degc: 15.0,
         }
     }

@@ -42,7 +42,7 @@ use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
 
 /// Standard gravity [m/s^2], as used by ArduPilot.
-pub const GRAVITY_M_S2: f64 = 9.80665;
+pub const GRAVITY_M_S2: f64 = mavarm::model::STANDARD_GRAVITY_M_S2;
 
 /// Configuration of the vehicle motion. Every key carries its unit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

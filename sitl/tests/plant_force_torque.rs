@@ -24,7 +24,7 @@ const ORIGIN_TOOL: [f64; 3] = [-0.12, 0.0, 0.0];
 fn base() -> FixedBase {
     FixedBase {
         t_world_base: mount(),
-        gravity_world: Vector3::new(0.0, 0.0, 9.80665),
+        gravity_world: Vector3::new(0.0, 0.0, mavarm::model::STANDARD_GRAVITY_M_S2),
     }
 }
 

@@ -52,7 +52,11 @@ fn hold_run(base: &mut dyn BaseMotionSource, seconds: f64) -> (Vec<f64>, Vec<f64
 
 #[test]
 fn hold_reaches_and_keeps_a_joint_target_in_water_with_mismatch() {
-    let mut base = FixedBase::with_gravity(Vector3::new(0.0, 0.0, -9.80665));
+    let mut base = FixedBase::with_gravity(Vector3::new(
+        0.0,
+        0.0,
+        -mavarm::model::STANDARD_GRAVITY_M_S2,
+    ));
     let (q, qd, target, imax) = hold_run(&mut base, 5.0);
     for k in 0..6 {
         assert!(
@@ -82,7 +86,9 @@ fn hold_keeps_the_target_while_the_vehicle_heaves_and_pitches() {
 fn alpha5() -> (mavarm::model::Model, Vec<Option<(f64, f64)>>) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let arm = mavarm::config::ArmFile::load(&root.join("config/arms/alpha5.toml")).unwrap();
-    let setup = mavarm_sitl::scenario::SimSetup::from_arm(&arm, 1025.0).unwrap();
+    let setup =
+        mavarm_sitl::scenario::SimSetup::from_arm(&arm, mavarm::model::SEA_WATER_DENSITY_KG_M3)
+            .unwrap();
     let limits = setup
         .actuators
         .iter()

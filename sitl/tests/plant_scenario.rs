@@ -203,7 +203,7 @@ fn vehicle_base_motion_is_consistent_with_its_pose() {
             "t {t}: ω {:?} vs {w_fd:?}",
             p.motion.omega
         );
-        assert!((p.motion.gravity.norm() - 9.80665).abs() < 1e-9);
+        assert!((p.motion.gravity.norm() - mavarm::model::STANDARD_GRAVITY_M_S2).abs() < 1e-9);
         moved = moved.max(p.t_world_base.translation.vector.z - 0.2);
     }
     assert!(moved > 0.01, "the vehicle should heave");
@@ -215,7 +215,9 @@ fn vehicle_base_motion_is_consistent_with_its_pose() {
 fn shipped_bravo7_config_runs_the_scenarios() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let arm = mavarm::config::ArmFile::load(&root.join("config/arms/bravo7.toml")).unwrap();
-    let setup = mavarm_sitl::scenario::SimSetup::from_arm(&arm, 1025.0).unwrap();
+    let setup =
+        mavarm_sitl::scenario::SimSetup::from_arm(&arm, mavarm::model::SEA_WATER_DENSITY_KG_M3)
+            .unwrap();
     assert_eq!(setup.joint_device_ids, vec![7, 6, 5, 4, 3, 2]);
     let model = Model::new(&setup.nominal).unwrap();
     let limits: Vec<_> = setup

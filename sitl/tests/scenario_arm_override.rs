@@ -21,7 +21,7 @@ const FILES: [&str; 4] = [
 fn shipped(arm: &str) -> (mavarm::config::ArmFile, SimSetup) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let a = mavarm::config::ArmFile::load(&root.join(format!("config/arms/{arm}.toml"))).unwrap();
-    let s = SimSetup::from_arm(&a, 1025.0).unwrap();
+    let s = SimSetup::from_arm(&a, mavarm::model::SEA_WATER_DENSITY_KG_M3).unwrap();
     (a, s)
 }
 

@@ -16,7 +16,7 @@ pub fn bravo_params() -> ModelParams {
         j.friction_viscous = 2.0;
         j.friction_coulomb = 0.8;
     }
-    p.water.density_kg_m3 = 1025.0;
+    p.water.density_kg_m3 = mavarm::model::SEA_WATER_DENSITY_KG_M3;
     p
 }
 
