@@ -210,11 +210,7 @@ async fn run_controller(
     let model = Model::new(&sys.setup.nominal)?;
     let limits = map.model_limits();
     let n = map.dof();
-    let tracker = PhaseTracker::new(
-        scn,
-        model,
-        limits[..n].iter().map(|l| l.position_range()).collect(),
-    )?;
+    let tracker = PhaseTracker::new(scn, model, limits[..n].to_vec())?;
     let t_body_base = to_model::mount_pose(arm);
     let origin = sys.base.world_origin_ned();
 

@@ -8,7 +8,6 @@ pub mod bpl_device;
 pub mod contact;
 pub mod demo;
 pub mod dxl_device;
-pub mod hold;
 pub mod hub;
 pub mod io;
 pub mod plant;

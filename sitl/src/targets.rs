@@ -12,8 +12,9 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 use mavarm::model::{Model, ModelError, Workspace, MAX_DOF};
 
 use crate::contact::ContactFrame;
-use crate::hold::{ik_dls, IkOptions, OrientationMode};
 use crate::scenario::{Phase, Scenario, ScenarioError, Trajectory};
+use mavarm::control::{ik_dls, min_jerk, IkOptions, OrientationMode};
+use mavarm::joints::JointLimits;
 
 /// Where the arm should be now.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,7 +30,7 @@ pub struct Target {
 pub struct PhaseTracker {
     model: Model,
     ws: Workspace,
-    limits: Vec<Option<(f64, f64)>>,
+    limits: Vec<JointLimits>,
     starts: Vec<f64>,
     q_target: [f64; MAX_DOF],
     q_phase_start: [f64; MAX_DOF],
@@ -41,11 +42,7 @@ pub struct PhaseTracker {
 }
 
 impl PhaseTracker {
-    pub fn new(
-        scn: &Scenario,
-        model: Model,
-        limits: Vec<Option<(f64, f64)>>,
-    ) -> Result<Self, ModelError> {
+    pub fn new(scn: &Scenario, model: Model, limits: Vec<JointLimits>) -> Result<Self, ModelError> {
         let n = model.dof();
         let mut q = [0.0; MAX_DOF];
         let m = n.min(scn.initial.joint_positions_rad.len());
@@ -161,12 +158,6 @@ impl PhaseTracker {
     }
 }
 
-/// `5s⁴ − … `: the minimum-jerk profile 10s³ − 15s⁴ + 6s⁵ on [0, 1], clamped.
-pub fn min_jerk(s: f64) -> f64 {
-    let s = s.clamp(0.0, 1.0);
-    s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
-}
-
 /// Reachability of a scenario's phases on the nominal model.
 impl Scenario {
     /// Joint target at the END of every phase, by DLS IK from the previous one, with the base at
@@ -175,7 +166,7 @@ impl Scenario {
         &self,
         model: &Model,
         t_world_base: &nalgebra::Isometry3<f64>,
-        limits: &[Option<(f64, f64)>],
+        limits: &[JointLimits],
     ) -> Result<Vec<[f64; MAX_DOF]>, ScenarioError> {
         let n = model.dof();
         let mut ws = model.workspace();

@@ -1,10 +1,12 @@
-//! The built-in hold controller on the true (mismatched) plant in water, through the devices'
+//! The library's joint hold (`mavarm::control::JointPd`) on the true (mismatched) plant in water, through the devices'
 //! current mode and the delayed, quantised sensors.
 
 mod plant_common;
 
+use mavarm::control::{ControlInput, ControlOutput, Controller, JointPd, JointPdGains, Setpoint};
+use mavarm::joints::{JointLimits, JointVec};
+use mavarm::model::BaseMotion;
 use mavarm::model::Terms;
-use mavarm_sitl::hold::HoldController;
 use mavarm_sitl::io::DeviceMode;
 use mavarm_sitl::plant::{BaseMotionSource, FixedBase, Plant, PlantConfig};
 use mavarm_sitl::scenario::{Draw, Mismatch};
@@ -31,7 +33,15 @@ fn hold_run(base: &mut dyn BaseMotionSource, seconds: f64) -> (Vec<f64>, Vec<f64
     cfg.q0 = q0.clone();
     let mut plant = Plant::new(cfg).unwrap();
     let mut arm = plant.make_sim_arm(&[7, 6, 5, 4, 3, 2], None).unwrap();
-    let mut hold = HoldController::new(&nominal, &acts, &q0, None).unwrap();
+    let limits: Vec<JointLimits> = acts.iter().map(|a| a.limits()).collect();
+    let model = mavarm::model::Model::new(&nominal).unwrap();
+    let gains = JointPdGains::auto(&model, &mut model.workspace(), &q0, &limits).unwrap();
+    let mut hold = JointPd::new(&nominal, gains).unwrap();
+    let mut out = ControlOutput::zeros(6);
+    let setpoint = Setpoint::hold(JointVec::from_slice(&target).unwrap());
+    // the controller's gravity: the nominal model's default (the arm level)
+    let g_base = nominal.gravity_base_default;
+    let mut last_t: Option<f64> = None;
     let steps = (seconds / plant.dt_s()).round() as usize;
     let mut max_current: f64 = 0.0;
     for s in 0..steps {
@@ -39,10 +49,27 @@ fn hold_run(base: &mut dyn BaseMotionSource, seconds: f64) -> (Vec<f64>, Vec<f64
             // 200 Hz controller on the measured state
             let q: Vec<f64> = arm.devices.iter().map(|d| d.position).collect();
             let qd: Vec<f64> = arm.devices.iter().map(|d| d.velocity).collect();
-            let i = hold.currents(plant.time_s(), &q, &qd, &target);
+            let (q, qd) = (
+                JointVec::from_slice(&q).unwrap(),
+                JointVec::from_slice(&qd).unwrap(),
+            );
+            let t = plant.time_s();
+            let bm = BaseMotion::fixed(g_base);
+            let input = ControlInput {
+                dt_s: last_t.map_or(0.0, |l| t - l),
+                q: &q,
+                qd: &qd,
+                tau_measured: &JointVec::zeros(6),
+                base: &bm,
+                setpoint: &setpoint,
+            };
+            last_t = Some(t);
+            hold.update(&input, &mut out).unwrap();
             for k in 0..6 {
-                arm.devices[k].mode = DeviceMode::Current(i[k]);
-                max_current = max_current.max(i[k].abs() / acts[k].current_max_a);
+                let tau = limits[k].clamp_effort(out.torque_nm[k]);
+                let i = limits[k].clamp_current(tau / acts[k].torque_per_amp_nm_per_a);
+                arm.devices[k].mode = DeviceMode::Current(i);
+                max_current = max_current.max(i.abs() / acts[k].current_max_a);
             }
         }
         plant.step(&mut arm, base).unwrap();
@@ -83,17 +110,13 @@ fn hold_keeps_the_target_while_the_vehicle_heaves_and_pitches() {
     }
 }
 
-fn alpha5() -> (mavarm::model::Model, Vec<Option<(f64, f64)>>) {
+fn alpha5() -> (mavarm::model::Model, Vec<JointLimits>) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let arm = mavarm::config::ArmFile::load(&root.join("config/arms/alpha5.toml")).unwrap();
     let setup =
         mavarm_sitl::scenario::SimSetup::from_arm(&arm, mavarm::model::SEA_WATER_DENSITY_KG_M3)
             .unwrap();
-    let limits = setup
-        .actuators
-        .iter()
-        .map(|a| a.position_limits_rad)
-        .collect();
+    let limits = setup.actuators.iter().map(|a| a.limits()).collect();
     (mavarm::model::Model::new(&setup.nominal).unwrap(), limits)
 }
 
@@ -102,7 +125,7 @@ fn alpha5() -> (mavarm::model::Model, Vec<Option<(f64, f64)>>) {
 /// wrist roll can (better than ignoring the orientation).
 #[test]
 fn position_first_ik_keeps_the_position_and_uses_the_wrist_roll() {
-    use mavarm_sitl::hold::{ik_dls, rotation_error, IkOptions};
+    use mavarm::control::{ik_dls, rotation_error, IkOptions, OrientationMode};
     let (model, limits) = alpha5();
     let mut ws = model.workspace();
     // a reachable point in front of the arm (base frame), and a rotation it cannot fully take:
@@ -116,7 +139,11 @@ fn position_first_ik_keeps_the_position_and_uses_the_wrist_roll() {
     let solve = |rot: Option<&nalgebra::Matrix3<f64>>, position_first: bool| {
         let mut ws = model.workspace();
         let opt = IkOptions {
-            position_first,
+            orientation: if position_first {
+                OrientationMode::PositionFirst
+            } else {
+                OrientationMode::Full
+            },
             ..IkOptions::default()
         };
         let s = ik_dls(&model, &mut ws, &q0, &p_target, rot, &limits, &opt).unwrap();
@@ -149,18 +176,15 @@ fn position_first_ik_keeps_the_position_and_uses_the_wrist_roll() {
 /// Position-first on an arm that CAN take the pose (the 6-joint Bravo) reaches both.
 #[test]
 fn position_first_ik_reaches_a_reachable_pose_fully() {
-    use mavarm_sitl::hold::{ik_dls, IkOptions};
+    use mavarm::control::{ik_dls, IkOptions, OrientationMode};
     let model = mavarm::model::Model::new(&bravo_params()).unwrap();
-    let limits: Vec<_> = bravo_actuators()
-        .iter()
-        .map(|a| a.position_limits_rad)
-        .collect();
+    let limits: Vec<_> = bravo_actuators().iter().map(|a| a.limits()).collect();
     let mut ws = model.workspace();
     let goal = model
         .forward_kinematics(&[3.3, 2.1, 1.4, 0.3, 2.3, 0.4], &mut ws)
         .unwrap();
     let opt = IkOptions {
-        position_first: true,
+        orientation: OrientationMode::PositionFirst,
         ..IkOptions::default()
     };
     let s = ik_dls(
@@ -181,7 +205,7 @@ fn position_first_ik_reaches_a_reachable_pose_fully() {
 /// 3 gives NaN, and matches the axis-angle of the rotation elsewhere, up to a half turn.
 #[test]
 fn rotation_error_is_the_rotation_vector_and_finite_at_the_identity() {
-    use mavarm_sitl::hold::rotation_error;
+    use mavarm::control::rotation_error;
     use nalgebra::{Matrix3, Rotation3, Unit};
     // a product that is the identity up to rounding
     let r = Rotation3::from_euler_angles(0.3, -1.2, 2.0).into_inner();
@@ -204,10 +228,7 @@ fn rotation_error_is_the_rotation_vector_and_finite_at_the_identity() {
 #[test]
 fn phase_tracker_starts_at_the_initial_posture() {
     let s = mavarm_sitl::scenario::Scenario::load(&scenario_path("contact.toml")).unwrap();
-    let limits: Vec<_> = bravo_actuators()
-        .iter()
-        .map(|a| a.position_limits_rad)
-        .collect();
+    let limits: Vec<_> = bravo_actuators().iter().map(|a| a.limits()).collect();
     let model = mavarm::model::Model::new(&bravo_params()).unwrap();
     let mut tr = mavarm_sitl::targets::PhaseTracker::new(&s, model, limits).unwrap();
     let t = tr.update(&s, 0.0, &mount()).unwrap();

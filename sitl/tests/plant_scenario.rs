@@ -18,11 +18,7 @@ const FILES: [&str; 4] = [
 fn every_scenario_parses_and_every_phase_is_reachable() {
     let setup = bravo_setup();
     let model = Model::new(&setup.nominal).unwrap();
-    let limits: Vec<_> = setup
-        .actuators
-        .iter()
-        .map(|a| a.position_limits_rad)
-        .collect();
+    let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
     for f in FILES {
         let s = Scenario::load(&scenario_path(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         let targets = s
@@ -33,9 +29,9 @@ fn every_scenario_parses_and_every_phase_is_reachable() {
             .unwrap_or_else(|e| panic!("{f}: vehicle: {e}"));
         for q in &targets {
             for (k, l) in limits.iter().enumerate() {
-                if let Some((lo, hi)) = l {
+                if let Some((lo, hi)) = l.position_range() {
                     assert!(
-                        q[k] >= *lo && q[k] <= *hi,
+                        q[k] >= lo && q[k] <= hi,
                         "{f}: joint {k} target {} outside its limits",
                         q[k]
                     );
@@ -88,11 +84,7 @@ fn bad_files_are_rejected_with_the_field() {
     let s = Scenario::parse(&far).unwrap();
     let setup = bravo_setup();
     let model = Model::new(&setup.nominal).unwrap();
-    let limits: Vec<_> = setup
-        .actuators
-        .iter()
-        .map(|a| a.position_limits_rad)
-        .collect();
+    let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
     let e = s.joint_targets(&model, &mount(), &limits).unwrap_err();
     assert!(
         matches!(&e, ScenarioError::Unreachable { phase, .. } if phase == "approach"),
@@ -220,11 +212,7 @@ fn shipped_bravo7_config_runs_the_scenarios() {
             .unwrap();
     assert_eq!(setup.joint_device_ids, vec![7, 6, 5, 4, 3, 2]);
     let model = Model::new(&setup.nominal).unwrap();
-    let limits: Vec<_> = setup
-        .actuators
-        .iter()
-        .map(|a| a.position_limits_rad)
-        .collect();
+    let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
     let t_vehicle_base = mavarm::config::to_model::mount_pose(&arm);
     for f in FILES {
         let s = Scenario::load(&scenario_path(f)).unwrap();

@@ -4,8 +4,8 @@
 
 mod plant_common;
 
+use mavarm::control::OrientationMode;
 use mavarm::model::Model;
-use mavarm_sitl::hold::OrientationMode;
 use mavarm_sitl::scenario::{
     merge_override, run_offline, ArmName, Scenario, ScenarioError, SimSetup,
 };
@@ -140,11 +140,7 @@ fn contact_on_the_alpha5_takes_its_override_and_the_bravo_keeps_the_file() {
 fn every_scenario_on_the_alpha5_is_reachable_with_its_config_and_mount() {
     let (arm, setup) = shipped("alpha5");
     let model = Model::new(&setup.nominal).unwrap();
-    let limits: Vec<_> = setup
-        .actuators
-        .iter()
-        .map(|a| a.position_limits_rad)
-        .collect();
+    let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
     let mount = mavarm::config::to_model::mount_pose(&arm);
     for f in FILES {
         let s = Scenario::load_for_arm(&scenario_path(f), Some(ArmName::Alpha5))

@@ -37,6 +37,9 @@ async fn contact_on_the_alpha5_runs_through_the_real_protocols() {
     assert_eq!(approach.phase, "approach");
     let err = approach.position_max_error_m.expect("tool target scored");
     assert!(err < 0.3, "approach error {err} m");
+    // a joint driven in another joint's place would not track the approach to a few cm
+    let rms = approach.position_rms_error_m.expect("tool target scored");
+    assert!(rms < 0.03, "approach RMS error {rms} m");
     assert_eq!(approach.peak_force_n, 0.0, "no contact in free space");
     // position-first targets are not scored on their orientation
     assert!(approach.orientation_rms_error_rad.is_none());

@@ -17,6 +17,17 @@ pub struct ActuatorSpec {
 }
 
 impl ActuatorSpec {
+    /// The limits a controller knows of this actuator: its hard stops, effort and current.
+    pub fn limits(&self) -> mavarm::joints::JointLimits {
+        let l = mavarm::joints::JointLimits::default()
+            .with_effort(self.effort_max_nm)
+            .with_current(self.current_max_a);
+        match self.position_limits_rad {
+            Some((lo, hi)) => l.with_position(lo, hi),
+            None => l,
+        }
+    }
+
     /// From the config's actuator constants (`Kt`, gear ratio, efficiency).
     pub fn new(
         motor_torque_constant_nm_per_a: f64,

@@ -9,11 +9,11 @@ use rand_chacha::ChaCha8Rng;
 use mavarm::model::{ModelParams, MAX_DOF};
 
 use crate::contact::{rpy, ContactFrame, Environment, Obstacle, Shape};
-use crate::hold::OrientationMode;
 use crate::plant::{
     ActuatorSpec, BaseMotionSource, JawSpec, PlantConfig, PlantFault, PlantFaultKind, GRAVITY_M_S2,
 };
 use crate::report::ReportSample;
+use mavarm::control::OrientationMode;
 
 use super::{
     invalid, ContactSection, Draw, FaultEvent, FaultKind, Mismatch, ObstacleKind, Scenario,

@@ -17,7 +17,7 @@
 //! - `build`: the plant configuration, faults, vehicle base and report samples of a scenario,
 //!   and the controller's arm ([`SimSetup`]);
 //! - `offline`: [`run_offline`], the scenario run in-process with the built-in
-//!   [`HoldController`](crate::hold::HoldController) (the sim-only demo and the tests'
+//!   [`JointPd`](mavarm::control::JointPd) (the sim-only demo and the tests'
 //!   end-to-end check).
 //!
 //! Reachability of the phase targets ([`Scenario::joint_targets`]) lives with the rest of the
@@ -26,7 +26,7 @@
 //! Frames: `world` is NED with the vehicle's nominal start position at the origin (yaw 0);
 //! `base` is the arm's base frame (DH {0}, as mounted on the vehicle). Every key carries its unit.
 //!
-//! [`OrientationMode`]: crate::hold::OrientationMode
+//! [`OrientationMode`]: mavarm::control::OrientationMode
 
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -46,8 +46,8 @@ use mavarm::model::ModelError;
 use crate::plant::PlantError;
 use crate::report::PhaseInfo;
 
-pub use crate::targets::min_jerk;
 pub use build::{SimSetup, VehicleBase};
+pub use mavarm::control::min_jerk;
 pub use merge::merge_override;
 pub use offline::{run_offline, RunOutput};
 pub use schema::{

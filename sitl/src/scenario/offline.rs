@@ -1,15 +1,17 @@
-//! The sim-only runner: a scenario played in-process against the plant with the built-in
-//! hold controller, no serial protocol or MAVLink in between.
+//! The sim-only runner: a scenario played in-process against the plant with the library's
+//! joint hold, no serial protocol or MAVLink in between.
 
 use nalgebra::Vector3;
 
 use mavarm::model::{Model, MAX_DOF};
 
-use crate::hold::HoldController;
 use crate::io::DeviceMode;
 use crate::plant::{BaseMotionSource, Plant, GRAVITY_M_S2};
 use crate::report::{PhaseInfo, ReportSample};
 use crate::targets::PhaseTracker;
+use mavarm::control::{ControlInput, ControlOutput, Controller, JointPd, JointPdGains, Setpoint};
+use mavarm::joints::{JointLimits, JointVec};
+use mavarm::model::BaseMotion;
 
 use super::{Scenario, ScenarioError, SimSetup};
 
@@ -21,7 +23,7 @@ pub struct RunOutput {
     pub controller_rate_hz: f64,
 }
 
-/// Run a scenario in-process: plant (true arm) + the built-in [`HoldController`] on the
+/// Run a scenario in-process: plant (true arm) + the library's joint hold ([`JointPd`]) on the
 /// measured states at `controller_rate_hz`, commanding `DeviceMode::Current` directly (what the
 /// real driver's `JointCommand::Current` does through the emulator). World-frame targets are
 /// re-solved every cycle against the base pose the plant last saw (a real controller would use
@@ -46,24 +48,21 @@ pub fn run_offline(
     let mut plant = Plant::new(cfg)?;
     let mut arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
     let nominal = Model::new(&setup.nominal)?;
-    let limits: Vec<Option<(f64, f64)>> = setup
-        .actuators
-        .iter()
-        .map(|a| a.position_limits_rad)
-        .collect();
+    let limits: Vec<JointLimits> = setup.actuators.iter().map(|a| a.limits()).collect();
     let t0 = base.sample(0.0).t_world_base;
     // Reachability against the base's pose at t = 0 (the waves may have it displaced from its
     // nominal pose, against which `joint_targets` is the hard check): warn only.
     if let Err(e) = scn.joint_targets(&nominal, &t0, &limits) {
         log::warn!("scenario {}: {e} (base pose at t = 0)", scn.name);
     }
-    let mut hold = HoldController::new(
-        &setup.nominal,
-        &setup.actuators,
-        &scn.initial.joint_positions_rad,
-        None,
-    )?;
-    let mut tracker = PhaseTracker::new(scn, nominal, limits)?;
+    let gains = {
+        let mut ws = nominal.workspace();
+        JointPdGains::auto(&nominal, &mut ws, &scn.initial.joint_positions_rad, &limits)?
+    };
+    let mut hold = JointPd::new(&setup.nominal, gains)?;
+    let mut out = ControlOutput::zeros(n);
+    let mut last_t: Option<f64> = None;
+    let mut tracker = PhaseTracker::new(scn, nominal, limits.clone())?;
 
     let phases = scn.phase_infos();
     let total = scn.total_duration_s();
@@ -97,10 +96,32 @@ pub fn run_offline(
                 qd_meas[i] = arm.devices[i].velocity;
             }
             let r_wb = t_wb.rotation.to_rotation_matrix().into_inner();
-            hold.set_gravity_base(r_wb.transpose() * g_world);
-            let cur = hold.currents(t, &q_meas[..n], &qd_meas[..n], &q_target[..n]);
-            for i in 0..n {
-                arm.devices[i].mode = DeviceMode::Current(cur[i]);
+            let base_motion = BaseMotion::fixed(r_wb.transpose() * g_world);
+            let q = JointVec::from_array(&q_meas, n);
+            let qd = JointVec::from_array(&qd_meas, n);
+            let setpoint = Setpoint::hold(JointVec::from_array(&q_target, n));
+            let input = ControlInput {
+                dt_s: last_t.map_or(0.0, |l| t - l),
+                q: &q,
+                qd: &qd,
+                tau_measured: &JointVec::zeros(n),
+                base: &base_motion,
+                setpoint: &setpoint,
+            };
+            last_t = Some(t);
+            if hold.update(&input, &mut out).is_err() {
+                out = ControlOutput::zeros(n);
+            }
+            for (i, a) in setup.actuators.iter().enumerate().take(n) {
+                // the limiter: effort, then current (the runtime's cycle does the same)
+                let l = &limits[i];
+                let tau = l.clamp_effort(out.torque_nm[i]);
+                let tpa = if a.torque_per_amp_nm_per_a > 0.0 {
+                    a.torque_per_amp_nm_per_a
+                } else {
+                    1.0
+                };
+                arm.devices[i].mode = DeviceMode::Current(l.clamp_current(tau / tpa));
             }
             if let (Some(jp), Some(_)) = (target.jaw_m, &setup.jaw) {
                 if let Some(d) = arm.devices.get_mut(n) {

@@ -5,9 +5,9 @@ use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
 
 use crate::contact::{rpy, ContactFrame, SurfaceParams};
-use crate::hold::{IkOptions, OrientationMode};
 use crate::io::WireFaults;
-use crate::targets::min_jerk;
+use mavarm::control::min_jerk;
+use mavarm::control::{IkOptions, OrientationMode};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -422,7 +422,7 @@ impl Phase {
     ) -> (Option<Matrix3<f64>>, IkOptions) {
         let mode = self.orientation_mode(n);
         let opt = IkOptions {
-            position_first: mode == OrientationMode::PositionFirst,
+            orientation: mode,
             ..*base
         };
         let rot = if mode == OrientationMode::Free {

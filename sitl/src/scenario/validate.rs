@@ -3,7 +3,7 @@
 
 use nalgebra::Vector3;
 
-use crate::hold::OrientationMode;
+use mavarm::control::OrientationMode;
 
 use super::{
     invalid, Draw, FaultKind, Mismatch, PhaseKind, Scenario, ScenarioError, Sensors, Trajectory,
