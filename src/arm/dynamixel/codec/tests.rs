@@ -1,3 +1,4 @@
+use super::decode::{parse_at, Parse};
 use super::*;
 use proptest::prelude::*;
 
