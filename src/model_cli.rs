@@ -2,11 +2,13 @@
 
 use anyhow::{bail, Context, Result};
 use mavarm::config::{arm_path, to_model, ArmFile};
-use mavarm::model::{BaseMotion, Jacobian, JointLimit, JointMatrix, Model, Terms};
+use mavarm::model::{
+    BaseMotion, Jacobian, JointLimit, JointMatrix, Model, Terms, SEA_WATER_DENSITY_KG_M3,
+};
 use nalgebra::Vector3;
 
 /// Sea water unless told otherwise.
-const DEFAULT_DENSITY: f64 = 1025.0;
+const DEFAULT_DENSITY: f64 = SEA_WATER_DENSITY_KG_M3;
 
 pub fn load_arm(name_or_file: &str) -> Result<ArmFile> {
     let path = arm_path(name_or_file);

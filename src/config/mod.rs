@@ -71,7 +71,7 @@ pub(crate) fn read_toml<T: for<'de> Deserialize<'de>>(file: &Path) -> Result<T, 
 }
 
 fn default_density() -> f64 {
-    1025.0
+    crate::model::SEA_WATER_DENSITY_KG_M3
 }
 fn default_true() -> bool {
     true

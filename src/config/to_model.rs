@@ -13,8 +13,8 @@ use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use super::{ArmFile, DhKind, DhRow, FieldError};
 use crate::model::{BodySpec, Cylinder, JointKind, JointSpec, ModelParams, WaterParams};
 
-/// Standard gravity, m/s².
-pub const GRAVITY_M_S2: f64 = 9.80665;
+/// Standard gravity, m/s² (the model's constant, under the name this module has always used).
+pub use crate::model::STANDARD_GRAVITY_M_S2 as GRAVITY_M_S2;
 
 /// Coulomb friction is smoothed as Fc·tanh(q̇ / v_s) with this v_s, rad/s.
 pub const FRICTION_SMOOTHING_RAD_S: f64 = 0.01;

@@ -14,10 +14,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use tokio::sync::watch;
 
 use super::dialect::{self as d, MavMessage};
-use crate::model::BaseMotion;
-
-/// Standard gravity, m/s².
-const G: f64 = 9.80665;
+use crate::model::{BaseMotion, STANDARD_GRAVITY_M_S2 as G};
 
 /// What the controller knows of the vehicle's motion, body frame FRD / world NED.
 #[derive(Debug, Clone, Copy, PartialEq)]
