@@ -9,7 +9,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use mavlink::{AsyncConnection, AsyncMavConnection, MavHeader};
+use mavlink::{AsyncConnection, AsyncMavConnection, MavHeader, MessageData};
 use nalgebra::{UnitQuaternion, Vector3};
 use tokio::sync::watch;
 
@@ -231,9 +231,9 @@ impl VehicleLink {
         let sender = self.conn.clone();
         let header = self.header();
         let requests = [
-            self.interval_request(30, self.id.attitude_hz), // ATTITUDE
-            self.interval_request(105, self.id.imu_hz),     // HIGHRES_IMU
-            self.interval_request(32, self.id.position_hz), // LOCAL_POSITION_NED
+            self.interval_request(d::ATTITUDE_DATA::ID, self.id.attitude_hz),
+            self.interval_request(d::HIGHRES_IMU_DATA::ID, self.id.imu_hz),
+            self.interval_request(d::LOCAL_POSITION_NED_DATA::ID, self.id.position_hz),
         ];
         let mut beat = tokio::time::interval(Duration::from_secs(1));
         let mut renew = tokio::time::interval(RENEW_STREAMS);
