@@ -1,20 +1,10 @@
 //! `mavarm check-config`: the shipped configs pass, bad ones name the file and the field.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
-fn mavarm(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mavarm"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run mavarm");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use std::path::Path;
+
+use common::mavarm;
 
 #[test]
 fn shipped_configs_resolve() {

@@ -1,19 +1,8 @@
 //! `mavarm model eval` / `mavarm model urdf` from the shell.
 
-use std::process::Command;
+mod common;
 
-fn mavarm(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mavarm"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run mavarm");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use common::mavarm;
 
 fn eval(args: &[&str]) -> serde_json::Value {
     let mut a = vec!["model", "eval", "--json"];
