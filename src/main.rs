@@ -32,7 +32,8 @@ enum Command {
         #[command(subcommand)]
         what: ModelCommand,
     },
-    /// Decode captured serial bytes, one JSON object per frame on stdout (exit 1 if any frame is bad).
+    /// Decode captured serial bytes, one JSON object per frame on stdout (exit 1 if any frame is bad);
+    /// the frame bytes in it are hex digits without separators, as this command accepts them.
     Decode {
         protocol: DecodeProtocol,
         /// Hex bytes; spaces optional; several arguments are joined.

@@ -1,24 +1,11 @@
 //! `mavarm decode bpl HEX`: the real binary on the protocol's test vectors.
 
-use std::process::Command;
+mod common;
 
 fn decode(hex: &[&str]) -> (i32, Vec<serde_json::Value>, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mavarm"))
-        .arg("decode")
-        .arg("bpl")
-        .args(hex)
-        .output()
-        .expect("run mavarm");
-    let stdout = String::from_utf8(out.stdout).expect("utf-8 stdout");
-    let frames = stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON: {l:?}: {e}")))
-        .collect();
-    (
-        out.status.code().expect("exit code"),
-        frames,
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    let args: Vec<&str> = ["decode", "bpl"].iter().chain(hex).copied().collect();
+    let (code, stdout, stderr) = common::mavarm(&args);
+    (code, common::json_lines(&stdout), stderr)
 }
 
 #[test]
@@ -29,7 +16,7 @@ fn position_vector() {
     assert_eq!(f[0]["packet_id"], 3);
     assert_eq!(f[0]["packet_name"], "POSITION");
     assert_eq!(f[0]["device_id"], 1);
-    assert_eq!(f[0]["data"], serde_json::json!([0x9E, 0xEF, 0x83, 0x40]));
+    assert_eq!(f[0]["data"], "9EEF8340");
     let v = f[0]["floats"][0].as_f64().unwrap();
     assert!((v - 4.123).abs() < 1e-6, "{v}");
 }
@@ -52,7 +39,7 @@ fn request_vector_and_several_frames() {
     assert_eq!(req["packet_name"], "REQUEST");
     assert_eq!(req["packet_id"], 0x60);
     assert_eq!(req["device_id"], 1);
-    assert_eq!(req["data"], serde_json::json!([3]));
+    assert_eq!(req["data"], "03");
     assert!(req["floats"].is_null());
 }
 

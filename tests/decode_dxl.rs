@@ -1,20 +1,11 @@
 //! `mavarm decode dxl HEX`: the real binary on captured bytes.
 
-use std::process::Command;
+mod common;
 
 fn decode(args: &[&str]) -> (i32, Vec<serde_json::Value>) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mavarm"))
-        .arg("decode")
-        .arg("dxl")
-        .args(args)
-        .output()
-        .expect("run mavarm");
-    let stdout = String::from_utf8(out.stdout).unwrap();
-    let lines = stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l:?}: {e}")))
-        .collect();
-    (out.status.code().unwrap_or(-1), lines)
+    let args: Vec<&str> = ["decode", "dxl"].iter().chain(args).copied().collect();
+    let (code, stdout, _) = common::mavarm(&args);
+    (code, common::json_lines(&stdout))
 }
 
 #[test]

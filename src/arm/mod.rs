@@ -12,6 +12,16 @@ mod reconnect;
 
 use std::time::{Duration, Instant};
 
+/// Bytes as one string of upper-case hex digit pairs, no separators ("0A1BFF"): the form
+/// `mavarm decode` prints for both protocols and reads back as input.
+pub(crate) fn hex_string(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    bytes.iter().fold(String::new(), |mut s, b| {
+        let _ = write!(s, "{b:02X}");
+        s
+    })
+}
+
 /// Most joints a bus addresses (Bravo 7: six rotary joints + the jaws).
 pub const MAX_JOINTS: usize = 8;
 

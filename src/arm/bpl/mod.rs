@@ -12,7 +12,8 @@ use codec::{Decoder, PacketId};
 use serde_json::{json, Value};
 
 /// Decode captured wire bytes (one or more COBS frames, each ending in 0x00) into one JSON
-/// object per frame: `packet_id`, `packet_name`, `device_id`, `data`, `floats`; or `error`.
+/// object per frame: `packet_id`, `packet_name`, `device_id`, `data` (upper-case hex digits without
+/// separators, as `decode dxl` prints its `params`), `floats`; or `error`.
 ///
 /// A bad frame gives `{"error": ...}` saying why (CRC, length, COBS framing) and decoding goes
 /// on with the next frame. Bytes left after the last delimiter give a truncation error.
@@ -60,7 +61,7 @@ fn packet_json(p: &codec::Packet) -> Value {
         "packet_id": id,
         "packet_name": p.packet_id.name().unwrap_or("UNKNOWN"),
         "device_id": p.device_id,
-        "data": data,
+        "data": crate::arm::hex_string(data),
         "floats": floats,
     })
 }
@@ -87,7 +88,7 @@ mod tests {
         assert!(r[1]["error"].as_str().unwrap().contains("CRC"), "{}", r[1]);
         assert_eq!(r[1]["error_kind"], "crc");
         assert_eq!(r[2]["packet_name"], "REQUEST");
-        assert_eq!(r[2]["data"], json!([3]));
+        assert_eq!(r[2]["data"], "03");
         assert!(r[2]["floats"].is_null());
         assert!(r[3]["error"].as_str().unwrap().contains("truncated"));
     }

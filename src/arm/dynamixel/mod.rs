@@ -11,16 +11,8 @@ pub use driver::DxlBus;
 
 use codec::{Event, FrameErrorKind};
 
-fn hex(bytes: &[u8]) -> String {
-    use std::fmt::Write;
-    bytes.iter().fold(String::new(), |mut s, b| {
-        let _ = write!(s, "{b:02X}");
-        s
-    })
-}
-
 /// Decode captured wire bytes (one or more packets) into one JSON object per packet: `id`,
-/// `instruction` (its code), `instruction_name`, `params` (hex, unstuffed; for a status packet
+/// `instruction` (its code), `instruction_name`, `params` (upper-case hex digits without separators, unstuffed; for a status packet
 /// the bytes after ERR), and for status packets `status_error` (the ERR byte) and
 /// `status_error_text`; or, for bytes that are not a good packet, `error` ("crc", "length" or
 /// "framing") with `detail`. A bad packet does not hide the ones after it.
@@ -33,7 +25,7 @@ pub fn decode_report(bytes: &[u8]) -> Vec<serde_json::Value> {
                     "id": p.id,
                     "instruction": p.instruction,
                     "instruction_name": codec::inst::name(p.instruction),
-                    "params": hex(p.data()),
+                    "params": crate::arm::hex_string(p.data()),
                 });
                 if let Some(err) = p.status_error() {
                     v["status_error"] = err.into();
