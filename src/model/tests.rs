@@ -291,10 +291,74 @@ fn urdf_has_links_joints_inertials_and_limits() {
     assert_eq!(s.matches("<joint ").count(), 5);
     assert_eq!(s.matches("type=\"revolute\"").count(), 4);
     assert_eq!(s.matches("<inertial>").count(), 4);
-    assert!(s.contains("lower=\"-4.000000000\""));
-    assert!(s.contains(&format!("<mass value=\"{:.9}\"/>", 0.38)));
+    assert!(s.contains("lower=\"-4\""));
+    assert!(s.contains("<mass value=\"0.38\"/>"));
     let s2 = to_urdf(&p, "a", None);
     assert_eq!(s2.matches("type=\"continuous\"").count(), 4);
+}
+
+/// The numbers of attribute `name` in the first element of `xml` that has one.
+fn urdf_attr(xml: &str, name: &str) -> Vec<f64> {
+    let key = format!(" {name}=\"");
+    let start = xml.find(&key).map(|i| i + key.len());
+    let start = start.unwrap_or_else(|| panic!("no {name} in {xml}"));
+    let len = xml[start..].find('"').expect("closing quote");
+    xml[start..start + len]
+        .split_whitespace()
+        .map(|t| t.parse().unwrap_or_else(|e| panic!("{name}: {t:?}: {e}")))
+        .collect()
+}
+
+fn assert_rel_eq(got: &[f64], want: &[f64], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}");
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() <= 1e-15 * w.abs(), "{what}: {g:e} vs {w:e}");
+    }
+}
+
+#[test]
+fn urdf_numbers_read_back_equal_to_the_model() {
+    let p = sample::alpha_like();
+    let lim: Vec<JointLimit> = (0..p.joints.len())
+        .map(|i| JointLimit {
+            lower: -std::f64::consts::PI / (i as f64 + 3.0),
+            upper: 0.1 + 1.0 / 3.0 * i as f64,
+            velocity: 2.0_f64.sqrt(),
+            effort: 9.0 / 7.0,
+        })
+        .collect();
+    let s = to_urdf(&p, "a", Some(&lim));
+    let origin = |iso: &nalgebra::Isometry3<f64>| {
+        let t = iso.translation.vector;
+        let (r, pi, y) = iso.rotation.euler_angles();
+        ([t.x, t.y, t.z], [r, pi, y])
+    };
+    for (i, j) in p.joints.iter().enumerate() {
+        let at = s
+            .find(&format!("<joint name=\"{}\"", j.name))
+            .expect("joint in the URDF");
+        let joint = &s[at..at + s[at..].find("</joint>").expect("joint end")];
+        let (xyz, rpy) = origin(&j.origin);
+        assert_rel_eq(&urdf_attr(joint, "xyz"), &xyz, "joint origin xyz");
+        assert_rel_eq(&urdf_attr(joint, "rpy"), &rpy, "joint origin rpy");
+        let l = &lim[i];
+        assert_rel_eq(&urdf_attr(joint, "lower"), &[l.lower], "lower");
+        assert_rel_eq(&urdf_attr(joint, "upper"), &[l.upper], "upper");
+        assert_rel_eq(&urdf_attr(joint, "velocity"), &[l.velocity], "velocity");
+        assert_rel_eq(&urdf_attr(joint, "effort"), &[l.effort], "effort");
+
+        let at = s
+            .find(&format!("<link name=\"{}_link\">", j.name))
+            .expect("link in the URDF");
+        let link = &s[at..at + s[at..].find("</link>").expect("link end")];
+        let (m, com, _) = urdf::merged_inertial(&j.bodies);
+        assert_rel_eq(&urdf_attr(link, "xyz"), &[com.x, com.y, com.z], "com");
+        assert_rel_eq(&urdf_attr(link, "value"), &[m], "mass");
+    }
+    let at = s.find("<joint name=\"tool_joint\"").expect("tool joint");
+    let (xyz, rpy) = origin(&p.tool_offset);
+    assert_rel_eq(&urdf_attr(&s[at..], "xyz"), &xyz, "tool xyz");
+    assert_rel_eq(&urdf_attr(&s[at..], "rpy"), &rpy, "tool rpy");
 }
 
 #[test]

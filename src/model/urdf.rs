@@ -1,4 +1,7 @@
 //! URDF export of the rigid model (inertials included, added mass and hydrodynamics excluded).
+//!
+//! Every number is written in Rust's shortest form that parses back to the same f64, so a URDF
+//! reader gets the model's lengths, angles and inertials bit for bit.
 
 use std::fmt::Write;
 
@@ -25,7 +28,7 @@ fn origin_xml(iso: &Isometry3<f64>) -> String {
     let t = iso.translation.vector;
     let (r, p, y) = iso.rotation.euler_angles();
     format!(
-        "<origin xyz=\"{:.9} {:.9} {:.9}\" rpy=\"{:.9} {:.9} {:.9}\"/>",
+        "<origin xyz=\"{} {} {}\" rpy=\"{} {} {}\"/>",
         t.x, t.y, t.z, r, p, y
     )
 }
@@ -69,13 +72,13 @@ pub fn to_urdf(params: &ModelParams, name: &str, limits: Option<&[JointLimit]>) 
         let _ = writeln!(s, "    <inertial>");
         let _ = writeln!(
             s,
-            "      <origin xyz=\"{:.9} {:.9} {:.9}\" rpy=\"0 0 0\"/>",
+            "      <origin xyz=\"{} {} {}\" rpy=\"0 0 0\"/>",
             c.x, c.y, c.z
         );
-        let _ = writeln!(s, "      <mass value=\"{m:.9}\"/>");
+        let _ = writeln!(s, "      <mass value=\"{m}\"/>");
         let _ = writeln!(
             s,
-            "      <inertia ixx=\"{:.9e}\" ixy=\"{:.9e}\" ixz=\"{:.9e}\" iyy=\"{:.9e}\" iyz=\"{:.9e}\" izz=\"{:.9e}\"/>",
+            "      <inertia ixx=\"{:e}\" ixy=\"{:e}\" ixz=\"{:e}\" iyy=\"{:e}\" iyz=\"{:e}\" izz=\"{:e}\"/>",
             inertia[(0, 0)],
             inertia[(0, 1)],
             inertia[(0, 2)],
@@ -105,7 +108,7 @@ pub fn to_urdf(params: &ModelParams, name: &str, limits: Option<&[JointLimit]>) 
             Some(l) => {
                 let _ = writeln!(
                     s,
-                    "    <limit lower=\"{:.9}\" upper=\"{:.9}\" velocity=\"{:.9}\" effort=\"{:.9}\"/>",
+                    "    <limit lower=\"{}\" upper=\"{}\" velocity=\"{}\" effort=\"{}\"/>",
                     l.lower, l.upper, l.velocity, l.effort
                 );
             }
@@ -120,7 +123,7 @@ pub fn to_urdf(params: &ModelParams, name: &str, limits: Option<&[JointLimit]>) 
         if j.friction_viscous > 0.0 || j.friction_coulomb > 0.0 {
             let _ = writeln!(
                 s,
-                "    <dynamics damping=\"{:.9}\" friction=\"{:.9}\"/>",
+                "    <dynamics damping=\"{}\" friction=\"{}\"/>",
                 j.friction_viscous, j.friction_coulomb
             );
         }
