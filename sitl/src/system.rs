@@ -190,14 +190,14 @@ impl SimSystem {
                 let clock = clock.clone();
                 tokio::spawn(async move {
                     for e in events {
-                        sleep_until_sim(&*clock, e.start_s).await;
+                        sleep_until_sim(&clock, e.start_s).await;
                         log::warn!(
                             "fault: unplugging the arm's serial port at t = {:.1} s",
                             e.start_s
                         );
                         let _ = link.unplug().await;
                         if let Some(end) = e.end_s {
-                            sleep_until_sim(&*clock, end).await;
+                            sleep_until_sim(&clock, end).await;
                             log::warn!("fault: replugging the arm's serial port at t = {end:.1} s");
                             let _ = link.replug();
                         }
@@ -240,7 +240,7 @@ impl SimSystem {
             }
             edges.sort_by(|a, b| a.0.total_cmp(&b.0));
             for (t, id, on) in edges {
-                sleep_until_sim(&*fclock, t).await;
+                sleep_until_sim(&fclock, t).await;
                 let mut f = lock(&handle);
                 if on {
                     log::warn!("fault: device {id} goes silent at t = {t:.1} s");

@@ -15,6 +15,16 @@ use std::time::{Duration, Instant};
 pub use crate::config::{BusConfig, BusJoint, Protocol};
 pub use crate::joints::{ArmMode, ArmState, JointCommand, JointState, MAX_JOINTS};
 
+/// Bytes as one string of upper-case hex digit pairs, no separators ("0A1BFF"): the form
+/// `mavarm decode` prints for both protocols and reads back as input.
+pub(crate) fn hex_string(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    bytes.iter().fold(String::new(), |mut s, b| {
+        let _ = write!(s, "{b:02X}");
+        s
+    })
+}
+
 /// What a driver can command; `ArmBus::write` refuses the others with [`BusError::Unsupported`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct CommandKinds {

@@ -291,7 +291,8 @@ mod tests {
             .joint(BusJoint::new("E", 5))
             .joint(BusJoint::new("D", 4));
         assert_eq!(good.validate(), Ok(()));
-        let cases: [(&str, fn(&mut BusConfig)); 8] = [
+        type Edit = fn(&mut BusConfig);
+        let cases: [(&str, Edit); 8] = [
             ("bus.joints", |c| c.joints.clear()),
             ("bus.baud", |c| c.baud = 0),
             ("bus.read_timeout_s", |c| c.read_timeout_s = 0.0),

@@ -353,7 +353,8 @@ mod tests {
     #[test]
     fn every_mismatch_is_refused_with_its_field_and_both_values() {
         let arm = alpha5();
-        let cases: [(&[(&str, u8)], &str, &[&str]); 4] = [
+        type Case<'a> = (&'a [(&'a str, u8)], &'a str, &'a [&'a str]);
+        let cases: [Case; 4] = [
             (
                 &[("E", 5), ("D", 4), ("C", 9), ("B", 2)],
                 "bus.joints[2].device_id",

@@ -2,6 +2,9 @@
 //! gravity and buoyancy torques of the controller's (nominal) model for the gravity the base
 //! motion gives. The baseline of the comparisons, and what holds the arm between tasks.
 
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use crate::joints::{JointLimits, JointVec, MAX_JOINTS};
 use crate::model::{JointMatrix, Model, ModelError, ModelParams, Terms, Workspace, MAX_DOF};
 

@@ -9,15 +9,11 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use mavlink::{AsyncConnection, AsyncMavConnection, MavHeader};
+use mavlink::{AsyncConnection, AsyncMavConnection, MavHeader, MessageData};
 use nalgebra::{UnitQuaternion, Vector3};
 use tokio::sync::watch;
 
 use super::dialect::{self as d, MavMessage};
-use crate::model::BaseMotion;
-
-/// Standard gravity, m/s².
-const G: f64 = 9.80665;
 
 /// What the controller knows of the vehicle's motion, body frame FRD / world NED.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -102,30 +98,6 @@ impl VehicleMotion {
     pub fn attitude_age(&self, now: Instant) -> Option<Duration> {
         self.attitude_stamp
             .map(|t| now.saturating_duration_since(t))
-    }
-
-    /// The base's motion for the model, given the mount rotation R_body_base. Gravity comes
-    /// from the attitude; the base's linear acceleration from the IMU's specific force
-    /// (a = f + g) when there is one; the angular acceleration is not observed (zero).
-    pub fn base_motion(&self, r_body_base: &UnitQuaternion<f64>) -> BaseMotion {
-        let r_base_body = r_body_base.inverse();
-        let g_body = self.q_ned_body.inverse() * Vector3::new(0.0, 0.0, G);
-        let a_body = self
-            .specific_force_body
-            .map(|f| f + g_body)
-            .unwrap_or_else(Vector3::zeros);
-        let v_body = self
-            .velocity_ned
-            .map(|v| self.q_ned_body.inverse() * v)
-            .unwrap_or_else(Vector3::zeros);
-        BaseMotion {
-            omega: r_base_body * self.omega_body,
-            domega: Vector3::zeros(),
-            linear_velocity: r_base_body * v_body,
-            linear_acceleration: r_base_body * a_body,
-            gravity: r_base_body * g_body,
-            water_velocity: Vector3::zeros(),
-        }
     }
 }
 
@@ -234,9 +206,9 @@ impl VehicleLink {
         let sender = self.conn.clone();
         let header = self.header();
         let requests = [
-            self.interval_request(30, self.id.attitude_hz), // ATTITUDE
-            self.interval_request(105, self.id.imu_hz),     // HIGHRES_IMU
-            self.interval_request(32, self.id.position_hz), // LOCAL_POSITION_NED
+            self.interval_request(d::ATTITUDE_DATA::ID, self.id.attitude_hz),
+            self.interval_request(d::HIGHRES_IMU_DATA::ID, self.id.imu_hz),
+            self.interval_request(d::LOCAL_POSITION_NED_DATA::ID, self.id.position_hz),
         ];
         let mut beat = tokio::time::interval(Duration::from_secs(1));
         let mut renew = tokio::time::interval(RENEW_STREAMS);
@@ -292,53 +264,6 @@ mod tests {
             pitchspeed: -0.2,
             yawspeed: 0.0,
         })
-    }
-
-    #[test]
-    fn level_vehicle_gives_the_mounted_gravity() {
-        let mut m = VehicleMotion::default();
-        assert!(m.fold(&attitude(0.0, 0.0, 1.0), Instant::now()));
-        // base z up (mount roll pi): gravity along -z of the base
-        let mount = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
-        let b = m.base_motion(&mount);
-        assert!(
-            (b.gravity - Vector3::new(0.0, 0.0, -G)).norm() < 1e-9,
-            "{:?}",
-            b.gravity
-        );
-        // rates turn with the mount: body (0.1, -0.2, 0) -> base (0.1, 0.2, 0)
-        assert!(
-            (b.omega - Vector3::new(0.1, 0.2, 0.0)).norm() < 1e-6,
-            "{:?}",
-            b.omega
-        );
-    }
-
-    #[test]
-    fn rolled_vehicle_tilts_gravity_and_imu_gives_acceleration() {
-        let mut m = VehicleMotion::default();
-        let roll = 0.3_f32;
-        m.fold(&attitude(roll, 0.0, 0.0), Instant::now());
-        let mount = UnitQuaternion::identity();
-        let g = m.base_motion(&mount).gravity;
-        // rolled right: gravity has a +y body component
-        assert!(
-            (g.y - G * (roll as f64).sin()).abs() < 1e-6 && g.z > 0.0,
-            "{g:?}"
-        );
-        // an IMU reading exactly -g (at rest) means zero linear acceleration
-        let f = -g;
-        m.fold(
-            &MavMessage::HIGHRES_IMU(d::HIGHRES_IMU_DATA {
-                xacc: f.x as f32,
-                yacc: f.y as f32,
-                zacc: f.z as f32,
-                ..Default::default()
-            }),
-            Instant::now(),
-        );
-        assert!(m.base_motion(&mount).linear_acceleration.norm() < 1e-5);
-        assert_eq!((m.attitude_count, m.imu_count), (1, 1));
     }
 
     #[test]
