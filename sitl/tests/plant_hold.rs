@@ -62,6 +62,7 @@ fn hold_run(base: &mut dyn BaseMotionSource, seconds: f64) -> (Vec<f64>, Vec<f64
                 tau_measured: &JointVec::zeros(6),
                 base: &bm,
                 setpoint: &setpoint,
+                sensor_wrench: None,
             };
             last_t = Some(t);
             hold.update(&input, &mut out).unwrap();

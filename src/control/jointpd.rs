@@ -224,6 +224,7 @@ mod tests {
             tau_measured: &zero,
             base: &base,
             setpoint: &sp,
+            sensor_wrench: None,
         };
         let mut out = ControlOutput::zeros(4);
         c.update(&input, &mut out).unwrap();
@@ -257,6 +258,7 @@ mod tests {
             tau_measured: &zero,
             base: &base,
             setpoint: &sp,
+            sensor_wrench: None,
         };
         let mut out = ControlOutput::zeros(4);
         c.update(&input, &mut out).unwrap();

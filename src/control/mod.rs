@@ -20,16 +20,81 @@ pub use ik::{ik_dls, rotation_error, IkOptions, IkSolution, OrientationMode};
 pub use jointpd::{JointPd, JointPdGains};
 pub use trajectory::{min_jerk, min_jerk_rate, slerp};
 
+use nalgebra::{UnitQuaternion, Vector3};
+
 use crate::joints::JointVec;
 use crate::model::{BaseMotion, ModelError};
 
+/// A tool-point target in the arm's base frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ToolSetpoint {
+    /// Tool-point position, m, base frame.
+    pub position_m: Vector3<f64>,
+    /// Tool orientation (base <- tool); `None`: position only (the orientation is free, or
+    /// held by a posture term on an arm with fewer than six joints).
+    pub rotation: Option<UnitQuaternion<f64>>,
+    /// Feed-forward tool velocity, m/s, base frame.
+    pub velocity_m_s: Vector3<f64>,
+    /// Feed-forward angular velocity, rad/s, base frame.
+    pub angular_velocity_rad_s: Vector3<f64>,
+}
+
+impl ToolSetpoint {
+    /// Hold the tool point at `position_m` (and the orientation at `rotation` if given).
+    pub fn at(position_m: Vector3<f64>, rotation: Option<UnitQuaternion<f64>>) -> Self {
+        Self {
+            position_m,
+            rotation,
+            velocity_m_s: Vector3::zeros(),
+            angular_velocity_rad_s: Vector3::zeros(),
+        }
+    }
+}
+
+/// A contact-force target: push with `force_n` along `direction` (a unit vector, base frame,
+/// pointing from the tool into the surface).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceSetpoint {
+    pub force_n: f64,
+    pub direction: Vector3<f64>,
+}
+
+/// Where a contact-force estimate comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ForceSource {
+    /// The generalised-momentum observer on the model (no sensor).
+    Observer,
+    /// Measured torque (motor current) minus the model's torque (no sensor).
+    Residual,
+    /// The wrist force/torque sensor.
+    Sensor,
+}
+
+impl ForceSource {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ForceSource::Observer => "observer",
+            ForceSource::Residual => "residual",
+            ForceSource::Sensor => "sensor",
+        }
+    }
+}
+
 /// What the controller is asked to do this cycle (model order, SI).
+///
+/// A law in joint space follows `q`/`qd`; a law in operational space follows `tool` when it is
+/// given (and `q` as its posture reference), and `force` along its direction when given.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Setpoint {
     /// Joint positions, rad.
     pub q: JointVec,
     /// Joint velocities, rad/s (feed-forward; zeros for a hold).
     pub qd: JointVec,
+    /// The tool-point target, base frame.
+    pub tool: Option<ToolSetpoint>,
+    /// The contact-force target.
+    pub force: Option<ForceSetpoint>,
 }
 
 impl Setpoint {
@@ -38,8 +103,17 @@ impl Setpoint {
         Self {
             q,
             qd: JointVec::zeros(q.len()),
+            tool: None,
+            force: None,
         }
     }
+}
+
+/// A measured wrench at the tool point, base frame: force N, moment N·m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ToolWrench {
+    pub force_n: Vector3<f64>,
+    pub moment_nm: Vector3<f64>,
 }
 
 /// One cycle's inputs (model order, SI; base-frame vectors).
@@ -56,6 +130,9 @@ pub struct ControlInput<'a> {
     /// The base's (vehicle's) motion and gravity, base frame.
     pub base: &'a BaseMotion,
     pub setpoint: &'a Setpoint,
+    /// The wrist force/torque sensor's reading moved to the tool point (base frame), when
+    /// fitted and fresh: the environment's wrench ON the tool.
+    pub sensor_wrench: Option<&'a ToolWrench>,
 }
 
 /// One cycle's outputs.
@@ -63,12 +140,18 @@ pub struct ControlInput<'a> {
 pub struct ControlOutput {
     /// Joint torques to apply, N·m (before the limiter).
     pub torque_nm: JointVec,
+    /// The contact force the law estimated (the environment's force ON the tool), N, base
+    /// frame, and where the estimate came from; `None` for a law without one.
+    pub force_estimate_n: Option<Vector3<f64>>,
+    pub force_source: Option<ForceSource>,
 }
 
 impl ControlOutput {
     pub fn zeros(n: usize) -> Self {
         Self {
             torque_nm: JointVec::zeros(n),
+            force_estimate_n: None,
+            force_source: None,
         }
     }
 }

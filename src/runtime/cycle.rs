@@ -263,6 +263,7 @@ impl<C: Controller> Cycle<C> {
             tau_measured: &self.tau_measured,
             base: &self.base,
             setpoint: &cmd.setpoint,
+            sensor_wrench: None,
         };
         if let Err(e) = self.controller.update(&input, &mut self.out) {
             log::warn!("cycle: the {} law failed: {e}", self.controller.name());

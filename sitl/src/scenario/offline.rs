@@ -107,6 +107,7 @@ pub fn run_offline(
                 tau_measured: &JointVec::zeros(n),
                 base: &base_motion,
                 setpoint: &setpoint,
+                sensor_wrench: None,
             };
             last_t = Some(t);
             if hold.update(&input, &mut out).is_err() {
