@@ -74,6 +74,21 @@ fn bad_configs_name_file_and_field() {
             "bus.joints",
             "\"D\"",
         ),
+        (
+            // a device id given in both files must agree
+            "device-id-mismatch",
+            ("name = \"alpha5\"", "name = \"alpha5\""),
+            r#"{name="B",device_id=2},{name="C",device_id=3},{name="D",device_id=6},{name="E",device_id=5}"#,
+            "bus.joints[2].device_id",
+            "device_id 4",
+        ),
+        (
+            "jaw-not-linear",
+            ("name = \"alpha5\"", "name = \"alpha5\""),
+            r#"{name="jaw",device_id=1},{name="E",device_id=5},{name="D",device_id=4},{name="C",device_id=3},{name="B",device_id=2}"#,
+            "bus.joints[0].linear",
+            "linear = true",
+        ),
     ];
     for (name, edit, joints, field, value) in cases {
         let cfg = write_case(&dir, name, edit, joints);
@@ -86,6 +101,22 @@ fn bad_configs_name_file_and_field() {
         assert!(err.contains(value), "{name}: value {value} not in {err}");
         assert!(err.contains(".toml"), "{name}: file not named in {err}");
     }
+    // a reordered but consistent bus is accepted, and the printed map puts each joint in place
+    let cfg = write_case(
+        &dir,
+        "reversed",
+        ("name = \"alpha5\"", "name = \"alpha5\""),
+        r#"{name="jaw",device_id=1,linear=true},{name="B",device_id=2},{name="C",device_id=3},{name="D",device_id=4},{name="E",device_id=5}"#,
+    );
+    let (code, out, err) = mavarm(&["check-config", "--config", &cfg]);
+    assert_eq!(code, 0, "{err}");
+    let map_e = out
+        .split("[[joint_map.joints]]")
+        .skip(1)
+        .find(|b| b.contains("name = \"E\""))
+        .unwrap_or_else(|| panic!("no joint E in the map: {out}"));
+    assert!(map_e.contains("bus_index = 4"), "{map_e}");
+    assert!(map_e.contains("model = 0"), "{map_e}");
     let (code, _out, err) = mavarm(&["check-config", "--config", "/nonexistent/x.toml"]);
     assert_eq!(code, 2);
     assert!(err.contains("/nonexistent/x.toml"), "{err}");

@@ -18,6 +18,7 @@ use crate::joints::{ArmState, JointCommand, JointLimits, JointVec, Transmission,
 
 /// What a bus joint is to the controller.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum JointRole {
     /// Joint `k` of the model (the arm description's `joint[k]`).
     Model(usize),
@@ -44,8 +45,11 @@ pub struct JointMap {
     dof: usize,
     /// Bus order.
     joints: Vec<MappedJoint>,
-    /// `model_to_bus[k]`: the bus index of model joint `k`.
+    /// `model_to_bus[k]`: the bus index of model joint `k` (each joint's `bus_index` and `role`
+    /// say the same for the printed form).
+    #[serde(skip)]
     model_to_bus: [usize; MAX_JOINTS],
+    #[serde(skip)]
     jaw: Option<usize>,
 }
 
