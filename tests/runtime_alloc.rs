@@ -105,8 +105,8 @@ fn ten_thousand_cycles_allocate_nothing() {
     let model = Model::new(&params).unwrap();
     let q0 = [std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0];
     let limits = map.model_limits();
-    let gains = JointPdGains::for_period(&model, &mut model.workspace(), &q0, &limits[..6], 0.005)
-        .unwrap();
+    let gains =
+        JointPdGains::for_period(&model, &mut model.workspace(), &q0, &limits[..6], 0.005).unwrap();
     let law = JointPd::new(&params, gains).unwrap();
     let mut cycle = Cycle::new(
         map,
@@ -148,5 +148,9 @@ fn ten_thousand_cycles_allocate_nothing() {
     assert_eq!(bus.writes, 10_010);
     assert_eq!(cycle.stats().controlled_cycles, 10_010);
     // and the law did act: joint F (model index 1, bus index 4) was pushed toward its target
-    assert!(bus.state.joints[4].position > q0[1], "{:?}", bus.state.joints[4]);
+    assert!(
+        bus.state.joints[4].position > q0[1],
+        "{:?}",
+        bus.state.joints[4]
+    );
 }

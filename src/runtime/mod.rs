@@ -8,6 +8,7 @@
 
 pub mod clock;
 pub mod cycle;
+pub mod recorder;
 pub mod supervisor;
 pub mod vehicle;
 
@@ -15,5 +16,6 @@ pub use clock::{sleep_until, Clock, MonotonicClock, Pacer};
 pub use cycle::{
     probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats, Step,
 };
+pub use recorder::{Recorder, RecorderError};
 pub use supervisor::{Fault, Supervisor, Verdict};
 pub use vehicle::base_motion;
