@@ -1,9 +1,7 @@
 //! Property tests of the arm model over random arms and random states.
 
-mod model_common;
-
+use crate::model_common::*;
 use mavarm::model::*;
-use model_common::*;
 use nalgebra::{Matrix3, Vector3};
 use proptest::prelude::*;
 

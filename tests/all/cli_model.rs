@@ -1,8 +1,6 @@
 //! `mavarm model eval` / `mavarm model urdf` from the shell.
 
-mod common;
-
-use common::mavarm;
+use crate::common::mavarm;
 
 fn eval(args: &[&str]) -> serde_json::Value {
     let mut a = vec!["model", "eval", "--json"];

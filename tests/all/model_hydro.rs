@@ -1,9 +1,7 @@
 //! Hydrodynamics of the model: drag closed forms, drag against current, passivity, buoyancy.
 
-mod model_common;
-
+use crate::model_common::*;
 use mavarm::model::*;
-use model_common::*;
 use nalgebra::{Isometry3, Matrix3, Vector3};
 
 const RHO: f64 = 1000.0;

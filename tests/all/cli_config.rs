@@ -1,10 +1,8 @@
 //! `mavarm check-config`: the shipped configs pass, bad ones name the file and the field.
 
-mod common;
-
 use std::path::Path;
 
-use common::mavarm;
+use crate::common::mavarm;
 
 #[test]
 fn shipped_configs_resolve() {

@@ -1,11 +1,9 @@
 //! `mavarm decode dxl HEX`: the real binary on captured bytes.
 
-mod common;
-
 fn decode(args: &[&str]) -> (i32, Vec<serde_json::Value>) {
     let args: Vec<&str> = ["decode", "dxl"].iter().chain(args).copied().collect();
-    let (code, stdout, _) = common::mavarm(&args);
-    (code, common::json_lines(&stdout))
+    let (code, stdout, _) = crate::common::mavarm(&args);
+    (code, crate::common::json_lines(&stdout))
 }
 
 #[test]

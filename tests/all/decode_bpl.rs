@@ -1,11 +1,9 @@
 //! `mavarm decode bpl HEX`: the real binary on the protocol's test vectors.
 
-mod common;
-
 fn decode(hex: &[&str]) -> (i32, Vec<serde_json::Value>, String) {
     let args: Vec<&str> = ["decode", "bpl"].iter().chain(hex).copied().collect();
-    let (code, stdout, stderr) = common::mavarm(&args);
-    (code, common::json_lines(&stdout), stderr)
+    let (code, stdout, stderr) = crate::common::mavarm(&args);
+    (code, crate::common::json_lines(&stdout), stderr)
 }
 
 #[test]
