@@ -22,6 +22,18 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the controller: the arm on its bus, the vehicle on MAVLink, until SIGINT/SIGTERM
+    /// (the arm is left in its configured safe mode; exit 0). The arm starts in standby.
+    /// Exit codes: 0 stopped by a signal, 1 the run failed (the bus, the model), 2 bad
+    /// configuration or arguments.
+    Run {
+        #[arg(long, default_value = "config/mavarm.toml")]
+        config: PathBuf,
+        /// Enable the arm at start and hold it where it is (for bench tests and the simulator;
+        /// a vehicle waits for the operator's enable).
+        #[arg(long)]
+        hold_on_start: bool,
+    },
     /// Validate a configuration and print it resolved (exit 2 with the field named on error).
     CheckConfig {
         #[arg(long, default_value = "config/mavarm.toml")]
@@ -119,8 +131,59 @@ fn print_out(line: &str) {
     }
 }
 
+/// `mavarm run`: the program until a signal.
+fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitCode> {
+    let cfg = mavarm::config::Config::load(config)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the I/O runtime")?;
+    rt.block_on(async move {
+        use mavarm::runtime::program::{run_program, Intent};
+        use tokio::signal::unix::{signal, SignalKind};
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let (_intent_tx, intent_rx) = tokio::sync::watch::channel(Intent {
+            enabled: hold_on_start,
+            ..Intent::default()
+        });
+        let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+        let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+        let signals = tokio::spawn(async move {
+            tokio::select! {
+                _ = term.recv() => log::info!("SIGTERM: stopping, the arm to its safe mode"),
+                _ = int.recv() => log::info!("SIGINT: stopping, the arm to its safe mode"),
+            }
+            let _ = stop_tx.send(true);
+        });
+        let out = run_program(&cfg, intent_rx, stop_rx).await;
+        signals.abort();
+        match out {
+            Ok(s) => {
+                log::info!(
+                    "stopped after {} cycles at {:.1} Hz ({} deadline misses, {} faults); the arm is in {:?}",
+                    s.stats.cycles,
+                    1.0 / s.period_s,
+                    s.stats.deadline_misses,
+                    s.stats.faults,
+                    cfg.bus.safe_mode
+                );
+                Ok(ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                Ok(ExitCode::from(1))
+            }
+        }
+    })
+}
+
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
+        Command::Run {
+            config,
+            hold_on_start,
+        } => run_controller(&config, hold_on_start),
         Command::CheckConfig { config } => {
             let cfg = mavarm::config::Config::load(&config)?;
             print_out(&toml::to_string_pretty(&cfg).context("printing the configuration")?);

@@ -194,6 +194,104 @@ impl SupervisorConfig {
     }
 }
 
+fn default_connections() -> Vec<String> {
+    vec!["tcpout:127.0.0.1:5777".into()]
+}
+fn default_system_id() -> u8 {
+    1
+}
+fn default_component_id() -> u8 {
+    25
+}
+
+/// `[mavlink]`: mavarm on the vehicle's MAVLink network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MavlinkConfig {
+    /// Connections in the mavlink crate's syntax (`tcpout:host:port`, `udpout:`, `udpin:`,
+    /// `serial:`); BlueOS's router answers on `tcpout:127.0.0.1:5777`.
+    #[serde(default = "default_connections")]
+    pub connections: Vec<String>,
+    /// Our system id: the vehicle's (ArduSub's default is 1).
+    #[serde(default = "default_system_id")]
+    pub system_id: u8,
+    /// Our component id (25 = MAV_COMP_ID_USER1); give each arm on a vehicle its own.
+    #[serde(default = "default_component_id")]
+    pub component_id: u8,
+}
+
+impl Default for MavlinkConfig {
+    fn default() -> Self {
+        Self {
+            connections: default_connections(),
+            system_id: default_system_id(),
+            component_id: default_component_id(),
+        }
+    }
+}
+
+impl MavlinkConfig {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if self.connections.is_empty() {
+            return Err(FieldError::new(
+                "mavlink.connections",
+                "at least one connection is needed",
+            ));
+        }
+        for (i, c) in self.connections.iter().enumerate() {
+            let known = [
+                "tcpout:",
+                "tcpin:",
+                "udpout:",
+                "udpin:",
+                "udpbcast:",
+                "serial:",
+            ];
+            if !known.iter().any(|k| c.starts_with(k)) {
+                return Err(FieldError::new(
+                    format!("mavlink.connections[{i}]"),
+                    format!("{c:?}: expected one of {}", known.join(" ")),
+                ));
+            }
+        }
+        if self.system_id == 0 {
+            return Err(FieldError::new("mavlink.system_id", "must be 1..=255"));
+        }
+        if self.component_id == 0 {
+            return Err(FieldError::new("mavlink.component_id", "must be 1..=255"));
+        }
+        Ok(())
+    }
+}
+
+/// `[runtime]`: the cycle and the flight recorder.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// The control period, s; by default the bus's: the slowest of 200 Hz and what one cycle
+    /// on this bus measurably costs (plus 15 %).
+    #[serde(default)]
+    pub period_s: Option<f64>,
+    /// Where the flight recorder writes one .tlog per run (relative to the working
+    /// directory); none: no recording.
+    #[serde(default)]
+    pub log_dir: Option<PathBuf>,
+}
+
+impl RuntimeConfig {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if let Some(p) = self.period_s {
+            if !(p.is_finite() && (0.0005..=1.0).contains(&p)) {
+                return Err(FieldError::new(
+                    "runtime.period_s",
+                    format!("must be in [0.0005, 1], got {p}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The controller's configuration file as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -205,6 +303,10 @@ pub struct ConfigFile {
     pub model: ModelConfig,
     #[serde(default)]
     pub supervisor: SupervisorConfig,
+    #[serde(default)]
+    pub mavlink: MavlinkConfig,
+    #[serde(default)]
+    pub runtime: RuntimeConfig,
     pub bus: BusConfig,
 }
 
@@ -215,6 +317,8 @@ pub struct Config {
     pub water: WaterConfig,
     pub model: ModelConfig,
     pub supervisor: SupervisorConfig,
+    pub mavlink: MavlinkConfig,
+    pub runtime: RuntimeConfig,
     pub bus: BusConfig,
     pub arm_file: PathBuf,
     pub arm: ArmFile,
@@ -245,12 +349,16 @@ impl Config {
         let bus = raw.bus;
         bus.validate().map_err(|e| e.in_file(file))?;
         raw.supervisor.validate().map_err(|e| e.in_file(file))?;
+        raw.mavlink.validate().map_err(|e| e.in_file(file))?;
+        raw.runtime.validate().map_err(|e| e.in_file(file))?;
         let joint_map = JointMap::resolve(&arm, &bus, &arm_file).map_err(|e| e.in_file(file))?;
         Ok(Self {
             file: file.to_owned(),
             water,
             model: raw.model,
             supervisor: raw.supervisor,
+            mavlink: raw.mavlink,
+            runtime: raw.runtime,
             bus,
             arm_file,
             arm,

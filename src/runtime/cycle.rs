@@ -51,6 +51,10 @@ pub struct CycleStats {
 /// One cycle's command: the setpoint, the jaws, and the latest vehicle motion.
 #[derive(Debug, Clone, Copy)]
 pub struct Command {
+    /// Control the arm (true), or leave it in its safe mode (standby: the devices hold, or go
+    /// limp, by themselves). Going active enables the arm and resets the law; going back to
+    /// standby puts the arm in its safe mode.
+    pub active: bool,
     pub setpoint: Setpoint,
     pub jaw: JointCommand,
     pub vehicle: VehicleMotion,
@@ -60,6 +64,7 @@ impl Command {
     /// Hold `q` with the vehicle at rest, the jaws left alone.
     pub fn hold(q: JointVec) -> Self {
         Self {
+            active: true,
             setpoint: Setpoint::hold(q),
             jaw: JointCommand::None,
             vehicle: VehicleMotion::default(),
@@ -102,10 +107,14 @@ pub struct Cycle<C: Controller> {
     link_down: bool,
     flags: Option<(u8, u32)>,
     next_health_s: f64,
+    /// Whether the last cycle was active (see [`Command::active`]).
+    active: bool,
     stats: CycleStats,
 }
 
 impl<C: Controller> Cycle<C> {
+    /// A cycle whose arm is already enabled (the caller set `ArmMode::Enabled`); a
+    /// [`Command`] with `active: false` puts it in standby.
     pub fn new(map: JointMap, controller: C, cfg: CycleConfig) -> Self {
         let n = map.dof();
         Self {
@@ -126,9 +135,17 @@ impl<C: Controller> Cycle<C> {
             link_down: false,
             flags: None,
             next_health_s: 0.0,
+            active: true,
             stats: CycleStats::default(),
             map,
         }
+    }
+
+    /// The same cycle with its arm in standby (the caller put it in its safe mode): it is
+    /// controlled once a [`Command`] is active.
+    pub fn in_standby(mut self) -> Self {
+        self.active = false;
+        self
     }
 
     pub fn stats(&self) -> CycleStats {
@@ -208,7 +225,15 @@ impl<C: Controller> Cycle<C> {
                 self.safe_pending = true;
                 entered = Some(f);
             }
-            Verdict::Resume => match bus.set_mode(ArmMode::Enabled).await {
+            // back from a fault: enabled again if the arm was being controlled, else standby
+            Verdict::Resume => match bus
+                .set_mode(if self.active {
+                    ArmMode::Enabled
+                } else {
+                    self.cfg.safe_mode
+                })
+                .await
+            {
                 Ok(()) => {
                     log::info!("cycle: fault cleared, controlling again");
                     self.controller.reset();
@@ -232,8 +257,28 @@ impl<C: Controller> Cycle<C> {
                 }
             }
         }
+        // standby <-> active: the arm enabled (and the law reset) or put in its safe mode
+        if cmd.active != self.active && link_ok && self.supervisor.fault().is_none() {
+            let mode = if cmd.active {
+                ArmMode::Enabled
+            } else {
+                self.cfg.safe_mode
+            };
+            match bus.set_mode(mode).await {
+                Ok(()) => {
+                    log::info!(
+                        "cycle: arm {}",
+                        if cmd.active { "enabled" } else { "to standby" }
+                    );
+                    self.active = cmd.active;
+                    self.controller.reset();
+                    self.last_control_t = None;
+                }
+                Err(e) => log::warn!("cycle: could not set the arm to {mode:?}: {e}"),
+            }
+        }
         let mut controlled = false;
-        if control {
+        if control && self.active && cmd.active {
             controlled = self.control(bus, t_s, cmd).await;
         }
         self.stats.cycles += 1;

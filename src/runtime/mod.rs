@@ -8,6 +8,8 @@
 
 pub mod clock;
 pub mod cycle;
+pub mod notify;
+pub mod program;
 pub mod recorder;
 pub mod supervisor;
 pub mod vehicle;
