@@ -17,7 +17,6 @@ CMD ["mavarm", "run", "--config", "/etc/mavarm/mavarm.toml"]
 LABEL version="0.1.0"
 LABEL type="device-integration"
 LABEL tags='["manipulator", "robotic-arm", "mavlink", "control"]'
-LABEL readme="https://example.invalid/mavarm/README.md"
 LABEL company='{"about": "Position/force control for underwater manipulators", "name": "mavarm"}'
 LABEL requirements="core >= 1.1"
 # host networking for MAVLink (BlueOS's router on tcp 127.0.0.1:5777) and the Bravo's

@@ -53,7 +53,6 @@ pub struct Intent {
     pub jaw_m: Option<f64>,
 }
 
-
 /// What the run did.
 #[derive(Debug, Clone, Copy)]
 pub struct Summary {
