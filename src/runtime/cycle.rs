@@ -391,6 +391,8 @@ pub struct CycleReport<'a> {
     pub stats: &'a CycleStats,
     /// Model-order measured positions.
     pub q: &'a JointVec,
+    /// The torques the law last asked for (before the limiter), model order.
+    pub torque_nm: &'a JointVec,
 }
 
 /// Who tells the cycle what to do: the simulator's scenario, or the MAVLink intent.
@@ -433,6 +435,7 @@ where
             period_s: period,
             stats: &cycle.stats,
             q: &cycle.q,
+            torque_nm: &cycle.out.torque_nm,
         };
         commander.observe(t, &report);
         let deadline = pacer.next_deadline(clock.now_s());

@@ -6,6 +6,7 @@
 //! - [`vehicle`]: the vehicle's reported motion turned into the arm base's motion.
 //! - [`cycle`]: read -> assess -> update -> limit -> write, generic over the bus and the clock.
 
+pub mod blackbox;
 pub mod clock;
 pub mod cycle;
 pub mod notify;

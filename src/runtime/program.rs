@@ -9,6 +9,7 @@
 //!   request (SIGINT/SIGTERM in `main`) the cycle ends, leaves the arm in its safe mode, and the
 //!   program returns.
 
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -21,11 +22,13 @@ use crate::joints::{ArmMode, ArmState, JointCommand, JointVec};
 use crate::link::vehicle::{LinkIdentity, VehicleLink, VehicleMotion};
 use crate::model::{Model, ModelError};
 
+use super::blackbox::{write_csv, BlackBox, CycleRecord};
 use super::clock::MonotonicClock;
 use super::cycle::{
     probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats,
 };
 use super::notify::Notifier;
+use super::supervisor::Fault;
 
 /// Why the program stopped short.
 #[derive(Debug, thiserror::Error)]
@@ -71,6 +74,9 @@ struct IntentCommander {
     notifier: Notifier,
     next_watchdog_s: f64,
     ready_sent: bool,
+    /// The last 10 s of cycles at 200 Hz, written to `log_dir` when a fault fires.
+    blackbox: BlackBox<2000>,
+    log_dir: Option<PathBuf>,
 }
 
 impl Commander for IntentCommander {
@@ -99,6 +105,42 @@ impl Commander for IntentCommander {
     }
 
     fn observe(&mut self, t_s: f64, report: &CycleReport<'_>) {
+        let st = report.step;
+        self.blackbox.push(CycleRecord {
+            t_s,
+            period_s: report.period_s,
+            link_ok: st.link_ok,
+            fresh: st.fresh,
+            controlled: st.controlled,
+            fault: match st.fault {
+                None => 0,
+                Some(Fault::LinkLost) => 1,
+                Some(Fault::Stale) => 2,
+                Some(Fault::DeviceFlags { .. }) => 3,
+            },
+            q: *report.q,
+            torque_nm: *report.torque_nm,
+        });
+        if let (Some(f), Some(dir)) = (st.entered, &self.log_dir) {
+            // rare: the copy and the file are made off the cycle, on a thread of their own
+            let records = self.blackbox.to_vec();
+            let path = dir.join(format!(
+                "blackbox-{}.csv",
+                super::recorder::unix_us() / 1000
+            ));
+            log::warn!(
+                "black box: {f}: the last {} cycles to {}",
+                records.len(),
+                path.display()
+            );
+            std::thread::spawn(move || {
+                if let Err(e) = std::fs::create_dir_all(path.parent().unwrap_or(Path::new(".")))
+                    .and_then(|()| write_csv(&path, &records))
+                {
+                    log::warn!("black box: writing {} failed: {e}", path.display());
+                }
+            });
+        }
         if report.step.link_ok && report.step.fresh {
             self.measured = *report.q;
         }
@@ -206,6 +248,8 @@ fn cycle_thread(
             notifier: Notifier::from_env(),
             next_watchdog_s: 0.0,
             ready_sent: false,
+            blackbox: BlackBox::new(),
+            log_dir: cfg.runtime.log_dir.clone(),
         };
         let clock = MonotonicClock::new();
         let stats = run(&mut cycle, &mut bus, &clock, period_s, &mut commander).await;
