@@ -9,15 +9,34 @@
 //!
 //! - [`jointpd`]: the joint-space PD(+I) hold with gravity and buoyancy compensation, the
 //!   baseline every other law is compared with.
+//! - [`smc`]: the seed's parallel position/force sliding-mode law in operational space (the
+//!   default), with the Lyapunov argument in its doc.
+//! - [`observer`]: the sensorless contact-force estimates (generalised-momentum observer,
+//!   torque residual) and the choice between them and the wrist sensor.
+//! - [`impedance`], [`ctpd`]: the operational-space impedance and the joint-space computed
+//!   torque with PD, the baselines beside [`jointpd`].
 //! - [`ik`]: damped-least-squares inverse kinematics (full pose, or position first).
 //! - [`trajectory`]: time scalings and rotation interpolation for reference trajectories.
 
+pub mod ctpd;
 pub mod ik;
+pub mod impedance;
 pub mod jointpd;
+pub mod observer;
+pub mod smc;
 pub mod trajectory;
 
+#[cfg(test)]
+pub(crate) mod testplant;
+
 pub use ik::{ik_dls, rotation_error, IkOptions, IkSolution, OrientationMode};
+pub use ctpd::{Ctpd, CtpdGains};
+pub use impedance::{Impedance, ImpedanceGains};
 pub use jointpd::{JointPd, JointPdGains};
+pub use observer::{
+    ForceConfig, ForceEstimator, MomentumObserver, ObserverGains, ResidualConfig, TorqueResidual,
+};
+pub use smc::{Smc, SmcGains, SmcStatus};
 pub use trajectory::{min_jerk, min_jerk_rate, slerp};
 
 use nalgebra::{UnitQuaternion, Vector3};

@@ -1,0 +1,558 @@
+//! Sensorless contact-force estimates: the generalised-momentum observer and the torque residual.
+//!
+//! # Generalised-momentum observer
+//!
+//! With `p = M(q) q̇` and `Ṁ = C + Cᵀ` (the model's C makes `Ṁ − 2C` skew), the equation of
+//! motion `M q̈ + h(q, q̇) = τ + τ_ext` (h: Coriolis, drag, gravity minus buoyancy, friction and
+//! the moving-base terms; `τ_ext = Jᵀ F_env` the environment's wrench on the tool) gives
+//!
+//! ```text
+//! ṗ = τ + τ_ext + (C + Cᵀ) q̇ − h        (= τ + Cᵀq̇ − D q̇ − g − f_f + τ_ext on a fixed base)
+//! ```
+//!
+//! The observer integrates the known part and closes a first-order loop on the momentum:
+//! `r = K_O (p − p(0) − ∫(u + r) dt)`, `u = τ + (C + Cᵀ) q̇ − h`, so that `ṙ = K_O (τ_ext − r)`:
+//! each joint's residual follows the external torque through a first-order lag of bandwidth
+//! `K_O,i` (rad/s), without ever differentiating q̇.
+//!
+//! Discretisation: the integral is advanced by backward Euler, with THIS step's r inside it,
+//! solved in closed form per joint:
+//!
+//! ```text
+//! r_k = K/(1 + K T) · (p_k − p_0 − I_{k−1} − T u_k),    I_k = I_{k−1} + T (u_k + r_k)
+//! ```
+//!
+//! so no step uses a residual one sample old, and the update is stable for any `K T`.
+//!
+//! The tool force follows from `r ≈ Jᵀ F` by a damped pseudo-inverse of `Jᵀ` over the
+//! linear rows (a point contact, no moment): `F̂ = (J_v J_vᵀ + μ² I)⁻¹ J_v r`.
+//!
+//! # Torque residual
+//!
+//! What public Bravo controllers do: `τ_ext ≈ τ_measured − (M q̈ + h_without_friction) − f_f`,
+//! with q̈ a filtered derivative of q̇. Near zero speed the friction is unknown inside
+//! `±f_c` (stiction), so a joint slower than `stiction_velocity` has its residual passed
+//! through a dead band of its Coulomb level instead of a friction model subtracted. The result
+//! is low-passed at the configured bandwidth.
+
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::model::{Jacobian, JointMatrix, Model, ModelError, Terms, Workspace, MAX_DOF};
+
+use super::{ForceSource, ToolWrench};
+
+/// The momentum observer's per-joint bandwidths, rad/s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObserverGains {
+    pub bandwidth_rad_s: [f64; MAX_DOF],
+}
+
+impl Default for ObserverGains {
+    /// 25 rad/s (4 Hz) on every joint: fast enough for a force loop at a few rad/s, slow enough
+    /// to keep the velocity noise of a 200 Hz loop out.
+    fn default() -> Self {
+        Self {
+            bandwidth_rad_s: [25.0; MAX_DOF],
+        }
+    }
+}
+
+/// The generalised-momentum observer (see the module doc). Allocation-free.
+#[derive(Debug, Clone)]
+pub struct MomentumObserver {
+    n: usize,
+    gains: ObserverGains,
+    p0: [f64; MAX_DOF],
+    integral: [f64; MAX_DOF],
+    r: [f64; MAX_DOF],
+    started: bool,
+}
+
+impl MomentumObserver {
+    pub fn new(n: usize, gains: ObserverGains) -> Self {
+        Self {
+            n: n.min(MAX_DOF),
+            gains,
+            p0: [0.0; MAX_DOF],
+            integral: [0.0; MAX_DOF],
+            r: [0.0; MAX_DOF],
+            started: false,
+        }
+    }
+
+    pub fn reset(&mut self) {
+        self.p0 = [0.0; MAX_DOF];
+        self.integral = [0.0; MAX_DOF];
+        self.r = [0.0; MAX_DOF];
+        self.started = false;
+    }
+
+    /// The residual r ≈ τ_ext, N·m (first `n` entries).
+    pub fn residual(&self) -> &[f64] {
+        &self.r[..self.n]
+    }
+
+    /// One step from terms the caller has already computed at (q, q̇): the mass matrix `m`,
+    /// the Coriolis matrix `c` (its `C q̇` and `Cᵀ q̇` are formed here), the full bias `h`, the
+    /// applied torque `tau` and the step `dt_s`. The first call after a reset only latches p(0).
+    pub fn update_with_terms(
+        &mut self,
+        m: &JointMatrix,
+        c: &JointMatrix,
+        h: &[f64],
+        qd: &[f64],
+        tau: &[f64],
+        dt_s: f64,
+    ) {
+        let n = self.n.min(h.len()).min(qd.len()).min(tau.len());
+        let mut p = [0.0; MAX_DOF];
+        for i in 0..n {
+            p[i] = (0..n).map(|k| m[(i, k)] * qd[k]).sum();
+        }
+        if !self.started || !p[..n].iter().all(|x| x.is_finite()) {
+            self.p0 = if p[..n].iter().all(|x| x.is_finite()) {
+                p
+            } else {
+                [0.0; MAX_DOF]
+            };
+            self.integral = [0.0; MAX_DOF];
+            self.r = [0.0; MAX_DOF];
+            self.started = true;
+            return;
+        }
+        let dt = if dt_s.is_finite() {
+            dt_s.clamp(0.0, 0.1)
+        } else {
+            0.0
+        };
+        for i in 0..n {
+            // (C + Cᵀ) q̇, row i
+            let ccq: f64 = (0..n).map(|k| (c[(i, k)] + c[(k, i)]) * qd[k]).sum();
+            let u = tau[i] + ccq - h[i];
+            let k = self.gains.bandwidth_rad_s[i].max(0.0);
+            let r = k / (1.0 + k * dt) * (p[i] - self.p0[i] - self.integral[i] - dt * u);
+            if r.is_finite() && u.is_finite() {
+                self.r[i] = r;
+                self.integral[i] += dt * (u + r);
+            } else {
+                // a bad sample: restart from here rather than carry a NaN
+                self.p0[i] = p[i];
+                self.integral[i] = 0.0;
+                self.r[i] = 0.0;
+            }
+        }
+    }
+
+    /// One step computing the terms itself (M, C, h with every term and the base's motion).
+    #[allow(clippy::too_many_arguments)]
+    pub fn update(
+        &mut self,
+        model: &Model,
+        ws: &mut Workspace,
+        q: &[f64],
+        qd: &[f64],
+        tau: &[f64],
+        base: &crate::model::BaseMotion,
+        dt_s: f64,
+    ) -> Result<(), ModelError> {
+        let n = model.dof();
+        let mut m = JointMatrix::zeros();
+        let mut c = JointMatrix::zeros();
+        let mut h = [0.0; MAX_DOF];
+        model.mass_matrix(q, Terms::all(), ws, &mut m)?;
+        model.coriolis_matrix(q, qd, Terms::all(), ws, &mut c)?;
+        model.bias(q, qd, base, Terms::all(), ws, &mut h[..n])?;
+        self.update_with_terms(&m, &c, &h[..n], qd, &tau[..n.min(tau.len())], dt_s);
+        Ok(())
+    }
+}
+
+/// The torque-residual estimate's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResidualConfig {
+    /// Low-pass bandwidth of the residual and of the q̈ estimate, rad/s.
+    pub bandwidth_rad_s: f64,
+    /// Below this joint speed the friction is treated as stiction (dead band), rad/s.
+    pub stiction_velocity_rad_s: f64,
+    /// The dead band's width as a multiple of the model's Coulomb friction.
+    pub stiction_factor: f64,
+}
+
+impl Default for ResidualConfig {
+    fn default() -> Self {
+        Self {
+            bandwidth_rad_s: 25.0,
+            stiction_velocity_rad_s: 0.01,
+            stiction_factor: 1.0,
+        }
+    }
+}
+
+/// The torque-residual estimate (see the module doc). Allocation-free.
+#[derive(Debug, Clone)]
+pub struct TorqueResidual {
+    n: usize,
+    cfg: ResidualConfig,
+    fv: [f64; MAX_DOF],
+    fc: [f64; MAX_DOF],
+    vs: [f64; MAX_DOF],
+    qd_prev: [f64; MAX_DOF],
+    qdd: [f64; MAX_DOF],
+    r: [f64; MAX_DOF],
+    started: bool,
+}
+
+impl TorqueResidual {
+    /// Friction figures from the (nominal) model's parameters.
+    pub fn new(model: &Model, cfg: ResidualConfig) -> Self {
+        let mut s = Self {
+            n: model.dof(),
+            cfg,
+            fv: [0.0; MAX_DOF],
+            fc: [0.0; MAX_DOF],
+            vs: [1.0; MAX_DOF],
+            qd_prev: [0.0; MAX_DOF],
+            qdd: [0.0; MAX_DOF],
+            r: [0.0; MAX_DOF],
+            started: false,
+        };
+        for (i, j) in model.params().joints.iter().enumerate().take(MAX_DOF) {
+            s.fv[i] = j.friction_viscous;
+            s.fc[i] = j.friction_coulomb;
+            s.vs[i] = j.friction_smoothing_velocity.max(1e-6);
+        }
+        s
+    }
+
+    pub fn reset(&mut self) {
+        self.qd_prev = [0.0; MAX_DOF];
+        self.qdd = [0.0; MAX_DOF];
+        self.r = [0.0; MAX_DOF];
+        self.started = false;
+    }
+
+    pub fn residual(&self) -> &[f64] {
+        &self.r[..self.n]
+    }
+
+    /// The filtered q̈ estimate, rad/s².
+    pub fn qdd_estimate(&self) -> &[f64] {
+        &self.qdd[..self.n]
+    }
+
+    /// One step: `m` the mass matrix, `h_no_friction` the bias without the friction term,
+    /// `tau_measured` the joint torques from the motor currents.
+    pub fn update_with_terms(
+        &mut self,
+        m: &JointMatrix,
+        h_no_friction: &[f64],
+        qd: &[f64],
+        tau_measured: &[f64],
+        dt_s: f64,
+    ) {
+        let n = self
+            .n
+            .min(h_no_friction.len())
+            .min(qd.len())
+            .min(tau_measured.len());
+        let dt = if dt_s.is_finite() {
+            dt_s.clamp(0.0, 0.1)
+        } else {
+            0.0
+        };
+        let a = {
+            let wt = self.cfg.bandwidth_rad_s.max(0.0) * dt;
+            wt / (1.0 + wt)
+        };
+        if !self.started {
+            self.qd_prev[..n].copy_from_slice(&qd[..n]);
+            self.started = true;
+        } else if dt > 0.0 {
+            for i in 0..n {
+                let raw = (qd[i] - self.qd_prev[i]) / dt;
+                let v = self.qdd[i] + a * (raw - self.qdd[i]);
+                self.qdd[i] = if v.is_finite() { v } else { 0.0 };
+                self.qd_prev[i] = if qd[i].is_finite() { qd[i] } else { 0.0 };
+            }
+        }
+        for i in 0..n {
+            let inertial: f64 = (0..n).map(|k| m[(i, k)] * self.qdd[k]).sum();
+            let raw = tau_measured[i] - inertial - h_no_friction[i];
+            let ext = if qd[i].abs() < self.cfg.stiction_velocity_rad_s {
+                let band = self.cfg.stiction_factor * self.fc[i];
+                dead_band(raw, band)
+            } else {
+                raw - self.fv[i] * qd[i] - self.fc[i] * (qd[i] / self.vs[i]).tanh()
+            };
+            let v = self.r[i] + a * (ext - self.r[i]);
+            self.r[i] = if v.is_finite() { v } else { 0.0 };
+        }
+    }
+}
+
+fn dead_band(x: f64, band: f64) -> f64 {
+    if x > band {
+        x - band
+    } else if x < -band {
+        x + band
+    } else {
+        0.0
+    }
+}
+
+/// The tool force F (environment on the tool, base frame) that best explains the joint torques
+/// `r ≈ J_vᵀ F` in the damped least-squares sense: `(J_v J_vᵀ + μ² I)⁻¹ J_v r`.
+pub fn tool_force_from_residual(
+    jac: &Jacobian,
+    n: usize,
+    r: &[f64],
+    damping: f64,
+) -> Vector3<f64> {
+    let n = n.min(r.len()).min(MAX_DOF);
+    let mut a = Matrix3::zeros();
+    let mut b = Vector3::zeros();
+    for k in 0..n {
+        let col = Vector3::new(jac[(0, k)], jac[(1, k)], jac[(2, k)]);
+        a += col * col.transpose();
+        b += col * r[k];
+    }
+    let mu2 = damping * damping;
+    for i in 0..3 {
+        a[(i, i)] += mu2;
+    }
+    match a.cholesky() {
+        Some(ch) => {
+            let f = ch.solve(&b);
+            if f.iter().all(|x| x.is_finite()) {
+                f
+            } else {
+                Vector3::zeros()
+            }
+        }
+        None => Vector3::zeros(),
+    }
+}
+
+/// How a law gets its contact force: `source` when it can, `fallback` when `source` is
+/// [`ForceSource::Sensor`] and this cycle has no sensor reading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceConfig {
+    pub source: ForceSource,
+    /// Used when the sensor is configured but absent or stale (Observer or Residual).
+    pub fallback: ForceSource,
+    pub observer: ObserverGains,
+    pub residual: ResidualConfig,
+    /// μ of the damped pseudo-inverse of Jᵀ, N·m/N (m).
+    pub pinv_damping: f64,
+}
+
+impl Default for ForceConfig {
+    /// Sensorless, by the momentum observer (the seed's point).
+    fn default() -> Self {
+        Self::sensorless(ForceSource::Observer)
+    }
+}
+
+impl ForceConfig {
+    /// `source` (observer, residual or sensor); with the sensor, the observer is the fallback.
+    pub fn sensorless(source: ForceSource) -> Self {
+        Self {
+            source,
+            fallback: ForceSource::Observer,
+            observer: ObserverGains::default(),
+            residual: ResidualConfig::default(),
+            pinv_damping: 0.01,
+        }
+    }
+    /// The same as [`ForceConfig::sensorless`]: `source` first, the observer if a sensor is
+    /// missing. Reads better at a call site that passes `ForceSource::Sensor`.
+    pub fn with_source(source: ForceSource) -> Self {
+        Self::sensorless(source)
+    }
+    fn uses(&self, s: ForceSource) -> bool {
+        self.source == s || (self.source == ForceSource::Sensor && self.fallback == s)
+    }
+}
+
+/// The model terms an estimate needs, computed once by the law at (q, q̇).
+#[derive(Debug, Clone, Copy)]
+pub struct EstimatorTerms<'a> {
+    pub mass: &'a JointMatrix,
+    /// The Coriolis matrix (read only when the observer runs).
+    pub coriolis: &'a JointMatrix,
+    /// The full bias h (friction included).
+    pub bias: &'a [f64],
+    /// The bias without friction.
+    pub bias_no_friction: &'a [f64],
+    pub jacobian: &'a Jacobian,
+}
+
+/// The observer, the residual and the sensor behind one call (see [`ForceConfig`]).
+#[derive(Debug, Clone)]
+pub struct ForceEstimator {
+    n: usize,
+    cfg: ForceConfig,
+    observer: MomentumObserver,
+    residual: TorqueResidual,
+}
+
+impl ForceEstimator {
+    pub fn new(model: &Model, cfg: ForceConfig) -> Self {
+        Self {
+            n: model.dof(),
+            cfg,
+            observer: MomentumObserver::new(model.dof(), cfg.observer),
+            residual: TorqueResidual::new(model, cfg.residual),
+        }
+    }
+    pub fn config(&self) -> &ForceConfig {
+        &self.cfg
+    }
+    /// Does the estimate need the Coriolis matrix this cycle?
+    pub fn needs_coriolis(&self) -> bool {
+        self.cfg.uses(ForceSource::Observer)
+    }
+    pub fn reset(&mut self) {
+        self.observer.reset();
+        self.residual.reset();
+    }
+    pub fn observer(&self) -> &MomentumObserver {
+        &self.observer
+    }
+    pub fn residual(&self) -> &TorqueResidual {
+        &self.residual
+    }
+
+    /// One step: the estimated force of the environment ON the tool (base frame) and where it
+    /// came from. Both sensorless estimators that the configuration may need keep running, so
+    /// a sensor dropping out switches to a warm estimate.
+    pub fn update(
+        &mut self,
+        t: &EstimatorTerms<'_>,
+        qd: &[f64],
+        tau_measured: &[f64],
+        sensor: Option<&ToolWrench>,
+        dt_s: f64,
+    ) -> (Vector3<f64>, ForceSource) {
+        if self.cfg.uses(ForceSource::Observer) {
+            self.observer
+                .update_with_terms(t.mass, t.coriolis, t.bias, qd, tau_measured, dt_s);
+        }
+        if self.cfg.uses(ForceSource::Residual) {
+            self.residual
+                .update_with_terms(t.mass, t.bias_no_friction, qd, tau_measured, dt_s);
+        }
+        let sensor = sensor.filter(|w| w.force_n.iter().all(|x| x.is_finite()));
+        let src = match (self.cfg.source, sensor) {
+            (ForceSource::Sensor, Some(w)) => return (w.force_n, ForceSource::Sensor),
+            (ForceSource::Sensor, None) => self.cfg.fallback,
+            (s, _) => s,
+        };
+        let r = match src {
+            ForceSource::Residual => self.residual.residual(),
+            _ => self.observer.residual(),
+        };
+        let f = tool_force_from_residual(t.jacobian, self.n, r, self.cfg.pinv_damping);
+        let src = if src == ForceSource::Sensor {
+            ForceSource::Observer
+        } else {
+            src
+        };
+        (f, src)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::sample::bravo_like;
+    use crate::model::{BaseMotion, Wrench};
+
+    /// A constant force on the tool of a moving, gravity-loaded arm (the plant is the model
+    /// itself, torque from a joint PD): the observer's force converges to it within 5%.
+    #[test]
+    fn momentum_observer_finds_a_constant_tool_force() {
+        let p = bravo_like();
+        let model = Model::new(&p).unwrap();
+        let mut ws = model.workspace();
+        let n = model.dof();
+        let base = BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.80665));
+        let f_env = Vector3::new(4.0, -3.0, 8.0);
+        // forward_dynamics takes the wrench the tool exerts: minus the environment's
+        let w = Wrench::new(-f_env.x, -f_env.y, -f_env.z, 0.0, 0.0, 0.0);
+        let mut obs = MomentumObserver::new(n, ObserverGains::default());
+        let q0 = [0.1, 0.6, 1.2, 0.2, 0.5, 0.1];
+        let mut q = q0;
+        let mut qd = [0.0; 6];
+        let dt = 1e-3;
+        let mut jac = Jacobian::zeros();
+        let mut g = [0.0; 6];
+        let mut est = Vector3::zeros();
+        let mut m = JointMatrix::zeros();
+        model.mass_matrix(&q0, Terms::all(), &mut ws, &mut m).unwrap();
+        for k in 0..3000 {
+            let t = k as f64 * dt;
+            model
+                .gravity_torques(&q, &base.gravity, Terms::all(), &mut ws, &mut g)
+                .unwrap();
+            let mut tau = [0.0; 6];
+            for i in 0..n {
+                let target = q0[i] + 0.2 * (1.5 * t + i as f64).sin();
+                // a 5 rad/s PD on each joint's own inertia (the plant steps at 1 ms)
+                tau[i] = g[i] + m[(i, i)] * (25.0 * (target - q[i]) - 10.0 * qd[i]);
+            }
+            obs.update(&model, &mut ws, &q, &qd, &tau, &base, dt)
+                .unwrap();
+            model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();
+            est = tool_force_from_residual(&jac, n, obs.residual(), 1e-3);
+            let mut qdd = [0.0; 6];
+            model
+                .forward_dynamics(
+                    &q,
+                    &qd,
+                    &tau,
+                    Some(&w),
+                    &base,
+                    Terms::all(),
+                    &mut ws,
+                    &mut qdd,
+                )
+                .unwrap();
+            for i in 0..n {
+                qd[i] += dt * qdd[i];
+                q[i] += dt * qd[i];
+            }
+        }
+        let err = (est - f_env).norm() / f_env.norm();
+        assert!(err < 0.05, "estimate {est:?} vs {f_env:?}: {:.1}%", err * 100.0);
+    }
+
+    #[test]
+    fn residual_dead_band_at_rest_and_friction_removed_in_motion() {
+        let mut p = bravo_like();
+        for j in &mut p.joints {
+            j.friction_coulomb = 5.0;
+            j.friction_viscous = 10.0;
+            j.friction_smoothing_velocity = 0.01;
+        }
+        let model = Model::new(&p).unwrap();
+        let mut res = TorqueResidual::new(&model, ResidualConfig::default());
+        let m = JointMatrix::zeros();
+        let h = [0.0; 6];
+        // at rest: 3 N·m of unexplained torque is inside the stiction band
+        for _ in 0..200 {
+            res.update_with_terms(&m, &h, &[0.0; 6], &[3.0; 6], 0.005);
+        }
+        assert!(res.residual().iter().all(|r| r.abs() < 1e-9));
+        // moving at 0.5 rad/s with 2 N·m more than the friction: the 2 N·m remain
+        let mut res = TorqueResidual::new(&model, ResidualConfig::default());
+        let tau = [5.0 * (50.0f64).tanh() + 10.0 * 0.5 + 2.0; 6];
+        for _ in 0..400 {
+            res.update_with_terms(&m, &h, &[0.5; 6], &tau, 0.005);
+        }
+        assert!(res.residual().iter().all(|r| (r - 2.0).abs() < 1e-3));
+    }
+}

@@ -1,0 +1,871 @@
+//! The seed's controller: parallel position/force control in operational space with a
+//! sliding-mode motion law around the nominal dynamic model (rigid body, hydrodynamics,
+//! friction, moving base) and a sensorless contact-force estimate.
+//!
+//! # Structure
+//!
+//! - **Task.** The tool point's pose: 6-D (position, and orientation as a rotation vector,
+//!   [`rotation_error`]) when the setpoint has a rotation and the arm has six joints or more;
+//!   the 3-D position otherwise. The joints' remaining freedom follows `setpoint.q` through a
+//!   joint-space posture term projected into the task's null space.
+//! - **Force loop (parallel structure).** With a [`ForceSetpoint`](super::ForceSetpoint)
+//!   (direction d into the surface), the push `f = −F̂·d` (F̂ the environment's force on the
+//!   tool) is driven to F_d by a PI on `e_F = F_d − f` whose output moves the position
+//!   reference along d only: `x_c = x_d + x_F d`, `x_F = k_P e_F + ∫ k_I e_F`. There is no
+//!   selection matrix: along d the integral of the force error dominates (it keeps moving x_c
+//!   until the force is right), across d the position loop holds x_d. Anti-windup: the integral
+//!   is clamped, and bled with a time constant while out of contact or without a force target.
+//!   The estimated normal force, up to F_d, is also compensated in the equivalent control, so
+//!   the motion loop does not fight the contact it is asked to make. While there is no force
+//!   target the estimate's offset is tared (tracked slowly), and frozen when one arrives.
+//! - **Sliding surface.** With `e = x_c − x`, `ė = ẋ_d − ẋ` (task rows), `s = ė + Λ e`.
+//! - **Motion law.** The task acceleration demand `a = Λ ė + K_s sat(s/Φ) + d̂` (plus the
+//!   reference's own acceleration, zero here), `q̈* = J#(a − J̇q̇) + (I − J#J) q̈_posture`,
+//!   `τ = M̂ q̈* + ĥ(q, q̇, base) − Jᵀ F̂_n`: the equivalent control from the nominal model
+//!   (M̂ with added mass; ĥ the Coriolis, drag, gravity minus buoyancy, friction and the base's
+//!   motion through [`BaseMotion`](crate::model::BaseMotion)) plus the robust term inside a
+//!   boundary layer Φ, and an integral-type adaptive term `d̂̇ = Γ Φ sat(s/Φ)` (Γ s inside the
+//!   layer, rate-capped outside it, clamped) that learns a
+//!   slowly varying model error. Since `M̂ J#` maps a task acceleration to torque, the law is
+//!   `τ = Jᵀ F_c + null-space term` with `F_c = M̂_x (a − J̇q̇) + …` in operational-space form.
+//! - **Singularities.** `J# = Jᵀ(JJᵀ + μ²I)⁻¹` with μ² = μ_max² (1 − w/w₀)² below the
+//!   manipulability threshold w₀ (w = det(W J Jᵀ W)^(1/2m), the geometric mean of the
+//!   singular values of the Jacobian with its linear rows divided by a characteristic length)
+//!   and zero above it. If the condition number σ_max/σ_min
+//!   exceeds its limit (25 by default), task-space motion stops: the law holds the joint
+//!   posture it had when it got there, and [`SmcStatus::singular`] says so; it resumes below
+//!   90% of the limit.
+//!
+//! # Lyapunov argument
+//!
+//! Write the plant as `M q̈ + h = τ + Jᵀ F_env` and the law as above. Where J has full row rank
+//! and μ = 0, `J J# = I` and the closed loop in task coordinates is
+//!
+//! ```text
+//! ẍ = J q̈ + J̇ q̇ = a + δ,    δ = J M⁻¹ [ (M̂ − M) q̈* + (ĥ − h) + Jᵀ (F_env − F̂_n) ]
+//! ```
+//!
+//! δ is the model error seen as a task acceleration (mass, buoyancy, drag, friction and
+//! contact-estimate errors). With `ṡ = ẍ_d + Λ ė − ẍ`:
+//!
+//! ```text
+//! ṡ = −K_s sat(s/Φ) − (d̂ + δ)
+//! V = ½ sᵀ Λ s,   V̇ = sᵀ Λ ṡ = −Σ λ_i s_i (k_i sat(s_i/Φ_i) + d̂_i + δ_i)
+//! ```
+//!
+//! Outside the boundary layer (|s_i| ≥ Φ_i, sat = sign) each term is
+//! `≤ −λ_i |s_i| (k_i − |d̂_i + δ_i|)`, so if `k_i ≥ |δ_i + d̂_i| + η_i` (the robust gain
+//! exceeds the bound on the uncompensated model error by a margin η_i > 0),
+//! `V̇ ≤ −Σ λ_i η_i |s_i| < 0`: s reaches the layer in finite time (at most |s_i(0)|/η_i)
+//! and never leaves it. Inside the layer, `ė_i = −λ_i e_i + s_i` with |s_i| ≤ Φ_i, so
+//! `|e_i(t)| ≤ Φ_i/λ_i + |e_i(t₀)| e^{−λ_i (t − t₀)}`: the error settles within Φ_i/λ_i. With
+//! a constant δ the adaptive term makes the bound tighter still: inside the layer
+//! `V_a = ½ sᵀ Λ K Φ⁻¹ s + ½ Σ λ_i (d̂_i + δ_i)²/Γ_i` has `V̇_a = −Σ λ_i (k_i/Φ_i)² s_i²/…≤ 0`,
+//! so s → 0 and e → 0 (LaSalle). The gains below satisfy the sampled-loop conditions
+//! `(k_i/Φ_i) T ≤ 0.3` and `λ_i T ≤ 0.15` for the loop period T.
+
+// Joint and task loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+
+use crate::joints::JointVec;
+use crate::model::{Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF};
+
+use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator};
+use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller};
+
+/// The sliding-mode law's gains. Task rows are x, y, z (m) then the rotation vector (rad).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmcGains {
+    /// Surface slope Λ, 1/s.
+    pub lambda: [f64; 6],
+    /// Robust gain K_s, m/s² (rad/s²).
+    pub k_s: [f64; 6],
+    /// Boundary-layer width Φ, m/s (rad/s).
+    pub phi: [f64; 6],
+    /// Adaptation rate Γ of the model-error term d̂, 1/s² (0: off).
+    pub adapt_rate: [f64; 6],
+    /// |d̂| limit, m/s² (rad/s²).
+    pub adapt_limit: [f64; 6],
+    /// Posture (null-space) and singular-hold stiffness, 1/s², and damping, 1/s.
+    pub posture_kp: f64,
+    pub posture_kd: f64,
+    /// Force PI: proportional m/N, integral m/(N·s), and the offset's limit, m.
+    pub force_kp_m_per_n: f64,
+    pub force_ki_m_per_ns: f64,
+    pub force_offset_limit_m: f64,
+    /// Time constant of the integral's bleed out of contact, s.
+    pub force_bleed_s: f64,
+    /// A push above this is contact, N.
+    pub contact_threshold_n: f64,
+    /// Share of the estimated normal contact force cancelled in the equivalent control, 0..1.
+    pub contact_compensation: f64,
+    /// Largest DLS damping μ_max, and the manipulability threshold w₀ below which it acts
+    /// (geometric mean of the singular values of W J, dimensionless).
+    pub dls_damping_max: f64,
+    pub manipulability_threshold: f64,
+    /// Characteristic length L of the weighting W = diag(1/L·I₃, I₃) under which the condition
+    /// number and the manipulability are taken, m.
+    pub jacobian_length_m: f64,
+    /// Time constant of the force tare, s: while there is no force target the estimate's
+    /// offset (model error, sensor bias) is tracked and then subtracted.
+    pub tare_time_s: f64,
+    /// Condition number above which task-space motion stops.
+    pub condition_limit: f64,
+}
+
+impl Default for SmcGains {
+    /// For a Bravo 7 class arm at 200 Hz: Φ/λ = 5 mm and 20 mrad, K_s/Φ = 50 /s; the adaptive
+    /// term takes the steady error well inside that.
+    fn default() -> Self {
+        Self {
+            lambda: [10.0; 6],
+            k_s: [2.5, 2.5, 2.5, 10.0, 10.0, 10.0],
+            phi: [0.05, 0.05, 0.05, 0.2, 0.2, 0.2],
+            adapt_rate: [200.0; 6],
+            adapt_limit: [5.0, 5.0, 5.0, 20.0, 20.0, 20.0],
+            posture_kp: 25.0,
+            posture_kd: 10.0,
+            force_kp_m_per_n: 1e-4,
+            force_ki_m_per_ns: 1e-3,
+            force_offset_limit_m: 0.05,
+            force_bleed_s: 0.5,
+            contact_threshold_n: 1.0,
+            contact_compensation: 1.0,
+            dls_damping_max: 0.05,
+            manipulability_threshold: 0.1,
+            jacobian_length_m: 0.3,
+            tare_time_s: 0.2,
+            condition_limit: 25.0,
+        }
+    }
+}
+
+impl SmcGains {
+    /// The defaults kept inside what a sampled loop of period `period_s` carries:
+    /// `(K_s/Φ) T ≤ 0.3`, `λ T ≤ 0.15`, `Γ ≤ (K_s/Φ)²/4` (the adaptive loop critically damped
+    /// at most), and the posture loop's `ω T ≤ 0.1`. The model sets the Jacobian's characteristic
+    /// length to half the arm's reach (its summed link offsets).
+    pub fn for_model(model: &Model, period_s: f64) -> Self {
+        let mut g = Self::default();
+        let t = if period_s.is_finite() && period_s > 0.0 {
+            period_s
+        } else {
+            0.005
+        };
+        for i in 0..6 {
+            let kphi_max = 0.3 / t;
+            if g.k_s[i] / g.phi[i] > kphi_max {
+                g.k_s[i] = kphi_max * g.phi[i];
+            }
+            g.lambda[i] = g.lambda[i].min(0.15 / t);
+            let kphi = g.k_s[i] / g.phi[i];
+            g.adapt_rate[i] = g.adapt_rate[i].min(0.25 * kphi * kphi);
+        }
+        let w = g.posture_kp.sqrt().min(0.1 / t);
+        g.posture_kp = w * w;
+        g.posture_kd = 2.0 * w;
+        let reach: f64 = model
+            .params()
+            .joints
+            .iter()
+            .map(|j| j.origin.translation.vector.norm())
+            .sum::<f64>()
+            + model.params().tool_offset.translation.vector.norm();
+        if reach.is_finite() && reach > 0.0 {
+            g.jacobian_length_m = (0.5 * reach).clamp(0.05, 2.0);
+        }
+        g
+    }
+}
+
+/// What the law reports about its last update.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SmcStatus {
+    /// 6 (pose) or 3 (position); 0 before the first update.
+    pub task_dim: usize,
+    /// The condition number exceeded its limit: task-space motion stopped, posture held.
+    pub singular: bool,
+    pub condition_number: f64,
+    /// det(JJᵀ)^(1/2m).
+    pub manipulability: f64,
+    /// The DLS damping μ used.
+    pub damping: f64,
+    /// The sliding variable s (task rows; rows past `task_dim` zero).
+    pub s: [f64; 6],
+    /// V = ½ sᵀ Λ s.
+    pub lyapunov: f64,
+    /// The task error e = x_c − x (m, rad).
+    pub error: [f64; 6],
+    /// The model-error estimate d̂.
+    pub adaptive: [f64; 6],
+    /// The estimated push along the force direction, N (0 without a force target).
+    pub push_force_n: f64,
+    /// The force loop's reference offset x_F along the direction, m.
+    pub force_offset_m: f64,
+    pub in_contact: bool,
+    /// The input was not finite: zero torques were output.
+    pub invalid_input: bool,
+}
+
+/// The seed's parallel position/force sliding-mode law (see the module doc).
+#[derive(Debug, Clone)]
+pub struct Smc {
+    model: Model,
+    ws: Workspace,
+    n: usize,
+    gains: SmcGains,
+    estimator: ForceEstimator,
+    // scratch for the model terms (kept here so nothing lives on a deep stack twice)
+    jac: Jacobian,
+    mass: JointMatrix,
+    coriolis: JointMatrix,
+    // state
+    force_integral_m: f64,
+    force_dir: Vector3<f64>,
+    tare: Vector3<f64>,
+    adaptive: [f64; 6],
+    singular: bool,
+    hold_q: [f64; MAX_DOF],
+    started: bool,
+    status: SmcStatus,
+}
+
+impl Smc {
+    /// From the controller's nominal model, the gains and the force source.
+    pub fn new(
+        nominal: &ModelParams,
+        gains: SmcGains,
+        force: ForceConfig,
+    ) -> Result<Self, ControlError> {
+        let model = Model::new(nominal)?;
+        let ws = model.workspace();
+        let estimator = ForceEstimator::new(&model, force);
+        Ok(Self {
+            n: model.dof(),
+            model,
+            ws,
+            gains,
+            estimator,
+            jac: Jacobian::zeros(),
+            mass: JointMatrix::zeros(),
+            coriolis: JointMatrix::zeros(),
+            force_integral_m: 0.0,
+            force_dir: Vector3::zeros(),
+            tare: Vector3::zeros(),
+            adaptive: [0.0; 6],
+            singular: false,
+            hold_q: [0.0; MAX_DOF],
+            started: false,
+            status: SmcStatus::default(),
+        })
+    }
+
+    /// [`SmcGains::for_model`] for this period, and the force source.
+    pub fn for_period(
+        nominal: &ModelParams,
+        period_s: f64,
+        force: ForceConfig,
+    ) -> Result<Self, ControlError> {
+        let model = Model::new(nominal)?;
+        let g = SmcGains::for_model(&model, period_s);
+        Self::new(nominal, g, force)
+    }
+
+    pub fn gains(&self) -> &SmcGains {
+        &self.gains
+    }
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+    /// The last update's status (singularity flag, s, V, force loop).
+    pub fn status(&self) -> &SmcStatus {
+        &self.status
+    }
+    /// The force estimator (its observer and residual states).
+    pub fn estimator(&self) -> &ForceEstimator {
+        &self.estimator
+    }
+    /// The last tool Jacobian (base frame), for a limiter that runs after the law.
+    pub fn jacobian(&self) -> &Jacobian {
+        &self.jac
+    }
+
+    fn fail_safe(&mut self, out: &mut ControlOutput) {
+        out.torque_nm = JointVec::zeros(self.n);
+        out.force_estimate_n = None;
+        out.force_source = None;
+        self.status.invalid_input = true;
+        self.started = false;
+    }
+}
+
+/// Checks the lengths a law needs; shared by the operational-space laws.
+pub(crate) fn check_dims(n: usize, input: &ControlInput<'_>) -> Result<(), ControlError> {
+    for (what, len) in [
+        ("q", input.q.len()),
+        ("qd", input.qd.len()),
+        ("tau_measured", input.tau_measured.len()),
+        ("setpoint.q", input.setpoint.q.len()),
+    ] {
+        if len != n {
+            return Err(ControlError::Dimension {
+                what,
+                expected: n,
+                got: len,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// True when every number the laws read is finite.
+pub(crate) fn input_finite(input: &ControlInput<'_>) -> bool {
+    let b = input.base;
+    let v3 = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+    input.q.is_finite()
+        && input.qd.is_finite()
+        && input.tau_measured.is_finite()
+        && input.setpoint.q.is_finite()
+        && input.setpoint.qd.is_finite()
+        && v3(&b.omega)
+        && v3(&b.domega)
+        && v3(&b.linear_velocity)
+        && v3(&b.linear_acceleration)
+        && v3(&b.gravity)
+        && v3(&b.water_velocity)
+        && input.setpoint.tool.is_none_or(|t| {
+            v3(&t.position_m)
+                && v3(&t.velocity_m_s)
+                && v3(&t.angular_velocity_rad_s)
+                && t.rotation.is_none_or(|r| r.coords.iter().all(|x| x.is_finite()))
+        })
+        && input
+            .setpoint
+            .force
+            .is_none_or(|f| f.force_n.is_finite() && v3(&f.direction))
+}
+
+/// The friction torques of the model's parameters at q̇ (the same law as the RNEA's).
+pub(crate) fn friction_torques(model: &Model, qd: &[f64], out: &mut [f64]) {
+    for (i, j) in model.params().joints.iter().enumerate().take(out.len()) {
+        let mut t = j.friction_viscous * qd[i];
+        if j.friction_coulomb > 0.0 && j.friction_smoothing_velocity > 0.0 {
+            t += j.friction_coulomb * (qd[i] / j.friction_smoothing_velocity).tanh();
+        }
+        out[i] = t;
+    }
+}
+
+/// Damped least squares on the active task rows: solves `(J Jᵀ + μ² I) y = b` and reports
+/// the condition number and the manipulability of J. `m` is 3 or 6.
+pub(crate) struct Dls {
+    pub chol: Option<nalgebra::Cholesky<f64, nalgebra::Const<6>>>,
+    pub condition: f64,
+    pub manipulability: f64,
+    pub damping: f64,
+}
+
+pub(crate) fn dls_factor(
+    jac: &Jacobian,
+    n: usize,
+    m: usize,
+    mu_max: f64,
+    w0: f64,
+    length_m: f64,
+) -> Dls {
+    let mut a = Matrix6::<f64>::identity();
+    for r in 0..m {
+        for c in 0..m {
+            a[(r, c)] = (0..n).map(|k| jac[(r, k)] * jac[(c, k)]).sum();
+        }
+    }
+    // the condition and the manipulability on W J, W = diag(1/L, 1/L, 1/L, 1, 1, 1): linear
+    // rows per characteristic length, so m and rad weigh alike
+    let l = if length_m.is_finite() && length_m > 0.0 {
+        length_m
+    } else {
+        1.0
+    };
+    let mut aw = a;
+    for r in 0..m {
+        for c in 0..m {
+            let wr = if r < 3 { 1.0 / l } else { 1.0 };
+            let wc = if c < 3 { 1.0 / l } else { 1.0 };
+            aw[(r, c)] *= wr * wc;
+        }
+    }
+    let (lo, hi, det) = if m == 6 {
+        let e = nalgebra::SymmetricEigen::new(aw).eigenvalues;
+        (e.min(), e.max(), e.iter().product::<f64>())
+    } else {
+        let b: Matrix3<f64> = aw.fixed_view::<3, 3>(0, 0).into_owned();
+        let e = nalgebra::SymmetricEigen::new(b).eigenvalues;
+        (e.min(), e.max(), e.iter().product::<f64>())
+    };
+    let lo = lo.max(0.0);
+    let condition = if lo > 0.0 {
+        (hi / lo).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    let manipulability = det.max(0.0).powf(0.5 / m as f64);
+    let mu = if manipulability < w0 && w0 > 0.0 {
+        mu_max * (1.0 - manipulability / w0)
+    } else {
+        0.0
+    };
+    for r in 0..m {
+        a[(r, r)] += mu * mu;
+    }
+    Dls {
+        chol: a.cholesky(),
+        condition: if condition.is_finite() {
+            condition
+        } else {
+            f64::MAX
+        },
+        manipulability: if manipulability.is_finite() {
+            manipulability
+        } else {
+            0.0
+        },
+        damping: mu,
+    }
+}
+
+impl Controller for Smc {
+    fn name(&self) -> &'static str {
+        "smc"
+    }
+
+    fn reset(&mut self) {
+        self.estimator.reset();
+        self.force_integral_m = 0.0;
+        self.force_dir = Vector3::zeros();
+        self.tare = Vector3::zeros();
+        self.adaptive = [0.0; 6];
+        self.singular = false;
+        self.hold_q = [0.0; MAX_DOF];
+        self.started = false;
+        self.status = SmcStatus::default();
+    }
+
+    fn update(
+        &mut self,
+        input: &ControlInput<'_>,
+        out: &mut ControlOutput,
+    ) -> Result<(), ControlError> {
+        let n = self.n;
+        out.torque_nm = JointVec::zeros(n);
+        check_dims(n, input)?;
+        self.status.invalid_input = false;
+        if !input_finite(input) || !input.dt_s.is_finite() {
+            self.fail_safe(out);
+            return Ok(());
+        }
+        let dt = if self.started {
+            input.dt_s.clamp(0.0, 0.1)
+        } else {
+            0.0
+        };
+        let g = self.gains;
+        let q = &input.q[..n];
+        let qd = &input.qd[..n];
+        let sp = input.setpoint;
+        let base = input.base;
+
+        // --- model terms at (q, q̇)
+        let pose = self.model.tool_jacobian(q, &mut self.ws, &mut self.jac)?;
+        self.model
+            .mass_matrix(q, Terms::all(), &mut self.ws, &mut self.mass)?;
+        let mut h = [0.0; MAX_DOF];
+        self.model
+            .bias(q, qd, base, Terms::all(), &mut self.ws, &mut h[..n])?;
+        let jdqd = self.model.tool_jdot_qdot(q, qd, &mut self.ws)?;
+        if self.estimator.needs_coriolis() {
+            self.model
+                .coriolis_matrix(q, qd, Terms::all(), &mut self.ws, &mut self.coriolis)?;
+        }
+        let mut ff = [0.0; MAX_DOF];
+        friction_torques(&self.model, qd, &mut ff[..n]);
+        let mut h_nf = [0.0; MAX_DOF];
+        for i in 0..n {
+            h_nf[i] = h[i] - ff[i];
+        }
+
+        // --- the contact force
+        let terms = EstimatorTerms {
+            mass: &self.mass,
+            coriolis: &self.coriolis,
+            bias: &h[..n],
+            bias_no_friction: &h_nf[..n],
+            jacobian: &self.jac,
+        };
+        let (f_env, source) = self.estimator.update(
+            &terms,
+            qd,
+            &input.tau_measured[..n],
+            input.sensor_wrench,
+            dt,
+        );
+        // tare: without a force target the offset is tracked; with one it is frozen
+        if sp.force.is_none() && dt > 0.0 && g.tare_time_s > 0.0 {
+            let a = dt / (g.tare_time_s + dt);
+            self.tare += (f_env - self.tare) * a;
+        }
+        let f_env = f_env - self.tare;
+        out.force_estimate_n = Some(f_env);
+        out.force_source = Some(source);
+
+        // --- the target (the setpoint's joints through FK when there is no tool target)
+        let six = n >= 6;
+        let (x_d, r_d, v_d, w_d) = match sp.tool {
+            Some(t) => (
+                t.position_m,
+                t.rotation.map(|r| r.to_rotation_matrix().into_inner()),
+                t.velocity_m_s,
+                t.angular_velocity_rad_s,
+            ),
+            None => {
+                let p = self.model.forward_kinematics(&sp.q, &mut self.ws)?;
+                (
+                    p.translation,
+                    Some(p.rotation),
+                    Vector3::zeros(),
+                    Vector3::zeros(),
+                )
+            }
+        };
+        let r_d = if six { r_d } else { None };
+        let m = if r_d.is_some() { 6 } else { 3 };
+
+        // --- force loop: PI on the push along d, moving the reference along d
+        let bleed = if g.force_bleed_s > 0.0 {
+            (-dt / g.force_bleed_s).exp()
+        } else {
+            0.0
+        };
+        let lim = g.force_offset_limit_m.abs();
+        let mut push = 0.0;
+        let mut comp = Vector3::zeros();
+        let mut in_contact = false;
+        let x_f = match sp.force {
+            Some(fs) if fs.direction.norm() > 1e-9 => {
+                let d = fs.direction.normalize();
+                self.force_dir = d;
+                push = -f_env.dot(&d);
+                in_contact = push > g.contact_threshold_n;
+                let e_f = fs.force_n - push;
+                self.force_integral_m =
+                    (self.force_integral_m + g.force_ki_m_per_ns * e_f * dt).clamp(-lim, lim);
+                if !in_contact {
+                    self.force_integral_m *= bleed;
+                }
+                // the estimated push, up to the target, fed forward (it cancels that much of
+                // the contact; capped so the feedback can never push harder than asked)
+                comp = d * (g.contact_compensation.clamp(0.0, 1.0) * push.clamp(0.0, fs.force_n.max(0.0)));
+                (g.force_kp_m_per_n * e_f + self.force_integral_m).clamp(-lim, lim)
+            }
+            _ => {
+                self.force_integral_m *= bleed;
+                self.force_integral_m
+            }
+        };
+        let x_c = x_d + self.force_dir * x_f;
+
+        // --- task error, surface, demand
+        let mut e = [0.0; 6];
+        let mut ed = [0.0; 6];
+        let twist = {
+            let mut t = Vector6::zeros();
+            for k in 0..n {
+                t += self.jac.column(k) * qd[k];
+            }
+            t
+        };
+        let ep = x_c - pose.translation;
+        for i in 0..3 {
+            e[i] = ep[i];
+            ed[i] = v_d[i] - twist[i];
+        }
+        if let Some(rd) = r_d {
+            let eo = rotation_error(&(rd * pose.rotation.transpose()));
+            for i in 0..3 {
+                e[3 + i] = eo[i];
+                ed[3 + i] = w_d[i] - twist[3 + i];
+            }
+        }
+        let dls = dls_factor(
+            &self.jac,
+            n,
+            m,
+            g.dls_damping_max,
+            g.manipulability_threshold,
+            g.jacobian_length_m,
+        );
+        // singular: stop task motion above the limit, resume below 90% of it
+        let was = self.singular;
+        self.singular = match dls.chol {
+            None => true,
+            Some(_) if was => dls.condition > 0.9 * g.condition_limit,
+            Some(_) => dls.condition > g.condition_limit,
+        };
+        if self.singular && !was {
+            self.hold_q[..n].copy_from_slice(q);
+        }
+        let mut s = [0.0; 6];
+        let mut v_lyap = 0.0;
+        let mut qdd = [0.0; MAX_DOF];
+        match (&dls.chol, self.singular) {
+            (Some(chol), false) => {
+                let mut b = Vector6::zeros();
+                for i in 0..m {
+                    s[i] = ed[i] + g.lambda[i] * e[i];
+                    v_lyap += 0.5 * g.lambda[i] * s[i] * s[i];
+                    let phi = g.phi[i].max(1e-9);
+                    let sat = (s[i] / phi).clamp(-1.0, 1.0);
+                    // d̂̇ = Γ Φ sat(s/Φ): Γ s inside the layer, rate-capped outside it (no
+                    // wind-up while reaching)
+                    self.adaptive[i] = (self.adaptive[i] + g.adapt_rate[i] * phi * sat * dt)
+                        .clamp(-g.adapt_limit[i], g.adapt_limit[i]);
+                    b[i] = g.lambda[i] * ed[i] + g.k_s[i] * sat + self.adaptive[i] - jdqd[i];
+                }
+                let y = chol.solve(&b);
+                // posture acceleration, projected into the null space: q̈_p − J#(J q̈_p)
+                let mut qp = [0.0; MAX_DOF];
+                for k in 0..n {
+                    qp[k] = g.posture_kp * (sp.q[k] - q[k]) - g.posture_kd * qd[k];
+                }
+                let mut jqp = Vector6::zeros();
+                for i in 0..m {
+                    jqp[i] = (0..n).map(|k| self.jac[(i, k)] * qp[k]).sum();
+                }
+                let yp = chol.solve(&jqp);
+                for k in 0..n {
+                    let mut v = qp[k];
+                    for i in 0..m {
+                        v += self.jac[(i, k)] * (y[i] - yp[i]);
+                    }
+                    qdd[k] = v;
+                }
+            }
+            _ => {
+                for k in 0..n {
+                    qdd[k] = g.posture_kp * (self.hold_q[k] - q[k]) - g.posture_kd * qd[k];
+                }
+            }
+        }
+        for k in 0..n {
+            let mut t = h[k];
+            for j in 0..n {
+                t += self.mass[(k, j)] * qdd[j];
+            }
+            // cancel the estimated normal contact force (up to F_d): τ += J_vᵀ f̂ d
+            t += (0..3).map(|r| self.jac[(r, k)] * comp[r]).sum::<f64>();
+            out.torque_nm[k] = t;
+        }
+        self.started = true;
+        if !out.torque_nm.is_finite() {
+            self.fail_safe(out);
+            return Ok(());
+        }
+        self.status = SmcStatus {
+            task_dim: m,
+            singular: self.singular,
+            condition_number: dls.condition,
+            manipulability: dls.manipulability,
+            damping: dls.damping,
+            s,
+            lyapunov: v_lyap,
+            error: e,
+            adaptive: self.adaptive,
+            push_force_n: push,
+            force_offset_m: x_f,
+            in_contact,
+            invalid_input: false,
+        };
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::testplant::{perturbed, Plant, Sample, Wall};
+    use crate::control::{ForceSetpoint, ForceSource, Setpoint, ToolSetpoint};
+    use crate::model::sample::{alpha_like, bravo_like};
+    use nalgebra::UnitQuaternion;
+
+    const Q0: [f64; 6] = [0.1, 0.6, 1.2, 0.2, 0.5, 0.1];
+    const DT: f64 = 0.005;
+
+    fn target(p: &ModelParams, q: &[f64]) -> (JointVec, ToolSetpoint) {
+        let m = Model::new(p).unwrap();
+        let mut ws = m.workspace();
+        let pose = m.forward_kinematics(q, &mut ws).unwrap();
+        let r = UnitQuaternion::from_matrix(&pose.rotation);
+        (
+            JointVec::from_slice(q).unwrap(),
+            ToolSetpoint::at(pose.translation, Some(r)),
+        )
+    }
+
+    fn smc(p: &ModelParams, force: ForceConfig) -> Smc {
+        Smc::for_period(p, DT, force).unwrap()
+    }
+
+    /// ±25-30% mass, buoyancy and drag error: the 6-D task converges below 2 mm, V falls
+    /// while reaching, and once on the layer the error stays inside Φ/λ.
+    #[test]
+    fn smc_converges_in_free_space_with_model_error() {
+        let nominal = bravo_like();
+        let truth = perturbed(&nominal, 1.3, 0.7, 1.3);
+        let mut q1 = Q0;
+        for (i, x) in q1.iter_mut().enumerate() {
+            *x += if i % 2 == 0 { 0.06 } else { -0.06 };
+        }
+        let (qt, tool) = target(&nominal, &q1);
+        let mut c = smc(&nominal, ForceConfig::default());
+        let g = *c.gains();
+        let mut plant = Plant::new(&truth, &Q0);
+        let mut samples: Vec<(Sample, SmcStatus)> = Vec::new();
+        let sp = Setpoint {
+            tool: Some(tool),
+            ..Setpoint::hold(qt)
+        };
+        for k in 0..800 {
+            let s = plant.step(&mut c, DT, 10, k as f64 * DT, &sp, k == 0);
+            samples.push((s, *c.status()));
+        }
+        let st0 = samples[0].1;
+        assert_eq!(st0.task_dim, 6);
+        assert!(!st0.singular, "cond {}", st0.condition_number);
+        let err = |s: &Sample| (s.tool - tool.position_m).norm();
+        let tail = &samples[samples.len() - 200..];
+        let worst = tail.iter().map(|(s, _)| err(s)).fold(0.0, f64::max);
+        assert!(worst < 2e-3, "final position error {worst} m");
+        let worst_rot = tail
+            .iter()
+            .map(|(_, st)| Vector3::new(st.error[3], st.error[4], st.error[5]).norm())
+            .fold(0.0, f64::max);
+        assert!(worst_rot < 0.01, "final orientation error {worst_rot} rad");
+
+        let in_layer = |st: &SmcStatus| (0..6).all(|i| st.s[i].abs() <= g.phi[i]);
+        let first = samples
+            .iter()
+            .position(|(_, st)| in_layer(st))
+            .expect("reaches the boundary layer");
+        assert!(first > 2, "it starts outside the layer (first in at {first})");
+        // reaching phase: V decreases step after step
+        for w in samples[1..=first].windows(2) {
+            assert!(
+                w[1].1.lyapunov < w[0].1.lyapunov,
+                "V rose while reaching at t = {}: {} -> {}",
+                w[1].0.t,
+                w[0].1.lyapunov,
+                w[1].1.lyapunov
+            );
+        }
+        // on the layer: it stays there, and after 3/λ the error is inside Φ/λ
+        let settle = first + (3.0 / g.lambda[0] / DT) as usize;
+        for (s, st) in &samples[first..] {
+            assert!(in_layer(st), "left the layer at t = {}", s.t);
+        }
+        for (s, st) in &samples[settle..] {
+            for i in 0..6 {
+                let bound = g.phi[i] / g.lambda[i];
+                assert!(
+                    st.error[i].abs() <= bound,
+                    "|e_{i}| = {} > Φ/λ = {bound} at t = {}",
+                    st.error[i],
+                    s.t
+                );
+            }
+        }
+    }
+
+    fn contact_run(source: ForceSource, sensor: bool) -> (f64, f64, f64) {
+        let nominal = bravo_like();
+        let truth = perturbed(&nominal, 1.2, 0.8, 1.2);
+        let (qt, mut tool) = target(&nominal, &Q0);
+        let d = Vector3::new(0.0, 0.0, -1.0);
+        let wall = Wall {
+            point: tool.position_m + d * 0.01,
+            normal: d,
+            stiffness: 5000.0,
+        };
+        tool.position_m = wall.point;
+        let free = Setpoint {
+            tool: Some(target(&nominal, &Q0).1),
+            ..Setpoint::hold(qt)
+        };
+        let press = Setpoint {
+            tool: Some(tool),
+            force: Some(ForceSetpoint {
+                force_n: 10.0,
+                direction: d,
+            }),
+            ..Setpoint::hold(qt)
+        };
+        let mut c = smc(&nominal, ForceConfig::with_source(source));
+        let mut plant = Plant::new(&truth, &Q0);
+        plant.wall = Some(wall);
+        plant.sensor = sensor;
+        let mut f = Vec::new();
+        let mut est = Vec::new();
+        // 1.5 s of hold in free space (the tare), then the press
+        let sp = |t: f64| if t < 1.5 { free } else { press };
+        plant.run(&mut c, DT, 10, 7.0, &mut |t| sp(t), &mut |s| {
+            f.push(-s.f_env.dot(&d));
+            est.push(s.out.force_estimate_n.unwrap().dot(&d) * -1.0);
+            assert_eq!(s.out.force_source, Some(source));
+        });
+        let tail = &f[f.len() - 200..];
+        let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+        let worst = tail.iter().map(|x| (x - 10.0).abs()).fold(0.0, f64::max);
+        let etail = &est[est.len() - 200..];
+        let est_err = etail
+            .iter()
+            .zip(tail)
+            .map(|(e, x)| (e - x).abs())
+            .fold(0.0, f64::max);
+        (mean, worst, est_err)
+    }
+
+    #[test]
+    fn smc_presses_10_n_on_a_5_kn_per_m_wall_with_the_sensor() {
+        let (mean, worst, _) = contact_run(ForceSource::Sensor, true);
+        assert!(worst < 0.5, "steady force {mean} N, worst error {worst} N");
+    }
+
+    #[test]
+    fn smc_presses_10_n_sensorless_with_the_observer() {
+        let (mean, worst, est_err) = contact_run(ForceSource::Observer, false);
+        assert!(
+            worst < 0.5,
+            "steady force {mean} N, worst error {worst} N (estimate off by {est_err} N)"
+        );
+    }
+
+    #[test]
+    fn the_alpha_runs_a_3d_task_with_a_posture() {
+        let nominal = alpha_like();
+        let truth = perturbed(&nominal, 1.2, 0.8, 1.2);
+        let q0 = [0.3, 1.2, 1.4, 0.2];
+        let (qt, tool0) = target(&nominal, &[0.35, 1.15, 1.45, 0.25]);
+        let tool = ToolSetpoint::at(tool0.position_m, None);
+        let mut c = smc(&nominal, ForceConfig::default());
+        let mut plant = Plant::new(&truth, &q0);
+        let sp = Setpoint {
+            tool: Some(tool),
+            ..Setpoint::hold(qt)
+        };
+        let mut last = Vector3::zeros();
+        plant.run(&mut c, DT, 10, 4.0, &mut |_| sp, &mut |s| last = s.tool);
+        assert_eq!(c.status().task_dim, 3);
+        let e = (last - tool.position_m).norm();
+        assert!(e < 2e-3, "alpha position error {e} m");
+    }
+}
