@@ -128,9 +128,14 @@ mod tests {
         let mut c = Ctpd::new(&p, CtpdGains::default()).unwrap();
         let mut plant = Plant::new(&truth, &q0);
         let mut last = JointVec::zeros(6);
-        plant.run(&mut c, 0.005, 10, 2.0, &mut |_| Setpoint::hold(qt), &mut |s| {
-            last = s.q
-        });
+        plant.run(
+            &mut c,
+            0.005,
+            10,
+            2.0,
+            &mut |_| Setpoint::hold(qt),
+            &mut |s| last = s.q,
+        );
         for k in 0..6 {
             assert!((last[k] - qt[k]).abs() < 1e-3, "joint {k}: {last:?}");
         }

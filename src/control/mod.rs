@@ -29,8 +29,8 @@ pub mod trajectory;
 #[cfg(test)]
 pub(crate) mod testplant;
 
-pub use ik::{ik_dls, rotation_error, IkOptions, IkSolution, OrientationMode};
 pub use ctpd::{Ctpd, CtpdGains};
+pub use ik::{ik_dls, rotation_error, IkOptions, IkSolution, OrientationMode};
 pub use impedance::{Impedance, ImpedanceGains};
 pub use jointpd::{JointPd, JointPdGains};
 pub use observer::{

@@ -305,12 +305,7 @@ fn dead_band(x: f64, band: f64) -> f64 {
 
 /// The tool force F (environment on the tool, base frame) that best explains the joint torques
 /// `r ≈ J_vᵀ F` in the damped least-squares sense: `(J_v J_vᵀ + μ² I)⁻¹ J_v r`.
-pub fn tool_force_from_residual(
-    jac: &Jacobian,
-    n: usize,
-    r: &[f64],
-    damping: f64,
-) -> Vector3<f64> {
+pub fn tool_force_from_residual(jac: &Jacobian, n: usize, r: &[f64], damping: f64) -> Vector3<f64> {
     let n = n.min(r.len()).min(MAX_DOF);
     let mut a = Matrix3::zeros();
     let mut b = Vector3::zeros();
@@ -492,7 +487,9 @@ mod tests {
         let mut g = [0.0; 6];
         let mut est = Vector3::zeros();
         let mut m = JointMatrix::zeros();
-        model.mass_matrix(&q0, Terms::all(), &mut ws, &mut m).unwrap();
+        model
+            .mass_matrix(&q0, Terms::all(), &mut ws, &mut m)
+            .unwrap();
         for k in 0..3000 {
             let t = k as f64 * dt;
             model
@@ -527,7 +524,11 @@ mod tests {
             }
         }
         let err = (est - f_env).norm() / f_env.norm();
-        assert!(err < 0.05, "estimate {est:?} vs {f_env:?}: {:.1}%", err * 100.0);
+        assert!(
+            err < 0.05,
+            "estimate {est:?} vs {f_env:?}: {:.1}%",
+            err * 100.0
+        );
     }
 
     #[test]

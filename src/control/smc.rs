@@ -339,7 +339,8 @@ pub(crate) fn input_finite(input: &ControlInput<'_>) -> bool {
             v3(&t.position_m)
                 && v3(&t.velocity_m_s)
                 && v3(&t.angular_velocity_rad_s)
-                && t.rotation.is_none_or(|r| r.coords.iter().all(|x| x.is_finite()))
+                && t.rotation
+                    .is_none_or(|r| r.coords.iter().all(|x| x.is_finite()))
         })
         && input
             .setpoint
@@ -565,7 +566,9 @@ impl Controller for Smc {
                 }
                 // the estimated push, up to the target, fed forward (it cancels that much of
                 // the contact; capped so the feedback can never push harder than asked)
-                comp = d * (g.contact_compensation.clamp(0.0, 1.0) * push.clamp(0.0, fs.force_n.max(0.0)));
+                comp = d
+                    * (g.contact_compensation.clamp(0.0, 1.0)
+                        * push.clamp(0.0, fs.force_n.max(0.0)));
                 (g.force_kp_m_per_n * e_f + self.force_integral_m).clamp(-lim, lim)
             }
             _ => {
@@ -698,7 +701,8 @@ mod tests {
     use crate::model::sample::{alpha_like, bravo_like};
     use nalgebra::UnitQuaternion;
 
-    const Q0: [f64; 6] = [0.1, 0.6, 1.2, 0.2, 0.5, 0.1];
+    // a well-conditioned Bravo pose (weighted condition number about 11)
+    const Q0: [f64; 6] = [0.1, 0.6, 2.0, 1.0, 1.3, 0.1];
     const DT: f64 = 0.005;
 
     fn target(p: &ModelParams, q: &[f64]) -> (JointVec, ToolSetpoint) {
@@ -745,6 +749,10 @@ mod tests {
         let err = |s: &Sample| (s.tool - tool.position_m).norm();
         let tail = &samples[samples.len() - 200..];
         let worst = tail.iter().map(|(s, _)| err(s)).fold(0.0, f64::max);
+        println!(
+            "free space: worst error over the last second {:.3} mm",
+            worst * 1e3
+        );
         assert!(worst < 2e-3, "final position error {worst} m");
         let worst_rot = tail
             .iter()
@@ -757,7 +765,10 @@ mod tests {
             .iter()
             .position(|(_, st)| in_layer(st))
             .expect("reaches the boundary layer");
-        assert!(first > 2, "it starts outside the layer (first in at {first})");
+        assert!(
+            first > 2,
+            "it starts outside the layer (first in at {first})"
+        );
         // reaching phase: V decreases step after step
         for w in samples[1..=first].windows(2) {
             assert!(
@@ -831,6 +842,9 @@ mod tests {
             .zip(tail)
             .map(|(e, x)| (e - x).abs())
             .fold(0.0, f64::max);
+        println!(
+            "{source:?}: steady force {mean:.3} N, worst steady error {worst:.3} N, estimate error {est_err:.3} N"
+        );
         (mean, worst, est_err)
     }
 
