@@ -15,6 +15,8 @@
 //!   torque residual) and the choice between them and the wrist sensor.
 //! - [`impedance`], [`ctpd`]: the operational-space impedance and the joint-space computed
 //!   torque with PD, the baselines beside [`jointpd`].
+//! - [`limiter`]: the clamps applied after every law (torque, velocity, position envelope,
+//!   contact force, tool speed), each counted.
 //! - [`ik`]: damped-least-squares inverse kinematics (full pose, or position first).
 //! - [`trajectory`]: time scalings and rotation interpolation for reference trajectories.
 
@@ -22,6 +24,7 @@ pub mod ctpd;
 pub mod ik;
 pub mod impedance;
 pub mod jointpd;
+pub mod limiter;
 pub mod observer;
 pub mod smc;
 pub mod trajectory;
@@ -33,6 +36,7 @@ pub use ctpd::{Ctpd, CtpdGains};
 pub use ik::{ik_dls, rotation_error, IkOptions, IkSolution, OrientationMode};
 pub use impedance::{Impedance, ImpedanceGains};
 pub use jointpd::{JointPd, JointPdGains};
+pub use limiter::{Limiter, LimiterConfig, LimiterInput, LimiterStats};
 pub use observer::{
     ForceConfig, ForceEstimator, MomentumObserver, ObserverGains, ResidualConfig, TorqueResidual,
 };

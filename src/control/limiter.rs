@@ -1,0 +1,328 @@
+//! The limiter: applied after every law, never bypassed. Pure, allocation-free, and every
+//! clamp is counted in [`LimiterStats`].
+//!
+//! In order, on the law's joint torques:
+//! 1. a non-finite torque becomes zero (all of them: a NaN means the law's output is void);
+//! 2. maximum contact force: a push beyond the limit commands a force back off along the
+//!    contact normal, `Jᵀ(−k (|f| − f_max) n)`, on top of whatever the law asked;
+//! 3. maximum tool speed: above it, a damping force against the tool's velocity;
+//! 4. velocity: within a margin of a joint's velocity limit, damping against the motion;
+//! 5. position envelope: within a soft margin of a position limit, the torque pushing further
+//!    toward that limit is scaled down to zero at the limit (and past it the joint is damped);
+//! 6. effort: each joint's torque clamped to its limit (last, so nothing above can exceed it).
+
+#![allow(clippy::needless_range_loop)]
+
+use nalgebra::Vector3;
+
+use crate::joints::{JointLimits, JointVec, MAX_JOINTS};
+use crate::model::Jacobian;
+
+/// The limiter's settings (SI).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LimiterConfig {
+    /// Soft margin inside each position limit, rad (m).
+    pub position_margin: f64,
+    /// Damping past a position limit, N·m·s/rad.
+    pub position_damping: f64,
+    /// Share of the velocity limit where damping starts (0.9: from 90%).
+    pub velocity_soft_fraction: f64,
+    /// Damping per rad/s above the soft velocity, N·m·s/rad.
+    pub velocity_damping: f64,
+    /// Largest push on the environment, N (infinite: off).
+    pub max_contact_force_n: f64,
+    /// Back-off force per newton above the limit (dimensionless).
+    pub contact_backoff_gain: f64,
+    /// Largest tool-point speed, m/s (infinite: off).
+    pub max_tool_speed_m_s: f64,
+    /// Damping per m/s above it, N·s/m.
+    pub tool_speed_damping: f64,
+}
+
+impl Default for LimiterConfig {
+    fn default() -> Self {
+        Self {
+            position_margin: 0.1,
+            position_damping: 5.0,
+            velocity_soft_fraction: 0.9,
+            velocity_damping: 20.0,
+            max_contact_force_n: 40.0,
+            contact_backoff_gain: 2.0,
+            max_tool_speed_m_s: 0.5,
+            tool_speed_damping: 200.0,
+        }
+    }
+}
+
+/// How many times each clamp acted (joints counted one by one), and over how many cycles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct LimiterStats {
+    pub cycles: u64,
+    pub non_finite: u64,
+    pub contact_force: u64,
+    pub tool_speed: u64,
+    pub velocity: u64,
+    pub position: u64,
+    pub effort: u64,
+}
+
+impl LimiterStats {
+    /// Every clamp, all kinds together.
+    pub fn total(&self) -> u64 {
+        self.non_finite
+            + self.contact_force
+            + self.tool_speed
+            + self.velocity
+            + self.position
+            + self.effort
+    }
+}
+
+/// What the limiter reads besides the torques.
+#[derive(Debug, Clone, Copy)]
+pub struct LimiterInput<'a> {
+    pub q: &'a JointVec,
+    pub qd: &'a JointVec,
+    /// The tool Jacobian at q (base frame); without it the contact and tool-speed limits are
+    /// skipped.
+    pub jacobian: Option<&'a Jacobian>,
+    /// The environment's force ON the tool (the law's estimate or the sensor), N.
+    pub contact_force_n: Option<Vector3<f64>>,
+}
+
+/// The limiter for one arm's joints (model order).
+#[derive(Debug, Clone)]
+pub struct Limiter {
+    n: usize,
+    limits: [JointLimits; MAX_JOINTS],
+    cfg: LimiterConfig,
+}
+
+impl Limiter {
+    /// For these joints' limits (their number is the joint count, at most [`MAX_JOINTS`]).
+    pub fn new(limits: &[JointLimits], cfg: LimiterConfig) -> Self {
+        let mut l = [JointLimits::default(); MAX_JOINTS];
+        let n = limits.len().min(MAX_JOINTS);
+        l[..n].copy_from_slice(&limits[..n]);
+        Self { n, limits: l, cfg }
+    }
+
+    pub fn config(&self) -> &LimiterConfig {
+        &self.cfg
+    }
+    pub fn limits(&self) -> &[JointLimits] {
+        &self.limits[..self.n]
+    }
+
+    /// Limit `torque` in place; returns the number of clamps this cycle.
+    pub fn apply(
+        &self,
+        input: &LimiterInput<'_>,
+        torque: &mut JointVec,
+        stats: &mut LimiterStats,
+    ) -> u64 {
+        let before = stats.total();
+        stats.cycles += 1;
+        let n = self.n.min(torque.len());
+        let c = &self.cfg;
+        let q = |k: usize| input.q.get(k).copied().filter(|x| x.is_finite());
+        let qd = |k: usize| {
+            input
+                .qd
+                .get(k)
+                .copied()
+                .filter(|x| x.is_finite())
+                .unwrap_or(0.0)
+        };
+
+        if !torque.iter().all(|t| t.is_finite()) {
+            for t in torque.iter_mut() {
+                *t = 0.0;
+            }
+            stats.non_finite += 1;
+        }
+
+        if let Some(jac) = input.jacobian.filter(|j| j.iter().all(|x| x.is_finite())) {
+            let mut extra = Vector3::zeros();
+            // contact: the push is minus the environment's force on the tool
+            if let Some(f) = input
+                .contact_force_n
+                .filter(|f| f.iter().all(|x| x.is_finite()))
+            {
+                let push = f.norm();
+                if push > c.max_contact_force_n && push > 0.0 {
+                    let normal = -f / push; // into the surface
+                    extra -= normal * (c.contact_backoff_gain * (push - c.max_contact_force_n));
+                    stats.contact_force += 1;
+                }
+            }
+            let mut v = Vector3::zeros();
+            for k in 0..n {
+                v += Vector3::new(jac[(0, k)], jac[(1, k)], jac[(2, k)]) * qd(k);
+            }
+            let speed = v.norm();
+            if speed > c.max_tool_speed_m_s && speed > 0.0 {
+                extra -= v * (c.tool_speed_damping * (speed - c.max_tool_speed_m_s) / speed);
+                stats.tool_speed += 1;
+            }
+            if extra != Vector3::zeros() {
+                for k in 0..n {
+                    torque[k] +=
+                        jac[(0, k)] * extra.x + jac[(1, k)] * extra.y + jac[(2, k)] * extra.z;
+                }
+            }
+        }
+
+        for k in 0..n {
+            let l = &self.limits[k];
+            let v = qd(k);
+            if l.has_velocity_limits {
+                let soft = c.velocity_soft_fraction.clamp(0.0, 1.0) * l.max_velocity;
+                if v.abs() > soft && torque[k] * v > 0.0 {
+                    torque[k] -= c.velocity_damping * (v.abs() - soft) * v.signum();
+                    stats.velocity += 1;
+                }
+            }
+            if let (true, Some(qk)) = (l.has_position_limits, q(k)) {
+                let m = c.position_margin.max(1e-9);
+                let to_hi = l.max_position - qk;
+                let to_lo = qk - l.min_position;
+                let mut hit = false;
+                if to_hi < m && torque[k] > 0.0 {
+                    torque[k] *= (to_hi / m).clamp(0.0, 1.0);
+                    hit = true;
+                }
+                if to_lo < m && torque[k] < 0.0 {
+                    torque[k] *= (to_lo / m).clamp(0.0, 1.0);
+                    hit = true;
+                }
+                if (to_hi < 0.0 && v > 0.0) || (to_lo < 0.0 && v < 0.0) {
+                    torque[k] -= c.position_damping * v;
+                    hit = true;
+                }
+                if hit {
+                    stats.position += 1;
+                }
+            }
+            if l.has_effort_limits && torque[k].abs() > l.max_effort {
+                torque[k] = torque[k].clamp(-l.max_effort, l.max_effort);
+                stats.effort += 1;
+            }
+            if !torque[k].is_finite() {
+                torque[k] = 0.0;
+                stats.non_finite += 1;
+            }
+        }
+        stats.total() - before
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lim() -> Limiter {
+        let l = JointLimits::default()
+            .with_position(-1.0, 1.0)
+            .with_velocity(2.0)
+            .with_effort(10.0);
+        Limiter::new(&[l, l], LimiterConfig::default())
+    }
+
+    #[test]
+    fn inside_every_limit_nothing_changes() {
+        let l = lim();
+        let q = JointVec::from_slice(&[0.0, 0.2]).unwrap();
+        let qd = JointVec::from_slice(&[0.5, -0.5]).unwrap();
+        let mut t = JointVec::from_slice(&[3.0, -4.0]).unwrap();
+        let mut s = LimiterStats::default();
+        let input = LimiterInput {
+            q: &q,
+            qd: &qd,
+            jacobian: None,
+            contact_force_n: None,
+        };
+        assert_eq!(l.apply(&input, &mut t, &mut s), 0);
+        assert_eq!(&t[..], &[3.0, -4.0]);
+        assert_eq!(s.cycles, 1);
+    }
+
+    #[test]
+    fn each_clamp_acts_and_is_counted() {
+        let l = lim();
+        let mut s = LimiterStats::default();
+        // effort
+        let q = JointVec::from_slice(&[0.0, 0.0]).unwrap();
+        let z = JointVec::zeros(2);
+        let mut t = JointVec::from_slice(&[50.0, -50.0]).unwrap();
+        let input = LimiterInput {
+            q: &q,
+            qd: &z,
+            jacobian: None,
+            contact_force_n: None,
+        };
+        l.apply(&input, &mut t, &mut s);
+        assert_eq!(&t[..], &[10.0, -10.0]);
+        assert_eq!(s.effort, 2);
+        // position: at 0.95 of the way to +1 with a margin of 0.1, the push is halved; away
+        // from the limit it is untouched
+        let q = JointVec::from_slice(&[0.95, 0.95]).unwrap();
+        let mut t = JointVec::from_slice(&[4.0, -4.0]).unwrap();
+        let input = LimiterInput { q: &q, ..input };
+        l.apply(&input, &mut t, &mut s);
+        assert!((t[0] - 2.0).abs() < 1e-9 && t[1] == -4.0, "{t:?}");
+        assert_eq!(s.position, 1);
+        // velocity: moving at 1.95 rad/s (soft from 1.8) with torque along the motion
+        let qd = JointVec::from_slice(&[1.95, 0.0]).unwrap();
+        let q = JointVec::zeros(2);
+        let mut t = JointVec::from_slice(&[4.0, 0.0]).unwrap();
+        let input = LimiterInput {
+            q: &q,
+            qd: &qd,
+            ..input
+        };
+        l.apply(&input, &mut t, &mut s);
+        assert!(t[0] < 4.0);
+        assert_eq!(s.velocity, 1);
+        // NaN
+        let mut t = JointVec::from_slice(&[f64::NAN, 1.0]).unwrap();
+        l.apply(&input, &mut t, &mut s);
+        assert_eq!(&t[..], &[0.0, 0.0]);
+        assert_eq!(s.non_finite, 1);
+    }
+
+    #[test]
+    fn too_much_contact_force_backs_off_along_the_normal_and_speed_is_damped() {
+        let l = Limiter::new(&[JointLimits::default(); 3], LimiterConfig::default());
+        // a Jacobian that maps joint k to tool axis k
+        let mut jac = Jacobian::zeros();
+        for k in 0..3 {
+            jac[(k, k)] = 1.0;
+        }
+        let q = JointVec::zeros(3);
+        let qd = JointVec::zeros(3);
+        let mut s = LimiterStats::default();
+        // the surface pushes back with 60 N along +z: the tool pushes along −z
+        let mut t = JointVec::zeros(3);
+        let input = LimiterInput {
+            q: &q,
+            qd: &qd,
+            jacobian: Some(&jac),
+            contact_force_n: Some(Vector3::new(0.0, 0.0, 60.0)),
+        };
+        l.apply(&input, &mut t, &mut s);
+        assert!((t[2] - 40.0).abs() < 1e-9, "back off along +z: {t:?}");
+        assert_eq!(s.contact_force, 1);
+        // 1 m/s along x, limit 0.5: a force against it
+        let qd = JointVec::from_slice(&[1.0, 0.0, 0.0]).unwrap();
+        let mut t = JointVec::zeros(3);
+        let input = LimiterInput {
+            qd: &qd,
+            contact_force_n: None,
+            ..input
+        };
+        l.apply(&input, &mut t, &mut s);
+        assert!((t[0] + 100.0).abs() < 1e-9, "{t:?}");
+        assert_eq!(s.tool_speed, 1);
+    }
+}
