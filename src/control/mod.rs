@@ -17,10 +17,12 @@
 //!   torque with PD, the baselines beside [`jointpd`].
 //! - [`limiter`]: the clamps applied after every law (torque, velocity, position envelope,
 //!   contact force, tool speed), each counted.
+//! - [`factory`]: a law by name ([`ControllerKind`], [`AnyController`], [`build`]).
 //! - [`ik`]: damped-least-squares inverse kinematics (full pose, or position first).
 //! - [`trajectory`]: time scalings and rotation interpolation for reference trajectories.
 
 pub mod ctpd;
+pub mod factory;
 pub mod ik;
 pub mod impedance;
 pub mod jointpd;
@@ -33,6 +35,7 @@ pub mod trajectory;
 pub(crate) mod testplant;
 
 pub use ctpd::{Ctpd, CtpdGains};
+pub use factory::{build, AnyController, BuildOptions, ControllerKind, UnknownName};
 pub use ik::{ik_dls, rotation_error, IkOptions, IkSolution, OrientationMode};
 pub use impedance::{Impedance, ImpedanceGains};
 pub use jointpd::{JointPd, JointPdGains};
@@ -184,6 +187,8 @@ impl ControlOutput {
 pub enum ControlError {
     #[error("model: {0}")]
     Model(#[from] ModelError),
+    #[error(transparent)]
+    UnknownName(#[from] UnknownName),
     #[error("input: {what} has {got} joints, the model {expected}")]
     Dimension {
         what: &'static str,

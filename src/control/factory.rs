@@ -1,0 +1,250 @@
+//! Choosing a law by name: [`ControllerKind`] (`smc|impedance|ctpd|jointpd`, serde and
+//! `FromStr`) and [`AnyController`], an enum over the laws that implements [`Controller`]
+//! itself (no box, no dynamic dispatch, no allocation per update).
+
+use std::str::FromStr;
+
+use crate::joints::JointLimits;
+use crate::model::{Model, ModelParams};
+
+use super::ctpd::{Ctpd, CtpdGains};
+use super::impedance::{Impedance, ImpedanceGains};
+use super::jointpd::{JointPd, JointPdGains};
+use super::observer::ForceConfig;
+use super::smc::{Smc, SmcGains, SmcStatus};
+use super::{ControlError, ControlInput, ControlOutput, Controller, ForceSource};
+
+/// The laws by name.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerKind {
+    /// The seed's parallel position/force sliding-mode law (the default).
+    #[default]
+    Smc,
+    Impedance,
+    Ctpd,
+    #[serde(rename = "jointpd")]
+    JointPd,
+}
+
+impl ControllerKind {
+    pub const ALL: [ControllerKind; 4] = [
+        ControllerKind::Smc,
+        ControllerKind::Impedance,
+        ControllerKind::Ctpd,
+        ControllerKind::JointPd,
+    ];
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ControllerKind::Smc => "smc",
+            ControllerKind::Impedance => "impedance",
+            ControllerKind::Ctpd => "ctpd",
+            ControllerKind::JointPd => "jointpd",
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A name that is no law (or no force source).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} `{got}`: choose one of {choices}")]
+pub struct UnknownName {
+    pub what: &'static str,
+    pub got: String,
+    pub choices: &'static str,
+}
+
+impl FromStr for ControllerKind {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let t = s.trim();
+        ControllerKind::ALL
+            .into_iter()
+            .find(|k| k.as_str().eq_ignore_ascii_case(t))
+            .ok_or_else(|| UnknownName {
+                what: "controller",
+                got: s.to_string(),
+                choices: "smc, impedance, ctpd, jointpd",
+            })
+    }
+}
+
+impl FromStr for ForceSource {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let t = s.trim();
+        [
+            ForceSource::Observer,
+            ForceSource::Residual,
+            ForceSource::Sensor,
+        ]
+        .into_iter()
+        .find(|k| k.as_str().eq_ignore_ascii_case(t))
+        .ok_or_else(|| UnknownName {
+            what: "force source",
+            got: s.to_string(),
+            choices: "observer, residual, sensor",
+        })
+    }
+}
+
+/// What every law's constructor needs besides the nominal model.
+#[derive(Debug, Clone, Copy)]
+pub struct BuildOptions<'a> {
+    /// The loop period the gains are sized for, s.
+    pub period_s: f64,
+    /// Joint limits, model order (the joint hold sizes its integral limit from them).
+    pub limits: &'a [JointLimits],
+    /// A posture to size joint-space gains at (model order; empty: all zeros).
+    pub q_ref: &'a [f64],
+    /// Where the contact force comes from (smc, impedance).
+    pub force: ForceConfig,
+}
+
+impl<'a> BuildOptions<'a> {
+    /// `period_s`, no limits, gains sized at q = 0, the momentum observer.
+    pub fn new(period_s: f64) -> Self {
+        Self {
+            period_s,
+            limits: &[],
+            q_ref: &[],
+            force: ForceConfig::default(),
+        }
+    }
+}
+
+/// Any of the laws, behind one [`Controller`].
+#[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)]
+pub enum AnyController {
+    Smc(Smc),
+    Impedance(Impedance),
+    Ctpd(Ctpd),
+    JointPd(JointPd),
+}
+
+impl AnyController {
+    /// Build `kind` on the nominal model with gains sized for `opts.period_s`.
+    pub fn build(
+        kind: ControllerKind,
+        nominal: &ModelParams,
+        opts: &BuildOptions<'_>,
+    ) -> Result<Self, ControlError> {
+        let model = Model::new(nominal)?;
+        Ok(match kind {
+            ControllerKind::Smc => AnyController::Smc(Smc::new(
+                nominal,
+                SmcGains::for_model(&model, opts.period_s),
+                opts.force,
+            )?),
+            ControllerKind::Impedance => AnyController::Impedance(Impedance::new(
+                nominal,
+                ImpedanceGains::default(),
+                opts.force,
+            )?),
+            ControllerKind::Ctpd => {
+                AnyController::Ctpd(Ctpd::new(nominal, CtpdGains::for_period(opts.period_s))?)
+            }
+            ControllerKind::JointPd => {
+                let n = model.dof();
+                let mut q = [0.0; crate::model::MAX_DOF];
+                if opts.q_ref.len() == n {
+                    q[..n].copy_from_slice(opts.q_ref);
+                }
+                let mut ws = model.workspace();
+                let g = JointPdGains::for_period(
+                    &model,
+                    &mut ws,
+                    &q[..n],
+                    opts.limits,
+                    opts.period_s.max(1e-4),
+                )?;
+                AnyController::JointPd(JointPd::new(nominal, g)?)
+            }
+        })
+    }
+
+    pub fn kind(&self) -> ControllerKind {
+        match self {
+            AnyController::Smc(_) => ControllerKind::Smc,
+            AnyController::Impedance(_) => ControllerKind::Impedance,
+            AnyController::Ctpd(_) => ControllerKind::Ctpd,
+            AnyController::JointPd(_) => ControllerKind::JointPd,
+        }
+    }
+
+    /// The sliding-mode law's status (singularity flag, s, V), when this is it.
+    pub fn smc_status(&self) -> Option<&SmcStatus> {
+        match self {
+            AnyController::Smc(c) => Some(c.status()),
+            _ => None,
+        }
+    }
+
+    fn inner(&mut self) -> &mut dyn Controller {
+        match self {
+            AnyController::Smc(c) => c,
+            AnyController::Impedance(c) => c,
+            AnyController::Ctpd(c) => c,
+            AnyController::JointPd(c) => c,
+        }
+    }
+}
+
+/// [`AnyController::build`] from a name (`smc|impedance|ctpd|jointpd`).
+pub fn build(
+    name: &str,
+    nominal: &ModelParams,
+    opts: &BuildOptions<'_>,
+) -> Result<AnyController, ControlError> {
+    let kind: ControllerKind = name.parse()?;
+    AnyController::build(kind, nominal, opts)
+}
+
+impl Controller for AnyController {
+    fn name(&self) -> &'static str {
+        self.kind().as_str()
+    }
+    fn reset(&mut self) {
+        self.inner().reset()
+    }
+    fn update(
+        &mut self,
+        input: &ControlInput<'_>,
+        out: &mut ControlOutput,
+    ) -> Result<(), ControlError> {
+        self.inner().update(input, out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::sample::bravo_like;
+
+    #[test]
+    fn names_parse_and_every_law_builds() {
+        for k in ControllerKind::ALL {
+            assert_eq!(k.as_str().parse::<ControllerKind>().unwrap(), k);
+            let json = serde_json::to_string(&k).unwrap();
+            assert_eq!(json, format!("\"{}\"", k.as_str()));
+            let c = build(k.as_str(), &bravo_like(), &BuildOptions::new(0.005)).unwrap();
+            assert_eq!(c.name(), k.as_str());
+        }
+        let e = "pid".parse::<ControllerKind>().unwrap_err().to_string();
+        assert!(e.contains("smc, impedance, ctpd, jointpd"), "{e}");
+        assert!(build("pid", &bravo_like(), &BuildOptions::new(0.005)).is_err());
+        assert_eq!(
+            "sensor".parse::<ForceSource>().unwrap(),
+            ForceSource::Sensor
+        );
+        assert!("magic".parse::<ForceSource>().is_err());
+    }
+}

@@ -1,0 +1,126 @@
+//! No law, estimator or limiter allocates per update: a counting global allocator around
+//! `update` (after the first, warm-up call) for every controller and force source.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use mavarm::control::*;
+use mavarm::joints::{JointLimits, JointVec};
+use mavarm::model::sample::{alpha_like, bravo_like};
+use mavarm::model::{BaseMotion, Model, MAX_DOF};
+use nalgebra::{UnitQuaternion, Vector3};
+
+struct Counting;
+
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        System.alloc(layout)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        System.realloc(ptr, layout, new_size)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn count<R>(f: impl FnOnce() -> R) -> (usize, R) {
+    let before = ALLOCS.load(Ordering::SeqCst);
+    let r = f();
+    (ALLOCS.load(Ordering::SeqCst) - before, r)
+}
+
+#[test]
+fn no_update_allocates() {
+    for (p, q0) in [
+        (bravo_like(), &[0.1, 0.6, 2.0, 1.0, 1.3, 0.1][..]),
+        (alpha_like(), &[0.3, 1.2, 1.4, 0.2][..]),
+    ] {
+        let n = p.joints.len();
+        let q = JointVec::from_slice(q0).unwrap();
+        let qd = JointVec::from_slice(&[0.1, -0.2, 0.3, -0.1, 0.2, 0.05][..n]).unwrap();
+        let tau = JointVec::from_slice(&[1.0, -2.0, 3.0, 0.5, 0.2, 0.1][..n]).unwrap();
+        let mut base = BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.81));
+        base.omega = Vector3::new(0.05, -0.02, 0.1);
+        base.linear_acceleration = Vector3::new(0.3, 0.1, -0.2);
+        let model = Model::new(&p).unwrap();
+        let mut ws = model.workspace();
+        let pose = model.forward_kinematics(&q, &mut ws).unwrap();
+        let sp = Setpoint {
+            tool: Some(ToolSetpoint::at(
+                pose.translation + Vector3::new(0.01, 0.0, -0.01),
+                Some(UnitQuaternion::from_matrix(&pose.rotation)),
+            )),
+            force: Some(ForceSetpoint {
+                force_n: 10.0,
+                direction: -Vector3::z(),
+            }),
+            ..Setpoint::hold(q)
+        };
+        let wrench = ToolWrench {
+            force_n: Vector3::new(0.0, 0.0, 5.0),
+            moment_nm: Vector3::zeros(),
+        };
+        for source in [ForceSource::Observer, ForceSource::Residual, ForceSource::Sensor] {
+            let opts = BuildOptions {
+                force: ForceConfig::with_source(source),
+                ..BuildOptions::new(0.005)
+            };
+            for kind in ControllerKind::ALL {
+                let mut law = AnyController::build(kind, &p, &opts).unwrap();
+                let mut out = ControlOutput::zeros(n);
+                let input = ControlInput {
+                    dt_s: 0.005,
+                    q: &q,
+                    qd: &qd,
+                    tau_measured: &tau,
+                    base: &base,
+                    setpoint: &sp,
+                    sensor_wrench: Some(&wrench),
+                };
+                law.update(&input, &mut out).unwrap();
+                let (a, r) = count(|| {
+                    for _ in 0..10 {
+                        law.update(&input, &mut out)?;
+                    }
+                    Ok::<(), ControlError>(())
+                });
+                r.unwrap();
+                assert_eq!(a, 0, "{kind} ({source:?}) on {n} joints allocated {a} times");
+            }
+        }
+        // the observer alone, and the limiter
+        let mut obs = MomentumObserver::new(n, ObserverGains::default());
+        obs.update(&model, &mut ws, &q, &qd, &tau, &base, 0.005).unwrap();
+        let (a, _) = count(|| obs.update(&model, &mut ws, &q, &qd, &tau, &base, 0.005));
+        assert_eq!(a, 0, "observer allocated");
+        let lims = vec![JointLimits::default().with_effort(1.0).with_position(-0.1, 0.1); n];
+        let limiter = Limiter::new(&lims, LimiterConfig::default());
+        let mut jac = mavarm::model::Jacobian::zeros();
+        model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();
+        let mut stats = LimiterStats::default();
+        let mut t = JointVec::repeat(n, 5.0);
+        let (a, _) = count(|| {
+            limiter.apply(
+                &LimiterInput {
+                    q: &q,
+                    qd: &qd,
+                    jacobian: Some(&jac),
+                    contact_force_n: Some(Vector3::new(0.0, 0.0, 80.0)),
+                },
+                &mut t,
+                &mut stats,
+            )
+        });
+        assert_eq!(a, 0, "limiter allocated");
+        assert!(stats.total() > 0);
+        let _ = MAX_DOF;
+    }
+}
