@@ -52,7 +52,6 @@ pub struct Impedance {
     estimator: ForceEstimator,
     jac: Jacobian,
     mass: JointMatrix,
-    coriolis: JointMatrix,
     started: bool,
 }
 
@@ -72,7 +71,6 @@ impl Impedance {
             estimator,
             jac: Jacobian::zeros(),
             mass: JointMatrix::zeros(),
-            coriolis: JointMatrix::zeros(),
             started: false,
         })
     }
@@ -119,10 +117,6 @@ impl Controller for Impedance {
         // the estimate (for the report; the law itself does not feed it back)
         self.model
             .mass_matrix(q, Terms::all(), &mut self.ws, &mut self.mass)?;
-        if self.estimator.needs_coriolis() {
-            self.model
-                .coriolis_matrix(q, qd, Terms::all(), &mut self.ws, &mut self.coriolis)?;
-        }
         let mut ff = [0.0; MAX_DOF];
         friction_torques(&self.model, qd, &mut ff[..n]);
         let mut h_nf = [0.0; MAX_DOF];
@@ -131,7 +125,6 @@ impl Controller for Impedance {
         }
         let terms = EstimatorTerms {
             mass: &self.mass,
-            coriolis: &self.coriolis,
             bias: &h[..n],
             bias_no_friction: &h_nf[..n],
             jacobian: &self.jac,

@@ -24,6 +24,11 @@
 //!
 //! so no step uses a residual one sample old, and the update is stable for any `K T`.
 //!
+//! Inside the laws (through [`ForceEstimator`]) `(C + Cᵀ) q̇ = Ṁ q̇` is taken from the change
+//! of M over the step, `(M_k − M_{k−1}) q̇_k / T`, which the law computes anyway: the same
+//! momentum balance at a fraction of the cost of the Coriolis matrix (the error is second
+//! order in T). [`MomentumObserver::update`] forms C itself.
+//!
 //! The tool force follows from `r ≈ Jᵀ F` by a damped pseudo-inverse of `Jᵀ` over the
 //! linear rows (a point contact, no moment): `F̂ = (J_v J_vᵀ + μ² I)⁻¹ J_v r`.
 //!
@@ -96,18 +101,23 @@ impl MomentumObserver {
     }
 
     /// One step from terms the caller has already computed at (q, q̇): the mass matrix `m`,
-    /// the Coriolis matrix `c` (its `C q̇` and `Cᵀ q̇` are formed here), the full bias `h`, the
-    /// applied torque `tau` and the step `dt_s`. The first call after a reset only latches p(0).
+    /// `mdot_qd` = Ṁ q̇ = (C + Cᵀ) q̇, the full bias `h`, the applied torque `tau` and the step
+    /// `dt_s`. The first call after a reset only latches p(0).
     pub fn update_with_terms(
         &mut self,
         m: &JointMatrix,
-        c: &JointMatrix,
+        mdot_qd: &[f64],
         h: &[f64],
         qd: &[f64],
         tau: &[f64],
         dt_s: f64,
     ) {
-        let n = self.n.min(h.len()).min(qd.len()).min(tau.len());
+        let n = self
+            .n
+            .min(h.len())
+            .min(qd.len())
+            .min(tau.len())
+            .min(mdot_qd.len());
         let mut p = [0.0; MAX_DOF];
         for i in 0..n {
             p[i] = (0..n).map(|k| m[(i, k)] * qd[k]).sum();
@@ -129,9 +139,7 @@ impl MomentumObserver {
             0.0
         };
         for i in 0..n {
-            // (C + Cᵀ) q̇, row i
-            let ccq: f64 = (0..n).map(|k| (c[(i, k)] + c[(k, i)]) * qd[k]).sum();
-            let u = tau[i] + ccq - h[i];
+            let u = tau[i] + mdot_qd[i] - h[i];
             let k = self.gains.bandwidth_rad_s[i].max(0.0);
             let r = k / (1.0 + k * dt) * (p[i] - self.p0[i] - self.integral[i] - dt * u);
             if r.is_finite() && u.is_finite() {
@@ -165,7 +173,11 @@ impl MomentumObserver {
         model.mass_matrix(q, Terms::all(), ws, &mut m)?;
         model.coriolis_matrix(q, qd, Terms::all(), ws, &mut c)?;
         model.bias(q, qd, base, Terms::all(), ws, &mut h[..n])?;
-        self.update_with_terms(&m, &c, &h[..n], qd, &tau[..n.min(tau.len())], dt_s);
+        let mut ccq = [0.0; MAX_DOF];
+        for i in 0..n {
+            ccq[i] = (0..n).map(|k| (c[(i, k)] + c[(k, i)]) * qd[k]).sum();
+        }
+        self.update_with_terms(&m, &ccq[..n], &h[..n], qd, &tau[..n.min(tau.len())], dt_s);
         Ok(())
     }
 }
@@ -376,8 +388,6 @@ impl ForceConfig {
 #[derive(Debug, Clone, Copy)]
 pub struct EstimatorTerms<'a> {
     pub mass: &'a JointMatrix,
-    /// The Coriolis matrix (read only when the observer runs).
-    pub coriolis: &'a JointMatrix,
     /// The full bias h (friction included).
     pub bias: &'a [f64],
     /// The bias without friction.
@@ -392,6 +402,8 @@ pub struct ForceEstimator {
     cfg: ForceConfig,
     observer: MomentumObserver,
     residual: TorqueResidual,
+    mass_prev: JointMatrix,
+    have_prev: bool,
 }
 
 impl ForceEstimator {
@@ -401,16 +413,15 @@ impl ForceEstimator {
             cfg,
             observer: MomentumObserver::new(model.dof(), cfg.observer),
             residual: TorqueResidual::new(model, cfg.residual),
+            mass_prev: JointMatrix::zeros(),
+            have_prev: false,
         }
     }
     pub fn config(&self) -> &ForceConfig {
         &self.cfg
     }
-    /// Does the estimate need the Coriolis matrix this cycle?
-    pub fn needs_coriolis(&self) -> bool {
-        self.cfg.uses(ForceSource::Observer)
-    }
     pub fn reset(&mut self) {
+        self.have_prev = false;
         self.observer.reset();
         self.residual.reset();
     }
@@ -433,8 +444,26 @@ impl ForceEstimator {
         dt_s: f64,
     ) -> (Vector3<f64>, ForceSource) {
         if self.cfg.uses(ForceSource::Observer) {
+            // Ṁ q̇ = (C + Cᵀ) q̇ from the change of M over the step: (M_k − M_{k−1}) q̇_k / T,
+            // the same momentum balance without forming the Coriolis matrix (its error is
+            // second order in the step)
+            let n = self.n.min(qd.len());
+            let mut mdq = [0.0; MAX_DOF];
+            if self.have_prev && dt_s > 0.0 && dt_s.is_finite() {
+                for i in 0..n {
+                    mdq[i] = (0..n)
+                        .map(|k| (t.mass[(i, k)] - self.mass_prev[(i, k)]) * qd[k])
+                        .sum::<f64>()
+                        / dt_s;
+                }
+            } else {
+                // no previous M: restart the observer's time base at this sample
+                self.observer.reset();
+            }
+            self.mass_prev = *t.mass;
+            self.have_prev = true;
             self.observer
-                .update_with_terms(t.mass, t.coriolis, t.bias, qd, tau_measured, dt_s);
+                .update_with_terms(t.mass, &mdq[..n], t.bias, qd, tau_measured, dt_s);
         }
         if self.cfg.uses(ForceSource::Residual) {
             self.residual

@@ -67,7 +67,7 @@
 // Joint and task loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+use nalgebra::{Matrix6, Vector3, Vector6};
 
 use crate::joints::JointVec;
 use crate::model::{Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF};
@@ -220,7 +220,6 @@ pub struct Smc {
     // scratch for the model terms (kept here so nothing lives on a deep stack twice)
     jac: Jacobian,
     mass: JointMatrix,
-    coriolis: JointMatrix,
     // state
     force_integral_m: f64,
     force_dir: Vector3<f64>,
@@ -250,7 +249,6 @@ impl Smc {
             estimator,
             jac: Jacobian::zeros(),
             mass: JointMatrix::zeros(),
-            coriolis: JointMatrix::zeros(),
             force_integral_m: 0.0,
             force_dir: Vector3::zeros(),
             tare: Vector3::zeros(),
@@ -397,14 +395,7 @@ pub(crate) fn dls_factor(
             aw[(r, c)] *= wr * wc;
         }
     }
-    let (lo, hi, det) = if m == 6 {
-        let e = nalgebra::SymmetricEigen::new(aw).eigenvalues;
-        (e.min(), e.max(), e.iter().product::<f64>())
-    } else {
-        let b: Matrix3<f64> = aw.fixed_view::<3, 3>(0, 0).into_owned();
-        let e = nalgebra::SymmetricEigen::new(b).eigenvalues;
-        (e.min(), e.max(), e.iter().product::<f64>())
-    };
+    let (lo, hi, det) = extreme_eigenvalues(&aw, m);
     let lo = lo.max(0.0);
     let condition = if lo > 0.0 {
         (hi / lo).sqrt()
@@ -434,6 +425,61 @@ pub(crate) fn dls_factor(
         },
         damping: mu,
     }
+}
+
+/// The smallest and largest eigenvalues and the determinant of the symmetric positive
+/// semi-definite top-left m x m block of `a`, cheaply: the determinant from a Cholesky factor,
+/// the largest eigenvalue by power iteration and the smallest by inverse iteration on that
+/// factor (both with Rayleigh quotients, which converge fast for a symmetric matrix; 16
+/// iterations, within a few per cent when the two top or bottom eigenvalues are close). A block
+/// that is not positive definite reports a zero smallest eigenvalue.
+fn extreme_eigenvalues(a: &Matrix6<f64>, m: usize) -> (f64, f64, f64) {
+    let mut b = Matrix6::<f64>::identity();
+    for r in 0..m {
+        for c in 0..m {
+            b[(r, c)] = a[(r, c)];
+        }
+    }
+    let mut v: Vector6<f64> = Vector6::new(1.0, 0.83, 0.71, 0.62, 0.55, 0.49);
+    for i in m..6 {
+        v[i] = 0.0;
+    }
+    let start: Vector6<f64> = v / v.norm();
+    let mut x = start;
+    let mut hi: f64 = 0.0;
+    for _ in 0..16 {
+        let y: Vector6<f64> = b * x;
+        let ny = y.norm();
+        if !(ny > 0.0 && ny.is_finite()) {
+            break;
+        }
+        hi = x.dot(&y);
+        x = y / ny;
+    }
+    let Some(ch) = b.cholesky() else {
+        return (0.0, hi.max(0.0), 0.0);
+    };
+    let l = ch.l_dirty();
+    let mut det = 1.0;
+    for i in 0..m {
+        det *= l[(i, i)] * l[(i, i)];
+    }
+    let mut x = start;
+    let mut lo: f64 = f64::INFINITY;
+    for _ in 0..16 {
+        let mut y = ch.solve(&x);
+        for i in m..6 {
+            y[i] = 0.0;
+        }
+        let ny = y.norm();
+        if !(ny > 0.0 && ny.is_finite()) {
+            break;
+        }
+        // Rayleigh quotient of b at y: xᵀ y / yᵀ y, since b y = x
+        lo = x.dot(&y) / (ny * ny);
+        x = y / ny;
+    }
+    (lo.max(0.0), hi.max(0.0), det)
 }
 
 impl Controller for Smc {
@@ -485,10 +531,6 @@ impl Controller for Smc {
         self.model
             .bias(q, qd, base, Terms::all(), &mut self.ws, &mut h[..n])?;
         let jdqd = self.model.tool_jdot_qdot(q, qd, &mut self.ws)?;
-        if self.estimator.needs_coriolis() {
-            self.model
-                .coriolis_matrix(q, qd, Terms::all(), &mut self.ws, &mut self.coriolis)?;
-        }
         let mut ff = [0.0; MAX_DOF];
         friction_torques(&self.model, qd, &mut ff[..n]);
         let mut h_nf = [0.0; MAX_DOF];
@@ -499,7 +541,6 @@ impl Controller for Smc {
         // --- the contact force
         let terms = EstimatorTerms {
             mass: &self.mass,
-            coriolis: &self.coriolis,
             bias: &h[..n],
             bias_no_friction: &h_nf[..n],
             jacobian: &self.jac,
@@ -714,6 +755,43 @@ mod tests {
             JointVec::from_slice(q).unwrap(),
             ToolSetpoint::at(pose.translation, Some(r)),
         )
+    }
+
+    #[test]
+    fn the_cheap_extreme_eigenvalues_match_a_full_decomposition() {
+        let m = Model::new(&bravo_like()).unwrap();
+        let mut ws = m.workspace();
+        let mut j = Jacobian::zeros();
+        for q in [
+            Q0,
+            [0.3, -0.2, 1.1, 0.4, 0.9, -1.0],
+            [0.0, 0.5, 1.6, 1.0, 0.5, 0.0],
+        ] {
+            m.tool_jacobian(&q, &mut ws, &mut j).unwrap();
+            let j6 = j.fixed_view::<6, 6>(0, 0).into_owned();
+            for dim in [3usize, 6] {
+                let a6 = j6 * j6.transpose();
+                let (lo, hi, det) = extreme_eigenvalues(&a6, dim);
+                let (elo, ehi, edet) = if dim == 6 {
+                    let e = nalgebra::SymmetricEigen::new(a6).eigenvalues;
+                    (e.min(), e.max(), e.product())
+                } else {
+                    let b = a6.fixed_view::<3, 3>(0, 0).into_owned();
+                    let e = nalgebra::SymmetricEigen::new(b).eigenvalues;
+                    (e.min(), e.max(), e.product())
+                };
+                // an estimate for a threshold: within 2%
+                assert!((hi - ehi).abs() <= 2e-2 * ehi, "{dim}: hi {hi} vs {ehi}");
+                assert!(
+                    (lo - elo).abs() <= 1e-6 * ehi + 2e-2 * elo,
+                    "{dim}: lo {lo} vs {elo}"
+                );
+                assert!(
+                    (det - edet).abs() <= 1e-9 + 1e-9 * edet.abs(),
+                    "{dim}: det {det} vs {edet}"
+                );
+            }
+        }
     }
 
     fn smc(p: &ModelParams, force: ForceConfig) -> Smc {
