@@ -224,6 +224,7 @@ pub struct Smc {
     force_integral_m: f64,
     force_dir: Vector3<f64>,
     tare: Vector3<f64>,
+    eig_warm: [Vector6<f64>; 2],
     adaptive: [f64; 6],
     singular: bool,
     hold_q: [f64; MAX_DOF],
@@ -252,6 +253,7 @@ impl Smc {
             force_integral_m: 0.0,
             force_dir: Vector3::zeros(),
             tare: Vector3::zeros(),
+            eig_warm: [Vector6::zeros(); 2],
             adaptive: [0.0; 6],
             singular: false,
             hold_q: [0.0; MAX_DOF],
@@ -366,6 +368,9 @@ pub(crate) struct Dls {
     pub damping: f64,
 }
 
+/// `warm`: the previous call's extreme eigenvectors (updated here), so that a few iterations
+/// suffice while J changes little from one cycle to the next; `None` skips the condition
+/// number and the manipulability (reported as 0) and damps with `mu_max`.
 pub(crate) fn dls_factor(
     jac: &Jacobian,
     n: usize,
@@ -373,6 +378,7 @@ pub(crate) fn dls_factor(
     mu_max: f64,
     w0: f64,
     length_m: f64,
+    warm: Option<&mut [Vector6<f64>; 2]>,
 ) -> Dls {
     let mut a = Matrix6::<f64>::identity();
     for r in 0..m {
@@ -395,7 +401,18 @@ pub(crate) fn dls_factor(
             aw[(r, c)] *= wr * wc;
         }
     }
-    let (lo, hi, det) = extreme_eigenvalues(&aw, m);
+    let Some(warm) = warm else {
+        for r in 0..m {
+            a[(r, r)] += mu_max * mu_max;
+        }
+        return Dls {
+            chol: a.cholesky(),
+            condition: 0.0,
+            manipulability: 0.0,
+            damping: mu_max,
+        };
+    };
+    let (lo, hi, det) = extreme_eigenvalues(&aw, m, warm);
     let lo = lo.max(0.0);
     let condition = if lo > 0.0 {
         (hi / lo).sqrt()
@@ -433,21 +450,38 @@ pub(crate) fn dls_factor(
 /// factor (both with Rayleigh quotients, which converge fast for a symmetric matrix; 16
 /// iterations, within a few per cent when the two top or bottom eigenvalues are close). A block
 /// that is not positive definite reports a zero smallest eigenvalue.
-fn extreme_eigenvalues(a: &Matrix6<f64>, m: usize) -> (f64, f64, f64) {
+fn extreme_eigenvalues(
+    a: &Matrix6<f64>,
+    m: usize,
+    warm: &mut [Vector6<f64>; 2],
+) -> (f64, f64, f64) {
     let mut b = Matrix6::<f64>::identity();
     for r in 0..m {
         for c in 0..m {
             b[(r, c)] = a[(r, c)];
         }
     }
-    let mut v: Vector6<f64> = Vector6::new(1.0, 0.83, 0.71, 0.62, 0.55, 0.49);
+    let mut start: Vector6<f64> = Vector6::new(1.0, 0.83, 0.71, 0.62, 0.55, 0.49);
     for i in m..6 {
-        v[i] = 0.0;
+        start[i] = 0.0;
     }
-    let start: Vector6<f64> = v / v.norm();
-    let mut x = start;
+    start /= start.norm();
+    // a warm start needs few iterations; a cold one more
+    let prepare = |w: &Vector6<f64>| -> (Vector6<f64>, usize) {
+        let mut x = *w;
+        for i in m..6 {
+            x[i] = 0.0;
+        }
+        let nx = x.norm();
+        if nx > 1e-6 && nx.is_finite() {
+            (x / nx, 4)
+        } else {
+            (start, 16)
+        }
+    };
+    let (mut x, iters) = prepare(&warm[0]);
     let mut hi: f64 = 0.0;
-    for _ in 0..16 {
+    for _ in 0..iters {
         let y: Vector6<f64> = b * x;
         let ny = y.norm();
         if !(ny > 0.0 && ny.is_finite()) {
@@ -456,7 +490,9 @@ fn extreme_eigenvalues(a: &Matrix6<f64>, m: usize) -> (f64, f64, f64) {
         hi = x.dot(&y);
         x = y / ny;
     }
+    warm[0] = x;
     let Some(ch) = b.cholesky() else {
+        warm[1] = Vector6::zeros();
         return (0.0, hi.max(0.0), 0.0);
     };
     let l = ch.l_dirty();
@@ -464,9 +500,9 @@ fn extreme_eigenvalues(a: &Matrix6<f64>, m: usize) -> (f64, f64, f64) {
     for i in 0..m {
         det *= l[(i, i)] * l[(i, i)];
     }
-    let mut x = start;
+    let (mut x, iters) = prepare(&warm[1]);
     let mut lo: f64 = f64::INFINITY;
-    for _ in 0..16 {
+    for _ in 0..iters {
         let mut y = ch.solve(&x);
         for i in m..6 {
             y[i] = 0.0;
@@ -479,6 +515,7 @@ fn extreme_eigenvalues(a: &Matrix6<f64>, m: usize) -> (f64, f64, f64) {
         lo = x.dot(&y) / (ny * ny);
         x = y / ny;
     }
+    warm[1] = x;
     (lo.max(0.0), hi.max(0.0), det)
 }
 
@@ -492,6 +529,7 @@ impl Controller for Smc {
         self.force_integral_m = 0.0;
         self.force_dir = Vector3::zeros();
         self.tare = Vector3::zeros();
+        self.eig_warm = [Vector6::zeros(); 2];
         self.adaptive = [0.0; 6];
         self.singular = false;
         self.hold_q = [0.0; MAX_DOF];
@@ -648,6 +686,7 @@ impl Controller for Smc {
             g.dls_damping_max,
             g.manipulability_threshold,
             g.jacobian_length_m,
+            Some(&mut self.eig_warm),
         );
         // singular: stop task motion above the limit, resume below 90% of it
         let was = self.singular;
@@ -771,7 +810,12 @@ mod tests {
             let j6 = j.fixed_view::<6, 6>(0, 0).into_owned();
             for dim in [3usize, 6] {
                 let a6 = j6 * j6.transpose();
-                let (lo, hi, det) = extreme_eigenvalues(&a6, dim);
+                // cold, then warm from the cold result on a slightly different matrix
+                let mut warm = [Vector6::zeros(); 2];
+                let (lo, hi, det) = extreme_eigenvalues(&a6, dim, &mut warm);
+                let _ = extreme_eigenvalues(&(a6 * 1.01), dim, &mut warm);
+                let (lo2, hi2, _) = extreme_eigenvalues(&a6, dim, &mut warm);
+                assert!((hi2 - hi).abs() <= 2e-2 * hi && (lo2 - lo).abs() <= 2e-2 * lo + 1e-9);
                 let (elo, ehi, edet) = if dim == 6 {
                     let e = nalgebra::SymmetricEigen::new(a6).eigenvalues;
                     (e.min(), e.max(), e.product())
