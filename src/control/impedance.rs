@@ -1,11 +1,12 @@
 //! Operational-space impedance (the seed's reference alternative): the tool behaves as a
-//! mass-spring-damper about its target with its own (model) inertia, `M_x ẍ = M_x (K e + D ė)
-//! + F_d d + F_env`, realised as `τ = M̂ q̈* + ĥ(q, q̇, base) + Jᵀ F_d d`,
-//! `q̈* = J#(K e + D ė − J̇q̇) + (I − J#J) q̈_posture`, with ĥ the nominal model's bias (drag,
+//! mass-spring-damper about its target with its own (model) inertia,
+//! `M_x ẍ = M_x (K e + D ė) + F_d d + F_env`, realised as `τ = M̂ q̈* + ĥ(q, q̇, base) + Jᵀ F_d d`
+//! with `q̈* = J#(K e + D ė − J̇q̇) + (I − J#J) q̈_posture` and ĥ the nominal model's bias (drag,
 //! gravity minus buoyancy, friction, the base's motion). K and D are per unit task inertia
-//! (1/s², 1/s), so the stiffness the contact sees is `M_x K`. A force target is fed forward along its direction; there is no
-//! force feedback, so the contact force is whatever the stiffness and the target's depth give
-//! (that is the comparison). The contact-force estimate is still computed and reported.
+//! (1/s², 1/s), so the stiffness the contact sees is `M_x K`. A force target is fed forward
+//! along its direction; there is no force feedback, so the contact force is whatever the
+//! stiffness and the target's depth give (that is the comparison). The contact-force estimate
+//! is still computed and reported.
 
 #![allow(clippy::needless_range_loop)]
 

@@ -952,7 +952,7 @@ mod tests {
         let sp = |t: f64| if t < 1.5 { free } else { press };
         plant.run(&mut c, DT, 10, 7.0, &mut |t| sp(t), &mut |s| {
             f.push(-s.f_env.dot(&d));
-            est.push(s.out.force_estimate_n.unwrap().dot(&d) * -1.0);
+            est.push(-s.out.force_estimate_n.unwrap().dot(&d));
             assert_eq!(s.out.force_source, Some(source));
         });
         let tail = &f[f.len() - 200..];
