@@ -9,13 +9,21 @@ frame), length = that segment (at least 40 mm), radius from the displaced volume
 (V = pi r^2 L), centred on the centre of buoyancy.
 """
 import math
+import os
 import sys
 import tomllib
 from pathlib import Path
 
 
 ROOT = Path(__file__).resolve().parent.parent
-REF = ROOT.parent / "shared" / "reference" / "reach_arms.toml"
+# ../shared next to the checkout (a worktree sits one level deeper), or $REACH_ARMS_REF
+REF = next(
+    (p for p in [Path(os.environ["REACH_ARMS_REF"])] if p.exists())
+    if os.environ.get("REACH_ARMS_REF")
+    else (d / "shared" / "reference" / "reach_arms.toml" for d in ROOT.parents
+          if (d / "shared" / "reference" / "reach_arms.toml").exists()),
+    ROOT.parent / "shared" / "reference" / "reach_arms.toml",
+)
 
 
 def _dh(theta, d, a, alpha):
@@ -110,6 +118,19 @@ def cylinder(rows, link, frames, attached=False):
     return dict(radius_m=radius, length_m=length, axis=axis, center_m=link["cob_dh_m"])
 
 
+# Joint friction IDENTIFIED on a real Bravo 7 (public Bravo 7 compliance stack of Heriot-Watt
+# University; shared/reference/README.md, last section), base to wrist G..B: Coulomb and viscous
+# per joint; static (breakaway) friction about 400 mA on every joint, i.e. 0.4 A x Kt x 120
+# (no efficiency term, as that stack maps current to torque).
+IDENTIFIED = {
+    "bravo7": dict(
+        coulomb={"G": 5.88, "F": 6.82, "E": 7.29, "D": 6.59, "C": 7.14, "B": 6.94},
+        viscous={"G": 34.4, "F": 27.3, "E": 14.8, "D": 11.4, "C": 15.7, "B": 18.3},
+        static_current_a=0.4,
+        source="identified on a real Bravo 7 (Heriot-Watt Bravo 7 compliance stack; shared/reference/README.md)",
+    ),
+}
+
 # Figures no datasheet gives: estimates, marked so in the files.
 ESTIMATES = {
     "alpha5": dict(
@@ -126,8 +147,6 @@ ESTIMATES = {
     "bravo7": dict(
         effort={"G": 40.0, "F": 40.0, "E": 40.0, "D": 20.0, "C": 20.0, "B": 20.0},
         current={"G": 2.0, "F": 2.0, "E": 2.0, "D": 1.0, "C": 1.0, "B": 1.0},
-        viscous={k: 2.0 for k in "GFEDCB"},
-        coulomb={k: 0.8 for k in "GFEDCB"},
         velocity=0.5,
         jaw_current=1.0,
         # reflected rotor inertia Jm * Gr^2 with Jm ~ 1e-5 kg m^2, Gr 120
@@ -213,8 +232,16 @@ def write(arm, d, title):
             w(f"efficiency = {fmt(eff)}")
         else:
             w("efficiency = 0.8   # estimate (not in the datasheet)")
-        w(f"friction_viscous_nm_s_per_rad = {fmt(est['viscous'][name])}   # estimate")
-        w(f"friction_coulomb_nm = {fmt(est['coulomb'][name])}   # estimate")
+        ident = IDENTIFIED.get(arm)
+        if ident is not None:
+            fs = ident["static_current_a"] * kt * a["gear_ratio"]
+            w(f"# friction {ident['source']}")
+            w(f"friction_viscous_nm_s_per_rad = {fmt(ident['viscous'][name])}")
+            w(f"friction_coulomb_nm = {fmt(ident['coulomb'][name])}")
+            w(f"friction_static_nm = {fmt(round(fs, 3))}   # {ident['static_current_a'] * 1000:.0f} mA x Kt x gear ratio")
+        else:
+            w(f"friction_viscous_nm_s_per_rad = {fmt(est['viscous'][name])}   # estimate")
+            w(f"friction_coulomb_nm = {fmt(est['coulomb'][name])}   # estimate")
         w(f"armature_kg_m2 = {fmt(est['armature'][name])}   # estimate: rotor inertia x gear ratio^2 (rotor inertia not in the datasheet)")
         w("")
     jaw = d["jaw"]

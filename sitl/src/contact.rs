@@ -51,7 +51,7 @@ impl Default for SurfaceParams {
 }
 
 /// Geometry of an obstacle, in its frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
     /// The half-space `(p − point)·normal ≤ 0` is solid; `normal` (unit) points into free space.
     Plane {

@@ -3,10 +3,12 @@
 //! library's vehicle link through the hub), for a whole scenario, then the report.
 //!
 //! The controller is the library's: mavarm's runtime cycle ([`mavarm::runtime::run`]) with its
-//! supervisor, driving the library's joint hold ([`mavarm::control::JointPd`]) through the
-//! library's driver. The simulator only plays the world and, as a ground station would, tells
-//! the controller each phase's targets (tool targets by the library's IK). Until the seed's
-//! control law lands, the hold is what runs; the output and the report's `controller` say so.
+//! supervisor, driving one of the library's control laws (chosen by name through
+//! [`make_controller`]) through the library's driver. The simulator only plays the world and, as
+//! a ground station would, tells the controller each phase's targets: the joint targets (by the
+//! library's IK), the tool target in the base frame, the contact-force target along the wall's
+//! normal, and the wrist force/torque sensor's reading moved to the tool point.
+//! `--compare` ([`compare`]) runs every available law on the same scenario and seed.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -14,13 +16,18 @@ use std::time::{Duration, Instant};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use tokio::sync::watch;
 
-use mavarm::arm::{ArmBus, Driver};
+use mavarm::arm::{ArmBus, Driver, Wrench};
 use mavarm::config::{to_model, ArmFile, JointMap, SupervisorConfig};
-use mavarm::control::{JointPd, JointPdGains, Setpoint};
-use mavarm::joints::{ArmMode, JointCommand, JointVec};
+use mavarm::control::{
+    ControlError, ControlInput, ControlOutput, Controller, ForceSource, JointPd, JointPdGains,
+    Setpoint, ToolWrench,
+};
+use mavarm::joints::{ArmMode, JointCommand, JointLimits, JointVec};
 use mavarm::link::vehicle::{LinkIdentity, VehicleLink, VehicleMotion};
-use mavarm::model::Model;
-use mavarm::runtime::{Command, Commander, Cycle, CycleConfig, CycleReport};
+use mavarm::model::{Model, ModelParams, Workspace};
+use mavarm::runtime::{
+    tool_wrench_from_sensor, Command, Commander, Cycle, CycleConfig, CycleReport,
+};
 
 use crate::hub::HubConfig;
 use crate::report::{self, RunMeta};
@@ -28,9 +35,141 @@ use crate::scenario::Scenario;
 use crate::system::{ControllerNote, SimSystem, SystemOptions};
 use crate::targets::PhaseTracker;
 
-/// What the report calls the controller that ran.
-pub const HOLD_CONTROLLER: &str =
-    "jointpd (mavarm's joint-space hold, a placeholder until the seed's control law lands)";
+/// The control laws the demo can run, by the names the CLI and the reports use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ControllerKind {
+    /// The seed's parallel position/force sliding-mode law in operational space.
+    Smc,
+    /// Operational-space impedance.
+    Impedance,
+    /// Computed torque with PD.
+    Ctpd,
+    /// The joint-space PD hold with gravity and buoyancy compensation.
+    JointPd,
+}
+
+impl ControllerKind {
+    /// Every law, in the order `--compare` runs them.
+    pub const ALL: [ControllerKind; 4] = [
+        ControllerKind::Smc,
+        ControllerKind::Impedance,
+        ControllerKind::Ctpd,
+        ControllerKind::JointPd,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ControllerKind::Smc => "smc",
+            ControllerKind::Impedance => "impedance",
+            ControllerKind::Ctpd => "ctpd",
+            ControllerKind::JointPd => "jointpd",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.as_str() == name)
+    }
+
+    /// Whether the library has this law yet (see [`make_controller`]).
+    pub fn is_available(self) -> bool {
+        // PLUG-IN: when mavarm::control gains its factory by name, mark smc, impedance and
+        // ctpd available here.
+        matches!(self, ControllerKind::JointPd)
+    }
+
+    /// The laws that can run, in `--compare` order.
+    pub fn available() -> Vec<ControllerKind> {
+        Self::ALL.into_iter().filter(|k| k.is_available()).collect()
+    }
+
+    /// The default law: the seed's `smc` once it exists, else the joint hold.
+    pub fn default_kind() -> Self {
+        Self::available()
+            .into_iter()
+            .next()
+            .unwrap_or(ControllerKind::JointPd)
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// What a law is built from: the controller's (nominal) arm, the posture it starts in, the
+/// joint limits, the cycle period it runs at and the force-estimate source asked for.
+#[derive(Debug, Clone, Copy)]
+pub struct ControllerSpec<'a> {
+    pub params: &'a ModelParams,
+    pub model: &'a Model,
+    pub q_ref: &'a [f64],
+    pub limits: &'a [JointLimits],
+    pub period_s: f64,
+    pub force_source: ForceSource,
+}
+
+/// A law chosen at run time, with what the report says of it. Only dispatch: the law is the
+/// library's.
+pub struct AnyController {
+    inner: Box<dyn Controller + Send>,
+    /// The report's `controller`: the law's name first, then how it was set up.
+    pub description: String,
+}
+
+impl Controller for AnyController {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn reset(&mut self) {
+        self.inner.reset()
+    }
+    fn update(
+        &mut self,
+        input: &ControlInput<'_>,
+        out: &mut ControlOutput,
+    ) -> Result<(), ControlError> {
+        self.inner.update(input, out)
+    }
+}
+
+/// Build the law `kind` for this arm and rate: the one place a name becomes a law.
+pub fn make_controller(
+    kind: ControllerKind,
+    spec: &ControllerSpec<'_>,
+) -> Result<AnyController, DemoError> {
+    match kind {
+        ControllerKind::JointPd => {
+            let mut ws = spec.model.workspace();
+            let gains = JointPdGains::for_period(
+                spec.model,
+                &mut ws,
+                spec.q_ref,
+                spec.limits,
+                spec.period_s,
+            )?;
+            let law = JointPd::new(spec.params, gains)?;
+            Ok(AnyController {
+                inner: Box::new(law),
+                description: "jointpd (mavarm's joint-space PD hold with gravity and buoyancy \
+                              compensation, gains for the cycle period; no force estimate)"
+                    .into(),
+            })
+        }
+        // PLUG-IN: the other laws come from mavarm::control's factory by name, e.g.
+        // `mavarm::control::make(kind.as_str(), spec.params, ..., spec.force_source)`.
+        ControllerKind::Smc | ControllerKind::Impedance | ControllerKind::Ctpd => {
+            Err(DemoError::Other(format!(
+                "controller {kind} is not in the library yet (available: {})",
+                ControllerKind::available()
+                    .iter()
+                    .map(|k| k.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )))
+        }
+    }
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
@@ -44,6 +183,15 @@ pub enum DemoError {
     Model(#[from] mavarm::model::ModelError),
     #[error("report: {0}")]
     Report(#[from] crate::report::ReportError),
+    #[error("controller: {0}")]
+    Control(#[from] ControlError),
+    #[error("scenario: {0}")]
+    Scenario(#[from] crate::scenario::ScenarioError),
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{0}")]
     Other(String),
 }
@@ -61,6 +209,28 @@ pub struct DemoOptions {
     /// List the controller's bus joints in reverse order (the joint map must put each one
     /// back in its place: a wiring order is not the kinematic order).
     pub reverse_bus: bool,
+    /// The law to run.
+    pub controller: ControllerKind,
+    /// The contact-force estimate the law should use.
+    pub force_source: ForceSource,
+    /// Tare the wrist force/torque sensor on its first reading (the arm in free space).
+    pub tare: bool,
+}
+
+impl DemoOptions {
+    /// The defaults of `mavarm-sitl demo` with the arm's pty at `link`.
+    pub fn new(link: PathBuf) -> Self {
+        Self {
+            report_dir: None,
+            seconds: None,
+            link,
+            progress_every_s: 5.0,
+            reverse_bus: false,
+            controller: ControllerKind::default_kind(),
+            force_source: ForceSource::Observer,
+            tare: true,
+        }
+    }
 }
 
 /// Statistics of the controller's run: the runtime's cycle counters and what the demo adds.
@@ -101,6 +271,48 @@ struct ScenarioCommander<'a> {
     next_progress: f64,
     started: Instant,
     cycles: u64,
+    /// For the sensor's transform: the forward kinematics at the measured joints.
+    ws: Workspace,
+    t_tool_sensor: Option<Isometry3<f64>>,
+    tare_enabled: bool,
+    tare: Option<Wrench>,
+    sensor_wrench: Option<ToolWrench>,
+    /// A sensor reading older than this is not used, s.
+    sensor_max_age_s: f64,
+}
+
+impl ScenarioCommander<'_> {
+    /// The sensor's latest reading at the tool point, base frame (the tare taken on the first).
+    fn sensor_at_tool(&mut self, q: &JointVec, ft: Option<&Wrench>) -> Option<ToolWrench> {
+        let t_tool_sensor = self.t_tool_sensor?;
+        let ft = ft?;
+        let fresh = ft
+            .stamp
+            .is_some_and(|s| s.elapsed().as_secs_f64() <= self.sensor_max_age_s);
+        if !fresh {
+            return None;
+        }
+        if self.tare_enabled && self.tare.is_none() {
+            self.tare = Some(*ft);
+        }
+        let pose = self
+            .tracker
+            .model()
+            .forward_kinematics(&q[..], &mut self.ws)
+            .ok()?;
+        let t_base_tool = Isometry3::from_parts(
+            Translation3::from(pose.translation),
+            nalgebra::UnitQuaternion::from_rotation_matrix(
+                &nalgebra::Rotation3::from_matrix_unchecked(pose.rotation),
+            ),
+        );
+        Some(tool_wrench_from_sensor(
+            ft,
+            self.tare.as_ref(),
+            &t_base_tool,
+            &t_tool_sensor,
+        ))
+    }
 }
 
 impl Commander for ScenarioCommander<'_> {
@@ -119,7 +331,12 @@ impl Commander for ScenarioCommander<'_> {
         }
         let n = self.tracker.model().dof();
         self.phase = self.target.phase;
-        cmd.setpoint = Setpoint::hold(JointVec::from_array(&self.target.q_rad, n));
+        cmd.setpoint = Setpoint {
+            tool: self.target.tool,
+            force: self.target.force,
+            ..Setpoint::hold(JointVec::from_array(&self.target.q_rad, n))
+        };
+        cmd.sensor_wrench = self.sensor_wrench;
         cmd.jaw = self
             .target
             .jaw_m
@@ -131,6 +348,11 @@ impl Commander for ScenarioCommander<'_> {
 
     fn observe(&mut self, t_s: f64, report: &CycleReport<'_>) {
         self.cycles = report.stats.cycles;
+        self.sensor_wrench = self.sensor_at_tool(report.q, report.force_torque);
+        let estimate = normal_force_estimate(
+            report.output.force_estimate_n.as_ref(),
+            self.target.force.as_ref(),
+        );
         {
             let mut note = match self.sys.note.lock() {
                 Ok(g) => g,
@@ -139,7 +361,8 @@ impl Commander for ScenarioCommander<'_> {
             *note = ControllerNote {
                 q_target_rad: self.target.q_rad,
                 tool_target_m: self.target.tool_m.map(Into::into),
-                force_estimate_n: None,
+                force_estimate_n: estimate,
+                force_source: report.output.force_source,
                 cycle_period_s: (report.period_s > 0.0).then_some(report.period_s),
             };
         }
@@ -157,14 +380,34 @@ impl Commander for ScenarioCommander<'_> {
     }
 }
 
-/// Run mavarm's runtime cycle with the joint hold against the system until `end_s`
-/// (simulated time).
+/// The estimate as the report scores it against the true normal force: the push along the
+/// force set-point's direction (the estimate is the force ON the tool, so its opposite), or its
+/// magnitude without a set-point.
+pub fn normal_force_estimate(
+    estimate_on_tool: Option<&Vector3<f64>>,
+    force: Option<&mavarm::control::ForceSetpoint>,
+) -> Option<f64> {
+    let e = estimate_on_tool?;
+    let v = match force {
+        Some(f) => -e.dot(&f.direction),
+        None => e.norm(),
+    };
+    v.is_finite().then_some(v)
+}
+
+/// The wrist sensor's frame in the tool frame, if the scenario fits the sensor.
+fn sensor_in_tool(scn: &Scenario) -> Option<Isometry3<f64>> {
+    scn.sensors.force_torque_spec().map(|s| s.t_tool_sensor)
+}
+
+/// Run mavarm's runtime cycle with the chosen law against the system until `end_s`
+/// (simulated time). Returns the stats and the report's description of the law.
 async fn run_controller(
     sys: &SimSystem,
     end_s: f64,
     mavlink_address: &str,
     opts: &DemoOptions,
-) -> Result<CycleStats, DemoError> {
+) -> Result<(CycleStats, String), DemoError> {
     let scn = &sys.scenario;
     let arm: &ArmFile = &sys.arm_file;
     let mut bus_cfg = sys.bus_config();
@@ -228,23 +471,32 @@ async fn run_controller(
         period = bus_period;
     }
     let q_ref = &scn.initial.joint_positions_rad;
-    let gains = {
-        let mut ws = tracker.model().workspace();
-        JointPdGains::for_period(
-            tracker.model(),
-            &mut ws,
+    let law = make_controller(
+        opts.controller,
+        &ControllerSpec {
+            params: &sys.setup.nominal,
+            model: tracker.model(),
             q_ref,
-            &limits[..n],
-            period.as_secs_f64(),
-        )?
-    };
-    let hold = JointPd::new(&sys.setup.nominal, gains)?;
+            limits: &limits[..n],
+            period_s: period.as_secs_f64(),
+            force_source: opts.force_source,
+        },
+    )?;
+    let description = law.description.clone();
+    let t_tool_sensor = sensor_in_tool(scn);
+    let mut supervisor = SupervisorConfig::default();
+    if opts.force_source == ForceSource::Sensor && t_tool_sensor.is_some() {
+        // the driver reads the sensor with the devices' health: poll it every cycle
+        supervisor.health_poll_s = period.as_secs_f64();
+        println!("controller: the F/T sensor is polled every cycle (with the devices' health)");
+    }
+    let sensor_max_age_s = 3.0 * supervisor.health_poll_s.max(period.as_secs_f64()) + 0.05;
     let mut cycle = Cycle::new(
         map,
-        hold,
+        law,
         CycleConfig {
             safe_mode: bus_cfg.safe_mode,
-            supervisor: SupervisorConfig::default(),
+            supervisor,
             t_body_base,
         },
     );
@@ -252,12 +504,13 @@ async fn run_controller(
     let started = Instant::now();
     let mut commander = ScenarioCommander {
         sys,
-        target: crate::targets::Target {
-            phase: 0,
-            q_rad: *q0.as_array(),
-            tool_m: None,
-            jaw_m: None,
-        },
+        target: crate::targets::Target::hold(*q0.as_array()),
+        ws: tracker.model().workspace(),
+        t_tool_sensor,
+        tare_enabled: opts.tare,
+        tare: None,
+        sensor_wrench: None,
+        sensor_max_age_s,
         tracker,
         vm_rx: vm_rx.clone(),
         t_body_base,
@@ -289,7 +542,7 @@ async fn run_controller(
     };
     let _ = stop_tx.send(true);
     let _ = tokio::time::timeout(Duration::from_secs(2), link_task).await;
-    Ok(stats)
+    Ok((stats, description))
 }
 
 /// The whole demo: system, controller, report. Returns the report.
@@ -332,7 +585,11 @@ pub async fn run(
         end,
         sys.scenario.name,
     );
-    println!("controller: {HOLD_CONTROLLER}");
+    println!(
+        "controller: {} (force estimate asked for: {})",
+        opts.controller,
+        opts.force_source.as_str()
+    );
     let stats = run_controller(&sys, end, &format!("tcpout:{tcp}"), opts).await;
     let (sim_s, wall_s, rtf) = (
         sys.now_s(),
@@ -342,7 +599,7 @@ pub async fn run(
     let scn = sys.scenario.clone();
     let arm_name = sys.arm_file.name.clone();
     let samples = sys.stop();
-    let stats = stats?;
+    let (stats, description) = stats?;
     println!(
         "controller: {} cycles at {:.1} Hz, {} with stale joints, {} bus errors, {} deadline misses, {} ATTITUDE messages",
         stats.cycle.cycles, stats.rate_hz, stats.cycle.stale_cycles, stats.cycle.bus_errors, stats.cycle.deadline_misses, stats.attitude_messages
@@ -356,7 +613,7 @@ pub async fn run(
         stats.cycle.faults, stats.cycle.safe_cycles, stats.reconnects
     );
     let meta = RunMeta {
-        controller: HOLD_CONTROLLER.into(),
+        controller: description,
         arm: arm_name,
         scenario: scn.name.clone(),
         seed: scn.seed,
@@ -399,4 +656,116 @@ pub fn temp_link(tag: &str) -> PathBuf {
     Path::new("/tmp")
         .join(format!("mavarm-sitl-{}", std::process::id()))
         .join(tag)
+}
+
+/// The sim-only runner ([`crate::scenario::run_offline`]) with a report: the same scenario,
+/// plant and law as the demo, in-process, faster than real time.
+pub fn run_offline_report(
+    scenario: &Scenario,
+    arm_file: &ArmFile,
+    opts: &DemoOptions,
+) -> Result<report::Report, DemoError> {
+    let mut scn = scenario.clone();
+    if let Some(s) = opts.seconds {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(DemoError::Other(format!("--seconds {s}: must be > 0")));
+        }
+        scn.duration_s = Some(s.min(scenario.total_duration_s()));
+    }
+    let setup = crate::scenario::SimSetup::from_arm(arm_file, scn.water_density_kg_m3)?;
+    let mut base = scn.vehicle_base(to_model::mount_pose(arm_file))?;
+    println!(
+        "offline: {} ({} arm), {:.0} s, controller {} (force estimate asked for: {})",
+        scn.name,
+        arm_file.name,
+        scn.total_duration_s(),
+        opts.controller,
+        opts.force_source.as_str()
+    );
+    let out = crate::scenario::run_offline(
+        &scn,
+        &setup,
+        &mut base,
+        &crate::scenario::OfflineOptions {
+            controller: opts.controller,
+            force_source: opts.force_source,
+            tare: opts.tare,
+        },
+    )?;
+    let meta = RunMeta {
+        controller: out.controller.clone(),
+        arm: arm_file.name.clone(),
+        scenario: scn.name.clone(),
+        seed: scn.seed,
+        cycle_rate_hz: out.controller_rate_hz,
+        deadline_misses: 0,
+        link: None,
+    };
+    let rep = report::compute(&meta, &out.phases, &out.samples);
+    println!("{}", report::summary_table(&rep));
+    if let Some(dir) = &opts.report_dir {
+        report::write(dir, &rep, &out.phases, &out.samples)?;
+        println!("report: {}", dir.join("report.json").display());
+    }
+    Ok(rep)
+}
+
+/// `compare.json`: every law's report on one scenario and seed.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Comparison {
+    pub scenario: String,
+    pub arm: String,
+    pub seed: u64,
+    pub runs: Vec<report::Report>,
+}
+
+/// `--compare`: every available law on the same scenario and seed, one after the other (each
+/// report in `<report>/<law>/`), one table side by side, and `<report>/compare.json`.
+/// `offline`: through the sim-only runner instead of the real-time system.
+pub async fn compare(
+    scenario: Scenario,
+    arm_file: ArmFile,
+    opts: &DemoOptions,
+    offline: bool,
+) -> Result<Comparison, DemoError> {
+    let mut runs = Vec::new();
+    for kind in ControllerKind::available() {
+        let mut o = opts.clone();
+        o.controller = kind;
+        o.report_dir = opts.report_dir.as_ref().map(|d| d.join(kind.as_str()));
+        let file = opts
+            .link
+            .file_name()
+            .map_or("arm".into(), |f| f.to_string_lossy().into_owned());
+        o.link = opts.link.with_file_name(format!("{file}-{kind}"));
+        println!("compare: {kind}");
+        let rep = if offline {
+            run_offline_report(&scenario, &arm_file, &o)?
+        } else {
+            run(scenario.clone(), arm_file.clone(), &o).await?
+        };
+        runs.push(rep);
+    }
+    let cmp = Comparison {
+        scenario: scenario.name.clone(),
+        arm: arm_file.name.clone(),
+        seed: scenario.seed,
+        runs,
+    };
+    println!("{}", report::compare_table(&cmp.runs));
+    if let Some(dir) = &opts.report_dir {
+        std::fs::create_dir_all(dir).map_err(|source| DemoError::Io {
+            path: dir.display().to_string(),
+            source,
+        })?;
+        let path = dir.join("compare.json");
+        let json = serde_json::to_string_pretty(&cmp)
+            .map_err(|e| DemoError::Report(report::ReportError::Json(e)))?;
+        std::fs::write(&path, json + "\n").map_err(|source| DemoError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        println!("compare: {}", path.display());
+    }
+    Ok(cmp)
 }

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use serde::Serialize;
 
+use mavarm::control::ForceSource;
 use mavarm::model::MAX_DOF;
 
 /// One logged instant of a run (what the report is computed from). Positions of the tool and its
@@ -27,8 +28,11 @@ pub struct ReportSample {
     /// True normal contact force, N.
     pub force_true_n: f64,
     pub force_setpoint_n: f64,
-    /// The controller's estimate of the contact force, N (if it has one).
+    /// The controller's estimate of the contact force, N (if it has one): along the force
+    /// set-point's direction in a force phase, its magnitude elsewhere.
     pub force_estimate_n: Option<f64>,
+    /// Where the estimate came from.
+    pub force_source: Option<ForceSource>,
     pub base_position_world_m: [f64; 3],
     pub base_rpy_rad: [f64; 3],
     /// Measured controller cycle period, s.
@@ -98,6 +102,15 @@ pub struct PhaseMetrics {
     pub force_setpoint_n: f64,
     pub force_rms_error_n: f64,
     pub force_estimate_rms_error_n: Option<f64>,
+    /// Phases with a force set-point: the RMS force error over the second half of the phase
+    /// (the steady state, without the approach to the surface), N.
+    pub force_steady_rms_error_n: Option<f64>,
+    /// Phases with a force set-point: the RMS error of the force estimate against the true
+    /// force over the second half of the phase, N (`None` without an estimate).
+    pub force_estimate_steady_rms_error_n: Option<f64>,
+    /// Phases with a force set-point: how far the true force peaked above the set-point, N
+    /// (0 if it never exceeded it).
+    pub force_overshoot_n: Option<f64>,
     pub peak_force_n: f64,
     pub settling_time_s: Option<f64>,
 }
@@ -111,6 +124,9 @@ pub struct Report {
     pub seed: u64,
     pub cycle_rate_hz: f64,
     pub deadline_misses: u64,
+    /// Where the controller's force estimate came from (`observer`, `residual`, `sensor`);
+    /// null for a controller without one.
+    pub force_source: Option<ForceSource>,
     /// Absent for offline runs.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub link: Option<LinkSummary>,
@@ -154,7 +170,24 @@ pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -
         let force_band = SETTLE_FORCE_N.max(0.1 * ph.force_setpoint_n);
         let mut last_out: Option<f64> = None;
         let mut any_metric = false;
+        // the steady window: the second half of the phase
+        let steady_from = ph.start_s + 0.5 * ph.duration_s;
+        let (mut sfe2, mut sfn, mut sest2, mut sestn) = (0.0, 0usize, 0.0, 0usize);
+        let mut over = 0.0f64;
         for x in &s {
+            if ph.force_setpoint_n > 0.0 {
+                over = over.max(x.force_true_n - ph.force_setpoint_n);
+                if x.t_s >= steady_from {
+                    let e = x.force_true_n - ph.force_setpoint_n;
+                    sfe2 += e * e;
+                    sfn += 1;
+                    if let Some(est) = x.force_estimate_n {
+                        let d = est - x.force_true_n;
+                        sest2 += d * d;
+                        sestn += 1;
+                    }
+                }
+            }
             let mut outside = false;
             if let Some(e) = x.position_error_m() {
                 pe2 += e * e;
@@ -207,6 +240,11 @@ pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -
             force_setpoint_n: ph.force_setpoint_n,
             force_rms_error_n: rms(fe2, s.len()).filter(|v| v.is_finite()).unwrap_or(0.0),
             force_estimate_rms_error_n: finite(rms(fest2, festn)),
+            force_steady_rms_error_n: finite(rms(sfe2, sfn)),
+            force_estimate_steady_rms_error_n: finite(rms(sest2, sestn)),
+            force_overshoot_n: (ph.force_setpoint_n > 0.0 && !s.is_empty())
+                .then_some(over)
+                .filter(|v| v.is_finite()),
             peak_force_n: if peak.is_finite() { peak } else { 0.0 },
             settling_time_s: finite(settling),
         });
@@ -222,6 +260,7 @@ pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -
             0.0
         },
         deadline_misses: meta.deadline_misses,
+        force_source: samples.iter().find_map(|x| x.force_source),
         link: meta.link,
         phases: out,
     }
@@ -259,16 +298,17 @@ pub fn summary_table(report: &Report) -> String {
         v.map_or("-".into(), |x| format!("{:.*}", prec, x * scale))
     }
     let mut s = format!(
-        "{} on {} ({}), seed {}, cycle {:.1} Hz, deadline misses {}\n",
+        "{} on {} ({}), seed {}, cycle {:.1} Hz, deadline misses {}, force estimate: {}\n",
         report.controller,
         report.arm,
         report.scenario,
         report.seed,
         report.cycle_rate_hz,
-        report.deadline_misses
+        report.deadline_misses,
+        report.force_source.map_or("none", |f| f.as_str()),
     );
     s += &format!(
-        "{:<16} {:<9} {:>7} {:>9} {:>9} {:>9} {:>7} {:>8} {:>8} {:>7} {:>8}\n",
+        "{:<16} {:<9} {:>7} {:>9} {:>9} {:>9} {:>7} {:>8} {:>8} {:>8} {:>8} {:>7} {:>7} {:>8}\n",
         "phase",
         "kind",
         "dur_s",
@@ -277,13 +317,16 @@ pub fn summary_table(report: &Report) -> String {
         "ori_rms_deg",
         "F_sp_N",
         "F_rms_N",
+        "F_ss_N",
         "Fest_rms",
+        "Fest_ss",
+        "F_os_N",
         "F_pk_N",
         "settle_s"
     );
     for p in &report.phases {
         s += &format!(
-            "{:<16} {:<9} {:>7.2} {:>9} {:>9} {:>9} {:>7.2} {:>8.2} {:>8} {:>7.2} {:>8}\n",
+            "{:<16} {:<9} {:>7.2} {:>9} {:>9} {:>9} {:>7.2} {:>8.2} {:>8} {:>8} {:>8} {:>7} {:>7.2} {:>8}\n",
             p.phase,
             p.kind,
             p.duration_s,
@@ -292,9 +335,85 @@ pub fn summary_table(report: &Report) -> String {
             o(p.orientation_rms_error_rad, 180.0 / std::f64::consts::PI, 2),
             p.force_setpoint_n,
             p.force_rms_error_n,
+            o(p.force_steady_rms_error_n, 1.0, 2),
             o(p.force_estimate_rms_error_n, 1.0, 2),
+            o(p.force_estimate_steady_rms_error_n, 1.0, 2),
+            o(p.force_overshoot_n, 1.0, 2),
             p.peak_force_n,
             o(p.settling_time_s, 1.0, 2),
+        );
+    }
+    s
+}
+
+/// The figures `--compare` puts side by side for one run: the approach's tool-point RMS error
+/// (the first phase of kind `approach`), mm; in the first phase with a force set-point, the
+/// steady RMS force error, the overshoot and the estimate's steady RMS error, N; the cycle rate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CompareRow {
+    pub approach_rms_mm: Option<f64>,
+    pub force_steady_rms_error_n: Option<f64>,
+    pub force_overshoot_n: Option<f64>,
+    pub force_estimate_steady_rms_error_n: Option<f64>,
+    pub rate_hz: f64,
+}
+
+impl CompareRow {
+    pub fn of(report: &Report) -> Self {
+        let approach = report.phases.iter().find(|p| p.kind == "approach");
+        let force = report.phases.iter().find(|p| p.force_setpoint_n > 0.0);
+        Self {
+            approach_rms_mm: approach
+                .and_then(|p| p.position_rms_error_m)
+                .map(|e| e * 1e3),
+            force_steady_rms_error_n: force.and_then(|p| p.force_steady_rms_error_n),
+            force_overshoot_n: force.and_then(|p| p.force_overshoot_n),
+            force_estimate_steady_rms_error_n: force
+                .and_then(|p| p.force_estimate_steady_rms_error_n),
+            rate_hz: report.cycle_rate_hz,
+        }
+    }
+}
+
+/// The controller's short name: the report's `controller` up to the first space.
+pub fn controller_name(report: &Report) -> &str {
+    report
+        .controller
+        .split_whitespace()
+        .next()
+        .unwrap_or(report.controller.as_str())
+}
+
+/// One table, one row per run (controller), of [`CompareRow`]'s figures.
+pub fn compare_table(reports: &[Report]) -> String {
+    fn o(v: Option<f64>) -> String {
+        v.map_or("-".into(), |x| format!("{x:.2}"))
+    }
+    let mut s = match reports.first() {
+        Some(r) => format!("{} on {}, seed {}\n", r.scenario, r.arm, r.seed),
+        None => String::new(),
+    };
+    s += &format!(
+        "{:<10} {:<9} {:>15} {:>15} {:>13} {:>13} {:>8}\n",
+        "controller",
+        "estimate",
+        "approach_rms_mm",
+        "F_steady_rms_N",
+        "F_overshoot_N",
+        "Fest_err_N",
+        "rate_Hz"
+    );
+    for r in reports {
+        let c = CompareRow::of(r);
+        s += &format!(
+            "{:<10} {:<9} {:>15} {:>15} {:>13} {:>13} {:>8.1}\n",
+            controller_name(r),
+            r.force_source.map_or("-", |f| f.as_str()),
+            o(c.approach_rms_mm),
+            o(c.force_steady_rms_error_n),
+            o(c.force_overshoot_n),
+            o(c.force_estimate_steady_rms_error_n),
+            c.rate_hz,
         );
     }
     s
@@ -439,14 +558,26 @@ pub fn plots(
     panel_plot(&p, "Tool-point tracking", &panels)?;
     files.push(p);
     // force
-    let panels = vec![(
-        "normal contact force [N]".to_string(),
-        vec![
-            ser("commanded", &|s| Some(s.force_setpoint_n)),
-            ser("estimated", &|s| s.force_estimate_n),
-            ser("true", &|s| Some(s.force_true_n)),
-        ],
-    )];
+    let source = samples
+        .iter()
+        .find_map(|s| s.force_source)
+        .map_or("no estimate", |f| f.as_str());
+    let panels = vec![
+        (
+            "normal contact force [N]".to_string(),
+            vec![
+                ser("set-point", &|s| Some(s.force_setpoint_n)),
+                ser(&format!("estimated ({source})"), &|s| s.force_estimate_n),
+                ser("true", &|s| Some(s.force_true_n)),
+            ],
+        ),
+        (
+            format!("force estimate error [N] ({source})"),
+            vec![ser("estimated - true", &|s| {
+                s.force_estimate_n.map(|e| e - s.force_true_n)
+            })],
+        ),
+    ];
     let p = dir.join("force.svg");
     panel_plot(&p, "Contact force", &panels)?;
     files.push(p);

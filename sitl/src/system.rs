@@ -83,7 +83,10 @@ pub struct ControllerNote {
     pub q_target_rad: [f64; MAX_DOF],
     /// In the active phase's frame.
     pub tool_target_m: Option<[f64; 3]>,
+    /// The contact-force estimate the controller reported (N, along the force set-point) and
+    /// its source.
     pub force_estimate_n: Option<f64>,
+    pub force_source: Option<mavarm::control::ForceSource>,
     pub cycle_period_s: Option<f64>,
 }
 
@@ -484,6 +487,7 @@ fn physics_loop(
                 c.q_target_rad,
                 c.tool_target_m,
                 c.force_estimate_n,
+                c.force_source,
                 c.cycle_period_s,
             ));
         }

@@ -11,9 +11,9 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 
 use mavarm::model::{Model, ModelError, Workspace, MAX_DOF};
 
-use crate::contact::ContactFrame;
+use crate::contact::{ContactFrame, Shape};
 use crate::scenario::{Phase, Scenario, ScenarioError, Trajectory};
-use mavarm::control::{ik_dls, min_jerk, IkOptions, OrientationMode};
+use mavarm::control::{ik_dls, min_jerk, ForceSetpoint, IkOptions, OrientationMode, ToolSetpoint};
 use mavarm::joints::JointLimits;
 
 /// Where the arm should be now.
@@ -24,6 +24,86 @@ pub struct Target {
     /// The tool target in the phase's frame (base for joint-space phases).
     pub tool_m: Option<Vector3<f64>>,
     pub jaw_m: Option<f64>,
+    /// The same tool target in the arm's BASE frame, as an operational-space law takes it: the
+    /// position, the rotation when the phase's orientation mode uses it, and the feed-forward
+    /// velocity of the phase's path.
+    pub tool: Option<ToolSetpoint>,
+    /// The contact force to regulate in a phase with a force set-point: along the normal of
+    /// the obstacle nearest the phase's target, pointing into it, base frame.
+    pub force: Option<ForceSetpoint>,
+}
+
+impl Target {
+    /// Hold `q` (no tool or force target).
+    pub fn hold(q_rad: [f64; MAX_DOF]) -> Self {
+        Self {
+            phase: 0,
+            q_rad,
+            tool_m: None,
+            jaw_m: None,
+            tool: None,
+            force: None,
+        }
+    }
+}
+
+/// An obstacle's shape and the frame it is given in (for the contact normal of force phases).
+#[derive(Debug, Clone, Copy)]
+struct Surface {
+    frame: ContactFrame,
+    shape: Shape,
+}
+
+/// Distance from `p` to a shape's surface and its outward normal there (the shape's frame).
+fn nearest_face(shape: &Shape, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+    match shape {
+        Shape::Plane { point, normal } => ((p - point).dot(normal).abs(), *normal),
+        Shape::Box {
+            center,
+            rotation,
+            half_extents,
+        } => {
+            // the face whose plane the point is farthest out of (or least deep inside)
+            let local = rotation.tr_mul(&(p - center));
+            let mut best = (f64::NEG_INFINITY, Vector3::z());
+            for k in 0..3 {
+                let out = local[k].abs() - half_extents[k];
+                if out > best.0 {
+                    let s = if local[k] >= 0.0 { 1.0 } else { -1.0 };
+                    best = (out, rotation.column(k) * s);
+                }
+            }
+            (best.0.abs(), best.1)
+        }
+    }
+}
+
+/// A phase-frame point in the base frame.
+fn point_to_base(
+    frame: ContactFrame,
+    p: &Vector3<f64>,
+    t_world_base: &Isometry3<f64>,
+) -> Vector3<f64> {
+    match frame {
+        ContactFrame::Base => *p,
+        ContactFrame::World => {
+            t_world_base
+                .inverse_transform_point(&Point3::from(*p))
+                .coords
+        }
+    }
+}
+
+/// A phase-frame direction in the base frame.
+fn vector_to_base(
+    frame: ContactFrame,
+    v: &Vector3<f64>,
+    t_world_base: &Isometry3<f64>,
+) -> Vector3<f64> {
+    match frame {
+        ContactFrame::Base => *v,
+        ContactFrame::World => t_world_base.inverse_transform_vector(v),
+    }
 }
 
 /// Follows the phases of a scenario.
@@ -39,6 +119,9 @@ pub struct PhaseTracker {
     phase_start_rot: UnitQuaternion<f64>,
     current: usize,
     ik: IkOptions,
+    surfaces: Vec<Surface>,
+    /// The outward normal (and its frame) of the surface the current phase pushes on.
+    contact_normal: Option<(ContactFrame, Vector3<f64>)>,
 }
 
 impl PhaseTracker {
@@ -49,6 +132,23 @@ impl PhaseTracker {
         q[..m].copy_from_slice(&scn.initial.joint_positions_rad[..m]);
         let ws = model.workspace();
         let starts = scn.phase_infos().iter().map(|p| p.start_s).collect();
+        let surfaces = match scn.contact.environment() {
+            Ok(env) => env
+                .obstacles
+                .iter()
+                .map(|o| Surface {
+                    frame: o.frame,
+                    shape: o.shape,
+                })
+                .collect(),
+            Err(e) => {
+                log::warn!(
+                    "scenario {}: no contact normals for force phases: {e}",
+                    scn.name
+                );
+                Vec::new()
+            }
+        };
         Ok(Self {
             model,
             ws,
@@ -63,6 +163,8 @@ impl PhaseTracker {
                 max_iterations: 10,
                 ..IkOptions::default()
             },
+            surfaces,
+            contact_normal: None,
         })
     }
 
@@ -97,9 +199,15 @@ impl PhaseTracker {
                     t_world_base.rotation * r_base_tool,
                 ),
             };
+            self.contact_normal = if ph.force_setpoint_n > 0.0 {
+                self.nearest_surface(ph, t_world_base)
+            } else {
+                None
+            };
         }
         let tau = t_s - self.starts.get(k).copied().unwrap_or(0.0);
         let mut tool = None;
+        let mut tool_sp = None;
         if let Some(jt) = &ph.joint_positions_rad {
             let s = min_jerk(tau / ph.move_time());
             for ((t, q0), j) in self.q_target[..n]
@@ -109,11 +217,16 @@ impl PhaseTracker {
             {
                 *t = q0 + (j - q0) * s;
             }
-            tool = Some(
-                self.model
-                    .forward_kinematics(&self.q_target[..n], &mut self.ws)?
-                    .translation,
-            );
+            let pose = self
+                .model
+                .forward_kinematics(&self.q_target[..n], &mut self.ws)?;
+            let rot = (n >= 6).then(|| {
+                UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                    pose.rotation,
+                ))
+            });
+            tool_sp = Some(ToolSetpoint::at(pose.translation, rot));
+            tool = Some(pose.translation);
         } else if let Some(p) = ph.tool_target(tau, &self.phase_start_tool) {
             // the orientation turns from where the phase started to its target on the same
             // minimum-jerk profile as the position (a step would snap the wrist)
@@ -148,13 +261,65 @@ impl PhaseTracker {
             )?;
             self.q_target = sol.q;
             tool = Some(p);
+            // feed-forward velocity of the phase's path (central difference, phase frame)
+            let h = 1e-3;
+            let v = match (
+                ph.tool_target(tau + h, &self.phase_start_tool),
+                ph.tool_target((tau - h).max(0.0), &self.phase_start_tool),
+            ) {
+                (Some(a), Some(b)) if ph.trajectory != Trajectory::Step => {
+                    (a - b) / (tau + h - (tau - h).max(0.0))
+                }
+                _ => Vector3::zeros(),
+            };
+            tool_sp = Some(ToolSetpoint {
+                velocity_m_s: vector_to_base(ph.frame, &v, t_world_base),
+                ..ToolSetpoint::at(
+                    pb,
+                    rb.map(|r| {
+                        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
+                    }),
+                )
+            });
         }
+        let force = self.contact_normal.and_then(|(frame, normal)| {
+            let d = -vector_to_base(frame, &normal, t_world_base);
+            (d.norm() > 1e-9).then(|| ForceSetpoint {
+                force_n: ph.force_setpoint_n,
+                direction: d.normalize(),
+            })
+        });
         Ok(Target {
             phase: k,
             q_rad: self.q_target,
             tool_m: tool,
             jaw_m: ph.jaw_position_m,
+            tool: tool_sp,
+            force,
         })
+    }
+
+    /// The surface nearest the end target of a force phase, as (its frame, its outward normal
+    /// there in that frame); `None` without a tool target or an obstacle.
+    fn nearest_surface(
+        &self,
+        ph: &Phase,
+        t_world_base: &Isometry3<f64>,
+    ) -> Option<(ContactFrame, Vector3<f64>)> {
+        let end = ph.tool_target(ph.duration_s, &self.phase_start_tool)?;
+        let end_base = point_to_base(ph.frame, &end, t_world_base);
+        let mut best: Option<(f64, ContactFrame, Vector3<f64>)> = None;
+        for s in &self.surfaces {
+            let p = match s.frame {
+                ContactFrame::Base => end_base,
+                ContactFrame::World => (t_world_base * Point3::from(end_base)).coords,
+            };
+            let (d, n) = nearest_face(&s.shape, &p);
+            if best.is_none_or(|(b, _, _)| d < b) {
+                best = Some((d, s.frame, n));
+            }
+        }
+        best.map(|(_, f, n)| (f, n))
     }
 }
 

@@ -17,6 +17,7 @@ fn sample(t: f64, phase: usize, err_m: f64, force: f64, sp: f64, est: Option<f64
         force_true_n: force,
         force_setpoint_n: sp,
         force_estimate_n: est,
+        force_source: est.map(|_| mavarm::control::ForceSource::Observer),
         base_position_world_m: [0.0; 3],
         base_rpy_rad: [0.0; 3],
         cycle_period_s: Some(0.005),

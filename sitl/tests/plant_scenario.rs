@@ -4,7 +4,7 @@ mod plant_common;
 
 use mavarm::model::Model;
 use mavarm_sitl::report::{compute, to_json, RunMeta};
-use mavarm_sitl::scenario::{run_offline, Scenario, ScenarioError};
+use mavarm_sitl::scenario::{run_offline, OfflineOptions, Scenario, ScenarioError};
 use plant_common::*;
 
 const FILES: [&str; 4] = [
@@ -96,7 +96,7 @@ fn run_contact(seed: u64, duration: f64) -> (String, mavarm_sitl::scenario::RunO
     let mut s = Scenario::load(&scenario_path("contact.toml")).unwrap();
     s.seed = seed;
     s.duration_s = Some(duration);
-    let out = run_offline(&s, &bravo_setup(), &mut waves()).unwrap();
+    let out = run_offline(&s, &bravo_setup(), &mut waves(), &OfflineOptions::default()).unwrap();
     let meta = RunMeta {
         controller: "hold".into(),
         arm: s.arm.as_str().into(),
@@ -222,7 +222,7 @@ fn shipped_bravo7_config_runs_the_scenarios() {
     let mut s = Scenario::load(&scenario_path("contact.toml")).unwrap();
     s.duration_s = Some(3.0);
     let mut base = s.vehicle_base(t_vehicle_base).unwrap();
-    let out = run_offline(&s, &setup, &mut base).unwrap();
+    let out = run_offline(&s, &setup, &mut base, &OfflineOptions::default()).unwrap();
     let last = out.samples.last().unwrap();
     assert!(
         last.position_error_m().unwrap() < 0.1,

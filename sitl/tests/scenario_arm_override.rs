@@ -7,7 +7,7 @@ mod plant_common;
 use mavarm::control::OrientationMode;
 use mavarm::model::Model;
 use mavarm_sitl::scenario::{
-    merge_override, run_offline, ArmName, Scenario, ScenarioError, SimSetup,
+    merge_override, run_offline, ArmName, OfflineOptions, Scenario, ScenarioError, SimSetup,
 };
 use plant_common::scenario_path;
 
@@ -248,7 +248,7 @@ fn contact_runs_on_the_alpha5_reaches_the_wall_and_pushes() {
     let mut base = s
         .vehicle_base(mavarm::config::to_model::mount_pose(&arm))
         .unwrap();
-    let out = run_offline(&s, &setup, &mut base).unwrap();
+    let out = run_offline(&s, &setup, &mut base, &OfflineOptions::default()).unwrap();
     assert!(out.samples.iter().all(|x| x.n == 4));
     let last_approach = out.samples.iter().rfind(|x| x.phase == 0).unwrap();
     let e = last_approach.position_error_m().unwrap();
@@ -286,7 +286,7 @@ fn free_space_scenarios_run_on_the_alpha5() {
         let mut base = s
             .vehicle_base(mavarm::config::to_model::mount_pose(&arm))
             .unwrap();
-        let out = run_offline(&s, &setup, &mut base).unwrap();
+        let out = run_offline(&s, &setup, &mut base, &OfflineOptions::default()).unwrap();
         let last = out.samples.iter().rfind(|x| x.phase == 0).unwrap();
         let e = last.position_error_m().unwrap();
         assert!(

@@ -23,6 +23,7 @@ async fn contact_on_the_alpha5_runs_through_the_real_protocols() {
         // the bus lists the jaws first and the joints tip to base: the joint map must put each
         // back in its place, or the approach below goes nowhere near its target
         reverse_bus: true,
+        ..DemoOptions::new(demo::temp_link("alpha5-contact"))
     };
     let rep = tokio::time::timeout(
         std::time::Duration::from_secs(120),

@@ -78,6 +78,10 @@ pub struct JointConfig {
     pub efficiency: f64,
     pub friction_viscous_nm_s_per_rad: f64,
     pub friction_coulomb_nm: f64,
+    /// Breakaway (static) friction, N·m, where it was identified (>= the Coulomb level);
+    /// absent: not known.
+    #[serde(default)]
+    pub friction_static_nm: Option<f64>,
     /// Reflected rotor inertia (rotor inertia × gear ratio²).
     #[serde(default)]
     pub armature_kg_m2: f64,
@@ -368,6 +372,17 @@ impl ArmFile {
                 j.friction_viscous_nm_s_per_rad,
             )?;
             non_negative(f("friction_coulomb_nm"), j.friction_coulomb_nm)?;
+            if let Some(fs) = j.friction_static_nm {
+                if !(fs.is_finite() && fs >= j.friction_coulomb_nm) {
+                    return Err(FieldError::new(
+                        f("friction_static_nm"),
+                        format!(
+                            "must be finite and >= friction_coulomb_nm ({}), got {fs}",
+                            j.friction_coulomb_nm
+                        ),
+                    ));
+                }
+            }
             non_negative(f("armature_kg_m2"), j.armature_kg_m2)?;
         }
         if let Some(jaw) = &self.jaw {

@@ -8,9 +8,9 @@
 
 use nalgebra::{Isometry3, Vector3};
 
-use crate::arm::{ArmBus, BusError};
+use crate::arm::{ArmBus, BusError, Wrench};
 use crate::config::{JointMap, SupervisorConfig};
-use crate::control::{ControlInput, ControlOutput, Controller, Setpoint};
+use crate::control::{ControlInput, ControlOutput, Controller, Setpoint, ToolWrench};
 use crate::joints::{ArmMode, ArmState, JointCommand, JointVec, MAX_JOINTS};
 use crate::link::vehicle::VehicleMotion;
 use crate::model::BaseMotion;
@@ -48,12 +48,15 @@ pub struct CycleStats {
     pub clamped_commands: u64,
 }
 
-/// One cycle's command: the setpoint, the jaws, and the latest vehicle motion.
+/// One cycle's command: the setpoint, the jaws, the latest vehicle motion, and the wrist
+/// force/torque sensor's reading moved to the tool point (base frame) when the commander has a
+/// fresh one (see [`CycleReport::force_torque`] for the raw reading).
 #[derive(Debug, Clone, Copy)]
 pub struct Command {
     pub setpoint: Setpoint,
     pub jaw: JointCommand,
     pub vehicle: VehicleMotion,
+    pub sensor_wrench: Option<ToolWrench>,
 }
 
 impl Command {
@@ -63,6 +66,7 @@ impl Command {
             setpoint: Setpoint::hold(q),
             jaw: JointCommand::None,
             vehicle: VehicleMotion::default(),
+            sensor_wrench: None,
         }
     }
 }
@@ -101,6 +105,7 @@ pub struct Cycle<C: Controller> {
     safe_pending: bool,
     link_down: bool,
     flags: Option<(u8, u32)>,
+    force_torque: Option<Wrench>,
     next_health_s: f64,
     stats: CycleStats,
 }
@@ -125,6 +130,7 @@ impl<C: Controller> Cycle<C> {
             safe_pending: false,
             link_down: false,
             flags: None,
+            force_torque: None,
             next_health_s: 0.0,
             stats: CycleStats::default(),
             map,
@@ -151,6 +157,14 @@ impl<C: Controller> Cycle<C> {
     /// The last torques the law asked for (before the limiter), model order.
     pub fn torque_nm(&self) -> &JointVec {
         &self.out.torque_nm
+    }
+    /// The law's last output (torques before the limiter, its force estimate and source).
+    pub fn output(&self) -> &ControlOutput {
+        &self.out
+    }
+    /// The wrist force/torque sensor's last reading (sensor frame), from the health poll.
+    pub fn force_torque(&self) -> Option<&Wrench> {
+        self.force_torque.as_ref()
     }
     /// The commands last written, bus order.
     pub fn bus_commands(&self) -> &[JointCommand] {
@@ -186,6 +200,9 @@ impl<C: Controller> Cycle<C> {
                         .iter()
                         .find(|d| d.hardware_flags != 0)
                         .map(|d| (d.device_id, d.hardware_flags));
+                    if h.force_torque.is_some() {
+                        self.force_torque = h.force_torque;
+                    }
                 }
                 Err(e) => log::debug!("cycle: health poll failed: {e}"),
             }
@@ -263,7 +280,7 @@ impl<C: Controller> Cycle<C> {
             tau_measured: &self.tau_measured,
             base: &self.base,
             setpoint: &cmd.setpoint,
-            sensor_wrench: None,
+            sensor_wrench: cmd.sensor_wrench.as_ref(),
         };
         if let Err(e) = self.controller.update(&input, &mut self.out) {
             log::warn!("cycle: the {} law failed: {e}", self.controller.name());
@@ -346,6 +363,10 @@ pub struct CycleReport<'a> {
     pub stats: &'a CycleStats,
     /// Model-order measured positions.
     pub q: &'a JointVec,
+    /// The law's last output: torques, the contact-force estimate and its source.
+    pub output: &'a ControlOutput,
+    /// The wrist force/torque sensor's last reading (sensor frame), if the arm has one.
+    pub force_torque: Option<&'a Wrench>,
 }
 
 /// Who tells the cycle what to do: the simulator's scenario, or the MAVLink intent.
@@ -388,6 +409,8 @@ where
             period_s: period,
             stats: &cycle.stats,
             q: &cycle.q,
+            output: &cycle.out,
+            force_torque: cycle.force_torque.as_ref(),
         };
         commander.observe(t, &report);
         let deadline = pacer.next_deadline(clock.now_s());
@@ -401,4 +424,72 @@ where
         );
     }
     cycle.stats
+}
+
+/// The wrist force/torque sensor's reading (`reading`: the environment's wrench on the tool in
+/// the sensor frame, the moment about the sensor origin), less `tare` (a reading taken in free
+/// space, same frame), as the wrench at the tool point in the base frame. `t_base_tool`: the
+/// tool pose from the forward kinematics at the measured joints; `t_tool_sensor`: the sensor
+/// frame in the tool frame (the Bravo 7's wrist flange sits 0.12 m behind the tool point).
+pub fn tool_wrench_from_sensor(
+    reading: &Wrench,
+    tare: Option<&Wrench>,
+    t_base_tool: &Isometry3<f64>,
+    t_tool_sensor: &Isometry3<f64>,
+) -> ToolWrench {
+    let (mut f, mut m) = (
+        Vector3::from(reading.force_n),
+        Vector3::from(reading.torque_nm),
+    );
+    if let Some(t) = tare {
+        f -= Vector3::from(t.force_n);
+        m -= Vector3::from(t.torque_nm);
+    }
+    let t_base_sensor = t_base_tool * t_tool_sensor;
+    let f_base = t_base_sensor.rotation * f;
+    let m_sensor_base = t_base_sensor.rotation * m;
+    // the moment about the tool point: M_tool = M_sensor + (p_sensor - p_tool) x F
+    let arm = t_base_sensor.translation.vector - t_base_tool.translation.vector;
+    ToolWrench {
+        force_n: f_base,
+        moment_nm: m_sensor_base + arm.cross(&f_base),
+    }
+}
+
+#[cfg(test)]
+mod wrench_tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn a_point_force_at_the_tool_has_no_moment_there() {
+        let t_base_tool = Isometry3::from_parts(
+            Translation3::new(0.5, 0.1, -0.2),
+            UnitQuaternion::from_euler_angles(0.3, -1.1, 0.7),
+        );
+        let t_tool_sensor = Isometry3::translation(-0.12, 0.0, 0.0);
+        let f_base = Vector3::new(-10.0, 2.0, 1.0);
+        // what the sensor reads for that force applied at the tool point
+        let t_bs = t_base_tool * t_tool_sensor;
+        let r = t_bs.rotation.inverse();
+        let lever = t_base_tool.translation.vector - t_bs.translation.vector;
+        let reading = Wrench {
+            force_n: (r * f_base).into(),
+            torque_nm: (r * lever.cross(&f_base)).into(),
+            stamp: None,
+        };
+        let bias = Wrench {
+            force_n: [0.5, -0.2, 0.1],
+            torque_nm: [0.01, 0.02, -0.03],
+            stamp: None,
+        };
+        let biased = Wrench {
+            force_n: (Vector3::from(reading.force_n) + Vector3::from(bias.force_n)).into(),
+            torque_nm: (Vector3::from(reading.torque_nm) + Vector3::from(bias.torque_nm)).into(),
+            stamp: None,
+        };
+        let w = tool_wrench_from_sensor(&biased, Some(&bias), &t_base_tool, &t_tool_sensor);
+        assert!((w.force_n - f_base).norm() < 1e-9, "{:?}", w.force_n);
+        assert!(w.moment_nm.norm() < 1e-9, "{:?}", w.moment_nm);
+    }
 }

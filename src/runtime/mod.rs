@@ -13,7 +13,8 @@ pub mod vehicle;
 
 pub use clock::{sleep_until, Clock, MonotonicClock, Pacer};
 pub use cycle::{
-    probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats, Step,
+    probe_bus_period, run, tool_wrench_from_sensor, Command, Commander, Cycle, CycleConfig,
+    CycleReport, CycleStats, Step,
 };
 pub use supervisor::{Fault, Supervisor, Verdict};
 pub use vehicle::base_motion;

@@ -8,7 +8,8 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
 use mavarm::config::{arm_path, ArmFile};
-use mavarm_sitl::demo::{self, DemoOptions};
+use mavarm::control::ForceSource;
+use mavarm_sitl::demo::{self, ControllerKind, DemoOptions};
 use mavarm_sitl::hub::HubConfig;
 use mavarm_sitl::scenario::{ArmName, Protocol, Scenario};
 use mavarm_sitl::system::{SimSystem, SystemOptions};
@@ -34,6 +35,42 @@ enum ArmArg {
 enum ProtocolArg {
     Bpl,
     Dxl,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ControllerArg {
+    Smc,
+    Impedance,
+    Ctpd,
+    Jointpd,
+}
+
+impl From<ControllerArg> for ControllerKind {
+    fn from(c: ControllerArg) -> Self {
+        match c {
+            ControllerArg::Smc => ControllerKind::Smc,
+            ControllerArg::Impedance => ControllerKind::Impedance,
+            ControllerArg::Ctpd => ControllerKind::Ctpd,
+            ControllerArg::Jointpd => ControllerKind::JointPd,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ForceSourceArg {
+    Observer,
+    Residual,
+    Sensor,
+}
+
+impl From<ForceSourceArg> for ForceSource {
+    fn from(f: ForceSourceArg) -> Self {
+        match f {
+            ForceSourceArg::Observer => ForceSource::Observer,
+            ForceSourceArg::Residual => ForceSource::Residual,
+            ForceSourceArg::Sensor => ForceSource::Sensor,
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -79,6 +116,23 @@ enum Command {
         /// its place: the run must be the same).
         #[arg(long)]
         reverse_bus: bool,
+        /// The control law (default: smc once the library has it, else jointpd).
+        #[arg(long, value_enum)]
+        controller: Option<ControllerArg>,
+        /// Where the law's contact-force estimate comes from.
+        #[arg(long, value_enum, default_value = "observer")]
+        force_source: ForceSourceArg,
+        /// Do not tare the wrist force/torque sensor on its first reading.
+        #[arg(long)]
+        no_tare: bool,
+        /// Run every available law on the same scenario and seed, print one table side by
+        /// side and write <report>/compare.json (each law's report in <report>/<law>/).
+        #[arg(long, conflicts_with = "controller")]
+        compare: bool,
+        /// The sim-only runner (in-process, no serial protocol or MAVLink, faster than real
+        /// time) instead of the real-time system.
+        #[arg(long, conflicts_with = "reverse_bus")]
+        offline: bool,
     },
 }
 
@@ -155,20 +209,29 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             report,
             seconds,
             reverse_bus,
+            controller,
+            force_source,
+            no_tare,
+            compare,
+            offline,
         } => {
             let (scn, arm_file) = load(&scenario, arm, protocol)?;
-            demo::run(
-                scn,
-                arm_file,
-                &DemoOptions {
-                    report_dir: report,
-                    seconds,
-                    link: demo::temp_link("arm"),
-                    progress_every_s: 5.0,
-                    reverse_bus,
-                },
-            )
-            .await?;
+            let opts = DemoOptions {
+                report_dir: report,
+                seconds,
+                reverse_bus,
+                controller: controller.map_or_else(ControllerKind::default_kind, Into::into),
+                force_source: force_source.into(),
+                tare: !no_tare,
+                ..DemoOptions::new(demo::temp_link("arm"))
+            };
+            if compare {
+                demo::compare(scn, arm_file, &opts, offline).await?;
+            } else if offline {
+                demo::run_offline_report(&scn, &arm_file, &opts)?;
+            } else {
+                demo::run(scn, arm_file, &opts).await?;
+            }
             Ok(ExitCode::SUCCESS)
         }
     }

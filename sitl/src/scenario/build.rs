@@ -42,6 +42,7 @@ impl Mismatch {
     ) -> (ModelParams, Vec<ActuatorSpec>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d69_736d_6174_6368);
         let mut p = nominal.clone();
+        let mut friction_draws = Vec::with_capacity(p.joints.len());
         for j in &mut p.joints {
             for b in &mut j.bodies {
                 b.mass_kg *= self.mass_scale.draw(&mut rng);
@@ -54,6 +55,7 @@ impl Mismatch {
             let f = self.friction_scale.draw(&mut rng);
             j.friction_viscous *= f;
             j.friction_coulomb *= f;
+            friction_draws.push(f);
         }
         let d = self.drag_coefficient_scale.draw(&mut rng);
         p.water.drag_coefficient_normal *= d;
@@ -63,10 +65,15 @@ impl Mismatch {
         let acts = actuators
             .iter()
             .zip(&p.joints)
-            .map(|(a, j)| ActuatorSpec {
+            .zip(&friction_draws)
+            .map(|((a, j), f)| ActuatorSpec {
                 torque_per_amp_nm_per_a: a.torque_per_amp_nm_per_a
                     * self.torque_constant_scale.draw(&mut rng),
-                friction_static_nm: j.friction_coulomb * self.static_friction_ratio,
+                // the nominal breakaway torque (the arm's identified figure, or 1.3 x its
+                // Coulomb level) under the joint's friction draw, and at least the scenario's
+                // ratio times the true Coulomb level
+                friction_static_nm: (a.friction_static_nm * f)
+                    .max(j.friction_coulomb * self.static_friction_ratio),
                 ..a.clone()
             })
             .collect();
@@ -255,6 +262,7 @@ impl Scenario {
         q_target_rad: [f64; MAX_DOF],
         tool_target_m: Option<[f64; 3]>,
         force_estimate_n: Option<f64>,
+        force_source: Option<mavarm::control::ForceSource>,
         cycle_period_s: Option<f64>,
     ) -> ReportSample {
         let k = self.phase_at(tr.t_s);
@@ -292,6 +300,7 @@ impl Scenario {
             force_true_n: tr.contact.normal_force_n,
             force_setpoint_n: ph.force_setpoint_n,
             force_estimate_n,
+            force_source,
             base_position_world_m: tr.t_world_base.translation.vector.into(),
             base_rpy_rad: [roll, pitch, yaw],
             cycle_period_s,
@@ -399,8 +408,9 @@ impl Scenario {
 
 impl SimSetup {
     /// The controller's arm from its config file: the model (`config::to_model::model_params`),
-    /// the actuators (Kt × gear ratio × efficiency, current and effort limits, stops, a static
-    /// friction of 1.3 × the Coulomb level; the plant's true value comes from the mismatch), the
+    /// the actuators (Kt × gear ratio × efficiency, current and effort limits, stops, the arm
+    /// file's identified static friction `friction_static_nm`, else 1.3 × the Coulomb level; the
+    /// plant's true value comes from the mismatch), the
     /// jaws and the device ids.
     pub fn from_arm(
         arm: &mavarm::config::ArmFile,
@@ -428,7 +438,9 @@ impl SimSetup {
                 jc.current_max_a,
                 jc.effort_max_nm,
                 limits,
-                1.3 * jc.friction_coulomb_nm,
+                jc.friction_static_nm
+                    .unwrap_or(1.3 * jc.friction_coulomb_nm)
+                    .max(jc.friction_coulomb_nm),
             ));
             ids.push(jc.device_id);
         }

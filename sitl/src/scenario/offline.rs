@@ -1,17 +1,20 @@
-//! The sim-only runner: a scenario played in-process against the plant with the library's
-//! joint hold, no serial protocol or MAVLink in between.
+//! The sim-only runner: a scenario played in-process against the plant with one of the
+//! library's control laws, no serial protocol or MAVLink in between.
 
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use mavarm::model::{Model, MAX_DOF};
 
+use crate::demo::{make_controller, normal_force_estimate, ControllerKind, ControllerSpec};
 use crate::io::DeviceMode;
 use crate::plant::{BaseMotionSource, Plant, GRAVITY_M_S2};
 use crate::report::{PhaseInfo, ReportSample};
 use crate::targets::PhaseTracker;
-use mavarm::control::{ControlInput, ControlOutput, Controller, JointPd, JointPdGains, Setpoint};
+use mavarm::arm::Wrench;
+use mavarm::control::{ControlInput, ControlOutput, Controller, ForceSource, Setpoint};
 use mavarm::joints::{JointLimits, JointVec};
 use mavarm::model::BaseMotion;
+use mavarm::runtime::tool_wrench_from_sensor;
 
 use super::{Scenario, ScenarioError, SimSetup};
 
@@ -21,17 +24,42 @@ pub struct RunOutput {
     pub phases: Vec<PhaseInfo>,
     pub samples: Vec<ReportSample>,
     pub controller_rate_hz: f64,
+    /// The report's `controller`: the law's name first.
+    pub controller: String,
 }
 
-/// Run a scenario in-process: plant (true arm) + the library's joint hold ([`JointPd`]) on the
-/// measured states at `controller_rate_hz`, commanding `DeviceMode::Current` directly (what the
-/// real driver's `JointCommand::Current` does through the emulator). World-frame targets are
-/// re-solved every cycle against the base pose the plant last saw (a real controller would use
-/// the vehicle's navigation estimate).
+/// What a sim-only run runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OfflineOptions {
+    pub controller: ControllerKind,
+    pub force_source: ForceSource,
+    /// Tare the wrist sensor on its first reading.
+    pub tare: bool,
+}
+
+impl Default for OfflineOptions {
+    /// The joint hold (it needs nothing the library does not have yet).
+    fn default() -> Self {
+        Self {
+            controller: ControllerKind::JointPd,
+            force_source: ForceSource::Observer,
+            tare: true,
+        }
+    }
+}
+
+/// Run a scenario in-process: plant (true arm) + the library's law `opts.controller` (built by
+/// [`make_controller`]) on the measured states at the scenario's `controller_rate_hz` (200 Hz in
+/// the shipped scenarios, the Bravo 7's rate over Ethernet), commanding `DeviceMode::Current`
+/// directly (what the real driver's `JointCommand::Current` does through the emulator), with
+/// the torque measured from the devices' currents and the wrist sensor's reading moved to the
+/// tool point. World-frame targets are re-solved every cycle against the base pose the plant
+/// last saw (a real controller would use the vehicle's navigation estimate).
 pub fn run_offline(
     scn: &Scenario,
     setup: &SimSetup,
     base: &mut dyn BaseMotionSource,
+    opts: &OfflineOptions,
 ) -> Result<RunOutput, ScenarioError> {
     let n = setup.nominal.joints.len();
     let (true_params, true_acts) = scn
@@ -55,11 +83,25 @@ pub fn run_offline(
     if let Err(e) = scn.joint_targets(&nominal, &t0, &limits) {
         log::warn!("scenario {}: {e} (base pose at t = 0)", scn.name);
     }
-    let gains = {
-        let mut ws = nominal.workspace();
-        JointPdGains::auto(&nominal, &mut ws, &scn.initial.joint_positions_rad, &limits)?
-    };
-    let mut hold = JointPd::new(&setup.nominal, gains)?;
+    let mut law = make_controller(
+        opts.controller,
+        &ControllerSpec {
+            params: &setup.nominal,
+            model: &nominal,
+            q_ref: &scn.initial.joint_positions_rad,
+            limits: &limits,
+            period_s: 1.0 / scn.controller_rate_hz.max(1.0),
+            force_source: opts.force_source,
+        },
+    )
+    .map_err(|e| ScenarioError::Invalid {
+        field: "controller".into(),
+        reason: e.to_string(),
+    })?;
+    let description = law.description.clone();
+    let t_tool_sensor = scn.sensors.force_torque_spec().map(|s| s.t_tool_sensor);
+    let mut tare: Option<Wrench> = None;
+    let mut ws = nominal.workspace();
     let mut out = ControlOutput::zeros(n);
     let mut last_t: Option<f64> = None;
     let mut tracker = PhaseTracker::new(scn, nominal, limits.clone())?;
@@ -77,7 +119,9 @@ pub fn run_offline(
     q_target[..n].copy_from_slice(&scn.initial.joint_positions_rad);
     let mut q_meas = [0.0; MAX_DOF];
     let mut qd_meas = [0.0; MAX_DOF];
+    let mut tau_meas = [0.0; MAX_DOF];
     let mut tool_target: Option<Vector3<f64>> = None;
+    let mut estimate: Option<f64> = None;
     let g_world = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
 
     for step in 0..steps {
@@ -94,25 +138,59 @@ pub fn run_offline(
             for i in 0..n {
                 q_meas[i] = arm.devices[i].position;
                 qd_meas[i] = arm.devices[i].velocity;
+                // the controller's (nominal) torque constant, as the runtime's transmission
+                tau_meas[i] = arm.devices[i].current_a * setup.actuators[i].torque_per_amp_nm_per_a;
             }
             let r_wb = t_wb.rotation.to_rotation_matrix().into_inner();
             let base_motion = BaseMotion::fixed(r_wb.transpose() * g_world);
             let q = JointVec::from_array(&q_meas, n);
             let qd = JointVec::from_array(&qd_meas, n);
-            let setpoint = Setpoint::hold(JointVec::from_array(&q_target, n));
+            let tau_measured = JointVec::from_array(&tau_meas, n);
+            let setpoint = Setpoint {
+                tool: target.tool,
+                force: target.force,
+                ..Setpoint::hold(JointVec::from_array(&q_target, n))
+            };
+            let sensor = match (t_tool_sensor, arm.force_torque) {
+                (Some(t_ts), Some(r)) => {
+                    let reading = Wrench {
+                        force_n: [r[0], r[1], r[2]],
+                        torque_nm: [r[3], r[4], r[5]],
+                        stamp: None,
+                    };
+                    if opts.tare && tare.is_none() {
+                        tare = Some(reading);
+                    }
+                    tracker
+                        .model()
+                        .forward_kinematics(&q_meas[..n], &mut ws)
+                        .ok()
+                        .map(|pose| {
+                            let t_base_tool = Isometry3::from_parts(
+                                Translation3::from(pose.translation),
+                                UnitQuaternion::from_rotation_matrix(
+                                    &Rotation3::from_matrix_unchecked(pose.rotation),
+                                ),
+                            );
+                            tool_wrench_from_sensor(&reading, tare.as_ref(), &t_base_tool, &t_ts)
+                        })
+                }
+                _ => None,
+            };
             let input = ControlInput {
                 dt_s: last_t.map_or(0.0, |l| t - l),
                 q: &q,
                 qd: &qd,
-                tau_measured: &JointVec::zeros(n),
+                tau_measured: &tau_measured,
                 base: &base_motion,
                 setpoint: &setpoint,
-                sensor_wrench: None,
+                sensor_wrench: sensor.as_ref(),
             };
             last_t = Some(t);
-            if hold.update(&input, &mut out).is_err() {
+            if law.update(&input, &mut out).is_err() {
                 out = ControlOutput::zeros(n);
             }
+            estimate = normal_force_estimate(out.force_estimate_n.as_ref(), target.force.as_ref());
             for (i, a) in setup.actuators.iter().enumerate().take(n) {
                 // the limiter: effort, then current (the runtime's cycle does the same)
                 let l = &limits[i];
@@ -136,7 +214,8 @@ pub fn run_offline(
                 plant.truth(),
                 q_target,
                 tool_target.map(Into::into),
-                None,
+                estimate,
+                out.force_source,
                 Some(1.0 / scn.controller_rate_hz),
             ));
         }
@@ -145,5 +224,6 @@ pub fn run_offline(
         phases,
         samples,
         controller_rate_hz: scn.physics_rate_hz / ctrl_every as f64,
+        controller: description,
     })
 }
