@@ -9,12 +9,18 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
 pub const NAMES: [&str; 6] = ["G", "F", "E", "D", "C", "B"];
 
+/// The joint friction identified on a real Bravo 7 (as config/arms/bravo7.toml has it; source
+/// in shared/reference/README.md): Coulomb N·m, viscous N·m·s/rad, static N·m (400 mA).
+pub const BRAVO_COULOMB_NM: [f64; 6] = [5.88, 6.82, 7.29, 6.59, 7.14, 6.94];
+pub const BRAVO_VISCOUS_NM_S: [f64; 6] = [34.4, 27.3, 14.8, 11.4, 15.7, 18.3];
+pub const BRAVO_STATIC_NM: [f64; 6] = [10.656, 10.656, 10.32, 10.32, 10.32, 10.032];
+
 pub fn bravo_params() -> ModelParams {
     let mut p = sample::bravo_like();
-    for (j, n) in p.joints.iter_mut().zip(NAMES) {
+    for (k, (j, n)) in p.joints.iter_mut().zip(NAMES).enumerate() {
         j.name = n.to_string();
-        j.friction_viscous = 2.0;
-        j.friction_coulomb = 0.8;
+        j.friction_viscous = BRAVO_VISCOUS_NM_S[k];
+        j.friction_coulomb = BRAVO_COULOMB_NM[k];
     }
     p.water.density_kg_m3 = mavarm::model::SEA_WATER_DENSITY_KG_M3;
     p
@@ -33,7 +39,17 @@ pub fn bravo_actuators() -> Vec<ActuatorSpec> {
     let effort = [40.0, 40.0, 40.0, 20.0, 20.0, 20.0];
     let imax = [2.0, 2.0, 2.0, 1.0, 1.0, 1.0];
     (0..6)
-        .map(|k| ActuatorSpec::new(kt[k], 120.0, 0.8, imax[k], effort[k], lim[k], 1.04))
+        .map(|k| {
+            ActuatorSpec::new(
+                kt[k],
+                120.0,
+                0.8,
+                imax[k],
+                effort[k],
+                lim[k],
+                BRAVO_STATIC_NM[k],
+            )
+        })
         .collect()
 }
 
