@@ -163,3 +163,106 @@ fn json_has_the_schema_with_nulls_and_files_are_written() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A force phase from 1 s to 3 s (set-point 10 N): the force ramps to a 14 N peak in the first
+/// half, is 11 N in the third quarter and 10 N in the last; the estimate is 3 N off in the first
+/// half and 0.2 N in the second. The steady figures must see exactly the second half (a shorter
+/// window misses the 11 N, a longer one takes in the ramp), the overshoot only the peak.
+fn force_log() -> (Vec<PhaseInfo>, Vec<ReportSample>) {
+    let phases = vec![
+        PhaseInfo {
+            name: "free".into(),
+            kind: "approach".into(),
+            start_s: 0.0,
+            duration_s: 1.0,
+            force_setpoint_n: 0.0,
+        },
+        PhaseInfo {
+            name: "push".into(),
+            kind: "contact".into(),
+            start_s: 1.0,
+            duration_s: 2.0,
+            force_setpoint_n: 10.0,
+        },
+        PhaseInfo {
+            name: "soft".into(),
+            kind: "contact".into(),
+            start_s: 3.0,
+            duration_s: 1.0,
+            force_setpoint_n: 10.0,
+        },
+    ];
+    let mut v = Vec::new();
+    for k in 0..400 {
+        let t = k as f64 * 0.01;
+        let (phase, f, est) = if t < 1.0 {
+            (0, 0.0, None)
+        } else if t < 2.0 {
+            // up to 14 N at 1.5 s, back to 10.5 N at 2 s
+            let u = t - 1.0;
+            let f = if u < 0.5 { 28.0 * u } else { 14.0 - 7.0 * (u - 0.5) };
+            (1, f, Some(f + 3.0))
+        } else if t < 2.5 {
+            (1, 11.0, Some(11.2))
+        } else if t < 3.0 {
+            (1, 10.0, Some(10.2))
+        } else {
+            (2, 8.0, Some(8.0))
+        };
+        v.push(sample(t, phase, 0.0, f, phases[phase].force_setpoint_n, est));
+    }
+    (phases, v)
+}
+
+#[test]
+fn steady_force_error_uses_the_second_half_of_the_phase() {
+    let (phases, log) = force_log();
+    let r = compute(&meta(), &phases, &log);
+    let push = &r.phases[1];
+    let ss = push.force_steady_rms_error_n.unwrap();
+    assert!(
+        (ss - 0.5f64.sqrt()).abs() < 1e-9,
+        "steady RMS force error {ss} (1 N for a quarter, 0 for a quarter)"
+    );
+    // the whole-phase figure counts the ramp: much larger
+    assert!(push.force_rms_error_n > 2.0, "{}", push.force_rms_error_n);
+    let es = push.force_estimate_steady_rms_error_n.unwrap();
+    assert!((es - 0.2).abs() < 1e-9, "steady RMS estimate error {es}");
+    assert!(push.force_estimate_rms_error_n.unwrap() > 1.5);
+    // phase 2: 2 N under the set-point all along
+    let soft = &r.phases[2];
+    assert!((soft.force_steady_rms_error_n.unwrap() - 2.0).abs() < 1e-9);
+    assert_eq!(soft.force_estimate_steady_rms_error_n, Some(0.0));
+    // free space: no force figures
+    let free = &r.phases[0];
+    assert_eq!(free.force_steady_rms_error_n, None);
+    assert_eq!(free.force_estimate_steady_rms_error_n, None);
+    assert_eq!(free.force_overshoot_n, None);
+    assert_eq!(
+        r.force_source,
+        Some(mavarm::control::ForceSource::Observer),
+        "the source comes from the samples"
+    );
+}
+
+#[test]
+fn force_overshoot_is_the_peak_above_the_set_point() {
+    let (phases, log) = force_log();
+    let r = compute(&meta(), &phases, &log);
+    let os = r.phases[1].force_overshoot_n.unwrap();
+    assert!((os - 4.0).abs() < 0.02, "overshoot {os} (peak 14 N over 10 N)");
+    assert!((r.phases[1].peak_force_n - 14.0).abs() < 0.02);
+    // never above the set-point: no overshoot, not a negative one
+    assert_eq!(r.phases[2].force_overshoot_n, Some(0.0));
+    let json = to_json(&r).unwrap();
+    for key in [
+        "force_steady_rms_error_n",
+        "force_estimate_steady_rms_error_n",
+        "force_overshoot_n",
+        "\"force_source\": \"observer\"",
+    ] {
+        assert!(json.contains(key), "{key} missing from the report");
+    }
+    let table = summary_table(&r);
+    assert!(table.contains("F_ss_N") && table.contains("F_os_N"), "{table}");
+}
