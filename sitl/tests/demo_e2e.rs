@@ -72,7 +72,14 @@ fn demo_runs_the_contact_scenario_through_the_real_protocols() {
     assert_eq!(rep["scenario"], "contact");
     assert_eq!(rep["link"]["attitude_messages"].as_u64(), Some(attitude));
     assert_eq!(rep["arm"], "bravo7");
-    assert!(rep["controller"].as_str().unwrap().contains("placeholder"));
+    // the report names the law that ran first (the default: smc once the library has it)
+    let controller = rep["controller"].as_str().unwrap();
+    assert!(
+        ["smc", "impedance", "ctpd", "jointpd"]
+            .iter()
+            .any(|n| controller.starts_with(n)),
+        "{controller}"
+    );
     let rate = rep["cycle_rate_hz"].as_f64().unwrap();
     assert!(rate > 10.0, "cycle rate {rate}");
     let phases = rep["phases"].as_array().unwrap();

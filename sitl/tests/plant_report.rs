@@ -200,7 +200,11 @@ fn force_log() -> (Vec<PhaseInfo>, Vec<ReportSample>) {
         } else if t < 2.0 {
             // up to 14 N at 1.5 s, back to 10.5 N at 2 s
             let u = t - 1.0;
-            let f = if u < 0.5 { 28.0 * u } else { 14.0 - 7.0 * (u - 0.5) };
+            let f = if u < 0.5 {
+                28.0 * u
+            } else {
+                14.0 - 7.0 * (u - 0.5)
+            };
             (1, f, Some(f + 3.0))
         } else if t < 2.5 {
             (1, 11.0, Some(11.2))
@@ -209,7 +213,14 @@ fn force_log() -> (Vec<PhaseInfo>, Vec<ReportSample>) {
         } else {
             (2, 8.0, Some(8.0))
         };
-        v.push(sample(t, phase, 0.0, f, phases[phase].force_setpoint_n, est));
+        v.push(sample(
+            t,
+            phase,
+            0.0,
+            f,
+            phases[phase].force_setpoint_n,
+            est,
+        ));
     }
     (phases, v)
 }
@@ -250,7 +261,10 @@ fn force_overshoot_is_the_peak_above_the_set_point() {
     let (phases, log) = force_log();
     let r = compute(&meta(), &phases, &log);
     let os = r.phases[1].force_overshoot_n.unwrap();
-    assert!((os - 4.0).abs() < 0.02, "overshoot {os} (peak 14 N over 10 N)");
+    assert!(
+        (os - 4.0).abs() < 0.02,
+        "overshoot {os} (peak 14 N over 10 N)"
+    );
     assert!((r.phases[1].peak_force_n - 14.0).abs() < 0.02);
     // never above the set-point: no overshoot, not a negative one
     assert_eq!(r.phases[2].force_overshoot_n, Some(0.0));
@@ -264,5 +278,8 @@ fn force_overshoot_is_the_peak_above_the_set_point() {
         assert!(json.contains(key), "{key} missing from the report");
     }
     let table = summary_table(&r);
-    assert!(table.contains("F_ss_N") && table.contains("F_os_N"), "{table}");
+    assert!(
+        table.contains("F_ss_N") && table.contains("F_os_N"),
+        "{table}"
+    );
 }

@@ -1,0 +1,91 @@
+//! `mavarm-sitl demo --compare --offline`: every available law on the same scenario and seed,
+//! through the sim-only runner (a few simulated seconds, faster than real time), the side-by-side
+//! table and `compare.json`.
+
+use std::process::Command;
+
+use mavarm_sitl::demo::ControllerKind;
+
+#[test]
+fn compare_writes_one_run_per_available_controller_on_one_seed() {
+    let dir = std::env::temp_dir().join(format!("mavarm-compare-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
+        .args([
+            "demo",
+            "--scenario",
+            "sitl/scenarios/contact.toml",
+            "--compare",
+            "--offline",
+            "--seconds",
+            "3",
+            "--report",
+        ])
+        .arg(&dir)
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .output()
+        .expect("run mavarm-sitl");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    // the table: one row per law
+    assert!(stdout.contains("approach_rms_mm"), "{stdout}");
+    let available = ControllerKind::available();
+    assert!(!available.is_empty());
+    for k in &available {
+        assert!(
+            stdout.lines().any(|l| l.starts_with(k.as_str())),
+            "no table row for {k}:\n{stdout}"
+        );
+    }
+    let text = std::fs::read_to_string(dir.join("compare.json")).expect("compare.json");
+    let cmp: serde_json::Value = serde_json::from_str(&text).expect("compare.json is JSON");
+    assert_eq!(cmp["scenario"], "contact");
+    assert_eq!(cmp["arm"], "bravo7");
+    let seed = cmp["seed"].as_u64().expect("seed");
+    let runs = cmp["runs"].as_array().expect("runs");
+    assert_eq!(
+        runs.len(),
+        available.len(),
+        "one run per available controller"
+    );
+    for (run, k) in runs.iter().zip(&available) {
+        let name = run["controller"].as_str().expect("controller");
+        assert!(
+            name.starts_with(k.as_str()),
+            "run named {name:?}, expected {k}"
+        );
+        assert_eq!(run["seed"].as_u64(), Some(seed), "same seed in every run");
+        assert_eq!(run["scenario"], "contact");
+        // each run's own report.json is the same report
+        let own: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(k.as_str()).join("report.json")).expect("report"),
+        )
+        .expect("report.json is JSON");
+        assert_eq!(&own, run);
+        // 3 s of the contact scenario: the approach only, scored
+        assert!(run["phases"][0]["position_rms_error_m"].is_number());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_law_the_library_does_not_have_is_refused_by_name() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
+        .args(["demo", "--offline", "--seconds", "1", "--controller"])
+        .arg(
+            ControllerKind::ALL
+                .iter()
+                .find(|k| !k.is_available())
+                .map_or("jointpd", |k| k.as_str()),
+        )
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .output()
+        .expect("run mavarm-sitl");
+    let all_available = ControllerKind::ALL.iter().all(|k| k.is_available());
+    assert_eq!(out.status.success(), all_available);
+    if !all_available {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("not in the library yet"), "{stderr}");
+    }
+}
