@@ -246,3 +246,52 @@ fn phase_tracker_starts_at_the_initial_posture() {
         );
     }
 }
+
+/// The phase targets in operational space: the tool target in the BASE frame (the world-frame
+/// target seen from the mounted base), its rotation where the phase's orientation counts, and in
+/// the contact phase the force set-point along the wall's normal, into the wall, base frame.
+#[test]
+fn phase_tracker_gives_the_tool_target_and_the_force_along_the_wall_normal() {
+    let s = mavarm_sitl::scenario::Scenario::load(&scenario_path("contact.toml")).unwrap();
+    let limits: Vec<_> = bravo_actuators().iter().map(|a| a.limits()).collect();
+    let model = mavarm::model::Model::new(&bravo_params()).unwrap();
+    let mut tr = mavarm_sitl::targets::PhaseTracker::new(&s, model, limits).unwrap();
+    let t_wb = mount();
+    // the approach: a tool target, no force
+    let t = tr.update(&s, 1.0, &t_wb).unwrap();
+    let tool = t.tool.expect("approach tool target");
+    let world = t.tool_m.unwrap();
+    let back = t_wb
+        .transform_point(&nalgebra::Point3::from(tool.position_m))
+        .coords;
+    assert!(
+        (back - world).norm() < 1e-9,
+        "base {:?} world {world:?}",
+        tool.position_m
+    );
+    assert!(
+        tool.rotation.is_some(),
+        "6 joints, tool_rpy_rad given: the rotation counts"
+    );
+    assert!(tool.velocity_m_s.norm() > 1e-4, "moving along the approach");
+    assert!(t.force.is_none());
+    // the contact phase: 10 N into the wall, whose outward normal is -x in the world
+    let mut last = None;
+    let mut k = 0.0;
+    while k <= 7.0 {
+        last = Some(tr.update(&s, 5.0 + k, &t_wb).unwrap());
+        k += 0.5;
+    }
+    let t = last.unwrap();
+    let f = t.force.expect("the contact phase has a force set-point");
+    assert_eq!(f.force_n, 10.0);
+    let into_wall_base = t_wb.inverse_transform_vector(&Vector3::new(1.0, 0.0, 0.0));
+    assert!(
+        (f.direction - into_wall_base).norm() < 1e-9,
+        "{:?}",
+        f.direction
+    );
+    // the retract: no force again
+    let t = tr.update(&s, 15.0, &t_wb).unwrap();
+    assert!(t.force.is_none() && t.tool.is_some());
+}
