@@ -347,7 +347,7 @@ pub fn summary_table(report: &Report) -> String {
 }
 
 /// The figures `--compare` puts side by side for one run: the approach's tool-point RMS error
-/// (the first phase of kind `approach`), mm; in the first phase with a force set-point, the
+/// (the first phase of kind `approach`, else the first free-space phase with a tool target), mm; in the first phase with a force set-point, the
 /// steady RMS force error, the overshoot and the estimate's steady RMS error, N; the cycle rate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CompareRow {
@@ -360,7 +360,17 @@ pub struct CompareRow {
 
 impl CompareRow {
     pub fn of(report: &Report) -> Self {
-        let approach = report.phases.iter().find(|p| p.kind == "approach");
+        // a scenario without an approach: its first free-space phase with a tool target
+        let approach = report
+            .phases
+            .iter()
+            .find(|p| p.kind == "approach")
+            .or_else(|| {
+                report
+                    .phases
+                    .iter()
+                    .find(|p| p.force_setpoint_n <= 0.0 && p.position_rms_error_m.is_some())
+            });
         let force = report.phases.iter().find(|p| p.force_setpoint_n > 0.0);
         Self {
             approach_rms_mm: approach
