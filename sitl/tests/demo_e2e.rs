@@ -53,7 +53,12 @@ fn demo_runs_the_contact_scenario_through_the_real_protocols() {
     let dir = std::env::temp_dir().join(format!("mavarm-demo-{}", std::process::id()));
     let (stdout, _, rep) = run_demo(&["--seconds", "6"], &dir);
     // it says what controller ran, and that it reached the arm over the pty
-    assert!(stdout.contains("built-in placeholder"), "{stdout}");
+    assert!(
+        ["smc", "impedance", "ctpd", "jointpd"]
+            .iter()
+            .any(|n| stdout.contains(&format!("controller: {n} (force estimate asked for: "))),
+        "{stdout}"
+    );
     assert!(
         stdout.contains("controller: 7 devices"),
         "identify over BPL: {stdout}"

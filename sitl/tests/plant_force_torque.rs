@@ -298,3 +298,40 @@ async fn driver_reads_the_plant_wrench_over_the_bpl_pty() {
         }
     }
 }
+
+/// What the controller makes of the reading (`mavarm::runtime::tool_wrench_from_sensor`, the
+/// demo's and the offline runner's path to `ControlInput::sensor_wrench`) is the contact force
+/// on the tool in the base frame with no moment at the tool point, and the tare removes a bias:
+/// the sensor's convention and the library's agree.
+#[test]
+fn the_reading_moved_to_the_tool_point_is_the_contact_force_in_the_base_frame() {
+    use nalgebra::UnitQuaternion;
+    let bias = [0.4, -0.3, 0.2, 0.02, -0.01, 0.03];
+    let s = spec(0.0, 0.0, bias);
+    let t_base_tool = Isometry3::from_parts(
+        nalgebra::Translation3::new(0.55, -0.05, 0.1),
+        UnitQuaternion::from_euler_angles(-1.2, 0.4, 2.0),
+    );
+    let f = Vector3::new(-9.0, 1.5, -2.0);
+    let ideal = s.ideal_reading(&t_base_tool, &f);
+    let w = |r: [f64; 6]| mavarm::arm::Wrench {
+        force_n: [r[0], r[1], r[2]],
+        torque_nm: [r[3], r[4], r[5]],
+        stamp: None,
+    };
+    let biased: Vec<f64> = ideal.iter().zip(bias).map(|(a, b)| a + b).collect();
+    let mut b6 = [0.0; 6];
+    b6.copy_from_slice(&biased);
+    let at_tool = mavarm::runtime::tool_wrench_from_sensor(
+        &w(b6),
+        Some(&w(bias)),
+        &t_base_tool,
+        &s.t_tool_sensor,
+    );
+    assert!((at_tool.force_n - f).norm() < 1e-9, "{:?}", at_tool.force_n);
+    assert!(at_tool.moment_nm.norm() < 1e-9, "{:?}", at_tool.moment_nm);
+    // without the tare the bias stays in
+    let raw =
+        mavarm::runtime::tool_wrench_from_sensor(&w(b6), None, &t_base_tool, &s.t_tool_sensor);
+    assert!((raw.force_n - f).norm() > 0.3);
+}
