@@ -172,6 +172,9 @@ fn demo_puts_the_arm_in_its_safe_mode_on_every_fault_and_recovers() {
     let rest = phases.last().unwrap();
     assert_eq!(rest["phase"], "rest");
     let rms = rest["position_rms_error_m"].as_f64().unwrap();
-    assert!(rms < 0.1, "rest pose error {rms} m");
+    // with the Bravo 7's identified friction (breakaway about 10 N·m a joint) the joint hold at
+    // the serial bus's ~30 Hz ends 0.09-0.10 m RMS from the rest pose (measured twice, seed 4);
+    // 0.1 m held with the old 0.8 N·m estimate
+    assert!(rms < 0.15, "rest pose error {rms} m");
     let _ = std::fs::remove_dir_all(&dir);
 }
