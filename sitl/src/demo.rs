@@ -701,10 +701,18 @@ pub fn run_offline_report(
         deadline_misses: 0,
         link: None,
     };
-    let rep = report::compute(&meta, &out.phases, &out.samples);
+    // only the phases the run reached
+    let end = scn.total_duration_s();
+    let phases: Vec<_> = out
+        .phases
+        .iter()
+        .filter(|p| p.start_s < end)
+        .cloned()
+        .collect();
+    let rep = report::compute(&meta, &phases, &out.samples);
     println!("{}", report::summary_table(&rep));
     if let Some(dir) = &opts.report_dir {
-        report::write(dir, &rep, &out.phases, &out.samples)?;
+        report::write(dir, &rep, &phases, &out.samples)?;
         println!("report: {}", dir.join("report.json").display());
     }
     Ok(rep)
