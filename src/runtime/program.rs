@@ -119,7 +119,7 @@ impl Commander for IntentCommander {
                 Some(Fault::DeviceFlags { .. }) => 3,
             },
             q: *report.q,
-            torque_nm: *report.torque_nm,
+            torque_nm: report.output.torque_nm,
         });
         if let (Some(f), Some(dir)) = (st.entered, &self.log_dir) {
             // rare: the copy and the file are made off the cycle, on a thread of their own
