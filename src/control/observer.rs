@@ -34,8 +34,9 @@
 //!
 //! # Torque residual
 //!
-//! What public Bravo controllers do: `τ_ext ≈ τ_measured − (M q̈ + h_without_friction) − f_f`,
-//! with q̈ a filtered derivative of q̇. Near zero speed the friction is unknown inside
+//! What public Bravo controllers do: the measured torque against the model's torque,
+//! `τ_ext ≈ (M q̈ + h_without_friction + f_f) − τ_measured` (signed as the environment's torque
+//! on the joints, like the observer's r), with q̈ a filtered derivative of q̇. Near zero speed the friction is unknown inside
 //! `±f_c` (stiction), so a joint slower than `stiction_velocity` has its residual passed
 //! through a dead band of its Coulomb level instead of a friction model subtracted. The result
 //! is low-passed at the configured bandwidth.
@@ -292,12 +293,13 @@ impl TorqueResidual {
         }
         for i in 0..n {
             let inertial: f64 = (0..n).map(|k| m[(i, k)] * self.qdd[k]).sum();
-            let raw = tau_measured[i] - inertial - h_no_friction[i];
+            // τ_ext = M q̈ + h − τ: what the model needs minus what the motors gave
+            let raw = inertial + h_no_friction[i] - tau_measured[i];
             let ext = if qd[i].abs() < self.cfg.stiction_velocity_rad_s {
                 let band = self.cfg.stiction_factor * self.fc[i];
                 dead_band(raw, band)
             } else {
-                raw - self.fv[i] * qd[i] - self.fc[i] * (qd[i] / self.vs[i]).tanh()
+                raw + self.fv[i] * qd[i] + self.fc[i] * (qd[i] / self.vs[i]).tanh()
             };
             let v = self.r[i] + a * (ext - self.r[i]);
             self.r[i] = if v.is_finite() { v } else { 0.0 };
@@ -577,12 +579,12 @@ mod tests {
             res.update_with_terms(&m, &h, &[0.0; 6], &[3.0; 6], 0.005);
         }
         assert!(res.residual().iter().all(|r| r.abs() < 1e-9));
-        // moving at 0.5 rad/s with 2 N·m more than the friction: the 2 N·m remain
+        // moving at 0.5 rad/s with 2 N·m more than the friction: an external −2 N·m remains
         let mut res = TorqueResidual::new(&model, ResidualConfig::default());
         let tau = [5.0 * (50.0f64).tanh() + 10.0 * 0.5 + 2.0; 6];
         for _ in 0..400 {
             res.update_with_terms(&m, &h, &[0.5; 6], &tau, 0.005);
         }
-        assert!(res.residual().iter().all(|r| (r - 2.0).abs() < 1e-3));
+        assert!(res.residual().iter().all(|r| (r + 2.0).abs() < 1e-3));
     }
 }

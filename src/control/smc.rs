@@ -871,16 +871,16 @@ mod tests {
         let err = |s: &Sample| (s.tool - tool.position_m).norm();
         let tail = &samples[samples.len() - 200..];
         let worst = tail.iter().map(|(s, _)| err(s)).fold(0.0, f64::max);
-        println!(
-            "free space: worst error over the last second {:.3} mm",
-            worst * 1e3
-        );
         assert!(worst < 2e-3, "final position error {worst} m");
         let worst_rot = tail
             .iter()
             .map(|(_, st)| Vector3::new(st.error[3], st.error[4], st.error[5]).norm())
             .fold(0.0, f64::max);
         assert!(worst_rot < 0.01, "final orientation error {worst_rot} rad");
+        println!(
+            "free space: worst error over the last second {:.2e} m, orientation {:.2e} rad",
+            worst, worst_rot
+        );
 
         let in_layer = |st: &SmcStatus| (0..6).all(|i| st.s[i].abs() <= g.phi[i]);
         let first = samples
@@ -901,6 +901,10 @@ mod tests {
                 w[1].1.lyapunov
             );
         }
+        println!(
+            "reaching phase: {first} steps, V {:.3e} -> {:.3e}",
+            samples[1].1.lyapunov, samples[first].1.lyapunov
+        );
         // on the layer: it stays there, and after 3/λ the error is inside Φ/λ
         let settle = first + (3.0 / g.lambda[0] / DT) as usize;
         for (s, st) in &samples[first..] {
@@ -953,6 +957,7 @@ mod tests {
         plant.run(&mut c, DT, 10, 7.0, &mut |t| sp(t), &mut |s| {
             f.push(-s.f_env.dot(&d));
             est.push(-s.out.force_estimate_n.unwrap().dot(&d));
+
             assert_eq!(s.out.force_source, Some(source));
         });
         let tail = &f[f.len() - 200..];
@@ -979,6 +984,15 @@ mod tests {
     #[test]
     fn smc_presses_10_n_sensorless_with_the_observer() {
         let (mean, worst, est_err) = contact_run(ForceSource::Observer, false);
+        assert!(
+            worst < 0.5,
+            "steady force {mean} N, worst error {worst} N (estimate off by {est_err} N)"
+        );
+    }
+
+    #[test]
+    fn smc_presses_10_n_sensorless_with_the_torque_residual() {
+        let (mean, worst, est_err) = contact_run(ForceSource::Residual, false);
         assert!(
             worst < 0.5,
             "steady force {mean} N, worst error {worst} N (estimate off by {est_err} N)"
