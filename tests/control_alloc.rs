@@ -68,7 +68,11 @@ fn no_update_allocates() {
             force_n: Vector3::new(0.0, 0.0, 5.0),
             moment_nm: Vector3::zeros(),
         };
-        for source in [ForceSource::Observer, ForceSource::Residual, ForceSource::Sensor] {
+        for source in [
+            ForceSource::Observer,
+            ForceSource::Residual,
+            ForceSource::Sensor,
+        ] {
             let opts = BuildOptions {
                 force: ForceConfig::with_source(source),
                 ..BuildOptions::new(0.005)
@@ -93,15 +97,24 @@ fn no_update_allocates() {
                     Ok::<(), ControlError>(())
                 });
                 r.unwrap();
-                assert_eq!(a, 0, "{kind} ({source:?}) on {n} joints allocated {a} times");
+                assert_eq!(
+                    a, 0,
+                    "{kind} ({source:?}) on {n} joints allocated {a} times"
+                );
             }
         }
         // the observer alone, and the limiter
         let mut obs = MomentumObserver::new(n, ObserverGains::default());
-        obs.update(&model, &mut ws, &q, &qd, &tau, &base, 0.005).unwrap();
+        obs.update(&model, &mut ws, &q, &qd, &tau, &base, 0.005)
+            .unwrap();
         let (a, _) = count(|| obs.update(&model, &mut ws, &q, &qd, &tau, &base, 0.005));
         assert_eq!(a, 0, "observer allocated");
-        let lims = vec![JointLimits::default().with_effort(1.0).with_position(-0.1, 0.1); n];
+        let lims = vec![
+            JointLimits::default()
+                .with_effort(1.0)
+                .with_position(-0.1, 0.1);
+            n
+        ];
         let limiter = Limiter::new(&lims, LimiterConfig::default());
         let mut jac = mavarm::model::Jacobian::zeros();
         model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();

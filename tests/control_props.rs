@@ -77,7 +77,12 @@ fn case() -> impl Strategy<Value = Case> {
         (prop::option::of(vec3()), value(), any::<bool>(), 0u8..3),
     )
         .prop_map(
-            |((q, qd, tau, sp_q), (tool, rot), (force, gravity, omega, accel), (sensor, dt, alpha, source))| Case {
+            |(
+                (q, qd, tau, sp_q),
+                (tool, rot),
+                (force, gravity, omega, accel),
+                (sensor, dt, alpha, source),
+            )| Case {
                 q,
                 qd,
                 tau,
@@ -202,7 +207,11 @@ fn a_singular_pose_never_yields_torques_beyond_the_limits() {
             sensor_wrench: None,
         };
         smc.update(&input, &mut out).unwrap();
-        assert!(smc.status().singular, "cond {}", smc.status().condition_number);
+        assert!(
+            smc.status().singular,
+            "cond {}",
+            smc.status().condition_number
+        );
         let mut t = out.torque_nm;
         limiter.apply(
             &LimiterInput {
@@ -215,7 +224,10 @@ fn a_singular_pose_never_yields_torques_beyond_the_limits() {
             &mut stats,
         );
         for i in 0..n {
-            assert!(t[i].is_finite() && t[i].abs() <= lims[i].max_effort, "{t:?}");
+            assert!(
+                t[i].is_finite() && t[i].abs() <= lims[i].max_effort,
+                "{t:?}"
+            );
         }
     }
     // holding where it is: the law's own torque is the model's gravity, well inside the limits

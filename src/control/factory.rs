@@ -188,6 +188,16 @@ impl AnyController {
         }
     }
 
+    /// The tool Jacobian of the last update (base frame), for the limiter's contact-force and
+    /// tool-speed clamps; `None` for the joint-space laws.
+    pub fn jacobian(&self) -> Option<&crate::model::Jacobian> {
+        match self {
+            AnyController::Smc(c) => Some(c.jacobian()),
+            AnyController::Impedance(c) => Some(c.jacobian()),
+            _ => None,
+        }
+    }
+
     fn inner(&mut self) -> &mut dyn Controller {
         match self {
             AnyController::Smc(c) => c,

@@ -78,6 +78,10 @@ impl Impedance {
     pub fn gains(&self) -> &ImpedanceGains {
         &self.gains
     }
+    /// The last tool Jacobian (base frame), for the limiter.
+    pub fn jacobian(&self) -> &Jacobian {
+        &self.jac
+    }
 }
 
 impl Controller for Impedance {
