@@ -97,6 +97,7 @@ fn main() -> anyhow::Result<()> {
                     linear: false,
                 })
                 .collect(),
+            ..Default::default()
         };
         let mut bus = DxlBus::open(&cfg)?;
         bus.set_mode(ArmMode::Enabled).await?;

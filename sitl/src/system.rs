@@ -336,7 +336,7 @@ impl SimSystem {
             reply_spin_s: 0.0,
             safe_mode: mavarm::arm::ArmMode::Hold,
             joints,
-        }
+        }..Default::default()
     }
 
     /// Simulated time now, s.

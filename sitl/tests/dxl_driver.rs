@@ -81,6 +81,7 @@ impl Harness {
                     linear: false,
                 })
                 .collect(),
+            ..Default::default()
         };
         Self {
             port,

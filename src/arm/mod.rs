@@ -12,7 +12,7 @@ mod reconnect;
 
 use std::time::{Duration, Instant};
 
-pub use crate::config::{BusConfig, BusJoint, Protocol};
+pub use crate::config::{BusConfig, BusJoint, Protocol, Transport, WatchdogMode};
 pub use crate::joints::{ArmMode, ArmState, JointCommand, JointState, MAX_JOINTS};
 
 /// Bytes as one string of upper-case hex digit pairs, no separators ("0A1BFF"): the form
@@ -126,7 +126,7 @@ pub enum BusError {
         #[source]
         source: tokio_serial::Error,
     },
-    #[error("serial port {port} disconnected: {reason}")]
+    #[error("bus {port} disconnected: {reason}")]
     Disconnected { port: String, reason: String },
     #[error("I/O on {port}: {source}")]
     Io {
@@ -215,10 +215,11 @@ impl RttRing {
     }
 }
 
-/// Either driver, chosen by `bus.protocol` at run time (the trait's async methods make it
+/// Any driver, chosen by `bus.protocol` and `bus.transport` at run time (the trait's async methods make it
 /// unusable as a trait object; this enum is the dispatch).
 pub enum Driver {
     Bpl(Box<bpl::BplBus>),
+    BplUdp(Box<bpl::BplUdpBus>),
     Dxl(Box<dynamixel::DxlBus>),
 }
 
@@ -226,6 +227,9 @@ impl Driver {
     /// Open the bus `cfg` describes. Opening never moves the arm.
     pub async fn open(cfg: &BusConfig) -> Result<Self, BusError> {
         Ok(match cfg.protocol {
+            Protocol::Bpl if cfg.transport == Transport::Udp => {
+                Driver::BplUdp(Box::new(bpl::BplUdpBus::open(cfg).await?))
+            }
             Protocol::Bpl => Driver::Bpl(Box::new(bpl::BplBus::open(cfg).await?)),
             Protocol::Dxl => Driver::Dxl(Box::new(dynamixel::DxlBus::open(cfg)?)),
         })
@@ -236,42 +240,49 @@ impl ArmBus for Driver {
     async fn identify(&mut self) -> Result<Vec<DeviceInfo>, BusError> {
         match self {
             Driver::Bpl(b) => b.identify().await,
+            Driver::BplUdp(b) => b.identify().await,
             Driver::Dxl(b) => b.identify().await,
         }
     }
     async fn read_state(&mut self, out: &mut ArmState) -> Result<(), BusError> {
         match self {
             Driver::Bpl(b) => b.read_state(out).await,
+            Driver::BplUdp(b) => b.read_state(out).await,
             Driver::Dxl(b) => b.read_state(out).await,
         }
     }
     async fn write(&mut self, commands: &[JointCommand]) -> Result<(), BusError> {
         match self {
             Driver::Bpl(b) => b.write(commands).await,
+            Driver::BplUdp(b) => b.write(commands).await,
             Driver::Dxl(b) => b.write(commands).await,
         }
     }
     async fn set_mode(&mut self, mode: ArmMode) -> Result<(), BusError> {
         match self {
             Driver::Bpl(b) => b.set_mode(mode).await,
+            Driver::BplUdp(b) => b.set_mode(mode).await,
             Driver::Dxl(b) => b.set_mode(mode).await,
         }
     }
     async fn health(&mut self) -> Result<ArmHealth, BusError> {
         match self {
             Driver::Bpl(b) => b.health().await,
+            Driver::BplUdp(b) => b.health().await,
             Driver::Dxl(b) => b.health().await,
         }
     }
     fn command_kinds(&self) -> CommandKinds {
         match self {
             Driver::Bpl(b) => b.command_kinds(),
+            Driver::BplUdp(b) => b.command_kinds(),
             Driver::Dxl(b) => b.command_kinds(),
         }
     }
     fn stats(&self) -> BusStats {
         match self {
             Driver::Bpl(b) => b.stats(),
+            Driver::BplUdp(b) => b.stats(),
             Driver::Dxl(b) => b.stats(),
         }
     }

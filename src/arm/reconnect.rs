@@ -337,6 +337,7 @@ mod tests {
             reply_spin_s: 0.0,
             safe_mode: super::super::ArmMode::Hold,
             joints: Vec::new(),
+            ..Default::default()
         };
         assert_eq!(Reconnect::<u32>::max_of(&cfg), Duration::from_millis(1500));
         cfg.reconnect_backoff_max_s = -1.0;

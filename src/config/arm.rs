@@ -142,6 +142,19 @@ pub struct ArmFile {
     #[serde(default)]
     pub jaw: Option<JawConfig>,
     pub link: Vec<LinkConfig>,
+    /// What this arm's devices can do beyond the common set (all off unless declared).
+    #[serde(default)]
+    pub capabilities: Capabilities,
+}
+
+/// `[capabilities]` of an arm file: features only some arms (or firmware) have.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Capabilities {
+    /// The devices have a torque mode (BPL MODE 0x30 with TORQUE 0x0B in N·m): Bravo MKII
+    /// only, not Alpha nor Bravo MKI.
+    #[serde(default)]
+    pub torque_mode: bool,
 }
 
 fn finite(field: String, v: f64) -> Result<(), FieldError> {

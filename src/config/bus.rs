@@ -17,6 +17,40 @@ pub enum Protocol {
     Dxl,
 }
 
+/// Which wire carries a bus's packets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transport {
+    /// A serial port (`port`, `baud`).
+    #[default]
+    Serial,
+    /// UDP datagrams to `address` from `bind` (BPL only: the Bravo's Ethernet port).
+    Udp,
+}
+
+/// What the BPL driver commands when fresh feedback stops for `watchdog_s`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WatchdogMode {
+    /// MODE 0x1D: the device holds its present position.
+    #[default]
+    PositionHold,
+    /// MODE 0x15: the device drives its velocity to zero.
+    ZeroVelocity,
+}
+
+fn default_baud() -> u32 {
+    115_200
+}
+fn default_bind() -> String {
+    "0.0.0.0:0".into()
+}
+fn default_watchdog_s() -> f64 {
+    0.3
+}
+fn default_lost_after_s() -> f64 {
+    1.0
+}
 fn default_one() -> f64 {
     1.0
 }
@@ -106,9 +140,42 @@ impl BusJoint {
 #[serde(deny_unknown_fields)]
 pub struct BusConfig {
     pub protocol: Protocol,
-    /// Serial device; prefer `/dev/serial/by-id/...`, which survives re-enumeration.
+    /// `serial` (the default) or `udp`.
+    #[serde(default)]
+    pub transport: Transport,
+    /// Serial device; prefer `/dev/serial/by-id/...`, which survives re-enumeration. Serial
+    /// only (required there).
+    #[serde(default)]
     pub port: String,
+    /// Serial only.
+    #[serde(default = "default_baud")]
     pub baud: u32,
+    /// UDP only (required there): the arm's `ip:port`. Site-specific, so there is no default
+    /// (Reach documents 192.168.2.3:6789).
+    #[serde(default)]
+    pub address: Option<String>,
+    /// UDP only: the local address to send from and receive on (`0.0.0.0:0`: any).
+    #[serde(default = "default_bind")]
+    pub bind: String,
+    /// UDP only: no reply at all for this long and the arm counts as lost (a
+    /// [`BusError::Disconnected`](crate::arm::BusError), then the reconnect back-off), s.
+    #[serde(default = "default_lost_after_s")]
+    pub lost_after_s: f64,
+    /// UDP only: no fresh feedback for this long and the driver commands `watchdog_mode`
+    /// instead of the controller's set-points (the arm keeps its last current set-point on a
+    /// silent host), s; 0 disables.
+    #[serde(default = "default_watchdog_s")]
+    pub watchdog_s: f64,
+    #[serde(default)]
+    pub watchdog_mode: WatchdogMode,
+    /// UDP only: ask the force/torque sensor (FORCE_TORQUE 0xD8 from 0x0D) in every cycle's
+    /// datagram.
+    #[serde(default)]
+    pub force_torque: bool,
+    /// Use the devices' torque mode (MODE 0x30, TORQUE 0x0B in N·m) instead of current mode.
+    /// Only where the arm file declares `[capabilities] torque_mode = true` (Bravo MKII).
+    #[serde(default)]
+    pub torque_mode: bool,
     /// RS-485 half duplex: one request in flight at a time, never the broadcast id for reads.
     #[serde(default)]
     pub half_duplex: bool,
@@ -136,14 +203,30 @@ pub struct BusConfig {
     pub joints: Vec<BusJoint>,
 }
 
+impl Default for BusConfig {
+    /// A BPL serial bus with no port and no joints (it fails validation until given them):
+    /// the base for struct literals that set only some fields.
+    fn default() -> Self {
+        Self::new(Protocol::Bpl, "", default_baud())
+    }
+}
+
 impl BusConfig {
     /// A bus with the defaults of a config file that gives only these three keys, and no
     /// joints yet (add them with [`BusConfig::joint`] or by pushing to `joints`).
     pub fn new(protocol: Protocol, port: impl Into<String>, baud: u32) -> Self {
         Self {
             protocol,
+            transport: Transport::Serial,
             port: port.into(),
             baud,
+            address: None,
+            bind: default_bind(),
+            lost_after_s: default_lost_after_s(),
+            watchdog_s: default_watchdog_s(),
+            watchdog_mode: WatchdogMode::PositionHold,
+            torque_mode: false,
+            force_torque: false,
             half_duplex: false,
             read_timeout_s: default_read_timeout_s(),
             reconnect_backoff_max_s: default_backoff_max_s(),
@@ -151,6 +234,50 @@ impl BusConfig {
             reply_spin_s: 0.0,
             safe_mode: default_safe_mode(),
             joints: Vec::new(),
+        }
+    }
+
+    /// A BPL bus over UDP to `address` (`ip:port`), with the defaults of a file that gives
+    /// only `protocol`, `transport` and `address`.
+    pub fn udp(address: impl Into<String>) -> Self {
+        Self {
+            transport: Transport::Udp,
+            address: Some(address.into()),
+            ..Self::new(Protocol::Bpl, "", default_baud())
+        }
+    }
+
+    /// The arm's address of a UDP bus, parsed.
+    pub fn udp_address(&self) -> Result<std::net::SocketAddr, FieldError> {
+        let Some(a) = &self.address else {
+            return Err(FieldError::new(
+                "bus.address",
+                "required with transport = \"udp\" (the arm's ip:port, e.g. 192.168.2.3:6789)",
+            ));
+        };
+        a.parse().map_err(|e| {
+            FieldError::new(
+                "bus.address",
+                format!("{a:?} is not an ip:port ({e}); e.g. 192.168.2.3:6789"),
+            )
+        })
+    }
+
+    /// The local address of a UDP bus, parsed.
+    pub fn udp_bind(&self) -> Result<std::net::SocketAddr, FieldError> {
+        self.bind.parse().map_err(|e| {
+            FieldError::new(
+                "bus.bind",
+                format!("{:?} is not an ip:port ({e}); e.g. 0.0.0.0:0", self.bind),
+            )
+        })
+    }
+
+    /// What errors and logs call this bus: the serial device, or `udp://ip:port`.
+    pub fn endpoint(&self) -> String {
+        match self.transport {
+            Transport::Serial => self.port.clone(),
+            Transport::Udp => format!("udp://{}", self.address.as_deref().unwrap_or("?")),
         }
     }
 
@@ -174,8 +301,70 @@ impl BusConfig {
                 format!("{} joints, at most {MAX_JOINTS}", self.joints.len()),
             ));
         }
-        if self.baud == 0 {
-            return Err(FieldError::new("bus.baud", "must be > 0"));
+        match self.transport {
+            Transport::Serial => {
+                if self.port.is_empty() {
+                    return Err(FieldError::new(
+                        "bus.port",
+                        "required with transport = \"serial\"",
+                    ));
+                }
+                if self.baud == 0 {
+                    return Err(FieldError::new("bus.baud", "must be > 0"));
+                }
+            }
+            Transport::Udp => {
+                if self.protocol != Protocol::Bpl {
+                    return Err(FieldError::new(
+                        "bus.transport",
+                        "\"udp\" is for protocol = \"bpl\" only",
+                    ));
+                }
+                if self.half_duplex {
+                    return Err(FieldError::new(
+                        "bus.half_duplex",
+                        "has no meaning with transport = \"udp\"",
+                    ));
+                }
+                if self.stream_rate_hz != 0.0 {
+                    return Err(FieldError::new(
+                        "bus.stream_rate_hz",
+                        "must be 0 with transport = \"udp\" (every cycle asks for the state)",
+                    ));
+                }
+                let a = self.udp_address()?;
+                if a.port() == 0 || a.ip().is_unspecified() {
+                    return Err(FieldError::new(
+                        "bus.address",
+                        format!("{a} cannot be sent to; e.g. 192.168.2.3:6789"),
+                    ));
+                }
+                let b = self.udp_bind()?;
+                if b.is_ipv4() != a.is_ipv4() {
+                    return Err(FieldError::new(
+                        "bus.bind",
+                        format!("{b} and bus.address {a} are not the same IP version"),
+                    ));
+                }
+            }
+        }
+        if !(self.lost_after_s > 0.0 && self.lost_after_s <= 3600.0) {
+            return Err(FieldError::new(
+                "bus.lost_after_s",
+                format!("must be in (0, 3600], got {}", self.lost_after_s),
+            ));
+        }
+        if !(self.watchdog_s >= 0.0 && self.watchdog_s <= 60.0) {
+            return Err(FieldError::new(
+                "bus.watchdog_s",
+                format!("must be in [0, 60] (0: off), got {}", self.watchdog_s),
+            ));
+        }
+        if self.torque_mode && self.protocol != Protocol::Bpl {
+            return Err(FieldError::new(
+                "bus.torque_mode",
+                "torque mode is a BPL (Bravo MKII) mode",
+            ));
         }
         if !(self.read_timeout_s > 0.0 && self.read_timeout_s.is_finite()) {
             return Err(FieldError::new(
@@ -308,6 +497,66 @@ mod tests {
             let e = c.validate().unwrap_err();
             assert_eq!(e.field, field, "{e:?}");
         }
+    }
+
+    #[test]
+    fn a_udp_bus_from_a_file() {
+        let text = r#"
+            protocol = "bpl"
+            transport = "udp"
+            address = "192.168.2.3:6789"
+            joints = [{ name = "E", device_id = 5 }]
+        "#;
+        let cfg: BusConfig = toml::from_str(text).unwrap();
+        assert_eq!(
+            cfg,
+            BusConfig::udp("192.168.2.3:6789").joint(BusJoint::new("E", 5))
+        );
+        assert_eq!(cfg.validate(), Ok(()));
+        assert_eq!(cfg.bind, "0.0.0.0:0");
+        assert_eq!(cfg.watchdog_s, 0.3);
+        assert_eq!(cfg.watchdog_mode, WatchdogMode::PositionHold);
+        assert!(!cfg.torque_mode);
+        assert_eq!(cfg.endpoint(), "udp://192.168.2.3:6789");
+        let serial: BusConfig = toml::from_str(
+            r#"
+            protocol = "bpl"
+            port = "/dev/ttyUSB0"
+            joints = [{ name = "E", device_id = 5 }]
+        "#,
+        )
+        .unwrap();
+        assert_eq!(serial.transport, Transport::Serial);
+        assert_eq!(serial.baud, 115_200);
+    }
+
+    #[test]
+    fn udp_errors_name_their_field() {
+        let good = BusConfig::udp("127.0.0.1:6789").joint(BusJoint::new("E", 5));
+        assert_eq!(good.validate(), Ok(()));
+        type Edit = fn(&mut BusConfig);
+        let cases: [(&str, Edit); 10] = [
+            ("bus.address", |c| c.address = None),
+            ("bus.address", |c| c.address = Some("192.168.2.3".into())),
+            ("bus.address", |c| c.address = Some("0.0.0.0:6789".into())),
+            ("bus.bind", |c| c.bind = "nowhere".into()),
+            ("bus.bind", |c| c.bind = "[::]:0".into()),
+            ("bus.transport", |c| c.protocol = Protocol::Dxl),
+            ("bus.half_duplex", |c| c.half_duplex = true),
+            ("bus.stream_rate_hz", |c| c.stream_rate_hz = 50.0),
+            ("bus.watchdog_s", |c| c.watchdog_s = -1.0),
+            ("bus.lost_after_s", |c| c.lost_after_s = 0.0),
+        ];
+        for (field, edit) in cases {
+            let mut c = good.clone();
+            edit(&mut c);
+            let e = c.validate().unwrap_err();
+            assert_eq!(e.field, field, "{e:?}");
+        }
+        let mut serial = BusConfig::new(Protocol::Bpl, "", 115200).joint(BusJoint::new("E", 5));
+        assert_eq!(serial.validate().unwrap_err().field, "bus.port");
+        serial.port = "/dev/ttyUSB0".into();
+        assert_eq!(serial.validate(), Ok(()));
     }
 
     #[test]

@@ -47,6 +47,7 @@ packet_ids! {
     VELOCITY = 0x02,
     POSITION = 0x03,
     CURRENT = 0x05,
+    TORQUE = 0x0B,
     INDEXED_RELATIVE_POSITION = 0x0D,
     RELATIVE_POSITION = 0x0E,
     POSITION_LIMITS = 0x10,
@@ -90,6 +91,8 @@ pub enum Mode {
     ZeroVelocity = 0x15,
     PositionHold = 0x1D,
     Passive = 0x26,
+    /// Bravo MKII only.
+    Torque = 0x30,
 }
 
 impl Mode {
@@ -103,6 +106,7 @@ impl Mode {
             0x15 => Mode::ZeroVelocity,
             0x1D => Mode::PositionHold,
             0x26 => Mode::Passive,
+            0x30 => Mode::Torque,
             _ => return None,
         })
     }
@@ -575,6 +579,47 @@ impl Decoder {
             }
         }
     }
+}
+
+/// What [`split_datagram`] found in one datagram besides its good packets.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DatagramTail {
+    /// Good packets handed on.
+    pub packets: usize,
+    /// Frames rejected (CRC or framing), as `dec` also counts them.
+    pub rejected: usize,
+    /// Bytes after the last delimiter: a partial packet, dropped (and counted by `dec` as a
+    /// framing error), never carried into the next datagram.
+    pub truncated: usize,
+}
+
+/// Split one UDP datagram into packets: every good packet goes to `each` in order; junk
+/// between delimiters and bad frames are counted by `dec` and skipped. The datagram stands
+/// alone: `dec` starts empty and a tail without its delimiter is dropped as a framing error,
+/// since a packet never spans two datagrams.
+pub fn split_datagram(
+    dec: &mut Decoder,
+    datagram: &[u8],
+    mut each: impl FnMut(Packet),
+) -> DatagramTail {
+    dec.clear();
+    let mut tail = DatagramTail::default();
+    let mut rest = datagram;
+    while let Some(ev) = dec.next_event(&mut rest) {
+        match ev {
+            Ok(p) => {
+                tail.packets += 1;
+                each(p);
+            }
+            Err(_) => tail.rejected += 1,
+        }
+    }
+    tail.truncated = dec.buffered();
+    if tail.truncated > 0 {
+        dec.framing_errors += 1;
+        dec.clear();
+    }
+    tail
 }
 
 // ---------------------------------------------------------------------------------------------

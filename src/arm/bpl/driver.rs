@@ -35,7 +35,7 @@ pub const FT_DEVICE: u8 = 0x0D;
 pub const POLL_IDS: [PacketId; 3] = [PacketId::POSITION, PacketId::VELOCITY, PacketId::CURRENT];
 
 const MAX_WANTED: usize = 4 * MAX_JOINTS + 1;
-const TX_CAP: usize = 3 * MAX_JOINTS * MAX_WIRE;
+const TX_CAP: usize = 4 * MAX_JOINTS * MAX_WIRE;
 /// Wire bytes of a reply carrying one f32 (raw 8 bytes, COBS 9, delimiter 1).
 const F32_REPLY_WIRE: usize = 10;
 /// The pause between a disconnect and the first reopen attempt (then doubled per failure).
@@ -44,29 +44,29 @@ const FIRST_BACKOFF: Duration = Duration::from_millis(50);
 const FT_MISSES_BEFORE_BACKOFF: u32 = 3;
 const FT_RETRY_EVERY: u32 = 20;
 
-const POS: u8 = 1;
-const VEL: u8 = 2;
-const CUR: u8 = 4;
-const ALL: u8 = POS | VEL | CUR;
+pub(super) const POS: u8 = 1;
+pub(super) const VEL: u8 = 2;
+pub(super) const CUR: u8 = 4;
+pub(super) const ALL: u8 = POS | VEL | CUR;
 
 /// The last values received from one joint, in protocol units.
 #[derive(Debug, Clone, Copy, Default)]
-struct JointCache {
-    position: f32,
-    velocity: f32,
-    current_ma: f32,
+pub(super) struct JointCache {
+    pub(super) position: f32,
+    pub(super) velocity: f32,
+    pub(super) current_ma: f32,
     /// Quantities received since the last `read_state` (POS | VEL | CUR).
-    fresh: u8,
+    pub(super) fresh: u8,
     /// Quantities ever received.
-    ever: u8,
-    stamp: Option<Instant>,
+    pub(super) ever: u8,
+    pub(super) stamp: Option<Instant>,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
-struct HealthCache {
-    temperature_c: Option<f64>,
-    voltage_v: Option<f64>,
-    flags: u32,
+pub(super) struct HealthCache {
+    pub(super) temperature_c: Option<f64>,
+    pub(super) voltage_v: Option<f64>,
+    pub(super) flags: u32,
 }
 
 /// One packet a round of requests waits for.
@@ -98,21 +98,21 @@ pub struct BplBus {
 }
 
 /// Fixed transmit buffer for one burst of packets.
-struct Tx {
+pub(super) struct Tx {
     buf: [u8; TX_CAP],
-    len: usize,
-    frames: u64,
+    pub(super) len: usize,
+    pub(super) frames: u64,
 }
 
 impl Tx {
-    fn new() -> Self {
+    pub(super) fn new() -> Self {
         Self {
             buf: [0; TX_CAP],
             len: 0,
             frames: 0,
         }
     }
-    fn push(
+    pub(super) fn push(
         &mut self,
         f: impl FnOnce(&mut [u8]) -> Result<usize, codec::EncodeError>,
     ) -> Result<(), BusError> {
@@ -122,7 +122,7 @@ impl Tx {
         self.frames += 1;
         Ok(())
     }
-    fn bytes(&self) -> &[u8] {
+    pub(super) fn bytes(&self) -> &[u8] {
         &self.buf[..self.len]
     }
 }
@@ -133,6 +133,12 @@ impl BplBus {
     pub async fn open(cfg: &BusConfig) -> Result<Self, BusError> {
         cfg.validate()
             .map_err(|e| BusError::Config(e.to_string()))?;
+        if cfg.transport != crate::arm::Transport::Serial {
+            return Err(BusError::Config(
+                "bus.transport: the serial BPL driver was given a UDP bus".into(),
+            ));
+        }
+        refuse_torque_mode(cfg)?;
         if cfg.protocol != Protocol::Bpl {
             return Err(BusError::Config(format!(
                 "bus.protocol: {:?} given to the BPL driver",
@@ -533,7 +539,11 @@ impl BplBus {
         Ok(())
     }
 
-    fn command_packet(j: &BusJoint, cmd: JointCommand, tx: &mut Tx) -> Result<(), BusError> {
+    pub(super) fn command_packet(
+        j: &BusJoint,
+        cmd: JointCommand,
+        tx: &mut Tx,
+    ) -> Result<(), BusError> {
         let d = j.device_id;
         let bad = |v: f64| -> Result<(), BusError> {
             if v.is_finite() {
@@ -565,7 +575,7 @@ impl BplBus {
         }
     }
 
-    fn protocol_mode(mode: ArmMode) -> Mode {
+    pub(super) fn protocol_mode(mode: ArmMode) -> Mode {
         match mode {
             // Enabled: hold still until the first command switches the control mode.
             ArmMode::Enabled | ArmMode::Hold => Mode::PositionHold,
@@ -575,14 +585,32 @@ impl BplBus {
     }
 }
 
-fn parse_temperature(data: &[u8]) -> Option<f64> {
+/// Torque mode is declared in the config (and checked against the arm file) but the drivers
+/// command current (mA) only so far: refuse rather than silently send current.
+pub(super) fn refuse_torque_mode(cfg: &BusConfig) -> Result<(), BusError> {
+    if cfg.torque_mode {
+        return Err(BusError::Unsupported {
+            joint: cfg
+                .joints
+                .first()
+                .map(|j| j.name.clone())
+                .unwrap_or_default(),
+            what: "bus.torque_mode (MODE 0x30 / TORQUE 0x0B): not implemented in the BPL \
+                   driver yet; use current mode"
+                .into(),
+        });
+    }
+    Ok(())
+}
+
+pub(super) fn parse_temperature(data: &[u8]) -> Option<f64> {
     match data {
         [c] => Some(*c as f64),
         _ => codec::parse_f32(data).map(|v| v as f64),
     }
 }
 
-fn number_string(p: Option<Packet>) -> Option<String> {
+pub(super) fn number_string(p: Option<Packet>) -> Option<String> {
     p.and_then(|p| codec::parse_number(p.data()))
         .map(|n| n.to_string())
 }

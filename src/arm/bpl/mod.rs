@@ -1,12 +1,14 @@
 //! Reach Robotics serial protocol ("BPL"): Alpha 5, Bravo 5/7.
 //!
 //! [`codec`] is the sans-I/O packet codec; [`driver`] is the [`crate::arm::ArmBus`] on
-//! tokio-serial.
+//! tokio-serial, [`udp`] the same over UDP datagrams (the Bravo's Ethernet port).
 
 pub mod codec;
 pub mod driver;
+pub mod udp;
 
 pub use driver::BplBus;
+pub use udp::BplUdpBus;
 
 use codec::{Decoder, PacketId};
 use serde_json::{json, Value};

@@ -814,6 +814,7 @@ mod tests {
                 direction: 1.0,
                 linear: false,
             }],
+            ..Default::default()
         };
         assert!(matches!(DxlBus::open(&cfg), Err(BusError::Config(_))));
         cfg.protocol = crate::arm::Protocol::Dxl;

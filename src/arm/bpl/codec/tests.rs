@@ -50,6 +50,126 @@ fn position_vector_encode_and_decode() {
     assert_eq!(dec.crc_errors() + dec.framing_errors(), 0);
 }
 
+/// The vectors of protocols.md, "BPL over UDP" (the first three from Reach's own encoder).
+#[test]
+fn udp_section_vectors_encode_and_decode() {
+    let mut out = [0u8; MAX_WIRE];
+    let wire = hex("06 03 60 ff 05 1b 00");
+    let n = encode_request(BROADCAST, &[PacketId::POSITION], &mut out).unwrap();
+    assert_eq!(&out[..n], wire.as_slice());
+    let p = decode_frame(&wire[..wire.len() - 1]).unwrap();
+    assert_eq!(
+        (p.device_id, p.packet_id, p.data()),
+        (0xFF, PacketId::REQUEST, &[0x03][..])
+    );
+
+    let wire = hex("06 d8 60 0d 05 ba 00");
+    let n = encode_request(0x0D, &[PacketId::FORCE_TORQUE], &mut out).unwrap();
+    assert_eq!(&out[..n], wire.as_slice());
+    let p = decode_frame(&wire[..wire.len() - 1]).unwrap();
+    assert_eq!(
+        (p.device_id, p.packet_id, p.data()),
+        (0x0D, PacketId::REQUEST, &[0xD8][..])
+    );
+
+    let wire = hex("09 cd cc 4c 3e 02 02 08 da 00");
+    let n = encode_f32(0x02, PacketId::VELOCITY, 0.2, &mut out).unwrap();
+    assert_eq!(&out[..n], wire.as_slice());
+    let p = decode_frame(&wire[..wire.len() - 1]).unwrap();
+    assert_eq!(
+        (p.device_id, p.packet_id, p.f32()),
+        (0x02, PacketId::VELOCITY, Some(0.2))
+    );
+
+    let wire = hex("09 cd cc cc 3d 03 02 08 e3 00");
+    let n = encode_f32(0x02, PacketId::POSITION, 0.1, &mut out).unwrap();
+    assert_eq!(&out[..n], wire.as_slice());
+    let p = decode_frame(&wire[..wire.len() - 1]).unwrap();
+    assert_eq!(
+        (p.device_id, p.packet_id, p.f32()),
+        (0x02, PacketId::POSITION, Some(0.1))
+    );
+}
+
+fn split(dec: &mut Decoder, datagram: &[u8]) -> (Vec<Packet>, DatagramTail) {
+    let mut got = Vec::new();
+    let tail = split_datagram(dec, datagram, |p| got.push(p));
+    (got, tail)
+}
+
+#[test]
+fn a_datagram_of_several_packets_and_one_of_one() {
+    let a = hex("09 cd cc 4c 3e 02 02 08 da 00");
+    let b = hex("09 cd cc cc 3d 03 02 08 e3 00");
+    let c = hex("06 03 60 ff 05 1b 00");
+    let mut dec = Decoder::new();
+    let many: Vec<u8> = [a.clone(), b.clone(), c.clone()].concat();
+    let (got, tail) = split(&mut dec, &many);
+    let ids: Vec<_> = got.iter().map(|p| p.packet_id).collect();
+    assert_eq!(
+        ids,
+        [PacketId::VELOCITY, PacketId::POSITION, PacketId::REQUEST]
+    );
+    assert_eq!(
+        tail,
+        DatagramTail {
+            packets: 3,
+            rejected: 0,
+            truncated: 0
+        }
+    );
+    let (got, tail) = split(&mut dec, &b);
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].f32(), Some(0.1));
+    assert_eq!(tail.packets, 1);
+    assert_eq!(dec.crc_errors() + dec.framing_errors(), 0);
+}
+
+#[test]
+fn garbage_between_packets_yields_exactly_the_good_packets() {
+    let a = hex("09 cd cc 4c 3e 02 02 08 da 00");
+    let b = hex("09 cd cc cc 3d 03 02 08 e3 00");
+    let mut bad_crc = b.clone();
+    bad_crc[8] ^= 0x01;
+    let datagram: Vec<u8> = [
+        hex("13 37 42 00"), // junk ending in a delimiter
+        a.clone(),
+        hex("00 00"), // idle delimiters
+        bad_crc,
+        hex("ff fe fd"), // junk glued to the front of the next frame
+        b.clone(),
+        hex("05 01 02"), // a partial packet at the end
+    ]
+    .concat();
+    let mut dec = Decoder::new();
+    let (got, tail) = split(&mut dec, &datagram);
+    let vals: Vec<_> = got.iter().map(|p| (p.packet_id, p.f32())).collect();
+    assert_eq!(
+        vals,
+        [
+            (PacketId::VELOCITY, Some(0.2)),
+            (PacketId::POSITION, Some(0.1))
+        ]
+    );
+    assert_eq!(tail.truncated, 3);
+    assert!(tail.rejected >= 3, "{tail:?}");
+    assert!(dec.crc_errors() >= 1);
+    // The partial tail is not carried over: the rest of its packet in the next datagram is
+    // junk on its own, and a good packet after it still comes out.
+    let rest: Vec<u8> = [hex("03 60 ff 05 1b 00"), a].concat();
+    let (got, tail) = split(&mut dec, &rest);
+    assert_eq!(got.len(), 1, "{got:?}");
+    assert_eq!(got[0].packet_id, PacketId::VELOCITY);
+    assert_eq!(tail.truncated, 0);
+}
+
+#[test]
+fn torque_mode_and_packet_are_named() {
+    assert_eq!(Mode::from_u8(0x30), Some(Mode::Torque));
+    assert_eq!(PacketId::TORQUE.name(), Some("TORQUE"));
+    assert_eq!(PacketId(0x0B), PacketId::TORQUE);
+}
+
 #[test]
 fn request_vector_encode_and_decode() {
     let wire = hex("06 03 60 01 05 52 00");
