@@ -47,7 +47,8 @@ fn config(path: &std::path::Path, stream_hz: f64) -> BusConfig {
                 linear: id == 1,
             })
             .collect(),
-    }..Default::default()
+        ..Default::default()
+    }
 }
 
 struct Run {

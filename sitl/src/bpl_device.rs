@@ -15,12 +15,21 @@
 //! is written when its last byte would have left. All times are absolute deadlines on those
 //! two clocks, so sleep error never accumulates.
 //!
+//! Over UDP ([`BplUdpServer`], the Bravo's Ethernet port) the same devices answer datagrams:
+//! each received datagram is split on its delimiters on its own (a partial packet is dropped),
+//! and every reply goes back to the sender's address in a datagram of its own, as a real arm
+//! appears to send them. There is no wire time there; instead a turnaround model
+//! ([`BplEmulator::with_udp_turnaround`], default [`UDP_TURNAROUND`]) makes the replies to the
+//! requests of one datagram ready that long after it arrived, one datagram after the other,
+//! which caps a lock-step host at about 400 cycles/s as measured on real arms.
+//!
 //! Faults come from [`WireFaults`] (shared, changeable while serving) with a seeded ChaCha RNG,
 //! so a run is deterministic for a given seed and input.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::future::Future;
 use std::io;
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -31,6 +40,7 @@ use mavarm::arm::bpl::codec::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::UdpSocket;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use tokio::time::Instant;
@@ -44,6 +54,11 @@ pub const FT_DEVICE: u8 = 0x0D;
 pub const MODEL_NUMBER: u32 = 5005;
 /// SOFTWARE_VERSION every emulated device reports.
 pub const SOFTWARE_VERSION: [u8; 3] = [1, 12, 5];
+
+/// Where `mavarm-sitl` serves BPL over UDP unless told otherwise (Reach arms use port 6789).
+pub const UDP_DEFAULT_ADDR: &str = "127.0.0.1:6789";
+/// The default turnaround of one request datagram over UDP (about 400 cycles/s lock-step).
+pub const UDP_TURNAROUND: Duration = Duration::from_micros(2500);
 
 /// SERIAL_NUMBER the emulated device `id` reports.
 pub fn serial_number_of(id: u8) -> u32 {
@@ -68,6 +83,13 @@ pub struct EmuStats {
     /// Bytes received and sent.
     pub bytes_received: u64,
     pub bytes_sent: u64,
+    /// UDP: datagrams received and sent.
+    pub datagrams_received: u64,
+    pub datagrams_sent: u64,
+    /// When the latest packet that commands (POSITION, VELOCITY, CURRENT, MODE) arrived.
+    pub last_command_at: Option<std::time::Instant>,
+    /// The value of the latest MODE packet received.
+    pub last_mode: Option<u8>,
 }
 
 /// Protocol-side state of one emulated device.
@@ -123,6 +145,17 @@ pub struct BplEmulator {
     rx_queue: VecDeque<(Instant, Packet)>,
     tx_queue: VecDeque<Outgoing>,
     next_status: Instant,
+    /// Serving UDP: no wire time, the turnaround model instead.
+    on_udp: bool,
+    udp_turnaround: Duration,
+    /// When the replies of the latest request datagram are ready.
+    cycle_clock: Instant,
+}
+
+/// Where due frames go.
+enum Sink<'a> {
+    Pty(&'a mut PtyMaster),
+    Udp(&'a UdpSocket, Option<SocketAddr>),
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -151,7 +184,17 @@ impl BplEmulator {
             rx_queue: VecDeque::new(),
             tx_queue: VecDeque::new(),
             next_status: now + Duration::from_secs(1),
+            on_udp: false,
+            udp_turnaround: UDP_TURNAROUND,
+            cycle_clock: now,
         }
+    }
+
+    /// Over UDP, the replies to one datagram's requests are ready `t` after it arrived (and
+    /// after the previous datagram's); zero turns the model off.
+    pub fn with_udp_turnaround(mut self, t: Duration) -> Self {
+        self.udp_turnaround = t;
+        self
     }
 
     /// RS-485: one shared line; a reply starts `turnaround` after the request's last byte and
@@ -189,7 +232,101 @@ impl BplEmulator {
     }
 
     fn wire(&self, bytes: usize) -> Duration {
+        if self.on_udp {
+            return Duration::ZERO;
+        }
         Duration::from_secs_f64(codec::wire_time_s(bytes, self.baud))
+    }
+
+    fn reset_clocks(&mut self) {
+        let now = Instant::now();
+        self.rx_clock = now;
+        self.tx_clock = now;
+        self.cycle_clock = now;
+        self.decoder.clear();
+        self.rx_queue.clear();
+        self.tx_queue.clear();
+    }
+
+    /// Serve datagrams on `sock` until it fails or `stop` completes. Replies go to the
+    /// address the latest datagram came from.
+    pub async fn serve_udp_until<F: Future<Output = ()>>(
+        &mut self,
+        sock: &UdpSocket,
+        stop: F,
+    ) -> io::Result<()> {
+        tokio::pin!(stop);
+        self.on_udp = true;
+        self.reset_clocks();
+        let mut peer: Option<SocketAddr> = None;
+        let mut buf = [0u8; 2048];
+        let r = loop {
+            let wake = self.next_event();
+            let precise = self.precise;
+            tokio::select! {
+                biased;
+                _ = &mut stop => break Ok(()),
+                _ = wait_until(wake, precise) => {
+                    if let Err(e) = self.run_due(&mut Sink::Udp(sock, peer)).await {
+                        break Err(e);
+                    }
+                }
+                r = sock.recv_from(&mut buf) => match r {
+                    Ok((n, from)) => {
+                        peer = Some(from);
+                        self.on_datagram(&buf[..n], Instant::now());
+                    }
+                    // A reply to a host that went away bounces back as ICMP: not ours to mind.
+                    Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {}
+                    Err(e) => break Err(e),
+                },
+            }
+        };
+        self.on_udp = false;
+        r
+    }
+
+    /// One datagram from the host: split on its own; commands act at once, requests are
+    /// answered after the turnaround.
+    fn on_datagram(&mut self, bytes: &[u8], now: Instant) {
+        let mut got: Vec<Packet> = Vec::new();
+        codec::split_datagram(&mut self.decoder, bytes, |p| got.push(p));
+        let ready = if got.iter().any(|p| p.packet_id == PacketId::REQUEST) {
+            let r = self.cycle_clock.max(now) + self.udp_turnaround;
+            self.cycle_clock = r;
+            r
+        } else {
+            now
+        };
+        let commands = got.iter().any(|p| {
+            matches!(
+                p.packet_id,
+                PacketId::POSITION | PacketId::VELOCITY | PacketId::CURRENT | PacketId::MODE
+            )
+        });
+        {
+            let mut s = lock(&self.stats);
+            s.datagrams_received += 1;
+            s.bytes_received += bytes.len() as u64;
+            s.crc_errors = self.decoder.crc_errors();
+            s.framing_errors = self.decoder.framing_errors();
+            if commands {
+                s.last_command_at = Some(now.into_std());
+            }
+        }
+        for p in got {
+            let due = if p.packet_id == PacketId::REQUEST {
+                ready
+            } else {
+                now
+            };
+            let at = self
+                .rx_queue
+                .iter()
+                .rposition(|(d, _)| *d <= due)
+                .map_or(0, |i| i + 1);
+            self.rx_queue.insert(at, (due, p));
+        }
     }
 
     /// Serve until the master fails or `stop` completes; gives the master back so that the
@@ -200,12 +337,7 @@ impl BplEmulator {
         stop: F,
     ) -> io::Result<PtyMaster> {
         tokio::pin!(stop);
-        let now = Instant::now();
-        self.rx_clock = now;
-        self.tx_clock = now;
-        self.decoder.clear();
-        self.rx_queue.clear();
-        self.tx_queue.clear();
+        self.reset_clocks();
         let mut buf = [0u8; 1024];
         loop {
             let wake = self.next_event();
@@ -214,7 +346,7 @@ impl BplEmulator {
                 biased;
                 _ = &mut stop => return Ok(master),
                 _ = wait_until(wake, precise) => {
-                    self.run_due(&mut master).await?;
+                    self.run_due(&mut Sink::Pty(&mut master)).await?;
                 }
                 r = master.read(&mut buf) => {
                     let n = r?;
@@ -270,16 +402,38 @@ impl BplEmulator {
     }
 
     /// Handle everything due by now, in time order.
-    async fn run_due(&mut self, master: &mut PtyMaster) -> io::Result<()> {
+    async fn run_due(&mut self, sink: &mut Sink<'_>) -> io::Result<()> {
         loop {
             let now = Instant::now();
             if let Some(o) = self.tx_queue.front() {
                 if o.due <= now {
                     if let Some(o) = self.tx_queue.pop_front() {
-                        AsyncWriteExt::write_all(master, &o.bytes[..o.len]).await?;
+                        let sent = match sink {
+                            Sink::Pty(master) => {
+                                AsyncWriteExt::write_all(*master, &o.bytes[..o.len]).await?;
+                                true
+                            }
+                            Sink::Udp(sock, Some(peer)) => {
+                                match sock.send_to(&o.bytes[..o.len], *peer).await {
+                                    Ok(_) => true,
+                                    Err(e) => {
+                                        log::debug!("BPL/UDP reply to {peer} not sent: {e}");
+                                        false
+                                    }
+                                }
+                            }
+                            Sink::Udp(_, None) => false,
+                        };
                         let mut s = lock(&self.stats);
-                        s.frames_sent += 1;
-                        s.bytes_sent += o.len as u64;
+                        if sent {
+                            s.frames_sent += 1;
+                            s.bytes_sent += o.len as u64;
+                            if matches!(sink, Sink::Udp(..)) {
+                                s.datagrams_sent += 1;
+                            }
+                        } else {
+                            s.dropped += 1;
+                        }
                     }
                     continue;
                 }
@@ -365,6 +519,9 @@ impl BplEmulator {
                 }
             }
             PacketId::MODE => {
+                if let Some(&b) = data.first() {
+                    lock(&self.stats).last_mode = Some(b);
+                }
                 if let Some(m) = data.first().and_then(|b| Mode::from_u8(*b)) {
                     state.mode = m;
                     let mut arm = lock(&self.arm);
@@ -374,7 +531,8 @@ impl BplEmulator {
                             Mode::ZeroVelocity | Mode::PositionHold => DeviceMode::Hold,
                             Mode::Position => DeviceMode::Position(d.position),
                             Mode::Velocity => DeviceMode::Velocity(0.0),
-                            Mode::Current => DeviceMode::Current(0.0),
+                            // No torque-mode plant: the emulated devices have none.
+                            Mode::Current | Mode::Torque => DeviceMode::Current(0.0),
                         };
                     }
                 }
@@ -710,6 +868,93 @@ impl BplLink {
         self.idle
             .take()
             .ok_or_else(|| io::Error::other("BPL emulator task lost"))
+    }
+}
+
+type ServedUdp = (BplEmulator, io::Result<()>);
+
+/// A [`BplEmulator`] answering UDP datagrams on one address (the arm's Ethernet port), which
+/// can stop answering (the socket closed: the host sees ICMP port unreachable) and restart.
+pub struct BplUdpServer {
+    addr: SocketAddr,
+    task: Option<(oneshot::Sender<()>, JoinHandle<ServedUdp>)>,
+    idle: Option<BplEmulator>,
+    faults: Arc<Mutex<WireFaults>>,
+    stats: Arc<Mutex<EmuStats>>,
+}
+
+impl BplUdpServer {
+    /// Bind `addr` (port 0: any free port; see [`BplUdpServer::addr`]) and start serving.
+    /// Must be called inside a tokio runtime.
+    pub async fn start(addr: SocketAddr, emulator: BplEmulator) -> io::Result<Self> {
+        let sock = UdpSocket::bind(addr).await?;
+        let mut me = Self {
+            addr: sock.local_addr()?,
+            task: None,
+            faults: emulator.faults(),
+            stats: emulator.stats_handle(),
+            idle: Some(emulator),
+        };
+        me.spawn(sock);
+        Ok(me)
+    }
+
+    fn spawn(&mut self, sock: UdpSocket) {
+        let Some(mut emu) = self.idle.take() else {
+            return;
+        };
+        let (tx, rx) = oneshot::channel();
+        let h = tokio::spawn(async move {
+            let r = emu
+                .serve_udp_until(&sock, async {
+                    let _ = rx.await;
+                })
+                .await;
+            (emu, r)
+        });
+        self.task = Some((tx, h));
+    }
+
+    /// The address hosts send to.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    pub fn faults(&self) -> Arc<Mutex<WireFaults>> {
+        self.faults.clone()
+    }
+
+    pub fn stats(&self) -> EmuStats {
+        *lock(&self.stats)
+    }
+
+    /// Stop serving and close the socket (the arm powered off).
+    pub async fn halt(&mut self) -> io::Result<()> {
+        let Some((stop, h)) = self.task.take() else {
+            return Ok(());
+        };
+        let _ = stop.send(());
+        let (emu, r) = h.await.map_err(io::Error::other)?;
+        self.idle = Some(emu);
+        r
+    }
+
+    /// Bind the same address again and serve it with the same emulator state.
+    pub async fn restart(&mut self) -> io::Result<()> {
+        if self.task.is_some() {
+            return Ok(());
+        }
+        let sock = UdpSocket::bind(self.addr).await?;
+        self.spawn(sock);
+        Ok(())
+    }
+
+    /// Stop serving and give the emulator back.
+    pub async fn stop(mut self) -> io::Result<BplEmulator> {
+        self.halt().await?;
+        self.idle
+            .take()
+            .ok_or_else(|| io::Error::other("BPL UDP emulator task lost"))
     }
 }
 

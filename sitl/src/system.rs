@@ -336,7 +336,8 @@ impl SimSystem {
             reply_spin_s: 0.0,
             safe_mode: mavarm::arm::ArmMode::Hold,
             joints,
-        }..Default::default()
+            ..Default::default()
+        }
     }
 
     /// Simulated time now, s.

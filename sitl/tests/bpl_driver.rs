@@ -67,7 +67,8 @@ fn config(path: &std::path::Path) -> BusConfig {
             j("B", 2, false),
             j("jaw", 1, true),
         ],
-    }..Default::default()
+        ..Default::default()
+    }
 }
 
 fn start(name: &str, arm: &SharedArm, emu: impl FnOnce(BplEmulator) -> BplEmulator) -> BplLink {

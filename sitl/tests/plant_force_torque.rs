@@ -239,7 +239,8 @@ fn bravo_bus(path: &std::path::Path) -> BusConfig {
             .zip([7u8, 6, 5, 4, 3, 2])
             .map(|(n, id)| j(n, id, false))
             .collect(),
-    }..Default::default()
+        ..Default::default()
+    }
 }
 
 /// The driver asks device 0x0D for FORCE_TORQUE over the pty and gets the plant's reading.

@@ -160,6 +160,24 @@ impl BplUdpBus {
         self.link.is_open()
     }
 
+    /// Wait for the replies to the request in flight until every joint is fresh or
+    /// `read_timeout_s` after it was sent (a lock-step host, a benchmark; a control loop on
+    /// its own clock just reads). Returns whether every joint is fresh.
+    pub async fn settle(&mut self) -> Result<bool, BusError> {
+        if let Some(sent) = self.in_flight {
+            self.recv_until(sent + self.timeout(), Self::all_fresh)
+                .await?;
+            if self.all_fresh() {
+                let last = self.joints[..self.n()].iter().filter_map(|c| c.stamp).max();
+                if let Some(t) = last {
+                    self.rtt
+                        .push(t.saturating_duration_since(sent).as_secs_f64());
+                }
+            }
+        }
+        Ok(self.all_fresh())
+    }
+
     /// True while the watchdog has replaced the set-points by the safe mode.
     pub fn watchdog_tripped(&self) -> bool {
         self.tripped.is_some()
