@@ -9,8 +9,7 @@ use std::time::Duration;
 use mavarm::arm::bpl::codec::{self, Decoder, PacketId, MAX_WIRE};
 use mavarm::arm::bpl::BplUdpBus;
 use mavarm::arm::{
-    ArmBus, ArmMode, ArmState, BusConfig, BusError, BusJoint, Driver, JointCommand,
-    WatchdogMode,
+    ArmBus, ArmMode, ArmState, BusConfig, BusError, BusJoint, Driver, JointCommand, WatchdogMode,
 };
 use mavarm_sitl::bpl_device::{BplEmulator, BplUdpServer};
 use mavarm_sitl::io::{DeviceMode, SharedArm, SimArm, SimDevice, WireFaults};
@@ -105,7 +104,10 @@ async fn reads_positions_velocities_currents_and_force_torque() {
     let infos = timeout(T, bus.identify()).await.unwrap().unwrap();
     assert_eq!(infos.len(), 7);
     for i in &infos {
-        assert_eq!(i.serial_number.as_deref(), Some(&*(40_000 + i.device_id as u32).to_string()));
+        assert_eq!(
+            i.serial_number.as_deref(),
+            Some(&*(40_000 + i.device_id as u32).to_string())
+        );
         assert_eq!(i.firmware.as_deref(), Some("1.12.5"));
     }
     // The F/T sensor rides in every cycle's datagram with bus.force_torque.
@@ -138,7 +140,10 @@ async fn commands_and_the_request_share_one_datagram_per_cycle() {
     let arm = bravo7(false);
     let server = serve(&arm, WireFaults::default()).await;
     let mut bus = open(&config(server.addr())).await;
-    timeout(T, bus.set_mode(ArmMode::Enabled)).await.unwrap().unwrap();
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
     // A lock-step read: the emulator has handled the MODE packets by its end.
     read(&mut bus).await;
     let before = server.stats();
@@ -185,8 +190,14 @@ fn all_replies(garbage: bool) -> Vec<u8> {
             out.extend_from_slice(&[0x42, 0x17, 0x99, 0x00]);
         }
         for (pid, v) in [
-            (PacketId::POSITION, if id == 1 { 25.0 } else { 0.1 * id as f32 }),
-            (PacketId::VELOCITY, if id == 1 { 4.0 } else { -0.01 * id as f32 }),
+            (
+                PacketId::POSITION,
+                if id == 1 { 25.0 } else { 0.1 * id as f32 },
+            ),
+            (
+                PacketId::VELOCITY,
+                if id == 1 { 4.0 } else { -0.01 * id as f32 },
+            ),
             (PacketId::CURRENT, 250.0 * id as f32),
         ] {
             let n = codec::encode_f32(id, pid, v, &mut b).unwrap();
@@ -285,13 +296,19 @@ async fn silent_arm_goes_to(mode: WatchdogMode, byte: u8) {
     cfg.read_timeout_s = 0.05;
     cfg.lost_after_s = 1.5;
     let mut bus = open(&cfg).await;
-    timeout(T, bus.set_mode(ArmMode::Enabled)).await.unwrap().unwrap();
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
     let cmds = [JointCommand::Current(0.3); 7];
     timeout(T, bus.write(&cmds)).await.unwrap().unwrap();
     assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
     let s = read(&mut bus).await;
     assert!(s.all_fresh());
-    assert_eq!(arm.lock().unwrap().device(4).unwrap().mode, DeviceMode::Current(0.3));
+    assert_eq!(
+        arm.lock().unwrap().device(4).unwrap().mode,
+        DeviceMode::Current(0.3)
+    );
     // The arm still listens but stops answering.
     server.faults().lock().unwrap().drop_reply_rate = 1.0;
     let t0 = tokio::time::Instant::now();
@@ -324,11 +341,19 @@ async fn silent_arm_goes_to(mode: WatchdogMode, byte: u8) {
     // The emulator saw the safe mode; the devices hold.
     assert_eq!(server.stats().last_mode, Some(byte));
     for id in IDS {
-        assert_eq!(arm.lock().unwrap().device(id).unwrap().mode, DeviceMode::Hold, "{id}");
+        assert_eq!(
+            arm.lock().unwrap().device(id).unwrap().mode,
+            DeviceMode::Hold,
+            "{id}"
+        );
     }
     // And no reply for lost_after_s is a lost arm.
     assert!(matches!(lost, BusError::Disconnected { .. }), "{lost:?}");
-    assert!(t0.elapsed() >= Duration::from_millis(1400), "{:?}", t0.elapsed());
+    assert!(
+        t0.elapsed() >= Duration::from_millis(1400),
+        "{:?}",
+        t0.elapsed()
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -395,7 +420,10 @@ async fn the_turnaround_model_paces_lock_step_cycles() {
     }
     // 10 cycles at 20 ms each: at least 200 ms, far less than 5x that.
     let e = t0.elapsed();
-    assert!(e >= Duration::from_millis(195) && e < Duration::from_millis(1000), "{e:?}");
+    assert!(
+        e >= Duration::from_millis(195) && e < Duration::from_millis(1000),
+        "{e:?}"
+    );
 }
 
 #[tokio::test]

@@ -531,6 +531,39 @@ mod tests {
     }
 
     #[test]
+    fn the_udp_example_configs_load() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let c = crate::config::Config::load(&dir.join("sitl-udp.toml")).unwrap();
+        assert_eq!(c.bus.transport, Transport::Udp);
+        assert_eq!(c.bus.udp_address().unwrap().port(), 6789);
+        assert!(c.bus.force_torque);
+        let c = crate::config::Config::load(&dir.join("sitl.toml")).unwrap();
+        assert_eq!(c.bus.transport, Transport::Serial);
+        // Torque mode is refused for an arm that does not declare it.
+        let text = std::fs::read_to_string(dir.join("sitl-udp.toml"))
+            .unwrap()
+            .replace(
+                "force_torque = true",
+                "force_torque = true\ntorque_mode = true",
+            );
+        let tmp = std::env::temp_dir().join(format!("mavarm-torque-{}.toml", std::process::id()));
+        std::fs::write(
+            &tmp,
+            text.replace(
+                "\"arms/bravo7.toml\"",
+                &format!("{:?}", dir.join("arms/bravo7.toml")),
+            ),
+        )
+        .unwrap();
+        let e = crate::config::Config::load(&tmp).unwrap_err().to_string();
+        let _ = std::fs::remove_file(&tmp);
+        assert!(
+            e.contains("bus.torque_mode") && e.contains("capabilities"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn udp_errors_name_their_field() {
         let good = BusConfig::udp("127.0.0.1:6789").joint(BusJoint::new("E", 5));
         assert_eq!(good.validate(), Ok(()));
