@@ -190,6 +190,12 @@ impl BplEmulator {
         }
     }
 
+    /// Share `faults` with another emulator of the same arm (the pty and the UDP port).
+    pub fn with_faults_handle(mut self, faults: Arc<Mutex<WireFaults>>) -> Self {
+        self.faults = faults;
+        self
+    }
+
     /// Over UDP, the replies to one datagram's requests are ready `t` after it arrived (and
     /// after the previous datagram's); zero turns the model off.
     pub fn with_udp_turnaround(mut self, t: Duration) -> Self {

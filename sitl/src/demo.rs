@@ -316,6 +316,7 @@ pub async fn run(
             hub,
             baud,
             start_holding: true,
+            bpl_udp: None,
         },
     )
     .await?;

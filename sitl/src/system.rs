@@ -16,7 +16,7 @@ use mavarm::config::{to_model, ArmFile};
 use mavarm::model::MAX_DOF;
 
 use crate::autopilot::{Autopilot, AutopilotConfig, Clock, MonotonicClock};
-use crate::bpl_device::{BplEmulator, BplLink};
+use crate::bpl_device::{BplEmulator, BplLink, BplUdpServer};
 use crate::dxl_device::DxlEmulator;
 use crate::hub::{Hub, HubConfig};
 use crate::io::{DeviceMode, SharedArm, WireFaults};
@@ -99,6 +99,9 @@ pub struct SystemOptions {
     pub baud: u32,
     /// Devices start in their hold mode (as a powered arm does) rather than off.
     pub start_holding: bool,
+    /// BPL only: also answer BPL over UDP on this address (the Bravo's Ethernet port; port 0:
+    /// any free one), with the same devices and wire faults as the pty.
+    pub bpl_udp: Option<std::net::SocketAddr>,
 }
 
 /// A running simulated vehicle + arm.
@@ -114,6 +117,8 @@ pub struct SimSystem {
     pub note: SharedNote,
     pub link: PathBuf,
     pub baud: u32,
+    /// Where the arm answers BPL over UDP, when asked to.
+    pub bpl_udp: Option<std::net::SocketAddr>,
     samples: Arc<Mutex<Vec<ReportSample>>>,
     stop: Arc<AtomicBool>,
     physics: Option<std::thread::JoinHandle<Result<Truth, crate::plant::PlantError>>>,
@@ -174,6 +179,7 @@ impl SimSystem {
             path: opts.link.display().to_string(),
             source,
         };
+        let mut bpl_udp = None;
         let serial = match scenario.protocol {
             Protocol::Bpl => {
                 // tokio timers pace the wire (1 ms resolution): spinning for the last
@@ -182,6 +188,23 @@ impl SimSystem {
                     BplEmulator::new(arm.clone(), opts.baud, wire, seed).with_precise_timing(false);
                 let mut link = BplLink::start(&opts.link, emu).map_err(pty_err)?;
                 *lock(&serial_faults) = Some(link.faults());
+                let udp_server = match opts.bpl_udp {
+                    Some(addr) => {
+                        let emu =
+                            BplEmulator::new(arm.clone(), opts.baud, WireFaults::default(), seed)
+                                .with_faults_handle(link.faults())
+                                .with_precise_timing(false);
+                        let server = BplUdpServer::start(addr, emu).await.map_err(|source| {
+                            SystemError::Pty {
+                                path: format!("udp {addr}"),
+                                source,
+                            }
+                        })?;
+                        bpl_udp = Some(server.addr());
+                        Some(server)
+                    }
+                    None => None,
+                };
                 let events: Vec<_> = scenario
                     .wire_events()
                     .filter(|e| e.kind == FaultKind::Unplug)
@@ -202,7 +225,8 @@ impl SimSystem {
                             let _ = link.replug();
                         }
                     }
-                    // keep the device alive for the rest of the run
+                    // keep the devices alive for the rest of the run
+                    let _keep = udp_server;
                     std::future::pending::<()>().await;
                 })
             }
@@ -289,6 +313,7 @@ impl SimSystem {
             note,
             link: opts.link,
             baud: opts.baud,
+            bpl_udp,
             samples,
             stop,
             physics: Some(physics),
@@ -338,6 +363,25 @@ impl SimSystem {
             joints,
             ..Default::default()
         }
+    }
+
+    /// The bus configuration of a controller reaching this arm over UDP (None unless the
+    /// system was started with `bpl_udp`).
+    pub fn bus_config_udp(&self) -> Option<BusConfig> {
+        let addr = self.bpl_udp?;
+        let serial = self.bus_config();
+        let mut c = BusConfig::udp(addr.to_string());
+        c.bind = if addr.is_ipv4() {
+            "0.0.0.0:0"
+        } else {
+            "[::]:0"
+        }
+        .into();
+        c.read_timeout_s = 0.01;
+        c.reconnect_backoff_max_s = 0.5;
+        c.force_torque = true;
+        c.joints = serial.joints;
+        Some(c)
     }
 
     /// Simulated time now, s.

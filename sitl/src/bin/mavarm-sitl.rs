@@ -59,6 +59,9 @@ enum Command {
         /// Serial speed of the emulated arm.
         #[arg(long, default_value_t = 115_200)]
         baud: u32,
+        /// BPL arms also answer over UDP here (the Ethernet port; config/sitl-udp.toml).
+        #[arg(long, default_value = mavarm_sitl::bpl_device::UDP_DEFAULT_ADDR)]
+        bpl_udp: std::net::SocketAddr,
     },
     /// The whole system in one process: the simulator, and a controller that reaches it through
     /// the real serial protocol and real MAVLink; runs the scenario and writes a report.
@@ -115,6 +118,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             udp,
             tcp,
             baud,
+            bpl_udp,
         } => {
             let (scn, arm_file) = load(&scenario, arm, protocol)?;
             let sys = SimSystem::start(
@@ -129,6 +133,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     },
                     baud,
                     start_holding: true,
+                    bpl_udp: Some(bpl_udp),
                 },
             )
             .await?;
@@ -138,6 +143,11 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                 sys.scenario.protocol,
                 link.display()
             );
+            if let Some(a) = sys.bpl_udp {
+                println!(
+                    "arm over UDP: BPL datagrams on {a} (config/sitl-udp.toml describes that bus)"
+                );
+            }
             println!("vehicle: MAVLink UDP {udp} (ground stations), TCP {tcp} (components)");
             println!(
                 "controller: connect one to the arm link above (config/sitl.toml describes that bus); Ctrl-C stops the simulator"

@@ -16,10 +16,10 @@
 //! The watchdog: while the arm is enabled, when no joint has been refreshed for `watchdog_s`
 //! the driver sends `watchdog_mode` (position hold or zero velocity) to every joint in place
 //! of the controller's set-points (the arm would otherwise keep its last current set-point),
-//! until fresh feedback returns. No reply at all for `lost_after_s`, an ICMP unreachable
-//! (`ECONNREFUSED`) or a send error is a lost arm: [`BusError::Disconnected`], then the
-//! reconnect back-off the serial drivers use; a reopen counts only when the arm answers a
-//! probe REQUEST within `read_timeout_s`.
+//! until fresh feedback returns. No reply at all for `lost_after_s` after a send, an ICMP
+//! unreachable (`ECONNREFUSED`) or a send error is a lost arm: [`BusError::Disconnected`],
+//! then the reconnect back-off the serial drivers use; a reopen counts only when the arm
+//! answers a probe REQUEST within `read_timeout_s`.
 
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -67,8 +67,8 @@ pub struct BplUdpBus {
     mode: Option<ArmMode>,
     /// When the cycle request now in flight was sent (None: nothing written since the read).
     in_flight: Option<Instant>,
-    /// The last datagram received, or the moment the socket was (re)opened.
-    last_rx: Instant,
+    /// The first send not yet followed by any reply (None: every send was answered).
+    unanswered_since: Option<Instant>,
     /// The moment the arm was last enabled (the watchdog's reference before any reply).
     enabled_at: Instant,
     /// The watchdog holds the arm (and when it last sent its MODE packets).
@@ -141,7 +141,7 @@ impl BplUdpBus {
             rtt: RttRing::new(),
             mode: None,
             in_flight: None,
-            last_rx: now,
+            unanswered_since: None,
             enabled_at: now,
             tripped: None,
         })
@@ -220,7 +220,7 @@ impl BplUdpBus {
         let probe = self.probe().await;
         let reopened = self.link.ensure(Instant::now(), || probe)?;
         if reopened {
-            self.last_rx = Instant::now();
+            self.unanswered_since = None;
             self.in_flight = None;
         }
         Ok(())
@@ -277,6 +277,7 @@ impl BplUdpBus {
         match sock.send(tx.bytes()).await {
             Ok(_) => {
                 self.stats.frames_sent += tx.frames;
+                self.unanswered_since.get_or_insert_with(Instant::now);
                 Ok(())
             }
             Err(e) => Err(self.lost(format!("send: {e}"))),
@@ -284,7 +285,7 @@ impl BplUdpBus {
     }
 
     fn ingest(&mut self, datagram: &[u8], now: Instant) {
-        self.last_rx = now;
+        self.unanswered_since = None;
         let mut got = [None; 64];
         let mut k = 0;
         codec::split_datagram(&mut self.decoder, datagram, |p| {
@@ -293,10 +294,8 @@ impl BplUdpBus {
                 k += 1;
             }
         });
-        for i in 0..k {
-            if let Some(p) = got[i] {
-                self.absorb(&p, now);
-            }
+        for p in got[..k].iter().flatten() {
+            self.absorb(p, now);
         }
     }
 
@@ -399,9 +398,12 @@ impl BplUdpBus {
         Ok(())
     }
 
-    /// No reply for `lost_after_s`: the arm is gone.
+    /// Sent to, and no reply for `lost_after_s`: the arm is gone.
     fn check_lost(&mut self, now: Instant) -> Result<(), BusError> {
-        let silent = now.saturating_duration_since(self.last_rx);
+        let Some(since) = self.unanswered_since else {
+            return Ok(());
+        };
+        let silent = now.saturating_duration_since(since);
         if silent.as_secs_f64() > self.cfg.lost_after_s {
             return Err(self.lost(format!(
                 "no reply for {:.3} s (bus.lost_after_s = {})",
@@ -609,6 +611,7 @@ impl ArmBus for BplUdpBus {
             });
         }
         self.ensure_open().await?;
+        self.drain()?;
         let now = Instant::now();
         self.check_lost(now)?;
         let mut tx = Tx::new();
