@@ -67,6 +67,7 @@ fn config(path: &std::path::Path) -> BusConfig {
             j("B", 2, false),
             j("jaw", 1, true),
         ],
+        ..Default::default()
     }
 }
 

@@ -239,6 +239,7 @@ fn bravo_bus(path: &std::path::Path) -> BusConfig {
             .zip([7u8, 6, 5, 4, 3, 2])
             .map(|(n, id)| j(n, id, false))
             .collect(),
+        ..Default::default()
     }
 }
 
