@@ -15,7 +15,7 @@
 -->
 <mavlink>
   <include>common.xml</include>
-  <version>1</version>
+  <version>2</version>
   <dialect>0</dialect>
   <enums>
     <enum name="MANIPULATOR_STATE">
@@ -131,6 +131,63 @@
       <entry value="31013" name="MANIPULATOR_COMMAND_TARE_FORCE">
         <description>Sent as MAV_CMD_USER_4. Take the current contact-force estimate as zero (bias removal, arm out of contact). Params unused (0).</description>
       </entry>
+      <entry value="31000" name="MANIPULATOR_COMMAND_MOVE_JOINTS">
+        <description>Sent as MAV_CMD_WAYPOINT_USER_1. Move the joints to a configuration along a smooth trajectory (long command: IN_PROGRESS, then ACCEPTED or FAILED). param1: duration [s] (0 = the controller's default speed). param2-param7: joint positions [rad or m] from the base outwards, joints 1 to 6 (jaws excluded: use MAV_CMD_DO_GRIPPER); NaN = keep that joint where it is. Denied with non-finite durations; rejected unless the arm is enabled (HOLD or ACTIVE).</description>
+      </entry>
+      <entry value="31001" name="MANIPULATOR_COMMAND_HOLD">
+        <description>Sent as MAV_CMD_WAYPOINT_USER_2. Stop the current motion or task and hold the current pose (HOLD). Params unused (0). Rejected unless the arm is enabled.</description>
+      </entry>
+      <entry value="31002" name="MANIPULATOR_COMMAND_STOW">
+        <description>Sent as MAV_CMD_WAYPOINT_USER_3. Move to the configured stowed configuration (long command). param1: duration [s] (0 = default). Rejected unless the arm is enabled.</description>
+      </entry>
+      <entry value="31003" name="MANIPULATOR_COMMAND_PROTECTIVE_STOP">
+        <description>Sent as MAV_CMD_WAYPOINT_USER_4. Protective stop: abort everything, latch MANIPULATOR_FAULT_ESTOP and put the arm in its safe state. Accepted in every state. Params unused (0).</description>
+      </entry>
+      <entry value="31004" name="MANIPULATOR_COMMAND_TELEOP">
+        <description>Sent as MAV_CMD_WAYPOINT_USER_5. param1: 1 = start teleoperation (tool velocity from MANUAL_CONTROL), 0 = stop it and hold. Starting is rejected unless the arm is enabled; stopping is always accepted.</description>
+      </entry>
+      <entry value="31005" name="MANIPULATOR_COMMAND_MOVE_TOOL">
+        <description>Sent as MAV_CMD_SPATIAL_USER_1. Move the tool point to a pose in the arm base frame (long command). param1: duration [s] (0 = default speed). param2-param4: roll, pitch, yaw [rad] of q_base_tool (all three NaN = keep the current orientation). param5-param7: x, y, z [m], arm base frame. Denied with a non-finite position; rejected unless the arm is enabled.</description>
+      </entry>
+      <entry value="31006" name="MANIPULATOR_COMMAND_MOVE_TOOL_WORLD">
+        <description>Sent as MAV_CMD_SPATIAL_USER_2. As MANIPULATOR_COMMAND_MOVE_TOOL, with the pose in the world frame of LOCAL_POSITION_NED (roll, pitch, yaw of q_ned_tool; x, y, z NED [m]): the target stays put while the vehicle moves.</description>
+      </entry>
+      <entry value="31007" name="MANIPULATOR_COMMAND_CONTACT">
+        <description>Sent as MAV_CMD_SPATIAL_USER_3. Contact task (long command): approach along a direction until contact, then regulate the contact force. param1: force [N] (&gt; 0, at most the configured limit). param2: approach speed [m/s] (&gt; 0). param3: maximum travel along the direction before giving up [m] (&gt; 0). param4: unused (0). param5-param7: direction (arm base frame, from the tool into the surface; normalised by the receiver, must not be zero). Rejected unless the arm is enabled.</description>
+      </entry>
+      <entry value="31014" name="MANIPULATOR_COMMAND_SELECT_CONTROLLER">
+        <description>Sent as MAV_CMD_USER_5. Select the control law. param1: MANIPULATOR_CONTROLLER. Rejected while ACTIVE (switch laws while holding or in standby).</description>
+      </entry>
+    </enum>
+    <enum name="MANIPULATOR_CONTROLLER">
+      <description>Control law of the manipulator controller (MANIPULATOR_COMMAND_SELECT_CONTROLLER, parameter CTRL_KIND).</description>
+      <entry value="0" name="MANIPULATOR_CONTROLLER_SMC">
+        <description>Parallel position/force sliding-mode control in operational space (the seed paper's law).</description>
+      </entry>
+      <entry value="1" name="MANIPULATOR_CONTROLLER_IMPEDANCE">
+        <description>Operational-space impedance control (baseline).</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_CONTROLLER_CTPD">
+        <description>Computed-torque PD in operational space (baseline).</description>
+      </entry>
+      <entry value="3" name="MANIPULATOR_CONTROLLER_JOINTPD">
+        <description>Joint-space PD with gravity and buoyancy compensation (baseline).</description>
+      </entry>
+    </enum>
+    <enum name="MANIPULATOR_WRENCH_SOURCE">
+      <description>Where a contact wrench comes from.</description>
+      <entry value="0" name="MANIPULATOR_WRENCH_SOURCE_NONE">
+        <description>No estimate (the fields are NaN).</description>
+      </entry>
+      <entry value="1" name="MANIPULATOR_WRENCH_SOURCE_OBSERVER">
+        <description>Generalised-momentum observer on the dynamic model (no sensor).</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_WRENCH_SOURCE_RESIDUAL">
+        <description>Measured joint torque (motor current) minus the model's torque (no sensor).</description>
+      </entry>
+      <entry value="3" name="MANIPULATOR_WRENCH_SOURCE_SENSOR">
+        <description>Wrist force/torque sensor.</description>
+      </entry>
     </enum>
   </enums>
   <messages>
@@ -187,6 +244,33 @@
       <field type="float[3]" name="torque">Desired contact torque [N.m] (usually 0).</field>
       <field type="float" name="approach_speed" units="m/s">Speed along the normal while seeking contact (0 = controller default).</field>
       <field type="float" name="max_force">Force limit for this task [N], at most the configured limit (0 = configured limit).</field>
+    </message>
+    <message id="61004" name="MANIPULATOR_TOOL_STATE">
+      <description>Tool-point pose and twist in the arm base frame and in the world frame, streamed by the manipulator component (default 20 Hz).</description>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp (time since the controller started) of the joint state the pose was computed from.</field>
+      <field type="float" name="x" units="m">Tool position in the arm base frame, x.</field>
+      <field type="float" name="y" units="m">Tool position in the arm base frame, y.</field>
+      <field type="float" name="z" units="m">Tool position in the arm base frame, z.</field>
+      <field type="float[4]" name="q">Tool orientation q_base_tool [w, x, y, z].</field>
+      <field type="float" name="vx" units="m/s">Tool linear velocity relative to the base, arm base frame, x.</field>
+      <field type="float" name="vy" units="m/s">Tool linear velocity relative to the base, arm base frame, y.</field>
+      <field type="float" name="vz" units="m/s">Tool linear velocity relative to the base, arm base frame, z.</field>
+      <field type="float" name="wx" units="rad/s">Tool angular velocity relative to the base, arm base frame, x.</field>
+      <field type="float" name="wy" units="rad/s">Tool angular velocity relative to the base, arm base frame, y.</field>
+      <field type="float" name="wz" units="rad/s">Tool angular velocity relative to the base, arm base frame, z.</field>
+      <field type="float" name="x_ned" units="m">Tool position in the world frame of LOCAL_POSITION_NED, north (NaN if the vehicle's position is unknown).</field>
+      <field type="float" name="y_ned" units="m">Tool position, world frame, east (NaN if unknown).</field>
+      <field type="float" name="z_ned" units="m">Tool position, world frame, down (NaN if unknown).</field>
+      <field type="float[4]" name="q_ned">Tool orientation q_ned_tool [w, x, y, z] (NaN if the vehicle's attitude is unknown).</field>
+    </message>
+    <message id="61005" name="MANIPULATOR_WRENCH">
+      <description>Contact wrench on the tool and the force setpoint, streamed by the manipulator component (default 20 Hz).</description>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp (time since the controller started) of the estimate.</field>
+      <field type="float[3]" name="force">Contact force exerted on the tool, arm base frame [N]. NaN if unknown.</field>
+      <field type="float[3]" name="torque">Contact torque on the tool about the tool point, arm base frame [N.m]. NaN if unknown.</field>
+      <field type="float" name="force_setpoint">Normal force setpoint [N] (0 without force control).</field>
+      <field type="float" name="force_limit">Force limit in force for the current task [N].</field>
+      <field type="uint8_t" name="source" enum="MANIPULATOR_WRENCH_SOURCE">Where the wrench comes from.</field>
     </message>
   </messages>
 </mavlink>

@@ -8,7 +8,20 @@
 
 pub use mavarm_dialect::dialect;
 
+pub mod component;
+pub mod endpoint;
+pub mod frame;
+pub mod intent;
+pub mod params;
+pub mod telemetry;
 pub mod vehicle;
+
+pub use component::{
+    channels, Component, ComponentConfig, ComponentSide, Dest, Outgoing, RuntimeSide,
+};
+pub use intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
+pub use params::{ParamStore, ParamValues, PARAMS};
+pub use telemetry::{ArmState, Telemetry};
 
 #[cfg(test)]
 mod tests;

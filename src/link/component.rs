@@ -1,0 +1,1219 @@
+//! The MAVLink component, without I/O: decoded frames and the time in, frames to send out.
+//!
+//! [`Component::handle`] takes one inbound frame from a numbered link; [`Component::poll`]
+//! sends what is due (HEARTBEAT at 1 Hz, the telemetry streams, STATUSTEXT on state changes,
+//! the outcome of long commands); [`Component::take_outgoing`] hands the encoded frames to the
+//! I/O, each for one link ([`Dest::Link`], the link a request came from) or all of them.
+//!
+//! The runtime is reached through channels made by [`channels`]: requests ([`Request`]) in a
+//! bounded queue the cycle reads with `try_recv`, reports ([`Report`]) back, the [`Telemetry`]
+//! snapshot and the parameter values in watch channels.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use mavlink::{MavHeader, MessageData};
+use nalgebra::Vector3;
+use tokio::sync::{mpsc, watch};
+
+use super::dialect::{self as d, MavCmd, MavMessage, MavResult};
+use super::frame::{self, Inbound};
+use super::intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
+use super::params::{ParamStore, ParamType, ParamValues, SetError, PARAMS};
+use super::telemetry::{ArmState, Telemetry};
+
+/// Identity and files of the component.
+#[derive(Debug, Clone)]
+pub struct ComponentConfig {
+    pub system_id: u8,
+    pub component_id: u8,
+    pub mav_type: d::MavType,
+    /// Where parameters persist; `None`: in memory only.
+    pub param_file: Option<PathBuf>,
+    /// Capacity of the request queue to the runtime.
+    pub queue: usize,
+}
+
+impl Default for ComponentConfig {
+    fn default() -> Self {
+        Self {
+            system_id: 1,
+            component_id: 25,
+            mav_type: d::MavType::MAV_TYPE_GRIPPER,
+            param_file: None,
+            queue: 64,
+        }
+    }
+}
+
+/// Where an outgoing frame goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dest {
+    All,
+    Link(usize),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outgoing {
+    pub dest: Dest,
+    pub bytes: Vec<u8>,
+}
+
+/// The component's ends of the channels to the runtime.
+pub struct ComponentSide {
+    pub requests: mpsc::Sender<Request>,
+    pub reports: mpsc::Receiver<Report>,
+    pub telemetry: watch::Receiver<Telemetry>,
+    pub params: watch::Sender<ParamValues>,
+}
+
+/// The runtime's ends: read `requests` with `try_recv` each cycle, send `reports` for long
+/// requests, publish `telemetry` with `send_replace`, read `params` with `borrow`.
+pub struct RuntimeSide {
+    pub requests: mpsc::Receiver<Request>,
+    pub reports: mpsc::Sender<Report>,
+    pub telemetry: watch::Sender<Telemetry>,
+    pub params: watch::Receiver<ParamValues>,
+}
+
+/// Make the channels between the component and the runtime.
+pub fn channels(queue: usize) -> (ComponentSide, RuntimeSide) {
+    let (rq_tx, rq_rx) = mpsc::channel(queue.max(1));
+    let (rp_tx, rp_rx) = mpsc::channel(256);
+    let (t_tx, t_rx) = watch::channel(Telemetry::default());
+    let (p_tx, p_rx) = watch::channel(ParamValues::default());
+    (
+        ComponentSide {
+            requests: rq_tx,
+            reports: rp_rx,
+            telemetry: t_rx,
+            params: p_tx,
+        },
+        RuntimeSide {
+            requests: rq_rx,
+            reports: rp_tx,
+            telemetry: t_tx,
+            params: p_rx,
+        },
+    )
+}
+
+/// A stream of one message at a rate.
+#[derive(Debug, Clone, Copy)]
+struct Stream {
+    msg_id: u32,
+    param: &'static str,
+    /// Set by MAV_CMD_SET_MESSAGE_INTERVAL: `Some(None)` = off, `Some(Some(d))` = every d.
+    overridden: Option<Option<Duration>>,
+    next: Option<Instant>,
+}
+
+/// A long command waiting for the runtime.
+#[derive(Debug, Clone)]
+struct Pending {
+    command: MavCmd,
+    link: usize,
+    requester: (u8, u8),
+    last_news: Instant,
+}
+
+/// Counters of what the component did with its input.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ComponentCounters {
+    pub commands: u64,
+    pub commands_unsupported: u64,
+    pub not_for_us: u64,
+    pub texts_sent: u64,
+    pub texts_dropped: u64,
+    pub undecodable: u64,
+}
+
+const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+const TEXT_BURST: f64 = 5.0;
+
+/// The component's state.
+pub struct Component {
+    cfg: ComponentConfig,
+    side: ComponentSide,
+    params: ParamStore,
+    start: Instant,
+    seq: u8,
+    out: Vec<Outgoing>,
+    next_heartbeat: Option<Instant>,
+    streams: [Stream; 4],
+    pending: HashMap<u64, Pending>,
+    next_ticket: u64,
+    text_tokens: f64,
+    text_refill: Option<Instant>,
+    last_state: Option<(ArmState, u32)>,
+    pub counters: ComponentCounters,
+}
+
+fn stream(msg_id: u32, param: &'static str) -> Stream {
+    Stream {
+        msg_id,
+        param,
+        overridden: None,
+        next: None,
+    }
+}
+
+fn is_finite(v: f32) -> bool {
+    v.is_finite()
+}
+
+fn opt_duration(p: f32) -> Result<Option<f64>, &'static str> {
+    if !p.is_finite() || p < 0.0 {
+        return Err("the duration must be a finite number >= 0");
+    }
+    Ok(if p == 0.0 { None } else { Some(f64::from(p)) })
+}
+
+/// A command as the component sees it, from COMMAND_LONG or COMMAND_INT.
+#[derive(Debug, Clone, Copy)]
+struct Cmd {
+    command: MavCmd,
+    p: [f32; 7],
+}
+
+impl Component {
+    /// A component with its parameters loaded (warnings are also sent as STATUSTEXT once the
+    /// component runs).
+    pub fn new(cfg: ComponentConfig, side: ComponentSide, now: Instant) -> (Self, Vec<String>) {
+        let (params, warnings) = match &cfg.param_file {
+            Some(p) => ParamStore::load(p),
+            None => (ParamStore::in_memory(), Vec::new()),
+        };
+        side.params.send_replace(params.values().clone());
+        let mut c = Self {
+            cfg,
+            side,
+            params,
+            start: now,
+            seq: 0,
+            out: Vec::new(),
+            next_heartbeat: None,
+            streams: [
+                stream(d::MANIPULATOR_STATUS_DATA::ID, "TLM_STATUS_HZ"),
+                stream(d::MANIPULATOR_JOINT_STATE_DATA::ID, "TLM_JOINT_HZ"),
+                stream(d::MANIPULATOR_TOOL_STATE_DATA::ID, "TLM_TOOL_HZ"),
+                stream(d::MANIPULATOR_WRENCH_DATA::ID, "TLM_WRENCH_HZ"),
+            ],
+            pending: HashMap::new(),
+            next_ticket: 1,
+            text_tokens: TEXT_BURST,
+            text_refill: None,
+            last_state: None,
+            counters: ComponentCounters::default(),
+        };
+        for w in &warnings {
+            log::warn!("{w}");
+            c.text(d::MavSeverity::MAV_SEVERITY_WARNING, w, Dest::All, now);
+        }
+        (c, warnings)
+    }
+
+    pub fn params(&self) -> &ParamStore {
+        &self.params
+    }
+
+    pub fn config(&self) -> &ComponentConfig {
+        &self.cfg
+    }
+
+    /// Frames produced since the last call.
+    pub fn take_outgoing(&mut self) -> Vec<Outgoing> {
+        std::mem::take(&mut self.out)
+    }
+
+    fn header(&mut self) -> MavHeader {
+        let h = MavHeader {
+            system_id: u32::from(self.cfg.system_id),
+            component_id: self.cfg.component_id,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        h
+    }
+
+    fn send(&mut self, dest: Dest, msg: &MavMessage) {
+        let h = self.header();
+        self.out.push(Outgoing {
+            dest,
+            bytes: frame::encode_v2(h, msg),
+        });
+    }
+
+    fn time_boot_ms(&self, now: Instant) -> u32 {
+        now.saturating_duration_since(self.start).as_millis() as u32
+    }
+
+    /// A STATUSTEXT, rate-limited by TLM_TEXT_HZ (a burst of 5, then that rate).
+    fn text(&mut self, severity: d::MavSeverity, text: &str, dest: Dest, now: Instant) {
+        let rate = f64::from(self.params.get("TLM_TEXT_HZ"));
+        if let Some(t) = self.text_refill {
+            let dt = now.saturating_duration_since(t).as_secs_f64();
+            self.text_tokens = (self.text_tokens + dt * rate).min(TEXT_BURST);
+        }
+        self.text_refill = Some(now);
+        if self.text_tokens < 1.0 {
+            self.counters.texts_dropped += 1;
+            log::info!("STATUSTEXT dropped (rate limit): {text}");
+            return;
+        }
+        self.text_tokens -= 1.0;
+        self.counters.texts_sent += 1;
+        let mut bytes = [0u8; 50];
+        let src = text.as_bytes();
+        let n = src.len().min(50);
+        bytes[..n].copy_from_slice(&src[..n]);
+        let msg = MavMessage::STATUSTEXT(d::STATUSTEXT_DATA {
+            severity,
+            text: bytes.into(),
+            id: 0,
+            chunk_seq: 0,
+        });
+        self.send(dest, &msg);
+    }
+
+    fn heartbeat(&self) -> MavMessage {
+        let t = *self.side.telemetry.borrow();
+        let system_status = match t.state {
+            ArmState::Init => d::MavState::MAV_STATE_BOOT,
+            ArmState::Standby => d::MavState::MAV_STATE_STANDBY,
+            ArmState::Hold | ArmState::Active => d::MavState::MAV_STATE_ACTIVE,
+            ArmState::Fault => d::MavState::MAV_STATE_CRITICAL,
+        };
+        let mut base_mode = d::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if t.state.enabled() {
+            base_mode |= d::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        MavMessage::HEARTBEAT(d::HEARTBEAT_DATA {
+            // low byte: MANIPULATOR_STATE, next byte: MANIPULATOR_MODE
+            custom_mode: t.state as u32 | (u32::from(t.mode) << 8),
+            mavtype: self.cfg.mav_type,
+            autopilot: d::MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode,
+            system_status,
+            mavlink_version: 3,
+        })
+    }
+
+    fn stream_interval(&self, s: &Stream) -> Option<Duration> {
+        if let Some(o) = s.overridden {
+            return o;
+        }
+        let hz = self.params.get(s.param);
+        (hz > 0.0).then(|| Duration::from_secs_f64(1.0 / f64::from(hz)))
+    }
+
+    fn stream_message(&self, msg_id: u32, now: Instant) -> Option<MavMessage> {
+        let t = *self.side.telemetry.borrow();
+        let us = |s: f64| (s.max(0.0) * 1e6) as u64;
+        Some(match msg_id {
+            d::MANIPULATOR_STATUS_DATA::ID => {
+                MavMessage::MANIPULATOR_STATUS(d::MANIPULATOR_STATUS_DATA {
+                    time_boot_ms: self.time_boot_ms(now),
+                    state: manipulator_state(t.state),
+                    mode: manipulator_mode(t.mode),
+                    fault_flags: d::ManipulatorFault::from_bits_truncate(t.fault_flags),
+                    x: t.tool.position_base_m[0],
+                    y: t.tool.position_base_m[1],
+                    z: t.tool.position_base_m[2],
+                    q: t.tool.q_base_tool,
+                    force: t.wrench.force_n,
+                    torque: t.wrench.torque_nm,
+                    force_setpoint: t.wrench.force_setpoint_n,
+                    cycle_rate: t.timing.cycle_rate_hz,
+                    deadline_misses: t.timing.deadline_misses,
+                })
+            }
+            d::MANIPULATOR_JOINT_STATE_DATA::ID => {
+                MavMessage::MANIPULATOR_JOINT_STATE(d::MANIPULATOR_JOINT_STATE_DATA {
+                    time_usec: us(t.joints.t_s),
+                    count: t.joints.count,
+                    position: t.joints.position,
+                    velocity: t.joints.velocity,
+                    current: t.joints.current_a,
+                })
+            }
+            d::MANIPULATOR_TOOL_STATE_DATA::ID => {
+                let p = t.tool.position_ned_m.unwrap_or([f32::NAN; 3]);
+                MavMessage::MANIPULATOR_TOOL_STATE(d::MANIPULATOR_TOOL_STATE_DATA {
+                    time_usec: us(t.tool.t_s),
+                    x: t.tool.position_base_m[0],
+                    y: t.tool.position_base_m[1],
+                    z: t.tool.position_base_m[2],
+                    q: t.tool.q_base_tool,
+                    vx: t.tool.velocity_base_m_s[0],
+                    vy: t.tool.velocity_base_m_s[1],
+                    vz: t.tool.velocity_base_m_s[2],
+                    wx: t.tool.angular_velocity_base_rad_s[0],
+                    wy: t.tool.angular_velocity_base_rad_s[1],
+                    wz: t.tool.angular_velocity_base_rad_s[2],
+                    x_ned: p[0],
+                    y_ned: p[1],
+                    z_ned: p[2],
+                    q_ned: t.tool.q_ned_tool.unwrap_or([f32::NAN; 4]),
+                })
+            }
+            d::MANIPULATOR_WRENCH_DATA::ID => {
+                MavMessage::MANIPULATOR_WRENCH(d::MANIPULATOR_WRENCH_DATA {
+                    time_usec: us(t.wrench.t_s),
+                    force: t.wrench.force_n,
+                    torque: t.wrench.torque_nm,
+                    force_setpoint: t.wrench.force_setpoint_n,
+                    force_limit: t.wrench.force_limit_n,
+                    source: wrench_source(t.wrench.source),
+                })
+            }
+            d::HEARTBEAT_DATA::ID => self.heartbeat(),
+            _ => return None,
+        })
+    }
+
+    /// Send what is due at `now`.
+    pub fn poll(&mut self, now: Instant) {
+        // Heartbeat.
+        if self.next_heartbeat.is_none_or(|t| now >= t) {
+            let hb = self.heartbeat();
+            self.send(Dest::All, &hb);
+            let next = self.next_heartbeat.map_or(now, |t| t) + HEARTBEAT_PERIOD;
+            // Late by more than a period (a stall): start again from now.
+            self.next_heartbeat = Some(if next <= now {
+                now + HEARTBEAT_PERIOD
+            } else {
+                next
+            });
+        }
+        // Reports of long commands.
+        while let Ok(r) = self.side.reports.try_recv() {
+            self.on_report(r, now);
+        }
+        // Long commands the runtime went silent about.
+        let timeout = Duration::from_secs_f64(f64::from(self.params.get("CMD_TIMEOUT_S")));
+        let stale: Vec<u64> = self
+            .pending
+            .iter()
+            .filter(|(_, p)| now.saturating_duration_since(p.last_news) > timeout)
+            .map(|(k, _)| *k)
+            .collect();
+        for k in stale {
+            self.on_report(
+                Report {
+                    ticket: k,
+                    progress: Progress::Failed("no news from the controller".into()),
+                },
+                now,
+            );
+        }
+        // State changes and faults.
+        let (state, faults) = {
+            let t = self.side.telemetry.borrow();
+            (t.state, t.fault_flags)
+        };
+        if self.last_state != Some((state, faults)) {
+            if let Some((s0, f0)) = self.last_state {
+                if s0 != state {
+                    let sev = if state == ArmState::Fault {
+                        d::MavSeverity::MAV_SEVERITY_ERROR
+                    } else {
+                        d::MavSeverity::MAV_SEVERITY_INFO
+                    };
+                    let msg = format!("arm {} -> {}", s0.as_str(), state.as_str());
+                    self.text(sev, &msg, Dest::All, now);
+                }
+                let new = faults & !f0;
+                if new != 0 {
+                    let msg = format!("fault {}", fault_names(new));
+                    self.text(d::MavSeverity::MAV_SEVERITY_ERROR, &msg, Dest::All, now);
+                }
+            }
+            self.last_state = Some((state, faults));
+        }
+        // Streams.
+        for i in 0..self.streams.len() {
+            let s = self.streams[i];
+            let Some(iv) = self.stream_interval(&s) else {
+                self.streams[i].next = None;
+                continue;
+            };
+            let due = s.next.is_none_or(|t| now >= t);
+            if due {
+                if let Some(m) = self.stream_message(s.msg_id, now) {
+                    self.send(Dest::All, &m);
+                }
+                let next = s.next.map_or(now, |t| t) + iv;
+                self.streams[i].next = Some(if next <= now { now + iv } else { next });
+            }
+        }
+    }
+
+    /// When [`Self::poll`] next has something to do (at the latest).
+    pub fn next_deadline(&self, now: Instant) -> Instant {
+        let mut t = self.next_heartbeat.unwrap_or(now);
+        for s in &self.streams {
+            if self.stream_interval(s).is_some() {
+                t = t.min(s.next.unwrap_or(now));
+            }
+        }
+        // Reports are polled at least every 20 ms.
+        t.min(now + Duration::from_millis(20))
+    }
+
+    /// Take one inbound frame from link `link`.
+    pub fn handle(&mut self, link: usize, inbound: Inbound, now: Instant) {
+        match inbound {
+            Inbound::Message(h, m) => self.on_message(link, h, m, now),
+            Inbound::Undecodable {
+                header,
+                msg_id,
+                payload,
+            } => {
+                self.counters.undecodable += 1;
+                let Some((command, ts, tc)) = frame::raw_command_fields(msg_id, &payload) else {
+                    return;
+                };
+                if !self.for_us(ts, tc) || tc == 0 {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                self.counters.commands += 1;
+                self.counters.commands_unsupported += 1;
+                let sys = header.system_id as u8;
+                let p = frame::raw_command_ack_payload(
+                    command,
+                    MavResult::MAV_RESULT_UNSUPPORTED as u8,
+                    sys,
+                    header.component_id,
+                );
+                let h = self.header();
+                self.out.push(Outgoing {
+                    dest: Dest::Link(link),
+                    bytes: frame::frame_v2(h, d::COMMAND_ACK_DATA::ID, &p),
+                });
+            }
+        }
+    }
+
+    fn for_us(&self, ts: u8, tc: u8) -> bool {
+        (ts == 0 || ts == self.cfg.system_id) && (tc == 0 || tc == self.cfg.component_id)
+    }
+
+    fn on_message(&mut self, link: usize, h: MavHeader, m: MavMessage, now: Instant) {
+        let requester = (h.system_id as u8, h.component_id);
+        match m {
+            MavMessage::COMMAND_LONG(c) => {
+                if !self.for_us(c.target_system, c.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let cmd = Cmd {
+                    command: c.command,
+                    p: [
+                        c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                    ],
+                };
+                self.on_command(link, requester, c.target_component, cmd, now);
+            }
+            MavMessage::COMMAND_INT(c) => {
+                if !self.for_us(c.target_system, c.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                // Spatial commands carry x, y as integers (1e-4 m here, as for local frames
+                // scaled by 1e4) and z as a float.
+                let cmd = Cmd {
+                    command: c.command,
+                    p: [
+                        c.param1,
+                        c.param2,
+                        c.param3,
+                        c.param4,
+                        c.x as f32 * 1e-4,
+                        c.y as f32 * 1e-4,
+                        c.z,
+                    ],
+                };
+                self.on_command(link, requester, c.target_component, cmd, now);
+            }
+            MavMessage::PARAM_REQUEST_LIST(r) => {
+                if !self.for_us(r.target_system, r.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                for i in 0..PARAMS.len() {
+                    self.send_param(Dest::Link(link), i);
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(r) => {
+                if !self.for_us(r.target_system, r.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let idx = if r.param_index >= 0 {
+                    Some(r.param_index as usize).filter(|i| *i < PARAMS.len())
+                } else {
+                    r.param_id.to_str().ok().and_then(super::params::index_of)
+                };
+                match idx {
+                    Some(i) => self.send_param(Dest::Link(link), i),
+                    None => {
+                        let id = r.param_id.to_str().unwrap_or("?").to_owned();
+                        let msg = format!("no parameter {id:?} (index {})", r.param_index);
+                        self.text(
+                            d::MavSeverity::MAV_SEVERITY_WARNING,
+                            &msg,
+                            Dest::Link(link),
+                            now,
+                        );
+                    }
+                }
+            }
+            MavMessage::PARAM_SET(s) => {
+                if !self.for_us(s.target_system, s.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let id = s.param_id.to_str().unwrap_or("").to_owned();
+                self.on_param_set(link, &id, s.param_value, now);
+            }
+            MavMessage::TIMESYNC(t) => {
+                if t.tc1 != 0 || !self.for_us(t.target_system, t.target_component) {
+                    return;
+                }
+                let ns = now.saturating_duration_since(self.start).as_nanos() as i64;
+                let reply = MavMessage::TIMESYNC(d::TIMESYNC_DATA {
+                    tc1: ns.max(1),
+                    ts1: t.ts1,
+                    target_system: requester.0,
+                    target_component: requester.1,
+                });
+                self.send(Dest::Link(link), &reply);
+            }
+            _ => {}
+        }
+    }
+
+    fn send_param(&mut self, dest: Dest, i: usize) {
+        let Some((def, v)) = self.params.value_at(i) else {
+            return;
+        };
+        let mut id = [0u8; 16];
+        let n = def.id.len().min(16);
+        id[..n].copy_from_slice(&def.id.as_bytes()[..n]);
+        let msg = MavMessage::PARAM_VALUE(d::PARAM_VALUE_DATA {
+            param_value: v,
+            param_count: PARAMS.len() as u16,
+            param_index: i as u16,
+            param_id: id.into(),
+            param_type: match def.ty {
+                ParamType::Real32 => d::MavParamType::MAV_PARAM_TYPE_REAL32,
+                ParamType::Int32 => d::MavParamType::MAV_PARAM_TYPE_INT32,
+                ParamType::Uint8 => d::MavParamType::MAV_PARAM_TYPE_UINT8,
+            },
+        });
+        self.send(dest, &msg);
+    }
+
+    fn on_param_set(&mut self, link: usize, id: &str, value: f32, now: Instant) {
+        match self.params.set(id, value) {
+            Ok(i) => {
+                if let Err(e) = self.params.persist() {
+                    let msg = format!("{id} set but not saved: {e}");
+                    log::error!("{msg}");
+                    self.text(
+                        d::MavSeverity::MAV_SEVERITY_ERROR,
+                        &msg,
+                        Dest::Link(link),
+                        now,
+                    );
+                }
+                self.after_params_changed(Some(PARAMS[i].id));
+                // Every component on the link learns the new value.
+                self.send_param(Dest::All, i);
+            }
+            Err(e) => {
+                let msg = format!("PARAM_SET refused: {e}");
+                log::warn!("{msg}");
+                if let SetError::Unknown(_) = e {
+                } else if let Some(i) = super::params::index_of(id) {
+                    self.send_param(Dest::Link(link), i);
+                }
+                self.text(
+                    d::MavSeverity::MAV_SEVERITY_WARNING,
+                    &msg,
+                    Dest::Link(link),
+                    now,
+                );
+            }
+        }
+    }
+
+    fn after_params_changed(&mut self, id: Option<&str>) {
+        self.side.params.send_replace(self.params.values().clone());
+        for s in self.streams.iter_mut() {
+            if id.is_none() || id == Some(s.param) {
+                // A new rate parameter wins over a SET_MESSAGE_INTERVAL of this session.
+                s.overridden = None;
+                s.next = None;
+            }
+        }
+    }
+
+    fn ack(&mut self, link: usize, requester: (u8, u8), command: MavCmd, result: MavResult) {
+        self.ack_progress(link, requester, command, result, 0);
+    }
+
+    fn ack_progress(
+        &mut self,
+        link: usize,
+        requester: (u8, u8),
+        command: MavCmd,
+        result: MavResult,
+        progress: u8,
+    ) {
+        let msg = MavMessage::COMMAND_ACK(d::COMMAND_ACK_DATA {
+            command,
+            result,
+            progress,
+            result_param2: 0,
+            target_system: requester.0,
+            target_component: requester.1,
+        });
+        self.send(Dest::Link(link), &msg);
+    }
+
+    /// Answer with `result` and say why in a STATUSTEXT.
+    fn refuse(
+        &mut self,
+        link: usize,
+        requester: (u8, u8),
+        command: MavCmd,
+        result: MavResult,
+        why: &str,
+        now: Instant,
+    ) {
+        self.ack(link, requester, command, result);
+        let msg = format!("{}: {why}", command_name(command));
+        log::info!("command refused: {msg}");
+        self.text(
+            d::MavSeverity::MAV_SEVERITY_WARNING,
+            &msg,
+            Dest::Link(link),
+            now,
+        );
+    }
+
+    fn on_command(
+        &mut self,
+        link: usize,
+        requester: (u8, u8),
+        target_component: u8,
+        cmd: Cmd,
+        now: Instant,
+    ) {
+        use MavCmd as C;
+        let command = cmd.command;
+        // Commands sent to every component (target 0): only the harmless ones are ours to
+        // answer; an action command broadcast is meant for someone else.
+        let query = matches!(
+            command,
+            C::MAV_CMD_SET_MESSAGE_INTERVAL | C::MAV_CMD_REQUEST_MESSAGE
+        );
+        if target_component == 0 && !query {
+            self.counters.not_for_us += 1;
+            return;
+        }
+        self.counters.commands += 1;
+        let p = cmd.p;
+        let state = self.side.telemetry.borrow().state;
+        let bad = |s: &mut Self, why: &str| {
+            s.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_DENIED,
+                why,
+                now,
+            )
+        };
+        let intent = match command {
+            C::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                self.on_set_interval(link, requester, p, now);
+                return;
+            }
+            C::MAV_CMD_REQUEST_MESSAGE => {
+                let id = p[0];
+                let m = (id.is_finite() && id >= 0.0)
+                    .then(|| self.stream_message(id as u32, now))
+                    .flatten();
+                match m {
+                    Some(m) => {
+                        self.ack(link, requester, command, MavResult::MAV_RESULT_ACCEPTED);
+                        self.send(Dest::Link(link), &m);
+                    }
+                    None => {
+                        self.counters.commands_unsupported += 1;
+                        self.ack(link, requester, command, MavResult::MAV_RESULT_UNSUPPORTED);
+                    }
+                }
+                return;
+            }
+            C::MAV_CMD_PREFLIGHT_STORAGE => {
+                self.on_storage(link, requester, p, state, now);
+                return;
+            }
+            C::MAV_CMD_COMPONENT_ARM_DISARM | C::MAV_CMD_USER_2 => {
+                if p[0] == 1.0 {
+                    Intent::Enable(true)
+                } else if p[0] == 0.0 {
+                    Intent::Enable(false)
+                } else {
+                    return bad(self, "param1 must be 0 or 1");
+                }
+            }
+            C::MAV_CMD_DO_GRIPPER => {
+                if p[1] == d::GripperActions::GRIPPER_ACTION_GRAB as u32 as f32 {
+                    Intent::Jaws { close: true }
+                } else if p[1] == d::GripperActions::GRIPPER_ACTION_RELEASE as u32 as f32 {
+                    Intent::Jaws { close: false }
+                } else {
+                    return bad(self, "param2 must be 0 (release) or 1 (grab)");
+                }
+            }
+            C::MAV_CMD_SPATIAL_USER_1 | C::MAV_CMD_SPATIAL_USER_2 => {
+                let duration_s = match opt_duration(p[0]) {
+                    Ok(d) => d,
+                    Err(e) => return bad(self, e),
+                };
+                if !p[4..7].iter().copied().all(is_finite) {
+                    return bad(self, "the position (param5-7) must be finite");
+                }
+                let rpy = [p[1], p[2], p[3]];
+                let rpy_rad = if rpy.iter().all(|v| v.is_nan()) {
+                    None
+                } else if rpy.iter().copied().all(is_finite) {
+                    Some(Vector3::new(rpy[0], rpy[1], rpy[2]).cast::<f64>())
+                } else {
+                    return bad(self, "roll, pitch, yaw must be all finite or all NaN");
+                };
+                Intent::MoveTool {
+                    frame: if command == C::MAV_CMD_SPATIAL_USER_1 {
+                        ToolFrame::Base
+                    } else {
+                        ToolFrame::WorldNed
+                    },
+                    position_m: Vector3::new(p[4], p[5], p[6]).cast::<f64>(),
+                    rpy_rad,
+                    duration_s,
+                }
+            }
+            C::MAV_CMD_WAYPOINT_USER_1 => {
+                let duration_s = match opt_duration(p[0]) {
+                    Ok(d) => d,
+                    Err(e) => return bad(self, e),
+                };
+                let mut positions = [None; 6];
+                for (k, v) in p[1..7].iter().enumerate() {
+                    if v.is_finite() {
+                        positions[k] = Some(f64::from(*v));
+                    } else if !v.is_nan() {
+                        return bad(self, "joint positions must be finite (NaN = keep)");
+                    }
+                }
+                if positions.iter().all(Option::is_none) {
+                    return bad(self, "no joint position given");
+                }
+                Intent::MoveJoints {
+                    positions,
+                    duration_s,
+                }
+            }
+            C::MAV_CMD_SPATIAL_USER_3 => {
+                let limit = self.params.get("FORCE_MAX_N");
+                let dir = Vector3::new(p[4], p[5], p[6]).cast::<f64>();
+                let n = dir.norm();
+                if !(n.is_finite() && n > 1e-6) {
+                    return bad(self, "the direction (param5-7) must be a non-zero vector");
+                }
+                if !(p[0].is_finite() && p[0] > 0.0 && p[0] <= limit) {
+                    let msg = format!("force must be in (0, {limit}] N (FORCE_MAX_N)");
+                    return bad(self, &msg);
+                }
+                if !(p[1].is_finite() && p[1] > 0.0) {
+                    return bad(self, "the approach speed must be > 0 m/s");
+                }
+                if !(p[2].is_finite() && p[2] > 0.0) {
+                    return bad(self, "the maximum travel must be > 0 m");
+                }
+                Intent::Contact {
+                    direction: dir / n,
+                    force_n: f64::from(p[0]),
+                    approach_speed_m_s: f64::from(p[1]),
+                    max_travel_m: f64::from(p[2]),
+                }
+            }
+            C::MAV_CMD_WAYPOINT_USER_2 => Intent::Hold,
+            C::MAV_CMD_WAYPOINT_USER_3 => match opt_duration(p[0]) {
+                Ok(duration_s) => Intent::Stow { duration_s },
+                Err(e) => return bad(self, e),
+            },
+            C::MAV_CMD_WAYPOINT_USER_4 => Intent::ProtectiveStop,
+            C::MAV_CMD_WAYPOINT_USER_5 => {
+                if p[0] == 1.0 {
+                    Intent::Teleop(true)
+                } else if p[0] == 0.0 {
+                    Intent::Teleop(false)
+                } else {
+                    return bad(self, "param1 must be 0 or 1");
+                }
+            }
+            C::MAV_CMD_USER_1 => {
+                if !(p[0].is_finite() && (0.0..=4.0).contains(&p[0]) && p[0].fract() == 0.0) {
+                    return bad(self, "param1 must be a MANIPULATOR_MODE (0-4)");
+                }
+                Intent::SetMode {
+                    mode: p[0] as u8,
+                    activate: p[1] == 1.0,
+                }
+            }
+            C::MAV_CMD_USER_3 => Intent::ClearFaults,
+            C::MAV_CMD_USER_4 => Intent::Tare,
+            C::MAV_CMD_USER_5 => match ControllerKind::from_number(p[0]) {
+                Some(k) => Intent::SelectController(k),
+                None => {
+                    return bad(
+                        self,
+                        "param1 must be a MANIPULATOR_CONTROLLER: 0 smc, 1 impedance, 2 ctpd, 3 jointpd",
+                    )
+                }
+            },
+            _ => {
+                self.counters.commands_unsupported += 1;
+                self.ack(link, requester, command, MavResult::MAV_RESULT_UNSUPPORTED);
+                return;
+            }
+        };
+        if let Some(why) = forbidden(&intent, state) {
+            self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                &why,
+                now,
+            );
+            return;
+        }
+        let ticket = self.next_ticket;
+        let long = intent.is_long();
+        match self.side.requests.try_send(Request { ticket, intent }) {
+            Ok(()) => {}
+            Err(mpsc::error::TrySendError::Full(_)) => {
+                return self.refuse(
+                    link,
+                    requester,
+                    command,
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    "the controller is busy (queue full)",
+                    now,
+                );
+            }
+            Err(mpsc::error::TrySendError::Closed(_)) => {
+                return self.refuse(
+                    link,
+                    requester,
+                    command,
+                    MavResult::MAV_RESULT_FAILED,
+                    "the controller is not running",
+                    now,
+                );
+            }
+        }
+        self.next_ticket += 1;
+        if long {
+            self.pending.insert(
+                ticket,
+                Pending {
+                    command,
+                    link,
+                    requester,
+                    last_news: now,
+                },
+            );
+            self.ack_progress(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_IN_PROGRESS,
+                0,
+            );
+        } else {
+            self.ack(link, requester, command, MavResult::MAV_RESULT_ACCEPTED);
+        }
+    }
+
+    fn on_report(&mut self, r: Report, now: Instant) {
+        let Some(p) = self.pending.get_mut(&r.ticket) else {
+            return;
+        };
+        p.last_news = now;
+        let p = p.clone();
+        match r.progress {
+            Progress::InProgress(pct) => self.ack_progress(
+                p.link,
+                p.requester,
+                p.command,
+                MavResult::MAV_RESULT_IN_PROGRESS,
+                pct.min(100),
+            ),
+            Progress::Done => {
+                self.pending.remove(&r.ticket);
+                self.ack_progress(
+                    p.link,
+                    p.requester,
+                    p.command,
+                    MavResult::MAV_RESULT_ACCEPTED,
+                    100,
+                );
+            }
+            Progress::Failed(why) => {
+                self.pending.remove(&r.ticket);
+                self.refuse(
+                    p.link,
+                    p.requester,
+                    p.command,
+                    MavResult::MAV_RESULT_FAILED,
+                    &why,
+                    now,
+                );
+            }
+            Progress::Denied(why) => {
+                self.pending.remove(&r.ticket);
+                self.refuse(
+                    p.link,
+                    p.requester,
+                    p.command,
+                    MavResult::MAV_RESULT_DENIED,
+                    &why,
+                    now,
+                );
+            }
+        }
+    }
+
+    fn on_set_interval(&mut self, link: usize, requester: (u8, u8), p: [f32; 7], now: Instant) {
+        let command = MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL;
+        let id = p[0];
+        let idx = (id.is_finite() && id >= 0.0)
+            .then(|| self.streams.iter().position(|s| s.msg_id == id as u32))
+            .flatten();
+        let Some(i) = idx else {
+            self.counters.commands_unsupported += 1;
+            self.ack(link, requester, command, MavResult::MAV_RESULT_UNSUPPORTED);
+            return;
+        };
+        let us = p[1];
+        let set = if us == -1.0 {
+            Some(None)
+        } else if us == 0.0 {
+            None
+        } else if us.is_finite() && us >= 5000.0 && us <= 60e6 {
+            Some(Some(Duration::from_micros(us as u64)))
+        } else {
+            return self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_DENIED,
+                "interval must be -1, 0 or 5000..60e6 us",
+                now,
+            );
+        };
+        self.streams[i].overridden = set;
+        self.streams[i].next = None;
+        self.ack(link, requester, command, MavResult::MAV_RESULT_ACCEPTED);
+    }
+
+    fn on_storage(
+        &mut self,
+        link: usize,
+        requester: (u8, u8),
+        p: [f32; 7],
+        state: ArmState,
+        now: Instant,
+    ) {
+        let command = MavCmd::MAV_CMD_PREFLIGHT_STORAGE;
+        let action = p[0];
+        if action != 1.0 && state == ArmState::Active {
+            return self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                "not while ACTIVE",
+                now,
+            );
+        }
+        let result = if action == 0.0 {
+            let w = self.params.reload();
+            for m in &w {
+                self.text(
+                    d::MavSeverity::MAV_SEVERITY_WARNING,
+                    m,
+                    Dest::Link(link),
+                    now,
+                );
+            }
+            self.after_params_changed(None);
+            Ok(())
+        } else if action == 1.0 {
+            self.params.persist()
+        } else if action == 2.0 {
+            self.params.reset_defaults();
+            self.after_params_changed(None);
+            self.params.persist()
+        } else {
+            return self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_DENIED,
+                "param1 must be 0 (read), 1 (write) or 2 (defaults)",
+                now,
+            );
+        };
+        match result {
+            Ok(()) => self.ack(link, requester, command, MavResult::MAV_RESULT_ACCEPTED),
+            Err(e) => {
+                let why = format!("parameter file: {e}");
+                self.refuse(
+                    link,
+                    requester,
+                    command,
+                    MavResult::MAV_RESULT_FAILED,
+                    &why,
+                    now,
+                )
+            }
+        }
+    }
+}
+
+/// Why `intent` cannot be done in `state` (answered TEMPORARILY_REJECTED: it can be done once
+/// the state changes).
+pub fn forbidden(intent: &Intent, state: ArmState) -> Option<String> {
+    use ArmState as S;
+    let needs_enabled = matches!(
+        intent,
+        Intent::Jaws { .. }
+            | Intent::MoveTool { .. }
+            | Intent::MoveJoints { .. }
+            | Intent::Contact { .. }
+            | Intent::Hold
+            | Intent::Stow { .. }
+            | Intent::Teleop(true)
+            | Intent::TeleopVelocity { .. }
+    );
+    match (intent, state) {
+        // Stopping is always possible.
+        (Intent::ProtectiveStop | Intent::Enable(false) | Intent::Teleop(false), _) => None,
+        (_, S::Init) => Some("the controller is starting".into()),
+        (Intent::Enable(true), S::Fault) => Some("a fault is latched: clear faults first".into()),
+        (Intent::SelectController(_) | Intent::SetMode { .. }, S::Active) => {
+            Some("not while ACTIVE: hold first".into())
+        }
+        (Intent::SelectController(_) | Intent::SetMode { .. }, S::Fault) => {
+            Some("a fault is latched: clear faults first".into())
+        }
+        (_, s) if needs_enabled && !s.enabled() => Some(format!(
+            "the arm is {}: enable it first (MAV_CMD_COMPONENT_ARM_DISARM)",
+            s.as_str()
+        )),
+        _ => None,
+    }
+}
+
+fn command_name(c: MavCmd) -> &'static str {
+    use MavCmd as C;
+    match c {
+        C::MAV_CMD_COMPONENT_ARM_DISARM => "ARM_DISARM",
+        C::MAV_CMD_DO_GRIPPER => "GRIPPER",
+        C::MAV_CMD_SET_MESSAGE_INTERVAL => "SET_MESSAGE_INTERVAL",
+        C::MAV_CMD_REQUEST_MESSAGE => "REQUEST_MESSAGE",
+        C::MAV_CMD_PREFLIGHT_STORAGE => "PREFLIGHT_STORAGE",
+        C::MAV_CMD_USER_1 => "SET_MODE",
+        C::MAV_CMD_USER_2 => "ENABLE",
+        C::MAV_CMD_USER_3 => "CLEAR_FAULTS",
+        C::MAV_CMD_USER_4 => "TARE",
+        C::MAV_CMD_USER_5 => "SELECT_CONTROLLER",
+        C::MAV_CMD_WAYPOINT_USER_1 => "MOVE_JOINTS",
+        C::MAV_CMD_WAYPOINT_USER_2 => "HOLD",
+        C::MAV_CMD_WAYPOINT_USER_3 => "STOW",
+        C::MAV_CMD_WAYPOINT_USER_4 => "PROTECTIVE_STOP",
+        C::MAV_CMD_WAYPOINT_USER_5 => "TELEOP",
+        C::MAV_CMD_SPATIAL_USER_1 => "MOVE_TOOL",
+        C::MAV_CMD_SPATIAL_USER_2 => "MOVE_TOOL_WORLD",
+        C::MAV_CMD_SPATIAL_USER_3 => "CONTACT",
+        _ => "command",
+    }
+}
+
+fn fault_names(bits: u32) -> String {
+    const NAMES: [&str; 9] = [
+        "BUS_TIMEOUT",
+        "DEVICE",
+        "DEADLINE",
+        "JOINT_LIMIT",
+        "FORCE_LIMIT",
+        "VEHICLE_MOTION_STALE",
+        "SETPOINT_STALE",
+        "GCS_LOST",
+        "ESTOP",
+    ];
+    let v: Vec<&str> = NAMES
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| bits & (1 << i) != 0)
+        .map(|(_, n)| *n)
+        .collect();
+    if v.is_empty() {
+        format!("{bits:#x}")
+    } else {
+        v.join(",")
+    }
+}
+
+fn manipulator_state(s: ArmState) -> d::ManipulatorState {
+    match s {
+        ArmState::Init => d::ManipulatorState::MANIPULATOR_STATE_INIT,
+        ArmState::Standby => d::ManipulatorState::MANIPULATOR_STATE_STANDBY,
+        ArmState::Hold => d::ManipulatorState::MANIPULATOR_STATE_HOLD,
+        ArmState::Active => d::ManipulatorState::MANIPULATOR_STATE_ACTIVE,
+        ArmState::Fault => d::ManipulatorState::MANIPULATOR_STATE_FAULT,
+    }
+}
+
+fn manipulator_mode(m: u8) -> d::ManipulatorMode {
+    use d::ManipulatorMode as M;
+    match m {
+        1 => M::MANIPULATOR_MODE_JOINT,
+        2 => M::MANIPULATOR_MODE_TASK_POSITION,
+        3 => M::MANIPULATOR_MODE_TASK_POSITION_FORCE,
+        4 => M::MANIPULATOR_MODE_IMPEDANCE,
+        _ => M::MANIPULATOR_MODE_NONE,
+    }
+}
+
+fn wrench_source(s: super::telemetry::WrenchSource) -> d::ManipulatorWrenchSource {
+    use super::telemetry::WrenchSource as W;
+    use d::ManipulatorWrenchSource as S;
+    match s {
+        W::None => S::MANIPULATOR_WRENCH_SOURCE_NONE,
+        W::Observer => S::MANIPULATOR_WRENCH_SOURCE_OBSERVER,
+        W::Residual => S::MANIPULATOR_WRENCH_SOURCE_RESIDUAL,
+        W::Sensor => S::MANIPULATOR_WRENCH_SOURCE_SENSOR,
+    }
+}

@@ -1,0 +1,387 @@
+//! The component on real connections: `udpout:HOST:PORT`, `udpin:HOST:PORT`, `tcpout:HOST:PORT`
+//! (reconnecting with back-off), several at once. mavarm is an endpoint, not a router: what
+//! comes in on one link is never forwarded to another; a reply goes back on the link its request
+//! came from, and heartbeats and streams go out on every link.
+
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpStream, UdpSocket};
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+
+use super::component::{Component, ComponentConfig, ComponentCounters, ComponentSide, Dest};
+use super::frame::{FrameCounters, FrameParser, Inbound};
+
+/// One connection, parsed from the mavlink-style address.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Address {
+    /// Send to HOST:PORT from an ephemeral port; answers come back to it.
+    UdpOut(String),
+    /// Listen on HOST:PORT; send to every peer heard from.
+    UdpIn(String),
+    /// Connect to HOST:PORT, reconnect with back-off when the connection drops.
+    TcpOut(String),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EndpointError {
+    #[error("bad MAVLink address {0:?} (udpout:HOST:PORT, udpin:HOST:PORT, tcpout:HOST:PORT)")]
+    Address(String),
+    #[error("MAVLink link {address}: {source}")]
+    Io {
+        address: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl Address {
+    pub fn parse(s: &str) -> Result<Self, EndpointError> {
+        let (kind, rest) = s
+            .split_once(':')
+            .ok_or_else(|| EndpointError::Address(s.to_owned()))?;
+        if rest
+            .rsplit_once(':')
+            .is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err())
+        {
+            return Err(EndpointError::Address(s.to_owned()));
+        }
+        match kind {
+            "udpout" | "udp" => Ok(Self::UdpOut(rest.to_owned())),
+            "udpin" => Ok(Self::UdpIn(rest.to_owned())),
+            "tcpout" | "tcp" => Ok(Self::TcpOut(rest.to_owned())),
+            _ => Err(EndpointError::Address(s.to_owned())),
+        }
+    }
+}
+
+/// Counters of one link.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    pub frames: FrameCounters,
+    /// Frames not sent: the link was down or its queue full.
+    pub unsent: u64,
+    pub connects: u64,
+}
+
+/// Counters of the whole endpoint.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct EndpointStats {
+    pub links: Vec<LinkStats>,
+    pub component: ComponentCounters,
+}
+
+/// A running component; stop it with [`Running::stop`] (or drop it).
+pub struct Running {
+    stop: watch::Sender<bool>,
+    stats: Arc<Mutex<EndpointStats>>,
+    tasks: Vec<JoinHandle<()>>,
+    /// Local addresses of the UDP links, in link order (`None` for TCP links).
+    pub local_addrs: Vec<Option<SocketAddr>>,
+    /// Warnings from loading the parameters.
+    pub warnings: Vec<String>,
+}
+
+impl Running {
+    pub fn stats(&self) -> EndpointStats {
+        self.stats.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    pub async fn stop(mut self) {
+        let _ = self.stop.send(true);
+        for t in self.tasks.drain(..) {
+            let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
+        }
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let _ = self.stop.send(true);
+        for t in &self.tasks {
+            t.abort();
+        }
+    }
+}
+
+const LINK_QUEUE: usize = 1024;
+const MAX_UDP_PEERS: usize = 8;
+
+fn bump(stats: &Arc<Mutex<EndpointStats>>, link: usize, f: impl FnOnce(&mut LinkStats)) {
+    if let Ok(mut s) = stats.lock() {
+        if let Some(l) = s.links.get_mut(link) {
+            f(l);
+        }
+    }
+}
+
+/// Start the component on `addresses`. UDP sockets are bound before this returns; TCP links
+/// connect (and reconnect) in the background.
+pub async fn start(
+    cfg: ComponentConfig,
+    addresses: &[String],
+    side: ComponentSide,
+) -> Result<Running, EndpointError> {
+    let parsed: Vec<Address> = addresses
+        .iter()
+        .map(|a| Address::parse(a))
+        .collect::<Result<_, _>>()?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let stats = Arc::new(Mutex::new(EndpointStats {
+        links: vec![LinkStats::default(); parsed.len()],
+        component: ComponentCounters::default(),
+    }));
+    let (in_tx, in_rx) = mpsc::channel::<(usize, Inbound)>(1024);
+    let mut outs = Vec::new();
+    let mut tasks = Vec::new();
+    let mut local_addrs = Vec::new();
+    for (i, a) in parsed.iter().enumerate() {
+        let (out_tx, out_rx) = mpsc::channel::<Vec<u8>>(LINK_QUEUE);
+        outs.push(out_tx);
+        let ctx = LinkCtx {
+            index: i,
+            inbound: in_tx.clone(),
+            outbound: out_rx,
+            stats: stats.clone(),
+            stop: stop_rx.clone(),
+        };
+        match a {
+            Address::UdpOut(hp) | Address::UdpIn(hp) => {
+                let io = |source| EndpointError::Io {
+                    address: hp.clone(),
+                    source,
+                };
+                let target: SocketAddr = tokio::net::lookup_host(hp.as_str())
+                    .await
+                    .map_err(io)?
+                    .next()
+                    .ok_or_else(|| EndpointError::Address(hp.clone()))?;
+                let (sock, peer) = if matches!(a, Address::UdpOut(_)) {
+                    let any: SocketAddr = if target.is_ipv4() {
+                        SocketAddr::from(([0, 0, 0, 0], 0))
+                    } else {
+                        SocketAddr::from((std::net::Ipv6Addr::UNSPECIFIED, 0))
+                    };
+                    (UdpSocket::bind(any).await.map_err(io)?, Some(target))
+                } else {
+                    (UdpSocket::bind(target).await.map_err(io)?, None)
+                };
+                local_addrs.push(sock.local_addr().ok());
+                tasks.push(tokio::spawn(run_udp(ctx, sock, peer)));
+            }
+            Address::TcpOut(hp) => {
+                local_addrs.push(None);
+                tasks.push(tokio::spawn(run_tcp(ctx, hp.clone())));
+            }
+        }
+    }
+    drop(in_tx);
+    let (component, warnings) = Component::new(cfg, side, Instant::now());
+    tasks.push(tokio::spawn(run_component(
+        component,
+        in_rx,
+        outs,
+        stats.clone(),
+        stop_rx,
+    )));
+    Ok(Running {
+        stop: stop_tx,
+        stats,
+        tasks,
+        local_addrs,
+        warnings,
+    })
+}
+
+async fn run_component(
+    mut c: Component,
+    mut inbound: mpsc::Receiver<(usize, Inbound)>,
+    outs: Vec<mpsc::Sender<Vec<u8>>>,
+    stats: Arc<Mutex<EndpointStats>>,
+    mut stop: watch::Receiver<bool>,
+) {
+    loop {
+        let now = Instant::now();
+        c.poll(now);
+        for o in c.take_outgoing() {
+            let targets: Vec<usize> = match o.dest {
+                Dest::All => (0..outs.len()).collect(),
+                Dest::Link(l) => vec![l],
+            };
+            for l in targets {
+                if let Some(tx) = outs.get(l) {
+                    if tx.try_send(o.bytes.clone()).is_err() {
+                        bump(&stats, l, |s| s.unsent += 1);
+                    }
+                }
+            }
+        }
+        if let Ok(mut s) = stats.lock() {
+            s.component = c.counters;
+        }
+        let deadline = tokio::time::Instant::from_std(c.next_deadline(Instant::now()));
+        tokio::select! {
+            _ = stop.changed() => {
+                if *stop.borrow() { return; }
+            }
+            got = inbound.recv() => match got {
+                Some((link, f)) => c.handle(link, f, Instant::now()),
+                None => return,
+            },
+            _ = tokio::time::sleep_until(deadline) => {}
+        }
+    }
+}
+
+struct LinkCtx {
+    index: usize,
+    inbound: mpsc::Sender<(usize, Inbound)>,
+    outbound: mpsc::Receiver<Vec<u8>>,
+    stats: Arc<Mutex<EndpointStats>>,
+    stop: watch::Receiver<bool>,
+}
+
+impl LinkCtx {
+    /// Hand what the parser found to the component; account for the parser's counters.
+    async fn deliver(&self, parser: &mut FrameParser) {
+        for f in parser.drain() {
+            if self.inbound.send((self.index, f)).await.is_err() {
+                return;
+            }
+        }
+        self.account(parser);
+    }
+
+    fn account(&self, parser: &mut FrameParser) {
+        let c = std::mem::take(&mut parser.counters);
+        bump(&self.stats, self.index, |s| s.frames.add(&c));
+    }
+}
+
+async fn run_udp(mut ctx: LinkCtx, sock: UdpSocket, fixed_peer: Option<SocketAddr>) {
+    let mut peers: Vec<SocketAddr> = fixed_peer.into_iter().collect();
+    let mut buf = vec![0u8; 65536];
+    let mut parser = FrameParser::new();
+    loop {
+        tokio::select! {
+            _ = ctx.stop.changed() => {
+                if *ctx.stop.borrow() { return; }
+            }
+            got = sock.recv_from(&mut buf) => match got {
+                Ok((n, from)) => {
+                    if fixed_peer.is_none() && !peers.contains(&from) {
+                        if peers.len() >= MAX_UDP_PEERS {
+                            peers.remove(0);
+                        }
+                        peers.push(from);
+                    }
+                    // One datagram holds whole frames: what is left at its end is dropped.
+                    parser.push(&buf[..n]);
+                    ctx.deliver(&mut parser).await;
+                    parser.finish();
+                    ctx.account(&mut parser);
+                }
+                Err(e) => {
+                    // ICMP port unreachable from a peer that went away, and the like.
+                    log::debug!("UDP link {}: {e}", ctx.index);
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+            },
+            out = ctx.outbound.recv() => match out {
+                Some(bytes) => {
+                    if peers.is_empty() {
+                        bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
+                    }
+                    for p in &peers {
+                        if sock.send_to(&bytes, p).await.is_err() {
+                            bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
+                        }
+                    }
+                }
+                None => return,
+            },
+        }
+    }
+}
+
+async fn run_tcp(mut ctx: LinkCtx, address: String) {
+    let mut backoff = Duration::from_millis(250);
+    loop {
+        if *ctx.stop.borrow() {
+            return;
+        }
+        let conn = tokio::time::timeout(Duration::from_secs(3), TcpStream::connect(&address)).await;
+        let stream = match conn {
+            Ok(Ok(s)) => s,
+            _ => {
+                // Drop what queued up while down, then wait.
+                while ctx.outbound.try_recv().is_ok() {
+                    bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
+                }
+                tokio::select! {
+                    _ = ctx.stop.changed() => {}
+                    _ = tokio::time::sleep(backoff) => {}
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(5));
+                continue;
+            }
+        };
+        let _ = stream.set_nodelay(true);
+        backoff = Duration::from_millis(250);
+        bump(&ctx.stats, ctx.index, |s| s.connects += 1);
+        log::info!("MAVLink tcpout:{address} connected");
+        let (mut rd, mut wr) = stream.into_split();
+        let mut parser = FrameParser::new();
+        let mut buf = vec![0u8; 8192];
+        loop {
+            tokio::select! {
+                _ = ctx.stop.changed() => {
+                    if *ctx.stop.borrow() { return; }
+                }
+                got = rd.read(&mut buf) => match got {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => {
+                        parser.push(&buf[..n]);
+                        ctx.deliver(&mut parser).await;
+                    }
+                },
+                out = ctx.outbound.recv() => match out {
+                    Some(bytes) => {
+                        let w = tokio::time::timeout(Duration::from_secs(1), wr.write_all(&bytes)).await;
+                        if !matches!(w, Ok(Ok(()))) {
+                            bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
+                            break;
+                        }
+                    }
+                    None => return,
+                },
+            }
+        }
+        parser.finish();
+        ctx.account(&mut parser);
+        log::warn!("MAVLink tcpout:{address} disconnected; reconnecting");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn addresses_parse() {
+        assert_eq!(
+            Address::parse("tcpout:127.0.0.1:5777").unwrap(),
+            Address::TcpOut("127.0.0.1:5777".into())
+        );
+        assert_eq!(
+            Address::parse("udpin:0.0.0.0:14550").unwrap(),
+            Address::UdpIn("0.0.0.0:14550".into())
+        );
+        for bad in ["serial", "udpout:host", "foo:1.2.3.4:5", "udpin::5"] {
+            assert!(Address::parse(bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,421 @@
+//! MAVLink framing without I/O: bytes in, checked frames (or a counted reason for dropping
+//! them) out; and the encoders for what the component sends.
+//!
+//! The parser finds frames in a byte stream (a TCP stream, or one UDP datagram at a time),
+//! checks the length, the message id against our dialect and the CRC (with the message's
+//! CRC_EXTRA), and decodes the payload. A frame whose payload the typed decoder rejects (an
+//! enum value our dialect does not know) is still returned as [`Inbound::Undecodable`] with its
+//! raw payload, so that a COMMAND_LONG carrying an unknown command can be answered.
+
+use mavlink::{MavHeader, MavlinkVersion, Message};
+
+use super::dialect::MavMessage;
+
+const STX_V1: u8 = 0xFE;
+const STX_V2: u8 = 0xFD;
+/// MAVLink 2 incompatibility flag: the frame carries a 13-byte signature.
+const IFLAG_SIGNED: u8 = 0x01;
+const SIGNATURE_LEN: usize = 13;
+/// Bytes kept at most while waiting for the rest of a frame.
+const MAX_BUFFER: usize = 4096;
+
+/// Why an inbound frame (or some bytes) was dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reject {
+    /// Bytes that were not the start of a frame.
+    Junk,
+    /// The checksum did not match (with our CRC_EXTRA for the message id).
+    Crc,
+    /// A message id our dialect does not have.
+    UnknownId,
+    /// MAVLink 2 incompatibility flags we do not implement.
+    Flags,
+    /// A frame cut short (the end of a datagram, or a closed stream).
+    Truncated,
+    /// The payload did not decode (and it is no command we could still answer).
+    Payload,
+}
+
+/// Counters of dropped input, by cause, and of what was taken in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameCounters {
+    pub frames_ok: u64,
+    pub junk_bytes: u64,
+    pub crc: u64,
+    pub unknown_id: u64,
+    pub flags: u64,
+    pub truncated: u64,
+    pub payload: u64,
+    /// Signed frames taken in (the signature is not checked yet).
+    pub signed_unverified: u64,
+}
+
+impl FrameCounters {
+    pub fn count(&mut self, r: Reject, n: usize) {
+        let n = n as u64;
+        match r {
+            Reject::Junk => self.junk_bytes += n,
+            Reject::Crc => self.crc += 1,
+            Reject::UnknownId => self.unknown_id += 1,
+            Reject::Flags => self.flags += 1,
+            Reject::Truncated => self.truncated += 1,
+            Reject::Payload => self.payload += 1,
+        }
+    }
+
+    /// Frames dropped (junk bytes not included).
+    pub fn rejected_frames(&self) -> u64 {
+        self.crc + self.unknown_id + self.flags + self.truncated + self.payload
+    }
+
+    pub fn add(&mut self, o: &FrameCounters) {
+        self.frames_ok += o.frames_ok;
+        self.junk_bytes += o.junk_bytes;
+        self.crc += o.crc;
+        self.unknown_id += o.unknown_id;
+        self.flags += o.flags;
+        self.truncated += o.truncated;
+        self.payload += o.payload;
+        self.signed_unverified += o.signed_unverified;
+    }
+}
+
+/// One checked inbound frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Inbound {
+    Message(MavHeader, MavMessage),
+    /// The CRC matched but the typed decoder refused the payload (e.g. an unknown enum value).
+    /// `payload` is zero-extended to the message's full length.
+    Undecodable {
+        header: MavHeader,
+        msg_id: u32,
+        payload: Vec<u8>,
+    },
+}
+
+/// A frame splitter over a byte stream.
+#[derive(Debug, Default)]
+pub struct FrameParser {
+    buf: Vec<u8>,
+    pub counters: FrameCounters,
+}
+
+fn known_id(id: u32) -> bool {
+    MavMessage::default_message_from_id(id).is_some()
+}
+
+impl FrameParser {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Append received bytes.
+    pub fn push(&mut self, bytes: &[u8]) {
+        if self.buf.len() + bytes.len() > MAX_BUFFER {
+            // Never grows without bound: what cannot be a frame start is junk anyway.
+            let n = self.buf.len();
+            self.counters.count(Reject::Junk, n);
+            self.buf.clear();
+        }
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// The end of a datagram or of a stream: whatever is left is a truncated frame (or junk).
+    pub fn finish(&mut self) {
+        if self.buf.is_empty() {
+            return;
+        }
+        if matches!(self.buf[0], STX_V1 | STX_V2) {
+            self.counters.count(Reject::Truncated, 1);
+        } else {
+            let n = self.buf.len();
+            self.counters.count(Reject::Junk, n);
+        }
+        self.buf.clear();
+    }
+
+    /// Parse everything buffered; the frames found in order. Rejected frames are counted.
+    pub fn drain(&mut self) -> Vec<Inbound> {
+        let mut out = Vec::new();
+        while let Some(r) = self.next_frame() {
+            out.push(r);
+        }
+        out
+    }
+
+    /// The next frame, or `None` when more bytes are needed.
+    pub fn next_frame(&mut self) -> Option<Inbound> {
+        loop {
+            let start = self.buf.iter().position(|&b| b == STX_V1 || b == STX_V2);
+            match start {
+                None => {
+                    let n = self.buf.len();
+                    self.counters.count(Reject::Junk, n);
+                    self.buf.clear();
+                    return None;
+                }
+                Some(0) => {}
+                Some(k) => {
+                    self.counters.count(Reject::Junk, k);
+                    self.buf.drain(..k);
+                }
+            }
+            match self.try_frame() {
+                Step::NeedMore => return None,
+                Step::Skip(r) => {
+                    // Resynchronise one byte further.
+                    self.counters.count(r, 1);
+                    self.buf.drain(..1);
+                }
+                Step::Drop(r, len) => {
+                    self.counters.count(r, 1);
+                    self.buf.drain(..len);
+                }
+                Step::Frame(f, len) => {
+                    self.buf.drain(..len);
+                    self.counters.frames_ok += 1;
+                    return Some(f);
+                }
+            }
+        }
+    }
+
+    fn try_frame(&mut self) -> Step {
+        let b = &self.buf;
+        let v2 = b[0] == STX_V2;
+        let hdr = if v2 { 10 } else { 6 };
+        if b.len() < hdr {
+            return Step::NeedMore;
+        }
+        let len = b[1] as usize;
+        let (flags, seq, sys, comp, id) = if v2 {
+            (
+                b[2],
+                b[4],
+                b[5],
+                b[6],
+                u32::from_le_bytes([b[7], b[8], b[9], 0]),
+            )
+        } else {
+            (0, b[2], b[3], b[4], u32::from(b[5]))
+        };
+        let signed = flags & IFLAG_SIGNED != 0;
+        let total = hdr + len + 2 + if signed { SIGNATURE_LEN } else { 0 };
+        if b.len() < total {
+            return Step::NeedMore;
+        }
+        if flags & !IFLAG_SIGNED != 0 {
+            return Step::Skip(Reject::Flags);
+        }
+        if !known_id(id) {
+            // The CRC cannot be checked without the CRC_EXTRA: it may also be noise.
+            return Step::Skip(Reject::UnknownId);
+        }
+        let crc_end = hdr + len;
+        let crc = mavlink::calculate_crc(&b[1..crc_end], MavMessage::extra_crc(id));
+        if crc != u16::from_le_bytes([b[crc_end], b[crc_end + 1]]) {
+            return Step::Skip(Reject::Crc);
+        }
+        if signed {
+            self.counters.signed_unverified += 1;
+        }
+        let header = MavHeader {
+            system_id: u32::from(sys),
+            component_id: comp,
+            sequence: seq,
+        };
+        let version = if v2 {
+            MavlinkVersion::V2
+        } else {
+            MavlinkVersion::V1
+        };
+        let payload = &b[hdr..crc_end];
+        match MavMessage::parse(version, id, payload) {
+            Ok(m) => Step::Frame(Inbound::Message(header, m), total),
+            Err(_) => {
+                let mut p = payload.to_vec();
+                p.resize(255, 0);
+                Step::Frame(
+                    Inbound::Undecodable {
+                        header,
+                        msg_id: id,
+                        payload: p,
+                    },
+                    total,
+                )
+            }
+        }
+    }
+}
+
+enum Step {
+    NeedMore,
+    Skip(Reject),
+    #[allow(dead_code)]
+    Drop(Reject, usize),
+    Frame(Inbound, usize),
+}
+
+/// Encode a message as a MAVLink 2 frame (unsigned, trailing zeros of the payload trimmed).
+pub fn encode_v2(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
+    let mut payload = [0u8; 255];
+    let n = msg.ser(MavlinkVersion::V2, &mut payload);
+    frame_v2(header, msg.message_id(), &payload[..n])
+}
+
+/// Build a MAVLink 2 frame around a payload (trailing zeros trimmed, as MAVLink 2 allows).
+pub fn frame_v2(header: MavHeader, msg_id: u32, payload: &[u8]) -> Vec<u8> {
+    let mut n = payload.len().min(255);
+    while n > 1 && payload[n - 1] == 0 {
+        n -= 1;
+    }
+    let id = msg_id.to_le_bytes();
+    let mut out = Vec::with_capacity(12 + n);
+    out.extend_from_slice(&[
+        STX_V2,
+        n as u8,
+        0,
+        0,
+        header.sequence,
+        header.system_id as u8,
+        header.component_id,
+        id[0],
+        id[1],
+        id[2],
+    ]);
+    out.extend_from_slice(&payload[..n]);
+    let crc = mavlink::calculate_crc(&out[1..], MavMessage::extra_crc(msg_id));
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// The COMMAND_ACK for a command id our dialect's `MavCmd` may not have (built by hand: the
+/// typed struct cannot hold such a value).
+pub fn raw_command_ack_payload(
+    command: u16,
+    result: u8,
+    target_system: u8,
+    target_component: u8,
+) -> [u8; 10] {
+    let c = command.to_le_bytes();
+    // base fields: command (u16), result (u8); extensions: progress (u8), result_param2 (i32),
+    // target_system, target_component.
+    [
+        c[0],
+        c[1],
+        result,
+        0,
+        0,
+        0,
+        0,
+        0,
+        target_system,
+        target_component,
+    ]
+}
+
+/// Command id, target system and component read from the raw payload of a COMMAND_LONG or
+/// COMMAND_INT (`payload` zero-extended to full length).
+pub fn raw_command_fields(msg_id: u32, payload: &[u8]) -> Option<(u16, u8, u8)> {
+    use super::dialect::{COMMAND_INT_DATA, COMMAND_LONG_DATA};
+    use mavlink::MessageData;
+    // COMMAND_LONG: 7 f32, then command u16, target_system, target_component, confirmation.
+    // COMMAND_INT: 4 f32, x i32, y i32, z f32, then command u16, target_system, ...
+    let at = match msg_id {
+        COMMAND_LONG_DATA::ID | COMMAND_INT_DATA::ID => 28,
+        _ => return None,
+    };
+    let p = payload.get(at..at + 4)?;
+    Some((u16::from_le_bytes([p[0], p[1]]), p[2], p[3]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::dialect as d;
+
+    fn hb() -> MavMessage {
+        MavMessage::HEARTBEAT(d::HEARTBEAT_DATA::default())
+    }
+
+    fn h() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 7,
+        }
+    }
+
+    #[test]
+    fn our_encoding_is_read_by_the_mavlink_crate_and_by_our_parser() {
+        let f = encode_v2(h(), &hb());
+        let mut r = mavlink::MavlinkReader::new(&f[..]);
+        let (hh, m) = r.read_message::<MavMessage>(MavlinkVersion::V2).unwrap();
+        assert_eq!((hh, m), (h(), hb()));
+        let mut p = FrameParser::new();
+        p.push(&f);
+        assert_eq!(p.drain(), vec![Inbound::Message(h(), hb())]);
+    }
+
+    #[test]
+    fn junk_crc_and_truncation_are_counted_and_the_next_frame_is_found() {
+        let good = encode_v2(h(), &hb());
+        let mut bad = good.clone();
+        let k = bad.len() - 3;
+        bad[k] ^= 0x55;
+        let mut p = FrameParser::new();
+        p.push(&[1, 2, 3]);
+        p.push(&bad);
+        p.push(&good);
+        p.push(&good[..5]);
+        let got = p.drain();
+        p.finish();
+        assert_eq!(got, vec![Inbound::Message(h(), hb())]);
+        assert_eq!(p.counters.crc, 1);
+        assert_eq!(p.counters.truncated, 1);
+        assert!(p.counters.junk_bytes >= 3);
+        assert_eq!(p.counters.frames_ok, 1);
+    }
+
+    #[test]
+    fn a_command_long_with_an_unknown_command_keeps_its_id() {
+        let cmd = MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 25,
+            command: d::MavCmd::MAV_CMD_USER_1,
+            ..Default::default()
+        });
+        let mut payload = [0u8; 255];
+        let n = cmd.ser(MavlinkVersion::V2, &mut payload);
+        payload[28..30].copy_from_slice(&4242u16.to_le_bytes());
+        let f = frame_v2(h(), d::COMMAND_LONG_DATA::ID, &payload[..n]);
+        let mut p = FrameParser::new();
+        p.push(&f);
+        let got = p.drain();
+        let [Inbound::Undecodable {
+            msg_id, payload, ..
+        }] = &got[..]
+        else {
+            panic!("{got:?}")
+        };
+        assert_eq!(raw_command_fields(*msg_id, payload), Some((4242, 1, 25)));
+    }
+
+    #[test]
+    fn random_bytes_never_panic() {
+        let mut x: u32 = 12345;
+        let mut p = FrameParser::new();
+        for _ in 0..2000 {
+            let mut chunk = [0u8; 64];
+            for b in chunk.iter_mut() {
+                x = x.wrapping_mul(1_103_515_245).wrapping_add(12345);
+                *b = (x >> 16) as u8;
+                if *b < 8 {
+                    *b = STX_V2;
+                }
+            }
+            p.push(&chunk);
+            let _ = p.drain();
+        }
+    }
+}

@@ -1,0 +1,143 @@
+//! What the component hands to the runtime ([`Intent`]s, each in a [`Request`] with a ticket),
+//! and what the runtime hands back about them ([`Report`]s of [`Progress`]).
+//!
+//! The runtime reads requests with `try_recv` (never waiting) once per cycle. A long request
+//! (a move, a contact task, stow, clearing faults) is answered on MAVLink with IN_PROGRESS at
+//! once; the runtime then reports progress and the outcome with its ticket, and the component
+//! sends the final COMMAND_ACK (ACCEPTED, FAILED or DENIED, with a STATUSTEXT saying why).
+
+use nalgebra::Vector3;
+
+/// The control laws, as MANIPULATOR_CONTROLLER numbers them and the parameter CTRL_KIND holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerKind {
+    Smc = 0,
+    Impedance = 1,
+    Ctpd = 2,
+    Jointpd = 3,
+}
+
+impl ControllerKind {
+    pub fn from_number(v: f32) -> Option<Self> {
+        match v {
+            x if x == 0.0 => Some(Self::Smc),
+            x if x == 1.0 => Some(Self::Impedance),
+            x if x == 2.0 => Some(Self::Ctpd),
+            x if x == 3.0 => Some(Self::Jointpd),
+            _ => None,
+        }
+    }
+
+    /// The name `control` gives the law (`smc`, `impedance`, `ctpd`, `jointpd`).
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::Smc => "smc",
+            Self::Impedance => "impedance",
+            Self::Ctpd => "ctpd",
+            Self::Jointpd => "jointpd",
+        }
+    }
+}
+
+/// The frame of a tool target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ToolFrame {
+    /// The arm's base frame (moves with the vehicle).
+    Base,
+    /// The world frame of LOCAL_POSITION_NED (stays put while the vehicle moves).
+    WorldNed,
+}
+
+/// One request of a ground station, checked (finite, in range) but not yet judged against the
+/// arm's limits: that is the runtime's job.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Intent {
+    /// true: outputs on, hold the current pose; false: outputs off (standby).
+    Enable(bool),
+    /// Jaws: true = close (grab), false = open (release).
+    Jaws {
+        close: bool,
+    },
+    /// Move the tool point to `position_m` (in `frame`) with the orientation `rpy_rad` (roll,
+    /// pitch, yaw of the tool in that frame; `None` = keep the current one), in `duration_s`
+    /// (`None` = the default speed).
+    MoveTool {
+        frame: ToolFrame,
+        position_m: Vector3<f64>,
+        rpy_rad: Option<Vector3<f64>>,
+        duration_s: Option<f64>,
+    },
+    /// Move joints 1..6 from the base outwards (`None` = keep that joint).
+    MoveJoints {
+        positions: [Option<f64>; 6],
+        duration_s: Option<f64>,
+    },
+    /// Approach along `direction` (unit vector, base frame) at `approach_speed_m_s` until
+    /// contact, then push with `force_n`; give up after `max_travel_m`.
+    Contact {
+        direction: Vector3<f64>,
+        force_n: f64,
+        approach_speed_m_s: f64,
+        max_travel_m: f64,
+    },
+    Hold,
+    Stow {
+        duration_s: Option<f64>,
+    },
+    ProtectiveStop,
+    ClearFaults,
+    Tare,
+    SelectController(ControllerKind),
+    /// MANIPULATOR_COMMAND_SET_MODE: a MANIPULATOR_MODE value, and whether to enter ACTIVE.
+    SetMode {
+        mode: u8,
+        activate: bool,
+    },
+    Teleop(bool),
+    /// Tool velocity from the pilot's joystick (vehicle frame FRD, m/s), dead band and scale
+    /// applied. Sent only while teleoperation is on.
+    TeleopVelocity {
+        v_vehicle_m_s: Vector3<f64>,
+    },
+}
+
+impl Intent {
+    /// Whether the component waits for the runtime's report before the final COMMAND_ACK.
+    pub fn is_long(&self) -> bool {
+        matches!(
+            self,
+            Intent::MoveTool { .. }
+                | Intent::MoveJoints { .. }
+                | Intent::Contact { .. }
+                | Intent::Stow { .. }
+                | Intent::ClearFaults
+        )
+    }
+}
+
+/// An intent with the ticket its progress reports refer to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Request {
+    pub ticket: u64,
+    pub intent: Intent,
+}
+
+/// How a long request is getting on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Progress {
+    /// Running; percent done (0-100).
+    InProgress(u8),
+    /// Finished as asked (COMMAND_ACK ACCEPTED).
+    Done,
+    /// Could not be done (COMMAND_ACK FAILED and a STATUSTEXT with the reason).
+    Failed(String),
+    /// Refused by the runtime, e.g. a fault whose cause remains (COMMAND_ACK DENIED).
+    Denied(String),
+}
+
+/// The runtime's news about one request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    pub ticket: u64,
+    pub progress: Progress,
+}
