@@ -1217,3 +1217,188 @@ fn wrench_source(s: super::telemetry::WrenchSource) -> d::ManipulatorWrenchSourc
         W::Sensor => S::MANIPULATOR_WRENCH_SOURCE_SENSOR,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::frame::FrameParser;
+    use crate::link::telemetry::Telemetry;
+
+    fn gcs() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        }
+    }
+
+    fn setup() -> (Component, RuntimeSide, Instant) {
+        let (c, r) = channels(8);
+        let now = Instant::now();
+        let (comp, w) = Component::new(ComponentConfig::default(), c, now);
+        assert!(w.is_empty());
+        (comp, r, now)
+    }
+
+    fn decode(out: Vec<Outgoing>) -> Vec<MavMessage> {
+        let mut p = FrameParser::new();
+        for o in out {
+            p.push(&o.bytes);
+        }
+        p.drain()
+            .into_iter()
+            .filter_map(|f| match f {
+                Inbound::Message(_, m) => Some(m),
+                Inbound::Undecodable { .. } => None,
+            })
+            .collect()
+    }
+
+    fn long(command: MavCmd, p: [f32; 7]) -> Inbound {
+        Inbound::Message(
+            gcs(),
+            MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+                target_system: 1,
+                target_component: 25,
+                command,
+                param1: p[0],
+                param2: p[1],
+                param3: p[2],
+                param4: p[3],
+                param5: p[4],
+                param6: p[5],
+                param7: p[6],
+                confirmation: 0,
+            }),
+        )
+    }
+
+    fn acks(out: Vec<Outgoing>) -> Vec<(MavCmd, MavResult, u8)> {
+        decode(out)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) => Some((a.command, a.result, a.progress)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn heartbeat_once_a_second_with_our_identity() {
+        let (mut c, _r, t0) = setup();
+        let mut beats = 0;
+        for k in 0..300 {
+            c.poll(t0 + Duration::from_millis(10 * k));
+            beats += decode(c.take_outgoing())
+                .iter()
+                .filter(|m| matches!(m, MavMessage::HEARTBEAT(h) if h.autopilot == d::MavAutopilot::MAV_AUTOPILOT_INVALID))
+                .count();
+        }
+        assert_eq!(beats, 3);
+    }
+
+    #[test]
+    fn a_move_while_disabled_is_rejected_and_accepted_once_enabled_then_completes() {
+        let (mut c, mut r, t0) = setup();
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Standby,
+            ..Default::default()
+        });
+        let mv = long(
+            MavCmd::MAV_CMD_SPATIAL_USER_1,
+            [0.0, f32::NAN, f32::NAN, f32::NAN, 0.3, 0.0, 0.1],
+        );
+        c.handle(0, mv.clone(), t0);
+        assert_eq!(
+            acks(c.take_outgoing()),
+            vec![(
+                MavCmd::MAV_CMD_SPATIAL_USER_1,
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                0
+            )]
+        );
+        assert!(r.requests.try_recv().is_err());
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Hold,
+            ..Default::default()
+        });
+        c.handle(0, mv, t0);
+        assert_eq!(
+            acks(c.take_outgoing()),
+            vec![(
+                MavCmd::MAV_CMD_SPATIAL_USER_1,
+                MavResult::MAV_RESULT_IN_PROGRESS,
+                0
+            )]
+        );
+        let req = r.requests.try_recv().unwrap();
+        assert!(matches!(
+            req.intent,
+            Intent::MoveTool {
+                frame: ToolFrame::Base,
+                rpy_rad: None,
+                ..
+            }
+        ));
+        for p in [Progress::InProgress(40), Progress::Done] {
+            r.reports
+                .try_send(Report {
+                    ticket: req.ticket,
+                    progress: p,
+                })
+                .unwrap();
+        }
+        c.poll(t0);
+        let a = acks(c.take_outgoing());
+        assert_eq!(
+            a,
+            vec![
+                (
+                    MavCmd::MAV_CMD_SPATIAL_USER_1,
+                    MavResult::MAV_RESULT_IN_PROGRESS,
+                    40
+                ),
+                (
+                    MavCmd::MAV_CMD_SPATIAL_USER_1,
+                    MavResult::MAV_RESULT_ACCEPTED,
+                    100
+                )
+            ]
+        );
+    }
+
+    #[test]
+    fn unknown_commands_and_bad_params_get_an_answer() {
+        let (mut c, _r, t0) = setup();
+        c.handle(0, long(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]), t0);
+        c.handle(
+            0,
+            long(MavCmd::MAV_CMD_USER_5, [7.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            t0,
+        );
+        let a = acks(c.take_outgoing());
+        assert_eq!(a[0].1, MavResult::MAV_RESULT_UNSUPPORTED);
+        assert_eq!(a[1].1, MavResult::MAV_RESULT_DENIED);
+    }
+
+    #[test]
+    fn a_long_command_the_runtime_forgets_fails() {
+        let (mut c, r, t0) = setup();
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Hold,
+            ..Default::default()
+        });
+        c.handle(0, long(MavCmd::MAV_CMD_WAYPOINT_USER_3, [0.0; 7]), t0);
+        let _ = c.take_outgoing();
+        c.poll(t0 + Duration::from_secs(121));
+        let a = acks(c.take_outgoing());
+        assert_eq!(
+            a,
+            vec![(
+                MavCmd::MAV_CMD_WAYPOINT_USER_3,
+                MavResult::MAV_RESULT_FAILED,
+                0
+            )]
+        );
+    }
+}

@@ -333,6 +333,7 @@ pub fn raw_command_fields(msg_id: u32, payload: &[u8]) -> Option<(u16, u8, u8)> 
 mod tests {
     use super::*;
     use crate::link::dialect as d;
+    use mavlink::MessageData;
 
     fn hb() -> MavMessage {
         MavMessage::HEARTBEAT(d::HEARTBEAT_DATA::default())
