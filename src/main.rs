@@ -32,6 +32,12 @@ enum Command {
         #[command(subcommand)]
         what: ModelCommand,
     },
+    /// Every tunable parameter: MAVLink id (<= 16 characters), type, unit, range, default.
+    Params {
+        /// A Markdown table (the README's parameter reference) instead of plain text.
+        #[arg(long)]
+        markdown: bool,
+    },
     /// Decode captured serial bytes, one JSON object per frame on stdout (exit 1 if any frame is bad);
     /// the frame bytes in it are hex digits without separators, as this command accepts them.
     Decode {
@@ -121,6 +127,15 @@ fn print_out(line: &str) {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
+        Command::Params { markdown } => {
+            let t = if markdown {
+                mavarm::link::params::table_markdown()
+            } else {
+                mavarm::link::params::table_text()
+            };
+            print_out(t.trim_end());
+            Ok(ExitCode::SUCCESS)
+        }
         Command::CheckConfig { config } => {
             let cfg = mavarm::config::Config::load(&config)?;
             print_out(&toml::to_string_pretty(&cfg).context("printing the configuration")?);

@@ -1,0 +1,402 @@
+//! The MAVLink component on loopback UDP with pymavlink as the ground station (a real peer),
+//! and a small stand-in for the runtime that answers the component's requests.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use mavarm::link::component::{channels, ComponentConfig, RuntimeSide};
+use mavarm::link::endpoint;
+use mavarm::link::telemetry::{ArmState, JointTelemetry, Telemetry};
+use mavarm::link::{Intent, Progress, Report};
+use serde_json::Value;
+
+fn python() -> PathBuf {
+    if let Ok(p) = std::env::var("MAVARM_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    assert!(
+        p.exists(),
+        "no Python interpreter: set MAVARM_PYTHON or run scripts/setup-python"
+    );
+    p
+}
+
+fn run(cmd: &mut std::process::Command, limit: Duration) -> String {
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("cannot start the Python peer");
+    let mut stdout = child.stdout.take().expect("stdout");
+    let mut stderr = child.stderr.take().expect("stderr");
+    let out_t = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = std::io::Read::read_to_string(&mut stdout, &mut s);
+        s
+    });
+    let err_t = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = std::io::Read::read_to_string(&mut stderr, &mut s);
+        s
+    });
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().expect("wait") {
+            break st;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!(
+                "the Python peer took more than {limit:?}: {}",
+                err_t.join().unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let out = out_t.join().unwrap_or_default();
+    let err = err_t.join().unwrap_or_default();
+    assert!(status.success(), "python failed ({status}): {out} {err}");
+    out
+}
+
+/// A stand-in for the runtime: a state machine fed by the component's requests.
+async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bool>) {
+    let mut t = Telemetry {
+        state: ArmState::Standby,
+        joints: JointTelemetry {
+            t_s: 1.5,
+            count: 5,
+            position: [0.5, -1.0, 1.5, 0.25, 0.015625, f32::NAN, f32::NAN, f32::NAN],
+            velocity: [0.0; 8],
+            current_a: [0.25; 8],
+        },
+        ..Default::default()
+    };
+    t.tool.position_base_m = [0.3, 0.0, 0.1];
+    t.timing.cycle_rate_hz = 100.0;
+    let mut jobs: Vec<(u64, Instant, bool)> = Vec::new();
+    loop {
+        if *stop.borrow() {
+            return;
+        }
+        while let Ok(r) = rt.requests.try_recv() {
+            let now = Instant::now();
+            match r.intent {
+                Intent::Enable(true) if t.state == ArmState::Standby => t.state = ArmState::Hold,
+                Intent::Enable(false) => t.state = ArmState::Standby,
+                Intent::ProtectiveStop => {
+                    t.state = ArmState::Fault;
+                    t.fault_flags |= 256;
+                }
+                Intent::ClearFaults => {
+                    t.state = ArmState::Standby;
+                    t.fault_flags = 0;
+                    jobs.push((r.ticket, now, false));
+                }
+                Intent::Contact { force_n, .. } => jobs.push((r.ticket, now, force_n > 40.0)),
+                Intent::MoveTool { .. } | Intent::MoveJoints { .. } | Intent::Stow { .. } => {
+                    jobs.push((r.ticket, now, false))
+                }
+                _ => {}
+            }
+        }
+        let now = Instant::now();
+        jobs.retain_mut(|(ticket, since, fails)| {
+            let age = now - *since;
+            let progress = if age > Duration::from_millis(200) {
+                if *fails {
+                    Progress::Failed("no contact within the maximum travel".into())
+                } else {
+                    Progress::Done
+                }
+            } else if age > Duration::from_millis(100) {
+                Progress::InProgress(50)
+            } else {
+                return true;
+            };
+            let last = !matches!(progress, Progress::InProgress(_));
+            let _ = rt.reports.try_send(Report {
+                ticket: *ticket,
+                progress,
+            });
+            if !last {
+                // once at 50 %, then the outcome
+                *since -= Duration::from_millis(100) - Duration::from_millis(1);
+                *since = now - Duration::from_millis(150);
+            }
+            !last
+        });
+        rt.telemetry.send_replace(t);
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+async fn start(
+    param_file: &std::path::Path,
+) -> (endpoint::Running, tokio::sync::watch::Sender<bool>, String) {
+    let (cside, rside) = channels(64);
+    let cfg = ComponentConfig {
+        param_file: Some(param_file.to_owned()),
+        ..Default::default()
+    };
+    let running = endpoint::start(cfg, &["udpin:127.0.0.1:0".to_string()], cside)
+        .await
+        .expect("the component starts");
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    tokio::spawn(fake_runtime(rside, stop_rx));
+    let addr = running.local_addrs[0].expect("a UDP address").to_string();
+    (running, stop_tx, addr)
+}
+
+fn acks(v: &Value, name: &str) -> Vec<(u64, u64)> {
+    v["commands"][name]["acks"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{name}: {}", v["commands"][name]))
+        .iter()
+        .map(|a| (a[0].as_u64().unwrap_or(999), a[1].as_u64().unwrap_or(999)))
+        .collect()
+}
+
+fn results(v: &Value, name: &str) -> Vec<u64> {
+    acks(v, name).into_iter().map(|a| a.0).collect()
+}
+
+fn texts(v: &Value, name: &str) -> String {
+    v["commands"][name]["texts"].to_string()
+}
+
+const ACCEPTED: u64 = 0;
+const TEMPORARILY_REJECTED: u64 = 1;
+const DENIED: u64 = 2;
+const UNSUPPORTED: u64 = 3;
+const FAILED: u64 = 4;
+const IN_PROGRESS: u64 = 5;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pymavlink_ground_station_drives_the_component() {
+    let dir = std::env::temp_dir().join(format!("mavarm-link-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let param_file = dir.join("params.json");
+    let dialect_dir = dir.join("py");
+
+    // The Python module of our dialect, built as users build it.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let py = python();
+    let built = run(
+        std::process::Command::new(root.join("scripts/pymavlink-dialect"))
+            .arg(&dialect_dir)
+            .env("PYTHON", &py),
+        Duration::from_secs(120),
+    );
+    assert!(dialect_dir.join("mavarm.py").exists(), "{built}");
+
+    let (running, stop, addr) = start(&param_file).await;
+    let script = root.join("tests/py/link_gcs.py");
+    let (py2, script2, addr2, dd) = (
+        py.clone(),
+        script.clone(),
+        addr.clone(),
+        dialect_dir.clone(),
+    );
+    let out = tokio::task::spawn_blocking(move || {
+        run(
+            std::process::Command::new(py2)
+                .arg(script2)
+                .arg("main")
+                .arg(addr2)
+                .arg(dd),
+            Duration::from_secs(90),
+        )
+    })
+    .await
+    .unwrap();
+    let v: Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert!(v.get("error").is_none(), "{v}");
+    let stats = running.stats();
+    eprintln!("endpoint stats: {stats:?}");
+    let _ = stop.send(true);
+    running.stop().await;
+
+    // Heartbeat: our identity, 1 Hz.
+    assert_eq!(v["heartbeat"]["type"], 48, "MAV_TYPE_GRIPPER");
+    assert_eq!(v["heartbeat"]["autopilot"], 8, "MAV_AUTOPILOT_INVALID");
+    assert_eq!(v["heartbeat"]["system_status"], 3, "MAV_STATE_STANDBY");
+    let hz = v["heartbeat_hz"].as_f64().unwrap();
+    assert!((hz - 1.0).abs() < 0.1, "heartbeat at {hz} Hz");
+
+    // Parameters: all of them, indices 0..count, in table order.
+    let n = mavarm::link::PARAMS.len();
+    assert_eq!(v["param_count"], n as u64);
+    let idx: Vec<u64> = v["param_indices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .collect();
+    assert_eq!(idx, (0..n as u64).collect::<Vec<_>>());
+    let ids: Vec<&str> = v["param_ids"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_str().unwrap())
+        .collect();
+    let want: Vec<&str> = mavarm::link::PARAMS.iter().map(|p| p.id).collect();
+    assert_eq!(ids, want);
+    assert_eq!(v["set_ok"]["value"], 80.0);
+    assert_eq!(
+        v["set_out_of_range"]["value"], 80.0,
+        "the old value is sent back"
+    );
+    assert!(
+        v["set_out_of_range"]["texts"]
+            .to_string()
+            .contains("outside"),
+        "{v}"
+    );
+    assert!(
+        v["set_unknown"]["texts"]
+            .to_string()
+            .contains("NO_SUCH_PARAM"),
+        "{v}"
+    );
+    assert_eq!(v["read_back"][0], 80.0);
+
+    // Commands, in the states the stand-in runtime went through.
+    assert_eq!(results(&v, "move_tool_standby"), vec![TEMPORARILY_REJECTED]);
+    assert!(
+        texts(&v, "move_tool_standby").contains("enable it first"),
+        "{}",
+        texts(&v, "move_tool_standby")
+    );
+    assert_eq!(results(&v, "arm"), vec![ACCEPTED]);
+    assert_eq!(
+        acks(&v, "move_tool"),
+        vec![(IN_PROGRESS, 0), (IN_PROGRESS, 50), (ACCEPTED, 100)]
+    );
+    assert_eq!(results(&v, "move_tool_nan_position"), vec![DENIED]);
+    assert_eq!(
+        results(&v, "move_joints"),
+        vec![IN_PROGRESS, IN_PROGRESS, ACCEPTED]
+    );
+    assert_eq!(
+        results(&v, "contact"),
+        vec![IN_PROGRESS, IN_PROGRESS, ACCEPTED]
+    );
+    assert_eq!(
+        results(&v, "contact_fails"),
+        vec![IN_PROGRESS, IN_PROGRESS, FAILED]
+    );
+    assert!(
+        texts(&v, "contact_fails").contains("no contact"),
+        "{}",
+        texts(&v, "contact_fails")
+    );
+    assert_eq!(
+        results(&v, "contact_too_strong"),
+        vec![DENIED],
+        "above FORCE_MAX_N (80)"
+    );
+    assert!(texts(&v, "contact_too_strong").contains("FORCE_MAX_N"));
+    assert_eq!(results(&v, "gripper"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "hold"), vec![ACCEPTED]);
+    assert_eq!(
+        results(&v, "stow"),
+        vec![IN_PROGRESS, IN_PROGRESS, ACCEPTED]
+    );
+    assert_eq!(results(&v, "tare"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "select_impedance"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "select_bad"), vec![DENIED]);
+    assert_eq!(results(&v, "teleop_on"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "teleop_off"), vec![ACCEPTED]);
+    assert_eq!(
+        results(&v, "unknown_4242"),
+        vec![UNSUPPORTED],
+        "a command id MavCmd lacks"
+    );
+    assert_eq!(results(&v, "takeoff"), vec![UNSUPPORTED]);
+    assert_eq!(results(&v, "storage_write"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "interval_unknown"), vec![UNSUPPORTED]);
+    assert_eq!(results(&v, "request_status"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "request_unknown"), vec![UNSUPPORTED]);
+    assert_eq!(results(&v, "disarm"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "gripper_disarmed"), vec![TEMPORARILY_REJECTED]);
+    assert_eq!(results(&v, "arm_again"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "stop"), vec![ACCEPTED]);
+    assert_eq!(results(&v, "arm_in_fault"), vec![TEMPORARILY_REJECTED]);
+    assert!(texts(&v, "arm_in_fault").contains("clear faults"));
+    assert_eq!(
+        results(&v, "clear_faults"),
+        vec![IN_PROGRESS, IN_PROGRESS, ACCEPTED]
+    );
+
+    // TIMESYNC answered with our clock.
+    assert!(
+        v["timesync"]["tc1"].as_i64().unwrap_or(0) > 0,
+        "{}",
+        v["timesync"]
+    );
+
+    // Our messages as pymavlink decodes them with the dialect from mavarm.xml.
+    let ours = &v["ours"];
+    for m in [
+        "MANIPULATOR_STATUS",
+        "MANIPULATOR_JOINT_STATE",
+        "MANIPULATOR_TOOL_STATE",
+        "MANIPULATOR_WRENCH",
+    ] {
+        assert!(ours.get(m).is_some(), "pymavlink never decoded {m}: {ours}");
+    }
+    let j = &ours["MANIPULATOR_JOINT_STATE"];
+    assert_eq!(j["count"], 5);
+    assert_eq!(j["time_usec"], 1_500_000);
+    assert_eq!(j["position"][0], 0.5);
+    assert_eq!(j["position"][4], 0.015625);
+    assert_eq!(
+        ours["MANIPULATOR_TOOL_STATE"]["x"]
+            .as_f64()
+            .map(|x| (x * 1e6).round()),
+        Some(300_000.0)
+    );
+    let d0 = v["joint_hz_default"].as_f64().unwrap();
+    let d1 = v["joint_hz_after"].as_f64().unwrap();
+    assert!((d0 - 20.0).abs() < 3.0, "default joint state rate {d0} Hz");
+    assert_eq!(v["interval_ack"]["acks"][0][0], ACCEPTED);
+    assert!(
+        (d1 - 10.0).abs() < 1.5,
+        "joint state rate after SET_MESSAGE_INTERVAL {d1} Hz"
+    );
+    assert_eq!(v["interval_off"]["acks"][0][0], ACCEPTED);
+    assert!(
+        v["joint_count_off"].as_u64().unwrap() <= 1,
+        "stream not stopped: {v}"
+    );
+
+    // Every frame the ground station sent was taken in.
+    let f = stats.links[0].frames;
+    assert_eq!(f.rejected_frames(), 0, "{stats:?}");
+    assert!(f.frames_ok > 50);
+
+    // Restart with the same file: the value set survives.
+    let (running, stop, addr) = start(&param_file).await;
+    assert!(running.warnings.is_empty(), "{:?}", running.warnings);
+    let out = tokio::task::spawn_blocking(move || {
+        run(
+            std::process::Command::new(py)
+                .arg(script)
+                .arg("readback")
+                .arg(addr),
+            Duration::from_secs(30),
+        )
+    })
+    .await
+    .unwrap();
+    let _ = stop.send(true);
+    running.stop().await;
+    let v: Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert_eq!(v["read_back"][0], 80.0, "{v}");
+    assert_eq!(v["read_back"][2], n as u64);
+    let _ = std::fs::remove_dir_all(&dir);
+}
