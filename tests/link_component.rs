@@ -76,7 +76,7 @@ async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bo
     };
     t.tool.position_base_m = [0.3, 0.0, 0.1];
     t.timing.cycle_rate_hz = 100.0;
-    let mut jobs: Vec<(u64, Instant, bool)> = Vec::new();
+    let mut jobs: Vec<(u64, Instant, bool, bool)> = Vec::new();
     loop {
         if *stop.borrow() {
             return;
@@ -93,17 +93,19 @@ async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bo
                 Intent::ClearFaults => {
                     t.state = ArmState::Standby;
                     t.fault_flags = 0;
-                    jobs.push((r.ticket, now, false));
+                    jobs.push((r.ticket, now, false, false));
                 }
-                Intent::Contact { force_n, .. } => jobs.push((r.ticket, now, force_n > 40.0)),
+                Intent::Contact { force_n, .. } => {
+                    jobs.push((r.ticket, now, force_n > 40.0, false))
+                }
                 Intent::MoveTool { .. } | Intent::MoveJoints { .. } | Intent::Stow { .. } => {
-                    jobs.push((r.ticket, now, false))
+                    jobs.push((r.ticket, now, false, false))
                 }
                 _ => {}
             }
         }
         let now = Instant::now();
-        jobs.retain_mut(|(ticket, since, fails)| {
+        jobs.retain_mut(|(ticket, since, fails, half)| {
             let age = now - *since;
             let progress = if age > Duration::from_millis(200) {
                 if *fails {
@@ -111,7 +113,8 @@ async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bo
                 } else {
                     Progress::Done
                 }
-            } else if age > Duration::from_millis(100) {
+            } else if age > Duration::from_millis(100) && !*half {
+                *half = true;
                 Progress::InProgress(50)
             } else {
                 return true;
@@ -121,11 +124,6 @@ async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bo
                 ticket: *ticket,
                 progress,
             });
-            if !last {
-                // once at 50 %, then the outcome
-                *since -= Duration::from_millis(100) - Duration::from_millis(1);
-                *since = now - Duration::from_millis(150);
-            }
             !last
         });
         rt.telemetry.send_replace(t);
