@@ -147,6 +147,10 @@ pub struct Component {
     text_tokens: f64,
     text_refill: Option<Instant>,
     last_state: Option<(ArmState, u32)>,
+    /// Teleoperation on (since an accepted TELEOP 1) and when the pilot was last heard.
+    teleop: bool,
+    last_pilot_input: Option<Instant>,
+    last_gcs_heartbeat: Option<Instant>,
     pub counters: ComponentCounters,
 }
 
@@ -205,6 +209,9 @@ impl Component {
             text_tokens: TEXT_BURST,
             text_refill: None,
             last_state: None,
+            teleop: false,
+            last_pilot_input: None,
+            last_gcs_heartbeat: None,
             counters: ComponentCounters::default(),
         };
         for w in &warnings {
@@ -408,6 +415,33 @@ impl Component {
                 now,
             );
         }
+        // Teleoperation stops (hold) when the pilot's input or the ground station's heartbeat
+        // is lost for TELEOP_TIMEOUT_S, or when the arm is no longer enabled.
+        if self.teleop {
+            let limit = Duration::from_secs_f64(f64::from(self.params.get("TELEOP_TIMEOUT_S")));
+            let lost =
+                |t: Option<Instant>| t.is_none_or(|t| now.saturating_duration_since(t) > limit);
+            let input_lost = lost(self.last_pilot_input);
+            let gcs_lost = self.last_gcs_heartbeat.is_some() && lost(self.last_gcs_heartbeat);
+            if input_lost || gcs_lost {
+                self.teleop = false;
+                let ticket = self.next_ticket;
+                self.next_ticket += 1;
+                let _ = self.side.requests.try_send(Request {
+                    ticket,
+                    intent: Intent::Hold,
+                });
+                let why = if input_lost {
+                    "teleoperation stopped, holding: pilot input lost"
+                } else {
+                    "teleoperation stopped, holding: ground station lost"
+                };
+                log::warn!("{why}");
+                self.text(d::MavSeverity::MAV_SEVERITY_WARNING, why, Dest::All, now);
+            } else if !self.side.telemetry.borrow().state.enabled() {
+                self.teleop = false;
+            }
+        }
         // State changes and faults.
         let (state, faults) = {
             let t = self.side.telemetry.borrow();
@@ -578,6 +612,33 @@ impl Component {
                 }
                 let id = s.param_id.to_str().unwrap_or("").to_owned();
                 self.on_param_set(link, &id, s.param_value, now);
+            }
+            MavMessage::HEARTBEAT(hb) if hb.mavtype == d::MavType::MAV_TYPE_GCS => {
+                self.last_gcs_heartbeat = Some(now);
+            }
+            MavMessage::MANUAL_CONTROL(mc) => {
+                if mc.target != self.cfg.system_id {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                self.last_pilot_input = Some(now);
+                if !self.teleop {
+                    return;
+                }
+                let db = f64::from(self.params.get("TELEOP_DEADBAND"));
+                let scale = f64::from(self.params.get("TELEOP_SCALE"));
+                let v = Vector3::new(
+                    stick(f64::from(mc.x) / 1000.0, db),
+                    stick(f64::from(mc.y) / 1000.0, db),
+                    // ArduSub's joystick: z (throttle) in 0..1000, 500 = neutral, up = lower z.
+                    -stick((f64::from(mc.z) - 500.0) / 500.0, db),
+                ) * scale;
+                let req = Request {
+                    ticket: 0,
+                    intent: Intent::TeleopVelocity { v_vehicle_m_s: v },
+                };
+                // A full queue drops this sample: the next one follows within 50 ms.
+                let _ = self.side.requests.try_send(req);
             }
             MavMessage::TIMESYNC(t) => {
                 if t.tc1 != 0 || !self.for_us(t.target_system, t.target_component) {
@@ -933,6 +994,17 @@ impl Component {
             }
         }
         self.next_ticket += 1;
+        match command {
+            C::MAV_CMD_WAYPOINT_USER_5 => {
+                self.teleop = p[0] == 1.0;
+                self.last_pilot_input = Some(now);
+            }
+            C::MAV_CMD_WAYPOINT_USER_4
+            | C::MAV_CMD_WAYPOINT_USER_2
+            | C::MAV_CMD_COMPONENT_ARM_DISARM
+            | C::MAV_CMD_USER_2 => self.teleop = false,
+            _ => {}
+        }
         if long {
             self.pending.insert(
                 ticket,
@@ -1020,7 +1092,7 @@ impl Component {
             Some(None)
         } else if us == 0.0 {
             None
-        } else if us.is_finite() && us >= 5000.0 && us <= 60e6 {
+        } else if (5000.0..=60e6).contains(&us) {
             Some(Some(Duration::from_micros(us as u64)))
         } else {
             return self.refuse(
@@ -1099,6 +1171,17 @@ impl Component {
                 )
             }
         }
+    }
+}
+
+/// One joystick axis (-1..1) through the dead band, rescaled so that the output starts at 0 at
+/// the band's edge and reaches 1 at full deflection.
+pub fn stick(a: f64, deadband: f64) -> f64 {
+    let a = a.clamp(-1.0, 1.0);
+    if a.abs() <= deadband || deadband >= 1.0 {
+        0.0
+    } else {
+        a.signum() * (a.abs() - deadband) / (1.0 - deadband)
     }
 }
 
@@ -1400,5 +1483,60 @@ mod tests {
                 0
             )]
         );
+    }
+
+    #[test]
+    fn joystick_drives_the_tool_while_teleop_is_on_and_loss_of_input_holds() {
+        let (mut c, mut r, t0) = setup();
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Hold,
+            ..Default::default()
+        });
+        let mc = |x: i16, z: i16| {
+            Inbound::Message(
+                gcs(),
+                MavMessage::MANUAL_CONTROL(d::MANUAL_CONTROL_DATA {
+                    x,
+                    y: 20,
+                    z,
+                    target: 1,
+                    ..Default::default()
+                }),
+            )
+        };
+        c.handle(0, mc(1000, 500), t0);
+        assert!(r.requests.try_recv().is_err(), "teleop is off");
+        c.handle(
+            0,
+            long(
+                MavCmd::MAV_CMD_WAYPOINT_USER_5,
+                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            t0,
+        );
+        assert_eq!(r.requests.try_recv().unwrap().intent, Intent::Teleop(true));
+        c.handle(0, mc(1000, 1000), t0);
+        let Intent::TeleopVelocity { v_vehicle_m_s: v } = r.requests.try_recv().unwrap().intent
+        else {
+            panic!()
+        };
+        // full forward, y inside the dead band, full up (z = 1000)
+        assert!(
+            (v.x - 0.1).abs() < 1e-6 && v.y == 0.0 && (v.z + 0.1).abs() < 1e-6,
+            "{v}"
+        );
+        c.poll(t0 + Duration::from_millis(500));
+        assert!(r.requests.try_recv().is_err());
+        c.poll(t0 + Duration::from_millis(1100));
+        assert_eq!(r.requests.try_recv().unwrap().intent, Intent::Hold);
+        c.handle(0, mc(1000, 500), t0 + Duration::from_millis(1200));
+        assert!(r.requests.try_recv().is_err(), "teleop stopped");
+    }
+
+    #[test]
+    fn the_dead_band_rescales() {
+        assert_eq!(stick(0.04, 0.05), 0.0);
+        assert!((stick(1.0, 0.05) - 1.0).abs() < 1e-12);
+        assert!((stick(-0.525, 0.05) + 0.5).abs() < 1e-12);
     }
 }

@@ -80,7 +80,8 @@ impl FrameCounters {
     }
 }
 
-/// One checked inbound frame.
+/// One checked inbound frame. (Moved once per frame: not boxed, which would allocate.)
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Inbound {
     Message(MavHeader, MavMessage),
@@ -167,10 +168,6 @@ impl FrameParser {
                     self.counters.count(r, 1);
                     self.buf.drain(..1);
                 }
-                Step::Drop(r, len) => {
-                    self.counters.count(r, 1);
-                    self.buf.drain(..len);
-                }
                 Step::Frame(f, len) => {
                     self.buf.drain(..len);
                     self.counters.frames_ok += 1;
@@ -248,11 +245,10 @@ impl FrameParser {
     }
 }
 
+#[allow(clippy::large_enum_variant)]
 enum Step {
     NeedMore,
     Skip(Reject),
-    #[allow(dead_code)]
-    Drop(Reject, usize),
     Frame(Inbound, usize),
 }
 

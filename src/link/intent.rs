@@ -19,13 +19,9 @@ pub enum ControllerKind {
 
 impl ControllerKind {
     pub fn from_number(v: f32) -> Option<Self> {
-        match v {
-            x if x == 0.0 => Some(Self::Smc),
-            x if x == 1.0 => Some(Self::Impedance),
-            x if x == 2.0 => Some(Self::Ctpd),
-            x if x == 3.0 => Some(Self::Jointpd),
-            _ => None,
-        }
+        [Self::Smc, Self::Impedance, Self::Ctpd, Self::Jointpd]
+            .into_iter()
+            .find(|k| *k as u8 as f32 == v)
     }
 
     /// The name `control` gives the law (`smc`, `impedance`, `ctpd`, `jointpd`).
