@@ -398,3 +398,109 @@ async fn pymavlink_ground_station_drives_the_component() {
     assert_eq!(v["read_back"][2], n as u64);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Mutated frames (valid ones with one byte changed, and random bytes) at the component: it
+/// keeps its heartbeat, counts what it drops, and still answers afterwards.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mutated_frames_are_counted_and_the_component_keeps_going() {
+    use mavarm::link::dialect::{self as d, MavMessage};
+    use mavarm::link::frame::{encode_v2, FrameParser, Inbound};
+    use mavlink::MavHeader;
+
+    let dir = std::env::temp_dir().join(format!("mavarm-link-fuzz-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&dir);
+    let (running, stop, addr) = start(&dir.join("params.json")).await;
+    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    sock.connect(&addr).await.unwrap();
+    let h = MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    };
+    let read = MavMessage::PARAM_REQUEST_READ(d::PARAM_REQUEST_READ_DATA {
+        param_index: 3,
+        target_system: 1,
+        target_component: 25,
+        param_id: [0u8; 16].into(),
+    });
+    let good = [
+        encode_v2(h, &MavMessage::HEARTBEAT(d::HEARTBEAT_DATA::default())),
+        encode_v2(h, &read),
+        encode_v2(
+            h,
+            &MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+                target_system: 1,
+                target_component: 25,
+                command: d::MavCmd::MAV_CMD_USER_4,
+                ..Default::default()
+            }),
+        ),
+    ];
+    sock.send(&good[0]).await.unwrap();
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut rnd = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let n = 20_000;
+    let mut beats = Vec::new();
+    let mut buf = [0u8; 600];
+    let t0 = Instant::now();
+    for i in 0..n {
+        let mut f = good[i % good.len()].clone();
+        match rnd() % 3 {
+            0 => {
+                let k = (rnd() as usize) % f.len();
+                f[k] ^= 1 << (rnd() % 8);
+            }
+            1 => f.truncate((rnd() as usize) % f.len()),
+            _ => f = (0..(rnd() % 64)).map(|_| rnd() as u8).collect(),
+        }
+        let _ = sock.send(&f).await;
+        // Collect what comes back without blocking.
+        while let Ok(k) = sock.try_recv(&mut buf) {
+            let mut p = FrameParser::new();
+            p.push(&buf[..k]);
+            for fr in p.drain() {
+                if let Inbound::Message(_, MavMessage::HEARTBEAT(_)) = fr {
+                    beats.push(Instant::now());
+                }
+            }
+        }
+        if i % 8 == 0 {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    }
+    let spent = t0.elapsed();
+    // Afterwards: a clean request is answered.
+    sock.send(&good[1]).await.unwrap();
+    let answered = tokio::time::timeout(Duration::from_secs(3), async {
+        loop {
+            let k = sock.recv(&mut buf).await.unwrap();
+            let mut p = FrameParser::new();
+            p.push(&buf[..k]);
+            if p.drain().iter().any(|f| matches!(f, Inbound::Message(_, MavMessage::PARAM_VALUE(v)) if v.param_index == 3)) {
+                return;
+            }
+        }
+    })
+    .await;
+    let stats = running.stats();
+    let _ = stop.send(true);
+    running.stop().await;
+    eprintln!(
+        "{n} mutated datagrams in {spent:?}; {stats:?}; {} heartbeats seen",
+        beats.len()
+    );
+    assert!(answered.is_ok(), "no answer after the hostile burst");
+    let f = stats.links[0].frames;
+    assert!(f.crc > 0 && f.truncated > 0 && f.junk_bytes > 0, "{f:?}");
+    assert!(beats.len() >= 2, "{} heartbeats in {spent:?}", beats.len());
+    for w in beats.windows(2) {
+        let gap = w[1] - w[0];
+        assert!(gap < Duration::from_millis(1100), "heartbeat gap {gap:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
