@@ -168,6 +168,10 @@ impl FrameParser {
                     self.counters.count(r, 1);
                     self.buf.drain(..1);
                 }
+                Step::Drop(r, len) => {
+                    self.counters.count(r, 1);
+                    self.buf.drain(..len.min(self.buf.len()));
+                }
                 Step::Frame(f, len) => {
                     self.buf.drain(..len);
                     self.counters.frames_ok += 1;
@@ -205,8 +209,10 @@ impl FrameParser {
             return Step::Skip(Reject::Flags);
         }
         if !known_id(id) {
-            // The CRC cannot be checked without the CRC_EXTRA: it may also be noise.
-            return Step::Skip(Reject::UnknownId);
+            // Another dialect's message (its CRC cannot be checked without its CRC_EXTRA): the
+            // whole frame goes, as a router would skip it, so that its payload is not searched
+            // for frame starts.
+            return Step::Drop(Reject::UnknownId, total);
         }
         let crc_end = hdr + len;
         let crc = mavlink::calculate_crc(&b[1..crc_end], MavMessage::extra_crc(id));
@@ -248,7 +254,10 @@ impl FrameParser {
 #[allow(clippy::large_enum_variant)]
 enum Step {
     NeedMore,
+    /// Not a frame here: resynchronise one byte further.
     Skip(Reject),
+    /// A whole frame we cannot use (another dialect's message): drop all of it.
+    Drop(Reject, usize),
     Frame(Inbound, usize),
 }
 
@@ -396,6 +405,21 @@ mod tests {
             panic!("{got:?}")
         };
         assert_eq!(raw_command_fields(*msg_id, payload), Some((4242, 1, 25)));
+    }
+
+    #[test]
+    fn a_message_of_another_dialect_is_skipped_whole() {
+        // id 42424 (in no dialect of ours), payload holding what looks like a frame start
+        let mut unknown = vec![STX_V2, 4, 0, 0, 9, 1, 25, 0xB8, 0xA5, 0x00, STX_V2, 1, 2, 3];
+        unknown.extend_from_slice(&[0x12, 0x34]);
+        let good = encode_v2(h(), &hb());
+        let mut p = FrameParser::new();
+        p.push(&unknown);
+        p.push(&good);
+        assert_eq!(p.drain(), vec![Inbound::Message(h(), hb())]);
+        assert_eq!(p.counters.unknown_id, 1);
+        assert_eq!(p.counters.junk_bytes, 0);
+        assert_eq!(p.counters.rejected_frames(), 1);
     }
 
     #[test]
