@@ -127,6 +127,8 @@ pub struct ComponentCounters {
     pub texts_sent: u64,
     pub texts_dropped: u64,
     pub undecodable: u64,
+    /// Setpoint messages with non-finite or out-of-range fields, or sent while disabled.
+    pub setpoints_rejected: u64,
 }
 
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
@@ -613,6 +615,27 @@ impl Component {
                 let id = s.param_id.to_str().unwrap_or("").to_owned();
                 self.on_param_set(link, &id, s.param_value, now);
             }
+            MavMessage::MANIPULATOR_SETPOINT(sp) => {
+                if !self.for_us(sp.target_system, sp.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                match setpoint_intent(&sp) {
+                    Some(i) => self.stream_intent(i, now),
+                    None => self.counters.setpoints_rejected += 1,
+                }
+            }
+            MavMessage::MANIPULATOR_FORCE_SETPOINT(fs) => {
+                if !self.for_us(fs.target_system, fs.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let limit = f64::from(self.params.get("FORCE_MAX_N"));
+                match force_intent(&fs, limit) {
+                    Some(i) => self.stream_intent(i, now),
+                    None => self.counters.setpoints_rejected += 1,
+                }
+            }
             MavMessage::HEARTBEAT(hb) if hb.mavtype == d::MavType::MAV_TYPE_GCS => {
                 self.last_gcs_heartbeat = Some(now);
             }
@@ -654,6 +677,26 @@ impl Component {
                 self.send(Dest::Link(link), &reply);
             }
             _ => {}
+        }
+    }
+
+    /// A streamed setpoint to the runtime: dropped (and counted) when the arm is not enabled
+    /// or the queue is full; no COMMAND_ACK (it is not a command).
+    fn stream_intent(&mut self, intent: Intent, _now: Instant) {
+        let state = self.side.telemetry.borrow().state;
+        if forbidden(&intent, state).is_some() {
+            self.counters.setpoints_rejected += 1;
+            return;
+        }
+        let ticket = self.next_ticket;
+        self.next_ticket += 1;
+        if self
+            .side
+            .requests
+            .try_send(Request { ticket, intent })
+            .is_err()
+        {
+            self.counters.setpoints_rejected += 1;
         }
     }
 
@@ -1174,6 +1217,78 @@ impl Component {
     }
 }
 
+fn vec3(a: f32, b: f32, c: f32) -> Option<Vector3<f64>> {
+    let v = Vector3::new(a, b, c).cast::<f64>();
+    v.iter().all(|x| x.is_finite()).then_some(v)
+}
+
+/// MANIPULATOR_SETPOINT to an intent; `None` if a field it uses is not finite.
+pub fn setpoint_intent(sp: &d::MANIPULATOR_SETPOINT_DATA) -> Option<Intent> {
+    use d::ManipulatorSetpointTypeMask as M;
+    let m = sp.type_mask;
+    let position_m = if m.contains(M::MANIPULATOR_SETPOINT_TYPE_MASK_POSITION_IGNORE) {
+        None
+    } else {
+        Some(vec3(sp.x, sp.y, sp.z)?)
+    };
+    let q_frame_tool = if m.contains(M::MANIPULATOR_SETPOINT_TYPE_MASK_ORIENTATION_IGNORE) {
+        None
+    } else {
+        let q = sp.q.map(f64::from);
+        let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if !(n.is_finite() && n > 1e-6) {
+            return None;
+        }
+        Some(q.map(|x| x / n))
+    };
+    let velocity_m_s = if m.contains(M::MANIPULATOR_SETPOINT_TYPE_MASK_LINEAR_VELOCITY_IGNORE) {
+        None
+    } else {
+        Some(vec3(sp.vx, sp.vy, sp.vz)?)
+    };
+    let angular_velocity_rad_s =
+        if m.contains(M::MANIPULATOR_SETPOINT_TYPE_MASK_ANGULAR_VELOCITY_IGNORE) {
+            None
+        } else {
+            Some(vec3(sp.wx, sp.wy, sp.wz)?)
+        };
+    let force_normal_n = if m.contains(M::MANIPULATOR_SETPOINT_TYPE_MASK_FORCE_IGNORE) {
+        None
+    } else if sp.force_normal.is_finite() {
+        Some(f64::from(sp.force_normal))
+    } else {
+        return None;
+    };
+    Some(Intent::ToolSetpoint {
+        frame: sp.frame as u8,
+        position_m,
+        q_frame_tool,
+        velocity_m_s,
+        angular_velocity_rad_s,
+        force_normal_n,
+    })
+}
+
+/// MANIPULATOR_FORCE_SETPOINT to an intent; `None` if not finite or above `limit_n`.
+pub fn force_intent(fs: &d::MANIPULATOR_FORCE_SETPOINT_DATA, limit_n: f64) -> Option<Intent> {
+    let force_n = vec3(fs.force[0], fs.force[1], fs.force[2])?;
+    let torque_nm = vec3(fs.torque[0], fs.torque[1], fs.torque[2])?;
+    if force_n.norm() > limit_n || !fs.approach_speed.is_finite() || fs.approach_speed < 0.0 {
+        return None;
+    }
+    let max = f64::from(fs.max_force);
+    if !max.is_finite() || max < 0.0 {
+        return None;
+    }
+    Some(Intent::ForceSetpoint {
+        frame: fs.frame as u8,
+        force_n,
+        torque_nm,
+        approach_speed_m_s: (fs.approach_speed > 0.0).then_some(f64::from(fs.approach_speed)),
+        max_force_n: (max > 0.0).then_some(max.min(limit_n)),
+    })
+}
+
 /// One joystick axis (-1..1) through the dead band, rescaled so that the output starts at 0 at
 /// the band's edge and reaches 1 at full deflection.
 pub fn stick(a: f64, deadband: f64) -> f64 {
@@ -1199,6 +1314,8 @@ pub fn forbidden(intent: &Intent, state: ArmState) -> Option<String> {
             | Intent::Stow { .. }
             | Intent::Teleop(true)
             | Intent::TeleopVelocity { .. }
+            | Intent::ToolSetpoint { .. }
+            | Intent::ForceSetpoint { .. }
     );
     match (intent, state) {
         // Stopping is always possible.
@@ -1538,5 +1655,59 @@ mod tests {
         assert_eq!(stick(0.04, 0.05), 0.0);
         assert!((stick(1.0, 0.05) - 1.0).abs() < 1e-12);
         assert!((stick(-0.525, 0.05) + 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn setpoint_messages_become_intents_while_enabled() {
+        let (mut c, mut r, t0) = setup();
+        let sp = d::MANIPULATOR_SETPOINT_DATA {
+            target_system: 1,
+            target_component: 25,
+            frame: d::ManipulatorFrame::MANIPULATOR_FRAME_BASE,
+            type_mask: d::ManipulatorSetpointTypeMask::MANIPULATOR_SETPOINT_TYPE_MASK_ANGULAR_VELOCITY_IGNORE,
+            x: 0.3,
+            q: [2.0, 0.0, 0.0, 0.0],
+            force_normal: 5.0,
+            ..Default::default()
+        };
+        let msg = Inbound::Message(gcs(), MavMessage::MANIPULATOR_SETPOINT(sp.clone()));
+        c.handle(0, msg.clone(), t0);
+        assert!(r.requests.try_recv().is_err(), "dropped while INIT");
+        assert_eq!(c.counters.setpoints_rejected, 1);
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Active,
+            ..Default::default()
+        });
+        c.handle(0, msg, t0);
+        let Intent::ToolSetpoint {
+            position_m,
+            q_frame_tool,
+            angular_velocity_rad_s,
+            force_normal_n,
+            ..
+        } = r.requests.try_recv().unwrap().intent
+        else {
+            panic!()
+        };
+        assert!((position_m.unwrap().x - 0.3).abs() < 1e-6);
+        assert_eq!(q_frame_tool, Some([1.0, 0.0, 0.0, 0.0]));
+        assert_eq!(angular_velocity_rad_s, None);
+        assert_eq!(force_normal_n, Some(5.0));
+        assert!(c.take_outgoing().iter().all(|o| !decode(vec![o.clone()])
+            .iter()
+            .any(|m| matches!(m, MavMessage::COMMAND_ACK(_)))));
+        let too_strong = d::MANIPULATOR_FORCE_SETPOINT_DATA {
+            target_system: 1,
+            target_component: 25,
+            force: [0.0, 0.0, 500.0],
+            ..Default::default()
+        };
+        c.handle(
+            0,
+            Inbound::Message(gcs(), MavMessage::MANIPULATOR_FORCE_SETPOINT(too_strong)),
+            t0,
+        );
+        assert!(r.requests.try_recv().is_err());
+        assert_eq!(c.counters.setpoints_rejected, 2);
     }
 }

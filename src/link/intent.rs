@@ -90,6 +90,25 @@ pub enum Intent {
         activate: bool,
     },
     Teleop(bool),
+    /// A streamed tool setpoint (MANIPULATOR_SETPOINT), fields the sender masked out as `None`.
+    /// `frame` is a MANIPULATOR_FRAME value; quaternion [w, x, y, z] normalised.
+    ToolSetpoint {
+        frame: u8,
+        position_m: Option<Vector3<f64>>,
+        q_frame_tool: Option<[f64; 4]>,
+        velocity_m_s: Option<Vector3<f64>>,
+        angular_velocity_rad_s: Option<Vector3<f64>>,
+        force_normal_n: Option<f64>,
+    },
+    /// A force setpoint (MANIPULATOR_FORCE_SETPOINT): force and torque in `frame`, approach
+    /// speed (`None` = the default) and a force limit (`None` = FORCE_MAX_N, never above it).
+    ForceSetpoint {
+        frame: u8,
+        force_n: Vector3<f64>,
+        torque_nm: Vector3<f64>,
+        approach_speed_m_s: Option<f64>,
+        max_force_n: Option<f64>,
+    },
     /// Tool velocity from the pilot's joystick (vehicle frame FRD, m/s), dead band and scale
     /// applied. Sent only while teleoperation is on.
     TeleopVelocity {
