@@ -192,7 +192,7 @@
   </enums>
   <messages>
     <message id="61000" name="MANIPULATOR_STATUS">
-      <description>State of the manipulator controller, streamed by the manipulator component (default 5 Hz).</description>
+      <description>State of the manipulator controller, streamed by the manipulator component (default 2 Hz, parameter TLM_STATUS_HZ).</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since the controller started).</field>
       <field type="uint8_t" name="state" enum="MANIPULATOR_STATE">Supervisor state.</field>
       <field type="uint8_t" name="mode" enum="MANIPULATOR_MODE">Selected control mode.</field>
@@ -208,7 +208,7 @@
       <field type="uint32_t" name="deadline_misses">Control cycles that missed their deadline since start.</field>
     </message>
     <message id="61001" name="MANIPULATOR_JOINT_STATE">
-      <description>Joint state of the arm as read from the bus (up to 8 joints), streamed by the manipulator component (default 10 Hz).</description>
+      <description>Joint state of the arm as read from the bus (up to 8 joints), streamed by the manipulator component (default 20 Hz, parameter TLM_JOINT_HZ).</description>
       <field type="uint64_t" name="time_usec" units="us">Timestamp (time since the controller started) of the bus read.</field>
       <field type="uint8_t" name="count">Number of valid joints (entries beyond it are NaN).</field>
       <field type="float[8]" name="position">Joint positions, from the base outwards: rad (rotary) or m (linear, e.g. jaws).</field>
