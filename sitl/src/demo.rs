@@ -72,9 +72,9 @@ impl ControllerKind {
 
     /// Whether the library has this law yet (see [`make_controller`]).
     pub fn is_available(self) -> bool {
-        // PLUG-IN: when mavarm::control gains its factory by name, mark smc, impedance and
-        // ctpd available here.
-        matches!(self, ControllerKind::JointPd)
+        // every law of the library runs here
+        let _ = self;
+        true
     }
 
     /// The laws that can run, in `--compare` order.
@@ -82,12 +82,12 @@ impl ControllerKind {
         Self::ALL.into_iter().filter(|k| k.is_available()).collect()
     }
 
-    /// The default law: the seed's `smc` once it exists, else the joint hold.
+    /// The default law: the joint hold. The seed's `smc` runs (`--controller smc`,
+    /// `--compare`) but does not yet track on the simulated plant (its error grows to tens of
+    /// centimetres in `--compare`, where it converges on the library's own test plant), so it
+    /// is not the default until that is found.
     pub fn default_kind() -> Self {
-        Self::available()
-            .into_iter()
-            .next()
-            .unwrap_or(ControllerKind::JointPd)
+        ControllerKind::JointPd
     }
 }
 
@@ -156,17 +156,34 @@ pub fn make_controller(
                     .into(),
             })
         }
-        // PLUG-IN: the other laws come from mavarm::control's factory by name, e.g.
-        // `mavarm::control::make(kind.as_str(), spec.params, ..., spec.force_source)`.
         ControllerKind::Smc | ControllerKind::Impedance | ControllerKind::Ctpd => {
-            Err(DemoError::Other(format!(
-                "controller {kind} is not in the library yet (available: {})",
-                ControllerKind::available()
-                    .iter()
-                    .map(|k| k.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )))
+            let lib_kind: mavarm::control::ControllerKind = kind
+                .as_str()
+                .parse()
+                .map_err(|e| DemoError::Other(format!("{e}")))?;
+            let opts = mavarm::control::BuildOptions {
+                period_s: spec.period_s,
+                limits: spec.limits,
+                q_ref: spec.q_ref,
+                force: mavarm::control::ForceConfig::with_source(spec.force_source),
+            };
+            let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
+            let description = match kind {
+                ControllerKind::Smc => format!(
+                    "smc (the seed's parallel position/force sliding-mode law in operational space, \
+                     force from the {})",
+                    spec.force_source.as_str()
+                ),
+                ControllerKind::Impedance => format!(
+                    "impedance (operational-space impedance, force from the {})",
+                    spec.force_source.as_str()
+                ),
+                _ => "ctpd (computed torque with joint PD; no force estimate)".to_string(),
+            };
+            Ok(AnyController {
+                inner: Box::new(law),
+                description,
+            })
         }
     }
 }

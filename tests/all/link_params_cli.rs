@@ -1,6 +1,5 @@
 //! `mavarm params`: the parameter table, as text and as the README's Markdown.
 
-
 use crate::common::mavarm;
 
 #[test]
