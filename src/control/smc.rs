@@ -735,8 +735,13 @@ impl Controller for Smc {
                 }
             }
             _ => {
+                // no task-space motion: the joints follow the joint-space reference (the
+                // posture, or the IK's solution of the task), which leads out of the singular
+                // region; without one, they hold where they were when it was entered
+                let follow = sp.q.len() == n && sp.q.is_finite();
                 for k in 0..n {
-                    qdd[k] = g.posture_kp * (self.hold_q[k] - q[k]) - g.posture_kd * qd[k];
+                    let r = if follow { sp.q[k] } else { self.hold_q[k] };
+                    qdd[k] = g.posture_kp * (r - q[k]) - g.posture_kd * qd[k];
                 }
             }
         }
