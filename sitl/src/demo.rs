@@ -18,10 +18,7 @@ use tokio::sync::watch;
 
 use mavarm::arm::{ArmBus, Driver, Wrench};
 use mavarm::config::{to_model, ArmFile, JointMap, SupervisorConfig};
-use mavarm::control::{
-    ControlError, ControlInput, ControlOutput, Controller, ForceSource, JointPd, JointPdGains,
-    Setpoint, ToolWrench,
-};
+use mavarm::control::{ControlError, ForceSource, Setpoint, ToolWrench};
 use mavarm::joints::{ArmMode, JointCommand, JointLimits, JointVec};
 use mavarm::link::vehicle::{LinkIdentity, VehicleLink, VehicleMotion};
 use mavarm::model::{Model, ModelParams, Workspace};
@@ -109,83 +106,49 @@ pub struct ControllerSpec<'a> {
     pub force_source: ForceSource,
 }
 
-/// A law chosen at run time, with what the report says of it. Only dispatch: the law is the
-/// library's.
-pub struct AnyController {
-    inner: Box<dyn Controller + Send>,
+/// A law chosen at run time (the library's [`mavarm::control::AnyController`]), with what the
+/// report says of it.
+pub struct ChosenLaw {
+    pub law: mavarm::control::AnyController,
     /// The report's `controller`: the law's name first, then how it was set up.
     pub description: String,
 }
 
-impl Controller for AnyController {
-    fn name(&self) -> &'static str {
-        self.inner.name()
-    }
-    fn reset(&mut self) {
-        self.inner.reset()
-    }
-    fn update(
-        &mut self,
-        input: &ControlInput<'_>,
-        out: &mut ControlOutput,
-    ) -> Result<(), ControlError> {
-        self.inner.update(input, out)
-    }
-}
-
-/// Build the law `kind` for this arm and rate: the one place a name becomes a law.
+/// Build the law `kind` for this arm and rate through the library's factory: the one place a
+/// name becomes a law.
 pub fn make_controller(
     kind: ControllerKind,
     spec: &ControllerSpec<'_>,
-) -> Result<AnyController, DemoError> {
-    match kind {
-        ControllerKind::JointPd => {
-            let mut ws = spec.model.workspace();
-            let gains = JointPdGains::for_period(
-                spec.model,
-                &mut ws,
-                spec.q_ref,
-                spec.limits,
-                spec.period_s,
-            )?;
-            let law = JointPd::new(spec.params, gains)?;
-            Ok(AnyController {
-                inner: Box::new(law),
-                description: "jointpd (mavarm's joint-space PD hold with gravity and buoyancy \
-                              compensation, gains for the cycle period; no force estimate)"
-                    .into(),
-            })
-        }
-        ControllerKind::Smc | ControllerKind::Impedance | ControllerKind::Ctpd => {
-            let lib_kind: mavarm::control::ControllerKind = kind
-                .as_str()
-                .parse()
-                .map_err(|e| DemoError::Other(format!("{e}")))?;
-            let opts = mavarm::control::BuildOptions {
-                period_s: spec.period_s,
-                limits: spec.limits,
-                q_ref: spec.q_ref,
-                force: mavarm::control::ForceConfig::with_source(spec.force_source),
-            };
-            let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
-            let description = match kind {
-                ControllerKind::Smc => format!(
-                    "smc (the seed's parallel position/force sliding-mode law in operational space, \
-                     force from the {})",
-                    spec.force_source.as_str()
-                ),
-                ControllerKind::Impedance => format!(
-                    "impedance (operational-space impedance, force from the {})",
-                    spec.force_source.as_str()
-                ),
-                _ => "ctpd (computed torque with joint PD; no force estimate)".to_string(),
-            };
-            Ok(AnyController {
-                inner: Box::new(law),
-                description,
-            })
-        }
-    }
+) -> Result<ChosenLaw, DemoError> {
+    let lib_kind: mavarm::control::ControllerKind = kind
+        .as_str()
+        .parse()
+        .map_err(|e| DemoError::Other(format!("{e}")))?;
+    let opts = mavarm::control::BuildOptions {
+        period_s: spec.period_s,
+        limits: spec.limits,
+        q_ref: spec.q_ref,
+        force: mavarm::control::ForceConfig::with_source(spec.force_source),
+    };
+    let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
+    let description = match kind {
+        ControllerKind::Smc => format!(
+            "smc (the seed's parallel position/force sliding-mode law in operational space, \
+             force from the {})",
+            spec.force_source.as_str()
+        ),
+        ControllerKind::Impedance => format!(
+            "impedance (operational-space impedance, force from the {})",
+            spec.force_source.as_str()
+        ),
+        ControllerKind::Ctpd => "ctpd (computed torque with joint PD; no force estimate)".into(),
+        ControllerKind::JointPd => "jointpd (mavarm's joint-space PD hold with gravity and \
+                                    buoyancy compensation, gains for the cycle period; no force \
+                                    estimate)"
+            .into(),
+    };
+    let _ = spec.model;
+    Ok(ChosenLaw { law, description })
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -510,7 +473,7 @@ async fn run_controller(
     let sensor_max_age_s = 3.0 * supervisor.health_poll_s.max(period.as_secs_f64()) + 0.05;
     let mut cycle = Cycle::new(
         map,
-        law,
+        law.law,
         CycleConfig {
             safe_mode: bus_cfg.safe_mode,
             supervisor,

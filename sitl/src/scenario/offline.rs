@@ -187,7 +187,7 @@ pub fn run_offline(
                 sensor_wrench: sensor.as_ref(),
             };
             last_t = Some(t);
-            if law.update(&input, &mut out).is_err() {
+            if law.law.update(&input, &mut out).is_err() {
                 out = ControlOutput::zeros(n);
             }
             estimate = normal_force_estimate(out.force_estimate_n.as_ref(), target.force.as_ref());
