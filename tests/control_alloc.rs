@@ -1,41 +1,14 @@
 //! No law, estimator or limiter allocates per update: a counting global allocator around
 //! `update` (after the first, warm-up call) for every controller and force source.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
 use mavarm::control::*;
 use mavarm::joints::{JointLimits, JointVec};
 use mavarm::model::sample::{alpha_like, bravo_like};
 use mavarm::model::{BaseMotion, Model, MAX_DOF};
 use nalgebra::{UnitQuaternion, Vector3};
 
-struct Counting;
-
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        System.alloc(layout)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        System.realloc(ptr, layout, new_size)
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn count<R>(f: impl FnOnce() -> R) -> (usize, R) {
-    let before = ALLOCS.load(Ordering::SeqCst);
-    let r = f();
-    (ALLOCS.load(Ordering::SeqCst) - before, r)
-}
+mod alloc_common;
+use alloc_common::count;
 
 #[test]
 fn no_update_allocates() {

@@ -3,11 +3,9 @@
 //! (A real driver's `health()` returns its devices in a `Vec`: once per health poll, 1 Hz by
 //! default; the fake bus here answers with an empty one, which does not allocate.)
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::future::Future;
 use std::path::Path;
 use std::pin::pin;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::task::{Context, Poll, Waker};
 
 use mavarm::arm::{
@@ -20,26 +18,9 @@ use mavarm::joints::{JointState, JointVec};
 use mavarm::model::Model;
 use mavarm::runtime::{Command, Cycle, CycleConfig};
 
-struct Counting;
-
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        System.alloc(layout)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        System.realloc(ptr, layout, new_size)
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+mod alloc_common;
+use alloc_common::ALLOCS;
+use std::sync::atomic::Ordering;
 
 /// Drive a future that never waits (the fake bus is always ready) without an executor.
 fn ready<F: Future>(f: F) -> F::Output {
