@@ -146,13 +146,9 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
         .build()
         .context("starting the I/O runtime")?;
     rt.block_on(async move {
-        use mavarm::runtime::program::{run_program, Intent};
+        use mavarm::runtime::program::{run_program, RunOptions};
         use tokio::signal::unix::{signal, SignalKind};
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-        let (_intent_tx, intent_rx) = tokio::sync::watch::channel(Intent {
-            enabled: hold_on_start,
-            ..Intent::default()
-        });
         let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
         let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
         let signals = tokio::spawn(async move {
@@ -162,7 +158,7 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
             }
             let _ = stop_tx.send(true);
         });
-        let out = run_program(&cfg, intent_rx, stop_rx).await;
+        let out = run_program(&cfg, RunOptions { hold_on_start }, stop_rx).await;
         signals.abort();
         match out {
             Ok(s) => {

@@ -295,7 +295,7 @@ impl ScenarioCommander<'_> {
     }
 }
 
-impl Commander for ScenarioCommander<'_> {
+impl<C> Commander<C> for ScenarioCommander<'_> {
     fn command(&mut self, t_s: f64, cmd: &mut Command) -> bool {
         if t_s >= self.end_s {
             return false;

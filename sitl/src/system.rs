@@ -392,6 +392,11 @@ impl SimSystem {
         self.clock.now_s()
     }
 
+    /// The latest logged instant (the true state and contact force), if any yet.
+    pub fn latest_sample(&self) -> Option<ReportSample> {
+        lock(&self.samples).last().copied()
+    }
+
     /// Stop the physics and the devices; returns the logged samples.
     pub fn stop(mut self) -> Vec<ReportSample> {
         self.stop.store(true, Ordering::SeqCst);

@@ -157,6 +157,14 @@ pub struct SupervisorConfig {
     /// How often the devices' health (temperatures, hardware flags) is polled, s.
     #[serde(default = "default_health_poll_s")]
     pub health_poll_s: f64,
+    /// A move, contact or teleoperation degrades to hold when more than this fraction of one
+    /// second's deadlines were skipped (the cycle ran below (1 - this) of its rate), 0-1.
+    #[serde(default = "default_overrun_hold_fraction")]
+    pub overrun_hold_fraction: f64,
+}
+
+fn default_overrun_hold_fraction() -> f64 {
+    0.5
 }
 
 impl Default for SupervisorConfig {
@@ -165,6 +173,7 @@ impl Default for SupervisorConfig {
             stale_grace_s: default_stale_grace_s(),
             resume_after_cycles: default_resume_after_cycles(),
             health_poll_s: default_health_poll_s(),
+            overrun_hold_fraction: default_overrun_hold_fraction(),
         }
     }
 }
@@ -176,6 +185,14 @@ impl SupervisorConfig {
             return Err(FieldError::new(
                 "supervisor.stale_grace_s",
                 format!("must be in [0, 10], got {}", self.stale_grace_s),
+            ));
+        }
+        if !(self.overrun_hold_fraction.is_finite()
+            && (0.0..=1.0).contains(&self.overrun_hold_fraction))
+        {
+            return Err(FieldError::new(
+                "supervisor.overrun_hold_fraction",
+                format!("must be in [0, 1], got {}", self.overrun_hold_fraction),
             ));
         }
         if self.resume_after_cycles == 0 {
@@ -276,6 +293,14 @@ pub struct RuntimeConfig {
     /// directory); none: no recording.
     #[serde(default)]
     pub log_dir: Option<PathBuf>,
+    /// Where the MAVLink parameters persist (JSON, written atomically on every change);
+    /// none: in memory only, the defaults at every start.
+    #[serde(default)]
+    pub param_file: Option<PathBuf>,
+    /// The stow posture, rad (or m), one per arm joint from the base outwards; none: stow is
+    /// refused.
+    #[serde(default)]
+    pub stow_rad: Option<Vec<f64>>,
 }
 
 impl RuntimeConfig {
@@ -364,6 +389,37 @@ impl Config {
         raw.mavlink.validate().map_err(|e| e.in_file(file))?;
         raw.runtime.validate().map_err(|e| e.in_file(file))?;
         let joint_map = JointMap::resolve(&arm, &bus, &arm_file).map_err(|e| e.in_file(file))?;
+        if let Some(stow) = &raw.runtime.stow_rad {
+            let n = joint_map.dof();
+            if stow.len() != n || stow.iter().any(|v| !v.is_finite()) {
+                return Err(FieldError::new(
+                    "runtime.stow_rad",
+                    format!(
+                        "must list {n} finite joint positions (the arm's joints from the base), \
+                         got {}",
+                        stow.len()
+                    ),
+                )
+                .in_file(file));
+            }
+            for (k, v) in stow.iter().enumerate() {
+                let l = joint_map.model_joint(k).limits;
+                if l.has_position_limits && !(l.min_position..=l.max_position).contains(v) {
+                    return Err(FieldError::new(
+                        "runtime.stow_rad",
+                        format!(
+                            "joint {} ({}) at {} is outside its limits [{}, {}]",
+                            k + 1,
+                            joint_map.model_joint(k).name,
+                            v,
+                            l.min_position,
+                            l.max_position
+                        ),
+                    )
+                    .in_file(file));
+                }
+            }
+        }
         Ok(Self {
             file: file.to_owned(),
             water,

@@ -22,6 +22,7 @@ use super::frame::{self, Inbound};
 use super::intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
 use super::params::{ParamStore, ParamType, ParamValues, SetError, PARAMS};
 use super::telemetry::{ArmState, Telemetry};
+use super::vehicle::VehicleMotion;
 
 /// Identity and files of the component.
 #[derive(Debug, Clone)]
@@ -33,6 +34,29 @@ pub struct ComponentConfig {
     pub param_file: Option<PathBuf>,
     /// Capacity of the request queue to the runtime.
     pub queue: usize,
+    /// The autopilot (system, component) whose ATTITUDE, HIGHRES_IMU and LOCAL_POSITION_NED
+    /// are folded into the vehicle-motion snapshot, and the rates asked of it, Hz (renewed
+    /// every 10 s, since ground stations reset them); `None`: no vehicle-motion intake.
+    pub autopilot: Option<(u8, u8)>,
+    pub vehicle_rates_hz: VehicleRates,
+}
+
+/// The stream rates asked of the autopilot, Hz (0: not asked).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleRates {
+    pub attitude_hz: f64,
+    pub imu_hz: f64,
+    pub position_hz: f64,
+}
+
+impl Default for VehicleRates {
+    fn default() -> Self {
+        Self {
+            attitude_hz: 50.0,
+            imu_hz: 50.0,
+            position_hz: 10.0,
+        }
+    }
 }
 
 impl Default for ComponentConfig {
@@ -43,6 +67,8 @@ impl Default for ComponentConfig {
             mav_type: d::MavType::MAV_TYPE_GRIPPER,
             param_file: None,
             queue: 64,
+            autopilot: Some((1, 1)),
+            vehicle_rates_hz: VehicleRates::default(),
         }
     }
 }
@@ -66,6 +92,7 @@ pub struct ComponentSide {
     pub reports: mpsc::Receiver<Report>,
     pub telemetry: watch::Receiver<Telemetry>,
     pub params: watch::Sender<ParamValues>,
+    pub vehicle: watch::Sender<VehicleMotion>,
 }
 
 /// The runtime's ends: read `requests` with `try_recv` each cycle, send `reports` for long
@@ -75,6 +102,8 @@ pub struct RuntimeSide {
     pub reports: mpsc::Sender<Report>,
     pub telemetry: watch::Sender<Telemetry>,
     pub params: watch::Receiver<ParamValues>,
+    /// The vehicle's motion from the autopilot's streams (see [`ComponentConfig::autopilot`]).
+    pub vehicle: watch::Receiver<VehicleMotion>,
 }
 
 /// Make the channels between the component and the runtime.
@@ -83,18 +112,21 @@ pub fn channels(queue: usize) -> (ComponentSide, RuntimeSide) {
     let (rp_tx, rp_rx) = mpsc::channel(256);
     let (t_tx, t_rx) = watch::channel(Telemetry::default());
     let (p_tx, p_rx) = watch::channel(ParamValues::default());
+    let (v_tx, v_rx) = watch::channel(VehicleMotion::default());
     (
         ComponentSide {
             requests: rq_tx,
             reports: rp_rx,
             telemetry: t_rx,
             params: p_tx,
+            vehicle: v_tx,
         },
         RuntimeSide {
             requests: rq_rx,
             reports: rp_tx,
             telemetry: t_tx,
             params: p_rx,
+            vehicle: v_rx,
         },
     )
 }
@@ -132,7 +164,11 @@ pub struct ComponentCounters {
 }
 
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+/// How often the stream requests to the autopilot are renewed.
+const RENEW_STREAMS: Duration = Duration::from_secs(10);
 const TEXT_BURST: f64 = 5.0;
+/// The longest STATUSTEXT sent: 4 chunks of 50 bytes.
+const MAX_TEXT_CHUNKS: usize = 4;
 
 /// The component's state.
 pub struct Component {
@@ -147,12 +183,14 @@ pub struct Component {
     pending: HashMap<u64, Pending>,
     next_ticket: u64,
     text_tokens: f64,
+    text_id: u16,
     text_refill: Option<Instant>,
     last_state: Option<(ArmState, u32)>,
     /// Teleoperation on (since an accepted TELEOP 1) and when the pilot was last heard.
     teleop: bool,
     last_pilot_input: Option<Instant>,
     last_gcs_heartbeat: Option<Instant>,
+    next_stream_request: Option<Instant>,
     pub counters: ComponentCounters,
 }
 
@@ -209,11 +247,13 @@ impl Component {
             pending: HashMap::new(),
             next_ticket: 1,
             text_tokens: TEXT_BURST,
+            text_id: 0,
             text_refill: None,
             last_state: None,
             teleop: false,
             last_pilot_input: None,
             last_gcs_heartbeat: None,
+            next_stream_request: None,
             counters: ComponentCounters::default(),
         };
         for w in &warnings {
@@ -273,17 +313,36 @@ impl Component {
         }
         self.text_tokens -= 1.0;
         self.counters.texts_sent += 1;
-        let mut bytes = [0u8; 50];
+        // Up to 50 bytes in one message (id 0); longer texts in chunks of 50 sharing a
+        // non-zero id, numbered by chunk_seq, the last one NUL-terminated (MAVLink 2).
         let src = text.as_bytes();
-        let n = src.len().min(50);
-        bytes[..n].copy_from_slice(&src[..n]);
-        let msg = MavMessage::STATUSTEXT(d::STATUSTEXT_DATA {
-            severity,
-            text: bytes.into(),
-            id: 0,
-            chunk_seq: 0,
-        });
-        self.send(dest, &msg);
+        let id = if src.len() > 50 {
+            self.text_id = self.text_id.wrapping_add(1).max(1);
+            self.text_id
+        } else {
+            0
+        };
+        for (seq, chunk) in src.chunks(50).take(MAX_TEXT_CHUNKS).enumerate() {
+            let mut bytes = [0u8; 50];
+            bytes[..chunk.len()].copy_from_slice(chunk);
+            let msg = MavMessage::STATUSTEXT(d::STATUSTEXT_DATA {
+                severity,
+                text: bytes.into(),
+                id,
+                chunk_seq: seq as u8,
+            });
+            self.send(dest, &msg);
+        }
+        if src.len() > 50 && src.len() % 50 == 0 && src.len() < 50 * MAX_TEXT_CHUNKS {
+            // the text ends on a chunk boundary: an empty chunk terminates it
+            let msg = MavMessage::STATUSTEXT(d::STATUSTEXT_DATA {
+                severity,
+                text: [0u8; 50].into(),
+                id,
+                chunk_seq: (src.len() / 50) as u8,
+            });
+            self.send(dest, &msg);
+        }
     }
 
     fn heartbeat(&self) -> MavMessage {
@@ -395,6 +454,23 @@ impl Component {
             } else {
                 next
             });
+        }
+        // The autopilot's streams of the vehicle's motion.
+        if let Some((sys, comp)) = self.cfg.autopilot {
+            if self.next_stream_request.is_none_or(|t| now >= t) {
+                self.next_stream_request = Some(now + RENEW_STREAMS);
+                let r = self.cfg.vehicle_rates_hz;
+                for (id, hz) in [
+                    (d::ATTITUDE_DATA::ID, r.attitude_hz),
+                    (d::HIGHRES_IMU_DATA::ID, r.imu_hz),
+                    (d::LOCAL_POSITION_NED_DATA::ID, r.position_hz),
+                ] {
+                    if hz > 0.0 {
+                        let m = interval_request(sys, comp, id, hz);
+                        self.send(Dest::All, &m);
+                    }
+                }
+            }
         }
         // Reports of long commands.
         while let Ok(r) = self.side.reports.try_recv() {
@@ -539,6 +615,9 @@ impl Component {
 
     fn on_message(&mut self, link: usize, h: MavHeader, m: MavMessage, now: Instant) {
         let requester = (h.system_id as u8, h.component_id);
+        if Some(requester) == self.cfg.autopilot {
+            self.side.vehicle.send_if_modified(|v| v.fold(&m, now));
+        }
         match m {
             MavMessage::COMMAND_LONG(c) => {
                 if !self.for_us(c.target_system, c.target_component) {
@@ -1072,6 +1151,11 @@ impl Component {
 
     fn on_report(&mut self, r: Report, now: Instant) {
         let Some(p) = self.pending.get_mut(&r.ticket) else {
+            // A short command already acknowledged that the runtime could not carry out: say
+            // why, at least.
+            if let Progress::Failed(why) | Progress::Denied(why) = &r.progress {
+                self.text(d::MavSeverity::MAV_SEVERITY_WARNING, why, Dest::All, now);
+            }
             return;
         };
         p.last_news = now;
@@ -1300,6 +1384,23 @@ pub fn stick(a: f64, deadband: f64) -> f64 {
     }
 }
 
+/// MAV_CMD_SET_MESSAGE_INTERVAL for `msg_id` at `hz`, to (`sys`, `comp`).
+fn interval_request(sys: u8, comp: u8, msg_id: u32, hz: f64) -> MavMessage {
+    MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+        target_system: sys,
+        target_component: comp,
+        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        confirmation: 0,
+        param1: msg_id as f32,
+        param2: (1e6 / hz) as f32,
+        param3: 0.0,
+        param4: 0.0,
+        param5: 0.0,
+        param6: 0.0,
+        param7: 0.0,
+    })
+}
+
 /// Why `intent` cannot be done in `state` (answered TEMPORARILY_REJECTED: it can be done once
 /// the state changes).
 pub fn forbidden(intent: &Intent, state: ArmState) -> Option<String> {
@@ -1481,6 +1582,90 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn a_long_text_goes_out_in_chunks_a_short_one_whole() {
+        let (mut c, _r, t0) = setup();
+        c.poll(t0);
+        let _ = c.take_outgoing();
+        let long_text = "x".repeat(60) + " and the rest of the reason";
+        c.text(
+            d::MavSeverity::MAV_SEVERITY_WARNING,
+            &long_text,
+            Dest::All,
+            t0,
+        );
+        c.text(d::MavSeverity::MAV_SEVERITY_INFO, "short", Dest::All, t0);
+        let texts: Vec<_> = decode(c.take_outgoing())
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(texts.len(), 3, "{texts:?}");
+        assert!(texts[0].id != 0 && texts[0].id == texts[1].id);
+        assert_eq!((texts[0].chunk_seq, texts[1].chunk_seq), (0, 1));
+        let joined: Vec<u8> = texts[..2]
+            .iter()
+            .flat_map(|t| t.text.iter().copied())
+            .take_while(|b| *b != 0)
+            .collect();
+        assert_eq!(String::from_utf8(joined).unwrap(), long_text);
+        assert_eq!(texts[2].id, 0);
+    }
+
+    #[test]
+    fn the_autopilots_motion_is_folded_and_its_streams_asked_for() {
+        let (mut c, r, t0) = setup();
+        c.poll(t0);
+        let asked: Vec<u32> = decode(c.take_outgoing())
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::COMMAND_LONG(l)
+                    if l.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                        && (l.target_system, l.target_component) == (1, 1) =>
+                {
+                    Some(l.param1 as u32)
+                }
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            asked,
+            vec![
+                d::ATTITUDE_DATA::ID,
+                d::HIGHRES_IMU_DATA::ID,
+                d::LOCAL_POSITION_NED_DATA::ID
+            ]
+        );
+        // renewed after 10 s, not before
+        c.poll(t0 + Duration::from_secs(5));
+        assert!(decode(c.take_outgoing())
+            .iter()
+            .all(|m| !matches!(m, MavMessage::COMMAND_LONG(_))));
+        let attitude = MavMessage::ATTITUDE(d::ATTITUDE_DATA {
+            time_boot_ms: 0,
+            roll: 0.2,
+            pitch: 0.0,
+            yaw: 0.0,
+            rollspeed: 0.5,
+            pitchspeed: 0.0,
+            yawspeed: 0.0,
+        });
+        // from someone else: ignored
+        c.handle(0, Inbound::Message(gcs(), attitude.clone()), t0);
+        assert_eq!(r.vehicle.borrow().attitude_count, 0);
+        let autopilot = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        };
+        c.handle(0, Inbound::Message(autopilot, attitude), t0);
+        let v = *r.vehicle.borrow();
+        assert_eq!(v.attitude_count, 1);
+        assert!((v.omega_body.x - 0.5).abs() < 1e-6);
     }
 
     #[test]

@@ -47,7 +47,7 @@ pub mod telemetry;
 pub mod vehicle;
 
 pub use component::{
-    channels, Component, ComponentConfig, ComponentSide, Dest, Outgoing, RuntimeSide,
+    channels, Component, ComponentConfig, ComponentSide, Dest, Outgoing, RuntimeSide, VehicleRates,
 };
 pub use intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
 pub use params::{ParamStore, ParamValues, PARAMS};

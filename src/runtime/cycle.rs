@@ -114,6 +114,8 @@ pub struct Cycle<C: Controller> {
     next_health_s: f64,
     /// Whether the last cycle was active (see [`Command::active`]).
     active: bool,
+    /// Wall time of the law's last update, s.
+    compute_s: f64,
     stats: CycleStats,
 }
 
@@ -142,6 +144,7 @@ impl<C: Controller> Cycle<C> {
             force_torque: None,
             next_health_s: 0.0,
             active: true,
+            compute_s: 0.0,
             stats: CycleStats::default(),
             map,
         }
@@ -156,6 +159,12 @@ impl<C: Controller> Cycle<C> {
 
     pub fn stats(&self) -> CycleStats {
         self.stats
+    }
+    /// Run `controller` from the next cycle on (reset, with no time base).
+    pub fn set_controller(&mut self, controller: C) {
+        self.controller = controller;
+        self.controller.reset();
+        self.last_control_t = None;
     }
     pub fn map(&self) -> &JointMap {
         &self.map
@@ -327,7 +336,10 @@ impl<C: Controller> Cycle<C> {
             setpoint: &cmd.setpoint,
             sensor_wrench: cmd.sensor_wrench.as_ref(),
         };
-        if let Err(e) = self.controller.update(&input, &mut self.out) {
+        let started = std::time::Instant::now();
+        let updated = self.controller.update(&input, &mut self.out);
+        self.compute_s = started.elapsed().as_secs_f64();
+        if let Err(e) = updated {
             log::warn!("cycle: the {} law failed: {e}", self.controller.name());
             return false;
         }
@@ -406,20 +418,29 @@ pub struct CycleReport<'a> {
     /// Time since the previous cycle's start, s (0 on the first).
     pub period_s: f64,
     pub stats: &'a CycleStats,
-    /// Model-order measured positions.
+    /// Model-order measured positions, velocities and motor currents.
     pub q: &'a JointVec,
+    pub qd: &'a JointVec,
+    pub current_a: &'a JointVec,
+    /// Wall time the law's last update took, s.
+    pub compute_s: f64,
     /// The law's last output: torques, the contact-force estimate and its source.
     pub output: &'a ControlOutput,
     /// The wrist force/torque sensor's last reading (sensor frame), if the arm has one.
     pub force_torque: Option<&'a Wrench>,
 }
 
-/// Who tells the cycle what to do: the simulator's scenario, or the MAVLink intent.
-pub trait Commander {
+/// Who tells the cycle what to do: the simulator's scenario, or the MAVLink intent. `C` is
+/// the cycle's law type, which a commander may replace between cycles.
+pub trait Commander<C> {
     /// Fill the command for the cycle at `t_s`; false ends the run.
     fn command(&mut self, t_s: f64, cmd: &mut Command) -> bool;
     /// What the cycle did (for logs, telemetry and reports).
     fn observe(&mut self, _t_s: f64, _report: &CycleReport<'_>) {}
+    /// A new law to run from the next cycle on (checked before each cycle; rare).
+    fn replace_law(&mut self) -> Option<C> {
+        None
+    }
 }
 
 /// Cycles every `period_s` of `clock` until the commander ends the run; the stats at the end.
@@ -435,13 +456,16 @@ where
     B: ArmBus,
     C: Controller,
     K: Clock + ?Sized,
-    M: Commander,
+    M: Commander<C>,
 {
     let mut cmd = Command::hold(JointVec::zeros(cycle.map.dof()));
     let mut pacer = Pacer::new(clock.now_s(), period_s);
     let mut last: Option<f64> = None;
     loop {
         let t = clock.now_s();
+        if let Some(law) = commander.replace_law() {
+            cycle.set_controller(law);
+        }
         if !commander.command(t, &mut cmd) {
             break;
         }
@@ -454,8 +478,11 @@ where
             period_s: period,
             stats: &cycle.stats,
             q: &cycle.q,
+            qd: &cycle.qd,
+            current_a: &cycle.current_a,
             output: &cycle.out,
             force_torque: cycle.force_torque.as_ref(),
+            compute_s: cycle.compute_s,
         };
         commander.observe(t, &report);
         let deadline = pacer.next_deadline(clock.now_s());

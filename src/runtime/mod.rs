@@ -9,6 +9,7 @@
 pub mod blackbox;
 pub mod clock;
 pub mod cycle;
+pub mod executive;
 pub mod notify;
 pub mod program;
 pub mod recorder;

@@ -10,23 +10,28 @@
 //!   program returns.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::sync::watch;
 
 use crate::arm::{ArmBus, BusError, Driver};
 use crate::config::{to_model, Config};
-use crate::control::{JointPd, JointPdGains, Setpoint};
-use crate::joints::{ArmMode, ArmState, JointCommand, JointVec};
-use crate::link::vehicle::{LinkIdentity, VehicleLink, VehicleMotion};
-use crate::model::{Model, ModelError};
+use crate::control::{
+    AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, Setpoint,
+};
+use crate::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, MAX_JOINTS};
+use crate::link::intent::{ControllerKind as LinkKind, Progress, Report};
+use crate::link::telemetry::WrenchSource;
+use crate::link::vehicle::VehicleMotion;
+use crate::link::{channels, endpoint, ComponentConfig, RuntimeSide};
+use crate::model::{Model, ModelError, ModelParams};
 
 use super::blackbox::{write_csv, BlackBox, CycleRecord};
 use super::clock::MonotonicClock;
 use super::cycle::{
     probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats,
 };
+use super::executive::{fault_bits, ExecConfig, Executive, Observed, Order};
 use super::notify::Notifier;
 use super::supervisor::Fault;
 
@@ -45,15 +50,11 @@ pub enum ProgramError {
     Other(String),
 }
 
-/// What the operator (through MAVLink) asks of the arm; the cycle reads the latest.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Intent {
-    /// Control the arm (hold or move); false: standby.
-    pub enabled: bool,
-    /// Joint targets, model order; `None`: hold where the arm was when it was enabled.
-    pub joints: Option<JointVec>,
-    /// The jaws' target position, m.
-    pub jaw_m: Option<f64>,
+/// How `mavarm run` starts.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunOptions {
+    /// Enable the arm and hold it where it is as soon as the bus answers (bench tests).
+    pub hold_on_start: bool,
 }
 
 /// What the run did.
@@ -63,14 +64,64 @@ pub struct Summary {
     pub period_s: f64,
 }
 
-/// The cycle's commander on the vehicle: the latest intent and vehicle motion, a stop flag.
-struct IntentCommander {
-    intent: watch::Receiver<Intent>,
-    vehicle: watch::Receiver<VehicleMotion>,
+/// What the law's constructor needs, kept to build another law when one is selected.
+struct LawInputs {
+    params: ModelParams,
+    period_s: f64,
+    limits: [JointLimits; MAX_JOINTS],
+    force: ForceConfig,
+}
+
+impl LawInputs {
+    fn build(&self, kind: ControllerKind, q_ref: &JointVec) -> Result<AnyController, String> {
+        let n = q_ref.len();
+        let opts = BuildOptions {
+            period_s: self.period_s,
+            limits: &self.limits[..n],
+            q_ref,
+            force: self.force,
+        };
+        AnyController::build(kind, &self.params, &opts).map_err(|e| format!("{kind}: {e}"))
+    }
+}
+
+fn lib_kind(k: LinkKind) -> ControllerKind {
+    match k {
+        LinkKind::Smc => ControllerKind::Smc,
+        LinkKind::Impedance => ControllerKind::Impedance,
+        LinkKind::Ctpd => ControllerKind::Ctpd,
+        LinkKind::Jointpd => ControllerKind::JointPd,
+    }
+}
+
+fn wrench_source(s: ForceSource) -> WrenchSource {
+    match s {
+        ForceSource::Observer => WrenchSource::Observer,
+        ForceSource::Residual => WrenchSource::Residual,
+        ForceSource::Sensor => WrenchSource::Sensor,
+    }
+}
+
+/// The cycle's commander on the vehicle: the MAVLink component's requests through the
+/// [`Executive`], the telemetry back, the black box and the service manager's watchdog.
+struct Operator {
+    exec: Executive,
+    rt: RuntimeSide,
     stop: watch::Receiver<bool>,
-    /// Where the arm is held when enabled without joint targets (set at each enable).
-    hold_q: Option<JointVec>,
-    measured: JointVec,
+    law: LawInputs,
+    order: Order,
+    // the last cycle, as observed
+    t_last: f64,
+    fresh: bool,
+    q: JointVec,
+    qd: JointVec,
+    current_a: JointVec,
+    cycle_fault: Option<u32>,
+    force_estimate: Option<nalgebra::Vector3<f64>>,
+    force_source: Option<WrenchSource>,
+    period_s: f64,
+    deadline_misses: u64,
+    compute_s: f64,
     notifier: Notifier,
     next_watchdog_s: f64,
     ready_sent: bool,
@@ -79,33 +130,101 @@ struct IntentCommander {
     log_dir: Option<PathBuf>,
 }
 
-impl Commander for IntentCommander {
-    fn command(&mut self, _t_s: f64, cmd: &mut Command) -> bool {
+impl Operator {
+    fn emit(reports: &tokio::sync::mpsc::Sender<Report>) -> impl FnMut(Report) + '_ {
+        move |r| {
+            if reports.try_send(r).is_err() {
+                log::debug!("a report to the component was dropped (queue full)");
+            }
+        }
+    }
+}
+
+impl Commander<AnyController> for Operator {
+    fn command(&mut self, t_s: f64, cmd: &mut Command) -> bool {
         if *self.stop.borrow() {
             return false;
         }
-        let intent = *self.intent.borrow();
-        cmd.vehicle = *self.vehicle.borrow();
-        cmd.active = intent.enabled;
-        if !intent.enabled {
-            self.hold_q = None;
-            cmd.setpoint = Setpoint::hold(self.measured);
-            return true;
+        let vehicle = *self.rt.vehicle.borrow();
+        let age = vehicle.attitude_stamp.map(|s| {
+            std::time::Instant::now()
+                .saturating_duration_since(s)
+                .as_secs_f64()
+        });
+        let force_max = f64::from(self.rt.params.borrow().get("FORCE_MAX_N"));
+        if force_max.is_finite() {
+            self.exec.set_force_max_n(force_max);
         }
-        let q = match intent.joints {
-            Some(q) if q.len() == self.measured.len() => q,
-            _ => *self.hold_q.get_or_insert(self.measured),
-        };
-        cmd.setpoint = Setpoint::hold(q);
-        cmd.jaw = intent
-            .jaw_m
-            .map(JointCommand::Position)
-            .unwrap_or(JointCommand::None);
+        {
+            let mut emit = Self::emit(&self.rt.reports);
+            while let Ok(req) = self.rt.requests.try_recv() {
+                self.exec.on_request(req, t_s, &vehicle, &mut emit);
+            }
+            let obs = Observed {
+                t_s,
+                fresh: self.fresh,
+                q: &self.q,
+                qd: &self.qd,
+                current_a: &self.current_a,
+                cycle_fault: self.cycle_fault,
+                force_estimate_n: self.force_estimate,
+                force_source: self.force_source,
+                period_s: self.period_s,
+                deadline_misses: self.deadline_misses,
+                compute_s: self.compute_s,
+            };
+            self.exec
+                .update(&obs, &vehicle, age, &mut self.order, &mut emit);
+        }
+        self.rt.telemetry.send_replace(*self.exec.telemetry());
+        let _ = self.t_last;
+        cmd.active = self.order.active;
+        cmd.setpoint = self.order.setpoint;
+        cmd.jaw = self.order.jaw;
+        cmd.vehicle = self.order.vehicle;
+        if self.exec.take_tare_request() {
+            log::info!("tare: the observer tares its offset by itself while out of contact");
+        }
         true
+    }
+
+    fn replace_law(&mut self) -> Option<AnyController> {
+        let kind = self.exec.take_law_request()?;
+        match self.law.build(lib_kind(kind), &self.q) {
+            Ok(law) => {
+                log::info!("law: {} from the next cycle", kind.as_str());
+                self.exec.law_changed(kind);
+                Some(law)
+            }
+            Err(e) => {
+                log::warn!("law: cannot build {e}; keeping the current one");
+                let _ = self.rt.reports.try_send(Report {
+                    ticket: 0,
+                    progress: Progress::Failed(format!("cannot build the {} law", kind.as_str())),
+                });
+                None
+            }
+        }
     }
 
     fn observe(&mut self, t_s: f64, report: &CycleReport<'_>) {
         let st = report.step;
+        self.t_last = t_s;
+        self.fresh = st.link_ok && st.fresh;
+        if self.fresh {
+            self.q = *report.q;
+            self.qd = *report.qd;
+            self.current_a = *report.current_a;
+        }
+        self.cycle_fault = st.fault.map(|f| match f {
+            Fault::DeviceFlags { .. } => fault_bits::DEVICE,
+            Fault::LinkLost | Fault::Stale => fault_bits::BUS_TIMEOUT,
+        });
+        self.force_estimate = report.output.force_estimate_n;
+        self.force_source = report.output.force_source.map(wrench_source);
+        self.period_s = report.period_s;
+        self.deadline_misses = report.stats.deadline_misses;
+        self.compute_s = report.compute_s;
         self.blackbox.push(CycleRecord {
             t_s,
             period_s: report.period_s,
@@ -141,9 +260,6 @@ impl Commander for IntentCommander {
                 }
             });
         }
-        if report.step.link_ok && report.step.fresh {
-            self.measured = *report.q;
-        }
         if !self.ready_sent && report.step.link_ok {
             self.notifier.ready();
             self.ready_sent = true;
@@ -161,15 +277,15 @@ impl Commander for IntentCommander {
 /// `stop`, leave the arm in its safe mode.
 fn cycle_thread(
     cfg: Config,
-    intent: watch::Receiver<Intent>,
-    vehicle: watch::Receiver<VehicleMotion>,
+    rt: RuntimeSide,
     stop: watch::Receiver<bool>,
+    opts: RunOptions,
 ) -> Result<Summary, ProgramError> {
-    let rt = tokio::runtime::Builder::new_current_thread()
+    let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(|e| ProgramError::Other(format!("cannot start the cycle's runtime: {e}")))?;
-    rt.block_on(async move {
+    runtime.block_on(async move {
         let port = cfg.bus.port.clone();
         let bus_err = |source| ProgramError::Bus {
             port: port.clone(),
@@ -226,25 +342,70 @@ fn cycle_thread(
         let (mut q0, mut qd, mut ia) = (JointVec::zeros(n), JointVec::zeros(n), JointVec::zeros(n));
         map.model_state(&state, &mut q0, &mut qd, &mut ia);
         let limits = map.model_limits();
-        let gains =
-            JointPdGains::for_period(&model, &mut model.workspace(), &q0, &limits[..n], period_s)?;
-        let law = JointPd::new(&params, gains)?;
+        let inputs = LawInputs {
+            params: params.clone(),
+            period_s,
+            limits,
+            force: ForceConfig::default(),
+        };
+        let kind =
+            LinkKind::from_number(rt.params.borrow().get("CTRL_KIND")).unwrap_or(LinkKind::Smc);
+        let law = inputs
+            .build(lib_kind(kind), &q0)
+            .map_err(|e| ProgramError::Other(format!("the control law: {e}")))?;
+        log::info!("law: {}", kind.as_str());
+        let t_body_base = to_model::mount_pose(&cfg.arm);
+        let exec_cfg = ExecConfig {
+            limits,
+            jaw_range_m: map.jaw().and_then(|j| j.limits.position_range()),
+            stow_q: cfg
+                .runtime
+                .stow_rad
+                .as_deref()
+                .and_then(JointVec::from_slice),
+            t_body_base,
+            force_max_n: f64::from(rt.params.borrow().get("FORCE_MAX_N")),
+            joint_speed_rad_s: 0.4,
+            tool_speed_m_s: 0.1,
+            orientation: n >= 6,
+            overrun_hold_fraction: cfg.supervisor.overrun_hold_fraction,
+        };
+        let mut exec = Executive::new(model, exec_cfg, kind);
         let mut cycle = Cycle::new(
             map,
             law,
             CycleConfig {
                 safe_mode: cfg.bus.safe_mode,
                 supervisor: cfg.supervisor.clone(),
-                t_body_base: to_model::mount_pose(&cfg.arm),
+                t_body_base,
             },
         )
         .in_standby();
-        let mut commander = IntentCommander {
-            intent,
-            vehicle,
+        if opts.hold_on_start {
+            exec.enable_when_ready();
+        }
+        let mut operator = Operator {
+            exec,
+            rt,
             stop,
-            hold_q: None,
-            measured: q0,
+            law: inputs,
+            order: Order {
+                active: false,
+                setpoint: Setpoint::hold(q0),
+                jaw: JointCommand::None,
+                vehicle: VehicleMotion::default(),
+            },
+            t_last: 0.0,
+            fresh: true,
+            q: q0,
+            qd: JointVec::zeros(n),
+            current_a: JointVec::zeros(n),
+            cycle_fault: None,
+            force_estimate: None,
+            force_source: None,
+            period_s: 0.0,
+            deadline_misses: 0,
+            compute_s: 0.0,
             notifier: Notifier::from_env(),
             next_watchdog_s: 0.0,
             ready_sent: false,
@@ -252,88 +413,51 @@ fn cycle_thread(
             log_dir: cfg.runtime.log_dir.clone(),
         };
         let clock = MonotonicClock::new();
-        let stats = run(&mut cycle, &mut bus, &clock, period_s, &mut commander).await;
-        commander.notifier.stopping();
+        let stats = run(&mut cycle, &mut bus, &clock, period_s, &mut operator).await;
+        let mut last = *operator.exec.telemetry();
+        last.state = crate::link::telemetry::ArmState::Standby;
+        operator.rt.telemetry.send_replace(last);
+        operator.notifier.stopping();
         Ok(Summary { stats, period_s })
     })
 }
 
-/// Keep one vehicle link up (reconnecting every second) until `stop`.
-async fn vehicle_link_task(
-    address: String,
-    id: LinkIdentity,
-    tx: watch::Sender<VehicleMotion>,
-    mut stop: watch::Receiver<bool>,
-) {
-    let tx = Arc::new(tx);
-    let mut warned = false;
-    loop {
-        if *stop.borrow() {
-            return;
-        }
-        match VehicleLink::connect(&address, id.clone()).await {
-            Ok(link) => {
-                log::info!("MAVLink: connected to {address}");
-                warned = false;
-                let (fwd_tx, mut fwd_rx) = watch::channel(VehicleMotion::default());
-                let run = tokio::spawn(link.run(fwd_tx, stop.clone()));
-                loop {
-                    tokio::select! {
-                        c = fwd_rx.changed() => {
-                            if c.is_err() { break; }
-                            let m = *fwd_rx.borrow();
-                            let _ = tx.send(m);
-                        }
-                        _ = stop.changed() => {
-                            if *stop.borrow() { break; }
-                        }
-                    }
-                }
-                let _ = run.await;
-            }
-            Err(e) => {
-                if !warned {
-                    log::warn!("MAVLink: {e}; retrying every second");
-                    warned = true;
-                }
-                tokio::select! {
-                    _ = tokio::time::sleep(Duration::from_secs(1)) => {}
-                    _ = stop.changed() => {}
-                }
-            }
-        }
-    }
-}
-
-/// Run mavarm with `cfg` until `stop` turns true. `intent` is what the operator asks (the
-/// MAVLink component publishes it; a caller without one keeps the arm in standby).
+/// Run mavarm with `cfg` until `stop` turns true: the MAVLink component on the configured
+/// connections (commands, parameters, telemetry, the vehicle's motion) and the cycle.
 pub async fn run_program(
     cfg: &Config,
-    intent: watch::Receiver<Intent>,
+    opts: RunOptions,
     stop: watch::Receiver<bool>,
 ) -> Result<Summary, ProgramError> {
-    let (vm_tx, vm_rx) = watch::channel(VehicleMotion::default());
-    let id = LinkIdentity {
+    let (component_side, rt) = channels(64);
+    let component = ComponentConfig {
         system_id: cfg.mavlink.system_id,
         component_id: cfg.mavlink.component_id,
-        ..LinkIdentity::default()
+        param_file: cfg.runtime.param_file.clone(),
+        autopilot: Some((cfg.mavlink.system_id, 1)),
+        ..ComponentConfig::default()
     };
-    let link = tokio::spawn(vehicle_link_task(
-        cfg.mavlink.connections[0].clone(),
-        id,
-        vm_tx,
-        stop.clone(),
-    ));
+    let running = endpoint::start(component, &cfg.mavlink.connections, component_side)
+        .await
+        .map_err(|e| ProgramError::Other(format!("MAVLink: {e}")))?;
+    log::info!(
+        "MAVLink: component {}/{} on {}",
+        cfg.mavlink.system_id,
+        cfg.mavlink.component_id,
+        cfg.mavlink.connections.join(", ")
+    );
     let cfg_c = cfg.clone();
     let stop_c = stop.clone();
     let cycle = std::thread::Builder::new()
         .name("cycle".into())
-        .spawn(move || cycle_thread(cfg_c, intent, vm_rx, stop_c))
+        .spawn(move || cycle_thread(cfg_c, rt, stop_c, opts))
         .map_err(|e| ProgramError::Other(format!("cannot start the cycle's thread: {e}")))?;
     let out = tokio::task::spawn_blocking(move || cycle.join())
         .await
         .map_err(|e| ProgramError::Other(format!("the cycle's thread: {e}")))?
         .map_err(|_| ProgramError::Other("the cycle's thread panicked".into()))?;
-    let _ = tokio::time::timeout(Duration::from_secs(2), link).await;
+    // the last heartbeats and texts (standby) out before the links close
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    running.stop().await;
     out
 }

@@ -96,6 +96,10 @@ enum Command {
         /// Serial speed of the emulated arm.
         #[arg(long, default_value_t = 115_200)]
         baud: u32,
+        /// Print the true contact force and tool position (JSON, one line) every this many
+        /// seconds on stdout (0 = never): what the controller cannot see, for tests and tuning.
+        #[arg(long, default_value_t = 0.0)]
+        truth_every_s: f64,
         /// BPL arms also answer over UDP here (the Ethernet port; config/sitl-udp.toml).
         #[arg(long, default_value = mavarm_sitl::bpl_device::UDP_DEFAULT_ADDR)]
         bpl_udp: std::net::SocketAddr,
@@ -173,6 +177,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             tcp,
             baud,
             bpl_udp,
+            truth_every_s,
         } => {
             let (scn, arm_file) = load(&scenario, arm, protocol)?;
             let sys = SimSystem::start(
@@ -206,10 +211,38 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             println!(
                 "controller: connect one to the arm link above (config/sitl.toml describes that bus); Ctrl-C stops the simulator"
             );
+            let sys = std::sync::Arc::new(sys);
+            let printer = (truth_every_s > 0.0).then(|| {
+                let sys = sys.clone();
+                tokio::spawn(async move {
+                    let mut every =
+                        tokio::time::interval(std::time::Duration::from_secs_f64(truth_every_s));
+                    loop {
+                        every.tick().await;
+                        if let Some(s) = sys.latest_sample() {
+                            println!(
+                                "truth {}",
+                                serde_json::json!({
+                                    "t_s": s.t_s,
+                                    "force_true_n": s.force_true_n,
+                                    "base_position_world_m": s.base_position_world_m,
+                                    "q_rad": &s.q_rad[..s.n],
+                                })
+                            );
+                        }
+                    }
+                })
+            });
             tokio::signal::ctrl_c()
                 .await
                 .context("waiting for Ctrl-C")?;
-            let _ = sys.stop();
+            if let Some(p) = printer {
+                p.abort();
+                let _ = p.await;
+            }
+            if let Ok(sys) = std::sync::Arc::try_unwrap(sys) {
+                let _ = sys.stop();
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Demo {

@@ -1,0 +1,157 @@
+#!/usr/bin/env python3
+"""A ground station (pymavlink) driving `mavarm run` through the simulator's hub.
+
+Usage: run_gcs.py HUB_HOST:PORT DIALECT_DIR LAW
+
+The session a pilot would run: a move while disabled (refused), enable, select the law, move the
+tool 5 cm, a 10 N contact task along base +x, slide 3 cm along the wall with streamed
+setpoints, hold, retract to the starting joints, disable. Prints one JSON object (every ACK, the
+telemetry at each step, wall-clock marks for the push) that the Rust test
+(sitl/tests/run_e2e.rs) judges against the simulator's true contact force.
+"""
+import json
+import os
+import sys
+import time
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+SYS, COMP = 1, 25
+IN_PROGRESS = 5
+NAN = float("nan")
+
+
+class Gcs:
+    def __init__(self, addr, dialect):
+        self.m = mavutil.mavlink_connection("udpout:" + addr, source_system=255,
+                                            source_component=190, dialect="common")
+        self.m.mav = dialect.MAVLink(self.m, srcSystem=255, srcComponent=190)
+        self.m.mav.robust_parsing = True
+        self.mav = self.m.mav
+        self.d = dialect
+        self.last_hb = 0.0
+        self.texts = []
+        self.status = None
+        self.joints = None
+        self.tool_state = None
+        self.statuses = []
+
+    def beat(self):
+        now = time.monotonic()
+        if now - self.last_hb > 0.5:
+            self.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+            self.last_hb = now
+
+    def pump(self, until):
+        """Messages from the component until `until` (monotonic); yields each."""
+        while True:
+            now = time.monotonic()
+            if now >= until:
+                return
+            self.beat()
+            msg = self.m.recv_match(blocking=True, timeout=min(0.05, until - now))
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            if msg.get_srcSystem() != SYS or msg.get_srcComponent() != COMP:
+                continue
+            t = msg.get_type()
+            if t == "STATUSTEXT":
+                self.texts.append(msg.text)
+            elif t == "MANIPULATOR_STATUS":
+                self.status = msg
+                self.statuses.append((time.time(), msg))
+            elif t == "MANIPULATOR_JOINT_STATE":
+                self.joints = msg
+            elif t == "MANIPULATOR_TOOL_STATE":
+                self.tool_state = msg
+            yield msg
+
+    def wait_for(self, pred, seconds):
+        for msg in self.pump(time.monotonic() + seconds):
+            if pred(msg):
+                return msg
+        return None
+
+    def command(self, command, params, timeout):
+        """COMMAND_LONG; every ACK for it up to the final one: [[result, progress], ...]."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(SYS, COMP, command, 0, *p)
+        acks = []
+        for msg in self.pump(time.monotonic() + timeout):
+            if msg.get_type() == "COMMAND_ACK" and msg.command == command:
+                acks.append([msg.result, msg.progress])
+                if msg.result != IN_PROGRESS:
+                    break
+        return acks
+
+    def tool(self):
+        """The tool point, base frame, from the latest MANIPULATOR_TOOL_STATE (20 Hz)."""
+        self.wait_for(lambda m: m.get_type() == "MANIPULATOR_TOOL_STATE", 1.0)
+        s = self.tool_state or self.status
+        return [s.x, s.y, s.z]
+
+
+def main():
+    addr, dialect_dir, law = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    sys.path.insert(0, dialect_dir)
+    import mavarm as dialect  # noqa: E402
+    d = dialect
+    g = Gcs(addr, dialect)
+    out = {"texts": g.texts}
+    hb = g.wait_for(lambda m: m.get_type() == "HEARTBEAT", 30)
+    out["heartbeat"] = hb is not None and {"type": hb.type, "autopilot": hb.autopilot}
+    st = g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 1, 30)
+    out["standby"] = st is not None
+    if st is None:
+        print(json.dumps(out))
+        return
+    x0 = g.tool()
+    out["refused_while_disabled"] = g.command(
+        d.MAV_CMD_SPATIAL_USER_1, [2.0, NAN, NAN, NAN, x0[0] + 0.05, x0[1], x0[2]], 5)
+    out["enable"] = g.command(d.MAV_CMD_COMPONENT_ARM_DISARM, [1], 5)
+    g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 2, 5)
+    out["select"] = g.command(d.MAV_CMD_USER_5, [law], 5)
+    g.wait_for(lambda m: m.get_type() == "MANIPULATOR_JOINT_STATE", 3)
+    q_start = list(g.joints.position[:g.joints.count])
+    g.wait_for(lambda m: False, 1.0)  # settle on the new law
+    x0 = g.tool()
+    goal = [x0[0] + 0.05, x0[1], x0[2]]
+    out["move_goal"] = goal
+    out["move"] = g.command(d.MAV_CMD_SPATIAL_USER_1, [3.0, NAN, NAN, NAN] + goal, 25)
+    out["move_reached"] = g.tool()
+    # contact: 10 N along base +x, 3 cm/s, at most 30 cm
+    out["contact_sent"] = time.time()
+    out["contact"] = g.command(d.MAV_CMD_SPATIAL_USER_3, [10.0, 0.03, 0.30, 0, 1.0, 0.0, 0.0], 40)
+    out["contact_tool"] = g.tool()
+    t0 = time.time()
+    g.wait_for(lambda m: False, 3.0)
+    out["push"] = [t0, time.time()]
+    out["push_estimate_n"] = [-s.force[0] for (t, s) in g.statuses if t >= t0]
+    out["push_state"] = g.status.state
+    out["push_force_setpoint"] = g.status.force_setpoint
+    # slide 3 cm along base +y at 1 cm/s, pushing 10 N
+    p = g.tool()
+    mask = 2 | 4 | 8  # ignore orientation and velocities
+    t_slide = time.monotonic()
+    while time.monotonic() - t_slide < 3.5:
+        s = min(time.monotonic() - t_slide, 3.0) / 3.0
+        g.mav.manipulator_setpoint_send(0, SYS, COMP, 0, mask, p[0], p[1] + 0.03 * s, p[2],
+                                        [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 10.0)
+        g.wait_for(lambda m: False, 0.05)
+    out["slide_from"] = p
+    out["slide_to"] = g.tool()
+    out["slide_state"] = g.status.state
+    out["slide_estimate_n"] = -g.status.force[0]
+    out["hold"] = g.command(d.MAV_CMD_WAYPOINT_USER_2, [], 5)
+    out["retract"] = g.command(d.MAV_CMD_WAYPOINT_USER_1, [4.0] + q_start[:6], 30)
+    g.wait_for(lambda m: m.get_type() == "MANIPULATOR_JOINT_STATE", 3)
+    out["retract_error_rad"] = max(abs(a - b) for a, b in zip(g.joints.position, q_start))
+    out["disable"] = g.command(d.MAV_CMD_COMPONENT_ARM_DISARM, [0], 5)
+    st = g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 1, 5)
+    out["standby_at_end"] = st is not None
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

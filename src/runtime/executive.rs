@@ -1,0 +1,1920 @@
+//! The executive: what the operator asked ([`Intent`]s from the MAVLink component) turned
+//! into the cycle's setpoint, cycle by cycle, with the state the component reports
+//! (MANIPULATOR_STATE) and the runtime's failsafes.
+//!
+//! It owns the reference the law tracks: a joint posture `q_ref` and the tool pose it puts the
+//! tool at (both given to the law, so joint-space and operational-space laws see the same
+//! target), and a contact-force target when a contact task pushes. Each task moves that
+//! reference:
+//!
+//! | task | reference |
+//! |---|---|
+//! | hold | where the arm was when it was asked to hold |
+//! | move joints, stow, move the tool | a minimum-jerk joint path to the goal (a tool goal is solved by IK once, when it is accepted) |
+//! | contact | the tool point moved along the direction at the approach speed (IK each cycle) until the force estimate says contact, then the force target along that direction with the tool held where it touched |
+//! | teleoperation | the tool point moved by the pilot's velocity, on a leash to the measured tool |
+//! | streamed setpoints | the tool point moved toward the latest streamed target at a capped speed |
+//!
+//! [`Executive::on_request`] judges a request (its limits, the law's abilities) and answers
+//! with [`Report`]s; [`Executive::update`] runs once per cycle, never waits and allocates
+//! nothing (a report's text is made only when something ends).
+//!
+//! # The state machine
+//!
+//! [`TRANSITIONS`] is the one table of which request or failsafe moves the arm from which
+//! state to which; the README's table is generated from it (`mavarm states --markdown`).
+
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+
+use crate::control::{
+    ik_dls, min_jerk, min_jerk_rate, ForceSetpoint, IkOptions, OrientationMode, Setpoint,
+    ToolSetpoint,
+};
+use crate::joints::{JointCommand, JointLimits, JointVec, MAX_JOINTS};
+use crate::link::intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
+use crate::link::telemetry::{ArmState, Telemetry, WrenchSource};
+use crate::link::vehicle::VehicleMotion;
+use crate::model::{Jacobian, Model, ModelError, Workspace};
+
+/// MANIPULATOR_FAULT bits the executive sets.
+pub mod fault_bits {
+    pub const BUS_TIMEOUT: u32 = 1;
+    pub const DEVICE: u32 = 2;
+    pub const DEADLINE: u32 = 4;
+    pub const FORCE_LIMIT: u32 = 16;
+    pub const VEHICLE_MOTION_STALE: u32 = 32;
+    pub const SETPOINT_STALE: u32 = 64;
+    pub const ESTOP: u32 = 256;
+}
+
+/// MANIPULATOR_MODE values.
+mod mode {
+    pub const NONE: u8 = 0;
+    pub const JOINT: u8 = 1;
+    pub const TASK_POSITION: u8 = 2;
+    pub const TASK_POSITION_FORCE: u8 = 3;
+    pub const IMPEDANCE: u8 = 4;
+}
+
+/// One row of the state machine: in `from`, `on` leads to `to`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Transition {
+    pub from: &'static str,
+    pub on: &'static str,
+    pub to: &'static str,
+}
+
+const fn t(from: &'static str, on: &'static str, to: &'static str) -> Transition {
+    Transition { from, on, to }
+}
+
+/// Every transition of the arm's state (MANIPULATOR_STATE), requests and failsafes. A request
+/// not listed for a state is refused (TEMPORARILY_REJECTED, with the reason).
+pub const TRANSITIONS: &[Transition] = &[
+    t("INIT", "the first fresh read of every joint", "STANDBY"),
+    t("STANDBY", "enable (ARM_DISARM 1)", "HOLD"),
+    t("HOLD, ACTIVE", "disable (ARM_DISARM 0)", "STANDBY"),
+    t(
+        "HOLD, ACTIVE",
+        "move joints, move the tool, stow",
+        "ACTIVE (moving), then HOLD at the goal",
+    ),
+    t(
+        "HOLD, ACTIVE",
+        "contact task",
+        "ACTIVE (approach, then push), stays pushing until hold",
+    ),
+    t(
+        "HOLD, ACTIVE",
+        "teleoperation on; streamed tool or force setpoints",
+        "ACTIVE",
+    ),
+    t("ACTIVE", "hold; teleoperation off", "HOLD where the arm is"),
+    t(
+        "ACTIVE",
+        "a streamed setpoint older than 0.5 s",
+        "HOLD where the arm is",
+    ),
+    t(
+        "ACTIVE (teleop)",
+        "pilot input or ground-station heartbeat lost (TELEOP_TIMEOUT_S)",
+        "HOLD",
+    ),
+    t(
+        "ACTIVE",
+        "contact force above FORCE_MAX_N",
+        "ACTIVE (backing off to where the approach began), then HOLD",
+    ),
+    t(
+        "HOLD, ACTIVE",
+        "deadline misses above 20 % of the cycles for 1 s",
+        "HOLD",
+    ),
+    t(
+        "any",
+        "vehicle motion older than 0.5 s",
+        "same state, the compensation fades out over 1 s",
+    ),
+    t(
+        "any",
+        "protective stop",
+        "FAULT (latched; outputs in the safe mode)",
+    ),
+    t(
+        "STANDBY, HOLD, ACTIVE",
+        "arm bus stale or lost, a device fault flag",
+        "FAULT (safe mode)",
+    ),
+    t(
+        "FAULT (bus)",
+        "the bus fresh again",
+        "HOLD where the arm is if it was enabled, else STANDBY",
+    ),
+    t("FAULT", "clear faults, the cause gone", "STANDBY"),
+    t(
+        "STANDBY, HOLD",
+        "select controller",
+        "same state, the new law from the next cycle",
+    ),
+    t(
+        "any",
+        "SIGINT / SIGTERM",
+        "the safe mode, the recorder flushed, exit 0",
+    ),
+];
+
+/// The state table as a Markdown table (the README's).
+pub fn transitions_markdown() -> String {
+    let mut s = String::from("| from | on | to |\n|---|---|---|\n");
+    for r in TRANSITIONS {
+        s.push_str(&format!("| {} | {} | {} |\n", r.from, r.on, r.to));
+    }
+    s
+}
+
+/// What the executive needs to know of the arm and the site.
+#[derive(Debug, Clone)]
+pub struct ExecConfig {
+    /// Model joint limits (model order).
+    pub limits: [JointLimits; MAX_JOINTS],
+    /// The jaws' travel (closed, open), m, when the arm has jaws on its bus.
+    pub jaw_range_m: Option<(f64, f64)>,
+    /// The stow posture (model order), when configured.
+    pub stow_q: Option<JointVec>,
+    /// The arm's mount: base frame in the vehicle's FRD body frame.
+    pub t_body_base: Isometry3<f64>,
+    /// Contact-force limit, N (FORCE_MAX_N).
+    pub force_max_n: f64,
+    /// Fastest a joint path moves a joint, rad/s (its peak).
+    pub joint_speed_rad_s: f64,
+    /// Fastest the tool reference moves toward a streamed target, m/s.
+    pub tool_speed_m_s: f64,
+    /// Whether the tool's orientation is part of the task (six joints or more).
+    pub orientation: bool,
+    /// A task degrades to hold when more than this fraction of a second's deadlines were
+    /// skipped (the cycle ran at less than (1 - this) of its rate).
+    pub overrun_hold_fraction: f64,
+}
+
+/// A joint path of the executive.
+#[derive(Debug, Clone, Copy)]
+struct JointPath {
+    ticket: u64,
+    t0: f64,
+    duration: f64,
+    q0: JointVec,
+    q1: JointVec,
+    /// Settled once past the end and within this, rad.
+    tolerance: f64,
+    /// After a contact's back-off: no report when done.
+    quiet: bool,
+    /// A tool move's goal (base frame): done when the tool is there, whatever the joints.
+    tool_goal: Option<(Vector3<f64>, Matrix3<f64>)>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum ContactPhase {
+    Approach,
+    /// Pushing since `since`; force within tolerance since `settled`.
+    Push {
+        since: f64,
+        settled: Option<f64>,
+        reported: bool,
+    },
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ContactTask {
+    ticket: u64,
+    direction: Vector3<f64>,
+    force_n: f64,
+    speed: f64,
+    max_travel: f64,
+    p0: Vector3<f64>,
+    rotation: Option<UnitQuaternion<f64>>,
+    t0: f64,
+    /// Where the approach began (the back-off goes there).
+    q_start: JointVec,
+    phase: ContactPhase,
+    /// Since when the force has been above the contact threshold.
+    over_since: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Task {
+    Standby,
+    Hold,
+    Path(JointPath),
+    Contact(ContactTask),
+    /// Teleoperation: the pilot's velocity (base frame) and when it came.
+    Teleop {
+        v_base: Vector3<f64>,
+        stamp: f64,
+    },
+    /// Streamed tool target (base frame) and when it came.
+    Stream {
+        target: Vector3<f64>,
+        rotation: Option<UnitQuaternion<f64>>,
+        stamp: f64,
+    },
+}
+
+/// What the cycle reported, as the executive needs it.
+#[derive(Debug, Clone, Copy)]
+pub struct Observed<'a> {
+    pub t_s: f64,
+    /// Every model joint fresh this cycle.
+    pub fresh: bool,
+    /// Measured joint positions and velocities, model order.
+    pub q: &'a JointVec,
+    pub qd: &'a JointVec,
+    pub current_a: &'a JointVec,
+    /// The cycle's supervisor holds the arm for a fault: its MANIPULATOR_FAULT bits.
+    pub cycle_fault: Option<u32>,
+    /// The law's contact-force estimate (the environment's force on the tool, base frame).
+    pub force_estimate_n: Option<Vector3<f64>>,
+    pub force_source: Option<WrenchSource>,
+    pub period_s: f64,
+    pub deadline_misses: u64,
+    pub compute_s: f64,
+}
+
+/// The executive's output for one cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct Order {
+    pub active: bool,
+    pub setpoint: Setpoint,
+    pub jaw: JointCommand,
+    pub vehicle: VehicleMotion,
+}
+
+/// The operator's requests turned into setpoints; see the module's doc.
+pub struct Executive {
+    model: Model,
+    ws: Workspace,
+    jac: Jacobian,
+    cfg: ExecConfig,
+    n: usize,
+    ik: IkOptions,
+    task: Task,
+    /// Latched by a protective stop until faults are cleared.
+    stopped: bool,
+    initialised: bool,
+    q_ref: JointVec,
+    qd_ref: JointVec,
+    tool_ref: ToolSetpoint,
+    force: Option<ForceSetpoint>,
+    jaw: JointCommand,
+    measured: JointVec,
+    fault_bits: u32,
+    last_fault: Option<u32>,
+    /// The law in use and whether it estimates the contact force.
+    law: ControllerKind,
+    law_has_force: bool,
+    law_request: Option<ControllerKind>,
+    tare_request: bool,
+    enable_on_init: bool,
+    teleop: bool,
+    over_force: u32,
+    /// Deadline misses at the start of the current 1 s window, and its start.
+    miss_window: (f64, u64, u64),
+    last_t: f64,
+    telemetry: Telemetry,
+}
+
+const STREAM_TIMEOUT_S: f64 = 0.5;
+/// How long the force estimate must stay above the contact threshold to count as contact.
+const CONTACT_CONFIRM_S: f64 = 0.25;
+/// A move is done when the tool is this close to its goal (and every joint within 0.05 rad).
+const TOOL_TOLERANCE_M: f64 = 0.02;
+const TOOL_TOLERANCE_RAD: f64 = 0.1;
+const TELEOP_LEASH_M: f64 = 0.05;
+const VEHICLE_STALE_S: f64 = 0.5;
+const VEHICLE_FADE_S: f64 = 1.0;
+
+fn is_op_space(k: ControllerKind) -> bool {
+    matches!(k, ControllerKind::Smc | ControllerKind::Impedance)
+}
+
+impl Executive {
+    /// An executive for `model` with `law` in use; the arm starts in standby.
+    pub fn new(model: Model, cfg: ExecConfig, law: ControllerKind) -> Self {
+        let n = model.dof();
+        let ws = model.workspace();
+        Self {
+            ik: IkOptions {
+                orientation: if cfg.orientation {
+                    OrientationMode::Full
+                } else {
+                    OrientationMode::Free
+                },
+                ..IkOptions::default()
+            },
+            model,
+            ws,
+            jac: Jacobian::zeros(),
+            n,
+            task: Task::Standby,
+            stopped: false,
+            initialised: false,
+            q_ref: JointVec::zeros(n),
+            qd_ref: JointVec::zeros(n),
+            tool_ref: ToolSetpoint::at(Vector3::zeros(), None),
+            force: None,
+            jaw: JointCommand::None,
+            measured: JointVec::zeros(n),
+            fault_bits: 0,
+            last_fault: None,
+            law,
+            law_has_force: is_op_space(law),
+            law_request: None,
+            tare_request: false,
+            enable_on_init: false,
+            teleop: false,
+            over_force: 0,
+            miss_window: (0.0, 0, 0),
+            last_t: 0.0,
+            telemetry: Telemetry::default(),
+            cfg,
+        }
+    }
+
+    /// The state as MANIPULATOR_STATE numbers it.
+    pub fn state(&self) -> ArmState {
+        if !self.initialised {
+            ArmState::Init
+        } else if self.stopped || self.last_fault.is_some() {
+            ArmState::Fault
+        } else {
+            match self.task {
+                Task::Standby => ArmState::Standby,
+                Task::Hold => ArmState::Hold,
+                _ => ArmState::Active,
+            }
+        }
+    }
+
+    /// The telemetry snapshot of the last cycle.
+    pub fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+
+    /// A law the operator selected, once (the runtime builds it and calls [`Self::law_changed`]).
+    pub fn take_law_request(&mut self) -> Option<ControllerKind> {
+        self.law_request.take()
+    }
+
+    /// The law in use is now `kind`: the reference is held where the arm is.
+    pub fn law_changed(&mut self, kind: ControllerKind) {
+        self.law = kind;
+        self.law_has_force = is_op_space(kind);
+        if matches!(self.task, Task::Hold) {
+            self.hold_here();
+        }
+    }
+
+    /// FORCE_MAX_N as the parameters now say.
+    pub fn set_force_max_n(&mut self, f: f64) {
+        self.cfg.force_max_n = f;
+    }
+
+    /// Enable and hold as soon as the arm is read (bench tests, `--hold-on-start`).
+    pub fn enable_when_ready(&mut self) {
+        self.enable_on_init = true;
+    }
+
+    /// A tare of the wrist sensor was asked, once.
+    pub fn take_tare_request(&mut self) -> bool {
+        std::mem::take(&mut self.tare_request)
+    }
+
+    fn tool_pose(&mut self, q: &JointVec) -> Result<(Vector3<f64>, Matrix3<f64>), ModelError> {
+        let p = self.model.forward_kinematics(q, &mut self.ws)?;
+        Ok((p.translation, p.rotation))
+    }
+
+    fn rotation_of(&self, r: &Matrix3<f64>) -> Option<UnitQuaternion<f64>> {
+        self.cfg.orientation.then(|| UnitQuaternion::from_matrix(r))
+    }
+
+    /// Hold the reference at the measured posture (no force target).
+    fn hold_here(&mut self) {
+        self.q_ref = self.measured;
+        self.qd_ref = JointVec::zeros(self.n);
+        self.force = None;
+        if let Ok((p, r)) = self.tool_pose(&self.measured.clone()) {
+            self.tool_ref = ToolSetpoint::at(p, self.rotation_of(&r));
+        }
+        self.task = Task::Hold;
+    }
+
+    /// End the current long task (if any) with `progress`.
+    fn end_task(&mut self, progress: impl FnOnce() -> Progress, emit: &mut impl FnMut(Report)) {
+        let ticket = match &self.task {
+            Task::Path(p) if !p.quiet => Some(p.ticket),
+            Task::Contact(c) => match c.phase {
+                ContactPhase::Push { reported: true, .. } => None,
+                _ => Some(c.ticket),
+            },
+            _ => None,
+        };
+        if let Some(ticket) = ticket {
+            emit(Report {
+                ticket,
+                progress: progress(),
+            });
+        }
+    }
+
+    fn deny(ticket: u64, why: String, emit: &mut impl FnMut(Report)) {
+        log::warn!("request refused: {why}");
+        emit(Report {
+            ticket,
+            progress: Progress::Denied(why),
+        });
+    }
+
+    fn check_limits(&self, q: &JointVec) -> Result<(), String> {
+        for k in 0..self.n {
+            let l = &self.cfg.limits[k];
+            if !q[k].is_finite() {
+                return Err(format!("joint {} target is not a number", k + 1));
+            }
+            if l.has_position_limits && (q[k] < l.min_position || q[k] > l.max_position) {
+                return Err(format!(
+                    "joint {} target {:.3} rad is outside its limits [{:.3}, {:.3}]",
+                    k + 1,
+                    q[k],
+                    l.min_position,
+                    l.max_position
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// A joint path from the reference to `q1`.
+    fn start_path(&mut self, ticket: u64, t_s: f64, q1: JointVec, duration: Option<f64>) {
+        let q0 = self.q_ref;
+        let mut dq = 0.0f64;
+        for k in 0..self.n {
+            dq = dq.max((q1[k] - q0[k]).abs());
+        }
+        // the min-jerk profile peaks at 1.875 x the mean speed
+        let auto = 1.875 * dq / self.cfg.joint_speed_rad_s.max(1e-3);
+        let duration = duration.unwrap_or(auto).max(auto.min(0.5)).max(0.2);
+        self.force = None;
+        self.task = Task::Path(JointPath {
+            ticket,
+            t0: t_s,
+            duration,
+            q0,
+            q1,
+            tolerance: 0.05,
+            quiet: false,
+            tool_goal: None,
+        });
+    }
+
+    /// Take one request at `t_s` (the cycle's time), reporting on it (and on a task it ends)
+    /// through `emit`.
+    pub fn on_request(
+        &mut self,
+        req: Request,
+        t_s: f64,
+        vehicle: &VehicleMotion,
+        emit: &mut impl FnMut(Report),
+    ) {
+        let ticket = req.ticket;
+        let state = self.state();
+        if let Some(why) = crate::link::component::forbidden(&req.intent, state) {
+            return Self::deny(ticket, why, emit);
+        }
+        match req.intent {
+            Intent::Enable(on) => {
+                if on {
+                    if matches!(self.task, Task::Standby) {
+                        self.hold_here();
+                    }
+                } else {
+                    self.end_task(|| Progress::Failed("disabled".into()), emit);
+                    self.task = Task::Standby;
+                    self.teleop = false;
+                }
+            }
+            Intent::Hold => {
+                self.end_task(|| Progress::Failed("stopped by a hold".into()), emit);
+                self.teleop = false;
+                self.hold_here();
+            }
+            Intent::ProtectiveStop => {
+                self.end_task(|| Progress::Failed("protective stop".into()), emit);
+                log::warn!("protective stop: the arm to its safe mode until faults are cleared");
+                self.stopped = true;
+                self.teleop = false;
+                self.task = Task::Standby;
+            }
+            Intent::ClearFaults => {
+                if let Some(bits) = self.last_fault {
+                    let why = if bits & fault_bits::DEVICE != 0 {
+                        "a device still reports a fault"
+                    } else {
+                        "the arm's bus is still stale or lost"
+                    };
+                    return Self::deny(ticket, format!("cannot clear: {why}"), emit);
+                }
+                self.stopped = false;
+                self.fault_bits &= !(fault_bits::ESTOP | fault_bits::FORCE_LIMIT);
+                self.task = Task::Standby;
+                emit(Report {
+                    ticket,
+                    progress: Progress::Done,
+                });
+            }
+            Intent::Jaws { close } => match self.cfg.jaw_range_m {
+                Some((closed, open)) => {
+                    self.jaw = JointCommand::Position(if close { closed } else { open });
+                }
+                None => Self::deny(ticket, "this arm has no jaws on its bus".into(), emit),
+            },
+            Intent::MoveJoints {
+                positions,
+                duration_s,
+            } => {
+                let mut q1 = self.q_ref;
+                for (k, p) in positions.iter().enumerate().take(self.n) {
+                    if let Some(p) = p {
+                        q1[k] = *p;
+                    }
+                }
+                if let Err(why) = self.check_limits(&q1) {
+                    return Self::deny(ticket, why, emit);
+                }
+                self.end_task(
+                    || Progress::Failed("superseded by a joint move".into()),
+                    emit,
+                );
+                self.teleop = false;
+                self.start_path(ticket, t_s, q1, duration_s);
+                emit(Report {
+                    ticket,
+                    progress: Progress::InProgress(0),
+                });
+            }
+            Intent::Stow { duration_s } => {
+                let Some(q1) = self.cfg.stow_q else {
+                    return Self::deny(
+                        ticket,
+                        "no stow posture configured ([runtime] stow_rad)".into(),
+                        emit,
+                    );
+                };
+                self.end_task(|| Progress::Failed("superseded by stow".into()), emit);
+                self.teleop = false;
+                self.start_path(ticket, t_s, q1, duration_s);
+                emit(Report {
+                    ticket,
+                    progress: Progress::InProgress(0),
+                });
+            }
+            Intent::MoveTool {
+                frame,
+                position_m,
+                rpy_rad,
+                duration_s,
+            } => {
+                let (p_base, r_base) = match frame {
+                    ToolFrame::Base => (
+                        position_m,
+                        rpy_rad.map(|r| {
+                            *UnitQuaternion::from_euler_angles(r.x, r.y, r.z)
+                                .to_rotation_matrix()
+                                .matrix()
+                        }),
+                    ),
+                    ToolFrame::WorldNed => {
+                        let Some(t_ned_base) = ned_base(vehicle, &self.cfg.t_body_base) else {
+                            return Self::deny(
+                                ticket,
+                                "a world-frame target needs LOCAL_POSITION_NED from the autopilot"
+                                    .into(),
+                                emit,
+                            );
+                        };
+                        let inv = t_ned_base.inverse();
+                        let p = inv.transform_point(&position_m.into()).coords;
+                        let r = rpy_rad.map(|r| {
+                            let q = inv.rotation * UnitQuaternion::from_euler_angles(r.x, r.y, r.z);
+                            *q.to_rotation_matrix().matrix()
+                        });
+                        (p, r)
+                    }
+                };
+                let (_, r_now) = match self.tool_pose(&self.q_ref.clone()) {
+                    Ok(x) => x,
+                    Err(e) => return Self::deny(ticket, format!("model: {e}"), emit),
+                };
+                let r_goal = r_base.unwrap_or(r_now);
+                let sol = ik_dls(
+                    &self.model,
+                    &mut self.ws,
+                    &self.q_ref,
+                    &p_base,
+                    Some(&r_goal),
+                    &self.cfg.limits[..self.n],
+                    &self.ik,
+                );
+                let sol = match sol {
+                    Ok(s) if s.converged || s.position_error_m < 0.005 => s,
+                    Ok(s) => {
+                        return Self::deny(
+                            ticket,
+                            format!(
+                                "out of reach: the closest the arm gets is {:.0} mm off",
+                                s.position_error_m * 1e3
+                            ),
+                            emit,
+                        )
+                    }
+                    Err(e) => return Self::deny(ticket, format!("model: {e}"), emit),
+                };
+                let q1 = JointVec::from_array(&sol.q, self.n);
+                log::info!(
+                    "move tool: to [{:.3}, {:.3}, {:.3}] m (base), {} IK iterations, {:.1} mm",
+                    p_base.x,
+                    p_base.y,
+                    p_base.z,
+                    sol.iterations,
+                    sol.position_error_m * 1e3
+                );
+                self.end_task(
+                    || Progress::Failed("superseded by a tool move".into()),
+                    emit,
+                );
+                self.teleop = false;
+                self.start_path(ticket, t_s, q1, duration_s);
+                if let Task::Path(p) = &mut self.task {
+                    p.tool_goal = Some((p_base, r_goal));
+                }
+                emit(Report {
+                    ticket,
+                    progress: Progress::InProgress(0),
+                });
+            }
+            Intent::Contact {
+                direction,
+                force_n,
+                approach_speed_m_s,
+                max_travel_m,
+            } => {
+                if !self.law_has_force {
+                    return Self::deny(
+                        ticket,
+                        format!(
+                            "the {} law has no contact-force estimate: select smc or impedance",
+                            self.law.as_str()
+                        ),
+                        emit,
+                    );
+                }
+                if force_n > self.cfg.force_max_n {
+                    return Self::deny(
+                        ticket,
+                        format!(
+                            "{force_n:.1} N is above the force limit FORCE_MAX_N {:.1} N",
+                            self.cfg.force_max_n
+                        ),
+                        emit,
+                    );
+                }
+                let d = direction.try_normalize(1e-9).unwrap_or_else(Vector3::z);
+                self.end_task(
+                    || Progress::Failed("superseded by a contact task".into()),
+                    emit,
+                );
+                self.teleop = false;
+                let (p0, rotation) = (self.tool_ref.position_m, self.tool_ref.rotation);
+                self.task = Task::Contact(ContactTask {
+                    ticket,
+                    direction: d,
+                    force_n,
+                    speed: approach_speed_m_s,
+                    max_travel: max_travel_m,
+                    p0,
+                    rotation,
+                    t0: t_s,
+                    q_start: self.q_ref,
+                    phase: ContactPhase::Approach,
+                    over_since: None,
+                });
+                emit(Report {
+                    ticket,
+                    progress: Progress::InProgress(0),
+                });
+            }
+            Intent::Tare => self.tare_request = true,
+            Intent::SelectController(kind) => self.law_request = Some(kind),
+            Intent::SetMode { mode, .. } => {
+                Self::deny(
+                    ticket,
+                    format!(
+                        "mode {mode} is set by the task (joint moves, tool moves, contact); \
+                         select the law with SELECT_CONTROLLER"
+                    ),
+                    emit,
+                );
+            }
+            Intent::Teleop(on) => {
+                self.teleop = on;
+                if on {
+                    self.end_task(
+                        || Progress::Failed("superseded by teleoperation".into()),
+                        emit,
+                    );
+                    self.hold_here();
+                    self.task = Task::Teleop {
+                        v_base: Vector3::zeros(),
+                        stamp: t_s,
+                    };
+                } else if matches!(self.task, Task::Teleop { .. }) {
+                    self.hold_here();
+                }
+            }
+            Intent::TeleopVelocity { v_vehicle_m_s } => {
+                if let Task::Teleop { v_base, stamp } = &mut self.task {
+                    *v_base = self.cfg.t_body_base.rotation.inverse() * v_vehicle_m_s;
+                    *stamp = t_s;
+                }
+            }
+            Intent::ToolSetpoint {
+                frame,
+                position_m,
+                q_frame_tool,
+                force_normal_n,
+                ..
+            } => {
+                let (p_now, r_now) = (self.tool_ref.position_m, self.tool_ref.rotation);
+                let to_base =
+                    match frame_to_base(frame, vehicle, &self.cfg.t_body_base, &self.tool_ref) {
+                        Some(t) => t,
+                        None => {
+                            return Self::deny(
+                                ticket,
+                                format!("frame {frame}: unknown, or LOCAL_POSITION_NED missing"),
+                                emit,
+                            )
+                        }
+                    };
+                let target =
+                    position_m.map_or(p_now, |p| to_base.transform_point(&p.into()).coords);
+                let rotation = match (q_frame_tool, self.cfg.orientation) {
+                    (Some(q), true) => {
+                        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                            q[0], q[1], q[2], q[3],
+                        ));
+                        Some(to_base.rotation * q)
+                    }
+                    _ => r_now,
+                };
+                if !matches!(self.task, Task::Stream { .. }) {
+                    self.end_task(
+                        || Progress::Failed("superseded by streamed setpoints".into()),
+                        emit,
+                    );
+                    self.teleop = false;
+                }
+                self.force = match force_normal_n {
+                    Some(f) if f > 0.0 && self.law_has_force => Some(ForceSetpoint {
+                        force_n: f.min(self.cfg.force_max_n),
+                        direction: self.force.map_or(Vector3::z(), |f| f.direction),
+                    }),
+                    _ => self.force,
+                };
+                self.task = Task::Stream {
+                    target,
+                    rotation,
+                    stamp: t_s,
+                };
+            }
+            Intent::ForceSetpoint {
+                frame,
+                force_n,
+                max_force_n,
+                ..
+            } => {
+                if !self.law_has_force {
+                    return Self::deny(
+                        ticket,
+                        format!(
+                            "the {} law has no contact-force estimate",
+                            self.law.as_str()
+                        ),
+                        emit,
+                    );
+                }
+                let rot = match frame {
+                    1 => self.cfg.t_body_base.rotation.inverse(),
+                    _ => UnitQuaternion::identity(),
+                };
+                let f = rot * force_n;
+                let limit = max_force_n
+                    .unwrap_or(self.cfg.force_max_n)
+                    .min(self.cfg.force_max_n);
+                self.force = f.try_normalize(1e-6).map(|d| ForceSetpoint {
+                    force_n: f.norm().min(limit),
+                    direction: d,
+                });
+                if matches!(self.task, Task::Hold) {
+                    self.task = Task::Stream {
+                        target: self.tool_ref.position_m,
+                        rotation: self.tool_ref.rotation,
+                        stamp: t_s,
+                    };
+                }
+            }
+        }
+    }
+
+    /// Move the tool reference to `p` (and `rot`), solving the joints from the last reference
+    /// (a few IK iterations: the reference moves little per cycle).
+    fn track_tool(&mut self, p: Vector3<f64>, rot: Option<UnitQuaternion<f64>>, dt: f64) {
+        let opts = IkOptions {
+            max_iterations: 4,
+            ..self.ik
+        };
+        let r = rot.map(|q| *q.to_rotation_matrix().matrix());
+        if let Ok(sol) = ik_dls(
+            &self.model,
+            &mut self.ws,
+            &self.q_ref,
+            &p,
+            r.as_ref(),
+            &self.cfg.limits[..self.n],
+            &opts,
+        ) {
+            for k in 0..self.n {
+                let q = sol.q[k];
+                self.qd_ref[k] = if dt > 0.0 {
+                    (q - self.q_ref[k]) / dt
+                } else {
+                    0.0
+                };
+                self.q_ref[k] = q;
+            }
+        }
+        self.tool_ref.velocity_m_s = if dt > 0.0 {
+            (p - self.tool_ref.position_m) / dt
+        } else {
+            Vector3::zeros()
+        };
+        self.tool_ref.position_m = p;
+        self.tool_ref.rotation = rot;
+    }
+
+    /// One cycle: judge what the cycle saw, advance the task, fill `order`; reports through
+    /// `emit`.
+    pub fn update(
+        &mut self,
+        obs: &Observed<'_>,
+        vehicle: &VehicleMotion,
+        vehicle_age_s: Option<f64>,
+        order: &mut Order,
+        emit: &mut impl FnMut(Report),
+    ) {
+        let t_s = obs.t_s;
+        let dt = (t_s - self.last_t).clamp(0.0, 0.1);
+        self.last_t = t_s;
+        if obs.fresh {
+            self.measured = *obs.q;
+            if !self.initialised {
+                self.initialised = true;
+                self.q_ref = self.measured;
+                if self.enable_on_init && !self.stopped {
+                    self.hold_here();
+                }
+            }
+        }
+        // the cycle's own faults (the bus, the devices)
+        match (self.last_fault, obs.cycle_fault) {
+            (None, Some(bits)) => {
+                self.end_task(
+                    || Progress::Failed("the arm's bus failed: safe mode".into()),
+                    emit,
+                );
+                self.teleop = false;
+                if !matches!(self.task, Task::Standby) {
+                    self.task = Task::Hold;
+                }
+                self.last_fault = Some(bits);
+            }
+            (Some(_), None) => {
+                self.last_fault = None;
+                if !matches!(self.task, Task::Standby) {
+                    self.hold_here();
+                }
+            }
+            (Some(_), Some(bits)) => self.last_fault = Some(bits),
+            (None, None) => {}
+        }
+        self.force_failsafe(obs, emit);
+        self.deadline_failsafe(obs, emit);
+        self.advance(obs, dt, emit);
+        // the vehicle's motion: the compensation fades out when it goes stale
+        let mut vm = *vehicle;
+        match vehicle_age_s {
+            Some(age) if age > VEHICLE_STALE_S => {
+                let k = (1.0 - (age - VEHICLE_STALE_S) / VEHICLE_FADE_S).clamp(0.0, 1.0);
+                vm.omega_body *= k;
+                vm.specific_force_body = None;
+                vm.velocity_ned = None;
+                self.fault_bits |= fault_bits::VEHICLE_MOTION_STALE;
+            }
+            _ => self.fault_bits &= !fault_bits::VEHICLE_MOTION_STALE,
+        }
+        order.vehicle = vm;
+        order.active = !self.stopped && !matches!(self.task, Task::Standby);
+        order.jaw = self.jaw;
+        order.setpoint = Setpoint {
+            q: self.q_ref,
+            qd: self.qd_ref,
+            tool: Some(self.tool_ref),
+            force: self.force,
+        };
+        self.publish(obs, &vm);
+    }
+
+    fn force_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
+        let Some(f) = obs.force_estimate_n else {
+            self.over_force = 0;
+            return;
+        };
+        if !f.norm().is_finite() || f.norm() <= self.cfg.force_max_n {
+            self.over_force = 0;
+            if f.norm() < 0.8 * self.cfg.force_max_n {
+                self.fault_bits &= !fault_bits::FORCE_LIMIT;
+            }
+            return;
+        }
+        self.over_force += 1;
+        if self.over_force != 3 || matches!(self.task, Task::Standby) {
+            return;
+        }
+        let msg = format!(
+            "contact force {:.1} N above the limit {:.1} N: backing off",
+            f.norm(),
+            self.cfg.force_max_n
+        );
+        log::warn!("{msg}");
+        self.fault_bits |= fault_bits::FORCE_LIMIT;
+        let back = match self.task {
+            Task::Contact(c) => Some(c.q_start),
+            _ => None,
+        };
+        self.end_task(|| Progress::Failed(msg.clone()), emit);
+        self.teleop = false;
+        match back {
+            Some(q1) => {
+                self.force = None;
+                self.task = Task::Path(JointPath {
+                    ticket: 0,
+                    t0: obs.t_s,
+                    duration: 1.5,
+                    q0: self.q_ref,
+                    q1,
+                    tolerance: 0.05,
+                    quiet: true,
+                    tool_goal: None,
+                });
+            }
+            None => self.hold_here(),
+        }
+    }
+
+    fn deadline_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
+        let (t0, misses0, cycles) = &mut self.miss_window;
+        *cycles += 1;
+        if obs.t_s - *t0 < 1.0 {
+            return;
+        }
+        let misses = obs.deadline_misses.saturating_sub(*misses0);
+        // the share of the second's deadlines that were skipped
+        let slots = misses + *cycles;
+        let overloaded =
+            misses > 0 && misses as f64 > self.cfg.overrun_hold_fraction * slots as f64;
+        *t0 = obs.t_s;
+        *misses0 = obs.deadline_misses;
+        *cycles = 0;
+        if overloaded {
+            self.fault_bits |= fault_bits::DEADLINE;
+            if matches!(
+                self.task,
+                Task::Path(_) | Task::Contact(_) | Task::Teleop { .. } | Task::Stream { .. }
+            ) {
+                let msg = format!("{misses} deadlines missed in 1 s: holding");
+                log::warn!("{msg}");
+                self.end_task(|| Progress::Failed(msg.clone()), emit);
+                self.teleop = false;
+                self.hold_here();
+            }
+        } else {
+            self.fault_bits &= !fault_bits::DEADLINE;
+        }
+    }
+
+    fn advance(&mut self, obs: &Observed<'_>, dt: f64, emit: &mut impl FnMut(Report)) {
+        let t_s = obs.t_s;
+        match self.task {
+            Task::Standby => {
+                self.q_ref = self.measured;
+                self.qd_ref = JointVec::zeros(self.n);
+                if let Ok((p, r)) = self.tool_pose(&self.measured.clone()) {
+                    self.tool_ref = ToolSetpoint::at(p, self.rotation_of(&r));
+                }
+            }
+            Task::Hold => {
+                self.qd_ref = JointVec::zeros(self.n);
+                self.tool_ref.velocity_m_s = Vector3::zeros();
+            }
+            Task::Path(path) => {
+                let s = (t_s - path.t0) / path.duration;
+                let (a, ad) = (min_jerk(s), min_jerk_rate(s) / path.duration);
+                for k in 0..self.n {
+                    let d = path.q1[k] - path.q0[k];
+                    self.q_ref[k] = path.q0[k] + a * d;
+                    self.qd_ref[k] = ad * d;
+                }
+                self.tool_ref_from_joints();
+                if s >= 1.0 {
+                    let mut err = 0.0f64;
+                    for k in 0..self.n {
+                        err = err.max((self.measured[k] - path.q1[k]).abs());
+                    }
+                    // the tool within TOOL_TOLERANCE_M of where the goal puts it, and for a
+                    // tool move its orientation within TOOL_TOLERANCE_RAD (whatever the
+                    // joints); for a joint move every joint within the path's tolerance
+                    let (goal_p, goal_r) = match path.tool_goal {
+                        Some(g) => g,
+                        None => (self.tool_ref.position_m, Matrix3::identity()),
+                    };
+                    let (tool_err, rot_err) = self.tool_pose(&self.measured.clone()).map_or(
+                        (f64::INFINITY, f64::INFINITY),
+                        |(p, r)| {
+                            let e = crate::control::rotation_error(&(goal_r * r.transpose()));
+                            ((p - goal_p).norm(), e.norm())
+                        },
+                    );
+                    let there = match path.tool_goal {
+                        Some(_) => {
+                            tool_err <= TOOL_TOLERANCE_M
+                                && (!self.cfg.orientation || rot_err <= TOOL_TOLERANCE_RAD)
+                        }
+                        None => err <= path.tolerance && tool_err <= TOOL_TOLERANCE_M,
+                    };
+                    if there {
+                        if !path.quiet {
+                            emit(Report {
+                                ticket: path.ticket,
+                                progress: Progress::Done,
+                            });
+                        }
+                        self.task = Task::Hold;
+                    } else if t_s - path.t0 > path.duration + 5.0 {
+                        let msg = if path.tool_goal.is_some() {
+                            format!(
+                                "the arm did not reach the goal: the tool {:.0} mm and {:.2} \
+                                 rad off after {:.1} s",
+                                tool_err * 1e3,
+                                rot_err,
+                                t_s - path.t0
+                            )
+                        } else {
+                            format!(
+                                "the arm did not reach the goal: a joint {:.3} rad, the tool \
+                                 {:.0} mm off after {:.1} s",
+                                err,
+                                tool_err * 1e3,
+                                t_s - path.t0
+                            )
+                        };
+                        self.end_task(|| Progress::Failed(msg), emit);
+                        self.task = Task::Hold;
+                    }
+                } else if !path.quiet && progress_tick(t_s, dt) {
+                    emit(Report {
+                        ticket: path.ticket,
+                        progress: Progress::InProgress((s * 100.0) as u8),
+                    });
+                }
+            }
+            Task::Contact(mut c) => {
+                let push = match obs.force_estimate_n {
+                    Some(f) => -f.dot(&c.direction),
+                    None => 0.0,
+                };
+                match c.phase {
+                    ContactPhase::Approach => {
+                        let travel = (c.speed * (t_s - c.t0)).min(c.max_travel);
+                        let p = c.p0 + c.direction * travel;
+                        self.track_tool(p, c.rotation, dt);
+                        // contact: the push above half the target (3 N at least) for
+                        // CONTACT_CONFIRM_S, not one noisy sample of the estimate
+                        let threshold = (0.5 * c.force_n).max(3.0);
+                        c.over_since = if push > threshold {
+                            c.over_since.or(Some(t_s))
+                        } else {
+                            None
+                        };
+                        if c.over_since.is_some_and(|t0| t_s - t0 >= CONTACT_CONFIRM_S) {
+                            log::info!("contact: {push:.1} N after {:.0} mm", travel * 1e3);
+                            // hold the tool where it touched, push with the force target
+                            let (p_now, _) = self
+                                .tool_pose(&self.measured.clone())
+                                .unwrap_or((p, Matrix3::identity()));
+                            self.track_tool(p_now, c.rotation, dt);
+                            self.force = Some(ForceSetpoint {
+                                force_n: c.force_n,
+                                direction: c.direction,
+                            });
+                            c.phase = ContactPhase::Push {
+                                since: t_s,
+                                settled: None,
+                                reported: false,
+                            };
+                        } else if travel >= c.max_travel
+                            && t_s - c.t0 > c.max_travel / c.speed.max(1e-3) + 1.0
+                        {
+                            let msg = format!("no contact within {:.0} mm", c.max_travel * 1e3);
+                            log::warn!("contact: {msg}");
+                            self.end_task(|| Progress::Failed(msg), emit);
+                            self.hold_here();
+                            return;
+                        } else if progress_tick(t_s, dt) {
+                            emit(Report {
+                                ticket: c.ticket,
+                                progress: Progress::InProgress(
+                                    (50.0 * travel / c.max_travel.max(1e-6)) as u8,
+                                ),
+                            });
+                        }
+                    }
+                    ContactPhase::Push {
+                        since,
+                        settled,
+                        reported,
+                    } => {
+                        self.tool_ref.velocity_m_s = Vector3::zeros();
+                        self.qd_ref = JointVec::zeros(self.n);
+                        let ok = (push - c.force_n).abs() <= (0.15 * c.force_n).max(1.0);
+                        let settled = if ok { settled.or(Some(t_s)) } else { None };
+                        let mut reported = reported;
+                        if !reported {
+                            if settled.is_some_and(|s| t_s - s >= 0.5) {
+                                log::info!(
+                                    "contact: pushing {push:.1} N (target {:.1} N)",
+                                    c.force_n
+                                );
+                                emit(Report {
+                                    ticket: c.ticket,
+                                    progress: Progress::Done,
+                                });
+                                reported = true;
+                            } else if t_s - since > 15.0 {
+                                let msg = format!(
+                                    "the force did not settle: {push:.1} N of {:.1} N after 15 s",
+                                    c.force_n
+                                );
+                                self.end_task(|| Progress::Failed(msg), emit);
+                                reported = true;
+                            } else if progress_tick(t_s, dt) {
+                                emit(Report {
+                                    ticket: c.ticket,
+                                    progress: Progress::InProgress(
+                                        (50.0 + 50.0 * (push / c.force_n).clamp(0.0, 0.99)) as u8,
+                                    ),
+                                });
+                            }
+                        }
+                        c.phase = ContactPhase::Push {
+                            since,
+                            settled,
+                            reported,
+                        };
+                    }
+                }
+                if let Task::Contact(_) = self.task {
+                    self.task = Task::Contact(c);
+                }
+            }
+            Task::Teleop { v_base, stamp } => {
+                let v = if t_s - stamp > STREAM_TIMEOUT_S {
+                    Vector3::zeros()
+                } else {
+                    v_base
+                };
+                let mut p = self.tool_ref.position_m + v * dt;
+                if let Ok((p_meas, _)) = self.tool_pose(&self.measured.clone()) {
+                    let off = p - p_meas;
+                    if off.norm() > TELEOP_LEASH_M {
+                        p = p_meas + off * (TELEOP_LEASH_M / off.norm());
+                    }
+                }
+                let rot = self.tool_ref.rotation;
+                self.track_tool(p, rot, dt);
+            }
+            Task::Stream {
+                target,
+                rotation,
+                stamp,
+            } => {
+                if t_s - stamp > STREAM_TIMEOUT_S {
+                    log::warn!("streamed setpoints stopped: holding");
+                    self.fault_bits |= fault_bits::SETPOINT_STALE;
+                    self.hold_here();
+                    return;
+                }
+                self.fault_bits &= !fault_bits::SETPOINT_STALE;
+                let off = target - self.tool_ref.position_m;
+                let step = self.cfg.tool_speed_m_s * dt;
+                let p = if off.norm() > step {
+                    self.tool_ref.position_m + off * (step / off.norm())
+                } else {
+                    target
+                };
+                self.track_tool(p, rotation, dt);
+            }
+        }
+    }
+
+    /// The tool reference from the joint reference (a joint path).
+    fn tool_ref_from_joints(&mut self) {
+        let q = self.q_ref;
+        if let Ok(pose) = self.model.tool_jacobian(&q, &mut self.ws, &mut self.jac) {
+            let mut v = Vector3::zeros();
+            let mut w = Vector3::zeros();
+            for k in 0..self.n {
+                for r in 0..3 {
+                    v[r] += self.jac[(r, k)] * self.qd_ref[k];
+                    w[r] += self.jac[(r + 3, k)] * self.qd_ref[k];
+                }
+            }
+            self.tool_ref = ToolSetpoint {
+                position_m: pose.translation,
+                rotation: self.rotation_of(&pose.rotation),
+                velocity_m_s: v,
+                angular_velocity_rad_s: w,
+            };
+        }
+    }
+
+    fn publish(&mut self, obs: &Observed<'_>, vm: &VehicleMotion) {
+        let state = self.state();
+        let t = &mut self.telemetry;
+        t.state = state;
+        t.fault_flags = self.fault_bits
+            | obs.cycle_fault.unwrap_or(0)
+            | if self.stopped { fault_bits::ESTOP } else { 0 };
+        t.teleop = self.teleop;
+        t.controller = Some(self.law);
+        t.mode = match (state, self.law) {
+            (ArmState::Hold | ArmState::Active, ControllerKind::Impedance) => mode::IMPEDANCE,
+            (ArmState::Hold | ArmState::Active, ControllerKind::Smc) if self.force.is_some() => {
+                mode::TASK_POSITION_FORCE
+            }
+            (ArmState::Hold | ArmState::Active, ControllerKind::Smc) => mode::TASK_POSITION,
+            (ArmState::Hold | ArmState::Active, _) => mode::JOINT,
+            _ => mode::NONE,
+        };
+        let n = self.n.min(8);
+        t.joints.t_s = obs.t_s;
+        t.joints.count = n as u8;
+        for k in 0..n {
+            t.joints.position[k] = obs.q[k] as f32;
+            t.joints.velocity[k] = obs.qd[k] as f32;
+            t.joints.current_a[k] = obs.current_a[k] as f32;
+        }
+        if let Ok(pose) = self.model.tool_jacobian(obs.q, &mut self.ws, &mut self.jac) {
+            let mut v = [0.0f32; 3];
+            let mut w = [0.0f32; 3];
+            for k in 0..self.n {
+                for r in 0..3 {
+                    v[r] += (self.jac[(r, k)] * obs.qd[k]) as f32;
+                    w[r] += (self.jac[(r + 3, k)] * obs.qd[k]) as f32;
+                }
+            }
+            let q = UnitQuaternion::from_matrix(&pose.rotation);
+            t.tool.t_s = obs.t_s;
+            t.tool.position_base_m = [
+                pose.translation.x as f32,
+                pose.translation.y as f32,
+                pose.translation.z as f32,
+            ];
+            t.tool.q_base_tool = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
+            t.tool.velocity_base_m_s = v;
+            t.tool.angular_velocity_base_rad_s = w;
+            match ned_base(vm, &self.cfg.t_body_base) {
+                Some(t_ned_base) => {
+                    let p = t_ned_base.transform_point(&pose.translation.into());
+                    let qn = t_ned_base.rotation * q;
+                    t.tool.position_ned_m = Some([p.x as f32, p.y as f32, p.z as f32]);
+                    t.tool.q_ned_tool = Some([qn.w as f32, qn.i as f32, qn.j as f32, qn.k as f32]);
+                }
+                None => {
+                    t.tool.position_ned_m = None;
+                    t.tool.q_ned_tool = None;
+                }
+            }
+        }
+        t.wrench.t_s = obs.t_s;
+        match obs.force_estimate_n {
+            Some(f) => {
+                t.wrench.force_n = [f.x as f32, f.y as f32, f.z as f32];
+                t.wrench.source = obs.force_source.unwrap_or(WrenchSource::None);
+            }
+            None => {
+                t.wrench.force_n = [f32::NAN; 3];
+                t.wrench.source = WrenchSource::None;
+            }
+        }
+        t.wrench.force_setpoint_n = self.force.map_or(0.0, |f| f.force_n as f32);
+        t.wrench.force_limit_n = self.cfg.force_max_n as f32;
+        t.timing.cycle_rate_hz = if obs.period_s > 0.0 {
+            (1.0 / obs.period_s) as f32
+        } else {
+            0.0
+        };
+        t.timing.deadline_misses = obs.deadline_misses.min(u64::from(u32::MAX)) as u32;
+        t.timing.compute_s = obs.compute_s as f32;
+    }
+}
+
+/// A progress report is due about twice a second.
+fn progress_tick(t_s: f64, dt: f64) -> bool {
+    dt > 0.0 && (t_s / 0.5).floor() != ((t_s - dt) / 0.5).floor()
+}
+
+/// The arm's base frame in the local NED frame, when the vehicle's position is known.
+fn ned_base(vm: &VehicleMotion, t_body_base: &Isometry3<f64>) -> Option<Isometry3<f64>> {
+    let p = vm.position_ned?;
+    vm.attitude_stamp?;
+    let t_ned_body = Isometry3::from_parts(Translation3::from(p), vm.q_ned_body);
+    Some(t_ned_body * t_body_base)
+}
+
+/// A MANIPULATOR_FRAME's pose in the base frame (base <- frame).
+fn frame_to_base(
+    frame: u8,
+    vm: &VehicleMotion,
+    t_body_base: &Isometry3<f64>,
+    tool: &ToolSetpoint,
+) -> Option<Isometry3<f64>> {
+    match frame {
+        0 => Some(Isometry3::identity()),
+        1 => Some(t_body_base.inverse()),
+        2 => ned_base(vm, t_body_base).map(|t| t.inverse()),
+        3 => Some(Isometry3::from_parts(
+            Translation3::from(tool.position_m),
+            tool.rotation.unwrap_or_else(UnitQuaternion::identity),
+        )),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{to_model, ArmFile};
+    use std::path::Path;
+
+    /// The Bravo 7's executive, with every report collected; the arm follows the reference
+    /// exactly (measured = the last setpoint) unless a test says otherwise.
+    struct Rig {
+        misses: u64,
+        exec: Executive,
+        reports: Vec<Report>,
+        order: Order,
+        t: f64,
+        q: JointVec,
+        force: Option<Vector3<f64>>,
+        cycle_fault: Option<u32>,
+        vehicle: VehicleMotion,
+        vehicle_age: Option<f64>,
+        follow: bool,
+    }
+
+    fn rig(law: ControllerKind) -> Rig {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let arm = ArmFile::load(&root.join("config/arms/bravo7.toml")).unwrap();
+        let params = to_model::model_params(&arm, 1025.0).unwrap();
+        let model = Model::new(&params).unwrap();
+        let n = model.dof();
+        let mut limits = [JointLimits::default(); MAX_JOINTS];
+        for l in limits.iter_mut().take(n) {
+            *l = JointLimits::default().with_position(-0.2, 6.2);
+        }
+        let cfg = ExecConfig {
+            limits,
+            jaw_range_m: Some((0.0, 0.01)),
+            stow_q: None,
+            t_body_base: Isometry3::identity(),
+            force_max_n: 50.0,
+            joint_speed_rad_s: 0.4,
+            tool_speed_m_s: 0.1,
+            orientation: true,
+            overrun_hold_fraction: 0.5,
+        };
+        let q = JointVec::from_slice(&[std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0]).unwrap();
+        Rig {
+            exec: Executive::new(model, cfg, law),
+            reports: Vec::new(),
+            order: Order {
+                active: false,
+                setpoint: Setpoint::hold(q),
+                jaw: JointCommand::None,
+                vehicle: VehicleMotion::default(),
+            },
+            t: 0.0,
+            q,
+            force: None,
+            cycle_fault: None,
+            vehicle: VehicleMotion::default(),
+            vehicle_age: None,
+            follow: true,
+            misses: 0,
+        }
+    }
+
+    /// A rig past its first cycle, enabled and holding.
+    fn enabled(law: ControllerKind) -> Rig {
+        let mut r = rig(law);
+        r.step(0.01);
+        r.ask(1, Intent::Enable(true));
+        r.step(0.01);
+        r
+    }
+
+    impl Rig {
+        fn step(&mut self, dt: f64) {
+            self.t += dt;
+            let zeros = JointVec::zeros(self.q.len());
+            let obs = Observed {
+                t_s: self.t,
+                fresh: true,
+                q: &self.q,
+                qd: &zeros,
+                current_a: &zeros,
+                cycle_fault: self.cycle_fault,
+                force_estimate_n: self.force,
+                force_source: self.force.map(|_| WrenchSource::Observer),
+                period_s: dt,
+                deadline_misses: self.misses,
+                compute_s: 1e-5,
+            };
+            let reports = &mut self.reports;
+            self.exec.update(
+                &obs,
+                &self.vehicle,
+                self.vehicle_age,
+                &mut self.order,
+                &mut |r| reports.push(r),
+            );
+            if self.follow && self.order.active {
+                self.q = self.order.setpoint.q;
+            }
+        }
+        fn run(&mut self, seconds: f64) {
+            for _ in 0..(seconds / 0.01).round() as usize {
+                self.step(0.01);
+            }
+        }
+        fn ask(&mut self, ticket: u64, intent: Intent) {
+            let reports = &mut self.reports;
+            let vehicle = self.vehicle;
+            self.exec
+                .on_request(Request { ticket, intent }, self.t, &vehicle, &mut |r| {
+                    reports.push(r)
+                });
+        }
+        fn last(&self, ticket: u64) -> Option<&Progress> {
+            self.reports
+                .iter()
+                .rev()
+                .find(|r| r.ticket == ticket)
+                .map(|r| &r.progress)
+        }
+    }
+
+    #[test]
+    fn starts_in_standby_enables_to_hold_where_the_arm_is() {
+        let mut r = rig(ControllerKind::Jointpd);
+        assert_eq!(r.exec.state(), ArmState::Init);
+        r.ask(1, Intent::Enable(true));
+        assert!(
+            matches!(r.last(1), Some(Progress::Denied(_))),
+            "refused while starting"
+        );
+        r.step(0.01);
+        assert_eq!(r.exec.state(), ArmState::Standby);
+        assert!(!r.order.active);
+        r.ask(2, Intent::Enable(true));
+        r.step(0.01);
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert!(r.order.active);
+        assert_eq!(r.order.setpoint.q, r.q);
+        assert!(r.order.setpoint.tool.is_some_and(|t| t.rotation.is_some()));
+        assert_eq!(r.exec.telemetry().state, ArmState::Hold);
+    }
+
+    #[test]
+    fn a_joint_move_reports_progress_and_ends_at_its_goal_in_hold() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        let mut positions = [None; 6];
+        positions[1] = Some(2.0);
+        r.ask(
+            7,
+            Intent::MoveJoints {
+                positions,
+                duration_s: Some(2.0),
+            },
+        );
+        assert_eq!(r.last(7), Some(&Progress::InProgress(0)));
+        r.run(1.0);
+        assert_eq!(r.exec.state(), ArmState::Active);
+        assert!(matches!(r.last(7), Some(Progress::InProgress(p)) if (30..=70).contains(p)));
+        // halfway along a minimum-jerk path, joint 2 is halfway
+        assert!(
+            (r.order.setpoint.q[1] - 2.2).abs() < 0.02,
+            "{:?}",
+            r.order.setpoint.q
+        );
+        r.run(1.2);
+        assert_eq!(r.last(7), Some(&Progress::Done));
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert!((r.order.setpoint.q[1] - 2.0).abs() < 1e-9);
+        assert!(
+            (r.order.setpoint.q[2] - 1.0).abs() < 1e-9,
+            "the other joints stay"
+        );
+    }
+
+    #[test]
+    fn a_move_the_arm_cannot_follow_fails_with_the_error_and_holds() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        r.follow = false; // the arm is stuck
+        let mut positions = [None; 6];
+        positions[2] = Some(1.5);
+        r.ask(
+            2,
+            Intent::MoveJoints {
+                positions,
+                duration_s: Some(1.0),
+            },
+        );
+        r.run(7.0);
+        match r.last(2) {
+            Some(Progress::Failed(why)) => assert!(why.contains("did not reach"), "{why}"),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(r.exec.state(), ArmState::Hold);
+    }
+
+    #[test]
+    fn targets_outside_the_limits_are_denied_and_change_nothing() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        let q_before = r.order.setpoint.q;
+        let mut positions = [None; 6];
+        positions[0] = Some(7.0);
+        r.ask(
+            3,
+            Intent::MoveJoints {
+                positions,
+                duration_s: None,
+            },
+        );
+        match r.last(3) {
+            Some(Progress::Denied(why)) => assert!(why.contains("joint 1"), "{why}"),
+            other => panic!("{other:?}"),
+        }
+        r.step(0.01);
+        assert_eq!(r.order.setpoint.q, q_before);
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        // and a stow without a configured posture
+        r.ask(4, Intent::Stow { duration_s: None });
+        assert!(matches!(r.last(4), Some(Progress::Denied(w)) if w.contains("stow_rad")));
+    }
+
+    #[test]
+    fn a_tool_move_solves_the_goal_and_the_tool_gets_there() {
+        let mut r = enabled(ControllerKind::Smc);
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        let goal = p0 + Vector3::new(0.05, 0.0, 0.02);
+        r.ask(
+            5,
+            Intent::MoveTool {
+                frame: ToolFrame::Base,
+                position_m: goal,
+                rpy_rad: None,
+                duration_s: Some(1.5),
+            },
+        );
+        assert_eq!(r.last(5), Some(&Progress::InProgress(0)));
+        r.run(2.0);
+        assert_eq!(r.last(5), Some(&Progress::Done));
+        let tool = r.order.setpoint.tool.unwrap();
+        assert!(
+            (tool.position_m - goal).norm() < 1e-3,
+            "{}",
+            tool.position_m
+        );
+        // out of reach: denied with the distance
+        r.ask(
+            6,
+            Intent::MoveTool {
+                frame: ToolFrame::Base,
+                position_m: Vector3::new(3.0, 0.0, 0.0),
+                rpy_rad: None,
+                duration_s: None,
+            },
+        );
+        assert!(matches!(r.last(6), Some(Progress::Denied(w)) if w.contains("out of reach")));
+        // a world-frame goal without the vehicle's position
+        r.ask(
+            7,
+            Intent::MoveTool {
+                frame: ToolFrame::WorldNed,
+                position_m: goal,
+                rpy_rad: None,
+                duration_s: None,
+            },
+        );
+        assert!(matches!(r.last(7), Some(Progress::Denied(w)) if w.contains("LOCAL_POSITION_NED")));
+    }
+
+    fn contact(force_n: f64) -> Intent {
+        Intent::Contact {
+            direction: Vector3::x(),
+            force_n,
+            approach_speed_m_s: 0.05,
+            max_travel_m: 0.1,
+        }
+    }
+
+    #[test]
+    fn contact_needs_a_law_with_a_force_estimate() {
+        let mut r = enabled(ControllerKind::Ctpd);
+        r.ask(2, contact(10.0));
+        assert!(matches!(r.last(2), Some(Progress::Denied(w)) if w.contains("smc or impedance")));
+        let mut r = enabled(ControllerKind::Smc);
+        r.ask(3, contact(80.0));
+        assert!(matches!(r.last(3), Some(Progress::Denied(w)) if w.contains("FORCE_MAX_N")));
+    }
+
+    #[test]
+    fn contact_approaches_then_pushes_with_the_force_target_and_reports_when_settled() {
+        let mut r = enabled(ControllerKind::Smc);
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        r.ask(2, contact(10.0));
+        r.run(0.5);
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        // 0.5 s at 0.05 m/s along +x
+        assert!(((p - p0).x - 0.025).abs() < 2e-3, "{}", p - p0);
+        assert!((p - p0).yz().norm() < 1e-3);
+        assert!(
+            r.order.setpoint.force.is_none(),
+            "no force target before contact"
+        );
+        // the wall: the environment pushes back along -x
+        r.force = Some(Vector3::new(-10.0, 0.0, 0.0));
+        r.run(0.1);
+        assert!(
+            r.order.setpoint.force.is_none(),
+            "one noisy tenth of a second is no contact"
+        );
+        r.run(0.2);
+        let f = r.order.setpoint.force.expect("a force target in contact");
+        assert_eq!(f.force_n, 10.0);
+        assert!((f.direction - Vector3::x()).norm() < 1e-12);
+        assert_eq!(r.exec.telemetry().mode, mode::TASK_POSITION_FORCE);
+        r.run(0.7);
+        assert_eq!(r.last(2), Some(&Progress::Done));
+        assert_eq!(
+            r.exec.state(),
+            ArmState::Active,
+            "it keeps pushing until told to hold"
+        );
+        r.ask(3, Intent::Hold);
+        r.step(0.01);
+        assert!(r.order.setpoint.force.is_none());
+        assert_eq!(r.exec.state(), ArmState::Hold);
+    }
+
+    #[test]
+    fn no_contact_within_the_travel_fails_and_holds() {
+        let mut r = enabled(ControllerKind::Impedance);
+        r.ask(2, contact(10.0));
+        r.run(4.0);
+        assert!(
+            matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("no contact within 100 mm"))
+        );
+        assert_eq!(r.exec.state(), ArmState::Hold);
+    }
+
+    #[test]
+    fn a_force_above_the_limit_backs_off_to_where_the_approach_began() {
+        let mut r = enabled(ControllerKind::Smc);
+        let q_start = r.order.setpoint.q;
+        r.ask(2, contact(10.0));
+        r.run(0.5);
+        r.force = Some(Vector3::new(-80.0, 0.0, 0.0));
+        r.run(0.05);
+        assert!(matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("above the limit")));
+        assert!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT != 0);
+        assert!(r.order.setpoint.force.is_none());
+        r.force = Some(Vector3::zeros());
+        r.run(2.0);
+        assert!((r.order.setpoint.q.max_abs() - q_start.max_abs()).abs() < 1e-9);
+        for k in 0..6 {
+            assert!((r.order.setpoint.q[k] - q_start[k]).abs() < 1e-9);
+        }
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT, 0);
+    }
+
+    #[test]
+    fn streamed_setpoints_move_the_tool_at_a_capped_speed_and_stop_when_they_stop() {
+        let mut r = enabled(ControllerKind::Smc);
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        let target = p0 + Vector3::new(0.0, 0.0, 0.2);
+        for _ in 0..30 {
+            r.ask(
+                0,
+                Intent::ToolSetpoint {
+                    frame: 0,
+                    position_m: Some(target),
+                    q_frame_tool: None,
+                    velocity_m_s: None,
+                    angular_velocity_rad_s: None,
+                    force_normal_n: None,
+                },
+            );
+            r.step(0.01);
+        }
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        // 0.3 s at 0.1 m/s, not the 0.2 m jump
+        assert!(((p - p0).z - 0.03).abs() < 2e-3, "{}", p - p0);
+        assert_eq!(r.exec.state(), ArmState::Active);
+        r.run(0.6);
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert!(r.exec.telemetry().fault_flags & fault_bits::SETPOINT_STALE != 0);
+    }
+
+    #[test]
+    fn a_protective_stop_latches_until_cleared() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        r.ask(2, Intent::ProtectiveStop);
+        r.step(0.01);
+        assert_eq!(r.exec.state(), ArmState::Fault);
+        assert!(!r.order.active);
+        assert!(r.exec.telemetry().fault_flags & fault_bits::ESTOP != 0);
+        r.ask(3, Intent::Enable(true));
+        assert!(matches!(r.last(3), Some(Progress::Denied(w)) if w.contains("clear faults")));
+        r.ask(4, Intent::ClearFaults);
+        assert_eq!(r.last(4), Some(&Progress::Done));
+        r.step(0.01);
+        assert_eq!(r.exec.state(), ArmState::Standby);
+        assert_eq!(r.exec.telemetry().fault_flags & fault_bits::ESTOP, 0);
+    }
+
+    #[test]
+    fn a_bus_fault_fails_the_move_and_the_arm_holds_where_it_is_once_back() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        let mut positions = [None; 6];
+        positions[1] = Some(2.0);
+        r.ask(
+            2,
+            Intent::MoveJoints {
+                positions,
+                duration_s: Some(2.0),
+            },
+        );
+        r.run(0.5);
+        r.cycle_fault = Some(fault_bits::BUS_TIMEOUT);
+        r.step(0.01);
+        assert!(matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("bus")));
+        assert_eq!(r.exec.state(), ArmState::Fault);
+        r.ask(3, Intent::ClearFaults);
+        assert!(matches!(r.last(3), Some(Progress::Denied(w)) if w.contains("still")));
+        r.cycle_fault = None;
+        r.q[1] = 2.3; // where the arm is now
+        r.step(0.01);
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert!((r.order.setpoint.q[1] - 2.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn stale_vehicle_motion_fades_the_compensation_out() {
+        let mut r = rig(ControllerKind::Jointpd);
+        r.vehicle.omega_body = Vector3::new(0.4, 0.0, 0.0);
+        r.vehicle.specific_force_body = Some(Vector3::new(0.0, 0.0, -9.81));
+        r.vehicle_age = Some(0.1);
+        r.step(0.01);
+        assert_eq!(r.order.vehicle.omega_body.x, 0.4);
+        assert!(r.order.vehicle.specific_force_body.is_some());
+        r.vehicle_age = Some(1.0);
+        r.step(0.01);
+        assert!((r.order.vehicle.omega_body.x - 0.2).abs() < 1e-9);
+        assert!(r.order.vehicle.specific_force_body.is_none());
+        assert!(r.exec.telemetry().fault_flags & fault_bits::VEHICLE_MOTION_STALE != 0);
+        r.vehicle_age = Some(2.0);
+        r.step(0.01);
+        assert_eq!(r.order.vehicle.omega_body.x, 0.0);
+    }
+
+    #[test]
+    fn overruns_on_most_cycles_of_a_second_degrade_a_move_to_hold() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        let mut positions = [None; 6];
+        positions[1] = Some(1.5);
+        r.ask(
+            2,
+            Intent::MoveJoints {
+                positions,
+                duration_s: Some(5.0),
+            },
+        );
+        // a third of the cycles late: tolerated
+        for k in 0..150 {
+            if k % 3 == 0 {
+                r.misses += 1;
+            }
+            r.step(0.01);
+        }
+        assert_eq!(r.exec.state(), ArmState::Active);
+        // then three of every four (the cycle at a quarter of its rate)
+        for _ in 0..120 {
+            r.misses += 3;
+            r.step(0.01);
+        }
+        assert!(matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("deadlines missed")));
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert!(r.exec.telemetry().fault_flags & fault_bits::DEADLINE != 0);
+    }
+
+    #[test]
+    fn jaws_go_to_the_ends_of_their_travel() {
+        let mut r = rig(ControllerKind::Jointpd);
+        r.step(0.01);
+        r.ask(1, Intent::Enable(true));
+        r.ask(2, Intent::Jaws { close: false });
+        r.step(0.01);
+        assert_eq!(r.order.jaw, JointCommand::Position(0.01));
+        r.ask(3, Intent::Jaws { close: true });
+        r.step(0.01);
+        assert_eq!(r.order.jaw, JointCommand::Position(0.0));
+    }
+
+    #[test]
+    fn the_readme_has_the_state_table() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+        let table = transitions_markdown();
+        if std::env::var_os("MAVARM_BLESS").is_some() && !readme.contains(&table) {
+            let start = readme
+                .find("| from | on | to |")
+                .expect("a state table to replace");
+            let end = readme[start..]
+                .find("\n\n")
+                .map_or(readme.len(), |e| start + e + 1);
+            let updated = format!("{}{}{}", &readme[..start], table, &readme[end..]);
+            std::fs::write(root.join("README.md"), updated).unwrap();
+            return;
+        }
+        assert!(
+            readme.contains(&table),
+            "README.md's state table is stale: run MAVARM_BLESS=1 cargo test --lib \
+             the_readme_has_the_state_table (after adding a `| from | on | to |` table once)"
+        );
+    }
+}
