@@ -246,6 +246,120 @@ fn mavarm_run_holds_the_simulated_arm_and_stops_on_sigterm() {
     let _ = std::fs::remove_dir_all(&sim.dir);
 }
 
+/// The dialect's Python module, built as users build it, in the sim's folder.
+fn dialect(sim: &Sim) -> PathBuf {
+    let dialect = sim.dir.join("py");
+    let built = Command::new(root().join("scripts/pymavlink-dialect"))
+        .arg(&dialect)
+        .env("PYTHON", python())
+        .output()
+        .expect("scripts/pymavlink-dialect");
+    assert!(
+        dialect.join("mavarm.py").exists(),
+        "{}",
+        String::from_utf8_lossy(&built.stderr)
+    );
+    dialect
+}
+
+#[test]
+fn sigterm_during_a_move_leaves_the_safe_mode_and_a_tlog_pymavlink_reads() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let sim = sim("sigterm-e2e");
+    let (mut run, rx) = start_run(&sim.cfg, &[]);
+    let mut seen = Vec::new();
+    wait_for(&rx, "law: ", Duration::from_secs(60), &mut seen);
+    let (py, dialect) = (python(), dialect(&sim));
+    let mut gcs = Command::new(&py)
+        .arg(root().join("sitl/tests/py/run_gcs.py"))
+        .arg(format!("127.0.0.1:{}", sim.udp))
+        .arg(&dialect)
+        .args(["3", "moving"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("run the ground station");
+    let mut out = BufReader::new(gcs.stdout.take().expect("piped stdout")).lines();
+    let first = out.next().and_then(Result::ok).unwrap_or_default();
+    assert!(
+        first.contains("\"moving\": true"),
+        "{first}\n{}",
+        seen.join("\n")
+    );
+    let code = terminate(&mut run, &rx, &mut seen);
+    let last = out.next().and_then(Result::ok).unwrap_or_default();
+    let _ = gcs.wait();
+    let log = seen.join("\n");
+    assert_eq!(code, 0, "{log}");
+    assert!(log.contains("SIGTERM: stopping"), "{log}");
+    assert!(log.contains("the arm is in Hold"), "{log}");
+    let v: serde_json::Value =
+        serde_json::from_str(&last).unwrap_or_else(|e| panic!("{e}: {last}\n{log}"));
+    // moving when the signal came, in the safe mode (standby) after it, as the ground
+    // station heard it
+    let heard = v["texts"].to_string();
+    let (active, standby) = (heard.find("HOLD -> ACTIVE"), heard.rfind("-> STANDBY"));
+    assert!(
+        active.is_some() && standby.is_some() && active < standby,
+        "{v}\n{log}"
+    );
+    // the flight recorder: one .tlog, complete, that pymavlink reads
+    let rec = seen
+        .iter()
+        .find(|l| l.contains("recorder: "))
+        .unwrap_or_else(|| panic!("no recorder summary in {log}"));
+    assert!(rec.contains("(0 dropped)"), "{rec}");
+    let tlogs: Vec<PathBuf> = std::fs::read_dir(sim.dir.join("logs"))
+        .map(|d| {
+            d.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "tlog"))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert_eq!(tlogs.len(), 1, "{tlogs:?}");
+    let read = Command::new(&py)
+        .env("PYTHONPATH", &dialect)
+        .arg("-c")
+        .arg(
+            "import sys, json, os\n\
+             os.environ['MAVLINK20'] = '1'\n\
+             from pymavlink import mavutil\n\
+             import mavarm\n\
+             m = mavutil.mavlink_connection(sys.argv[1], dialect='common')\n\
+             m.mav = mavarm.MAVLink(None); m.mav.robust_parsing = True\n\
+             n = {}; texts = []; bad = 0\n\
+             while True:\n\
+             \x20   msg = m.recv_match()\n\
+             \x20   if msg is None: break\n\
+             \x20   t = msg.get_type()\n\
+             \x20   if t == 'BAD_DATA': bad += 1; continue\n\
+             \x20   k = '%s/%d' % (t, msg.get_srcComponent()); n[k] = n.get(k, 0) + 1\n\
+             \x20   if t == 'STATUSTEXT': texts.append(msg.text)\n\
+             print(json.dumps({'n': n, 'texts': texts, 'bad': bad}))\n",
+        )
+        .arg(&tlogs[0])
+        .output()
+        .expect("read the tlog with pymavlink");
+    let t: serde_json::Value = serde_json::from_slice(&read.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{e}: {}{}",
+            String::from_utf8_lossy(&read.stdout),
+            String::from_utf8_lossy(&read.stderr)
+        )
+    });
+    let n = |k: &str| t["n"][k].as_u64().unwrap_or(0);
+    assert_eq!(t["bad"], 0, "{t}");
+    // ours out, the ground station's and the autopilot's in
+    assert!(n("HEARTBEAT/25") >= 3, "{t}");
+    assert!(n("MANIPULATOR_STATUS/25") >= 3, "{t}");
+    assert!(n("COMMAND_ACK/25") >= 2, "{t}");
+    assert!(n("COMMAND_LONG/190") >= 2, "{t}");
+    assert!(n("ATTITUDE/1") >= 10, "{t}");
+    let texts = t["texts"].to_string();
+    assert!(texts.contains("-> STANDBY"), "the end is in the log: {t}");
+    let _ = std::fs::remove_dir_all(&sim.dir);
+}
+
 /// `[[result, progress], ...]` of one command in the script's answer.
 fn acks(v: &serde_json::Value, key: &str) -> Vec<(i64, i64)> {
     v[key]
@@ -279,19 +393,7 @@ fn a_ground_station_drives_mavarm_run_through_the_hub() {
     let (mut run, rx) = start_run(&sim.cfg, &[]);
     let mut seen = Vec::new();
     wait_for(&rx, "law: ", Duration::from_secs(60), &mut seen);
-    // the dialect's module, as users build it
-    let py = python();
-    let dialect = sim.dir.join("py");
-    let built = Command::new(root().join("scripts/pymavlink-dialect"))
-        .arg(&dialect)
-        .env("PYTHON", &py)
-        .output()
-        .expect("scripts/pymavlink-dialect");
-    assert!(
-        dialect.join("mavarm.py").exists(),
-        "{}",
-        String::from_utf8_lossy(&built.stderr)
-    );
+    let (py, dialect) = (python(), dialect(&sim));
     // law 1 = impedance (see the note in the assertions below)
     let gcs = Command::new(&py)
         .arg(root().join("sitl/tests/py/run_gcs.py"))

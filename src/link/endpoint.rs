@@ -15,6 +15,18 @@ use tokio::task::JoinHandle;
 use super::component::{Component, ComponentConfig, ComponentCounters, ComponentSide, Dest};
 use super::frame::{FrameCounters, FrameParser, Inbound};
 
+/// Where every frame in and out is copied (the flight recorder): one call per whole frame,
+/// stamped in microseconds since the Unix epoch; it must not wait.
+pub trait FrameTap: Send + Sync {
+    fn frame(&self, stamp_us: u64, bytes: &[u8]);
+}
+
+fn unix_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64)
+}
+
 /// One connection, parsed from the mavlink-style address.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Address {
@@ -125,6 +137,16 @@ pub async fn start(
     addresses: &[String],
     side: ComponentSide,
 ) -> Result<Running, EndpointError> {
+    start_tapped(cfg, addresses, side, None).await
+}
+
+/// [`start`], with every frame in and out copied to `tap` (the flight recorder).
+pub async fn start_tapped(
+    cfg: ComponentConfig,
+    addresses: &[String],
+    side: ComponentSide,
+    tap: Option<Arc<dyn FrameTap>>,
+) -> Result<Running, EndpointError> {
     let parsed: Vec<Address> = addresses
         .iter()
         .map(|a| Address::parse(a))
@@ -147,6 +169,7 @@ pub async fn start(
             outbound: out_rx,
             stats: stats.clone(),
             stop: stop_rx.clone(),
+            tap: tap.clone(),
         };
         match a {
             Address::UdpOut(hp) | Address::UdpIn(hp) => {
@@ -186,6 +209,7 @@ pub async fn start(
         outs,
         stats.clone(),
         stop_rx,
+        tap,
     )));
     Ok(Running {
         stop: stop_tx,
@@ -202,11 +226,15 @@ async fn run_component(
     outs: Vec<mpsc::Sender<Vec<u8>>>,
     stats: Arc<Mutex<EndpointStats>>,
     mut stop: watch::Receiver<bool>,
+    tap: Option<Arc<dyn FrameTap>>,
 ) {
     loop {
         let now = Instant::now();
         c.poll(now);
         for o in c.take_outgoing() {
+            if let Some(t) = &tap {
+                t.frame(unix_us(), &o.bytes);
+            }
             let targets: Vec<usize> = match o.dest {
                 Dest::All => (0..outs.len()).collect(),
                 Dest::Link(l) => vec![l],
@@ -242,12 +270,17 @@ struct LinkCtx {
     outbound: mpsc::Receiver<Vec<u8>>,
     stats: Arc<Mutex<EndpointStats>>,
     stop: watch::Receiver<bool>,
+    tap: Option<Arc<dyn FrameTap>>,
 }
 
 impl LinkCtx {
-    /// Hand what the parser found to the component; account for the parser's counters.
+    /// Hand what the parser found to the component (and to the tap); account for the
+    /// parser's counters.
     async fn deliver(&self, parser: &mut FrameParser) {
-        for f in parser.drain() {
+        while let Some(f) = parser.next_frame() {
+            if let Some(t) = &self.tap {
+                t.frame(unix_us(), parser.last_frame());
+            }
             if self.inbound.send((self.index, f)).await.is_err() {
                 return;
             }

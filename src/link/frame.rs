@@ -98,6 +98,8 @@ pub enum Inbound {
 #[derive(Debug, Default)]
 pub struct FrameParser {
     buf: Vec<u8>,
+    /// The raw bytes of the frame [`Self::next_frame`] returned last.
+    last: Vec<u8>,
     pub counters: FrameCounters,
 }
 
@@ -144,6 +146,11 @@ impl FrameParser {
         out
     }
 
+    /// The raw bytes (header to CRC, and the signature if any) of the last frame returned.
+    pub fn last_frame(&self) -> &[u8] {
+        &self.last
+    }
+
     /// The next frame, or `None` when more bytes are needed.
     pub fn next_frame(&mut self) -> Option<Inbound> {
         loop {
@@ -173,6 +180,8 @@ impl FrameParser {
                     self.buf.drain(..len.min(self.buf.len()));
                 }
                 Step::Frame(f, len) => {
+                    self.last.clear();
+                    self.last.extend_from_slice(&self.buf[..len]);
                     self.buf.drain(..len);
                     self.counters.frames_ok += 1;
                     return Some(f);

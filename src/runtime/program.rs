@@ -10,6 +10,7 @@
 //!   program returns.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::sync::watch;
@@ -33,6 +34,7 @@ use super::cycle::{
 };
 use super::executive::{fault_bits, ExecConfig, Executive, Observed, Order};
 use super::notify::Notifier;
+use super::recorder::Recorder;
 use super::supervisor::Fault;
 
 /// Why the program stopped short.
@@ -437,7 +439,24 @@ pub async fn run_program(
         autopilot: Some((cfg.mavlink.system_id, 1)),
         ..ComponentConfig::default()
     };
-    let running = endpoint::start(component, &cfg.mavlink.connections, component_side)
+    // the flight recorder: every frame in and out, one .tlog per run in [runtime].log_dir
+    let recorder = match &cfg.runtime.log_dir {
+        Some(dir) => match Recorder::create_in(dir, 4096) {
+            Ok(r) => {
+                log::info!("recording MAVLink to {}", r.path().display());
+                Some(Arc::new(r))
+            }
+            Err(e) => {
+                log::warn!("flight recorder off: {e}");
+                None
+            }
+        },
+        None => None,
+    };
+    let tap = recorder
+        .clone()
+        .map(|r| r as Arc<dyn crate::link::endpoint::FrameTap>);
+    let running = endpoint::start_tapped(component, &cfg.mavlink.connections, component_side, tap)
         .await
         .map_err(|e| ProgramError::Other(format!("MAVLink: {e}")))?;
     log::info!(
@@ -459,5 +478,13 @@ pub async fn run_program(
     // the last heartbeats and texts (standby) out before the links close
     tokio::time::sleep(Duration::from_millis(100)).await;
     running.stop().await;
+    if let Some(r) = recorder.and_then(|r| Arc::into_inner(r)) {
+        let path = r.path().to_owned();
+        let (frames, dropped) = r.finish();
+        log::info!(
+            "recorder: {frames} frames in {} ({dropped} dropped)",
+            path.display()
+        );
+    }
     out
 }

@@ -128,9 +128,13 @@ impl Recorder {
         }
     }
 
-    /// Write what is queued, flush and close the file.
-    pub fn finish(mut self) {
+    /// Write what is queued, flush and close the file; the frames written and dropped.
+    pub fn finish(mut self) -> (u64, u64) {
         self.close();
+        (
+            self.stats.written.load(Ordering::Relaxed),
+            self.stats.dropped.load(Ordering::Relaxed),
+        )
     }
 
     fn close(&mut self) {
@@ -221,5 +225,11 @@ mod tests {
         assert!(stats.failed.load(Ordering::Relaxed));
         assert_eq!(stats.written.load(Ordering::Relaxed), 0);
         assert_eq!(stats.dropped.load(Ordering::Relaxed), 2);
+    }
+}
+
+impl crate::link::endpoint::FrameTap for Recorder {
+    fn frame(&self, stamp_us: u64, bytes: &[u8]) {
+        self.record(stamp_us, bytes);
     }
 }

@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
 """A ground station (pymavlink) driving `mavarm run` through the simulator's hub.
 
-Usage: run_gcs.py HUB_HOST:PORT DIALECT_DIR LAW
+Usage: run_gcs.py HUB_HOST:PORT DIALECT_DIR LAW [moving]
 
-The session a pilot would run: a move while disabled (refused), enable, select the law, move the
+With `moving`: enable, start an 8 s joint move, print {"moving": true} and watch the states
+(the test stops mavarm meanwhile), then print what it saw. Without it, the session a pilot would run: a move while disabled (refused), enable, select the law, move the
 tool 5 cm, a 10 N contact task along base +x, slide 3 cm along the wall with streamed
 setpoints, hold, retract to the starting joints, disable. Prints one JSON object (every ACK, the
 telemetry at each step, wall-clock marks for the push) that the Rust test
@@ -92,12 +93,36 @@ class Gcs:
         return [s.x, s.y, s.z]
 
 
+def moving(g, d):
+    """Enable, start a long joint move, and report the states seen until the component goes."""
+    out = {"texts": g.texts}
+    st = g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 1, 60)
+    out["enable"] = g.command(d.MAV_CMD_COMPONENT_ARM_DISARM, [1], 5)
+    g.wait_for(lambda m: m.get_type() == "MANIPULATOR_JOINT_STATE", 3)
+    q = list(g.joints.position[:6])
+    p = [8.0] + [NAN] * 6
+    p[2] = q[1] - 0.3
+    g.mav.command_long_send(SYS, COMP, d.MAV_CMD_WAYPOINT_USER_1, 0, *p)
+    ack = g.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == d.MAV_CMD_WAYPOINT_USER_1, 5)
+    out["move_ack"] = ack is not None and [ack.result, ack.progress]
+    g.wait_for(lambda m: False, 1.0)
+    print(json.dumps({"moving": st is not None}), flush=True)
+    states = []
+    for msg in g.pump(time.monotonic() + 12):
+        if msg.get_type() == "MANIPULATOR_STATUS":
+            states.append(msg.state)
+    out["states"] = states
+    print(json.dumps(out), flush=True)
+
+
 def main():
     addr, dialect_dir, law = sys.argv[1], sys.argv[2], int(sys.argv[3])
     sys.path.insert(0, dialect_dir)
     import mavarm as dialect  # noqa: E402
     d = dialect
     g = Gcs(addr, dialect)
+    if len(sys.argv) > 4 and sys.argv[4] == "moving":
+        return moving(g, d)
     out = {"texts": g.texts}
     hb = g.wait_for(lambda m: m.get_type() == "HEARTBEAT", 30)
     out["heartbeat"] = hb is not None and {"type": hb.type, "autopilot": hb.autopilot}
