@@ -478,7 +478,7 @@ pub async fn run_program(
     // the last heartbeats and texts (standby) out before the links close
     tokio::time::sleep(Duration::from_millis(100)).await;
     running.stop().await;
-    if let Some(r) = recorder.and_then(|r| Arc::into_inner(r)) {
+    if let Some(r) = recorder.and_then(Arc::into_inner) {
         let path = r.path().to_owned();
         let (frames, dropped) = r.finish();
         log::info!(

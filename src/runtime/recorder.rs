@@ -177,6 +177,12 @@ fn write_loop<W: Write>(rx: Receiver<Entry>, mut out: W, stats: &RecorderStats, 
     }
 }
 
+impl crate::link::endpoint::FrameTap for Recorder {
+    fn frame(&self, stamp_us: u64, bytes: &[u8]) {
+        self.record(stamp_us, bytes);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,11 +231,5 @@ mod tests {
         assert!(stats.failed.load(Ordering::Relaxed));
         assert_eq!(stats.written.load(Ordering::Relaxed), 0);
         assert_eq!(stats.dropped.load(Ordering::Relaxed), 2);
-    }
-}
-
-impl crate::link::endpoint::FrameTap for Recorder {
-    fn frame(&self, stamp_us: u64, bytes: &[u8]) {
-        self.record(stamp_us, bytes);
     }
 }
