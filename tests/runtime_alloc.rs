@@ -22,6 +22,9 @@ mod alloc_common;
 use alloc_common::ALLOCS;
 use std::sync::atomic::Ordering;
 
+/// The counter is global: the tests of this binary run one at a time.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Drive a future that never waits (the fake bus is always ready) without an executor.
 fn ready<F: Future>(f: F) -> F::Output {
     let mut f = pin!(f);
@@ -73,6 +76,7 @@ impl ArmBus for FakeBus {
 
 #[test]
 fn ten_thousand_cycles_allocate_nothing() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let arm_path = root.join("config/arms/bravo7.toml");
     let arm = ArmFile::load(&arm_path).unwrap();
@@ -134,4 +138,161 @@ fn ten_thousand_cycles_allocate_nothing() {
         "{:?}",
         bus.state.joints[4]
     );
+}
+
+/// What `mavarm run` does per cycle on top of the cycle: the executive turning a task into the
+/// setpoint (a joint path, then a contact approach with IK each cycle) and publishing the
+/// telemetry, with the seed's law: no allocation either.
+#[test]
+fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    use mavarm::control::{AnyController, BuildOptions, ControllerKind};
+    use mavarm::link::intent::{ControllerKind as LinkKind, Intent, Request};
+    use mavarm::link::vehicle::VehicleMotion;
+    use mavarm::runtime::executive::{ExecConfig, Executive, Observed, Order};
+    use nalgebra::Vector3;
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let arm_path = root.join("config/arms/bravo7.toml");
+    let arm = ArmFile::load(&arm_path).unwrap();
+    let mut bus_cfg = BusConfig::new(Protocol::Bpl, "/dev/null", 115200);
+    for j in &arm.joint {
+        bus_cfg = bus_cfg.joint(BusJoint::new(&j.name, j.device_id));
+    }
+    let map = JointMap::resolve(&arm, &bus_cfg, &arm_path).unwrap();
+    let params = to_model::model_params(&arm, 1025.0).unwrap();
+    let model = Model::new(&params).unwrap();
+    let q0 = JointVec::from_slice(&[std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0]).unwrap();
+    let limits = map.model_limits();
+    let opts = BuildOptions {
+        limits: &limits[..6],
+        q_ref: &q0,
+        ..BuildOptions::new(0.005)
+    };
+    let law = AnyController::build(ControllerKind::Smc, &params, &opts).unwrap();
+    let mut cycle = Cycle::new(
+        map,
+        law,
+        CycleConfig {
+            safe_mode: ArmMode::Hold,
+            supervisor: Default::default(),
+            t_body_base: to_model::mount_pose(&arm),
+        },
+    );
+    let mut exec = Executive::new(
+        model,
+        ExecConfig {
+            limits,
+            jaw_range_m: None,
+            stow_q: None,
+            t_body_base: to_model::mount_pose(&arm),
+            force_max_n: 50.0,
+            joint_speed_rad_s: 0.4,
+            tool_speed_m_s: 0.1,
+            orientation: true,
+            overrun_hold_fraction: 0.5,
+        },
+        LinkKind::Smc,
+    );
+    let mut bus = FakeBus {
+        state: ArmState {
+            n: 6,
+            ..ArmState::default()
+        },
+        writes: 0,
+    };
+    for (i, q) in q0.iter().enumerate() {
+        bus.state.joints[i] = JointState {
+            position: *q,
+            stale: false,
+            ..JointState::default()
+        };
+    }
+    let vehicle = VehicleMotion::default();
+    let mut order = Order {
+        active: false,
+        setpoint: mavarm::control::Setpoint::hold(q0),
+        jaw: JointCommand::None,
+        vehicle,
+    };
+    let zeros = JointVec::zeros(6);
+    let mut reports = 0u64;
+    let mut cmd = Command::hold(q0);
+    let mut step = |exec: &mut Executive,
+                    cycle: &mut Cycle<AnyController>,
+                    bus: &mut FakeBus,
+                    order: &mut Order,
+                    k: usize| {
+        let t = k as f64 * 0.005;
+        let q = *cycle.q();
+        let obs = Observed {
+            t_s: t,
+            fresh: true,
+            q: &q,
+            qd: &zeros,
+            current_a: &zeros,
+            cycle_fault: None,
+            force_estimate_n: cycle.output().force_estimate_n,
+            force_source: None,
+            period_s: 0.005,
+            deadline_misses: 0,
+            compute_s: 0.0,
+        };
+        exec.update(&obs, &vehicle, Some(0.01), order, &mut |_| reports += 1);
+        cmd.active = order.active;
+        cmd.setpoint = order.setpoint;
+        ready(cycle.step(bus, t, &cmd));
+    };
+    for k in 0..10 {
+        step(&mut exec, &mut cycle, &mut bus, &mut order, k);
+    }
+    let ask = |exec: &mut Executive, intent: Intent| {
+        exec.on_request(Request { ticket: 1, intent }, 0.05, &vehicle, &mut |_| {});
+    };
+    ask(&mut exec, Intent::Enable(true));
+    let mut positions = [None; 6];
+    positions[1] = Some(2.2);
+    ask(
+        &mut exec,
+        Intent::MoveJoints {
+            positions,
+            duration_s: Some(200.0),
+        },
+    );
+    for k in 10..20 {
+        step(&mut exec, &mut cycle, &mut bus, &mut order, k);
+    }
+    let before = ALLOCS.load(Ordering::SeqCst);
+    for k in 20..10_020 {
+        step(&mut exec, &mut cycle, &mut bus, &mut order, k);
+    }
+    let path_allocs = ALLOCS.load(Ordering::SeqCst) - before;
+    ask(
+        &mut exec,
+        Intent::Contact {
+            direction: Vector3::x(),
+            force_n: 10.0,
+            approach_speed_m_s: 0.001,
+            max_travel_m: 0.2,
+        },
+    );
+    for k in 10_020..10_030 {
+        step(&mut exec, &mut cycle, &mut bus, &mut order, k);
+    }
+    let before = ALLOCS.load(Ordering::SeqCst);
+    for k in 10_030..20_030 {
+        step(&mut exec, &mut cycle, &mut bus, &mut order, k);
+    }
+    let contact_allocs = ALLOCS.load(Ordering::SeqCst) - before;
+    assert_eq!(
+        path_allocs, 0,
+        "{path_allocs} allocations in 10,000 cycles of a joint path"
+    );
+    assert_eq!(
+        contact_allocs, 0,
+        "{contact_allocs} allocations in 10,000 cycles of a contact approach"
+    );
+    assert_eq!(exec.state(), mavarm::link::telemetry::ArmState::Active);
+    assert!(reports > 10, "progress was reported ({reports})");
+    assert!(bus.writes > 20_000);
 }
