@@ -19,11 +19,7 @@ use mavarm::model::Model;
 use mavarm::runtime::{Command, Cycle, CycleConfig};
 
 mod alloc_common;
-use alloc_common::ALLOCS;
-use std::sync::atomic::Ordering;
-
-/// The counter is global: the tests of this binary run one at a time.
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+use alloc_common::thread_allocs;
 
 /// Drive a future that never waits (the fake bus is always ready) without an executor.
 fn ready<F: Future>(f: F) -> F::Output {
@@ -76,7 +72,6 @@ impl ArmBus for FakeBus {
 
 #[test]
 fn ten_thousand_cycles_allocate_nothing() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let arm_path = root.join("config/arms/bravo7.toml");
     let arm = ArmFile::load(&arm_path).unwrap();
@@ -123,12 +118,12 @@ fn ten_thousand_cycles_allocate_nothing() {
     for k in 0..10 {
         ready(cycle.step(&mut bus, k as f64 * 0.005, &cmd));
     }
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = thread_allocs();
     for k in 10..10_010 {
         let s = ready(cycle.step(&mut bus, k as f64 * 0.005, &cmd));
         assert!(s.controlled, "cycle {k}: {s:?}");
     }
-    let allocs = ALLOCS.load(Ordering::SeqCst) - before;
+    let allocs = thread_allocs() - before;
     assert_eq!(allocs, 0, "{allocs} allocations in 10,000 cycles");
     assert_eq!(bus.writes, 10_010);
     assert_eq!(cycle.stats().controlled_cycles, 10_010);
@@ -145,7 +140,6 @@ fn ten_thousand_cycles_allocate_nothing() {
 /// telemetry, with the seed's law: no allocation either.
 #[test]
 fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     use mavarm::control::{AnyController, BuildOptions, ControllerKind};
     use mavarm::link::intent::{ControllerKind as LinkKind, Intent, Request};
     use mavarm::link::vehicle::VehicleMotion;
@@ -262,11 +256,11 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
     for k in 10..20 {
         step(&mut exec, &mut cycle, &mut bus, &mut order, k);
     }
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = thread_allocs();
     for k in 20..10_020 {
         step(&mut exec, &mut cycle, &mut bus, &mut order, k);
     }
-    let path_allocs = ALLOCS.load(Ordering::SeqCst) - before;
+    let path_allocs = thread_allocs() - before;
     ask(
         &mut exec,
         Intent::Contact {
@@ -279,11 +273,11 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
     for k in 10_020..10_030 {
         step(&mut exec, &mut cycle, &mut bus, &mut order, k);
     }
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = thread_allocs();
     for k in 10_030..20_030 {
         step(&mut exec, &mut cycle, &mut bus, &mut order, k);
     }
-    let contact_allocs = ALLOCS.load(Ordering::SeqCst) - before;
+    let contact_allocs = thread_allocs() - before;
     assert_eq!(
         path_allocs, 0,
         "{path_allocs} allocations in 10,000 cycles of a joint path"
