@@ -195,6 +195,8 @@ pub struct DemoOptions {
     pub force_source: ForceSource,
     /// Tare the wrist force/torque sensor on its first reading (the arm in free space).
     pub tare: bool,
+    /// Reach a BPL arm over UDP (its Ethernet port) instead of the pty.
+    pub udp: bool,
 }
 
 impl DemoOptions {
@@ -209,6 +211,7 @@ impl DemoOptions {
             controller: ControllerKind::default_kind(),
             force_source: ForceSource::Observer,
             tare: true,
+            udp: false,
         }
     }
 }
@@ -390,7 +393,13 @@ async fn run_controller(
 ) -> Result<(CycleStats, String), DemoError> {
     let scn = &sys.scenario;
     let arm: &ArmFile = &sys.arm_file;
-    let mut bus_cfg = sys.bus_config();
+    let mut bus_cfg = if opts.udp {
+        sys.bus_config_udp().ok_or_else(|| {
+            DemoError::Other("--transport udp: only a BPL arm answers over UDP".into())
+        })?
+    } else {
+        sys.bus_config()
+    };
     if opts.reverse_bus {
         bus_cfg.joints.reverse();
     }
@@ -401,7 +410,7 @@ async fn run_controller(
     println!(
         "controller: {} devices on {} ({:?}): {}",
         infos.len(),
-        bus_cfg.port,
+        bus_cfg.endpoint(),
         bus_cfg.protocol,
         infos
             .iter()
@@ -541,6 +550,7 @@ pub async fn run(
         .unwrap_or_else(|| scenario.total_duration_s())
         .min(scenario.total_duration_s());
     let baud = default_baud(scenario.protocol);
+    let is_bpl = scenario.protocol == crate::scenario::Protocol::Bpl;
     let sys = SimSystem::start(
         scenario,
         arm_file,
@@ -549,7 +559,8 @@ pub async fn run(
             hub,
             baud,
             start_holding: true,
-            bpl_udp: None,
+            // the Ethernet port, on any free loopback port
+            bpl_udp: (opts.udp && is_bpl).then(|| std::net::SocketAddr::from(([127, 0, 0, 1], 0))),
         },
     )
     .await?;

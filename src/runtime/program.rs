@@ -288,7 +288,7 @@ fn cycle_thread(
         .build()
         .map_err(|e| ProgramError::Other(format!("cannot start the cycle's runtime: {e}")))?;
     runtime.block_on(async move {
-        let port = cfg.bus.port.clone();
+        let port = cfg.bus.endpoint();
         let bus_err = |source| ProgramError::Bus {
             port: port.clone(),
             source,
@@ -299,7 +299,7 @@ fn cycle_thread(
                 Ok(b) => break b,
                 Err(e) => {
                     if !warned {
-                        log::warn!("arm bus {}: {e}; retrying every second", cfg.bus.port);
+                        log::warn!("arm bus {}: {e}; retrying every second", cfg.bus.endpoint());
                         warned = true;
                     }
                     if *stop.borrow() {
@@ -313,7 +313,7 @@ fn cycle_thread(
         log::info!(
             "arm: {} devices on {}: {}",
             devices.len(),
-            cfg.bus.port,
+            cfg.bus.endpoint(),
             devices
                 .iter()
                 .map(|d| format!("{}={}", d.joint, d.device_id))

@@ -73,6 +73,12 @@ impl From<ForceSourceArg> for ForceSource {
     }
 }
 
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum TransportArg {
+    Serial,
+    Udp,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// The simulator alone: the arm on a pty, the vehicle behind a MAVLink hub (UDP for ground
@@ -132,6 +138,12 @@ enum Command {
         /// Do not tare the wrist force/torque sensor on its first reading.
         #[arg(long)]
         no_tare: bool,
+        /// How the controller reaches a BPL arm: `serial` (the pty) or `udp` (BPL datagrams,
+        /// as on a Bravo's Ethernet port). Default: udp for the Bravo 7 on BPL (real
+        /// installations control it over Ethernet), serial otherwise (the Alpha 5 has no
+        /// Ethernet port).
+        #[arg(long, value_enum)]
+        transport: Option<TransportArg>,
         /// Run every available law on the same scenario and seed, print one table side by
         /// side and write <report>/compare.json (each law's report in <report>/<law>/).
         #[arg(long, conflicts_with = "controller")]
@@ -255,6 +267,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             controller,
             force_source,
             no_tare,
+            transport,
             compare,
             offline,
         } => {
@@ -266,6 +279,13 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                 controller: controller.map_or_else(ControllerKind::default_kind, Into::into),
                 force_source: force_source.into(),
                 tare: !no_tare,
+                udp: match transport {
+                    Some(t) => matches!(t, TransportArg::Udp),
+                    None => {
+                        scn.arm == mavarm_sitl::scenario::ArmName::Bravo7
+                            && scn.protocol == mavarm_sitl::scenario::Protocol::Bpl
+                    }
+                },
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
             if compare {
