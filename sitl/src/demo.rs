@@ -695,6 +695,23 @@ pub fn run_offline_report(
     if let Some(dir) = &opts.report_dir {
         report::write(dir, &rep, &phases, &out.samples)?;
         println!("report: {}", dir.join("report.json").display());
+        if let Some(first) = out.smc_trace.first() {
+            let path = dir.join("smc_status.csv");
+            let mut csv = crate::scenario::SmcTraceRow::csv_header(first.n);
+            csv.push('\n');
+            for row in &out.smc_trace {
+                csv.push_str(&row.csv_line());
+                csv.push('\n');
+            }
+            std::fs::write(&path, csv).map_err(|source| DemoError::Io {
+                path: path.display().to_string(),
+                source,
+            })?;
+            println!(
+                "report: {} (the sliding-mode law, per cycle)",
+                path.display()
+            );
+        }
     }
     Ok(rep)
 }

@@ -11,7 +11,7 @@ use crate::plant::{BaseMotionSource, Plant, GRAVITY_M_S2};
 use crate::report::{PhaseInfo, ReportSample};
 use crate::targets::PhaseTracker;
 use mavarm::arm::Wrench;
-use mavarm::control::{ControlInput, ControlOutput, Controller, ForceSource, Setpoint};
+use mavarm::control::{ControlInput, ControlOutput, Controller, ForceSource, Setpoint, SmcStatus};
 use mavarm::joints::{JointLimits, JointVec};
 use mavarm::model::BaseMotion;
 use mavarm::runtime::tool_wrench_from_sensor;
@@ -26,6 +26,78 @@ pub struct RunOutput {
     pub controller_rate_hz: f64,
     /// The report's `controller`: the law's name first.
     pub controller: String,
+    /// One row per controller cycle of the sliding-mode law's status (empty for the other
+    /// laws), for `smc_status.csv`.
+    pub smc_trace: Vec<SmcTraceRow>,
+}
+
+/// One controller cycle of the sliding-mode law: when, the phase, its status, and the torques
+/// it asked for (before the limiter) and those that reached the joints (after it).
+#[derive(Debug, Clone, Copy)]
+pub struct SmcTraceRow {
+    pub t_s: f64,
+    pub phase: usize,
+    pub status: SmcStatus,
+    pub n: usize,
+    pub q_rad: [f64; MAX_DOF],
+    pub qd_rad_s: [f64; MAX_DOF],
+    pub torque_nm: [f64; MAX_DOF],
+    pub torque_applied_nm: [f64; MAX_DOF],
+}
+
+impl SmcTraceRow {
+    /// The CSV header of [`SmcTraceRow::csv_line`] for `n` joints.
+    pub fn csv_header(n: usize) -> String {
+        let mut h = String::from(
+            "t_s,phase,task_dim,singular,condition,manipulability,damping,lyapunov,\
+             push_n,force_offset_m,in_contact",
+        );
+        for what in ["e", "s", "dhat"] {
+            for i in 0..6 {
+                h.push_str(&format!(",{what}{i}"));
+            }
+        }
+        for what in ["q", "qd", "tau", "tau_applied"] {
+            for i in 0..n {
+                h.push_str(&format!(",{what}{i}"));
+            }
+        }
+        h
+    }
+
+    pub fn csv_line(&self) -> String {
+        let st = &self.status;
+        let mut l = format!(
+            "{:.4},{},{},{},{:.3},{:.4},{:.4},{:.5e},{:.3},{:.5},{}",
+            self.t_s,
+            self.phase,
+            st.task_dim,
+            u8::from(st.singular),
+            st.condition_number,
+            st.manipulability,
+            st.damping,
+            st.lyapunov,
+            st.push_force_n,
+            st.force_offset_m,
+            u8::from(st.in_contact)
+        );
+        for v in [&st.error, &st.s, &st.adaptive] {
+            for x in v.iter() {
+                l.push_str(&format!(",{x:.5}"));
+            }
+        }
+        for v in [
+            &self.q_rad,
+            &self.qd_rad_s,
+            &self.torque_nm,
+            &self.torque_applied_nm,
+        ] {
+            for x in &v[..self.n] {
+                l.push_str(&format!(",{x:.4}"));
+            }
+        }
+        l
+    }
 }
 
 /// What a sim-only run runs.
@@ -114,6 +186,7 @@ pub fn run_offline(
     let log_every = (scn.physics_rate_hz / scn.log_rate_hz).round().max(1.0) as u64;
     let steps = (total * scn.physics_rate_hz).round() as u64;
     let mut samples = Vec::with_capacity((steps / log_every + 2) as usize);
+    let mut smc_trace = Vec::new();
 
     let mut q_target = [0.0; MAX_DOF];
     q_target[..n].copy_from_slice(&scn.initial.joint_positions_rad);
@@ -191,6 +264,7 @@ pub fn run_offline(
                 out = ControlOutput::zeros(n);
             }
             estimate = normal_force_estimate(out.force_estimate_n.as_ref(), target.force.as_ref());
+            let mut applied = [0.0; MAX_DOF];
             for (i, a) in setup.actuators.iter().enumerate().take(n) {
                 // the limiter: effort, then current (the runtime's cycle does the same)
                 let l = &limits[i];
@@ -200,7 +274,23 @@ pub fn run_offline(
                 } else {
                     1.0
                 };
-                arm.devices[i].mode = DeviceMode::Current(l.clamp_current(tau / tpa));
+                let current = l.clamp_current(tau / tpa);
+                applied[i] = current * tpa;
+                arm.devices[i].mode = DeviceMode::Current(current);
+            }
+            if let Some(st) = law.law.smc_status() {
+                let mut torque = [0.0; MAX_DOF];
+                torque[..n].copy_from_slice(&out.torque_nm[..n]);
+                smc_trace.push(SmcTraceRow {
+                    t_s: t,
+                    phase: target.phase,
+                    status: *st,
+                    n,
+                    q_rad: q_meas,
+                    qd_rad_s: qd_meas,
+                    torque_nm: torque,
+                    torque_applied_nm: applied,
+                });
             }
             if let (Some(jp), Some(_)) = (target.jaw_m, &setup.jaw) {
                 if let Some(d) = arm.devices.get_mut(n) {
@@ -225,5 +315,6 @@ pub fn run_offline(
         samples,
         controller_rate_hz: scn.physics_rate_hz / ctrl_every as f64,
         controller: description,
+        smc_trace,
     })
 }
