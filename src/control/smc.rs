@@ -21,9 +21,11 @@
 //! - **Sliding surface.** With `e = x_c − x`, `ė = ẋ_d − ẋ` (task rows), `s = ė + Λ e`.
 //! - **Motion law.** The task acceleration demand `a = Λ ė + K_s sat(s/Φ) + d̂` (plus the
 //!   reference's own acceleration, zero here), `q̈* = J#(a − J̇q̇) + (I − J#J) q̈_posture`,
-//!   `τ = M̂ q̈* + ĥ(q, q̇, base) − Jᵀ F̂_n`: the equivalent control from the nominal model
-//!   (M̂ with added mass; ĥ the Coriolis, drag, gravity minus buoyancy, friction and the base's
-//!   motion through [`BaseMotion`](crate::model::BaseMotion)) plus the robust term inside a
+//!   `τ = M̂ q̈* + ĥ(q, q̇, base) + f̂(q̇_r) − Jᵀ F̂_n`: the equivalent control from the nominal
+//!   model (M̂ with added mass; ĥ the Coriolis, drag, gravity minus buoyancy and the base's
+//!   motion through [`BaseMotion`](crate::model::BaseMotion); f̂ the joint friction, taken at
+//!   the reference velocity `q̇_r = J# ẋ_r + (I − J#J) q̇_p`, `ẋ_r = ẋ_d + Λ e`, so that
+//!   `J q̇_r − ẋ = s`) plus the robust term inside a
 //!   boundary layer Φ, and an integral-type adaptive term `d̂̇ = Γ Φ sat(s/Φ)` (Γ s inside the
 //!   layer, rate-capped outside it, clamped) that learns a
 //!   slowly varying model error. Since `M̂ J#` maps a task acceleration to torque, the law is
@@ -46,7 +48,15 @@
 //! ```
 //!
 //! δ is the model error seen as a task acceleration (mass, buoyancy, drag, friction and
-//! contact-estimate errors). With `ṡ = ẍ_d + Λ ė − ẍ`:
+//! contact-estimate errors). Its friction part is `J M⁻¹ (f̂(q̇_r) − f(q̇))` =
+//! `J M⁻¹ [B s_q + (B̂ − B) q̇_r + Coulomb terms]` with `s_q = q̇_r − q̇` (`J s_q = s`): the
+//! plant's own viscous friction B acts on s as a damping (`s_qᵀ B s_q ≥ 0` in the joint inertia's
+//! metric, where `V_q = ½ s_qᵀ M s_q`), and only the error B̂ − B times the *reference*
+//! velocity is left as a bounded disturbance. Compensated at the measured q̇ instead, the
+//! error would be `(B̂ − B) q̇`, a negative damping whenever the model overestimates B; on an
+//! arm whose viscous friction dwarfs its inertia (the Bravo 7: 11-34 N·m·s/rad against
+//! 0.15-0.5 kg·m², ±20 %) that is larger than all the law's damping outside the layer, and
+//! the arm runs away. With `ṡ = ẍ_d + Λ ė − ẍ`:
 //!
 //! ```text
 //! ṡ = −K_s sat(s/Φ) − (d̂ + δ)
@@ -113,6 +123,9 @@ pub struct SmcGains {
     pub tare_time_s: f64,
     /// Condition number above which task-space motion stops.
     pub condition_limit: f64,
+    /// Width of the smooth sign of the Coulomb friction compensated at the reference velocity,
+    /// rad/s (at least the model's own smoothing velocity).
+    pub friction_smoothing_rad_s: f64,
 }
 
 impl Default for SmcGains {
@@ -138,6 +151,7 @@ impl Default for SmcGains {
             jacobian_length_m: 0.3,
             tare_time_s: 0.2,
             condition_limit: 25.0,
+            friction_smoothing_rad_s: 0.02,
         }
     }
 }
@@ -354,6 +368,19 @@ pub(crate) fn friction_torques(model: &Model, qd: &[f64], out: &mut [f64]) {
         let mut t = j.friction_viscous * qd[i];
         if j.friction_coulomb > 0.0 && j.friction_smoothing_velocity > 0.0 {
             t += j.friction_coulomb * (qd[i] / j.friction_smoothing_velocity).tanh();
+        }
+        out[i] = t;
+    }
+}
+
+/// The model's friction torques at the reference velocity `qd_r`, the Coulomb level behind a
+/// smooth sign of width `smoothing` (or the model's own, if wider).
+fn friction_at_reference(model: &Model, qd_r: &[f64], smoothing: f64, out: &mut [f64]) {
+    for (i, j) in model.params().joints.iter().enumerate().take(out.len()) {
+        let mut t = j.friction_viscous * qd_r[i];
+        let w = smoothing.max(j.friction_smoothing_velocity);
+        if j.friction_coulomb > 0.0 && w > 0.0 && w.is_finite() {
+            t += j.friction_coulomb * (qd_r[i] / w).tanh();
         }
         out[i] = t;
     }
@@ -701,6 +728,15 @@ impl Controller for Smc {
         let mut s = [0.0; 6];
         let mut v_lyap = 0.0;
         let mut qdd = [0.0; MAX_DOF];
+        // the joints' reference velocity q̇_r (the task's ẋ_r = ẋ_d + Λ e through J#, the
+        // posture's in the null space), at which the friction is compensated
+        let mut qd_r = [0.0; MAX_DOF];
+        let w_p = g.posture_kp.max(0.0).sqrt();
+        // the joint reference's velocity (zeros where the setpoint has none)
+        let mut qd_d = [0.0; MAX_DOF];
+        for (k, v) in sp.qd.iter().take(n).enumerate() {
+            qd_d[k] = *v;
+        }
         match (&dls.chol, self.singular) {
             (Some(chol), false) => {
                 let mut b = Vector6::zeros();
@@ -716,22 +752,32 @@ impl Controller for Smc {
                     b[i] = g.lambda[i] * ed[i] + g.k_s[i] * sat + self.adaptive[i] - jdqd[i];
                 }
                 let y = chol.solve(&b);
-                // posture acceleration, projected into the null space: q̈_p − J#(J q̈_p)
+                // posture acceleration and velocity, projected into the null space:
+                // q̈_p − J#(J q̈_p), q̇_p − J#(J q̇_p)
                 let mut qp = [0.0; MAX_DOF];
+                let mut vp = [0.0; MAX_DOF];
                 for k in 0..n {
                     qp[k] = g.posture_kp * (sp.q[k] - q[k]) - g.posture_kd * qd[k];
+                    vp[k] = qd_d[k] + w_p * (sp.q[k] - q[k]);
                 }
                 let mut jqp = Vector6::zeros();
+                let mut xr = Vector6::zeros();
                 for i in 0..m {
                     jqp[i] = (0..n).map(|k| self.jac[(i, k)] * qp[k]).sum();
+                    // ẋ_r − J q̇_p: s = ẋ_r − ẋ
+                    xr[i] = s[i] + twist[i] - (0..n).map(|k| self.jac[(i, k)] * vp[k]).sum::<f64>();
                 }
                 let yp = chol.solve(&jqp);
+                let yr = chol.solve(&xr);
                 for k in 0..n {
                     let mut v = qp[k];
+                    let mut w = vp[k];
                     for i in 0..m {
                         v += self.jac[(i, k)] * (y[i] - yp[i]);
+                        w += self.jac[(i, k)] * yr[i];
                     }
                     qdd[k] = v;
+                    qd_r[k] = w;
                 }
             }
             _ => {
@@ -740,13 +786,28 @@ impl Controller for Smc {
                 // region; without one, they hold where they were when it was entered
                 let follow = sp.q.len() == n && sp.q.is_finite();
                 for k in 0..n {
-                    let r = if follow { sp.q[k] } else { self.hold_q[k] };
+                    let (r, v) = if follow {
+                        (sp.q[k], qd_d[k])
+                    } else {
+                        (self.hold_q[k], 0.0)
+                    };
                     qdd[k] = g.posture_kp * (r - q[k]) - g.posture_kd * qd[k];
+                    qd_r[k] = v + g.lambda[0] * (r - q[k]);
                 }
             }
         }
+        // the friction at q̇_r, not at the measured q̇: the compensation then leaves the
+        // plant's own (large) viscous friction acting on s_q = q̇_r − q̇ as damping, instead of
+        // cancelling it against a measured velocity
+        let mut fr = [0.0; MAX_DOF];
+        friction_at_reference(
+            &self.model,
+            &qd_r[..n],
+            g.friction_smoothing_rad_s,
+            &mut fr[..n],
+        );
         for k in 0..n {
-            let mut t = h[k];
+            let mut t = h_nf[k] + fr[k];
             for j in 0..n {
                 t += self.mass[(k, j)] * qdd[j];
             }
@@ -925,6 +986,56 @@ mod tests {
                     s.t
                 );
             }
+        }
+    }
+
+    /// The nominal parameters with a real arm's joint friction: `viscous` N·m·s/rad and
+    /// `coulomb` N·m on every joint (smoothed over 0.05 rad/s), a geared motor's armature.
+    fn with_joint_friction(p: &ModelParams, viscous: f64, coulomb: f64) -> ModelParams {
+        let mut p = p.clone();
+        for j in &mut p.joints {
+            j.friction_viscous = viscous;
+            j.friction_coulomb = coulomb;
+            j.friction_smoothing_velocity = 0.05;
+            j.armature_kg_m2 = 0.15;
+        }
+        p
+    }
+
+    /// Viscous friction far above the inertia (the Bravo 7's: 11-34 N·m·s/rad against about
+    /// 0.15-0.5 kg·m²) that the nominal model overestimates by 25 %, at 200 Hz and at the
+    /// serial bus's 33 Hz. Compensated at the measured velocity, the excess is a negative
+    /// damping larger than all the law's own outside the boundary layer, and the arm ran away
+    /// (hundreds of mm); compensated at the reference velocity, the plant's friction damps s.
+    #[test]
+    fn smc_converges_when_the_model_overestimates_a_large_joint_friction() {
+        for (dt, sub) in [(DT, 10), (0.03, 60)] {
+            let nominal = with_joint_friction(&bravo_like(), 25.0, 6.0);
+            let truth = with_joint_friction(&perturbed(&nominal, 1.2, 0.8, 1.2), 20.0, 4.8);
+            let mut q1 = Q0;
+            for (i, x) in q1.iter_mut().enumerate() {
+                *x += if i % 2 == 0 { 0.06 } else { -0.06 };
+            }
+            let (qt, tool) = target(&nominal, &q1);
+            let mut c = Smc::for_period(&nominal, dt, ForceConfig::default()).unwrap();
+            let mut plant = Plant::new(&truth, &Q0);
+            let sp = Setpoint {
+                tool: Some(tool),
+                ..Setpoint::hold(qt)
+            };
+            let start = (plant.tool() - tool.position_m).norm();
+            let mut errors = Vec::new();
+            plant.run(&mut c, dt, sub, 5.0, &mut |_| sp, &mut |s| {
+                errors.push((s.tool - tool.position_m).norm())
+            });
+            let worst = errors.iter().copied().fold(0.0, f64::max);
+            let tail = &errors[errors.len() - (1.0 / dt) as usize..];
+            let last = tail.iter().copied().fold(0.0, f64::max);
+            println!(
+                "period {dt} s: start {start:.4} m, worst {worst:.4} m, last second {last:.2e} m"
+            );
+            assert!(worst < 1.2 * start, "period {dt}: it ran away to {worst} m");
+            assert!(last < 3e-3, "period {dt}: final error {last} m");
         }
     }
 
