@@ -185,7 +185,16 @@ impl Controller for Impedance {
                 push = fs.direction.normalize() * fs.force_n;
             }
         }
-        let dls = dls_factor(&self.jac, n, m, g.dls_damping, f64::INFINITY, 1.0, None);
+        let dls = dls_factor(
+            &self.jac,
+            n,
+            m,
+            g.dls_damping,
+            f64::INFINITY,
+            f64::INFINITY,
+            1.0,
+            None,
+        );
         let mut qp = [0.0; MAX_DOF];
         for k in 0..n {
             qp[k] = g.posture_kp * (sp.q[k] - q[k]) - g.posture_kd * qd[k];

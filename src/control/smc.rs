@@ -121,6 +121,9 @@ pub struct SmcGains {
     /// Time constant of the force tare, s: while there is no force target the estimate's
     /// offset (model error, sensor bias) is tracked and then subtracted.
     pub tare_time_s: f64,
+    /// Condition number (of W J) above which the DLS damping grows, from 0 here to μ_max
+    /// where the condition is infinite: `μ² = μ_max² (1 − (c_d/c)²)`.
+    pub damping_condition: f64,
     /// Condition number above which task-space motion stops.
     pub condition_limit: f64,
     /// Width of the smooth sign of the Coulomb friction compensated at the reference velocity,
@@ -150,7 +153,8 @@ impl Default for SmcGains {
             manipulability_threshold: 0.1,
             jacobian_length_m: 0.3,
             tare_time_s: 0.2,
-            condition_limit: 25.0,
+            damping_condition: 20.0,
+            condition_limit: 500.0,
             friction_smoothing_rad_s: 0.02,
         }
     }
@@ -398,12 +402,14 @@ pub(crate) struct Dls {
 /// `warm`: the previous call's extreme eigenvectors (updated here), so that a few iterations
 /// suffice while J changes little from one cycle to the next; `None` skips the condition
 /// number and the manipulability (reported as 0) and damps with `mu_max`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn dls_factor(
     jac: &Jacobian,
     n: usize,
     m: usize,
     mu_max: f64,
     w0: f64,
+    cond_damp: f64,
     length_m: f64,
     warm: Option<&mut [Vector6<f64>; 2]>,
 ) -> Dls {
@@ -447,11 +453,20 @@ pub(crate) fn dls_factor(
         f64::INFINITY
     };
     let manipulability = det.max(0.0).powf(0.5 / m as f64);
-    let mu = if manipulability < w0 && w0 > 0.0 {
+    let mu_w = if manipulability < w0 && w0 > 0.0 {
         mu_max * (1.0 - manipulability / w0)
     } else {
         0.0
     };
+    // the condition's share: a single small singular value barely moves the manipulability
+    // (a geometric mean), but it is the direction J# blows up in
+    let mu_c = if condition > cond_damp && cond_damp > 0.0 {
+        let r = cond_damp / condition;
+        mu_max * (1.0 - r * r).max(0.0).sqrt()
+    } else {
+        0.0
+    };
+    let mu = mu_w.max(mu_c);
     for r in 0..m {
         a[(r, r)] += mu * mu;
     }
@@ -712,6 +727,7 @@ impl Controller for Smc {
             m,
             g.dls_damping_max,
             g.manipulability_threshold,
+            g.damping_condition,
             g.jacobian_length_m,
             Some(&mut self.eig_warm),
         );
