@@ -43,6 +43,8 @@ pub struct SmcTraceRow {
     pub qd_rad_s: [f64; MAX_DOF],
     pub torque_nm: [f64; MAX_DOF],
     pub torque_applied_nm: [f64; MAX_DOF],
+    /// The true normal contact force at that instant (the plant's), N.
+    pub force_true_n: f64,
 }
 
 impl SmcTraceRow {
@@ -50,7 +52,7 @@ impl SmcTraceRow {
     pub fn csv_header(n: usize) -> String {
         let mut h = String::from(
             "t_s,phase,task_dim,singular,condition,manipulability,damping,lyapunov,\
-             push_n,force_offset_m,in_contact",
+             push_n,force_true_n,force_offset_m,in_contact",
         );
         for what in ["e", "s", "dhat"] {
             for i in 0..6 {
@@ -68,7 +70,7 @@ impl SmcTraceRow {
     pub fn csv_line(&self) -> String {
         let st = &self.status;
         let mut l = format!(
-            "{:.4},{},{},{},{:.3},{:.4},{:.4},{:.5e},{:.3},{:.5},{}",
+            "{:.4},{},{},{},{:.3},{:.4},{:.4},{:.5e},{:.3},{:.3},{:.5},{}",
             self.t_s,
             self.phase,
             st.task_dim,
@@ -78,6 +80,7 @@ impl SmcTraceRow {
             st.damping,
             st.lyapunov,
             st.push_force_n,
+            self.force_true_n,
             st.force_offset_m,
             u8::from(st.in_contact)
         );
@@ -290,6 +293,7 @@ pub fn run_offline(
                     qd_rad_s: qd_meas,
                     torque_nm: torque,
                     torque_applied_nm: applied,
+                    force_true_n: plant.truth().contact.normal_force_n,
                 });
             }
             if let (Some(jp), Some(_)) = (target.jaw_m, &setup.jaw) {
