@@ -79,12 +79,10 @@ impl ControllerKind {
         Self::ALL.into_iter().filter(|k| k.is_available()).collect()
     }
 
-    /// The default law: the joint hold. The seed's `smc` runs (`--controller smc`,
-    /// `--compare`) but does not yet track on the simulated plant (its error grows to tens of
-    /// centimetres in `--compare`, where it converges on the library's own test plant), so it
-    /// is not the default until that is found.
+    /// The default law: the seed's `smc`, the only one that regulates the contact force
+    /// (`jointpd` holds the joints; `--controller` picks another).
     pub fn default_kind() -> Self {
-        ControllerKind::JointPd
+        ControllerKind::Smc
     }
 }
 

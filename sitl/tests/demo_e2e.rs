@@ -52,11 +52,9 @@ fn run_demo(args: &[&str], dir: &std::path::Path) -> (String, String, serde_json
 fn demo_runs_the_contact_scenario_through_the_real_protocols() {
     let dir = std::env::temp_dir().join(format!("mavarm-demo-{}", std::process::id()));
     let (stdout, _, rep) = run_demo(&["--seconds", "6"], &dir);
-    // it says what controller ran, and that it reached the arm over the pty
+    // it says what controller ran (the default: smc), and that it reached the arm over the pty
     assert!(
-        ["smc", "impedance", "ctpd", "jointpd"]
-            .iter()
-            .any(|n| stdout.contains(&format!("controller: {n} (force estimate asked for: "))),
+        stdout.contains("controller: smc (force estimate asked for: "),
         "{stdout}"
     );
     assert!(
@@ -77,14 +75,9 @@ fn demo_runs_the_contact_scenario_through_the_real_protocols() {
     assert_eq!(rep["scenario"], "contact");
     assert_eq!(rep["link"]["attitude_messages"].as_u64(), Some(attitude));
     assert_eq!(rep["arm"], "bravo7");
-    // the report names the law that ran first (the default: smc once the library has it)
+    // the report names the law that ran first
     let controller = rep["controller"].as_str().unwrap();
-    assert!(
-        ["smc", "impedance", "ctpd", "jointpd"]
-            .iter()
-            .any(|n| controller.starts_with(n)),
-        "{controller}"
-    );
+    assert!(controller.starts_with("smc"), "{controller}");
     let rate = rep["cycle_rate_hz"].as_f64().unwrap();
     assert!(rate > 10.0, "cycle rate {rate}");
     let phases = rep["phases"].as_array().unwrap();
@@ -172,9 +165,9 @@ fn demo_puts_the_arm_in_its_safe_mode_on_every_fault_and_recovers() {
     let rest = phases.last().unwrap();
     assert_eq!(rest["phase"], "rest");
     let rms = rest["position_rms_error_m"].as_f64().unwrap();
-    // with the Bravo 7's identified friction (breakaway about 10 N·m a joint) the joint hold at
-    // the serial bus's ~30 Hz ends 0.09-0.10 m RMS from the rest pose (measured twice, seed 4);
-    // 0.1 m held with the old 0.8 N·m estimate
-    assert!(rms < 0.15, "rest pose error {rms} m");
+    // with the Bravo 7's identified friction (breakaway about 10 N·m a joint) the default law
+    // (smc) ends 0.03 m RMS from the rest pose on this noisy wire (about 12 cycles a second;
+    // seed 4); the joint hold ended 0.09-0.10 m from it
+    assert!(rms < 0.1, "rest pose error {rms} m");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -119,7 +119,7 @@ enum Command {
         /// its place: the run must be the same).
         #[arg(long)]
         reverse_bus: bool,
-        /// The control law (default: smc once the library has it, else jointpd).
+        /// The control law (default: smc).
         #[arg(long, value_enum)]
         controller: Option<ControllerArg>,
         /// Where the law's contact-force estimate comes from.

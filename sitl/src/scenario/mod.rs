@@ -16,9 +16,9 @@
 //!   sensor, see [`Sensors`]);
 //! - `build`: the plant configuration, faults, vehicle base and report samples of a scenario,
 //!   and the controller's arm ([`SimSetup`]);
-//! - `offline`: [`run_offline`], the scenario run in-process with the built-in
-//!   [`JointPd`](mavarm::control::JointPd) (the sim-only demo and the tests'
-//!   end-to-end check).
+//! - `offline`: [`run_offline`], the scenario run in-process with one of the library's laws
+//!   ([`OfflineOptions`]; the joint hold [`JointPd`](mavarm::control::JointPd) by default, the
+//!   tests' end-to-end check; `mavarm-sitl demo --offline` runs the demo's default law).
 //!
 //! Reachability of the phase targets ([`Scenario::joint_targets`]) lives with the rest of the
 //! phase-target code in [`crate::targets`].

@@ -113,7 +113,8 @@ pub struct OfflineOptions {
 }
 
 impl Default for OfflineOptions {
-    /// The joint hold (it needs nothing the library does not have yet).
+    /// The joint hold: the plant tests' reference law (the demo's default is
+    /// [`ControllerKind::default_kind`]).
     fn default() -> Self {
         Self {
             controller: ControllerKind::JointPd,
