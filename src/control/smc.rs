@@ -30,13 +30,16 @@
 //!   layer, rate-capped outside it, clamped) that learns a
 //!   slowly varying model error. Since `M̂ J#` maps a task acceleration to torque, the law is
 //!   `τ = Jᵀ F_c + null-space term` with `F_c = M̂_x (a − J̇q̇) + …` in operational-space form.
-//! - **Singularities.** `J# = Jᵀ(JJᵀ + μ²I)⁻¹` with μ² = μ_max² (1 − w/w₀)² below the
-//!   manipulability threshold w₀ (w = det(W J Jᵀ W)^(1/2m), the geometric mean of the
+//! - **Singularities.** `J# = Jᵀ(JJᵀ + μ²I)⁻¹` with μ the larger of `μ_max (1 − w/w₀)` below
+//!   the manipulability threshold w₀ (w = det(W J Jᵀ W)^(1/2m), the geometric mean of the
 //!   singular values of the Jacobian with its linear rows divided by a characteristic length)
-//!   and zero above it. If the condition number σ_max/σ_min
-//!   exceeds its limit (25 by default), task-space motion stops: the law holds the joint
-//!   posture it had when it got there, and [`SmcStatus::singular`] says so; it resumes below
-//!   90% of the limit.
+//!   and `μ_max (1 − (c_d/c)²)^½` above the damping condition c_d (20 by default; c =
+//!   σ_max/σ_min of W J): a single vanishing singular value, as at the Bravo's wrist near C = π,
+//!   barely moves the geometric mean, so the condition number damps it. In the damped direction
+//!   J#J < I and the posture's null-space share takes over. If the condition number exceeds its
+//!   limit (500 by default), task-space motion stops: the joints follow the joint-space
+//!   reference (or hold where they were without one), and [`SmcStatus::singular`] says so; it
+//!   resumes below 90% of the limit.
 //!
 //! # Lyapunov argument
 //!
