@@ -172,24 +172,12 @@ impl SmcGains {
     /// at most), and the posture loop's `ω T ≤ 0.1`. The model sets the Jacobian's characteristic
     /// length to half the arm's reach (its summed link offsets).
     pub fn for_model(model: &Model, period_s: f64) -> Self {
-        let mut g = Self::default();
         let t = if period_s.is_finite() && period_s > 0.0 {
             period_s
         } else {
             0.005
         };
-        for i in 0..6 {
-            let kphi_max = 0.3 / t;
-            if g.k_s[i] / g.phi[i] > kphi_max {
-                g.k_s[i] = kphi_max * g.phi[i];
-            }
-            g.lambda[i] = g.lambda[i].min(0.3 / t);
-            let kphi = g.k_s[i] / g.phi[i];
-            g.adapt_rate[i] = g.adapt_rate[i].min(0.25 * kphi * kphi);
-        }
-        let w = g.posture_kp.sqrt().min(0.1 / t);
-        g.posture_kp = w * w;
-        g.posture_kd = 2.0 * w;
+        let mut g = Self::default().capped_for_period(t);
         let reach: f64 = model
             .params()
             .joints
@@ -201,6 +189,32 @@ impl SmcGains {
             g.jacobian_length_m = (0.5 * reach).clamp(0.05, 2.0);
         }
         g
+    }
+    /// These gains lowered where a loop of period `t` (s, > 0) cannot carry them (the
+    /// conditions of [`SmcGains::for_model`]); unchanged where it can. The law applies it
+    /// every update with the measured period, so that late cycles (a loaded bus or machine)
+    /// do not take the sampled loop past its margins.
+    pub fn capped_for_period(mut self, t: f64) -> Self {
+        if !(t.is_finite() && t > 0.0) {
+            return self;
+        }
+        for i in 0..6 {
+            let kphi_max = 0.3 / t;
+            if self.phi[i] > 0.0 && self.k_s[i] / self.phi[i] > kphi_max {
+                self.k_s[i] = kphi_max * self.phi[i];
+            }
+            self.lambda[i] = self.lambda[i].min(0.3 / t);
+            if self.phi[i] > 0.0 {
+                let kphi = self.k_s[i] / self.phi[i];
+                self.adapt_rate[i] = self.adapt_rate[i].min(0.25 * kphi * kphi);
+            }
+        }
+        let w_max = 0.1 / t;
+        if self.posture_kp > w_max * w_max {
+            self.posture_kp = w_max * w_max;
+            self.posture_kd = self.posture_kd.min(2.0 * w_max);
+        }
+        self
     }
 }
 
@@ -603,7 +617,12 @@ impl Controller for Smc {
         } else {
             0.0
         };
-        let g = self.gains;
+        // the sampled-loop conditions against the period measured now, not only the design one
+        let g = if dt > 0.0 {
+            self.gains.capped_for_period(dt)
+        } else {
+            self.gains
+        };
         let q = &input.q[..n];
         let qd = &input.qd[..n];
         let sp = input.setpoint;
@@ -1031,7 +1050,8 @@ mod tests {
     /// (hundreds of mm); compensated at the reference velocity, the plant's friction damps s.
     #[test]
     fn smc_converges_when_the_model_overestimates_a_large_joint_friction() {
-        for (dt, sub) in [(DT, 10), (0.03, 60)] {
+        // (the period the gains are sized for, the period the loop runs at, plant sub-steps)
+        for (design, dt, sub) in [(DT, DT, 10), (0.03, 0.03, 60), (0.03, 0.05, 100)] {
             let nominal = with_joint_friction(&bravo_like(), 25.0, 6.0);
             let truth = with_joint_friction(&perturbed(&nominal, 1.2, 0.8, 1.2), 20.0, 4.8);
             let mut q1 = Q0;
@@ -1039,7 +1059,7 @@ mod tests {
                 *x += if i % 2 == 0 { 0.06 } else { -0.06 };
             }
             let (qt, tool) = target(&nominal, &q1);
-            let mut c = Smc::for_period(&nominal, dt, ForceConfig::default()).unwrap();
+            let mut c = Smc::for_period(&nominal, design, ForceConfig::default()).unwrap();
             let mut plant = Plant::new(&truth, &Q0);
             let sp = Setpoint {
                 tool: Some(tool),
