@@ -75,10 +75,13 @@
 //! a constant δ the adaptive term makes the bound tighter still: inside the layer
 //! `V_a = ½ sᵀ Λ K Φ⁻¹ s + ½ Σ λ_i (d̂_i + δ_i)²/Γ_i` has `V̇_a = −Σ λ_i (k_i/Φ_i)² s_i²/…≤ 0`,
 //! so s → 0 and e → 0 (LaSalle). The gains below satisfy the sampled-loop conditions
-//! `(k_i/Φ_i) T ≤ 0.3` and `λ_i T ≤ 0.3` for the loop period T. On a friction-dominated arm the
-//! position loop is, through the friction taken at q̇_r, nearly `ė = −(B̂/B) λ e` (the joints
-//! settle on a velocity within a few ms): sampled with one period of delay its poles are the
-//! roots of `z² − z + λT`, of modulus √(λT) ≈ 0.55 at λT = 0.3 (0.61 with B̂ 25 % above B).
+//! `(k_i/Φ_i) T ≤ 0.3` and `λ_i T ≤ 0.15` for the loop period T. On a friction-dominated arm
+//! the position loop is, through the friction taken at q̇_r, nearly `ė = −(B̂/B) λ e` (the
+//! joints settle on a velocity within a few ms): sampled with one period of delay its poles are
+//! the roots of `z² − z + λT`, real up to λT = 0.25 (0.2 with B̂ 25 % above B). λT = 0.3 halves
+//! the approach error at the serial bus's 33 Hz, but the stiffer loop pushes harder on joints
+//! that stiction holds in contact, and the sensorless force estimate (which cannot tell that
+//! push from a contact torque) and so the force get worse by about a third.
 
 // Joint and task loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -168,7 +171,7 @@ impl Default for SmcGains {
 
 impl SmcGains {
     /// The defaults kept inside what a sampled loop of period `period_s` carries:
-    /// `(K_s/Φ) T ≤ 0.3`, `λ T ≤ 0.3`, `Γ ≤ (K_s/Φ)²/4` (the adaptive loop critically damped
+    /// `(K_s/Φ) T ≤ 0.3`, `λ T ≤ 0.15`, `Γ ≤ (K_s/Φ)²/4` (the adaptive loop critically damped
     /// at most), and the posture loop's `ω T ≤ 0.1`. The model sets the Jacobian's characteristic
     /// length to half the arm's reach (its summed link offsets).
     pub fn for_model(model: &Model, period_s: f64) -> Self {
@@ -203,7 +206,7 @@ impl SmcGains {
             if self.phi[i] > 0.0 && self.k_s[i] / self.phi[i] > kphi_max {
                 self.k_s[i] = kphi_max * self.phi[i];
             }
-            self.lambda[i] = self.lambda[i].min(0.3 / t);
+            self.lambda[i] = self.lambda[i].min(0.15 / t);
             if self.phi[i] > 0.0 {
                 let kphi = self.k_s[i] / self.phi[i];
                 self.adapt_rate[i] = self.adapt_rate[i].min(0.25 * kphi * kphi);
