@@ -79,12 +79,10 @@ impl ControllerKind {
         Self::ALL.into_iter().filter(|k| k.is_available()).collect()
     }
 
-    /// The default law: the joint hold. The seed's `smc` runs (`--controller smc`,
-    /// `--compare`) but does not yet track on the simulated plant (its error grows to tens of
-    /// centimetres in `--compare`, where it converges on the library's own test plant), so it
-    /// is not the default until that is found.
+    /// The default law: the seed's `smc`, the only one that regulates the contact force
+    /// (`jointpd` holds the joints; `--controller` picks another).
     pub fn default_kind() -> Self {
-        ControllerKind::JointPd
+        ControllerKind::Smc
     }
 }
 
@@ -706,6 +704,23 @@ pub fn run_offline_report(
     if let Some(dir) = &opts.report_dir {
         report::write(dir, &rep, &phases, &out.samples)?;
         println!("report: {}", dir.join("report.json").display());
+        if let Some(first) = out.smc_trace.first() {
+            let path = dir.join("smc_status.csv");
+            let mut csv = crate::scenario::SmcTraceRow::csv_header(first.n);
+            csv.push('\n');
+            for row in &out.smc_trace {
+                csv.push_str(&row.csv_line());
+                csv.push('\n');
+            }
+            std::fs::write(&path, csv).map_err(|source| DemoError::Io {
+                path: path.display().to_string(),
+                source,
+            })?;
+            println!(
+                "report: {} (the sliding-mode law, per cycle)",
+                path.display()
+            );
+        }
     }
     Ok(rep)
 }

@@ -21,20 +21,25 @@
 //! - **Sliding surface.** With `e = x_c − x`, `ė = ẋ_d − ẋ` (task rows), `s = ė + Λ e`.
 //! - **Motion law.** The task acceleration demand `a = Λ ė + K_s sat(s/Φ) + d̂` (plus the
 //!   reference's own acceleration, zero here), `q̈* = J#(a − J̇q̇) + (I − J#J) q̈_posture`,
-//!   `τ = M̂ q̈* + ĥ(q, q̇, base) − Jᵀ F̂_n`: the equivalent control from the nominal model
-//!   (M̂ with added mass; ĥ the Coriolis, drag, gravity minus buoyancy, friction and the base's
-//!   motion through [`BaseMotion`](crate::model::BaseMotion)) plus the robust term inside a
+//!   `τ = M̂ q̈* + ĥ(q, q̇, base) + f̂(q̇_r) − Jᵀ F̂_n`: the equivalent control from the nominal
+//!   model (M̂ with added mass; ĥ the Coriolis, drag, gravity minus buoyancy and the base's
+//!   motion through [`BaseMotion`](crate::model::BaseMotion); f̂ the joint friction, taken at
+//!   the reference velocity `q̇_r = J# ẋ_r + (I − J#J) q̇_p`, `ẋ_r = ẋ_d + Λ e`, so that
+//!   `J q̇_r − ẋ = s`) plus the robust term inside a
 //!   boundary layer Φ, and an integral-type adaptive term `d̂̇ = Γ Φ sat(s/Φ)` (Γ s inside the
 //!   layer, rate-capped outside it, clamped) that learns a
 //!   slowly varying model error. Since `M̂ J#` maps a task acceleration to torque, the law is
 //!   `τ = Jᵀ F_c + null-space term` with `F_c = M̂_x (a − J̇q̇) + …` in operational-space form.
-//! - **Singularities.** `J# = Jᵀ(JJᵀ + μ²I)⁻¹` with μ² = μ_max² (1 − w/w₀)² below the
-//!   manipulability threshold w₀ (w = det(W J Jᵀ W)^(1/2m), the geometric mean of the
+//! - **Singularities.** `J# = Jᵀ(JJᵀ + μ²I)⁻¹` with μ the larger of `μ_max (1 − w/w₀)` below
+//!   the manipulability threshold w₀ (w = det(W J Jᵀ W)^(1/2m), the geometric mean of the
 //!   singular values of the Jacobian with its linear rows divided by a characteristic length)
-//!   and zero above it. If the condition number σ_max/σ_min
-//!   exceeds its limit (25 by default), task-space motion stops: the law holds the joint
-//!   posture it had when it got there, and [`SmcStatus::singular`] says so; it resumes below
-//!   90% of the limit.
+//!   and `μ_max (1 − (c_d/c)²)^½` above the damping condition c_d (20 by default; c =
+//!   σ_max/σ_min of W J): a single vanishing singular value, as at the Bravo's wrist near C = π,
+//!   barely moves the geometric mean, so the condition number damps it. In the damped direction
+//!   J#J < I and the posture's null-space share takes over. If the condition number exceeds its
+//!   limit (500 by default), task-space motion stops: the joints follow the joint-space
+//!   reference (or hold where they were without one), and [`SmcStatus::singular`] says so; it
+//!   resumes below 90% of the limit.
 //!
 //! # Lyapunov argument
 //!
@@ -46,7 +51,15 @@
 //! ```
 //!
 //! δ is the model error seen as a task acceleration (mass, buoyancy, drag, friction and
-//! contact-estimate errors). With `ṡ = ẍ_d + Λ ė − ẍ`:
+//! contact-estimate errors). Its friction part is `J M⁻¹ (f̂(q̇_r) − f(q̇))` =
+//! `J M⁻¹ [B s_q + (B̂ − B) q̇_r + Coulomb terms]` with `s_q = q̇_r − q̇` (`J s_q = s`): the
+//! plant's own viscous friction B acts on s as a damping (`s_qᵀ B s_q ≥ 0` in the joint inertia's
+//! metric, where `V_q = ½ s_qᵀ M s_q`), and only the error B̂ − B times the *reference*
+//! velocity is left as a bounded disturbance. Compensated at the measured q̇ instead, the
+//! error would be `(B̂ − B) q̇`, a negative damping whenever the model overestimates B; on an
+//! arm whose viscous friction dwarfs its inertia (the Bravo 7: 11-34 N·m·s/rad against
+//! 0.15-0.5 kg·m², ±20 %) that is larger than all the law's damping outside the layer, and
+//! the arm runs away. With `ṡ = ẍ_d + Λ ė − ẍ`:
 //!
 //! ```text
 //! ṡ = −K_s sat(s/Φ) − (d̂ + δ)
@@ -62,7 +75,13 @@
 //! a constant δ the adaptive term makes the bound tighter still: inside the layer
 //! `V_a = ½ sᵀ Λ K Φ⁻¹ s + ½ Σ λ_i (d̂_i + δ_i)²/Γ_i` has `V̇_a = −Σ λ_i (k_i/Φ_i)² s_i²/…≤ 0`,
 //! so s → 0 and e → 0 (LaSalle). The gains below satisfy the sampled-loop conditions
-//! `(k_i/Φ_i) T ≤ 0.3` and `λ_i T ≤ 0.15` for the loop period T.
+//! `(k_i/Φ_i) T ≤ 0.3` and `λ_i T ≤ 0.15` for the loop period T. On a friction-dominated arm
+//! the position loop is, through the friction taken at q̇_r, nearly `ė = −(B̂/B) λ e` (the
+//! joints settle on a velocity within a few ms): sampled with one period of delay its poles are
+//! the roots of `z² − z + λT`, real up to λT = 0.25 (0.2 with B̂ 25 % above B). λT = 0.3 halves
+//! the approach error at the serial bus's 33 Hz, but the stiffer loop pushes harder on joints
+//! that stiction holds in contact, and the sensorless force estimate (which cannot tell that
+//! push from a contact torque) and so the force get worse by about a third.
 
 // Joint and task loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -111,8 +130,14 @@ pub struct SmcGains {
     /// Time constant of the force tare, s: while there is no force target the estimate's
     /// offset (model error, sensor bias) is tracked and then subtracted.
     pub tare_time_s: f64,
+    /// Condition number (of W J) above which the DLS damping grows, from 0 here to μ_max
+    /// where the condition is infinite: `μ² = μ_max² (1 − (c_d/c)²)`.
+    pub damping_condition: f64,
     /// Condition number above which task-space motion stops.
     pub condition_limit: f64,
+    /// Width of the smooth sign of the Coulomb friction compensated at the reference velocity,
+    /// rad/s (at least the model's own smoothing velocity).
+    pub friction_smoothing_rad_s: f64,
 }
 
 impl Default for SmcGains {
@@ -137,7 +162,9 @@ impl Default for SmcGains {
             manipulability_threshold: 0.1,
             jacobian_length_m: 0.3,
             tare_time_s: 0.2,
-            condition_limit: 25.0,
+            damping_condition: 20.0,
+            condition_limit: 500.0,
+            friction_smoothing_rad_s: 0.02,
         }
     }
 }
@@ -148,24 +175,12 @@ impl SmcGains {
     /// at most), and the posture loop's `ω T ≤ 0.1`. The model sets the Jacobian's characteristic
     /// length to half the arm's reach (its summed link offsets).
     pub fn for_model(model: &Model, period_s: f64) -> Self {
-        let mut g = Self::default();
         let t = if period_s.is_finite() && period_s > 0.0 {
             period_s
         } else {
             0.005
         };
-        for i in 0..6 {
-            let kphi_max = 0.3 / t;
-            if g.k_s[i] / g.phi[i] > kphi_max {
-                g.k_s[i] = kphi_max * g.phi[i];
-            }
-            g.lambda[i] = g.lambda[i].min(0.15 / t);
-            let kphi = g.k_s[i] / g.phi[i];
-            g.adapt_rate[i] = g.adapt_rate[i].min(0.25 * kphi * kphi);
-        }
-        let w = g.posture_kp.sqrt().min(0.1 / t);
-        g.posture_kp = w * w;
-        g.posture_kd = 2.0 * w;
+        let mut g = Self::default().capped_for_period(t);
         let reach: f64 = model
             .params()
             .joints
@@ -177,6 +192,32 @@ impl SmcGains {
             g.jacobian_length_m = (0.5 * reach).clamp(0.05, 2.0);
         }
         g
+    }
+    /// These gains lowered where a loop of period `t` (s, > 0) cannot carry them (the
+    /// conditions of [`SmcGains::for_model`]); unchanged where it can. The law applies it
+    /// every update with the measured period, so that late cycles (a loaded bus or machine)
+    /// do not take the sampled loop past its margins.
+    pub fn capped_for_period(mut self, t: f64) -> Self {
+        if !(t.is_finite() && t > 0.0) {
+            return self;
+        }
+        for i in 0..6 {
+            let kphi_max = 0.3 / t;
+            if self.phi[i] > 0.0 && self.k_s[i] / self.phi[i] > kphi_max {
+                self.k_s[i] = kphi_max * self.phi[i];
+            }
+            self.lambda[i] = self.lambda[i].min(0.15 / t);
+            if self.phi[i] > 0.0 {
+                let kphi = self.k_s[i] / self.phi[i];
+                self.adapt_rate[i] = self.adapt_rate[i].min(0.25 * kphi * kphi);
+            }
+        }
+        let w_max = 0.1 / t;
+        if self.posture_kp > w_max * w_max {
+            self.posture_kp = w_max * w_max;
+            self.posture_kd = self.posture_kd.min(2.0 * w_max);
+        }
+        self
     }
 }
 
@@ -359,6 +400,19 @@ pub(crate) fn friction_torques(model: &Model, qd: &[f64], out: &mut [f64]) {
     }
 }
 
+/// The model's friction torques at the reference velocity `qd_r`, the Coulomb level behind a
+/// smooth sign of width `smoothing` (or the model's own, if wider).
+fn friction_at_reference(model: &Model, qd_r: &[f64], smoothing: f64, out: &mut [f64]) {
+    for (i, j) in model.params().joints.iter().enumerate().take(out.len()) {
+        let mut t = j.friction_viscous * qd_r[i];
+        let w = smoothing.max(j.friction_smoothing_velocity);
+        if j.friction_coulomb > 0.0 && w > 0.0 && w.is_finite() {
+            t += j.friction_coulomb * (qd_r[i] / w).tanh();
+        }
+        out[i] = t;
+    }
+}
+
 /// Damped least squares on the active task rows: solves `(J Jᵀ + μ² I) y = b` and reports
 /// the condition number and the manipulability of J. `m` is 3 or 6.
 pub(crate) struct Dls {
@@ -371,12 +425,14 @@ pub(crate) struct Dls {
 /// `warm`: the previous call's extreme eigenvectors (updated here), so that a few iterations
 /// suffice while J changes little from one cycle to the next; `None` skips the condition
 /// number and the manipulability (reported as 0) and damps with `mu_max`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn dls_factor(
     jac: &Jacobian,
     n: usize,
     m: usize,
     mu_max: f64,
     w0: f64,
+    cond_damp: f64,
     length_m: f64,
     warm: Option<&mut [Vector6<f64>; 2]>,
 ) -> Dls {
@@ -420,11 +476,20 @@ pub(crate) fn dls_factor(
         f64::INFINITY
     };
     let manipulability = det.max(0.0).powf(0.5 / m as f64);
-    let mu = if manipulability < w0 && w0 > 0.0 {
+    let mu_w = if manipulability < w0 && w0 > 0.0 {
         mu_max * (1.0 - manipulability / w0)
     } else {
         0.0
     };
+    // the condition's share: a single small singular value barely moves the manipulability
+    // (a geometric mean), but it is the direction J# blows up in
+    let mu_c = if condition > cond_damp && cond_damp > 0.0 {
+        let r = cond_damp / condition;
+        mu_max * (1.0 - r * r).max(0.0).sqrt()
+    } else {
+        0.0
+    };
+    let mu = mu_w.max(mu_c);
     for r in 0..m {
         a[(r, r)] += mu * mu;
     }
@@ -555,7 +620,12 @@ impl Controller for Smc {
         } else {
             0.0
         };
-        let g = self.gains;
+        // the sampled-loop conditions against the period measured now, not only the design one
+        let g = if dt > 0.0 {
+            self.gains.capped_for_period(dt)
+        } else {
+            self.gains
+        };
         let q = &input.q[..n];
         let qd = &input.qd[..n];
         let sp = input.setpoint;
@@ -685,6 +755,7 @@ impl Controller for Smc {
             m,
             g.dls_damping_max,
             g.manipulability_threshold,
+            g.damping_condition,
             g.jacobian_length_m,
             Some(&mut self.eig_warm),
         );
@@ -701,6 +772,15 @@ impl Controller for Smc {
         let mut s = [0.0; 6];
         let mut v_lyap = 0.0;
         let mut qdd = [0.0; MAX_DOF];
+        // the joints' reference velocity q̇_r (the task's ẋ_r = ẋ_d + Λ e through J#, the
+        // posture's in the null space), at which the friction is compensated
+        let mut qd_r = [0.0; MAX_DOF];
+        let w_p = g.posture_kp.max(0.0).sqrt();
+        // the joint reference's velocity (zeros where the setpoint has none)
+        let mut qd_d = [0.0; MAX_DOF];
+        for (k, v) in sp.qd.iter().take(n).enumerate() {
+            qd_d[k] = *v;
+        }
         match (&dls.chol, self.singular) {
             (Some(chol), false) => {
                 let mut b = Vector6::zeros();
@@ -716,22 +796,32 @@ impl Controller for Smc {
                     b[i] = g.lambda[i] * ed[i] + g.k_s[i] * sat + self.adaptive[i] - jdqd[i];
                 }
                 let y = chol.solve(&b);
-                // posture acceleration, projected into the null space: q̈_p − J#(J q̈_p)
+                // posture acceleration and velocity, projected into the null space:
+                // q̈_p − J#(J q̈_p), q̇_p − J#(J q̇_p)
                 let mut qp = [0.0; MAX_DOF];
+                let mut vp = [0.0; MAX_DOF];
                 for k in 0..n {
                     qp[k] = g.posture_kp * (sp.q[k] - q[k]) - g.posture_kd * qd[k];
+                    vp[k] = qd_d[k] + w_p * (sp.q[k] - q[k]);
                 }
                 let mut jqp = Vector6::zeros();
+                let mut xr = Vector6::zeros();
                 for i in 0..m {
                     jqp[i] = (0..n).map(|k| self.jac[(i, k)] * qp[k]).sum();
+                    // ẋ_r − J q̇_p: s = ẋ_r − ẋ
+                    xr[i] = s[i] + twist[i] - (0..n).map(|k| self.jac[(i, k)] * vp[k]).sum::<f64>();
                 }
                 let yp = chol.solve(&jqp);
+                let yr = chol.solve(&xr);
                 for k in 0..n {
                     let mut v = qp[k];
+                    let mut w = vp[k];
                     for i in 0..m {
                         v += self.jac[(i, k)] * (y[i] - yp[i]);
+                        w += self.jac[(i, k)] * yr[i];
                     }
                     qdd[k] = v;
+                    qd_r[k] = w;
                 }
             }
             _ => {
@@ -740,13 +830,28 @@ impl Controller for Smc {
                 // region; without one, they hold where they were when it was entered
                 let follow = sp.q.len() == n && sp.q.is_finite();
                 for k in 0..n {
-                    let r = if follow { sp.q[k] } else { self.hold_q[k] };
+                    let (r, v) = if follow {
+                        (sp.q[k], qd_d[k])
+                    } else {
+                        (self.hold_q[k], 0.0)
+                    };
                     qdd[k] = g.posture_kp * (r - q[k]) - g.posture_kd * qd[k];
+                    qd_r[k] = v + g.lambda[0] * (r - q[k]);
                 }
             }
         }
+        // the friction at q̇_r, not at the measured q̇: the compensation then leaves the
+        // plant's own (large) viscous friction acting on s_q = q̇_r − q̇ as damping, instead of
+        // cancelling it against a measured velocity
+        let mut fr = [0.0; MAX_DOF];
+        friction_at_reference(
+            &self.model,
+            &qd_r[..n],
+            g.friction_smoothing_rad_s,
+            &mut fr[..n],
+        );
         for k in 0..n {
-            let mut t = h[k];
+            let mut t = h_nf[k] + fr[k];
             for j in 0..n {
                 t += self.mass[(k, j)] * qdd[j];
             }
@@ -925,6 +1030,57 @@ mod tests {
                     s.t
                 );
             }
+        }
+    }
+
+    /// The nominal parameters with a real arm's joint friction: `viscous` N·m·s/rad and
+    /// `coulomb` N·m on every joint (smoothed over 0.05 rad/s), a geared motor's armature.
+    fn with_joint_friction(p: &ModelParams, viscous: f64, coulomb: f64) -> ModelParams {
+        let mut p = p.clone();
+        for j in &mut p.joints {
+            j.friction_viscous = viscous;
+            j.friction_coulomb = coulomb;
+            j.friction_smoothing_velocity = 0.05;
+            j.armature_kg_m2 = 0.15;
+        }
+        p
+    }
+
+    /// Viscous friction far above the inertia (the Bravo 7's: 11-34 N·m·s/rad against about
+    /// 0.15-0.5 kg·m²) that the nominal model overestimates by 25 %, at 200 Hz and at the
+    /// serial bus's 33 Hz. Compensated at the measured velocity, the excess is a negative
+    /// damping larger than all the law's own outside the boundary layer, and the arm ran away
+    /// (hundreds of mm); compensated at the reference velocity, the plant's friction damps s.
+    #[test]
+    fn smc_converges_when_the_model_overestimates_a_large_joint_friction() {
+        // (the period the gains are sized for, the period the loop runs at, plant sub-steps)
+        for (design, dt, sub) in [(DT, DT, 10), (0.03, 0.03, 60), (0.03, 0.05, 100)] {
+            let nominal = with_joint_friction(&bravo_like(), 25.0, 6.0);
+            let truth = with_joint_friction(&perturbed(&nominal, 1.2, 0.8, 1.2), 20.0, 4.8);
+            let mut q1 = Q0;
+            for (i, x) in q1.iter_mut().enumerate() {
+                *x += if i % 2 == 0 { 0.06 } else { -0.06 };
+            }
+            let (qt, tool) = target(&nominal, &q1);
+            let mut c = Smc::for_period(&nominal, design, ForceConfig::default()).unwrap();
+            let mut plant = Plant::new(&truth, &Q0);
+            let sp = Setpoint {
+                tool: Some(tool),
+                ..Setpoint::hold(qt)
+            };
+            let start = (plant.tool() - tool.position_m).norm();
+            let mut errors = Vec::new();
+            plant.run(&mut c, dt, sub, 5.0, &mut |_| sp, &mut |s| {
+                errors.push((s.tool - tool.position_m).norm())
+            });
+            let worst = errors.iter().copied().fold(0.0, f64::max);
+            let tail = &errors[errors.len() - (1.0 / dt) as usize..];
+            let last = tail.iter().copied().fold(0.0, f64::max);
+            println!(
+                "period {dt} s: start {start:.4} m, worst {worst:.4} m, last second {last:.2e} m"
+            );
+            assert!(worst < 1.2 * start, "period {dt}: it ran away to {worst} m");
+            assert!(last < 3e-3, "period {dt}: final error {last} m");
         }
     }
 
