@@ -176,6 +176,11 @@ pub trait ArmBus {
     fn command_kinds(&self) -> CommandKinds;
     /// Counters since the bus was opened.
     fn stats(&self) -> BusStats;
+    /// The force/torque sensor's latest reading when the driver gets it with every cycle's
+    /// read (no I/O here); `None` when it comes only with [`ArmBus::health`].
+    fn latest_force_torque(&self) -> Option<Wrench> {
+        None
+    }
 }
 
 /// Round-trip times kept for the percentiles in [`BusStats`].
@@ -284,6 +289,12 @@ impl ArmBus for Driver {
             Driver::Bpl(b) => b.stats(),
             Driver::BplUdp(b) => b.stats(),
             Driver::Dxl(b) => b.stats(),
+        }
+    }
+    fn latest_force_torque(&self) -> Option<Wrench> {
+        match self {
+            Driver::BplUdp(b) => b.latest_force_torque(),
+            _ => None,
         }
     }
 }

@@ -216,6 +216,10 @@ impl<C: Controller> Cycle<C> {
                 false
             }
         };
+        // the wrist sensor's reading, when the driver gets it with every read
+        if let Some(w) = bus.latest_force_torque() {
+            self.force_torque = Some(w);
+        }
         // the devices' own flags, now and then (each poll costs a round of the bus)
         if link_ok && t_s >= self.next_health_s {
             self.next_health_s = t_s + self.cfg.supervisor.health_poll_s;

@@ -132,9 +132,11 @@ enum Command {
         /// The control law (default: smc).
         #[arg(long, value_enum)]
         controller: Option<ControllerArg>,
-        /// Where the law's contact-force estimate comes from.
-        #[arg(long, value_enum, default_value = "observer")]
-        force_source: ForceSourceArg,
+        /// Where the law's contact-force estimate comes from. Default: the wrist sensor when
+        /// the scenario fits one (and the controller gets it every cycle, over UDP), else the
+        /// sensorless momentum observer.
+        #[arg(long, value_enum)]
+        force_source: Option<ForceSourceArg>,
         /// Do not tare the wrist force/torque sensor on its first reading.
         #[arg(long)]
         no_tare: bool,
@@ -272,20 +274,27 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             offline,
         } => {
             let (scn, arm_file) = load(&scenario, arm, protocol)?;
+            let udp = match transport {
+                Some(t) => matches!(t, TransportArg::Udp),
+                None => {
+                    scn.arm == mavarm_sitl::scenario::ArmName::Bravo7
+                        && scn.protocol == mavarm_sitl::scenario::Protocol::Bpl
+                }
+            };
             let opts = DemoOptions {
                 report_dir: report,
                 seconds,
                 reverse_bus,
                 controller: controller.map_or_else(ControllerKind::default_kind, Into::into),
-                force_source: force_source.into(),
-                tare: !no_tare,
-                udp: match transport {
-                    Some(t) => matches!(t, TransportArg::Udp),
-                    None => {
-                        scn.arm == mavarm_sitl::scenario::ArmName::Bravo7
-                            && scn.protocol == mavarm_sitl::scenario::Protocol::Bpl
+                force_source: match force_source {
+                    Some(f) => f.into(),
+                    None if udp && scn.sensors.force_torque_spec().is_some() => {
+                        mavarm::control::ForceSource::Sensor
                     }
+                    None => mavarm::control::ForceSource::Observer,
                 },
+                tare: !no_tare,
+                udp,
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
             if compare {

@@ -645,6 +645,15 @@ impl ArmBus for BplUdpBus {
         Ok(())
     }
 
+    fn latest_force_torque(&self) -> Option<Wrench> {
+        // asked for in every cycle's datagram when the sensor is configured
+        if self.cfg.force_torque {
+            self.wrench
+        } else {
+            None
+        }
+    }
+
     async fn health(&mut self) -> Result<ArmHealth, BusError> {
         self.ensure_open().await?;
         const IDS: [PacketId; 3] = [
