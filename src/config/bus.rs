@@ -172,6 +172,10 @@ pub struct BusConfig {
     /// datagram.
     #[serde(default)]
     pub force_torque: bool,
+    /// Where the force/torque sensor's origin sits in the tool frame (its axes are the tool's),
+    /// m: by default the Bravo 7's wrist flange, 0.12 m behind the tool point along tool x.
+    #[serde(default = "default_ft_origin_tool_m")]
+    pub force_torque_origin_tool_m: [f64; 3],
     /// Use the devices' torque mode (MODE 0x30, TORQUE 0x0B in N·m) instead of current mode.
     /// Only where the arm file declares `[capabilities] torque_mode = true` (Bravo MKII).
     #[serde(default)]
@@ -227,6 +231,7 @@ impl BusConfig {
             watchdog_mode: WatchdogMode::PositionHold,
             torque_mode: false,
             force_torque: false,
+            force_torque_origin_tool_m: default_ft_origin_tool_m(),
             half_duplex: false,
             read_timeout_s: default_read_timeout_s(),
             reconnect_backoff_max_s: default_backoff_max_s(),
@@ -433,6 +438,10 @@ impl BusConfig {
         }
         Ok(())
     }
+}
+
+fn default_ft_origin_tool_m() -> [f64; 3] {
+    [-0.12, 0.0, 0.0]
 }
 
 #[cfg(test)]

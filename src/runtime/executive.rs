@@ -221,6 +221,15 @@ struct ContactTask {
     phase: ContactPhase,
     /// Since when the force has been above the contact threshold.
     over_since: Option<f64>,
+    /// How far the reference has moved along the direction, m.
+    travel: f64,
+    /// The base frame in the local NED frame when the task began, if the vehicle's position
+    /// was known: the task then stays put in the world while the vehicle moves (positions
+    /// and directions are kept in that start frame and moved to the current base frame each
+    /// cycle), else it is held in the base frame.
+    t_ned_base0: Option<Isometry3<f64>>,
+    /// Where the tool touched, in the start frame.
+    p_hold: Vector3<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -729,6 +738,9 @@ impl Executive {
                     q_start: self.q_ref,
                     phase: ContactPhase::Approach,
                     over_since: None,
+                    travel: 0.0,
+                    t_ned_base0: ned_base(vehicle, &self.cfg.t_body_base),
+                    p_hold: p0,
                 });
                 emit(Report {
                     ticket,
@@ -941,7 +953,7 @@ impl Executive {
         }
         self.force_failsafe(obs, emit);
         self.deadline_failsafe(obs, emit);
-        self.advance(obs, dt, emit);
+        self.advance(obs, vehicle, dt, emit);
         // the vehicle's motion: the compensation fades out when it goes stale
         let mut vm = *vehicle;
         match vehicle_age_s {
@@ -1044,7 +1056,13 @@ impl Executive {
         }
     }
 
-    fn advance(&mut self, obs: &Observed<'_>, dt: f64, emit: &mut impl FnMut(Report)) {
+    fn advance(
+        &mut self,
+        obs: &Observed<'_>,
+        vehicle: &VehicleMotion,
+        dt: f64,
+        emit: &mut impl FnMut(Report),
+    ) {
         let t_s = obs.t_s;
         match self.task {
             Task::Standby => {
@@ -1130,33 +1148,57 @@ impl Executive {
                 }
             }
             Task::Contact(mut c) => {
+                // the start frame -> the base frame now (identity without the vehicle's pose)
+                let corr = match (c.t_ned_base0, ned_base(vehicle, &self.cfg.t_body_base)) {
+                    (Some(a), Some(b)) => b.inverse() * a,
+                    _ => Isometry3::identity(),
+                };
+                let d_now = corr.rotation * c.direction;
+                let rot_now = c.rotation.map(|r| corr.rotation * r);
                 let push = match obs.force_estimate_n {
-                    Some(f) => -f.dot(&c.direction),
+                    Some(f) => -f.dot(&d_now),
                     None => 0.0,
                 };
                 match c.phase {
                     ContactPhase::Approach => {
-                        let travel = (c.speed * (t_s - c.t0)).min(c.max_travel);
-                        let p = c.p0 + c.direction * travel;
-                        self.track_tool(p, c.rotation, dt);
                         // contact: the push above half the target (3 N at least) for
-                        // CONTACT_CONFIRM_S, not one noisy sample of the estimate
+                        // CONTACT_CONFIRM_S, not one noisy sample of the estimate; while it is
+                        // above, the reference waits (no further into a stiff surface)
                         let threshold = (0.5 * c.force_n).max(3.0);
+                        if push <= threshold {
+                            c.travel = (c.travel + c.speed * dt).min(c.max_travel);
+                        } else if let Ok((p_meas, _)) = self.tool_pose(&self.measured.clone()) {
+                            // back to where the tool is: the arm lags its moving reference,
+                            // and catching up with it would press the lag into the surface
+                            let along = (corr.inverse_transform_point(&p_meas.into()).coords
+                                - c.p0)
+                                .dot(&c.direction);
+                            c.travel = c.travel.min(along.max(0.0));
+                        }
+                        let travel = c.travel;
+                        let p = corr
+                            .transform_point(&(c.p0 + c.direction * travel).into())
+                            .coords;
+                        self.track_tool(p, rot_now, dt);
                         c.over_since = if push > threshold {
                             c.over_since.or(Some(t_s))
                         } else {
                             None
                         };
-                        if c.over_since.is_some_and(|t0| t_s - t0 >= CONTACT_CONFIRM_S) {
+                        // (a clear hit, twice the threshold, needs no confirmation)
+                        if c.over_since.is_some_and(|t0| t_s - t0 >= CONTACT_CONFIRM_S)
+                            || push > 2.0 * threshold
+                        {
                             log::info!("contact: {push:.1} N after {:.0} mm", travel * 1e3);
                             // hold the tool where it touched, push with the force target
                             let (p_now, _) = self
                                 .tool_pose(&self.measured.clone())
                                 .unwrap_or((p, Matrix3::identity()));
-                            self.track_tool(p_now, c.rotation, dt);
+                            c.p_hold = corr.inverse_transform_point(&p_now.into()).coords;
+                            self.track_tool(p_now, rot_now, dt);
                             self.force = Some(ForceSetpoint {
                                 force_n: c.force_n,
-                                direction: c.direction,
+                                direction: d_now,
                             });
                             c.phase = ContactPhase::Push {
                                 since: t_s,
@@ -1185,8 +1227,12 @@ impl Executive {
                         settled,
                         reported,
                     } => {
-                        self.tool_ref.velocity_m_s = Vector3::zeros();
-                        self.qd_ref = JointVec::zeros(self.n);
+                        // the touch point and the direction stay put in the world
+                        let p = corr.transform_point(&c.p_hold.into()).coords;
+                        self.track_tool(p, rot_now, dt);
+                        if let Some(f) = &mut self.force {
+                            f.direction = d_now;
+                        }
                         let ok = (push - c.force_n).abs() <= (0.15 * c.force_n).max(1.0);
                         let settled = if ok { settled.or(Some(t_s)) } else { None };
                         let mut reported = reported;
@@ -1728,6 +1774,34 @@ mod tests {
         r.step(0.01);
         assert!(r.order.setpoint.force.is_none());
         assert_eq!(r.exec.state(), ArmState::Hold);
+    }
+
+    #[test]
+    fn a_contact_task_stays_put_in_the_world_while_the_vehicle_moves() {
+        let mut r = enabled(ControllerKind::Smc);
+        r.vehicle.position_ned = Some(Vector3::new(0.0, 0.0, 5.0));
+        r.vehicle.attitude_stamp = Some(std::time::Instant::now());
+        r.step(0.01);
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        r.ask(2, contact(10.0));
+        r.run(0.2); // 10 mm along base x, the vehicle still
+        let p1 = r.order.setpoint.tool.unwrap().position_m;
+        // the vehicle surges 30 mm forward (north, its body = the base frame here): the
+        // reference moves 30 mm back in the base frame, the approach goes on in the world
+        r.vehicle.position_ned = Some(Vector3::new(0.03, 0.0, 5.0));
+        r.run(0.2);
+        let p2 = r.order.setpoint.tool.unwrap().position_m;
+        assert!(((p1 - p0).x - 0.01).abs() < 1.5e-3, "{}", p1 - p0);
+        assert!(((p2 - p1).x - (0.01 - 0.03)).abs() < 1.5e-3, "{}", p2 - p1);
+        // in contact, the touch point is held in the world too
+        r.force = Some(Vector3::new(-10.0, 0.0, 0.0));
+        r.run(0.3);
+        assert!(r.order.setpoint.force.is_some());
+        let held = r.order.setpoint.tool.unwrap().position_m;
+        r.vehicle.position_ned = Some(Vector3::new(0.05, 0.0, 5.0));
+        r.run(0.05);
+        let moved = r.order.setpoint.tool.unwrap().position_m;
+        assert!(((moved - held).x + 0.02).abs() < 1e-3, "{}", moved - held);
     }
 
     #[test]

@@ -16,7 +16,7 @@ use std::time::Duration;
 use tokio::sync::watch;
 
 use crate::arm::{ArmBus, BusError, Driver};
-use crate::config::{to_model, Config};
+use crate::config::{to_model, Config, Transport};
 use crate::control::{
     AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, Setpoint,
 };
@@ -30,7 +30,8 @@ use crate::model::{Model, ModelError, ModelParams};
 use super::blackbox::{write_csv, BlackBox, CycleRecord};
 use super::clock::MonotonicClock;
 use super::cycle::{
-    probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats,
+    probe_bus_period, run, tool_wrench_from_sensor, Command, Commander, Cycle, CycleConfig,
+    CycleReport, CycleStats,
 };
 use super::executive::{fault_bits, ExecConfig, Executive, Observed, Order};
 use super::notify::Notifier;
@@ -130,6 +131,61 @@ struct Operator {
     /// The last 10 s of cycles at 200 Hz, written to `log_dir` when a fault fires.
     blackbox: BlackBox<2000>,
     log_dir: Option<PathBuf>,
+    /// The wrist sensor, when the law uses it: its frame in the tool frame, the tare (taken
+    /// on the first reading, in free space, and on TARE), the latest reading at the tool.
+    sensor: Option<SensorPath>,
+}
+
+/// The wrist force/torque sensor's reading turned into the wrench at the tool point.
+struct SensorPath {
+    model: Model,
+    ws: crate::model::Workspace,
+    t_tool_sensor: nalgebra::Isometry3<f64>,
+    tare: Option<crate::arm::Wrench>,
+    tare_next: bool,
+    wrench: Option<crate::control::ToolWrench>,
+    logged: u32,
+}
+
+impl SensorPath {
+    fn update(&mut self, q: &JointVec, reading: Option<&crate::arm::Wrench>) {
+        self.wrench = None;
+        let Some(r) = reading else { return };
+        // a reading older than 50 ms is not used
+        if r.stamp
+            .is_none_or(|s| s.elapsed() > Duration::from_millis(50))
+        {
+            return;
+        }
+        if self.tare_next {
+            log::info!(
+                "force/torque sensor tared at [{:.2}, {:.2}, {:.2}] N",
+                r.force_n[0],
+                r.force_n[1],
+                r.force_n[2]
+            );
+            self.tare = Some(*r);
+            self.tare_next = false;
+        }
+        if let Ok(pose) = self.model.forward_kinematics(q, &mut self.ws) {
+            let w = tool_wrench_from_sensor(
+                r,
+                self.tare.as_ref(),
+                &pose.isometry(),
+                &self.t_tool_sensor,
+            );
+            self.logged = self.logged.wrapping_add(1);
+            if self.logged % 200 == 0 {
+                log::debug!(
+                    "F/T {:?} -> tool {:?} (q {:?})",
+                    r.force_n,
+                    w.force_n,
+                    &q[..]
+                );
+            }
+            self.wrench = Some(w);
+        }
+    }
 }
 
 impl Operator {
@@ -184,8 +240,14 @@ impl Commander<AnyController> for Operator {
         cmd.setpoint = self.order.setpoint;
         cmd.jaw = self.order.jaw;
         cmd.vehicle = self.order.vehicle;
+        cmd.sensor_wrench = self.sensor.as_ref().and_then(|s| s.wrench);
         if self.exec.take_tare_request() {
-            log::info!("tare: the observer tares its offset by itself while out of contact");
+            match &mut self.sensor {
+                Some(s) => s.tare_next = true,
+                None => {
+                    log::info!("tare: the observer tares its offset by itself while out of contact")
+                }
+            }
         }
         true
     }
@@ -222,6 +284,9 @@ impl Commander<AnyController> for Operator {
             Fault::DeviceFlags { .. } => fault_bits::DEVICE,
             Fault::LinkLost | Fault::Stale => fault_bits::BUS_TIMEOUT,
         });
+        if let Some(s) = &mut self.sensor {
+            s.update(&self.q, report.force_torque);
+        }
         self.force_estimate = report.output.force_estimate_n;
         self.force_source = report.output.force_source.map(wrench_source);
         self.period_s = report.period_s;
@@ -339,17 +404,35 @@ fn cycle_thread(
         let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3)
             .map_err(|e| ProgramError::Other(format!("{}: {e}", cfg.arm_file.display())))?;
         let model = Model::new(&params)?;
+        let sensor_model = Model::new(&params)?;
         let mut state = ArmState::default();
         bus.read_state(&mut state).await.map_err(bus_err)?;
         let (mut q0, mut qd, mut ia) = (JointVec::zeros(n), JointVec::zeros(n), JointVec::zeros(n));
         map.model_state(&state, &mut q0, &mut qd, &mut ia);
         let limits = map.model_limits();
+        // the wrist sensor when the driver reads it with every cycle (BPL over UDP with
+        // force_torque); else the sensorless momentum observer
+        let use_sensor = cfg.bus.force_torque && bus.latest_force_torque().is_some();
+        let use_sensor =
+            use_sensor || (cfg.bus.force_torque && cfg.bus.transport == Transport::Udp);
         let inputs = LawInputs {
             params: params.clone(),
             period_s,
             limits,
-            force: ForceConfig::default(),
+            force: if use_sensor {
+                ForceConfig::with_source(ForceSource::Sensor)
+            } else {
+                ForceConfig::default()
+            },
         };
+        log::info!(
+            "contact force: {}",
+            if use_sensor {
+                "the wrist force/torque sensor, every cycle"
+            } else {
+                "the momentum observer (sensorless)"
+            }
+        );
         let kind =
             LinkKind::from_number(rt.params.borrow().get("CTRL_KIND")).unwrap_or(LinkKind::Smc);
         let law = inputs
@@ -413,6 +496,20 @@ fn cycle_thread(
             ready_sent: false,
             blackbox: BlackBox::new(),
             log_dir: cfg.runtime.log_dir.clone(),
+            sensor: if use_sensor {
+                let o = cfg.bus.force_torque_origin_tool_m;
+                Some(SensorPath {
+                    ws: sensor_model.workspace(),
+                    model: sensor_model,
+                    t_tool_sensor: nalgebra::Isometry3::translation(o[0], o[1], o[2]),
+                    tare: None,
+                    tare_next: true,
+                    wrench: None,
+                    logged: 0,
+                })
+            } else {
+                None
+            },
         };
         let clock = MonotonicClock::new();
         let stats = run(&mut cycle, &mut bus, &clock, period_s, &mut operator).await;
