@@ -472,7 +472,8 @@ async fn run_controller(
     let description = law.description.clone();
     let t_tool_sensor = sensor_in_tool(scn);
     let mut supervisor = SupervisorConfig::default();
-    let streamed_ft = bus.latest_force_torque().is_some() || (opts.udp && bus_cfg.force_torque);
+    // over UDP the driver asks the sensor in every cycle's datagram
+    let streamed_ft = opts.udp && bus_cfg.force_torque;
     if opts.force_source == ForceSource::Sensor && t_tool_sensor.is_some() && !streamed_ft {
         // the driver reads the sensor with the devices' health: poll it every cycle
         supervisor.health_poll_s = period.as_secs_f64();

@@ -52,14 +52,15 @@ fn run_demo(args: &[&str], dir: &std::path::Path) -> (String, String, serde_json
 fn demo_runs_the_contact_scenario_through_the_real_protocols() {
     let dir = std::env::temp_dir().join(format!("mavarm-demo-{}", std::process::id()));
     let (stdout, _, rep) = run_demo(&["--seconds", "6"], &dir);
-    // it says what controller ran (the default: smc), and that it reached the arm over the pty
+    // it says what controller ran (the default: smc), and that it reached the Bravo over
+    // UDP (BPL datagrams, its Ethernet port: the default for this arm)
     assert!(
         stdout.contains("controller: smc (force estimate asked for: "),
         "{stdout}"
     );
     assert!(
-        stdout.contains("controller: 7 devices"),
-        "identify over BPL: {stdout}"
+        stdout.contains("controller: 7 devices on udp://127.0.0.1:"),
+        "identify over BPL in UDP: {stdout}"
     );
     let attitude: u64 = stdout
         .split("cycles at")
@@ -113,7 +114,16 @@ fn count_before(text: &str, suffix: &str) -> u64 {
 #[test]
 fn demo_puts_the_arm_in_its_safe_mode_on_every_fault_and_recovers() {
     let dir = std::env::temp_dir().join(format!("mavarm-demo-faults-{}", std::process::id()));
-    let (stdout, stderr, rep) = run_demo(&["--scenario", "sitl/scenarios/faults.toml"], &dir);
+    // the faults are the serial wire's (an unplugged port among them): the pty, not UDP
+    let (stdout, stderr, rep) = run_demo(
+        &[
+            "--scenario",
+            "sitl/scenarios/faults.toml",
+            "--transport",
+            "serial",
+        ],
+        &dir,
+    );
     assert_eq!(rep["scenario"], "faults");
     // Each of the four faults of faults.toml is seen and answered with the safe mode:
     // device 4 silent (stale joints), the port unplugged (the link), joint E stalled

@@ -114,7 +114,6 @@ struct Operator {
     law: LawInputs,
     order: Order,
     // the last cycle, as observed
-    t_last: f64,
     fresh: bool,
     q: JointVec,
     qd: JointVec,
@@ -235,7 +234,6 @@ impl Commander<AnyController> for Operator {
                 .update(&obs, &vehicle, age, &mut self.order, &mut emit);
         }
         self.rt.telemetry.send_replace(*self.exec.telemetry());
-        let _ = self.t_last;
         cmd.active = self.order.active;
         cmd.setpoint = self.order.setpoint;
         cmd.jaw = self.order.jaw;
@@ -273,7 +271,6 @@ impl Commander<AnyController> for Operator {
 
     fn observe(&mut self, t_s: f64, report: &CycleReport<'_>) {
         let st = report.step;
-        self.t_last = t_s;
         self.fresh = st.link_ok && st.fresh;
         if self.fresh {
             self.q = *report.q;
@@ -412,9 +409,7 @@ fn cycle_thread(
         let limits = map.model_limits();
         // the wrist sensor when the driver reads it with every cycle (BPL over UDP with
         // force_torque); else the sensorless momentum observer
-        let use_sensor = cfg.bus.force_torque && bus.latest_force_torque().is_some();
-        let use_sensor =
-            use_sensor || (cfg.bus.force_torque && cfg.bus.transport == Transport::Udp);
+        let use_sensor = cfg.bus.force_torque && cfg.bus.transport == Transport::Udp;
         let inputs = LawInputs {
             params: params.clone(),
             period_s,
@@ -480,7 +475,6 @@ fn cycle_thread(
                 jaw: JointCommand::None,
                 vehicle: VehicleMotion::default(),
             },
-            t_last: 0.0,
             fresh: true,
             q: q0,
             qd: JointVec::zeros(n),
