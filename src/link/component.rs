@@ -164,6 +164,8 @@ pub struct ComponentCounters {
 }
 
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+/// How long a state a forwarded request leads to is assumed before the telemetry shows it.
+const ASSUME_FOR: Duration = Duration::from_secs(1);
 /// How often the stream requests to the autopilot are renewed.
 const RENEW_STREAMS: Duration = Duration::from_secs(10);
 const TEXT_BURST: f64 = 5.0;
@@ -191,6 +193,9 @@ pub struct Component {
     last_pilot_input: Option<Instant>,
     last_gcs_heartbeat: Option<Instant>,
     next_stream_request: Option<Instant>,
+    /// A state a forwarded request leads to, the telemetry's state when it was sent, and when:
+    /// used to judge what follows until the telemetry moves on (at most ASSUME_FOR).
+    assumed: Option<(ArmState, ArmState, Instant)>,
     pub counters: ComponentCounters,
 }
 
@@ -254,6 +259,7 @@ impl Component {
             last_pilot_input: None,
             last_gcs_heartbeat: None,
             next_stream_request: None,
+            assumed: None,
             counters: ComponentCounters::default(),
         };
         for w in &warnings {
@@ -265,6 +271,23 @@ impl Component {
 
     pub fn params(&self) -> &ParamStore {
         &self.params
+    }
+
+    /// The arm's state for judging a request: the runtime's, or the one a request just
+    /// forwarded leads to while the runtime has not published it yet.
+    fn state(&mut self, now: Instant) -> ArmState {
+        let published = self.side.telemetry.borrow().state;
+        match self.assumed {
+            Some((s, before, t))
+                if published == before && now.saturating_duration_since(t) < ASSUME_FOR =>
+            {
+                s
+            }
+            _ => {
+                self.assumed = None;
+                published
+            }
+        }
     }
 
     pub fn config(&self) -> &ComponentConfig {
@@ -761,8 +784,8 @@ impl Component {
 
     /// A streamed setpoint to the runtime: dropped (and counted) when the arm is not enabled
     /// or the queue is full; no COMMAND_ACK (it is not a command).
-    fn stream_intent(&mut self, intent: Intent, _now: Instant) {
-        let state = self.side.telemetry.borrow().state;
+    fn stream_intent(&mut self, intent: Intent, now: Instant) {
+        let state = self.state(now);
         if forbidden(&intent, state).is_some() {
             self.counters.setpoints_rejected += 1;
             return;
@@ -911,7 +934,7 @@ impl Component {
         }
         self.counters.commands += 1;
         let p = cmd.p;
-        let state = self.side.telemetry.borrow().state;
+        let state = self.state(now);
         let bad = |s: &mut Self, why: &str| {
             s.refuse(
                 link,
@@ -1092,6 +1115,12 @@ impl Component {
         }
         let ticket = self.next_ticket;
         let long = intent.is_long();
+        let assumed_next = match &intent {
+            Intent::Enable(true) if state == ArmState::Standby => Some(ArmState::Hold),
+            Intent::Enable(false) if state.enabled() => Some(ArmState::Standby),
+            Intent::ProtectiveStop => Some(ArmState::Fault),
+            _ => None,
+        };
         match self.side.requests.try_send(Request { ticket, intent }) {
             Ok(()) => {}
             Err(mpsc::error::TrySendError::Full(_)) => {
@@ -1116,6 +1145,12 @@ impl Component {
             }
         }
         self.next_ticket += 1;
+        // the state this request puts the arm in, for the commands that follow it before the
+        // runtime's telemetry says so (a script that enables and at once sends a move)
+        self.assumed = match (&assumed_next, self.side.telemetry.borrow().state) {
+            (Some(s), now_state) if *s != now_state => Some((*s, now_state, now)),
+            _ => self.assumed,
+        };
         match command {
             C::MAV_CMD_WAYPOINT_USER_5 => {
                 self.teleop = p[0] == 1.0;
@@ -1582,6 +1617,56 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn a_command_right_after_enable_is_judged_as_enabled() {
+        let (mut c, mut r, t0) = setup();
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Standby,
+            ..Default::default()
+        });
+        let mv = long(
+            MavCmd::MAV_CMD_SPATIAL_USER_1,
+            [0.0, f32::NAN, f32::NAN, f32::NAN, 0.3, 0.0, 0.1],
+        );
+        c.handle(
+            0,
+            long(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0., 0., 0., 0., 0., 0.],
+            ),
+            t0,
+        );
+        // the runtime has not published HOLD yet: the move is still taken, after the enable
+        c.handle(0, mv.clone(), t0 + Duration::from_millis(5));
+        let a = acks(c.take_outgoing());
+        assert_eq!(
+            a.last(),
+            Some(&(
+                MavCmd::MAV_CMD_SPATIAL_USER_1,
+                MavResult::MAV_RESULT_IN_PROGRESS,
+                0
+            )),
+            "{a:?}"
+        );
+        let got: Vec<_> = std::iter::from_fn(|| r.requests.try_recv().ok())
+            .map(|q| q.intent)
+            .collect();
+        assert!(
+            matches!(got[..], [Intent::Enable(true), Intent::MoveTool { .. }]),
+            "{got:?}"
+        );
+        // but not for ever: a runtime that never enables gets the move refused again
+        c.handle(0, mv, t0 + Duration::from_secs(2));
+        assert_eq!(
+            acks(c.take_outgoing()).last(),
+            Some(&(
+                MavCmd::MAV_CMD_SPATIAL_USER_1,
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                0
+            ))
+        );
     }
 
     #[test]
