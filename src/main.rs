@@ -158,7 +158,10 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
             }
             let _ = stop_tx.send(true);
         });
-        let out = run_program(&cfg, RunOptions { hold_on_start }, stop_rx).await;
+        let out = run_program(&cfg, RunOptions {
+                hold_on_start,
+                ..RunOptions::default()
+            }, stop_rx).await;
         signals.abort();
         match out {
             Ok(s) => {

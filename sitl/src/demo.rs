@@ -1,35 +1,37 @@
-//! `mavarm-sitl demo`: the simulated vehicle + arm and a controller that reaches them only
-//! through the arm's serial protocol (the library's driver on the pty) and MAVLink (the
-//! library's vehicle link through the hub), for a whole scenario, then the report.
+//! `mavarm-sitl demo`: the simulated vehicle + arm and mavarm's runtime, the one `mavarm run`
+//! is ([`mavarm::runtime::program::run_program`], in this process, on the plant's clock), for a
+//! whole scenario, then the report.
 //!
-//! The controller is the library's: mavarm's runtime cycle ([`mavarm::runtime::run`]) with its
-//! supervisor, driving one of the library's control laws (chosen by name through
-//! [`make_controller`]) through the library's driver. The simulator only plays the world and, as
-//! a ground station would, tells the controller each phase's targets: the joint targets (by the
-//! library's IK), the tool target in the base frame, the contact-force target along the wall's
-//! normal, and the wrist force/torque sensor's reading moved to the tool point.
-//! `--compare` ([`compare`]) runs every available law on the same scenario and seed.
+//! The runtime reaches the world only as it reaches a real one: the arm through its protocol
+//! (the library's driver on the pty or over UDP) and the vehicle and the operator through
+//! MAVLink (its component on the hub). The scenario is played by a ground station on the hub
+//! ([`crate::gcs`]): commands with their acknowledgements and streamed setpoints. The
+//! simulator keeps the truth for the report. `--compare` ([`compare`]) runs every available
+//! law on the same scenario and seed.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use nalgebra::{Isometry3, Translation3, Vector3};
+use std::sync::Arc;
+
+use nalgebra::Vector3;
 use tokio::sync::watch;
 
-use mavarm::arm::{ArmBus, Driver, Wrench};
-use mavarm::config::{to_model, ArmFile, JointMap, SupervisorConfig};
-use mavarm::control::{ControlError, ForceSource, Setpoint, ToolWrench};
-use mavarm::joints::{ArmMode, JointCommand, JointLimits, JointVec};
-use mavarm::link::vehicle::{LinkIdentity, VehicleLink, VehicleMotion};
-use mavarm::model::{Model, ModelParams, Workspace};
-use mavarm::runtime::{
-    tool_wrench_from_sensor, Command, Commander, Cycle, CycleConfig, CycleReport,
+use mavarm::config::{
+    to_model, ArmFile, Config, ForceSourceChoice, JointMap, MavlinkConfig, ModelConfig,
+    RuntimeConfig, SupervisorConfig, WaterConfig,
 };
+use mavarm::control::{ControlError, ForceSource};
+use mavarm::joints::JointLimits;
+use mavarm::model::{Model, ModelParams};
+use mavarm::runtime::program::{run_program, RunOptions};
+use mavarm::runtime::Clock;
 
+use crate::gcs::GcsConfig;
 use crate::hub::HubConfig;
 use crate::report::{self, RunMeta};
 use crate::scenario::Scenario;
-use crate::system::{ControllerNote, SimSystem, SystemOptions};
+use crate::system::{SimSystem, SystemOptions};
 use crate::targets::PhaseTracker;
 
 /// The control laws the demo can run, by the names the CLI and the reports use.
@@ -129,22 +131,7 @@ pub fn make_controller(
         force: mavarm::control::ForceConfig::with_source(spec.force_source),
     };
     let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
-    let description = match kind {
-        ControllerKind::Smc => format!(
-            "smc (the seed's parallel position/force sliding-mode law in operational space, \
-             force from the {})",
-            spec.force_source.as_str()
-        ),
-        ControllerKind::Impedance => format!(
-            "impedance (operational-space impedance, force from the {})",
-            spec.force_source.as_str()
-        ),
-        ControllerKind::Ctpd => "ctpd (computed torque with joint PD; no force estimate)".into(),
-        ControllerKind::JointPd => "jointpd (mavarm's joint-space PD hold with gravity and \
-                                    buoyancy compensation, gains for the cycle period; no force \
-                                    estimate)"
-            .into(),
-    };
+    let description = law_description(kind, spec.force_source);
     let _ = spec.model;
     Ok(ChosenLaw { law, description })
 }
@@ -226,141 +213,6 @@ pub struct CycleStats {
 
 /// The base pose in the scenario's world as the controller reconstructs it from MAVLink:
 /// LOCAL_POSITION_NED and ATTITUDE, the mount, and the world origin it was told.
-fn base_pose_from_link(
-    vm: &VehicleMotion,
-    t_body_base: &Isometry3<f64>,
-    world_origin_ned: &Vector3<f64>,
-) -> Isometry3<f64> {
-    let p = vm.position_ned.unwrap_or(*world_origin_ned) - world_origin_ned;
-    Isometry3::from_parts(Translation3::from(p), vm.q_ned_body) * t_body_base
-}
-
-/// The scenario as a ground station would command it: each cycle's joint targets from the
-/// phase tracker, the vehicle's motion from the link; the controller's note for the report and
-/// the progress line.
-struct ScenarioCommander<'a> {
-    sys: &'a SimSystem,
-    tracker: PhaseTracker,
-    vm_rx: watch::Receiver<VehicleMotion>,
-    t_body_base: Isometry3<f64>,
-    origin: Vector3<f64>,
-    end_s: f64,
-    phase: usize,
-    target: crate::targets::Target,
-    error: Option<mavarm::model::ModelError>,
-    progress_every_s: f64,
-    next_progress: f64,
-    started: Instant,
-    cycles: u64,
-    /// For the sensor's transform: the forward kinematics at the measured joints.
-    ws: Workspace,
-    t_tool_sensor: Option<Isometry3<f64>>,
-    tare_enabled: bool,
-    tare: Option<Wrench>,
-    sensor_wrench: Option<ToolWrench>,
-    /// A sensor reading older than this is not used, s.
-    sensor_max_age_s: f64,
-}
-
-impl ScenarioCommander<'_> {
-    /// The sensor's latest reading at the tool point, base frame (the tare taken on the first).
-    fn sensor_at_tool(&mut self, q: &JointVec, ft: Option<&Wrench>) -> Option<ToolWrench> {
-        let t_tool_sensor = self.t_tool_sensor?;
-        let ft = ft?;
-        let fresh = ft
-            .stamp
-            .is_some_and(|s| s.elapsed().as_secs_f64() <= self.sensor_max_age_s);
-        if !fresh {
-            return None;
-        }
-        if self.tare_enabled && self.tare.is_none() {
-            self.tare = Some(*ft);
-        }
-        let pose = self
-            .tracker
-            .model()
-            .forward_kinematics(&q[..], &mut self.ws)
-            .ok()?;
-        let t_base_tool = Isometry3::from_parts(
-            Translation3::from(pose.translation),
-            nalgebra::UnitQuaternion::from_rotation_matrix(
-                &nalgebra::Rotation3::from_matrix_unchecked(pose.rotation),
-            ),
-        );
-        Some(tool_wrench_from_sensor(
-            ft,
-            self.tare.as_ref(),
-            &t_base_tool,
-            &t_tool_sensor,
-        ))
-    }
-}
-
-impl<C> Commander<C> for ScenarioCommander<'_> {
-    fn command(&mut self, t_s: f64, cmd: &mut Command) -> bool {
-        if t_s >= self.end_s {
-            return false;
-        }
-        let vm = *self.vm_rx.borrow();
-        let t_wb = base_pose_from_link(&vm, &self.t_body_base, &self.origin);
-        match self.tracker.update(&self.sys.scenario, t_s, &t_wb) {
-            Ok(target) => self.target = target,
-            Err(e) => {
-                self.error = Some(e);
-                return false;
-            }
-        }
-        let n = self.tracker.model().dof();
-        self.phase = self.target.phase;
-        cmd.setpoint = Setpoint {
-            tool: self.target.tool,
-            force: self.target.force,
-            ..Setpoint::hold(JointVec::from_array(&self.target.q_rad, n))
-        };
-        cmd.sensor_wrench = self.sensor_wrench;
-        cmd.jaw = self
-            .target
-            .jaw_m
-            .map(JointCommand::Position)
-            .unwrap_or(JointCommand::None);
-        cmd.vehicle = vm;
-        true
-    }
-
-    fn observe(&mut self, t_s: f64, report: &CycleReport<'_>) {
-        self.cycles = report.stats.cycles;
-        self.sensor_wrench = self.sensor_at_tool(report.q, report.force_torque);
-        let estimate = normal_force_estimate(
-            report.output.force_estimate_n.as_ref(),
-            self.target.force.as_ref(),
-        );
-        {
-            let mut note = match self.sys.note.lock() {
-                Ok(g) => g,
-                Err(p) => p.into_inner(),
-            };
-            *note = ControllerNote {
-                q_target_rad: self.target.q_rad,
-                tool_target_m: self.target.tool_m.map(Into::into),
-                force_estimate_n: estimate,
-                force_source: report.output.force_source,
-                cycle_period_s: (report.period_s > 0.0).then_some(report.period_s),
-            };
-        }
-        if self.progress_every_s > 0.0 && t_s >= self.next_progress {
-            self.next_progress += self.progress_every_s;
-            let wall = self.started.elapsed().as_secs_f64();
-            println!(
-                "t = {t_s:6.1} s / {:.1} s  phase {:<10}  cycle {:5.1} Hz  real-time factor {:.2}",
-                self.end_s,
-                self.sys.scenario.phase[self.phase].name,
-                self.cycles as f64 / wall.max(1e-9),
-                self.sys.clock.real_time_factor(),
-            );
-        }
-    }
-}
-
 /// The estimate as the report scores it against the true normal force: the push along the
 /// force set-point's direction (the estimate is the force ON the tool, so its opposite), or its
 /// magnitude without a set-point.
@@ -376,22 +228,16 @@ pub fn normal_force_estimate(
     v.is_finite().then_some(v)
 }
 
-/// The wrist sensor's frame in the tool frame, if the scenario fits the sensor.
-fn sensor_in_tool(scn: &Scenario) -> Option<Isometry3<f64>> {
-    scn.sensors.force_torque_spec().map(|s| s.t_tool_sensor)
-}
-
-/// Run mavarm's runtime cycle with the chosen law against the system until `end_s`
-/// (simulated time). Returns the stats and the report's description of the law.
-async fn run_controller(
+/// The configuration `mavarm run` would read for this simulated system: the scenario's arm,
+/// its bus (the pty, or the Ethernet port over UDP), the hub's TCP server as the MAVLink
+/// connection, the scenario's rate, and the flight recorder next to the report.
+fn runtime_config(
     sys: &SimSystem,
-    end_s: f64,
     mavlink_address: &str,
     opts: &DemoOptions,
-) -> Result<(CycleStats, String), DemoError> {
+) -> Result<Config, DemoError> {
     let scn = &sys.scenario;
-    let arm: &ArmFile = &sys.arm_file;
-    let mut bus_cfg = if opts.udp {
+    let mut bus = if opts.udp {
         sys.bus_config_udp().ok_or_else(|| {
             DemoError::Other("--transport udp: only a BPL arm answers over UDP".into())
         })?
@@ -399,139 +245,149 @@ async fn run_controller(
         sys.bus_config()
     };
     if opts.reverse_bus {
-        bus_cfg.joints.reverse();
+        bus.joints.reverse();
     }
-    let map = JointMap::resolve(arm, &bus_cfg, std::path::Path::new(&arm.name))
-        .map_err(|e| DemoError::Other(format!("the controller's bus config: {e}")))?;
-    let mut bus = Driver::open(&bus_cfg).await?;
-    let infos = bus.identify().await?;
-    println!(
-        "controller: {} devices on {} ({:?}): {}",
-        infos.len(),
-        bus_cfg.endpoint(),
-        bus_cfg.protocol,
-        infos
-            .iter()
-            .map(|d| format!("{}={}", d.joint, d.device_id))
-            .collect::<Vec<_>>()
-            .join(" ")
-    );
-    bus.set_mode(ArmMode::Enabled).await?;
-
-    let (vm_tx, vm_rx) = watch::channel(VehicleMotion::default());
-    let (stop_tx, stop_rx) = watch::channel(false);
-    let link = VehicleLink::connect(mavlink_address, LinkIdentity::default()).await?;
-    let link_task = tokio::spawn(link.run(vm_tx, stop_rx));
-    // Do not act before the vehicle's attitude and position are known: world-frame targets
-    // and the gravity direction come from them.
-    let mut vm_wait = vm_rx.clone();
-    let ready = tokio::time::timeout(
-        Duration::from_secs(10),
-        vm_wait.wait_for(|m| m.attitude_stamp.is_some() && m.position_ned.is_some()),
-    )
-    .await
-    .is_ok_and(|r| r.is_ok());
-    if !ready {
-        return Err(DemoError::Other(format!(
-            "no ATTITUDE and LOCAL_POSITION_NED from the autopilot on {mavlink_address} within 10 s"
-        )));
-    }
-
-    let model = Model::new(&sys.setup.nominal)?;
-    let limits = map.model_limits();
-    let n = map.dof();
-    let tracker = PhaseTracker::new(scn, model, limits[..n].to_vec())?;
-    let t_body_base = to_model::mount_pose(arm);
-    let origin = sys.base.world_origin_ned();
-
-    // The configured rate, unless the bus cannot carry it.
-    let mut period = Duration::from_secs_f64(1.0 / scn.controller_rate_hz.max(1.0));
-    let probe = mavarm::runtime::probe_bus_period(&mut bus, map.bus_len()).await?;
-    let bus_period = probe.mul_f64(1.15);
-    if bus_period > period {
-        println!(
-            "controller: the bus carries a cycle every {:.1} ms: running at {:.1} Hz instead of {:.0} Hz",
-            probe.as_secs_f64() * 1e3,
-            1.0 / bus_period.as_secs_f64(),
-            scn.controller_rate_hz
-        );
-        period = bus_period;
-    }
-    let q_ref = &scn.initial.joint_positions_rad;
-    let law = make_controller(
-        opts.controller,
-        &ControllerSpec {
-            params: &sys.setup.nominal,
-            model: tracker.model(),
-            q_ref,
-            limits: &limits[..n],
-            period_s: period.as_secs_f64(),
-            force_source: opts.force_source,
-        },
-    )?;
-    let description = law.description.clone();
-    let t_tool_sensor = sensor_in_tool(scn);
-    let mut supervisor = SupervisorConfig::default();
-    // over UDP the driver asks the sensor in every cycle's datagram
-    let streamed_ft = opts.udp && bus_cfg.force_torque;
-    if opts.force_source == ForceSource::Sensor && t_tool_sensor.is_some() && !streamed_ft {
-        // the driver reads the sensor with the devices' health: poll it every cycle
-        supervisor.health_poll_s = period.as_secs_f64();
-        println!("controller: the F/T sensor is polled every cycle (with the devices' health)");
-    }
-    let sensor_max_age_s = 3.0 * supervisor.health_poll_s.max(period.as_secs_f64()) + 0.05;
-    let mut cycle = Cycle::new(
-        map,
-        law.law,
-        CycleConfig {
-            safe_mode: bus_cfg.safe_mode,
-            supervisor,
-            t_body_base,
-        },
-    );
-    let q0 = JointVec::from_slice(&q_ref[..n.min(q_ref.len())]).unwrap_or(JointVec::zeros(n));
-    let started = Instant::now();
-    let mut commander = ScenarioCommander {
-        sys,
-        target: crate::targets::Target::hold(*q0.as_array()),
-        ws: tracker.model().workspace(),
-        t_tool_sensor,
-        tare_enabled: opts.tare,
-        tare: None,
-        sensor_wrench: None,
-        sensor_max_age_s,
-        tracker,
-        vm_rx: vm_rx.clone(),
-        t_body_base,
-        origin,
-        end_s,
-        phase: 0,
-        error: None,
-        progress_every_s: opts.progress_every_s,
-        next_progress: opts.progress_every_s,
-        started,
-        cycles: 0,
+    let force_source = match opts.force_source {
+        ForceSource::Sensor if !(opts.udp && bus.force_torque) => {
+            return Err(DemoError::Other(
+                "--force-source sensor: the runtime reads the wrist sensor with every cycle \
+                 over UDP only (--transport udp)"
+                    .into(),
+            ))
+        }
+        ForceSource::Sensor => ForceSourceChoice::Sensor,
+        ForceSource::Observer => ForceSourceChoice::Observer,
+        ForceSource::Residual => ForceSourceChoice::Residual,
     };
-    let cycle_stats = mavarm::runtime::run(
-        &mut cycle,
-        &mut bus,
-        &*sys.clock,
-        period.as_secs_f64(),
-        &mut commander,
-    )
-    .await;
-    if let Some(e) = commander.error.take() {
-        return Err(e.into());
-    }
-    let stats = CycleStats {
-        cycle: cycle_stats,
-        rate_hz: cycle_stats.cycles as f64 / started.elapsed().as_secs_f64().max(1e-9),
-        reconnects: bus.stats().reconnects,
-        attitude_messages: vm_rx.borrow().attitude_count,
+    bus.force_torque &= force_source == ForceSourceChoice::Sensor;
+    let arm_path = PathBuf::from(format!("<the scenario's {} arm>", sys.arm_file.name));
+    let joint_map = JointMap::resolve(&sys.arm_file, &bus, &arm_path)
+        .map_err(|e| DemoError::Other(format!("the controller's bus config: {e}")))?;
+    Ok(Config {
+        file: PathBuf::from("<mavarm-sitl demo>"),
+        water: WaterConfig {
+            density_kg_m3: scn.water_density_kg_m3,
+        },
+        model: ModelConfig::default(),
+        supervisor: SupervisorConfig::default(),
+        mavlink: MavlinkConfig {
+            connections: vec![mavlink_address.to_owned()],
+            ..MavlinkConfig::default()
+        },
+        runtime: RuntimeConfig {
+            period_s: Some(1.0 / scn.controller_rate_hz.max(1.0)),
+            log_dir: opts.report_dir.clone(),
+            force_source,
+            ..RuntimeConfig::default()
+        },
+        bus,
+        arm_file: arm_path,
+        arm: sys.arm_file.clone(),
+        joint_map,
+    })
+}
+
+/// Run mavarm's runtime (the library's `mavarm run`, in this process, on the plant's clock)
+/// against the system until `end_s` (simulated time), the scenario played by a ground
+/// station over MAVLink. Returns the stats and the report's description of the law.
+async fn run_controller(
+    sys: &SimSystem,
+    end_s: f64,
+    mavlink_address: &str,
+    opts: &DemoOptions,
+) -> Result<(CycleStats, String), DemoError> {
+    let scn = &sys.scenario;
+    let cfg = runtime_config(sys, mavlink_address, opts)?;
+    let model = Model::new(&sys.setup.nominal)?;
+    let limits = cfg.joint_map.model_limits();
+    let n = cfg.joint_map.dof();
+    let tracker = PhaseTracker::new(scn, model, limits[..n].to_vec())?;
+    println!(
+        "controller: mavarm's runtime (as `mavarm run`), component {}/{} on {}, arm on {}",
+        cfg.mavlink.system_id,
+        cfg.mavlink.component_id,
+        mavlink_address,
+        cfg.bus.endpoint()
+    );
+    let description = law_description(opts.controller, opts.force_source);
+    let link_kind = mavarm::link::ControllerKind::from_number(match opts.controller {
+        ControllerKind::Smc => 0.0,
+        ControllerKind::Impedance => 1.0,
+        ControllerKind::Ctpd => 2.0,
+        ControllerKind::JointPd => 3.0,
+    })
+    .ok_or_else(|| DemoError::Other(format!("no MAVLink number for {}", opts.controller)))?;
+    let gcs_cfg = GcsConfig {
+        manipulator: (cfg.mavlink.system_id, cfg.mavlink.component_id),
+        controller: link_kind,
+        tare: opts.tare && opts.force_source == ForceSource::Sensor,
+        progress_every_s: opts.progress_every_s,
+        ..GcsConfig::default()
+    };
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let run_opts = RunOptions {
+        hold_on_start: false,
+        clock: Some(sys.clock.clone() as Arc<dyn Clock>),
+    };
+    let started = Instant::now();
+    let mut runtime = tokio::spawn(async move { run_program(&cfg, run_opts, stop_rx).await });
+    let played = tokio::select! {
+        r = crate::gcs::play(sys, end_s, &gcs_cfg, tracker) => r,
+        r = &mut runtime => {
+            let why = match r {
+                Ok(Ok(_)) => "stopped".to_owned(),
+                Ok(Err(e)) => e.to_string(),
+                Err(e) => e.to_string(),
+            };
+            return Err(DemoError::Other(format!("mavarm's runtime: {why}")));
+        }
     };
     let _ = stop_tx.send(true);
-    let _ = tokio::time::timeout(Duration::from_secs(2), link_task).await;
+    let summary = tokio::time::timeout(Duration::from_secs(10), runtime)
+        .await
+        .map_err(|_| DemoError::Other("mavarm's runtime did not stop within 10 s".into()))?
+        .map_err(|e| DemoError::Other(format!("mavarm's runtime: {e}")))?
+        .map_err(|e| DemoError::Other(format!("mavarm's runtime: {e}")))?;
+    let played = played?;
+    println!(
+        "gcs: {} setpoints and {} commands sent, {} refused{}, {} texts received",
+        played.setpoints_sent,
+        played.commands_sent,
+        played.refused.len(),
+        if played.refused.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", played.refused.join("; "))
+        },
+        played.texts.len()
+    );
+    let stats = CycleStats {
+        cycle: summary.stats,
+        rate_hz: summary.stats.cycles as f64 / started.elapsed().as_secs_f64().max(1e-9),
+        reconnects: summary.reconnects,
+        attitude_messages: summary.attitude_messages,
+    };
     Ok((stats, description))
+}
+
+/// What the report says of the law.
+fn law_description(kind: ControllerKind, source: ForceSource) -> String {
+    match kind {
+        ControllerKind::Smc => format!(
+            "smc (the seed's parallel position/force sliding-mode law in operational space, \
+             force from the {})",
+            source.as_str()
+        ),
+        ControllerKind::Impedance => format!(
+            "impedance (operational-space impedance, force from the {})",
+            source.as_str()
+        ),
+        ControllerKind::Ctpd => "ctpd (computed torque with joint PD; no force estimate)".into(),
+        ControllerKind::JointPd => "jointpd (mavarm's joint-space PD hold with gravity and \
+                                    buoyancy compensation, gains for the cycle period; no force \
+                                    estimate)"
+            .into(),
+    }
 }
 
 /// The whole demo: system, controller, report. Returns the report.

@@ -8,6 +8,7 @@ pub mod bpl_device;
 pub mod contact;
 pub mod demo;
 pub mod dxl_device;
+pub mod gcs;
 pub mod hub;
 pub mod io;
 pub mod plant;

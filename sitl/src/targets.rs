@@ -31,6 +31,19 @@ pub struct Target {
     /// The contact force to regulate in a phase with a force set-point: along the normal of
     /// the obstacle nearest the phase's target, pointing into it, base frame.
     pub force: Option<ForceSetpoint>,
+    /// The tool target as a ground station sends it: in the phase's frame, with its
+    /// orientation (when the phase gives one) and its path's velocity. `None` in joint-space
+    /// phases.
+    pub in_frame: Option<FrameTarget>,
+}
+
+/// A tool target in the phase's own frame (world NED about the scenario's origin, or base).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameTarget {
+    pub frame: ContactFrame,
+    pub position_m: Vector3<f64>,
+    pub rotation: Option<UnitQuaternion<f64>>,
+    pub velocity_m_s: Vector3<f64>,
 }
 
 impl Target {
@@ -43,6 +56,7 @@ impl Target {
             jaw_m: None,
             tool: None,
             force: None,
+            in_frame: None,
         }
     }
 }
@@ -208,6 +222,7 @@ impl PhaseTracker {
         let tau = t_s - self.starts.get(k).copied().unwrap_or(0.0);
         let mut tool = None;
         let mut tool_sp = None;
+        let mut in_frame = None;
         if let Some(jt) = &ph.joint_positions_rad {
             let s = min_jerk(tau / ph.move_time());
             for ((t, q0), j) in self.q_target[..n]
@@ -272,6 +287,14 @@ impl PhaseTracker {
                 }
                 _ => Vector3::zeros(),
             };
+            in_frame = Some(FrameTarget {
+                frame: ph.frame,
+                position_m: p,
+                rotation: r_goal.map(|r| {
+                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
+                }),
+                velocity_m_s: v,
+            });
             tool_sp = Some(ToolSetpoint {
                 velocity_m_s: vector_to_base(ph.frame, &v, t_world_base),
                 ..ToolSetpoint::at(
@@ -296,6 +319,7 @@ impl PhaseTracker {
             jaw_m: ph.jaw_position_m,
             tool: tool_sp,
             force,
+            in_frame,
         })
     }
 

@@ -51,17 +51,40 @@ fn run_demo(args: &[&str], dir: &std::path::Path) -> (String, String, serde_json
 #[test]
 fn demo_runs_the_contact_scenario_through_the_real_protocols() {
     let dir = std::env::temp_dir().join(format!("mavarm-demo-{}", std::process::id()));
-    let (stdout, _, rep) = run_demo(&["--seconds", "6"], &dir);
-    // it says what controller ran (the default: smc), and that it reached the Bravo over
-    // UDP (BPL datagrams, its Ethernet port: the default for this arm)
+    let (stdout, stderr, rep) = run_demo(&["--seconds", "6"], &dir);
+    // it says what controller ran (the default: smc), that mavarm's runtime reached the Bravo
+    // over UDP (BPL datagrams, its Ethernet port: the default for this arm), and that the
+    // scenario was commanded over MAVLink: the law selected and the arm enabled by commands
+    // (each acknowledged), the phases streamed as setpoints
     assert!(
         stdout.contains("controller: smc (force estimate asked for: "),
         "{stdout}"
     );
     assert!(
-        stdout.contains("controller: 7 devices on udp://127.0.0.1:"),
-        "identify over BPL in UDP: {stdout}"
+        stderr.contains("arm: 7 devices on udp://127.0.0.1:"),
+        "identify over BPL in UDP: {stderr}"
     );
+    assert!(
+        stdout.contains("gcs: arm enabled with the smc law"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("mavarm: arm STANDBY -> ACTIVE"), "{stdout}");
+    let sent: u64 = stdout
+        .lines()
+        .find(|l| l.starts_with("gcs: ") && l.contains(" setpoints and "))
+        .and_then(|l| l["gcs: ".len()..].split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no setpoint count in {stdout}"));
+    // 50 Hz over the ~5 s after start-up
+    assert!(sent > 150, "{sent} setpoints: {stdout}");
+    assert!(stdout.contains(" commands sent, 0 refused"), "{stdout}");
+    // the flight recorder wrote the run's MAVLink next to the report
+    let tlogs = std::fs::read_dir(&dir)
+        .expect("report dir")
+        .filter_map(Result::ok)
+        .filter(|e| e.path().extension().is_some_and(|x| x == "tlog"))
+        .count();
+    assert_eq!(tlogs, 1, "one .tlog in {}", dir.display());
     let attitude: u64 = stdout
         .split("cycles at")
         .nth(1)

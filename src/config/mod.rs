@@ -286,9 +286,15 @@ impl MavlinkConfig {
 #[serde(deny_unknown_fields)]
 pub struct RuntimeConfig {
     /// The control period, s; by default the bus's: the slowest of 200 Hz and what one cycle
-    /// on this bus measurably costs (plus 15 %).
+    /// on this bus measurably costs (plus 15 %). A period shorter than that cost is not kept:
+    /// the cycle runs at the bus's pace, with a warning.
     #[serde(default)]
     pub period_s: Option<f64>,
+    /// Where the force-controlling laws take the contact force from: `auto` (the wrist sensor
+    /// when the bus reads it with every cycle, i.e. BPL over UDP with `bus.force_torque`; else
+    /// the momentum observer), `sensor`, `observer` or `residual` (current minus the model).
+    #[serde(default)]
+    pub force_source: ForceSourceChoice,
     /// Where the flight recorder writes one .tlog per run (relative to the working
     /// directory); none: no recording.
     #[serde(default)]
@@ -301,6 +307,17 @@ pub struct RuntimeConfig {
     /// refused.
     #[serde(default)]
     pub stow_rad: Option<Vec<f64>>,
+}
+
+/// `runtime.force_source`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ForceSourceChoice {
+    #[default]
+    Auto,
+    Sensor,
+    Observer,
+    Residual,
 }
 
 impl RuntimeConfig {

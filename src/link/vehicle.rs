@@ -31,6 +31,8 @@ pub struct VehicleMotion {
     /// When the attitude last arrived; `None` before the first ATTITUDE.
     pub attitude_stamp: Option<Instant>,
     pub imu_stamp: Option<Instant>,
+    /// When LOCAL_POSITION_NED last arrived.
+    pub position_stamp: Option<Instant>,
     /// Messages folded in, by kind.
     pub attitude_count: u64,
     pub imu_count: u64,
@@ -46,6 +48,7 @@ impl Default for VehicleMotion {
             position_ned: None,
             attitude_stamp: None,
             imu_stamp: None,
+            position_stamp: None,
             attitude_count: 0,
             imu_count: 0,
         }
@@ -88,10 +91,34 @@ impl VehicleMotion {
                 }
                 self.velocity_ned = Some(v);
                 self.position_ned = Some(p);
+                self.position_stamp = Some(now);
                 true
             }
             _ => false,
         }
+    }
+
+    /// The motion carried forward to `now`: the position by the velocity over its age, the
+    /// attitude by the body rate over its age (each age capped, so that a stalled stream is
+    /// not extrapolated far). The autopilot sends the position at a few Hz and the attitude at
+    /// tens: a target held still in the world moves in the arm's base frame in steps between
+    /// messages, and a step is a velocity spike to the control law; carried forward, it moves
+    /// smoothly. Stamps and counts are kept.
+    pub fn predicted(&self, now: Instant) -> Self {
+        let mut m = *self;
+        let age = |t: Option<Instant>, cap: f64| {
+            t.map_or(0.0, |t| {
+                now.saturating_duration_since(t).as_secs_f64().min(cap)
+            })
+        };
+        if let (Some(p), Some(v)) = (m.position_ned.as_mut(), m.velocity_ned) {
+            *p += v * age(self.position_stamp, 0.5);
+        }
+        let dt = age(self.attitude_stamp, 0.2);
+        if dt > 0.0 {
+            m.q_ned_body = self.q_ned_body * UnitQuaternion::from_scaled_axis(self.omega_body * dt);
+        }
+        m
     }
 
     /// Age of the attitude at `now`; `None` if none has arrived.
@@ -271,5 +298,42 @@ mod tests {
         let mut m = VehicleMotion::default();
         assert!(!m.fold(&attitude(f32::NAN, 0.0, 0.0), Instant::now()));
         assert!(m.attitude_stamp.is_none());
+    }
+
+    #[test]
+    fn the_motion_is_carried_forward_by_the_rates_over_its_age_and_no_further_than_the_caps() {
+        let t0 = Instant::now();
+        let mut m = VehicleMotion::default();
+        assert!(m.fold(&attitude(0.0, 0.0, 0.0), t0));
+        assert!(m.fold(
+            &MavMessage::LOCAL_POSITION_NED(d::LOCAL_POSITION_NED_DATA {
+                time_boot_ms: 0,
+                x: 1.0,
+                y: 2.0,
+                z: 5.0,
+                vx: 0.2,
+                vy: -0.1,
+                vz: 0.0,
+            }),
+            t0
+        ));
+        let p = m.predicted(t0 + Duration::from_millis(100));
+        let pos = p.position_ned.expect("position");
+        assert!((pos - Vector3::new(1.02, 1.99, 5.0)).norm() < 1e-6, "{pos}");
+        // 0.1 s at (0.1, -0.2, 0) rad/s
+        let (r, pi, _) = p.q_ned_body.euler_angles();
+        assert!(
+            (r - 0.01).abs() < 1e-4 && (pi + 0.02).abs() < 1e-4,
+            "{r} {pi}"
+        );
+        // stamps and counts untouched; a stalled stream is carried 0.5 s (position) at most
+        assert_eq!(p.position_stamp, m.position_stamp);
+        assert_eq!(p.attitude_count, 1);
+        let far = m.predicted(t0 + Duration::from_secs(10));
+        let pos = far.position_ned.expect("position");
+        assert!((pos - Vector3::new(1.1, 1.95, 5.0)).norm() < 1e-6, "{pos}");
+        // nothing to carry without a velocity
+        let still = VehicleMotion::default().predicted(t0);
+        assert_eq!(still.position_ned, None);
     }
 }

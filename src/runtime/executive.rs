@@ -243,12 +243,23 @@ enum Task {
         v_base: Vector3<f64>,
         stamp: f64,
     },
-    /// Streamed tool target (base frame) and when it came.
-    Stream {
-        target: Vector3<f64>,
-        rotation: Option<UnitQuaternion<f64>>,
-        stamp: f64,
-    },
+    /// Streamed tool setpoints.
+    Stream(Stream),
+}
+
+/// The last streamed tool setpoint, kept in its frame: the arm's base, or the world of
+/// LOCAL_POSITION_NED (`world`), where the target stays put while the vehicle moves and is
+/// moved into the base frame every cycle. The reference walks to the target (extrapolated
+/// with the velocity feed-forward) at the capped tool speed, in the same frame, so that the
+/// cap limits the operator's motion, not the vehicle-motion compensation.
+#[derive(Debug, Clone, Copy)]
+struct Stream {
+    world: bool,
+    target: Vector3<f64>,
+    rotation: Option<UnitQuaternion<f64>>,
+    velocity: Vector3<f64>,
+    reference: Vector3<f64>,
+    stamp: f64,
 }
 
 /// What the cycle reported, as the executive needs it.
@@ -305,6 +316,9 @@ pub struct Executive {
     law_has_force: bool,
     law_request: Option<ControllerKind>,
     tare_request: bool,
+    /// The force direction in the world (NED) when a force setpoint gave it there: moved into
+    /// the base frame every cycle of a stream.
+    force_ned: Option<Vector3<f64>>,
     enable_on_init: bool,
     teleop: bool,
     over_force: u32,
@@ -361,6 +375,7 @@ impl Executive {
             law_has_force: is_op_space(law),
             law_request: None,
             tare_request: false,
+            force_ned: None,
             enable_on_init: false,
             teleop: false,
             over_force: 0,
@@ -434,6 +449,7 @@ impl Executive {
         self.q_ref = self.measured;
         self.qd_ref = JointVec::zeros(self.n);
         self.force = None;
+        self.force_ned = None;
         if let Ok((p, r)) = self.tool_pose(&self.measured.clone()) {
             self.tool_ref = ToolSetpoint::at(p, self.rotation_of(&r));
         }
@@ -785,11 +801,12 @@ impl Executive {
                 frame,
                 position_m,
                 q_frame_tool,
+                velocity_m_s,
                 force_normal_n,
                 ..
             } => {
-                let (p_now, r_now) = (self.tool_ref.position_m, self.tool_ref.rotation);
-                let to_base =
+                // base <- the setpoint's frame, now
+                let t_bf =
                     match frame_to_base(frame, vehicle, &self.cfg.t_body_base, &self.tool_ref) {
                         Some(t) => t,
                         None => {
@@ -800,18 +817,37 @@ impl Executive {
                             )
                         }
                     };
-                let target =
-                    position_m.map_or(p_now, |p| to_base.transform_point(&p.into()).coords);
-                let rotation = match (q_frame_tool, self.cfg.orientation) {
-                    (Some(q), true) => {
-                        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                            q[0], q[1], q[2], q[3],
-                        ));
-                        Some(to_base.rotation * q)
-                    }
-                    _ => r_now,
+                // a world setpoint is kept in the world; the others in the base frame
+                let world = frame == 2;
+                let (t_sf, t_sb) = if world {
+                    (Isometry3::identity(), t_bf.inverse())
+                } else {
+                    (t_bf, Isometry3::identity())
                 };
-                if !matches!(self.task, Task::Stream { .. }) {
+                let prev = match self.task {
+                    Task::Stream(st) if st.world == world => Some(st),
+                    _ => None,
+                };
+                let here = t_sb
+                    .transform_point(&self.tool_ref.position_m.into())
+                    .coords;
+                let target = position_m
+                    .map(|p| t_sf.transform_point(&p.into()).coords)
+                    .or(prev.map(|st| st.target))
+                    .unwrap_or(here);
+                let rotation = match (q_frame_tool, self.cfg.orientation) {
+                    (Some(q), true) => Some(
+                        t_sf.rotation
+                            * UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                                q[0], q[1], q[2], q[3],
+                            )),
+                    ),
+                    _ => prev.map_or_else(
+                        || self.tool_ref.rotation.map(|r| t_sb.rotation * r),
+                        |st| st.rotation,
+                    ),
+                };
+                if prev.is_none() && !matches!(self.task, Task::Stream(_)) {
                     self.end_task(
                         || Progress::Failed("superseded by streamed setpoints".into()),
                         emit,
@@ -823,13 +859,20 @@ impl Executive {
                         force_n: f.min(self.cfg.force_max_n),
                         direction: self.force.map_or(Vector3::z(), |f| f.direction),
                     }),
-                    _ => self.force,
+                    Some(_) => {
+                        self.force_ned = None;
+                        None
+                    }
+                    None => self.force,
                 };
-                self.task = Task::Stream {
+                self.task = Task::Stream(Stream {
+                    world,
                     target,
                     rotation,
+                    velocity: velocity_m_s.map_or(Vector3::zeros(), |v| t_sf.rotation * v),
+                    reference: prev.map_or(here, |st| st.reference),
                     stamp: t_s,
-                };
+                });
             }
             Intent::ForceSetpoint {
                 frame,
@@ -847,9 +890,22 @@ impl Executive {
                         emit,
                     );
                 }
-                let rot = match frame {
-                    1 => self.cfg.t_body_base.rotation.inverse(),
-                    _ => UnitQuaternion::identity(),
+                // base <- the frame (a tool-frame force is the tool's reference rotation)
+                let rot = match frame_to_base(frame, vehicle, &self.cfg.t_body_base, &self.tool_ref)
+                {
+                    Some(t) => t.rotation,
+                    None => {
+                        return Self::deny(
+                            ticket,
+                            format!("frame {frame}: unknown, or LOCAL_POSITION_NED missing"),
+                            emit,
+                        )
+                    }
+                };
+                self.force_ned = if frame == 2 {
+                    force_n.try_normalize(1e-6)
+                } else {
+                    None
                 };
                 let f = rot * force_n;
                 let limit = max_force_n
@@ -860,11 +916,15 @@ impl Executive {
                     direction: d,
                 });
                 if matches!(self.task, Task::Hold) {
-                    self.task = Task::Stream {
-                        target: self.tool_ref.position_m,
+                    let p = self.tool_ref.position_m;
+                    self.task = Task::Stream(Stream {
+                        world: false,
+                        target: p,
                         rotation: self.tool_ref.rotation,
+                        velocity: Vector3::zeros(),
+                        reference: p,
                         stamp: t_s,
-                    };
+                    });
                 }
             }
         }
@@ -1043,7 +1103,7 @@ impl Executive {
             self.fault_bits |= fault_bits::DEADLINE;
             if matches!(
                 self.task,
-                Task::Path(_) | Task::Contact(_) | Task::Teleop { .. } | Task::Stream { .. }
+                Task::Path(_) | Task::Contact(_) | Task::Teleop { .. } | Task::Stream(_)
             ) {
                 let msg = format!("{misses} deadlines missed in 1 s: holding");
                 log::warn!("{msg}");
@@ -1290,26 +1350,38 @@ impl Executive {
                 let rot = self.tool_ref.rotation;
                 self.track_tool(p, rot, dt);
             }
-            Task::Stream {
-                target,
-                rotation,
-                stamp,
-            } => {
-                if t_s - stamp > STREAM_TIMEOUT_S {
+            Task::Stream(mut st) => {
+                if t_s - st.stamp > STREAM_TIMEOUT_S {
                     log::warn!("streamed setpoints stopped: holding");
                     self.fault_bits |= fault_bits::SETPOINT_STALE;
                     self.hold_here();
                     return;
                 }
                 self.fault_bits &= !fault_bits::SETPOINT_STALE;
-                let off = target - self.tool_ref.position_m;
-                let step = self.cfg.tool_speed_m_s * dt;
-                let p = if off.norm() > step {
-                    self.tool_ref.position_m + off * (step / off.norm())
-                } else {
-                    target
+                let ned = ned_base(vehicle, &self.cfg.t_body_base);
+                // base <- the stream's frame, this cycle
+                let t_bs = match (st.world, ned) {
+                    (false, _) => Isometry3::identity(),
+                    (true, Some(t)) => t.inverse(),
+                    (true, None) => {
+                        self.hold_here();
+                        return;
+                    }
                 };
-                self.track_tool(p, rotation, dt);
+                let goal = st.target + st.velocity * (t_s - st.stamp);
+                let off = goal - st.reference;
+                let step = self.cfg.tool_speed_m_s * dt;
+                st.reference = if off.norm() > step {
+                    st.reference + off * (step / off.norm())
+                } else {
+                    goal
+                };
+                if let (Some(d), Some(f), Some(t)) = (self.force_ned, self.force.as_mut(), ned) {
+                    f.direction = t.inverse().rotation * d;
+                }
+                self.task = Task::Stream(st);
+                let p = t_bs.transform_point(&st.reference.into()).coords;
+                self.track_tool(p, st.rotation.map(|r| t_bs.rotation * r), dt);
             }
         }
     }
@@ -1862,6 +1934,70 @@ mod tests {
         r.run(0.6);
         assert_eq!(r.exec.state(), ArmState::Hold);
         assert!(r.exec.telemetry().fault_flags & fault_bits::SETPOINT_STALE != 0);
+    }
+
+    #[test]
+    fn a_world_frame_stream_stays_put_in_the_world_while_the_vehicle_moves() {
+        let mut r = enabled(ControllerKind::Smc);
+        r.vehicle = VehicleMotion {
+            position_ned: Some(Vector3::new(0.0, 0.0, 5.0)),
+            velocity_ned: Some(Vector3::zeros()),
+            attitude_stamp: Some(std::time::Instant::now()),
+            ..VehicleMotion::default()
+        };
+        r.vehicle_age = Some(0.0);
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        // the tool where it is, in the world (base = body = NED axes here, vehicle at 5 m)
+        let world = p0 + Vector3::new(0.0, 0.0, 5.0);
+        let stream = |r: &mut Rig| {
+            r.ask(
+                0,
+                Intent::ToolSetpoint {
+                    frame: 2,
+                    position_m: Some(world),
+                    q_frame_tool: None,
+                    velocity_m_s: None,
+                    angular_velocity_rad_s: None,
+                    force_normal_n: None,
+                },
+            )
+        };
+        stream(&mut r);
+        r.step(0.01);
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        assert!((p - p0).norm() < 1e-6, "{}", p - p0);
+        // the vehicle heaves 0.3 m down within 0.1 s: faster than the 0.1 m/s cap on the
+        // operator's motion, and the reference follows it at once, so that the tool stays
+        // where it was in the world
+        for k in 1..=10 {
+            r.vehicle.position_ned = Some(Vector3::new(0.0, 0.0, 5.0 + 0.03 * k as f64));
+            stream(&mut r);
+            r.step(0.01);
+        }
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        assert!(
+            (p - (p0 - Vector3::new(0.0, 0.0, 0.3))).norm() < 1e-6,
+            "{}",
+            p - p0
+        );
+        assert_eq!(r.exec.state(), ArmState::Active);
+        // a base-frame stream at the same numbers is not compensated
+        let mut b = enabled(ControllerKind::Smc);
+        b.vehicle = r.vehicle;
+        b.ask(
+            0,
+            Intent::ToolSetpoint {
+                frame: 0,
+                position_m: Some(p0),
+                q_frame_tool: None,
+                velocity_m_s: None,
+                angular_velocity_rad_s: None,
+                force_normal_n: None,
+            },
+        );
+        b.step(0.01);
+        let pb = b.order.setpoint.tool.unwrap().position_m;
+        assert!((pb - p0).norm() < 1e-6, "{}", pb - p0);
     }
 
     #[test]

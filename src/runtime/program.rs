@@ -16,7 +16,7 @@ use std::time::Duration;
 use tokio::sync::watch;
 
 use crate::arm::{ArmBus, BusError, Driver};
-use crate::config::{to_model, Config, Transport};
+use crate::config::{to_model, Config, ForceSourceChoice, Transport};
 use crate::control::{
     AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, Setpoint,
 };
@@ -28,7 +28,7 @@ use crate::link::{channels, endpoint, ComponentConfig, RuntimeSide};
 use crate::model::{Model, ModelError, ModelParams};
 
 use super::blackbox::{write_csv, BlackBox, CycleRecord};
-use super::clock::MonotonicClock;
+use super::clock::{Clock, MonotonicClock};
 use super::cycle::{
     probe_bus_period, run, tool_wrench_from_sensor, Command, Commander, Cycle, CycleConfig,
     CycleReport, CycleStats,
@@ -54,10 +54,23 @@ pub enum ProgramError {
 }
 
 /// How `mavarm run` starts.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Clone, Default)]
 pub struct RunOptions {
     /// Enable the arm and hold it where it is as soon as the bus answers (bench tests).
     pub hold_on_start: bool,
+    /// The cycle's time base; none: the machine's monotonic clock. A simulator whose plant may
+    /// lag real time passes the plant's clock, so that the cycle's deadlines and measured dt
+    /// are the plant's.
+    pub clock: Option<Arc<dyn Clock>>,
+}
+
+impl std::fmt::Debug for RunOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunOptions")
+            .field("hold_on_start", &self.hold_on_start)
+            .field("clock", &self.clock.as_ref().map(|_| "given"))
+            .finish()
+    }
 }
 
 /// What the run did.
@@ -65,6 +78,10 @@ pub struct RunOptions {
 pub struct Summary {
     pub stats: CycleStats,
     pub period_s: f64,
+    /// Reconnections of the arm's bus.
+    pub reconnects: u64,
+    /// ATTITUDE messages folded into the vehicle's motion.
+    pub attitude_messages: u64,
 }
 
 /// What the law's constructor needs, kept to build another law when one is selected.
@@ -202,12 +219,9 @@ impl Commander<AnyController> for Operator {
         if *self.stop.borrow() {
             return false;
         }
-        let vehicle = *self.rt.vehicle.borrow();
-        let age = vehicle.attitude_stamp.map(|s| {
-            std::time::Instant::now()
-                .saturating_duration_since(s)
-                .as_secs_f64()
-        });
+        let now = std::time::Instant::now();
+        let vehicle = self.rt.vehicle.borrow().predicted(now);
+        let age = vehicle.attitude_age(now).map(|a| a.as_secs_f64());
         let force_max = f64::from(self.rt.params.borrow().get("FORCE_MAX_N"));
         if force_max.is_finite() {
             self.exec.set_force_max_n(force_max);
@@ -384,16 +398,28 @@ fn cycle_thread(
         );
         let map = cfg.joint_map.clone();
         let n = map.dof();
+        // what one cycle costs on this wire: ten cycles of reads and position commands at the
+        // measured positions (the arm stays where it is)
+        bus.set_mode(ArmMode::Enabled).await.map_err(bus_err)?;
+        let probe = probe_bus_period(&mut bus, map.bus_len()).await;
+        bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
+        let bus_period_s = probe.map_err(bus_err)?.as_secs_f64() * 1.15;
         let period_s = match cfg.runtime.period_s {
-            Some(p) => p,
-            None => {
-                // what one cycle costs on this wire: ten cycles of reads and position commands
-                // at the measured positions (the arm stays where it is)
-                bus.set_mode(ArmMode::Enabled).await.map_err(bus_err)?;
-                let probe = probe_bus_period(&mut bus, map.bus_len()).await;
-                bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
-                (probe.map_err(bus_err)?.as_secs_f64() * 1.15).max(0.005)
+            // a period the wire cannot carry would miss every deadline (and the overrun
+            // failsafe would hold the arm for good): run at the wire's pace instead, and say so
+            Some(p) if bus_period_s > p => {
+                log::warn!(
+                    "runtime.period_s = {p} s ({:.0} Hz), but one cycle on {} takes {:.1} ms: \
+                     running at {:.1} Hz",
+                    1.0 / p,
+                    cfg.bus.endpoint(),
+                    bus_period_s / 1.15 * 1e3,
+                    1.0 / bus_period_s
+                );
+                bus_period_s
             }
+            Some(p) => p,
+            None => bus_period_s.max(0.005),
         };
         // the safe state: standby until enabled
         bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
@@ -409,23 +435,33 @@ fn cycle_thread(
         let limits = map.model_limits();
         // the wrist sensor when the driver reads it with every cycle (BPL over UDP with
         // force_torque); else the sensorless momentum observer
-        let use_sensor = cfg.bus.force_torque && cfg.bus.transport == Transport::Udp;
+        let streamed = cfg.bus.force_torque && cfg.bus.transport == Transport::Udp;
+        let source = match cfg.runtime.force_source {
+            ForceSourceChoice::Auto if streamed => ForceSource::Sensor,
+            ForceSourceChoice::Auto | ForceSourceChoice::Observer => ForceSource::Observer,
+            ForceSourceChoice::Residual => ForceSource::Residual,
+            ForceSourceChoice::Sensor if streamed => ForceSource::Sensor,
+            ForceSourceChoice::Sensor => {
+                return Err(ProgramError::Other(format!(
+                    "{}: runtime.force_source = \"sensor\" needs the wrist sensor read with \
+                     every cycle: bus.transport = \"udp\" and bus.force_torque = true",
+                    cfg.file.display()
+                )))
+            }
+        };
+        let use_sensor = source == ForceSource::Sensor;
         let inputs = LawInputs {
             params: params.clone(),
             period_s,
             limits,
-            force: if use_sensor {
-                ForceConfig::with_source(ForceSource::Sensor)
-            } else {
-                ForceConfig::default()
-            },
+            force: ForceConfig::with_source(source),
         };
         log::info!(
             "contact force: {}",
-            if use_sensor {
-                "the wrist force/torque sensor, every cycle"
-            } else {
-                "the momentum observer (sensorless)"
+            match source {
+                ForceSource::Sensor => "the wrist force/torque sensor, every cycle",
+                ForceSource::Observer => "the momentum observer (sensorless)",
+                ForceSource::Residual => "the torque residual (sensorless)",
             }
         );
         let kind =
@@ -505,13 +541,30 @@ fn cycle_thread(
                 None
             },
         };
-        let clock = MonotonicClock::new();
-        let stats = run(&mut cycle, &mut bus, &clock, period_s, &mut operator).await;
+        let stats = match &opts.clock {
+            Some(clock) => run(&mut cycle, &mut bus, &**clock, period_s, &mut operator).await,
+            None => {
+                run(
+                    &mut cycle,
+                    &mut bus,
+                    &MonotonicClock::new(),
+                    period_s,
+                    &mut operator,
+                )
+                .await
+            }
+        };
+        let attitude_messages = operator.rt.vehicle.borrow().attitude_count;
         let mut last = *operator.exec.telemetry();
         last.state = crate::link::telemetry::ArmState::Standby;
         operator.rt.telemetry.send_replace(last);
         operator.notifier.stopping();
-        Ok(Summary { stats, period_s })
+        Ok(Summary {
+            stats,
+            period_s,
+            reconnects: bus.stats().reconnects,
+            attitude_messages,
+        })
     })
 }
 
