@@ -211,8 +211,78 @@ impl SupervisorConfig {
     }
 }
 
-fn default_connections() -> Vec<String> {
-    vec!["tcpout:127.0.0.1:5777".into()]
+fn default_connections() -> Vec<Connection> {
+    vec![Connection::Address("tcpout:127.0.0.1:5777".into())]
+}
+fn yes() -> bool {
+    true
+}
+
+/// One entry of `[mavlink].connections`: an address, or a table with the address and its
+/// signing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Connection {
+    Address(String),
+    Link(ConnectionConfig),
+}
+
+/// `{ address = "udpin:0.0.0.0:14551", signing_key_file = "/etc/mavarm/gcs.key", ... }`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConnectionConfig {
+    pub address: String,
+    /// The MAVLink 2 signing key of this link (64 hex digits, or exactly 32 raw bytes);
+    /// relative to the working directory. With a key, every frame sent is signed and every
+    /// signed frame received is checked (bad signatures and replays are dropped).
+    #[serde(default)]
+    pub signing_key_file: Option<PathBuf>,
+    /// Take unsigned (and MAVLink 1) frames on this link; `false` needs a key.
+    #[serde(default = "yes")]
+    pub accept_unsigned: bool,
+    /// The link id in our signatures; by default the connection's index in the list.
+    #[serde(default)]
+    pub link_id: Option<u8>,
+    /// Where the last signing timestamp is kept across restarts; by default the key file's
+    /// path with `.timestamp` appended.
+    #[serde(default)]
+    pub signing_timestamp_file: Option<PathBuf>,
+}
+
+impl Connection {
+    pub fn address(&self) -> &str {
+        match self {
+            Self::Address(a) => a,
+            Self::Link(l) => &l.address,
+        }
+    }
+
+    /// The signing options, if the entry is a table.
+    pub fn link(&self) -> Option<&ConnectionConfig> {
+        match self {
+            Self::Address(_) => None,
+            Self::Link(l) => Some(l),
+        }
+    }
+}
+
+impl From<&str> for Connection {
+    fn from(a: &str) -> Self {
+        Self::Address(a.to_owned())
+    }
+}
+
+impl ConnectionConfig {
+    /// The timestamp file: as given, or next to the key.
+    pub fn timestamp_file(&self) -> Option<PathBuf> {
+        self.signing_timestamp_file.clone().or_else(|| {
+            self.signing_key_file.as_ref().map(|k| {
+                let mut p = k.clone().into_os_string();
+                p.push(".timestamp");
+                PathBuf::from(p)
+            })
+        })
+    }
 }
 fn default_system_id() -> u8 {
     1
@@ -226,15 +296,20 @@ fn default_component_id() -> u8 {
 #[serde(deny_unknown_fields)]
 pub struct MavlinkConfig {
     /// Connections in the mavlink crate's syntax (`tcpout:host:port`, `udpout:`, `udpin:`,
-    /// `serial:`); BlueOS's router answers on `tcpout:127.0.0.1:5777`.
+    /// `serial:`); BlueOS's router answers on `tcpout:127.0.0.1:5777`. An entry is the address,
+    /// or a table with the address and the link's signing ([`ConnectionConfig`]).
     #[serde(default = "default_connections")]
-    pub connections: Vec<String>,
+    pub connections: Vec<Connection>,
     /// Our system id: the vehicle's (ArduSub's default is 1).
     #[serde(default = "default_system_id")]
     pub system_id: u8,
     /// Our component id (25 = MAV_COMP_ID_USER1); give each arm on a vehicle its own.
     #[serde(default = "default_component_id")]
     pub component_id: u8,
+    /// The system ids whose commands, setpoints, teleoperation and parameter sets are taken
+    /// (a ground station is usually 255); empty: everyone's.
+    #[serde(default)]
+    pub allowed_system_ids: Vec<u8>,
 }
 
 impl Default for MavlinkConfig {
@@ -243,6 +318,7 @@ impl Default for MavlinkConfig {
             connections: default_connections(),
             system_id: default_system_id(),
             component_id: default_component_id(),
+            allowed_system_ids: Vec::new(),
         }
     }
 }
@@ -255,7 +331,8 @@ impl MavlinkConfig {
                 "at least one connection is needed",
             ));
         }
-        for (i, c) in self.connections.iter().enumerate() {
+        for (i, conn) in self.connections.iter().enumerate() {
+            let c = conn.address();
             let known = [
                 "tcpout:",
                 "tcpin:",
@@ -270,6 +347,35 @@ impl MavlinkConfig {
                     format!("{c:?}: expected one of {}", known.join(" ")),
                 ));
             }
+            let Some(l) = conn.link() else { continue };
+            let field = |f: &str| format!("mavlink.connections[{i}].{f}");
+            match &l.signing_key_file {
+                Some(k) => {
+                    if let Err(e) = crate::link::signing::SigningKey::load(k) {
+                        return Err(FieldError::new(field("signing_key_file"), e.to_string()));
+                    }
+                }
+                None => {
+                    if !l.accept_unsigned {
+                        return Err(FieldError::new(
+                            field("accept_unsigned"),
+                            "refusing unsigned frames needs a signing_key_file",
+                        ));
+                    }
+                    if l.link_id.is_some() || l.signing_timestamp_file.is_some() {
+                        return Err(FieldError::new(
+                            field("signing_key_file"),
+                            "link_id and signing_timestamp_file need a signing_key_file",
+                        ));
+                    }
+                }
+            }
+        }
+        if let Some(k) = self.allowed_system_ids.iter().position(|s| *s == 0) {
+            return Err(FieldError::new(
+                format!("mavlink.allowed_system_ids[{k}]"),
+                "0 is the broadcast address, not a system: 1..=255",
+            ));
         }
         if self.system_id == 0 {
             return Err(FieldError::new("mavlink.system_id", "must be 1..=255"));

@@ -39,6 +39,9 @@ pub struct ComponentConfig {
     /// every 10 s, since ground stations reset them); `None`: no vehicle-motion intake.
     pub autopilot: Option<(u8, u8)>,
     pub vehicle_rates_hz: VehicleRates,
+    /// The system ids whose commands, setpoints, teleoperation and parameter sets are taken;
+    /// empty: everyone's. (The autopilot's vehicle motion is folded whatever its system id.)
+    pub allowed_system_ids: Vec<u8>,
 }
 
 /// The stream rates asked of the autopilot, Hz (0: not asked).
@@ -69,6 +72,7 @@ impl Default for ComponentConfig {
             queue: 64,
             autopilot: Some((1, 1)),
             vehicle_rates_hz: VehicleRates::default(),
+            allowed_system_ids: Vec::new(),
         }
     }
 }
@@ -161,6 +165,20 @@ pub struct ComponentCounters {
     pub undecodable: u64,
     /// Setpoint messages with non-finite or out-of-range fields, or sent while disabled.
     pub setpoints_rejected: u64,
+    /// Commands, setpoints, MANUAL_CONTROL and PARAM_SETs from a system id not in
+    /// [`ComponentConfig::allowed_system_ids`].
+    pub not_allowed: u64,
+    /// Every link's frame counters (the causes frames were dropped for: CRC, signature,
+    /// replay, unsigned, unknown id, ...), copied in by the endpoint.
+    pub frames: frame::FrameCounters,
+}
+
+impl ComponentCounters {
+    /// Frames and messages refused for security: bad signatures, replays, unsigned where
+    /// refused, and senders not allowed.
+    pub fn security_refusals(&self) -> u64 {
+        self.frames.signature + self.frames.replay + self.frames.unsigned + self.not_allowed
+    }
 }
 
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
@@ -171,6 +189,8 @@ const RENEW_STREAMS: Duration = Duration::from_secs(10);
 const TEXT_BURST: f64 = 5.0;
 /// The longest STATUSTEXT sent: 4 chunks of 50 bytes.
 const MAX_TEXT_CHUNKS: usize = 4;
+/// At most one STATUSTEXT summary of security refusals per this period.
+const SECURITY_SUMMARY_EVERY: Duration = Duration::from_secs(10);
 
 /// The component's state.
 pub struct Component {
@@ -196,6 +216,8 @@ pub struct Component {
     /// A state a forwarded request leads to, the telemetry's state when it was sent, and when:
     /// used to judge what follows until the telemetry moves on (at most ASSUME_FOR).
     assumed: Option<(ArmState, ArmState, Instant)>,
+    /// The security refusals last reported in a STATUSTEXT, and when.
+    security_reported: (u64, Option<Instant>),
     pub counters: ComponentCounters,
 }
 
@@ -260,6 +282,7 @@ impl Component {
             last_gcs_heartbeat: None,
             next_stream_request: None,
             assumed: None,
+            security_reported: (0, None),
             counters: ComponentCounters::default(),
         };
         for w in &warnings {
@@ -567,6 +590,7 @@ impl Component {
             }
             self.last_state = Some((state, faults));
         }
+        self.security_summary(now);
         // Streams.
         for i in 0..self.streams.len() {
             let s = self.streams[i];
@@ -583,6 +607,36 @@ impl Component {
                 self.streams[i].next = Some(if next <= now { now + iv } else { next });
             }
         }
+    }
+
+    /// A STATUSTEXT when frames or messages were refused for security since the last one (at
+    /// most every SECURITY_SUMMARY_EVERY): the ground station learns that someone is knocking.
+    fn security_summary(&mut self, now: Instant) {
+        let n = self.counters.security_refusals();
+        let (last_n, last_t) = self.security_reported;
+        if n == last_n
+            || last_t.is_some_and(|t| now.saturating_duration_since(t) < SECURITY_SUMMARY_EVERY)
+        {
+            return;
+        }
+        self.security_reported = (n, Some(now));
+        let c = self.counters;
+        let msg = format!(
+            "refused since start: {} bad signature, {} replay, {} unsigned, {} not allowed",
+            c.frames.signature, c.frames.replay, c.frames.unsigned, c.not_allowed
+        );
+        log::warn!("MAVLink {msg}");
+        self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &msg, Dest::All, now);
+    }
+
+    /// Whether commands and streams from `system_id` are taken.
+    fn allowed(&self, system_id: u8) -> bool {
+        let a = &self.cfg.allowed_system_ids;
+        a.is_empty() || a.contains(&system_id)
+    }
+
+    fn not_allowed_why(system_id: u8) -> String {
+        format!("system {system_id} is not in mavlink.allowed_system_ids")
     }
 
     /// When [`Self::poll`] next has something to do (at the latest).
@@ -614,20 +668,32 @@ impl Component {
                     self.counters.not_for_us += 1;
                     return;
                 }
-                self.counters.commands += 1;
-                self.counters.commands_unsupported += 1;
                 let sys = header.system_id as u8;
-                let p = frame::raw_command_ack_payload(
-                    command,
-                    MavResult::MAV_RESULT_UNSUPPORTED as u8,
-                    sys,
-                    header.component_id,
-                );
+                let result = if self.allowed(sys) {
+                    self.counters.commands += 1;
+                    self.counters.commands_unsupported += 1;
+                    MavResult::MAV_RESULT_UNSUPPORTED
+                } else {
+                    self.counters.not_allowed += 1;
+                    MavResult::MAV_RESULT_DENIED
+                };
+                let p =
+                    frame::raw_command_ack_payload(command, result as u8, sys, header.component_id);
                 let h = self.header();
                 self.out.push(Outgoing {
                     dest: Dest::Link(link),
                     bytes: frame::frame_v2(h, d::COMMAND_ACK_DATA::ID, &p),
                 });
+                if result == MavResult::MAV_RESULT_DENIED {
+                    let msg = format!("command {command}: {}", Self::not_allowed_why(sys));
+                    log::info!("command refused: {msg}");
+                    self.text(
+                        d::MavSeverity::MAV_SEVERITY_WARNING,
+                        &msg,
+                        Dest::Link(link),
+                        now,
+                    );
+                }
             }
         }
     }
@@ -715,11 +781,31 @@ impl Component {
                     return;
                 }
                 let id = s.param_id.to_str().unwrap_or("").to_owned();
+                if !self.allowed(requester.0) {
+                    self.counters.not_allowed += 1;
+                    let msg = format!("PARAM_SET refused: {}", Self::not_allowed_why(requester.0));
+                    log::info!("{msg}");
+                    // the value unchanged, as for any refused set
+                    if let Some(i) = super::params::index_of(&id) {
+                        self.send_param(Dest::Link(link), i);
+                    }
+                    self.text(
+                        d::MavSeverity::MAV_SEVERITY_WARNING,
+                        &msg,
+                        Dest::Link(link),
+                        now,
+                    );
+                    return;
+                }
                 self.on_param_set(link, &id, s.param_value, now);
             }
             MavMessage::MANIPULATOR_SETPOINT(sp) => {
                 if !self.for_us(sp.target_system, sp.target_component) {
                     self.counters.not_for_us += 1;
+                    return;
+                }
+                if !self.allowed(requester.0) {
+                    self.counters.not_allowed += 1;
                     return;
                 }
                 match setpoint_intent(&sp) {
@@ -732,18 +818,29 @@ impl Component {
                     self.counters.not_for_us += 1;
                     return;
                 }
+                if !self.allowed(requester.0) {
+                    self.counters.not_allowed += 1;
+                    return;
+                }
                 let limit = f64::from(self.params.get("FORCE_MAX_N"));
                 match force_intent(&fs, limit) {
                     Some(i) => self.stream_intent(i, now),
                     None => self.counters.setpoints_rejected += 1,
                 }
             }
-            MavMessage::HEARTBEAT(hb) if hb.mavtype == d::MavType::MAV_TYPE_GCS => {
+            // a ground station not allowed to command us does not keep teleoperation alive
+            MavMessage::HEARTBEAT(hb)
+                if hb.mavtype == d::MavType::MAV_TYPE_GCS && self.allowed(requester.0) =>
+            {
                 self.last_gcs_heartbeat = Some(now);
             }
             MavMessage::MANUAL_CONTROL(mc) => {
                 if mc.target != self.cfg.system_id {
                     self.counters.not_for_us += 1;
+                    return;
+                }
+                if !self.allowed(requester.0) {
+                    self.counters.not_allowed += 1;
                     return;
                 }
                 self.last_pilot_input = Some(now);
@@ -930,6 +1027,19 @@ impl Component {
         );
         if target_component == 0 && !query {
             self.counters.not_for_us += 1;
+            return;
+        }
+        if !self.allowed(requester.0) {
+            self.counters.not_allowed += 1;
+            let why = Self::not_allowed_why(requester.0);
+            self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_DENIED,
+                &why,
+                now,
+            );
             return;
         }
         self.counters.commands += 1;
@@ -1979,5 +2089,82 @@ mod tests {
         );
         assert!(r.requests.try_recv().is_err());
         assert_eq!(c.counters.setpoints_rejected, 2);
+    }
+
+    #[test]
+    fn a_system_not_allowed_is_denied_commands_and_its_streams_dropped() {
+        let (cs, mut r) = channels(8);
+        let t0 = Instant::now();
+        let cfg = ComponentConfig {
+            allowed_system_ids: vec![200],
+            ..Default::default()
+        };
+        let (mut c, _) = Component::new(cfg, cs, t0);
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Hold,
+            ..Default::default()
+        });
+        c.poll(t0);
+        c.take_outgoing();
+        // from 255 (not in the list): DENIED with a reason, nothing reaches the runtime
+        c.handle(0, long(MavCmd::MAV_CMD_WAYPOINT_USER_2, [0.0; 7]), t0);
+        let out = c.take_outgoing();
+        assert!(out.iter().all(|o| o.dest == Dest::Link(0)));
+        let msgs = decode(out);
+        assert!(msgs.iter().any(|m| matches!(m, MavMessage::COMMAND_ACK(a)
+            if a.command == MavCmd::MAV_CMD_WAYPOINT_USER_2
+                && a.result == MavResult::MAV_RESULT_DENIED)));
+        assert!(
+            msgs.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(t)
+                if String::from_utf8_lossy(&t.text.iter().copied().collect::<Vec<u8>>()).contains("system 255 is not in"))),
+            "{msgs:?}"
+        );
+        let manual = MavMessage::MANUAL_CONTROL(d::MANUAL_CONTROL_DATA {
+            target: 1,
+            x: 500,
+            ..Default::default()
+        });
+        c.handle(0, Inbound::Message(gcs(), manual.clone()), t0);
+        let set = MavMessage::PARAM_SET(d::PARAM_SET_DATA {
+            param_value: 80.0,
+            target_system: 1,
+            target_component: 25,
+            param_id: {
+                let mut id = [0u8; 16];
+                id[..11].copy_from_slice(b"FORCE_MAX_N");
+                id.into()
+            },
+            param_type: d::MavParamType::MAV_PARAM_TYPE_REAL32,
+        });
+        c.handle(0, Inbound::Message(gcs(), set.clone()), t0);
+        assert_ne!(c.params().get("FORCE_MAX_N"), 80.0, "the set was refused");
+        assert_eq!(c.counters.not_allowed, 3);
+        assert_eq!(c.counters.commands, 0);
+        assert!(r.requests.try_recv().is_err(), "nothing for the runtime");
+        // the summary STATUSTEXT goes to every link
+        c.take_outgoing();
+        c.poll(t0 + Duration::from_millis(10));
+        let summary = decode(c.take_outgoing());
+        assert!(
+            summary.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(t)
+                if String::from_utf8_lossy(&t.text.iter().copied().collect::<Vec<u8>>()).contains("3 not allowed"))),
+            "{summary:?}"
+        );
+        // from 200 (in the list): taken
+        let ok = MavHeader {
+            system_id: 200,
+            ..gcs()
+        };
+        c.handle(0, Inbound::Message(ok, set), t0);
+        assert_eq!(c.params().get("FORCE_MAX_N"), 80.0);
+        let Inbound::Message(_, hold) = long(MavCmd::MAV_CMD_WAYPOINT_USER_2, [0.0; 7]) else {
+            unreachable!()
+        };
+        c.handle(0, Inbound::Message(ok, hold), t0);
+        assert!(matches!(
+            r.requests.try_recv().map(|q| q.intent),
+            Ok(Intent::Hold)
+        ));
+        assert_eq!(c.counters.not_allowed, 3);
     }
 }

@@ -2,8 +2,15 @@
 //! (reconnecting with back-off), several at once. mavarm is an endpoint, not a router: what
 //! comes in on one link is never forwarded to another; a reply goes back on the link its request
 //! came from, and heartbeats and streams go out on every link.
+//!
+//! A link with a signing key ([`LinkSpec::signing`]) signs every frame it sends and checks every
+//! frame it receives (see [`super::signing`]); the outgoing timestamps of all links come from
+//! one clock, saved to its files every few seconds and when the endpoint stops. The flight
+//! recorder's tap sees outgoing frames before they are signed (one frame goes to several links,
+//! each with its own signature) and incoming frames as received.
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -14,6 +21,40 @@ use tokio::task::JoinHandle;
 
 use super::component::{Component, ComponentConfig, ComponentCounters, ComponentSide, Dest};
 use super::frame::{FrameCounters, FrameParser, Inbound};
+use super::signing::{LinkSigner, SignClock, SigningError, SigningKey};
+
+/// How often the signing clock is saved while running.
+const SAVE_CLOCK_EVERY: Duration = Duration::from_secs(5);
+
+/// One connection: its address and its signing.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LinkSpec {
+    pub address: String,
+    pub signing: Option<SigningSpec>,
+}
+
+impl LinkSpec {
+    /// A link without signing.
+    pub fn plain(address: impl Into<String>) -> Self {
+        Self {
+            address: address.into(),
+            signing: None,
+        }
+    }
+}
+
+/// MAVLink 2 signing on one link.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SigningSpec {
+    pub key: SigningKey,
+    /// The link id put in our signatures.
+    pub link_id: u8,
+    /// Take unsigned (and MAVLink 1) frames in; `false`: drop and count them.
+    pub accept_unsigned: bool,
+    /// Where the last outgoing timestamp is saved (every signed link's file gets it); `None`:
+    /// not saved.
+    pub timestamp_file: Option<PathBuf>,
+}
 
 /// Where every frame in and out is copied (the flight recorder): one call per whole frame,
 /// stamped in microseconds since the Unix epoch; it must not wait.
@@ -42,6 +83,8 @@ pub enum Address {
 pub enum EndpointError {
     #[error("bad MAVLink address {0:?} (udpout:HOST:PORT, udpin:HOST:PORT, tcpout:HOST:PORT)")]
     Address(String),
+    #[error("MAVLink signing: {0}")]
+    Signing(#[from] SigningError),
     #[error("MAVLink link {address}: {source}")]
     Io {
         address: String,
@@ -86,6 +129,40 @@ pub struct EndpointStats {
     pub component: ComponentCounters,
 }
 
+impl EndpointStats {
+    /// Every link's frame counters added up.
+    pub fn frames(&self) -> FrameCounters {
+        let mut t = FrameCounters::default();
+        for l in &self.links {
+            t.add(&l.frames);
+        }
+        t
+    }
+
+    /// One line: what was taken in and every cause of refusal, for the log at exit.
+    pub fn summary(&self) -> String {
+        let f = self.frames();
+        let c = &self.component;
+        format!(
+            "MAVLink frames in: {} ({} signed and verified); refused: {} CRC, {} bad signature,              {} replay, {} unsigned, {} unknown id, {} bad flags, {} truncated, {} bad payload,              {} junk bytes; {} not for us, {} from systems not allowed; {} unsent",
+            f.frames_ok,
+            f.signed_ok,
+            f.crc,
+            f.signature,
+            f.replay,
+            f.unsigned,
+            f.unknown_id,
+            f.flags,
+            f.truncated,
+            f.payload,
+            f.junk_bytes,
+            c.not_for_us,
+            c.not_allowed,
+            self.links.iter().map(|l| l.unsent).sum::<u64>(),
+        )
+    }
+}
+
 /// A running component; stop it with [`Running::stop`] (or drop it).
 pub struct Running {
     stop: watch::Sender<bool>,
@@ -95,6 +172,7 @@ pub struct Running {
     pub local_addrs: Vec<Option<SocketAddr>>,
     /// Warnings from loading the parameters.
     pub warnings: Vec<String>,
+    clock: Option<Arc<SignClock>>,
 }
 
 impl Running {
@@ -102,10 +180,26 @@ impl Running {
         self.stats.lock().map(|s| s.clone()).unwrap_or_default()
     }
 
-    pub async fn stop(mut self) {
+    /// The signing clock's last timestamp (0 without signed links).
+    pub fn signing_timestamp(&self) -> u64 {
+        self.clock.as_ref().map_or(0, |c| c.last())
+    }
+
+    /// Stop every task, save the signing clock; the final counters.
+    pub async fn stop(mut self) -> EndpointStats {
         let _ = self.stop.send(true);
         for t in self.tasks.drain(..) {
             let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
+        }
+        self.save_clock();
+        self.stats()
+    }
+
+    fn save_clock(&self) {
+        if let Some(c) = &self.clock {
+            if let Err(e) = c.save() {
+                log::error!("{e}");
+            }
         }
     }
 }
@@ -116,6 +210,7 @@ impl Drop for Running {
         for t in &self.tasks {
             t.abort();
         }
+        self.save_clock();
     }
 }
 
@@ -147,10 +242,35 @@ pub async fn start_tapped(
     side: ComponentSide,
     tap: Option<Arc<dyn FrameTap>>,
 ) -> Result<Running, EndpointError> {
-    let parsed: Vec<Address> = addresses
+    let links: Vec<LinkSpec> = addresses.iter().map(LinkSpec::plain).collect();
+    start_links(cfg, &links, side, tap).await
+}
+
+/// [`start_tapped`] on links that may sign ([`LinkSpec::signing`]).
+pub async fn start_links(
+    cfg: ComponentConfig,
+    links: &[LinkSpec],
+    side: ComponentSide,
+    tap: Option<Arc<dyn FrameTap>>,
+) -> Result<Running, EndpointError> {
+    let parsed: Vec<Address> = links
         .iter()
-        .map(|a| Address::parse(a))
+        .map(|l| Address::parse(&l.address))
         .collect::<Result<_, _>>()?;
+    let clock = if links.iter().any(|l| l.signing.is_some()) {
+        let mut files: Vec<PathBuf> = Vec::new();
+        for f in links
+            .iter()
+            .filter_map(|l| l.signing.as_ref()?.timestamp_file.clone())
+        {
+            if !files.contains(&f) {
+                files.push(f);
+            }
+        }
+        Some(SignClock::open(files)?)
+    } else {
+        None
+    };
     let (stop_tx, stop_rx) = watch::channel(false);
     let stats = Arc::new(Mutex::new(EndpointStats {
         links: vec![LinkStats::default(); parsed.len()],
@@ -163,8 +283,18 @@ pub async fn start_tapped(
     for (i, a) in parsed.iter().enumerate() {
         let (out_tx, out_rx) = mpsc::channel::<Vec<u8>>(LINK_QUEUE);
         outs.push(out_tx);
+        let signer = match (&links[i].signing, &clock) {
+            (Some(s), Some(c)) => Some(LinkSigner::new(
+                s.key.clone(),
+                s.link_id,
+                s.accept_unsigned,
+                c.clone(),
+            )),
+            _ => None,
+        };
         let ctx = LinkCtx {
             index: i,
+            signer,
             inbound: in_tx.clone(),
             outbound: out_rx,
             stats: stats.clone(),
@@ -202,6 +332,9 @@ pub async fn start_tapped(
         }
     }
     drop(in_tx);
+    if let Some(c) = &clock {
+        tasks.push(tokio::spawn(save_clock_regularly(c.clone(), stop_rx.clone())));
+    }
     let (component, warnings) = Component::new(cfg, side, Instant::now());
     tasks.push(tokio::spawn(run_component(
         component,
@@ -217,7 +350,30 @@ pub async fn start_tapped(
         tasks,
         local_addrs,
         warnings,
+        clock,
     })
+}
+
+async fn save_clock_regularly(clock: Arc<SignClock>, mut stop: watch::Receiver<bool>) {
+    let mut failing = false;
+    loop {
+        tokio::select! {
+            _ = stop.changed() => {
+                if *stop.borrow() { return; }
+            }
+            _ = tokio::time::sleep(SAVE_CLOCK_EVERY) => {
+                match clock.save() {
+                    Ok(()) => failing = false,
+                    // once per run of failures, not every 5 s
+                    Err(e) if !failing => {
+                        failing = true;
+                        log::error!("{e}");
+                    }
+                    Err(_) => {}
+                }
+            }
+        }
+    }
 }
 
 async fn run_component(
@@ -248,6 +404,7 @@ async fn run_component(
             }
         }
         if let Ok(mut s) = stats.lock() {
+            c.counters.frames = s.frames();
             s.component = c.counters;
         }
         let deadline = tokio::time::Instant::from_std(c.next_deadline(Instant::now()));
@@ -266,6 +423,8 @@ async fn run_component(
 
 struct LinkCtx {
     index: usize,
+    /// Taken by the link's parser when the link starts.
+    signer: Option<LinkSigner>,
     inbound: mpsc::Sender<(usize, Inbound)>,
     outbound: mpsc::Receiver<Vec<u8>>,
     stats: Arc<Mutex<EndpointStats>>,
@@ -297,7 +456,7 @@ impl LinkCtx {
 async fn run_udp(mut ctx: LinkCtx, sock: UdpSocket, fixed_peer: Option<SocketAddr>) {
     let mut peers: Vec<SocketAddr> = fixed_peer.into_iter().collect();
     let mut buf = vec![0u8; 65536];
-    let mut parser = FrameParser::new();
+    let mut parser = FrameParser::with_signing(ctx.signer.take());
     loop {
         tokio::select! {
             _ = ctx.stop.changed() => {
@@ -324,7 +483,10 @@ async fn run_udp(mut ctx: LinkCtx, sock: UdpSocket, fixed_peer: Option<SocketAdd
                 }
             },
             out = ctx.outbound.recv() => match out {
-                Some(bytes) => {
+                Some(mut bytes) => {
+                    if let Some(s) = parser.signer() {
+                        s.sign(&mut bytes);
+                    }
                     if peers.is_empty() {
                         bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
                     }
@@ -342,6 +504,8 @@ async fn run_udp(mut ctx: LinkCtx, sock: UdpSocket, fixed_peer: Option<SocketAdd
 
 async fn run_tcp(mut ctx: LinkCtx, address: String) {
     let mut backoff = Duration::from_millis(250);
+    // one parser for every connection: the signing state (replay stamps) outlives a reconnect
+    let mut parser = FrameParser::with_signing(ctx.signer.take());
     loop {
         if *ctx.stop.borrow() {
             return;
@@ -367,7 +531,6 @@ async fn run_tcp(mut ctx: LinkCtx, address: String) {
         bump(&ctx.stats, ctx.index, |s| s.connects += 1);
         log::info!("MAVLink tcpout:{address} connected");
         let (mut rd, mut wr) = stream.into_split();
-        let mut parser = FrameParser::new();
         let mut buf = vec![0u8; 8192];
         loop {
             tokio::select! {
@@ -382,7 +545,10 @@ async fn run_tcp(mut ctx: LinkCtx, address: String) {
                     }
                 },
                 out = ctx.outbound.recv() => match out {
-                    Some(bytes) => {
+                    Some(mut bytes) => {
+                        if let Some(s) = parser.signer() {
+                            s.sign(&mut bytes);
+                        }
                         let w = tokio::time::timeout(Duration::from_secs(1), wr.write_all(&bytes)).await;
                         if !matches!(w, Ok(Ok(()))) {
                             bump(&ctx.stats, ctx.index, |s| s.unsent += 1);

@@ -6,16 +6,18 @@
 //! CRC_EXTRA), and decodes the payload. A frame whose payload the typed decoder rejects (an
 //! enum value our dialect does not know) is still returned as [`Inbound::Undecodable`] with its
 //! raw payload, so that a COMMAND_LONG carrying an unknown command can be answered.
+//!
+//! On a link with a signing key ([`FrameParser::with_signing`]) every frame that passed its CRC
+//! is also checked by the link's [`LinkSigner`]: a bad signature, a replay, or an unsigned
+//! frame where those are refused is dropped whole and counted.
 
 use mavlink::{MavHeader, MavlinkVersion, Message};
 
 use super::dialect::MavMessage;
+use super::signing::{LinkSigner, Refusal, IFLAG_SIGNED, SIGNATURE_LEN};
 
 const STX_V1: u8 = 0xFE;
 const STX_V2: u8 = 0xFD;
-/// MAVLink 2 incompatibility flag: the frame carries a 13-byte signature.
-const IFLAG_SIGNED: u8 = 0x01;
-const SIGNATURE_LEN: usize = 13;
 /// Bytes kept at most while waiting for the rest of a frame.
 const MAX_BUFFER: usize = 4096;
 
@@ -34,6 +36,22 @@ pub enum Reject {
     Truncated,
     /// The payload did not decode (and it is no command we could still answer).
     Payload,
+    /// A signature that does not match the link's key.
+    Signature,
+    /// A signed frame not newer than the last of its stream, or more than a minute old.
+    Replay,
+    /// An unsigned (or MAVLink 1) frame on a link that refuses them.
+    Unsigned,
+}
+
+impl From<Refusal> for Reject {
+    fn from(r: Refusal) -> Self {
+        match r {
+            Refusal::Signature => Self::Signature,
+            Refusal::Replay => Self::Replay,
+            Refusal::Unsigned => Self::Unsigned,
+        }
+    }
 }
 
 /// Counters of dropped input, by cause, and of what was taken in.
@@ -46,7 +64,13 @@ pub struct FrameCounters {
     pub flags: u64,
     pub truncated: u64,
     pub payload: u64,
-    /// Signed frames taken in (the signature is not checked yet).
+    /// Bad signatures, replays, and unsigned frames where they are refused.
+    pub signature: u64,
+    pub replay: u64,
+    pub unsigned: u64,
+    /// Signed frames taken in with a valid signature (on a link with a key).
+    pub signed_ok: u64,
+    /// Signed frames taken in unchecked (on a link without a key, as the spec has it).
     pub signed_unverified: u64,
 }
 
@@ -60,12 +84,22 @@ impl FrameCounters {
             Reject::Flags => self.flags += 1,
             Reject::Truncated => self.truncated += 1,
             Reject::Payload => self.payload += 1,
+            Reject::Signature => self.signature += 1,
+            Reject::Replay => self.replay += 1,
+            Reject::Unsigned => self.unsigned += 1,
         }
     }
 
     /// Frames dropped (junk bytes not included).
     pub fn rejected_frames(&self) -> u64 {
-        self.crc + self.unknown_id + self.flags + self.truncated + self.payload
+        self.crc
+            + self.unknown_id
+            + self.flags
+            + self.truncated
+            + self.payload
+            + self.signature
+            + self.replay
+            + self.unsigned
     }
 
     pub fn add(&mut self, o: &FrameCounters) {
@@ -76,6 +110,10 @@ impl FrameCounters {
         self.flags += o.flags;
         self.truncated += o.truncated;
         self.payload += o.payload;
+        self.signature += o.signature;
+        self.replay += o.replay;
+        self.unsigned += o.unsigned;
+        self.signed_ok += o.signed_ok;
         self.signed_unverified += o.signed_unverified;
     }
 }
@@ -101,6 +139,8 @@ pub struct FrameParser {
     /// The raw bytes of the frame [`Self::next_frame`] returned last.
     last: Vec<u8>,
     pub counters: FrameCounters,
+    /// The link's signing checks; `None`: signatures are not checked, unsigned frames taken.
+    signer: Option<LinkSigner>,
 }
 
 fn known_id(id: u32) -> bool {
@@ -110,6 +150,14 @@ fn known_id(id: u32) -> bool {
 impl FrameParser {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A parser that checks every frame with `signer` (signature, replay, unsigned).
+    pub fn with_signing(signer: Option<LinkSigner>) -> Self {
+        Self {
+            signer,
+            ..Self::default()
+        }
     }
 
     /// Append received bytes.
@@ -144,6 +192,11 @@ impl FrameParser {
             out.push(r);
         }
         out
+    }
+
+    /// The link's signing, if it has a key.
+    pub fn signer(&self) -> Option<&LinkSigner> {
+        self.signer.as_ref()
     }
 
     /// The raw bytes (header to CRC, and the signature if any) of the last frame returned.
@@ -228,7 +281,15 @@ impl FrameParser {
         if crc != u16::from_le_bytes([b[crc_end], b[crc_end + 1]]) {
             return Step::Skip(Reject::Crc);
         }
-        if signed {
+        if let Some(s) = self.signer.as_mut() {
+            if let Err(r) = s.check(&b[..total]) {
+                // a whole frame (its CRC matched): none of it is searched for frame starts
+                return Step::Drop(r.into(), total);
+            }
+            if signed {
+                self.counters.signed_ok += 1;
+            }
+        } else if signed {
             self.counters.signed_unverified += 1;
         }
         let header = MavHeader {
@@ -429,6 +490,47 @@ mod tests {
         assert_eq!(p.counters.unknown_id, 1);
         assert_eq!(p.counters.junk_bytes, 0);
         assert_eq!(p.counters.rejected_frames(), 1);
+    }
+
+    #[test]
+    fn a_signing_parser_takes_signed_frames_once_and_drops_the_rest_by_cause() {
+        use crate::link::signing::{LinkSigner, SignClock, SigningKey};
+        use std::sync::Arc;
+        let key = SigningKey([0x5A; 32]);
+        let clock = Arc::new(SignClock::with_base(1_000, Vec::new()));
+        let peer = LinkSigner::new(key.clone(), 2, true, clock.clone());
+        let stranger = LinkSigner::new(SigningKey([0xA5; 32]), 2, true, clock.clone());
+        let mut signed = encode_v2(h(), &hb());
+        peer.sign(&mut signed);
+        let mut later = encode_v2(h(), &hb());
+        peer.sign(&mut later);
+        let mut forged = encode_v2(h(), &hb());
+        stranger.sign(&mut forged);
+        let unsigned = encode_v2(h(), &hb());
+        // the mavlink crate reads our signed frame (its CRC covers the signed flag)
+        let mut r = mavlink::MavlinkReader::new(&signed[..]);
+        assert!(r.read_message::<MavMessage>(MavlinkVersion::V2).is_ok());
+
+        let mine = LinkSigner::new(key, 0, false, clock);
+        let mut p = FrameParser::with_signing(Some(mine));
+        for f in [&signed, &signed, &forged, &unsigned, &later] {
+            p.push(f);
+        }
+        let got = p.drain();
+        assert_eq!(got.len(), 2, "{got:?}");
+        assert_eq!(p.counters.signed_ok, 2);
+        assert_eq!(p.counters.replay, 1);
+        assert_eq!(p.counters.signature, 1);
+        assert_eq!(p.counters.unsigned, 1);
+        assert_eq!(p.counters.junk_bytes, 0, "refused frames are dropped whole");
+        assert_eq!(p.counters.rejected_frames(), 3);
+
+        // without a key: every frame is taken, the signed ones unchecked
+        let mut open = FrameParser::new();
+        open.push(&forged);
+        open.push(&unsigned);
+        assert_eq!(open.drain().len(), 2);
+        assert_eq!(open.counters.signed_unverified, 1);
     }
 
     #[test]

@@ -515,6 +515,35 @@ fn cycle_thread(
     })
 }
 
+/// The configured connections with their signing keys read.
+fn link_specs(m: &crate::config::MavlinkConfig) -> Result<Vec<endpoint::LinkSpec>, ProgramError> {
+    let mut out = Vec::new();
+    for (i, c) in m.connections.iter().enumerate() {
+        let signing = match c.link() {
+            Some(l) => match &l.signing_key_file {
+                Some(k) => {
+                    let key = crate::link::signing::SigningKey::load(k).map_err(|e| {
+                        ProgramError::Other(format!("mavlink.connections[{i}].signing_key_file: {e}"))
+                    })?;
+                    Some(endpoint::SigningSpec {
+                        key,
+                        link_id: l.link_id.unwrap_or(i.min(255) as u8),
+                        accept_unsigned: l.accept_unsigned,
+                        timestamp_file: l.timestamp_file(),
+                    })
+                }
+                None => None,
+            },
+            None => None,
+        };
+        out.push(endpoint::LinkSpec {
+            address: c.address().to_owned(),
+            signing,
+        });
+    }
+    Ok(out)
+}
+
 /// Run mavarm with `cfg` until `stop` turns true: the MAVLink component on the configured
 /// connections (commands, parameters, telemetry, the vehicle's motion) and the cycle.
 pub async fn run_program(
@@ -528,8 +557,10 @@ pub async fn run_program(
         component_id: cfg.mavlink.component_id,
         param_file: cfg.runtime.param_file.clone(),
         autopilot: Some((cfg.mavlink.system_id, 1)),
+        allowed_system_ids: cfg.mavlink.allowed_system_ids.clone(),
         ..ComponentConfig::default()
     };
+    let links = link_specs(&cfg.mavlink)?;
     // the flight recorder: every frame in and out, one .tlog per run in [runtime].log_dir
     let recorder = match &cfg.runtime.log_dir {
         Some(dir) => match Recorder::create_in(dir, 4096) {
@@ -547,14 +578,25 @@ pub async fn run_program(
     let tap = recorder
         .clone()
         .map(|r| r as Arc<dyn crate::link::endpoint::FrameTap>);
-    let running = endpoint::start_tapped(component, &cfg.mavlink.connections, component_side, tap)
+    let running = endpoint::start_links(component, &links, component_side, tap)
         .await
         .map_err(|e| ProgramError::Other(format!("MAVLink: {e}")))?;
+    let described: Vec<String> = links
+        .iter()
+        .map(|l| match &l.signing {
+            Some(s) if s.accept_unsigned => format!("{} (signed, link id {})", l.address, s.link_id),
+            Some(s) => format!(
+                "{} (signed, link id {}, unsigned refused)",
+                l.address, s.link_id
+            ),
+            None => l.address.clone(),
+        })
+        .collect();
     log::info!(
         "MAVLink: component {}/{} on {}",
         cfg.mavlink.system_id,
         cfg.mavlink.component_id,
-        cfg.mavlink.connections.join(", ")
+        described.join(", ")
     );
     let cfg_c = cfg.clone();
     let stop_c = stop.clone();
@@ -568,7 +610,8 @@ pub async fn run_program(
         .map_err(|_| ProgramError::Other("the cycle's thread panicked".into()))?;
     // the last heartbeats and texts (standby) out before the links close
     tokio::time::sleep(Duration::from_millis(100)).await;
-    running.stop().await;
+    let stats = running.stop().await;
+    log::info!("{}", stats.summary());
     if let Some(r) = recorder.and_then(Arc::into_inner) {
         let path = r.path().to_owned();
         let (frames, dropped) = r.finish();
