@@ -144,7 +144,9 @@ impl EndpointStats {
         let f = self.frames();
         let c = &self.component;
         format!(
-            "MAVLink frames in: {} ({} signed and verified); refused: {} CRC, {} bad signature,              {} replay, {} unsigned, {} unknown id, {} bad flags, {} truncated, {} bad payload,              {} junk bytes; {} not for us, {} from systems not allowed; {} unsent",
+            "MAVLink frames in: {} ({} signed and verified); refused: {} CRC, {} bad signature, \
+             {} replay, {} unsigned, {} unknown id, {} bad flags, {} truncated, {} bad payload, \
+             {} junk bytes; {} not for us, {} from systems not allowed; {} unsent",
             f.frames_ok,
             f.signed_ok,
             f.crc,

@@ -504,3 +504,119 @@ async fn mutated_frames_are_counted_and_the_component_keeps_going() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A component on a signed link that refuses unsigned frames, allowing system 255 only.
+async fn start_signed(
+    key_file: &std::path::Path,
+    param_file: &std::path::Path,
+) -> (endpoint::Running, tokio::sync::watch::Sender<bool>, String) {
+    use mavarm::link::endpoint::{LinkSpec, SigningSpec};
+    use mavarm::link::signing::SigningKey;
+    let (cside, rside) = channels(64);
+    let cfg = ComponentConfig {
+        param_file: Some(param_file.to_owned()),
+        allowed_system_ids: vec![255],
+        ..Default::default()
+    };
+    let key = SigningKey::load(key_file).expect("the key file");
+    let links = [LinkSpec {
+        address: "udpin:127.0.0.1:0".into(),
+        signing: Some(SigningSpec {
+            key,
+            link_id: 7,
+            accept_unsigned: false,
+            timestamp_file: Some(key_file.with_extension("timestamp")),
+        }),
+    }];
+    let running = endpoint::start_links(cfg, &links, cside, None)
+        .await
+        .expect("the component starts");
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    tokio::spawn(fake_runtime(rside, stop_rx));
+    let addr = running.local_addrs[0].expect("a UDP address").to_string();
+    (running, stop_tx, addr)
+}
+
+/// pymavlink with the same key as the real peer: its signed traffic is taken and our signed
+/// replies verify in it; unsigned frames, a replayed frame, another key's frames are refused and
+/// counted; a system outside the allow-list is DENIED; the signing clock survives a restart.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn signed_link_with_pymavlink() {
+    let dir = std::env::temp_dir().join(format!("mavarm-link-sign-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let key_hex = "3f1c9a0e5b7d2468ace013579bdf02468ace13579bdf0246a8c1e3f5b7d90123";
+    let key_file = dir.join("gcs.key");
+    std::fs::write(&key_file, format!("{key_hex}\n")).unwrap();
+    let param_file = dir.join("params.json");
+    let (running, stop, addr) = start_signed(&key_file, &param_file).await;
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let (py, script) = (python(), root.join("tests/py/link_gcs.py"));
+    let out = tokio::task::spawn_blocking(move || {
+        run(
+            std::process::Command::new(py)
+                .arg(script)
+                .arg("signing")
+                .arg(addr)
+                .arg(key_hex),
+            Duration::from_secs(60),
+        )
+    })
+    .await
+    .unwrap();
+    let stamp = running.signing_timestamp();
+    let _ = stop.send(true);
+    let stats = running.stop().await;
+    eprintln!("{}\n{stats:?}", stats.summary());
+    let v: Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert!(v.get("error").is_none(), "{v}");
+
+    // Signed both ways.
+    assert_eq!(v["heartbeat"]["signed"], true, "{v}");
+    assert_eq!(v["heartbeat"]["link_id"], 7, "{v}");
+    assert_eq!(v["signed_cmd"]["acks"][0][0], ACCEPTED, "{v}");
+    let rx = &v["signed_rx"];
+    assert_eq!(rx["bad_data"], 0, "every frame of ours verified in pymavlink: {v}");
+    assert_eq!(rx["unsigned"], 0, "{v}");
+    assert!(rx["signed"].as_u64().unwrap() >= 5, "{v}");
+    let f = stats.frames();
+    assert!(f.signed_ok >= 5, "{f:?}");
+
+    // The same signed bytes twice: the second is a replay.
+    assert_eq!(v["replay"]["signed"], true);
+    assert_eq!(v["replay"]["first"].as_array().map(Vec::len), Some(1), "{v}");
+    assert_eq!(v["replay"]["second"].as_array().map(Vec::len), Some(0), "{v}");
+    assert_eq!(f.replay, 1, "{f:?}");
+
+    // Unsigned and wrongly signed frames: no answer, counted.
+    assert_eq!(v["unsigned_cmd"]["acks"], serde_json::json!([]), "{v}");
+    assert_eq!(v["wrong_key_cmd"]["acks"], serde_json::json!([]), "{v}");
+    assert!(f.unsigned >= 2, "the unsigned GCS's heartbeat and command: {f:?}");
+    assert!(f.signature >= 2, "the other key's heartbeat and command: {f:?}");
+
+    // A good signature from system 77, not in the allow-list.
+    assert_eq!(v["stranger_cmd"]["acks"][0][0], DENIED, "{v}");
+    assert!(
+        v["stranger_cmd"]["texts"]
+            .to_string()
+            .contains("system 77 is not in"),
+        "{v}"
+    );
+    assert_eq!(v["stranger_param_set"]["value"], 50.0, "unchanged: {v}");
+    assert!(stats.component.not_allowed >= 2, "{stats:?}");
+    assert_eq!(stats.component.frames, f, "the component sees the links' counters");
+    assert!(stats.summary().contains(&format!("{} replay", f.replay)));
+
+    // Restart: the signing clock starts past where it stopped.
+    let saved: u64 = std::fs::read_to_string(key_file.with_extension("timestamp"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    assert!(saved >= stamp && stamp > 0, "{saved} {stamp}");
+    let (running, stop, _) = start_signed(&key_file, &param_file).await;
+    assert!(running.signing_timestamp() > saved, "the clock went back");
+    let _ = stop.send(true);
+    running.stop().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -4,6 +4,7 @@
 Usage:
   link_gcs.py main HOST:PORT DIALECT_DIR   # stock common.xml for everything but phase "ours"
   link_gcs.py readback HOST:PORT           # after a restart: read FORCE_MAX_N back
+  link_gcs.py signing HOST:PORT KEYHEX     # a link that signs and refuses unsigned frames
 
 DIALECT_DIR holds mavarm.py built by scripts/pymavlink-dialect. Prints one JSON object; the Rust
 test (tests/link_component.rs) judges it.
@@ -21,15 +22,22 @@ IN_PROGRESS = 5
 
 
 class Gcs:
-    def __init__(self, addr, mav_module=None, comp=190):
-        self.m = mavutil.mavlink_connection("udpout:" + addr, source_system=255,
+    def __init__(self, addr, mav_module=None, comp=190, sys_id=255, key=None):
+        self.m = mavutil.mavlink_connection("udpout:" + addr, source_system=sys_id,
                                             source_component=comp, dialect="common")
         if mav_module is not None:
-            self.m.mav = mav_module.MAVLink(self.m, srcSystem=255, srcComponent=comp)
+            self.m.mav = mav_module.MAVLink(self.m, srcSystem=sys_id, srcComponent=comp)
             self.m.mav.robust_parsing = True
+        if key is not None:
+            # sign what we send; take in only frames whose signature verifies
+            self.m.setup_signing(key, sign_outgoing=True,
+                                 allow_unsigned_callback=lambda mav, msg_id: False)
         self.mav = self.m.mav
         self.last_hb = 0.0
         self.texts = []
+        self.bad_data = 0
+        self.signed = 0
+        self.unsigned = 0
         self.beat()
 
     def beat(self):
@@ -45,10 +53,17 @@ class Gcs:
             if now - self.last_hb > 0.5:
                 self.beat()
             msg = self.m.recv_match(blocking=True, timeout=min(0.05, until - now))
-            if msg is None or msg.get_type() == "BAD_DATA":
+            if msg is None:
+                continue
+            if msg.get_type() == "BAD_DATA":
+                self.bad_data += 1
                 continue
             if msg.get_srcSystem() != SYS or msg.get_srcComponent() != COMP:
                 continue
+            if getattr(msg, "_signed", False):
+                self.signed += 1
+            else:
+                self.unsigned += 1
             if msg.get_type() == "STATUSTEXT":
                 self.texts.append(msg.text)
             return msg
@@ -227,6 +242,61 @@ def main_phase(addr, dialect_dir):
     return out
 
 
+def collect_acks(g, command, seconds):
+    acks = []
+    until = time.monotonic() + seconds
+    while True:
+        msg = g.recv(until)
+        if msg is None:
+            return acks
+        if msg.get_type() == "COMMAND_ACK" and msg.command == command:
+            acks.append([msg.result, msg.progress])
+
+
+def signing_phase(addr, key_hex):
+    key = bytes.fromhex(key_hex)
+    out = {}
+    g = Gcs(addr, key=key)
+    hb = None
+    until = time.monotonic() + 5
+    while hb is None:
+        msg = g.recv(until)
+        if msg is None:
+            break
+        if msg.get_type() == "HEARTBEAT":
+            hb = msg
+    if hb is None:
+        return {"error": "no verified HEARTBEAT from 1/25"}
+    out["heartbeat"] = {"signed": bool(getattr(hb, "_signed", False)),
+                        "link_id": getattr(hb, "_link_id", None)}
+    out["signed_cmd"] = g.command(512, [0])  # REQUEST_MESSAGE HEARTBEAT
+
+    # the same signed bytes twice: answered once
+    msg = g.mav.command_long_encode(SYS, COMP, 512, 0, 61000, 0, 0, 0, 0, 0, 0)
+    frame = msg.pack(g.mav)
+    g.mav.seq = (g.mav.seq + 1) % 256
+    g.m.write(frame)
+    first = collect_acks(g, 512, 0.8)
+    g.m.write(frame)
+    second = collect_acks(g, 512, 0.8)
+    out["replay"] = {"first": first, "second": second, "signed": (frame[2] & 1) == 1}
+
+    # unsigned: refused on this link, so no answer
+    u = Gcs(addr, comp=191)
+    out["unsigned_cmd"] = u.command(512, [0], timeout=1.0)
+    # signed with another key: refused
+    w = Gcs(addr, comp=192, key=bytes([0x11] * 32))
+    out["wrong_key_cmd"] = w.command(512, [0], timeout=1.0)
+    # a good signature from a system id not allowed: DENIED with a reason
+    s = Gcs(addr, sys_id=77, key=key)
+    out["stranger_cmd"] = s.command(31001, [])  # MAV_CMD_WAYPOINT_USER_2: HOLD
+    out["stranger_param_set"] = s.param_set("FORCE_MAX_N", 33.0)
+
+    # everything the signed ground station took in verified
+    out["signed_rx"] = {"bad_data": g.bad_data, "signed": g.signed, "unsigned": g.unsigned}
+    return out
+
+
 def readback_phase(addr):
     g = Gcs(addr)
     return {"read_back": g.param_read("FORCE_MAX_N", timeout=5.0)}
@@ -249,6 +319,8 @@ def main():
         return 2
     if sys.argv[1] == "main":
         out = main_phase(sys.argv[2], sys.argv[3])
+    elif sys.argv[1] == "signing":
+        out = signing_phase(sys.argv[2], sys.argv[3])
     else:
         out = readback_phase(sys.argv[2])
     print(json.dumps(clean(out), default=str))
