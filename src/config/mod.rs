@@ -557,3 +557,71 @@ pub fn arm_path(name_or_file: &str) -> PathBuf {
     }
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mavlink(toml_text: &str) -> Result<MavlinkConfig, String> {
+        let m: MavlinkConfig = toml::from_str(toml_text).map_err(|e| e.to_string())?;
+        m.validate().map_err(|e| e.to_string())?;
+        Ok(m)
+    }
+
+    #[test]
+    fn connections_are_addresses_or_tables_with_their_signing() {
+        let dir = std::env::temp_dir().join(format!("mavarm-cfg-sign-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key = dir.join("gcs.key");
+        std::fs::write(&key, [7u8; 32]).unwrap();
+        let m = mavlink(&format!(
+            "connections = [\"tcpout:127.0.0.1:5777\", {{ address = \"udpin:0.0.0.0:14551\", \
+             signing_key_file = {key:?}, accept_unsigned = false }}]\n\
+             allowed_system_ids = [255, 254]\n"
+        ))
+        .unwrap();
+        assert_eq!(m.connections[0], Connection::from("tcpout:127.0.0.1:5777"));
+        assert_eq!(m.connections[1].address(), "udpin:0.0.0.0:14551");
+        let l = m.connections[1].link().unwrap();
+        assert!(!l.accept_unsigned);
+        assert_eq!(l.link_id, None);
+        let mut want = key.clone().into_os_string();
+        want.push(".timestamp");
+        assert_eq!(l.timestamp_file(), Some(PathBuf::from(want)));
+        assert_eq!(m.allowed_system_ids, vec![255, 254]);
+
+        // a table without signing options is just an address
+        let m = mavlink("connections = [{ address = \"udpin:0.0.0.0:1\" }]").unwrap();
+        assert!(m.connections[0].link().unwrap().accept_unsigned);
+
+        for (text, field) in [
+            (
+                "connections = [{ address = \"udpin:0.0.0.0:1\", accept_unsigned = false }]"
+                    .to_owned(),
+                "mavlink.connections[0].accept_unsigned",
+            ),
+            (
+                "connections = [{ address = \"udpin:0.0.0.0:1\", signing_key_file = \"/nonexistent/k\" }]"
+                    .to_owned(),
+                "mavlink.connections[0].signing_key_file",
+            ),
+            (
+                format!(
+                    "connections = [\"udpin:0.0.0.0:1\", {{ address = \"udpin:0.0.0.0:2\", \
+                     signing_key_file = {:?} }}]",
+                    dir.join("bad.key")
+                ),
+                "mavlink.connections[1].signing_key_file",
+            ),
+            (
+                "allowed_system_ids = [255, 0]".to_owned(),
+                "mavlink.allowed_system_ids[1]",
+            ),
+        ] {
+            std::fs::write(dir.join("bad.key"), b"not a key").unwrap();
+            let e = mavlink(&text).unwrap_err();
+            assert!(e.contains(field), "{text}: {e}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

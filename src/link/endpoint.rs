@@ -335,7 +335,10 @@ pub async fn start_links(
     }
     drop(in_tx);
     if let Some(c) = &clock {
-        tasks.push(tokio::spawn(save_clock_regularly(c.clone(), stop_rx.clone())));
+        tasks.push(tokio::spawn(save_clock_regularly(
+            c.clone(),
+            stop_rx.clone(),
+        )));
     }
     let (component, warnings) = Component::new(cfg, side, Instant::now());
     tasks.push(tokio::spawn(run_component(

@@ -108,9 +108,9 @@ pub fn signature(key: &SigningKey, signed_part: &[u8]) -> [u8; 6] {
 
 /// Now in signing units (10 µs since 2015-01-01 UTC); 0 when the clock is before 2015.
 pub fn wall_now() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| (d.as_micros() as u64 / 10).saturating_sub(EPOCH_2015_S * 100_000))
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| {
+        (d.as_micros() as u64 / 10).saturating_sub(EPOCH_2015_S * 100_000)
+    })
 }
 
 /// The outgoing timestamp source shared by every signed link: strictly increasing, at least the
@@ -315,7 +315,12 @@ impl LinkSigner {
         }
         if self.streams.len() >= MAX_STREAMS && !self.streams.contains_key(&key) {
             // forget the stalest stream
-            if let Some(k) = self.streams.iter().min_by_key(|(_, v)| **v).map(|(k, _)| *k) {
+            if let Some(k) = self
+                .streams
+                .iter()
+                .min_by_key(|(_, v)| **v)
+                .map(|(k, _)| *k)
+            {
                 self.streams.remove(&k);
             }
         }
@@ -365,7 +370,11 @@ mod tests {
         s.sign(&mut unsigned);
         let n = unsigned.len();
         assert_eq!(n, f.len());
-        assert_eq!(unsigned[..n - SIGNATURE_LEN], f[..n - SIGNATURE_LEN], "flags and CRC");
+        assert_eq!(
+            unsigned[..n - SIGNATURE_LEN],
+            f[..n - SIGNATURE_LEN],
+            "flags and CRC"
+        );
         assert_eq!(unsigned[n - SIGNATURE_LEN], 3, "link id");
         let sig = signature(&key(), &unsigned[..n - 6]);
         assert_eq!(&unsigned[n - 6..], &sig[..]);
@@ -401,8 +410,14 @@ mod tests {
     fn keys_parse_as_hex_or_raw() {
         let k = key();
         let h: String = k.0.iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(SigningKey::parse(format!("{h}\n").as_bytes()), Some(k.clone()));
-        assert_eq!(SigningKey::parse(h.to_uppercase().as_bytes()), Some(k.clone()));
+        assert_eq!(
+            SigningKey::parse(format!("{h}\n").as_bytes()),
+            Some(k.clone())
+        );
+        assert_eq!(
+            SigningKey::parse(h.to_uppercase().as_bytes()),
+            Some(k.clone())
+        );
         assert_eq!(SigningKey::parse(&k.0), Some(k));
         assert_eq!(SigningKey::parse(b"abc"), None);
         assert_eq!(SigningKey::parse(&[0u8; 31]), None);

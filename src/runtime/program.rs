@@ -523,7 +523,9 @@ fn link_specs(m: &crate::config::MavlinkConfig) -> Result<Vec<endpoint::LinkSpec
             Some(l) => match &l.signing_key_file {
                 Some(k) => {
                     let key = crate::link::signing::SigningKey::load(k).map_err(|e| {
-                        ProgramError::Other(format!("mavlink.connections[{i}].signing_key_file: {e}"))
+                        ProgramError::Other(format!(
+                            "mavlink.connections[{i}].signing_key_file: {e}"
+                        ))
                     })?;
                     Some(endpoint::SigningSpec {
                         key,
@@ -584,7 +586,9 @@ pub async fn run_program(
     let described: Vec<String> = links
         .iter()
         .map(|l| match &l.signing {
-            Some(s) if s.accept_unsigned => format!("{} (signed, link id {})", l.address, s.link_id),
+            Some(s) if s.accept_unsigned => {
+                format!("{} (signed, link id {})", l.address, s.link_id)
+            }
             Some(s) => format!(
                 "{} (signed, link id {}, unsigned refused)",
                 l.address, s.link_id

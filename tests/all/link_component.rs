@@ -576,7 +576,10 @@ async fn signed_link_with_pymavlink() {
     assert_eq!(v["heartbeat"]["link_id"], 7, "{v}");
     assert_eq!(v["signed_cmd"]["acks"][0][0], ACCEPTED, "{v}");
     let rx = &v["signed_rx"];
-    assert_eq!(rx["bad_data"], 0, "every frame of ours verified in pymavlink: {v}");
+    assert_eq!(
+        rx["bad_data"], 0,
+        "every frame of ours verified in pymavlink: {v}"
+    );
     assert_eq!(rx["unsigned"], 0, "{v}");
     assert!(rx["signed"].as_u64().unwrap() >= 5, "{v}");
     let f = stats.frames();
@@ -584,15 +587,29 @@ async fn signed_link_with_pymavlink() {
 
     // The same signed bytes twice: the second is a replay.
     assert_eq!(v["replay"]["signed"], true);
-    assert_eq!(v["replay"]["first"].as_array().map(Vec::len), Some(1), "{v}");
-    assert_eq!(v["replay"]["second"].as_array().map(Vec::len), Some(0), "{v}");
+    assert_eq!(
+        v["replay"]["first"].as_array().map(Vec::len),
+        Some(1),
+        "{v}"
+    );
+    assert_eq!(
+        v["replay"]["second"].as_array().map(Vec::len),
+        Some(0),
+        "{v}"
+    );
     assert_eq!(f.replay, 1, "{f:?}");
 
     // Unsigned and wrongly signed frames: no answer, counted.
     assert_eq!(v["unsigned_cmd"]["acks"], serde_json::json!([]), "{v}");
     assert_eq!(v["wrong_key_cmd"]["acks"], serde_json::json!([]), "{v}");
-    assert!(f.unsigned >= 2, "the unsigned GCS's heartbeat and command: {f:?}");
-    assert!(f.signature >= 2, "the other key's heartbeat and command: {f:?}");
+    assert!(
+        f.unsigned >= 2,
+        "the unsigned GCS's heartbeat and command: {f:?}"
+    );
+    assert!(
+        f.signature >= 2,
+        "the other key's heartbeat and command: {f:?}"
+    );
 
     // A good signature from system 77, not in the allow-list.
     assert_eq!(v["stranger_cmd"]["acks"][0][0], DENIED, "{v}");
@@ -604,7 +621,10 @@ async fn signed_link_with_pymavlink() {
     );
     assert_eq!(v["stranger_param_set"]["value"], 50.0, "unchanged: {v}");
     assert!(stats.component.not_allowed >= 2, "{stats:?}");
-    assert_eq!(stats.component.frames, f, "the component sees the links' counters");
+    assert_eq!(
+        stats.component.frames, f,
+        "the component sees the links' counters"
+    );
     assert!(stats.summary().contains(&format!("{} replay", f.replay)));
 
     // Restart: the signing clock starts past where it stopped.
