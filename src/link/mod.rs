@@ -6,6 +6,7 @@
 //! - [`params`]: the table of every parameter and its persistent store.
 //! - [`intent`], [`telemetry`]: what goes to the runtime and what comes back.
 //! - [`endpoint`]: the component on `udpout:`/`udpin:`/`tcpout:` links.
+//! - [`reference`]: the README's message and command reference, rendered from mavarm.xml.
 //! - [`signing`]: MAVLink 2 message signing per link (keys, the timestamp clock, checks).
 //! - [`vehicle`]: the vehicle's motion from the autopilot.
 //!
@@ -44,6 +45,7 @@ pub mod endpoint;
 pub mod frame;
 pub mod intent;
 pub mod params;
+pub mod reference;
 pub mod signing;
 pub mod telemetry;
 pub mod vehicle;
