@@ -211,8 +211,78 @@ impl SupervisorConfig {
     }
 }
 
-fn default_connections() -> Vec<String> {
-    vec!["tcpout:127.0.0.1:5777".into()]
+fn default_connections() -> Vec<Connection> {
+    vec![Connection::Address("tcpout:127.0.0.1:5777".into())]
+}
+fn yes() -> bool {
+    true
+}
+
+/// One entry of `[mavlink].connections`: an address, or a table with the address and its
+/// signing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Connection {
+    Address(String),
+    Link(ConnectionConfig),
+}
+
+/// `{ address = "udpin:0.0.0.0:14551", signing_key_file = "/etc/mavarm/gcs.key", ... }`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConnectionConfig {
+    pub address: String,
+    /// The MAVLink 2 signing key of this link (64 hex digits, or exactly 32 raw bytes);
+    /// relative to the working directory. With a key, every frame sent is signed and every
+    /// signed frame received is checked (bad signatures and replays are dropped).
+    #[serde(default)]
+    pub signing_key_file: Option<PathBuf>,
+    /// Take unsigned (and MAVLink 1) frames on this link; `false` needs a key.
+    #[serde(default = "yes")]
+    pub accept_unsigned: bool,
+    /// The link id in our signatures; by default the connection's index in the list.
+    #[serde(default)]
+    pub link_id: Option<u8>,
+    /// Where the last signing timestamp is kept across restarts; by default the key file's
+    /// path with `.timestamp` appended.
+    #[serde(default)]
+    pub signing_timestamp_file: Option<PathBuf>,
+}
+
+impl Connection {
+    pub fn address(&self) -> &str {
+        match self {
+            Self::Address(a) => a,
+            Self::Link(l) => &l.address,
+        }
+    }
+
+    /// The signing options, if the entry is a table.
+    pub fn link(&self) -> Option<&ConnectionConfig> {
+        match self {
+            Self::Address(_) => None,
+            Self::Link(l) => Some(l),
+        }
+    }
+}
+
+impl From<&str> for Connection {
+    fn from(a: &str) -> Self {
+        Self::Address(a.to_owned())
+    }
+}
+
+impl ConnectionConfig {
+    /// The timestamp file: as given, or next to the key.
+    pub fn timestamp_file(&self) -> Option<PathBuf> {
+        self.signing_timestamp_file.clone().or_else(|| {
+            self.signing_key_file.as_ref().map(|k| {
+                let mut p = k.clone().into_os_string();
+                p.push(".timestamp");
+                PathBuf::from(p)
+            })
+        })
+    }
 }
 fn default_system_id() -> u8 {
     1
@@ -226,15 +296,20 @@ fn default_component_id() -> u8 {
 #[serde(deny_unknown_fields)]
 pub struct MavlinkConfig {
     /// Connections in the mavlink crate's syntax (`tcpout:host:port`, `udpout:`, `udpin:`,
-    /// `serial:`); BlueOS's router answers on `tcpout:127.0.0.1:5777`.
+    /// `serial:`); BlueOS's router answers on `tcpout:127.0.0.1:5777`. An entry is the address,
+    /// or a table with the address and the link's signing ([`ConnectionConfig`]).
     #[serde(default = "default_connections")]
-    pub connections: Vec<String>,
+    pub connections: Vec<Connection>,
     /// Our system id: the vehicle's (ArduSub's default is 1).
     #[serde(default = "default_system_id")]
     pub system_id: u8,
     /// Our component id (25 = MAV_COMP_ID_USER1); give each arm on a vehicle its own.
     #[serde(default = "default_component_id")]
     pub component_id: u8,
+    /// The system ids whose commands, setpoints, teleoperation and parameter sets are taken
+    /// (a ground station is usually 255); empty: everyone's.
+    #[serde(default)]
+    pub allowed_system_ids: Vec<u8>,
 }
 
 impl Default for MavlinkConfig {
@@ -243,6 +318,7 @@ impl Default for MavlinkConfig {
             connections: default_connections(),
             system_id: default_system_id(),
             component_id: default_component_id(),
+            allowed_system_ids: Vec::new(),
         }
     }
 }
@@ -255,7 +331,8 @@ impl MavlinkConfig {
                 "at least one connection is needed",
             ));
         }
-        for (i, c) in self.connections.iter().enumerate() {
+        for (i, conn) in self.connections.iter().enumerate() {
+            let c = conn.address();
             let known = [
                 "tcpout:",
                 "tcpin:",
@@ -270,6 +347,35 @@ impl MavlinkConfig {
                     format!("{c:?}: expected one of {}", known.join(" ")),
                 ));
             }
+            let Some(l) = conn.link() else { continue };
+            let field = |f: &str| format!("mavlink.connections[{i}].{f}");
+            match &l.signing_key_file {
+                Some(k) => {
+                    if let Err(e) = crate::link::signing::SigningKey::load(k) {
+                        return Err(FieldError::new(field("signing_key_file"), e.to_string()));
+                    }
+                }
+                None => {
+                    if !l.accept_unsigned {
+                        return Err(FieldError::new(
+                            field("accept_unsigned"),
+                            "refusing unsigned frames needs a signing_key_file",
+                        ));
+                    }
+                    if l.link_id.is_some() || l.signing_timestamp_file.is_some() {
+                        return Err(FieldError::new(
+                            field("signing_key_file"),
+                            "link_id and signing_timestamp_file need a signing_key_file",
+                        ));
+                    }
+                }
+            }
+        }
+        if let Some(k) = self.allowed_system_ids.iter().position(|s| *s == 0) {
+            return Err(FieldError::new(
+                format!("mavlink.allowed_system_ids[{k}]"),
+                "0 is the broadcast address, not a system: 1..=255",
+            ));
         }
         if self.system_id == 0 {
             return Err(FieldError::new("mavlink.system_id", "must be 1..=255"));
@@ -467,4 +573,72 @@ pub fn arm_path(name_or_file: &str) -> PathBuf {
         return rel;
     }
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mavlink(toml_text: &str) -> Result<MavlinkConfig, String> {
+        let m: MavlinkConfig = toml::from_str(toml_text).map_err(|e| e.to_string())?;
+        m.validate().map_err(|e| e.to_string())?;
+        Ok(m)
+    }
+
+    #[test]
+    fn connections_are_addresses_or_tables_with_their_signing() {
+        let dir = std::env::temp_dir().join(format!("mavarm-cfg-sign-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key = dir.join("gcs.key");
+        std::fs::write(&key, [7u8; 32]).unwrap();
+        let m = mavlink(&format!(
+            "connections = [\"tcpout:127.0.0.1:5777\", {{ address = \"udpin:0.0.0.0:14551\", \
+             signing_key_file = {key:?}, accept_unsigned = false }}]\n\
+             allowed_system_ids = [255, 254]\n"
+        ))
+        .unwrap();
+        assert_eq!(m.connections[0], Connection::from("tcpout:127.0.0.1:5777"));
+        assert_eq!(m.connections[1].address(), "udpin:0.0.0.0:14551");
+        let l = m.connections[1].link().unwrap();
+        assert!(!l.accept_unsigned);
+        assert_eq!(l.link_id, None);
+        let mut want = key.clone().into_os_string();
+        want.push(".timestamp");
+        assert_eq!(l.timestamp_file(), Some(PathBuf::from(want)));
+        assert_eq!(m.allowed_system_ids, vec![255, 254]);
+
+        // a table without signing options is just an address
+        let m = mavlink("connections = [{ address = \"udpin:0.0.0.0:1\" }]").unwrap();
+        assert!(m.connections[0].link().unwrap().accept_unsigned);
+
+        for (text, field) in [
+            (
+                "connections = [{ address = \"udpin:0.0.0.0:1\", accept_unsigned = false }]"
+                    .to_owned(),
+                "mavlink.connections[0].accept_unsigned",
+            ),
+            (
+                "connections = [{ address = \"udpin:0.0.0.0:1\", signing_key_file = \"/nonexistent/k\" }]"
+                    .to_owned(),
+                "mavlink.connections[0].signing_key_file",
+            ),
+            (
+                format!(
+                    "connections = [\"udpin:0.0.0.0:1\", {{ address = \"udpin:0.0.0.0:2\", \
+                     signing_key_file = {:?} }}]",
+                    dir.join("bad.key")
+                ),
+                "mavlink.connections[1].signing_key_file",
+            ),
+            (
+                "allowed_system_ids = [255, 0]".to_owned(),
+                "mavlink.allowed_system_ids[1]",
+            ),
+        ] {
+            std::fs::write(dir.join("bad.key"), b"not a key").unwrap();
+            let e = mavlink(&text).unwrap_err();
+            assert!(e.contains(field), "{text}: {e}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
