@@ -171,6 +171,16 @@ def joint_limits(arm, name, jdata):
     return lo, hi, ESTIMATES[arm]["velocity"], False
 
 
+# Torque mode (BPL MODE 0x30, TORQUE 0x0B in N·m) exists on the Bravo MKII only (protocols.md).
+# Off in both files: the Bravo 7 file's numbers are the MKII datasheet's, but the same file
+# serves a Bravo 7 MKI, and only the arm in hand says which it is.
+TORQUE_MODE_NOTE = {
+    "alpha5": "the Alpha has no torque mode (MODE 0x30): current mode only",
+    "bravo7": "true only on a Bravo MKII (MODE 0x30 / TORQUE 0x0B; not the MKI): "
+              "then [bus] torque_interface = \"torque\" is allowed",
+}
+
+
 def write(arm, d, title):
     est = ESTIMATES[arm]
     rows = d["dh"]
@@ -252,6 +262,10 @@ def write(arm, d, title):
     w(f"position_max_m = {fmt(lim[1])}")
     w(f"velocity_max_m_s = {fmt(jaw.get('velocity_m_s_rdml_ros2_control', 0.003))}")
     w(f"current_max_a = {fmt(est['jaw_current'])}   # estimate")
+    w("")
+    w("# What this arm's devices can do beyond the common set (everything off unless declared).")
+    w("[capabilities]")
+    w(f"torque_mode = false   # {TORQUE_MODE_NOTE[arm]}")
     w("")
     w("# Links with their inertial and hydrostatic data, in the DH frame {dh_frame} they are rigid with.")
     seen = set()

@@ -116,8 +116,13 @@ impl DerefMut for JointVec {
 /// The kind of set-point a joint is commanded with.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub enum JointCommand {
-    /// Motor current in A (the torque interface: torque = current × output torque constant).
+    /// Motor current in A (the default torque interface: torque = current × output torque
+    /// constant).
     Current(f64),
+    /// Joint torque in N·m (N for a linear joint), sent as such to devices that have a torque
+    /// mode (`[bus] torque_interface = "torque"`, Bravo MKII only): no torque-constant
+    /// conversion.
+    Torque(f64),
     /// Joint velocity in rad/s (m/s for the jaws).
     Velocity(f64),
     /// Joint position in rad (m for the jaws).
@@ -313,6 +318,11 @@ impl JointLimits {
                 c.current = o != i;
                 JointCommand::Current(o)
             }
+            JointCommand::Torque(t) if t.is_finite() => {
+                let o = self.clamp_effort(t);
+                c.effort = o != t;
+                JointCommand::Torque(o)
+            }
             JointCommand::Velocity(v) if v.is_finite() => {
                 let o = self.clamp_velocity(v);
                 c.velocity = o != v;
@@ -326,6 +336,10 @@ impl JointLimits {
             JointCommand::None => JointCommand::None,
             JointCommand::Current(_) => {
                 c.current = true;
+                JointCommand::None
+            }
+            JointCommand::Torque(_) => {
+                c.effort = true;
                 JointCommand::None
             }
             JointCommand::Velocity(_) => {
@@ -347,7 +361,9 @@ impl JointLimits {
 /// Positions: `joint = direction × scale × device + offset` (the device value already SI: the
 /// codec converts mm, ticks, 0.229 rpm, ...). Rates carry direction and scale, not the offset.
 /// Currents carry the direction only (the device's current is the motor's). Torque:
-/// `τ = current × Kt × gear ratio × efficiency` at the joint.
+/// `τ = current × Kt × gear ratio × efficiency` at the joint. A torque sent as such (torque
+/// mode) carries the direction and the scale: the device's torque is the one that does the
+/// same work over the device's own motion, `τ_device = direction × scale × τ_joint`.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Transmission {
     pub scale: f64,
@@ -408,6 +424,12 @@ impl Transmission {
     /// Current in the joint's sense to the device's.
     pub fn current_to_device(&self, joint_a: f64) -> f64 {
         self.direction * joint_a
+    }
+
+    /// Joint torque to the torque the device is told in torque mode (same work:
+    /// `τ_j q̇_j = τ_d q̇_d` with `q̇_j = direction × scale × q̇_d`).
+    pub fn torque_to_device(&self, joint_nm: f64) -> f64 {
+        self.direction * self.scale * joint_nm
     }
 
     /// Joint torque per motor ampere: Kt × gear ratio × efficiency, N·m/A (0 when unknown).
@@ -473,6 +495,19 @@ mod tests {
         let (c, k) = l.enforce(JointCommand::Velocity(f64::NAN));
         assert_eq!(c, JointCommand::None);
         assert!(k.velocity);
+        // a torque command is clamped to the effort limit, as a current one to the current limit
+        let (c, k) = l.enforce(JointCommand::Torque(-12.5));
+        assert_eq!(c, JointCommand::Torque(-10.0));
+        assert!(k.effort && !k.current);
+        let (c, k) = l.enforce(JointCommand::Torque(7.0));
+        assert_eq!(c, JointCommand::Torque(7.0));
+        assert!(!k.any());
+        let (c, k) = l.enforce(JointCommand::Torque(f64::INFINITY));
+        assert_eq!(c, JointCommand::None);
+        assert!(k.effort);
+        // without an effort limit nothing clamps it
+        let (c, _) = JointLimits::default().enforce(JointCommand::Torque(1e6));
+        assert_eq!(c, JointCommand::Torque(1e6));
         assert_eq!(l.enforce(JointCommand::None).0, JointCommand::None);
     }
 
@@ -497,5 +532,8 @@ mod tests {
         assert!((t.torque_from_current(2.0) - 2.0 * k).abs() < 1e-12);
         assert!((t.current_for_torque(t.torque_from_current(1.5)) - 1.5).abs() < 1e-12);
         assert_eq!(Transmission::default().current_for_torque(5.0), 0.0);
+        // torque mode: direction and scale, no torque constant
+        assert_eq!(t.torque_to_device(3.0), -6.0);
+        assert_eq!(Transmission::default().torque_to_device(3.0), 3.0);
     }
 }

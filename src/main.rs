@@ -197,6 +197,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::CheckConfig { config } => {
             let cfg = mavarm::config::Config::load(&config)?;
+            // a TOML comment, so that the output still parses
+            print_out(&format!(
+                "# torque interface: {}",
+                cfg.joint_map.torque_interface().describe()
+            ));
             print_out(&toml::to_string_pretty(&cfg).context("printing the configuration")?);
             Ok(ExitCode::SUCCESS)
         }

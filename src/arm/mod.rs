@@ -12,7 +12,7 @@ mod reconnect;
 
 use std::time::{Duration, Instant};
 
-pub use crate::config::{BusConfig, BusJoint, Protocol, Transport, WatchdogMode};
+pub use crate::config::{BusConfig, BusJoint, Protocol, TorqueInterface, Transport, WatchdogMode};
 pub use crate::joints::{ArmMode, ArmState, JointCommand, JointState, MAX_JOINTS};
 
 /// Bytes as one string of upper-case hex digit pairs, no separators ("0A1BFF"): the form
@@ -31,14 +31,17 @@ pub struct CommandKinds {
     pub current: bool,
     pub velocity: bool,
     pub position: bool,
+    /// Joint torque as such ([`JointCommand::Torque`]): BPL with `torque_interface = "torque"`.
+    pub torque: bool,
 }
 
 impl CommandKinds {
-    /// Current, velocity and position.
+    /// Current, velocity and position (every driver; torque only where configured).
     pub const ALL: CommandKinds = CommandKinds {
         current: true,
         velocity: true,
         position: true,
+        torque: false,
     };
 }
 

@@ -39,6 +39,29 @@ pub enum WatchdogMode {
     ZeroVelocity,
 }
 
+/// How joint torques are commanded (`[bus] torque_interface`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TorqueInterface {
+    /// Motor current (BPL CURRENT 0x05 in mA, through the arm file's torque constant and gear
+    /// ratio): every Reach arm, the default.
+    #[default]
+    Current,
+    /// Joint torque (BPL MODE 0x30, TORQUE 0x0B in N·m): only where the arm file declares
+    /// `[capabilities] torque_mode = true` (Bravo MKII; not the Alpha nor the Bravo MKI).
+    Torque,
+}
+
+impl TorqueInterface {
+    /// What logs and `check-config` call it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            TorqueInterface::Current => "current (MODE 0x04, CURRENT 0x05 in mA)",
+            TorqueInterface::Torque => "torque (MODE 0x30, TORQUE 0x0B in N·m)",
+        }
+    }
+}
+
 fn default_baud() -> u32 {
     115_200
 }
@@ -133,6 +156,10 @@ impl BusJoint {
     pub fn current_to_device(&self, joint_a: f64) -> f64 {
         self.transmission().current_to_device(joint_a)
     }
+    /// Joint torque to the device's (torque mode): direction and scale, no torque constant.
+    pub fn torque_to_device(&self, joint_nm: f64) -> f64 {
+        self.transmission().torque_to_device(joint_nm)
+    }
 }
 
 /// The `[bus]` section of the controller's config.
@@ -176,10 +203,11 @@ pub struct BusConfig {
     /// m: by default the Bravo 7's wrist flange, 0.12 m behind the tool point along tool x.
     #[serde(default = "default_ft_origin_tool_m")]
     pub force_torque_origin_tool_m: [f64; 3],
-    /// Use the devices' torque mode (MODE 0x30, TORQUE 0x0B in N·m) instead of current mode.
-    /// Only where the arm file declares `[capabilities] torque_mode = true` (Bravo MKII).
+    /// How the law's joint torques reach the devices: `current` (the default: motor current
+    /// through the torque constant and gear ratio) or `torque` (the devices' torque mode, N·m
+    /// sent as such; only where the arm file declares `[capabilities] torque_mode = true`).
     #[serde(default)]
-    pub torque_mode: bool,
+    pub torque_interface: TorqueInterface,
     /// RS-485 half duplex: one request in flight at a time, never the broadcast id for reads.
     #[serde(default)]
     pub half_duplex: bool,
@@ -229,7 +257,7 @@ impl BusConfig {
             lost_after_s: default_lost_after_s(),
             watchdog_s: default_watchdog_s(),
             watchdog_mode: WatchdogMode::PositionHold,
-            torque_mode: false,
+            torque_interface: TorqueInterface::Current,
             force_torque: false,
             force_torque_origin_tool_m: default_ft_origin_tool_m(),
             half_duplex: false,
@@ -365,10 +393,10 @@ impl BusConfig {
                 format!("must be in [0, 60] (0: off), got {}", self.watchdog_s),
             ));
         }
-        if self.torque_mode && self.protocol != Protocol::Bpl {
+        if self.torque_interface == TorqueInterface::Torque && self.protocol != Protocol::Bpl {
             return Err(FieldError::new(
-                "bus.torque_mode",
-                "torque mode is a BPL (Bravo MKII) mode",
+                "bus.torque_interface",
+                "\"torque\" is a BPL (Bravo MKII) mode; use \"current\"",
             ));
         }
         if !(self.read_timeout_s > 0.0 && self.read_timeout_s.is_finite()) {
@@ -461,6 +489,13 @@ mod tests {
         assert_eq!(cfg.validate(), Ok(()));
         cfg.reply_spin_s = 0.001;
         assert_eq!(cfg.validate(), Ok(()));
+        // torque mode is BPL's only
+        let mut dxl_torque = cfg.clone();
+        dxl_torque.torque_interface = TorqueInterface::Torque;
+        assert_eq!(
+            dxl_torque.validate().unwrap_err().field,
+            "bus.torque_interface"
+        );
         for bad in [-1e-6, 0.011, f64::NAN] {
             cfg.reply_spin_s = bad;
             let e = cfg.validate().unwrap_err();
@@ -525,7 +560,7 @@ mod tests {
         assert_eq!(cfg.bind, "0.0.0.0:0");
         assert_eq!(cfg.watchdog_s, 0.3);
         assert_eq!(cfg.watchdog_mode, WatchdogMode::PositionHold);
-        assert!(!cfg.torque_mode);
+        assert_eq!(cfg.torque_interface, TorqueInterface::Current);
         assert_eq!(cfg.endpoint(), "udp://192.168.2.3:6789");
         let serial: BusConfig = toml::from_str(
             r#"
@@ -548,28 +583,65 @@ mod tests {
         assert!(c.bus.force_torque);
         let c = crate::config::Config::load(&dir.join("sitl.toml")).unwrap();
         assert_eq!(c.bus.transport, Transport::Serial);
-        // Torque mode is refused for an arm that does not declare it.
-        let text = std::fs::read_to_string(dir.join("sitl-udp.toml"))
-            .unwrap()
-            .replace(
-                "force_torque = true",
-                "force_torque = true\ntorque_mode = true",
-            );
-        let tmp = std::env::temp_dir().join(format!("mavarm-torque-{}.toml", std::process::id()));
-        std::fs::write(
-            &tmp,
-            text.replace(
-                "\"arms/bravo7.toml\"",
-                &format!("{:?}", dir.join("arms/bravo7.toml")),
-            ),
-        )
-        .unwrap();
-        let e = crate::config::Config::load(&tmp).unwrap_err().to_string();
-        let _ = std::fs::remove_file(&tmp);
+    }
+
+    /// A copy of `config/sitl-udp.toml` with `torque_interface = "torque"`, next to a copy of
+    /// the Bravo 7's arm file with `[capabilities] torque_mode` set to `declared`, in a fresh
+    /// directory. Returns the config's path.
+    fn torque_config(tag: &str, declared: bool) -> std::path::PathBuf {
+        let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        let dir = std::env::temp_dir().join(format!("mavarm-torque-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("arms")).unwrap();
+        let cfg = std::fs::read_to_string(src.join("sitl-udp.toml")).unwrap();
+        assert!(cfg.contains("\n[bus]\n"), "sitl-udp.toml has no [bus] line");
+        let cfg = cfg.replacen("\n[bus]\n", "\n[bus]\ntorque_interface = \"torque\"\n", 1);
+        std::fs::write(dir.join("mavarm.toml"), cfg).unwrap();
+        let arm = std::fs::read_to_string(src.join("arms/bravo7.toml")).unwrap();
         assert!(
-            e.contains("bus.torque_mode") && e.contains("capabilities"),
-            "{e}"
+            arm.contains("torque_mode = false"),
+            "bravo7.toml declares no torque_mode"
         );
+        let arm = arm.replacen(
+            "torque_mode = false",
+            &format!("torque_mode = {declared}"),
+            1,
+        );
+        std::fs::write(dir.join("arms/bravo7.toml"), arm).unwrap();
+        dir.join("mavarm.toml")
+    }
+
+    #[test]
+    fn torque_is_refused_unless_the_arm_file_declares_it() {
+        use crate::config::{Config, ConfigError};
+        // the shipped Bravo 7 file does not declare it: refused at load, naming the field and
+        // the arm file
+        let path = torque_config("undeclared", false);
+        let e = Config::load(&path).unwrap_err();
+        let _ = std::fs::remove_dir_all(path.parent().unwrap());
+        let ConfigError::Invalid { field, message, .. } = &e else {
+            panic!("{e:?}");
+        };
+        assert_eq!(field, "bus.torque_interface", "{e}");
+        assert!(message.contains("arms/bravo7.toml"), "{e}");
+        assert!(message.contains("[capabilities] torque_mode = true"), "{e}");
+        // declared: it loads, and the joint map commands torque
+        let path = torque_config("declared", true);
+        let c = Config::load(&path);
+        let _ = std::fs::remove_dir_all(path.parent().unwrap());
+        let c = c.unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.bus.torque_interface, TorqueInterface::Torque);
+        assert!(c.arm.capabilities.torque_mode);
+        assert_eq!(c.joint_map.torque_interface(), TorqueInterface::Torque);
+        // the shipped configs stay on current
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+        for f in ["sitl-udp.toml", "sitl.toml", "mavarm.toml"] {
+            let c = Config::load(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+            assert_eq!(
+                c.joint_map.torque_interface(),
+                TorqueInterface::Current,
+                "{f}"
+            );
+        }
     }
 
     #[test]

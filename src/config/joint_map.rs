@@ -8,13 +8,20 @@
 //! joint missing from the bus, a device id that differs from the arm description's, a `linear`
 //! flag that does not fit the joint's role. The jaws are found by their role (the arm's `[jaw]`,
 //! named `jaw` on the bus), wherever they sit on the bus; a bus without them is allowed.
+//!
+//! The map also carries the bus's torque interface and turns the law's joint torques into
+//! per-joint commands ([`JointMap::torque_command`]): motor current through the torque
+//! constant and gear ratio (the default), or the torque itself where the arm file declares a
+//! torque mode and the bus chooses it; the per-joint limits apply either way.
 
 use std::path::Path;
 
 use serde::Serialize;
 
-use super::{ArmFile, BusConfig, FieldError, JAW_NAME};
-use crate::joints::{ArmState, JointCommand, JointLimits, JointVec, Transmission, MAX_JOINTS};
+use super::{ArmFile, BusConfig, FieldError, TorqueInterface, JAW_NAME};
+use crate::joints::{
+    ArmState, Clamped, JointCommand, JointLimits, JointVec, Transmission, MAX_JOINTS,
+};
 
 /// What a bus joint is to the controller.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -43,6 +50,8 @@ pub struct MappedJoint {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct JointMap {
     dof: usize,
+    /// How joint torques are commanded (`[bus] torque_interface`, allowed by the arm file).
+    torque_interface: TorqueInterface,
     /// Bus order.
     joints: Vec<MappedJoint>,
     /// `model_to_bus[k]`: the bus index of model joint `k` (each joint's `bus_index` and `role`
@@ -61,6 +70,19 @@ impl JointMap {
             return Err(FieldError::new(
                 "arm.file",
                 format!("{}: {dof} joints, at most {MAX_JOINTS}", arm_file.display()),
+            ));
+        }
+        if bus.torque_interface == TorqueInterface::Torque && !arm.capabilities.torque_mode {
+            return Err(FieldError::new(
+                "bus.torque_interface",
+                format!(
+                    "\"torque\", but the arm {} ({}) does not declare [capabilities] \
+                     torque_mode = true (torque mode, MODE 0x30 / TORQUE 0x0B, exists on the \
+                     Bravo MKII only); use \"current\", or declare it in the arm file if your \
+                     arm has it",
+                    arm.name,
+                    arm_file.display()
+                ),
             ));
         }
         let mut model_to_bus = [usize::MAX; MAX_JOINTS];
@@ -170,10 +192,40 @@ impl JointMap {
         }
         Ok(Self {
             dof,
+            torque_interface: bus.torque_interface,
             joints,
             model_to_bus,
             jaw,
         })
+    }
+
+    /// How joint torques are commanded on this bus.
+    pub fn torque_interface(&self) -> TorqueInterface {
+        self.torque_interface
+    }
+
+    /// Model joint `k`'s command for the law's torque `tau_nm`, within its limits, and which
+    /// limit acted. Current interface: the torque clamped to the effort limit, converted to
+    /// motor current (Kt × gear ratio × efficiency), clamped to the current limit. Torque
+    /// interface: the torque clamped to the effort limit, sent as such. A non-finite torque
+    /// gives [`JointCommand::None`]. The direction is the driver's (it applies the bus joint's
+    /// mapping to currents and torques alike).
+    pub fn torque_command(&self, k: usize, tau_nm: f64) -> (JointCommand, Clamped) {
+        let j = self.model_joint(k);
+        match self.torque_interface {
+            TorqueInterface::Torque => j.limits.enforce(JointCommand::Torque(tau_nm)),
+            TorqueInterface::Current => {
+                let (tau, mut c) = match j.limits.enforce(JointCommand::Torque(tau_nm)) {
+                    (JointCommand::Torque(t), c) => (t, c),
+                    (_, c) => return (JointCommand::None, c),
+                };
+                let (cmd, ci) = j.limits.enforce(JointCommand::Current(
+                    j.transmission.current_for_torque(tau),
+                ));
+                c.current = ci.current;
+                (cmd, c)
+            }
+        }
     }
 
     /// Joints of the model (the jaws excluded).
@@ -352,6 +404,70 @@ mod tests {
         let jaw = map.jaw().unwrap();
         assert_eq!(jaw.role, JointRole::Jaw);
         assert!(jaw.limits.has_position_limits && !jaw.limits.has_effort_limits);
+    }
+
+    #[test]
+    fn torques_become_currents_by_default_and_torques_in_torque_mode() {
+        let mut arm = alpha5();
+        let b = bus(&[("jaw", 1), ("B", 2), ("C", 3), ("D", 4), ("E", 5)]);
+        let map = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap();
+        assert_eq!(map.torque_interface(), TorqueInterface::Current);
+        // the default: the current for the torque, unchanged from what it always was
+        let j = &arm.joint[1]; // D
+        let k = j.torque_per_amp_nm_per_a();
+        let tau = 0.2 * j.current_max_a * k; // well inside both limits
+        let (c, clamped) = map.torque_command(1, tau);
+        let JointCommand::Current(i) = c else {
+            panic!("{c:?}")
+        };
+        assert!((i - tau / k).abs() < 1e-12, "{i}");
+        assert!(!clamped.any());
+        // beyond the effort limit: clamped there first, then to the current limit
+        let (c, clamped) = map.torque_command(1, -10.0 * j.effort_max_nm);
+        let expect = (-j.effort_max_nm / k).max(-j.current_max_a);
+        assert_eq!(c, JointCommand::Current(expect));
+        assert!(clamped.effort);
+        assert_eq!(map.torque_command(1, f64::NAN).0, JointCommand::None);
+
+        // torque mode, declared by the arm and chosen by the bus: the law's torque as such
+        arm.capabilities.torque_mode = true;
+        let mut b = b;
+        b.torque_interface = TorqueInterface::Torque;
+        b.joints[3].direction = -1.0; // D reversed on the bus: the driver's business, not ours
+        let map = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap();
+        assert_eq!(map.torque_interface(), TorqueInterface::Torque);
+        let (c, clamped) = map.torque_command(1, tau);
+        assert_eq!(c, JointCommand::Torque(tau));
+        assert!(!clamped.any());
+        let (c, clamped) = map.torque_command(1, 3.0 * j.effort_max_nm);
+        assert_eq!(c, JointCommand::Torque(j.effort_max_nm));
+        assert!(clamped.effort && !clamped.current);
+        let (c, _) = map.torque_command(1, -3.0 * j.effort_max_nm);
+        assert_eq!(c, JointCommand::Torque(-j.effort_max_nm));
+        assert_eq!(map.torque_command(1, f64::INFINITY).0, JointCommand::None);
+        // the model-order command lands on D's bus slot, where the driver reverses it
+        let mut out = [JointCommand::None; MAX_JOINTS];
+        let model = [
+            JointCommand::None,
+            c,
+            JointCommand::None,
+            JointCommand::None,
+        ];
+        map.bus_commands(&model, JointCommand::None, &mut out);
+        assert_eq!(out[3], c);
+        assert_eq!(map.model_joint(1).transmission.torque_to_device(1.5), -1.5);
+    }
+
+    #[test]
+    fn torque_mode_on_an_arm_that_does_not_declare_it_is_refused() {
+        let arm = alpha5();
+        assert!(!arm.capabilities.torque_mode);
+        let mut b = bus(&[("E", 5), ("D", 4), ("C", 3), ("B", 2)]);
+        b.torque_interface = TorqueInterface::Torque;
+        let e = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap_err();
+        assert_eq!(e.field, "bus.torque_interface", "{e:?}");
+        assert!(e.message.contains(FILE), "{e:?}");
+        assert!(e.message.contains("torque_mode = true"), "{e:?}");
     }
 
     #[test]

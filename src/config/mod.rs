@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 pub use arm::*;
-pub use bus::{BusConfig, BusJoint, Protocol, Transport, WatchdogMode};
+pub use bus::{BusConfig, BusJoint, Protocol, TorqueInterface, Transport, WatchdogMode};
 pub use joint_map::{JointMap, JointRole, MappedJoint};
 
 /// A configuration error: which file, which field, what is wrong.
@@ -373,18 +373,6 @@ impl Config {
         }
         let bus = raw.bus;
         bus.validate().map_err(|e| e.in_file(file))?;
-        if bus.torque_mode && !arm.capabilities.torque_mode {
-            return Err(FieldError::new(
-                "bus.torque_mode",
-                format!(
-                    "arm {:?} ({}) does not declare [capabilities] torque_mode = true (torque \
-                     mode exists on Bravo MKII only); use current mode",
-                    arm.name,
-                    arm_file.display()
-                ),
-            )
-            .in_file(file));
-        }
         raw.supervisor.validate().map_err(|e| e.in_file(file))?;
         raw.mavlink.validate().map_err(|e| e.in_file(file))?;
         raw.runtime.validate().map_err(|e| e.in_file(file))?;

@@ -347,15 +347,11 @@ impl<C: Controller> Cycle<C> {
             log::warn!("cycle: the {} law failed: {e}", self.controller.name());
             return false;
         }
-        // the limiter: torque within the effort limit, then current within the current limit
+        // the joint map's command for each torque: within the effort limit, then as motor
+        // current within the current limit (or, in torque mode, the torque itself)
         for k in 0..n {
-            let j = self.map.model_joint(k);
-            let tau = self.out.torque_nm[k];
-            let tau_l = j.limits.clamp_effort(tau);
-            let (c, clamped) = j.limits.enforce(JointCommand::Current(
-                j.transmission.current_for_torque(tau_l),
-            ));
-            if clamped.any() || tau_l != tau {
+            let (c, clamped) = self.map.torque_command(k, self.out.torque_nm[k]);
+            if clamped.any() {
                 self.stats.clamped_commands += 1;
             }
             self.model_cmds[k] = c;

@@ -383,6 +383,10 @@ fn cycle_thread(
                 .join(" ")
         );
         let map = cfg.joint_map.clone();
+        log::info!(
+            "arm: torque interface {}",
+            map.torque_interface().describe()
+        );
         let n = map.dof();
         let period_s = match cfg.runtime.period_s {
             Some(p) => p,

@@ -11,6 +11,12 @@ fn shipped_configs_resolve() {
         assert_eq!(code, 0, "{cfg}: {err}");
         assert!(out.contains("arms/bravo7.toml"), "{out}");
         assert!(out.contains("motor_torque_constant_nm_per_a"), "{out}");
+        // which torque interface is in use, first
+        assert!(
+            out.starts_with("# torque interface: current (MODE 0x04, CURRENT 0x05 in mA)"),
+            "{out}"
+        );
+        assert!(out.contains("torque_interface = \"current\""), "{out}");
     }
 }
 
@@ -98,6 +104,29 @@ fn bad_configs_name_file_and_field() {
         );
         assert!(err.contains(value), "{name}: value {value} not in {err}");
         assert!(err.contains(".toml"), "{name}: file not named in {err}");
+    }
+    // torque mode on an arm file that does not declare it (the Alpha has none): refused,
+    // naming the field and the arm file
+    let cfg = write_case(
+        &dir,
+        "torque",
+        ("name = \"alpha5\"", "name = \"alpha5\""),
+        all,
+    );
+    let text = std::fs::read_to_string(&cfg).unwrap().replacen(
+        "[bus]\n",
+        "[bus]\ntorque_interface = \"torque\"\n",
+        1,
+    );
+    std::fs::write(&cfg, text).unwrap();
+    let (code, _out, err) = mavarm(&["check-config", "--config", &cfg]);
+    assert_eq!(code, 2, "torque: exit code; stderr {err}");
+    for w in [
+        "bus.torque_interface",
+        "torque-arm.toml",
+        "[capabilities] torque_mode = true",
+    ] {
+        assert!(err.contains(w), "torque: {w:?} not in {err}");
     }
     // a reordered but consistent bus is accepted, and the printed map puts each joint in place
     let cfg = write_case(

@@ -16,6 +16,13 @@
 //!
 //! The driver converts protocol units (mm, mm/s, mA) to SI through [`codec`] and applies the
 //! joint mapping of [`BusJoint`]; nothing above it sees protocol units.
+//!
+//! Torque mode (`torque_interface = "torque"`, Bravo MKII): a [`JointCommand::Torque`] goes out
+//! as TORQUE (0x0B, f32 N·m at the device). Enabling puts the devices in position hold, as in
+//! current mode; a joint's first TORQUE after that (or after any other mode change: another
+//! kind of command, the safe mode, a reconnect) is preceded, in the same write, by MODE 0x30
+//! to that joint, so no device sits in torque mode without a set-point. Without the torque
+//! interface a torque command is refused ([`BusError::Unsupported`]), never sent.
 
 use std::time::{Duration, Instant};
 
@@ -26,7 +33,8 @@ use super::codec::{self, Decoder, Mode, Packet, PacketId, MAX_WIRE};
 use crate::arm::reconnect::{write_unawaited, Reconnect};
 use crate::arm::{
     ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusJoint, BusStats, CommandKinds,
-    DeviceHealth, DeviceInfo, JointCommand, JointState, Protocol, RttRing, Wrench, MAX_JOINTS,
+    DeviceHealth, DeviceInfo, JointCommand, JointState, Protocol, RttRing, TorqueInterface, Wrench,
+    MAX_JOINTS,
 };
 
 /// The router of Bravo arms, which also carries the optional force/torque sensor.
@@ -93,6 +101,8 @@ pub struct BplBus {
     rtt: RttRing,
     /// The mode last set (None: not set since open; commands are refused until Enabled).
     mode: Option<ArmMode>,
+    /// Joints put in torque mode (MODE 0x30) since their last mode change.
+    torque_armed: TorqueArmed,
     stream_hz: u8,
     streaming: bool,
 }
@@ -138,7 +148,6 @@ impl BplBus {
                 "bus.transport: the serial BPL driver was given a UDP bus".into(),
             ));
         }
-        refuse_torque_mode(cfg)?;
         if cfg.protocol != Protocol::Bpl {
             return Err(BusError::Config(format!(
                 "bus.protocol: {:?} given to the BPL driver",
@@ -166,6 +175,7 @@ impl BplBus {
             stats: BusStats::default(),
             rtt: RttRing::new(),
             mode: None,
+            torque_armed: [false; MAX_JOINTS],
             stream_hz: cfg.stream_rate_hz.round() as u8,
             streaming: false,
         };
@@ -212,6 +222,7 @@ impl BplBus {
     /// The port went away: drop it and schedule a reopen.
     fn lost(&mut self, reason: String) -> BusError {
         self.streaming = false;
+        self.torque_armed = [false; MAX_JOINTS];
         self.decoder.clear();
         self.link.lose(Instant::now(), reason)
     }
@@ -220,6 +231,7 @@ impl BplBus {
     async fn ensure_open(&mut self) -> Result<(), BusError> {
         if self.link.reopen_if_due(&self.cfg)? {
             self.decoder.clear();
+            self.torque_armed = [false; MAX_JOINTS];
             if self.stream_hz > 0 && self.mode != Some(ArmMode::Disabled) {
                 self.start_streaming().await?;
             }
@@ -562,6 +574,11 @@ impl BplBus {
                 let ma = codec::current_from_si(j.current_to_device(a));
                 tx.push(|o| codec::encode_f32(d, PacketId::CURRENT, ma, o))
             }
+            JointCommand::Torque(t) => {
+                bad(t)?;
+                let nm = j.torque_to_device(t) as f32;
+                tx.push(|o| codec::encode_f32(d, PacketId::TORQUE, nm, o))
+            }
             JointCommand::Velocity(v) => {
                 bad(v)?;
                 let p = codec::motion_from_si(j.rate_to_device(v), j.linear);
@@ -585,22 +602,62 @@ impl BplBus {
     }
 }
 
-/// Torque mode is declared in the config (and checked against the arm file) but the drivers
-/// command current (mA) only so far: refuse rather than silently send current.
-pub(super) fn refuse_torque_mode(cfg: &BusConfig) -> Result<(), BusError> {
-    if cfg.torque_mode {
-        return Err(BusError::Unsupported {
-            joint: cfg
-                .joints
-                .first()
-                .map(|j| j.name.clone())
-                .unwrap_or_default(),
-            what: "bus.torque_mode (MODE 0x30 / TORQUE 0x0B): not implemented in the BPL \
-                   driver yet; use current mode"
-                .into(),
-        });
+/// Per bus joint: put in torque mode (MODE 0x30) since its last mode change.
+pub(super) type TorqueArmed = [bool; MAX_JOINTS];
+
+/// One write's command packets, in bus order, into `tx`. Refuses (before pushing anything) a
+/// torque command without the torque interface or to the jaws. In torque mode a joint's
+/// TORQUE is preceded by MODE 0x30 unless `armed` says it is in torque mode already; any other
+/// command takes it out. `armed` is updated as the devices will be once `tx` is sent: commit
+/// it only then.
+pub(super) fn push_commands(
+    cfg: &BusConfig,
+    commands: &[JointCommand],
+    armed: &mut TorqueArmed,
+    tx: &mut Tx,
+) -> Result<(), BusError> {
+    for (j, c) in cfg.joints.iter().zip(commands) {
+        if let JointCommand::Torque(t) = c {
+            if cfg.torque_interface != TorqueInterface::Torque {
+                return Err(BusError::Unsupported {
+                    joint: j.name.clone(),
+                    what: format!(
+                        "a torque command ({t} N·m) with bus.torque_interface = \"current\" \
+                         (torque mode needs \"torque\", and an arm file that declares it)"
+                    ),
+                });
+            }
+            if j.linear {
+                return Err(BusError::Unsupported {
+                    joint: j.name.clone(),
+                    what: "a torque command to the jaws (a linear axis)".into(),
+                });
+            }
+        }
+    }
+    for (i, (j, c)) in cfg.joints.iter().zip(commands).enumerate() {
+        match c {
+            JointCommand::None => {}
+            JointCommand::Torque(_) => {
+                if !armed[i] {
+                    let d = j.device_id;
+                    tx.push(|o| codec::encode_mode(d, Mode::Torque, o))?;
+                    armed[i] = true;
+                }
+            }
+            _ => armed[i] = false,
+        }
+        BplBus::command_packet(j, *c, tx)?;
     }
     Ok(())
+}
+
+/// What a BPL bus commands: everything, and torque where configured.
+pub(super) fn bpl_command_kinds(cfg: &BusConfig) -> CommandKinds {
+    CommandKinds {
+        torque: cfg.torque_interface == TorqueInterface::Torque,
+        ..CommandKinds::ALL
+    }
 }
 
 pub(super) fn parse_temperature(data: &[u8]) -> Option<f64> {
@@ -714,10 +771,11 @@ impl ArmBus for BplBus {
         }
         self.ensure_open().await?;
         let mut tx = Tx::new();
-        for (j, c) in self.cfg.joints.iter().zip(commands) {
-            Self::command_packet(j, *c, &mut tx)?;
-        }
-        self.send(&tx).await
+        let mut armed = self.torque_armed;
+        push_commands(&self.cfg, commands, &mut armed, &mut tx)?;
+        self.send(&tx).await?;
+        self.torque_armed = armed;
+        Ok(())
     }
 
     async fn set_mode(&mut self, mode: ArmMode) -> Result<(), BusError> {
@@ -730,6 +788,7 @@ impl ArmBus for BplBus {
         }
         self.send(&tx).await?;
         self.mode = Some(mode);
+        self.torque_armed = [false; MAX_JOINTS];
         if self.stream_hz > 0 {
             if mode == ArmMode::Disabled && self.streaming {
                 self.stop_streaming().await?;
@@ -790,7 +849,7 @@ impl ArmBus for BplBus {
     }
 
     fn command_kinds(&self) -> CommandKinds {
-        CommandKinds::ALL
+        bpl_command_kinds(&self.cfg)
     }
 
     fn stats(&self) -> BusStats {
@@ -867,5 +926,86 @@ mod tests {
         let p = dec.next_packet(&mut rest).unwrap();
         assert_eq!(p.packet_id, PacketId::CURRENT);
         assert_eq!(p.f32(), Some(-500.0));
+    }
+
+    fn decoded(tx: &Tx) -> Vec<Packet> {
+        let mut dec = Decoder::new();
+        let mut rest = tx.bytes();
+        std::iter::from_fn(|| dec.next_packet(&mut rest)).collect()
+    }
+
+    #[test]
+    fn torque_commands_go_out_as_torque_after_mode_0x30_and_only_where_configured() {
+        let mut cfg = BusConfig::new(Protocol::Bpl, "/dev/null", 115200)
+            .joint(BusJoint::new("G", 7))
+            .joint(BusJoint {
+                direction: -1.0,
+                ..BusJoint::new("F", 6)
+            })
+            .joint(BusJoint::jaw(1));
+        let cmds = [
+            JointCommand::Torque(2.5),
+            JointCommand::Torque(1.25),
+            JointCommand::Position(0.01),
+        ];
+        // current interface: refused, nothing pushed
+        let mut armed = [false; MAX_JOINTS];
+        let mut tx = Tx::new();
+        let e = push_commands(&cfg, &cmds, &mut armed, &mut tx).unwrap_err();
+        assert!(e.to_string().contains("torque_interface"), "{e}");
+        assert_eq!(tx.len, 0);
+        assert!(!bpl_command_kinds(&cfg).torque);
+
+        cfg.torque_interface = TorqueInterface::Torque;
+        assert!(bpl_command_kinds(&cfg).torque);
+        push_commands(&cfg, &cmds, &mut armed, &mut tx).unwrap();
+        let got: Vec<(u8, PacketId, Vec<u8>)> = decoded(&tx)
+            .iter()
+            .map(|p| (p.device_id, p.packet_id, p.data().to_vec()))
+            .collect();
+        let f = |v: f32| v.to_le_bytes().to_vec();
+        assert_eq!(
+            got,
+            vec![
+                (7, PacketId::MODE, vec![0x30]),
+                (7, PacketId::TORQUE, f(2.5)),
+                (6, PacketId::MODE, vec![0x30]),
+                (6, PacketId::TORQUE, f(-1.25)), // F is reversed on the bus
+                (1, PacketId::POSITION, f(10.0)),
+            ]
+        );
+        assert_eq!(&armed[..3], &[true, true, false]);
+        // once in torque mode, no MODE again; another kind of command takes a joint out
+        let mut tx = Tx::new();
+        let cmds2 = [
+            JointCommand::Torque(-3.0),
+            JointCommand::Current(0.1),
+            JointCommand::None,
+        ];
+        push_commands(&cfg, &cmds2, &mut armed, &mut tx).unwrap();
+        let ids: Vec<(u8, PacketId)> = decoded(&tx)
+            .iter()
+            .map(|p| (p.device_id, p.packet_id))
+            .collect();
+        assert_eq!(ids, [(7, PacketId::TORQUE), (6, PacketId::CURRENT)]);
+        assert_eq!(&armed[..2], &[true, false]);
+        // never to the jaws
+        let mut tx = Tx::new();
+        let e = push_commands(
+            &cfg,
+            &[
+                JointCommand::None,
+                JointCommand::None,
+                JointCommand::Torque(1.0),
+            ],
+            &mut armed,
+            &mut tx,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(e, BusError::Unsupported { ref joint, .. } if joint == "jaw"),
+            "{e}"
+        );
+        assert_eq!(tx.len, 0);
     }
 }

@@ -20,6 +20,10 @@
 //! unreachable (`ECONNREFUSED`) or a send error is a lost arm: [`BusError::Disconnected`],
 //! then the reconnect back-off the serial drivers use; a reopen counts only when the arm
 //! answers a probe REQUEST within `read_timeout_s`.
+//!
+//! Torque mode (`torque_interface = "torque"`) is the serial driver's: TORQUE packets, each
+//! joint's first one after a mode change (enabling, the watchdog, a reconnect, another kind of
+//! command) preceded by MODE 0x30 in the same datagram.
 
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -28,8 +32,8 @@ use tokio::net::UdpSocket;
 
 use super::codec::{self, Decoder, Mode, Packet, PacketId, BROADCAST};
 use super::driver::{
-    number_string, parse_temperature, refuse_torque_mode, BplBus, HealthCache, JointCache, Tx, ALL,
-    CUR, FT_DEVICE, POLL_IDS, POS, VEL,
+    bpl_command_kinds, number_string, parse_temperature, push_commands, BplBus, HealthCache,
+    JointCache, TorqueArmed, Tx, ALL, CUR, FT_DEVICE, POLL_IDS, POS, VEL,
 };
 use crate::arm::reconnect::Reconnect;
 use crate::arm::{
@@ -65,6 +69,8 @@ pub struct BplUdpBus {
     stats: BusStats,
     rtt: RttRing,
     mode: Option<ArmMode>,
+    /// Joints put in torque mode (MODE 0x30) since their last mode change.
+    torque_armed: TorqueArmed,
     /// When the cycle request now in flight was sent (None: nothing written since the read).
     in_flight: Option<Instant>,
     /// The first send not yet followed by any reply (None: every send was answered).
@@ -100,7 +106,6 @@ impl BplUdpBus {
                     .into(),
             ));
         }
-        refuse_torque_mode(cfg)?;
         if let Some(j) = cfg.joints.iter().find(|j| j.device_id == BROADCAST) {
             return Err(BusError::Config(format!(
                 "bus.joints: joint {} uses the broadcast id {BROADCAST:#04x}",
@@ -140,6 +145,7 @@ impl BplUdpBus {
             stats: BusStats::default(),
             rtt: RttRing::new(),
             mode: None,
+            torque_armed: [false; MAX_JOINTS],
             in_flight: None,
             unanswered_since: None,
             enabled_at: now,
@@ -200,6 +206,7 @@ impl BplUdpBus {
 
     fn lost(&mut self, reason: String) -> BusError {
         self.in_flight = None;
+        self.torque_armed = [false; MAX_JOINTS];
         self.link.lose(Instant::now(), reason)
     }
 
@@ -222,6 +229,7 @@ impl BplUdpBus {
         if reopened {
             self.unanswered_since = None;
             self.in_flight = None;
+            self.torque_armed = [false; MAX_JOINTS];
         }
         Ok(())
     }
@@ -441,6 +449,8 @@ impl BplUdpBus {
                     self.cfg.watchdog_mode
                 );
                 self.tripped = Some(now - WATCHDOG_REPEAT);
+                // the watchdog's mode takes every joint out of torque mode
+                self.torque_armed = [false; MAX_JOINTS];
             }
             (false, Some(_)) => {
                 log::info!("BPL {}: feedback back, watchdog released", self.endpoint);
@@ -615,15 +625,16 @@ impl ArmBus for BplUdpBus {
         let now = Instant::now();
         self.check_lost(now)?;
         let mut tx = Tx::new();
+        let mut armed = self.torque_armed;
         if self.watchdog(now) {
             self.push_watchdog_mode(now, &mut tx)?;
+            armed = self.torque_armed;
         } else {
-            for (j, c) in self.cfg.joints.iter().zip(commands) {
-                BplBus::command_packet(j, *c, &mut tx)?;
-            }
+            push_commands(&self.cfg, commands, &mut armed, &mut tx)?;
         }
         self.push_cycle_request(&mut tx)?;
         self.send(&tx).await?;
+        self.torque_armed = armed;
         self.in_flight = Some(now);
         Ok(())
     }
@@ -642,6 +653,7 @@ impl ArmBus for BplUdpBus {
         }
         self.mode = Some(mode);
         self.tripped = None;
+        self.torque_armed = [false; MAX_JOINTS];
         Ok(())
     }
 
@@ -709,7 +721,7 @@ impl ArmBus for BplUdpBus {
     }
 
     fn command_kinds(&self) -> CommandKinds {
-        CommandKinds::ALL
+        bpl_command_kinds(&self.cfg)
     }
 
     fn stats(&self) -> BusStats {

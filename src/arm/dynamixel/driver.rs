@@ -59,7 +59,8 @@ fn op_mode_of(c: &JointCommand) -> Option<u8> {
         JointCommand::Current(_) => Some(mode::CURRENT),
         JointCommand::Velocity(_) => Some(mode::VELOCITY),
         JointCommand::Position(_) => Some(mode::POSITION),
-        JointCommand::None => None,
+        // refused by `write` before this is asked
+        JointCommand::Torque(_) | JointCommand::None => None,
     }
 }
 
@@ -615,6 +616,14 @@ impl ArmBus for DxlBus {
                 JointCommand::Current(v)
                 | JointCommand::Velocity(v)
                 | JointCommand::Position(v) => v.is_finite(),
+                JointCommand::Torque(_) => {
+                    return Err(BusError::Unsupported {
+                        joint: self.cfg.joints[i].name.clone(),
+                        what: "a torque command: Dynamixel servos take current (the BPL \
+                               torque mode is the Bravo MKII's)"
+                            .into(),
+                    })
+                }
                 JointCommand::None => true,
             };
             if !finite {
@@ -668,7 +677,7 @@ impl ArmBus for DxlBus {
                     );
                     np += 1;
                 }
-                JointCommand::None => {}
+                JointCommand::Torque(_) | JointCommand::None => {}
             }
         }
         let enc =
