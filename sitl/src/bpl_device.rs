@@ -8,6 +8,13 @@
 //! HEARTBEAT_FREQUENCY, sends HARDWARE_STATUS_FLAGS at 1 Hz while a flag is set, and answers
 //! FORCE_TORQUE from the router (0x0D) when the arm has a sensor.
 //!
+//! Torque mode (MODE 0x30, TORQUE 0x0B in N·m) exists only where the arm declares it
+//! ([`BplEmulator::with_torque_mode`], from the arm file's `[capabilities] torque_mode`): the
+//! device then applies the torque through the same actuator as a current (its clamps included),
+//! and accepts TORQUE only while in torque mode. Elsewhere both are ignored as a Bravo MKI or
+//! an Alpha ignores what it does not know (no reply, no mode change; counted in
+//! [`EmuStats::unsupported`]).
+//!
 //! Wire time: a pty delivers at once, so the emulator keeps the line's clocks itself. Every
 //! received byte takes 10 bit times at the configured baud (host-to-device clock); a packet is
 //! acted on when its last byte would have arrived; every reply starts when the
@@ -78,8 +85,14 @@ pub struct EmuStats {
     pub dropped: u64,
     /// REQUESTs to the broadcast id (they collide on RS-485).
     pub broadcast_reads: u64,
-    /// Control packets ignored because the device was disabled or passive.
+    /// Control packets ignored because the device was disabled or passive (or, for TORQUE,
+    /// not in torque mode).
     pub ignored_commands: u64,
+    /// Packets of a mode this arm does not have (MODE 0x30 and TORQUE without torque mode),
+    /// ignored.
+    pub unsupported: u64,
+    /// The latest TORQUE set-point a device in torque mode took: device id, N·m.
+    pub last_torque: Option<(u8, f32)>,
     /// Bytes received and sent.
     pub bytes_received: u64,
     pub bytes_sent: u64,
@@ -150,6 +163,8 @@ pub struct BplEmulator {
     udp_turnaround: Duration,
     /// When the replies of the latest request datagram are ready.
     cycle_clock: Instant,
+    /// The arm's devices have a torque mode (Bravo MKII).
+    torque_mode: bool,
 }
 
 /// Where due frames go.
@@ -187,7 +202,15 @@ impl BplEmulator {
             on_udp: false,
             udp_turnaround: UDP_TURNAROUND,
             cycle_clock: now,
+            torque_mode: false,
         }
+    }
+
+    /// The devices have a torque mode (MODE 0x30, TORQUE 0x0B): the arm file's
+    /// `[capabilities] torque_mode`. Off by default, as on an Alpha or a Bravo MKI.
+    pub fn with_torque_mode(mut self, on: bool) -> Self {
+        self.torque_mode = on;
+        self
     }
 
     /// Share `faults` with another emulator of the same arm (the pty and the UDP port).
@@ -307,7 +330,11 @@ impl BplEmulator {
         let commands = got.iter().any(|p| {
             matches!(
                 p.packet_id,
-                PacketId::POSITION | PacketId::VELOCITY | PacketId::CURRENT | PacketId::MODE
+                PacketId::POSITION
+                    | PacketId::VELOCITY
+                    | PacketId::CURRENT
+                    | PacketId::TORQUE
+                    | PacketId::MODE
             )
         });
         {
@@ -528,7 +555,13 @@ impl BplEmulator {
                 if let Some(&b) = data.first() {
                     lock(&self.stats).last_mode = Some(b);
                 }
-                if let Some(m) = data.first().and_then(|b| Mode::from_u8(*b)) {
+                let mode = data.first().and_then(|b| Mode::from_u8(*b));
+                if mode == Some(Mode::Torque) && !self.torque_mode {
+                    // an unknown mode to this arm: ignored, the device stays as it was
+                    lock(&self.stats).unsupported += 1;
+                    return;
+                }
+                if let Some(m) = mode {
                     state.mode = m;
                     let mut arm = lock(&self.arm);
                     if let Some(d) = arm.device_mut(id) {
@@ -537,8 +570,8 @@ impl BplEmulator {
                             Mode::ZeroVelocity | Mode::PositionHold => DeviceMode::Hold,
                             Mode::Position => DeviceMode::Position(d.position),
                             Mode::Velocity => DeviceMode::Velocity(0.0),
-                            // No torque-mode plant: the emulated devices have none.
-                            Mode::Current | Mode::Torque => DeviceMode::Current(0.0),
+                            Mode::Current => DeviceMode::Current(0.0),
+                            Mode::Torque => DeviceMode::Torque(0.0),
                         };
                     }
                 }
@@ -564,6 +597,22 @@ impl BplEmulator {
                 };
                 state.mode = mode;
                 d.mode = dm;
+            }
+            PacketId::TORQUE => {
+                if !self.torque_mode {
+                    lock(&self.stats).unsupported += 1;
+                    return;
+                }
+                let Some(v) = p.f32() else { return };
+                // a set-point of the torque mode: taken only in it (MODE 0x30 first)
+                if state.mode != Mode::Torque {
+                    lock(&self.stats).ignored_commands += 1;
+                    return;
+                }
+                let mut arm = lock(&self.arm);
+                let Some(d) = arm.device_mut(id) else { return };
+                d.mode = DeviceMode::Torque(v as f64);
+                lock(&self.stats).last_torque = Some((id, v));
             }
             PacketId::POSITION_LIMITS | PacketId::VELOCITY_LIMITS | PacketId::CURRENT_LIMITS => {
                 let Some((max, min)) = codec::parse_limits(data) else {

@@ -18,6 +18,9 @@ pub enum DeviceMode {
     Hold,
     /// Tracking a motor-current set-point, A.
     Current(f64),
+    /// Tracking a joint-torque set-point, N·m (N for the jaws): the torque mode of a Bravo
+    /// MKII (BPL MODE 0x30), the current mode's actuator without the torque constant.
+    Torque(f64),
     /// Tracking a velocity set-point, rad/s (m/s jaws).
     Velocity(f64),
     /// Tracking a position set-point, rad (m jaws).

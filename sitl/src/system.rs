@@ -187,8 +187,10 @@ impl SimSystem {
             Protocol::Bpl => {
                 // tokio timers pace the wire (1 ms resolution): spinning for the last
                 // millisecond would compete with the plant thread for the CPU
-                let emu =
-                    BplEmulator::new(arm.clone(), opts.baud, wire, seed).with_precise_timing(false);
+                let torque_mode = arm_file.capabilities.torque_mode;
+                let emu = BplEmulator::new(arm.clone(), opts.baud, wire, seed)
+                    .with_precise_timing(false)
+                    .with_torque_mode(torque_mode);
                 let mut link = BplLink::start(&opts.link, emu).map_err(pty_err)?;
                 *lock(&serial_faults) = Some(link.faults());
                 let udp_server = match opts.bpl_udp {
@@ -196,7 +198,8 @@ impl SimSystem {
                         let emu =
                             BplEmulator::new(arm.clone(), opts.baud, WireFaults::default(), seed)
                                 .with_faults_handle(link.faults())
-                                .with_precise_timing(false);
+                                .with_precise_timing(false)
+                                .with_torque_mode(torque_mode);
                         let server = BplUdpServer::start(addr, emu).await.map_err(|source| {
                             SystemError::Pty {
                                 path: format!("udp {addr}"),

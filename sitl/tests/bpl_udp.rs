@@ -9,10 +9,18 @@ use std::time::Duration;
 use mavarm::arm::bpl::codec::{self, Decoder, PacketId, MAX_WIRE};
 use mavarm::arm::bpl::BplUdpBus;
 use mavarm::arm::{
-    ArmBus, ArmMode, ArmState, BusConfig, BusError, BusJoint, Driver, JointCommand, WatchdogMode,
+    ArmBus, ArmMode, ArmState, BusConfig, BusError, BusJoint, Driver, JointCommand,
+    TorqueInterface, WatchdogMode,
 };
+use mavarm::config::{to_model, ArmFile, JointMap};
+use mavarm::control::{JointPd, JointPdGains};
+use mavarm::joints::JointVec;
+use mavarm::model::Model;
+use mavarm::runtime::{Command, Cycle, CycleConfig};
 use mavarm_sitl::bpl_device::{BplEmulator, BplUdpServer};
 use mavarm_sitl::io::{DeviceMode, SharedArm, SimArm, SimDevice, WireFaults};
+use mavarm_sitl::plant::{FixedBase, Plant, PlantConfig};
+use mavarm_sitl::scenario::SimSetup;
 use tokio::net::UdpSocket;
 use tokio::time::timeout;
 
@@ -432,8 +440,221 @@ async fn udp_config_errors_refuse_to_open() {
     cfg.address = None;
     let e = BplUdpBus::open(&cfg).await.err().expect("opened");
     assert!(e.to_string().contains("bus.address"), "{e}");
-    let mut cfg = config("127.0.0.1:6789".parse().unwrap());
-    cfg.torque_mode = true;
-    let e = BplUdpBus::open(&cfg).await.err().expect("opened");
-    assert!(e.to_string().contains("torque_mode"), "{e}");
+}
+
+/// A torque-mode arm (its emulator declares the capability, as a Bravo MKII): torque commands
+/// reach it as MODE 0x30 then TORQUE in N·m, direction applied; an arm without the capability
+/// (a Bravo MKI) ignores both, and a bus on the current interface refuses to send them.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn torque_commands_reach_a_torque_mode_arm_and_an_mk1_ignores_them() {
+    let torques = [1.5, -2.0, 0.75, 3.0, -0.5, 0.25];
+    let mut cmds = [JointCommand::None; 7];
+    for (c, t) in cmds.iter_mut().zip(torques) {
+        *c = JointCommand::Torque(t);
+    }
+    cmds[6] = JointCommand::Position(0.01);
+    for capable in [true, false] {
+        let arm = bravo7(false);
+        let emu = BplEmulator::new(arm.clone(), 115_200, WireFaults::default(), 3)
+            .with_precise_timing(false)
+            .with_torque_mode(capable);
+        let server = BplUdpServer::start("127.0.0.1:0".parse().unwrap(), emu)
+            .await
+            .unwrap();
+        let mut cfg = config(server.addr());
+        // the current interface refuses torque commands, sending nothing
+        let mut bus = open(&cfg).await;
+        timeout(T, bus.set_mode(ArmMode::Enabled))
+            .await
+            .unwrap()
+            .unwrap();
+        let e = timeout(T, bus.write(&cmds)).await.unwrap().unwrap_err();
+        assert!(
+            matches!(e, BusError::Unsupported { .. }) && e.to_string().contains("torque_interface"),
+            "{e}"
+        );
+        drop(bus);
+        cfg.torque_interface = TorqueInterface::Torque;
+        cfg.joints[1].direction = -1.0; // j6 reversed on the bus
+        let mut bus = open(&cfg).await;
+        assert!(bus.command_kinds().torque);
+        timeout(T, bus.set_mode(ArmMode::Enabled))
+            .await
+            .unwrap()
+            .unwrap();
+        read(&mut bus).await;
+        let before = server.stats();
+        timeout(T, bus.write(&cmds)).await.unwrap().unwrap();
+        assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
+        read(&mut bus).await;
+        let after = server.stats();
+        // one datagram: 6 x (MODE 0x30, TORQUE), the jaws' POSITION, the REQUEST
+        assert_eq!(after.datagrams_received - before.datagrams_received, 1);
+        assert_eq!(after.frames_received - before.frames_received, 14);
+        assert_eq!(after.last_mode, Some(0x30));
+        {
+            let a = arm.lock().unwrap();
+            for (i, t) in torques.iter().enumerate() {
+                let id = IDS[i];
+                let sign = if id == 6 { -1.0 } else { 1.0 };
+                let mode = a.device(id).unwrap().mode;
+                if capable {
+                    assert_eq!(mode, DeviceMode::Torque(sign * t), "{id}");
+                } else {
+                    // MODE 0x30 and TORQUE ignored: still holding from the enable
+                    assert_eq!(mode, DeviceMode::Hold, "{id}");
+                }
+            }
+            assert_eq!(a.device(1).unwrap().mode, DeviceMode::Position(0.01));
+        }
+        if capable {
+            assert_eq!(after.last_torque, Some((2, 0.25)));
+            assert_eq!(after.unsupported, 0);
+            // in torque mode already: the next cycle's datagram has no MODE packets
+            let mut next = cmds;
+            next[0] = JointCommand::Torque(-4.0);
+            timeout(T, bus.write(&next)).await.unwrap().unwrap();
+            assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
+            read(&mut bus).await;
+            let again = server.stats();
+            assert_eq!(again.frames_received - after.frames_received, 8);
+            assert_eq!(
+                arm.lock().unwrap().device(7).unwrap().mode,
+                DeviceMode::Torque(-4.0)
+            );
+            // a mode change (the safe mode) and back: MODE 0x30 is sent again
+            timeout(T, bus.set_mode(ArmMode::Hold))
+                .await
+                .unwrap()
+                .unwrap();
+            timeout(T, bus.set_mode(ArmMode::Enabled))
+                .await
+                .unwrap()
+                .unwrap();
+            read(&mut bus).await;
+            let held = server.stats();
+            timeout(T, bus.write(&next)).await.unwrap().unwrap();
+            assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
+            read(&mut bus).await;
+            assert_eq!(server.stats().frames_received - held.frames_received, 14);
+            assert_eq!(
+                arm.lock().unwrap().device(5).unwrap().mode,
+                DeviceMode::Torque(0.75)
+            );
+        } else {
+            assert_eq!(after.unsupported, 12, "{after:?}");
+            assert_eq!(after.last_torque, None);
+        }
+    }
+}
+
+/// One joint hold with the joint PD law through the runtime's cycle, the driver over UDP, the
+/// emulator and the plant (the Bravo 7 from its arm file, no mismatch), in lock step: each
+/// 5 ms cycle, 10 physics steps, then one cycle, then the replies. Returns the final joint
+/// positions, the target, and the devices' last modes.
+async fn udp_hold(
+    interface: TorqueInterface,
+    seconds: f64,
+) -> (Vec<f64>, [f64; 6], Vec<DeviceMode>) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let arm_path = root.join("config/arms/bravo7.toml");
+    let mut arm_file = ArmFile::load(&arm_path).unwrap();
+    // a Bravo MKII: the test arm declares torque mode (the shipped file does not)
+    arm_file.capabilities.torque_mode = true;
+    let setup = SimSetup::from_arm(&arm_file, mavarm::model::SEA_WATER_DENSITY_KG_M3).unwrap();
+    let q0 = [std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0];
+    let target = [3.3, 2.1, 1.4, 0.3, 2.3, 0.4];
+    let mut pcfg = PlantConfig::new(setup.nominal.clone(), setup.actuators.clone());
+    pcfg.q0 = q0.to_vec();
+    let mut plant = Plant::new(pcfg).unwrap();
+    let mut gravity = FixedBase::with_gravity(setup.nominal.gravity_base_default);
+    let arm: SharedArm = Arc::new(Mutex::new(
+        plant.make_sim_arm(&setup.joint_device_ids, None).unwrap(),
+    ));
+    let emu = BplEmulator::new(arm.clone(), 115_200, WireFaults::default(), 5)
+        .with_precise_timing(false)
+        .with_udp_turnaround(Duration::ZERO)
+        .with_torque_mode(arm_file.capabilities.torque_mode);
+    let server = BplUdpServer::start("127.0.0.1:0".parse().unwrap(), emu)
+        .await
+        .unwrap();
+    let mut cfg = BusConfig::udp(server.addr().to_string());
+    cfg.bind = "127.0.0.1:0".into();
+    cfg.read_timeout_s = 0.2;
+    cfg.torque_interface = interface;
+    for j in &arm_file.joint {
+        cfg.joints.push(BusJoint::new(&j.name, j.device_id));
+    }
+    let map = JointMap::resolve(&arm_file, &cfg, &arm_path).unwrap();
+    assert_eq!(map.torque_interface(), interface);
+    let model = Model::new(&setup.nominal).unwrap();
+    let limits = map.model_limits();
+    let gains = JointPdGains::auto(&model, &mut model.workspace(), &q0, &limits[..6]).unwrap();
+    let law = JointPd::new(&setup.nominal, gains).unwrap();
+    let mut cycle = Cycle::new(
+        map,
+        law,
+        CycleConfig {
+            safe_mode: ArmMode::Hold,
+            supervisor: Default::default(),
+            t_body_base: to_model::mount_pose(&arm_file),
+        },
+    );
+    let mut bus = open(&cfg).await;
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
+    let cmd = Command::hold(JointVec::from_slice(&target).unwrap());
+    let steps_per_cycle = (0.005 / plant.dt_s()).round() as usize;
+    let cycles = (seconds / 0.005).round() as usize;
+    for c in 0..cycles {
+        {
+            let mut a = arm.lock().unwrap();
+            for _ in 0..steps_per_cycle {
+                plant.step(&mut a, &mut gravity).unwrap();
+            }
+        }
+        let step = timeout(T, cycle.step(&mut bus, c as f64 * 0.005, &cmd))
+            .await
+            .unwrap();
+        assert!(step.controlled, "cycle {c}: {step:?}");
+        assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
+    }
+    let modes = arm.lock().unwrap().devices.iter().map(|d| d.mode).collect();
+    (plant.q().to_vec(), target, modes)
+}
+
+/// The torque interface holds the arm as the current interface does: the same law, the same
+/// torques, only the conversion moved from the driver to the device.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_torque_mode_hold_holds_like_a_current_mode_hold() {
+    let (q_cur, target, modes_cur) = udp_hold(TorqueInterface::Current, 4.0).await;
+    let (q_tor, _, modes_tor) = udp_hold(TorqueInterface::Torque, 4.0).await;
+    assert!(
+        modes_cur
+            .iter()
+            .all(|m| matches!(m, DeviceMode::Current(_))),
+        "{modes_cur:?}"
+    );
+    assert!(
+        modes_tor.iter().all(|m| matches!(m, DeviceMode::Torque(_))),
+        "{modes_tor:?}"
+    );
+    println!("current: {q_cur:?}\ntorque:  {q_tor:?}\ntarget:  {target:?}");
+    for k in 0..6 {
+        // within the stiction band of the identified friction (plant_hold's bound)
+        assert!(
+            (q_cur[k] - target[k]).abs() < 0.03,
+            "current, joint {k}: {q_cur:?}"
+        );
+        assert!(
+            (q_tor[k] - target[k]).abs() < 0.03,
+            "torque, joint {k}: {q_tor:?}"
+        );
+        assert!(
+            (q_tor[k] - q_cur[k]).abs() < 0.01,
+            "joint {k}: {q_tor:?} vs {q_cur:?}"
+        );
+    }
 }

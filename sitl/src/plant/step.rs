@@ -139,6 +139,8 @@ impl Plant {
         let i = match dev.mode {
             DeviceMode::Off => 0.0,
             DeviceMode::Current(i) => i,
+            // the same motor and clamps as current mode: the device's own conversion
+            DeviceMode::Torque(t) => t / k_out,
             DeviceMode::Hold => {
                 (gains.hold_kp * (st.hold_position - x) - gains.hold_kd * v) / k_out
             }
