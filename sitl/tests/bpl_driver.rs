@@ -8,6 +8,7 @@ use mavarm::arm::bpl::codec::{self, Decoder, Mode, PacketId, MAX_WIRE};
 use mavarm::arm::bpl::BplBus;
 use mavarm::arm::{
     ArmBus, ArmMode, ArmState, BusConfig, BusError, BusJoint, JointCommand, Protocol,
+    TorqueInterface,
 };
 use mavarm_sitl::bpl_device::{self, BplEmulator, BplLink};
 use mavarm_sitl::io::{DeviceMode, SharedArm, SimArm, SimDevice, WireFaults};
@@ -292,6 +293,43 @@ async fn commands_and_modes_reach_the_arm() {
         a.devices.iter().all(|d| d.mode == DeviceMode::Hold)
     })
     .await;
+}
+
+/// Torque mode over the serial line, on an arm whose emulator declares it (as a Bravo MKII
+/// would; the Alpha's own file does not): MODE 0x30 and TORQUE in N·m reach the devices.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn torque_commands_reach_a_torque_mode_arm_over_the_pty() {
+    let arm = alpha5();
+    let link = start("torque", &arm, |e| e.with_torque_mode(true));
+    let mut cfg = config(link.path());
+    cfg.torque_interface = TorqueInterface::Torque;
+    cfg.joints[1].direction = -1.0;
+    let mut bus = open(&cfg).await;
+    assert!(bus.command_kinds().torque);
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
+    let cmds = [
+        JointCommand::Torque(1.5),
+        JointCommand::Torque(0.5),
+        JointCommand::None,
+        JointCommand::Current(0.2),
+        JointCommand::None,
+    ];
+    timeout(T, bus.write(&cmds)).await.unwrap().unwrap();
+    until_arm(&arm, "torque set-points", |a| {
+        a.device(5).unwrap().mode == DeviceMode::Torque(1.5)
+            && a.device(4).unwrap().mode == DeviceMode::Torque(-0.5)
+            && a.device(3).unwrap().mode == DeviceMode::Hold
+            && matches!(a.device(2).unwrap().mode, DeviceMode::Current(i) if (i - 0.2).abs() < 1e-9)
+    })
+    .await;
+    let st = link.stats();
+    assert_eq!(st.last_torque, Some((4, -0.5)));
+    assert_eq!(st.unsupported + st.ignored_commands, 0, "{st:?}");
+    // the state still reads (the devices report current in torque mode too)
+    assert!(read(&mut bus).await.all_fresh());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
