@@ -397,6 +397,10 @@ fn cycle_thread(
                 .join(" ")
         );
         let map = cfg.joint_map.clone();
+        log::info!(
+            "arm: torque interface {}",
+            map.torque_interface().describe()
+        );
         let n = map.dof();
         // what one cycle costs on this wire: ten cycles of reads and position commands at the
         // measured positions (the arm stays where it is)
