@@ -271,7 +271,7 @@ fn runtime_config(
         model: ModelConfig::default(),
         supervisor: SupervisorConfig::default(),
         mavlink: MavlinkConfig {
-            connections: vec![mavlink_address.to_owned()],
+            connections: vec![mavarm::config::Connection::from(mavlink_address)],
             ..MavlinkConfig::default()
         },
         runtime: RuntimeConfig {
