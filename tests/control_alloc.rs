@@ -48,6 +48,7 @@ fn no_update_allocates() {
         ] {
             let opts = BuildOptions {
                 force: ForceConfig::with_source(source),
+                tuning: Default::default(),
                 ..BuildOptions::new(0.005)
             };
             for kind in ControllerKind::ALL {

@@ -129,6 +129,7 @@ pub fn make_controller(
         limits: spec.limits,
         q_ref: spec.q_ref,
         force: mavarm::control::ForceConfig::with_source(spec.force_source),
+        tuning: mavarm::control::Tuning::default(),
     };
     let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
     let description = law_description(kind, spec.force_source);

@@ -106,6 +106,89 @@ pub struct BuildOptions<'a> {
     pub q_ref: &'a [f64],
     /// Where the contact force comes from (smc, impedance).
     pub force: ForceConfig,
+    /// The operator's overrides of the tuned gains (the MAVLink parameters).
+    pub tuning: Tuning,
+}
+
+/// Gains an operator may set in place of the ones the laws size for the arm and the rate; each
+/// `None` keeps the tuned value. Translational gains apply to the tool point's three
+/// translations (the rotations keep their tuned values); joint gains to every joint.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Tuning {
+    /// smc: λ, 1/s.
+    pub smc_lambda: Option<f64>,
+    /// smc: K_s, m/s.
+    pub smc_k: Option<f64>,
+    /// smc: Φ, m/s.
+    pub smc_phi: Option<f64>,
+    /// smc: the force loop's integral gain, m/(N·s).
+    pub force_ki: Option<f64>,
+    /// impedance: stiffness, N/m.
+    pub imp_k: Option<f64>,
+    /// impedance: damping, N·s/m.
+    pub imp_d: Option<f64>,
+    /// ctpd: K_p = ω², 1/s².
+    pub ctpd_kp: Option<f64>,
+    /// ctpd: K_d = 2ζω, 1/s.
+    pub ctpd_kd: Option<f64>,
+    /// jointpd: N·m/rad.
+    pub jpd_kp: Option<f64>,
+    /// jointpd: N·m·s/rad.
+    pub jpd_kd: Option<f64>,
+}
+
+impl Tuning {
+    fn smc(&self, mut g: SmcGains) -> SmcGains {
+        for i in 0..3 {
+            if let Some(v) = self.smc_lambda {
+                g.lambda[i] = v;
+            }
+            if let Some(v) = self.smc_k {
+                g.k_s[i] = v;
+            }
+            if let Some(v) = self.smc_phi {
+                g.phi[i] = v;
+            }
+        }
+        if let Some(v) = self.force_ki {
+            g.force_ki_m_per_ns = v;
+        }
+        g
+    }
+
+    fn impedance(&self, mut g: ImpedanceGains) -> ImpedanceGains {
+        for i in 0..3 {
+            if let Some(v) = self.imp_k {
+                g.stiffness[i] = v;
+            }
+            if let Some(v) = self.imp_d {
+                g.damping[i] = v;
+            }
+        }
+        g
+    }
+
+    fn ctpd(&self, mut g: CtpdGains) -> CtpdGains {
+        for i in 0..g.omega_rad_s.len() {
+            let w = self.ctpd_kp.map_or(g.omega_rad_s[i], f64::sqrt);
+            let kd = self.ctpd_kd.unwrap_or(2.0 * g.zeta[i] * g.omega_rad_s[i]);
+            g.omega_rad_s[i] = w;
+            g.zeta[i] = if w > 0.0 { kd / (2.0 * w) } else { g.zeta[i] };
+        }
+        g
+    }
+
+    fn jointpd(&self, mut g: JointPdGains) -> JointPdGains {
+        for i in 0..g.kp.len() {
+            if let Some(v) = self.jpd_kp {
+                g.kp[i] = v;
+            }
+            if let Some(v) = self.jpd_kd {
+                g.kd[i] = v;
+            }
+        }
+        g
+    }
 }
 
 impl<'a> BuildOptions<'a> {
@@ -116,6 +199,7 @@ impl<'a> BuildOptions<'a> {
             limits: &[],
             q_ref: &[],
             force: ForceConfig::default(),
+            tuning: Tuning::default(),
         }
     }
 }
@@ -141,16 +225,17 @@ impl AnyController {
         Ok(match kind {
             ControllerKind::Smc => AnyController::Smc(Smc::new(
                 nominal,
-                SmcGains::for_model(&model, opts.period_s),
+                opts.tuning.smc(SmcGains::for_model(&model, opts.period_s)),
                 opts.force,
             )?),
             ControllerKind::Impedance => AnyController::Impedance(Impedance::new(
                 nominal,
-                ImpedanceGains::default(),
+                opts.tuning.impedance(ImpedanceGains::default()),
                 opts.force,
             )?),
             ControllerKind::Ctpd => {
-                AnyController::Ctpd(Ctpd::new(nominal, CtpdGains::for_period(opts.period_s))?)
+                let g = opts.tuning.ctpd(CtpdGains::for_period(opts.period_s));
+                AnyController::Ctpd(Ctpd::new(nominal, g)?)
             }
             ControllerKind::JointPd => {
                 let n = model.dof();
@@ -166,7 +251,7 @@ impl AnyController {
                     opts.limits,
                     opts.period_s.max(1e-4),
                 )?;
-                AnyController::JointPd(JointPd::new(nominal, g)?)
+                AnyController::JointPd(JointPd::new(nominal, opts.tuning.jointpd(g))?)
             }
         })
     }
@@ -256,5 +341,49 @@ mod tests {
             ForceSource::Sensor
         );
         assert!("magic".parse::<ForceSource>().is_err());
+    }
+
+    #[test]
+    fn the_operators_gains_replace_the_tuned_ones_and_only_those() {
+        let p = bravo_like();
+        let tuned =
+            AnyController::build(ControllerKind::Smc, &p, &BuildOptions::new(0.005)).unwrap();
+        let opts = BuildOptions {
+            tuning: Tuning {
+                smc_lambda: Some(3.0),
+                force_ki: Some(0.002),
+                ..Tuning::default()
+            },
+            ..BuildOptions::new(0.005)
+        };
+        let set = AnyController::build(ControllerKind::Smc, &p, &opts).unwrap();
+        let (AnyController::Smc(a), AnyController::Smc(b)) = (&tuned, &set) else {
+            panic!("not smc");
+        };
+        let (ga, gb) = (a.gains(), b.gains());
+        assert_eq!(&gb.lambda[..3], &[3.0; 3]);
+        assert_eq!(&gb.lambda[3..], &ga.lambda[3..]);
+        assert_eq!(gb.k_s, ga.k_s);
+        assert_eq!(gb.force_ki_m_per_ns, 0.002);
+        // ctpd: K_p = ω², K_d = 2ζω
+        let g = Tuning {
+            ctpd_kp: Some(400.0),
+            ctpd_kd: Some(30.0),
+            ..Tuning::default()
+        }
+        .ctpd(CtpdGains::for_period(0.005));
+        assert_eq!(g.omega_rad_s[0], 20.0);
+        assert!((g.zeta[0] - 0.75).abs() < 1e-12);
+        let j = Tuning {
+            jpd_kd: Some(4.0),
+            ..Tuning::default()
+        }
+        .jointpd(JointPdGains {
+            kp: [7.0; crate::model::MAX_DOF],
+            kd: [1.0; crate::model::MAX_DOF],
+            ki: [0.0; crate::model::MAX_DOF],
+            integral_limit_nm: [0.0; crate::model::MAX_DOF],
+        });
+        assert_eq!((j.kp[2], j.kd[2]), (7.0, 4.0));
     }
 }

@@ -18,13 +18,13 @@ use tokio::sync::watch;
 use crate::arm::{ArmBus, BusError, Driver};
 use crate::config::{to_model, Config, ForceSourceChoice, Transport};
 use crate::control::{
-    AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, Setpoint,
+    AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, Setpoint, Tuning,
 };
 use crate::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, MAX_JOINTS};
 use crate::link::intent::{ControllerKind as LinkKind, Progress, Report};
 use crate::link::telemetry::WrenchSource;
 use crate::link::vehicle::VehicleMotion;
-use crate::link::{channels, endpoint, ComponentConfig, RuntimeSide};
+use crate::link::{channels, endpoint, ComponentConfig, ParamValues, RuntimeSide};
 use crate::model::{Model, ModelError, ModelParams};
 
 use super::blackbox::{write_csv, BlackBox, CycleRecord};
@@ -93,15 +93,42 @@ struct LawInputs {
 }
 
 impl LawInputs {
-    fn build(&self, kind: ControllerKind, q_ref: &JointVec) -> Result<AnyController, String> {
+    /// `kind` at `q_ref`, with the gains the parameters set (0: the law's own).
+    fn build(
+        &self,
+        kind: ControllerKind,
+        q_ref: &JointVec,
+        params: &ParamValues,
+    ) -> Result<AnyController, String> {
         let n = q_ref.len();
         let opts = BuildOptions {
             period_s: self.period_s,
             limits: &self.limits[..n],
             q_ref,
             force: self.force,
+            tuning: tuning(params),
         };
         AnyController::build(kind, &self.params, &opts).map_err(|e| format!("{kind}: {e}"))
+    }
+}
+
+/// The gain parameters a user set (a positive value; 0 keeps the law's own).
+fn tuning(p: &ParamValues) -> Tuning {
+    let get = |id: &str| {
+        let v = f64::from(p.get(id));
+        (v.is_finite() && v > 0.0).then_some(v)
+    };
+    Tuning {
+        smc_lambda: get("SMC_LAMBDA"),
+        smc_k: get("SMC_K"),
+        smc_phi: get("SMC_PHI"),
+        force_ki: get("FORCE_KI"),
+        imp_k: get("IMP_K"),
+        imp_d: get("IMP_D"),
+        ctpd_kp: get("CTPD_KP"),
+        ctpd_kd: get("CTPD_KD"),
+        jpd_kp: get("JPD_KP"),
+        jpd_kd: get("JPD_KD"),
     }
 }
 
@@ -266,7 +293,8 @@ impl Commander<AnyController> for Operator {
 
     fn replace_law(&mut self) -> Option<AnyController> {
         let kind = self.exec.take_law_request()?;
-        match self.law.build(lib_kind(kind), &self.q) {
+        let params = self.rt.params.borrow().clone();
+        match self.law.build(lib_kind(kind), &self.q, &params) {
             Ok(law) => {
                 log::info!("law: {} from the next cycle", kind.as_str());
                 self.exec.law_changed(kind);
@@ -408,12 +436,19 @@ fn cycle_thread(
         let probe = probe_bus_period(&mut bus, map.bus_len()).await;
         bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
         let bus_period_s = probe.map_err(bus_err)?.as_secs_f64() * 1.15;
-        let period_s = match cfg.runtime.period_s {
+        // CTRL_PERIOD_S (a parameter a ground station may set) over runtime.period_s
+        let param_period = f64::from(rt.params.borrow().get("CTRL_PERIOD_S"));
+        let configured = if param_period > 0.0 {
+            Some(param_period)
+        } else {
+            cfg.runtime.period_s
+        };
+        let period_s = match configured {
             // a period the wire cannot carry would miss every deadline (and the overrun
             // failsafe would hold the arm for good): run at the wire's pace instead, and say so
             Some(p) if bus_period_s > p => {
                 log::warn!(
-                    "runtime.period_s = {p} s ({:.0} Hz), but one cycle on {} takes {:.1} ms: \
+                    "the configured period {p} s ({:.0} Hz) is shorter than one cycle on {}, {:.1} ms: \
                      running at {:.1} Hz",
                     1.0 / p,
                     cfg.bus.endpoint(),
@@ -470,8 +505,9 @@ fn cycle_thread(
         );
         let kind =
             LinkKind::from_number(rt.params.borrow().get("CTRL_KIND")).unwrap_or(LinkKind::Smc);
+        let params_now = rt.params.borrow().clone();
         let law = inputs
-            .build(lib_kind(kind), &q0)
+            .build(lib_kind(kind), &q0, &params_now)
             .map_err(|e| ProgramError::Other(format!("the control law: {e}")))?;
         log::info!("law: {}", kind.as_str());
         let t_body_base = to_model::mount_pose(&cfg.arm);
@@ -496,7 +532,14 @@ fn cycle_thread(
             law,
             CycleConfig {
                 safe_mode: cfg.bus.safe_mode,
-                supervisor: cfg.supervisor.clone(),
+                supervisor: {
+                    let mut s = cfg.supervisor.clone();
+                    let stale = f64::from(params_now.get("CTRL_STALE_S"));
+                    if stale > 0.0 {
+                        s.stale_grace_s = stale;
+                    }
+                    s
+                },
                 t_body_base,
             },
         )

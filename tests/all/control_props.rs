@@ -38,6 +38,7 @@ fn limits(n: usize) -> Vec<JointLimits> {
 fn laws(p: &ModelParams, force: ForceSource) -> Vec<AnyController> {
     let opts = BuildOptions {
         force: ForceConfig::with_source(force),
+        tuning: Default::default(),
         ..BuildOptions::new(0.005)
     };
     ControllerKind::ALL
