@@ -279,6 +279,10 @@ fn runtime_config(
             period_s: Some(1.0 / scn.controller_rate_hz.max(1.0)),
             log_dir: opts.report_dir.clone(),
             force_source,
+            // the simulator shares this process: no real-time priority over its plant, no
+            // locking of its memory
+            realtime_priority: 0,
+            lock_memory: false,
             ..RuntimeConfig::default()
         },
         bus,

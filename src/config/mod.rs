@@ -388,7 +388,7 @@ impl MavlinkConfig {
 }
 
 /// `[runtime]`: the cycle and the flight recorder.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RuntimeConfig {
     /// The control period, s; by default the bus's: the slowest of 200 Hz and what one cycle
@@ -413,6 +413,31 @@ pub struct RuntimeConfig {
     /// refused.
     #[serde(default)]
     pub stow_rad: Option<Vec<f64>>,
+    /// SCHED_FIFO priority of the cycle's thread (1-99; 0: normal scheduling). Where the
+    /// system does not permit it, the cycle runs at normal priority with one warning.
+    #[serde(default = "default_realtime_priority")]
+    pub realtime_priority: u8,
+    /// Lock the process's memory (mlockall), so that no page fault lands in a cycle.
+    #[serde(default = "default_true")]
+    pub lock_memory: bool,
+}
+
+fn default_realtime_priority() -> u8 {
+    40
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            period_s: None,
+            force_source: ForceSourceChoice::default(),
+            log_dir: None,
+            param_file: None,
+            stow_rad: None,
+            realtime_priority: default_realtime_priority(),
+            lock_memory: true,
+        }
+    }
 }
 
 /// `runtime.force_source`.

@@ -12,6 +12,7 @@ pub mod cycle;
 pub mod executive;
 pub mod notify;
 pub mod program;
+pub mod realtime;
 pub mod recorder;
 pub mod supervisor;
 pub mod vehicle;

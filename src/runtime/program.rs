@@ -391,6 +391,19 @@ fn cycle_thread(
         .enable_all()
         .build()
         .map_err(|e| ProgramError::Other(format!("cannot start the cycle's runtime: {e}")))?;
+    let rt_outcome = super::realtime::apply(cfg.runtime.realtime_priority, cfg.runtime.lock_memory);
+    let asked = cfg.runtime.realtime_priority > 0 || cfg.runtime.lock_memory;
+    if rt_outcome.complete() {
+        log::info!("cycle thread: {}", rt_outcome.describe());
+    } else if asked {
+        log::warn!(
+            "cycle thread: {}: the cycle runs, with more jitter; grant real-time rights (LimitRTPRIO and \
+             LimitMEMLOCK=infinity as deploy/systemd/mavarm.service does, or CAP_SYS_NICE and \
+             CAP_IPC_LOCK in a container), or set \
+             runtime.realtime_priority = 0 and runtime.lock_memory = false to silence this",
+            rt_outcome.describe()
+        );
+    }
     runtime.block_on(async move {
         let port = cfg.bus.endpoint();
         let bus_err = |source| ProgramError::Bus {
