@@ -36,7 +36,36 @@ pub struct VehicleMotion {
     /// Messages folded in, by kind.
     pub attitude_count: u64,
     pub imu_count: u64,
+    /// Which message the attitude and the specific force last came from.
+    pub attitude_source: AttitudeSource,
+    pub imu_source: ImuSource,
 }
+
+/// Where the attitude comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum AttitudeSource {
+    #[default]
+    None,
+    /// ATTITUDE (Euler angles; what ArduSub streams by default).
+    Euler,
+    /// ATTITUDE_QUATERNION.
+    Quaternion,
+}
+
+/// Where the specific force comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ImuSource {
+    #[default]
+    None,
+    /// HIGHRES_IMU (m/s²), preferred.
+    Highres,
+    /// SCALED_IMU / SCALED_IMU2 / RAW_IMU in milli-g (ArduPilot's units), used only while no
+    /// HIGHRES_IMU has come for [`IMU_FALLBACK_AFTER`].
+    MilliG,
+}
+
+/// How long HIGHRES_IMU may be missing before the milli-g IMU messages are used instead.
+pub const IMU_FALLBACK_AFTER: Duration = Duration::from_millis(500);
 
 impl Default for VehicleMotion {
     fn default() -> Self {
@@ -51,6 +80,8 @@ impl Default for VehicleMotion {
             position_stamp: None,
             attitude_count: 0,
             imu_count: 0,
+            attitude_source: AttitudeSource::None,
+            imu_source: ImuSource::None,
         }
     }
 }
@@ -71,8 +102,28 @@ impl VehicleMotion {
                 }
                 self.attitude_stamp = Some(now);
                 self.attitude_count += 1;
+                self.attitude_source = AttitudeSource::Euler;
                 true
             }
+            MavMessage::ATTITUDE_QUATERNION(a) => {
+                let q = nalgebra::Quaternion::new(a.q1, a.q2, a.q3, a.q4).cast::<f64>();
+                let w = Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast::<f64>();
+                let n = q.norm();
+                if !(n.is_finite() && n > 0.5 && n < 1.5) {
+                    return false;
+                }
+                self.q_ned_body = UnitQuaternion::from_quaternion(q);
+                if w.iter().all(|v| v.is_finite()) {
+                    self.omega_body = w;
+                }
+                self.attitude_stamp = Some(now);
+                self.attitude_count += 1;
+                self.attitude_source = AttitudeSource::Quaternion;
+                true
+            }
+            MavMessage::SCALED_IMU(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now),
+            MavMessage::SCALED_IMU2(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now),
+            MavMessage::RAW_IMU(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now),
             MavMessage::HIGHRES_IMU(m) => {
                 let f = Vector3::new(m.xacc as f64, m.yacc as f64, m.zacc as f64);
                 if !f.iter().all(|v| v.is_finite()) {
@@ -81,6 +132,7 @@ impl VehicleMotion {
                 self.specific_force_body = Some(f);
                 self.imu_stamp = Some(now);
                 self.imu_count += 1;
+                self.imu_source = ImuSource::Highres;
                 true
             }
             MavMessage::LOCAL_POSITION_NED(m) => {
@@ -96,6 +148,24 @@ impl VehicleMotion {
             }
             _ => false,
         }
+    }
+
+    /// A milli-g accelerometer reading (SCALED_IMU, RAW_IMU as ArduPilot fills it), taken only
+    /// while HIGHRES_IMU is missing.
+    fn fold_milli_g(&mut self, acc_mg: [i16; 3], now: Instant) -> bool {
+        let highres_fresh = self.imu_source == ImuSource::Highres
+            && self
+                .imu_stamp
+                .is_some_and(|t| now.saturating_duration_since(t) < IMU_FALLBACK_AFTER);
+        if highres_fresh {
+            return false;
+        }
+        const MILLI_G: f64 = 9.80665e-3;
+        self.specific_force_body = Some(Vector3::from(acc_mg.map(|a| f64::from(a) * MILLI_G)));
+        self.imu_stamp = Some(now);
+        self.imu_count += 1;
+        self.imu_source = ImuSource::MilliG;
+        true
     }
 
     /// The motion carried forward to `now`: the position by the velocity over its age, the
@@ -298,6 +368,50 @@ mod tests {
         let mut m = VehicleMotion::default();
         assert!(!m.fold(&attitude(f32::NAN, 0.0, 0.0), Instant::now()));
         assert!(m.attitude_stamp.is_none());
+    }
+
+    #[test]
+    fn the_fallbacks_fill_in_for_attitude_and_highres_imu_and_say_so() {
+        let t0 = Instant::now();
+        let mut m = VehicleMotion::default();
+        // a quarter turn of yaw as a quaternion [w, x, y, z]
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        assert!(m.fold(
+            &MavMessage::ATTITUDE_QUATERNION(d::ATTITUDE_QUATERNION_DATA {
+                q1: h,
+                q4: h,
+                yawspeed: 0.3,
+                ..Default::default()
+            }),
+            t0
+        ));
+        assert_eq!(m.attitude_source, AttitudeSource::Quaternion);
+        assert!((m.q_ned_body.euler_angles().2 - std::f64::consts::FRAC_PI_2).abs() < 1e-6);
+        assert!((m.omega_body.z - 0.3).abs() < 1e-6);
+        // a quaternion far from unit length is not an attitude
+        assert!(!m.fold(
+            &MavMessage::ATTITUDE_QUATERNION(d::ATTITUDE_QUATERNION_DATA::default()),
+            t0
+        ));
+        // milli-g, while there is no HIGHRES_IMU
+        let scaled = MavMessage::SCALED_IMU(d::SCALED_IMU_DATA {
+            zacc: -1000,
+            ..Default::default()
+        });
+        assert!(m.fold(&scaled, t0));
+        assert_eq!(m.imu_source, ImuSource::MilliG);
+        assert!((m.specific_force_body.unwrap().z + 9.80665).abs() < 1e-9);
+        // HIGHRES_IMU takes over, and the milli-g messages are ignored while it keeps coming
+        let highres = MavMessage::HIGHRES_IMU(d::HIGHRES_IMU_DATA {
+            zacc: -9.7,
+            ..Default::default()
+        });
+        assert!(m.fold(&highres, t0));
+        assert!(!m.fold(&scaled, t0 + Duration::from_millis(100)));
+        assert_eq!(m.imu_source, ImuSource::Highres);
+        // ... and used again once it has stopped
+        assert!(m.fold(&scaled, t0 + Duration::from_secs(1)));
+        assert_eq!(m.imu_source, ImuSource::MilliG);
     }
 
     #[test]
