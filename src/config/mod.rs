@@ -296,7 +296,7 @@ fn default_component_id() -> u8 {
 #[serde(deny_unknown_fields)]
 pub struct MavlinkConfig {
     /// Connections in the mavlink crate's syntax (`tcpout:host:port`, `udpout:`, `udpin:`,
-    /// `serial:`); BlueOS's router answers on `tcpout:127.0.0.1:5777`. An entry is the address,
+    /// `tcpin:`, `serial:/dev/ttyUSB0:57600`); BlueOS's router answers on `tcpout:127.0.0.1:5777`. An entry is the address,
     /// or a table with the address and the link's signing ([`ConnectionConfig`]).
     #[serde(default = "default_connections")]
     pub connections: Vec<Connection>,
@@ -333,18 +333,10 @@ impl MavlinkConfig {
         }
         for (i, conn) in self.connections.iter().enumerate() {
             let c = conn.address();
-            let known = [
-                "tcpout:",
-                "tcpin:",
-                "udpout:",
-                "udpin:",
-                "udpbcast:",
-                "serial:",
-            ];
-            if !known.iter().any(|k| c.starts_with(k)) {
+            if let Err(e) = crate::link::endpoint::Address::parse(c) {
                 return Err(FieldError::new(
                     format!("mavlink.connections[{i}]"),
-                    format!("{c:?}: expected one of {}", known.join(" ")),
+                    e.to_string(),
                 ));
             }
             let Some(l) = conn.link() else { continue };

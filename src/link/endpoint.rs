@@ -77,11 +77,19 @@ pub enum Address {
     UdpIn(String),
     /// Connect to HOST:PORT, reconnect with back-off when the connection drops.
     TcpOut(String),
+    /// Listen on HOST:PORT for one ground station at a time (a new client replaces the old).
+    TcpIn(String),
+    /// A serial port (a telemetry radio, an autopilot's TELEM port): the device and its baud
+    /// rate, reopened with back-off when it goes away.
+    Serial { device: String, baud: u32 },
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum EndpointError {
-    #[error("bad MAVLink address {0:?} (udpout:HOST:PORT, udpin:HOST:PORT, tcpout:HOST:PORT)")]
+    #[error(
+        "bad MAVLink address {0:?} (udpout:HOST:PORT, udpin:HOST:PORT, tcpout:HOST:PORT, \
+         tcpin:HOST:PORT, serial:DEVICE:BAUD)"
+    )]
     Address(String),
     #[error("MAVLink signing: {0}")]
     Signing(#[from] SigningError),
@@ -98,6 +106,21 @@ impl Address {
         let (kind, rest) = s
             .split_once(':')
             .ok_or_else(|| EndpointError::Address(s.to_owned()))?;
+        if kind == "serial" {
+            let (device, baud) = rest
+                .rsplit_once(':')
+                .ok_or_else(|| EndpointError::Address(s.to_owned()))?;
+            let baud: u32 = baud
+                .parse()
+                .map_err(|_| EndpointError::Address(s.to_owned()))?;
+            if device.is_empty() || baud == 0 {
+                return Err(EndpointError::Address(s.to_owned()));
+            }
+            return Ok(Self::Serial {
+                device: device.to_owned(),
+                baud,
+            });
+        }
         if rest
             .rsplit_once(':')
             .is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err())
@@ -108,6 +131,7 @@ impl Address {
             "udpout" | "udp" => Ok(Self::UdpOut(rest.to_owned())),
             "udpin" => Ok(Self::UdpIn(rest.to_owned())),
             "tcpout" | "tcp" => Ok(Self::TcpOut(rest.to_owned())),
+            "tcpin" => Ok(Self::TcpIn(rest.to_owned())),
             _ => Err(EndpointError::Address(s.to_owned())),
         }
     }
@@ -331,6 +355,21 @@ pub async fn start_links(
                 local_addrs.push(None);
                 tasks.push(tokio::spawn(run_tcp(ctx, hp.clone())));
             }
+            Address::TcpIn(hp) => {
+                let io = |source| EndpointError::Io {
+                    address: hp.clone(),
+                    source,
+                };
+                let listener = tokio::net::TcpListener::bind(hp.as_str())
+                    .await
+                    .map_err(io)?;
+                local_addrs.push(listener.local_addr().ok());
+                tasks.push(tokio::spawn(run_tcp_in(ctx, listener)));
+            }
+            Address::Serial { device, baud } => {
+                local_addrs.push(None);
+                tasks.push(tokio::spawn(run_serial(ctx, device.clone(), *baud)));
+            }
         }
     }
     drop(in_tx);
@@ -520,9 +559,7 @@ async fn run_tcp(mut ctx: LinkCtx, address: String) {
             Ok(Ok(s)) => s,
             _ => {
                 // Drop what queued up while down, then wait.
-                while ctx.outbound.try_recv().is_ok() {
-                    bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
-                }
+                drain_unsent(&mut ctx);
                 tokio::select! {
                     _ = ctx.stop.changed() => {}
                     _ = tokio::time::sleep(backoff) => {}
@@ -535,38 +572,145 @@ async fn run_tcp(mut ctx: LinkCtx, address: String) {
         backoff = Duration::from_millis(250);
         bump(&ctx.stats, ctx.index, |s| s.connects += 1);
         log::info!("MAVLink tcpout:{address} connected");
-        let (mut rd, mut wr) = stream.into_split();
-        let mut buf = vec![0u8; 8192];
-        loop {
-            tokio::select! {
-                _ = ctx.stop.changed() => {
-                    if *ctx.stop.borrow() { return; }
-                }
-                got = rd.read(&mut buf) => match got {
-                    Ok(0) | Err(_) => break,
-                    Ok(n) => {
-                        parser.push(&buf[..n]);
-                        ctx.deliver(&mut parser).await;
-                    }
-                },
-                out = ctx.outbound.recv() => match out {
-                    Some(mut bytes) => {
-                        if let Some(s) = parser.signer() {
-                            s.sign(&mut bytes);
-                        }
-                        let w = tokio::time::timeout(Duration::from_secs(1), wr.write_all(&bytes)).await;
-                        if !matches!(w, Ok(Ok(()))) {
-                            bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
-                            break;
-                        }
-                    }
-                    None => return,
-                },
-            }
+        let (rd, wr) = stream.into_split();
+        if serve_stream(&mut ctx, &mut parser, rd, wr).await == Served::Stop {
+            return;
         }
-        parser.finish();
-        ctx.account(&mut parser);
         log::warn!("MAVLink tcpout:{address} disconnected; reconnecting");
+    }
+}
+
+/// How a byte stream's service ended.
+#[derive(Debug, PartialEq, Eq)]
+enum Served {
+    /// The endpoint is stopping.
+    Stop,
+    /// The stream closed or failed (its last partial frame counted).
+    Closed,
+}
+
+/// Serve one byte stream (a TCP connection, a serial port) until it closes or the endpoint
+/// stops: frames in to the component, the component's frames out (signed on a signed link).
+async fn serve_stream<R, W>(
+    ctx: &mut LinkCtx,
+    parser: &mut FrameParser,
+    mut rd: R,
+    mut wr: W,
+) -> Served
+where
+    R: tokio::io::AsyncRead + Unpin,
+    W: tokio::io::AsyncWrite + Unpin,
+{
+    let mut buf = vec![0u8; 8192];
+    let end = loop {
+        tokio::select! {
+            _ = ctx.stop.changed() => {
+                if *ctx.stop.borrow() { return Served::Stop; }
+            }
+            got = rd.read(&mut buf) => match got {
+                Ok(0) | Err(_) => break Served::Closed,
+                Ok(n) => {
+                    parser.push(&buf[..n]);
+                    ctx.deliver(parser).await;
+                }
+            },
+            out = ctx.outbound.recv() => match out {
+                Some(mut bytes) => {
+                    if let Some(s) = parser.signer() {
+                        s.sign(&mut bytes);
+                    }
+                    let w = tokio::time::timeout(Duration::from_secs(1), wr.write_all(&bytes)).await;
+                    if !matches!(w, Ok(Ok(()))) {
+                        bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
+                        break Served::Closed;
+                    }
+                }
+                None => return Served::Stop,
+            },
+        }
+    };
+    parser.finish();
+    ctx.account(parser);
+    end
+}
+
+/// Drop what queued up for a link that is down.
+fn drain_unsent(ctx: &mut LinkCtx) {
+    while ctx.outbound.try_recv().is_ok() {
+        bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
+    }
+}
+
+async fn run_tcp_in(mut ctx: LinkCtx, listener: tokio::net::TcpListener) {
+    let mut parser = FrameParser::with_signing(ctx.signer.take());
+    loop {
+        let accepted = tokio::select! {
+            _ = ctx.stop.changed() => {
+                if *ctx.stop.borrow() { return; }
+                continue;
+            }
+            a = listener.accept() => a,
+            // nobody to send to yet
+            out = ctx.outbound.recv() => {
+                if out.is_none() { return; }
+                bump(&ctx.stats, ctx.index, |s| s.unsent += 1);
+                continue;
+            }
+        };
+        let (stream, peer) = match accepted {
+            Ok(x) => x,
+            Err(e) => {
+                log::warn!("MAVLink tcpin: accept: {e}");
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                continue;
+            }
+        };
+        let _ = stream.set_nodelay(true);
+        bump(&ctx.stats, ctx.index, |s| s.connects += 1);
+        log::info!("MAVLink tcpin: {peer} connected");
+        let (rd, wr) = stream.into_split();
+        if serve_stream(&mut ctx, &mut parser, rd, wr).await == Served::Stop {
+            return;
+        }
+        log::info!("MAVLink tcpin: {peer} disconnected");
+        drain_unsent(&mut ctx);
+    }
+}
+
+async fn run_serial(mut ctx: LinkCtx, device: String, baud: u32) {
+    use tokio_serial::SerialPortBuilderExt;
+    let mut backoff = Duration::from_millis(250);
+    let mut parser = FrameParser::with_signing(ctx.signer.take());
+    let mut warned = false;
+    loop {
+        if *ctx.stop.borrow() {
+            return;
+        }
+        let port = match tokio_serial::new(&device, baud).open_native_async() {
+            Ok(p) => p,
+            Err(e) => {
+                if !warned {
+                    log::warn!("MAVLink serial:{device}:{baud}: {e}; retrying");
+                    warned = true;
+                }
+                drain_unsent(&mut ctx);
+                tokio::select! {
+                    _ = ctx.stop.changed() => {}
+                    _ = tokio::time::sleep(backoff) => {}
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(5));
+                continue;
+            }
+        };
+        warned = false;
+        backoff = Duration::from_millis(250);
+        bump(&ctx.stats, ctx.index, |s| s.connects += 1);
+        log::info!("MAVLink serial:{device}:{baud} open");
+        let (rd, wr) = tokio::io::split(port);
+        if serve_stream(&mut ctx, &mut parser, rd, wr).await == Served::Stop {
+            return;
+        }
+        log::warn!("MAVLink serial:{device}:{baud} lost; reopening");
     }
 }
 
@@ -584,8 +728,105 @@ mod tests {
             Address::parse("udpin:0.0.0.0:14550").unwrap(),
             Address::UdpIn("0.0.0.0:14550".into())
         );
-        for bad in ["serial", "udpout:host", "foo:1.2.3.4:5", "udpin::5"] {
+        assert_eq!(
+            Address::parse("tcpin:0.0.0.0:5760").unwrap(),
+            Address::TcpIn("0.0.0.0:5760".into())
+        );
+        assert_eq!(
+            Address::parse("serial:/dev/ttyUSB0:57600").unwrap(),
+            Address::Serial {
+                device: "/dev/ttyUSB0".into(),
+                baud: 57600
+            }
+        );
+        for bad in [
+            "serial",
+            "udpout:host",
+            "foo:1.2.3.4:5",
+            "udpin::5",
+            "serial:/dev/ttyUSB0",
+            "serial::57600",
+            "serial:/dev/ttyUSB0:fast",
+            "udpbcast:1.2.3.4:5",
+        ] {
             assert!(Address::parse(bad).is_err(), "{bad}");
         }
+    }
+
+    /// Read from `rd` until a HEARTBEAT from 1/25 is parsed, or 5 s pass.
+    async fn heartbeat_from<R: tokio::io::AsyncRead + Unpin>(mut rd: R) -> bool {
+        let mut parser = FrameParser::new();
+        let mut buf = [0u8; 1024];
+        let until = tokio::time::Instant::now() + Duration::from_secs(5);
+        while tokio::time::Instant::now() < until {
+            let Ok(Ok(n)) = tokio::time::timeout_at(until, rd.read(&mut buf)).await else {
+                return false;
+            };
+            if n == 0 {
+                return false;
+            }
+            parser.push(&buf[..n]);
+            while let Some(f) = parser.next_frame() {
+                if let Inbound::Message(h, super::super::dialect::MavMessage::HEARTBEAT(_)) = f {
+                    if h.system_id == 1 && h.component_id == 25 {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    }
+
+    #[tokio::test]
+    async fn a_tcpin_link_serves_a_ground_station_that_connects_and_the_next_one() {
+        let (cside, _rside) = super::super::channels(16);
+        let running = start(
+            ComponentConfig::default(),
+            &["tcpin:127.0.0.1:0".to_string()],
+            cside,
+        )
+        .await
+        .expect("listening");
+        let addr = running.local_addrs[0].expect("the listening address");
+        for _ in 0..2 {
+            let s = TcpStream::connect(addr).await.expect("connect");
+            assert!(heartbeat_from(s).await, "a heartbeat on tcpin");
+        }
+        let stats = running.stop().await;
+        assert!(stats.links[0].connects >= 2, "{stats:?}");
+    }
+
+    #[tokio::test]
+    async fn a_serial_link_speaks_on_the_port() {
+        // a pty pair: the endpoint opens the slave side as a serial port, we read the master
+        let (mut master, mut slave) = (0, 0);
+        // SAFETY: openpty writes the two descriptors; no name, termios or window size given.
+        let rc = unsafe {
+            libc::openpty(
+                &mut master,
+                &mut slave,
+                std::ptr::null_mut(),
+                std::ptr::null(),
+                std::ptr::null(),
+            )
+        };
+        assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
+        let path = std::fs::read_link(format!("/proc/self/fd/{slave}")).expect("the pty's name");
+        // SAFETY: `master` is an open descriptor we own from here on.
+        let master = unsafe { <std::fs::File as std::os::fd::FromRawFd>::from_raw_fd(master) };
+        let (cside, _rside) = super::super::channels(16);
+        let running = start(
+            ComponentConfig::default(),
+            &[format!("serial:{}:115200", path.display())],
+            cside,
+        )
+        .await
+        .expect("the serial link starts");
+        let rd = tokio::fs::File::from_std(master);
+        assert!(heartbeat_from(rd).await, "a heartbeat on the serial link");
+        let stats = running.stop().await;
+        assert!(stats.links[0].connects >= 1, "{stats:?}");
+        // SAFETY: `slave` is ours and no longer needed (the port opened its own descriptor).
+        unsafe { libc::close(slave) };
     }
 }
