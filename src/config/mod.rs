@@ -310,6 +310,24 @@ pub struct MavlinkConfig {
     /// (a ground station is usually 255); empty: everyone's.
     #[serde(default)]
     pub allowed_system_ids: Vec<u8>,
+    /// MAV_CMD_DO_SET_ACTUATOR: the action of param1, param2, ... (`jaws`: above 0.5 closes,
+    /// below -0.5 opens; `stow`, `hold`: above 0.5); at most 6.
+    #[serde(default)]
+    pub actuators: Vec<crate::link::intent::OutputAction>,
+    /// The autopilot's servo outputs (SERVO_OUTPUT_RAW) that drive arm actions, e.g. the
+    /// channel ArduSub's gripper buttons move: `{ channel = 9, action = "jaws" }` (above
+    /// 1700 µs: close, below 1300 µs: open; `stow` and `hold` act above 1700 µs).
+    #[serde(default)]
+    pub servo_outputs: Vec<ServoOutput>,
+}
+
+/// One entry of `mavlink.servo_outputs`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoOutput {
+    /// 1-16, as SERVO_OUTPUT_RAW numbers them (ArduSub's SERVOn).
+    pub channel: u8,
+    pub action: crate::link::intent::OutputAction,
 }
 
 impl Default for MavlinkConfig {
@@ -319,6 +337,8 @@ impl Default for MavlinkConfig {
             system_id: default_system_id(),
             component_id: default_component_id(),
             allowed_system_ids: Vec::new(),
+            actuators: Vec::new(),
+            servo_outputs: Vec::new(),
         }
     }
 }
@@ -330,6 +350,26 @@ impl MavlinkConfig {
                 "mavlink.connections",
                 "at least one connection is needed",
             ));
+        }
+        if self.actuators.len() > 6 {
+            return Err(FieldError::new(
+                "mavlink.actuators",
+                format!(
+                    "DO_SET_ACTUATOR has 6 params, got {} actions",
+                    self.actuators.len()
+                ),
+            ));
+        }
+        for (i, o) in self.servo_outputs.iter().enumerate() {
+            if !(1..=16).contains(&o.channel) {
+                return Err(FieldError::new(
+                    format!("mavlink.servo_outputs[{i}].channel"),
+                    format!(
+                        "must be 1..=16 (SERVO_OUTPUT_RAW's servo1-16), got {}",
+                        o.channel
+                    ),
+                ));
+            }
         }
         for (i, conn) in self.connections.iter().enumerate() {
             let c = conn.address();
@@ -611,6 +651,19 @@ mod tests {
         want.push(".timestamp");
         assert_eq!(l.timestamp_file(), Some(PathBuf::from(want)));
         assert_eq!(m.allowed_system_ids, vec![255, 254]);
+        let m = mavlink(
+            "actuators = [\"jaws\", \"stow\"]\nservo_outputs = [{ channel = 9, action = \"jaws\" }]",
+        )
+        .unwrap();
+        use crate::link::intent::OutputAction as A;
+        assert_eq!(m.actuators, vec![A::Jaws, A::Stow]);
+        assert_eq!(
+            m.servo_outputs,
+            vec![ServoOutput {
+                channel: 9,
+                action: A::Jaws
+            }]
+        );
 
         // a table without signing options is just an address
         let m = mavlink("connections = [{ address = \"udpin:0.0.0.0:1\" }]").unwrap();
@@ -638,6 +691,19 @@ mod tests {
             (
                 "allowed_system_ids = [255, 0]".to_owned(),
                 "mavlink.allowed_system_ids[1]",
+            ),
+            (
+                "servo_outputs = [{ channel = 17, action = \"jaws\" }]".to_owned(),
+                "mavlink.servo_outputs[0].channel",
+            ),
+            (
+                "actuators = [\"jaws\", \"jaws\", \"jaws\", \"jaws\", \"jaws\", \"jaws\", \"hold\"]"
+                    .to_owned(),
+                "mavlink.actuators",
+            ),
+            (
+                "connections = [\"udpbcast:1.2.3.4:5\"]".to_owned(),
+                "mavlink.connections[0]",
             ),
         ] {
             std::fs::write(dir.join("bad.key"), b"not a key").unwrap();

@@ -19,7 +19,9 @@ use tokio::sync::{mpsc, watch};
 
 use super::dialect::{self as d, MavCmd, MavMessage, MavResult};
 use super::frame::{self, Inbound};
-use super::intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
+use super::intent::{
+    ControllerKind, Intent, OutputAction, OutputLevel, Progress, Report, Request, ToolFrame,
+};
 use super::params::{ParamStore, ParamType, ParamValues, SetError, PARAMS};
 use super::telemetry::{ArmState, Telemetry};
 use super::vehicle::VehicleMotion;
@@ -42,6 +44,12 @@ pub struct ComponentConfig {
     /// The system ids whose commands, setpoints, teleoperation and parameter sets are taken;
     /// empty: everyone's. (The autopilot's vehicle motion is folded whatever its system id.)
     pub allowed_system_ids: Vec<u8>,
+    /// MAV_CMD_DO_SET_ACTUATOR: what each of param1..param6 does (a value above 0.5 is high,
+    /// below -0.5 low; NaN leaves it).
+    pub actuator_actions: [Option<OutputAction>; 6],
+    /// The autopilot's SERVO_OUTPUT_RAW channels (1-16) that drive arm actions: acted on when
+    /// a channel changes level (above 1700 µs high, below 1300 µs low).
+    pub servo_actions: Vec<(u8, OutputAction)>,
 }
 
 /// The stream rates asked of the autopilot, Hz (0: not asked).
@@ -73,6 +81,8 @@ impl Default for ComponentConfig {
             autopilot: Some((1, 1)),
             vehicle_rates_hz: VehicleRates::default(),
             allowed_system_ids: Vec::new(),
+            actuator_actions: [None; 6],
+            servo_actions: Vec::new(),
         }
     }
 }
@@ -212,6 +222,8 @@ pub struct Component {
     teleop: bool,
     last_pilot_input: Option<Instant>,
     last_gcs_heartbeat: Option<Instant>,
+    /// The last level of each SERVO_OUTPUT_RAW channel that drives an action (1-16).
+    servo_levels: [Option<OutputLevel>; 16],
     next_stream_request: Option<Instant>,
     /// A state a forwarded request leads to, the telemetry's state when it was sent, and when:
     /// used to judge what follows until the telemetry moves on (at most ASSUME_FOR).
@@ -280,6 +292,7 @@ impl Component {
             teleop: false,
             last_pilot_input: None,
             last_gcs_heartbeat: None,
+            servo_levels: [None; 16],
             next_stream_request: None,
             assumed: None,
             security_reported: (0, None),
@@ -515,6 +528,11 @@ impl Component {
                         let m = interval_request(sys, comp, id, hz);
                         self.send(Dest::All, &m);
                     }
+                }
+                // the servo outputs that drive actions, fast enough for a button press
+                if !self.cfg.servo_actions.is_empty() {
+                    let m = interval_request(sys, comp, d::SERVO_OUTPUT_RAW_DATA::ID, 10.0);
+                    self.send(Dest::All, &m);
                 }
             }
         }
@@ -834,6 +852,32 @@ impl Component {
             {
                 self.last_gcs_heartbeat = Some(now);
             }
+            MavMessage::SERVO_OUTPUT_RAW(o)
+                if Some(requester) == self.cfg.autopilot && !self.cfg.servo_actions.is_empty() =>
+            {
+                let pwm = [
+                    o.servo1_raw,
+                    o.servo2_raw,
+                    o.servo3_raw,
+                    o.servo4_raw,
+                    o.servo5_raw,
+                    o.servo6_raw,
+                    o.servo7_raw,
+                    o.servo8_raw,
+                    o.servo9_raw,
+                    o.servo10_raw,
+                    o.servo11_raw,
+                    o.servo12_raw,
+                    o.servo13_raw,
+                    o.servo14_raw,
+                    o.servo15_raw,
+                    o.servo16_raw,
+                ];
+                // port 0: servos 1-16 (ArduSub sends one message for all)
+                if o.port == 0 {
+                    self.on_servo_outputs(&pwm, now);
+                }
+            }
             MavMessage::MANUAL_CONTROL(mc) => {
                 if mc.target != self.cfg.system_id {
                     self.counters.not_for_us += 1;
@@ -989,6 +1033,51 @@ impl Component {
     }
 
     /// Answer with `result` and say why in a STATUSTEXT.
+    /// A request that no command carries (an autopilot output's action): judged in the
+    /// current state, sent to the runtime, a refusal said in a STATUSTEXT. True if sent.
+    fn submit_action(&mut self, what: &str, intent: Intent, now: Instant) -> bool {
+        let state = self.state(now);
+        let why = match forbidden(&intent, state) {
+            Some(why) => why,
+            None => {
+                let ticket = self.next_ticket;
+                self.next_ticket += 1;
+                match self.side.requests.try_send(Request { ticket, intent }) {
+                    Ok(()) => {
+                        log::info!("{what}");
+                        return true;
+                    }
+                    Err(_) => "the controller is busy or not running".to_owned(),
+                }
+            }
+        };
+        let msg = format!("{what}: {why}");
+        log::info!("refused: {msg}");
+        self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &msg, Dest::All, now);
+        false
+    }
+
+    /// The autopilot's servo outputs: an action on each configured channel that changed level.
+    fn on_servo_outputs(&mut self, pwm: &[u16; 16], now: Instant) {
+        for k in 0..self.cfg.servo_actions.len() {
+            let (channel, action) = self.cfg.servo_actions[k];
+            let Some(i) = (channel as usize).checked_sub(1).filter(|i| *i < 16) else {
+                continue;
+            };
+            let level = OutputLevel::of_pwm(pwm[i]);
+            let before = self.servo_levels[i].replace(level);
+            // the first reading only sets the level: an output already high at start-up is
+            // not a button press
+            if before.is_none() || before == Some(level) {
+                continue;
+            }
+            if let Some(intent) = action.intent(level) {
+                let what = format!("servo {channel} ({}, {} µs)", action.as_str(), pwm[i]);
+                self.submit_action(&what, intent, now);
+            }
+        }
+    }
+
     fn refuse(
         &mut self,
         link: usize,
@@ -1194,6 +1283,38 @@ impl Component {
                     mode: p[0] as u8,
                     activate: p[1] == 1.0,
                 }
+            }
+            C::MAV_CMD_DO_SET_ACTUATOR => {
+                if p[6] != 0.0 {
+                    return bad(self, "param7: only actuator set 0 is ours");
+                }
+                let mut triggered: Vec<(usize, OutputAction, Intent)> = Vec::new();
+                for (k, v) in p[..6].iter().enumerate() {
+                    let Some(action) = self.cfg.actuator_actions[k] else {
+                        continue;
+                    };
+                    if let Some(intent) = v
+                        .is_finite()
+                        .then(|| action.intent(OutputLevel::of_actuator(*v)))
+                        .flatten()
+                    {
+                        triggered.push((k, action, intent));
+                    }
+                }
+                let mut it = triggered.into_iter();
+                let Some((_, _, first)) = it.next() else {
+                    return bad(
+                        self,
+                        "no action: set mavlink.actuators for param1-6, and a value above 0.5 \
+                         or below -0.5",
+                    );
+                };
+                // the others go as actions of their own (their refusals in STATUSTEXT)
+                for (k, action, intent) in it {
+                    let what = format!("DO_SET_ACTUATOR param{} ({})", k + 1, action.as_str());
+                    self.submit_action(&what, intent, now);
+                }
+                first
             }
             C::MAV_CMD_USER_3 => Intent::ClearFaults,
             C::MAV_CMD_USER_4 => Intent::Tare,
@@ -1587,6 +1708,7 @@ fn command_name(c: MavCmd) -> &'static str {
     match c {
         C::MAV_CMD_COMPONENT_ARM_DISARM => "ARM_DISARM",
         C::MAV_CMD_DO_GRIPPER => "GRIPPER",
+        C::MAV_CMD_DO_SET_ACTUATOR => "DO_SET_ACTUATOR",
         C::MAV_CMD_SET_MESSAGE_INTERVAL => "SET_MESSAGE_INTERVAL",
         C::MAV_CMD_REQUEST_MESSAGE => "REQUEST_MESSAGE",
         C::MAV_CMD_PREFLIGHT_STORAGE => "PREFLIGHT_STORAGE",
@@ -2089,6 +2211,121 @@ mod tests {
         );
         assert!(r.requests.try_recv().is_err());
         assert_eq!(c.counters.setpoints_rejected, 2);
+    }
+
+    #[test]
+    fn autopilot_outputs_and_do_set_actuator_drive_the_configured_actions() {
+        let (cs, mut r) = channels(8);
+        let t0 = Instant::now();
+        let cfg = ComponentConfig {
+            servo_actions: vec![(9, OutputAction::Jaws), (10, OutputAction::Stow)],
+            actuator_actions: [
+                Some(OutputAction::Hold),
+                Some(OutputAction::Jaws),
+                None,
+                None,
+                None,
+                None,
+            ],
+            ..Default::default()
+        };
+        let (mut c, _) = Component::new(cfg, cs, t0);
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Hold,
+            ..Default::default()
+        });
+        c.poll(t0);
+        // the servo outputs are asked for with the vehicle's streams
+        assert!(decode(c.take_outgoing()).iter().any(|m| matches!(m,
+            MavMessage::COMMAND_LONG(l) if l.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                && l.param1 as u32 == d::SERVO_OUTPUT_RAW_DATA::ID)));
+        let autopilot = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        };
+        let servo = |ch9: u16, ch10: u16| {
+            Inbound::Message(
+                autopilot,
+                MavMessage::SERVO_OUTPUT_RAW(d::SERVO_OUTPUT_RAW_DATA {
+                    servo9_raw: ch9,
+                    servo10_raw: ch10,
+                    ..Default::default()
+                }),
+            )
+        };
+        let requests = |r: &mut RuntimeSide| {
+            let mut v = Vec::new();
+            while let Ok(q) = r.requests.try_recv() {
+                v.push(q.intent);
+            }
+            v
+        };
+        // the first reading sets the levels, high or not: no action
+        c.handle(0, servo(1900, 1500), t0);
+        assert!(requests(&mut r).is_empty());
+        // channel 9 low: open; then high: close; channel 10 high: stow; held high: nothing more
+        c.handle(0, servo(1100, 1500), t0);
+        c.handle(0, servo(1900, 1900), t0);
+        c.handle(0, servo(1900, 1900), t0);
+        assert_eq!(
+            requests(&mut r),
+            vec![
+                Intent::Jaws { close: false },
+                Intent::Jaws { close: true },
+                Intent::Stow { duration_s: None },
+            ]
+        );
+        // from anyone but the autopilot: ignored
+        c.handle(
+            0,
+            Inbound::Message(
+                gcs(),
+                MavMessage::SERVO_OUTPUT_RAW(d::SERVO_OUTPUT_RAW_DATA {
+                    servo9_raw: 1100,
+                    ..Default::default()
+                }),
+            ),
+            t0,
+        );
+        assert!(requests(&mut r).is_empty());
+        // DO_SET_ACTUATOR: param1 hold, param2 -1 opens the jaws
+        c.handle(
+            0,
+            long(
+                MavCmd::MAV_CMD_DO_SET_ACTUATOR,
+                [1.0, -1.0, f32::NAN, 0.0, 0.0, 0.0, 0.0],
+            ),
+            t0,
+        );
+        let got = requests(&mut r);
+        assert!(
+            got.contains(&Intent::Hold) && got.contains(&Intent::Jaws { close: false }),
+            "{got:?}"
+        );
+        // nothing configured for param3: denied with the reason
+        c.take_outgoing();
+        c.handle(
+            0,
+            long(
+                MavCmd::MAV_CMD_DO_SET_ACTUATOR,
+                [f32::NAN, f32::NAN, 1.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            t0,
+        );
+        assert!(decode(c.take_outgoing()).iter().any(|m| matches!(m,
+            MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_SET_ACTUATOR
+                && a.result == MavResult::MAV_RESULT_DENIED)));
+        // in standby the jaws are refused, with a STATUSTEXT
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Standby,
+            ..Default::default()
+        });
+        c.handle(0, servo(1100, 1900), t0 + Duration::from_secs(2));
+        assert!(requests(&mut r).is_empty());
+        assert!(decode(c.take_outgoing())
+            .iter()
+            .any(|m| matches!(m, MavMessage::STATUSTEXT(_))));
     }
 
     #[test]

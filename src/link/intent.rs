@@ -156,3 +156,68 @@ pub struct Report {
     pub ticket: u64,
     pub progress: Progress,
 }
+
+/// An arm action that an autopilot's output (SERVO_OUTPUT_RAW, as ArduSub's joystick buttons
+/// drive its actuator outputs) or a mission's MAV_CMD_DO_SET_ACTUATOR can trigger.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputAction {
+    /// High: close the jaws; low: open them.
+    Jaws,
+    /// High: stow.
+    Stow,
+    /// High: hold where the arm is.
+    Hold,
+}
+
+/// Where an output stands: high, low or in between (no action).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutputLevel {
+    Low,
+    Mid,
+    High,
+}
+
+impl OutputLevel {
+    /// A servo output's pulse width: above 1700 µs high, below 1300 µs low (1500 is neutral;
+    /// 0 means the output is off).
+    pub fn of_pwm(us: u16) -> Self {
+        match us {
+            1701.. => OutputLevel::High,
+            1..=1299 => OutputLevel::Low,
+            _ => OutputLevel::Mid,
+        }
+    }
+
+    /// An actuator value of DO_SET_ACTUATOR, -1..1: above 0.5 high, below -0.5 low.
+    pub fn of_actuator(v: f32) -> Self {
+        if v > 0.5 {
+            OutputLevel::High
+        } else if v < -0.5 {
+            OutputLevel::Low
+        } else {
+            OutputLevel::Mid
+        }
+    }
+}
+
+impl OutputAction {
+    /// The request this action makes at `level`, if any.
+    pub fn intent(self, level: OutputLevel) -> Option<Intent> {
+        match (self, level) {
+            (OutputAction::Jaws, OutputLevel::High) => Some(Intent::Jaws { close: true }),
+            (OutputAction::Jaws, OutputLevel::Low) => Some(Intent::Jaws { close: false }),
+            (OutputAction::Stow, OutputLevel::High) => Some(Intent::Stow { duration_s: None }),
+            (OutputAction::Hold, OutputLevel::High) => Some(Intent::Hold),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            OutputAction::Jaws => "jaws",
+            OutputAction::Stow => "stow",
+            OutputAction::Hold => "hold",
+        }
+    }
+}

@@ -673,6 +673,19 @@ pub async fn run_program(
         param_file: cfg.runtime.param_file.clone(),
         autopilot: Some((cfg.mavlink.system_id, 1)),
         allowed_system_ids: cfg.mavlink.allowed_system_ids.clone(),
+        actuator_actions: {
+            let mut a = [None; 6];
+            for (slot, action) in a.iter_mut().zip(&cfg.mavlink.actuators) {
+                *slot = Some(*action);
+            }
+            a
+        },
+        servo_actions: cfg
+            .mavlink
+            .servo_outputs
+            .iter()
+            .map(|o| (o.channel, o.action))
+            .collect(),
         ..ComponentConfig::default()
     };
     let links = link_specs(&cfg.mavlink)?;
