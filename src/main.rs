@@ -173,6 +173,12 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
                     s.stats.faults,
                     cfg.bus.safe_mode
                 );
+                log::info!(
+                    "timing: {} | setpoint to arm write {} ({} superseded)",
+                    s.timing.summary(),
+                    s.setpoint_latency.brief(),
+                    s.setpoints_superseded
+                );
                 Ok(ExitCode::SUCCESS)
             }
             Err(e) => {

@@ -127,6 +127,9 @@ fn ten_thousand_cycles_allocate_nothing() {
     assert_eq!(allocs, 0, "{allocs} allocations in 10,000 cycles");
     assert_eq!(bus.writes, 10_010);
     assert_eq!(cycle.stats().controlled_cycles, 10_010);
+    // the timing histograms were fed every cycle, allocation-free too
+    assert_eq!(cycle.timing().compute.count(), 10_010);
+    assert_eq!(cycle.timing().bus.count(), 10_010);
     // and the law did act: joint F (model index 1, bus index 4) was pushed toward its target
     assert!(
         bus.state.joints[4].position > q0[1],
@@ -241,7 +244,16 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
         step(&mut exec, &mut cycle, &mut bus, &mut order, k);
     }
     let ask = |exec: &mut Executive, intent: Intent| {
-        exec.on_request(Request { ticket: 1, intent }, 0.05, &vehicle, &mut |_| {});
+        exec.on_request(
+            Request {
+                ticket: 1,
+                intent,
+                received: None,
+            },
+            0.05,
+            &vehicle,
+            &mut |_| {},
+        );
     };
     ask(&mut exec, Intent::Enable(true));
     let mut positions = [None; 6];

@@ -554,6 +554,7 @@ impl Component {
                 let _ = self.side.requests.try_send(Request {
                     ticket,
                     intent: Intent::Hold,
+                    received: None,
                 });
                 let why = if input_lost {
                     "teleoperation stopped, holding: pilot input lost"
@@ -858,6 +859,7 @@ impl Component {
                 let req = Request {
                     ticket: 0,
                     intent: Intent::TeleopVelocity { v_vehicle_m_s: v },
+                    received: None,
                 };
                 // A full queue drops this sample: the next one follows within 50 ms.
                 let _ = self.side.requests.try_send(req);
@@ -892,7 +894,11 @@ impl Component {
         if self
             .side
             .requests
-            .try_send(Request { ticket, intent })
+            .try_send(Request {
+                ticket,
+                intent,
+                received: Some(now),
+            })
             .is_err()
         {
             self.counters.setpoints_rejected += 1;
@@ -1231,7 +1237,11 @@ impl Component {
             Intent::ProtectiveStop => Some(ArmState::Fault),
             _ => None,
         };
-        match self.side.requests.try_send(Request { ticket, intent }) {
+        match self.side.requests.try_send(Request {
+            ticket,
+            intent,
+            received: None,
+        }) {
             Ok(()) => {}
             Err(mpsc::error::TrySendError::Full(_)) => {
                 return self.refuse(

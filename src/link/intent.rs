@@ -135,6 +135,9 @@ impl Intent {
 pub struct Request {
     pub ticket: u64,
     pub intent: Intent,
+    /// When the component received a streamed setpoint's frame (for the runtime's
+    /// setpoint-to-arm latency); none for commands.
+    pub received: Option<std::time::Instant>,
 }
 
 /// How a long request is getting on.

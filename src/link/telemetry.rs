@@ -122,6 +122,13 @@ pub struct TimingTelemetry {
     pub deadline_misses: u32,
     /// Compute time of the last cycle, s.
     pub compute_s: f32,
+    /// 99th percentiles since the start, s: a cycle's start after its deadline, the law's
+    /// update, the bus's read + write, and a streamed setpoint's arrival to the first arm
+    /// write after it. MANIPULATOR_STATUS has no fields for them: the log carries them.
+    pub jitter_p99_s: f32,
+    pub compute_p99_s: f32,
+    pub bus_p99_s: f32,
+    pub setpoint_latency_p99_s: f32,
 }
 
 /// Everything the component streams, as the runtime last published it.

@@ -17,6 +17,7 @@ use crate::model::BaseMotion;
 
 use super::clock::{sleep_until, Clock, Pacer};
 use super::supervisor::{Fault, Supervisor, Verdict};
+use super::timing::CycleTiming;
 use super::vehicle::base_motion;
 
 /// What the cycle needs besides the joint map and the law.
@@ -116,7 +117,12 @@ pub struct Cycle<C: Controller> {
     active: bool,
     /// Wall time of the law's last update, s.
     compute_s: f64,
+    /// Wall time of the last write, s (0 when the cycle wrote nothing).
+    write_s: f64,
+    /// When the last write returned (the commands handed to the wire), if this cycle wrote.
+    written_at: Option<std::time::Instant>,
     stats: CycleStats,
+    timing: CycleTiming,
 }
 
 impl<C: Controller> Cycle<C> {
@@ -145,7 +151,10 @@ impl<C: Controller> Cycle<C> {
             next_health_s: 0.0,
             active: true,
             compute_s: 0.0,
+            write_s: 0.0,
+            written_at: None,
             stats: CycleStats::default(),
+            timing: CycleTiming::default(),
             map,
         }
     }
@@ -159,6 +168,10 @@ impl<C: Controller> Cycle<C> {
 
     pub fn stats(&self) -> CycleStats {
         self.stats
+    }
+    /// The histograms of the cycle's timing (jitter, compute, bus) since it started.
+    pub fn timing(&self) -> &CycleTiming {
+        &self.timing
     }
     /// Run `controller` from the next cycle on (reset, with no time base).
     pub fn set_controller(&mut self, controller: C) {
@@ -199,7 +212,12 @@ impl<C: Controller> Cycle<C> {
 
     /// One cycle at time `t_s`.
     pub async fn step<B: ArmBus>(&mut self, bus: &mut B, t_s: f64, cmd: &Command) -> Step {
-        let link_ok = match bus.read_state(&mut self.state).await {
+        self.write_s = 0.0;
+        self.written_at = None;
+        let read_started = std::time::Instant::now();
+        let read = bus.read_state(&mut self.state).await;
+        let read_s = read_started.elapsed().as_secs_f64();
+        let link_ok = match read {
             Ok(()) => {
                 if self.link_down {
                     log::info!("cycle: the arm's link is back");
@@ -311,6 +329,9 @@ impl<C: Controller> Cycle<C> {
         if control && self.active && cmd.active {
             controlled = self.control(bus, t_s, cmd).await;
         }
+        // the bus's share of the cycle: the read and the write (health polls and mode changes,
+        // rare, are left out)
+        self.timing.bus.record_s(read_s + self.write_s);
         self.stats.cycles += 1;
         Step {
             link_ok,
@@ -343,6 +364,7 @@ impl<C: Controller> Cycle<C> {
         let started = std::time::Instant::now();
         let updated = self.controller.update(&input, &mut self.out);
         self.compute_s = started.elapsed().as_secs_f64();
+        self.timing.compute.record_s(self.compute_s);
         if let Err(e) = updated {
             log::warn!("cycle: the {} law failed: {e}", self.controller.name());
             return false;
@@ -369,11 +391,16 @@ impl<C: Controller> Cycle<C> {
         self.map
             .bus_commands(&self.model_cmds[..n], jaw, &mut self.bus_cmds);
         let nb = self.map.bus_len();
-        if let Err(e) = bus.write(&self.bus_cmds[..nb]).await {
+        let write_started = std::time::Instant::now();
+        let written = bus.write(&self.bus_cmds[..nb]).await;
+        let now = std::time::Instant::now();
+        self.write_s = now.duration_since(write_started).as_secs_f64();
+        if let Err(e) = written {
             self.stats.bus_errors += 1;
             log::warn!("cycle: writing the arm failed: {e}");
             return false;
         }
+        self.written_at = Some(now);
         self.stats.controlled_cycles += 1;
         true
     }
@@ -428,6 +455,11 @@ pub struct CycleReport<'a> {
     pub output: &'a ControlOutput,
     /// The wrist force/torque sensor's last reading (sensor frame), if the arm has one.
     pub force_torque: Option<&'a Wrench>,
+    /// When this cycle's write returned (its commands handed to the wire); none if it wrote
+    /// nothing.
+    pub written_at: Option<std::time::Instant>,
+    /// The histograms of the cycle's timing since it started.
+    pub timing: &'a CycleTiming,
 }
 
 /// Who tells the cycle what to do: the simulator's scenario, or the MAVLink intent. `C` is
@@ -461,8 +493,13 @@ where
     let mut cmd = Command::hold(JointVec::zeros(cycle.map.dof()));
     let mut pacer = Pacer::new(clock.now_s(), period_s);
     let mut last: Option<f64> = None;
+    let mut deadline: Option<f64> = None;
     loop {
         let t = clock.now_s();
+        // how late this cycle starts after its deadline (the first one has none)
+        if let Some(d) = deadline {
+            cycle.timing.jitter.record_s(t - d);
+        }
         if let Some(law) = commander.replace_law() {
             cycle.set_controller(law);
         }
@@ -483,10 +520,13 @@ where
             output: &cycle.out,
             force_torque: cycle.force_torque.as_ref(),
             compute_s: cycle.compute_s,
+            written_at: cycle.written_at,
+            timing: &cycle.timing,
         };
         commander.observe(t, &report);
-        let deadline = pacer.next_deadline(clock.now_s());
-        sleep_until(clock, deadline).await;
+        let next = pacer.next_deadline(clock.now_s());
+        deadline = Some(next);
+        sleep_until(clock, next).await;
     }
     cycle.stats.deadline_misses = pacer.missed();
     if let Err(e) = cycle.finish(bus).await {

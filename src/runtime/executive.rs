@@ -1630,10 +1630,16 @@ mod tests {
         fn ask(&mut self, ticket: u64, intent: Intent) {
             let reports = &mut self.reports;
             let vehicle = self.vehicle;
-            self.exec
-                .on_request(Request { ticket, intent }, self.t, &vehicle, &mut |r| {
-                    reports.push(r)
-                });
+            self.exec.on_request(
+                Request {
+                    ticket,
+                    intent,
+                    received: None,
+                },
+                self.t,
+                &vehicle,
+                &mut |r| reports.push(r),
+            );
         }
         fn last(&self, ticket: u64) -> Option<&Progress> {
             self.reports

@@ -5,6 +5,7 @@
 //! - [`supervisor`]: when the arm is controlled, skipped or put in its safe mode.
 //! - [`vehicle`]: the vehicle's reported motion turned into the arm base's motion.
 //! - [`cycle`]: read -> assess -> update -> limit -> write, generic over the bus and the clock.
+//! - [`timing`]: allocation-free histograms of the cycle's jitter, compute and bus time.
 
 pub mod blackbox;
 pub mod clock;
@@ -14,6 +15,7 @@ pub mod notify;
 pub mod program;
 pub mod recorder;
 pub mod supervisor;
+pub mod timing;
 pub mod vehicle;
 
 pub use clock::{sleep_until, Clock, MonotonicClock, Pacer};
@@ -23,4 +25,5 @@ pub use cycle::{
 };
 pub use recorder::{Recorder, RecorderError};
 pub use supervisor::{Fault, Supervisor, Verdict};
+pub use timing::{CycleTiming, Histogram};
 pub use vehicle::base_motion;

@@ -37,6 +37,10 @@ use super::executive::{fault_bits, ExecConfig, Executive, Observed, Order};
 use super::notify::Notifier;
 use super::recorder::Recorder;
 use super::supervisor::Fault;
+use super::timing::{CycleTiming, Histogram};
+
+/// How often `mavarm run` logs its timing at debug level, s.
+const TIMING_LOG_EVERY_S: f64 = 10.0;
 
 /// Why the program stopped short.
 #[derive(Debug, thiserror::Error)]
@@ -82,6 +86,12 @@ pub struct Summary {
     pub reconnects: u64,
     /// ATTITUDE messages folded into the vehicle's motion.
     pub attitude_messages: u64,
+    /// The cycle's jitter, compute and bus time.
+    pub timing: CycleTiming,
+    /// A streamed setpoint's arrival at the component to the first arm write after it.
+    pub setpoint_latency: Histogram,
+    /// Streamed setpoints replaced by a newer one before a write carried them.
+    pub setpoints_superseded: u64,
 }
 
 /// What the law's constructor needs, kept to build another law when one is selected.
@@ -141,6 +151,14 @@ struct Operator {
     period_s: f64,
     deadline_misses: u64,
     compute_s: f64,
+    /// The arrival of the latest streamed setpoint no write has carried yet.
+    setpoint_pending: Option<std::time::Instant>,
+    setpoint_latency: Histogram,
+    setpoints_superseded: u64,
+    /// The p99 figures for the telemetry, refreshed at 10 Hz: jitter, compute, bus, latency.
+    p99_s: [f32; 4],
+    next_p99_s: f64,
+    next_timing_log_s: f64,
     notifier: Notifier,
     next_watchdog_s: f64,
     ready_sent: bool,
@@ -229,6 +247,11 @@ impl Commander<AnyController> for Operator {
         {
             let mut emit = Self::emit(&self.rt.reports);
             while let Ok(req) = self.rt.requests.try_recv() {
+                if let Some(at) = req.received {
+                    if self.setpoint_pending.replace(at).is_some() {
+                        self.setpoints_superseded += 1;
+                    }
+                }
                 self.exec.on_request(req, t_s, &vehicle, &mut emit);
             }
             let obs = Observed {
@@ -247,7 +270,13 @@ impl Commander<AnyController> for Operator {
             self.exec
                 .update(&obs, &vehicle, age, &mut self.order, &mut emit);
         }
-        self.rt.telemetry.send_replace(*self.exec.telemetry());
+        let mut telemetry = *self.exec.telemetry();
+        let [jitter, compute, bus, latency] = self.p99_s;
+        telemetry.timing.jitter_p99_s = jitter;
+        telemetry.timing.compute_p99_s = compute;
+        telemetry.timing.bus_p99_s = bus;
+        telemetry.timing.setpoint_latency_p99_s = latency;
+        self.rt.telemetry.send_replace(telemetry);
         cmd.active = self.order.active;
         cmd.setpoint = self.order.setpoint;
         cmd.jaw = self.order.jaw;
@@ -303,6 +332,33 @@ impl Commander<AnyController> for Operator {
         self.period_s = report.period_s;
         self.deadline_misses = report.stats.deadline_misses;
         self.compute_s = report.compute_s;
+        // the first write after a streamed setpoint carries the command made from it
+        if let (Some(at), Some(written)) = (self.setpoint_pending, report.written_at) {
+            self.setpoint_latency
+                .record(written.saturating_duration_since(at));
+            self.setpoint_pending = None;
+        }
+        if t_s >= self.next_p99_s {
+            self.next_p99_s = t_s + 0.1;
+            let tm = report.timing;
+            self.p99_s = [
+                tm.jitter.p99_us(),
+                tm.compute.p99_us(),
+                tm.bus.p99_us(),
+                self.setpoint_latency.p99_us(),
+            ]
+            .map(|us| us as f32 * 1e-6);
+        }
+        if t_s >= self.next_timing_log_s {
+            if self.next_timing_log_s > 0.0 {
+                log::debug!(
+                    "timing: {} | setpoint to arm write {}",
+                    report.timing.summary(),
+                    self.setpoint_latency.brief()
+                );
+            }
+            self.next_timing_log_s = t_s + TIMING_LOG_EVERY_S;
+        }
         self.blackbox.push(CycleRecord {
             t_s,
             period_s: report.period_s,
@@ -525,6 +581,12 @@ fn cycle_thread(
             period_s: 0.0,
             deadline_misses: 0,
             compute_s: 0.0,
+            setpoint_pending: None,
+            setpoint_latency: Histogram::new(),
+            setpoints_superseded: 0,
+            p99_s: [0.0; 4],
+            next_p99_s: 0.0,
+            next_timing_log_s: 0.0,
             notifier: Notifier::from_env(),
             next_watchdog_s: 0.0,
             ready_sent: false,
@@ -568,6 +630,9 @@ fn cycle_thread(
             period_s,
             reconnects: bus.stats().reconnects,
             attitude_messages,
+            timing: *cycle.timing(),
+            setpoint_latency: operator.setpoint_latency,
+            setpoints_superseded: operator.setpoints_superseded,
         })
     })
 }
