@@ -15,7 +15,7 @@ use crate::joints::{ArmMode, ArmState, JointCommand, JointVec, MAX_JOINTS};
 use crate::link::vehicle::VehicleMotion;
 use crate::model::BaseMotion;
 
-use super::clock::{sleep_until, Clock, Pacer};
+use super::clock::{sleep_until_fine, Clock, Pacer};
 use super::supervisor::{Fault, Supervisor, Verdict};
 use super::timing::CycleTiming;
 use super::vehicle::base_motion;
@@ -476,7 +476,8 @@ pub trait Commander<C> {
 }
 
 /// Cycles every `period_s` of `clock` until the commander ends the run; the stats at the end.
-/// The arm is left in the configured safe mode.
+/// The arm is left in the configured safe mode. The last 2 ms before each deadline block the
+/// thread ([`sleep_until_fine`]): run it on a runtime of its own.
 pub async fn run<B, C, K, M>(
     cycle: &mut Cycle<C>,
     bus: &mut B,
@@ -526,7 +527,7 @@ where
         commander.observe(t, &report);
         let next = pacer.next_deadline(clock.now_s());
         deadline = Some(next);
-        sleep_until(clock, next).await;
+        sleep_until_fine(clock, next).await;
     }
     cycle.stats.deadline_misses = pacer.missed();
     if let Err(e) = cycle.finish(bus).await {

@@ -1,0 +1,154 @@
+#!/usr/bin/env python3
+"""The ground station of scripts/measure-run (pymavlink).
+
+Usage: measure_gcs.py ADDR DIALECT_DIR PID SECONDS RATE_HZ
+
+Talks to `mavarm run` directly on its UDP connection ADDR (udpin on mavarm's side): waits for
+STANDBY, enables the arm, waits for HOLD, then streams MANIPULATOR_SETPOINT (base frame,
+position only: a 1 cm circle about the tool's start, one turn every 4 s) at RATE_HZ on average
+(random intervals, so that arrivals fall at every phase of the cycle) for SECONDS,
+and disables the arm. Around the stream it reads the CPU time of process PID (utime + stime
+from /proc/PID/stat) and afterwards its peak resident memory (VmHWM from /proc/PID/status).
+Prints one JSON object.
+"""
+import json
+import math
+import os
+import random
+import sys
+import time
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+SYS, COMP = 1, 25
+IN_PROGRESS = 5
+
+
+def cpu_s(pid):
+    """User + system CPU time of `pid`, s."""
+    with open(f"/proc/{pid}/stat") as f:
+        # the command name may hold spaces: the fields after its closing parenthesis
+        fields = f.read().rsplit(")", 1)[1].split()
+    # utime and stime are fields 14 and 15 of the whole line, 12 and 13 after the name
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def status_kb(pid, key):
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith(key + ":"):
+                return int(line.split()[1])
+    return None
+
+
+class Gcs:
+    def __init__(self, addr, dialect):
+        self.m = mavutil.mavlink_connection("udpout:" + addr, source_system=255,
+                                            source_component=190, dialect="common")
+        self.m.mav = dialect.MAVLink(self.m, srcSystem=255, srcComponent=190)
+        self.m.mav.robust_parsing = True
+        self.mav = self.m.mav
+        self.last_hb = 0.0
+        self.status = None
+        self.tool_state = None
+        self.texts = []
+
+    def pump(self, until):
+        """Messages from the component until `until` (monotonic), each yielded."""
+        while True:
+            now = time.monotonic()
+            if now >= until:
+                return
+            if now - self.last_hb > 0.5:
+                self.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+                self.last_hb = now
+            msg = self.m.recv_match(blocking=True, timeout=min(0.02, until - now))
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            if msg.get_srcSystem() != SYS or msg.get_srcComponent() != COMP:
+                continue
+            t = msg.get_type()
+            if t == "MANIPULATOR_STATUS":
+                self.status = msg
+            elif t == "MANIPULATOR_TOOL_STATE":
+                self.tool_state = msg
+            elif t == "STATUSTEXT":
+                self.texts.append(msg.text)
+            yield msg
+
+    def wait_for(self, pred, seconds):
+        for msg in self.pump(time.monotonic() + seconds):
+            if pred(msg):
+                return msg
+        return None
+
+    def command(self, command, params, timeout):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(SYS, COMP, command, 0, *p)
+        acks = []
+        for msg in self.pump(time.monotonic() + timeout):
+            if msg.get_type() == "COMMAND_ACK" and msg.command == command:
+                acks.append([msg.result, msg.progress])
+                if msg.result != IN_PROGRESS:
+                    break
+        return acks
+
+
+def main():
+    addr, dialect_dir, pid = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    seconds, rate_hz = float(sys.argv[4]), float(sys.argv[5])
+    sys.path.insert(0, dialect_dir)
+    import mavarm as d  # noqa: E402
+    g = Gcs(addr, d)
+    out = {"texts": g.texts}
+    st = g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 1, 60)
+    out["standby"] = st is not None
+    if st is None:
+        print(json.dumps(out))
+        return
+    out["enable"] = g.command(d.MAV_CMD_COMPONENT_ARM_DISARM, [1], 5)
+    out["hold"] = g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 2,
+                             5) is not None
+    g.wait_for(lambda m: m.get_type() == "MANIPULATOR_TOOL_STATE", 2)
+    g.wait_for(lambda m: False, 1.0)  # settle
+    s = g.tool_state
+    p0 = [s.x, s.y, s.z]
+    mask = 2 | 4 | 8 | 16  # position only: ignore orientation, velocities, force
+    states = set()
+    sent = 0
+    c0, t0 = cpu_s(pid), time.monotonic()
+    next_send = t0
+    while True:
+        now = time.monotonic()
+        if now - t0 >= seconds:
+            break
+        if now >= next_send:
+            a = 2 * math.pi * (now - t0) / 4.0
+            g.mav.manipulator_setpoint_send(
+                0, SYS, COMP, 0, mask, p0[0], p0[1] + 0.01 * math.sin(a),
+                p0[2] + 0.01 * (math.cos(a) - 1.0), [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0)
+            sent += 1
+            # intervals drawn from 0.5..1.5 periods: a fixed 1/RATE_HZ would lock the sends to
+            # one phase of the cycle and measure only the latency at that phase
+            next_send += random.uniform(0.5, 1.5) / rate_hz
+        for msg in g.pump(min(next_send, t0 + seconds)):
+            if msg.get_type() == "MANIPULATOR_STATUS":
+                states.add(msg.state)
+    c1, t1 = cpu_s(pid), time.monotonic()
+    out["window_s"] = t1 - t0
+    out["cpu_s"] = c1 - c0
+    out["cpu_percent"] = 100.0 * (c1 - c0) / (t1 - t0)
+    out["setpoints_sent"] = sent
+    out["states"] = sorted(states)
+    out["vm_hwm_kb"] = status_kb(pid, "VmHWM")
+    out["vm_rss_kb"] = status_kb(pid, "VmRSS")
+    if g.status is not None:
+        out["cycle_rate_hz"] = g.status.cycle_rate
+        out["deadline_misses"] = g.status.deadline_misses
+    out["disable"] = g.command(d.MAV_CMD_COMPONENT_ARM_DISARM, [0], 5)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
