@@ -174,10 +174,13 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
                     cfg.bus.safe_mode
                 );
                 log::info!(
-                    "timing: {} | setpoint to arm write {} ({} superseded)",
+                    "timing: {} | setpoint to arm write {} | of which queued {} \
+                     ({} superseded; {} cycles stale, not written)",
                     s.timing.summary(),
                     s.setpoint_latency.brief(),
-                    s.setpoints_superseded
+                    s.setpoint_queue.brief(),
+                    s.setpoints_superseded,
+                    s.stats.stale_cycles
                 );
                 Ok(ExitCode::SUCCESS)
             }

@@ -90,6 +90,8 @@ pub struct Summary {
     pub timing: CycleTiming,
     /// A streamed setpoint's arrival at the component to the first arm write after it.
     pub setpoint_latency: Histogram,
+    /// The part of that spent in the queue to the cycle: arrival to the cycle taking it.
+    pub setpoint_queue: Histogram,
     /// Streamed setpoints replaced by a newer one before a write carried them.
     pub setpoints_superseded: u64,
 }
@@ -154,6 +156,7 @@ struct Operator {
     /// The arrival of the latest streamed setpoint no write has carried yet.
     setpoint_pending: Option<std::time::Instant>,
     setpoint_latency: Histogram,
+    setpoint_queue: Histogram,
     setpoints_superseded: u64,
     /// The p99 figures for the telemetry, refreshed at 10 Hz: jitter, compute, bus, latency.
     p99_s: [f32; 4],
@@ -248,6 +251,7 @@ impl Commander<AnyController> for Operator {
             let mut emit = Self::emit(&self.rt.reports);
             while let Ok(req) = self.rt.requests.try_recv() {
                 if let Some(at) = req.received {
+                    self.setpoint_queue.record(at.elapsed());
                     if self.setpoint_pending.replace(at).is_some() {
                         self.setpoints_superseded += 1;
                     }
@@ -583,6 +587,7 @@ fn cycle_thread(
             compute_s: 0.0,
             setpoint_pending: None,
             setpoint_latency: Histogram::new(),
+            setpoint_queue: Histogram::new(),
             setpoints_superseded: 0,
             p99_s: [0.0; 4],
             next_p99_s: 0.0,
@@ -632,6 +637,7 @@ fn cycle_thread(
             attitude_messages,
             timing: *cycle.timing(),
             setpoint_latency: operator.setpoint_latency,
+            setpoint_queue: operator.setpoint_queue,
             setpoints_superseded: operator.setpoints_superseded,
         })
     })
