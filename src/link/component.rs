@@ -572,6 +572,7 @@ impl Component {
                 let _ = self.side.requests.try_send(Request {
                     ticket,
                     intent: Intent::Hold,
+                    received: None,
                 });
                 let why = if input_lost {
                     "teleoperation stopped, holding: pilot input lost"
@@ -902,6 +903,7 @@ impl Component {
                 let req = Request {
                     ticket: 0,
                     intent: Intent::TeleopVelocity { v_vehicle_m_s: v },
+                    received: None,
                 };
                 // A full queue drops this sample: the next one follows within 50 ms.
                 let _ = self.side.requests.try_send(req);
@@ -936,7 +938,11 @@ impl Component {
         if self
             .side
             .requests
-            .try_send(Request { ticket, intent })
+            .try_send(Request {
+                ticket,
+                intent,
+                received: Some(now),
+            })
             .is_err()
         {
             self.counters.setpoints_rejected += 1;
@@ -1042,7 +1048,11 @@ impl Component {
             None => {
                 let ticket = self.next_ticket;
                 self.next_ticket += 1;
-                match self.side.requests.try_send(Request { ticket, intent }) {
+                match self.side.requests.try_send(Request {
+                    ticket,
+                    intent,
+                    received: None,
+                }) {
                     Ok(()) => {
                         log::info!("{what}");
                         return true;
@@ -1352,7 +1362,11 @@ impl Component {
             Intent::ProtectiveStop => Some(ArmState::Fault),
             _ => None,
         };
-        match self.side.requests.try_send(Request { ticket, intent }) {
+        match self.side.requests.try_send(Request {
+            ticket,
+            intent,
+            received: None,
+        }) {
             Ok(()) => {}
             Err(mpsc::error::TrySendError::Full(_)) => {
                 return self.refuse(
