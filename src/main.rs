@@ -140,8 +140,11 @@ fn print_out(line: &str) {
 /// `mavarm run`: the program until a signal.
 fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitCode> {
     let cfg = mavarm::config::Config::load(config)?;
+    // small stacks: with the memory locked (runtime.lock_memory) every mapped page is resident
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
+        .max_blocking_threads(4)
+        .thread_stack_size(512 * 1024)
         .enable_all()
         .build()
         .context("starting the I/O runtime")?;

@@ -803,6 +803,9 @@ pub async fn run_program(
     let stop_c = stop.clone();
     let cycle = std::thread::Builder::new()
         .name("cycle".into())
+        // the cycle's future lives on this stack (block_on); 2 MiB is Rust's default, half
+        // of it holds the cycle many times over and is resident once the memory is locked
+        .stack_size(1024 * 1024)
         .spawn(move || cycle_thread(cfg_c, rt, stop_c, opts))
         .map_err(|e| ProgramError::Other(format!("cannot start the cycle's thread: {e}")))?;
     let out = tokio::task::spawn_blocking(move || cycle.join())
