@@ -8,7 +8,7 @@ With `moving`: enable, start an 8 s joint move, print {"moving": true} and watch
 tool 5 cm, a 10 N contact task along base +x, slide 3 cm along the wall with streamed
 setpoints, hold, retract to the starting joints, disable. Prints one JSON object (every ACK, the
 telemetry at each step, wall-clock marks for the push) that the Rust test
-(sitl/tests/run_e2e.rs) judges against the simulator's true contact force.
+(sitl/tests/all/run_e2e.rs) judges against the simulator's true contact force.
 """
 import json
 import os

@@ -2,14 +2,13 @@
 //! scenarios on the Alpha 5 (reachable with its config and mount), and the contact experiment run
 //! on the Alpha 5 end to end.
 
-mod plant_common;
 
 use mavarm::control::OrientationMode;
 use mavarm::model::Model;
 use mavarm_sitl::scenario::{
     merge_override, run_offline, ArmName, OfflineOptions, Scenario, ScenarioError, SimSetup,
 };
-use plant_common::scenario_path;
+use crate::plant_common::scenario_path;
 
 const FILES: [&str; 4] = [
     "contact.toml",

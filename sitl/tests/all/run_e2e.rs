@@ -99,10 +99,6 @@ fn unix_s() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// One simulator and one controller at a time: both tests of this file would otherwise share
-/// two cores four ways and miss their deadlines.
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 fn sim(name: &str) -> Sim {
     let root = root();
     let dir = std::env::temp_dir().join(format!("mavarm-{name}-{}", std::process::id()));
@@ -213,7 +209,7 @@ fn terminate(run: &mut Child, rx: &mpsc::Receiver<String>, seen: &mut Vec<String
 
 #[test]
 fn mavarm_run_holds_the_simulated_arm_and_stops_on_sigterm() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let _rt = crate::realtime::lock();
     let sim = sim("run-e2e");
     let (mut run, rx) = start_run(&sim.cfg, &["--hold-on-start"]);
     let run_guard = &mut run;
@@ -264,7 +260,7 @@ fn dialect(sim: &Sim) -> PathBuf {
 
 #[test]
 fn sigterm_during_a_move_leaves_the_safe_mode_and_a_tlog_pymavlink_reads() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let _rt = crate::realtime::lock();
     let sim = sim("sigterm-e2e");
     let (mut run, rx) = start_run(&sim.cfg, &[]);
     let mut seen = Vec::new();
@@ -388,7 +384,7 @@ const IN_PROGRESS: i64 = 5;
 
 #[test]
 fn a_ground_station_drives_mavarm_run_through_the_hub() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let _rt = crate::realtime::lock();
     let sim = sim("gcs-e2e");
     let (mut run, rx) = start_run(&sim.cfg, &[]);
     let mut seen = Vec::new();

@@ -20,6 +20,7 @@ fn python() -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn official_sdk_pings_reads_writes_and_syncs() {
+    let _rt = crate::realtime::lock();
     let py = python();
     assert!(
         py.exists(),

@@ -8,6 +8,7 @@ use mavarm_sitl::demo::ControllerKind;
 
 #[test]
 fn compare_writes_one_run_per_available_controller_on_one_seed() {
+    let _rt = crate::realtime::lock();
     let dir = std::env::temp_dir().join(format!("mavarm-compare-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let out = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
@@ -71,6 +72,7 @@ fn compare_writes_one_run_per_available_controller_on_one_seed() {
 
 #[test]
 fn a_law_the_library_does_not_have_is_refused_by_name() {
+    let _rt = crate::realtime::lock();
     let out = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
         .args(["demo", "--offline", "--seconds", "1", "--controller"])
         .arg(

@@ -629,6 +629,7 @@ async fn udp_hold(
 /// torques, only the conversion moved from the driver to the device.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_torque_mode_hold_holds_like_a_current_mode_hold() {
+    let _rt = crate::realtime::lock();
     let (q_cur, target, modes_cur) = udp_hold(TorqueInterface::Current, 4.0).await;
     let (q_tor, _, modes_tor) = udp_hold(TorqueInterface::Torque, 4.0).await;
     assert!(

@@ -108,6 +108,7 @@ fn within(measured: f64, expected: f64, rel: f64, what: &str) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pymavlink_gcs_sees_default_rates_raises_highres_imu_and_reads_the_motion() {
+    let _rt = crate::realtime::lock();
     let hub = Hub::start(&loopback_hub()).await.unwrap();
     let udp = hub.udp_local_addr().unwrap();
     let motion = VehicleMotion::new(known_motion()).unwrap();
@@ -237,6 +238,7 @@ fn status_msg() -> MavMessage {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tcp_component_and_udp_ground_station_reach_each_other() {
+    let _rt = crate::realtime::lock();
     let hub = Hub::start(&loopback_hub()).await.unwrap();
     let (udp, tcp) = (hub.udp_local_addr().unwrap(), hub.tcp_local_addr().unwrap());
     let clock = Arc::new(MonotonicClock::new());
@@ -492,6 +494,7 @@ async fn unknown_and_signed_frames_are_forwarded_untouched() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stuck_tcp_client_loses_frames_and_never_slows_the_others() {
+    let _rt = crate::realtime::lock();
     use tokio::io::AsyncReadExt;
     let hub = Hub::start(&HubConfig {
         queue_frames: 2048,
@@ -571,6 +574,7 @@ fn x25(data: &[u8], extra: u8) -> u16 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
+    let _rt = crate::realtime::lock();
     let hub = Hub::start(&loopback_hub()).await.unwrap();
     let udp = hub.udp_local_addr().unwrap();
     let mut comp = hub.attach();
@@ -700,6 +704,7 @@ async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn serve_vehicle_runs_hub_autopilot_and_motion() {
+    let _rt = crate::realtime::lock();
     use mavarm_sitl::autopilot::{serve_vehicle, VehicleServeConfig};
     let cfg = VehicleServeConfig {
         hub: loopback_hub(),

@@ -1,11 +1,10 @@
 //! Scenario files: parsing, validation, reachability, and the sim-only run end to end.
 
-mod plant_common;
 
 use mavarm::model::Model;
 use mavarm_sitl::report::{compute, to_json, RunMeta};
 use mavarm_sitl::scenario::{run_offline, OfflineOptions, Scenario, ScenarioError};
-use plant_common::*;
+use crate::plant_common::*;
 
 const FILES: [&str; 4] = [
     "contact.toml",

@@ -2,7 +2,6 @@
 //! (transformed here, independently of the plant, into the sensor frame), its noise and bias,
 //! and the same reading through the BPL emulator and the real driver over a pty.
 
-mod plant_common;
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -14,7 +13,7 @@ use mavarm_sitl::contact::{ContactFrame, Environment, Obstacle, Shape, SurfacePa
 use mavarm_sitl::io::{DeviceMode, SharedArm, SimArm, WireFaults};
 use mavarm_sitl::plant::{FixedBase, ForceTorqueSpec, Plant, PlantConfig, Truth};
 use nalgebra::{Isometry3, Vector3};
-use plant_common::*;
+use crate::plant_common::*;
 
 const Q0: [f64; 6] = [std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0];
 /// The sensor origin in the tool frame (the Bravo's wrist flange).

@@ -4,13 +4,9 @@
 use std::process::Command;
 use std::time::Duration;
 
-/// The demos run in real time with a plant thread each: one at a time, so that they do not
-/// compete for the machine's cores.
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 /// Run `mavarm-sitl demo ARGS --report DIR`: stdout, stderr and the report.
 fn run_demo(args: &[&str], dir: &std::path::Path) -> (String, String, serde_json::Value) {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let _rt = crate::realtime::lock();
     let mut child = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
         .arg("demo")
         .args(args)

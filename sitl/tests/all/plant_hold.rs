@@ -1,7 +1,6 @@
 //! The library's joint hold (`mavarm::control::JointPd`) on the true (mismatched) plant in water, through the devices'
 //! current mode and the delayed, quantised sensors.
 
-mod plant_common;
 
 use mavarm::control::{ControlInput, ControlOutput, Controller, JointPd, JointPdGains, Setpoint};
 use mavarm::joints::{JointLimits, JointVec};
@@ -11,7 +10,7 @@ use mavarm_sitl::io::DeviceMode;
 use mavarm_sitl::plant::{BaseMotionSource, FixedBase, Plant, PlantConfig};
 use mavarm_sitl::scenario::{Draw, Mismatch};
 use nalgebra::Vector3;
-use plant_common::*;
+use crate::plant_common::*;
 
 fn hold_run(base: &mut dyn BaseMotionSource, seconds: f64) -> (Vec<f64>, Vec<f64>, [f64; 6], f64) {
     let nominal = bravo_params();

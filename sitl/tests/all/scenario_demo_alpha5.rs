@@ -8,6 +8,7 @@ use mavarm_sitl::scenario::{ArmName, Scenario};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn contact_on_the_alpha5_runs_through_the_real_protocols() {
+    let _rt = crate::realtime::lock();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let scn = Scenario::load_for_arm(
         &root.join("sitl/scenarios/contact.toml"),

@@ -1,0 +1,24 @@
+//! The simulator's integration tests in one binary (one link instead of one per file): the bus
+//! drivers against the emulators, the plant's physics, scenarios and reports, the vehicle over
+//! MAVLink, the demos and `mavarm run` against `mavarm-sitl serve`. One module per former test
+//! file. The tests that run in real time take [`realtime::lock`] and so run one at a time; the
+//! others run in parallel. The Python peers are in `sitl/tests/py`.
+
+mod plant_common;
+mod realtime;
+
+mod bpl_driver;
+mod bpl_udp;
+mod demo_compare;
+mod demo_e2e;
+mod dxl_driver;
+mod dxl_sdk;
+mod plant_force_torque;
+mod plant_hold;
+mod plant_physics;
+mod plant_report;
+mod plant_scenario;
+mod run_e2e;
+mod scenario_arm_override;
+mod scenario_demo_alpha5;
+mod vehicle_mavlink;
