@@ -2,10 +2,10 @@
 //! (transformed here, independently of the plant, into the sensor frame), its noise and bias,
 //! and the same reading through the BPL emulator and the real driver over a pty.
 
-
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use crate::plant_common::*;
 use mavarm::arm::bpl::BplBus;
 use mavarm::arm::{ArmBus, ArmMode, BusConfig, BusJoint, Protocol};
 use mavarm_sitl::bpl_device::{BplEmulator, BplLink};
@@ -13,7 +13,6 @@ use mavarm_sitl::contact::{ContactFrame, Environment, Obstacle, Shape, SurfacePa
 use mavarm_sitl::io::{DeviceMode, SharedArm, SimArm, WireFaults};
 use mavarm_sitl::plant::{FixedBase, ForceTorqueSpec, Plant, PlantConfig, Truth};
 use nalgebra::{Isometry3, Vector3};
-use crate::plant_common::*;
 
 const Q0: [f64; 6] = [std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0];
 /// The sensor origin in the tool frame (the Bravo's wrist flange).
@@ -88,6 +87,7 @@ fn spec(force_std: f64, torque_std: f64, bias: [f64; 6]) -> ForceTorqueSpec {
 
 #[test]
 fn noise_free_reading_is_the_contact_wrench_in_the_sensor_frame_plus_bias() {
+    let _rt = crate::realtime::shared();
     let bias = [0.5, -0.25, 1.0, 0.01, -0.02, 0.03];
     let (mut p, mut arm) = plant_in_contact(Some(spec(0.0, 0.0, bias)), 3);
     assert_eq!(
@@ -136,6 +136,7 @@ fn noise_free_reading_is_the_contact_wrench_in_the_sensor_frame_plus_bias() {
 
 #[test]
 fn noisy_reading_has_the_configured_noise_and_bias_and_its_own_seeded_stream() {
+    let _rt = crate::realtime::shared();
     let (fs, ts) = (0.2, 0.01);
     let bias = [1.0, 0.0, -2.0, 0.0, 0.05, 0.0];
     let run = |ft: Option<ForceTorqueSpec>, seed: u64| {
@@ -184,6 +185,7 @@ fn noisy_reading_has_the_configured_noise_and_bias_and_its_own_seeded_stream() {
 
 #[test]
 fn scenario_sensor_reaches_the_plant_config() {
+    let _rt = crate::realtime::shared();
     let s = mavarm_sitl::scenario::Scenario::load(&scenario_path("contact.toml")).unwrap();
     assert!(
         s.sensors.force_torque,
@@ -245,6 +247,7 @@ fn bravo_bus(path: &std::path::Path) -> BusConfig {
 /// The driver asks device 0x0D for FORCE_TORQUE over the pty and gets the plant's reading.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn driver_reads_the_plant_wrench_over_the_bpl_pty() {
+    let _rt = crate::realtime::shared();
     let bias = [0.3, -0.1, 0.2, 0.0, 0.01, -0.01];
     let (mut p, local) = plant_in_contact(Some(spec(0.0, 0.0, bias)), 9);
     let arm: SharedArm = Arc::new(Mutex::new(local));
@@ -305,6 +308,7 @@ async fn driver_reads_the_plant_wrench_over_the_bpl_pty() {
 /// the sensor's convention and the library's agree.
 #[test]
 fn the_reading_moved_to_the_tool_point_is_the_contact_force_in_the_base_frame() {
+    let _rt = crate::realtime::shared();
     use nalgebra::UnitQuaternion;
     let bias = [0.4, -0.3, 0.2, 0.02, -0.01, 0.03];
     let s = spec(0.0, 0.0, bias);

@@ -1,7 +1,7 @@
 //! The library's joint hold (`mavarm::control::JointPd`) on the true (mismatched) plant in water, through the devices'
 //! current mode and the delayed, quantised sensors.
 
-
+use crate::plant_common::*;
 use mavarm::control::{ControlInput, ControlOutput, Controller, JointPd, JointPdGains, Setpoint};
 use mavarm::joints::{JointLimits, JointVec};
 use mavarm::model::BaseMotion;
@@ -10,7 +10,6 @@ use mavarm_sitl::io::DeviceMode;
 use mavarm_sitl::plant::{BaseMotionSource, FixedBase, Plant, PlantConfig};
 use mavarm_sitl::scenario::{Draw, Mismatch};
 use nalgebra::Vector3;
-use crate::plant_common::*;
 
 fn hold_run(base: &mut dyn BaseMotionSource, seconds: f64) -> (Vec<f64>, Vec<f64>, [f64; 6], f64) {
     let nominal = bravo_params();
@@ -79,6 +78,7 @@ fn hold_run(base: &mut dyn BaseMotionSource, seconds: f64) -> (Vec<f64>, Vec<f64
 
 #[test]
 fn hold_reaches_and_keeps_a_joint_target_in_water_with_mismatch() {
+    let _rt = crate::realtime::shared();
     let mut base = FixedBase::with_gravity(Vector3::new(
         0.0,
         0.0,
@@ -104,6 +104,7 @@ fn hold_reaches_and_keeps_a_joint_target_in_water_with_mismatch() {
 
 #[test]
 fn hold_keeps_the_target_while_the_vehicle_heaves_and_pitches() {
+    let _rt = crate::realtime::shared();
     let (q, _, target, _) = hold_run(&mut waves(), 6.0);
     for k in 0..6 {
         assert!(
@@ -130,6 +131,7 @@ fn alpha5() -> (mavarm::model::Model, Vec<JointLimits>) {
 /// wrist roll can (better than ignoring the orientation).
 #[test]
 fn position_first_ik_keeps_the_position_and_uses_the_wrist_roll() {
+    let _rt = crate::realtime::shared();
     use mavarm::control::{ik_dls, rotation_error, IkOptions, OrientationMode};
     let (model, limits) = alpha5();
     let mut ws = model.workspace();
@@ -181,6 +183,7 @@ fn position_first_ik_keeps_the_position_and_uses_the_wrist_roll() {
 /// Position-first on an arm that CAN take the pose (the 6-joint Bravo) reaches both.
 #[test]
 fn position_first_ik_reaches_a_reachable_pose_fully() {
+    let _rt = crate::realtime::shared();
     use mavarm::control::{ik_dls, IkOptions, OrientationMode};
     let model = mavarm::model::Model::new(&bravo_params()).unwrap();
     let limits: Vec<_> = bravo_actuators().iter().map(|a| a.limits()).collect();
@@ -210,6 +213,7 @@ fn position_first_ik_reaches_a_reachable_pose_fully() {
 /// 3 gives NaN, and matches the axis-angle of the rotation elsewhere, up to a half turn.
 #[test]
 fn rotation_error_is_the_rotation_vector_and_finite_at_the_identity() {
+    let _rt = crate::realtime::shared();
     use mavarm::control::rotation_error;
     use nalgebra::{Matrix3, Rotation3, Unit};
     // a product that is the identity up to rounding
@@ -232,6 +236,7 @@ fn rotation_error_is_the_rotation_vector_and_finite_at_the_identity() {
 /// rotation error took `acos` of a trace rounded past 3).
 #[test]
 fn phase_tracker_starts_at_the_initial_posture() {
+    let _rt = crate::realtime::shared();
     let s = mavarm_sitl::scenario::Scenario::load(&scenario_path("contact.toml")).unwrap();
     let limits: Vec<_> = bravo_actuators().iter().map(|a| a.limits()).collect();
     let model = mavarm::model::Model::new(&bravo_params()).unwrap();
@@ -251,6 +256,7 @@ fn phase_tracker_starts_at_the_initial_posture() {
 /// the contact phase the force set-point along the wall's normal, into the wall, base frame.
 #[test]
 fn phase_tracker_gives_the_tool_target_and_the_force_along_the_wall_normal() {
+    let _rt = crate::realtime::shared();
     let s = mavarm_sitl::scenario::Scenario::load(&scenario_path("contact.toml")).unwrap();
     let limits: Vec<_> = bravo_actuators().iter().map(|a| a.limits()).collect();
     let model = mavarm::model::Model::new(&bravo_params()).unwrap();

@@ -93,6 +93,7 @@ fn run(p: &mut Plant, arm: &mut SimArm, base: &mut FixedBase, seconds: f64) {
 /// A link on a vertical prismatic joint reaches the terminal speed of ½ρC_d(2rL)v² = (m − ρV)g.
 #[test]
 fn sinking_and_rising_link_reach_closed_form_terminal_speed() {
+    let _rt = crate::realtime::shared();
     let (r, len) = (0.05, 0.3);
     let rho = 1000.0;
     let vol = std::f64::consts::PI * r * r * len;
@@ -128,6 +129,7 @@ fn sinking_and_rising_link_reach_closed_form_terminal_speed() {
 /// A released pendulum with drag and friction settles hanging down if heavy, up if buoyant.
 #[test]
 fn released_pendulum_settles_where_weight_and_buoyancy_say() {
+    let _rt = crate::realtime::shared();
     for (mass, expect) in [
         (1.5, -std::f64::consts::FRAC_PI_2),
         (0.4, std::f64::consts::FRAC_PI_2),
@@ -168,6 +170,7 @@ fn released_pendulum_settles_where_weight_and_buoyancy_say() {
 /// in water (gravity, buoyancy, added mass) within a small bounded band.
 #[test]
 fn energy_is_conserved_without_drag_and_friction() {
+    let _rt = crate::realtime::shared();
     let params = sample::alpha_like();
     let n = params.joints.len();
     let terms = Terms {
@@ -252,6 +255,7 @@ fn energy_is_conserved_without_drag_and_friction() {
 /// k δ equals the motor force, and the reported force is k δ.
 #[test]
 fn static_contact_force_is_stiffness_times_penetration() {
+    let _rt = crate::realtime::shared();
     let params = one_body(
         JointKind::Prismatic,
         1.0,
@@ -336,6 +340,7 @@ fn turntable(fc: f64, fs: f64, fv: f64, limits: Option<(f64, f64)>) -> (Plant, S
 
 #[test]
 fn stiction_holds_below_breakaway_and_slips_above() {
+    let _rt = crate::realtime::shared();
     let mut base = FixedBase::with_gravity(Vector3::new(0.0, 0.0, -G));
     let (mut p, mut arm) = turntable(0.5, 0.8, 0.1, None);
     arm.devices[0].mode = DeviceMode::Current(0.07); // 0.7 N·m < 0.8
@@ -359,6 +364,7 @@ fn stiction_holds_below_breakaway_and_slips_above() {
 
 #[test]
 fn stops_hold_against_full_torque() {
+    let _rt = crate::realtime::shared();
     let mut base = FixedBase::with_gravity(Vector3::new(0.0, 0.0, -G));
     let (mut p, mut arm) = turntable(0.0, 0.0, 0.05, Some((-1.0, 1.0)));
     arm.devices[0].mode = DeviceMode::Current(2.0); // 20 N·m
@@ -380,6 +386,7 @@ fn stops_hold_against_full_torque() {
 
 #[test]
 fn device_position_mode_and_hold_reach_and_keep_the_set_point() {
+    let _rt = crate::realtime::shared();
     let mut base = FixedBase::with_gravity(Vector3::new(0.0, 0.0, -G));
     let (mut p, mut arm) = turntable(0.02, 0.03, 0.05, None);
     arm.devices[0].mode = DeviceMode::Position(0.7);
@@ -408,6 +415,7 @@ fn device_position_mode_and_hold_reach_and_keep_the_set_point() {
 
 #[test]
 fn sensors_are_quantised_and_one_sample_late() {
+    let _rt = crate::realtime::shared();
     let params = one_body(
         JointKind::Revolute,
         1.0,
@@ -456,6 +464,7 @@ fn sensors_are_quantised_and_one_sample_late() {
 
 #[test]
 fn stalled_joint_is_locked_and_flagged() {
+    let _rt = crate::realtime::shared();
     use mavarm_sitl::plant::{PlantFault, PlantFaultKind};
     let params = one_body(
         JointKind::Revolute,
@@ -495,6 +504,7 @@ fn stalled_joint_is_locked_and_flagged() {
 
 #[test]
 fn same_seed_same_log_different_seed_different_noise() {
+    let _rt = crate::realtime::shared();
     let mk = |seed| {
         let params = sample::alpha_like();
         let n = params.joints.len();

@@ -1,10 +1,9 @@
 //! Scenario files: parsing, validation, reachability, and the sim-only run end to end.
 
-
+use crate::plant_common::*;
 use mavarm::model::Model;
 use mavarm_sitl::report::{compute, to_json, RunMeta};
 use mavarm_sitl::scenario::{run_offline, OfflineOptions, Scenario, ScenarioError};
-use crate::plant_common::*;
 
 const FILES: [&str; 4] = [
     "contact.toml",
@@ -15,6 +14,7 @@ const FILES: [&str; 4] = [
 
 #[test]
 fn every_scenario_parses_and_every_phase_is_reachable() {
+    let _rt = crate::realtime::shared();
     let setup = bravo_setup();
     let model = Model::new(&setup.nominal).unwrap();
     let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
@@ -62,6 +62,7 @@ fn every_scenario_parses_and_every_phase_is_reachable() {
 
 #[test]
 fn bad_files_are_rejected_with_the_field() {
+    let _rt = crate::realtime::shared();
     let text = std::fs::read_to_string(scenario_path("contact.toml")).unwrap();
     let typo = text.replace("force_setpoint_n = 10.0", "force_set_point_n = 10.0");
     assert!(matches!(
@@ -111,6 +112,7 @@ fn run_contact(seed: u64, duration: f64) -> (String, mavarm_sitl::scenario::RunO
 
 #[test]
 fn same_scenario_and_seed_give_a_bit_identical_report() {
+    let _rt = crate::realtime::shared();
     let (a, out_a, _) = run_contact(1, 2.0);
     let (b, out_b, _) = run_contact(1, 2.0);
     assert_eq!(a, b);
@@ -121,6 +123,7 @@ fn same_scenario_and_seed_give_a_bit_identical_report() {
 
 #[test]
 fn contact_scenario_reaches_the_wall_and_pushes() {
+    let _rt = crate::realtime::shared();
     let (_, out, s) = run_contact(1, 8.0);
     let approach_end = s.phase[0].duration_s;
     // at the end of the approach the tool is near its target, off the wall
@@ -162,6 +165,7 @@ fn contact_scenario_reaches_the_wall_and_pushes() {
 
 #[test]
 fn vehicle_base_motion_is_consistent_with_its_pose() {
+    let _rt = crate::realtime::shared();
     use mavarm_sitl::plant::BaseMotionSource;
     let s = Scenario::load(&scenario_path("station_keeping.toml")).unwrap();
     let mut b = s.vehicle_base(mount()).unwrap();
@@ -204,6 +208,7 @@ fn vehicle_base_motion_is_consistent_with_its_pose() {
 /// reachable with the configured arm and mount, and a short contact run on the vehicle model works.
 #[test]
 fn shipped_bravo7_config_runs_the_scenarios() {
+    let _rt = crate::realtime::shared();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let arm = mavarm::config::ArmFile::load(&root.join("config/arms/bravo7.toml")).unwrap();
     let setup =

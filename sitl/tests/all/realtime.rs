@@ -1,26 +1,45 @@
-//! One lock for every test that runs in real time (a demo, `mavarm-sitl serve` + `mavarm run`,
-//! the plant or the vehicle on the wall clock, a Python peer with timing bounds). In one test
-//! binary these would otherwise run side by side with everything else and share the machine's
-//! cores several ways, missing their deadlines; holding [`lock`] makes them run one after
-//! another while the pure tests still run in parallel around them.
+//! One lock for the tests that run in real time (a demo, `mavarm-sitl serve` + `mavarm run`,
+//! the plant or the vehicle on the wall clock, a Python peer with timing bounds), and the
+//! tests that keep a core busy for a while (the plant simulated faster than real time).
+//!
+//! In one test binary everything would otherwise run side by side: a real-time test sharing
+//! the machine's cores with the others misses its deadlines (a `mavarm run` sees its joint
+//! states go stale and faults). A real-time test holds [`lock`] (exclusive): the real-time
+//! tests run one after another, and none of them beside a heavy one. A heavy test holds
+//! [`shared`]: the heavy ones run in parallel with each other. The light pure tests take
+//! neither and run alongside anything.
 //!
 //! A test that panics while holding the lock poisons it; the next one takes it anyway (the lock
 //! guards no data, only the machine's time).
 
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
 
-static REAL_TIME: Mutex<()> = Mutex::new(());
+static MACHINE: RwLock<()> = RwLock::new(());
 
-/// Held for the whole of a real-time test: `let _rt = realtime::lock();` first thing. An async
-/// test holds it across its awaits on purpose: each test owns its runtime and takes the lock
-/// once, before anything else runs on it.
+/// Held for the whole of a real-time test: `let _rt = crate::realtime::lock();` first thing.
+/// An async test holds it across its awaits on purpose: each test owns its runtime and takes
+/// the lock once, before anything else runs on it.
 #[must_use = "the lock is released when the guard is dropped"]
 pub struct RealTime {
-    _guard: MutexGuard<'static, ()>,
+    _guard: RwLockWriteGuard<'static, ()>,
 }
 
+/// Held for the whole of a test that computes for long: `let _rt = crate::realtime::shared();`.
+#[must_use = "the lock is released when the guard is dropped"]
+pub struct Heavy {
+    _guard: RwLockReadGuard<'static, ()>,
+}
+
+/// The machine to this test alone (among those that take the lock).
 pub fn lock() -> RealTime {
     RealTime {
-        _guard: REAL_TIME.lock().unwrap_or_else(|p| p.into_inner()),
+        _guard: MACHINE.write().unwrap_or_else(|p| p.into_inner()),
+    }
+}
+
+/// The machine shared with the other heavy tests, never with a real-time one.
+pub fn shared() -> Heavy {
+    Heavy {
+        _guard: MACHINE.read().unwrap_or_else(|p| p.into_inner()),
     }
 }

@@ -90,7 +90,10 @@ struct Sim {
     truth: mpsc::Receiver<(f64, String)>,
     dir: PathBuf,
     cfg: PathBuf,
+    /// The arm's serial link (the pty's symlink).
+    link: PathBuf,
     udp: u16,
+    tcp: u16,
 }
 
 fn unix_s() -> f64 {
@@ -100,20 +103,30 @@ fn unix_s() -> f64 {
 }
 
 fn sim(name: &str) -> Sim {
+    sim_with(name, None)
+}
+
+/// [`sim`] on `scenario` (the serve's default, sitl/scenarios/contact.toml, if none).
+fn sim_with(name: &str, scenario: Option<&Path>) -> Sim {
     let root = root();
     let dir = std::env::temp_dir().join(format!("mavarm-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let link = dir.join("arm");
     let (tcp, udp, bpl) = (free_port(), free_port(), free_port());
-    let mut serve = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
+    let mut serve = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"));
+    serve
         .current_dir(&root)
         .args(["serve", "--link"])
         .arg(&link)
         .args(["--tcp", &format!("127.0.0.1:{tcp}")])
         .args(["--udp", &format!("127.0.0.1:{udp}")])
         .args(["--bpl-udp", &format!("127.0.0.1:{bpl}")])
-        .args(["--truth-every-s", "0.1"])
+        .args(["--truth-every-s", "0.1"]);
+    if let Some(s) = scenario {
+        serve.arg("--scenario").arg(s);
+    }
+    let mut serve = serve
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -139,7 +152,23 @@ fn sim(name: &str) -> Sim {
         "the sim's arm link {} never appeared",
         link.display()
     );
-    // config/sitl.toml, pointed at this sim
+    let cfg = dir.join("mavarm.toml");
+    write_config(&cfg, &link, &dir, tcp, 25);
+    Sim {
+        _serve: serve,
+        truth,
+        dir,
+        cfg,
+        link,
+        udp,
+        tcp,
+    }
+}
+
+/// config/sitl.toml at `cfg`, pointed at the arm on `link` and the hub's TCP port `tcp`, as
+/// component `component`, its logs and parameter file in `dir`.
+fn write_config(cfg: &Path, link: &Path, dir: &Path, tcp: u16, component: u8) {
+    let root = root();
     let text = std::fs::read_to_string(root.join("config/sitl.toml")).unwrap();
     let arm = root.join("config/arms/bravo7.toml");
     let text = text
@@ -153,21 +182,19 @@ fn sim(name: &str) -> Sim {
         )
         .replace(
             "log_dir = \"logs\"",
-            &format!("log_dir = {:?}", dir.join("logs").display().to_string()),
+            &format!(
+                "log_dir = {:?}\nparam_file = {:?}",
+                dir.join("logs").display().to_string(),
+                dir.join("params.json").display().to_string()
+            ),
         );
     // 25 Hz: the serial bus carries about 30 cycles a second; the margin keeps a loaded test
     // machine from skipping deadlines (and the executive from degrading moves to hold)
     let text = text.replace("[runtime]\n", "[runtime]\nperiod_s = 0.04\n");
-    let text = format!("{text}\n[mavlink]\nconnections = [\"tcpout:127.0.0.1:{tcp}\"]\n");
-    let cfg = dir.join("mavarm.toml");
-    std::fs::write(&cfg, text).unwrap();
-    Sim {
-        _serve: serve,
-        truth,
-        dir,
-        cfg,
-        udp,
-    }
+    let text = format!(
+        "{text}\n[mavlink]\ncomponent_id = {component}\nconnections = [\"tcpout:127.0.0.1:{tcp}\"]\n"
+    );
+    std::fs::write(cfg, text).unwrap();
 }
 
 fn start_run(cfg: &Path, extra: &[&str]) -> (Child, mpsc::Receiver<String>) {
@@ -512,4 +539,376 @@ fn a_ground_station_drives_mavarm_run_through_the_hub() {
     assert_eq!(final_result(&v, "disable"), ACCEPTED, "{ctx}");
     assert_eq!(v["standby_at_end"], true, "{ctx}");
     let _ = std::fs::remove_dir_all(&sim.dir);
+}
+
+// ---------------------------------------------------------------------------------------------
+// The failsafes through the real binary: sitl/tests/py/failsafe_gcs.py provokes and watches
+// them as a ground station; the tests judge what it saw.
+
+const STANDBY: i64 = 1;
+const HOLD: i64 = 2;
+const ACTIVE: i64 = 3;
+const FAULT: i64 = 4;
+const BUS_TIMEOUT: u64 = 1;
+const FORCE_LIMIT: u64 = 16;
+
+/// `failsafe_gcs.py HUB DIALECT what` on the sim's hub, at most `limit`: its JSON answer.
+fn failsafe_gcs(sim: &Sim, what: &str, limit: Duration, seen: &[String]) -> serde_json::Value {
+    let (py, dialect) = (python(), dialect(sim));
+    let mut gcs = Command::new(py)
+        .arg(root().join("sitl/tests/py/failsafe_gcs.py"))
+        .arg(format!("127.0.0.1:{}", sim.udp))
+        .arg(&dialect)
+        .arg(what)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run the ground station");
+    let (out, err) = (gcs.stdout.take(), gcs.stderr.take());
+    let read = |p: Option<Box<dyn std::io::Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            if let Some(mut p) = p {
+                let _ = p.read_to_string(&mut s);
+            }
+            s
+        })
+    };
+    let (out, err) = (
+        read(out.map(|o| Box::new(o) as Box<dyn std::io::Read + Send>)),
+        read(err.map(|e| Box::new(e) as Box<dyn std::io::Read + Send>)),
+    );
+    let mut gcs = Kill(gcs);
+    let end = Instant::now() + limit;
+    while gcs.0.try_wait().unwrap().is_none() {
+        assert!(
+            Instant::now() < end,
+            "the ground station ({what}) did not finish within {limit:?}\n{}",
+            seen.join("\n")
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let (out, err) = (out.join().unwrap(), err.join().unwrap());
+    serde_json::from_str(out.trim()).unwrap_or_else(|e| {
+        panic!(
+            "the ground station's answer ({e}): {out}\n{err}\n{}",
+            seen.join("\n")
+        )
+    })
+}
+
+/// Component `comp`'s MANIPULATOR_STATUS as the ground station saw them: (wall-clock time,
+/// state, fault_flags, tool position in the base frame).
+fn statuses(v: &serde_json::Value, comp: u8) -> Vec<(f64, i64, u64, [f64; 3])> {
+    v["statuses"][comp.to_string()]
+        .as_array()
+        .unwrap_or_else(|| panic!("no statuses of {comp} in {v}"))
+        .iter()
+        .map(|s| {
+            let f = |i: usize| s[i].as_f64().unwrap_or(f64::NAN);
+            (
+                f(0),
+                s[1].as_i64().unwrap_or(-1),
+                s[2].as_u64().unwrap_or(0),
+                [f(3), f(4), f(5)],
+            )
+        })
+        .collect()
+}
+
+/// Component `comp`'s STATUSTEXTs (STATUSTEXT chunks of 50 characters joined back per send
+/// are not needed here: every text asserted fits one chunk).
+fn texts(v: &serde_json::Value, comp: u8) -> Vec<(f64, String)> {
+    v["texts"][comp.to_string()]
+        .as_array()
+        .unwrap_or_else(|| panic!("no texts of {comp} in {v}"))
+        .iter()
+        .map(|t| {
+            (
+                t[0].as_f64().unwrap_or(0.0),
+                t[1].as_str().unwrap_or("").to_owned(),
+            )
+        })
+        .collect()
+}
+
+/// The index of the first text containing `what` at or after `from`.
+fn text_at(texts: &[(f64, String)], what: &str, from: usize, ctx: &str) -> usize {
+    texts
+        .iter()
+        .skip(from)
+        .position(|(_, t)| t.contains(what))
+        .map(|k| k + from)
+        .unwrap_or_else(|| panic!("no STATUSTEXT {what:?} (from #{from})\n{ctx}"))
+}
+
+#[test]
+fn an_unplugged_arm_faults_with_bus_timeout_and_holds_once_the_bus_is_back() {
+    let _rt = crate::realtime::lock();
+    // the default scenario with the arm's serial line unplugged from t = 25 s to 29 s on the
+    // simulator's clock: mavarm is up and holding by then on a loaded machine
+    let scn = std::env::temp_dir().join(format!("mavarm-unplug-{}.toml", std::process::id()));
+    let text = std::fs::read_to_string(root().join("sitl/scenarios/contact.toml")).unwrap();
+    std::fs::write(
+        &scn,
+        format!("{text}\n[[faults.event]]\nkind = \"unplug\"\nstart_s = 25.0\nend_s = 29.0\n"),
+    )
+    .unwrap();
+    let sim = sim_with("unplug-e2e", Some(&scn));
+    let (run, rx) = start_run(&sim.cfg, &["--hold-on-start"]);
+    let mut run = Kill(run);
+    let mut seen = Vec::new();
+    wait_for(&rx, "law: ", Duration::from_secs(60), &mut seen);
+    let v = failsafe_gcs(&sim, "bus", Duration::from_secs(150), &seen);
+    let code = terminate(&mut run.0, &rx, &mut seen);
+    let ctx = format!("{v:#}\n{}", seen.join("\n"));
+    assert_eq!(code, 0, "{ctx}");
+    assert_eq!(v["hold"], true, "never held before the unplug\n{ctx}");
+    assert_eq!(v["fault"], true, "no FAULT\n{ctx}");
+    assert_eq!(v["back"], true, "not back in HOLD after the replug\n{ctx}");
+    // HOLD, then FAULT with BUS_TIMEOUT for the unplug (about 4 s), then HOLD with it cleared
+    let st = statuses(&v, 25);
+    let first_hold = st.iter().position(|s| s.1 == HOLD).expect("held");
+    let faults: Vec<_> = st
+        .iter()
+        .enumerate()
+        .filter(|(k, s)| *k > first_hold && s.1 == FAULT && s.2 & BUS_TIMEOUT != 0)
+        .map(|(k, s)| (k, s.0))
+        .collect();
+    let (k0, t0) = *faults.first().expect("FAULT with BUS_TIMEOUT");
+    let (k1, t1) = *faults.last().expect("FAULT with BUS_TIMEOUT");
+    assert!(t1 - t0 > 2.0, "the fault lasted {:.1} s\n{ctx}", t1 - t0);
+    let back = st
+        .iter()
+        .skip(k1 + 1)
+        .find(|s| s.1 == HOLD)
+        .unwrap_or_else(|| panic!("no HOLD after the fault\n{ctx}"));
+    assert_eq!(
+        back.2 & BUS_TIMEOUT,
+        0,
+        "BUS_TIMEOUT still set in HOLD\n{ctx}"
+    );
+    assert!(st[k0..k1].iter().all(|s| s.1 == FAULT), "{ctx}");
+    let tx = texts(&v, 25);
+    let a = text_at(&tx, "arm HOLD -> FAULT", 0, &ctx);
+    text_at(&tx, "fault BUS_TIMEOUT", a, &ctx);
+    text_at(&tx, "arm FAULT -> HOLD", a, &ctx);
+    let log = seen.join("\n");
+    assert!(log.contains("the arm's serial link is lost"), "{ctx}");
+    let _ = std::fs::remove_dir_all(&sim.dir);
+    let _ = std::fs::remove_file(&scn);
+}
+
+#[test]
+fn teleoperation_holds_when_the_pilot_goes_silent() {
+    let _rt = crate::realtime::lock();
+    let sim = sim("teleop-e2e");
+    let (run, rx) = start_run(&sim.cfg, &[]);
+    let mut run = Kill(run);
+    let mut seen = Vec::new();
+    wait_for(&rx, "law: ", Duration::from_secs(60), &mut seen);
+    let v = failsafe_gcs(&sim, "teleop", Duration::from_secs(120), &seen);
+    let code = terminate(&mut run.0, &rx, &mut seen);
+    let ctx = format!("{v:#}\n{}", seen.join("\n"));
+    assert_eq!(code, 0, "{ctx}");
+    assert_eq!(v["standby"], true, "{ctx}");
+    assert_eq!(
+        v["timeout_s"].as_f64(),
+        Some(2.0),
+        "TELEOP_TIMEOUT_S set\n{ctx}"
+    );
+    assert_eq!(final_result(&v, "enable"), ACCEPTED, "{ctx}");
+    assert_eq!(final_result(&v, "teleop"), ACCEPTED, "{ctx}");
+    // ACTIVE all the while the pilot's input comes (past the first half second)
+    let st = statuses(&v, 25);
+    let (t_in, t_end) = (
+        v["input"][0].as_f64().unwrap_or(0.0),
+        v["input"][1].as_f64().unwrap_or(0.0),
+    );
+    let during: Vec<_> = st
+        .iter()
+        .filter(|s| s.0 > t_in + 0.5 && s.0 < t_end)
+        .collect();
+    assert!(
+        during.len() >= 10,
+        "{} statuses in the input\n{ctx}",
+        during.len()
+    );
+    assert!(during.iter().all(|s| s.1 == ACTIVE), "{ctx}");
+    // the input moved the tool (0.015 m/s for 3 s, less the dead band)
+    let (a, b) = (vec3(&v, "tool_before"), vec3(&v, "tool_after"));
+    let moved = (0..3).map(|i| (b[i] - a[i]).powi(2)).sum::<f64>().sqrt();
+    assert!(moved > 0.005, "the tool moved {moved:.4} m\n{ctx}");
+    // silence: HOLD after TELEOP_TIMEOUT_S (2 s; the last heartbeat up to 0.5 s earlier),
+    // within a margin for a loaded machine and the 10 Hz status
+    let silence = v["silence"].as_f64().unwrap_or(0.0);
+    assert_eq!(v["held"], true, "no HOLD after the silence\n{ctx}");
+    let held = st
+        .iter()
+        .find(|s| s.0 > silence && s.1 == HOLD)
+        .unwrap_or_else(|| panic!("no HOLD status\n{ctx}"));
+    let after = held.0 - silence;
+    assert!(
+        (1.4..5.0).contains(&after),
+        "HOLD {after:.2} s after the silence\n{ctx}"
+    );
+    assert!(
+        st.iter()
+            .filter(|s| s.0 > silence && s.0 < held.0)
+            .all(|s| s.1 == ACTIVE),
+        "{ctx}"
+    );
+    let tx = texts(&v, 25);
+    let k = text_at(&tx, "teleoperation stopped, holding", 0, &ctx);
+    assert!(tx[k].0 > silence, "{ctx}");
+    text_at(&tx, "arm ACTIVE -> HOLD", k, &ctx);
+    let _ = std::fs::remove_dir_all(&sim.dir);
+}
+
+#[test]
+fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
+    let _rt = crate::realtime::lock();
+    let sim = sim("force-e2e");
+    let (run, rx) = start_run(&sim.cfg, &[]);
+    let mut run = Kill(run);
+    let mut seen = Vec::new();
+    wait_for(&rx, "law: ", Duration::from_secs(60), &mut seen);
+    let v = failsafe_gcs(&sim, "force", Duration::from_secs(150), &seen);
+    let code = terminate(&mut run.0, &rx, &mut seen);
+    let ctx = format!("{v:#}\n{}", seen.join("\n"));
+    assert_eq!(code, 0, "{ctx}");
+    assert_eq!(final_result(&v, "enable"), ACCEPTED, "{ctx}");
+    assert_eq!(final_result(&v, "select"), ACCEPTED, "{ctx}");
+    assert_eq!(final_result(&v, "move"), ACCEPTED, "{ctx}");
+    // the push began (the wall reached), the limit went down to 2 N under it, and the task
+    // failed with the reason
+    let contact = acks(&v, "contact");
+    assert_eq!(contact.first(), Some(&(IN_PROGRESS, 0)), "{ctx}");
+    assert!(
+        contact.iter().any(|a| a.1 >= 50),
+        "the push never began\n{ctx}"
+    );
+    assert_eq!(contact.last().map(|a| a.0), Some(FAILED), "{ctx}");
+    let limit_set = v["limit_set"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("FORCE_MAX_N never lowered\n{ctx}"));
+    assert_eq!(v["force_max_n"].as_f64(), Some(2.0), "{ctx}");
+    let tx = texts(&v, 25);
+    let k = text_at(&tx, "above the limit", 0, &ctx);
+    assert!(tx[k].0 >= limit_set, "{ctx}");
+    // the FORCE_LIMIT bit, in the status or as the fault's STATUSTEXT
+    let st = statuses(&v, 25);
+    let bit = st.iter().any(|s| s.2 & FORCE_LIMIT != 0);
+    let said = tx.iter().any(|(_, t)| t.contains("fault FORCE_LIMIT"));
+    assert!(bit || said, "no FORCE_LIMIT seen\n{ctx}");
+    // the back-off: away from the wall (base -x), then HOLD, never FAULT
+    assert_eq!(v["held"], true, "no HOLD after the back-off\n{ctx}");
+    let at_wall = st
+        .iter()
+        .rev()
+        .find(|s| s.0 <= limit_set)
+        .unwrap_or_else(|| panic!("no status before the limit\n{ctx}"))
+        .3;
+    let end = vec3(&v, "tool_end");
+    assert!(
+        at_wall[0] - end[0] > 0.005,
+        "backed off {:.4} m\n{ctx}",
+        at_wall[0] - end[0]
+    );
+    assert!(st.iter().all(|s| s.1 != FAULT), "{ctx}");
+    assert_eq!(st.last().map(|s| s.1), Some(HOLD), "{ctx}");
+    // what the simulator says: off the wall once held
+    let held_at = v["held_at"].as_f64().unwrap_or(0.0);
+    let after: Vec<f64> = sim
+        .truth
+        .try_iter()
+        .filter(|(t, _)| *t >= held_at + 0.5)
+        .filter_map(|(_, j)| {
+            serde_json::from_str::<serde_json::Value>(&j).ok()?["force_true_n"].as_f64()
+        })
+        .collect();
+    assert!(!after.is_empty(), "{ctx}");
+    assert!(
+        after.iter().all(|f| *f < 1.0),
+        "true force after the back-off {after:?}\n{ctx}"
+    );
+    let _ = std::fs::remove_dir_all(&sim.dir);
+}
+
+#[test]
+fn two_arms_on_one_vehicle_answer_as_their_own_components() {
+    let _rt = crate::realtime::lock();
+    // arm 25 on the first simulator's bus, arm 26 on the second's; both on the first one's
+    // hub (one vehicle, one MAVLink network), each with its own parameter file
+    let a = sim("two-25");
+    let b = sim("two-26");
+    let cfg26 = b.dir.join("mavarm-26.toml");
+    write_config(&cfg26, &b.link, &b.dir, a.tcp, 26);
+    let (run25, rx25) = start_run(&a.cfg, &[]);
+    let mut run25 = Kill(run25);
+    let (run26, rx26) = start_run(&cfg26, &[]);
+    let mut run26 = Kill(run26);
+    let (mut seen25, mut seen26) = (Vec::new(), Vec::new());
+    wait_for(&rx25, "law: ", Duration::from_secs(60), &mut seen25);
+    wait_for(&rx26, "law: ", Duration::from_secs(60), &mut seen26);
+    assert!(
+        seen26.iter().any(|l| l.contains("component 1/26")),
+        "{seen26:?}"
+    );
+    let v = failsafe_gcs(&a, "two", Duration::from_secs(120), &seen25);
+    let code25 = terminate(&mut run25.0, &rx25, &mut seen25);
+    let code26 = terminate(&mut run26.0, &rx26, &mut seen26);
+    let ctx = format!(
+        "{v:#}\n== 25\n{}\n== 26\n{}",
+        seen25.join("\n"),
+        seen26.join("\n")
+    );
+    assert_eq!((code25, code26), (0, 0), "{ctx}");
+    assert_eq!(v["both"], true, "both heartbeats\n{ctx}");
+    assert_eq!(v["standby"], serde_json::json!([true, true]), "{ctx}");
+    // IMP_K set on 26 only
+    assert_eq!(
+        v["imp_k_before"],
+        serde_json::json!([300.0, 300.0]),
+        "{ctx}"
+    );
+    assert_eq!(v["imp_k_set"].as_f64(), Some(555.0), "{ctx}");
+    assert_eq!(v["imp_k_after"], serde_json::json!([300.0, 555.0]), "{ctx}");
+    let file = |s: &Sim| std::fs::read_to_string(s.dir.join("params.json")).unwrap_or_default();
+    assert!(
+        file(&b).contains("555"),
+        "26's parameter file: {}",
+        file(&b)
+    );
+    assert!(
+        !file(&a).contains("555"),
+        "25's parameter file: {}",
+        file(&a)
+    );
+    // ARM to 26 enables 26 only
+    assert_eq!(final_result(&v, "arm26"), ACCEPTED, "{ctx}");
+    assert_eq!(v["hold26"], true, "{ctx}");
+    let t = v["after_arm"].as_f64().unwrap_or(0.0);
+    let (st25, st26) = (statuses(&v, 25), statuses(&v, 26));
+    let late25: Vec<_> = st25.iter().filter(|s| s.0 > t).collect();
+    let late26: Vec<_> = st26.iter().filter(|s| s.0 > t).collect();
+    assert!(!late25.is_empty() && !late26.is_empty(), "{ctx}");
+    assert!(
+        late25.iter().all(|s| s.1 == STANDBY),
+        "25 left standby\n{ctx}"
+    );
+    assert!(late26.iter().all(|s| s.1 == HOLD), "26 not holding\n{ctx}");
+    assert!(
+        texts(&v, 26)
+            .iter()
+            .any(|(_, t)| t.contains("arm STANDBY -> HOLD")),
+        "{ctx}"
+    );
+    assert!(
+        !texts(&v, 25).iter().any(|(_, t)| t.contains("-> HOLD")),
+        "{ctx}"
+    );
+    for s in [&a, &b] {
+        let _ = std::fs::remove_dir_all(&s.dir);
+    }
 }

@@ -2,13 +2,12 @@
 //! scenarios on the Alpha 5 (reachable with its config and mount), and the contact experiment run
 //! on the Alpha 5 end to end.
 
-
+use crate::plant_common::scenario_path;
 use mavarm::control::OrientationMode;
 use mavarm::model::Model;
 use mavarm_sitl::scenario::{
     merge_override, run_offline, ArmName, OfflineOptions, Scenario, ScenarioError, SimSetup,
 };
-use crate::plant_common::scenario_path;
 
 const FILES: [&str; 4] = [
     "contact.toml",
@@ -33,6 +32,7 @@ fn invalid_field(e: &ScenarioError) -> String {
 
 #[test]
 fn merge_is_deep_for_tables_by_name_for_named_arrays_and_replaces_the_rest() {
+    let _rt = crate::realtime::shared();
     let mut base: toml::Value = toml::from_str(
         r#"
         a = 1
@@ -100,6 +100,7 @@ fn merge_is_deep_for_tables_by_name_for_named_arrays_and_replaces_the_rest() {
 
 #[test]
 fn contact_on_the_alpha5_takes_its_override_and_the_bravo_keeps_the_file() {
+    let _rt = crate::realtime::shared();
     let path = scenario_path("contact.toml");
     let b = Scenario::load(&path).unwrap();
     let b2 = Scenario::load_for_arm(&path, Some(ArmName::Bravo7)).unwrap();
@@ -137,6 +138,7 @@ fn contact_on_the_alpha5_takes_its_override_and_the_bravo_keeps_the_file() {
 
 #[test]
 fn every_scenario_on_the_alpha5_is_reachable_with_its_config_and_mount() {
+    let _rt = crate::realtime::shared();
     let (arm, setup) = shipped("alpha5");
     let model = Model::new(&setup.nominal).unwrap();
     let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
@@ -169,6 +171,7 @@ fn every_scenario_on_the_alpha5_is_reachable_with_its_config_and_mount() {
 
 #[test]
 fn per_arm_checks_name_the_field() {
+    let _rt = crate::realtime::shared();
     let text = std::fs::read_to_string(scenario_path("contact.toml")).unwrap();
     let alpha = Some(ArmName::Alpha5);
     // a 6-D orientation on a 4-joint arm
@@ -239,6 +242,7 @@ fn per_arm_checks_name_the_field() {
 /// the hold controller: it reaches the wall (x = 0.51 m, world) and presses on it.
 #[test]
 fn contact_runs_on_the_alpha5_reaches_the_wall_and_pushes() {
+    let _rt = crate::realtime::shared();
     let (arm, setup) = shipped("alpha5");
     let mut s =
         Scenario::load_for_arm(&scenario_path("contact.toml"), Some(ArmName::Alpha5)).unwrap();
@@ -277,6 +281,7 @@ fn contact_runs_on_the_alpha5_reaches_the_wall_and_pushes() {
 /// of the first phase the tool is at its target.
 #[test]
 fn free_space_scenarios_run_on_the_alpha5() {
+    let _rt = crate::realtime::shared();
     let (arm, setup) = shipped("alpha5");
     for f in ["tracking.toml", "station_keeping.toml"] {
         let mut s = Scenario::load_for_arm(&scenario_path(f), Some(ArmName::Alpha5)).unwrap();

@@ -1,0 +1,217 @@
+#!/usr/bin/env python3
+"""A ground station (pymavlink) that provokes and watches `mavarm run`'s failsafes through the
+simulator's hub.
+
+Usage: failsafe_gcs.py HUB_HOST:PORT DIALECT_DIR SCENARIO
+
+SCENARIO is one of
+  bus      the arm enabled at start (--hold-on-start); watch it while the simulator unplugs the
+           arm's serial line: HOLD, FAULT (BUS_TIMEOUT), HOLD again once the bus is back
+  teleop   enable, TELEOP_TIMEOUT_S = 2, teleoperation on, MANUAL_CONTROL at 20 Hz for 3 s,
+           then silence (no input, no heartbeat) until the arm holds
+  force    enable, impedance law, a 10 N contact task into the wall; once the push begins,
+           FORCE_MAX_N = 2 by PARAM_SET: the force limit trips and the arm backs off
+  two      two arms (components 25 and 26): both heartbeats, IMP_K set on 26 only, ARM to 26
+Prints one JSON object with what it saw (wall-clock times from time.time(), every
+MANIPULATOR_STATUS as [t, state, fault_flags, x, y, z], every STATUSTEXT as [t, text]) that the
+Rust test (sitl/tests/all/run_e2e.rs) judges.
+"""
+import json
+import os
+import sys
+import time
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+SYS = 1
+IN_PROGRESS = 5
+NAN = float("nan")
+STANDBY, HOLD, ACTIVE, FAULT = 1, 2, 3, 4
+
+
+class Gcs:
+    def __init__(self, addr, dialect, comps):
+        self.m = mavutil.mavlink_connection("udpout:" + addr, source_system=255,
+                                            source_component=190, dialect="common")
+        self.m.mav = dialect.MAVLink(self.m, srcSystem=255, srcComponent=190)
+        self.m.mav.robust_parsing = True
+        self.mav = self.m.mav
+        self.comps = comps
+        self.beating = True
+        self.last_hb = 0.0
+        self.texts = {c: [] for c in comps}
+        self.statuses = {c: [] for c in comps}
+        self.heartbeats = {c: 0 for c in comps}
+        self.tool = {c: None for c in comps}
+
+    def beat(self):
+        now = time.monotonic()
+        if self.beating and now - self.last_hb > 0.5:
+            self.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+            self.last_hb = now
+
+    def pump(self, seconds):
+        """Messages from the components for `seconds`; yields (component, message)."""
+        until = time.monotonic() + seconds
+        while True:
+            now = time.monotonic()
+            if now >= until:
+                return
+            self.beat()
+            msg = self.m.recv_match(blocking=True, timeout=min(0.05, until - now))
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            c = msg.get_srcComponent()
+            if msg.get_srcSystem() != SYS or c not in self.comps:
+                continue
+            t = msg.get_type()
+            if t == "STATUSTEXT":
+                self.texts[c].append([time.time(), msg.text])
+            elif t == "MANIPULATOR_STATUS":
+                self.statuses[c].append([time.time(), msg.state, msg.fault_flags,
+                                         msg.x, msg.y, msg.z])
+            elif t == "MANIPULATOR_TOOL_STATE":
+                self.tool[c] = [msg.x, msg.y, msg.z]
+            elif t == "HEARTBEAT":
+                self.heartbeats[c] += 1
+            yield c, msg
+
+    def wait_for(self, pred, seconds):
+        for c, msg in self.pump(seconds):
+            if pred(c, msg):
+                return msg
+        return None
+
+    def wait_state(self, comp, state, seconds):
+        return self.wait_for(lambda c, m: c == comp and m.get_type() == "MANIPULATOR_STATUS"
+                             and m.state == state, seconds) is not None
+
+    def command(self, comp, command, params, timeout, on_ack=None):
+        """COMMAND_LONG; every ACK for it up to the final one: [[result, progress], ...]."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(SYS, comp, command, 0, *p)
+        acks = []
+        for c, msg in self.pump(timeout):
+            if c == comp and msg.get_type() == "COMMAND_ACK" and msg.command == command:
+                acks.append([msg.result, msg.progress])
+                if on_ack is not None:
+                    on_ack(msg)
+                if msg.result != IN_PROGRESS:
+                    break
+        return acks
+
+    def param(self, comp, name, value=None, timeout=5.0):
+        """PARAM_SET (with a value) or PARAM_REQUEST_READ; the PARAM_VALUE answered, or None."""
+        if value is None:
+            self.mav.param_request_read_send(SYS, comp, name.encode(), -1)
+        else:
+            self.mav.param_set_send(SYS, comp, name.encode(), float(value), 9)  # REAL32
+        msg = self.wait_for(lambda c, m: c == comp and m.get_type() == "PARAM_VALUE"
+                            and m.param_id == name, timeout)
+        return None if msg is None else msg.param_value
+
+    def tool_now(self, comp):
+        self.wait_for(lambda c, m: c == comp and m.get_type() == "MANIPULATOR_TOOL_STATE", 1.0)
+        return self.tool[comp]
+
+
+def bus(g, d, out):
+    """The simulator unplugs the line on its own clock: watch HOLD -> FAULT -> HOLD."""
+    out["hold"] = g.wait_state(25, HOLD, 60)
+    out["fault"] = out["back"] = False
+    end = time.monotonic() + 90
+    # the first fault episode of at least 2 s (the unplug lasts 4 s; a loaded machine may
+    # also make the joint states stale for a few cycles)
+    while out["hold"] and time.monotonic() < end:
+        out["fault"] = g.wait_state(25, FAULT, end - time.monotonic())
+        t_fault = time.time()
+        out["back"] = out["fault"] and g.wait_state(25, HOLD, 40)
+        if not out["back"] or time.time() - t_fault >= 2.0:
+            break
+    g.wait_for(lambda c, m: False, 1.0)  # the texts that follow the return
+
+
+def teleop(g, d, out):
+    out["standby"] = g.wait_state(25, STANDBY, 60)
+    out["status_hz"] = g.param(25, "TLM_STATUS_HZ", 10)
+    out["timeout_s"] = g.param(25, "TELEOP_TIMEOUT_S", 2.0)
+    out["enable"] = g.command(25, d.MAV_CMD_COMPONENT_ARM_DISARM, [1], 5)
+    out["hold"] = g.wait_state(25, HOLD, 5)
+    out["tool_before"] = g.tool_now(25)
+    out["teleop"] = g.command(25, d.MAV_CMD_WAYPOINT_USER_5, [1], 5)
+    # 3 s of pilot input: sideways at 15 % of full deflection, throttle neutral
+    t_in = time.time()
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        g.mav.manual_control_send(SYS, 0, 150, 500, 0, 0)
+        g.wait_for(lambda c, m: False, 0.05)
+    out["input"] = [t_in, time.time()]
+    out["tool_after"] = g.tool_now(25)
+    # silence: no input and no heartbeat
+    g.beating = False
+    out["silence"] = time.time()
+    out["held"] = g.wait_state(25, HOLD, 15)
+    out["held_at"] = time.time()
+    g.wait_for(lambda c, m: False, 1.0)
+
+
+def force(g, d, out):
+    out["standby"] = g.wait_state(25, STANDBY, 60)
+    out["status_hz"] = g.param(25, "TLM_STATUS_HZ", 20)
+    out["enable"] = g.command(25, d.MAV_CMD_COMPONENT_ARM_DISARM, [1], 5)
+    out["hold"] = g.wait_state(25, HOLD, 5)
+    out["select"] = g.command(25, d.MAV_CMD_USER_5, [1], 5)  # impedance
+    g.wait_for(lambda c, m: False, 1.0)
+    x0 = g.tool_now(25)
+    out["move"] = g.command(25, d.MAV_CMD_SPATIAL_USER_1,
+                            [3.0, NAN, NAN, NAN, x0[0] + 0.05, x0[1], x0[2]], 25)
+    out["limit_set"] = None
+
+    def on_ack(msg):
+        # the push has begun (progress 50-100 %): lower the limit under what it pushes
+        if msg.result == IN_PROGRESS and msg.progress >= 50 and out["limit_set"] is None:
+            out["limit_set"] = time.time()
+            g.mav.param_set_send(SYS, 25, b"FORCE_MAX_N", 2.0, 9)
+
+    out["contact_sent"] = time.time()
+    out["contact"] = g.command(25, d.MAV_CMD_SPATIAL_USER_3,
+                               [10.0, 0.03, 0.30, 0, 1.0, 0.0, 0.0], 40, on_ack)
+    out["contact_done"] = time.time()
+    out["force_max_n"] = g.param(25, "FORCE_MAX_N")
+    out["held"] = g.wait_state(25, HOLD, 15)
+    out["held_at"] = time.time()
+    g.wait_for(lambda c, m: False, 1.0)
+    out["tool_end"] = g.tool_now(25)
+
+
+def two(g, d, out):
+    out["both"] = g.wait_for(lambda c, m: all(g.heartbeats[k] > 0 for k in (25, 26)), 60) \
+        is not None
+    out["standby"] = [g.wait_state(k, STANDBY, 30) for k in (25, 26)]
+    out["imp_k_before"] = [g.param(k, "IMP_K") for k in (25, 26)]
+    out["imp_k_set"] = g.param(26, "IMP_K", 555.0)
+    out["imp_k_after"] = [g.param(k, "IMP_K") for k in (25, 26)]
+    out["arm26"] = g.command(26, d.MAV_CMD_COMPONENT_ARM_DISARM, [1], 5)
+    out["hold26"] = g.wait_state(26, HOLD, 5)
+    t = time.time()
+    g.wait_for(lambda c, m: False, 2.0)
+    out["after_arm"] = t
+
+
+def main():
+    addr, dialect_dir, what = sys.argv[1], sys.argv[2], sys.argv[3]
+    sys.path.insert(0, dialect_dir)
+    import mavarm as dialect  # noqa: E402
+    comps = [25, 26] if what == "two" else [25]
+    g = Gcs(addr, dialect, comps)
+    out = {}
+    {"bus": bus, "teleop": teleop, "force": force, "two": two}[what](g, dialect, out)
+    out["texts"] = {str(c): g.texts[c] for c in comps}
+    out["statuses"] = {str(c): g.statuses[c] for c in comps}
+    out["heartbeats"] = {str(c): g.heartbeats[c] for c in comps}
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
