@@ -677,6 +677,10 @@ fn an_unplugged_arm_faults_with_bus_timeout_and_holds_once_the_bus_is_back() {
         .collect();
     let (k0, t0) = *faults.first().expect("FAULT with BUS_TIMEOUT");
     let (k1, t1) = *faults.last().expect("FAULT with BUS_TIMEOUT");
+    eprintln!(
+        "unplug: FAULT (BUS_TIMEOUT) for {:.1} s of the 4 s unplug",
+        t1 - t0
+    );
     assert!(t1 - t0 > 2.0, "the fault lasted {:.1} s\n{ctx}", t1 - t0);
     let back = st
         .iter()
@@ -748,6 +752,7 @@ fn teleoperation_holds_when_the_pilot_goes_silent() {
         .find(|s| s.0 > silence && s.1 == HOLD)
         .unwrap_or_else(|| panic!("no HOLD status\n{ctx}"));
     let after = held.0 - silence;
+    eprintln!("teleop: HOLD {after:.2} s after the silence (TELEOP_TIMEOUT_S 2 s)");
     assert!(
         (1.4..5.0).contains(&after),
         "HOLD {after:.2} s after the silence\n{ctx}"
@@ -801,6 +806,7 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
     let bit = st.iter().any(|s| s.2 & FORCE_LIMIT != 0);
     let said = tx.iter().any(|(_, t)| t.contains("fault FORCE_LIMIT"));
     assert!(bit || said, "no FORCE_LIMIT seen\n{ctx}");
+    eprintln!("force limit: bit in MANIPULATOR_STATUS {bit}, STATUSTEXT {said}");
     // the back-off: away from the wall (base -x), then HOLD, never FAULT
     assert_eq!(v["held"], true, "no HOLD after the back-off\n{ctx}");
     let at_wall = st
@@ -810,6 +816,10 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
         .unwrap_or_else(|| panic!("no status before the limit\n{ctx}"))
         .3;
     let end = vec3(&v, "tool_end");
+    eprintln!(
+        "force limit: backed off {:.3} m along base -x",
+        at_wall[0] - end[0]
+    );
     assert!(
         at_wall[0] - end[0] > 0.005,
         "backed off {:.4} m\n{ctx}",
