@@ -616,8 +616,7 @@ fn statuses(v: &serde_json::Value, comp: u8) -> Vec<(f64, i64, u64, [f64; 3])> {
         .collect()
 }
 
-/// Component `comp`'s STATUSTEXTs (STATUSTEXT chunks of 50 characters joined back per send
-/// are not needed here: every text asserted fits one chunk).
+/// Component `comp`'s STATUSTEXTs (a long one's chunks joined back), with the time each came.
 fn texts(v: &serde_json::Value, comp: u8) -> Vec<(f64, String)> {
     v["texts"][comp.to_string()]
         .as_array()
@@ -743,8 +742,8 @@ fn teleoperation_holds_when_the_pilot_goes_silent() {
     let (a, b) = (vec3(&v, "tool_before"), vec3(&v, "tool_after"));
     let moved = (0..3).map(|i| (b[i] - a[i]).powi(2)).sum::<f64>().sqrt();
     assert!(moved > 0.005, "the tool moved {moved:.4} m\n{ctx}");
-    // silence: HOLD after TELEOP_TIMEOUT_S (2 s; the last heartbeat up to 0.5 s earlier),
-    // within a margin for a loaded machine and the 10 Hz status
+    // silence: HOLD after TELEOP_TIMEOUT_S (2 s, not the default 1 s), within a margin for a
+    // loaded machine and the 10 Hz status
     let silence = v["silence"].as_f64().unwrap_or(0.0);
     assert_eq!(v["held"], true, "no HOLD after the silence\n{ctx}");
     let held = st
@@ -754,7 +753,7 @@ fn teleoperation_holds_when_the_pilot_goes_silent() {
     let after = held.0 - silence;
     eprintln!("teleop: HOLD {after:.2} s after the silence (TELEOP_TIMEOUT_S 2 s)");
     assert!(
-        (1.4..5.0).contains(&after),
+        (1.8..5.0).contains(&after),
         "HOLD {after:.2} s after the silence\n{ctx}"
     );
     assert!(
@@ -801,12 +800,14 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
     let tx = texts(&v, 25);
     let k = text_at(&tx, "above the limit", 0, &ctx);
     assert!(tx[k].0 >= limit_set, "{ctx}");
-    // the FORCE_LIMIT bit, in the status or as the fault's STATUSTEXT
+    assert!(tx[k].1.contains("backing off"), "{ctx}");
+    // the FORCE_LIMIT fault: its STATUSTEXT; the bit in MANIPULATOR_STATUS (20 Hz) while it
+    // lasts, which a status may miss (it clears once the force is under 80 % of the limit)
+    let said = text_at(&tx, "fault FORCE_LIMIT", 0, &ctx);
+    assert!(tx[said].0 >= limit_set, "{ctx}");
     let st = statuses(&v, 25);
     let bit = st.iter().any(|s| s.2 & FORCE_LIMIT != 0);
-    let said = tx.iter().any(|(_, t)| t.contains("fault FORCE_LIMIT"));
-    assert!(bit || said, "no FORCE_LIMIT seen\n{ctx}");
-    eprintln!("force limit: bit in MANIPULATOR_STATUS {bit}, STATUSTEXT {said}");
+    eprintln!("force limit: the bit seen in MANIPULATOR_STATUS: {bit}");
     // the back-off: away from the wall (base -x), then HOLD, never FAULT
     assert_eq!(v["held"], true, "no HOLD after the back-off\n{ctx}");
     let at_wall = st

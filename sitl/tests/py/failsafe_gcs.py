@@ -44,6 +44,7 @@ class Gcs:
         self.statuses = {c: [] for c in comps}
         self.heartbeats = {c: 0 for c in comps}
         self.tool = {c: None for c in comps}
+        self.chunks = {}
 
     def beat(self):
         now = time.monotonic()
@@ -67,7 +68,15 @@ class Gcs:
                 continue
             t = msg.get_type()
             if t == "STATUSTEXT":
-                self.texts[c].append([time.time(), msg.text])
+                # a text past 50 characters comes in chunks sharing a non-zero id, the last
+                # one shorter than 50: joined back here
+                if msg.id == 0:
+                    self.texts[c].append([time.time(), msg.text])
+                else:
+                    key = (c, msg.id)
+                    self.chunks[key] = self.chunks.get(key, "") + msg.text
+                    if len(msg.text) < 50:
+                        self.texts[c].append([time.time(), self.chunks.pop(key)])
             elif t == "MANIPULATOR_STATUS":
                 self.statuses[c].append([time.time(), msg.state, msg.fault_flags,
                                          msg.x, msg.y, msg.z])
@@ -148,7 +157,9 @@ def teleop(g, d, out):
         g.wait_for(lambda c, m: False, 0.05)
     out["input"] = [t_in, time.time()]
     out["tool_after"] = g.tool_now(25)
-    # silence: no input and no heartbeat
+    # silence: no input and no heartbeat from now on (the last heartbeat now: both the pilot's
+    # input and the ground station are lost TELEOP_TIMEOUT_S from here)
+    g.mav.heartbeat_send(6, 8, 0, 0, 0)
     g.beating = False
     out["silence"] = time.time()
     out["held"] = g.wait_state(25, HOLD, 15)
