@@ -1,13 +1,15 @@
-//! One lock for the tests that run in real time (a demo, `mavarm-sitl serve` + `mavarm run`,
-//! the plant or the vehicle on the wall clock, a Python peer with timing bounds), and the
-//! tests that keep a core busy for a while (the plant simulated faster than real time).
+//! One lock for the machine's time. A real-time test (a demo, `mavarm-sitl serve` + `mavarm
+//! run`, the plant or the vehicle on the wall clock, a Python peer with tight timeouts such as
+//! the dynamixel-sdk's) holds [`lock`], exclusive; a test that keeps a core busy (the plant
+//! simulated faster than real time) or that has timing bounds of its own (the bus drivers
+//! against the emulators on ptys and loopback) holds [`shared`]; a light pure test takes
+//! neither.
 //!
 //! In one test binary everything would otherwise run side by side: a real-time test sharing
-//! the machine's cores with the others misses its deadlines (a `mavarm run` sees its joint
-//! states go stale and faults). A real-time test holds [`lock`] (exclusive): the real-time
-//! tests run one after another, and none of them beside a heavy one. A heavy test holds
-//! [`shared`]: the heavy ones run in parallel with each other. The light pure tests take
-//! neither and run alongside anything.
+//! the cores with the others misses its deadlines (a `mavarm run` sees its joint states go stale
+//! and faults; the dynamixel-sdk times out on a ping). So the real-time tests run one after
+//! another and never beside a [`shared`] one, and the [`shared`] ones run in parallel with each
+//! other, as they did within their own binaries before.
 //!
 //! A test that panics while holding the lock poisons it; the next one takes it anyway (the lock
 //! guards no data, only the machine's time).
@@ -24,7 +26,7 @@ pub struct RealTime {
     _guard: RwLockWriteGuard<'static, ()>,
 }
 
-/// Held for the whole of a test that computes for long: `let _rt = crate::realtime::shared();`.
+/// Held for the whole of a heavy or timing-bound test: `let _rt = crate::realtime::shared();`.
 #[must_use = "the lock is released when the guard is dropped"]
 pub struct Heavy {
     _guard: RwLockReadGuard<'static, ()>,
