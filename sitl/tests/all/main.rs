@@ -3,7 +3,8 @@
 //! MAVLink, the demos and `mavarm run` against `mavarm-sitl serve`. One module per former test
 //! file. The tests that run in real time take [`realtime::lock`] and run one at a time, never
 //! beside the heavy or timing-bound ones (which take [`realtime::shared`] and run in parallel
-//! with each other); the light tests run alongside anything. The Python peers are in `sitl/tests/py`.
+//! with each other); the light tests run alongside anything. The Python peers are in
+//! `sitl/tests/py`.
 
 mod plant_common;
 mod realtime;
