@@ -783,7 +783,6 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
     assert_eq!(code, 0, "{ctx}");
     assert_eq!(final_result(&v, "enable"), ACCEPTED, "{ctx}");
     assert_eq!(final_result(&v, "select"), ACCEPTED, "{ctx}");
-    assert_eq!(final_result(&v, "move"), ACCEPTED, "{ctx}");
     // the push began (the wall reached), the limit went down to 2 N under it, and the task
     // failed with the reason
     let contact = acks(&v, "contact");

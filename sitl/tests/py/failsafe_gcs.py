@@ -9,7 +9,8 @@ SCENARIO is one of
            arm's serial line: HOLD, FAULT (BUS_TIMEOUT), HOLD again once the bus is back
   teleop   enable, TELEOP_TIMEOUT_S = 2, teleoperation on, MANUAL_CONTROL at 20 Hz for 3 s,
            then silence (no input, no heartbeat) until the arm holds
-  force    enable, impedance law, a 10 N contact task into the wall; once the push begins,
+  force    enable, impedance law, a 10 N contact task along base +x into the wall (within
+           the task's 35 cm travel); once the push begins,
            FORCE_MAX_N = 2 by PARAM_SET: the force limit trips and the arm backs off
   two      two arms (components 25 and 26): both heartbeats, IMP_K set on 26 only, ARM to 26
 Prints one JSON object with what it saw (wall-clock times from time.time(), every
@@ -174,9 +175,6 @@ def force(g, d, out):
     out["hold"] = g.wait_state(25, HOLD, 5)
     out["select"] = g.command(25, d.MAV_CMD_USER_5, [1], 5)  # impedance
     g.wait_for(lambda c, m: False, 1.0)
-    x0 = g.tool_now(25)
-    out["move"] = g.command(25, d.MAV_CMD_SPATIAL_USER_1,
-                            [3.0, NAN, NAN, NAN, x0[0] + 0.05, x0[1], x0[2]], 25)
     out["limit_set"] = None
 
     def on_ack(msg):
@@ -187,7 +185,7 @@ def force(g, d, out):
 
     out["contact_sent"] = time.time()
     out["contact"] = g.command(25, d.MAV_CMD_SPATIAL_USER_3,
-                               [10.0, 0.03, 0.30, 0, 1.0, 0.0, 0.0], 40, on_ack)
+                               [10.0, 0.03, 0.35, 0, 1.0, 0.0, 0.0], 40, on_ack)
     out["contact_done"] = time.time()
     out["force_max_n"] = g.param(25, "FORCE_MAX_N")
     out["held"] = g.wait_state(25, HOLD, 15)
