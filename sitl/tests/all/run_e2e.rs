@@ -788,6 +788,7 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
     assert_eq!(code, 0, "{ctx}");
     assert_eq!(final_result(&v, "enable"), ACCEPTED, "{ctx}");
     assert_eq!(final_result(&v, "select"), ACCEPTED, "{ctx}");
+    assert_eq!(final_result(&v, "tare"), ACCEPTED, "{ctx}");
     // the push began (the wall reached), the limit went down to 2 N under it, and the task
     // failed with the reason
     let contact = acks(&v, "contact");
@@ -832,15 +833,30 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
     );
     assert!(st.iter().all(|s| s.1 != FAULT), "{ctx}");
     assert_eq!(st.last().map(|s| s.1), Some(HOLD), "{ctx}");
-    // what the simulator says: off the wall once held
+    // what the simulator says: the tool really reached the wall, and was off it once held
     let held_at = v["held_at"].as_f64().unwrap_or(0.0);
-    let after: Vec<f64> = sim
+    let sent = v["contact_sent"].as_f64().unwrap_or(0.0);
+    let truth: Vec<(f64, f64)> = sim
         .truth
         .try_iter()
-        .filter(|(t, _)| *t >= held_at + 0.5)
-        .filter_map(|(_, j)| {
-            serde_json::from_str::<serde_json::Value>(&j).ok()?["force_true_n"].as_f64()
+        .filter_map(|(t, j)| {
+            Some((
+                t,
+                serde_json::from_str::<serde_json::Value>(&j).ok()?["force_true_n"].as_f64()?,
+            ))
         })
+        .collect();
+    let peak = truth
+        .iter()
+        .filter(|(t, _)| *t >= sent && *t <= held_at)
+        .map(|(_, f)| *f)
+        .fold(0.0, f64::max);
+    eprintln!("force limit: true force peak {peak:.1} N in the task");
+    assert!(peak > 1.0, "the tool never touched the wall\n{ctx}");
+    let after: Vec<f64> = truth
+        .iter()
+        .filter(|(t, _)| *t >= held_at + 0.5)
+        .map(|(_, f)| *f)
         .collect();
     assert!(!after.is_empty(), "{ctx}");
     assert!(
