@@ -1054,6 +1054,13 @@ impl Executive {
         if self.over_force != 3 || matches!(self.task, Task::Standby) {
             return;
         }
+        // Already backing off from a contact (the force estimate lags the arm leaving the
+        // surface and may cross the limit again): keep backing off, as a hold here would stop
+        // the arm at the surface it is leaving.
+        if matches!(self.task, Task::Path(ref p) if p.quiet) {
+            self.fault_bits |= fault_bits::FORCE_LIMIT;
+            return;
+        }
         let msg = format!(
             "contact force {:.1} N above the limit {:.1} N: backing off",
             f.norm(),
@@ -1906,6 +1913,33 @@ mod tests {
         }
         assert_eq!(r.exec.state(), ArmState::Hold);
         assert_eq!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT, 0);
+    }
+
+    #[test]
+    fn a_force_above_the_limit_again_while_backing_off_keeps_backing_off() {
+        let mut r = enabled(ControllerKind::Smc);
+        let q_start = r.order.setpoint.q;
+        r.ask(2, contact(10.0));
+        r.run(0.5);
+        r.force = Some(Vector3::new(-80.0, 0.0, 0.0));
+        r.run(0.05);
+        assert!(matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("above the limit")));
+        // the estimate dips under the limit, then crosses it again on the way back
+        r.force = Some(Vector3::zeros());
+        r.run(0.2);
+        r.force = Some(Vector3::new(-80.0, 0.0, 0.0));
+        r.run(0.1);
+        assert!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT != 0);
+        assert_eq!(r.exec.state(), ArmState::Active, "still backing off");
+        r.force = Some(Vector3::zeros());
+        r.run(2.0);
+        for k in 0..6 {
+            assert!(
+                (r.order.setpoint.q[k] - q_start[k]).abs() < 1e-9,
+                "joint {k}"
+            );
+        }
+        assert_eq!(r.exec.state(), ArmState::Hold);
     }
 
     #[test]
