@@ -116,7 +116,7 @@ fn mode_of(arm: &SharedArm, id: u8) -> DeviceMode {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn identify_reports_serial_model_and_firmware() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("identify", &arm, |e| e);
     let mut bus = open(&config(link.path())).await;
@@ -141,7 +141,7 @@ async fn identify_reports_serial_model_and_firmware() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn read_state_converts_units_and_stamps() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("units", &arm, |e| e);
     let mut bus = open(&config(link.path())).await;
@@ -175,7 +175,7 @@ async fn read_state_converts_units_and_stamps() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn emulator_speaks_protocol_units_on_the_wire() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("raw", &arm, |e| e);
     let mut port = tokio_serial::new(link.path().to_string_lossy(), 115_200)
@@ -227,7 +227,7 @@ async fn emulator_speaks_protocol_units_on_the_wire() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commands_and_modes_reach_the_arm() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("commands", &arm, |e| e);
     let mut bus = open(&config(link.path())).await;
@@ -303,7 +303,7 @@ async fn commands_and_modes_reach_the_arm() {
 /// would; the Alpha's own file does not): MODE 0x30 and TORQUE in N·m reach the devices.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn torque_commands_reach_a_torque_mode_arm_over_the_pty() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("torque", &arm, |e| e.with_torque_mode(true));
     let mut cfg = config(link.path());
@@ -339,7 +339,7 @@ async fn torque_commands_reach_a_torque_mode_arm_over_the_pty() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_device_goes_stale_the_others_stay_fresh() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("silent", &arm, |e| e);
     let mut bus = open(&config(link.path())).await;
@@ -371,7 +371,7 @@ async fn a_silent_device_goes_stale_the_others_stay_fresh() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn corrupted_frames_are_counted_and_dropped() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("corrupt", &arm, |e| e.with_corrupt_every(40));
     let mut bus = open(&config(link.path())).await;
@@ -399,7 +399,7 @@ async fn corrupted_frames_are_counted_and_dropped() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unplug_and_replug_reconnects() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let mut link = start("plug", &arm, |e| e);
     let mut bus = open(&config(link.path())).await;
@@ -432,7 +432,7 @@ async fn unplug_and_replug_reconnects() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streaming_mode_reads_without_requests() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("stream", &arm, |e| e);
     let mut cfg = config(link.path());
@@ -485,7 +485,7 @@ async fn streaming_mode_reads_without_requests() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_and_force_torque() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     {
         let mut a = arm.lock().unwrap();
@@ -523,7 +523,7 @@ async fn health_and_force_torque() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn half_duplex_one_device_at_a_time() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     let link = start("rs485", &arm, |e| {
         e.with_half_duplex(Duration::from_micros(200))
@@ -546,7 +546,7 @@ async fn half_duplex_one_device_at_a_time() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn status_flags_are_sent_at_1_hz_while_set() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = alpha5();
     arm.lock().unwrap().device_mut(2).unwrap().stalled = true;
     let link = start("flags", &arm, |e| e);

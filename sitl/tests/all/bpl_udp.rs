@@ -99,7 +99,7 @@ fn check_values(s: &ArmState) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reads_positions_velocities_currents_and_force_torque() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = bravo7(true);
     let server = serve(&arm, WireFaults::default()).await;
     let mut cfg = config(server.addr());
@@ -146,7 +146,7 @@ async fn reads_positions_velocities_currents_and_force_torque() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commands_and_the_request_share_one_datagram_per_cycle() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = bravo7(false);
     let server = serve(&arm, WireFaults::default()).await;
     let mut bus = open(&config(server.addr())).await;
@@ -231,7 +231,7 @@ fn is_cycle_request(d: &[u8]) -> bool {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn all_replies_in_one_datagram_are_understood() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let (addr, h) = fake_arm(|d| {
         if is_cycle_request(d) {
             all_replies(false)
@@ -251,7 +251,7 @@ async fn all_replies_in_one_datagram_are_understood() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_between_packets_is_counted_and_the_good_packets_read() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let (addr, h) = fake_arm(|d| {
         if is_cycle_request(d) {
             all_replies(true)
@@ -272,7 +272,7 @@ async fn garbage_between_packets_is_counted_and_the_good_packets_read() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn corrupt_and_dropped_replies_leave_stale_joints_not_wrong_ones() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = bravo7(false);
     let faults = WireFaults {
         corrupt_byte_rate: 0.2,
@@ -371,19 +371,19 @@ async fn silent_arm_goes_to(mode: WatchdogMode, byte: u8) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_arm_gives_stale_joints_then_position_hold() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     silent_arm_goes_to(WatchdogMode::PositionHold, 0x1D).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_arm_gives_stale_joints_then_zero_velocity() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     silent_arm_goes_to(WatchdogMode::ZeroVelocity, 0x15).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reconnects_after_the_emulator_restarts() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = bravo7(false);
     let mut server = serve(&arm, WireFaults::default()).await;
     let mut bus = open(&config(server.addr())).await;
@@ -423,7 +423,7 @@ async fn reconnects_after_the_emulator_restarts() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_turnaround_model_paces_lock_step_cycles() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let arm = bravo7(false);
     let emu = BplEmulator::new(arm.clone(), 115_200, WireFaults::default(), 3)
         .with_udp_turnaround(Duration::from_millis(20));
@@ -445,7 +445,7 @@ async fn the_turnaround_model_paces_lock_step_cycles() {
 
 #[tokio::test]
 async fn udp_config_errors_refuse_to_open() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let mut cfg = config("127.0.0.1:6789".parse().unwrap());
     cfg.address = None;
     let e = BplUdpBus::open(&cfg).await.err().expect("opened");
@@ -457,7 +457,7 @@ async fn udp_config_errors_refuse_to_open() {
 /// (a Bravo MKI) ignores both, and a bus on the current interface refuses to send them.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn torque_commands_reach_a_torque_mode_arm_and_an_mk1_ignores_them() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let torques = [1.5, -2.0, 0.75, 3.0, -0.5, 0.25];
     let mut cmds = [JointCommand::None; 7];
     for (c, t) in cmds.iter_mut().zip(torques) {

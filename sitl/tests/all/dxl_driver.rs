@@ -130,7 +130,7 @@ impl Harness {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn identify_reports_model_and_firmware() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let h = Harness::start("identify", &[1, 2, 3], 1_000_000);
     let mut bus = DxlBus::open(&h.cfg).unwrap();
     let info = timeout(T, bus.identify()).await.unwrap().unwrap();
@@ -149,7 +149,7 @@ async fn identify_reports_model_and_firmware() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn read_state_converts_units() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let mut h = Harness::start("units", &[1, 2, 3], 1_000_000);
     h.cfg.joints[1].direction = -1.0;
     h.cfg.joints[1].offset = 0.25;
@@ -198,7 +198,7 @@ async fn read_state_converts_units() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commands_reach_the_plant_with_the_right_operating_mode() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let h = Harness::start("commands", &[1, 2, 3], 1_000_000);
     h.arm.lock().unwrap().devices[2].position = 1.0;
     let mut bus = DxlBus::open(&h.cfg).unwrap();
@@ -322,7 +322,7 @@ async fn commands_reach_the_plant_with_the_right_operating_mode() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn silent_servo_is_stale_and_counted_while_others_stay_fresh() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let h = Harness::start("silent", &[1, 2, 3, 4], 1_000_000);
     let mut bus = DxlBus::open(&h.cfg).unwrap();
     let mut st = ArmState::default();
@@ -350,7 +350,7 @@ async fn silent_servo_is_stale_and_counted_while_others_stay_fresh() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn corrupted_and_dropped_replies_are_counted_and_dropped() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let h = Harness::start("corrupt", &[1, 2, 3], 1_000_000);
     let mut bus = DxlBus::open(&h.cfg).unwrap();
     let mut st = ArmState::default();
@@ -385,7 +385,7 @@ async fn corrupted_and_dropped_replies_are_counted_and_dropped() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unplug_gives_disconnected_then_the_bus_recovers() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     let mut h = Harness::start("unplug", &[1, 2], 1_000_000);
     let mut bus = DxlBus::open(&h.cfg).unwrap();
     let mut st = ArmState::default();
@@ -441,7 +441,7 @@ async fn unplug_gives_disconnected_then_the_bus_recovers() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reply_spin_against_a_busy_polling_emulator_reads_times_out_and_sees_an_unplug() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     // The harness's plant, pty and config, with its emulator moved to a thread of its own and
     // busy-polling there (as `dxl_rate --busy-poll` runs it).
     let mut h = Harness::start("spin", &[1, 2, 3], 1_000_000);

@@ -1,10 +1,10 @@
 //! The simulator's integration tests in one binary (one link instead of one per file): the bus
 //! drivers against the emulators, the plant's physics, scenarios and reports, the vehicle over
 //! MAVLink, the demos and `mavarm run` against `mavarm-sitl serve`. One module per former test
-//! file. The tests that run in real time take [`realtime::lock`] and run one at a time, never
-//! beside the heavy or timing-bound ones (which take [`realtime::shared`] and run in parallel
-//! with each other); the light tests run alongside anything. The Python peers are in
-//! `sitl/tests/py`.
+//! file. Each test that needs the machine's time takes a guard of [`realtime`] first: the
+//! real-time tests run one at a time and alone, the heavy computations together, the
+//! timing-bound bus tests together; the light tests run alongside anything. The Python peers
+//! are in `sitl/tests/py`.
 
 mod plant_common;
 mod realtime;

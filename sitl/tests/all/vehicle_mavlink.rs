@@ -415,7 +415,7 @@ fn clock_now_ns(c: &MonotonicClock) -> i64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unknown_and_signed_frames_are_forwarded_untouched() {
-    let _rt = crate::realtime::shared();
+    let _rt = crate::realtime::timed();
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let hub = Hub::start(&loopback_hub()).await.unwrap();
     let (udp, tcp) = (hub.udp_local_addr().unwrap(), hub.tcp_local_addr().unwrap());
