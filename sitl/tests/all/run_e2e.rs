@@ -900,11 +900,12 @@ fn two_arms_on_one_vehicle_answer_as_their_own_components() {
     // IMP_K set on 26 only
     assert_eq!(
         v["imp_k_before"],
-        serde_json::json!([300.0, 300.0]),
+        // the default, 0: the law's own gains
+        serde_json::json!([0.0, 0.0]),
         "{ctx}"
     );
     assert_eq!(v["imp_k_set"].as_f64(), Some(555.0), "{ctx}");
-    assert_eq!(v["imp_k_after"], serde_json::json!([300.0, 555.0]), "{ctx}");
+    assert_eq!(v["imp_k_after"], serde_json::json!([0.0, 555.0]), "{ctx}");
     let file = |s: &Sim| std::fs::read_to_string(s.dir.join("params.json")).unwrap_or_default();
     assert!(
         file(&b).contains("555"),
