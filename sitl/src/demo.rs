@@ -315,13 +315,13 @@ async fn run_controller(
         cfg.bus.endpoint()
     );
     let description = law_description(opts.controller, opts.force_source);
-    let link_kind = mavarm::link::ControllerKind::from_number(match opts.controller {
-        ControllerKind::Smc => 0.0,
-        ControllerKind::Impedance => 1.0,
-        ControllerKind::Ctpd => 2.0,
-        ControllerKind::JointPd => 3.0,
-    })
-    .ok_or_else(|| DemoError::Other(format!("no MAVLink number for {}", opts.controller)))?;
+    // the same law, as SELECT_CONTROLLER names it
+    let link_kind = match opts.controller {
+        ControllerKind::Smc => mavarm::link::ControllerKind::Smc,
+        ControllerKind::Impedance => mavarm::link::ControllerKind::Impedance,
+        ControllerKind::Ctpd => mavarm::link::ControllerKind::Ctpd,
+        ControllerKind::JointPd => mavarm::link::ControllerKind::Jointpd,
+    };
     let gcs_cfg = GcsConfig {
         manipulator: (cfg.mavlink.system_id, cfg.mavlink.component_id),
         controller: link_kind,
