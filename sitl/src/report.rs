@@ -288,8 +288,58 @@ pub fn write(
         source,
     })?;
     files.push(json);
+    let csv = dir.join("samples.csv");
+    std::fs::write(&csv, samples_csv(phases, samples)).map_err(|source| ReportError::Io {
+        path: csv.display().to_string(),
+        source,
+    })?;
+    files.push(csv);
     files.extend(plots(dir, phases, samples)?);
     Ok(files)
+}
+
+/// The logged samples as CSV (`samples.csv`), one row per sample: time, phase, the tool point
+/// and its target in the phase's frame, the position error, the true, set and estimated contact
+/// force, the vehicle's position and attitude, the cycle period. Empty cells are absent values.
+pub fn samples_csv(phases: &[PhaseInfo], samples: &[ReportSample]) -> String {
+    use std::fmt::Write as _;
+    fn cell(v: Option<f64>) -> String {
+        v.map_or(String::new(), |x| format!("{x:.6}"))
+    }
+    let mut s = String::from(
+        "t_s,phase,tool_x_m,tool_y_m,tool_z_m,target_x_m,target_y_m,target_z_m,\
+         position_error_m,orientation_error_rad,force_true_n,force_setpoint_n,\
+         force_estimate_n,base_x_m,base_y_m,base_z_m,base_roll_rad,base_pitch_rad,\
+         base_yaw_rad,cycle_period_s\n",
+    );
+    for x in samples {
+        let name = phases.get(x.phase).map_or("", |p| p.name.as_str());
+        let t = x.tool_target_m;
+        let _ = writeln!(
+            s,
+            "{:.4},{name},{:.6},{:.6},{:.6},{},{},{},{},{},{:.4},{:.4},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{}",
+            x.t_s,
+            x.tool_m[0],
+            x.tool_m[1],
+            x.tool_m[2],
+            cell(t.map(|t| t[0])),
+            cell(t.map(|t| t[1])),
+            cell(t.map(|t| t[2])),
+            cell(x.position_error_m()),
+            cell(x.orientation_error_rad),
+            x.force_true_n,
+            x.force_setpoint_n,
+            cell(x.force_estimate_n),
+            x.base_position_world_m[0],
+            x.base_position_world_m[1],
+            x.base_position_world_m[2],
+            x.base_rpy_rad[0],
+            x.base_rpy_rad[1],
+            x.base_rpy_rad[2],
+            cell(x.cycle_period_s),
+        );
+    }
+    s
 }
 
 /// A plain-text table of the phase metrics.

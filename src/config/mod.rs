@@ -433,6 +433,16 @@ pub struct RuntimeConfig {
     /// the momentum observer), `sensor`, `observer` or `residual` (current minus the model).
     #[serde(default)]
     pub force_source: ForceSourceChoice,
+    /// The momentum observer's bandwidth, rad/s: one value for every joint, or one per arm
+    /// joint from the base; none: 25 rad/s. Higher follows a contact faster and lets more
+    /// velocity noise and model error through.
+    #[serde(default)]
+    pub observer_bandwidth_rad_s: Option<OneOrPerJoint>,
+    /// The speed under which the sensorless estimates take the model's Coulomb friction as
+    /// undecided (the width of its smooth sign), rad/s; none: 0.05. Keep it above the measured
+    /// velocity's noise at rest.
+    #[serde(default)]
+    pub friction_velocity_rad_s: Option<f64>,
     /// Where the flight recorder writes one .tlog per run (relative to the working
     /// directory); none: no recording.
     #[serde(default)]
@@ -463,11 +473,32 @@ impl Default for RuntimeConfig {
         Self {
             period_s: None,
             force_source: ForceSourceChoice::default(),
+            observer_bandwidth_rad_s: None,
+            friction_velocity_rad_s: None,
             log_dir: None,
             param_file: None,
             stow_rad: None,
             realtime_priority: default_realtime_priority(),
             lock_memory: true,
+        }
+    }
+}
+
+/// A setting given once for every joint or once per joint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum OneOrPerJoint {
+    One(f64),
+    PerJoint(Vec<f64>),
+}
+
+impl OneOrPerJoint {
+    /// The value of joint `k` (of `n`), if the list fits.
+    pub fn get(&self, k: usize, n: usize) -> Option<f64> {
+        match self {
+            Self::One(v) => Some(*v),
+            Self::PerJoint(v) if v.len() == n => v.get(k).copied(),
+            Self::PerJoint(_) => None,
         }
     }
 }
@@ -492,6 +523,28 @@ impl RuntimeConfig {
                     format!("must be in [0.0005, 1], got {p}"),
                 ));
             }
+        }
+        if let Some(v) = self.friction_velocity_rad_s {
+            if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+                return Err(FieldError::new(
+                    "runtime.friction_velocity_rad_s",
+                    format!("must be in (0, 1] rad/s, got {v}"),
+                ));
+            }
+        }
+        let bw: &[f64] = match &self.observer_bandwidth_rad_s {
+            Some(OneOrPerJoint::One(v)) => std::slice::from_ref(v),
+            Some(OneOrPerJoint::PerJoint(v)) => v,
+            None => &[],
+        };
+        if let Some(b) = bw
+            .iter()
+            .find(|b| !(b.is_finite() && **b > 0.0 && **b <= 1000.0))
+        {
+            return Err(FieldError::new(
+                "runtime.observer_bandwidth_rad_s",
+                format!("must be in (0, 1000] rad/s, got {b}"),
+            ));
         }
         Ok(())
     }
@@ -557,6 +610,20 @@ impl Config {
         raw.mavlink.validate().map_err(|e| e.in_file(file))?;
         raw.runtime.validate().map_err(|e| e.in_file(file))?;
         let joint_map = JointMap::resolve(&arm, &bus, &arm_file).map_err(|e| e.in_file(file))?;
+        if let Some(OneOrPerJoint::PerJoint(v)) = &raw.runtime.observer_bandwidth_rad_s {
+            let n = joint_map.dof();
+            if v.len() != n {
+                return Err(FieldError::new(
+                    "runtime.observer_bandwidth_rad_s",
+                    format!(
+                        "one value for every joint, or {n} (one per arm joint from the base), \
+                         got {}",
+                        v.len()
+                    ),
+                )
+                .in_file(file));
+            }
+        }
         if let Some(stow) = &raw.runtime.stow_rad {
             let n = joint_map.dof();
             if stow.len() != n || stow.iter().any(|v| !v.is_finite()) {

@@ -356,6 +356,13 @@ pub struct ForceConfig {
     pub residual: ResidualConfig,
     /// μ of the damped pseudo-inverse of Jᵀ, N·m/N (m).
     pub pinv_damping: f64,
+    /// Width of the smooth sign through which the observer takes the model's Coulomb friction,
+    /// rad/s (never below the model's own smoothing velocity). It must be well above the
+    /// measured velocity's noise: an arm at rest whose velocity reads a few mrad/s of noise
+    /// would otherwise see its modelled Coulomb term flip by up to ±f_c (6-7 N·m on a Bravo 7,
+    /// tens of newtons at the tool) from one cycle to the next, and the observer take it for a
+    /// contact.
+    pub friction_velocity_rad_s: f64,
 }
 
 impl Default for ForceConfig {
@@ -374,6 +381,7 @@ impl ForceConfig {
             observer: ObserverGains::default(),
             residual: ResidualConfig::default(),
             pinv_damping: 0.01,
+            friction_velocity_rad_s: 0.05,
         }
     }
     /// The same as [`ForceConfig::sensorless`]: `source` first, the observer if a sensor is
@@ -406,10 +414,27 @@ pub struct ForceEstimator {
     residual: TorqueResidual,
     mass_prev: JointMatrix,
     have_prev: bool,
+    /// The model's viscous and Coulomb friction, and the observer's smoothing width per joint.
+    fv: [f64; MAX_DOF],
+    fc: [f64; MAX_DOF],
+    vs: [f64; MAX_DOF],
 }
 
 impl ForceEstimator {
     pub fn new(model: &Model, cfg: ForceConfig) -> Self {
+        let mut fv = [0.0; MAX_DOF];
+        let mut fc = [0.0; MAX_DOF];
+        let mut vs = [1.0; MAX_DOF];
+        let wide = if cfg.friction_velocity_rad_s.is_finite() {
+            cfg.friction_velocity_rad_s
+        } else {
+            0.0
+        };
+        for (i, j) in model.params().joints.iter().enumerate().take(MAX_DOF) {
+            fv[i] = j.friction_viscous;
+            fc[i] = j.friction_coulomb;
+            vs[i] = j.friction_smoothing_velocity.max(wide).max(1e-6);
+        }
         Self {
             n: model.dof(),
             cfg,
@@ -417,6 +442,9 @@ impl ForceEstimator {
             residual: TorqueResidual::new(model, cfg.residual),
             mass_prev: JointMatrix::zeros(),
             have_prev: false,
+            fv,
+            fc,
+            vs,
         }
     }
     pub fn config(&self) -> &ForceConfig {
@@ -464,8 +492,16 @@ impl ForceEstimator {
             }
             self.mass_prev = *t.mass;
             self.have_prev = true;
+            // the bias with the friction through the observer's wider smooth sign
+            let mut h = [0.0; MAX_DOF];
+            let n = n.min(t.bias_no_friction.len());
+            for i in 0..n {
+                h[i] = t.bias_no_friction[i]
+                    + self.fv[i] * qd[i]
+                    + self.fc[i] * (qd[i] / self.vs[i]).tanh();
+            }
             self.observer
-                .update_with_terms(t.mass, &mdq[..n], t.bias, qd, tau_measured, dt_s);
+                .update_with_terms(t.mass, &mdq[..n], &h[..n], qd, tau_measured, dt_s);
         }
         if self.cfg.uses(ForceSource::Residual) {
             self.residual

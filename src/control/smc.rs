@@ -14,7 +14,12 @@
 //!   reference along d only: `x_c = x_d + x_F d`, `x_F = k_P e_F + ∫ k_I e_F`. There is no
 //!   selection matrix: along d the integral of the force error dominates (it keeps moving x_c
 //!   until the force is right), across d the position loop holds x_d. Anti-windup: the integral
-//!   is clamped, and bled with a time constant while out of contact or without a force target.
+//!   is clamped; out of contact it only creeps (at the search speed at most, so that it has not
+//!   run the reference far past the surface by the time the tool touches it), and without a
+//!   force target it bleds away with a time constant. Each metre of x_F is k_c newtons through
+//!   a contact of stiffness k_c, so the gains are held to `k_I k_c T ≤ 0.25`,
+//!   `k_P k_c T ≤ 0.0125` for the period T and a design stiffness (5 kN/m: the seed's wall; a
+//!   stiffer surface still converges, slower and with more overshoot).
 //!   The estimated normal force, up to F_d, is also compensated in the equivalent control, so
 //!   the motion loop does not fight the contact it is asked to make. While there is no force
 //!   target the estimate's offset is tared (tracked slowly), and frozen when one arrives.
@@ -114,8 +119,14 @@ pub struct SmcGains {
     pub force_kp_m_per_n: f64,
     pub force_ki_m_per_ns: f64,
     pub force_offset_limit_m: f64,
-    /// Time constant of the integral's bleed out of contact, s.
+    /// Time constant of the integral's bleed without a force target, s.
     pub force_bleed_s: f64,
+    /// Out of contact with a force target the integral moves the reference at most this
+    /// fast, m/s (the speed at which the tool looks for the surface past its target).
+    pub force_search_speed_m_s: f64,
+    /// The contact stiffness the force loop is designed for, N/m: its gains are kept to
+    /// `k_i k_c T ≤ 0.25` and `k_p k_c T ≤ 0.0125` for the loop period T.
+    pub contact_stiffness_n_per_m: f64,
     /// A push above this is contact, N.
     pub contact_threshold_n: f64,
     /// Share of the estimated normal contact force cancelled in the equivalent control, 0..1.
@@ -152,10 +163,12 @@ impl Default for SmcGains {
             adapt_limit: [5.0, 5.0, 5.0, 20.0, 20.0, 20.0],
             posture_kp: 25.0,
             posture_kd: 10.0,
-            force_kp_m_per_n: 1e-4,
-            force_ki_m_per_ns: 1e-3,
+            force_kp_m_per_n: 5e-4,
+            force_ki_m_per_ns: 1e-2,
             force_offset_limit_m: 0.05,
             force_bleed_s: 0.5,
+            force_search_speed_m_s: 0.01,
+            contact_stiffness_n_per_m: 5000.0,
             contact_threshold_n: 1.0,
             contact_compensation: 1.0,
             dls_damping_max: 0.05,
@@ -172,7 +185,8 @@ impl Default for SmcGains {
 impl SmcGains {
     /// The defaults kept inside what a sampled loop of period `period_s` carries:
     /// `(K_s/Φ) T ≤ 0.3`, `λ T ≤ 0.15`, `Γ ≤ (K_s/Φ)²/4` (the adaptive loop critically damped
-    /// at most), and the posture loop's `ω T ≤ 0.1`. The model sets the Jacobian's characteristic
+    /// at most), the posture loop's `ω T ≤ 0.1`, and the force loop's `k_i k_c T ≤ 0.25`,
+    /// `k_p k_c T ≤ 0.0125` (k_c the design contact stiffness). The model sets the Jacobian's characteristic
     /// length to half the arm's reach (its summed link offsets).
     pub fn for_model(model: &Model, period_s: f64) -> Self {
         let t = if period_s.is_finite() && period_s > 0.0 {
@@ -212,6 +226,16 @@ impl SmcGains {
                 self.adapt_rate[i] = self.adapt_rate[i].min(0.25 * kphi * kphi);
             }
         }
+        // the force loop closes through the contact: each metre of reference offset is k_c
+        // newtons, so its gains scale down with the period (a 44 Hz serial bus takes about a
+        // fifth of the 200 Hz gains)
+        let kc = if self.contact_stiffness_n_per_m.is_finite() {
+            self.contact_stiffness_n_per_m.max(1.0)
+        } else {
+            5000.0
+        };
+        self.force_ki_m_per_ns = self.force_ki_m_per_ns.min(0.25 / (kc * t));
+        self.force_kp_m_per_n = self.force_kp_m_per_n.min(0.0125 / (kc * t));
         let w_max = 0.1 / t;
         if self.posture_kp > w_max * w_max {
             self.posture_kp = w_max * w_max;
@@ -708,11 +732,18 @@ impl Controller for Smc {
                 push = -f_env.dot(&d);
                 in_contact = push > g.contact_threshold_n;
                 let e_f = fs.force_n - push;
-                self.force_integral_m =
-                    (self.force_integral_m + g.force_ki_m_per_ns * e_f * dt).clamp(-lim, lim);
-                if !in_contact {
-                    self.force_integral_m *= bleed;
-                }
+                // in contact the integral acts at its gain; out of it (still looking for the
+                // surface, or contact lost) it only creeps, at the search speed at most: an
+                // integral that ran at its contact gain through the approach would have driven
+                // the reference far past the surface by the time the tool touched it
+                let rate = g.force_ki_m_per_ns * e_f;
+                let rate = if in_contact {
+                    rate
+                } else {
+                    let v = g.force_search_speed_m_s.abs();
+                    rate.clamp(-v, v)
+                };
+                self.force_integral_m = (self.force_integral_m + rate * dt).clamp(-lim, lim);
                 // the estimated push, up to the target, fed forward (it cancels that much of
                 // the contact; capped so the feedback can never push harder than asked)
                 comp = d

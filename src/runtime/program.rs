@@ -562,11 +562,22 @@ fn cycle_thread(
             }
         };
         let use_sensor = source == ForceSource::Sensor;
+        let mut force = ForceConfig::with_source(source);
+        if let Some(v) = cfg.runtime.friction_velocity_rad_s {
+            force.friction_velocity_rad_s = v;
+        }
+        if let Some(bw) = &cfg.runtime.observer_bandwidth_rad_s {
+            for k in 0..n {
+                if let Some(b) = bw.get(k, n) {
+                    force.observer.bandwidth_rad_s[k] = b;
+                }
+            }
+        }
         let inputs = LawInputs {
             params: params.clone(),
             period_s,
             limits,
-            force: ForceConfig::with_source(source),
+            force,
         };
         log::info!(
             "contact force: {}",

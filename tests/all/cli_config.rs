@@ -128,6 +128,53 @@ fn bad_configs_name_file_and_field() {
     ] {
         assert!(err.contains(w), "torque: {w:?} not in {err}");
     }
+    // the estimator's settings: a per-joint list must have one value per arm joint, and the
+    // friction velocity must be positive; each refusal names its field
+    for (name, line, field, value) in [
+        (
+            "bw-list",
+            "observer_bandwidth_rad_s = [25.0, 25.0]",
+            "runtime.observer_bandwidth_rad_s",
+            "got 2",
+        ),
+        (
+            "bw-neg",
+            "observer_bandwidth_rad_s = -3.0",
+            "runtime.observer_bandwidth_rad_s",
+            "-3",
+        ),
+        (
+            "fric-v",
+            "friction_velocity_rad_s = 0.0",
+            "runtime.friction_velocity_rad_s",
+            "got 0",
+        ),
+    ] {
+        let cfg = write_case(&dir, name, ("name = \"alpha5\"", "name = \"alpha5\""), all);
+        let text = std::fs::read_to_string(&cfg).unwrap() + &format!("[runtime]\n{line}\n");
+        std::fs::write(&cfg, text).unwrap();
+        let (code, _out, err) = mavarm(&["check-config", "--config", &cfg]);
+        assert_eq!(code, 2, "{name}: exit code; stderr {err}");
+        assert!(err.contains(field), "{name}: {field} not in {err}");
+        assert!(err.contains(value), "{name}: {value} not in {err}");
+    }
+    // and good ones pass: one value, or one per joint (the Alpha 5 has four)
+    for (name, line) in [
+        (
+            "bw-one",
+            "observer_bandwidth_rad_s = 40.0\nfriction_velocity_rad_s = 0.08",
+        ),
+        (
+            "bw-four",
+            "observer_bandwidth_rad_s = [20.0, 25.0, 30.0, 35.0]",
+        ),
+    ] {
+        let cfg = write_case(&dir, name, ("name = \"alpha5\"", "name = \"alpha5\""), all);
+        let text = std::fs::read_to_string(&cfg).unwrap() + &format!("[runtime]\n{line}\n");
+        std::fs::write(&cfg, text).unwrap();
+        let (code, _out, err) = mavarm(&["check-config", "--config", &cfg]);
+        assert_eq!(code, 0, "{name}: {err}");
+    }
     // a reordered but consistent bus is accepted, and the printed map puts each joint in place
     let cfg = write_case(
         &dir,

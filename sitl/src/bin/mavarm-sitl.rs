@@ -154,6 +154,12 @@ enum Command {
         /// time) instead of the real-time system.
         #[arg(long, conflicts_with = "reverse_bus")]
         offline: bool,
+        /// Give the simulated arm exactly the friction of the controller's model (no draw, no
+        /// breakaway above the Coulomb level); every other mismatch stays as the scenario and
+        /// seed draw it. Compared with a normal run, it tells how much of an error friction
+        /// mismatch explains.
+        #[arg(long)]
+        friction_as_model: bool,
     },
 }
 
@@ -272,8 +278,10 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             transport,
             compare,
             offline,
+            friction_as_model,
         } => {
-            let (scn, arm_file) = load(&scenario, arm, protocol)?;
+            let (mut scn, arm_file) = load(&scenario, arm, protocol)?;
+            scn.mismatch.friction_as_model |= friction_as_model;
             let udp = match transport {
                 Some(t) => matches!(t, TransportArg::Udp),
                 None => {

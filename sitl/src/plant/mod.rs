@@ -94,6 +94,10 @@ pub struct PlantConfig {
     pub jaw: Option<JawSpec>,
     /// Physical terms; `terms.friction` switches the plant's joint friction (with stiction).
     pub terms: Terms,
+    /// The joints' friction is the model's smooth one (viscous plus Coulomb through the model's
+    /// smooth sign, as the controller's model computes it) instead of stick/slip with
+    /// breakaway: the plant whose friction the controller knows exactly.
+    pub smooth_friction: bool,
     pub physics_rate_hz: f64,
     /// Rate of the sampled log, Hz (0 = no log).
     pub log_rate_hz: f64,
@@ -125,6 +129,7 @@ impl PlantConfig {
             actuators,
             jaw: None,
             terms: Terms::all(),
+            smooth_friction: false,
             physics_rate_hz: 2000.0,
             log_rate_hz: 100.0,
             log_capacity: 0,

@@ -55,6 +55,11 @@ fn sign(x: f64) -> f64 {
 }
 
 impl Plant {
+    /// The joints' friction is the stick/slip model (not the model's smooth one, nor off).
+    fn stick_slip(&self) -> bool {
+        self.cfg.terms.friction && !self.cfg.smooth_friction
+    }
+
     fn has_friction(&self, k: usize) -> bool {
         self.cfg.params.joints[k].friction_coulomb > 0.0
             || self.cfg.actuators[k].friction_static_nm > 0.0
@@ -343,8 +348,9 @@ impl Plant {
     ) -> Result<[f64; MAX_DOF], PlantError> {
         let n = self.n;
         let (q, qd) = (&s.q, &s.qd);
+        // the stick/slip friction is solved below; the smooth one is the model's own term
         let terms = Terms {
-            friction: false,
+            friction: self.cfg.terms.friction && self.cfg.smooth_friction,
             ..self.cfg.terms
         };
         let mut h = [0.0; MAX_DOF];
@@ -368,7 +374,7 @@ impl Plant {
     /// Semi-implicit Euler on the joints; a slipping joint whose velocity would reverse sticks.
     fn integrate(&mut self, qdd: &[f64; MAX_DOF], t: f64) -> Result<(), PlantError> {
         let dt = self.dt;
-        let friction_on = self.cfg.terms.friction;
+        let friction_on = self.stick_slip();
         for k in 0..self.n {
             if self.stuck[k] || self.stalled(k) {
                 self.qd[k] = 0.0;
@@ -466,7 +472,7 @@ impl Plant {
         _t: f64,
     ) -> Result<[f64; MAX_DOF], PlantError> {
         let n = self.n;
-        let friction_on = self.cfg.terms.friction;
+        let friction_on = self.stick_slip();
         let mut fric = [0.0; MAX_DOF];
         let mut locked = [false; MAX_DOF];
         for k in 0..n {

@@ -52,7 +52,9 @@ impl Mismatch {
                     b.cob_m[k] += self.cob_offset_m.draw(&mut rng);
                 }
             }
+            // drawn either way, so the other draws stay the same for a seed
             let f = self.friction_scale.draw(&mut rng);
+            let f = if self.friction_as_model { 1.0 } else { f };
             j.friction_viscous *= f;
             j.friction_coulomb *= f;
             friction_draws.push(f);
@@ -72,8 +74,11 @@ impl Mismatch {
                 // the nominal breakaway torque (the arm's identified figure, or 1.3 x its
                 // Coulomb level) under the joint's friction draw, and at least the scenario's
                 // ratio times the true Coulomb level
-                friction_static_nm: (a.friction_static_nm * f)
-                    .max(j.friction_coulomb * self.static_friction_ratio),
+                friction_static_nm: if self.friction_as_model {
+                    j.friction_coulomb
+                } else {
+                    (a.friction_static_nm * f).max(j.friction_coulomb * self.static_friction_ratio)
+                },
                 ..a.clone()
             })
             .collect();
@@ -230,6 +235,7 @@ impl Scenario {
         }
         let mut cfg = PlantConfig::new(true_params, true_actuators);
         cfg.jaw = jaw;
+        cfg.smooth_friction = self.mismatch.friction_as_model;
         cfg.physics_rate_hz = self.physics_rate_hz;
         cfg.log_rate_hz = self.log_rate_hz;
         cfg.log_capacity = (self.total_duration_s() * self.log_rate_hz).ceil() as usize + 2;

@@ -82,6 +82,11 @@ pub struct Mismatch {
     pub torque_constant_scale: Draw,
     /// Static / Coulomb friction of the true joints.
     pub static_friction_ratio: f64,
+    /// The true joints' friction is the controller's model: viscous and Coulomb as the arm
+    /// file says, through the model's smooth sign, with no stick/slip and no breakaway (the
+    /// draws of the other terms are unchanged). The run that tells how much of an error
+    /// friction mismatch explains.
+    pub friction_as_model: bool,
 }
 
 impl Default for Mismatch {
@@ -96,6 +101,7 @@ impl Default for Mismatch {
             friction_scale: one(),
             torque_constant_scale: one(),
             static_friction_ratio: 1.3,
+            friction_as_model: false,
         }
     }
 }

@@ -118,6 +118,18 @@ fn demo_runs_the_contact_scenario_through_the_real_protocols() {
         })
         .count();
     assert!(svgs >= 3, "plots written: {svgs}");
+    // the time series behind the report: one row per logged sample, every row as wide as the
+    // header, the phase named, times increasing
+    let csv = std::fs::read_to_string(dir.join("samples.csv")).expect("samples.csv written");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    assert_eq!(header[..2], ["t_s", "phase"]);
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.len() > 300, "{} rows over 6 s at 100 Hz", rows.len());
+    assert!(rows.iter().all(|r| r.len() == header.len()));
+    assert_eq!(rows[0][1], "approach");
+    let t: Vec<f64> = rows.iter().map(|r| r[0].parse().expect("time")).collect();
+    assert!(t.windows(2).all(|w| w[1] > w[0]), "times increase");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -300,3 +300,40 @@ fn phase_tracker_gives_the_tool_target_and_the_force_along_the_wall_normal() {
     let t = tr.update(&s, 15.0, &t_wb).unwrap();
     assert!(t.force.is_none() && t.tool.is_some());
 }
+
+#[test]
+fn friction_as_model_gives_the_true_arm_the_models_friction_and_keeps_the_other_draws() {
+    let nominal = bravo_params();
+    let acts = bravo_actuators();
+    let drawn = Mismatch {
+        mass_scale: Draw::Range([0.8, 1.2]),
+        friction_scale: Draw::Range([0.8, 1.2]),
+        torque_constant_scale: Draw::Range([0.9, 1.1]),
+        ..Mismatch::default()
+    };
+    let exact = Mismatch {
+        friction_as_model: true,
+        ..drawn.clone()
+    };
+    let (p_drawn, a_drawn) = drawn.apply(&nominal, &acts, 3);
+    let (p_exact, a_exact) = exact.apply(&nominal, &acts, 3);
+    for k in 0..6 {
+        let (n, d, e) = (&nominal.joints[k], &p_drawn.joints[k], &p_exact.joints[k]);
+        // the drawn run's friction differs from the model's, the exact one's is the model's
+        assert_ne!(d.friction_coulomb, n.friction_coulomb, "joint {k}");
+        assert_eq!(e.friction_coulomb, n.friction_coulomb, "joint {k}");
+        assert_eq!(e.friction_viscous, n.friction_viscous, "joint {k}");
+        // no breakaway above the Coulomb level (the drawn arm has the identified 10 N·m)
+        assert_eq!(
+            a_exact[k].friction_static_nm, n.friction_coulomb,
+            "joint {k}"
+        );
+        assert!(a_drawn[k].friction_static_nm > 1.3 * d.friction_coulomb * 0.99);
+        // the other draws are the same for the seed
+        assert_eq!(e.bodies[0].mass_kg, d.bodies[0].mass_kg, "joint {k}");
+        assert_eq!(
+            a_exact[k].torque_per_amp_nm_per_a, a_drawn[k].torque_per_amp_nm_per_a,
+            "joint {k}"
+        );
+    }
+}

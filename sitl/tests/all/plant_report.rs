@@ -144,7 +144,14 @@ fn json_has_the_schema_with_nulls_and_files_are_written() {
     assert!(!j.contains("NaN"));
     let dir = std::env::temp_dir().join(format!("mavarm-report-test-{}", std::process::id()));
     let files = write(&dir, &r, &phases(), &log()).unwrap();
-    assert_eq!(files.len(), 6);
+    // report.json, samples.csv and the plots
+    assert_eq!(files.len(), 7);
+    let csv = std::fs::read_to_string(dir.join("samples.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        log().len() + 1,
+        "a header and one row per sample"
+    );
     for f in &files {
         let text = std::fs::read_to_string(f).unwrap();
         assert!(text.len() > 100, "{} is empty", f.display());
