@@ -296,7 +296,10 @@ impl Station<'_> {
             ),
         };
         let time_boot_ms = (t_s * 1e3) as u32;
-        if let (Some(f), true) = (target.force, force_update) {
+        // a law without a contact-force estimate refuses force set-points: a ground station
+        // that knows which law it selected does not send them
+        let law_has_force = matches!(self.cfg.controller, LinkKind::Smc | LinkKind::Impedance);
+        if let (Some(f), true, true) = (target.force, force_update, law_has_force) {
             // the normal in the setpoint's frame
             let n = match ft.frame {
                 ContactFrame::World => t_world_base.rotation * f.direction,

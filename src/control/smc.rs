@@ -736,20 +736,33 @@ impl Controller for Smc {
                 // surface, or contact lost) it only creeps, at the search speed at most: an
                 // integral that ran at its contact gain through the approach would have driven
                 // the reference far past the surface by the time the tool touched it
+                // the integral creeps only once the target has stopped moving into the surface
+                // (a target still on its way there is the approach, not yet the search)
                 let rate = g.force_ki_m_per_ns * e_f;
+                let v = g.force_search_speed_m_s.abs();
                 let rate = if in_contact {
                     rate
-                } else {
-                    let v = g.force_search_speed_m_s.abs();
+                } else if v_d.dot(&d) < v {
                     rate.clamp(-v, v)
+                } else {
+                    0.0
                 };
                 self.force_integral_m = (self.force_integral_m + rate * dt).clamp(-lim, lim);
+                // the proportional part grows in with the push (none before the touch, all of
+                // it from half the target on): ahead of the contact it would only have moved
+                // the reference k_P F_d past the target, and the tool would touch that much
+                // sooner and faster
+                let share = if fs.force_n > 0.0 {
+                    (push / (0.5 * fs.force_n)).clamp(0.0, 1.0)
+                } else {
+                    1.0
+                };
                 // the estimated push, up to the target, fed forward (it cancels that much of
                 // the contact; capped so the feedback can never push harder than asked)
                 comp = d
                     * (g.contact_compensation.clamp(0.0, 1.0)
                         * push.clamp(0.0, fs.force_n.max(0.0)));
-                (g.force_kp_m_per_n * e_f + self.force_integral_m).clamp(-lim, lim)
+                (share * g.force_kp_m_per_n * e_f + self.force_integral_m).clamp(-lim, lim)
             }
             _ => {
                 self.force_integral_m *= bleed;
