@@ -295,7 +295,7 @@ impl BplEmulator {
             tokio::select! {
                 biased;
                 _ = &mut stop => break Ok(()),
-                _ = wait_until(wake, precise) => {
+                _ = wait_until_fine(wake, precise) => {
                     if let Err(e) = self.run_due(&mut Sink::Udp(sock, peer)).await {
                         break Err(e);
                     }
@@ -829,6 +829,25 @@ async fn wait_until(t: Instant, precise: bool) {
     }
     while Instant::now() < t {
         tokio::task::yield_now().await;
+    }
+}
+
+/// Sleep until `t` to within a fraction of a millisecond without spinning: tokio's timer
+/// (whole milliseconds, rounded up) for all but the last millisecond, then the OS's sleep
+/// (nanosleep) on the blocking pool. Over UDP the arm's 2.5 ms turnaround would otherwise
+/// come out at 3-4 ms, later than a real arm answers, and replies would miss a 200 Hz
+/// cycle's read. With `precise`, [`wait_until`]'s yielding instead.
+async fn wait_until_fine(t: Instant, precise: bool) {
+    const TICK: Duration = Duration::from_millis(1);
+    if precise {
+        return wait_until(t, true).await;
+    }
+    if t > Instant::now() + TICK {
+        tokio::time::sleep_until(t - TICK).await;
+    }
+    let rest = t.saturating_duration_since(Instant::now());
+    if !rest.is_zero() {
+        let _ = tokio::task::spawn_blocking(move || std::thread::sleep(rest)).await;
     }
 }
 

@@ -77,6 +77,10 @@ fn default_lost_after_s() -> f64 {
 fn default_one() -> f64 {
     1.0
 }
+fn default_reply_wait_s() -> f64 {
+    0.003
+}
+
 fn default_read_timeout_s() -> f64 {
     0.01
 }
@@ -214,6 +218,12 @@ pub struct BusConfig {
     /// Bound on every reply wait, s.
     #[serde(default = "default_read_timeout_s")]
     pub read_timeout_s: f64,
+    /// BPL over UDP: a cycle's read waits for the replies still missing until this long after
+    /// the request went out (the arm answers a datagram in about 2.5 ms), s; what arrives
+    /// later marks its joint stale. It only waits when the cycle began early (jitter), as the
+    /// request left a period before; 0 never waits. At most 0.02.
+    #[serde(default = "default_reply_wait_s")]
+    pub reply_wait_s: f64,
     /// Longest pause between reopen attempts after a disconnect, s.
     #[serde(default = "default_backoff_max_s")]
     pub reconnect_backoff_max_s: f64,
@@ -262,6 +272,7 @@ impl BusConfig {
             force_torque_origin_tool_m: default_ft_origin_tool_m(),
             half_duplex: false,
             read_timeout_s: default_read_timeout_s(),
+            reply_wait_s: default_reply_wait_s(),
             reconnect_backoff_max_s: default_backoff_max_s(),
             stream_rate_hz: 0.0,
             reply_spin_s: 0.0,
@@ -405,6 +416,12 @@ impl BusConfig {
                 format!("must be > 0, got {}", self.read_timeout_s),
             ));
         }
+        if !(self.reply_wait_s >= 0.0 && self.reply_wait_s <= 0.02) {
+            return Err(FieldError::new(
+                "bus.reply_wait_s",
+                format!("must be in [0, 0.02], got {}", self.reply_wait_s),
+            ));
+        }
         if !(self.reconnect_backoff_max_s >= 0.0 && self.reconnect_backoff_max_s.is_finite()) {
             return Err(FieldError::new(
                 "bus.reconnect_backoff_max_s",
@@ -525,8 +542,9 @@ mod tests {
             .joint(BusJoint::new("D", 4));
         assert_eq!(good.validate(), Ok(()));
         type Edit = fn(&mut BusConfig);
-        let cases: [(&str, Edit); 8] = [
+        let cases: [(&str, Edit); 9] = [
             ("bus.joints", |c| c.joints.clear()),
+            ("bus.reply_wait_s", |c| c.reply_wait_s = 0.5),
             ("bus.baud", |c| c.baud = 0),
             ("bus.read_timeout_s", |c| c.read_timeout_s = 0.0),
             ("bus.stream_rate_hz", |c| c.stream_rate_hz = 300.0),

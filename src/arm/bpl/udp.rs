@@ -9,8 +9,9 @@
 //! packet followed by one REQUEST to the broadcast id for POSITION, VELOCITY and CURRENT (and
 //! a REQUEST of FORCE_TORQUE from 0x0D with `bus.force_torque`). The cycle is the
 //! controller's: [`ArmBus::read_state`] takes the replies that have arrived since the last
-//! read, without waiting for the rest; a joint not refreshed is stale, with the stamp of its
-//! last reply. Only a read with no request in flight (nothing was written since the last
+//! read, waiting for the rest only until `reply_wait_s` after the request went out (which has
+//! passed already unless the cycle began early); a joint not refreshed is stale, with the
+//! stamp of its last reply. Only a read with no request in flight (nothing was written since the last
 //! read) asks itself and waits, at most `read_timeout_s`.
 //!
 //! The watchdog: while the arm is enabled, when no joint has been refreshed for `watchdog_s`
@@ -576,6 +577,13 @@ impl ArmBus for BplUdpBus {
                     self.rtt
                         .push(t.saturating_duration_since(sent).as_secs_f64());
                 }
+            }
+        } else if let Some(sent) = self.in_flight.filter(|_| !self.all_fresh()) {
+            // replies still missing: wait for them up to reply_wait_s after the request
+            // (nothing when that is already past: the usual case, a period after the write)
+            let until = sent + Duration::from_secs_f64(self.cfg.reply_wait_s);
+            if until > Instant::now() {
+                self.recv_until(until, Self::all_fresh).await?;
             }
         }
         self.in_flight = None;
