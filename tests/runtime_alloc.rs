@@ -95,6 +95,7 @@ fn ten_thousand_cycles_allocate_nothing() {
             safe_mode: ArmMode::Hold,
             supervisor: Default::default(),
             t_body_base: to_model::mount_pose(&arm),
+            limiter: Default::default(),
         },
     );
     let mut bus = FakeBus {
@@ -174,8 +175,11 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
             safe_mode: ArmMode::Hold,
             supervisor: Default::default(),
             t_body_base: to_model::mount_pose(&arm),
+            limiter: Default::default(),
         },
-    );
+    )
+    // the limiter's contact-force and tool-speed limits take the Jacobian every cycle
+    .with_model(Model::new(&params).unwrap());
     let mut exec = Executive::new(
         model,
         ExecConfig {
@@ -301,4 +305,79 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
     assert_eq!(exec.state(), mavarm::link::telemetry::ArmState::Active);
     assert!(reports > 10, "progress was reported ({reports})");
     assert!(bus.writes > 20_000);
+}
+
+/// The limiter is in the cycle, between the law and the write: a joint inside the soft margin
+/// of its position limit is not pushed further toward it, and the clamp is counted.
+#[test]
+fn the_cycle_limits_the_laws_torques_before_writing_them() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let arm_path = root.join("config/arms/bravo7.toml");
+    let arm = ArmFile::load(&arm_path).unwrap();
+    let mut bus_cfg = BusConfig::new(Protocol::Bpl, "/dev/null", 115200);
+    for j in &arm.joint {
+        bus_cfg = bus_cfg.joint(BusJoint::new(&j.name, j.device_id));
+    }
+    let map = JointMap::resolve(&arm, &bus_cfg, &arm_path).unwrap();
+    let params = to_model::model_params(&arm, 1025.0).unwrap();
+    let model = Model::new(&params).unwrap();
+    // joint F (model 1) 0.01 rad inside its 3.2 rad limit, asked to go past it
+    let q0 = [std::f64::consts::PI, 3.19, 1.0, 0.0, 2.6, 0.0];
+    let limits = map.model_limits();
+    assert_eq!(limits[1].max_position, 3.2);
+    let gains =
+        JointPdGains::for_period(&model, &mut model.workspace(), &q0, &limits[..6], 0.005).unwrap();
+    let law = JointPd::new(&params, gains).unwrap();
+    let mut cycle = Cycle::new(
+        map,
+        law,
+        CycleConfig {
+            safe_mode: ArmMode::Hold,
+            supervisor: Default::default(),
+            t_body_base: to_model::mount_pose(&arm),
+            limiter: Default::default(),
+        },
+    )
+    .with_model(Model::new(&params).unwrap());
+    let mut bus = FakeBus {
+        state: ArmState {
+            n: 6,
+            ..ArmState::default()
+        },
+        writes: 0,
+    };
+    for (i, q) in q0.iter().enumerate() {
+        bus.state.joints[i] = JointState {
+            position: *q,
+            stale: false,
+            ..JointState::default()
+        };
+    }
+    let mut target = JointVec::from_slice(&q0).unwrap();
+    target[1] = 3.25;
+    let s = ready(cycle.step(&mut bus, 0.0, &Command::hold(target)));
+    assert!(s.controlled, "{s:?}");
+    let asked = cycle.torque_nm()[1];
+    let given = cycle.limited_torque_nm()[1];
+    // the law pushes toward the limit; at 0.01 of the 0.05 rad margin a fifth of it is left
+    // (then the 40 N·m effort limit)
+    assert!(asked > 1.0, "the law pushes F toward its limit: {asked}");
+    assert!(
+        (given - (0.2 * asked).min(40.0)).abs() < 1e-9,
+        "asked {asked}, given {given}"
+    );
+    assert!(
+        cycle.stats().limiter.position >= 1,
+        "{:?}",
+        cycle.stats().limiter
+    );
+    // and what was written is the limited torque as current
+    let JointCommand::Current(i) = cycle.bus_commands()[1] else {
+        panic!("{:?}", cycle.bus_commands()[1]);
+    };
+    let tr = &cycle.map().model_joint(1).transmission;
+    assert!(
+        (tr.torque_from_current(i) - given).abs() < 1e-6,
+        "{i} A for {given} N·m"
+    );
 }

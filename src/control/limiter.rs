@@ -42,7 +42,7 @@ pub struct LimiterConfig {
 impl Default for LimiterConfig {
     fn default() -> Self {
         Self {
-            position_margin: 0.1,
+            position_margin: 0.05,
             position_damping: 5.0,
             velocity_soft_fraction: 0.9,
             velocity_damping: 20.0,
@@ -264,9 +264,9 @@ mod tests {
         l.apply(&input, &mut t, &mut s);
         assert_eq!(&t[..], &[10.0, -10.0]);
         assert_eq!(s.effort, 2);
-        // position: at 0.95 of the way to +1 with a margin of 0.1, the push is halved; away
+        // position: 0.025 from the limit at +1 with a margin of 0.05, the push is halved; away
         // from the limit it is untouched
-        let q = JointVec::from_slice(&[0.95, 0.95]).unwrap();
+        let q = JointVec::from_slice(&[0.975, 0.975]).unwrap();
         let mut t = JointVec::from_slice(&[4.0, -4.0]).unwrap();
         let input = LimiterInput { q: &q, ..input };
         l.apply(&input, &mut t, &mut s);

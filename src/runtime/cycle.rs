@@ -10,10 +10,13 @@ use nalgebra::{Isometry3, Vector3};
 
 use crate::arm::{ArmBus, BusError, Wrench};
 use crate::config::{JointMap, SupervisorConfig};
-use crate::control::{ControlInput, ControlOutput, Controller, Setpoint, ToolWrench};
+use crate::control::{
+    ControlInput, ControlOutput, Controller, Limiter, LimiterConfig, LimiterInput, LimiterStats,
+    Setpoint, ToolWrench,
+};
 use crate::joints::{ArmMode, ArmState, JointCommand, JointVec, MAX_JOINTS};
 use crate::link::vehicle::VehicleMotion;
-use crate::model::BaseMotion;
+use crate::model::{BaseMotion, Jacobian, Model, Workspace};
 
 use super::clock::{sleep_until_fine, Clock, Pacer};
 use super::supervisor::{Fault, Supervisor, Verdict};
@@ -28,6 +31,9 @@ pub struct CycleConfig {
     pub supervisor: SupervisorConfig,
     /// The arm's mount: its base frame in the vehicle's FRD body frame.
     pub t_body_base: Isometry3<f64>,
+    /// The limiter every law's torques pass through before the joint map turns them into
+    /// commands (see [`crate::control::limiter`]).
+    pub limiter: LimiterConfig,
 }
 
 /// Counters of the cycle since it started.
@@ -45,8 +51,10 @@ pub struct CycleStats {
     pub controlled_cycles: u64,
     /// Deadlines skipped after an overrun.
     pub deadline_misses: u64,
-    /// Joint commands the limiter clamped.
+    /// Joint commands the joint map clamped to their effort or current limit.
     pub clamped_commands: u64,
+    /// What the limiter did, clamp by clamp.
+    pub limiter: LimiterStats,
 }
 
 /// One cycle's command: the setpoint, the jaws, the latest vehicle motion, and the wrist
@@ -123,6 +131,19 @@ pub struct Cycle<C: Controller> {
     written_at: Option<std::time::Instant>,
     stats: CycleStats,
     timing: CycleTiming,
+    limiter: Limiter,
+    /// The torques after the limiter, model order.
+    limited: JointVec,
+    /// The arm's kinematics for the limiter's contact-force and tool-speed limits (without
+    /// them, only the per-joint limits act).
+    kinematics: Option<Box<Kinematics>>,
+}
+
+/// The model, its workspace and the tool Jacobian the limiter reads.
+struct Kinematics {
+    model: Model,
+    ws: Workspace,
+    jac: Jacobian,
 }
 
 impl<C: Controller> Cycle<C> {
@@ -130,7 +151,11 @@ impl<C: Controller> Cycle<C> {
     /// [`Command`] with `active: false` puts it in standby.
     pub fn new(map: JointMap, controller: C, cfg: CycleConfig) -> Self {
         let n = map.dof();
+        let limits = map.model_limits();
         Self {
+            limiter: Limiter::new(&limits[..n], cfg.limiter),
+            limited: JointVec::zeros(n),
+            kinematics: None,
             supervisor: Supervisor::from_config(&cfg.supervisor),
             controller,
             cfg,
@@ -157,6 +182,18 @@ impl<C: Controller> Cycle<C> {
             timing: CycleTiming::default(),
             map,
         }
+    }
+
+    /// The same cycle with the arm's model (the controller's nominal one), so that the
+    /// limiter also holds the contact force and the tool speed.
+    pub fn with_model(mut self, model: Model) -> Self {
+        let ws = model.workspace();
+        self.kinematics = Some(Box::new(Kinematics {
+            model,
+            ws,
+            jac: Jacobian::zeros(),
+        }));
+        self
     }
 
     /// The same cycle with its arm in standby (the caller put it in its safe mode): it is
@@ -196,6 +233,10 @@ impl<C: Controller> Cycle<C> {
     /// The last torques the law asked for (before the limiter), model order.
     pub fn torque_nm(&self) -> &JointVec {
         &self.out.torque_nm
+    }
+    /// The last torques after the limiter (what was commanded), model order.
+    pub fn limited_torque_nm(&self) -> &JointVec {
+        &self.limited
     }
     /// The law's last output (torques before the limiter, its force estimate and source).
     pub fn output(&self) -> &ControlOutput {
@@ -369,10 +410,31 @@ impl<C: Controller> Cycle<C> {
             log::warn!("cycle: the {} law failed: {e}", self.controller.name());
             return false;
         }
+        // the limiter, never bypassed: the contact force and tool speed (with the model's
+        // Jacobian), each joint's velocity, position envelope and effort
+        self.limited.clone_from(&self.out.torque_nm);
+        let jacobian = match self.kinematics.as_deref_mut() {
+            Some(k) => k
+                .model
+                .tool_jacobian(&self.q, &mut k.ws, &mut k.jac)
+                .ok()
+                .map(|_| &k.jac),
+            None => None,
+        };
+        self.limiter.apply(
+            &LimiterInput {
+                q: &self.q,
+                qd: &self.qd,
+                jacobian,
+                contact_force_n: self.out.force_estimate_n,
+            },
+            &mut self.limited,
+            &mut self.stats.limiter,
+        );
         // the joint map's command for each torque: within the effort limit, then as motor
         // current within the current limit (or, in torque mode, the torque itself)
         for k in 0..n {
-            let (c, clamped) = self.map.torque_command(k, self.out.torque_nm[k]);
+            let (c, clamped) = self.map.torque_command(k, self.limited[k]);
             if clamped.any() {
                 self.stats.clamped_commands += 1;
             }

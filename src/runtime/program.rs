@@ -18,7 +18,8 @@ use tokio::sync::watch;
 use crate::arm::{ArmBus, BusError, Driver};
 use crate::config::{to_model, Config, ForceSourceChoice, Transport};
 use crate::control::{
-    AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, Setpoint, Tuning,
+    AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, LimiterConfig, Setpoint,
+    Tuning,
 };
 use crate::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, MAX_JOINTS};
 use crate::link::intent::{ControllerKind as LinkKind, Progress, Report};
@@ -625,8 +626,15 @@ fn cycle_thread(
                     s
                 },
                 t_body_base,
+                // the last line of defence, past the executive's own back-off at FORCE_MAX_N
+                limiter: LimiterConfig {
+                    max_contact_force_n: 1.25
+                        * f64::from(params_now.get("FORCE_MAX_N")).max(1.0),
+                    ..LimiterConfig::default()
+                },
             },
         )
+        .with_model(Model::new(&params)?)
         .in_standby();
         if opts.hold_on_start {
             exec.enable_when_ready();
@@ -693,6 +701,21 @@ fn cycle_thread(
             }
         };
         let attitude_messages = operator.rt.vehicle.borrow().attitude_count;
+        let l = stats.limiter;
+        log::info!(
+            "limiter: {} clamps over {} cycles ({} contact force, {} tool speed, {} joint \
+             velocity, {} position envelope, {} effort, {} non-finite); {} commands at their \
+             current limit",
+            l.total(),
+            l.cycles,
+            l.contact_force,
+            l.tool_speed,
+            l.velocity,
+            l.position,
+            l.effort,
+            l.non_finite,
+            stats.clamped_commands
+        );
         let mut last = *operator.exec.telemetry();
         last.state = crate::link::telemetry::ArmState::Standby;
         operator.rt.telemetry.send_replace(last);

@@ -609,6 +609,7 @@ async fn udp_hold(
             safe_mode: ArmMode::Hold,
             supervisor: Default::default(),
             t_body_base: to_model::mount_pose(&arm_file),
+            limiter: Default::default(),
         },
     );
     let mut bus = open(&cfg).await;

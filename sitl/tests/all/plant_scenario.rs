@@ -69,7 +69,7 @@ fn bad_files_are_rejected_with_the_field() {
         Scenario::parse(&typo),
         Err(ScenarioError::Parse { .. })
     ));
-    let no_target = text.replace("tool_position_m = [0.62, 0.0, 0.30]", "");
+    let no_target = text.replace("tool_position_m = [0.64, 0.0, 0.30]", "");
     let e = Scenario::parse(&no_target).unwrap_err().to_string();
     assert!(e.contains("approach") && e.contains("tool target"), "{e}");
     let slow = text.replace("physics_rate_hz = 2000.0", "physics_rate_hz = 500.0");
@@ -78,7 +78,7 @@ fn bad_files_are_rejected_with_the_field() {
         .to_string()
         .contains("physics_rate_hz"));
     let far = text.replace(
-        "tool_position_m = [0.62, 0.0, 0.30]",
+        "tool_position_m = [0.64, 0.0, 0.30]",
         "tool_position_m = [2.0, 0.0, 0.30]",
     );
     let s = Scenario::parse(&far).unwrap();
