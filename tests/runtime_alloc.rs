@@ -32,6 +32,26 @@ fn ready<F: Future>(f: F) -> F::Output {
     }
 }
 
+/// The Bravo 7's arm file, its joint map (the bus in reverse order when `reverse`, so that the
+/// map's permutation is exercised) and its model parameters in sea water.
+fn bravo(reverse: bool) -> (ArmFile, JointMap, mavarm::model::ModelParams) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let arm_path = root.join("config/arms/bravo7.toml");
+    let arm = ArmFile::load(&arm_path).unwrap();
+    let mut bus_cfg = BusConfig::new(Protocol::Bpl, "/dev/null", 115200);
+    let joints: Vec<_> = if reverse {
+        arm.joint.iter().rev().collect()
+    } else {
+        arm.joint.iter().collect()
+    };
+    for j in joints {
+        bus_cfg = bus_cfg.joint(BusJoint::new(&j.name, j.device_id));
+    }
+    let map = JointMap::resolve(&arm, &bus_cfg, &arm_path).unwrap();
+    let params = to_model::model_params(&arm, 1025.0).unwrap();
+    (arm, map, params)
+}
+
 /// An arm in memory: each joint moves by the commanded current times a gain.
 struct FakeBus {
     state: ArmState,
@@ -72,16 +92,8 @@ impl ArmBus for FakeBus {
 
 #[test]
 fn ten_thousand_cycles_allocate_nothing() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let arm_path = root.join("config/arms/bravo7.toml");
-    let arm = ArmFile::load(&arm_path).unwrap();
     // the bus in reverse order, so the map's permutation is exercised too
-    let mut bus_cfg = BusConfig::new(Protocol::Bpl, "/dev/null", 115200);
-    for j in arm.joint.iter().rev() {
-        bus_cfg = bus_cfg.joint(BusJoint::new(&j.name, j.device_id));
-    }
-    let map = JointMap::resolve(&arm, &bus_cfg, &arm_path).unwrap();
-    let params = to_model::model_params(&arm, 1025.0).unwrap();
+    let (arm, map, params) = bravo(true);
     let model = Model::new(&params).unwrap();
     let q0 = [std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0];
     let limits = map.model_limits();
@@ -150,15 +162,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
     use mavarm::runtime::executive::{ExecConfig, Executive, Observed, Order};
     use nalgebra::Vector3;
 
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let arm_path = root.join("config/arms/bravo7.toml");
-    let arm = ArmFile::load(&arm_path).unwrap();
-    let mut bus_cfg = BusConfig::new(Protocol::Bpl, "/dev/null", 115200);
-    for j in &arm.joint {
-        bus_cfg = bus_cfg.joint(BusJoint::new(&j.name, j.device_id));
-    }
-    let map = JointMap::resolve(&arm, &bus_cfg, &arm_path).unwrap();
-    let params = to_model::model_params(&arm, 1025.0).unwrap();
+    let (arm, map, params) = bravo(false);
     let model = Model::new(&params).unwrap();
     let q0 = JointVec::from_slice(&[std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0]).unwrap();
     let limits = map.model_limits();
@@ -311,15 +315,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
 /// of its position limit is not pushed further toward it, and the clamp is counted.
 #[test]
 fn the_cycle_limits_the_laws_torques_before_writing_them() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let arm_path = root.join("config/arms/bravo7.toml");
-    let arm = ArmFile::load(&arm_path).unwrap();
-    let mut bus_cfg = BusConfig::new(Protocol::Bpl, "/dev/null", 115200);
-    for j in &arm.joint {
-        bus_cfg = bus_cfg.joint(BusJoint::new(&j.name, j.device_id));
-    }
-    let map = JointMap::resolve(&arm, &bus_cfg, &arm_path).unwrap();
-    let params = to_model::model_params(&arm, 1025.0).unwrap();
+    let (arm, map, params) = bravo(false);
     let model = Model::new(&params).unwrap();
     // joint F (model 1) 0.01 rad inside its 3.2 rad limit, asked to go past it
     let q0 = [std::f64::consts::PI, 3.19, 1.0, 0.0, 2.6, 0.0];
