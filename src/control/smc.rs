@@ -1186,6 +1186,69 @@ mod tests {
         assert!(worst < 0.5, "steady force {mean} N, worst error {worst} N");
     }
 
+    /// The force loop's anti-windup: with a force target and nothing to push on, the reference
+    /// offset creeps at the search speed at most (none of the proportional part, none at all
+    /// while the target itself still moves into the surface); a wall 6 mm past the target is
+    /// then found and pressed with 10 N, without the offset having run ahead of it.
+    #[test]
+    fn the_force_loop_searches_slowly_out_of_contact_and_then_presses() {
+        let nominal = bravo_like();
+        let (qt, tool) = target(&nominal, &Q0);
+        let d = Vector3::new(0.0, 0.0, -1.0);
+        let force = Some(ForceSetpoint {
+            force_n: 10.0,
+            direction: d,
+        });
+        let mut c = smc(&nominal, ForceConfig::with_source(ForceSource::Sensor));
+        let v = c.gains().force_search_speed_m_s;
+        assert!(v > 0.0);
+        // a target moving into the surface faster than the search speed: no creep
+        let mut moving = tool;
+        moving.velocity_m_s = d * (2.0 * v);
+        let sp_moving = Setpoint {
+            tool: Some(moving),
+            force,
+            ..Setpoint::hold(qt)
+        };
+        let mut plant = Plant::new(&nominal, &Q0);
+        plant.sensor = true;
+        plant.run(&mut c, DT, 10, 0.5, &mut |_| sp_moving, &mut |_| {});
+        assert_eq!(c.status().force_offset_m, 0.0, "{:?}", c.status());
+        // the target at rest, no surface within reach: the offset grows, at most v per second
+        let still = Setpoint {
+            tool: Some(tool),
+            force,
+            ..Setpoint::hold(qt)
+        };
+        plant.run(&mut c, DT, 10, 0.4, &mut |_| still, &mut |s| {
+            // nothing touched: the sensor reads no force
+            assert!(s.out.force_estimate_n.unwrap().norm() < 1e-9);
+        });
+        let x_f = c.status().force_offset_m;
+        assert!(
+            x_f > 0.0 && x_f <= v * 0.4 + 1e-9,
+            "offset {x_f} m after 0.4 s"
+        );
+        // a wall 6 mm past the target: found at the search speed, then pressed with 10 N
+        let mut c = smc(&nominal, ForceConfig::with_source(ForceSource::Sensor));
+        let mut plant = Plant::new(&nominal, &Q0);
+        plant.sensor = true;
+        plant.wall = Some(Wall {
+            point: tool.position_m + d * 0.006,
+            normal: d,
+            stiffness: 5000.0,
+        });
+        let mut f = Vec::new();
+        plant.run(&mut c, DT, 10, 3.0, &mut |_| still, &mut |s| {
+            f.push(-s.f_env.dot(&d))
+        });
+        let peak = f.iter().copied().fold(0.0, f64::max);
+        let tail = &f[f.len() - 100..];
+        let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+        assert!((mean - 10.0).abs() < 0.5, "pressing {mean} N");
+        assert!(peak < 13.0, "the touch peaked at {peak} N");
+    }
+
     #[test]
     fn smc_presses_10_n_sensorless_with_the_observer() {
         let (mean, worst, est_err) = contact_run(ForceSource::Observer, false);
