@@ -623,4 +623,82 @@ mod tests {
         }
         assert!(res.residual().iter().all(|r| (r + 2.0).abs() < 1e-3));
     }
+
+    /// An arm at rest whose measured velocity is a few mrad/s of noise (encoder quantisation):
+    /// through the model's own narrow smooth sign the Coulomb term flips with the noise and the
+    /// observer reads a contact that is not there; through the estimator's wider one it does
+    /// not.
+    #[test]
+    fn velocity_noise_at_rest_does_not_read_as_a_contact() {
+        let mut p = bravo_like();
+        for j in &mut p.joints {
+            j.friction_coulomb = 6.5;
+            j.friction_viscous = 20.0;
+            j.friction_smoothing_velocity = 0.01;
+        }
+        let model = Model::new(&p).unwrap();
+        let mut ws = model.workspace();
+        let n = model.dof();
+        let base = BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.80665));
+        let q = [0.1, 0.6, 1.2, 0.2, 0.5, 0.1];
+        let mut m = JointMatrix::zeros();
+        let mut jac = Jacobian::zeros();
+        let mut g = [0.0; 6];
+        model
+            .mass_matrix(&q, Terms::all(), &mut ws, &mut m)
+            .unwrap();
+        model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();
+        let no_friction = Terms {
+            friction: false,
+            ..Terms::all()
+        };
+        let worst = |friction_velocity: f64| {
+            let cfg = ForceConfig {
+                friction_velocity_rad_s: friction_velocity,
+                ..ForceConfig::sensorless(ForceSource::Observer)
+            };
+            let mut est = ForceEstimator::new(&model, cfg);
+            let mut ws = model.workspace();
+            let mut g = [0.0; 6];
+            let mut worst: f64 = 0.0;
+            for k in 0..2000 {
+                // the joints stand still; the motors hold gravity exactly; the velocity reads
+                // ±4 mrad/s of slow noise (a quantised position through a velocity filter
+                // wanders at a few hertz: here 2 Hz, a phase per joint)
+                let t = k as f64 * 0.005;
+                let qd: Vec<f64> = (0..n)
+                    .map(|i| 0.004 * (std::f64::consts::TAU * 2.0 * t + i as f64).sin())
+                    .collect();
+                let mut h = [0.0; 6];
+                let mut h_nf = [0.0; 6];
+                model
+                    .bias(&q, &qd, &base, Terms::all(), &mut ws, &mut h)
+                    .unwrap();
+                model
+                    .bias(&q, &qd, &base, no_friction, &mut ws, &mut h_nf)
+                    .unwrap();
+                model
+                    .gravity_torques(&q, &base.gravity, Terms::all(), &mut ws, &mut g)
+                    .unwrap();
+                let terms = EstimatorTerms {
+                    mass: &m,
+                    bias: &h,
+                    bias_no_friction: &h_nf,
+                    jacobian: &jac,
+                };
+                let (f, _) = est.update(&terms, &qd, &g, None, 0.005);
+                if k > 200 {
+                    worst = worst.max(f.norm());
+                }
+            }
+            worst
+        };
+        let narrow = worst(0.01);
+        let wide = worst(ForceConfig::default().friction_velocity_rad_s);
+        assert!(narrow > 5.0, "the narrow sign reads {narrow} N from noise");
+        assert!(
+            wide < 0.3 * narrow && wide < 3.0,
+            "wide {wide} N, narrow {narrow} N"
+        );
+    }
 }
