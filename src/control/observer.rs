@@ -643,7 +643,6 @@ mod tests {
         let q = [0.1, 0.6, 1.2, 0.2, 0.5, 0.1];
         let mut m = JointMatrix::zeros();
         let mut jac = Jacobian::zeros();
-        let mut g = [0.0; 6];
         model
             .mass_matrix(&q, Terms::all(), &mut ws, &mut m)
             .unwrap();
