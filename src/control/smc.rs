@@ -127,7 +127,7 @@ pub struct SmcGains {
     /// The contact stiffness the force loop is designed for, N/m: its gains are kept to
     /// `k_i k_c T ≤ 0.25` and `k_p k_c T ≤ 0.0125` for the loop period T.
     pub contact_stiffness_n_per_m: f64,
-    /// A push above this is contact, N.
+    /// A push above this (or above half the force target, if less) is contact, N.
     pub contact_threshold_n: f64,
     /// Share of the estimated normal contact force cancelled in the equivalent control, 0..1.
     pub contact_compensation: f64,
@@ -169,7 +169,7 @@ impl Default for SmcGains {
             force_bleed_s: 0.5,
             force_search_speed_m_s: 0.01,
             contact_stiffness_n_per_m: 5000.0,
-            contact_threshold_n: 1.0,
+            contact_threshold_n: 3.0,
             contact_compensation: 1.0,
             dls_damping_max: 0.05,
             manipulability_threshold: 0.1,
@@ -730,7 +730,9 @@ impl Controller for Smc {
                 let d = fs.direction.normalize();
                 self.force_dir = d;
                 push = -f_env.dot(&d);
-                in_contact = push > g.contact_threshold_n;
+                // above the sensorless estimates' noise (a few newtons in free motion), and
+                // below half of a small target
+                in_contact = push > g.contact_threshold_n.min(0.5 * fs.force_n);
                 let e_f = fs.force_n - push;
                 // in contact the integral acts at its gain; out of it (still looking for the
                 // surface, or contact lost) it only creeps, at the search speed at most: an
