@@ -108,7 +108,7 @@ pub const PARAMS: &[ParamDef] = &[
         0.0,
         0.1,
         0.0,
-        "smc: integral gain of the force loop along the contact normal (0: the law's own)",
+        "smc: integral gain of the force loop along the contact normal (0: the law's own); held to 0.25/(5 kN/m x period)",
     ),
     real(
         "SMC_LAMBDA",
