@@ -52,6 +52,35 @@ fn bravo(reverse: bool) -> (ArmFile, JointMap, mavarm::model::ModelParams) {
     (arm, map, params)
 }
 
+/// The fake arm at `q`, bus order.
+fn bus_at(q: impl Iterator<Item = f64>) -> FakeBus {
+    let mut bus = FakeBus {
+        state: ArmState {
+            n: 6,
+            ..ArmState::default()
+        },
+        writes: 0,
+    };
+    for (i, q) in q.enumerate() {
+        bus.state.joints[i] = JointState {
+            position: q,
+            stale: false,
+            ..JointState::default()
+        };
+    }
+    bus
+}
+
+/// The cycle's configuration for `arm` with the default supervisor and limiter.
+fn cycle_config(arm: &ArmFile) -> CycleConfig {
+    CycleConfig {
+        safe_mode: ArmMode::Hold,
+        supervisor: Default::default(),
+        t_body_base: to_model::mount_pose(arm),
+        limiter: Default::default(),
+    }
+}
+
 /// An arm in memory: each joint moves by the commanded current times a gain.
 struct FakeBus {
     state: ArmState,
@@ -100,30 +129,8 @@ fn ten_thousand_cycles_allocate_nothing() {
     let gains =
         JointPdGains::for_period(&model, &mut model.workspace(), &q0, &limits[..6], 0.005).unwrap();
     let law = JointPd::new(&params, gains).unwrap();
-    let mut cycle = Cycle::new(
-        map,
-        law,
-        CycleConfig {
-            safe_mode: ArmMode::Hold,
-            supervisor: Default::default(),
-            t_body_base: to_model::mount_pose(&arm),
-            limiter: Default::default(),
-        },
-    );
-    let mut bus = FakeBus {
-        state: ArmState {
-            n: 6,
-            ..ArmState::default()
-        },
-        writes: 0,
-    };
-    for (i, q) in q0.iter().rev().enumerate() {
-        bus.state.joints[i] = JointState {
-            position: *q,
-            stale: false,
-            ..JointState::default()
-        };
-    }
+    let mut cycle = Cycle::new(map, law, cycle_config(&arm));
+    let mut bus = bus_at(q0.iter().rev().copied());
     let mut target = JointVec::from_slice(&q0).unwrap();
     target[1] += 0.05;
     let cmd = Command::hold(target);
@@ -172,18 +179,9 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
         ..BuildOptions::new(0.005)
     };
     let law = AnyController::build(ControllerKind::Smc, &params, &opts).unwrap();
-    let mut cycle = Cycle::new(
-        map,
-        law,
-        CycleConfig {
-            safe_mode: ArmMode::Hold,
-            supervisor: Default::default(),
-            t_body_base: to_model::mount_pose(&arm),
-            limiter: Default::default(),
-        },
-    )
-    // the limiter's contact-force and tool-speed limits take the Jacobian every cycle
-    .with_model(Model::new(&params).unwrap());
+    let mut cycle = Cycle::new(map, law, cycle_config(&arm))
+        // the limiter's contact-force and tool-speed limits take the Jacobian every cycle
+        .with_model(Model::new(&params).unwrap());
     let mut exec = Executive::new(
         model,
         ExecConfig {
@@ -199,20 +197,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
         },
         LinkKind::Smc,
     );
-    let mut bus = FakeBus {
-        state: ArmState {
-            n: 6,
-            ..ArmState::default()
-        },
-        writes: 0,
-    };
-    for (i, q) in q0.iter().enumerate() {
-        bus.state.joints[i] = JointState {
-            position: *q,
-            stale: false,
-            ..JointState::default()
-        };
-    }
+    let mut bus = bus_at(q0.iter().copied());
     let vehicle = VehicleMotion::default();
     let mut order = Order {
         active: false,
@@ -324,31 +309,9 @@ fn the_cycle_limits_the_laws_torques_before_writing_them() {
     let gains =
         JointPdGains::for_period(&model, &mut model.workspace(), &q0, &limits[..6], 0.005).unwrap();
     let law = JointPd::new(&params, gains).unwrap();
-    let mut cycle = Cycle::new(
-        map,
-        law,
-        CycleConfig {
-            safe_mode: ArmMode::Hold,
-            supervisor: Default::default(),
-            t_body_base: to_model::mount_pose(&arm),
-            limiter: Default::default(),
-        },
-    )
-    .with_model(Model::new(&params).unwrap());
-    let mut bus = FakeBus {
-        state: ArmState {
-            n: 6,
-            ..ArmState::default()
-        },
-        writes: 0,
-    };
-    for (i, q) in q0.iter().enumerate() {
-        bus.state.joints[i] = JointState {
-            position: *q,
-            stale: false,
-            ..JointState::default()
-        };
-    }
+    let mut cycle =
+        Cycle::new(map, law, cycle_config(&arm)).with_model(Model::new(&params).unwrap());
+    let mut bus = bus_at(q0.iter().copied());
     let mut target = JointVec::from_slice(&q0).unwrap();
     target[1] = 3.25;
     let s = ready(cycle.step(&mut bus, 0.0, &Command::hold(target)));

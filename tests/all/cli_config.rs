@@ -128,6 +128,14 @@ fn bad_configs_name_file_and_field() {
     ] {
         assert!(err.contains(w), "torque: {w:?} not in {err}");
     }
+    // check-config on the Alpha 5 case with `line` added under [runtime]
+    let check_runtime = |name: &str, line: &str| {
+        let cfg = write_case(&dir, name, ("name = \"alpha5\"", "name = \"alpha5\""), all);
+        let text = std::fs::read_to_string(&cfg).unwrap() + &format!("[runtime]\n{line}\n");
+        std::fs::write(&cfg, text).unwrap();
+        let (code, _out, err) = mavarm(&["check-config", "--config", &cfg]);
+        (code, err)
+    };
     // the estimator's settings: a per-joint list must have one value per arm joint, and the
     // friction velocity must be positive; each refusal names its field
     for (name, line, field, value) in [
@@ -150,10 +158,7 @@ fn bad_configs_name_file_and_field() {
             "got 0",
         ),
     ] {
-        let cfg = write_case(&dir, name, ("name = \"alpha5\"", "name = \"alpha5\""), all);
-        let text = std::fs::read_to_string(&cfg).unwrap() + &format!("[runtime]\n{line}\n");
-        std::fs::write(&cfg, text).unwrap();
-        let (code, _out, err) = mavarm(&["check-config", "--config", &cfg]);
+        let (code, err) = check_runtime(name, line);
         assert_eq!(code, 2, "{name}: exit code; stderr {err}");
         assert!(err.contains(field), "{name}: {field} not in {err}");
         assert!(err.contains(value), "{name}: {value} not in {err}");
@@ -169,10 +174,7 @@ fn bad_configs_name_file_and_field() {
             "observer_bandwidth_rad_s = [20.0, 25.0, 30.0, 35.0]",
         ),
     ] {
-        let cfg = write_case(&dir, name, ("name = \"alpha5\"", "name = \"alpha5\""), all);
-        let text = std::fs::read_to_string(&cfg).unwrap() + &format!("[runtime]\n{line}\n");
-        std::fs::write(&cfg, text).unwrap();
-        let (code, _out, err) = mavarm(&["check-config", "--config", &cfg]);
+        let (code, err) = check_runtime(name, line);
         assert_eq!(code, 0, "{name}: {err}");
     }
     // a reordered but consistent bus is accepted, and the printed map puts each joint in place
