@@ -15,7 +15,7 @@
 -->
 <mavlink>
   <include>common.xml</include>
-  <version>2</version>
+  <version>3</version>
   <dialect>0</dialect>
   <enums>
     <enum name="MANIPULATOR_STATE">
@@ -189,6 +189,27 @@
         <description>Wrist force/torque sensor.</description>
       </entry>
     </enum>
+    <enum name="MANIPULATOR_JOINT_LIMIT" bitmask="true">
+      <description>What held a joint back in the last control cycle (MANIPULATOR_JOINT_STATE.limit_flags): the limiter's clamps, per joint.</description>
+      <entry value="1" name="MANIPULATOR_JOINT_LIMIT_POSITION_MIN">
+        <description>Within the soft margin of its lower position limit (or past it): torque towards the limit is scaled down.</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_JOINT_LIMIT_POSITION_MAX">
+        <description>Within the soft margin of its upper position limit (or past it).</description>
+      </entry>
+      <entry value="4" name="MANIPULATOR_JOINT_LIMIT_VELOCITY">
+        <description>Faster than the soft fraction of its velocity limit: the velocity clamp damped it.</description>
+      </entry>
+      <entry value="8" name="MANIPULATOR_JOINT_LIMIT_EFFORT">
+        <description>The torque asked for exceeded the joint's effort limit and was clamped.</description>
+      </entry>
+      <entry value="16" name="MANIPULATOR_JOINT_LIMIT_TASK">
+        <description>A task-space limit (contact force or tool speed) changed this joint's torque.</description>
+      </entry>
+      <entry value="32" name="MANIPULATOR_JOINT_LIMIT_NON_FINITE">
+        <description>The law's output was not finite and was replaced by zero.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="61000" name="MANIPULATOR_STATUS">
@@ -214,6 +235,10 @@
       <field type="float[8]" name="position">Joint positions, from the base outwards: rad (rotary) or m (linear, e.g. jaws).</field>
       <field type="float[8]" name="velocity">Joint velocities: rad/s (rotary) or m/s (linear).</field>
       <field type="float[8]" name="current">Motor currents [A].</field>
+      <extensions/>
+      <field type="float[8]" name="torque">Joint torques measured from the motor currents through each joint's transmission (torque constant, gear ratio, efficiency): N.m (rotary) or N (linear). NaN beyond count.</field>
+      <field type="float[8]" name="torque_setpoint">Joint torques commanded in the last cycle, after the limiter: N.m (rotary) or N (linear). NaN beyond count, or when the outputs are off.</field>
+      <field type="uint8_t[8]" name="limit_flags" enum="MANIPULATOR_JOINT_LIMIT" display="bitmask">What the limiter did to each joint in the last cycle.</field>
     </message>
     <message id="61002" name="MANIPULATOR_SETPOINT">
       <description>Task-space setpoint of the tool: pose, velocity feed-forward and normal force. Sent by the ground station (or a script) at the rate it wants; the controller holds the last one and faults with MANIPULATOR_FAULT_SETPOINT_STALE if the stream stops while ACTIVE.</description>
@@ -271,6 +296,26 @@
       <field type="float" name="force_setpoint">Normal force setpoint [N] (0 without force control).</field>
       <field type="float" name="force_limit">Force limit in force for the current task [N].</field>
       <field type="uint8_t" name="source" enum="MANIPULATOR_WRENCH_SOURCE">Where the wrench comes from.</field>
+    </message>
+    <message id="61006" name="MANIPULATOR_LINK_STATS">
+      <description>What the manipulator component did with its MAVLink input since it started, all links together: every frame taken in or dropped, by cause (default 1 Hz, parameter TLM_LINK_HZ). Counters wrap at 2^32.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since the controller started).</field>
+      <field type="uint32_t" name="frames_ok">Frames taken in: length, message id and CRC right (and the signature, on a signed link).</field>
+      <field type="uint32_t" name="junk_bytes" units="bytes">Bytes that were not part of any frame.</field>
+      <field type="uint32_t" name="crc">Frames dropped for a checksum mismatch.</field>
+      <field type="uint32_t" name="unknown_id">Frames dropped for a message id this dialect does not have.</field>
+      <field type="uint32_t" name="bad_flags">Frames dropped for MAVLink 2 incompatibility flags we do not implement.</field>
+      <field type="uint32_t" name="truncated">Frames cut short (by the end of a datagram, or a closed stream).</field>
+      <field type="uint32_t" name="bad_payload">Frames whose payload did not decode (and that carried no command to answer).</field>
+      <field type="uint32_t" name="bad_signature">Frames dropped for a signature that does not match the link's key.</field>
+      <field type="uint32_t" name="replay">Signed frames dropped as replays (not newer than the last of their stream, or more than a minute old).</field>
+      <field type="uint32_t" name="unsigned">Unsigned frames dropped on links that refuse them.</field>
+      <field type="uint32_t" name="not_allowed">Commands, setpoints and parameter sets dropped because their system id is not in the allowed list.</field>
+      <field type="uint32_t" name="not_for_us">Frames addressed to another system or component (wrong target).</field>
+      <field type="uint32_t" name="undecodable">Frames with a right CRC whose payload our dialect refuses (e.g. an unknown command value; COMMAND_LONG and COMMAND_INT among them are answered UNSUPPORTED).</field>
+      <field type="uint32_t" name="commands">Commands received (COMMAND_LONG and COMMAND_INT for us).</field>
+      <field type="uint32_t" name="commands_unsupported">Commands answered MAV_RESULT_UNSUPPORTED.</field>
+      <field type="uint32_t" name="setpoints_rejected">Setpoints refused (non-finite or out-of-range fields, or sent while disabled).</field>
     </message>
   </messages>
 </mavlink>

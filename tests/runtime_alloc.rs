@@ -221,6 +221,9 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
             q: &q,
             qd: &zeros,
             current_a: &zeros,
+            torque_nm: &zeros,
+            torque_setpoint_nm: Some(cycle.limited_torque_nm()),
+            limit_flags: &[0; mavarm::joints::MAX_JOINTS],
             cycle_fault: None,
             force_estimate_n: cycle.output().force_estimate_n,
             force_source: None,
@@ -330,6 +333,12 @@ fn the_cycle_limits_the_laws_torques_before_writing_them() {
         "{:?}",
         cycle.stats().limiter
     );
+    // flagged for the telemetry: F at its upper limit, the others free
+    use mavarm::control::limiter::flags;
+    let f = cycle.limit_flags();
+    assert!(f[1] & flags::POSITION_MAX != 0, "{f:?}");
+    assert_eq!(f[1] & flags::POSITION_MIN, 0, "{f:?}");
+    assert_eq!(f[3], 0, "{f:?}");
     // and what was written is the limited torque as current
     let JointCommand::Current(i) = cycle.bus_commands()[1] else {
         panic!("{:?}", cycle.bus_commands()[1]);

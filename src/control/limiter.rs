@@ -18,6 +18,23 @@ use nalgebra::Vector3;
 use crate::joints::{JointLimits, JointVec, MAX_JOINTS};
 use crate::model::Jacobian;
 
+/// The bits of [`Limiter::apply_flagged`]'s per-joint flags: what held each joint back in one
+/// cycle (the dialect's MANIPULATOR_JOINT_LIMIT values).
+pub mod flags {
+    /// Inside the soft margin of the lower position limit, or past it.
+    pub const POSITION_MIN: u8 = 1;
+    /// Inside the soft margin of the upper position limit, or past it.
+    pub const POSITION_MAX: u8 = 2;
+    /// The velocity clamp damped the joint.
+    pub const VELOCITY: u8 = 4;
+    /// The torque was clamped to the effort limit.
+    pub const EFFORT: u8 = 8;
+    /// A task-space limit (contact force, tool speed) added torque on the joint.
+    pub const TASK: u8 = 16;
+    /// The law's torque was not finite and became zero.
+    pub const NON_FINITE: u8 = 32;
+}
+
 /// The limiter's settings (SI).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LimiterConfig {
@@ -121,6 +138,20 @@ impl Limiter {
         torque: &mut JointVec,
         stats: &mut LimiterStats,
     ) -> u64 {
+        let mut scratch = [0u8; MAX_JOINTS];
+        self.apply_flagged(input, torque, stats, &mut scratch)
+    }
+
+    /// [`Self::apply`], also telling per joint what acted on it ([`flags`] bits; joints beyond
+    /// the arm's get 0).
+    pub fn apply_flagged(
+        &self,
+        input: &LimiterInput<'_>,
+        torque: &mut JointVec,
+        stats: &mut LimiterStats,
+        joint_flags: &mut [u8; MAX_JOINTS],
+    ) -> u64 {
+        *joint_flags = [0; MAX_JOINTS];
         let before = stats.total();
         stats.cycles += 1;
         let n = self.n.min(torque.len());
@@ -140,6 +171,9 @@ impl Limiter {
                 *t = 0.0;
             }
             stats.non_finite += 1;
+            for f in joint_flags.iter_mut().take(n) {
+                *f |= flags::NON_FINITE;
+            }
         }
 
         if let Some(jac) = input.jacobian.filter(|j| j.iter().all(|x| x.is_finite())) {
@@ -167,8 +201,11 @@ impl Limiter {
             }
             if extra != Vector3::zeros() {
                 for k in 0..n {
-                    torque[k] +=
-                        jac[(0, k)] * extra.x + jac[(1, k)] * extra.y + jac[(2, k)] * extra.z;
+                    let add = jac[(0, k)] * extra.x + jac[(1, k)] * extra.y + jac[(2, k)] * extra.z;
+                    torque[k] += add;
+                    if add != 0.0 {
+                        joint_flags[k] |= flags::TASK;
+                    }
                 }
             }
         }
@@ -181,6 +218,7 @@ impl Limiter {
                 if v.abs() > soft && torque[k] * v > 0.0 {
                     torque[k] -= c.velocity_damping * (v.abs() - soft) * v.signum();
                     stats.velocity += 1;
+                    joint_flags[k] |= flags::VELOCITY;
                 }
             }
             if let (true, Some(qk)) = (l.has_position_limits, q(k)) {
@@ -188,6 +226,12 @@ impl Limiter {
                 let to_hi = l.max_position - qk;
                 let to_lo = qk - l.min_position;
                 let mut hit = false;
+                if to_hi < m {
+                    joint_flags[k] |= flags::POSITION_MAX;
+                }
+                if to_lo < m {
+                    joint_flags[k] |= flags::POSITION_MIN;
+                }
                 if to_hi < m && torque[k] > 0.0 {
                     torque[k] *= (to_hi / m).clamp(0.0, 1.0);
                     hit = true;
@@ -207,10 +251,12 @@ impl Limiter {
             if l.has_effort_limits && torque[k].abs() > l.max_effort {
                 torque[k] = torque[k].clamp(-l.max_effort, l.max_effort);
                 stats.effort += 1;
+                joint_flags[k] |= flags::EFFORT;
             }
             if !torque[k].is_finite() {
                 torque[k] = 0.0;
                 stats.non_finite += 1;
+                joint_flags[k] |= flags::NON_FINITE;
             }
         }
         stats.total() - before
@@ -248,9 +294,10 @@ mod tests {
     }
 
     #[test]
-    fn each_clamp_acts_and_is_counted() {
+    fn each_clamp_acts_and_is_counted_and_flagged() {
         let l = lim();
         let mut s = LimiterStats::default();
+        let mut f = [0u8; MAX_JOINTS];
         // effort
         let q = JointVec::from_slice(&[0.0, 0.0]).unwrap();
         let z = JointVec::zeros(2);
@@ -261,17 +308,19 @@ mod tests {
             jacobian: None,
             contact_force_n: None,
         };
-        l.apply(&input, &mut t, &mut s);
+        l.apply_flagged(&input, &mut t, &mut s, &mut f);
         assert_eq!(&t[..], &[10.0, -10.0]);
         assert_eq!(s.effort, 2);
+        assert_eq!(f[..3], [flags::EFFORT, flags::EFFORT, 0]);
         // position: 0.025 from the limit at +1 with a margin of 0.05, the push is halved; away
-        // from the limit it is untouched
-        let q = JointVec::from_slice(&[0.975, 0.975]).unwrap();
-        let mut t = JointVec::from_slice(&[4.0, -4.0]).unwrap();
+        // from the limit it is untouched (but the joint is flagged as at its limit)
+        let q = JointVec::from_slice(&[0.975, -0.99]).unwrap();
+        let mut t = JointVec::from_slice(&[4.0, 4.0]).unwrap();
         let input = LimiterInput { q: &q, ..input };
-        l.apply(&input, &mut t, &mut s);
-        assert!((t[0] - 2.0).abs() < 1e-9 && t[1] == -4.0, "{t:?}");
+        l.apply_flagged(&input, &mut t, &mut s, &mut f);
+        assert!((t[0] - 2.0).abs() < 1e-9 && t[1] == 4.0, "{t:?}");
         assert_eq!(s.position, 1);
+        assert_eq!(f[..2], [flags::POSITION_MAX, flags::POSITION_MIN], "{f:?}");
         // velocity: moving at 1.95 rad/s (soft from 1.8) with torque along the motion
         let qd = JointVec::from_slice(&[1.95, 0.0]).unwrap();
         let q = JointVec::zeros(2);
@@ -281,14 +330,20 @@ mod tests {
             qd: &qd,
             ..input
         };
-        l.apply(&input, &mut t, &mut s);
+        l.apply_flagged(&input, &mut t, &mut s, &mut f);
         assert!(t[0] < 4.0);
         assert_eq!(s.velocity, 1);
+        assert_eq!(
+            f[..2],
+            [flags::VELOCITY, 0],
+            "the flags are this cycle's only"
+        );
         // NaN
         let mut t = JointVec::from_slice(&[f64::NAN, 1.0]).unwrap();
-        l.apply(&input, &mut t, &mut s);
+        l.apply_flagged(&input, &mut t, &mut s, &mut f);
         assert_eq!(&t[..], &[0.0, 0.0]);
         assert_eq!(s.non_finite, 1);
+        assert_eq!(f[1], flags::NON_FINITE);
     }
 
     #[test]
@@ -310,9 +365,15 @@ mod tests {
             jacobian: Some(&jac),
             contact_force_n: Some(Vector3::new(0.0, 0.0, 60.0)),
         };
-        l.apply(&input, &mut t, &mut s);
+        let mut f = [0u8; MAX_JOINTS];
+        l.apply_flagged(&input, &mut t, &mut s, &mut f);
         assert!((t[2] - 40.0).abs() < 1e-9, "back off along +z: {t:?}");
         assert_eq!(s.contact_force, 1);
+        assert_eq!(
+            f[..3],
+            [0, 0, flags::TASK],
+            "only the joint the back-off moves: {f:?}"
+        );
         // 1 m/s along x, limit 0.5: a force against it
         let qd = JointVec::from_slice(&[1.0, 0.0, 0.0]).unwrap();
         let mut t = JointVec::zeros(3);

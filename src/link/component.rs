@@ -211,7 +211,7 @@ pub struct Component {
     seq: u8,
     out: Vec<Outgoing>,
     next_heartbeat: Option<Instant>,
-    streams: [Stream; 4],
+    streams: [Stream; 5],
     pending: HashMap<u64, Pending>,
     next_ticket: u64,
     text_tokens: f64,
@@ -282,6 +282,7 @@ impl Component {
                 stream(d::MANIPULATOR_JOINT_STATE_DATA::ID, "TLM_JOINT_HZ"),
                 stream(d::MANIPULATOR_TOOL_STATE_DATA::ID, "TLM_TOOL_HZ"),
                 stream(d::MANIPULATOR_WRENCH_DATA::ID, "TLM_WRENCH_HZ"),
+                stream(d::MANIPULATOR_LINK_STATS_DATA::ID, "TLM_LINK_HZ"),
             ],
             pending: HashMap::new(),
             next_ticket: 1,
@@ -463,6 +464,9 @@ impl Component {
                     position: t.joints.position,
                     velocity: t.joints.velocity,
                     current: t.joints.current_a,
+                    torque: t.joints.torque_nm,
+                    torque_setpoint: t.joints.torque_setpoint_nm,
+                    limit_flags: t.joints.limit_flags,
                 })
             }
             d::MANIPULATOR_TOOL_STATE_DATA::ID => {
@@ -493,6 +497,31 @@ impl Component {
                     force_setpoint: t.wrench.force_setpoint_n,
                     force_limit: t.wrench.force_limit_n,
                     source: wrench_source(t.wrench.source),
+                })
+            }
+            d::MANIPULATOR_LINK_STATS_DATA::ID => {
+                let c = &self.counters;
+                let f = &c.frames;
+                // wrapping, as the message says
+                let w = |v: u64| v as u32;
+                MavMessage::MANIPULATOR_LINK_STATS(d::MANIPULATOR_LINK_STATS_DATA {
+                    time_boot_ms: self.time_boot_ms(now),
+                    frames_ok: w(f.frames_ok),
+                    junk_bytes: w(f.junk_bytes),
+                    crc: w(f.crc),
+                    unknown_id: w(f.unknown_id),
+                    bad_flags: w(f.flags),
+                    truncated: w(f.truncated),
+                    bad_payload: w(f.payload),
+                    bad_signature: w(f.signature),
+                    replay: w(f.replay),
+                    unsigned: w(f.unsigned),
+                    not_allowed: w(c.not_allowed),
+                    not_for_us: w(c.not_for_us),
+                    undecodable: w(c.undecodable),
+                    commands: w(c.commands),
+                    commands_unsupported: w(c.commands_unsupported),
+                    setpoints_rejected: w(c.setpoints_rejected),
                 })
             }
             d::HEARTBEAT_DATA::ID => self.heartbeat(),

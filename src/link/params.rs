@@ -215,6 +215,14 @@ pub const PARAMS: &[ParamDef] = &[
         "MANIPULATOR_WRENCH rate (0 = off)",
     ),
     real(
+        "TLM_LINK_HZ",
+        "Hz",
+        0.0,
+        10.0,
+        1.0,
+        "MANIPULATOR_LINK_STATS rate: input frames taken and dropped, by cause (0 = off)",
+    ),
+    real(
         "TLM_TEXT_HZ",
         "Hz",
         0.2,

@@ -42,7 +42,7 @@ pub enum WrenchSource {
     Sensor = 3,
 }
 
-/// Joint state, up to 8 joints from the base outwards (rad or m; rad/s or m/s; A).
+/// Joint state, up to 8 joints from the base outwards (rad or m; rad/s or m/s; A; N.m or N).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointTelemetry {
     pub t_s: f64,
@@ -50,6 +50,13 @@ pub struct JointTelemetry {
     pub position: [f32; 8],
     pub velocity: [f32; 8],
     pub current_a: [f32; 8],
+    /// Measured from the motor currents through the joints' transmissions.
+    pub torque_nm: [f32; 8],
+    /// Commanded in the last cycle, after the limiter; NaN while the outputs are off.
+    pub torque_setpoint_nm: [f32; 8],
+    /// The limiter's clamps on each joint in the last cycle ([`crate::control::limiter::flags`],
+    /// the dialect's MANIPULATOR_JOINT_LIMIT bits).
+    pub limit_flags: [u8; 8],
 }
 
 impl Default for JointTelemetry {
@@ -60,6 +67,9 @@ impl Default for JointTelemetry {
             position: [f32::NAN; 8],
             velocity: [f32::NAN; 8],
             current_a: [f32::NAN; 8],
+            torque_nm: [f32::NAN; 8],
+            torque_setpoint_nm: [f32::NAN; 8],
+            limit_flags: [0; 8],
         }
     }
 }

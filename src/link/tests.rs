@@ -63,8 +63,54 @@ fn our_messages_round_trip() {
         position: [0.1, 0.2, 0.3, 0.4, 0.005, 0.0, 0.0, 0.0],
         velocity: [-0.1, 0.0, 0.5, 1.0, -0.002, 0.0, 0.0, 0.0],
         current: [0.2, 0.3, 0.4, 0.5, 0.6, 0.0, 0.0, 0.0],
+        torque: [10.0, -20.0, 3.5, 0.0, 1.0, 0.0, 0.0, 0.0],
+        torque_setpoint: [9.5, -19.0, 3.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+        limit_flags: [0, 4, 1, 0, 8, 0, 0, 0],
     });
     assert_eq!(round_trip(&joints), joints);
+    // The torques and flags are MAVLink 2 extensions: the message's CRC_EXTRA is that of
+    // dialect version 2 (203, from its base fields), so peers with the older dialect still
+    // take it, and a sender without them reads as zeros here.
+    assert_eq!(
+        MavMessage::extra_crc(d::MANIPULATOR_JOINT_STATE_DATA::ID),
+        203
+    );
+    if let MavMessage::MANIPULATOR_JOINT_STATE(mut old) = joints.clone() {
+        old.torque = [0.0; 8];
+        old.torque_setpoint = [0.0; 8];
+        old.limit_flags = [0; 8];
+        let old = MavMessage::MANIPULATOR_JOINT_STATE(old);
+        let mut buf = Vec::new();
+        mavlink::write_v2_msg(&mut buf, MavHeader::default(), &old).unwrap();
+        // header 10 + the base fields' 105 bytes (trailing zero bytes cut) + CRC 2
+        assert!(buf.len() <= 10 + 105 + 2, "{} bytes", buf.len());
+        assert_eq!(round_trip(&old), old);
+    }
+
+    // The limiter's flags are the dialect's bits.
+    use crate::control::limiter::flags;
+    use d::ManipulatorJointLimit as L;
+    for (ours, theirs) in [
+        (flags::POSITION_MIN, L::MANIPULATOR_JOINT_LIMIT_POSITION_MIN),
+        (flags::POSITION_MAX, L::MANIPULATOR_JOINT_LIMIT_POSITION_MAX),
+        (flags::VELOCITY, L::MANIPULATOR_JOINT_LIMIT_VELOCITY),
+        (flags::EFFORT, L::MANIPULATOR_JOINT_LIMIT_EFFORT),
+        (flags::TASK, L::MANIPULATOR_JOINT_LIMIT_TASK),
+        (flags::NON_FINITE, L::MANIPULATOR_JOINT_LIMIT_NON_FINITE),
+    ] {
+        assert_eq!(u32::from(ours), theirs.bits() as u32);
+    }
+
+    let stats = MavMessage::MANIPULATOR_LINK_STATS(d::MANIPULATOR_LINK_STATS_DATA {
+        time_boot_ms: 1000,
+        frames_ok: 100_000,
+        junk_bytes: 12,
+        crc: 3,
+        truncated: 4,
+        not_for_us: 5,
+        ..Default::default()
+    });
+    assert_eq!(round_trip(&stats), stats);
 
     let setpoint = MavMessage::MANIPULATOR_SETPOINT(d::MANIPULATOR_SETPOINT_DATA {
         time_boot_ms: 42,

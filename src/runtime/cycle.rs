@@ -134,6 +134,8 @@ pub struct Cycle<C: Controller> {
     limiter: Limiter,
     /// The torques after the limiter, model order.
     limited: JointVec,
+    /// What the limiter did to each joint in the last controlled cycle (model order).
+    limit_flags: [u8; MAX_JOINTS],
     /// The arm's kinematics for the limiter's contact-force and tool-speed limits (without
     /// them, only the per-joint limits act).
     kinematics: Option<Box<Kinematics>>,
@@ -155,6 +157,7 @@ impl<C: Controller> Cycle<C> {
         Self {
             limiter: Limiter::new(&limits[..n], cfg.limiter),
             limited: JointVec::zeros(n),
+            limit_flags: [0; MAX_JOINTS],
             kinematics: None,
             supervisor: Supervisor::from_config(&cfg.supervisor),
             controller,
@@ -238,6 +241,11 @@ impl<C: Controller> Cycle<C> {
     pub fn limited_torque_nm(&self) -> &JointVec {
         &self.limited
     }
+    /// What the limiter did to each joint in the last controlled cycle
+    /// ([`crate::control::limiter::flags`]), model order.
+    pub fn limit_flags(&self) -> &[u8; MAX_JOINTS] {
+        &self.limit_flags
+    }
     /// The law's last output (torques before the limiter, its force estimate and source).
     pub fn output(&self) -> &ControlOutput {
         &self.out
@@ -302,6 +310,12 @@ impl<C: Controller> Cycle<C> {
                 .model_state(&self.state, &mut self.q, &mut self.qd, &mut self.current_a);
         if link_ok && !fresh {
             self.stats.stale_cycles += 1;
+        }
+        if fresh {
+            for k in 0..self.map.dof() {
+                let tr = &self.map.model_joint(k).transmission;
+                self.tau_measured[k] = tr.torque_from_current(self.current_a[k]);
+            }
         }
         let mut entered = None;
         let mut control = false;
@@ -387,10 +401,6 @@ impl<C: Controller> Cycle<C> {
     async fn control<B: ArmBus>(&mut self, bus: &mut B, t_s: f64, cmd: &Command) -> bool {
         let n = self.map.dof();
         self.base = base_motion(&cmd.vehicle, &self.cfg.t_body_base, &Vector3::zeros());
-        for k in 0..n {
-            let tr = &self.map.model_joint(k).transmission;
-            self.tau_measured[k] = tr.torque_from_current(self.current_a[k]);
-        }
         let dt = self.last_control_t.map_or(0.0, |l| (t_s - l).max(0.0));
         self.last_control_t = Some(t_s);
         let input = ControlInput {
@@ -421,7 +431,7 @@ impl<C: Controller> Cycle<C> {
                 .map(|_| &k.jac),
             None => None,
         };
-        self.limiter.apply(
+        self.limiter.apply_flagged(
             &LimiterInput {
                 q: &self.q,
                 qd: &self.qd,
@@ -430,6 +440,7 @@ impl<C: Controller> Cycle<C> {
             },
             &mut self.limited,
             &mut self.stats.limiter,
+            &mut self.limit_flags,
         );
         // the joint map's command for each torque: within the effort limit, then as motor
         // current within the current limit (or, in torque mode, the torque itself)
@@ -511,6 +522,11 @@ pub struct CycleReport<'a> {
     pub q: &'a JointVec,
     pub qd: &'a JointVec,
     pub current_a: &'a JointVec,
+    /// Model-order joint torques from the motor currents, through the transmissions.
+    pub torque_measured_nm: &'a JointVec,
+    /// This cycle's torques after the limiter, if it wrote any; with what the limiter did to
+    /// each joint ([`crate::control::limiter::flags`]).
+    pub commanded: Option<(&'a JointVec, &'a [u8; MAX_JOINTS])>,
     /// Wall time the law's last update took, s.
     pub compute_s: f64,
     /// The law's last output: torques, the contact-force estimate and its source.
@@ -580,6 +596,10 @@ where
             q: &cycle.q,
             qd: &cycle.qd,
             current_a: &cycle.current_a,
+            torque_measured_nm: &cycle.tau_measured,
+            commanded: step
+                .controlled
+                .then_some((&cycle.limited, &cycle.limit_flags)),
             output: &cycle.out,
             force_torque: cycle.force_torque.as_ref(),
             compute_s: cycle.compute_s,

@@ -272,6 +272,12 @@ pub struct Observed<'a> {
     pub q: &'a JointVec,
     pub qd: &'a JointVec,
     pub current_a: &'a JointVec,
+    /// Joint torques from the motor currents.
+    pub torque_nm: &'a JointVec,
+    /// The torques the cycle commanded (after the limiter); `None` when it wrote nothing.
+    pub torque_setpoint_nm: Option<&'a JointVec>,
+    /// What the limiter did to each joint ([`crate::control::limiter::flags`]).
+    pub limit_flags: &'a [u8; crate::joints::MAX_JOINTS],
     /// The cycle's supervisor holds the arm for a fault: its MANIPULATOR_FAULT bits.
     pub cycle_fault: Option<u32>,
     /// The law's contact-force estimate (the environment's force on the tool, base frame).
@@ -1439,6 +1445,10 @@ impl Executive {
             t.joints.position[k] = obs.q[k] as f32;
             t.joints.velocity[k] = obs.qd[k] as f32;
             t.joints.current_a[k] = obs.current_a[k] as f32;
+            t.joints.torque_nm[k] = obs.torque_nm[k] as f32;
+            t.joints.torque_setpoint_nm[k] =
+                obs.torque_setpoint_nm.map_or(f32::NAN, |v| v[k] as f32);
+            t.joints.limit_flags[k] = obs.limit_flags[k];
         }
         if let Ok(pose) = self.model.tool_jacobian(obs.q, &mut self.ws, &mut self.jac) {
             let mut v = [0.0f32; 3];
@@ -1610,6 +1620,9 @@ mod tests {
                 q: &self.q,
                 qd: &zeros,
                 current_a: &zeros,
+                torque_nm: &zeros,
+                torque_setpoint_nm: None,
+                limit_flags: &[0; crate::joints::MAX_JOINTS],
                 cycle_fault: self.cycle_fault,
                 force_estimate_n: self.force,
                 force_source: self.force.map(|_| WrenchSource::Observer),

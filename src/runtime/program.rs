@@ -175,6 +175,10 @@ struct Operator {
     q: JointVec,
     qd: JointVec,
     current_a: JointVec,
+    torque_nm: JointVec,
+    /// The last cycle's torques after the limiter (None: it wrote nothing), and its flags.
+    torque_setpoint_nm: Option<JointVec>,
+    limit_flags: [u8; crate::joints::MAX_JOINTS],
     cycle_fault: Option<u32>,
     force_estimate: Option<nalgebra::Vector3<f64>>,
     force_source: Option<WrenchSource>,
@@ -292,6 +296,9 @@ impl Commander<AnyController> for Operator {
                 q: &self.q,
                 qd: &self.qd,
                 current_a: &self.current_a,
+                torque_nm: &self.torque_nm,
+                torque_setpoint_nm: self.torque_setpoint_nm.as_ref(),
+                limit_flags: &self.limit_flags,
                 cycle_fault: self.cycle_fault,
                 force_estimate_n: self.force_estimate,
                 force_source: self.force_source,
@@ -352,6 +359,17 @@ impl Commander<AnyController> for Operator {
             self.q = *report.q;
             self.qd = *report.qd;
             self.current_a = *report.current_a;
+            self.torque_nm = *report.torque_measured_nm;
+        }
+        match report.commanded {
+            Some((tau, flags)) => {
+                self.torque_setpoint_nm = Some(*tau);
+                self.limit_flags = *flags;
+            }
+            None => {
+                self.torque_setpoint_nm = None;
+                self.limit_flags = [0; crate::joints::MAX_JOINTS];
+            }
         }
         self.cycle_fault = st.fault.map(|f| match f {
             Fault::DeviceFlags { .. } => fault_bits::DEVICE,
@@ -654,6 +672,9 @@ fn cycle_thread(
             q: q0,
             qd: JointVec::zeros(n),
             current_a: JointVec::zeros(n),
+            torque_nm: JointVec::zeros(n),
+            torque_setpoint_nm: None,
+            limit_flags: [0; crate::joints::MAX_JOINTS],
             cycle_fault: None,
             force_estimate: None,
             force_source: None,

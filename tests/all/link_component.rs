@@ -61,6 +61,25 @@ fn run(cmd: &mut std::process::Command, limit: Duration) -> String {
     out
 }
 
+/// The Python module of our dialect, built once per test run as users build it
+/// (scripts/pymavlink-dialect).
+fn dialect_dir() -> PathBuf {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("mavarm-link-py-{}", std::process::id()));
+        let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+        let built = run(
+            std::process::Command::new(root.join("scripts/pymavlink-dialect"))
+                .arg(&dir)
+                .env("PYTHON", python()),
+            Duration::from_secs(120),
+        );
+        assert!(dir.join("mavarm.py").exists(), "{built}");
+        dir
+    })
+    .clone()
+}
+
 /// A stand-in for the runtime: a state machine fed by the component's requests.
 async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bool>) {
     let mut t = Telemetry {
@@ -71,6 +90,9 @@ async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bo
             position: [0.5, -1.0, 1.5, 0.25, 0.015625, f32::NAN, f32::NAN, f32::NAN],
             velocity: [0.0; 8],
             current_a: [0.25; 8],
+            torque_nm: [12.5, -3.0, 0.5, 0.0, 0.25, f32::NAN, f32::NAN, f32::NAN],
+            torque_setpoint_nm: [12.0, -2.5, 0.5, 0.0, 0.25, f32::NAN, f32::NAN, f32::NAN],
+            limit_flags: [0, 4, 1, 0, 8, 0, 0, 0],
         },
         ..Default::default()
     };
@@ -178,18 +200,9 @@ async fn pymavlink_ground_station_drives_the_component() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let param_file = dir.join("params.json");
-    let dialect_dir = dir.join("py");
-
-    // The Python module of our dialect, built as users build it.
+    let dialect_dir = tokio::task::spawn_blocking(dialect_dir).await.unwrap();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let py = python();
-    let built = run(
-        std::process::Command::new(root.join("scripts/pymavlink-dialect"))
-            .arg(&dialect_dir)
-            .env("PYTHON", &py),
-        Duration::from_secs(120),
-    );
-    assert!(dialect_dir.join("mavarm.py").exists(), "{built}");
 
     let (running, stop, addr) = start(&param_file).await;
     let script = root.join("tests/py/link_gcs.py");
@@ -344,6 +357,7 @@ async fn pymavlink_ground_station_drives_the_component() {
         "MANIPULATOR_JOINT_STATE",
         "MANIPULATOR_TOOL_STATE",
         "MANIPULATOR_WRENCH",
+        "MANIPULATOR_LINK_STATS",
     ] {
         assert!(ours.get(m).is_some(), "pymavlink never decoded {m}: {ours}");
     }
@@ -352,6 +366,18 @@ async fn pymavlink_ground_station_drives_the_component() {
     assert_eq!(j["time_usec"], 1_500_000);
     assert_eq!(j["position"][0], 0.5);
     assert_eq!(j["position"][4], 0.015625);
+    // the extension fields: measured and commanded torques, the limiter's flags
+    assert_eq!(j["torque"][0], 12.5, "{j}");
+    assert_eq!(j["torque_setpoint"][1], -2.5, "{j}");
+    assert_eq!(
+        j["limit_flags"],
+        serde_json::json!([0, 4, 1, 0, 8, 0, 0, 0]),
+        "{j}"
+    );
+    // the frame counters: every frame this ground station sent so far was taken in
+    let ls = &ours["MANIPULATOR_LINK_STATS"];
+    assert!(ls["frames_ok"].as_u64().unwrap_or(0) > 10, "{ls}");
+    assert_eq!(ls["crc"], 0, "{ls}");
     assert_eq!(
         ours["MANIPULATOR_TOOL_STATE"]["x"]
             .as_f64()
@@ -399,110 +425,66 @@ async fn pymavlink_ground_station_drives_the_component() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Mutated frames (valid ones with one byte changed, and random bytes) at the component: it
-/// keeps its heartbeat, counts what it drops, and still answers afterwards.
+/// Hostile input built with pymavlink (tests/py/link_hostile.py): first 10,000 datagrams of
+/// chaos (random bytes, frames cut and mangled anywhere), then 100,000 datagrams whose fate
+/// the parser's rules decide: valid frames of every message with random field contents, CRC
+/// errors, truncations, unknown ids, unknown flags, junk. No stall (every 100th datagram is a
+/// request that must be answered), the heartbeat never more than 100 ms late, and the
+/// component's own MANIPULATOR_LINK_STATS accounts for every datagram of the second phase.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn mutated_frames_are_counted_and_the_component_keeps_going() {
-    use mavarm::link::dialect::{self as d, MavMessage};
-    use mavarm::link::frame::{encode_v2, FrameParser, Inbound};
-    use mavlink::MavHeader;
-
-    let dir = std::env::temp_dir().join(format!("mavarm-link-fuzz-{}", std::process::id()));
+async fn hostile_frames_from_pymavlink_are_all_accounted_for() {
+    let dir = std::env::temp_dir().join(format!("mavarm-link-hostile-{}", std::process::id()));
     let _ = std::fs::create_dir_all(&dir);
+    let dialect = tokio::task::spawn_blocking(dialect_dir).await.unwrap();
     let (running, stop, addr) = start(&dir.join("params.json")).await;
-    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    sock.connect(&addr).await.unwrap();
-    let h = MavHeader {
-        system_id: 255,
-        component_id: 190,
-        sequence: 0,
-    };
-    let read = MavMessage::PARAM_REQUEST_READ(d::PARAM_REQUEST_READ_DATA {
-        param_index: 3,
-        target_system: 1,
-        target_component: 25,
-        param_id: [0u8; 16].into(),
-    });
-    let good = [
-        encode_v2(h, &MavMessage::HEARTBEAT(d::HEARTBEAT_DATA::default())),
-        encode_v2(h, &read),
-        encode_v2(
-            h,
-            &MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
-                target_system: 1,
-                target_component: 25,
-                command: d::MavCmd::MAV_CMD_USER_4,
-                ..Default::default()
-            }),
-        ),
-    ];
-    sock.send(&good[0]).await.unwrap();
-    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
-    let mut rnd = move || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        x
-    };
-    let n = 20_000;
-    let mut beats = Vec::new();
-    let mut buf = [0u8; 600];
-    let t0 = Instant::now();
-    for i in 0..n {
-        let mut f = good[i % good.len()].clone();
-        match rnd() % 3 {
-            0 => {
-                let k = (rnd() as usize) % f.len();
-                f[k] ^= 1 << (rnd() % 8);
-            }
-            1 => f.truncate((rnd() as usize) % f.len()),
-            _ => f = (0..(rnd() % 64)).map(|_| rnd() as u8).collect(),
-        }
-        let _ = sock.send(&f).await;
-        // Collect what comes back without blocking.
-        while let Ok(k) = sock.try_recv(&mut buf) {
-            let mut p = FrameParser::new();
-            p.push(&buf[..k]);
-            for fr in p.drain() {
-                if let Inbound::Message(_, MavMessage::HEARTBEAT(_)) = fr {
-                    beats.push(Instant::now());
-                }
-            }
-        }
-        if i % 8 == 0 {
-            tokio::time::sleep(Duration::from_millis(1)).await;
-        }
-    }
-    let spent = t0.elapsed();
-    // Afterwards: a clean request is answered.
-    sock.send(&good[1]).await.unwrap();
-    let answered = tokio::time::timeout(Duration::from_secs(3), async {
-        loop {
-            let k = sock.recv(&mut buf).await.unwrap();
-            let mut p = FrameParser::new();
-            p.push(&buf[..k]);
-            if p.drain().iter().any(|f| matches!(f, Inbound::Message(_, MavMessage::PARAM_VALUE(v)) if v.param_index == 3)) {
-                return;
-            }
-        }
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/py/link_hostile.py");
+    let out = tokio::task::spawn_blocking(move || {
+        run(
+            std::process::Command::new(python())
+                .arg(script)
+                .arg(addr)
+                .arg(dialect)
+                .arg("100000"),
+            Duration::from_secs(300),
+        )
     })
-    .await;
+    .await
+    .unwrap();
     let stats = running.stats();
     let _ = stop.send(true);
     running.stop().await;
-    eprintln!(
-        "{n} mutated datagrams in {spent:?}; {stats:?}; {} heartbeats seen",
-        beats.len()
-    );
-    assert!(answered.is_ok(), "no answer after the hostile burst");
-    let f = stats.links[0].frames;
-    assert!(f.crc > 0 && f.truncated > 0 && f.junk_bytes > 0, "{f:?}");
-    assert!(beats.len() >= 2, "{} heartbeats in {spent:?}", beats.len());
-    for w in beats.windows(2) {
-        let gap = w[1] - w[0];
-        assert!(gap < Duration::from_millis(1100), "heartbeat gap {gap:?}");
-    }
     let _ = std::fs::remove_dir_all(&dir);
+    let v: Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    eprintln!("{v}");
+    assert!(v.get("error").is_none(), "{v}");
+    assert_eq!(v["pings_unanswered"], 0, "the component stalled: {v}");
+    // every datagram of phase 2, by the component's own count
+    assert!(
+        !v["delta"].is_null(),
+        "no MANIPULATOR_LINK_STATS after the bursts: {v}"
+    );
+    assert_eq!(v["delta"], v["expected"], "{v}");
+    let tally = &v["tally"];
+    for k in ["valid", "crc", "truncated", "unknown", "flags", "junk"] {
+        assert!(tally[k].as_u64().unwrap_or(0) > 1000, "{k}: {tally}");
+    }
+    // and what the component did with the valid ones: some were for us and got answers
+    assert!(v["after"]["commands"].as_u64().unwrap_or(0) > 1000, "{v}");
+    assert!(
+        v["after"]["commands_unsupported"].as_u64().unwrap_or(0) > 100,
+        "{v}"
+    );
+    assert!(v["after"]["not_for_us"].as_u64().unwrap_or(0) > 1000, "{v}");
+    assert!(v["after"]["undecodable"].as_u64().unwrap_or(0) > 0, "{v}");
+    // the message and the endpoint's own counters agree
+    let f = stats.links[0].frames;
+    assert_eq!(Some(f.crc), v["after"]["crc"].as_u64(), "{f:?}");
+    // the heartbeat: 1 Hz, never more than 100 ms late
+    let spent = v["spent_s"].as_f64().unwrap_or(0.0);
+    let beats = v["heartbeats"].as_f64().unwrap_or(0.0);
+    assert!(beats >= spent - 2.0, "{beats} heartbeats in {spent} s");
+    let gap = v["heartbeat_max_gap_s"].as_f64().unwrap_or(f64::INFINITY);
+    assert!(gap <= 1.1, "a heartbeat came {gap} s after the one before");
 }
 
 /// A component on a signed link that refuses unsigned frames, allowing system 255 only.

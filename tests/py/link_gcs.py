@@ -226,7 +226,7 @@ def main_phase(addr, dialect_dir):
     o = Gcs(addr, mavarm, comp=191)
     seen = {}
     until = time.monotonic() + 3
-    while len(seen) < 4:
+    while len(seen) < 5:
         msg = o.recv(until)
         if msg is None:
             break

@@ -605,6 +605,9 @@ async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
         position: [0.5, -1.0, 1.5, 0.25, 0.015625, 0.0, 0.0, 0.0],
         velocity: [0.0, 0.5, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
         current: [0.25, 0.5, 0.75, 1.0, 1.25, 0.0, 0.0, 0.0],
+        torque: [40.0, -12.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        torque_setpoint: [0.0; 8],
+        limit_flags: [2, 0, 0, 0, 0, 0, 0, 0],
     });
     let frames = [
         RawFrame::encode_v2(header, &status).unwrap(),
@@ -686,6 +689,15 @@ async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
     assert_eq!(
         j["current"],
         serde_json::json!([0.25, 0.5, 0.75, 1.0, 1.25, 0.0, 0.0, 0.0])
+    );
+    // the extension fields
+    assert_eq!(
+        j["torque"],
+        serde_json::json!([40.0, -12.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    );
+    assert_eq!(
+        j["limit_flags"],
+        serde_json::json!([2, 0, 0, 0, 0, 0, 0, 0])
     );
     assert_eq!(
         v["enum"]["MANIPULATOR_COMMAND_SET_MODE"],

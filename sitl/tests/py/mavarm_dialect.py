@@ -57,7 +57,8 @@ def main():
                              "sys": msg.get_srcSystem(), "comp": msg.get_srcComponent()}
         elif ty == "MANIPULATOR_JOINT_STATE":
             out["joints"] = {"time_usec": msg.time_usec, "count": msg.count, "position": list(msg.position),
-                             "velocity": list(msg.velocity), "current": list(msg.current)}
+                             "velocity": list(msg.velocity), "current": list(msg.current),
+                             "torque": list(msg.torque), "limit_flags": list(msg.limit_flags)}
     out["enum"] = {"MANIPULATOR_STATE_ACTIVE": mavarm.MANIPULATOR_STATE_ACTIVE,
                    "MANIPULATOR_COMMAND_SET_MODE": mavarm.MANIPULATOR_COMMAND_SET_MODE,
                    "MAV_CMD_USER_1": mavarm.MAV_CMD_USER_1}
