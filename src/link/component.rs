@@ -24,7 +24,7 @@ use super::intent::{
 };
 use super::params::{ParamStore, ParamType, ParamValues, SetError, PARAMS};
 use super::telemetry::{ArmState, Telemetry};
-use super::vehicle::VehicleMotion;
+use super::vehicle::{ClockSync, VehicleMotion};
 
 /// Identity and files of the component.
 #[derive(Debug, Clone)]
@@ -194,6 +194,8 @@ impl ComponentCounters {
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
 /// How long a state a forwarded request leads to is assumed before the telemetry shows it.
 const ASSUME_FOR: Duration = Duration::from_secs(1);
+/// How often our clock is compared with the autopilot's (TIMESYNC).
+const TIMESYNC_EVERY: Duration = Duration::from_secs(1);
 /// How often the stream requests to the autopilot are renewed.
 const RENEW_STREAMS: Duration = Duration::from_secs(10);
 const TEXT_BURST: f64 = 5.0;
@@ -225,6 +227,8 @@ pub struct Component {
     /// The last level of each SERVO_OUTPUT_RAW channel that drives an action (1-16).
     servo_levels: [Option<OutputLevel>; 16],
     next_stream_request: Option<Instant>,
+    next_timesync: Option<Instant>,
+    clock_sync: ClockSync,
     /// A state a forwarded request leads to, the telemetry's state when it was sent, and when:
     /// used to judge what follows until the telemetry moves on (at most ASSUME_FOR).
     assumed: Option<(ArmState, ArmState, Instant)>,
@@ -295,6 +299,8 @@ impl Component {
             last_gcs_heartbeat: None,
             servo_levels: [None; 16],
             next_stream_request: None,
+            next_timesync: None,
+            clock_sync: ClockSync::default(),
             assumed: None,
             security_reported: (0, None),
             counters: ComponentCounters::default(),
@@ -356,6 +362,16 @@ impl Component {
 
     fn time_boot_ms(&self, now: Instant) -> u32 {
         now.saturating_duration_since(self.start).as_millis() as u32
+    }
+
+    /// Our TIMESYNC clock: ns since the component started.
+    fn boot_ns(&self, now: Instant) -> i64 {
+        i64::try_from(now.saturating_duration_since(self.start).as_nanos()).unwrap_or(i64::MAX)
+    }
+
+    /// The autopilot's clock against ours (see [`ClockSync`]).
+    pub fn clock_sync(&self) -> &ClockSync {
+        &self.clock_sync
     }
 
     /// A STATUSTEXT, rate-limited by TLM_TEXT_HZ (a burst of 5, then that rate).
@@ -543,8 +559,19 @@ impl Component {
                 next
             });
         }
-        // The autopilot's streams of the vehicle's motion.
+        // The autopilot's streams of the vehicle's motion, and its clock against ours.
         if let Some((sys, comp)) = self.cfg.autopilot {
+            if self.next_timesync.is_none_or(|t| now >= t) {
+                self.next_timesync = Some(now + TIMESYNC_EVERY);
+                let ts1 = self.clock_sync.request(self.boot_ns(now));
+                let m = MavMessage::TIMESYNC(d::TIMESYNC_DATA {
+                    tc1: 0,
+                    ts1,
+                    target_system: sys,
+                    target_component: comp,
+                });
+                self.send(Dest::All, &m);
+            }
             if self.next_stream_request.is_none_or(|t| now >= t) {
                 self.next_stream_request = Some(now + RENEW_STREAMS);
                 let r = self.cfg.vehicle_rates_hz;
@@ -753,7 +780,10 @@ impl Component {
     fn on_message(&mut self, link: usize, h: MavHeader, m: MavMessage, now: Instant) {
         let requester = (h.system_id as u8, h.component_id);
         if Some(requester) == self.cfg.autopilot {
-            self.side.vehicle.send_if_modified(|v| v.fold(&m, now));
+            let sync = Some((&self.clock_sync, self.start));
+            self.side
+                .vehicle
+                .send_if_modified(|v| v.fold_synced(&m, now, sync));
         }
         match m {
             MavMessage::COMMAND_LONG(c) => {
@@ -938,10 +968,24 @@ impl Component {
                 let _ = self.side.requests.try_send(req);
             }
             MavMessage::TIMESYNC(t) => {
+                // the autopilot's answer to our request: its clock against ours
+                if t.tc1 != 0 && Some(requester) == self.cfg.autopilot {
+                    let now_ns = self.boot_ns(now);
+                    if self.clock_sync.answer(t.tc1, t.ts1, now_ns) {
+                        if let Some((off, rtt)) = self.clock_sync.offset_ns() {
+                            log::debug!(
+                                "TIMESYNC: autopilot clock {:.3} ms ahead (round trip {:.3} ms)",
+                                off as f64 * 1e-6,
+                                rtt as f64 * 1e-6
+                            );
+                        }
+                    }
+                    return;
+                }
                 if t.tc1 != 0 || !self.for_us(t.target_system, t.target_component) {
                     return;
                 }
-                let ns = now.saturating_duration_since(self.start).as_nanos() as i64;
+                let ns = self.boot_ns(now);
                 let reply = MavMessage::TIMESYNC(d::TIMESYNC_DATA {
                     tc1: ns.max(1),
                     ts1: t.ts1,
@@ -2026,6 +2070,62 @@ mod tests {
         let v = *r.vehicle.borrow();
         assert_eq!(v.attitude_count, 1);
         assert!((v.omega_body.x - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_autopilots_clock_is_synced_and_its_motion_stamped_with_its_sample_times() {
+        let (mut c, r, t0) = setup();
+        c.poll(t0);
+        let requests: Vec<d::TIMESYNC_DATA> = decode(c.take_outgoing())
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::TIMESYNC(t) => Some(t),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(requests.len(), 1, "{requests:?}");
+        let q = &requests[0];
+        assert_eq!((q.tc1, q.target_system, q.target_component), (0, 1, 1));
+        let autopilot = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        };
+        // the autopilot booted 100 s before us; the answer comes back 2 ms later
+        let answer = MavMessage::TIMESYNC(d::TIMESYNC_DATA {
+            tc1: q.ts1 + 100_000_000_000 + 1_000_000,
+            ts1: q.ts1,
+            target_system: 1,
+            target_component: 25,
+        });
+        let t_answer = t0 + Duration::from_nanos(q.ts1 as u64) + Duration::from_millis(2);
+        c.handle(0, Inbound::Message(autopilot, answer), t_answer);
+        // the answer is not answered
+        assert!(decode(c.take_outgoing()).is_empty());
+        let (offset, rtt) = c.clock_sync().offset_ns().expect("synced");
+        assert_eq!(rtt, 2_000_000);
+        assert_eq!(offset, 100_000_000_000);
+        // an ATTITUDE sampled at our 1.000 s arrives at our 1.025 s
+        let attitude = MavMessage::ATTITUDE(d::ATTITUDE_DATA {
+            time_boot_ms: 101_000,
+            roll: 0.2,
+            ..Default::default()
+        });
+        let now = t0 + Duration::from_millis(1025);
+        c.handle(0, Inbound::Message(autopilot, attitude), now);
+        let v = *r.vehicle.borrow();
+        assert_eq!(v.time_source, crate::link::vehicle::TimeSource::Timesync);
+        assert_eq!(v.attitude_latency, Some(Duration::from_millis(25)));
+        assert_eq!(v.attitude_age(now), Some(Duration::from_millis(25)));
+        // the next request a second later
+        c.poll(t0 + Duration::from_millis(500));
+        assert!(!decode(c.take_outgoing())
+            .iter()
+            .any(|m| matches!(m, MavMessage::TIMESYNC(_))));
+        c.poll(t0 + Duration::from_millis(1001));
+        assert!(decode(c.take_outgoing())
+            .iter()
+            .any(|m| matches!(m, MavMessage::TIMESYNC(t) if t.tc1 == 0)));
     }
 
     #[test]

@@ -39,6 +39,22 @@ pub struct VehicleMotion {
     /// Which message the attitude and the specific force last came from.
     pub attitude_source: AttitudeSource,
     pub imu_source: ImuSource,
+    /// What the stamps are: the autopilot's own sample times on our clock (through TIMESYNC),
+    /// or the arrival times.
+    pub time_source: TimeSource,
+    /// How long the last attitude took from the autopilot's sample to its arrival here (known
+    /// with [`TimeSource::Timesync`] only).
+    pub attitude_latency: Option<Duration>,
+}
+
+/// What a [`VehicleMotion`]'s stamps mean.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TimeSource {
+    /// When the message arrived (no clock sync with the autopilot yet).
+    #[default]
+    Arrival,
+    /// The message's own timestamp, on our clock through [`ClockSync`].
+    Timesync,
 }
 
 /// Where the attitude comes from.
@@ -64,6 +80,90 @@ pub enum ImuSource {
     MilliG,
 }
 
+/// The oldest a synced sample time may be at its arrival; older, the sync is taken as wrong.
+pub const MAX_LATENCY: Duration = Duration::from_millis(500);
+
+/// The autopilot's clock against ours, from TIMESYNC round trips (MAVLink's time
+/// synchronisation: we send `tc1 = 0, ts1 = our time`, the autopilot answers with `tc1 = its
+/// time`, `ts1` echoed). Each round trip gives an offset, exact if the two legs took as long;
+/// the error is at most half the round trip, so the estimate is the offset of the shortest
+/// of the last [`ClockSync::WINDOW`] round trips. Our time is ns since an epoch of the
+/// caller's (the component's start). Pure: no clock of its own.
+#[derive(Debug, Clone, Default)]
+pub struct ClockSync {
+    /// (round trip, offset = autopilot's time - ours), ns; the newest last.
+    samples: [(i64, i64); Self::WINDOW],
+    len: usize,
+    next: usize,
+    /// The `ts1` of the last request sent (only its answer is taken).
+    pending: Option<i64>,
+    /// Answers taken, and answers refused (unknown ts1, or a round trip too long).
+    pub taken: u64,
+    pub refused: u64,
+}
+
+impl ClockSync {
+    pub const WINDOW: usize = 8;
+    /// A round trip longer than this says nothing useful about the offset.
+    pub const MAX_ROUND_TRIP_NS: i64 = 200_000_000;
+
+    /// A request is going out at our time `now_ns`: the `ts1` to put in it.
+    pub fn request(&mut self, now_ns: i64) -> i64 {
+        let ts1 = now_ns.max(1);
+        self.pending = Some(ts1);
+        ts1
+    }
+
+    /// A TIMESYNC answer (`tc1` the autopilot's time, `ts1` ours echoed) arrived at our time
+    /// `now_ns`. False if it answers no request of ours.
+    pub fn answer(&mut self, tc1: i64, ts1: i64, now_ns: i64) -> bool {
+        let rtt = now_ns - ts1;
+        if self.pending != Some(ts1) || tc1 <= 0 || !(0..=Self::MAX_ROUND_TRIP_NS).contains(&rtt) {
+            self.refused += 1;
+            return false;
+        }
+        self.pending = None;
+        let offset = tc1 - (ts1 + rtt / 2);
+        // far from what we had: the autopilot's clock restarted (a reboot); start again
+        if let Some((known, known_rtt)) = self.offset_ns() {
+            if (offset - known).abs() > 100_000_000 + rtt + known_rtt {
+                let (taken, refused) = (self.taken, self.refused);
+                *self = Self {
+                    taken,
+                    refused,
+                    ..Self::default()
+                };
+            }
+        }
+        self.samples[self.next] = (rtt, offset);
+        self.next = (self.next + 1) % Self::WINDOW;
+        self.len = (self.len + 1).min(Self::WINDOW);
+        self.taken += 1;
+        true
+    }
+
+    /// The autopilot's time minus ours, ns, and the round trip it was measured with.
+    pub fn offset_ns(&self) -> Option<(i64, i64)> {
+        self.samples[..self.len]
+            .iter()
+            .min_by_key(|(rtt, _)| *rtt)
+            .map(|&(rtt, off)| (off, rtt))
+    }
+
+    /// The autopilot's time `boot_us` (µs since its boot) on our clock, given our epoch.
+    pub fn local(&self, boot_us: u64, epoch: Instant) -> Option<Instant> {
+        let (offset, _) = self.offset_ns()?;
+        let ours_ns = i64::try_from(boot_us).ok()?.checked_mul(1000)? - offset;
+        let ours_ns = u64::try_from(ours_ns).ok()?;
+        epoch.checked_add(Duration::from_nanos(ours_ns))
+    }
+
+    /// Forget everything (the autopilot rebooted).
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+}
+
 /// How long HIGHRES_IMU may be missing before the milli-g IMU messages are used instead.
 pub const IMU_FALLBACK_AFTER: Duration = Duration::from_millis(500);
 
@@ -78,6 +178,8 @@ impl Default for VehicleMotion {
             attitude_stamp: None,
             imu_stamp: None,
             position_stamp: None,
+            time_source: TimeSource::Arrival,
+            attitude_latency: None,
             attitude_count: 0,
             imu_count: 0,
             attitude_source: AttitudeSource::None,
@@ -87,8 +189,59 @@ impl Default for VehicleMotion {
 }
 
 impl VehicleMotion {
-    /// Fold one message from the autopilot in. Returns true when it changed the snapshot.
+    /// Fold one message from the autopilot in, stamped with its arrival time. Returns true
+    /// when it changed the snapshot.
     pub fn fold(&mut self, msg: &MavMessage, now: Instant) -> bool {
+        self.fold_synced(msg, now, None)
+    }
+
+    /// Fold one message in, stamped with its own sample time where `sync` maps the
+    /// autopilot's clock to ours (else with its arrival `now`). A mapped time after `now` is
+    /// taken as `now`; one more than [`MAX_LATENCY`] before it means the sync is wrong (an
+    /// autopilot reboot, say): the arrival time is used.
+    pub fn fold_synced(
+        &mut self,
+        msg: &MavMessage,
+        now: Instant,
+        sync: Option<(&ClockSync, Instant)>,
+    ) -> bool {
+        let boot_us = match msg {
+            MavMessage::ATTITUDE(a) => Some(u64::from(a.time_boot_ms) * 1000),
+            MavMessage::ATTITUDE_QUATERNION(a) => Some(u64::from(a.time_boot_ms) * 1000),
+            MavMessage::LOCAL_POSITION_NED(a) => Some(u64::from(a.time_boot_ms) * 1000),
+            MavMessage::HIGHRES_IMU(a) => Some(a.time_usec),
+            MavMessage::SCALED_IMU(a) => Some(u64::from(a.time_boot_ms) * 1000),
+            MavMessage::SCALED_IMU2(a) => Some(u64::from(a.time_boot_ms) * 1000),
+            MavMessage::RAW_IMU(a) => Some(a.time_usec),
+            _ => None,
+        };
+        let sampled = match (boot_us, sync) {
+            (Some(us), Some((sync, epoch))) => sync.local(us, epoch).and_then(|t| {
+                let t = t.min(now);
+                (now.saturating_duration_since(t) <= MAX_LATENCY).then_some(t)
+            }),
+            _ => None,
+        };
+        let stamp = sampled.unwrap_or(now);
+        let changed = self.fold_at(msg, now, stamp);
+        if changed {
+            self.time_source = if sampled.is_some() {
+                TimeSource::Timesync
+            } else {
+                TimeSource::Arrival
+            };
+            if matches!(
+                msg,
+                MavMessage::ATTITUDE(_) | MavMessage::ATTITUDE_QUATERNION(_)
+            ) {
+                self.attitude_latency = sampled.map(|t| now.saturating_duration_since(t));
+            }
+        }
+        changed
+    }
+
+    /// Fold `msg` (arrived at `now`) with its sample stamped at `stamp`.
+    fn fold_at(&mut self, msg: &MavMessage, now: Instant, stamp: Instant) -> bool {
         match msg {
             MavMessage::ATTITUDE(a) => {
                 let (r, p, y) = (a.roll as f64, a.pitch as f64, a.yaw as f64);
@@ -100,7 +253,7 @@ impl VehicleMotion {
                 if w.iter().all(|v| v.is_finite()) {
                     self.omega_body = w;
                 }
-                self.attitude_stamp = Some(now);
+                self.attitude_stamp = Some(stamp);
                 self.attitude_count += 1;
                 self.attitude_source = AttitudeSource::Euler;
                 true
@@ -116,21 +269,21 @@ impl VehicleMotion {
                 if w.iter().all(|v| v.is_finite()) {
                     self.omega_body = w;
                 }
-                self.attitude_stamp = Some(now);
+                self.attitude_stamp = Some(stamp);
                 self.attitude_count += 1;
                 self.attitude_source = AttitudeSource::Quaternion;
                 true
             }
-            MavMessage::SCALED_IMU(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now),
-            MavMessage::SCALED_IMU2(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now),
-            MavMessage::RAW_IMU(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now),
+            MavMessage::SCALED_IMU(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now, stamp),
+            MavMessage::SCALED_IMU2(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now, stamp),
+            MavMessage::RAW_IMU(m) => self.fold_milli_g([m.xacc, m.yacc, m.zacc], now, stamp),
             MavMessage::HIGHRES_IMU(m) => {
                 let f = Vector3::new(m.xacc as f64, m.yacc as f64, m.zacc as f64);
                 if !f.iter().all(|v| v.is_finite()) {
                     return false;
                 }
                 self.specific_force_body = Some(f);
-                self.imu_stamp = Some(now);
+                self.imu_stamp = Some(stamp);
                 self.imu_count += 1;
                 self.imu_source = ImuSource::Highres;
                 true
@@ -143,7 +296,7 @@ impl VehicleMotion {
                 }
                 self.velocity_ned = Some(v);
                 self.position_ned = Some(p);
-                self.position_stamp = Some(now);
+                self.position_stamp = Some(stamp);
                 true
             }
             _ => false,
@@ -152,7 +305,7 @@ impl VehicleMotion {
 
     /// A milli-g accelerometer reading (SCALED_IMU, RAW_IMU as ArduPilot fills it), taken only
     /// while HIGHRES_IMU is missing.
-    fn fold_milli_g(&mut self, acc_mg: [i16; 3], now: Instant) -> bool {
+    fn fold_milli_g(&mut self, acc_mg: [i16; 3], now: Instant, stamp: Instant) -> bool {
         let highres_fresh = self.imu_source == ImuSource::Highres
             && self
                 .imu_stamp
@@ -162,7 +315,7 @@ impl VehicleMotion {
         }
         const MILLI_G: f64 = 9.80665e-3;
         self.specific_force_body = Some(Vector3::from(acc_mg.map(|a| f64::from(a) * MILLI_G)));
-        self.imu_stamp = Some(now);
+        self.imu_stamp = Some(stamp);
         self.imu_count += 1;
         self.imu_source = ImuSource::MilliG;
         true
@@ -361,6 +514,128 @@ mod tests {
             pitchspeed: -0.2,
             yawspeed: 0.0,
         })
+    }
+
+    /// One TIMESYNC round trip: the request leaves at our `t_ns`, takes `up` ns to the
+    /// autopilot (whose clock reads ours + `offset`), the answer `down` ns back.
+    fn round_trip(s: &mut ClockSync, t_ns: i64, offset: i64, up: i64, down: i64) -> bool {
+        let ts1 = s.request(t_ns);
+        s.answer(t_ns + up + offset, ts1, t_ns + up + down)
+    }
+
+    #[test]
+    fn the_clock_offset_is_that_of_the_shortest_round_trip() {
+        let mut s = ClockSync::default();
+        assert_eq!(s.offset_ns(), None);
+        let offset = 12_345_678_901; // the autopilot booted 12.3 s before us
+                                     // a slow round trip, asymmetric: the estimate is off by half the difference of the legs
+        assert!(round_trip(
+            &mut s,
+            1_000_000_000,
+            offset,
+            30_000_000,
+            2_000_000
+        ));
+        let (o, rtt) = s.offset_ns().unwrap();
+        assert_eq!(rtt, 32_000_000);
+        assert_eq!(o - offset, 14_000_000);
+        // a quick one replaces it: within half its round trip
+        assert!(round_trip(&mut s, 2_000_000_000, offset, 300_000, 200_000));
+        let (o, rtt) = s.offset_ns().unwrap();
+        assert_eq!(rtt, 500_000);
+        assert!((o - offset).abs() <= 250_000, "{}", o - offset);
+        // later slow ones do not spoil it, until the window forgets the quick one
+        for k in 0..ClockSync::WINDOW as i64 - 1 {
+            assert!(round_trip(
+                &mut s,
+                3_000_000_000 + k,
+                offset,
+                9_000_000,
+                1_000_000
+            ));
+            assert_eq!(s.offset_ns().unwrap().1, 500_000);
+        }
+        assert!(round_trip(
+            &mut s,
+            4_000_000_000,
+            offset,
+            9_000_000,
+            1_000_000
+        ));
+        assert_eq!(s.offset_ns().unwrap().1, 10_000_000);
+        // an answer to no request of ours, or a stale one, is refused
+        assert!(!s.answer(offset + 5, 777, 5_000_000_000));
+        let ts1 = s.request(6_000_000_000);
+        assert!(!s.answer(offset + 6_000_000_000, ts1 - 1, 6_001_000_000));
+        assert!(!s.answer(offset + 6_000_000_000, ts1, 6_000_000_000 + 300_000_000));
+        assert_eq!(s.refused, 3);
+    }
+
+    #[test]
+    fn an_autopilot_reboot_starts_the_sync_again() {
+        let mut s = ClockSync::default();
+        let t = 50_000_000_000;
+        assert!(round_trip(&mut s, t, 40_000_000_000, 100_000, 100_000));
+        // rebooted: its clock now reads ours - 49 s
+        assert!(round_trip(
+            &mut s,
+            t + 1_000_000_000,
+            -49_000_000_000,
+            2_000_000,
+            2_000_000
+        ));
+        let (o, rtt) = s.offset_ns().unwrap();
+        assert_eq!((o, rtt), (-49_000_000_000, 4_000_000));
+    }
+
+    #[test]
+    fn synced_samples_are_stamped_with_their_own_time_and_their_latency_known() {
+        let epoch = Instant::now();
+        let mut s = ClockSync::default();
+        // the autopilot booted 10 s before us (its clock = ours + 10 s)
+        assert!(round_trip(
+            &mut s,
+            1_000_000_000,
+            10_000_000_000,
+            100_000,
+            100_000
+        ));
+        let mut m = VehicleMotion::default();
+        // at our 2.000 s an ATTITUDE sampled at its 11.960 s (our 1.960 s) arrives: 40 ms old
+        let now = epoch + Duration::from_secs(2);
+        let mut a = attitude(0.1, 0.0, 0.0);
+        if let MavMessage::ATTITUDE(x) = &mut a {
+            x.time_boot_ms = 11_960;
+        }
+        assert!(m.fold_synced(&a, now, Some((&s, epoch))));
+        assert_eq!(m.time_source, TimeSource::Timesync);
+        let age = m.attitude_age(now).unwrap();
+        assert!(
+            (age.as_secs_f64() - 0.040).abs() < 1e-3,
+            "{age:?}: the transport's 40 ms count"
+        );
+        assert_eq!(m.attitude_latency, Some(age));
+        // and the prediction carries the attitude over those 40 ms
+        let p = m.predicted(now);
+        let (roll, _, _) = p.q_ned_body.euler_angles();
+        assert!((roll - (0.1 + 0.1 * 0.040)).abs() < 1e-4, "{roll}");
+        // a sample time after the arrival is the arrival; one 2 s old means a wrong sync
+        if let MavMessage::ATTITUDE(x) = &mut a {
+            x.time_boot_ms = 12_100;
+        }
+        assert!(m.fold_synced(&a, now, Some((&s, epoch))));
+        assert_eq!(m.attitude_age(now), Some(Duration::ZERO));
+        if let MavMessage::ATTITUDE(x) = &mut a {
+            x.time_boot_ms = 10_000;
+        }
+        assert!(m.fold_synced(&a, now, Some((&s, epoch))));
+        assert_eq!(m.time_source, TimeSource::Arrival);
+        assert_eq!(m.attitude_latency, None);
+        // no sync: arrival times
+        let mut plain = VehicleMotion::default();
+        assert!(plain.fold_synced(&a, now, Some((&ClockSync::default(), epoch))));
+        assert_eq!(plain.time_source, TimeSource::Arrival);
+        assert_eq!(plain.attitude_age(now), Some(Duration::ZERO));
     }
 
     #[test]
