@@ -1,11 +1,18 @@
 //! Achieved cycle rate of the BPL driver over UDP against the emulator on loopback.
 //!
 //! Bravo 7 (7 devices). One cycle = one datagram out (7 CURRENT commands + one REQUEST to
-//! 0xFF for POSITION, VELOCITY, CURRENT), then the 21 replies (one datagram each) until every
-//! joint is fresh, then the read. Run with the emulator's turnaround model on (the default
-//! 2.5 ms: the limit is 1 / 2.5 ms = 400 cycles/s) and off (how fast the driver and the
-//! emulator go by themselves). The command latency is from just before `write` to the moment
-//! the emulator received that datagram.
+//! 0xFF for POSITION, VELOCITY, CURRENT) and the 21 replies (one datagram each) in. Three runs:
+//! - clocked, as the runtime drives the bus: read, write, sleep to the next absolute deadline
+//!   (the runtime's [`Pacer`] and [`sleep_until_fine`]), at the period of the emulator's
+//!   turnaround model (2.5 ms: 400 requests/s, the rate Reach measured on real arms). A cycle
+//!   counts when its read finds every joint fresh (answered since the last read): the
+//!   emulator's limit is 400 fresh cycles/s;
+//! - lock-step with the model on: write, wait for all 21 replies, read; each cycle pays the
+//!   turnaround and the transport both ways, so it stays below the model's limit;
+//! - lock-step with the model off: how fast the driver and the emulator go by themselves.
+//!
+//! The command latency is from just before `write` to the moment the emulator received that
+//! datagram (lock-step runs).
 //!
 //! `cargo run --release -p mavarm-sitl --example bpl_udp_rate [seconds]`
 
@@ -14,6 +21,7 @@ use std::time::{Duration, Instant};
 
 use mavarm::arm::bpl::BplUdpBus;
 use mavarm::arm::{ArmBus, ArmMode, ArmState, BusConfig, BusJoint, JointCommand};
+use mavarm::runtime::{sleep_until_fine, Clock, MonotonicClock, Pacer};
 use mavarm_sitl::bpl_device::{BplEmulator, BplUdpServer, EmuStats, UDP_TURNAROUND};
 use mavarm_sitl::io::{SimArm, SimDevice, WireFaults};
 
@@ -34,7 +42,8 @@ fn pct(v: &mut [f64], p: usize) -> f64 {
     v[((v.len() - 1) * p + 50) / 100]
 }
 
-async fn run(turnaround: Duration, secs: f64) -> anyhow::Result<Run> {
+/// `clocked`: `Some(period)` paces the cycles as the runtime does; `None` runs lock-step.
+async fn run(turnaround: Duration, clocked: Option<Duration>, secs: f64) -> anyhow::Result<Run> {
     let mut arm = SimArm::default();
     for id in IDS {
         arm.devices
@@ -65,6 +74,30 @@ async fn run(turnaround: Duration, secs: f64) -> anyhow::Result<Run> {
     let mut latency = Vec::new();
     let t0 = Instant::now();
     let (mut cycles, mut fresh) = (0u64, 0u64);
+    if let Some(period) = clocked {
+        let clock = MonotonicClock::new();
+        let mut pacer = Pacer::new(clock.now_s(), period.as_secs_f64());
+        bus.write(&cmds).await?;
+        while t0.elapsed().as_secs_f64() < secs {
+            let next = pacer.next_deadline(clock.now_s());
+            sleep_until_fine(&clock, next).await;
+            bus.read_state(&mut s).await?;
+            bus.write(&cmds).await?;
+            cycles += 1;
+            fresh += u64::from(s.all_fresh());
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        println!("  driver stats: {:?}", bus.stats());
+        println!("  deadline misses: {}", pacer.missed());
+        drop(bus);
+        server.stop().await?;
+        return Ok(Run {
+            cycles,
+            fresh,
+            secs,
+            latency,
+        });
+    }
     while t0.elapsed().as_secs_f64() < secs {
         let before = stats(&server).last_command_at;
         let w = Instant::now();
@@ -99,12 +132,17 @@ async fn main() -> anyhow::Result<()> {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(5.0);
-    for (label, t) in [
-        ("turnaround model on", UDP_TURNAROUND),
-        ("turnaround model off", Duration::ZERO),
+    for (label, t, clocked) in [
+        (
+            "clocked at the turnaround model's period",
+            UDP_TURNAROUND,
+            Some(UDP_TURNAROUND),
+        ),
+        ("lock-step, turnaround model on", UDP_TURNAROUND, None),
+        ("lock-step, turnaround model off", Duration::ZERO, None),
     ] {
         println!("Bravo 7 over UDP loopback, {label} ({:?}), {secs} s:", t);
-        let mut r = run(t, secs).await?;
+        let mut r = run(t, clocked, secs).await?;
         let hz = r.fresh as f64 / r.secs;
         let limit = if t.is_zero() {
             String::new()
@@ -117,6 +155,9 @@ async fn main() -> anyhow::Result<()> {
             "  {} cycles, {} with every joint fresh: {hz:.1} fresh cycles/s{limit}",
             r.cycles, r.fresh
         );
+        if clocked.is_some() {
+            continue;
+        }
         println!(
             "  command written -> emulator received: p50 {:.1} us, p99 {:.1} us ({} samples)",
             p50 * 1e6,

@@ -194,6 +194,8 @@ impl ComponentCounters {
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
 /// How long a state a forwarded request leads to is assumed before the telemetry shows it.
 const ASSUME_FOR: Duration = Duration::from_secs(1);
+/// Silence from the autopilot after which its streams are asked for again when it speaks.
+const AUTOPILOT_SILENT: Duration = Duration::from_secs(3);
 /// How often our clock is compared with the autopilot's (TIMESYNC).
 const TIMESYNC_EVERY: Duration = Duration::from_secs(1);
 /// How often the stream requests to the autopilot are renewed.
@@ -229,6 +231,8 @@ pub struct Component {
     next_stream_request: Option<Instant>,
     next_timesync: Option<Instant>,
     clock_sync: ClockSync,
+    /// When the autopilot was last heard from.
+    autopilot_heard: Option<Instant>,
     /// A state a forwarded request leads to, the telemetry's state when it was sent, and when:
     /// used to judge what follows until the telemetry moves on (at most ASSUME_FOR).
     assumed: Option<(ArmState, ArmState, Instant)>,
@@ -301,6 +305,7 @@ impl Component {
             next_stream_request: None,
             next_timesync: None,
             clock_sync: ClockSync::default(),
+            autopilot_heard: None,
             assumed: None,
             security_reported: (0, None),
             counters: ComponentCounters::default(),
@@ -780,6 +785,17 @@ impl Component {
     fn on_message(&mut self, link: usize, h: MavHeader, m: MavMessage, now: Instant) {
         let requester = (h.system_id as u8, h.component_id);
         if Some(requester) == self.cfg.autopilot {
+            // first heard of (or again, after a silence: a reboot, a new link): ask for its
+            // streams and its clock now, not at the next renewal (over `udpin` what was sent
+            // before it spoke never reached it)
+            let silent = self
+                .autopilot_heard
+                .is_none_or(|t| now.saturating_duration_since(t) > AUTOPILOT_SILENT);
+            if silent {
+                self.next_stream_request = None;
+                self.next_timesync = None;
+            }
+            self.autopilot_heard = Some(now);
             let sync = Some((&self.clock_sync, self.start));
             self.side
                 .vehicle
@@ -2075,8 +2091,24 @@ mod tests {
     #[test]
     fn the_autopilots_clock_is_synced_and_its_motion_stamped_with_its_sample_times() {
         let (mut c, r, t0) = setup();
+        let autopilot = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        };
         c.poll(t0);
-        let requests: Vec<d::TIMESYNC_DATA> = decode(c.take_outgoing())
+        let _ = c.take_outgoing();
+        // the autopilot speaks for the first time: its streams and clock are asked for at once
+        let hb = MavMessage::HEARTBEAT(d::HEARTBEAT_DATA::default());
+        c.handle(0, Inbound::Message(autopilot, hb), t0);
+        c.poll(t0);
+        let out = decode(c.take_outgoing());
+        assert!(
+            out.iter().any(|m| matches!(m, MavMessage::COMMAND_LONG(l)
+                if l.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)),
+            "{out:?}"
+        );
+        let requests: Vec<d::TIMESYNC_DATA> = out
             .into_iter()
             .filter_map(|m| match m {
                 MavMessage::TIMESYNC(t) => Some(t),
@@ -2086,11 +2118,6 @@ mod tests {
         assert_eq!(requests.len(), 1, "{requests:?}");
         let q = &requests[0];
         assert_eq!((q.tc1, q.target_system, q.target_component), (0, 1, 1));
-        let autopilot = MavHeader {
-            system_id: 1,
-            component_id: 1,
-            sequence: 0,
-        };
         // the autopilot booted 100 s before us; the answer comes back 2 ms later
         let answer = MavMessage::TIMESYNC(d::TIMESYNC_DATA {
             tc1: q.ts1 + 100_000_000_000 + 1_000_000,

@@ -344,6 +344,43 @@ impl VehicleMotion {
         m
     }
 
+    /// One line for the log: each quantity's age and source, and what the stamps mean.
+    pub fn summary(&self, now: Instant) -> String {
+        let age = |t: Option<Instant>| {
+            t.map_or("none".to_owned(), |t| {
+                format!(
+                    "{:.0} ms old",
+                    now.saturating_duration_since(t).as_secs_f64() * 1e3
+                )
+            })
+        };
+        let attitude = match self.attitude_source {
+            AttitudeSource::None => "none",
+            AttitudeSource::Euler => "ATTITUDE",
+            AttitudeSource::Quaternion => "ATTITUDE_QUATERNION",
+        };
+        let imu = match self.imu_source {
+            ImuSource::None => "none",
+            ImuSource::Highres => "HIGHRES_IMU",
+            ImuSource::MilliG => "SCALED_IMU/RAW_IMU",
+        };
+        let stamps = match (self.time_source, self.attitude_latency) {
+            (TimeSource::Timesync, Some(l)) => format!(
+                "sample times through TIMESYNC, attitude {:.1} ms in transit",
+                l.as_secs_f64() * 1e3
+            ),
+            (TimeSource::Timesync, None) => "sample times through TIMESYNC".to_owned(),
+            (TimeSource::Arrival, _) => "arrival times (no TIMESYNC)".to_owned(),
+        };
+        format!(
+            "attitude {} ({attitude}, {} so far), specific force {} ({imu}), position {}; {stamps}",
+            age(self.attitude_stamp),
+            self.attitude_count,
+            age(self.imu_stamp),
+            age(self.position_stamp),
+        )
+    }
+
     /// Age of the attitude at `now`; `None` if none has arrived.
     pub fn attitude_age(&self, now: Instant) -> Option<Duration> {
         self.attitude_stamp

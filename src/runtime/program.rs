@@ -407,6 +407,10 @@ impl Commander<AnyController> for Operator {
                     report.timing.summary(),
                     self.setpoint_latency.brief()
                 );
+                log::debug!(
+                    "vehicle motion: {}",
+                    self.rt.vehicle.borrow().summary(std::time::Instant::now())
+                );
             }
             self.next_timing_log_s = t_s + TIMING_LOG_EVERY_S;
         }
@@ -722,6 +726,14 @@ fn cycle_thread(
             }
         };
         let attitude_messages = operator.rt.vehicle.borrow().attitude_count;
+        log::info!(
+            "vehicle motion: {}",
+            operator
+                .rt
+                .vehicle
+                .borrow()
+                .summary(std::time::Instant::now())
+        );
         let l = stats.limiter;
         log::info!(
             "limiter: {} clamps over {} cycles ({} contact force, {} tool speed, {} joint \

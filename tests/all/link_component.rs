@@ -622,3 +622,82 @@ async fn signed_link_with_pymavlink() {
     running.stop().await;
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A pymavlink autopilot streams a known motion, stamped with its sample times and sent 30 ms
+/// late, and answers TIMESYNC on a clock 100 s ahead of ours: the snapshot the control cycle
+/// reads matches the motion, and its ages count the 30 ms the messages spent in transit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_pymavlink_autopilots_motion_reaches_the_snapshot_with_its_ages() {
+    use mavarm::link::vehicle::{AttitudeSource, ImuSource, TimeSource};
+    let (cside, rside) = channels(64);
+    let vehicle = rside.vehicle.clone();
+    let cfg = ComponentConfig::default();
+    assert_eq!(cfg.autopilot, Some((1, 1)));
+    let running = endpoint::start(cfg, &["udpin:127.0.0.1:0".to_string()], cside)
+        .await
+        .expect("the component starts");
+    let (stop, stop_rx) = tokio::sync::watch::channel(false);
+    tokio::spawn(fake_runtime(rside, stop_rx));
+    let addr = running.local_addrs[0].expect("a UDP address").to_string();
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/py/link_autopilot.py");
+    let out = tokio::task::spawn_blocking(move || {
+        run(
+            std::process::Command::new(python())
+                .arg(script)
+                .arg(addr)
+                .arg("3.5")
+                .arg("30"),
+            Duration::from_secs(60),
+        )
+    })
+    .await
+    .unwrap();
+    // the snapshot right after the last message
+    let now = Instant::now();
+    let v = *vehicle.borrow();
+    let _ = stop.send(true);
+    running.stop().await;
+    let sent: Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{e}: {out}"));
+    eprintln!("{sent}\n{}", v.summary(now));
+    assert!(
+        sent["timesyncs_answered"].as_u64().unwrap_or(0) >= 3,
+        "{sent}"
+    );
+    // asked as soon as it spoke (ATTITUDE, HIGHRES_IMU, LOCAL_POSITION_NED)
+    assert!(sent["stream_requests"].as_u64().unwrap_or(0) >= 3, "{sent}");
+    // every ATTITUDE taken (loopback drops nothing at 50 Hz)
+    assert_eq!(Some(v.attitude_count), sent["sent"]["ATTITUDE"].as_u64());
+    assert_eq!(v.attitude_source, AttitudeSource::Euler);
+    assert_eq!(v.imu_source, ImuSource::Highres);
+    let (r, p, y) = v.q_ned_body.euler_angles();
+    for (got, want) in [(r, 0.2), (p, -0.1), (y, 1.0)] {
+        assert!((got - want).abs() < 1e-6, "attitude {r} {p} {y}");
+    }
+    let w = v.omega_body;
+    assert!(
+        (w - nalgebra::Vector3::new(0.05, -0.02, 0.01)).norm() < 1e-6,
+        "{w}"
+    );
+    let f = v.specific_force_body.expect("specific force");
+    assert!(
+        (f - nalgebra::Vector3::new(0.5, -0.25, -9.81)).norm() < 1e-5,
+        "{f}"
+    );
+    let pos = v.position_ned.expect("position");
+    assert!(
+        (pos - nalgebra::Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-6,
+        "{pos}"
+    );
+    let vel = v.velocity_ned.expect("velocity");
+    assert!(
+        (vel - nalgebra::Vector3::new(0.1, 0.0, 0.0)).norm() < 1e-6,
+        "{vel}"
+    );
+    // the stamps are the autopilot's sample times: 30 ms (+ the loopback and the ms
+    // rounding of time_boot_ms) before the arrival
+    assert_eq!(v.time_source, TimeSource::Timesync);
+    let lat = v.attitude_latency.expect("latency").as_secs_f64();
+    assert!((0.028..0.045).contains(&lat), "attitude in transit {lat} s");
+    let age = v.attitude_age(now).unwrap().as_secs_f64();
+    assert!(age >= lat && age < lat + 0.25, "attitude age {age} s");
+}
