@@ -317,5 +317,14 @@
       <field type="uint32_t" name="commands_unsupported">Commands answered MAV_RESULT_UNSUPPORTED.</field>
       <field type="uint32_t" name="setpoints_rejected">Setpoints refused (non-finite or out-of-range fields, or sent while disabled).</field>
     </message>
+    <message id="61007" name="MANIPULATOR_JOINT_SETPOINT">
+      <description>Streamed joint-space setpoint, ground station -> manipulator, while enabled. Each one replaces the last; the joint reference walks to it (extrapolated with the velocity feed-forward) no faster than the configured joint speed. When none arrives for timeout_ms the arm holds where it is and MANIPULATOR_FAULT_SETPOINT_STALE is set until the stream resumes. A target outside a joint's limits refuses the whole setpoint.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Sender's timestamp.</field>
+      <field type="uint8_t" name="target_system">System ID of the manipulator.</field>
+      <field type="uint8_t" name="target_component">Component ID of the manipulator.</field>
+      <field type="float[8]" name="position">Joint targets, from the base outwards: rad (rotary) or m (linear); NaN keeps a joint's last target.</field>
+      <field type="float[8]" name="velocity">Joint velocity feed-forward: rad/s or m/s; NaN is 0.</field>
+      <field type="uint16_t" name="timeout_ms" units="ms">How long this setpoint stands without a newer one (0: 500 ms; at most 5000).</field>
+    </message>
   </messages>
 </mavlink>

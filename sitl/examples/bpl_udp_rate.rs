@@ -86,19 +86,9 @@ async fn run(turnaround: Duration, clocked: Option<Duration>, secs: f64) -> anyh
             cycles += 1;
             fresh += u64::from(s.all_fresh());
         }
-        let secs = t0.elapsed().as_secs_f64();
-        println!("  driver stats: {:?}", bus.stats());
         println!("  deadline misses: {}", pacer.missed());
-        drop(bus);
-        server.stop().await?;
-        return Ok(Run {
-            cycles,
-            fresh,
-            secs,
-            latency,
-        });
     }
-    while t0.elapsed().as_secs_f64() < secs {
+    while clocked.is_none() && t0.elapsed().as_secs_f64() < secs {
         let before = stats(&server).last_command_at;
         let w = Instant::now();
         bus.write(&cmds).await?;

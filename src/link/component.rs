@@ -893,34 +893,22 @@ impl Component {
                 }
                 self.on_param_set(link, &id, s.param_value, now);
             }
-            MavMessage::MANIPULATOR_SETPOINT(sp) => {
-                if !self.for_us(sp.target_system, sp.target_component) {
-                    self.counters.not_for_us += 1;
-                    return;
-                }
-                if !self.allowed(requester.0) {
-                    self.counters.not_allowed += 1;
-                    return;
-                }
-                match setpoint_intent(&sp) {
-                    Some(i) => self.stream_intent(i, now),
-                    None => self.counters.setpoints_rejected += 1,
-                }
+            // (a guard that fails has counted why; nothing else takes these messages)
+            MavMessage::MANIPULATOR_SETPOINT(sp)
+                if self.admit_stream(sp.target_system, sp.target_component, requester.0) =>
+            {
+                self.stream_or_count(setpoint_intent(&sp), now);
             }
-            MavMessage::MANIPULATOR_FORCE_SETPOINT(fs) => {
-                if !self.for_us(fs.target_system, fs.target_component) {
-                    self.counters.not_for_us += 1;
-                    return;
-                }
-                if !self.allowed(requester.0) {
-                    self.counters.not_allowed += 1;
-                    return;
-                }
+            MavMessage::MANIPULATOR_JOINT_SETPOINT(js)
+                if self.admit_stream(js.target_system, js.target_component, requester.0) =>
+            {
+                self.stream_or_count(joint_setpoint_intent(&js), now);
+            }
+            MavMessage::MANIPULATOR_FORCE_SETPOINT(fs)
+                if self.admit_stream(fs.target_system, fs.target_component, requester.0) =>
+            {
                 let limit = f64::from(self.params.get("FORCE_MAX_N"));
-                match force_intent(&fs, limit) {
-                    Some(i) => self.stream_intent(i, now),
-                    None => self.counters.setpoints_rejected += 1,
-                }
+                self.stream_or_count(force_intent(&fs, limit), now);
             }
             // a ground station not allowed to command us does not keep teleoperation alive
             MavMessage::HEARTBEAT(hb)
@@ -1011,6 +999,28 @@ impl Component {
                 self.send(Dest::Link(link), &reply);
             }
             _ => {}
+        }
+    }
+
+    /// Whether a streamed setpoint to (`ts`, `tc`) from system `sys` is ours to take; counted
+    /// when not (wrong target, or a sender not allowed).
+    fn admit_stream(&mut self, ts: u8, tc: u8, sys: u8) -> bool {
+        if !self.for_us(ts, tc) {
+            self.counters.not_for_us += 1;
+            false
+        } else if !self.allowed(sys) {
+            self.counters.not_allowed += 1;
+            false
+        } else {
+            true
+        }
+    }
+
+    /// A parsed setpoint streamed on, or counted as rejected if it did not parse.
+    fn stream_or_count(&mut self, intent: Option<Intent>, now: Instant) {
+        match intent {
+            Some(i) => self.stream_intent(i, now),
+            None => self.counters.setpoints_rejected += 1,
         }
     }
 
@@ -1722,6 +1732,40 @@ pub fn setpoint_intent(sp: &d::MANIPULATOR_SETPOINT_DATA) -> Option<Intent> {
     })
 }
 
+/// The longest a streamed joint setpoint may stand (MANIPULATOR_JOINT_SETPOINT.timeout_ms).
+pub const JOINT_SETPOINT_MAX_TIMEOUT_MS: u16 = 5000;
+
+/// MANIPULATOR_JOINT_SETPOINT to an intent; `None` if a target is infinite, a velocity
+/// infinite, or the timeout above [`JOINT_SETPOINT_MAX_TIMEOUT_MS`].
+pub fn joint_setpoint_intent(js: &d::MANIPULATOR_JOINT_SETPOINT_DATA) -> Option<Intent> {
+    let mut positions = [None; crate::joints::MAX_JOINTS];
+    let mut velocities = [0.0; crate::joints::MAX_JOINTS];
+    for k in 0..crate::joints::MAX_JOINTS {
+        let p = f64::from(js.position[k]);
+        if p.is_infinite() {
+            return None;
+        }
+        positions[k] = p.is_finite().then_some(p);
+        let v = f64::from(js.velocity[k]);
+        if v.is_infinite() {
+            return None;
+        }
+        velocities[k] = if v.is_nan() { 0.0 } else { v };
+    }
+    if positions.iter().all(Option::is_none) || js.timeout_ms > JOINT_SETPOINT_MAX_TIMEOUT_MS {
+        return None;
+    }
+    let timeout_s = match js.timeout_ms {
+        0 => 0.5,
+        ms => f64::from(ms) * 1e-3,
+    };
+    Some(Intent::JointSetpoint {
+        positions,
+        velocities,
+        timeout_s,
+    })
+}
+
 /// MANIPULATOR_FORCE_SETPOINT to an intent; `None` if not finite or above `limit_n`.
 pub fn force_intent(fs: &d::MANIPULATOR_FORCE_SETPOINT_DATA, limit_n: f64) -> Option<Intent> {
     let force_n = vec3(fs.force[0], fs.force[1], fs.force[2])?;
@@ -1785,6 +1829,7 @@ pub fn forbidden(intent: &Intent, state: ArmState) -> Option<String> {
             | Intent::Teleop(true)
             | Intent::TeleopVelocity { .. }
             | Intent::ToolSetpoint { .. }
+            | Intent::JointSetpoint { .. }
             | Intent::ForceSetpoint { .. }
     );
     match (intent, state) {
@@ -2327,6 +2372,59 @@ mod tests {
         assert_eq!(stick(0.04, 0.05), 0.0);
         assert!((stick(1.0, 0.05) - 1.0).abs() < 1e-12);
         assert!((stick(-0.525, 0.05) + 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn joint_setpoint_messages_become_intents_and_bad_ones_are_counted() {
+        let (mut c, mut r, t0) = setup();
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Active,
+            ..Default::default()
+        });
+        let mut js = d::MANIPULATOR_JOINT_SETPOINT_DATA {
+            target_system: 1,
+            target_component: 25,
+            position: [f32::NAN; 8],
+            velocity: [f32::NAN; 8],
+            ..Default::default()
+        };
+        js.position[1] = 1.25;
+        js.velocity[1] = 0.5;
+        c.handle(
+            0,
+            Inbound::Message(gcs(), MavMessage::MANIPULATOR_JOINT_SETPOINT(js.clone())),
+            t0,
+        );
+        let Intent::JointSetpoint {
+            positions,
+            velocities,
+            timeout_s,
+        } = r.requests.try_recv().unwrap().intent
+        else {
+            panic!()
+        };
+        assert_eq!(positions[..3], [None, Some(1.25), None]);
+        assert_eq!(velocities[..3], [0.0, 0.5, 0.0]);
+        assert_eq!(timeout_s, 0.5, "0 ms: the default");
+        // an infinite target, nothing to move, a timeout past 5 s: refused and counted
+        let mut inf = js.clone();
+        inf.position[0] = f32::INFINITY;
+        let mut none = js.clone();
+        none.position = [f32::NAN; 8];
+        let mut long = js.clone();
+        long.timeout_ms = 6000;
+        for bad in [inf, none, long] {
+            let m = Inbound::Message(gcs(), MavMessage::MANIPULATOR_JOINT_SETPOINT(bad));
+            c.handle(0, m, t0);
+        }
+        assert!(r.requests.try_recv().is_err());
+        assert_eq!(c.counters.setpoints_rejected, 3);
+        // to someone else
+        let mut other = js;
+        other.target_component = 26;
+        let m = Inbound::Message(gcs(), MavMessage::MANIPULATOR_JOINT_SETPOINT(other));
+        c.handle(0, m, t0);
+        assert!(r.requests.try_recv().is_err());
     }
 
     #[test]

@@ -100,6 +100,14 @@ pub enum Intent {
         angular_velocity_rad_s: Option<Vector3<f64>>,
         force_normal_n: Option<f64>,
     },
+    /// A streamed joint setpoint (MANIPULATOR_JOINT_SETPOINT), model order: a joint's target
+    /// `None` keeps its last one; the velocity feed-forward is 0 where not given; the
+    /// setpoint stands for `timeout_s`.
+    JointSetpoint {
+        positions: [Option<f64>; crate::joints::MAX_JOINTS],
+        velocities: [f64; crate::joints::MAX_JOINTS],
+        timeout_s: f64,
+    },
     /// A force setpoint (MANIPULATOR_FORCE_SETPOINT): force and torque in `frame`, approach
     /// speed (`None` = the default) and a force limit (`None` = FORCE_MAX_N, never above it).
     ForceSetpoint {

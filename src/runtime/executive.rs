@@ -245,6 +245,18 @@ enum Task {
     },
     /// Streamed tool setpoints.
     Stream(Stream),
+    /// Streamed joint setpoints.
+    JointStream(JointStream),
+}
+
+/// The last streamed joint setpoint and the joint reference walking to it (each joint at most
+/// `joint_speed_rad_s`).
+#[derive(Debug, Clone, Copy)]
+struct JointStream {
+    target: JointVec,
+    velocity: JointVec,
+    timeout_s: f64,
+    stamp: f64,
 }
 
 /// The last streamed tool setpoint, kept in its frame: the arm's base, or the world of
@@ -880,6 +892,42 @@ impl Executive {
                     stamp: t_s,
                 });
             }
+            Intent::JointSetpoint {
+                positions,
+                velocities,
+                timeout_s,
+            } => {
+                let prev = match self.task {
+                    Task::JointStream(js) => Some(js),
+                    _ => None,
+                };
+                let mut target = prev.map_or(self.q_ref, |js| js.target);
+                let mut velocity = JointVec::zeros(self.n);
+                for k in 0..self.n {
+                    if let Some(p) = positions[k] {
+                        target[k] = p;
+                    }
+                    velocity[k] = velocities[k];
+                }
+                if let Err(why) = self.check_limits(&target) {
+                    return Self::deny(ticket, why, emit);
+                }
+                if prev.is_none() {
+                    self.end_task(
+                        || Progress::Failed("superseded by streamed joint setpoints".into()),
+                        emit,
+                    );
+                    self.teleop = false;
+                    self.force = None;
+                    self.force_ned = None;
+                }
+                self.task = Task::JointStream(JointStream {
+                    target,
+                    velocity,
+                    timeout_s,
+                    stamp: t_s,
+                });
+            }
             Intent::ForceSetpoint {
                 frame,
                 force_n,
@@ -1116,7 +1164,11 @@ impl Executive {
             self.fault_bits |= fault_bits::DEADLINE;
             if matches!(
                 self.task,
-                Task::Path(_) | Task::Contact(_) | Task::Teleop { .. } | Task::Stream(_)
+                Task::Path(_)
+                    | Task::Contact(_)
+                    | Task::Teleop { .. }
+                    | Task::Stream(_)
+                    | Task::JointStream(_)
             ) {
                 let msg = format!("{misses} deadlines missed in 1 s: holding");
                 log::warn!("{msg}");
@@ -1362,6 +1414,32 @@ impl Executive {
                 }
                 let rot = self.tool_ref.rotation;
                 self.track_tool(p, rot, dt);
+            }
+            Task::JointStream(js) => {
+                if t_s - js.stamp > js.timeout_s {
+                    log::warn!("streamed joint setpoints stopped: holding");
+                    self.fault_bits |= fault_bits::SETPOINT_STALE;
+                    self.hold_here();
+                    return;
+                }
+                self.fault_bits &= !fault_bits::SETPOINT_STALE;
+                let step = self.cfg.joint_speed_rad_s * dt;
+                let ahead = t_s - js.stamp;
+                for k in 0..self.n {
+                    let l = &self.cfg.limits[k];
+                    let mut goal = js.target[k] + js.velocity[k] * ahead;
+                    if l.has_position_limits {
+                        goal = goal.clamp(l.min_position, l.max_position);
+                    }
+                    let q = self.q_ref[k] + (goal - self.q_ref[k]).clamp(-step, step);
+                    self.qd_ref[k] = if dt > 0.0 {
+                        (q - self.q_ref[k]) / dt
+                    } else {
+                        0.0
+                    };
+                    self.q_ref[k] = q;
+                }
+                self.tool_ref_from_joints();
             }
             Task::Stream(mut st) => {
                 if t_s - st.stamp > STREAM_TIMEOUT_S {
@@ -1985,6 +2063,51 @@ mod tests {
         assert!(((p - p0).z - 0.03).abs() < 2e-3, "{}", p - p0);
         assert_eq!(r.exec.state(), ArmState::Active);
         r.run(0.6);
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert!(r.exec.telemetry().fault_flags & fault_bits::SETPOINT_STALE != 0);
+    }
+
+    #[test]
+    fn streamed_joint_setpoints_walk_at_the_joint_speed_and_hold_after_their_timeout() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        let q0 = r.order.setpoint.q;
+        let mut positions = [None; MAX_JOINTS];
+        positions[1] = Some(q0[1] + 0.5);
+        let js = Intent::JointSetpoint {
+            positions,
+            velocities: [0.0; MAX_JOINTS],
+            timeout_s: 0.2,
+        };
+        for _ in 0..50 {
+            r.ask(0, js.clone());
+            r.step(0.01);
+        }
+        let q = r.order.setpoint.q;
+        // 0.5 s at 0.4 rad/s: 0.2 rad of the 0.5, the others kept
+        assert!(((q[1] - q0[1]) - 0.2).abs() < 0.011, "{:?}", q[1] - q0[1]);
+        assert!((r.order.setpoint.qd[1] - 0.4).abs() < 1e-9);
+        assert_eq!(q[0], q0[0]);
+        assert_eq!(r.exec.state(), ArmState::Active);
+        // a target outside a joint's limits refuses the setpoint, the stream goes on
+        let mut bad = [None; MAX_JOINTS];
+        bad[2] = Some(7.0);
+        r.ask(
+            9,
+            Intent::JointSetpoint {
+                positions: bad,
+                velocities: [0.0; MAX_JOINTS],
+                timeout_s: 0.2,
+            },
+        );
+        assert!(
+            matches!(r.last(9), Some(Progress::Denied(_))),
+            "{:?}",
+            r.last(9)
+        );
+        // silent for more than its 0.2 s: hold, and say why
+        r.run(0.1);
+        assert_eq!(r.exec.state(), ArmState::Active);
+        r.run(0.15);
         assert_eq!(r.exec.state(), ArmState::Hold);
         assert!(r.exec.telemetry().fault_flags & fault_bits::SETPOINT_STALE != 0);
     }
