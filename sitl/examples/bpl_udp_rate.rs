@@ -3,10 +3,10 @@
 //! Bravo 7 (7 devices). One cycle = one datagram out (7 CURRENT commands + one REQUEST to
 //! 0xFF for POSITION, VELOCITY, CURRENT) and the 21 replies (one datagram each) in. Three runs:
 //! - clocked, as the runtime drives the bus: read, write, sleep to the next absolute deadline
-//!   (the runtime's [`Pacer`] and [`sleep_until_fine`]), at the period of the emulator's
-//!   turnaround model (2.5 ms: 400 requests/s, the rate Reach measured on real arms). A cycle
-//!   counts when its read finds every joint fresh (answered since the last read): the
-//!   emulator's limit is 400 fresh cycles/s;
+//!   (the runtime's [`Pacer`] and [`sleep_until_fine`]), at 400, 390 and 380 Hz against the
+//!   emulator's turnaround model (2.5 ms per request: at most 400 requests/s, the rate Reach
+//!   measured on real arms). A cycle counts when its read finds every joint fresh (answered
+//!   since the last read);
 //! - lock-step with the model on: write, wait for all 21 replies, read; each cycle pays the
 //!   turnaround and the transport both ways, so it stays below the model's limit;
 //! - lock-step with the model off: how fast the driver and the emulator go by themselves.
@@ -43,16 +43,27 @@ fn pct(v: &mut [f64], p: usize) -> f64 {
 }
 
 /// `clocked`: `Some(period)` paces the cycles as the runtime does; `None` runs lock-step.
-async fn run(turnaround: Duration, clocked: Option<Duration>, secs: f64) -> anyhow::Result<Run> {
+/// The emulator serves on `emu` (a runtime of its own, as the arm is another machine); the
+/// driver runs on the caller's current-thread runtime, as `mavarm run`'s cycle does.
+async fn run(
+    emu: &tokio::runtime::Handle,
+    turnaround: Duration,
+    clocked: Option<Duration>,
+    secs: f64,
+) -> anyhow::Result<Run> {
     let mut arm = SimArm::default();
     for id in IDS {
         arm.devices
             .push(SimDevice::new(id, format!("j{id}"), id == 1));
     }
     let arm = Arc::new(Mutex::new(arm));
-    let emu =
+    let emu_rt = emu;
+    let emulator =
         BplEmulator::new(arm, 115_200, WireFaults::default(), 1).with_udp_turnaround(turnaround);
-    let server = BplUdpServer::start("127.0.0.1:0".parse()?, emu).await?;
+    let addr = "127.0.0.1:0".parse()?;
+    let server = emu_rt
+        .spawn(async move { BplUdpServer::start(addr, emulator).await })
+        .await??;
     let mut cfg = BusConfig::udp(server.addr().to_string());
     cfg.bind = "127.0.0.1:0".into();
     cfg.read_timeout_s = 0.05;
@@ -116,23 +127,36 @@ async fn run(turnaround: Duration, clocked: Option<Duration>, secs: f64) -> anyh
     })
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> anyhow::Result<()> {
+fn main() -> anyhow::Result<()> {
+    let emu = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let driver = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    driver.block_on(bench(emu.handle()))
+}
+
+async fn bench(emu: &tokio::runtime::Handle) -> anyhow::Result<()> {
     let secs: f64 = std::env::args()
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(5.0);
+    // clocked at the model's limit (400 Hz) and just under it: at the limit the emulator's
+    // service time equals the period and the transport's tens of microseconds pile up
+    // (replies come later each cycle until one misses its read); a few percent under it the
+    // loop keeps up indefinitely
+    let clocked_at = |hz: f64| Some(Duration::from_secs_f64(1.0 / hz));
     for (label, t, clocked) in [
-        (
-            "clocked at the turnaround model's period",
-            UDP_TURNAROUND,
-            Some(UDP_TURNAROUND),
-        ),
+        ("clocked at 400 Hz", UDP_TURNAROUND, clocked_at(400.0)),
+        ("clocked at 390 Hz", UDP_TURNAROUND, clocked_at(390.0)),
+        ("clocked at 380 Hz", UDP_TURNAROUND, clocked_at(380.0)),
         ("lock-step, turnaround model on", UDP_TURNAROUND, None),
         ("lock-step, turnaround model off", Duration::ZERO, None),
     ] {
         println!("Bravo 7 over UDP loopback, {label} ({:?}), {secs} s:", t);
-        let mut r = run(t, clocked, secs).await?;
+        let mut r = run(emu, t, clocked, secs).await?;
         let hz = r.fresh as f64 / r.secs;
         let limit = if t.is_zero() {
             String::new()
@@ -142,8 +166,10 @@ async fn main() -> anyhow::Result<()> {
         };
         let (p50, p99) = (pct(&mut r.latency, 50), pct(&mut r.latency, 99));
         println!(
-            "  {} cycles, {} with every joint fresh: {hz:.1} fresh cycles/s{limit}",
-            r.cycles, r.fresh
+            "  {} cycles, {} with every joint fresh ({:.1}%): {hz:.1} fresh cycles/s{limit}",
+            r.cycles,
+            r.fresh,
+            100.0 * r.fresh as f64 / r.cycles.max(1) as f64
         );
         if clocked.is_some() {
             continue;

@@ -161,8 +161,13 @@ pub struct BplEmulator {
     /// Serving UDP: no wire time, the turnaround model instead.
     on_udp: bool,
     udp_turnaround: Duration,
-    /// When the replies of the latest request datagram are ready.
+    /// When the arm has finished its latest request cycle (the last reply sent).
     cycle_clock: Instant,
+    /// How long sending one request's replies takes here (a running average): they start
+    /// that much before the cycle's end, so that the turnaround is the whole request cycle.
+    udp_emit: Duration,
+    /// The burst being sent: its due time and when its first reply went out.
+    burst: Option<(Instant, Instant)>,
     /// The arm's devices have a torque mode (Bravo MKII).
     torque_mode: bool,
 }
@@ -202,6 +207,8 @@ impl BplEmulator {
             on_udp: false,
             udp_turnaround: UDP_TURNAROUND,
             cycle_clock: now,
+            udp_emit: Duration::ZERO,
+            burst: None,
             torque_mode: false,
         }
     }
@@ -321,9 +328,11 @@ impl BplEmulator {
         let mut got: Vec<Packet> = Vec::new();
         codec::split_datagram(&mut self.decoder, bytes, |p| got.push(p));
         let ready = if got.iter().any(|p| p.packet_id == PacketId::REQUEST) {
-            let r = self.cycle_clock.max(now) + self.udp_turnaround;
-            self.cycle_clock = r;
-            r
+            let end = self.cycle_clock.max(now) + self.udp_turnaround;
+            self.cycle_clock = end;
+            // the replies leave early by the time sending them takes (at most half the
+            // turnaround), so that the last is out when the arm's cycle ends
+            (end - self.udp_emit.min(self.udp_turnaround / 2)).max(now)
         } else {
             now
         };
@@ -447,13 +456,25 @@ impl BplEmulator {
                                 true
                             }
                             Sink::Udp(sock, Some(peer)) => {
-                                match sock.send_to(&o.bytes[..o.len], *peer).await {
+                                if self.burst.is_none_or(|(due, _)| due != o.due) {
+                                    self.burst = Some((o.due, now));
+                                }
+                                let r = match sock.send_to(&o.bytes[..o.len], *peer).await {
                                     Ok(_) => true,
                                     Err(e) => {
                                         log::debug!("BPL/UDP reply to {peer} not sent: {e}");
                                         false
                                     }
+                                };
+                                // the burst's last reply: how long it took, averaged
+                                if let Some((due, first)) = self.burst {
+                                    if self.tx_queue.front().is_none_or(|n| n.due != due) {
+                                        let took = Instant::now().saturating_duration_since(first);
+                                        self.udp_emit = (self.udp_emit * 3 + took) / 4;
+                                        self.burst = None;
+                                    }
                                 }
+                                r
                             }
                             Sink::Udp(_, None) => false,
                         };
@@ -817,9 +838,10 @@ impl BplEmulator {
     }
 }
 
-/// Sleep until `t`; with `precise`, the last millisecond is spent yielding.
+/// Sleep until `t`; with `precise`, the last 2 ms are spent yielding (tokio's timer may wake a
+/// sleep up to about 2 ms after its deadline: its ticks are whole milliseconds, rounded up).
 async fn wait_until(t: Instant, precise: bool) {
-    const SLACK: Duration = Duration::from_micros(1100);
+    const SLACK: Duration = Duration::from_micros(2100);
     if !precise {
         tokio::time::sleep_until(t).await;
         return;
@@ -833,12 +855,12 @@ async fn wait_until(t: Instant, precise: bool) {
 }
 
 /// Sleep until `t` to within a fraction of a millisecond without spinning: tokio's timer
-/// (whole milliseconds, rounded up) for all but the last millisecond, then the OS's sleep
-/// (nanosleep) on the blocking pool. Over UDP the arm's 2.5 ms turnaround would otherwise
-/// come out at 3-4 ms, later than a real arm answers, and replies would miss a 200 Hz
-/// cycle's read. With `precise`, [`wait_until`]'s yielding instead.
+/// (whole milliseconds, rounded up: a wake up to about 2 ms late) for all but the last 2 ms,
+/// then the OS's sleep (nanosleep) on the blocking pool. Over UDP the arm's 2.5 ms turnaround
+/// would otherwise come out at 3-4 ms, later than a real arm answers, and replies would miss
+/// a cycle's read. With `precise`, [`wait_until`]'s yielding instead.
 async fn wait_until_fine(t: Instant, precise: bool) {
-    const TICK: Duration = Duration::from_millis(1);
+    const TICK: Duration = Duration::from_millis(3);
     if precise {
         return wait_until(t, true).await;
     }

@@ -25,12 +25,14 @@ pub async fn sleep_until<C: Clock + ?Sized>(clock: &C, t_s: f64) {
 }
 
 /// Until `clock` reaches `t_s`, to within tens of microseconds rather than tokio's millisecond:
-/// tokio's timer (it rounds a deadline up to its next millisecond tick) for all but the last
-/// 1.5 ms, then a blocking sleep of the thread for the rest. The thread is blocked for at most
-/// 2 ms before each deadline: for a task on a runtime of its own, as `mavarm run`'s cycle is.
+/// tokio's timer for all but the last 2.5 ms, then a blocking sleep of the thread for the rest.
+/// Tokio's timer ticks in whole milliseconds and rounds a deadline up, so a sleep can end up to
+/// about 2 ms after it was due (measured: up to 1.2 ms late with a 1.5 ms lead, which made the
+/// cycle miss deadlines at 380-400 Hz); the lead covers that. The thread is blocked for at most
+/// 3 ms before each deadline: for a task on a runtime of its own, as `mavarm run`'s cycle is.
 pub async fn sleep_until_fine<C: Clock + ?Sized>(clock: &C, t_s: f64) {
-    const BLOCK_BELOW: Duration = Duration::from_millis(2);
-    const TIMER_LEAD: Duration = Duration::from_micros(1500);
+    const BLOCK_BELOW: Duration = Duration::from_millis(3);
+    const TIMER_LEAD: Duration = Duration::from_micros(2500);
     while let Some(d) = clock.wait_hint(t_s) {
         if d > BLOCK_BELOW {
             tokio::time::sleep(d - TIMER_LEAD).await;
