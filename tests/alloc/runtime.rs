@@ -18,8 +18,7 @@ use mavarm::joints::{JointState, JointVec};
 use mavarm::model::Model;
 use mavarm::runtime::{Command, Cycle, CycleConfig};
 
-mod alloc_common;
-use alloc_common::thread_allocs;
+use crate::common::thread_allocs;
 
 /// Drive a future that never waits (the fake bus is always ready) without an executor.
 fn ready<F: Future>(f: F) -> F::Output {

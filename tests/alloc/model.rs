@@ -4,8 +4,7 @@
 use mavarm::model::*;
 use nalgebra::{Matrix3, Vector3};
 
-mod alloc_common;
-use alloc_common::count;
+use crate::common::count;
 
 struct St {
     ws: Workspace,

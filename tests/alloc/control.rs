@@ -7,8 +7,7 @@ use mavarm::model::sample::{alpha_like, bravo_like};
 use mavarm::model::{BaseMotion, Model, MAX_DOF};
 use nalgebra::{UnitQuaternion, Vector3};
 
-mod alloc_common;
-use alloc_common::count;
+use crate::common::count;
 
 #[test]
 fn no_update_allocates() {
