@@ -161,18 +161,29 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
             }
             let _ = stop_tx.send(true);
         });
-        let out = run_program(&cfg, RunOptions {
+        let out = run_program(
+            &cfg,
+            RunOptions {
                 hold_on_start,
                 ..RunOptions::default()
-            }, stop_rx).await;
+            },
+            stop_rx,
+        )
+        .await;
         signals.abort();
         match out {
             Ok(s) => {
+                let o = s.stats.overruns;
                 log::info!(
-                    "stopped after {} cycles at {:.1} Hz ({} deadline misses, {} faults); the arm is in {:?}",
+                    "stopped after {} cycles at {:.1} Hz ({} deadline misses, from {} overruns: \
+                     {} in the bus, {} woken late, {} other; {} faults); the arm is in {:?}",
                     s.stats.cycles,
                     1.0 / s.period_s,
                     s.stats.deadline_misses,
+                    o.bus + o.late_wake + o.other,
+                    o.bus,
+                    o.late_wake,
+                    o.other,
                     s.stats.faults,
                     cfg.bus.safe_mode
                 );

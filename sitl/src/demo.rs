@@ -453,9 +453,11 @@ pub async fn run(
     let arm_name = sys.arm_file.name.clone();
     let samples = sys.stop();
     let (stats, description) = stats?;
+    let o = stats.cycle.overruns;
     println!(
-        "controller: {} cycles at {:.1} Hz, {} with stale joints, {} bus errors, {} deadline misses, {} ATTITUDE messages",
-        stats.cycle.cycles, stats.rate_hz, stats.cycle.stale_cycles, stats.cycle.bus_errors, stats.cycle.deadline_misses, stats.attitude_messages
+        "controller: {} cycles at {:.1} Hz, {} with stale joints, {} bus errors, {} deadline misses ({} overruns: {} in the bus, {} woken late, {} other), {} ATTITUDE messages",
+        stats.cycle.cycles, stats.rate_hz, stats.cycle.stale_cycles, stats.cycle.bus_errors, stats.cycle.deadline_misses,
+        o.bus + o.late_wake + o.other, o.bus, o.late_wake, o.other, stats.attitude_messages
     );
     println!(
         "sim: {:.1} s simulated in {:.1} s (real-time factor {:.2})",

@@ -51,10 +51,59 @@ pub struct CycleStats {
     pub controlled_cycles: u64,
     /// Deadlines skipped after an overrun.
     pub deadline_misses: u64,
+    /// The cycles that overran, by what took the time ([`Overruns`]).
+    pub overruns: Overruns,
     /// Joint commands the joint map clamped to their effort or current limit.
     pub clamped_commands: u64,
     /// What the limiter did, clamp by clamp.
     pub limiter: LimiterStats,
+}
+
+/// The cycles that overran their period (and so skipped deadlines), by the largest share of
+/// the time: the bus (the read and the write), the thread waking late for its deadline
+/// (scheduling: another thread had the core), or the rest (the law, the commander, a health
+/// poll, or the thread preempted mid-cycle).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Overruns {
+    pub bus: u64,
+    pub late_wake: u64,
+    pub other: u64,
+}
+
+impl Overruns {
+    /// Count one overrun: `late_s` after its deadline the cycle started, `bus_s` in the bus,
+    /// `total_s` from its start to its end.
+    pub fn record(&mut self, late_s: f64, bus_s: f64, total_s: f64) {
+        let rest = (total_s - bus_s).max(0.0);
+        if bus_s >= late_s && bus_s >= rest {
+            self.bus += 1;
+        } else if late_s >= rest {
+            self.late_wake += 1;
+        } else {
+            self.other += 1;
+        }
+    }
+}
+
+#[cfg(test)]
+mod overrun_tests {
+    use super::Overruns;
+
+    #[test]
+    fn an_overrun_is_put_down_to_its_largest_share() {
+        let mut o = Overruns::default();
+        o.record(0.0001, 0.006, 0.0065); // a bus read that waited
+        o.record(0.004, 0.0002, 0.0015); // woke 4 ms late
+        o.record(0.0, 0.0003, 0.007); // preempted, or a slow law
+        assert_eq!(
+            o,
+            Overruns {
+                bus: 1,
+                late_wake: 1,
+                other: 1
+            }
+        );
+    }
 }
 
 /// One cycle's command: the setpoint, the jaws, the latest vehicle motion, and the wrist
@@ -127,6 +176,8 @@ pub struct Cycle<C: Controller> {
     compute_s: f64,
     /// Wall time of the last write, s (0 when the cycle wrote nothing).
     write_s: f64,
+    /// Wall time of the last cycle's read + write, s.
+    bus_s: f64,
     /// When the last write returned (the commands handed to the wire), if this cycle wrote.
     written_at: Option<std::time::Instant>,
     stats: CycleStats,
@@ -180,6 +231,7 @@ impl<C: Controller> Cycle<C> {
             active: true,
             compute_s: 0.0,
             write_s: 0.0,
+            bus_s: 0.0,
             written_at: None,
             stats: CycleStats::default(),
             timing: CycleTiming::default(),
@@ -386,7 +438,8 @@ impl<C: Controller> Cycle<C> {
         }
         // the bus's share of the cycle: the read and the write (health polls and mode changes,
         // rare, are left out)
-        self.timing.bus.record_s(read_s + self.write_s);
+        self.bus_s = read_s + self.write_s;
+        self.timing.bus.record_s(self.bus_s);
         self.stats.cycles += 1;
         Step {
             link_ok,
@@ -607,7 +660,13 @@ where
             timing: &cycle.timing,
         };
         commander.observe(t, &report);
-        let next = pacer.next_deadline(clock.now_s());
+        let now = clock.now_s();
+        let missed = pacer.missed();
+        let next = pacer.next_deadline(now);
+        if pacer.missed() > missed {
+            let late = deadline.map_or(0.0, |d| (t - d).max(0.0));
+            cycle.stats.overruns.record(late, cycle.bus_s, now - t);
+        }
         deadline = Some(next);
         sleep_until_fine(clock, next).await;
     }
