@@ -126,7 +126,7 @@ impl ClockSync {
         let offset = tc1 - (ts1 + rtt / 2);
         // far from what we had: the autopilot's clock restarted (a reboot); start again
         if let Some((known, known_rtt)) = self.offset_ns() {
-            if (offset - known).abs() > 100_000_000 + rtt + known_rtt {
+            if offset.saturating_sub(known).saturating_abs() > 100_000_000 + rtt + known_rtt {
                 let (taken, refused) = (self.taken, self.refused);
                 *self = Self {
                     taken,
@@ -153,7 +153,10 @@ impl ClockSync {
     /// The autopilot's time `boot_us` (µs since its boot) on our clock, given our epoch.
     pub fn local(&self, boot_us: u64, epoch: Instant) -> Option<Instant> {
         let (offset, _) = self.offset_ns()?;
-        let ours_ns = i64::try_from(boot_us).ok()?.checked_mul(1000)? - offset;
+        let ours_ns = i64::try_from(boot_us)
+            .ok()?
+            .checked_mul(1000)?
+            .checked_sub(offset)?;
         let ours_ns = u64::try_from(ours_ns).ok()?;
         epoch.checked_add(Duration::from_nanos(ours_ns))
     }
@@ -606,6 +609,20 @@ mod tests {
         assert!(!s.answer(offset + 6_000_000_000, ts1 - 1, 6_001_000_000));
         assert!(!s.answer(offset + 6_000_000_000, ts1, 6_000_000_000 + 300_000_000));
         assert_eq!(s.refused, 3);
+    }
+
+    #[test]
+    fn extreme_clock_values_neither_overflow_nor_panic() {
+        let epoch = Instant::now();
+        let mut s = ClockSync::default();
+        // the autopilot's clock behind ours: a sample time at the end of i64 overflows the sum
+        assert!(round_trip(&mut s, 1_000_000, -900_000, 100, 100));
+        assert_eq!(s.local(9_223_372_036_854_775, epoch), None);
+        assert_eq!(s.local(u64::MAX, epoch), None);
+        // an answer at the end of i64: taken as a reboot, no overflow on the way
+        let ts1 = s.request(2_000_000);
+        assert!(s.answer(i64::MAX, ts1, 2_000_100));
+        assert!(s.offset_ns().is_some_and(|(o, _)| o > 0));
     }
 
     #[test]
