@@ -189,12 +189,13 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
                 );
                 log::info!(
                     "timing: {} | setpoint to arm write {} | of which queued {} \
-                     ({} superseded; {} cycles stale, not written)",
+                     ({} superseded; {} cycles stale, of which {} written on a late joint's previous sample)",
                     s.timing.summary(),
                     s.setpoint_latency.brief(),
                     s.setpoint_queue.brief(),
                     s.setpoints_superseded,
-                    s.stats.stale_cycles
+                    s.stats.stale_cycles,
+                    s.stats.held_cycles
                 );
                 Ok(ExitCode::SUCCESS)
             }

@@ -455,8 +455,8 @@ pub async fn run(
     let (stats, description) = stats?;
     let o = stats.cycle.overruns;
     println!(
-        "controller: {} cycles at {:.1} Hz, {} with stale joints, {} bus errors, {} deadline misses ({} overruns: {} in the bus, {} woken late, {} other), {} ATTITUDE messages",
-        stats.cycle.cycles, stats.rate_hz, stats.cycle.stale_cycles, stats.cycle.bus_errors, stats.cycle.deadline_misses,
+        "controller: {} cycles at {:.1} Hz, {} with stale joints ({} of them controlled on a late joint's previous sample), {} bus errors, {} deadline misses ({} overruns: {} in the bus, {} woken late, {} other), {} ATTITUDE messages",
+        stats.cycle.cycles, stats.rate_hz, stats.cycle.stale_cycles, stats.cycle.held_cycles, stats.cycle.bus_errors, stats.cycle.deadline_misses,
         o.bus + o.late_wake + o.other, o.bus, o.late_wake, o.other, stats.attitude_messages
     );
     println!(
@@ -476,6 +476,7 @@ pub async fn run(
         deadline_misses: stats.cycle.deadline_misses,
         link: Some(report::LinkSummary {
             stale_cycles: stats.cycle.stale_cycles,
+            held_cycles: stats.cycle.held_cycles,
             bus_errors: stats.cycle.bus_errors,
             faults: stats.cycle.faults,
             safe_cycles: stats.cycle.safe_cycles,

@@ -81,6 +81,8 @@ pub struct RunMeta {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct LinkSummary {
     pub stale_cycles: u64,
+    /// Of the stale cycles, those controlled on a late joint's previous sample.
+    pub held_cycles: u64,
     pub bus_errors: u64,
     pub faults: u64,
     pub safe_cycles: u64,

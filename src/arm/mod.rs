@@ -175,6 +175,13 @@ pub trait ArmBus {
     async fn set_mode(&mut self, mode: ArmMode) -> Result<(), BusError>;
     /// Temperatures, voltages, flags and the force/torque sensor where fitted.
     async fn health(&mut self) -> Result<ArmHealth, BusError>;
+    /// A cycle that writes no command (stale joints, a fault, standby) still asks for the
+    /// next state, where the transport's read takes the replies to a request sent with the
+    /// cycle's write (BPL over UDP): without it, the next read would have to ask and wait, a
+    /// whole bus round trip inside the cycle. Elsewhere nothing (the default).
+    async fn poll(&mut self) -> Result<(), BusError> {
+        Ok(())
+    }
     /// Which command kinds this driver accepts.
     fn command_kinds(&self) -> CommandKinds;
     /// Counters since the bus was opened.
@@ -278,6 +285,12 @@ impl ArmBus for Driver {
             Driver::Bpl(b) => b.health().await,
             Driver::BplUdp(b) => b.health().await,
             Driver::Dxl(b) => b.health().await,
+        }
+    }
+    async fn poll(&mut self) -> Result<(), BusError> {
+        match self {
+            Driver::BplUdp(b) => b.poll().await,
+            _ => Ok(()),
         }
     }
     fn command_kinds(&self) -> CommandKinds {

@@ -15,6 +15,7 @@
 //! torque mode and the bus chooses it; the per-joint limits apply either way.
 
 use std::path::Path;
+use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
@@ -279,18 +280,44 @@ impl JointMap {
         qd: &mut JointVec,
         current_a: &mut JointVec,
     ) -> bool {
+        self.model_state_aged(s, None, q, qd, current_a) == Freshness::Fresh
+    }
+
+    /// [`JointMap::model_state`], and with `held = Some((now, max_age))` a stale joint whose
+    /// last sample is at most `max_age` old at `now` counts as usable ([`Freshness::Held`]).
+    pub fn model_state_aged(
+        &self,
+        s: &ArmState,
+        held: Option<(Instant, Duration)>,
+        q: &mut JointVec,
+        qd: &mut JointVec,
+        current_a: &mut JointVec,
+    ) -> Freshness {
         *q = JointVec::zeros(self.dof);
         *qd = JointVec::zeros(self.dof);
         *current_a = JointVec::zeros(self.dof);
-        let mut fresh = true;
+        let mut out = Freshness::Fresh;
         for k in 0..self.dof {
-            let j = &s.joints[self.model_to_bus[k]];
+            let b = self.model_to_bus[k];
+            let j = &s.joints[b];
             q[k] = j.position;
             qd[k] = j.velocity;
             current_a[k] = j.current_a;
-            fresh &= !j.stale && self.model_to_bus[k] < s.n;
+            if b >= s.n {
+                out = Freshness::Stale;
+            } else if j.stale && out != Freshness::Stale {
+                let recent = match (held, j.stamp) {
+                    (Some((now, max)), Some(t)) => now.saturating_duration_since(t) <= max,
+                    _ => false,
+                };
+                out = if recent {
+                    Freshness::Held
+                } else {
+                    Freshness::Stale
+                };
+            }
         }
-        fresh
+        out
     }
 
     /// Bus-order commands from model-order ones and the jaws' command (`None` leaves a joint
@@ -309,6 +336,17 @@ impl JointMap {
             out[i] = jaw;
         }
     }
+}
+
+/// How current a cycle's joint state is ([`JointMap::model_state_aged`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Freshness {
+    /// Every model joint answered this cycle's request.
+    Fresh,
+    /// Some joint's reply is late, but its previous sample is recent enough to use.
+    Held,
+    /// Some joint has no usable sample.
+    Stale,
 }
 
 #[cfg(test)]
@@ -372,6 +410,28 @@ mod tests {
         assert!(map.model_state(&s, &mut q, &mut qd, &mut ia));
         s.joints[4].stale = true; // E's does
         assert!(!map.model_state(&s, &mut q, &mut qd, &mut ia));
+        // a late joint is usable at its previous sample while that is recent enough
+        let now = Instant::now();
+        let age = Duration::from_millis(8);
+        let aged = |s: &ArmState, q: &mut JointVec, qd: &mut JointVec, ia: &mut JointVec| {
+            map.model_state_aged(s, Some((now, age)), q, qd, ia)
+        };
+        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Stale); // no stamp
+        s.joints[4].stamp = now.checked_sub(Duration::from_millis(5));
+        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Held);
+        assert_eq!(q[0], 4.0); // E's previous sample
+        assert_eq!(
+            map.model_state_aged(&s, None, &mut q, &mut qd, &mut ia),
+            Freshness::Stale
+        );
+        s.joints[2].stale = true; // another late joint, too old
+        s.joints[2].stamp = now.checked_sub(Duration::from_millis(9));
+        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Stale);
+        s.joints[2].stamp = now.checked_sub(Duration::from_millis(1));
+        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Held);
+        s.joints[2].stale = false;
+        s.joints[4].stale = false;
+        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Fresh);
         // model-order commands land on the right bus slots
         let model = [
             JointCommand::Current(1.0),

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 pub use arm::*;
 pub use bus::{BusConfig, BusJoint, Protocol, TorqueInterface, Transport, WatchdogMode};
-pub use joint_map::{JointMap, JointRole, MappedJoint};
+pub use joint_map::{Freshness, JointMap, JointRole, MappedJoint};
 
 /// A configuration error: which file, which field, what is wrong.
 #[derive(Debug, thiserror::Error)]
@@ -161,6 +161,16 @@ pub struct SupervisorConfig {
     /// second's deadlines were skipped (the cycle ran below (1 - this) of its rate), 0-1.
     #[serde(default = "default_overrun_hold_fraction")]
     pub overrun_hold_fraction: f64,
+    /// A joint whose reply to this cycle's request is late is used at its previous sample when
+    /// that is at most this old, s (0: only this cycle's replies). The default, 8 ms, lets a
+    /// 200-400 Hz cycle ride over one late reply (network jitter) instead of skipping its
+    /// commands; on a slower bus the previous sample is always older, so nothing changes.
+    #[serde(default = "default_max_sample_age_s")]
+    pub max_sample_age_s: f64,
+}
+
+fn default_max_sample_age_s() -> f64 {
+    0.008
 }
 
 fn default_overrun_hold_fraction() -> f64 {
@@ -174,6 +184,7 @@ impl Default for SupervisorConfig {
             resume_after_cycles: default_resume_after_cycles(),
             health_poll_s: default_health_poll_s(),
             overrun_hold_fraction: default_overrun_hold_fraction(),
+            max_sample_age_s: default_max_sample_age_s(),
         }
     }
 }
@@ -205,6 +216,12 @@ impl SupervisorConfig {
             return Err(FieldError::new(
                 "supervisor.health_poll_s",
                 format!("must be > 0, got {}", self.health_poll_s),
+            ));
+        }
+        if !(self.max_sample_age_s.is_finite() && (0.0..=0.1).contains(&self.max_sample_age_s)) {
+            return Err(FieldError::new(
+                "supervisor.max_sample_age_s",
+                format!("must be in [0, 0.1], got {}", self.max_sample_age_s),
             ));
         }
         Ok(())

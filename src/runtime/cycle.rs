@@ -6,10 +6,12 @@
 //! asks a [`Commander`] for each cycle's setpoint and the vehicle's motion: the simulator's
 //! scenario, or (on the vehicle) the MAVLink intent.
 
+use std::time::Duration;
+
 use nalgebra::{Isometry3, Vector3};
 
 use crate::arm::{ArmBus, BusError, Wrench};
-use crate::config::{JointMap, SupervisorConfig};
+use crate::config::{Freshness, JointMap, SupervisorConfig};
 use crate::control::{
     ControlInput, ControlOutput, Controller, Limiter, LimiterConfig, LimiterInput, LimiterStats,
     Setpoint, ToolWrench,
@@ -42,6 +44,9 @@ pub struct CycleStats {
     pub cycles: u64,
     /// Cycles whose read left some model joint stale.
     pub stale_cycles: u64,
+    /// Of those, the cycles controlled all the same, on the late joints' previous samples
+    /// (at most `supervisor.max_sample_age_s` old).
+    pub held_cycles: u64,
     pub bus_errors: u64,
     /// Faults answered with the safe mode (a lost link, stale joints, a device flag).
     pub faults: u64,
@@ -356,12 +361,21 @@ impl<C: Controller> Cycle<C> {
                 Err(e) => log::debug!("cycle: health poll failed: {e}"),
             }
         }
-        let fresh = link_ok
-            && self
-                .map
-                .model_state(&self.state, &mut self.q, &mut self.qd, &mut self.current_a);
-        if link_ok && !fresh {
+        // a joint whose reply is late is used at its previous sample while that is recent
+        let max_age = Duration::from_secs_f64(self.cfg.supervisor.max_sample_age_s);
+        let state = self.map.model_state_aged(
+            &self.state,
+            Some((std::time::Instant::now(), max_age)),
+            &mut self.q,
+            &mut self.qd,
+            &mut self.current_a,
+        );
+        let fresh = link_ok && state != Freshness::Stale;
+        if link_ok && state != Freshness::Fresh {
             self.stats.stale_cycles += 1;
+            if fresh {
+                self.stats.held_cycles += 1;
+            }
         }
         if fresh {
             for k in 0..self.map.dof() {
@@ -435,6 +449,15 @@ impl<C: Controller> Cycle<C> {
         let mut controlled = false;
         if control && self.active && cmd.active {
             controlled = self.control(bus, t_s, cmd).await;
+        }
+        // nothing written: ask for the next state all the same, so that the next read does
+        // not have to ask and wait (BPL over UDP; other drivers do nothing)
+        if !controlled && link_ok {
+            let poll_started = std::time::Instant::now();
+            if let Err(e) = bus.poll().await {
+                log::debug!("cycle: poll failed: {e}");
+            }
+            self.write_s = poll_started.elapsed().as_secs_f64();
         }
         // the bus's share of the cycle: the read and the write (health polls and mode changes,
         // rare, are left out)

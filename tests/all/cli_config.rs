@@ -163,6 +163,14 @@ fn bad_configs_name_file_and_field() {
         assert!(err.contains(field), "{name}: {field} not in {err}");
         assert!(err.contains(value), "{name}: {value} not in {err}");
     }
+    // the age up to which a late joint's previous sample is used: 0.1 s at most
+    let cfg = write_case(&dir, "age", ("name = \"alpha5\"", "name = \"alpha5\""), all);
+    let text = std::fs::read_to_string(&cfg).unwrap() + "[supervisor]\nmax_sample_age_s = 0.5\n";
+    std::fs::write(&cfg, text).unwrap();
+    let (code, _out, err) = mavarm(&["check-config", "--config", &cfg]);
+    assert_eq!(code, 2, "age: exit code; stderr {err}");
+    assert!(err.contains("supervisor.max_sample_age_s"), "{err}");
+    assert!(err.contains("0.5"), "{err}");
     // and good ones pass: one value, or one per joint (the Alpha 5 has four)
     for (name, line) in [
         (

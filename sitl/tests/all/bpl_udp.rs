@@ -144,18 +144,24 @@ async fn reads_positions_velocities_currents_and_force_torque() {
     assert!(es.frames_received > es.datagrams_received, "{es:?}");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn commands_and_the_request_share_one_datagram_per_cycle() {
-    let _rt = crate::realtime::timed();
-    let arm = bravo7(false);
-    let server = serve(&arm, WireFaults::default()).await;
+/// An emulated arm and the driver on it, enabled, after one lock-step read (by its end the
+/// emulator has handled the MODE packets).
+async fn enabled(arm: &SharedArm) -> (BplUdpServer, BplUdpBus) {
+    let server = serve(arm, WireFaults::default()).await;
     let mut bus = open(&config(server.addr())).await;
     timeout(T, bus.set_mode(ArmMode::Enabled))
         .await
         .unwrap()
         .unwrap();
-    // A lock-step read: the emulator has handled the MODE packets by its end.
     read(&mut bus).await;
+    (server, bus)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commands_and_the_request_share_one_datagram_per_cycle() {
+    let _rt = crate::realtime::timed();
+    let arm = bravo7(false);
+    let (server, mut bus) = enabled(&arm).await;
     let before = server.stats();
     let mut cmds = [JointCommand::Current(0.5); 7];
     cmds[6] = JointCommand::Position(0.01);
@@ -171,6 +177,77 @@ async fn commands_and_the_request_share_one_datagram_per_cycle() {
     let a = arm.lock().unwrap();
     assert_eq!(a.device(7).unwrap().mode, DeviceMode::Current(0.5));
     assert_eq!(a.device(1).unwrap().mode, DeviceMode::Position(0.01));
+}
+
+/// The emulator's counters once `done` holds (bounded), and 20 ms more for any excess to show.
+async fn settled(
+    server: &BplUdpServer,
+    done: impl Fn(&mavarm_sitl::bpl_device::EmuStats) -> bool,
+) -> mavarm_sitl::bpl_device::EmuStats {
+    let t0 = tokio::time::Instant::now();
+    while !done(&server.stats()) {
+        assert!(
+            t0.elapsed() < T,
+            "emulator never got there: {:?}",
+            server.stats()
+        );
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(20)).await;
+    server.stats()
+}
+
+/// While the cycle runs, a health poll sends nothing and waits for nothing: its REQUEST goes
+/// in the next cycle datagram, and the answers are there at the poll after. A cycle that
+/// writes nothing polls, so that the next read does not have to ask and wait.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_health_poll_and_a_poll_ride_in_the_cycles_datagrams() {
+    let _rt = crate::realtime::timed();
+    let arm = bravo7(false);
+    let (server, mut bus) = enabled(&arm).await;
+    let cmds = [JointCommand::Current(0.5); 7];
+    timeout(T, bus.write(&cmds)).await.unwrap().unwrap();
+    assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
+    read(&mut bus).await;
+    // cycling: the health poll returns what is known (nothing yet) without a datagram
+    let before = server.stats();
+    let h = timeout(T, bus.health()).await.unwrap().unwrap();
+    assert_eq!(server.stats().datagrams_received, before.datagrams_received);
+    assert_eq!(h.devices.len(), 7);
+    assert!(h.devices.iter().all(|d| d.temperature_c.is_none()), "{h:?}");
+    // the next write carries it: 7 commands + the cycle REQUEST + the health REQUEST + the
+    // F/T sensor's (not configured: the health poll looks for it)
+    timeout(T, bus.write(&cmds)).await.unwrap().unwrap();
+    assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
+    // (the emulator counts a packet when it acts on it: the replies to the first request
+    // may be out before the last request is counted)
+    let after = settled(&server, |s| s.frames_sent - before.frames_sent >= 42).await;
+    let s = read(&mut bus).await;
+    assert!(s.all_fresh());
+    assert_eq!(after.datagrams_received - before.datagrams_received, 1);
+    assert_eq!(after.frames_received - before.frames_received, 10);
+    // 21 state replies + 7 × (temperature, voltage, flags)
+    assert_eq!(after.frames_sent - before.frames_sent, 42);
+    let h = timeout(T, bus.health()).await.unwrap().unwrap();
+    for d in &h.devices {
+        assert!(d.temperature_c.is_some(), "{d:?}");
+        assert_eq!(d.supply_voltage_v, Some(24.0), "{d:?}");
+    }
+    // a cycle without commands: poll() sends the requests (the cycle's, and the health poll's
+    // just asked for) once, and the next read finds the replies without asking again
+    let before = server.stats();
+    timeout(T, bus.poll()).await.unwrap().unwrap();
+    timeout(T, bus.poll()).await.unwrap().unwrap();
+    assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
+    let after = settled(&server, |s| s.frames_received - before.frames_received >= 3).await;
+    let s = read(&mut bus).await;
+    assert!(s.all_fresh());
+    assert_eq!(after.datagrams_received - before.datagrams_received, 1);
+    assert_eq!(
+        after.frames_received - before.frames_received,
+        3,
+        "{after:?}"
+    );
 }
 
 /// A hand-made arm on a socket: answers each datagram with `reply(request)`.

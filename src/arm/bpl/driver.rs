@@ -77,6 +77,29 @@ pub(super) struct HealthCache {
     pub(super) flags: u32,
 }
 
+/// The devices' health as last heard, and the F/T sensor's latest reading.
+pub(super) fn health_of(
+    cfg: &BusConfig,
+    health: &[HealthCache; MAX_JOINTS],
+    wrench: Option<Wrench>,
+) -> ArmHealth {
+    let devices = cfg
+        .joints
+        .iter()
+        .zip(health)
+        .map(|(j, h)| DeviceHealth {
+            device_id: j.device_id,
+            temperature_c: h.temperature_c,
+            supply_voltage_v: h.voltage_v,
+            hardware_flags: h.flags,
+        })
+        .collect();
+    ArmHealth {
+        devices,
+        force_torque: wrench,
+    }
+}
+
 /// One packet a round of requests waits for.
 #[derive(Debug, Clone, Copy)]
 struct Wanted {
@@ -830,22 +853,7 @@ impl ArmBus for BplBus {
                 self.ft_misses = self.ft_misses.saturating_add(1);
             }
         }
-        let devices = self
-            .cfg
-            .joints
-            .iter()
-            .zip(&self.health)
-            .map(|(j, h)| DeviceHealth {
-                device_id: j.device_id,
-                temperature_c: h.temperature_c,
-                supply_voltage_v: h.voltage_v,
-                hardware_flags: h.flags,
-            })
-            .collect();
-        Ok(ArmHealth {
-            devices,
-            force_torque: self.wrench,
-        })
+        Ok(health_of(&self.cfg, &self.health, self.wrench))
     }
 
     fn command_kinds(&self) -> CommandKinds {

@@ -22,6 +22,11 @@
 //! then the reconnect back-off the serial drivers use; a reopen counts only when the arm
 //! answers a probe REQUEST within `read_timeout_s`.
 //!
+//! A cycle that commands nothing still asks ([`ArmBus::poll`]), and a health poll while the
+//! cycle runs does not wait for its answers: its REQUEST rides in the next cycle's datagram
+//! and [`ArmBus::health`] gives what the devices last said (temperatures, voltages and flags
+//! at most a poll interval old). Only a health poll with no cycle running asks and waits.
+//!
 //! Torque mode (`torque_interface = "torque"`) is the serial driver's: TORQUE packets, each
 //! joint's first one after a mode change (enabling, the watchdog, a reconnect, another kind of
 //! command) preceded by MODE 0x30 in the same datagram.
@@ -33,14 +38,13 @@ use tokio::net::UdpSocket;
 
 use super::codec::{self, Decoder, Mode, Packet, PacketId, BROADCAST};
 use super::driver::{
-    bpl_command_kinds, number_string, parse_temperature, push_commands, BplBus, HealthCache,
-    JointCache, TorqueArmed, Tx, ALL, CUR, FT_DEVICE, POLL_IDS, POS, VEL,
+    bpl_command_kinds, health_of, number_string, parse_temperature, push_commands, BplBus,
+    HealthCache, JointCache, TorqueArmed, Tx, ALL, CUR, FT_DEVICE, POLL_IDS, POS, VEL,
 };
 use crate::arm::reconnect::Reconnect;
 use crate::arm::{
-    ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusStats, CommandKinds,
-    DeviceHealth, DeviceInfo, JointCommand, JointState, Protocol, RttRing, Transport, WatchdogMode,
-    Wrench, MAX_JOINTS,
+    ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusStats, CommandKinds, DeviceInfo,
+    JointCommand, JointState, Protocol, RttRing, Transport, WatchdogMode, Wrench, MAX_JOINTS,
 };
 
 /// Receive buffer: a whole Ethernet MTU and more.
@@ -49,8 +53,25 @@ const RX_BUF: usize = 2048;
 const FIRST_BACKOFF: Duration = Duration::from_millis(50);
 /// While the watchdog holds, its MODE packets are repeated at most this often.
 const WATCHDOG_REPEAT: Duration = Duration::from_millis(100);
+/// What a health poll asks every device.
+const HEALTH_IDS: [PacketId; 3] = [
+    PacketId::TEMPERATURE,
+    PacketId::VOLTAGE,
+    PacketId::HARDWARE_STATUS_FLAGS,
+];
 const FT_MISSES_BEFORE_BACKOFF: u32 = 3;
 const FT_RETRY_EVERY: u32 = 20;
+/// A write or poll this recent means the cycle runs: health polls ride in its datagrams.
+const CYCLING_WITHIN: Duration = Duration::from_millis(100);
+
+/// A health REQUEST waiting for the next cycle's datagram, or sent with one.
+#[derive(Debug, Clone, Copy)]
+struct HealthAsk {
+    /// The F/T sensor is asked too (it is not polled with every cycle).
+    ft: bool,
+    /// The sensor's last reading when it was asked (a new stamp: it answered).
+    ft_before: Option<Instant>,
+}
 
 /// Reach Alpha/Bravo over UDP.
 pub struct BplUdpBus {
@@ -80,6 +101,12 @@ pub struct BplUdpBus {
     enabled_at: Instant,
     /// The watchdog holds the arm (and when it last sent its MODE packets).
     tripped: Option<Instant>,
+    /// The last cycle datagram (a write or a poll): while recent, health polls do not wait.
+    cycle_sent: Option<Instant>,
+    /// A health request for the next cycle datagram.
+    health_pending: Option<HealthAsk>,
+    /// A health request sent with a cycle datagram, not yet accounted for.
+    health_sent: Option<HealthAsk>,
 }
 
 fn io_err(endpoint: &str, source: std::io::Error) -> BusError {
@@ -151,6 +178,9 @@ impl BplUdpBus {
             unanswered_since: None,
             enabled_at: now,
             tripped: None,
+            cycle_sent: None,
+            health_pending: None,
+            health_sent: None,
         })
     }
 
@@ -398,13 +428,44 @@ impl BplUdpBus {
         }
     }
 
-    /// The cycle's request packets: state of every device, and the F/T sensor if configured.
-    fn push_cycle_request(&self, tx: &mut Tx) -> Result<(), BusError> {
+    /// The cycle's request packets: state of every device, and the F/T sensor if configured;
+    /// a health request waiting for a cycle goes with them.
+    fn push_cycle_request(&mut self, tx: &mut Tx) -> Result<(), BusError> {
         tx.push(|o| codec::encode_request(BROADCAST, &POLL_IDS, o))?;
         if self.cfg.force_torque {
             tx.push(|o| codec::encode_request(FT_DEVICE, &[PacketId::FORCE_TORQUE], o))?;
         }
+        if let Some(ask) = self.health_pending.take() {
+            tx.push(|o| codec::encode_request(BROADCAST, &HEALTH_IDS, o))?;
+            if ask.ft {
+                tx.push(|o| codec::encode_request(FT_DEVICE, &[PacketId::FORCE_TORQUE], o))?;
+            }
+            self.health_sent = Some(ask);
+        }
         Ok(())
+    }
+
+    /// Whether the F/T sensor is asked with this health poll (when it is not configured and
+    /// not a joint: found by asking, then asked less often after repeated silence).
+    fn health_asks_ft(&mut self) -> bool {
+        self.ft_calls = self.ft_calls.wrapping_add(1);
+        !self.cfg.force_torque
+            && self.joint_index(FT_DEVICE).is_none()
+            && (self.ft_misses < FT_MISSES_BEFORE_BACKOFF || self.ft_calls % FT_RETRY_EVERY == 0)
+    }
+
+    fn count_ft_answer(&mut self, before: Option<Instant>) {
+        if self.wrench.and_then(|w| w.stamp) != before {
+            self.ft_misses = 0;
+        } else {
+            self.ft_misses = self.ft_misses.saturating_add(1);
+        }
+    }
+
+    /// Whether the control cycle is running (it sent a datagram within [`CYCLING_WITHIN`]).
+    fn cycling(&self, now: Instant) -> bool {
+        self.cycle_sent
+            .is_some_and(|t| now.saturating_duration_since(t) < CYCLING_WITHIN)
     }
 
     /// Sent to, and no reply for `lost_after_s`: the arm is gone.
@@ -644,6 +705,7 @@ impl ArmBus for BplUdpBus {
         self.send(&tx).await?;
         self.torque_armed = armed;
         self.in_flight = Some(now);
+        self.cycle_sent = Some(now);
         Ok(())
     }
 
@@ -676,21 +738,27 @@ impl ArmBus for BplUdpBus {
 
     async fn health(&mut self) -> Result<ArmHealth, BusError> {
         self.ensure_open().await?;
-        const IDS: [PacketId; 3] = [
-            PacketId::TEMPERATURE,
-            PacketId::VOLTAGE,
-            PacketId::HARDWARE_STATUS_FLAGS,
-        ];
-        self.ft_calls = self.ft_calls.wrapping_add(1);
-        let ask_ft = !self.cfg.force_torque
-            && self.joint_index(FT_DEVICE).is_none()
-            && (self.ft_misses < FT_MISSES_BEFORE_BACKOFF || self.ft_calls % FT_RETRY_EVERY == 0);
+        if let Some(ask) = self.health_sent.take() {
+            if ask.ft {
+                self.count_ft_answer(ask.ft_before);
+            }
+        }
+        let ask_ft = self.health_asks_ft();
+        let before_ft = self.wrench.and_then(|w| w.stamp);
+        if self.cycling(Instant::now()) {
+            // the cycle runs: the request rides in its next datagram, the answers come with
+            // its replies (no round trip inside the cycle)
+            self.health_pending = Some(HealthAsk {
+                ft: ask_ft,
+                ft_before: before_ft,
+            });
+            return Ok(health_of(&self.cfg, &self.health, self.wrench));
+        }
         let mut tx = Tx::new();
-        tx.push(|o| codec::encode_request(BROADCAST, &IDS, o))?;
+        tx.push(|o| codec::encode_request(BROADCAST, &HEALTH_IDS, o))?;
         if ask_ft {
             tx.push(|o| codec::encode_request(FT_DEVICE, &[PacketId::FORCE_TORQUE], o))?;
         }
-        let before_ft = self.wrench.and_then(|w| w.stamp);
         for h in &mut self.health[..self.cfg.joints.len()] {
             h.temperature_c = None;
             h.voltage_v = None;
@@ -704,28 +772,24 @@ impl ArmBus for BplUdpBus {
         })
         .await?;
         if ask_ft {
-            if self.wrench.and_then(|w| w.stamp) != before_ft {
-                self.ft_misses = 0;
-            } else {
-                self.ft_misses = self.ft_misses.saturating_add(1);
-            }
+            self.count_ft_answer(before_ft);
         }
-        let devices = self
-            .cfg
-            .joints
-            .iter()
-            .zip(&self.health)
-            .map(|(j, h)| DeviceHealth {
-                device_id: j.device_id,
-                temperature_c: h.temperature_c,
-                supply_voltage_v: h.voltage_v,
-                hardware_flags: h.flags,
-            })
-            .collect();
-        Ok(ArmHealth {
-            devices,
-            force_torque: self.wrench,
-        })
+        Ok(health_of(&self.cfg, &self.health, self.wrench))
+    }
+
+    async fn poll(&mut self) -> Result<(), BusError> {
+        if self.in_flight.is_some() || !self.link.is_open() {
+            return Ok(());
+        }
+        self.drain()?;
+        let now = Instant::now();
+        self.check_lost(now)?;
+        let mut tx = Tx::new();
+        self.push_cycle_request(&mut tx)?;
+        self.send(&tx).await?;
+        self.in_flight = Some(now);
+        self.cycle_sent = Some(now);
+        Ok(())
     }
 
     fn command_kinds(&self) -> CommandKinds {
