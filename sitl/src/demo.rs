@@ -21,7 +21,7 @@ use mavarm::config::{
     to_model, ArmFile, Config, ForceSourceChoice, JointMap, MavlinkConfig, ModelConfig,
     RuntimeConfig, SupervisorConfig, WaterConfig,
 };
-use mavarm::control::{ControlError, ForceSource};
+use mavarm::control::{ControlError, ForceSource, RobustLaw};
 use mavarm::joints::JointLimits;
 use mavarm::model::{Model, ModelParams};
 use mavarm::runtime::program::{run_program, RunOptions};
@@ -104,6 +104,8 @@ pub struct ControllerSpec<'a> {
     pub limits: &'a [JointLimits],
     pub period_s: f64,
     pub force_source: ForceSource,
+    /// smc's robust term.
+    pub robust: RobustLaw,
 }
 
 /// A law chosen at run time (the library's [`mavarm::control::AnyController`]), with what the
@@ -129,10 +131,13 @@ pub fn make_controller(
         limits: spec.limits,
         q_ref: spec.q_ref,
         force: mavarm::control::ForceConfig::with_source(spec.force_source),
-        tuning: mavarm::control::Tuning::default(),
+        tuning: mavarm::control::Tuning {
+            smc_robust: Some(spec.robust),
+            ..mavarm::control::Tuning::default()
+        },
     };
     let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
-    let description = law_description(kind, spec.force_source);
+    let description = law_description(kind, spec.force_source, spec.robust);
     let _ = spec.model;
     Ok(ChosenLaw { law, description })
 }
@@ -183,6 +188,8 @@ pub struct DemoOptions {
     pub tare: bool,
     /// Reach a BPL arm over UDP (its Ethernet port) instead of the pty.
     pub udp: bool,
+    /// smc's robust term (the SMC_ROBUST parameter, set by the ground station).
+    pub robust: RobustLaw,
 }
 
 impl DemoOptions {
@@ -198,6 +205,7 @@ impl DemoOptions {
             force_source: ForceSource::Observer,
             tare: true,
             udp: false,
+            robust: RobustLaw::BoundaryLayer,
         }
     }
 }
@@ -314,7 +322,7 @@ async fn run_controller(
         mavlink_address,
         cfg.bus.endpoint()
     );
-    let description = law_description(opts.controller, opts.force_source);
+    let description = law_description(opts.controller, opts.force_source, opts.robust);
     // the same law, as SELECT_CONTROLLER names it
     let link_kind = match opts.controller {
         ControllerKind::Smc => mavarm::link::ControllerKind::Smc,
@@ -327,6 +335,11 @@ async fn run_controller(
         controller: link_kind,
         tare: opts.tare && opts.force_source == ForceSource::Sensor,
         progress_every_s: opts.progress_every_s,
+        // the robust term is a parameter of the law: set before the law is selected
+        params: match (opts.controller, opts.robust) {
+            (ControllerKind::Smc, RobustLaw::SuperTwisting) => vec![("SMC_ROBUST", 1.0)],
+            _ => Vec::new(),
+        },
         ..GcsConfig::default()
     };
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -376,11 +389,12 @@ async fn run_controller(
 }
 
 /// What the report says of the law.
-fn law_description(kind: ControllerKind, source: ForceSource) -> String {
+fn law_description(kind: ControllerKind, source: ForceSource, robust: RobustLaw) -> String {
     match kind {
         ControllerKind::Smc => format!(
             "smc (the seed's parallel position/force sliding-mode law in operational space, \
-             force from the {})",
+             {} robust term, force from the {})",
+            robust.as_str(),
             source.as_str()
         ),
         ControllerKind::Impedance => format!(
@@ -546,6 +560,7 @@ pub fn run_offline_report(
             controller: opts.controller,
             force_source: opts.force_source,
             tare: opts.tare,
+            robust: opts.robust,
         },
     )?;
     let meta = RunMeta {

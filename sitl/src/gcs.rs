@@ -47,6 +47,9 @@ pub struct GcsConfig {
     pub progress_every_s: f64,
     /// How long to wait for the manipulator to come up (it opens and measures its bus first).
     pub startup_timeout: Duration,
+    /// Parameters set (PARAM_SET, confirmed by the PARAM_VALUE echo) before the law is
+    /// selected: id and value.
+    pub params: Vec<(&'static str, f32)>,
 }
 
 impl Default for GcsConfig {
@@ -59,6 +62,7 @@ impl Default for GcsConfig {
             wrench_hz: 100.0,
             progress_every_s: 0.0,
             startup_timeout: Duration::from_secs(30),
+            params: Vec::new(),
         }
     }
 }
@@ -76,6 +80,16 @@ pub struct GcsOutcome {
 }
 
 const GCS_ID: (u8, u8) = (255, 190);
+
+/// A parameter's MAVLink type, from mavarm's table (REAL32 for an id it does not know).
+fn param_type(id: &str) -> d::MavParamType {
+    use mavarm::link::params::{ParamType, PARAMS};
+    match PARAMS.iter().find(|p| p.id == id).map(|p| p.ty) {
+        Some(ParamType::Uint8) => d::MavParamType::MAV_PARAM_TYPE_UINT8,
+        Some(ParamType::Int32) => d::MavParamType::MAV_PARAM_TYPE_INT32,
+        _ => d::MavParamType::MAV_PARAM_TYPE_REAL32,
+    }
+}
 /// MANIPULATOR_STATE values (dialects/mavarm.xml).
 const STATE_INIT: u8 = 0;
 const STATE_STANDBY: u8 = 1;
@@ -91,6 +105,8 @@ struct Station<'a> {
     state: Option<u8>,
     /// The last wrench: force on the tool, base frame, and its source.
     wrench: Option<(Vector3<f64>, Option<ForceSource>)>,
+    /// PARAM_VALUE echoes heard: id and value.
+    param_values: Vec<(String, f32)>,
     acks: Vec<(d::MavCmd, d::MavResult)>,
     out: GcsOutcome,
 }
@@ -145,6 +161,10 @@ impl Station<'_> {
                 };
                 self.wrench =
                     (f.iter().all(|v| v.is_finite()) && source.is_some()).then_some((f, source));
+            }
+            MavMessage::PARAM_VALUE(p) => {
+                let id = p.param_id.to_str().unwrap_or("").to_owned();
+                self.param_values.push((id, p.param_value));
             }
             MavMessage::COMMAND_ACK(a) if a.target_system == GCS_ID.0 => {
                 self.acks.push((a.command, a.result));
@@ -207,6 +227,40 @@ impl Station<'_> {
             target_component: tc,
             confirmation,
         })
+    }
+
+    /// Set a parameter and wait for its PARAM_VALUE echo (resent twice, as ground stations do,
+    /// if none comes within 1 s). `Ok` if the echo carries the value.
+    async fn set_param(&mut self, id: &str, value: f32) -> Result<(), String> {
+        let (ts, tc) = self.cfg.manipulator;
+        let mut name = [0u8; 16];
+        let n = id.len().min(16);
+        name[..n].copy_from_slice(&id.as_bytes()[..n]);
+        for _ in 0..3 {
+            self.param_values.clear();
+            self.send(&MavMessage::PARAM_SET(d::PARAM_SET_DATA {
+                param_value: value,
+                target_system: ts,
+                target_component: tc,
+                param_id: name.into(),
+                param_type: param_type(id),
+            }));
+            let heard = self
+                .wait(Duration::from_secs(1), |s| {
+                    s.param_values.iter().any(|(i, _)| i == id)
+                })
+                .await;
+            if heard {
+                return match self.param_values.iter().rev().find(|(i, _)| i == id) {
+                    Some((_, v)) if *v == value => Ok(()),
+                    Some((_, v)) => Err(format!("PARAM_SET {id} = {value}: it stays at {v}")),
+                    None => Err(format!("PARAM_SET {id}: no PARAM_VALUE")),
+                };
+            }
+        }
+        let why = format!("PARAM_SET {id}: no PARAM_VALUE");
+        self.out.refused.push(why.clone());
+        Err(why)
     }
 
     /// Send a command and wait for its final acknowledgement (resent twice, as ground
@@ -393,6 +447,7 @@ pub async fn play(
         heard: false,
         state: None,
         wrench: None,
+        param_values: Vec::new(),
         acks: Vec::new(),
         out: GcsOutcome::default(),
     };
@@ -427,6 +482,9 @@ pub async fn play(
     )
     .await
     .map_err(fail)?;
+    for (id, v) in cfg.params.clone() {
+        st.set_param(id, v).await.map_err(fail)?;
+    }
     st.command(
         "SELECT_CONTROLLER",
         C::MAV_CMD_USER_5,

@@ -11,7 +11,7 @@ use super::ctpd::{Ctpd, CtpdGains};
 use super::impedance::{Impedance, ImpedanceGains};
 use super::jointpd::{JointPd, JointPdGains};
 use super::observer::ForceConfig;
-use super::smc::{Smc, SmcGains, SmcStatus};
+use super::smc::{RobustLaw, Smc, SmcGains, SmcStatus};
 use super::{ControlError, ControlInput, ControlOutput, Controller, ForceSource};
 
 /// The laws by name.
@@ -123,6 +123,8 @@ pub struct Tuning {
     pub smc_phi: Option<f64>,
     /// smc: the force loop's integral gain, m/(N·s).
     pub force_ki: Option<f64>,
+    /// smc: the robust term (boundary layer or super-twisting).
+    pub smc_robust: Option<RobustLaw>,
     /// impedance: stiffness, N/m.
     pub imp_k: Option<f64>,
     /// impedance: damping, N·s/m.
@@ -152,6 +154,9 @@ impl Tuning {
         }
         if let Some(v) = self.force_ki {
             g.force_ki_m_per_ns = v;
+        }
+        if let Some(r) = self.smc_robust {
+            g.robust = r;
         }
         g
     }

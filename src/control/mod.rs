@@ -43,7 +43,7 @@ pub use limiter::{Limiter, LimiterConfig, LimiterInput, LimiterStats};
 pub use observer::{
     ForceConfig, ForceEstimator, MomentumObserver, ObserverGains, ResidualConfig, TorqueResidual,
 };
-pub use smc::{Smc, SmcGains, SmcStatus};
+pub use smc::{RobustLaw, Smc, SmcGains, SmcStatus};
 pub use trajectory::{min_jerk, min_jerk_rate, slerp};
 
 use nalgebra::{UnitQuaternion, Vector3};

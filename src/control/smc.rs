@@ -88,6 +88,26 @@
 //! that stiction holds in contact, and the sensorless force estimate (which cannot tell that
 //! push from a contact torque) and so the force get worse by about a third.
 
+//!
+//! # Super-twisting
+//!
+//! With [`RobustLaw::SuperTwisting`] the robust term and its integral are Levant's
+//! super-twisting algorithm, `u = −k₁ |s|^½ sign s + v`, `v̇ = −k₂ sign s`, which for a
+//! disturbance of bounded rate `|δ̇| ≤ L` and `k₁ ≥ 1.5 √L`, `k₂ ≥ 1.1 L` takes s and ṡ to
+//! zero in finite time (the strict Lyapunov function of Moreno and Osorio,
+//! `V = ζᵀ P ζ`, `ζ = (|s|^½ sign s, v + δ)`, decreases as `−V^½`), with a continuous
+//! control: no boundary layer is needed to avoid chattering in continuous time. Here
+//! `k₁ = K_s √(1+ε)/√Φ` (so the term equals the boundary layer's `K_s` at `|s| = Φ`) and
+//! `k₂ = Γ Φ`, and both signs are smoothed ([`robust_term`]): with σ = s/Φ the term is
+//! `K_s √(1+ε) σ/√(|σ|+ε)` and the integral's sign `σ/(|σ|+ε)`, ε = one layer width. A
+//! loop sampled at 200 Hz cannot carry the
+//! infinite slope of `|s|^½` at zero, and the smoothing caps it at `√((1+ε)/ε) K_s/Φ`, which
+//! the period cap holds to `0.3/T` like the boundary layer's. The result is a continuous law
+//! that is proportional near s = 0 and grows as √|s| beyond the layer (harder reaching),
+//! whose sampled convergence ends in a band of the same order as the boundary layer's. Which
+//! of the two does better on a given arm is measured (`mavarm-sitl demo --robust`), not
+//! assumed.
+
 // Joint and task loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
@@ -99,9 +119,36 @@ use crate::model::{Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, 
 use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator};
 use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller};
 
+/// The robust term of the motion law.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RobustLaw {
+    /// `K_s sat(s/Φ)`, with the integral `d̂̇ = Γ Φ sat(s/Φ)` (the default).
+    #[default]
+    BoundaryLayer,
+    /// Super-twisting: `K_s √(1+ε) σ/√(|σ|+ε)` with `σ = s/Φ` (a √|s| law, continuous
+    /// through zero, equal to the boundary layer's `K_s` at `|s| = Φ` and growing as √|s|
+    /// beyond), with the integral `d̂̇ = Γ Φ σ/(|σ|+ε)`: both of the algorithm's signs
+    /// smoothed over ε = 1 layer width, which a 200 Hz sampled loop needs (see the module doc).
+    SuperTwisting,
+}
+
+impl RobustLaw {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            RobustLaw::BoundaryLayer => "boundary layer",
+            RobustLaw::SuperTwisting => "super-twisting",
+        }
+    }
+}
+
+/// The smoothing ε of the super-twisting signs, in layer widths.
+const ST_EPS: f64 = 1.0;
+
 /// The sliding-mode law's gains. Task rows are x, y, z (m) then the rotation vector (rad).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SmcGains {
+    /// The robust term: boundary layer or super-twisting.
+    pub robust: RobustLaw,
     /// Surface slope Λ, 1/s.
     pub lambda: [f64; 6],
     /// Robust gain K_s, m/s² (rad/s²).
@@ -156,6 +203,7 @@ impl Default for SmcGains {
     /// term takes the steady error well inside that.
     fn default() -> Self {
         Self {
+            robust: RobustLaw::BoundaryLayer,
             lambda: [10.0; 6],
             k_s: [2.5, 2.5, 2.5, 10.0, 10.0, 10.0],
             phi: [0.05, 0.05, 0.05, 0.2, 0.2, 0.2],
@@ -215,8 +263,14 @@ impl SmcGains {
         if !(t.is_finite() && t > 0.0) {
             return self;
         }
+        // the robust term's steepest slope is K_s/Φ in the boundary layer, √((1+ε)/ε) K_s/Φ
+        // (at s = 0) for super-twisting: both held to 0.3/T
+        let steep = match self.robust {
+            RobustLaw::BoundaryLayer => 1.0,
+            RobustLaw::SuperTwisting => ((1.0 + ST_EPS) / ST_EPS).sqrt(),
+        };
         for i in 0..6 {
-            let kphi_max = 0.3 / t;
+            let kphi_max = 0.3 / (t * steep);
             if self.phi[i] > 0.0 && self.k_s[i] / self.phi[i] > kphi_max {
                 self.k_s[i] = kphi_max * self.phi[i];
             }
@@ -834,12 +888,12 @@ impl Controller for Smc {
                     s[i] = ed[i] + g.lambda[i] * e[i];
                     v_lyap += 0.5 * g.lambda[i] * s[i] * s[i];
                     let phi = g.phi[i].max(1e-9);
-                    let sat = (s[i] / phi).clamp(-1.0, 1.0);
+                    let (robust, sign) = robust_term(g.robust, s[i] / phi);
                     // d̂̇ = Γ Φ sat(s/Φ): Γ s inside the layer, rate-capped outside it (no
-                    // wind-up while reaching)
-                    self.adaptive[i] = (self.adaptive[i] + g.adapt_rate[i] * phi * sat * dt)
+                    // wind-up while reaching); super-twisting's integral of its smoothed sign
+                    self.adaptive[i] = (self.adaptive[i] + g.adapt_rate[i] * phi * sign * dt)
                         .clamp(-g.adapt_limit[i], g.adapt_limit[i]);
-                    b[i] = g.lambda[i] * ed[i] + g.k_s[i] * sat + self.adaptive[i] - jdqd[i];
+                    b[i] = g.lambda[i] * ed[i] + g.k_s[i] * robust + self.adaptive[i] - jdqd[i];
                 }
                 let y = chol.solve(&b);
                 // posture acceleration and velocity, projected into the null space:
@@ -929,6 +983,28 @@ impl Controller for Smc {
     }
 }
 
+/// The robust term's shape at `σ = s/Φ`, and the sign its integral takes (both in units of
+/// K_s and of Γ Φ): `(sat σ, sat σ)` for the boundary layer, `(√(1+ε) σ/√(|σ|+ε), σ/(|σ|+ε))`
+/// for super-twisting. A non-finite σ gives zeros.
+pub fn robust_term(law: RobustLaw, sigma: f64) -> (f64, f64) {
+    if !sigma.is_finite() {
+        return (0.0, 0.0);
+    }
+    match law {
+        RobustLaw::BoundaryLayer => {
+            let sat = sigma.clamp(-1.0, 1.0);
+            (sat, sat)
+        }
+        RobustLaw::SuperTwisting => {
+            let a = sigma.abs();
+            (
+                (1.0 + ST_EPS).sqrt() * sigma / (a + ST_EPS).sqrt(),
+                sigma / (a + ST_EPS),
+            )
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1002,6 +1078,61 @@ mod tests {
     /// while reaching, and once on the layer the error stays inside Φ/λ.
     #[test]
     fn smc_converges_in_free_space_with_model_error() {
+        converges_in_free_space_with_model_error(RobustLaw::BoundaryLayer);
+    }
+
+    /// The same with the super-twisting term: the same bounds hold.
+    #[test]
+    fn smc_super_twisting_converges_in_free_space_with_model_error() {
+        converges_in_free_space_with_model_error(RobustLaw::SuperTwisting);
+    }
+
+    #[test]
+    fn the_super_twisting_term_meets_the_boundary_layer_at_its_edge_and_grows_as_a_root() {
+        use RobustLaw::*;
+        for x in [-1.0, 1.0] {
+            let (a, b) = (robust_term(BoundaryLayer, x), robust_term(SuperTwisting, x));
+            assert!((a.0 - b.0).abs() < 1e-12, "{a:?} {b:?}");
+        }
+        let mut steepest: f64 = 0.0;
+        let h = 1e-5;
+        for k in -4000..=4000 {
+            let x = k as f64 * 1e-3;
+            let (u, v) = robust_term(SuperTwisting, x);
+            let (um, _) = robust_term(SuperTwisting, -x);
+            assert!((u + um).abs() < 1e-12, "odd at {x}");
+            assert!(v.abs() < 1.0, "the integral's sign is below 1");
+            steepest = steepest.max(
+                (robust_term(SuperTwisting, x + h).0 - robust_term(SuperTwisting, x - h).0)
+                    / (2.0 * h),
+            );
+        }
+        // the period cap's assumption: the steepest slope is √((1+ε)/ε) (at 0)
+        let cap = ((1.0 + ST_EPS) / ST_EPS).sqrt();
+        assert!(
+            steepest <= cap + 1e-6 && steepest > cap - 1e-3,
+            "{steepest}"
+        );
+        // beyond the layer it keeps growing (√|σ|), the boundary layer does not
+        let far = robust_term(SuperTwisting, 9.0).0;
+        assert!(
+            (far - 2f64.sqrt() * 9.0 / 10f64.sqrt()).abs() < 1e-12,
+            "{far}"
+        );
+        assert_eq!(robust_term(BoundaryLayer, 9.0).0, 1.0);
+        assert_eq!(robust_term(SuperTwisting, f64::NAN), (0.0, 0.0));
+        // and the cap lowers K_s/Φ by that slope
+        let bl = SmcGains::default().capped_for_period(0.005);
+        let st = SmcGains {
+            robust: SuperTwisting,
+            ..SmcGains::default()
+        }
+        .capped_for_period(0.005);
+        assert!((st.k_s[0] / st.phi[0]) * 0.005 * cap <= 0.3 + 1e-9);
+        assert!(bl.k_s[0] / bl.phi[0] * 0.005 <= 0.3 + 1e-9);
+    }
+
+    fn converges_in_free_space_with_model_error(robust: RobustLaw) {
         let nominal = bravo_like();
         let truth = perturbed(&nominal, 1.3, 0.7, 1.3);
         let mut q1 = Q0;
@@ -1009,7 +1140,11 @@ mod tests {
             *x += if i % 2 == 0 { 0.06 } else { -0.06 };
         }
         let (qt, tool) = target(&nominal, &q1);
-        let mut c = smc(&nominal, ForceConfig::default());
+        let gains = SmcGains {
+            robust,
+            ..*smc(&nominal, ForceConfig::default()).gains()
+        };
+        let mut c = Smc::new(&nominal, gains, ForceConfig::default()).unwrap();
         let g = *c.gains();
         let mut plant = Plant::new(&truth, &Q0);
         let mut samples: Vec<(Sample, SmcStatus)> = Vec::new();

@@ -262,6 +262,15 @@ pub const PARAMS: &[ParamDef] = &[
         120.0,
         "A long command without news from the controller this long fails",
     ),
+    ParamDef {
+        id: "SMC_ROBUST",
+        ty: ParamType::Uint8,
+        unit: "",
+        min: 0.0,
+        max: 1.0,
+        default: 0.0,
+        description: "smc: robust term, 0 boundary layer, 1 super-twisting (applies when a law is selected)",
+    },
 ];
 
 /// The index of a parameter id in [`PARAMS`].

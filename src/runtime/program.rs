@@ -18,8 +18,8 @@ use tokio::sync::watch;
 use crate::arm::{ArmBus, BusError, Driver};
 use crate::config::{to_model, Config, ForceSourceChoice, Transport};
 use crate::control::{
-    AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, LimiterConfig, Setpoint,
-    Tuning,
+    AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, LimiterConfig,
+    RobustLaw, Setpoint, Tuning,
 };
 use crate::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, MAX_JOINTS};
 use crate::link::intent::{ControllerKind as LinkKind, Progress, Report};
@@ -125,6 +125,14 @@ impl LawInputs {
     }
 }
 
+/// The law's name, with smc's robust term.
+fn law_summary(law: &AnyController) -> String {
+    match law {
+        AnyController::Smc(s) => format!("smc ({} robust term)", s.gains().robust.as_str()),
+        other => crate::control::Controller::name(other).to_owned(),
+    }
+}
+
 /// The gain parameters a user set (a positive value; 0 keeps the law's own).
 fn tuning(p: &ParamValues) -> Tuning {
     let get = |id: &str| {
@@ -136,6 +144,10 @@ fn tuning(p: &ParamValues) -> Tuning {
         smc_k: get("SMC_K"),
         smc_phi: get("SMC_PHI"),
         force_ki: get("FORCE_KI"),
+        smc_robust: match p.get("SMC_ROBUST") {
+            v if v >= 0.5 => Some(RobustLaw::SuperTwisting),
+            _ => None,
+        },
         imp_k: get("IMP_K"),
         imp_d: get("IMP_D"),
         ctpd_kp: get("CTPD_KP"),
@@ -337,7 +349,7 @@ impl Commander<AnyController> for Operator {
         let params = self.rt.params.borrow().clone();
         match self.law.build(lib_kind(kind), &self.q, &params) {
             Ok(law) => {
-                log::info!("law: {} from the next cycle", kind.as_str());
+                log::info!("law: {} from the next cycle", law_summary(&law));
                 self.exec.law_changed(kind);
                 Some(law)
             }
@@ -892,4 +904,34 @@ pub async fn run_program(
         );
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::params::index_of;
+    use crate::model::sample::bravo_like;
+
+    /// SMC_ROBUST = 1 makes the next smc super-twisting; 0 keeps the boundary layer.
+    #[test]
+    fn the_robust_term_parameter_reaches_the_law() {
+        let inputs = LawInputs {
+            params: bravo_like(),
+            period_s: 0.005,
+            limits: [JointLimits::default(); MAX_JOINTS],
+            force: ForceConfig::default(),
+        };
+        let q = JointVec::zeros(6);
+        let mut p = ParamValues::default();
+        let robust = |p: &ParamValues| match inputs.build(ControllerKind::Smc, &q, p) {
+            Ok(AnyController::Smc(s)) => s.gains().robust,
+            _ => panic!("no smc"),
+        };
+        assert_eq!(robust(&p), RobustLaw::BoundaryLayer);
+        let i = index_of("SMC_ROBUST").expect("SMC_ROBUST in the table");
+        p.0[i] = 1.0;
+        assert_eq!(robust(&p), RobustLaw::SuperTwisting);
+        let law = inputs.build(ControllerKind::Smc, &q, &p).unwrap();
+        assert_eq!(law_summary(&law), "smc (super-twisting robust term)");
+    }
 }

@@ -57,6 +57,12 @@ impl From<ControllerArg> for ControllerKind {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum RobustArg {
+    BoundaryLayer,
+    SuperTwisting,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum ForceSourceArg {
     Observer,
     Residual,
@@ -137,6 +143,10 @@ enum Command {
         /// sensorless momentum observer.
         #[arg(long, value_enum)]
         force_source: Option<ForceSourceArg>,
+        /// smc's robust term: the boundary layer (default) or super-twisting (the SMC_ROBUST
+        /// parameter, which the simulated ground station sets before selecting the law).
+        #[arg(long, value_enum, default_value = "boundary-layer")]
+        robust: RobustArg,
         /// Do not tare the wrist force/torque sensor on its first reading.
         #[arg(long)]
         no_tare: bool,
@@ -274,6 +284,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             reverse_bus,
             controller,
             force_source,
+            robust,
             no_tare,
             transport,
             compare,
@@ -303,6 +314,10 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                 },
                 tare: !no_tare,
                 udp,
+                robust: match robust {
+                    RobustArg::BoundaryLayer => mavarm::control::RobustLaw::BoundaryLayer,
+                    RobustArg::SuperTwisting => mavarm::control::RobustLaw::SuperTwisting,
+                },
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
             if compare {

@@ -110,6 +110,8 @@ pub struct OfflineOptions {
     pub force_source: ForceSource,
     /// Tare the wrist sensor on its first reading.
     pub tare: bool,
+    /// smc's robust term.
+    pub robust: mavarm::control::RobustLaw,
 }
 
 impl Default for OfflineOptions {
@@ -120,6 +122,7 @@ impl Default for OfflineOptions {
             controller: ControllerKind::JointPd,
             force_source: ForceSource::Observer,
             tare: true,
+            robust: mavarm::control::RobustLaw::BoundaryLayer,
         }
     }
 }
@@ -168,6 +171,7 @@ pub fn run_offline(
             limits: &limits,
             period_s: 1.0 / scn.controller_rate_hz.max(1.0),
             force_source: opts.force_source,
+            robust: opts.robust,
         },
     )
     .map_err(|e| ScenarioError::Invalid {
