@@ -18,11 +18,9 @@ import random
 import sys
 import time
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from mavarm_gcs import OneArm  # noqa: E402  (next to this script)
 
 SYS, COMP = 1, 25
-IN_PROGRESS = 5
 
 
 def cpu_s(pid):
@@ -42,65 +40,12 @@ def status_kb(pid, key):
     return None
 
 
-class Gcs:
-    def __init__(self, addr, dialect):
-        self.m = mavutil.mavlink_connection("udpout:" + addr, source_system=255,
-                                            source_component=190, dialect="common")
-        self.m.mav = dialect.MAVLink(self.m, srcSystem=255, srcComponent=190)
-        self.m.mav.robust_parsing = True
-        self.mav = self.m.mav
-        self.last_hb = 0.0
-        self.status = None
-        self.tool_state = None
-        self.texts = []
-
-    def pump(self, until):
-        """Messages from the component until `until` (monotonic), each yielded."""
-        while True:
-            now = time.monotonic()
-            if now >= until:
-                return
-            if now - self.last_hb > 0.5:
-                self.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
-                self.last_hb = now
-            msg = self.m.recv_match(blocking=True, timeout=min(0.02, until - now))
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            if msg.get_srcSystem() != SYS or msg.get_srcComponent() != COMP:
-                continue
-            t = msg.get_type()
-            if t == "MANIPULATOR_STATUS":
-                self.status = msg
-            elif t == "MANIPULATOR_TOOL_STATE":
-                self.tool_state = msg
-            elif t == "STATUSTEXT":
-                self.texts.append(msg.text)
-            yield msg
-
-    def wait_for(self, pred, seconds):
-        for msg in self.pump(time.monotonic() + seconds):
-            if pred(msg):
-                return msg
-        return None
-
-    def command(self, command, params, timeout):
-        p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(SYS, COMP, command, 0, *p)
-        acks = []
-        for msg in self.pump(time.monotonic() + timeout):
-            if msg.get_type() == "COMMAND_ACK" and msg.command == command:
-                acks.append([msg.result, msg.progress])
-                if msg.result != IN_PROGRESS:
-                    break
-        return acks
-
-
 def main():
     addr, dialect_dir, pid = sys.argv[1], sys.argv[2], int(sys.argv[3])
     seconds, rate_hz = float(sys.argv[4]), float(sys.argv[5])
     sys.path.insert(0, dialect_dir)
     import mavarm as d  # noqa: E402
-    g = Gcs(addr, d)
+    g = OneArm(addr, d, poll_s=0.02)
     out = {"texts": g.texts}
     st = g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 1, 60)
     out["standby"] = st is not None
@@ -132,7 +77,7 @@ def main():
             # intervals drawn from 0.5..1.5 periods: a fixed 1/RATE_HZ would lock the sends to
             # one phase of the cycle and measure only the latency at that phase
             next_send += random.uniform(0.5, 1.5) / rate_hz
-        for msg in g.pump(min(next_send, t0 + seconds)):
+        for msg in g.messages(min(next_send, t0 + seconds)):
             if msg.get_type() == "MANIPULATOR_STATUS":
                 states.add(msg.state)
     c1, t1 = cpu_s(pid), time.monotonic()

@@ -22,11 +22,11 @@ import os
 import sys
 import time
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "..",
+                                "scripts"))
+from mavarm_gcs import IN_PROGRESS, Station  # noqa: E402
 
 SYS = 1
-IN_PROGRESS = 5
 NAN = float("nan")
 STANDBY, HOLD, ACTIVE, FAULT = 1, 2, 3, 4
 # the contact task's law: smc (0); the impedance law's force estimate jumps past 50 N at times
@@ -34,95 +34,33 @@ STANDBY, HOLD, ACTIVE, FAULT = 1, 2, 3, 4
 LAW = 0
 
 
-class Gcs:
+class Gcs(Station):
+    """Several arms: per component, every text and status with its wall-clock time, the
+    heartbeats counted and the latest tool point."""
+
     def __init__(self, addr, dialect, comps):
-        self.m = mavutil.mavlink_connection("udpout:" + addr, source_system=255,
-                                            source_component=190, dialect="common")
-        self.m.mav = dialect.MAVLink(self.m, srcSystem=255, srcComponent=190)
-        self.m.mav.robust_parsing = True
-        self.mav = self.m.mav
-        self.comps = comps
-        self.beating = True
-        self.last_hb = 0.0
+        super().__init__(addr, dialect, comps)
         self.texts = {c: [] for c in comps}
         self.statuses = {c: [] for c in comps}
         self.heartbeats = {c: 0 for c in comps}
         self.tool = {c: None for c in comps}
-        self.chunks = {}
 
-    def beat(self):
-        now = time.monotonic()
-        if self.beating and now - self.last_hb > 0.5:
-            self.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
-            self.last_hb = now
+    def on_text(self, comp, text):
+        self.texts[comp].append([time.time(), text])
 
-    def pump(self, seconds):
-        """Messages from the components for `seconds`; yields (component, message)."""
-        until = time.monotonic() + seconds
-        while True:
-            now = time.monotonic()
-            if now >= until:
-                return
-            self.beat()
-            msg = self.m.recv_match(blocking=True, timeout=min(0.05, until - now))
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            c = msg.get_srcComponent()
-            if msg.get_srcSystem() != SYS or c not in self.comps:
-                continue
-            t = msg.get_type()
-            if t == "STATUSTEXT":
-                # a text past 50 characters comes in chunks sharing a non-zero id, the last
-                # one shorter than 50: joined back here
-                if msg.id == 0:
-                    self.texts[c].append([time.time(), msg.text])
-                else:
-                    key = (c, msg.id)
-                    self.chunks[key] = self.chunks.get(key, "") + msg.text
-                    if len(msg.text) < 50:
-                        self.texts[c].append([time.time(), self.chunks.pop(key)])
-            elif t == "MANIPULATOR_STATUS":
-                self.statuses[c].append([time.time(), msg.state, msg.fault_flags,
-                                         msg.x, msg.y, msg.z])
-            elif t == "MANIPULATOR_TOOL_STATE":
-                self.tool[c] = [msg.x, msg.y, msg.z]
-            elif t == "HEARTBEAT":
-                self.heartbeats[c] += 1
-            yield c, msg
-
-    def wait_for(self, pred, seconds):
-        for c, msg in self.pump(seconds):
-            if pred(c, msg):
-                return msg
-        return None
+    def on_message(self, c, msg):
+        t = msg.get_type()
+        if t == "MANIPULATOR_STATUS":
+            self.statuses[c].append([time.time(), msg.state, msg.fault_flags,
+                                     msg.x, msg.y, msg.z])
+        elif t == "MANIPULATOR_TOOL_STATE":
+            self.tool[c] = [msg.x, msg.y, msg.z]
+        elif t == "HEARTBEAT":
+            self.heartbeats[c] += 1
 
     def wait_state(self, comp, state, seconds):
         return self.wait_for(lambda c, m: c == comp and m.get_type() == "MANIPULATOR_STATUS"
                              and m.state == state, seconds) is not None
-
-    def command(self, comp, command, params, timeout, on_ack=None):
-        """COMMAND_LONG; every ACK for it up to the final one: [[result, progress], ...]."""
-        p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(SYS, comp, command, 0, *p)
-        acks = []
-        for c, msg in self.pump(timeout):
-            if c == comp and msg.get_type() == "COMMAND_ACK" and msg.command == command:
-                acks.append([msg.result, msg.progress])
-                if on_ack is not None:
-                    on_ack(msg)
-                if msg.result != IN_PROGRESS:
-                    break
-        return acks
-
-    def param(self, comp, name, value=None, timeout=5.0):
-        """PARAM_SET (with a value) or PARAM_REQUEST_READ; the PARAM_VALUE answered, or None."""
-        if value is None:
-            self.mav.param_request_read_send(SYS, comp, name.encode(), -1)
-        else:
-            self.mav.param_set_send(SYS, comp, name.encode(), float(value), 9)  # REAL32
-        msg = self.wait_for(lambda c, m: c == comp and m.get_type() == "PARAM_VALUE"
-                            and m.param_id == name, timeout)
-        return None if msg is None else msg.param_value
 
     def tool_now(self, comp):
         self.wait_for(lambda c, m: c == comp and m.get_type() == "MANIPULATOR_TOOL_STATE", 1.0)

@@ -15,82 +15,12 @@ import os
 import sys
 import time
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "..",
+                                "scripts"))
+from mavarm_gcs import OneArm as Gcs  # noqa: E402
 
 SYS, COMP = 1, 25
-IN_PROGRESS = 5
 NAN = float("nan")
-
-
-class Gcs:
-    def __init__(self, addr, dialect):
-        self.m = mavutil.mavlink_connection("udpout:" + addr, source_system=255,
-                                            source_component=190, dialect="common")
-        self.m.mav = dialect.MAVLink(self.m, srcSystem=255, srcComponent=190)
-        self.m.mav.robust_parsing = True
-        self.mav = self.m.mav
-        self.d = dialect
-        self.last_hb = 0.0
-        self.texts = []
-        self.status = None
-        self.joints = None
-        self.tool_state = None
-        self.statuses = []
-
-    def beat(self):
-        now = time.monotonic()
-        if now - self.last_hb > 0.5:
-            self.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
-            self.last_hb = now
-
-    def pump(self, until):
-        """Messages from the component until `until` (monotonic); yields each."""
-        while True:
-            now = time.monotonic()
-            if now >= until:
-                return
-            self.beat()
-            msg = self.m.recv_match(blocking=True, timeout=min(0.05, until - now))
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            if msg.get_srcSystem() != SYS or msg.get_srcComponent() != COMP:
-                continue
-            t = msg.get_type()
-            if t == "STATUSTEXT":
-                self.texts.append(msg.text)
-            elif t == "MANIPULATOR_STATUS":
-                self.status = msg
-                self.statuses.append((time.time(), msg))
-            elif t == "MANIPULATOR_JOINT_STATE":
-                self.joints = msg
-            elif t == "MANIPULATOR_TOOL_STATE":
-                self.tool_state = msg
-            yield msg
-
-    def wait_for(self, pred, seconds):
-        for msg in self.pump(time.monotonic() + seconds):
-            if pred(msg):
-                return msg
-        return None
-
-    def command(self, command, params, timeout):
-        """COMMAND_LONG; every ACK for it up to the final one: [[result, progress], ...]."""
-        p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(SYS, COMP, command, 0, *p)
-        acks = []
-        for msg in self.pump(time.monotonic() + timeout):
-            if msg.get_type() == "COMMAND_ACK" and msg.command == command:
-                acks.append([msg.result, msg.progress])
-                if msg.result != IN_PROGRESS:
-                    break
-        return acks
-
-    def tool(self):
-        """The tool point, base frame, from the latest MANIPULATOR_TOOL_STATE (20 Hz)."""
-        self.wait_for(lambda m: m.get_type() == "MANIPULATOR_TOOL_STATE", 1.0)
-        s = self.tool_state or self.status
-        return [s.x, s.y, s.z]
 
 
 def moving(g, d):
@@ -108,7 +38,7 @@ def moving(g, d):
     g.wait_for(lambda m: False, 1.0)
     print(json.dumps({"moving": st is not None}), flush=True)
     states = []
-    for msg in g.pump(time.monotonic() + 12):
+    for msg in g.messages(time.monotonic() + 12):
         if msg.get_type() == "MANIPULATOR_STATUS":
             states.append(msg.state)
     out["states"] = states
