@@ -105,6 +105,8 @@ struct Station<'a> {
     state: Option<u8>,
     /// The last wrench: force on the tool, base frame, and its source.
     wrench: Option<(Vector3<f64>, Option<ForceSource>)>,
+    /// Its sample time on the controller's clock (the plant's, in the demo), s.
+    wrench_t_s: Option<f64>,
     /// PARAM_VALUE echoes heard: id and value.
     param_values: Vec<(String, f32)>,
     acks: Vec<(d::MavCmd, d::MavResult)>,
@@ -161,6 +163,7 @@ impl Station<'_> {
                 };
                 self.wrench =
                     (f.iter().all(|v| v.is_finite()) && source.is_some()).then_some((f, source));
+                self.wrench_t_s = self.wrench.map(|_| w.time_usec as f64 * 1e-6);
             }
             MavMessage::PARAM_VALUE(p) => {
                 let id = p.param_id.to_str().unwrap_or("").to_owned();
@@ -416,6 +419,7 @@ impl Station<'_> {
             tool_target_m: target.tool_m.map(Into::into),
             force_estimate_n: estimate,
             force_source: self.wrench.and_then(|(_, s)| s),
+            force_estimate_t_s: estimate.and(self.wrench_t_s),
             cycle_period_s: self.out.cycle_rate_hz.map(|hz| 1.0 / hz),
         };
     }
@@ -447,6 +451,7 @@ pub async fn play(
         heard: false,
         state: None,
         wrench: None,
+        wrench_t_s: None,
         param_values: Vec::new(),
         acks: Vec::new(),
         out: GcsOutcome::default(),

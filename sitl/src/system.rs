@@ -87,6 +87,10 @@ pub struct ControllerNote {
     /// its source.
     pub force_estimate_n: Option<f64>,
     pub force_source: Option<mavarm::control::ForceSource>,
+    /// When the controller made that estimate, on the plant's clock (the runtime runs on it),
+    /// s: the report pairs it with the plant's truth at that instant, not at the later one the
+    /// ground station heard it.
+    pub force_estimate_t_s: Option<f64>,
     pub cycle_period_s: Option<f64>,
 }
 
@@ -535,16 +539,96 @@ fn physics_loop(
         if tr.t_s >= next_log {
             next_log += log_dt;
             let c = *lock(note);
-            lock(samples).push(scn.report_sample(
+            let mut all = lock(samples);
+            // a stamped estimate goes to the sample of its own instant (the telemetry reaches
+            // the ground station some tens of ms after the cycle that made it)
+            let (now_estimate, stamped) = match (c.force_estimate_n, c.force_estimate_t_s) {
+                (Some(e), Some(t_e)) => (None, Some((e, t_e))),
+                (e, _) => (e, None),
+            };
+            all.push(scn.report_sample(
                 &tr,
                 c.q_target_rad,
                 c.tool_target_m,
-                c.force_estimate_n,
+                now_estimate,
                 c.force_source,
                 c.cycle_period_s,
             ));
+            if let Some((e, t_e)) = stamped {
+                place_estimate(&mut all, e, t_e, log_dt);
+            }
         }
         std::thread::sleep(Duration::from_micros(500));
     }
     Ok(*plant.truth())
+}
+
+/// Put the estimate `e` made at `t_e` into the sample nearest that instant (within half a log
+/// period), unless it has one already; an estimate from before the first sample or after the
+/// last is dropped.
+pub fn place_estimate(samples: &mut [ReportSample], e: f64, t_e: f64, log_dt: f64) {
+    if !(t_e.is_finite() && e.is_finite()) {
+        return;
+    }
+    let i = samples.partition_point(|s| s.t_s < t_e);
+    let best = [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter(|&k| k < samples.len())
+        .min_by(|&a, &b| {
+            (samples[a].t_s - t_e)
+                .abs()
+                .total_cmp(&(samples[b].t_s - t_e).abs())
+        });
+    if let Some(k) = best {
+        if (samples[k].t_s - t_e).abs() <= 0.5 * log_dt + 1e-9
+            && samples[k].force_estimate_n.is_none()
+        {
+            samples[k].force_estimate_n = Some(e);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::place_estimate;
+    use crate::report::ReportSample;
+
+    fn at(t_s: f64) -> ReportSample {
+        ReportSample {
+            t_s,
+            phase: 0,
+            n: 0,
+            q_rad: [0.0; mavarm::model::MAX_DOF],
+            q_target_rad: [0.0; mavarm::model::MAX_DOF],
+            tool_m: [0.0; 3],
+            tool_target_m: None,
+            orientation_error_rad: None,
+            force_true_n: 0.0,
+            force_setpoint_n: 0.0,
+            force_estimate_n: None,
+            force_source: None,
+            base_position_world_m: [0.0; 3],
+            base_rpy_rad: [0.0; 3],
+            cycle_period_s: None,
+        }
+    }
+
+    /// A stamped estimate lands in the sample of its own instant, once; outside the log it is
+    /// dropped.
+    #[test]
+    fn an_estimate_goes_to_the_sample_of_its_instant() {
+        let mut s: Vec<_> = (0..5).map(|k| at(0.01 * k as f64)).collect();
+        place_estimate(&mut s, 7.0, 0.021, 0.01);
+        assert_eq!(s[2].force_estimate_n, Some(7.0));
+        place_estimate(&mut s, 8.0, 0.019, 0.01); // the same sample: the first stays
+        assert_eq!(s[2].force_estimate_n, Some(7.0));
+        place_estimate(&mut s, 9.0, 0.0149, 0.01);
+        assert_eq!(s[1].force_estimate_n, Some(9.0));
+        place_estimate(&mut s, 1.0, 0.2, 0.01);
+        place_estimate(&mut s, 1.0, -0.2, 0.01);
+        place_estimate(&mut s, f64::NAN, 0.03, 0.01);
+        let filled: Vec<_> = s.iter().map(|x| x.force_estimate_n).collect();
+        assert_eq!(filled, vec![None, Some(9.0), Some(7.0), None, None]);
+    }
 }
