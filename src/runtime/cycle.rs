@@ -362,7 +362,9 @@ impl<C: Controller> Cycle<C> {
             }
         }
         // a joint whose reply is late is used at its previous sample while that is recent
-        let max_age = Duration::from_secs_f64(self.cfg.supervisor.max_sample_age_s);
+        // (validated to 0-0.1 s with the config; a bad value built in code counts as 0)
+        let max_age =
+            Duration::try_from_secs_f64(self.cfg.supervisor.max_sample_age_s).unwrap_or_default();
         let state = self.map.model_state_aged(
             &self.state,
             Some((std::time::Instant::now(), max_age)),
