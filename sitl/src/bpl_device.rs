@@ -459,10 +459,22 @@ impl BplEmulator {
                                 if self.burst.is_none_or(|(due, _)| due != o.due) {
                                     self.burst = Some((o.due, now));
                                 }
+                                // counted before it leaves: a host that has the datagram
+                                // must find it in the counters already (undone if it fails)
+                                {
+                                    let mut s = lock(&self.stats);
+                                    s.frames_sent += 1;
+                                    s.bytes_sent += o.len as u64;
+                                    s.datagrams_sent += 1;
+                                }
                                 let r = match sock.send_to(&o.bytes[..o.len], *peer).await {
                                     Ok(_) => true,
                                     Err(e) => {
                                         log::debug!("BPL/UDP reply to {peer} not sent: {e}");
+                                        let mut s = lock(&self.stats);
+                                        s.frames_sent -= 1;
+                                        s.bytes_sent -= o.len as u64;
+                                        s.datagrams_sent -= 1;
                                         false
                                     }
                                 };
@@ -479,14 +491,11 @@ impl BplEmulator {
                             Sink::Udp(_, None) => false,
                         };
                         let mut s = lock(&self.stats);
-                        if sent {
+                        if !sent {
+                            s.dropped += 1;
+                        } else if matches!(sink, Sink::Pty(_)) {
                             s.frames_sent += 1;
                             s.bytes_sent += o.len as u64;
-                            if matches!(sink, Sink::Udp(..)) {
-                                s.datagrams_sent += 1;
-                            }
-                        } else {
-                            s.dropped += 1;
                         }
                     }
                     continue;
