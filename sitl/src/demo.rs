@@ -381,11 +381,25 @@ async fn run_controller(
     );
     let stats = CycleStats {
         cycle: summary.stats,
-        rate_hz: summary.stats.cycles as f64 / started.elapsed().as_secs_f64().max(1e-9),
+        // the paced rate: every deadline from the first cycle to the last either ran a cycle
+        // or was skipped (the wall time since `started` would count the start-up too)
+        rate_hz: paced_rate_hz(
+            summary.period_s,
+            summary.stats.cycles,
+            summary.stats.deadline_misses,
+        )
+        .unwrap_or_else(|| summary.stats.cycles as f64 / started.elapsed().as_secs_f64().max(1e-9)),
         reconnects: summary.reconnects,
         attitude_messages: summary.attitude_messages,
     };
     Ok((stats, description))
+}
+
+/// The rate a cycle paced at `period_s` ran at: `cycles` over the deadlines they and the
+/// `misses` took. None without a period or a cycle.
+pub fn paced_rate_hz(period_s: f64, cycles: u64, misses: u64) -> Option<f64> {
+    (period_s.is_finite() && period_s > 0.0 && cycles > 0)
+        .then(|| cycles as f64 / ((cycles + misses) as f64 * period_s))
 }
 
 /// What the report says of the law.
@@ -664,4 +678,18 @@ pub async fn compare(
         println!("compare: {}", path.display());
     }
     Ok(cmp)
+}
+
+#[cfg(test)]
+mod rate_tests {
+    use super::paced_rate_hz;
+
+    #[test]
+    fn the_paced_rate_counts_skipped_deadlines() {
+        assert_eq!(paced_rate_hz(0.005, 1000, 0), Some(200.0));
+        let r = paced_rate_hz(0.005, 900, 100).unwrap();
+        assert!((r - 180.0).abs() < 1e-9, "{r}");
+        assert_eq!(paced_rate_hz(0.0, 10, 0), None);
+        assert_eq!(paced_rate_hz(0.005, 0, 3), None);
+    }
 }
