@@ -543,7 +543,8 @@ pub fn temp_link(tag: &str) -> PathBuf {
 }
 
 /// The sim-only runner ([`crate::scenario::run_offline`]) with a report: the same scenario,
-/// plant and law as the demo, in-process, faster than real time.
+/// plant, law and runtime cycle as the demo, in-process on a simulated clock, faster than real
+/// time (without the MAVLink command path).
 pub fn run_offline_report(
     scenario: &Scenario,
     arm_file: &ArmFile,

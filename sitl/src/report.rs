@@ -161,6 +161,30 @@ fn finite(x: Option<f64>) -> Option<f64> {
     x.filter(|v| v.is_finite())
 }
 
+/// The source of most of the run's force estimates (a law falls back to its observer for the
+/// cycles the sensor has no reading, e.g. the first one).
+fn main_force_source(samples: &[ReportSample]) -> Option<ForceSource> {
+    let mut counts = [0usize; 3];
+    for s in samples {
+        match s.force_source {
+            Some(ForceSource::Observer) => counts[0] += 1,
+            Some(ForceSource::Residual) => counts[1] += 1,
+            Some(ForceSource::Sensor) => counts[2] += 1,
+            None => {}
+        }
+    }
+    [
+        ForceSource::Observer,
+        ForceSource::Residual,
+        ForceSource::Sensor,
+    ]
+    .into_iter()
+    .zip(counts)
+    .filter(|&(_, c)| c > 0)
+    .max_by_key(|&(_, c)| c)
+    .map(|(f, _)| f)
+}
+
 /// Per-phase metrics from the samples.
 pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -> Report {
     let mut out = Vec::with_capacity(phases.len());
@@ -262,7 +286,7 @@ pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -
             0.0
         },
         deadline_misses: meta.deadline_misses,
-        force_source: samples.iter().find_map(|x| x.force_source),
+        force_source: main_force_source(samples),
         link: meta.link,
         phases: out,
     }
@@ -620,10 +644,7 @@ pub fn plots(
     panel_plot(&p, "Tool-point tracking", &panels)?;
     files.push(p);
     // force
-    let source = samples
-        .iter()
-        .find_map(|s| s.force_source)
-        .map_or("no estimate", |f| f.as_str());
+    let source = main_force_source(samples).map_or("no estimate", |f| f.as_str());
     let panels = vec![
         (
             "normal contact force [N]".to_string(),

@@ -200,6 +200,60 @@ impl JointMap {
         })
     }
 
+    /// A map from joints already resolved (bus order; each joint's `bus_index` is set to its
+    /// place in `joints`): for a bus that is not described by a config file, such as the
+    /// simulator's in-process arm. Every model joint `0..dof` must appear exactly once and
+    /// the jaws at most once.
+    pub fn from_joints(
+        torque_interface: TorqueInterface,
+        mut joints: Vec<MappedJoint>,
+    ) -> Result<Self, FieldError> {
+        if joints.len() > MAX_JOINTS {
+            return Err(FieldError::new(
+                "joints",
+                format!("{} joints, at most {MAX_JOINTS}", joints.len()),
+            ));
+        }
+        let mut model_to_bus = [usize::MAX; MAX_JOINTS];
+        let mut jaw = None;
+        let mut dof = 0;
+        for (i, j) in joints.iter_mut().enumerate() {
+            j.bus_index = i;
+            match j.role {
+                JointRole::Jaw if jaw.is_none() => jaw = Some(i),
+                JointRole::Jaw => {
+                    return Err(FieldError::new(
+                        format!("joints[{i}].role"),
+                        "a second jaw (there is one at most)",
+                    ))
+                }
+                JointRole::Model(k) if k < MAX_JOINTS && model_to_bus[k] == usize::MAX => {
+                    model_to_bus[k] = i;
+                    dof += 1;
+                }
+                JointRole::Model(k) => {
+                    return Err(FieldError::new(
+                        format!("joints[{i}].role"),
+                        format!("model joint {k} given twice, or past {MAX_JOINTS}"),
+                    ))
+                }
+            }
+        }
+        if let Some(k) = model_to_bus[..dof].iter().position(|&b| b == usize::MAX) {
+            return Err(FieldError::new(
+                "joints",
+                format!("model joint {k} is missing ({dof} model joints given)"),
+            ));
+        }
+        Ok(Self {
+            dof,
+            torque_interface,
+            joints,
+            model_to_bus,
+            jaw,
+        })
+    }
+
     /// How joint torques are commanded on this bus.
     pub fn torque_interface(&self) -> TorqueInterface {
         self.torque_interface
@@ -445,6 +499,33 @@ mod tests {
         assert_eq!(out[4], JointCommand::Current(1.0)); // E
         assert_eq!(out[1], JointCommand::Current(4.0)); // B
         assert_eq!(out[5], JointCommand::None);
+    }
+
+    #[test]
+    fn a_map_from_resolved_joints_equals_the_resolved_one_and_refuses_gaps() {
+        let arm = alpha5();
+        let b = bus(&[("jaw", 1), ("B", 2), ("C", 3), ("D", 4), ("E", 5)]);
+        let map = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap();
+        let mut joints = map.bus_joints().to_vec();
+        for j in &mut joints {
+            j.bus_index = 99; // set again from the order
+        }
+        let again = JointMap::from_joints(map.torque_interface(), joints.clone()).unwrap();
+        assert_eq!(again, map);
+        assert_eq!(again.bus_index(0), 4, "E is last on the bus");
+        // a model joint missing, one given twice, a second jaw: refused, naming the place
+        let mut gap = joints.clone();
+        gap.remove(2); // C, model joint 2
+        let e = JointMap::from_joints(TorqueInterface::Current, gap).unwrap_err();
+        assert!(e.message.contains("model joint"), "{e:?}");
+        let mut twice = joints.clone();
+        twice[1].role = JointRole::Model(0);
+        let e = JointMap::from_joints(TorqueInterface::Current, twice).unwrap_err();
+        assert_eq!(e.field, "joints[4].role", "{e:?}");
+        let mut jaws = joints;
+        jaws[2].role = JointRole::Jaw;
+        let e = JointMap::from_joints(TorqueInterface::Current, jaws).unwrap_err();
+        assert_eq!(e.field, "joints[2].role", "{e:?}");
     }
 
     #[test]

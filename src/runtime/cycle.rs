@@ -589,10 +589,12 @@ pub async fn probe_bus_period<B: ArmBus>(
     Ok(t0.elapsed() / CYCLES)
 }
 
-/// What the cycle reports to its [`Commander`] after each step.
+/// What the cycle reports to its [`Commander`] after each step; `C` is the law's type.
 #[derive(Debug, Clone, Copy)]
-pub struct CycleReport<'a> {
+pub struct CycleReport<'a, C> {
     pub step: Step,
+    /// The law as it is after this cycle's update (its status, for a trace).
+    pub law: &'a C,
     /// Time since the previous cycle's start, s (0 on the first).
     pub period_s: f64,
     pub stats: &'a CycleStats,
@@ -624,7 +626,7 @@ pub trait Commander<C> {
     /// Fill the command for the cycle at `t_s`; false ends the run.
     fn command(&mut self, t_s: f64, cmd: &mut Command) -> bool;
     /// What the cycle did (for logs, telemetry and reports).
-    fn observe(&mut self, _t_s: f64, _report: &CycleReport<'_>) {}
+    fn observe(&mut self, _t_s: f64, _report: &CycleReport<'_, C>) {}
     /// A new law to run from the next cycle on (checked before each cycle; rare).
     fn replace_law(&mut self) -> Option<C> {
         None
@@ -669,6 +671,7 @@ where
         cycle.stats.deadline_misses = pacer.missed();
         let report = CycleReport {
             step,
+            law: &cycle.controller,
             period_s: period,
             stats: &cycle.stats,
             q: &cycle.q,

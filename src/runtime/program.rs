@@ -217,8 +217,19 @@ struct Operator {
     sensor: Option<SensorPath>,
 }
 
-/// The wrist force/torque sensor's reading turned into the wrench at the tool point.
-struct SensorPath {
+/// The cycle's limiter for the force limit `force_max_n` (FORCE_MAX_N): the last line of
+/// defence, past the executive's own back-off at that force, holds 25 % above it.
+pub fn cycle_limiter(force_max_n: f64) -> LimiterConfig {
+    LimiterConfig {
+        max_contact_force_n: 1.25 * force_max_n.max(1.0),
+        ..LimiterConfig::default()
+    }
+}
+
+/// The wrist force/torque sensor's reading turned into the wrench at the tool point: the
+/// forward kinematics at the measured joints, the sensor's frame in the tool frame, and the
+/// tare (a reading in free space, taken on the first reading and on request).
+pub struct SensorPath {
     model: Model,
     ws: crate::model::Workspace,
     t_tool_sensor: nalgebra::Isometry3<f64>,
@@ -229,7 +240,33 @@ struct SensorPath {
 }
 
 impl SensorPath {
-    fn update(&mut self, q: &JointVec, reading: Option<&crate::arm::Wrench>) {
+    /// The sensor at `t_tool_sensor` (its frame in the tool frame) on the arm `model`; with
+    /// `tare_first`, its first reading is taken as the tare.
+    pub fn new(model: Model, t_tool_sensor: nalgebra::Isometry3<f64>, tare_first: bool) -> Self {
+        Self {
+            ws: model.workspace(),
+            model,
+            t_tool_sensor,
+            tare: None,
+            tare_next: tare_first,
+            wrench: None,
+            logged: 0,
+        }
+    }
+
+    /// The wrench at the tool point (base frame) from the latest update; `None` without a
+    /// fresh reading (none, or older than 50 ms).
+    pub fn wrench(&self) -> Option<&crate::control::ToolWrench> {
+        self.wrench.as_ref()
+    }
+
+    /// Take the next reading as the tare.
+    pub fn tare_next(&mut self) {
+        self.tare_next = true;
+    }
+
+    /// The reading at the joints `q` (model order).
+    pub fn update(&mut self, q: &JointVec, reading: Option<&crate::arm::Wrench>) {
         self.wrench = None;
         let Some(r) = reading else { return };
         // a reading older than 50 ms is not used
@@ -335,7 +372,7 @@ impl Commander<AnyController> for Operator {
         cmd.sensor_wrench = self.sensor.as_ref().and_then(|s| s.wrench);
         if self.exec.take_tare_request() {
             match &mut self.sensor {
-                Some(s) => s.tare_next = true,
+                Some(s) => s.tare_next(),
                 None => {
                     log::info!("tare: the observer tares its offset by itself while out of contact")
                 }
@@ -364,7 +401,7 @@ impl Commander<AnyController> for Operator {
         }
     }
 
-    fn observe(&mut self, t_s: f64, report: &CycleReport<'_>) {
+    fn observe(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
         let st = report.step;
         self.fresh = st.link_ok && st.fresh;
         if self.fresh {
@@ -660,12 +697,7 @@ fn cycle_thread(
                     s
                 },
                 t_body_base,
-                // the last line of defence, past the executive's own back-off at FORCE_MAX_N
-                limiter: LimiterConfig {
-                    max_contact_force_n: 1.25
-                        * f64::from(params_now.get("FORCE_MAX_N")).max(1.0),
-                    ..LimiterConfig::default()
-                },
+                limiter: cycle_limiter(f64::from(params_now.get("FORCE_MAX_N"))),
             },
         )
         .with_model(Model::new(&params)?)
@@ -711,15 +743,11 @@ fn cycle_thread(
             log_dir: cfg.runtime.log_dir.clone(),
             sensor: if use_sensor {
                 let o = cfg.bus.force_torque_origin_tool_m;
-                Some(SensorPath {
-                    ws: sensor_model.workspace(),
-                    model: sensor_model,
-                    t_tool_sensor: nalgebra::Isometry3::translation(o[0], o[1], o[2]),
-                    tare: None,
-                    tare_next: true,
-                    wrench: None,
-                    logged: 0,
-                })
+                Some(SensorPath::new(
+                    sensor_model,
+                    nalgebra::Isometry3::translation(o[0], o[1], o[2]),
+                    true,
+                ))
             } else {
                 None
             },

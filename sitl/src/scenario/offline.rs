@@ -1,20 +1,37 @@
-//! The sim-only runner: a scenario played in-process against the plant with one of the
-//! library's control laws, no serial protocol or MAVLink in between.
+//! The sim-only runner: a scenario played in-process against the plant, through the library's
+//! real-time cycle ([`mavarm::runtime::run`], the loop `mavarm run` runs) on an in-process
+//! bus and a simulated clock, with no serial protocol or MAVLink in between.
+//!
+//! Only the world is simulated here: the [`SimBus`] hands the cycle the plant's devices as a
+//! driver would (positions, velocities, motor currents, the wrist sensor; commands as device
+//! modes), the [`StepClock`] jumps to each deadline instead of sleeping, and the scenario's
+//! commander steps the physics up to the cycle's time, asks the phase tracker for the target
+//! and tells the cycle the vehicle's true motion (as the autopilot would report it). Reading,
+//! the supervisor, the law, the limiter, the joint map and writing are the runtime's own.
 
-use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
-use mavarm::model::{Model, MAX_DOF};
+use nalgebra::{Isometry3, Vector3};
+
+use mavarm::arm::{
+    ArmBus, ArmHealth, BusError, BusStats, CommandKinds, DeviceHealth, DeviceInfo, Wrench,
+};
+use mavarm::config::{JointMap, JointRole, MappedJoint, SupervisorConfig, TorqueInterface};
+use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus};
+use mavarm::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, Transmission};
+use mavarm::link::params::ParamStore;
+use mavarm::link::vehicle::VehicleMotion;
+use mavarm::model::{Model, MAX_DOF, STANDARD_GRAVITY_M_S2};
+use mavarm::runtime::program::{cycle_limiter, SensorPath};
+use mavarm::runtime::{Clock, Command, Commander, Cycle, CycleConfig, CycleReport};
 
 use crate::demo::{make_controller, normal_force_estimate, ControllerKind, ControllerSpec};
-use crate::io::DeviceMode;
-use crate::plant::{BaseMotionSource, Plant, GRAVITY_M_S2};
+use crate::io::{DeviceMode, SimArm};
+use crate::plant::{BaseMotionSource, BaseSample, Plant};
 use crate::report::{PhaseInfo, ReportSample};
 use crate::targets::PhaseTracker;
-use mavarm::arm::Wrench;
-use mavarm::control::{ControlInput, ControlOutput, Controller, ForceSource, Setpoint, SmcStatus};
-use mavarm::joints::{JointLimits, JointVec};
-use mavarm::model::BaseMotion;
-use mavarm::runtime::tool_wrench_from_sensor;
 
 use super::{Scenario, ScenarioError, SimSetup};
 
@@ -29,6 +46,8 @@ pub struct RunOutput {
     /// One row per controller cycle of the sliding-mode law's status (empty for the other
     /// laws), for `smc_status.csv`.
     pub smc_trace: Vec<SmcTraceRow>,
+    /// The runtime cycle's counters (controlled cycles, faults, limiter clamps).
+    pub cycle: mavarm::runtime::CycleStats,
 }
 
 /// One controller cycle of the sliding-mode law: when, the phase, its status, and the torques
@@ -127,13 +146,15 @@ impl Default for OfflineOptions {
     }
 }
 
-/// Run a scenario in-process: plant (true arm) + the library's law `opts.controller` (built by
-/// [`make_controller`]) on the measured states at the scenario's `controller_rate_hz` (200 Hz in
-/// the shipped scenarios, the Bravo 7's rate over Ethernet), commanding `DeviceMode::Current`
-/// directly (what the real driver's `JointCommand::Current` does through the emulator), with
-/// the torque measured from the devices' currents and the wrist sensor's reading moved to the
-/// tool point. World-frame targets are re-solved every cycle against the base pose the plant
-/// last saw (a real controller would use the vehicle's navigation estimate).
+/// Run a scenario in-process: the plant (the true arm) under the library's cycle with the law
+/// `opts.controller` (built by [`make_controller`]) at the scenario's `controller_rate_hz` (200
+/// Hz in the shipped scenarios, the Bravo 7's rate over Ethernet), commanding motor current as
+/// the real driver's `JointCommand::Current` does through the emulator, with the torque measured
+/// from the devices' currents and the wrist sensor's reading moved to the tool point. The
+/// vehicle's motion reaches the cycle as the autopilot would report it (attitude, rates, specific
+/// force, velocity; the base's frame as the body frame), and world-frame targets are re-solved
+/// every cycle against the base pose the plant last saw (a real controller would use the
+/// vehicle's navigation estimate).
 pub fn run_offline(
     scn: &Scenario,
     setup: &SimSetup,
@@ -152,24 +173,30 @@ pub fn run_offline(
         .collect();
     let faults = scn.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)?;
     let cfg = scn.plant_config(true_params, true_acts, setup.jaw.clone(), faults)?;
-    let mut plant = Plant::new(cfg)?;
-    let mut arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
+    let plant = Plant::new(cfg)?;
+    let arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
     let nominal = Model::new(&setup.nominal)?;
     let limits: Vec<JointLimits> = setup.actuators.iter().map(|a| a.limits()).collect();
-    let t0 = base.sample(0.0).t_world_base;
+    let first = base.sample(0.0);
+    let t0 = first.t_world_base;
     // Reachability against the base's pose at t = 0 (the waves may have it displaced from its
     // nominal pose, against which `joint_targets` is the hard check): warn only.
     if let Err(e) = scn.joint_targets(&nominal, &t0, &limits) {
         log::warn!("scenario {}: {e} (base pose at t = 0)", scn.name);
     }
-    let mut law = make_controller(
+    let ctrl_every = (scn.physics_rate_hz / scn.controller_rate_hz)
+        .round()
+        .max(1.0) as u64;
+    // the period on the physics grid, so that every cycle falls on a physics step
+    let period_s = ctrl_every as f64 / scn.physics_rate_hz;
+    let law = make_controller(
         opts.controller,
         &ControllerSpec {
             params: &setup.nominal,
             model: &nominal,
             q_ref: &scn.initial.joint_positions_rad,
             limits: &limits,
-            period_s: 1.0 / scn.controller_rate_hz.max(1.0),
+            period_s,
             force_source: opts.force_source,
             robust: opts.robust,
         },
@@ -179,151 +206,411 @@ pub fn run_offline(
         reason: e.to_string(),
     })?;
     let description = law.description.clone();
-    let t_tool_sensor = scn.sensors.force_torque_spec().map(|s| s.t_tool_sensor);
-    let mut tare: Option<Wrench> = None;
-    let mut ws = nominal.workspace();
-    let mut out = ControlOutput::zeros(n);
-    let mut last_t: Option<f64> = None;
-    let mut tracker = PhaseTracker::new(scn, nominal, limits.clone())?;
-
-    let phases = scn.phase_infos();
-    let total = scn.total_duration_s();
-    let ctrl_every = (scn.physics_rate_hz / scn.controller_rate_hz)
-        .round()
-        .max(1.0) as u64;
+    let map = sim_joint_map(setup)?;
+    let n_bus = map.bus_len();
+    let force_max_n = f64::from(ParamStore::in_memory().get("FORCE_MAX_N"));
+    let mut cycle = Cycle::new(
+        map,
+        law.law,
+        CycleConfig {
+            safe_mode: ArmMode::Hold,
+            supervisor: SupervisorConfig::default(),
+            // the base's frame is the vehicle's body frame of the motion below
+            t_body_base: Isometry3::identity(),
+            limiter: cycle_limiter(force_max_n),
+        },
+    )
+    .with_model(Model::new(&setup.nominal)?);
+    let arm = Rc::new(RefCell::new(arm));
+    let mut bus = SimBus {
+        arm: Rc::clone(&arm),
+        n: n_bus,
+    };
+    let sensor = scn
+        .sensors
+        .force_torque_spec()
+        .map(|s| SensorPath::new(nominal.clone(), s.t_tool_sensor, opts.tare));
     let log_every = (scn.physics_rate_hz / scn.log_rate_hz).round().max(1.0) as u64;
-    let steps = (total * scn.physics_rate_hz).round() as u64;
-    let mut samples = Vec::with_capacity((steps / log_every + 2) as usize);
-    let mut smc_trace = Vec::new();
-
+    let steps = (scn.total_duration_s() * scn.physics_rate_hz).round() as u64;
     let mut q_target = [0.0; MAX_DOF];
     q_target[..n].copy_from_slice(&scn.initial.joint_positions_rad);
-    let mut q_meas = [0.0; MAX_DOF];
-    let mut qd_meas = [0.0; MAX_DOF];
-    let mut tau_meas = [0.0; MAX_DOF];
-    let mut tool_target: Option<Vector3<f64>> = None;
-    let mut estimate: Option<f64> = None;
-    let g_world = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
-
-    for step in 0..steps {
-        let t = step as f64 / scn.physics_rate_hz;
-        if step % ctrl_every == 0 {
-            let t_wb = if step == 0 {
-                t0
-            } else {
-                plant.truth().t_world_base
-            };
-            let target = tracker.update(scn, t, &t_wb)?;
-            q_target = target.q_rad;
-            tool_target = target.tool_m;
-            for i in 0..n {
-                q_meas[i] = arm.devices[i].position;
-                qd_meas[i] = arm.devices[i].velocity;
-                // the controller's (nominal) torque constant, as the runtime's transmission
-                tau_meas[i] = arm.devices[i].current_a * setup.actuators[i].torque_per_amp_nm_per_a;
-            }
-            let r_wb = t_wb.rotation.to_rotation_matrix().into_inner();
-            let base_motion = BaseMotion::fixed(r_wb.transpose() * g_world);
-            let q = JointVec::from_array(&q_meas, n);
-            let qd = JointVec::from_array(&qd_meas, n);
-            let tau_measured = JointVec::from_array(&tau_meas, n);
-            let setpoint = Setpoint {
-                tool: target.tool,
-                force: target.force,
-                ..Setpoint::hold(JointVec::from_array(&q_target, n))
-            };
-            let sensor = match (t_tool_sensor, arm.force_torque) {
-                (Some(t_ts), Some(r)) => {
-                    let reading = Wrench {
-                        force_n: [r[0], r[1], r[2]],
-                        torque_nm: [r[3], r[4], r[5]],
-                        stamp: None,
-                    };
-                    if opts.tare && tare.is_none() {
-                        tare = Some(reading);
-                    }
-                    tracker
-                        .model()
-                        .forward_kinematics(&q_meas[..n], &mut ws)
-                        .ok()
-                        .map(|pose| {
-                            let t_base_tool = Isometry3::from_parts(
-                                Translation3::from(pose.translation),
-                                UnitQuaternion::from_rotation_matrix(
-                                    &Rotation3::from_matrix_unchecked(pose.rotation),
-                                ),
-                            );
-                            tool_wrench_from_sensor(&reading, tare.as_ref(), &t_base_tool, &t_ts)
-                        })
-                }
-                _ => None,
-            };
-            let input = ControlInput {
-                dt_s: last_t.map_or(0.0, |l| t - l),
-                q: &q,
-                qd: &qd,
-                tau_measured: &tau_measured,
-                base: &base_motion,
-                setpoint: &setpoint,
-                sensor_wrench: sensor.as_ref(),
-            };
-            last_t = Some(t);
-            if law.law.update(&input, &mut out).is_err() {
-                out = ControlOutput::zeros(n);
-            }
-            estimate = normal_force_estimate(out.force_estimate_n.as_ref(), target.force.as_ref());
-            let mut applied = [0.0; MAX_DOF];
-            for (i, a) in setup.actuators.iter().enumerate().take(n) {
-                // the limiter: effort, then current (the runtime's cycle does the same)
-                let l = &limits[i];
-                let tau = l.clamp_effort(out.torque_nm[i]);
-                let tpa = if a.torque_per_amp_nm_per_a > 0.0 {
-                    a.torque_per_amp_nm_per_a
-                } else {
-                    1.0
-                };
-                let current = l.clamp_current(tau / tpa);
-                applied[i] = current * tpa;
-                arm.devices[i].mode = DeviceMode::Current(current);
-            }
-            if let Some(st) = law.law.smc_status() {
-                let mut torque = [0.0; MAX_DOF];
-                torque[..n].copy_from_slice(&out.torque_nm[..n]);
-                smc_trace.push(SmcTraceRow {
-                    t_s: t,
-                    phase: target.phase,
-                    status: *st,
-                    n,
-                    q_rad: q_meas,
-                    qd_rad_s: qd_meas,
-                    torque_nm: torque,
-                    torque_applied_nm: applied,
-                    force_true_n: plant.truth().contact.normal_force_n,
-                });
-            }
-            if let (Some(jp), Some(_)) = (target.jaw_m, &setup.jaw) {
-                if let Some(d) = arm.devices.get_mut(n) {
-                    d.mode = DeviceMode::Position(jp);
-                }
-            }
-        }
-        plant.step(&mut arm, base)?;
-        if step % log_every == 0 {
-            samples.push(scn.report_sample(
-                plant.truth(),
-                q_target,
-                tool_target.map(Into::into),
-                estimate,
-                out.force_source,
-                Some(1.0 / scn.controller_rate_hz),
-            ));
-        }
+    let mut world = ScenarioCommander {
+        scn,
+        n,
+        has_jaw: setup.jaw.is_some(),
+        plant,
+        arm,
+        base: RecordedBase {
+            inner: base,
+            last: first,
+        },
+        tracker: PhaseTracker::new(scn, nominal, limits)?,
+        sensor,
+        steps_done: 0,
+        steps_total: steps,
+        log_every,
+        period_s,
+        q_target,
+        tool_target: None,
+        phase: 0,
+        force: None,
+        estimate: None,
+        force_source: None,
+        samples: Vec::with_capacity((steps / log_every + 2) as usize),
+        smc_trace: Vec::new(),
+        error: None,
+    };
+    let clock = StepClock::default();
+    let stats = run_ready(mavarm::runtime::run(
+        &mut cycle, &mut bus, &clock, period_s, &mut world,
+    ))
+    .ok_or_else(|| ScenarioError::Invalid {
+        field: "offline".into(),
+        reason: "the cycle waited on I/O, which the in-process bus never does".into(),
+    })?;
+    if let Some(e) = world.error {
+        return Err(e);
     }
     Ok(RunOutput {
-        phases,
-        samples,
-        controller_rate_hz: scn.physics_rate_hz / ctrl_every as f64,
+        phases: scn.phase_infos(),
+        samples: world.samples,
+        controller_rate_hz: 1.0 / period_s,
         controller: description,
-        smc_trace,
+        smc_trace: world.smc_trace,
+        cycle: stats,
     })
+}
+
+/// The joint map of the simulated arm as the runtime would resolve it from its config: the
+/// model's joints in order with their nominal transmissions (the torque per ampere the
+/// controller knows) and limits, then the jaws; motor current as the torque interface.
+fn sim_joint_map(setup: &SimSetup) -> Result<JointMap, ScenarioError> {
+    let mut joints = Vec::new();
+    for (k, (a, j)) in setup
+        .actuators
+        .iter()
+        .zip(&setup.nominal.joints)
+        .enumerate()
+    {
+        joints.push(MappedJoint {
+            name: j.name.clone(),
+            device_id: setup.joint_device_ids.get(k).copied().unwrap_or(0),
+            bus_index: k,
+            role: JointRole::Model(k),
+            transmission: Transmission {
+                motor_torque_constant_nm_per_a: a.torque_per_amp_nm_per_a,
+                ..Transmission::default()
+            },
+            limits: a.limits(),
+        });
+    }
+    if let (Some(jaw), Some(id)) = (&setup.jaw, setup.jaw_device_id) {
+        joints.push(MappedJoint {
+            name: mavarm::config::JAW_NAME.into(),
+            device_id: id,
+            bus_index: joints.len(),
+            role: JointRole::Jaw,
+            transmission: Transmission::default(),
+            limits: JointLimits::default()
+                .with_position(jaw.position_min_m, jaw.position_max_m)
+                .with_current(jaw.current_max_a),
+        });
+    }
+    JointMap::from_joints(TorqueInterface::Current, joints).map_err(|e| ScenarioError::Invalid {
+        field: format!("arm.{}", e.field),
+        reason: e.message,
+    })
+}
+
+/// Poll a future that never waits to its end; `None` if it would have waited.
+fn run_ready<F: std::future::Future>(f: F) -> Option<F::Output> {
+    let mut f = std::pin::pin!(f);
+    let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
+    match f.as_mut().poll(&mut cx) {
+        std::task::Poll::Ready(v) => Some(v),
+        std::task::Poll::Pending => None,
+    }
+}
+
+/// Simulated time that jumps to each deadline the cycle waits for, so the run goes as fast as
+/// the machine computes it (and identically on every machine: no deadline is ever missed).
+#[derive(Debug, Default)]
+pub struct StepClock {
+    bits: AtomicU64,
+}
+
+impl Clock for StepClock {
+    fn now_s(&self) -> f64 {
+        f64::from_bits(self.bits.load(Ordering::SeqCst))
+    }
+    fn wait_hint(&self, t_s: f64) -> Option<std::time::Duration> {
+        if t_s > self.now_s() {
+            self.bits.store(t_s.to_bits(), Ordering::SeqCst);
+        }
+        None
+    }
+}
+
+/// The plant's devices as a driver hands them to the cycle (bus order = the joint map's:
+/// the model's joints, then the jaws). Every read is fresh; commands become device modes.
+pub struct SimBus {
+    arm: Rc<RefCell<SimArm>>,
+    n: usize,
+}
+
+impl ArmBus for SimBus {
+    async fn identify(&mut self) -> Result<Vec<DeviceInfo>, BusError> {
+        Ok(self
+            .arm
+            .borrow()
+            .devices
+            .iter()
+            .map(|d| DeviceInfo {
+                joint: d.joint.clone(),
+                device_id: d.device_id,
+                model: Some("mavarm-sitl plant".into()),
+                serial_number: None,
+                firmware: None,
+            })
+            .collect())
+    }
+
+    async fn read_state(&mut self, out: &mut ArmState) -> Result<(), BusError> {
+        let arm = self.arm.borrow();
+        let now = std::time::Instant::now();
+        out.n = self.n.min(arm.devices.len());
+        for (j, d) in out.joints.iter_mut().zip(&arm.devices).take(out.n) {
+            j.position = d.position;
+            j.velocity = d.velocity;
+            j.current_a = d.current_a;
+            j.stamp = Some(now);
+            j.stale = false;
+        }
+        Ok(())
+    }
+
+    async fn write(&mut self, commands: &[JointCommand]) -> Result<(), BusError> {
+        let mut arm = self.arm.borrow_mut();
+        for (d, c) in arm.devices.iter_mut().zip(commands) {
+            d.mode = match *c {
+                JointCommand::Current(i) => DeviceMode::Current(i),
+                JointCommand::Torque(t) => DeviceMode::Torque(t),
+                JointCommand::Velocity(v) => DeviceMode::Velocity(v),
+                JointCommand::Position(p) => DeviceMode::Position(p),
+                JointCommand::None => continue,
+            };
+        }
+        Ok(())
+    }
+
+    async fn set_mode(&mut self, mode: ArmMode) -> Result<(), BusError> {
+        let mut arm = self.arm.borrow_mut();
+        for d in &mut arm.devices {
+            d.mode = match mode {
+                // enabled: the devices follow the next commands; until then they hold
+                ArmMode::Enabled if d.mode == DeviceMode::Off => DeviceMode::Hold,
+                ArmMode::Enabled => d.mode,
+                ArmMode::Hold => DeviceMode::Hold,
+                ArmMode::Disabled | ArmMode::Passive => DeviceMode::Off,
+            };
+        }
+        Ok(())
+    }
+
+    async fn health(&mut self) -> Result<ArmHealth, BusError> {
+        let arm = self.arm.borrow();
+        Ok(ArmHealth {
+            // the flags the emulators report (over-temperature, stall), as one word
+            devices: arm
+                .devices
+                .iter()
+                .map(|d| DeviceHealth {
+                    device_id: d.device_id,
+                    temperature_c: Some(d.temperature_c),
+                    supply_voltage_v: Some(d.supply_voltage_v),
+                    hardware_flags: u32::from(d.over_temperature) | u32::from(d.stalled) << 1,
+                })
+                .collect(),
+            force_torque: None,
+        })
+    }
+
+    fn command_kinds(&self) -> CommandKinds {
+        CommandKinds::ALL
+    }
+
+    fn stats(&self) -> BusStats {
+        BusStats::default()
+    }
+
+    fn latest_force_torque(&self) -> Option<Wrench> {
+        self.arm.borrow().force_torque.map(|r| Wrench {
+            force_n: [r[0], r[1], r[2]],
+            torque_nm: [r[3], r[4], r[5]],
+            stamp: Some(std::time::Instant::now()),
+        })
+    }
+}
+
+/// The base's motion source, keeping the sample of the last physics step (the vehicle's
+/// motion the autopilot would report).
+struct RecordedBase<'a> {
+    inner: &'a mut dyn BaseMotionSource,
+    last: BaseSample,
+}
+
+impl BaseMotionSource for RecordedBase<'_> {
+    fn sample(&mut self, t_s: f64) -> BaseSample {
+        self.last = self.inner.sample(t_s);
+        self.last
+    }
+}
+
+/// The vehicle's motion as the autopilot reports it, from the base's true motion, with the
+/// base's frame as the body frame: attitude, body rates, the IMU's specific force, velocity
+/// and position.
+fn vehicle_motion(bs: &BaseSample) -> VehicleMotion {
+    let r = bs.t_world_base.rotation;
+    let g_base = r.inverse() * Vector3::new(0.0, 0.0, STANDARD_GRAVITY_M_S2);
+    let now = std::time::Instant::now();
+    VehicleMotion {
+        q_ned_body: r,
+        omega_body: bs.motion.omega,
+        specific_force_body: Some(bs.motion.linear_acceleration - g_base),
+        velocity_ned: Some(r * bs.motion.linear_velocity),
+        position_ned: Some(bs.t_world_base.translation.vector),
+        attitude_stamp: Some(now),
+        imu_stamp: Some(now),
+        position_stamp: Some(now),
+        ..VehicleMotion::default()
+    }
+}
+
+/// The scenario as the cycle's commander: the physics stepped up to each cycle's time, the
+/// phase tracker's target, the vehicle's motion, the wrist sensor at the tool point, and the
+/// report's samples and trace.
+struct ScenarioCommander<'a> {
+    scn: &'a Scenario,
+    n: usize,
+    has_jaw: bool,
+    plant: Plant,
+    arm: Rc<RefCell<SimArm>>,
+    base: RecordedBase<'a>,
+    tracker: PhaseTracker,
+    sensor: Option<SensorPath>,
+    steps_done: u64,
+    steps_total: u64,
+    log_every: u64,
+    period_s: f64,
+    q_target: [f64; MAX_DOF],
+    tool_target: Option<Vector3<f64>>,
+    phase: usize,
+    force: Option<mavarm::control::ForceSetpoint>,
+    estimate: Option<f64>,
+    force_source: Option<ForceSource>,
+    samples: Vec<ReportSample>,
+    smc_trace: Vec<SmcTraceRow>,
+    /// What ended the run early, if anything did.
+    error: Option<ScenarioError>,
+}
+
+impl ScenarioCommander<'_> {
+    /// The physics up to step `to` (the samples logged on the way).
+    fn advance(&mut self, to: u64) -> Result<(), ScenarioError> {
+        while self.steps_done < to {
+            self.plant
+                .step(&mut self.arm.borrow_mut(), &mut self.base)?;
+            if self.steps_done % self.log_every == 0 {
+                self.samples.push(self.scn.report_sample(
+                    self.plant.truth(),
+                    self.q_target,
+                    self.tool_target.map(Into::into),
+                    self.estimate,
+                    self.force_source,
+                    Some(self.period_s),
+                ));
+            }
+            self.steps_done += 1;
+        }
+        Ok(())
+    }
+}
+
+impl Commander<AnyController> for ScenarioCommander<'_> {
+    fn command(&mut self, t_s: f64, cmd: &mut Command) -> bool {
+        let to = ((t_s * self.scn.physics_rate_hz).round() as u64).min(self.steps_total);
+        if let Err(e) = self.advance(to) {
+            self.error = Some(e);
+            return false;
+        }
+        if self.steps_done >= self.steps_total {
+            return false;
+        }
+        let t_wb = self.base.last.t_world_base;
+        let target = match self.tracker.update(self.scn, t_s, &t_wb) {
+            Ok(t) => t,
+            Err(e) => {
+                self.error = Some(e.into());
+                return false;
+            }
+        };
+        self.q_target = target.q_rad;
+        self.tool_target = target.tool_m;
+        self.phase = target.phase;
+        self.force = target.force;
+        cmd.active = true;
+        cmd.setpoint = Setpoint {
+            tool: target.tool,
+            force: target.force,
+            ..Setpoint::hold(JointVec::from_array(&self.q_target, self.n))
+        };
+        cmd.jaw = match target.jaw_m {
+            Some(x) if self.has_jaw => JointCommand::Position(x),
+            _ => JointCommand::None,
+        };
+        cmd.vehicle = vehicle_motion(&self.base.last);
+        cmd.sensor_wrench = self.sensor.as_ref().and_then(|s| s.wrench().copied());
+        true
+    }
+
+    fn observe(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
+        if let Some(s) = &mut self.sensor {
+            s.update(report.q, report.force_torque);
+        }
+        self.estimate =
+            normal_force_estimate(report.output.force_estimate_n.as_ref(), self.force.as_ref());
+        self.force_source = report.output.force_source;
+        if let (Some(st), Some((applied, _))) = (report.law.smc_status(), report.commanded) {
+            self.smc_trace
+                .push(self.trace_row(t_s, st, report, applied));
+        }
+    }
+}
+
+impl ScenarioCommander<'_> {
+    fn trace_row(
+        &self,
+        t_s: f64,
+        status: &SmcStatus,
+        report: &CycleReport<'_, AnyController>,
+        applied: &JointVec,
+    ) -> SmcTraceRow {
+        let n = self.n;
+        let mut row = SmcTraceRow {
+            t_s,
+            phase: self.phase,
+            status: *status,
+            n,
+            q_rad: [0.0; MAX_DOF],
+            qd_rad_s: [0.0; MAX_DOF],
+            torque_nm: [0.0; MAX_DOF],
+            torque_applied_nm: [0.0; MAX_DOF],
+            force_true_n: self.plant.truth().contact.normal_force_n,
+        };
+        row.q_rad[..n].copy_from_slice(&report.q[..n]);
+        row.qd_rad_s[..n].copy_from_slice(&report.qd[..n]);
+        row.torque_nm[..n].copy_from_slice(&report.output.torque_nm[..n]);
+        row.torque_applied_nm[..n].copy_from_slice(&applied[..n]);
+        row
+    }
 }

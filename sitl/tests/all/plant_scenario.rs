@@ -204,16 +204,22 @@ fn vehicle_base_motion_is_consistent_with_its_pose() {
     assert!(moved > 0.01, "the vehicle should heave");
 }
 
-/// The shipped Bravo 7 config drives the same pipeline: every phase of every scenario is
-/// reachable with the configured arm and mount, and a short contact run on the vehicle model works.
-#[test]
-fn shipped_bravo7_config_runs_the_scenarios() {
-    let _rt = crate::realtime::shared();
+/// The shipped Bravo 7 arm file and the controller's setup from it.
+fn shipped_bravo7() -> (mavarm::config::ArmFile, mavarm_sitl::scenario::SimSetup) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let arm = mavarm::config::ArmFile::load(&root.join("config/arms/bravo7.toml")).unwrap();
     let setup =
         mavarm_sitl::scenario::SimSetup::from_arm(&arm, mavarm::model::SEA_WATER_DENSITY_KG_M3)
             .unwrap();
+    (arm, setup)
+}
+
+/// The shipped Bravo 7 config drives the same pipeline: every phase of every scenario is
+/// reachable with the configured arm and mount, and a short contact run on the vehicle model works.
+#[test]
+fn shipped_bravo7_config_runs_the_scenarios() {
+    let _rt = crate::realtime::shared();
+    let (arm, setup) = shipped_bravo7();
     assert_eq!(setup.joint_device_ids, vec![7, 6, 5, 4, 3, 2]);
     let model = Model::new(&setup.nominal).unwrap();
     let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
@@ -232,5 +238,45 @@ fn shipped_bravo7_config_runs_the_scenarios() {
         last.position_error_m().unwrap() < 0.1,
         "tracking error {:?}",
         last.position_error_m()
+    );
+}
+
+/// The sim-only run is the runtime's cycle (`mavarm::runtime::run`): every cycle on the
+/// scenario's grid is read, controlled and written, none missed; and a device's
+/// over-temperature flag, polled with its health, is a fault the supervisor answers with the
+/// safe mode until the flag clears, then control resumes.
+#[test]
+fn the_sim_only_run_is_the_runtime_cycle_with_its_supervisor() {
+    let _rt = crate::realtime::shared();
+    let (arm, setup) = shipped_bravo7();
+    let text = std::fs::read_to_string(scenario_path("faults.toml")).unwrap();
+    let hot = text.replace("start_s = 16.0\nend_s = 18.0", "start_s = 0.9\nend_s = 1.4");
+    assert_ne!(hot, text, "the over-temperature event moved to 0.9-1.4 s");
+    let run = |text: &str| {
+        let mut s = Scenario::parse(text).unwrap();
+        s.duration_s = Some(3.0);
+        let mut base = s
+            .vehicle_base(mavarm::config::to_model::mount_pose(&arm))
+            .unwrap();
+        run_offline(&s, &setup, &mut base, &OfflineOptions::default()).unwrap()
+    };
+    let calm = run(&text);
+    let st = calm.cycle;
+    assert_eq!(st.cycles, 600, "3 s at 200 Hz: {st:?}");
+    assert_eq!(st.controlled_cycles, st.cycles, "{st:?}");
+    assert_eq!((st.faults, st.safe_cycles, st.deadline_misses), (0, 0, 0));
+    let out = run(&hot);
+    let st = out.cycle;
+    assert_eq!(st.faults, 1, "{st:?}");
+    // seen at the 1 s health poll, cleared at the 2 s one (then a few clean cycles)
+    assert!(
+        (180..=260).contains(&st.safe_cycles),
+        "{} cycles in the safe mode",
+        st.safe_cycles
+    );
+    assert!(st.controlled_cycles + st.safe_cycles <= st.cycles, "{st:?}");
+    assert!(
+        st.controlled_cycles >= st.cycles - 260,
+        "control resumed after the fault: {st:?}"
     );
 }
