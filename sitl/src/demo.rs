@@ -578,6 +578,13 @@ pub fn run_offline_report(
             robust: opts.robust,
         },
     )?;
+    let st = &out.cycle;
+    let l = &st.limiter;
+    println!(
+        "offline: {} cycles, {} controlled, {} faults ({} cycles in the safe mode), {} commands clamped; limiter: {} contact-force, {} tool-speed, {} velocity, {} position, {} effort, {} non-finite",
+        st.cycles, st.controlled_cycles, st.faults, st.safe_cycles, st.clamped_commands,
+        l.contact_force, l.tool_speed, l.velocity, l.position, l.effort, l.non_finite
+    );
     let meta = RunMeta {
         controller: out.controller.clone(),
         arm: arm_file.name.clone(),

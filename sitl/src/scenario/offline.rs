@@ -252,6 +252,7 @@ pub fn run_offline(
         period_s,
         q_target,
         tool_target: None,
+        last_tool_m: None,
         phase: 0,
         force: None,
         estimate: None,
@@ -504,6 +505,8 @@ struct ScenarioCommander<'a> {
     period_s: f64,
     q_target: [f64; MAX_DOF],
     tool_target: Option<Vector3<f64>>,
+    /// The last cycle's tool target, base frame.
+    last_tool_m: Option<Vector3<f64>>,
     phase: usize,
     force: Option<mavarm::control::ForceSetpoint>,
     estimate: Option<f64>,
@@ -558,9 +561,21 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
         self.tool_target = target.tool_m;
         self.phase = target.phase;
         self.force = target.force;
+        // the tool target's velocity in the base frame, as the runtime's executive gives it:
+        // its path's and the vehicle's motion together (a world-frame target moves in the base
+        // frame with the waves), by the difference over the period
+        let mut tool = target.tool;
+        if let Some(t) = tool.as_mut() {
+            if let Some(last) = self.last_tool_m {
+                t.velocity_m_s = (t.position_m - last) / self.period_s;
+            }
+            self.last_tool_m = Some(t.position_m);
+        } else {
+            self.last_tool_m = None;
+        }
         cmd.active = true;
         cmd.setpoint = Setpoint {
-            tool: target.tool,
+            tool,
             force: target.force,
             ..Setpoint::hold(JointVec::from_array(&self.q_target, self.n))
         };
