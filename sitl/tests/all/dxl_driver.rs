@@ -242,13 +242,13 @@ async fn commands_reach_the_plant_with_the_right_operating_mode() {
             m => panic!("joint {k}: {m:?}"),
         }
     }
-    // The cycle path: one SYNC_WRITE, no switch.
+    // The cycle path: one SYNC_WRITE, no switch, and the next state's SYNC_READ behind it.
     let sent = bus.stats().frames_sent;
     timeout(T, bus.write(&[JointCommand::Current(0.2); 3]))
         .await
         .unwrap()
         .unwrap();
-    assert_eq!(bus.stats().frames_sent, sent + 1);
+    assert_eq!(bus.stats().frames_sent, sent + 2);
     let m = h
         .wait_mode(
             1,
@@ -318,6 +318,59 @@ async fn commands_reach_the_plant_with_the_right_operating_mode() {
             DeviceMode::Off
         );
     }
+}
+
+/// The state is asked for behind each write (and by a poll when the cycle writes nothing), so
+/// the next read takes replies that came in while the law ran: no frame, no round trip in the
+/// cycle. Any other request drains them, and the read then asks and waits as before.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_state_is_asked_for_behind_each_write_and_read_without_a_round_trip() {
+    let _rt = crate::realtime::timed();
+    let h = Harness::start("prefetch", &[1, 2, 3], 1_000_000);
+    let mut bus = DxlBus::open(&h.cfg).unwrap();
+    let mut st = ArmState::default();
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
+    timeout(T, bus.write(&[JointCommand::Current(0.0); 3]))
+        .await
+        .unwrap()
+        .unwrap();
+    h.arm.lock().unwrap().devices[1].position = 0.4;
+    for _ in 0..5 {
+        // the replies of the request sent with the write, in the time the law would run
+        tokio::time::sleep(Duration::from_millis(5)).await;
+        let (sent, received) = (bus.stats().frames_sent, bus.stats().frames_received);
+        timeout(T, bus.read_state(&mut st)).await.unwrap().unwrap();
+        assert_eq!(bus.stats().frames_sent, sent, "the read sent nothing");
+        assert_eq!(bus.stats().frames_received, received + 3);
+        assert!(st.all_fresh(), "{st:?}");
+        assert!((st.joints[1].position - 0.4).abs() <= POS_Q);
+        timeout(T, bus.write(&[JointCommand::Current(0.0); 3]))
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            bus.stats().frames_sent,
+            sent + 2,
+            "SYNC_WRITE and SYNC_READ"
+        );
+    }
+    // a health poll between them drains the replies: the read asks again, and is fresh
+    timeout(T, bus.health()).await.unwrap().unwrap();
+    let sent = bus.stats().frames_sent;
+    timeout(T, bus.read_state(&mut st)).await.unwrap().unwrap();
+    assert_eq!(bus.stats().frames_sent, sent + 1, "asked and waited");
+    assert!(st.all_fresh(), "{st:?}");
+    // a cycle that writes nothing polls: one request, read without one
+    timeout(T, bus.poll()).await.unwrap().unwrap();
+    timeout(T, bus.poll()).await.unwrap().unwrap();
+    assert_eq!(bus.stats().frames_sent, sent + 2, "two polls, one request");
+    timeout(T, bus.read_state(&mut st)).await.unwrap().unwrap();
+    assert_eq!(bus.stats().frames_sent, sent + 2);
+    assert!(st.all_fresh(), "{st:?}");
+    assert_eq!(bus.stats().timeouts, 0);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -81,6 +81,9 @@ pub struct DxlBus {
     /// `reply_spin_s`.
     reply_spin: Duration,
     rx: [u8; 512],
+    /// When the state's SYNC_READ went out ahead of the next read (with the last write or
+    /// poll), its replies not taken yet; any other request drains them and clears this.
+    prefetched: Option<Instant>,
 }
 
 fn is_gone(e: &std::io::Error) -> bool {
@@ -121,6 +124,7 @@ impl DxlBus {
             last: [JointState::default(); MAX_JOINTS],
             reply_spin: Duration::from_secs_f64(cfg.reply_spin_s),
             rx: [0; 512],
+            prefetched: None,
         })
     }
 
@@ -172,6 +176,9 @@ impl DxlBus {
     }
 
     async fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        // a state request sent ahead: its replies first (the bus is the servos' until they are
+        // out), then the drain below drops them
+        self.settle_prefetch().await;
         self.ensure_port()?;
         self.drain()?;
         let limit = self.read_timeout + self.wire_time(frame.len());
@@ -249,6 +256,56 @@ impl DxlBus {
             });
         }
         Ok(true)
+    }
+
+    /// The state's SYNC_READ (present current, velocity and position of every joint).
+    fn state_request(&self) -> Result<(Frame, usize), BusError> {
+        let n = self.n();
+        let mut ids = [0u8; MAX_JOINTS];
+        for (k, j) in self.cfg.joints.iter().enumerate() {
+            ids[k] = j.device_id;
+        }
+        let frame = codec::sync_read(addr::PRESENT_CURRENT, codec::PRESENT_CVP_LEN, &ids[..n])
+            .map_err(|e| BusError::Config(format!("cannot encode SYNC_READ: {e}")))?;
+        Ok((frame, n))
+    }
+
+    /// Send the state's SYNC_READ now, for the next [`ArmBus::read_state`] to take the replies
+    /// without asking and waiting.
+    async fn prefetch_state(&mut self) -> Result<(), BusError> {
+        let (frame, _) = self.state_request()?;
+        self.send(&frame).await?;
+        self.prefetched = Some(Instant::now());
+        Ok(())
+    }
+
+    /// When the state's replies to a request sent at `t0` are due at the latest: the read
+    /// timeout after the request and the replies on the wire, and at least the replies' wire
+    /// time from now (they may still be coming).
+    fn prefetch_deadline(&self, t0: Instant, n: usize) -> Instant {
+        let replies = self.wire_time(n * (codec::OVERHEAD + 11));
+        (t0 + self.read_timeout + replies + self.wire_time(codec::OVERHEAD + 4 + n))
+            .max(Instant::now() + replies)
+    }
+
+    /// Wait out the replies of a state request sent ahead (another request must not go out
+    /// while the servos answer on a half-duplex bus); they are dropped.
+    async fn settle_prefetch(&mut self) {
+        let Some(t0) = self.prefetched.take() else {
+            return;
+        };
+        let n = self.n();
+        let deadline = self.prefetch_deadline(t0, n);
+        let mut count = 0;
+        if let Err(e) = self
+            .receive(deadline, |p| {
+                count += usize::from(p.is_status());
+                count >= n
+            })
+            .await
+        {
+            log::debug!("dynamixel: the state's replies were not all in: {e}");
+        }
     }
 
     fn deadline_for(&self, reply_bytes: usize) -> Instant {
@@ -528,25 +585,33 @@ impl ArmBus for DxlBus {
         Ok(out)
     }
 
+    /// The replies to the state request sent with the last write (or poll) when there was one
+    /// (in a cycle they arrived while the law ran: nothing to wait for), else a request now
+    /// and its replies.
     async fn read_state(&mut self, out: &mut ArmState) -> Result<(), BusError> {
-        let n = self.n();
+        let (frame, n) = self.state_request()?;
         let mut ids = [0u8; MAX_JOINTS];
         for (k, j) in self.cfg.joints.iter().enumerate() {
             ids[k] = j.device_id;
         }
-        let frame = codec::sync_read(addr::PRESENT_CURRENT, codec::PRESENT_CVP_LEN, &ids[..n])
-            .map_err(|e| BusError::Config(format!("cannot encode SYNC_READ: {e}")))?;
-        let t0 = Instant::now();
-        let result = self.send(&frame).await;
-        if let Err(e) = result {
-            for s in &mut self.last[..n] {
-                s.stale = true;
+        let reply_bytes = n * (codec::OVERHEAD + 11);
+        // a round trip is timed only when this read asked and waited
+        let ahead = self.prefetched.is_some();
+        let (t0, deadline) = match self.prefetched.take() {
+            Some(t0) => (t0, self.prefetch_deadline(t0, n)),
+            None => {
+                let t0 = Instant::now();
+                if let Err(e) = self.send(&frame).await {
+                    for s in &mut self.last[..n] {
+                        s.stale = true;
+                    }
+                    out.n = n;
+                    out.joints = self.last;
+                    return Err(e);
+                }
+                (t0, self.deadline_for(reply_bytes))
             }
-            out.n = n;
-            out.joints = self.last;
-            return Err(e);
-        }
-        let deadline = self.deadline_for(n * (codec::OVERHEAD + 11));
+        };
         let mut got = [None::<(PresentCvp, Instant)>; MAX_JOINTS];
         let mut count = 0;
         let ids_ref = &ids[..n];
@@ -577,7 +642,7 @@ impl ArmBus for DxlBus {
             out.joints = self.last;
             return Err(e);
         }
-        if count == n {
+        if count == n && !ahead {
             self.rtt.push(t0.elapsed().as_secs_f64());
         }
         for (i, g) in got.iter().enumerate().take(n) {
@@ -713,6 +778,16 @@ impl ArmBus for DxlBus {
             if *s {
                 self.set_torque(i, true).await?;
             }
+        }
+        // the next state asked for now, behind the commands: its replies come while the cycle
+        // waits for its next deadline, and the next read takes them without a round trip
+        self.prefetch_state().await
+    }
+
+    /// Ask for the next state when the cycle writes nothing (see [`DxlBus::read_state`]).
+    async fn poll(&mut self) -> Result<(), BusError> {
+        if self.prefetched.is_none() {
+            self.prefetch_state().await?;
         }
         Ok(())
     }
