@@ -16,9 +16,11 @@
 //!   sensor, see [`Sensors`]);
 //! - `build`: the plant configuration, faults, vehicle base and report samples of a scenario,
 //!   and the controller's arm ([`SimSetup`]);
-//! - `offline`: [`run_offline`], the scenario run in-process with one of the library's laws
-//!   ([`OfflineOptions`]; the joint hold [`JointPd`](mavarm::control::JointPd) by default, the
-//!   tests' end-to-end check; `mavarm-sitl demo --offline` runs the demo's default law).
+//! - `offline`: [`run_offline`], the scenario run in-process through the library's runtime
+//!   cycle on a [`StepClock`] and a [`SimBus`] over the plant's devices, with one of the
+//!   library's laws ([`OfflineOptions`]; the joint hold [`JointPd`](mavarm::control::JointPd)
+//!   by default, the tests' end-to-end check; `mavarm-sitl demo --offline` runs the demo's
+//!   default law).
 //!
 //! Reachability of the phase targets ([`Scenario::joint_targets`]) lives with the rest of the
 //! phase-target code in [`crate::targets`].
