@@ -21,7 +21,7 @@ use mavarm::config::{
     to_model, ArmFile, Config, ForceSourceChoice, JointMap, MavlinkConfig, ModelConfig,
     RuntimeConfig, SupervisorConfig, WaterConfig,
 };
-use mavarm::control::{ControlError, ForceSource, RobustLaw};
+use mavarm::control::{Actuation, ControlError, ForceSource, RobustLaw};
 use mavarm::joints::JointLimits;
 use mavarm::model::{Model, ModelParams};
 use mavarm::runtime::program::{run_program, RunOptions};
@@ -106,6 +106,8 @@ pub struct ControllerSpec<'a> {
     pub force_source: ForceSource,
     /// smc's robust term.
     pub robust: RobustLaw,
+    /// smc's actuation: torques or velocity-resolved joint velocities.
+    pub actuation: Actuation,
 }
 
 /// A law chosen at run time (the library's [`mavarm::control::AnyController`]), with what the
@@ -133,11 +135,12 @@ pub fn make_controller(
         force: mavarm::control::ForceConfig::with_source(spec.force_source),
         tuning: mavarm::control::Tuning {
             smc_robust: Some(spec.robust),
+            smc_actuation: Some(spec.actuation),
             ..mavarm::control::Tuning::default()
         },
     };
     let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
-    let description = law_description(kind, spec.force_source, spec.robust);
+    let description = law_description(kind, spec.force_source, spec.robust, spec.actuation);
     let _ = spec.model;
     Ok(ChosenLaw { law, description })
 }
@@ -190,6 +193,8 @@ pub struct DemoOptions {
     pub udp: bool,
     /// smc's robust term (the SMC_ROBUST parameter, set by the ground station).
     pub robust: RobustLaw,
+    /// smc's actuation (the SMC_ACTUATION parameter, set by the ground station).
+    pub actuation: Actuation,
 }
 
 impl DemoOptions {
@@ -206,6 +211,7 @@ impl DemoOptions {
             tare: true,
             udp: false,
             robust: RobustLaw::BoundaryLayer,
+            actuation: Actuation::Torque,
         }
     }
 }
@@ -322,7 +328,12 @@ async fn run_controller(
         mavlink_address,
         cfg.bus.endpoint()
     );
-    let description = law_description(opts.controller, opts.force_source, opts.robust);
+    let description = law_description(
+        opts.controller,
+        opts.force_source,
+        opts.robust,
+        opts.actuation,
+    );
     // the same law, as SELECT_CONTROLLER names it
     let link_kind = match opts.controller {
         ControllerKind::Smc => mavarm::link::ControllerKind::Smc,
@@ -335,11 +346,9 @@ async fn run_controller(
         controller: link_kind,
         tare: opts.tare && opts.force_source == ForceSource::Sensor,
         progress_every_s: opts.progress_every_s,
-        // the robust term is a parameter of the law: set before the law is selected
-        params: match (opts.controller, opts.robust) {
-            (ControllerKind::Smc, RobustLaw::SuperTwisting) => vec![("SMC_ROBUST", 1.0)],
-            _ => Vec::new(),
-        },
+        // the robust term and the actuation are parameters of the law: set before the law is
+        // selected
+        params: smc_params(opts.controller, opts.robust, opts.actuation),
         ..GcsConfig::default()
     };
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -402,13 +411,41 @@ pub fn paced_rate_hz(period_s: f64, cycles: u64, misses: u64) -> Option<f64> {
         .then(|| cycles as f64 / ((cycles + misses) as f64 * period_s))
 }
 
+/// The parameters the ground station sets for smc's options (none at their defaults).
+fn smc_params(
+    kind: ControllerKind,
+    robust: RobustLaw,
+    actuation: Actuation,
+) -> Vec<(&'static str, f32)> {
+    let mut p = Vec::new();
+    if kind == ControllerKind::Smc {
+        if robust == RobustLaw::SuperTwisting {
+            p.push(("SMC_ROBUST", 1.0));
+        }
+        if actuation == Actuation::Velocity {
+            p.push(("SMC_ACTUATION", 1.0));
+        }
+    }
+    p
+}
+
 /// What the report says of the law.
-fn law_description(kind: ControllerKind, source: ForceSource, robust: RobustLaw) -> String {
+fn law_description(
+    kind: ControllerKind,
+    source: ForceSource,
+    robust: RobustLaw,
+    actuation: Actuation,
+) -> String {
     match kind {
         ControllerKind::Smc => format!(
             "smc (the seed's parallel position/force sliding-mode law in operational space, \
-             {} robust term, force from the {})",
+             {} robust term, {}{}, force from the {})",
             robust.as_str(),
+            actuation.as_str(),
+            match actuation {
+                Actuation::Torque => " actuation",
+                Actuation::Velocity => " joint velocities",
+            },
             source.as_str()
         ),
         ControllerKind::Impedance => format!(

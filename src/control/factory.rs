@@ -11,7 +11,7 @@ use super::ctpd::{Ctpd, CtpdGains};
 use super::impedance::{Impedance, ImpedanceGains};
 use super::jointpd::{JointPd, JointPdGains};
 use super::observer::ForceConfig;
-use super::smc::{RobustLaw, Smc, SmcGains, SmcStatus};
+use super::smc::{Actuation, RobustLaw, Smc, SmcGains, SmcStatus};
 use super::{ControlError, ControlInput, ControlOutput, Controller, ForceSource};
 
 /// The laws by name.
@@ -125,6 +125,8 @@ pub struct Tuning {
     pub force_ki: Option<f64>,
     /// smc: the robust term (boundary layer or super-twisting).
     pub smc_robust: Option<RobustLaw>,
+    /// smc: torques or velocity-resolved joint velocities.
+    pub smc_actuation: Option<Actuation>,
     /// impedance: stiffness, N/m.
     pub imp_k: Option<f64>,
     /// impedance: damping, N·s/m.
@@ -157,6 +159,9 @@ impl Tuning {
         }
         if let Some(r) = self.smc_robust {
             g.robust = r;
+        }
+        if let Some(a) = self.smc_actuation {
+            g.actuation = a;
         }
         g
     }

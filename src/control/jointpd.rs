@@ -143,6 +143,7 @@ impl Controller for JointPd {
     ) -> Result<(), ControlError> {
         let n = self.n;
         out.torque_nm = JointVec::zeros(n);
+        out.velocity_rad_s = None;
         for (what, v) in [
             ("q", input.q),
             ("qd", input.qd),

@@ -10,6 +10,13 @@
 //! 5. position envelope: within a soft margin of a position limit, the torque pushing further
 //!    toward that limit is scaled down to zero at the limit (and past it the joint is damped);
 //! 6. effort: each joint's torque clamped to its limit (last, so nothing above can exceed it).
+//!
+//! A law that commands joint velocities instead goes through [`Limiter::apply_velocity`], the
+//! same clamps in velocity form: a non-finite velocity zeroes them all; above the contact-force
+//! limit the tool's velocity into the surface is removed and a back-off velocity added; the
+//! tool speed is scaled down to its limit; each joint's velocity is clamped to its limit; and
+//! within the soft margin of a position limit the velocity toward it is scaled down to zero at
+//! the limit (none at all past it). Counted in the same [`LimiterStats`].
 
 #![allow(clippy::needless_range_loop)]
 
@@ -54,6 +61,9 @@ pub struct LimiterConfig {
     pub max_tool_speed_m_s: f64,
     /// Damping per m/s above it, N·s/m.
     pub tool_speed_damping: f64,
+    /// Velocity commands: the tool's back-off speed per newton above the contact-force limit,
+    /// m/(N·s).
+    pub contact_backoff_speed_m_s_per_n: f64,
 }
 
 impl Default for LimiterConfig {
@@ -67,6 +77,7 @@ impl Default for LimiterConfig {
             contact_backoff_gain: 2.0,
             max_tool_speed_m_s: 0.5,
             tool_speed_damping: 200.0,
+            contact_backoff_speed_m_s_per_n: 0.002,
         }
     }
 }
@@ -261,6 +272,116 @@ impl Limiter {
         }
         stats.total() - before
     }
+
+    /// Limit the joint velocities `velocity` (rad/s, model order) in place, the velocity form
+    /// of [`Self::apply_flagged`] (see the module doc); returns the number of clamps this
+    /// cycle. `input.qd` is not read: the command itself is what is limited.
+    pub fn apply_velocity(
+        &self,
+        input: &LimiterInput<'_>,
+        velocity: &mut JointVec,
+        stats: &mut LimiterStats,
+        joint_flags: &mut [u8; MAX_JOINTS],
+    ) -> u64 {
+        *joint_flags = [0; MAX_JOINTS];
+        let before = stats.total();
+        stats.cycles += 1;
+        let n = self.n.min(velocity.len());
+        let c = &self.cfg;
+        let q = |k: usize| input.q.get(k).copied().filter(|x| x.is_finite());
+
+        if !velocity.iter().all(|v| v.is_finite()) {
+            for v in velocity.iter_mut() {
+                *v = 0.0;
+            }
+            stats.non_finite += 1;
+            for f in joint_flags.iter_mut().take(n) {
+                *f |= flags::NON_FINITE;
+            }
+        }
+
+        if let Some(jac) = input.jacobian.filter(|j| j.iter().all(|x| x.is_finite())) {
+            let col = |k: usize| Vector3::new(jac[(0, k)], jac[(1, k)], jac[(2, k)]);
+            let tool_v = |v: &JointVec| (0..n).fold(Vector3::zeros(), |a, k| a + col(k) * v[k]);
+            // contact: no tool velocity into the surface, and a back-off along the normal, by
+            // the minimum-norm joint velocity along Jᵀ n (n·J Jᵀ n = |Jᵀ n|²)
+            if let Some(f) = input
+                .contact_force_n
+                .filter(|f| f.iter().all(|x| x.is_finite()))
+            {
+                let push = f.norm();
+                if push > c.max_contact_force_n && push > 0.0 {
+                    let normal = -f / push; // into the surface
+                    let mut jtn = [0.0; MAX_JOINTS];
+                    let mut norm2 = 0.0;
+                    for k in 0..n {
+                        jtn[k] = col(k).dot(&normal);
+                        norm2 += jtn[k] * jtn[k];
+                    }
+                    if norm2 > 1e-12 {
+                        let into = tool_v(velocity).dot(&normal).max(0.0);
+                        let back = c.contact_backoff_speed_m_s_per_n.max(0.0)
+                            * (push - c.max_contact_force_n);
+                        let a = (into + back) / norm2;
+                        for k in 0..n {
+                            velocity[k] -= a * jtn[k];
+                            if jtn[k] != 0.0 {
+                                joint_flags[k] |= flags::TASK;
+                            }
+                        }
+                    }
+                    stats.contact_force += 1;
+                }
+            }
+            let speed = tool_v(velocity).norm();
+            if speed > c.max_tool_speed_m_s && speed > 0.0 {
+                let scale = (c.max_tool_speed_m_s / speed).clamp(0.0, 1.0);
+                for k in 0..n {
+                    velocity[k] *= scale;
+                    joint_flags[k] |= flags::TASK;
+                }
+                stats.tool_speed += 1;
+            }
+        }
+
+        for k in 0..n {
+            let l = &self.limits[k];
+            if l.has_velocity_limits && velocity[k].abs() > l.max_velocity {
+                velocity[k] = velocity[k].clamp(-l.max_velocity, l.max_velocity);
+                stats.velocity += 1;
+                joint_flags[k] |= flags::VELOCITY;
+            }
+            if let (true, Some(qk)) = (l.has_position_limits, q(k)) {
+                let m = c.position_margin.max(1e-9);
+                let to_hi = l.max_position - qk;
+                let to_lo = qk - l.min_position;
+                let mut hit = false;
+                if to_hi < m {
+                    joint_flags[k] |= flags::POSITION_MAX;
+                    if velocity[k] > 0.0 {
+                        velocity[k] *= (to_hi / m).clamp(0.0, 1.0);
+                        hit = true;
+                    }
+                }
+                if to_lo < m {
+                    joint_flags[k] |= flags::POSITION_MIN;
+                    if velocity[k] < 0.0 {
+                        velocity[k] *= (to_lo / m).clamp(0.0, 1.0);
+                        hit = true;
+                    }
+                }
+                if hit {
+                    stats.position += 1;
+                }
+            }
+            if !velocity[k].is_finite() {
+                velocity[k] = 0.0;
+                stats.non_finite += 1;
+                joint_flags[k] |= flags::NON_FINITE;
+            }
+        }
+        stats.total() - before
+    }
 }
 
 #[cfg(test)]
@@ -344,6 +465,83 @@ mod tests {
         assert_eq!(&t[..], &[0.0, 0.0]);
         assert_eq!(s.non_finite, 1);
         assert_eq!(f[1], flags::NON_FINITE);
+    }
+
+    #[test]
+    fn velocity_commands_are_clamped_to_the_limits_and_the_envelope_and_counted() {
+        let l = lim();
+        let mut s = LimiterStats::default();
+        let mut f = [0u8; MAX_JOINTS];
+        let z = JointVec::zeros(2);
+        // inside every limit: unchanged
+        let q = JointVec::from_slice(&[0.0, 0.2]).unwrap();
+        let input = LimiterInput {
+            q: &q,
+            qd: &z,
+            jacobian: None,
+            contact_force_n: None,
+        };
+        let mut v = JointVec::from_slice(&[1.5, -1.5]).unwrap();
+        assert_eq!(l.apply_velocity(&input, &mut v, &mut s, &mut f), 0);
+        assert_eq!(&v[..], &[1.5, -1.5]);
+        // above the 2 rad/s limit: clamped
+        let mut v = JointVec::from_slice(&[5.0, -3.0]).unwrap();
+        l.apply_velocity(&input, &mut v, &mut s, &mut f);
+        assert_eq!(&v[..], &[2.0, -2.0]);
+        assert_eq!(s.velocity, 2);
+        assert_eq!(f[..2], [flags::VELOCITY, flags::VELOCITY]);
+        // 0.025 from +1 (margin 0.05): the velocity toward it halved; away from the limit it
+        // is untouched; past the limit nothing further goes
+        let q = JointVec::from_slice(&[0.975, 1.02]).unwrap();
+        let input = LimiterInput { q: &q, ..input };
+        let mut v = JointVec::from_slice(&[1.0, 0.5]).unwrap();
+        l.apply_velocity(&input, &mut v, &mut s, &mut f);
+        assert!((v[0] - 0.5).abs() < 1e-12 && v[1] == 0.0, "{v:?}");
+        assert_eq!(s.position, 2);
+        let mut v = JointVec::from_slice(&[-1.0, -0.5]).unwrap();
+        l.apply_velocity(&input, &mut v, &mut s, &mut f);
+        assert_eq!(&v[..], &[-1.0, -0.5], "away from the limit");
+        assert_eq!(s.position, 2);
+        // NaN: all zero
+        let mut v = JointVec::from_slice(&[f64::NAN, 1.0]).unwrap();
+        l.apply_velocity(&input, &mut v, &mut s, &mut f);
+        assert_eq!(&v[..], &[0.0, 0.0]);
+        assert_eq!(s.non_finite, 1);
+        assert_eq!(s.cycles, 5);
+    }
+
+    #[test]
+    fn a_velocity_into_too_much_contact_force_is_removed_and_backs_off_and_speed_is_scaled() {
+        let l = Limiter::new(&[JointLimits::default(); 3], LimiterConfig::default());
+        let mut jac = Jacobian::zeros();
+        for k in 0..3 {
+            jac[(k, k)] = 1.0;
+        }
+        let q = JointVec::zeros(3);
+        let mut s = LimiterStats::default();
+        let mut f = [0u8; MAX_JOINTS];
+        // pushing along −z into a surface that pushes back with 60 N (limit 40)
+        let mut v = JointVec::from_slice(&[0.01, 0.0, -0.05]).unwrap();
+        let input = LimiterInput {
+            q: &q,
+            qd: &q,
+            jacobian: Some(&jac),
+            contact_force_n: Some(Vector3::new(0.0, 0.0, 60.0)),
+        };
+        l.apply_velocity(&input, &mut v, &mut s, &mut f);
+        let back = LimiterConfig::default().contact_backoff_speed_m_s_per_n * 20.0;
+        assert!((v[2] - back).abs() < 1e-12, "backs off along +z: {v:?}");
+        assert_eq!(v[0], 0.01, "across the normal untouched");
+        assert_eq!(s.contact_force, 1);
+        // 1 m/s along x, limit 0.5: scaled to 0.5
+        let mut v = JointVec::from_slice(&[1.0, 0.0, 0.0]).unwrap();
+        let input = LimiterInput {
+            contact_force_n: None,
+            ..input
+        };
+        l.apply_velocity(&input, &mut v, &mut s, &mut f);
+        assert!((v[0] - 0.5).abs() < 1e-12, "{v:?}");
+        assert_eq!(s.tool_speed, 1);
     }
 
     #[test]

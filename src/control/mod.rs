@@ -1,8 +1,10 @@
 //! Control laws: pure functions of the measured state, the base's motion and the setpoint.
 //!
 //! Every law implements [`Controller`]: `reset`, then `update` once per cycle from a
-//! [`ControlInput`] to joint torques in a [`ControlOutput`]. No law does I/O, reads a clock or
-//! allocates in `update`; the runtime measures the time step and passes it in. The runtime turns
+//! [`ControlInput`] to joint torques in a [`ControlOutput`] (or, for smc in velocity-resolved
+//! actuation, joint velocities, which the runtime limits and writes as velocity commands). No
+//! law does I/O, reads a clock or allocates in `update`; the runtime measures the time step and
+//! passes it in. The runtime turns
 //! the torques into motor currents through each joint's
 //! [`Transmission`](crate::joints::Transmission) and clamps them to the joint's
 //! [`JointLimits`](crate::joints::JointLimits) before anything reaches the bus.
@@ -43,7 +45,7 @@ pub use limiter::{Limiter, LimiterConfig, LimiterInput, LimiterStats};
 pub use observer::{
     ForceConfig, ForceEstimator, MomentumObserver, ObserverGains, ResidualConfig, TorqueResidual,
 };
-pub use smc::{RobustLaw, Smc, SmcGains, SmcStatus};
+pub use smc::{Actuation, RobustLaw, Smc, SmcGains, SmcStatus};
 pub use trajectory::{min_jerk, min_jerk_rate, slerp};
 
 use nalgebra::{UnitQuaternion, Vector3};
@@ -164,8 +166,13 @@ pub struct ControlInput<'a> {
 /// One cycle's outputs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlOutput {
-    /// Joint torques to apply, N·m (before the limiter).
+    /// Joint torques to apply, N·m (before the limiter); zeros when the law commands
+    /// velocities instead.
     pub torque_nm: JointVec,
+    /// Joint velocities to command, rad/s (before the limiter), from a law that resolves its
+    /// task into joint velocities (smc with [`Actuation::Velocity`]); `None` for every torque
+    /// law. When `Some`, the runtime writes velocity commands and ignores `torque_nm`.
+    pub velocity_rad_s: Option<JointVec>,
     /// The contact force the law estimated (the environment's force ON the tool), N, base
     /// frame, and where the estimate came from; `None` for a law without one.
     pub force_estimate_n: Option<Vector3<f64>>,
@@ -176,6 +183,7 @@ impl ControlOutput {
     pub fn zeros(n: usize) -> Self {
         Self {
             torque_nm: JointVec::zeros(n),
+            velocity_rad_s: None,
             force_estimate_n: None,
             force_source: None,
         }

@@ -87,6 +87,34 @@
 //! the approach error at the serial bus's 33 Hz, but the stiffer loop pushes harder on joints
 //! that stiction holds in contact, and the sensorless force estimate (which cannot tell that
 //! push from a contact torque) and so the force get worse by about a third.
+//!
+//! # Velocity-resolved actuation
+//!
+//! With [`Actuation::Velocity`] the law commands joint velocities, for arms or rates where a
+//! torque loop through the host does not work (heavy gearing whose friction is most of the
+//! torque, a slow serial bus) and the devices' own velocity loops do. The structure is the
+//! same: the force PI moves the reference, `x_c = x_d + x_F d`; the task error e (the same
+//! rows, orientation error and task dimension: 6-D on a six-joint arm with a rotation, 3-D and
+//! the posture otherwise) gives the task velocity `v = ẋ_d + Λ e`, and
+//!
+//! ```text
+//! q̇_cmd = J# v + (I − J#J) q̇_p,    q̇_p = q̇_d + √K_p (q_d − q)
+//! ```
+//!
+//! with the same damped least squares J# and singularity handling (above the condition limit
+//! the joints follow `q̇_d + λ (q_d − q)` in joint space). This is the torque form's reference
+//! velocity q̇_r, so the two share the code. It is a kinematic loop: if the device velocity
+//! loops track (q̇ = q̇_cmd) and J has full row rank with μ = 0, `ẋ = J q̇ = ẋ_d + Λ e`, so
+//! `ė = −Λ e` and e converges at rate Λ (`V = ½ eᵀ e`, `V̇ = −eᵀ Λ e`). A velocity tracking
+//! error of the devices, `q̇ = q̇_cmd + ε`, leaves `ė = −Λ e − J ε`: e settles within
+//! `|J ε|/λ`, and to zero where the device loops have an integral (ε → 0 at rest). The
+//! sampled loop with one period of delay is `z² − z + λT`, real poles up to λT = 0.25 (the
+//! period cap λT ≤ 0.15 holds). In contact the devices' integrals make the position loop
+//! stiff, so the force is set by x_c through the contact's stiffness, which is what the force
+//! PI's gains are sized for. The robust term, the adaptive term, the model's dynamics and the
+//! contact compensation are not used (d̂ stays 0); the model serves the kinematics and the
+//! force estimate, which takes the measured joint torque (from the motor currents) as in the
+//! torque form.
 
 //!
 //! # Super-twisting
@@ -141,12 +169,36 @@ impl RobustLaw {
     }
 }
 
+/// What the law commands the joints with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Actuation {
+    /// Joint torques (the motion law above; the runtime turns them into motor currents where
+    /// the arm takes current). The default.
+    #[default]
+    Torque,
+    /// Joint velocities, velocity-resolved (see the module doc): the same force loop and task
+    /// error, `q̇_cmd = J# (ẋ_d + Λ e) + (I − J#J) q̇_posture`, for the device's own velocity
+    /// loops to track.
+    Velocity,
+}
+
+impl Actuation {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Actuation::Torque => "torque",
+            Actuation::Velocity => "velocity-resolved",
+        }
+    }
+}
+
 /// The smoothing ε of the super-twisting signs, in layer widths.
 const ST_EPS: f64 = 1.0;
 
 /// The sliding-mode law's gains. Task rows are x, y, z (m) then the rotation vector (rad).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SmcGains {
+    /// Torques (the default) or velocity-resolved joint velocities.
+    pub actuation: Actuation,
     /// The robust term: boundary layer or super-twisting.
     pub robust: RobustLaw,
     /// Surface slope Λ, 1/s.
@@ -203,6 +255,7 @@ impl Default for SmcGains {
     /// term takes the steady error well inside that.
     fn default() -> Self {
         Self {
+            actuation: Actuation::Torque,
             robust: RobustLaw::BoundaryLayer,
             lambda: [10.0; 6],
             k_s: [2.5, 2.5, 2.5, 10.0, 10.0, 10.0],
@@ -411,8 +464,13 @@ impl Smc {
         &self.jac
     }
 
+    /// Zero torques; in velocity actuation zero velocities (the devices hold where they are).
     fn fail_safe(&mut self, out: &mut ControlOutput) {
         out.torque_nm = JointVec::zeros(self.n);
+        out.velocity_rad_s = match self.gains.actuation {
+            Actuation::Torque => None,
+            Actuation::Velocity => Some(JointVec::zeros(self.n)),
+        };
         out.force_estimate_n = None;
         out.force_source = None;
         self.status.invalid_input = true;
@@ -687,6 +745,7 @@ impl Controller for Smc {
     ) -> Result<(), ControlError> {
         let n = self.n;
         out.torque_nm = JointVec::zeros(n);
+        out.velocity_rad_s = None;
         check_dims(n, input)?;
         self.status.invalid_input = false;
         if !input_finite(input) || !input.dt_s.is_finite() {
@@ -724,7 +783,10 @@ impl Controller for Smc {
             h_nf[i] = h[i] - ff[i];
         }
 
-        // --- the contact force
+        // --- the contact force. The estimator's torque is the measured one (the motor
+        // currents through the transmissions) in both actuations: in velocity actuation there
+        // is no commanded torque, and the device's velocity loop's current is what the joint
+        // applied, which is what the momentum observer and the residual need.
         let terms = EstimatorTerms {
             mass: &self.mass,
             bias: &h[..n],
@@ -890,9 +952,12 @@ impl Controller for Smc {
                     let phi = g.phi[i].max(1e-9);
                     let (robust, sign) = robust_term(g.robust, s[i] / phi);
                     // d̂̇ = Γ Φ sat(s/Φ): Γ s inside the layer, rate-capped outside it (no
-                    // wind-up while reaching); super-twisting's integral of its smoothed sign
-                    self.adaptive[i] = (self.adaptive[i] + g.adapt_rate[i] * phi * sign * dt)
-                        .clamp(-g.adapt_limit[i], g.adapt_limit[i]);
+                    // wind-up while reaching); super-twisting's integral of its smoothed sign.
+                    // Velocity actuation has no acceleration demand to correct: d̂ stays 0.
+                    if g.actuation == Actuation::Torque {
+                        self.adaptive[i] = (self.adaptive[i] + g.adapt_rate[i] * phi * sign * dt)
+                            .clamp(-g.adapt_limit[i], g.adapt_limit[i]);
+                    }
                     b[i] = g.lambda[i] * ed[i] + g.k_s[i] * robust + self.adaptive[i] - jdqd[i];
                 }
                 let y = chol.solve(&b);
@@ -940,27 +1005,44 @@ impl Controller for Smc {
                 }
             }
         }
-        // the friction at q̇_r, not at the measured q̇: the compensation then leaves the
-        // plant's own (large) viscous friction acting on s_q = q̇_r − q̇ as damping, instead of
-        // cancelling it against a measured velocity
-        let mut fr = [0.0; MAX_DOF];
-        friction_at_reference(
-            &self.model,
-            &qd_r[..n],
-            g.friction_smoothing_rad_s,
-            &mut fr[..n],
-        );
-        for k in 0..n {
-            let mut t = h_nf[k] + fr[k];
-            for j in 0..n {
-                t += self.mass[(k, j)] * qdd[j];
+        let finite = match g.actuation {
+            Actuation::Torque => {
+                // the friction at q̇_r, not at the measured q̇: the compensation then leaves the
+                // plant's own (large) viscous friction acting on s_q = q̇_r − q̇ as damping,
+                // instead of cancelling it against a measured velocity
+                let mut fr = [0.0; MAX_DOF];
+                friction_at_reference(
+                    &self.model,
+                    &qd_r[..n],
+                    g.friction_smoothing_rad_s,
+                    &mut fr[..n],
+                );
+                for k in 0..n {
+                    let mut t = h_nf[k] + fr[k];
+                    for j in 0..n {
+                        t += self.mass[(k, j)] * qdd[j];
+                    }
+                    // cancel the estimated normal contact force (up to F_d): τ += J_vᵀ f̂ d
+                    t += (0..3).map(|r| self.jac[(r, k)] * comp[r]).sum::<f64>();
+                    out.torque_nm[k] = t;
+                }
+                out.torque_nm.is_finite()
             }
-            // cancel the estimated normal contact force (up to F_d): τ += J_vᵀ f̂ d
-            t += (0..3).map(|r| self.jac[(r, k)] * comp[r]).sum::<f64>();
-            out.torque_nm[k] = t;
-        }
+            Actuation::Velocity => {
+                // velocity-resolved: the reference velocity itself is the command (the
+                // task's ẋ_d + Λ e through the same DLS J#, the posture's in its null space,
+                // or the joint-space follow while singular)
+                let mut v = JointVec::zeros(n);
+                for k in 0..n {
+                    v[k] = qd_r[k];
+                }
+                let ok = v.is_finite();
+                out.velocity_rad_s = Some(v);
+                ok
+            }
+        };
         self.started = true;
-        if !out.torque_nm.is_finite() {
+        if !finite {
             self.fail_safe(out);
             return Ok(());
         }
@@ -1402,6 +1484,225 @@ mod tests {
             worst < 0.5,
             "steady force {mean} N, worst error {worst} N (estimate off by {est_err} N)"
         );
+    }
+
+    fn velocity_smc(p: &ModelParams, force: ForceConfig) -> Smc {
+        let g = SmcGains {
+            actuation: Actuation::Velocity,
+            ..*smc(p, force).gains()
+        };
+        Smc::new(p, g, force).unwrap()
+    }
+
+    /// The velocity form: finite joint velocities and no torques; at a well-conditioned pose
+    /// (no DLS damping) they realise the task velocity exactly, `J q̇_cmd = ẋ_d + Λ e` (the
+    /// posture only in the null space); a non-finite input holds (zero velocities); the torque
+    /// form gives no velocities.
+    #[test]
+    fn the_velocity_form_commands_the_task_velocity_through_the_dls_inverse() {
+        let nominal = bravo_like();
+        let mut q1 = Q0;
+        for (i, x) in q1.iter_mut().enumerate() {
+            *x += if i % 2 == 0 { 0.03 } else { -0.03 };
+        }
+        let (qt, mut tool) = target(&nominal, &q1);
+        tool.velocity_m_s = Vector3::new(0.01, -0.02, 0.005);
+        tool.angular_velocity_rad_s = Vector3::new(0.0, 0.02, -0.01);
+        let mut c = velocity_smc(&nominal, ForceConfig::default());
+        let g = *c.gains();
+        let q = JointVec::from_slice(&Q0).unwrap();
+        let qd = JointVec::from_slice(&[0.05, -0.02, 0.01, 0.0, 0.03, -0.04]).unwrap();
+        let tau = JointVec::zeros(6);
+        let base = crate::model::BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.81));
+        // the joint reference away from q: the posture acts, but only in the null space
+        let mut qp = qt;
+        qp[0] += 0.2;
+        let sp = Setpoint {
+            tool: Some(tool),
+            ..Setpoint::hold(qp)
+        };
+        let input = ControlInput {
+            dt_s: 0.0,
+            q: &q,
+            qd: &qd,
+            tau_measured: &tau,
+            base: &base,
+            setpoint: &sp,
+            sensor_wrench: None,
+        };
+        let mut out = ControlOutput::zeros(6);
+        c.update(&input, &mut out).unwrap();
+        let v = out.velocity_rad_s.expect("velocity commands");
+        assert!(v.is_finite(), "{v:?}");
+        assert!(
+            out.torque_nm.iter().all(|t| *t == 0.0),
+            "{:?}",
+            out.torque_nm
+        );
+        assert!(
+            out.force_estimate_n.is_some(),
+            "the force estimate keeps working"
+        );
+        let st = *c.status();
+        assert_eq!(st.task_dim, 6);
+        assert_eq!(st.damping, 0.0, "cond {}", st.condition_number);
+        let jac = c.jacobian();
+        let vd = [
+            tool.velocity_m_s.x,
+            tool.velocity_m_s.y,
+            tool.velocity_m_s.z,
+            tool.angular_velocity_rad_s.x,
+            tool.angular_velocity_rad_s.y,
+            tool.angular_velocity_rad_s.z,
+        ];
+        for i in 0..6 {
+            let jv: f64 = (0..6).map(|k| jac[(i, k)] * v[k]).sum();
+            let want = vd[i] + g.lambda[i] * st.error[i];
+            assert!(
+                (jv - want).abs() < 1e-9 + 1e-6 * want.abs(),
+                "row {i}: J q̇ = {jv}, ẋ_d + Λ e = {want}"
+            );
+        }
+        assert!(st.error.iter().any(|e| e.abs() > 1e-3), "{:?}", st.error);
+        // no acceleration-level terms in velocity actuation
+        assert_eq!(st.adaptive, [0.0; 6]);
+        // a non-finite input: hold (zero velocities), not limp
+        let bad = JointVec::from_slice(&[f64::NAN; 6]).unwrap();
+        let input_bad = ControlInput { q: &bad, ..input };
+        c.update(&input_bad, &mut out).unwrap();
+        assert_eq!(out.velocity_rad_s, Some(JointVec::zeros(6)));
+        assert!(c.status().invalid_input);
+        // the torque form: no velocities
+        let mut t = smc(&nominal, ForceConfig::default());
+        t.update(&input, &mut out).unwrap();
+        assert!(out.velocity_rad_s.is_none());
+        assert!(out.torque_nm.iter().any(|x| *x != 0.0));
+    }
+
+    /// The velocity form on joints with a velocity PI (the simulator's devices' gains) and
+    /// ±30 % model error: the Bravo's 6-D task and the Alpha's 3-D task with its posture
+    /// converge within 1 mm (1 mrad), the error never growing past its start.
+    #[test]
+    fn the_velocity_form_converges_in_free_space_on_velocity_controlled_joints() {
+        // the Alpha with a geared motor's armature and friction (its light links alone would
+        // make the devices' loop gains stiff beyond the plant's Euler sub-steps)
+        let cases: [(ModelParams, Vec<f64>, f64); 2] = [
+            (bravo_like(), Q0.to_vec(), 0.06),
+            (
+                with_joint_friction(&alpha_like(), 2.0, 1.0),
+                vec![0.3, 1.2, 1.4, 0.2],
+                0.05,
+            ),
+        ];
+        for (nominal, q0, step) in cases {
+            let n = q0.len();
+            let truth = perturbed(&nominal, 1.3, 0.7, 1.3);
+            let q1: Vec<f64> = q0
+                .iter()
+                .enumerate()
+                .map(|(i, x)| x + if i % 2 == 0 { step } else { -step })
+                .collect();
+            let (qt, mut tool) = target(&nominal, &q1);
+            if n < 6 {
+                tool.rotation = None;
+            }
+            let mut c = velocity_smc(&nominal, ForceConfig::default());
+            let mut plant = Plant::new(&truth, &q0);
+            plant.preload_velocity_loop();
+            let sp = Setpoint {
+                tool: Some(tool),
+                ..Setpoint::hold(qt)
+            };
+            let start = (plant.tool() - tool.position_m).norm();
+            let mut errors = Vec::new();
+            let mut rot = Vec::new();
+            plant.run(&mut c, DT, 10, 4.0, &mut |_| sp, &mut |s| {
+                assert!(s.out.velocity_rad_s.is_some());
+                errors.push((s.tool - tool.position_m).norm());
+            });
+            let st = *c.status();
+            rot.push(Vector3::new(st.error[3], st.error[4], st.error[5]).norm());
+            let worst = errors.iter().copied().fold(0.0, f64::max);
+            let last = errors[errors.len() - 200..]
+                .iter()
+                .copied()
+                .fold(0.0, f64::max);
+            println!(
+                "velocity form, {n} joints: start {start:.4} m, worst {worst:.4} m, last second \
+                 {last:.2e} m, final orientation error {:.2e} rad",
+                rot[0]
+            );
+            assert_eq!(st.task_dim, if n >= 6 { 6 } else { 3 });
+            assert!(worst < 1.1 * start, "{n} joints: grew to {worst} m");
+            assert!(last < 1e-3, "{n} joints: final error {last} m");
+            assert!(
+                rot[0] < 1e-3,
+                "{n} joints: orientation error {} rad",
+                rot[0]
+            );
+        }
+    }
+
+    /// The velocity form pressing a 5 kN/m wall with 10 N (the force loop moving the reference,
+    /// the devices' velocity loops holding it): (steady mean, worst steady error, peak) N.
+    fn velocity_contact_run(source: ForceSource, sensor: bool) -> (f64, f64, f64) {
+        let nominal = bravo_like();
+        let truth = perturbed(&nominal, 1.2, 0.8, 1.2);
+        let (qt, mut tool) = target(&nominal, &Q0);
+        let d = Vector3::new(0.0, 0.0, -1.0);
+        let wall = Wall {
+            point: tool.position_m + d * 0.01,
+            normal: d,
+            stiffness: 5000.0,
+        };
+        tool.position_m = wall.point;
+        let free = Setpoint {
+            tool: Some(target(&nominal, &Q0).1),
+            ..Setpoint::hold(qt)
+        };
+        let press = Setpoint {
+            tool: Some(tool),
+            force: Some(ForceSetpoint {
+                force_n: 10.0,
+                direction: d,
+            }),
+            ..Setpoint::hold(qt)
+        };
+        let mut c = velocity_smc(&nominal, ForceConfig::with_source(source));
+        let mut plant = Plant::new(&truth, &Q0);
+        plant.preload_velocity_loop();
+        plant.wall = Some(wall);
+        plant.sensor = sensor;
+        let mut f = Vec::new();
+        let sp = |t: f64| if t < 1.5 { free } else { press };
+        plant.run(&mut c, DT, 10, 7.0, &mut |t| sp(t), &mut |s| {
+            f.push(-s.f_env.dot(&d));
+            assert_eq!(s.out.force_source, Some(source));
+        });
+        let tail = &f[f.len() - 200..];
+        let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+        let worst = tail.iter().map(|x| (x - 10.0).abs()).fold(0.0, f64::max);
+        let peak = f.iter().copied().fold(0.0, f64::max);
+        println!(
+            "velocity form, {source:?}: steady force {mean:.3} N, worst steady error {worst:.3} N, \
+             peak {peak:.2} N"
+        );
+        (mean, worst, peak)
+    }
+
+    #[test]
+    fn the_velocity_form_presses_10_n_on_a_5_kn_per_m_wall() {
+        for (source, sensor, bound) in [
+            (ForceSource::Sensor, true, 0.5),
+            (ForceSource::Observer, false, 0.5),
+        ] {
+            let (mean, worst, peak) = velocity_contact_run(source, sensor);
+            assert!(
+                worst < bound,
+                "{source:?}: steady force {mean} N, worst error {worst} N"
+            );
+            assert!(peak < 15.0, "{source:?}: peak {peak} N");
+        }
     }
 
     #[test]

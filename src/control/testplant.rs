@@ -1,6 +1,8 @@
 //! A tiny closed-loop harness for the laws' tests: the library's own forward dynamics as the
 //! plant (a "true" model with its parameters off the controller's nominal ones), semi-implicit
-//! Euler sub-steps under a zero-order-hold torque, and an optional spring wall.
+//! Euler sub-steps under a zero-order-hold torque, and an optional spring wall. A law that
+//! commands joint velocities drives the joints through a device-like velocity PI run at the
+//! sub-step rate ([`VelocityLoop`]), whose torque is what the currents measure.
 
 #![allow(clippy::needless_range_loop)]
 
@@ -48,6 +50,14 @@ pub struct Sample {
     pub out: ControlOutput,
 }
 
+/// The devices' own velocity loop for velocity commands: `τ = k_p (q̇_cmd − q̇) + k_i ∫ …`,
+/// per joint, N·m·s/rad and N·m/rad.
+#[derive(Debug, Clone, Copy)]
+pub struct VelocityLoop {
+    pub kp: f64,
+    pub ki: f64,
+}
+
 pub struct Plant {
     pub truth: Model,
     pub ws: crate::model::Workspace,
@@ -59,6 +69,8 @@ pub struct Plant {
     pub external: Vector3<f64>,
     pub sensor: bool,
     pub tau_meas: JointVec,
+    pub velocity_loop: VelocityLoop,
+    velocity_integral: JointVec,
 }
 
 impl Plant {
@@ -76,6 +88,33 @@ impl Plant {
             external: Vector3::zeros(),
             sensor: false,
             tau_meas: JointVec::zeros(n),
+            // the simulator's devices' defaults
+            velocity_loop: VelocityLoop {
+                kp: 10.0,
+                ki: 100.0,
+            },
+            velocity_integral: JointVec::zeros(n),
+        }
+    }
+
+    /// The velocity loop's integral preloaded with the torque that holds the arm at rest where
+    /// it is (gravity and buoyancy), as a device that was holding it before the run.
+    pub fn preload_velocity_loop(&mut self) {
+        let n = self.truth.dof();
+        let mut h = [0.0; crate::model::MAX_DOF];
+        let zero = JointVec::zeros(n);
+        self.truth
+            .bias(
+                &self.q,
+                &zero,
+                &self.base,
+                Terms::all(),
+                &mut self.ws,
+                &mut h[..n],
+            )
+            .unwrap();
+        for i in 0..n {
+            self.velocity_integral[i] = h[i] / self.velocity_loop.ki;
         }
     }
 
@@ -126,8 +165,12 @@ impl Plant {
             sensor_wrench: if self.sensor { Some(&wrench) } else { None },
         };
         ctrl.update(&input, &mut out).unwrap();
-        let tau = out.torque_nm;
+        let mut tau = out.torque_nm;
         assert!(tau.is_finite(), "torque not finite at t = {t}");
+        let velocity = out.velocity_rad_s;
+        if let Some(v) = &velocity {
+            assert!(v.is_finite(), "velocity not finite at t = {t}");
+        }
         let tool = self.tool();
         let sample = Sample {
             t,
@@ -137,6 +180,14 @@ impl Plant {
             out,
         };
         for _ in 0..sub {
+            if let Some(v) = &velocity {
+                let l = self.velocity_loop;
+                for i in 0..n {
+                    let e = v[i] - self.qd[i];
+                    self.velocity_integral[i] += e * h;
+                    tau[i] = l.kp * e + l.ki * self.velocity_integral[i];
+                }
+            }
             let f = self.f_env();
             // forward_dynamics takes the wrench the tool exerts: minus the environment's
             let w = Wrench::new(-f.x, -f.y, -f.z, 0.0, 0.0, 0.0);

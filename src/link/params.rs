@@ -271,6 +271,15 @@ pub const PARAMS: &[ParamDef] = &[
         default: 0.0,
         description: "smc: robust term, 0 boundary layer, 1 super-twisting (applies when a law is selected)",
     },
+    ParamDef {
+        id: "SMC_ACTUATION",
+        ty: ParamType::Uint8,
+        unit: "",
+        min: 0.0,
+        max: 1.0,
+        default: 0.0,
+        description: "smc: actuation, 0 joint torques (motor currents), 1 velocity-resolved joint velocities (applies when a law is selected)",
+    },
 ];
 
 /// The index of a parameter id in [`PARAMS`].

@@ -188,8 +188,11 @@ pub struct Cycle<C: Controller> {
     stats: CycleStats,
     timing: CycleTiming,
     limiter: Limiter,
-    /// The torques after the limiter, model order.
+    /// The torques after the limiter, model order (zeros while the law commands velocities).
     limited: JointVec,
+    /// The joint velocities after the limiter, model order, while the law commands velocities
+    /// ([`ControlOutput::velocity_rad_s`]); `None` while it commands torques.
+    limited_velocity: Option<JointVec>,
     /// What the limiter did to each joint in the last controlled cycle (model order).
     limit_flags: [u8; MAX_JOINTS],
     /// The arm's kinematics for the limiter's contact-force and tool-speed limits (without
@@ -213,6 +216,7 @@ impl<C: Controller> Cycle<C> {
         Self {
             limiter: Limiter::new(&limits[..n], cfg.limiter),
             limited: JointVec::zeros(n),
+            limited_velocity: None,
             limit_flags: [0; MAX_JOINTS],
             kinematics: None,
             supervisor: Supervisor::from_config(&cfg.supervisor),
@@ -297,6 +301,11 @@ impl<C: Controller> Cycle<C> {
     /// The last torques after the limiter (what was commanded), model order.
     pub fn limited_torque_nm(&self) -> &JointVec {
         &self.limited
+    }
+    /// The last joint velocities after the limiter (what was commanded), model order, when the
+    /// law commands velocities; `None` when it commands torques.
+    pub fn limited_velocity_rad_s(&self) -> Option<&JointVec> {
+        self.limited_velocity.as_ref()
     }
     /// What the limiter did to each joint in the last controlled cycle
     /// ([`crate::control::limiter::flags`]), model order.
@@ -491,6 +500,8 @@ impl<C: Controller> Cycle<C> {
             sensor_wrench: cmd.sensor_wrench.as_ref(),
         };
         let started = std::time::Instant::now();
+        // a torque law leaves this None (a law replaced mid-run does not inherit velocities)
+        self.out.velocity_rad_s = None;
         let updated = self.controller.update(&input, &mut self.out);
         self.compute_s = started.elapsed().as_secs_f64();
         self.timing.compute.record_s(self.compute_s);
@@ -500,7 +511,6 @@ impl<C: Controller> Cycle<C> {
         }
         // the limiter, never bypassed: the contact force and tool speed (with the model's
         // Jacobian), each joint's velocity, position envelope and effort
-        self.limited.clone_from(&self.out.torque_nm);
         let jacobian = match self.kinematics.as_deref_mut() {
             Some(k) => k
                 .model
@@ -509,25 +519,54 @@ impl<C: Controller> Cycle<C> {
                 .map(|_| &k.jac),
             None => None,
         };
-        self.limiter.apply_flagged(
-            &LimiterInput {
-                q: &self.q,
-                qd: &self.qd,
-                jacobian,
-                contact_force_n: self.out.force_estimate_n,
-            },
-            &mut self.limited,
-            &mut self.stats.limiter,
-            &mut self.limit_flags,
-        );
-        // the joint map's command for each torque: within the effort limit, then as motor
-        // current within the current limit (or, in torque mode, the torque itself)
-        for k in 0..n {
-            let (c, clamped) = self.map.torque_command(k, self.limited[k]);
-            if clamped.any() {
-                self.stats.clamped_commands += 1;
+        let limiter_input = LimiterInput {
+            q: &self.q,
+            qd: &self.qd,
+            jacobian,
+            contact_force_n: self.out.force_estimate_n,
+        };
+        match self.out.velocity_rad_s {
+            None => {
+                self.limited_velocity = None;
+                self.limited.clone_from(&self.out.torque_nm);
+                self.limiter.apply_flagged(
+                    &limiter_input,
+                    &mut self.limited,
+                    &mut self.stats.limiter,
+                    &mut self.limit_flags,
+                );
+                // the joint map's command for each torque: within the effort limit, then as
+                // motor current within the current limit (or, in torque mode, the torque itself)
+                for k in 0..n {
+                    let (c, clamped) = self.map.torque_command(k, self.limited[k]);
+                    if clamped.any() {
+                        self.stats.clamped_commands += 1;
+                    }
+                    self.model_cmds[k] = c;
+                }
             }
-            self.model_cmds[k] = c;
+            Some(v) => {
+                // velocity-resolved: the limiter's velocity form (velocity limit, position
+                // envelope, contact force, tool speed), then each joint's velocity command
+                // within its limits (model order; the driver maps it to the device)
+                let mut v = v;
+                self.limiter.apply_velocity(
+                    &limiter_input,
+                    &mut v,
+                    &mut self.stats.limiter,
+                    &mut self.limit_flags,
+                );
+                self.limited = JointVec::zeros(n);
+                for k in 0..n {
+                    let limits = &self.map.model_joint(k).limits;
+                    let (c, clamped) = limits.enforce(JointCommand::Velocity(v[k]));
+                    if clamped.any() {
+                        self.stats.clamped_commands += 1;
+                    }
+                    self.model_cmds[k] = c;
+                }
+                self.limited_velocity = Some(v);
+            }
         }
         let jaw = match self.map.jaw() {
             Some(j) => {

@@ -18,8 +18,8 @@ use tokio::sync::watch;
 use crate::arm::{ArmBus, BusError, Driver};
 use crate::config::{to_model, Config, ForceSourceChoice, Transport};
 use crate::control::{
-    AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource, LimiterConfig,
-    RobustLaw, Setpoint, Tuning,
+    Actuation, AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource,
+    LimiterConfig, RobustLaw, Setpoint, Tuning,
 };
 use crate::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, MAX_JOINTS};
 use crate::link::intent::{ControllerKind as LinkKind, Progress, Report};
@@ -125,10 +125,16 @@ impl LawInputs {
     }
 }
 
-/// The law's name, with smc's robust term.
+/// The law's name, with smc's robust term (and its actuation when velocity-resolved).
 fn law_summary(law: &AnyController) -> String {
     match law {
-        AnyController::Smc(s) => format!("smc ({} robust term)", s.gains().robust.as_str()),
+        AnyController::Smc(s) => match s.gains().actuation {
+            Actuation::Torque => format!("smc ({} robust term)", s.gains().robust.as_str()),
+            Actuation::Velocity => format!(
+                "smc (velocity-resolved, {} robust term)",
+                s.gains().robust.as_str()
+            ),
+        },
         other => crate::control::Controller::name(other).to_owned(),
     }
 }
@@ -146,6 +152,10 @@ fn tuning(p: &ParamValues) -> Tuning {
         force_ki: get("FORCE_KI"),
         smc_robust: match p.get("SMC_ROBUST") {
             v if v >= 0.5 => Some(RobustLaw::SuperTwisting),
+            _ => None,
+        },
+        smc_actuation: match p.get("SMC_ACTUATION") {
+            v if v >= 0.5 => Some(Actuation::Velocity),
             _ => None,
         },
         imp_k: get("IMP_K"),
@@ -933,5 +943,31 @@ mod tests {
         assert_eq!(robust(&p), RobustLaw::SuperTwisting);
         let law = inputs.build(ControllerKind::Smc, &q, &p).unwrap();
         assert_eq!(law_summary(&law), "smc (super-twisting robust term)");
+    }
+
+    /// SMC_ACTUATION = 1 makes the next smc velocity-resolved; 0 keeps torques.
+    #[test]
+    fn the_actuation_parameter_reaches_the_law() {
+        let inputs = LawInputs {
+            params: bravo_like(),
+            period_s: 0.005,
+            limits: [JointLimits::default(); MAX_JOINTS],
+            force: ForceConfig::default(),
+        };
+        let q = JointVec::zeros(6);
+        let mut p = ParamValues::default();
+        let actuation = |p: &ParamValues| match inputs.build(ControllerKind::Smc, &q, p) {
+            Ok(AnyController::Smc(s)) => s.gains().actuation,
+            _ => panic!("no smc"),
+        };
+        assert_eq!(actuation(&p), Actuation::Torque);
+        let i = index_of("SMC_ACTUATION").expect("SMC_ACTUATION in the table");
+        p.0[i] = 1.0;
+        assert_eq!(actuation(&p), Actuation::Velocity);
+        let law = inputs.build(ControllerKind::Smc, &q, &p).unwrap();
+        assert_eq!(
+            law_summary(&law),
+            "smc (velocity-resolved, boundary layer robust term)"
+        );
     }
 }

@@ -50,7 +50,17 @@ fn no_update_allocates() {
                 tuning: Default::default(),
                 ..BuildOptions::new(0.005)
             };
-            for kind in ControllerKind::ALL {
+            // every law, and smc's velocity-resolved form too
+            let velocity = Tuning {
+                smc_actuation: Some(Actuation::Velocity),
+                ..Tuning::default()
+            };
+            let laws = ControllerKind::ALL
+                .into_iter()
+                .map(|k| (k, Tuning::default()))
+                .chain([(ControllerKind::Smc, velocity)]);
+            for (kind, tuning) in laws {
+                let opts = BuildOptions { tuning, ..opts };
                 let mut law = AnyController::build(kind, &p, &opts).unwrap();
                 let mut out = ControlOutput::zeros(n);
                 let input = ControlInput {
@@ -72,8 +82,9 @@ fn no_update_allocates() {
                 r.unwrap();
                 assert_eq!(
                     a, 0,
-                    "{kind} ({source:?}) on {n} joints allocated {a} times"
+                    "{kind} ({source:?}, {tuning:?}) on {n} joints allocated {a} times"
                 );
+                assert_eq!(out.velocity_rad_s.is_some(), tuning == velocity);
             }
         }
         // the observer alone, and the limiter

@@ -80,7 +80,8 @@ fn cycle_config(arm: &ArmFile) -> CycleConfig {
     }
 }
 
-/// An arm in memory: each joint moves by the commanded current times a gain.
+/// An arm in memory: each joint moves by the commanded current times a gain, or at the
+/// commanded velocity for 5 ms.
 struct FakeBus {
     state: ArmState,
     writes: u64,
@@ -96,9 +97,16 @@ impl ArmBus for FakeBus {
     }
     async fn write(&mut self, commands: &[JointCommand]) -> Result<(), BusError> {
         for (j, c) in self.state.joints.iter_mut().zip(commands) {
-            if let JointCommand::Current(i) = c {
-                j.velocity = 0.01 * i;
-                j.position += 0.001 * i;
+            match c {
+                JointCommand::Current(i) => {
+                    j.velocity = 0.01 * i;
+                    j.position += 0.001 * i;
+                }
+                JointCommand::Velocity(v) => {
+                    j.velocity = *v;
+                    j.position += 0.005 * v;
+                }
+                _ => {}
             }
         }
         self.writes += 1;
@@ -347,4 +355,98 @@ fn the_cycle_limits_the_laws_torques_before_writing_them() {
         (tr.torque_from_current(i) - given).abs() < 1e-6,
         "{i} A for {given} N·m"
     );
+}
+
+/// smc's velocity-resolved form through the cycle: its joint velocities become velocity
+/// commands on the bus, after the limiter (a joint inside the soft margin of its position limit
+/// is slowed toward it, counted), within each joint's velocity limit; and 1,000 such cycles
+/// allocate nothing.
+#[test]
+fn the_cycle_writes_the_laws_velocities_limited_as_velocity_commands() {
+    use mavarm::control::{
+        limiter::flags, Actuation, AnyController, BuildOptions, ControllerKind, Tuning,
+    };
+    let (arm, map, params) = bravo(false);
+    // joint F (model 1) 0.01 rad inside its 3.2 rad limit, asked to go past it
+    let q0 = [std::f64::consts::PI, 3.19, 1.0, 0.0, 2.6, 0.0];
+    let limits = map.model_limits();
+    assert_eq!(limits[1].max_position, 3.2);
+    let opts = BuildOptions {
+        limits: &limits[..6],
+        q_ref: &q0,
+        tuning: Tuning {
+            smc_actuation: Some(Actuation::Velocity),
+            ..Tuning::default()
+        },
+        ..BuildOptions::new(0.005)
+    };
+    let law = AnyController::build(ControllerKind::Smc, &params, &opts).unwrap();
+    let mut cycle =
+        Cycle::new(map, law, cycle_config(&arm)).with_model(Model::new(&params).unwrap());
+    let mut bus = bus_at(q0.iter().copied());
+    let mut target = JointVec::from_slice(&q0).unwrap();
+    target[1] = 3.25;
+    let cmd = Command::hold(target);
+    let s = ready(cycle.step(&mut bus, 0.0, &cmd));
+    assert!(s.controlled, "{s:?}");
+    let asked = cycle
+        .output()
+        .velocity_rad_s
+        .expect("the law gives velocities");
+    let given = *cycle
+        .limited_velocity_rad_s()
+        .expect("the cycle limited velocities");
+    // the law moves F toward its limit; at 0.01 of the 0.05 rad margin a fifth of it is left
+    assert!(
+        asked[1] > 0.05,
+        "the law moves F toward its limit: {asked:?}"
+    );
+    assert!(
+        (given[1] - 0.2 * asked[1].min(limits[1].max_velocity)).abs() < 1e-9,
+        "asked {asked:?}, given {given:?}"
+    );
+    assert!(
+        cycle.stats().limiter.position >= 1,
+        "{:?}",
+        cycle.stats().limiter
+    );
+    assert!(cycle.limit_flags()[1] & flags::POSITION_MAX != 0);
+    assert_eq!(&cycle.limited_torque_nm()[..], &[0.0; 6]);
+    // on the bus: a velocity command per joint, the limited one, within its limit
+    for k in 0..6 {
+        let JointCommand::Velocity(v) = cycle.bus_commands()[k] else {
+            panic!("joint {k}: {:?}", cycle.bus_commands()[k]);
+        };
+        assert_eq!(v, given[k], "joint {k}");
+        assert!(v.abs() <= limits[k].max_velocity, "joint {k}: {v}");
+    }
+    // a joint asked far too fast is clamped to its velocity limit, and counted
+    let mut far = target;
+    far[2] += 1.5;
+    let cmd_far = Command::hold(far);
+    let before = cycle.stats().limiter.velocity;
+    ready(cycle.step(&mut bus, 0.005, &cmd_far));
+    let given = *cycle.limited_velocity_rad_s().unwrap();
+    assert!(
+        cycle.stats().limiter.velocity > before,
+        "{:?}",
+        cycle.stats().limiter
+    );
+    for k in 0..6 {
+        assert!(
+            given[k].abs() <= limits[k].max_velocity + 1e-12,
+            "{given:?}"
+        );
+    }
+    // no allocation per cycle
+    for k in 2..10 {
+        ready(cycle.step(&mut bus, k as f64 * 0.005, &cmd));
+    }
+    let before = thread_allocs();
+    for k in 10..1_010 {
+        let s = ready(cycle.step(&mut bus, k as f64 * 0.005, &cmd));
+        assert!(s.controlled, "cycle {k}: {s:?}");
+    }
+    let allocs = thread_allocs() - before;
+    assert_eq!(allocs, 0, "{allocs} allocations in 1,000 velocity cycles");
 }

@@ -56,6 +56,12 @@ impl From<ControllerArg> for ControllerKind {
     }
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ActuationArg {
+    Torque,
+    Velocity,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum RobustArg {
     BoundaryLayer,
@@ -147,6 +153,11 @@ enum Command {
         /// parameter, which the simulated ground station sets before selecting the law).
         #[arg(long, value_enum, default_value = "boundary-layer")]
         robust: RobustArg,
+        /// smc's actuation: joint torques as motor currents (default) or velocity-resolved
+        /// joint velocities (the SMC_ACTUATION parameter, which the simulated ground station
+        /// sets before selecting the law). Not with --offline, which commands currents.
+        #[arg(long, value_enum, default_value = "torque")]
+        actuation: ActuationArg,
         /// Do not tare the wrist force/torque sensor on its first reading.
         #[arg(long)]
         no_tare: bool,
@@ -285,6 +296,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             controller,
             force_source,
             robust,
+            actuation,
             no_tare,
             transport,
             compare,
@@ -318,8 +330,18 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     RobustArg::BoundaryLayer => mavarm::control::RobustLaw::BoundaryLayer,
                     RobustArg::SuperTwisting => mavarm::control::RobustLaw::SuperTwisting,
                 },
+                actuation: match actuation {
+                    ActuationArg::Torque => mavarm::control::Actuation::Torque,
+                    ActuationArg::Velocity => mavarm::control::Actuation::Velocity,
+                },
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
+            if offline && actuation == ActuationArg::Velocity {
+                anyhow::bail!(
+                    "--actuation velocity needs the demo over the bus: the offline runner \
+                     commands motor currents directly"
+                );
+            }
             if compare {
                 demo::compare(scn, arm_file, &opts, offline).await?;
             } else if offline {

@@ -172,6 +172,7 @@ pub fn run_offline(
             period_s: 1.0 / scn.controller_rate_hz.max(1.0),
             force_source: opts.force_source,
             robust: opts.robust,
+            actuation: mavarm::control::Actuation::Torque,
         },
     )
     .map_err(|e| ScenarioError::Invalid {
