@@ -195,6 +195,8 @@ pub struct DemoOptions {
     pub robust: RobustLaw,
     /// smc's actuation (the SMC_ACTUATION parameter, set by the ground station).
     pub actuation: Actuation,
+    /// More parameters the ground station sets before selecting the law (`--param`).
+    pub params: Vec<(&'static str, f32)>,
 }
 
 impl DemoOptions {
@@ -212,6 +214,7 @@ impl DemoOptions {
             udp: false,
             robust: RobustLaw::BoundaryLayer,
             actuation: Actuation::Torque,
+            params: Vec::new(),
         }
     }
 }
@@ -348,7 +351,11 @@ async fn run_controller(
         progress_every_s: opts.progress_every_s,
         // the robust term and the actuation are parameters of the law: set before the law is
         // selected
-        params: smc_params(opts.controller, opts.robust, opts.actuation),
+        params: [
+            smc_params(opts.controller, opts.robust, opts.actuation),
+            opts.params.clone(),
+        ]
+        .concat(),
         ..GcsConfig::default()
     };
     let (stop_tx, stop_rx) = watch::channel(false);

@@ -14,8 +14,9 @@
 //! A law that commands joint velocities instead goes through [`Limiter::apply_velocity`], the
 //! same clamps in velocity form: a non-finite velocity zeroes them all; above the contact-force
 //! limit the tool's velocity into the surface is removed and a back-off velocity added; the
-//! tool speed is scaled down to its limit; each joint's velocity is clamped to its limit; and
-//! within the soft margin of a position limit the velocity toward it is scaled down to zero at
+//! tool speed is scaled down to its limit; the joints' velocities are scaled down together
+//! until every one is within its limit (one joint clamped alone would turn the tool's motion
+//! off its direction); and within the soft margin of a position limit the velocity toward it is scaled down to zero at
 //! the limit (none at all past it). Counted in the same [`LimiterStats`].
 
 #![allow(clippy::needless_range_loop)]
@@ -344,12 +345,24 @@ impl Limiter {
             }
         }
 
+        // one scale for all the joints: the largest that keeps each within its limit
+        let mut scale: f64 = 1.0;
         for k in 0..n {
             let l = &self.limits[k];
             if l.has_velocity_limits && velocity[k].abs() > l.max_velocity {
-                velocity[k] = velocity[k].clamp(-l.max_velocity, l.max_velocity);
+                scale = scale.min(l.max_velocity.max(0.0) / velocity[k].abs());
                 stats.velocity += 1;
                 joint_flags[k] |= flags::VELOCITY;
+            }
+        }
+        for k in 0..n {
+            let l = &self.limits[k];
+            if scale < 1.0 {
+                velocity[k] *= scale;
+                // rounding: never a hair above the limit
+                if l.has_velocity_limits {
+                    velocity[k] = velocity[k].clamp(-l.max_velocity, l.max_velocity);
+                }
             }
             if let (true, Some(qk)) = (l.has_position_limits, q(k)) {
                 let m = c.position_margin.max(1e-9);
@@ -484,12 +497,24 @@ mod tests {
         let mut v = JointVec::from_slice(&[1.5, -1.5]).unwrap();
         assert_eq!(l.apply_velocity(&input, &mut v, &mut s, &mut f), 0);
         assert_eq!(&v[..], &[1.5, -1.5]);
-        // above the 2 rad/s limit: clamped
+        // above the 2 rad/s limit: both scaled by the same factor, the faster to its limit
         let mut v = JointVec::from_slice(&[5.0, -3.0]).unwrap();
         l.apply_velocity(&input, &mut v, &mut s, &mut f);
-        assert_eq!(&v[..], &[2.0, -2.0]);
+        assert!(
+            (v[0] - 2.0).abs() < 1e-12 && (v[1] + 1.2).abs() < 1e-12,
+            "{v:?}"
+        );
         assert_eq!(s.velocity, 2);
         assert_eq!(f[..2], [flags::VELOCITY, flags::VELOCITY]);
+        // one joint too fast slows the other with it
+        let mut v = JointVec::from_slice(&[4.0, 1.0]).unwrap();
+        l.apply_velocity(&input, &mut v, &mut s, &mut f);
+        assert!(
+            (v[0] - 2.0).abs() < 1e-12 && (v[1] - 0.5).abs() < 1e-12,
+            "{v:?}"
+        );
+        assert_eq!(s.velocity, 3);
+        assert_eq!(f[..2], [flags::VELOCITY, 0]);
         // 0.025 from +1 (margin 0.05): the velocity toward it halved; away from the limit it
         // is untouched; past the limit nothing further goes
         let q = JointVec::from_slice(&[0.975, 1.02]).unwrap();
@@ -507,7 +532,7 @@ mod tests {
         l.apply_velocity(&input, &mut v, &mut s, &mut f);
         assert_eq!(&v[..], &[0.0, 0.0]);
         assert_eq!(s.non_finite, 1);
-        assert_eq!(s.cycles, 5);
+        assert_eq!(s.cycles, 6);
     }
 
     #[test]

@@ -396,15 +396,25 @@ fn the_cycle_writes_the_laws_velocities_limited_as_velocity_commands() {
     let given = *cycle
         .limited_velocity_rad_s()
         .expect("the cycle limited velocities");
-    // the law moves F toward its limit; at 0.01 of the 0.05 rad margin a fifth of it is left
+    // the law moves F toward its limit; the joints are slowed together to their velocity
+    // limits, then at 0.01 of the 0.05 rad margin a fifth of F's is left
     assert!(
         asked[1] > 0.05,
         "the law moves F toward its limit: {asked:?}"
     );
+    let scale = (0..6).fold(1.0f64, |s, k| {
+        s.min(limits[k].max_velocity / asked[k].abs().max(1e-12))
+    });
     assert!(
-        (given[1] - 0.2 * asked[1].min(limits[1].max_velocity)).abs() < 1e-9,
+        (given[1] - 0.2 * scale * asked[1]).abs() < 1e-9,
         "asked {asked:?}, given {given:?}"
     );
+    for k in [0, 2, 3, 4, 5] {
+        assert!(
+            (given[k] - scale * asked[k]).abs() < 1e-9,
+            "joint {k}: asked {asked:?}, given {given:?}"
+        );
+    }
     assert!(
         cycle.stats().limiter.position >= 1,
         "{:?}",

@@ -158,6 +158,10 @@ enum Command {
         /// sets before selecting the law). Not with --offline, which commands currents.
         #[arg(long, value_enum, default_value = "torque")]
         actuation: ActuationArg,
+        /// A parameter the simulated ground station sets (PARAM_SET) before selecting the
+        /// law, as ID=VALUE (e.g. SMC_LAMBDA=3); repeatable.
+        #[arg(long = "param", value_name = "ID=VALUE")]
+        params: Vec<String>,
         /// Do not tare the wrist force/torque sensor on its first reading.
         #[arg(long)]
         no_tare: bool,
@@ -205,6 +209,22 @@ fn load(
     }
     let arm_file = ArmFile::load(&arm_path(scn.arm.as_str()))?;
     Ok((scn, arm_file))
+}
+
+/// `ID=VALUE` as a parameter of the table (its id, its value), or why not.
+fn parse_param(s: &str) -> Result<(&'static str, f32)> {
+    let (id, value) = s
+        .split_once('=')
+        .with_context(|| format!("--param {s:?}: expected ID=VALUE"))?;
+    let def = mavarm::link::params::PARAMS
+        .iter()
+        .find(|p| p.id.eq_ignore_ascii_case(id.trim()))
+        .with_context(|| format!("--param {s:?}: no parameter {:?}", id.trim()))?;
+    let v: f32 = value
+        .trim()
+        .parse()
+        .with_context(|| format!("--param {s:?}: {:?} is not a number", value.trim()))?;
+    Ok((def.id, v))
 }
 
 async fn run(cli: Cli) -> Result<ExitCode> {
@@ -297,6 +317,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             force_source,
             robust,
             actuation,
+            params,
             no_tare,
             transport,
             compare,
@@ -334,6 +355,10 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     ActuationArg::Torque => mavarm::control::Actuation::Torque,
                     ActuationArg::Velocity => mavarm::control::Actuation::Velocity,
                 },
+                params: params
+                    .iter()
+                    .map(|p| parse_param(p))
+                    .collect::<Result<Vec<_>>>()?,
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
             if offline && actuation == ActuationArg::Velocity {
