@@ -115,6 +115,16 @@
 //! contact compensation are not used (d̂ stays 0); the model serves the kinematics and the
 //! force estimate, which takes the measured joint torque (from the motor currents) as in the
 //! torque form.
+//!
+//! Which actuation suits an arm is measured (`mavarm-sitl demo --actuation torque|velocity`,
+//! the contact scenario). On the Alpha 5 (1754:1, about 45 Hz on its serial bus in the
+//! simulator, sensorless) the velocity form tracks better (slide 0.9 mm against 1.7 mm,
+//! retract 2.0 mm against 4.1 mm RMS) with the same contact force (steady errors of 1.8-2.2 N
+//! against 1.2-2.4 N, the run-to-run spread as large). On the Bravo 7 it is much worse (15-30
+//! mm against 1-3 mm, the contact lost while sliding): the simulated devices' velocity PI
+//! (10 N·m·s/rad, 100 N·m/rad) is soft against the Bravo's identified friction (34 N·m·s/rad
+//! viscous, 10.7 N·m static), so its joints stick and slip, where the torque form compensates
+//! that friction at q̇_r. Keep torques on the Bravo.
 
 //!
 //! # Super-twisting
