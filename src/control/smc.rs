@@ -121,10 +121,12 @@
 //! simulator, sensorless) the velocity form tracks better (slide 0.9 mm against 1.7 mm,
 //! retract 2.0 mm against 4.1 mm RMS) with the same contact force (steady errors of 1.8-2.2 N
 //! against 1.2-2.4 N, the run-to-run spread as large). On the Bravo 7 it is much worse (15-30
-//! mm against 1-3 mm, the contact lost while sliding): the simulated devices' velocity PI
-//! (10 N·m·s/rad, 100 N·m/rad) is soft against the Bravo's identified friction (34 N·m·s/rad
-//! viscous, 10.7 N·m static), so its joints stick and slip, where the torque form compensates
-//! that friction at q̇_r. Keep torques on the Bravo.
+//! mm against 1-3 mm, the contact lost while sliding, a joint over its 0.5 rad/s limit in most
+//! cycles). Not stick/slip alone: with the model's friction (`--friction-as-model`, no
+//! stiction) it is still 10-25 mm. The simulated devices' velocity PI (10 N·m·s/rad,
+//! 100 N·m/rad) is soft against the Bravo's viscous friction (34 N·m·s/rad): its fast response
+//! carries a quarter of the command, the rest comes through its integral, slower than Λ; the
+//! torque form compensates that friction at q̇_r itself. Keep torques on the Bravo.
 
 //!
 //! # Super-twisting
