@@ -126,7 +126,11 @@
 //! stiction) it is still 10-25 mm. The simulated devices' velocity PI (10 N·m·s/rad,
 //! 100 N·m/rad) is soft against the Bravo's viscous friction (34 N·m·s/rad): its fast response
 //! carries a quarter of the command, the rest comes through its integral, slower than Λ; the
-//! torque form compensates that friction at q̇_r itself. Keep torques on the Bravo.
+//! torque form compensates that friction at q̇_r itself. With that loop ten times stiffer
+//! (100 N·m·s/rad, 1000 N·m/rad; tried in the simulator, not kept) the velocity form matches
+//! the torque form on the Bravo (0.8-2.2 mm RMS, steady force errors 0.8-1.0 N against
+//! 0.7-0.8 N). So on the Bravo it stands or falls with the device's own velocity loop, which
+//! the simulator does not know: keep torques there.
 
 //!
 //! # Super-twisting
