@@ -56,6 +56,12 @@ impl From<ControllerArg> for ControllerKind {
     }
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ActuationArg {
+    Torque,
+    Velocity,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum RobustArg {
     BoundaryLayer,
@@ -147,6 +153,15 @@ enum Command {
         /// parameter, which the simulated ground station sets before selecting the law).
         #[arg(long, value_enum, default_value = "boundary-layer")]
         robust: RobustArg,
+        /// smc's actuation: joint torques as motor currents (default) or velocity-resolved
+        /// joint velocities (the SMC_ACTUATION parameter, which the simulated ground station
+        /// sets before selecting the law). Not with --offline, which commands currents.
+        #[arg(long, value_enum, default_value = "torque")]
+        actuation: ActuationArg,
+        /// A parameter the simulated ground station sets (PARAM_SET) before selecting the
+        /// law, as ID=VALUE (e.g. SMC_LAMBDA=3); repeatable.
+        #[arg(long = "param", value_name = "ID=VALUE")]
+        params: Vec<String>,
         /// Do not tare the wrist force/torque sensor on its first reading.
         #[arg(long)]
         no_tare: bool,
@@ -194,6 +209,22 @@ fn load(
     }
     let arm_file = ArmFile::load(&arm_path(scn.arm.as_str()))?;
     Ok((scn, arm_file))
+}
+
+/// `ID=VALUE` as a parameter of the table (its id, its value), or why not.
+fn parse_param(s: &str) -> Result<(&'static str, f32)> {
+    let (id, value) = s
+        .split_once('=')
+        .with_context(|| format!("--param {s:?}: expected ID=VALUE"))?;
+    let def = mavarm::link::params::PARAMS
+        .iter()
+        .find(|p| p.id.eq_ignore_ascii_case(id.trim()))
+        .with_context(|| format!("--param {s:?}: no parameter {:?}", id.trim()))?;
+    let v: f32 = value
+        .trim()
+        .parse()
+        .with_context(|| format!("--param {s:?}: {:?} is not a number", value.trim()))?;
+    Ok((def.id, v))
 }
 
 async fn run(cli: Cli) -> Result<ExitCode> {
@@ -285,6 +316,8 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             controller,
             force_source,
             robust,
+            actuation,
+            params,
             no_tare,
             transport,
             compare,
@@ -318,8 +351,22 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     RobustArg::BoundaryLayer => mavarm::control::RobustLaw::BoundaryLayer,
                     RobustArg::SuperTwisting => mavarm::control::RobustLaw::SuperTwisting,
                 },
+                actuation: match actuation {
+                    ActuationArg::Torque => mavarm::control::Actuation::Torque,
+                    ActuationArg::Velocity => mavarm::control::Actuation::Velocity,
+                },
+                params: params
+                    .iter()
+                    .map(|p| parse_param(p))
+                    .collect::<Result<Vec<_>>>()?,
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
+            if offline && actuation == ActuationArg::Velocity {
+                anyhow::bail!(
+                    "--actuation velocity needs the demo over the bus: the offline runner \
+                     commands motor currents directly"
+                );
+            }
             if compare {
                 demo::compare(scn, arm_file, &opts, offline).await?;
             } else if offline {

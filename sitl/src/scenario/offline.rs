@@ -199,6 +199,7 @@ pub fn run_offline(
             period_s,
             force_source: opts.force_source,
             robust: opts.robust,
+            actuation: mavarm::control::Actuation::Torque,
         },
     )
     .map_err(|e| ScenarioError::Invalid {
