@@ -108,6 +108,9 @@ pub struct ControllerSpec<'a> {
     pub robust: RobustLaw,
     /// smc's actuation: torques or velocity-resolved joint velocities.
     pub actuation: Actuation,
+    /// Parameters a ground station would set (gains), as `mavarm run` turns them into the
+    /// law's tuning.
+    pub mavlink_params: &'a [(&'static str, f32)],
 }
 
 /// A law chosen at run time (the library's [`mavarm::control::AnyController`]), with what the
@@ -136,13 +139,26 @@ pub fn make_controller(
         tuning: mavarm::control::Tuning {
             smc_robust: Some(spec.robust),
             smc_actuation: Some(spec.actuation),
-            ..mavarm::control::Tuning::default()
+            ..mavarm::runtime::program::tuning(&param_values(spec.mavlink_params)?)
         },
     };
     let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
     let description = law_description(kind, spec.force_source, spec.robust, spec.actuation);
     let _ = spec.model;
     Ok(ChosenLaw { law, description })
+}
+
+/// The parameter table with `params` set (each checked against its range, by name).
+fn param_values(
+    params: &[(&'static str, f32)],
+) -> Result<mavarm::link::params::ParamValues, DemoError> {
+    let mut store = mavarm::link::params::ParamStore::in_memory();
+    for (id, v) in params {
+        store
+            .set(id, *v)
+            .map_err(|e| DemoError::Other(format!("--param {id}={v}: {e}")))?;
+    }
+    Ok(store.values().clone())
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -620,6 +636,8 @@ pub fn run_offline_report(
             force_source: opts.force_source,
             tare: opts.tare,
             robust: opts.robust,
+            actuation: opts.actuation,
+            params: opts.params.clone(),
         },
     )?;
     let st = &out.cycle;

@@ -139,8 +139,9 @@ fn law_summary(law: &AnyController) -> String {
     }
 }
 
-/// The gain parameters a user set (a positive value; 0 keeps the law's own).
-fn tuning(p: &ParamValues) -> Tuning {
+/// The gain parameters a user set (a positive value; 0 keeps the law's own), and smc's robust
+/// term and actuation, as the law's tuning.
+pub fn tuning(p: &ParamValues) -> Tuning {
     let get = |id: &str| {
         let v = f64::from(p.get(id));
         (v.is_finite() && v > 0.0).then_some(v)

@@ -361,12 +361,6 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     .collect::<Result<Vec<_>>>()?,
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
-            if offline && actuation == ActuationArg::Velocity {
-                anyhow::bail!(
-                    "--actuation velocity needs the demo over the bus: the offline runner \
-                     commands motor currents directly"
-                );
-            }
             if compare {
                 demo::compare(scn, arm_file, &opts, offline).await?;
             } else if offline {

@@ -123,7 +123,7 @@ impl SmcTraceRow {
 }
 
 /// What a sim-only run runs.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct OfflineOptions {
     pub controller: ControllerKind,
     pub force_source: ForceSource,
@@ -131,6 +131,10 @@ pub struct OfflineOptions {
     pub tare: bool,
     /// smc's robust term.
     pub robust: mavarm::control::RobustLaw,
+    /// smc's actuation: torques (motor currents) or velocity-resolved joint velocities.
+    pub actuation: mavarm::control::Actuation,
+    /// The MAVLink parameters a ground station would have set (gains; `demo --param`).
+    pub params: Vec<(&'static str, f32)>,
 }
 
 impl Default for OfflineOptions {
@@ -142,6 +146,8 @@ impl Default for OfflineOptions {
             force_source: ForceSource::Observer,
             tare: true,
             robust: mavarm::control::RobustLaw::BoundaryLayer,
+            actuation: mavarm::control::Actuation::Torque,
+            params: Vec::new(),
         }
     }
 }
@@ -199,7 +205,8 @@ pub fn run_offline(
             period_s,
             force_source: opts.force_source,
             robust: opts.robust,
-            actuation: mavarm::control::Actuation::Torque,
+            actuation: opts.actuation,
+            mavlink_params: &opts.params,
         },
     )
     .map_err(|e| ScenarioError::Invalid {

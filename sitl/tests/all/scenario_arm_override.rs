@@ -23,6 +23,20 @@ fn shipped(arm: &str) -> (mavarm::config::ArmFile, SimSetup) {
     (a, s)
 }
 
+/// contact.toml on the shipped Alpha 5, run to `after_s` past its approach: the scenario, the
+/// setup, the vehicle base and the approach's end, s.
+fn alpha5_contact(after_s: f64) -> (Scenario, SimSetup, mavarm_sitl::scenario::VehicleBase, f64) {
+    let (arm, setup) = shipped("alpha5");
+    let mut s =
+        Scenario::load_for_arm(&scenario_path("contact.toml"), Some(ArmName::Alpha5)).unwrap();
+    let approach_end = s.phase[0].duration_s;
+    s.duration_s = Some(approach_end + after_s);
+    let base = s
+        .vehicle_base(mavarm::config::to_model::mount_pose(&arm))
+        .unwrap();
+    (s, setup, base, approach_end)
+}
+
 fn invalid_field(e: &ScenarioError) -> String {
     match e {
         ScenarioError::Invalid { field, .. } => field.clone(),
@@ -243,14 +257,7 @@ fn per_arm_checks_name_the_field() {
 #[test]
 fn contact_runs_on_the_alpha5_reaches_the_wall_and_pushes() {
     let _rt = crate::realtime::shared();
-    let (arm, setup) = shipped("alpha5");
-    let mut s =
-        Scenario::load_for_arm(&scenario_path("contact.toml"), Some(ArmName::Alpha5)).unwrap();
-    let approach_end = s.phase[0].duration_s;
-    s.duration_s = Some(approach_end + 4.0);
-    let mut base = s
-        .vehicle_base(mavarm::config::to_model::mount_pose(&arm))
-        .unwrap();
+    let (s, setup, mut base, approach_end) = alpha5_contact(4.0);
     let out = run_offline(&s, &setup, &mut base, &OfflineOptions::default()).unwrap();
     assert!(out.samples.iter().all(|x| x.n == 4));
     let last_approach = out.samples.iter().rfind(|x| x.phase == 0).unwrap();
@@ -299,4 +306,35 @@ fn free_space_scenarios_run_on_the_alpha5() {
         );
         assert!(out.samples.iter().all(|x| x.force_true_n == 0.0));
     }
+}
+
+/// smc velocity-resolved on the Alpha 5 through the runtime's cycle: every cycle writes
+/// velocity commands (the plant's devices end in their velocity loops), the approach ends on
+/// its target, and the force loop presses on the wall.
+#[test]
+fn the_velocity_resolved_smc_runs_the_alpha5_contact_through_the_cycle() {
+    let _rt = crate::realtime::shared();
+    let (s, setup, mut base, approach_end) = alpha5_contact(4.0);
+    let opts = OfflineOptions {
+        controller: mavarm_sitl::demo::ControllerKind::Smc,
+        actuation: mavarm::control::Actuation::Velocity,
+        ..OfflineOptions::default()
+    };
+    let out = run_offline(&s, &setup, &mut base, &opts).unwrap();
+    assert_eq!(
+        out.cycle.controlled_cycles, out.cycle.cycles,
+        "{:?}",
+        out.cycle
+    );
+    assert!(out.controller.contains("velocity"), "{}", out.controller);
+    let last_approach = out.samples.iter().rfind(|x| x.phase == 0).unwrap();
+    let e = last_approach.position_error_m().unwrap();
+    assert!(e < 0.003, "approach error {e} m");
+    let pressing = out
+        .samples
+        .iter()
+        .filter(|x| x.t_s > approach_end + 2.0)
+        .map(|x| x.force_true_n)
+        .fold(0.0, f64::max);
+    assert!(pressing > 3.0 && pressing < 40.0, "peak force {pressing} N");
 }
