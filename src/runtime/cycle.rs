@@ -646,6 +646,9 @@ pub struct CycleReport<'a, C> {
     /// This cycle's torques after the limiter, if it wrote any; with what the limiter did to
     /// each joint ([`crate::control::limiter::flags`]).
     pub commanded: Option<(&'a JointVec, &'a [u8; MAX_JOINTS])>,
+    /// This cycle's joint velocities after the limiter, when it wrote velocity commands (a
+    /// velocity-resolved law; `commanded`'s torques are then zeros, not what the joints got).
+    pub commanded_velocity: Option<&'a JointVec>,
     /// Wall time the law's last update took, s.
     pub compute_s: f64,
     /// The law's last output: torques, the contact-force estimate and its source.
@@ -720,6 +723,7 @@ where
             commanded: step
                 .controlled
                 .then_some((&cycle.limited, &cycle.limit_flags)),
+            commanded_velocity: cycle.limited_velocity.as_ref().filter(|_| step.controlled),
             output: &cycle.out,
             force_torque: cycle.force_torque.as_ref(),
             compute_s: cycle.compute_s,

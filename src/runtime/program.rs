@@ -423,7 +423,8 @@ impl Commander<AnyController> for Operator {
         }
         match report.commanded {
             Some((tau, flags)) => {
-                self.torque_setpoint_nm = Some(*tau);
+                // velocity commands: no torque setpoint (NaN in MANIPULATOR_JOINTS)
+                self.torque_setpoint_nm = report.commanded_velocity.is_none().then_some(*tau);
                 self.limit_flags = *flags;
             }
             None => {

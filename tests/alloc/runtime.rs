@@ -460,3 +460,94 @@ fn the_cycle_writes_the_laws_velocities_limited_as_velocity_commands() {
     let allocs = thread_allocs() - before;
     assert_eq!(allocs, 0, "{allocs} allocations in 1,000 velocity cycles");
 }
+
+/// A clock whose wait for a deadline jumps to it (the cycle runs as fast as it computes).
+#[derive(Default)]
+struct JumpClock(std::sync::atomic::AtomicU64);
+
+impl mavarm::runtime::Clock for JumpClock {
+    fn now_s(&self) -> f64 {
+        f64::from_bits(self.0.load(std::sync::atomic::Ordering::SeqCst))
+    }
+    fn wait_hint(&self, t_s: f64) -> Option<std::time::Duration> {
+        if t_s > self.now_s() {
+            self.0
+                .store(t_s.to_bits(), std::sync::atomic::Ordering::SeqCst);
+        }
+        None
+    }
+}
+
+/// Holds `cmd` for `cycles` cycles and keeps what each report said it commanded.
+struct Recorder {
+    cmd: Command,
+    cycles: usize,
+    torques: Vec<Option<JointVec>>,
+    velocities: Vec<Option<JointVec>>,
+}
+
+impl<C> mavarm::runtime::Commander<C> for Recorder {
+    fn command(&mut self, _t_s: f64, cmd: &mut Command) -> bool {
+        *cmd = self.cmd;
+        self.torques.len() < self.cycles
+    }
+    fn observe(&mut self, _t_s: f64, report: &mavarm::runtime::CycleReport<'_, C>) {
+        self.torques.push(report.commanded.map(|(t, _)| *t));
+        self.velocities.push(report.commanded_velocity.copied());
+    }
+}
+
+/// What each cycle commanded reaches its commander: the limited torques from a torque law,
+/// and from a velocity-resolved one the limited velocities (its torques are zeros, which the
+/// telemetry must not report as a torque setpoint).
+#[test]
+fn the_report_says_whether_the_cycle_commanded_torques_or_velocities() {
+    use mavarm::control::{Actuation, AnyController, BuildOptions, ControllerKind, Tuning};
+    let (arm, map, params) = bravo(false);
+    let q0 = [std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0];
+    let limits = map.model_limits();
+    for actuation in [Actuation::Torque, Actuation::Velocity] {
+        let opts = BuildOptions {
+            limits: &limits[..6],
+            q_ref: &q0,
+            tuning: Tuning {
+                smc_actuation: Some(actuation),
+                ..Tuning::default()
+            },
+            ..BuildOptions::new(0.005)
+        };
+        let law = AnyController::build(ControllerKind::Smc, &params, &opts).unwrap();
+        let mut cycle = Cycle::new(map.clone(), law, cycle_config(&arm))
+            .with_model(Model::new(&params).unwrap());
+        let mut bus = bus_at(q0.iter().copied());
+        let mut target = JointVec::from_slice(&q0).unwrap();
+        target[2] += 0.05;
+        let mut rec = Recorder {
+            cmd: Command::hold(target),
+            cycles: 5,
+            torques: Vec::new(),
+            velocities: Vec::new(),
+        };
+        let stats = ready(mavarm::runtime::run(
+            &mut cycle,
+            &mut bus,
+            &JumpClock::default(),
+            0.005,
+            &mut rec,
+        ));
+        assert_eq!(stats.controlled_cycles, 5, "{stats:?}");
+        assert!(rec.torques.iter().all(Option::is_some));
+        match actuation {
+            Actuation::Torque => {
+                assert!(rec.velocities.iter().all(Option::is_none));
+                let t = rec.torques[4].unwrap();
+                assert!(t.iter().any(|x| *x != 0.0), "{t:?}");
+            }
+            Actuation::Velocity => {
+                let v = rec.velocities[4].expect("velocities commanded");
+                assert!(v[2].abs() > 1e-3, "joint E moves toward its target: {v:?}");
+                assert!(rec.torques[4].unwrap().iter().all(|x| *x == 0.0));
+            }
+        }
+    }
+}
