@@ -73,6 +73,35 @@ impl Clock for MonotonicClock {
     }
 }
 
+/// Time that jumps to each deadline the cycle waits for, so the cycle runs as fast as it
+/// computes, and identically on every machine (no deadline can be missed): for the runtime
+/// against a simulated world faster than real time (the simulator's offline runner), and tests.
+#[derive(Debug, Default)]
+pub struct SteppedClock {
+    bits: std::sync::atomic::AtomicU64,
+}
+
+impl SteppedClock {
+    /// At 0.
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl Clock for SteppedClock {
+    fn now_s(&self) -> f64 {
+        f64::from_bits(self.bits.load(std::sync::atomic::Ordering::SeqCst))
+    }
+    /// The wait is over at once: time moves to `t_s` (never back).
+    fn wait_hint(&self, t_s: f64) -> Option<Duration> {
+        if t_s > self.now_s() {
+            self.bits
+                .store(t_s.to_bits(), std::sync::atomic::Ordering::SeqCst);
+        }
+        None
+    }
+}
+
 /// Absolute deadlines at a fixed period: `next += period`. After an overrun the missed
 /// deadlines are skipped (and counted), never run back to back to catch up.
 #[derive(Debug, Clone, Copy)]
@@ -138,6 +167,22 @@ mod tests {
         fn now_s(&self) -> f64 {
             f64::from_bits(self.0.load(Ordering::SeqCst))
         }
+    }
+
+    #[test]
+    fn the_stepped_clock_jumps_to_each_deadline_and_never_back() {
+        let c = SteppedClock::new();
+        assert_eq!(c.now_s(), 0.0);
+        assert_eq!(c.wait_hint(0.005), None);
+        assert_eq!(c.now_s(), 0.005);
+        assert_eq!(c.wait_hint(0.001), None, "a past deadline: no wait");
+        assert_eq!(c.now_s(), 0.005, "and no step back");
+        // the cycle's wait returns at once, at the deadline
+        use std::future::Future;
+        let mut f = std::pin::pin!(sleep_until_fine(&c, 0.25));
+        let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
+        assert!(f.as_mut().poll(&mut cx).is_ready());
+        assert_eq!(c.now_s(), 0.25);
     }
 
     #[test]

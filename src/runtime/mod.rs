@@ -19,7 +19,7 @@ pub mod supervisor;
 pub mod timing;
 pub mod vehicle;
 
-pub use clock::{sleep_until, sleep_until_fine, Clock, MonotonicClock, Pacer};
+pub use clock::{sleep_until, sleep_until_fine, Clock, MonotonicClock, Pacer, SteppedClock};
 pub use cycle::{
     probe_bus_period, run, tool_wrench_from_sensor, Command, Commander, Cycle, CycleConfig,
     CycleReport, CycleStats, Step,

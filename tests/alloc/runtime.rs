@@ -461,23 +461,6 @@ fn the_cycle_writes_the_laws_velocities_limited_as_velocity_commands() {
     assert_eq!(allocs, 0, "{allocs} allocations in 1,000 velocity cycles");
 }
 
-/// A clock whose wait for a deadline jumps to it (the cycle runs as fast as it computes).
-#[derive(Default)]
-struct JumpClock(std::sync::atomic::AtomicU64);
-
-impl mavarm::runtime::Clock for JumpClock {
-    fn now_s(&self) -> f64 {
-        f64::from_bits(self.0.load(std::sync::atomic::Ordering::SeqCst))
-    }
-    fn wait_hint(&self, t_s: f64) -> Option<std::time::Duration> {
-        if t_s > self.now_s() {
-            self.0
-                .store(t_s.to_bits(), std::sync::atomic::Ordering::SeqCst);
-        }
-        None
-    }
-}
-
 /// Holds `cmd` for `cycles` cycles and keeps what each report said it commanded.
 struct Recorder {
     cmd: Command,
@@ -531,7 +514,7 @@ fn the_report_says_whether_the_cycle_commanded_torques_or_velocities() {
         let stats = ready(mavarm::runtime::run(
             &mut cycle,
             &mut bus,
-            &JumpClock::default(),
+            &mavarm::runtime::SteppedClock::new(),
             0.005,
             &mut rec,
         ));

@@ -17,7 +17,7 @@
 //! - `build`: the plant configuration, faults, vehicle base and report samples of a scenario,
 //!   and the controller's arm ([`SimSetup`]);
 //! - `offline`: [`run_offline`], the scenario run in-process through the library's runtime
-//!   cycle on a [`StepClock`] and a [`SimBus`] over the plant's devices, with one of the
+//!   cycle on a [`SteppedClock`](mavarm::runtime::SteppedClock) and a [`SimBus`] over the plant's devices, with one of the
 //!   library's laws ([`OfflineOptions`]; the joint hold [`JointPd`](mavarm::control::JointPd)
 //!   by default, the tests' end-to-end check; `mavarm-sitl demo --offline` runs the demo's
 //!   default law).
@@ -51,7 +51,7 @@ use crate::report::PhaseInfo;
 pub use build::{SimSetup, VehicleBase};
 pub use mavarm::control::min_jerk;
 pub use merge::merge_override;
-pub use offline::{run_offline, OfflineOptions, RunOutput, SimBus, SmcTraceRow, StepClock};
+pub use offline::{run_offline, OfflineOptions, RunOutput, SimBus, SmcTraceRow};
 pub use schema::{
     ArmName, Circle, ContactSection, Draw, FaultEvent, FaultKind, Faults, Initial, Mismatch,
     ObstacleConfig, ObstacleKind, Phase, PhaseKind, PlantSection, Protocol, Scenario, Sensors,

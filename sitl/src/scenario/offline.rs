@@ -4,14 +4,13 @@
 //!
 //! Only the world is simulated here: the [`SimBus`] hands the cycle the plant's devices as a
 //! driver would (positions, velocities, motor currents, the wrist sensor; commands as device
-//! modes), the [`StepClock`] jumps to each deadline instead of sleeping, and the scenario's
+//! modes), the library's [`SteppedClock`] jumps to each deadline instead of sleeping, and the scenario's
 //! commander steps the physics up to the cycle's time, asks the phase tracker for the target
 //! and tells the cycle the vehicle's true motion (as the autopilot would report it). Reading,
 //! the supervisor, the law, the limiter, the joint map and writing are the runtime's own.
 
 use std::cell::RefCell;
 use std::rc::Rc;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use nalgebra::{Isometry3, Vector3};
 
@@ -25,7 +24,7 @@ use mavarm::link::params::ParamStore;
 use mavarm::link::vehicle::VehicleMotion;
 use mavarm::model::{Model, MAX_DOF, STANDARD_GRAVITY_M_S2};
 use mavarm::runtime::program::{cycle_limiter, SensorPath};
-use mavarm::runtime::{Clock, Command, Commander, Cycle, CycleConfig, CycleReport};
+use mavarm::runtime::{Command, Commander, Cycle, CycleConfig, CycleReport, SteppedClock};
 
 use crate::demo::{make_controller, normal_force_estimate, ControllerKind, ControllerSpec};
 use crate::io::{DeviceMode, SimArm};
@@ -269,7 +268,7 @@ pub fn run_offline(
         smc_trace: Vec::new(),
         error: None,
     };
-    let clock = StepClock::default();
+    let clock = SteppedClock::new();
     let stats = run_ready(mavarm::runtime::run(
         &mut cycle, &mut bus, &clock, period_s, &mut world,
     ))
@@ -338,25 +337,6 @@ fn run_ready<F: std::future::Future>(f: F) -> Option<F::Output> {
     match f.as_mut().poll(&mut cx) {
         std::task::Poll::Ready(v) => Some(v),
         std::task::Poll::Pending => None,
-    }
-}
-
-/// Simulated time that jumps to each deadline the cycle waits for, so the run goes as fast as
-/// the machine computes it (and identically on every machine: no deadline is ever missed).
-#[derive(Debug, Default)]
-pub struct StepClock {
-    bits: AtomicU64,
-}
-
-impl Clock for StepClock {
-    fn now_s(&self) -> f64 {
-        f64::from_bits(self.bits.load(Ordering::SeqCst))
-    }
-    fn wait_hint(&self, t_s: f64) -> Option<std::time::Duration> {
-        if t_s > self.now_s() {
-            self.bits.store(t_s.to_bits(), Ordering::SeqCst);
-        }
-        None
     }
 }
 
