@@ -1363,10 +1363,10 @@ mod tests {
         }
     }
 
-    fn contact_run(source: ForceSource, sensor: bool) -> (f64, f64, f64) {
-        let nominal = bravo_like();
-        let truth = perturbed(&nominal, 1.2, 0.8, 1.2);
-        let (qt, mut tool) = target(&nominal, &Q0);
+    /// A 5 kN/m wall 10 mm beyond the tool point at Q0 (normal -z), the free-space setpoint
+    /// there, and the 10 N press against it.
+    fn wall_task(nominal: &ModelParams) -> (Wall, Setpoint, Setpoint) {
+        let (qt, mut tool) = target(nominal, &Q0);
         let d = Vector3::new(0.0, 0.0, -1.0);
         let wall = Wall {
             point: tool.position_m + d * 0.01,
@@ -1375,7 +1375,7 @@ mod tests {
         };
         tool.position_m = wall.point;
         let free = Setpoint {
-            tool: Some(target(&nominal, &Q0).1),
+            tool: Some(target(nominal, &Q0).1),
             ..Setpoint::hold(qt)
         };
         let press = Setpoint {
@@ -1386,6 +1386,14 @@ mod tests {
             }),
             ..Setpoint::hold(qt)
         };
+        (wall, free, press)
+    }
+
+    fn contact_run(source: ForceSource, sensor: bool) -> (f64, f64, f64) {
+        let nominal = bravo_like();
+        let truth = perturbed(&nominal, 1.2, 0.8, 1.2);
+        let (wall, free, press) = wall_task(&nominal);
+        let d = wall.normal;
         let mut c = smc(&nominal, ForceConfig::with_source(source));
         let mut plant = Plant::new(&truth, &Q0);
         plant.wall = Some(wall);
@@ -1664,26 +1672,8 @@ mod tests {
     fn velocity_contact_run(source: ForceSource, sensor: bool) -> (f64, f64, f64) {
         let nominal = bravo_like();
         let truth = perturbed(&nominal, 1.2, 0.8, 1.2);
-        let (qt, mut tool) = target(&nominal, &Q0);
-        let d = Vector3::new(0.0, 0.0, -1.0);
-        let wall = Wall {
-            point: tool.position_m + d * 0.01,
-            normal: d,
-            stiffness: 5000.0,
-        };
-        tool.position_m = wall.point;
-        let free = Setpoint {
-            tool: Some(target(&nominal, &Q0).1),
-            ..Setpoint::hold(qt)
-        };
-        let press = Setpoint {
-            tool: Some(tool),
-            force: Some(ForceSetpoint {
-                force_n: 10.0,
-                direction: d,
-            }),
-            ..Setpoint::hold(qt)
-        };
+        let (wall, free, press) = wall_task(&nominal);
+        let d = wall.normal;
         let mut c = velocity_smc(&nominal, ForceConfig::with_source(source));
         let mut plant = Plant::new(&truth, &Q0);
         plant.preload_velocity_loop();

@@ -952,9 +952,10 @@ mod tests {
     use crate::link::params::index_of;
     use crate::model::sample::bravo_like;
 
-    /// SMC_ROBUST = 1 makes the next smc super-twisting; 0 keeps the boundary layer.
+    /// SMC_ROBUST = 1 makes the next smc super-twisting, SMC_ACTUATION = 1 velocity-resolved;
+    /// 0 keeps the boundary layer and torques.
     #[test]
-    fn the_robust_term_parameter_reaches_the_law() {
+    fn the_robust_term_and_actuation_parameters_reach_the_law() {
         let inputs = LawInputs {
             params: bravo_like(),
             period_s: 0.005,
@@ -962,38 +963,22 @@ mod tests {
             force: ForceConfig::default(),
         };
         let q = JointVec::zeros(6);
-        let mut p = ParamValues::default();
-        let robust = |p: &ParamValues| match inputs.build(ControllerKind::Smc, &q, p) {
-            Ok(AnyController::Smc(s)) => s.gains().robust,
+        let gains = |p: &ParamValues| match inputs.build(ControllerKind::Smc, &q, p) {
+            Ok(AnyController::Smc(s)) => *s.gains(),
             _ => panic!("no smc"),
         };
-        assert_eq!(robust(&p), RobustLaw::BoundaryLayer);
+        let mut p = ParamValues::default();
+        assert_eq!(gains(&p).robust, RobustLaw::BoundaryLayer);
+        assert_eq!(gains(&p).actuation, Actuation::Torque);
         let i = index_of("SMC_ROBUST").expect("SMC_ROBUST in the table");
         p.0[i] = 1.0;
-        assert_eq!(robust(&p), RobustLaw::SuperTwisting);
+        assert_eq!(gains(&p).robust, RobustLaw::SuperTwisting);
         let law = inputs.build(ControllerKind::Smc, &q, &p).unwrap();
         assert_eq!(law_summary(&law), "smc (super-twisting robust term)");
-    }
-
-    /// SMC_ACTUATION = 1 makes the next smc velocity-resolved; 0 keeps torques.
-    #[test]
-    fn the_actuation_parameter_reaches_the_law() {
-        let inputs = LawInputs {
-            params: bravo_like(),
-            period_s: 0.005,
-            limits: [JointLimits::default(); MAX_JOINTS],
-            force: ForceConfig::default(),
-        };
-        let q = JointVec::zeros(6);
         let mut p = ParamValues::default();
-        let actuation = |p: &ParamValues| match inputs.build(ControllerKind::Smc, &q, p) {
-            Ok(AnyController::Smc(s)) => s.gains().actuation,
-            _ => panic!("no smc"),
-        };
-        assert_eq!(actuation(&p), Actuation::Torque);
         let i = index_of("SMC_ACTUATION").expect("SMC_ACTUATION in the table");
         p.0[i] = 1.0;
-        assert_eq!(actuation(&p), Actuation::Velocity);
+        assert_eq!(gains(&p).actuation, Actuation::Velocity);
         let law = inputs.build(ControllerKind::Smc, &q, &p).unwrap();
         assert_eq!(
             law_summary(&law),
