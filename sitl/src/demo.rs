@@ -111,6 +111,8 @@ pub struct ControllerSpec<'a> {
     /// Parameters a ground station would set (gains), as `mavarm run` turns them into the
     /// law's tuning.
     pub mavlink_params: &'a [(&'static str, f32)],
+    /// The joints' breakaway torques as the arm file gives them (0: not identified), N·m.
+    pub static_friction_nm: [f64; mavarm::model::MAX_DOF],
 }
 
 /// A law chosen at run time (the library's [`mavarm::control::AnyController`]), with what the
@@ -135,7 +137,10 @@ pub fn make_controller(
         period_s: spec.period_s,
         limits: spec.limits,
         q_ref: spec.q_ref,
-        force: mavarm::control::ForceConfig::with_source(spec.force_source),
+        force: mavarm::control::ForceConfig {
+            static_friction_nm: spec.static_friction_nm,
+            ..mavarm::control::ForceConfig::with_source(spec.force_source)
+        },
         tuning: mavarm::control::Tuning {
             smc_robust: Some(spec.robust),
             smc_actuation: Some(spec.actuation),

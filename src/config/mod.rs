@@ -455,9 +455,9 @@ pub struct RuntimeConfig {
     /// velocity noise and model error through.
     #[serde(default)]
     pub observer_bandwidth_rad_s: Option<OneOrPerJoint>,
-    /// The speed under which the sensorless estimates take the model's Coulomb friction as
-    /// undecided (the width of its smooth sign), rad/s; none: 0.05. Keep it above the measured
-    /// velocity's noise at rest.
+    /// The width of the smooth sign through which the momentum observer takes the model's
+    /// Coulomb friction, rad/s; none: 0.01. The joints at rest are the stiction rule's (their
+    /// last estimate is kept within their breakaway torque, `friction_static_nm`).
     #[serde(default)]
     pub friction_velocity_rad_s: Option<f64>,
     /// Where the flight recorder writes one .tlog per run (relative to the working

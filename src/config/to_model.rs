@@ -102,6 +102,21 @@ fn body_spec(link: &super::LinkConfig, t: &Isometry3<f64>) -> BodySpec {
     }
 }
 
+/// Each chain joint's identified breakaway torque (`friction_static_nm`), N·m, in the model's
+/// order (as [`model_params`] lists the joints); 0 where the arm file gives none.
+pub fn static_friction_nm(arm: &ArmFile, params: &ModelParams) -> [f64; crate::model::MAX_DOF] {
+    let mut out = [0.0; crate::model::MAX_DOF];
+    for (o, j) in out.iter_mut().zip(&params.joints) {
+        *o = arm
+            .joint
+            .iter()
+            .find(|c| c.name == j.name)
+            .and_then(|c| c.friction_static_nm)
+            .unwrap_or(0.0);
+    }
+    out
+}
+
 /// The model of an arm: the chain's joints base to tip (the jaws are not part of it), with
 /// the links' inertia, buoyancy and cylinders, in the given water.
 pub fn model_params(arm: &ArmFile, water_density_kg_m3: f64) -> Result<ModelParams, FieldError> {

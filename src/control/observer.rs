@@ -32,6 +32,24 @@
 //! The tool force follows from `r ≈ Jᵀ F` by a damped pseudo-inverse of `Jᵀ` over the
 //! linear rows (a point contact, no moment): `F̂ = (J_v J_vᵀ + μ² I)⁻¹ J_v r`.
 //!
+//! # The stiction rule
+//!
+//! A joint at rest holds any torque up to its breakaway level `f_s` by friction, so its
+//! residual (the applied torque the model cannot explain) is the external torque plus an
+//! unknown friction in `[−f_s, f_s]`. Taken as it is, it turns every torque a stuck joint
+//! holds into a force: on a Bravo 7 (f_s ≈ 10 N·m) that was 15-60 N of force in free motion,
+//! and in calm water an arm held short of the wall by its friction read the 10 N it was
+//! asked for. The rule ([`ForceConfig::stiction_hold`]) treats each joint slower than
+//! `stiction_velocity_rad_s` as stuck and keeps its last external torque `τ̂_i` for as long as
+//! that stays consistent with what the joint shows, `|r_i − τ̂_i| ≤ f_s,i`: a play operator of
+//! width f_s, `τ̂_i ← clamp(τ̂_i, r_i − f_s,i, r_i + f_s,i)`. A moving joint's friction is the
+//! model's, and there `τ̂_i = r_i`. When a stuck joint slips again its observer state is moved
+//! to `τ̂_i` ([`MomentumObserver::set_residual`]): left alone, the residual would carry the
+//! friction it had taken for a force while stuck into the slip and decay from it at `K_O`
+//! (the 16-36 N spikes at each breakaway). What a stuck joint cannot tell is then not
+//! guessed: the force estimate moves only when the joints give evidence, by slipping or by a
+//! torque beyond the friction they can hold.
+//!
 //! # Torque residual
 //!
 //! What public Bravo controllers do: the measured torque against the model's torque,
@@ -99,6 +117,20 @@ impl MomentumObserver {
     /// The residual r ≈ τ_ext, N·m (first `n` entries).
     pub fn residual(&self) -> &[f64] {
         &self.r[..self.n]
+    }
+
+    /// Moves joint `i`'s residual to `value` (N·m) from this step on, as if the observer had
+    /// reached it: its integral is set so that `r = K_O (p − p(0) − ∫)` holds with it. What the
+    /// stiction rule uses when a stuck joint starts to slip (see [`ForceEstimator`]).
+    pub fn set_residual(&mut self, i: usize, value: f64) {
+        if i >= self.n || !value.is_finite() || !self.started {
+            return;
+        }
+        let k = self.gains.bandwidth_rad_s[i];
+        if k > 0.0 && k.is_finite() {
+            self.integral[i] += (self.r[i] - value) / k;
+            self.r[i] = value;
+        }
     }
 
     /// One step from terms the caller has already computed at (q, q̇): the mass matrix `m`,
@@ -357,12 +389,23 @@ pub struct ForceConfig {
     /// μ of the damped pseudo-inverse of Jᵀ, N·m/N (m).
     pub pinv_damping: f64,
     /// Width of the smooth sign through which the observer takes the model's Coulomb friction,
-    /// rad/s (never below the model's own smoothing velocity). It must be well above the
-    /// measured velocity's noise: an arm at rest whose velocity reads a few mrad/s of noise
-    /// would otherwise see its modelled Coulomb term flip by up to ±f_c (6-7 N·m on a Bravo 7,
-    /// tens of newtons at the tool) from one cycle to the next, and the observer take it for a
-    /// contact.
+    /// rad/s (never below the model's own smoothing velocity). The stiction rule takes care of
+    /// the joints at rest, whose measured velocity is mostly encoder noise; a wider sign only
+    /// misplaces the friction of the joints that do move (0.05 rad/s, the width before the
+    /// rule, read 8.6 N of force in the free approach of the contact scenario, against 1.8 N).
     pub friction_velocity_rad_s: f64,
+    /// The observer's stiction rule (see [`ForceEstimator`]): a joint slower than
+    /// `residual.stiction_velocity_rad_s` keeps its last external torque for as long as the
+    /// residual stays within the joint's stiction band of it, since a stuck joint's friction
+    /// can be anything in that band. Off: the observer's residual as it is.
+    pub stiction_hold: bool,
+    /// Each joint's identified breakaway (static friction) torque, N·m, model order: the band
+    /// of the observer's stiction rule. 0 where it was not identified: `stiction_factor` × the
+    /// model's Coulomb level instead.
+    pub static_friction_nm: [f64; MAX_DOF],
+    /// The breakaway torque as a multiple of the Coulomb level where it was not identified
+    /// (commonly 1.2-1.5).
+    pub stiction_factor: f64,
 }
 
 impl Default for ForceConfig {
@@ -381,7 +424,10 @@ impl ForceConfig {
             observer: ObserverGains::default(),
             residual: ResidualConfig::default(),
             pinv_damping: 0.01,
-            friction_velocity_rad_s: 0.05,
+            friction_velocity_rad_s: 0.01,
+            stiction_hold: true,
+            static_friction_nm: [0.0; MAX_DOF],
+            stiction_factor: 1.3,
         }
     }
     /// The same as [`ForceConfig::sensorless`]: `source` first, the observer if a sensor is
@@ -418,6 +464,12 @@ pub struct ForceEstimator {
     fv: [f64; MAX_DOF],
     fc: [f64; MAX_DOF],
     vs: [f64; MAX_DOF],
+    /// The observer's external torques through the stiction rule, N·m.
+    held: [f64; MAX_DOF],
+    /// Which joints the stiction rule saw stuck last step.
+    stuck: [bool; MAX_DOF],
+    /// The stiction band per joint, N·m.
+    band: [f64; MAX_DOF],
 }
 
 impl ForceEstimator {
@@ -425,6 +477,7 @@ impl ForceEstimator {
         let mut fv = [0.0; MAX_DOF];
         let mut fc = [0.0; MAX_DOF];
         let mut vs = [1.0; MAX_DOF];
+        let mut band = [0.0; MAX_DOF];
         let wide = if cfg.friction_velocity_rad_s.is_finite() {
             cfg.friction_velocity_rad_s
         } else {
@@ -434,6 +487,12 @@ impl ForceEstimator {
             fv[i] = j.friction_viscous;
             fc[i] = j.friction_coulomb;
             vs[i] = j.friction_smoothing_velocity.max(wide).max(1e-6);
+            let fs = cfg.static_friction_nm[i];
+            band[i] = if fs.is_finite() && fs > 0.0 {
+                fs.max(j.friction_coulomb)
+            } else {
+                cfg.stiction_factor.max(0.0) * j.friction_coulomb
+            };
         }
         Self {
             n: model.dof(),
@@ -445,6 +504,9 @@ impl ForceEstimator {
             fv,
             fc,
             vs,
+            held: [0.0; MAX_DOF],
+            stuck: [false; MAX_DOF],
+            band,
         }
     }
     pub fn config(&self) -> &ForceConfig {
@@ -454,6 +516,8 @@ impl ForceEstimator {
         self.have_prev = false;
         self.observer.reset();
         self.residual.reset();
+        self.held = [0.0; MAX_DOF];
+        self.stuck = [false; MAX_DOF];
     }
     pub fn observer(&self) -> &MomentumObserver {
         &self.observer
@@ -502,6 +566,26 @@ impl ForceEstimator {
             }
             self.observer
                 .update_with_terms(t.mass, &mdq[..n], &h[..n], qd, tau_measured, dt_s);
+            // the stiction rule: a stuck joint's friction is anywhere in ±band, so its
+            // external torque is only known to that band (the last value is kept while the
+            // residual stays within it); when it slips again the observer restarts from the
+            // kept value, not from the friction it took for a force while stuck
+            let n = n.min(self.observer.n);
+            for i in 0..n {
+                let stuck = self.cfg.stiction_hold
+                    && qd[i].abs() < self.cfg.residual.stiction_velocity_rad_s;
+                let r = self.observer.residual()[i];
+                if stuck {
+                    let band = self.band[i];
+                    self.held[i] = self.held[i].clamp(r - band, r + band);
+                } else {
+                    if self.stuck[i] {
+                        self.observer.set_residual(i, self.held[i]);
+                    }
+                    self.held[i] = self.observer.residual()[i];
+                }
+                self.stuck[i] = stuck;
+            }
         }
         if self.cfg.uses(ForceSource::Residual) {
             self.residual
@@ -515,7 +599,7 @@ impl ForceEstimator {
         };
         let r = match src {
             ForceSource::Residual => self.residual.residual(),
-            _ => self.observer.residual(),
+            _ => &self.held[..self.n],
         };
         let f = tool_force_from_residual(t.jacobian, self.n, r, self.cfg.pinv_damping);
         let src = if src == ForceSource::Sensor {
@@ -624,12 +708,9 @@ mod tests {
         assert!(res.residual().iter().all(|r| (r + 2.0).abs() < 1e-3));
     }
 
-    /// An arm at rest whose measured velocity is a few mrad/s of noise (encoder quantisation):
-    /// through the model's own narrow smooth sign the Coulomb term flips with the noise and the
-    /// observer reads a contact that is not there; through the estimator's wider one it does
-    /// not.
-    #[test]
-    fn velocity_noise_at_rest_does_not_read_as_a_contact() {
+    /// A Bravo-like arm with a Bravo's friction (Coulomb 6.5 N·m, viscous 20 N·m·s/rad) at
+    /// rest in a fixed pose: the model, the pose, M and the tool Jacobian there, the base.
+    fn arm_at_rest() -> (Model, [f64; 6], JointMatrix, Jacobian, BaseMotion) {
         let mut p = bravo_like();
         for j in &mut p.joints {
             j.friction_coulomb = 6.5;
@@ -638,8 +719,6 @@ mod tests {
         }
         let model = Model::new(&p).unwrap();
         let mut ws = model.workspace();
-        let n = model.dof();
-        let base = BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.80665));
         let q = [0.1, 0.6, 1.2, 0.2, 0.5, 0.1];
         let mut m = JointMatrix::zeros();
         let mut jac = Jacobian::zeros();
@@ -647,18 +726,44 @@ mod tests {
             .mass_matrix(&q, Terms::all(), &mut ws, &mut m)
             .unwrap();
         model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();
+        let base = BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.80665));
+        (model, q, m, jac, base)
+    }
+
+    type Torques = [f64; 6];
+
+    /// The bias with and without friction, and the restoring torques, at (q, q̇).
+    fn bias_at(
+        model: &Model,
+        ws: &mut Workspace,
+        q: &[f64],
+        qd: &[f64],
+        base: &BaseMotion,
+    ) -> (Torques, Torques, Torques) {
         let no_friction = Terms {
             friction: false,
             ..Terms::all()
         };
-        let worst = |friction_velocity: f64| {
-            let cfg = ForceConfig {
-                friction_velocity_rad_s: friction_velocity,
-                ..ForceConfig::sensorless(ForceSource::Observer)
-            };
+        let (mut h, mut h_nf, mut g) = ([0.0; 6], [0.0; 6], [0.0; 6]);
+        model.bias(q, qd, base, Terms::all(), ws, &mut h).unwrap();
+        model.bias(q, qd, base, no_friction, ws, &mut h_nf).unwrap();
+        model
+            .gravity_torques(q, &base.gravity, Terms::all(), ws, &mut g)
+            .unwrap();
+        (h, h_nf, g)
+    }
+
+    /// An arm at rest whose measured velocity is a few mrad/s of noise (encoder quantisation):
+    /// through the model's narrow smooth sign the Coulomb term flips with the noise, and the
+    /// observer without the stiction rule reads a contact that is not there; with the rule
+    /// (the default) it does not.
+    #[test]
+    fn velocity_noise_at_rest_does_not_read_as_a_contact() {
+        let (model, q, m, jac, base) = arm_at_rest();
+        let n = model.dof();
+        let worst = |cfg: ForceConfig| {
             let mut est = ForceEstimator::new(&model, cfg);
             let mut ws = model.workspace();
-            let mut g = [0.0; 6];
             let mut worst: f64 = 0.0;
             for k in 0..2000 {
                 // the joints stand still; the motors hold gravity exactly; the velocity reads
@@ -668,17 +773,7 @@ mod tests {
                 let qd: Vec<f64> = (0..n)
                     .map(|i| 0.004 * (std::f64::consts::TAU * 2.0 * t + i as f64).sin())
                     .collect();
-                let mut h = [0.0; 6];
-                let mut h_nf = [0.0; 6];
-                model
-                    .bias(&q, &qd, &base, Terms::all(), &mut ws, &mut h)
-                    .unwrap();
-                model
-                    .bias(&q, &qd, &base, no_friction, &mut ws, &mut h_nf)
-                    .unwrap();
-                model
-                    .gravity_torques(&q, &base.gravity, Terms::all(), &mut ws, &mut g)
-                    .unwrap();
+                let (h, h_nf, g) = bias_at(&model, &mut ws, &q, &qd, &base);
                 let terms = EstimatorTerms {
                     mass: &m,
                     bias: &h,
@@ -692,12 +787,74 @@ mod tests {
             }
             worst
         };
-        let narrow = worst(0.01);
-        let wide = worst(ForceConfig::default().friction_velocity_rad_s);
-        assert!(narrow > 5.0, "the narrow sign reads {narrow} N from noise");
+        let without = worst(ForceConfig {
+            stiction_hold: false,
+            ..ForceConfig::default()
+        });
+        let with = worst(ForceConfig::default());
         assert!(
-            wide < 0.3 * narrow && wide < 3.0,
-            "wide {wide} N, narrow {narrow} N"
+            without > 5.0,
+            "without the rule the noise reads {without} N"
         );
+        assert!(
+            with < 0.5,
+            "with the rule {with} N (without it {without} N)"
+        );
+    }
+
+    /// The stiction rule on one stuck joint of a Bravo-like arm (breakaway 10 N·m, Coulomb
+    /// 6.5): a torque the joint's friction can hold leaves the estimate where it was; beyond
+    /// the band the estimate follows the excess; and when the joint slips again the observer
+    /// goes on from the kept value instead of the friction it saw while stuck.
+    #[test]
+    fn the_stiction_rule_keeps_what_a_stuck_joint_cannot_tell() {
+        let (model, q, m, jac, base) = arm_at_rest();
+        let mut ws = model.workspace();
+        let cfg = ForceConfig {
+            static_friction_nm: [10.0; MAX_DOF],
+            ..ForceConfig::default()
+        };
+        let mut est = ForceEstimator::new(&model, cfg);
+        // joint 1 holds `extra` N·m above gravity at speed `v` for `steps` cycles; the external
+        // torque it reports through the rule
+        let mut run = |est: &mut ForceEstimator, extra: f64, v: f64, steps: usize| {
+            let mut qd = [0.0; 6];
+            qd[1] = v;
+            let (h, h_nf, g) = bias_at(&model, &mut ws, &q, &qd, &base);
+            let mut tau = g;
+            tau[1] += extra;
+            let terms = EstimatorTerms {
+                mass: &m,
+                bias: &h,
+                bias_no_friction: &h_nf,
+                jacobian: &jac,
+            };
+            let mut peak: f64 = 0.0;
+            for _ in 0..steps {
+                let (f, _) = est.update(&terms, &qd, &tau, None, 0.005);
+                peak = peak.max(f.norm());
+            }
+            (est.held[1], peak)
+        };
+        run(&mut est, 0.0, 0.0, 50);
+        // 8 N·m held by a stuck joint: within its 10 N·m, the estimate stays at zero
+        let (held, peak) = run(&mut est, 8.0, 0.0, 400);
+        assert!(held.abs() < 1e-9 && peak < 1e-6, "{held} N·m, {peak} N");
+        // the observer without the rule takes all 8 N·m for an external torque
+        assert!((est.observer().residual()[1] + 8.0).abs() < 0.05);
+        // 14 N·m: the 4 N·m beyond the band is an external torque (against the push)
+        let (held, _) = run(&mut est, 14.0, 0.0, 400);
+        assert!((held + 4.0).abs() < 0.05, "{held} N·m");
+        // back to 8 N·m (the contact may still be there): nothing tells, the 4 N·m stays
+        let (held, _) = run(&mut est, 8.0, 0.0, 400);
+        assert!((held + 4.0).abs() < 0.05, "{held} N·m");
+        // the joint slips at 0.2 rad/s with exactly the model's friction applied: no external
+        // torque; the estimate goes from the kept −4 N·m towards 0 without passing through the
+        // −8 N·m the observer held while stuck
+        let fric = 20.0 * 0.2 + 6.5 * (0.2f64 / 0.01).tanh();
+        let (first, _) = run(&mut est, fric, 0.2, 1);
+        assert!((first + 4.0).abs() < 0.05, "{first} N·m at breakaway");
+        let (held, _) = run(&mut est, fric, 0.2, 400);
+        assert!(held.abs() < 0.05, "{held} N·m after slipping");
     }
 }

@@ -15,6 +15,7 @@ mod demo_compare;
 mod demo_e2e;
 mod dxl_driver;
 mod dxl_sdk;
+mod observer_plant;
 mod plant_force_torque;
 mod plant_hold;
 mod plant_physics;

@@ -80,3 +80,10 @@ pub fn scenario_path(name: &str) -> std::path::PathBuf {
         .join("scenarios")
         .join(name)
 }
+
+/// A path from the repository's root.
+pub fn repo_path(rel: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(rel)
+}
