@@ -456,10 +456,15 @@ pub struct RuntimeConfig {
     #[serde(default)]
     pub observer_bandwidth_rad_s: Option<OneOrPerJoint>,
     /// The width of the smooth sign through which the momentum observer takes the model's
-    /// Coulomb friction, rad/s; none: 0.01. The joints at rest are the stiction rule's (their
-    /// last estimate is kept within their breakaway torque, `friction_static_nm`).
+    /// Coulomb friction, rad/s; none: 0.01, the model's own (a wider sign misplaces the
+    /// friction of the joints that move; the joints at rest are the stiction rule's).
     #[serde(default)]
     pub friction_velocity_rad_s: Option<f64>,
+    /// The momentum observer's stiction rule on the joints whose breakaway torque the arm file
+    /// gives (`friction_static_nm`): a stuck joint's external torque is kept within that band
+    /// instead of its friction read as a force. Default on; off to compare.
+    #[serde(default = "default_true")]
+    pub stiction_rule: bool,
     /// Where the flight recorder writes one .tlog per run (relative to the working
     /// directory); none: no recording.
     #[serde(default)]
@@ -492,6 +497,7 @@ impl Default for RuntimeConfig {
             force_source: ForceSourceChoice::default(),
             observer_bandwidth_rad_s: None,
             friction_velocity_rad_s: None,
+            stiction_rule: true,
             log_dir: None,
             param_file: None,
             stow_rad: None,

@@ -48,7 +48,8 @@
 //! friction it had taken for a force while stuck into the slip and decay from it at `K_O`
 //! (the 16-36 N spikes at each breakaway). What a stuck joint cannot tell is then not
 //! guessed: the force estimate moves only when the joints give evidence, by slipping or by a
-//! torque beyond the friction they can hold.
+//! torque beyond the friction they can hold. The rule needs the breakaway torque identified
+//! (the arm file's `friction_static_nm`); a joint without it is left as the observer has it.
 //!
 //! # Torque residual
 //!
@@ -394,18 +395,17 @@ pub struct ForceConfig {
     /// misplaces the friction of the joints that do move (0.05 rad/s, the width before the
     /// rule, read 8.6 N of force in the free approach of the contact scenario, against 1.8 N).
     pub friction_velocity_rad_s: f64,
-    /// The observer's stiction rule (see [`ForceEstimator`]): a joint slower than
+    /// The observer's stiction rule (see the module doc): a joint slower than
     /// `residual.stiction_velocity_rad_s` keeps its last external torque for as long as the
-    /// residual stays within the joint's stiction band of it, since a stuck joint's friction
-    /// can be anything in that band. Off: the observer's residual as it is.
+    /// residual stays within its breakaway torque of it, since a stuck joint's friction can be
+    /// anything in that band. Only joints with an identified breakaway torque
+    /// (`static_friction_nm`). Off: the observer's residual as it is.
     pub stiction_hold: bool,
     /// Each joint's identified breakaway (static friction) torque, N·m, model order: the band
-    /// of the observer's stiction rule. 0 where it was not identified: `stiction_factor` × the
-    /// model's Coulomb level instead.
+    /// of the observer's stiction rule. 0 where it was not identified: the rule leaves that
+    /// joint alone (a guessed band hides more contact torque than it removes friction: on the
+    /// Alpha 5, whose arm file gives none, 1.3 × its Coulomb level made the contact worse).
     pub static_friction_nm: [f64; MAX_DOF],
-    /// The breakaway torque as a multiple of the Coulomb level where it was not identified
-    /// (commonly 1.2-1.5).
-    pub stiction_factor: f64,
 }
 
 impl Default for ForceConfig {
@@ -427,7 +427,6 @@ impl ForceConfig {
             friction_velocity_rad_s: 0.01,
             stiction_hold: true,
             static_friction_nm: [0.0; MAX_DOF],
-            stiction_factor: 1.3,
         }
     }
     /// The same as [`ForceConfig::sensorless`]: `source` first, the observer if a sensor is
@@ -491,7 +490,7 @@ impl ForceEstimator {
             band[i] = if fs.is_finite() && fs > 0.0 {
                 fs.max(j.friction_coulomb)
             } else {
-                cfg.stiction_factor.max(0.0) * j.friction_coulomb
+                0.0
             };
         }
         Self {
@@ -573,6 +572,7 @@ impl ForceEstimator {
             let n = n.min(self.observer.n);
             for i in 0..n {
                 let stuck = self.cfg.stiction_hold
+                    && self.band[i] > 0.0
                     && qd[i].abs() < self.cfg.residual.stiction_velocity_rad_s;
                 let r = self.observer.residual()[i];
                 if stuck {
@@ -787,11 +787,19 @@ mod tests {
             }
             worst
         };
+        // the rule needs the breakaway torque (a Bravo's: about 10 N·m)
+        let with_breakaway = ForceConfig {
+            static_friction_nm: [10.0; MAX_DOF],
+            ..ForceConfig::default()
+        };
         let without = worst(ForceConfig {
             stiction_hold: false,
-            ..ForceConfig::default()
+            ..with_breakaway
         });
-        let with = worst(ForceConfig::default());
+        let with = worst(with_breakaway);
+        // and without one the rule leaves the joints alone
+        let unknown = worst(ForceConfig::default());
+        assert!((unknown - without).abs() < 1e-9, "{unknown} N, {without} N");
         assert!(
             without > 5.0,
             "without the rule the noise reads {without} N"

@@ -648,6 +648,7 @@ fn cycle_thread(
         let use_sensor = source == ForceSource::Sensor;
         let mut force = ForceConfig::with_source(source);
         force.static_friction_nm = to_model::static_friction_nm(&cfg.arm, &params);
+        force.stiction_hold = cfg.runtime.stiction_rule;
         if let Some(v) = cfg.runtime.friction_velocity_rad_s {
             force.friction_velocity_rad_s = v;
         }

@@ -155,7 +155,7 @@ enum Command {
         robust: RobustArg,
         /// smc's actuation: joint torques as motor currents (default) or velocity-resolved
         /// joint velocities (the SMC_ACTUATION parameter, which the simulated ground station
-        /// sets before selecting the law). Not with --offline, which commands currents.
+        /// sets before selecting the law; with --offline, the law is built with it).
         #[arg(long, value_enum, default_value = "torque")]
         actuation: ActuationArg,
         /// A parameter the simulated ground station sets (PARAM_SET) before selecting the

@@ -322,6 +322,10 @@ pub struct SimSetup {
     pub jaw: Option<JawSpec>,
     pub joint_device_ids: Vec<u8>,
     pub jaw_device_id: Option<u8>,
+    /// The breakaway torques the arm file identifies (`friction_static_nm`), model order, N·m;
+    /// 0 where it gives none. What the controller knows of them (the actuators' figures above
+    /// are the plant's nominal ones, with 1.3 × Coulomb where none was identified).
+    pub identified_static_friction_nm: [f64; mavarm::model::MAX_DOF],
 }
 
 /// The vehicle-motion model as the plant's base: the vehicle (FRD body, NED world) carries the
@@ -455,6 +459,9 @@ impl SimSetup {
             .as_ref()
             .map(|c| JawSpec::new(c.position_min_m, c.position_max_m, c.current_max_a));
         Ok(Self {
+            identified_static_friction_nm: mavarm::config::to_model::static_friction_nm(
+                arm, &nominal,
+            ),
             nominal,
             actuators,
             jaw,

@@ -194,12 +194,6 @@ pub fn run_offline(
         .max(1.0) as u64;
     // the period on the physics grid, so that every cycle falls on a physics step
     let period_s = ctrl_every as f64 / scn.physics_rate_hz;
-    // the nominal breakaway torques: the arm file's identified ones (SimSetup::from_arm), else
-    // 1.3 × the Coulomb level, which is also what the law assumes where none is given
-    let mut static_friction_nm = [0.0; MAX_DOF];
-    for (s, a) in static_friction_nm.iter_mut().zip(&setup.actuators) {
-        *s = a.friction_static_nm;
-    }
     let law = make_controller(
         opts.controller,
         &ControllerSpec {
@@ -212,7 +206,7 @@ pub fn run_offline(
             robust: opts.robust,
             actuation: opts.actuation,
             mavlink_params: &opts.params,
-            static_friction_nm,
+            static_friction_nm: setup.identified_static_friction_nm,
         },
     )
     .map_err(|e| ScenarioError::Invalid {

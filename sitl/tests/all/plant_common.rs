@@ -60,6 +60,11 @@ pub fn bravo_setup() -> SimSetup {
         jaw: Some(JawSpec::new(0.0, 0.01, 1.0)),
         joint_device_ids: vec![7, 6, 5, 4, 3, 2],
         jaw_device_id: Some(1),
+        identified_static_friction_nm: {
+            let mut s = [0.0; mavarm::model::MAX_DOF];
+            s[..6].copy_from_slice(&BRAVO_STATIC_NM);
+            s
+        },
     }
 }
 
