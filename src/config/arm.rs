@@ -88,6 +88,23 @@ pub struct JointConfig {
 }
 
 impl JointConfig {
+    /// The joint's limits as the runtime enforces them: velocity, effort, current, and the
+    /// position range unless the joint is continuous.
+    pub fn limits(&self) -> crate::joints::JointLimits {
+        let l = crate::joints::JointLimits::default()
+            .with_velocity(self.velocity_max_rad_s)
+            .with_effort(self.effort_max_nm)
+            .with_current(self.current_max_a);
+        match (
+            self.continuous,
+            self.position_min_rad,
+            self.position_max_rad,
+        ) {
+            (false, Some(lo), Some(hi)) => l.with_position(lo, hi),
+            _ => l,
+        }
+    }
+
     /// Output torque per motor ampere: Kt × gear ratio × efficiency.
     pub fn torque_per_amp_nm_per_a(&self) -> f64 {
         self.motor_torque_constant_nm_per_a * self.gear_ratio * self.efficiency

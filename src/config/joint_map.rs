@@ -141,15 +141,7 @@ impl JointMap {
                 }
                 let a = &arm.joint[k];
                 model_to_bus[k] = i;
-                let mut limits = JointLimits::default()
-                    .with_velocity(a.velocity_max_rad_s)
-                    .with_effort(a.effort_max_nm)
-                    .with_current(a.current_max_a);
-                if let (false, Some(lo), Some(hi)) =
-                    (a.continuous, a.position_min_rad, a.position_max_rad)
-                {
-                    limits = limits.with_position(lo, hi);
-                }
+                let limits = a.limits();
                 let transmission = Transmission {
                     motor_torque_constant_nm_per_a: a.motor_torque_constant_nm_per_a,
                     gear_ratio: a.gear_ratio,

@@ -322,6 +322,9 @@ pub struct SimSetup {
     pub jaw: Option<JawSpec>,
     pub joint_device_ids: Vec<u8>,
     pub jaw_device_id: Option<u8>,
+    /// The controller's joint limits (model order), as the runtime resolves them from the arm
+    /// file: velocity, effort, current, position range.
+    pub limits: Vec<mavarm::joints::JointLimits>,
     /// The breakaway torques the arm file identifies (`friction_static_nm`), model order, N·m;
     /// 0 where it gives none. What the controller knows of them (the actuators' figures above
     /// are the plant's nominal ones, with 1.3 × Coulomb where none was identified).
@@ -430,6 +433,7 @@ impl SimSetup {
             .map_err(|e| invalid(format!("arm {}: {}", arm.name, e.field), e.message))?;
         let mut actuators = Vec::new();
         let mut ids = Vec::new();
+        let mut joint_limits = Vec::new();
         for j in &nominal.joints {
             let jc = arm.joint.iter().find(|c| c.name == j.name).ok_or_else(|| {
                 invalid(
@@ -453,6 +457,7 @@ impl SimSetup {
                     .max(jc.friction_coulomb_nm),
             ));
             ids.push(jc.device_id);
+            joint_limits.push(jc.limits());
         }
         let jaw = arm
             .jaw
@@ -464,6 +469,7 @@ impl SimSetup {
             ),
             nominal,
             actuators,
+            limits: joint_limits,
             jaw,
             joint_device_ids: ids,
             jaw_device_id: arm.jaw.as_ref().map(|c| c.device_id),

@@ -181,7 +181,7 @@ pub fn run_offline(
     let plant = Plant::new(cfg)?;
     let arm = plant.make_sim_arm(&setup.joint_device_ids, setup.jaw_device_id)?;
     let nominal = Model::new(&setup.nominal)?;
-    let limits: Vec<JointLimits> = setup.actuators.iter().map(|a| a.limits()).collect();
+    let limits: Vec<JointLimits> = setup.limits.clone();
     let first = base.sample(0.0);
     let t0 = first.t_world_base;
     // Reachability against the base's pose at t = 0 (the waves may have it displaced from its
@@ -295,10 +295,11 @@ pub fn run_offline(
 /// controller knows) and limits, then the jaws; motor current as the torque interface.
 fn sim_joint_map(setup: &SimSetup) -> Result<JointMap, ScenarioError> {
     let mut joints = Vec::new();
-    for (k, (a, j)) in setup
+    for (k, ((a, j), l)) in setup
         .actuators
         .iter()
         .zip(&setup.nominal.joints)
+        .zip(&setup.limits)
         .enumerate()
     {
         joints.push(MappedJoint {
@@ -310,7 +311,7 @@ fn sim_joint_map(setup: &SimSetup) -> Result<JointMap, ScenarioError> {
                 motor_torque_constant_nm_per_a: a.torque_per_amp_nm_per_a,
                 ..Transmission::default()
             },
-            limits: a.limits(),
+            limits: *l,
         });
     }
     if let (Some(jaw), Some(id)) = (&setup.jaw, setup.jaw_device_id) {

@@ -57,6 +57,11 @@ pub fn bravo_setup() -> SimSetup {
     SimSetup {
         nominal: bravo_params(),
         actuators: bravo_actuators(),
+        // the arm file's 0.5 rad/s on every joint
+        limits: bravo_actuators()
+            .iter()
+            .map(|a| a.limits().with_velocity(0.5))
+            .collect(),
         jaw: Some(JawSpec::new(0.0, 0.01, 1.0)),
         joint_device_ids: vec![7, 6, 5, 4, 3, 2],
         jaw_device_id: Some(1),

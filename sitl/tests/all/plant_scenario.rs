@@ -280,3 +280,18 @@ fn the_sim_only_run_is_the_runtime_cycle_with_its_supervisor() {
         "control resumed after the fault: {st:?}"
     );
 }
+
+/// The sim-only runner's joint limits are the ones `mavarm run` resolves from the same arm
+/// file (through config/sitl-udp.toml): the velocity limits with the rest, so that its limiter
+/// clamps where the runtime's does.
+#[test]
+fn the_sim_only_runner_limits_the_joints_as_the_runtime_does() {
+    let (_, setup) = shipped_bravo7();
+    let cfg = mavarm::config::Config::load(&repo_path("config/sitl-udp.toml")).unwrap();
+    let runtime = cfg.joint_map.model_limits();
+    assert_eq!(setup.limits.len(), cfg.joint_map.dof());
+    for (k, l) in setup.limits.iter().enumerate() {
+        assert_eq!(*l, runtime[k], "joint {k}");
+        assert!(l.has_velocity_limits && l.max_velocity > 0.0, "joint {k}: {l:?}");
+    }
+}
