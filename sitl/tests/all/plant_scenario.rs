@@ -292,6 +292,9 @@ fn the_sim_only_runner_limits_the_joints_as_the_runtime_does() {
     assert_eq!(setup.limits.len(), cfg.joint_map.dof());
     for (k, l) in setup.limits.iter().enumerate() {
         assert_eq!(*l, runtime[k], "joint {k}");
-        assert!(l.has_velocity_limits && l.max_velocity > 0.0, "joint {k}: {l:?}");
+        assert!(
+            l.has_velocity_limits && l.max_velocity > 0.0,
+            "joint {k}: {l:?}"
+        );
     }
 }
