@@ -392,8 +392,8 @@ pub struct ForceConfig {
     /// Width of the smooth sign through which the observer takes the model's Coulomb friction,
     /// rad/s (never below the model's own smoothing velocity). The stiction rule takes care of
     /// the joints at rest, whose measured velocity is mostly encoder noise; a wider sign only
-    /// misplaces the friction of the joints that do move (0.05 rad/s, the width before the
-    /// rule, read 8.6 N of force in the free approach of the contact scenario, against 1.8 N).
+    /// misplaces the friction of the joints that do move (with the rule, 0.05 rad/s, the width
+    /// before it, read 3.6 N of force in the free approach of the contact scenario; 0.01: 1.8).
     pub friction_velocity_rad_s: f64,
     /// The observer's stiction rule (see the module doc): a joint slower than
     /// `residual.stiction_velocity_rad_s` keeps its last external torque for as long as the
