@@ -64,7 +64,15 @@ fn demo_runs_the_contact_scenario_through_the_real_protocols() {
         stdout.contains("gcs: arm enabled with the smc law"),
         "{stdout}"
     );
-    assert!(stdout.contains("mavarm: arm STANDBY -> ACTIVE"), "{stdout}");
+    // enabled, the arm holds until the first setpoint makes it ACTIVE: the ground station sees
+    // STANDBY -> HOLD -> ACTIVE, or STANDBY -> ACTIVE when the hold was shorter than one of
+    // its status reports
+    assert!(
+        stdout.contains("mavarm: arm STANDBY -> ACTIVE")
+            || (stdout.contains("mavarm: arm STANDBY -> HOLD")
+                && stdout.contains("mavarm: arm HOLD -> ACTIVE")),
+        "{stdout}"
+    );
     let sent: u64 = stdout
         .lines()
         .find(|l| l.starts_with("gcs: ") && l.contains(" setpoints and "))
