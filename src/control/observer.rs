@@ -521,6 +521,11 @@ impl ForceEstimator {
     pub fn observer(&self) -> &MomentumObserver {
         &self.observer
     }
+    /// The observer's external torque per joint through the stiction rule (what its force
+    /// estimate is made from), N·m.
+    pub fn external_torques(&self) -> &[f64] {
+        &self.held[..self.n]
+    }
     pub fn residual(&self) -> &TorqueResidual {
         &self.residual
     }

@@ -61,6 +61,8 @@ pub struct SmcTraceRow {
     pub qd_rad_s: [f64; MAX_DOF],
     pub torque_nm: [f64; MAX_DOF],
     pub torque_applied_nm: [f64; MAX_DOF],
+    /// The momentum observer's external torque per joint, after the stiction rule, N·m.
+    pub external_torque_nm: [f64; MAX_DOF],
     /// The true normal contact force at that instant (the plant's), N.
     pub force_true_n: f64,
 }
@@ -77,7 +79,7 @@ impl SmcTraceRow {
                 h.push_str(&format!(",{what}{i}"));
             }
         }
-        for what in ["q", "qd", "tau", "tau_applied"] {
+        for what in ["q", "qd", "tau", "tau_applied", "tau_ext"] {
             for i in 0..n {
                 h.push_str(&format!(",{what}{i}"));
             }
@@ -112,6 +114,7 @@ impl SmcTraceRow {
             &self.qd_rad_s,
             &self.torque_nm,
             &self.torque_applied_nm,
+            &self.external_torque_nm,
         ] {
             for x in &v[..self.n] {
                 l.push_str(&format!(",{x:.4}"));
@@ -610,8 +613,14 @@ impl ScenarioCommander<'_> {
             qd_rad_s: [0.0; MAX_DOF],
             torque_nm: [0.0; MAX_DOF],
             torque_applied_nm: [0.0; MAX_DOF],
+            external_torque_nm: [0.0; MAX_DOF],
             force_true_n: self.plant.truth().contact.normal_force_n,
         };
+        if let mavarm::control::AnyController::Smc(c) = report.law {
+            let r = c.estimator().external_torques();
+            let k = n.min(r.len());
+            row.external_torque_nm[..k].copy_from_slice(&r[..k]);
+        }
         row.q_rad[..n].copy_from_slice(&report.q[..n]);
         row.qd_rad_s[..n].copy_from_slice(&report.qd[..n]);
         row.torque_nm[..n].copy_from_slice(&report.output.torque_nm[..n]);

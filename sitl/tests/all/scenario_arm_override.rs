@@ -337,4 +337,24 @@ fn the_velocity_resolved_smc_runs_the_alpha5_contact_through_the_cycle() {
         .map(|x| x.force_true_n)
         .fold(0.0, f64::max);
     assert!(pressing > 3.0 && pressing < 40.0, "peak force {pressing} N");
+    // the law's trace (smc_status.csv): one field per header column, and the observer's
+    // external torques, which the contact shows in
+    let rows = &out.smc_trace;
+    let cols = mavarm_sitl::scenario::SmcTraceRow::csv_header(rows[0].n)
+        .split(',')
+        .count();
+    assert!(rows.iter().all(|r| r.csv_line().split(',').count() == cols));
+    let ext = |r: &mavarm_sitl::scenario::SmcTraceRow| {
+        r.external_torque_nm[..r.n]
+            .iter()
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt()
+    };
+    let in_contact = rows
+        .iter()
+        .filter(|r| r.force_true_n > 3.0)
+        .map(ext)
+        .fold(0.0, f64::max);
+    assert!(in_contact > 0.2, "external torque {in_contact} N·m");
 }
