@@ -13,11 +13,7 @@ use nalgebra::Vector3;
 /// RMS and peak of the force the estimator reads over 12 s of free motion, N: every joint
 /// tracks a 0.15 rad sinusoid of its own phase (up to 0.24 rad/s, the approach's speeds, and a
 /// reversal every 2 s) under a joint PD with the model's gravity and friction fed forward.
-fn free_motion_force(cfg: ForceConfig) -> (f64, f64) {
-    let arm =
-        mavarm::config::ArmFile::load(&crate::plant_common::repo_path("config/arms/bravo7.toml"))
-            .unwrap();
-    let setup = SimSetup::from_arm(&arm, 1025.0).unwrap();
+fn free_motion_force(setup: &SimSetup, cfg: ForceConfig) -> (f64, f64) {
     let params = setup.nominal.clone();
     let model = Model::new(&params).unwrap();
     let mut ws = model.workspace();
@@ -97,18 +93,21 @@ fn the_observer_reads_little_force_in_free_motion_on_the_stick_slip_arm() {
     let arm =
         mavarm::config::ArmFile::load(&crate::plant_common::repo_path("config/arms/bravo7.toml"))
             .unwrap();
-    let params = mavarm::config::to_model::model_params(&arm, 1025.0).unwrap();
-    let fs = mavarm::config::to_model::static_friction_nm(&arm, &params);
+    let setup = SimSetup::from_arm(&arm, 1025.0).unwrap();
+    let fs = setup.identified_static_friction_nm;
     assert!(fs[..6].iter().all(|&f| f > 10.0), "{fs:?}");
     let with = ForceConfig {
         static_friction_nm: fs,
         ..ForceConfig::sensorless(ForceSource::Observer)
     };
-    let (rms, peak) = free_motion_force(with);
-    let (rms_off, peak_off) = free_motion_force(ForceConfig {
-        stiction_hold: false,
-        ..with
-    });
+    let (rms, peak) = free_motion_force(&setup, with);
+    let (rms_off, peak_off) = free_motion_force(
+        &setup,
+        ForceConfig {
+            stiction_hold: false,
+            ..with
+        },
+    );
     assert!(
         rms < 2.0 && peak < 6.0,
         "with the rule: RMS {rms:.2} N, peak {peak:.2} N"

@@ -17,7 +17,7 @@ fn every_scenario_parses_and_every_phase_is_reachable() {
     let _rt = crate::realtime::shared();
     let setup = bravo_setup();
     let model = Model::new(&setup.nominal).unwrap();
-    let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
+    let limits = setup.limits.clone();
     for f in FILES {
         let s = Scenario::load(&scenario_path(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         let targets = s
@@ -84,7 +84,7 @@ fn bad_files_are_rejected_with_the_field() {
     let s = Scenario::parse(&far).unwrap();
     let setup = bravo_setup();
     let model = Model::new(&setup.nominal).unwrap();
-    let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
+    let limits = setup.limits.clone();
     let e = s.joint_targets(&model, &mount(), &limits).unwrap_err();
     assert!(
         matches!(&e, ScenarioError::Unreachable { phase, .. } if phase == "approach"),
@@ -206,8 +206,7 @@ fn vehicle_base_motion_is_consistent_with_its_pose() {
 
 /// The shipped Bravo 7 arm file and the controller's setup from it.
 fn shipped_bravo7() -> (mavarm::config::ArmFile, mavarm_sitl::scenario::SimSetup) {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let arm = mavarm::config::ArmFile::load(&root.join("config/arms/bravo7.toml")).unwrap();
+    let arm = mavarm::config::ArmFile::load(&repo_path("config/arms/bravo7.toml")).unwrap();
     let setup =
         mavarm_sitl::scenario::SimSetup::from_arm(&arm, mavarm::model::SEA_WATER_DENSITY_KG_M3)
             .unwrap();
@@ -222,7 +221,7 @@ fn shipped_bravo7_config_runs_the_scenarios() {
     let (arm, setup) = shipped_bravo7();
     assert_eq!(setup.joint_device_ids, vec![7, 6, 5, 4, 3, 2]);
     let model = Model::new(&setup.nominal).unwrap();
-    let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
+    let limits = setup.limits.clone();
     let t_vehicle_base = mavarm::config::to_model::mount_pose(&arm);
     for f in FILES {
         let s = Scenario::load(&scenario_path(f)).unwrap();

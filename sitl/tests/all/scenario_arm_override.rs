@@ -155,7 +155,7 @@ fn every_scenario_on_the_alpha5_is_reachable_with_its_config_and_mount() {
     let _rt = crate::realtime::shared();
     let (arm, setup) = shipped("alpha5");
     let model = Model::new(&setup.nominal).unwrap();
-    let limits: Vec<_> = setup.actuators.iter().map(|a| a.limits()).collect();
+    let limits = setup.limits.clone();
     let mount = mavarm::config::to_model::mount_pose(&arm);
     for f in FILES {
         let s = Scenario::load_for_arm(&scenario_path(f), Some(ArmName::Alpha5))
