@@ -218,6 +218,9 @@ pub struct DemoOptions {
     pub actuation: Actuation,
     /// More parameters the ground station sets before selecting the law (`--param`).
     pub params: Vec<(&'static str, f32)>,
+    /// A joint calibration the controller applies over the arm file (`--calibrate`,
+    /// `--calibration`); the simulated arm is the same either way.
+    pub calibration: Option<mavarm::config::CalibrationFile>,
 }
 
 impl DemoOptions {
@@ -236,6 +239,7 @@ impl DemoOptions {
             robust: RobustLaw::BoundaryLayer,
             actuation: Actuation::Torque,
             params: Vec::new(),
+            calibration: None,
         }
     }
 }
@@ -300,7 +304,14 @@ fn runtime_config(
     };
     bus.force_torque &= force_source == ForceSourceChoice::Sensor;
     let arm_path = PathBuf::from(format!("<the scenario's {} arm>", sys.arm_file.name));
-    let joint_map = JointMap::resolve(&sys.arm_file, &bus, &arm_path)
+    let arm = match &opts.calibration {
+        Some(c) => sys
+            .arm_file
+            .calibrated(c)
+            .map_err(|e| DemoError::Other(format!("the calibration: {e}")))?,
+        None => sys.arm_file.clone(),
+    };
+    let joint_map = JointMap::resolve(&arm, &bus, &arm_path)
         .map_err(|e| DemoError::Other(format!("the controller's bus config: {e}")))?;
     Ok(Config {
         file: PathBuf::from("<mavarm-sitl demo>"),
@@ -325,7 +336,11 @@ fn runtime_config(
         },
         bus,
         arm_file: arm_path,
-        arm: sys.arm_file.clone(),
+        calibration_file: opts
+            .calibration
+            .as_ref()
+            .map(|_| PathBuf::from("<mavarm-sitl demo --calibrate>")),
+        arm,
         joint_map,
     })
 }
@@ -622,7 +637,10 @@ pub fn run_offline_report(
         }
         scn.duration_s = Some(s.min(scenario.total_duration_s()));
     }
-    let setup = crate::scenario::SimSetup::from_arm(arm_file, scn.water_density_kg_m3)?;
+    let mut setup = crate::scenario::SimSetup::from_arm(arm_file, scn.water_density_kg_m3)?;
+    if let Some(c) = &opts.calibration {
+        setup = setup.calibrated(arm_file, c, scn.water_density_kg_m3)?;
+    }
     let mut base = scn.vehicle_base(to_model::mount_pose(arm_file))?;
     println!(
         "offline: {} ({} arm), {:.0} s, controller {} (force estimate asked for: {})",
@@ -693,6 +711,89 @@ pub fn run_offline_report(
         }
     }
     Ok(rep)
+}
+
+/// The calibration a user would make of the scenario's arm before sensorless force work
+/// ([`crate::scenario::run_calibration`]: the library's sweep and identification through the
+/// runtime's cycle, in calm water, on the seed's true arm, sim-only), printed joint by joint and
+/// written to `<report>/calibration.toml`.
+pub fn calibrate_offline(
+    scenario: &Scenario,
+    arm_file: &ArmFile,
+    report_dir: Option<&Path>,
+) -> Result<mavarm::config::CalibrationFile, DemoError> {
+    use mavarm::control::calibrate::{ExcitationConfig, IdentifierConfig};
+    let setup = crate::scenario::SimSetup::from_arm(arm_file, scenario.water_density_kg_m3)?;
+    let exc = ExcitationConfig::default();
+    println!(
+        "calibration: {} s sweep of the {} arm about the scenario's initial pose, calm water",
+        exc.duration_s, arm_file.name
+    );
+    let run = crate::scenario::run_calibration(
+        scenario,
+        &setup,
+        to_model::mount_pose(arm_file),
+        &exc,
+        IdentifierConfig::default(),
+    )?;
+    let names = setup.joint_names();
+    // The simulator knows the arm it drew for this seed: its values beside the fit, so a reader
+    // sees how close the identification came (a real arm has no such column).
+    let (true_params, true_acts) =
+        scenario
+            .mismatch
+            .apply(&setup.nominal, &setup.actuators, scenario.seed);
+    println!(
+        "calibration: joint  stroke_rad  windows  Kt_scale (std) [true]  coulomb_nm [true]  viscous_nms [true]  rms_before_nm  rms_after_nm"
+    );
+    for (i, ((name, f), a)) in names
+        .iter()
+        .zip(&run.fit)
+        .zip(&run.amplitude_rad)
+        .enumerate()
+    {
+        let kt_true =
+            true_acts[i].torque_per_amp_nm_per_a / setup.actuators[i].torque_per_amp_nm_per_a;
+        let tj = &true_params.joints[i];
+        println!(
+            "calibration: {name:>5}  {a:>10.3}  {:>7}  {:>6.3} ({:.3}) [{kt_true:.3}]  {:>10.2} [{:5.2}]  {:>11.2} [{:5.2}]  {:>13.2}  {:>12.2}{}",
+            f.windows,
+            f.torque_scale,
+            f.std[0],
+            f.coulomb_nm,
+            tj.friction_coulomb,
+            f.viscous_nm_s_per_rad,
+            tj.friction_viscous,
+            f.rms_before_nm,
+            f.rms_after_nm,
+            f.reason.map_or(String::new(), |r| format!("  (kept: {r})"))
+        );
+    }
+    let cal = mavarm::config::CalibrationFile::from_fit(
+        &arm_file.name,
+        &names,
+        &run.fit,
+        &format!(
+            "mavarm-sitl demo --calibrate: scenario {}, seed {}, {} s sweep",
+            scenario.name, scenario.seed, exc.duration_s
+        ),
+    );
+    if let Some(dir) = report_dir {
+        std::fs::create_dir_all(dir).map_err(|source| DemoError::Io {
+            path: dir.display().to_string(),
+            source,
+        })?;
+        let path = dir.join("calibration.toml");
+        let text = cal
+            .to_toml()
+            .map_err(|e| DemoError::Other(format!("calibration.toml: {e}")))?;
+        std::fs::write(&path, text).map_err(|source| DemoError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        println!("calibration: {}", path.display());
+    }
+    Ok(cal)
 }
 
 /// `compare.json`: every law's report on one scenario and seed.

@@ -145,12 +145,7 @@ impl SimSystem {
             scenario
                 .mismatch
                 .apply(&setup.nominal, &setup.actuators, scenario.seed);
-        let names: Vec<String> = setup
-            .nominal
-            .joints
-            .iter()
-            .map(|j| j.name.clone())
-            .collect();
+        let names = setup.joint_names();
         let plant_faults =
             scenario.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)?;
         let cfg = scenario.plant_config(true_params, true_acts, setup.jaw.clone(), plant_faults)?;

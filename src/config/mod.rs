@@ -8,6 +8,7 @@
 
 mod arm;
 mod bus;
+pub mod calibration;
 mod joint_map;
 pub mod to_model;
 
@@ -17,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 pub use arm::*;
 pub use bus::{BusConfig, BusJoint, Protocol, TorqueInterface, Transport, WatchdogMode};
+pub use calibration::CalibrationFile;
 pub use joint_map::{Freshness, JointMap, JointRole, MappedJoint};
 
 /// A configuration error: which file, which field, what is wrong.
@@ -94,6 +96,10 @@ fn default_true() -> bool {
 pub struct ArmRef {
     /// Path of the arm description, relative to this config file (or absolute).
     pub file: PathBuf,
+    /// A joint calibration to apply over it (`mavarm calibrate`'s output; see
+    /// [`calibration`]), relative to this config file (or absolute).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<PathBuf>,
 }
 
 /// `[water]`: where the vehicle dives.
@@ -602,6 +608,9 @@ pub struct Config {
     pub runtime: RuntimeConfig,
     pub bus: BusConfig,
     pub arm_file: PathBuf,
+    /// The joint calibration applied over the arm file (`[arm] calibration`), if any.
+    pub calibration_file: Option<PathBuf>,
+    /// The arm file with the calibration applied.
     pub arm: ArmFile,
     /// The bus's joints resolved against the arm's, once (see [`JointMap`]).
     pub joint_map: JointMap,
@@ -610,7 +619,16 @@ pub struct Config {
 impl Config {
     /// Read, resolve and validate `file`.
     pub fn load(file: &Path) -> Result<Self, ConfigError> {
-        let raw: ConfigFile = read_toml(file)?;
+        Self::load_calibrated(file, true)
+    }
+
+    /// [`Config::load`], with the arm's calibration applied or left out (`mavarm calibrate`
+    /// identifies against the arm file as it is).
+    pub fn load_calibrated(file: &Path, apply_calibration: bool) -> Result<Self, ConfigError> {
+        let mut raw: ConfigFile = read_toml(file)?;
+        if !apply_calibration {
+            raw.arm.calibration = None;
+        }
         let arm_file = if raw.arm.file.is_absolute() {
             raw.arm.file.clone()
         } else {
@@ -619,6 +637,20 @@ impl Config {
                 .join(&raw.arm.file)
         };
         let arm = ArmFile::load(&arm_file)?;
+        let calibration_file = raw.arm.calibration.as_ref().map(|c| {
+            if c.is_absolute() {
+                c.clone()
+            } else {
+                file.parent().unwrap_or_else(|| Path::new(".")).join(c)
+            }
+        });
+        let arm = match &calibration_file {
+            Some(c) => {
+                let cal = CalibrationFile::load(c)?;
+                arm.calibrated(&cal).map_err(|e| e.in_file(c))?
+            }
+            None => arm,
+        };
         let water = raw.water;
         if !(water.density_kg_m3.is_finite() && (500.0..=2000.0).contains(&water.density_kg_m3)) {
             return Err(FieldError::new(
@@ -687,6 +719,7 @@ impl Config {
             runtime: raw.runtime,
             bus,
             arm_file,
+            calibration_file,
             arm,
             joint_map,
         })

@@ -637,6 +637,8 @@ pub struct CycleReport<'a, C> {
     /// Time since the previous cycle's start, s (0 on the first).
     pub period_s: f64,
     pub stats: &'a CycleStats,
+    /// The base's motion and gravity the law was given this cycle (base frame).
+    pub base: &'a BaseMotion,
     /// Model-order measured positions, velocities and motor currents.
     pub q: &'a JointVec,
     pub qd: &'a JointVec,
@@ -716,6 +718,7 @@ where
             law: &cycle.controller,
             period_s: period,
             stats: &cycle.stats,
+            base: &cycle.base,
             q: &cycle.q,
             qd: &cycle.qd,
             current_a: &cycle.current_a,

@@ -185,6 +185,15 @@ enum Command {
         /// mismatch explains.
         #[arg(long)]
         friction_as_model: bool,
+        /// Calibrate first: sweep the scenario's arm (the same seed's arm) in calm water and
+        /// identify each joint's torque constant and friction (sim-only, through the runtime's
+        /// cycle), write <report>/calibration.toml, then run with the controller using it.
+        #[arg(long, conflicts_with = "calibration")]
+        calibrate: bool,
+        /// Run with the controller using this joint calibration (a calibration.toml, as
+        /// `mavarm calibrate` or --calibrate writes it).
+        #[arg(long)]
+        calibration: Option<PathBuf>,
     },
 }
 
@@ -323,9 +332,18 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             compare,
             offline,
             friction_as_model,
+            calibrate,
+            calibration,
         } => {
             let (mut scn, arm_file) = load(&scenario, arm, protocol)?;
             scn.mismatch.friction_as_model |= friction_as_model;
+            let calibration = if calibrate {
+                Some(demo::calibrate_offline(&scn, &arm_file, report.as_deref())?)
+            } else if let Some(f) = &calibration {
+                Some(mavarm::config::CalibrationFile::load(f)?)
+            } else {
+                None
+            };
             let udp = match transport {
                 Some(t) => matches!(t, TransportArg::Udp),
                 None => {
@@ -359,6 +377,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     .iter()
                     .map(|p| parse_param(p))
                     .collect::<Result<Vec<_>>>()?,
+                calibration,
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
             if compare {

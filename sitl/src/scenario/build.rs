@@ -329,6 +329,9 @@ pub struct SimSetup {
     /// 0 where it gives none. What the controller knows of them (the actuators' figures above
     /// are the plant's nominal ones, with 1.3 × Coulomb where none was identified).
     pub identified_static_friction_nm: [f64; mavarm::model::MAX_DOF],
+    /// The arm as shipped, when the fields above are a calibrated controller's view of it
+    /// ([`SimSetup::calibrated`]): the plant's true arm is drawn around this one.
+    pub uncalibrated: Option<Box<(ModelParams, Vec<ActuatorSpec>)>>,
 }
 
 /// The vehicle-motion model as the plant's base: the vehicle (FRD body, NED world) carries the
@@ -473,6 +476,38 @@ impl SimSetup {
             jaw,
             joint_device_ids: ids,
             jaw_device_id: arm.jaw.as_ref().map(|c| c.device_id),
+            uncalibrated: None,
         })
+    }
+
+    /// The controller's view of `arm` (the arm this setup was made from) with `cal` applied:
+    /// its model's friction and its transmissions' torque per ampere are the calibration's,
+    /// while the plant stays drawn around the arm as shipped.
+    pub fn calibrated(
+        &self,
+        arm: &mavarm::config::ArmFile,
+        cal: &mavarm::config::CalibrationFile,
+        water_density_kg_m3: f64,
+    ) -> Result<Self, ScenarioError> {
+        let c = arm
+            .calibrated(cal)
+            .map_err(|e| invalid(format!("calibration: {}", e.field), e.message))?;
+        let mut s = Self::from_arm(&c, water_density_kg_m3)?;
+        let (p, a) = self.plant_nominal();
+        s.uncalibrated = Some(Box::new((p.clone(), a.to_vec())));
+        Ok(s)
+    }
+
+    /// The joints' names, model order.
+    pub fn joint_names(&self) -> Vec<String> {
+        self.nominal.joints.iter().map(|j| j.name.clone()).collect()
+    }
+
+    /// The arm the plant's true one is drawn around (the mismatch): the arm as shipped.
+    pub fn plant_nominal(&self) -> (&ModelParams, &[ActuatorSpec]) {
+        match &self.uncalibrated {
+            Some(b) => (&b.0, &b.1),
+            None => (&self.nominal, &self.actuators),
+        }
     }
 }

@@ -51,7 +51,10 @@ use crate::report::PhaseInfo;
 pub use build::{SimSetup, VehicleBase};
 pub use mavarm::control::min_jerk;
 pub use merge::merge_override;
-pub use offline::{run_offline, OfflineOptions, RunOutput, SimBus, SmcTraceRow};
+pub use offline::{
+    calibration_scenario, run_calibration, run_offline, CalibrationRun, OfflineOptions, RunOutput,
+    SimBus, SmcTraceRow,
+};
 pub use schema::{
     ArmName, Circle, ContactSection, Draw, FaultEvent, FaultKind, Faults, Initial, Mismatch,
     ObstacleConfig, ObstacleKind, Phase, PhaseKind, PlantSection, Protocol, Scenario, Sensors,

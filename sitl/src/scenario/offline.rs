@@ -18,6 +18,9 @@ use mavarm::arm::{
     ArmBus, ArmHealth, BusError, BusStats, CommandKinds, DeviceHealth, DeviceInfo, Wrench,
 };
 use mavarm::config::{JointMap, JointRole, MappedJoint, SupervisorConfig, TorqueInterface};
+use mavarm::control::calibrate::{
+    Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
+};
 use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus};
 use mavarm::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, Transmission};
 use mavarm::link::params::ParamStore;
@@ -169,16 +172,117 @@ pub fn run_offline(
     base: &mut dyn BaseMotionSource,
     opts: &OfflineOptions,
 ) -> Result<RunOutput, ScenarioError> {
+    run_inner(scn, setup, base, opts, None).map(|(out, _)| out)
+}
+
+/// A calibration run ([`run_calibration`]): the sweep each joint followed, what the
+/// identification found (model order), and the run itself.
+#[derive(Debug, Clone)]
+pub struct CalibrationRun {
+    pub amplitude_rad: Vec<f64>,
+    pub fit: Vec<JointCalibration>,
+    pub output: RunOutput,
+}
+
+/// `scn` as a calibration would be made on its arm: the same arm (the seed's true plant) at
+/// the same initial pose, in calm water (no waves or drift; the current stays) clear of
+/// every obstacle, without faults, for `duration_s` of holding (the sweep replaces the hold).
+pub fn calibration_scenario(scn: &Scenario, duration_s: f64) -> Scenario {
+    let mut c = scn.clone();
+    c.name = format!("{}-calibration", scn.name);
+    c.description = format!("calibration sweep on the arm of {}", scn.name);
+    for key in [
+        "significant_height_m",
+        "drift_amplitude_m",
+        "yaw_drift_amplitude_rad",
+    ] {
+        c.vehicle.insert(key.into(), toml::Value::Float(0.0));
+    }
+    c.contact.obstacle.clear();
+    c.faults = Default::default();
+    c.duration_s = None;
+    c.phase = vec![super::Phase {
+        name: "calibration".into(),
+        kind: super::PhaseKind::Hold,
+        duration_s,
+        frame: Default::default(),
+        tool_position_m: None,
+        tool_rpy_rad: None,
+        orientation: None,
+        joint_positions_rad: Some(scn.initial.joint_positions_rad.clone()),
+        force_setpoint_n: 0.0,
+        trajectory: Default::default(),
+        move_time_s: None,
+        circle: None,
+        jaw_position_m: None,
+    }];
+    c
+}
+
+/// The calibration of `setup`'s arm on `scn`'s true plant ([`calibration_scenario`]): the
+/// library's sweep ([`Excitation`]) about the initial pose, tracked by the computed-torque law
+/// through the runtime's cycle, with every controlled cycle fed to the library's
+/// [`Identifier`]. What a user runs on the vehicle before sensorless force work.
+pub fn run_calibration(
+    scn: &Scenario,
+    setup: &SimSetup,
+    t_vehicle_base: Isometry3<f64>,
+    excitation: &ExcitationConfig,
+    identifier: IdentifierConfig,
+) -> Result<CalibrationRun, ScenarioError> {
+    let cal = calibration_scenario(scn, excitation.duration_s);
+    let mut base = cal.vehicle_base(t_vehicle_base)?;
+    let bad = |e: mavarm::control::calibrate::CalibrationError| ScenarioError::Invalid {
+        field: "calibration".into(),
+        reason: e.to_string(),
+    };
+    let exc = Excitation::new(&cal.initial.joint_positions_rad, &setup.limits, excitation)
+        .map_err(bad)?;
+    let id = Identifier::new(&Model::new(&setup.nominal)?, identifier).map_err(bad)?;
+    let opts = OfflineOptions {
+        controller: ControllerKind::Ctpd,
+        ..OfflineOptions::default()
+    };
+    let amplitude_rad = exc.amplitude_rad().to_vec();
+    let (output, c) = run_inner(
+        &cal,
+        setup,
+        &mut base,
+        &opts,
+        Some(Calibrating {
+            excitation: exc,
+            identifier: id,
+            error: None,
+        }),
+    )?;
+    let c = c.ok_or_else(|| ScenarioError::Invalid {
+        field: "calibration".into(),
+        reason: "the run lost its identification".into(),
+    })?;
+    if let Some(e) = c.error {
+        return Err(ScenarioError::Invalid {
+            field: "calibration".into(),
+            reason: e,
+        });
+    }
+    Ok(CalibrationRun {
+        amplitude_rad,
+        fit: c.identifier.solve(),
+        output,
+    })
+}
+
+fn run_inner(
+    scn: &Scenario,
+    setup: &SimSetup,
+    base: &mut dyn BaseMotionSource,
+    opts: &OfflineOptions,
+    calibration: Option<Calibrating>,
+) -> Result<(RunOutput, Option<Calibrating>), ScenarioError> {
     let n = setup.nominal.joints.len();
-    let (true_params, true_acts) = scn
-        .mismatch
-        .apply(&setup.nominal, &setup.actuators, scn.seed);
-    let names: Vec<String> = setup
-        .nominal
-        .joints
-        .iter()
-        .map(|j| j.name.clone())
-        .collect();
+    let (plant_params, plant_acts) = setup.plant_nominal();
+    let (true_params, true_acts) = scn.mismatch.apply(plant_params, plant_acts, scn.seed);
+    let names = setup.joint_names();
     let faults = scn.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)?;
     let cfg = scn.plant_config(true_params, true_acts, setup.jaw.clone(), faults)?;
     let plant = Plant::new(cfg)?;
@@ -271,6 +375,7 @@ pub fn run_offline(
         samples: Vec::with_capacity((steps / log_every + 2) as usize),
         smc_trace: Vec::new(),
         error: None,
+        calibration,
     };
     let clock = SteppedClock::new();
     let stats = run_ready(mavarm::runtime::run(
@@ -283,14 +388,17 @@ pub fn run_offline(
     if let Some(e) = world.error {
         return Err(e);
     }
-    Ok(RunOutput {
-        phases: scn.phase_infos(),
-        samples: world.samples,
-        controller_rate_hz: 1.0 / period_s,
-        controller: description,
-        smc_trace: world.smc_trace,
-        cycle: stats,
-    })
+    Ok((
+        RunOutput {
+            phases: scn.phase_infos(),
+            samples: world.samples,
+            controller_rate_hz: 1.0 / period_s,
+            controller: description,
+            smc_trace: world.smc_trace,
+            cycle: stats,
+        },
+        world.calibration,
+    ))
 }
 
 /// The joint map of the simulated arm as the runtime would resolve it from its config: the
@@ -508,6 +616,16 @@ struct ScenarioCommander<'a> {
     smc_trace: Vec<SmcTraceRow>,
     /// What ended the run early, if anything did.
     error: Option<ScenarioError>,
+    /// A calibration run: the sweep that replaces the phases' targets, and the identification
+    /// fed every cycle.
+    calibration: Option<Calibrating>,
+}
+
+/// The library's calibration as the commander runs it.
+struct Calibrating {
+    excitation: Excitation,
+    identifier: Identifier,
+    error: Option<String>,
 }
 
 impl ScenarioCommander<'_> {
@@ -572,6 +690,16 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
             force: target.force,
             ..Setpoint::hold(JointVec::from_array(&self.q_target, self.n))
         };
+        if let Some(c) = &self.calibration {
+            let mut q = JointVec::zeros(self.n);
+            let mut qd = JointVec::zeros(self.n);
+            c.excitation.sample(t_s, &mut q, &mut qd);
+            self.q_target[..self.n].copy_from_slice(&q);
+            cmd.setpoint = Setpoint {
+                qd,
+                ..Setpoint::hold(q)
+            };
+        }
         cmd.jaw = match target.jaw_m {
             Some(x) if self.has_jaw => JointCommand::Position(x),
             _ => JointCommand::None,
@@ -588,6 +716,22 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
         self.estimate =
             normal_force_estimate(report.output.force_estimate_n.as_ref(), self.force.as_ref());
         self.force_source = report.output.force_source;
+        if let Some(c) = &mut self.calibration {
+            if report.step.controlled {
+                let n = self.n;
+                if let Err(e) = c.identifier.push(
+                    &report.q[..n],
+                    &report.qd[..n],
+                    &report.torque_measured_nm[..n],
+                    report.base,
+                    report.period_s,
+                ) {
+                    c.error.get_or_insert(e.to_string());
+                }
+            } else {
+                c.identifier.break_windows();
+            }
+        }
         if let (Some(st), Some((applied, _))) = (report.law.smc_status(), report.commanded) {
             self.smc_trace
                 .push(self.trace_row(t_s, st, report, applied));

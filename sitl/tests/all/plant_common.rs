@@ -70,6 +70,7 @@ pub fn bravo_setup() -> SimSetup {
             s[..6].copy_from_slice(&BRAVO_STATIC_NM);
             s
         },
+        uncalibrated: None,
     }
 }
 

@@ -165,12 +165,7 @@ fn every_scenario_on_the_alpha5_is_reachable_with_its_config_and_mount() {
             .joint_targets(&model, &mount, &limits)
             .unwrap_or_else(|e| panic!("{f} on the alpha5: {e}"));
         assert_eq!(targets.len(), s.phase.len());
-        let names: Vec<String> = setup
-            .nominal
-            .joints
-            .iter()
-            .map(|j| j.name.clone())
-            .collect();
+        let names = setup.joint_names();
         s.plant_faults(&names, &setup.joint_device_ids, setup.jaw_device_id)
             .unwrap_or_else(|e| panic!("{f}: faults: {e}"));
         s.vehicle_base(mount).unwrap();
