@@ -206,3 +206,59 @@ fn bad_configs_name_file_and_field() {
     assert!(err.contains("/nonexistent/x.toml"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `[arm] calibration`: a calibration.toml (what `mavarm-sitl demo --calibrate` writes) applied
+/// over the arm file; a bad one is refused naming its file and field.
+#[test]
+fn a_calibration_applies_over_the_arm_file_and_a_bad_one_names_its_field() {
+    let dir = std::env::temp_dir().join(format!("mavarm-cfg-cal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let all = r#"{name="E",device_id=5},{name="D",device_id=4},{name="C",device_id=3},{name="B",device_id=2},{name="jaw",device_id=1,linear=true}"#;
+    let base = write_case(&dir, "cal", ("name = \"alpha5\"", "name = \"alpha5\""), all);
+    let with_cal = |name: &str, body: &str| {
+        let cal = dir.join(format!("{name}-calibration.toml"));
+        std::fs::write(&cal, body).unwrap();
+        let text = std::fs::read_to_string(&base).unwrap().replacen(
+            "[bus]\n",
+            &format!("calibration = {cal:?}\n[bus]\n"),
+            1,
+        );
+        let cfg = dir.join(format!("{name}-cfg.toml"));
+        std::fs::write(&cfg, text).unwrap();
+        cfg.to_string_lossy().into_owned()
+    };
+    let entry = |coulomb: &str| {
+        format!(
+            "arm = \"alpha5\"\nnote = \"test\"\n[[joint]]\nname = \"D\"\ntorque_constant_scale = 1.1\n\
+             friction_coulomb_nm = {coulomb}\nfriction_viscous_nm_s_per_rad = 0.2\nwindows = 100\n\
+             rms_before_nm = 0.5\nrms_after_nm = 0.1\n"
+        )
+    };
+    let (code, out, err) = mavarm(&["check-config", "--config", &with_cal("good", &entry("0.3"))]);
+    assert_eq!(code, 0, "{err}");
+    // D's torque constant 0.0134 N·m/A × 1.1, its friction replaced
+    assert!(out.contains("0.01474"), "{out}");
+    assert!(out.contains("friction_coulomb_nm = 0.3"), "{out}");
+
+    for (name, body, field) in [
+        ("negative", entry("-0.3"), "friction_coulomb_nm"),
+        (
+            "other-arm",
+            entry("0.3").replacen("alpha5", "bravo7", 1),
+            "arm",
+        ),
+        (
+            "unknown-joint",
+            entry("0.3").replacen("name = \"D\"", "name = \"Z\"", 1),
+            "joint[0].name",
+        ),
+    ] {
+        let (code, _out, err) = mavarm(&["check-config", "--config", &with_cal(name, &body)]);
+        assert_eq!(code, 2, "{name}: exit code; stderr {err}");
+        assert!(err.contains(field), "{name}: field {field} not in {err}");
+        assert!(
+            err.contains(&format!("{name}-calibration.toml")),
+            "{name}: file not named in {err}"
+        );
+    }
+}

@@ -11,6 +11,7 @@ mod realtime;
 
 mod bpl_driver;
 mod bpl_udp;
+mod calibration;
 mod demo_compare;
 mod demo_e2e;
 mod dxl_driver;

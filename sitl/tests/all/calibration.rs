@@ -1,0 +1,100 @@
+//! Free-motion calibration (`mavarm-sitl demo --calibrate`) on the contact scenario's arm: it
+//! finds the seed's torque constants and friction, and the sensorless force estimate it
+//! feeds is better for it, measured on the same seed with and without.
+
+use crate::plant_common::*;
+use mavarm::config::ArmFile;
+use mavarm::control::ForceSource;
+use mavarm_sitl::demo::{calibrate_offline, run_offline_report, DemoOptions};
+use mavarm_sitl::report::Report;
+use mavarm_sitl::scenario::{Scenario, SimSetup};
+
+fn steady(r: &Report, phase: &str) -> (f64, f64) {
+    let p = r
+        .phases
+        .iter()
+        .find(|p| p.phase == phase)
+        .unwrap_or_else(|| panic!("no phase {phase}"));
+    (
+        p.force_steady_rms_error_n.expect("a force phase"),
+        p.force_estimate_steady_rms_error_n.expect("an estimate"),
+    )
+}
+
+#[test]
+fn calibration_finds_the_seeds_arm_and_the_observer_reads_the_contact_better_for_it() {
+    let _rt = crate::realtime::shared();
+    let scn = Scenario::load(&scenario_path("contact.toml")).unwrap();
+    let arm = ArmFile::load(&repo_path("config/arms/bravo7.toml")).unwrap();
+    let cal = calibrate_offline(&scn, &arm, None).unwrap();
+
+    // What the simulator drew for this seed, beside what the calibration found.
+    let setup = SimSetup::from_arm(&arm, scn.water_density_kg_m3).unwrap();
+    let (truth, true_acts) = scn
+        .mismatch
+        .apply(&setup.nominal, &setup.actuators, scn.seed);
+    assert_eq!(
+        cal.joint.len(),
+        6,
+        "every joint of the Bravo 7 moved enough"
+    );
+    let (mut err_nominal, mut err_fit) = (0.0, 0.0);
+    for (k, (j, e)) in setup.nominal.joints.iter().zip(&cal.joint).enumerate() {
+        assert_eq!(e.name, j.name);
+        let t = &truth.joints[k];
+        let kt_true =
+            true_acts[k].torque_per_amp_nm_per_a / setup.actuators[k].torque_per_amp_nm_per_a;
+        // The regression sees the friction through the current (κ absorbs the link-mass
+        // errors with the torque constant, see control::calibrate): what it must get right is
+        // the friction over κ, the share of the measured torque it explains.
+        let kf = e.torque_constant_scale;
+        err_nominal += (j.friction_coulomb - t.friction_coulomb / kt_true).abs()
+            + 0.1 * (j.friction_viscous - t.friction_viscous / kt_true).abs();
+        err_fit += (e.friction_coulomb_nm / kf - t.friction_coulomb / kt_true).abs()
+            + 0.1 * (e.friction_viscous_nm_s_per_rad / kf - t.friction_viscous / kt_true).abs();
+        assert!(
+            e.rms_after_nm < 0.5 * e.rms_before_nm,
+            "{}: the fit explains the free-motion torque ({} -> {} N·m)",
+            e.name,
+            e.rms_before_nm,
+            e.rms_after_nm
+        );
+        // κ itself is only asked to land near the truth on the shoulder, the joint with the
+        // most gravity load to tell it by.
+        if j.name == "F" {
+            assert!(
+                (e.torque_constant_scale - kt_true).abs() < 0.1,
+                "F: κ {} against the true {kt_true}",
+                e.torque_constant_scale
+            );
+        }
+    }
+    assert!(
+        err_fit < 0.5 * err_nominal,
+        "the calibrated friction is nearer the seed's arm than the arm file's: {err_fit} vs {err_nominal}"
+    );
+
+    // The same seed, the sensorless observer, without and with the calibration.
+    let mut opts = DemoOptions::new(std::env::temp_dir().join("unused-link"));
+    opts.force_source = ForceSource::Observer;
+    opts.seconds = Some(14.0);
+    let plain = run_offline_report(&scn, &arm, &opts).unwrap();
+    opts.calibration = Some(cal);
+    let calibrated = run_offline_report(&scn, &arm, &opts).unwrap();
+    let (mut sum_plain, mut sum_cal) = (0.0, 0.0);
+    for phase in ["contact", "slide"] {
+        let (f0, e0) = steady(&plain, phase);
+        let (f1, e1) = steady(&calibrated, phase);
+        println!("{phase}: force error {f0:.2} -> {f1:.2} N, estimate error {e0:.2} -> {e1:.2} N");
+        assert!(
+            f1 < f0 && e1 < e0,
+            "{phase}: calibrated {f1}/{e1} against {f0}/{e0}"
+        );
+        sum_plain += f0;
+        sum_cal += f1;
+    }
+    assert!(
+        sum_cal < 0.8 * sum_plain,
+        "the calibration takes a fifth or more off the steady force error: {sum_cal} vs {sum_plain}"
+    );
+}
