@@ -34,6 +34,29 @@ enum Command {
         #[arg(long)]
         hold_on_start: bool,
     },
+    /// Identify the arm's torque constants and friction from free motion and write them as a
+    /// calibration file (name it in the config: `[arm] calibration = "<file>"`). Every joint
+    /// sweeps about the pose it is in (the planned strokes are printed first); the vehicle must
+    /// be still and the arm in water, clear of everything within the strokes. Without --go
+    /// only the plan is printed and nothing moves. Exit codes: 0 written (or planned), 1 the
+    /// sweep failed or was stopped (the arm is in its safe mode, nothing written), 2 bad
+    /// configuration or arguments.
+    Calibrate {
+        #[arg(long, default_value = "config/mavarm.toml")]
+        config: PathBuf,
+        /// Where to write the calibration (an existing file is kept unless --force).
+        #[arg(long, default_value = "calibration.toml")]
+        out: PathBuf,
+        /// The sweep's length, s (the fit wants 60 or more; 90 by default).
+        #[arg(long, default_value_t = 90.0)]
+        seconds: f64,
+        /// Move the arm: run the sweep.
+        #[arg(long)]
+        go: bool,
+        /// Replace --out if it exists.
+        #[arg(long)]
+        force: bool,
+    },
     /// Validate a configuration and print it resolved (exit 2 with the field named on error).
     CheckConfig {
         #[arg(long, default_value = "config/mavarm.toml")]
@@ -137,6 +160,26 @@ fn print_out(line: &str) {
     }
 }
 
+/// A stop flag that SIGTERM or SIGINT raises, and the task that waits for them (abort it when
+/// done). On the caller's tokio runtime.
+fn stop_on_signal() -> Result<(
+    tokio::sync::watch::Receiver<bool>,
+    tokio::task::JoinHandle<()>,
+)> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+    let signals = tokio::spawn(async move {
+        tokio::select! {
+            _ = term.recv() => log::info!("SIGTERM: stopping, the arm to its safe mode"),
+            _ = int.recv() => log::info!("SIGINT: stopping, the arm to its safe mode"),
+        }
+        let _ = stop_tx.send(true);
+    });
+    Ok((stop_rx, signals))
+}
+
 /// `mavarm run`: the program until a signal.
 fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitCode> {
     let cfg = mavarm::config::Config::load(config)?;
@@ -150,17 +193,7 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
         .context("starting the I/O runtime")?;
     rt.block_on(async move {
         use mavarm::runtime::program::{run_program, RunOptions};
-        use tokio::signal::unix::{signal, SignalKind};
-        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-        let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
-        let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
-        let signals = tokio::spawn(async move {
-            tokio::select! {
-                _ = term.recv() => log::info!("SIGTERM: stopping, the arm to its safe mode"),
-                _ = int.recv() => log::info!("SIGINT: stopping, the arm to its safe mode"),
-            }
-            let _ = stop_tx.send(true);
-        });
+        let (stop_rx, signals) = stop_on_signal()?;
         let out = run_program(
             &cfg,
             RunOptions {
@@ -207,8 +240,107 @@ fn run_controller(config: &std::path::Path, hold_on_start: bool) -> Result<ExitC
     })
 }
 
+/// `mavarm calibrate`: plan the sweep, run it with `go`, write the calibration.
+fn calibrate(
+    config: &std::path::Path,
+    out: &std::path::Path,
+    seconds: f64,
+    go: bool,
+    force: bool,
+) -> Result<ExitCode> {
+    use mavarm::runtime::calibrate::{calibrate, CalibrateOptions};
+    if !(seconds.is_finite() && seconds > 0.0) {
+        bail!("--seconds must be > 0, got {seconds}");
+    }
+    if go && out.exists() && !force {
+        bail!(
+            "{} exists: choose another --out, or --force to replace it",
+            out.display()
+        );
+    }
+    // the calibration is made against the arm file as shipped
+    let cfg = mavarm::config::Config::load_calibrated(config, false)?;
+    if let Ok(raw) = mavarm::config::Config::load(config) {
+        if raw.calibration_file.is_some() {
+            log::info!(
+                "the config's calibration is left out: a new one is made against the arm file"
+            );
+        }
+    }
+    let mut opts = CalibrateOptions {
+        go,
+        ..CalibrateOptions::default()
+    };
+    opts.excitation.duration_s = seconds;
+    opts.excitation.ramp_s = opts.excitation.ramp_s.min(seconds / 4.0);
+    // its own runtime: the cycle blocks the thread for the last 2 ms before each deadline
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the runtime")?;
+    rt.block_on(async move {
+        let (stop_rx, signals) = stop_on_signal()?;
+        let outcome = calibrate(&cfg, &opts, stop_rx).await;
+        signals.abort();
+        let o = match outcome {
+            Ok(o) => o,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return Ok(ExitCode::from(1));
+            }
+        };
+        print_out(&format!(
+            "calibration plan: {:.0} s at {:.1} Hz about the present pose\n  joint  centre_rad  stroke_rad",
+            o.duration_s,
+            1.0 / o.period_s
+        ));
+        for ((name, c), a) in o.names.iter().zip(&o.center_rad).zip(&o.amplitude_rad) {
+            print_out(&format!("  {name:>5}  {c:>10.3}  ±{a:.3}"));
+        }
+        let (Some(fit), Some(file)) = (&o.fit, &o.file) else {
+            print_out("nothing moved: --go runs the sweep");
+            return Ok(ExitCode::SUCCESS);
+        };
+        print_out("  joint  windows  Kt_scale (std)  coulomb_nm  viscous_nm_s_per_rad  rms_before_nm  rms_after_nm");
+        for (name, f) in o.names.iter().zip(fit) {
+            print_out(&format!(
+                "  {name:>5}  {:>7}  {:>8.3} ({:.3})  {:>10.2}  {:>20.2}  {:>13.2}  {:>12.2}{}",
+                f.windows,
+                f.torque_scale,
+                f.std[0],
+                f.coulomb_nm,
+                f.viscous_nm_s_per_rad,
+                f.rms_before_nm,
+                f.rms_after_nm,
+                match (f.identified, f.reason) {
+                    (false, Some(r)) => format!("  not identified: {r}"),
+                    (false, None) => "  not identified".into(),
+                    (true, Some(r)) => format!("  ({r})"),
+                    (true, None) => String::new(),
+                }
+            ));
+        }
+        let text = file.to_toml().context("writing the calibration")?;
+        std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
+        print_out(&format!(
+            "{} joints identified, written to {}; use it with `[arm] calibration = {:?}`",
+            file.joint.len(),
+            out.display(),
+            out.display().to_string()
+        ));
+        Ok(ExitCode::SUCCESS)
+    })
+}
+
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
+        Command::Calibrate {
+            config,
+            out,
+            seconds,
+            go,
+            force,
+        } => calibrate(&config, &out, seconds, go, force),
         Command::Run {
             config,
             hold_on_start,

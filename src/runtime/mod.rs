@@ -8,6 +8,7 @@
 //! - [`timing`]: allocation-free histograms of the cycle's jitter, compute and bus time.
 
 pub mod blackbox;
+pub mod calibrate;
 pub mod clock;
 pub mod cycle;
 pub mod executive;

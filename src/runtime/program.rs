@@ -523,6 +523,34 @@ impl Commander<AnyController> for Operator {
     }
 }
 
+/// The cycle's period: CTRL_PERIOD_S (`param_period_s`, a parameter a ground station may
+/// set; 0: unset) over `runtime.period_s`, never shorter than one cycle on the wire
+/// (`bus_period_s`, measured with its margin); with neither, the wire's pace, at most 200 Hz.
+pub(crate) fn choose_period(cfg: &Config, param_period_s: f64, bus_period_s: f64) -> f64 {
+    let configured = if param_period_s > 0.0 {
+        Some(param_period_s)
+    } else {
+        cfg.runtime.period_s
+    };
+    match configured {
+        // a period the wire cannot carry would miss every deadline (and the overrun
+        // failsafe would hold the arm for good): run at the wire's pace instead, and say so
+        Some(p) if bus_period_s > p => {
+            log::warn!(
+                "the configured period {p} s ({:.0} Hz) is shorter than one cycle on {}, {:.1} ms: \
+                 running at {:.1} Hz",
+                1.0 / p,
+                cfg.bus.endpoint(),
+                bus_period_s / 1.15 * 1e3,
+                1.0 / bus_period_s
+            );
+            bus_period_s
+        }
+        Some(p) => p,
+        None => bus_period_s.max(0.005),
+    }
+}
+
 /// The cycle's thread: open the bus (retrying until `stop`), measure it, run the cycle until
 /// `stop`, leave the arm in its safe mode.
 fn cycle_thread(
@@ -594,29 +622,11 @@ fn cycle_thread(
         bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
         let bus_period_s = probe.map_err(bus_err)?.as_secs_f64() * 1.15;
         // CTRL_PERIOD_S (a parameter a ground station may set) over runtime.period_s
-        let param_period = f64::from(rt.params.borrow().get("CTRL_PERIOD_S"));
-        let configured = if param_period > 0.0 {
-            Some(param_period)
-        } else {
-            cfg.runtime.period_s
-        };
-        let period_s = match configured {
-            // a period the wire cannot carry would miss every deadline (and the overrun
-            // failsafe would hold the arm for good): run at the wire's pace instead, and say so
-            Some(p) if bus_period_s > p => {
-                log::warn!(
-                    "the configured period {p} s ({:.0} Hz) is shorter than one cycle on {}, {:.1} ms: \
-                     running at {:.1} Hz",
-                    1.0 / p,
-                    cfg.bus.endpoint(),
-                    bus_period_s / 1.15 * 1e3,
-                    1.0 / bus_period_s
-                );
-                bus_period_s
-            }
-            Some(p) => p,
-            None => bus_period_s.max(0.005),
-        };
+        let period_s = choose_period(
+            &cfg,
+            f64::from(rt.params.borrow().get("CTRL_PERIOD_S")),
+            bus_period_s,
+        );
         // the safe state: standby until enabled
         bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
         log::info!("cycle: {:.1} Hz", 1.0 / period_s);

@@ -94,6 +94,8 @@ struct Sim {
     link: PathBuf,
     udp: u16,
     tcp: u16,
+    /// Where the sim answers BPL over UDP (the Bravo's Ethernet port).
+    bpl: u16,
 }
 
 fn unix_s() -> f64 {
@@ -162,6 +164,7 @@ fn sim_with(name: &str, scenario: Option<&Path>) -> Sim {
         link,
         udp,
         tcp,
+        bpl,
     }
 }
 
@@ -239,6 +242,17 @@ fn terminate(run: &mut Child, rx: &mpsc::Receiver<String>, seen: &mut Vec<String
     status.code().unwrap_or(-1)
 }
 
+/// Once the arm is enabled, 2 s of cycles, then SIGTERM ([`terminate`]).
+fn enabled_for_2_s_then_terminated(
+    run: &mut Child,
+    rx: &mpsc::Receiver<String>,
+    seen: &mut Vec<String>,
+) -> i32 {
+    wait_for(rx, "cycle: arm enabled", Duration::from_secs(30), seen);
+    std::thread::sleep(Duration::from_secs(2));
+    terminate(run, rx, seen)
+}
+
 #[test]
 fn mavarm_run_holds_the_simulated_arm_and_stops_on_sigterm() {
     let _rt = crate::realtime::lock();
@@ -248,14 +262,7 @@ fn mavarm_run_holds_the_simulated_arm_and_stops_on_sigterm() {
     let mut seen = Vec::new();
     wait_for(&rx, "connected", Duration::from_secs(30), &mut seen);
     wait_for(&rx, "arm: 7 devices", Duration::from_secs(30), &mut seen);
-    wait_for(
-        &rx,
-        "cycle: arm enabled",
-        Duration::from_secs(30),
-        &mut seen,
-    );
-    std::thread::sleep(Duration::from_secs(2));
-    let code = terminate(run_guard, &rx, &mut seen);
+    let code = enabled_for_2_s_then_terminated(run_guard, &rx, &mut seen);
     let log = seen.join("\n");
     assert_eq!(code, 0, "{log}");
     assert!(log.contains("SIGTERM: stopping"), "{log}");
@@ -943,4 +950,158 @@ fn two_arms_on_one_vehicle_answer_as_their_own_components() {
     for s in [&a, &b] {
         let _ = std::fs::remove_dir_all(&s.dir);
     }
+}
+
+/// `mavarm calibrate` on the simulated Bravo 7 over its Ethernet port (calm water, the wall
+/// out of reach): without --go it plans and moves nothing; with it the sweep runs through the
+/// cycle and writes a calibration whose friction is nearer the seed's arm than the arm file's,
+/// and which `check-config` takes; stopped by SIGTERM mid-sweep it leaves the arm in its safe
+/// mode and writes nothing.
+#[test]
+fn mavarm_calibrate_identifies_the_simulated_arm_and_a_stopped_sweep_writes_nothing() {
+    use mavarm_sitl::scenario::{Scenario, SimSetup};
+    let _rt = crate::realtime::lock();
+    let root = root();
+    let contact = std::fs::read_to_string(root.join("sitl/scenarios/contact.toml")).unwrap();
+    let calm: String = contact
+        .lines()
+        .map(|l| {
+            if l.starts_with("significant_height_m") || l.starts_with("drift_amplitude_m") {
+                format!("{} = 0.0", l.split('=').next().unwrap_or_default().trim())
+            } else if l.starts_with("position_m = [0.70") {
+                "position_m = [5.0, 0.0, 0.3]".to_owned()
+            } else {
+                l.to_owned()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(calm, contact.trim_end(), "the scenario was edited");
+    let dir =
+        std::env::temp_dir().join(format!("mavarm-calibrate-scenario-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scn_path = dir.join("calm.toml");
+    std::fs::write(&scn_path, &calm).unwrap();
+    let sim = sim_with("calibrate", Some(&scn_path));
+    let text = std::fs::read_to_string(root.join("config/sitl-udp.toml"))
+        .unwrap()
+        .replace(
+            "\"arms/bravo7.toml\"",
+            &format!(
+                "{:?}",
+                root.join("config/arms/bravo7.toml").display().to_string()
+            ),
+        )
+        .replace("127.0.0.1:6789", &format!("127.0.0.1:{}", sim.bpl))
+        .replace(
+            "log_dir = \"logs\"",
+            &format!("log_dir = {:?}", sim.dir.join("logs").display().to_string()),
+        );
+    let cfg = sim.dir.join("udp.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = sim.dir.join("calibration.toml");
+    let calibrate = |extra: &[&str]| {
+        let mut c = Command::new(mavarm_bin());
+        c.arg("calibrate")
+            .arg("--config")
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        c
+    };
+
+    // the plan only
+    let plan = calibrate(&[]).output().unwrap();
+    let text = String::from_utf8_lossy(&plan.stdout);
+    assert!(
+        plan.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&plan.stderr)
+    );
+    assert!(text.contains("nothing moved"), "{text}");
+    assert_eq!(text.matches('±').count(), 6, "a stroke per joint: {text}");
+    assert!(!out.exists(), "a plan writes nothing");
+
+    // stopped mid-sweep
+    let mut child = calibrate(&["--go", "--seconds", "30"]).spawn().unwrap();
+    let rx = lines(&mut child);
+    let mut seen = Vec::new();
+    let code = enabled_for_2_s_then_terminated(&mut child, &rx, &mut seen);
+    let log = seen.join("\n");
+    assert_eq!(code, 1, "{log}");
+    assert!(
+        log.contains("stopped by a signal") && log.contains("nothing written"),
+        "{log}"
+    );
+    assert!(!out.exists(), "a stopped sweep writes nothing");
+
+    // the whole sweep
+    let run = calibrate(&["--go", "--seconds", "30"]).output().unwrap();
+    let text = String::from_utf8_lossy(&run.stdout);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{text}{err}");
+    assert!(text.contains("6 joints identified"), "{text}{err}");
+    let cal = mavarm::config::CalibrationFile::load(&out).unwrap();
+    assert_eq!(cal.arm, "bravo7");
+
+    // against what the simulator drew for this seed (as the offline calibration test does)
+    let scn = Scenario::load(&scn_path).unwrap();
+    let arm = mavarm::config::ArmFile::load(&root.join("config/arms/bravo7.toml")).unwrap();
+    let setup = SimSetup::from_arm(&arm, scn.water_density_kg_m3).unwrap();
+    let (truth, true_acts) = scn
+        .mismatch
+        .apply(&setup.nominal, &setup.actuators, scn.seed);
+    let (mut err_nominal, mut err_fit) = (0.0, 0.0);
+    for e in &cal.joint {
+        let k = setup
+            .nominal
+            .joints
+            .iter()
+            .position(|j| j.name == e.name)
+            .unwrap_or_else(|| panic!("joint {} not in the arm", e.name));
+        let (j, t) = (&setup.nominal.joints[k], &truth.joints[k]);
+        let kt = true_acts[k].torque_per_amp_nm_per_a / setup.actuators[k].torque_per_amp_nm_per_a;
+        let kf = e.torque_constant_scale;
+        err_nominal += (j.friction_coulomb - t.friction_coulomb / kt).abs()
+            + 0.1 * (j.friction_viscous - t.friction_viscous / kt).abs();
+        err_fit += (e.friction_coulomb_nm / kf - t.friction_coulomb / kt).abs()
+            + 0.1 * (e.friction_viscous_nm_s_per_rad / kf - t.friction_viscous / kt).abs();
+    }
+    println!(
+        "friction error against the seed's arm: arm file {err_nominal:.2}, calibrated {err_fit:.2}"
+    );
+    assert!(
+        err_fit < 0.5 * err_nominal,
+        "the live calibration's friction is nearer the seed's arm than the arm file's: \
+         {err_fit} vs {err_nominal}\n{text}"
+    );
+
+    // the config takes it
+    let with = std::fs::read_to_string(&cfg).unwrap().replacen(
+        "[water]",
+        &format!("calibration = {:?}\n\n[water]", out.display().to_string()),
+        1,
+    );
+    let cfg2 = sim.dir.join("calibrated.toml");
+    std::fs::write(&cfg2, with).unwrap();
+    let check = Command::new(mavarm_bin())
+        .args(["check-config", "--config"])
+        .arg(&cfg2)
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    // and a second run does not replace it without --force
+    let again = calibrate(&["--go", "--seconds", "30"]).output().unwrap();
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--force"));
+    let _ = std::fs::remove_dir_all(&sim.dir);
+    let _ = std::fs::remove_dir_all(&dir);
 }

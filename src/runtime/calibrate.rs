@@ -1,0 +1,288 @@
+//! `mavarm calibrate`: the free-motion identification of the arm's torque constants and
+//! friction ([`crate::control::calibrate`]) on the real arm, through the same cycle, limiter
+//! and supervisor as `mavarm run`.
+//!
+//! The arm sweeps every joint about the pose it is in (strokes sized to its position and
+//! velocity limits, fades in and out), tracked by the computed-torque law on the arm file's
+//! model as shipped (a calibration already named in the config is left out: a new one is made
+//! against the arm file). Every controlled cycle feeds the identifier; a skipped cycle breaks
+//! its windows. The vehicle must be still (on the bottom, in a tank or on a stand with the arm
+//! in water): no vehicle motion is read, the base is taken at rest and level, as mounted.
+//!
+//! A fault (the supervisor's: a stale joint, a lost bus, a limit) or a stop request ends the
+//! sweep with the arm in its safe mode and nothing written.
+
+use tokio::sync::watch;
+
+use crate::arm::{ArmBus, Driver};
+use crate::config::{to_model, CalibrationFile, Config};
+use crate::control::calibrate::{
+    Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
+};
+use crate::control::{AnyController, BuildOptions, ControllerKind, ForceConfig, Setpoint};
+use crate::joints::{ArmMode, ArmState, JointCommand, JointVec};
+use crate::link::params::ParamStore;
+use crate::model::Model;
+
+use super::clock::MonotonicClock;
+use super::cycle::{probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport};
+use super::program::{choose_period, cycle_limiter, tuning, ProgramError};
+
+/// How `mavarm calibrate` runs (by default: the library's sweep and fit, plan only).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CalibrateOptions {
+    /// The sweep; its duration is the run's.
+    pub excitation: ExcitationConfig,
+    pub identifier: IdentifierConfig,
+    /// Move the arm (false: read its pose, plan the sweep and stop there).
+    pub go: bool,
+}
+
+/// What a calibration found (or, without `go`, planned).
+#[derive(Debug, Clone)]
+pub struct CalibrateOutcome {
+    /// The joints' names, model order.
+    pub names: Vec<String>,
+    /// Each joint's half-stroke, rad (0: no room to sweep it).
+    pub amplitude_rad: Vec<f64>,
+    /// The pose swept about, rad.
+    pub center_rad: Vec<f64>,
+    pub period_s: f64,
+    pub duration_s: f64,
+    /// The fit, per joint (none without `go`).
+    pub fit: Option<Vec<JointCalibration>>,
+    /// The calibration file of the identified joints (none without `go`).
+    pub file: Option<CalibrationFile>,
+    /// Cycles run, and of those the ones the law controlled.
+    pub cycles: u64,
+    pub controlled: u64,
+}
+
+/// The sweep as a [`Commander`]: the excitation's targets, the identifier fed.
+struct Sweep {
+    excitation: Excitation,
+    identifier: Identifier,
+    n: usize,
+    stop: watch::Receiver<bool>,
+    t0: Option<f64>,
+    next_log_s: f64,
+    /// Why the sweep ended early.
+    ended: Option<String>,
+    cycles: u64,
+    controlled: u64,
+}
+
+/// How often the sweep logs its progress, s.
+const PROGRESS_EVERY_S: f64 = 10.0;
+
+impl Commander<AnyController> for Sweep {
+    fn command(&mut self, t_s: f64, cmd: &mut Command) -> bool {
+        if *self.stop.borrow() {
+            self.ended
+                .get_or_insert_with(|| "stopped by a signal".into());
+            return false;
+        }
+        if self.ended.is_some() {
+            return false;
+        }
+        let t0 = *self.t0.get_or_insert(t_s);
+        let t = t_s - t0;
+        if t > self.excitation.duration_s() {
+            return false;
+        }
+        let mut q = JointVec::zeros(self.n);
+        let mut qd = JointVec::zeros(self.n);
+        self.excitation.sample(t, &mut q, &mut qd);
+        cmd.active = true;
+        cmd.setpoint = Setpoint {
+            qd,
+            ..Setpoint::hold(q)
+        };
+        cmd.jaw = JointCommand::None;
+        cmd.sensor_wrench = None;
+        true
+    }
+
+    fn observe(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
+        self.cycles += 1;
+        if let Some(f) = report.step.fault {
+            self.ended
+                .get_or_insert_with(|| format!("the arm faulted: {f}"));
+            return;
+        }
+        if !report.step.controlled {
+            self.identifier.break_windows();
+            return;
+        }
+        self.controlled += 1;
+        let n = self.n;
+        if let Err(e) = self.identifier.push(
+            &report.q[..n],
+            &report.qd[..n],
+            &report.torque_measured_nm[..n],
+            report.base,
+            report.period_s,
+        ) {
+            self.ended
+                .get_or_insert_with(|| format!("the identification: {e}"));
+        }
+        let t = t_s - self.t0.unwrap_or(t_s);
+        if t >= self.next_log_s {
+            self.next_log_s += PROGRESS_EVERY_S;
+            log::info!(
+                "calibration: {t:.0}/{:.0} s, windows per joint {:?}",
+                self.excitation.duration_s(),
+                self.identifier.windows()
+            );
+        }
+    }
+}
+
+/// Calibrate the arm of `cfg` (load it with [`Config::load_calibrated`]`(file, false)`): open
+/// its bus, plan the sweep about its pose, and with `opts.go` run it and identify. Runs on the
+/// caller's thread (the cycle blocks the last 2 ms before each deadline): give it a runtime of
+/// its own.
+pub async fn calibrate(
+    cfg: &Config,
+    opts: &CalibrateOptions,
+    stop: watch::Receiver<bool>,
+) -> Result<CalibrateOutcome, ProgramError> {
+    let port = cfg.bus.endpoint();
+    let bus_err = |source| ProgramError::Bus {
+        port: port.clone(),
+        source,
+    };
+    let mut bus = Driver::open(&cfg.bus).await.map_err(bus_err)?;
+    let devices = bus.identify().await.map_err(bus_err)?;
+    log::info!("arm: {} devices on {}", devices.len(), cfg.bus.endpoint());
+    let map = cfg.joint_map.clone();
+    let n = map.dof();
+    let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3)
+        .map_err(|e| ProgramError::Other(format!("{}: {e}", cfg.arm_file.display())))?;
+    let model = Model::new(&params)?;
+    let names: Vec<String> = params.joints.iter().map(|j| j.name.clone()).collect();
+    let limits = map.model_limits();
+    let mut state = ArmState::default();
+    bus.read_state(&mut state).await.map_err(bus_err)?;
+    let (mut q0, mut qd0, mut ia) = (JointVec::zeros(n), JointVec::zeros(n), JointVec::zeros(n));
+    map.model_state(&state, &mut q0, &mut qd0, &mut ia);
+    let bad = |e: crate::control::calibrate::CalibrationError| {
+        ProgramError::Other(format!("the calibration: {e}"))
+    };
+    let excitation = Excitation::new(&q0, &limits[..n], &opts.excitation).map_err(bad)?;
+    let identifier = Identifier::new(&model, opts.identifier).map_err(bad)?;
+    let params_store = match &cfg.runtime.param_file {
+        Some(p) => {
+            let (s, warnings) = ParamStore::load(p);
+            for w in warnings {
+                log::warn!("{w}");
+            }
+            s
+        }
+        None => ParamStore::in_memory(),
+    };
+    // what one cycle costs on this wire, the arm held where it is
+    bus.set_mode(ArmMode::Enabled).await.map_err(bus_err)?;
+    let probe = probe_bus_period(&mut bus, map.bus_len()).await;
+    bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
+    let bus_period_s = probe.map_err(bus_err)?.as_secs_f64() * 1.15;
+    let period_s = choose_period(
+        cfg,
+        f64::from(params_store.get("CTRL_PERIOD_S")),
+        bus_period_s,
+    );
+    let mut outcome = CalibrateOutcome {
+        names,
+        amplitude_rad: excitation.amplitude_rad().to_vec(),
+        center_rad: q0.to_vec(),
+        period_s,
+        duration_s: excitation.duration_s(),
+        fit: None,
+        file: None,
+        cycles: 0,
+        controlled: 0,
+    };
+    if !opts.go {
+        return Ok(outcome);
+    }
+    let law = AnyController::build(
+        ControllerKind::Ctpd,
+        &params,
+        &BuildOptions {
+            period_s,
+            limits: &limits[..n],
+            q_ref: &q0,
+            force: ForceConfig::default(),
+            tuning: tuning(params_store.values()),
+        },
+    )
+    .map_err(|e| ProgramError::Other(format!("the computed-torque law: {e}")))?;
+    let mut cycle = Cycle::new(
+        map,
+        law,
+        CycleConfig {
+            safe_mode: cfg.bus.safe_mode,
+            supervisor: cfg.supervisor.clone(),
+            t_body_base: to_model::mount_pose(&cfg.arm),
+            limiter: cycle_limiter(f64::from(params_store.get("FORCE_MAX_N"))),
+        },
+    )
+    .with_model(Model::new(&params)?)
+    .in_standby();
+    let mut sweep = Sweep {
+        excitation,
+        identifier,
+        n,
+        stop,
+        t0: None,
+        next_log_s: PROGRESS_EVERY_S,
+        ended: None,
+        cycles: 0,
+        controlled: 0,
+    };
+    log::info!(
+        "calibration: {:.0} s sweep at {:.1} Hz",
+        outcome.duration_s,
+        1.0 / period_s
+    );
+    run(
+        &mut cycle,
+        &mut bus,
+        &MonotonicClock::new(),
+        period_s,
+        &mut sweep,
+    )
+    .await;
+    outcome.cycles = sweep.cycles;
+    outcome.controlled = sweep.controlled;
+    if let Some(why) = sweep.ended {
+        return Err(ProgramError::Other(format!(
+            "calibration ended after {} cycles: {why}; the arm is in {:?}, nothing written",
+            sweep.cycles, cfg.bus.safe_mode
+        )));
+    }
+    let fit = sweep.identifier.solve();
+    let note = format!(
+        "mavarm calibrate: {:.0} s sweep at {:.1} Hz about q = {:?} rad ({} of {} cycles controlled), \
+         bus {}, water {} kg/m³",
+        outcome.duration_s,
+        1.0 / period_s,
+        outcome
+            .center_rad
+            .iter()
+            .map(|q| (q * 1000.0).round() / 1000.0)
+            .collect::<Vec<_>>(),
+        sweep.controlled,
+        sweep.cycles,
+        cfg.bus.endpoint(),
+        cfg.water.density_kg_m3
+    );
+    outcome.file = Some(CalibrationFile::from_fit(
+        &cfg.arm.name,
+        &outcome.names,
+        &fit,
+        &note,
+    ));
+    outcome.fit = Some(fit);
+    Ok(outcome)
+}
