@@ -683,6 +683,18 @@ fn cycle_thread(
                 ForceSource::Residual => "the torque residual (sensorless)",
             }
         );
+        match &cfg.calibration_file {
+            Some(f) => log::info!(
+                "arm: torque constants and friction from the calibration {}",
+                f.display()
+            ),
+            None if source != ForceSource::Sensor => log::info!(
+                "arm: torque constants and friction as the arm file gives them: a calibration \
+                 of this arm (`mavarm calibrate`, then `[arm] calibration`) sharpens the \
+                 sensorless force estimate"
+            ),
+            None => {}
+        }
         let kind =
             LinkKind::from_number(rt.params.borrow().get("CTRL_KIND")).unwrap_or(LinkKind::Smc);
         let params_now = rt.params.borrow().clone();

@@ -266,6 +266,8 @@ fn mavarm_run_holds_the_simulated_arm_and_stops_on_sigterm() {
     let log = seen.join("\n");
     assert_eq!(code, 0, "{log}");
     assert!(log.contains("SIGTERM: stopping"), "{log}");
+    // sensorless without a calibration: the log says what would sharpen it
+    assert!(log.contains("`mavarm calibrate`"), "{log}");
     let stopped = seen
         .iter()
         .find(|l| l.contains("stopped after"))
