@@ -98,3 +98,59 @@ fn calibration_finds_the_seeds_arm_and_the_observer_reads_the_contact_better_for
         "the calibration takes a fifth or more off the steady force error: {sum_cal} vs {sum_plain}"
     );
 }
+
+/// The calibration serves the wrist sensor's force loop too: on seed 3 of the contact scenario
+/// the arm file's friction leaves the joints' stick/slip to the loop (the force hunts between
+/// about 4 and 16 N); with the calibrated friction compensated the steady error falls by more
+/// than half and the first touch stays under 15 N.
+#[test]
+fn with_the_wrist_sensor_the_calibrated_friction_stops_the_force_hunting() {
+    let _rt = crate::realtime::shared();
+    let text = std::fs::read_to_string(scenario_path("contact.toml")).unwrap();
+    let seeded: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("seed = ") {
+                "seed = 3"
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(seeded.trim_end(), text.trim_end());
+    let path =
+        std::env::temp_dir().join(format!("mavarm-contact-seed3-{}.toml", std::process::id()));
+    std::fs::write(&path, seeded).unwrap();
+    let scn = Scenario::load(&path).unwrap();
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(scn.seed, 3);
+    let arm = ArmFile::load(&repo_path("config/arms/bravo7.toml")).unwrap();
+    let cal = calibrate_offline(&scn, &arm, None).unwrap();
+    let mut opts = DemoOptions::new(std::env::temp_dir().join("unused-link"));
+    opts.force_source = ForceSource::Sensor;
+    opts.seconds = Some(14.0);
+    let plain = run_offline_report(&scn, &arm, &opts).unwrap();
+    opts.calibration = Some(cal);
+    let calibrated = run_offline_report(&scn, &arm, &opts).unwrap();
+    let peak = |r: &Report| {
+        r.phases
+            .iter()
+            .find(|p| p.phase == "contact")
+            .and_then(|p| p.force_overshoot_n)
+            .expect("the contact phase's overshoot")
+            + 10.0
+    };
+    for phase in ["contact", "slide"] {
+        let (f0, _) = steady(&plain, phase);
+        let (f1, _) = steady(&calibrated, phase);
+        println!("{phase}: sensor force error {f0:.2} -> {f1:.2} N");
+        assert!(f1 < 0.5 * f0, "{phase}: calibrated {f1} against {f0}");
+    }
+    println!(
+        "contact peak {:.1} -> {:.1} N",
+        peak(&plain),
+        peak(&calibrated)
+    );
+    assert!(peak(&calibrated) < 15.0, "peak {}", peak(&calibrated));
+}
