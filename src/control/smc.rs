@@ -16,7 +16,11 @@
 //!   until the force is right), across d the position loop holds x_d. Anti-windup: the integral
 //!   is clamped; out of contact it only creeps (at the search speed at most, so that it has not
 //!   run the reference far past the surface by the time the tool touches it), and without a
-//!   force target it bleds away with a time constant. Each metre of x_F is k_c newtons through
+//!   force target it bleds away with a time constant. Contact is decided on the push through a
+//!   short low-pass (50 ms), so that a sensorless estimate's free-motion noise, which flicks
+//!   past the threshold for a cycle at a time, does not run the integral at its contact gain
+//!   (on the simulated Alpha 5 those flicks had run the reference 16-19 mm ahead of its target
+//!   by the touch). Each metre of x_F is k_c newtons through
 //!   a contact of stiffness k_c, so the gains are held to `k_I k_c T ≤ 0.25`,
 //!   `k_P k_c T ≤ 0.0125` for the period T and a design stiffness (5 kN/m: the seed's wall; a
 //!   stiffer surface still converges, slower and with more overshoot).
@@ -244,6 +248,11 @@ pub struct SmcGains {
     pub contact_stiffness_n_per_m: f64,
     /// A push above this (or above half the force target, if less) is contact, N.
     pub contact_threshold_n: f64,
+    /// Time constant of the low-pass on the push that decides contact (and how much of the
+    /// proportional action is in), s: a sensorless estimate's free-motion noise flicks above
+    /// the threshold for a cycle or two, and each such cycle ran the integral at its contact
+    /// gain (0: the raw push).
+    pub contact_filter_s: f64,
     /// Share of the estimated normal contact force cancelled in the equivalent control, 0..1.
     pub contact_compensation: f64,
     /// Largest DLS damping μ_max, and the manipulability threshold w₀ below which it acts
@@ -287,6 +296,7 @@ impl Default for SmcGains {
             force_search_speed_m_s: 0.01,
             contact_stiffness_n_per_m: 5000.0,
             contact_threshold_n: 3.0,
+            contact_filter_s: 0.05,
             contact_compensation: 1.0,
             dls_damping_max: 0.05,
             manipulability_threshold: 0.1,
@@ -411,6 +421,8 @@ pub struct Smc {
     // state
     force_integral_m: f64,
     force_dir: Vector3<f64>,
+    /// The push through the contact filter ([`SmcGains::contact_filter_s`]), N.
+    push_filtered: f64,
     tare: Vector3<f64>,
     eig_warm: [Vector6<f64>; 2],
     adaptive: [f64; 6],
@@ -440,6 +452,7 @@ impl Smc {
             mass: JointMatrix::zeros(),
             force_integral_m: 0.0,
             force_dir: Vector3::zeros(),
+            push_filtered: 0.0,
             tare: Vector3::zeros(),
             eig_warm: [Vector6::zeros(); 2],
             adaptive: [0.0; 6],
@@ -745,6 +758,7 @@ impl Controller for Smc {
         self.estimator.reset();
         self.force_integral_m = 0.0;
         self.force_dir = Vector3::zeros();
+        self.push_filtered = 0.0;
         self.tare = Vector3::zeros();
         self.eig_warm = [Vector6::zeros(); 2];
         self.adaptive = [0.0; 6];
@@ -862,9 +876,16 @@ impl Controller for Smc {
                 let d = fs.direction.normalize();
                 self.force_dir = d;
                 push = -f_env.dot(&d);
+                let a = if g.contact_filter_s > 0.0 {
+                    1.0 - (-dt / g.contact_filter_s).exp()
+                } else {
+                    1.0
+                };
+                self.push_filtered += a * (push - self.push_filtered);
+                let felt = self.push_filtered;
                 // above the sensorless estimates' noise (a few newtons in free motion), and
                 // below half of a small target
-                in_contact = push > g.contact_threshold_n.min(0.5 * fs.force_n);
+                in_contact = felt > g.contact_threshold_n.min(0.5 * fs.force_n);
                 let e_f = fs.force_n - push;
                 // in contact the integral acts at its gain; out of it (still looking for the
                 // surface, or contact lost) it only creeps, at the search speed at most: an
@@ -899,6 +920,7 @@ impl Controller for Smc {
                 (share * g.force_kp_m_per_n * e_f + self.force_integral_m).clamp(-lim, lim)
             }
             _ => {
+                self.push_filtered = 0.0;
                 self.force_integral_m *= bleed;
                 self.force_integral_m
             }
@@ -1429,6 +1451,27 @@ mod tests {
         assert!(worst < 0.5, "steady force {mean} N, worst error {worst} N");
     }
 
+    /// The target at `Q0`, a 10 N force target straight down (its direction), smc on the wrist
+    /// sensor.
+    fn pressing_down(
+        nominal: &ModelParams,
+    ) -> (
+        JointVec,
+        ToolSetpoint,
+        Vector3<f64>,
+        Option<ForceSetpoint>,
+        Smc,
+    ) {
+        let (qt, tool) = target(nominal, &Q0);
+        let d = Vector3::new(0.0, 0.0, -1.0);
+        let force = Some(ForceSetpoint {
+            force_n: 10.0,
+            direction: d,
+        });
+        let c = smc(nominal, ForceConfig::with_source(ForceSource::Sensor));
+        (qt, tool, d, force, c)
+    }
+
     /// The force loop's anti-windup: with a force target and nothing to push on, the reference
     /// offset creeps at the search speed at most (none of the proportional part, none at all
     /// while the target itself still moves into the surface); a wall 6 mm past the target is
@@ -1436,13 +1479,7 @@ mod tests {
     #[test]
     fn the_force_loop_searches_slowly_out_of_contact_and_then_presses() {
         let nominal = bravo_like();
-        let (qt, tool) = target(&nominal, &Q0);
-        let d = Vector3::new(0.0, 0.0, -1.0);
-        let force = Some(ForceSetpoint {
-            force_n: 10.0,
-            direction: d,
-        });
-        let mut c = smc(&nominal, ForceConfig::with_source(ForceSource::Sensor));
+        let (qt, tool, d, force, mut c) = pressing_down(&nominal);
         let v = c.gains().force_search_speed_m_s;
         assert!(v > 0.0);
         // a target moving into the surface faster than the search speed: no creep
@@ -1490,6 +1527,51 @@ mod tests {
         let mean = tail.iter().sum::<f64>() / tail.len() as f64;
         assert!((mean - 10.0).abs() < 0.5, "pressing {mean} N");
         assert!(peak < 13.0, "the touch peaked at {peak} N");
+    }
+
+    /// A force reading that flicks above the contact threshold for single cycles (a sensorless
+    /// estimate's free-motion noise) is not contact: the offset still only creeps, at the
+    /// search speed at most. Taken as contact, each flick would run the integral at its
+    /// contact gain (here, 0.4 s of it: about 9 mm against the 4 mm of the creep).
+    #[test]
+    fn a_force_reading_flicking_above_the_threshold_is_not_contact() {
+        let nominal = bravo_like();
+        let (qt, tool, d, force, mut c) = pressing_down(&nominal);
+        let v = c.gains().force_search_speed_m_s;
+        let threshold = c.gains().contact_threshold_n;
+        let mut plant = Plant::new(&nominal, &Q0);
+        plant.sensor = true;
+        // a push of 4 N one cycle in four, else a pull of 1 N (the environment's force on the
+        // tool is −push·d)
+        plant.sensor_error = Some(|t| {
+            let k = (t / DT).round() as i64;
+            let push = if k % 4 == 1 { 4.0 } else { -1.0 };
+            Vector3::new(0.0, 0.0, -1.0) * -push
+        });
+        let still = Setpoint {
+            tool: Some(tool),
+            force,
+            ..Setpoint::hold(qt)
+        };
+        let mut flicks = 0;
+        plant.run(&mut c, DT, 10, 0.4, &mut |_| still, &mut |s| {
+            let push = -s.out.force_estimate_n.unwrap().dot(&d);
+            if push > threshold {
+                flicks += 1;
+            }
+        });
+        assert!(
+            flicks >= 15,
+            "the reading flicked {flicks} times above {threshold} N"
+        );
+        let st = c.status();
+        assert!(!st.in_contact, "{st:?}");
+        let x_f = st.force_offset_m;
+        assert!(
+            x_f > 0.0 && x_f <= v * 0.4 + 1e-9,
+            "offset {x_f} m after 0.4 s (the creep allows {} m)",
+            v * 0.4
+        );
     }
 
     #[test]

@@ -68,6 +68,8 @@ pub struct Plant {
     /// A constant force of the environment on the tool, N.
     pub external: Vector3<f64>,
     pub sensor: bool,
+    /// What the sensor reads on top of the true force at time t, N (noise, a glitch).
+    pub sensor_error: Option<fn(f64) -> Vector3<f64>>,
     pub tau_meas: JointVec,
     pub velocity_loop: VelocityLoop,
     velocity_integral: JointVec,
@@ -87,6 +89,7 @@ impl Plant {
             wall: None,
             external: Vector3::zeros(),
             sensor: false,
+            sensor_error: None,
             tau_meas: JointVec::zeros(n),
             // the simulator's devices' defaults
             velocity_loop: VelocityLoop {
@@ -152,7 +155,7 @@ impl Plant {
         let h = dt / sub as f64;
         let f_env = self.f_env();
         let wrench = ToolWrench {
-            force_n: f_env,
+            force_n: f_env + self.sensor_error.map_or_else(Vector3::zeros, |e| e(t)),
             moment_nm: Vector3::zeros(),
         };
         let input = ControlInput {
