@@ -320,6 +320,14 @@ fn calibrate(
                 }
             ));
         }
+        if file.joint.is_empty() {
+            eprintln!(
+                "error: no joint was identified in the {} s sweep (too few windows of motion; \
+                 --seconds longer, 90 by default): nothing written",
+                o.duration_s
+            );
+            return Ok(ExitCode::from(1));
+        }
         let text = file.to_toml().context("writing the calibration")?;
         std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
         print_out(&format!(

@@ -957,8 +957,8 @@ fn two_arms_on_one_vehicle_answer_as_their_own_components() {
 /// `mavarm calibrate` on the simulated Bravo 7 over its Ethernet port (calm water, the wall
 /// out of reach): without --go it plans and moves nothing; with it the sweep runs through the
 /// cycle and writes a calibration whose friction is nearer the seed's arm than the arm file's,
-/// and which `check-config` takes; stopped by SIGTERM mid-sweep it leaves the arm in its safe
-/// mode and writes nothing.
+/// and which `check-config` takes; stopped by SIGTERM mid-sweep, or too short to identify any
+/// joint, it leaves the arm in its safe mode and writes nothing.
 #[test]
 fn mavarm_calibrate_identifies_the_simulated_arm_and_a_stopped_sweep_writes_nothing() {
     use mavarm_sitl::scenario::{Scenario, SimSetup};
@@ -1040,6 +1040,13 @@ fn mavarm_calibrate_identifies_the_simulated_arm_and_a_stopped_sweep_writes_noth
         "{log}"
     );
     assert!(!out.exists(), "a stopped sweep writes nothing");
+
+    // too short a sweep to identify any joint
+    let short = calibrate(&["--go", "--seconds", "2"]).output().unwrap();
+    let err = String::from_utf8_lossy(&short.stderr);
+    assert_eq!(short.status.code(), Some(1), "{err}");
+    assert!(err.contains("no joint was identified"), "{err}");
+    assert!(!out.exists(), "an empty calibration is not written");
 
     // the whole sweep
     let run = calibrate(&["--go", "--seconds", "30"]).output().unwrap();
