@@ -56,6 +56,11 @@ enum Command {
         /// Replace --out if it exists.
         #[arg(long)]
         force: bool,
+        /// The contact guard: a joint whose torque from outside (the momentum observer's
+        /// residual on the arm file's model) exceeds its breakaway torque by this much, N·m,
+        /// stops the sweep; so does a wrist sensor's force changing by 20 N.
+        #[arg(long, default_value_t = mavarm::runtime::calibrate::GUARD_MARGIN_NM)]
+        guard_margin_nm: f64,
     },
     /// Validate a configuration and print it resolved (exit 2 with the field named on error).
     CheckConfig {
@@ -247,10 +252,14 @@ fn calibrate(
     seconds: f64,
     go: bool,
     force: bool,
+    guard_margin_nm: f64,
 ) -> Result<ExitCode> {
     use mavarm::runtime::calibrate::{calibrate, CalibrateOptions};
     if !(seconds.is_finite() && seconds > 0.0) {
         bail!("--seconds must be > 0, got {seconds}");
+    }
+    if !(guard_margin_nm.is_finite() && guard_margin_nm >= 0.0) {
+        bail!("--guard-margin-nm must be >= 0, got {guard_margin_nm}");
     }
     if go && out.exists() && !force {
         bail!(
@@ -269,6 +278,7 @@ fn calibrate(
     }
     let mut opts = CalibrateOptions {
         go,
+        guard_margin_nm: Some(guard_margin_nm),
         ..CalibrateOptions::default()
     };
     opts.excitation.duration_s = seconds;
@@ -348,7 +358,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             seconds,
             go,
             force,
-        } => calibrate(&config, &out, seconds, go, force),
+            guard_margin_nm,
+        } => calibrate(&config, &out, seconds, go, force, guard_margin_nm),
         Command::Run {
             config,
             hold_on_start,

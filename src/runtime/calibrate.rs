@@ -9,8 +9,12 @@
 //! its windows. The vehicle must be still (on the bottom, in a tank or on a stand with the arm
 //! in water): no vehicle motion is read, the base is taken at rest and level, as mounted.
 //!
-//! A fault (the supervisor's: a stale joint, a lost bus, a limit) or a stop request ends the
-//! sweep with the arm in its safe mode and nothing written.
+//! A fault (the supervisor's: a stale joint, a lost bus, a limit), a stop request, or an
+//! unexpected contact ends the sweep with the arm in its safe mode and nothing written. The
+//! contact guard is the momentum observer on the arm file's model: its residual on a joint is
+//! the external torque plus the model's error, and past the joint's guard (its breakaway
+//! torque plus a margin, [`guard_limit_nm`]) the arm has hit something; with a wrist sensor,
+//! also a change of its force reading past [`SENSOR_GUARD_N`].
 
 use tokio::sync::watch;
 
@@ -19,10 +23,11 @@ use crate::config::{to_model, CalibrationFile, Config};
 use crate::control::calibrate::{
     Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
 };
+use crate::control::observer::{MomentumObserver, ObserverGains};
 use crate::control::{AnyController, BuildOptions, ControllerKind, ForceConfig, Setpoint};
 use crate::joints::{ArmMode, ArmState, JointCommand, JointVec};
 use crate::link::params::ParamStore;
-use crate::model::Model;
+use crate::model::{Model, Workspace, MAX_DOF};
 
 use super::clock::MonotonicClock;
 use super::cycle::{probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport};
@@ -36,6 +41,9 @@ pub struct CalibrateOptions {
     pub identifier: IdentifierConfig,
     /// Move the arm (false: read its pose, plan the sweep and stop there).
     pub go: bool,
+    /// The contact guard's margin over each joint's breakaway torque, N·m
+    /// ([`GUARD_MARGIN_NM`] if none).
+    pub guard_margin_nm: Option<f64>,
 }
 
 /// What a calibration found (or, without `go`, planned).
@@ -56,12 +64,48 @@ pub struct CalibrateOutcome {
     /// Cycles run, and of those the ones the law controlled.
     pub cycles: u64,
     pub controlled: u64,
+    /// The contact guard's largest residual per joint over the sweep, N·m, and its bound.
+    pub guard_peak_nm: Vec<f64>,
+    pub guard_limit_nm: Vec<f64>,
+    /// The wrist sensor's largest force change over the sweep, N, if the arm has one.
+    pub sensor_peak_n: Option<f64>,
 }
 
-/// The sweep as a [`Commander`]: the excitation's targets, the identifier fed.
+/// A joint's contact guard, N·m: its breakaway torque (or 1.5 times its Coulomb friction where
+/// the arm file gives none), the model error a sticking joint leaves in the residual, plus
+/// `margin_nm`.
+pub fn guard_limit_nm(static_friction_nm: f64, coulomb_nm: f64, margin_nm: f64) -> f64 {
+    let stick = if static_friction_nm > 0.0 {
+        static_friction_nm
+    } else {
+        1.5 * coulomb_nm
+    };
+    stick.max(0.0) + margin_nm.max(0.0)
+}
+
+/// The contact guard's margin over a joint's breakaway torque by default, N·m (the simulated
+/// Bravo 7's free-motion residual stays 4.5 N·m or more below its guards with it).
+pub const GUARD_MARGIN_NM: f64 = 6.0;
+
+/// The wrist sensor's guard, N: a change of the force reading from its value at the sweep's
+/// start larger than this is a contact (the jaw's weight in water turning with the wrist
+/// moves the reading by a few newtons).
+pub const SENSOR_GUARD_N: f64 = 20.0;
+
+/// The sweep as a [`Commander`]: the excitation's targets, the identifier fed, the contact
+/// guard watching.
 struct Sweep {
     excitation: Excitation,
     identifier: Identifier,
+    model: Model,
+    ws: Workspace,
+    guard: MomentumObserver,
+    guard_limit: [f64; MAX_DOF],
+    guard_peak: [f64; MAX_DOF],
+    /// The wrist sensor's force at the sweep's start (its tare), and its largest change since.
+    sensor_tare: Option<[f64; 3]>,
+    sensor_peak_n: Option<f64>,
+    names: Vec<String>,
     n: usize,
     stop: watch::Receiver<bool>,
     t0: Option<f64>,
@@ -116,6 +160,11 @@ impl Commander<AnyController> for Sweep {
         }
         self.controlled += 1;
         let n = self.n;
+        let t = t_s - self.t0.unwrap_or(t_s);
+        if let Some(why) = self.watch_contact(t, report) {
+            self.ended.get_or_insert(why);
+            return;
+        }
         if let Err(e) = self.identifier.push(
             &report.q[..n],
             &report.qd[..n],
@@ -126,7 +175,6 @@ impl Commander<AnyController> for Sweep {
             self.ended
                 .get_or_insert_with(|| format!("the identification: {e}"));
         }
-        let t = t_s - self.t0.unwrap_or(t_s);
         if t >= self.next_log_s {
             self.next_log_s += PROGRESS_EVERY_S;
             log::info!(
@@ -135,6 +183,59 @@ impl Commander<AnyController> for Sweep {
                 self.identifier.windows()
             );
         }
+    }
+}
+
+/// The observer's first second, s: its residual settles from the sweep's start.
+const GUARD_SETTLE_S: f64 = 1.0;
+
+impl Sweep {
+    /// The contact guard on this cycle: why the sweep must stop, if it must.
+    fn watch_contact(&mut self, t: f64, report: &CycleReport<'_, AnyController>) -> Option<String> {
+        let n = self.n;
+        if let Err(e) = self.guard.update(
+            &self.model,
+            &mut self.ws,
+            &report.q[..n],
+            &report.qd[..n],
+            &report.torque_measured_nm[..n],
+            report.base,
+            report.period_s,
+        ) {
+            return Some(format!("the contact guard's model: {e}"));
+        }
+        if let Some(w) = report.force_torque {
+            let tare = *self.sensor_tare.get_or_insert(w.force_n);
+            let change = (0..3)
+                .map(|k| (w.force_n[k] - tare[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let peak = self.sensor_peak_n.get_or_insert(0.0);
+            *peak = peak.max(change);
+            if change > SENSOR_GUARD_N {
+                return Some(format!(
+                    "unexpected contact: the wrist sensor's force changed by {change:.1} N since \
+                     the sweep's start (its guard is {SENSOR_GUARD_N:.0} N); clear the strokes \
+                     the plan prints"
+                ));
+            }
+        }
+        for (i, r) in self.guard.residual().iter().enumerate().take(n) {
+            if t >= GUARD_SETTLE_S {
+                self.guard_peak[i] = self.guard_peak[i].max(r.abs());
+            }
+            if t >= GUARD_SETTLE_S && r.abs() > self.guard_limit[i] {
+                return Some(format!(
+                    "unexpected contact: joint {} feels {:.1} N·m from outside (its guard is {:.1} N·m); \
+                     clear the strokes the plan prints (if nothing touched the arm, its friction is \
+                     far from the arm file's: a larger --guard-margin-nm lets the sweep measure it)",
+                    self.names.get(i).map_or("?", String::as_str),
+                    r,
+                    self.guard_limit[i]
+                ));
+            }
+        }
+        None
     }
 }
 
@@ -201,6 +302,9 @@ pub async fn calibrate(
         file: None,
         cycles: 0,
         controlled: 0,
+        guard_peak_nm: Vec::new(),
+        guard_limit_nm: Vec::new(),
+        sensor_peak_n: None,
     };
     if !opts.go {
         return Ok(outcome);
@@ -229,9 +333,26 @@ pub async fn calibrate(
     )
     .with_model(Model::new(&params)?)
     .in_standby();
+    let stiction = to_model::static_friction_nm(&cfg.arm, &params);
+    let mut guard_limit = [0.0; MAX_DOF];
+    for (i, j) in params.joints.iter().enumerate().take(n) {
+        guard_limit[i] = guard_limit_nm(
+            stiction[i],
+            j.friction_coulomb,
+            opts.guard_margin_nm.unwrap_or(GUARD_MARGIN_NM),
+        );
+    }
     let mut sweep = Sweep {
         excitation,
         identifier,
+        ws: model.workspace(),
+        model,
+        guard: MomentumObserver::new(n, ObserverGains::default()),
+        guard_limit,
+        guard_peak: [0.0; MAX_DOF],
+        sensor_tare: None,
+        sensor_peak_n: None,
+        names: outcome.names.clone(),
         n,
         stop,
         t0: None,
@@ -255,6 +376,27 @@ pub async fn calibrate(
     .await;
     outcome.cycles = sweep.cycles;
     outcome.controlled = sweep.controlled;
+    outcome.guard_peak_nm = sweep.guard_peak[..n].to_vec();
+    outcome.guard_limit_nm = sweep.guard_limit[..n].to_vec();
+    outcome.sensor_peak_n = sweep.sensor_peak_n;
+    log::info!(
+        "calibration: the contact guard's largest residual per joint {:?} N·m (guards {:?})",
+        outcome
+            .guard_peak_nm
+            .iter()
+            .map(|r| (r * 10.0).round() / 10.0)
+            .collect::<Vec<_>>(),
+        outcome
+            .guard_limit_nm
+            .iter()
+            .map(|r| (r * 10.0).round() / 10.0)
+            .collect::<Vec<_>>()
+    );
+    if let Some(f) = outcome.sensor_peak_n {
+        log::info!(
+            "calibration: the wrist sensor's largest force change {f:.1} N (guard {SENSOR_GUARD_N:.0} N)"
+        );
+    }
     if let Some(why) = sweep.ended {
         return Err(ProgramError::Other(format!(
             "calibration ended after {} cycles: {why}; the arm is in {:?}, nothing written",

@@ -985,36 +985,42 @@ fn mavarm_calibrate_identifies_the_simulated_arm_and_a_stopped_sweep_writes_noth
     let scn_path = dir.join("calm.toml");
     std::fs::write(&scn_path, &calm).unwrap();
     let sim = sim_with("calibrate", Some(&scn_path));
-    let text = std::fs::read_to_string(root.join("config/sitl-udp.toml"))
-        .unwrap()
-        .replace(
-            "\"arms/bravo7.toml\"",
-            &format!(
-                "{:?}",
-                root.join("config/arms/bravo7.toml").display().to_string()
-            ),
-        )
-        .replace("127.0.0.1:6789", &format!("127.0.0.1:{}", sim.bpl))
-        .replace(
-            "log_dir = \"logs\"",
-            &format!("log_dir = {:?}", sim.dir.join("logs").display().to_string()),
-        );
-    let cfg = sim.dir.join("udp.toml");
-    std::fs::write(&cfg, text).unwrap();
+    // config/sitl-udp.toml on this sim's Ethernet port
+    let udp_config = |sim: &Sim| {
+        let text = std::fs::read_to_string(root.join("config/sitl-udp.toml"))
+            .unwrap()
+            .replace(
+                "\"arms/bravo7.toml\"",
+                &format!(
+                    "{:?}",
+                    root.join("config/arms/bravo7.toml").display().to_string()
+                ),
+            )
+            .replace("127.0.0.1:6789", &format!("127.0.0.1:{}", sim.bpl))
+            .replace(
+                "log_dir = \"logs\"",
+                &format!("log_dir = {:?}", sim.dir.join("logs").display().to_string()),
+            );
+        let cfg = sim.dir.join("udp.toml");
+        std::fs::write(&cfg, text).unwrap();
+        cfg
+    };
+    let cfg = udp_config(&sim);
     let out = sim.dir.join("calibration.toml");
-    let calibrate = |extra: &[&str]| {
+    let calibrate_with = |cfg: &Path, out: &Path, extra: &[&str]| {
         let mut c = Command::new(mavarm_bin());
         c.arg("calibrate")
             .arg("--config")
-            .arg(&cfg)
+            .arg(cfg)
             .arg("--out")
-            .arg(&out)
+            .arg(out)
             .args(extra)
             .env("RUST_LOG", "info")
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         c
     };
+    let calibrate = |extra: &[&str]| calibrate_with(&cfg, &out, extra);
 
     // the plan only
     let plan = calibrate(&[]).output().unwrap();
@@ -1112,5 +1118,34 @@ fn mavarm_calibrate_identifies_the_simulated_arm_and_a_stopped_sweep_writes_noth
     assert_eq!(again.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&again.stderr).contains("--force"));
     let _ = std::fs::remove_dir_all(&sim.dir);
+    drop(sim);
+
+    // the contact scenario as it is: the wall is within the elbow's stroke, and the contact
+    // guard (here the wrist sensor's) stops the sweep before it presses hard
+    let wall = sim_with("calibrate-wall", None);
+    let cfg = udp_config(&wall);
+    let out = wall.dir.join("calibration.toml");
+    let hit = calibrate_with(&cfg, &out, &["--go", "--seconds", "40"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&hit.stderr);
+    assert_eq!(hit.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("unexpected contact") && err.contains("wrist sensor"),
+        "{err}"
+    );
+    assert!(!out.exists(), "a sweep stopped by a contact writes nothing");
+    let peak = wall
+        .truth
+        .try_iter()
+        .filter_map(|(_, j)| {
+            serde_json::from_str::<serde_json::Value>(&j).ok()?["force_true_n"].as_f64()
+        })
+        .fold(0.0, f64::max);
+    assert!(
+        peak < 35.0,
+        "the guard stops the sweep before it presses: {peak} N on the wall\n{err}"
+    );
+    let _ = std::fs::remove_dir_all(&wall.dir);
     let _ = std::fs::remove_dir_all(&dir);
 }
