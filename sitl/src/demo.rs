@@ -221,6 +221,8 @@ pub struct DemoOptions {
     /// A joint calibration the controller applies over the arm file (`--calibrate`,
     /// `--calibration`); the simulated arm is the same either way.
     pub calibration: Option<mavarm::config::CalibrationFile>,
+    /// What the controller is told of the vehicle's motion (the sim-only runner only).
+    pub compensation: crate::scenario::VehicleCompensation,
 }
 
 impl DemoOptions {
@@ -240,6 +242,7 @@ impl DemoOptions {
             actuation: Actuation::Torque,
             params: Vec::new(),
             calibration: None,
+            compensation: crate::scenario::VehicleCompensation::Full,
         }
     }
 }
@@ -661,6 +664,7 @@ pub fn run_offline_report(
             robust: opts.robust,
             actuation: opts.actuation,
             params: opts.params.clone(),
+            compensation: opts.compensation,
         },
     )?;
     let st = &out.cycle;

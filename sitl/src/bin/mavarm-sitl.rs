@@ -86,6 +86,13 @@ impl From<ForceSourceArg> for ForceSource {
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum CompensationArg {
+    Full,
+    Kinematic,
+    Off,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum TransportArg {
     Serial,
     Udp,
@@ -194,6 +201,12 @@ enum Command {
         /// `mavarm calibrate` or --calibrate writes it).
         #[arg(long)]
         calibration: Option<PathBuf>,
+        /// What the controller is told of the vehicle's motion (with --offline): `full` (as
+        /// `mavarm run`), `kinematic` (world targets held, but the base taken at rest: the
+        /// model's moving-base terms off), `off` (neither: world targets move with the
+        /// vehicle). Side by side on the same seed, it shows what the compensation does.
+        #[arg(long, value_enum, default_value = "full", requires = "offline")]
+        vehicle_compensation: CompensationArg,
     },
 }
 
@@ -334,6 +347,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             friction_as_model,
             calibrate,
             calibration,
+            vehicle_compensation,
         } => {
             let (mut scn, arm_file) = load(&scenario, arm, protocol)?;
             scn.mismatch.friction_as_model |= friction_as_model;
@@ -378,6 +392,13 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     .map(|p| parse_param(p))
                     .collect::<Result<Vec<_>>>()?,
                 calibration,
+                compensation: match vehicle_compensation {
+                    CompensationArg::Full => mavarm_sitl::scenario::VehicleCompensation::Full,
+                    CompensationArg::Kinematic => {
+                        mavarm_sitl::scenario::VehicleCompensation::Kinematic
+                    }
+                    CompensationArg::Off => mavarm_sitl::scenario::VehicleCompensation::Off,
+                },
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
             if compare {

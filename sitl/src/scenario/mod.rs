@@ -53,7 +53,7 @@ pub use mavarm::control::min_jerk;
 pub use merge::merge_override;
 pub use offline::{
     calibration_scenario, run_calibration, run_offline, CalibrationRun, OfflineOptions, RunOutput,
-    SimBus, SmcTraceRow,
+    SimBus, SmcTraceRow, VehicleCompensation,
 };
 pub use schema::{
     ArmName, Circle, ContactSection, Draw, FaultEvent, FaultKind, Faults, Initial, Mismatch,

@@ -140,6 +140,25 @@ pub struct OfflineOptions {
     pub actuation: mavarm::control::Actuation,
     /// The MAVLink parameters a ground station would have set (gains; `demo --param`).
     pub params: Vec<(&'static str, f32)>,
+    /// How much of the vehicle's motion the controller is told: all of it, or less, to show
+    /// what the compensation does (`demo --offline --vehicle-compensation`).
+    pub compensation: VehicleCompensation,
+}
+
+/// What the controller is told of the vehicle's motion in the sim-only runner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum VehicleCompensation {
+    /// The attitude, rates, specific force and velocity (the moving base's terms in the
+    /// model), and world-frame targets re-solved against the vehicle's pose: as the runtime.
+    #[default]
+    Full,
+    /// Targets held in the world, but the base taken at rest (no rates, accelerations or
+    /// velocity: the model's moving-base terms are off); gravity's direction from the attitude.
+    Kinematic,
+    /// Neither: world-frame targets are held where they were in the vehicle's frame at the
+    /// start (they move with the vehicle), and the base is taken at rest; gravity's direction
+    /// still from the attitude.
+    Off,
 }
 
 impl Default for OfflineOptions {
@@ -153,6 +172,7 @@ impl Default for OfflineOptions {
             robust: mavarm::control::RobustLaw::BoundaryLayer,
             actuation: mavarm::control::Actuation::Torque,
             params: Vec::new(),
+            compensation: VehicleCompensation::Full,
         }
     }
 }
@@ -376,6 +396,8 @@ fn run_inner(
         smc_trace: Vec::new(),
         error: None,
         calibration,
+        compensation: opts.compensation,
+        t_world_base0: t0,
     };
     let clock = SteppedClock::new();
     let stats = run_ready(mavarm::runtime::run(
@@ -619,6 +641,9 @@ struct ScenarioCommander<'a> {
     /// A calibration run: the sweep that replaces the phases' targets, and the identification
     /// fed every cycle.
     calibration: Option<Calibrating>,
+    compensation: VehicleCompensation,
+    /// The base's pose at the start (where [`VehicleCompensation::Off`] holds it).
+    t_world_base0: Isometry3<f64>,
 }
 
 /// The library's calibration as the commander runs it.
@@ -660,7 +685,10 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
         if self.steps_done >= self.steps_total {
             return false;
         }
-        let t_wb = self.base.last.t_world_base;
+        let t_wb = match self.compensation {
+            VehicleCompensation::Off => self.t_world_base0,
+            _ => self.base.last.t_world_base,
+        };
         let target = match self.tracker.update(self.scn, t_s, &t_wb) {
             Ok(t) => t,
             Err(e) => {
@@ -705,6 +733,11 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
             _ => JointCommand::None,
         };
         cmd.vehicle = vehicle_motion(&self.base.last);
+        if self.compensation != VehicleCompensation::Full {
+            cmd.vehicle.omega_body = Vector3::zeros();
+            cmd.vehicle.specific_force_body = None;
+            cmd.vehicle.velocity_ned = None;
+        }
         cmd.sensor_wrench = self.sensor.as_ref().and_then(|s| s.wrench().copied());
         true
     }

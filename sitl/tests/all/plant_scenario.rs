@@ -297,3 +297,40 @@ fn the_sim_only_runner_limits_the_joints_as_the_runtime_does() {
         );
     }
 }
+
+/// Station keeping on the same seed with the vehicle's motion given to the controller as
+/// `mavarm run` gives it, with only its pose (the model's moving-base terms off), and with
+/// nothing (the world-fixed target rides with the vehicle): the pose is what holds the tool
+/// in the world, to about a millimetre against tens of millimetres.
+#[test]
+fn station_keeping_holds_the_tool_in_the_world_only_with_the_vehicle_motion() {
+    use mavarm_sitl::demo::{run_offline_report, DemoOptions};
+    use mavarm_sitl::scenario::VehicleCompensation;
+    let _rt = crate::realtime::shared();
+    let scn = Scenario::load(&scenario_path("station_keeping.toml")).unwrap();
+    let arm = mavarm::config::ArmFile::load(&repo_path("config/arms/bravo7.toml")).unwrap();
+    let mut opts = DemoOptions::new(std::env::temp_dir().join("unused-link"));
+    opts.seconds = Some(14.0);
+    let mut hold_rms_mm = |c: VehicleCompensation| {
+        opts.compensation = c;
+        let r = run_offline_report(&scn, &arm, &opts).unwrap();
+        let p = r
+            .phases
+            .iter()
+            .find(|p| p.phase == "station_keep")
+            .expect("the hold phase");
+        1e3 * p.position_rms_error_m.expect("a position target")
+    };
+    let full = hold_rms_mm(VehicleCompensation::Full);
+    let kinematic = hold_rms_mm(VehicleCompensation::Kinematic);
+    let off = hold_rms_mm(VehicleCompensation::Off);
+    println!(
+        "station keeping, RMS: full {full:.2} mm, pose only {kinematic:.2} mm, off {off:.2} mm"
+    );
+    assert!(full < 2.0, "held in the world: {full} mm");
+    assert!(kinematic < 2.0, "the pose alone holds it: {kinematic} mm");
+    assert!(
+        off > 10.0 * full,
+        "without the vehicle's pose it rides the waves: {off} vs {full} mm"
+    );
+}
