@@ -423,11 +423,14 @@ pub fn summary_table(report: &Report) -> String {
 }
 
 /// The figures `--compare` puts side by side for one run: the approach's tool-point RMS error
-/// (the first phase of kind `approach`, else the first free-space phase with a tool target), mm; in the first phase with a force set-point, the
-/// steady RMS force error, the overshoot and the estimate's steady RMS error, N; the cycle rate.
+/// (the first phase of kind `approach`, else the first free-space phase with a tool target), mm;
+/// the tool-point RMS error over the other free-space phases with a tool target together (a
+/// hold, a circle, the retract), mm; in the first phase with a force set-point, the steady RMS
+/// force error, the overshoot and the estimate's steady RMS error, N; the cycle rate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CompareRow {
     pub approach_rms_mm: Option<f64>,
+    pub free_rms_mm: Option<f64>,
     pub force_steady_rms_error_n: Option<f64>,
     pub force_overshoot_n: Option<f64>,
     pub force_estimate_steady_rms_error_n: Option<f64>,
@@ -448,10 +451,24 @@ impl CompareRow {
                     .find(|p| p.force_setpoint_n <= 0.0 && p.position_rms_error_m.is_some())
             });
         let force = report.phases.iter().find(|p| p.force_setpoint_n > 0.0);
+        // the other free-space phases, their mean squares weighted by their durations
+        let (mut sq, mut dur) = (0.0, 0.0);
+        for p in &report.phases {
+            let is_approach = approach.is_some_and(|a| std::ptr::eq(a, p));
+            if let (false, true, Some(e)) = (
+                is_approach,
+                p.force_setpoint_n <= 0.0,
+                p.position_rms_error_m,
+            ) {
+                sq += e * e * p.duration_s;
+                dur += p.duration_s;
+            }
+        }
         Self {
             approach_rms_mm: approach
                 .and_then(|p| p.position_rms_error_m)
                 .map(|e| e * 1e3),
+            free_rms_mm: (dur > 0.0).then(|| 1e3 * (sq / dur).sqrt()),
             force_steady_rms_error_n: force.and_then(|p| p.force_steady_rms_error_n),
             force_overshoot_n: force.and_then(|p| p.force_overshoot_n),
             force_estimate_steady_rms_error_n: force
@@ -480,10 +497,11 @@ pub fn compare_table(reports: &[Report]) -> String {
         None => String::new(),
     };
     s += &format!(
-        "{:<10} {:<9} {:>15} {:>15} {:>13} {:>13} {:>8}\n",
+        "{:<10} {:<9} {:>15} {:>11} {:>15} {:>13} {:>13} {:>8}\n",
         "controller",
         "estimate",
         "approach_rms_mm",
+        "free_rms_mm",
         "F_steady_rms_N",
         "F_overshoot_N",
         "Fest_err_N",
@@ -492,10 +510,11 @@ pub fn compare_table(reports: &[Report]) -> String {
     for r in reports {
         let c = CompareRow::of(r);
         s += &format!(
-            "{:<10} {:<9} {:>15} {:>15} {:>13} {:>13} {:>8.1}\n",
+            "{:<10} {:<9} {:>15} {:>11} {:>15} {:>13} {:>13} {:>8.1}\n",
             controller_name(r),
             r.force_source.map_or("-", |f| f.as_str()),
             o(c.approach_rms_mm),
+            o(c.free_rms_mm),
             o(c.force_steady_rms_error_n),
             o(c.force_overshoot_n),
             o(c.force_estimate_steady_rms_error_n),
@@ -695,4 +714,69 @@ pub fn plots(
     panel_plot(&p, "Cycle timing", &panels)?;
     files.push(p);
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn phase(name: &str, kind: &str, dur: f64, rms_m: Option<f64>, force: f64) -> PhaseMetrics {
+        PhaseMetrics {
+            phase: name.into(),
+            kind: kind.into(),
+            duration_s: dur,
+            position_rms_error_m: rms_m,
+            position_max_error_m: rms_m,
+            orientation_rms_error_rad: None,
+            force_setpoint_n: force,
+            force_rms_error_n: 0.0,
+            force_estimate_rms_error_n: None,
+            force_steady_rms_error_n: (force > 0.0).then_some(0.5),
+            force_estimate_steady_rms_error_n: None,
+            force_overshoot_n: (force > 0.0).then_some(2.0),
+            peak_force_n: force,
+            settling_time_s: None,
+        }
+    }
+
+    fn report(phases: Vec<PhaseMetrics>) -> Report {
+        Report {
+            controller: "smc test".into(),
+            arm: "bravo7".into(),
+            scenario: "s".into(),
+            seed: 1,
+            cycle_rate_hz: 200.0,
+            deadline_misses: 0,
+            force_source: None,
+            link: None,
+            phases,
+        }
+    }
+
+    #[test]
+    fn the_compare_row_weighs_the_free_phases_after_the_approach_by_their_durations() {
+        let r = report(vec![
+            phase("approach", "approach", 5.0, Some(0.009), 0.0),
+            phase("contact", "contact", 4.0, Some(0.050), 10.0),
+            phase("circle", "free", 3.0, Some(0.002), 0.0),
+            phase("retract", "retract", 1.0, Some(0.006), 0.0),
+        ]);
+        let c = CompareRow::of(&r);
+        assert_eq!(c.approach_rms_mm, Some(9.0));
+        // sqrt((3·2² + 1·6²) / 4) = sqrt(12) mm; the contact phase does not count
+        let free = c.free_rms_mm.expect("two free phases");
+        assert!((free - 12f64.sqrt()).abs() < 1e-9, "{free}");
+        assert_eq!(c.force_steady_rms_error_n, Some(0.5));
+        // no approach: the first free phase takes its place, the others make the free figure
+        let hold = report(vec![
+            phase("reach", "free", 4.0, Some(0.001), 0.0),
+            phase("station_keep", "hold", 20.0, Some(0.0008), 0.0),
+        ]);
+        let c = CompareRow::of(&hold);
+        assert_eq!(c.approach_rms_mm, Some(1.0));
+        assert!((c.free_rms_mm.unwrap() - 0.8).abs() < 1e-9);
+        let only = report(vec![phase("approach", "approach", 5.0, Some(0.001), 0.0)]);
+        assert_eq!(CompareRow::of(&only).free_rms_mm, None);
+        assert!(compare_table(&[hold]).contains("free_rms_mm"));
+    }
 }

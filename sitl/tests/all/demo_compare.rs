@@ -30,7 +30,10 @@ fn compare_writes_one_run_per_available_controller_on_one_seed() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
     // the table: one row per law
-    assert!(stdout.contains("approach_rms_mm"), "{stdout}");
+    assert!(
+        stdout.contains("approach_rms_mm") && stdout.contains("free_rms_mm"),
+        "{stdout}"
+    );
     let available = ControllerKind::available();
     assert!(!available.is_empty());
     for k in &available {
