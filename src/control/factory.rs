@@ -127,6 +127,9 @@ pub struct Tuning {
     pub smc_robust: Option<RobustLaw>,
     /// smc: torques or velocity-resolved joint velocities.
     pub smc_actuation: Option<Actuation>,
+    /// smc: false, a stuck joint's friction compensated at its Coulomb level only
+    /// ([`SmcGains::breakaway_velocity_rad_s`] 0).
+    pub smc_breakaway: Option<bool>,
     /// impedance: stiffness, N/m.
     pub imp_k: Option<f64>,
     /// impedance: damping, N·s/m.
@@ -162,6 +165,9 @@ impl Tuning {
         }
         if let Some(a) = self.smc_actuation {
             g.actuation = a;
+        }
+        if self.smc_breakaway == Some(false) {
+            g.breakaway_velocity_rad_s = 0.0;
         }
         g
     }

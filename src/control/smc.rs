@@ -273,6 +273,11 @@ pub struct SmcGains {
     /// Width of the smooth sign of the Coulomb friction compensated at the reference velocity,
     /// rad/s (at least the model's own smoothing velocity).
     pub friction_smoothing_rad_s: f64,
+    /// A joint slower than this, rad/s, is taken as stuck, and the friction compensated at
+    /// the reference velocity rises from its Coulomb level to its breakaway torque (where
+    /// the force configuration gives one), so a stuck joint that the reference moves breaks
+    /// away at once instead of waiting for the error to build the difference (0: off).
+    pub breakaway_velocity_rad_s: f64,
 }
 
 impl Default for SmcGains {
@@ -305,6 +310,7 @@ impl Default for SmcGains {
             damping_condition: 20.0,
             condition_limit: 500.0,
             friction_smoothing_rad_s: 0.02,
+            breakaway_velocity_rad_s: 0.005,
         }
     }
 }
@@ -415,6 +421,8 @@ pub struct Smc {
     n: usize,
     gains: SmcGains,
     estimator: ForceEstimator,
+    /// Each joint's breakaway torque above its Coulomb level, N·m (0 where none is known).
+    breakaway_excess_nm: [f64; MAX_DOF],
     // scratch for the model terms (kept here so nothing lives on a deep stack twice)
     jac: Jacobian,
     mass: JointMatrix,
@@ -441,8 +449,16 @@ impl Smc {
     ) -> Result<Self, ControlError> {
         let model = Model::new(nominal)?;
         let ws = model.workspace();
+        let mut breakaway_excess_nm = [0.0; MAX_DOF];
+        for (i, j) in model.params().joints.iter().enumerate() {
+            let fs = force.static_friction_nm[i];
+            if fs.is_finite() && fs > j.friction_coulomb {
+                breakaway_excess_nm[i] = fs - j.friction_coulomb.max(0.0);
+            }
+        }
         let estimator = ForceEstimator::new(&model, force);
         Ok(Self {
+            breakaway_excess_nm,
             n: model.dof(),
             model,
             ws,
@@ -1055,6 +1071,16 @@ impl Controller for Smc {
                     g.friction_smoothing_rad_s,
                     &mut fr[..n],
                 );
+                if g.breakaway_velocity_rad_s > 0.0 {
+                    for k in 0..n {
+                        let w = g
+                            .friction_smoothing_rad_s
+                            .max(self.model.params().joints[k].friction_smoothing_velocity);
+                        if qd[k].abs() < g.breakaway_velocity_rad_s && w > 0.0 {
+                            fr[k] += self.breakaway_excess_nm[k] * (qd_r[k] / w).tanh();
+                        }
+                    }
+                }
                 for k in 0..n {
                     let mut t = h_nf[k] + fr[k];
                     for j in 0..n {
@@ -1590,6 +1616,63 @@ mod tests {
             worst < 0.5,
             "steady force {mean} N, worst error {worst} N (estimate off by {est_err} N)"
         );
+    }
+
+    /// A stuck joint that the reference moves gets its breakaway torque's excess over the
+    /// Coulomb level on top of the compensation at q̇_r (the same smooth sign); a moving joint,
+    /// or a joint whose breakaway is not known, gets the Coulomb level alone.
+    #[test]
+    fn a_stuck_joint_gets_its_breakaway_torque_and_a_moving_one_its_coulomb_level() {
+        let nominal = with_joint_friction(&bravo_like(), 20.0, 6.0);
+        let mut q1 = Q0;
+        for (i, x) in q1.iter_mut().enumerate() {
+            *x += if i % 2 == 0 { 0.02 } else { -0.02 };
+        }
+        let (_, tool) = target(&nominal, &q1);
+        let q = JointVec::from_slice(&Q0).unwrap();
+        // joints 0, 2, 4 at rest (stuck), 1, 3, 5 moving
+        let qd = JointVec::from_slice(&[0.0, 0.05, 0.001, -0.04, 0.0, 0.03]).unwrap();
+        let tau = JointVec::zeros(6);
+        let base = crate::model::BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.81));
+        let sp = Setpoint {
+            tool: Some(tool),
+            ..Setpoint::hold(JointVec::from_slice(&q1).unwrap())
+        };
+        let input = ControlInput {
+            dt_s: 0.0,
+            q: &q,
+            qd: &qd,
+            tau_measured: &tau,
+            base: &base,
+            setpoint: &sp,
+            sensor_wrench: None,
+        };
+        let run = |static_nm: f64, on: bool| {
+            let force = ForceConfig {
+                static_friction_nm: [static_nm; MAX_DOF],
+                ..ForceConfig::default()
+            };
+            let mut g = *smc(&nominal, force).gains();
+            if !on {
+                g.breakaway_velocity_rad_s = 0.0;
+            }
+            let mut c = Smc::new(&nominal, g, force).unwrap();
+            let mut out = ControlOutput::zeros(6);
+            c.update(&input, &mut out).unwrap();
+            out.torque_nm
+        };
+        let (with, without) = (run(10.0, true), run(10.0, false));
+        for k in 0..6 {
+            let d = with[k] - without[k];
+            if qd[k].abs() < 0.005 {
+                // 4 N·m of excess behind the smooth sign of q̇_r
+                assert!(d.abs() > 0.05 && d.abs() < 4.0, "joint {k}: {d}");
+            } else {
+                assert_eq!(d, 0.0, "joint {k} moves: its Coulomb level alone");
+            }
+        }
+        // unknown breakaway (0): nothing added
+        assert_eq!(run(0.0, true), run(0.0, false));
     }
 
     fn velocity_smc(p: &ModelParams, force: ForceConfig) -> Smc {

@@ -280,6 +280,15 @@ pub const PARAMS: &[ParamDef] = &[
         default: 0.0,
         description: "smc: actuation, 0 joint torques (motor currents), 1 velocity-resolved joint velocities (applies when a law is selected)",
     },
+    ParamDef {
+        id: "SMC_BREAKAWAY",
+        ty: ParamType::Uint8,
+        unit: "",
+        min: 0.0,
+        max: 1.0,
+        default: 1.0,
+        description: "smc: 1 a stuck joint the reference moves gets its breakaway torque, 0 only its Coulomb friction (applies when a law is selected)",
+    },
 ];
 
 /// The index of a parameter id in [`PARAMS`].

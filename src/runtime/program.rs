@@ -159,6 +159,7 @@ pub fn tuning(p: &ParamValues) -> Tuning {
             v if v >= 0.5 => Some(Actuation::Velocity),
             _ => None,
         },
+        smc_breakaway: (p.get("SMC_BREAKAWAY") < 0.5).then_some(false),
         imp_k: get("IMP_K"),
         imp_d: get("IMP_D"),
         ctpd_kp: get("CTPD_KP"),

@@ -154,3 +154,36 @@ fn with_the_wrist_sensor_the_calibrated_friction_stops_the_force_hunting() {
     );
     assert!(peak(&calibrated) < 15.0, "peak {}", peak(&calibrated));
 }
+
+/// The joints' stiction against the wrist sensor's loop, on the contact scenario's seed with
+/// its calibration: compensated at the Coulomb level alone, a stuck joint waits for the
+/// error to build the rest of its breakaway torque and then slips, and each slip is a jolt
+/// in the force; given its breakaway torque when the reference moves it, the steady force
+/// error is about halved, under 0.3 N in both contact phases.
+#[test]
+fn the_breakaway_compensation_halves_the_wrist_sensor_loops_error() {
+    let _rt = crate::realtime::shared();
+    let scn = Scenario::load(&scenario_path("contact.toml")).unwrap();
+    let arm = ArmFile::load(&repo_path("config/arms/bravo7.toml")).unwrap();
+    let cal = calibrate_offline(&scn, &arm, None).unwrap();
+    let mut opts = DemoOptions::new(std::env::temp_dir().join("unused-link"));
+    opts.force_source = ForceSource::Sensor;
+    opts.seconds = Some(14.0);
+    opts.calibration = Some(cal);
+    let with = run_offline_report(&scn, &arm, &opts).unwrap();
+    opts.params = vec![("SMC_BREAKAWAY", 0.0)];
+    let without = run_offline_report(&scn, &arm, &opts).unwrap();
+    let (mut sum_with, mut sum_without) = (0.0, 0.0);
+    for phase in ["contact", "slide"] {
+        let (f1, _) = steady(&with, phase);
+        let (f0, _) = steady(&without, phase);
+        println!("{phase}: sensor force error {f0:.2} (Coulomb only) -> {f1:.2} N (breakaway)");
+        assert!(f1 < 0.3, "{phase}: {f1} N with the breakaway compensated");
+        sum_with += f1;
+        sum_without += f0;
+    }
+    assert!(
+        sum_with < 0.7 * sum_without,
+        "{sum_with} against {sum_without} without"
+    );
+}
