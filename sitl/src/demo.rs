@@ -223,6 +223,8 @@ pub struct DemoOptions {
     pub calibration: Option<mavarm::config::CalibrationFile>,
     /// What the controller is told of the vehicle's motion (the sim-only runner only).
     pub compensation: crate::scenario::VehicleCompensation,
+    /// The joints' readings this many cycles late (the sim-only runner only).
+    pub read_latency_cycles: usize,
 }
 
 impl DemoOptions {
@@ -243,6 +245,7 @@ impl DemoOptions {
             params: Vec::new(),
             calibration: None,
             compensation: crate::scenario::VehicleCompensation::Full,
+            read_latency_cycles: 0,
         }
     }
 }
@@ -665,6 +668,7 @@ pub fn run_offline_report(
             actuation: opts.actuation,
             params: opts.params.clone(),
             compensation: opts.compensation,
+            read_latency_cycles: opts.read_latency_cycles,
         },
     )?;
     let st = &out.cycle;

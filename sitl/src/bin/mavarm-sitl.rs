@@ -207,6 +207,11 @@ enum Command {
         /// vehicle). Side by side on the same seed, it shows what the compensation does.
         #[arg(long, value_enum, default_value = "full", requires = "offline")]
         vehicle_compensation: CompensationArg,
+        /// The joints' readings reach the controller this many cycles late (with --offline;
+        /// 0 by default: read at the cycle's instant). 1 is what the Bravo's UDP port does:
+        /// each cycle reads the replies to the previous cycle's datagram.
+        #[arg(long, default_value_t = 0, requires = "offline")]
+        read_latency_cycles: usize,
     },
 }
 
@@ -348,6 +353,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             calibrate,
             calibration,
             vehicle_compensation,
+            read_latency_cycles,
         } => {
             let (mut scn, arm_file) = load(&scenario, arm, protocol)?;
             scn.mismatch.friction_as_model |= friction_as_model;
@@ -399,6 +405,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     }
                     CompensationArg::Off => mavarm_sitl::scenario::VehicleCompensation::Off,
                 },
+                read_latency_cycles,
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
             if compare {

@@ -143,6 +143,10 @@ pub struct OfflineOptions {
     /// How much of the vehicle's motion the controller is told: all of it, or less, to show
     /// what the compensation does (`demo --offline --vehicle-compensation`).
     pub compensation: VehicleCompensation,
+    /// The joints' readings reach the cycle this many cycles late (0: read at the cycle's
+    /// instant; 1: as over the Bravo's UDP port, where each cycle reads the replies to the
+    /// previous cycle's datagram). `demo --offline --read-latency-cycles`.
+    pub read_latency_cycles: usize,
 }
 
 /// What the controller is told of the vehicle's motion in the sim-only runner.
@@ -173,6 +177,7 @@ impl Default for OfflineOptions {
             actuation: mavarm::control::Actuation::Torque,
             params: Vec::new(),
             compensation: VehicleCompensation::Full,
+            read_latency_cycles: 0,
         }
     }
 }
@@ -360,6 +365,8 @@ fn run_inner(
     let mut bus = SimBus {
         arm: Rc::clone(&arm),
         n: n_bus,
+        latency: opts.read_latency_cycles,
+        history: std::collections::VecDeque::with_capacity(opts.read_latency_cycles + 1),
     };
     let sensor = scn
         .sensors
@@ -476,10 +483,15 @@ fn run_ready<F: std::future::Future>(f: F) -> Option<F::Output> {
 }
 
 /// The plant's devices as a driver hands them to the cycle (bus order = the joint map's:
-/// the model's joints, then the jaws). Every read is fresh; commands become device modes.
+/// the model's joints, then the jaws). Every read is fresh (or `latency` cycles old, as the
+/// runner is told); commands become device modes.
 pub struct SimBus {
     arm: Rc<RefCell<SimArm>>,
     n: usize,
+    /// Readings this many cycles old are handed out ([`OfflineOptions::read_latency_cycles`]).
+    latency: usize,
+    /// The last `latency + 1` readings (position, velocity, current per device), oldest first.
+    history: std::collections::VecDeque<Vec<(f64, f64, f64)>>,
 }
 
 impl ArmBus for SimBus {
@@ -503,10 +515,28 @@ impl ArmBus for SimBus {
         let arm = self.arm.borrow();
         let now = std::time::Instant::now();
         out.n = self.n.min(arm.devices.len());
-        for (j, d) in out.joints.iter_mut().zip(&arm.devices).take(out.n) {
-            j.position = d.position;
-            j.velocity = d.velocity;
-            j.current_a = d.current_a;
+        // what the devices read now, handed out `latency` cycles later (the UDP bus hands the
+        // cycle the replies to the previous cycle's datagram)
+        let mut reading = if self.history.len() > self.latency {
+            self.history.pop_front().unwrap_or_default()
+        } else {
+            Vec::with_capacity(out.n)
+        };
+        reading.clear();
+        reading.extend(
+            arm.devices
+                .iter()
+                .take(out.n)
+                .map(|d| (d.position, d.velocity, d.current_a)),
+        );
+        self.history.push_back(reading);
+        let Some(oldest) = self.history.front() else {
+            return Ok(());
+        };
+        for (j, &(position, velocity, current_a)) in out.joints.iter_mut().zip(oldest) {
+            j.position = position;
+            j.velocity = velocity;
+            j.current_a = current_a;
             j.stamp = Some(now);
             j.stale = false;
         }

@@ -163,13 +163,7 @@ fn with_the_wrist_sensor_the_calibrated_friction_stops_the_force_hunting() {
 #[test]
 fn the_breakaway_compensation_halves_the_wrist_sensor_loops_error() {
     let _rt = crate::realtime::shared();
-    let scn = Scenario::load(&scenario_path("contact.toml")).unwrap();
-    let arm = ArmFile::load(&repo_path("config/arms/bravo7.toml")).unwrap();
-    let cal = calibrate_offline(&scn, &arm, None).unwrap();
-    let mut opts = DemoOptions::new(std::env::temp_dir().join("unused-link"));
-    opts.force_source = ForceSource::Sensor;
-    opts.seconds = Some(14.0);
-    opts.calibration = Some(cal);
+    let (scn, arm, mut opts) = calibrated_with_the_sensor();
     let with = run_offline_report(&scn, &arm, &opts).unwrap();
     opts.params = vec![("SMC_BREAKAWAY", 0.0)];
     let without = run_offline_report(&scn, &arm, &opts).unwrap();
@@ -186,4 +180,39 @@ fn the_breakaway_compensation_halves_the_wrist_sensor_loops_error() {
         sum_with < 0.7 * sum_without,
         "{sum_with} against {sum_without} without"
     );
+}
+
+/// The offline runner with the Bravo's UDP bus's one cycle of read latency
+/// (`--read-latency-cycles 1`: each cycle gets the joints as they were a cycle before) on the
+/// contact scenario's seed, calibrated, with the wrist sensor: the late readings cost the force
+/// loop, as they do live, and the runner hands out nothing newer than asked.
+#[test]
+fn a_cycle_of_read_latency_costs_the_wrist_sensor_loop() {
+    let _rt = crate::realtime::shared();
+    let (scn, arm, mut opts) = calibrated_with_the_sensor();
+    let fresh = run_offline_report(&scn, &arm, &opts).unwrap();
+    opts.read_latency_cycles = 1;
+    let late = run_offline_report(&scn, &arm, &opts).unwrap();
+    for phase in ["contact", "slide"] {
+        let (f0, _) = steady(&fresh, phase);
+        let (f1, _) = steady(&late, phase);
+        println!(
+            "{phase}: sensor force error {f0:.2} (read at the cycle) -> {f1:.2} N (a cycle late)"
+        );
+        assert!(f1 > 1.2 * f0, "{phase}: {f1} a cycle late against {f0}");
+        assert!(f1 < 1.0, "{phase}: still held, {f1} N");
+    }
+}
+
+/// The contact scenario as it is (seed 1), the shipped Bravo 7, and the demo's options for
+/// 14 s with the wrist sensor and the seed's calibration.
+fn calibrated_with_the_sensor() -> (Scenario, ArmFile, DemoOptions) {
+    let scn = Scenario::load(&scenario_path("contact.toml")).unwrap();
+    let arm = ArmFile::load(&repo_path("config/arms/bravo7.toml")).unwrap();
+    let cal = calibrate_offline(&scn, &arm, None).unwrap();
+    let mut opts = DemoOptions::new(std::env::temp_dir().join("unused-link"));
+    opts.force_source = ForceSource::Sensor;
+    opts.seconds = Some(14.0);
+    opts.calibration = Some(cal);
+    (scn, arm, opts)
 }
