@@ -90,10 +90,20 @@ fn bench_arm(c: &mut Criterion<CpuTime>, label: &str, params: &ModelParams) {
     let model = Model::new(params).expect("valid arm");
     let n = model.dof();
     let mut ws = model.workspace();
-    let q = [0.3, -0.7, 1.1, 0.4, -1.9, 0.8, 0.0, 0.0];
+    // two poses a hair apart, taken in turn: the workspace keeps the joint transforms of the
+    // last q, and a call at the same q again would skip their sin/cos (a control cycle
+    // shares them between its model calls; a bench of one call must not)
+    let q0 = [0.3, -0.7, 1.1, 0.4, -1.9, 0.8, 0.0, 0.0];
+    let q1 = q0.map(|x| x + 1e-9);
+    let qs = [q0, q1];
+    let mut k = 0usize;
+    let mut next_q = move || {
+        k ^= 1;
+        qs[k]
+    };
     let qd = [0.5, 0.2, -0.4, 1.0, 0.3, -0.6, 0.0, 0.0];
     let qdd = [1.0, -2.0, 0.5, 0.1, 3.0, -1.0, 0.0, 0.0];
-    let (q, qd, qdd) = (&q[..n], &qd[..n], &qdd[..n]);
+    let (qd, qdd) = (&qd[..n], &qdd[..n]);
     let mut out = [0.0; MAX_DOF];
     let mut jac = Jacobian::zeros();
     let mut m = JointMatrix::zeros();
@@ -109,21 +119,21 @@ fn bench_arm(c: &mut Criterion<CpuTime>, label: &str, params: &ModelParams) {
     g.bench_function("fk+jacobian", |b| {
         b.iter(|| {
             model
-                .tool_jacobian(black_box(q), &mut ws, &mut jac)
+                .tool_jacobian(black_box(&next_q()[..n]), &mut ws, &mut jac)
                 .unwrap()
         })
     });
     g.bench_function("crba", |b| {
         b.iter(|| {
             model
-                .mass_matrix(black_box(q), Terms::rigid(), &mut ws, &mut m)
+                .mass_matrix(black_box(&next_q()[..n]), Terms::rigid(), &mut ws, &mut m)
                 .unwrap()
         })
     });
     g.bench_function("crba_added_mass", |b| {
         b.iter(|| {
             model
-                .mass_matrix(black_box(q), Terms::all(), &mut ws, &mut m)
+                .mass_matrix(black_box(&next_q()[..n]), Terms::all(), &mut ws, &mut m)
                 .unwrap()
         })
     });
@@ -131,7 +141,7 @@ fn bench_arm(c: &mut Criterion<CpuTime>, label: &str, params: &ModelParams) {
         b.iter(|| {
             model
                 .inverse_dynamics(
-                    black_box(q),
+                    black_box(&next_q()[..n]),
                     qd,
                     qdd,
                     &base,
@@ -146,7 +156,7 @@ fn bench_arm(c: &mut Criterion<CpuTime>, label: &str, params: &ModelParams) {
         b.iter(|| {
             model
                 .inverse_dynamics(
-                    black_box(q),
+                    black_box(&next_q()[..n]),
                     qd,
                     qdd,
                     &base,
@@ -161,7 +171,7 @@ fn bench_arm(c: &mut Criterion<CpuTime>, label: &str, params: &ModelParams) {
         b.iter(|| {
             model
                 .forward_dynamics(
-                    black_box(q),
+                    black_box(&next_q()[..n]),
                     qd,
                     qdd,
                     None,
@@ -176,7 +186,7 @@ fn bench_arm(c: &mut Criterion<CpuTime>, label: &str, params: &ModelParams) {
     g.bench_function("coriolis_matrix", |b| {
         b.iter(|| {
             model
-                .coriolis_matrix(black_box(q), qd, Terms::all(), &mut ws, &mut m)
+                .coriolis_matrix(black_box(&next_q()[..n]), qd, Terms::all(), &mut ws, &mut m)
                 .unwrap()
         })
     });

@@ -4,7 +4,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::spatial::{Inertia, RigidInertia, Sym3, Xform};
 use super::types::*;
-use super::{CylDrag, JointData, Model};
+use super::{next_model_uid, CylDrag, JointData, Model};
 
 const TOL_SYM: f64 = 1e-9;
 const TOL_UNIT: f64 = 1e-6;
@@ -252,6 +252,7 @@ pub(super) fn build(p: &ModelParams) -> Result<Model, ModelError> {
     }
     let t = &p.tool_offset;
     Ok(Model {
+        uid: next_model_uid(),
         n,
         joints,
         cylinders,

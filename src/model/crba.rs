@@ -23,8 +23,8 @@ impl Model {
     /// transforms (`M_ki = S_kᵀ F` in frame k), and `I_i^c` added into the parent's composite.
     #[inline(always)]
     fn crba_inner(&self, q: &[f64], terms: Terms, ws: &mut Workspace, m: &mut JointMatrix) {
-        for (i, j) in self.joints.iter().enumerate() {
-            ws.x[i] = joint_xform(j, q[i]);
+        for i in 0..self.joints.len() {
+            self.joint_xform_cached(ws, i, q[i]);
         }
         self.crba_from_xforms(terms, ws, m);
     }

@@ -9,8 +9,7 @@ impl Model {
     #[inline(always)]
     pub(super) fn fk_inner(&self, q: &[f64], ws: &mut Workspace) {
         for (i, j) in self.joints.iter().enumerate() {
-            let x = joint_xform(j, q[i]);
-            ws.x[i] = x;
+            let x = self.joint_xform_cached(ws, i, q[i]);
             ws.x_base[i] = match j.parent {
                 None => x,
                 Some(p) => ws.x_base[p].compose(&x),

@@ -130,6 +130,10 @@ pub struct Workspace {
     h: [f64; MAX_DOF],
     zero: [f64; MAX_DOF],
     fk_valid: bool,
+    /// The joint position each `x[i]` was computed at, and the model it was computed for (0:
+    /// none): the RNEA, the CRBA and the kinematics of one cycle share one set of transforms.
+    xq: [f64; MAX_DOF],
+    xq_uid: [u64; MAX_DOF],
 }
 
 impl Workspace {
@@ -147,6 +151,9 @@ impl Workspace {
 /// A validated arm model. Cheap to share (`&Model`); all evaluation state lives in a [`Workspace`].
 #[derive(Debug, Clone)]
 pub struct Model {
+    /// Which model a workspace's cached joint transforms belong to (a clone shares it: the
+    /// same parameters give the same transforms).
+    uid: u64,
     n: usize,
     joints: Vec<JointData>,
     cylinders: Vec<CylDrag>,
@@ -175,6 +182,29 @@ fn joint_xform(j: &JointData, q: f64) -> Xform {
             r: j.origin.r,
             p: j.origin.p + j.origin.r.column(2) * q,
         },
+    }
+}
+
+/// A process-wide count for [`Model`]'s `uid` (0 is never given out).
+fn next_model_uid() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
+
+impl Model {
+    /// Joint `i`'s transform at `q` into `ws.x[i]` (and returned), unless `ws.x[i]` already
+    /// holds this model's transform at exactly this `q`: the sin/cos of a revolute joint were a
+    /// tenth of a control update when each model call recomputed them.
+    #[inline(always)]
+    fn joint_xform_cached(&self, ws: &mut Workspace, i: usize, q: f64) -> Xform {
+        if ws.xq_uid[i] == self.uid && ws.xq[i].to_bits() == q.to_bits() {
+            return ws.x[i];
+        }
+        let x = joint_xform(&self.joints[i], q);
+        ws.x[i] = x;
+        ws.xq[i] = q;
+        ws.xq_uid[i] = self.uid;
+        x
     }
 }
 
@@ -255,6 +285,8 @@ impl Model {
             h: [0.0; MAX_DOF],
             zero: [0.0; MAX_DOF],
             fk_valid: false,
+            xq: [0.0; MAX_DOF],
+            xq_uid: [0; MAX_DOF],
         }
     }
 

@@ -97,8 +97,7 @@ impl Model {
         let wb = if terms.buoyancy { 1.0 } else { 0.0 };
         let restoring = terms.gravity || terms.buoyancy;
         for (i, j) in self.joints.iter().enumerate() {
-            let x = joint_xform(j, q[i]);
-            ws.x[i] = x;
+            let x = self.joint_xform_cached(ws, i, q[i]);
             let (vp, ap, gp, up) = match j.parent {
                 None => (&v0, &a0, &base.gravity, &u0),
                 Some(p) => (&ws.v[p], &ws.a[p], &ws.g[p], &ws.u[p]),

@@ -427,3 +427,63 @@ fn rigid_inertia_fast_path_matches_general_form() {
     let rs = r.i.rotate(&rot).matrix();
     assert!((rs - rot * g.ang * rot.transpose()).abs().max() < 1e-15);
 }
+
+/// One workspace shared by two models and by calls at nearby poses: the joint transforms it
+/// keeps between calls are only reused for the same model at exactly the same q, so every
+/// result equals a fresh workspace's.
+#[test]
+fn the_workspace_reuses_joint_transforms_only_for_its_model_at_the_same_q() {
+    let a = planar2(1.0, 0.8, 2.0, 1.0);
+    let b = planar2(1.3, 0.5, 2.0, 1.0);
+    let fresh = |m: &Model, q: &[f64]| {
+        let mut ws = m.workspace();
+        let mut mm = JointMatrix::zeros();
+        m.mass_matrix(q, Terms::all(), &mut ws, &mut mm).unwrap();
+        let mut h = [0.0; 2];
+        m.bias(
+            q,
+            &[0.3, -0.2],
+            &crate::model::BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.81)),
+            Terms::all(),
+            &mut ws,
+            &mut h,
+        )
+        .unwrap();
+        let pose = m.forward_kinematics(q, &mut ws).unwrap();
+        (mm, h, pose.translation)
+    };
+    let mut ws = a.workspace();
+    let shared = |m: &Model, q: &[f64], ws: &mut Workspace| {
+        let mut mm = JointMatrix::zeros();
+        m.mass_matrix(q, Terms::all(), ws, &mut mm).unwrap();
+        let mut h = [0.0; 2];
+        m.bias(
+            q,
+            &[0.3, -0.2],
+            &crate::model::BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.81)),
+            Terms::all(),
+            ws,
+            &mut h,
+        )
+        .unwrap();
+        let pose = m.forward_kinematics(q, ws).unwrap();
+        (mm, h, pose.translation)
+    };
+    let q = [0.4, -0.9];
+    let q_next = [0.4, -0.9 + f64::EPSILON];
+    for (m, q) in [
+        (&a, &q),
+        (&b, &q),
+        (&a, &q),
+        (&a, &q_next),
+        (&b, &q_next),
+        (&b, &q),
+    ] {
+        assert_eq!(shared(m, q, &mut ws), fresh(m, q), "q {q:?}");
+    }
+    // the two arms differ at this pose, so a transform carried across would have shown
+    assert_ne!(fresh(&a, &q).2, fresh(&b, &q).2);
+    // a clone is the same arm: it may share them
+    let c = a.clone();
+    assert_eq!(shared(&c, &q, &mut ws), fresh(&a, &q));
+}
