@@ -334,8 +334,9 @@ fn sigterm_during_a_move_leaves_the_safe_mode_and_a_tlog_pymavlink_reads() {
         serde_json::from_str(&last).unwrap_or_else(|e| panic!("{e}: {last}\n{log}"));
     // moving when the signal came, in the safe mode (standby) after it, as the ground
     // station heard it
+    // (enabled straight into a move, the arm may go STANDBY -> ACTIVE without the brief HOLD)
     let heard = v["texts"].to_string();
-    let (active, standby) = (heard.find("HOLD -> ACTIVE"), heard.rfind("-> STANDBY"));
+    let (active, standby) = (heard.find("-> ACTIVE"), heard.rfind("-> STANDBY"));
     assert!(
         active.is_some() && standby.is_some() && active < standby,
         "{v}\n{log}"
