@@ -126,6 +126,11 @@ pub struct Setpoint {
     pub tool: Option<ToolSetpoint>,
     /// The contact-force target.
     pub force: Option<ForceSetpoint>,
+    /// A contact is expected (a contact task's approach, before its force target): the law
+    /// keeps the force estimate's tare where it is instead of tracking it as it does in free
+    /// motion, so a contact force that builds slowly (a joint stuck against the surface while
+    /// the reference moves on) shows in the estimate instead of being tared away.
+    pub contact_expected: bool,
 }
 
 impl Setpoint {
@@ -136,6 +141,7 @@ impl Setpoint {
             qd: JointVec::zeros(q.len()),
             tool: None,
             force: None,
+            contact_expected: false,
         }
     }
 }

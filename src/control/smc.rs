@@ -26,7 +26,9 @@
 //!   stiffer surface still converges, slower and with more overshoot).
 //!   The estimated normal force, up to F_d, is also compensated in the equivalent control, so
 //!   the motion loop does not fight the contact it is asked to make. While there is no force
-//!   target the estimate's offset is tared (tracked slowly), and frozen when one arrives.
+//!   target the estimate's offset is tared (tracked slowly), and frozen when one arrives or
+//!   while the setpoint says a contact is expected (a contact task's approach: a force that
+//!   builds slower than the tare's time constant would otherwise be tared away).
 //! - **Sliding surface.** With `e = x_c − x`, `ė = ẋ_d − ẋ` (task rows), `s = ė + Λ e`.
 //! - **Motion law.** The task acceleration demand `a = Λ ė + K_s sat(s/Φ) + d̂` (plus the
 //!   reference's own acceleration, zero here), `q̈* = J#(a − J̇q̇) + (I − J#J) q̈_posture`,
@@ -262,8 +264,9 @@ pub struct SmcGains {
     /// Characteristic length L of the weighting W = diag(1/L·I₃, I₃) under which the condition
     /// number and the manipulability are taken, m.
     pub jacobian_length_m: f64,
-    /// Time constant of the force tare, s: while there is no force target the estimate's
-    /// offset (model error, sensor bias) is tracked and then subtracted.
+    /// Time constant of the force tare, s: while there is no force target and no contact
+    /// expected, the estimate's offset (model error, sensor bias) is tracked and then
+    /// subtracted.
     pub tare_time_s: f64,
     /// Condition number (of W J) above which the DLS damping grows, from 0 here to μ_max
     /// where the condition is infinite: `μ² = μ_max² (1 − (c_d/c)²)`.
@@ -846,8 +849,9 @@ impl Controller for Smc {
             input.sensor_wrench,
             dt,
         );
-        // tare: without a force target the offset is tracked; with one it is frozen
-        if sp.force.is_none() && dt > 0.0 && g.tare_time_s > 0.0 {
+        // tare: in free motion the offset is tracked; with a force target, or a contact
+        // expected, it is frozen
+        if sp.force.is_none() && !sp.contact_expected && dt > 0.0 && g.tare_time_s > 0.0 {
             let a = dt / (g.tare_time_s + dt);
             self.tare += (f_env - self.tare) * a;
         }
@@ -1597,6 +1601,46 @@ mod tests {
             x_f > 0.0 && x_f <= v * 0.4 + 1e-9,
             "offset {x_f} m after 0.4 s (the creep allows {} m)",
             v * 0.4
+        );
+    }
+
+    /// In free motion the tare tracks the estimate's offset, which also hides a force that
+    /// builds slower than its time constant; with a contact expected (a contact task's
+    /// approach) the tare stays where it was and the same force shows in full.
+    #[test]
+    fn a_contact_expected_keeps_the_tare_so_a_slowly_building_force_shows() {
+        let nominal = bravo_like();
+        let (qt, tool, _, _, _) = pressing_down(&nominal);
+        let tau = SmcGains::default().tare_time_s;
+        let mut seen = [0.0; 2];
+        for (k, expected) in [false, true].into_iter().enumerate() {
+            let mut c = smc(&nominal, ForceConfig::with_source(ForceSource::Sensor));
+            let mut plant = Plant::new(&nominal, &Q0);
+            plant.sensor = true;
+            // the reading builds at 5 N/s (nothing moves the arm: only the reading changes)
+            plant.sensor_error = Some(|t| Vector3::new(0.0, 0.0, 5.0 * t));
+            let sp = Setpoint {
+                tool: Some(tool),
+                contact_expected: expected,
+                ..Setpoint::hold(qt)
+            };
+            let mut last = 0.0;
+            plant.run(&mut c, DT, 10, 1.0, &mut |_| sp, &mut |s| {
+                last = s.out.force_estimate_n.unwrap().z
+            });
+            seen[k] = last;
+        }
+        // tracked: about the rate times the tare's time constant
+        assert!(
+            (seen[0] - 5.0 * tau).abs() < 0.3,
+            "free motion: {} N (the tare's lag {} N)",
+            seen[0],
+            5.0 * tau
+        );
+        assert!(
+            (seen[1] - 5.0).abs() < 0.2,
+            "contact expected: {} N",
+            seen[1]
         );
     }
 

@@ -11,7 +11,7 @@
 //! |---|---|
 //! | hold | where the arm was when it was asked to hold |
 //! | move joints, stow, move the tool | a minimum-jerk joint path to the goal (a tool goal is solved by IK once, when it is accepted) |
-//! | contact | the tool point moved along the direction at the approach speed (IK each cycle) until the force estimate says contact, then the force target along that direction with the tool held where it touched |
+//! | contact | the tool point moved along the direction at the approach speed (IK each cycle), on a leash of 20 mm to the measured tool, until contact: the force estimate above half the target (3 N at least) for 0.25 s, or the tool held back at the end of its leash for 0.75 s (sensorless, a light touch reads as stiction); then the force target along that direction with the tool held where it touched |
 //! | teleoperation | the tool point moved by the pilot's velocity, on a leash to the measured tool |
 //! | streamed setpoints | the tool point moved toward the latest streamed target at a capped speed |
 //!
@@ -221,6 +221,8 @@ struct ContactTask {
     phase: ContactPhase,
     /// Since when the force has been above the contact threshold.
     over_since: Option<f64>,
+    /// Since when the tool has been held back at the end of its leash.
+    stalled_since: Option<f64>,
     /// How far the reference has moved along the direction, m.
     travel: f64,
     /// The base frame in the local NED frame when the task began, if the vehicle's position
@@ -230,6 +232,12 @@ struct ContactTask {
     t_ned_base0: Option<Isometry3<f64>>,
     /// Where the tool touched, in the start frame.
     p_hold: Vector3<f64>,
+    /// In the approach, the tool lags its reference by more than [`APPROACH_HELD_LAG_M`] or
+    /// the push is above the contact threshold: the law then keeps the force estimate's tare
+    /// (`Setpoint::contact_expected`). While the tool follows, the tare tracks the estimate's
+    /// offset as the pose changes; once something holds the tool back, a force that builds
+    /// slowly there is not tared away.
+    held_back: bool,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -349,10 +357,17 @@ pub struct Executive {
 const STREAM_TIMEOUT_S: f64 = 0.5;
 /// How long the force estimate must stay above the contact threshold to count as contact.
 const CONTACT_CONFIRM_S: f64 = 0.25;
+/// How long a contact task's tool must stay held back at the end of its leash to count as
+/// touching, s.
+const CONTACT_STALL_S: f64 = 0.75;
 /// A move is done when the tool is this close to its goal (and every joint within 0.05 rad).
 const TOOL_TOLERANCE_M: f64 = 0.02;
 const TOOL_TOLERANCE_RAD: f64 = 0.1;
 const TELEOP_LEASH_M: f64 = 0.05;
+/// How far a contact task's approach reference may run ahead of the tool, m.
+const APPROACH_LEASH_M: f64 = 0.02;
+/// How far the tool may lag its approach reference and still count as following it, m.
+const APPROACH_HELD_LAG_M: f64 = 0.008;
 const VEHICLE_STALE_S: f64 = 0.5;
 const VEHICLE_FADE_S: f64 = 1.0;
 
@@ -772,9 +787,11 @@ impl Executive {
                     q_start: self.q_ref,
                     phase: ContactPhase::Approach,
                     over_since: None,
+                    stalled_since: None,
                     travel: 0.0,
                     t_ned_base0: ned_base(vehicle, &self.cfg.t_body_base),
                     p_hold: p0,
+                    held_back: false,
                 });
                 emit(Report {
                     ticket,
@@ -1088,6 +1105,14 @@ impl Executive {
             qd: self.qd_ref,
             tool: Some(self.tool_ref),
             force: self.force,
+            contact_expected: matches!(
+                self.task,
+                Task::Contact(ContactTask {
+                    phase: ContactPhase::Approach,
+                    held_back: true,
+                    ..
+                })
+            ),
         };
         self.publish(obs, &vm);
     }
@@ -1290,16 +1315,27 @@ impl Executive {
                         // CONTACT_CONFIRM_S, not one noisy sample of the estimate; while it is
                         // above, the reference waits (no further into a stiff surface)
                         let threshold = (0.5 * c.force_n).max(3.0);
+                        // how far the tool itself has gone along the direction
+                        let along = self.tool_pose(&self.measured.clone()).ok().map(|(p, _)| {
+                            (corr.inverse_transform_point(&p.into()).coords - c.p0)
+                                .dot(&c.direction)
+                                .max(0.0)
+                        });
                         if push <= threshold {
                             c.travel = (c.travel + c.speed * dt).min(c.max_travel);
-                        } else if let Ok((p_meas, _)) = self.tool_pose(&self.measured.clone()) {
+                            // on a leash: a tool held back (a stuck joint, or a surface whose
+                            // push the estimate does not show yet) is not left behind by a
+                            // reference that goes on into the surface
+                            if let Some(a) = along {
+                                c.travel = c.travel.min(a + APPROACH_LEASH_M);
+                            }
+                        } else if let Some(a) = along {
                             // back to where the tool is: the arm lags its moving reference,
                             // and catching up with it would press the lag into the surface
-                            let along = (corr.inverse_transform_point(&p_meas.into()).coords
-                                - c.p0)
-                                .dot(&c.direction);
-                            c.travel = c.travel.min(along.max(0.0));
+                            c.travel = c.travel.min(a);
                         }
+                        c.held_back = push > threshold
+                            || along.is_some_and(|a| c.travel - a > APPROACH_HELD_LAG_M);
                         let travel = c.travel;
                         let p = corr
                             .transform_point(&(c.p0 + c.direction * travel).into())
@@ -1310,11 +1346,34 @@ impl Executive {
                         } else {
                             None
                         };
+                        // held back at the end of the leash: the tool has stopped against
+                        // something whose push the estimate does not show (sensorless, a
+                        // light contact reads as the joints' stiction)
+                        let at_leash = along
+                            .is_some_and(|a| c.travel - a >= 0.9 * APPROACH_LEASH_M)
+                            && c.travel < c.max_travel;
+                        c.stalled_since = if at_leash {
+                            c.stalled_since.or(Some(t_s))
+                        } else {
+                            None
+                        };
+                        let stalled = c
+                            .stalled_since
+                            .is_some_and(|t0| t_s - t0 >= CONTACT_STALL_S);
                         // (a clear hit, twice the threshold, needs no confirmation)
                         if c.over_since.is_some_and(|t0| t_s - t0 >= CONTACT_CONFIRM_S)
                             || push > 2.0 * threshold
+                            || stalled
                         {
-                            log::info!("contact: {push:.1} N after {:.0} mm", travel * 1e3);
+                            log::info!(
+                                "contact: {push:.1} N after {:.0} mm{}",
+                                along.unwrap_or(travel) * 1e3,
+                                if stalled && push <= threshold {
+                                    " (the tool stopped)"
+                                } else {
+                                    ""
+                                }
+                            );
                             // hold the tool where it touched, push with the force target
                             let (p_now, _) = self
                                 .tool_pose(&self.measured.clone())
@@ -1927,6 +1986,10 @@ mod tests {
             r.order.setpoint.force.is_none(),
             "no force target before contact"
         );
+        assert!(
+            !r.order.setpoint.contact_expected,
+            "the tool follows: the tare tracks"
+        );
         // the wall: the environment pushes back along -x
         r.force = Some(Vector3::new(-10.0, 0.0, 0.0));
         r.run(0.1);
@@ -1938,6 +2001,7 @@ mod tests {
         let f = r.order.setpoint.force.expect("a force target in contact");
         assert_eq!(f.force_n, 10.0);
         assert!((f.direction - Vector3::x()).norm() < 1e-12);
+        assert!(!r.order.setpoint.contact_expected);
         assert_eq!(r.exec.telemetry().mode, mode::TASK_POSITION_FORCE);
         r.run(0.7);
         assert_eq!(r.last(2), Some(&Progress::Done));
@@ -1978,6 +2042,36 @@ mod tests {
         r.run(0.05);
         let moved = r.order.setpoint.tool.unwrap().position_m;
         assert!(((moved - held).x + 0.02).abs() < 1e-3, "{}", moved - held);
+    }
+
+    /// A tool that does not follow its approach (against a surface whose push the estimate
+    /// does not show): the reference stays within the leash of the tool instead of running on
+    /// into the surface, the tare is kept, and a tool held back at the end of the leash for
+    /// CONTACT_STALL_S is in contact.
+    #[test]
+    fn an_approach_held_back_keeps_its_reference_on_a_leash_and_stops_in_contact() {
+        let mut r = enabled(ControllerKind::Smc);
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        r.follow = false;
+        r.ask(2, contact(10.0));
+        // 18 mm (0.9 of the leash) at 0.05 m/s: 0.36 s; then the stall's 0.75 s
+        r.run(1.0);
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        // 1 s at 0.05 m/s would be 50 mm
+        assert!(((p - p0).x - APPROACH_LEASH_M).abs() < 1e-3, "{}", p - p0);
+        assert_eq!(r.last(2), Some(&Progress::InProgress(10)));
+        assert!(
+            r.order.setpoint.contact_expected,
+            "held back: the tare kept"
+        );
+        assert!(r.order.setpoint.force.is_none());
+        r.run(0.2);
+        let f = r.order.setpoint.force.expect("in contact by the stall");
+        assert_eq!(f.force_n, 10.0);
+        assert!(!r.order.setpoint.contact_expected);
+        // held where the tool stopped, not at the end of the leash
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        assert!((p - p0).norm() < 1e-3, "{}", p - p0);
     }
 
     #[test]

@@ -128,6 +128,7 @@ proptest! {
             qd: JointVec::zeros(n),
             tool: Some(ToolSetpoint::at(c.tool, Some(rot))),
             force: c.force.map(|(f, d)| ForceSetpoint { force_n: f, direction: d }),
+            contact_expected: false,
         };
         let wrench = c.sensor.map(|f| ToolWrench { force_n: f, moment_nm: Vector3::zeros() });
         let limiter = Limiter::new(&limits(n), LimiterConfig::default());

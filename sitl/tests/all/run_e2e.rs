@@ -532,14 +532,20 @@ fn a_ground_station_drives_mavarm_run_through_the_hub() {
          the push, peak {peak:.1} N",
         touching * 100.0
     );
-    // On this plant (identified friction with stiction, waves, 20 % mismatch) the impedance
-    // law with the momentum observer does not regulate the true force to 10 N: the estimate
-    // reads 10-17 N while the tool bounces on the wall or rests on stiction just off it. The
-    // bounds say "reached the wall, did not crush it"; the printed figures go in the issue's
-    // note, and issue 8 tightens them.
+    // On this plant (identified friction with stiction, waves, 20 % mismatch), uncalibrated
+    // and sensorless at 25 Hz, the law does not regulate the true force to 10 N: the mean
+    // reads 10-15 N, touching 77-100 % of the push, peaks 29-33 N. The bounds say "pushed on
+    // the wall, did not crush it": a contact taken before the wall (as when the estimate's
+    // tare was kept through a whole approach and its pose-dependent offset read as a push)
+    // touches none of the push.
     assert!(
-        peak > 2.0 && peak < 150.0,
+        peak > 2.0 && peak < 80.0,
         "true force peak {peak:.1} N during the contact task\n{ctx}"
+    );
+    assert!(
+        touching > 0.4 && true_mean > 3.0,
+        "touching {:.0} % of the push, {true_mean:.1} N\n{ctx}",
+        touching * 100.0
     );
     // the slide: at least 15 mm along the wall, still pushing
     let (a, b) = (vec3(&v, "slide_from"), vec3(&v, "slide_to"));
@@ -862,7 +868,14 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
         .map(|(_, f)| *f)
         .fold(0.0, f64::max);
     eprintln!("force limit: true force peak {peak:.1} N in the task");
+    for l in seen.iter().filter(|l| l.contains("contact: ")) {
+        eprintln!("force limit: {l}");
+    }
     assert!(peak > 1.0, "the tool never touched the wall\n{ctx}");
+    // the approach found the wall without pressing far past it: sensorless at 25 Hz, with the
+    // tare kept through the approach and its reference on a leash (7-10 N here; 73-79 N when
+    // the tare tracked a force that built on a stuck joint, as the reference ran on)
+    assert!(peak < 30.0, "true force peak {peak:.1} N\n{ctx}");
     let after: Vec<f64> = truth
         .iter()
         .filter(|(t, _)| *t >= held_at + 0.5)
