@@ -817,6 +817,7 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
     let limit_set = v["limit_set"]
         .as_f64()
         .unwrap_or_else(|| panic!("FORCE_MAX_N never lowered\n{ctx}"));
+    assert_eq!(v["limit_raised"].as_f64(), Some(120.0), "{ctx}");
     assert_eq!(v["force_max_n"].as_f64(), Some(2.0), "{ctx}");
     let tx = texts(&v, 25);
     let k = text_at(&tx, "above the limit", 0, &ctx);

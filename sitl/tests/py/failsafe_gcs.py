@@ -9,8 +9,8 @@ SCENARIO is one of
            arm's serial line: HOLD, FAULT (BUS_TIMEOUT), HOLD again once the bus is back
   teleop   enable, TELEOP_TIMEOUT_S = 2, teleoperation on, MANUAL_CONTROL at 20 Hz for 3 s,
            then silence (no input, no heartbeat) until the arm holds
-  force    enable, the smc law, tare, a 10 N contact task along base +x into the wall (within
-           the task's 35 cm travel); once the push begins,
+  force    enable, the smc law, tare, FORCE_MAX_N = 120, a 10 N contact task along base +x
+           into the wall (within the task's 35 cm travel); once the push begins,
            FORCE_MAX_N = 2 by PARAM_SET: the force limit trips and the arm backs off
   two      two arms (components 25 and 26): both heartbeats, IMP_K set on 26 only, ARM to 26
 Prints one JSON object with what it saw (wall-clock times from time.time(), every
@@ -119,6 +119,11 @@ def force(g, d, out):
     # the estimate's bias at rest out of contact taken as zero, or it may read as a contact
     # before the wall
     out["tare"] = g.command(25, d.MAV_CMD_USER_4, [], 5)
+    # the limit above the sensorless estimate's transients in the approach: at 25 Hz a joint
+    # that breaks away at the wall can lurch the tool back, and the observer then reads 68-76 N
+    # for 0.15 s (seen in 1 run of about 18), which the default 50 N limit would take for a
+    # contact before the push this test is about
+    out["limit_raised"] = g.param(25, "FORCE_MAX_N", 120.0)
     g.wait_for(lambda c, m: False, 0.5)
     out["limit_set"] = None
 
