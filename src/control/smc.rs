@@ -821,15 +821,20 @@ impl Controller for Smc {
         let pose = self.model.tool_jacobian(q, &mut self.ws, &mut self.jac)?;
         self.model
             .mass_matrix(q, Terms::all(), &mut self.ws, &mut self.mass)?;
-        let mut h = [0.0; MAX_DOF];
-        self.model
-            .bias(q, qd, base, Terms::all(), &mut self.ws, &mut h[..n])?;
-        let jdqd = self.model.tool_jdot_qdot(q, qd, &mut self.ws)?;
-        let mut ff = [0.0; MAX_DOF];
-        friction_torques(&self.model, qd, &mut ff[..n]);
+        // the bias without friction from the RNEA, the friction added once (its smooth sign
+        // is the update's costliest scalar work)
         let mut h_nf = [0.0; MAX_DOF];
+        let no_friction = Terms {
+            friction: false,
+            ..Terms::all()
+        };
+        self.model
+            .bias(q, qd, base, no_friction, &mut self.ws, &mut h_nf[..n])?;
+        let jdqd = self.model.tool_jdot_qdot(q, qd, &mut self.ws)?;
+        let mut h = [0.0; MAX_DOF];
+        friction_torques(&self.model, qd, &mut h[..n]);
         for i in 0..n {
-            h_nf[i] = h[i] - ff[i];
+            h[i] += h_nf[i];
         }
 
         // --- the contact force. The estimator's torque is the measured one (the motor
@@ -1176,6 +1181,39 @@ mod tests {
             JointVec::from_slice(q).unwrap(),
             ToolSetpoint::at(pose.translation, Some(r)),
         )
+    }
+
+    /// The update takes the RNEA's bias without friction and adds [`friction_torques`]: the
+    /// two must be the RNEA's own friction, or the law's equivalent control would be off.
+    #[test]
+    fn the_friction_torques_are_the_rneas_friction() {
+        let m = Model::new(&bravo_like()).unwrap();
+        let mut ws = m.workspace();
+        let base = crate::model::BaseMotion::fixed(Vector3::new(0.0, 0.0, 9.81));
+        let no_friction = Terms {
+            friction: false,
+            ..Terms::all()
+        };
+        for (k, v) in [0.0, 1e-4, -0.003, 0.02, -0.4, 1.5].into_iter().enumerate() {
+            let qd: Vec<f64> = (0..6).map(|i| v * (1.0 + 0.3 * i as f64)).collect();
+            let q: Vec<f64> = Q0.iter().map(|x| x + 0.1 * k as f64).collect();
+            let (mut all, mut nf, mut ff) = ([0.0; 6], [0.0; 6], [0.0; 6]);
+            m.bias(&q, &qd, &base, Terms::all(), &mut ws, &mut all)
+                .unwrap();
+            m.bias(&q, &qd, &base, no_friction, &mut ws, &mut nf)
+                .unwrap();
+            friction_torques(&m, &qd, &mut ff);
+            assert!(ff.iter().any(|f| f.abs() > 0.0) || v == 0.0);
+            for i in 0..6 {
+                assert!(
+                    (all[i] - nf[i] - ff[i]).abs() < 1e-9,
+                    "joint {i} at q̇ {}: {} against {}",
+                    qd[i],
+                    all[i] - nf[i],
+                    ff[i]
+                );
+            }
+        }
     }
 
     #[test]
