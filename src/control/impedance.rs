@@ -15,7 +15,7 @@ use nalgebra::{Vector3, Vector6};
 use crate::joints::JointVec;
 use crate::model::{Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF};
 
-use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator};
+use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
 use super::smc::{check_dims, dls_factor, friction_torques, input_finite};
 use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller};
 
@@ -28,6 +28,8 @@ pub struct ImpedanceGains {
     pub posture_kp: f64,
     pub posture_kd: f64,
     pub dls_damping: f64,
+    /// The force estimate's tare time constant, s (as the sliding-mode law's).
+    pub tare_time_s: f64,
 }
 
 impl Default for ImpedanceGains {
@@ -39,6 +41,7 @@ impl Default for ImpedanceGains {
             posture_kp: 25.0,
             posture_kd: 10.0,
             dls_damping: 0.02,
+            tare_time_s: ForceTare::TIME_S,
         }
     }
 }
@@ -51,6 +54,7 @@ pub struct Impedance {
     n: usize,
     gains: ImpedanceGains,
     estimator: ForceEstimator,
+    tare: ForceTare,
     jac: Jacobian,
     mass: JointMatrix,
     started: bool,
@@ -70,6 +74,7 @@ impl Impedance {
             model,
             gains,
             estimator,
+            tare: ForceTare::default(),
             jac: Jacobian::zeros(),
             mass: JointMatrix::zeros(),
             started: false,
@@ -91,6 +96,7 @@ impl Controller for Impedance {
 
     fn reset(&mut self) {
         self.estimator.reset();
+        self.tare.reset();
         self.started = false;
     }
 
@@ -141,6 +147,9 @@ impl Controller for Impedance {
             input.sensor_wrench,
             dt,
         );
+        let f_env = self
+            .tare
+            .apply(f_env, sp.tracks_tare(), self.gains.tare_time_s, dt);
         self.started = true;
 
         let (x_d, r_d, v_d, w_d) = match sp.tool {

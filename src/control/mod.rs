@@ -134,6 +134,12 @@ pub struct Setpoint {
 }
 
 impl Setpoint {
+    /// Whether the force estimate's tare may track its offset this cycle: in free motion, with
+    /// no force target and no contact expected.
+    pub fn tracks_tare(&self) -> bool {
+        self.force.is_none() && !self.contact_expected
+    }
+
     /// Hold the joints at `q`.
     pub fn hold(q: JointVec) -> Self {
         Self {

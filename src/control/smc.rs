@@ -166,7 +166,7 @@ use nalgebra::{Matrix6, Vector3, Vector6};
 use crate::joints::JointVec;
 use crate::model::{Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF};
 
-use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator};
+use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
 use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller};
 
 /// The robust term of the motion law.
@@ -309,7 +309,7 @@ impl Default for SmcGains {
             dls_damping_max: 0.05,
             manipulability_threshold: 0.1,
             jacobian_length_m: 0.3,
-            tare_time_s: 0.2,
+            tare_time_s: ForceTare::TIME_S,
             damping_condition: 20.0,
             condition_limit: 500.0,
             friction_smoothing_rad_s: 0.02,
@@ -434,7 +434,7 @@ pub struct Smc {
     force_dir: Vector3<f64>,
     /// The push through the contact filter ([`SmcGains::contact_filter_s`]), N.
     push_filtered: f64,
-    tare: Vector3<f64>,
+    tare: ForceTare,
     eig_warm: [Vector6<f64>; 2],
     adaptive: [f64; 6],
     singular: bool,
@@ -472,7 +472,7 @@ impl Smc {
             force_integral_m: 0.0,
             force_dir: Vector3::zeros(),
             push_filtered: 0.0,
-            tare: Vector3::zeros(),
+            tare: ForceTare::default(),
             eig_warm: [Vector6::zeros(); 2],
             adaptive: [0.0; 6],
             singular: false,
@@ -778,7 +778,7 @@ impl Controller for Smc {
         self.force_integral_m = 0.0;
         self.force_dir = Vector3::zeros();
         self.push_filtered = 0.0;
-        self.tare = Vector3::zeros();
+        self.tare.reset();
         self.eig_warm = [Vector6::zeros(); 2];
         self.adaptive = [0.0; 6];
         self.singular = false;
@@ -855,12 +855,8 @@ impl Controller for Smc {
             dt,
         );
         // tare: in free motion the offset is tracked; with a force target, or a contact
-        // expected, it is frozen
-        if sp.force.is_none() && !sp.contact_expected && dt > 0.0 && g.tare_time_s > 0.0 {
-            let a = dt / (g.tare_time_s + dt);
-            self.tare += (f_env - self.tare) * a;
-        }
-        let f_env = f_env - self.tare;
+        // expected, it is kept
+        let f_env = self.tare.apply(f_env, sp.tracks_tare(), g.tare_time_s, dt);
         out.force_estimate_n = Some(f_env);
         out.force_source = Some(source);
 
@@ -1644,15 +1640,29 @@ mod tests {
 
     /// In free motion the tare tracks the estimate's offset, which also hides a force that
     /// builds slower than its time constant; with a contact expected (a contact task's
-    /// approach) the tare stays where it was and the same force shows in full.
+    /// approach) the tare stays where it was and the same force shows in full. The impedance
+    /// law's estimate is tared the same way.
     #[test]
     fn a_contact_expected_keeps_the_tare_so_a_slowly_building_force_shows() {
+        for law in ["smc", "impedance"] {
+            a_contact_expected_keeps_the_tare_for(law);
+        }
+    }
+
+    fn a_contact_expected_keeps_the_tare_for(law: &str) {
+        use crate::control::impedance::{Impedance, ImpedanceGains};
         let nominal = bravo_like();
         let (qt, tool, _, _, _) = pressing_down(&nominal);
         let tau = SmcGains::default().tare_time_s;
+        assert_eq!(tau, ImpedanceGains::default().tare_time_s);
         let mut seen = [0.0; 2];
         for (k, expected) in [false, true].into_iter().enumerate() {
-            let mut c = smc(&nominal, ForceConfig::with_source(ForceSource::Sensor));
+            let cfg = ForceConfig::with_source(ForceSource::Sensor);
+            let mut c: Box<dyn Controller> = if law == "smc" {
+                Box::new(smc(&nominal, cfg))
+            } else {
+                Box::new(Impedance::new(&nominal, ImpedanceGains::default(), cfg).unwrap())
+            };
             let mut plant = Plant::new(&nominal, &Q0);
             plant.sensor = true;
             // the reading builds at 5 N/s (nothing moves the arm: only the reading changes)
@@ -1663,7 +1673,7 @@ mod tests {
                 ..Setpoint::hold(qt)
             };
             let mut last = 0.0;
-            plant.run(&mut c, DT, 10, 1.0, &mut |_| sp, &mut |s| {
+            plant.run(c.as_mut(), DT, 10, 1.0, &mut |_| sp, &mut |s| {
                 last = s.out.force_estimate_n.unwrap().z
             });
             seen[k] = last;
@@ -1671,13 +1681,13 @@ mod tests {
         // tracked: about the rate times the tare's time constant
         assert!(
             (seen[0] - 5.0 * tau).abs() < 0.3,
-            "free motion: {} N (the tare's lag {} N)",
+            "{law}, free motion: {} N (the tare's lag {} N)",
             seen[0],
             5.0 * tau
         );
         assert!(
             (seen[1] - 5.0).abs() < 0.2,
-            "contact expected: {} N",
+            "{law}, contact expected: {} N",
             seen[1]
         );
     }

@@ -11,7 +11,7 @@
 //! |---|---|
 //! | hold | where the arm was when it was asked to hold |
 //! | move joints, stow, move the tool | a minimum-jerk joint path to the goal (a tool goal is solved by IK once, when it is accepted) |
-//! | contact | the tool point moved along the direction at the approach speed (IK each cycle), on a leash of 20 mm to the measured tool, until contact: the force estimate above half the target (3 N at least) for 0.25 s, or the tool held back at the end of its leash for 0.75 s (sensorless, a light touch reads as stiction); then the force target along that direction with the tool held where it touched |
+//! | contact | the tool point moved along the direction at the approach speed (IK each cycle), on a leash of 20 mm to the measured tool, until contact: the force estimate above half the target (3 N at least) for 0.25 s, above twice that once the tool has slowed, or the tool held back at the end of its leash for 0.75 s (sensorless, a light touch reads as stiction); the estimate's tare is kept once the tool slows; then the force target along that direction with the tool held where it touched |
 //! | teleoperation | the tool point moved by the pilot's velocity, on a leash to the measured tool |
 //! | streamed setpoints | the tool point moved toward the latest streamed target at a capped speed |
 //!
@@ -223,6 +223,10 @@ struct ContactTask {
     over_since: Option<f64>,
     /// Since when the tool has been held back at the end of its leash.
     stalled_since: Option<f64>,
+    /// The tool's last distance along the direction, m, and its speed along it (low-passed
+    /// over APPROACH_SPEED_FILTER_S), m/s.
+    along_last: Option<f64>,
+    speed_along: f64,
     /// How far the reference has moved along the direction, m.
     travel: f64,
     /// The base frame in the local NED frame when the task began, if the vehicle's position
@@ -232,11 +236,11 @@ struct ContactTask {
     t_ned_base0: Option<Isometry3<f64>>,
     /// Where the tool touched, in the start frame.
     p_hold: Vector3<f64>,
-    /// In the approach, the tool lags its reference by more than [`APPROACH_HELD_LAG_M`] or
-    /// the push is above the contact threshold: the law then keeps the force estimate's tare
-    /// (`Setpoint::contact_expected`). While the tool follows, the tare tracks the estimate's
-    /// offset as the pose changes; once something holds the tool back, a force that builds
-    /// slowly there is not tared away.
+    /// In the approach, the tool moves at less than half the approach speed or the push is
+    /// above the contact threshold: the law then keeps the force estimate's tare
+    /// (`Setpoint::contact_expected`). While the tool moves on, the tare tracks the estimate's
+    /// offset as the pose changes (whatever the law's lag behind its reference); once
+    /// something holds the tool back, a force that builds slowly there is not tared away.
     held_back: bool,
 }
 
@@ -360,14 +364,14 @@ const CONTACT_CONFIRM_S: f64 = 0.25;
 /// How long a contact task's tool must stay held back at the end of its leash to count as
 /// touching, s.
 const CONTACT_STALL_S: f64 = 0.75;
+/// The low-pass on the approaching tool's measured speed, s.
+const APPROACH_SPEED_FILTER_S: f64 = 0.05;
 /// A move is done when the tool is this close to its goal (and every joint within 0.05 rad).
 const TOOL_TOLERANCE_M: f64 = 0.02;
 const TOOL_TOLERANCE_RAD: f64 = 0.1;
 const TELEOP_LEASH_M: f64 = 0.05;
 /// How far a contact task's approach reference may run ahead of the tool, m.
 const APPROACH_LEASH_M: f64 = 0.02;
-/// How far the tool may lag its approach reference and still count as following it, m.
-const APPROACH_HELD_LAG_M: f64 = 0.008;
 const VEHICLE_STALE_S: f64 = 0.5;
 const VEHICLE_FADE_S: f64 = 1.0;
 
@@ -788,6 +792,8 @@ impl Executive {
                     phase: ContactPhase::Approach,
                     over_since: None,
                     stalled_since: None,
+                    along_last: None,
+                    speed_along: 0.0,
                     travel: 0.0,
                     t_ned_base0: ned_base(vehicle, &self.cfg.t_body_base),
                     p_hold: p0,
@@ -1315,12 +1321,20 @@ impl Executive {
                         // CONTACT_CONFIRM_S, not one noisy sample of the estimate; while it is
                         // above, the reference waits (no further into a stiff surface)
                         let threshold = (0.5 * c.force_n).max(3.0);
-                        // how far the tool itself has gone along the direction
-                        let along = self.tool_pose(&self.measured.clone()).ok().map(|(p, _)| {
-                            (corr.inverse_transform_point(&p.into()).coords - c.p0)
-                                .dot(&c.direction)
-                                .max(0.0)
-                        });
+                        // how far the tool itself has gone along the direction, and how fast
+                        let along_raw =
+                            self.tool_pose(&self.measured.clone()).ok().map(|(p, _)| {
+                                (corr.inverse_transform_point(&p.into()).coords - c.p0)
+                                    .dot(&c.direction)
+                            });
+                        if let (Some(a), Some(a0)) = (along_raw, c.along_last) {
+                            if dt > 0.0 {
+                                let k = dt / (APPROACH_SPEED_FILTER_S + dt);
+                                c.speed_along += ((a - a0) / dt - c.speed_along) * k;
+                            }
+                        }
+                        c.along_last = along_raw;
+                        let along = along_raw.map(|a| a.max(0.0));
                         if push <= threshold {
                             c.travel = (c.travel + c.speed * dt).min(c.max_travel);
                             // on a leash: a tool held back (a stuck joint, or a surface whose
@@ -1334,8 +1348,7 @@ impl Executive {
                             // and catching up with it would press the lag into the surface
                             c.travel = c.travel.min(a);
                         }
-                        c.held_back = push > threshold
-                            || along.is_some_and(|a| c.travel - a > APPROACH_HELD_LAG_M);
+                        c.held_back = push > threshold || c.speed_along < 0.5 * c.speed;
                         let travel = c.travel;
                         let p = corr
                             .transform_point(&(c.p0 + c.direction * travel).into())
@@ -1360,9 +1373,12 @@ impl Executive {
                         let stalled = c
                             .stalled_since
                             .is_some_and(|t0| t_s - t0 >= CONTACT_STALL_S);
-                        // (a clear hit, twice the threshold, needs no confirmation)
+                        // (a clear hit, twice the threshold, needs no confirmation, but the
+                        // tool must have slowed: a sensorless estimate's transient in free
+                        // motion, as a joint breaks away, can pass it for a cycle or two)
+                        let hit = push > 2.0 * threshold && c.speed_along < 0.5 * c.speed;
                         if c.over_since.is_some_and(|t0| t_s - t0 >= CONTACT_CONFIRM_S)
-                            || push > 2.0 * threshold
+                            || hit
                             || stalled
                         {
                             log::info!(
@@ -2014,6 +2030,29 @@ mod tests {
         r.step(0.01);
         assert!(r.order.setpoint.force.is_none());
         assert_eq!(r.exec.state(), ArmState::Hold);
+    }
+
+    /// A push past twice the threshold is contact without the confirmation, once the tool
+    /// has slowed; one cycle of it while the tool still moves at the approach speed (a
+    /// sensorless estimate's transient as a joint breaks away) is not.
+    #[test]
+    fn a_clear_hit_needs_no_confirmation_but_a_transient_in_free_motion_is_no_hit() {
+        let mut r = enabled(ControllerKind::Smc);
+        r.ask(2, contact(10.0));
+        r.run(0.5);
+        r.force = Some(Vector3::new(-12.0, 0.0, 0.0));
+        r.step(0.01);
+        r.force = Some(Vector3::zeros());
+        r.run(0.1);
+        assert!(
+            r.order.setpoint.force.is_none(),
+            "a transient is no contact"
+        );
+        // the tool stops (the reference waits while the push is above the threshold) and
+        // the hit is taken within a tenth of a second, not the quarter of the confirmation
+        r.force = Some(Vector3::new(-12.0, 0.0, 0.0));
+        r.run(0.1);
+        assert!(r.order.setpoint.force.is_some(), "a clear hit");
     }
 
     #[test]

@@ -533,17 +533,18 @@ fn a_ground_station_drives_mavarm_run_through_the_hub() {
         touching * 100.0
     );
     // On this plant (identified friction with stiction, waves, 20 % mismatch), uncalibrated
-    // and sensorless at 25 Hz, the law does not regulate the true force to 10 N: the mean
-    // reads 10-15 N, touching 77-100 % of the push, peaks 29-33 N. The bounds say "pushed on
-    // the wall, did not crush it": a contact taken before the wall (as when the estimate's
-    // tare was kept through a whole approach and its pose-dependent offset read as a push)
-    // touches none of the push.
+    // and sensorless at 25 Hz, the impedance law (its force target fed forward, no force
+    // feedback) does not regulate the true force to 10 N: over 12 runs the true mean was
+    // 3-15 N, touching 40-100 % of the push (the wall is fixed in the world, the vehicle
+    // rolls), peaks 20-34 N. The bounds say "pushed on the wall, did not crush it": a contact
+    // taken before the wall (seen when the estimate's tare was kept through a whole approach
+    // and its pose-dependent offset read as a push) touches 0-3 % of the push.
     assert!(
         peak > 2.0 && peak < 80.0,
         "true force peak {peak:.1} N during the contact task\n{ctx}"
     );
     assert!(
-        touching > 0.4 && true_mean > 3.0,
+        touching > 0.2 && true_mean > 1.0,
         "touching {:.0} % of the push, {true_mean:.1} N\n{ctx}",
         touching * 100.0
     );
