@@ -227,6 +227,8 @@ struct ContactTask {
     /// over APPROACH_SPEED_FILTER_S), m/s.
     along_last: Option<f64>,
     speed_along: f64,
+    /// The tool has moved at half the approach speed at least.
+    was_moving: bool,
     /// How far the reference has moved along the direction, m.
     travel: f64,
     /// The base frame in the local NED frame when the task began, if the vehicle's position
@@ -236,8 +238,9 @@ struct ContactTask {
     t_ned_base0: Option<Isometry3<f64>>,
     /// Where the tool touched, in the start frame.
     p_hold: Vector3<f64>,
-    /// In the approach, the tool moves at less than half the approach speed or the push is
-    /// above the contact threshold: the law then keeps the force estimate's tare
+    /// In the approach, the tool has slowed under half the approach speed after moving at
+    /// it, or is at the end of its leash, or the push is above the contact threshold: the law
+    /// then keeps the force estimate's tare
     /// (`Setpoint::contact_expected`). While the tool moves on, the tare tracks the estimate's
     /// offset as the pose changes (whatever the law's lag behind its reference); once
     /// something holds the tool back, a force that builds slowly there is not tared away.
@@ -794,6 +797,7 @@ impl Executive {
                     stalled_since: None,
                     along_last: None,
                     speed_along: 0.0,
+                    was_moving: false,
                     travel: 0.0,
                     t_ned_base0: ned_base(vehicle, &self.cfg.t_body_base),
                     p_hold: p0,
@@ -1348,7 +1352,18 @@ impl Executive {
                             // and catching up with it would press the lag into the surface
                             c.travel = c.travel.min(a);
                         }
-                        c.held_back = push > threshold || c.speed_along < 0.5 * c.speed;
+                        // slowed: the tool moved on at the approach speed and now does not
+                        // (at rest at the start it has not slowed: the law's own transient as
+                        // the approach sets off is no hit)
+                        c.was_moving |= c.speed_along >= 0.5 * c.speed;
+                        let slowed = c.was_moving && c.speed_along < 0.5 * c.speed;
+                        // held back at the end of the leash: the tool has stopped against
+                        // something whose push the estimate does not show (sensorless, a
+                        // light contact reads as the joints' stiction)
+                        let at_leash = along
+                            .is_some_and(|a| c.travel - a >= 0.9 * APPROACH_LEASH_M)
+                            && c.travel < c.max_travel;
+                        c.held_back = push > threshold || slowed || at_leash;
                         let travel = c.travel;
                         let p = corr
                             .transform_point(&(c.p0 + c.direction * travel).into())
@@ -1359,12 +1374,6 @@ impl Executive {
                         } else {
                             None
                         };
-                        // held back at the end of the leash: the tool has stopped against
-                        // something whose push the estimate does not show (sensorless, a
-                        // light contact reads as the joints' stiction)
-                        let at_leash = along
-                            .is_some_and(|a| c.travel - a >= 0.9 * APPROACH_LEASH_M)
-                            && c.travel < c.max_travel;
                         c.stalled_since = if at_leash {
                             c.stalled_since.or(Some(t_s))
                         } else {
@@ -1376,7 +1385,7 @@ impl Executive {
                         // (a clear hit, twice the threshold, needs no confirmation, but the
                         // tool must have slowed: a sensorless estimate's transient in free
                         // motion, as a joint breaks away, can pass it for a cycle or two)
-                        let hit = push > 2.0 * threshold && c.speed_along < 0.5 * c.speed;
+                        let hit = push > 2.0 * threshold && slowed;
                         if c.over_since.is_some_and(|t0| t_s - t0 >= CONTACT_CONFIRM_S)
                             || hit
                             || stalled
@@ -2034,12 +2043,19 @@ mod tests {
 
     /// A push past twice the threshold is contact without the confirmation, once the tool
     /// has slowed; one cycle of it while the tool still moves at the approach speed (a
-    /// sensorless estimate's transient as a joint breaks away) is not.
+    /// sensorless estimate's transient as a joint breaks away), or at rest as the approach
+    /// sets off, is not.
     #[test]
     fn a_clear_hit_needs_no_confirmation_but_a_transient_in_free_motion_is_no_hit() {
         let mut r = enabled(ControllerKind::Smc);
         r.ask(2, contact(10.0));
+        // at rest as the approach sets off
+        r.force = Some(Vector3::new(-12.0, 0.0, 0.0));
+        r.step(0.01);
+        r.force = Some(Vector3::zeros());
         r.run(0.5);
+        assert!(r.order.setpoint.force.is_none(), "a transient at the start");
+        // moving on at the approach speed
         r.force = Some(Vector3::new(-12.0, 0.0, 0.0));
         r.step(0.01);
         r.force = Some(Vector3::zeros());
