@@ -16,7 +16,7 @@ use crate::joints::JointVec;
 use crate::model::{Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF};
 
 use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
-use super::smc::{check_dims, dls_factor, friction_torques, input_finite};
+use super::smc::{bias_split, check_dims, dls_factor, input_finite};
 use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller};
 
 /// Task stiffness K (1/s²) and damping D (1/s) per unit task inertia, posture gains (1/s², 1/s),
@@ -122,18 +122,19 @@ impl Controller for Impedance {
         let qd = &input.qd[..n];
         let sp = input.setpoint;
         let pose = self.model.tool_jacobian(q, &mut self.ws, &mut self.jac)?;
-        let mut h = [0.0; MAX_DOF];
-        self.model
-            .bias(q, qd, input.base, Terms::all(), &mut self.ws, &mut h[..n])?;
+        let (mut h, mut h_nf) = ([0.0; MAX_DOF], [0.0; MAX_DOF]);
+        bias_split(
+            &self.model,
+            &mut self.ws,
+            q,
+            qd,
+            input.base,
+            &mut h[..n],
+            &mut h_nf[..n],
+        )?;
         // the estimate (for the report; the law itself does not feed it back)
         self.model
             .mass_matrix(q, Terms::all(), &mut self.ws, &mut self.mass)?;
-        let mut ff = [0.0; MAX_DOF];
-        friction_torques(&self.model, qd, &mut ff[..n]);
-        let mut h_nf = [0.0; MAX_DOF];
-        for i in 0..n {
-            h_nf[i] = h[i] - ff[i];
-        }
         let terms = EstimatorTerms {
             mass: &self.mass,
             bias: &h[..n],

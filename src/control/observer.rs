@@ -462,9 +462,6 @@ impl ForceTare {
         }
         f - self.offset
     }
-    pub fn offset(&self) -> Vector3<f64> {
-        self.offset
-    }
     pub fn reset(&mut self) {
         self.offset = Vector3::zeros();
     }

@@ -164,7 +164,9 @@
 use nalgebra::{Matrix6, Vector3, Vector6};
 
 use crate::joints::JointVec;
-use crate::model::{Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF};
+use crate::model::{
+    BaseMotion, Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF,
+};
 
 use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
 use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller};
@@ -584,6 +586,30 @@ pub(crate) fn friction_torques(model: &Model, qd: &[f64], out: &mut [f64]) {
     }
 }
 
+/// The bias ĥ(q, q̇, base) into `h`, and the same without friction into `h_nf`: the RNEA
+/// without friction, the friction added once (its smooth sign is an update's costliest
+/// scalar work).
+pub(crate) fn bias_split(
+    model: &Model,
+    ws: &mut Workspace,
+    q: &[f64],
+    qd: &[f64],
+    base: &BaseMotion,
+    h: &mut [f64],
+    h_nf: &mut [f64],
+) -> Result<(), ControlError> {
+    let no_friction = Terms {
+        friction: false,
+        ..Terms::all()
+    };
+    model.bias(q, qd, base, no_friction, ws, h_nf)?;
+    friction_torques(model, qd, h);
+    for (h, nf) in h.iter_mut().zip(h_nf.iter()) {
+        *h += nf;
+    }
+    Ok(())
+}
+
 /// The model's friction torques at the reference velocity `qd_r`, the Coulomb level behind a
 /// smooth sign of width `smoothing` (or the model's own, if wider).
 fn friction_at_reference(model: &Model, qd_r: &[f64], smoothing: f64, out: &mut [f64]) {
@@ -821,21 +847,17 @@ impl Controller for Smc {
         let pose = self.model.tool_jacobian(q, &mut self.ws, &mut self.jac)?;
         self.model
             .mass_matrix(q, Terms::all(), &mut self.ws, &mut self.mass)?;
-        // the bias without friction from the RNEA, the friction added once (its smooth sign
-        // is the update's costliest scalar work)
-        let mut h_nf = [0.0; MAX_DOF];
-        let no_friction = Terms {
-            friction: false,
-            ..Terms::all()
-        };
-        self.model
-            .bias(q, qd, base, no_friction, &mut self.ws, &mut h_nf[..n])?;
+        let (mut h, mut h_nf) = ([0.0; MAX_DOF], [0.0; MAX_DOF]);
+        bias_split(
+            &self.model,
+            &mut self.ws,
+            q,
+            qd,
+            base,
+            &mut h[..n],
+            &mut h_nf[..n],
+        )?;
         let jdqd = self.model.tool_jdot_qdot(q, qd, &mut self.ws)?;
-        let mut h = [0.0; MAX_DOF];
-        friction_torques(&self.model, qd, &mut h[..n]);
-        for i in 0..n {
-            h[i] += h_nf[i];
-        }
 
         // --- the contact force. The estimator's torque is the measured one (the motor
         // currents through the transmissions) in both actuations: in velocity actuation there

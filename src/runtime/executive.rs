@@ -1326,11 +1326,11 @@ impl Executive {
                         // above, the reference waits (no further into a stiff surface)
                         let threshold = (0.5 * c.force_n).max(3.0);
                         // how far the tool itself has gone along the direction, and how fast
-                        let along_raw =
-                            self.tool_pose(&self.measured.clone()).ok().map(|(p, _)| {
-                                (corr.inverse_transform_point(&p.into()).coords - c.p0)
-                                    .dot(&c.direction)
-                            });
+                        let p_meas = self.tool_pose(&self.measured.clone()).ok().map(|t| t.0);
+                        let along_raw = p_meas.map(|p| {
+                            (corr.inverse_transform_point(&p.into()).coords - c.p0)
+                                .dot(&c.direction)
+                        });
                         if let (Some(a), Some(a0)) = (along_raw, c.along_last) {
                             if dt > 0.0 {
                                 let k = dt / (APPROACH_SPEED_FILTER_S + dt);
@@ -1400,9 +1400,7 @@ impl Executive {
                                 }
                             );
                             // hold the tool where it touched, push with the force target
-                            let (p_now, _) = self
-                                .tool_pose(&self.measured.clone())
-                                .unwrap_or((p, Matrix3::identity()));
+                            let p_now = p_meas.unwrap_or(p);
                             c.p_hold = corr.inverse_transform_point(&p_now.into()).coords;
                             self.track_tool(p_now, rot_now, dt);
                             self.force = Some(ForceSetpoint {
