@@ -14,6 +14,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use tokio::sync::watch;
 
 use super::dialect::{self as d, MavMessage};
+use crate::model::STANDARD_GRAVITY_M_S2;
 
 /// What the controller knows of the vehicle's motion, body frame FRD / world NED.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -324,7 +325,12 @@ impl VehicleMotion {
         true
     }
 
-    /// The motion carried forward to `now`: the position by the velocity over its age, the
+    /// How long the IMU's acceleration is trusted to carry the position and velocity forward
+    /// (and how old it may be), s.
+    pub const ACCELERATION_MAX_AGE_S: f64 = 0.2;
+
+    /// The motion carried forward to `now`: the position by the velocity over its age (and by
+    /// the IMU's acceleration, fresh, over at most [`Self::ACCELERATION_MAX_AGE_S`] of it), the
     /// attitude by the body rate over its age (each age capped, so that a stalled stream is
     /// not extrapolated far). The autopilot sends the position at a few Hz and the attitude at
     /// tens: a target held still in the world moves in the arm's base frame in steps between
@@ -338,7 +344,19 @@ impl VehicleMotion {
             })
         };
         if let (Some(p), Some(v)) = (m.position_ned.as_mut(), m.velocity_ned) {
-            *p += v * age(self.position_stamp, 0.5);
+            let dt = age(self.position_stamp, 0.5);
+            *p += v * dt;
+            // and by the IMU's acceleration over the first 0.2 s of that (a fresh one only):
+            // in waves the velocity changes by tens of mm/s between two position messages
+            if let (Some(f), true) = (
+                self.specific_force_body,
+                age(self.imu_stamp, 1.0) < Self::ACCELERATION_MAX_AGE_S,
+            ) {
+                let a = self.q_ned_body * f + Vector3::new(0.0, 0.0, STANDARD_GRAVITY_M_S2);
+                let ta = dt.min(Self::ACCELERATION_MAX_AGE_S);
+                *p += a * (0.5 * ta * ta);
+                m.velocity_ned = Some(v + a * ta);
+            }
         }
         let dt = age(self.attitude_stamp, 0.2);
         if dt > 0.0 {
@@ -778,5 +796,50 @@ mod tests {
         // nothing to carry without a velocity
         let still = VehicleMotion::default().predicted(t0);
         assert_eq!(still.position_ned, None);
+    }
+
+    #[test]
+    fn the_position_is_carried_forward_by_a_fresh_imu_acceleration_too() {
+        let t0 = Instant::now();
+        let mut m = VehicleMotion::default();
+        assert!(m.fold(&attitude(0.0, 0.0, 0.0), t0));
+        assert!(m.fold(
+            &MavMessage::LOCAL_POSITION_NED(d::LOCAL_POSITION_NED_DATA {
+                x: 1.0,
+                vx: 0.2,
+                ..Default::default()
+            }),
+            t0
+        ));
+        // level, accelerating at 0.5 m/s² north: the IMU reads (0.5, 0, -g)
+        let g = STANDARD_GRAVITY_M_S2 as f32;
+        let imu = |at| {
+            let mut m = m;
+            assert!(m.fold(
+                &MavMessage::HIGHRES_IMU(d::HIGHRES_IMU_DATA {
+                    xacc: 0.5,
+                    zacc: -g,
+                    ..Default::default()
+                }),
+                at
+            ));
+            m
+        };
+        let p = imu(t0).predicted(t0 + Duration::from_millis(100));
+        // 1 + 0.2·0.1 + ½·0.5·0.1²
+        let pos = p.position_ned.expect("position");
+        assert!((pos.x - 1.0225).abs() < 1e-5, "{pos}");
+        let v = p.velocity_ned.expect("velocity");
+        assert!((v.x - 0.25).abs() < 1e-5, "{v}");
+        // the acceleration acts over 0.2 s at most, and only while the IMU is fresh
+        let far = imu(t0 + Duration::from_millis(300)).predicted(t0 + Duration::from_millis(400));
+        let pos = far.position_ned.expect("position");
+        assert!(
+            (pos.x - (1.0 + 0.2 * 0.4 + 0.25 * 0.04)).abs() < 1e-5,
+            "{pos}"
+        );
+        let stale = imu(t0 - Duration::from_millis(300)).predicted(t0 + Duration::from_millis(100));
+        let pos = stale.position_ned.expect("position");
+        assert!((pos.x - 1.02).abs() < 1e-5, "{pos}");
     }
 }

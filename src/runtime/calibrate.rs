@@ -143,7 +143,7 @@ impl Commander<AnyController> for Sweep {
             ..Setpoint::hold(q)
         };
         cmd.jaw = JointCommand::None;
-        cmd.sensor_wrench = None;
+        cmd.tare_sensor = false;
         true
     }
 

@@ -111,9 +111,9 @@ mod overrun_tests {
     }
 }
 
-/// One cycle's command: the setpoint, the jaws, the latest vehicle motion, and the wrist
-/// force/torque sensor's reading moved to the tool point (base frame) when the commander has a
-/// fresh one (see [`CycleReport::force_torque`] for the raw reading).
+/// One cycle's command: the setpoint, the jaws, the latest vehicle motion, and whether to take
+/// the wrist sensor's next reading as its tare (the cycle moves the sensor's readings to the
+/// tool point itself, in the cycle that reads them: [`Cycle::with_sensor`]).
 #[derive(Debug, Clone, Copy)]
 pub struct Command {
     /// Control the arm (true), or leave it in its safe mode (standby: the devices hold, or go
@@ -123,7 +123,8 @@ pub struct Command {
     pub setpoint: Setpoint,
     pub jaw: JointCommand,
     pub vehicle: VehicleMotion,
-    pub sensor_wrench: Option<ToolWrench>,
+    /// Take the wrist sensor's next reading as its tare (a request: set it for one cycle).
+    pub tare_sensor: bool,
 }
 
 impl Command {
@@ -134,7 +135,7 @@ impl Command {
             setpoint: Setpoint::hold(q),
             jaw: JointCommand::None,
             vehicle: VehicleMotion::default(),
-            sensor_wrench: None,
+            tare_sensor: false,
         }
     }
 }
@@ -198,6 +199,88 @@ pub struct Cycle<C: Controller> {
     /// The arm's kinematics for the limiter's contact-force and tool-speed limits (without
     /// them, only the per-joint limits act).
     kinematics: Option<Box<Kinematics>>,
+    /// The wrist sensor's path to the tool point, when the law uses it.
+    sensor: Option<Box<SensorPath>>,
+}
+
+/// The wrist force/torque sensor's reading turned into the wrench at the tool point: the
+/// forward kinematics at the measured joints, the sensor's frame in the tool frame, and the
+/// tare (a reading in free space, taken on the first reading and on request).
+pub struct SensorPath {
+    model: Model,
+    ws: Workspace,
+    t_tool_sensor: Isometry3<f64>,
+    tare: Option<Wrench>,
+    tare_next: bool,
+    wrench: Option<ToolWrench>,
+    logged: u32,
+}
+
+impl SensorPath {
+    /// The sensor at `t_tool_sensor` (its frame in the tool frame) on the arm `model`; with
+    /// `tare_first`, its first reading is taken as the tare.
+    pub fn new(model: Model, t_tool_sensor: Isometry3<f64>, tare_first: bool) -> Self {
+        Self {
+            ws: model.workspace(),
+            model,
+            t_tool_sensor,
+            tare: None,
+            tare_next: tare_first,
+            wrench: None,
+            logged: 0,
+        }
+    }
+
+    /// The wrench at the tool point (base frame) from the latest update; `None` without a
+    /// fresh reading (none, or older than 50 ms).
+    pub fn wrench(&self) -> Option<&ToolWrench> {
+        self.wrench.as_ref()
+    }
+
+    /// Take the next reading as the tare.
+    pub fn tare_next(&mut self) {
+        self.tare_next = true;
+    }
+
+    /// The reading at the joints `q` (model order).
+    pub fn update(&mut self, q: &JointVec, reading: Option<&Wrench>) {
+        self.wrench = None;
+        let Some(r) = reading else { return };
+        // a reading older than 50 ms is not used
+        if r.stamp
+            .is_none_or(|s| s.elapsed() > Duration::from_millis(50))
+        {
+            return;
+        }
+        if self.tare_next {
+            log::info!(
+                "force/torque sensor tared at [{:.2}, {:.2}, {:.2}] N",
+                r.force_n[0],
+                r.force_n[1],
+                r.force_n[2]
+            );
+            self.tare = Some(*r);
+            self.tare_next = false;
+        }
+        if let Ok(pose) = self.model.forward_kinematics(q, &mut self.ws) {
+            let w = tool_wrench_from_sensor(
+                r,
+                self.tare.as_ref(),
+                &pose.isometry(),
+                &self.t_tool_sensor,
+            );
+            self.logged = self.logged.wrapping_add(1);
+            if self.logged % 200 == 0 {
+                log::debug!(
+                    "F/T {:?} -> tool {:?} (q {:?})",
+                    r.force_n,
+                    w.force_n,
+                    &q[..]
+                );
+            }
+            self.wrench = Some(w);
+        }
+    }
 }
 
 /// The model, its workspace and the tool Jacobian the limiter reads.
@@ -219,6 +302,7 @@ impl<C: Controller> Cycle<C> {
             limited_velocity: None,
             limit_flags: [0; MAX_JOINTS],
             kinematics: None,
+            sensor: None,
             supervisor: Supervisor::from_config(&cfg.supervisor),
             controller,
             cfg,
@@ -257,6 +341,14 @@ impl<C: Controller> Cycle<C> {
             ws,
             jac: Jacobian::zeros(),
         }));
+        self
+    }
+
+    /// The same cycle with the wrist force/torque sensor as the law's force feedback: each
+    /// cycle turns the reading it read into the wrench at the tool point at the joints it read
+    /// with it, so the law acts on the reading in the cycle that brought it.
+    pub fn with_sensor(mut self, sensor: SensorPath) -> Self {
+        self.sensor = Some(Box::new(sensor));
         self
     }
 
@@ -394,6 +486,13 @@ impl<C: Controller> Cycle<C> {
                 self.tau_measured[k] = tr.torque_from_current(self.current_a[k]);
             }
         }
+        // the wrist sensor's reading at the tool point, at the joints read with it
+        if let Some(s) = self.sensor.as_deref_mut() {
+            if cmd.tare_sensor {
+                s.tare_next();
+            }
+            s.update(&self.q, self.force_torque.as_ref().filter(|_| fresh));
+        }
         let mut entered = None;
         let mut control = false;
         match self.supervisor.assess(t_s, link_ok, fresh, self.flags) {
@@ -497,7 +596,7 @@ impl<C: Controller> Cycle<C> {
             tau_measured: &self.tau_measured,
             base: &self.base,
             setpoint: &cmd.setpoint,
-            sensor_wrench: cmd.sensor_wrench.as_ref(),
+            sensor_wrench: self.sensor.as_ref().and_then(|s| s.wrench()),
         };
         let started = std::time::Instant::now();
         // a torque law leaves this None (a law replaced mid-run does not inherit velocities)

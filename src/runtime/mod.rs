@@ -23,7 +23,7 @@ pub mod vehicle;
 pub use clock::{sleep_until, sleep_until_fine, Clock, MonotonicClock, Pacer, SteppedClock};
 pub use cycle::{
     probe_bus_period, run, tool_wrench_from_sensor, Command, Commander, Cycle, CycleConfig,
-    CycleReport, CycleStats, Step,
+    CycleReport, CycleStats, SensorPath, Step,
 };
 pub use recorder::{Recorder, RecorderError};
 pub use supervisor::{Fault, Supervisor, Verdict};

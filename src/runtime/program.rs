@@ -31,8 +31,8 @@ use crate::model::{Model, ModelError, ModelParams};
 use super::blackbox::{write_csv, BlackBox, CycleRecord};
 use super::clock::{Clock, MonotonicClock};
 use super::cycle::{
-    probe_bus_period, run, tool_wrench_from_sensor, Command, Commander, Cycle, CycleConfig,
-    CycleReport, CycleStats,
+    probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport, CycleStats,
+    SensorPath,
 };
 use super::executive::{fault_bits, ExecConfig, Executive, Observed, Order};
 use super::notify::Notifier;
@@ -224,9 +224,8 @@ struct Operator {
     /// The last 10 s of cycles at 200 Hz, written to `log_dir` when a fault fires.
     blackbox: BlackBox<2000>,
     log_dir: Option<PathBuf>,
-    /// The wrist sensor, when the law uses it: its frame in the tool frame, the tare (taken
-    /// on the first reading, in free space, and on TARE), the latest reading at the tool.
-    sensor: Option<SensorPath>,
+    /// The law uses the wrist sensor (the cycle turns its readings into the tool's wrench).
+    has_sensor: bool,
 }
 
 /// The cycle's limiter for the force limit `force_max_n` (FORCE_MAX_N): the last line of
@@ -235,86 +234,6 @@ pub fn cycle_limiter(force_max_n: f64) -> LimiterConfig {
     LimiterConfig {
         max_contact_force_n: 1.25 * force_max_n.max(1.0),
         ..LimiterConfig::default()
-    }
-}
-
-/// The wrist force/torque sensor's reading turned into the wrench at the tool point: the
-/// forward kinematics at the measured joints, the sensor's frame in the tool frame, and the
-/// tare (a reading in free space, taken on the first reading and on request).
-pub struct SensorPath {
-    model: Model,
-    ws: crate::model::Workspace,
-    t_tool_sensor: nalgebra::Isometry3<f64>,
-    tare: Option<crate::arm::Wrench>,
-    tare_next: bool,
-    wrench: Option<crate::control::ToolWrench>,
-    logged: u32,
-}
-
-impl SensorPath {
-    /// The sensor at `t_tool_sensor` (its frame in the tool frame) on the arm `model`; with
-    /// `tare_first`, its first reading is taken as the tare.
-    pub fn new(model: Model, t_tool_sensor: nalgebra::Isometry3<f64>, tare_first: bool) -> Self {
-        Self {
-            ws: model.workspace(),
-            model,
-            t_tool_sensor,
-            tare: None,
-            tare_next: tare_first,
-            wrench: None,
-            logged: 0,
-        }
-    }
-
-    /// The wrench at the tool point (base frame) from the latest update; `None` without a
-    /// fresh reading (none, or older than 50 ms).
-    pub fn wrench(&self) -> Option<&crate::control::ToolWrench> {
-        self.wrench.as_ref()
-    }
-
-    /// Take the next reading as the tare.
-    pub fn tare_next(&mut self) {
-        self.tare_next = true;
-    }
-
-    /// The reading at the joints `q` (model order).
-    pub fn update(&mut self, q: &JointVec, reading: Option<&crate::arm::Wrench>) {
-        self.wrench = None;
-        let Some(r) = reading else { return };
-        // a reading older than 50 ms is not used
-        if r.stamp
-            .is_none_or(|s| s.elapsed() > Duration::from_millis(50))
-        {
-            return;
-        }
-        if self.tare_next {
-            log::info!(
-                "force/torque sensor tared at [{:.2}, {:.2}, {:.2}] N",
-                r.force_n[0],
-                r.force_n[1],
-                r.force_n[2]
-            );
-            self.tare = Some(*r);
-            self.tare_next = false;
-        }
-        if let Ok(pose) = self.model.forward_kinematics(q, &mut self.ws) {
-            let w = tool_wrench_from_sensor(
-                r,
-                self.tare.as_ref(),
-                &pose.isometry(),
-                &self.t_tool_sensor,
-            );
-            self.logged = self.logged.wrapping_add(1);
-            if self.logged % 200 == 0 {
-                log::debug!(
-                    "F/T {:?} -> tool {:?} (q {:?})",
-                    r.force_n,
-                    w.force_n,
-                    &q[..]
-                );
-            }
-            self.wrench = Some(w);
-        }
     }
 }
 
@@ -381,13 +300,12 @@ impl Commander<AnyController> for Operator {
         cmd.setpoint = self.order.setpoint;
         cmd.jaw = self.order.jaw;
         cmd.vehicle = self.order.vehicle;
-        cmd.sensor_wrench = self.sensor.as_ref().and_then(|s| s.wrench);
+        cmd.tare_sensor = false;
         if self.exec.take_tare_request() {
-            match &mut self.sensor {
-                Some(s) => s.tare_next(),
-                None => {
-                    log::info!("tare: the observer tares its offset by itself while out of contact")
-                }
+            if self.has_sensor {
+                cmd.tare_sensor = true;
+            } else {
+                log::info!("tare: the observer tares its offset by itself while out of contact")
             }
         }
         true
@@ -437,9 +355,6 @@ impl Commander<AnyController> for Operator {
             Fault::DeviceFlags { .. } => fault_bits::DEVICE,
             Fault::LinkLost | Fault::Stale => fault_bits::BUS_TIMEOUT,
         });
-        if let Some(s) = &mut self.sensor {
-            s.update(&self.q, report.force_torque);
-        }
         self.force_estimate = report.output.force_estimate_n;
         self.force_source = report.output.force_source.map(wrench_source);
         self.period_s = report.period_s;
@@ -739,6 +654,14 @@ fn cycle_thread(
         )
         .with_model(Model::new(&params)?)
         .in_standby();
+        if use_sensor {
+            let o = cfg.bus.force_torque_origin_tool_m;
+            cycle = cycle.with_sensor(SensorPath::new(
+                sensor_model,
+                nalgebra::Isometry3::translation(o[0], o[1], o[2]),
+                true,
+            ));
+        }
         if opts.hold_on_start {
             exec.enable_when_ready();
         }
@@ -778,16 +701,7 @@ fn cycle_thread(
             ready_sent: false,
             blackbox: BlackBox::new(),
             log_dir: cfg.runtime.log_dir.clone(),
-            sensor: if use_sensor {
-                let o = cfg.bus.force_torque_origin_tool_m;
-                Some(SensorPath::new(
-                    sensor_model,
-                    nalgebra::Isometry3::translation(o[0], o[1], o[2]),
-                    true,
-                ))
-            } else {
-                None
-            },
+            has_sensor: use_sensor,
         };
         let stats = match &opts.clock {
             Some(clock) => run(&mut cycle, &mut bus, &**clock, period_s, &mut operator).await,

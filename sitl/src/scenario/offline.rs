@@ -26,7 +26,8 @@ use mavarm::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, Tra
 use mavarm::link::params::ParamStore;
 use mavarm::link::vehicle::VehicleMotion;
 use mavarm::model::{Model, MAX_DOF, STANDARD_GRAVITY_M_S2};
-use mavarm::runtime::program::{cycle_limiter, SensorPath};
+use mavarm::runtime::program::cycle_limiter;
+use mavarm::runtime::SensorPath;
 use mavarm::runtime::{Command, Commander, Cycle, CycleConfig, CycleReport, SteppedClock};
 
 use crate::demo::{make_controller, normal_force_estimate, ControllerKind, ControllerSpec};
@@ -361,17 +362,17 @@ fn run_inner(
         },
     )
     .with_model(Model::new(&setup.nominal)?);
+    if let Some(s) = scn.sensors.force_torque_spec() {
+        cycle = cycle.with_sensor(SensorPath::new(nominal.clone(), s.t_tool_sensor, opts.tare));
+    }
     let arm = Rc::new(RefCell::new(arm));
     let mut bus = SimBus {
         arm: Rc::clone(&arm),
         n: n_bus,
         latency: opts.read_latency_cycles,
         history: std::collections::VecDeque::with_capacity(opts.read_latency_cycles + 1),
+        ft_history: std::collections::VecDeque::with_capacity(opts.read_latency_cycles + 1),
     };
-    let sensor = scn
-        .sensors
-        .force_torque_spec()
-        .map(|s| SensorPath::new(nominal.clone(), s.t_tool_sensor, opts.tare));
     let log_every = (scn.physics_rate_hz / scn.log_rate_hz).round().max(1.0) as u64;
     let steps = (scn.total_duration_s() * scn.physics_rate_hz).round() as u64;
     let mut q_target = [0.0; MAX_DOF];
@@ -387,7 +388,6 @@ fn run_inner(
             last: first,
         },
         tracker: PhaseTracker::new(scn, nominal, limits)?,
-        sensor,
         steps_done: 0,
         steps_total: steps,
         log_every,
@@ -492,6 +492,9 @@ pub struct SimBus {
     latency: usize,
     /// The last `latency + 1` readings (position, velocity, current per device), oldest first.
     history: std::collections::VecDeque<Vec<(f64, f64, f64)>>,
+    /// The wrist sensor's last `latency + 1` readings, oldest first: it comes in the same
+    /// replies as the joints' states.
+    ft_history: std::collections::VecDeque<Option<[f64; 6]>>,
 }
 
 impl ArmBus for SimBus {
@@ -530,6 +533,10 @@ impl ArmBus for SimBus {
                 .map(|d| (d.position, d.velocity, d.current_a)),
         );
         self.history.push_back(reading);
+        if self.ft_history.len() > self.latency {
+            self.ft_history.pop_front();
+        }
+        self.ft_history.push_back(arm.force_torque);
         let Some(oldest) = self.history.front() else {
             return Ok(());
         };
@@ -598,7 +605,7 @@ impl ArmBus for SimBus {
     }
 
     fn latest_force_torque(&self) -> Option<Wrench> {
-        self.arm.borrow().force_torque.map(|r| Wrench {
+        self.ft_history.front().copied().flatten().map(|r| Wrench {
             force_n: [r[0], r[1], r[2]],
             torque_nm: [r[3], r[4], r[5]],
             stamp: Some(std::time::Instant::now()),
@@ -641,8 +648,7 @@ fn vehicle_motion(bs: &BaseSample) -> VehicleMotion {
 }
 
 /// The scenario as the cycle's commander: the physics stepped up to each cycle's time, the
-/// phase tracker's target, the vehicle's motion, the wrist sensor at the tool point, and the
-/// report's samples and trace.
+/// phase tracker's target, the vehicle's motion, and the report's samples and trace.
 struct ScenarioCommander<'a> {
     scn: &'a Scenario,
     n: usize,
@@ -651,7 +657,6 @@ struct ScenarioCommander<'a> {
     arm: Rc<RefCell<SimArm>>,
     base: RecordedBase<'a>,
     tracker: PhaseTracker,
-    sensor: Option<SensorPath>,
     steps_done: u64,
     steps_total: u64,
     log_every: u64,
@@ -768,14 +773,10 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
             cmd.vehicle.specific_force_body = None;
             cmd.vehicle.velocity_ned = None;
         }
-        cmd.sensor_wrench = self.sensor.as_ref().and_then(|s| s.wrench().copied());
         true
     }
 
     fn observe(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
-        if let Some(s) = &mut self.sensor {
-            s.update(report.q, report.force_torque);
-        }
         self.estimate =
             normal_force_estimate(report.output.force_estimate_n.as_ref(), self.force.as_ref());
         self.force_source = report.output.force_source;
