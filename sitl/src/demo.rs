@@ -113,6 +113,8 @@ pub struct ControllerSpec<'a> {
     pub mavlink_params: &'a [(&'static str, f32)],
     /// The joints' breakaway torques as the arm file gives them (0: not identified), N·m.
     pub static_friction_nm: [f64; mavarm::model::MAX_DOF],
+    /// Each cycle reads the joints a cycle late (`--read-latency-cycles`), as over UDP.
+    pub reads_late: bool,
 }
 
 /// A law chosen at run time (the library's [`mavarm::control::AnyController`]), with what the
@@ -144,7 +146,7 @@ pub fn make_controller(
         tuning: mavarm::control::Tuning {
             smc_robust: Some(spec.robust),
             smc_actuation: Some(spec.actuation),
-            ..mavarm::runtime::program::tuning(&param_values(spec.mavlink_params)?)
+            ..mavarm::runtime::program::tuning(&param_values(spec.mavlink_params)?, spec.reads_late)
         },
     };
     let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;

@@ -110,6 +110,18 @@ pub struct BuildOptions<'a> {
     pub tuning: Tuning,
 }
 
+/// How smc gives a stuck joint that the reference moves its breakaway torque
+/// ([`SmcGains::breakaway_velocity_rad_s`], [`SmcGains::breakaway_pulsed`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BreakawayRule {
+    /// Never: the Coulomb level alone.
+    Off,
+    /// In every cycle it reads as stuck (right when the readings are fresh).
+    EveryCycle,
+    /// Every other cycle while it stays stuck (right when the readings come a cycle late).
+    Pulsed,
+}
+
 /// Gains an operator may set in place of the ones the laws size for the arm and the rate; each
 /// `None` keeps the tuned value. Translational gains apply to the tool point's three
 /// translations (the rotations keep their tuned values); joint gains to every joint.
@@ -127,9 +139,8 @@ pub struct Tuning {
     pub smc_robust: Option<RobustLaw>,
     /// smc: torques or velocity-resolved joint velocities.
     pub smc_actuation: Option<Actuation>,
-    /// smc: false, a stuck joint's friction compensated at its Coulomb level only
-    /// ([`SmcGains::breakaway_velocity_rad_s`] 0).
-    pub smc_breakaway: Option<bool>,
+    /// smc: how a stuck joint gets its breakaway torque.
+    pub smc_breakaway: Option<BreakawayRule>,
     /// impedance: stiffness, N/m.
     pub imp_k: Option<f64>,
     /// impedance: damping, N·s/m.
@@ -166,8 +177,11 @@ impl Tuning {
         if let Some(a) = self.smc_actuation {
             g.actuation = a;
         }
-        if self.smc_breakaway == Some(false) {
-            g.breakaway_velocity_rad_s = 0.0;
+        match self.smc_breakaway {
+            Some(BreakawayRule::Off) => g.breakaway_velocity_rad_s = 0.0,
+            Some(BreakawayRule::EveryCycle) => g.breakaway_pulsed = false,
+            Some(BreakawayRule::Pulsed) => g.breakaway_pulsed = true,
+            None => {}
         }
         g
     }

@@ -40,7 +40,9 @@ pub mod trajectory;
 pub(crate) mod testplant;
 
 pub use ctpd::{Ctpd, CtpdGains};
-pub use factory::{build, AnyController, BuildOptions, ControllerKind, Tuning, UnknownName};
+pub use factory::{
+    build, AnyController, BreakawayRule, BuildOptions, ControllerKind, Tuning, UnknownName,
+};
 pub use ik::{ik_dls, rotation_error, IkOptions, IkSolution, OrientationMode};
 pub use impedance::{Impedance, ImpedanceGains};
 pub use jointpd::{JointPd, JointPdGains};

@@ -283,6 +283,14 @@ pub struct SmcGains {
     /// the force configuration gives one), so a stuck joint that the reference moves breaks
     /// away at once instead of waiting for the error to build the difference (0: off).
     pub breakaway_velocity_rad_s: f64,
+    /// A stuck joint given its breakaway torque in one cycle gets the Coulomb level alone in
+    /// the next: the reading that tells whether it broke away comes a cycle late (over the
+    /// Bravo's UDP port each cycle reads the replies to the previous cycle's datagram), and
+    /// given twice in a row the excess lands on a joint already slipping, a jolt in the force
+    /// at every slip (measured: a 20-24 Hz ripple in the contact force). The breakaway is
+    /// then given every other cycle while the joint stays stuck. Off by default (fresh
+    /// readings); `mavarm run` sets it over UDP (`SMC_BREAKAWAY` 1).
+    pub breakaway_pulsed: bool,
 }
 
 impl Default for SmcGains {
@@ -316,6 +324,7 @@ impl Default for SmcGains {
             condition_limit: 500.0,
             friction_smoothing_rad_s: 0.02,
             breakaway_velocity_rad_s: 0.005,
+            breakaway_pulsed: false,
         }
     }
 }
@@ -428,6 +437,8 @@ pub struct Smc {
     estimator: ForceEstimator,
     /// Each joint's breakaway torque above its Coulomb level, N·m (0 where none is known).
     breakaway_excess_nm: [f64; MAX_DOF],
+    /// The joints given their breakaway excess in the last cycle.
+    breakaway_given: [bool; MAX_DOF],
     // scratch for the model terms (kept here so nothing lives on a deep stack twice)
     jac: Jacobian,
     mass: JointMatrix,
@@ -464,6 +475,7 @@ impl Smc {
         let estimator = ForceEstimator::new(&model, force);
         Ok(Self {
             breakaway_excess_nm,
+            breakaway_given: [false; MAX_DOF],
             n: model.dof(),
             model,
             ws,
@@ -809,6 +821,7 @@ impl Controller for Smc {
         self.adaptive = [0.0; 6];
         self.singular = false;
         self.hold_q = [0.0; MAX_DOF];
+        self.breakaway_given = [false; MAX_DOF];
         self.started = false;
         self.status = SmcStatus::default();
     }
@@ -1103,9 +1116,12 @@ impl Controller for Smc {
                         let w = g
                             .friction_smoothing_rad_s
                             .max(self.model.params().joints[k].friction_smoothing_velocity);
-                        if qd[k].abs() < g.breakaway_velocity_rad_s && w > 0.0 {
+                        let stuck = qd[k].abs() < g.breakaway_velocity_rad_s && w > 0.0;
+                        let give = stuck && !(g.breakaway_pulsed && self.breakaway_given[k]);
+                        if give {
                             fr[k] += self.breakaway_excess_nm[k] * (qd_r[k] / w).tanh();
                         }
+                        self.breakaway_given[k] = give;
                     }
                 }
                 for k in 0..n {
@@ -1787,6 +1803,31 @@ mod tests {
         }
         // unknown breakaway (0): nothing added
         assert_eq!(run(0.0, true), run(0.0, false));
+        // over consecutive cycles a joint that stays stuck gets it every other cycle (pulsed,
+        // the default), or in every cycle; a reset starts the pulse again
+        let cycles = |pulsed: bool| {
+            let force = ForceConfig {
+                static_friction_nm: [10.0; MAX_DOF],
+                ..ForceConfig::default()
+            };
+            let g = SmcGains {
+                breakaway_pulsed: pulsed,
+                ..*smc(&nominal, force).gains()
+            };
+            let mut c = Smc::new(&nominal, g, force).unwrap();
+            let mut out = ControlOutput::zeros(6);
+            let mut given = Vec::new();
+            for i in 0..5 {
+                if i == 3 {
+                    c.reset();
+                }
+                c.update(&input, &mut out).unwrap();
+                given.push((out.torque_nm[0] - without[0]).abs() > 0.05);
+            }
+            given
+        };
+        assert_eq!(cycles(true), [true, false, true, true, false]);
+        assert_eq!(cycles(false), [true; 5]);
     }
 
     fn velocity_smc(p: &ModelParams, force: ForceConfig) -> Smc {

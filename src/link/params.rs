@@ -285,9 +285,9 @@ pub const PARAMS: &[ParamDef] = &[
         ty: ParamType::Uint8,
         unit: "",
         min: 0.0,
-        max: 1.0,
+        max: 2.0,
         default: 1.0,
-        description: "smc: 1 a stuck joint the reference moves gets its breakaway torque, 0 only its Coulomb friction (applies when a law is selected)",
+        description: "smc: a stuck joint the reference moves gets its breakaway torque: 1 yes (every other cycle while it stays stuck over UDP, where its reading comes a cycle late; every cycle on a serial bus), 2 every cycle, 0 never (only its Coulomb friction) (applies when a law is selected)",
     },
 ];
 

@@ -317,7 +317,8 @@ pub async fn calibrate(
             limits: &limits[..n],
             q_ref: &q0,
             force: ForceConfig::default(),
-            tuning: tuning(params_store.values()),
+            // (the computed-torque law has no breakaway rule: the bus's latency does not matter)
+            tuning: tuning(params_store.values(), false),
         },
     )
     .map_err(|e| ProgramError::Other(format!("the computed-torque law: {e}")))?;

@@ -18,8 +18,8 @@ use tokio::sync::watch;
 use crate::arm::{ArmBus, BusError, Driver};
 use crate::config::{to_model, Config, ForceSourceChoice, Transport};
 use crate::control::{
-    Actuation, AnyController, BuildOptions, ControllerKind, ForceConfig, ForceSource,
-    LimiterConfig, RobustLaw, Setpoint, Tuning,
+    Actuation, AnyController, BreakawayRule, BuildOptions, ControllerKind, ForceConfig,
+    ForceSource, LimiterConfig, RobustLaw, Setpoint, Tuning,
 };
 use crate::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, MAX_JOINTS};
 use crate::link::intent::{ControllerKind as LinkKind, Progress, Report};
@@ -103,6 +103,8 @@ struct LawInputs {
     period_s: f64,
     limits: [JointLimits; MAX_JOINTS],
     force: ForceConfig,
+    /// The bus hands each cycle the joints' readings of the cycle before (see [`tuning`]).
+    reads_late: bool,
 }
 
 impl LawInputs {
@@ -119,7 +121,7 @@ impl LawInputs {
             limits: &self.limits[..n],
             q_ref,
             force: self.force,
-            tuning: tuning(params),
+            tuning: tuning(params, self.reads_late),
         };
         AnyController::build(kind, &self.params, &opts).map_err(|e| format!("{kind}: {e}"))
     }
@@ -140,8 +142,10 @@ fn law_summary(law: &AnyController) -> String {
 }
 
 /// The gain parameters a user set (a positive value; 0 keeps the law's own), and smc's robust
-/// term and actuation, as the law's tuning.
-pub fn tuning(p: &ParamValues) -> Tuning {
+/// term, actuation and breakaway rule, as the law's tuning. `reads_late`: each cycle reads the
+/// joints as they were a cycle before (BPL over UDP: the replies to the previous cycle's
+/// datagram), so the breakaway is pulsed (`SMC_BREAKAWAY` 1).
+pub fn tuning(p: &ParamValues, reads_late: bool) -> Tuning {
     let get = |id: &str| {
         let v = f64::from(p.get(id));
         (v.is_finite() && v > 0.0).then_some(v)
@@ -159,7 +163,11 @@ pub fn tuning(p: &ParamValues) -> Tuning {
             v if v >= 0.5 => Some(Actuation::Velocity),
             _ => None,
         },
-        smc_breakaway: (p.get("SMC_BREAKAWAY") < 0.5).then_some(false),
+        smc_breakaway: Some(match p.get("SMC_BREAKAWAY") {
+            v if v < 0.5 => BreakawayRule::Off,
+            v if v < 1.5 && reads_late => BreakawayRule::Pulsed,
+            _ => BreakawayRule::EveryCycle,
+        }),
         imp_k: get("IMP_K"),
         imp_d: get("IMP_D"),
         ctpd_kp: get("CTPD_KP"),
@@ -590,6 +598,7 @@ fn cycle_thread(
             period_s,
             limits,
             force,
+            reads_late: cfg.bus.transport == Transport::Udp,
         };
         log::info!(
             "contact force: {}",
@@ -900,6 +909,7 @@ mod tests {
             period_s: 0.005,
             limits: [JointLimits::default(); MAX_JOINTS],
             force: ForceConfig::default(),
+            reads_late: false,
         };
         let q = JointVec::zeros(6);
         let gains = |p: &ParamValues| match inputs.build(ControllerKind::Smc, &q, p) {
@@ -923,5 +933,35 @@ mod tests {
             law_summary(&law),
             "smc (velocity-resolved, boundary layer robust term)"
         );
+    }
+
+    /// SMC_BREAKAWAY: 1 (the default) pulses the breakaway where the bus reads the joints a
+    /// cycle late (UDP) and gives it every cycle otherwise; 2 every cycle; 0 never.
+    #[test]
+    fn the_breakaway_is_pulsed_where_the_readings_come_a_cycle_late() {
+        let i = index_of("SMC_BREAKAWAY").expect("SMC_BREAKAWAY in the table");
+        let q = JointVec::zeros(6);
+        let gains = |reads_late: bool, v: f32| {
+            let inputs = LawInputs {
+                params: bravo_like(),
+                period_s: 0.005,
+                limits: [JointLimits::default(); MAX_JOINTS],
+                force: ForceConfig::default(),
+                reads_late,
+            };
+            let mut p = ParamValues::default();
+            p.0[i] = v;
+            match inputs.build(ControllerKind::Smc, &q, &p) {
+                Ok(AnyController::Smc(s)) => *s.gains(),
+                _ => panic!("no smc"),
+            }
+        };
+        let default = ParamValues::default().get("SMC_BREAKAWAY");
+        assert_eq!(default, 1.0);
+        assert!(gains(true, default).breakaway_pulsed);
+        assert!(!gains(false, default).breakaway_pulsed);
+        assert!(!gains(true, 2.0).breakaway_pulsed);
+        assert!(gains(true, 2.0).breakaway_velocity_rad_s > 0.0);
+        assert_eq!(gains(true, 0.0).breakaway_velocity_rad_s, 0.0);
     }
 }

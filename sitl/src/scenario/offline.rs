@@ -340,6 +340,7 @@ fn run_inner(
             actuation: opts.actuation,
             mavlink_params: &opts.params,
             static_friction_nm: setup.identified_static_friction_nm,
+            reads_late: opts.read_latency_cycles > 0,
         },
     )
     .map_err(|e| ScenarioError::Invalid {

@@ -183,24 +183,37 @@ fn the_breakaway_compensation_halves_the_wrist_sensor_loops_error() {
 }
 
 /// The offline runner with the Bravo's UDP bus's one cycle of read latency
-/// (`--read-latency-cycles 1`: each cycle gets the joints as they were a cycle before) on the
-/// contact scenario's seed, calibrated, with the wrist sensor: the late readings cost the force
-/// loop, as they do live, and the runner hands out nothing newer than asked.
+/// (`--read-latency-cycles 1`: each cycle gets the joints and the wrist sensor as they were a
+/// cycle before) on the contact scenario's seed, calibrated, with the wrist sensor. A stuck
+/// joint given its breakaway torque in every cycle it reads as stuck gets it again while it is
+/// already slipping, and the late readings cost the force loop (`SMC_BREAKAWAY` 2); given it
+/// every other cycle, as smc does where the readings come late (the default, 1), the loop
+/// holds the force as it does with fresh readings.
 #[test]
-fn a_cycle_of_read_latency_costs_the_wrist_sensor_loop() {
+fn a_cycle_of_read_latency_costs_the_force_loop_unless_the_breakaway_is_pulsed() {
     let _rt = crate::realtime::shared();
     let (scn, arm, mut opts) = calibrated_with_the_sensor();
     let fresh = run_offline_report(&scn, &arm, &opts).unwrap();
     opts.read_latency_cycles = 1;
-    let late = run_offline_report(&scn, &arm, &opts).unwrap();
+    let pulsed = run_offline_report(&scn, &arm, &opts).unwrap();
+    opts.params.push(("SMC_BREAKAWAY", 2.0));
+    let every = run_offline_report(&scn, &arm, &opts).unwrap();
     for phase in ["contact", "slide"] {
         let (f0, _) = steady(&fresh, phase);
-        let (f1, _) = steady(&late, phase);
+        let (fp, _) = steady(&pulsed, phase);
+        let (fe, _) = steady(&every, phase);
         println!(
-            "{phase}: sensor force error {f0:.2} (read at the cycle) -> {f1:.2} N (a cycle late)"
+            "{phase}: sensor force error {f0:.2} (read at the cycle), a cycle late {fp:.2} \
+             (breakaway pulsed) and {fe:.2} N (in every cycle)"
         );
-        assert!(f1 > 1.2 * f0, "{phase}: {f1} a cycle late against {f0}");
-        assert!(f1 < 1.0, "{phase}: still held, {f1} N");
+        assert!(
+            fe > 1.2 * fp,
+            "{phase}: {fe} in every cycle against {fp} pulsed"
+        );
+        assert!(
+            fp < 1.4 * f0 && fp < 0.35,
+            "{phase}: {fp} pulsed, a cycle late, against {f0}"
+        );
     }
 }
 
