@@ -15,6 +15,10 @@
 //! | HIGHRES_IMU          | off          | specific force [m/s^2], rates [rad/s], field [gauss], pressure [hPa] |
 //! | ATTITUDE_QUATERNION  | off          | q_ned_body [w, x, y, z], body rates |
 //!
+//! The specific force in RAW_IMU and HIGHRES_IMU is the accelerometer's reading: the true one
+//! with an offset per axis and white noise ([`ImuErrors`], figures of the MEMS IMUs in the
+//! vehicles' autopilots); the rest is the kinematics as they are.
+//!
 //! Commands (COMMAND_LONG or COMMAND_INT, only when addressed to our system id and to our
 //! component id or 0), each answered with COMMAND_ACK:
 //! - MAV_CMD_SET_MESSAGE_INTERVAL (param1 message id, param2 interval in us; -1 = off,
@@ -79,6 +83,18 @@ pub struct AutopilotConfig {
     pub water_density_kg_m3: f64,
     /// Water temperature [degC].
     pub temperature_degc: f64,
+    /// The accelerometer's noise density [µg/√Hz] (the ICM-20602 of a Pixhawk or a Navigator:
+    /// 100 µg/√Hz in its datasheet), over `accel_noise_bandwidth_hz`.
+    pub accel_noise_density_ug_per_sqrt_hz: f64,
+    /// The bandwidth of the specific force the autopilot reports [Hz] (ArduPilot's
+    /// INS_ACCEL_FILTER, 20 Hz by default).
+    pub accel_noise_bandwidth_hz: f64,
+    /// What the accelerometer calibration leaves of each axis's offset [mg]: drawn per axis
+    /// in ± this from the seed (an ICM-20948's zero-g level moves ±0.8 mg/°C in its datasheet;
+    /// a few °C between the calibration in air and the water).
+    pub accel_bias_mg: f64,
+    /// Seeds the IMU's errors (the scenario's seed).
+    pub seed: u64,
 }
 
 impl Default for AutopilotConfig {
@@ -97,8 +113,69 @@ impl Default for AutopilotConfig {
             surface_pressure_hpa: 1013.25,
             water_density_kg_m3: mavarm::model::SEA_WATER_DENSITY_KG_M3,
             temperature_degc: 15.0,
+            accel_noise_density_ug_per_sqrt_hz: 100.0,
+            accel_noise_bandwidth_hz: 20.0,
+            accel_bias_mg: 5.0,
+            seed: 0,
         }
     }
+}
+
+/// The accelerometer's errors on the specific force the IMU messages report: a constant
+/// offset per axis and white noise, both from [`AutopilotConfig`] and its seed.
+#[derive(Debug, Clone)]
+pub struct ImuErrors {
+    bias_m_s2: Vector3<f64>,
+    noise_std_m_s2: f64,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl ImuErrors {
+    pub fn new(config: &AutopilotConfig) -> Self {
+        use rand::{Rng, SeedableRng};
+        let mg = crate::vehicle_motion::GRAVITY_M_S2 * 1e-3;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed ^ 0x1A0C_E1E7);
+        let b = config.accel_bias_mg.abs() * mg;
+        let bias_m_s2 = if b > 0.0 {
+            Vector3::from_fn(|_, _| rng.gen_range(-b..=b))
+        } else {
+            Vector3::zeros()
+        };
+        // the noise density over the reported bandwidth (a first-order filter's noise
+        // bandwidth is π/2 its corner)
+        let bw = config.accel_noise_bandwidth_hz.max(0.0) * std::f64::consts::FRAC_PI_2;
+        let noise_std_m_s2 =
+            config.accel_noise_density_ug_per_sqrt_hz.max(0.0) * 1e-3 * mg * bw.sqrt();
+        Self {
+            bias_m_s2,
+            noise_std_m_s2,
+            rng,
+        }
+    }
+
+    /// The offsets drawn, m/s², body axes.
+    pub fn bias_m_s2(&self) -> Vector3<f64> {
+        self.bias_m_s2
+    }
+
+    /// `k` as the accelerometer reads it (for the IMU messages).
+    pub fn apply(&mut self, k: &VehicleKinematics) -> VehicleKinematics {
+        use rand_distr::{Distribution, StandardNormal};
+        let mut out = *k;
+        let sd = self.noise_std_m_s2;
+        let rng = &mut self.rng;
+        let noise = Vector3::from_fn(|_, _| {
+            let z: f64 = StandardNormal.sample(rng);
+            z * sd
+        });
+        out.specific_force_body_m_s2 += self.bias_m_s2 + noise;
+        out
+    }
+}
+
+/// The messages that carry the accelerometer's reading.
+fn reads_the_accelerometer(msg_id: u32) -> bool {
+    msg_id == d::RAW_IMU_DATA::ID || msg_id == d::HIGHRES_IMU_DATA::ID
 }
 
 /// The messages the autopilot streams, with their ids.
@@ -322,6 +399,7 @@ struct State {
     seq: u8,
     streams: Vec<Stream>,
     stats: AutopilotStats,
+    imu: ImuErrors,
 }
 
 impl State {
@@ -400,10 +478,16 @@ impl State {
             d::MavCmd::MAV_CMD_REQUEST_MESSAGE => {
                 let msg = (p[0].is_finite() && p[0] >= 0.0)
                     .then(|| {
+                        let id = p[0] as u32;
+                        let k = if reads_the_accelerometer(id) {
+                            self.imu.apply(k)
+                        } else {
+                            *k
+                        };
                         MessageBuilder {
                             config: &self.config,
                         }
-                        .build(p[0] as u32, k, now_s)
+                        .build(id, &k, now_s)
                     })
                     .flatten();
                 match msg {
@@ -505,6 +589,7 @@ async fn run(
         .collect();
     let mut st = State {
         sender,
+        imu: ImuErrors::new(&config),
         config,
         seq: 0,
         streams,
@@ -534,6 +619,11 @@ async fn run(
                     if s.next > now {
                         continue;
                     }
+                    let k = if reads_the_accelerometer(s.msg_id) {
+                        st.imu.apply(&k)
+                    } else {
+                        k
+                    };
                     let msg = MessageBuilder { config: &st.config }.build(s.msg_id, &k, now_s);
                     if let Some(msg) = msg {
                         st.send(&msg);
@@ -722,5 +812,51 @@ mod tests {
         };
         assert!((q.q1 as f64 - k.q_ned_body.w).abs() < 1e-6);
         assert!(b.build(d::GPS_RAW_INT_DATA::ID, &k, 0.0).is_none());
+    }
+
+    /// The accelerometer's errors: an offset per axis within the configured bound, drawn from
+    /// the seed (the same seed, the same offsets), white noise of the density's standard
+    /// deviation over the bandwidth; none at all when both are zero.
+    #[test]
+    fn the_imu_reads_the_specific_force_with_an_offset_and_noise() {
+        let k = level();
+        let cfg = AutopilotConfig {
+            seed: 7,
+            ..AutopilotConfig::default()
+        };
+        let mut e = ImuErrors::new(&cfg);
+        let b = e.bias_m_s2();
+        let bound = 5e-3 * crate::vehicle_motion::GRAVITY_M_S2;
+        assert!(b.iter().all(|x| x.abs() <= bound) && b.norm() > 0.0, "{b}");
+        assert_eq!(ImuErrors::new(&cfg).bias_m_s2(), b);
+        let other = ImuErrors::new(&AutopilotConfig {
+            seed: 8,
+            ..AutopilotConfig::default()
+        });
+        assert_ne!(other.bias_m_s2(), b);
+        let n = 20_000;
+        let mut sum = Vector3::zeros();
+        let mut sq = 0.0;
+        for _ in 0..n {
+            let d = e.apply(&k).specific_force_body_m_s2 - k.specific_force_body_m_s2 - b;
+            sum += d;
+            sq += d.x * d.x;
+        }
+        // 100 µg/√Hz over 20 Hz · π/2: 0.55 mg
+        let want = 100e-6
+            * crate::vehicle_motion::GRAVITY_M_S2
+            * (20.0 * std::f64::consts::FRAC_PI_2).sqrt();
+        let sd = (sq / n as f64).sqrt();
+        assert!((sd / want - 1.0).abs() < 0.05, "{sd} against {want}");
+        assert!((sum / n as f64).norm() < 0.1 * want, "{sum}");
+        let mut exact = ImuErrors::new(&AutopilotConfig {
+            accel_bias_mg: 0.0,
+            accel_noise_density_ug_per_sqrt_hz: 0.0,
+            ..cfg
+        });
+        assert_eq!(
+            exact.apply(&k).specific_force_body_m_s2,
+            k.specific_force_body_m_s2
+        );
     }
 }

@@ -169,6 +169,7 @@ impl SimSystem {
             clock.clone(),
             AutopilotConfig {
                 water_density_kg_m3: scenario.water_density_kg_m3,
+                seed: scenario.seed,
                 ..AutopilotConfig::default()
             },
         );

@@ -46,6 +46,13 @@ pub struct VehicleMotion {
     /// How long the last attitude took from the autopilot's sample to its arrival here (known
     /// with [`TimeSource::Timesync`] only).
     pub attitude_latency: Option<Duration>,
+    /// The IMU's acceleration error, NED, m/s²: what its offset and the attitude's error make
+    /// of gravity, learned from how far the velocity the IMU integrates strays from the
+    /// navigation's between two LOCAL_POSITION_NED (see [`VehicleMotion::predicted`]).
+    pub acceleration_bias_ned: Vector3<f64>,
+    /// The IMU's acceleration (less the bias) integrated since the last LOCAL_POSITION_NED,
+    /// m/s (the bias's estimator's own state).
+    pub velocity_gain_ned: Vector3<f64>,
 }
 
 /// What a [`VehicleMotion`]'s stamps mean.
@@ -184,6 +191,8 @@ impl Default for VehicleMotion {
             position_stamp: None,
             time_source: TimeSource::Arrival,
             attitude_latency: None,
+            acceleration_bias_ned: Vector3::zeros(),
+            velocity_gain_ned: Vector3::zeros(),
             attitude_count: 0,
             imu_count: 0,
             attitude_source: AttitudeSource::None,
@@ -286,6 +295,7 @@ impl VehicleMotion {
                 if !f.iter().all(|v| v.is_finite()) {
                     return false;
                 }
+                self.integrate_acceleration(stamp);
                 self.specific_force_body = Some(f);
                 self.imu_stamp = Some(stamp);
                 self.imu_count += 1;
@@ -298,6 +308,7 @@ impl VehicleMotion {
                 if !(v.iter().chain(p.iter()).all(|x| x.is_finite())) {
                     return false;
                 }
+                self.learn_acceleration_bias(v, stamp);
                 self.velocity_ned = Some(v);
                 self.position_ned = Some(p);
                 self.position_stamp = Some(stamp);
@@ -318,6 +329,7 @@ impl VehicleMotion {
             return false;
         }
         const MILLI_G: f64 = 9.80665e-3;
+        self.integrate_acceleration(stamp);
         self.specific_force_body = Some(Vector3::from(acc_mg.map(|a| f64::from(a) * MILLI_G)));
         self.imu_stamp = Some(stamp);
         self.imu_count += 1;
@@ -328,6 +340,54 @@ impl VehicleMotion {
     /// How long the IMU's acceleration is trusted to carry the position and velocity forward
     /// (and how old it may be), s.
     pub const ACCELERATION_MAX_AGE_S: f64 = 0.2;
+    /// The time constant of the acceleration bias's estimate, s.
+    pub const ACCELERATION_BIAS_S: f64 = 3.0;
+    /// The largest acceleration bias taken, m/s² (a larger one is a fault, not an offset).
+    pub const ACCELERATION_BIAS_MAX_M_S2: f64 = 0.5;
+
+    /// The IMU's acceleration in NED (gravity taken out with the attitude), m/s².
+    fn acceleration_ned(&self) -> Option<Vector3<f64>> {
+        self.specific_force_body
+            .map(|f| self.q_ned_body * f + Vector3::new(0.0, 0.0, STANDARD_GRAVITY_M_S2))
+    }
+
+    /// The last acceleration (less the bias), held from its sample to `until` (within the
+    /// span since the last position message), added to the velocity the IMU integrates.
+    fn integrate_acceleration(&mut self, until: Instant) {
+        let (Some(a), Some(t_a), Some(t_p)) =
+            (self.acceleration_ned(), self.imu_stamp, self.position_stamp)
+        else {
+            return;
+        };
+        let from = t_a.max(t_p);
+        let dt = until
+            .saturating_duration_since(from)
+            .as_secs_f64()
+            .min(Self::ACCELERATION_MAX_AGE_S);
+        self.velocity_gain_ned += (a - self.acceleration_bias_ned) * dt;
+    }
+
+    /// A new velocity `v` from the navigation at `stamp`: the velocity the IMU integrated
+    /// since the last one strays from it by what the bias (less its estimate) did.
+    fn learn_acceleration_bias(&mut self, v: Vector3<f64>, stamp: Instant) {
+        let fresh_imu = self
+            .imu_stamp
+            .zip(self.position_stamp)
+            .is_some_and(|(a, p)| a > p);
+        if let (Some(v0), Some(t0), true) = (self.velocity_ned, self.position_stamp, fresh_imu) {
+            let span = stamp.saturating_duration_since(t0).as_secs_f64();
+            if span > 0.0 && span <= 1.0 {
+                self.integrate_acceleration(stamp);
+                // v = v0 + Δv_true; the IMU's: v0 + Δv_true + (b − b̂)·span
+                let stray = (v0 + self.velocity_gain_ned - v) / span;
+                let k = span / (Self::ACCELERATION_BIAS_S + span);
+                let b = self.acceleration_bias_ned + stray * k;
+                let max = Self::ACCELERATION_BIAS_MAX_M_S2;
+                self.acceleration_bias_ned = b.map(|x| x.clamp(-max, max));
+            }
+        }
+        self.velocity_gain_ned = Vector3::zeros();
+    }
 
     /// The motion carried forward to `now`: the position by the velocity over its age (and by
     /// the IMU's acceleration, fresh, over at most [`Self::ACCELERATION_MAX_AGE_S`] of it), the
@@ -348,11 +408,12 @@ impl VehicleMotion {
             *p += v * dt;
             // and by the IMU's acceleration over the first 0.2 s of that (a fresh one only):
             // in waves the velocity changes by tens of mm/s between two position messages
-            if let (Some(f), true) = (
-                self.specific_force_body,
+            // (less its bias: what an offset and the attitude's error make of gravity)
+            if let (Some(a), true) = (
+                self.acceleration_ned(),
                 age(self.imu_stamp, 1.0) < Self::ACCELERATION_MAX_AGE_S,
             ) {
-                let a = self.q_ned_body * f + Vector3::new(0.0, 0.0, STANDARD_GRAVITY_M_S2);
+                let a = a - self.acceleration_bias_ned;
                 let ta = dt.min(Self::ACCELERATION_MAX_AGE_S);
                 *p += a * (0.5 * ta * ta);
                 m.velocity_ned = Some(v + a * ta);
@@ -841,5 +902,54 @@ mod tests {
         let stale = imu(t0 - Duration::from_millis(300)).predicted(t0 + Duration::from_millis(100));
         let pos = stale.position_ned.expect("position");
         assert!((pos.x - 1.02).abs() < 1e-5, "{pos}");
+    }
+
+    /// An accelerometer's offset (or an attitude error, which leaks gravity) reads as an
+    /// acceleration the navigation's velocity does not show: in waves (0.2 m/s² at 1 rad/s)
+    /// with 50 mm/s² of offset north, the bias is learned from the velocity the IMU integrates
+    /// between two LOCAL_POSITION_NED, and the position is carried by the true acceleration.
+    #[test]
+    fn the_imus_offset_is_learned_from_the_navigations_velocity() {
+        let t0 = Instant::now();
+        let mut m = VehicleMotion::default();
+        assert!(m.fold(&attitude(0.0, 0.0, 0.0), t0));
+        let g = STANDARD_GRAVITY_M_S2 as f32;
+        let (amp, bias) = (0.2, 0.05);
+        let at = |k: u32| t0 + Duration::from_millis(20 * u64::from(k));
+        // 30 s: the IMU at 50 Hz, the position at 10 Hz
+        for k in 0..1500u32 {
+            let t = 0.02 * f64::from(k);
+            assert!(m.fold(
+                &MavMessage::HIGHRES_IMU(d::HIGHRES_IMU_DATA {
+                    xacc: (amp * t.sin() + bias) as f32,
+                    zacc: -g,
+                    ..Default::default()
+                }),
+                at(k)
+            ));
+            if k % 5 == 0 {
+                assert!(m.fold(
+                    &MavMessage::LOCAL_POSITION_NED(d::LOCAL_POSITION_NED_DATA {
+                        x: (-amp * t.sin()) as f32,
+                        vx: (-amp * t.cos()) as f32 + amp as f32,
+                        ..Default::default()
+                    }),
+                    at(k)
+                ));
+            }
+        }
+        let b = m.acceleration_bias_ned;
+        assert!(
+            (b.x - bias).abs() < 0.1 * bias && b.y.abs() < 1e-3 && b.z.abs() < 1e-3,
+            "{b}"
+        );
+        // carried 0.1 s from the last position message (t = 29.9 s): by its velocity and the
+        // true acceleration, not the offset's ½·0.05·0.1² = 0.25 mm
+        let t_last = 29.9_f64;
+        let p = m.predicted(at(1495) + Duration::from_millis(100));
+        let v = -amp * t_last.cos() + amp;
+        let want = -amp * t_last.sin() + v * 0.1 + 0.5 * amp * t_last.sin() * 0.01;
+        let x = p.position_ned.expect("position").x;
+        assert!((x - want).abs() < 0.05e-3, "{x} against {want}");
     }
 }

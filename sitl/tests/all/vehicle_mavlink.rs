@@ -194,14 +194,18 @@ async fn pymavlink_gcs_sees_default_rates_raises_highres_imu_and_reads_the_motio
         max_roll > 0.01,
         "the motion must be visible (max roll {max_roll})"
     );
+    // the accelerometer's reading: the truth, its offset (the same draw as the autopilot's,
+    // from the config's seed) and its noise (0.55 mg RMS: within 5 of it)
+    let bias = mavarm_sitl::autopilot::ImuErrors::new(&AutopilotConfig::default()).bias_m_s2();
+    let noise_bound = 5.0 * 0.55e-3 * 9.81;
     for s in v["highres_samples"].as_array().unwrap() {
         let t = s[0].as_f64().unwrap() / 1e6;
         let k = motion.sample(t);
-        let f = k.specific_force_body_m_s2;
+        let f = k.specific_force_body_m_s2 + bias;
         for (i, w) in [f.x, f.y, f.z].into_iter().enumerate() {
             let g = s[1 + i].as_f64().unwrap();
             assert!(
-                (g - w).abs() < 1e-3,
+                (g - w).abs() < noise_bound + 1e-3,
                 "HIGHRES_IMU acc {i} at t={t}: {g} vs {w}"
             );
         }
