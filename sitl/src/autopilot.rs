@@ -158,6 +158,16 @@ impl ImuErrors {
         self.bias_m_s2
     }
 
+    /// `k` as message `msg_id` reports it: as the accelerometer reads it in the IMU messages,
+    /// as it is in the others.
+    pub fn for_message(&mut self, msg_id: u32, k: &VehicleKinematics) -> VehicleKinematics {
+        if msg_id == d::RAW_IMU_DATA::ID || msg_id == d::HIGHRES_IMU_DATA::ID {
+            self.apply(k)
+        } else {
+            *k
+        }
+    }
+
     /// `k` as the accelerometer reads it (for the IMU messages).
     pub fn apply(&mut self, k: &VehicleKinematics) -> VehicleKinematics {
         use rand_distr::{Distribution, StandardNormal};
@@ -171,11 +181,6 @@ impl ImuErrors {
         out.specific_force_body_m_s2 += self.bias_m_s2 + noise;
         out
     }
-}
-
-/// The messages that carry the accelerometer's reading.
-fn reads_the_accelerometer(msg_id: u32) -> bool {
-    msg_id == d::RAW_IMU_DATA::ID || msg_id == d::HIGHRES_IMU_DATA::ID
 }
 
 /// The messages the autopilot streams, with their ids.
@@ -479,11 +484,7 @@ impl State {
                 let msg = (p[0].is_finite() && p[0] >= 0.0)
                     .then(|| {
                         let id = p[0] as u32;
-                        let k = if reads_the_accelerometer(id) {
-                            self.imu.apply(k)
-                        } else {
-                            *k
-                        };
+                        let k = self.imu.for_message(id, k);
                         MessageBuilder {
                             config: &self.config,
                         }
@@ -619,11 +620,7 @@ async fn run(
                     if s.next > now {
                         continue;
                     }
-                    let k = if reads_the_accelerometer(s.msg_id) {
-                        st.imu.apply(&k)
-                    } else {
-                        k
-                    };
+                    let k = st.imu.for_message(s.msg_id, &k);
                     let msg = MessageBuilder { config: &st.config }.build(s.msg_id, &k, now_s);
                     if let Some(msg) = msg {
                         st.send(&msg);

@@ -46,13 +46,25 @@ pub struct VehicleMotion {
     /// How long the last attitude took from the autopilot's sample to its arrival here (known
     /// with [`TimeSource::Timesync`] only).
     pub attitude_latency: Option<Duration>,
-    /// The IMU's acceleration error, NED, m/s²: what its offset and the attitude's error make
-    /// of gravity, learned from how far the velocity the IMU integrates strays from the
-    /// navigation's between two LOCAL_POSITION_NED (see [`VehicleMotion::predicted`]).
-    pub acceleration_bias_ned: Vector3<f64>,
-    /// The IMU's acceleration (less the bias) integrated since the last LOCAL_POSITION_NED,
-    /// m/s (the bias's estimator's own state).
-    pub velocity_gain_ned: Vector3<f64>,
+    /// The IMU's acceleration error, learned from the navigation's velocity.
+    pub acceleration_bias: AccelerationBias,
+}
+
+/// The IMU's acceleration error, NED: what its offset and the attitude's error make of
+/// gravity, learned from how far the velocity the IMU integrates strays from the navigation's
+/// between two LOCAL_POSITION_NED (see [`VehicleMotion::predicted`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AccelerationBias {
+    bias_ned: Vector3<f64>,
+    /// The IMU's acceleration (less the bias) integrated since the last LOCAL_POSITION_NED.
+    velocity_gain_ned: Vector3<f64>,
+}
+
+impl AccelerationBias {
+    /// The bias learned so far, NED, m/s².
+    pub fn ned(&self) -> Vector3<f64> {
+        self.bias_ned
+    }
 }
 
 /// What a [`VehicleMotion`]'s stamps mean.
@@ -191,8 +203,7 @@ impl Default for VehicleMotion {
             position_stamp: None,
             time_source: TimeSource::Arrival,
             attitude_latency: None,
-            acceleration_bias_ned: Vector3::zeros(),
-            velocity_gain_ned: Vector3::zeros(),
+            acceleration_bias: AccelerationBias::default(),
             attitude_count: 0,
             imu_count: 0,
             attitude_source: AttitudeSource::None,
@@ -364,7 +375,7 @@ impl VehicleMotion {
             .saturating_duration_since(from)
             .as_secs_f64()
             .min(Self::ACCELERATION_MAX_AGE_S);
-        self.velocity_gain_ned += (a - self.acceleration_bias_ned) * dt;
+        self.acceleration_bias.velocity_gain_ned += (a - self.acceleration_bias.bias_ned) * dt;
     }
 
     /// A new velocity `v` from the navigation at `stamp`: the velocity the IMU integrated
@@ -379,14 +390,14 @@ impl VehicleMotion {
             if span > 0.0 && span <= 1.0 {
                 self.integrate_acceleration(stamp);
                 // v = v0 + Δv_true; the IMU's: v0 + Δv_true + (b − b̂)·span
-                let stray = (v0 + self.velocity_gain_ned - v) / span;
+                let stray = (v0 + self.acceleration_bias.velocity_gain_ned - v) / span;
                 let k = span / (Self::ACCELERATION_BIAS_S + span);
-                let b = self.acceleration_bias_ned + stray * k;
+                let b = self.acceleration_bias.bias_ned + stray * k;
                 let max = Self::ACCELERATION_BIAS_MAX_M_S2;
-                self.acceleration_bias_ned = b.map(|x| x.clamp(-max, max));
+                self.acceleration_bias.bias_ned = b.map(|x| x.clamp(-max, max));
             }
         }
-        self.velocity_gain_ned = Vector3::zeros();
+        self.acceleration_bias.velocity_gain_ned = Vector3::zeros();
     }
 
     /// The motion carried forward to `now`: the position by the velocity over its age (and by
@@ -413,7 +424,7 @@ impl VehicleMotion {
                 self.acceleration_ned(),
                 age(self.imu_stamp, 1.0) < Self::ACCELERATION_MAX_AGE_S,
             ) {
-                let a = a - self.acceleration_bias_ned;
+                let a = a - self.acceleration_bias.bias_ned;
                 let ta = dt.min(Self::ACCELERATION_MAX_AGE_S);
                 *p += a * (0.5 * ta * ta);
                 m.velocity_ned = Some(v + a * ta);
@@ -938,7 +949,7 @@ mod tests {
                 ));
             }
         }
-        let b = m.acceleration_bias_ned;
+        let b = m.acceleration_bias.ned();
         assert!(
             (b.x - bias).abs() < 0.1 * bias && b.y.abs() < 1e-3 && b.z.abs() < 1e-3,
             "{b}"

@@ -203,12 +203,11 @@ pub struct Cycle<C: Controller> {
     sensor: Option<Box<SensorPath>>,
 }
 
-/// The wrist force/torque sensor's reading turned into the wrench at the tool point: the
-/// forward kinematics at the measured joints, the sensor's frame in the tool frame, and the
-/// tare (a reading in free space, taken on the first reading and on request).
+/// The wrist force/torque sensor's reading turned into the wrench at the tool point: the tool
+/// pose at the measured joints (the cycle's model, [`Cycle::with_model`]), the sensor's frame
+/// in the tool frame, and the tare (a reading in free space, taken on the first reading and on
+/// request).
 pub struct SensorPath {
-    model: Model,
-    ws: Workspace,
     t_tool_sensor: Isometry3<f64>,
     tare: Option<Wrench>,
     tare_next: bool,
@@ -217,12 +216,10 @@ pub struct SensorPath {
 }
 
 impl SensorPath {
-    /// The sensor at `t_tool_sensor` (its frame in the tool frame) on the arm `model`; with
-    /// `tare_first`, its first reading is taken as the tare.
-    pub fn new(model: Model, t_tool_sensor: Isometry3<f64>, tare_first: bool) -> Self {
+    /// The sensor at `t_tool_sensor` (its frame in the tool frame); with `tare_first`, its
+    /// first reading is taken as the tare.
+    pub fn new(t_tool_sensor: Isometry3<f64>, tare_first: bool) -> Self {
         Self {
-            ws: model.workspace(),
-            model,
             t_tool_sensor,
             tare: None,
             tare_next: tare_first,
@@ -242,8 +239,14 @@ impl SensorPath {
         self.tare_next = true;
     }
 
-    /// The reading at the joints `q` (model order).
-    pub fn update(&mut self, q: &JointVec, reading: Option<&Wrench>) {
+    /// The reading with the tool at `t_base_tool` (the forward kinematics at the joints `q`,
+    /// model order; `None` if it failed).
+    pub fn update(
+        &mut self,
+        q: &JointVec,
+        t_base_tool: Option<&Isometry3<f64>>,
+        reading: Option<&Wrench>,
+    ) {
         self.wrench = None;
         let Some(r) = reading else { return };
         // a reading older than 50 ms is not used
@@ -262,13 +265,8 @@ impl SensorPath {
             self.tare = Some(*r);
             self.tare_next = false;
         }
-        if let Ok(pose) = self.model.forward_kinematics(q, &mut self.ws) {
-            let w = tool_wrench_from_sensor(
-                r,
-                self.tare.as_ref(),
-                &pose.isometry(),
-                &self.t_tool_sensor,
-            );
+        if let Some(pose) = t_base_tool {
+            let w = tool_wrench_from_sensor(r, self.tare.as_ref(), pose, &self.t_tool_sensor);
             self.logged = self.logged.wrapping_add(1);
             if self.logged % 200 == 0 {
                 log::debug!(
@@ -346,7 +344,8 @@ impl<C: Controller> Cycle<C> {
 
     /// The same cycle with the wrist force/torque sensor as the law's force feedback: each
     /// cycle turns the reading it read into the wrench at the tool point at the joints it read
-    /// with it, so the law acts on the reading in the cycle that brought it.
+    /// with it, so the law acts on the reading in the cycle that brought it. The tool pose
+    /// comes from the cycle's model ([`Cycle::with_model`]; without it, no wrench).
     pub fn with_sensor(mut self, sensor: SensorPath) -> Self {
         self.sensor = Some(Box::new(sensor));
         self
@@ -491,7 +490,16 @@ impl<C: Controller> Cycle<C> {
             if cmd.tare_sensor {
                 s.tare_next();
             }
-            s.update(&self.q, self.force_torque.as_ref().filter(|_| fresh));
+            let reading = self.force_torque.as_ref().filter(|_| fresh);
+            let pose = match (reading, self.kinematics.as_deref_mut()) {
+                (Some(_), Some(k)) => k
+                    .model
+                    .forward_kinematics(&self.q, &mut k.ws)
+                    .ok()
+                    .map(|p| p.isometry()),
+                _ => None,
+            };
+            s.update(&self.q, pose.as_ref(), reading);
         }
         let mut entered = None;
         let mut control = false;

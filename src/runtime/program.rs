@@ -557,7 +557,6 @@ fn cycle_thread(
         let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3)
             .map_err(|e| ProgramError::Other(format!("{}: {e}", cfg.arm_file.display())))?;
         let model = Model::new(&params)?;
-        let sensor_model = Model::new(&params)?;
         let mut state = ArmState::default();
         bus.read_state(&mut state).await.map_err(bus_err)?;
         let (mut q0, mut qd, mut ia) = (JointVec::zeros(n), JointVec::zeros(n), JointVec::zeros(n));
@@ -666,7 +665,6 @@ fn cycle_thread(
         if use_sensor {
             let o = cfg.bus.force_torque_origin_tool_m;
             cycle = cycle.with_sensor(SensorPath::new(
-                sensor_model,
                 nalgebra::Isometry3::translation(o[0], o[1], o[2]),
                 true,
             ));

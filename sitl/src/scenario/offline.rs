@@ -364,7 +364,7 @@ fn run_inner(
     )
     .with_model(Model::new(&setup.nominal)?);
     if let Some(s) = scn.sensors.force_torque_spec() {
-        cycle = cycle.with_sensor(SensorPath::new(nominal.clone(), s.t_tool_sensor, opts.tare));
+        cycle = cycle.with_sensor(SensorPath::new(s.t_tool_sensor, opts.tare));
     }
     let arm = Rc::new(RefCell::new(arm));
     let mut bus = SimBus {
