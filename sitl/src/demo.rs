@@ -141,6 +141,9 @@ pub fn make_controller(
         q_ref: spec.q_ref,
         force: mavarm::control::ForceConfig {
             static_friction_nm: spec.static_friction_nm,
+            // the runtime's own delay for a reading taken before the cycle writes (the
+            // in-process bus reads at the cycle's instant, or a whole cycle late)
+            torque_delay_s: mavarm::control::observer::default_torque_delay_s(0.0),
             ..mavarm::control::ForceConfig::with_source(spec.force_source)
         },
         tuning: mavarm::control::Tuning {

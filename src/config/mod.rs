@@ -471,6 +471,13 @@ pub struct RuntimeConfig {
     /// instead of its friction read as a force. Default on; off to compare.
     #[serde(default = "default_true")]
     pub stiction_rule: bool,
+    /// How much later than it was read the sensorless estimate takes the measured torque, s
+    /// (0-0.02), to line it up with the joints' momentum, which their velocity filter delays;
+    /// none: 2.5 ms, plus the reply turnaround (2.5 ms) over UDP, where a reading is taken after
+    /// the command sent with its request reached the arm. The `OBS_LAG_MS` parameter overrides
+    /// it while running.
+    #[serde(default)]
+    pub torque_delay_s: Option<f64>,
     /// Where the flight recorder writes one .tlog per run (relative to the working
     /// directory); none: no recording.
     #[serde(default)]
@@ -504,6 +511,7 @@ impl Default for RuntimeConfig {
             observer_bandwidth_rad_s: None,
             friction_velocity_rad_s: None,
             stiction_rule: true,
+            torque_delay_s: None,
             log_dir: None,
             param_file: None,
             stow_rad: None,
@@ -558,6 +566,14 @@ impl RuntimeConfig {
                 return Err(FieldError::new(
                     "runtime.friction_velocity_rad_s",
                     format!("must be in (0, 1] rad/s, got {v}"),
+                ));
+            }
+        }
+        if let Some(v) = self.torque_delay_s {
+            if !(v.is_finite() && (0.0..=0.02).contains(&v)) {
+                return Err(FieldError::new(
+                    "runtime.torque_delay_s",
+                    format!("must be in [0, 0.02] s, got {v}"),
                 ));
             }
         }

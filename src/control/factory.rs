@@ -137,6 +137,9 @@ pub struct Tuning {
     pub force_ki: Option<f64>,
     /// smc: the share of the force integral's rate kept while the estimate is blind, 0..1.
     pub force_blind: Option<f64>,
+    /// smc, impedance: how much later the sensorless estimate takes the measured torque, s
+    /// ([`ForceConfig::torque_delay_s`]).
+    pub torque_delay_s: Option<f64>,
     /// smc: the robust term (boundary layer or super-twisting).
     pub smc_robust: Option<RobustLaw>,
     /// smc: torques or velocity-resolved joint velocities.
@@ -257,16 +260,20 @@ impl AnyController {
         opts: &BuildOptions<'_>,
     ) -> Result<Self, ControlError> {
         let model = Model::new(nominal)?;
+        let mut force = opts.force;
+        if let Some(d) = opts.tuning.torque_delay_s.filter(|d| d.is_finite()) {
+            force.torque_delay_s = d.max(0.0);
+        }
         Ok(match kind {
             ControllerKind::Smc => AnyController::Smc(Smc::new(
                 nominal,
                 opts.tuning.smc(SmcGains::for_model(&model, opts.period_s)),
-                opts.force,
+                force,
             )?),
             ControllerKind::Impedance => AnyController::Impedance(Impedance::new(
                 nominal,
                 opts.tuning.impedance(ImpedanceGains::default()),
-                opts.force,
+                force,
             )?),
             ControllerKind::Ctpd => {
                 let g = opts.tuning.ctpd(CtpdGains::for_period(opts.period_s));

@@ -51,6 +51,20 @@
 //! torque beyond the friction they can hold. The rule needs the breakaway torque identified
 //! (the arm file's `friction_static_nm`); a joint without it is left as the observer has it.
 //!
+//! # Lining the torque up with the momentum
+//!
+//! The momentum balance holds between a joint's torque and its momentum at the same instant,
+//! but the readings do not give them so. The velocity a joint reports comes through its
+//! firmware's filter, which delays p; and over BPL/UDP a reading is taken after the command
+//! sent with the request has reached the joint (the arm's reply turnaround, about 2.5 ms), so
+//! its current is the torque of the coming interval, not of the one its momentum shows. Both
+//! make the observer take the change of a torque for an external torque, for as long as its
+//! bandwidth: in the contact scenario's free approach, read live over UDP, the estimate read
+//! 3.4 N RMS where the offline runner, whose readings have no turnaround, read 1.0.
+//! [`ForceConfig::torque_delay_s`] uses the measured torque that much later (linearly
+//! interpolated over the last two cycles, up to two cycles), the same in the observer and the
+//! residual. [`default_torque_delay_s`] is what the runtime uses unless told otherwise.
+//!
 //! # Torque residual
 //!
 //! What public Bravo controllers do: the measured torque against the model's torque,
@@ -406,6 +420,29 @@ pub struct ForceConfig {
     /// joint alone (a guessed band hides more contact torque than it removes friction: on the
     /// Alpha 5, whose arm file gives none, 1.3 × its Coulomb level made the contact worse).
     pub static_friction_nm: [f64; MAX_DOF],
+    /// How much later than it was read the measured torque enters the estimate, s (see the
+    /// module doc): 0 takes it as read. At most two cycles count.
+    pub torque_delay_s: f64,
+}
+
+/// The velocity filter's share of [`ForceConfig::torque_delay_s`]: how far a joint's reported
+/// velocity lags its true one, s. Measured on the simulated Bravo 7 (a 40 Hz first-order
+/// filter on the encoder's difference velocity, 4 ms of lag at low frequency), seeds 1-6 of
+/// the contact scenario offline, a delay of 0, 2.5, 3.75 and 5 ms: 2.5 ms read the free
+/// approach best (0.90 N RMS, from 1.05 N as read). A real arm's filter is its firmware's: an
+/// installation that knows it sets `runtime.torque_delay_s`.
+pub const VELOCITY_LAG_S: f64 = 0.0025;
+
+/// The share of the BPL/UDP reply turnaround: a reading over UDP is taken this long after the
+/// command that came with its request reached the joints (Reach arms answer a datagram in about
+/// 2.5 ms, which caps a lock-step host at about 400 cycles/s).
+pub const UDP_SAMPLE_AFTER_COMMAND_S: f64 = 0.0025;
+
+/// The torque delay for readings taken `sample_after_command_s` after the last command reached
+/// the joints (0 when the joints are read before the cycle writes, as over a serial bus):
+/// the velocity filter's lag plus that.
+pub fn default_torque_delay_s(sample_after_command_s: f64) -> f64 {
+    VELOCITY_LAG_S + sample_after_command_s.max(0.0)
 }
 
 impl Default for ForceConfig {
@@ -427,6 +464,7 @@ impl ForceConfig {
             friction_velocity_rad_s: 0.01,
             stiction_hold: true,
             static_friction_nm: [0.0; MAX_DOF],
+            torque_delay_s: 0.0,
         }
     }
     /// The same as [`ForceConfig::sensorless`]: `source` first, the observer if a sensor is
@@ -499,6 +537,11 @@ pub struct ForceEstimator {
     band: [f64; MAX_DOF],
     /// Where the last estimate came from.
     last_source: ForceSource,
+    /// The last two measured torques, newest first, and how many of them there are.
+    tau_hist: [[f64; MAX_DOF]; 2],
+    tau_seen: usize,
+    /// The cycle's mean period, s (0 before the first step with one).
+    period_s: f64,
 }
 
 impl ForceEstimator {
@@ -537,6 +580,9 @@ impl ForceEstimator {
             stuck: [false; MAX_DOF],
             band,
             last_source: cfg.source,
+            tau_hist: [[0.0; MAX_DOF]; 2],
+            tau_seen: 0,
+            period_s: 0.0,
         }
     }
     pub fn config(&self) -> &ForceConfig {
@@ -548,6 +594,7 @@ impl ForceEstimator {
         self.residual.reset();
         self.held = [0.0; MAX_DOF];
         self.stuck = [false; MAX_DOF];
+        self.tau_seen = 0;
     }
     pub fn observer(&self) -> &MomentumObserver {
         &self.observer
@@ -559,6 +606,46 @@ impl ForceEstimator {
     }
     pub fn residual(&self) -> &TorqueResidual {
         &self.residual
+    }
+
+    /// The measured torque [`ForceConfig::torque_delay_s`] late: interpolated between this
+    /// cycle's and the last two (the oldest one known while there are fewer), the delay in
+    /// cycles of the mean period; this cycle's kept for the next.
+    fn delayed_torque(&mut self, tau: &[f64], dt_s: f64) -> [f64; MAX_DOF] {
+        let n = self.n.min(tau.len());
+        let mut now = [0.0; MAX_DOF];
+        now[..n].copy_from_slice(&tau[..n]);
+        // in cycles of the mean period: a cycle that woke late or early does not move the
+        // samples it interpolates between
+        if dt_s > 0.0 && dt_s.is_finite() {
+            self.period_s = if self.period_s > 0.0 {
+                self.period_s + 0.05 * (dt_s - self.period_s)
+            } else {
+                dt_s
+            };
+        }
+        let d = self.cfg.torque_delay_s;
+        let cycles = if d > 0.0 && d.is_finite() && self.period_s > 0.0 {
+            (d / self.period_s).min(self.tau_seen as f64).min(2.0)
+        } else {
+            0.0
+        };
+        let mut out = now;
+        if cycles > 0.0 {
+            // newer and older of the two samples around the delay, and the weight of the older
+            let (newer, older, w) = if cycles <= 1.0 {
+                (&now, &self.tau_hist[0], cycles)
+            } else {
+                (&self.tau_hist[0], &self.tau_hist[1], cycles - 1.0)
+            };
+            for i in 0..n {
+                out[i] = (1.0 - w) * newer[i] + w * older[i];
+            }
+        }
+        self.tau_hist[1] = self.tau_hist[0];
+        self.tau_hist[0] = now;
+        self.tau_seen = (self.tau_seen + 1).min(2);
+        out
     }
 
     /// How much of a force along `direction` (base frame) the last estimate could see, 0..1:
@@ -599,6 +686,8 @@ impl ForceEstimator {
         sensor: Option<&ToolWrench>,
         dt_s: f64,
     ) -> (Vector3<f64>, ForceSource) {
+        let tau = self.delayed_torque(tau_measured, dt_s);
+        let tau_measured = &tau[..self.n.min(tau_measured.len())];
         if self.cfg.uses(ForceSource::Observer) {
             // Ṁ q̇ = (C + Cᵀ) q̇ from the change of M over the step: (M_k − M_{k−1}) q̇_k / T,
             // the same momentum balance without forming the Coriolis matrix (its error is
@@ -746,6 +835,123 @@ mod tests {
             err < 0.05,
             "estimate {est:?} vs {f_env:?}: {:.1}%",
             err * 100.0
+        );
+    }
+
+    /// The torque is taken `torque_delay_s` late, interpolated between the cycles: with a
+    /// ramp of one N·m per cycle, 1.5 cycles late reads 1.5 N·m less; never more than the
+    /// samples seen since a reset, nor more than two cycles.
+    #[test]
+    fn the_torque_is_taken_late_by_the_configured_delay() {
+        let model = Model::new(&bravo_like()).unwrap();
+        let mut est = ForceEstimator::new(
+            &model,
+            ForceConfig {
+                torque_delay_s: 0.0075,
+                ..ForceConfig::default()
+            },
+        );
+        let got: Vec<f64> = (0..5)
+            .map(|k| est.delayed_torque(&[k as f64; 6], 0.005)[0])
+            .collect();
+        assert_eq!(got, vec![0.0, 0.0, 0.5, 1.5, 2.5]);
+        est.reset();
+        assert_eq!(est.delayed_torque(&[7.0; 6], 0.005)[3], 7.0, "reset");
+        // ten cycles asked for: two at most
+        est.cfg.torque_delay_s = 0.05;
+        for k in 0..4 {
+            est.delayed_torque(&[k as f64; 6], 0.005);
+        }
+        assert_eq!(est.delayed_torque(&[4.0; 6], 0.005)[0], 2.0);
+        // none: as read
+        est.cfg.torque_delay_s = 0.0;
+        assert_eq!(est.delayed_torque(&[9.0; 6], 0.005)[0], 9.0);
+    }
+
+    /// An arm in free motion whose reported velocity comes through a 40 Hz first-order filter
+    /// (as the simulated joints' does), under a torque that changes from cycle to cycle (a
+    /// robust term's chatter): the momentum lags the torque, and the observer reads the
+    /// changes of the torque as a force. Taken [`VELOCITY_LAG_S`] late, the torque lines up
+    /// with the momentum and the phantom force shrinks (here 0.46 N RMS as read; 0.31, 0.21,
+    /// 0.22, 0.35 and 0.51 N at 1, 2, 3, 4 and 5 ms: the interpolation between cycles smooths
+    /// as well as delays, so less than the filter's 4 ms is best).
+    #[test]
+    fn a_torque_delayed_like_the_velocity_reads_less_force_in_free_motion() {
+        let model = Model::new(&bravo_like()).unwrap();
+        let n = model.dof();
+        let base = BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.80665));
+        let phantom = |delay_s: f64| {
+            let mut ws = model.workspace();
+            let mut est = ForceEstimator::new(
+                &model,
+                ForceConfig {
+                    torque_delay_s: delay_s,
+                    ..ForceConfig::default()
+                },
+            );
+            let q0 = [0.1, 0.6, 1.2, 0.2, 0.5, 0.1];
+            let (mut q, mut qd, mut qd_read) = (q0, [0.0; 6], [0.0; 6]);
+            let (plant_dt, every) = (1e-3, 5);
+            let alpha = 1.0 - (-std::f64::consts::TAU * 40.0 * plant_dt).exp();
+            let (mut m, mut jac, mut g) = (JointMatrix::zeros(), Jacobian::zeros(), [0.0; 6]);
+            let (mut sum, mut count) = (0.0, 0);
+            let mut tau = [0.0; 6];
+            let mut lcg: u64 = 7;
+            for k in 0..4000 {
+                let t = k as f64 * plant_dt;
+                if k % every == 0 {
+                    // the cycle: read (the filtered velocity), estimate, command
+                    model
+                        .mass_matrix(&q, Terms::all(), &mut ws, &mut m)
+                        .unwrap();
+                    model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();
+                    let (h, h_nf, _) = bias_at(&model, &mut ws, &q, &qd_read, &base);
+                    let terms = EstimatorTerms {
+                        mass: &m,
+                        bias: &h,
+                        bias_no_friction: &h_nf,
+                        jacobian: &jac,
+                    };
+                    let (f, _) = est.update(&terms, &qd_read, &tau, None, plant_dt * every as f64);
+                    if t > 1.0 {
+                        sum += f.norm_squared();
+                        count += 1;
+                    }
+                    model
+                        .gravity_torques(&q, &base.gravity, Terms::all(), &mut ws, &mut g)
+                        .unwrap();
+                    for i in 0..n {
+                        let target = q0[i] + 0.3 * (3.0 * t + i as f64).sin();
+                        // and a robust term's chatter: ±2 N·m, changing from cycle to cycle
+                        lcg = lcg
+                            .wrapping_mul(6364136223846793005)
+                            .wrapping_add(1442695040888963407);
+                        let chatter = 2.0 * (((lcg >> 33) as f64 / (1u64 << 31) as f64) - 0.5);
+                        tau[i] = g[i]
+                            + m[(i, i)] * (100.0 * (target - q[i]) - 20.0 * qd[i])
+                            + 2.0 * chatter;
+                    }
+                }
+                let mut qdd = [0.0; 6];
+                model
+                    .forward_dynamics(&q, &qd, &tau, None, &base, Terms::all(), &mut ws, &mut qdd)
+                    .unwrap();
+                for i in 0..n {
+                    qd[i] += plant_dt * qdd[i];
+                    q[i] += plant_dt * qd[i];
+                    qd_read[i] += alpha * (qd[i] - qd_read[i]);
+                }
+            }
+            (sum / count as f64).sqrt()
+        };
+        let (as_read, lined_up) = (phantom(0.0), phantom(VELOCITY_LAG_S));
+        assert!(
+            as_read > 0.3,
+            "the filter's lag reads as a force: {as_read:.3} N ({lined_up:.3} N delayed)"
+        );
+        assert!(
+            lined_up < 0.6 * as_read,
+            "delayed {lined_up:.3} N, as read {as_read:.3} N"
         );
     }
 

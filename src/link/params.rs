@@ -119,6 +119,14 @@ pub const PARAMS: &[ParamDef] = &[
         "smc: share of the force loop's integral rate kept in contact while the sensorless estimate cannot see the force (every joint that carries it stuck); 1 keeps it all (0: the law's own, 0.2)",
     ),
     real(
+        "OBS_LAG_MS",
+        "ms",
+        0.0,
+        20.0,
+        0.0,
+        "smc, impedance: how much later the sensorless estimate takes the measured torque, to line it up with the joints' momentum (0: runtime.torque_delay_s)",
+    ),
+    real(
         "SMC_LAMBDA",
         "1/s",
         0.0,

@@ -17,6 +17,7 @@ use tokio::sync::watch;
 
 use crate::arm::{ArmBus, BusError, Driver};
 use crate::config::{to_model, Config, ForceSourceChoice, Transport};
+use crate::control::observer::{default_torque_delay_s, UDP_SAMPLE_AFTER_COMMAND_S};
 use crate::control::{
     Actuation, AnyController, BreakawayRule, BuildOptions, ControllerKind, ForceConfig,
     ForceSource, LimiterConfig, RobustLaw, Setpoint, Tuning,
@@ -156,6 +157,7 @@ pub fn tuning(p: &ParamValues, reads_late: bool) -> Tuning {
         smc_phi: get("SMC_PHI"),
         force_ki: get("FORCE_KI"),
         force_blind: get("FORCE_BLIND"),
+        torque_delay_s: get("OBS_LAG_MS").map(|ms| ms / 1000.0),
         smc_robust: match p.get("SMC_ROBUST") {
             v if v >= 0.5 => Some(RobustLaw::SuperTwisting),
             _ => None,
@@ -583,6 +585,14 @@ fn cycle_thread(
         let mut force = ForceConfig::with_source(source);
         force.static_friction_nm = to_model::static_friction_nm(&cfg.arm, &params);
         force.stiction_hold = cfg.runtime.stiction_rule;
+        // over UDP a reading is taken after the command sent with its request reached the arm
+        force.torque_delay_s = cfg.runtime.torque_delay_s.unwrap_or_else(|| {
+            default_torque_delay_s(if cfg.bus.transport == Transport::Udp {
+                UDP_SAMPLE_AFTER_COMMAND_S
+            } else {
+                0.0
+            })
+        });
         if let Some(v) = cfg.runtime.friction_velocity_rad_s {
             force.friction_velocity_rad_s = v;
         }

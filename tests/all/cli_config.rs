@@ -157,6 +157,12 @@ fn bad_configs_name_file_and_field() {
             "runtime.friction_velocity_rad_s",
             "got 0",
         ),
+        (
+            "tau-delay",
+            "torque_delay_s = 0.05",
+            "runtime.torque_delay_s",
+            "got 0.05",
+        ),
     ] {
         let (code, err) = check_runtime(name, line);
         assert_eq!(code, 2, "{name}: exit code; stderr {err}");
@@ -175,7 +181,7 @@ fn bad_configs_name_file_and_field() {
     for (name, line) in [
         (
             "bw-one",
-            "observer_bandwidth_rad_s = 40.0\nfriction_velocity_rad_s = 0.08",
+            "observer_bandwidth_rad_s = 40.0\nfriction_velocity_rad_s = 0.08\ntorque_delay_s = 0.004",
         ),
         (
             "bw-four",
