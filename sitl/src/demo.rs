@@ -115,6 +115,9 @@ pub struct ControllerSpec<'a> {
     pub static_friction_nm: [f64; mavarm::model::MAX_DOF],
     /// Each cycle reads the joints a cycle late (`--read-latency-cycles`), as over UDP.
     pub reads_late: bool,
+    /// How long after the last command reached the joints their readings are taken, s (0:
+    /// before it, as over a serial bus and in the sim-only runner by default).
+    pub sample_after_command_s: f64,
 }
 
 /// A law chosen at run time (the library's [`mavarm::control::AnyController`]), with what the
@@ -141,9 +144,10 @@ pub fn make_controller(
         q_ref: spec.q_ref,
         force: mavarm::control::ForceConfig {
             static_friction_nm: spec.static_friction_nm,
-            // the runtime's own delay for a reading taken before the cycle writes (the
-            // in-process bus reads at the cycle's instant, or a whole cycle late)
-            torque_delay_s: mavarm::control::observer::default_torque_delay_s(0.0),
+            // the runtime's own delay for the bus's timing
+            torque_delay_s: mavarm::control::observer::default_torque_delay_s(
+                spec.sample_after_command_s,
+            ),
             ..mavarm::control::ForceConfig::with_source(spec.force_source)
         },
         tuning: mavarm::control::Tuning {
@@ -230,6 +234,9 @@ pub struct DemoOptions {
     pub compensation: crate::scenario::VehicleCompensation,
     /// The joints' readings this many cycles late (the sim-only runner only).
     pub read_latency_cycles: usize,
+    /// With a latency of one cycle: the readings taken this long after the previous cycle's
+    /// command, s (the sim-only runner only).
+    pub read_after_command_s: f64,
 }
 
 impl DemoOptions {
@@ -251,6 +258,7 @@ impl DemoOptions {
             calibration: None,
             compensation: crate::scenario::VehicleCompensation::Full,
             read_latency_cycles: 0,
+            read_after_command_s: 0.0,
         }
     }
 }
@@ -674,6 +682,7 @@ pub fn run_offline_report(
             params: opts.params.clone(),
             compensation: opts.compensation,
             read_latency_cycles: opts.read_latency_cycles,
+            read_after_command_s: opts.read_after_command_s,
         },
     )?;
     let st = &out.cycle;

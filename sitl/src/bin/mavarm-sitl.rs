@@ -212,6 +212,12 @@ enum Command {
         /// each cycle reads the replies to the previous cycle's datagram.
         #[arg(long, default_value_t = 0, requires = "offline")]
         read_latency_cycles: usize,
+        /// With --read-latency-cycles 1: each cycle's readings are the joints' state this long
+        /// (ms) after the previous cycle's command reached them, as the Bravo's UDP port
+        /// answers (its reply turnaround, about 2.5 ms); 0 by default: at the previous cycle's
+        /// instant, before its command.
+        #[arg(long, default_value_t = 0.0, requires = "read_latency_cycles")]
+        read_after_command_ms: f64,
     },
 }
 
@@ -354,6 +360,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             calibration,
             vehicle_compensation,
             read_latency_cycles,
+            read_after_command_ms,
         } => {
             let (mut scn, arm_file) = load(&scenario, arm, protocol)?;
             scn.mismatch.friction_as_model |= friction_as_model;
@@ -406,6 +413,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                     CompensationArg::Off => mavarm_sitl::scenario::VehicleCompensation::Off,
                 },
                 read_latency_cycles,
+                read_after_command_s: read_after_command_ms / 1000.0,
                 ..DemoOptions::new(demo::temp_link("arm"))
             };
             if compare {

@@ -65,6 +65,8 @@ pub struct SmcTraceRow {
     pub qd_rad_s: [f64; MAX_DOF],
     pub torque_nm: [f64; MAX_DOF],
     pub torque_applied_nm: [f64; MAX_DOF],
+    /// The joint torques read from the motor currents this cycle, as the law got them, N·m.
+    pub torque_measured_nm: [f64; MAX_DOF],
     /// The momentum observer's external torque per joint, after the stiction rule, N·m.
     pub external_torque_nm: [f64; MAX_DOF],
     /// The true normal contact force at that instant (the plant's), N.
@@ -83,7 +85,7 @@ impl SmcTraceRow {
                 h.push_str(&format!(",{what}{i}"));
             }
         }
-        for what in ["q", "qd", "tau", "tau_applied", "tau_ext"] {
+        for what in ["q", "qd", "tau", "tau_applied", "tau_measured", "tau_ext"] {
             for i in 0..n {
                 h.push_str(&format!(",{what}{i}"));
             }
@@ -119,6 +121,7 @@ impl SmcTraceRow {
             &self.qd_rad_s,
             &self.torque_nm,
             &self.torque_applied_nm,
+            &self.torque_measured_nm,
             &self.external_torque_nm,
         ] {
             for x in &v[..self.n] {
@@ -149,6 +152,12 @@ pub struct OfflineOptions {
     /// instant; 1: as over the Bravo's UDP port, where each cycle reads the replies to the
     /// previous cycle's datagram). `demo --offline --read-latency-cycles`.
     pub read_latency_cycles: usize,
+    /// With a latency of one cycle: each cycle's readings are the devices' state this long
+    /// after the previous cycle's command reached them, s (0: at the previous cycle's instant,
+    /// before the command). The Bravo's UDP port answers a datagram's requests after its
+    /// commands, in about 2.5 ms ([`crate::bpl_device::UDP_TURNAROUND`]).
+    /// `demo --offline --read-after-command-ms`.
+    pub read_after_command_s: f64,
 }
 
 /// What the controller is told of the vehicle's motion in the sim-only runner.
@@ -180,6 +189,7 @@ impl Default for OfflineOptions {
             params: Vec::new(),
             compensation: VehicleCompensation::Full,
             read_latency_cycles: 0,
+            read_after_command_s: 0.0,
         }
     }
 }
@@ -328,6 +338,21 @@ fn run_inner(
         .max(1.0) as u64;
     // the period on the physics grid, so that every cycle falls on a physics step
     let period_s = ctrl_every as f64 / scn.physics_rate_hz;
+    // readings taken after the previous cycle's command (a cycle late only), in physics steps
+    let a = opts.read_after_command_s;
+    if !(a.is_finite() && a >= 0.0 && a < period_s) || (a > 0.0 && opts.read_latency_cycles != 1) {
+        return Err(ScenarioError::Invalid {
+            field: "read_after_command_s".into(),
+            reason: format!(
+                "must be in [0, {period_s}) s, and only with a latency of one cycle; got {a} s \
+                 at a latency of {}",
+                opts.read_latency_cycles
+            ),
+        });
+    }
+    let after_steps = ((a * scn.physics_rate_hz).round() as u64).min(ctrl_every - 1);
+    let after_command_s = after_steps as f64 / scn.physics_rate_hz;
+    let mid_sample = Rc::new(RefCell::new(MidSample::default()));
     let law = make_controller(
         opts.controller,
         &ControllerSpec {
@@ -342,6 +367,7 @@ fn run_inner(
             mavlink_params: &opts.params,
             static_friction_nm: setup.identified_static_friction_nm,
             reads_late: opts.read_latency_cycles > 0,
+            sample_after_command_s: after_command_s,
         },
     )
     .map_err(|e| ScenarioError::Invalid {
@@ -374,6 +400,7 @@ fn run_inner(
         latency: opts.read_latency_cycles,
         history: std::collections::VecDeque::with_capacity(opts.read_latency_cycles + 1),
         ft_history: std::collections::VecDeque::with_capacity(opts.read_latency_cycles + 1),
+        mid: (after_steps > 0).then(|| Rc::clone(&mid_sample)),
     };
     let log_every = (scn.physics_rate_hz / scn.log_rate_hz).round().max(1.0) as u64;
     let steps = (scn.total_duration_s() * scn.physics_rate_hz).round() as u64;
@@ -407,6 +434,8 @@ fn run_inner(
         calibration,
         compensation: opts.compensation,
         t_world_base0: t0,
+        after_steps,
+        mid: mid_sample,
     };
     let clock = SteppedClock::new();
     let stats = run_ready(mavarm::runtime::run(
@@ -497,6 +526,9 @@ pub struct SimBus {
     /// The wrist sensor's last `latency + 1` readings, oldest first: it comes in the same
     /// replies as the joints' states.
     ft_history: std::collections::VecDeque<Option<[f64; 6]>>,
+    /// The readings the commander took part-way through the last interval, handed out in
+    /// place of the history's once there are some ([`OfflineOptions::read_after_command_s`]).
+    mid: Option<Rc<RefCell<MidSample>>>,
 }
 
 impl ArmBus for SimBus {
@@ -539,8 +571,11 @@ impl ArmBus for SimBus {
             self.ft_history.pop_front();
         }
         self.ft_history.push_back(arm.force_torque);
-        let Some(oldest) = self.history.front() else {
-            return Ok(());
+        let mid = self.mid.as_ref().map(|m| m.borrow()).filter(|m| m.taken);
+        let oldest = match (&mid, self.history.front()) {
+            (Some(m), _) => &m.devices,
+            (None, Some(h)) => h,
+            (None, None) => return Ok(()),
         };
         for (j, &(position, velocity, current_a)) in out.joints.iter_mut().zip(oldest) {
             j.position = position;
@@ -607,7 +642,12 @@ impl ArmBus for SimBus {
     }
 
     fn latest_force_torque(&self) -> Option<Wrench> {
-        self.ft_history.front().copied().flatten().map(|r| Wrench {
+        let mid = self.mid.as_ref().map(|m| m.borrow()).filter(|m| m.taken);
+        let reading = match mid {
+            Some(m) => m.force_torque,
+            None => self.ft_history.front().copied().flatten(),
+        };
+        reading.map(|r| Wrench {
             force_n: [r[0], r[1], r[2]],
             torque_nm: [r[3], r[4], r[5]],
             stamp: Some(std::time::Instant::now()),
@@ -681,6 +721,20 @@ struct ScenarioCommander<'a> {
     compensation: VehicleCompensation,
     /// The base's pose at the start (where [`VehicleCompensation::Off`] holds it).
     t_world_base0: Isometry3<f64>,
+    /// The devices' readings are taken this many physics steps into each cycle's interval,
+    /// for the bus to hand out at the next cycle (0: the bus reads at the cycle's instant).
+    after_steps: u64,
+    mid: Rc<RefCell<MidSample>>,
+}
+
+/// The devices' readings taken part-way through a cycle's interval (as the Bravo's UDP port
+/// answers a datagram's requests after its commands): position, velocity and current per
+/// device, and the wrist sensor's reading.
+#[derive(Default)]
+struct MidSample {
+    taken: bool,
+    devices: Vec<(f64, f64, f64)>,
+    force_torque: Option<[f64; 6]>,
 }
 
 /// The library's calibration as the commander runs it.
@@ -693,9 +747,22 @@ struct Calibrating {
 impl ScenarioCommander<'_> {
     /// The physics up to step `to` (the samples logged on the way).
     fn advance(&mut self, to: u64) -> Result<(), ScenarioError> {
+        let start = self.steps_done;
         while self.steps_done < to {
             self.plant
                 .step(&mut self.arm.borrow_mut(), &mut self.base)?;
+            if self.after_steps > 0 && self.steps_done + 1 - start == self.after_steps {
+                let arm = self.arm.borrow();
+                let mut mid = self.mid.borrow_mut();
+                mid.taken = true;
+                mid.devices.clear();
+                mid.devices.extend(
+                    arm.devices
+                        .iter()
+                        .map(|d| (d.position, d.velocity, d.current_a)),
+                );
+                mid.force_torque = arm.force_torque;
+            }
             if self.steps_done % self.log_every == 0 {
                 self.samples.push(self.scn.report_sample(
                     self.plant.truth(),
@@ -823,6 +890,7 @@ impl ScenarioCommander<'_> {
             qd_rad_s: [0.0; MAX_DOF],
             torque_nm: [0.0; MAX_DOF],
             torque_applied_nm: [0.0; MAX_DOF],
+            torque_measured_nm: [0.0; MAX_DOF],
             external_torque_nm: [0.0; MAX_DOF],
             force_true_n: self.plant.truth().contact.normal_force_n,
         };
@@ -835,6 +903,7 @@ impl ScenarioCommander<'_> {
         row.qd_rad_s[..n].copy_from_slice(&report.qd[..n]);
         row.torque_nm[..n].copy_from_slice(&report.output.torque_nm[..n]);
         row.torque_applied_nm[..n].copy_from_slice(&applied[..n]);
+        row.torque_measured_nm[..n].copy_from_slice(&report.torque_measured_nm[..n]);
         row
     }
 }

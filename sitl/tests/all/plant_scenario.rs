@@ -334,3 +334,60 @@ fn station_keeping_holds_the_tool_in_the_world_only_with_the_vehicle_motion() {
         "without the vehicle's pose it rides the waves: {off} vs {full} mm"
     );
 }
+
+/// The sim-only runner's UDP timing (`demo --offline --read-latency-cycles 1
+/// --read-after-command-ms`). A Bravo's UDP port answers a datagram's requests after its
+/// commands, so the current each cycle reads is that of the command the previous cycle wrote
+/// (lag 1), as the live bus reads it; read at the previous cycle's instant instead (the
+/// runner's plain latency), it is the one of the cycle before (lag 2). Each run's measured
+/// torques are fitted to the commanded ones at both lags; the better lag must be the UDP
+/// port's, by far. A delay that is not below the period, or without the latency, is refused by
+/// name.
+#[test]
+fn read_after_the_command_the_current_is_that_commands() {
+    let _rt = crate::realtime::shared();
+    let mut s = Scenario::load(&scenario_path("contact.toml")).unwrap();
+    s.duration_s = Some(2.0);
+    let run = |after_s: f64| {
+        let opts = OfflineOptions {
+            controller: mavarm_sitl::demo::ControllerKind::Smc,
+            read_latency_cycles: 1,
+            read_after_command_s: after_s,
+            ..OfflineOptions::default()
+        };
+        let out = run_offline(&s, &bravo_setup(), &mut waves(), &opts).unwrap();
+        let tr = &out.smc_trace;
+        assert!(tr.len() > 300, "{} cycles traced", tr.len());
+        // the residual of the measured torque against the command `lag` cycles before it
+        let misfit = |lag: usize| {
+            let (mut e, mut m) = (0.0, 0.0);
+            for k in lag..tr.len() {
+                for j in 0..tr[k].n {
+                    let d = tr[k].torque_measured_nm[j] - tr[k - lag].torque_applied_nm[j];
+                    e += d * d;
+                    m += tr[k].torque_measured_nm[j].powi(2);
+                }
+            }
+            (e / m).sqrt()
+        };
+        (misfit(1), misfit(2))
+    };
+    let (udp1, udp2) = run(0.0025);
+    let (plain1, plain2) = run(0.0);
+    println!(
+        "after the command: lag 1 {udp1:.4}, lag 2 {udp2:.4}; before it: {plain1:.4}, {plain2:.4}"
+    );
+    assert!(udp1 < 0.5 * udp2, "{udp1} at lag 1 against {udp2}");
+    assert!(plain2 < 0.5 * plain1, "{plain2} at lag 2 against {plain1}");
+    for (after_s, latency) in [(0.005, 1), (0.0025, 0), (f64::NAN, 1)] {
+        let opts = OfflineOptions {
+            read_latency_cycles: latency,
+            read_after_command_s: after_s,
+            ..OfflineOptions::default()
+        };
+        match run_offline(&s, &bravo_setup(), &mut waves(), &opts) {
+            Err(ScenarioError::Invalid { field, .. }) => assert_eq!(field, "read_after_command_s"),
+            other => panic!("{after_s} s at latency {latency}: {:?}", other.map(|_| ())),
+        }
+    }
+}
