@@ -8,12 +8,12 @@
 //! | message              | default rate | content |
 //! |----------------------|--------------|---------|
 //! | HEARTBEAT            | 1 Hz         | MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA, custom mode 19 (MANUAL), disarmed |
-//! | ATTITUDE             | 10 Hz        | roll, pitch, yaw [rad]; body rates p, q, r [rad/s] (SRx_EXTRA1) |
-//! | LOCAL_POSITION_NED   | 3 Hz         | position [m], velocity [m/s], NED (SRx_POSITION) |
+//! | ATTITUDE             | 10 Hz        | roll, pitch, yaw \[rad\]; body rates p, q, r \[rad/s\] (SRx_EXTRA1) |
+//! | LOCAL_POSITION_NED   | 3 Hz         | position \[m\], velocity \[m/s\], NED (SRx_POSITION) |
 //! | RAW_IMU              | 2 Hz         | specific force in mG (gravity included: level at rest z = -1000), rates in mrad/s, field in mgauss (SRx_RAW_SENS) |
 //! | SYSTEM_TIME          | 1 Hz         | unix time, boot time |
-//! | HIGHRES_IMU          | off          | specific force [m/s^2], rates [rad/s], field [gauss], pressure [hPa] |
-//! | ATTITUDE_QUATERNION  | off          | q_ned_body [w, x, y, z], body rates |
+//! | HIGHRES_IMU          | off          | specific force \[m/s^2\], rates \[rad/s\], field \[gauss\], pressure \[hPa\] |
+//! | ATTITUDE_QUATERNION  | off          | q_ned_body \[w, x, y, z\], body rates |
 //!
 //! The specific force in RAW_IMU and HIGHRES_IMU is the accelerometer's reading: the true one
 //! with an offset per axis and white noise ([`ImuErrors`], figures of the MEMS IMUs in the
@@ -75,21 +75,21 @@ pub struct AutopilotConfig {
     pub highres_imu_hz: f64,
     /// ATTITUDE_QUATERNION rate (off by default).
     pub attitude_quaternion_hz: f64,
-    /// Earth's magnetic field in NED [gauss].
+    /// Earth's magnetic field in NED \[gauss\].
     pub mag_field_ned_gauss: [f64; 3],
-    /// Air pressure at the surface [hPa].
+    /// Air pressure at the surface \[hPa\].
     pub surface_pressure_hpa: f64,
-    /// Water density for the depth-to-pressure mapping [kg/m^3].
+    /// Water density for the depth-to-pressure mapping \[kg/m^3\].
     pub water_density_kg_m3: f64,
-    /// Water temperature [degC].
+    /// Water temperature \[degC\].
     pub temperature_degc: f64,
-    /// The accelerometer's noise density [µg/√Hz] (the ICM-20602 of a Pixhawk or a Navigator:
+    /// The accelerometer's noise density \[µg/√Hz\] (the ICM-20602 of a Pixhawk or a Navigator:
     /// 100 µg/√Hz in its datasheet), over `accel_noise_bandwidth_hz`.
     pub accel_noise_density_ug_per_sqrt_hz: f64,
-    /// The bandwidth of the specific force the autopilot reports [Hz] (ArduPilot's
+    /// The bandwidth of the specific force the autopilot reports \[Hz\] (ArduPilot's
     /// INS_ACCEL_FILTER, 20 Hz by default).
     pub accel_noise_bandwidth_hz: f64,
-    /// What the accelerometer calibration leaves of each axis's offset [mg]: drawn per axis
+    /// What the accelerometer calibration leaves of each axis's offset \[mg\]: drawn per axis
     /// in ± this from the seed (an ICM-20948's zero-g level moves ±0.8 mg/°C in its datasheet;
     /// a few °C between the calibration in air and the water).
     pub accel_bias_mg: f64,
@@ -652,7 +652,7 @@ pub struct VehicleServeConfig {
     pub autopilot: AutopilotConfig,
     /// The vehicle motion.
     pub motion: VehicleMotionConfig,
-    /// Rate at which the motion is sampled and published [Hz] (0 = 200 Hz).
+    /// Rate at which the motion is sampled and published \[Hz\] (0 = 200 Hz).
     pub publish_hz: f64,
 }
 

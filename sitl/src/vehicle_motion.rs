@@ -41,7 +41,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
 
-/// Standard gravity [m/s^2], as used by ArduPilot.
+/// Standard gravity \[m/s^2\], as used by ArduPilot.
 pub const GRAVITY_M_S2: f64 = mavarm::model::STANDARD_GRAVITY_M_S2;
 
 /// Configuration of the vehicle motion. Every key carries its unit.
@@ -50,17 +50,17 @@ pub const GRAVITY_M_S2: f64 = mavarm::model::STANDARD_GRAVITY_M_S2;
 pub struct VehicleMotionConfig {
     /// Seed of the random phases, frequencies and directions.
     pub seed: u64,
-    /// Significant wave height Hs [m] (4 x the standard deviation of the elevation). 0 = calm.
+    /// Significant wave height Hs \[m\] (4 x the standard deviation of the elevation). 0 = calm.
     pub significant_height_m: f64,
-    /// Peak period Tp [s].
+    /// Peak period Tp \[s\].
     pub peak_period_s: f64,
     /// JONSWAP peak enhancement gamma (1 = Pierson-Moskowitz, 3.3 = typical JONSWAP).
     pub jonswap_gamma: f64,
     /// Number of wave components.
     pub wave_components: usize,
-    /// Mean direction the waves travel toward, from north, clockwise [rad].
+    /// Mean direction the waves travel toward, from north, clockwise \[rad\].
     pub wave_direction_rad: f64,
-    /// Half-width of the uniform spread of the component directions [rad].
+    /// Half-width of the uniform spread of the component directions \[rad\].
     pub wave_spreading_rad: f64,
     /// Heave response gain (1 = moves with the water).
     pub heave_gain: f64,
@@ -72,22 +72,22 @@ pub struct VehicleMotionConfig {
     pub pitch_gain: f64,
     /// Yaw response gain.
     pub yaw_gain: f64,
-    /// Mean position of the vehicle, NED [m]; its down component is the depth used for the
+    /// Mean position of the vehicle, NED \[m\]; its down component is the depth used for the
     /// attenuation of the wave motion (clamped at 0).
     pub mean_position_ned_m: [f64; 3],
-    /// Mean heading (yaw) [rad].
+    /// Mean heading (yaw) \[rad\].
     pub heading_rad: f64,
-    /// Constant roll trim [rad].
+    /// Constant roll trim \[rad\].
     pub trim_roll_rad: f64,
-    /// Constant pitch trim [rad].
+    /// Constant pitch trim \[rad\].
     pub trim_pitch_rad: f64,
-    /// Amplitude of the slow horizontal wander of the station keeping [m].
+    /// Amplitude of the slow horizontal wander of the station keeping \[m\].
     pub drift_amplitude_m: f64,
-    /// Amplitude of the slow yaw wander [rad].
+    /// Amplitude of the slow yaw wander \[rad\].
     pub yaw_drift_amplitude_rad: f64,
-    /// Period of the slow wander [s].
+    /// Period of the slow wander \[s\].
     pub drift_period_s: f64,
-    /// Water current, NED [m/s].
+    /// Water current, NED \[m/s\].
     pub current_ned_m_s: [f64; 3],
     /// Fraction of the current the vehicle drifts with (0 = holds station, 1 = drifts).
     pub current_follow_fraction: f64,
@@ -225,39 +225,39 @@ pub enum VehicleMotionError {
 /// The vehicle's motion at one instant. Frames: NED world, FRD body.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleKinematics {
-    /// Time of the sample (simulation time) [s].
+    /// Time of the sample (simulation time) \[s\].
     pub t_s: f64,
-    /// Position of the body origin, NED [m].
+    /// Position of the body origin, NED \[m\].
     pub position_ned_m: Vector3<f64>,
     /// Attitude: rotates body FRD vectors into NED.
     pub q_ned_body: UnitQuaternion<f64>,
-    /// Roll [rad].
+    /// Roll \[rad\].
     pub roll_rad: f64,
-    /// Pitch [rad].
+    /// Pitch \[rad\].
     pub pitch_rad: f64,
-    /// Yaw, wrapped to (-pi, pi] [rad].
+    /// Yaw, wrapped to (-pi, pi] \[rad\].
     pub yaw_rad: f64,
-    /// Angular velocity of the body, body FRD [rad/s].
+    /// Angular velocity of the body, body FRD \[rad/s\].
     pub omega_body_rad_s: Vector3<f64>,
-    /// Angular acceleration of the body, body FRD [rad/s^2] (the derivative of
+    /// Angular acceleration of the body, body FRD \[rad/s^2\] (the derivative of
     /// `omega_body_rad_s`; it is the same seen from NED or from the body).
     pub alpha_body_rad_s2: Vector3<f64>,
-    /// Velocity of the body origin, NED [m/s].
+    /// Velocity of the body origin, NED \[m/s\].
     pub velocity_ned_m_s: Vector3<f64>,
-    /// Velocity of the body origin, in body FRD axes [m/s].
+    /// Velocity of the body origin, in body FRD axes \[m/s\].
     pub velocity_body_m_s: Vector3<f64>,
-    /// Acceleration of the body origin (inertial, without gravity), NED [m/s^2].
+    /// Acceleration of the body origin (inertial, without gravity), NED \[m/s^2\].
     pub accel_ned_m_s2: Vector3<f64>,
-    /// Acceleration of the body origin (inertial, without gravity), in body FRD axes [m/s^2]:
+    /// Acceleration of the body origin (inertial, without gravity), in body FRD axes \[m/s^2\]:
     /// `R^T a_ned`. (The rate of change of `velocity_body_m_s` is this minus
     /// `omega x velocity_body`.)
     pub accel_body_m_s2: Vector3<f64>,
-    /// Specific force an accelerometer at the body origin measures, body FRD [m/s^2]:
+    /// Specific force an accelerometer at the body origin measures, body FRD \[m/s^2\]:
     /// `R^T (a_ned - g_ned)`; level and at rest it reads (0, 0, -9.80665).
     pub specific_force_body_m_s2: Vector3<f64>,
-    /// Water current, NED [m/s].
+    /// Water current, NED \[m/s\].
     pub current_ned_m_s: Vector3<f64>,
-    /// Velocity of the water relative to the body, body FRD axes [m/s].
+    /// Velocity of the water relative to the body, body FRD axes \[m/s\].
     pub water_velocity_body_m_s: Vector3<f64>,
 }
 
@@ -457,13 +457,13 @@ impl VehicleMotion {
         &self.config
     }
 
-    /// The wave part of the heave at `t_s`: down displacement from the mean depth [m]
+    /// The wave part of the heave at `t_s`: down displacement from the mean depth \[m\]
     /// (without the followed current).
     pub fn heave_m(&self, t_s: f64) -> f64 {
         eval(&self.dof[2], t_s).x
     }
 
-    /// The motion at time `t_s` [s], with analytic derivatives.
+    /// The motion at time `t_s` \[s\], with analytic derivatives.
     pub fn sample(&self, t_s: f64) -> VehicleKinematics {
         let j: [Jet; 6] = std::array::from_fn(|i| {
             let mut jet = eval(&self.dof[i], t_s);

@@ -37,7 +37,7 @@
 //!   reference's own acceleration, zero here), `q̈* = J#(a − J̇q̇) + (I − J#J) q̈_posture`,
 //!   `τ = M̂ q̈* + ĥ(q, q̇, base) + f̂(q̇_r) − Jᵀ F̂_n`: the equivalent control from the nominal
 //!   model (M̂ with added mass; ĥ the Coriolis, drag, gravity minus buoyancy and the base's
-//!   motion through [`BaseMotion`](crate::model::BaseMotion); f̂ the joint friction, taken at
+//!   motion through [`BaseMotion`]; f̂ the joint friction, taken at
 //!   the reference velocity `q̇_r = J# ẋ_r + (I − J#J) q̇_p`, `ẋ_r = ẋ_d + Λ e`, so that
 //!   `J q̇_r − ẋ = s`) plus the robust term inside a
 //!   boundary layer Φ, and an integral-type adaptive term `d̂̇ = Γ Φ sat(s/Φ)` (Γ s inside the

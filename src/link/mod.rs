@@ -6,7 +6,7 @@
 //! - [`params`]: the table of every parameter and its persistent store.
 //! - [`intent`], [`telemetry`]: what goes to the runtime and what comes back.
 //! - [`endpoint`]: the component on `udpout:`/`udpin:`/`tcpout:` links.
-//! - [`reference`]: the README's message and command reference, rendered from mavarm.xml.
+//! - [`reference`](mod@reference): the README's message and command reference, rendered from mavarm.xml.
 //! - [`signing`]: MAVLink 2 message signing per link (keys, the timestamp clock, checks).
 //! - [`vehicle`]: the vehicle's motion from the autopilot.
 //!

@@ -178,7 +178,7 @@ impl Default for SensorSpec {
 /// force on the tool (base frame); then `bias` is added and white Gaussian noise (per axis).
 /// Force in N, torque in N·m, ordered fx, fy, fz, tx, ty, tz as in the BPL FORCE_TORQUE packet.
 /// The jaws' weight and buoyancy are not included (as after a tare). The reading is of the
-/// state at the start of the step, like [`Truth::contact`].
+/// state at the start of the step, like [`Truth::contact`](super::Truth::contact).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ForceTorqueSpec {
     /// The sensor frame in the tool frame (`T_tool_sensor`).
