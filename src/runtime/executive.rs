@@ -278,7 +278,10 @@ struct JointStream {
 /// LOCAL_POSITION_NED (`world`), where the target stays put while the vehicle moves and is
 /// moved into the base frame every cycle. The reference walks to the target (extrapolated
 /// with the velocity feed-forward) at the capped tool speed, in the same frame, so that the
-/// cap limits the operator's motion, not the vehicle-motion compensation.
+/// cap limits the operator's motion, not the vehicle-motion compensation. The law is given the
+/// walk's own velocity (the stream's, or the capped walk's), plus for a world target what the
+/// vehicle's rates and velocity do to it: never the reference's change over a cycle, which
+/// jumps whenever a setpoint arrives early or late.
 #[derive(Debug, Clone, Copy)]
 struct Stream {
     world: bool,
@@ -1544,17 +1547,35 @@ impl Executive {
                 let goal = st.target + st.velocity * (t_s - st.stamp);
                 let off = goal - st.reference;
                 let step = self.cfg.tool_speed_m_s * dt;
-                st.reference = if off.norm() > step {
-                    st.reference + off * (step / off.norm())
+                // the reference and its velocity in the stream's frame: walking at the capped
+                // speed, or on the stream's own path at the stream's own velocity
+                let (reference, walk_velocity) = if off.norm() > step {
+                    (
+                        st.reference + off * (step / off.norm()),
+                        off * (self.cfg.tool_speed_m_s / off.norm()),
+                    )
                 } else {
-                    goal
+                    (goal, st.velocity)
                 };
+                st.reference = reference;
                 if let (Some(d), Some(f), Some(t)) = (self.force_ned, self.force.as_mut(), ned) {
                     f.direction = t.inverse().rotation * d;
                 }
-                self.task = Task::Stream(st);
                 let p = t_bs.transform_point(&st.reference.into()).coords;
+                // the reference's velocity in the base frame: the stream's, plus, for a point
+                // held in the world, what the vehicle's rates and velocity do to it. Not the
+                // change of the reference over the cycle: that jumps at every setpoint by its
+                // velocity times the jitter of its arrival, and at every navigation update by
+                // the prediction's error (live, over UDP, it doubled the cycle-to-cycle change
+                // of smc's torques and the sensorless estimate's error in free motion)
+                let carried = if st.world {
+                    world_point_velocity(vehicle, &self.cfg.t_body_base, &p)
+                } else {
+                    Vector3::zeros()
+                };
+                self.task = Task::Stream(st);
                 self.track_tool(p, st.rotation.map(|r| t_bs.rotation * r), dt);
+                self.tool_ref.velocity_m_s = t_bs.rotation * walk_velocity + carried;
             }
         }
     }
@@ -1671,6 +1692,24 @@ fn progress_tick(t_s: f64, dt: f64) -> bool {
 }
 
 /// The arm's base frame in the local NED frame, when the vehicle's position is known.
+/// The velocity, in the base frame, of a point at `p` (base frame) that stays put in the world
+/// while the vehicle moves: `−(v_o + ω × p)`, with the base's angular velocity ω and its
+/// origin's velocity v_o (the vehicle's navigation velocity plus ω × the lever arm; none
+/// without a navigation velocity), both in the base frame.
+fn world_point_velocity(
+    vm: &VehicleMotion,
+    t_body_base: &Isometry3<f64>,
+    p: &Vector3<f64>,
+) -> Vector3<f64> {
+    let base_body = t_body_base.rotation.inverse();
+    let omega_base = base_body * vm.omega_body;
+    let v_body = vm
+        .velocity_ned
+        .map_or_else(Vector3::zeros, |v| vm.q_ned_body.inverse() * v)
+        + vm.omega_body.cross(&t_body_base.translation.vector);
+    -(base_body * v_body + omega_base.cross(p))
+}
+
 fn ned_base(vm: &VehicleMotion, t_body_base: &Isometry3<f64>) -> Option<Isometry3<f64>> {
     let p = vm.position_ned?;
     vm.attitude_stamp?;
@@ -2212,6 +2251,68 @@ mod tests {
         r.run(0.6);
         assert_eq!(r.exec.state(), ArmState::Hold);
         assert!(r.exec.telemetry().fault_flags & fault_bits::SETPOINT_STALE != 0);
+    }
+
+    /// Setpoints on a straight path at 20 mm/s, sent every 20 ms but arriving 0 or 5 ms late
+    /// in turn (as over a loaded link): the tool reference's velocity is the stream's in every
+    /// cycle, where the change of the reference over a cycle jumps by 20 mm/s at each arrival.
+    /// For a world point while the vehicle heaves at 0.1 m/s, it is the heave's, reversed.
+    #[test]
+    fn streamed_setpoints_give_the_stream_s_velocity_whatever_their_arrival_jitter() {
+        let mut r = enabled(ControllerKind::Smc);
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        let v = Vector3::new(0.02, 0.0, 0.0);
+        let setpoint = |p: Vector3<f64>, frame: u8, v: Vector3<f64>| Intent::ToolSetpoint {
+            frame,
+            position_m: Some(p),
+            q_frame_tool: None,
+            velocity_m_s: Some(v),
+            angular_velocity_rad_s: None,
+            force_normal_n: None,
+        };
+        let (dt, t0) = (0.005, r.t);
+        let mut worst: f64 = 0.0;
+        for k in 0..120 {
+            // sent at 20 ms steps, every other one a cycle late
+            if k % 4 == (k / 4) % 2 {
+                let sent = t0 + 0.02 * (k / 4) as f64;
+                r.ask(0, setpoint(p0 + v * (sent - t0), 0, v));
+            }
+            r.step(dt);
+            if k >= 8 {
+                let tool = r.order.setpoint.tool.unwrap();
+                worst = worst.max((tool.velocity_m_s - v).norm());
+            }
+        }
+        assert!(
+            worst < 1e-9,
+            "the reference's velocity strays {worst} m/s from the stream's"
+        );
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        assert!(((p - p0).x - 0.02 * 0.6).abs() < 1.5e-4, "{}", p - p0);
+        // a world point, the vehicle heaving down at 0.1 m/s (base = body = NED axes here)
+        let mut w = enabled(ControllerKind::Smc);
+        let p0 = w.order.setpoint.tool.unwrap().position_m;
+        let heave = Vector3::new(0.0, 0.0, 0.1);
+        w.vehicle = VehicleMotion {
+            position_ned: Some(Vector3::new(0.0, 0.0, 5.0)),
+            velocity_ned: Some(heave),
+            attitude_stamp: Some(std::time::Instant::now()),
+            ..VehicleMotion::default()
+        };
+        w.vehicle_age = Some(0.0);
+        let world = p0 + Vector3::new(0.0, 0.0, 5.0);
+        for k in 0..20 {
+            w.vehicle.position_ned = Some(Vector3::new(0.0, 0.0, 5.0) + heave * (k as f64 * dt));
+            w.ask(0, setpoint(world, 2, Vector3::zeros()));
+            w.step(dt);
+        }
+        let tool = w.order.setpoint.tool.unwrap();
+        assert!(
+            (tool.velocity_m_s + heave).norm() < 1e-9,
+            "{}",
+            tool.velocity_m_s
+        );
     }
 
     #[test]
