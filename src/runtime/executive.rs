@@ -27,7 +27,7 @@
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 
 use crate::control::{
     ik_dls, min_jerk, min_jerk_rate, ForceSetpoint, IkOptions, OrientationMode, Setpoint,
@@ -280,8 +280,9 @@ struct JointStream {
 /// with the velocity feed-forward) at the capped tool speed, in the same frame, so that the
 /// cap limits the operator's motion, not the vehicle-motion compensation. The law is given the
 /// walk's own velocity (the stream's, or the capped walk's), plus for a world target what the
-/// vehicle's rates and velocity do to it: never the reference's change over a cycle, which
-/// jumps whenever a setpoint arrives early or late.
+/// vehicle's rates and velocity do to it, and the joints' reference velocity solved from that:
+/// never the reference's change over a cycle, which jumps whenever a setpoint arrives early or
+/// late.
 #[derive(Debug, Clone, Copy)]
 struct Stream {
     world: bool,
@@ -1574,8 +1575,53 @@ impl Executive {
                     Vector3::zeros()
                 };
                 self.task = Task::Stream(st);
-                self.track_tool(p, st.rotation.map(|r| t_bs.rotation * r), dt);
+                let rot = st.rotation.map(|r| t_bs.rotation * r);
+                self.track_tool(p, rot, dt);
                 self.tool_ref.velocity_m_s = t_bs.rotation * walk_velocity + carried;
+                // and the joints' velocity from the same tool velocity (the IK's change over
+                // the cycle jumps with the reference)
+                self.joint_velocity_from_tool(rot.is_some());
+            }
+        }
+    }
+
+    /// The joint reference's velocity from the tool reference's: the damped least-squares
+    /// solution of `J q̇ = (v, 0)` at the joint reference, with the IK's damping (`v` alone when
+    /// the orientation is not held). Left as it is where the Jacobian fails or the solve does.
+    fn joint_velocity_from_tool(&mut self, hold_orientation: bool) {
+        let q = self.q_ref;
+        if self
+            .model
+            .tool_jacobian(&q, &mut self.ws, &mut self.jac)
+            .is_err()
+        {
+            return;
+        }
+        let v = self.tool_ref.velocity_m_s;
+        let rows = if hold_orientation { 6 } else { 3 };
+        let mut a = Matrix6::<f64>::zeros();
+        for r in 0..rows {
+            for c in 0..rows {
+                a[(r, c)] = (0..self.n)
+                    .map(|k| self.jac[(r, k)] * self.jac[(c, k)])
+                    .sum();
+            }
+        }
+        for r in 0..6 {
+            a[(r, r)] += if r < rows {
+                self.ik.damping.powi(2)
+            } else {
+                1.0
+            };
+        }
+        let rhs = Vector6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0);
+        let Some(y) = a.cholesky().map(|c| c.solve(&rhs)) else {
+            return;
+        };
+        for k in 0..self.n {
+            let qd: f64 = (0..rows).map(|r| self.jac[(r, k)] * y[r]).sum();
+            if qd.is_finite() {
+                self.qd_ref[k] = qd;
             }
         }
     }
@@ -2255,7 +2301,8 @@ mod tests {
 
     /// Setpoints on a straight path at 20 mm/s, sent every 20 ms but arriving 0 or 5 ms late
     /// in turn (as over a loaded link): the tool reference's velocity is the stream's in every
-    /// cycle, where the change of the reference over a cycle jumps by 20 mm/s at each arrival.
+    /// cycle, where the change of the reference over a cycle jumps by 20 mm/s at each arrival,
+    /// and the joints' reference velocity moves the tool at it (within the solve's damping).
     /// For a world point while the vehicle heaves at 0.1 m/s, it is the heave's, reversed.
     #[test]
     fn streamed_setpoints_give_the_stream_s_velocity_whatever_their_arrival_jitter() {
@@ -2271,7 +2318,11 @@ mod tests {
             force_normal_n: None,
         };
         let (dt, t0) = (0.005, r.t);
-        let mut worst: f64 = 0.0;
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let arm = ArmFile::load(&root.join("config/arms/bravo7.toml")).unwrap();
+        let model = Model::new(&to_model::model_params(&arm, 1025.0).unwrap()).unwrap();
+        let (mut ws, mut jac) = (model.workspace(), Jacobian::zeros());
+        let (mut worst, mut worst_joints): (f64, f64) = (0.0, 0.0);
         for k in 0..120 {
             // sent at 20 ms steps, every other one a cycle late
             if k % 4 == (k / 4) % 2 {
@@ -2280,13 +2331,26 @@ mod tests {
             }
             r.step(dt);
             if k >= 8 {
-                let tool = r.order.setpoint.tool.unwrap();
-                worst = worst.max((tool.velocity_m_s - v).norm());
+                let sp = r.order.setpoint;
+                worst = worst.max((sp.tool.unwrap().velocity_m_s - v).norm());
+                // the joints' reference velocity moves the tool at the stream's velocity too
+                model.tool_jacobian(&sp.q, &mut ws, &mut jac).unwrap();
+                let mut twist = [0.0; 6];
+                for (row, t) in twist.iter_mut().enumerate() {
+                    *t = (0..6).map(|j| jac[(row, j)] * sp.qd[j]).sum();
+                }
+                let lin = Vector3::new(twist[0], twist[1], twist[2]);
+                let ang = Vector3::new(twist[3], twist[4], twist[5]);
+                worst_joints = worst_joints.max((lin - v).norm() + ang.norm() * 0.1);
             }
         }
         assert!(
             worst < 1e-9,
             "the reference's velocity strays {worst} m/s from the stream's"
+        );
+        assert!(
+            worst_joints < 0.1 * v.norm(),
+            "the joints' reference velocity moves the tool {worst_joints} m/s off the stream"
         );
         let p = r.order.setpoint.tool.unwrap().position_m;
         assert!(((p - p0).x - 0.02 * 0.6).abs() < 1.5e-4, "{}", p - p0);
