@@ -1016,14 +1016,49 @@ impl Executive {
     }
 
     /// Move the tool reference to `p` (and `rot`), solving the joints from the last reference
-    /// (a few IK iterations: the reference moves little per cycle).
+    /// (a few IK iterations: the reference moves little per cycle); the velocities are the
+    /// references' changes over the cycle.
     fn track_tool(&mut self, p: Vector3<f64>, rot: Option<UnitQuaternion<f64>>, dt: f64) {
+        let q_prev = self.q_ref;
+        let p_prev = self.tool_ref.position_m;
+        if self.solve_tool(p, rot) {
+            for k in 0..self.n {
+                self.qd_ref[k] = if dt > 0.0 {
+                    (self.q_ref[k] - q_prev[k]) / dt
+                } else {
+                    0.0
+                };
+            }
+        }
+        self.tool_ref.velocity_m_s = if dt > 0.0 {
+            (p - p_prev) / dt
+        } else {
+            Vector3::zeros()
+        };
+    }
+
+    /// As [`Self::track_tool`], with the tool's velocity given (base frame) and the joints'
+    /// solved from it ([`Self::joint_velocity_from_tool`]).
+    fn track_tool_at(
+        &mut self,
+        p: Vector3<f64>,
+        rot: Option<UnitQuaternion<f64>>,
+        velocity: Vector3<f64>,
+    ) {
+        self.solve_tool(p, rot);
+        self.tool_ref.velocity_m_s = velocity;
+        self.joint_velocity_from_tool(rot.is_some());
+    }
+
+    /// The tool reference at `p` (and `rot`) and the joint reference solved for it; false
+    /// when the IK failed (the joint reference is then left where it was).
+    fn solve_tool(&mut self, p: Vector3<f64>, rot: Option<UnitQuaternion<f64>>) -> bool {
         let opts = IkOptions {
             max_iterations: 4,
             ..self.ik
         };
         let r = rot.map(|q| *q.to_rotation_matrix().matrix());
-        if let Ok(sol) = ik_dls(
+        let solved = ik_dls(
             &self.model,
             &mut self.ws,
             &self.q_ref,
@@ -1031,24 +1066,13 @@ impl Executive {
             r.as_ref(),
             &self.cfg.limits[..self.n],
             &opts,
-        ) {
-            for k in 0..self.n {
-                let q = sol.q[k];
-                self.qd_ref[k] = if dt > 0.0 {
-                    (q - self.q_ref[k]) / dt
-                } else {
-                    0.0
-                };
-                self.q_ref[k] = q;
-            }
+        );
+        if let Ok(sol) = &solved {
+            self.q_ref[..self.n].copy_from_slice(&sol.q[..self.n]);
         }
-        self.tool_ref.velocity_m_s = if dt > 0.0 {
-            (p - self.tool_ref.position_m) / dt
-        } else {
-            Vector3::zeros()
-        };
         self.tool_ref.position_m = p;
         self.tool_ref.rotation = rot;
+        solved.is_ok()
     }
 
     /// One cycle: judge what the cycle saw, advance the task, fill `order`; reports through
@@ -1575,12 +1599,10 @@ impl Executive {
                     Vector3::zeros()
                 };
                 self.task = Task::Stream(st);
+                // (the joints' velocity from it too: the IK's change over the cycle jumps with
+                // the reference)
                 let rot = st.rotation.map(|r| t_bs.rotation * r);
-                self.track_tool(p, rot, dt);
-                self.tool_ref.velocity_m_s = t_bs.rotation * walk_velocity + carried;
-                // and the joints' velocity from the same tool velocity (the IK's change over
-                // the cycle jumps with the reference)
-                self.joint_velocity_from_tool(rot.is_some());
+                self.track_tool_at(p, rot, t_bs.rotation * walk_velocity + carried);
             }
         }
     }
@@ -1737,7 +1759,6 @@ fn progress_tick(t_s: f64, dt: f64) -> bool {
     dt > 0.0 && (t_s / 0.5).floor() != ((t_s - dt) / 0.5).floor()
 }
 
-/// The arm's base frame in the local NED frame, when the vehicle's position is known.
 /// The velocity, in the base frame, of a point at `p` (base frame) that stays put in the world
 /// while the vehicle moves: `−(v_o + ω × p)`, with the base's angular velocity ω and its
 /// origin's velocity v_o (the vehicle's navigation velocity plus ω × the lever arm; none
@@ -1756,6 +1777,7 @@ fn world_point_velocity(
     -(base_body * v_body + omega_base.cross(p))
 }
 
+/// The arm's base frame in the local NED frame, when the vehicle's position is known.
 fn ned_base(vm: &VehicleMotion, t_body_base: &Isometry3<f64>) -> Option<Isometry3<f64>> {
     let p = vm.position_ned?;
     vm.attitude_stamp?;

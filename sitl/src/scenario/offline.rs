@@ -531,6 +531,16 @@ pub struct SimBus {
     mid: Option<Rc<RefCell<MidSample>>>,
 }
 
+impl SimBus {
+    /// The commander's part-way readings, once it has taken some.
+    fn mid_sample(&self) -> Option<std::cell::Ref<'_, MidSample>> {
+        self.mid
+            .as_ref()
+            .map(|m| m.borrow())
+            .filter(|m| !m.devices.is_empty())
+    }
+}
+
 impl ArmBus for SimBus {
     async fn identify(&mut self) -> Result<Vec<DeviceInfo>, BusError> {
         Ok(self
@@ -571,7 +581,7 @@ impl ArmBus for SimBus {
             self.ft_history.pop_front();
         }
         self.ft_history.push_back(arm.force_torque);
-        let mid = self.mid.as_ref().map(|m| m.borrow()).filter(|m| m.taken);
+        let mid = self.mid_sample();
         let oldest = match (&mid, self.history.front()) {
             (Some(m), _) => &m.devices,
             (None, Some(h)) => h,
@@ -642,8 +652,7 @@ impl ArmBus for SimBus {
     }
 
     fn latest_force_torque(&self) -> Option<Wrench> {
-        let mid = self.mid.as_ref().map(|m| m.borrow()).filter(|m| m.taken);
-        let reading = match mid {
+        let reading = match self.mid_sample() {
             Some(m) => m.force_torque,
             None => self.ft_history.front().copied().flatten(),
         };
@@ -732,7 +741,7 @@ struct ScenarioCommander<'a> {
 /// device, and the wrist sensor's reading.
 #[derive(Default)]
 struct MidSample {
-    taken: bool,
+    /// Empty until the first is taken.
     devices: Vec<(f64, f64, f64)>,
     force_torque: Option<[f64; 6]>,
 }
@@ -754,7 +763,6 @@ impl ScenarioCommander<'_> {
             if self.after_steps > 0 && self.steps_done + 1 - start == self.after_steps {
                 let arm = self.arm.borrow();
                 let mut mid = self.mid.borrow_mut();
-                mid.taken = true;
                 mid.devices.clear();
                 mid.devices.extend(
                     arm.devices
