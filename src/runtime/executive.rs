@@ -243,8 +243,13 @@ struct ContactTask {
     /// then keeps the force estimate's tare
     /// (`Setpoint::contact_expected`). While the tool moves on, the tare tracks the estimate's
     /// offset as the pose changes (whatever the law's lag behind its reference); once
-    /// something holds the tool back, a force that builds slowly there is not tared away.
+    /// something holds the tool back, a force that builds slowly there is not tared away,
+    /// and the tool stays held back until it has moved on a leash past there (`held_from`):
+    /// a tool that bounces on a surface as the vehicle rolls is held back all the while.
     held_back: bool,
+    /// Where the tool was (along the direction, m) when it was first held back: it stays
+    /// held back until it has moved on a leash past there.
+    held_from: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -806,6 +811,7 @@ impl Executive {
                     t_ned_base0: ned_base(vehicle, &self.cfg.t_body_base),
                     p_hold: p0,
                     held_back: false,
+                    held_from: None,
                 });
                 emit(Report {
                     ticket,
@@ -1349,9 +1355,14 @@ impl Executive {
                 };
                 match c.phase {
                     ContactPhase::Approach => {
-                        // contact: the push above half the target (3 N at least) for
-                        // CONTACT_CONFIRM_S, not one noisy sample of the estimate; while it is
-                        // above, the reference waits (no further into a stiff surface)
+                        // contact: the push above half the target (3 N at least), and not under
+                        // half of that since, for CONTACT_CONFIRM_S: not one noisy sample of
+                        // the estimate. Meanwhile the reference waits where it is: no further
+                        // into a stiff surface, and not back to the tool either (the arm lags
+                        // its reference; taking the lag away let the surface push the tool off
+                        // before the contact was confirmed, and the approach bounced on the
+                        // wall for seconds, the force growing with each bounce as the
+                        // estimate's tare took it in between them)
                         let threshold = (0.5 * c.force_n).max(3.0);
                         // how far the tool itself has gone along the direction, and how fast
                         let p_meas = self.tool_pose(&self.measured.clone()).ok().map(|t| t.0);
@@ -1367,7 +1378,15 @@ impl Executive {
                         }
                         c.along_last = along_raw;
                         let along = along_raw.map(|a| a.max(0.0));
-                        if push <= threshold {
+                        // (an estimate that hovers about the threshold is a contact, not noise)
+                        c.over_since = if push > threshold {
+                            c.over_since.or(Some(t_s))
+                        } else if push > 0.5 * threshold {
+                            c.over_since
+                        } else {
+                            None
+                        };
+                        if c.over_since.is_none() {
                             c.travel = (c.travel + c.speed * dt).min(c.max_travel);
                             // on a leash: a tool held back (a stuck joint, or a surface whose
                             // push the estimate does not show yet) is not left behind by a
@@ -1375,10 +1394,6 @@ impl Executive {
                             if let Some(a) = along {
                                 c.travel = c.travel.min(a + APPROACH_LEASH_M);
                             }
-                        } else if let Some(a) = along {
-                            // back to where the tool is: the arm lags its moving reference,
-                            // and catching up with it would press the lag into the surface
-                            c.travel = c.travel.min(a);
                         }
                         // slowed: the tool moved on at the approach speed and now does not
                         // (at rest at the start it has not slowed: the law's own transient as
@@ -1391,17 +1406,20 @@ impl Executive {
                         let at_leash = along
                             .is_some_and(|a| c.travel - a >= 0.9 * APPROACH_LEASH_M)
                             && c.travel < c.max_travel;
-                        c.held_back = push > threshold || slowed || at_leash;
+                        let held_now = c.over_since.is_some() || slowed || at_leash;
+                        if held_now {
+                            c.held_from = c.held_from.or(along);
+                        } else if let (Some(h), Some(a)) = (c.held_from, along) {
+                            if a > h + APPROACH_LEASH_M {
+                                c.held_from = None;
+                            }
+                        }
+                        c.held_back = held_now || c.held_from.is_some();
                         let travel = c.travel;
                         let p = corr
                             .transform_point(&(c.p0 + c.direction * travel).into())
                             .coords;
                         self.track_tool(p, rot_now, dt);
-                        c.over_since = if push > threshold {
-                            c.over_since.or(Some(t_s))
-                        } else {
-                            None
-                        };
                         c.stalled_since = if at_leash {
                             c.stalled_since.or(Some(t_s))
                         } else {
@@ -2174,6 +2192,88 @@ mod tests {
         r.force = Some(Vector3::new(-12.0, 0.0, 0.0));
         r.run(0.1);
         assert!(r.order.setpoint.force.is_some(), "a clear hit");
+    }
+
+    /// The tool stopped by a surface, the reference a lag ahead of it: once the estimate
+    /// shows the push, the reference waits where it is (not back at the tool, which let the
+    /// surface push the tool off before the contact was confirmed), and a push that then
+    /// hovers under the threshold (above half of it) still counts toward the confirmation.
+    #[test]
+    fn a_push_the_estimate_shows_stops_the_reference_where_it_is_and_is_confirmed() {
+        let mut r = enabled(ControllerKind::Smc);
+        r.ask(2, contact(10.0));
+        r.run(0.3);
+        let p_tool = r.order.setpoint.tool.unwrap().position_m;
+        // stopped against the surface, whose push the estimate does not show yet
+        r.follow = false;
+        r.run(0.2);
+        let p_ref = r.order.setpoint.tool.unwrap().position_m;
+        let lead = (p_ref - p_tool).x;
+        assert!((0.008..=APPROACH_LEASH_M).contains(&lead), "{lead}");
+        // the threshold is 5 N
+        r.force = Some(Vector3::new(-6.0, 0.0, 0.0));
+        r.run(0.1);
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        assert!((p - p_ref).norm() < 1e-9, "moved {}", p - p_ref);
+        assert!(r.order.setpoint.force.is_none(), "not yet confirmed");
+        r.force = Some(Vector3::new(-3.5, 0.0, 0.0));
+        r.run(0.1);
+        assert!(r.order.setpoint.force.is_none(), "not yet confirmed");
+        let p = r.order.setpoint.tool.unwrap().position_m;
+        assert!((p - p_ref).norm() < 1e-9, "moved {}", p - p_ref);
+        r.run(0.1);
+        let f = r
+            .order
+            .setpoint
+            .force
+            .expect("confirmed 0.25 s after the push showed");
+        assert_eq!(f.force_n, 10.0);
+        // under half the threshold the evidence is gone: a new approach starts afresh
+        let mut r = enabled(ControllerKind::Smc);
+        r.ask(2, contact(10.0));
+        r.run(0.3);
+        r.force = Some(Vector3::new(-6.0, 0.0, 0.0));
+        r.run(0.15);
+        r.force = Some(Vector3::new(-2.0, 0.0, 0.0));
+        r.step(0.01);
+        r.force = Some(Vector3::new(-6.0, 0.0, 0.0));
+        r.run(0.15);
+        assert!(r.order.setpoint.force.is_none(), "the evidence was lost");
+        r.run(0.15);
+        assert!(r.order.setpoint.force.is_some());
+    }
+
+    /// Once the approach has been held back (here by a push the estimate showed, too short
+    /// to confirm), the tare stays kept until the tool has moved on a leash past where it
+    /// was held: a tool that bounces on a surface as the vehicle rolls keeps the force it
+    /// presses with in the estimate, instead of the tare taking it in between the bounces.
+    #[test]
+    fn a_held_back_approach_keeps_the_tare_until_the_tool_moves_on_a_leash() {
+        let mut r = enabled(ControllerKind::Smc);
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        r.ask(2, contact(10.0));
+        r.run(0.3);
+        assert!(!r.order.setpoint.contact_expected, "moving freely");
+        r.force = Some(Vector3::new(-6.0, 0.0, 0.0));
+        r.run(0.1);
+        assert!(r.order.setpoint.contact_expected, "held back");
+        let held = (r.order.setpoint.tool.unwrap().position_m - p0).x;
+        r.force = Some(Vector3::zeros());
+        let mut released = None;
+        for _ in 0..100 {
+            r.step(0.01);
+            let along = (r.order.setpoint.tool.unwrap().position_m - p0).x;
+            if !r.order.setpoint.contact_expected {
+                released = Some(along - held);
+                break;
+            }
+        }
+        assert!(r.order.setpoint.force.is_none(), "no contact");
+        let past = released.expect("released once the tool moved on");
+        assert!(
+            (APPROACH_LEASH_M..APPROACH_LEASH_M + 0.002).contains(&past),
+            "released {past} m past where it was held"
+        );
     }
 
     #[test]

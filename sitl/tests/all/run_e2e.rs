@@ -870,10 +870,14 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
         eprintln!("force limit: {l}");
     }
     assert!(peak > 1.0, "the tool never touched the wall\n{ctx}");
-    // the approach found the wall without pressing far past it: sensorless at 25 Hz, with the
-    // tare kept through the approach and its reference on a leash (7-10 N here; 73-79 N when
-    // the tare tracked a force that built on a stuck joint, as the reference ran on)
-    assert!(peak < 30.0, "true force peak {peak:.1} N\n{ctx}");
+    // the approach found the wall without pressing far past it: sensorless at 25 Hz, the
+    // reference on a leash and waiting where it is once the estimate shows the push, the tare
+    // kept from the first sign of the wall. Peaks (truth at 10 Hz) over 14 runs: 4.8-12.8 N,
+    // the contact taken 152-161 mm out. With the reference sent back to the tool and the tare
+    // tracking between bounces, the tool bounced on the wall as the vehicle rolled, for up
+    // to 17 s: 4-31 N over 14 runs, contact 109-161 mm out; 73-79 N when the tare tracked a
+    // force that built on a stuck joint as the reference ran on.
+    assert!(peak < 20.0, "true force peak {peak:.1} N\n{ctx}");
     let after: Vec<f64> = truth
         .iter()
         .filter(|(t, _)| *t >= held_at + 0.5)
