@@ -326,6 +326,46 @@ async fn all_replies_in_one_datagram_are_understood() {
     h.abort();
 }
 
+/// Replies that came while the cycle's thread slept through the end of its period (a blocking
+/// sleep, as `sleep_until_fine` ends, during which no reactor runs) are read by the next read,
+/// not left stale: the runtime here has one thread, so its reactor runs only when the test
+/// awaits something that is not ready, and the arm is a plain socket on a thread of its own.
+#[tokio::test]
+async fn replies_that_came_while_the_thread_slept_are_read() {
+    let _rt = crate::realtime::timed();
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(T)).unwrap();
+    let addr = sock.local_addr().unwrap();
+    let arm = std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        let mut answered = 0;
+        while answered < 6 {
+            let Ok((n, from)) = sock.recv_from(&mut buf) else {
+                break;
+            };
+            if is_cycle_request(&buf[..n]) {
+                sock.send_to(&all_replies(false), from).unwrap();
+                answered += 1;
+            }
+        }
+        answered
+    });
+    let mut bus = open(&config(addr)).await;
+    read(&mut bus).await;
+    for k in 0..5 {
+        timeout(T, bus.write(&[JointCommand::None; 7]))
+            .await
+            .unwrap()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        let s = read(&mut bus).await;
+        let stale = s.joints[..7].iter().filter(|j| j.stale).count();
+        assert_eq!(stale, 0, "cycle {k}: {stale} joints stale");
+        check_values(&s);
+    }
+    assert_eq!(arm.join().unwrap(), 6);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_between_packets_is_counted_and_the_good_packets_read() {
     let _rt = crate::realtime::timed();

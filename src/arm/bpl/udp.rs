@@ -31,6 +31,7 @@
 //! joint's first one after a mode change (enabling, the watchdog, a reconnect, another kind of
 //! command) preceded by MODE 0x30 in the same datagram.
 
+use std::io::Read;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
@@ -386,14 +387,20 @@ impl BplUdpBus {
         self.joints[..self.n()].iter().all(|c| c.fresh == ALL)
     }
 
-    /// Take every datagram already queued, without waiting.
+    /// Take every datagram already queued, without waiting. The receive is the socket's own
+    /// non-blocking call, not tokio's `try_recv`: that one answers "would block" from the
+    /// readiness tokio's reactor last saw, without asking the socket, and the cycle's thread
+    /// sleeps through the last milliseconds before its deadline without running the reactor
+    /// ([`sleep_until_fine`](crate::runtime::clock::sleep_until_fine)). Replies that came in
+    /// that sleep were left for the next cycle: 12-20 % of the cycles at 200 Hz read joints
+    /// stale whose replies had been waiting in the socket for 2 ms.
     fn drain(&mut self) -> Result<(), BusError> {
         let mut buf = [0u8; RX_BUF];
         loop {
             let Some(sock) = self.link.port() else {
                 return Err(self.lost("socket not open".into()));
             };
-            match sock.try_recv(&mut buf) {
+            match (&*socket2::SockRef::from(&*sock)).read(&mut buf) {
                 Ok(n) => self.ingest(&buf[..n], Instant::now()),
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(()),
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
