@@ -24,7 +24,8 @@ pub use joint_map::{Freshness, JointMap, JointRole, MappedJoint};
 /// A configuration error: which file, which field, what is wrong.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{file}: cannot read: {source}")]
+    /// (its cause is the source: printed after it by `{:#}`, not in the message too)
+    #[error("{file}: cannot read")]
     Read {
         file: PathBuf,
         #[source]

@@ -209,7 +209,9 @@ fn bad_configs_name_file_and_field() {
     assert!(map_e.contains("model = 0"), "{map_e}");
     let (code, _out, err) = mavarm(&["check-config", "--config", "/nonexistent/x.toml"]);
     assert_eq!(code, 2);
-    assert!(err.contains("/nonexistent/x.toml"), "{err}");
+    assert!(err.contains("/nonexistent/x.toml: cannot read: "), "{err}");
+    // the cause once (it was printed twice: in the error's message and as its source)
+    assert_eq!(err.matches("os error 2").count(), 1, "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -64,12 +64,14 @@ pub use schema::{
 /// Errors loading, validating or running a scenario; they name the file or field.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
-    #[error("{path}: {source}")]
+    /// (the cause of this one and the next is their source: printed after them by `{:#}`, not
+    /// in the message too)
+    #[error("{path}: cannot read")]
     Read {
         path: String,
         source: std::io::Error,
     },
-    #[error("{path}: {source}")]
+    #[error("{path}: cannot parse")]
     Parse {
         path: String,
         source: Box<toml::de::Error>,
