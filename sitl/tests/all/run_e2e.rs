@@ -532,6 +532,9 @@ fn a_ground_station_drives_mavarm_run_through_the_hub() {
          the push, peak {peak:.1} N",
         touching * 100.0
     );
+    for l in log.lines().filter(|l| l.contains("contact: ")) {
+        eprintln!("push: {l}");
+    }
     // On this plant (identified friction with stiction, waves, 20 % mismatch), uncalibrated
     // and sensorless at 25 Hz, the impedance law (its force target fed forward, no force
     // feedback) does not regulate the true force to 10 N: over 12 runs the true mean was
