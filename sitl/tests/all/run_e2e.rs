@@ -537,12 +537,12 @@ fn a_ground_station_drives_mavarm_run_through_the_hub() {
     }
     // On this plant (identified friction with stiction, waves, 20 % mismatch), uncalibrated
     // and sensorless at 25 Hz, the impedance law (its force target fed forward, no force
-    // feedback) does not regulate the true force to 10 N: over 12 runs the true mean was
-    // 10-17 N, touching 60-100 % of the push (the wall is fixed in the world, the vehicle
-    // rolls), peaks 25-34 N. About 1 run in 7 takes contact 50-65 mm short of the wall (a
-    // joint stuck on its stiction, the estimate past the threshold), and the law, having no
-    // force loop to search with, then touches the wall for 0-10 % of the push; issue 8's note
-    // has it. The bounds say "reached the wall, did not crush it".
+    // feedback) does not regulate the true force to 10 N: over 7 runs the true mean was
+    // 9-14 N, touching 73-100 % of the push (the wall is fixed in the world, the vehicle
+    // rolls), peaks 25-30 N, the contact taken 83-86 mm out every time. (Before the approach
+    // waited where it was once the push showed, about 1 run in 7 took contact 50-65 mm short
+    // of the wall, and the law, having no force loop to search with, then touched the wall for
+    // 0-10 % of the push.) The bounds say "reached the wall, did not crush it".
     assert!(
         peak > 2.0 && peak < 80.0,
         "true force peak {peak:.1} N during the contact task\n{ctx}"
