@@ -2228,7 +2228,7 @@ mod tests {
             .force
             .expect("confirmed 0.25 s after the push showed");
         assert_eq!(f.force_n, 10.0);
-        // under half the threshold the evidence is gone: a new approach starts afresh
+        // under half the threshold the evidence is gone: the confirmation starts afresh
         let mut r = enabled(ControllerKind::Smc);
         r.ask(2, contact(10.0));
         r.run(0.3);
