@@ -878,7 +878,7 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
     // kept from the first sign of the wall. Peaks (truth at 10 Hz) over 14 runs: 4.8-12.8 N,
     // the contact taken 152-161 mm out. With the reference sent back to the tool and the tare
     // tracking between bounces, the tool bounced on the wall as the vehicle rolled, for up
-    // to 17 s: 4-31 N over 14 runs, contact 109-161 mm out; 73-79 N when the tare tracked a
+    // to 17 s: 4-31 N over 17 runs, contact 117-161 mm out; 73-79 N when the tare tracked a
     // force that built on a stuck joint as the reference ran on.
     assert!(peak < 20.0, "true force peak {peak:.1} N\n{ctx}");
     let after: Vec<f64> = truth
