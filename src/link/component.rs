@@ -1579,6 +1579,9 @@ impl Component {
                     now,
                 );
             }
+            Progress::Note(text) => {
+                self.text(d::MavSeverity::MAV_SEVERITY_INFO, &text, Dest::All, now)
+            }
         }
     }
 
@@ -1989,6 +1992,16 @@ mod tests {
         )
     }
 
+    fn statustexts(out: Vec<Outgoing>) -> Vec<d::STATUSTEXT_DATA> {
+        decode(out)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t),
+                _ => None,
+            })
+            .collect()
+    }
+
     fn acks(out: Vec<Outgoing>) -> Vec<(MavCmd, MavResult, u8)> {
         decode(out)
             .into_iter()
@@ -2062,13 +2075,7 @@ mod tests {
             t0,
         );
         c.text(d::MavSeverity::MAV_SEVERITY_INFO, "short", Dest::All, t0);
-        let texts: Vec<_> = decode(c.take_outgoing())
-            .into_iter()
-            .filter_map(|m| match m {
-                MavMessage::STATUSTEXT(t) => Some(t),
-                _ => None,
-            })
-            .collect();
+        let texts = statustexts(c.take_outgoing());
         assert_eq!(texts.len(), 3, "{texts:?}");
         assert!(texts[0].id != 0 && texts[0].id == texts[1].id);
         assert_eq!((texts[0].chunk_seq, texts[1].chunk_seq), (0, 1));
@@ -2257,7 +2264,12 @@ mod tests {
                 ..
             }
         ));
-        for p in [Progress::InProgress(40), Progress::Done] {
+        let note = "contact: touched after 152 mm (6.4 N estimated); pushing 10.0 N";
+        for p in [
+            Progress::InProgress(40),
+            Progress::Note(note.into()),
+            Progress::Done,
+        ] {
             r.reports
                 .try_send(Report {
                     ticket: req.ticket,
@@ -2266,7 +2278,21 @@ mod tests {
                 .unwrap();
         }
         c.poll(t0);
-        let a = acks(c.take_outgoing());
+        let out = c.take_outgoing();
+        // the note: a STATUSTEXT at info severity, the command still running
+        let texts = statustexts(out.clone());
+        assert!(
+            texts
+                .iter()
+                .all(|t| t.severity == d::MavSeverity::MAV_SEVERITY_INFO),
+            "{texts:?}"
+        );
+        let said: Vec<u8> = texts
+            .iter()
+            .flat_map(|t| t.text.iter().copied().take_while(|b| *b != 0))
+            .collect();
+        assert_eq!(String::from_utf8(said).unwrap(), note);
+        let a = acks(out);
         assert_eq!(
             a,
             vec![

@@ -159,6 +159,9 @@ pub enum Progress {
     Failed(String),
     /// Refused by the runtime, e.g. a fault whose cause remains (COMMAND_ACK DENIED).
     Denied(String),
+    /// News on the way that a pilot should see (a STATUSTEXT at info severity, e.g. where a
+    /// contact task touched and how it knew); the request goes on.
+    Note(String),
 }
 
 /// The runtime's news about one request.

@@ -1436,15 +1436,26 @@ impl Executive {
                             || hit
                             || stalled
                         {
-                            log::info!(
-                                "contact: {push:.1} N after {:.0} mm{}",
+                            // said to the pilot too: where it touched, and whether the
+                            // estimate showed it or only the stop did
+                            let how = if stalled && push <= threshold {
+                                format!(
+                                    "the tool stopped, {push:.1} N estimated, under the \
+                                     {threshold:.1} N threshold"
+                                )
+                            } else {
+                                format!("{push:.1} N estimated")
+                            };
+                            let note = format!(
+                                "contact: touched after {:.0} mm ({how}); pushing {:.1} N",
                                 along.unwrap_or(travel) * 1e3,
-                                if stalled && push <= threshold {
-                                    " (the tool stopped)"
-                                } else {
-                                    ""
-                                }
+                                c.force_n
                             );
+                            log::info!("{note}");
+                            emit(Report {
+                                ticket: c.ticket,
+                                progress: Progress::Note(note),
+                            });
                             // hold the tool where it touched, push with the force target
                             let p_now = p_meas.unwrap_or(p);
                             c.p_hold = corr.inverse_transform_point(&p_now.into()).coords;
@@ -1953,6 +1964,13 @@ mod tests {
                 .find(|r| r.ticket == ticket)
                 .map(|r| &r.progress)
         }
+        /// The last note of request `ticket`.
+        fn note(&self, ticket: u64) -> Option<&str> {
+            self.reports.iter().rev().find_map(|r| match &r.progress {
+                Progress::Note(n) if r.ticket == ticket => Some(n.as_str()),
+                _ => None,
+            })
+        }
     }
 
     #[test]
@@ -2149,6 +2167,13 @@ mod tests {
         let f = r.order.setpoint.force.expect("a force target in contact");
         assert_eq!(f.force_n, 10.0);
         assert!((f.direction - Vector3::x()).norm() < 1e-12);
+        // the pilot is told where it touched and that the estimate showed it
+        let note = r.note(2).expect("a note at contact");
+        assert!(note.starts_with("contact: touched after 2"), "{note}");
+        assert!(
+            note.ends_with("(10.0 N estimated); pushing 10.0 N"),
+            "{note}"
+        );
         assert!(!r.order.setpoint.contact_expected);
         assert_eq!(r.exec.telemetry().mode, mode::TASK_POSITION_FORCE);
         r.run(0.7);
@@ -2328,6 +2353,11 @@ mod tests {
         r.run(0.2);
         let f = r.order.setpoint.force.expect("in contact by the stall");
         assert_eq!(f.force_n, 10.0);
+        let note = r.note(2).expect("a note at contact");
+        assert!(
+            note.contains("(the tool stopped, 0.0 N estimated, under the 5.0 N threshold)"),
+            "{note}"
+        );
         assert!(!r.order.setpoint.contact_expected);
         // held where the tool stopped, not at the end of the leash
         let p = r.order.setpoint.tool.unwrap().position_m;

@@ -485,6 +485,7 @@ fn a_ground_station_drives_mavarm_run_through_the_hub() {
     let contact = acks(&v, "contact");
     assert!(contact.first() == Some(&(IN_PROGRESS, 0)), "{ctx}");
     let texts = v["texts"].to_string();
+    assert!(texts.contains("contact: touched after"), "{ctx}");
     match contact.last().map(|a| a.0) {
         Some(ACCEPTED) => assert!(contact.iter().any(|a| a.1 >= 50), "{ctx}"),
         Some(FAILED) => assert!(
@@ -820,7 +821,10 @@ fn a_contact_force_above_force_max_n_fails_the_task_and_backs_off() {
     assert_eq!(v["limit_raised"].as_f64(), Some(120.0), "{ctx}");
     assert_eq!(v["force_max_n"].as_f64(), Some(2.0), "{ctx}");
     let tx = texts(&v, 25);
-    let k = text_at(&tx, "above the limit", 0, &ctx);
+    // the pilot was told where the tool touched, before the push began
+    let touched = text_at(&tx, "contact: touched after", 0, &ctx);
+    assert!(tx[touched].1.contains("pushing 10.0 N"), "{ctx}");
+    let k = text_at(&tx, "above the limit", touched, &ctx);
     assert!(tx[k].0 >= limit_set, "{ctx}");
     assert!(tx[k].1.contains("backing off"), "{ctx}");
     // the FORCE_LIMIT fault: its STATUSTEXT; the bit in MANIPULATOR_STATUS (20 Hz) while it
