@@ -27,8 +27,9 @@
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3, Vector6};
 
+use crate::control::smc::dls_factor;
 use crate::control::{
     ik_dls, min_jerk, min_jerk_rate, ForceSetpoint, IkOptions, OrientationMode, Setpoint,
     ToolSetpoint,
@@ -1650,23 +1651,19 @@ impl Executive {
         }
         let v = self.tool_ref.velocity_m_s;
         let rows = if hold_orientation { 6 } else { 3 };
-        let mut a = Matrix6::<f64>::zeros();
-        for r in 0..rows {
-            for c in 0..rows {
-                a[(r, c)] = (0..self.n)
-                    .map(|k| self.jac[(r, k)] * self.jac[(c, k)])
-                    .sum();
-            }
-        }
-        for r in 0..6 {
-            a[(r, r)] += if r < rows {
-                self.ik.damping.powi(2)
-            } else {
-                1.0
-            };
-        }
+        // (the laws' own factor of J Jᵀ + μ² I, damped with the IK's μ throughout)
+        let dls = dls_factor(
+            &self.jac,
+            self.n,
+            rows,
+            self.ik.damping,
+            f64::INFINITY,
+            f64::INFINITY,
+            1.0,
+            None,
+        );
         let rhs = Vector6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0);
-        let Some(y) = a.cholesky().map(|c| c.solve(&rhs)) else {
+        let Some(y) = dls.chol.map(|c| c.solve(&rhs)) else {
             return;
         };
         for k in 0..self.n {
