@@ -137,6 +137,12 @@ pub struct Tuning {
     pub force_ki: Option<f64>,
     /// smc: the share of the force integral's rate kept while the estimate is blind, 0..1.
     pub force_blind: Option<f64>,
+    /// smc: the stiffness of the surfaces it presses on, N/m (the force loop's design
+    /// stiffness and the estimate's contact spring).
+    pub contact_stiffness: Option<f64>,
+    /// smc: whether the sensorless estimate is carried on through a contact spring
+    /// ([`ContactSpring`](super::observer::ContactSpring)) while stuck joints hide the force.
+    pub contact_spring: Option<bool>,
     /// smc, impedance: how much later the sensorless estimate takes the measured torque, s
     /// ([`ForceConfig::torque_delay_s`]).
     pub torque_delay_s: Option<f64>,
@@ -178,6 +184,12 @@ impl Tuning {
         }
         if let Some(v) = self.force_blind {
             g.force_blind_rate = v.clamp(0.0, 1.0);
+        }
+        if let Some(k) = self.contact_stiffness {
+            g.contact_stiffness_n_per_m = k.max(1.0);
+        }
+        if self.contact_spring == Some(false) {
+            g.contact_spring_time_s = 0.0;
         }
         if let Some(r) = self.smc_robust {
             g.robust = r;
@@ -395,6 +407,8 @@ mod tests {
                 smc_lambda: Some(3.0),
                 force_ki: Some(0.002),
                 force_blind: Some(0.7),
+                contact_stiffness: Some(20_000.0),
+                contact_spring: Some(false),
                 ..Tuning::default()
             },
             ..BuildOptions::new(0.005)
@@ -409,6 +423,14 @@ mod tests {
         assert_eq!(gb.k_s, ga.k_s);
         assert_eq!(gb.force_ki_m_per_ns, 0.002);
         assert_eq!((ga.force_blind_rate, gb.force_blind_rate), (0.2, 0.7));
+        assert_eq!(
+            (ga.contact_stiffness_n_per_m, gb.contact_stiffness_n_per_m),
+            (5000.0, 20_000.0)
+        );
+        assert_eq!(
+            (ga.contact_spring_time_s, gb.contact_spring_time_s),
+            (0.05, 0.0)
+        );
         // ctpd: K_p = ω², K_d = 2ζω
         let g = Tuning {
             ctpd_kp: Some(400.0),

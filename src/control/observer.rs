@@ -48,7 +48,9 @@
 //! friction it had taken for a force while stuck into the slip and decay from it at `K_O`
 //! (the 16-36 N spikes at each breakaway). What a stuck joint cannot tell is then not
 //! guessed: the force estimate moves only when the joints give evidence, by slipping or by a
-//! torque beyond the friction they can hold. The rule needs the breakaway torque identified
+//! torque beyond the friction they can hold. In contact, the tool's motion against the surface
+//! is evidence too: [`ContactSpring`] carries the push on through it while the joints are
+//! stuck ([`ForceEstimator::visibility`] says how much they show). The rule needs the breakaway torque identified
 //! (the arm file's `friction_static_nm`); a joint without it is left as the observer has it.
 //!
 //! # Lining the torque up with the momentum
@@ -502,6 +504,72 @@ impl ForceTare {
     }
     pub fn reset(&mut self) {
         self.offset = Vector3::zeros();
+    }
+}
+
+/// The push along a contact normal carried on through the tool's motion while the joints
+/// cannot show it: a complementary filter of a sensorless estimate and a spring model of the
+/// contact.
+///
+/// A joint held by its friction hides any change of its share of the contact's torque (the
+/// stiction rule keeps what it last showed, [`ForceEstimator::visibility`]), but the tool still
+/// moves against the surface while joints are stuck: the free joints slip, and the vehicle
+/// carries the base. Through a contact of stiffness k that motion is a force, `ṗ = k d·v`
+/// (v the tool's velocity relative to the surface, d the normal into it). The filter carries
+/// the push on with it and pulls it toward the estimate at the rate the estimate can see:
+///
+/// ```text
+/// p_k = p_{k−1} + k d·v T,    p_k ← p_k + (T/τ) s (p̂ − p_k)
+/// ```
+///
+/// with s the visibility (0..1), p̂ the estimate's push and τ the time constant. Seen (s = 1),
+/// p follows p̂ within τ and takes only its high frequencies from the motion (a 50 ms τ is a
+/// few observer time constants); blind (s = 0), it is the spring model alone, started from the
+/// last push the joints showed. A wrong k is only wrong while blind, and only by the share of
+/// the motion it mis-scales. Never below zero: a surface does not pull.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ContactSpring {
+    push: Option<f64>,
+}
+
+impl ContactSpring {
+    /// The push this step, N, given the estimate's push `estimate_n`, the tool's velocity into
+    /// the surface `rate_m_s` (relative to the surface, along its normal), the estimate's
+    /// visibility, the contact stiffness (N/m) and the time constant (s). The first step after
+    /// a reset returns the estimate.
+    pub fn update(
+        &mut self,
+        estimate_n: f64,
+        rate_m_s: f64,
+        visibility: f64,
+        stiffness_n_per_m: f64,
+        time_s: f64,
+        dt_s: f64,
+    ) -> f64 {
+        let inputs = [
+            estimate_n,
+            rate_m_s,
+            visibility,
+            stiffness_n_per_m,
+            time_s,
+            dt_s,
+        ];
+        if inputs.iter().any(|x| !x.is_finite()) || time_s <= 0.0 {
+            self.push = None;
+            return estimate_n;
+        }
+        let carried = match self.push {
+            Some(p) => p + stiffness_n_per_m.max(0.0) * rate_m_s * dt_s.max(0.0),
+            None => estimate_n,
+        };
+        let a = (dt_s.max(0.0) / time_s).min(1.0) * visibility.clamp(0.0, 1.0);
+        let p = (carried + a * (estimate_n - carried)).max(0.0);
+        self.push = Some(p);
+        p
+    }
+    /// Out of contact: the next step starts from the estimate again.
+    pub fn reset(&mut self) {
+        self.push = None;
     }
 }
 
@@ -1195,5 +1263,44 @@ mod tests {
         );
         step(&mut no_rule, &[0.0; 6], None);
         assert_eq!(no_rule.visibility(&jac, &d), 1.0);
+    }
+
+    /// The contact spring: seen, it follows the estimate within its time constant; blind, it
+    /// carries the push on through the motion alone (k d·v per second) and ignores the
+    /// estimate; in between, in proportion; never below zero; a bad input resets it.
+    #[test]
+    fn the_contact_spring_follows_the_estimate_it_sees_and_the_motion_it_does_not() {
+        let (k, tau, dt) = (5000.0, 0.05, 0.005);
+        let mut s = ContactSpring::default();
+        // the first step is the estimate
+        assert_eq!(s.update(10.0, 0.0, 1.0, k, tau, dt), 10.0);
+        // seen, still: a step of the estimate to 12 N is followed as a first-order lag of tau
+        let mut p = 0.0;
+        for _ in 0..10 {
+            p = s.update(12.0, 0.0, 1.0, k, tau, dt);
+        }
+        let expect = 12.0 - 2.0 * (1.0 - dt / tau).powi(10);
+        assert!((p - expect).abs() < 1e-9, "{p} against {expect}");
+        // blind: the estimate (stuck at 12, now reading 3) is ignored, and 1 mm/s into the
+        // surface for 0.2 s adds 1 N
+        let start = p;
+        for _ in 0..40 {
+            p = s.update(3.0, 0.001, 0.0, k, tau, dt);
+        }
+        assert!((p - (start + 1.0)).abs() < 1e-9, "{p}");
+        // half seen: pulled toward the estimate at half the rate
+        let before = p;
+        let half = s.update(3.0, 0.0, 0.5, k, tau, dt);
+        assert!((half - (before + 0.5 * dt / tau * (3.0 - before))).abs() < 1e-9);
+        // moving off the surface while blind: down to zero, not below
+        for _ in 0..400 {
+            p = s.update(3.0, -0.01, 0.0, k, tau, dt);
+        }
+        assert_eq!(p, 0.0);
+        // a bad input returns the estimate and starts afresh from it
+        assert_eq!(s.update(7.0, f64::NAN, 1.0, k, tau, dt), 7.0);
+        assert_eq!(s.update(8.0, 0.002, 0.0, k, tau, dt), 8.0);
+        // off (no time constant): the estimate as it is
+        assert_eq!(s.update(4.0, 0.002, 0.0, k, 0.0, dt), 4.0);
     }
 }

@@ -23,7 +23,12 @@
 //!   by the touch). In contact, while a sensorless estimate cannot see the force (every joint
 //!   that carries it held by its friction: the estimate is the last force the joints showed),
 //!   the integral runs at `force_blind_rate` of its rate, in proportion to what it sees in
-//!   between ([`ForceEstimator::visibility`]). Each metre of x_F is k_c newtons through
+//!   between ([`ForceEstimator::visibility`]). What the joints hide is not all lost: the tool
+//!   still moves against the surface (the free joints slip, the vehicle carries the base), and
+//!   through the contact's stiffness that motion is a force. In contact a sensorless push is
+//!   carried on by it, `ṗ = k_c d·v` with v the tool's velocity relative to the earth (the
+//!   joints' `J_v q̇` plus the base's `v_b + ω × x`), and pulled toward the estimate at the
+//!   rate the estimate sees ([`ContactSpring`]). Each metre of x_F is k_c newtons through
 //!   a contact of stiffness k_c, so the gains are held to `k_I k_c T ≤ 0.25`,
 //!   `k_P k_c T ≤ 0.0125` for the period T and a design stiffness (5 kN/m: the seed's wall; a
 //!   stiffer surface still converges, slower and with more overshoot).
@@ -171,8 +176,8 @@ use crate::model::{
     BaseMotion, Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF,
 };
 
-use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
-use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller};
+use super::observer::{ContactSpring, EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
+use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller, ForceSource};
 
 /// The robust term of the motion law.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -260,8 +265,15 @@ pub struct SmcGains {
     /// fast, m/s (the speed at which the tool looks for the surface past its target).
     pub force_search_speed_m_s: f64,
     /// The contact stiffness the force loop is designed for, N/m: its gains are kept to
-    /// `k_i k_c T ≤ 0.25` and `k_p k_c T ≤ 0.0125` for the loop period T.
+    /// `k_i k_c T ≤ 0.25` and `k_p k_c T ≤ 0.0125` for the loop period T; also the spring
+    /// the sensorless estimate is carried on with while stuck joints hide the force
+    /// ([`ContactSpring`]).
     pub contact_stiffness_n_per_m: f64,
+    /// Time constant of [`ContactSpring`], s: in contact a sensorless estimate's push is
+    /// carried on through the tool's motion against the surface (at `contact_stiffness_n_per_m`)
+    /// and pulled toward the estimate within this time, at the rate the estimate can see the
+    /// force. 0: off (the estimate as the joints show it).
+    pub contact_spring_time_s: f64,
     /// A push above this (or above half the force target, if less) is contact, N.
     pub contact_threshold_n: f64,
     /// Time constant of the low-pass on the push that decides contact (and how much of the
@@ -326,6 +338,7 @@ impl Default for SmcGains {
             force_blind_rate: 0.2,
             force_search_speed_m_s: 0.01,
             contact_stiffness_n_per_m: 5000.0,
+            contact_spring_time_s: 0.05,
             contact_threshold_n: 3.0,
             contact_filter_s: 0.05,
             contact_compensation: 1.0,
@@ -463,6 +476,7 @@ pub struct Smc {
     force_dir: Vector3<f64>,
     /// The push through the contact filter ([`SmcGains::contact_filter_s`]), N.
     push_filtered: f64,
+    spring: ContactSpring,
     tare: ForceTare,
     eig_warm: [Vector6<f64>; 2],
     adaptive: [f64; 6],
@@ -502,6 +516,7 @@ impl Smc {
             force_integral_m: 0.0,
             force_dir: Vector3::zeros(),
             push_filtered: 0.0,
+            spring: ContactSpring::default(),
             tare: ForceTare::default(),
             eig_warm: [Vector6::zeros(); 2],
             adaptive: [0.0; 6],
@@ -832,6 +847,7 @@ impl Controller for Smc {
         self.force_integral_m = 0.0;
         self.force_dir = Vector3::zeros();
         self.push_filtered = 0.0;
+        self.spring.reset();
         self.tare.reset();
         self.eig_warm = [Vector6::zeros(); 2];
         self.adaptive = [0.0; 6];
@@ -907,7 +923,35 @@ impl Controller for Smc {
         );
         // tare: in free motion the offset is tracked; with a force target, or a contact
         // expected, it is kept
-        let f_env = self.tare.apply(f_env, sp.tracks_tare(), g.tare_time_s, dt);
+        let mut f_env = self.tare.apply(f_env, sp.tracks_tare(), g.tare_time_s, dt);
+        // in contact, without the sensor: the push along the normal carried on through the
+        // tool's motion against the surface while stuck joints hide it ([`ContactSpring`])
+        match sp.force {
+            Some(fs)
+                if g.contact_spring_time_s > 0.0
+                    && source != ForceSource::Sensor
+                    && fs.direction.norm() > 1e-9
+                    && self.push_filtered > g.contact_threshold_n.min(0.5 * fs.force_n) =>
+            {
+                let d = fs.direction.normalize();
+                let push = -f_env.dot(&d);
+                // the tool's velocity relative to the earth (a surface fixed to it), base frame
+                let mut v = base.linear_velocity + base.omega.cross(&pose.translation);
+                for k in 0..n {
+                    v += self.jac.fixed_view::<3, 1>(0, k) * qd[k];
+                }
+                let p = self.spring.update(
+                    push,
+                    d.dot(&v),
+                    self.estimator.visibility(&self.jac, &d),
+                    g.contact_stiffness_n_per_m,
+                    g.contact_spring_time_s,
+                    dt,
+                );
+                f_env -= d * (p - push);
+            }
+            _ => self.spring.reset(),
+        }
         out.force_estimate_n = Some(f_env);
         out.force_source = Some(source);
 
@@ -1571,6 +1615,108 @@ mod tests {
     fn smc_presses_10_n_on_a_5_kn_per_m_wall_with_the_sensor() {
         let (mean, worst, _) = contact_run(ForceSource::Sensor, true);
         assert!(worst < 0.5, "steady force {mean} N, worst error {worst} N");
+    }
+
+    /// Joints held by their friction hide a change of the contact force from the sensorless
+    /// estimate (the stiction rule keeps what they last showed); the contact spring carries it
+    /// on through the tool's motion against the surface. Here the joints read a steady 10 N
+    /// push while moving, then stop (stuck), and the vehicle moves into the surface at 2 mm/s
+    /// for 0.5 s: 5 N more on a 5 kN/m surface, that the stuck joints' torques do not show.
+    /// With the spring the estimate rises by those 5 N through the base's velocity; without it,
+    /// or with the sensor, it stays.
+    #[test]
+    fn a_force_that_stuck_joints_hide_is_carried_on_by_the_contact_spring() {
+        let nominal = bravo_like();
+        let model = Model::new(&nominal).unwrap();
+        // the 10 N target into the surface (its setpoint's target is not what is tested)
+        let (wall, _, press) = wall_task(&nominal);
+        let d = wall.normal;
+        let run = |source: ForceSource, spring: bool| {
+            let force = ForceConfig {
+                static_friction_nm: [2.0; MAX_DOF],
+                ..ForceConfig::with_source(source)
+            };
+            let mut g = *smc(&nominal, force).gains();
+            if !spring {
+                g.contact_spring_time_s = 0.0;
+            }
+            let mut c = Smc::new(&nominal, g, force).unwrap();
+            let mut ws = model.workspace();
+            let mut out = ControlOutput::zeros(6);
+            let mut q = JointVec::from_slice(&Q0).unwrap();
+            let mut jac = Jacobian::zeros();
+            let mut push = Vec::new();
+            for k in 0..300 {
+                let t = k as f64 * DT;
+                // 0.5 s moving (every joint at 0.03-0.08 rad/s, which the estimate sees, the
+                // tool along the surface), 0.5 s stuck, the vehicle moving into the surface
+                // from 1.0 s on
+                model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();
+                let w: Vec<f64> = (0..6)
+                    .map(|i| (0..3).map(|r| jac[(r, i)] * d[r]).sum::<f64>())
+                    .collect();
+                let mut qd = JointVec::zeros(6);
+                if t < 0.5 {
+                    let c = [0.05, 0.05, -0.05, 0.05, 0.05, 0.05];
+                    let a = (0..6).map(|i| c[i] * w[i]).sum::<f64>()
+                        / w.iter().map(|x| x * x).sum::<f64>();
+                    for i in 0..6 {
+                        qd[i] = c[i] - a * w[i];
+                        assert!(qd[i].abs() > 0.02, "joint {i} at {} rad/s", qd[i]);
+                    }
+                }
+                let mut base = BaseMotion::fixed(Vector3::new(0.0, 0.0, -9.81));
+                let v = if t >= 1.0 { 0.002 } else { 0.0 };
+                base.linear_velocity = d * v;
+                // the torque that holds a 10 N push (τ = h − Jᵀ F_env, F_env = −10 d) at rest:
+                // the joints' friction takes whatever the surface adds while they are stuck
+                let mut tau = JointVec::zeros(6);
+                model
+                    .bias(&q, &qd, &base, Terms::all(), &mut ws, &mut tau[..])
+                    .unwrap();
+                for i in 0..6 {
+                    tau[i] += 10.0 * w[i];
+                }
+                let wrench = crate::control::ToolWrench {
+                    force_n: -d * (10.0 + 5000.0 * v * (t - 1.0).max(0.0)),
+                    moment_nm: Vector3::zeros(),
+                };
+                let input = ControlInput {
+                    dt_s: if k == 0 { 0.0 } else { DT },
+                    q: &q,
+                    qd: &qd,
+                    tau_measured: &tau,
+                    base: &base,
+                    setpoint: &press,
+                    sensor_wrench: (source == ForceSource::Sensor).then_some(&wrench),
+                };
+                c.update(&input, &mut out).unwrap();
+                push.push(-out.force_estimate_n.unwrap().dot(&d));
+                // a constant joint velocity: q̈ = 0, and the torque above holds the push
+                for i in 0..6 {
+                    q[i] += qd[i] * DT;
+                }
+            }
+            // the push at 1.0 s (stuck, before the vehicle moves) and at 1.5 s
+            (push[199], push[299])
+        };
+        let (before, after) = run(ForceSource::Observer, true);
+        assert!((before - 10.0).abs() < 0.3, "stuck at {before} N");
+        assert!(
+            (after - 15.0).abs() < 0.3,
+            "the spring carried it to {after} N"
+        );
+        let (before, after) = run(ForceSource::Observer, false);
+        assert!(
+            (before - 10.0).abs() < 0.3 && (after - before).abs() < 0.05,
+            "{before} -> {after}"
+        );
+        // the sensor reads the force itself: no spring on it
+        let (before, after) = run(ForceSource::Sensor, true);
+        assert!(
+            (before - 10.0).abs() < 0.3 && (after - 15.0).abs() < 0.3,
+            "{before} -> {after}"
+        );
     }
 
     /// The target at `Q0`, a 10 N force target straight down (its direction), smc on the wrist

@@ -305,6 +305,23 @@ pub const PARAMS: &[ParamDef] = &[
         default: 1.0,
         description: "smc: a stuck joint the reference moves gets its breakaway torque: 1 yes (every other cycle while it stays stuck over UDP, where its reading comes a cycle late; every cycle on a serial bus), 2 every cycle, 0 never (only its Coulomb friction) (applies when a law is selected)",
     },
+    real(
+        "CONTACT_K",
+        "N/m",
+        0.0,
+        1.0e6,
+        0.0,
+        "smc: stiffness of the surfaces it presses on (0: the law's own, 5000, the seed's wall): the force loop's gains are held to it, and the sensorless estimate is carried on through it while stuck joints hide the force (applies when a law is selected)",
+    ),
+    ParamDef {
+        id: "FORCE_SPRING",
+        ty: ParamType::Uint8,
+        unit: "",
+        min: 0.0,
+        max: 1.0,
+        default: 1.0,
+        description: "smc: in contact, carry the sensorless estimate on through the tool's motion against the surface (at CONTACT_K) while stuck joints hide the force: 1 yes, 0 no (the estimate as the joints show it) (applies when a law is selected)",
+    },
 ];
 
 /// The index of a parameter id in [`PARAMS`].

@@ -157,6 +157,8 @@ pub fn tuning(p: &ParamValues, reads_late: bool) -> Tuning {
         smc_phi: get("SMC_PHI"),
         force_ki: get("FORCE_KI"),
         force_blind: get("FORCE_BLIND"),
+        contact_stiffness: get("CONTACT_K"),
+        contact_spring: Some(p.get("FORCE_SPRING") >= 0.5),
         torque_delay_s: get("OBS_LAG_MS").map(|ms| ms / 1000.0),
         smc_robust: match p.get("SMC_ROBUST") {
             v if v >= 0.5 => Some(RobustLaw::SuperTwisting),

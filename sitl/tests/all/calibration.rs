@@ -200,12 +200,23 @@ fn a_cycle_of_read_latency_costs_the_force_loop_unless_the_breakaway_is_pulsed()
 /// last force the joints showed; a force integral that ran on it at its contact gain moved the
 /// reference millimetres into or out of the wall while the arm crept along the joints that
 /// still moved (in the waves, on seed 4, the true force swung to 5 and 17 N while the estimate
-/// held 10). Run at a fifth of its rate while the estimate cannot see (`FORCE_BLIND`, 0.2 by
-/// default), the steady errors of the three seeds add up to a fifth less or better.
+/// held 10). Two remedies, each checked against the run without it:
+/// - on the bare estimate (`FORCE_SPRING` 0), the integral run at a fifth of its rate while the
+///   estimate cannot see (`FORCE_BLIND`, 0.2 by default): the steady errors of the three seeds
+///   add up to a fifth less or better;
+/// - the contact spring (`FORCE_SPRING` 1, the default), which carries the estimate on through
+///   the tool's motion against the wall while the joints stick: the force's steady errors add
+///   up to a fifth less or better again, the estimate's to a quarter less.
+///
+/// With the spring, this runner no longer shows a gain from the slowed integral (0.70 against
+/// 1.30 N in contact with the UDP port's timing, calm, seeds 1-6, with `FORCE_BLIND=1`); live
+/// over UDP it still does (seeds 1-12 in waves 0.67 / 0.70 against 0.83 / 0.66 N in contact /
+/// sliding, calm seeds 1-6 1.00 / 0.68 against 1.07 / 1.10 N), so the default stays.
 #[test]
-fn a_blind_estimate_slows_the_force_integral() {
+fn a_blind_estimate_slows_the_force_integral_and_the_contact_spring_carries_it() {
     let _rt = crate::realtime::shared();
-    let (mut sum_slowed, mut sum_full) = (0.0, 0.0);
+    let (mut slowed, mut full, mut spring, mut spring_est, mut bare_est) =
+        (0.0, 0.0, 0.0, 0.0, 0.0);
     for seed in 1..=3 {
         let (mut scn, arm, cal, mut opts) = seeded(seed, ForceSource::Observer);
         scn.vehicle
@@ -214,23 +225,35 @@ fn a_blind_estimate_slows_the_force_integral() {
             .insert("drift_amplitude_m".into(), toml::Value::Float(0.0));
         opts.calibration = Some(cal);
         opts.read_latency_cycles = 1;
-        let slowed = run_offline_report(&scn, &arm, &opts).unwrap();
+        let with_spring = run_offline_report(&scn, &arm, &opts).unwrap();
+        opts.params.push(("FORCE_SPRING", 0.0));
+        let bare = run_offline_report(&scn, &arm, &opts).unwrap();
         opts.params.push(("FORCE_BLIND", 1.0));
-        let full = run_offline_report(&scn, &arm, &opts).unwrap();
+        let bare_full = run_offline_report(&scn, &arm, &opts).unwrap();
         for phase in ["contact", "slide"] {
-            let (fs, _) = steady(&slowed, phase);
-            let (ff, _) = steady(&full, phase);
+            let (fw, ew) = steady(&with_spring, phase);
+            let (fs, es) = steady(&bare, phase);
+            let (ff, _) = steady(&bare_full, phase);
             println!(
-                "seed {seed} calm {phase}: observer force error {fs:.2} N slowed while blind, \
-                 {ff:.2} N not"
+                "seed {seed} calm {phase}: observer force error {fw:.2} N with the spring \
+                 (estimate {ew:.2}); without it {fs:.2} N slowed while blind (estimate \
+                 {es:.2}), {ff:.2} N not"
             );
-            sum_slowed += fs;
-            sum_full += ff;
+            spring += fw;
+            spring_est += ew;
+            slowed += fs;
+            bare_est += es;
+            full += ff;
         }
     }
+    assert!(slowed < 0.8 * full, "{slowed} slowed against {full}");
     assert!(
-        sum_slowed < 0.8 * sum_full,
-        "{sum_slowed} slowed against {sum_full}"
+        spring < 0.8 * slowed,
+        "{spring} with the spring against {slowed}"
+    );
+    assert!(
+        spring_est < 0.75 * bare_est,
+        "the estimate {spring_est} off with the spring against {bare_est}"
     );
 }
 
