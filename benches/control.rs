@@ -121,6 +121,7 @@ fn bench_laws(c: &mut Criterion<CpuTime>, label: &str, p: &ModelParams) {
         force: Some(ForceSetpoint {
             force_n: 10.0,
             direction: Vector3::new(0.0, 0.0, 1.0),
+            surface: SurfaceFrame::Earth,
         }),
         ..Setpoint::hold(q)
     };

@@ -13,7 +13,9 @@ use mavarm::model::{Model, ModelError, Workspace, MAX_DOF};
 
 use crate::contact::{ContactFrame, Shape};
 use crate::scenario::{Phase, Scenario, ScenarioError, Trajectory};
-use mavarm::control::{ik_dls, min_jerk, ForceSetpoint, IkOptions, OrientationMode, ToolSetpoint};
+use mavarm::control::{
+    ik_dls, min_jerk, ForceSetpoint, IkOptions, OrientationMode, SurfaceFrame, ToolSetpoint,
+};
 use mavarm::joints::JointLimits;
 
 /// Where the arm should be now.
@@ -310,6 +312,10 @@ impl PhaseTracker {
             (d.norm() > 1e-9).then(|| ForceSetpoint {
                 force_n: ph.force_setpoint_n,
                 direction: d.normalize(),
+                surface: match frame {
+                    ContactFrame::World => SurfaceFrame::Earth,
+                    ContactFrame::Base => SurfaceFrame::Base,
+                },
             })
         });
         Ok(Target {

@@ -90,6 +90,26 @@ impl ToolSetpoint {
 pub struct ForceSetpoint {
     pub force_n: f64,
     pub direction: Vector3<f64>,
+    /// What the surface is fixed to, as far as the runtime knows.
+    pub surface: SurfaceFrame,
+}
+
+/// What the surface pushed on is fixed to, and so how the law can tell the tool's motion
+/// against it (smc's contact spring, [`observer::ContactSpring`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SurfaceFrame {
+    /// Not known, or the vehicle's velocity is not: the tool's motion against it is not used.
+    #[default]
+    Unknown,
+    /// Fixed to the earth, with the vehicle's velocity known ([`BaseMotion`]'s
+    /// `linear_velocity` and `omega`): the tool moves against it with its own velocity plus
+    /// the base's.
+    ///
+    /// [`BaseMotion`]: crate::model::BaseMotion
+    Earth,
+    /// Fixed to the arm's base (something on the vehicle, or a rig's bench): the tool moves
+    /// against it with its own velocity in the base frame.
+    Base,
 }
 
 /// Where a contact-force estimate comes from.

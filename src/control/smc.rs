@@ -177,7 +177,10 @@ use crate::model::{
 };
 
 use super::observer::{ContactSpring, EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
-use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller, ForceSource};
+use super::{
+    rotation_error, ControlError, ControlInput, ControlOutput, Controller, ForceSource,
+    SurfaceFrame,
+};
 
 /// The robust term of the motion law.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -930,13 +933,19 @@ impl Controller for Smc {
             Some(fs)
                 if g.contact_spring_time_s > 0.0
                     && source != ForceSource::Sensor
+                    && fs.surface != SurfaceFrame::Unknown
                     && fs.direction.norm() > 1e-9
                     && self.push_filtered > g.contact_threshold_n.min(0.5 * fs.force_n) =>
             {
                 let d = fs.direction.normalize();
                 let push = -f_env.dot(&d);
-                // the tool's velocity relative to the earth (a surface fixed to it), base frame
-                let mut v = base.linear_velocity + base.omega.cross(&pose.translation);
+                // the tool's velocity relative to the surface, base frame: its own, plus the
+                // base's for a surface fixed to the earth
+                let mut v = if fs.surface == SurfaceFrame::Earth {
+                    base.linear_velocity + base.omega.cross(&pose.translation)
+                } else {
+                    Vector3::zeros()
+                };
                 for k in 0..n {
                     v += self.jac.fixed_view::<3, 1>(0, k) * qd[k];
                 }
@@ -1571,6 +1580,7 @@ mod tests {
             force: Some(ForceSetpoint {
                 force_n: 10.0,
                 direction: d,
+                surface: SurfaceFrame::Base,
             }),
             ..Setpoint::hold(qt)
         };
@@ -1629,9 +1639,12 @@ mod tests {
         let nominal = bravo_like();
         let model = Model::new(&nominal).unwrap();
         // the 10 N target into the surface (its setpoint's target is not what is tested)
-        let (wall, _, press) = wall_task(&nominal);
+        let (wall, _, mut press) = wall_task(&nominal);
         let d = wall.normal;
-        let run = |source: ForceSource, spring: bool| {
+        let mut run = |source: ForceSource, spring: bool, surface: SurfaceFrame| {
+            if let Some(f) = press.force.as_mut() {
+                f.surface = surface;
+            }
             let force = ForceConfig {
                 static_friction_nm: [2.0; MAX_DOF],
                 ..ForceConfig::with_source(source)
@@ -1700,19 +1713,28 @@ mod tests {
             // the push at 1.0 s (stuck, before the vehicle moves) and at 1.5 s
             (push[199], push[299])
         };
-        let (before, after) = run(ForceSource::Observer, true);
+        let (before, after) = run(ForceSource::Observer, true, SurfaceFrame::Earth);
         assert!((before - 10.0).abs() < 0.3, "stuck at {before} N");
         assert!(
             (after - 15.0).abs() < 0.3,
             "the spring carried it to {after} N"
         );
-        let (before, after) = run(ForceSource::Observer, false);
-        assert!(
-            (before - 10.0).abs() < 0.3 && (after - before).abs() < 0.05,
-            "{before} -> {after}"
-        );
+        // without it, or with a surface the runtime does not know to be fixed to the earth
+        // (a vehicle-frame target, the vehicle's velocity unknown), or one fixed to the base,
+        // which the vehicle's motion does not move against the tool: it stays
+        for (spring, surface) in [
+            (false, SurfaceFrame::Earth),
+            (true, SurfaceFrame::Unknown),
+            (true, SurfaceFrame::Base),
+        ] {
+            let (before, after) = run(ForceSource::Observer, spring, surface);
+            assert!(
+                (before - 10.0).abs() < 0.3 && (after - before).abs() < 0.05,
+                "{spring} {surface:?}: {before} -> {after}"
+            );
+        }
         // the sensor reads the force itself: no spring on it
-        let (before, after) = run(ForceSource::Sensor, true);
+        let (before, after) = run(ForceSource::Sensor, true, SurfaceFrame::Earth);
         assert!(
             (before - 10.0).abs() < 0.3 && (after - 15.0).abs() < 0.3,
             "{before} -> {after}"
@@ -1735,6 +1757,7 @@ mod tests {
         let force = Some(ForceSetpoint {
             force_n: 10.0,
             direction: d,
+            surface: SurfaceFrame::Base,
         });
         let c = smc(nominal, ForceConfig::with_source(ForceSource::Sensor));
         (qt, tool, d, force, c)

@@ -32,7 +32,7 @@ use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3, Vector
 use crate::control::smc::dls_factor;
 use crate::control::{
     ik_dls, min_jerk, min_jerk_rate, ForceSetpoint, IkOptions, OrientationMode, Setpoint,
-    ToolSetpoint,
+    SurfaceFrame, ToolSetpoint,
 };
 use crate::joints::{JointCommand, JointLimits, JointVec, MAX_JOINTS};
 use crate::link::intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
@@ -914,6 +914,7 @@ impl Executive {
                     Some(f) if f > 0.0 && self.law_has_force => Some(ForceSetpoint {
                         force_n: f.min(self.cfg.force_max_n),
                         direction: self.force.map_or(Vector3::z(), |f| f.direction),
+                        surface: SurfaceFrame::Unknown,
                     }),
                     Some(_) => {
                         self.force_ned = None;
@@ -1006,6 +1007,7 @@ impl Executive {
                 self.force = f.try_normalize(1e-6).map(|d| ForceSetpoint {
                     force_n: f.norm().min(limit),
                     direction: d,
+                    surface: SurfaceFrame::Unknown,
                 });
                 if matches!(self.task, Task::Hold) {
                     let p = self.tool_ref.position_m;
@@ -1149,7 +1151,10 @@ impl Executive {
             q: self.q_ref,
             qd: self.qd_ref,
             tool: Some(self.tool_ref),
-            force: self.force,
+            force: self.force.map(|f| ForceSetpoint {
+                surface: self.contact_surface(&vm),
+                ..f
+            }),
             contact_expected: matches!(
                 self.task,
                 Task::Contact(ContactTask {
@@ -1160,6 +1165,24 @@ impl Executive {
             ),
         };
         self.publish(obs, &vm);
+    }
+
+    /// What the surface the law pushes on is fixed to, as far as the task tells: the earth for
+    /// a target held in the world (a world-frame stream, a contact task begun with the
+    /// vehicle's position known) while the vehicle's velocity is known (`vm` after the
+    /// staleness fade), else unknown. A target in the vehicle frame says nothing of the surface
+    /// (a structure the vehicle holds station by, or something on the vehicle).
+    fn contact_surface(&self, vm: &VehicleMotion) -> SurfaceFrame {
+        let world = match &self.task {
+            Task::Stream(s) => s.world,
+            Task::Contact(c) => c.t_ned_base0.is_some(),
+            _ => false,
+        };
+        if world && vm.velocity_ned.is_some() {
+            SurfaceFrame::Earth
+        } else {
+            SurfaceFrame::Unknown
+        }
     }
 
     fn force_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
@@ -1464,6 +1487,7 @@ impl Executive {
                             self.force = Some(ForceSetpoint {
                                 force_n: c.force_n,
                                 direction: d_now,
+                                surface: SurfaceFrame::Unknown,
                             });
                             c.phase = ContactPhase::Push {
                                 since: t_s,
@@ -2324,6 +2348,36 @@ mod tests {
         r.run(0.05);
         let moved = r.order.setpoint.tool.unwrap().position_m;
         assert!(((moved - held).x + 0.02).abs() < 1e-3, "{}", moved - held);
+    }
+
+    /// The law is told the surface is fixed to the earth (so that smc's contact spring may add
+    /// the vehicle's motion to the tool's) only for a task held in the world and while the
+    /// vehicle's velocity is known and fresh; a contact task begun without the vehicle's
+    /// position is held in the base frame and says nothing of the surface.
+    #[test]
+    fn the_surface_is_taken_as_fixed_to_the_earth_only_for_a_world_task_with_the_velocity() {
+        let surface = |position: bool, velocity: bool, age: f64| {
+            let mut r = enabled(ControllerKind::Smc);
+            if position {
+                r.vehicle.position_ned = Some(Vector3::new(0.0, 0.0, 5.0));
+            }
+            if velocity {
+                r.vehicle.velocity_ned = Some(Vector3::new(0.1, 0.0, 0.0));
+            }
+            r.vehicle.attitude_stamp = Some(std::time::Instant::now());
+            r.step(0.01);
+            r.ask(2, contact(10.0));
+            r.run(0.2);
+            r.force = Some(Vector3::new(-10.0, 0.0, 0.0));
+            r.run(0.3);
+            r.vehicle_age = Some(age);
+            r.step(0.01);
+            r.order.setpoint.force.expect("in contact").surface
+        };
+        assert_eq!(surface(true, true, 0.1), SurfaceFrame::Earth);
+        assert_eq!(surface(true, false, 0.1), SurfaceFrame::Unknown, "no velocity");
+        assert_eq!(surface(true, true, 1.0), SurfaceFrame::Unknown, "stale");
+        assert_eq!(surface(false, true, 0.1), SurfaceFrame::Unknown, "a base-frame task");
     }
 
     /// A tool that does not follow its approach (against a surface whose push the estimate

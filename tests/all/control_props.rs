@@ -127,7 +127,7 @@ proptest! {
             q: JointVec::from_slice(&c.sp_q[..n]).unwrap(),
             qd: JointVec::zeros(n),
             tool: Some(ToolSetpoint::at(c.tool, Some(rot))),
-            force: c.force.map(|(f, d)| ForceSetpoint { force_n: f, direction: d }),
+            force: c.force.map(|(f, d)| ForceSetpoint { force_n: f, direction: d, surface: SurfaceFrame::Earth }),
             contact_expected: false,
         };
         let wrench = c.sensor.map(|f| ToolWrench { force_n: f, moment_nm: Vector3::zeros() });
@@ -190,6 +190,7 @@ fn a_singular_pose_never_yields_torques_beyond_the_limits() {
         force: Some(ForceSetpoint {
             force_n: 200.0,
             direction: Vector3::x(),
+            surface: SurfaceFrame::Earth,
         }),
         ..Setpoint::hold(q)
     };

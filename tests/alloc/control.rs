@@ -33,6 +33,7 @@ fn no_update_allocates() {
             force: Some(ForceSetpoint {
                 force_n: 10.0,
                 direction: -Vector3::z(),
+                surface: SurfaceFrame::Earth,
             }),
             ..Setpoint::hold(q)
         };

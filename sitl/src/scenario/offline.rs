@@ -21,7 +21,7 @@ use mavarm::config::{JointMap, JointRole, MappedJoint, SupervisorConfig, TorqueI
 use mavarm::control::calibrate::{
     Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
 };
-use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus};
+use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus, SurfaceFrame};
 use mavarm::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, Transmission};
 use mavarm::link::params::ParamStore;
 use mavarm::link::vehicle::VehicleMotion;
@@ -849,6 +849,13 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
             cmd.vehicle.omega_body = Vector3::zeros();
             cmd.vehicle.specific_force_body = None;
             cmd.vehicle.velocity_ned = None;
+            // without the vehicle's velocity the tool's motion against an earth-fixed surface
+            // is not known (as the runtime's executive says)
+            if let Some(f) = cmd.setpoint.force.as_mut() {
+                if f.surface == SurfaceFrame::Earth {
+                    f.surface = SurfaceFrame::Unknown;
+                }
+            }
         }
         true
     }
