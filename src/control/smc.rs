@@ -28,7 +28,11 @@
 //!   through the contact's stiffness that motion is a force. In contact a sensorless push is
 //!   carried on by it, `ṗ = k_c d·v` with v the tool's velocity relative to the earth (the
 //!   joints' `J_v q̇` plus the base's `v_b + ω × x`), and pulled toward the estimate at the
-//!   rate the estimate sees ([`ContactSpring`]). Each metre of x_F is k_c newtons through
+//!   rate the estimate sees ([`ContactSpring`]). Only where the setpoint says what the surface
+//!   is fixed to ([`ForceSetpoint::surface`](super::ForceSetpoint)): the earth (with the
+//!   vehicle's velocity known), or the base (the joints' motion alone); told nothing, the
+//!   spring would take the motion with which the tool follows a world target through the waves
+//!   for a push (9.6 / 13.1 N steady errors offline). Each metre of x_F is k_c newtons through
 //!   a contact of stiffness k_c, so the gains are held to `k_I k_c T ≤ 0.25`,
 //!   `k_P k_c T ≤ 0.0125` for the period T and a design stiffness (5 kN/m: the seed's wall; a
 //!   stiffer surface still converges, slower and with more overshoot).
@@ -455,6 +459,9 @@ pub struct SmcStatus {
     /// How much of the force along the direction the estimate could see, 0..1
     /// ([`ForceEstimator::visibility`]; 1 without a force target).
     pub estimate_visibility: f64,
+    /// How far the contact spring moved the push from what the joints showed, N (0 while it
+    /// is off: out of contact, with the sensor, the surface unknown).
+    pub spring_n: f64,
     /// The input was not finite: zero torques were output.
     pub invalid_input: bool,
 }
@@ -927,6 +934,7 @@ impl Controller for Smc {
         // tare: in free motion the offset is tracked; with a force target, or a contact
         // expected, it is kept
         let mut f_env = self.tare.apply(f_env, sp.tracks_tare(), g.tare_time_s, dt);
+        let mut spring = 0.0;
         // in contact, without the sensor: the push along the normal carried on through the
         // tool's motion against the surface while stuck joints hide it ([`ContactSpring`])
         match sp.force {
@@ -958,6 +966,7 @@ impl Controller for Smc {
                     dt,
                 );
                 f_env -= d * (p - push);
+                spring = p - push;
             }
             _ => self.spring.reset(),
         }
@@ -1239,6 +1248,7 @@ impl Controller for Smc {
             force_offset_m: x_f,
             in_contact,
             estimate_visibility: seen,
+            spring_n: spring,
             invalid_input: false,
         };
         Ok(())

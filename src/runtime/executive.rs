@@ -2375,9 +2375,17 @@ mod tests {
             r.order.setpoint.force.expect("in contact").surface
         };
         assert_eq!(surface(true, true, 0.1), SurfaceFrame::Earth);
-        assert_eq!(surface(true, false, 0.1), SurfaceFrame::Unknown, "no velocity");
+        assert_eq!(
+            surface(true, false, 0.1),
+            SurfaceFrame::Unknown,
+            "no velocity"
+        );
         assert_eq!(surface(true, true, 1.0), SurfaceFrame::Unknown, "stale");
-        assert_eq!(surface(false, true, 0.1), SurfaceFrame::Unknown, "a base-frame task");
+        assert_eq!(
+            surface(false, true, 0.1),
+            SurfaceFrame::Unknown,
+            "a base-frame task"
+        );
     }
 
     /// A tool that does not follow its approach (against a surface whose push the estimate

@@ -78,7 +78,7 @@ impl SmcTraceRow {
     pub fn csv_header(n: usize) -> String {
         let mut h = String::from(
             "t_s,phase,task_dim,singular,condition,manipulability,damping,lyapunov,\
-             push_n,force_true_n,force_offset_m,in_contact,visibility",
+             push_n,force_true_n,force_offset_m,in_contact,visibility,spring_n",
         );
         for what in ["e", "s", "dhat"] {
             for i in 0..6 {
@@ -96,7 +96,7 @@ impl SmcTraceRow {
     pub fn csv_line(&self) -> String {
         let st = &self.status;
         let mut l = format!(
-            "{:.4},{},{},{},{:.3},{:.4},{:.4},{:.5e},{:.3},{:.3},{:.5},{},{:.3}",
+            "{:.4},{},{},{},{:.3},{:.4},{:.4},{:.5e},{:.3},{:.3},{:.5},{},{:.3},{:.3}",
             self.t_s,
             self.phase,
             st.task_dim,
@@ -109,7 +109,8 @@ impl SmcTraceRow {
             self.force_true_n,
             st.force_offset_m,
             u8::from(st.in_contact),
-            st.estimate_visibility
+            st.estimate_visibility,
+            st.spring_n
         );
         for v in [&st.error, &st.s, &st.adaptive] {
             for x in v.iter() {

@@ -339,6 +339,16 @@ fn the_velocity_resolved_smc_runs_the_alpha5_contact_through_the_cycle() {
         .split(',')
         .count();
     assert!(rows.iter().all(|r| r.csv_line().split(',').count() == cols));
+    // sensorless against a wall fixed to the earth, the contact spring acted in contact
+    let sprung = rows
+        .iter()
+        .filter(|r| r.status.in_contact)
+        .map(|r| r.status.spring_n.abs())
+        .fold(0.0, f64::max);
+    assert!(
+        sprung > 0.05,
+        "the spring moved the push by {sprung} N at most"
+    );
     let ext = |r: &mavarm_sitl::scenario::SmcTraceRow| {
         r.external_torque_nm[..r.n]
             .iter()
