@@ -526,32 +526,50 @@ impl ForceTare {
 /// p follows p̂ within τ and takes only its high frequencies from the motion (a 50 ms τ is a
 /// few observer time constants); blind (s = 0), it is the spring model alone, started from the
 /// last push the joints showed. A wrong k is only wrong while blind, and only by the share of
-/// the motion it mis-scales. Never below zero: a surface does not pull.
+/// the motion it mis-scales. The spring stays within `max_offset_n` of the estimate: what
+/// stuck joints hide is a few newtons (at most 3.7 N on the contact scenario's seeds), and a
+/// bias of the vehicle's velocity (5 mm/s is 25 N/s into a 5 kN/m wall) must not run it
+/// away. Never below zero: a surface does not pull.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ContactSpring {
     push: Option<f64>,
 }
 
+/// The contact spring's figures.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpringParams {
+    /// The contact's stiffness, N/m.
+    pub stiffness_n_per_m: f64,
+    /// The time constant of the pull toward the estimate, s (0: off, the estimate as it is).
+    pub time_s: f64,
+    /// The most the spring may differ from the estimate, N (0: no bound).
+    pub max_offset_n: f64,
+}
+
 impl ContactSpring {
     /// The push this step, N, given the estimate's push `estimate_n`, the tool's velocity into
-    /// the surface `rate_m_s` (relative to the surface, along its normal), the estimate's
-    /// visibility, the contact stiffness (N/m) and the time constant (s). The first step after
-    /// a reset returns the estimate.
+    /// the surface `rate_m_s` (relative to the surface, along its normal) and the estimate's
+    /// visibility. The first step after a reset returns the estimate.
     pub fn update(
         &mut self,
         estimate_n: f64,
         rate_m_s: f64,
         visibility: f64,
-        stiffness_n_per_m: f64,
-        time_s: f64,
+        params: &SpringParams,
         dt_s: f64,
     ) -> f64 {
+        let SpringParams {
+            stiffness_n_per_m,
+            time_s,
+            max_offset_n,
+        } = *params;
         let inputs = [
             estimate_n,
             rate_m_s,
             visibility,
             stiffness_n_per_m,
             time_s,
+            max_offset_n,
             dt_s,
         ];
         if inputs.iter().any(|x| !x.is_finite()) || time_s <= 0.0 {
@@ -563,7 +581,11 @@ impl ContactSpring {
             None => estimate_n,
         };
         let a = (dt_s.max(0.0) / time_s).min(1.0) * visibility.clamp(0.0, 1.0);
-        let p = (carried + a * (estimate_n - carried)).max(0.0);
+        let mut p = carried + a * (estimate_n - carried);
+        if max_offset_n > 0.0 {
+            p = p.clamp(estimate_n - max_offset_n, estimate_n + max_offset_n);
+        }
+        let p = p.max(0.0);
         self.push = Some(p);
         p
     }
@@ -1270,14 +1292,20 @@ mod tests {
     /// estimate; in between, in proportion; never below zero; a bad input resets it.
     #[test]
     fn the_contact_spring_follows_the_estimate_it_sees_and_the_motion_it_does_not() {
-        let (k, tau, dt) = (5000.0, 0.05, 0.005);
+        let dt = 0.005;
+        let (k, tau) = (5000.0, 0.05);
+        let free = SpringParams {
+            stiffness_n_per_m: k,
+            time_s: tau,
+            max_offset_n: 0.0,
+        };
         let mut s = ContactSpring::default();
         // the first step is the estimate
-        assert_eq!(s.update(10.0, 0.0, 1.0, k, tau, dt), 10.0);
+        assert_eq!(s.update(10.0, 0.0, 1.0, &free, dt), 10.0);
         // seen, still: a step of the estimate to 12 N is followed as a first-order lag of tau
         let mut p = 0.0;
         for _ in 0..10 {
-            p = s.update(12.0, 0.0, 1.0, k, tau, dt);
+            p = s.update(12.0, 0.0, 1.0, &free, dt);
         }
         let expect = 12.0 - 2.0 * (1.0 - dt / tau).powi(10);
         assert!((p - expect).abs() < 1e-9, "{p} against {expect}");
@@ -1285,22 +1313,37 @@ mod tests {
         // surface for 0.2 s adds 1 N
         let start = p;
         for _ in 0..40 {
-            p = s.update(3.0, 0.001, 0.0, k, tau, dt);
+            p = s.update(3.0, 0.001, 0.0, &free, dt);
         }
         assert!((p - (start + 1.0)).abs() < 1e-9, "{p}");
         // half seen: pulled toward the estimate at half the rate
         let before = p;
-        let half = s.update(3.0, 0.0, 0.5, k, tau, dt);
+        let half = s.update(3.0, 0.0, 0.5, &free, dt);
         assert!((half - (before + 0.5 * dt / tau * (3.0 - before))).abs() < 1e-9);
         // moving off the surface while blind: down to zero, not below
         for _ in 0..400 {
-            p = s.update(3.0, -0.01, 0.0, k, tau, dt);
+            p = s.update(3.0, -0.01, 0.0, &free, dt);
         }
         assert_eq!(p, 0.0);
         // a bad input returns the estimate and starts afresh from it
-        assert_eq!(s.update(7.0, f64::NAN, 1.0, k, tau, dt), 7.0);
-        assert_eq!(s.update(8.0, 0.002, 0.0, k, tau, dt), 8.0);
+        assert_eq!(s.update(7.0, f64::NAN, 1.0, &free, dt), 7.0);
+        assert_eq!(s.update(8.0, 0.002, 0.0, &free, dt), 8.0);
+        // bounded: 10 mm/s for 1 s while blind (a velocity bias) would be 50 N; it stays within
+        // 6 N of the estimate
+        let capped = SpringParams {
+            max_offset_n: 6.0,
+            ..free
+        };
+        let mut s = ContactSpring::default();
+        for _ in 0..200 {
+            p = s.update(10.0, 0.01, 0.0, &capped, dt);
+        }
+        assert_eq!(p, 16.0);
         // off (no time constant): the estimate as it is
-        assert_eq!(s.update(4.0, 0.002, 0.0, k, 0.0, dt), 4.0);
+        let off = SpringParams {
+            time_s: 0.0,
+            ..free
+        };
+        assert_eq!(s.update(4.0, 0.002, 0.0, &off, dt), 4.0);
     }
 }

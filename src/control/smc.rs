@@ -180,7 +180,9 @@ use crate::model::{
     BaseMotion, Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF,
 };
 
-use super::observer::{ContactSpring, EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
+use super::observer::{
+    ContactSpring, EstimatorTerms, ForceConfig, ForceEstimator, ForceTare, SpringParams,
+};
 use super::{
     rotation_error, ControlError, ControlInput, ControlOutput, Controller, ForceSource,
     SurfaceFrame,
@@ -281,6 +283,8 @@ pub struct SmcGains {
     /// and pulled toward the estimate within this time, at the rate the estimate can see the
     /// force. 0: off (the estimate as the joints show it).
     pub contact_spring_time_s: f64,
+    /// The most the contact spring may move the push from the estimate, N (0: no bound).
+    pub contact_spring_max_n: f64,
     /// A push above this (or above half the force target, if less) is contact, N.
     pub contact_threshold_n: f64,
     /// Time constant of the low-pass on the push that decides contact (and how much of the
@@ -346,6 +350,7 @@ impl Default for SmcGains {
             force_search_speed_m_s: 0.01,
             contact_stiffness_n_per_m: 5000.0,
             contact_spring_time_s: 0.05,
+            contact_spring_max_n: 6.0,
             contact_threshold_n: 3.0,
             contact_filter_s: 0.05,
             contact_compensation: 1.0,
@@ -957,14 +962,13 @@ impl Controller for Smc {
                 for k in 0..n {
                     v += self.jac.fixed_view::<3, 1>(0, k) * qd[k];
                 }
-                let p = self.spring.update(
-                    push,
-                    d.dot(&v),
-                    self.estimator.visibility(&self.jac, &d),
-                    g.contact_stiffness_n_per_m,
-                    g.contact_spring_time_s,
-                    dt,
-                );
+                let params = SpringParams {
+                    stiffness_n_per_m: g.contact_stiffness_n_per_m,
+                    time_s: g.contact_spring_time_s,
+                    max_offset_n: g.contact_spring_max_n,
+                };
+                let seen = self.estimator.visibility(&self.jac, &d);
+                let p = self.spring.update(push, d.dot(&v), seen, &params, dt);
                 f_env -= d * (p - push);
                 spring = p - push;
             }
