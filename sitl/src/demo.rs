@@ -744,9 +744,28 @@ pub fn calibrate_offline(
     arm_file: &ArmFile,
     report_dir: Option<&Path>,
 ) -> Result<mavarm::config::CalibrationFile, DemoError> {
+    let seconds = mavarm::control::calibrate::ExcitationConfig::default().duration_s;
+    calibrate_offline_for(scenario, arm_file, report_dir, seconds)
+}
+
+/// [`calibrate_offline`] with a sweep of `seconds` (`mavarm calibrate --seconds`).
+pub fn calibrate_offline_for(
+    scenario: &Scenario,
+    arm_file: &ArmFile,
+    report_dir: Option<&Path>,
+    seconds: f64,
+) -> Result<mavarm::config::CalibrationFile, DemoError> {
     use mavarm::control::calibrate::{ExcitationConfig, IdentifierConfig};
     let setup = crate::scenario::SimSetup::from_arm(arm_file, scenario.water_density_kg_m3)?;
-    let exc = ExcitationConfig::default();
+    if !(seconds.is_finite() && seconds > 0.0) {
+        return Err(DemoError::Other(format!(
+            "--calibrate-seconds must be > 0, got {seconds}"
+        )));
+    }
+    let exc = ExcitationConfig {
+        duration_s: seconds,
+        ..ExcitationConfig::default()
+    };
     println!(
         "calibration: {} s sweep of the {} arm about the scenario's initial pose, calm water",
         exc.duration_s, arm_file.name

@@ -197,6 +197,9 @@ enum Command {
         /// cycle), write <report>/calibration.toml, then run with the controller using it.
         #[arg(long, conflicts_with = "calibration")]
         calibrate: bool,
+        /// How long --calibrate sweeps the arm, s (as `mavarm calibrate --seconds`).
+        #[arg(long, default_value_t = 90.0, requires = "calibrate")]
+        calibrate_seconds: f64,
         /// Run with the controller using this joint calibration (a calibration.toml, as
         /// `mavarm calibrate` or --calibrate writes it).
         #[arg(long)]
@@ -357,6 +360,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             offline,
             friction_as_model,
             calibrate,
+            calibrate_seconds,
             calibration,
             vehicle_compensation,
             read_latency_cycles,
@@ -365,7 +369,12 @@ async fn run(cli: Cli) -> Result<ExitCode> {
             let (mut scn, arm_file) = load(&scenario, arm, protocol)?;
             scn.mismatch.friction_as_model |= friction_as_model;
             let calibration = if calibrate {
-                Some(demo::calibrate_offline(&scn, &arm_file, report.as_deref())?)
+                Some(demo::calibrate_offline_for(
+                    &scn,
+                    &arm_file,
+                    report.as_deref(),
+                    calibrate_seconds,
+                )?)
             } else if let Some(f) = &calibration {
                 Some(mavarm::config::CalibrationFile::load(f)?)
             } else {
