@@ -94,3 +94,28 @@ fn a_law_the_library_does_not_have_is_refused_by_name() {
         assert!(stderr.contains("not in the library yet"), "{stderr}");
     }
 }
+
+/// A calibration sweep of no length is refused by the flag's name, before anything runs, and
+/// the flag alone (without --calibrate) is refused by clap.
+#[test]
+fn a_calibration_sweep_of_no_length_is_refused_by_name() {
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
+            .args(["demo", "--offline", "--seconds", "0.1"])
+            .args(args)
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+            .output()
+            .expect("run mavarm-sitl")
+    };
+    let out = run(&["--calibrate", "--calibrate-seconds", "0"]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("--calibrate-seconds must be > 0"),
+        "{stderr}"
+    );
+    let out = run(&["--calibrate-seconds", "30"]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--calibrate"), "{stderr}");
+}
