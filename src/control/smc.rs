@@ -1675,7 +1675,7 @@ mod tests {
             let mut push = Vec::new();
             for k in 0..300 {
                 let t = k as f64 * DT;
-                // 0.5 s moving (every joint at 0.03-0.08 rad/s, which the estimate sees, the
+                // 0.5 s moving (every joint at 0.02 rad/s or more, which the estimate sees, the
                 // tool along the surface), 0.5 s stuck, the vehicle moving into the surface
                 // from 1.0 s on
                 model.tool_jacobian(&q, &mut ws, &mut jac).unwrap();

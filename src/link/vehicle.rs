@@ -353,6 +353,10 @@ impl VehicleMotion {
     pub const ACCELERATION_MAX_AGE_S: f64 = 0.2;
     /// The time constant of the acceleration bias's estimate, s.
     pub const ACCELERATION_BIAS_S: f64 = 3.0;
+    /// A velocity older than this is not the vehicle's any more, s: four missed messages at
+    /// ArduSub's default LOCAL_POSITION_NED rate (SRx_POSITION, 3 Hz). Past it
+    /// [`Self::predicted`] leaves the velocity out (the position stays where it was carried).
+    pub const VELOCITY_MAX_AGE_S: f64 = 1.5;
     /// The largest acceleration bias taken, m/s² (a larger one is a fault, not an offset).
     pub const ACCELERATION_BIAS_MAX_M_S2: f64 = 0.5;
 
@@ -406,7 +410,9 @@ impl VehicleMotion {
     /// not extrapolated far). The autopilot sends the position at a few Hz and the attitude at
     /// tens: a target held still in the world moves in the arm's base frame in steps between
     /// messages, and a step is a velocity spike to the control law; carried forward, it moves
-    /// smoothly. Stamps and counts are kept.
+    /// smoothly. A velocity older than [`Self::VELOCITY_MAX_AGE_S`] is left out: a stream that
+    /// stopped (a DVL that lost the bottom) must not hold the last velocity for what the
+    /// vehicle does now. Stamps and counts are kept.
     pub fn predicted(&self, now: Instant) -> Self {
         let mut m = *self;
         let age = |t: Option<Instant>, cap: f64| {
@@ -433,6 +439,12 @@ impl VehicleMotion {
         let dt = age(self.attitude_stamp, 0.2);
         if dt > 0.0 {
             m.q_ned_body = self.q_ned_body * UnitQuaternion::from_scaled_axis(self.omega_body * dt);
+        }
+        // the position stays as carried (its 0.5 s cap reached long before), without a step
+        if let Some(t) = self.position_stamp {
+            if now.saturating_duration_since(t).as_secs_f64() > Self::VELOCITY_MAX_AGE_S {
+                m.velocity_ned = None;
+            }
         }
         m
     }
@@ -864,6 +876,14 @@ mod tests {
         assert_eq!(p.attitude_count, 1);
         let far = m.predicted(t0 + Duration::from_secs(10));
         let pos = far.position_ned.expect("position");
+        assert!((pos - Vector3::new(1.1, 1.95, 5.0)).norm() < 1e-6, "{pos}");
+        // and its velocity is left out past VELOCITY_MAX_AGE_S (the position where it was
+        // carried, no step)
+        let late = |ms| m.predicted(t0 + Duration::from_millis(ms));
+        assert!(late(1400).velocity_ned.is_some());
+        let gone = late(1600);
+        assert!(gone.velocity_ned.is_none() && far.velocity_ned.is_none());
+        let pos = gone.position_ned.expect("position");
         assert!((pos - Vector3::new(1.1, 1.95, 5.0)).norm() < 1e-6, "{pos}");
         // nothing to carry without a velocity
         let still = VehicleMotion::default().predicted(t0);
