@@ -939,6 +939,21 @@ impl Controller for Smc {
         // tare: in free motion the offset is tracked; with a force target, or a contact
         // expected, it is kept
         let mut f_env = self.tare.apply(f_env, sp.tracks_tare(), g.tare_time_s, dt);
+        // the tool's twist J q̇, and how much of a force along the target's direction the
+        // estimate can see (1 without one): the spring and the force loop take both
+        let twist = {
+            let mut t = Vector6::zeros();
+            for k in 0..n {
+                t += self.jac.column(k) * qd[k];
+            }
+            t
+        };
+        let seen = match sp.force {
+            Some(fs) if fs.direction.norm() > 1e-9 => self
+                .estimator
+                .visibility(&self.jac, &fs.direction.normalize()),
+            _ => 1.0,
+        };
         let mut spring = 0.0;
         // in contact, without the sensor: the push along the normal carried on through the
         // tool's motion against the surface while stuck joints hide it ([`ContactSpring`])
@@ -954,20 +969,15 @@ impl Controller for Smc {
                 let push = -f_env.dot(&d);
                 // the tool's velocity relative to the surface, base frame: its own, plus the
                 // base's for a surface fixed to the earth
-                let mut v = if fs.surface == SurfaceFrame::Earth {
-                    base.linear_velocity + base.omega.cross(&pose.translation)
-                } else {
-                    Vector3::zeros()
-                };
-                for k in 0..n {
-                    v += self.jac.fixed_view::<3, 1>(0, k) * qd[k];
+                let mut v = twist.fixed_rows::<3>(0).into_owned();
+                if fs.surface == SurfaceFrame::Earth {
+                    v += base.linear_velocity + base.omega.cross(&pose.translation);
                 }
                 let params = SpringParams {
                     stiffness_n_per_m: g.contact_stiffness_n_per_m,
                     time_s: g.contact_spring_time_s,
                     max_offset_n: g.contact_spring_max_n,
                 };
-                let seen = self.estimator.visibility(&self.jac, &d);
                 let p = self.spring.update(push, d.dot(&v), seen, &params, dt);
                 f_env -= d * (p - push);
                 spring = p - push;
@@ -1009,7 +1019,6 @@ impl Controller for Smc {
         let mut push = 0.0;
         let mut comp = Vector3::zeros();
         let mut in_contact = false;
-        let mut seen = 1.0;
         let x_f = match sp.force {
             Some(fs) if fs.direction.norm() > 1e-9 => {
                 let d = fs.direction.normalize();
@@ -1034,7 +1043,6 @@ impl Controller for Smc {
                 // (a target still on its way there is the approach, not yet the search)
                 let rate = g.force_ki_m_per_ns * e_f;
                 let v = g.force_search_speed_m_s.abs();
-                seen = self.estimator.visibility(&self.jac, &d);
                 let rate = if in_contact {
                     let blind = g.force_blind_rate.clamp(0.0, 1.0);
                     rate * (blind + (1.0 - blind) * seen)
@@ -1071,13 +1079,6 @@ impl Controller for Smc {
         // --- task error, surface, demand
         let mut e = [0.0; 6];
         let mut ed = [0.0; 6];
-        let twist = {
-            let mut t = Vector6::zeros();
-            for k in 0..n {
-                t += self.jac.column(k) * qd[k];
-            }
-            t
-        };
         let ep = x_c - pose.translation;
         for i in 0..3 {
             e[i] = ep[i];
