@@ -83,6 +83,9 @@
       <entry value="256" name="MANIPULATOR_FAULT_ESTOP">
         <description>Emergency stop requested.</description>
       </entry>
+      <entry value="512" name="MANIPULATOR_FAULT_HOLD_MOTION">
+        <description>The arm moved while it was holding still (the tool or a joint faster than the hold watchdog allows, 1 s after the hold began): the arm was put in its safe mode (STANDBY). Latched until MANIPULATOR_COMMAND_CLEAR_FAULTS.</description>
+      </entry>
     </enum>
     <enum name="MANIPULATOR_FRAME">
       <description>Frame of a manipulator setpoint.</description>

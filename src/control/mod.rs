@@ -17,6 +17,8 @@
 //!   torque residual) and the choice between them and the wrist sensor.
 //! - [`impedance`], [`ctpd`]: the operational-space impedance and the joint-space computed
 //!   torque with PD, the baselines beside [`jointpd`].
+//! - [`guard`]: the law-independent contact force (the raw sensor, or the untared observer
+//!   with its uncertainty) that the force limit acts on.
 //! - [`limiter`]: the clamps applied after every law (torque, velocity, position envelope,
 //!   contact force, tool speed), each counted.
 //! - [`factory`]: a law by name ([`ControllerKind`], [`AnyController`], [`build`]).
@@ -28,6 +30,7 @@
 pub mod calibrate;
 pub mod ctpd;
 pub mod factory;
+pub mod guard;
 pub mod ik;
 pub mod impedance;
 pub mod jointpd;

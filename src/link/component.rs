@@ -1531,9 +1531,15 @@ impl Component {
     fn on_report(&mut self, r: Report, now: Instant) {
         let Some(p) = self.pending.get_mut(&r.ticket) else {
             // A short command already acknowledged that the runtime could not carry out: say
-            // why, at least.
-            if let Progress::Failed(why) | Progress::Denied(why) = &r.progress {
-                self.text(d::MavSeverity::MAV_SEVERITY_WARNING, why, Dest::All, now);
+            // why, at least; and news of no command (a stream that ended) as it is.
+            match &r.progress {
+                Progress::Failed(why) | Progress::Denied(why) => {
+                    self.text(d::MavSeverity::MAV_SEVERITY_WARNING, why, Dest::All, now)
+                }
+                Progress::Note(text) => {
+                    self.text(d::MavSeverity::MAV_SEVERITY_INFO, text, Dest::All, now)
+                }
+                Progress::InProgress(_) | Progress::Done => {}
             }
             return;
         };
@@ -1881,7 +1887,7 @@ fn command_name(c: MavCmd) -> &'static str {
 }
 
 fn fault_names(bits: u32) -> String {
-    const NAMES: [&str; 9] = [
+    const NAMES: [&str; 10] = [
         "BUS_TIMEOUT",
         "DEVICE",
         "DEADLINE",
@@ -1891,6 +1897,7 @@ fn fault_names(bits: u32) -> String {
         "SETPOINT_STALE",
         "GCS_LOST",
         "ESTOP",
+        "HOLD_MOTION",
     ];
     let v: Vec<&str> = NAMES
         .iter()

@@ -12,6 +12,7 @@ use nalgebra::{Isometry3, Vector3};
 
 use crate::arm::{ArmBus, BusError, Wrench};
 use crate::config::{Freshness, JointMap, SupervisorConfig};
+use crate::control::guard::{ForceGuard, GuardReading};
 use crate::control::{
     ControlInput, ControlOutput, Controller, Limiter, LimiterConfig, LimiterInput, LimiterStats,
     Setpoint, ToolWrench,
@@ -201,6 +202,10 @@ pub struct Cycle<C: Controller> {
     kinematics: Option<Box<Kinematics>>,
     /// The wrist sensor's path to the tool point, when the law uses it.
     sensor: Option<Box<SensorPath>>,
+    /// The law-independent contact force the limiter's force limit acts on, and its last
+    /// reading (none before the first controlled cycle, or when the guard failed).
+    guard: Option<Box<ForceGuard>>,
+    guard_reading: Option<GuardReading>,
 }
 
 /// The wrist force/torque sensor's reading turned into the wrench at the tool point: the tool
@@ -301,6 +306,8 @@ impl<C: Controller> Cycle<C> {
             limit_flags: [0; MAX_JOINTS],
             kinematics: None,
             sensor: None,
+            guard: None,
+            guard_reading: None,
             supervisor: Supervisor::from_config(&cfg.supervisor),
             controller,
             cfg,
@@ -349,6 +356,19 @@ impl<C: Controller> Cycle<C> {
     pub fn with_sensor(mut self, sensor: SensorPath) -> Self {
         self.sensor = Some(Box::new(sensor));
         self
+    }
+
+    /// The same cycle with the force guard ([`ForceGuard`]): its force, not the law's
+    /// estimate, is the one the limiter's contact-force limit acts on, and the one the
+    /// runtime's force failsafe judges. Without it, the law's estimate.
+    pub fn with_guard(mut self, guard: ForceGuard) -> Self {
+        self.guard = Some(Box::new(guard));
+        self
+    }
+
+    /// The guard's last reading.
+    pub fn guard_reading(&self) -> Option<&GuardReading> {
+        self.guard_reading.as_ref()
     }
 
     /// The same cycle with its arm in standby (the caller put it in its safe mode): it is
@@ -420,6 +440,7 @@ impl<C: Controller> Cycle<C> {
     pub async fn step<B: ArmBus>(&mut self, bus: &mut B, t_s: f64, cmd: &Command) -> Step {
         self.write_s = 0.0;
         self.written_at = None;
+        self.guard_reading = None;
         let read_started = std::time::Instant::now();
         let read = bus.read_state(&mut self.state).await;
         let read_s = read_started.elapsed().as_secs_f64();
@@ -626,11 +647,40 @@ impl<C: Controller> Cycle<C> {
                 .map(|_| &k.jac),
             None => None,
         };
+        self.guard_reading = match self.guard.as_deref_mut() {
+            Some(g) => {
+                // a gap in the control (standby, a fault) restarts its observer
+                if dt > 0.1 {
+                    g.reset();
+                }
+                let sensor = self.sensor.as_ref().and_then(|s| s.wrench());
+                match g.update(
+                    &self.q,
+                    &self.qd,
+                    &self.tau_measured,
+                    &self.base,
+                    sensor,
+                    dt,
+                ) {
+                    Ok(r) => Some(r),
+                    Err(e) => {
+                        log::warn!("cycle: the force guard failed: {e}");
+                        None
+                    }
+                }
+            }
+            None => None,
+        };
+        let contact_force_n = match (&self.guard, &self.guard_reading) {
+            (Some(_), Some(r)) => Some(r.limiting_force_n()),
+            (Some(_), None) => None,
+            (None, _) => self.out.force_estimate_n,
+        };
         let limiter_input = LimiterInput {
             q: &self.q,
             qd: &self.qd,
             jacobian,
-            contact_force_n: self.out.force_estimate_n,
+            contact_force_n,
         };
         match self.out.velocity_rad_s {
             None => {
@@ -762,6 +812,8 @@ pub struct CycleReport<'a, C> {
     pub compute_s: f64,
     /// The law's last output: torques, the contact-force estimate and its source.
     pub output: &'a ControlOutput,
+    /// The force guard's last reading ([`Cycle::with_guard`]).
+    pub guard: Option<&'a GuardReading>,
     /// The wrist force/torque sensor's last reading (sensor frame), if the arm has one.
     pub force_torque: Option<&'a Wrench>,
     /// When this cycle's write returned (its commands handed to the wire); none if it wrote
@@ -835,6 +887,7 @@ where
                 .then_some((&cycle.limited, &cycle.limit_flags)),
             commanded_velocity: cycle.limited_velocity.as_ref().filter(|_| step.controlled),
             output: &cycle.out,
+            guard: cycle.guard_reading.as_ref(),
             force_torque: cycle.force_torque.as_ref(),
             compute_s: cycle.compute_s,
             written_at: cycle.written_at,

@@ -29,6 +29,8 @@
 
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3, Vector6};
 
+use crate::control::guard::GuardReading;
+use crate::control::limiter::flags as limit_flags;
 use crate::control::smc::dls_factor;
 use crate::control::{
     ik_dls, min_jerk, min_jerk_rate, ForceSetpoint, IkOptions, OrientationMode, Setpoint,
@@ -49,6 +51,10 @@ pub mod fault_bits {
     pub const VEHICLE_MOTION_STALE: u32 = 32;
     pub const SETPOINT_STALE: u32 = 64;
     pub const ESTOP: u32 = 256;
+    /// The arm moved while it was told to hold still (the hold watchdog): safe mode.
+    pub const HOLD_MOTION: u32 = 512;
+    /// The bits that stay set until CLEAR_FAULTS.
+    pub const LATCHED: u32 = ESTOP | FORCE_LIMIT | HOLD_MOTION;
 }
 
 /// MANIPULATOR_MODE values.
@@ -96,7 +102,7 @@ pub const TRANSITIONS: &[Transition] = &[
     t("ACTIVE", "hold; teleoperation off", "HOLD where the arm is"),
     t(
         "ACTIVE",
-        "a streamed setpoint older than 0.5 s",
+        "a streamed setpoint older than 0.5 s (the stream ended: info, no fault)",
         "HOLD where the arm is",
     ),
     t(
@@ -105,9 +111,14 @@ pub const TRANSITIONS: &[Transition] = &[
         "HOLD",
     ),
     t(
-        "ACTIVE",
-        "contact force above FORCE_MAX_N",
-        "ACTIVE (backing off to where the approach began), then HOLD",
+        "HOLD, ACTIVE",
+        "the force guard's contact force surely above FORCE_MAX_N",
+        "ACTIVE (backing off: a contact task to where its approach began, else 20 mm off the surface), then HOLD",
+    ),
+    t(
+        "HOLD",
+        "the arm moving 1 s after the hold began (hold watchdog)",
+        "STANDBY (safe mode), HOLD_MOTION latched",
     ),
     t(
         "HOLD, ACTIVE",
@@ -135,6 +146,11 @@ pub const TRANSITIONS: &[Transition] = &[
         "HOLD where the arm is if it was enabled, else STANDBY",
     ),
     t("FAULT", "clear faults, the cause gone", "STANDBY"),
+    t(
+        "STANDBY, HOLD, ACTIVE",
+        "clear faults",
+        "same state, the latched flags cleared (the task goes on)",
+    ),
     t(
         "STANDBY, HOLD",
         "select controller",
@@ -178,6 +194,9 @@ pub struct ExecConfig {
     /// A task degrades to hold when more than this fraction of a second's deadlines were
     /// skipped (the cycle ran at less than (1 - this) of its rate).
     pub overrun_hold_fraction: f64,
+    /// The arm's safe mode holds its joints (the devices' own position hold): the hold
+    /// watchdog also watches the arm in standby. Not for a passive (limp) safe mode.
+    pub safe_mode_holds: bool,
 }
 
 /// A joint path of the executive.
@@ -297,6 +316,8 @@ struct Stream {
     velocity: Vector3<f64>,
     reference: Vector3<f64>,
     stamp: f64,
+    /// The target was found out of reach (said once per stream).
+    out_of_reach: bool,
 }
 
 /// What the cycle reported, as the executive needs it.
@@ -319,6 +340,8 @@ pub struct Observed<'a> {
     pub cycle_fault: Option<u32>,
     /// The law's contact-force estimate (the environment's force on the tool, base frame).
     pub force_estimate_n: Option<Vector3<f64>>,
+    /// The force guard's reading: what the force limit judges (the law's estimate without it).
+    pub guard: Option<GuardReading>,
     pub force_source: Option<WrenchSource>,
     pub period_s: f64,
     pub deadline_misses: u64,
@@ -365,6 +388,12 @@ pub struct Executive {
     enable_on_init: bool,
     teleop: bool,
     over_force: u32,
+    /// The hold watchdog: since when the arm has been told to hold still (HOLD, or standby
+    /// in a safe mode that holds), and since when it has been moving.
+    still_since: Option<f64>,
+    moving_since: Option<f64>,
+    /// The tool's measured speed, low-passed, m/s.
+    tool_speed: f64,
     /// Deadline misses at the start of the current 1 s window, and its start.
     miss_window: (f64, u64, u64),
     last_t: f64,
@@ -386,6 +415,21 @@ const TELEOP_LEASH_M: f64 = 0.05;
 /// How far a contact task's approach reference may run ahead of the tool, m.
 const APPROACH_LEASH_M: f64 = 0.02;
 const VEHICLE_STALE_S: f64 = 0.5;
+/// How far a force above the limit backs the tool off the surface, m (a task with no start
+/// to go back to).
+const BACK_OFF_M: f64 = 0.02;
+/// The hold watchdog: once the arm has held for HOLD_SETTLE_S, the tool faster than
+/// HOLD_TOOL_SPEED_M_S (low-passed over HOLD_SPEED_FILTER_S) or a joint faster than
+/// HOLD_JOINT_SPEED_RAD_S for HOLD_MOVING_S is a fault.
+const HOLD_SETTLE_S: f64 = 1.0;
+const HOLD_TOOL_SPEED_M_S: f64 = 0.004;
+const HOLD_JOINT_SPEED_RAD_S: f64 = 0.05;
+const HOLD_SPEED_FILTER_S: f64 = 0.03;
+const HOLD_MOVING_S: f64 = 0.06;
+/// How far a streamed reference may run ahead of the measured tool, m.
+const STREAM_LEASH_M: f64 = 0.05;
+/// A streamed target farther than this from where the IK gets the tool is out of reach, m.
+const REACH_TOLERANCE_M: f64 = 0.005;
 const VEHICLE_FADE_S: f64 = 1.0;
 
 fn is_op_space(k: ControllerKind) -> bool {
@@ -429,6 +473,9 @@ impl Executive {
             enable_on_init: false,
             teleop: false,
             over_force: 0,
+            still_since: None,
+            moving_since: None,
+            tool_speed: 0.0,
             miss_window: (0.0, 0, 0),
             last_t: 0.0,
             telemetry: Telemetry::default(),
@@ -524,6 +571,30 @@ impl Executive {
         }
     }
 
+    /// A long task began: IN_PROGRESS, and what the operator should know of how it runs.
+    fn started(ticket: u64, note: Option<String>, emit: &mut impl FnMut(Report)) {
+        emit(Report {
+            ticket,
+            progress: Progress::InProgress(0),
+        });
+        if let Some(note) = note {
+            log::info!("{note}");
+            emit(Report {
+                ticket,
+                progress: Progress::Note(note),
+            });
+        }
+    }
+
+    /// News that belongs to no command (a STATUSTEXT at info severity).
+    fn note(text: &str, emit: &mut impl FnMut(Report)) {
+        log::info!("{text}");
+        emit(Report {
+            ticket: 0,
+            progress: Progress::Note(text.into()),
+        });
+    }
+
     fn deny(ticket: u64, why: String, emit: &mut impl FnMut(Report)) {
         log::warn!("request refused: {why}");
         emit(Report {
@@ -551,16 +622,49 @@ impl Executive {
         Ok(())
     }
 
-    /// A joint path from the reference to `q1`.
-    fn start_path(&mut self, ticket: u64, t_s: f64, q1: JointVec, duration: Option<f64>) {
+    /// The fastest a joint path may move joint `k`, rad/s at its peak: the executive's joint
+    /// speed, and within 90 % of the joint's own velocity limit.
+    fn path_speed(&self, k: usize) -> f64 {
+        let l = &self.cfg.limits[k];
+        let own = if l.has_velocity_limits {
+            0.9 * l.max_velocity
+        } else {
+            f64::INFINITY
+        };
+        self.cfg.joint_speed_rad_s.min(own).max(1e-3)
+    }
+
+    /// A joint path from the reference to `q1`, timed so that no joint's peak speed is above
+    /// [`Self::path_speed`]: a duration asked for that is shorter is stretched to fit, and the
+    /// note saying so is returned (to be told to the operator).
+    fn start_path(
+        &mut self,
+        ticket: u64,
+        t_s: f64,
+        q1: JointVec,
+        duration: Option<f64>,
+    ) -> Option<String> {
         let q0 = self.q_ref;
-        let mut dq = 0.0f64;
-        for k in 0..self.n {
-            dq = dq.max((q1[k] - q0[k]).abs());
-        }
         // the min-jerk profile peaks at 1.875 x the mean speed
-        let auto = 1.875 * dq / self.cfg.joint_speed_rad_s.max(1e-3);
-        let duration = duration.unwrap_or(auto).max(auto.min(0.5)).max(0.2);
+        let mut needed = 0.0f64;
+        let mut slowest = 0;
+        for k in 0..self.n {
+            let t = 1.875 * (q1[k] - q0[k]).abs() / self.path_speed(k);
+            if t > needed {
+                needed = t;
+                slowest = k;
+            }
+        }
+        let needed = needed.max(0.2);
+        let asked = duration.filter(|d| d.is_finite() && *d > 0.0);
+        let note = asked.filter(|d| *d < needed).map(|d| {
+            format!(
+                "move: {d:.1} s asked, {needed:.1} s taken to keep joint {} within {:.2} rad/s",
+                slowest + 1,
+                self.path_speed(slowest)
+            )
+        });
+        let duration = asked.map_or(needed, |d| d.max(needed));
         self.force = None;
         self.task = Task::Path(JointPath {
             ticket,
@@ -572,6 +676,7 @@ impl Executive {
             quiet: false,
             tool_goal: None,
         });
+        note
     }
 
     /// Take one request at `t_s` (the cycle's time), reporting on it (and on a task it ends)
@@ -587,6 +692,20 @@ impl Executive {
         let state = self.state();
         if let Some(why) = crate::link::component::forbidden(&req.intent, state) {
             return Self::deny(ticket, why, emit);
+        }
+        // backing off from a force above the limit: a stream that goes on is not taken up
+        // until the back-off is done (the arm then holds, and the stream starts again)
+        let backing_off = matches!(self.task, Task::Path(ref p) if p.quiet);
+        if backing_off
+            && matches!(
+                req.intent,
+                Intent::ToolSetpoint { .. }
+                    | Intent::JointSetpoint { .. }
+                    | Intent::ForceSetpoint { .. }
+                    | Intent::TeleopVelocity { .. }
+            )
+        {
+            return;
         }
         match req.intent {
             Intent::Enable(on) => {
@@ -621,9 +740,13 @@ impl Executive {
                     };
                     return Self::deny(ticket, format!("cannot clear: {why}"), emit);
                 }
-                self.stopped = false;
-                self.fault_bits &= !(fault_bits::ESTOP | fault_bits::FORCE_LIMIT);
-                self.task = Task::Standby;
+                // what is latched is cleared; with nothing latched nothing changes (the task
+                // in progress goes on), and after a protective stop the arm stays in standby
+                if self.stopped {
+                    self.stopped = false;
+                    self.task = Task::Standby;
+                }
+                self.fault_bits &= !fault_bits::LATCHED;
                 emit(Report {
                     ticket,
                     progress: Progress::Done,
@@ -653,11 +776,8 @@ impl Executive {
                     emit,
                 );
                 self.teleop = false;
-                self.start_path(ticket, t_s, q1, duration_s);
-                emit(Report {
-                    ticket,
-                    progress: Progress::InProgress(0),
-                });
+                let note = self.start_path(ticket, t_s, q1, duration_s);
+                Self::started(ticket, note, emit);
             }
             Intent::Stow { duration_s } => {
                 let Some(q1) = self.cfg.stow_q else {
@@ -669,11 +789,8 @@ impl Executive {
                 };
                 self.end_task(|| Progress::Failed("superseded by stow".into()), emit);
                 self.teleop = false;
-                self.start_path(ticket, t_s, q1, duration_s);
-                emit(Report {
-                    ticket,
-                    progress: Progress::InProgress(0),
-                });
+                let note = self.start_path(ticket, t_s, q1, duration_s);
+                Self::started(ticket, note, emit);
             }
             Intent::MoveTool {
                 frame,
@@ -750,14 +867,11 @@ impl Executive {
                     emit,
                 );
                 self.teleop = false;
-                self.start_path(ticket, t_s, q1, duration_s);
+                let note = self.start_path(ticket, t_s, q1, duration_s);
                 if let Task::Path(p) = &mut self.task {
                     p.tool_goal = Some((p_base, r_goal));
                 }
-                emit(Report {
-                    ticket,
-                    progress: Progress::InProgress(0),
-                });
+                Self::started(ticket, note, emit);
             }
             Intent::Contact {
                 direction,
@@ -929,6 +1043,7 @@ impl Executive {
                     velocity: velocity_m_s.map_or(Vector3::zeros(), |v| t_sf.rotation * v),
                     reference: prev.map_or(here, |st| st.reference),
                     stamp: t_s,
+                    out_of_reach: prev.is_some_and(|st| st.out_of_reach),
                 });
             }
             Intent::JointSetpoint {
@@ -1018,6 +1133,7 @@ impl Executive {
                         velocity: Vector3::zeros(),
                         reference: p,
                         stamp: t_s,
+                        out_of_reach: false,
                     });
                 }
             }
@@ -1030,7 +1146,7 @@ impl Executive {
     fn track_tool(&mut self, p: Vector3<f64>, rot: Option<UnitQuaternion<f64>>, dt: f64) {
         let q_prev = self.q_ref;
         let p_prev = self.tool_ref.position_m;
-        if self.solve_tool(p, rot) {
+        if self.solve_tool(p, rot).is_some() {
             for k in 0..self.n {
                 self.qd_ref[k] = if dt > 0.0 {
                     (self.q_ref[k] - q_prev[k]) / dt
@@ -1048,20 +1164,23 @@ impl Executive {
 
     /// As [`Self::track_tool`], with the tool's velocity given (base frame) and the joints'
     /// solved from it ([`Self::joint_velocity_from_tool`]).
+    /// The IK's position error is returned, as [`Self::solve_tool`] gives it.
     fn track_tool_at(
         &mut self,
         p: Vector3<f64>,
         rot: Option<UnitQuaternion<f64>>,
         velocity: Vector3<f64>,
-    ) {
-        self.solve_tool(p, rot);
+    ) -> Option<f64> {
+        let err = self.solve_tool(p, rot);
         self.tool_ref.velocity_m_s = velocity;
         self.joint_velocity_from_tool(rot.is_some());
+        err
     }
 
-    /// The tool reference at `p` (and `rot`) and the joint reference solved for it; false
-    /// when the IK failed (the joint reference is then left where it was).
-    fn solve_tool(&mut self, p: Vector3<f64>, rot: Option<UnitQuaternion<f64>>) -> bool {
+    /// The tool reference at `p` (and `rot`) and the joint reference solved for it; the IK's
+    /// position error, m, or `None` when it failed (the joint reference is then left where
+    /// it was).
+    fn solve_tool(&mut self, p: Vector3<f64>, rot: Option<UnitQuaternion<f64>>) -> Option<f64> {
         let opts = IkOptions {
             max_iterations: 4,
             ..self.ik
@@ -1081,7 +1200,7 @@ impl Executive {
         }
         self.tool_ref.position_m = p;
         self.tool_ref.rotation = rot;
-        solved.is_ok()
+        solved.ok().map(|s| s.position_error_m)
     }
 
     /// One cycle: judge what the cycle saw, advance the task, fill `order`; reports through
@@ -1131,6 +1250,7 @@ impl Executive {
         }
         self.force_failsafe(obs, emit);
         self.deadline_failsafe(obs, emit);
+        self.hold_watchdog(obs, emit);
         self.advance(obs, vehicle, dt, emit);
         // the vehicle's motion: the compensation fades out when it goes stale
         let mut vm = *vehicle;
@@ -1185,50 +1305,67 @@ impl Executive {
         }
     }
 
+    /// The force limit: the guard's force surely above FORCE_MAX_N for three cycles ends the
+    /// task and backs off (a contact task to where its approach began, anything else away
+    /// from the surface along the force).
     fn force_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
-        let Some(f) = obs.force_estimate_n else {
-            self.over_force = 0;
-            return;
+        let limit = self.cfg.force_max_n;
+        let (over, force, low) = match (obs.guard, obs.force_estimate_n) {
+            (Some(g), _) => (g.surely_above(limit), g.force_n, g.lower_bound_n()),
+            (None, Some(f)) => (f.norm() > limit, f, f.norm()),
+            (None, None) => {
+                self.over_force = 0;
+                return;
+            }
         };
-        if !f.norm().is_finite() || f.norm() <= self.cfg.force_max_n {
+        if !over || !force.norm().is_finite() {
             self.over_force = 0;
-            if f.norm() < 0.8 * self.cfg.force_max_n {
+            if low < 0.8 * limit {
                 self.fault_bits &= !fault_bits::FORCE_LIMIT;
             }
             return;
         }
-        self.over_force += 1;
-        if self.over_force != 3 || matches!(self.task, Task::Standby) {
+        // three cycles in a row; and again whatever the task becomes while it stays above
+        // (a stream that goes on pushing after a back-off)
+        self.over_force = self.over_force.saturating_add(1);
+        if self.over_force < 3 || matches!(self.task, Task::Standby) {
             return;
         }
-        // Already backing off from a contact (the force estimate lags the arm leaving the
-        // surface and may cross the limit again): keep backing off, as a hold here would stop
-        // the arm at the surface it is leaving.
+        // Already backing off (the force lags the arm leaving the surface and may cross the
+        // limit again): keep backing off, as a hold here would stop the arm at the surface
+        // it is leaving.
         if matches!(self.task, Task::Path(ref p) if p.quiet) {
             self.fault_bits |= fault_bits::FORCE_LIMIT;
             return;
         }
-        let msg = format!(
-            "contact force {:.1} N above the limit {:.1} N: backing off",
-            f.norm(),
-            self.cfg.force_max_n
-        );
+        let msg = match obs.guard {
+            Some(g) if g.source != crate::control::ForceSource::Sensor => format!(
+                "contact force {:.1} N (at least {low:.1} N) above the limit {limit:.1} N: \
+                 backing off",
+                force.norm()
+            ),
+            _ => format!(
+                "contact force {:.1} N above the limit {limit:.1} N: backing off",
+                force.norm()
+            ),
+        };
         log::warn!("{msg}");
         self.fault_bits |= fault_bits::FORCE_LIMIT;
         let back = match self.task {
             Task::Contact(c) => Some(c.q_start),
-            _ => None,
+            _ => self.away_from(&force),
         };
         self.end_task(|| Progress::Failed(msg.clone()), emit);
         self.teleop = false;
         match back {
             Some(q1) => {
                 self.force = None;
+                self.force_ned = None;
                 self.task = Task::Path(JointPath {
                     ticket: 0,
                     t0: obs.t_s,
                     duration: 1.5,
-                    q0: self.q_ref,
+                    q0: self.measured,
                     q1,
                     tolerance: 0.05,
                     quiet: true,
@@ -1237,6 +1374,99 @@ impl Executive {
             }
             None => self.hold_here(),
         }
+    }
+
+    /// The joints that put the tool [`BACK_OFF_M`] away from where it is now along `force`
+    /// (the environment's force on the tool points away from the surface), solved from the
+    /// measured posture; `None` where the IK cannot get there.
+    fn away_from(&mut self, force: &Vector3<f64>) -> Option<JointVec> {
+        let d = force.try_normalize(1e-9)?;
+        let q = self.measured;
+        let (p, r) = self.tool_pose(&q).ok()?;
+        let goal = p + d * BACK_OFF_M;
+        let sol = ik_dls(
+            &self.model,
+            &mut self.ws,
+            &q,
+            &goal,
+            self.cfg.orientation.then_some(&r),
+            &self.cfg.limits[..self.n],
+            &self.ik,
+        )
+        .ok()?;
+        (sol.position_error_m < 0.5 * BACK_OFF_M).then(|| JointVec::from_array(&sol.q, self.n))
+    }
+
+    /// HOLD holds: the arm told to hold still (HOLD, or standby in a safe mode that holds)
+    /// that still moves once it has had [`HOLD_SETTLE_S`] to settle is put in its safe mode
+    /// with the HOLD_MOTION fault (in standby it is already there: the fault says it moves).
+    fn hold_watchdog(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
+        let watched = match self.task {
+            Task::Hold => !self.stopped && self.last_fault.is_none(),
+            Task::Standby => self.cfg.safe_mode_holds && self.last_fault.is_none(),
+            _ => false,
+        };
+        if !watched || !obs.fresh {
+            self.still_since = None;
+            self.moving_since = None;
+            self.tool_speed = 0.0;
+            return;
+        }
+        let since = *self.still_since.get_or_insert(obs.t_s);
+        let dt = obs.period_s.max(1e-4);
+        let v = match self.model.tool_jacobian(obs.q, &mut self.ws, &mut self.jac) {
+            Ok(_) => {
+                let mut v = Vector3::zeros();
+                for k in 0..self.n {
+                    v += Vector3::new(self.jac[(0, k)], self.jac[(1, k)], self.jac[(2, k)])
+                        * obs.qd[k];
+                }
+                v.norm()
+            }
+            Err(_) => 0.0,
+        };
+        if v.is_finite() {
+            self.tool_speed += (v - self.tool_speed) * (dt / (HOLD_SPEED_FILTER_S + dt));
+        }
+        let (mut joint, mut fastest) = (0, 0.0f64);
+        for k in 0..self.n {
+            if obs.qd[k].abs() > fastest {
+                fastest = obs.qd[k].abs();
+                joint = k;
+            }
+        }
+        let moving = self.tool_speed > HOLD_TOOL_SPEED_M_S || fastest > HOLD_JOINT_SPEED_RAD_S;
+        if obs.t_s - since < HOLD_SETTLE_S || !moving {
+            self.moving_since = None;
+            return;
+        }
+        let from = *self.moving_since.get_or_insert(obs.t_s);
+        let told = self.fault_bits & fault_bits::HOLD_MOTION != 0;
+        if obs.t_s - from < HOLD_MOVING_S || (told && matches!(self.task, Task::Standby)) {
+            return;
+        }
+        self.fault_bits |= fault_bits::HOLD_MOTION;
+        let what = if matches!(self.task, Task::Hold) {
+            "holding"
+        } else {
+            "in standby"
+        };
+        let msg = format!(
+            "the arm moved while {what}: the tool at {:.0} mm/s, joint {} at {:.2} rad/s: \
+             safe mode (HOLD_MOTION)",
+            self.tool_speed * 1e3,
+            joint + 1,
+            fastest
+        );
+        log::warn!("{msg}");
+        emit(Report {
+            ticket: 0,
+            progress: Progress::Failed(msg),
+        });
+        self.teleop = false;
+        self.force = None;
+        self.force_ned = None;
+        self.task = Task::Standby;
     }
 
     fn deadline_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
@@ -1456,10 +1686,19 @@ impl Executive {
                         // tool must have slowed: a sensorless estimate's transient in free
                         // motion, as a joint breaks away, can pass it for a cycle or two)
                         let hit = push > 2.0 * threshold && slowed;
-                        if c.over_since.is_some_and(|t0| t_s - t0 >= CONTACT_CONFIRM_S)
+                        let touched = c.over_since.is_some_and(|t0| t_s - t0 >= CONTACT_CONFIRM_S)
                             || hit
-                            || stalled
-                        {
+                            || stalled;
+                        // a joint at its limit (or its torque at its own) stops the tool and
+                        // loads the estimate as a surface would: that is no contact
+                        if let Some(why) = touched.then(|| self.held_by_a_limit(obs)).flatten() {
+                            let msg = format!("no contact: {why}");
+                            log::warn!("contact: {msg}");
+                            self.end_task(|| Progress::Failed(msg), emit);
+                            self.hold_here();
+                            return;
+                        }
+                        if touched {
                             // said to the pilot too: where it touched, and whether the
                             // estimate showed it or only the stop did
                             let how = if stalled && push <= threshold {
@@ -1581,12 +1820,13 @@ impl Executive {
             }
             Task::JointStream(js) => {
                 if t_s - js.stamp > js.timeout_s {
-                    log::warn!("streamed joint setpoints stopped: holding");
-                    self.fault_bits |= fault_bits::SETPOINT_STALE;
+                    Self::note(
+                        "streamed joint setpoints ended: holding where the arm is",
+                        emit,
+                    );
                     self.hold_here();
                     return;
                 }
-                self.fault_bits &= !fault_bits::SETPOINT_STALE;
                 let step = self.cfg.joint_speed_rad_s * dt;
                 let ahead = t_s - js.stamp;
                 for k in 0..self.n {
@@ -1607,12 +1847,10 @@ impl Executive {
             }
             Task::Stream(mut st) => {
                 if t_s - st.stamp > STREAM_TIMEOUT_S {
-                    log::warn!("streamed setpoints stopped: holding");
-                    self.fault_bits |= fault_bits::SETPOINT_STALE;
+                    Self::note("streamed setpoints ended: holding where the arm is", emit);
                     self.hold_here();
                     return;
                 }
-                self.fault_bits &= !fault_bits::SETPOINT_STALE;
                 let ned = ned_base(vehicle, &self.cfg.t_body_base);
                 // base <- the stream's frame, this cycle
                 let t_bs = match (st.world, ned) {
@@ -1640,7 +1878,16 @@ impl Executive {
                 if let (Some(d), Some(f), Some(t)) = (self.force_ned, self.force.as_mut(), ned) {
                     f.direction = t.inverse().rotation * d;
                 }
-                let p = t_bs.transform_point(&st.reference.into()).coords;
+                let mut p = t_bs.transform_point(&st.reference.into()).coords;
+                // on a leash to the measured tool: a tool held back (a surface, a limit) is not
+                // left behind by a reference that goes on into it
+                if let Ok((p_meas, _)) = self.tool_pose(&self.measured.clone()) {
+                    let off = p - p_meas;
+                    if off.norm() > STREAM_LEASH_M {
+                        p = p_meas + off * (STREAM_LEASH_M / off.norm());
+                        st.reference = t_bs.inverse_transform_point(&p.into()).coords;
+                    }
+                }
                 // the reference's velocity in the base frame: the stream's, plus, for a point
                 // held in the world, what the vehicle's rates and velocity do to it. Not the
                 // change of the reference over the cycle: that jumps at every setpoint by its
@@ -1652,13 +1899,57 @@ impl Executive {
                 } else {
                     Vector3::zeros()
                 };
-                self.task = Task::Stream(st);
                 // (the joints' velocity from it too: the IK's change over the cycle jumps with
                 // the reference)
                 let rot = st.rotation.map(|r| t_bs.rotation * r);
-                self.track_tool_at(p, rot, t_bs.rotation * walk_velocity + carried);
+                let err = self.track_tool_at(p, rot, t_bs.rotation * walk_velocity + carried);
+                // out of reach: the reference is where the joints put the tool, the closest
+                // reachable point, and the operator is told once
+                if err.is_some_and(|e| e > REACH_TOLERANCE_M) {
+                    if let Ok((p_reach, _)) = self.tool_pose(&self.q_ref.clone()) {
+                        self.tool_ref.position_m = p_reach;
+                        self.tool_ref.velocity_m_s = Vector3::zeros();
+                        st.reference = t_bs.inverse_transform_point(&p_reach.into()).coords;
+                        if !st.out_of_reach {
+                            st.out_of_reach = true;
+                            let off = (goal - st.reference).norm();
+                            let msg = format!(
+                                "streamed target out of reach ({:.0} mm beyond): the tool held \
+                                 at the closest point the arm reaches",
+                                off * 1e3
+                            );
+                            log::warn!("{msg}");
+                            emit(Report {
+                                ticket: 0,
+                                progress: Progress::Failed(msg),
+                            });
+                        }
+                    }
+                }
+                self.task = Task::Stream(st);
             }
         }
+    }
+
+    /// What holds the arm back if it is a limit, not a surface: a joint inside its position
+    /// limit's margin, or at its effort limit, as the limiter flagged it this cycle.
+    fn held_by_a_limit(&self, obs: &Observed<'_>) -> Option<String> {
+        use limit_flags::{EFFORT, POSITION_MAX, POSITION_MIN};
+        (0..self.n).find_map(|k| {
+            let f = obs.limit_flags[k];
+            let what = if f & (POSITION_MIN | POSITION_MAX) != 0 {
+                "at its position limit"
+            } else if f & EFFORT != 0 {
+                "at its effort limit"
+            } else {
+                return None;
+            };
+            Some(format!(
+                "joint {} is {what} at {:.3} rad: the tool cannot go on",
+                k + 1,
+                obs.q[k]
+            ))
+        })
     }
 
     /// The joint reference's velocity from the tool reference's: the damped least-squares
@@ -1874,6 +2165,9 @@ mod tests {
         vehicle: VehicleMotion,
         vehicle_age: Option<f64>,
         follow: bool,
+        qd: JointVec,
+        flags: [u8; MAX_JOINTS],
+        guard: Option<GuardReading>,
     }
 
     fn rig(law: ControllerKind) -> Rig {
@@ -1896,6 +2190,7 @@ mod tests {
             tool_speed_m_s: 0.1,
             orientation: true,
             overrun_hold_fraction: 0.5,
+            safe_mode_holds: false,
         };
         let q = JointVec::from_slice(&[std::f64::consts::PI, 2.4, 1.0, 0.0, 2.6, 0.0]).unwrap();
         Rig {
@@ -1915,6 +2210,9 @@ mod tests {
             vehicle_age: None,
             follow: true,
             misses: 0,
+            qd: JointVec::zeros(6),
+            flags: [0; MAX_JOINTS],
+            guard: None,
         }
     }
 
@@ -1935,13 +2233,14 @@ mod tests {
                 t_s: self.t,
                 fresh: true,
                 q: &self.q,
-                qd: &zeros,
+                qd: &self.qd,
                 current_a: &zeros,
                 torque_nm: &zeros,
                 torque_setpoint_nm: None,
-                limit_flags: &[0; crate::joints::MAX_JOINTS],
+                limit_flags: &self.flags,
                 cycle_fault: self.cycle_fault,
                 force_estimate_n: self.force,
+                guard: self.guard,
                 force_source: self.force.map(|_| WrenchSource::Observer),
                 period_s: dt,
                 deadline_misses: self.misses,
@@ -2057,10 +2356,10 @@ mod tests {
             2,
             Intent::MoveJoints {
                 positions,
-                duration_s: Some(1.0),
+                duration_s: Some(3.0),
             },
         );
-        r.run(7.0);
+        r.run(9.0);
         match r.last(2) {
             Some(Progress::Failed(why)) => assert!(why.contains("did not reach"), "{why}"),
             other => panic!("{other:?}"),
@@ -2104,11 +2403,11 @@ mod tests {
                 frame: ToolFrame::Base,
                 position_m: goal,
                 rpy_rad: None,
-                duration_s: Some(1.5),
+                duration_s: Some(2.0),
             },
         );
         assert_eq!(r.last(5), Some(&Progress::InProgress(0)));
-        r.run(2.0);
+        r.run(2.5);
         assert_eq!(r.last(5), Some(&Progress::Done));
         let tool = r.order.setpoint.tool.unwrap();
         assert!(
@@ -2507,7 +2806,10 @@ mod tests {
         assert_eq!(r.exec.state(), ArmState::Active);
         r.run(0.6);
         assert_eq!(r.exec.state(), ArmState::Hold);
-        assert!(r.exec.telemetry().fault_flags & fault_bits::SETPOINT_STALE != 0);
+        // a stream that ends is a hold, said at info severity, not a fault
+        assert_eq!(r.exec.telemetry().fault_flags, 0);
+        assert!(r.reports.iter().any(|x| x.ticket == 0
+            && matches!(&x.progress, Progress::Note(t) if t.contains("streamed setpoints ended"))));
     }
 
     /// Setpoints on a straight path at 20 mm/s, sent every 20 ms but arriving 0 or 5 ms late
@@ -2632,7 +2934,9 @@ mod tests {
         assert_eq!(r.exec.state(), ArmState::Active);
         r.run(0.15);
         assert_eq!(r.exec.state(), ArmState::Hold);
-        assert!(r.exec.telemetry().fault_flags & fault_bits::SETPOINT_STALE != 0);
+        assert_eq!(r.exec.telemetry().fault_flags, 0);
+        assert!(r.reports.iter().any(|x| x.ticket == 0
+            && matches!(&x.progress, Progress::Note(t) if t.contains("joint setpoints ended"))));
     }
 
     #[test]
@@ -2802,6 +3106,141 @@ mod tests {
         r.ask(3, Intent::Jaws { close: true });
         r.step(0.01);
         assert_eq!(r.order.jaw, JointCommand::Position(0.0));
+    }
+
+    #[test]
+    fn an_over_speed_joint_move_is_stretched_to_the_joint_speed_and_said_so() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        let mut positions = [None; 6];
+        positions[0] = Some(std::f64::consts::PI + 2.86);
+        r.ask(
+            3,
+            Intent::MoveJoints {
+                positions,
+                duration_s: Some(1.0),
+            },
+        );
+        assert!(r.reports.iter().any(|x| x.ticket == 3
+            && matches!(&x.progress, Progress::Note(t) if t.contains("1.0 s asked"))));
+        let mut fastest = 0.0f64;
+        for _ in 0..1500 {
+            r.step(0.01);
+            for k in 0..6 {
+                fastest = fastest.max(r.order.setpoint.qd[k].abs());
+            }
+        }
+        assert!(fastest <= 0.4 + 1e-6, "{fastest}");
+        assert_eq!(r.last(3), Some(&Progress::Done));
+    }
+
+    #[test]
+    fn clearing_faults_with_none_latched_changes_nothing() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        let mut positions = [None; 6];
+        positions[2] = Some(1.3);
+        r.ask(
+            2,
+            Intent::MoveJoints {
+                positions,
+                duration_s: None,
+            },
+        );
+        r.run(0.3);
+        r.ask(4, Intent::ClearFaults);
+        assert_eq!(r.last(4), Some(&Progress::Done));
+        assert_eq!(r.exec.state(), ArmState::Active);
+        r.run(3.0);
+        assert_eq!(
+            r.last(2),
+            Some(&Progress::Done),
+            "the move went on to its end"
+        );
+    }
+
+    #[test]
+    fn a_hold_that_moves_puts_the_arm_in_its_safe_mode_with_a_fault() {
+        let mut r = enabled(ControllerKind::Jointpd);
+        r.follow = false;
+        // settling: moving in the first second of a hold is allowed
+        r.qd[1] = 0.2;
+        r.run(0.5);
+        r.qd[1] = 0.0;
+        r.run(1.0);
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.telemetry().fault_flags & fault_bits::HOLD_MOTION, 0);
+        // past it, a joint creeping at 0.1 rad/s
+        r.qd[1] = 0.1;
+        r.run(0.2);
+        assert_eq!(r.exec.state(), ArmState::Standby);
+        assert_ne!(r.exec.telemetry().fault_flags & fault_bits::HOLD_MOTION, 0);
+        assert!(r.reports.iter().any(|x| x.ticket == 0
+            && matches!(&x.progress, Progress::Failed(t) if t.contains("HOLD_MOTION"))));
+        // latched until cleared
+        r.qd[1] = 0.0;
+        r.ask(5, Intent::ClearFaults);
+        r.step(0.01);
+        assert_eq!(r.exec.telemetry().fault_flags & fault_bits::HOLD_MOTION, 0);
+    }
+
+    #[test]
+    fn a_joint_at_its_limit_that_stops_the_approach_is_no_contact() {
+        let mut r = enabled(ControllerKind::Smc);
+        r.follow = false;
+        r.flags[2] = limit_flags::POSITION_MAX;
+        r.ask(6, contact(10.0));
+        r.run(3.0);
+        match r.last(6) {
+            Some(Progress::Failed(why)) => {
+                assert!(why.contains("joint 3 is at its position limit"), "{why}")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(r.exec.state(), ArmState::Hold);
+    }
+
+    #[test]
+    fn the_force_limit_judges_the_guard_not_the_law_s_estimate() {
+        let mut r = enabled(ControllerKind::Smc);
+        let stream = Intent::ToolSetpoint {
+            frame: 0,
+            position_m: Some(Vector3::new(0.5, 0.0, 0.0)),
+            q_frame_tool: None,
+            velocity_m_s: None,
+            angular_velocity_rad_s: None,
+            force_normal_n: None,
+        };
+        r.ask(0, stream.clone());
+        r.step(0.01);
+        // the law's estimate tared down to 1 N while the guard surely sees 65 N
+        r.force = Some(Vector3::new(-1.0, 0.0, 0.0));
+        r.guard = Some(GuardReading {
+            force_n: Vector3::new(-65.0, 0.0, 0.0),
+            uncertainty_n: 5.0,
+            source: crate::control::ForceSource::Observer,
+        });
+        for _ in 0..5 {
+            r.ask(0, stream.clone());
+            r.step(0.01);
+        }
+        assert_ne!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT, 0);
+        // backing off, away from the surface (along the force on the tool)
+        let p0 = r.order.setpoint.tool.unwrap().position_m;
+        r.guard = None;
+        r.force = None;
+        r.run(2.0);
+        let p1 = r.order.setpoint.tool.unwrap().position_m;
+        assert!((p1 - p0).x < -0.015, "{}", p1 - p0);
+        assert_eq!(r.exec.state(), ArmState::Hold);
+        // a law estimate above the limit with the guard below it is no trip
+        let mut q = enabled(ControllerKind::Smc);
+        q.force = Some(Vector3::new(-80.0, 0.0, 0.0));
+        q.guard = Some(GuardReading {
+            force_n: Vector3::new(-40.0, 0.0, 0.0),
+            uncertainty_n: 5.0,
+            source: crate::control::ForceSource::Observer,
+        });
+        q.run(0.5);
+        assert_eq!(q.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT, 0);
     }
 
     #[test]

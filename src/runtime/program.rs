@@ -17,6 +17,7 @@ use tokio::sync::watch;
 
 use crate::arm::{ArmBus, BusError, Driver};
 use crate::config::{to_model, Config, ForceSourceChoice, Transport};
+use crate::control::guard::{ForceGuard, GuardMargins};
 use crate::control::observer::{default_torque_delay_s, UDP_SAMPLE_AFTER_COMMAND_S};
 use crate::control::{
     Actuation, AnyController, BreakawayRule, BuildOptions, ControllerKind, ForceConfig,
@@ -218,6 +219,7 @@ struct Operator {
     limit_flags: [u8; crate::joints::MAX_JOINTS],
     cycle_fault: Option<u32>,
     force_estimate: Option<nalgebra::Vector3<f64>>,
+    guard: Option<crate::control::guard::GuardReading>,
     force_source: Option<WrenchSource>,
     period_s: f64,
     deadline_misses: u64,
@@ -294,6 +296,7 @@ impl Commander<AnyController> for Operator {
                 limit_flags: &self.limit_flags,
                 cycle_fault: self.cycle_fault,
                 force_estimate_n: self.force_estimate,
+                guard: self.guard,
                 force_source: self.force_source,
                 period_s: self.period_s,
                 deadline_misses: self.deadline_misses,
@@ -369,6 +372,7 @@ impl Commander<AnyController> for Operator {
             Fault::LinkLost | Fault::Stale => fault_bits::BUS_TIMEOUT,
         });
         self.force_estimate = report.output.force_estimate_n;
+        self.guard = report.guard.copied();
         self.force_source = report.output.force_source.map(wrench_source);
         self.period_s = report.period_s;
         self.deadline_misses = report.stats.deadline_misses;
@@ -605,6 +609,24 @@ fn cycle_thread(
                 }
             }
         }
+        // the force limit's own estimate: the sensor as read, or the observer, untared
+        let guard = ForceGuard::new(
+            Model::new(&params)?,
+            ForceConfig {
+                source: if use_sensor {
+                    ForceSource::Sensor
+                } else {
+                    ForceSource::Observer
+                },
+                stiction_hold: true,
+                ..force
+            },
+            if cfg.calibration_file.is_some() {
+                GuardMargins::CALIBRATED
+            } else {
+                GuardMargins::UNCALIBRATED
+            },
+        );
         let inputs = LawInputs {
             params: params.clone(),
             period_s,
@@ -654,6 +676,7 @@ fn cycle_thread(
             tool_speed_m_s: 0.1,
             orientation: n >= 6,
             overrun_hold_fraction: cfg.supervisor.overrun_hold_fraction,
+            safe_mode_holds: cfg.bus.safe_mode == crate::joints::ArmMode::Hold,
         };
         let mut exec = Executive::new(model, exec_cfg, kind);
         let mut cycle = Cycle::new(
@@ -674,6 +697,7 @@ fn cycle_thread(
             },
         )
         .with_model(Model::new(&params)?)
+        .with_guard(guard)
         .in_standby();
         if use_sensor {
             let o = cfg.bus.force_torque_origin_tool_m;
@@ -705,6 +729,7 @@ fn cycle_thread(
             limit_flags: [0; crate::joints::MAX_JOINTS],
             cycle_fault: None,
             force_estimate: None,
+            guard: None,
             force_source: None,
             period_s: 0.0,
             deadline_misses: 0,

@@ -188,7 +188,13 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
     let law = AnyController::build(ControllerKind::Smc, &params, &opts).unwrap();
     let mut cycle = Cycle::new(map, law, cycle_config(&arm))
         // the limiter's contact-force and tool-speed limits take the Jacobian every cycle
-        .with_model(Model::new(&params).unwrap());
+        .with_model(Model::new(&params).unwrap())
+        // and the force guard its own model terms and observer
+        .with_guard(mavarm::control::guard::ForceGuard::new(
+            Model::new(&params).unwrap(),
+            mavarm::control::ForceConfig::default(),
+            mavarm::control::guard::GuardMargins::UNCALIBRATED,
+        ));
     let mut exec = Executive::new(
         model,
         ExecConfig {
@@ -201,6 +207,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
             tool_speed_m_s: 0.1,
             orientation: true,
             overrun_hold_fraction: 0.5,
+            safe_mode_holds: true,
         },
         LinkKind::Smc,
     );
@@ -233,6 +240,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
             limit_flags: &[0; mavarm::joints::MAX_JOINTS],
             cycle_fault: None,
             force_estimate_n: cycle.output().force_estimate_n,
+            guard: cycle.guard_reading().copied(),
             force_source: None,
             period_s: 0.005,
             deadline_misses: 0,
