@@ -127,6 +127,9 @@ pub struct SimSystem {
     /// Where the arm answers BPL over UDP, when asked to.
     pub bpl_udp: Option<std::net::SocketAddr>,
     samples: Arc<Mutex<Vec<ReportSample>>>,
+    /// The plant's latest true state, updated after every batch of physics steps (about every
+    /// millisecond), whatever the scenario's log rate.
+    truth: Arc<Mutex<Option<Truth>>>,
     stop: Arc<AtomicBool>,
     physics: Option<std::thread::JoinHandle<Result<Truth, crate::plant::PlantError>>>,
     serial: tokio::task::JoinHandle<()>,
@@ -284,8 +287,10 @@ impl SimSystem {
 
         let note: SharedNote = Arc::new(Mutex::new(ControllerNote::default()));
         let samples = Arc::new(Mutex::new(Vec::new()));
+        let truth = Arc::new(Mutex::new(None));
         let stop = Arc::new(AtomicBool::new(false));
         let physics = {
+            let truth = truth.clone();
             let (arm, base, clock, note, samples, stop, scn) = (
                 arm.clone(),
                 base.clone(),
@@ -299,7 +304,8 @@ impl SimSystem {
                 .name("plant".into())
                 .spawn(move || {
                     physics_loop(
-                        &mut plant, &arm, &base, &clock, &kin_tx, &note, &samples, &stop, &scn,
+                        &mut plant, &arm, &base, &clock, &kin_tx, &note, &samples, &truth, &stop,
+                        &scn,
                     )
                 })
                 .map_err(|e| SystemError::Pty {
@@ -321,6 +327,7 @@ impl SimSystem {
             baud: opts.baud,
             bpl_udp,
             samples,
+            truth,
             stop,
             physics: Some(physics),
             serial,
@@ -398,6 +405,12 @@ impl SimSystem {
     /// The latest logged instant (the true state and contact force), if any yet.
     pub fn latest_sample(&self) -> Option<ReportSample> {
         lock(&self.samples).last().copied()
+    }
+
+    /// The plant's latest true state (joints, jaws, tool, contact, base), if it has stepped:
+    /// fresher than [`Self::latest_sample`], which comes at the scenario's log rate.
+    pub fn latest_truth(&self) -> Option<Truth> {
+        *lock(&self.truth)
     }
 
     /// Stop the physics and the devices; returns the logged samples.
@@ -490,6 +503,7 @@ fn physics_loop(
     kin_tx: &watch::Sender<VehicleKinematics>,
     note: &SharedNote,
     samples: &Mutex<Vec<ReportSample>>,
+    truth: &Mutex<Option<Truth>>,
     stop: &AtomicBool,
     scn: &Scenario,
 ) -> Result<Truth, crate::plant::PlantError> {
@@ -532,6 +546,7 @@ fn physics_loop(
         clock.set(plant.time_s());
         let _ = kin_tx.send(base.kinematics(plant.time_s()));
         let tr = *plant.truth();
+        *lock(truth) = Some(tr);
         if tr.t_s >= next_log {
             next_log += log_dt;
             let c = *lock(note);

@@ -121,8 +121,16 @@ enum Command {
         /// Serial speed of the emulated arm.
         #[arg(long, default_value_t = 115_200)]
         baud: u32,
-        /// Print the true contact force and tool position (JSON, one line) every this many
-        /// seconds on stdout (0 = never): what the controller cannot see, for tests and tuning.
+        /// Print the plant's truth every this many seconds (wall clock) on stdout, one line
+        /// `truth {json}` (0 = never): what the controller cannot see, for tests and tuning.
+        /// Fields: `t_s` (simulated time), `force_true_n` (normal contact force, N),
+        /// `force_on_env_base_n` (the tool's force on the surfaces, arm base frame, N),
+        /// `contact` (touching), `q_rad` and `qd_rad_s` (joints, model order, base outwards;
+        /// a continuous joint's angle unwrapped), `jaw_m` and `jaw_m_s`, `tool_base_m` and
+        /// `tool_v_base_m_s` (the tool point and its velocity relative to the arm base, base
+        /// frame), `tool_world_m` (the tool point, world NED), `base_position_world_m` (the arm
+        /// base, world NED). The plant's latest state at each tick (it steps every ~1 ms);
+        /// 0.02 s (50 lines a second) costs the simulator little.
         #[arg(long, default_value_t = 0.0)]
         truth_every_s: f64,
         /// BPL arms also answer over UDP here (the Ethernet port; config/sitl-udp.toml).
@@ -247,6 +255,25 @@ fn load(
     Ok((scn, arm_file))
 }
 
+/// One `truth` line of `serve --truth-every-s` (see that flag for the fields).
+fn truth_json(t: &mavarm_sitl::plant::Truth) -> serde_json::Value {
+    let v3 = |v: &nalgebra::Vector3<f64>| [v.x, v.y, v.z];
+    serde_json::json!({
+        "t_s": t.t_s,
+        "force_true_n": t.contact.normal_force_n,
+        "force_on_env_base_n": v3(&t.contact.force_on_env_base),
+        "contact": t.contact.active,
+        "q_rad": &t.q[..t.n],
+        "qd_rad_s": &t.qd[..t.n],
+        "jaw_m": t.jaw_m,
+        "jaw_m_s": t.jaw_m_s,
+        "tool_base_m": v3(&t.t_base_tool.translation.vector),
+        "tool_v_base_m_s": &t.twist_tool_base[..3],
+        "tool_world_m": v3(&t.t_world_tool.translation.vector),
+        "base_position_world_m": v3(&t.t_world_base.translation.vector),
+    })
+}
+
 /// `ID=VALUE` as a parameter of the table (its id, its value), or why not.
 fn parse_param(s: &str) -> Result<(&'static str, f32)> {
     let (id, value) = s
@@ -314,18 +341,12 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                 tokio::spawn(async move {
                     let mut every =
                         tokio::time::interval(std::time::Duration::from_secs_f64(truth_every_s));
+                    // after a stall, one line for now rather than a burst of the same state
+                    every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
                     loop {
                         every.tick().await;
-                        if let Some(s) = sys.latest_sample() {
-                            println!(
-                                "truth {}",
-                                serde_json::json!({
-                                    "t_s": s.t_s,
-                                    "force_true_n": s.force_true_n,
-                                    "base_position_world_m": s.base_position_world_m,
-                                    "q_rad": &s.q_rad[..s.n],
-                                })
-                            );
+                        if let Some(t) = sys.latest_truth() {
+                            println!("truth {}", truth_json(&t));
                         }
                     }
                 })
