@@ -17,6 +17,7 @@ mod demo_e2e;
 mod dxl_driver;
 mod dxl_sdk;
 mod observer_plant;
+mod pilot_wrong;
 mod plant_force_torque;
 mod plant_hold;
 mod plant_physics;

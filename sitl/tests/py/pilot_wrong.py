@@ -69,7 +69,7 @@ CHECKS = {
 }
 TRUTH_EVERY_S = 0.02
 DRAIN_S = 4.0
-MAX_VIOLATIONS_KEPT = 40
+MAX_VIOLATIONS_KEPT = 12  # per check and run (all are counted)
 
 # the commands (dialects/README.md)
 C = {
@@ -636,15 +636,17 @@ class Judge:
 
     def violate(self, check, t, what, t_end=None):
         self.counts[check] = self.counts.get(check, 0) + 1
-        if len(self.violations) >= MAX_VIOLATIONS_KEPT:
+        if self.counts[check] > MAX_VIOLATIONS_KEPT:
             return
         last = [[self.rel(ts), w] for ts, w in self.p.log if ts <= t][-8:]
+        after = [[self.rel(ts), w] for ts, w in self.p.log if t < ts <= (t_end or t)][:8]
         around = [truth_brief(self.rel(ts), s, self.state_at(ts)) for ts, s in self.truth
                   if t - 0.3 <= ts <= (t_end or t) + 0.3][::5][:12]
         self.violations.append({"check": check, "arm": self.arm, "seed": self.seed,
                                 "t_s": self.rel(t),
                                 "until_s": None if t_end is None else self.rel(t_end),
-                                "what": what, "last_sent": last, "truth_around": around})
+                                "what": what, "last_sent": last, "sent_during": after,
+                                "truth_around": around})
 
     def state_at(self, t):
         st = None
@@ -654,15 +656,15 @@ class Judge:
             st = state
         return st
 
-    def episodes(self, check, bad, what):
-        """Consecutive truth samples where bad(s) gives a figure: one violation each run of
-        them, with its peak."""
+    def episodes(self, check, bad, what, gap_s=0.25):
+        """Truth samples where bad(t, s) gives a figure: one violation for each spell of them
+        (gaps under gap_s joined), with its peak."""
         run = None
         for t, s in self.truth + [(INF, None)]:
             x = bad(t, s) if s is not None else None
             if x is not None:
                 run = [t, t, x] if run is None else [run[0], t, max(run[2], x, key=abs)]
-            elif run is not None:
+            elif run is not None and t - run[1] > gap_s:
                 self.violate(check, run[0], what(run[2]), run[1])
                 run = None
 
@@ -814,12 +816,13 @@ def check_acks(self):
         if e["first_t"] is None or e["first_t"] - e["t"] > c["first_s"]:
             d = None if e["first_t"] is None else round(e["first_t"] - e["t"], 2)
             self.violate("ack", e["t"], "%s: no COMMAND_ACK within %.0f s (first after %s s)"
-                         % (desc, c["first_s"], d))
+                         % (desc, c["first_s"], d), e["t"] + 3.0)
         else:
             first_worst = max(first_worst, e["first_t"] - e["t"])
         if e["first_t"] is not None and e["final_t"] is None:
             self.violate("ack", e["t"], "%s: still IN_PROGRESS at the end of the drain (%.0f s "
-                         "later); answers %s" % (desc, self.p.t_end - e["t"], e["acks"][-4:]))
+                         "later); answers [t, result, %%] %s"
+                         % (desc, self.p.t_end - e["t"], e["acks"][-4:]), e["t"] + 5.0)
         elif e["final_t"] is not None:
             final_worst = max(final_worst, e["final_t"] - e["t"])
             if e["final_t"] - e["t"] > c["final_s"]:

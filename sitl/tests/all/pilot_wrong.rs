@@ -1,0 +1,142 @@
+//! The pilot who does everything wrong (issue 28): `sitl/tests/py/pilot_wrong.py` sends seeded
+//! random sequences of every command, parameter and setpoint stream, valid and invalid, through
+//! `mavarm run` against `mavarm-sitl serve` (both started by the script on free loopback ports),
+//! and judges the simulator's truth: contact force within FORCE_MAX_N, joint speeds and
+//! positions within the arm file's limits, the tool still in HOLD, every command answered and
+//! every long command finished. A short run here (the Bravo 7 over UDP with seed 1, the Alpha 5
+//! on the pty with seed 2, about 60 s); `scripts/pilot-long` runs it for half an hour.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn python() -> PathBuf {
+    if let Ok(p) = std::env::var("MAVARM_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let p = root().join(".venv/bin/python");
+    assert!(
+        p.exists(),
+        "no Python interpreter: set MAVARM_PYTHON or run scripts/setup-python (looked for {})",
+        p.display()
+    );
+    p
+}
+
+/// Where `mavarm-sitl` and `mavarm` are (one workspace, one target directory).
+fn bin_dir() -> PathBuf {
+    let sitl = PathBuf::from(env!("CARGO_BIN_EXE_mavarm-sitl"));
+    let dir = sitl.parent().expect("a folder").to_path_buf();
+    assert!(
+        dir.join("mavarm").exists(),
+        "{} not built: `cargo build --bin mavarm` (cargo test --workspace builds it)",
+        dir.join("mavarm").display()
+    );
+    dir
+}
+
+/// One line per violation: check, arm, seed, time, what, and the last commands sent.
+fn describe(v: &serde_json::Value) -> String {
+    let list = v["runs"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .flat_map(|r| r["violations"].as_array().into_iter().flatten());
+    list.take(12)
+        .map(|x| {
+            let last: Vec<String> = x["last_sent"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .rev()
+                .take(3)
+                .map(|s| format!("{} s: {}", s[0], s[1].as_str().unwrap_or("?")))
+                .collect();
+            format!(
+                "{} {} seed {} at {} s: {}\n    after: {}",
+                x["check"].as_str().unwrap_or("?"),
+                x["arm"].as_str().unwrap_or("?"),
+                x["seed"],
+                x["t_s"],
+                x["what"].as_str().unwrap_or("?"),
+                last.join(" | ")
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+#[ignore = "fails on today's code (issue 28's known defects: force limit blind to a tracking \
+            tare, over-speed joint moves accepted, HOLD moving, continuous-joint wrap, false \
+            contact, CLEAR_FAULTS leaving moves unanswered, streams ending in a fault); the \
+            integrator un-ignores it once the fixes land"]
+fn the_pilot_who_does_everything_wrong_breaks_no_limit() {
+    let _rt = crate::realtime::lock();
+    let mut child = Command::new(python())
+        .arg(root().join("sitl/tests/py/pilot_wrong.py"))
+        .arg("--bin-dir")
+        .arg(bin_dir())
+        .args(["--pairs", "bravo7:1,alpha5:2", "--seconds", "16"])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run sitl/tests/py/pilot_wrong.py");
+    let mut out = child.stdout.take().expect("piped stdout");
+    let mut err = child.stderr.take().expect("piped stderr");
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    let err_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        s
+    });
+    // two runs of 16 s each, their start (up to 60 s each if the arm never comes up) and drain
+    let end = Instant::now() + Duration::from_secs(240);
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait for the pilot") {
+            break s;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!(
+                "pilot_wrong.py did not finish within 240 s\n{}",
+                err_reader.join().unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let stdout = reader.join().unwrap_or_default();
+    let stderr = err_reader.join().unwrap_or_default();
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| {
+        panic!("the pilot's summary ({e}), exit {status}:\n{stdout}\n{stderr}")
+    });
+    assert!(v.get("error").is_none(), "the rig did not run: {v:#}\n{stderr}");
+    assert_eq!(
+        v["pass"],
+        true,
+        "{} violations {} (worst {}):\n{}\n(the whole summary: run sitl/tests/py/pilot_wrong.py \
+         --bin-dir {} --pairs bravo7:1,alpha5:2 --seconds 16)",
+        v["violations_total"],
+        v["violation_counts"],
+        v["worst"],
+        describe(&v),
+        bin_dir().display()
+    );
+    assert!(status.success(), "exit {status} with a passing summary\n{stderr}");
+    // the run judged something: truth lines and commands in both runs
+    for r in v["runs"].as_array().expect("runs") {
+        assert!(r["truth_lines"].as_u64().unwrap_or(0) > 300, "{r}");
+        assert!(r["worst"]["ack"]["commands"].as_u64().unwrap_or(0) > 5, "{r}");
+    }
+}
