@@ -8,6 +8,8 @@
 //! - [`JointLimits`]: position, velocity, effort and current limits with has-flags (as in
 //!   ros2_control's `joint_limits`), and the one place commands are clamped to them.
 //! - [`Transmission`]: device units <-> joint units, and motor current <-> joint torque.
+//! - [`wrap_into`], [`nearest_period`], [`JointLimits::nearest_turn`]: angles of continuous
+//!   joints, which are the same modulo a turn.
 //!
 //! Everything is SI: rad, rad/s, N·m, A (m, m/s and N for a linear joint such as the jaws).
 
@@ -214,10 +216,35 @@ impl Clamped {
     }
 }
 
+/// One turn, rad.
+pub const TURN_RAD: f64 = std::f64::consts::TAU;
+
+/// `x` moved by whole periods into `[start, start + period)` (`period` > 0).
+pub fn wrap_into(x: f64, start: f64, period: f64) -> f64 {
+    let w = start + (x - start).rem_euclid(period);
+    // rem_euclid of a tiny negative rounds up to the period itself
+    if w >= start + period {
+        start
+    } else {
+        w
+    }
+}
+
+/// `x + k·period` (k whole) nearest `from`; `x` itself when either is not finite.
+pub fn nearest_period(x: f64, from: f64, period: f64) -> f64 {
+    if !(x.is_finite() && from.is_finite()) {
+        return x;
+    }
+    x + period * ((from - x) / period).round()
+}
+
 /// A joint's limits, each with its has-flag (a continuous joint has no position limits).
 /// Units: rad, rad/s, N·m, A (m, m/s, N for a linear joint).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct JointLimits {
+    /// A rotary joint that turns without end (the arm file's `continuous = true`): no
+    /// position range, and its angles are the same modulo a turn.
+    pub continuous: bool,
     pub has_position_limits: bool,
     pub min_position: f64,
     pub max_position: f64,
@@ -233,6 +260,7 @@ impl Default for JointLimits {
     /// No limits at all.
     fn default() -> Self {
         Self {
+            continuous: false,
             has_position_limits: false,
             min_position: f64::NEG_INFINITY,
             max_position: f64::INFINITY,
@@ -247,8 +275,17 @@ impl Default for JointLimits {
 }
 
 impl JointLimits {
-    /// Position limits `[lo, hi]` added.
+    /// A continuous joint: no position range.
+    pub fn continuous(mut self) -> Self {
+        self.continuous = true;
+        self.has_position_limits = false;
+        self.min_position = f64::NEG_INFINITY;
+        self.max_position = f64::INFINITY;
+        self
+    }
+    /// Position limits `[lo, hi]` added (the joint is then not continuous).
     pub fn with_position(mut self, lo: f64, hi: f64) -> Self {
+        self.continuous = false;
         self.has_position_limits = true;
         self.min_position = lo;
         self.max_position = hi;
@@ -271,6 +308,17 @@ impl JointLimits {
         self.has_current_limits = true;
         self.max_current = i.abs();
         self
+    }
+
+    /// The way to `target` from `from` on this joint: for a continuous joint, `target` plus
+    /// the whole turns that bring it nearest `from` (the shortest way round, at most half a
+    /// turn; at exactly half a turn either way); any other joint's `target` unchanged.
+    pub fn nearest_turn(&self, target: f64, from: f64) -> f64 {
+        if self.continuous {
+            nearest_period(target, from, TURN_RAD)
+        } else {
+            target
+        }
     }
 
     /// The position range, when there is one.
@@ -509,6 +557,47 @@ mod tests {
         let (c, _) = JointLimits::default().enforce(JointCommand::Torque(1e6));
         assert_eq!(c, JointCommand::Torque(1e6));
         assert_eq!(l.enforce(JointCommand::None).0, JointCommand::None);
+    }
+
+    #[test]
+    fn a_continuous_joint_goes_the_shortest_way_round_and_a_limited_one_does_not() {
+        use std::f64::consts::PI;
+        let c = JointLimits::default().with_velocity(0.5).continuous();
+        assert!(c.continuous && !c.has_position_limits && c.has_velocity_limits);
+        // a stow to 0 from a reading of 6.233 (D at -0.05 on a real Bravo): 0.05 rad, not a turn
+        let from = (-0.05f64).rem_euclid(TURN_RAD);
+        assert!((from - 6.233185).abs() < 1e-6);
+        assert!((c.nearest_turn(0.0, from) - TURN_RAD).abs() < 1e-12);
+        assert!((c.nearest_turn(0.0, -0.05) - 0.0).abs() < 1e-12);
+        // G to 3.1416 from 10 rad (read 3.717): the turn nearest 10
+        let g = c.nearest_turn(PI, 10.0);
+        assert!((g - (PI + TURN_RAD)).abs() < 1e-12, "{g}");
+        assert!((g - 10.0).abs() <= PI);
+        // several turns away either side
+        assert!((c.nearest_turn(0.1, -20.0) - (0.1 - 3.0 * TURN_RAD)).abs() < 1e-12);
+        assert!((c.nearest_turn(-30.0, 0.0) - (-30.0 + 5.0 * TURN_RAD)).abs() < 1e-12);
+        // not finite: unchanged
+        assert!(c.nearest_turn(f64::NAN, 0.0).is_nan());
+        assert_eq!(c.nearest_turn(1.0, f64::INFINITY), 1.0);
+        // a limited joint and a joint with no limits that is not continuous: unchanged
+        let l = JointLimits::default().with_position(0.0, 3.2);
+        assert_eq!(l.nearest_turn(3.0, 10.0), 3.0);
+        assert_eq!(JointLimits::default().nearest_turn(0.0, 6.2), 0.0);
+        // limits given after continuous make it a limited joint
+        assert!(!c.with_position(0.0, 1.0).continuous);
+    }
+
+    #[test]
+    fn wrap_into_lands_in_the_half_open_turn() {
+        assert_eq!(wrap_into(0.0, 0.0, TURN_RAD), 0.0);
+        assert!((wrap_into(-0.05, 0.0, TURN_RAD) - (TURN_RAD - 0.05)).abs() < 1e-12);
+        assert!((wrap_into(10.0, 0.0, TURN_RAD) - (10.0 - TURN_RAD)).abs() < 1e-12);
+        assert_eq!(wrap_into(TURN_RAD, 0.0, TURN_RAD), 0.0);
+        // a tiny negative does not come out as the period itself
+        assert_eq!(wrap_into(-1e-18, 0.0, TURN_RAD), 0.0);
+        let w = wrap_into(4.0, -std::f64::consts::PI, TURN_RAD);
+        assert!((w - (4.0 - TURN_RAD)).abs() < 1e-12);
+        assert!((nearest_period(0.2, 7.0, TURN_RAD) - (0.2 + TURN_RAD)).abs() < 1e-12);
     }
 
     #[test]

@@ -101,6 +101,7 @@ impl JointConfig {
             self.position_max_rad,
         ) {
             (false, Some(lo), Some(hi)) => l.with_position(lo, hi),
+            (true, _, _) => l.continuous(),
             _ => l,
         }
     }

@@ -13,15 +13,27 @@
 //! per-joint commands ([`JointMap::torque_command`]): motor current through the torque
 //! constant and gear ratio (the default), or the torque itself where the arm file declares a
 //! torque mode and the bus chooses it; the per-joint limits apply either way.
+//!
+//! Continuous joints (the arm file's `continuous = true`) are unwrapped here, the one place
+//! where every bus's readings become model positions: a real Bravo reports G, D and B in
+//! [0, 2π) (shared/reference/README.md, "figures from real arms"). Each reading is taken to
+//! the multi-turn angle nearest the previous one; the first to its representative in
+//! (−π, π]. A gap (stale joints, a reconnect) does not start again: the angle nearest the
+//! last one is the smallest motion that explains the new reading, and the executive's
+//! targets, kept in the same multi-turn angles, stay valid. Position commands to those
+//! joints go back into the device's own turn ([`JointMap::bus_commands`]). Velocities are the
+//! devices' own, never differences of readings.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use super::Protocol;
 use super::{ArmFile, BusConfig, FieldError, TorqueInterface, JAW_NAME};
 use crate::joints::{
-    ArmState, Clamped, JointCommand, JointLimits, JointVec, Transmission, MAX_JOINTS,
+    nearest_period, wrap_into, ArmState, Clamped, JointCommand, JointLimits, JointVec,
+    Transmission, MAX_JOINTS, TURN_RAD,
 };
 
 /// What a bus joint is to the controller.
@@ -61,6 +73,44 @@ pub struct JointMap {
     model_to_bus: [usize; MAX_JOINTS],
     #[serde(skip)]
     jaw: Option<usize>,
+    /// Where a device's single turn starts, device rad: 0 on BPL (positions in [0, 2π)), −π
+    /// on Dynamixel (position mode's ticks 0..4095 about the centre 2048 = 0 rad).
+    #[serde(skip)]
+    device_turn_start: f64,
+    /// The continuous joints' multi-turn angles so far (model order).
+    #[serde(skip)]
+    turns: Turns,
+}
+
+/// The latest multi-turn angle of each continuous model joint, once it has been read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Turns {
+    last: [Option<f64>; MAX_JOINTS],
+}
+
+impl Default for Turns {
+    fn default() -> Self {
+        Self {
+            last: [None; MAX_JOINTS],
+        }
+    }
+}
+
+impl Turns {
+    /// Joint `k`'s reading `raw` (which the device wraps every `period`) as a multi-turn
+    /// angle: the one nearest the previous, or the representative in (−period/2, period/2]
+    /// the first time. A reading that is not finite is passed on and not kept.
+    fn take(&mut self, k: usize, raw: f64, period: f64) -> f64 {
+        if !raw.is_finite() {
+            return raw;
+        }
+        let q = match self.last[k] {
+            Some(prev) => nearest_period(raw, prev, period),
+            None => -wrap_into(-raw, -0.5 * period, period),
+        };
+        self.last[k] = Some(q);
+        q
+    }
 }
 
 impl JointMap {
@@ -189,13 +239,15 @@ impl JointMap {
             joints,
             model_to_bus,
             jaw,
+            device_turn_start: device_turn_start(bus.protocol),
+            turns: Turns::default(),
         })
     }
 
     /// A map from joints already resolved (bus order; each joint's `bus_index` is set to its
     /// place in `joints`): for a bus that is not described by a config file, such as the
     /// simulator's in-process arm. Every model joint `0..dof` must appear exactly once and
-    /// the jaws at most once.
+    /// the jaws at most once. Its devices count a turn as BPL's do, from 0.
     pub fn from_joints(
         torque_interface: TorqueInterface,
         mut joints: Vec<MappedJoint>,
@@ -243,6 +295,8 @@ impl JointMap {
             joints,
             model_to_bus,
             jaw,
+            device_turn_start: device_turn_start(Protocol::Bpl),
+            turns: Turns::default(),
         })
     }
 
@@ -317,10 +371,11 @@ impl JointMap {
         out
     }
 
-    /// The model joints' positions, velocities and motor currents out of a bus-order state.
-    /// Returns true when every model joint is fresh.
+    /// The model joints' positions, velocities and motor currents out of a bus-order state,
+    /// continuous joints unwrapped (see the module's doc: the map keeps their turns from one
+    /// call to the next). Returns true when every model joint is fresh.
     pub fn model_state(
-        &self,
+        &mut self,
         s: &ArmState,
         q: &mut JointVec,
         qd: &mut JointVec,
@@ -332,7 +387,7 @@ impl JointMap {
     /// [`JointMap::model_state`], and with `held = Some((now, max_age))` a stale joint whose
     /// last sample is at most `max_age` old at `now` counts as usable ([`Freshness::Held`]).
     pub fn model_state_aged(
-        &self,
+        &mut self,
         s: &ArmState,
         held: Option<(Instant, Duration)>,
         q: &mut JointVec,
@@ -346,7 +401,14 @@ impl JointMap {
         for k in 0..self.dof {
             let b = self.model_to_bus[k];
             let j = &s.joints[b];
-            q[k] = j.position;
+            let mj = &self.joints[b];
+            q[k] = if mj.limits.continuous && b < s.n {
+                // the device wraps every turn of its own: in joint units, a turn × scale
+                let period = TURN_RAD * mj.transmission.scale.abs();
+                self.turns.take(k, j.position, period)
+            } else {
+                j.position
+            };
             qd[k] = j.velocity;
             current_a[k] = j.current_a;
             if b >= s.n {
@@ -367,7 +429,8 @@ impl JointMap {
     }
 
     /// Bus-order commands from model-order ones and the jaws' command (`None` leaves a joint
-    /// as it is). Entries past [`JointMap::bus_len`] are set to `None`.
+    /// as it is). Entries past [`JointMap::bus_len`] are set to `None`. A position for a
+    /// continuous joint is moved by whole turns into the device's own turn.
     pub fn bus_commands(
         &self,
         model: &[JointCommand],
@@ -376,11 +439,28 @@ impl JointMap {
     ) {
         *out = [JointCommand::None; MAX_JOINTS];
         for (k, c) in model.iter().enumerate().take(self.dof) {
-            out[self.model_to_bus[k]] = *c;
+            let j = self.model_joint(k);
+            out[self.model_to_bus[k]] = match *c {
+                JointCommand::Position(p) if j.limits.continuous && p.is_finite() => {
+                    let tr = &j.transmission;
+                    let device =
+                        wrap_into(tr.position_to_device(p), self.device_turn_start, TURN_RAD);
+                    JointCommand::Position(tr.position_from_device(device))
+                }
+                c => c,
+            };
         }
         if let Some(i) = self.jaw {
             out[i] = jaw;
         }
+    }
+}
+
+/// Where a device of `protocol` starts its single turn, device rad.
+fn device_turn_start(protocol: Protocol) -> f64 {
+    match protocol {
+        Protocol::Bpl => 0.0,
+        Protocol::Dxl => -std::f64::consts::PI,
     }
 }
 
@@ -425,7 +505,7 @@ mod tests {
         let arm = alpha5();
         // model order E D C B (ids 5 4 3 2), the jaws (1) first on the bus
         let b = bus(&[("jaw", 1), ("B", 2), ("C", 3), ("D", 4), ("E", 5)]);
-        let map = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap();
+        let mut map = JointMap::resolve(&arm, &b, Path::new(FILE)).unwrap();
         assert_eq!(map.dof(), 4);
         assert_eq!(map.bus_len(), 5);
         assert_eq!(map.jaw().map(|j| j.bus_index), Some(0));
@@ -459,12 +539,22 @@ mod tests {
         // a late joint is usable at its previous sample while that is recent enough
         let now = Instant::now();
         let age = Duration::from_millis(8);
-        let aged = |s: &ArmState, q: &mut JointVec, qd: &mut JointVec, ia: &mut JointVec| {
+        let aged = |map: &mut JointMap,
+                    s: &ArmState,
+                    q: &mut JointVec,
+                    qd: &mut JointVec,
+                    ia: &mut JointVec| {
             map.model_state_aged(s, Some((now, age)), q, qd, ia)
         };
-        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Stale); // no stamp
+        assert_eq!(
+            aged(&mut map, &s, &mut q, &mut qd, &mut ia),
+            Freshness::Stale
+        ); // no stamp
         s.joints[4].stamp = now.checked_sub(Duration::from_millis(5));
-        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Held);
+        assert_eq!(
+            aged(&mut map, &s, &mut q, &mut qd, &mut ia),
+            Freshness::Held
+        );
         assert_eq!(q[0], 4.0); // E's previous sample
         assert_eq!(
             map.model_state_aged(&s, None, &mut q, &mut qd, &mut ia),
@@ -472,12 +562,21 @@ mod tests {
         );
         s.joints[2].stale = true; // another late joint, too old
         s.joints[2].stamp = now.checked_sub(Duration::from_millis(9));
-        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Stale);
+        assert_eq!(
+            aged(&mut map, &s, &mut q, &mut qd, &mut ia),
+            Freshness::Stale
+        );
         s.joints[2].stamp = now.checked_sub(Duration::from_millis(1));
-        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Held);
+        assert_eq!(
+            aged(&mut map, &s, &mut q, &mut qd, &mut ia),
+            Freshness::Held
+        );
         s.joints[2].stale = false;
         s.joints[4].stale = false;
-        assert_eq!(aged(&s, &mut q, &mut qd, &mut ia), Freshness::Fresh);
+        assert_eq!(
+            aged(&mut map, &s, &mut q, &mut qd, &mut ia),
+            Freshness::Fresh
+        );
         // model-order commands land on the right bus slots
         let model = [
             JointCommand::Current(1.0),
@@ -491,6 +590,125 @@ mod tests {
         assert_eq!(out[4], JointCommand::Current(1.0)); // E
         assert_eq!(out[1], JointCommand::Current(4.0)); // B
         assert_eq!(out[5], JointCommand::None);
+    }
+
+    fn bravo7() -> ArmFile {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/arms/bravo7.toml");
+        ArmFile::load(&p).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// A fresh bus-order state of the Bravo's six joints (G F E D C B) at `positions`.
+    fn bravo_state(positions: [f64; 6]) -> ArmState {
+        let mut s = ArmState {
+            n: 6,
+            ..ArmState::default()
+        };
+        for (j, p) in s.joints.iter_mut().zip(positions) {
+            *j = JointState {
+                position: p,
+                velocity: 0.01,
+                current_a: 0.0,
+                stamp: Some(Instant::now()),
+                stale: false,
+            };
+        }
+        s
+    }
+
+    #[test]
+    fn continuous_joints_are_unwrapped_across_the_turn_and_commanded_in_the_devices_turn() {
+        use std::f64::consts::TAU;
+        let arm = bravo7();
+        let b = bus(&[("G", 7), ("F", 6), ("E", 5), ("D", 4), ("C", 3), ("B", 2)]);
+        let mut map = JointMap::resolve(&arm, &b, Path::new("arms/bravo7.toml")).unwrap();
+        let continuous: Vec<bool> = (0..6)
+            .map(|k| map.model_joint(k).limits.continuous)
+            .collect();
+        assert_eq!(continuous, [true, false, false, true, false, true]); // G, D, B
+        let (mut q, mut qd, mut ia) = (JointVec::zeros(0), JointVec::zeros(0), JointVec::zeros(0));
+        let read = |map: &mut JointMap, p: [f64; 6], q: &mut JointVec, qd: &mut JointVec| {
+            let mut ia = JointVec::zeros(0);
+            assert!(map.model_state(&bravo_state(p), q, qd, &mut ia));
+        };
+        // a real Bravo at D = B = -0.05 reads 6.233: the first reading is taken to (-pi, pi]
+        let r = TAU - 0.05;
+        read(&mut map, [3.0, 1.0, 1.5, r, 2.0, r], &mut q, &mut qd);
+        assert!((q[3] + 0.05).abs() < 1e-12, "D {}", q[3]);
+        assert!((q[5] + 0.05).abs() < 1e-12, "B {}", q[5]);
+        assert!((q[0] - 3.0).abs() < 1e-12 && q[1] == 1.0 && q[4] == 2.0);
+        assert_eq!(
+            qd[3], 0.01,
+            "the device's velocity, not a difference of readings"
+        );
+        // D across 0 upwards (6.233 -> 0.02 read): +0.07, not -6.21
+        read(&mut map, [3.0, 1.0, 1.5, 0.02, 2.0, r], &mut q, &mut qd);
+        assert!((q[3] - 0.02).abs() < 1e-12, "{}", q[3]);
+        // and back down (0.02 -> 6.27 read): -0.033
+        read(
+            &mut map,
+            [3.0, 1.0, 1.5, TAU - 0.013, 2.0, r],
+            &mut q,
+            &mut qd,
+        );
+        assert!((q[3] + 0.013).abs() < 1e-12, "{}", q[3]);
+        // G past pi (3.0 -> 3.3) stays past it, and on round a whole turn and more
+        let mut g = 3.0;
+        for _ in 0..40 {
+            g += 0.2;
+            read(&mut map, [g % TAU, 1.0, 1.5, 0.0, 2.0, r], &mut q, &mut qd);
+            assert!((q[0] - g).abs() < 1e-9, "G {} for {g}", q[0]);
+        }
+        assert!(q[0] > TAU + 3.0);
+        // a limited joint is never moved by a turn: C read at 6.2 (out of its range) stays
+        read(&mut map, [g % TAU, 1.0, 1.5, 0.0, 6.2, r], &mut q, &mut qd);
+        assert_eq!(q[4], 6.2);
+        // a missing reading (not finite) is passed on and not kept
+        read(&mut map, [f64::NAN, 1.0, 1.5, 0.0, 2.0, r], &mut q, &mut qd);
+        assert!(q[0].is_nan());
+        read(&mut map, [g % TAU, 1.0, 1.5, 0.0, 2.0, r], &mut q, &mut qd);
+        assert!((q[0] - g).abs() < 1e-9);
+        // a stale joint's kept sample is the same angle, not another turn
+        let mut s = bravo_state([g % TAU, 1.0, 1.5, TAU - 0.01, 2.0, r]);
+        s.joints[3].stale = true;
+        assert!(!map.model_state(&s, &mut q, &mut qd, &mut ia));
+        assert!((q[3] + 0.01).abs() < 1e-12, "{}", q[3]);
+        // a position for a continuous joint goes to the device in [0, 2pi); others as given
+        let model = [
+            JointCommand::Position(g),
+            JointCommand::Position(1.0),
+            JointCommand::Current(0.5),
+            JointCommand::Position(-0.05),
+            JointCommand::Position(2.0),
+            JointCommand::Position(TAU),
+        ];
+        let mut out = [JointCommand::None; MAX_JOINTS];
+        map.bus_commands(&model, JointCommand::None, &mut out);
+        let pos = |c: JointCommand| match c {
+            JointCommand::Position(p) => p,
+            c => panic!("{c:?}"),
+        };
+        assert!((pos(out[0]) - g % TAU).abs() < 1e-9, "{:?}", out[0]);
+        assert_eq!(out[1], JointCommand::Position(1.0));
+        assert_eq!(out[2], JointCommand::Current(0.5));
+        assert!((pos(out[3]) - (TAU - 0.05)).abs() < 1e-12);
+        assert_eq!(out[4], JointCommand::Position(2.0));
+        assert_eq!(pos(out[5]), 0.0);
+        // a fresh map (a new run) starts again at the representative
+        let mut fresh = JointMap::resolve(&arm, &b, Path::new("arms/bravo7.toml")).unwrap();
+        read(
+            &mut fresh,
+            [g % TAU, 1.0, 1.5, 0.0, 2.0, r],
+            &mut q,
+            &mut qd,
+        );
+        assert!(q[0] > -std::f64::consts::PI && q[0] <= std::f64::consts::PI);
+        // on Dynamixel the device's turn is its position mode's, [-pi, pi)
+        let mut dxl = b.clone();
+        dxl.protocol = Protocol::Dxl;
+        let map = JointMap::resolve(&arm, &dxl, Path::new("arms/bravo7.toml")).unwrap();
+        map.bus_commands(&model, JointCommand::None, &mut out);
+        assert!((pos(out[3]) + 0.05).abs() < 1e-12);
+        assert!((pos(out[0]) - (g % TAU - TAU)).abs() < 1e-9, "{:?}", out[0]);
     }
 
     #[test]

@@ -256,7 +256,7 @@ pub async fn calibrate(
     let mut bus = Driver::open(&cfg.bus).await.map_err(bus_err)?;
     let devices = bus.identify().await.map_err(bus_err)?;
     log::info!("arm: {} devices on {}", devices.len(), cfg.bus.endpoint());
-    let map = cfg.joint_map.clone();
+    let mut map = cfg.joint_map.clone();
     let n = map.dof();
     let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3)
         .map_err(|e| ProgramError::Other(format!("{}: {e}", cfg.arm_file.display())))?;

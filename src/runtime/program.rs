@@ -538,7 +538,7 @@ fn cycle_thread(
                 .collect::<Vec<_>>()
                 .join(" ")
         );
-        let map = cfg.joint_map.clone();
+        let mut map = cfg.joint_map.clone();
         log::info!(
             "arm: torque interface {}",
             map.torque_interface().describe()
