@@ -30,6 +30,12 @@
 //! requests of one datagram ready that long after it arrived, one datagram after the other,
 //! which caps a lock-step host at about 400 cycles/s as measured on real arms.
 //!
+//! Positions are reported as a real arm reports them: a continuous joint (no hard stops) in
+//! [0, 2π) (shared/reference/README.md, "Bravo 7: figures from real arms": G, D, B
+//! continuous, "positions reported in [0, 2π)"), on the pty and over UDP alike; the plant's
+//! truth stays unwrapped, and a POSITION set-point to such a joint is taken to the turn
+//! nearest where it is ([`SimDevice::position_goal`](crate::io::SimDevice::position_goal)).
+//!
 //! Faults come from [`WireFaults`] (shared, changeable while serving) with a seeded ChaCha RNG,
 //! so a run is deterministic for a given seed and input.
 
@@ -617,7 +623,7 @@ impl BplEmulator {
                 let (mode, dm) = match p.packet_id {
                     PacketId::POSITION => (
                         Mode::Position,
-                        DeviceMode::Position(codec::motion_to_si(v, d.linear)),
+                        DeviceMode::Position(d.position_goal(codec::motion_to_si(v, d.linear))),
                     ),
                     PacketId::VELOCITY => (
                         Mode::Velocity,
@@ -710,7 +716,10 @@ impl BplEmulator {
         }
         let d = arm.device(id)?;
         Some(match rid {
-            PacketId::POSITION => f(out, &[codec::motion_from_si(d.position, d.linear)]),
+            PacketId::POSITION => f(
+                out,
+                &[codec::motion_from_si(d.reported_position(), d.linear)],
+            ),
             PacketId::VELOCITY => f(out, &[codec::motion_from_si(d.velocity, d.linear)]),
             PacketId::CURRENT => f(out, &[codec::current_from_si(d.current_a)]),
             PacketId::MODE => {

@@ -35,6 +35,10 @@ pub struct SimDevice {
     pub joint: String,
     /// True for the jaws (positions in m, protocol in mm).
     pub linear: bool,
+    /// A continuous joint (no hard stops): a real Bravo reports G, D and B in [0, 2π)
+    /// (shared/reference/README.md, "Bravo 7: figures from real arms"), so the emulators
+    /// report [`SimDevice::reported_position`]; `position` stays the plant's unwrapped truth.
+    pub continuous: bool,
     // --- measured by the plant, read by the emulator ---
     pub position: f64,
     pub velocity: f64,
@@ -58,6 +62,7 @@ impl SimDevice {
             device_id,
             joint: joint.into(),
             linear,
+            continuous: false,
             position: 0.0,
             velocity: 0.0,
             current_a: 0.0,
@@ -69,6 +74,27 @@ impl SimDevice {
             position_limits: None,
             velocity_limit: None,
             current_limit_a: None,
+        }
+    }
+
+    /// The position as the device reports it: in [0, 2π) for a continuous joint, as measured
+    /// otherwise.
+    pub fn reported_position(&self) -> f64 {
+        if self.continuous {
+            mavarm::joints::wrap_into(self.position, 0.0, mavarm::joints::TURN_RAD)
+        } else {
+            self.position
+        }
+    }
+
+    /// The true position a commanded `position` stands for: for a continuous joint, which
+    /// knows its angle only within a turn, the one nearest where it is (a command at its
+    /// reading holds it); as commanded otherwise.
+    pub fn position_goal(&self, position: f64) -> f64 {
+        if self.continuous {
+            mavarm::joints::nearest_period(position, self.position, mavarm::joints::TURN_RAD)
+        } else {
+            position
         }
     }
 }

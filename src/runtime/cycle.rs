@@ -597,13 +597,20 @@ impl<C: Controller> Cycle<C> {
         self.base = base_motion(&cmd.vehicle, &self.cfg.t_body_base, &Vector3::zeros());
         let dt = self.last_control_t.map_or(0.0, |l| (t_s - l).max(0.0));
         self.last_control_t = Some(t_s);
+        // a continuous joint's reference is an angle modulo a turn: the law follows the one
+        // nearest the measured angle (which the joint map unwrapped), never a turn away
+        let mut setpoint = cmd.setpoint;
+        for k in 0..n.min(setpoint.q.len()) {
+            let l = &self.map.model_joint(k).limits;
+            setpoint.q[k] = l.nearest_turn(setpoint.q[k], self.q[k]);
+        }
         let input = ControlInput {
             dt_s: dt,
             q: &self.q,
             qd: &self.qd,
             tau_measured: &self.tau_measured,
             base: &self.base,
-            setpoint: &cmd.setpoint,
+            setpoint: &setpoint,
             sensor_wrench: self.sensor.as_ref().and_then(|s| s.wrench()),
         };
         let started = std::time::Instant::now();

@@ -552,8 +552,12 @@ impl Executive {
     }
 
     /// A joint path from the reference to `q1`.
-    fn start_path(&mut self, ticket: u64, t_s: f64, q1: JointVec, duration: Option<f64>) {
+    fn start_path(&mut self, ticket: u64, t_s: f64, mut q1: JointVec, duration: Option<f64>) {
         let q0 = self.q_ref;
+        for k in 0..self.n {
+            // a continuous joint the shortest way round
+            q1[k] = self.cfg.limits[k].nearest_turn(q1[k], q0[k]);
+        }
         let mut dq = 0.0f64;
         for k in 0..self.n {
             dq = dq.max((q1[k] - q0[k]).abs());
@@ -944,7 +948,7 @@ impl Executive {
                 let mut velocity = JointVec::zeros(self.n);
                 for k in 0..self.n {
                     if let Some(p) = positions[k] {
-                        target[k] = p;
+                        target[k] = self.cfg.limits[k].nearest_turn(p, target[k]);
                     }
                     velocity[k] = velocities[k];
                 }

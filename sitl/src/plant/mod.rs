@@ -420,6 +420,8 @@ impl Plant {
             let mut d = SimDevice::new(*id, self.names[i].clone(), false);
             d.position = self.q[i];
             d.position_limits = self.cfg.actuators[i].position_limits_rad;
+            // no hard stops: a continuous joint, reported within a turn
+            d.continuous = d.position_limits.is_none();
             arm.devices.push(d);
         }
         if let (Some(j), Some(id)) = (&self.cfg.jaw, jaw_device_id) {

@@ -24,7 +24,7 @@ impl ActuatorSpec {
             .with_current(self.current_max_a);
         match self.position_limits_rad {
             Some((lo, hi)) => l.with_position(lo, hi),
-            None => l,
+            None => l.continuous(),
         }
     }
 

@@ -598,6 +598,7 @@ impl CloneMode for SimDevice {
             device_id: self.device_id,
             joint: String::new(),
             linear: self.linear,
+            continuous: self.continuous,
             position: self.position,
             velocity: self.velocity,
             current_a: self.current_a,

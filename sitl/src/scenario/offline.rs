@@ -3,8 +3,8 @@
 //! bus and a simulated clock, with no serial protocol or MAVLink in between.
 //!
 //! Only the world is simulated here: the [`SimBus`] hands the cycle the plant's devices as a
-//! driver would (positions, velocities, motor currents, the wrist sensor; commands as device
-//! modes), the library's [`SteppedClock`] jumps to each deadline instead of sleeping, and the scenario's
+//! driver would (positions as the devices report them, a continuous joint's within a turn;
+//! velocities, motor currents, the wrist sensor; commands as device modes), the library's [`SteppedClock`] jumps to each deadline instead of sleeping, and the scenario's
 //! commander steps the physics up to the cycle's time, asks the phase tracker for the target
 //! and tells the cycle the vehicle's true motion (as the autopilot would report it). Reading,
 //! the supervisor, the law, the limiter, the joint map and writing are the runtime's own.
@@ -575,7 +575,7 @@ impl ArmBus for SimBus {
             arm.devices
                 .iter()
                 .take(out.n)
-                .map(|d| (d.position, d.velocity, d.current_a)),
+                .map(|d| (d.reported_position(), d.velocity, d.current_a)),
         );
         self.history.push_back(reading);
         if self.ft_history.len() > self.latency {
@@ -605,7 +605,7 @@ impl ArmBus for SimBus {
                 JointCommand::Current(i) => DeviceMode::Current(i),
                 JointCommand::Torque(t) => DeviceMode::Torque(t),
                 JointCommand::Velocity(v) => DeviceMode::Velocity(v),
-                JointCommand::Position(p) => DeviceMode::Position(p),
+                JointCommand::Position(p) => DeviceMode::Position(d.position_goal(p)),
                 JointCommand::None => continue,
             };
         }
@@ -768,7 +768,7 @@ impl ScenarioCommander<'_> {
                 mid.devices.extend(
                     arm.devices
                         .iter()
-                        .map(|d| (d.position, d.velocity, d.current_a)),
+                        .map(|d| (d.reported_position(), d.velocity, d.current_a)),
                 );
                 mid.force_torque = arm.force_torque;
             }

@@ -580,3 +580,52 @@ async fn status_flags_are_sent_at_1_hz_while_set() {
         "{gap:?}"
     );
 }
+
+/// A real Bravo reports its continuous joints (G, D, B) in [0, 2π): so does the emulator on a
+/// pty, the plant's truth unwrapped; a POSITION at the reading holds the joint where it is.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn continuous_joints_are_reported_within_a_turn_and_held_where_they_are() {
+    use std::f64::consts::TAU;
+    let _rt = crate::realtime::timed();
+    let arm = alpha5();
+    {
+        let mut a = arm.lock().unwrap();
+        let d = a.device_mut(4).unwrap(); // D at -0.05, continuous
+        d.continuous = true;
+        d.position = -0.05;
+        let b = a.device_mut(2).unwrap(); // B at 10 rad, continuous
+        b.continuous = true;
+        b.position = 10.0;
+        let c = a.device_mut(3).unwrap(); // C limited: as it is, out of a turn or not
+        c.position = -0.4;
+    }
+    let link = start("continuous", &arm, |e| e);
+    let mut bus = open(&config(link.path())).await;
+    let s = read(&mut bus).await;
+    // bus order E D C B jaw
+    assert!((s.joints[1].position - (TAU - 0.05)).abs() < 1e-5, "{s:?}");
+    assert!((s.joints[3].position - (10.0 - TAU)).abs() < 1e-5, "{s:?}");
+    assert!((s.joints[2].position + 0.4).abs() < 1e-5, "{s:?}");
+    assert!((s.joints[0].position - 0.5).abs() < 1e-5, "{s:?}");
+    assert_eq!(arm.lock().unwrap().device(4).unwrap().position, -0.05);
+    // a position set-point at the reading: the joint stays, it does not turn round
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
+    let mut cmd = [JointCommand::None; 5];
+    cmd[1] = JointCommand::Position(s.joints[1].position);
+    cmd[3] = JointCommand::Position(s.joints[3].position);
+    timeout(T, bus.write(&cmd)).await.unwrap().unwrap();
+    until_arm(&arm, "position modes", |a| {
+        matches!(a.device(4).map(|d| d.mode), Some(DeviceMode::Position(_)))
+            && matches!(a.device(2).map(|d| d.mode), Some(DeviceMode::Position(_)))
+    })
+    .await;
+    let goal = |id| match mode_of(&arm, id) {
+        DeviceMode::Position(p) => p,
+        m => panic!("{m:?}"),
+    };
+    assert!((goal(4) + 0.05).abs() < 1e-5, "{}", goal(4));
+    assert!((goal(2) - 10.0).abs() < 1e-5, "{}", goal(2));
+}

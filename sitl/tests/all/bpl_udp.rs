@@ -788,3 +788,35 @@ async fn a_torque_mode_hold_holds_like_a_current_mode_hold() {
         );
     }
 }
+
+/// Over UDP as on the pty: a continuous joint is reported in [0, 2π), as a real Bravo reports
+/// G, D and B; the plant's truth stays unwrapped.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn continuous_joints_are_reported_within_a_turn() {
+    use std::f64::consts::TAU;
+    let _rt = crate::realtime::timed();
+    let arm = bravo7(false);
+    {
+        let mut a = arm.lock().unwrap();
+        for (id, p) in [(7, 10.0), (4, -0.05), (2, -6.3)] {
+            let d = a.device_mut(id).unwrap();
+            d.continuous = true;
+            d.position = p;
+        }
+    }
+    let server = serve(&arm, WireFaults::default()).await;
+    let mut bus = open(&config(server.addr())).await;
+    let s = read(&mut bus).await;
+    // bus order G F E D C B jaw
+    assert!((s.joints[0].position - (10.0 - TAU)).abs() < 1e-5, "{s:?}");
+    assert!((s.joints[3].position - (TAU - 0.05)).abs() < 1e-5, "{s:?}");
+    assert!(
+        (s.joints[5].position - (2.0 * TAU - 6.3)).abs() < 1e-5,
+        "{s:?}"
+    );
+    assert!((s.joints[1].position - 0.6).abs() < 1e-5, "{s:?}");
+    for j in &s.joints[..6] {
+        assert!((0.0..TAU).contains(&j.position), "{s:?}");
+    }
+    assert_eq!(arm.lock().unwrap().device(7).unwrap().position, 10.0);
+}
