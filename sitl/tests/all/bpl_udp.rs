@@ -820,3 +820,188 @@ async fn continuous_joints_are_reported_within_a_turn() {
     }
     assert_eq!(arm.lock().unwrap().device(7).unwrap().position, 10.0);
 }
+
+/// Issue 28: a STOW from D = B = -0.05 rad (read 6.233 on a real Bravo) through the emulator
+/// over UDP, the library's cycle and its executive: D and B move by about 0.05 rad, the short
+/// way, and the stow is done in well under a second (it used to turn both a full revolution,
+/// 28.9 s). G starts at pi, where its reading may fall either side of the half turn.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
+    use mavarm::link::intent::{ControllerKind, Intent, Progress, Request};
+    use mavarm::link::telemetry::ArmState as TaskState;
+    use mavarm::link::vehicle::VehicleMotion;
+    use mavarm::runtime::executive::{ExecConfig, Executive, Observed, Order};
+    let _rt = crate::realtime::lock();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let arm_path = root.join("config/arms/bravo7.toml");
+    let arm_file = ArmFile::load(&arm_path).unwrap();
+    let setup = SimSetup::from_arm(&arm_file, mavarm::model::SEA_WATER_DENSITY_KG_M3).unwrap();
+    let q0 = [std::f64::consts::PI, 2.4, 1.0, -0.05, 2.6, -0.05];
+    let stow = [3.1416, 2.4, 1.0, 0.0, 2.6, 0.0];
+    let mut pcfg = PlantConfig::new(setup.nominal.clone(), setup.actuators.clone());
+    pcfg.q0 = q0.to_vec();
+    let mut plant = Plant::new(pcfg).unwrap();
+    let mut gravity = FixedBase::with_gravity(setup.nominal.gravity_base_default);
+    let arm: SharedArm = Arc::new(Mutex::new(
+        plant.make_sim_arm(&setup.joint_device_ids, None).unwrap(),
+    ));
+    let continuous: Vec<bool> = arm
+        .lock()
+        .unwrap()
+        .devices
+        .iter()
+        .map(|d| d.continuous)
+        .collect();
+    assert_eq!(continuous, [true, false, false, true, false, true]);
+    let emu = BplEmulator::new(arm.clone(), 115_200, WireFaults::default(), 5)
+        .with_precise_timing(false)
+        .with_udp_turnaround(Duration::ZERO);
+    let server = BplUdpServer::start("127.0.0.1:0".parse().unwrap(), emu)
+        .await
+        .unwrap();
+    let mut cfg = BusConfig::udp(server.addr().to_string());
+    cfg.bind = "127.0.0.1:0".into();
+    cfg.read_timeout_s = 0.2;
+    for j in &arm_file.joint {
+        cfg.joints.push(BusJoint::new(&j.name, j.device_id));
+    }
+    let map = JointMap::resolve(&arm_file, &cfg, &arm_path).unwrap();
+    let model = Model::new(&setup.nominal).unwrap();
+    let limits = map.model_limits();
+    let gains = JointPdGains::auto(&model, &mut model.workspace(), &q0, &limits[..6]).unwrap();
+    let law = JointPd::new(&setup.nominal, gains).unwrap();
+    let mut cycle = Cycle::new(
+        map,
+        law,
+        CycleConfig {
+            safe_mode: ArmMode::Hold,
+            supervisor: Default::default(),
+            t_body_base: to_model::mount_pose(&arm_file),
+            limiter: Default::default(),
+        },
+    );
+    let mut exec = Executive::new(
+        Model::new(&setup.nominal).unwrap(),
+        ExecConfig {
+            limits,
+            jaw_range_m: None,
+            stow_q: Some(JointVec::from_slice(&stow).unwrap()),
+            t_body_base: to_model::mount_pose(&arm_file),
+            force_max_n: 50.0,
+            joint_speed_rad_s: 0.4,
+            tool_speed_m_s: 0.1,
+            orientation: true,
+            overrun_hold_fraction: 0.5,
+        },
+        ControllerKind::Jointpd,
+    );
+    let mut bus = open(&cfg).await;
+    timeout(T, bus.set_mode(ArmMode::Enabled))
+        .await
+        .unwrap()
+        .unwrap();
+    let vehicle = VehicleMotion::default();
+    let mut order = Order {
+        active: false,
+        setpoint: mavarm::control::Setpoint::hold(JointVec::from_slice(&q0).unwrap()),
+        jaw: JointCommand::None,
+        vehicle,
+    };
+    let mut reports = Vec::new();
+    let zeros = JointVec::zeros(6);
+    let flags = [0u8; mavarm::joints::MAX_JOINTS];
+    let dt = 0.005;
+    let steps_per_cycle = (dt / plant.dt_s()).round() as usize;
+    let mut farthest = [0.0f64; 6];
+    let mut done_at = None;
+    for c in 0..400 {
+        let t = c as f64 * dt;
+        {
+            let mut a = arm.lock().unwrap();
+            for _ in 0..steps_per_cycle {
+                plant.step(&mut a, &mut gravity).unwrap();
+            }
+        }
+        for (f, (q, q0)) in farthest.iter_mut().zip(plant.q().iter().zip(&q0)) {
+            *f = f.max((q - q0).abs());
+        }
+        let cmd = Command {
+            active: order.active,
+            setpoint: order.setpoint,
+            jaw: order.jaw,
+            vehicle: order.vehicle,
+            tare_sensor: false,
+        };
+        let step = timeout(T, cycle.step(&mut bus, t, &cmd)).await.unwrap();
+        assert!(step.fresh, "cycle {c}: {step:?}");
+        let q = *cycle.q();
+        let obs = Observed {
+            t_s: t,
+            fresh: step.fresh,
+            q: &q,
+            qd: &zeros,
+            current_a: &zeros,
+            torque_nm: &zeros,
+            torque_setpoint_nm: None,
+            limit_flags: &flags,
+            cycle_fault: None,
+            force_estimate_n: None,
+            force_source: None,
+            period_s: dt,
+            deadline_misses: 0,
+            compute_s: 1e-5,
+        };
+        let emit = &mut |r| reports.push(r);
+        exec.update(&obs, &vehicle, None, &mut order, emit);
+        if c == 2 {
+            // the first unwrapped readings: D and B at -0.05, not 6.233
+            assert!((q[3] + 0.05).abs() < 0.01, "{q:?}");
+            assert!((q[5] + 0.05).abs() < 0.01, "{q:?}");
+            let ask = |i| Request {
+                ticket: i,
+                intent: if i == 1 {
+                    Intent::Enable(true)
+                } else {
+                    Intent::Stow { duration_s: None }
+                },
+                received: None,
+            };
+            exec.on_request(ask(1), t, &vehicle, emit);
+            exec.on_request(ask(2), t, &vehicle, emit);
+        }
+        if done_at.is_none()
+            && reports
+                .iter()
+                .any(|r| r.ticket == 2 && matches!(r.progress, Progress::Done))
+        {
+            done_at = Some(t);
+        }
+        assert!(timeout(T, bus.settle()).await.unwrap().unwrap());
+    }
+    let q = plant.q().to_vec();
+    println!(
+        "q {q:?}, farthest {farthest:?}, done at {done_at:?}, {:?}",
+        exec.state()
+    );
+    let failed: Vec<_> = reports
+        .iter()
+        .filter(|r| matches!(r.progress, Progress::Failed(_) | Progress::Denied(_)))
+        .collect();
+    assert!(failed.is_empty(), "{failed:?}");
+    let done = done_at.expect("the stow completed");
+    assert!(done < 1.5, "the stow took {done} s");
+    // D and B went the 0.05 rad to 0 (the plant's truth, unwrapped), never further than that
+    for k in [3, 5] {
+        assert!(q[k].abs() < 0.03, "joint {k} at {} rad: {q:?}", q[k]);
+        assert!(farthest[k] < 0.1, "joint {k} strayed {} rad", farthest[k]);
+    }
+    // G at pi stayed there, the others too
+    for k in [0, 1, 2, 4] {
+        assert!(
+            farthest[k] < 0.05,
+            "joint {k} strayed {} rad: {q:?}",
+            farthest[k]
+        );
+    }
+    assert_ne!(exec.state(), TaskState::Fault);
+}
