@@ -641,10 +641,14 @@ impl Executive {
         &mut self,
         ticket: u64,
         t_s: f64,
-        q1: JointVec,
+        mut q1: JointVec,
         duration: Option<f64>,
     ) -> Option<String> {
         let q0 = self.q_ref;
+        for k in 0..self.n {
+            // a continuous joint the shortest way round
+            q1[k] = self.cfg.limits[k].nearest_turn(q1[k], q0[k]);
+        }
         // the min-jerk profile peaks at 1.875 x the mean speed
         let mut needed = 0.0f64;
         let mut slowest = 0;
@@ -1059,7 +1063,7 @@ impl Executive {
                 let mut velocity = JointVec::zeros(self.n);
                 for k in 0..self.n {
                     if let Some(p) = positions[k] {
-                        target[k] = p;
+                        target[k] = self.cfg.limits[k].nearest_turn(p, target[k]);
                     }
                     velocity[k] = velocities[k];
                 }
