@@ -22,7 +22,7 @@ use super::frame::{self, Inbound};
 use super::intent::{
     ControllerKind, Intent, OutputAction, OutputLevel, Progress, Report, Request, ToolFrame,
 };
-use super::params::{ParamStore, ParamType, ParamValues, SetError, PARAMS};
+use super::params::{Applies, ParamStore, ParamType, ParamValues, SetError, PARAMS};
 use super::telemetry::{ArmState, Telemetry};
 use super::vehicle::{ClockSync, VehicleMotion};
 
@@ -238,6 +238,9 @@ pub struct Component {
     assumed: Option<(ArmState, ArmState, Instant)>,
     /// The security refusals last reported in a STATUSTEXT, and when.
     security_reported: (u64, Option<Instant>),
+    /// The last PARAM_SET that selected or rebuilt the law: its request's ticket, the
+    /// parameter's index and its value before, put back if the runtime refuses the request.
+    law_param: Option<(u64, usize, f32)>,
     pub counters: ComponentCounters,
 }
 
@@ -308,6 +311,7 @@ impl Component {
             autopilot_heard: None,
             assumed: None,
             security_reported: (0, None),
+            law_param: None,
             counters: ComponentCounters::default(),
         };
         for w in &warnings {
@@ -1070,8 +1074,46 @@ impl Component {
     }
 
     fn on_param_set(&mut self, link: usize, id: &str, value: f32, now: Instant) {
+        let state = self.state(now);
+        let applies = Applies::of(id);
+        if let Some(i) = super::params::index_of(id) {
+            // a value that changes nothing is taken (and echoed) in every state
+            let changes = self.params.get(id) != value;
+            if let Some(why) = changes.then(|| param_refusal(applies, state)).flatten() {
+                // the parameter protocol's refusal: the value in force, and the reason
+                let msg = format!("{id}: {why}");
+                log::info!("PARAM_SET refused: {msg}");
+                self.send_param(Dest::Link(link), i);
+                self.text(
+                    d::MavSeverity::MAV_SEVERITY_WARNING,
+                    &msg,
+                    Dest::Link(link),
+                    now,
+                );
+                return;
+            }
+        }
+        let before = self.params.get(id);
         match self.params.set(id, value) {
             Ok(i) => {
+                self.after_params_changed(Some(PARAMS[i].id));
+                if before != value {
+                    if let Err(why) = self.apply_param(i, applies, before, state, now) {
+                        // not carried out: the value in force stays
+                        let _ = self.params.set(id, before);
+                        self.after_params_changed(Some(PARAMS[i].id));
+                        let msg = format!("{id}: {why}");
+                        log::warn!("PARAM_SET refused: {msg}");
+                        self.send_param(Dest::Link(link), i);
+                        self.text(
+                            d::MavSeverity::MAV_SEVERITY_WARNING,
+                            &msg,
+                            Dest::Link(link),
+                            now,
+                        );
+                        return;
+                    }
+                }
                 if let Err(e) = self.params.persist() {
                     let msg = format!("{id} set but not saved: {e}");
                     log::error!("{msg}");
@@ -1082,7 +1124,6 @@ impl Component {
                         now,
                     );
                 }
-                self.after_params_changed(Some(PARAMS[i].id));
                 // Every component on the link learns the new value.
                 self.send_param(Dest::All, i);
             }
@@ -1101,6 +1142,62 @@ impl Component {
                 );
             }
         }
+    }
+
+    /// Make a parameter's new value (already in the store) take effect: CTRL_KIND selects its
+    /// law and a law's gain rebuilds the law in force, both as SELECT_CONTROLLER does (while
+    /// INIT the law is still to be built from the parameters); a parameter read at start says
+    /// so. `Err`: why it could not be carried out.
+    fn apply_param(
+        &mut self,
+        i: usize,
+        applies: Applies,
+        before: f32,
+        state: ArmState,
+        now: Instant,
+    ) -> Result<(), String> {
+        let id = PARAMS[i].id;
+        let value = self.params.get(id);
+        let kind = match applies {
+            Applies::Now => return Ok(()),
+            Applies::AtStart => {
+                let msg = format!("{id} saved: it takes effect when mavarm run starts again");
+                log::info!("{msg}");
+                self.text(d::MavSeverity::MAV_SEVERITY_INFO, &msg, Dest::All, now);
+                return Ok(());
+            }
+            _ if state == ArmState::Init => return Ok(()),
+            Applies::SelectsLaw => ControllerKind::from_number(value)
+                .ok_or_else(|| format!("{value} is not a MANIPULATOR_CONTROLLER"))?,
+            Applies::Law => {
+                let in_force = self.side.telemetry.borrow().controller;
+                match in_force.or_else(|| ControllerKind::from_number(self.params.get("CTRL_KIND")))
+                {
+                    Some(k) => k,
+                    None => return Ok(()),
+                }
+            }
+        };
+        let ticket = self.next_ticket;
+        self.side
+            .requests
+            .try_send(Request {
+                ticket,
+                intent: Intent::SelectController(kind),
+                received: None,
+            })
+            .map_err(|e| match e {
+                mpsc::error::TrySendError::Full(_) => "the controller is busy (queue full)",
+                mpsc::error::TrySendError::Closed(_) => "the controller is not running",
+            })?;
+        self.next_ticket += 1;
+        // the runtime's refusal (the state changed meanwhile) puts the value back
+        self.law_param = Some((ticket, i, before));
+        log::info!(
+            "{id} = {value}: the {} law from the next cycle",
+            kind.as_str()
+        );
+        Ok(())
     }
 
     fn after_params_changed(&mut self, id: Option<&str>) {
@@ -1529,6 +1626,24 @@ impl Component {
     }
 
     fn on_report(&mut self, r: Report, now: Instant) {
+        if let Some((ticket, i, before)) = self.law_param {
+            if let (true, Progress::Failed(why) | Progress::Denied(why)) =
+                (ticket == r.ticket, &r.progress)
+            {
+                self.law_param = None;
+                let id = PARAMS[i].id;
+                let _ = self.params.set(id, before);
+                self.after_params_changed(Some(id));
+                if let Err(e) = self.params.persist() {
+                    log::error!("{id} put back but not saved: {e}");
+                }
+                self.send_param(Dest::All, i);
+                let msg = format!("{id} put back to {before}: {why}");
+                log::warn!("{msg}");
+                self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &msg, Dest::All, now);
+                return;
+            }
+        }
         let Some(p) = self.pending.get_mut(&r.ticket) else {
             // A short command already acknowledged that the runtime could not carry out: say
             // why, at least.
@@ -1628,16 +1743,46 @@ impl Component {
     ) {
         let command = MavCmd::MAV_CMD_PREFLIGHT_STORAGE;
         let action = p[0];
-        if action != 1.0 && state == ArmState::Active {
+        if ![0.0, 1.0, 2.0].contains(&action) {
+            return self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_DENIED,
+                "param1 must be 0 (read), 1 (write) or 2 (defaults)",
+                now,
+            );
+        }
+        let no_file = self.cfg.param_file.is_none();
+        if no_file && action != 2.0 {
+            // nothing to read or write: say so rather than accept and do nothing
+            return self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_DENIED,
+                "no parameter file: set [runtime].param_file to keep the parameters \
+                 (they are in memory only)",
+                now,
+            );
+        }
+        if action != 1.0 && matches!(state, ArmState::Active | ArmState::Fault) {
+            // a reload or a reset changes the laws' parameters, which take effect only when
+            // the law is rebuilt, in STANDBY or HOLD
+            let why = format!(
+                "the parameters are read or reset only in STANDBY or HOLD (the arm is {})",
+                state.as_str()
+            );
             return self.refuse(
                 link,
                 requester,
                 command,
                 MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                "not while ACTIVE",
+                &why,
                 now,
             );
         }
+        let law_before = law_values(self.params.values());
         let result = if action == 0.0 {
             let w = self.params.reload();
             for m in &w {
@@ -1652,20 +1797,34 @@ impl Component {
             Ok(())
         } else if action == 1.0 {
             self.params.persist()
-        } else if action == 2.0 {
+        } else {
             self.params.reset_defaults();
             self.after_params_changed(None);
+            if no_file {
+                self.text(
+                    d::MavSeverity::MAV_SEVERITY_INFO,
+                    "parameters reset to their defaults in memory only: no \
+                     [runtime].param_file to write",
+                    Dest::Link(link),
+                    now,
+                );
+            }
             self.params.persist()
-        } else {
-            return self.refuse(
-                link,
-                requester,
-                command,
-                MavResult::MAV_RESULT_DENIED,
-                "param1 must be 0 (read), 1 (write) or 2 (defaults)",
-                now,
-            );
         };
+        if action != 1.0 && law_values(self.params.values()) != law_before {
+            // the law in force is rebuilt with the parameters now in force
+            if let Some(kind) = ControllerKind::from_number(self.params.get("CTRL_KIND")) {
+                if state != ArmState::Init
+                    && self.submit_action(
+                        "PREFLIGHT_STORAGE: the law rebuilt with the parameters",
+                        Intent::SelectController(kind),
+                        now,
+                    )
+                {
+                    self.law_param = None;
+                }
+            }
+        }
         match result {
             Ok(()) => self.ack(link, requester, command, MavResult::MAV_RESULT_ACCEPTED),
             Err(e) => {
@@ -1815,6 +1974,40 @@ fn interval_request(sys: u8, comp: u8, msg_id: u32, hz: f64) -> MavMessage {
         param6: 0.0,
         param7: 0.0,
     })
+}
+
+/// The values of the parameters the law is built from (CTRL_KIND and the gains).
+fn law_values(v: &ParamValues) -> Vec<f32> {
+    PARAMS
+        .iter()
+        .filter(|p| matches!(Applies::of(p.id), Applies::Law | Applies::SelectsLaw))
+        .map(|p| v.get(p.id))
+        .collect()
+}
+
+/// Why a change of a parameter that `applies` so cannot take effect in `state` (the PARAM_SET is then
+/// answered with the value in force): the law is selected or rebuilt only in STANDBY or HOLD
+/// (and while INIT, when it is still to be built from the parameters).
+pub fn param_refusal(applies: Applies, state: ArmState) -> Option<String> {
+    use ArmState as S;
+    let what = match applies {
+        Applies::SelectsLaw => "the law changes",
+        Applies::Law => "a gain of the laws changes (the law is rebuilt with it)",
+        Applies::Now | Applies::AtStart => return None,
+    };
+    let then = match applies {
+        Applies::SelectsLaw => "; use SELECT_CONTROLLER then",
+        _ => "",
+    };
+    match state {
+        S::Init | S::Standby | S::Hold => None,
+        S::Active => Some(format!(
+            "{what} only in STANDBY or HOLD (the arm is ACTIVE: hold first){then}"
+        )),
+        S::Fault => Some(format!(
+            "{what} only in STANDBY or HOLD (a fault is latched: clear faults first){then}"
+        )),
+    }
 }
 
 /// Why `intent` cannot be done in `state` (answered TEMPORARILY_REJECTED: it can be done once
@@ -2697,5 +2890,274 @@ mod tests {
             Ok(Intent::Hold)
         ));
         assert_eq!(c.counters.not_allowed, 3);
+    }
+}
+
+#[cfg(test)]
+mod semantics_tests {
+    use super::*;
+    use crate::link::frame::FrameParser;
+    use crate::link::telemetry::Telemetry;
+
+    fn gcs() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        }
+    }
+
+    fn setup(state: ArmState) -> (Component, RuntimeSide, Instant) {
+        let (c, r) = channels(8);
+        let now = Instant::now();
+        let (comp, _) = Component::new(ComponentConfig::default(), c, now);
+        r.telemetry.send_replace(Telemetry {
+            state,
+            controller: Some(ControllerKind::Smc),
+            ..Default::default()
+        });
+        (comp, r, now)
+    }
+
+    fn decode(out: Vec<Outgoing>) -> Vec<MavMessage> {
+        let mut p = FrameParser::new();
+        for o in out {
+            p.push(&o.bytes);
+        }
+        p.drain()
+            .into_iter()
+            .filter_map(|f| match f {
+                Inbound::Message(_, m) => Some(m),
+                Inbound::Undecodable { .. } => None,
+            })
+            .collect()
+    }
+
+    fn text_of(t: &d::STATUSTEXT_DATA) -> String {
+        let b: Vec<u8> = t.text.iter().copied().take_while(|b| *b != 0).collect();
+        String::from_utf8_lossy(&b).into_owned()
+    }
+
+    /// The ACKs, the PARAM_VALUEs (id, value) and the STATUSTEXTs sent.
+    fn answers(c: &mut Component) -> (Vec<MavResult>, Vec<(String, f32)>, Vec<String>) {
+        let (mut a, mut v, mut t) = (Vec::new(), Vec::new(), Vec::new());
+        for m in decode(c.take_outgoing()) {
+            match m {
+                MavMessage::COMMAND_ACK(x) => a.push(x.result),
+                MavMessage::PARAM_VALUE(x) => {
+                    let b: Vec<u8> = x.param_id.iter().copied().take_while(|b| *b != 0).collect();
+                    v.push((String::from_utf8_lossy(&b).into_owned(), x.param_value));
+                }
+                MavMessage::STATUSTEXT(x) => t.push(text_of(&x)),
+                _ => {}
+            }
+        }
+        // a long text comes in chunks: the texts of one batch joined
+        let joined = t.concat();
+        (a, v, if joined.is_empty() { t } else { vec![joined] })
+    }
+
+    fn storage(p1: f32) -> Inbound {
+        Inbound::Message(
+            gcs(),
+            MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+                target_system: 1,
+                target_component: 25,
+                command: MavCmd::MAV_CMD_PREFLIGHT_STORAGE,
+                param1: p1,
+                ..Default::default()
+            }),
+        )
+    }
+
+    fn param_set(id: &str, value: f32) -> Inbound {
+        let mut b = [0u8; 16];
+        b[..id.len()].copy_from_slice(id.as_bytes());
+        Inbound::Message(
+            gcs(),
+            MavMessage::PARAM_SET(d::PARAM_SET_DATA {
+                param_value: value,
+                target_system: 1,
+                target_component: 25,
+                param_id: b.into(),
+                param_type: d::MavParamType::MAV_PARAM_TYPE_REAL32,
+            }),
+        )
+    }
+
+    fn requests(r: &mut RuntimeSide) -> Vec<(u64, Intent)> {
+        std::iter::from_fn(|| r.requests.try_recv().ok())
+            .map(|q| (q.ticket, q.intent))
+            .collect()
+    }
+
+    #[test]
+    fn preflight_storage_without_a_param_file_is_denied_with_the_key_to_set() {
+        let (mut c, _r, t0) = setup(ArmState::Standby);
+        c.poll(t0);
+        c.take_outgoing();
+        for p1 in [0.0, 1.0] {
+            c.handle(0, storage(p1), t0);
+            let (acks, _, texts) = answers(&mut c);
+            assert_eq!(acks, vec![MavResult::MAV_RESULT_DENIED], "param1 {p1}");
+            assert!(
+                texts.iter().any(|t| t.contains("[runtime].param_file")),
+                "param1 {p1}: {texts:?}"
+            );
+        }
+        // the defaults can be restored in memory: done, and said to be in memory only
+        c.handle(0, param_set("FORCE_MAX_N", 80.0), t0);
+        c.take_outgoing();
+        c.handle(0, storage(2.0), t0 + Duration::from_secs(1));
+        let (acks, _, texts) = answers(&mut c);
+        assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED]);
+        assert!(
+            texts.iter().any(|t| t.contains("in memory only")),
+            "{texts:?}"
+        );
+        assert_eq!(c.params().get("FORCE_MAX_N"), 50.0);
+    }
+
+    #[test]
+    fn preflight_storage_with_a_param_file_writes_it() {
+        let dir = std::env::temp_dir().join(format!("mavarm-storage-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("params.json");
+        let (cs, r) = channels(8);
+        let t0 = Instant::now();
+        let cfg = ComponentConfig {
+            param_file: Some(file.clone()),
+            ..Default::default()
+        };
+        let (mut c, _) = Component::new(cfg, cs, t0);
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Standby,
+            ..Default::default()
+        });
+        c.handle(0, storage(1.0), t0);
+        let (acks, _, _) = answers(&mut c);
+        assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED]);
+        assert!(file.exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn ctrl_kind_while_active_is_refused_with_the_value_in_force_and_why() {
+        let (mut c, mut r, t0) = setup(ArmState::Active);
+        c.poll(t0);
+        c.take_outgoing();
+        c.handle(0, param_set("CTRL_KIND", 1.0), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(
+            values,
+            vec![("CTRL_KIND".to_owned(), 0.0)],
+            "the value in force"
+        );
+        assert!(
+            texts.iter().any(|t| t.contains("CTRL_KIND")
+                && t.contains("STANDBY or HOLD")
+                && t.contains("ACTIVE")),
+            "{texts:?}"
+        );
+        assert_eq!(c.params().get("CTRL_KIND"), 0.0);
+        assert!(requests(&mut r).is_empty(), "nothing for the runtime");
+        // the value in force again changes nothing: echoed, in any state
+        c.handle(0, param_set("CTRL_KIND", 0.0), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(values, vec![("CTRL_KIND".to_owned(), 0.0)]);
+        assert!(texts.is_empty(), "{texts:?}");
+        // a gain of the laws is refused the same way while ACTIVE
+        c.handle(0, param_set("SMC_LAMBDA", 5.0), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(values, vec![("SMC_LAMBDA".to_owned(), 0.0)]);
+        assert!(
+            texts.iter().any(|t| t.starts_with("SMC_LAMBDA")),
+            "{texts:?}"
+        );
+        assert!(requests(&mut r).is_empty());
+        // so is anything that would change the law while a fault is latched
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Fault,
+            ..Default::default()
+        });
+        c.handle(0, param_set("CTRL_KIND", 1.0), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(values, vec![("CTRL_KIND".to_owned(), 0.0)]);
+        assert!(
+            texts.iter().any(|t| t.contains("clear faults")),
+            "{texts:?}"
+        );
+    }
+
+    #[test]
+    fn ctrl_kind_in_standby_or_hold_selects_the_law_as_select_controller_does() {
+        let (mut c, mut r, t0) = setup(ArmState::Standby);
+        c.handle(0, param_set("CTRL_KIND", 1.0), t0);
+        let (_, values, _) = answers(&mut c);
+        assert_eq!(values, vec![("CTRL_KIND".to_owned(), 1.0)]);
+        let got = requests(&mut r);
+        assert!(
+            matches!(
+                got[..],
+                [(_, Intent::SelectController(ControllerKind::Impedance))]
+            ),
+            "{got:?}"
+        );
+        // a gain in HOLD rebuilds the law in force with it
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Hold,
+            controller: Some(ControllerKind::Impedance),
+            ..Default::default()
+        });
+        c.handle(0, param_set("IMP_K", 800.0), t0);
+        let got = requests(&mut r);
+        assert!(
+            matches!(
+                got[..],
+                [(_, Intent::SelectController(ControllerKind::Impedance))]
+            ),
+            "{got:?}"
+        );
+        assert_eq!(c.params().get("IMP_K"), 800.0);
+        c.take_outgoing();
+        // the runtime refuses the selection (the arm went ACTIVE meanwhile): the value is
+        // put back and every link learns it
+        c.handle(0, param_set("CTRL_KIND", 2.0), t0);
+        let ticket = match requests(&mut r)[..] {
+            [(t, Intent::SelectController(ControllerKind::Ctpd))] => t,
+            ref other => panic!("{other:?}"),
+        };
+        c.take_outgoing();
+        r.reports
+            .try_send(Report {
+                ticket,
+                progress: Progress::Denied("not while ACTIVE: hold first".into()),
+            })
+            .unwrap();
+        c.poll(t0 + Duration::from_millis(10));
+        let (_, values, texts) = answers(&mut c);
+        assert!(
+            values.contains(&("CTRL_KIND".to_owned(), 1.0)),
+            "{values:?}"
+        );
+        assert_eq!(c.params().get("CTRL_KIND"), 1.0);
+        assert!(
+            texts.iter().any(|t| t.contains("CTRL_KIND put back")),
+            "{texts:?}"
+        );
+    }
+
+    #[test]
+    fn a_parameter_read_at_start_says_when_it_takes_effect() {
+        let (mut c, mut r, t0) = setup(ArmState::Hold);
+        c.handle(0, param_set("CTRL_PERIOD_S", 0.01), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(values, vec![("CTRL_PERIOD_S".to_owned(), 0.01)]);
+        assert!(
+            texts.iter().any(|t| t.contains("starts again")),
+            "{texts:?}"
+        );
+        assert!(requests(&mut r).is_empty());
     }
 }

@@ -3,7 +3,9 @@
 //! persisted to a file with an atomic write.
 //!
 //! To add a parameter, add one row to [`PARAMS`] (ids are at most 16 characters, upper case, and
-//! never reused for another meaning), then run `MAVARM_BLESS=1 cargo test -p mavarm --lib
+//! never reused for another meaning), say in [`Applies::of`] when a change takes effect (a
+//! gain the laws read is [`Applies::Law`]: refused while ACTIVE, the law rebuilt in STANDBY or
+//! HOLD), then run `MAVARM_BLESS=1 cargo test -p mavarm --lib
 //! link::params` to regenerate the reference in README.md. Integer parameters travel as their
 //! value cast to the float of PARAM_VALUE ("C cast" encoding, as ArduPilot does).
 
@@ -76,7 +78,7 @@ pub const PARAMS: &[ParamDef] = &[
         min: 0.0,
         max: 3.0,
         default: 0.0,
-        description: "Control law (MANIPULATOR_CONTROLLER): 0 smc, 1 impedance, 2 ctpd, 3 jointpd",
+        description: "Control law (MANIPULATOR_CONTROLLER): 0 smc, 1 impedance, 2 ctpd, 3 jointpd; a set selects it as SELECT_CONTROLLER does, in STANDBY or HOLD (refused while ACTIVE or FAULT)",
     },
     real(
         "CTRL_PERIOD_S",
@@ -323,6 +325,34 @@ pub const PARAMS: &[ParamDef] = &[
         description: "smc: in contact, carry the sensorless estimate on through the tool's motion against the surface (at CONTACT_K) while stuck joints hide the force: 1 yes, 0 no (the estimate as the joints show it) (applies when a law is selected)",
     },
 ];
+
+/// When a change of a parameter takes effect (what a PARAM_SET can change, and when).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Applies {
+    /// Read wherever it is used, at once (rates, timeouts, teleoperation, FORCE_MAX_N).
+    Now,
+    /// CTRL_KIND: selects the law, as SELECT_CONTROLLER does, in STANDBY or HOLD.
+    SelectsLaw,
+    /// A gain or rule of the laws: read when a law is built, so a change rebuilds the law in
+    /// force (in STANDBY or HOLD).
+    Law,
+    /// Read once when `mavarm run` starts its cycle (saved for the next start).
+    AtStart,
+}
+
+impl Applies {
+    /// When `id`'s change takes effect ([`Applies::Now`] for an id not in the table).
+    pub fn of(id: &str) -> Self {
+        match id {
+            "CTRL_KIND" => Applies::SelectsLaw,
+            "CTRL_PERIOD_S" | "CTRL_STALE_S" => Applies::AtStart,
+            "FORCE_KI" | "FORCE_BLIND" | "OBS_LAG_MS" | "SMC_LAMBDA" | "SMC_K" | "SMC_PHI"
+            | "IMP_K" | "IMP_D" | "CTPD_KP" | "CTPD_KD" | "JPD_KP" | "JPD_KD" | "SMC_ROBUST"
+            | "SMC_ACTUATION" | "SMC_BREAKAWAY" | "CONTACT_K" | "FORCE_SPRING" => Applies::Law,
+            _ => Applies::Now,
+        }
+    }
+}
 
 /// The index of a parameter id in [`PARAMS`].
 pub fn index_of(id: &str) -> Option<usize> {

@@ -975,4 +975,30 @@ mod tests {
         assert!(gains(true, 2.0).breakaway_velocity_rad_s > 0.0);
         assert_eq!(gains(true, 0.0).breakaway_velocity_rad_s, 0.0);
     }
+
+    /// The parameters the laws are built from are the ones a PARAM_SET rebuilds the law for
+    /// (`Applies::Law`): a gain the component took as live would change nothing.
+    #[test]
+    fn the_laws_parameters_are_the_ones_that_rebuild_the_law() {
+        use crate::link::params::{Applies, PARAMS};
+        let base = ParamValues::default();
+        for (i, def) in PARAMS.iter().enumerate() {
+            let mut p = base.clone();
+            p.0[i] = if def.max != def.default {
+                def.max
+            } else {
+                def.min
+            };
+            let read = [false, true]
+                .iter()
+                .any(|late| tuning(&p, *late) != tuning(&base, *late));
+            assert_eq!(
+                read,
+                Applies::of(def.id) == Applies::Law,
+                "{}: read by the laws: {read}, Applies {:?}",
+                def.id,
+                Applies::of(def.id)
+            );
+        }
+    }
 }
