@@ -15,7 +15,7 @@
 -->
 <mavlink>
   <include>common.xml</include>
-  <version>3</version>
+  <version>4</version>
   <dialect>0</dialect>
   <enums>
     <enum name="MANIPULATOR_STATE">
@@ -75,7 +75,7 @@
         <description>The vehicle's motion (ATTITUDE/HIGHRES_IMU from the autopilot) is too old for compensation.</description>
       </entry>
       <entry value="64" name="MANIPULATOR_FAULT_SETPOINT_STALE">
-        <description>Setpoint stream from the ground station stopped while ACTIVE.</description>
+        <description>Not set since dialect version 4: a setpoint stream that stops is not a fault (the arm holds where it is, in HOLD, with an info STATUSTEXT). The value stays reserved so that older peers still parse; never reused.</description>
       </entry>
       <entry value="128" name="MANIPULATOR_FAULT_GCS_LOST">
         <description>Ground station heartbeat lost.</description>
@@ -126,7 +126,7 @@
         <description>Sent as MAV_CMD_USER_2. param1: 0 = go to STANDBY (outputs off), 1 = go to HOLD (hold the current pose). Other params unused (0).</description>
       </entry>
       <entry value="31012" name="MANIPULATOR_COMMAND_CLEAR_FAULTS">
-        <description>Sent as MAV_CMD_USER_3. Clear the latched faults whose cause is gone; the controller then goes to STANDBY. ACK is DENIED if a cause remains. Params unused (0).</description>
+        <description>Sent as MAV_CMD_USER_3. Clear the latched faults whose cause is gone; the controller then goes to STANDBY. ACK is DENIED if a cause remains. With no fault latched it changes nothing: ACK ACCEPTED, the state and the task in progress (a move, a contact, a stream) go on. Params unused (0).</description>
       </entry>
       <entry value="31013" name="MANIPULATOR_COMMAND_TARE_FORCE">
         <description>Sent as MAV_CMD_USER_4. Take the current contact-force estimate as zero (bias removal, arm out of contact). Params unused (0).</description>
@@ -241,7 +241,7 @@
       <field type="uint8_t[8]" name="limit_flags" enum="MANIPULATOR_JOINT_LIMIT" display="bitmask">What the limiter did to each joint in the last cycle.</field>
     </message>
     <message id="61002" name="MANIPULATOR_SETPOINT">
-      <description>Task-space setpoint of the tool: pose, velocity feed-forward and normal force. Sent by the ground station (or a script) at the rate it wants; the controller holds the last one and faults with MANIPULATOR_FAULT_SETPOINT_STALE if the stream stops while ACTIVE.</description>
+      <description>Task-space setpoint of the tool: pose, velocity feed-forward and normal force. Sent by the ground station (or a script) at the rate it wants; the controller follows the last one; when the stream stops while ACTIVE the arm goes to HOLD where it is, with an info STATUSTEXT (the end of a stream is not a fault).</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Sender's timestamp.</field>
       <field type="uint8_t" name="target_system">System ID of the manipulator.</field>
       <field type="uint8_t" name="target_component">Component ID of the manipulator.</field>
@@ -318,7 +318,7 @@
       <field type="uint32_t" name="setpoints_rejected">Setpoints refused (non-finite or out-of-range fields, or sent while disabled).</field>
     </message>
     <message id="61007" name="MANIPULATOR_JOINT_SETPOINT">
-      <description>Streamed joint-space setpoint, ground station -> manipulator, while enabled. Each one replaces the last; the joint reference walks to it (extrapolated with the velocity feed-forward) no faster than the configured joint speed. When none arrives for timeout_ms the arm holds where it is and MANIPULATOR_FAULT_SETPOINT_STALE is set until the stream resumes. A target outside a joint's limits refuses the whole setpoint.</description>
+      <description>Streamed joint-space setpoint, ground station -> manipulator, while enabled. Each one replaces the last; the joint reference walks to it (extrapolated with the velocity feed-forward) no faster than the configured joint speed. When none arrives for timeout_ms the stream has ended: the arm goes to HOLD where it is, with an info STATUSTEXT (not a fault). A target outside a joint's limits refuses the whole setpoint.</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Sender's timestamp.</field>
       <field type="uint8_t" name="target_system">System ID of the manipulator.</field>
       <field type="uint8_t" name="target_component">Component ID of the manipulator.</field>
