@@ -144,6 +144,56 @@ pub struct LinkStats {
     /// Frames not sent: the link was down or its queue full.
     pub unsent: u64,
     pub connects: u64,
+    /// Attempts to connect (tcpout) or open (serial) that failed.
+    pub connect_failures: u64,
+    /// Warnings logged about those failures (at most one every [`WARN_EVERY`]).
+    pub warnings: u64,
+}
+
+/// How often a link that keeps failing to connect is warned about.
+pub const WARN_EVERY: Duration = Duration::from_secs(5);
+
+/// A rate limit for a repeated warning: the first at once, then at most one every `every`
+/// while the condition lasts; [`WarnEvery::clear`] when it ends, so the next one is said at once.
+#[derive(Debug, Clone, Copy)]
+pub struct WarnEvery {
+    every: Duration,
+    next: Option<Instant>,
+    /// Occurrences since the last warning (said in the next one).
+    pub(crate) since: u64,
+}
+
+impl WarnEvery {
+    pub fn new(every: Duration) -> Self {
+        Self {
+            every,
+            next: None,
+            since: 0,
+        }
+    }
+
+    /// One more occurrence at `now`: true if it is to be warned about.
+    pub fn due(&mut self, now: Instant) -> bool {
+        self.since += 1;
+        match self.next {
+            Some(t) if now < t => false,
+            _ => {
+                self.next = Some(now + self.every);
+                true
+            }
+        }
+    }
+
+    /// The occurrences since the last warning, reset (after a [`WarnEvery::due`] said true).
+    pub fn take_count(&mut self) -> u64 {
+        std::mem::take(&mut self.since)
+    }
+
+    /// The condition ended.
+    pub fn clear(&mut self) {
+        self.next = None;
+        self.since = 0;
+    }
 }
 
 /// Counters of the whole endpoint.
@@ -550,6 +600,7 @@ async fn run_tcp(mut ctx: LinkCtx, address: String) {
     let mut backoff = Duration::from_millis(250);
     // one parser for every connection: the signing state (replay stamps) outlives a reconnect
     let mut parser = FrameParser::with_signing(ctx.signer.take());
+    let mut warn = WarnEvery::new(WARN_EVERY);
     loop {
         if *ctx.stop.borrow() {
             return;
@@ -557,7 +608,22 @@ async fn run_tcp(mut ctx: LinkCtx, address: String) {
         let conn = tokio::time::timeout(Duration::from_secs(3), TcpStream::connect(&address)).await;
         let stream = match conn {
             Ok(Ok(s)) => s,
-            _ => {
+            failed => {
+                let why = match failed {
+                    Ok(Err(e)) => e.to_string(),
+                    _ => "no answer within 3 s".to_owned(),
+                };
+                bump(&ctx.stats, ctx.index, |s| s.connect_failures += 1);
+                if warn.due(Instant::now()) {
+                    let n = warn.take_count();
+                    bump(&ctx.stats, ctx.index, |s| s.warnings += 1);
+                    log::warn!(
+                        "MAVLink tcpout:{address}: cannot connect: {why} ({n} attempt{} since \
+                         the last warning); retrying (is the router or the autopilot listening \
+                         there?)",
+                        if n == 1 { "" } else { "s" }
+                    );
+                }
                 // Drop what queued up while down, then wait.
                 drain_unsent(&mut ctx);
                 tokio::select! {
@@ -570,6 +636,7 @@ async fn run_tcp(mut ctx: LinkCtx, address: String) {
         };
         let _ = stream.set_nodelay(true);
         backoff = Duration::from_millis(250);
+        warn.clear();
         bump(&ctx.stats, ctx.index, |s| s.connects += 1);
         log::info!("MAVLink tcpout:{address} connected");
         let (rd, wr) = stream.into_split();
@@ -681,7 +748,7 @@ async fn run_serial(mut ctx: LinkCtx, device: String, baud: u32) {
     use tokio_serial::SerialPortBuilderExt;
     let mut backoff = Duration::from_millis(250);
     let mut parser = FrameParser::with_signing(ctx.signer.take());
-    let mut warned = false;
+    let mut warn = WarnEvery::new(WARN_EVERY);
     loop {
         if *ctx.stop.borrow() {
             return;
@@ -689,9 +756,11 @@ async fn run_serial(mut ctx: LinkCtx, device: String, baud: u32) {
         let port = match tokio_serial::new(&device, baud).open_native_async() {
             Ok(p) => p,
             Err(e) => {
-                if !warned {
+                bump(&ctx.stats, ctx.index, |s| s.connect_failures += 1);
+                if warn.due(Instant::now()) {
+                    warn.take_count();
+                    bump(&ctx.stats, ctx.index, |s| s.warnings += 1);
                     log::warn!("MAVLink serial:{device}:{baud}: {e}; retrying");
-                    warned = true;
                 }
                 drain_unsent(&mut ctx);
                 tokio::select! {
@@ -702,7 +771,7 @@ async fn run_serial(mut ctx: LinkCtx, device: String, baud: u32) {
                 continue;
             }
         };
-        warned = false;
+        warn.clear();
         backoff = Duration::from_millis(250);
         bump(&ctx.stats, ctx.index, |s| s.connects += 1);
         log::info!("MAVLink serial:{device}:{baud} open");
@@ -794,6 +863,50 @@ mod tests {
         }
         let stats = running.stop().await;
         assert!(stats.links[0].connects >= 2, "{stats:?}");
+    }
+
+    #[test]
+    fn a_repeated_warning_is_said_at_once_then_every_period_and_again_after_a_clear() {
+        let t0 = Instant::now();
+        let mut w = WarnEvery::new(Duration::from_secs(5));
+        assert!(w.due(t0));
+        assert_eq!(w.take_count(), 1);
+        assert!(!w.due(t0 + Duration::from_secs(1)));
+        assert!(!w.due(t0 + Duration::from_millis(4900)));
+        assert!(w.due(t0 + Duration::from_secs(5)));
+        assert_eq!(w.take_count(), 3);
+        w.clear();
+        assert!(
+            w.due(t0 + Duration::from_secs(6)),
+            "a new failure is said at once"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_tcpout_to_a_port_where_nothing_listens_is_warned_about() {
+        // a port that was free a moment ago: nothing listens there
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port();
+        let (cside, _rside) = super::super::channels(16);
+        let running = start(
+            ComponentConfig::default(),
+            &[format!("tcpout:127.0.0.1:{port}")],
+            cside,
+        )
+        .await
+        .expect("started");
+        // attempts at 0, 0.25, 0.75 s (the back-off doubles)
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        let stats = running.stop().await;
+        let l = stats.links[0];
+        assert_eq!(l.connects, 0, "{stats:?}");
+        assert!(l.connect_failures >= 2, "{stats:?}");
+        assert_eq!(
+            l.warnings, 1,
+            "warned at once, then rate-limited: {stats:?}"
+        );
     }
 
     #[tokio::test]
