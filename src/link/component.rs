@@ -18,6 +18,7 @@ use nalgebra::Vector3;
 use tokio::sync::{mpsc, watch};
 
 use super::dialect::{self as d, MavCmd, MavMessage, MavResult};
+use super::endpoint::WarnEvery;
 use super::frame::{self, Inbound};
 use super::intent::{
     ControllerKind, Intent, OutputAction, OutputLevel, Progress, Report, Request, ToolFrame,
@@ -107,6 +108,8 @@ pub struct ComponentSide {
     pub telemetry: watch::Receiver<Telemetry>,
     pub params: watch::Sender<ParamValues>,
     pub vehicle: watch::Sender<VehicleMotion>,
+    /// Why the arm's bus cannot be opened (`None`: open, or not tried yet).
+    pub bus: watch::Receiver<Option<String>>,
 }
 
 /// The runtime's ends: read `requests` with `try_recv` each cycle, send `reports` for long
@@ -118,6 +121,9 @@ pub struct RuntimeSide {
     pub params: watch::Receiver<ParamValues>,
     /// The vehicle's motion from the autopilot's streams (see [`ComponentConfig::autopilot`]).
     pub vehicle: watch::Receiver<VehicleMotion>,
+    /// Why the arm's bus cannot be opened, e.g. "arm bus /dev/ttyUSB0: No such file or
+    /// directory; retrying every 1 s" (`None` once it is open): told to the ground station.
+    pub bus: watch::Sender<Option<String>>,
 }
 
 /// Make the channels between the component and the runtime.
@@ -127,6 +133,7 @@ pub fn channels(queue: usize) -> (ComponentSide, RuntimeSide) {
     let (t_tx, t_rx) = watch::channel(Telemetry::default());
     let (p_tx, p_rx) = watch::channel(ParamValues::default());
     let (v_tx, v_rx) = watch::channel(VehicleMotion::default());
+    let (b_tx, b_rx) = watch::channel(None);
     (
         ComponentSide {
             requests: rq_tx,
@@ -134,6 +141,7 @@ pub fn channels(queue: usize) -> (ComponentSide, RuntimeSide) {
             telemetry: t_rx,
             params: p_tx,
             vehicle: v_tx,
+            bus: b_rx,
         },
         RuntimeSide {
             requests: rq_rx,
@@ -141,6 +149,7 @@ pub fn channels(queue: usize) -> (ComponentSide, RuntimeSide) {
             telemetry: t_tx,
             params: p_rx,
             vehicle: v_rx,
+            bus: b_tx,
         },
     )
 }
@@ -206,6 +215,9 @@ const MAX_TEXT_CHUNKS: usize = 4;
 /// At most one STATUSTEXT summary of security refusals per this period.
 const SECURITY_SUMMARY_EVERY: Duration = Duration::from_secs(10);
 
+/// How often the ground station is told that the arm's bus cannot be opened.
+const BUS_WARN_EVERY: Duration = Duration::from_secs(5);
+
 /// The component's state.
 pub struct Component {
     cfg: ComponentConfig,
@@ -241,6 +253,8 @@ pub struct Component {
     /// The last PARAM_SET that selected or rebuilt the law: its request's ticket, the
     /// parameter's index and its value before, put back if the runtime refuses the request.
     law_param: Option<(u64, usize, f32)>,
+    /// The STATUSTEXT that says the arm's bus cannot be opened, rate-limited.
+    bus_warn: WarnEvery,
     pub counters: ComponentCounters,
 }
 
@@ -312,6 +326,7 @@ impl Component {
             assumed: None,
             security_reported: (0, None),
             law_param: None,
+            bus_warn: WarnEvery::new(BUS_WARN_EVERY),
             counters: ComponentCounters::default(),
         };
         for w in &warnings {
@@ -556,6 +571,16 @@ impl Component {
 
     /// Send what is due at `now`.
     pub fn poll(&mut self, now: Instant) {
+        // The arm's bus that cannot be opened: said at once and every few seconds.
+        let bus = self.side.bus.borrow().clone();
+        match bus {
+            Some(why) => {
+                if self.bus_warn.due(now) {
+                    self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &why, Dest::All, now);
+                }
+            }
+            None => self.bus_warn.clear(),
+        }
         // Heartbeat.
         if self.next_heartbeat.is_none_or(|t| now >= t) {
             let hb = self.heartbeat();
@@ -1234,12 +1259,21 @@ impl Component {
         self.send(Dest::Link(link), &msg);
     }
 
-    /// Answer with `result` and say why in a STATUSTEXT.
+    /// Why `intent` cannot be done now: [`forbidden`], with the reason the controller is
+    /// still starting when it is that the arm's bus cannot be opened.
+    fn why_forbidden(&self, intent: &Intent, state: ArmState) -> Option<String> {
+        let why = forbidden(intent, state)?;
+        match (state, self.side.bus.borrow().as_deref()) {
+            (ArmState::Init, Some(bus)) => Some(format!("the arm is not reachable ({bus})")),
+            _ => Some(why),
+        }
+    }
+
     /// A request that no command carries (an autopilot output's action): judged in the
     /// current state, sent to the runtime, a refusal said in a STATUSTEXT. True if sent.
     fn submit_action(&mut self, what: &str, intent: Intent, now: Instant) -> bool {
         let state = self.state(now);
-        let why = match forbidden(&intent, state) {
+        let why = match self.why_forbidden(&intent, state) {
             Some(why) => why,
             None => {
                 let ticket = self.next_ticket;
@@ -1539,7 +1573,7 @@ impl Component {
                 return;
             }
         };
-        if let Some(why) = forbidden(&intent, state) {
+        if let Some(why) = self.why_forbidden(&intent, state) {
             self.refuse(
                 link,
                 requester,
@@ -3159,5 +3193,49 @@ mod semantics_tests {
             "{texts:?}"
         );
         assert!(requests(&mut r).is_empty());
+    }
+
+    #[test]
+    fn an_arm_bus_that_cannot_be_opened_is_said_every_few_seconds_and_refusals_say_why() {
+        let (mut c, r, t0) = setup(ArmState::Init);
+        let why = "arm bus /dev/ttyUSB9: serial port /dev/ttyUSB9: No such file or directory; \
+                   retrying every 1 s";
+        r.bus.send_replace(Some(why.to_owned()));
+        let said = |c: &mut Component, t: Instant| {
+            c.poll(t);
+            let (_, _, texts) = answers(c);
+            texts
+                .iter()
+                .any(|x| x.contains("/dev/ttyUSB9: No such file or directory"))
+        };
+        assert!(said(&mut c, t0), "at once");
+        assert!(!said(&mut c, t0 + Duration::from_secs(1)), "rate-limited");
+        assert!(said(&mut c, t0 + Duration::from_secs(5)), "again after 5 s");
+        // a command meanwhile is refused because the arm cannot be reached, not "starting"
+        c.handle(
+            0,
+            Inbound::Message(
+                gcs(),
+                MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+                    target_system: 1,
+                    target_component: 25,
+                    command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    param1: 1.0,
+                    ..Default::default()
+                }),
+            ),
+            t0 + Duration::from_secs(6),
+        );
+        let (acks, _, texts) = answers(&mut c);
+        assert_eq!(acks, vec![MavResult::MAV_RESULT_TEMPORARILY_REJECTED]);
+        assert!(
+            texts.iter().any(
+                |x| x.contains("ARM_DISARM: the arm is not reachable") && x.contains("ttyUSB9")
+            ),
+            "{texts:?}"
+        );
+        // once open, no more
+        r.bus.send_replace(None);
+        assert!(!said(&mut c, t0 + Duration::from_secs(20)));
     }
 }

@@ -41,6 +41,11 @@ use super::recorder::Recorder;
 use super::supervisor::Fault;
 use super::timing::{CycleTiming, Histogram};
 
+/// How often an arm bus that cannot be opened is tried again.
+const BUS_RETRY: Duration = Duration::from_secs(1);
+/// How often it is warned about while it cannot.
+const BUS_WARN_EVERY: Duration = Duration::from_secs(5);
+
 /// How often `mavarm run` logs its timing at debug level, s.
 const TIMING_LOG_EVERY_S: f64 = 10.0;
 
@@ -511,19 +516,31 @@ fn cycle_thread(
             port: port.clone(),
             source,
         };
-        let mut warned = false;
+        // a port that is not there: said in the log and to the ground station (the
+        // component's STATUSTEXT) at once and every few seconds, until it opens
+        let mut warn = crate::link::endpoint::WarnEvery::new(BUS_WARN_EVERY);
         let mut bus = loop {
             match Driver::open(&cfg.bus).await {
-                Ok(b) => break b,
-                Err(e) => {
-                    if !warned {
-                        log::warn!("arm bus {}: {e}; retrying every second", cfg.bus.endpoint());
-                        warned = true;
+                Ok(b) => {
+                    if rt.bus.send_replace(None).is_some() {
+                        log::info!("arm bus {}: open", cfg.bus.endpoint());
                     }
+                    break b;
+                }
+                Err(e) => {
+                    let why = format!(
+                        "arm bus {}: {e}; retrying every {} s",
+                        cfg.bus.endpoint(),
+                        BUS_RETRY.as_secs()
+                    );
+                    if warn.due(std::time::Instant::now()) {
+                        log::warn!("{why}");
+                    }
+                    rt.bus.send_replace(Some(why));
                     if *stop.borrow() {
                         return Err(bus_err(e));
                     }
-                    tokio::time::sleep(Duration::from_secs(1)).await;
+                    tokio::time::sleep(BUS_RETRY).await;
                 }
             }
         };
