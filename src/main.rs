@@ -269,6 +269,14 @@ fn calibrate(
     }
     // the calibration is made against the arm file as shipped
     let cfg = mavarm::config::Config::load_calibrated(config, false)?;
+    // the arm is ours alone for the sweep (not while a `mavarm run` drives it)
+    let _lock = match mavarm::runtime::program::lock_arm(&cfg, None) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(1));
+        }
+    };
     if let Ok(raw) = mavarm::config::Config::load(config) {
         if raw.calibration_file.is_some() {
             log::info!(

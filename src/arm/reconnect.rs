@@ -26,6 +26,11 @@ pub(crate) fn open_serial(cfg: &BusConfig) -> Result<SerialStream, tokio_serial:
         .stop_bits(tokio_serial::StopBits::One)
         .flow_control(tokio_serial::FlowControl::None)
         .open_native_async()
+        .and_then(|mut port| {
+            // TIOCEXCL: no other process opens this port while we hold it
+            port.set_exclusive(true)?;
+            Ok(port)
+        })
 }
 
 /// Write `bytes` to `port` without an executor (for `Drop`): non-blocking writes, pausing 1 ms

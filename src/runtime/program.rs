@@ -49,9 +49,120 @@ const BUS_WARN_EVERY: Duration = Duration::from_secs(5);
 /// How often `mavarm run` logs its timing at debug level, s.
 const TIMING_LOG_EVERY_S: f64 = 10.0;
 
+/// The arm taken for this process: an exclusive lock (flock) on a file named after the arm's
+/// bus, held until dropped, so that a second `mavarm run` (or `mavarm calibrate`) on the same
+/// arm refuses to start instead of fighting the first one for it.
+#[derive(Debug)]
+pub struct ArmLock {
+    _file: std::fs::File,
+    pub path: PathBuf,
+}
+
+/// Where the arm locks live: /run/lock where it can be written, else the temporary directory.
+fn lock_dir() -> PathBuf {
+    let run = Path::new("/run/lock");
+    let probe = run.join(format!(".mavarm-probe-{}", std::process::id()));
+    if std::fs::write(&probe, b"").is_ok() {
+        let _ = std::fs::remove_file(&probe);
+        return run.to_owned();
+    }
+    std::env::temp_dir()
+}
+
+/// The lock file of the arm on `cfg.bus`: keyed by the serial device (its resolved path, so
+/// that a symlink and its target are one arm) or by the arm's UDP endpoint.
+pub fn arm_lock_path(cfg: &Config, dir: &Path) -> PathBuf {
+    let key = match cfg.bus.transport {
+        Transport::Serial => std::fs::canonicalize(&cfg.bus.port)
+            .unwrap_or_else(|_| PathBuf::from(&cfg.bus.port))
+            .display()
+            .to_string(),
+        Transport::Udp => cfg.bus.endpoint(),
+    };
+    let safe: String = key
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    dir.join(format!("mavarm-arm{safe}.lock"))
+}
+
+/// An exclusive flock on `file` without waiting: false if another open file holds it.
+fn try_flock(file: &std::fs::File) -> std::io::Result<bool> {
+    use std::os::fd::AsRawFd;
+    // SAFETY: flock on a file descriptor this `File` owns and keeps open; no memory passed.
+    let r = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+    if r == 0 {
+        return Ok(true);
+    }
+    let e = std::io::Error::last_os_error();
+    if e.kind() == std::io::ErrorKind::WouldBlock {
+        Ok(false)
+    } else {
+        Err(e)
+    }
+}
+
+/// Take the arm on `cfg.bus` for this process (see [`ArmLock`]), in `dir` (`None`: /run/lock
+/// or the temporary directory). Fails, naming the arm, the lock and the holder's pid, when
+/// another process holds it.
+pub fn lock_arm(cfg: &Config, dir: Option<&Path>) -> Result<ArmLock, ProgramError> {
+    use std::io::{Read, Seek, Write};
+    let dir = dir.map_or_else(lock_dir, Path::to_owned);
+    let path = arm_lock_path(cfg, &dir);
+    let io = |what: &str, e: std::io::Error| {
+        ProgramError::Other(format!("the arm's lock {}: {what}: {e}", path.display()))
+    };
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(|e| io("cannot open", e))?;
+    match try_flock(&file) {
+        Ok(true) => {}
+        Ok(false) => {
+            let mut holder = String::new();
+            let _ = file.read_to_string(&mut holder);
+            let holder = holder.trim();
+            return Err(ProgramError::ArmInUse {
+                arm: cfg.bus.endpoint(),
+                lock: path.clone(),
+                holder: if holder.is_empty() {
+                    "another process".to_owned()
+                } else {
+                    format!("process {holder}")
+                },
+            });
+        }
+        Err(e) => return Err(io("cannot lock", e)),
+    }
+    // the holder's pid, for the message of the next one
+    let _ = file.set_len(0);
+    let _ = file.rewind();
+    let _ = write!(file, "{}", std::process::id());
+    Ok(ArmLock { _file: file, path })
+}
+
 /// Why the program stopped short.
 #[derive(Debug, thiserror::Error)]
 pub enum ProgramError {
+    #[error(
+        "the arm on {arm} is in use by {holder} (another mavarm run or calibrate; lock {}): \
+         stop it first, or give this one its own arm ([bus].port)",
+        lock.display()
+    )]
+    ArmInUse {
+        arm: String,
+        lock: PathBuf,
+        holder: String,
+    },
     #[error("arm bus {port}: {source}")]
     Bus {
         port: String,
@@ -832,6 +943,8 @@ pub async fn run_program(
     opts: RunOptions,
     stop: watch::Receiver<bool>,
 ) -> Result<Summary, ProgramError> {
+    // the arm is ours alone before anything is opened or said on MAVLink
+    let _lock = lock_arm(cfg, None)?;
     let (component_side, rt) = channels(64);
     let component = ComponentConfig {
         system_id: cfg.mavlink.system_id,
@@ -1017,5 +1130,42 @@ mod tests {
                 Applies::of(def.id)
             );
         }
+    }
+
+    /// A second taker of the same arm is refused, naming the arm and the holder; the lock is
+    /// free again once dropped; another arm is another lock. Serial (a symlink and its target
+    /// are one arm) and UDP (keyed by the arm's endpoint).
+    #[test]
+    fn a_second_taker_of_the_same_arm_is_refused_until_the_first_lets_go() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let dir = std::env::temp_dir().join(format!("mavarm-lock-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let udp = Config::load(&root.join("config/sitl-udp.toml")).expect("sitl-udp.toml");
+        let first = lock_arm(&udp, Some(&dir)).expect("the first takes the arm");
+        let err = lock_arm(&udp, Some(&dir)).expect_err("the second is refused");
+        let msg = err.to_string();
+        assert!(msg.contains("udp://127.0.0.1:6789"), "{msg}");
+        assert!(
+            msg.contains(&format!("process {}", std::process::id())),
+            "{msg}"
+        );
+        let mut other = udp.clone();
+        other.bus.address = Some("127.0.0.1:6790".into());
+        let _other = lock_arm(&other, Some(&dir)).expect("another arm, another lock");
+        drop(first);
+        let _again = lock_arm(&udp, Some(&dir)).expect("free once the first let go");
+
+        let mut serial = Config::load(&root.join("config/sitl.toml")).expect("sitl.toml");
+        let dev = dir.join("ttyFAKE");
+        std::fs::write(&dev, b"").unwrap();
+        let link = dir.join("arm-link");
+        std::os::unix::fs::symlink(&dev, &link).unwrap();
+        serial.bus.port = dev.display().to_string();
+        let _held = lock_arm(&serial, Some(&dir)).expect("the serial arm");
+        serial.bus.port = link.display().to_string();
+        let err = lock_arm(&serial, Some(&dir)).expect_err("the same device by its symlink");
+        assert!(err.to_string().contains("is in use by process"), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -1172,3 +1172,42 @@ fn mavarm_calibrate_identifies_the_simulated_arm_and_a_stopped_sweep_writes_noth
     let _ = std::fs::remove_dir_all(&wall.dir);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_second_mavarm_run_on_the_same_arm_refuses_to_start() {
+    let _rt = crate::realtime::lock();
+    let sim = sim("run-twice");
+    let (mut first, rx) = start_run(&sim.cfg, &[]);
+    let mut seen = Vec::new();
+    wait_for(&rx, "arm: 7 devices", Duration::from_secs(30), &mut seen);
+    let (mut second, rx2) = start_run(&sim.cfg, &[]);
+    let end = Instant::now() + Duration::from_secs(15);
+    let code = loop {
+        if let Some(s) = second.try_wait().unwrap() {
+            break s.code();
+        }
+        if Instant::now() > end {
+            let _ = second.kill();
+            panic!("the second mavarm run did not exit within 15 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut log2 = Vec::new();
+    while let Ok(l) = rx2.recv_timeout(Duration::from_millis(300)) {
+        log2.push(l);
+    }
+    let log2 = log2.join("\n");
+    assert_eq!(code, Some(1), "{log2}");
+    assert!(
+        log2.contains("is in use by process") && log2.contains(&first.id().to_string()),
+        "{log2}"
+    );
+    // the first one runs on, and stops as usual
+    assert_eq!(
+        terminate(&mut first, &rx, &mut seen),
+        0,
+        "{}",
+        seen.join("\n")
+    );
+    let _ = std::fs::remove_dir_all(&sim.dir);
+}
