@@ -18,11 +18,12 @@ use nalgebra::Vector3;
 use tokio::sync::{mpsc, watch};
 
 use super::dialect::{self as d, MavCmd, MavMessage, MavResult};
+use super::endpoint::WarnEvery;
 use super::frame::{self, Inbound};
 use super::intent::{
     ControllerKind, Intent, OutputAction, OutputLevel, Progress, Report, Request, ToolFrame,
 };
-use super::params::{ParamStore, ParamType, ParamValues, SetError, PARAMS};
+use super::params::{Applies, ParamStore, ParamType, ParamValues, SetError, PARAMS};
 use super::telemetry::{ArmState, Telemetry};
 use super::vehicle::{ClockSync, VehicleMotion};
 
@@ -107,6 +108,8 @@ pub struct ComponentSide {
     pub telemetry: watch::Receiver<Telemetry>,
     pub params: watch::Sender<ParamValues>,
     pub vehicle: watch::Sender<VehicleMotion>,
+    /// Why the arm's bus cannot be opened (`None`: open, or not tried yet).
+    pub bus: watch::Receiver<Option<String>>,
 }
 
 /// The runtime's ends: read `requests` with `try_recv` each cycle, send `reports` for long
@@ -118,6 +121,9 @@ pub struct RuntimeSide {
     pub params: watch::Receiver<ParamValues>,
     /// The vehicle's motion from the autopilot's streams (see [`ComponentConfig::autopilot`]).
     pub vehicle: watch::Receiver<VehicleMotion>,
+    /// Why the arm's bus cannot be opened, e.g. "arm bus /dev/ttyUSB0: No such file or
+    /// directory; retrying every 1 s" (`None` once it is open): told to the ground station.
+    pub bus: watch::Sender<Option<String>>,
 }
 
 /// Make the channels between the component and the runtime.
@@ -127,6 +133,7 @@ pub fn channels(queue: usize) -> (ComponentSide, RuntimeSide) {
     let (t_tx, t_rx) = watch::channel(Telemetry::default());
     let (p_tx, p_rx) = watch::channel(ParamValues::default());
     let (v_tx, v_rx) = watch::channel(VehicleMotion::default());
+    let (b_tx, b_rx) = watch::channel(None);
     (
         ComponentSide {
             requests: rq_tx,
@@ -134,6 +141,7 @@ pub fn channels(queue: usize) -> (ComponentSide, RuntimeSide) {
             telemetry: t_rx,
             params: p_tx,
             vehicle: v_tx,
+            bus: b_rx,
         },
         RuntimeSide {
             requests: rq_rx,
@@ -141,6 +149,7 @@ pub fn channels(queue: usize) -> (ComponentSide, RuntimeSide) {
             telemetry: t_tx,
             params: p_rx,
             vehicle: v_rx,
+            bus: b_tx,
         },
     )
 }
@@ -206,6 +215,9 @@ const MAX_TEXT_CHUNKS: usize = 4;
 /// At most one STATUSTEXT summary of security refusals per this period.
 const SECURITY_SUMMARY_EVERY: Duration = Duration::from_secs(10);
 
+/// How often the ground station is told that the arm's bus cannot be opened.
+const BUS_WARN_EVERY: Duration = Duration::from_secs(5);
+
 /// The component's state.
 pub struct Component {
     cfg: ComponentConfig,
@@ -238,6 +250,11 @@ pub struct Component {
     assumed: Option<(ArmState, ArmState, Instant)>,
     /// The security refusals last reported in a STATUSTEXT, and when.
     security_reported: (u64, Option<Instant>),
+    /// The last PARAM_SET that selected or rebuilt the law: its request's ticket, the
+    /// parameter's index and its value before, put back if the runtime refuses the request.
+    law_param: Option<(u64, usize, f32)>,
+    /// The STATUSTEXT that says the arm's bus cannot be opened, rate-limited.
+    bus_warn: WarnEvery,
     pub counters: ComponentCounters,
 }
 
@@ -308,6 +325,8 @@ impl Component {
             autopilot_heard: None,
             assumed: None,
             security_reported: (0, None),
+            law_param: None,
+            bus_warn: WarnEvery::new(BUS_WARN_EVERY),
             counters: ComponentCounters::default(),
         };
         for w in &warnings {
@@ -552,6 +571,16 @@ impl Component {
 
     /// Send what is due at `now`.
     pub fn poll(&mut self, now: Instant) {
+        // The arm's bus that cannot be opened: said at once and every few seconds.
+        let bus = self.side.bus.borrow().clone();
+        match bus {
+            Some(why) => {
+                if self.bus_warn.due(now) {
+                    self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &why, Dest::All, now);
+                }
+            }
+            None => self.bus_warn.clear(),
+        }
         // Heartbeat.
         if self.next_heartbeat.is_none_or(|t| now >= t) {
             let hb = self.heartbeat();
@@ -1070,8 +1099,46 @@ impl Component {
     }
 
     fn on_param_set(&mut self, link: usize, id: &str, value: f32, now: Instant) {
+        let state = self.state(now);
+        let applies = Applies::of(id);
+        if let Some(i) = super::params::index_of(id) {
+            // a value that changes nothing is taken (and echoed) in every state
+            let changes = self.params.get(id) != value;
+            if let Some(why) = changes.then(|| param_refusal(applies, state)).flatten() {
+                // the parameter protocol's refusal: the value in force, and the reason
+                let msg = format!("{id}: {why}");
+                log::info!("PARAM_SET refused: {msg}");
+                self.send_param(Dest::Link(link), i);
+                self.text(
+                    d::MavSeverity::MAV_SEVERITY_WARNING,
+                    &msg,
+                    Dest::Link(link),
+                    now,
+                );
+                return;
+            }
+        }
+        let before = self.params.get(id);
         match self.params.set(id, value) {
             Ok(i) => {
+                self.after_params_changed(Some(PARAMS[i].id));
+                if before != value {
+                    if let Err(why) = self.apply_param(i, applies, before, state, now) {
+                        // not carried out: the value in force stays
+                        let _ = self.params.set(id, before);
+                        self.after_params_changed(Some(PARAMS[i].id));
+                        let msg = format!("{id}: {why}");
+                        log::warn!("PARAM_SET refused: {msg}");
+                        self.send_param(Dest::Link(link), i);
+                        self.text(
+                            d::MavSeverity::MAV_SEVERITY_WARNING,
+                            &msg,
+                            Dest::Link(link),
+                            now,
+                        );
+                        return;
+                    }
+                }
                 if let Err(e) = self.params.persist() {
                     let msg = format!("{id} set but not saved: {e}");
                     log::error!("{msg}");
@@ -1082,7 +1149,6 @@ impl Component {
                         now,
                     );
                 }
-                self.after_params_changed(Some(PARAMS[i].id));
                 // Every component on the link learns the new value.
                 self.send_param(Dest::All, i);
             }
@@ -1101,6 +1167,62 @@ impl Component {
                 );
             }
         }
+    }
+
+    /// Make a parameter's new value (already in the store) take effect: CTRL_KIND selects its
+    /// law and a law's gain rebuilds the law in force, both as SELECT_CONTROLLER does (while
+    /// INIT the law is still to be built from the parameters); a parameter read at start says
+    /// so. `Err`: why it could not be carried out.
+    fn apply_param(
+        &mut self,
+        i: usize,
+        applies: Applies,
+        before: f32,
+        state: ArmState,
+        now: Instant,
+    ) -> Result<(), String> {
+        let id = PARAMS[i].id;
+        let value = self.params.get(id);
+        let kind = match applies {
+            Applies::Now => return Ok(()),
+            Applies::AtStart => {
+                let msg = format!("{id} saved: it takes effect when mavarm run starts again");
+                log::info!("{msg}");
+                self.text(d::MavSeverity::MAV_SEVERITY_INFO, &msg, Dest::All, now);
+                return Ok(());
+            }
+            _ if state == ArmState::Init => return Ok(()),
+            Applies::SelectsLaw => ControllerKind::from_number(value)
+                .ok_or_else(|| format!("{value} is not a MANIPULATOR_CONTROLLER"))?,
+            Applies::Law => {
+                let in_force = self.side.telemetry.borrow().controller;
+                match in_force.or_else(|| ControllerKind::from_number(self.params.get("CTRL_KIND")))
+                {
+                    Some(k) => k,
+                    None => return Ok(()),
+                }
+            }
+        };
+        let ticket = self.next_ticket;
+        self.side
+            .requests
+            .try_send(Request {
+                ticket,
+                intent: Intent::SelectController(kind),
+                received: None,
+            })
+            .map_err(|e| match e {
+                mpsc::error::TrySendError::Full(_) => "the controller is busy (queue full)",
+                mpsc::error::TrySendError::Closed(_) => "the controller is not running",
+            })?;
+        self.next_ticket += 1;
+        // the runtime's refusal (the state changed meanwhile) puts the value back
+        self.law_param = Some((ticket, i, before));
+        log::info!(
+            "{id} = {value}: the {} law from the next cycle",
+            kind.as_str()
+        );
+        Ok(())
     }
 
     fn after_params_changed(&mut self, id: Option<&str>) {
@@ -1137,12 +1259,21 @@ impl Component {
         self.send(Dest::Link(link), &msg);
     }
 
-    /// Answer with `result` and say why in a STATUSTEXT.
+    /// Why `intent` cannot be done now: [`forbidden`], with the reason the controller is
+    /// still starting when it is that the arm's bus cannot be opened.
+    fn why_forbidden(&self, intent: &Intent, state: ArmState) -> Option<String> {
+        let why = forbidden(intent, state)?;
+        match (state, self.side.bus.borrow().as_deref()) {
+            (ArmState::Init, Some(bus)) => Some(format!("the arm is not reachable ({bus})")),
+            _ => Some(why),
+        }
+    }
+
     /// A request that no command carries (an autopilot output's action): judged in the
     /// current state, sent to the runtime, a refusal said in a STATUSTEXT. True if sent.
     fn submit_action(&mut self, what: &str, intent: Intent, now: Instant) -> bool {
         let state = self.state(now);
-        let why = match forbidden(&intent, state) {
+        let why = match self.why_forbidden(&intent, state) {
             Some(why) => why,
             None => {
                 let ticket = self.next_ticket;
@@ -1442,7 +1573,7 @@ impl Component {
                 return;
             }
         };
-        if let Some(why) = forbidden(&intent, state) {
+        if let Some(why) = self.why_forbidden(&intent, state) {
             self.refuse(
                 link,
                 requester,
@@ -1529,6 +1660,24 @@ impl Component {
     }
 
     fn on_report(&mut self, r: Report, now: Instant) {
+        if let Some((ticket, i, before)) = self.law_param {
+            if let (true, Progress::Failed(why) | Progress::Denied(why)) =
+                (ticket == r.ticket, &r.progress)
+            {
+                self.law_param = None;
+                let id = PARAMS[i].id;
+                let _ = self.params.set(id, before);
+                self.after_params_changed(Some(id));
+                if let Err(e) = self.params.persist() {
+                    log::error!("{id} put back but not saved: {e}");
+                }
+                self.send_param(Dest::All, i);
+                let msg = format!("{id} put back to {before}: {why}");
+                log::warn!("{msg}");
+                self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &msg, Dest::All, now);
+                return;
+            }
+        }
         let Some(p) = self.pending.get_mut(&r.ticket) else {
             // A short command already acknowledged that the runtime could not carry out: say
             // why, at least; and news of no command (a stream that ended) as it is.
@@ -1634,16 +1783,46 @@ impl Component {
     ) {
         let command = MavCmd::MAV_CMD_PREFLIGHT_STORAGE;
         let action = p[0];
-        if action != 1.0 && state == ArmState::Active {
+        if ![0.0, 1.0, 2.0].contains(&action) {
+            return self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_DENIED,
+                "param1 must be 0 (read), 1 (write) or 2 (defaults)",
+                now,
+            );
+        }
+        let no_file = self.cfg.param_file.is_none();
+        if no_file && action != 2.0 {
+            // nothing to read or write: say so rather than accept and do nothing
+            return self.refuse(
+                link,
+                requester,
+                command,
+                MavResult::MAV_RESULT_DENIED,
+                "no parameter file: set [runtime].param_file to keep the parameters \
+                 (they are in memory only)",
+                now,
+            );
+        }
+        if action != 1.0 && matches!(state, ArmState::Active | ArmState::Fault) {
+            // a reload or a reset changes the laws' parameters, which take effect only when
+            // the law is rebuilt, in STANDBY or HOLD
+            let why = format!(
+                "the parameters are read or reset only in STANDBY or HOLD (the arm is {})",
+                state.as_str()
+            );
             return self.refuse(
                 link,
                 requester,
                 command,
                 MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                "not while ACTIVE",
+                &why,
                 now,
             );
         }
+        let law_before = law_values(self.params.values());
         let result = if action == 0.0 {
             let w = self.params.reload();
             for m in &w {
@@ -1658,20 +1837,34 @@ impl Component {
             Ok(())
         } else if action == 1.0 {
             self.params.persist()
-        } else if action == 2.0 {
+        } else {
             self.params.reset_defaults();
             self.after_params_changed(None);
+            if no_file {
+                self.text(
+                    d::MavSeverity::MAV_SEVERITY_INFO,
+                    "parameters reset to their defaults in memory only: no \
+                     [runtime].param_file to write",
+                    Dest::Link(link),
+                    now,
+                );
+            }
             self.params.persist()
-        } else {
-            return self.refuse(
-                link,
-                requester,
-                command,
-                MavResult::MAV_RESULT_DENIED,
-                "param1 must be 0 (read), 1 (write) or 2 (defaults)",
-                now,
-            );
         };
+        if action != 1.0 && law_values(self.params.values()) != law_before {
+            // the law in force is rebuilt with the parameters now in force
+            if let Some(kind) = ControllerKind::from_number(self.params.get("CTRL_KIND")) {
+                if state != ArmState::Init
+                    && self.submit_action(
+                        "PREFLIGHT_STORAGE: the law rebuilt with the parameters",
+                        Intent::SelectController(kind),
+                        now,
+                    )
+                {
+                    self.law_param = None;
+                }
+            }
+        }
         match result {
             Ok(()) => self.ack(link, requester, command, MavResult::MAV_RESULT_ACCEPTED),
             Err(e) => {
@@ -1821,6 +2014,40 @@ fn interval_request(sys: u8, comp: u8, msg_id: u32, hz: f64) -> MavMessage {
         param6: 0.0,
         param7: 0.0,
     })
+}
+
+/// The values of the parameters the law is built from (CTRL_KIND and the gains).
+fn law_values(v: &ParamValues) -> Vec<f32> {
+    PARAMS
+        .iter()
+        .filter(|p| matches!(Applies::of(p.id), Applies::Law | Applies::SelectsLaw))
+        .map(|p| v.get(p.id))
+        .collect()
+}
+
+/// Why a change of a parameter that `applies` so cannot take effect in `state` (the PARAM_SET is then
+/// answered with the value in force): the law is selected or rebuilt only in STANDBY or HOLD
+/// (and while INIT, when it is still to be built from the parameters).
+pub fn param_refusal(applies: Applies, state: ArmState) -> Option<String> {
+    use ArmState as S;
+    let what = match applies {
+        Applies::SelectsLaw => "the law changes",
+        Applies::Law => "a gain of the laws changes (the law is rebuilt with it)",
+        Applies::Now | Applies::AtStart => return None,
+    };
+    let then = match applies {
+        Applies::SelectsLaw => "; use SELECT_CONTROLLER then",
+        _ => "",
+    };
+    match state {
+        S::Init | S::Standby | S::Hold => None,
+        S::Active => Some(format!(
+            "{what} only in STANDBY or HOLD (the arm is ACTIVE: hold first){then}"
+        )),
+        S::Fault => Some(format!(
+            "{what} only in STANDBY or HOLD (a fault is latched: clear faults first){then}"
+        )),
+    }
 }
 
 /// Why `intent` cannot be done in `state` (answered TEMPORARILY_REJECTED: it can be done once
@@ -2704,5 +2931,318 @@ mod tests {
             Ok(Intent::Hold)
         ));
         assert_eq!(c.counters.not_allowed, 3);
+    }
+}
+
+#[cfg(test)]
+mod semantics_tests {
+    use super::*;
+    use crate::link::frame::FrameParser;
+    use crate::link::telemetry::Telemetry;
+
+    fn gcs() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        }
+    }
+
+    fn setup(state: ArmState) -> (Component, RuntimeSide, Instant) {
+        let (c, r) = channels(8);
+        let now = Instant::now();
+        let (comp, _) = Component::new(ComponentConfig::default(), c, now);
+        r.telemetry.send_replace(Telemetry {
+            state,
+            controller: Some(ControllerKind::Smc),
+            ..Default::default()
+        });
+        (comp, r, now)
+    }
+
+    fn decode(out: Vec<Outgoing>) -> Vec<MavMessage> {
+        let mut p = FrameParser::new();
+        for o in out {
+            p.push(&o.bytes);
+        }
+        p.drain()
+            .into_iter()
+            .filter_map(|f| match f {
+                Inbound::Message(_, m) => Some(m),
+                Inbound::Undecodable { .. } => None,
+            })
+            .collect()
+    }
+
+    fn text_of(t: &d::STATUSTEXT_DATA) -> String {
+        let b: Vec<u8> = t.text.iter().copied().take_while(|b| *b != 0).collect();
+        String::from_utf8_lossy(&b).into_owned()
+    }
+
+    /// The ACKs, the PARAM_VALUEs (id, value) and the STATUSTEXTs sent.
+    fn answers(c: &mut Component) -> (Vec<MavResult>, Vec<(String, f32)>, Vec<String>) {
+        let (mut a, mut v, mut t) = (Vec::new(), Vec::new(), Vec::new());
+        for m in decode(c.take_outgoing()) {
+            match m {
+                MavMessage::COMMAND_ACK(x) => a.push(x.result),
+                MavMessage::PARAM_VALUE(x) => {
+                    let b: Vec<u8> = x.param_id.iter().copied().take_while(|b| *b != 0).collect();
+                    v.push((String::from_utf8_lossy(&b).into_owned(), x.param_value));
+                }
+                MavMessage::STATUSTEXT(x) => t.push(text_of(&x)),
+                _ => {}
+            }
+        }
+        // a long text comes in chunks: the texts of one batch joined
+        let joined = t.concat();
+        (a, v, if joined.is_empty() { t } else { vec![joined] })
+    }
+
+    fn storage(p1: f32) -> Inbound {
+        Inbound::Message(
+            gcs(),
+            MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+                target_system: 1,
+                target_component: 25,
+                command: MavCmd::MAV_CMD_PREFLIGHT_STORAGE,
+                param1: p1,
+                ..Default::default()
+            }),
+        )
+    }
+
+    fn param_set(id: &str, value: f32) -> Inbound {
+        let mut b = [0u8; 16];
+        b[..id.len()].copy_from_slice(id.as_bytes());
+        Inbound::Message(
+            gcs(),
+            MavMessage::PARAM_SET(d::PARAM_SET_DATA {
+                param_value: value,
+                target_system: 1,
+                target_component: 25,
+                param_id: b.into(),
+                param_type: d::MavParamType::MAV_PARAM_TYPE_REAL32,
+            }),
+        )
+    }
+
+    fn requests(r: &mut RuntimeSide) -> Vec<(u64, Intent)> {
+        std::iter::from_fn(|| r.requests.try_recv().ok())
+            .map(|q| (q.ticket, q.intent))
+            .collect()
+    }
+
+    #[test]
+    fn preflight_storage_without_a_param_file_is_denied_with_the_key_to_set() {
+        let (mut c, _r, t0) = setup(ArmState::Standby);
+        c.poll(t0);
+        c.take_outgoing();
+        for p1 in [0.0, 1.0] {
+            c.handle(0, storage(p1), t0);
+            let (acks, _, texts) = answers(&mut c);
+            assert_eq!(acks, vec![MavResult::MAV_RESULT_DENIED], "param1 {p1}");
+            assert!(
+                texts.iter().any(|t| t.contains("[runtime].param_file")),
+                "param1 {p1}: {texts:?}"
+            );
+        }
+        // the defaults can be restored in memory: done, and said to be in memory only
+        c.handle(0, param_set("FORCE_MAX_N", 80.0), t0);
+        c.take_outgoing();
+        c.handle(0, storage(2.0), t0 + Duration::from_secs(1));
+        let (acks, _, texts) = answers(&mut c);
+        assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED]);
+        assert!(
+            texts.iter().any(|t| t.contains("in memory only")),
+            "{texts:?}"
+        );
+        assert_eq!(c.params().get("FORCE_MAX_N"), 50.0);
+    }
+
+    #[test]
+    fn preflight_storage_with_a_param_file_writes_it() {
+        let dir = std::env::temp_dir().join(format!("mavarm-storage-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("params.json");
+        let (cs, r) = channels(8);
+        let t0 = Instant::now();
+        let cfg = ComponentConfig {
+            param_file: Some(file.clone()),
+            ..Default::default()
+        };
+        let (mut c, _) = Component::new(cfg, cs, t0);
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Standby,
+            ..Default::default()
+        });
+        c.handle(0, storage(1.0), t0);
+        let (acks, _, _) = answers(&mut c);
+        assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED]);
+        assert!(file.exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn ctrl_kind_while_active_is_refused_with_the_value_in_force_and_why() {
+        let (mut c, mut r, t0) = setup(ArmState::Active);
+        c.poll(t0);
+        c.take_outgoing();
+        c.handle(0, param_set("CTRL_KIND", 1.0), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(
+            values,
+            vec![("CTRL_KIND".to_owned(), 0.0)],
+            "the value in force"
+        );
+        assert!(
+            texts.iter().any(|t| t.contains("CTRL_KIND")
+                && t.contains("STANDBY or HOLD")
+                && t.contains("ACTIVE")),
+            "{texts:?}"
+        );
+        assert_eq!(c.params().get("CTRL_KIND"), 0.0);
+        assert!(requests(&mut r).is_empty(), "nothing for the runtime");
+        // the value in force again changes nothing: echoed, in any state
+        c.handle(0, param_set("CTRL_KIND", 0.0), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(values, vec![("CTRL_KIND".to_owned(), 0.0)]);
+        assert!(texts.is_empty(), "{texts:?}");
+        // a gain of the laws is refused the same way while ACTIVE
+        c.handle(0, param_set("SMC_LAMBDA", 5.0), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(values, vec![("SMC_LAMBDA".to_owned(), 0.0)]);
+        assert!(
+            texts.iter().any(|t| t.starts_with("SMC_LAMBDA")),
+            "{texts:?}"
+        );
+        assert!(requests(&mut r).is_empty());
+        // so is anything that would change the law while a fault is latched
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Fault,
+            ..Default::default()
+        });
+        c.handle(0, param_set("CTRL_KIND", 1.0), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(values, vec![("CTRL_KIND".to_owned(), 0.0)]);
+        assert!(
+            texts.iter().any(|t| t.contains("clear faults")),
+            "{texts:?}"
+        );
+    }
+
+    #[test]
+    fn ctrl_kind_in_standby_or_hold_selects_the_law_as_select_controller_does() {
+        let (mut c, mut r, t0) = setup(ArmState::Standby);
+        c.handle(0, param_set("CTRL_KIND", 1.0), t0);
+        let (_, values, _) = answers(&mut c);
+        assert_eq!(values, vec![("CTRL_KIND".to_owned(), 1.0)]);
+        let got = requests(&mut r);
+        assert!(
+            matches!(
+                got[..],
+                [(_, Intent::SelectController(ControllerKind::Impedance))]
+            ),
+            "{got:?}"
+        );
+        // a gain in HOLD rebuilds the law in force with it
+        r.telemetry.send_replace(Telemetry {
+            state: ArmState::Hold,
+            controller: Some(ControllerKind::Impedance),
+            ..Default::default()
+        });
+        c.handle(0, param_set("IMP_K", 800.0), t0);
+        let got = requests(&mut r);
+        assert!(
+            matches!(
+                got[..],
+                [(_, Intent::SelectController(ControllerKind::Impedance))]
+            ),
+            "{got:?}"
+        );
+        assert_eq!(c.params().get("IMP_K"), 800.0);
+        c.take_outgoing();
+        // the runtime refuses the selection (the arm went ACTIVE meanwhile): the value is
+        // put back and every link learns it
+        c.handle(0, param_set("CTRL_KIND", 2.0), t0);
+        let ticket = match requests(&mut r)[..] {
+            [(t, Intent::SelectController(ControllerKind::Ctpd))] => t,
+            ref other => panic!("{other:?}"),
+        };
+        c.take_outgoing();
+        r.reports
+            .try_send(Report {
+                ticket,
+                progress: Progress::Denied("not while ACTIVE: hold first".into()),
+            })
+            .unwrap();
+        c.poll(t0 + Duration::from_millis(10));
+        let (_, values, texts) = answers(&mut c);
+        assert!(
+            values.contains(&("CTRL_KIND".to_owned(), 1.0)),
+            "{values:?}"
+        );
+        assert_eq!(c.params().get("CTRL_KIND"), 1.0);
+        assert!(
+            texts.iter().any(|t| t.contains("CTRL_KIND put back")),
+            "{texts:?}"
+        );
+    }
+
+    #[test]
+    fn a_parameter_read_at_start_says_when_it_takes_effect() {
+        let (mut c, mut r, t0) = setup(ArmState::Hold);
+        c.handle(0, param_set("CTRL_PERIOD_S", 0.01), t0);
+        let (_, values, texts) = answers(&mut c);
+        assert_eq!(values, vec![("CTRL_PERIOD_S".to_owned(), 0.01)]);
+        assert!(
+            texts.iter().any(|t| t.contains("starts again")),
+            "{texts:?}"
+        );
+        assert!(requests(&mut r).is_empty());
+    }
+
+    #[test]
+    fn an_arm_bus_that_cannot_be_opened_is_said_every_few_seconds_and_refusals_say_why() {
+        let (mut c, r, t0) = setup(ArmState::Init);
+        let why = "arm bus /dev/ttyUSB9: serial port /dev/ttyUSB9: No such file or directory; \
+                   retrying every 1 s";
+        r.bus.send_replace(Some(why.to_owned()));
+        let said = |c: &mut Component, t: Instant| {
+            c.poll(t);
+            let (_, _, texts) = answers(c);
+            texts
+                .iter()
+                .any(|x| x.contains("/dev/ttyUSB9: No such file or directory"))
+        };
+        assert!(said(&mut c, t0), "at once");
+        assert!(!said(&mut c, t0 + Duration::from_secs(1)), "rate-limited");
+        assert!(said(&mut c, t0 + Duration::from_secs(5)), "again after 5 s");
+        // a command meanwhile is refused because the arm cannot be reached, not "starting"
+        c.handle(
+            0,
+            Inbound::Message(
+                gcs(),
+                MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
+                    target_system: 1,
+                    target_component: 25,
+                    command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    param1: 1.0,
+                    ..Default::default()
+                }),
+            ),
+            t0 + Duration::from_secs(6),
+        );
+        let (acks, _, texts) = answers(&mut c);
+        assert_eq!(acks, vec![MavResult::MAV_RESULT_TEMPORARILY_REJECTED]);
+        assert!(
+            texts.iter().any(
+                |x| x.contains("ARM_DISARM: the arm is not reachable") && x.contains("ttyUSB9")
+            ),
+            "{texts:?}"
+        );
+        // once open, no more
+        r.bus.send_replace(None);
+        assert!(!said(&mut c, t0 + Duration::from_secs(20)));
     }
 }
