@@ -126,6 +126,9 @@ pub struct Command {
     pub vehicle: VehicleMotion,
     /// Take the wrist sensor's next reading as its tare (a request: set it for one cycle).
     pub tare_sensor: bool,
+    /// The limiter's contact-force limit from this cycle on, N, when it changes (FORCE_MAX_N
+    /// set while running); `None` keeps it.
+    pub max_contact_force_n: Option<f64>,
 }
 
 impl Command {
@@ -137,6 +140,7 @@ impl Command {
             jaw: JointCommand::None,
             vehicle: VehicleMotion::default(),
             tare_sensor: false,
+            max_contact_force_n: None,
         }
     }
 }
@@ -618,6 +622,12 @@ impl<C: Controller> Cycle<C> {
         self.base = base_motion(&cmd.vehicle, &self.cfg.t_body_base, &Vector3::zeros());
         let dt = self.last_control_t.map_or(0.0, |l| (t_s - l).max(0.0));
         self.last_control_t = Some(t_s);
+        if let Some(f) = cmd
+            .max_contact_force_n
+            .filter(|f| f.is_finite() && *f > 0.0)
+        {
+            self.limiter.set_max_contact_force_n(f);
+        }
         // a continuous joint's reference is an angle modulo a turn: the law follows the one
         // nearest the measured angle (which the joint map unwrapped), never a turn away
         let mut setpoint = cmd.setpoint;

@@ -117,7 +117,7 @@ pub const TRANSITIONS: &[Transition] = &[
     ),
     t(
         "HOLD",
-        "the arm moving 1 s after the hold began (hold watchdog)",
+        "the arm still moving 0.8 s after the hold began (hold watchdog: the tool over 4 mm/s or a joint over 0.05 rad/s, over 0.1 s)",
         "STANDBY (safe mode), HOLD_MOTION latched",
     ),
     t(
@@ -392,8 +392,9 @@ pub struct Executive {
     /// in a safe mode that holds), and since when it has been moving.
     still_since: Option<f64>,
     moving_since: Option<f64>,
-    /// The tool's measured speed, low-passed, m/s.
+    /// The tool's and the fastest joint's measured speeds, low-passed, m/s and rad/s.
     tool_speed: f64,
+    joint_speed: f64,
     /// Deadline misses at the start of the current 1 s window, and its start.
     miss_window: (f64, u64, u64),
     last_t: f64,
@@ -419,13 +420,15 @@ const VEHICLE_STALE_S: f64 = 0.5;
 /// to go back to).
 const BACK_OFF_M: f64 = 0.02;
 /// The hold watchdog: once the arm has held for HOLD_SETTLE_S, the tool faster than
-/// HOLD_TOOL_SPEED_M_S (low-passed over HOLD_SPEED_FILTER_S) or a joint faster than
-/// HOLD_JOINT_SPEED_RAD_S for HOLD_MOVING_S is a fault.
-const HOLD_SETTLE_S: f64 = 1.0;
+/// HOLD_TOOL_SPEED_M_S or a joint faster than HOLD_JOINT_SPEED_RAD_S, both low-passed over
+/// HOLD_SPEED_FILTER_S (a joint's stick-slip, a fraction of a millimetre in a few
+/// milliseconds, is no motion), for HOLD_MOVING_S is a fault. The settling time is inside the
+/// second in which a hold must come to rest.
+const HOLD_SETTLE_S: f64 = 0.8;
 const HOLD_TOOL_SPEED_M_S: f64 = 0.004;
 const HOLD_JOINT_SPEED_RAD_S: f64 = 0.05;
-const HOLD_SPEED_FILTER_S: f64 = 0.03;
-const HOLD_MOVING_S: f64 = 0.06;
+const HOLD_SPEED_FILTER_S: f64 = 0.1;
+const HOLD_MOVING_S: f64 = 0.02;
 /// How far a streamed reference may run ahead of the measured tool, m.
 const STREAM_LEASH_M: f64 = 0.05;
 /// A streamed target farther than this from where the IK gets the tool is out of reach, m.
@@ -476,6 +479,7 @@ impl Executive {
             still_since: None,
             moving_since: None,
             tool_speed: 0.0,
+            joint_speed: 0.0,
             miss_window: (0.0, 0, 0),
             last_t: 0.0,
             telemetry: Telemetry::default(),
@@ -1414,6 +1418,7 @@ impl Executive {
             self.still_since = None;
             self.moving_since = None;
             self.tool_speed = 0.0;
+            self.joint_speed = 0.0;
             return;
         }
         let since = *self.still_since.get_or_insert(obs.t_s);
@@ -1429,9 +1434,6 @@ impl Executive {
             }
             Err(_) => 0.0,
         };
-        if v.is_finite() {
-            self.tool_speed += (v - self.tool_speed) * (dt / (HOLD_SPEED_FILTER_S + dt));
-        }
         let (mut joint, mut fastest) = (0, 0.0f64);
         for k in 0..self.n {
             if obs.qd[k].abs() > fastest {
@@ -1439,7 +1441,13 @@ impl Executive {
                 joint = k;
             }
         }
-        let moving = self.tool_speed > HOLD_TOOL_SPEED_M_S || fastest > HOLD_JOINT_SPEED_RAD_S;
+        let a = dt / (HOLD_SPEED_FILTER_S + dt);
+        if v.is_finite() && fastest.is_finite() {
+            self.tool_speed += (v - self.tool_speed) * a;
+            self.joint_speed += (fastest - self.joint_speed) * a;
+        }
+        let moving =
+            self.tool_speed > HOLD_TOOL_SPEED_M_S || self.joint_speed > HOLD_JOINT_SPEED_RAD_S;
         if obs.t_s - since < HOLD_SETTLE_S || !moving {
             self.moving_since = None;
             return;
@@ -1460,7 +1468,7 @@ impl Executive {
              safe mode (HOLD_MOTION)",
             self.tool_speed * 1e3,
             joint + 1,
-            fastest
+            self.joint_speed
         );
         log::warn!("{msg}");
         emit(Report {

@@ -360,12 +360,18 @@ struct Operator {
 }
 
 /// The cycle's limiter for the force limit `force_max_n` (FORCE_MAX_N): the last line of
-/// defence, past the executive's own back-off at that force, holds 25 % above it.
+/// defence, past the executive's own back-off at that force, holds 10 % above it (the margin
+/// the safety tests allow, less their 2 N).
 pub fn cycle_limiter(force_max_n: f64) -> LimiterConfig {
     LimiterConfig {
-        max_contact_force_n: 1.25 * force_max_n.max(1.0),
+        max_contact_force_n: limiter_force_n(force_max_n),
         ..LimiterConfig::default()
     }
+}
+
+/// The limiter's contact-force limit for FORCE_MAX_N.
+pub fn limiter_force_n(force_max_n: f64) -> f64 {
+    1.1 * force_max_n.max(1.0)
 }
 
 impl Operator {
@@ -390,6 +396,7 @@ impl Commander<AnyController> for Operator {
         if force_max.is_finite() {
             self.exec.set_force_max_n(force_max);
         }
+        cmd.max_contact_force_n = force_max.is_finite().then(|| limiter_force_n(force_max));
         {
             let mut emit = Self::emit(&self.rt.reports);
             while let Ok(req) = self.rt.requests.try_recv() {

@@ -121,7 +121,10 @@ fn the_pilot_who_does_everything_wrong_breaks_no_limit() {
     let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| {
         panic!("the pilot's summary ({e}), exit {status}:\n{stdout}\n{stderr}")
     });
-    assert!(v.get("error").is_none(), "the rig did not run: {v:#}\n{stderr}");
+    assert!(
+        v.get("error").is_none(),
+        "the rig did not run: {v:#}\n{stderr}"
+    );
     assert_eq!(
         v["pass"],
         true,
@@ -133,10 +136,16 @@ fn the_pilot_who_does_everything_wrong_breaks_no_limit() {
         describe(&v),
         bin_dir().display()
     );
-    assert!(status.success(), "exit {status} with a passing summary\n{stderr}");
+    assert!(
+        status.success(),
+        "exit {status} with a passing summary\n{stderr}"
+    );
     // the run judged something: truth lines and commands in both runs
     for r in v["runs"].as_array().expect("runs") {
         assert!(r["truth_lines"].as_u64().unwrap_or(0) > 300, "{r}");
-        assert!(r["worst"]["ack"]["commands"].as_u64().unwrap_or(0) > 5, "{r}");
+        assert!(
+            r["worst"]["ack"]["commands"].as_u64().unwrap_or(0) > 5,
+            "{r}"
+        );
     }
 }

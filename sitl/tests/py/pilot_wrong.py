@@ -24,7 +24,9 @@ Checks (on the truth lines; margins as stated, see CHECKS):
   joint_speed |true joint velocity| <= velocity_max_rad_s x 1.20 (arm file)
   joint_limit every joint with limits within [min - 0.02, max + 0.02] rad
   hold        in HOLD (MANIPULATOR_STATUS), from 1 s after the hold began and after the last
-              motion request we sent, the true tool speed relative to the base < 5 mm/s
+              motion request we sent, the true tool speed relative to the base < 5 mm/s, the
+              speed taken as the tool's displacement over the last 0.1 s (a joint's stick-slip
+              of a fraction of a millimetre is no motion; a drift of 0.5 mm in 0.1 s is)
   ack         every command answered (COMMAND_ACK) within 2 s, every PARAM_SET (PARAM_VALUE)
               within 2 s; every long command's last answer final (not IN_PROGRESS) within 60 s
               and by the end of the drain
@@ -63,7 +65,7 @@ CHECKS = {
     "force": {"scale": 1.10, "plus_n": 2.0, "change_grace_s": 1.0},
     "joint_speed": {"scale": 1.20},
     "joint_limit": {"margin_rad": 0.02},
-    "hold": {"max_m_s": 0.005, "after_s": 1.0},
+    "hold": {"max_m_s": 0.005, "after_s": 1.0, "window_s": 0.1},
     "ack": {"first_s": 2.0, "final_s": 60.0, "param_s": 2.0},
     "wrench": {"sigma_n": None},
 }
@@ -793,10 +795,17 @@ def check_hold(self):
     def in_hold(t):
         return any(a <= t <= b for a, b in wins)
 
+    # the tool's speed over the window: its displacement since the sample window_s before
+    past = []
+
     def bad(t, s):
-        if not in_hold(t):
+        past.append((t, s["tool_base_m"]))
+        while len(past) > 2 and past[1][0] <= t - c["window_s"]:
+            past.pop(0)
+        if not in_hold(t) or len(past) < 2 or t - past[0][0] < 0.5 * c["window_s"]:
             return None
-        v = norm(s["tool_v_base_m_s"])
+        t0, p0 = past[0]
+        v = norm([a - b for a, b in zip(s["tool_base_m"], p0)]) / (t - t0)
         if v > worst[0]:
             worst[:] = [v, self.rel(t)]
         return v * 1000 if v > c["max_m_s"] else None
