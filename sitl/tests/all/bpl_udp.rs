@@ -837,7 +837,8 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
     let arm_file = ArmFile::load(&arm_path).unwrap();
     let setup = SimSetup::from_arm(&arm_file, mavarm::model::SEA_WATER_DENSITY_KG_M3).unwrap();
     let q0 = [std::f64::consts::PI, 2.4, 1.0, -0.05, 2.6, -0.05];
-    let stow = [3.1416, 2.4, 1.0, 0.0, 2.6, 0.0];
+    // config/sitl.toml's stow_rad, G = 3.1416 (a hair past pi)
+    let stow = [std::f64::consts::PI + 7.35e-6, 2.4, 1.0, 0.0, 2.6, 0.0];
     let mut pcfg = PlantConfig::new(setup.nominal.clone(), setup.actuators.clone());
     pcfg.q0 = q0.to_vec();
     let mut plant = Plant::new(pcfg).unwrap();
