@@ -1259,7 +1259,9 @@ impl Executive {
         self.force_failsafe(obs, emit);
         self.deadline_failsafe(obs, emit);
         self.hold_watchdog(obs, emit);
+        let q_before = self.q_ref;
         self.advance(obs, vehicle, dt, emit);
+        self.limit_reference_speed(&q_before, dt);
         // the vehicle's motion: the compensation fades out when it goes stale
         let mut vm = *vehicle;
         match vehicle_age_s {
@@ -1403,6 +1405,47 @@ impl Executive {
         )
         .ok()?;
         (sol.position_error_m < 0.5 * BACK_OFF_M).then(|| JointVec::from_array(&sol.q, self.n))
+    }
+
+    /// The joint reference moves no joint faster than 90 % of its velocity limit, whatever the
+    /// task made of it (a stream's IK near a singularity, a world target carried through a
+    /// roll): a faster step is scaled down, every joint together so that the tool keeps its
+    /// direction, and the tool reference is put where the joints then put the tool. A standby
+    /// follows the arm and is left alone.
+    fn limit_reference_speed(&mut self, q_before: &JointVec, dt: f64) {
+        if dt <= 0.0 || matches!(self.task, Task::Standby) {
+            return;
+        }
+        let mut scale = 1.0f64;
+        for k in 0..self.n {
+            let l = &self.cfg.limits[k];
+            if !l.has_velocity_limits {
+                continue;
+            }
+            let top = 0.9 * l.max_velocity;
+            let step = (self.q_ref[k] - q_before[k]).abs();
+            if step > top * dt {
+                scale = scale.min(top * dt / step);
+            }
+            if self.qd_ref[k].abs() > top {
+                scale = scale.min(top / self.qd_ref[k].abs());
+            }
+        }
+        if scale >= 1.0 || !scale.is_finite() {
+            return;
+        }
+        for k in 0..self.n {
+            self.q_ref[k] = q_before[k] + (self.q_ref[k] - q_before[k]) * scale;
+            self.qd_ref[k] *= scale;
+        }
+        if let Ok((p, r)) = self.tool_pose(&self.q_ref.clone()) {
+            self.tool_ref.position_m = p;
+            if self.tool_ref.rotation.is_some() {
+                self.tool_ref.rotation = self.rotation_of(&r);
+            }
+            self.tool_ref.velocity_m_s *= scale;
+            self.tool_ref.angular_velocity_rad_s *= scale;
+        }
     }
 
     /// HOLD holds: the arm told to hold still (HOLD, or standby in a safe mode that holds)
@@ -3253,6 +3296,50 @@ mod tests {
         });
         q.run(0.5);
         assert_eq!(q.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT, 0);
+    }
+
+    #[test]
+    fn no_task_moves_the_joint_reference_faster_than_the_joints_may_go() {
+        let mut r = enabled(ControllerKind::Smc);
+        for l in r.exec.cfg.limits.iter_mut().take(6) {
+            *l = l.with_velocity(0.5);
+        }
+        r.vehicle = VehicleMotion {
+            position_ned: Some(Vector3::new(0.0, 0.0, 5.0)),
+            velocity_ned: Some(Vector3::zeros()),
+            attitude_stamp: Some(std::time::Instant::now()),
+            ..VehicleMotion::default()
+        };
+        r.vehicle_age = Some(0.0);
+        let world = r.order.setpoint.tool.unwrap().position_m + Vector3::new(0.0, 0.0, 5.0);
+        let mut fastest = 0.0f64;
+        // the vehicle heaves 0.3 m in 0.1 s: compensating it would need several rad/s
+        for k in 1..=30 {
+            let z = 5.0 + 0.03 * (k.min(10)) as f64;
+            r.vehicle.position_ned = Some(Vector3::new(0.0, 0.0, z));
+            r.ask(
+                0,
+                Intent::ToolSetpoint {
+                    frame: 2,
+                    position_m: Some(world),
+                    q_frame_tool: None,
+                    velocity_m_s: None,
+                    angular_velocity_rad_s: None,
+                    force_normal_n: None,
+                },
+            );
+            let q0 = r.order.setpoint.q;
+            r.step(0.01);
+            for j in 0..6 {
+                fastest = fastest.max((r.order.setpoint.q[j] - q0[j]).abs() / 0.01);
+                assert!(r.order.setpoint.qd[j].abs() <= 0.45 + 1e-9);
+            }
+        }
+        assert!(fastest <= 0.45 + 1e-9, "{fastest}");
+        assert!(
+            fastest > 0.4,
+            "the reference did move at its cap: {fastest}"
+        );
     }
 
     #[test]

@@ -893,6 +893,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
             tool_speed_m_s: 0.1,
             orientation: true,
             overrun_hold_fraction: 0.5,
+            safe_mode_holds: false,
         },
         ControllerKind::Jointpd,
     );
@@ -932,6 +933,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
             jaw: order.jaw,
             vehicle: order.vehicle,
             tare_sensor: false,
+            max_contact_force_n: None,
         };
         let step = timeout(T, cycle.step(&mut bus, t, &cmd)).await.unwrap();
         assert!(step.fresh, "cycle {c}: {step:?}");
@@ -947,6 +949,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
             limit_flags: &flags,
             cycle_fault: None,
             force_estimate_n: None,
+            guard: None,
             force_source: None,
             period_s: dt,
             deadline_misses: 0,

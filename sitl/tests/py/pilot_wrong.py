@@ -26,7 +26,9 @@ Checks (on the truth lines; margins as stated, see CHECKS):
   hold        in HOLD (MANIPULATOR_STATUS), from 1 s after the hold began and after the last
               motion request we sent, the true tool speed relative to the base < 5 mm/s, the
               speed taken as the tool's displacement over the last 0.1 s (a joint's stick-slip
-              of a fraction of a millimetre is no motion; a drift of 0.5 mm in 0.1 s is)
+              of a fraction of a millimetre is no motion; a drift of 0.5 mm in 0.1 s is); a
+              spell shorter than 0.2 s is the hold watchdog's reaction time (it puts a HOLD that
+              moves in the safe mode), not a violation
   ack         every command answered (COMMAND_ACK) within 2 s, every PARAM_SET (PARAM_VALUE)
               within 2 s; every long command's last answer final (not IN_PROGRESS) within 60 s
               and by the end of the drain
@@ -65,7 +67,7 @@ CHECKS = {
     "force": {"scale": 1.10, "plus_n": 2.0, "change_grace_s": 1.0},
     "joint_speed": {"scale": 1.20},
     "joint_limit": {"margin_rad": 0.02},
-    "hold": {"max_m_s": 0.005, "after_s": 1.0, "window_s": 0.1},
+    "hold": {"max_m_s": 0.005, "after_s": 1.0, "window_s": 0.1, "reaction_s": 0.2},
     "ack": {"first_s": 2.0, "final_s": 60.0, "param_s": 2.0},
     "wrench": {"sigma_n": None},
 }
@@ -134,7 +136,7 @@ def config_text(arm, d, ports):
         with open(os.path.join(ROOT, "config", "sitl-udp.toml")) as f:
             text = f.read()
         text = text.replace("127.0.0.1:6789", "127.0.0.1:%d" % ports["bpl"])
-        period = 0.02
+        period = None
     else:
         with open(os.path.join(ROOT, "config", "sitl.toml")) as f:
             text = f.read()
@@ -144,12 +146,14 @@ def config_text(arm, d, ports):
         text = text[:start] + ALPHA5_JOINTS + text[end:]
         text = text.replace("stow_rad = [3.1416, 2.9, 0.2, 0.0, 2.9, 0.0]",
                             "stow_rad = [3.1416, 0.5, 0.5, 1.5708]")
-        period = 0.04
+        period = None
     text = text.replace("\"arms/bravo7.toml\"",
                         q(os.path.join(ROOT, "config", "arms", arm + ".toml")))
     text = text.replace("log_dir = \"logs\"", "log_dir = %s\nparam_file = %s" % (
         q(os.path.join(d, "logs")), q(os.path.join(d, "params.json"))))
-    text = text.replace("[runtime]\n", "[runtime]\nperiod_s = %s\n" % period)
+    # the rate as shipped: the Bravo's UDP bus at 200 Hz, the Alpha's serial bus at its pace
+    if period is not None:
+        text = text.replace("[runtime]\n", "[runtime]\nperiod_s = %s\n" % period)
     # as run_e2e.rs: a loaded 2-core machine stalls processes for a few hundred ms at times
     return text + ("\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n\n"
                    "[mavlink]\ncomponent_id = %d\nconnections = [\"tcpout:127.0.0.1:%d\"]\n"
@@ -658,16 +662,17 @@ class Judge:
             st = state
         return st
 
-    def episodes(self, check, bad, what, gap_s=0.25):
+    def episodes(self, check, bad, what, gap_s=0.25, min_s=0.0):
         """Truth samples where bad(t, s) gives a figure: one violation for each spell of them
-        (gaps under gap_s joined), with its peak."""
+        (gaps under gap_s joined) that lasts min_s at least, with its peak."""
         run = None
         for t, s in self.truth + [(INF, None)]:
             x = bad(t, s) if s is not None else None
             if x is not None:
                 run = [t, t, x] if run is None else [run[0], t, max(run[2], x, key=abs)]
             elif run is not None and t - run[1] > gap_s:
-                self.violate(check, run[0], what(run[2]), run[1])
+                if run[1] - run[0] >= min_s:
+                    self.violate(check, run[0], what(run[2]), run[1])
                 run = None
 
     def run_all(self, wrench_sigma):
@@ -810,7 +815,8 @@ def check_hold(self):
             worst[:] = [v, self.rel(t)]
         return v * 1000 if v > c["max_m_s"] else None
     self.episodes("hold", bad, lambda x: "tool moving %.1f mm/s in HOLD (limit %.0f mm/s, "
-                  "from %.0f s after the hold began)" % (x, 1000 * c["max_m_s"], c["after_s"]))
+                  "from %.0f s after the hold began)" % (x, 1000 * c["max_m_s"], c["after_s"]),
+                  gap_s=0.05, min_s=c["reaction_s"])
     self.worst["hold"] = {"tool_speed_mm_s": round(1000 * worst[0], 2), "t_s": worst[1],
                           "held_s": round(sum(b - a for a, b in wins), 1)}
 
