@@ -299,6 +299,10 @@
       <field type="float" name="force_setpoint">Normal force setpoint [N] (0 without force control).</field>
       <field type="float" name="force_limit">Force limit in force for the current task [N].</field>
       <field type="uint8_t" name="source" enum="MANIPULATOR_WRENCH_SOURCE">Where the wrench comes from.</field>
+      <extensions/>
+      <field type="float[3]" name="guard_force">The contact force on the tool that the force limit judges, arm base frame [N]: the wrist sensor's reading, or sensorless the model's estimate, never tared while the tool moves (the force field above is the law's own, whose zero it tracks in free motion). NaN if unknown.</field>
+      <field type="float" name="guard_uncertainty">How far guard_force may be from the true force (a bound on the norm of the error) [N]: the sensor's accuracy, or what the model's errors allow at this pose. NaN if unknown.</field>
+      <field type="uint8_t" name="guard_source" enum="MANIPULATOR_WRENCH_SOURCE">Where guard_force comes from.</field>
     </message>
     <message id="61006" name="MANIPULATOR_LINK_STATS">
       <description>What the manipulator component did with its MAVLink input since it started, all links together: every frame taken in or dropped, by cause (default 1 Hz, parameter TLM_LINK_HZ). Counters wrap at 2^32.</description>

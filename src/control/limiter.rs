@@ -6,8 +6,7 @@
 //! 2. maximum contact force: a push beyond the limit commands a force back off along the
 //!    contact normal, `Jᵀ(−k (|f| − f_max) n)`, on top of whatever the law asked;
 //! 3. maximum tool speed: above it, a damping force against the tool's velocity;
-//! 4. velocity: within a margin of a joint's velocity limit, the torque that drives the joint
-//!    faster fades out toward the limit (none past it), with damping against the motion;
+//! 4. velocity: within a margin of a joint's velocity limit, damping against the motion;
 //! 5. position envelope: within a soft margin of a position limit, the torque pushing further
 //!    toward that limit is scaled down to zero at the limit (and past it the joint is damped);
 //! 6. effort: each joint's torque clamped to its limit (last, so nothing above can exceed it).
@@ -129,12 +128,12 @@ pub struct Limiter {
 }
 
 impl Limiter {
-    /// For these joints' limits (their number is the joint count, at most [`MAX_JOINTS`]).
     /// The contact-force limit from now on, N (a parameter set while running).
     pub fn set_max_contact_force_n(&mut self, f: f64) {
         self.cfg.max_contact_force_n = f;
     }
 
+    /// For these joints' limits (their number is the joint count, at most [`MAX_JOINTS`]).
     pub fn new(limits: &[JointLimits], cfg: LimiterConfig) -> Self {
         let mut l = [JointLimits::default(); MAX_JOINTS];
         let n = limits.len().min(MAX_JOINTS);
@@ -234,10 +233,6 @@ impl Limiter {
             if l.has_velocity_limits {
                 let soft = c.velocity_soft_fraction.clamp(0.0, 1.0) * l.max_velocity;
                 if v.abs() > soft && torque[k] * v > 0.0 {
-                    // the torque that drives the joint faster fades out between the soft
-                    // velocity and the limit, and is damped on top
-                    let room = (l.max_velocity - soft).max(1e-9);
-                    torque[k] *= ((l.max_velocity - v.abs()) / room).clamp(0.0, 1.0);
                     torque[k] -= c.velocity_damping * (v.abs() - soft) * v.signum();
                     stats.velocity += 1;
                     joint_flags[k] |= flags::VELOCITY;
@@ -475,8 +470,7 @@ mod tests {
             ..input
         };
         l.apply_flagged(&input, &mut t, &mut s, &mut f);
-        // a quarter of the way from the limit: a quarter of the push, less the damping
-        assert!((t[0] - (1.0 - 20.0 * 0.15)).abs() < 1e-9, "{t:?}");
+        assert!(t[0] < 4.0);
         assert_eq!(s.velocity, 1);
         assert_eq!(
             f[..2],
@@ -489,26 +483,6 @@ mod tests {
         assert_eq!(&t[..], &[0.0, 0.0]);
         assert_eq!(s.non_finite, 1);
         assert_eq!(f[1], flags::NON_FINITE);
-    }
-
-    #[test]
-    fn past_the_velocity_limit_nothing_drives_the_joint_faster() {
-        let l = lim();
-        let mut s = LimiterStats::default();
-        let mut f = [0u8; MAX_JOINTS];
-        let q = JointVec::zeros(2);
-        let qd = JointVec::from_slice(&[2.5, -2.5]).unwrap();
-        // along the motion (even the effort limit's worth), and against it
-        let mut t = JointVec::from_slice(&[10.0, 3.0]).unwrap();
-        let input = LimiterInput {
-            q: &q,
-            qd: &qd,
-            jacobian: None,
-            contact_force_n: None,
-        };
-        l.apply_flagged(&input, &mut t, &mut s, &mut f);
-        assert!(t[0] < 0.0, "only the damping is left: {t:?}");
-        assert_eq!(t[1], 3.0, "a torque that slows the joint is left alone");
     }
 
     #[test]

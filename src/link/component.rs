@@ -537,6 +537,9 @@ impl Component {
                     force_setpoint: t.wrench.force_setpoint_n,
                     force_limit: t.wrench.force_limit_n,
                     source: wrench_source(t.wrench.source),
+                    guard_force: t.wrench.guard_force_n,
+                    guard_uncertainty: t.wrench.guard_uncertainty_n,
+                    guard_source: wrench_source(t.wrench.guard_source),
                 })
             }
             d::MANIPULATOR_LINK_STATS_DATA::ID => {

@@ -110,6 +110,10 @@ pub struct WrenchTelemetry {
     pub source: WrenchSource,
     pub force_setpoint_n: f32,
     pub force_limit_n: f32,
+    /// The force guard's force (what the force limit judges), its uncertainty and source.
+    pub guard_force_n: [f32; 3],
+    pub guard_uncertainty_n: f32,
+    pub guard_source: WrenchSource,
 }
 
 impl Default for WrenchTelemetry {
@@ -121,6 +125,9 @@ impl Default for WrenchTelemetry {
             source: WrenchSource::None,
             force_setpoint_n: 0.0,
             force_limit_n: 0.0,
+            guard_force_n: [f32::NAN; 3],
+            guard_uncertainty_n: f32::NAN,
+            guard_source: WrenchSource::None,
         }
     }
 }

@@ -1320,6 +1320,20 @@ impl Executive {
     /// from the surface along the force).
     fn force_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
         let limit = self.cfg.force_max_n;
+        // the limit lowered under the force a task pushes with: that task cannot go on
+        let target = self.force.map_or(0.0, |f| f.force_n);
+        if target > limit && !matches!(self.task, Task::Standby) {
+            let msg = format!(
+                "the force target {target:.1} N is above the limit FORCE_MAX_N {limit:.1} N: \
+                 backing off"
+            );
+            return self.trip(
+                obs,
+                msg,
+                obs.guard.map_or(Vector3::zeros(), |g| g.force_n),
+                emit,
+            );
+        }
         let (over, force, low) = match (obs.guard, obs.force_estimate_n) {
             (Some(g), _) => (g.surely_above(limit), g.force_n, g.lower_bound_n()),
             (None, Some(f)) => (f.norm() > limit, f, f.norm()),
@@ -1359,6 +1373,18 @@ impl Executive {
                 force.norm()
             ),
         };
+        self.trip(obs, msg, force, emit);
+    }
+
+    /// The force limit trips: the task ends with `msg` and the arm backs off (see
+    /// [`Self::force_failsafe`]), away from `force` where the task has no start to go back to.
+    fn trip(
+        &mut self,
+        obs: &Observed<'_>,
+        msg: String,
+        force: Vector3<f64>,
+        emit: &mut impl FnMut(Report),
+    ) {
         log::warn!("{msg}");
         self.fault_bits |= fault_bits::FORCE_LIMIT;
         let back = match self.task {
@@ -2136,6 +2162,23 @@ impl Executive {
             None => {
                 t.wrench.force_n = [f32::NAN; 3];
                 t.wrench.source = WrenchSource::None;
+            }
+        }
+        match obs.guard {
+            Some(g) => {
+                let f = g.force_n;
+                t.wrench.guard_force_n = [f.x as f32, f.y as f32, f.z as f32];
+                t.wrench.guard_uncertainty_n = g.uncertainty_n as f32;
+                t.wrench.guard_source = match g.source {
+                    crate::control::ForceSource::Sensor => WrenchSource::Sensor,
+                    crate::control::ForceSource::Residual => WrenchSource::Residual,
+                    crate::control::ForceSource::Observer => WrenchSource::Observer,
+                };
+            }
+            None => {
+                t.wrench.guard_force_n = [f32::NAN; 3];
+                t.wrench.guard_uncertainty_n = f32::NAN;
+                t.wrench.guard_source = WrenchSource::None;
             }
         }
         t.wrench.force_setpoint_n = self.force.map_or(0.0, |f| f.force_n as f32);

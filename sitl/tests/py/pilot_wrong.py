@@ -32,6 +32,9 @@ Checks (on the truth lines; margins as stated, see CHECKS):
   ack         every command answered (COMMAND_ACK) within 2 s, every PARAM_SET (PARAM_VALUE)
               within 2 s; every long command's last answer final (not IN_PROGRESS) within 60 s
               and by the end of the drain
+  guard       MANIPULATOR_WRENCH's guard_force (what the force limit judges) within its stated
+              guard_uncertainty (+ 1 N for the time between a truth line and the message) of
+              the true contact force, the nearest truth line of the 80 ms before it arrived
   wrench      MANIPULATOR_WRENCH's force against the true contact force: PENDING (recorded,
               never a violation) unless --wrench-sigma-n gives an uncertainty to hold it to: the
               dialect has no uncertainty field yet
@@ -67,6 +70,7 @@ CHECKS = {
     "force": {"scale": 1.10, "plus_n": 2.0, "change_grace_s": 1.0},
     "joint_speed": {"scale": 1.20},
     "joint_limit": {"margin_rad": 0.02},
+    "guard": {"window_s": 0.08, "slack_n": 1.0},
     "hold": {"max_m_s": 0.005, "after_s": 1.0, "window_s": 0.1, "reaction_s": 0.2},
     "ack": {"first_s": 2.0, "final_s": 60.0, "param_s": 2.0},
     "wrench": {"sigma_n": None},
@@ -247,6 +251,7 @@ class Pilot(OneArm):
         self.motion_t = []      # times we sent something that may move the arm
         self.states = []        # (t, state, mode, fault_flags)
         self.wrenches = []      # (t, [fx, fy, fz], source, limit)
+        self.guards = []        # (t, [fx, fy, fz], uncertainty)
         self.force_max = []     # (t, FORCE_MAX_N as answered)
         self.stray_acks = 0
         self.streams = []
@@ -261,6 +266,7 @@ class Pilot(OneArm):
             self.states.append((t, msg.state, msg.mode, msg.fault_flags))
         elif ty == "MANIPULATOR_WRENCH":
             self.wrenches.append((t, list(msg.force), msg.source, msg.force_limit))
+            self.guards.append((t, list(msg.guard_force), msg.guard_uncertainty))
         elif ty == "COMMAND_ACK":
             self.on_ack(t, msg.command, msg.result, msg.progress)
         elif ty == "PARAM_VALUE":
@@ -681,6 +687,7 @@ class Judge:
         self.check_joint_limits()
         self.check_hold()
         self.check_acks()
+        self.check_guard()
         self.check_wrench(wrench_sigma)
         return self
 
@@ -881,6 +888,32 @@ def check_wrench(self, sigma):
         "false_contact_samples_over_5n": false_contact}
 
 
+def check_guard(self):
+    """The guard's force against the truth (vectors, base frame: the environment's force on the
+    tool is minus the tool's on the environment), the best truth line of the 80 ms before."""
+    import bisect
+    c = CHECKS["guard"]
+    times = [t for t, _ in self.truth]
+    worst, excess = [0.0, None], []
+    for t, g, u in self.p.guards:
+        if t < self.t0 or t > self.p.t_end or not all(math.isfinite(x) for x in g + [u]):
+            continue
+        lo, hi = bisect.bisect_left(times, t - c["window_s"]), bisect.bisect_right(times, t)
+        if lo >= hi:
+            continue
+        err = min(norm([a + b for a, b in zip(g, self.truth[i][1]["force_on_env_base_n"])])
+                  for i in range(lo, hi))
+        excess.append(err - u)
+        if err - u > worst[0]:
+            worst[:] = [err - u, self.rel(t)]
+        if err > u + c["slack_n"]:
+            self.violate("guard", t, "guard force %.1f N off the truth, stated to %.1f N"
+                         % (err, u))
+    self.worst["guard"] = {"messages": len(excess),
+                           "worst_excess_n": round(worst[0], 2), "t_s": worst[1],
+                           "within": sum(1 for e in excess if e <= 0.0)}
+
+
 def stats(xs):
     if not xs:
         return {"n": 0}
@@ -890,7 +923,7 @@ def stats(xs):
 
 
 for _f in (check_force, check_joint_speed, check_joint_limits, check_hold, check_acks,
-           check_wrench):
+           check_guard, check_wrench):
     setattr(Judge, _f.__name__, _f)
 
 
