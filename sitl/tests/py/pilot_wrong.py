@@ -160,7 +160,8 @@ class Rig:
     """`mavarm-sitl serve` (its truth lines read as they come, stamped with time.monotonic())
     and `mavarm run`, in a temporary folder."""
 
-    def __init__(self, arm, seed, bin_dir, keep=False):
+    def __init__(self, arm, seed, bin_dir, keep=False, config=config_text):
+        """`config(arm, dir, ports)` gives `mavarm run`'s configuration (config_text)."""
         self.arm, self.seed, self.keep = arm, seed, keep
         self.dir = tempfile.mkdtemp(prefix="mavarm-pilot-%s-%d-" % (arm, seed))
         self.ports = {"tcp": free_port(), "udp": free_port(socket.SOCK_DGRAM),
@@ -184,7 +185,7 @@ class Rig:
             raise RuntimeError("the simulator's arm link never appeared: " + self.log_tail())
         cfg = os.path.join(self.dir, "mavarm.toml")
         with open(cfg, "w") as f:
-            f.write(config_text(arm, self.dir, self.ports))
+            f.write(config(arm, self.dir, self.ports))
         self.run = self._start([os.path.join(bin_dir, "mavarm"), "run", "--config", cfg],
                                "run.log")
 
