@@ -149,3 +149,107 @@ fn the_pilot_who_does_everything_wrong_breaks_no_limit() {
         );
     }
 }
+
+/// One failed item: its name, what it tests and each expectation or truth check it missed.
+fn describe_items(v: &serde_json::Value) -> String {
+    v["details"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|d| d["pass"] != true)
+        .map(|d| {
+            let failures: Vec<String> = d["failures"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|f| format!("    - {}", f.as_str().unwrap_or("?")))
+                .collect();
+            format!(
+                "item {} ({}), truth {}:\n{}",
+                d["item"].as_str().unwrap_or("?"),
+                d["what"].as_str().unwrap_or("?"),
+                d["truth"],
+                failures.join("\n")
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Issue 28, one scripted regression per defect (`sitl/tests/py/pilot_items.py`): fixed
+/// sequences on pilot_wrong's rig, judged on the same truth checks and on each item's own
+/// expectations (force limit on a stream into the wall and out of reach, an over-speed joint
+/// move stretched, continuous joints the nearest turn, no false force limit sensorless, a joint
+/// at its limit is no contact, the command semantics). Eight rigs in three processes at once,
+/// about 55 s.
+#[test]
+fn each_defect_of_issue_28_has_its_scripted_regression() {
+    let _rt = crate::realtime::lock();
+    let bound = Duration::from_secs(110);
+    let mut child = Command::new(python())
+        .arg(root().join("sitl/tests/py/pilot_items.py"))
+        .arg("--bin-dir")
+        .arg(bin_dir())
+        .args(["--jobs", "3"])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run sitl/tests/py/pilot_items.py");
+    let mut out = child.stdout.take().expect("piped stdout");
+    let mut err = child.stderr.take().expect("piped stderr");
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    let err_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        s
+    });
+    let started = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait for pilot_items.py") {
+            break s;
+        }
+        if started.elapsed() > bound {
+            // the script's jobs are its children: it is killed, they end with their rigs'
+            // processes when their pipes close (each rig also stops its own on exit)
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!(
+                "pilot_items.py did not finish within {} s\n{}",
+                bound.as_secs(),
+                err_reader.join().unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let stdout = reader.join().unwrap_or_default();
+    let stderr = err_reader.join().unwrap_or_default();
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| {
+        panic!("pilot_items.py's summary ({e}), exit {status}:\n{stdout}\n{stderr}")
+    });
+    assert!(
+        v.get("error").is_none(),
+        "a rig did not run: {}\n{stderr}",
+        v["error"]
+    );
+    assert_eq!(
+        v["pass"],
+        true,
+        "items {} failed:\n{}\n(the whole summary, with each item's timeline: \
+         sitl/tests/py/pilot_items.py --bin-dir {} --jobs 3 [--items 1a,...])",
+        v["items"],
+        describe_items(&v),
+        bin_dir().display()
+    );
+    assert!(status.success(), "exit {status} with a passing summary\n{stderr}");
+    assert_eq!(
+        v["items"].as_object().map_or(0, |m| m.len()),
+        8,
+        "every item judged: {}",
+        v["items"]
+    );
+}

@@ -20,7 +20,7 @@ UDP with config/sitl-udp.toml unless said):
   3   STOW from D = B = -0.05 rad: D and B travel about 0.05 rad (< 0.15), ACCEPTED within 10 s
   4   sensorless, uncalibrated (config/sitl.toml: the Bravo 7 on the pty, no wrist sensor):
       STOW then MOVE_JOINTS to the scenario's initial pose, 5 times: no FORCE_LIMIT, true force 0
-  5   C to 3.19 rad (its limit 3.2), then CONTACT along the way C moved the tool: FAILED within
+  5   E to 0.01 rad (its limit 0), then CONTACT along the way E moved the tool: FAILED within
       5 s naming the joint at its limit, not 'touched'
   6   CLEAR_FAULTS during a move; a stream that ends; PREFLIGHT_STORAGE with no param_file
       (config without [runtime].param_file); PARAM_SET CTRL_KIND while ACTIVE; a second
@@ -210,6 +210,7 @@ def item_1a(p, x):
     wall_gap = pw.WALL_X["bravo7"] - tr["tool_world_m"][0]
     # base +x is world +x here (mount roll pi, vehicle yaw 0); the wall's normal is world -x
     target = [tr["tool_base_m"][0] + 0.30] + tr["tool_base_m"][1:]
+    at_sim_time(p, 5.0)
     t0 = time.monotonic()
     p.setpoint_stream(target, 3.0)
     p.idle(3.0)
@@ -260,6 +261,7 @@ def item_1b(p, x):
     p.until(lambda: p.force_max and p.force_max[-1][1] == 50.0, 2.0)
     tr = p.truth()
     target = [2.0] + tr["tool_base_m"][1:]
+    at_sim_time(p, 5.0)
     t0 = time.monotonic()
     p.setpoint_stream(target, 3.0)
     p.idle(3.0)
@@ -368,13 +370,16 @@ def item_4(p, x):
 
 
 def item_5(p, x):
-    """A joint held at its limit is no contact."""
-    e = p.final(p.move_joints(0.0, C=3.10), 15.0)
+    """A joint held at its limit is no contact: E to 0.01 rad (its limit 0; at the scenario's
+    start E at its upper limit 3.2, or C at 3.2, puts the tool on the wall), then a CONTACT
+    along the way E's last 0.09 rad moved the tool, which needs E to go on below 0."""
+    e = p.final(p.move_joints(0.0, E=0.10), 15.0)
     a = p.truth()["tool_base_m"]
-    e2 = p.final(p.move_joints(0.0, C=3.19), 15.0)
+    e2 = p.final(p.move_joints(0.0, E=0.01), 15.0)
     b = p.truth()["tool_base_m"]
-    x("C to 3.10 then 3.19 ACCEPTED", e["final"] == e2["final"] == pw.ACCEPTED,
-      c_rad=r3(p.truth()["q_rad"][4]))
+    x("E to 0.10 then 0.01 ACCEPTED, nothing touched",
+      e["final"] == e2["final"] == pw.ACCEPTED and peak_force(p.samples(p.t0)) == 0.0,
+      e_rad=r3(p.truth()["q_rad"][2]), tool_world_x_m=r3(p.truth()["tool_world_m"][0]))
     d = [v - u for u, v in zip(a, b)]
     n = pw.norm(d)
     d = [v / n for v in d]
@@ -383,12 +388,17 @@ def item_5(p, x):
     took = e["final_t"] and e["final_t"] - t0
     text = [s[2] for s in p.texts_with(t0, "") if "contact" in s[2].lower()
             or "limit" in s[2].lower()]
-    x("CONTACT FAILED within 5 s", e["final"] == pw.FAILED and took is not None and took < 5.0, acks=acks(e),
-      took_s=r3(took), direction=[round(v, 3) for v in d])
-    x("a STATUSTEXT names the joint at its limit, none says 'touched'",
-      any("joint 5" in s and "limit" in s for s in text)
+    x("CONTACT FAILED within 5 s", e["final"] == pw.FAILED and took is not None and took < 5.0,
+      acks=acks(e), took_s=r3(took), direction=[round(v, 3) for v in d])
+    x("a STATUSTEXT names the joint at its limit (E, joint 3), none says 'touched'",
+      any("joint 3" in s and "limit" in s for s in text)
       and not any("touched" in s for s in text), texts=text[:4],
-      c_rad=r3(p.truth()["q_rad"][4]), peak_n=r3(peak_force(p.samples(t0))))
+      e_rad=r3(p.truth()["q_rad"][2]), peak_n=r3(peak_force(p.samples(t0))))
+
+
+def at_sim_time(p, t_s, seconds=20.0):
+    """Wait for the simulator's clock to reach t_s: the waves' phase the same every run."""
+    p.until(lambda: p.truth() and p.truth()["t_s"] >= t_s, seconds, step=0.01)
 
 
 def item_6(p, x):
