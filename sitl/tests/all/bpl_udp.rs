@@ -892,6 +892,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
             tool_speed_m_s: 0.1,
             orientation: true,
             overrun_hold_fraction: 0.5,
+            safe_mode_holds: true,
         },
         ControllerKind::Jointpd,
     );
@@ -931,6 +932,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
             jaw: order.jaw,
             vehicle: order.vehicle,
             tare_sensor: false,
+            max_contact_force_n: None,
         };
         let step = timeout(T, cycle.step(&mut bus, t, &cmd)).await.unwrap();
         assert!(step.fresh, "cycle {c}: {step:?}");
@@ -950,6 +952,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
             period_s: dt,
             deadline_misses: 0,
             compute_s: 1e-5,
+            guard: None,
         };
         let emit = &mut |r| reports.push(r);
         exec.update(&obs, &vehicle, None, &mut order, emit);
