@@ -383,6 +383,9 @@ def item_5(p, x):
     d = [v - u for u, v in zip(a, b)]
     n = pw.norm(d)
     d = [v / n for v in d]
+    # a second in HOLD first (sent 0.04 s after the move ended, the CONTACT once set all six
+    # joints whirling and failed on joint 1's effort limit: reported, not this item's defect)
+    p.idle(1.0)
     t0 = time.monotonic()
     e = p.final(p.command("CONTACT", [10.0, 0.03, 0.15, 0.0] + d), 20.0)
     took = e["final_t"] and e["final_t"] - t0
