@@ -432,7 +432,7 @@ const HOLD_MOVING_S: f64 = 0.02;
 /// How far a streamed reference may run ahead of the measured tool, m.
 const STREAM_LEASH_M: f64 = 0.05;
 /// A streamed target farther than this from where the IK gets the tool is out of reach, m.
-const REACH_TOLERANCE_M: f64 = 0.005;
+const REACH_TOLERANCE_M: f64 = 0.01;
 const VEHICLE_FADE_S: f64 = 1.0;
 
 fn is_op_space(k: ControllerKind) -> bool {
@@ -1013,6 +1013,38 @@ impl Executive {
                     .map(|p| t_sf.transform_point(&p.into()).coords)
                     .or(prev.map(|st| st.target))
                     .unwrap_or(here);
+                // a new target out of reach is held at the closest point the arm reaches, and
+                // the operator told once per stream
+                let mut out_of_reach = prev.is_some_and(|st| st.out_of_reach);
+                let moved = prev.is_none_or(|st| (st.target - target).norm() > 1e-3);
+                let target = match moved
+                    .then(|| self.reachable(&t_sb.inverse_transform_point(&target.into()).coords))
+                    .flatten()
+                {
+                    Some((closest, off)) => {
+                        if !out_of_reach {
+                            out_of_reach = true;
+                            let msg = format!(
+                                "streamed target out of reach ({:.0} mm beyond): the tool held \
+                                 at the closest point the arm reaches",
+                                off * 1e3
+                            );
+                            log::warn!("{msg}");
+                            emit(Report {
+                                ticket: 0,
+                                progress: Progress::Failed(msg),
+                            });
+                        }
+                        t_sb.transform_point(&closest.into()).coords
+                    }
+                    None if moved => {
+                        out_of_reach = false;
+                        target
+                    }
+                    // (a target that has not moved keeps what its check found)
+                    None if out_of_reach => prev.map_or(target, |st| st.target),
+                    None => target,
+                };
                 let rotation = match (q_frame_tool, self.cfg.orientation) {
                     (Some(q), true) => Some(
                         t_sf.rotation
@@ -1051,7 +1083,7 @@ impl Executive {
                     velocity: velocity_m_s.map_or(Vector3::zeros(), |v| t_sf.rotation * v),
                     reference: prev.map_or(here, |st| st.reference),
                     stamp: t_s,
-                    out_of_reach: prev.is_some_and(|st| st.out_of_reach),
+                    out_of_reach,
                 });
             }
             Intent::JointSetpoint {
@@ -1172,17 +1204,15 @@ impl Executive {
 
     /// As [`Self::track_tool`], with the tool's velocity given (base frame) and the joints'
     /// solved from it ([`Self::joint_velocity_from_tool`]).
-    /// The IK's position error is returned, as [`Self::solve_tool`] gives it.
     fn track_tool_at(
         &mut self,
         p: Vector3<f64>,
         rot: Option<UnitQuaternion<f64>>,
         velocity: Vector3<f64>,
-    ) -> Option<f64> {
-        let err = self.solve_tool(p, rot);
+    ) {
+        self.solve_tool(p, rot);
         self.tool_ref.velocity_m_s = velocity;
         self.joint_velocity_from_tool(rot.is_some());
-        err
     }
 
     /// The tool reference at `p` (and `rot`) and the joint reference solved for it; the IK's
@@ -1983,33 +2013,36 @@ impl Executive {
                 // (the joints' velocity from it too: the IK's change over the cycle jumps with
                 // the reference)
                 let rot = st.rotation.map(|r| t_bs.rotation * r);
-                let err = self.track_tool_at(p, rot, t_bs.rotation * walk_velocity + carried);
-                // out of reach: the reference is where the joints put the tool, the closest
-                // reachable point, and the operator is told once
-                if err.is_some_and(|e| e > REACH_TOLERANCE_M) {
-                    if let Ok((p_reach, _)) = self.tool_pose(&self.q_ref.clone()) {
-                        self.tool_ref.position_m = p_reach;
-                        self.tool_ref.velocity_m_s = Vector3::zeros();
-                        st.reference = t_bs.inverse_transform_point(&p_reach.into()).coords;
-                        if !st.out_of_reach {
-                            st.out_of_reach = true;
-                            let off = (goal - st.reference).norm();
-                            let msg = format!(
-                                "streamed target out of reach ({:.0} mm beyond): the tool held \
-                                 at the closest point the arm reaches",
-                                off * 1e3
-                            );
-                            log::warn!("{msg}");
-                            emit(Report {
-                                ticket: 0,
-                                progress: Progress::Failed(msg),
-                            });
-                        }
-                    }
-                }
+                self.track_tool_at(p, rot, t_bs.rotation * walk_velocity + carried);
                 self.task = Task::Stream(st);
             }
         }
+    }
+
+    /// Where the arm gets the tool closest to `p` (base frame), and how far off that is, when
+    /// it cannot get there (the IK from the joint reference, its position only); `None` when
+    /// it can, or the IK fails.
+    fn reachable(&mut self, p: &Vector3<f64>) -> Option<(Vector3<f64>, f64)> {
+        let opts = IkOptions {
+            orientation: OrientationMode::Free,
+            ..self.ik
+        };
+        let sol = ik_dls(
+            &self.model,
+            &mut self.ws,
+            &self.q_ref,
+            p,
+            None,
+            &self.cfg.limits[..self.n],
+            &opts,
+        )
+        .ok()?;
+        if sol.position_error_m <= REACH_TOLERANCE_M {
+            return None;
+        }
+        let q = JointVec::from_array(&sol.q, self.n);
+        let (closest, _) = self.tool_pose(&q).ok()?;
+        Some((closest, (closest - p).norm()))
     }
 
     /// What holds the arm back if it is a limit, not a surface: a joint inside its position

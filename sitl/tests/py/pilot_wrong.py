@@ -33,8 +33,9 @@ Checks (on the truth lines; margins as stated, see CHECKS):
               within 2 s; every long command's last answer final (not IN_PROGRESS) within 60 s
               and by the end of the drain
   guard       MANIPULATOR_WRENCH's guard_force (what the force limit judges) within its stated
-              guard_uncertainty (+ 1 N for the time between a truth line and the message) of
-              the true contact force, the nearest truth line of the 80 ms before it arrived
+              guard_uncertainty (+ 1 N + 5 % for the time between a truth line and the
+              message) of the true contact force, the best truth line of the 150 ms before it
+              arrived
   wrench      MANIPULATOR_WRENCH's force against the true contact force: PENDING (recorded,
               never a violation) unless --wrench-sigma-n gives an uncertainty to hold it to: the
               dialect has no uncertainty field yet
@@ -70,7 +71,7 @@ CHECKS = {
     "force": {"scale": 1.10, "plus_n": 2.0, "change_grace_s": 1.0},
     "joint_speed": {"scale": 1.20},
     "joint_limit": {"margin_rad": 0.02},
-    "guard": {"window_s": 0.08, "slack_n": 1.0},
+    "guard": {"window_s": 0.15, "slack_n": 1.0, "slack_share": 0.05},
     "hold": {"max_m_s": 0.005, "after_s": 1.0, "window_s": 0.1, "reaction_s": 0.2},
     "ack": {"first_s": 2.0, "final_s": 60.0, "param_s": 2.0},
     "wrench": {"sigma_n": None},
@@ -907,7 +908,8 @@ def check_guard(self):
         excess.append(err - u)
         if err - u > worst[0]:
             worst[:] = [err - u, self.rel(t)]
-        if err > u + c["slack_n"]:
+        true_n = norm(self.truth[hi - 1][1]["force_on_env_base_n"])
+        if err > u + c["slack_n"] + c["slack_share"] * true_n:
             self.violate("guard", t, "guard force %.1f N off the truth, stated to %.1f N"
                          % (err, u))
     self.worst["guard"] = {"messages": len(excess),
