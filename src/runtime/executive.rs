@@ -1427,10 +1427,16 @@ impl Executive {
             Some(q1) => {
                 self.force = None;
                 self.force_ned = None;
+                // as fast as the joints may go (a short back-off at once), 0.5 s at least
+                let mut duration = 0.5f64;
+                for k in 0..self.n {
+                    let t = 1.875 * (q1[k] - self.measured[k]).abs() / self.path_speed(k);
+                    duration = duration.max(t);
+                }
                 self.task = Task::Path(JointPath {
                     ticket: 0,
                     t0: obs.t_s,
-                    duration: 1.5,
+                    duration,
                     q0: self.measured,
                     q1,
                     tolerance: 0.05,
