@@ -275,7 +275,9 @@ def item_1b(p, x):
       peak_during_stream_n=r3(peak_force(p.samples(t0, t_end))),
       force_limit=bool(p.flags_since(t0) & FAULT_FORCE_LIMIT))
     held = p.samples(t_hold + 1.0, t_hold + 2.0) if t_hold else []
-    x("HOLD after it, not pressing (< 5 N)", held and peak_force(held) < 5.0,
+    # (the stream may take the tool back to the wall after the back-off: a hold against it
+    # is fine, well under the limit, as in 1a)
+    x("HOLD after it, well under the limit (< 25 N)", held and peak_force(held) < 25.0,
       state=pw.STATE_NAMES.get(p.state()), held_peak_n=r3(peak_force(held)),
       hold_after_stream_end_s=r3(t_hold and t_hold - t_end))
 

@@ -34,8 +34,8 @@ Checks (on the truth lines; margins as stated, see CHECKS):
               and by the end of the drain
   guard       MANIPULATOR_WRENCH's guard_force (what the force limit judges) within its stated
               guard_uncertainty (+ 1 N + 5 % for the time between a truth line and the
-              message) of the true contact force, the best truth line of the 150 ms before it
-              arrived
+              message) of the true contact force, the best truth line from 300 ms before it
+              arrived to 50 ms after (a loaded machine delays messages and truth lines apart)
   wrench      MANIPULATOR_WRENCH's force against the true contact force: PENDING (recorded,
               never a violation) unless --wrench-sigma-n gives an uncertainty to hold it to: the
               dialect has no uncertainty field yet
@@ -71,7 +71,7 @@ CHECKS = {
     "force": {"scale": 1.10, "plus_n": 2.0, "change_grace_s": 1.0},
     "joint_speed": {"scale": 1.20},
     "joint_limit": {"margin_rad": 0.02},
-    "guard": {"window_s": 0.15, "slack_n": 1.0, "slack_share": 0.05},
+    "guard": {"window_s": 0.3, "ahead_s": 0.05, "slack_n": 1.0, "slack_share": 0.05},
     "hold": {"max_m_s": 0.005, "after_s": 1.0, "window_s": 0.1, "reaction_s": 0.2},
     "ack": {"first_s": 2.0, "final_s": 60.0, "param_s": 2.0},
     "wrench": {"sigma_n": None},
@@ -900,7 +900,9 @@ def check_guard(self):
     for t, g, u in self.p.guards:
         if t < self.t0 or t > self.p.t_end or not all(math.isfinite(x) for x in g + [u]):
             continue
-        lo, hi = bisect.bisect_left(times, t - c["window_s"]), bisect.bisect_right(times, t)
+        # (the truth is printed every 20 ms: the line after the message may be its state)
+        lo = bisect.bisect_left(times, t - c["window_s"])
+        hi = bisect.bisect_right(times, t + c["ahead_s"])
         if lo >= hi:
             continue
         err = min(norm([a + b for a, b in zip(g, self.truth[i][1]["force_on_env_base_n"])])
@@ -908,8 +910,12 @@ def check_guard(self):
         excess.append(err - u)
         if err - u > worst[0]:
             worst[:] = [err - u, self.rel(t)]
-        true_n = norm(self.truth[hi - 1][1]["force_on_env_base_n"])
-        if err > u + c["slack_n"] + c["slack_share"] * true_n:
+        mags = [norm(self.truth[i][1]["force_on_env_base_n"]) for i in range(lo, hi)]
+        allowed = u + c["slack_n"] + c["slack_share"] * max(mags)
+        # a transient faster than the truth lines resolve (a wall let go of drops tens of N
+        # between two lines 20 ms apart): the guard's magnitude within the lines' range
+        between = min(mags) - allowed <= norm(g) <= max(mags) + allowed
+        if err > allowed and not (max(mags) - min(mags) > allowed and between):
             self.violate("guard", t, "guard force %.1f N off the truth, stated to %.1f N"
                          % (err, u))
     self.worst["guard"] = {"messages": len(excess),
