@@ -28,3 +28,4 @@ pub mod joints;
 pub mod link;
 pub mod model;
 pub mod runtime;
+pub mod task;

@@ -397,7 +397,7 @@ async fn run_controller(
         ControllerKind::Smc => mavarm::link::ControllerKind::Smc,
         ControllerKind::Impedance => mavarm::link::ControllerKind::Impedance,
         ControllerKind::Ctpd => mavarm::link::ControllerKind::Ctpd,
-        ControllerKind::JointPd => mavarm::link::ControllerKind::Jointpd,
+        ControllerKind::JointPd => mavarm::link::ControllerKind::JointPd,
     };
     let gcs_cfg = GcsConfig {
         manipulator: (cfg.mavlink.system_id, cfg.mavlink.component_id),

@@ -14,37 +14,7 @@ use super::observer::ForceConfig;
 use super::smc::{Actuation, RobustLaw, Smc, SmcGains, SmcStatus};
 use super::{ControlError, ControlInput, ControlOutput, Controller, ForceSource};
 
-/// The laws by name.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
-)]
-#[serde(rename_all = "snake_case")]
-pub enum ControllerKind {
-    /// The seed's parallel position/force sliding-mode law (the default).
-    #[default]
-    Smc,
-    Impedance,
-    Ctpd,
-    #[serde(rename = "jointpd")]
-    JointPd,
-}
-
-impl ControllerKind {
-    pub const ALL: [ControllerKind; 4] = [
-        ControllerKind::Smc,
-        ControllerKind::Impedance,
-        ControllerKind::Ctpd,
-        ControllerKind::JointPd,
-    ];
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            ControllerKind::Smc => "smc",
-            ControllerKind::Impedance => "impedance",
-            ControllerKind::Ctpd => "ctpd",
-            ControllerKind::JointPd => "jointpd",
-        }
-    }
-}
+pub use crate::task::ControllerKind;
 
 impl std::fmt::Display for ControllerKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {

@@ -115,27 +115,7 @@ pub enum SurfaceFrame {
     Base,
 }
 
-/// Where a contact-force estimate comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ForceSource {
-    /// The generalised-momentum observer on the model (no sensor).
-    Observer,
-    /// Measured torque (motor current) minus the model's torque (no sensor).
-    Residual,
-    /// The wrist force/torque sensor.
-    Sensor,
-}
-
-impl ForceSource {
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            ForceSource::Observer => "observer",
-            ForceSource::Residual => "residual",
-            ForceSource::Sensor => "sensor",
-        }
-    }
-}
+pub use crate::task::ForceSource;
 
 /// What the controller is asked to do this cycle (model order, SI).
 ///

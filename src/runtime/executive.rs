@@ -37,139 +37,23 @@ use crate::control::{
     SurfaceFrame, ToolSetpoint,
 };
 use crate::joints::{JointCommand, JointLimits, JointVec, MAX_JOINTS};
-use crate::link::intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
-use crate::link::telemetry::{ArmState, Telemetry, WrenchSource};
 use crate::link::vehicle::VehicleMotion;
 use crate::model::{Jacobian, Model, ModelError, Workspace};
+use crate::task::{
+    refusal, ControlMode, ControllerKind, ForceSource, Intent, OperatingState, Progress, Report,
+    Request, StateMachine, Telemetry, ToolFrame,
+};
 
-/// MANIPULATOR_FAULT bits the executive sets.
-pub mod fault_bits {
-    pub const BUS_TIMEOUT: u32 = 1;
-    pub const DEVICE: u32 = 2;
-    pub const DEADLINE: u32 = 4;
-    pub const FORCE_LIMIT: u32 = 16;
-    pub const VEHICLE_MOTION_STALE: u32 = 32;
-    pub const SETPOINT_STALE: u32 = 64;
-    pub const ESTOP: u32 = 256;
-    /// The arm moved while it was told to hold still (the hold watchdog): safe mode.
-    pub const HOLD_MOTION: u32 = 512;
-    /// The bits that stay set until CLEAR_FAULTS.
-    pub const LATCHED: u32 = ESTOP | FORCE_LIMIT | HOLD_MOTION;
-}
+pub use crate::task::fault_bits;
 
-/// MANIPULATOR_MODE values.
-mod mode {
-    pub const NONE: u8 = 0;
-    pub const JOINT: u8 = 1;
-    pub const TASK_POSITION: u8 = 2;
-    pub const TASK_POSITION_FORCE: u8 = 3;
-    pub const IMPEDANCE: u8 = 4;
-}
+pub use crate::task::Transition;
 
-/// One row of the state machine: in `from`, `on` leads to `to`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Transition {
-    pub from: &'static str,
-    pub on: &'static str,
-    pub to: &'static str,
-}
-
-const fn t(from: &'static str, on: &'static str, to: &'static str) -> Transition {
-    Transition { from, on, to }
-}
-
-/// Every transition of the arm's state (MANIPULATOR_STATE), requests and failsafes. A request
-/// not listed for a state is refused (TEMPORARILY_REJECTED, with the reason).
-pub const TRANSITIONS: &[Transition] = &[
-    t("INIT", "the first fresh read of every joint", "STANDBY"),
-    t("STANDBY", "enable (ARM_DISARM 1)", "HOLD"),
-    t("HOLD, ACTIVE", "disable (ARM_DISARM 0)", "STANDBY"),
-    t(
-        "HOLD, ACTIVE",
-        "move joints, move the tool, stow",
-        "ACTIVE (moving), then HOLD at the goal",
-    ),
-    t(
-        "HOLD, ACTIVE",
-        "contact task",
-        "ACTIVE (approach, then push), stays pushing until hold",
-    ),
-    t(
-        "HOLD, ACTIVE",
-        "teleoperation on; streamed tool or force setpoints",
-        "ACTIVE",
-    ),
-    t("ACTIVE", "hold; teleoperation off", "HOLD where the arm is"),
-    t(
-        "ACTIVE",
-        "a streamed setpoint older than 0.5 s (the stream ended: info, no fault)",
-        "HOLD where the arm is",
-    ),
-    t(
-        "ACTIVE (teleop)",
-        "pilot input or ground-station heartbeat lost (TELEOP_TIMEOUT_S)",
-        "HOLD",
-    ),
-    t(
-        "HOLD, ACTIVE",
-        "the force guard's contact force surely above FORCE_MAX_N",
-        "ACTIVE (backing off: a contact task to where its approach began, else 20 mm off the surface), then HOLD",
-    ),
-    t(
-        "HOLD",
-        "the arm still moving 0.8 s after the hold began (hold watchdog: the tool over 4 mm/s or a joint over 0.05 rad/s, over 0.1 s)",
-        "STANDBY (safe mode), HOLD_MOTION latched",
-    ),
-    t(
-        "HOLD, ACTIVE",
-        "deadline misses above supervisor.overrun_hold_fraction (0.5) of 1 s of cycles",
-        "HOLD",
-    ),
-    t(
-        "any",
-        "vehicle motion older than 0.5 s",
-        "same state, the compensation fades out over 1 s",
-    ),
-    t(
-        "any",
-        "protective stop",
-        "FAULT (latched; outputs in the safe mode)",
-    ),
-    t(
-        "STANDBY, HOLD, ACTIVE",
-        "arm bus stale or lost, a device fault flag",
-        "FAULT (safe mode)",
-    ),
-    t(
-        "FAULT (bus)",
-        "the bus fresh again",
-        "HOLD where the arm is if it was enabled, else STANDBY",
-    ),
-    t("FAULT", "clear faults, the cause gone", "STANDBY"),
-    t(
-        "STANDBY, HOLD, ACTIVE",
-        "clear faults",
-        "same state, the latched flags cleared (the task goes on)",
-    ),
-    t(
-        "STANDBY, HOLD",
-        "select controller",
-        "same state, the new law from the next cycle",
-    ),
-    t(
-        "any",
-        "SIGINT / SIGTERM",
-        "the safe mode, the recorder flushed, exit 0",
-    ),
-];
+/// Every transition of the arm's state, requests and failsafes ([`StateMachine::ARM`]).
+pub const TRANSITIONS: &[Transition] = StateMachine::ARM.rows;
 
 /// The state table as a Markdown table (the README's).
 pub fn transitions_markdown() -> String {
-    let mut s = String::from("| from | on | to |\n|---|---|---|\n");
-    for r in TRANSITIONS {
-        s.push_str(&format!("| {} | {} | {} |\n", r.from, r.on, r.to));
-    }
-    s
+    StateMachine::ARM.markdown()
 }
 
 /// What the executive needs to know of the arm and the site.
@@ -342,7 +226,7 @@ pub struct Observed<'a> {
     pub force_estimate_n: Option<Vector3<f64>>,
     /// The force guard's reading: what the force limit judges (the law's estimate without it).
     pub guard: Option<GuardReading>,
-    pub force_source: Option<WrenchSource>,
+    pub force_source: Option<ForceSource>,
     pub period_s: f64,
     pub deadline_misses: u64,
     pub compute_s: f64,
@@ -435,10 +319,6 @@ const STREAM_LEASH_M: f64 = 0.05;
 const REACH_TOLERANCE_M: f64 = 0.01;
 const VEHICLE_FADE_S: f64 = 1.0;
 
-fn is_op_space(k: ControllerKind) -> bool {
-    matches!(k, ControllerKind::Smc | ControllerKind::Impedance)
-}
-
 impl Executive {
     /// An executive for `model` with `law` in use; the arm starts in standby.
     pub fn new(model: Model, cfg: ExecConfig, law: ControllerKind) -> Self {
@@ -469,7 +349,7 @@ impl Executive {
             fault_bits: 0,
             last_fault: None,
             law,
-            law_has_force: is_op_space(law),
+            law_has_force: law.has_force_estimate(),
             law_request: None,
             tare_request: false,
             force_ned: None,
@@ -488,16 +368,16 @@ impl Executive {
     }
 
     /// The state as MANIPULATOR_STATE numbers it.
-    pub fn state(&self) -> ArmState {
+    pub fn state(&self) -> OperatingState {
         if !self.initialised {
-            ArmState::Init
+            OperatingState::Init
         } else if self.stopped || self.last_fault.is_some() {
-            ArmState::Fault
+            OperatingState::Fault
         } else {
             match self.task {
-                Task::Standby => ArmState::Standby,
-                Task::Hold => ArmState::Hold,
-                _ => ArmState::Active,
+                Task::Standby => OperatingState::Standby,
+                Task::Hold => OperatingState::Hold,
+                _ => OperatingState::Active,
             }
         }
     }
@@ -515,7 +395,7 @@ impl Executive {
     /// The law in use is now `kind`: the reference is held where the arm is.
     pub fn law_changed(&mut self, kind: ControllerKind) {
         self.law = kind;
-        self.law_has_force = is_op_space(kind);
+        self.law_has_force = kind.has_force_estimate();
         if matches!(self.task, Task::Hold) {
             self.hold_here();
         }
@@ -698,8 +578,8 @@ impl Executive {
     ) {
         let ticket = req.ticket;
         let state = self.state();
-        if let Some(why) = crate::link::component::forbidden(&req.intent, state) {
-            return Self::deny(ticket, why, emit);
+        if let Some(why) = refusal(&req.intent, state) {
+            return Self::deny(ticket, why.to_string(), emit);
         }
         // backing off from a force above the limit: a stream that goes on is not taken up
         // until the back-off is done (the arm then holds, and the stream starts again)
@@ -1393,7 +1273,7 @@ impl Executive {
             return;
         }
         let msg = match obs.guard {
-            Some(g) if g.source != crate::control::ForceSource::Sensor => format!(
+            Some(g) if g.source != ForceSource::Sensor => format!(
                 "contact force {:.1} N (at least {low:.1} N) above the limit {limit:.1} N: \
                  backing off",
                 force.norm()
@@ -2140,13 +2020,19 @@ impl Executive {
         t.teleop = self.teleop;
         t.controller = Some(self.law);
         t.mode = match (state, self.law) {
-            (ArmState::Hold | ArmState::Active, ControllerKind::Impedance) => mode::IMPEDANCE,
-            (ArmState::Hold | ArmState::Active, ControllerKind::Smc) if self.force.is_some() => {
-                mode::TASK_POSITION_FORCE
+            (OperatingState::Hold | OperatingState::Active, ControllerKind::Impedance) => {
+                ControlMode::Impedance as u8
             }
-            (ArmState::Hold | ArmState::Active, ControllerKind::Smc) => mode::TASK_POSITION,
-            (ArmState::Hold | ArmState::Active, _) => mode::JOINT,
-            _ => mode::NONE,
+            (OperatingState::Hold | OperatingState::Active, ControllerKind::Smc)
+                if self.force.is_some() =>
+            {
+                ControlMode::TaskPositionForce as u8
+            }
+            (OperatingState::Hold | OperatingState::Active, ControllerKind::Smc) => {
+                ControlMode::TaskPosition as u8
+            }
+            (OperatingState::Hold | OperatingState::Active, _) => ControlMode::Joint as u8,
+            _ => ControlMode::None as u8,
         };
         let n = self.n.min(8);
         t.joints.t_s = obs.t_s;
@@ -2196,11 +2082,11 @@ impl Executive {
         match obs.force_estimate_n {
             Some(f) => {
                 t.wrench.force_n = [f.x as f32, f.y as f32, f.z as f32];
-                t.wrench.source = obs.force_source.unwrap_or(WrenchSource::None);
+                t.wrench.source = obs.force_source.into();
             }
             None => {
                 t.wrench.force_n = [f32::NAN; 3];
-                t.wrench.source = WrenchSource::None;
+                t.wrench.source = Default::default();
             }
         }
         match obs.guard {
@@ -2208,16 +2094,12 @@ impl Executive {
                 let f = g.force_n;
                 t.wrench.guard_force_n = [f.x as f32, f.y as f32, f.z as f32];
                 t.wrench.guard_uncertainty_n = g.uncertainty_n as f32;
-                t.wrench.guard_source = match g.source {
-                    crate::control::ForceSource::Sensor => WrenchSource::Sensor,
-                    crate::control::ForceSource::Residual => WrenchSource::Residual,
-                    crate::control::ForceSource::Observer => WrenchSource::Observer,
-                };
+                t.wrench.guard_source = g.source.into();
             }
             None => {
                 t.wrench.guard_force_n = [f32::NAN; 3];
                 t.wrench.guard_uncertainty_n = f32::NAN;
-                t.wrench.guard_source = WrenchSource::None;
+                t.wrench.guard_source = Default::default();
             }
         }
         t.wrench.force_setpoint_n = self.force.map_or(0.0, |f| f.force_n as f32);
@@ -2378,7 +2260,7 @@ mod tests {
                 cycle_fault: self.cycle_fault,
                 force_estimate_n: self.force,
                 guard: self.guard,
-                force_source: self.force.map(|_| WrenchSource::Observer),
+                force_source: self.force.map(|_| ForceSource::Observer),
                 period_s: dt,
                 deadline_misses: self.misses,
                 compute_s: 1e-5,
@@ -2432,28 +2314,28 @@ mod tests {
 
     #[test]
     fn starts_in_standby_enables_to_hold_where_the_arm_is() {
-        let mut r = rig(ControllerKind::Jointpd);
-        assert_eq!(r.exec.state(), ArmState::Init);
+        let mut r = rig(ControllerKind::JointPd);
+        assert_eq!(r.exec.state(), OperatingState::Init);
         r.ask(1, Intent::Enable(true));
         assert!(
             matches!(r.last(1), Some(Progress::Denied(_))),
             "refused while starting"
         );
         r.step(0.01);
-        assert_eq!(r.exec.state(), ArmState::Standby);
+        assert_eq!(r.exec.state(), OperatingState::Standby);
         assert!(!r.order.active);
         r.ask(2, Intent::Enable(true));
         r.step(0.01);
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         assert!(r.order.active);
         assert_eq!(r.order.setpoint.q, r.q);
         assert!(r.order.setpoint.tool.is_some_and(|t| t.rotation.is_some()));
-        assert_eq!(r.exec.telemetry().state, ArmState::Hold);
+        assert_eq!(r.exec.telemetry().state, OperatingState::Hold);
     }
 
     #[test]
     fn a_joint_move_reports_progress_and_ends_at_its_goal_in_hold() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         let mut positions = [None; 6];
         positions[1] = Some(2.0);
         r.ask(
@@ -2465,7 +2347,7 @@ mod tests {
         );
         assert_eq!(r.last(7), Some(&Progress::InProgress(0)));
         r.run(1.0);
-        assert_eq!(r.exec.state(), ArmState::Active);
+        assert_eq!(r.exec.state(), OperatingState::Active);
         assert!(matches!(r.last(7), Some(Progress::InProgress(p)) if (30..=70).contains(p)));
         // halfway along a minimum-jerk path, joint 2 is halfway
         assert!(
@@ -2475,7 +2357,7 @@ mod tests {
         );
         r.run(1.2);
         assert_eq!(r.last(7), Some(&Progress::Done));
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         assert!((r.order.setpoint.q[1] - 2.0).abs() < 1e-9);
         assert!(
             (r.order.setpoint.q[2] - 1.0).abs() < 1e-9,
@@ -2485,7 +2367,7 @@ mod tests {
 
     #[test]
     fn a_move_the_arm_cannot_follow_fails_with_the_error_and_holds() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         r.follow = false; // the arm is stuck
         let mut positions = [None; 6];
         positions[2] = Some(1.5);
@@ -2501,12 +2383,12 @@ mod tests {
             Some(Progress::Failed(why)) => assert!(why.contains("did not reach"), "{why}"),
             other => panic!("{other:?}"),
         }
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
     }
 
     #[test]
     fn targets_outside_the_limits_are_denied_and_change_nothing() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         let q_before = r.order.setpoint.q;
         let mut positions = [None; 6];
         positions[0] = Some(7.0);
@@ -2523,7 +2405,7 @@ mod tests {
         }
         r.step(0.01);
         assert_eq!(r.order.setpoint.q, q_before);
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         // and a stow without a configured posture
         r.ask(4, Intent::Stow { duration_s: None });
         assert!(matches!(r.last(4), Some(Progress::Denied(w)) if w.contains("stow_rad")));
@@ -2632,18 +2514,21 @@ mod tests {
             "{note}"
         );
         assert!(!r.order.setpoint.contact_expected);
-        assert_eq!(r.exec.telemetry().mode, mode::TASK_POSITION_FORCE);
+        assert_eq!(
+            r.exec.telemetry().mode,
+            ControlMode::TaskPositionForce as u8
+        );
         r.run(0.7);
         assert_eq!(r.last(2), Some(&Progress::Done));
         assert_eq!(
             r.exec.state(),
-            ArmState::Active,
+            OperatingState::Active,
             "it keeps pushing until told to hold"
         );
         r.ask(3, Intent::Hold);
         r.step(0.01);
         assert!(r.order.setpoint.force.is_none());
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
     }
 
     /// A push past twice the threshold is contact without the confirmation, once the tool
@@ -2867,7 +2752,7 @@ mod tests {
         assert!(
             matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("no contact within 100 mm"))
         );
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
     }
 
     #[test]
@@ -2887,7 +2772,7 @@ mod tests {
         for k in 0..6 {
             assert!((r.order.setpoint.q[k] - q_start[k]).abs() < 1e-9);
         }
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         assert_eq!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT, 0);
     }
 
@@ -2906,7 +2791,7 @@ mod tests {
         r.force = Some(Vector3::new(-80.0, 0.0, 0.0));
         r.run(0.1);
         assert!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT != 0);
-        assert_eq!(r.exec.state(), ArmState::Active, "still backing off");
+        assert_eq!(r.exec.state(), OperatingState::Active, "still backing off");
         r.force = Some(Vector3::zeros());
         r.run(2.0);
         for k in 0..6 {
@@ -2915,7 +2800,7 @@ mod tests {
                 "joint {k}"
             );
         }
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
     }
 
     #[test]
@@ -2940,9 +2825,9 @@ mod tests {
         let p = r.order.setpoint.tool.unwrap().position_m;
         // 0.3 s at 0.1 m/s, not the 0.2 m jump
         assert!(((p - p0).z - 0.03).abs() < 2e-3, "{}", p - p0);
-        assert_eq!(r.exec.state(), ArmState::Active);
+        assert_eq!(r.exec.state(), OperatingState::Active);
         r.run(0.6);
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         // a stream that ends is a hold, said at info severity, not a fault
         assert_eq!(r.exec.telemetry().fault_flags, 0);
         assert!(r.reports.iter().any(|x| x.ticket == 0
@@ -3031,7 +2916,7 @@ mod tests {
 
     #[test]
     fn streamed_joint_setpoints_walk_at_the_joint_speed_and_hold_after_their_timeout() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         let q0 = r.order.setpoint.q;
         let mut positions = [None; MAX_JOINTS];
         positions[1] = Some(q0[1] + 0.5);
@@ -3049,7 +2934,7 @@ mod tests {
         assert!(((q[1] - q0[1]) - 0.2).abs() < 0.011, "{:?}", q[1] - q0[1]);
         assert!((r.order.setpoint.qd[1] - 0.4).abs() < 1e-9);
         assert_eq!(q[0], q0[0]);
-        assert_eq!(r.exec.state(), ArmState::Active);
+        assert_eq!(r.exec.state(), OperatingState::Active);
         // a target outside a joint's limits refuses the setpoint, the stream goes on
         let mut bad = [None; MAX_JOINTS];
         bad[2] = Some(7.0);
@@ -3068,9 +2953,9 @@ mod tests {
         );
         // silent for more than its 0.2 s: hold, and say why
         r.run(0.1);
-        assert_eq!(r.exec.state(), ArmState::Active);
+        assert_eq!(r.exec.state(), OperatingState::Active);
         r.run(0.15);
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         assert_eq!(r.exec.telemetry().fault_flags, 0);
         assert!(r.reports.iter().any(|x| x.ticket == 0
             && matches!(&x.progress, Progress::Note(t) if t.contains("joint setpoints ended"))));
@@ -3120,7 +3005,7 @@ mod tests {
             "{}",
             p - p0
         );
-        assert_eq!(r.exec.state(), ArmState::Active);
+        assert_eq!(r.exec.state(), OperatingState::Active);
         // a base-frame stream at the same numbers is not compensated
         let mut b = enabled(ControllerKind::Smc);
         b.vehicle = r.vehicle;
@@ -3142,10 +3027,10 @@ mod tests {
 
     #[test]
     fn a_protective_stop_latches_until_cleared() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         r.ask(2, Intent::ProtectiveStop);
         r.step(0.01);
-        assert_eq!(r.exec.state(), ArmState::Fault);
+        assert_eq!(r.exec.state(), OperatingState::Fault);
         assert!(!r.order.active);
         assert!(r.exec.telemetry().fault_flags & fault_bits::ESTOP != 0);
         r.ask(3, Intent::Enable(true));
@@ -3153,13 +3038,13 @@ mod tests {
         r.ask(4, Intent::ClearFaults);
         assert_eq!(r.last(4), Some(&Progress::Done));
         r.step(0.01);
-        assert_eq!(r.exec.state(), ArmState::Standby);
+        assert_eq!(r.exec.state(), OperatingState::Standby);
         assert_eq!(r.exec.telemetry().fault_flags & fault_bits::ESTOP, 0);
     }
 
     #[test]
     fn a_bus_fault_fails_the_move_and_the_arm_holds_where_it_is_once_back() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         let mut positions = [None; 6];
         positions[1] = Some(2.0);
         r.ask(
@@ -3173,19 +3058,19 @@ mod tests {
         r.cycle_fault = Some(fault_bits::BUS_TIMEOUT);
         r.step(0.01);
         assert!(matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("bus")));
-        assert_eq!(r.exec.state(), ArmState::Fault);
+        assert_eq!(r.exec.state(), OperatingState::Fault);
         r.ask(3, Intent::ClearFaults);
         assert!(matches!(r.last(3), Some(Progress::Denied(w)) if w.contains("still")));
         r.cycle_fault = None;
         r.q[1] = 2.3; // where the arm is now
         r.step(0.01);
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         assert!((r.order.setpoint.q[1] - 2.3).abs() < 1e-12);
     }
 
     #[test]
     fn stale_vehicle_motion_fades_the_compensation_out() {
-        let mut r = rig(ControllerKind::Jointpd);
+        let mut r = rig(ControllerKind::JointPd);
         r.vehicle.omega_body = Vector3::new(0.4, 0.0, 0.0);
         r.vehicle.specific_force_body = Some(Vector3::new(0.0, 0.0, -9.81));
         r.vehicle_age = Some(0.1);
@@ -3204,7 +3089,7 @@ mod tests {
 
     #[test]
     fn overruns_on_most_cycles_of_a_second_degrade_a_move_to_hold() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         let mut positions = [None; 6];
         positions[1] = Some(1.5);
         r.ask(
@@ -3221,20 +3106,20 @@ mod tests {
             }
             r.step(0.01);
         }
-        assert_eq!(r.exec.state(), ArmState::Active);
+        assert_eq!(r.exec.state(), OperatingState::Active);
         // then three of every four (the cycle at a quarter of its rate)
         for _ in 0..120 {
             r.misses += 3;
             r.step(0.01);
         }
         assert!(matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("deadlines missed")));
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         assert!(r.exec.telemetry().fault_flags & fault_bits::DEADLINE != 0);
     }
 
     #[test]
     fn jaws_go_to_the_ends_of_their_travel() {
-        let mut r = rig(ControllerKind::Jointpd);
+        let mut r = rig(ControllerKind::JointPd);
         r.step(0.01);
         r.ask(1, Intent::Enable(true));
         r.ask(2, Intent::Jaws { close: false });
@@ -3247,7 +3132,7 @@ mod tests {
 
     #[test]
     fn an_over_speed_joint_move_is_stretched_to_the_joint_speed_and_said_so() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         let mut positions = [None; 6];
         positions[0] = Some(std::f64::consts::PI + 2.86);
         r.ask(
@@ -3272,7 +3157,7 @@ mod tests {
 
     #[test]
     fn clearing_faults_with_none_latched_changes_nothing() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         let mut positions = [None; 6];
         positions[2] = Some(1.3);
         r.ask(
@@ -3285,7 +3170,7 @@ mod tests {
         r.run(0.3);
         r.ask(4, Intent::ClearFaults);
         assert_eq!(r.last(4), Some(&Progress::Done));
-        assert_eq!(r.exec.state(), ArmState::Active);
+        assert_eq!(r.exec.state(), OperatingState::Active);
         r.run(3.0);
         assert_eq!(
             r.last(2),
@@ -3296,19 +3181,19 @@ mod tests {
 
     #[test]
     fn a_hold_that_moves_puts_the_arm_in_its_safe_mode_with_a_fault() {
-        let mut r = enabled(ControllerKind::Jointpd);
+        let mut r = enabled(ControllerKind::JointPd);
         r.follow = false;
         // settling: moving in the first second of a hold is allowed
         r.qd[1] = 0.2;
         r.run(0.5);
         r.qd[1] = 0.0;
         r.run(1.0);
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         assert_eq!(r.exec.telemetry().fault_flags & fault_bits::HOLD_MOTION, 0);
         // past it, a joint creeping at 0.1 rad/s
         r.qd[1] = 0.1;
         r.run(0.2);
-        assert_eq!(r.exec.state(), ArmState::Standby);
+        assert_eq!(r.exec.state(), OperatingState::Standby);
         assert_ne!(r.exec.telemetry().fault_flags & fault_bits::HOLD_MOTION, 0);
         assert!(r.reports.iter().any(|x| x.ticket == 0
             && matches!(&x.progress, Progress::Failed(t) if t.contains("HOLD_MOTION"))));
@@ -3332,7 +3217,7 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
     }
 
     #[test]
@@ -3367,7 +3252,7 @@ mod tests {
         r.run(2.0);
         let p1 = r.order.setpoint.tool.unwrap().position_m;
         assert!((p1 - p0).x < -0.015, "{}", p1 - p0);
-        assert_eq!(r.exec.state(), ArmState::Hold);
+        assert_eq!(r.exec.state(), OperatingState::Hold);
         // a law estimate above the limit with the guard below it is no trip
         let mut q = enabled(ControllerKind::Smc);
         q.force = Some(Vector3::new(-80.0, 0.0, 0.0));

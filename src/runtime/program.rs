@@ -24,11 +24,10 @@ use crate::control::{
     ForceSource, LimiterConfig, RobustLaw, Setpoint, Tuning,
 };
 use crate::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, MAX_JOINTS};
-use crate::link::intent::{ControllerKind as LinkKind, Progress, Report};
-use crate::link::telemetry::WrenchSource;
 use crate::link::vehicle::VehicleMotion;
 use crate::link::{channels, endpoint, ComponentConfig, ParamValues, RuntimeSide};
 use crate::model::{Model, ModelError, ModelParams};
+use crate::task::{Progress, Report};
 
 use super::blackbox::{write_csv, BlackBox, CycleRecord};
 use super::clock::{Clock, MonotonicClock};
@@ -299,23 +298,6 @@ pub fn tuning(p: &ParamValues, reads_late: bool) -> Tuning {
     }
 }
 
-fn lib_kind(k: LinkKind) -> ControllerKind {
-    match k {
-        LinkKind::Smc => ControllerKind::Smc,
-        LinkKind::Impedance => ControllerKind::Impedance,
-        LinkKind::Ctpd => ControllerKind::Ctpd,
-        LinkKind::Jointpd => ControllerKind::JointPd,
-    }
-}
-
-fn wrench_source(s: ForceSource) -> WrenchSource {
-    match s {
-        ForceSource::Observer => WrenchSource::Observer,
-        ForceSource::Residual => WrenchSource::Residual,
-        ForceSource::Sensor => WrenchSource::Sensor,
-    }
-}
-
 /// The cycle's commander on the vehicle: the MAVLink component's requests through the
 /// [`Executive`], the telemetry back, the black box and the service manager's watchdog.
 struct Operator {
@@ -336,7 +318,7 @@ struct Operator {
     cycle_fault: Option<u32>,
     force_estimate: Option<nalgebra::Vector3<f64>>,
     guard: Option<crate::control::guard::GuardReading>,
-    force_source: Option<WrenchSource>,
+    force_source: Option<ForceSource>,
     period_s: f64,
     deadline_misses: u64,
     compute_s: f64,
@@ -453,7 +435,7 @@ impl Commander<AnyController> for Operator {
     fn replace_law(&mut self) -> Option<AnyController> {
         let kind = self.exec.take_law_request()?;
         let params = self.rt.params.borrow().clone();
-        match self.law.build(lib_kind(kind), &self.q, &params) {
+        match self.law.build(kind, &self.q, &params) {
             Ok(law) => {
                 log::info!("law: {} from the next cycle", law_summary(&law));
                 self.exec.law_changed(kind);
@@ -496,7 +478,7 @@ impl Commander<AnyController> for Operator {
         });
         self.force_estimate = report.output.force_estimate_n;
         self.guard = report.guard.copied();
-        self.force_source = report.output.force_source.map(wrench_source);
+        self.force_source = report.output.force_source;
         self.period_s = report.period_s;
         self.deadline_misses = report.stats.deadline_misses;
         self.compute_s = report.compute_s;
@@ -789,11 +771,11 @@ fn cycle_thread(
             ),
             None => {}
         }
-        let kind =
-            LinkKind::from_number(rt.params.borrow().get("CTRL_KIND")).unwrap_or(LinkKind::Smc);
+        let kind = ControllerKind::from_number(rt.params.borrow().get("CTRL_KIND"))
+            .unwrap_or(ControllerKind::Smc);
         let params_now = rt.params.borrow().clone();
         let law = inputs
-            .build(lib_kind(kind), &q0, &params_now)
+            .build(kind, &q0, &params_now)
             .map_err(|e| ProgramError::Other(format!("the control law: {e}")))?;
         log::info!("law: {}", kind.as_str());
         let t_body_base = to_model::mount_pose(&cfg.arm);
@@ -921,7 +903,7 @@ fn cycle_thread(
             stats.clamped_commands
         );
         let mut last = *operator.exec.telemetry();
-        last.state = crate::link::telemetry::ArmState::Standby;
+        last.state = crate::task::OperatingState::Standby;
         operator.rt.telemetry.send_replace(last);
         operator.notifier.stopping();
         Ok(Summary {

@@ -895,7 +895,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
             overrun_hold_fraction: 0.5,
             safe_mode_holds: false,
         },
-        ControllerKind::Jointpd,
+        ControllerKind::JointPd,
     );
     let mut bus = open(&cfg).await;
     timeout(T, bus.set_mode(ArmMode::Enabled))
