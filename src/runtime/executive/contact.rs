@@ -418,7 +418,6 @@ impl ContactTask {
             log::warn!("contact: {msg}");
             ex.end_task(|| Progress::Failed(msg), emit);
             ex.hold_here();
-            return;
         } else if progress_tick(t_s, dt) {
             emit(Report {
                 ticket: self.ticket,
@@ -489,25 +488,29 @@ impl ContactTask {
     }
 }
 
+/// A joint limit that holds the tool back as a surface would (no contact).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+enum HeldByLimit {
+    #[error("joint {joint} is at its position limit at {q:.3} rad: the tool cannot go on")]
+    Position { joint: usize, q: f64 },
+    #[error("joint {joint} is at its effort limit at {q:.3} rad: the tool cannot go on")]
+    Effort { joint: usize, q: f64 },
+}
+
 impl Executive {
     /// What holds the arm back if it is a limit, not a surface: a joint inside its position
     /// limit's margin, or at its effort limit, as the limiter flagged it this cycle.
-    fn held_by_a_limit(&self, obs: &Observed<'_>) -> Option<String> {
+    fn held_by_a_limit(&self, obs: &Observed<'_>) -> Option<HeldByLimit> {
         use limit_flags::{EFFORT, POSITION_MAX, POSITION_MIN};
         (0..self.n).find_map(|k| {
-            let f = obs.limit_flags[k];
-            let what = if f & (POSITION_MIN | POSITION_MAX) != 0 {
-                "at its position limit"
+            let (f, joint, q) = (obs.limit_flags[k], k + 1, obs.q[k]);
+            if f & (POSITION_MIN | POSITION_MAX) != 0 {
+                Some(HeldByLimit::Position { joint, q })
             } else if f & EFFORT != 0 {
-                "at its effort limit"
+                Some(HeldByLimit::Effort { joint, q })
             } else {
-                return None;
-            };
-            Some(format!(
-                "joint {} is {what} at {:.3} rad: the tool cannot go on",
-                k + 1,
-                obs.q[k]
-            ))
+                None
+            }
         })
     }
 }

@@ -16,15 +16,16 @@
 //! | streamed setpoints | the tool point moved toward the latest streamed target at a capped speed |
 //!
 //! [`Executive::on_request`] puts a request through the state machine's guard
-//! ([`crate::task::StateMachine`]), then hands it to its task, which judges it (its limits,
-//! the law's abilities) and answers
+//! ([`StateMachine::ARM`], the one table of states and transitions, shared with the link),
+//! then hands it to its task, which judges it (its limits, the law's abilities) and answers
 //! with [`Report`]s; [`Executive::update`] runs once per cycle, never waits and allocates
 //! nothing (a report's text is made only when something ends).
 //!
 //! Each task is a type in its own file with its start, its cycle (`advance`) and its end:
-//! [`path`] (what [`joint_move`], [`tool_move`] and [`stow`] start), [`contact`], [`stream`],
-//! [`joint_stream`], [`teleop`]. The failsafes ([`failsafe`]) are transitions of the state
-//! table; [`reference`] moves the reference the tasks share, [`publish`] fills the telemetry.
+//! `path` (which `joint_move`, `tool_move` and `stow` start), `contact`, `stream`,
+//! `joint_stream` and `teleop`. The failsafes (`failsafe`) are transitions of the state
+//! table; `reference` moves the reference the tasks share; `publish` fills the telemetry.
+//! A new task is a new file, a variant of the task enum and a row of the state table.
 
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]

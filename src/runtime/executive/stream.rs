@@ -89,38 +89,7 @@ impl Stream {
             .map(|p| t_sf.transform_point(&p.into()).coords)
             .or(prev.map(|st| st.target))
             .unwrap_or(here);
-        // a new target out of reach is held at the closest point the arm reaches, and
-        // the operator told once per stream
-        let mut out_of_reach = prev.is_some_and(|st| st.out_of_reach);
-        let moved = prev.is_none_or(|st| (st.target - target).norm() > 1e-3);
-        let target = match moved
-            .then(|| ex.reachable(&t_sb.inverse_transform_point(&target.into()).coords))
-            .flatten()
-        {
-            Some((closest, off)) => {
-                if !out_of_reach {
-                    out_of_reach = true;
-                    let msg = format!(
-                        "streamed target out of reach ({:.0} mm beyond): the tool held \
-                         at the closest point the arm reaches",
-                        off * 1e3
-                    );
-                    log::warn!("{msg}");
-                    emit(Report {
-                        ticket: 0,
-                        progress: Progress::Failed(msg),
-                    });
-                }
-                t_sb.transform_point(&closest.into()).coords
-            }
-            None if moved => {
-                out_of_reach = false;
-                target
-            }
-            // (a target that has not moved keeps what its check found)
-            None if out_of_reach => prev.map_or(target, |st| st.target),
-            None => target,
-        };
+        let (target, out_of_reach) = within_reach(ex, prev, target, &t_sb, emit);
         let rotation = match (q_frame_tool, ex.cfg.orientation) {
             (Some(q), true) => Some(
                 t_sf.rotation
@@ -328,4 +297,46 @@ impl Executive {
         let (closest, _) = self.tool_pose(&q).ok()?;
         Some((closest, (closest - p).norm()))
     }
+}
+
+/// A new target out of reach is held at the closest point the arm reaches, and the operator
+/// told once per stream: the target (in the stream's frame) and whether it is out of reach.
+fn within_reach(
+    ex: &mut Executive,
+    prev: Option<Stream>,
+    target: Vector3<f64>,
+    t_sb: &Isometry3<f64>,
+    emit: &mut impl FnMut(Report),
+) -> (Vector3<f64>, bool) {
+    let mut out_of_reach = prev.is_some_and(|st| st.out_of_reach);
+    let moved = prev.is_none_or(|st| (st.target - target).norm() > 1e-3);
+    let target = match moved
+        .then(|| ex.reachable(&t_sb.inverse_transform_point(&target.into()).coords))
+        .flatten()
+    {
+        Some((closest, off)) => {
+            if !out_of_reach {
+                out_of_reach = true;
+                let msg = format!(
+                    "streamed target out of reach ({:.0} mm beyond): the tool held \
+                         at the closest point the arm reaches",
+                    off * 1e3
+                );
+                log::warn!("{msg}");
+                emit(Report {
+                    ticket: 0,
+                    progress: Progress::Failed(msg),
+                });
+            }
+            t_sb.transform_point(&closest.into()).coords
+        }
+        None if moved => {
+            out_of_reach = false;
+            target
+        }
+        // (a target that has not moved keeps what its check found)
+        None if out_of_reach => prev.map_or(target, |st| st.target),
+        None => target,
+    };
+    (target, out_of_reach)
 }

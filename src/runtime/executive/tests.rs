@@ -1150,25 +1150,33 @@ fn no_task_moves_the_joint_reference_faster_than_the_joints_may_go() {
     );
 }
 
+/// The README's state table, between its `<!-- states:begin -->` and `<!-- states:end -->`
+/// markers, is the one [`transitions_markdown`] makes (`MAVARM_BLESS=1` writes it there).
 #[test]
 fn the_readme_has_the_state_table() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
-    let table = transitions_markdown();
-    if std::env::var_os("MAVARM_BLESS").is_some() && !readme.contains(&table) {
-        let start = readme
-            .find("| from | on | to |")
-            .expect("a state table to replace");
-        let end = readme[start..]
-            .find("\n\n")
-            .map_or(readme.len(), |e| start + e + 1);
-        let updated = format!("{}{}{}", &readme[..start], table, &readme[end..]);
-        std::fs::write(root.join("README.md"), updated).unwrap();
+    const BEGIN: &str = "<!-- states:begin -->";
+    const END: &str = "<!-- states:end -->";
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
+    let readme = std::fs::read_to_string(&path).unwrap();
+    let span = readme
+        .find(BEGIN)
+        .map(|a| a + BEGIN.len())
+        .zip(readme.find(END))
+        .filter(|(a, b)| a <= b);
+    let Some((a, b)) = span else {
+        panic!("README.md has no `{BEGIN}` ... `{END}` markers around its state table");
+    };
+    let table = format!("\n{}", transitions_markdown());
+    if readme[a..b] == table {
         return;
     }
-    assert!(
-        readme.contains(&table),
+    if std::env::var_os("MAVARM_BLESS").is_some() {
+        let updated = format!("{}{}{}", &readme[..a], table, &readme[b..]);
+        std::fs::write(&path, updated).unwrap();
+        return;
+    }
+    panic!(
         "README.md's state table is stale: run MAVARM_BLESS=1 cargo test --lib \
-         the_readme_has_the_state_table (after adding a `| from | on | to |` table once)"
+         the_readme_has_the_state_table"
     );
 }
