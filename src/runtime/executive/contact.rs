@@ -14,7 +14,7 @@ use crate::control::limiter::flags as limit_flags;
 use crate::control::{ForceSetpoint, SurfaceFrame};
 use crate::joints::JointVec;
 use crate::link::vehicle::VehicleMotion;
-use crate::task::{Intent, Progress, Report};
+use crate::task::{Progress, Report};
 
 /// How long the force estimate must stay above the contact threshold to count as contact.
 pub(super) const CONTACT_CONFIRM_S: f64 = 0.25;
@@ -113,23 +113,13 @@ impl ContactTask {
     pub(super) fn start(
         ex: &mut Executive,
         asked: &Asked<'_>,
-        intent: &Intent,
+        direction: Vector3<f64>,
+        force_n: f64,
+        approach_speed_m_s: f64,
+        max_travel_m: f64,
         emit: &mut impl FnMut(Report),
     ) {
-        let &Intent::Contact {
-            direction,
-            force_n,
-            approach_speed_m_s,
-            max_travel_m,
-        } = intent
-        else {
-            return;
-        };
-        let Asked {
-            ticket,
-            t_s,
-            vehicle,
-        } = *asked;
+        let (ticket, t_s, vehicle) = (asked.ticket, asked.t_s, asked.vehicle);
         if !ex.law_has_force {
             return Executive::deny(
                 ticket,

@@ -2,23 +2,17 @@
 
 use super::path::JointPath;
 use super::{Asked, Executive};
-use crate::task::{Intent, Progress, Report};
+use crate::task::{Progress, Report};
 
 /// Start a joint move, denied when a target is outside its joint's limits.
 pub(super) fn start(
     ex: &mut Executive,
     asked: &Asked<'_>,
-    intent: &Intent,
+    positions: [Option<f64>; 6],
+    duration_s: Option<f64>,
     emit: &mut impl FnMut(Report),
 ) {
-    let &Intent::MoveJoints {
-        positions,
-        duration_s,
-    } = intent
-    else {
-        return;
-    };
-    let Asked { ticket, t_s, .. } = *asked;
+    let (ticket, t_s) = (asked.ticket, asked.t_s);
     let mut q1 = ex.q_ref;
     for (k, p) in positions.iter().enumerate().take(ex.n) {
         if let Some(p) = p {

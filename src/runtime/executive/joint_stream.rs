@@ -3,8 +3,8 @@
 //! joint speed; the arm holds where it is once the setpoint is older than its timeout.
 
 use super::{Asked, Executive, Task};
-use crate::joints::JointVec;
-use crate::task::{Intent, Progress, Report};
+use crate::joints::{JointVec, MAX_JOINTS};
+use crate::task::{Progress, Report};
 
 /// The last streamed joint setpoint and the joint reference walking to it (each joint at most
 /// `joint_speed_rad_s`).
@@ -22,18 +22,12 @@ impl JointStream {
     pub(super) fn setpoint(
         ex: &mut Executive,
         asked: &Asked<'_>,
-        intent: &Intent,
+        positions: [Option<f64>; MAX_JOINTS],
+        velocities: [f64; MAX_JOINTS],
+        timeout_s: f64,
         emit: &mut impl FnMut(Report),
     ) {
-        let &Intent::JointSetpoint {
-            positions,
-            velocities,
-            timeout_s,
-        } = intent
-        else {
-            return;
-        };
-        let Asked { ticket, t_s, .. } = *asked;
+        let (ticket, t_s) = (asked.ticket, asked.t_s);
         let prev = match ex.task {
             Task::JointStream(js) => Some(js),
             _ => None,

@@ -442,10 +442,31 @@ impl Executive {
                 }
                 None => Self::deny(ticket, "this arm has no jaws on its bus".into(), emit),
             },
-            Intent::MoveJoints { .. } => joint_move::start(self, &asked, intent, emit),
-            Intent::Stow { .. } => stow::start(self, &asked, intent, emit),
-            Intent::MoveTool { .. } => tool_move::start(self, &asked, intent, emit),
-            Intent::Contact { .. } => ContactTask::start(self, &asked, intent, emit),
+            Intent::MoveJoints {
+                positions,
+                duration_s,
+            } => joint_move::start(self, &asked, positions, duration_s, emit),
+            Intent::Stow { duration_s } => stow::start(self, &asked, duration_s, emit),
+            Intent::MoveTool {
+                frame,
+                position_m,
+                rpy_rad,
+                duration_s,
+            } => tool_move::start(self, &asked, frame, position_m, rpy_rad, duration_s, emit),
+            Intent::Contact {
+                direction,
+                force_n,
+                approach_speed_m_s,
+                max_travel_m,
+            } => ContactTask::start(
+                self,
+                &asked,
+                direction,
+                force_n,
+                approach_speed_m_s,
+                max_travel_m,
+                emit,
+            ),
             Intent::Tare => self.tare_request = true,
             Intent::SelectController(kind) => self.law_request = Some(kind),
             Intent::SetMode { mode, .. } => {
@@ -463,8 +484,17 @@ impl Executive {
                 Teleop::velocity(self, &asked, v_vehicle_m_s)
             }
             Intent::ToolSetpoint { .. } => Stream::setpoint(self, &asked, intent, emit),
-            Intent::JointSetpoint { .. } => JointStream::setpoint(self, &asked, intent, emit),
-            Intent::ForceSetpoint { .. } => Stream::force(self, &asked, intent, emit),
+            Intent::JointSetpoint {
+                positions,
+                velocities,
+                timeout_s,
+            } => JointStream::setpoint(self, &asked, positions, velocities, timeout_s, emit),
+            Intent::ForceSetpoint {
+                frame,
+                force_n,
+                max_force_n,
+                ..
+            } => Stream::force(self, &asked, frame, force_n, max_force_n, emit),
         }
     }
 

@@ -2,19 +2,16 @@
 
 use super::path::JointPath;
 use super::{Asked, Executive};
-use crate::task::{Intent, Progress, Report};
+use crate::task::{Progress, Report};
 
 /// Start stowing, denied when no stow posture is configured.
 pub(super) fn start(
     ex: &mut Executive,
     asked: &Asked<'_>,
-    intent: &Intent,
+    duration_s: Option<f64>,
     emit: &mut impl FnMut(Report),
 ) {
-    let &Intent::Stow { duration_s } = intent else {
-        return;
-    };
-    let Asked { ticket, t_s, .. } = *asked;
+    let (ticket, t_s) = (asked.ticket, asked.t_s);
     let Some(q1) = ex.cfg.stow_q else {
         return Executive::deny(
             ticket,

@@ -57,11 +57,7 @@ impl Stream {
         else {
             return;
         };
-        let Asked {
-            ticket,
-            t_s,
-            vehicle,
-        } = *asked;
+        let (ticket, t_s, vehicle) = (asked.ticket, asked.t_s, asked.vehicle);
         // base <- the setpoint's frame, now
         let t_bf = match frame_to_base(frame, vehicle, &ex.cfg.t_body_base, &ex.tool_ref) {
             Some(t) => t,
@@ -137,23 +133,12 @@ impl Stream {
     pub(super) fn force(
         ex: &mut Executive,
         asked: &Asked<'_>,
-        intent: &Intent,
+        frame: u8,
+        force_n: Vector3<f64>,
+        max_force_n: Option<f64>,
         emit: &mut impl FnMut(Report),
     ) {
-        let &Intent::ForceSetpoint {
-            frame,
-            force_n,
-            max_force_n,
-            ..
-        } = intent
-        else {
-            return;
-        };
-        let Asked {
-            ticket,
-            t_s,
-            vehicle,
-        } = *asked;
+        let (ticket, t_s, vehicle) = (asked.ticket, asked.t_s, asked.vehicle);
         if !ex.law_has_force {
             return Executive::deny(
                 ticket,

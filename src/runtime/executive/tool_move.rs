@@ -1,36 +1,26 @@
 //! A tool move: the goal (base or world frame) solved by IK once, when it is accepted, then a
 //! joint path to that solution; done when the tool is at the goal.
 
-use nalgebra::UnitQuaternion;
+use nalgebra::{UnitQuaternion, Vector3};
 
 use super::path::JointPath;
 use super::reference::ned_base;
 use super::{Asked, Executive, Task};
 use crate::control::ik_dls;
 use crate::joints::JointVec;
-use crate::task::{Intent, Progress, Report, ToolFrame};
+use crate::task::{Progress, Report, ToolFrame};
 
 /// Start a tool move, denied when the goal is out of reach or its frame unknown.
 pub(super) fn start(
     ex: &mut Executive,
     asked: &Asked<'_>,
-    intent: &Intent,
+    frame: ToolFrame,
+    position_m: Vector3<f64>,
+    rpy_rad: Option<Vector3<f64>>,
+    duration_s: Option<f64>,
     emit: &mut impl FnMut(Report),
 ) {
-    let &Intent::MoveTool {
-        frame,
-        position_m,
-        rpy_rad,
-        duration_s,
-    } = intent
-    else {
-        return;
-    };
-    let Asked {
-        ticket,
-        t_s,
-        vehicle,
-    } = *asked;
+    let (ticket, t_s, vehicle) = (asked.ticket, asked.t_s, asked.vehicle);
     let (p_base, r_base) = match frame {
         ToolFrame::Base => (
             position_m,
