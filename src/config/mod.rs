@@ -9,6 +9,7 @@
 mod arm;
 mod bus;
 pub mod calibration;
+pub mod connection;
 mod joint_map;
 pub mod to_model;
 
@@ -31,6 +32,17 @@ pub enum ConfigError {
         #[source]
         source: std::io::Error,
     },
+    /// A file that a key of another one names (`[arm] file`), which cannot be read: said
+    /// with the key, since the path is the key's value resolved against the naming file.
+    #[error("{file}: {key} = {value:?}: cannot read {path}")]
+    ReadNamed {
+        file: PathBuf,
+        key: &'static str,
+        value: PathBuf,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{file}: {message}")]
     Parse { file: PathBuf, message: String },
     #[error("{file}: {field}: {message}")]
@@ -39,6 +51,23 @@ pub enum ConfigError {
         field: String,
         message: String,
     },
+}
+
+impl ConfigError {
+    /// This error, if it is that the file `file`'s `key` names as `value` cannot be read, as
+    /// [`ConfigError::ReadNamed`].
+    fn named_by(self, file: &Path, key: &'static str, value: &Path) -> Self {
+        match self {
+            ConfigError::Read { file: path, source } => ConfigError::ReadNamed {
+                file: file.to_owned(),
+                key,
+                value: value.to_owned(),
+                path,
+                source,
+            },
+            e => e,
+        }
+    }
 }
 
 /// A validation failure before the file name is attached.
@@ -397,7 +426,7 @@ impl MavlinkConfig {
         }
         for (i, conn) in self.connections.iter().enumerate() {
             let c = conn.address();
-            if let Err(e) = crate::link::endpoint::Address::parse(c) {
+            if let Err(e) = connection::Address::parse(c) {
                 return Err(FieldError::new(
                     format!("mavlink.connections[{i}]"),
                     e.to_string(),
@@ -407,7 +436,7 @@ impl MavlinkConfig {
             let field = |f: &str| format!("mavlink.connections[{i}].{f}");
             match &l.signing_key_file {
                 Some(k) => {
-                    if let Err(e) = crate::link::signing::SigningKey::load(k) {
+                    if let Err(e) = connection::SigningKey::load(k) {
                         return Err(FieldError::new(field("signing_key_file"), e.to_string()));
                     }
                 }
@@ -653,7 +682,8 @@ impl Config {
                 .unwrap_or_else(|| Path::new("."))
                 .join(&raw.arm.file)
         };
-        let arm = ArmFile::load(&arm_file)?;
+        let arm =
+            ArmFile::load(&arm_file).map_err(|e| e.named_by(file, "[arm] file", &raw.arm.file))?;
         let calibration_file = raw.arm.calibration.as_ref().map(|c| {
             if c.is_absolute() {
                 c.clone()
@@ -663,7 +693,9 @@ impl Config {
         });
         let arm = match &calibration_file {
             Some(c) => {
-                let cal = CalibrationFile::load(c)?;
+                let named = raw.arm.calibration.as_deref().unwrap_or(c);
+                let cal = CalibrationFile::load(c)
+                    .map_err(|e| e.named_by(file, "[arm] calibration", named))?;
                 arm.calibrated(&cal).map_err(|e| e.in_file(c))?
             }
             None => arm,
@@ -763,6 +795,29 @@ pub fn arm_path(name_or_file: &str) -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_arm_file_that_cannot_be_read_is_told_with_the_key_that_named_it() {
+        let dir = std::env::temp_dir().join(format!("mavarm-cfg-arm-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a temporary directory");
+        let text =
+            std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sitl.toml"))
+                .expect("config/sitl.toml");
+        let file = dir.join("mavarm.toml");
+        let named = "arms/no-such-arm.toml";
+        let text = text.replace("file = \"arms/bravo7.toml\"", &format!("file = {named:?}"));
+        std::fs::write(&file, text).expect("the config file");
+        let err = Config::load(&file).expect_err("the arm file is missing");
+        let _ = std::fs::remove_dir_all(&dir);
+        let msg = err.to_string();
+        let want = format!(
+            "{}: [arm] file = {named:?}: cannot read {}",
+            file.display(),
+            dir.join(named).display()
+        );
+        assert_eq!(msg, want);
+        assert!(matches!(err, ConfigError::ReadNamed { .. }), "{err:?}");
+    }
 
     fn mavlink(toml_text: &str) -> Result<MavlinkConfig, String> {
         let m: MavlinkConfig = toml::from_str(toml_text).map_err(|e| e.to_string())?;

@@ -22,6 +22,7 @@ use tokio::task::JoinHandle;
 use super::component::{Component, ComponentConfig, ComponentCounters, ComponentSide, Dest};
 use super::frame::{FrameCounters, FrameParser, Inbound};
 use super::signing::{LinkSigner, SignClock, SigningError, SigningKey};
+pub use crate::config::connection::{Address, AddressError};
 
 /// How often the signing clock is saved while running.
 const SAVE_CLOCK_EVERY: Duration = Duration::from_secs(5);
@@ -68,29 +69,10 @@ fn unix_us() -> u64 {
         .map_or(0, |d| d.as_micros() as u64)
 }
 
-/// One connection, parsed from the mavlink-style address.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Address {
-    /// Send to HOST:PORT from an ephemeral port; answers come back to it.
-    UdpOut(String),
-    /// Listen on HOST:PORT; send to every peer heard from.
-    UdpIn(String),
-    /// Connect to HOST:PORT, reconnect with back-off when the connection drops.
-    TcpOut(String),
-    /// Listen on HOST:PORT for one ground station at a time (a new client replaces the old).
-    TcpIn(String),
-    /// A serial port (a telemetry radio, an autopilot's TELEM port): the device and its baud
-    /// rate, reopened with back-off when it goes away.
-    Serial { device: String, baud: u32 },
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum EndpointError {
-    #[error(
-        "bad MAVLink address {0:?} (udpout:HOST:PORT, udpin:HOST:PORT, tcpout:HOST:PORT, \
-         tcpin:HOST:PORT, serial:DEVICE:BAUD)"
-    )]
-    Address(String),
+    #[error(transparent)]
+    Address(#[from] AddressError),
     #[error("MAVLink signing: {0}")]
     Signing(#[from] SigningError),
     #[error("MAVLink link {address}: {source}")]
@@ -99,42 +81,6 @@ pub enum EndpointError {
         #[source]
         source: std::io::Error,
     },
-}
-
-impl Address {
-    pub fn parse(s: &str) -> Result<Self, EndpointError> {
-        let (kind, rest) = s
-            .split_once(':')
-            .ok_or_else(|| EndpointError::Address(s.to_owned()))?;
-        if kind == "serial" {
-            let (device, baud) = rest
-                .rsplit_once(':')
-                .ok_or_else(|| EndpointError::Address(s.to_owned()))?;
-            let baud: u32 = baud
-                .parse()
-                .map_err(|_| EndpointError::Address(s.to_owned()))?;
-            if device.is_empty() || baud == 0 {
-                return Err(EndpointError::Address(s.to_owned()));
-            }
-            return Ok(Self::Serial {
-                device: device.to_owned(),
-                baud,
-            });
-        }
-        if rest
-            .rsplit_once(':')
-            .is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err())
-        {
-            return Err(EndpointError::Address(s.to_owned()));
-        }
-        match kind {
-            "udpout" | "udp" => Ok(Self::UdpOut(rest.to_owned())),
-            "udpin" => Ok(Self::UdpIn(rest.to_owned())),
-            "tcpout" | "tcp" => Ok(Self::TcpOut(rest.to_owned())),
-            "tcpin" => Ok(Self::TcpIn(rest.to_owned())),
-            _ => Err(EndpointError::Address(s.to_owned())),
-        }
-    }
 }
 
 /// Counters of one link.
@@ -387,7 +333,7 @@ pub async fn start_links(
                     .await
                     .map_err(io)?
                     .next()
-                    .ok_or_else(|| EndpointError::Address(hp.clone()))?;
+                    .ok_or_else(|| EndpointError::Address(AddressError(hp.clone())))?;
                 let (sock, peer) = if matches!(a, Address::UdpOut(_)) {
                     let any: SocketAddr = if target.is_ipv4() {
                         SocketAddr::from(([0, 0, 0, 0], 0))

@@ -11,7 +11,7 @@
 //! last value is saved (atomically) in a timestamp file and the next run starts past it.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
@@ -21,6 +21,7 @@ use sha2::{Digest, Sha256};
 use mavlink::Message;
 
 use super::dialect::MavMessage;
+pub use crate::config::connection::{KeyError, SigningKey};
 
 /// MAVLink 2 incompatibility flag: the frame carries a signature.
 pub const IFLAG_SIGNED: u8 = 0x01;
@@ -36,62 +37,14 @@ pub const RESTART_MARGIN: u64 = 30 * 100_000;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SigningError {
-    #[error("signing key {path}: {source}")]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error(
-        "signing key {path}: expected 64 hex digits (optionally followed by a newline) or \
-         exactly 32 raw bytes, found {len} bytes"
-    )]
-    Format { path: PathBuf, len: usize },
+    #[error(transparent)]
+    Key(#[from] KeyError),
     #[error("signing timestamp file {path}: {source}")]
     Timestamp {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
-}
-
-/// A 32-byte secret key.
-#[derive(Clone, PartialEq, Eq)]
-pub struct SigningKey(pub [u8; 32]);
-
-impl std::fmt::Debug for SigningKey {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        // never print the secret
-        f.write_str("SigningKey(..)")
-    }
-}
-
-impl SigningKey {
-    /// The key in a file: 64 hex digits (surrounding whitespace ignored) or 32 raw bytes.
-    pub fn load(path: &Path) -> Result<Self, SigningError> {
-        let bytes = std::fs::read(path).map_err(|source| SigningError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&bytes).ok_or_else(|| SigningError::Format {
-            path: path.to_owned(),
-            len: bytes.len(),
-        })
-    }
-
-    /// 64 hex digits (surrounding ASCII whitespace ignored), else exactly 32 raw bytes.
-    pub fn parse(bytes: &[u8]) -> Option<Self> {
-        let trimmed = bytes.trim_ascii();
-        if trimmed.len() == 64 && trimmed.iter().all(u8::is_ascii_hexdigit) {
-            let mut k = [0u8; 32];
-            for (i, pair) in trimmed.chunks_exact(2).enumerate() {
-                let s = std::str::from_utf8(pair).ok()?;
-                k[i] = u8::from_str_radix(s, 16).ok()?;
-            }
-            return Some(Self(k));
-        }
-        <[u8; 32]>::try_from(bytes).ok().map(Self)
-    }
 }
 
 /// The 6-byte signature of `signed_part`: a frame from its start byte up to and including the

@@ -14,7 +14,11 @@ use nalgebra::{UnitQuaternion, Vector3};
 use tokio::sync::watch;
 
 use super::dialect::{self as d, MavMessage};
-use crate::model::STANDARD_GRAVITY_M_S2;
+
+/// Standard gravity, m/s²: what an accelerometer at rest reads, upwards, and what takes the
+/// IMU's specific force to the vehicle's acceleration. The protocol's own, so that `link`
+/// needs nothing of the model (the model's constant is the same value: a test checks).
+pub const STANDARD_GRAVITY_M_S2: f64 = 9.80665;
 
 /// What the controller knows of the vehicle's motion, body frame FRD / world NED.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -645,6 +649,11 @@ impl VehicleLink {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_protocols_gravity_is_the_models() {
+        assert_eq!(STANDARD_GRAVITY_M_S2, crate::model::STANDARD_GRAVITY_M_S2);
+    }
 
     fn attitude(r: f32, p: f32, y: f32) -> MavMessage {
         MavMessage::ATTITUDE(d::ATTITUDE_DATA {
