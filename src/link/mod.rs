@@ -3,10 +3,11 @@
 //! - [`frame`]: framing without I/O (checked frames in, every dropped one counted by cause).
 //! - [`component`]: the component without I/O: heartbeat, commands -> [`Intent`]s with their
 //!   COMMAND_ACKs, parameters, telemetry streams, STATUSTEXT, TIMESYNC, teleoperation.
-//! - [`params`]: the table of every parameter and its persistent store.
+//! - [`params`]: the table of every parameter (docs/parameters.md) and its persistent store.
 //! - [`intent`], [`telemetry`]: what goes to the runtime and what comes back.
 //! - [`endpoint`]: the component on `udpout:`/`udpin:`/`tcpout:` links.
-//! - [`reference`](mod@reference): the README's message and command reference, rendered from mavarm.xml.
+//! - [`reference`](mod@reference): the message and command reference in docs/mavlink.md,
+//!   rendered from mavarm.xml.
 //! - [`signing`]: MAVLink 2 message signing per link (keys, the timestamp clock, checks).
 //! - [`vehicle`]: the vehicle's motion from the autopilot.
 //!

@@ -5,8 +5,8 @@
 //! To add a parameter, add one row to [`PARAMS`] (ids are at most 16 characters, upper case, and
 //! never reused for another meaning), say in [`Applies::of`] when a change takes effect (a
 //! gain the laws read is [`Applies::Law`]: refused while ACTIVE, the law rebuilt in STANDBY or
-//! HOLD), then run `MAVARM_BLESS=1 cargo test -p mavarm --lib
-//! link::params` to regenerate the reference in README.md. Integer parameters travel as their
+//! HOLD), then run `MAVARM_BLESS=1 cargo test -p mavarm --lib link::params` to regenerate the
+//! reference in docs/parameters.md. Integer parameters travel as their
 //! value cast to the float of PARAM_VALUE ("C cast" encoding, as ArduPilot does).
 
 use std::collections::BTreeMap;
@@ -571,7 +571,7 @@ pub fn table_text() -> String {
     s
 }
 
-/// The parameter table as Markdown (the README's reference).
+/// The parameter table as Markdown (the reference in `docs/parameters.md`).
 pub fn table_markdown() -> String {
     let mut s = String::from(
         "| id | type | unit | min | max | default | description |\n|---|---|---|---|---|---|---|\n",
@@ -591,20 +591,15 @@ pub fn table_markdown() -> String {
     s
 }
 
-pub const README_BEGIN: &str = "<!-- params:begin (generated from src/link/params.rs) -->";
-pub const README_END: &str = "<!-- params:end -->";
+/// The document that holds the table, from the repository's root.
+pub const DOC: &str = "docs/parameters.md";
+pub const DOC_BEGIN: &str = "<!-- params:begin (generated from src/link/params.rs) -->";
+pub const DOC_END: &str = "<!-- params:end -->";
 
-/// `readme` with its parameter section replaced by the current table; `None` if the markers
-/// are missing.
-pub fn readme_with_table(readme: &str) -> Option<String> {
-    let b = readme.find(README_BEGIN)? + README_BEGIN.len();
-    let e = readme[b..].find(README_END)? + b;
-    Some(format!(
-        "{}\n{}{}",
-        &readme[..b],
-        table_markdown(),
-        &readme[e..]
-    ))
+/// `doc` with its parameter section replaced by the current table; `None` if the markers are
+/// missing.
+pub fn with_table(doc: &str) -> Option<String> {
+    super::reference::between_markers(doc, DOC_BEGIN, DOC_END, &table_markdown())
 }
 
 #[cfg(test)]
@@ -673,16 +668,16 @@ mod tests {
     }
 
     #[test]
-    fn the_readme_reference_is_current() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
-        let readme = std::fs::read_to_string(&path).unwrap();
-        let want = readme_with_table(&readme).expect("README.md lacks the params markers");
-        if want != readme {
+    fn the_doc_table_is_current() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(DOC);
+        let doc = std::fs::read_to_string(&path).unwrap();
+        let want = with_table(&doc).expect("docs/parameters.md lacks the params markers");
+        if want != doc {
             if std::env::var_os("MAVARM_BLESS").is_some() {
                 std::fs::write(&path, want).unwrap();
             } else {
                 panic!(
-                    "README.md's parameter reference is stale: run \
+                    "docs/parameters.md's parameter reference is stale: run \
                      `MAVARM_BLESS=1 cargo test -p mavarm --lib link::params`"
                 );
             }

@@ -1,5 +1,5 @@
-//! The README's reference of our MAVLink messages and commands, rendered from
-//! `dialects/mavarm.xml` (a test keeps README.md in step with the XML).
+//! The reference of our MAVLink messages and commands in `docs/mavlink.md`, rendered from
+//! `dialects/mavarm.xml` (a test keeps the document in step with the XML).
 //!
 //! The XML is read with a small reader made for the MAVLink definition format (elements,
 //! attributes, text and the five predefined entities; no DTD, no CDATA): enough for the file we
@@ -7,8 +7,18 @@
 
 use std::collections::HashMap;
 
-pub const README_BEGIN: &str = "<!-- dialect:begin (generated from dialects/mavarm.xml) -->";
-pub const README_END: &str = "<!-- dialect:end -->";
+/// The document that holds the reference, from the repository's root.
+pub const DOC: &str = "docs/mavlink.md";
+pub const DOC_BEGIN: &str = "<!-- dialect:begin (generated from dialects/mavarm.xml) -->";
+pub const DOC_END: &str = "<!-- dialect:end -->";
+
+/// `doc` with what stands between the markers `begin` and `end` replaced by `body`; `None`
+/// if a marker is missing.
+pub fn between_markers(doc: &str, begin: &str, end: &str, body: &str) -> Option<String> {
+    let b = doc.find(begin)? + begin.len();
+    let e = doc[b..].find(end)? + b;
+    Some(format!("{}\n{}{}", &doc[..b], body, &doc[e..]))
+}
 
 /// The dialect's source, as built into the library.
 pub const MAVARM_XML: &str = include_str!("../../dialects/mavarm.xml");
@@ -46,8 +56,21 @@ fn unescape(s: &str) -> String {
         .replace("&amp;", "&")
 }
 
+/// Where the definition file stops being one this reader takes.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum XmlError {
+    #[error("{0}")]
+    Malformed(&'static str),
+    #[error("</{close}> closes <{open}>")]
+    Mismatched { close: String, open: String },
+    #[error("</{0}> closes the document")]
+    ClosesDocument(String),
+    #[error("attribute {attr} of <{element}> is not closed")]
+    UnclosedAttribute { attr: String, element: String },
+}
+
 /// Parse the document into its root element.
-fn parse(xml: &str) -> Result<Element, String> {
+fn parse(xml: &str) -> Result<Element, XmlError> {
     let mut stack: Vec<Element> = vec![Element::default()];
     let mut rest = xml;
     while let Some(lt) = rest.find('<') {
@@ -57,26 +80,37 @@ fn parse(xml: &str) -> Result<Element, String> {
         }
         rest = &rest[lt..];
         if let Some(r) = rest.strip_prefix("<!--") {
-            let end = r.find("-->").ok_or("an unterminated comment")?;
+            let end = r
+                .find("-->")
+                .ok_or(XmlError::Malformed("an unterminated comment"))?;
             rest = &r[end + 3..];
             continue;
         }
         if let Some(r) = rest.strip_prefix("<?") {
-            let end = r.find("?>").ok_or("an unterminated declaration")?;
+            let end = r
+                .find("?>")
+                .ok_or(XmlError::Malformed("an unterminated declaration"))?;
             rest = &r[end + 2..];
             continue;
         }
-        let gt = rest.find('>').ok_or("an unterminated tag")?;
+        let gt = rest
+            .find('>')
+            .ok_or(XmlError::Malformed("an unterminated tag"))?;
         let tag = &rest[1..gt];
         rest = &rest[gt + 1..];
         if let Some(name) = tag.strip_prefix('/') {
-            let done = stack.pop().ok_or("a closing tag without an opening one")?;
+            let done = stack
+                .pop()
+                .ok_or(XmlError::Malformed("a closing tag without an opening one"))?;
             if done.name != name.trim() {
-                return Err(format!("</{}> closes <{}>", name.trim(), done.name));
+                return Err(XmlError::Mismatched {
+                    close: name.trim().to_owned(),
+                    open: done.name,
+                });
             }
             stack
                 .last_mut()
-                .ok_or_else(|| format!("</{name}> closes the document"))?
+                .ok_or_else(|| XmlError::ClosesDocument(name.to_owned()))?
                 .children
                 .push(done);
             continue;
@@ -94,10 +128,14 @@ fn parse(xml: &str) -> Result<Element, String> {
                 break;
             };
             let v = v.trim_start();
-            let q = v.chars().next().ok_or("an attribute without a value")?;
-            let end = v[1..]
-                .find(q)
-                .ok_or_else(|| format!("attribute {k} of <{name}> is not closed"))?;
+            let q = v
+                .chars()
+                .next()
+                .ok_or(XmlError::Malformed("an attribute without a value"))?;
+            let end = v[1..].find(q).ok_or_else(|| XmlError::UnclosedAttribute {
+                attr: k.to_owned(),
+                element: name.to_owned(),
+            })?;
             el.attrs
                 .insert(k.trim().to_owned(), unescape(&v[1..1 + end]));
             attrs = &v[end + 2..];
@@ -105,7 +143,7 @@ fn parse(xml: &str) -> Result<Element, String> {
         if empty {
             stack
                 .last_mut()
-                .ok_or("an element after the document")?
+                .ok_or(XmlError::Malformed("an element after the document"))?
                 .children
                 .push(el);
         } else {
@@ -117,8 +155,8 @@ fn parse(xml: &str) -> Result<Element, String> {
             .children
             .into_iter()
             .find(|e| e.name == "mavlink")
-            .ok_or_else(|| "no <mavlink> element".to_owned()),
-        _ => Err("unclosed elements at the end".to_owned()),
+            .ok_or(XmlError::Malformed("no <mavlink> element")),
+        _ => Err(XmlError::Malformed("unclosed elements at the end")),
     }
 }
 
@@ -133,7 +171,7 @@ fn cell(s: &str) -> String {
 /// The markdown reference of `xml` (a MAVLink definition file): every message with its fields
 /// (type, units, enum, description; extension fields marked), and the entries of the
 /// `MANIPULATOR_COMMAND` enum with the MAV_CMD each is sent as and its params.
-pub fn dialect_markdown(xml: &str) -> Result<String, String> {
+pub fn dialect_markdown(xml: &str) -> Result<String, XmlError> {
     let root = parse(xml)?;
     let mut s = String::new();
     s.push_str("### Messages\n\n");
@@ -172,7 +210,7 @@ pub fn dialect_markdown(xml: &str) -> Result<String, String> {
         .all("enums")
         .flat_map(|e| e.all("enum"))
         .find(|e| e.attr("name") == "MANIPULATOR_COMMAND")
-        .ok_or("no MANIPULATOR_COMMAND enum")?;
+        .ok_or(XmlError::Malformed("no MANIPULATOR_COMMAND enum"))?;
     for e in commands.all("entry") {
         let d = cell(&e.child_text("description"));
         // "Sent as MAV_CMD_X. The rest." -> ("MAV_CMD_X", "The rest.")
@@ -193,17 +231,14 @@ pub fn dialect_markdown(xml: &str) -> Result<String, String> {
     Ok(s)
 }
 
-/// `readme` with its dialect section replaced by the current reference; `None` if the markers
+/// `doc` with its dialect section replaced by the current reference; `None` if the markers
 /// are missing.
-pub fn readme_with_reference(readme: &str, xml: &str) -> Result<Option<String>, String> {
-    let Some(b) = readme.find(README_BEGIN).map(|b| b + README_BEGIN.len()) else {
+pub fn with_reference(doc: &str, xml: &str) -> Result<Option<String>, XmlError> {
+    if !(doc.contains(DOC_BEGIN) && doc.contains(DOC_END)) {
         return Ok(None);
-    };
-    let Some(e) = readme[b..].find(README_END).map(|e| e + b) else {
-        return Ok(None);
-    };
+    }
     let table = dialect_markdown(xml)?;
-    Ok(Some(format!("{}\n{}{}", &readme[..b], table, &readme[e..])))
+    Ok(between_markers(doc, DOC_BEGIN, DOC_END, &table))
 }
 
 #[cfg(test)]
@@ -277,18 +312,18 @@ mod tests {
     }
 
     #[test]
-    fn the_readme_has_the_dialect_reference() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md");
-        let readme = std::fs::read_to_string(&path).unwrap();
-        let want = readme_with_reference(&readme, MAVARM_XML)
+    fn the_doc_has_the_dialect_reference() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(DOC);
+        let doc = std::fs::read_to_string(&path).unwrap();
+        let want = with_reference(&doc, MAVARM_XML)
             .unwrap()
-            .expect("README.md lacks the dialect markers");
-        if want != readme {
+            .expect("docs/mavlink.md lacks the dialect markers");
+        if want != doc {
             if std::env::var_os("MAVARM_BLESS").is_some() {
                 std::fs::write(&path, want).unwrap();
             } else {
                 panic!(
-                    "README.md's message and command reference is stale: run \
+                    "docs/mavlink.md's message and command reference is stale: run \
                      `MAVARM_BLESS=1 cargo test -p mavarm --lib link::reference`"
                 );
             }
