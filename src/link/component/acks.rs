@@ -87,12 +87,7 @@ impl Component {
         self.ack(link, requester, command, result);
         let msg = format!("{}: {why}", command_name(command));
         log::info!("command refused: {msg}");
-        self.text(
-            d::MavSeverity::MAV_SEVERITY_WARNING,
-            &msg,
-            Dest::Link(link),
-            now,
-        );
+        self.warn(&msg, Dest::Link(link), now);
     }
 
     fn on_report(&mut self, r: Report, now: Instant) {
@@ -103,9 +98,7 @@ impl Component {
             // A short command already acknowledged that the runtime could not carry out: say
             // why, at least; and news of no command (a stream that ended) as it is.
             match &r.progress {
-                Progress::Failed(why) | Progress::Denied(why) => {
-                    self.text(d::MavSeverity::MAV_SEVERITY_WARNING, why, Dest::All, now)
-                }
+                Progress::Failed(why) | Progress::Denied(why) => self.warn(why, Dest::All, now),
                 Progress::Note(text) => {
                     self.text(d::MavSeverity::MAV_SEVERITY_INFO, text, Dest::All, now)
                 }

@@ -58,7 +58,7 @@ impl Component {
         };
         let msg = format!("{what}: {why}");
         log::info!("refused: {msg}");
-        self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &msg, Dest::All, now);
+        self.warn(&msg, Dest::All, now);
         false
     }
 

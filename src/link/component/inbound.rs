@@ -52,12 +52,7 @@ impl Component {
                 if result == MavResult::MAV_RESULT_DENIED {
                     let msg = format!("command {command}: {}", Self::not_allowed_why(sys));
                     log::info!("command refused: {msg}");
-                    self.text(
-                        d::MavSeverity::MAV_SEVERITY_WARNING,
-                        &msg,
-                        Dest::Link(link),
-                        now,
-                    );
+                    self.warn(&msg, Dest::Link(link), now);
                 }
             }
         }

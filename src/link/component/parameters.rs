@@ -53,12 +53,7 @@ impl Component {
             None => {
                 let id = r.param_id.to_str().unwrap_or("?").to_owned();
                 let msg = format!("no parameter {id:?} (index {})", r.param_index);
-                self.text(
-                    d::MavSeverity::MAV_SEVERITY_WARNING,
-                    &msg,
-                    Dest::Link(link),
-                    now,
-                );
+                self.warn(&msg, Dest::Link(link), now);
             }
         }
     }
@@ -84,12 +79,7 @@ impl Component {
             if let Some(i) = params::index_of(&id) {
                 self.send_param(Dest::Link(link), i);
             }
-            self.text(
-                d::MavSeverity::MAV_SEVERITY_WARNING,
-                &msg,
-                Dest::Link(link),
-                now,
-            );
+            self.warn(&msg, Dest::Link(link), now);
             return;
         }
         self.on_param_set(link, &id, s.param_value, now);
@@ -126,13 +116,7 @@ impl Component {
                 // the parameter protocol's refusal: the value in force, and the reason
                 let msg = format!("{id}: {why}");
                 log::info!("PARAM_SET refused: {msg}");
-                self.send_param(Dest::Link(link), i);
-                self.text(
-                    d::MavSeverity::MAV_SEVERITY_WARNING,
-                    &msg,
-                    Dest::Link(link),
-                    now,
-                );
+                self.refuse_param(link, i, &msg, now);
                 return;
             }
         }
@@ -147,13 +131,7 @@ impl Component {
                         self.after_params_changed(Some(PARAMS[i].id));
                         let msg = format!("{id}: {why}");
                         log::warn!("PARAM_SET refused: {msg}");
-                        self.send_param(Dest::Link(link), i);
-                        self.text(
-                            d::MavSeverity::MAV_SEVERITY_WARNING,
-                            &msg,
-                            Dest::Link(link),
-                            now,
-                        );
+                        self.refuse_param(link, i, &msg, now);
                         return;
                     }
                 }
@@ -177,14 +155,15 @@ impl Component {
                 } else if let Some(i) = params::index_of(id) {
                     self.send_param(Dest::Link(link), i);
                 }
-                self.text(
-                    d::MavSeverity::MAV_SEVERITY_WARNING,
-                    &msg,
-                    Dest::Link(link),
-                    now,
-                );
+                self.warn(&msg, Dest::Link(link), now);
             }
         }
+    }
+
+    /// A PARAM_SET of parameter `i` refused: the value in force, and why.
+    fn refuse_param(&mut self, link: usize, i: usize, why: &str, now: Instant) {
+        self.send_param(Dest::Link(link), i);
+        self.warn(why, Dest::Link(link), now);
     }
 
     /// Make a parameter's new value (already in the store) take effect: CTRL_KIND selects its
@@ -276,7 +255,7 @@ impl Component {
         self.send_param(Dest::All, i);
         let msg = format!("{id} put back to {before}: {why}");
         log::warn!("{msg}");
-        self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &msg, Dest::All, now);
+        self.warn(&msg, Dest::All, now);
         true
     }
 
@@ -333,12 +312,7 @@ impl Component {
         let result = if action == 0.0 {
             let w = self.params.reload();
             for m in &w {
-                self.text(
-                    d::MavSeverity::MAV_SEVERITY_WARNING,
-                    m,
-                    Dest::Link(link),
-                    now,
-                );
+                self.warn(m, Dest::Link(link), now);
             }
             self.after_params_changed(None);
             Ok(())

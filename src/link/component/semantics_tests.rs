@@ -2,21 +2,12 @@
 
 use std::time::{Duration, Instant};
 
-use mavlink::MavHeader;
-
+use super::tests::{decode, gcs};
 use super::*;
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
-use crate::link::frame::{FrameParser, Inbound};
+use crate::link::frame::Inbound;
 use crate::link::intent::{ControllerKind, Intent, Progress, Report};
 use crate::link::telemetry::{ArmState, Telemetry};
-
-fn gcs() -> MavHeader {
-    MavHeader {
-        system_id: 255,
-        component_id: 190,
-        sequence: 0,
-    }
-}
 
 fn setup(state: ArmState) -> (Component, RuntimeSide, Instant) {
     let (c, r) = channels(8);
@@ -28,20 +19,6 @@ fn setup(state: ArmState) -> (Component, RuntimeSide, Instant) {
         ..Default::default()
     });
     (comp, r, now)
-}
-
-fn decode(out: Vec<Outgoing>) -> Vec<MavMessage> {
-    let mut p = FrameParser::new();
-    for o in out {
-        p.push(&o.bytes);
-    }
-    p.drain()
-        .into_iter()
-        .filter_map(|f| match f {
-            Inbound::Message(_, m) => Some(m),
-            Inbound::Undecodable { .. } => None,
-        })
-        .collect()
 }
 
 fn text_of(t: &d::STATUSTEXT_DATA) -> String {

@@ -125,7 +125,7 @@ impl Component {
                 "teleoperation stopped, holding: ground station lost"
             };
             log::warn!("{why}");
-            self.text(d::MavSeverity::MAV_SEVERITY_WARNING, why, Dest::All, now);
+            self.warn(why, Dest::All, now);
         } else if !self.side.telemetry.borrow().state.enabled() {
             self.teleop = false;
         }

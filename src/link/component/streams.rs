@@ -57,6 +57,11 @@ fn stream(msg_id: u32, param: &'static str) -> Stream {
 }
 
 impl Component {
+    /// A STATUSTEXT at warning severity (see [`Component::text`]).
+    pub(super) fn warn(&mut self, text: &str, dest: Dest, now: Instant) {
+        self.text(d::MavSeverity::MAV_SEVERITY_WARNING, text, dest, now);
+    }
+
     /// A STATUSTEXT, rate-limited by TLM_TEXT_HZ (a burst of 5, then that rate).
     pub(super) fn text(&mut self, severity: d::MavSeverity, text: &str, dest: Dest, now: Instant) {
         let rate = f64::from(self.params.get("TLM_TEXT_HZ"));
@@ -237,7 +242,7 @@ impl Component {
         match bus {
             Some(why) => {
                 if self.bus_warn.due(now) {
-                    self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &why, Dest::All, now);
+                    self.warn(&why, Dest::All, now);
                 }
             }
             None => self.bus_warn.clear(),
@@ -359,7 +364,7 @@ impl Component {
             c.frames.signature, c.frames.replay, c.frames.unsigned, c.not_allowed
         );
         log::warn!("MAVLink {msg}");
-        self.text(d::MavSeverity::MAV_SEVERITY_WARNING, &msg, Dest::All, now);
+        self.warn(&msg, Dest::All, now);
     }
 
     pub(super) fn on_set_interval(

@@ -10,7 +10,7 @@ use crate::link::frame::{FrameParser, Inbound};
 use crate::link::intent::{Intent, Progress, Report, ToolFrame};
 use crate::link::telemetry::{ArmState, Telemetry};
 
-fn gcs() -> MavHeader {
+pub(super) fn gcs() -> MavHeader {
     MavHeader {
         system_id: 255,
         component_id: 190,
@@ -26,7 +26,7 @@ fn setup() -> (Component, RuntimeSide, Instant) {
     (comp, r, now)
 }
 
-fn decode(out: Vec<Outgoing>) -> Vec<MavMessage> {
+pub(super) fn decode(out: Vec<Outgoing>) -> Vec<MavMessage> {
     let mut p = FrameParser::new();
     for o in out {
         p.push(&o.bytes);
