@@ -246,6 +246,15 @@ impl ArmFile {
 
     /// Rejects impossible values; the error names the field path and the value.
     pub fn validate(&self) -> Result<(), FieldError> {
+        self.validate_hydrodynamics_and_mount()?;
+        let row_joints = self.validate_dh()?;
+        self.validate_joint_order(&row_joints)?;
+        let ids = self.validate_joints()?;
+        self.validate_jaw(&ids)?;
+        self.validate_links()
+    }
+
+    fn validate_hydrodynamics_and_mount(&self) -> Result<(), FieldError> {
         let h = &self.hydrodynamics;
         non_negative(
             "hydrodynamics.drag_coefficient_normal".into(),
@@ -273,6 +282,11 @@ impl ArmFile {
             let name = if k < 3 { "position_m" } else { "rpy_rad" };
             finite(format!("mount.{name}[{}]", k % 3), *v)?;
         }
+        Ok(())
+    }
+
+    /// The DH rows; the joints they move, in order.
+    fn validate_dh(&self) -> Result<Vec<&str>, FieldError> {
         if self.dh.is_empty() {
             return Err(FieldError::new("dh", "at least one DH row is needed"));
         }
@@ -324,6 +338,10 @@ impl ArmFile {
                 ),
             ));
         }
+        Ok(row_joints)
+    }
+
+    fn validate_joint_order(&self, row_joints: &[&str]) -> Result<(), FieldError> {
         // joints: same names, same order as the DH rows
         let names: Vec<&str> = self.joint.iter().map(|j| j.name.as_str()).collect();
         for (i, j) in self.joint.iter().enumerate() {
@@ -348,6 +366,11 @@ impl ArmFile {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// Each joint's limits and drive; their device ids.
+    fn validate_joints(&self) -> Result<Vec<u8>, FieldError> {
         let mut ids: Vec<u8> = Vec::new();
         for (i, j) in self.joint.iter().enumerate() {
             let f = |k: &str| format!("joint[{i}].{k}");
@@ -416,6 +439,11 @@ impl ArmFile {
             }
             non_negative(f("armature_kg_m2"), j.armature_kg_m2)?;
         }
+        Ok(ids)
+    }
+
+    /// The jaw, whose device id must not be a joint's (`ids`).
+    fn validate_jaw(&self, ids: &[u8]) -> Result<(), FieldError> {
         if let Some(jaw) = &self.jaw {
             if ids.contains(&jaw.device_id) {
                 return Err(FieldError::new(
@@ -437,6 +465,10 @@ impl ArmFile {
             positive("jaw.velocity_max_m_s".into(), jaw.velocity_max_m_s)?;
             positive("jaw.current_max_a".into(), jaw.current_max_a)?;
         }
+        Ok(())
+    }
+
+    fn validate_links(&self) -> Result<(), FieldError> {
         if self.link.is_empty() {
             return Err(FieldError::new("link", "at least one link is needed"));
         }
