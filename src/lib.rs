@@ -24,6 +24,7 @@
 pub mod arm;
 pub mod config;
 pub mod control;
+pub mod identify;
 pub mod joints;
 pub mod link;
 pub mod model;

@@ -744,7 +744,7 @@ pub fn calibrate_offline(
     arm_file: &ArmFile,
     report_dir: Option<&Path>,
 ) -> Result<mavarm::config::CalibrationFile, DemoError> {
-    let seconds = mavarm::control::calibrate::ExcitationConfig::default().duration_s;
+    let seconds = mavarm::identify::ExcitationConfig::default().duration_s;
     calibrate_offline_for(scenario, arm_file, report_dir, seconds)
 }
 
@@ -755,7 +755,7 @@ pub fn calibrate_offline_for(
     report_dir: Option<&Path>,
     seconds: f64,
 ) -> Result<mavarm::config::CalibrationFile, DemoError> {
-    use mavarm::control::calibrate::{ExcitationConfig, IdentifierConfig};
+    use mavarm::identify::{ExcitationConfig, IdentifierConfig};
     let setup = crate::scenario::SimSetup::from_arm(arm_file, scenario.water_density_kg_m3)?;
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(DemoError::Other(format!(

@@ -1,4 +1,4 @@
-//! Calibration files: what a free-motion identification ([`crate::control::calibrate`]) found
+//! Calibration files: what a free-motion identification ([`crate::identify`]) found
 //! of an arm's joints, applied over its arm file.
 //!
 //! ```toml
@@ -27,7 +27,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::{read_toml, ArmFile, ConfigError, FieldError};
-use crate::control::calibrate::JointCalibration;
+use crate::identify::JointCalibration;
 
 /// A calibration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -9,7 +9,7 @@
 use crate::joints::JointVec;
 use crate::model::{JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF};
 
-use super::smc::{check_dims, input_finite};
+use super::common::{check_dims, input_finite};
 use super::{ControlError, ControlInput, ControlOutput, Controller};
 
 /// Per-joint natural frequency, rad/s, and damping ratio of the error dynamics.

@@ -25,10 +25,10 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator};
-use super::smc::bias_split;
+use super::common::LawTerms;
+use super::observer::{ForceConfig, ForceEstimator};
 use super::{ControlError, ForceSource, ToolWrench};
-use crate::model::{BaseMotion, Jacobian, JointMatrix, Model, Terms, Workspace, MAX_DOF};
+use crate::model::{BaseMotion, Model, Terms, Workspace, MAX_DOF};
 
 /// The shares of the model's terms the guard states as its uncertainty (dimensionless).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -111,8 +111,7 @@ impl GuardReading {
 pub struct ForceGuard {
     model: Model,
     ws: Workspace,
-    jac: Jacobian,
-    mass: JointMatrix,
+    terms: LawTerms,
     estimator: ForceEstimator,
     margins: GuardMargins,
     /// Each joint's breakaway band, N·m (0: not identified, the joint's Coulomb level used).
@@ -136,8 +135,7 @@ impl ForceGuard {
         }
         Self {
             ws: model.workspace(),
-            jac: Jacobian::zeros(),
-            mass: JointMatrix::zeros(),
+            terms: LawTerms::new(model.dof()),
             estimator: ForceEstimator::new(&model, force),
             stiction_velocity: force.residual.stiction_velocity_rad_s,
             model,
@@ -175,26 +173,11 @@ impl ForceGuard {
             });
         }
         let (q, qd, tau) = (&q[..n], &qd[..n], &tau_measured[..n]);
-        self.model.tool_jacobian(q, &mut self.ws, &mut self.jac)?;
-        let (mut h, mut h_nf) = ([0.0; MAX_DOF], [0.0; MAX_DOF]);
-        bias_split(
-            &self.model,
-            &mut self.ws,
-            q,
-            qd,
-            base,
-            &mut h[..n],
-            &mut h_nf[..n],
-        )?;
-        self.model
-            .mass_matrix(q, Terms::all(), &mut self.ws, &mut self.mass)?;
-        let terms = EstimatorTerms {
-            mass: &self.mass,
-            bias: &h[..n],
-            bias_no_friction: &h_nf[..n],
-            jacobian: &self.jac,
-        };
-        let (force_n, source) = self.estimator.update(&terms, qd, tau, sensor, dt_s);
+        self.terms
+            .evaluate(&self.model, &mut self.ws, q, qd, base)?;
+        let (force_n, source) =
+            self.estimator
+                .update(&self.terms.estimator_terms(), qd, tau, sensor, dt_s);
         let uncertainty_n = match source {
             ForceSource::Sensor => SENSOR_FLOOR_N + SENSOR_SHARE * force_n.norm(),
             _ => {
@@ -254,7 +237,8 @@ impl ForceGuard {
 
     /// Column k of the tool's linear Jacobian.
     fn column(&self, k: usize) -> Vector3<f64> {
-        Vector3::new(self.jac[(0, k)], self.jac[(1, k)], self.jac[(2, k)])
+        let j = &self.terms.jac;
+        Vector3::new(j[(0, k)], j[(1, k)], j[(2, k)])
     }
 }
 

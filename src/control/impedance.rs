@@ -13,10 +13,11 @@
 use nalgebra::{Vector3, Vector6};
 
 use crate::joints::JointVec;
-use crate::model::{Jacobian, JointMatrix, Model, ModelParams, Terms, Workspace, MAX_DOF};
+use crate::model::{Jacobian, Model, ModelParams, Workspace, MAX_DOF};
 
-use super::observer::{EstimatorTerms, ForceConfig, ForceEstimator, ForceTare};
-use super::smc::{bias_split, check_dims, dls_factor, input_finite};
+use super::common::{check_dims, cycle_dt, input_finite, LawTerms, ToolTarget};
+use super::dls::dls_factor;
+use super::observer::{ForceConfig, ForceEstimator, ForceTare};
 use super::{rotation_error, ControlError, ControlInput, ControlOutput, Controller};
 
 /// Task stiffness K (1/s²) and damping D (1/s) per unit task inertia, posture gains (1/s², 1/s),
@@ -55,8 +56,7 @@ pub struct Impedance {
     gains: ImpedanceGains,
     estimator: ForceEstimator,
     tare: ForceTare,
-    jac: Jacobian,
-    mass: JointMatrix,
+    terms: LawTerms,
     started: bool,
 }
 
@@ -68,15 +68,15 @@ impl Impedance {
     ) -> Result<Self, ControlError> {
         let model = Model::new(nominal)?;
         let estimator = ForceEstimator::new(&model, force);
+        let n = model.dof();
         Ok(Self {
             ws: model.workspace(),
-            n: model.dof(),
+            n,
             model,
             gains,
             estimator,
             tare: ForceTare::default(),
-            jac: Jacobian::zeros(),
-            mass: JointMatrix::zeros(),
+            terms: LawTerms::new(n),
             started: false,
         })
     }
@@ -85,7 +85,7 @@ impl Impedance {
     }
     /// The last tool Jacobian (base frame), for the limiter.
     pub fn jacobian(&self) -> &Jacobian {
-        &self.jac
+        &self.terms.jac
     }
 }
 
@@ -112,37 +112,17 @@ impl Controller for Impedance {
             self.started = false;
             return Ok(());
         }
-        let dt = if self.started {
-            input.dt_s.clamp(0.0, 0.1)
-        } else {
-            0.0
-        };
+        let dt = cycle_dt(self.started, input.dt_s);
         let g = self.gains;
         let q = &input.q[..n];
         let qd = &input.qd[..n];
         let sp = input.setpoint;
-        let pose = self.model.tool_jacobian(q, &mut self.ws, &mut self.jac)?;
-        let (mut h, mut h_nf) = ([0.0; MAX_DOF], [0.0; MAX_DOF]);
-        bias_split(
-            &self.model,
-            &mut self.ws,
-            q,
-            qd,
-            input.base,
-            &mut h[..n],
-            &mut h_nf[..n],
-        )?;
+        let pose = self
+            .terms
+            .evaluate(&self.model, &mut self.ws, q, qd, input.base)?;
         // the estimate (for the report; the law itself does not feed it back)
-        self.model
-            .mass_matrix(q, Terms::all(), &mut self.ws, &mut self.mass)?;
-        let terms = EstimatorTerms {
-            mass: &self.mass,
-            bias: &h[..n],
-            bias_no_friction: &h_nf[..n],
-            jacobian: &self.jac,
-        };
         let (f_env, src) = self.estimator.update(
-            &terms,
+            &self.terms.estimator_terms(),
             qd,
             &input.tau_measured[..n],
             input.sensor_wrench,
@@ -153,36 +133,21 @@ impl Controller for Impedance {
             .apply(f_env, sp.tracks_tare(), self.gains.tare_time_s, dt);
         self.started = true;
 
-        let (x_d, r_d, v_d, w_d) = match sp.tool {
-            Some(t) => (
-                t.position_m,
-                t.rotation.map(|r| r.to_rotation_matrix().into_inner()),
-                t.velocity_m_s,
-                t.angular_velocity_rad_s,
-            ),
-            None => {
-                let p = self.model.forward_kinematics(&sp.q, &mut self.ws)?;
-                (
-                    p.translation,
-                    Some(p.rotation),
-                    Vector3::zeros(),
-                    Vector3::zeros(),
-                )
-            }
-        };
-        let r_d = if n >= 6 { r_d } else { None };
-        let m = if r_d.is_some() { 6 } else { 3 };
-        let mut twist = Vector6::zeros();
-        for k in 0..n {
-            twist += self.jac.column(k) * qd[k];
-        }
+        let target = ToolTarget::from_setpoint(&self.model, &mut self.ws, sp)?;
+        let (x_d, v_d, w_d) = (
+            target.position_m,
+            target.velocity_m_s,
+            target.angular_velocity_rad_s,
+        );
+        let m = target.task_dim();
+        let twist = self.terms.twist(qd);
         let mut b = Vector6::zeros();
         let jdqd = self.model.tool_jdot_qdot(q, qd, &mut self.ws)?;
         let ep = x_d - pose.translation;
         for i in 0..3 {
             b[i] = g.stiffness[i] * ep[i] + g.damping[i] * (v_d[i] - twist[i]) - jdqd[i];
         }
-        if let Some(rd) = r_d {
+        if let Some(rd) = target.rotation {
             let eo = rotation_error(&(rd * pose.rotation.transpose()));
             for i in 0..3 {
                 b[3 + i] = g.stiffness[3 + i] * eo[i] + g.damping[3 + i] * (w_d[i] - twist[3 + i])
@@ -196,7 +161,7 @@ impl Controller for Impedance {
             }
         }
         let dls = dls_factor(
-            &self.jac,
+            &self.terms.jac,
             n,
             m,
             g.dls_damping,
@@ -213,22 +178,24 @@ impl Controller for Impedance {
         if let Some(ch) = &dls.chol {
             let mut jqp = Vector6::zeros();
             for i in 0..m {
-                jqp[i] = (0..n).map(|k| self.jac[(i, k)] * qp[k]).sum();
+                jqp[i] = (0..n).map(|k| self.terms.jac[(i, k)] * qp[k]).sum();
             }
             let y = ch.solve(&(b - jqp));
             for k in 0..n {
                 for i in 0..m {
-                    qdd[k] += self.jac[(i, k)] * y[i];
+                    qdd[k] += self.terms.jac[(i, k)] * y[i];
                 }
             }
         }
         let mut tau = JointVec::zeros(n);
         for k in 0..n {
-            let mut t = h[k];
+            let mut t = self.terms.h[k];
             for j in 0..n {
-                t += self.mass[(k, j)] * qdd[j];
+                t += self.terms.mass[(k, j)] * qdd[j];
             }
-            t += (0..3).map(|r| self.jac[(r, k)] * push[r]).sum::<f64>();
+            t += (0..3)
+                .map(|r| self.terms.jac[(r, k)] * push[r])
+                .sum::<f64>();
             tau[k] = t;
         }
         if tau.is_finite() {

@@ -8,6 +8,7 @@
 use crate::joints::{JointLimits, JointVec, MAX_JOINTS};
 use crate::model::{JointMatrix, Model, ModelError, ModelParams, Terms, Workspace, MAX_DOF};
 
+use super::common::{check_lengths, cycle_dt};
 use super::{ControlError, ControlInput, ControlOutput, Controller};
 
 /// Per-joint gains, N·m/rad, N·m·s/rad, N·m/(rad·s), and the integral's torque limit, N·m.
@@ -144,25 +145,16 @@ impl Controller for JointPd {
         let n = self.n;
         out.torque_nm = JointVec::zeros(n);
         out.velocity_rad_s = None;
-        for (what, v) in [
-            ("q", input.q),
-            ("qd", input.qd),
-            ("setpoint.q", &input.setpoint.q),
-        ] {
-            if v.len() != n {
-                return Err(ControlError::Dimension {
-                    what,
-                    expected: n,
-                    got: v.len(),
-                });
-            }
-        }
+        check_lengths(
+            n,
+            [
+                ("q", input.q.len()),
+                ("qd", input.qd.len()),
+                ("setpoint.q", input.setpoint.q.len()),
+            ],
+        )?;
         // the first update after a reset integrates nothing
-        let dt = if self.started {
-            input.dt_s.clamp(0.0, 0.1)
-        } else {
-            0.0
-        };
+        let dt = cycle_dt(self.started, input.dt_s);
         self.started = true;
         let g = &mut self.gravity;
         if self

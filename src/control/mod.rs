@@ -23,12 +23,11 @@
 //!   contact force, tool speed), each counted.
 //! - [`factory`]: a law by name ([`ControllerKind`], [`AnyController`], [`build`]).
 //! - [`ik`]: damped-least-squares inverse kinematics (full pose, or position first).
-//! - [`calibrate`]: the free-motion identification of each joint's torque constant and
-//!   friction (what a sensorless force estimate leans on), and the sweep that excites it.
 //! - [`trajectory`]: time scalings and rotation interpolation for reference trajectories.
 
-pub mod calibrate;
+pub(crate) mod common;
 pub mod ctpd;
+pub(crate) mod dls;
 pub mod factory;
 pub mod guard;
 pub mod ik;

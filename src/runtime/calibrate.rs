@@ -1,5 +1,5 @@
 //! `mavarm calibrate`: the free-motion identification of the arm's torque constants and
-//! friction ([`crate::control::calibrate`]) on the real arm, through the same cycle, limiter
+//! friction ([`crate::identify`]) on the real arm, through the same cycle, limiter
 //! and supervisor as `mavarm run`.
 //!
 //! The arm sweeps every joint about the pose it is in (strokes sized to its position and
@@ -20,11 +20,11 @@ use tokio::sync::watch;
 
 use crate::arm::{ArmBus, Driver};
 use crate::config::{to_model, CalibrationFile, Config};
-use crate::control::calibrate::{
-    Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
-};
 use crate::control::observer::{MomentumObserver, ObserverGains};
 use crate::control::{AnyController, BuildOptions, ControllerKind, ForceConfig, Setpoint};
+use crate::identify::{
+    Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
+};
 use crate::joints::{ArmMode, ArmState, JointCommand, JointVec};
 use crate::link::params::ParamStore;
 use crate::model::{Model, Workspace, MAX_DOF};
@@ -267,9 +267,8 @@ pub async fn calibrate(
     bus.read_state(&mut state).await.map_err(bus_err)?;
     let (mut q0, mut qd0, mut ia) = (JointVec::zeros(n), JointVec::zeros(n), JointVec::zeros(n));
     map.model_state(&state, &mut q0, &mut qd0, &mut ia);
-    let bad = |e: crate::control::calibrate::CalibrationError| {
-        ProgramError::Other(format!("the calibration: {e}"))
-    };
+    let bad =
+        |e: crate::identify::CalibrationError| ProgramError::Other(format!("the calibration: {e}"));
     let excitation = Excitation::new(&q0, &limits[..n], &opts.excitation).map_err(bad)?;
     let identifier = Identifier::new(&model, opts.identifier).map_err(bad)?;
     let params_store = match &cfg.runtime.param_file {

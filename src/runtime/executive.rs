@@ -29,9 +29,9 @@
 
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3, Vector6};
 
+use crate::control::dls::dls_factor;
 use crate::control::guard::GuardReading;
 use crate::control::limiter::flags as limit_flags;
-use crate::control::smc::dls_factor;
 use crate::control::{
     ik_dls, min_jerk, min_jerk_rate, ForceSetpoint, IkOptions, OrientationMode, Setpoint,
     SurfaceFrame, ToolSetpoint,

@@ -243,7 +243,7 @@ fn a_singular_pose_never_yields_torques_beyond_the_limits() {
 /// negative, and a joint it did not identify keeps the configured values.
 mod calibration {
     use super::*;
-    use mavarm::control::calibrate::{Identifier, IdentifierConfig};
+    use mavarm::identify::{Identifier, IdentifierConfig};
     use mavarm::model::Model;
 
     fn sample() -> impl Strategy<Value = (Vec<f64>, Vec<f64>, Vec<f64>)> {

@@ -18,10 +18,10 @@ use mavarm::arm::{
     ArmBus, ArmHealth, BusError, BusStats, CommandKinds, DeviceHealth, DeviceInfo, Wrench,
 };
 use mavarm::config::{JointMap, JointRole, MappedJoint, SupervisorConfig, TorqueInterface};
-use mavarm::control::calibrate::{
+use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus, SurfaceFrame};
+use mavarm::identify::{
     Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
 };
-use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus, SurfaceFrame};
 use mavarm::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, Transmission};
 use mavarm::link::params::ParamStore;
 use mavarm::link::vehicle::VehicleMotion;
@@ -270,7 +270,7 @@ pub fn run_calibration(
 ) -> Result<CalibrationRun, ScenarioError> {
     let cal = calibration_scenario(scn, excitation.duration_s);
     let mut base = cal.vehicle_base(t_vehicle_base)?;
-    let bad = |e: mavarm::control::calibrate::CalibrationError| ScenarioError::Invalid {
+    let bad = |e: mavarm::identify::CalibrationError| ScenarioError::Invalid {
         field: "calibration".into(),
         reason: e.to_string(),
     };

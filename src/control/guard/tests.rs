@@ -1,5 +1,6 @@
 use super::*;
 use crate::model::sample::bravo_like;
+use crate::model::Jacobian;
 
 const G: Vector3<f64> = Vector3::new(0.0, 0.0, -9.80665);
 
