@@ -1,3 +1,6 @@
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use super::*;
 use crate::joints::JointLimits;
 use crate::model::sample::bravo_like;

@@ -1,3 +1,6 @@
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use super::*;
 use crate::control::{ForceSource, ToolWrench};
 use crate::model::sample::bravo_like;
