@@ -1,4 +1,5 @@
-//! Identification (calibration) of what a current-based force estimate leans on most: each joint's torque
+//! Identification (calibration) of what a current-based force estimate leans on most: each joint's
+//! torque
 //! constant and its friction, and the links' weight in water, identified from the arm's own
 //! free motion.
 //!
@@ -12,13 +13,15 @@
 //!
 //! # The regression (`regression.rs`)
 //!
-//! The momentum balance the observer uses (see [`crate::control::observer`]) holds in free motion with
+//! The momentum balance the observer uses (see [`crate::control::observer`]) holds in free motion
+//! with
 //! the true torque `κ_i τ_m,i` (`τ_m` read with the configured torque constant, `κ_i` the ratio
 //! of the true one to it), the true friction `f_c,i sgn(q̇_i) + f_v,i q̇_i`, and the true
 //! weight in water of the links: body `b`'s mass and displaced volume are the configured ones
 //! times `(1 + μ_b)` and `(1 + ν_b)`, so that the restoring torques are
 //! `g₀ + Σ_b μ_b W_b(q) + ν_b B_b(q)` with `W_b`, `B_b` what the joints hold against body `b`'s
-//! weight and its buoyancy ([`Model::restoring_torques_by_body`]):
+//! weight and its buoyancy
+//! ([`Model::restoring_torques_by_body`](crate::model::Model::restoring_torques_by_body)):
 //!
 //! ```text
 //! ṗ_i = κ_i τ_m,i + (Ṁ q̇ − h₀)_i − f_c,i sgn(q̇_i) − f_v,i q̇_i − Σ_b (μ_b W_ib + ν_b B_ib)
@@ -30,7 +33,8 @@
 //!
 //! ```text
 //! p_i(t_b) − p_i(t_a) − ∫(Ṁq̇ − h₀)_i dt
-//!     = κ_i ∫τ_m,i dt − f_c,i ∫sgn(q̇_i) dt − f_v,i (q_i(t_b) − q_i(t_a)) − Σ_b (μ_b ∫W_ib dt + ν_b ∫B_ib dt)
+//!     = κ_i ∫τ_m,i dt − f_c,i ∫sgn(q̇_i) dt − f_v,i (q_i(t_b) − q_i(t_a)) − Σ_b (μ_b ∫W_ib dt +
+//!   ν_b ∫B_ib dt)
 //! ```
 //!
 //! Each window (divided by its length, so that every row is in N·m) is one row of one least

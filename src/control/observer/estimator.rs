@@ -8,7 +8,8 @@
 //! residual (the applied torque the model cannot explain) is the external torque plus an
 //! unknown friction in `[−f_s, f_s]`. Taken as it is, it turns every torque a stuck joint
 //! holds into a force, in free motion and against a wall the arm never reached
-//! (docs/force-estimation.md). The rule ([`ForceConfig::stiction_hold`]) treats each joint slower than
+//! (docs/force-estimation.md). The rule ([`ForceConfig::stiction_hold`]) treats each joint slower
+//! than
 //! `stiction_velocity_rad_s` as stuck and keeps its last external torque `τ̂_i` for as long as
 //! that stays consistent with what the joint shows, `|r_i − τ̂_i| ≤ f_s,i`: a play operator of
 //! width f_s, `τ̂_i ← clamp(τ̂_i, r_i − f_s,i, r_i + f_s,i)`. A moving joint's friction is the
@@ -18,8 +19,10 @@
 //! (a spike at each breakaway). What a stuck joint cannot tell is then not
 //! guessed: the force estimate moves only when the joints give evidence, by slipping or by a
 //! torque beyond the friction they can hold. In contact, the tool's motion against the surface
-//! is evidence too: [`ContactSpring`] carries the push on through it while the joints are
-//! stuck ([`ForceEstimator::visibility`] says how much they show). The rule needs the breakaway torque identified
+//! is evidence too: [`ContactSpring`](super::ContactSpring) carries the push on through it while
+//! the joints are
+//! stuck ([`ForceEstimator::visibility`] says how much they show). The rule needs the breakaway
+//! torque identified
 //! (the arm file's `friction_static_nm`); a joint without it is left as the observer has it.
 //!
 //! # Lining the torque up with the momentum
@@ -30,7 +33,8 @@
 //! sent with the request has reached the joint (the arm's reply turnaround, about 2.5 ms), so
 //! its current is the torque of the coming interval, not of the one its momentum shows. Both
 //! make the observer take the change of a torque for an external torque, for as long as its
-//! bandwidth (docs/force-estimation.md has the figures). [`ForceConfig::torque_delay_s`] uses the measured torque that much later (linearly
+//! bandwidth (docs/force-estimation.md has the figures). [`ForceConfig::torque_delay_s`] uses the
+//! measured torque that much later (linearly
 //! interpolated over the last two cycles, up to two cycles), the same in the observer and the
 //! residual. [`default_torque_delay_s`] is what the runtime uses unless told otherwise.
 //!

@@ -22,7 +22,8 @@
 //!
 //! so no step uses a residual one sample old, and the update is stable for any `K T`.
 //!
-//! Inside the laws (through [`ForceEstimator`]) `(C + Cᵀ) q̇ = Ṁ q̇` is taken from the change
+//! Inside the laws (through [`ForceEstimator`](super::ForceEstimator)) `(C + Cᵀ) q̇ = Ṁ q̇` is
+//! taken from the change
 //! of M over the step, `(M_k − M_{k−1}) q̇_k / T`, which the law computes anyway: the same
 //! momentum balance at a fraction of the cost of the Coriolis matrix (the error is second
 //! order in T). [`MomentumObserver::update`] forms C itself.
@@ -89,7 +90,8 @@ impl MomentumObserver {
 
     /// Moves joint `i`'s residual to `value` (N·m) from this step on, as if the observer had
     /// reached it: its integral is set so that `r = K_O (p − p(0) − ∫)` holds with it. What the
-    /// stiction rule uses when a stuck joint starts to slip (see [`ForceEstimator`]).
+    /// stiction rule uses when a stuck joint starts to slip (see
+    /// [`ForceEstimator`](super::ForceEstimator)).
     pub fn set_residual(&mut self, i: usize, value: f64) {
         if i >= self.n || !value.is_finite() || !self.started {
             return;

@@ -2,7 +2,8 @@
 //!
 //! What public Bravo controllers do: the measured torque against the model's torque,
 //! `τ_ext ≈ (M q̈ + h_without_friction + f_f) − τ_measured` (signed as the environment's torque
-//! on the joints, like the observer's r), with q̈ a filtered derivative of q̇. Near zero speed the friction is unknown inside
+//! on the joints, like the observer's r), with q̈ a filtered derivative of q̇. Near zero speed the
+//! friction is unknown inside
 //! `±f_c` (stiction), so a joint slower than `stiction_velocity` has its residual passed
 //! through a dead band of its Coulomb level instead of a friction model subtracted. The result
 //! is low-passed at the configured bandwidth.

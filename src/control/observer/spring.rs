@@ -5,7 +5,8 @@
 /// contact.
 ///
 /// A joint held by its friction hides any change of its share of the contact's torque (the
-/// stiction rule keeps what it last showed, [`ForceEstimator::visibility`](super::ForceEstimator::visibility)), but the tool still
+/// stiction rule keeps what it last showed,
+/// [`ForceEstimator::visibility`](super::ForceEstimator::visibility)), but the tool still
 /// moves against the surface while joints are stuck: the free joints slip, and the vehicle
 /// carries the base. Through a contact of stiffness k that motion is a force, `ṗ = k d·v`
 /// (v the tool's velocity relative to the surface, d the normal into it). The filter carries

@@ -4,7 +4,8 @@ use nalgebra::Vector3;
 
 /// The estimate's offset in free motion (the model's error at this pose, a sensor's bias),
 /// tracked through a first-order low-pass and subtracted; kept where it is while the law has a
-/// force target or a contact is expected ([`Setpoint::tracks_tare`](crate::control::Setpoint::tracks_tare)), so a
+/// force target or a contact is expected
+/// ([`Setpoint::tracks_tare`](crate::control::Setpoint::tracks_tare)), so a
 /// contact force is not tared away. Both laws that report an estimate use it, so their
 /// estimates compare.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

@@ -96,7 +96,8 @@ pub struct SmcGains {
     pub contact_stiffness_n_per_m: f64,
     /// Time constant of the contact spring
     /// ([`ContactSpring`](crate::control::observer::ContactSpring)), s: in contact a sensorless
-    /// estimate's push is carried on through the tool's motion against the surface (at `contact_stiffness_n_per_m`)
+    /// estimate's push is carried on through the tool's motion against the surface (at
+    /// `contact_stiffness_n_per_m`)
     /// and pulled toward the estimate within this time, at the rate the estimate can see the
     /// force. 0: off (the estimate as the joints show it).
     pub contact_spring_time_s: f64,
@@ -187,7 +188,8 @@ impl SmcGains {
     /// The defaults kept inside what a sampled loop of period `period_s` carries:
     /// `(K_s/Φ) T ≤ 0.3`, `λ T ≤ 0.15`, `Γ ≤ (K_s/Φ)²/4` (the adaptive loop critically damped
     /// at most), the posture loop's `ω T ≤ 0.1`, and the force loop's `k_i k_c T ≤ 0.25`,
-    /// `k_p k_c T ≤ 0.0125` (k_c the design contact stiffness). The model sets the Jacobian's characteristic
+    /// `k_p k_c T ≤ 0.0125` (k_c the design contact stiffness). The model sets the Jacobian's
+    /// characteristic
     /// length to half the arm's reach (its summed link offsets).
     pub fn for_model(model: &Model, period_s: f64) -> Self {
         let t = if period_s.is_finite() && period_s > 0.0 {
@@ -278,7 +280,8 @@ pub struct SmcStatus {
     pub force_offset_m: f64,
     pub in_contact: bool,
     /// How much of the force along the direction the estimate could see, 0..1
-    /// ([`ForceEstimator::visibility`](crate::control::ForceEstimator::visibility); 1 without a force target).
+    /// ([`ForceEstimator::visibility`](crate::control::ForceEstimator::visibility); 1 without a
+    /// force target).
     pub estimate_visibility: f64,
     /// How far the contact spring moved the push from what the joints showed, N (0 while it
     /// is off: out of contact, with the sensor, the surface unknown).

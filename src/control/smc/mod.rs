@@ -5,47 +5,43 @@
 //! # Structure
 //!
 //! - **Task.** The tool point's pose: 6-D (position, and orientation as a rotation vector,
-//!   [`rotation_error`]) when the setpoint has a rotation and the arm has six joints or more;
+//!   [`rotation_error`](crate::control::rotation_error)) when the setpoint has a rotation and the
+//!   arm has six joints or more;
 //!   the 3-D position otherwise. The joints' remaining freedom follows `setpoint.q` through a
 //!   joint-space posture term projected into the task's null space.
 //! - **Force loop (parallel structure).** With a [`ForceSetpoint`](super::ForceSetpoint)
 //!   (direction d into the surface), the push `f = −F̂·d` (F̂ the environment's force on the
 //!   tool) is driven to F_d by a PI on `e_F = F_d − f` whose output moves the position
 //!   reference along d only: `x_c = x_d + x_F d`, `x_F = k_P e_F + ∫ k_I e_F`. There is no
-//!   selection matrix: along d the integral of the force error dominates (it keeps moving x_c
-//!   until the force is right), across d the position loop holds x_d. Anti-windup: the integral
-//!   is clamped; out of contact it only creeps (at the search speed at most, so that it has not
-//!   run the reference far past the surface by the time the tool touches it), and without a
-//!   force target it bleds away with a time constant. Contact is decided on the push through a
-//!   short low-pass (50 ms), so that a sensorless estimate's free-motion noise, which flicks
-//!   past the threshold for a cycle at a time, does not run the integral at its contact gain
-//!   and the reference ahead of its target before the touch. In contact, while a sensorless estimate cannot see the force (every joint
-//!   that carries it held by its friction: the estimate is the last force the joints showed),
-//!   the integral runs at `force_blind_rate` of its rate, in proportion to what it sees in
-//!   between ([`ForceEstimator::visibility`]). What the joints hide is not all lost: the tool
-//!   still moves against the surface (the free joints slip, the vehicle carries the base), and
-//!   through the contact's stiffness that motion is a force. In contact a sensorless push is
-//!   carried on by it, `ṗ = k_c d·v` with v the tool's velocity relative to the earth (the
-//!   joints' `J_v q̇` plus the base's `v_b + ω × x`), and pulled toward the estimate at the
-//!   rate the estimate sees ([`ContactSpring`]). Only where the setpoint says what the surface
-//!   is fixed to ([`ForceSetpoint::surface`](super::ForceSetpoint)): the earth (with the
-//!   vehicle's velocity known), or the base (the joints' motion alone); told nothing, the
-//!   spring would take the motion with which the tool follows a world target through the waves
-//!   for a push. Each metre of x_F is k_c newtons through
-//!   a contact of stiffness k_c, so the gains are held to `k_I k_c T ≤ 0.25`,
-//!   `k_P k_c T ≤ 0.0125` for the period T and a design stiffness (5 kN/m: the seed's wall; a
-//!   stiffer surface still converges, slower and with more overshoot).
-//!   The estimated normal force, up to F_d, is also compensated in the equivalent control, so
-//!   the motion loop does not fight the contact it is asked to make. While there is no force
-//!   target the estimate's offset is tared (tracked slowly), and frozen when one arrives or
-//!   while the setpoint says a contact is expected (a contact task's approach: a force that
-//!   builds slower than the tare's time constant would otherwise be tared away).
+//!   selection matrix: along d the integral of the force error dominates, across d the
+//!   position loop holds x_d. The integral is clamped; out of contact it only creeps (at the
+//!   search speed at most, so it has not run the reference far past the surface by the touch);
+//!   without a force target it bleeds away. Contact is decided on the push through a short
+//!   low-pass, so that a sensorless estimate's free-motion noise does not run the integral at
+//!   its contact gain. While a sensorless estimate cannot see the force (every joint that
+//!   carries it held by its friction), the integral runs at `force_blind_rate` of its rate,
+//!   in proportion to what the estimate sees
+//!   ([`ForceEstimator::visibility`](crate::control::ForceEstimator::visibility)).
+//! - **Contact spring.** What stuck joints hide is not all lost: the tool still moves against
+//!   the surface, and through the contact's stiffness that motion is a force. In contact a
+//!   sensorless push is carried on by it, `ṗ = k_c d·v` (v the tool's velocity relative to
+//!   the surface), and pulled toward the estimate at the rate the estimate sees
+//!   ([`ContactSpring`](crate::control::observer::ContactSpring)); only where the setpoint
+//!   says what the surface is fixed to ([`SurfaceFrame`](super::SurfaceFrame)), since a tool
+//!   following a world target through the waves moves without pushing.
+//! - **Force gains.** Each metre of x_F is k_c newtons through a contact of stiffness k_c, so
+//!   the gains are held to `k_I k_c T ≤ 0.25`, `k_P k_c T ≤ 0.0125` for the period T and a
+//!   design stiffness (5 kN/m; a stiffer surface still converges, slower and with more
+//!   overshoot). The estimated normal force, up to F_d, is also compensated in the equivalent
+//!   control, so the motion loop does not fight the contact it is asked to make. Without a
+//!   force target the estimate's offset is tared (tracked slowly); it is frozen when one
+//!   arrives or while the setpoint says a contact is expected.
 //! - **Sliding surface.** With `e = x_c − x`, `ė = ẋ_d − ẋ` (task rows), `s = ė + Λ e`.
 //! - **Motion law.** The task acceleration demand `a = Λ ė + K_s sat(s/Φ) + d̂` (plus the
 //!   reference's own acceleration, zero here), `q̈* = J#(a − J̇q̇) + (I − J#J) q̈_posture`,
 //!   `τ = M̂ q̈* + ĥ(q, q̇, base) + f̂(q̇_r) − Jᵀ F̂_n`: the equivalent control from the nominal
 //!   model (M̂ with added mass; ĥ the Coriolis, drag, gravity minus buoyancy and the base's
-//!   motion through [`BaseMotion`]; f̂ the joint friction, taken at
+//!   motion through [`BaseMotion`](crate::model::BaseMotion); f̂ the joint friction, taken at
 //!   the reference velocity `q̇_r = J# ẋ_r + (I − J#J) q̇_p`, `ẋ_r = ẋ_d + Λ e`, so that
 //!   `J q̇_r − ẋ = s`) plus the robust term inside a
 //!   boundary layer Φ, and an integral-type adaptive term `d̂̇ = Γ Φ sat(s/Φ)` (Γ s inside the
