@@ -6,7 +6,7 @@
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3, Vector6};
 
 use super::{Executive, LimitError, Task};
-use crate::control::smc::dls_factor;
+use crate::control::dls::dls_factor;
 use crate::control::{ik_dls, IkOptions, ToolSetpoint};
 use crate::joints::JointVec;
 use crate::link::vehicle::VehicleMotion;
