@@ -5,97 +5,14 @@
 
 use std::hint::black_box;
 
-use criterion::measurement::{Measurement, ValueFormatter};
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_group, criterion_main, Criterion};
 use mavarm::control::*;
 use mavarm::joints::{JointLimits, JointVec};
 use mavarm::model::*;
 use nalgebra::{UnitQuaternion, Vector3};
 
-/// The calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), in ns: on a shared, loaded
-/// machine wall time mostly measures the other processes; CPU time measures this code.
-struct CpuTime;
-
-#[repr(C)]
-struct Timespec {
-    tv_sec: i64,
-    tv_nsec: i64,
-}
-
-extern "C" {
-    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
-}
-
-const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
-
-fn thread_cpu_ns() -> f64 {
-    let mut ts = Timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes one timespec into the pointer we pass; the clock id is valid
-    // on Linux.
-    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
-    ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64
-}
-
-struct NsFormatter;
-
-impl ValueFormatter for NsFormatter {
-    fn scale_values(&self, typical: f64, values: &mut [f64]) -> &'static str {
-        if typical < 1e3 {
-            "ns"
-        } else {
-            for v in values.iter_mut() {
-                *v /= 1e3;
-            }
-            "µs"
-        }
-    }
-    fn scale_throughputs(
-        &self,
-        _typical: f64,
-        _t: &Throughput,
-        _values: &mut [f64],
-    ) -> &'static str {
-        "ns"
-    }
-    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
-        "ns"
-    }
-}
-
-impl Measurement for CpuTime {
-    type Intermediate = f64;
-    type Value = f64;
-    fn start(&self) -> f64 {
-        thread_cpu_ns()
-    }
-    fn end(&self, start: f64) -> f64 {
-        thread_cpu_ns() - start
-    }
-    fn add(&self, a: &f64, b: &f64) -> f64 {
-        a + b
-    }
-    fn zero(&self) -> f64 {
-        0.0
-    }
-    fn to_f64(&self, v: &f64) -> f64 {
-        *v
-    }
-    fn formatter(&self) -> &dyn ValueFormatter {
-        &NsFormatter
-    }
-}
-
-fn configured(name: &str) -> ModelParams {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("config/arms")
-        .join(format!("{name}.toml"));
-    let arm = mavarm::config::ArmFile::load(&path).expect("arm file");
-    mavarm::config::to_model::model_params(&arm, 1025.0).expect("model params")
-}
+mod common;
+use common::{configured, CpuTime};
 
 fn bench_laws(c: &mut Criterion<CpuTime>, label: &str, p: &ModelParams) {
     let model = Model::new(p).expect("valid arm");
@@ -192,7 +109,7 @@ fn bench_laws(c: &mut Criterion<CpuTime>, label: &str, p: &ModelParams) {
 }
 
 fn benches(c: &mut Criterion<CpuTime>) {
-    bench_laws(c, "bravo7", &configured("bravo7"));
+    bench_laws(c, "bravo7", &configured("bravo7", 1025.0));
 }
 
 criterion_group! {
