@@ -12,7 +12,7 @@ use mavarm::model::*;
 use nalgebra::{UnitQuaternion, Vector3};
 
 mod common;
-use common::{configured, CpuTime};
+use common::{configured, cpu_criterion, CpuTime};
 
 fn bench_laws(c: &mut Criterion<CpuTime>, label: &str, p: &ModelParams) {
     let model = Model::new(p).expect("valid arm");
@@ -114,10 +114,7 @@ fn benches(c: &mut Criterion<CpuTime>) {
 
 criterion_group! {
     name = control;
-    config = Criterion::default()
-        .with_measurement(CpuTime)
-        .warm_up_time(std::time::Duration::from_millis(300))
-        .measurement_time(std::time::Duration::from_secs(1));
+    config = cpu_criterion();
     targets = benches
 }
 criterion_main!(control);

@@ -9,7 +9,7 @@ use mavarm::model::*;
 use nalgebra::Vector3;
 
 mod common;
-use common::{configured, CpuTime};
+use common::{configured, cpu_criterion, CpuTime};
 
 fn bench_arm(c: &mut Criterion<CpuTime>, label: &str, params: &ModelParams) {
     let model = Model::new(params).expect("valid arm");
@@ -107,10 +107,7 @@ fn benches(c: &mut Criterion<CpuTime>) {
 
 criterion_group! {
     name = model;
-    config = Criterion::default()
-        .with_measurement(CpuTime)
-        .warm_up_time(std::time::Duration::from_millis(300))
-        .measurement_time(std::time::Duration::from_secs(1));
+    config = cpu_criterion();
     targets = benches
 }
 criterion_main!(model);

@@ -80,3 +80,11 @@ pub fn configured(name: &str, density_kg_m3: f64) -> ModelParams {
     let arm = mavarm::config::ArmFile::load(&path).expect("arm file");
     mavarm::config::to_model::model_params(&arm, density_kg_m3).expect("model params")
 }
+
+/// Criterion on thread CPU time, with the short warm-up and measurement the benches use.
+pub fn cpu_criterion() -> criterion::Criterion<CpuTime> {
+    criterion::Criterion::default()
+        .with_measurement(CpuTime)
+        .warm_up_time(std::time::Duration::from_millis(300))
+        .measurement_time(std::time::Duration::from_secs(1))
+}
