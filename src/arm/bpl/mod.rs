@@ -1,10 +1,13 @@
 //! Reach Robotics serial protocol ("BPL"): Alpha 5, Bravo 5/7.
 //!
-//! [`codec`] is the sans-I/O packet codec; [`driver`] is the [`crate::arm::ArmBus`] on
-//! tokio-serial, [`udp`] the same over UDP datagrams (the Bravo's Ethernet port).
+//! [`codec`] is the sans-I/O packet codec; `protocol` the state both transports share (what
+//! the devices last said, and the packets that go out); [`driver`] is the
+//! [`crate::arm::ArmBus`] on tokio-serial, [`udp`] the same over UDP datagrams (the Bravo's
+//! Ethernet port).
 
 pub mod codec;
 pub mod driver;
+mod protocol;
 pub mod udp;
 
 pub use driver::BplBus;

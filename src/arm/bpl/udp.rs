@@ -37,21 +37,19 @@ use std::time::{Duration, Instant};
 
 use tokio::net::UdpSocket;
 
-use super::codec::{self, Decoder, Mode, Packet, PacketId, BROADCAST};
-use super::driver::{
-    bpl_command_kinds, health_of, number_string, parse_temperature, push_commands, BplBus,
-    HealthCache, JointCache, TorqueArmed, Tx, ALL, CUR, FT_DEVICE, POLL_IDS, POS, VEL,
+use super::codec::{self, Mode, Packet, PacketId, BROADCAST};
+use super::protocol::{
+    check_joint_ids, number_string, protocol_mode, push_commands, version_string, Core, Tx,
+    FIRST_BACKOFF, FT_DEVICE, POLL_IDS,
 };
 use crate::arm::reconnect::Reconnect;
 use crate::arm::{
     ArmBus, ArmHealth, ArmMode, ArmState, BusConfig, BusError, BusStats, CommandKinds, DeviceInfo,
-    JointCommand, JointState, Protocol, RttRing, Transport, WatchdogMode, Wrench, MAX_JOINTS,
+    JointCommand, Protocol, Transport, WatchdogMode, Wrench, MAX_JOINTS,
 };
 
 /// Receive buffer: a whole Ethernet MTU and more.
 const RX_BUF: usize = 2048;
-/// The pause between a loss and the first reopen attempt (then doubled per failure).
-const FIRST_BACKOFF: Duration = Duration::from_millis(50);
 /// While the watchdog holds, its MODE packets are repeated at most this often.
 const WATCHDOG_REPEAT: Duration = Duration::from_millis(100);
 /// What a health poll asks every device.
@@ -60,8 +58,6 @@ const HEALTH_IDS: [PacketId; 3] = [
     PacketId::VOLTAGE,
     PacketId::HARDWARE_STATUS_FLAGS,
 ];
-const FT_MISSES_BEFORE_BACKOFF: u32 = 3;
-const FT_RETRY_EVERY: u32 = 20;
 /// A write or poll this recent means the cycle runs: health polls ride in its datagrams.
 const CYCLING_WITHIN: Duration = Duration::from_millis(100);
 
@@ -76,24 +72,13 @@ struct HealthAsk {
 
 /// Reach Alpha/Bravo over UDP.
 pub struct BplUdpBus {
-    cfg: BusConfig,
+    core: Core,
     peer: SocketAddr,
     bind: SocketAddr,
     endpoint: String,
     link: Reconnect<UdpSocket>,
-    decoder: Decoder,
-    joints: [JointCache; MAX_JOINTS],
-    health: [HealthCache; MAX_JOINTS],
     /// Devices' replies to identify(): serial, model, firmware.
     info: [[Option<Packet>; 3]; MAX_JOINTS],
-    wrench: Option<Wrench>,
-    ft_misses: u32,
-    ft_calls: u32,
-    stats: BusStats,
-    rtt: RttRing,
-    mode: Option<ArmMode>,
-    /// Joints put in torque mode (MODE 0x30) since their last mode change.
-    torque_armed: TorqueArmed,
     /// When the cycle request now in flight was sent (None: nothing written since the read).
     in_flight: Option<Instant>,
     /// The first send not yet followed by any reply (None: every send was answered).
@@ -135,12 +120,7 @@ impl BplUdpBus {
                     .into(),
             ));
         }
-        if let Some(j) = cfg.joints.iter().find(|j| j.device_id == BROADCAST) {
-            return Err(BusError::Config(format!(
-                "bus.joints: joint {} uses the broadcast id {BROADCAST:#04x}",
-                j.name
-            )));
-        }
+        check_joint_ids(cfg)?;
         let peer = cfg
             .udp_address()
             .map_err(|e| BusError::Config(e.to_string()))?;
@@ -160,21 +140,11 @@ impl BplUdpBus {
                 FIRST_BACKOFF,
                 Reconnect::<UdpSocket>::max_of(cfg),
             ),
-            cfg: cfg.clone(),
+            core: Core::new(cfg),
             peer,
             bind,
             endpoint,
-            decoder: Decoder::new(),
-            joints: [JointCache::default(); MAX_JOINTS],
-            health: [HealthCache::default(); MAX_JOINTS],
             info: [[None; 3]; MAX_JOINTS],
-            wrench: None,
-            ft_misses: 0,
-            ft_calls: 0,
-            stats: BusStats::default(),
-            rtt: RttRing::new(),
-            mode: None,
-            torque_armed: [false; MAX_JOINTS],
             in_flight: None,
             unanswered_since: None,
             enabled_at: now,
@@ -186,7 +156,7 @@ impl BplUdpBus {
     }
 
     pub fn config(&self) -> &BusConfig {
-        &self.cfg
+        &self.core.cfg
     }
 
     /// The local address the socket is bound to (None while lost).
@@ -203,17 +173,11 @@ impl BplUdpBus {
     /// its own clock just reads). Returns whether every joint is fresh.
     pub async fn settle(&mut self) -> Result<bool, BusError> {
         if let Some(sent) = self.in_flight {
-            self.recv_until(sent + self.timeout(), Self::all_fresh)
+            self.recv_until(sent + self.core.timeout(), Self::all_fresh)
                 .await?;
-            if self.all_fresh() {
-                let last = self.joints[..self.n()].iter().filter_map(|c| c.stamp).max();
-                if let Some(t) = last {
-                    self.rtt
-                        .push(t.saturating_duration_since(sent).as_secs_f64());
-                }
-            }
+            self.core.note_rtt_if_fresh(sent);
         }
-        Ok(self.all_fresh())
+        Ok(self.core.all_fresh())
     }
 
     /// True while the watchdog has replaced the set-points by the safe mode.
@@ -221,24 +185,9 @@ impl BplUdpBus {
         self.tripped.is_some()
     }
 
-    fn n(&self) -> usize {
-        self.cfg.joints.len()
-    }
-
-    fn timeout(&self) -> Duration {
-        Duration::from_secs_f64(self.cfg.read_timeout_s)
-    }
-
-    fn joint_index(&self, device_id: u8) -> Option<usize> {
-        self.cfg
-            .joints
-            .iter()
-            .position(|j| j.device_id == device_id)
-    }
-
     fn lost(&mut self, reason: String) -> BusError {
         self.in_flight = None;
-        self.torque_armed = [false; MAX_JOINTS];
+        self.core.torque_armed = [false; MAX_JOINTS];
         self.link.lose(Instant::now(), reason)
     }
 
@@ -261,7 +210,7 @@ impl BplUdpBus {
         if reopened {
             self.unanswered_since = None;
             self.in_flight = None;
-            self.torque_armed = [false; MAX_JOINTS];
+            self.core.torque_armed = [false; MAX_JOINTS];
         }
         Ok(())
     }
@@ -271,24 +220,24 @@ impl BplUdpBus {
             .await
             .map_err(|e| format!("bind/connect: {e}"))?;
         let mut tx = Tx::new();
-        let d = self.cfg.joints[0].device_id;
+        let d = self.core.cfg.joints[0].device_id;
         tx.push(|o| codec::encode_request(d, &[PacketId::POSITION], o))
             .map_err(|e| e.to_string())?;
         sock.send(tx.bytes())
             .await
             .map_err(|e| format!("send: {e}"))?;
-        let deadline = tokio::time::Instant::now() + self.timeout();
+        let deadline = tokio::time::Instant::now() + self.core.timeout();
         let mut buf = [0u8; RX_BUF];
         loop {
             match tokio::time::timeout_at(deadline, sock.recv(&mut buf)).await {
-                Err(_) => return Err(format!("no answer within {:?}", self.timeout())),
+                Err(_) => return Err(format!("no answer within {:?}", self.core.timeout())),
                 Ok(Err(e)) => return Err(format!("recv: {e}")),
                 Ok(Ok(n)) => {
                     let mut good = false;
                     let now = Instant::now();
                     let mut got = [None; 64];
                     let mut k = 0;
-                    codec::split_datagram(&mut self.decoder, &buf[..n], |p| {
+                    codec::split_datagram(&mut self.core.decoder, &buf[..n], |p| {
                         if k < got.len() {
                             got[k] = Some(p);
                             k += 1;
@@ -316,7 +265,7 @@ impl BplUdpBus {
         };
         match sock.send(tx.bytes()).await {
             Ok(_) => {
-                self.stats.frames_sent += tx.frames;
+                self.core.stats.frames_sent += tx.frames;
                 self.unanswered_since.get_or_insert_with(Instant::now);
                 Ok(())
             }
@@ -328,7 +277,7 @@ impl BplUdpBus {
         self.unanswered_since = None;
         let mut got = [None; 64];
         let mut k = 0;
-        codec::split_datagram(&mut self.decoder, datagram, |p| {
+        codec::split_datagram(&mut self.core.decoder, datagram, |p| {
             if k < got.len() {
                 got[k] = Some(p);
                 k += 1;
@@ -339,52 +288,19 @@ impl BplUdpBus {
         }
     }
 
+    /// Take in one good packet: the caches, and the devices' identities.
     fn absorb(&mut self, p: &Packet, now: Instant) {
-        self.stats.frames_received += 1;
-        let joint = self.joint_index(p.device_id);
-        match (p.packet_id, joint, p.f32()) {
-            (PacketId::POSITION, Some(i), Some(v)) => self.joint_value(i, POS, v, now),
-            (PacketId::VELOCITY, Some(i), Some(v)) => self.joint_value(i, VEL, v, now),
-            (PacketId::CURRENT, Some(i), Some(v)) => self.joint_value(i, CUR, v, now),
-            (PacketId::TEMPERATURE, Some(i), _) => {
-                self.health[i].temperature_c = parse_temperature(p.data())
-            }
-            (PacketId::VOLTAGE, Some(i), Some(v)) => self.health[i].voltage_v = Some(v as f64),
-            (PacketId::HARDWARE_STATUS_FLAGS, Some(i), _) => {
-                if let Some(f) = codec::parse_status_flags(p.data()) {
-                    self.health[i].flags = f;
-                }
-            }
-            (PacketId::SERIAL_NUMBER, Some(i), _) => self.info[i][0] = Some(*p),
-            (PacketId::MODEL_NUMBER, Some(i), _) => self.info[i][1] = Some(*p),
-            (PacketId::SOFTWARE_VERSION, Some(i), _) => self.info[i][2] = Some(*p),
-            (PacketId::FORCE_TORQUE, _, _) if p.device_id == FT_DEVICE => {
-                if let Some(ft) = codec::parse_force_torque(p.data()) {
-                    self.wrench = Some(Wrench {
-                        force_n: [ft[0] as f64, ft[1] as f64, ft[2] as f64],
-                        torque_nm: [ft[3] as f64, ft[4] as f64, ft[5] as f64],
-                        stamp: Some(now),
-                    });
-                }
-            }
+        let joint = self.core.absorb(p, now);
+        match (p.packet_id, joint) {
+            (PacketId::SERIAL_NUMBER, Some(i)) => self.info[i][0] = Some(*p),
+            (PacketId::MODEL_NUMBER, Some(i)) => self.info[i][1] = Some(*p),
+            (PacketId::SOFTWARE_VERSION, Some(i)) => self.info[i][2] = Some(*p),
             _ => {}
         }
     }
 
-    fn joint_value(&mut self, i: usize, bit: u8, v: f32, now: Instant) {
-        let c = &mut self.joints[i];
-        match bit {
-            POS => c.position = v,
-            VEL => c.velocity = v,
-            _ => c.current_ma = v,
-        }
-        c.fresh |= bit;
-        c.ever |= bit;
-        c.stamp = Some(now);
-    }
-
     fn all_fresh(&self) -> bool {
-        self.joints[..self.n()].iter().all(|c| c.fresh == ALL)
+        self.core.all_fresh()
     }
 
     /// Take every datagram already queued, without waiting. The receive is the socket's own
@@ -439,7 +355,7 @@ impl BplUdpBus {
     /// a health request waiting for a cycle goes with them.
     fn push_cycle_request(&mut self, tx: &mut Tx) -> Result<(), BusError> {
         tx.push(|o| codec::encode_request(BROADCAST, &POLL_IDS, o))?;
-        if self.cfg.force_torque {
+        if self.core.cfg.force_torque {
             tx.push(|o| codec::encode_request(FT_DEVICE, &[PacketId::FORCE_TORQUE], o))?;
         }
         if let Some(ask) = self.health_pending.take() {
@@ -455,18 +371,13 @@ impl BplUdpBus {
     /// Whether the F/T sensor is asked with this health poll (when it is not configured and
     /// not a joint: found by asking, then asked less often after repeated silence).
     fn health_asks_ft(&mut self) -> bool {
-        self.ft_calls = self.ft_calls.wrapping_add(1);
-        !self.cfg.force_torque
-            && self.joint_index(FT_DEVICE).is_none()
-            && (self.ft_misses < FT_MISSES_BEFORE_BACKOFF || self.ft_calls % FT_RETRY_EVERY == 0)
+        let due = self.core.ft_due();
+        !self.core.cfg.force_torque && due
     }
 
     fn count_ft_answer(&mut self, before: Option<Instant>) {
-        if self.wrench.and_then(|w| w.stamp) != before {
-            self.ft_misses = 0;
-        } else {
-            self.ft_misses = self.ft_misses.saturating_add(1);
-        }
+        let answered = self.core.wrench.and_then(|w| w.stamp) != before;
+        self.core.ft_answered(answered);
     }
 
     /// Whether the control cycle is running (it sent a datagram within [`CYCLING_WITHIN`]).
@@ -481,11 +392,11 @@ impl BplUdpBus {
             return Ok(());
         };
         let silent = now.saturating_duration_since(since);
-        if silent.as_secs_f64() > self.cfg.lost_after_s {
+        if silent.as_secs_f64() > self.core.cfg.lost_after_s {
             return Err(self.lost(format!(
                 "no reply for {:.3} s (bus.lost_after_s = {})",
                 silent.as_secs_f64(),
-                self.cfg.lost_after_s
+                self.core.cfg.lost_after_s
             )));
         }
         Ok(())
@@ -493,7 +404,7 @@ impl BplUdpBus {
 
     /// How long since every joint was last heard of (since enabling, if later).
     fn feedback_age(&self, now: Instant) -> Duration {
-        let oldest = self.joints[..self.n()]
+        let oldest = self.core.joints[..self.core.n()]
             .iter()
             .map(|c| c.stamp.unwrap_or(self.enabled_at).max(self.enabled_at))
             .min()
@@ -503,23 +414,23 @@ impl BplUdpBus {
 
     /// Trip or release the watchdog; true while it holds.
     fn watchdog(&mut self, now: Instant) -> bool {
-        if self.mode != Some(ArmMode::Enabled) || self.cfg.watchdog_s <= 0.0 {
+        if self.core.mode != Some(ArmMode::Enabled) || self.core.cfg.watchdog_s <= 0.0 {
             self.tripped = None;
             return false;
         }
         let age = self.feedback_age(now);
-        let stale = age.as_secs_f64() > self.cfg.watchdog_s;
+        let stale = age.as_secs_f64() > self.core.cfg.watchdog_s;
         match (stale, self.tripped) {
             (true, None) => {
                 log::warn!(
                     "BPL {}: no fresh feedback for {:.3} s: commanding {:?}",
                     self.endpoint,
                     age.as_secs_f64(),
-                    self.cfg.watchdog_mode
+                    self.core.cfg.watchdog_mode
                 );
                 self.tripped = Some(now - WATCHDOG_REPEAT);
                 // the watchdog's mode takes every joint out of torque mode
-                self.torque_armed = [false; MAX_JOINTS];
+                self.core.torque_armed = [false; MAX_JOINTS];
             }
             (false, Some(_)) => {
                 log::info!("BPL {}: feedback back, watchdog released", self.endpoint);
@@ -531,7 +442,7 @@ impl BplUdpBus {
     }
 
     fn watchdog_protocol_mode(&self) -> Mode {
-        match self.cfg.watchdog_mode {
+        match self.core.cfg.watchdog_mode {
             WatchdogMode::PositionHold => Mode::PositionHold,
             WatchdogMode::ZeroVelocity => Mode::ZeroVelocity,
         }
@@ -545,43 +456,16 @@ impl BplUdpBus {
         if now.saturating_duration_since(last) < WATCHDOG_REPEAT {
             return Ok(false);
         }
-        let m = self.watchdog_protocol_mode();
-        for j in &self.cfg.joints {
-            let d = j.device_id;
-            tx.push(|o| codec::encode_mode(d, m, o))?;
-        }
+        self.core.push_modes(self.watchdog_protocol_mode(), tx)?;
         self.tripped = Some(now);
         Ok(true)
-    }
-
-    fn fill_state(&mut self, out: &mut ArmState) {
-        let n = self.n();
-        out.n = n;
-        for (i, j) in self.cfg.joints.iter().enumerate() {
-            let c = &mut self.joints[i];
-            out.joints[i] = if c.ever == 0 {
-                JointState::default()
-            } else {
-                JointState {
-                    position: j.position_from_device(codec::motion_to_si(c.position, j.linear)),
-                    velocity: j.rate_from_device(codec::motion_to_si(c.velocity, j.linear)),
-                    current_a: j.current_from_device(codec::current_to_si(c.current_ma)),
-                    stamp: c.stamp,
-                    stale: c.fresh != ALL,
-                }
-            };
-            c.fresh = 0;
-        }
-        for s in &mut out.joints[n..] {
-            *s = JointState::default();
-        }
     }
 
     /// One lock-step round: send `tx`, receive until `done` or `read_timeout_s`.
     async fn round(&mut self, tx: &Tx, done: impl Fn(&Self) -> bool) -> Result<(), BusError> {
         let sent = Instant::now();
         self.send(tx).await?;
-        self.recv_until(sent + self.timeout(), done).await
+        self.recv_until(sent + self.core.timeout(), done).await
     }
 }
 
@@ -596,24 +480,25 @@ impl ArmBus for BplUdpBus {
         self.info = [[None; 3]; MAX_JOINTS];
         for attempt in 0..2 {
             if attempt > 0 {
-                let missing = self.info[..self.n()]
+                let missing = self.info[..self.core.n()]
                     .iter()
                     .filter(|i| i.iter().any(Option::is_none))
                     .count();
                 if missing == 0 {
                     break;
                 }
-                self.stats.retries += missing as u64;
+                self.core.stats.retries += missing as u64;
             }
             let mut tx = Tx::new();
             tx.push(|o| codec::encode_request(BROADCAST, &IDS, o))?;
-            let n = self.n();
+            let n = self.core.n();
             self.round(&tx, |b| {
                 b.info[..n].iter().all(|i| i.iter().all(Option::is_some))
             })
             .await?;
         }
         Ok(self
+            .core
             .cfg
             .joints
             .iter()
@@ -623,9 +508,7 @@ impl ArmBus for BplUdpBus {
                 device_id: j.device_id,
                 serial_number: number_string(*sn),
                 model: number_string(*model),
-                firmware: fw
-                    .and_then(|p| codec::parse_software_version(p.data()))
-                    .map(|[a, b, c]| format!("{a}.{b}.{c}")),
+                firmware: version_string(*fw),
             })
             .collect())
     }
@@ -639,29 +522,19 @@ impl ArmBus for BplUdpBus {
             self.push_cycle_request(&mut tx)?;
             let sent = Instant::now();
             self.round(&tx, Self::all_fresh).await?;
-            if self.all_fresh() {
-                let last = self.joints[..self.n()].iter().filter_map(|c| c.stamp).max();
-                if let Some(t) = last {
-                    self.rtt
-                        .push(t.saturating_duration_since(sent).as_secs_f64());
-                }
-            }
+            self.core.note_rtt_if_fresh(sent);
         } else if let Some(sent) = self.in_flight.filter(|_| !self.all_fresh()) {
             // replies still missing: wait for them up to reply_wait_s after the request
             // (nothing when that is already past: the usual case, a period after the write)
-            let until = sent + Duration::from_secs_f64(self.cfg.reply_wait_s);
+            let until = sent + Duration::from_secs_f64(self.core.cfg.reply_wait_s);
             if until > Instant::now() {
                 self.recv_until(until, Self::all_fresh).await?;
             }
         }
         self.in_flight = None;
         let now = Instant::now();
-        let stale = self.joints[..self.n()]
-            .iter()
-            .filter(|c| c.fresh != ALL)
-            .count();
-        self.stats.timeouts += stale as u64;
-        self.fill_state(out);
+        self.core.stats.timeouts += self.core.stale_joints() as u64;
+        self.core.fill_state(out);
         self.check_lost(now)?;
         if self.watchdog(now) {
             let mut tx = Tx::new();
@@ -675,42 +548,22 @@ impl ArmBus for BplUdpBus {
     }
 
     async fn write(&mut self, commands: &[JointCommand]) -> Result<(), BusError> {
-        if commands.len() > self.n() {
-            return Err(BusError::Config(format!(
-                "{} commands for {} joints",
-                commands.len(),
-                self.n()
-            )));
-        }
-        let any = commands.iter().any(|c| !matches!(c, JointCommand::None));
-        if any && self.mode != Some(ArmMode::Enabled) {
-            let i = commands
-                .iter()
-                .position(|c| !matches!(c, JointCommand::None))
-                .unwrap_or(0);
-            return Err(BusError::Unsupported {
-                joint: self.cfg.joints[i].name.clone(),
-                what: format!(
-                    "commands while the arm is in {:?} mode (set_mode(Enabled) first)",
-                    self.mode
-                ),
-            });
-        }
+        self.core.check_write(commands)?;
         self.ensure_open().await?;
         self.drain()?;
         let now = Instant::now();
         self.check_lost(now)?;
         let mut tx = Tx::new();
-        let mut armed = self.torque_armed;
+        let mut armed = self.core.torque_armed;
         if self.watchdog(now) {
             self.push_watchdog_mode(now, &mut tx)?;
-            armed = self.torque_armed;
+            armed = self.core.torque_armed;
         } else {
-            push_commands(&self.cfg, commands, &mut armed, &mut tx)?;
+            push_commands(&self.core.cfg, commands, &mut armed, &mut tx)?;
         }
         self.push_cycle_request(&mut tx)?;
         self.send(&tx).await?;
-        self.torque_armed = armed;
+        self.core.torque_armed = armed;
         self.in_flight = Some(now);
         self.cycle_sent = Some(now);
         Ok(())
@@ -718,26 +571,22 @@ impl ArmBus for BplUdpBus {
 
     async fn set_mode(&mut self, mode: ArmMode) -> Result<(), BusError> {
         self.ensure_open().await?;
-        let m = BplBus::protocol_mode(mode);
         let mut tx = Tx::new();
-        for j in &self.cfg.joints {
-            let d = j.device_id;
-            tx.push(|o| codec::encode_mode(d, m, o))?;
-        }
+        self.core.push_modes(protocol_mode(mode), &mut tx)?;
         self.send(&tx).await?;
-        if mode == ArmMode::Enabled && self.mode != Some(ArmMode::Enabled) {
+        if mode == ArmMode::Enabled && self.core.mode != Some(ArmMode::Enabled) {
             self.enabled_at = Instant::now();
         }
-        self.mode = Some(mode);
+        self.core.mode = Some(mode);
         self.tripped = None;
-        self.torque_armed = [false; MAX_JOINTS];
+        self.core.torque_armed = [false; MAX_JOINTS];
         Ok(())
     }
 
     fn latest_force_torque(&self) -> Option<Wrench> {
         // asked for in every cycle's datagram when the sensor is configured
-        if self.cfg.force_torque {
-            self.wrench
+        if self.core.cfg.force_torque {
+            self.core.wrench
         } else {
             None
         }
@@ -751,7 +600,7 @@ impl ArmBus for BplUdpBus {
             }
         }
         let ask_ft = self.health_asks_ft();
-        let before_ft = self.wrench.and_then(|w| w.stamp);
+        let before_ft = self.core.wrench.and_then(|w| w.stamp);
         if self.cycling(Instant::now()) {
             // the cycle runs: the request rides in its next datagram, the answers come with
             // its replies (no round trip inside the cycle)
@@ -759,29 +608,29 @@ impl ArmBus for BplUdpBus {
                 ft: ask_ft,
                 ft_before: before_ft,
             });
-            return Ok(health_of(&self.cfg, &self.health, self.wrench));
+            return Ok(self.core.health());
         }
         let mut tx = Tx::new();
         tx.push(|o| codec::encode_request(BROADCAST, &HEALTH_IDS, o))?;
         if ask_ft {
             tx.push(|o| codec::encode_request(FT_DEVICE, &[PacketId::FORCE_TORQUE], o))?;
         }
-        for h in &mut self.health[..self.cfg.joints.len()] {
+        for h in &mut self.core.health[..self.core.cfg.joints.len()] {
             h.temperature_c = None;
             h.voltage_v = None;
         }
-        let n = self.n();
+        let n = self.core.n();
         self.round(&tx, |b| {
-            b.health[..n]
+            b.core.health[..n]
                 .iter()
                 .all(|h| h.temperature_c.is_some() && h.voltage_v.is_some())
-                && (!ask_ft || b.wrench.and_then(|w| w.stamp) != before_ft)
+                && (!ask_ft || b.core.wrench.and_then(|w| w.stamp) != before_ft)
         })
         .await?;
         if ask_ft {
             self.count_ft_answer(before_ft);
         }
-        Ok(health_of(&self.cfg, &self.health, self.wrench))
+        Ok(self.core.health())
     }
 
     async fn poll(&mut self) -> Result<(), BusError> {
@@ -800,28 +649,21 @@ impl ArmBus for BplUdpBus {
     }
 
     fn command_kinds(&self) -> CommandKinds {
-        bpl_command_kinds(&self.cfg)
+        self.core.command_kinds()
     }
 
     fn stats(&self) -> BusStats {
-        self.stats.with(
-            self.decoder.crc_errors(),
-            self.decoder.framing_errors(),
-            self.link.reconnects(),
-            &self.rtt,
-        )
+        self.core.stats(self.link.reconnects())
     }
 }
 
 impl Drop for BplUdpBus {
     /// Best effort, without an executor: one datagram putting every device in the safe mode.
     fn drop(&mut self) {
-        let safe = BplBus::protocol_mode(self.cfg.safe_mode);
         let mut tx = Tx::new();
-        for j in &self.cfg.joints {
-            let d = j.device_id;
-            let _ = tx.push(|o| codec::encode_mode(d, safe, o));
-        }
+        let _ = self
+            .core
+            .push_modes(protocol_mode(self.core.cfg.safe_mode), &mut tx);
         let Some(sock) = self.link.port() else {
             return;
         };
