@@ -284,7 +284,7 @@ pub async fn calibrate(
     };
     // what one cycle costs on this wire, the arm held where it is
     bus.set_mode(ArmMode::Enabled).await.map_err(bus_err)?;
-    let probe = probe_bus_period(&mut bus, map.bus_len()).await;
+    let probe = probe_bus_period(&mut bus, &MonotonicClock::new(), map.bus_len()).await;
     bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
     let bus_period_s = probe.map_err(bus_err)?.as_secs_f64() * 1.15;
     let period_s = choose_period(

@@ -15,6 +15,13 @@ pub trait Clock: Send + Sync {
         let now = self.now_s();
         (now < t_s).then(|| Duration::from_secs_f64(t_s - now))
     }
+    /// The instant now on the clock the drivers stamp their readings with and the link its
+    /// setpoints' arrival: the cycle judges the age of samples, and times its bus and its law,
+    /// with it. Real time by default, also for a simulated time base: a reply's age and the
+    /// time a computation takes are real whatever the plant's time does.
+    fn instant(&self) -> Instant {
+        Instant::now()
+    }
 }
 
 /// Until `clock` reaches `t_s`.

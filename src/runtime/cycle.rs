@@ -2,29 +2,30 @@
 //! generic over the bus ([`ArmBus`]) and the clock ([`Clock`]), so the simulator runs exactly
 //! the code that runs on the vehicle.
 //!
-//! [`Cycle::step`] is one cycle. [`run`] paces cycles on absolute deadlines ([`Pacer`]) and
-//! asks a [`Commander`] for each cycle's setpoint and the vehicle's motion: the simulator's
-//! scenario, or (on the vehicle) the MAVLink intent.
+//! [`Cycle::step`] is one cycle (its stages in `step`). [`run`] paces cycles on absolute
+//! deadlines ([`Pacer`]) and asks a [`Commander`] for each cycle's setpoint and the vehicle's
+//! motion: the simulator's scenario, or (on the vehicle) the MAVLink intent. The cycle reads
+//! time only from the [`Clock`] it runs on: its time base for deadlines and `dt`, its instants
+//! ([`Clock::instant`]) for the age of samples and the time the bus and the law take.
 
-use std::time::Duration;
+mod sensor;
+mod step;
+
+pub use sensor::{tool_wrench_from_sensor, SensorPath};
 
 use nalgebra::{Isometry3, Vector3};
 
 use crate::arm::{ArmBus, BusError, Wrench};
-use crate::config::{Freshness, JointMap, SupervisorConfig};
+use crate::config::{JointMap, SupervisorConfig};
 use crate::control::guard::{ForceGuard, GuardReading};
-use crate::control::{
-    ControlInput, ControlOutput, Controller, Limiter, LimiterConfig, LimiterInput, LimiterStats,
-    Setpoint, ToolWrench,
-};
+use crate::control::{ControlOutput, Controller, Limiter, LimiterConfig, LimiterStats, Setpoint};
 use crate::joints::{ArmMode, ArmState, JointCommand, JointVec, MAX_JOINTS};
 use crate::link::vehicle::VehicleMotion;
 use crate::model::{BaseMotion, Jacobian, Model, Workspace};
 
-use super::clock::{sleep_until_fine, Clock, Pacer};
-use super::supervisor::{Fault, Supervisor, Verdict};
+use super::clock::{sleep_until_fine, Clock, MonotonicClock, Pacer};
+use super::supervisor::{Fault, Supervisor};
 use super::timing::CycleTiming;
-use super::vehicle::base_motion;
 
 /// What the cycle needs besides the joint map and the law.
 #[derive(Debug, Clone)]
@@ -162,6 +163,8 @@ pub struct Step {
 
 /// The cycle's state: the bus-side buffers, the supervisor and the law.
 pub struct Cycle<C: Controller> {
+    /// The clock of a [`Cycle::step`] called without one (tests, lock-step hosts).
+    clock: MonotonicClock,
     map: JointMap,
     controller: C,
     supervisor: Supervisor,
@@ -212,84 +215,6 @@ pub struct Cycle<C: Controller> {
     guard_reading: Option<GuardReading>,
 }
 
-/// The wrist force/torque sensor's reading turned into the wrench at the tool point: the tool
-/// pose at the measured joints (the cycle's model, [`Cycle::with_model`]), the sensor's frame
-/// in the tool frame, and the tare (a reading in free space, taken on the first reading and on
-/// request).
-pub struct SensorPath {
-    t_tool_sensor: Isometry3<f64>,
-    tare: Option<Wrench>,
-    tare_next: bool,
-    wrench: Option<ToolWrench>,
-    logged: u32,
-}
-
-impl SensorPath {
-    /// The sensor at `t_tool_sensor` (its frame in the tool frame); with `tare_first`, its
-    /// first reading is taken as the tare.
-    pub fn new(t_tool_sensor: Isometry3<f64>, tare_first: bool) -> Self {
-        Self {
-            t_tool_sensor,
-            tare: None,
-            tare_next: tare_first,
-            wrench: None,
-            logged: 0,
-        }
-    }
-
-    /// The wrench at the tool point (base frame) from the latest update; `None` without a
-    /// fresh reading (none, or older than 50 ms).
-    pub fn wrench(&self) -> Option<&ToolWrench> {
-        self.wrench.as_ref()
-    }
-
-    /// Take the next reading as the tare.
-    pub fn tare_next(&mut self) {
-        self.tare_next = true;
-    }
-
-    /// The reading with the tool at `t_base_tool` (the forward kinematics at the joints `q`,
-    /// model order; `None` if it failed).
-    pub fn update(
-        &mut self,
-        q: &JointVec,
-        t_base_tool: Option<&Isometry3<f64>>,
-        reading: Option<&Wrench>,
-    ) {
-        self.wrench = None;
-        let Some(r) = reading else { return };
-        // a reading older than 50 ms is not used
-        if r.stamp
-            .is_none_or(|s| s.elapsed() > Duration::from_millis(50))
-        {
-            return;
-        }
-        if self.tare_next {
-            log::info!(
-                "force/torque sensor tared at [{:.2}, {:.2}, {:.2}] N",
-                r.force_n[0],
-                r.force_n[1],
-                r.force_n[2]
-            );
-            self.tare = Some(*r);
-            self.tare_next = false;
-        }
-        if let Some(pose) = t_base_tool {
-            let w = tool_wrench_from_sensor(r, self.tare.as_ref(), pose, &self.t_tool_sensor);
-            self.logged = self.logged.wrapping_add(1);
-            if self.logged % 200 == 0 {
-                log::debug!(
-                    "F/T {:?} -> tool {:?} (q {:?})",
-                    r.force_n,
-                    w.force_n,
-                    &q[..]
-                );
-            }
-            self.wrench = Some(w);
-        }
-    }
-}
-
 /// The model, its workspace and the tool Jacobian the limiter reads.
 struct Kinematics {
     model: Model,
@@ -304,6 +229,7 @@ impl<C: Controller> Cycle<C> {
         let n = map.dof();
         let limits = map.model_limits();
         Self {
+            clock: MonotonicClock::new(),
             limiter: Limiter::new(&limits[..n], cfg.limiter),
             limited: JointVec::zeros(n),
             limited_velocity: None,
@@ -440,333 +366,11 @@ impl<C: Controller> Cycle<C> {
         &self.bus_cmds[..self.map.bus_len()]
     }
 
-    /// One cycle at time `t_s`.
+    /// One cycle at time `t_s`, its work timed on the machine's monotonic clock (see
+    /// [`Self::step_on`]).
     pub async fn step<B: ArmBus>(&mut self, bus: &mut B, t_s: f64, cmd: &Command) -> Step {
-        self.write_s = 0.0;
-        self.written_at = None;
-        self.guard_reading = None;
-        let read_started = std::time::Instant::now();
-        let read = bus.read_state(&mut self.state).await;
-        let read_s = read_started.elapsed().as_secs_f64();
-        let link_ok = match read {
-            Ok(()) => {
-                if self.link_down {
-                    log::info!("cycle: the arm's link is back");
-                    self.link_down = false;
-                }
-                true
-            }
-            Err(e) => {
-                self.stats.bus_errors += 1;
-                if !self.link_down {
-                    log::warn!("cycle: reading the arm failed: {e}");
-                    self.link_down = true;
-                }
-                false
-            }
-        };
-        // the wrist sensor's reading, when the driver gets it with every read
-        if let Some(w) = bus.latest_force_torque() {
-            self.force_torque = Some(w);
-        }
-        // the devices' own flags, now and then (each poll costs a round of the bus)
-        if link_ok && t_s >= self.next_health_s {
-            self.next_health_s = t_s + self.cfg.supervisor.health_poll_s;
-            match bus.health().await {
-                Ok(h) => {
-                    self.flags = h
-                        .devices
-                        .iter()
-                        .find(|d| d.hardware_flags != 0)
-                        .map(|d| (d.device_id, d.hardware_flags));
-                    if h.force_torque.is_some() {
-                        self.force_torque = h.force_torque;
-                    }
-                }
-                Err(e) => log::debug!("cycle: health poll failed: {e}"),
-            }
-        }
-        // a joint whose reply is late is used at its previous sample while that is recent
-        // (validated to 0-0.1 s with the config; a bad value built in code counts as 0)
-        let max_age =
-            Duration::try_from_secs_f64(self.cfg.supervisor.max_sample_age_s).unwrap_or_default();
-        let state = self.map.model_state_aged(
-            &self.state,
-            Some((std::time::Instant::now(), max_age)),
-            &mut self.q,
-            &mut self.qd,
-            &mut self.current_a,
-        );
-        let fresh = link_ok && state != Freshness::Stale;
-        if link_ok && state != Freshness::Fresh {
-            self.stats.stale_cycles += 1;
-            if fresh {
-                self.stats.held_cycles += 1;
-            }
-        }
-        if fresh {
-            for k in 0..self.map.dof() {
-                let tr = &self.map.model_joint(k).transmission;
-                self.tau_measured[k] = tr.torque_from_current(self.current_a[k]);
-            }
-        }
-        // the wrist sensor's reading at the tool point, at the joints read with it
-        if let Some(s) = self.sensor.as_deref_mut() {
-            if cmd.tare_sensor {
-                s.tare_next();
-            }
-            let reading = self.force_torque.as_ref().filter(|_| fresh);
-            let pose = match (reading, self.kinematics.as_deref_mut()) {
-                (Some(_), Some(k)) => k
-                    .model
-                    .forward_kinematics(&self.q, &mut k.ws)
-                    .ok()
-                    .map(|p| p.isometry()),
-                _ => None,
-            };
-            s.update(&self.q, pose.as_ref(), reading);
-        }
-        let mut entered = None;
-        let mut control = false;
-        match self.supervisor.assess(t_s, link_ok, fresh, self.flags) {
-            Verdict::Control => control = true,
-            Verdict::Skip | Verdict::Holding => {}
-            Verdict::Enter(f) => {
-                self.stats.faults += 1;
-                log::warn!("cycle: {f}: arm to {:?}", self.cfg.safe_mode);
-                self.safe_pending = true;
-                entered = Some(f);
-            }
-            // back from a fault: enabled again if the arm was being controlled, else standby
-            Verdict::Resume => match bus
-                .set_mode(if self.active {
-                    ArmMode::Enabled
-                } else {
-                    self.cfg.safe_mode
-                })
-                .await
-            {
-                Ok(()) => {
-                    log::info!("cycle: fault cleared, controlling again");
-                    self.controller.reset();
-                    self.last_control_t = None;
-                    control = true;
-                }
-                Err(e) => {
-                    log::warn!("cycle: could not enable the arm again: {e}");
-                    self.supervisor.hold(Fault::LinkLost);
-                    self.safe_pending = true;
-                }
-            },
-        }
-        if self.supervisor.fault().is_some() {
-            self.stats.safe_cycles += 1;
-            // until the safe mode is known to be set (the link may be down), ask again
-            if self.safe_pending && link_ok {
-                match bus.set_mode(self.cfg.safe_mode).await {
-                    Ok(()) => self.safe_pending = false,
-                    Err(e) => log::debug!("cycle: safe mode not set yet: {e}"),
-                }
-            }
-        }
-        // standby <-> active: the arm enabled (and the law reset) or put in its safe mode
-        if cmd.active != self.active && link_ok && self.supervisor.fault().is_none() {
-            let mode = if cmd.active {
-                ArmMode::Enabled
-            } else {
-                self.cfg.safe_mode
-            };
-            match bus.set_mode(mode).await {
-                Ok(()) => {
-                    log::info!(
-                        "cycle: arm {}",
-                        if cmd.active { "enabled" } else { "to standby" }
-                    );
-                    self.active = cmd.active;
-                    self.controller.reset();
-                    self.last_control_t = None;
-                }
-                Err(e) => log::warn!("cycle: could not set the arm to {mode:?}: {e}"),
-            }
-        }
-        let mut controlled = false;
-        if control && self.active && cmd.active {
-            controlled = self.control(bus, t_s, cmd).await;
-        }
-        // nothing written: ask for the next state all the same, so that the next read does
-        // not have to ask and wait (BPL over UDP; other drivers do nothing)
-        if !controlled && link_ok {
-            let poll_started = std::time::Instant::now();
-            if let Err(e) = bus.poll().await {
-                log::debug!("cycle: poll failed: {e}");
-            }
-            self.write_s = poll_started.elapsed().as_secs_f64();
-        }
-        // the bus's share of the cycle: the read and the write (health polls and mode changes,
-        // rare, are left out)
-        self.bus_s = read_s + self.write_s;
-        self.timing.bus.record_s(self.bus_s);
-        self.stats.cycles += 1;
-        Step {
-            link_ok,
-            fresh,
-            controlled,
-            fault: self.supervisor.fault(),
-            entered,
-        }
-    }
-
-    /// The law, the limiter and the write. False when nothing was written.
-    async fn control<B: ArmBus>(&mut self, bus: &mut B, t_s: f64, cmd: &Command) -> bool {
-        let n = self.map.dof();
-        self.base = base_motion(&cmd.vehicle, &self.cfg.t_body_base, &Vector3::zeros());
-        let dt = self.last_control_t.map_or(0.0, |l| (t_s - l).max(0.0));
-        self.last_control_t = Some(t_s);
-        if let Some(f) = cmd
-            .max_contact_force_n
-            .filter(|f| f.is_finite() && *f > 0.0)
-        {
-            self.limiter.set_max_contact_force_n(f);
-        }
-        // a continuous joint's reference is an angle modulo a turn: the law follows the one
-        // nearest the measured angle (which the joint map unwrapped), never a turn away
-        let mut setpoint = cmd.setpoint;
-        for k in 0..n.min(setpoint.q.len()) {
-            let l = &self.map.model_joint(k).limits;
-            setpoint.q[k] = l.nearest_turn(setpoint.q[k], self.q[k]);
-        }
-        let input = ControlInput {
-            dt_s: dt,
-            q: &self.q,
-            qd: &self.qd,
-            tau_measured: &self.tau_measured,
-            base: &self.base,
-            setpoint: &setpoint,
-            sensor_wrench: self.sensor.as_ref().and_then(|s| s.wrench()),
-        };
-        let started = std::time::Instant::now();
-        // a torque law leaves this None (a law replaced mid-run does not inherit velocities)
-        self.out.velocity_rad_s = None;
-        let updated = self.controller.update(&input, &mut self.out);
-        self.compute_s = started.elapsed().as_secs_f64();
-        self.timing.compute.record_s(self.compute_s);
-        if let Err(e) = updated {
-            log::warn!("cycle: the {} law failed: {e}", self.controller.name());
-            return false;
-        }
-        // the limiter, never bypassed: the contact force and tool speed (with the model's
-        // Jacobian), each joint's velocity, position envelope and effort
-        let jacobian = match self.kinematics.as_deref_mut() {
-            Some(k) => k
-                .model
-                .tool_jacobian(&self.q, &mut k.ws, &mut k.jac)
-                .ok()
-                .map(|_| &k.jac),
-            None => None,
-        };
-        self.guard_reading = match self.guard.as_deref_mut() {
-            Some(g) => {
-                // a gap in the control (standby, a fault) restarts its observer
-                if dt > 0.1 {
-                    g.reset();
-                }
-                let sensor = self.sensor.as_ref().and_then(|s| s.wrench());
-                match g.update(
-                    &self.q,
-                    &self.qd,
-                    &self.tau_measured,
-                    &self.base,
-                    sensor,
-                    dt,
-                ) {
-                    Ok(r) => Some(r),
-                    Err(e) => {
-                        log::warn!("cycle: the force guard failed: {e}");
-                        None
-                    }
-                }
-            }
-            None => None,
-        };
-        let contact_force_n = match (&self.guard, &self.guard_reading) {
-            (Some(_), Some(r)) => Some(r.limiting_force_n()),
-            (Some(_), None) => None,
-            (None, _) => self.out.force_estimate_n,
-        };
-        let limiter_input = LimiterInput {
-            q: &self.q,
-            qd: &self.qd,
-            jacobian,
-            contact_force_n,
-        };
-        match self.out.velocity_rad_s {
-            None => {
-                self.limited_velocity = None;
-                self.limited.clone_from(&self.out.torque_nm);
-                self.limiter.apply_flagged(
-                    &limiter_input,
-                    &mut self.limited,
-                    &mut self.stats.limiter,
-                    &mut self.limit_flags,
-                );
-                // the joint map's command for each torque: within the effort limit, then as
-                // motor current within the current limit (or, in torque mode, the torque itself)
-                for k in 0..n {
-                    let (c, clamped) = self.map.torque_command(k, self.limited[k]);
-                    if clamped.any() {
-                        self.stats.clamped_commands += 1;
-                    }
-                    self.model_cmds[k] = c;
-                }
-            }
-            Some(v) => {
-                // velocity-resolved: the limiter's velocity form (velocity limit, position
-                // envelope, contact force, tool speed), then each joint's velocity command
-                // within its limits (model order; the driver maps it to the device)
-                let mut v = v;
-                self.limiter.apply_velocity(
-                    &limiter_input,
-                    &mut v,
-                    &mut self.stats.limiter,
-                    &mut self.limit_flags,
-                );
-                self.limited = JointVec::zeros(n);
-                for k in 0..n {
-                    let limits = &self.map.model_joint(k).limits;
-                    let (c, clamped) = limits.enforce(JointCommand::Velocity(v[k]));
-                    if clamped.any() {
-                        self.stats.clamped_commands += 1;
-                    }
-                    self.model_cmds[k] = c;
-                }
-                self.limited_velocity = Some(v);
-            }
-        }
-        let jaw = match self.map.jaw() {
-            Some(j) => {
-                let (c, clamped) = j.limits.enforce(cmd.jaw);
-                if clamped.any() {
-                    self.stats.clamped_commands += 1;
-                }
-                c
-            }
-            None => JointCommand::None,
-        };
-        self.map
-            .bus_commands(&self.model_cmds[..n], jaw, &mut self.bus_cmds);
-        let nb = self.map.bus_len();
-        let write_started = std::time::Instant::now();
-        let written = bus.write(&self.bus_cmds[..nb]).await;
-        let now = std::time::Instant::now();
-        self.write_s = now.duration_since(write_started).as_secs_f64();
-        if let Err(e) = written {
-            self.stats.bus_errors += 1;
-            log::warn!("cycle: writing the arm failed: {e}");
-            return false;
-        }
-        self.written_at = Some(now);
-        self.stats.controlled_cycles += 1;
-        true
+        let clock = self.clock;
+        self.step_on(bus, &clock, t_s, cmd).await
     }
 
     /// Leave the arm in the configured safe mode (at the end of a run).
@@ -778,8 +382,9 @@ impl<C: Controller> Cycle<C> {
 /// What one cycle costs on this bus: read the state, then command every joint to stay where it
 /// is (a position command at the measured position, stale joints left alone), ten times. The
 /// runtime's period must not be shorter.
-pub async fn probe_bus_period<B: ArmBus>(
+pub async fn probe_bus_period<B: ArmBus, K: Clock + ?Sized>(
     bus: &mut B,
+    clock: &K,
     n_bus: usize,
 ) -> Result<std::time::Duration, BusError> {
     const CYCLES: u32 = 10;
@@ -787,7 +392,7 @@ pub async fn probe_bus_period<B: ArmBus>(
     let mut commands = [JointCommand::None; MAX_JOINTS];
     let n_bus = n_bus.min(MAX_JOINTS);
     bus.read_state(&mut state).await?;
-    let t0 = std::time::Instant::now();
+    let t0 = clock.instant();
     for _ in 0..CYCLES {
         bus.read_state(&mut state).await?;
         for (c, j) in commands[..n_bus].iter_mut().zip(state.joints()) {
@@ -799,7 +404,7 @@ pub async fn probe_bus_period<B: ArmBus>(
         }
         bus.write(&commands[..n_bus]).await?;
     }
-    Ok(t0.elapsed() / CYCLES)
+    Ok(clock.instant().duration_since(t0) / CYCLES)
 }
 
 /// What the cycle reports to its [`Commander`] after each step; `C` is the law's type.
@@ -885,7 +490,7 @@ where
         if !commander.command(t, &mut cmd) {
             break;
         }
-        let step = cycle.step(bus, t, &cmd).await;
+        let step = cycle.step_on(bus, clock, t, &cmd).await;
         let period = last.map_or(0.0, |l| t - l);
         last = Some(t);
         cycle.stats.deadline_misses = pacer.missed();
@@ -929,72 +534,4 @@ where
         );
     }
     cycle.stats
-}
-
-/// The wrist force/torque sensor's reading (`reading`: the environment's wrench on the tool in
-/// the sensor frame, the moment about the sensor origin), less `tare` (a reading taken in free
-/// space, same frame), as the wrench at the tool point in the base frame. `t_base_tool`: the
-/// tool pose from the forward kinematics at the measured joints; `t_tool_sensor`: the sensor
-/// frame in the tool frame (the Bravo 7's wrist flange sits 0.12 m behind the tool point).
-pub fn tool_wrench_from_sensor(
-    reading: &Wrench,
-    tare: Option<&Wrench>,
-    t_base_tool: &Isometry3<f64>,
-    t_tool_sensor: &Isometry3<f64>,
-) -> ToolWrench {
-    let (mut f, mut m) = (
-        Vector3::from(reading.force_n),
-        Vector3::from(reading.torque_nm),
-    );
-    if let Some(t) = tare {
-        f -= Vector3::from(t.force_n);
-        m -= Vector3::from(t.torque_nm);
-    }
-    let t_base_sensor = t_base_tool * t_tool_sensor;
-    let f_base = t_base_sensor.rotation * f;
-    let m_sensor_base = t_base_sensor.rotation * m;
-    // the moment about the tool point: M_tool = M_sensor + (p_sensor - p_tool) x F
-    let arm = t_base_sensor.translation.vector - t_base_tool.translation.vector;
-    ToolWrench {
-        force_n: f_base,
-        moment_nm: m_sensor_base + arm.cross(&f_base),
-    }
-}
-
-#[cfg(test)]
-mod wrench_tests {
-    use super::*;
-    use nalgebra::{Translation3, UnitQuaternion};
-
-    #[test]
-    fn a_point_force_at_the_tool_has_no_moment_there() {
-        let t_base_tool = Isometry3::from_parts(
-            Translation3::new(0.5, 0.1, -0.2),
-            UnitQuaternion::from_euler_angles(0.3, -1.1, 0.7),
-        );
-        let t_tool_sensor = Isometry3::translation(-0.12, 0.0, 0.0);
-        let f_base = Vector3::new(-10.0, 2.0, 1.0);
-        // what the sensor reads for that force applied at the tool point
-        let t_bs = t_base_tool * t_tool_sensor;
-        let r = t_bs.rotation.inverse();
-        let lever = t_base_tool.translation.vector - t_bs.translation.vector;
-        let reading = Wrench {
-            force_n: (r * f_base).into(),
-            torque_nm: (r * lever.cross(&f_base)).into(),
-            stamp: None,
-        };
-        let bias = Wrench {
-            force_n: [0.5, -0.2, 0.1],
-            torque_nm: [0.01, 0.02, -0.03],
-            stamp: None,
-        };
-        let biased = Wrench {
-            force_n: (Vector3::from(reading.force_n) + Vector3::from(bias.force_n)).into(),
-            torque_nm: (Vector3::from(reading.torque_nm) + Vector3::from(bias.torque_nm)).into(),
-            stamp: None,
-        };
-        let w = tool_wrench_from_sensor(&biased, Some(&bias), &t_base_tool, &t_tool_sensor);
-        assert!((w.force_n - f_base).norm() < 1e-9, "{:?}", w.force_n);
-        assert!(w.moment_nm.norm() < 1e-9, "{:?}", w.moment_nm);
-    }
 }

@@ -686,7 +686,10 @@ fn cycle_thread(
         // what one cycle costs on this wire: ten cycles of reads and position commands at the
         // measured positions (the arm stays where it is)
         bus.set_mode(ArmMode::Enabled).await.map_err(bus_err)?;
-        let probe = probe_bus_period(&mut bus, map.bus_len()).await;
+        let probe = match &opts.clock {
+            Some(clock) => probe_bus_period(&mut bus, &**clock, map.bus_len()).await,
+            None => probe_bus_period(&mut bus, &MonotonicClock::new(), map.bus_len()).await,
+        };
         bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
         let bus_period_s = probe.map_err(bus_err)?.as_secs_f64() * 1.15;
         // CTRL_PERIOD_S (a parameter a ground station may set) over runtime.period_s
