@@ -258,8 +258,12 @@ pub async fn calibrate(
     log::info!("arm: {} devices on {}", devices.len(), cfg.bus.endpoint());
     let mut map = cfg.joint_map.clone();
     let n = map.dof();
-    let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3)
-        .map_err(|e| ProgramError::Other(format!("{}: {e}", cfg.arm_file.display())))?;
+    let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3).map_err(|source| {
+        ProgramError::ArmFile {
+            path: cfg.arm_file.clone(),
+            source,
+        }
+    })?;
     let model = Model::new(&params)?;
     let names: Vec<String> = params.joints.iter().map(|j| j.name.clone()).collect();
     let limits = map.model_limits();
@@ -267,9 +271,7 @@ pub async fn calibrate(
     bus.read_state(&mut state).await.map_err(bus_err)?;
     let (mut q0, mut qd0, mut ia) = (JointVec::zeros(n), JointVec::zeros(n), JointVec::zeros(n));
     map.model_state(&state, &mut q0, &mut qd0, &mut ia);
-    let bad = |e: crate::control::calibrate::CalibrationError| {
-        ProgramError::Other(format!("the calibration: {e}"))
-    };
+    let bad = ProgramError::Calibration;
     let excitation = Excitation::new(&q0, &limits[..n], &opts.excitation).map_err(bad)?;
     let identifier = Identifier::new(&model, opts.identifier).map_err(bad)?;
     let params_store = match &cfg.runtime.param_file {
@@ -321,7 +323,7 @@ pub async fn calibrate(
             tuning: tuning(params_store.values(), false),
         },
     )
-    .map_err(|e| ProgramError::Other(format!("the computed-torque law: {e}")))?;
+    .map_err(ProgramError::CalibrationLaw)?;
     let mut cycle = Cycle::new(
         map,
         law,
@@ -399,10 +401,11 @@ pub async fn calibrate(
         );
     }
     if let Some(why) = sweep.ended {
-        return Err(ProgramError::Other(format!(
-            "calibration ended after {} cycles: {why}; the arm is in {:?}, nothing written",
-            sweep.cycles, cfg.bus.safe_mode
-        )));
+        return Err(ProgramError::CalibrationEnded {
+            cycles: sweep.cycles,
+            why,
+            safe_mode: cfg.bus.safe_mode,
+        });
     }
     let fit = sweep.identifier.solve();
     let note = format!(
