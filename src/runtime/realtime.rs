@@ -6,13 +6,37 @@
 //! low RLIMIT_MEMLOCK, a container without the rights) the cycle runs at normal priority and
 //! [`apply`] says so in one warning.
 
+/// Why a real-time right is not in force.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum NotGranted {
+    /// The configuration did not ask for it (the setting that says so).
+    #[error("{0}")]
+    NotAsked(&'static str),
+    /// The system refused the call, with its errno.
+    #[error("{call}: {}", std::io::Error::from_raw_os_error(*errno))]
+    Refused { call: &'static str, errno: i32 },
+    /// The system has no such call.
+    #[error("{0}: not on this system")]
+    Unsupported(&'static str),
+}
+
+impl NotGranted {
+    #[cfg(target_os = "linux")]
+    fn last_os_error(call: &'static str) -> Self {
+        Self::Refused {
+            call,
+            errno: std::io::Error::last_os_error().raw_os_error().unwrap_or(0),
+        }
+    }
+}
+
 /// What [`apply`] could do.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Outcome {
     /// The SCHED_FIFO priority the calling thread now has, or why it has none.
-    pub fifo: Result<i32, String>,
+    pub fifo: Result<i32, NotGranted>,
     /// Whether the memory is locked, or why not.
-    pub locked: Result<(), String>,
+    pub locked: Result<(), NotGranted>,
 }
 
 impl Outcome {
@@ -39,20 +63,20 @@ impl Outcome {
 /// `lock_memory`, lock the process's present and future pages.
 pub fn apply(priority: u8, lock_memory: bool) -> Outcome {
     let fifo = if priority == 0 {
-        Err("runtime.realtime_priority = 0".to_owned())
+        Err(NotGranted::NotAsked("runtime.realtime_priority = 0"))
     } else {
         set_fifo(i32::from(priority.min(99)))
     };
     let locked = if lock_memory {
         lock_all()
     } else {
-        Err("runtime.lock_memory = false".to_owned())
+        Err(NotGranted::NotAsked("runtime.lock_memory = false"))
     };
     Outcome { fifo, locked }
 }
 
 #[cfg(target_os = "linux")]
-fn set_fifo(priority: i32) -> Result<i32, String> {
+fn set_fifo(priority: i32) -> Result<i32, NotGranted> {
     let param = libc::sched_param {
         sched_priority: priority,
     };
@@ -61,29 +85,29 @@ fn set_fifo(priority: i32) -> Result<i32, String> {
     if rc == 0 {
         Ok(priority)
     } else {
-        Err(format!("SCHED_FIFO: {}", std::io::Error::last_os_error()))
+        Err(NotGranted::last_os_error("SCHED_FIFO"))
     }
 }
 
 #[cfg(target_os = "linux")]
-fn lock_all() -> Result<(), String> {
+fn lock_all() -> Result<(), NotGranted> {
     // SAFETY: mlockall takes flags only and touches no memory of ours.
     let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
     if rc == 0 {
         Ok(())
     } else {
-        Err(format!("mlockall: {}", std::io::Error::last_os_error()))
+        Err(NotGranted::last_os_error("mlockall"))
     }
 }
 
 #[cfg(not(target_os = "linux"))]
-fn set_fifo(_priority: i32) -> Result<i32, String> {
-    Err("SCHED_FIFO: not on this system".to_owned())
+fn set_fifo(_priority: i32) -> Result<i32, NotGranted> {
+    Err(NotGranted::Unsupported("SCHED_FIFO"))
 }
 
 #[cfg(not(target_os = "linux"))]
-fn lock_all() -> Result<(), String> {
-    Err("mlockall: not on this system".to_owned())
+fn lock_all() -> Result<(), NotGranted> {
+    Err(NotGranted::Unsupported("mlockall"))
 }
 
 #[cfg(test)]
@@ -111,7 +135,7 @@ mod tests {
         let o = std::thread::spawn(|| apply(10, false)).join().unwrap();
         match &o.fifo {
             Ok(p) => assert_eq!(*p, 10),
-            Err(e) => assert!(e.starts_with("SCHED_FIFO: "), "{e}"),
+            Err(e) => assert!(e.to_string().starts_with("SCHED_FIFO: "), "{e}"),
         }
     }
 }

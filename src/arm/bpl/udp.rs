@@ -95,6 +95,21 @@ pub struct BplUdpBus {
     health_sent: Option<HealthAsk>,
 }
 
+/// Why a reopened socket does not count yet: the probe REQUEST's way out and back.
+#[derive(Debug, thiserror::Error)]
+enum ProbeError {
+    #[error("bind/connect: {0}")]
+    Open(#[source] std::io::Error),
+    #[error("{0}")]
+    Encode(#[source] BusError),
+    #[error("send: {0}")]
+    Send(#[source] std::io::Error),
+    #[error("no answer within {0:?}")]
+    NoAnswer(Duration),
+    #[error("recv: {0}")]
+    Receive(#[source] std::io::Error),
+}
+
 fn io_err(endpoint: &str, source: std::io::Error) -> BusError {
     BusError::Io {
         port: endpoint.to_owned(),
@@ -215,23 +230,21 @@ impl BplUdpBus {
         Ok(())
     }
 
-    async fn probe(&mut self) -> Result<UdpSocket, String> {
+    async fn probe(&mut self) -> Result<UdpSocket, ProbeError> {
         let sock = open_socket(self.bind, self.peer)
             .await
-            .map_err(|e| format!("bind/connect: {e}"))?;
+            .map_err(ProbeError::Open)?;
         let mut tx = Tx::new();
         let d = self.core.cfg.joints[0].device_id;
         tx.push(|o| codec::encode_request(d, &[PacketId::POSITION], o))
-            .map_err(|e| e.to_string())?;
-        sock.send(tx.bytes())
-            .await
-            .map_err(|e| format!("send: {e}"))?;
+            .map_err(ProbeError::Encode)?;
+        sock.send(tx.bytes()).await.map_err(ProbeError::Send)?;
         let deadline = tokio::time::Instant::now() + self.core.timeout();
         let mut buf = [0u8; RX_BUF];
         loop {
             match tokio::time::timeout_at(deadline, sock.recv(&mut buf)).await {
-                Err(_) => return Err(format!("no answer within {:?}", self.core.timeout())),
-                Ok(Err(e)) => return Err(format!("recv: {e}")),
+                Err(_) => return Err(ProbeError::NoAnswer(self.core.timeout())),
+                Ok(Err(e)) => return Err(ProbeError::Receive(e)),
                 Ok(Ok(n)) => {
                     let mut good = false;
                     let now = Instant::now();
