@@ -258,12 +258,7 @@ pub async fn calibrate(
     log::info!("arm: {} devices on {}", devices.len(), cfg.bus.endpoint());
     let mut map = cfg.joint_map.clone();
     let n = map.dof();
-    let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3).map_err(|source| {
-        ProgramError::ArmFile {
-            path: cfg.arm_file.clone(),
-            source,
-        }
-    })?;
+    let params = super::program::arm_model(cfg)?;
     let model = Model::new(&params)?;
     let names: Vec<String> = params.joints.iter().map(|j| j.name.clone()).collect();
     let limits = map.model_limits();

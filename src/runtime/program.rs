@@ -21,14 +21,14 @@ use std::time::Duration;
 use tokio::sync::watch;
 
 use crate::arm::{ArmBus, BusError};
-use crate::config::{Config, FieldError};
+use crate::config::{to_model, Config, FieldError};
 use crate::control::calibrate::CalibrationError;
 use crate::control::ControlError;
 use crate::joints::ArmMode;
 use crate::link::endpoint::EndpointError;
 use crate::link::signing::SigningError;
 use crate::link::{channels, endpoint, ComponentConfig, RuntimeSide};
-use crate::model::ModelError;
+use crate::model::{ModelError, ModelParams};
 
 use super::clock::{Clock, MonotonicClock};
 use super::cycle::{run, CycleStats};
@@ -152,6 +152,16 @@ pub struct Summary {
     pub setpoint_queue: Histogram,
     /// Streamed setpoints replaced by a newer one before a write carried them.
     pub setpoints_superseded: u64,
+}
+
+/// The arm's model as its arm file describes it, in the configured water.
+pub(crate) fn arm_model(cfg: &Config) -> Result<ModelParams, ProgramError> {
+    to_model::model_params(&cfg.arm, cfg.water.density_kg_m3).map_err(|source| {
+        ProgramError::ArmFile {
+            path: cfg.arm_file.clone(),
+            source,
+        }
+    })
 }
 
 /// The cycle's thread's real-time rights (priority, locked memory), as configured; a warning

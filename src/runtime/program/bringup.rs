@@ -20,7 +20,7 @@ use super::super::cycle::{probe_bus_period, Cycle, CycleConfig, SensorPath};
 use super::super::executive::{ExecConfig, Executive};
 use super::operator::Operator;
 use super::tuning::{choose_period, cycle_limiter, lib_kind, LawInputs};
-use super::{ProgramError, RunOptions, BUS_RETRY, BUS_WARN_EVERY};
+use super::{arm_model, ProgramError, RunOptions, BUS_RETRY, BUS_WARN_EVERY};
 
 /// What the run starts from.
 pub(super) struct Ready {
@@ -54,12 +54,7 @@ pub(super) async fn bring_up(
         .await
         .map_err(bus_err)?;
     log::info!("cycle: {:.1} Hz", 1.0 / period_s);
-    let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3).map_err(|source| {
-        ProgramError::ArmFile {
-            path: cfg.arm_file.clone(),
-            source,
-        }
-    })?;
+    let params = arm_model(cfg)?;
     let model = Model::new(&params)?;
     let mut state = ArmState::default();
     bus.read_state(&mut state).await.map_err(bus_err)?;
