@@ -6,6 +6,9 @@
 //! - [`vehicle`]: the vehicle's reported motion turned into the arm base's motion.
 //! - [`cycle`]: read -> assess -> update -> limit -> write, generic over the bus and the clock.
 //! - [`timing`]: allocation-free histograms of the cycle's jitter, compute and bus time.
+//! - [`executive`]: the operator's requests turned into each cycle's order.
+//! - [`program`]: `mavarm run` (bring-up, the cycle's commander, the law's tuning);
+//!   [`calibrate`]: `mavarm calibrate`.
 
 pub mod blackbox;
 pub mod calibrate;

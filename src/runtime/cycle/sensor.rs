@@ -46,18 +46,8 @@ impl SensorPath {
     }
 
     /// The reading with the tool at `t_base_tool` (the forward kinematics at the joints `q`,
-    /// model order; `None` if it failed).
+    /// model order; `None` if it failed), its age judged at `now` (the cycle's clock).
     pub fn update(
-        &mut self,
-        q: &JointVec,
-        t_base_tool: Option<&Isometry3<f64>>,
-        reading: Option<&Wrench>,
-    ) {
-        self.update_at(q, t_base_tool, reading, Instant::now());
-    }
-
-    /// [`Self::update`] with the reading's age judged at `now` (the cycle's clock).
-    pub fn update_at(
         &mut self,
         q: &JointVec,
         t_base_tool: Option<&Isometry3<f64>>,

@@ -169,7 +169,7 @@ impl<C: Controller> Cycle<C> {
                 .map(|p| p.isometry()),
             _ => None,
         };
-        s.update_at(&self.q, pose.as_ref(), reading, clock.instant());
+        s.update(&self.q, pose.as_ref(), reading, clock.instant());
     }
 
     /// The supervisor's verdict on this cycle: a fault entered, or cleared (the arm enabled
