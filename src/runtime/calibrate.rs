@@ -258,8 +258,7 @@ pub async fn calibrate(
     log::info!("arm: {} devices on {}", devices.len(), cfg.bus.endpoint());
     let mut map = cfg.joint_map.clone();
     let n = map.dof();
-    let params = to_model::model_params(&cfg.arm, cfg.water.density_kg_m3)
-        .map_err(|e| ProgramError::Other(format!("{}: {e}", cfg.arm_file.display())))?;
+    let params = super::program::arm_model(cfg)?;
     let model = Model::new(&params)?;
     let names: Vec<String> = params.joints.iter().map(|j| j.name.clone()).collect();
     let limits = map.model_limits();
@@ -267,8 +266,7 @@ pub async fn calibrate(
     bus.read_state(&mut state).await.map_err(bus_err)?;
     let (mut q0, mut qd0, mut ia) = (JointVec::zeros(n), JointVec::zeros(n), JointVec::zeros(n));
     map.model_state(&state, &mut q0, &mut qd0, &mut ia);
-    let bad =
-        |e: crate::identify::CalibrationError| ProgramError::Other(format!("the calibration: {e}"));
+    let bad = ProgramError::Calibration;
     let excitation = Excitation::new(&q0, &limits[..n], &opts.excitation).map_err(bad)?;
     let identifier = Identifier::new(&model, opts.identifier).map_err(bad)?;
     let params_store = match &cfg.runtime.param_file {
@@ -283,7 +281,7 @@ pub async fn calibrate(
     };
     // what one cycle costs on this wire, the arm held where it is
     bus.set_mode(ArmMode::Enabled).await.map_err(bus_err)?;
-    let probe = probe_bus_period(&mut bus, map.bus_len()).await;
+    let probe = probe_bus_period(&mut bus, &MonotonicClock::new(), map.bus_len()).await;
     bus.set_mode(cfg.bus.safe_mode).await.map_err(bus_err)?;
     let bus_period_s = probe.map_err(bus_err)?.as_secs_f64() * 1.15;
     let period_s = choose_period(
@@ -320,7 +318,7 @@ pub async fn calibrate(
             tuning: tuning(params_store.values(), false),
         },
     )
-    .map_err(|e| ProgramError::Other(format!("the computed-torque law: {e}")))?;
+    .map_err(ProgramError::CalibrationLaw)?;
     let mut cycle = Cycle::new(
         map,
         law,
@@ -398,10 +396,11 @@ pub async fn calibrate(
         );
     }
     if let Some(why) = sweep.ended {
-        return Err(ProgramError::Other(format!(
-            "calibration ended after {} cycles: {why}; the arm is in {:?}, nothing written",
-            sweep.cycles, cfg.bus.safe_mode
-        )));
+        return Err(ProgramError::CalibrationEnded {
+            cycles: sweep.cycles,
+            why,
+            safe_mode: cfg.bus.safe_mode,
+        });
     }
     let fit = sweep.identifier.solve();
     let note = format!(
