@@ -17,6 +17,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+// An arm action is the operator's vocabulary, not link's: it goes with the intents to the
+// neutral module that holds them (the one path to change when they move).
+use crate::link::intent::OutputAction;
+
 pub use arm::*;
 pub use bus::{BusConfig, BusJoint, Protocol, TorqueInterface, Transport, WatchdogMode};
 pub use calibration::CalibrationFile;
@@ -366,7 +370,7 @@ pub struct MavlinkConfig {
     /// MAV_CMD_DO_SET_ACTUATOR: the action of param1, param2, ... (`jaws`: above 0.5 closes,
     /// below -0.5 opens; `stow`, `hold`: above 0.5); at most 6.
     #[serde(default)]
-    pub actuators: Vec<crate::link::intent::OutputAction>,
+    pub actuators: Vec<OutputAction>,
     /// The autopilot's servo outputs (SERVO_OUTPUT_RAW) that drive arm actions, e.g. the
     /// channel ArduSub's gripper buttons move: `{ channel = 9, action = "jaws" }` (above
     /// 1700 µs: close, below 1300 µs: open; `stow` and `hold` act above 1700 µs).
@@ -380,7 +384,7 @@ pub struct MavlinkConfig {
 pub struct ServoOutput {
     /// 1-16, as SERVO_OUTPUT_RAW numbers them (ArduSub's SERVOn).
     pub channel: u8,
-    pub action: crate::link::intent::OutputAction,
+    pub action: OutputAction,
 }
 
 impl Default for MavlinkConfig {
@@ -850,7 +854,7 @@ mod tests {
             "actuators = [\"jaws\", \"stow\"]\nservo_outputs = [{ channel = 9, action = \"jaws\" }]",
         )
         .unwrap();
-        use crate::link::intent::OutputAction as A;
+        use OutputAction as A;
         assert_eq!(m.actuators, vec![A::Jaws, A::Stow]);
         assert_eq!(
             m.servo_outputs,
