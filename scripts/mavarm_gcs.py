@@ -3,8 +3,8 @@
 Import it from a script that talks to one or more mavarm components (the tests' ground
 stations in sitl/tests/py and scripts/measure_gcs.py do):
 
-    sys.path.insert(0, DIALECT_DIR)      # where mavgen put the mavarm dialect (mavarm.py)
-    import mavarm as dialect
+    import pydialect                     # scripts/ on sys.path
+    dialect = pydialect.load(DIALECT_DIR)   # mavarm.py, built there by mavgen if missing
     from mavarm_gcs import Station
     g = Station("127.0.0.1:14550", dialect, comps=[25])
     g.wait_for(lambda c, m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 1, 30)

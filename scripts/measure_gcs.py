@@ -18,7 +18,8 @@ import random
 import sys
 import time
 
-from mavarm_gcs import OneArm  # noqa: E402  (next to this script)
+import pydialect  # noqa: E402  (next to this script)
+from mavarm_gcs import OneArm  # noqa: E402
 
 SYS, COMP = 1, 25
 
@@ -43,8 +44,7 @@ def status_kb(pid, key):
 def main():
     addr, dialect_dir, pid = sys.argv[1], sys.argv[2], int(sys.argv[3])
     seconds, rate_hz = float(sys.argv[4]), float(sys.argv[5])
-    sys.path.insert(0, dialect_dir)
-    import mavarm as d  # noqa: E402
+    d = pydialect.load(dialect_dir)
     g = OneArm(addr, d, poll_s=0.02)
     out = {"texts": g.texts}
     st = g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 1, 60)

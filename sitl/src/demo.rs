@@ -14,191 +14,28 @@ use std::time::{Duration, Instant};
 
 use std::sync::Arc;
 
-use nalgebra::Vector3;
 use tokio::sync::watch;
 
 use mavarm::config::{
     to_model, ArmFile, Config, ForceSourceChoice, JointMap, MavlinkConfig, ModelConfig,
     RuntimeConfig, SupervisorConfig, WaterConfig,
 };
-use mavarm::control::{Actuation, ControlError, ForceSource, RobustLaw};
-use mavarm::joints::JointLimits;
-use mavarm::model::{Model, ModelParams};
+use mavarm::control::{Actuation, ForceSource, RobustLaw};
+use mavarm::model::Model;
 use mavarm::runtime::program::{run_program, RunOptions};
 use mavarm::runtime::Clock;
 
+pub use crate::error::DemoError;
 use crate::gcs::GcsConfig;
 use crate::hub::HubConfig;
+use crate::law::{law_description, smc_params};
 use crate::report::{self, RunMeta};
 use crate::scenario::Scenario;
 use crate::system::{SimSystem, SystemOptions};
 use crate::targets::PhaseTracker;
 
-/// The control laws the demo can run, by the names the CLI and the reports use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum ControllerKind {
-    /// The seed's parallel position/force sliding-mode law in operational space.
-    Smc,
-    /// Operational-space impedance.
-    Impedance,
-    /// Computed torque with PD.
-    Ctpd,
-    /// The joint-space PD hold with gravity and buoyancy compensation.
-    JointPd,
-}
-
-impl ControllerKind {
-    /// Every law, in the order `--compare` runs them.
-    pub const ALL: [ControllerKind; 4] = [
-        ControllerKind::Smc,
-        ControllerKind::Impedance,
-        ControllerKind::Ctpd,
-        ControllerKind::JointPd,
-    ];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            ControllerKind::Smc => "smc",
-            ControllerKind::Impedance => "impedance",
-            ControllerKind::Ctpd => "ctpd",
-            ControllerKind::JointPd => "jointpd",
-        }
-    }
-
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.as_str() == name)
-    }
-
-    /// Whether the library has this law yet (see [`make_controller`]).
-    pub fn is_available(self) -> bool {
-        // every law of the library runs here
-        let _ = self;
-        true
-    }
-
-    /// The laws that can run, in `--compare` order.
-    pub fn available() -> Vec<ControllerKind> {
-        Self::ALL.into_iter().filter(|k| k.is_available()).collect()
-    }
-
-    /// The default law: the seed's `smc`, the only one that regulates the contact force
-    /// (`jointpd` holds the joints; `--controller` picks another).
-    pub fn default_kind() -> Self {
-        ControllerKind::Smc
-    }
-}
-
-impl std::fmt::Display for ControllerKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// What a law is built from: the controller's (nominal) arm, the posture it starts in, the
-/// joint limits, the cycle period it runs at and the force-estimate source asked for.
-#[derive(Debug, Clone, Copy)]
-pub struct ControllerSpec<'a> {
-    pub params: &'a ModelParams,
-    pub model: &'a Model,
-    pub q_ref: &'a [f64],
-    pub limits: &'a [JointLimits],
-    pub period_s: f64,
-    pub force_source: ForceSource,
-    /// smc's robust term.
-    pub robust: RobustLaw,
-    /// smc's actuation: torques or velocity-resolved joint velocities.
-    pub actuation: Actuation,
-    /// Parameters a ground station would set (gains), as `mavarm run` turns them into the
-    /// law's tuning.
-    pub mavlink_params: &'a [(&'static str, f32)],
-    /// The joints' breakaway torques as the arm file gives them (0: not identified), N·m.
-    pub static_friction_nm: [f64; mavarm::model::MAX_DOF],
-    /// Each cycle reads the joints a cycle late (`--read-latency-cycles`), as over UDP.
-    pub reads_late: bool,
-    /// How long after the last command reached the joints their readings are taken, s (0:
-    /// before it, as over a serial bus and in the sim-only runner by default).
-    pub sample_after_command_s: f64,
-}
-
-/// A law chosen at run time (the library's [`mavarm::control::AnyController`]), with what the
-/// report says of it.
-pub struct ChosenLaw {
-    pub law: mavarm::control::AnyController,
-    /// The report's `controller`: the law's name first, then how it was set up.
-    pub description: String,
-}
-
-/// Build the law `kind` for this arm and rate through the library's factory: the one place a
-/// name becomes a law.
-pub fn make_controller(
-    kind: ControllerKind,
-    spec: &ControllerSpec<'_>,
-) -> Result<ChosenLaw, DemoError> {
-    let lib_kind: mavarm::control::ControllerKind = kind
-        .as_str()
-        .parse()
-        .map_err(|e| DemoError::Other(format!("{e}")))?;
-    let opts = mavarm::control::BuildOptions {
-        period_s: spec.period_s,
-        limits: spec.limits,
-        q_ref: spec.q_ref,
-        force: mavarm::control::ForceConfig {
-            static_friction_nm: spec.static_friction_nm,
-            // the runtime's own delay for the bus's timing
-            torque_delay_s: mavarm::control::observer::default_torque_delay_s(
-                spec.sample_after_command_s,
-            ),
-            ..mavarm::control::ForceConfig::with_source(spec.force_source)
-        },
-        tuning: mavarm::control::Tuning {
-            smc_robust: Some(spec.robust),
-            smc_actuation: Some(spec.actuation),
-            ..mavarm::runtime::program::tuning(&param_values(spec.mavlink_params)?, spec.reads_late)
-        },
-    };
-    let law = mavarm::control::AnyController::build(lib_kind, spec.params, &opts)?;
-    let description = law_description(kind, spec.force_source, spec.robust, spec.actuation);
-    let _ = spec.model;
-    Ok(ChosenLaw { law, description })
-}
-
-/// The parameter table with `params` set (each checked against its range, by name).
-fn param_values(
-    params: &[(&'static str, f32)],
-) -> Result<mavarm::link::params::ParamValues, DemoError> {
-    let mut store = mavarm::link::params::ParamStore::in_memory();
-    for (id, v) in params {
-        store
-            .set(id, *v)
-            .map_err(|e| DemoError::Other(format!("--param {id}={v}: {e}")))?;
-    }
-    Ok(store.values().clone())
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum DemoError {
-    #[error(transparent)]
-    System(#[from] crate::system::SystemError),
-    #[error("arm bus: {0}")]
-    Bus(#[from] mavarm::arm::BusError),
-    #[error("vehicle link: {0}")]
-    Link(#[from] mavarm::link::vehicle::LinkError),
-    #[error("model: {0}")]
-    Model(#[from] mavarm::model::ModelError),
-    #[error("report: {0}")]
-    Report(#[from] crate::report::ReportError),
-    #[error("controller: {0}")]
-    Control(#[from] ControlError),
-    #[error("scenario: {0}")]
-    Scenario(#[from] crate::scenario::ScenarioError),
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{0}")]
-    Other(String),
-}
+/// The laws, as the library names them (`DemoOptions::controller`, `--compare`'s order).
+pub use mavarm::control::ControllerKind;
 
 /// Options of one demo run.
 #[derive(Debug, Clone)]
@@ -248,7 +85,7 @@ impl DemoOptions {
             link,
             progress_every_s: 5.0,
             reverse_bus: false,
-            controller: ControllerKind::default_kind(),
+            controller: ControllerKind::default(),
             force_source: ForceSource::Observer,
             tare: true,
             udp: false,
@@ -271,23 +108,6 @@ pub struct CycleStats {
     pub reconnects: u64,
     pub rate_hz: f64,
     pub attitude_messages: u64,
-}
-
-/// The base pose in the scenario's world as the controller reconstructs it from MAVLink:
-/// LOCAL_POSITION_NED and ATTITUDE, the mount, and the world origin it was told.
-/// The estimate as the report scores it against the true normal force: the push along the
-/// force set-point's direction (the estimate is the force ON the tool, so its opposite), or its
-/// magnitude without a set-point.
-pub fn normal_force_estimate(
-    estimate_on_tool: Option<&Vector3<f64>>,
-    force: Option<&mavarm::control::ForceSetpoint>,
-) -> Option<f64> {
-    let e = estimate_on_tool?;
-    let v = match force {
-        Some(f) => -e.dot(&f.direction),
-        None => e.norm(),
-    };
-    v.is_finite().then_some(v)
 }
 
 /// The configuration `mavarm run` would read for this simulated system: the scenario's arm,
@@ -471,55 +291,6 @@ async fn run_controller(
 pub fn paced_rate_hz(period_s: f64, cycles: u64, misses: u64) -> Option<f64> {
     (period_s.is_finite() && period_s > 0.0 && cycles > 0)
         .then(|| cycles as f64 / ((cycles + misses) as f64 * period_s))
-}
-
-/// The parameters the ground station sets for smc's options (none at their defaults).
-fn smc_params(
-    kind: ControllerKind,
-    robust: RobustLaw,
-    actuation: Actuation,
-) -> Vec<(&'static str, f32)> {
-    let mut p = Vec::new();
-    if kind == ControllerKind::Smc {
-        if robust == RobustLaw::SuperTwisting {
-            p.push(("SMC_ROBUST", 1.0));
-        }
-        if actuation == Actuation::Velocity {
-            p.push(("SMC_ACTUATION", 1.0));
-        }
-    }
-    p
-}
-
-/// What the report says of the law.
-fn law_description(
-    kind: ControllerKind,
-    source: ForceSource,
-    robust: RobustLaw,
-    actuation: Actuation,
-) -> String {
-    match kind {
-        ControllerKind::Smc => format!(
-            "smc (the seed's parallel position/force sliding-mode law in operational space, \
-             {} robust term, {}{}, force from the {})",
-            robust.as_str(),
-            actuation.as_str(),
-            match actuation {
-                Actuation::Torque => " actuation",
-                Actuation::Velocity => " joint velocities",
-            },
-            source.as_str()
-        ),
-        ControllerKind::Impedance => format!(
-            "impedance (operational-space impedance, force from the {})",
-            source.as_str()
-        ),
-        ControllerKind::Ctpd => "ctpd (computed torque with joint PD; no force estimate)".into(),
-        ControllerKind::JointPd => "jointpd (mavarm's joint-space PD hold with gravity and \
-                                    buoyancy compensation, gains for the cycle period; no force \
-                                    estimate)"
-            .into(),
-    }
 }
 
 /// The whole demo: system, controller, report. Returns the report.
@@ -869,7 +640,7 @@ pub async fn compare(
     offline: bool,
 ) -> Result<Comparison, DemoError> {
     let mut runs = Vec::new();
-    for kind in ControllerKind::available() {
+    for kind in ControllerKind::ALL {
         let mut o = opts.clone();
         o.controller = kind;
         o.report_dir = opts.report_dir.as_ref().map(|d| d.join(kind.as_str()));

@@ -26,8 +26,9 @@ use mavarm::runtime::sleep_until;
 use mavlink::MavHeader;
 
 use crate::contact::ContactFrame;
-use crate::demo::{normal_force_estimate, DemoError};
+use crate::error::DemoError;
 use crate::hub::{HubSender, RawFrame};
+use crate::report::normal_force_estimate;
 use crate::system::{ControllerNote, SimSystem};
 use crate::targets::{PhaseTracker, Target};
 

@@ -716,6 +716,21 @@ pub fn plots(
     Ok(files)
 }
 
+/// The estimate as the report scores it against the true normal force: the push along the
+/// force set-point's direction (the estimate is the force ON the tool, so its opposite), or its
+/// magnitude without a set-point.
+pub fn normal_force_estimate(
+    estimate_on_tool: Option<&nalgebra::Vector3<f64>>,
+    force: Option<&mavarm::control::ForceSetpoint>,
+) -> Option<f64> {
+    let e = estimate_on_tool?;
+    let v = match force {
+        Some(f) => -e.dot(&f.direction),
+        None => e.norm(),
+    };
+    v.is_finite().then_some(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

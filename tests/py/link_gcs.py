@@ -17,6 +17,10 @@ import time
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+# the dialect's loader (scripts/pydialect.py)
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "scripts"))
+import pydialect  # noqa: E402
+
 SYS, COMP = 1, 25
 IN_PROGRESS = 5
 
@@ -221,8 +225,7 @@ def main_phase(addr, dialect_dir):
 
     # Our messages, decoded with the dialect built by scripts/pymavlink-dialect; a rate changed
     # with SET_MESSAGE_INTERVAL.
-    sys.path.insert(0, dialect_dir)
-    import mavarm  # noqa: E402
+    mavarm = pydialect.load(dialect_dir)
     o = Gcs(addr, mavarm, comp=191)
     seen = {}
     until = time.monotonic() + 3

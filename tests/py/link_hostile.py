@@ -31,6 +31,10 @@ import time
 
 os.environ["MAVLINK20"] = "1"
 
+# the dialect's loader (scripts/pydialect.py)
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "scripts"))
+import pydialect  # noqa: E402
+
 SYS, COMP = 1, 25
 STX = (0xFD, 0xFE)
 # Commands a hostile frame addressed to us may carry, besides random values: the ones we
@@ -257,8 +261,7 @@ COUNTED = ["frames_ok", "junk_bytes", "crc", "unknown_id", "bad_flags", "truncat
 def main():
     addr, dialect_dir, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
     seed = int(sys.argv[4]) if len(sys.argv) > 4 else 1
-    sys.path.insert(0, dialect_dir)
-    import mavarm  # noqa: E402
+    mavarm = pydialect.load(dialect_dir)
     forge = Forge(mavarm, seed)
     peer = Peer(addr, mavarm)
     out = {"n": n}

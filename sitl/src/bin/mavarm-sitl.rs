@@ -103,6 +103,8 @@ enum Command {
     /// The simulator alone: the arm on a pty, the vehicle behind a MAVLink hub (UDP for ground
     /// stations, TCP for components), in real time until Ctrl-C.
     Serve {
+        /// A scenario file, or the name of one in sitl/scenarios (contact, tracking,
+        /// station_keeping, faults); from any directory.
         #[arg(long, default_value = "sitl/scenarios/contact.toml")]
         scenario: PathBuf,
         /// Override the scenario's arm.
@@ -123,7 +125,8 @@ enum Command {
         baud: u32,
         /// Print the plant's truth every this many seconds (wall clock) on stdout, one line
         /// `truth {json}` (0 = never): what the controller cannot see, for tests and tuning.
-        /// Fields: `t_s` (simulated time), `force_true_n` (normal contact force, N),
+        /// The true tool position is `tool_world_m` (world NED) and `tool_base_m` (arm base
+        /// frame); `base_position_world_m` is the arm base's. Fields: `t_s` (simulated time), `force_true_n` (normal contact force, N),
         /// `force_on_env_base_n` (the tool's force on the surfaces, arm base frame, N),
         /// `contact` (touching), `q_rad` and `qd_rad_s` (joints, model order, base outwards;
         /// a continuous joint's angle unwrapped), `jaw_m` and `jaw_m_s`, `tool_base_m` and
@@ -140,6 +143,7 @@ enum Command {
     /// The whole system in one process: the simulator, and a controller that reaches it through
     /// the real serial protocol and real MAVLink; runs the scenario and writes a report.
     Demo {
+        /// A scenario file, or the name of one in sitl/scenarios; from any directory.
         #[arg(long, default_value = "sitl/scenarios/contact.toml")]
         scenario: PathBuf,
         #[arg(long)]
@@ -239,7 +243,7 @@ fn load(
 ) -> Result<(Scenario, ArmFile)> {
     // the scenario's [arm_override.<arm>] tables apply to the chosen arm
     let mut scn = Scenario::load_for_arm(
-        scenario,
+        &mavarm_sitl::scenario::scenario_path(scenario),
         arm.map(|a| match a {
             ArmArg::Alpha5 => ArmName::Alpha5,
             ArmArg::Bravo7 => ArmName::Bravo7,
@@ -253,6 +257,87 @@ fn load(
     }
     let arm_file = ArmFile::load(&arm_path(scn.arm.as_str()))?;
     Ok((scn, arm_file))
+}
+
+/// How to connect `mavarm run` to this simulator: the shipped configuration that describes the
+/// bus and the MAVLink port in use (config/sitl-udp.toml, config/sitl.toml, by absolute path
+/// so that the line works from any directory), and the keys to change in a copy when the
+/// simulator was started on other ports.
+fn controller_hint(
+    sys: &SimSystem,
+    link: &std::path::Path,
+    tcp: std::net::SocketAddr,
+    baud: u32,
+) -> Vec<String> {
+    let config_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+    let config_dir = config_dir.canonicalize().unwrap_or(config_dir);
+    let read = |name: &str| -> Option<(std::path::PathBuf, toml::Value)> {
+        let path = config_dir.join(name);
+        let value = std::fs::read_to_string(&path).ok()?.parse().ok()?;
+        Some((path, value))
+    };
+    let connection = format!("tcpout:{tcp}");
+    let mut buses = Vec::new();
+    if let Some(a) = sys.bpl_udp {
+        buses.push((
+            "sitl-udp.toml",
+            "the arm over UDP",
+            "address",
+            a.to_string(),
+        ));
+    }
+    if sys.scenario.protocol == Protocol::Bpl {
+        buses.push((
+            "sitl.toml",
+            "the serial line",
+            "port",
+            link.display().to_string(),
+        ));
+    }
+    let mut lines = Vec::new();
+    for (name, what, key, want) in buses {
+        let Some((path, cfg)) = read(name) else {
+            continue;
+        };
+        let has = cfg
+            .get("bus")
+            .and_then(|b| b.get(key))
+            .and_then(|v| v.as_str());
+        let conns = cfg
+            .get("mavlink")
+            .and_then(|m| m.get("connections"))
+            .and_then(|c| c.as_array());
+        // mavarm's default connection is BlueOS's, the simulator's default TCP port
+        let joins = conns.map_or(connection == "tcpout:127.0.0.1:5777", |c| {
+            c.iter().any(|v| v.as_str() == Some(&connection))
+        });
+        let mut changes = Vec::new();
+        if has != Some(want.as_str()) {
+            changes.push(format!("[bus] {key} = \"{want}\""));
+        }
+        if !joins {
+            changes.push(format!("[mavlink] connections = [\"{connection}\"]"));
+        }
+        if changes.is_empty() {
+            lines.push(format!("mavarm run --config {} ({what})", path.display()));
+        } else {
+            lines.push(format!(
+                "a copy of {} with {} ({what})",
+                path.display(),
+                changes.join(", ")
+            ));
+        }
+    }
+    if lines.is_empty() {
+        // Dynamixel: config/sitl.toml's bus with the servos' protocol
+        lines.push(format!(
+            "a copy of {} with [bus] protocol = \"dxl\", port = \"{}\", baud = {baud}, \
+             [mavlink] connections = [\"{connection}\"]",
+            config_dir.join("sitl.toml").display(),
+            link.display()
+        ));
+    }
+    lines
 }
 
 /// One `truth` line of `serve --truth-every-s` (see that flag for the fields).
@@ -327,14 +412,13 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                 link.display()
             );
             if let Some(a) = sys.bpl_udp {
-                println!(
-                    "arm over UDP: BPL datagrams on {a} (config/sitl-udp.toml describes that bus)"
-                );
+                println!("arm over UDP: BPL datagrams on {a}");
             }
             println!("vehicle: MAVLink UDP {udp} (ground stations), TCP {tcp} (components)");
-            println!(
-                "controller: connect one to the arm link above (config/sitl.toml describes that bus); Ctrl-C stops the simulator"
-            );
+            for line in controller_hint(&sys, &link, tcp, baud) {
+                println!("controller: {line}");
+            }
+            println!("Ctrl-C stops the simulator");
             let sys = std::sync::Arc::new(sys);
             let printer = (truth_every_s > 0.0).then(|| {
                 let sys = sys.clone();
@@ -412,7 +496,7 @@ async fn run(cli: Cli) -> Result<ExitCode> {
                 report_dir: report,
                 seconds,
                 reverse_bus,
-                controller: controller.map_or_else(ControllerKind::default_kind, Into::into),
+                controller: controller.map_or_else(ControllerKind::default, Into::into),
                 force_source: match force_source {
                     Some(f) => f.into(),
                     None if udp && scn.sensors.force_torque_spec().is_some() => {

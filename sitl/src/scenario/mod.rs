@@ -41,7 +41,7 @@ mod offline;
 mod schema;
 mod validate;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use mavarm::model::ModelError;
 
@@ -91,6 +91,38 @@ fn invalid(field: impl Into<String>, reason: impl Into<String>) -> ScenarioError
         field: field.into(),
         reason: reason.into(),
     }
+}
+
+/// The simulator's scenarios as shipped (`sitl/scenarios/`), wherever the binary runs from.
+pub fn scenarios_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios")
+}
+
+/// Resolve `--scenario NAME|FILE` as [`mavarm::config::arm_path`] resolves an arm: a file that
+/// exists from the working directory is that file; a bare name (`tracking`, `tracking.toml`)
+/// is in `sitl/scenarios/`; a relative path that does not exist here is taken from the
+/// repository's root (`sitl/scenarios/faults.toml` works from any directory). Anything else
+/// is returned as given, for the loader to name.
+pub fn scenario_path(name_or_file: &Path) -> PathBuf {
+    if name_or_file.exists() || name_or_file.is_absolute() {
+        return name_or_file.to_owned();
+    }
+    let text = name_or_file.to_string_lossy();
+    if !text.contains('/') {
+        let file = if text.ends_with(".toml") {
+            text.into_owned()
+        } else {
+            format!("{text}.toml")
+        };
+        return scenarios_dir().join(file);
+    }
+    let from_root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(name_or_file);
+    if from_root.exists() {
+        return from_root;
+    }
+    name_or_file.to_owned()
 }
 
 impl Scenario {

@@ -21,7 +21,9 @@ use mavarm::config::{JointMap, JointRole, MappedJoint, SupervisorConfig, TorqueI
 use mavarm::control::calibrate::{
     Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
 };
-use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus, SurfaceFrame};
+use mavarm::control::{
+    AnyController, ControllerKind, ForceSource, Setpoint, SmcStatus, SurfaceFrame,
+};
 use mavarm::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, Transmission};
 use mavarm::link::params::ParamStore;
 use mavarm::link::vehicle::VehicleMotion;
@@ -30,10 +32,10 @@ use mavarm::runtime::program::cycle_limiter;
 use mavarm::runtime::SensorPath;
 use mavarm::runtime::{Command, Commander, Cycle, CycleConfig, CycleReport, SteppedClock};
 
-use crate::demo::{make_controller, normal_force_estimate, ControllerKind, ControllerSpec};
 use crate::io::{DeviceMode, SimArm};
+use crate::law::{make_controller, ControllerSpec};
 use crate::plant::{BaseMotionSource, BaseSample, Plant};
-use crate::report::{PhaseInfo, ReportSample};
+use crate::report::{normal_force_estimate, PhaseInfo, ReportSample};
 use crate::targets::PhaseTracker;
 
 use super::{Scenario, ScenarioError, SimSetup};
@@ -179,7 +181,7 @@ pub enum VehicleCompensation {
 
 impl Default for OfflineOptions {
     /// The joint hold: the plant tests' reference law (the demo's default is
-    /// [`ControllerKind::default_kind`]).
+    /// `ControllerKind::default()`).
     fn default() -> Self {
         Self {
             controller: ControllerKind::JointPd,

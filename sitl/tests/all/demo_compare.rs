@@ -34,8 +34,7 @@ fn compare_writes_one_run_per_available_controller_on_one_seed() {
         stdout.contains("approach_rms_mm") && stdout.contains("free_rms_mm"),
         "{stdout}"
     );
-    let available = ControllerKind::available();
-    assert!(!available.is_empty());
+    let available = ControllerKind::ALL;
     for k in &available {
         assert!(
             stdout.lines().any(|l| l.starts_with(k.as_str())),
@@ -78,21 +77,16 @@ fn a_law_the_library_does_not_have_is_refused_by_name() {
     let _rt = crate::realtime::lock();
     let out = Command::new(env!("CARGO_BIN_EXE_mavarm-sitl"))
         .args(["demo", "--offline", "--seconds", "1", "--controller"])
-        .arg(
-            ControllerKind::ALL
-                .iter()
-                .find(|k| !k.is_available())
-                .map_or("jointpd", |k| k.as_str()),
-        )
+        .arg("jointpd")
         .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
         .output()
         .expect("run mavarm-sitl");
-    let all_available = ControllerKind::ALL.iter().all(|k| k.is_available());
-    assert_eq!(out.status.success(), all_available);
-    if !all_available {
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(stderr.contains("not in the library yet"), "{stderr}");
-    }
+    // every law of the library runs in the demo
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// A calibration sweep of no length is refused by the flag's name, before anything runs, and

@@ -194,14 +194,15 @@ fn write_config(cfg: &Path, link: &Path, dir: &Path, tcp: u16, component: u8) {
     // 25 Hz: the serial bus carries about 30 cycles a second; the margin keeps a loaded test
     // machine from skipping deadlines (and the executive from degrading moves to hold)
     let text = text.replace("[runtime]\n", "[runtime]\nperiod_s = 0.04\n");
+    // its [mavlink] section on this hub, as this component
+    let text = text
+        .replace("component_id = 25", &format!("component_id = {component}"))
+        .replace("tcpout:127.0.0.1:5777", &format!("tcpout:127.0.0.1:{tcp}"));
     // A CI machine with two cores shared with builds stalls a process for a few hundred ms at
     // times: a longer grace for stale joint states (0.25 s by default) and for skipped deadlines
     // keeps those stalls from faulting the arm in the tests that are not about them (an
     // unplugged bus still faults it within the second)
-    let text = format!(
-        "{text}\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n\n[mavlink]\n\
-         component_id = {component}\nconnections = [\"tcpout:127.0.0.1:{tcp}\"]\n"
-    );
+    let text = format!("{text}\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n");
     std::fs::write(cfg, text).unwrap();
 }
 

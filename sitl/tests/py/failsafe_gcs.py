@@ -24,6 +24,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "..",
                                 "scripts"))
+import pydialect  # noqa: E402
 from mavarm_gcs import IN_PROGRESS, Station  # noqa: E402
 
 SYS = 1
@@ -160,8 +161,7 @@ def two(g, d, out):
 
 def main():
     addr, dialect_dir, what = sys.argv[1], sys.argv[2], sys.argv[3]
-    sys.path.insert(0, dialect_dir)
-    import mavarm as dialect  # noqa: E402
+    dialect = pydialect.load(dialect_dir)
     comps = [25, 26] if what == "two" else [25]
     g = Gcs(addr, dialect, comps)
     out = {}

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Builds the mavarm dialect for Python with mavgen (as dialects/README.md says) and reads our
+"""Builds the mavarm dialect for Python with mavgen (scripts/pydialect.py) and reads our
 messages from the vehicle's UDP server.
 
 Usage: mavarm_dialect.py HOST:PORT DIALECT_XML OUT_DIR
@@ -9,11 +9,13 @@ by a Rust endpoint of the hub), and whether the CRCs matched (pymavlink drops ba
 """
 import json
 import os
-import subprocess
 import sys
 import time
 
 os.environ["MAVLINK20"] = "1"
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "..",
+                                "scripts"))
+import pydialect  # noqa: E402
 
 
 def main():
@@ -21,16 +23,12 @@ def main():
         print("usage: mavarm_dialect.py HOST:PORT DIALECT_XML OUT_DIR", file=sys.stderr)
         return 2
     addr, xml, out_dir = sys.argv[1:]
-    os.makedirs(out_dir, exist_ok=True)
-    mavgen = os.path.join(os.path.dirname(sys.executable), "mavgen.py")
-    r = subprocess.run([sys.executable, mavgen, "--lang=Python3", "--wire-protocol=2.0", "--no-validate",
-                        "--output=" + os.path.join(out_dir, "mavarm.py"), xml],
-                       capture_output=True, text=True, timeout=120)
-    if r.returncode != 0:
-        print(json.dumps({"error": "mavgen failed", "stderr": r.stderr[-2000:]}))
+    try:
+        pydialect.build(out_dir, xml)
+    except Exception as e:  # noqa: BLE001 (the test reads the reason)
+        print(json.dumps({"error": "mavgen failed", "stderr": str(e)[-2000:]}))
         return 1
-    sys.path.insert(0, out_dir)
-    import mavarm  # noqa: E402
+    mavarm = pydialect.load(out_dir)
     from pymavlink import mavutil  # noqa: E402
 
     m = mavutil.mavlink_connection("udpout:" + addr, source_system=255, source_component=190)

@@ -81,9 +81,8 @@ def bravo_pty(arm, d, ports):
     text = text.replace("log_dir = \"logs\"", "log_dir = %s\nparam_file = %s" % (
         q(os.path.join(d, "logs")), q(os.path.join(d, "params.json"))))
     text = text.replace("[runtime]\n", "[runtime]\nperiod_s = 0.04\n")
-    return text + ("\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n\n"
-                   "[mavlink]\ncomponent_id = %d\nconnections = [\"tcpout:127.0.0.1:%d\"]\n"
-                   % (pw.COMP, ports["tcp"]))
+    return pw.with_mavlink(text, ports["tcp"]) + (
+        "\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n")
 
 
 # --- the station: pilot_wrong's, with the texts' times and severities, and waits ---------------

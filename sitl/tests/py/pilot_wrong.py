@@ -57,6 +57,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.abspath(os.path.join(HERE, "..", "..", ".."))
 sys.path.insert(0, os.path.join(ROOT, "scripts"))
+import pydialect  # noqa: E402
 from mavarm_gcs import IN_PROGRESS, OneArm  # noqa: E402
 
 SYS, COMP = 1, 25
@@ -160,9 +161,18 @@ def config_text(arm, d, ports):
     if period is not None:
         text = text.replace("[runtime]\n", "[runtime]\nperiod_s = %s\n" % period)
     # as run_e2e.rs: a loaded 2-core machine stalls processes for a few hundred ms at times
-    return text + ("\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n\n"
-                   "[mavlink]\ncomponent_id = %d\nconnections = [\"tcpout:127.0.0.1:%d\"]\n"
-                   % (COMP, ports["tcp"]))
+    return with_mavlink(text, ports["tcp"]) + (
+        "\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n")
+
+
+def with_mavlink(text, tcp, comp=COMP):
+    """`text` joined to the hub's TCP port `tcp` as component `comp`: its [mavlink] section
+    changed (config/sitl.toml has one), or one added (config/sitl-udp.toml has none)."""
+    if "\n[mavlink]\n" in text:
+        return (text.replace("component_id = 25", "component_id = %d" % comp)
+                .replace("tcpout:127.0.0.1:5777", "tcpout:127.0.0.1:%d" % tcp))
+    return text + ("\n[mavlink]\ncomponent_id = %d\nconnections = [\"tcpout:127.0.0.1:%d\"]\n"
+                   % (comp, tcp))
 
 
 class Rig:
@@ -939,14 +949,8 @@ for _f in (check_force, check_joint_speed, check_joint_limits, check_hold, check
 # --- one run, many runs ------------------------------------------------------------------------
 
 def dialect_module(dialect_dir, work):
-    if dialect_dir is None:
-        dialect_dir = os.path.join(work, "py")
-        subprocess.run([os.path.join(ROOT, "scripts", "pymavlink-dialect"), dialect_dir],
-                       check=True, env=dict(os.environ, PYTHON=sys.executable),
-                       stdout=subprocess.DEVNULL)
-    sys.path.insert(0, dialect_dir)
-    import mavarm
-    return mavarm
+    """The dialect from dialect_dir, or built into the run's folder."""
+    return pydialect.load(dialect_dir or os.path.join(work, "py"))
 
 
 def one_run(arm, seed, seconds, args, dialect):

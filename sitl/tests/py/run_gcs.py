@@ -17,6 +17,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "..",
                                 "scripts"))
+import pydialect  # noqa: E402
 from mavarm_gcs import OneArm as Gcs  # noqa: E402
 
 SYS, COMP = 1, 25
@@ -47,8 +48,7 @@ def moving(g, d):
 
 def main():
     addr, dialect_dir, law = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    sys.path.insert(0, dialect_dir)
-    import mavarm as dialect  # noqa: E402
+    dialect = pydialect.load(dialect_dir)
     d = dialect
     g = Gcs(addr, dialect)
     if len(sys.argv) > 4 and sys.argv[4] == "moving":
