@@ -35,7 +35,7 @@ use crate::system::{SimSystem, SystemOptions};
 use crate::targets::PhaseTracker;
 
 /// The laws, as the library names them (`DemoOptions::controller`, `--compare`'s order).
-pub use mavarm::control::ControllerKind;
+pub use mavarm::control::factory::ControllerKind;
 
 /// Options of one demo run.
 #[derive(Debug, Clone)]

@@ -2,7 +2,8 @@
 //! ground station's parameters, the bus's timing), for the live demo ([`crate::demo`]) and the
 //! sim-only runner ([`crate::scenario::run_offline`]) alike.
 
-use mavarm::control::{Actuation, ControllerKind, ForceSource, RobustLaw};
+use mavarm::control::factory::ControllerKind;
+use mavarm::control::{Actuation, ForceSource, RobustLaw};
 use mavarm::joints::JointLimits;
 use mavarm::model::{Model, ModelParams};
 

@@ -21,9 +21,8 @@ use mavarm::config::{JointMap, JointRole, MappedJoint, SupervisorConfig, TorqueI
 use mavarm::control::calibrate::{
     Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
 };
-use mavarm::control::{
-    AnyController, ControllerKind, ForceSource, Setpoint, SmcStatus, SurfaceFrame,
-};
+use mavarm::control::factory::ControllerKind;
+use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus, SurfaceFrame};
 use mavarm::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, Transmission};
 use mavarm::link::params::ParamStore;
 use mavarm::link::vehicle::VehicleMotion;
