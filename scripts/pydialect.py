@@ -9,6 +9,7 @@ out_dir/mavarm.py; `load` imports that file as the module `mavarm` without touch
 From the shell: `python3 scripts/pydialect.py [OUT_DIR]` (what scripts/pymavlink-dialect runs)
 prints the path of mavarm.py.
 """
+import contextlib
 import importlib.util
 import os
 import sys
@@ -28,7 +29,10 @@ def build(out_dir=DEFAULT_DIR, xml=XML):
     out = os.path.join(out_dir, "mavarm.py")
     # validate=False: the vendored common.xml is newer than the schema shipped with pymavlink.
     opts = mavgen.Opts(out, wire_protocol="2.0", language="Python3", validate=False)
-    if not mavgen.mavgen(opts, [xml]):
+    # mavgen reports its progress on stdout: to stderr, so that a script's stdout stays its own
+    with contextlib.redirect_stdout(sys.stderr):
+        ok = mavgen.mavgen(opts, [xml])
+    if not ok:
         raise RuntimeError("mavgen failed on " + xml)
     return out
 
