@@ -212,16 +212,9 @@ async fn run_controller(
         opts.robust,
         opts.actuation,
     );
-    // the same law, as SELECT_CONTROLLER names it
-    let link_kind = match opts.controller {
-        ControllerKind::Smc => mavarm::link::ControllerKind::Smc,
-        ControllerKind::Impedance => mavarm::link::ControllerKind::Impedance,
-        ControllerKind::Ctpd => mavarm::link::ControllerKind::Ctpd,
-        ControllerKind::JointPd => mavarm::link::ControllerKind::JointPd,
-    };
     let gcs_cfg = GcsConfig {
         manipulator: (cfg.mavlink.system_id, cfg.mavlink.component_id),
-        controller: link_kind,
+        controller: opts.controller,
         tare: opts.tare && opts.force_source == ForceSource::Sensor,
         progress_every_s: opts.progress_every_s,
         // the robust term and the actuation are parameters of the law: set before the law is

@@ -21,7 +21,7 @@ use tokio::sync::mpsc;
 
 use mavarm::control::ForceSource;
 use mavarm::link::dialect::{self as d, MavMessage};
-use mavarm::link::ControllerKind as LinkKind;
+use mavarm::task::ControllerKind;
 use mavarm::runtime::sleep_until;
 use mavlink::MavHeader;
 
@@ -37,7 +37,7 @@ use crate::targets::{PhaseTracker, Target};
 pub struct GcsConfig {
     /// The manipulator's system and component ids.
     pub manipulator: (u8, u8),
-    pub controller: LinkKind,
+    pub controller: ControllerKind,
     /// Send TARE before enabling (the arm in free space).
     pub tare: bool,
     /// MANIPULATOR_SETPOINT rate, Hz (of simulated time).
@@ -57,7 +57,7 @@ impl Default for GcsConfig {
     fn default() -> Self {
         Self {
             manipulator: (1, 25),
-            controller: LinkKind::Smc,
+            controller: ControllerKind::Smc,
             tare: true,
             setpoint_hz: 50.0,
             wrench_hz: 100.0,
@@ -356,7 +356,7 @@ impl Station<'_> {
         let time_boot_ms = (t_s * 1e3) as u32;
         // a law without a contact-force estimate refuses force set-points: a ground station
         // that knows which law it selected does not send them
-        let law_has_force = matches!(self.cfg.controller, LinkKind::Smc | LinkKind::Impedance);
+        let law_has_force = matches!(self.cfg.controller, ControllerKind::Smc | ControllerKind::Impedance);
         if let (Some(f), true, true) = (target.force, force_update, law_has_force) {
             // the normal in the setpoint's frame
             let n = match ft.frame {

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 // An arm action is the operator's vocabulary, not link's: it goes with the intents to the
 // neutral module that holds them (the one path to change when they move).
-use crate::link::intent::OutputAction;
+use crate::task::OutputAction;
 
 pub use arm::*;
 pub use bus::{BusConfig, BusJoint, Protocol, TorqueInterface, Transport, WatchdogMode};

@@ -4,7 +4,8 @@
 //! - [`component`]: the component without I/O: heartbeat, commands -> [`Intent`]s with their
 //!   COMMAND_ACKs, parameters, telemetry streams, STATUSTEXT, TIMESYNC, teleoperation.
 //! - [`params`]: the table of every parameter (docs/parameters.md) and its persistent store.
-//! - [`intent`], [`telemetry`]: what goes to the runtime and what comes back.
+//! What goes to the runtime and what comes back (the intents, reports and telemetry) is
+//! [`crate::task`]'s: link only translates MAVLink to and from it.
 //! - [`endpoint`]: the component on `udpout:`/`udpin:`/`tcpout:` links.
 //! - [`reference`](mod@reference): the message and command reference in docs/mavlink.md,
 //!   rendered from mavarm.xml.
@@ -15,7 +16,8 @@
 //!
 //! ```no_run
 //! # async fn f() -> Result<(), Box<dyn std::error::Error>> {
-//! use mavarm::link::{channels, endpoint, ComponentConfig, Progress, Report, Telemetry};
+//! use mavarm::link::{channels, endpoint, ComponentConfig};
+//! use mavarm::task::{Progress, Report, Telemetry};
 //! let (component_side, mut rt) = channels(64);
 //! let running = endpoint::start(
 //!     ComponentConfig { param_file: Some("/var/lib/mavarm/params.json".into()), ..Default::default() },
@@ -44,19 +46,15 @@ pub use mavarm_dialect::dialect;
 pub mod component;
 pub mod endpoint;
 pub mod frame;
-pub mod intent;
 pub mod params;
 pub mod reference;
 pub mod signing;
-pub mod telemetry;
 pub mod vehicle;
 
 pub use component::{
     channels, Component, ComponentConfig, ComponentSide, Dest, Outgoing, RuntimeSide, VehicleRates,
 };
-pub use intent::{ControllerKind, Intent, Progress, Report, Request, ToolFrame};
 pub use params::{ParamStore, ParamValues, PARAMS};
-pub use telemetry::{ArmState, Telemetry};
 
 #[cfg(test)]
 mod tests;

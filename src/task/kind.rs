@@ -69,33 +69,3 @@ impl ForceSource {
         }
     }
 }
-
-/// MANIPULATOR_WRENCH_SOURCE as telemetry carries it: a [`ForceSource`], or none.
-///
-/// Telemetry keeps this four-valued form until the link's encoder takes an
-/// `Option<ForceSource>`; the runtime makes it from one with `From`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum WrenchSource {
-    #[default]
-    None = 0,
-    Observer = 1,
-    Residual = 2,
-    Sensor = 3,
-}
-
-impl From<Option<ForceSource>> for WrenchSource {
-    fn from(s: Option<ForceSource>) -> Self {
-        match s {
-            None => WrenchSource::None,
-            Some(ForceSource::Observer) => WrenchSource::Observer,
-            Some(ForceSource::Residual) => WrenchSource::Residual,
-            Some(ForceSource::Sensor) => WrenchSource::Sensor,
-        }
-    }
-}
-
-impl From<ForceSource> for WrenchSource {
-    fn from(s: ForceSource) -> Self {
-        Some(s).into()
-    }
-}

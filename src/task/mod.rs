@@ -13,7 +13,7 @@ pub mod machine;
 pub mod telemetry;
 
 pub use intent::{Intent, OutputAction, OutputLevel, Progress, Report, Request, ToolFrame};
-pub use kind::{ControllerKind, ForceSource, WrenchSource};
+pub use kind::{ControllerKind, ForceSource};
 pub use machine::{
     fault_bits, refusal, ControlMode, Event, OperatingState, Refusal, StateMachine, States,
     Transition,

@@ -1,7 +1,7 @@
 //! What the arm publishes: the [`Telemetry`] snapshot, written by the cycle into a
 //! `tokio::sync::watch` channel (never waiting) and read by the link when a stream is due.
 
-use super::kind::{ControllerKind, WrenchSource};
+use super::kind::{ControllerKind, ForceSource};
 use super::machine::OperatingState;
 
 /// Joint state, up to 8 joints from the base outwards (rad or m; rad/s or m/s; A; N.m or N).
@@ -69,13 +69,13 @@ pub struct WrenchTelemetry {
     pub t_s: f64,
     pub force_n: [f32; 3],
     pub torque_nm: [f32; 3],
-    pub source: WrenchSource,
+    pub source: Option<ForceSource>,
     pub force_setpoint_n: f32,
     pub force_limit_n: f32,
     /// The force guard's force (what the force limit judges), its uncertainty and source.
     pub guard_force_n: [f32; 3],
     pub guard_uncertainty_n: f32,
-    pub guard_source: WrenchSource,
+    pub guard_source: Option<ForceSource>,
 }
 
 impl Default for WrenchTelemetry {
@@ -84,12 +84,12 @@ impl Default for WrenchTelemetry {
             t_s: 0.0,
             force_n: [f32::NAN; 3],
             torque_nm: [f32::NAN; 3],
-            source: WrenchSource::None,
+            source: None,
             force_setpoint_n: 0.0,
             force_limit_n: 0.0,
             guard_force_n: [f32::NAN; 3],
             guard_uncertainty_n: f32::NAN,
-            guard_source: WrenchSource::None,
+            guard_source: None,
         }
     }
 }

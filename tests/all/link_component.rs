@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 
 use mavarm::link::component::{channels, ComponentConfig, RuntimeSide};
 use mavarm::link::endpoint;
-use mavarm::link::telemetry::{ArmState, JointTelemetry, Telemetry};
-use mavarm::link::{Intent, Progress, Report};
+use mavarm::task::{OperatingState, JointTelemetry, Telemetry};
+use mavarm::task::{Intent, Progress, Report};
 use serde_json::Value;
 
 fn python() -> PathBuf {
@@ -83,7 +83,7 @@ fn dialect_dir() -> PathBuf {
 /// A stand-in for the runtime: a state machine fed by the component's requests.
 async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bool>) {
     let mut t = Telemetry {
-        state: ArmState::Standby,
+        state: OperatingState::Standby,
         joints: JointTelemetry {
             t_s: 1.5,
             count: 5,
@@ -106,14 +106,14 @@ async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bo
         while let Ok(r) = rt.requests.try_recv() {
             let now = Instant::now();
             match r.intent {
-                Intent::Enable(true) if t.state == ArmState::Standby => t.state = ArmState::Hold,
-                Intent::Enable(false) => t.state = ArmState::Standby,
+                Intent::Enable(true) if t.state == OperatingState::Standby => t.state = OperatingState::Hold,
+                Intent::Enable(false) => t.state = OperatingState::Standby,
                 Intent::ProtectiveStop => {
-                    t.state = ArmState::Fault;
+                    t.state = OperatingState::Fault;
                     t.fault_flags |= 256;
                 }
                 Intent::ClearFaults => {
-                    t.state = ArmState::Standby;
+                    t.state = OperatingState::Standby;
                     t.fault_flags = 0;
                     jobs.push((r.ticket, now, false, false));
                 }

@@ -171,7 +171,7 @@ fn ten_thousand_cycles_allocate_nothing() {
 #[test]
 fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
     use mavarm::control::{AnyController, BuildOptions, ControllerKind};
-    use mavarm::link::intent::{ControllerKind as LinkKind, Intent, Request};
+    use mavarm::task::{Intent, Request};
     use mavarm::link::vehicle::VehicleMotion;
     use mavarm::runtime::executive::{ExecConfig, Executive, Observed, Order};
     use nalgebra::Vector3;
@@ -209,7 +209,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
             overrun_hold_fraction: 0.5,
             safe_mode_holds: true,
         },
-        LinkKind::Smc,
+        ControllerKind::Smc,
     );
     let mut bus = bus_at(q0.iter().copied());
     let vehicle = VehicleMotion::default();
@@ -309,7 +309,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
         contact_allocs, 0,
         "{contact_allocs} allocations in 10,000 cycles of a contact approach"
     );
-    assert_eq!(exec.state(), mavarm::link::telemetry::ArmState::Active);
+    assert_eq!(exec.state(), mavarm::task::OperatingState::Active);
     assert!(reports > 10, "progress was reported ({reports})");
     assert!(bus.writes > 20_000);
 }

@@ -827,8 +827,8 @@ async fn continuous_joints_are_reported_within_a_turn() {
 /// 28.9 s). G starts at pi, where its reading may fall either side of the half turn.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
-    use mavarm::link::intent::{ControllerKind, Intent, Progress, Request};
-    use mavarm::link::telemetry::ArmState as TaskState;
+    use mavarm::task::{ControllerKind, Intent, Progress, Request};
+    use mavarm::task::OperatingState as TaskState;
     use mavarm::link::vehicle::VehicleMotion;
     use mavarm::runtime::executive::{ExecConfig, Executive, Observed, Order};
     let _rt = crate::realtime::lock();

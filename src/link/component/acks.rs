@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use super::commands::command_name;
 use super::{Component, Dest};
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
-use crate::link::intent::{Progress, Report};
+use crate::task::{Progress, Report};
 
 /// A long command waiting for the runtime.
 #[derive(Debug, Clone)]

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use super::{Component, Dest, OutputAction, OutputLevel};
 use crate::link::dialect::{self as d};
-use crate::link::intent::{Intent, Request};
+use crate::task::{Intent, Request};
 
 impl Component {
     /// SERVO_OUTPUT_RAW from the autopilot: port 0 carries servos 1-16 (ArduSub sends one

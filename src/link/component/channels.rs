@@ -5,9 +5,9 @@
 
 use tokio::sync::{mpsc, watch};
 
-use crate::link::intent::{Report, Request};
+use crate::task::{Report, Request};
 use crate::link::params::ParamValues;
-use crate::link::telemetry::Telemetry;
+use crate::task::Telemetry;
 use crate::link::vehicle::VehicleMotion;
 
 /// The component's ends of the channels to the runtime.

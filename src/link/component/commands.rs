@@ -15,8 +15,8 @@ use tokio::sync::mpsc;
 use super::acks::Pending;
 use super::{Component, Dest, OutputAction};
 use crate::link::dialect::{self as d, MavCmd, MavResult};
-use crate::link::intent::{ControllerKind, Intent, Request, ToolFrame};
-use crate::link::telemetry::ArmState;
+use crate::task::{ControllerKind, Intent, Request, ToolFrame};
+use crate::task::OperatingState;
 
 /// A command as the component sees it, from COMMAND_LONG or COMMAND_INT.
 #[derive(Debug, Clone, Copy)]
@@ -401,16 +401,16 @@ impl Component {
 
     /// A decoded command's request: judged in `state`, sent to the runtime and acknowledged
     /// (IN_PROGRESS for a long one, followed by the runtime's reports).
-    fn forward(&mut self, a: Asker, p: [f32; 7], intent: Intent, state: ArmState, now: Instant) {
+    fn forward(&mut self, a: Asker, p: [f32; 7], intent: Intent, state: OperatingState, now: Instant) {
         if let Some(why) = self.why_forbidden(&intent, state) {
             return self.refuse_to(a, MavResult::MAV_RESULT_TEMPORARILY_REJECTED, &why, now);
         }
         let ticket = self.next_ticket;
         let long = intent.is_long();
         let assumed_next = match &intent {
-            Intent::Enable(true) if state == ArmState::Standby => Some(ArmState::Hold),
-            Intent::Enable(false) if state.enabled() => Some(ArmState::Standby),
-            Intent::ProtectiveStop => Some(ArmState::Fault),
+            Intent::Enable(true) if state == OperatingState::Standby => Some(OperatingState::Hold),
+            Intent::Enable(false) if state.enabled() => Some(OperatingState::Standby),
+            Intent::ProtectiveStop => Some(OperatingState::Fault),
             _ => None,
         };
         match self.side.requests.try_send(Request {

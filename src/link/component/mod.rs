@@ -32,9 +32,9 @@ use mavlink::MavHeader;
 use super::dialect::{self as d, MavMessage};
 use super::endpoint::WarnEvery;
 use super::frame;
-use super::intent::{OutputAction, OutputLevel};
+use crate::task::{OutputAction, OutputLevel};
 use super::params::ParamStore;
-use super::telemetry::ArmState;
+use crate::task::OperatingState;
 use super::vehicle::ClockSync;
 
 mod acks;
@@ -49,7 +49,6 @@ mod setpoints;
 mod streams;
 
 pub use channels::{channels, ComponentSide, RuntimeSide};
-pub use guard::forbidden;
 pub use parameters::param_refusal;
 pub use setpoints::{
     force_intent, joint_setpoint_intent, setpoint_intent, stick, JOINT_SETPOINT_MAX_TIMEOUT_MS,
@@ -179,7 +178,7 @@ pub struct Component {
     text_tokens: f64,
     text_id: u16,
     text_refill: Option<Instant>,
-    last_state: Option<(ArmState, u32)>,
+    last_state: Option<(OperatingState, u32)>,
     /// Teleoperation on (since an accepted TELEOP 1) and when the pilot was last heard.
     teleop: bool,
     last_pilot_input: Option<Instant>,
@@ -193,7 +192,7 @@ pub struct Component {
     autopilot_heard: Option<Instant>,
     /// A state a forwarded request leads to, the telemetry's state when it was sent, and when:
     /// used to judge what follows until the telemetry moves on (at most ASSUME_FOR).
-    assumed: Option<(ArmState, ArmState, Instant)>,
+    assumed: Option<(OperatingState, OperatingState, Instant)>,
     /// The security refusals last reported in a STATUSTEXT, and when.
     security_reported: (u64, Option<Instant>),
     /// The last PARAM_SET that selected or rebuilt the law: its request's ticket, the
@@ -255,7 +254,7 @@ impl Component {
 
     /// The arm's state for judging a request: the runtime's, or the one a request just
     /// forwarded leads to while the runtime has not published it yet.
-    fn state(&mut self, now: Instant) -> ArmState {
+    fn state(&mut self, now: Instant) -> OperatingState {
         let published = self.side.telemetry.borrow().state;
         match self.assumed {
             Some((s, before, t))

@@ -1,7 +1,7 @@
 //! The dialect's names for the arm's states, modes, faults and force sources.
 
 use crate::link::dialect as d;
-use crate::link::telemetry::{ArmState, WrenchSource};
+use crate::task::{ForceSource, OperatingState};
 
 pub(super) fn fault_names(bits: u32) -> String {
     const NAMES: [&str; 10] = [
@@ -29,13 +29,13 @@ pub(super) fn fault_names(bits: u32) -> String {
     }
 }
 
-pub(super) fn manipulator_state(s: ArmState) -> d::ManipulatorState {
+pub(super) fn manipulator_state(s: OperatingState) -> d::ManipulatorState {
     match s {
-        ArmState::Init => d::ManipulatorState::MANIPULATOR_STATE_INIT,
-        ArmState::Standby => d::ManipulatorState::MANIPULATOR_STATE_STANDBY,
-        ArmState::Hold => d::ManipulatorState::MANIPULATOR_STATE_HOLD,
-        ArmState::Active => d::ManipulatorState::MANIPULATOR_STATE_ACTIVE,
-        ArmState::Fault => d::ManipulatorState::MANIPULATOR_STATE_FAULT,
+        OperatingState::Init => d::ManipulatorState::MANIPULATOR_STATE_INIT,
+        OperatingState::Standby => d::ManipulatorState::MANIPULATOR_STATE_STANDBY,
+        OperatingState::Hold => d::ManipulatorState::MANIPULATOR_STATE_HOLD,
+        OperatingState::Active => d::ManipulatorState::MANIPULATOR_STATE_ACTIVE,
+        OperatingState::Fault => d::ManipulatorState::MANIPULATOR_STATE_FAULT,
     }
 }
 
@@ -50,13 +50,12 @@ pub(super) fn manipulator_mode(m: u8) -> d::ManipulatorMode {
     }
 }
 
-pub(super) fn wrench_source(s: WrenchSource) -> d::ManipulatorWrenchSource {
+pub(super) fn wrench_source(s: Option<ForceSource>) -> d::ManipulatorWrenchSource {
     use d::ManipulatorWrenchSource as S;
-    use WrenchSource as W;
     match s {
-        W::None => S::MANIPULATOR_WRENCH_SOURCE_NONE,
-        W::Observer => S::MANIPULATOR_WRENCH_SOURCE_OBSERVER,
-        W::Residual => S::MANIPULATOR_WRENCH_SOURCE_RESIDUAL,
-        W::Sensor => S::MANIPULATOR_WRENCH_SOURCE_SENSOR,
+        None => S::MANIPULATOR_WRENCH_SOURCE_NONE,
+        Some(ForceSource::Observer) => S::MANIPULATOR_WRENCH_SOURCE_OBSERVER,
+        Some(ForceSource::Residual) => S::MANIPULATOR_WRENCH_SOURCE_RESIDUAL,
+        Some(ForceSource::Sensor) => S::MANIPULATOR_WRENCH_SOURCE_SENSOR,
     }
 }

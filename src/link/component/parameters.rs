@@ -9,9 +9,9 @@ use tokio::sync::mpsc;
 
 use super::{Component, Dest};
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
-use crate::link::intent::{ControllerKind, Intent, Progress, Report, Request};
+use crate::task::{ControllerKind, Intent, Progress, Report, Request};
 use crate::link::params::{self, Applies, ParamType, ParamValues, SetError, PARAMS};
-use crate::link::telemetry::ArmState;
+use crate::task::OperatingState;
 
 /// Why a parameter's new value could not be made to take effect (the value in force stays).
 #[derive(Debug, thiserror::Error)]
@@ -175,7 +175,7 @@ impl Component {
         i: usize,
         applies: Applies,
         before: f32,
-        state: ArmState,
+        state: OperatingState,
         now: Instant,
     ) -> Result<(), ApplyError> {
         let id = PARAMS[i].id;
@@ -188,7 +188,7 @@ impl Component {
                 self.text(d::MavSeverity::MAV_SEVERITY_INFO, &msg, Dest::All, now);
                 return Ok(());
             }
-            _ if state == ArmState::Init => return Ok(()),
+            _ if state == OperatingState::Init => return Ok(()),
             Applies::SelectsLaw => {
                 ControllerKind::from_number(value).ok_or(ApplyError::NotALaw(value))?
             }
@@ -264,7 +264,7 @@ impl Component {
         link: usize,
         requester: (u8, u8),
         p: [f32; 7],
-        state: ArmState,
+        state: OperatingState,
         now: Instant,
     ) {
         let command = MavCmd::MAV_CMD_PREFLIGHT_STORAGE;
@@ -292,7 +292,7 @@ impl Component {
                 now,
             );
         }
-        if action != 1.0 && matches!(state, ArmState::Active | ArmState::Fault) {
+        if action != 1.0 && matches!(state, OperatingState::Active | OperatingState::Fault) {
             // a reload or a reset changes the laws' parameters, which take effect only when
             // the law is rebuilt, in STANDBY or HOLD
             let why = format!(
@@ -335,7 +335,7 @@ impl Component {
         if action != 1.0 && law_values(self.params.values()) != law_before {
             // the law in force is rebuilt with the parameters now in force
             if let Some(kind) = ControllerKind::from_number(self.params.get("CTRL_KIND")) {
-                if state != ArmState::Init
+                if state != OperatingState::Init
                     && self.submit_action(
                         "PREFLIGHT_STORAGE: the law rebuilt with the parameters",
                         Intent::SelectController(kind),
@@ -375,8 +375,8 @@ fn law_values(v: &ParamValues) -> Vec<f32> {
 /// Why a change of a parameter that `applies` so cannot take effect in `state` (the PARAM_SET is then
 /// answered with the value in force): the law is selected or rebuilt only in STANDBY or HOLD
 /// (and while INIT, when it is still to be built from the parameters).
-pub fn param_refusal(applies: Applies, state: ArmState) -> Option<String> {
-    use ArmState as S;
+pub fn param_refusal(applies: Applies, state: OperatingState) -> Option<String> {
+    use OperatingState as S;
     let what = match applies {
         Applies::SelectsLaw => "the law changes",
         Applies::Law => "a gain of the laws changes (the law is rebuilt with it)",

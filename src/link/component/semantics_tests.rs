@@ -6,10 +6,10 @@ use super::tests::{decode, gcs};
 use super::*;
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
 use crate::link::frame::Inbound;
-use crate::link::intent::{ControllerKind, Intent, Progress, Report};
-use crate::link::telemetry::{ArmState, Telemetry};
+use crate::task::{ControllerKind, Intent, Progress, Report};
+use crate::task::{OperatingState, Telemetry};
 
-fn setup(state: ArmState) -> (Component, RuntimeSide, Instant) {
+fn setup(state: OperatingState) -> (Component, RuntimeSide, Instant) {
     let (c, r) = channels(8);
     let now = Instant::now();
     let (comp, _) = Component::new(ComponentConfig::default(), c, now);
@@ -81,7 +81,7 @@ fn requests(r: &mut RuntimeSide) -> Vec<(u64, Intent)> {
 
 #[test]
 fn preflight_storage_without_a_param_file_is_denied_with_the_key_to_set() {
-    let (mut c, _r, t0) = setup(ArmState::Standby);
+    let (mut c, _r, t0) = setup(OperatingState::Standby);
     c.poll(t0);
     c.take_outgoing();
     for p1 in [0.0, 1.0] {
@@ -120,7 +120,7 @@ fn preflight_storage_with_a_param_file_writes_it() {
     };
     let (mut c, _) = Component::new(cfg, cs, t0);
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Standby,
+        state: OperatingState::Standby,
         ..Default::default()
     });
     c.handle(0, storage(1.0), t0);
@@ -132,7 +132,7 @@ fn preflight_storage_with_a_param_file_writes_it() {
 
 #[test]
 fn ctrl_kind_while_active_is_refused_with_the_value_in_force_and_why() {
-    let (mut c, mut r, t0) = setup(ArmState::Active);
+    let (mut c, mut r, t0) = setup(OperatingState::Active);
     c.poll(t0);
     c.take_outgoing();
     c.handle(0, param_set("CTRL_KIND", 1.0), t0);
@@ -166,7 +166,7 @@ fn ctrl_kind_while_active_is_refused_with_the_value_in_force_and_why() {
     assert!(requests(&mut r).is_empty());
     // so is anything that would change the law while a fault is latched
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Fault,
+        state: OperatingState::Fault,
         ..Default::default()
     });
     c.handle(0, param_set("CTRL_KIND", 1.0), t0);
@@ -180,7 +180,7 @@ fn ctrl_kind_while_active_is_refused_with_the_value_in_force_and_why() {
 
 #[test]
 fn ctrl_kind_in_standby_or_hold_selects_the_law_as_select_controller_does() {
-    let (mut c, mut r, t0) = setup(ArmState::Standby);
+    let (mut c, mut r, t0) = setup(OperatingState::Standby);
     c.handle(0, param_set("CTRL_KIND", 1.0), t0);
     let (_, values, _) = answers(&mut c);
     assert_eq!(values, vec![("CTRL_KIND".to_owned(), 1.0)]);
@@ -194,7 +194,7 @@ fn ctrl_kind_in_standby_or_hold_selects_the_law_as_select_controller_does() {
     );
     // a gain in HOLD rebuilds the law in force with it
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Hold,
+        state: OperatingState::Hold,
         controller: Some(ControllerKind::Impedance),
         ..Default::default()
     });
@@ -238,7 +238,7 @@ fn ctrl_kind_in_standby_or_hold_selects_the_law_as_select_controller_does() {
 
 #[test]
 fn a_parameter_read_at_start_says_when_it_takes_effect() {
-    let (mut c, mut r, t0) = setup(ArmState::Hold);
+    let (mut c, mut r, t0) = setup(OperatingState::Hold);
     c.handle(0, param_set("CTRL_PERIOD_S", 0.01), t0);
     let (_, values, texts) = answers(&mut c);
     assert_eq!(values, vec![("CTRL_PERIOD_S".to_owned(), 0.01)]);
@@ -251,7 +251,7 @@ fn a_parameter_read_at_start_says_when_it_takes_effect() {
 
 #[test]
 fn an_arm_bus_that_cannot_be_opened_is_said_every_few_seconds_and_refusals_say_why() {
-    let (mut c, r, t0) = setup(ArmState::Init);
+    let (mut c, r, t0) = setup(OperatingState::Init);
     let why = "arm bus /dev/ttyUSB9: serial port /dev/ttyUSB9: No such file or directory; \
                retrying every 1 s";
     r.bus.send_replace(Some(why.to_owned()));

@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 
 use super::{Component, Dest};
 use crate::link::dialect::{self as d, MavMessage};
-use crate::link::intent::{Intent, Request};
+use crate::task::{Intent, Request};
 
 impl Component {
     /// A setpoint message to (`ts`, `tc`) from system `sys`, to its intent and on to the

@@ -10,7 +10,7 @@ use mavlink::MessageData;
 use super::names::{fault_names, manipulator_mode, manipulator_state, wrench_source};
 use super::{Component, Dest};
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
-use crate::link::telemetry::ArmState;
+use crate::task::OperatingState;
 
 /// A stream of one message at a rate.
 #[derive(Debug, Clone, Copy)]
@@ -112,10 +112,10 @@ impl Component {
     fn heartbeat(&self) -> MavMessage {
         let t = *self.side.telemetry.borrow();
         let system_status = match t.state {
-            ArmState::Init => d::MavState::MAV_STATE_BOOT,
-            ArmState::Standby => d::MavState::MAV_STATE_STANDBY,
-            ArmState::Hold | ArmState::Active => d::MavState::MAV_STATE_ACTIVE,
-            ArmState::Fault => d::MavState::MAV_STATE_CRITICAL,
+            OperatingState::Init => d::MavState::MAV_STATE_BOOT,
+            OperatingState::Standby => d::MavState::MAV_STATE_STANDBY,
+            OperatingState::Hold | OperatingState::Active => d::MavState::MAV_STATE_ACTIVE,
+            OperatingState::Fault => d::MavState::MAV_STATE_CRITICAL,
         };
         let mut base_mode = d::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
         if t.state.enabled() {
@@ -311,7 +311,7 @@ impl Component {
         }
         if let Some((s0, f0)) = self.last_state {
             if s0 != state {
-                let sev = if state == ArmState::Fault {
+                let sev = if state == OperatingState::Fault {
                     d::MavSeverity::MAV_SEVERITY_ERROR
                 } else {
                     d::MavSeverity::MAV_SEVERITY_INFO

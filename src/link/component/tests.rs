@@ -7,8 +7,8 @@ use mavlink::{MavHeader, MessageData};
 use super::*;
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
 use crate::link::frame::{FrameParser, Inbound};
-use crate::link::intent::{Intent, Progress, Report, ToolFrame};
-use crate::link::telemetry::{ArmState, Telemetry};
+use crate::task::{Intent, Progress, Report, ToolFrame};
+use crate::task::{OperatingState, Telemetry};
 
 pub(super) fn gcs() -> MavHeader {
     MavHeader {
@@ -83,7 +83,7 @@ fn acks(out: Vec<Outgoing>) -> Vec<(MavCmd, MavResult, u8)> {
 fn a_command_right_after_enable_is_judged_as_enabled() {
     let (mut c, mut r, t0) = setup();
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Standby,
+        state: OperatingState::Standby,
         ..Default::default()
     });
     let mv = long(
@@ -292,7 +292,7 @@ fn heartbeat_once_a_second_with_our_identity() {
 fn a_move_while_disabled_is_rejected_and_accepted_once_enabled_then_completes() {
     let (mut c, mut r, t0) = setup();
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Standby,
+        state: OperatingState::Standby,
         ..Default::default()
     });
     let mv = long(
@@ -310,7 +310,7 @@ fn a_move_while_disabled_is_rejected_and_accepted_once_enabled_then_completes() 
     );
     assert!(r.requests.try_recv().is_err());
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Hold,
+        state: OperatingState::Hold,
         ..Default::default()
     });
     c.handle(0, mv, t0);
@@ -395,7 +395,7 @@ fn unknown_commands_and_bad_params_get_an_answer() {
 fn a_long_command_the_runtime_forgets_fails() {
     let (mut c, r, t0) = setup();
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Hold,
+        state: OperatingState::Hold,
         ..Default::default()
     });
     c.handle(0, long(MavCmd::MAV_CMD_WAYPOINT_USER_3, [0.0; 7]), t0);
@@ -416,7 +416,7 @@ fn a_long_command_the_runtime_forgets_fails() {
 fn joystick_drives_the_tool_while_teleop_is_on_and_loss_of_input_holds() {
     let (mut c, mut r, t0) = setup();
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Hold,
+        state: OperatingState::Hold,
         ..Default::default()
     });
     let mc = |x: i16, z: i16| {
@@ -470,7 +470,7 @@ fn the_dead_band_rescales() {
 fn joint_setpoint_messages_become_intents_and_bad_ones_are_counted() {
     let (mut c, mut r, t0) = setup();
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Active,
+        state: OperatingState::Active,
         ..Default::default()
     });
     let mut js = d::MANIPULATOR_JOINT_SETPOINT_DATA {
@@ -538,7 +538,7 @@ fn setpoint_messages_become_intents_while_enabled() {
     assert!(r.requests.try_recv().is_err(), "dropped while INIT");
     assert_eq!(c.counters.setpoints_rejected, 1);
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Active,
+        state: OperatingState::Active,
         ..Default::default()
     });
     c.handle(0, msg, t0);
@@ -592,7 +592,7 @@ fn autopilot_outputs_and_do_set_actuator_drive_the_configured_actions() {
     };
     let (mut c, _) = Component::new(cfg, cs, t0);
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Hold,
+        state: OperatingState::Hold,
         ..Default::default()
     });
     c.poll(t0);
@@ -679,7 +679,7 @@ fn autopilot_outputs_and_do_set_actuator_drive_the_configured_actions() {
             && a.result == MavResult::MAV_RESULT_DENIED)));
     // in standby the jaws are refused, with a STATUSTEXT
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Standby,
+        state: OperatingState::Standby,
         ..Default::default()
     });
     c.handle(0, servo(1100, 1900), t0 + Duration::from_secs(2));
@@ -699,7 +699,7 @@ fn a_system_not_allowed_is_denied_commands_and_its_streams_dropped() {
     };
     let (mut c, _) = Component::new(cfg, cs, t0);
     r.telemetry.send_replace(Telemetry {
-        state: ArmState::Hold,
+        state: OperatingState::Hold,
         ..Default::default()
     });
     c.poll(t0);

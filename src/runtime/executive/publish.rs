@@ -81,11 +81,11 @@ impl Executive {
         match obs.force_estimate_n {
             Some(f) => {
                 t.wrench.force_n = [f.x as f32, f.y as f32, f.z as f32];
-                t.wrench.source = obs.force_source.into();
+                t.wrench.source = obs.force_source;
             }
             None => {
                 t.wrench.force_n = [f32::NAN; 3];
-                t.wrench.source = Default::default();
+                t.wrench.source = None;
             }
         }
         match obs.guard {
@@ -93,12 +93,12 @@ impl Executive {
                 let f = g.force_n;
                 t.wrench.guard_force_n = [f.x as f32, f.y as f32, f.z as f32];
                 t.wrench.guard_uncertainty_n = g.uncertainty_n as f32;
-                t.wrench.guard_source = g.source.into();
+                t.wrench.guard_source = Some(g.source);
             }
             None => {
                 t.wrench.guard_force_n = [f32::NAN; 3];
                 t.wrench.guard_uncertainty_n = f32::NAN;
-                t.wrench.guard_source = Default::default();
+                t.wrench.guard_source = None;
             }
         }
         t.wrench.force_setpoint_n = self.force.map_or(0.0, |f| f.force_n as f32);
