@@ -971,3 +971,56 @@ fn the_alpha_runs_a_3d_task_with_a_posture() {
     let e = (last - tool.position_m).norm();
     assert!(e < 2e-3, "alpha position error {e} m");
 }
+
+// The stages alone, on a workspace filled by hand.
+
+#[test]
+fn the_sliding_surface_takes_the_task_rows_only() {
+    let g = SmcGains::default();
+    let mut d = super::stages::SmcData::new(6);
+    d.m = 3;
+    d.e = [0.01, -0.02, 0.03, 0.5, 0.5, 0.5];
+    d.ed = [0.1, 0.2, -0.1, 1.0, 1.0, 1.0];
+    super::stages::sliding_surface(&g, &mut d);
+    let mut v = 0.0;
+    for i in 0..3 {
+        let s = d.ed[i] + g.lambda[i] * d.e[i];
+        assert_eq!(d.s[i], s, "row {i}");
+        v += 0.5 * g.lambda[i] * s * s;
+    }
+    assert_eq!(&d.s[3..], &[0.0; 3], "rows past the task's dimension");
+    assert_eq!(d.v_lyap, v);
+}
+
+#[test]
+fn without_a_force_target_the_force_loop_bleeds_its_offset_away() {
+    let g = SmcGains::default();
+    let mut st = super::stages::SmcState::default();
+    let mut d = super::stages::SmcData::new(6);
+    st.force_integral_m = 0.01;
+    st.force_dir = Vector3::new(0.0, 0.0, -1.0);
+    st.push_filtered = 4.0;
+    d.target.position_m = Vector3::new(0.4, 0.0, 0.2);
+    let sp = Setpoint::hold(JointVec::zeros(6));
+    let dt = 0.01;
+    super::stages::force_loop(&g, &mut st, &mut d, &sp, dt);
+    let x_f = 0.01 * (-dt / g.force_bleed_s).exp();
+    assert_eq!(st.force_integral_m, x_f);
+    assert_eq!(d.x_f, x_f);
+    assert_eq!(st.push_filtered, 0.0);
+    assert!(!d.in_contact);
+    assert_eq!(d.x_c, d.target.position_m + st.force_dir * x_f);
+}
+
+#[test]
+fn a_position_task_has_no_orientation_error() {
+    let mut d = super::stages::SmcData::new(6);
+    d.x_c = Vector3::new(0.3, 0.1, 0.0);
+    d.target.velocity_m_s = Vector3::new(0.0, 0.05, 0.0);
+    d.twist = Vector6::new(0.01, 0.0, 0.0, 0.2, 0.2, 0.2);
+    super::stages::errors(&mut d);
+    assert_eq!(&d.e[..3], &[0.3, 0.1, 0.0]);
+    assert_eq!(&d.ed[..3], &[-0.01, 0.05, 0.0]);
+    assert_eq!(&d.e[3..], &[0.0; 3]);
+    assert_eq!(&d.ed[3..], &[0.0; 3]);
+}
