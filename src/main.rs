@@ -23,9 +23,9 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run the controller: the arm on its bus, the vehicle on MAVLink, until SIGINT/SIGTERM
-    /// (the arm is left in its configured safe mode; exit 0). The arm starts in standby.
-    /// Exit codes: 0 stopped by a signal, 1 the run failed (the bus, the model), 2 bad
-    /// configuration or arguments.
+    /// (the arm is left in its configured safe mode). The arm starts in standby.
+    /// Exit codes: 0 stopped by a signal once the arm was reached, 1 the run failed (the bus
+    /// never reached, the model), 2 bad configuration or arguments.
     Run {
         #[arg(long, default_value = "config/mavarm.toml")]
         config: PathBuf,

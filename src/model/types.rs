@@ -5,7 +5,7 @@ use nalgebra::{Isometry3, Matrix3, SMatrix, Vector3, Vector6};
 /// Most joints a model holds.
 pub const MAX_DOF: usize = 8;
 
-/// Standard gravity, m/s² (the one definition in the project).
+/// Standard gravity, m/s² (the model's; link keeps its own for the protocol's units).
 pub const STANDARD_GRAVITY_M_S2: f64 = 9.80665;
 
 /// Density of sea water, kg/m³ (the default water; fresh water is 1000).

@@ -377,7 +377,7 @@ const ROWS: &[Transition] = &[
         States::ANY,
         Event::Shutdown,
         "SIGINT / SIGTERM",
-        "the safe mode, the recorder flushed, exit 0",
+        "the safe mode, the recorder flushed, exit 0 (1 if the arm was never reached)",
     ),
 ];
 
