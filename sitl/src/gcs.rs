@@ -21,8 +21,8 @@ use tokio::sync::mpsc;
 
 use mavarm::control::ForceSource;
 use mavarm::link::dialect::{self as d, MavMessage};
-use mavarm::task::ControllerKind;
 use mavarm::runtime::sleep_until;
+use mavarm::task::ControllerKind;
 use mavlink::MavHeader;
 
 use crate::contact::ContactFrame;
@@ -356,7 +356,10 @@ impl Station<'_> {
         let time_boot_ms = (t_s * 1e3) as u32;
         // a law without a contact-force estimate refuses force set-points: a ground station
         // that knows which law it selected does not send them
-        let law_has_force = matches!(self.cfg.controller, ControllerKind::Smc | ControllerKind::Impedance);
+        let law_has_force = matches!(
+            self.cfg.controller,
+            ControllerKind::Smc | ControllerKind::Impedance
+        );
         if let (Some(f), true, true) = (target.force, force_update, law_has_force) {
             // the normal in the setpoint's frame
             let n = match ft.frame {

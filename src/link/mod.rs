@@ -1,16 +1,17 @@
 //! MAVLink component (dialect bindings, connections, telemetry).
 //!
 //! - [`frame`]: framing without I/O (checked frames in, every dropped one counted by cause).
-//! - [`component`]: the component without I/O: heartbeat, commands -> [`Intent`]s with their
+//! - [`component`]: the component without I/O: heartbeat, commands -> [`Intent`](crate::task::Intent)s with their
 //!   COMMAND_ACKs, parameters, telemetry streams, STATUSTEXT, TIMESYNC, teleoperation.
 //! - [`params`]: the table of every parameter (docs/parameters.md) and its persistent store.
-//! What goes to the runtime and what comes back (the intents, reports and telemetry) is
-//! [`crate::task`]'s: link only translates MAVLink to and from it.
 //! - [`endpoint`]: the component on `udpout:`/`udpin:`/`tcpout:` links.
 //! - [`reference`](mod@reference): the message and command reference in docs/mavlink.md,
 //!   rendered from mavarm.xml.
 //! - [`signing`]: MAVLink 2 message signing per link (keys, the timestamp clock, checks).
 //! - [`vehicle`]: the vehicle's motion from the autopilot.
+//!
+//! What goes to the runtime and what comes back (the intents, reports, telemetry) is
+//! [`crate::task`]'s: link only translates MAVLink to and from it.
 //!
 //! The runtime's side:
 //!

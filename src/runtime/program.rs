@@ -22,8 +22,8 @@ use tokio::sync::watch;
 
 use crate::arm::{ArmBus, BusError};
 use crate::config::{to_model, Config, FieldError};
-use crate::identify::CalibrationError;
 use crate::control::ControlError;
+use crate::identify::CalibrationError;
 use crate::joints::ArmMode;
 use crate::link::endpoint::EndpointError;
 use crate::link::{channels, endpoint, ComponentConfig, RuntimeSide};

@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 
 use mavarm::link::component::{channels, ComponentConfig, RuntimeSide};
 use mavarm::link::endpoint;
-use mavarm::task::{OperatingState, JointTelemetry, Telemetry};
 use mavarm::task::{Intent, Progress, Report};
+use mavarm::task::{JointTelemetry, OperatingState, Telemetry};
 use serde_json::Value;
 
 fn python() -> PathBuf {
@@ -106,7 +106,9 @@ async fn fake_runtime(mut rt: RuntimeSide, stop: tokio::sync::watch::Receiver<bo
         while let Ok(r) = rt.requests.try_recv() {
             let now = Instant::now();
             match r.intent {
-                Intent::Enable(true) if t.state == OperatingState::Standby => t.state = OperatingState::Hold,
+                Intent::Enable(true) if t.state == OperatingState::Standby => {
+                    t.state = OperatingState::Hold
+                }
                 Intent::Enable(false) => t.state = OperatingState::Standby,
                 Intent::ProtectiveStop => {
                     t.state = OperatingState::Fault;

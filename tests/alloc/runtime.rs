@@ -171,9 +171,9 @@ fn ten_thousand_cycles_allocate_nothing() {
 #[test]
 fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
     use mavarm::control::{AnyController, BuildOptions, ControllerKind};
-    use mavarm::task::{Intent, Request};
     use mavarm::link::vehicle::VehicleMotion;
     use mavarm::runtime::executive::{ExecConfig, Executive, Observed, Order};
+    use mavarm::task::{Intent, Request};
     use nalgebra::Vector3;
 
     let (arm, map, params) = bravo(false);

@@ -18,11 +18,11 @@ use mavarm::arm::{
     ArmBus, ArmHealth, BusError, BusStats, CommandKinds, DeviceHealth, DeviceInfo, Wrench,
 };
 use mavarm::config::{JointMap, JointRole, MappedJoint, SupervisorConfig, TorqueInterface};
+use mavarm::control::factory::ControllerKind;
 use mavarm::control::{AnyController, ForceSource, Setpoint, SmcStatus, SurfaceFrame};
 use mavarm::identify::{
     Excitation, ExcitationConfig, Identifier, IdentifierConfig, JointCalibration,
 };
-use mavarm::control::factory::ControllerKind;
 use mavarm::joints::{ArmMode, ArmState, JointCommand, JointLimits, JointVec, Transmission};
 use mavarm::link::params::ParamStore;
 use mavarm::link::vehicle::VehicleMotion;

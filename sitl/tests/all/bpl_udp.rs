@@ -827,10 +827,10 @@ async fn continuous_joints_are_reported_within_a_turn() {
 /// 28.9 s). G starts at pi, where its reading may fall either side of the half turn.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
-    use mavarm::task::{ControllerKind, Intent, Progress, Request};
-    use mavarm::task::OperatingState as TaskState;
     use mavarm::link::vehicle::VehicleMotion;
     use mavarm::runtime::executive::{ExecConfig, Executive, Observed, Order};
+    use mavarm::task::OperatingState as TaskState;
+    use mavarm::task::{ControllerKind, Intent, Progress, Request};
     let _rt = crate::realtime::lock();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let arm_path = root.join("config/arms/bravo7.toml");

@@ -5,10 +5,10 @@
 
 use tokio::sync::{mpsc, watch};
 
-use crate::task::{Report, Request};
 use crate::link::params::ParamValues;
-use crate::task::Telemetry;
 use crate::link::vehicle::VehicleMotion;
+use crate::task::Telemetry;
+use crate::task::{Report, Request};
 
 /// The component's ends of the channels to the runtime.
 pub struct ComponentSide {

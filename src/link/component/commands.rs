@@ -15,8 +15,8 @@ use tokio::sync::mpsc;
 use super::acks::Pending;
 use super::{Component, Dest, OutputAction};
 use crate::link::dialect::{self as d, MavCmd, MavResult};
-use crate::task::{ControllerKind, Intent, Request, ToolFrame};
 use crate::task::OperatingState;
+use crate::task::{ControllerKind, Intent, Request, ToolFrame};
 
 /// A command as the component sees it, from COMMAND_LONG or COMMAND_INT.
 #[derive(Debug, Clone, Copy)]
@@ -401,7 +401,14 @@ impl Component {
 
     /// A decoded command's request: judged in `state`, sent to the runtime and acknowledged
     /// (IN_PROGRESS for a long one, followed by the runtime's reports).
-    fn forward(&mut self, a: Asker, p: [f32; 7], intent: Intent, state: OperatingState, now: Instant) {
+    fn forward(
+        &mut self,
+        a: Asker,
+        p: [f32; 7],
+        intent: Intent,
+        state: OperatingState,
+        now: Instant,
+    ) {
         if let Some(why) = self.why_forbidden(&intent, state) {
             return self.refuse_to(a, MavResult::MAV_RESULT_TEMPORARILY_REJECTED, &why, now);
         }

@@ -32,10 +32,10 @@ use mavlink::MavHeader;
 use super::dialect::{self as d, MavMessage};
 use super::endpoint::WarnEvery;
 use super::frame;
-use crate::task::{OutputAction, OutputLevel};
 use super::params::ParamStore;
-use crate::task::OperatingState;
 use super::vehicle::ClockSync;
+use crate::task::OperatingState;
+use crate::task::{OutputAction, OutputLevel};
 
 mod acks;
 mod actions;

@@ -9,9 +9,9 @@ use tokio::sync::mpsc;
 
 use super::{Component, Dest};
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
-use crate::task::{ControllerKind, Intent, Progress, Report, Request};
 use crate::link::params::{self, Applies, ParamType, ParamValues, SetError, PARAMS};
 use crate::task::OperatingState;
+use crate::task::{ControllerKind, Intent, Progress, Report, Request};
 
 /// Why a parameter's new value could not be made to take effect (the value in force stays).
 #[derive(Debug, thiserror::Error)]

@@ -8,9 +8,9 @@ use tokio::sync::watch;
 
 use crate::control::{AnyController, ForceSource, Setpoint};
 use crate::joints::{JointCommand, JointVec, MAX_JOINTS};
-use crate::task::{Progress, Report};
 use crate::link::vehicle::VehicleMotion;
 use crate::link::RuntimeSide;
+use crate::task::{Progress, Report};
 
 use super::super::blackbox::{write_csv, BlackBox, CycleRecord};
 use super::super::cycle::{Command, Commander, CycleReport};
@@ -372,4 +372,3 @@ impl Operator {
         }
     }
 }
-

@@ -103,7 +103,6 @@ pub fn tuning(p: &ParamValues, reads_late: bool) -> Tuning {
     }
 }
 
-
 /// The cycle's period: CTRL_PERIOD_S (`param_period_s`, a parameter a ground station may
 /// set; 0: unset) over `runtime.period_s`, never shorter than one cycle on the wire
 /// (`bus_period_s`, measured with its margin); with neither, the wire's pace, at most 200 Hz.
