@@ -19,16 +19,25 @@ pub enum ToolFrame {
     WorldNed,
 }
 
+/// What the jaws are asked to do (MAV_CMD_DO_GRIPPER's GRIPPER_ACTIONS).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JawAction {
+    /// To the open end of their travel (RELEASE).
+    Open,
+    /// To the closed end of their travel (GRAB).
+    Close,
+    /// Stopped at the present opening (HOLD), whatever they hold staying held.
+    Hold,
+}
+
 /// One request of a ground station, checked (finite, in range) but not yet judged against the
 /// arm's limits: that is the runtime's job.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Intent {
     /// true: outputs on, hold the current pose; false: outputs off (standby).
     Enable(bool),
-    /// Jaws: true = close (grab), false = open (release).
-    Jaws {
-        close: bool,
-    },
+    /// The jaws: open, close, or hold where they are.
+    Jaws(JawAction),
     /// Move the tool point to `position_m` (in `frame`) with the orientation `rpy_rad` (roll,
     /// pitch, yaw of the tool in that frame; `None` = keep the current one), in `duration_s`
     /// (`None` = the default speed).
@@ -194,8 +203,8 @@ impl OutputAction {
     /// The request this action makes at `level`, if any.
     pub fn intent(self, level: OutputLevel) -> Option<Intent> {
         match (self, level) {
-            (OutputAction::Jaws, OutputLevel::High) => Some(Intent::Jaws { close: true }),
-            (OutputAction::Jaws, OutputLevel::Low) => Some(Intent::Jaws { close: false }),
+            (OutputAction::Jaws, OutputLevel::High) => Some(Intent::Jaws(JawAction::Close)),
+            (OutputAction::Jaws, OutputLevel::Low) => Some(Intent::Jaws(JawAction::Open)),
             (OutputAction::Stow, OutputLevel::High) => Some(Intent::Stow { duration_s: None }),
             (OutputAction::Hold, OutputLevel::High) => Some(Intent::Hold),
             _ => None,

@@ -152,7 +152,7 @@ impl Event {
         match intent {
             Intent::Enable(true) => Event::Enable,
             Intent::Enable(false) => Event::Disable,
-            Intent::Jaws { .. } => Event::Jaws,
+            Intent::Jaws(_) => Event::Jaws,
             Intent::MoveTool { .. } | Intent::MoveJoints { .. } | Intent::Stow { .. } => {
                 Event::Move
             }
@@ -285,7 +285,7 @@ const ROWS: &[Transition] = &[
         ENABLED,
         Event::Jaws,
         "jaws (GRIPPER)",
-        "same state, the jaws to the end of their travel",
+        "same state, the jaws open, closed or held at their opening",
     ),
     row(
         States::of(&[S::Standby, S::Hold]),

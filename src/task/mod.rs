@@ -12,7 +12,9 @@ pub mod kind;
 pub mod machine;
 pub mod telemetry;
 
-pub use intent::{Intent, OutputAction, OutputLevel, Progress, Report, Request, ToolFrame};
+pub use intent::{
+    Intent, JawAction, OutputAction, OutputLevel, Progress, Report, Request, ToolFrame,
+};
 pub use kind::{ControllerKind, ForceSource};
 pub use machine::{
     fault_bits, refusal, ControlMode, Event, OperatingState, Refusal, StateMachine, States,

@@ -15,8 +15,7 @@ use tokio::sync::mpsc;
 use super::acks::Pending;
 use super::{Component, Dest, OutputAction};
 use crate::link::dialect::{self as d, MavCmd, MavResult};
-use crate::task::OperatingState;
-use crate::task::{ControllerKind, Intent, Request, ToolFrame};
+use crate::task::{ControllerKind, Intent, JawAction, OperatingState, Request, ToolFrame};
 
 /// A command as the component sees it, from COMMAND_LONG or COMMAND_INT.
 #[derive(Debug, Clone, Copy)]
@@ -179,14 +178,17 @@ fn teleop(_: &Component, p: &[f32; 7]) -> Result<Decoded, Refusal> {
 }
 
 fn gripper(_: &Component, p: &[f32; 7]) -> Result<Decoded, Refusal> {
-    let close = if p[1] == d::GripperActions::GRIPPER_ACTION_GRAB as u32 as f32 {
-        true
-    } else if p[1] == d::GripperActions::GRIPPER_ACTION_RELEASE as u32 as f32 {
-        false
-    } else {
-        return Err("param2 must be 0 (release) or 1 (grab)".into());
-    };
-    Ok(Decoded::Intent(Intent::Jaws { close }))
+    use d::GripperActions as G;
+    let action = [
+        (G::GRIPPER_ACTION_RELEASE, JawAction::Open),
+        (G::GRIPPER_ACTION_GRAB, JawAction::Close),
+        (G::GRIPPER_ACTION_HOLD, JawAction::Hold),
+    ]
+    .into_iter()
+    .find(|(g, _)| p[1] == *g as u32 as f32)
+    .map(|(_, a)| a)
+    .ok_or("param2 must be 0 (release), 1 (grab) or 2 (hold)")?;
+    Ok(Decoded::Intent(Intent::Jaws(action)))
 }
 
 fn move_tool_base(_: &Component, p: &[f32; 7]) -> Result<Decoded, Refusal> {

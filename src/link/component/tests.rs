@@ -7,8 +7,7 @@ use mavlink::{MavHeader, MessageData};
 use super::*;
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
 use crate::link::frame::{FrameParser, Inbound};
-use crate::task::{Intent, Progress, Report, ToolFrame};
-use crate::task::{OperatingState, Telemetry};
+use crate::task::{Intent, JawAction, OperatingState, Progress, Report, Telemetry, ToolFrame};
 
 pub(super) fn gcs() -> MavHeader {
     MavHeader {
@@ -392,6 +391,43 @@ fn unknown_commands_and_bad_params_get_an_answer() {
 }
 
 #[test]
+fn do_gripper_grabs_releases_and_holds_and_refuses_other_actions() {
+    let (mut c, mut r, t0) = setup();
+    r.telemetry.send_replace(Telemetry {
+        state: OperatingState::Hold,
+        ..Default::default()
+    });
+    for (action, want) in [
+        (1.0, JawAction::Close),
+        (0.0, JawAction::Open),
+        (2.0, JawAction::Hold),
+    ] {
+        let cmd = long(
+            MavCmd::MAV_CMD_DO_GRIPPER,
+            [1.0, action, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        c.handle(0, cmd, t0);
+        assert_eq!(r.requests.try_recv().unwrap().intent, Intent::Jaws(want));
+        assert_eq!(
+            acks(c.take_outgoing()),
+            vec![(
+                MavCmd::MAV_CMD_DO_GRIPPER,
+                MavResult::MAV_RESULT_ACCEPTED,
+                0
+            )]
+        );
+    }
+    let cmd = long(
+        MavCmd::MAV_CMD_DO_GRIPPER,
+        [1.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    c.handle(0, cmd, t0);
+    assert!(r.requests.try_recv().is_err());
+    let a = acks(c.take_outgoing());
+    assert_eq!(a[0].1, MavResult::MAV_RESULT_DENIED);
+}
+
+#[test]
 fn a_long_command_the_runtime_forgets_fails() {
     let (mut c, r, t0) = setup();
     r.telemetry.send_replace(Telemetry {
@@ -632,8 +668,8 @@ fn autopilot_outputs_and_do_set_actuator_drive_the_configured_actions() {
     assert_eq!(
         requests(&mut r),
         vec![
-            Intent::Jaws { close: false },
-            Intent::Jaws { close: true },
+            Intent::Jaws(JawAction::Open),
+            Intent::Jaws(JawAction::Close),
             Intent::Stow { duration_s: None },
         ]
     );
@@ -661,7 +697,7 @@ fn autopilot_outputs_and_do_set_actuator_drive_the_configured_actions() {
     );
     let got = requests(&mut r);
     assert!(
-        got.contains(&Intent::Hold) && got.contains(&Intent::Jaws { close: false }),
+        got.contains(&Intent::Hold) && got.contains(&Intent::Jaws(JawAction::Open)),
         "{got:?}"
     );
     // nothing configured for param3: denied with the reason

@@ -32,6 +32,7 @@
 
 mod contact;
 mod failsafe;
+mod jaws;
 mod joint_move;
 mod joint_stream;
 mod path;
@@ -436,12 +437,7 @@ impl Executive {
                 self.task = Task::Standby;
             }
             Intent::ClearFaults => self.clear_faults(ticket, emit),
-            Intent::Jaws { close } => match self.cfg.jaw_range_m {
-                Some((closed, open)) => {
-                    self.jaw = JointCommand::Position(if close { closed } else { open });
-                }
-                None => Self::deny(ticket, "this arm has no jaws on its bus".into(), emit),
-            },
+            Intent::Jaws(action) => jaws::start(self, ticket, action, emit),
             Intent::MoveJoints {
                 positions,
                 duration_s,

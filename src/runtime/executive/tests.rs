@@ -5,7 +5,7 @@ use super::contact::APPROACH_LEASH_M;
 use super::*;
 use crate::config::{to_model, ArmFile};
 use crate::control::limiter::flags as limit_flags;
-use crate::task::{ControlMode, ToolFrame};
+use crate::task::{ControlMode, JawAction, ToolFrame};
 use std::path::Path;
 
 /// The Bravo 7's executive, with every report collected; the arm follows the reference
@@ -956,16 +956,22 @@ fn overruns_on_most_cycles_of_a_second_degrade_a_move_to_hold() {
 }
 
 #[test]
-fn jaws_go_to_the_ends_of_their_travel() {
+fn jaws_go_to_the_ends_of_their_travel_or_hold_where_they_are() {
     let mut r = rig(ControllerKind::JointPd);
     r.step(0.01);
     r.ask(1, Intent::Enable(true));
-    r.ask(2, Intent::Jaws { close: false });
+    r.ask(2, Intent::Jaws(JawAction::Open));
     r.step(0.01);
     assert_eq!(r.order.jaw, JointCommand::Position(0.01));
-    r.ask(3, Intent::Jaws { close: true });
+    r.ask(3, Intent::Jaws(JawAction::Close));
     r.step(0.01);
     assert_eq!(r.order.jaw, JointCommand::Position(0.0));
+    r.ask(4, Intent::Jaws(JawAction::Hold));
+    r.step(0.01);
+    assert_eq!(r.order.jaw, JointCommand::Velocity(0.0));
+    // and the hold stays until the next jaw command
+    r.run(0.5);
+    assert_eq!(r.order.jaw, JointCommand::Velocity(0.0));
 }
 
 #[test]
