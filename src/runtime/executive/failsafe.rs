@@ -81,9 +81,11 @@ impl Executive {
                 return;
             }
         };
+        let backing_off = matches!(self.task, Task::Path(ref p) if p.quiet);
         if !over || !force.norm().is_finite() {
             self.over_force = 0;
-            if low < 0.8 * limit {
+            // the flag shows until the back-off is over and the force well under the limit
+            if low < 0.8 * limit && !backing_off {
                 self.fault_bits &= !fault_bits::FORCE_LIMIT;
             }
             return;
@@ -97,7 +99,7 @@ impl Executive {
         // Already backing off (the force lags the arm leaving the surface and may cross the
         // limit again): keep backing off, as a hold here would stop the arm at the surface
         // it is leaving.
-        if matches!(self.task, Task::Path(ref p) if p.quiet) {
+        if backing_off {
             self.fault_bits |= fault_bits::FORCE_LIMIT;
             return;
         }

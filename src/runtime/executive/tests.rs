@@ -605,7 +605,11 @@ fn a_force_above_the_limit_backs_off_to_where_the_approach_began() {
     assert!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT != 0);
     assert!(r.order.setpoint.force.is_none());
     r.force = Some(Vector3::zeros());
-    r.run(2.0);
+    // the flag shows for as long as the back-off lasts, the force gone or not
+    r.run(0.1);
+    assert_eq!(r.exec.state(), OperatingState::Active, "backing off");
+    assert!(r.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT != 0);
+    r.run(1.9);
     assert!((r.order.setpoint.q.max_abs() - q_start.max_abs()).abs() < 1e-9);
     for k in 0..6 {
         assert!((r.order.setpoint.q[k] - q_start[k]).abs() < 1e-9);
