@@ -69,6 +69,8 @@ pub mod fault_bits {
     pub const BUS_TIMEOUT: u32 = 1;
     pub const DEVICE: u32 = 2;
     pub const DEADLINE: u32 = 4;
+    /// A joint far over its speed limit (the joint-speed failsafe): safe mode.
+    pub const JOINT_LIMIT: u32 = 8;
     pub const FORCE_LIMIT: u32 = 16;
     pub const VEHICLE_MOTION_STALE: u32 = 32;
     pub const SETPOINT_STALE: u32 = 64;
@@ -76,7 +78,7 @@ pub mod fault_bits {
     /// The arm moved while it was told to hold still (the hold watchdog): safe mode.
     pub const HOLD_MOTION: u32 = 512;
     /// The bits that stay set until CLEAR_FAULTS.
-    pub const LATCHED: u32 = ESTOP | FORCE_LIMIT | HOLD_MOTION;
+    pub const LATCHED: u32 = ESTOP | FORCE_LIMIT | HOLD_MOTION | JOINT_LIMIT;
 }
 
 /// A set of states: where a transition may start.
@@ -139,6 +141,7 @@ pub enum Event {
     TeleopLost,
     ForceLimit,
     HoldMotion,
+    JointSpeed,
     Overrun,
     VehicleStale,
     BusFault,
@@ -332,6 +335,12 @@ const ROWS: &[Transition] = &[
     ),
     row(
         ENABLED,
+        Event::JointSpeed,
+        "a joint over 1.5 x its speed limit for 0.1 s, whatever the task (a loop gone unstable)",
+        "STANDBY (safe mode), JOINT_LIMIT latched",
+    ),
+    row(
+        ENABLED,
         Event::Overrun,
         "deadline misses above supervisor.overrun_hold_fraction (0.5) of 1 s of cycles",
         "HOLD",
@@ -493,6 +502,7 @@ mod tests {
             E::TeleopLost,
             E::ForceLimit,
             E::HoldMotion,
+            E::JointSpeed,
             E::Overrun,
             E::VehicleStale,
             E::BusFault,

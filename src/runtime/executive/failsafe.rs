@@ -23,6 +23,10 @@ const HOLD_TOOL_SPEED_M_S: f64 = 0.004;
 const HOLD_JOINT_SPEED_RAD_S: f64 = 0.05;
 const HOLD_SPEED_FILTER_S: f64 = 0.1;
 const HOLD_MOVING_S: f64 = 0.02;
+/// The joint-speed failsafe: a joint over OVER_SPEED times its velocity limit for
+/// OVER_SPEED_S (at the Alpha 5's 45 Hz, five cycles).
+const OVER_SPEED: f64 = 1.5;
+const OVER_SPEED_S: f64 = 0.1;
 
 impl Executive {
     /// The cycle's own faults (the bus, the devices): the task ends and the arm is in its
@@ -224,7 +228,14 @@ impl Executive {
             joint + 1,
             self.joint_speed
         );
+        self.enter_safe_mode(msg, emit);
+    }
+
+    /// A failsafe puts the arm in its safe mode (STANDBY): the task in progress fails with
+    /// `msg`, which the operator is also told on its own (ticket 0).
+    fn enter_safe_mode(&mut self, msg: String, emit: &mut impl FnMut(Report)) {
         log::warn!("{msg}");
+        self.end_task(|| Progress::Failed(msg.clone()), emit);
         emit(Report {
             ticket: 0,
             progress: Progress::Failed(msg),
@@ -233,6 +244,45 @@ impl Executive {
         self.force = None;
         self.force_ned = None;
         self.task = Task::Standby;
+    }
+
+    /// A joint faster than [`OVER_SPEED`] times its velocity limit for [`OVER_SPEED_S`] in
+    /// a controlled state, whatever the task (no reference asks for more than 0.9 times the
+    /// limit: this is a loop gone unstable, say pressed on a stiff surface at a slow rate),
+    /// puts the arm in its safe mode, where the devices' own loops hold it, with JOINT_LIMIT
+    /// latched.
+    pub(super) fn speed_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
+        if matches!(self.task, Task::Standby) || self.stopped || !obs.fresh {
+            self.over_speed_since = None;
+            return;
+        }
+        let worst = (0..self.n)
+            .filter(|&k| self.cfg.limits[k].has_velocity_limits)
+            .map(|k| {
+                (
+                    k,
+                    obs.qd[k].abs() / self.cfg.limits[k].max_velocity.max(1e-9),
+                )
+            })
+            .filter(|(_, r)| r.is_finite())
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        let Some((joint, ratio)) = worst.filter(|(_, r)| *r > OVER_SPEED) else {
+            self.over_speed_since = None;
+            return;
+        };
+        let from = *self.over_speed_since.get_or_insert(obs.t_s);
+        if obs.t_s - from < OVER_SPEED_S {
+            return;
+        }
+        self.over_speed_since = None;
+        self.fired(Event::JointSpeed);
+        self.fault_bits |= fault_bits::JOINT_LIMIT;
+        let msg = format!(
+            "joint {} at {:.2} rad/s, {ratio:.1} x its limit: safe mode (JOINT_LIMIT)",
+            joint + 1,
+            obs.qd[joint].abs()
+        );
+        self.enter_safe_mode(msg, emit);
     }
 
     pub(super) fn deadline_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {

@@ -209,6 +209,10 @@ pub struct Executive {
     /// The hold watchdog: since when the arm has been told to hold still (HOLD, or standby
     /// in a safe mode that holds), and since when it has been moving.
     still_since: Option<f64>,
+    /// Since when a joint has been over the joint-speed failsafe's threshold.
+    over_speed_since: Option<f64>,
+    /// When the operator was last told a streamed target is out of reach.
+    reach_warned_s: Option<f64>,
     moving_since: Option<f64>,
     /// The tool's and the fastest joint's measured speeds, low-passed, m/s and rad/s.
     tool_speed: f64,
@@ -262,6 +266,8 @@ impl Executive {
             teleop: false,
             over_force: 0,
             still_since: None,
+            over_speed_since: None,
+            reach_warned_s: None,
             moving_since: None,
             tool_speed: 0.0,
             joint_speed: 0.0,
@@ -556,6 +562,7 @@ impl Executive {
         self.force_failsafe(obs, emit);
         self.deadline_failsafe(obs, emit);
         self.hold_watchdog(obs, emit);
+        self.speed_failsafe(obs, emit);
         let q_before = self.q_ref;
         self.advance(obs, vehicle, dt, emit);
         self.limit_reference_speed(&q_before, dt);

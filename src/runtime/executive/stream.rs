@@ -16,6 +16,9 @@ use crate::task::{Intent, Progress, Report};
 const STREAM_LEASH_M: f64 = 0.05;
 /// A streamed target farther than this from where the IK gets the tool is out of reach, m.
 const REACH_TOLERANCE_M: f64 = 0.01;
+/// The operator is told a streamed target is out of reach at most this often, s (a pilot who
+/// alternates two streams, one in reach and one not, would be told every message).
+const REACH_WARN_EVERY_S: f64 = 5.0;
 
 /// The last streamed tool setpoint, kept in its frame: the arm's base, or the world of
 /// LOCAL_POSITION_NED (`world`), where the target stays put while the vehicle moves and is
@@ -85,7 +88,7 @@ impl Stream {
             .map(|p| t_sf.transform_point(&p.into()).coords)
             .or(prev.map(|st| st.target))
             .unwrap_or(here);
-        let (target, out_of_reach) = within_reach(ex, prev, target, &t_sb, emit);
+        let (target, out_of_reach) = within_reach(ex, prev, target, &t_sb, t_s, emit);
         let rotation = match (q_frame_tool, ex.cfg.orientation) {
             (Some(q), true) => Some(
                 t_sf.rotation
@@ -285,12 +288,13 @@ impl Executive {
 }
 
 /// A new target out of reach is held at the closest point the arm reaches, and the operator
-/// told once per stream: the target (in the stream's frame) and whether it is out of reach.
+/// told once per stream (and at most every REACH_WARN_EVERY_S): the target (in the stream's frame) and whether it is out of reach.
 fn within_reach(
     ex: &mut Executive,
     prev: Option<Stream>,
     target: Vector3<f64>,
     t_sb: &Isometry3<f64>,
+    t_s: f64,
     emit: &mut impl FnMut(Report),
 ) -> (Vector3<f64>, bool) {
     let mut out_of_reach = prev.is_some_and(|st| st.out_of_reach);
@@ -300,8 +304,11 @@ fn within_reach(
         .flatten()
     {
         Some((closest, off)) => {
-            if !out_of_reach {
-                out_of_reach = true;
+            let told_lately = ex
+                .reach_warned_s
+                .is_some_and(|t| t_s - t < REACH_WARN_EVERY_S);
+            if !out_of_reach && !told_lately {
+                ex.reach_warned_s = Some(t_s);
                 let msg = format!(
                     "streamed target out of reach ({:.0} mm beyond): the tool held \
                          at the closest point the arm reaches",
@@ -313,6 +320,7 @@ fn within_reach(
                     progress: Progress::Failed(msg),
                 });
             }
+            out_of_reach = true;
             t_sb.transform_point(&closest.into()).coords
         }
         None if moved => {

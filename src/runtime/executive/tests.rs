@@ -676,6 +676,36 @@ fn streamed_setpoints_move_the_tool_at_a_capped_speed_and_stop_when_they_stop() 
         && matches!(&x.progress, Progress::Note(t) if t.contains("streamed setpoints ended"))));
 }
 
+/// Two streams interleaved, one target in reach and one 2 m away: the operator is told the
+/// far one is out of reach once, not at every message that alternates between them.
+#[test]
+fn a_stream_out_of_reach_is_said_once_even_interleaved_with_one_in_reach() {
+    let mut r = enabled(ControllerKind::Smc);
+    let p0 = r.order.setpoint.tool.unwrap().position_m;
+    let near = p0 + Vector3::new(0.0, 0.0, 0.01);
+    let far = Vector3::new(2.0, 0.0, 0.0);
+    for k in 0..100 {
+        r.ask(
+            0,
+            Intent::ToolSetpoint {
+                frame: 0,
+                position_m: Some(if k % 2 == 0 { near } else { far }),
+                q_frame_tool: None,
+                velocity_m_s: None,
+                angular_velocity_rad_s: None,
+                force_normal_n: None,
+            },
+        );
+        r.step(0.01);
+    }
+    let told = r
+        .reports
+        .iter()
+        .filter(|x| matches!(&x.progress, Progress::Failed(t) if t.contains("out of reach")))
+        .count();
+    assert_eq!(told, 1);
+}
+
 /// Setpoints on a straight path at 20 mm/s, sent every 20 ms but arriving 0 or 5 ms late
 /// in turn (as over a loaded link): the tool reference's velocity is the stream's in every
 /// cycle, where the change of the reference over a cycle jumps by 20 mm/s at each arrival,
@@ -1053,6 +1083,33 @@ fn a_hold_that_moves_puts_the_arm_in_its_safe_mode_with_a_fault() {
     r.ask(5, Intent::ClearFaults);
     r.step(0.01);
     assert_eq!(r.exec.telemetry().fault_flags & fault_bits::HOLD_MOTION, 0);
+}
+
+#[test]
+fn a_joint_far_over_its_speed_limit_in_any_task_puts_the_arm_in_its_safe_mode() {
+    let mut r = enabled(ControllerKind::Smc);
+    r.ask(2, contact(10.0));
+    r.run(0.3);
+    r.follow = false;
+    let limit = 0.5;
+    r.exec.cfg.limits[2] = r.exec.cfg.limits[2].with_velocity(limit);
+    // a tracking transient a little over the limit is the limiter's, not a fault
+    r.qd[2] = 1.3 * limit;
+    r.run(0.5);
+    assert_eq!(r.exec.state(), OperatingState::Active);
+    // far over it, the arm goes to its safe mode within the failsafe's 0.1 s
+    r.qd[2] = 3.0 * limit;
+    r.run(0.15);
+    assert_eq!(r.exec.state(), OperatingState::Standby);
+    assert_ne!(r.exec.telemetry().fault_flags & fault_bits::JOINT_LIMIT, 0);
+    assert!(matches!(r.last(2), Some(Progress::Failed(w)) if w.contains("JOINT_LIMIT")));
+    // latched until cleared
+    r.qd[2] = 0.0;
+    r.run(0.2);
+    assert_ne!(r.exec.telemetry().fault_flags & fault_bits::JOINT_LIMIT, 0);
+    r.ask(5, Intent::ClearFaults);
+    r.step(0.01);
+    assert_eq!(r.exec.telemetry().fault_flags & fault_bits::JOINT_LIMIT, 0);
 }
 
 #[test]
