@@ -331,7 +331,8 @@ impl BusConfig {
         self
     }
 
-    /// Structural checks; the error names the field (`bus.…`).
+    /// Structural checks, in the order a reader meets the fields; the error names the field
+    /// (`bus.…`).
     pub fn validate(&self) -> Result<(), FieldError> {
         if self.joints.is_empty() {
             return Err(FieldError::new(
@@ -345,6 +346,53 @@ impl BusConfig {
                 format!("{} joints, at most {MAX_JOINTS}", self.joints.len()),
             ));
         }
+        self.validate_transport()?;
+        self.validate_timing()?;
+        self.validate_each_joint()
+    }
+
+    /// Each joint's direction, scale, offset, device id and name.
+    fn validate_each_joint(&self) -> Result<(), FieldError> {
+        for (i, j) in self.joints.iter().enumerate() {
+            if j.direction != 1.0 && j.direction != -1.0 {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].direction"),
+                    format!("must be 1 or -1, got {}", j.direction),
+                ));
+            }
+            if !(j.scale.is_finite() && j.scale > 0.0) {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].scale"),
+                    format!("must be > 0, got {}", j.scale),
+                ));
+            }
+            if !j.offset.is_finite() {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].offset"),
+                    format!("must be finite, got {}", j.offset),
+                ));
+            }
+            if let Some(k) = self.joints[..i]
+                .iter()
+                .position(|o| o.device_id == j.device_id)
+            {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].device_id"),
+                    format!("{} is also bus.joints[{k}]'s device id", j.device_id),
+                ));
+            }
+            if let Some(k) = self.joints[..i].iter().position(|o| o.name == j.name) {
+                return Err(FieldError::new(
+                    format!("bus.joints[{i}].name"),
+                    format!("{:?} is also bus.joints[{k}]'s name", j.name),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The line: a serial port and its baud, or a BPL arm's UDP addresses.
+    fn validate_transport(&self) -> Result<(), FieldError> {
         match self.transport {
             Transport::Serial => {
                 if self.port.is_empty() {
@@ -392,6 +440,11 @@ impl BusConfig {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// The bus's times, rates, torque interface and safe mode.
+    fn validate_timing(&self) -> Result<(), FieldError> {
         if !(self.lost_after_s > 0.0 && self.lost_after_s <= 3600.0) {
             return Err(FieldError::new(
                 "bus.lost_after_s",
@@ -445,41 +498,6 @@ impl BusConfig {
                 "bus.safe_mode",
                 "must be \"hold\" or \"passive\"",
             ));
-        }
-        for (i, j) in self.joints.iter().enumerate() {
-            if j.direction != 1.0 && j.direction != -1.0 {
-                return Err(FieldError::new(
-                    format!("bus.joints[{i}].direction"),
-                    format!("must be 1 or -1, got {}", j.direction),
-                ));
-            }
-            if !(j.scale.is_finite() && j.scale > 0.0) {
-                return Err(FieldError::new(
-                    format!("bus.joints[{i}].scale"),
-                    format!("must be > 0, got {}", j.scale),
-                ));
-            }
-            if !j.offset.is_finite() {
-                return Err(FieldError::new(
-                    format!("bus.joints[{i}].offset"),
-                    format!("must be finite, got {}", j.offset),
-                ));
-            }
-            if let Some(k) = self.joints[..i]
-                .iter()
-                .position(|o| o.device_id == j.device_id)
-            {
-                return Err(FieldError::new(
-                    format!("bus.joints[{i}].device_id"),
-                    format!("{} is also bus.joints[{k}]'s device id", j.device_id),
-                ));
-            }
-            if let Some(k) = self.joints[..i].iter().position(|o| o.name == j.name) {
-                return Err(FieldError::new(
-                    format!("bus.joints[{i}].name"),
-                    format!("{:?} is also bus.joints[{k}]'s name", j.name),
-                ));
-            }
         }
         Ok(())
     }

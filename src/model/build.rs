@@ -91,71 +91,15 @@ pub(super) fn build(p: &ModelParams) -> Result<Model, ModelError> {
     if p.tool_parent >= n {
         return Err(ModelError::ToolParent(p.tool_parent));
     }
+    check_water_and_tool(p)?;
     let w = &p.water;
-    non_negative(|| "water.density_kg_m3".into(), w.density_kg_m3)?;
-    non_negative(
-        || "water.drag_coefficient_normal".into(),
-        w.drag_coefficient_normal,
-    )?;
-    non_negative(
-        || "water.drag_coefficient_axial".into(),
-        w.drag_coefficient_axial,
-    )?;
-    non_negative(
-        || "water.linear_drag_n_s_per_m2".into(),
-        w.linear_drag_n_s_per_m2,
-    )?;
-    non_negative(
-        || "water.added_mass_coefficient".into(),
-        w.added_mass_coefficient,
-    )?;
-    finite_vec(|| "gravity_base_default".into(), &p.gravity_base_default)?;
-    finite_vec(
-        || "tool_offset.translation".into(),
-        &p.tool_offset.translation.vector,
-    )?;
-    for x in p.tool_offset.rotation.coords.iter() {
-        finite(|| "tool_offset.rotation".into(), *x)?;
-    }
     let rho = w.density_kg_m3;
 
     let mut joints = Vec::with_capacity(n);
     let mut cylinders = Vec::new();
     for (ji, js) in p.joints.iter().enumerate() {
         let jf = |s: &str| format!("joints[{ji}] ({}).{s}", js.name);
-        if let Some(par) = js.parent {
-            if par >= ji {
-                return Err(ModelError::ParentOrder {
-                    joint: ji,
-                    name: js.name.clone(),
-                    parent: par,
-                });
-            }
-        }
-        finite_vec(|| jf("origin.translation"), &js.origin.translation.vector)?;
-        for x in js.origin.rotation.coords.iter() {
-            finite(|| jf("origin.rotation"), *x)?;
-        }
-        let qn = js.origin.rotation.coords.norm();
-        if (qn - 1.0).abs() > TOL_UNIT {
-            return Err(ModelError::Invalid {
-                field: jf("origin.rotation"),
-                reason: format!("quaternion norm {qn} != 1"),
-            });
-        }
-        non_negative(|| jf("friction_viscous"), js.friction_viscous)?;
-        non_negative(|| jf("friction_coulomb"), js.friction_coulomb)?;
-        non_negative(
-            || jf("friction_smoothing_velocity"),
-            js.friction_smoothing_velocity,
-        )?;
-        non_negative(|| jf("armature_kg_m2"), js.armature_kg_m2)?;
-        if js.friction_coulomb > 0.0 && js.friction_smoothing_velocity <= 0.0 {
-            return Err(ModelError::Invalid {
-                field: jf("friction_smoothing_velocity"),
-                reason: "must be > 0 when friction_coulomb > 0".into(),
-            });
-        }
+        check_joint(ji, js)?;
 
         let mut rigid = Inertia::zero();
         let mut added = Inertia::zero();
@@ -177,46 +121,9 @@ pub(super) fn build(p: &ModelParams) -> Result<Model, ModelError> {
             volume += b.volume_m3;
             vol_moment += b.cob_m * b.volume_m3;
             if let Some(c) = &b.cylinder {
-                non_negative(|| bf("cylinder.radius_m"), c.radius_m)?;
-                non_negative(|| bf("cylinder.length_m"), c.length_m)?;
-                finite_vec(|| bf("cylinder.axis"), &c.axis)?;
-                finite_vec(|| bf("cylinder.center_m"), &c.center_m)?;
-                let an = c.axis.norm();
-                if (an - 1.0).abs() > TOL_UNIT {
-                    return Err(ModelError::Invalid {
-                        field: bf("cylinder.axis"),
-                        reason: format!("must be a unit vector (norm {an})"),
-                    });
-                }
-                let axis = c.axis / an;
-                let (r, l) = (c.radius_m, c.length_m);
-                // Added mass (see WaterParams): in cylinder-aligned terms about the centre.
-                let m_n = w.added_mass_coefficient * rho * std::f64::consts::PI * r * r * l;
-                let m_a = 0.5 * rho * (4.0 / 3.0) * std::f64::consts::PI * r * r * r;
-                let i_t = m_n * l * l / 12.0;
-                let aat = axis * axis.transpose();
-                let perp = Matrix3::identity() - aat;
-                let at_center = Inertia {
-                    ang: perp * i_t,
-                    cross: Matrix3::zeros(),
-                    lin: perp * m_n + aat * m_a,
-                };
-                let shift = Xform {
-                    r: Matrix3::identity(),
-                    p: c.center_m,
-                };
-                added = added.add(&at_center.in_parent(&shift));
-                let ds = l / DRAG_STRIPS as f64;
-                cylinders.push(CylDrag {
-                    joint: ji,
-                    center: c.center_m,
-                    axis,
-                    k_normal: 0.5 * rho * w.drag_coefficient_normal * 2.0 * r * ds,
-                    k_axial: 0.5 * rho * w.drag_coefficient_axial * std::f64::consts::PI * r * r,
-                    k_linear: w.linear_drag_n_s_per_m2 * ds,
-                    ds,
-                    length: l,
-                });
+                let (at_center, drag) = cylinder(ji, c, w, |f| bf(f))?;
+                added = added.add(&at_center);
+                cylinders.push(drag);
             }
         }
         let total = rigid.add(&added);
@@ -264,4 +171,127 @@ pub(super) fn build(p: &ModelParams) -> Result<Model, ModelError> {
         },
         params: p.clone(),
     })
+}
+
+/// The water's coefficients and the tool offset: finite, and not negative where a negative
+/// value has no meaning.
+fn check_water_and_tool(p: &ModelParams) -> Result<(), ModelError> {
+    let w = &p.water;
+    non_negative(|| "water.density_kg_m3".into(), w.density_kg_m3)?;
+    non_negative(
+        || "water.drag_coefficient_normal".into(),
+        w.drag_coefficient_normal,
+    )?;
+    non_negative(
+        || "water.drag_coefficient_axial".into(),
+        w.drag_coefficient_axial,
+    )?;
+    non_negative(
+        || "water.linear_drag_n_s_per_m2".into(),
+        w.linear_drag_n_s_per_m2,
+    )?;
+    non_negative(
+        || "water.added_mass_coefficient".into(),
+        w.added_mass_coefficient,
+    )?;
+    finite_vec(|| "gravity_base_default".into(), &p.gravity_base_default)?;
+    finite_vec(
+        || "tool_offset.translation".into(),
+        &p.tool_offset.translation.vector,
+    )?;
+    for x in p.tool_offset.rotation.coords.iter() {
+        finite(|| "tool_offset.rotation".into(), *x)?;
+    }
+    Ok(())
+}
+
+/// One joint's own fields: its parent before it, a unit origin rotation, friction and
+/// armature not negative, a smoothing velocity where there is Coulomb friction.
+fn check_joint(ji: usize, js: &JointSpec) -> Result<(), ModelError> {
+    let jf = |s: &str| format!("joints[{ji}] ({}).{s}", js.name);
+    if let Some(par) = js.parent {
+        if par >= ji {
+            return Err(ModelError::ParentOrder {
+                joint: ji,
+                name: js.name.clone(),
+                parent: par,
+            });
+        }
+    }
+    finite_vec(|| jf("origin.translation"), &js.origin.translation.vector)?;
+    for x in js.origin.rotation.coords.iter() {
+        finite(|| jf("origin.rotation"), *x)?;
+    }
+    let qn = js.origin.rotation.coords.norm();
+    if (qn - 1.0).abs() > TOL_UNIT {
+        return Err(ModelError::Invalid {
+            field: jf("origin.rotation"),
+            reason: format!("quaternion norm {qn} != 1"),
+        });
+    }
+    non_negative(|| jf("friction_viscous"), js.friction_viscous)?;
+    non_negative(|| jf("friction_coulomb"), js.friction_coulomb)?;
+    non_negative(
+        || jf("friction_smoothing_velocity"),
+        js.friction_smoothing_velocity,
+    )?;
+    non_negative(|| jf("armature_kg_m2"), js.armature_kg_m2)?;
+    if js.friction_coulomb > 0.0 && js.friction_smoothing_velocity <= 0.0 {
+        return Err(ModelError::Invalid {
+            field: jf("friction_smoothing_velocity"),
+            reason: "must be > 0 when friction_coulomb > 0".into(),
+        });
+    }
+    Ok(())
+}
+
+/// A link cylinder's added mass (in the joint's frame) and its drag strips, for water `w`.
+fn cylinder(
+    ji: usize,
+    c: &Cylinder,
+    w: &WaterParams,
+    bf: impl Fn(&str) -> String,
+) -> Result<(Inertia, CylDrag), ModelError> {
+    let rho = w.density_kg_m3;
+    non_negative(|| bf("cylinder.radius_m"), c.radius_m)?;
+    non_negative(|| bf("cylinder.length_m"), c.length_m)?;
+    finite_vec(|| bf("cylinder.axis"), &c.axis)?;
+    finite_vec(|| bf("cylinder.center_m"), &c.center_m)?;
+    let an = c.axis.norm();
+    if (an - 1.0).abs() > TOL_UNIT {
+        return Err(ModelError::Invalid {
+            field: bf("cylinder.axis"),
+            reason: format!("must be a unit vector (norm {an})"),
+        });
+    }
+    let axis = c.axis / an;
+    let (r, l) = (c.radius_m, c.length_m);
+    // Added mass (see WaterParams): in cylinder-aligned terms about the centre.
+    let m_n = w.added_mass_coefficient * rho * std::f64::consts::PI * r * r * l;
+    let m_a = 0.5 * rho * (4.0 / 3.0) * std::f64::consts::PI * r * r * r;
+    let i_t = m_n * l * l / 12.0;
+    let aat = axis * axis.transpose();
+    let perp = Matrix3::identity() - aat;
+    let at_center = Inertia {
+        ang: perp * i_t,
+        cross: Matrix3::zeros(),
+        lin: perp * m_n + aat * m_a,
+    };
+    let shift = Xform {
+        r: Matrix3::identity(),
+        p: c.center_m,
+    };
+    let at_center = at_center.in_parent(&shift);
+    let ds = l / DRAG_STRIPS as f64;
+    let drag = CylDrag {
+        joint: ji,
+        center: c.center_m,
+        axis,
+        k_normal: 0.5 * rho * w.drag_coefficient_normal * 2.0 * r * ds,
+        k_axial: 0.5 * rho * w.drag_coefficient_axial * std::f64::consts::PI * r * r,
+        k_linear: w.linear_drag_n_s_per_m2 * ds,
+        ds,
+        length: l,
+    };
+    Ok((at_center, drag))
 }

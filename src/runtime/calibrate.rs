@@ -27,7 +27,7 @@ use crate::identify::{
 };
 use crate::joints::{ArmMode, ArmState, JointCommand, JointVec};
 use crate::link::params::ParamStore;
-use crate::model::{Model, Workspace, MAX_DOF};
+use crate::model::{Model, ModelParams, Workspace, MAX_DOF};
 
 use super::clock::MonotonicClock;
 use super::cycle::{probe_bus_period, run, Command, Commander, Cycle, CycleConfig, CycleReport};
@@ -269,16 +269,7 @@ pub async fn calibrate(
     let bad = ProgramError::Calibration;
     let excitation = Excitation::new(&q0, &limits[..n], &opts.excitation).map_err(bad)?;
     let identifier = Identifier::new(&model, opts.identifier).map_err(bad)?;
-    let params_store = match &cfg.runtime.param_file {
-        Some(p) => {
-            let (s, warnings) = ParamStore::load(p);
-            for w in warnings {
-                log::warn!("{w}");
-            }
-            s
-        }
-        None => ParamStore::in_memory(),
-    };
+    let params_store = load_params(cfg);
     // what one cycle costs on this wire, the arm held where it is
     bus.set_mode(ArmMode::Enabled).await.map_err(bus_err)?;
     let probe = probe_bus_period(&mut bus, &MonotonicClock::new(), map.bus_len()).await;
@@ -331,15 +322,7 @@ pub async fn calibrate(
     )
     .with_model(Model::new(&params)?)
     .in_standby();
-    let stiction = to_model::static_friction_nm(&cfg.arm, &params);
-    let mut guard_limit = [0.0; MAX_DOF];
-    for (i, j) in params.joints.iter().enumerate().take(n) {
-        guard_limit[i] = guard_limit_nm(
-            stiction[i],
-            j.friction_coulomb,
-            opts.guard_margin_nm.unwrap_or(GUARD_MARGIN_NM),
-        );
-    }
+    let guard_limit = guard_limits(cfg, &params, n, opts);
     let mut sweep = Sweep {
         excitation,
         identifier,
@@ -377,24 +360,7 @@ pub async fn calibrate(
     outcome.guard_peak_nm = sweep.guard_peak[..n].to_vec();
     outcome.guard_limit_nm = sweep.guard_limit[..n].to_vec();
     outcome.sensor_peak_n = sweep.sensor_peak_n;
-    log::info!(
-        "calibration: the contact guard's largest residual per joint {:?} N·m (guards {:?})",
-        outcome
-            .guard_peak_nm
-            .iter()
-            .map(|r| (r * 10.0).round() / 10.0)
-            .collect::<Vec<_>>(),
-        outcome
-            .guard_limit_nm
-            .iter()
-            .map(|r| (r * 10.0).round() / 10.0)
-            .collect::<Vec<_>>()
-    );
-    if let Some(f) = outcome.sensor_peak_n {
-        log::info!(
-            "calibration: the wrist sensor's largest force change {f:.1} N (guard {SENSOR_GUARD_N:.0} N)"
-        );
-    }
+    log_guards(&outcome);
     if let Some(why) = sweep.ended {
         return Err(ProgramError::CalibrationEnded {
             cycles: sweep.cycles,
@@ -403,7 +369,73 @@ pub async fn calibrate(
         });
     }
     let fit = sweep.identifier.solve();
-    let note = format!(
+    let note = sweep_note(cfg, &outcome, &sweep, period_s);
+    outcome.file = Some(CalibrationFile::from_fit(
+        &cfg.arm.name,
+        &outcome.names,
+        &fit,
+        &note,
+    ));
+    outcome.fit = Some(fit);
+    Ok(outcome)
+}
+
+/// The parameters as `[runtime].param_file` keeps them (the defaults without one).
+fn load_params(cfg: &Config) -> ParamStore {
+    match &cfg.runtime.param_file {
+        Some(p) => {
+            let (s, warnings) = ParamStore::load(p);
+            for w in warnings {
+                log::warn!("{w}");
+            }
+            s
+        }
+        None => ParamStore::in_memory(),
+    }
+}
+
+/// Each joint's contact guard during the sweep, N·m: its stiction and Coulomb friction plus
+/// the margin.
+fn guard_limits(
+    cfg: &Config,
+    params: &ModelParams,
+    n: usize,
+    opts: &CalibrateOptions,
+) -> [f64; MAX_DOF] {
+    let stiction = to_model::static_friction_nm(&cfg.arm, params);
+    let mut guard_limit = [0.0; MAX_DOF];
+    for (i, j) in params.joints.iter().enumerate().take(n) {
+        guard_limit[i] = guard_limit_nm(
+            stiction[i],
+            j.friction_coulomb,
+            opts.guard_margin_nm.unwrap_or(GUARD_MARGIN_NM),
+        );
+    }
+    guard_limit
+}
+
+/// What the guards saw over the sweep, in the log.
+fn log_guards(outcome: &CalibrateOutcome) {
+    let tenths = |v: &[f64]| {
+        v.iter()
+            .map(|r| (r * 10.0).round() / 10.0)
+            .collect::<Vec<_>>()
+    };
+    log::info!(
+        "calibration: the contact guard's largest residual per joint {:?} N·m (guards {:?})",
+        tenths(&outcome.guard_peak_nm),
+        tenths(&outcome.guard_limit_nm)
+    );
+    if let Some(f) = outcome.sensor_peak_n {
+        log::info!(
+            "calibration: the wrist sensor's largest force change {f:.1} N (guard {SENSOR_GUARD_N:.0} N)"
+        );
+    }
+}
+
+/// The calibration file's note: how, where and about which pose the sweep ran.
+fn sweep_note(cfg: &Config, outcome: &CalibrateOutcome, sweep: &Sweep, period_s: f64) -> String {
+    format!(
         "mavarm calibrate: {:.0} s sweep at {:.1} Hz about q = {:?} rad ({} of {} cycles controlled), \
          bus {}, water {} kg/m³",
         outcome.duration_s,
@@ -417,13 +449,5 @@ pub async fn calibrate(
         sweep.cycles,
         cfg.bus.endpoint(),
         cfg.water.density_kg_m3
-    );
-    outcome.file = Some(CalibrationFile::from_fit(
-        &cfg.arm.name,
-        &outcome.names,
-        &fit,
-        &note,
-    ));
-    outcome.fit = Some(fit);
-    Ok(outcome)
+    )
 }
