@@ -213,10 +213,35 @@ fn demo_puts_the_arm_in_its_safe_mode_on_every_fault_and_recovers() {
     let phases = rep["phases"].as_array().unwrap();
     let rest = phases.last().unwrap();
     assert_eq!(rest["phase"], "rest");
-    let rms = rest["position_rms_error_m"].as_f64().unwrap();
-    // with the Bravo 7's identified friction (breakaway about 10 N·m a joint) the default law
-    // (smc) ends 0.03 m RMS from the rest pose on this noisy wire (about 12 cycles a second;
-    // seed 4); the joint hold ended 0.09-0.10 m from it
-    assert!(rms < 0.1, "rest pose error {rms} m");
+    // The phase opens 0.15-0.19 m away (pose_c was cut short by the over-temperature hold)
+    // and the move back is held to the joints' speed limit, so its RMS measures the transient;
+    // what matters is where the arm ends: its last second on the pose (1.6-5.4 mm on seed 4)
+    let csv = std::fs::read_to_string(dir.join("samples.csv")).expect("samples.csv written");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+    let (t_col, phase_col, err_col) = (col("t_s"), col("phase"), col("position_error_m"));
+    let rest_rows: Vec<(f64, f64)> = lines
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|r| r[phase_col] == "rest")
+        .map(|r| {
+            (
+                r[t_col].parse().expect("time"),
+                r[err_col].parse().expect("error"),
+            )
+        })
+        .collect();
+    let end = rest_rows.last().expect("rest rows").0;
+    let last_second: Vec<f64> = rest_rows
+        .iter()
+        .filter(|(t, _)| *t > end - 1.0)
+        .map(|(_, e)| *e)
+        .collect();
+    let worst = last_second.iter().cloned().fold(0.0, f64::max);
+    assert!(
+        last_second.len() > 50 && worst < 0.02,
+        "rest pose error {worst} m over its last second ({} samples)",
+        last_second.len()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
