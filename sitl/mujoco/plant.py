@@ -11,9 +11,10 @@ contact to a stiffness in N/m): a plane through --plate-point with outward norma
 --plate-normal (base frame), pushing on the tool point with k x depth + c x depth rate (never
 pulling) and a regularised Coulomb friction along it.
 
-stdout carries JSON lines: first {"ready": ..., "port": ...}, then the truth every 1/--truth-hz s
-(t, joint angles unwrapped, tool position and velocity, contact force on the tool, base frame,
-SI), and a last {"summary": ...} at exit (SIGTERM/SIGINT or --duration-s).
+stdout carries JSON lines: first {"ready": ..., "port": ...}, then (or into --truth) the truth
+every 1/--truth-hz s (t, the wall clock, joint angles unwrapped, tool position and velocity,
+contact force on the tool, base frame, SI), and a last {"summary": ...} at exit (SIGTERM,
+SIGINT or --duration-s).
 """
 import argparse
 import json
@@ -45,6 +46,7 @@ def parse_args(argv=None):
     p.add_argument("--port", type=int, default=6789, help="0: any free port (printed)")
     p.add_argument("--rate-hz", type=float, default=1000.0)
     p.add_argument("--truth-hz", type=float, default=50.0)
+    p.add_argument("--truth", help="the truth's JSON lines to this file (default: stdout)")
     p.add_argument("--q0", type=str, help="initial joints, rad, comma separated, base to tip")
     p.add_argument("--density", type=float, default=1025.0, help="water, kg/m^3")
     p.add_argument("--plate-point", type=str, help="x,y,z m in the base frame; no plate if absent")
@@ -54,6 +56,8 @@ def parse_args(argv=None):
     p.add_argument("--plate-damping", type=float, default=50.0, help="N s/m")
     p.add_argument("--plate-friction", type=float, default=0.3)
     p.add_argument("--duration-s", type=float, default=0.0, help="0: until signalled")
+    p.add_argument("--realtime-priority", type=int, default=30,
+                   help="SCHED_FIFO priority where permitted; 0: the normal scheduler")
     return p.parse_args(argv)
 
 
@@ -142,7 +146,7 @@ class Plant:
     def truth(self):
         a = self.arm
         mujoco.mj_kinematics(a.model, a.data)
-        return {"t": round(self.t, 4), "q": a.q().tolist(), "qd": a.qd().tolist(),
+        return {"t": round(self.t, 4), "wall": time.time(), "q": a.q().tolist(), "qd": a.qd().tolist(),
                 "tool": a.tool().tolist(),
                 "tool_v": a.tool_velocity().tolist(), "force": self.contact.tolist(),
                 "force_n": float(np.linalg.norm(self.contact)),
@@ -211,12 +215,17 @@ def main(argv=None):
     stop = {"now": False}
     for s in (signal.SIGTERM, signal.SIGINT):
         signal.signal(s, lambda *_: stop.update(now=True))
-    emit({"ready": True, "port": sock.getsockname()[1], "arm": args.arm,
+    rt = realtime(args.realtime_priority)
+    emit({"ready": True, "port": sock.getsockname()[1], "arm": args.arm, "realtime": rt,
           "rate_hz": args.rate_hz, "tool": plant.arm.tool().tolist(),
           "joints": plant.arm.names})
     truth_every = max(1, int(round(args.rate_hz / args.truth_hz)))
+    # a file never blocks the loop as a pipe that its reader leaves full would
+    truth = open(args.truth, "w", buffering=1) if args.truth else sys.stdout
     t0 = time.monotonic()
     while not stop["now"] and not (args.duration_s and plant.t >= args.duration_s):
+        # the host's requests first: a real arm answers within a few ms whatever it computes
+        answer(sock, plant)
         due = int((time.monotonic() - t0) / plant.dt)
         behind = due - plant.stats["steps"]
         if behind > 50:  # more than 50 ms behind the wall clock: drop the debt, count it
@@ -226,26 +235,43 @@ def main(argv=None):
         for _ in range(max(0, behind)):
             plant.step()
             if plant.stats["steps"] % truth_every == 0:
-                emit(plant.truth())
+                emit(plant.truth(), truth)
         wait = t0 + (plant.stats["steps"] + 1) * plant.dt - time.monotonic()
-        ready, _, _ = select.select([sock], [], [], max(0.0, wait))
-        while ready:
-            try:
-                data, peer = sock.recvfrom(4096)
-            except BlockingIOError:
-                break
-            for r in plant.on_datagram(data):
-                try:
-                    sock.sendto(r, peer)
-                    plant.stats["replies"] += 1
-                except OSError:
-                    pass
+        select.select([sock], [], [], max(0.0, wait))
     emit({"summary": plant.stats, "t": plant.t})
 
 
-def emit(obj):
-    sys.stdout.write(json.dumps(obj) + "\n")
-    sys.stdout.flush()
+def answer(sock, plant):
+    """Every datagram waiting, acted on and answered (one reply packet per datagram)."""
+    while True:
+        try:
+            data, peer = sock.recvfrom(4096)
+        except BlockingIOError:
+            return
+        for r in plant.on_datagram(data):
+            try:
+                sock.sendto(r, peer)
+                plant.stats["replies"] += 1
+            except OSError:
+                pass
+
+
+def realtime(priority):
+    """SCHED_FIFO at `priority` where the system permits it (mavarm's cycle runs at 40): a
+    loaded machine otherwise leaves the plant's replies late. Says whether it took."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (AttributeError, PermissionError, OSError):
+        return False
+
+
+def emit(obj, out=None):
+    out = out or sys.stdout
+    out.write(json.dumps(obj) + "\n")
+    out.flush()
 
 
 if __name__ == "__main__":

@@ -1,0 +1,203 @@
+#!/usr/bin/env python3
+"""`mavarm run` on the MuJoCo plant (sitl/mujoco/plant.py), driven by a pymavlink ground station.
+
+Usage: mujoco_session.py MAVARM DIALECT_DIR WORK_DIR [--hold-s 4] [--law 0]
+
+Starts the plant (a Bravo 7 with the continuous joints D and B at -0.05 rad, read by mavarm as
+6.233) with a 5 kN/m plate 3 cm ahead of the tool's pose after the move, then `mavarm run` on
+config/sitl-mujoco.toml pointed at it, and as the ground station: enable, a 3 s MOVE_JOINTS
+(D and B to 0, the shoulder and elbow a little), a 10 N CONTACT along base +x, the push held
+--hold-s, HOLD, a joint move back away from the plate, disable. Prints one JSON object: every
+acknowledgement, mavarm's texts and faults, and the figures judged on the plant's truth (the
+move's error, the continuous joints' excursions, the force through the push: mean, RMS error,
+peak, drift), for sitl/tests/all/mujoco_plant.rs and scripts/compare-plants.
+"""
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.abspath(os.path.join(HERE, "..", "..", ".."))
+sys.path.insert(0, os.path.join(ROOT, "scripts"))
+sys.path.insert(0, os.path.join(ROOT, "sitl", "mujoco"))
+import pydialect  # noqa: E402
+from mavarm_gcs import OneArm  # noqa: E402
+import model  # noqa: E402
+
+NAN = float("nan")
+ACCEPTED = 0
+Q0 = [3.1416, 2.4, 1.0, -0.05, 2.6, -0.05]      # G F E D C B; D and B just below zero
+MOVE = [3.1416, 2.3, 1.1, 0.0, 2.6, 0.0]
+AWAY = [3.1416, 2.4, 1.0, 0.0, 2.6, 0.0]
+FORCE_N = 10.0
+PLATE_AHEAD_M = 0.03
+
+
+def free_udp_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Plant:
+    """The MuJoCo plant as a child process; its truth, stamped with the wall clock, in a file."""
+
+    def __init__(self, mavarm, plate_point, work):
+        args = [sys.executable, os.path.join(ROOT, "sitl", "mujoco", "plant.py"), "--arm", "bravo7",
+                "--mavarm", mavarm, "--port", "0", "--truth-hz", "100",
+                "--truth", os.path.join(work, "truth.jsonl"),
+                "--q0=" + ",".join(map(str, Q0)),
+                "--plate-point=" + ",".join(map(str, plate_point)), "--plate-normal=-1,0,0"]
+        self.err = open(os.path.join(work, "plant.err"), "w")
+        self.p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=self.err, text=True)
+        first = json.loads(self.p.stdout.readline() or "{}")
+        if not first.get("ready"):
+            raise RuntimeError("the plant did not start: see plant.err")
+        self.port = first["port"]
+        self.truth_path = os.path.join(work, "truth.jsonl")
+        self.truth = []
+        self.summary = None
+
+    def stop(self):
+        self.p.terminate()
+        rest, _ = self.p.communicate(timeout=10)
+        for line in rest.splitlines():
+            j = json.loads(line)
+            if "summary" in j:
+                self.summary = j["summary"]
+        with open(self.truth_path) as f:
+            self.truth = [(j["wall"], j) for j in map(json.loads, f)]
+
+
+def mavarm_config(work, bpl_port, mav_port):
+    with open(os.path.join(ROOT, "config", "sitl-mujoco.toml")) as f:
+        text = f.read()
+    text = (text.replace('"127.0.0.1:6789"', '"127.0.0.1:%d"' % bpl_port)
+            .replace('"arms/bravo7.toml"', json.dumps(os.path.join(ROOT, "config", "arms",
+                                                                   "bravo7.toml")))
+            .replace('"udpin:127.0.0.1:14551"', '"udpin:127.0.0.1:%d"' % mav_port)
+            .replace('log_dir = "logs"', "log_dir = %s" % json.dumps(os.path.join(work, "logs"))))
+    # a loaded test machine stalls processes at times: the grace the other end-to-end tests use
+    text += "\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n"
+    path = os.path.join(work, "mavarm.toml")
+    with open(path, "w") as f:
+        f.write(text)
+    return path
+
+
+def session(g, d, hold_s, law):
+    """The ground station's part: a dict of acknowledgements and wall-clock marks."""
+    out = {}
+    st = g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 1, 40)
+    out["standby"] = st is not None
+    if st is None:
+        return out
+    out["enable"] = g.command(d.MAV_CMD_COMPONENT_ARM_DISARM, [1], 5)
+    g.wait_for(lambda m: m.get_type() == "MANIPULATOR_STATUS" and m.state == 2, 5)
+    if law is not None:
+        out["select"] = g.command(d.MAV_CMD_USER_5, [law], 5)
+    g.wait_for(lambda m: False, 1.0)
+    out["move_sent"] = time.time()
+    out["move"] = g.command(d.MAV_CMD_WAYPOINT_USER_1, [3.0] + MOVE, 20)
+    out["move_done"] = time.time()
+    g.wait_for(lambda m: False, 1.0)
+    out["settled"] = time.time()
+    out["contact_sent"] = time.time()
+    out["contact"] = g.command(d.MAV_CMD_SPATIAL_USER_3, [FORCE_N, 0.03, 0.15, 0, 1.0, 0.0, 0.0],
+                               30)
+    out["touched"] = time.time()
+    g.wait_for(lambda m: False, hold_s)
+    out["push_end"] = time.time()
+    out["push_estimate_n"] = [-s.force[0] for (t, s) in g.statuses if t >= out["touched"]]
+    out["hold"] = g.command(d.MAV_CMD_WAYPOINT_USER_2, [], 5)
+    out["away"] = g.command(d.MAV_CMD_WAYPOINT_USER_1, [3.0] + AWAY, 20)
+    out["disable"] = g.command(d.MAV_CMD_COMPONENT_ARM_DISARM, [0], 5)
+    out["faults"] = sorted({s.fault_flags for (_, s) in g.statuses})
+    out["texts"] = g.texts
+    return out
+
+
+def window(truth, t0, t1):
+    return [j for (t, j) in truth if t0 <= t <= t1]
+
+
+def figures(truth, s):
+    """What the plant's truth says of the session."""
+    f = {}
+    if "move_done" not in s:
+        return f
+    at_end = window(truth, s["move_done"] + 0.5, s["contact_sent"])
+    if at_end:
+        q = at_end[-1]["q"]
+        f["move_error_rad"] = max(abs(a - b) for a, b in zip(q, MOVE))
+    move = window(truth, s["move_sent"], s["contact_sent"])
+    if move:
+        f["d_excursion_rad"] = max(abs(j["q"][3] - Q0[3]) for j in move)
+        f["b_excursion_rad"] = max(abs(j["q"][5] - Q0[5]) for j in move)
+    if "push_end" in s:
+        push = window(truth, s["touched"] + 1.0, s["push_end"])
+        if push:
+            fx = [j["force_n"] for j in push]
+            n = len(fx)
+            f["push_samples"] = n
+            f["force_mean_n"] = sum(fx) / n
+            f["force_rms_error_n"] = (sum((x - FORCE_N) ** 2 for x in fx) / n) ** 0.5
+            ts = [j["t"] for j in push]
+            tm, fm = sum(ts) / n, f["force_mean_n"]
+            den = sum((t - tm) ** 2 for t in ts)
+            f["force_drift_n_s"] = (sum((t - tm) * (x - fm) for t, x in zip(ts, fx)) / den
+                                    if den > 0 else 0.0)
+        whole = window(truth, s["contact_sent"], s["push_end"])
+        f["force_peak_n"] = max((j["force_n"] for j in whole), default=0.0)
+    f["force_peak_free_n"] = max((j["force_n"] for j in window(truth, 0, s["contact_sent"])),
+                                 default=0.0)
+    return f
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("mavarm")
+    ap.add_argument("dialect")
+    ap.add_argument("work")
+    ap.add_argument("--hold-s", type=float, default=4.0)
+    ap.add_argument("--law", type=int, default=None)
+    a = ap.parse_args()
+    os.makedirs(a.work, exist_ok=True)
+    arm = model.Arm(os.path.join(ROOT, "config", "arms", "bravo7.toml"),
+                    model.urdf_from_mavarm(a.mavarm, "bravo7"))
+    arm.set_q(MOVE)
+    plate = arm.tool().copy()
+    plate[0] += PLATE_AHEAD_M
+    plant = Plant(a.mavarm, plate, a.work)
+    mav_port = free_udp_port()
+    cfg = mavarm_config(a.work, plant.port, mav_port)
+    log = open(os.path.join(a.work, "mavarm.log"), "w")
+    run = subprocess.Popen([a.mavarm, "run", "--config", cfg], stdout=subprocess.DEVNULL,
+                           stderr=log, env=dict(os.environ, RUST_LOG="info"))
+    result = {"plate_m": plate.tolist()}
+    try:
+        d = pydialect.load(a.dialect)
+        g = OneArm("127.0.0.1:%d" % mav_port, d)
+        result["session"] = session(g, d, a.hold_s, a.law)
+    finally:
+        run.terminate()
+        try:
+            result["mavarm_exit"] = run.wait(15)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            result["mavarm_exit"] = None
+        plant.stop()
+    result["figures"] = figures(plant.truth, result.get("session", {}))
+    result["truth_lines"] = len(plant.truth)
+    result["plant"] = plant.summary
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
