@@ -1,8 +1,8 @@
 //! The second plant, on MuJoCo (sitl/mujoco): its model agrees with `mavarm model eval`, its
 //! BPL codec meets the protocol's vectors, and `mavarm run` drives it through a ground
-//! station's session (a joint move with the continuous joints starting just below zero, a
-//! 10 N contact), judged on the plant's truth: a physics engine and a codec we did not share
-//! with the controller.
+//! station's session (a STOW with the continuous joints starting just below zero, a joint
+//! move, a 10 N contact), judged on the plant's truth: a physics engine and a codec we did not
+//! share with the controller.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -147,11 +147,16 @@ fn mavarm_run_moves_and_pushes_10_n_on_the_mujoco_plant() {
     let s = &r["session"];
     let last = |k: &str| s[k].as_array().and_then(|a| a.last()).map(|a| a[0].clone());
     assert_eq!(s["standby"], true, "{ctx}");
-    for k in ["enable", "move", "contact", "hold", "away", "disable"] {
+    for k in ["enable", "stow", "move", "contact", "hold", "away", "disable"] {
         assert_eq!(last(k), Some(Value::from(0)), "{k} not ACCEPTED: {ctx}");
     }
-    // the move reached its target on the plant, and the continuous joints D and B, read as
-    // 6.233 rad at the start, turned 0.05 rad to zero, not a revolution the other way
+    // the continuous joints D and B, at -0.05 rad and reported as 6.233 as a real Bravo
+    // reports them, turned 0.05 rad to the stow's zero, not a revolution the other way (read
+    // without the unwrap: 6.2-6.4 rad of travel, 29 s, a JOINT_LIMIT fault and the arm swung
+    // into the plate at 114 N)
+    assert!(f(&r, &["figures", "stow_s"]) < 10.0, "{ctx}");
+    assert!(f(&r, &["figures", "stow_error_rad"]) < 0.05, "{ctx}");
+    // the move out of the stow reached its target on the plant
     assert!(f(&r, &["figures", "move_error_rad"]) < 0.02, "{ctx}");
     assert!(f(&r, &["figures", "d_excursion_rad"]) < 0.15, "{ctx}");
     assert!(f(&r, &["figures", "b_excursion_rad"]) < 0.15, "{ctx}");

@@ -3,10 +3,11 @@
 
 Usage: mujoco_session.py MAVARM DIALECT_DIR WORK_DIR [--hold-s 4] [--law 0]
 
-Starts the plant (a Bravo 7 with the continuous joints D and B at -0.05 rad, read by mavarm as
-6.233) with a 5 kN/m plate 3 cm ahead of the tool's pose after the move, then `mavarm run` on
-config/sitl-mujoco.toml pointed at it, and as the ground station: enable, a 3 s MOVE_JOINTS
-(D and B to 0, the shoulder and elbow a little), a 10 N CONTACT along base +x, the push held
+Starts the plant (a Bravo 7 with the continuous joints D and B at -0.05 rad, reported as
+6.233 as a real Bravo reports them) with a 5 kN/m plate 3 cm ahead of the tool's pose after the
+move, then `mavarm run` on config/sitl-mujoco.toml pointed at it, and as the ground station:
+enable, STOW (D and B to 0: the short way, issue 30), a 3 s MOVE_JOINTS out of the stow, a 10 N
+CONTACT along base +x, the push held
 --hold-s, HOLD, a joint move back away from the plate, disable. Prints one JSON object: every
 acknowledgement, mavarm's texts and faults, and the figures judged on the plant's truth (the
 move's error, the continuous joints' excursions, the force through the push: mean, RMS error,
@@ -33,6 +34,7 @@ ACCEPTED = 0
 Q0 = [3.1416, 2.4, 1.0, -0.05, 2.6, -0.05]      # G F E D C B; D and B just below zero
 MOVE = [3.1416, 2.3, 1.1, 0.0, 2.6, 0.0]
 AWAY = [3.1416, 2.4, 1.0, 0.0, 2.6, 0.0]
+STOW = [3.1416, 2.9, 0.2, 0.0, 2.9, 0.0]        # config/sitl-mujoco.toml's stow_rad
 FORCE_N = 10.0
 PLATE_AHEAD_M = 0.03
 
@@ -103,6 +105,9 @@ def session(g, d, hold_s, law):
     if law is not None:
         out["select"] = g.command(d.MAV_CMD_USER_5, [law], 5)
     g.wait_for(lambda m: False, 1.0)
+    out["stow_sent"] = time.time()
+    out["stow"] = g.command(d.MAV_CMD_WAYPOINT_USER_3, [0.0], 30)
+    out["stow_done"] = time.time()
     out["move_sent"] = time.time()
     out["move"] = g.command(d.MAV_CMD_WAYPOINT_USER_1, [3.0] + MOVE, 20)
     out["move_done"] = time.time()
@@ -136,10 +141,16 @@ def figures(truth, s):
     if at_end:
         q = at_end[-1]["q"]
         f["move_error_rad"] = max(abs(a - b) for a, b in zip(q, MOVE))
-    move = window(truth, s["move_sent"], s["contact_sent"])
-    if move:
-        f["d_excursion_rad"] = max(abs(j["q"][3] - Q0[3]) for j in move)
-        f["b_excursion_rad"] = max(abs(j["q"][5] - Q0[5]) for j in move)
+    if "stow_done" in s:
+        f["stow_s"] = s["stow_done"] - s["stow_sent"]
+        stowed = window(truth, s["stow_done"] - 0.1, s["move_sent"])
+        if stowed:
+            f["stow_error_rad"] = max(abs(a - b) for a, b in zip(stowed[-1]["q"], STOW))
+    moves = window(truth, s.get("stow_sent", s["move_sent"]), s["contact_sent"])
+    if moves:
+        # D and B start at -0.05 rad and go to 0: more than that is the long way round
+        f["d_excursion_rad"] = max(abs(j["q"][3] - Q0[3]) for j in moves)
+        f["b_excursion_rad"] = max(abs(j["q"][5] - Q0[5]) for j in moves)
     if "push_end" in s:
         push = window(truth, s["touched"] + 1.0, s["push_end"])
         if push:
