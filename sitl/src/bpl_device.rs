@@ -36,6 +36,11 @@
 //! truth stays unwrapped, and a POSITION set-point to such a joint is taken to the turn
 //! nearest where it is ([`SimDevice::position_goal`](crate::io::SimDevice::position_goal)).
 //!
+//! On a half-duplex line ([`BplEmulator::with_half_duplex`], RS-485) a REQUEST to the broadcast
+//! id is answered by every device at once, as the protocol warns: the replies collide and
+//! reach the host garbled (each fails its CRC; counted in [`EmuStats::collided`]). Over UDP and
+//! on a full-duplex line every device answers it in turn.
+//!
 //! Faults come from [`WireFaults`] (shared, changeable while serving) with a seeded ChaCha RNG,
 //! so a run is deterministic for a given seed and input.
 
@@ -91,6 +96,9 @@ pub struct EmuStats {
     pub dropped: u64,
     /// REQUESTs to the broadcast id (they collide on RS-485).
     pub broadcast_reads: u64,
+    /// Replies garbled by a collision: on a half-duplex (RS-485) line every device answers a
+    /// broadcast REQUEST at once.
+    pub collided: u64,
     /// Control packets ignored because the device was disabled or passive (or, for TORQUE,
     /// not in torque mode).
     pub ignored_commands: u64,
@@ -176,6 +184,8 @@ pub struct BplEmulator {
     burst: Option<(Instant, Instant)>,
     /// The arm's devices have a torque mode (Bravo MKII).
     torque_mode: bool,
+    /// The replies being queued answer a broadcast on a shared line: they collide.
+    colliding: bool,
 }
 
 /// Where due frames go.
@@ -216,6 +226,7 @@ impl BplEmulator {
             udp_emit: Duration::ZERO,
             burst: None,
             torque_mode: false,
+            colliding: false,
         }
     }
 
@@ -564,15 +575,22 @@ impl BplEmulator {
                 Vec::new()
             }
         };
-        if p.device_id == BROADCAST && p.packet_id == PacketId::REQUEST {
+        let broadcast_read = p.device_id == BROADCAST && p.packet_id == PacketId::REQUEST;
+        if broadcast_read {
             lock(&self.stats).broadcast_reads += 1;
         }
+        // RS-485: every device answers a broadcast at once, and their replies collide
+        self.colliding = broadcast_read
+            && self.half_duplex_turnaround.is_some()
+            && !self.on_udp
+            && targets.iter().filter(|&&id| !self.silent(id)).count() > 1;
         for id in targets {
             if self.silent(id) {
                 continue;
             }
             self.device_packet(id, p, at);
         }
+        self.colliding = false;
     }
 
     fn device_packet(&mut self, id: u8, p: &Packet, at: Instant) {
@@ -785,7 +803,10 @@ impl BplEmulator {
         let every = self.corrupt_every.is_some_and(|k| self.replies % k == 0);
         let random =
             faults.corrupt_byte_rate > 0.0 && self.rng.gen_bool(faults.corrupt_byte_rate.min(1.0));
-        if every || random {
+        if self.colliding {
+            lock(&self.stats).collided += 1;
+        }
+        if every || random || self.colliding {
             // One flipped bit in the raw packet: the CRC always catches it.
             let at = self.rng.gen_range(0..n);
             let bit = self.rng.gen_range(0..8);

@@ -10,6 +10,7 @@ mod plant_common;
 mod realtime;
 
 mod bpl_driver;
+mod bpl_semantics;
 mod bpl_udp;
 mod calibration;
 mod demo_compare;
