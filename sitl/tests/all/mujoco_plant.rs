@@ -1,7 +1,7 @@
 //! The second plant, on MuJoCo (sitl/mujoco): its model agrees with `mavarm model eval`, its
 //! BPL codec meets the protocol's vectors, and `mavarm run` drives it through a ground
 //! station's session (a STOW with the continuous joints starting just below zero, a joint
-//! move, a 10 N contact), judged on the plant's truth: a physics engine and a codec we did not
+//! move, a tool move, a 10 N contact), judged on the plant's truth: a physics engine and a codec we did not
 //! share with the controller.
 
 use std::path::{Path, PathBuf};
@@ -147,7 +147,16 @@ fn mavarm_run_moves_and_pushes_10_n_on_the_mujoco_plant() {
     let s = &r["session"];
     let last = |k: &str| s[k].as_array().and_then(|a| a.last()).map(|a| a[0].clone());
     assert_eq!(s["standby"], true, "{ctx}");
-    for k in ["enable", "stow", "move", "contact", "hold", "away", "disable"] {
+    for k in [
+        "enable",
+        "stow",
+        "move",
+        "tool_move",
+        "contact",
+        "hold",
+        "away",
+        "disable",
+    ] {
         assert_eq!(last(k), Some(Value::from(0)), "{k} not ACCEPTED: {ctx}");
     }
     // the continuous joints D and B, at -0.05 rad and reported as 6.233 as a real Bravo
@@ -156,8 +165,11 @@ fn mavarm_run_moves_and_pushes_10_n_on_the_mujoco_plant() {
     // into the plate at 114 N)
     assert!(f(&r, &["figures", "stow_s"]) < 10.0, "{ctx}");
     assert!(f(&r, &["figures", "stow_error_rad"]) < 0.05, "{ctx}");
-    // the move out of the stow reached its target on the plant
+    // the move out of the stow reached its target on the plant, and the tool's 4 cm move kept
+    // to its line and ended on its goal
     assert!(f(&r, &["figures", "move_error_rad"]) < 0.02, "{ctx}");
+    assert!(f(&r, &["figures", "tool_path_rms_mm"]) < 10.0, "{ctx}");
+    assert!(f(&r, &["figures", "tool_final_error_mm"]) < 5.0, "{ctx}");
     assert!(f(&r, &["figures", "d_excursion_rad"]) < 0.15, "{ctx}");
     assert!(f(&r, &["figures", "b_excursion_rad"]) < 0.15, "{ctx}");
     // nothing touched in free motion; the push is on the plate, loosely at 10 N (the estimate

@@ -19,6 +19,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -35,8 +36,10 @@ Q0 = [3.1416, 2.4, 1.0, -0.05, 2.6, -0.05]      # G F E D C B; D and B just belo
 MOVE = [3.1416, 2.3, 1.1, 0.0, 2.6, 0.0]
 AWAY = [3.1416, 2.4, 1.0, 0.0, 2.6, 0.0]
 STOW = [3.1416, 2.9, 0.2, 0.0, 2.9, 0.0]        # config/sitl-mujoco.toml's stow_rad
+MOUNT_X_M = 0.25   # the arm base ahead of the vehicle's origin (config/arms/bravo7.toml [mount])
 FORCE_N = 10.0
 PLATE_AHEAD_M = 0.03
+TOOL_STEP_M = 0.04    # the free tool move, along base +y (parallel to the plate)
 
 
 def free_udp_port():
@@ -77,14 +80,88 @@ class Plant:
             self.truth = [(j["wall"], j) for j in map(json.loads, f)]
 
 
-def mavarm_config(work, bpl_port, mav_port):
-    with open(os.path.join(ROOT, "config", "sitl-mujoco.toml")) as f:
+class SitlPlant:
+    """`mavarm-sitl serve` on the contact scenario made still (no waves, drift or current), the
+    same start pose and a wall where the MuJoCo plate is; its truth in the MuJoCo plant's terms.
+    Its truth goes to a file (a pipe left full would stall it), each line stamped with the wall
+    clock as a thread sees it come; the stamps' offset from the simulated time is the smallest
+    seen (the least delayed)."""
+
+    def __init__(self, sitl, plate_point, work):
+        with open(os.path.join(ROOT, "sitl", "scenarios", "contact.toml")) as f:
+            text = f.read()
+        wall_x = MOUNT_X_M + float(plate_point[0])
+        for old, new in (
+                ("joint_positions_rad = [3.1416, 2.4, 1.0, 0.0, 2.6, 0.0]",
+                 "joint_positions_rad = %s" % json.dumps(Q0)),
+                ("position_m = [0.70, 0.0, 0.3]", "position_m = [%r, 0.0, 0.3]" % wall_x),
+                ("significant_height_m = 0.2", "significant_height_m = 0.0"),
+                ("drift_amplitude_m = 0.02", "drift_amplitude_m = 0.0"),
+                ("current_ned_m_s = [0.1, 0.05, 0.0]", "current_ned_m_s = [0.0, 0.0, 0.0]")):
+            if old not in text:
+                raise RuntimeError("sitl/scenarios/contact.toml changed: %r not found" % old)
+            text = text.replace(old, new, 1)
+        scenario = os.path.join(work, "scenario.toml")
+        with open(scenario, "w") as f:
+            f.write(text)
+        self.port, self.tcp, self.udp = free_udp_port(), free_tcp_port(), free_udp_port()
+        self.truth_path = os.path.join(work, "truth.txt")
+        self.out = open(self.truth_path, "w")
+        self.p = subprocess.Popen(
+            [sitl, "serve", "--scenario", scenario, "--link", os.path.join(work, "arm"),
+             "--tcp", "127.0.0.1:%d" % self.tcp, "--udp", "127.0.0.1:%d" % self.udp,
+             "--bpl-udp", "127.0.0.1:%d" % self.port, "--truth-every-s", "0.01"],
+            stdout=self.out, stderr=subprocess.DEVNULL, cwd=ROOT)
+        self.seen = []
+        self.running = True
+        self.tail = threading.Thread(target=self.follow, daemon=True)
+        self.tail.start()
+        self.truth, self.summary = [], None
+
+    def follow(self):
+        with open(self.truth_path) as f:
+            while self.running:
+                line = f.readline()
+                if not line:
+                    time.sleep(0.005)
+                    continue
+                if line.startswith("truth "):
+                    j = json.loads(line[6:])
+                    self.seen.append((time.time() - j["t_s"], j))
+
+    def stop(self):
+        self.p.terminate()
+        self.p.wait(10)
+        self.running = False
+        self.tail.join(5)
+        offset = min((o for o, _ in self.seen), default=0.0)
+        self.truth = [(offset + j["t_s"], {"t": j["t_s"], "q": j["q_rad"], "tool": j["tool_base_m"],
+                                           "force_n": j["force_true_n"]}) for _, j in self.seen]
+
+
+def free_tcp_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def mavarm_config(work, bpl_port, mav_port, sitl_tcp=None):
+    """config/sitl-mujoco.toml on the plant's port, a ground station on `mav_port`; with
+    `sitl_tcp`, config/sitl-udp.toml on `mavarm-sitl serve` (its hub's TCP port), sensorless."""
+    name = "sitl-udp.toml" if sitl_tcp else "sitl-mujoco.toml"
+    with open(os.path.join(ROOT, "config", name)) as f:
         text = f.read()
     text = (text.replace('"127.0.0.1:6789"', '"127.0.0.1:%d"' % bpl_port)
             .replace('"arms/bravo7.toml"', json.dumps(os.path.join(ROOT, "config", "arms",
                                                                    "bravo7.toml")))
             .replace('"udpin:127.0.0.1:14551"', '"udpin:127.0.0.1:%d"' % mav_port)
             .replace('log_dir = "logs"', "log_dir = %s" % json.dumps(os.path.join(work, "logs"))))
+    if sitl_tcp:
+        text = text.replace("force_torque = true ", "force_torque = false ")
+        text += ('\n[mavlink]\nconnections = ["tcpout:127.0.0.1:%d"]\nsystem_id = 1\n'
+                 'component_id = 25\n' % sitl_tcp)
     # a loaded test machine stalls processes at times: the grace the other end-to-end tests use
     text += "\n[supervisor]\nstale_grace_s = 1.0\noverrun_hold_fraction = 0.8\n"
     path = os.path.join(work, "mavarm.toml")
@@ -112,7 +189,14 @@ def session(g, d, hold_s, law):
     out["move"] = g.command(d.MAV_CMD_WAYPOINT_USER_1, [3.0] + MOVE, 20)
     out["move_done"] = time.time()
     g.wait_for(lambda m: False, 1.0)
-    out["settled"] = time.time()
+    x0 = g.tool()
+    out["tool_from"] = x0
+    out["tool_goal"] = [x0[0], x0[1] + TOOL_STEP_M, x0[2]]
+    out["tool_sent"] = time.time()
+    out["tool_move"] = g.command(d.MAV_CMD_SPATIAL_USER_1, [3.0, NAN, NAN, NAN] + out["tool_goal"],
+                                 20)
+    out["tool_done"] = time.time()
+    g.wait_for(lambda m: False, 0.5)
     out["contact_sent"] = time.time()
     out["contact"] = g.command(d.MAV_CMD_SPATIAL_USER_3, [FORCE_N, 0.03, 0.15, 0, 1.0, 0.0, 0.0],
                                30)
@@ -132,12 +216,24 @@ def window(truth, t0, t1):
     return [j for (t, j) in truth if t0 <= t <= t1]
 
 
+def dist(p, q):
+    return sum((x - y) ** 2 for x, y in zip(p, q)) ** 0.5
+
+
+def off_segment(p, a, b):
+    """Distance from `p` to the segment from `a` to `b`."""
+    ab = [y - x for x, y in zip(a, b)]
+    den = sum(x * x for x in ab) or 1.0
+    t = max(0.0, min(1.0, sum((pi - ai) * d for pi, ai, d in zip(p, a, ab)) / den))
+    return dist(p, [ai + t * d for ai, d in zip(a, ab)])
+
+
 def figures(truth, s):
     """What the plant's truth says of the session."""
     f = {}
     if "move_done" not in s:
         return f
-    at_end = window(truth, s["move_done"] + 0.5, s["contact_sent"])
+    at_end = window(truth, s["move_done"] + 0.5, s.get("tool_sent", s["contact_sent"]))
     if at_end:
         q = at_end[-1]["q"]
         f["move_error_rad"] = max(abs(a - b) for a, b in zip(q, MOVE))
@@ -151,6 +247,15 @@ def figures(truth, s):
         # D and B start at -0.05 rad and go to 0: more than that is the long way round
         f["d_excursion_rad"] = max(abs(j["q"][3] - Q0[3]) for j in moves)
         f["b_excursion_rad"] = max(abs(j["q"][5] - Q0[5]) for j in moves)
+    if "tool_done" in s:
+        a, b = s["tool_from"], s["tool_goal"]
+        path = window(truth, s["tool_sent"], s["tool_done"])
+        if path:
+            f["tool_path_rms_mm"] = 1000.0 * (sum(off_segment(j["tool"], a, b) ** 2 for j in path)
+                                              / len(path)) ** 0.5
+        end = window(truth, s["tool_done"], s["contact_sent"])
+        if end:
+            f["tool_final_error_mm"] = 1000.0 * dist(end[-1]["tool"], b)
     if "push_end" in s:
         push = window(truth, s["touched"] + 1.0, s["push_end"])
         if push:
@@ -178,6 +283,8 @@ def main():
     ap.add_argument("work")
     ap.add_argument("--hold-s", type=float, default=4.0)
     ap.add_argument("--law", type=int, default=None)
+    ap.add_argument("--plant", choices=["mujoco", "sitl"], default="mujoco",
+                    help="sitl: `mavarm-sitl serve` (beside MAVARM) on the same task")
     a = ap.parse_args()
     os.makedirs(a.work, exist_ok=True)
     arm = model.Arm(os.path.join(ROOT, "config", "arms", "bravo7.toml"),
@@ -185,16 +292,24 @@ def main():
     arm.set_q(MOVE)
     plate = arm.tool().copy()
     plate[0] += PLATE_AHEAD_M
-    plant = Plant(a.mavarm, plate, a.work)
     mav_port = free_udp_port()
-    cfg = mavarm_config(a.work, plant.port, mav_port)
+    if a.plant == "sitl":
+        sitl = os.path.join(os.path.dirname(os.path.abspath(a.mavarm)), "mavarm-sitl")
+        plant = SitlPlant(sitl, plate, a.work)
+        cfg = mavarm_config(a.work, plant.port, mav_port, plant.tcp)
+        gcs_addr = "127.0.0.1:%d" % plant.udp
+        time.sleep(1.0)  # the hub and the BPL port up
+    else:
+        plant = Plant(a.mavarm, plate, a.work)
+        cfg = mavarm_config(a.work, plant.port, mav_port)
+        gcs_addr = "127.0.0.1:%d" % mav_port
     log = open(os.path.join(a.work, "mavarm.log"), "w")
     run = subprocess.Popen([a.mavarm, "run", "--config", cfg], stdout=subprocess.DEVNULL,
                            stderr=log, env=dict(os.environ, RUST_LOG="info"))
-    result = {"plate_m": plate.tolist()}
+    result = {"plant_kind": a.plant, "plate_m": plate.tolist()}
     try:
         d = pydialect.load(a.dialect)
-        g = OneArm("127.0.0.1:%d" % mav_port, d)
+        g = OneArm(gcs_addr, d)
         result["session"] = session(g, d, a.hold_s, a.law)
     finally:
         run.terminate()
