@@ -1,8 +1,8 @@
 //! The second plant, on MuJoCo (sitl/mujoco): its model agrees with `mavarm model eval`, its
 //! BPL codec meets the protocol's vectors, and `mavarm run` drives it through a ground
 //! station's session (a STOW with the continuous joints starting just below zero, a joint
-//! move, a tool move, a 10 N contact), judged on the plant's truth: a physics engine and a codec we did not
-//! share with the controller.
+//! move, a tool move, a 10 N contact), judged on the plant's truth: a physics engine and a
+//! codec we did not share with the controller.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
