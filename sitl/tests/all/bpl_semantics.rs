@@ -9,7 +9,6 @@ use mavarm::arm::bpl::codec::{self, Decoder, PacketId, BROADCAST};
 use mavarm_sitl::bpl_device::{BplEmulator, BplLink};
 use mavarm_sitl::io::{SharedArm, SimArm, SimDevice, WireFaults};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::time::timeout;
 use tokio_serial::SerialPortBuilderExt;
 
 /// Alpha 5: E=5, D=4, C=3, B=2, jaws A=1.
@@ -29,8 +28,8 @@ async fn broadcast_read(name: &str, half_duplex: bool) -> (Vec<u8>, u64, u64) {
     let path = std::env::temp_dir()
         .join(format!("mavarm-bpl-semantics-{}", std::process::id()))
         .join(name);
-    let mut e = BplEmulator::new(alpha5(), 115_200, WireFaults::default(), 3)
-        .with_precise_timing(false);
+    let mut e =
+        BplEmulator::new(alpha5(), 115_200, WireFaults::default(), 3).with_precise_timing(false);
     if half_duplex {
         e = e.with_half_duplex(Duration::from_micros(200));
     }
@@ -40,7 +39,9 @@ async fn broadcast_read(name: &str, half_duplex: bool) -> (Vec<u8>, u64, u64) {
         .unwrap();
     let mut out = [0u8; 64];
     let n = codec::encode_request(BROADCAST, &[PacketId::POSITION], &mut out).unwrap();
-    AsyncWriteExt::write_all(&mut port, &out[..n]).await.unwrap();
+    AsyncWriteExt::write_all(&mut port, &out[..n])
+        .await
+        .unwrap();
     let mut dec = Decoder::new();
     let mut good = Vec::new();
     let mut buf = [0u8; 512];
@@ -53,17 +54,22 @@ async fn broadcast_read(name: &str, half_duplex: bool) -> (Vec<u8>, u64, u64) {
             }
         }
     }
-    let stats = timeout(Duration::from_secs(1), async { link.stats() })
-        .await
-        .unwrap();
-    (good, dec.crc_errors() + dec.framing_errors(), stats.collided)
+    let stats = link.stats();
+    (
+        good,
+        dec.crc_errors() + dec.framing_errors(),
+        stats.collided,
+    )
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_broadcast_read_collides_on_rs485_and_is_answered_in_turn_on_full_duplex() {
     let _rt = crate::realtime::timed();
     let (good, bad, collided) = broadcast_read("rs485", true).await;
-    assert!(good.is_empty(), "replies that collided read as good: {good:?}");
+    assert!(
+        good.is_empty(),
+        "replies that collided read as good: {good:?}"
+    );
     assert_eq!(bad, 5, "every device's reply garbled");
     assert_eq!(collided, 5);
     let (mut good, bad, collided) = broadcast_read("full", false).await;

@@ -84,7 +84,12 @@ fn the_mujoco_model_holds_the_arm_with_mavarms_torques() {
     let script = root().join("sitl/mujoco/check_model.py");
     for arm in ["bravo7", "alpha5"] {
         let v = run_python(
-            &[script.as_os_str(), mavarm.as_os_str(), "--arm".as_ref(), arm.as_ref()],
+            &[
+                script.as_os_str(),
+                mavarm.as_os_str(),
+                "--arm".as_ref(),
+                arm.as_ref(),
+            ],
             Duration::from_secs(60),
         );
         // the same inertials, the same buoyancy at the same centres: one model, two engines
