@@ -84,8 +84,8 @@ class SitlPlant:
     """`mavarm-sitl serve` on the contact scenario made still (no waves, drift or current), the
     same start pose and a wall where the MuJoCo plate is; its truth in the MuJoCo plant's terms.
     Its truth goes to a file (a pipe left full would stall it), each line stamped with the wall
-    clock as a thread sees it come; the stamps' offset from the simulated time is the smallest
-    seen (the least delayed)."""
+    clock as a thread sees it come (within a few ms: the simulated time is no wall clock, it
+    falls behind on a loaded machine)."""
 
     def __init__(self, sitl, plate_point, work):
         with open(os.path.join(ROOT, "sitl", "scenarios", "contact.toml")) as f:
@@ -119,24 +119,25 @@ class SitlPlant:
         self.truth, self.summary = [], None
 
     def follow(self):
+        part = ""
         with open(self.truth_path) as f:
             while self.running:
-                line = f.readline()
-                if not line:
+                part += f.readline()
+                if not part.endswith("\n"):  # nothing new, or a line still being written
                     time.sleep(0.005)
                     continue
+                line, part = part, ""
                 if line.startswith("truth "):
                     j = json.loads(line[6:])
-                    self.seen.append((time.time() - j["t_s"], j))
+                    self.seen.append((time.time(), j))
 
     def stop(self):
         self.p.terminate()
         self.p.wait(10)
         self.running = False
         self.tail.join(5)
-        offset = min((o for o, _ in self.seen), default=0.0)
-        self.truth = [(offset + j["t_s"], {"t": j["t_s"], "q": j["q_rad"], "tool": j["tool_base_m"],
-                                           "force_n": j["force_true_n"]}) for _, j in self.seen]
+        self.truth = [(w, {"t": j["t_s"], "q": j["q_rad"], "tool": j["tool_base_m"],
+                           "force_n": j["force_true_n"]}) for w, j in self.seen]
 
 
 def free_tcp_port():
