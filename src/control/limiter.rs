@@ -6,7 +6,8 @@
 //! 2. maximum contact force: a push beyond the limit commands a force back off along the
 //!    contact normal, `Jᵀ(−k (|f| − f_max) n)`, on top of whatever the law asked;
 //! 3. maximum tool speed: above it, a damping force against the tool's velocity;
-//! 4. velocity: within a margin of a joint's velocity limit, damping against the motion;
+//! 4. velocity: within a margin of a joint's velocity limit, damping against the motion, at
+//!    most the torque along it (never reversed: the law brakes, the limiter stops pushing);
 //! 5. position envelope: within a soft margin of a position limit, the torque pushing further
 //!    toward that limit is scaled down to zero at the limit (and past it the joint is damped);
 //! 6. effort: each joint's torque clamped to its limit (last, so nothing above can exceed it).
@@ -233,7 +234,11 @@ impl Limiter {
             if l.has_velocity_limits {
                 let soft = c.velocity_soft_fraction.clamp(0.0, 1.0) * l.max_velocity;
                 if v.abs() > soft && torque[k] * v > 0.0 {
-                    torque[k] -= c.velocity_damping * (v.abs() - soft) * v.signum();
+                    // at most the torque along the motion: a damping that reverses it swings a
+                    // light joint on a slow loop past the limit the other way in one cycle
+                    // (the Alpha 5's wrist at 47 Hz: ±4 N·m on 0.01 kg·m², 2-4 rad/s)
+                    let brake = (c.velocity_damping * (v.abs() - soft)).min(torque[k].abs());
+                    torque[k] -= brake * v.signum();
                     stats.velocity += 1;
                     joint_flags[k] |= flags::VELOCITY;
                 }
@@ -483,6 +488,29 @@ mod tests {
         assert_eq!(&t[..], &[0.0, 0.0]);
         assert_eq!(s.non_finite, 1);
         assert_eq!(f[1], flags::NON_FINITE);
+    }
+
+    /// A light joint on a slow loop: 20 N·m·s/rad against 1.2 rad/s over the soft limit was
+    /// −23.5 N·m where the law asked 0.5 N·m along the motion, which swings the joint past its
+    /// limit the other way within one cycle. The clamp stops the push; it never reverses it.
+    #[test]
+    fn the_velocity_clamp_stops_the_push_along_the_motion_and_never_reverses_it() {
+        let l = lim();
+        let mut s = LimiterStats::default();
+        let q = JointVec::zeros(2);
+        let qd = JointVec::from_slice(&[3.0, -1.85]).unwrap();
+        let mut t = JointVec::from_slice(&[0.5, -6.0]).unwrap();
+        let input = LimiterInput {
+            q: &q,
+            qd: &qd,
+            jacobian: None,
+            contact_force_n: None,
+        };
+        l.apply(&input, &mut t, &mut s);
+        assert_eq!(t[0], 0.0, "{t:?}");
+        // a small excess with a large push: damped by its excess alone (20 x 0.05 = 1 N·m)
+        assert!((t[1] + 5.0).abs() < 1e-9, "{t:?}");
+        assert_eq!(s.velocity, 2);
     }
 
     #[test]

@@ -143,7 +143,38 @@ pub struct SmcGains {
     /// every slip. The breakaway is then given every other cycle while the joint stays stuck.
     /// Off by default (fresh readings); `mavarm run` sets it over UDP (`SMC_BREAKAWAY` 1).
     pub breakaway_pulsed: bool,
+    /// The sampled-loop caps on the motion law, for the loop period T: `λ T` and
+    /// `(K_s/Φ) T` at most these. 0.15 and 0.3 on a friction-dominated arm (the joints settle
+    /// on a velocity within a cycle, and the position loop is `ė = −(B̂/B) λ e` with a delay);
+    /// [`SmcGains::for_model`] raises them to [`INERTIAL_CAPS`] where every joint's viscous
+    /// time constant is several periods (the in-layer loop is then a sampled PD on an inertia).
+    pub period_caps: PeriodCaps,
 }
+
+/// The largest `λ T` and `(K_s/Φ) T` of the motion law (see [`SmcGains::period_caps`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeriodCaps {
+    pub lambda_t: f64,
+    pub robust_t: f64,
+}
+
+/// The caps on a friction-dominated arm (the defaults).
+pub const FRICTION_CAPS: PeriodCaps = PeriodCaps {
+    lambda_t: 0.15,
+    robust_t: 0.3,
+};
+
+/// The caps on an inertia-dominated arm: the in-layer loop `ë + (λ + k) ė + λ k e = 0`
+/// (k = K_s/Φ) sampled with a hold, `(λ + k) T` under 0.9 (the impedance law's damping runs at
+/// 0.95 at the same rate).
+pub const INERTIAL_CAPS: PeriodCaps = PeriodCaps {
+    lambda_t: 0.25,
+    robust_t: 0.65,
+};
+
+/// A joint whose viscous time constant (its armature over its viscous friction, a lower bound
+/// on its inertia's) is at least this many loop periods is inertia-dominated at that period.
+pub const INERTIAL_PERIODS: f64 = 4.0;
 
 impl Default for SmcGains {
     /// For a Bravo 7 class arm at 200 Hz: Φ/λ = 5 mm and 20 mrad, K_s/Φ = 50 /s; the adaptive
@@ -180,13 +211,16 @@ impl Default for SmcGains {
             friction_smoothing_rad_s: 0.02,
             breakaway_velocity_rad_s: 0.005,
             breakaway_pulsed: false,
+            period_caps: FRICTION_CAPS,
         }
     }
 }
 
 impl SmcGains {
     /// The defaults kept inside what a sampled loop of period `period_s` carries:
-    /// `(K_s/Φ) T ≤ 0.3`, `λ T ≤ 0.15`, `Γ ≤ (K_s/Φ)²/4` (the adaptive loop critically damped
+    /// `(K_s/Φ) T` and `λ T` under [`SmcGains::period_caps`] (chosen here from the model: an
+    /// arm whose every joint's viscous time constant is [`INERTIAL_PERIODS`] periods or more
+    /// gets [`INERTIAL_CAPS`]), `Γ ≤ (K_s/Φ)²/4` (the adaptive loop critically damped
     /// at most), the posture loop's `ω T ≤ 0.1`, and the force loop's `k_i k_c T ≤ 0.25`,
     /// `k_p k_c T ≤ 0.0125` (k_c the design contact stiffness). The model sets the Jacobian's
     /// characteristic
@@ -197,7 +231,19 @@ impl SmcGains {
         } else {
             0.005
         };
-        let mut g = Self::default().capped_for_period(t);
+        let inertial = model.params().joints.iter().all(|j| {
+            j.friction_viscous <= 0.0
+                || j.armature_kg_m2 / j.friction_viscous >= INERTIAL_PERIODS * t
+        });
+        let mut g = Self {
+            period_caps: if inertial {
+                INERTIAL_CAPS
+            } else {
+                FRICTION_CAPS
+            },
+            ..Self::default()
+        }
+        .capped_for_period(t);
         let reach: f64 = model
             .params()
             .joints
@@ -224,12 +270,13 @@ impl SmcGains {
             RobustLaw::BoundaryLayer => 1.0,
             RobustLaw::SuperTwisting => ((1.0 + ST_EPS) / ST_EPS).sqrt(),
         };
+        let caps = self.period_caps;
         for i in 0..6 {
-            let kphi_max = 0.3 / (t * steep);
+            let kphi_max = caps.robust_t / (t * steep);
             if self.phi[i] > 0.0 && self.k_s[i] / self.phi[i] > kphi_max {
                 self.k_s[i] = kphi_max * self.phi[i];
             }
-            self.lambda[i] = self.lambda[i].min(0.15 / t);
+            self.lambda[i] = self.lambda[i].min(caps.lambda_t / t);
             if self.phi[i] > 0.0 {
                 let kphi = self.k_s[i] / self.phi[i];
                 self.adapt_rate[i] = self.adapt_rate[i].min(0.25 * kphi * kphi);
@@ -243,7 +290,13 @@ impl SmcGains {
         } else {
             5000.0
         };
-        self.force_ki_m_per_ns = self.force_ki_m_per_ns.min(0.25 / (kc * t));
+        let ki = self.force_ki_m_per_ns.min(0.25 / (kc * t));
+        // the search ahead of a touch is what the integral must unwind after it: it slows with
+        // the integral (at a slow rate the touch comes before the loop can take it back)
+        if self.force_ki_m_per_ns > 0.0 && ki < self.force_ki_m_per_ns {
+            self.force_search_speed_m_s *= ki / self.force_ki_m_per_ns;
+        }
+        self.force_ki_m_per_ns = ki;
         self.force_kp_m_per_n = self.force_kp_m_per_n.min(0.0125 / (kc * t));
         let w_max = 0.1 / t;
         if self.posture_kp > w_max * w_max {

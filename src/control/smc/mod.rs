@@ -166,7 +166,10 @@ mod stages;
 #[cfg(test)]
 mod tests;
 
-pub use gains::{robust_term, Actuation, RobustLaw, SmcGains, SmcStatus};
+pub use gains::{
+    robust_term, Actuation, PeriodCaps, RobustLaw, SmcGains, SmcStatus, FRICTION_CAPS,
+    INERTIAL_CAPS, INERTIAL_PERIODS,
+};
 
 use crate::joints::JointVec;
 use crate::model::{Jacobian, Model, ModelParams, Workspace, MAX_DOF};

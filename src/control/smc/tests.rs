@@ -1024,3 +1024,51 @@ fn a_position_task_has_no_orientation_error() {
     assert_eq!(&d.e[3..], &[0.0; 3]);
     assert_eq!(&d.ed[3..], &[0.0; 3]);
 }
+
+fn arm_model(name: &str) -> Model {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config/arms")
+        .join(format!("{name}.toml"));
+    let arm = crate::config::ArmFile::load(&path).unwrap();
+    Model::new(&crate::config::to_model::model_params(&arm, 1025.0).unwrap()).unwrap()
+}
+
+/// The Alpha 5's joints (armature 0.3 kg·m² against 0.5 N·m·s/rad) keep their velocity for
+/// many of its 47 Hz bus's periods: its motion law is a sampled PD on an inertia, and gets the
+/// inertial caps (λ 10 /s, K_s/Φ 30 /s instead of 7 and 14). The Bravo 7's joints settle on a
+/// velocity within a few milliseconds: the friction caps at any rate. At 200 Hz neither cap
+/// bites, and both arms run the defaults.
+#[test]
+fn an_inertia_dominated_arm_on_a_slow_bus_gets_the_inertial_caps() {
+    let t = 1.0 / 46.5;
+    let alpha = SmcGains::for_model(&arm_model("alpha5"), t);
+    assert_eq!(alpha.period_caps, INERTIAL_CAPS);
+    assert!(
+        (alpha.lambda[0] * t - 0.215).abs() < 1e-3,
+        "{:?}",
+        alpha.lambda
+    );
+    let kt = alpha.k_s[0] / alpha.phi[0] * t;
+    assert!(
+        kt > 0.6 && kt <= INERTIAL_CAPS.robust_t + 1e-12,
+        "(K/Φ) T = {kt}"
+    );
+    // the search ahead of a touch slows with the force integral the period allows
+    let d = SmcGains::default();
+    let ratio = alpha.force_ki_m_per_ns / d.force_ki_m_per_ns;
+    assert!(ratio < 0.3, "{ratio}");
+    assert!((alpha.force_search_speed_m_s - d.force_search_speed_m_s * ratio).abs() < 1e-12);
+
+    let bravo = SmcGains::for_model(&arm_model("bravo7"), t);
+    assert_eq!(bravo.period_caps, FRICTION_CAPS);
+    assert!(bravo.lambda[0] * t <= FRICTION_CAPS.lambda_t + 1e-12);
+    assert!(bravo.k_s[0] / bravo.phi[0] * t <= FRICTION_CAPS.robust_t + 1e-12);
+
+    for name in ["alpha5", "bravo7"] {
+        let g = SmcGains::for_model(&arm_model(name), 0.005);
+        assert_eq!((g.lambda, g.k_s, g.phi), (d.lambda, d.k_s, d.phi), "{name}");
+        assert_eq!(g.force_search_speed_m_s, d.force_search_speed_m_s, "{name}");
+    }
+    // the caps travel with the gains: the law's per-cycle capping keeps them
+    assert_eq!(alpha.capped_for_period(t), alpha);
+}
