@@ -15,6 +15,11 @@
 //!   (`Σ_k |A e_k| u_k`, `A = (J_v J_vᵀ + μ² I)⁻¹ J_v`). A calibrated arm knows its weights and
 //!   torque constants better and states less.
 //!
+//! Sensorless, the guard also says when it is blind ([`GuardReading::blind`]): every joint a
+//! tool force would load stuck with its torque inside its breakaway band. Gearing that does not
+//! backdrive (the Alpha 5's 1754:1) is blind so whenever it holds still; only a wrist sensor
+//! sees a force then.
+//!
 //! [`GuardReading::surely_above`] is what trips the limit: the sensor's reading above it, or
 //! the sensorless force less its uncertainty above it. An uncalibrated arm thus widens its
 //! uncertainty instead of faulting on its model's error in free water; the price is that its
@@ -65,6 +70,10 @@ impl GuardMargins {
     };
 }
 
+/// A joint whose Jacobian column is at least this share of the largest carries a tool force
+/// (the Alpha 5's wrist roll, on the tool's axis, does not).
+pub const LOADED_SHARE: f64 = 0.05;
+
 /// The wrist sensor's stated accuracy: this much, N, plus [`SENSOR_SHARE`] of the reading.
 pub const SENSOR_FLOOR_N: f64 = 1.0;
 pub const SENSOR_SHARE: f64 = 0.03;
@@ -77,6 +86,12 @@ pub struct GuardReading {
     /// How far from the true force it may be (a bound on the norm of the error), N.
     pub uncertainty_n: f64,
     pub source: ForceSource,
+    /// Sensorless and blind: every joint that a force on the tool would load is at rest
+    /// against its stiction with its torque (less gravity and buoyancy) inside its breakaway
+    /// band, so a push on the tool up to that band moves nothing and changes no current (a
+    /// wall pushed onto a non-backdrivable arm by the waves). The force is then not observed;
+    /// the uncertainty only bounds it.
+    pub blind: bool,
 }
 
 impl GuardReading {
@@ -178,8 +193,8 @@ impl ForceGuard {
         let (force_n, source) =
             self.estimator
                 .update(&self.terms.estimator_terms(), qd, tau, sensor, dt_s);
-        let uncertainty_n = match source {
-            ForceSource::Sensor => SENSOR_FLOOR_N + SENSOR_SHARE * force_n.norm(),
+        let (uncertainty_n, blind) = match source {
+            ForceSource::Sensor => (SENSOR_FLOOR_N + SENSOR_SHARE * force_n.norm(), false),
             _ => {
                 let mut g = [0.0; MAX_DOF];
                 self.model.gravity_torques(
@@ -189,7 +204,10 @@ impl ForceGuard {
                     &mut self.ws,
                     &mut g[..n],
                 )?;
-                self.sensorless_uncertainty(&g[..n], qd, tau)
+                (
+                    self.sensorless_uncertainty(&g[..n], qd, tau),
+                    self.blind(&g[..n], qd, tau),
+                )
             }
         };
         let uncertainty_n = if uncertainty_n.is_finite() {
@@ -201,7 +219,21 @@ impl ForceGuard {
             force_n,
             uncertainty_n,
             source,
+            blind,
         })
+    }
+
+    /// Whether every joint that a tool force loads (its Jacobian column at least
+    /// [`LOADED_SHARE`] of the largest) is stuck with its torque less `g` inside its band.
+    fn blind(&self, g: &[f64], qd: &[f64], tau: &[f64]) -> bool {
+        let n = g.len();
+        let widest = (0..n).map(|k| self.column(k).norm()).fold(0.0, f64::max);
+        if !(widest.is_finite() && widest > 0.0) {
+            return false;
+        }
+        (0..n)
+            .filter(|&k| self.column(k).norm() >= LOADED_SHARE * widest)
+            .all(|k| qd[k].abs() < self.stiction_velocity && (tau[k] - g[k]).abs() < self.band[k])
     }
 
     /// `Σ_k |A e_k| u_k` at the Jacobian of the last update (see the module doc).

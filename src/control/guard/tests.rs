@@ -160,6 +160,7 @@ fn the_sensor_is_taken_as_read_and_trips_on_its_reading() {
         force_n: Vector3::new(0.0, 0.0, 40.0),
         uncertainty_n: 15.0,
         source: ForceSource::Observer,
+        blind: false,
     };
     assert!((s.limiting_force_n() - Vector3::new(0.0, 0.0, 25.0)).norm() < 1e-12);
     assert!(!s.surely_above(30.0) && s.surely_above(20.0));
@@ -178,4 +179,44 @@ fn short_inputs_are_an_error_not_a_panic() {
         0.005,
     );
     assert!(matches!(e, Err(ControlError::Dimension { .. })), "{e:?}");
+}
+
+/// Joints at rest inside their breakaway bands hide a push on the tool: the guard says it is
+/// blind. A joint that moves, or one pressed past its band (it would break away), shows the
+/// force; so does the sensor.
+#[test]
+fn stuck_joints_inside_their_bands_make_the_guard_blind() {
+    let small = Vector3::new(5.0, 0.0, 0.0);
+    let stuck = run(1.0, 1.0, [0.0; 6], small, GuardMargins::UNCALIBRATED);
+    assert!(stuck.blind, "{stuck:?}");
+    let moving = run(1.0, 1.0, MOVING, small, GuardMargins::UNCALIBRATED);
+    assert!(!moving.blind, "{moving:?}");
+    let hard = run(
+        1.0,
+        1.0,
+        [0.0; 6],
+        Vector3::new(80.0, 0.0, 0.0),
+        GuardMargins::UNCALIBRATED,
+    );
+    assert!(!hard.blind, "{hard:?}");
+    let (nominal, _) = arms(1.0, 1.0);
+    let mut cfg = config(&nominal);
+    cfg.source = ForceSource::Sensor;
+    let mut guard = ForceGuard::new(nominal, cfg, GuardMargins::UNCALIBRATED);
+    let w = ToolWrench {
+        force_n: Vector3::new(5.0, 0.0, 0.0),
+        moment_nm: Vector3::zeros(),
+    };
+    let q = [0.1, 0.9, 1.4, 0.2, 0.8, 0.1];
+    let r = guard
+        .update(
+            &q,
+            &[0.0; 6],
+            &[0.0; 6],
+            &BaseMotion::fixed(G),
+            Some(&w),
+            0.005,
+        )
+        .unwrap();
+    assert!(!r.blind);
 }

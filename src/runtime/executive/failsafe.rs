@@ -27,6 +27,11 @@ const HOLD_MOVING_S: f64 = 0.02;
 /// OVER_SPEED_S (at the Alpha 5's 45 Hz, five cycles).
 const OVER_SPEED: f64 = 1.5;
 const OVER_SPEED_S: f64 = 0.1;
+/// The force guard blind ([`GuardReading::blind`](crate::control::guard::GuardReading)) for
+/// BLIND_SAY_S while enabled is said to the operator, once per blind spell and at most every
+/// BLIND_REPEAT_S.
+const BLIND_SAY_S: f64 = 0.5;
+const BLIND_REPEAT_S: f64 = 30.0;
 
 impl Executive {
     /// The cycle's own faults (the bus, the devices): the task ends and the arm is in its
@@ -283,6 +288,51 @@ impl Executive {
             obs.qd[joint].abs()
         );
         self.enter_safe_mode(msg, emit);
+    }
+
+    /// How long the force guard has been blind while enabled, s (`None`: it sees, or the arm
+    /// is in standby): a push on the tool below the stuck joints' breakaway torques moves
+    /// nothing and changes no current, so FORCE_MAX_N is not enforced on it.
+    pub fn guard_blind_s(&self, t_s: f64) -> Option<f64> {
+        self.blind_since.map(|t0| (t_s - t0).max(0.0))
+    }
+
+    /// The force guard blind for [`BLIND_SAY_S`] while enabled: the log and the operator are
+    /// told, once per blind spell (at most every [`BLIND_REPEAT_S`]), and when it sees again.
+    pub(super) fn blind_watch(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {
+        let blind =
+            obs.fresh && !matches!(self.task, Task::Standby) && obs.guard.is_some_and(|g| g.blind);
+        if !blind {
+            if let Some(t0) = self.blind_since.take() {
+                if self.blind_said_s.is_some_and(|t| t >= t0) {
+                    log::info!(
+                        "the force guard sees again after {:.1} s blind",
+                        obs.t_s - t0
+                    );
+                }
+            }
+            return;
+        }
+        let since = *self.blind_since.get_or_insert(obs.t_s);
+        let spell_said = self.blind_said_s.is_some_and(|t| t >= since);
+        let recent = self
+            .blind_said_s
+            .is_some_and(|t| obs.t_s - t < BLIND_REPEAT_S);
+        if obs.t_s - since < BLIND_SAY_S || spell_said || recent {
+            return;
+        }
+        self.blind_said_s = Some(obs.t_s);
+        let msg = format!(
+            "force guard blind for {:.1} s: the joints that carry a force on the tool are held \
+             by their stiction, and a push below their breakaway torques cannot be seen \
+             (FORCE_MAX_N is not enforced on it without a wrist sensor)",
+            obs.t_s - since
+        );
+        log::warn!("{msg}");
+        emit(Report {
+            ticket: 0,
+            progress: Progress::Note(msg),
+        });
     }
 
     pub(super) fn deadline_failsafe(&mut self, obs: &Observed<'_>, emit: &mut impl FnMut(Report)) {

@@ -213,6 +213,9 @@ pub struct Executive {
     over_speed_since: Option<f64>,
     /// When the operator was last told a streamed target is out of reach.
     reach_warned_s: Option<f64>,
+    /// Since when the force guard has been blind while enabled, and when that was last said.
+    blind_since: Option<f64>,
+    blind_said_s: Option<f64>,
     moving_since: Option<f64>,
     /// The tool's and the fastest joint's measured speeds, low-passed, m/s and rad/s.
     tool_speed: f64,
@@ -268,6 +271,8 @@ impl Executive {
             still_since: None,
             over_speed_since: None,
             reach_warned_s: None,
+            blind_since: None,
+            blind_said_s: None,
             moving_since: None,
             tool_speed: 0.0,
             joint_speed: 0.0,
@@ -563,6 +568,7 @@ impl Executive {
         self.deadline_failsafe(obs, emit);
         self.hold_watchdog(obs, emit);
         self.speed_failsafe(obs, emit);
+        self.blind_watch(obs, emit);
         let q_before = self.q_ref;
         self.advance(obs, vehicle, dt, emit);
         self.limit_reference_speed(&q_before, dt);

@@ -1147,6 +1147,7 @@ fn the_force_limit_judges_the_guard_not_the_law_s_estimate() {
         force_n: Vector3::new(-65.0, 0.0, 0.0),
         uncertainty_n: 5.0,
         source: crate::control::ForceSource::Observer,
+        blind: false,
     });
     for _ in 0..5 {
         r.ask(0, stream.clone());
@@ -1168,6 +1169,7 @@ fn the_force_limit_judges_the_guard_not_the_law_s_estimate() {
         force_n: Vector3::new(-40.0, 0.0, 0.0),
         uncertainty_n: 5.0,
         source: crate::control::ForceSource::Observer,
+        blind: false,
     });
     q.run(0.5);
     assert_eq!(q.exec.telemetry().fault_flags & fault_bits::FORCE_LIMIT, 0);
@@ -1246,4 +1248,47 @@ fn the_readme_has_the_state_table() {
         "README.md's state table is stale: run MAVARM_BLESS=1 cargo test --lib \
          the_readme_has_the_state_table"
     );
+}
+
+/// A blind force guard (a non-backdrivable arm held still against a surface) is said to the
+/// operator once per spell, after half a second, and its duration is kept for the telemetry;
+/// in standby nothing is said.
+#[test]
+fn a_blind_force_guard_is_said_once_per_spell_and_timed() {
+    let notes = |r: &Rig| {
+        r.reports
+            .iter()
+            .filter(|x| matches!(&x.progress, Progress::Note(m) if m.contains("blind")))
+            .count()
+    };
+    let blind = GuardReading {
+        force_n: Vector3::new(-3.0, 0.0, 0.0),
+        uncertainty_n: 20.0,
+        source: crate::control::ForceSource::Observer,
+        blind: true,
+    };
+    let mut r = enabled(ControllerKind::Smc);
+    r.guard = Some(blind);
+    r.run(0.3);
+    assert_eq!(notes(&r), 0, "not before half a second");
+    r.run(2.0);
+    assert_eq!(notes(&r), 1, "{:?}", r.reports);
+    let t = r.exec.guard_blind_s(r.t).expect("blind");
+    assert!((t - 2.29).abs() < 0.02, "{t}");
+    // it sees again, then is blind again within the repeat time: not said twice
+    r.guard = Some(GuardReading {
+        blind: false,
+        ..blind
+    });
+    r.run(0.1);
+    assert_eq!(r.exec.guard_blind_s(r.t), None);
+    r.guard = Some(blind);
+    r.run(2.0);
+    assert_eq!(notes(&r), 1);
+    // in standby the guard's blindness is nobody's concern
+    let mut s = rig(ControllerKind::Smc);
+    s.guard = Some(blind);
+    s.run(2.0);
+    assert_eq!(notes(&s), 0);
+    assert_eq!(s.exec.guard_blind_s(s.t), None);
 }
