@@ -9,6 +9,7 @@
 mod plant_common;
 mod realtime;
 
+mod alpha_bus_rate;
 mod bpl_driver;
 mod bpl_udp;
 mod calibration;
