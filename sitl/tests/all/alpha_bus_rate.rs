@@ -103,10 +103,10 @@ fn smc_holding_the_alpha5_on_a_wall_at_47_hz_does_not_shake() {
         let mut peak = 0.0f64;
         for w in held.windows(2) {
             let dt = w[1].t_s - w[0].t_s;
-            for k in 0..w[0].n {
+            for (k, limit) in limits.iter().enumerate().take(w[0].n) {
                 let v = (w[1].q_rad[k] - w[0].q_rad[k]).abs() / dt;
                 assert!(
-                    v < 1.2 * limits[k],
+                    v < 1.2 * limit,
                     "seed {seed}: joint {k} at {v:.2} rad/s at t = {:.2} s",
                     w[1].t_s
                 );
