@@ -131,6 +131,11 @@ IDENTIFIED = {
     ),
 }
 
+# Breakaway (static-friction) currents of a public Alpha 5 stack (shared/reference/README.md,
+# the uvms-simulator section): about 43 mA on E, D, C and 10 mA on B. Through this file's own
+# current-to-torque map (Kt x gear ratio x efficiency), the one the controller reads currents by.
+STATIC_CURRENT_A = {"alpha5": {"E": 0.043, "D": 0.043, "C": 0.043, "B": 0.010}}
+
 # Figures no datasheet gives: estimates, marked so in the files.
 ESTIMATES = {
     "alpha5": dict(
@@ -252,6 +257,12 @@ def write(arm, d, title):
         else:
             w(f"friction_viscous_nm_s_per_rad = {fmt(est['viscous'][name])}   # estimate")
             w(f"friction_coulomb_nm = {fmt(est['coulomb'][name])}   # estimate")
+            static = STATIC_CURRENT_A.get(arm, {}).get(name)
+            if static is not None:
+                fs = static * kt * a["gear_ratio"] * (eff if eff is not None else 1.0)
+                w(f"friction_static_nm = {fmt(round(fs, 3))}   # breakaway: {static * 1000:.0f} mA "
+                  "(a public Alpha 5 stack's static-friction current, shared/reference/README.md) "
+                  "x Kt x gear ratio x efficiency")
         w(f"armature_kg_m2 = {fmt(est['armature'][name])}   # estimate: rotor inertia x gear ratio^2 (rotor inertia not in the datasheet)")
         w("")
     jaw = d["jaw"]
