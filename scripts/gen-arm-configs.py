@@ -262,6 +262,7 @@ def write(arm, d, title):
     w(f"position_max_m = {fmt(lim[1])}")
     w(f"velocity_max_m_s = {fmt(jaw.get('velocity_m_s_rdml_ros2_control', 0.003))}")
     w(f"current_max_a = {fmt(est['jaw_current'])}   # estimate")
+    w(f"grip_current_a = {fmt(0.5 * est['jaw_current'])}   # the grip of GRIP_CURRENT_A = 0: half the limit")
     w("")
     w("# What this arm's devices can do beyond the common set (everything off unless declared).")
     w("[capabilities]")

@@ -121,6 +121,17 @@ pub struct JawConfig {
     pub position_max_m: f64,
     pub velocity_max_m_s: f64,
     pub current_max_a: f64,
+    /// The current the jaws grip with unless GRIP_CURRENT_A says otherwise, A (at most
+    /// `current_max_a`; default half of it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grip_current_a: Option<f64>,
+}
+
+impl JawConfig {
+    /// The default grip current, A.
+    pub fn grip_current_a(&self) -> f64 {
+        self.grip_current_a.unwrap_or(0.5 * self.current_max_a)
+    }
 }
 
 /// The cylinder a link is approximated by for its hydrodynamics (the seed paper's model).
@@ -464,6 +475,15 @@ impl ArmFile {
             }
             positive("jaw.velocity_max_m_s".into(), jaw.velocity_max_m_s)?;
             positive("jaw.current_max_a".into(), jaw.current_max_a)?;
+            if let Some(g) = jaw.grip_current_a {
+                positive("jaw.grip_current_a".into(), g)?;
+                if g > jaw.current_max_a {
+                    return Err(FieldError::new(
+                        "jaw.grip_current_a",
+                        format!("{g} A is above current_max_a {} A", jaw.current_max_a),
+                    ));
+                }
+            }
         }
         Ok(())
     }

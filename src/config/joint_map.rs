@@ -353,6 +353,10 @@ impl JointMap {
     pub fn jaw(&self) -> Option<&MappedJoint> {
         self.jaw.map(|i| &self.joints[i])
     }
+    /// The jaws' bus index, when they are on the bus.
+    pub fn jaw_bus_index(&self) -> Option<usize> {
+        self.jaw
+    }
 
     /// The model joints' limits, in model order.
     pub fn model_limits(&self) -> [JointLimits; MAX_JOINTS] {

@@ -324,6 +324,23 @@ pub const PARAMS: &[ParamDef] = &[
         default: 1.0,
         description: "smc: in contact, carry the sensorless estimate on through the tool's motion against the surface (at CONTACT_K) while stuck joints hide the force: 1 yes, 0 no (the estimate as the joints show it) (applies when a law is selected)",
     },
+    real(
+        "GRIP_CURRENT_A",
+        "A",
+        0.0,
+        10.0,
+        0.0,
+        "Current the jaws grip with (GRAB, HOLD on a grasp), held to the jaw's current_max_a (0: the arm file's grip_current_a, default half the jaw's limit)",
+    ),
+    ParamDef {
+        id: "GRIP_LOSS_ACT",
+        ty: ParamType::Uint8,
+        unit: "",
+        min: 0.0,
+        max: 2.0,
+        default: 0.0,
+        description: "A held grasp lost (the jaws closed further, or their current dropped): 0 a warning only, 1 the task ends and the arm holds where it is, 2 a protective stop",
+    },
 ];
 
 /// When a change of a parameter takes effect (what a PARAM_SET can change, and when).

@@ -443,6 +443,8 @@ pub struct CycleReport<'a, C> {
     pub written_at: Option<std::time::Instant>,
     /// The histograms of the cycle's timing since it started.
     pub timing: &'a CycleTiming,
+    /// The jaws' last reading (joint units), when they are on the bus.
+    pub jaw: Option<&'a crate::joints::JointState>,
 }
 
 /// Who tells the cycle what to do: the simulator's scenario, or the MAVLink intent. `C` is
@@ -514,6 +516,11 @@ where
             compute_s: cycle.compute_s,
             written_at: cycle.written_at,
             timing: &cycle.timing,
+            jaw: cycle
+                .map
+                .jaw_bus_index()
+                .filter(|i| *i < cycle.state.n)
+                .map(|i| &cycle.state.joints[i]),
         };
         commander.observe(t, &report);
         let now = clock.now_s();

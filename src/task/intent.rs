@@ -19,7 +19,8 @@ pub enum ToolFrame {
     WorldNed,
 }
 
-/// What the jaws are asked to do (MAV_CMD_DO_GRIPPER's GRIPPER_ACTIONS).
+/// What the jaws are asked to do (MAV_CMD_DO_GRIPPER's GRIPPER_ACTIONS, and ours: see
+/// [`super::grasp`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JawAction {
     /// To the open end of their travel (RELEASE).
@@ -28,6 +29,10 @@ pub enum JawAction {
     Close,
     /// Stopped at the present opening (HOLD), whatever they hold staying held.
     Hold,
+    /// Release what is grabbed, or grab (the pilot's one button).
+    Toggle,
+    /// Open, wait `wait_ms`, then grab (a long request, with progress).
+    OpenWaitClose { wait_ms: u32 },
 }
 
 /// One request of a ground station, checked (finite, in range) but not yet judged against the
@@ -118,6 +123,7 @@ impl Intent {
                 | Intent::Contact { .. }
                 | Intent::Stow { .. }
                 | Intent::ClearFaults
+                | Intent::Jaws(JawAction::OpenWaitClose { .. })
         )
     }
 }

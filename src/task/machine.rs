@@ -147,6 +147,8 @@ pub enum Event {
     BusFault,
     BusBack,
     Shutdown,
+    /// A held grasp lost (the jaws closed further, or their current dropped).
+    GraspLost,
 }
 
 impl Event {
@@ -388,6 +390,12 @@ const ROWS: &[Transition] = &[
         "SIGINT / SIGTERM",
         "the safe mode, the recorder flushed, exit 0 (1 if the arm was never reached)",
     ),
+    row(
+        ENABLED,
+        Event::GraspLost,
+        "a held grasp lost: the jaws closed further or their current dropped (a warning)",
+        "as GRIP_LOSS_ACT says: the same state (0), HOLD where the arm is (1), or STANDBY by a protective stop (2)",
+    ),
 ];
 
 impl StateMachine {
@@ -508,6 +516,7 @@ mod tests {
             E::BusFault,
             E::BusBack,
             E::Shutdown,
+            E::GraspLost,
         ] {
             assert!(
                 StateMachine::ARM.rows.iter().any(|r| r.on == e),

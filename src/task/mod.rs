@@ -7,11 +7,13 @@
 //! `link` translates MAVLink to and from these types and `runtime` executes them; neither
 //! defines them, so a new command or state is written here once and both sides see it.
 
+pub mod grasp;
 pub mod intent;
 pub mod kind;
 pub mod machine;
 pub mod telemetry;
 
+pub use grasp::{GraspDetector, GraspEvent, GripConfig, Gripper, JawReading, LossCause};
 pub use intent::{
     Intent, JawAction, OutputAction, OutputLevel, Progress, Report, Request, ToolFrame,
 };

@@ -200,6 +200,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
         ExecConfig {
             limits,
             jaw_range_m: None,
+            grip: None,
             stow_q: None,
             t_body_base: to_model::mount_pose(&arm),
             force_max_n: 50.0,
@@ -245,6 +246,7 @@ fn the_executive_and_the_smc_law_allocate_nothing_per_cycle() {
             period_s: 0.005,
             deadline_misses: 0,
             compute_s: 0.0,
+            jaw: None,
         };
         exec.update(&obs, &vehicle, Some(0.01), order, &mut |_| reports += 1);
         cmd.active = order.active;

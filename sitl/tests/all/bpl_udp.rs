@@ -886,6 +886,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
         ExecConfig {
             limits,
             jaw_range_m: None,
+            grip: None,
             stow_q: Some(JointVec::from_slice(&stow).unwrap()),
             t_body_base: to_model::mount_pose(&arm_file),
             force_max_n: 50.0,
@@ -954,6 +955,7 @@ async fn a_stow_from_just_below_zero_goes_the_short_way_round() {
             period_s: dt,
             deadline_misses: 0,
             compute_s: 1e-5,
+            jaw: None,
         };
         let emit = &mut |r| reports.push(r);
         exec.update(&obs, &vehicle, None, &mut order, emit);

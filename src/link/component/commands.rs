@@ -177,8 +177,24 @@ fn teleop(_: &Component, p: &[f32; 7]) -> Result<Decoded, Refusal> {
     Ok(Decoded::Intent(Intent::Teleop(switch(p)?)))
 }
 
+/// MAV_CMD_DO_GRIPPER: param2 is GRIPPER_ACTIONS (0 release, 1 grab, 2 hold), or ours past
+/// them: 3 toggle (release what is grabbed, else grab), 4 open, wait param3 s (0-60), grab.
 fn gripper(_: &Component, p: &[f32; 7]) -> Result<Decoded, Refusal> {
     use d::GripperActions as G;
+    const TOGGLE: f32 = 3.0;
+    const OPEN_WAIT_CLOSE: f32 = 4.0;
+    if p[1] == TOGGLE {
+        return Ok(Decoded::Intent(Intent::Jaws(JawAction::Toggle)));
+    }
+    if p[1] == OPEN_WAIT_CLOSE {
+        if !(p[2].is_finite() && (0.0..=60.0).contains(&p[2])) {
+            return Err("param3 (the wait) must be 0-60 s".into());
+        }
+        let wait_ms = (p[2] * 1000.0).round() as u32;
+        return Ok(Decoded::Intent(Intent::Jaws(JawAction::OpenWaitClose {
+            wait_ms,
+        })));
+    }
     let action = [
         (G::GRIPPER_ACTION_RELEASE, JawAction::Open),
         (G::GRIPPER_ACTION_GRAB, JawAction::Close),
@@ -187,7 +203,7 @@ fn gripper(_: &Component, p: &[f32; 7]) -> Result<Decoded, Refusal> {
     .into_iter()
     .find(|(g, _)| p[1] == *g as u32 as f32)
     .map(|(_, a)| a)
-    .ok_or("param2 must be 0 (release), 1 (grab) or 2 (hold)")?;
+    .ok_or("param2 must be 0 (release), 1 (grab), 2 (hold), 3 (toggle) or 4 (open, wait param3 s, grab)")?;
     Ok(Decoded::Intent(Intent::Jaws(action)))
 }
 

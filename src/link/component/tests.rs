@@ -417,14 +417,43 @@ fn do_gripper_grabs_releases_and_holds_and_refuses_other_actions() {
             )]
         );
     }
-    let cmd = long(
-        MavCmd::MAV_CMD_DO_GRIPPER,
-        [1.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    // ours past GRIPPER_ACTIONS: 3 toggle, 4 open, wait param3 s, grab (a long one)
+    c.handle(
+        0,
+        long(MavCmd::MAV_CMD_DO_GRIPPER, [1.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        t0,
     );
-    c.handle(0, cmd, t0);
-    assert!(r.requests.try_recv().is_err());
-    let a = acks(c.take_outgoing());
-    assert_eq!(a[0].1, MavResult::MAV_RESULT_DENIED);
+    assert_eq!(
+        r.requests.try_recv().unwrap().intent,
+        Intent::Jaws(JawAction::Toggle)
+    );
+    assert_eq!(
+        acks(c.take_outgoing())[0].1,
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    c.handle(
+        0,
+        long(MavCmd::MAV_CMD_DO_GRIPPER, [1.0, 4.0, 2.5, 0.0, 0.0, 0.0, 0.0]),
+        t0,
+    );
+    assert_eq!(
+        r.requests.try_recv().unwrap().intent,
+        Intent::Jaws(JawAction::OpenWaitClose { wait_ms: 2500 })
+    );
+    assert_eq!(
+        acks(c.take_outgoing())[0].1,
+        MavResult::MAV_RESULT_IN_PROGRESS
+    );
+    for bad in [[1.0, 5.0, 0.0], [1.0, 4.0, 90.0], [1.0, 4.0, f32::NAN]] {
+        let cmd = long(
+            MavCmd::MAV_CMD_DO_GRIPPER,
+            [bad[0], bad[1], bad[2], 0.0, 0.0, 0.0, 0.0],
+        );
+        c.handle(0, cmd, t0);
+        assert!(r.requests.try_recv().is_err());
+        let a = acks(c.take_outgoing());
+        assert_eq!(a[0].1, MavResult::MAV_RESULT_DENIED, "{bad:?}");
+    }
 }
 
 #[test]

@@ -65,6 +65,7 @@ use stream::Stream;
 use teleop::Teleop;
 
 pub use crate::task::fault_bits;
+pub use jaws::GripLossAction;
 pub use crate::task::Transition;
 
 /// Every transition of the arm's state, requests and failsafes ([`StateMachine::ARM`]).
@@ -96,6 +97,8 @@ pub struct ExecConfig {
     pub limits: [JointLimits; MAX_JOINTS],
     /// The jaws' travel (closed, open), m, when the arm has jaws on its bus.
     pub jaw_range_m: Option<(f64, f64)>,
+    /// The jaws' grip and grasp detection, when the arm has jaws on its bus.
+    pub grip: Option<crate::task::GripConfig>,
     /// The stow posture (model order), when configured.
     pub stow_q: Option<JointVec>,
     /// The arm's mount: base frame in the vehicle's FRD body frame.
@@ -164,6 +167,8 @@ pub struct Observed<'a> {
     pub period_s: f64,
     pub deadline_misses: u64,
     pub compute_s: f64,
+    /// The jaw's reading this cycle, when the arm has jaws and they were read.
+    pub jaw: Option<crate::task::JawReading>,
 }
 
 /// The executive's output for one cycle.
@@ -192,6 +197,13 @@ pub struct Executive {
     tool_ref: ToolSetpoint,
     force: Option<ForceSetpoint>,
     jaw: JointCommand,
+    gripper: Option<crate::task::Gripper>,
+    /// The ticket of a running "open, wait, close".
+    jaw_ticket: Option<u64>,
+    grasp_width_m: Option<f64>,
+    /// A grasp was lost since the last one was made.
+    grasp_lost: bool,
+    grip_loss: jaws::GripLossAction,
     measured: JointVec,
     fault_bits: u32,
     last_fault: Option<u32>,
@@ -254,6 +266,11 @@ impl Executive {
             tool_ref: ToolSetpoint::at(Vector3::zeros(), None),
             force: None,
             jaw: JointCommand::None,
+            gripper: jaws::gripper(&cfg),
+            jaw_ticket: None,
+            grasp_width_m: None,
+            grasp_lost: false,
+            grip_loss: jaws::GripLossAction::default(),
             measured: JointVec::zeros(n),
             fault_bits: 0,
             last_fault: None,
@@ -563,6 +580,7 @@ impl Executive {
         self.deadline_failsafe(obs, emit);
         self.hold_watchdog(obs, emit);
         self.speed_failsafe(obs, emit);
+        jaws::advance(self, obs, emit);
         let q_before = self.q_ref;
         self.advance(obs, vehicle, dt, emit);
         self.limit_reference_speed(&q_before, dt);

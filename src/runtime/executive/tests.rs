@@ -5,7 +5,7 @@ use super::contact::APPROACH_LEASH_M;
 use super::*;
 use crate::config::{to_model, ArmFile};
 use crate::control::limiter::flags as limit_flags;
-use crate::task::{ControlMode, JawAction, ToolFrame};
+use crate::task::{ControlMode, GripConfig, JawAction, JawReading, ToolFrame};
 use std::path::Path;
 
 /// The Bravo 7's executive, with every report collected; the arm follows the reference
@@ -25,6 +25,9 @@ struct Rig {
     qd: JointVec,
     flags: [u8; MAX_JOINTS],
     guard: Option<GuardReading>,
+    /// The jaws as read, and where they stall closing (an object's width, or closed).
+    jaw: JawReading,
+    jaw_stop_m: f64,
 }
 
 fn rig(law: ControllerKind) -> Rig {
@@ -40,6 +43,7 @@ fn rig(law: ControllerKind) -> Rig {
     let cfg = ExecConfig {
         limits,
         jaw_range_m: Some((0.0, 0.01)),
+        grip: Some(GripConfig::new(0.0, 0.01, 0.5, 1.0, 0.003)),
         stow_q: None,
         t_body_base: Isometry3::identity(),
         force_max_n: 50.0,
@@ -70,6 +74,12 @@ fn rig(law: ControllerKind) -> Rig {
         qd: JointVec::zeros(6),
         flags: [0; MAX_JOINTS],
         guard: None,
+        jaw: JawReading {
+            position_m: 0.01,
+            velocity_m_s: 0.0,
+            current_a: 0.0,
+        },
+        jaw_stop_m: 0.0,
     }
 }
 
@@ -85,6 +95,7 @@ fn enabled(law: ControllerKind) -> Rig {
 impl Rig {
     fn step(&mut self, dt: f64) {
         self.t += dt;
+        self.move_jaws(dt);
         let zeros = JointVec::zeros(self.q.len());
         let obs = Observed {
             t_s: self.t,
@@ -102,6 +113,7 @@ impl Rig {
             period_s: dt,
             deadline_misses: self.misses,
             compute_s: 1e-5,
+            jaw: Some(self.jaw),
         };
         let reports = &mut self.reports;
         self.exec.update(
@@ -114,6 +126,21 @@ impl Rig {
         if self.follow && self.order.active {
             self.q = self.order.setpoint.q;
         }
+    }
+    /// The jaws at 20 mm/s toward a position target, or closing under a squeezing current
+    /// until they stall at `jaw_stop_m`.
+    fn move_jaws(&mut self, dt: f64) {
+        let x = self.jaw.position_m;
+        let (dx, i) = match self.order.jaw {
+            JointCommand::Position(p) => ((p - x).clamp(-0.02 * dt, 0.02 * dt), 0.0),
+            JointCommand::Current(i) if i < 0.0 => ((self.jaw_stop_m - x).clamp(-0.02 * dt, 0.0), i),
+            _ => (0.0, 0.0),
+        };
+        self.jaw = JawReading {
+            position_m: x + dx,
+            velocity_m_s: dx / dt,
+            current_a: i,
+        };
     }
     fn run(&mut self, seconds: f64) {
         for _ in 0..(seconds / 0.01).round() as usize {
@@ -999,13 +1026,94 @@ fn jaws_go_to_the_ends_of_their_travel_or_hold_where_they_are() {
     assert_eq!(r.order.jaw, JointCommand::Position(0.01));
     r.ask(3, Intent::Jaws(JawAction::Close));
     r.step(0.01);
-    assert_eq!(r.order.jaw, JointCommand::Position(0.0));
+    // squeezing with the grip current
+    assert_eq!(r.order.jaw, JointCommand::Current(-0.5));
     r.ask(4, Intent::Jaws(JawAction::Hold));
     r.step(0.01);
     assert_eq!(r.order.jaw, JointCommand::Velocity(0.0));
     // and the hold stays until the next jaw command
     r.run(0.5);
     assert_eq!(r.order.jaw, JointCommand::Velocity(0.0));
+}
+
+#[test]
+fn a_grab_on_an_object_is_told_with_its_width_and_its_loss_holds_the_arm() {
+    let mut r = enabled(ControllerKind::JointPd);
+    r.exec.set_grip(0.3, GripLossAction::Hold);
+    r.jaw_stop_m = 0.004;
+    r.ask(2, Intent::Jaws(JawAction::Close));
+    r.step(0.01);
+    assert_eq!(r.order.jaw, JointCommand::Current(-0.3));
+    r.run(1.0);
+    let grasp = r.note(0).expect("a grasp note");
+    assert!(grasp.contains("4.0 mm"), "{grasp}");
+    assert!(r.exec.grasp_width_m().is_some_and(|w| (w - 0.004).abs() < 1e-6));
+    // no loss yet, and the arm moves on
+    assert!(!r.reports.iter().any(|p| matches!(&p.progress, Progress::Failed(_))));
+    r.ask(
+        3,
+        Intent::MoveJoints {
+            positions: [Some(3.0), None, None, None, None, None],
+            duration_s: Some(3.0),
+        },
+    );
+    r.run(0.5);
+    assert_eq!(r.exec.state(), OperatingState::Active);
+    // the object slips out: the jaws close on, the warning, the move ends, the arm holds
+    r.jaw_stop_m = 0.0;
+    r.run(0.3);
+    let lost: Vec<_> = r
+        .reports
+        .iter()
+        .filter(|p| p.ticket == 0 && matches!(&p.progress, Progress::Failed(_)))
+        .collect();
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert!(
+        matches!(&lost[0].progress, Progress::Failed(w) if w.contains("grasp lost") && w.contains("4.0 mm") && w.contains("holding")),
+        "{lost:?}"
+    );
+    assert!(matches!(r.last(3), Some(Progress::Failed(w)) if w.contains("grasp was lost")));
+    assert_eq!(r.exec.state(), OperatingState::Hold);
+    assert_eq!(r.exec.grasp_width_m(), None);
+}
+
+#[test]
+fn open_wait_close_reports_its_progress_and_ends_on_the_grasp() {
+    let mut r = enabled(ControllerKind::JointPd);
+    r.jaw = JawReading {
+        position_m: 0.0,
+        velocity_m_s: 0.0,
+        current_a: 0.0,
+    };
+    r.jaw_stop_m = 0.006;
+    let wait = Intent::Jaws(JawAction::OpenWaitClose { wait_ms: 300 });
+    assert!(wait.is_long());
+    r.ask(2, wait);
+    r.run(0.2);
+    assert_eq!(r.last(2), Some(&Progress::InProgress(0)));
+    assert_eq!(r.order.jaw, JointCommand::Position(0.01));
+    r.run(2.0);
+    let news: Vec<_> = r
+        .reports
+        .iter()
+        .filter(|p| p.ticket == 2)
+        .map(|p| p.progress.clone())
+        .collect();
+    assert_eq!(
+        news,
+        vec![
+            Progress::InProgress(0),
+            Progress::InProgress(33),
+            Progress::InProgress(67),
+            Progress::Done
+        ]
+    );
+    assert!(r.exec.grasp_width_m().is_some_and(|w| (w - 0.006).abs() < 1e-6));
+    // a sequence a new action interrupts fails
+    r.ask(3, Intent::Jaws(JawAction::OpenWaitClose { wait_ms: 5000 }));
+    r.run(0.1);
+    r.ask(4, Intent::Jaws(JawAction::Open));
+    assert!(matches!(r.last(3), Some(Progress::Failed(_))));
 }
 
 #[test]

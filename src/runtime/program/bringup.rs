@@ -308,6 +308,16 @@ fn exec_config(
     ExecConfig {
         limits,
         jaw_range_m: map.jaw().and_then(|j| j.limits.position_range()),
+        grip: match (map.jaw().and_then(|j| j.limits.position_range()), &cfg.arm.jaw) {
+            (Some((closed, open)), Some(j)) => Some(crate::task::GripConfig::new(
+                closed,
+                open,
+                j.grip_current_a(),
+                j.current_max_a,
+                j.velocity_max_m_s,
+            )),
+            _ => None,
+        },
         stow_q: cfg
             .runtime
             .stow_rad

@@ -14,7 +14,7 @@ use crate::task::{Progress, Report};
 
 use super::super::blackbox::{write_csv, BlackBox, CycleRecord};
 use super::super::cycle::{Command, Commander, CycleReport};
-use super::super::executive::{fault_bits, Executive, Observed, Order};
+use super::super::executive::{fault_bits, Executive, GripLossAction, Observed, Order};
 use super::super::notify::Notifier;
 use super::super::supervisor::Fault;
 use super::super::timing::Histogram;
@@ -41,6 +41,8 @@ pub(super) struct Operator {
     torque_setpoint_nm: Option<JointVec>,
     limit_flags: [u8; MAX_JOINTS],
     cycle_fault: Option<u32>,
+    /// The jaws' last fresh reading.
+    jaw: Option<crate::task::JawReading>,
     force_estimate: Option<nalgebra::Vector3<f64>>,
     guard: Option<crate::control::guard::GuardReading>,
     force_source: Option<ForceSource>,
@@ -97,6 +99,7 @@ impl Operator {
             torque_setpoint_nm: None,
             limit_flags: [0; MAX_JOINTS],
             cycle_fault: None,
+            jaw: None,
             force_estimate: None,
             guard: None,
             force_source: None,
@@ -169,6 +172,13 @@ impl Commander<AnyController> for Operator {
         }
         cmd.max_contact_force_n = force_max.is_finite().then(|| limiter_force_n(force_max));
         {
+            let p = self.rt.params.borrow();
+            self.exec.set_grip(
+                f64::from(p.get("GRIP_CURRENT_A")),
+                GripLossAction::from_param(p.get("GRIP_LOSS_ACT")),
+            );
+        }
+        {
             let mut emit = Self::emit(&self.rt.reports);
             while let Ok(req) = self.rt.requests.try_recv() {
                 if let Some(at) = req.received {
@@ -195,6 +205,7 @@ impl Commander<AnyController> for Operator {
                 period_s: self.period_s,
                 deadline_misses: self.deadline_misses,
                 compute_s: self.compute_s,
+                jaw: self.jaw,
             };
             self.exec
                 .update(&obs, &vehicle, age, &mut self.order, &mut emit);
@@ -275,6 +286,14 @@ impl Operator {
             Fault::DeviceFlags { .. } => fault_bits::DEVICE,
             Fault::LinkLost | Fault::Stale => fault_bits::BUS_TIMEOUT,
         });
+        self.jaw = report
+            .jaw
+            .filter(|j| !j.stale)
+            .map(|j| crate::task::JawReading {
+                position_m: j.position,
+                velocity_m_s: j.velocity,
+                current_a: j.current_a,
+            });
         self.force_estimate = report.output.force_estimate_n;
         self.guard = report.guard.copied();
         self.force_source = report.output.force_source;
