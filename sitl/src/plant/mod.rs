@@ -37,6 +37,7 @@
 #![allow(clippy::needless_range_loop)]
 
 mod base;
+pub mod objects;
 mod spec;
 mod step;
 
@@ -118,6 +119,8 @@ pub struct PlantConfig {
     /// Initial joint positions, rad (chain order); velocities start at zero.
     pub q0: Vec<f64>,
     pub jaw0_m: f64,
+    /// Objects the jaws can pick up ([`objects`]).
+    pub objects: Vec<objects::ObjectSpec>,
 }
 
 impl PlantConfig {
@@ -144,6 +147,7 @@ impl PlantConfig {
             seed: 0,
             q0: vec![0.0; n],
             jaw0_m: 0.0,
+            objects: Vec::new(),
         }
     }
 }
@@ -253,6 +257,7 @@ pub struct Plant {
     jaw_x: f64,
     jaw_v: f64,
     jaw_stuck: bool,
+    objects: objects::Objects,
     dev: [DevState; MAX_DOF + 1],
     names: Vec<String>,
     rng: ChaCha8Rng,
@@ -372,6 +377,7 @@ impl Plant {
             jaw_x: cfg.jaw0_m,
             jaw_v: 0.0,
             jaw_stuck: false,
+            objects: objects::Objects::new(cfg.objects.clone()),
             dev: [DevState::default(); MAX_DOF + 1],
             names,
             rng,
@@ -462,6 +468,11 @@ impl Plant {
     }
     pub fn jaw_position_m(&self) -> f64 {
         self.jaw_x
+    }
+
+    /// The objects' truth.
+    pub fn objects(&self) -> &objects::Objects {
+        &self.objects
     }
     /// True state recorded at the start of the last step.
     pub fn truth(&self) -> &Truth {

@@ -201,12 +201,16 @@ impl Plant {
             q: self.q,
             qd: self.qd,
         };
-        let kin = self.kinematics_and_contact(&start)?;
+        let mut kin = self.kinematics_and_contact(&start)?;
+        // what an object in the jaws pulls on the tool with (as a force on the environment)
+        let f_obj = r_wb.transpose() * self.objects.force_on_tool_world();
+        kin.wrench -= Wrench::new(f_obj.x, f_obj.y, f_obj.z, 0.0, 0.0, 0.0);
         self.read_force_torque(arm, &kin);
         self.record_truth(&start, &drive, &kin);
         let qdd = self.accelerations(&start, &drive.tau, &kin.wrench)?;
         self.integrate(&qdd, t)?;
         let jaw_cur = self.drive_jaw(arm);
+        self.step_objects(t, dt);
 
         self.t = (self.steps + 1) as f64 * dt;
         self.steps += 1;
@@ -547,6 +551,22 @@ impl Plant {
         Ok(qdd)
     }
 
+    /// The objects against the tool as it is now (the truth of this step) and the jaws.
+    fn step_objects(&mut self, t: f64, dt: f64) {
+        if self.objects.is_empty() {
+            return;
+        }
+        let tr = &self.truth;
+        let w = tr.twist_tool_world;
+        let tool = super::objects::ToolMotion {
+            p_world: tr.t_world_tool.translation.vector,
+            v_world: Vector3::new(w[0], w[1], w[2]),
+            water_world_m_s: self.cfg.water_current_world_m_s,
+        };
+        let closed = self.cfg.jaw.as_ref().map_or(0.0, |j| j.position_min_m);
+        self.objects.step(t, dt, &tool, self.jaw_x - closed);
+    }
+
     fn step_jaw(&mut self, current_a: f64) {
         let Some(j) = self.cfg.jaw.clone() else {
             return;
@@ -555,6 +575,16 @@ impl Plant {
         let s = &self.cfg.stops;
         let mut f = current_a * j.force_per_amp_n_per_a;
         let (x, v) = (self.jaw_x, self.jaw_v);
+        // an object between the fingers stops them at its width: its push is the grip force
+        let mut grip = 0.0;
+        if let Some((width, k, c)) = self.objects.jaw_stop() {
+            let at = j.position_min_m + width;
+            if x < at {
+                grip = (k * (at - x) - c * v).max(0.0);
+                f += grip;
+            }
+        }
+        self.objects.set_grip_force(grip);
         if x > j.position_max_m {
             f -= (s.jaw_stiffness_n_per_m * (x - j.position_max_m) + s.jaw_damping_n_s_per_m * v)
                 .max(0.0);
