@@ -10,13 +10,17 @@
 //! with `m_a = C_a ρ V` its added mass and `F_drag = −½ ρ C_d A |v| v` against the water. Two
 //! finger pads hold at most `2 μ N`: beyond, the object slides relative to the fingers under the
 //! excess, and once it has slid `grip_depth_m` it is out of the jaws (dropped). The force on the
-//! tool is `−F` (held) or the friction's `2 μ N` against the slide. Opening the jaws wider than
-//! the object lets go of it where it is (released). The truth (held, slipping, dropped,
+//! tool is `−F` (held) or the friction's `2 μ N` against the slide; until it is lifted 2 mm off
+//! where it rested, its support carries its weight. Opening the jaws wider than the object lets
+//! go of it where it is (released). The truth (held, slipping, dropped,
 //! released) is kept per object with the time of each change.
 
 use nalgebra::Vector3;
 
 use mavarm::model::STANDARD_GRAVITY_M_S2;
+
+/// An object lifted this far off where it rested is off its support, m.
+const SUPPORT_M: f64 = 0.002;
 
 /// An object's shape, m.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -114,6 +118,8 @@ struct ObjectState {
     offset_world: Vector3<f64>,
     slip_m: f64,
     slip_v: Vector3<f64>,
+    /// Where it rested last (its support carries its weight until it is lifted off).
+    rest_world: Vector3<f64>,
 }
 
 /// The scenario's objects and their truth.
@@ -149,6 +155,7 @@ impl Objects {
                 offset_world: Vector3::zeros(),
                 slip_m: 0.0,
                 slip_v: Vector3::zeros(),
+                rest_world: s.position_world_m,
             })
             .collect();
         Self {
@@ -234,6 +241,7 @@ impl Objects {
                 if opening > width + 5e-4 {
                     st.phase = ObjectPhase::Released;
                     st.between = false;
+                    st.rest_world = st.p_world;
                 } else {
                     let f = Self::carry(s, st, &self.a_tool, tool, self.grip_n, dt);
                     self.force_on_tool_world += f;
@@ -270,7 +278,9 @@ impl Objects {
         let m_eff = s.mass_kg + s.added_mass_coefficient * rho * s.volume_m3;
         let v_rel = tool.v_world + st.slip_v - tool.water_world_m_s;
         let drag = -0.5 * rho * s.drag_coefficient * s.shape.area_m2() * v_rel.norm() * v_rel;
-        let weight = Vector3::new(0.0, 0.0, s.net_weight_n());
+        // its support carries its weight until it is lifted off it (NED: up is -z)
+        let lifted = st.p_world.z < st.rest_world.z - SUPPORT_M;
+        let weight = Vector3::new(0.0, 0.0, if lifted { s.net_weight_n() } else { 0.0 });
         // what the fingers must give for the object to move with the tool
         let need = m_eff * a_tool - weight - drag;
         let capacity = 2.0 * s.friction_coefficient * grip_n;
@@ -337,7 +347,7 @@ mod tests {
         }
     }
 
-    /// Close on the object, squeeze with `grip_n`, then hold still for 2 s.
+    /// Close on the object, squeeze with `grip_n`, lift it 30 mm (up: -z), hold still.
     fn grab(mass_kg: f64, grip_n: f64) -> Objects {
         let mut o = Objects::new(vec![cylinder(mass_kg)]);
         let tool = still_at(Vector3::new(0.505, 0.0, 0.1));
@@ -345,7 +355,14 @@ mod tests {
         assert!(o.jaw_stop().is_some(), "between the fingers");
         for k in 1..4000 {
             o.set_grip_force(grip_n);
+            let up = (k as f64 * 1e-5).min(0.03);
+            let tool = still_at(Vector3::new(0.505, 0.0, 0.1 - up));
             o.step(k as f64 * 5e-4, 5e-4, &tool, 0.008);
+            if k == 100 {
+                // still on its support, which carries its weight
+                assert_eq!(o.force_on_tool_world(), Vector3::zeros());
+                assert_eq!(o.phases().next().unwrap().1, ObjectPhase::Held);
+            }
         }
         o
     }
@@ -364,12 +381,11 @@ mod tests {
     fn a_heavy_object_slips_out_and_drops() {
         // 3 kg: 29 N of net weight against 2 x 0.5 x 10 N of friction
         let o = grab(3.0, 10.0);
+        // it slides down the fingers as they rise (its ledge under it), then out of them
         let phases: Vec<_> = o.events().iter().map(|e| e.phase).collect();
-        assert_eq!(
-            phases,
-            vec![ObjectPhase::Held, ObjectPhase::Slipping, ObjectPhase::Dropped]
-        );
-        let drop = &o.events()[2];
+        assert_eq!(phases[..2], [ObjectPhase::Held, ObjectPhase::Slipping]);
+        assert_eq!(phases.last(), Some(&ObjectPhase::Dropped), "{phases:?}");
+        let drop = o.events().last().unwrap();
         assert!(drop.slip_m > 0.01);
         assert!(o.jaw_stop().is_none(), "the jaws close on through");
     }
@@ -377,7 +393,7 @@ mod tests {
     #[test]
     fn opening_the_jaws_releases_it_and_far_away_it_is_not_caught() {
         let mut o = grab(0.2, 10.0);
-        let tool = still_at(Vector3::new(0.505, 0.0, 0.1));
+        let tool = still_at(Vector3::new(0.505, 0.0, 0.07));
         o.set_grip_force(0.0);
         o.step(2.0, 5e-4, &tool, 0.012);
         assert_eq!(o.phases().next().unwrap().1, ObjectPhase::Released);

@@ -12,11 +12,12 @@ use crate::contact::{rpy, ContactFrame, Environment, Obstacle, Shape};
 use crate::plant::{
     ActuatorSpec, BaseMotionSource, JawSpec, PlantConfig, PlantFault, PlantFaultKind, GRAVITY_M_S2,
 };
+use crate::plant::objects::{ObjectSpec, Shape as ObjShape};
 use crate::report::ReportSample;
 use mavarm::control::OrientationMode;
 
 use super::{
-    invalid, ContactSection, Draw, FaultEvent, FaultKind, Mismatch, ObstacleKind, Scenario,
+    invalid, ContactSection, Draw, FaultEvent, FaultKind, Mismatch, ObjectShape, ObstacleKind, Scenario,
     ScenarioError, Sensors,
 };
 
@@ -165,6 +166,58 @@ impl ContactSection {
 }
 
 impl Scenario {
+    /// The plant's objects (`[[object]]`), checked.
+    pub fn object_specs(&self) -> Result<Vec<ObjectSpec>, ScenarioError> {
+        let mut out = Vec::new();
+        for (i, o) in self.object.iter().enumerate() {
+            let f = |k: &str| format!("object[{i}].{k}");
+            let pos = |k: &str, v: Option<f64>| match v {
+                Some(x) if x.is_finite() && x > 0.0 => Ok(x),
+                _ => Err(invalid(f(k), "must be given, finite and > 0")),
+            };
+            let shape = match o.shape {
+                ObjectShape::Cylinder => ObjShape::Cylinder {
+                    radius_m: pos("radius_m", o.radius_m)?,
+                    length_m: pos("length_m", o.length_m)?,
+                },
+                ObjectShape::Box => {
+                    let s = o.size_m.ok_or_else(|| invalid(f("size_m"), "must be given"))?;
+                    for x in s {
+                        pos("size_m", Some(x))?;
+                    }
+                    ObjShape::Box { size_m: s }
+                }
+            };
+            pos("mass_kg", Some(o.mass_kg))?;
+            let volume_m3 = pos("volume_m3", Some(o.volume_m3.unwrap_or(shape.volume_m3())))?;
+            if !(o.friction_coefficient.is_finite() && o.friction_coefficient >= 0.0) {
+                return Err(invalid(f("friction_coefficient"), "must be finite and >= 0"));
+            }
+            if !o.position_m.iter().all(|x| x.is_finite()) {
+                return Err(invalid(f("position_m"), "must be finite"));
+            }
+            out.push(ObjectSpec {
+                name: o.name.clone(),
+                shape,
+                mass_kg: o.mass_kg,
+                volume_m3,
+                friction_coefficient: o.friction_coefficient,
+                position_world_m: Vector3::from(o.position_m),
+                grip_depth_m: pos("grip_depth_m", Some(o.grip_depth_m.unwrap_or(0.01)))?,
+                capture_radius_m: pos(
+                    "capture_radius_m",
+                    Some(o.capture_radius_m.unwrap_or(0.02)),
+                )?,
+                drag_coefficient: 1.0,
+                added_mass_coefficient: 1.0,
+                water_density_kg_m3: self.water_density_kg_m3,
+                stiffness_n_per_m: 2.0e4,
+                damping_n_s_per_m: 50.0,
+            });
+        }
+        Ok(out)
+    }
+
     /// The plant's faults, resolved against the joint names (chain order) and device ids
     /// (`device_ids[k]` for joint k, `jaw_device_id` for the jaws).
     pub fn plant_faults(
@@ -255,6 +308,7 @@ impl Scenario {
         cfg.q0 = self.initial.joint_positions_rad.clone();
         cfg.jaw0_m = self.initial.jaw_position_m;
         cfg.force_torque = self.sensors.force_torque_spec();
+        cfg.objects = self.object_specs()?;
         Ok(cfg)
     }
 }

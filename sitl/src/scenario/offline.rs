@@ -31,7 +31,10 @@ use mavarm::runtime::program::cycle_limiter;
 use mavarm::runtime::SensorPath;
 use mavarm::runtime::{Command, Commander, Cycle, CycleConfig, CycleReport, SteppedClock};
 
+use mavarm::task::{GraspEvent, GripConfig, Gripper, JawReading};
+
 use crate::io::{DeviceMode, SimArm};
+use crate::plant::objects::ObjectEvent;
 use crate::law::{make_controller, ControllerSpec};
 use crate::plant::{BaseMotionSource, BaseSample, Plant};
 use crate::report::{normal_force_estimate, PhaseInfo, ReportSample};
@@ -52,6 +55,35 @@ pub struct RunOutput {
     pub smc_trace: Vec<SmcTraceRow>,
     /// The runtime cycle's counters (controlled cycles, faults, limiter clamps).
     pub cycle: mavarm::runtime::CycleStats,
+    /// What the library's grasp detector said, when.
+    pub grasp_events: Vec<GraspRecord>,
+    /// The objects' truth: every change of phase, when.
+    pub object_events: Vec<ObjectEvent>,
+}
+
+/// One thing the library's grasp detector said in a run, at `t_s`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct GraspRecord {
+    pub t_s: f64,
+    /// `grasped`, `closed_empty` or `lost`.
+    pub event: &'static str,
+    /// The object's width, m (0 for an empty close).
+    pub width_m: f64,
+}
+
+impl GraspRecord {
+    fn of(t_s: f64, e: GraspEvent) -> Self {
+        let (event, width_m) = match e {
+            GraspEvent::Grasped { width_m } => ("grasped", width_m),
+            GraspEvent::ClosedEmpty => ("closed_empty", 0.0),
+            GraspEvent::Lost { width_m, .. } => ("lost", width_m),
+        };
+        Self {
+            t_s,
+            event,
+            width_m,
+        }
+    }
 }
 
 /// One controller cycle of the sliding-mode law: when, the phase, its status, and the torques
@@ -254,7 +286,9 @@ pub fn calibration_scenario(scn: &Scenario, duration_s: f64) -> Scenario {
         move_time_s: None,
         circle: None,
         jaw_position_m: None,
+        jaw: None,
     }];
+    c.object.clear();
     c
 }
 
@@ -438,6 +472,22 @@ fn run_inner(
         t_world_base0: t0,
         after_steps,
         mid: mid_sample,
+        gripper: setup.jaw.as_ref().map(|j| {
+            let mut c = GripConfig::new(
+                j.position_min_m,
+                j.position_max_m,
+                0.5 * j.current_max_a,
+                j.current_max_a,
+                0.003,
+            );
+            if let Some(a) = scn.grip_current_a {
+                c.grip_current_a = a.abs().min(j.current_max_a);
+            }
+            Gripper::new(c)
+        }),
+        jaw_phase: None,
+        jaw_reading: None,
+        grasp_events: Vec::new(),
     };
     let clock = SteppedClock::new();
     let stats = run_ready(mavarm::runtime::run(
@@ -458,6 +508,8 @@ fn run_inner(
             controller: description,
             smc_trace: world.smc_trace,
             cycle: stats,
+            grasp_events: world.grasp_events,
+            object_events: world.plant.objects().events().to_vec(),
         },
         world.calibration,
     ))
@@ -736,6 +788,12 @@ struct ScenarioCommander<'a> {
     /// for the bus to hand out at the next cycle (0: the bus reads at the cycle's instant).
     after_steps: u64,
     mid: Rc<RefCell<MidSample>>,
+    /// The library's gripper, once a phase has told the jaws something (`[[phase]] jaw`).
+    gripper: Option<Gripper>,
+    /// The phase whose jaw action was taken last.
+    jaw_phase: Option<usize>,
+    jaw_reading: Option<JawReading>,
+    grasp_events: Vec<GraspRecord>,
 }
 
 /// The devices' readings taken part-way through a cycle's interval (as the Bravo's UDP port
@@ -842,10 +900,7 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
                 ..Setpoint::hold(q)
             };
         }
-        cmd.jaw = match target.jaw_m {
-            Some(x) if self.has_jaw => JointCommand::Position(x),
-            _ => JointCommand::None,
-        };
+        cmd.jaw = self.jaw_command(t_s, target.phase, target.jaw_m);
         cmd.vehicle = vehicle_motion(&self.base.last);
         if self.compensation != VehicleCompensation::Full {
             cmd.vehicle.omega_body = Vector3::zeros();
@@ -863,6 +918,11 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
     }
 
     fn observe(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
+        self.jaw_reading = report.jaw.filter(|j| !j.stale).map(|j| JawReading {
+            position_m: j.position,
+            velocity_m_s: j.velocity,
+            current_a: j.current_a,
+        });
         self.estimate =
             normal_force_estimate(report.output.force_estimate_n.as_ref(), self.force.as_ref());
         self.force_source = report.output.force_source;
@@ -890,6 +950,31 @@ impl Commander<AnyController> for ScenarioCommander<'_> {
 }
 
 impl ScenarioCommander<'_> {
+    /// The jaws' command: the phase's jaw action through the library's gripper (from the
+    /// first phase that gives one), else the phase's jaw position.
+    fn jaw_command(&mut self, t_s: f64, phase: usize, jaw_m: Option<f64>) -> JointCommand {
+        if !self.has_jaw {
+            return JointCommand::None;
+        }
+        let action = self.scn.phase[phase].jaw;
+        if let (Some(g), Some(a)) = (self.gripper.as_mut(), action) {
+            if self.jaw_phase != Some(phase) {
+                self.jaw_phase = Some(phase);
+                g.act(a.action());
+            }
+        }
+        match (self.gripper.as_mut(), self.jaw_phase) {
+            (Some(g), Some(_)) => {
+                let out = g.update(self.jaw_reading.as_ref(), t_s);
+                if let Some(e) = out.event {
+                    self.grasp_events.push(GraspRecord::of(t_s, e));
+                }
+                out.command
+            }
+            _ => jaw_m.map_or(JointCommand::None, JointCommand::Position),
+        }
+    }
+
     fn trace_row(
         &self,
         t_s: f64,

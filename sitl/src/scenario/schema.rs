@@ -373,6 +373,70 @@ pub struct Phase {
     pub circle: Option<Circle>,
     #[serde(default)]
     pub jaw_position_m: Option<f64>,
+    /// A jaw action taken as the phase begins, through the library's gripper (the grip
+    /// current, grasp and loss detection): `"grab"`, `"release"`, `"hold"` or `"toggle"`.
+    #[serde(default)]
+    pub jaw: Option<JawPhaseAction>,
+}
+
+/// `[[phase]] jaw`: what the jaws are told as the phase begins.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JawPhaseAction {
+    Grab,
+    Release,
+    Hold,
+    Toggle,
+}
+
+impl JawPhaseAction {
+    pub fn action(self) -> mavarm::task::JawAction {
+        use mavarm::task::JawAction as J;
+        match self {
+            JawPhaseAction::Grab => J::Close,
+            JawPhaseAction::Release => J::Open,
+            JawPhaseAction::Hold => J::Hold,
+            JawPhaseAction::Toggle => J::Toggle,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectShape {
+    Cylinder,
+    Box,
+}
+
+/// `[[object]]`: something the jaws can pick up, resting in the world (NED) until they do
+/// (see `plant::objects`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectConfig {
+    pub name: String,
+    pub shape: ObjectShape,
+    /// Cylinder: held across its diameter.
+    #[serde(default)]
+    pub radius_m: Option<f64>,
+    #[serde(default)]
+    pub length_m: Option<f64>,
+    /// Box: held across `size_m[1]`.
+    #[serde(default)]
+    pub size_m: Option<[f64; 3]>,
+    pub mass_kg: f64,
+    /// Default: the shape's volume.
+    #[serde(default)]
+    pub volume_m3: Option<f64>,
+    /// Between the finger pads and the object.
+    pub friction_coefficient: f64,
+    /// Where it rests, world frame (NED), m.
+    pub position_m: [f64; 3],
+    /// How far it slides in the fingers before it is out of them (default 10 mm), m.
+    #[serde(default)]
+    pub grip_depth_m: Option<f64>,
+    /// The tool point this close to its centre has it between the fingers (default 20 mm), m.
+    #[serde(default)]
+    pub capture_radius_m: Option<f64>,
 }
 
 impl Phase {
@@ -491,6 +555,12 @@ pub struct Scenario {
     pub faults: Faults,
     #[serde(default)]
     pub sensors: Sensors,
+    /// Objects the jaws can pick up.
+    #[serde(default)]
+    pub object: Vec<ObjectConfig>,
+    /// The current the library's gripper grips with (default: half the jaw's limit), A.
+    #[serde(default)]
+    pub grip_current_a: Option<f64>,
     pub phase: Vec<Phase>,
     /// `[arm_override.<arm>]`: partial scenario tables deep-merged into the file when that arm
     /// is selected (see [`Scenario::parse_for_arm`]). Kept as written, for reference.

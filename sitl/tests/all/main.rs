@@ -16,6 +16,7 @@ mod demo_compare;
 mod demo_e2e;
 mod dxl_driver;
 mod dxl_sdk;
+mod grip;
 mod observer_plant;
 mod pilot_wrong;
 mod plant_force_torque;
