@@ -473,7 +473,13 @@ pub fn run_offline_report(
         .filter(|p| p.start_s < end)
         .cloned()
         .collect();
-    let rep = report::compute(&meta, &phases, &out.samples);
+    let mut rep = report::compute(&meta, &phases, &out.samples);
+    if !(out.grasp_events.is_empty() && out.object_events.is_empty()) {
+        rep.grasp = Some(report::GraspReport {
+            detected: out.grasp_events.clone(),
+            truth: out.object_events.clone(),
+        });
+    }
     println!("{}", report::summary_table(&rep));
     if let Some(dir) = &opts.report_dir {
         report::write(dir, &rep, &phases, &out.samples)?;

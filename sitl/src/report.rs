@@ -133,6 +133,17 @@ pub struct Report {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub link: Option<LinkSummary>,
     pub phases: Vec<PhaseMetrics>,
+    /// The grasp events of a run with objects: what the library's detector said and the
+    /// objects' truth, with their times. Absent without objects or jaw actions.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grasp: Option<GraspReport>,
+}
+
+/// `report.json`'s `grasp`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GraspReport {
+    pub detected: Vec<crate::scenario::GraspRecord>,
+    pub truth: Vec<crate::plant::objects::ObjectEvent>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -289,6 +300,7 @@ pub fn compute(meta: &RunMeta, phases: &[PhaseInfo], samples: &[ReportSample]) -
         force_source: main_force_source(samples),
         link: meta.link,
         phases: out,
+        grasp: None,
     }
 }
 
@@ -765,6 +777,7 @@ mod tests {
             force_source: None,
             link: None,
             phases,
+            grasp: None,
         }
     }
 

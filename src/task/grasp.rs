@@ -132,7 +132,9 @@ enum Watch {
     /// Not squeezing: nothing to judge.
     Idle,
     /// Squeezing; stalled since, with the opening then.
-    Closing { stall_since: Option<f64> },
+    Closing {
+        stall_since: Option<f64>,
+    },
     Held {
         width_m: f64,
         current_a: f64,
@@ -231,12 +233,7 @@ impl GraspDetector {
                 current_a,
                 low_since,
             } => {
-                let lost = |cause| {
-                    Some(GraspEvent::Lost {
-                        width_m,
-                        cause,
-                    })
-                };
+                let lost = |cause| Some(GraspEvent::Lost { width_m, cause });
                 if opening < width_m - c.loss_travel_m {
                     self.watch = Watch::Closing { stall_since: None };
                     return lost(LossCause::ClosedFurther);
@@ -291,7 +288,10 @@ enum Goal {
     ClosedHere,
     /// Still where they are (nothing held).
     Still,
-    Sequence { wait_s: f64, stage: Stage },
+    Sequence {
+        wait_s: f64,
+        stage: Stage,
+    },
 }
 
 /// What the gripper says after a cycle.
@@ -379,8 +379,8 @@ impl Gripper {
     pub fn update(&mut self, reading: Option<&JawReading>, t_s: f64) -> GripperOutput {
         self.last_t = t_s;
         let event = reading.and_then(|r| self.detector.update(r, t_s));
-        let mut sequence = std::mem::take(&mut self.sequence_started)
-            .then_some(SequenceNews::Progress(0));
+        let mut sequence =
+            std::mem::take(&mut self.sequence_started).then_some(SequenceNews::Progress(0));
         if let Goal::Sequence { wait_s, stage } = self.goal {
             if let Some(news) = self.sequence_step(wait_s, stage, reading, event, t_s) {
                 sequence = Some(news);
@@ -601,7 +601,10 @@ mod tests {
     fn releasing_a_grasp_is_no_loss() {
         let mut det = GraspDetector::new(cfg());
         det.squeezing();
-        assert_eq!(events(&mut det, &closing_series(0.015, 0.006, 150)).len(), 1);
+        assert_eq!(
+            events(&mut det, &closing_series(0.015, 0.006, 150)).len(),
+            1
+        );
         det.released();
         let opening: Vec<_> = (0..50)
             .map(|k| JawReading {

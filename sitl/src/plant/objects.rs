@@ -34,7 +34,9 @@ pub enum Shape {
 impl Shape {
     pub fn volume_m3(&self) -> f64 {
         match *self {
-            Shape::Cylinder { radius_m, length_m } => std::f64::consts::PI * radius_m.powi(2) * length_m,
+            Shape::Cylinder { radius_m, length_m } => {
+                std::f64::consts::PI * radius_m.powi(2) * length_m
+            }
             Shape::Box { size_m } => size_m[0] * size_m[1] * size_m[2],
         }
     }

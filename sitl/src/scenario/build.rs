@@ -9,16 +9,16 @@ use rand_chacha::ChaCha8Rng;
 use mavarm::model::{ModelParams, MAX_DOF};
 
 use crate::contact::{rpy, ContactFrame, Environment, Obstacle, Shape};
+use crate::plant::objects::{ObjectSpec, Shape as ObjShape};
 use crate::plant::{
     ActuatorSpec, BaseMotionSource, JawSpec, PlantConfig, PlantFault, PlantFaultKind, GRAVITY_M_S2,
 };
-use crate::plant::objects::{ObjectSpec, Shape as ObjShape};
 use crate::report::ReportSample;
 use mavarm::control::OrientationMode;
 
 use super::{
-    invalid, ContactSection, Draw, FaultEvent, FaultKind, Mismatch, ObjectShape, ObstacleKind, Scenario,
-    ScenarioError, Sensors,
+    invalid, ContactSection, Draw, FaultEvent, FaultKind, Mismatch, ObjectShape, ObstacleKind,
+    Scenario, ScenarioError, Sensors,
 };
 
 impl Draw {
@@ -181,7 +181,9 @@ impl Scenario {
                     length_m: pos("length_m", o.length_m)?,
                 },
                 ObjectShape::Box => {
-                    let s = o.size_m.ok_or_else(|| invalid(f("size_m"), "must be given"))?;
+                    let s = o
+                        .size_m
+                        .ok_or_else(|| invalid(f("size_m"), "must be given"))?;
                     for x in s {
                         pos("size_m", Some(x))?;
                     }
@@ -191,7 +193,10 @@ impl Scenario {
             pos("mass_kg", Some(o.mass_kg))?;
             let volume_m3 = pos("volume_m3", Some(o.volume_m3.unwrap_or(shape.volume_m3())))?;
             if !(o.friction_coefficient.is_finite() && o.friction_coefficient >= 0.0) {
-                return Err(invalid(f("friction_coefficient"), "must be finite and >= 0"));
+                return Err(invalid(
+                    f("friction_coefficient"),
+                    "must be finite and >= 0",
+                ));
             }
             if !o.position_m.iter().all(|x| x.is_finite()) {
                 return Err(invalid(f("position_m"), "must be finite"));
@@ -211,8 +216,9 @@ impl Scenario {
                 drag_coefficient: 1.0,
                 added_mass_coefficient: 1.0,
                 water_density_kg_m3: self.water_density_kg_m3,
-                stiffness_n_per_m: 2.0e4,
-                damping_n_s_per_m: 50.0,
+                // a firm handle: 0.15 mm under the Bravo's 30 N grip
+                stiffness_n_per_m: 2.0e5,
+                damping_n_s_per_m: 100.0,
             });
         }
         Ok(out)

@@ -52,14 +52,13 @@ pub use build::{SimSetup, VehicleBase};
 pub use mavarm::control::min_jerk;
 pub use merge::merge_override;
 pub use offline::{
-    calibration_scenario, run_calibration, run_offline, CalibrationRun, GraspRecord, OfflineOptions, RunOutput,
-    SimBus, SmcTraceRow, VehicleCompensation,
+    calibration_scenario, run_calibration, run_offline, CalibrationRun, GraspRecord,
+    OfflineOptions, RunOutput, SimBus, SmcTraceRow, VehicleCompensation,
 };
 pub use schema::{
     ArmName, Circle, ContactSection, Draw, FaultEvent, FaultKind, Faults, Initial, JawPhaseAction,
-    Mismatch, ObjectConfig, ObjectShape,
-    ObstacleConfig, ObstacleKind, Phase, PhaseKind, PlantSection, Protocol, Scenario, Sensors,
-    Trajectory, Water, BRAVO7_FT_ORIGIN_TOOL_M,
+    Mismatch, ObjectConfig, ObjectShape, ObstacleConfig, ObstacleKind, Phase, PhaseKind,
+    PlantSection, Protocol, Scenario, Sensors, Trajectory, Water, BRAVO7_FT_ORIGIN_TOOL_M,
 };
 
 /// Errors loading, validating or running a scenario; they name the file or field.

@@ -34,8 +34,8 @@ use mavarm::runtime::{Command, Commander, Cycle, CycleConfig, CycleReport, Stepp
 use mavarm::task::{GraspEvent, GripConfig, Gripper, JawReading};
 
 use crate::io::{DeviceMode, SimArm};
-use crate::plant::objects::ObjectEvent;
 use crate::law::{make_controller, ControllerSpec};
+use crate::plant::objects::ObjectEvent;
 use crate::plant::{BaseMotionSource, BaseSample, Plant};
 use crate::report::{normal_force_estimate, PhaseInfo, ReportSample};
 use crate::targets::PhaseTracker;

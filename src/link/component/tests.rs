@@ -420,20 +420,23 @@ fn do_gripper_grabs_releases_and_holds_and_refuses_other_actions() {
     // ours past GRIPPER_ACTIONS: 3 toggle, 4 open, wait param3 s, grab (a long one)
     c.handle(
         0,
-        long(MavCmd::MAV_CMD_DO_GRIPPER, [1.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        long(
+            MavCmd::MAV_CMD_DO_GRIPPER,
+            [1.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
         t0,
     );
     assert_eq!(
         r.requests.try_recv().unwrap().intent,
         Intent::Jaws(JawAction::Toggle)
     );
-    assert_eq!(
-        acks(c.take_outgoing())[0].1,
-        MavResult::MAV_RESULT_ACCEPTED
-    );
+    assert_eq!(acks(c.take_outgoing())[0].1, MavResult::MAV_RESULT_ACCEPTED);
     c.handle(
         0,
-        long(MavCmd::MAV_CMD_DO_GRIPPER, [1.0, 4.0, 2.5, 0.0, 0.0, 0.0, 0.0]),
+        long(
+            MavCmd::MAV_CMD_DO_GRIPPER,
+            [1.0, 4.0, 2.5, 0.0, 0.0, 0.0, 0.0],
+        ),
         t0,
     );
     assert_eq!(

@@ -75,7 +75,10 @@ pub(super) fn advance(exec: &mut Executive, obs: &Observed<'_>, emit: &mut impl 
         Some(GraspEvent::Grasped { width_m }) => {
             exec.grasp_lost = false;
             Executive::note(
-                &format!("grasp: the jaws hold an object {:.1} mm wide", width_m * 1e3),
+                &format!(
+                    "grasp: the jaws hold an object {:.1} mm wide",
+                    width_m * 1e3
+                ),
                 emit,
             );
         }

@@ -65,8 +65,8 @@ use stream::Stream;
 use teleop::Teleop;
 
 pub use crate::task::fault_bits;
-pub use jaws::GripLossAction;
 pub use crate::task::Transition;
+pub use jaws::GripLossAction;
 
 /// Every transition of the arm's state, requests and failsafes ([`StateMachine::ARM`]).
 pub const TRANSITIONS: &[Transition] = StateMachine::ARM.rows;

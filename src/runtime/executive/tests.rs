@@ -133,7 +133,9 @@ impl Rig {
         let x = self.jaw.position_m;
         let (dx, i) = match self.order.jaw {
             JointCommand::Position(p) => ((p - x).clamp(-0.02 * dt, 0.02 * dt), 0.0),
-            JointCommand::Current(i) if i < 0.0 => ((self.jaw_stop_m - x).clamp(-0.02 * dt, 0.0), i),
+            JointCommand::Current(i) if i < 0.0 => {
+                ((self.jaw_stop_m - x).clamp(-0.02 * dt, 0.0), i)
+            }
             _ => (0.0, 0.0),
         };
         self.jaw = JawReading {
@@ -1047,9 +1049,15 @@ fn a_grab_on_an_object_is_told_with_its_width_and_its_loss_holds_the_arm() {
     r.run(1.0);
     let grasp = r.note(0).expect("a grasp note");
     assert!(grasp.contains("4.0 mm"), "{grasp}");
-    assert!(r.exec.grasp_width_m().is_some_and(|w| (w - 0.004).abs() < 1e-6));
+    assert!(r
+        .exec
+        .grasp_width_m()
+        .is_some_and(|w| (w - 0.004).abs() < 1e-6));
     // no loss yet, and the arm moves on
-    assert!(!r.reports.iter().any(|p| matches!(&p.progress, Progress::Failed(_))));
+    assert!(!r
+        .reports
+        .iter()
+        .any(|p| matches!(&p.progress, Progress::Failed(_))));
     r.ask(
         3,
         Intent::MoveJoints {
@@ -1108,7 +1116,10 @@ fn open_wait_close_reports_its_progress_and_ends_on_the_grasp() {
             Progress::Done
         ]
     );
-    assert!(r.exec.grasp_width_m().is_some_and(|w| (w - 0.006).abs() < 1e-6));
+    assert!(r
+        .exec
+        .grasp_width_m()
+        .is_some_and(|w| (w - 0.006).abs() < 1e-6));
     // a sequence a new action interrupts fails
     r.ask(3, Intent::Jaws(JawAction::OpenWaitClose { wait_ms: 5000 }));
     r.run(0.1);

@@ -308,7 +308,10 @@ fn exec_config(
     ExecConfig {
         limits,
         jaw_range_m: map.jaw().and_then(|j| j.limits.position_range()),
-        grip: match (map.jaw().and_then(|j| j.limits.position_range()), &cfg.arm.jaw) {
+        grip: match (
+            map.jaw().and_then(|j| j.limits.position_range()),
+            &cfg.arm.jaw,
+        ) {
             (Some((closed, open)), Some(j)) => Some(crate::task::GripConfig::new(
                 closed,
                 open,
