@@ -213,6 +213,18 @@
         <description>The law's output was not finite and was replaced by zero.</description>
       </entry>
     </enum>
+    <enum name="MANIPULATOR_GRIP" bitmask="true">
+      <description>What the jaws are doing and holding (MANIPULATOR_STATUS.grip_flags).</description>
+      <entry value="1" name="MANIPULATOR_GRIP_SQUEEZING">
+        <description>The jaws squeeze with the grip current (GRAB, or HOLD on a grasp; parameter GRIP_CURRENT_A).</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_GRIP_GRASPED">
+        <description>The jaws stalled on an object before they closed: they hold it (grasp_width wide).</description>
+      </entry>
+      <entry value="4" name="MANIPULATOR_GRIP_LOST">
+        <description>A held grasp was lost (the jaws closed further, or their current dropped) since the last grasp.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="61000" name="MANIPULATOR_STATUS">
@@ -230,6 +242,10 @@
       <field type="float" name="force_setpoint">Current normal force setpoint [N] (0 if no force control).</field>
       <field type="float" name="cycle_rate" units="Hz">Measured control cycle rate.</field>
       <field type="uint32_t" name="deadline_misses">Control cycles that missed their deadline since start.</field>
+      <extensions/>
+      <field type="uint8_t" name="grip_flags" enum="MANIPULATOR_GRIP" display="bitmask">What the jaws are doing and holding.</field>
+      <field type="float" name="jaw_opening" units="m">The jaws' opening (0 closed). NaN if the arm has no jaws or they were not read.</field>
+      <field type="float" name="grasp_width" units="m">The width of the object the jaws hold. NaN if they hold none.</field>
     </message>
     <message id="61001" name="MANIPULATOR_JOINT_STATE">
       <description>Joint state of the arm as read from the bus (up to 8 joints), streamed by the manipulator component (default 20 Hz, parameter TLM_JOINT_HZ).</description>

@@ -36,6 +36,9 @@ fn status() -> MavMessage {
         force_setpoint: 10.0,
         cycle_rate: 499.5,
         deadline_misses: 3,
+        grip_flags: d::ManipulatorGrip::MANIPULATOR_GRIP_GRASPED,
+        jaw_opening: 0.007,
+        grasp_width: 0.007,
     })
 }
 

@@ -22,4 +22,6 @@ pub use machine::{
     fault_bits, refusal, ControlMode, Event, OperatingState, Refusal, StateMachine, States,
     Transition,
 };
-pub use telemetry::{JointTelemetry, Telemetry, TimingTelemetry, ToolTelemetry, WrenchTelemetry};
+pub use telemetry::{
+    GripTelemetry, JointTelemetry, Telemetry, TimingTelemetry, ToolTelemetry, WrenchTelemetry,
+};

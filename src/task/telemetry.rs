@@ -124,4 +124,22 @@ pub struct Telemetry {
     pub tool: ToolTelemetry,
     pub wrench: WrenchTelemetry,
     pub timing: TimingTelemetry,
+    pub grip: GripTelemetry,
+}
+
+/// The jaws (MANIPULATOR_STATUS's grip fields).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct GripTelemetry {
+    /// MANIPULATOR_GRIP bits ([`GripTelemetry::SQUEEZING`], ...).
+    pub flags: u8,
+    /// The jaws' opening, m, when they were read.
+    pub opening_m: Option<f32>,
+    /// The width of the object held, m.
+    pub grasp_width_m: Option<f32>,
+}
+
+impl GripTelemetry {
+    pub const SQUEEZING: u8 = 1;
+    pub const GRASPED: u8 = 2;
+    pub const LOST: u8 = 4;
 }

@@ -159,6 +159,9 @@ impl Component {
                     force_setpoint: t.wrench.force_setpoint_n,
                     cycle_rate: t.timing.cycle_rate_hz,
                     deadline_misses: t.timing.deadline_misses,
+                    grip_flags: d::ManipulatorGrip::from_bits_truncate(t.grip.flags),
+                    jaw_opening: t.grip.opening_m.unwrap_or(f32::NAN),
+                    grasp_width: t.grip.grasp_width_m.unwrap_or(f32::NAN),
                 })
             }
             d::MANIPULATOR_JOINT_STATE_DATA::ID => {

@@ -142,6 +142,25 @@ impl Executive {
         }
     }
 
+    /// The jaws in the telemetry (MANIPULATOR_STATUS's grip fields).
+    pub(super) fn publish_grip(&mut self, obs: &Observed<'_>) {
+        use crate::task::GripTelemetry as G;
+        let squeezing = matches!(self.jaw, crate::joints::JointCommand::Current(_));
+        let g = &mut self.telemetry.grip;
+        g.flags = if squeezing { G::SQUEEZING } else { 0 }
+            | if self.grasp_width_m.is_some() {
+                G::GRASPED
+            } else {
+                0
+            }
+            | if self.grasp_lost { G::LOST } else { 0 };
+        g.grasp_width_m = self.grasp_width_m.map(|w| w as f32);
+        g.opening_m = match (&self.cfg.grip, &obs.jaw) {
+            (Some(c), Some(r)) => Some(c.opening_m(r.position_m) as f32),
+            _ => None,
+        };
+    }
+
     /// The width of the object the jaws hold, m, while they hold one.
     pub fn grasp_width_m(&self) -> Option<f64> {
         self.grasp_width_m

@@ -18,6 +18,8 @@ impl Executive {
             | if self.stopped { fault_bits::ESTOP } else { 0 };
         t.teleop = self.teleop;
         t.controller = Some(self.law);
+        self.publish_grip(obs);
+        let t = &mut self.telemetry;
         t.mode = match (state, self.law) {
             (OperatingState::Hold | OperatingState::Active, ControllerKind::Impedance) => {
                 ControlMode::Impedance as u8

@@ -5,7 +5,7 @@ use super::contact::APPROACH_LEASH_M;
 use super::*;
 use crate::config::{to_model, ArmFile};
 use crate::control::limiter::flags as limit_flags;
-use crate::task::{ControlMode, GripConfig, JawAction, JawReading, ToolFrame};
+use crate::task::{ControlMode, GripConfig, GripTelemetry, JawAction, JawReading, ToolFrame};
 use std::path::Path;
 
 /// The Bravo 7's executive, with every report collected; the arm follows the reference
@@ -1053,6 +1053,10 @@ fn a_grab_on_an_object_is_told_with_its_width_and_its_loss_holds_the_arm() {
         .exec
         .grasp_width_m()
         .is_some_and(|w| (w - 0.004).abs() < 1e-6));
+    let g = r.exec.telemetry().grip;
+    assert_eq!(g.flags, GripTelemetry::SQUEEZING | GripTelemetry::GRASPED);
+    assert!(g.grasp_width_m.is_some_and(|w| (w - 0.004).abs() < 1e-6));
+    assert!(g.opening_m.is_some_and(|o| (o - 0.004).abs() < 1e-6));
     // no loss yet, and the arm moves on
     assert!(!r
         .reports
@@ -1083,6 +1087,12 @@ fn a_grab_on_an_object_is_told_with_its_width_and_its_loss_holds_the_arm() {
     assert!(matches!(r.last(3), Some(Progress::Failed(w)) if w.contains("grasp was lost")));
     assert_eq!(r.exec.state(), OperatingState::Hold);
     assert_eq!(r.exec.grasp_width_m(), None);
+    let g = r.exec.telemetry().grip;
+    assert_eq!(
+        g.flags & (GripTelemetry::LOST | GripTelemetry::GRASPED),
+        GripTelemetry::LOST
+    );
+    assert_eq!(g.grasp_width_m, None);
 }
 
 #[test]
