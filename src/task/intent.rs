@@ -172,6 +172,9 @@ pub enum OutputAction {
     Stow,
     /// High: hold where the arm is.
     Hold,
+    /// High: release what the jaws hold, else grab (one button for both).
+    #[serde(rename = "jaws_toggle")]
+    JawsToggle,
 }
 
 /// Where an output stands: high, low or in between (no action).
@@ -213,6 +216,9 @@ impl OutputAction {
             (OutputAction::Jaws, OutputLevel::Low) => Some(Intent::Jaws(JawAction::Open)),
             (OutputAction::Stow, OutputLevel::High) => Some(Intent::Stow { duration_s: None }),
             (OutputAction::Hold, OutputLevel::High) => Some(Intent::Hold),
+            (OutputAction::JawsToggle, OutputLevel::High) => {
+                Some(Intent::Jaws(JawAction::Toggle))
+            }
             _ => None,
         }
     }
@@ -222,6 +228,24 @@ impl OutputAction {
             OutputAction::Jaws => "jaws",
             OutputAction::Stow => "stow",
             OutputAction::Hold => "hold",
+            OutputAction::JawsToggle => "jaws_toggle",
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_toggle_button_toggles_the_jaws_when_pressed() {
+        let a: OutputAction = serde_json::from_str("\"jaws_toggle\"").unwrap();
+        assert_eq!(a, OutputAction::JawsToggle);
+        assert_eq!(a.as_str(), "jaws_toggle");
+        assert_eq!(
+            a.intent(OutputLevel::High),
+            Some(Intent::Jaws(JawAction::Toggle))
+        );
+        assert_eq!(a.intent(OutputLevel::Low), None);
     }
 }
