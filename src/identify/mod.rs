@@ -78,11 +78,13 @@
 use crate::model::ModelError;
 
 mod excitation;
+pub mod payload;
 mod regression;
 #[cfg(test)]
 mod tests;
 
 pub use excitation::{Excitation, ExcitationConfig};
+pub use payload::{PayloadEstimate, PayloadEstimator};
 pub use regression::{Identifier, IdentifierConfig, JointCalibration};
 
 /// Why a calibration cannot run or gave nothing usable.

@@ -579,14 +579,14 @@ mod tests {
         let mut det = GraspDetector::new(cfg());
         det.squeezing();
         let mut series = closing_series(0.015, 0.006, 150);
-        series.extend(
-            std::iter::repeat(JawReading {
+        series.extend(std::iter::repeat_n(
+            JawReading {
                 position_m: 0.006,
                 velocity_m_s: 0.0,
                 current_a: -0.01,
-            })
-            .take(40),
-        );
+            },
+            40,
+        ));
         let ev = events(&mut det, &series);
         assert!(matches!(
             ev[1].1,

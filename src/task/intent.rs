@@ -216,9 +216,7 @@ impl OutputAction {
             (OutputAction::Jaws, OutputLevel::Low) => Some(Intent::Jaws(JawAction::Open)),
             (OutputAction::Stow, OutputLevel::High) => Some(Intent::Stow { duration_s: None }),
             (OutputAction::Hold, OutputLevel::High) => Some(Intent::Hold),
-            (OutputAction::JawsToggle, OutputLevel::High) => {
-                Some(Intent::Jaws(JawAction::Toggle))
-            }
+            (OutputAction::JawsToggle, OutputLevel::High) => Some(Intent::Jaws(JawAction::Toggle)),
             _ => None,
         }
     }
