@@ -19,7 +19,8 @@ pub enum ToolFrame {
     WorldNed,
 }
 
-/// What the jaws are asked to do (MAV_CMD_DO_GRIPPER's GRIPPER_ACTIONS).
+/// What the jaws are asked to do (MAV_CMD_DO_GRIPPER's GRIPPER_ACTIONS, and ours: see
+/// [`super::grasp`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JawAction {
     /// To the open end of their travel (RELEASE).
@@ -28,6 +29,10 @@ pub enum JawAction {
     Close,
     /// Stopped at the present opening (HOLD), whatever they hold staying held.
     Hold,
+    /// Release what is grabbed, or grab (the pilot's one button).
+    Toggle,
+    /// Open, wait `wait_ms`, then grab (a long request, with progress).
+    OpenWaitClose { wait_ms: u32 },
 }
 
 /// One request of a ground station, checked (finite, in range) but not yet judged against the
@@ -118,6 +123,7 @@ impl Intent {
                 | Intent::Contact { .. }
                 | Intent::Stow { .. }
                 | Intent::ClearFaults
+                | Intent::Jaws(JawAction::OpenWaitClose { .. })
         )
     }
 }
@@ -166,6 +172,9 @@ pub enum OutputAction {
     Stow,
     /// High: hold where the arm is.
     Hold,
+    /// High: release what the jaws hold, else grab (one button for both).
+    #[serde(rename = "jaws_toggle")]
+    JawsToggle,
 }
 
 /// Where an output stands: high, low or in between (no action).
@@ -207,6 +216,7 @@ impl OutputAction {
             (OutputAction::Jaws, OutputLevel::Low) => Some(Intent::Jaws(JawAction::Open)),
             (OutputAction::Stow, OutputLevel::High) => Some(Intent::Stow { duration_s: None }),
             (OutputAction::Hold, OutputLevel::High) => Some(Intent::Hold),
+            (OutputAction::JawsToggle, OutputLevel::High) => Some(Intent::Jaws(JawAction::Toggle)),
             _ => None,
         }
     }
@@ -216,6 +226,24 @@ impl OutputAction {
             OutputAction::Jaws => "jaws",
             OutputAction::Stow => "stow",
             OutputAction::Hold => "hold",
+            OutputAction::JawsToggle => "jaws_toggle",
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_toggle_button_toggles_the_jaws_when_pressed() {
+        let a: OutputAction = serde_json::from_str("\"jaws_toggle\"").unwrap();
+        assert_eq!(a, OutputAction::JawsToggle);
+        assert_eq!(a.as_str(), "jaws_toggle");
+        assert_eq!(
+            a.intent(OutputLevel::High),
+            Some(Intent::Jaws(JawAction::Toggle))
+        );
+        assert_eq!(a.intent(OutputLevel::Low), None);
     }
 }

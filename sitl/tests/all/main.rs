@@ -19,6 +19,7 @@ mod demo_e2e;
 mod dxl_driver;
 mod dxl_sdk;
 mod mujoco_plant;
+mod grip;
 mod observer_plant;
 mod pilot_wrong;
 mod plant_force_torque;
