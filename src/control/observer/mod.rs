@@ -29,3 +29,9 @@ pub use momentum::{MomentumObserver, ObserverGains};
 pub use residual::{ResidualConfig, TorqueResidual};
 pub use spring::{ContactSpring, SpringParams};
 pub use tare::ForceTare;
+
+/// Below this [`ForceEstimator::visibility`] along the contact normal the sensorless estimate
+/// is blind: most of the torque the push puts on the joints falls on joints held by their
+/// friction, so the estimate is the last one they showed, not the force now. The force loop
+/// bounds what it adds while blind, and the status says since when.
+pub const BLIND_VISIBILITY: f64 = 0.5;

@@ -22,7 +22,9 @@ use crate::model::{BaseMotion, Model, Pose, Twist, Workspace, MAX_DOF};
 
 use super::super::common::{LawTerms, ToolTarget};
 use super::super::dls::{dls_factor, Dls};
-use super::super::observer::{ContactSpring, ForceEstimator, ForceTare, SpringParams};
+use super::super::observer::{
+    ContactSpring, ForceEstimator, ForceTare, SpringParams, BLIND_VISIBILITY,
+};
 use super::super::{
     rotation_error, ControlError, ForceSetpoint, ForceSource, Setpoint, SurfaceFrame, ToolWrench,
 };
@@ -48,6 +50,10 @@ pub(super) struct SmcState {
     pub hold_q: [f64; MAX_DOF],
     /// The joints given their breakaway excess in the last cycle.
     pub breakaway_given: [bool; MAX_DOF],
+    /// What the current blind spell keeps ([`blind_bound`]); none while the estimate sees.
+    pub blind: Option<BlindHold>,
+    /// How long the estimate has seen again since it was blind, s.
+    pub seen_again_s: f64,
 }
 
 impl Default for SmcState {
@@ -63,6 +69,8 @@ impl Default for SmcState {
             singular: false,
             hold_q: [0.0; MAX_DOF],
             breakaway_given: [false; MAX_DOF],
+            blind: None,
+            seen_again_s: 0.0,
         }
     }
 }
@@ -295,6 +303,8 @@ pub(super) fn force_loop(g: &SmcGains, st: &mut SmcState, d: &mut SmcData, sp: &
                 0.0
             };
             st.force_integral_m = (st.force_integral_m + rate * dt).clamp(-lim, lim);
+            let blind = d.in_contact && d.seen < BLIND_VISIBILITY;
+            blind_bound(g, st, d, &dir, e_f, blind, dt);
             // the proportional part grows in with the push (none before the touch, all of it
             // from half the target on): ahead of the contact it would only move the reference
             // k_P F_d past the target, and the tool would touch that much sooner and faster
@@ -311,12 +321,94 @@ pub(super) fn force_loop(g: &SmcGains, st: &mut SmcState, d: &mut SmcData, sp: &
         }
         None => {
             st.push_filtered = 0.0;
+            st.blind = None;
             st.force_integral_m *= bleed;
             st.force_integral_m
         }
     };
     d.x_c = d.target.position_m + st.force_dir * d.x_f;
+    let dir = st.force_dir;
+    cap_reference(st, d, &dir);
 }
+
+/// How long the estimate must see again before a blind spell's bound is let go, s: a joint
+/// that slips for a cycle or two and sticks again does not start a fresh allowance.
+pub(super) const SEEN_AGAIN_S: f64 = 0.2;
+
+/// How much deeper than the push the estimate last asked for the reference may press while
+/// the estimate is blind, N (through the design stiffness).
+pub(super) const BLIND_MARGIN_N: f64 = 0.5;
+
+/// What a blind spell keeps from the moment it began ([`blind_bound`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct BlindHold {
+    /// The force integral then, m.
+    pub integral_m: f64,
+    /// The deepest the reference may go along the force direction, m (base frame): the tool
+    /// then, plus what the estimate's error then asked for.
+    pub cap_m: f64,
+}
+
+/// Stage 4b, the force loop's bound while the estimate is blind (in contact, the joints that
+/// carry the force held by their friction): what the estimate cannot see, the loop must not
+/// turn into a growing push. When a blind spell begins, the tool's depth along the force
+/// direction is kept, and for as long as it lasts the reference goes no deeper than that
+/// plus the push the estimate still asked for (`F_d − f`, if short) and
+/// [`BLIND_MARGIN_N`], through the design stiffness; the integral moves at most
+/// `contact_spring_max_n / contact_stiffness` from where it was (the push stuck joints can
+/// hide), so that a stale or carried estimate does not wind it either way. Without the bound
+/// the reference stays where the loop last put it while the estimate, stale at the target,
+/// cannot say the arm is creeping toward it through stick-slip (the true force rose 0.2-0.8
+/// N/s over a 6 s hold on the simulated Bravo 7, 1-1.7 N/s on an independent plant). The
+/// bound is let go once the estimate has seen for [`SEEN_AGAIN_S`].
+pub(super) fn blind_bound(
+    g: &SmcGains,
+    st: &mut SmcState,
+    d: &SmcData,
+    dir: &Vector3<f64>,
+    shortfall_n: f64,
+    blind: bool,
+    dt: f64,
+) {
+    let k = g.contact_stiffness_n_per_m.max(1.0);
+    if !blind {
+        if st.blind.is_some() {
+            st.seen_again_s += dt.max(0.0);
+            if st.seen_again_s >= SEEN_AGAIN_S {
+                st.blind = None;
+            }
+        }
+        return;
+    }
+    st.seen_again_s = 0.0;
+    let depth = d.pose.translation.dot(dir);
+    let hold = *st.blind.get_or_insert(BlindHold {
+        integral_m: st.force_integral_m,
+        cap_m: depth + (shortfall_n.max(0.0) + BLIND_MARGIN_N) / k,
+    });
+    let room = g.contact_spring_max_n.max(0.0) / k;
+    if room.is_finite() && hold.integral_m.is_finite() {
+        st.force_integral_m = st
+            .force_integral_m
+            .clamp(hold.integral_m - room, hold.integral_m + room);
+    }
+}
+
+/// The reference held within a blind spell's cap along `dir` (see [`blind_bound`]), and the
+/// force loop's offset with it.
+fn cap_reference(st: &SmcState, d: &mut SmcData, dir: &Vector3<f64>) {
+    if let Some(hold) = st.blind {
+        let over = d.x_c.dot(dir) - hold.cap_m;
+        if over > 0.0 && over.is_finite() {
+            d.x_c -= dir * over;
+            d.x_f -= over;
+        }
+    }
+}
+
+#[cfg(test)]
+#[path = "blind_tests.rs"]
+mod blind_tests;
 
 /// Stage 5: the task error `e = x_c − x` (and the rotation vector to the orientation target)
 /// and its rate `ė = ẋ_d − ẋ`, task rows; rows past the task's dimension zero.
