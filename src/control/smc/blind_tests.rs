@@ -101,7 +101,8 @@ fn a_blind_integral_is_bounded() {
 }
 
 /// A blind spell's bound is let go only after the estimate has seen for a while: a joint
-/// that slips for a cycle does not give the loop a fresh allowance.
+/// that slips for a cycle does not give the loop a fresh allowance. The cap only tightens,
+/// and moves with a surface the base carries into the tool.
 #[test]
 fn a_short_slip_keeps_the_blind_bound() {
     let g = SmcGains::default();
@@ -117,6 +118,16 @@ fn a_short_slip_keeps_the_blind_bound() {
     d.pose.translation = dir * 0.003;
     blind_bound(&g, &mut st, &d, &dir, 1.0, true, DT);
     assert_eq!(st.blind.map(|h| h.cap_m), Some(cap));
+    // pushed back by the surface, or the estimate up to the target: it tightens
+    d.pose.translation = dir * 0.0015;
+    blind_bound(&g, &mut st, &d, &dir, 0.0, true, DT);
+    let tight = 0.0015 + BLIND_MARGIN_N / g.contact_stiffness_n_per_m;
+    assert_eq!(st.blind.map(|h| h.cap_m), Some(tight));
+    // the base carried into the surface at 1 mm/s for a cycle: 5 µm less
+    d.surface_rate_m_s = 0.001;
+    blind_bound(&g, &mut st, &d, &dir, 0.0, true, DT);
+    let moved = st.blind.map(|h| h.cap_m).unwrap_or(f64::NAN);
+    assert!((moved - (tight - 0.001 * DT)).abs() < 1e-12, "{moved}");
     // seen for longer than SEEN_AGAIN_S: let go
     for _ in 0..((SEEN_AGAIN_S / DT) as usize + 1) {
         blind_bound(&g, &mut st, &d, &dir, 1.0, false, DT);

@@ -90,6 +90,9 @@ pub(super) struct SmcData {
     pub seen: f64,
     /// How far the contact spring moved the push, N.
     pub spring_n: f64,
+    /// How fast the base carries the surface into the tool along the force direction, m/s
+    /// (for a surface fixed to the earth with the base's velocity known; else 0).
+    pub surface_rate_m_s: f64,
     pub target: ToolTarget,
     /// The task's dimension, 3 or 6.
     pub m: usize,
@@ -129,6 +132,7 @@ impl SmcData {
             source: ForceSource::Observer,
             seen: 1.0,
             spring_n: 0.0,
+            surface_rate_m_s: 0.0,
             target: ToolTarget {
                 position_m: Vector3::zeros(),
                 rotation: None,
@@ -214,6 +218,12 @@ pub(super) fn force_estimate(
         None => 1.0,
     };
     d.spring_n = 0.0;
+    d.surface_rate_m_s = match target {
+        Some((dir, fs)) if fs.surface == SurfaceFrame::Earth => dir.dot(
+            &(meas.base.linear_velocity + meas.base.omega.cross(&d.pose.translation)),
+        ),
+        _ => 0.0,
+    };
     match target {
         Some((dir, fs))
             if g.contact_spring_time_s > 0.0
@@ -344,17 +354,18 @@ pub(super) const BLIND_MARGIN_N: f64 = 0.5;
 pub(super) struct BlindHold {
     /// The force integral then, m.
     pub integral_m: f64,
-    /// The deepest the reference may go along the force direction, m (base frame): the tool
-    /// then, plus what the estimate's error then asked for.
+    /// The deepest the reference may go along the force direction, m (base frame): the
+    /// least, over the spell, of the tool's depth plus what the estimate's error asked for
+    /// (moved with a surface the base moves against).
     pub cap_m: f64,
 }
 
 /// Stage 4b, the force loop's bound while the estimate is blind (in contact, the joints that
 /// carry the force held by their friction): what the estimate cannot see, the loop must not
-/// turn into a growing push. When a blind spell begins, the tool's depth along the force
-/// direction is kept, and for as long as it lasts the reference goes no deeper than that
-/// plus the push the estimate still asked for (`F_d − f`, if short) and
-/// [`BLIND_MARGIN_N`], through the design stiffness; the integral moves at most
+/// turn into a growing push. For as long as a blind spell lasts the reference goes no deeper
+/// along the force direction than the shallowest the tool has been in it plus the push the
+/// estimate still asks for (`F_d − f`, if short) and [`BLIND_MARGIN_N`], through the design
+/// stiffness; the integral moves at most
 /// `contact_spring_max_n / contact_stiffness` from where it was (the push stuck joints can
 /// hide), so that a stale or carried estimate does not wind it either way. Without the bound
 /// the reference stays where the loop last put it while the estimate, stale at the target,
@@ -381,11 +392,22 @@ pub(super) fn blind_bound(
         return;
     }
     st.seen_again_s = 0.0;
-    let depth = d.pose.translation.dot(dir);
-    let hold = *st.blind.get_or_insert(BlindHold {
+    // the cap only tightens: a tool that the surface pushed back (an overshoot settling)
+    // or an estimate that rose takes it in, a tool that crept deeper does not move it on;
+    // on a surface the base moves against, it moves with the surface
+    let cap = d.pose.translation.dot(dir) + (shortfall_n.max(0.0) + BLIND_MARGIN_N) / k;
+    let hold = st.blind.get_or_insert(BlindHold {
         integral_m: st.force_integral_m,
-        cap_m: depth + (shortfall_n.max(0.0) + BLIND_MARGIN_N) / k,
+        cap_m: cap,
     });
+    let shift = d.surface_rate_m_s * dt.max(0.0);
+    if shift.is_finite() {
+        hold.cap_m -= shift;
+    }
+    if cap.is_finite() {
+        hold.cap_m = hold.cap_m.min(cap);
+    }
+    let hold = *hold;
     let room = g.contact_spring_max_n.max(0.0) / k;
     if room.is_finite() && hold.integral_m.is_finite() {
         st.force_integral_m = st
