@@ -230,6 +230,8 @@
       <field type="float" name="force_setpoint">Current normal force setpoint [N] (0 if no force control).</field>
       <field type="float" name="cycle_rate" units="Hz">Measured control cycle rate.</field>
       <field type="uint32_t" name="deadline_misses">Control cycles that missed their deadline since start.</field>
+      <extensions/>
+      <field type="float" name="force_blind_time" units="s">How long the sensorless contact-force estimate has been blind in contact (the joints that carry the push held by their friction, so that the estimate is the last force they showed, not the force now; the force loop then holds the push where it was): 0 while it sees, out of contact, or with the wrist sensor.</field>
     </message>
     <message id="61001" name="MANIPULATOR_JOINT_STATE">
       <description>Joint state of the arm as read from the bus (up to 8 joints), streamed by the manipulator component (default 20 Hz, parameter TLM_JOINT_HZ).</description>

@@ -531,6 +531,13 @@ pub struct RuntimeConfig {
     /// Lock the process's memory (mlockall), so that no page fault lands in a cycle.
     #[serde(default = "default_true")]
     pub lock_memory: bool,
+    /// The pilot's statement that the arm's base is still (a bench, a vehicle resting on the
+    /// bottom): a surface pushed on is then taken as fixed to the base, and the tool's motion
+    /// against it comes from the joints alone, so that the sensorless contact force is carried
+    /// on through it while stuck joints hide it, with no vehicle velocity needed. The
+    /// `BASE_STILL` parameter states it while running. Default false.
+    #[serde(default)]
+    pub base_still: bool,
 }
 
 fn default_realtime_priority() -> u8 {
@@ -551,6 +558,7 @@ impl Default for RuntimeConfig {
             stow_rad: None,
             realtime_priority: default_realtime_priority(),
             lock_memory: true,
+            base_still: false,
         }
     }
 }

@@ -324,6 +324,15 @@ pub const PARAMS: &[ParamDef] = &[
         default: 1.0,
         description: "smc: in contact, carry the sensorless estimate on through the tool's motion against the surface (at CONTACT_K) while stuck joints hide the force: 1 yes, 0 no (the estimate as the joints show it) (applies when a law is selected)",
     },
+    ParamDef {
+        id: "BASE_STILL",
+        ty: ParamType::Uint8,
+        unit: "",
+        min: 0.0,
+        max: 1.0,
+        default: 0.0,
+        description: "The arm's base is still (a bench, a vehicle on the bottom): 1 takes a surface pushed on as fixed to the base, so the sensorless contact force is carried on through the tool's motion from the joints alone, with no vehicle velocity; 0 as the vehicle's motion says (runtime.base_still = true states it for every run)",
+    },
 ];
 
 /// When a change of a parameter takes effect (what a PARAM_SET can change, and when).

@@ -36,6 +36,7 @@ fn status() -> MavMessage {
         force_setpoint: 10.0,
         cycle_rate: 499.5,
         deadline_misses: 3,
+        force_blind_time: 1.5,
     })
 }
 

@@ -76,6 +76,9 @@ pub struct WrenchTelemetry {
     pub guard_force_n: [f32; 3],
     pub guard_uncertainty_n: f32,
     pub guard_source: Option<ForceSource>,
+    /// How long the sensorless estimate has been blind in contact, s (0 while it sees, out
+    /// of contact, or with the sensor): MANIPULATOR_STATUS.force_blind_time.
+    pub blind_s: f32,
 }
 
 impl Default for WrenchTelemetry {
@@ -90,6 +93,7 @@ impl Default for WrenchTelemetry {
             guard_force_n: [f32::NAN; 3],
             guard_uncertainty_n: f32::NAN,
             guard_source: None,
+            blind_s: 0.0,
         }
     }
 }

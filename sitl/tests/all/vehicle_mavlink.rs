@@ -602,6 +602,7 @@ async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
         force_setpoint: 20.0,
         cycle_rate: 500.0,
         deadline_misses: 7,
+        force_blind_time: 0.0,
     });
     let joints = MavMessage::MANIPULATOR_JOINT_STATE(d::MANIPULATOR_JOINT_STATE_DATA {
         time_usec: 123_456_789,

@@ -159,6 +159,7 @@ impl Component {
                     force_setpoint: t.wrench.force_setpoint_n,
                     cycle_rate: t.timing.cycle_rate_hz,
                     deadline_misses: t.timing.deadline_misses,
+                    force_blind_time: t.wrench.blind_s,
                 })
             }
             d::MANIPULATOR_JOINT_STATE_DATA::ID => {

@@ -221,6 +221,8 @@ pub struct Executive {
     miss_window: (f64, u64, u64),
     last_t: f64,
     telemetry: Telemetry,
+    /// The pilot states the base still ([`Executive::set_base_still`]).
+    base_still: bool,
 }
 
 /// A streamed setpoint older than this ends its stream, s.
@@ -274,6 +276,7 @@ impl Executive {
             miss_window: (0.0, 0, 0),
             last_t: 0.0,
             telemetry: Telemetry::default(),
+            base_still: false,
             cfg,
         }
     }
@@ -315,6 +318,11 @@ impl Executive {
     /// FORCE_MAX_N as the parameters now say.
     pub fn set_force_max_n(&mut self, f: f64) {
         self.cfg.force_max_n = f;
+    }
+
+    /// Whether the pilot states the base still (`runtime.base_still`, BASE_STILL).
+    pub fn set_base_still(&mut self, still: bool) {
+        self.base_still = still;
     }
 
     /// Enable and hold as soon as the arm is read (bench tests, `--hold-on-start`).
@@ -634,12 +642,17 @@ impl Executive {
         }
     }
 
-    /// What the surface the law pushes on is fixed to, as far as the task tells: the earth for
+    /// What the surface the law pushes on is fixed to: the base when the pilot states it still;
+    /// else, as far as the task tells, the earth for
     /// a target held in the world (a world-frame stream, a contact task begun with the
     /// vehicle's position known) while the vehicle's velocity is known (`vm` after the
     /// staleness fade), else unknown. A target in the vehicle frame says nothing of the surface
     /// (a structure the vehicle holds station by, or something on the vehicle).
     fn contact_surface(&self, vm: &VehicleMotion) -> SurfaceFrame {
+        // a still base (the pilot's statement): whatever is pushed on is fixed to it
+        if self.base_still {
+            return SurfaceFrame::Base;
+        }
         let world = match &self.task {
             Task::Stream(s) => s.world,
             Task::Contact(c) => c.t_ned_base0.is_some(),

@@ -1247,3 +1247,22 @@ fn the_readme_has_the_state_table() {
          the_readme_has_the_state_table"
     );
 }
+
+/// A base the pilot states still (BASE_STILL, `runtime.base_still`): a surface pushed on is
+/// fixed to the base, with no vehicle velocity or position needed.
+#[test]
+fn a_base_stated_still_fixes_the_surface_to_the_base() {
+    let mut r = enabled(ControllerKind::Smc);
+    r.exec.set_base_still(true);
+    r.ask(2, contact(10.0));
+    r.run(0.2);
+    r.force = Some(Vector3::new(-10.0, 0.0, 0.0));
+    r.run(0.3);
+    r.step(0.01);
+    let f = r.order.setpoint.force.expect("in contact");
+    assert_eq!(f.surface, SurfaceFrame::Base);
+    r.exec.set_base_still(false);
+    r.step(0.01);
+    let f = r.order.setpoint.force.expect("in contact");
+    assert_eq!(f.surface, SurfaceFrame::Unknown);
+}

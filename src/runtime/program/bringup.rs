@@ -71,6 +71,9 @@ pub(super) async fn bring_up(
         reads_late: cfg.bus.transport == Transport::Udp,
     };
     log_force_source(cfg, source);
+    for (warn, text) in startup_news(cfg, source, f64::from(rt.params.borrow().get("BASE_STILL")) >= 0.5) {
+        tell(&rt, warn, text);
+    }
     let kind = ControllerKind::from_number(rt.params.borrow().get("CTRL_KIND"))
         .unwrap_or(ControllerKind::Smc);
     let params_now = rt.params.borrow().clone();
@@ -109,7 +112,16 @@ pub(super) async fn bring_up(
         exec.enable_when_ready();
     }
     let log_dir = cfg.runtime.log_dir.clone();
-    let operator = Operator::new(exec, rt, stop, inputs, q0, log_dir, use_sensor);
+    let operator = Operator::new(
+        exec,
+        rt,
+        stop,
+        inputs,
+        q0,
+        log_dir,
+        use_sensor,
+        cfg.runtime.base_still,
+    );
     Ok(Ready {
         bus,
         cycle,
@@ -320,5 +332,136 @@ fn exec_config(
         orientation: map.dof() >= 6,
         overrun_hold_fraction: cfg.supervisor.overrun_hold_fraction,
         safe_mode_holds: cfg.bus.safe_mode == ArmMode::Hold,
+    }
+}
+
+/// What the run starts with and without, each item with whether a pilot should be warned:
+/// the force source, the calibration, and whether the base is stated still (`base_still`:
+/// `runtime.base_still` or the BASE_STILL parameter). The autopilot's is said once it had a
+/// few seconds to be heard ([`autopilot_news`]).
+pub(super) fn startup_news(
+    cfg: &Config,
+    source: ForceSource,
+    base_still_param: bool,
+) -> Vec<(bool, String)> {
+    let mut news = vec![(
+        false,
+        format!(
+            "start: contact force from {}",
+            match source {
+                ForceSource::Sensor => "the wrist force/torque sensor",
+                ForceSource::Observer => "the momentum observer (sensorless)",
+                ForceSource::Residual => "the torque residual (sensorless)",
+            }
+        ),
+    )];
+    news.push(match &cfg.calibration_file {
+        Some(f) => (false, format!("start: calibration {} applied", f.display())),
+        None => (
+            source != ForceSource::Sensor,
+            "start: no calibration applied (the arm file's torque constants and friction)"
+                .to_owned(),
+        ),
+    });
+    news.push(if cfg.runtime.base_still || base_still_param {
+        (
+            false,
+            "start: base stated still (BASE_STILL): contact motion from the joints alone".to_owned(),
+        )
+    } else {
+        (
+            false,
+            "start: base not stated still (BASE_STILL 0): contact motion needs the vehicle's velocity"
+                .to_owned(),
+        )
+    });
+    news
+}
+
+/// How long the run waits for the autopilot before it says whether it heard one, s.
+pub(super) const AUTOPILOT_WAIT_S: f64 = 3.0;
+
+/// Whether the autopilot was heard (its attitude) and with it the vehicle's velocity, once
+/// [`AUTOPILOT_WAIT_S`] has passed: what that means for the vehicle compensation, and whether
+/// to warn (no autopilot and no statement that the base is still).
+pub(super) fn autopilot_news(heard: bool, velocity: bool, base_still: bool) -> (bool, String) {
+    match (heard, velocity) {
+        (true, true) => (
+            false,
+            "start: autopilot heard: vehicle compensation on (attitude, rates, velocity)".to_owned(),
+        ),
+        (true, false) => (
+            !base_still,
+            "start: autopilot heard without the vehicle's velocity: vehicle compensation on, \
+             contact motion against the earth unknown"
+                .to_owned(),
+        ),
+        (false, _) => (
+            !base_still,
+            format!(
+                "start: no autopilot heard in {AUTOPILOT_WAIT_S:.0} s: vehicle compensation off \
+                 (the base taken at rest)"
+            ),
+        ),
+    }
+}
+
+/// One piece of start-up news in the log and to the ground station (a STATUSTEXT: at warning
+/// severity when `warn`, else info).
+pub(super) fn tell(rt: &RuntimeSide, warn: bool, text: String) {
+    if warn {
+        log::warn!("{text}");
+    } else {
+        log::info!("{text}");
+    }
+    let progress = if warn {
+        crate::task::Progress::Failed(text)
+    } else {
+        crate::task::Progress::Note(text)
+    };
+    let _ = rt.reports.try_send(crate::task::Report {
+        ticket: 0,
+        progress,
+    });
+}
+
+#[cfg(test)]
+mod news_tests {
+    use super::*;
+
+    /// Start-up says what it has and lacks: the force source, the calibration or its
+    /// absence (a warning when sensorless), the base's statement; and after the wait, the
+    /// autopilot or its absence (a warning unless the base is stated still).
+    #[test]
+    fn start_up_says_what_it_has_and_lacks() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut cfg = Config::load(&root.join("config/sitl.toml")).expect("sitl.toml");
+        cfg.calibration_file = None;
+        let news = startup_news(&cfg, ForceSource::Observer, false);
+        let text = |n: &[(bool, String)], what: &str| {
+            n.iter().find(|(_, t)| t.contains(what)).cloned()
+        };
+        assert_eq!(
+            text(&news, "contact force").map(|(w, _)| w),
+            Some(false),
+            "{news:?}"
+        );
+        assert!(text(&news, "momentum observer").is_some(), "{news:?}");
+        assert_eq!(text(&news, "no calibration").map(|(w, _)| w), Some(true));
+        assert!(text(&news, "not stated still").is_some(), "{news:?}");
+        // with the sensor, a missing calibration is no warning; stated still by the parameter
+        let news = startup_news(&cfg, ForceSource::Sensor, true);
+        assert_eq!(text(&news, "no calibration").map(|(w, _)| w), Some(false));
+        assert!(text(&news, "stated still (BASE_STILL)").is_some(), "{news:?}");
+        cfg.calibration_file = Some("cal.toml".into());
+        let news = startup_news(&cfg, ForceSource::Observer, false);
+        assert!(text(&news, "calibration cal.toml applied").is_some(), "{news:?}");
+        // the autopilot
+        let (warn, t) = autopilot_news(false, false, false);
+        assert!(warn && t.contains("no autopilot") && t.contains("compensation off"), "{t}");
+        assert!(!autopilot_news(false, false, true).0, "the base stated still");
+        let (warn, t) = autopilot_news(true, true, false);
+        assert!(!warn && t.contains("compensation on"), "{t}");
+        assert!(autopilot_news(true, false, false).0);
     }
 }

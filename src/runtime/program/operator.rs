@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use tokio::sync::watch;
 
+use crate::control::observer::BLIND_VISIBILITY;
 use crate::control::{AnyController, ForceSource, Setpoint};
 use crate::joints::{JointCommand, JointVec, MAX_JOINTS};
 use crate::link::vehicle::VehicleMotion;
@@ -18,10 +19,18 @@ use super::super::executive::{fault_bits, Executive, Observed, Order};
 use super::super::notify::Notifier;
 use super::super::supervisor::Fault;
 use super::super::timing::Histogram;
+use super::bringup::{autopilot_news, tell, AUTOPILOT_WAIT_S};
 use super::tuning::{law_summary, limiter_force_n, LawInputs};
 
 /// How often `mavarm run` logs its timing at debug level, s.
 const TIMING_LOG_EVERY_S: f64 = 10.0;
+
+/// The warning that the sensorless estimate went blind in contact, at most this often, s.
+const BLIND_WARN_EVERY_S: f64 = 10.0;
+
+/// A blind spell ends once the estimate has seen again for this long, s (as the law's
+/// bound is let go).
+const BLIND_SEEN_AGAIN_S: f64 = 0.2;
 
 /// The cycle's commander on the vehicle: the MAVLink component's requests through the
 /// [`Executive`], the telemetry back, the black box and the service manager's watchdog.
@@ -64,6 +73,17 @@ pub(super) struct Operator {
     log_dir: Option<PathBuf>,
     /// The law uses the wrist sensor (the cycle turns its readings into the tool's wrench).
     has_sensor: bool,
+    /// `runtime.base_still`: the configuration states the base still for the whole run.
+    base_still_cfg: bool,
+    /// Since when the sensorless estimate has been blind in contact, s; when that was last
+    /// said to the ground station.
+    blind_since: Option<f64>,
+    blind_warned_s: Option<f64>,
+    /// Since when a blind estimate has seen again (a joint slipping for a cycle or two does
+    /// not end the blind spell).
+    seen_since: Option<f64>,
+    /// Whether the autopilot's presence was said yet ([`autopilot_news`]).
+    autopilot_said: bool,
 }
 
 impl Operator {
@@ -76,6 +96,7 @@ impl Operator {
         q0: JointVec,
         log_dir: Option<PathBuf>,
         has_sensor: bool,
+        base_still_cfg: bool,
     ) -> Self {
         let n = q0.len();
         Self {
@@ -116,6 +137,11 @@ impl Operator {
             blackbox: BlackBox::new(),
             log_dir,
             has_sensor,
+            base_still_cfg,
+            blind_since: None,
+            blind_warned_s: None,
+            seen_since: None,
+            autopilot_said: false,
         }
     }
 
@@ -168,6 +194,16 @@ impl Commander<AnyController> for Operator {
             self.exec.set_force_max_n(force_max);
         }
         cmd.max_contact_force_n = force_max.is_finite().then(|| limiter_force_n(force_max));
+        let still = self.base_still_cfg || self.rt.params.borrow().get("BASE_STILL") >= 0.5;
+        self.exec.set_base_still(still);
+        if !self.autopilot_said && t_s >= AUTOPILOT_WAIT_S {
+            self.autopilot_said = true;
+            let v = self.rt.vehicle.borrow();
+            let (warn, text) =
+                autopilot_news(v.attitude_stamp.is_some(), v.velocity_ned.is_some(), still);
+            drop(v);
+            tell(&self.rt, warn, text);
+        }
         {
             let mut emit = Self::emit(&self.rt.reports);
             while let Ok(req) = self.rt.requests.try_recv() {
@@ -205,6 +241,7 @@ impl Commander<AnyController> for Operator {
         telemetry.timing.compute_p99_s = compute;
         telemetry.timing.bus_p99_s = bus;
         telemetry.timing.setpoint_latency_p99_s = latency;
+        telemetry.wrench.blind_s = self.blind_since.map_or(0.0, |t0| (t_s - t0).max(0.0) as f32);
         self.rt.telemetry.send_replace(telemetry);
         cmd.active = self.order.active;
         cmd.setpoint = self.order.setpoint;
@@ -243,6 +280,7 @@ impl Commander<AnyController> for Operator {
 
     fn observe(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
         self.note_cycle(report);
+        self.note_blind(t_s, report);
         self.refresh_timing(t_s, report);
         self.record(t_s, report);
         self.tell_service_manager(t_s, report);
@@ -286,6 +324,53 @@ impl Operator {
             self.setpoint_latency
                 .record(written.saturating_duration_since(at));
             self.setpoint_pending = None;
+        }
+    }
+
+    /// Whether the law's sensorless estimate is blind in contact (smc: in contact, with the
+    /// estimate's visibility along the force below [`BLIND_VISIBILITY`]), since when, and a
+    /// warning to the ground station when it goes blind (at most every
+    /// [`BLIND_WARN_EVERY_S`]).
+    fn note_blind(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
+        let blind = match report.law {
+            AnyController::Smc(s) => {
+                let st = s.status();
+                report.output.force_source != Some(ForceSource::Sensor)
+                    && st.in_contact
+                    && st.estimate_visibility < BLIND_VISIBILITY
+            }
+            _ => false,
+        };
+        if blind {
+            self.seen_since = None;
+        }
+        match (blind, self.blind_since) {
+            (true, None) => {
+                self.blind_since = Some(t_s);
+                if self
+                    .blind_warned_s
+                    .is_none_or(|t| t_s - t >= BLIND_WARN_EVERY_S)
+                {
+                    self.blind_warned_s = Some(t_s);
+                    let msg = "contact: the sensorless force estimate is blind (the joints that \
+                               carry the push are held by their friction): the push is held \
+                               where it was, the true force may differ from the reading";
+                    log::warn!("{msg}");
+                    let _ = self.rt.reports.try_send(Report {
+                        ticket: 0,
+                        progress: Progress::Failed(msg.into()),
+                    });
+                }
+            }
+            (false, Some(t0)) => {
+                let since = *self.seen_since.get_or_insert(t_s);
+                if t_s - since >= BLIND_SEEN_AGAIN_S {
+                    log::debug!("contact: the force estimate sees again after {:.1} s", t_s - t0);
+                    self.blind_since = None;
+                    self.seen_since = None;
+                }
+            }
+            _ => {}
         }
     }
 
