@@ -241,7 +241,11 @@ def write(arm, d, title):
         if eff is not None:
             w(f"efficiency = {fmt(eff)}")
         else:
-            w("efficiency = 0.8   # estimate (not in the datasheet)")
+            # no efficiency in the datasheet: the public Bravo 7 stacks convert without one
+            w(
+                "efficiency = 1.0   # none: the public Bravo 7 stacks convert mA = 1000 τ / (Kt · 120) "
+                "(Heriot-Watt compliance stack, libreach; shared/reference/README.md)"
+            )
         ident = IDENTIFIED.get(arm)
         if ident is not None:
             fs = ident["static_current_a"] * kt * a["gear_ratio"]
