@@ -79,11 +79,13 @@ use crate::model::ModelError;
 
 mod excitation;
 mod regression;
+mod report;
 #[cfg(test)]
 mod tests;
 
 pub use excitation::{Excitation, ExcitationConfig};
 pub use regression::{Identifier, IdentifierConfig, JointCalibration};
+pub use report::{identifiability, GLOBAL_SCALE_NOTE};
 
 /// Why a calibration cannot run or gave nothing usable.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

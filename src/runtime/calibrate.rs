@@ -369,7 +369,15 @@ pub async fn calibrate(
         });
     }
     let fit = sweep.identifier.solve();
-    let note = sweep_note(cfg, &outcome, &sweep, period_s);
+    let told = crate::identify::identifiability(&fit, &outcome.names);
+    for line in &told {
+        log::info!("calibration: {line}");
+    }
+    let note = format!(
+        "{}\n{}",
+        sweep_note(cfg, &outcome, &sweep, period_s),
+        told.join("\n")
+    );
     outcome.file = Some(CalibrationFile::from_fit(
         &cfg.arm.name,
         &outcome.names,

@@ -9,6 +9,7 @@
 mod plant_common;
 mod realtime;
 
+mod blind_contact;
 mod bpl_driver;
 mod bpl_udp;
 mod calibration;

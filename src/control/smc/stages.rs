@@ -4,7 +4,8 @@
 //! 1. [`model_terms`]: Jacobian, mass matrix, bias, `J̇q̇` and the tool's twist at (q, q̇).
 //! 2. [`force_estimate`]: the contact force, tared, carried on by the contact spring.
 //! 3. [`reference`]: the tool target.
-//! 4. [`force_loop`]: the force PI's offset of the reference along the force direction.
+//! 4. [`force_loop`]: the force PI's offset of the reference along the force direction, and
+//!    [`blind_bound`]: its bound while the sensorless estimate is blind.
 //! 5. [`errors`]: the task error e and its rate ė; [`singularity`]: the DLS factor and the
 //!    singular hold.
 //! 6. [`sliding_surface`]: s and V; [`robust_demand`]: the robust and adaptive terms and the
@@ -219,9 +220,9 @@ pub(super) fn force_estimate(
     };
     d.spring_n = 0.0;
     d.surface_rate_m_s = match target {
-        Some((dir, fs)) if fs.surface == SurfaceFrame::Earth => dir.dot(
-            &(meas.base.linear_velocity + meas.base.omega.cross(&d.pose.translation)),
-        ),
+        Some((dir, fs)) if fs.surface == SurfaceFrame::Earth => {
+            dir.dot(&(meas.base.linear_velocity + meas.base.omega.cross(&d.pose.translation)))
+        }
         _ => 0.0,
     };
     match target {

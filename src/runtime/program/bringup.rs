@@ -71,7 +71,11 @@ pub(super) async fn bring_up(
         reads_late: cfg.bus.transport == Transport::Udp,
     };
     log_force_source(cfg, source);
-    for (warn, text) in startup_news(cfg, source, f64::from(rt.params.borrow().get("BASE_STILL")) >= 0.5) {
+    for (warn, text) in startup_news(
+        cfg,
+        source,
+        f64::from(rt.params.borrow().get("BASE_STILL")) >= 0.5,
+    ) {
         tell(&rt, warn, text);
     }
     let kind = ControllerKind::from_number(rt.params.borrow().get("CTRL_KIND"))
@@ -388,7 +392,8 @@ pub(super) fn autopilot_news(heard: bool, velocity: bool, base_still: bool) -> (
     match (heard, velocity) {
         (true, true) => (
             false,
-            "start: autopilot heard: vehicle compensation on (attitude, rates, velocity)".to_owned(),
+            "start: autopilot heard: vehicle compensation on (attitude, rates, velocity)"
+                .to_owned(),
         ),
         (true, false) => (
             !base_still,
@@ -438,9 +443,8 @@ mod news_tests {
         let mut cfg = Config::load(&root.join("config/sitl.toml")).expect("sitl.toml");
         cfg.calibration_file = None;
         let news = startup_news(&cfg, ForceSource::Observer, false);
-        let text = |n: &[(bool, String)], what: &str| {
-            n.iter().find(|(_, t)| t.contains(what)).cloned()
-        };
+        let text =
+            |n: &[(bool, String)], what: &str| n.iter().find(|(_, t)| t.contains(what)).cloned();
         assert_eq!(
             text(&news, "contact force").map(|(w, _)| w),
             Some(false),
@@ -452,14 +456,26 @@ mod news_tests {
         // with the sensor, a missing calibration is no warning; stated still by the parameter
         let news = startup_news(&cfg, ForceSource::Sensor, true);
         assert_eq!(text(&news, "no calibration").map(|(w, _)| w), Some(false));
-        assert!(text(&news, "stated still (BASE_STILL)").is_some(), "{news:?}");
+        assert!(
+            text(&news, "stated still (BASE_STILL)").is_some(),
+            "{news:?}"
+        );
         cfg.calibration_file = Some("cal.toml".into());
         let news = startup_news(&cfg, ForceSource::Observer, false);
-        assert!(text(&news, "calibration cal.toml applied").is_some(), "{news:?}");
+        assert!(
+            text(&news, "calibration cal.toml applied").is_some(),
+            "{news:?}"
+        );
         // the autopilot
         let (warn, t) = autopilot_news(false, false, false);
-        assert!(warn && t.contains("no autopilot") && t.contains("compensation off"), "{t}");
-        assert!(!autopilot_news(false, false, true).0, "the base stated still");
+        assert!(
+            warn && t.contains("no autopilot") && t.contains("compensation off"),
+            "{t}"
+        );
+        assert!(
+            !autopilot_news(false, false, true).0,
+            "the base stated still"
+        );
         let (warn, t) = autopilot_news(true, true, false);
         assert!(!warn && t.contains("compensation on"), "{t}");
         assert!(autopilot_news(true, false, false).0);

@@ -241,7 +241,9 @@ impl Commander<AnyController> for Operator {
         telemetry.timing.compute_p99_s = compute;
         telemetry.timing.bus_p99_s = bus;
         telemetry.timing.setpoint_latency_p99_s = latency;
-        telemetry.wrench.blind_s = self.blind_since.map_or(0.0, |t0| (t_s - t0).max(0.0) as f32);
+        telemetry.wrench.blind_s = self
+            .blind_since
+            .map_or(0.0, |t0| (t_s - t0).max(0.0) as f32);
         self.rt.telemetry.send_replace(telemetry);
         cmd.active = self.order.active;
         cmd.setpoint = self.order.setpoint;
@@ -365,7 +367,10 @@ impl Operator {
             (false, Some(t0)) => {
                 let since = *self.seen_since.get_or_insert(t_s);
                 if t_s - since >= BLIND_SEEN_AGAIN_S {
-                    log::debug!("contact: the force estimate sees again after {:.1} s", t_s - t0);
+                    log::debug!(
+                        "contact: the force estimate sees again after {:.1} s",
+                        t_s - t0
+                    );
                     self.blind_since = None;
                     self.seen_since = None;
                 }
