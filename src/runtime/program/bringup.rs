@@ -116,16 +116,8 @@ pub(super) async fn bring_up(
         exec.enable_when_ready();
     }
     let log_dir = cfg.runtime.log_dir.clone();
-    let operator = Operator::new(
-        exec,
-        rt,
-        stop,
-        inputs,
-        q0,
-        log_dir,
-        use_sensor,
-        cfg.runtime.base_still,
-    );
+    let operator = Operator::new(exec, rt, stop, inputs, q0, log_dir, use_sensor)
+        .with_base_still(cfg.runtime.base_still);
     Ok(Ready {
         bus,
         cycle,

@@ -96,7 +96,6 @@ impl Operator {
         q0: JointVec,
         log_dir: Option<PathBuf>,
         has_sensor: bool,
-        base_still_cfg: bool,
     ) -> Self {
         let n = q0.len();
         Self {
@@ -137,12 +136,19 @@ impl Operator {
             blackbox: BlackBox::new(),
             log_dir,
             has_sensor,
-            base_still_cfg,
+            base_still_cfg: false,
             blind_since: None,
             blind_warned_s: None,
             seen_since: None,
             autopilot_said: false,
         }
+    }
+
+    /// `runtime.base_still`: the configuration states the base still for the whole run (the
+    /// BASE_STILL parameter may also state it while running).
+    pub(super) fn with_base_still(mut self, still: bool) -> Self {
+        self.base_still_cfg = still;
+        self
     }
 
     /// The vehicle's motion over the run, in the log; the ATTITUDE messages folded in.
