@@ -246,6 +246,7 @@
       <field type="uint8_t" name="grip_flags" enum="MANIPULATOR_GRIP" display="bitmask">What the jaws are doing and holding.</field>
       <field type="float" name="jaw_opening" units="m">The jaws' opening (0 closed). NaN if the arm has no jaws or they were not read.</field>
       <field type="float" name="grasp_width" units="m">The width of the object the jaws hold. NaN if they hold none.</field>
+      <field type="float" name="force_blind_time" units="s">How long the sensorless contact-force estimate has been blind in contact (the joints that carry the push held by their friction, so that the estimate is the last force they showed, not the force now; the force loop then holds the push where it was): 0 while it sees, out of contact, or with the wrist sensor.</field>
     </message>
     <message id="61001" name="MANIPULATOR_JOINT_STATE">
       <description>Joint state of the arm as read from the bus (up to 8 joints), streamed by the manipulator component (default 20 Hz, parameter TLM_JOINT_HZ).</description>

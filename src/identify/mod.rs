@@ -80,12 +80,14 @@ use crate::model::ModelError;
 mod excitation;
 pub mod payload;
 mod regression;
+mod report;
 #[cfg(test)]
 mod tests;
 
 pub use excitation::{Excitation, ExcitationConfig};
 pub use payload::{PayloadEstimate, PayloadEstimator};
 pub use regression::{Identifier, IdentifierConfig, JointCalibration};
+pub use report::{identifiability, GLOBAL_SCALE_NOTE};
 
 /// Why a calibration cannot run or gave nothing usable.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

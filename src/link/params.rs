@@ -340,6 +340,14 @@ pub const PARAMS: &[ParamDef] = &[
         max: 2.0,
         default: 0.0,
         description: "A held grasp lost (the jaws closed further, or their current dropped): 0 a warning only, 1 the task ends and the arm holds where it is, 2 a protective stop",
+    ParamDef {
+        id: "BASE_STILL",
+        ty: ParamType::Uint8,
+        unit: "",
+        min: 0.0,
+        max: 1.0,
+        default: 0.0,
+        description: "The arm's base is still (a bench, a vehicle on the bottom): 1 takes a surface pushed on as fixed to the base, so the sensorless contact force is carried on through the tool's motion from the joints alone, with no vehicle velocity; 0 as the vehicle's motion says (runtime.base_still = true states it for every run)",
     },
 ];
 

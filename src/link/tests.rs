@@ -39,6 +39,7 @@ fn status() -> MavMessage {
         grip_flags: d::ManipulatorGrip::MANIPULATOR_GRIP_GRASPED,
         jaw_opening: 0.007,
         grasp_width: 0.007,
+        force_blind_time: 1.5,
     })
 }
 

@@ -10,6 +10,7 @@ mod plant_common;
 mod realtime;
 
 mod alpha_bus_rate;
+mod blind_contact;
 mod bpl_driver;
 mod bpl_semantics;
 mod bpl_udp;

@@ -605,6 +605,7 @@ async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
         grip_flags: d::ManipulatorGrip::MANIPULATOR_GRIP_SQUEEZING,
         jaw_opening: 0.004,
         grasp_width: f32::NAN,
+        force_blind_time: 0.0,
     });
     let joints = MavMessage::MANIPULATOR_JOINT_STATE(d::MANIPULATOR_JOINT_STATE_DATA {
         time_usec: 123_456_789,

@@ -4,7 +4,8 @@
 //! 1. [`model_terms`]: Jacobian, mass matrix, bias, `J̇q̇` and the tool's twist at (q, q̇).
 //! 2. [`force_estimate`]: the contact force, tared, carried on by the contact spring.
 //! 3. [`reference`]: the tool target.
-//! 4. [`force_loop`]: the force PI's offset of the reference along the force direction.
+//! 4. [`force_loop`]: the force PI's offset of the reference along the force direction, and
+//!    [`blind_bound`]: its bound while the sensorless estimate is blind.
 //! 5. [`errors`]: the task error e and its rate ė; [`singularity`]: the DLS factor and the
 //!    singular hold.
 //! 6. [`sliding_surface`]: s and V; [`robust_demand`]: the robust and adaptive terms and the
@@ -22,7 +23,9 @@ use crate::model::{BaseMotion, Model, Pose, Twist, Workspace, MAX_DOF};
 
 use super::super::common::{LawTerms, ToolTarget};
 use super::super::dls::{dls_factor, Dls};
-use super::super::observer::{ContactSpring, ForceEstimator, ForceTare, SpringParams};
+use super::super::observer::{
+    ContactSpring, ForceEstimator, ForceTare, SpringParams, BLIND_VISIBILITY,
+};
 use super::super::{
     rotation_error, ControlError, ForceSetpoint, ForceSource, Setpoint, SurfaceFrame, ToolWrench,
 };
@@ -48,6 +51,10 @@ pub(super) struct SmcState {
     pub hold_q: [f64; MAX_DOF],
     /// The joints given their breakaway excess in the last cycle.
     pub breakaway_given: [bool; MAX_DOF],
+    /// What the current blind spell keeps ([`blind_bound`]); none while the estimate sees.
+    pub blind: Option<BlindHold>,
+    /// How long the estimate has seen again since it was blind, s.
+    pub seen_again_s: f64,
 }
 
 impl Default for SmcState {
@@ -63,6 +70,8 @@ impl Default for SmcState {
             singular: false,
             hold_q: [0.0; MAX_DOF],
             breakaway_given: [false; MAX_DOF],
+            blind: None,
+            seen_again_s: 0.0,
         }
     }
 }
@@ -82,6 +91,9 @@ pub(super) struct SmcData {
     pub seen: f64,
     /// How far the contact spring moved the push, N.
     pub spring_n: f64,
+    /// How fast the base carries the surface into the tool along the force direction, m/s
+    /// (for a surface fixed to the earth with the base's velocity known; else 0).
+    pub surface_rate_m_s: f64,
     pub target: ToolTarget,
     /// The task's dimension, 3 or 6.
     pub m: usize,
@@ -121,6 +133,7 @@ impl SmcData {
             source: ForceSource::Observer,
             seen: 1.0,
             spring_n: 0.0,
+            surface_rate_m_s: 0.0,
             target: ToolTarget {
                 position_m: Vector3::zeros(),
                 rotation: None,
@@ -206,6 +219,12 @@ pub(super) fn force_estimate(
         None => 1.0,
     };
     d.spring_n = 0.0;
+    d.surface_rate_m_s = match target {
+        Some((dir, fs)) if fs.surface == SurfaceFrame::Earth => {
+            dir.dot(&(meas.base.linear_velocity + meas.base.omega.cross(&d.pose.translation)))
+        }
+        _ => 0.0,
+    };
     match target {
         Some((dir, fs))
             if g.contact_spring_time_s > 0.0
@@ -295,6 +314,8 @@ pub(super) fn force_loop(g: &SmcGains, st: &mut SmcState, d: &mut SmcData, sp: &
                 0.0
             };
             st.force_integral_m = (st.force_integral_m + rate * dt).clamp(-lim, lim);
+            let blind = d.in_contact && d.seen < BLIND_VISIBILITY;
+            blind_bound(g, st, d, &dir, e_f, blind, dt);
             // the proportional part grows in with the push (none before the touch, all of it
             // from half the target on): ahead of the contact it would only move the reference
             // k_P F_d past the target, and the tool would touch that much sooner and faster
@@ -311,12 +332,106 @@ pub(super) fn force_loop(g: &SmcGains, st: &mut SmcState, d: &mut SmcData, sp: &
         }
         None => {
             st.push_filtered = 0.0;
+            st.blind = None;
             st.force_integral_m *= bleed;
             st.force_integral_m
         }
     };
     d.x_c = d.target.position_m + st.force_dir * d.x_f;
+    let dir = st.force_dir;
+    cap_reference(st, d, &dir);
 }
+
+/// How long the estimate must see again before a blind spell's bound is let go, s: a joint
+/// that slips for a cycle or two and sticks again does not start a fresh allowance.
+pub(super) const SEEN_AGAIN_S: f64 = 0.2;
+
+/// How much deeper than the push the estimate last asked for the reference may press while
+/// the estimate is blind, N (through the design stiffness).
+pub(super) const BLIND_MARGIN_N: f64 = 0.5;
+
+/// What a blind spell keeps from the moment it began ([`blind_bound`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct BlindHold {
+    /// The force integral then, m.
+    pub integral_m: f64,
+    /// The deepest the reference may go along the force direction, m (base frame): the
+    /// least, over the spell, of the tool's depth plus what the estimate's error asked for
+    /// (moved with a surface the base moves against).
+    pub cap_m: f64,
+}
+
+/// Stage 4b, the force loop's bound while the estimate is blind (in contact, the joints that
+/// carry the force held by their friction): what the estimate cannot see, the loop must not
+/// turn into a growing push. For as long as a blind spell lasts the reference goes no deeper
+/// along the force direction than the shallowest the tool has been in it plus the push the
+/// estimate still asks for (`F_d − f`, if short) and [`BLIND_MARGIN_N`], through the design
+/// stiffness; the integral moves at most
+/// `contact_spring_max_n / contact_stiffness` from where it was (the push stuck joints can
+/// hide), so that a stale or carried estimate does not wind it either way. Without the bound
+/// the reference stays where the loop last put it while the estimate, stale at the target,
+/// cannot say the arm is creeping toward it through stick-slip (the true force rose 0.2-0.8
+/// N/s over a 6 s hold on the simulated Bravo 7, 1-1.7 N/s on an independent plant). The
+/// bound is let go once the estimate has seen for [`SEEN_AGAIN_S`].
+pub(super) fn blind_bound(
+    g: &SmcGains,
+    st: &mut SmcState,
+    d: &SmcData,
+    dir: &Vector3<f64>,
+    shortfall_n: f64,
+    blind: bool,
+    dt: f64,
+) {
+    let k = g.contact_stiffness_n_per_m.max(1.0);
+    if !blind {
+        if st.blind.is_some() {
+            st.seen_again_s += dt.max(0.0);
+            if st.seen_again_s >= SEEN_AGAIN_S {
+                st.blind = None;
+            }
+        }
+        return;
+    }
+    st.seen_again_s = 0.0;
+    // the cap only tightens: a tool that the surface pushed back (an overshoot settling)
+    // or an estimate that rose takes it in, a tool that crept deeper does not move it on;
+    // on a surface the base moves against, it moves with the surface
+    let cap = d.pose.translation.dot(dir) + (shortfall_n.max(0.0) + BLIND_MARGIN_N) / k;
+    let hold = st.blind.get_or_insert(BlindHold {
+        integral_m: st.force_integral_m,
+        cap_m: cap,
+    });
+    let shift = d.surface_rate_m_s * dt.max(0.0);
+    if shift.is_finite() {
+        hold.cap_m -= shift;
+    }
+    if cap.is_finite() {
+        hold.cap_m = hold.cap_m.min(cap);
+    }
+    let hold = *hold;
+    let room = g.contact_spring_max_n.max(0.0) / k;
+    if room.is_finite() && hold.integral_m.is_finite() {
+        st.force_integral_m = st
+            .force_integral_m
+            .clamp(hold.integral_m - room, hold.integral_m + room);
+    }
+}
+
+/// The reference held within a blind spell's cap along `dir` (see [`blind_bound`]), and the
+/// force loop's offset with it.
+fn cap_reference(st: &SmcState, d: &mut SmcData, dir: &Vector3<f64>) {
+    if let Some(hold) = st.blind {
+        let over = d.x_c.dot(dir) - hold.cap_m;
+        if over > 0.0 && over.is_finite() {
+            d.x_c -= dir * over;
+            d.x_f -= over;
+        }
+    }
+}
+
+#[cfg(test)]
+#[path = "blind_tests.rs"]
+mod blind_tests;
 
 /// Stage 5: the task error `e = x_c − x` (and the rotation vector to the orientation target)
 /// and its rate `ė = ẋ_d − ẋ`, task rows; rows past the task's dimension zero.

@@ -162,6 +162,7 @@ impl Component {
                     grip_flags: d::ManipulatorGrip::from_bits_truncate(t.grip.flags),
                     jaw_opening: t.grip.opening_m.unwrap_or(f32::NAN),
                     grasp_width: t.grip.grasp_width_m.unwrap_or(f32::NAN),
+                    force_blind_time: t.wrench.blind_s,
                 })
             }
             d::MANIPULATOR_JOINT_STATE_DATA::ID => {
