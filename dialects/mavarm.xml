@@ -161,6 +161,9 @@
       <entry value="31014" name="MANIPULATOR_COMMAND_SELECT_CONTROLLER">
         <description>Sent as MAV_CMD_USER_5. Select the control law. param1: MANIPULATOR_CONTROLLER. Rejected while ACTIVE (switch laws while holding or in standby).</description>
       </entry>
+      <entry value="31008" name="MANIPULATOR_COMMAND_CONTROL">
+        <description>Sent as MAV_CMD_SPATIAL_USER_4 (params 5-7 unused). Take or release control of the arm (one owner at a time, as gimbal protocol v2's primary control; the owner in MANIPULATOR_STATUS). param1: 1 = take control, 0 = release it. Taking is DENIED, with the owner's name, while another client has control, unless the sender is the pilot (the sender of MANUAL_CONTROL) and mavlink.pilot_takes_control is set; releasing is DENIED to anyone but the owner. While nobody has control the first motion command's sender takes it; motion commands from others are DENIED with the owner's name; an owner not heard for OWNER_TIMEOUT_S loses control and the arm holds. MANIPULATOR_COMMAND_PROTECTIVE_STOP is accepted from anyone, always; reading state and parameters is open to all.</description>
+      </entry>
     </enum>
     <enum name="MANIPULATOR_CONTROLLER">
       <description>Control law of the manipulator controller (MANIPULATOR_COMMAND_SELECT_CONTROLLER, parameter CTRL_KIND).</description>
@@ -213,6 +216,18 @@
         <description>The law's output was not finite and was replaced by zero.</description>
       </entry>
     </enum>
+    <enum name="MANIPULATOR_OWNER">
+      <description>Who has control of the arm (MANIPULATOR_COMMAND_CONTROL).</description>
+      <entry value="0" name="MANIPULATOR_OWNER_NONE">
+        <description>Nobody: the first motion command's sender takes control.</description>
+      </entry>
+      <entry value="1" name="MANIPULATOR_OWNER_MAVLINK">
+        <description>A MAVLink client: owner_system, owner_component.</description>
+      </entry>
+      <entry value="2" name="MANIPULATOR_OWNER_WEB">
+        <description>The operator's web page.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="61000" name="MANIPULATOR_STATUS">
@@ -230,6 +245,10 @@
       <field type="float" name="force_setpoint">Current normal force setpoint [N] (0 if no force control).</field>
       <field type="float" name="cycle_rate" units="Hz">Measured control cycle rate.</field>
       <field type="uint32_t" name="deadline_misses">Control cycles that missed their deadline since start.</field>
+      <extensions/>
+      <field type="uint8_t" name="owner" enum="MANIPULATOR_OWNER">Who has control of the arm (MANIPULATOR_COMMAND_CONTROL).</field>
+      <field type="uint8_t" name="owner_system">System id of the owner (MANIPULATOR_OWNER_MAVLINK), else 0.</field>
+      <field type="uint8_t" name="owner_component">Component id of the owner (MANIPULATOR_OWNER_MAVLINK), else 0.</field>
     </message>
     <message id="61001" name="MANIPULATOR_JOINT_STATE">
       <description>Joint state of the arm as read from the bus (up to 8 joints), streamed by the manipulator component (default 20 Hz, parameter TLM_JOINT_HZ).</description>

@@ -376,6 +376,10 @@ pub struct MavlinkConfig {
     /// 1700 µs: close, below 1300 µs: open; `stow` and `hold` act above 1700 µs).
     #[serde(default)]
     pub servo_outputs: Vec<ServoOutput>,
+    /// The pilot (the sender of MANUAL_CONTROL) may always take control of the arm
+    /// (MANIPULATOR_COMMAND_CONTROL), from whoever has it.
+    #[serde(default = "default_true")]
+    pub pilot_takes_control: bool,
 }
 
 /// One entry of `mavlink.servo_outputs`.
@@ -396,6 +400,7 @@ impl Default for MavlinkConfig {
             allowed_system_ids: Vec::new(),
             actuators: Vec::new(),
             servo_outputs: Vec::new(),
+            pilot_takes_control: true,
         }
     }
 }

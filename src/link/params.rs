@@ -280,6 +280,14 @@ pub const PARAMS: &[ParamDef] = &[
         120.0,
         "A long command without news from the controller this long fails",
     ),
+    real(
+        "OWNER_TIMEOUT_S",
+        "s",
+        1.0,
+        60.0,
+        3.0,
+        "The arm's owner not heard this long loses control, and the arm holds",
+    ),
     ParamDef {
         id: "SMC_ROBUST",
         ty: ParamType::Uint8,

@@ -36,6 +36,9 @@ fn status() -> MavMessage {
         force_setpoint: 10.0,
         cycle_rate: 499.5,
         deadline_misses: 3,
+        owner: d::ManipulatorOwner::MANIPULATOR_OWNER_MAVLINK,
+        owner_system: 255,
+        owner_component: 190,
     })
 }
 

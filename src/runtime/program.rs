@@ -294,6 +294,7 @@ pub async fn run_program(
         param_file: cfg.runtime.param_file.clone(),
         autopilot: Some((cfg.mavlink.system_id, 1)),
         allowed_system_ids: cfg.mavlink.allowed_system_ids.clone(),
+        pilot_takes_control: cfg.mavlink.pilot_takes_control,
         actuator_actions: {
             let mut a = [None; 6];
             for (slot, action) in a.iter_mut().zip(&cfg.mavlink.actuators) {

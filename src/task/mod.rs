@@ -10,6 +10,7 @@
 pub mod intent;
 pub mod kind;
 pub mod machine;
+pub mod owner;
 pub mod telemetry;
 
 pub use intent::{
@@ -20,4 +21,5 @@ pub use machine::{
     fault_bits, refusal, ControlMode, Event, OperatingState, Refusal, StateMachine, States,
     Transition,
 };
+pub use owner::{Client, NotOwner, OwnerChange, OwnerPolicy, Ownership};
 pub use telemetry::{JointTelemetry, Telemetry, TimingTelemetry, ToolTelemetry, WrenchTelemetry};

@@ -602,6 +602,9 @@ async fn pymavlink_reads_our_dialect_built_with_mavgen_and_sends_it_back() {
         force_setpoint: 20.0,
         cycle_rate: 500.0,
         deadline_misses: 7,
+        owner: d::ManipulatorOwner::MANIPULATOR_OWNER_MAVLINK,
+        owner_system: 255,
+        owner_component: 190,
     });
     let joints = MavMessage::MANIPULATOR_JOINT_STATE(d::MANIPULATOR_JOINT_STATE_DATA {
         time_usec: 123_456_789,

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use super::{Component, Dest, OutputAction, OutputLevel};
 use crate::link::dialect::{self as d};
-use crate::task::{Intent, Request};
+use crate::task::{Client, Intent, Request};
 
 impl Component {
     /// SERVO_OUTPUT_RAW from the autopilot: port 0 carries servos 1-16 (ArduSub sends one
@@ -35,11 +35,22 @@ impl Component {
         }
     }
 
-    /// A request that no command carries (an autopilot output's action): judged in the
-    /// current state, sent to the runtime, a refusal said in a STATUSTEXT. True if sent.
-    pub(super) fn submit_action(&mut self, what: &str, intent: Intent, now: Instant) -> bool {
+    /// A request that no command carries (an autopilot output's action) from `who`: judged
+    /// by the arm's owner (`None`: not, as for the parameters' effects, open to all) and in
+    /// the current state, sent to the runtime, a refusal said in a STATUSTEXT. True if sent.
+    pub(super) fn submit_action(
+        &mut self,
+        what: &str,
+        who: Option<Client>,
+        intent: Intent,
+        now: Instant,
+    ) -> bool {
         let state = self.state(now);
-        let why = match self.why_forbidden(&intent, state) {
+        let why = match who
+            .and_then(|w| self.why_not_owner(w, &intent))
+            .or_else(|| self.why_forbidden(&intent, state))
+            .or_else(|| who.and_then(|w| self.admit(w, &intent, now).err()))
+        {
             Some(why) => why,
             None => {
                 let ticket = self.take_ticket();
@@ -62,6 +73,15 @@ impl Component {
         false
     }
 
+    /// Who pressed the autopilot's button that moved a servo output: the pilot (whose
+    /// MANUAL_CONTROL carries the buttons to the autopilot) if heard, else the autopilot.
+    fn button_presser(&self) -> Client {
+        self.ownership
+            .pilot()
+            .or(self.cfg.autopilot.map(Client::mavlink))
+            .unwrap_or(Client::mavlink((self.cfg.system_id, 1)))
+    }
+
     /// The autopilot's servo outputs: an action on each configured channel that changed level.
     fn on_servo_outputs(&mut self, pwm: &[u16; 16], now: Instant) {
         for k in 0..self.cfg.servo_actions.len() {
@@ -78,7 +98,8 @@ impl Component {
             }
             if let Some(intent) = action.intent(level) {
                 let what = format!("servo {channel} ({}, {} µs)", action.as_str(), pwm[i]);
-                self.submit_action(&what, intent, now);
+                let who = self.button_presser();
+                self.submit_action(&what, Some(who), intent, now);
             }
         }
     }

@@ -15,7 +15,7 @@ use tokio::sync::mpsc;
 use super::acks::Pending;
 use super::{Component, Dest, OutputAction};
 use crate::link::dialect::{self as d, MavCmd, MavResult};
-use crate::task::{ControllerKind, Intent, JawAction, OperatingState, Request, ToolFrame};
+use crate::task::{Client, ControllerKind, Intent, JawAction, OperatingState, Request, ToolFrame};
 
 /// A command as the component sees it, from COMMAND_LONG or COMMAND_INT.
 #[derive(Debug, Clone, Copy)]
@@ -68,6 +68,8 @@ enum Local {
     SetMessageInterval,
     RequestMessage,
     Storage,
+    /// MANIPULATOR_COMMAND_CONTROL: take (true) or release control of the arm.
+    Control(bool),
 }
 
 /// Why a command's params are refused (answered DENIED, the reason in STATUSTEXT).
@@ -135,6 +137,9 @@ const COMMANDS: &[Row] = {
             move_tool_world,
         ),
         row(C::MAV_CMD_SPATIAL_USER_3, "CONTACT", contact),
+        row(C::MAV_CMD_SPATIAL_USER_4, "CONTROL", |_, p| {
+            Ok(Decoded::Local(Local::Control(switch(p)?)))
+        }),
     ]
 };
 
@@ -357,12 +362,21 @@ impl Component {
             Ok(Decoded::Local(Local::Storage)) => {
                 self.on_storage(link, requester, cmd.p, state, now)
             }
+            Ok(Decoded::Local(Local::Control(take))) => {
+                match self.on_control(Client::mavlink(requester), take, now) {
+                    Ok(()) => self.ack(link, requester, command, MavResult::MAV_RESULT_ACCEPTED),
+                    Err(why) => self.refuse_to(asker, Self::NOT_OWNER, &why, now),
+                }
+            }
             Ok(Decoded::Intent(intent)) => self.forward(asker, cmd.p, intent, state, now),
             Ok(Decoded::Actions(first, others)) => {
+                if let Some(why) = self.why_not_owner(Client::mavlink(requester), &first) {
+                    return self.refuse_to(asker, Self::NOT_OWNER, &why, now);
+                }
                 // the others go as actions of their own (their refusals in STATUSTEXT)
                 for (k, action, intent) in others {
                     let what = format!("DO_SET_ACTUATOR param{} ({})", k + 1, action.as_str());
-                    self.submit_action(&what, intent, now);
+                    self.submit_action(&what, Some(Client::mavlink(requester)), intent, now);
                 }
                 self.forward(asker, cmd.p, first, state, now);
             }
@@ -401,7 +415,8 @@ impl Component {
         }
     }
 
-    /// A decoded command's request: judged in `state`, sent to the runtime and acknowledged
+    /// A decoded command's request: judged by its sender (the owner, or anyone with nobody
+    /// in control, who then takes it) and in `state`, sent to the runtime and acknowledged
     /// (IN_PROGRESS for a long one, followed by the runtime's reports).
     fn forward(
         &mut self,
@@ -411,8 +426,15 @@ impl Component {
         state: OperatingState,
         now: Instant,
     ) {
+        let who = Client::mavlink(a.requester);
+        if let Some(why) = self.why_not_owner(who, &intent) {
+            return self.refuse_to(a, Self::NOT_OWNER, &why, now);
+        }
         if let Some(why) = self.why_forbidden(&intent, state) {
             return self.refuse_to(a, MavResult::MAV_RESULT_TEMPORARILY_REJECTED, &why, now);
+        }
+        if let Err(why) = self.admit(who, &intent, now) {
+            return self.refuse_to(a, Self::NOT_OWNER, &why, now);
         }
         let ticket = self.next_ticket;
         let long = intent.is_long();

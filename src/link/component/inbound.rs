@@ -1,5 +1,5 @@
 //! Inbound frames to their handlers: the target check (and its counter), the allow-list of
-//! system ids, the autopilot's vehicle motion and clock, and the answer (UNSUPPORTED or
+//! system ids, the owner's signs of life, the autopilot's vehicle motion and clock, and the answer (UNSUPPORTED or
 //! DENIED) to a command of a message this dialect does not know. Frames whose signature or
 //! sequence was refused never get here: [`frame`] and the endpoint's signing drop them.
 
@@ -11,6 +11,7 @@ use super::commands::Cmd;
 use super::{Component, Dest, Outgoing};
 use crate::link::dialect::{self as d, MavMessage, MavResult};
 use crate::link::frame::{self, Inbound};
+use crate::task::Client;
 
 /// Silence from the autopilot after which its streams are asked for again when it speaks.
 const AUTOPILOT_SILENT: Duration = Duration::from_secs(3);
@@ -67,6 +68,8 @@ impl Component {
         if Some(requester) == self.cfg.autopilot {
             self.fold_autopilot(&m, now);
         }
+        // any message from the arm's owner says it is still there
+        self.ownership.heard(Client::mavlink(requester), now);
         match m {
             // (a target check that fails has counted it; nothing else takes these messages)
             MavMessage::COMMAND_LONG(c) if self.addressed(c.target_system, c.target_component) => {
@@ -83,7 +86,7 @@ impl Component {
             MavMessage::PARAM_SET(s) => self.on_param_set_message(link, &s, requester.0, now),
             MavMessage::MANIPULATOR_SETPOINT(_)
             | MavMessage::MANIPULATOR_JOINT_SETPOINT(_)
-            | MavMessage::MANIPULATOR_FORCE_SETPOINT(_) => self.on_setpoint(&m, requester.0, now),
+            | MavMessage::MANIPULATOR_FORCE_SETPOINT(_) => self.on_setpoint(&m, requester, now),
             // a ground station not allowed to command us does not keep teleoperation alive
             MavMessage::HEARTBEAT(hb)
                 if hb.mavtype == d::MavType::MAV_TYPE_GCS && self.allowed(requester.0) =>
@@ -95,7 +98,7 @@ impl Component {
             {
                 self.on_servo_output_raw(&o, now);
             }
-            MavMessage::MANUAL_CONTROL(mc) => self.on_manual_control(&mc, requester.0, now),
+            MavMessage::MANUAL_CONTROL(mc) => self.on_manual_control(&mc, requester, now),
             MavMessage::TIMESYNC(t) => self.on_timesync(link, requester, &t, now),
             _ => {}
         }

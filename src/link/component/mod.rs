@@ -20,7 +20,7 @@
 //! - `actions`: the autopilot's servo outputs and DO_SET_ACTUATOR as arm actions;
 //! - `parameters`: the parameter protocol and PREFLIGHT_STORAGE;
 //! - `acks`: COMMAND_ACK, refusals and the progress of long commands;
-//! - `guard`: whether a request may be done in the arm's state;
+//! - `guard`: whether a request may be done in the arm's state, and by whom (the owner);
 //! - `names`: the dialect's names for the arm's states, modes and faults.
 
 use std::collections::HashMap;
@@ -34,7 +34,7 @@ use super::endpoint::WarnEvery;
 use super::frame;
 use super::params::ParamStore;
 use super::vehicle::ClockSync;
-use crate::task::OperatingState;
+use crate::task::{OperatingState, OwnerPolicy, Ownership};
 use crate::task::{OutputAction, OutputLevel};
 
 mod acks;
@@ -54,6 +54,8 @@ pub use setpoints::{
     force_intent, joint_setpoint_intent, setpoint_intent, stick, JOINT_SETPOINT_MAX_TIMEOUT_MS,
 };
 
+#[cfg(test)]
+mod owner_tests;
 #[cfg(test)]
 mod semantics_tests;
 #[cfg(test)]
@@ -83,6 +85,8 @@ pub struct ComponentConfig {
     /// The autopilot's SERVO_OUTPUT_RAW channels (1-16) that drive arm actions: acted on when
     /// a channel changes level (above 1700 µs high, below 1300 µs low).
     pub servo_actions: Vec<(u8, OutputAction)>,
+    /// The pilot (MANUAL_CONTROL's sender) may always take control of the arm.
+    pub pilot_takes_control: bool,
 }
 
 /// The stream rates asked of the autopilot, Hz (0: not asked).
@@ -116,6 +120,7 @@ impl Default for ComponentConfig {
             allowed_system_ids: Vec::new(),
             actuator_actions: [None; 6],
             servo_actions: Vec::new(),
+            pilot_takes_control: true,
         }
     }
 }
@@ -147,6 +152,8 @@ pub struct ComponentCounters {
     /// Commands, setpoints, MANUAL_CONTROL and PARAM_SETs from a system id not in
     /// [`ComponentConfig::allowed_system_ids`].
     pub not_allowed: u64,
+    /// Commands and setpoints refused because another client has control of the arm.
+    pub not_owner: u64,
     /// Every link's frame counters (the causes frames were dropped for: CRC, signature,
     /// replay, unsigned, unknown id, ...), copied in by the endpoint.
     pub frames: frame::FrameCounters,
@@ -200,6 +207,8 @@ pub struct Component {
     law_param: Option<(u64, usize, f32)>,
     /// The STATUSTEXT that says the arm's bus cannot be opened, rate-limited.
     bus_warn: WarnEvery,
+    /// Who has control of the arm.
+    ownership: Ownership,
     pub counters: ComponentCounters,
 }
 
@@ -212,6 +221,7 @@ impl Component {
             None => (ParamStore::in_memory(), Vec::new()),
         };
         side.params.send_replace(params.values().clone());
+        let pilot = cfg.pilot_takes_control;
         let mut c = Self {
             cfg,
             side,
@@ -239,6 +249,10 @@ impl Component {
             security_reported: (0, None),
             law_param: None,
             bus_warn: WarnEvery::new(streams::BUS_WARN_EVERY),
+            ownership: Ownership::new(OwnerPolicy {
+                timeout: Duration::from_secs(3),
+                pilot_takes_over: pilot,
+            }),
             counters: ComponentCounters::default(),
         };
         for w in &warnings {
@@ -246,6 +260,11 @@ impl Component {
             c.text(d::MavSeverity::MAV_SEVERITY_WARNING, w, Dest::All, now);
         }
         (c, warnings)
+    }
+
+    /// Who has control of the arm.
+    pub fn owner(&self) -> Option<crate::task::Client> {
+        self.ownership.owner()
     }
 
     pub fn params(&self) -> &ParamStore {
@@ -318,6 +337,7 @@ impl Component {
         self.take_reports(now);
         self.expire_pending(now);
         self.teleop_watchdog(now);
+        self.owner_watchdog(now);
         self.say_state_changes(now);
         self.security_summary(now);
         self.send_streams(now);

@@ -338,6 +338,7 @@ impl Component {
                 if state != OperatingState::Init
                     && self.submit_action(
                         "PREFLIGHT_STORAGE: the law rebuilt with the parameters",
+                        None,
                         Intent::SelectController(kind),
                         now,
                     )

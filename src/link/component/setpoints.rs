@@ -9,12 +9,13 @@ use nalgebra::Vector3;
 
 use super::{Component, Dest};
 use crate::link::dialect::{self as d, MavMessage};
-use crate::task::{Intent, Request};
+use crate::task::{Client, Intent, Request};
 
 impl Component {
-    /// A setpoint message to (`ts`, `tc`) from system `sys`, to its intent and on to the
-    /// runtime; dropped and counted when it is not ours (see [`Component::admit_stream`]).
-    pub(super) fn on_setpoint(&mut self, m: &MavMessage, sys: u8, now: Instant) {
+    /// A setpoint message to (`ts`, `tc`) from `requester` (system, component), to its intent
+    /// and on to the runtime; dropped and counted when it is not ours (see
+    /// [`Component::admit_stream`]) or its sender has not control of the arm.
+    pub(super) fn on_setpoint(&mut self, m: &MavMessage, requester: (u8, u8), now: Instant) {
         let (ts, tc, intent) = match m {
             MavMessage::MANIPULATOR_SETPOINT(sp) => {
                 (sp.target_system, sp.target_component, setpoint_intent(sp))
@@ -34,24 +35,29 @@ impl Component {
             }
             _ => return,
         };
-        if self.admit_stream(ts, tc, sys) {
-            self.stream_or_count(intent, now);
+        if self.admit_stream(ts, tc, requester.0) {
+            self.stream_or_count(intent, Client::mavlink(requester), now);
         }
     }
 
     /// A parsed setpoint streamed on, or counted as rejected if it did not parse.
-    fn stream_or_count(&mut self, intent: Option<Intent>, now: Instant) {
+    fn stream_or_count(&mut self, intent: Option<Intent>, who: Client, now: Instant) {
         match intent {
-            Some(i) => self.stream_intent(i, now),
+            Some(i) => self.stream_intent(i, who, now),
             None => self.counters.setpoints_rejected += 1,
         }
     }
 
-    /// A streamed setpoint to the runtime: dropped (and counted) when the arm is not enabled
-    /// or the queue is full; no COMMAND_ACK (it is not a command).
-    fn stream_intent(&mut self, intent: Intent, now: Instant) {
+    /// A streamed setpoint from `who` to the runtime: dropped (and counted) when another
+    /// client has control, the arm is not enabled or the queue is full; no COMMAND_ACK (it is
+    /// not a command).
+    fn stream_intent(&mut self, intent: Intent, who: Client, now: Instant) {
         let state = self.state(now);
-        if self.why_forbidden(&intent, state).is_some() {
+        if self.why_not_owner(who, &intent).is_some() {
+            self.counters.setpoints_rejected += 1;
+            return;
+        }
+        if self.why_forbidden(&intent, state).is_some() || self.admit(who, &intent, now).is_err() {
             self.counters.setpoints_rejected += 1;
             return;
         }
@@ -70,14 +76,31 @@ impl Component {
         }
     }
 
-    /// MANUAL_CONTROL: the pilot is heard; while teleoperation is on, the sticks drive the tool.
-    pub(super) fn on_manual_control(&mut self, mc: &d::MANUAL_CONTROL_DATA, sys: u8, now: Instant) {
+    /// MANUAL_CONTROL from `requester`: the pilot is heard; while teleoperation is on, the
+    /// owner's sticks drive the tool (another's are counted and dropped).
+    pub(super) fn on_manual_control(
+        &mut self,
+        mc: &d::MANUAL_CONTROL_DATA,
+        requester: (u8, u8),
+        now: Instant,
+    ) {
         if mc.target != self.cfg.system_id {
             self.counters.not_for_us += 1;
             return;
         }
-        if !self.allowed(sys) {
+        if !self.allowed(requester.0) {
             self.counters.not_allowed += 1;
+            return;
+        }
+        let who = Client::mavlink(requester);
+        self.ownership.pilot_heard(who, now);
+        let teleop_velocity = Intent::TeleopVelocity {
+            v_vehicle_m_s: Vector3::zeros(),
+        };
+        if self.ownership.check(who, &teleop_velocity).is_err() {
+            if self.teleop {
+                self.counters.not_owner += 1;
+            }
             return;
         }
         self.last_pilot_input = Some(now);

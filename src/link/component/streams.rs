@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use mavlink::MessageData;
 
+use super::guard::owner_kind;
 use super::names::{fault_names, manipulator_mode, manipulator_state, wrench_source};
 use super::{Component, Dest};
 use crate::link::dialect::{self as d, MavCmd, MavMessage, MavResult};
@@ -145,6 +146,7 @@ impl Component {
         let us = |s: f64| (s.max(0.0) * 1e6) as u64;
         Some(match msg_id {
             d::MANIPULATOR_STATUS_DATA::ID => {
+                let owner = crate::task::Client::status_fields(self.ownership.owner());
                 MavMessage::MANIPULATOR_STATUS(d::MANIPULATOR_STATUS_DATA {
                     time_boot_ms: self.time_boot_ms(now),
                     state: manipulator_state(t.state),
@@ -159,6 +161,9 @@ impl Component {
                     force_setpoint: t.wrench.force_setpoint_n,
                     cycle_rate: t.timing.cycle_rate_hz,
                     deadline_misses: t.timing.deadline_misses,
+                    owner: owner_kind(owner.0),
+                    owner_system: owner.1,
+                    owner_component: owner.2,
                 })
             }
             d::MANIPULATOR_JOINT_STATE_DATA::ID => {

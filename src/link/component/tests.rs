@@ -17,7 +17,7 @@ pub(super) fn gcs() -> MavHeader {
     }
 }
 
-fn setup() -> (Component, RuntimeSide, Instant) {
+pub(super) fn setup() -> (Component, RuntimeSide, Instant) {
     let (c, r) = channels(8);
     let now = Instant::now();
     let (comp, w) = Component::new(ComponentConfig::default(), c, now);
@@ -39,7 +39,7 @@ pub(super) fn decode(out: Vec<Outgoing>) -> Vec<MavMessage> {
         .collect()
 }
 
-fn long(command: MavCmd, p: [f32; 7]) -> Inbound {
+pub(super) fn long(command: MavCmd, p: [f32; 7]) -> Inbound {
     Inbound::Message(
         gcs(),
         MavMessage::COMMAND_LONG(d::COMMAND_LONG_DATA {
@@ -58,7 +58,7 @@ fn long(command: MavCmd, p: [f32; 7]) -> Inbound {
     )
 }
 
-fn statustexts(out: Vec<Outgoing>) -> Vec<d::STATUSTEXT_DATA> {
+pub(super) fn statustexts(out: Vec<Outgoing>) -> Vec<d::STATUSTEXT_DATA> {
     decode(out)
         .into_iter()
         .filter_map(|m| match m {
@@ -68,7 +68,7 @@ fn statustexts(out: Vec<Outgoing>) -> Vec<d::STATUSTEXT_DATA> {
         .collect()
 }
 
-fn acks(out: Vec<Outgoing>) -> Vec<(MavCmd, MavResult, u8)> {
+pub(super) fn acks(out: Vec<Outgoing>) -> Vec<(MavCmd, MavResult, u8)> {
     decode(out)
         .into_iter()
         .filter_map(|m| match m {
@@ -658,6 +658,13 @@ fn autopilot_outputs_and_do_set_actuator_drive_the_configured_actions() {
         }
         v
     };
+    // the pilot's joystick is heard (ArduSub's buttons are the pilot's): the outputs' actions
+    // are the pilot's, as the ground station's DO_SET_ACTUATOR is
+    let manual = MavMessage::MANUAL_CONTROL(d::MANUAL_CONTROL_DATA {
+        target: 1,
+        ..Default::default()
+    });
+    c.handle(0, Inbound::Message(gcs(), manual), t0);
     // the first reading sets the levels, high or not: no action
     c.handle(0, servo(1900, 1500), t0);
     assert!(requests(&mut r).is_empty());
