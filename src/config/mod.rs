@@ -12,6 +12,7 @@ pub mod calibration;
 pub mod connection;
 mod joint_map;
 pub mod to_model;
+pub mod vehicle;
 
 use std::path::{Path, PathBuf};
 
@@ -650,6 +651,9 @@ pub struct ConfigFile {
     #[serde(default)]
     pub runtime: RuntimeConfig,
     pub bus: BusConfig,
+    /// The vehicle the arm is on: its keep-out volumes (`config/vehicles/*.toml`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<vehicle::VehicleRef>,
 }
 
 /// The resolved configuration: the file plus the arm description it points to.
@@ -669,6 +673,11 @@ pub struct Config {
     pub arm: ArmFile,
     /// The bus's joints resolved against the arm's, once (see [`JointMap`]).
     pub joint_map: JointMap,
+    /// The vehicle description (`[vehicle] file`) and its path, if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vehicle_file: Option<PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<vehicle::VehicleFile>,
 }
 
 impl Config {
@@ -768,6 +777,22 @@ impl Config {
                 }
             }
         }
+        let vehicle_file = raw.vehicle.as_ref().map(|v| {
+            if v.file.is_absolute() {
+                v.file.clone()
+            } else {
+                file.parent()
+                    .unwrap_or_else(|| Path::new("."))
+                    .join(&v.file)
+            }
+        });
+        let vehicle = match (&vehicle_file, &raw.vehicle) {
+            (Some(path), Some(r)) => Some(
+                vehicle::VehicleFile::load(path)
+                    .map_err(|e| e.named_by(file, "[vehicle] file", &r.file))?,
+            ),
+            _ => None,
+        };
         Ok(Self {
             file: file.to_owned(),
             water,
@@ -780,6 +805,8 @@ impl Config {
             calibration_file,
             arm,
             joint_map,
+            vehicle_file,
+            vehicle,
         })
     }
 }

@@ -33,6 +33,7 @@ pub mod guard;
 pub mod ik;
 pub mod impedance;
 pub mod jointpd;
+pub mod keepout;
 pub mod limiter;
 pub mod observer;
 pub mod smc;
