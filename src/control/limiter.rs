@@ -23,6 +23,7 @@
 
 use nalgebra::Vector3;
 
+use super::keepout::Keepout;
 use crate::joints::{JointLimits, JointVec, MAX_JOINTS};
 use crate::model::Jacobian;
 
@@ -125,6 +126,8 @@ pub struct Limiter {
     n: usize,
     limits: [JointLimits; MAX_JOINTS],
     cfg: LimiterConfig,
+    /// The keep-out checks, applied before the clamps by the cycle (it has the links' poses).
+    keepout: Option<Box<Keepout>>,
 }
 
 impl Limiter {
@@ -138,7 +141,22 @@ impl Limiter {
         let mut l = [JointLimits::default(); MAX_JOINTS];
         let n = limits.len().min(MAX_JOINTS);
         l[..n].copy_from_slice(&limits[..n]);
-        Self { n, limits: l, cfg }
+        Self {
+            n,
+            limits: l,
+            cfg,
+            keepout: None,
+        }
+    }
+
+    /// The same limiter with the keep-out checks ([`super::keepout`]).
+    pub fn with_keepout(mut self, keepout: Keepout) -> Self {
+        self.keepout = Some(Box::new(keepout));
+        self
+    }
+
+    pub fn keepout(&self) -> Option<&Keepout> {
+        self.keepout.as_deref()
     }
 
     pub fn config(&self) -> &LimiterConfig {

@@ -94,6 +94,13 @@ pub struct Pose {
 }
 
 impl Pose {
+    pub fn identity() -> Self {
+        Self {
+            rotation: Matrix3::identity(),
+            translation: Vector3::zeros(),
+        }
+    }
+
     pub fn isometry(&self) -> Isometry3<f64> {
         let r = Rotation3::from_matrix_unchecked(self.rotation);
         Isometry3::from_parts(

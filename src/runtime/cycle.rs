@@ -207,6 +207,8 @@ pub struct Cycle<C: Controller> {
     /// The arm's kinematics for the limiter's contact-force and tool-speed limits (without
     /// them, only the per-joint limits act).
     kinematics: Option<Box<Kinematics>>,
+    /// The keep-out checks' last report.
+    keepout_report: Option<crate::control::keepout::KeepoutReport>,
     /// The wrist sensor's path to the tool point, when the law uses it.
     sensor: Option<Box<SensorPath>>,
     /// The law-independent contact force the limiter's force limit acts on, and its last
@@ -235,6 +237,7 @@ impl<C: Controller> Cycle<C> {
             limited_velocity: None,
             limit_flags: [0; MAX_JOINTS],
             kinematics: None,
+            keepout_report: None,
             sensor: None,
             guard: None,
             guard_reading: None,
@@ -299,6 +302,18 @@ impl<C: Controller> Cycle<C> {
     /// The guard's last reading.
     pub fn guard_reading(&self) -> Option<&GuardReading> {
         self.guard_reading.as_ref()
+    }
+
+    /// The same cycle with the keep-out checks before the limiter's clamps (they need the
+    /// model: [`Cycle::with_model`]).
+    pub fn with_keepout(mut self, keepout: crate::control::keepout::Keepout) -> Self {
+        self.limiter = self.limiter.clone().with_keepout(keepout);
+        self
+    }
+
+    /// What the keep-out checks found in the last controlled cycle (nearest obstacle).
+    pub fn keepout_report(&self) -> Option<&crate::control::keepout::KeepoutReport> {
+        self.keepout_report.as_ref()
     }
 
     /// The same cycle with its arm in standby (the caller put it in its safe mode): it is

@@ -86,6 +86,8 @@ pub enum ProgramError {
     SensorNotStreamed { file: PathBuf },
     #[error("the control law: {0}")]
     Law(#[from] LawError),
+    #[error("the vehicle's keep-out volumes: {0}")]
+    Keepout(#[from] crate::control::keepout::KeepoutError),
     #[error("mavlink.connections[{index}].signing_key_file: {source}")]
     SigningKey {
         index: usize,

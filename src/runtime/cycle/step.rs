@@ -10,7 +10,7 @@ use crate::arm::ArmBus;
 use crate::config::Freshness;
 use crate::control::{ControlInput, Controller, LimiterInput};
 use crate::joints::{ArmMode, JointCommand, JointVec};
-use crate::model::Jacobian;
+use crate::model::{Jacobian, Pose, MAX_DOF};
 
 use super::super::clock::Clock;
 use super::super::supervisor::{Fault, Verdict};
@@ -348,14 +348,22 @@ impl<C: Controller> Cycle<C> {
     /// bus commands, the jaw's with them.
     fn limit_to_commands(&mut self, cmd: &Command) {
         let n = self.map.dof();
+        // the bodies' poses (base frame) for the keep-out checks, from the Jacobian's FK
+        let mut poses: [Pose; MAX_DOF] = std::array::from_fn(|_| Pose::identity());
         let jacobian: Option<&Jacobian> = match self.kinematics.as_deref_mut() {
             Some(k) => k
                 .model
                 .tool_jacobian(&self.q, &mut k.ws, &mut k.jac)
                 .ok()
-                .map(|_| &k.jac),
+                .map(|_| {
+                    for (i, p) in poses.iter_mut().enumerate().take(n) {
+                        *p = k.ws.body_pose(i);
+                    }
+                    &k.jac
+                }),
             None => None,
         };
+        let keepout = self.limiter.keepout().filter(|_| jacobian.is_some());
         let contact_force_n = match (&self.guard, &self.guard_reading) {
             (Some(_), Some(r)) => Some(r.limiting_force_n()),
             (Some(_), None) => None,
@@ -371,6 +379,8 @@ impl<C: Controller> Cycle<C> {
             None => {
                 self.limited_velocity = None;
                 self.limited.clone_from(&self.out.torque_nm);
+                self.keepout_report =
+                    keepout.map(|k| k.limit_torque(&poses[..n], &self.qd, &mut self.limited));
                 self.limiter.apply_flagged(
                     &limiter_input,
                     &mut self.limited,
@@ -392,6 +402,7 @@ impl<C: Controller> Cycle<C> {
                 // envelope, contact force, tool speed), then each joint's velocity command
                 // within its limits (model order; the driver maps it to the device)
                 let mut v = v;
+                self.keepout_report = keepout.map(|k| k.limit_velocity(&poses[..n], &mut v));
                 self.limiter.apply_velocity(
                     &limiter_input,
                     &mut v,

@@ -98,6 +98,9 @@ pub(super) async fn bring_up(
     .with_model(Model::new(&params)?)
     .with_guard(guard)
     .in_standby();
+    if let Some(v) = &cfg.vehicle {
+        cycle = cycle.with_keepout(keepout(v, &params, t_body_base)?);
+    }
     if use_sensor {
         let o = cfg.bus.force_torque_origin_tool_m;
         cycle = cycle.with_sensor(SensorPath::new(
@@ -116,6 +119,35 @@ pub(super) async fn bring_up(
         operator,
         period_s,
     })
+}
+
+/// The keep-out checks of the arm `params` mounted at `t_body_base` on vehicle `v` (link pairs
+/// already within the margin at the zero pose left out), announced in the log.
+fn keepout(
+    v: &crate::config::vehicle::VehicleFile,
+    params: &ModelParams,
+    t_body_base: nalgebra::Isometry3<f64>,
+) -> Result<crate::control::keepout::Keepout, ProgramError> {
+    let model = Model::new(params)?;
+    let mut ws = model.workspace();
+    model.forward_kinematics(&vec![0.0; model.dof()], &mut ws)?;
+    let zero: Vec<_> = (0..model.dof()).map(|i| ws.body_pose(i)).collect();
+    let volumes = v.volumes();
+    let k = crate::control::keepout::Keepout::new(
+        params,
+        &volumes,
+        &t_body_base,
+        1,
+        &zero,
+        v.keepout_config(),
+    )?;
+    let (vp, sp) = k.pair_counts();
+    log::info!(
+        "keep-out: {} ({} volumes; {vp} link-volume and {sp} link-link pairs checked)",
+        v.name,
+        volumes.len()
+    );
+    Ok(k)
 }
 
 /// The arm's bus, tried every [`BUS_RETRY`] until it opens: a port that is not there is said
