@@ -458,6 +458,11 @@ pub struct CycleReport<'a, C> {
     pub written_at: Option<std::time::Instant>,
     /// The histograms of the cycle's timing since it started.
     pub timing: &'a CycleTiming,
+    /// The keep-out checks and what they found in this cycle ([`Cycle::with_keepout`]).
+    pub keepout: Option<(
+        &'a crate::control::keepout::Keepout,
+        &'a crate::control::keepout::KeepoutReport,
+    )>,
 }
 
 /// Who tells the cycle what to do: the simulator's scenario, or the MAVLink intent. `C` is
@@ -529,6 +534,7 @@ where
             compute_s: cycle.compute_s,
             written_at: cycle.written_at,
             timing: &cycle.timing,
+            keepout: cycle.limiter.keepout().zip(cycle.keepout_report.as_ref()),
         };
         commander.observe(t, &report);
         let now = clock.now_s();

@@ -270,3 +270,38 @@ fn a_calibration_applies_over_the_arm_file_and_a_bad_one_names_its_field() {
         );
     }
 }
+
+#[test]
+fn a_vehicle_file_is_validated_and_its_volumes_printed() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = std::env::temp_dir().join(format!("mavarm-vehicle-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let sitl = std::fs::read_to_string(root.join("config/sitl.toml"))
+        .unwrap()
+        .replace(
+            "file = \"arms/bravo7.toml\"",
+            &format!("file = {:?}", root.join("config/arms/bravo7.toml")),
+        );
+    let write = |name: &str, vehicle: &Path| {
+        let p = dir.join(format!("{name}.toml"));
+        std::fs::write(&p, format!("{sitl}\n[vehicle]\nfile = {vehicle:?}\n")).unwrap();
+        p.to_string_lossy().into_owned()
+    };
+    let good = write("good", &root.join("config/vehicles/bluerov2_heavy.toml"));
+    let (code, out, err) = mavarm(&["check-config", "--config", &good]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("[[vehicle.keepout]]"), "{out}");
+    assert!(out.contains("name = \"camera dome\""), "{out}");
+    // a cylinder without its length: the vehicle file and the field named
+    let bad_vehicle = dir.join("bad-vehicle.toml");
+    std::fs::write(
+        &bad_vehicle,
+        "name = \"x\"\n[[keepout]]\nname = \"pipe\"\nshape = \"cylinder\"\nposition_m = [0.0, 0.0, 0.0]\nradius_m = 0.1\n",
+    )
+    .unwrap();
+    let bad = write("bad", &bad_vehicle);
+    let (code, _, err) = mavarm(&["check-config", "--config", &bad]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("bad-vehicle.toml"), "{err}");
+    assert!(err.contains("keepout[0].length_m"), "{err}");
+}

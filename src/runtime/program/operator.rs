@@ -64,6 +64,8 @@ pub(super) struct Operator {
     log_dir: Option<PathBuf>,
     /// The law uses the wrist sensor (the cycle turns its readings into the tool's wrench).
     has_sensor: bool,
+    /// When the keep-out checks next may log a cut approach, s.
+    next_keepout_log_s: f64,
 }
 
 impl Operator {
@@ -110,6 +112,7 @@ impl Operator {
             p99_s: [0.0; 4],
             next_p99_s: 0.0,
             next_timing_log_s: 0.0,
+            next_keepout_log_s: 0.0,
             notifier: Notifier::from_env(),
             next_watchdog_s: 0.0,
             ready_sent: false,
@@ -243,6 +246,7 @@ impl Commander<AnyController> for Operator {
 
     fn observe(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
         self.note_cycle(report);
+        self.log_keepout(t_s, report);
         self.refresh_timing(t_s, report);
         self.record(t_s, report);
         self.tell_service_manager(t_s, report);
@@ -250,6 +254,30 @@ impl Commander<AnyController> for Operator {
 }
 
 impl Operator {
+    /// The keep-out checks' nearest obstacle, in the log at most every 2 s while they cut an
+    /// approach.
+    fn log_keepout(&mut self, t_s: f64, report: &CycleReport<'_, AnyController>) {
+        use crate::control::keepout::Obstacle;
+        let Some((k, r)) = report.keepout else { return };
+        let Some(n) = r.nearest.filter(|_| r.limited_pairs > 0) else {
+            return;
+        };
+        if t_s < self.next_keepout_log_s {
+            return;
+        }
+        self.next_keepout_log_s = t_s + 2.0;
+        let what = match n.obstacle {
+            Obstacle::Volume(i) => k.volume_name(i).to_owned(),
+            Obstacle::Link(b) => format!("link {}", b + 1),
+        };
+        log::info!(
+            "keep-out: link {} {:.0} mm from {what}, approach cut ({} pairs near)",
+            n.body + 1,
+            n.distance_m * 1e3,
+            r.near_pairs
+        );
+    }
+
     /// What the executive observes of the cycle, as the cycle reported it.
     fn note_cycle(&mut self, report: &CycleReport<'_, AnyController>) {
         let st = report.step;
