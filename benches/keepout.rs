@@ -60,7 +60,7 @@ fn bench_keepout(c: &mut Criterion<CpuTime>) {
         );
         c.bench_function(&format!("keepout/limit_velocity ({label})"), |b| {
             b.iter(|| {
-                let mut v = v0.clone();
+                let mut v = v0;
                 black_box(k.limit_velocity(black_box(&ps), &mut v));
                 v
             })

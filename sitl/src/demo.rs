@@ -181,6 +181,8 @@ fn runtime_config(
             .map(|_| PathBuf::from("<mavarm-sitl demo --calibrate>")),
         arm,
         joint_map,
+        vehicle_file: None,
+        vehicle: None,
     })
 }
 

@@ -22,6 +22,9 @@
 //! only). Frames: everything in the arm's base frame; the volumes are given in the vehicle's
 //! FRD frame and moved into the base frame once, with the mount.
 
+// Index loops over joints read better than iterator chains in this numeric code.
+#![allow(clippy::needless_range_loop)]
+
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use parry3d_f64::query;
 use parry3d_f64::shape::{Ball, Capsule, Cuboid, Cylinder, Shape};
