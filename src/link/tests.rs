@@ -40,6 +40,9 @@ fn status() -> MavMessage {
         jaw_opening: 0.007,
         grasp_width: 0.007,
         force_blind_time: 1.5,
+        owner: d::ManipulatorOwner::MANIPULATOR_OWNER_MAVLINK,
+        owner_system: 255,
+        owner_component: 190,
     })
 }
 

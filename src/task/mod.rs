@@ -11,6 +11,7 @@ pub mod grasp;
 pub mod intent;
 pub mod kind;
 pub mod machine;
+pub mod owner;
 pub mod telemetry;
 
 pub use grasp::{GraspDetector, GraspEvent, GripConfig, Gripper, JawReading, LossCause};
@@ -22,6 +23,7 @@ pub use machine::{
     fault_bits, refusal, ControlMode, Event, OperatingState, Refusal, StateMachine, States,
     Transition,
 };
+pub use owner::{Client, NotOwner, OwnerChange, OwnerPolicy, Ownership};
 pub use telemetry::{
     GripTelemetry, JointTelemetry, Telemetry, TimingTelemetry, ToolTelemetry, WrenchTelemetry,
 };
