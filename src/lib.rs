@@ -30,3 +30,4 @@ pub mod link;
 pub mod model;
 pub mod runtime;
 pub mod task;
+pub mod web;

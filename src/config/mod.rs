@@ -12,6 +12,7 @@ pub mod calibration;
 pub mod connection;
 mod joint_map;
 pub mod to_model;
+pub mod web;
 
 use std::path::{Path, PathBuf};
 
@@ -645,6 +646,8 @@ pub struct ConfigFile {
     #[serde(default)]
     pub runtime: RuntimeConfig,
     pub bus: BusConfig,
+    #[serde(default)]
+    pub web: web::WebConfig,
 }
 
 /// The resolved configuration: the file plus the arm description it points to.
@@ -657,6 +660,7 @@ pub struct Config {
     pub mavlink: MavlinkConfig,
     pub runtime: RuntimeConfig,
     pub bus: BusConfig,
+    pub web: web::WebConfig,
     pub arm_file: PathBuf,
     /// The joint calibration applied over the arm file (`[arm] calibration`), if any.
     pub calibration_file: Option<PathBuf>,
@@ -717,6 +721,7 @@ impl Config {
         raw.supervisor.validate().map_err(|e| e.in_file(file))?;
         raw.mavlink.validate().map_err(|e| e.in_file(file))?;
         raw.runtime.validate().map_err(|e| e.in_file(file))?;
+        raw.web.validate().map_err(|e| e.in_file(file))?;
         let joint_map = JointMap::resolve(&arm, &bus, &arm_file).map_err(|e| e.in_file(file))?;
         if let Some(OneOrPerJoint::PerJoint(v)) = &raw.runtime.observer_bandwidth_rad_s {
             let n = joint_map.dof();
@@ -771,6 +776,7 @@ impl Config {
             mavlink: raw.mavlink,
             runtime: raw.runtime,
             bus,
+            web: raw.web,
             arm_file,
             calibration_file,
             arm,

@@ -13,6 +13,7 @@ mod bringup;
 mod lock;
 mod operator;
 mod tuning;
+mod web;
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -92,6 +93,8 @@ pub enum ProgramError {
         #[source]
         source: crate::config::connection::KeyError,
     },
+    #[error("web.listen: {0}")]
+    WebConfig(String),
     #[error("MAVLink: {0}")]
     Mavlink(#[source] EndpointError),
     #[error("cannot start the cycle's runtime: {0}")]
@@ -287,7 +290,8 @@ pub async fn run_program(
 ) -> Result<Summary, ProgramError> {
     // the arm is ours alone before anything is opened or said on MAVLink
     let _lock = lock_arm(cfg, None)?;
-    let (component_side, rt) = channels(64);
+    let (component_side, mut rt) = channels(64);
+    let page = web::start(cfg, &component_side, &mut rt, stop.clone()).await?;
     let component = ComponentConfig {
         system_id: cfg.mavlink.system_id,
         component_id: cfg.mavlink.component_id,
@@ -362,6 +366,9 @@ pub async fn run_program(
         .await
         .map_err(ProgramError::CycleJoin)?
         .map_err(|_| ProgramError::CyclePanicked)?;
+    if let Some(p) = page {
+        p.task.abort();
+    }
     // the last heartbeats and texts (standby) out before the links close
     tokio::time::sleep(Duration::from_millis(100)).await;
     let stats = running.stop().await;
