@@ -296,7 +296,8 @@ impl App {
                 }
             }
         }
-        if !matches!(result, "denied" | "failed" | "done") {
+        if result == "accepted" {
+            // a long request's IN_PROGRESS is in the feed already
             self.side.reports.push(ticket, result, String::new());
         }
         Ok(Answer { result, reason, ticket, state: state.as_str() })

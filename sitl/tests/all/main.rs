@@ -27,3 +27,4 @@ mod run_e2e;
 mod scenario_arm_override;
 mod scenario_demo_alpha5;
 mod vehicle_mavlink;
+mod web_page;
