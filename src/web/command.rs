@@ -36,13 +36,14 @@ pub enum Frame {
 }
 
 /// A command of the page, as `POST /api/command` takes it: `{"command": "enable"}`,
-/// `{"command": "jaws", "action": "grab"}`, ...
+/// `{"command": "jaws", "action": "grab"}`, ... (the variants without fields are empty
+/// structs so that an unknown field is refused for them too).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(tag = "command", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Command {
-    Enable,
-    Disable,
-    Hold,
+    Enable {},
+    Disable {},
+    Hold {},
     Stow {
         #[serde(default)]
         duration_s: Option<f64>,
@@ -74,9 +75,9 @@ pub enum Command {
     SelectLaw {
         law: ControllerKind,
     },
-    ClearFaults,
-    Tare,
-    ProtectiveStop,
+    ClearFaults {},
+    Tare {},
+    ProtectiveStop {},
 }
 
 /// The answer to a command.
@@ -131,9 +132,9 @@ impl Command {
     /// The intent, checked; `force_max_n` is FORCE_MAX_N.
     pub fn intent(&self, force_max_n: f64) -> Result<Intent, Rejection> {
         Ok(match self {
-            Command::Enable => Intent::Enable(true),
-            Command::Disable => Intent::Enable(false),
-            Command::Hold => Intent::Hold,
+            Command::Enable {} => Intent::Enable(true),
+            Command::Disable {} => Intent::Enable(false),
+            Command::Hold {} => Intent::Hold,
             Command::Stow { duration_s } => Intent::Stow {
                 duration_s: duration(*duration_s)?,
             },
@@ -207,9 +208,9 @@ impl Command {
                 }
             }
             Command::SelectLaw { law } => Intent::SelectController(*law),
-            Command::ClearFaults => Intent::ClearFaults,
-            Command::Tare => Intent::Tare,
-            Command::ProtectiveStop => Intent::ProtectiveStop,
+            Command::ClearFaults {} => Intent::ClearFaults,
+            Command::Tare {} => Intent::Tare,
+            Command::ProtectiveStop {} => Intent::ProtectiveStop,
         })
     }
 }
@@ -250,7 +251,7 @@ impl Bucket {
 impl App {
     /// Judge `cmd` from `source` and send it to the cycle; the cycle's word on it.
     pub(crate) async fn command(&self, cmd: &Command, source: &str) -> Result<Answer, Rejection> {
-        let stop = matches!(cmd, Command::ProtectiveStop);
+        let stop = matches!(cmd, Command::ProtectiveStop {});
         if !self.cfg.control {
             log::info!("web command from {source} refused (read-only): {cmd:?}");
             return Err(Rejection::new(403, "the page is read-only ([web] control = false)"));

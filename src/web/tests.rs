@@ -184,21 +184,23 @@ async fn a_read_only_page_refuses_every_command_with_403() {
 
 #[tokio::test]
 async fn a_flood_is_rate_limited_but_a_protective_stop_always_passes() {
-    let cfg = WebConfig { max_commands_per_s: 2.0, ..WebConfig::default() };
+    // one command in a burst, one more every 5 s: the calls below come within 5 s even on
+    // a loaded machine
+    let cfg = WebConfig { max_commands_per_s: 0.2, ..WebConfig::default() };
     let mut r = rig_with(cfg, OperatingState::Hold, None);
     let mut codes = Vec::new();
     for _ in 0..4 {
         codes.push(json(&r.app, "POST", "/api/command", r#"{"command":"hold"}"#).await.0);
     }
-    assert_eq!(&codes[..2], [StatusCode::OK, StatusCode::OK]);
-    assert!(codes[2..].iter().all(|c| *c == StatusCode::TOO_MANY_REQUESTS), "{codes:?}");
+    assert_eq!(codes[0], StatusCode::OK);
+    assert!(codes[1..].iter().all(|c| *c == StatusCode::TOO_MANY_REQUESTS), "{codes:?}");
     let (s, _) = json(&r.app, "POST", "/api/command", r#"{"command":"protective_stop"}"#).await;
     assert_eq!(s, StatusCode::OK);
     let mut sent = Vec::new();
     while let Ok(q) = r.rt.requests.try_recv() {
         sent.push(q.intent);
     }
-    assert_eq!(sent, [Intent::Hold, Intent::Hold, Intent::ProtectiveStop]);
+    assert_eq!(sent, [Intent::Hold, Intent::ProtectiveStop]);
 }
 
 #[tokio::test]
