@@ -163,6 +163,8 @@ fn runtime_config(
             connections: vec![mavarm::config::Connection::from(mavlink_address)],
             ..MavlinkConfig::default()
         },
+        // the demo's controller serves no page
+        web: Default::default(),
         runtime: RuntimeConfig {
             period_s: Some(1.0 / scn.controller_rate_hz.max(1.0)),
             log_dir: opts.report_dir.clone(),

@@ -12,7 +12,8 @@ truth and on the API:
   stop      PROTECTIVE STOP: the page and the API say FAULT with ESTOP; within 1.5 s the true
             joint speeds are below 0.05 rad/s and the arm stays there
   view3d    the 3D view drew (a canvas) or says why not
-Screenshots (01-loaded.png ... 05-stopped.png) go to --out. Prints one JSON summary: every
+Screenshots go to --out: 01-loaded (STANDBY), 02-refused (the reason), 03-enabled (HOLD),
+04-stowed (the arm folded), 05-stopped (FAULT, ESTOP). Prints one JSON summary: every
 check, the WebSocket's state rate measured in the page, the page's size; exits 1 if a check
 failed, 2 if the rig would not start.
 
@@ -159,7 +160,7 @@ class Run:
                 d = math.remainder(a - b, 2 * math.pi)
                 worst = max(worst, abs(d))
             time.sleep(0.2)
-        self.shot("04-stowing.png")
+        self.shot("04-stowed.png")
         assert worst < 0.05, "the page's joints %.3f rad from the truth" % worst
         return {"moved_rad": round(max(abs(a - b) for a, b in zip(moved, q0)), 3),
                 "page_vs_truth_rad": round(worst, 4)}
