@@ -58,7 +58,9 @@ impl WebConfig {
             Some(s) => s.parse().map(Some).map_err(|e| {
                 FieldError::new(
                     "web.listen",
-                    format!("must be an IP address and port such as 127.0.0.1:8088, got {s:?}: {e}"),
+                    format!(
+                        "must be an IP address and port such as 127.0.0.1:8088, got {s:?}: {e}"
+                    ),
                 )
             }),
         }

@@ -30,8 +30,14 @@ pub(crate) fn routes(app: Arc<App>) -> Router {
         .route("/api/logs", get(get_logs))
         .route("/api/logs/{name}", get(get_log))
         .route("/ws", get(super::ws::upgrade))
-        .route("/register_service", get(|| async { Json(blueos::register_service()) }))
-        .route("/cockpit_extras.json", get(|| async { Json(blueos::cockpit_extras()) }))
+        .route(
+            "/register_service",
+            get(|| async { Json(blueos::register_service()) }),
+        )
+        .route(
+            "/cockpit_extras.json",
+            get(|| async { Json(blueos::cockpit_extras()) }),
+        )
         .fallback(get(get_asset))
         .with_state(app)
 }
@@ -125,19 +131,30 @@ async fn get_logs(State(app): State<Arc<App>>) -> Response {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             Json(json!({"dir": dir, "files": []})).into_response()
         }
-        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, format!("{}: {e}", dir.display())),
+        Err(e) => error(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("{}: {e}", dir.display()),
+        ),
     }
 }
 
 async fn get_log(State(app): State<Arc<App>>, Path(name): Path<String>) -> Response {
-    let Some(path) = app.site.log_dir.as_deref().and_then(|d| files::log_path(d, &name)) else {
+    let Some(path) = app
+        .site
+        .log_dir
+        .as_deref()
+        .and_then(|d| files::log_path(d, &name))
+    else {
         return error(StatusCode::NOT_FOUND, format!("no log file {name:?}"));
     };
     match tokio::fs::read(&path).await {
         Ok(bytes) => (
             [
                 (header::CONTENT_TYPE, "application/octet-stream".to_owned()),
-                (header::CONTENT_DISPOSITION, format!("attachment; filename=\"{name}\"")),
+                (
+                    header::CONTENT_DISPOSITION,
+                    format!("attachment; filename=\"{name}\""),
+                ),
             ],
             Body::from(bytes),
         )

@@ -28,10 +28,22 @@ pub fn register_service() -> Value {
 pub const ACTIONS: &[(&str, &str, &str)] = &[
     ("mavarm_enable", "Arm: enable", r#"{"command":"enable"}"#),
     ("mavarm_stow", "Arm: stow", r#"{"command":"stow"}"#),
-    ("mavarm_grab", "Arm: jaws grab", r#"{"command":"jaws","action":"grab"}"#),
-    ("mavarm_release", "Arm: jaws release", r#"{"command":"jaws","action":"release"}"#),
+    (
+        "mavarm_grab",
+        "Arm: jaws grab",
+        r#"{"command":"jaws","action":"grab"}"#,
+    ),
+    (
+        "mavarm_release",
+        "Arm: jaws release",
+        r#"{"command":"jaws","action":"release"}"#,
+    ),
     ("mavarm_hold", "Arm: hold", r#"{"command":"hold"}"#),
-    ("mavarm_stop", "Arm: protective stop", r#"{"command":"protective_stop"}"#),
+    (
+        "mavarm_stop",
+        "Arm: protective stop",
+        r#"{"command":"protective_stop"}"#,
+    ),
 ];
 
 /// `/cockpit_extras.json`. Cockpit sends the actions itself, from outside the extension's
@@ -57,21 +69,26 @@ pub fn cockpit_extras() -> Value {
             })
         })
         .collect();
-    let buttons: Vec<Value> = [("mavarm_grab", 6), ("mavarm_release", 7), ("mavarm_stow", 10), ("mavarm_stop", 11)]
-        .iter()
-        .map(|(id, button)| {
-            let name = ACTIONS.iter().find(|a| a.0 == *id).map_or(*id, |a| a.1);
-            json!({
-                "id": format!("{id}_button"),
-                "actionProtocol": "cockpit-action",
-                "actionName": name,
-                "actionId": id,
-                "button": button,
-                "modifierKey": "shift",
-                "description": name,
-            })
+    let buttons: Vec<Value> = [
+        ("mavarm_grab", 6),
+        ("mavarm_release", 7),
+        ("mavarm_stow", 10),
+        ("mavarm_stop", 11),
+    ]
+    .iter()
+    .map(|(id, button)| {
+        let name = ACTIONS.iter().find(|a| a.0 == *id).map_or(*id, |a| a.1);
+        json!({
+            "id": format!("{id}_button"),
+            "actionProtocol": "cockpit-action",
+            "actionName": name,
+            "actionId": id,
+            "button": button,
+            "modifierKey": "shift",
+            "description": name,
         })
-        .collect();
+    })
+    .collect();
     json!({
         "target_system": "Cockpit",
         "target_cockpit_api_version": "1.0.0",

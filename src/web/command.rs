@@ -10,7 +10,9 @@ use tokio::sync::mpsc::error::TrySendError;
 
 use super::reports::outcome;
 use super::App;
-use crate::task::{refusal, ControllerKind, Intent, JawAction, OperatingState, Progress, Request, ToolFrame};
+use crate::task::{
+    refusal, ControllerKind, Intent, JawAction, OperatingState, Progress, Request, ToolFrame,
+};
 
 /// How long the answer waits for the cycle's word on a request (a refusal comes within a
 /// cycle or two).
@@ -148,10 +150,16 @@ impl Command {
                 duration_s,
             } => {
                 if positions.is_empty() || positions.len() > 6 {
-                    return Err(Rejection::new(400, "positions: 1 to 6 joints (null keeps one)"));
+                    return Err(Rejection::new(
+                        400,
+                        "positions: 1 to 6 joints (null keeps one)",
+                    ));
                 }
                 if positions.iter().flatten().any(|v| !v.is_finite()) {
-                    return Err(Rejection::new(400, "positions must be finite (null keeps a joint)"));
+                    return Err(Rejection::new(
+                        400,
+                        "positions must be finite (null keeps a joint)",
+                    ));
                 }
                 if positions.iter().all(Option::is_none) {
                     return Err(Rejection::new(400, "no joint position given"));
@@ -191,11 +199,19 @@ impl Command {
                 if !(force_n.is_finite() && *force_n > 0.0 && *force_n <= force_max_n) {
                     return Err(Rejection::new(
                         400,
-                        format!("force_n must be in (0, {force_max_n}] N (FORCE_MAX_N), got {force_n}"),
+                        format!(
+                            "force_n must be in (0, {force_max_n}] N (FORCE_MAX_N), got {force_n}"
+                        ),
                     ));
                 }
-                if !(approach_speed_m_s.is_finite() && (0.0..=0.5).contains(approach_speed_m_s) && *approach_speed_m_s > 0.0) {
-                    return Err(Rejection::new(400, "approach_speed_m_s must be in (0, 0.5] m/s"));
+                if !(approach_speed_m_s.is_finite()
+                    && (0.0..=0.5).contains(approach_speed_m_s)
+                    && *approach_speed_m_s > 0.0)
+                {
+                    return Err(Rejection::new(
+                        400,
+                        "approach_speed_m_s must be in (0, 0.5] m/s",
+                    ));
                 }
                 if !(max_travel_m.is_finite() && *max_travel_m > 0.0 && *max_travel_m <= 2.0) {
                     return Err(Rejection::new(400, "max_travel_m must be in (0, 2] m"));
@@ -254,29 +270,51 @@ impl App {
         let stop = matches!(cmd, Command::ProtectiveStop {});
         if !self.cfg.control {
             log::info!("web command from {source} refused (read-only): {cmd:?}");
-            return Err(Rejection::new(403, "the page is read-only ([web] control = false)"));
+            return Err(Rejection::new(
+                403,
+                "the page is read-only ([web] control = false)",
+            ));
         }
         // a protective stop is always taken
-        let allowed = stop || self.bucket.lock().map(|mut b| b.take(Instant::now())).unwrap_or(false);
+        let allowed = stop
+            || self
+                .bucket
+                .lock()
+                .map(|mut b| b.take(Instant::now()))
+                .unwrap_or(false);
         if !allowed {
             return Err(Rejection::new(
                 429,
-                format!("too many commands (at most {} a second)", self.cfg.max_commands_per_s),
+                format!(
+                    "too many commands (at most {} a second)",
+                    self.cfg.max_commands_per_s
+                ),
             ));
         }
         let force_max_n = f64::from(self.side.params.borrow().get("FORCE_MAX_N"));
         let intent = cmd.intent(force_max_n)?;
         let state = self.side.telemetry.borrow().state;
-        let ticket = self.next_ticket.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let ticket = self
+            .next_ticket
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         log::info!("web command from {source}: {intent:?} (ticket {ticket}, arm {state})");
         if let Some(why) = self.why_forbidden(&intent, state) {
             log::info!("web command refused: {why}");
             self.side.reports.push(ticket, "refused", why.clone());
-            return Ok(Answer { result: "refused", reason: why, ticket, state: state.as_str() });
+            return Ok(Answer {
+                result: "refused",
+                reason: why,
+                ticket,
+                state: state.as_str(),
+            });
         }
         let long = intent.is_long();
         let mut news = self.side.reports.watch(ticket);
-        match self.side.requests.try_send(Request { ticket, intent, received: None }) {
+        match self.side.requests.try_send(Request {
+            ticket,
+            intent,
+            received: None,
+        }) {
             Ok(()) => {}
             Err(TrySendError::Full(_)) => {
                 return Err(Rejection::new(503, "the controller is busy (queue full)"))
@@ -301,7 +339,12 @@ impl App {
             // a long request's IN_PROGRESS is in the feed already
             self.side.reports.push(ticket, result, String::new());
         }
-        Ok(Answer { result, reason, ticket, state: state.as_str() })
+        Ok(Answer {
+            result,
+            reason,
+            ticket,
+            state: state.as_str(),
+        })
     }
 
     /// The guard's refusal, with the bus's trouble when the controller is still starting.

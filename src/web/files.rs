@@ -31,7 +31,10 @@ pub const ASSETS: &[Asset] = &[
     asset!("plots.js", "text/javascript; charset=utf-8"),
     asset!("style.css", "text/css; charset=utf-8"),
     asset!("compact-icon.svg", "image/svg+xml"),
-    asset!("vendor/three.module.min.js", "text/javascript; charset=utf-8"),
+    asset!(
+        "vendor/three.module.min.js",
+        "text/javascript; charset=utf-8"
+    ),
     asset!("vendor/uPlot.iife.min.js", "text/javascript; charset=utf-8"),
     asset!("vendor/uPlot.min.css", "text/css; charset=utf-8"),
     asset!("vendor/LICENSE.three", "text/plain; charset=utf-8"),
@@ -77,7 +80,11 @@ pub fn list_logs(dir: &Path) -> std::io::Result<Vec<LogFile>> {
             modified_s,
         });
     }
-    out.sort_by(|a, b| b.modified_s.total_cmp(&a.modified_s).then(a.name.cmp(&b.name)));
+    out.sort_by(|a, b| {
+        b.modified_s
+            .total_cmp(&a.modified_s)
+            .then(a.name.cmp(&b.name))
+    });
     Ok(out)
 }
 

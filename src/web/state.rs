@@ -7,16 +7,52 @@ use crate::task::{fault_bits as f, Telemetry};
 
 /// Each MANIPULATOR_FAULT bit: its name and what it means to the pilot.
 pub const FAULTS: &[(u32, &str, &str)] = &[
-    (f::BUS_TIMEOUT, "BUS_TIMEOUT", "the arm's bus stopped answering: the arm is in its safe mode"),
-    (f::DEVICE, "DEVICE", "a joint's device reports a fault of its own"),
-    (f::DEADLINE, "DEADLINE", "the control cycle missed its deadlines"),
-    (f::JOINT_LIMIT, "JOINT_LIMIT", "a joint moved far over its speed limit: safe mode until cleared"),
-    (f::FORCE_LIMIT, "FORCE_LIMIT", "the contact force went over its limit: the arm backed off"),
-    (f::VEHICLE_MOTION_STALE, "VEHICLE_MOTION_STALE", "the autopilot's attitude is stale: no motion compensation"),
-    (f::SETPOINT_STALE, "SETPOINT_STALE", "the streamed setpoints stopped: the arm holds"),
+    (
+        f::BUS_TIMEOUT,
+        "BUS_TIMEOUT",
+        "the arm's bus stopped answering: the arm is in its safe mode",
+    ),
+    (
+        f::DEVICE,
+        "DEVICE",
+        "a joint's device reports a fault of its own",
+    ),
+    (
+        f::DEADLINE,
+        "DEADLINE",
+        "the control cycle missed its deadlines",
+    ),
+    (
+        f::JOINT_LIMIT,
+        "JOINT_LIMIT",
+        "a joint moved far over its speed limit: safe mode until cleared",
+    ),
+    (
+        f::FORCE_LIMIT,
+        "FORCE_LIMIT",
+        "the contact force went over its limit: the arm backed off",
+    ),
+    (
+        f::VEHICLE_MOTION_STALE,
+        "VEHICLE_MOTION_STALE",
+        "the autopilot's attitude is stale: no motion compensation",
+    ),
+    (
+        f::SETPOINT_STALE,
+        "SETPOINT_STALE",
+        "the streamed setpoints stopped: the arm holds",
+    ),
     (128, "GCS_LOST", "the ground station is not heard"),
-    (f::ESTOP, "ESTOP", "protective stop: clear faults to enable again"),
-    (f::HOLD_MOTION, "HOLD_MOTION", "the arm moved while told to hold still: safe mode until cleared"),
+    (
+        f::ESTOP,
+        "ESTOP",
+        "protective stop: clear faults to enable again",
+    ),
+    (
+        f::HOLD_MOTION,
+        "HOLD_MOTION",
+        "the arm moved while told to hold still: safe mode until cleared",
+    ),
 ];
 
 /// The faults set in `bits`, each with its meaning.
@@ -28,7 +64,9 @@ pub fn faults(bits: u32) -> Vec<Value> {
         .collect();
     let known: u32 = FAULTS.iter().map(|(b, _, _)| b).sum();
     if bits & !known != 0 {
-        out.push(json!({"name": format!("{:#x}", bits & !known), "meaning": "an unnamed fault bit"}));
+        out.push(
+            json!({"name": format!("{:#x}", bits & !known), "meaning": "an unnamed fault bit"}),
+        );
     }
     out
 }

@@ -53,7 +53,9 @@ async fn call(app: &axum::Router, method: &str, uri: &str, body: &str) -> (Statu
         .unwrap();
     let res = app.clone().oneshot(req).await.unwrap();
     let status = res.status();
-    let bytes = axum::body::to_bytes(res.into_body(), 1 << 24).await.unwrap();
+    let bytes = axum::body::to_bytes(res.into_body(), 1 << 24)
+        .await
+        .unwrap();
     (status, bytes.to_vec())
 }
 
@@ -63,12 +65,19 @@ async fn json(app: &axum::Router, method: &str, uri: &str, body: &str) -> (Statu
 }
 
 /// The reports router the rig's app sends through (the app keeps its own clone).
-fn answer_with(rt: &mut RuntimeSide, reports: Reports, f: impl Fn(&Intent) -> Option<Progress> + Send + 'static) {
+fn answer_with(
+    rt: &mut RuntimeSide,
+    reports: Reports,
+    f: impl Fn(&Intent) -> Option<Progress> + Send + 'static,
+) {
     let mut requests = std::mem::replace(&mut rt.requests, mpsc::channel(1).1);
     tokio::spawn(async move {
         while let Some(r) = requests.recv().await {
             if let Some(p) = f(&r.intent) {
-                reports.deliver(Report { ticket: r.ticket, progress: p });
+                reports.deliver(Report {
+                    ticket: r.ticket,
+                    progress: p,
+                });
             }
         }
     });
@@ -77,13 +86,22 @@ fn answer_with(rt: &mut RuntimeSide, reports: Reports, f: impl Fn(&Intent) -> Op
 #[tokio::test]
 async fn the_state_names_the_state_and_says_the_faults_in_words() {
     let r = rig(OperatingState::Fault);
-    r.rt.telemetry.send_modify(|t| t.fault_flags = fault_bits::ESTOP | fault_bits::FORCE_LIMIT);
+    r.rt.telemetry
+        .send_modify(|t| t.fault_flags = fault_bits::ESTOP | fault_bits::FORCE_LIMIT);
     let (s, v) = json(&r.app, "GET", "/api/state", "").await;
     assert_eq!(s, StatusCode::OK);
     assert_eq!(v["state"], "FAULT");
-    let names: Vec<&str> = v["faults"].as_array().unwrap().iter().map(|f| f["name"].as_str().unwrap()).collect();
+    let names: Vec<&str> = v["faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
     assert_eq!(names, ["FORCE_LIMIT", "ESTOP"]);
-    assert!(v["faults"][1]["meaning"].as_str().unwrap().contains("clear faults"));
+    assert!(v["faults"][1]["meaning"]
+        .as_str()
+        .unwrap()
+        .contains("clear faults"));
     assert_eq!(v["link"]["bus"], "ok");
 }
 
@@ -102,7 +120,13 @@ async fn a_command_goes_on_the_queue_and_is_answered() {
 #[tokio::test]
 async fn the_guard_refuses_with_its_reason_and_sends_nothing() {
     let mut r = rig(OperatingState::Active);
-    let (s, v) = json(&r.app, "POST", "/api/command", r#"{"command":"select_law","law":"ctpd"}"#).await;
+    let (s, v) = json(
+        &r.app,
+        "POST",
+        "/api/command",
+        r#"{"command":"select_law","law":"ctpd"}"#,
+    )
+    .await;
     assert_eq!(s, StatusCode::CONFLICT);
     assert_eq!(v["result"], "refused");
     assert_eq!(v["reason"], "not while ACTIVE: hold first");
@@ -110,7 +134,10 @@ async fn the_guard_refuses_with_its_reason_and_sends_nothing() {
     let r = rig(OperatingState::Standby);
     let (s, v) = json(&r.app, "POST", "/api/command", r#"{"command":"stow"}"#).await;
     assert_eq!(s, StatusCode::CONFLICT);
-    assert!(v["reason"].as_str().unwrap().contains("enable it first"), "{v}");
+    assert!(
+        v["reason"].as_str().unwrap().contains("enable it first"),
+        "{v}"
+    );
 }
 
 #[tokio::test]
@@ -127,15 +154,29 @@ async fn the_cycles_denial_and_progress_come_back() {
     };
     let app = router(WebConfig::default(), side, Site::default());
     answer_with(&mut rt, reports.clone(), |i| match i {
-        Intent::ClearFaults => Some(Progress::Denied("cannot clear: a device still reports a fault".into())),
+        Intent::ClearFaults => Some(Progress::Denied(
+            "cannot clear: a device still reports a fault".into(),
+        )),
         Intent::Stow { .. } => Some(Progress::InProgress(0)),
         _ => None,
     });
-    let (s, v) = json(&app, "POST", "/api/command", r#"{"command":"clear_faults"}"#).await;
+    let (s, v) = json(
+        &app,
+        "POST",
+        "/api/command",
+        r#"{"command":"clear_faults"}"#,
+    )
+    .await;
     assert_eq!(s, StatusCode::CONFLICT, "{v}");
     assert_eq!(v["result"], "denied");
     assert_eq!(v["reason"], "cannot clear: a device still reports a fault");
-    let (s, v) = json(&app, "POST", "/api/command", r#"{"command":"stow","duration_s":4}"#).await;
+    let (s, v) = json(
+        &app,
+        "POST",
+        "/api/command",
+        r#"{"command":"stow","duration_s":4}"#,
+    )
+    .await;
     assert_eq!(s, StatusCode::ACCEPTED, "{v}");
     assert_eq!(v["result"], "in_progress");
     let (events, _) = reports.feed();
@@ -150,14 +191,32 @@ async fn malformed_and_out_of_range_commands_get_400_and_change_nothing() {
         ("{", "not a command"),
         (r#"{"command":"fly"}"#, "unknown variant"),
         (r#"{"command":"enable","now":true}"#, "unknown field"),
-        (r#"{"command":"jaws","action":"squeeze"}"#, "unknown variant"),
+        (
+            r#"{"command":"jaws","action":"squeeze"}"#,
+            "unknown variant",
+        ),
         (r#"{"command":"stow","duration_s":-1}"#, "duration_s"),
         (r#"{"command":"stow","duration_s":1e9}"#, "duration_s"),
-        (r#"{"command":"move_joints","positions":[null,null]}"#, "no joint position"),
-        (r#"{"command":"move_joints","positions":[1,2,3,4,5,6,7]}"#, "1 to 6 joints"),
-        (r#"{"command":"contact","force_n":500,"direction":[0,0,1],"approach_speed_m_s":0.02,"max_travel_m":0.1}"#, "FORCE_MAX_N"),
-        (r#"{"command":"contact","force_n":5,"direction":[0,0,0],"approach_speed_m_s":0.02,"max_travel_m":0.1}"#, "non-zero"),
-        (r#"{"command":"contact","force_n":5,"direction":[0,0,1],"approach_speed_m_s":3,"max_travel_m":0.1}"#, "approach_speed"),
+        (
+            r#"{"command":"move_joints","positions":[null,null]}"#,
+            "no joint position",
+        ),
+        (
+            r#"{"command":"move_joints","positions":[1,2,3,4,5,6,7]}"#,
+            "1 to 6 joints",
+        ),
+        (
+            r#"{"command":"contact","force_n":500,"direction":[0,0,1],"approach_speed_m_s":0.02,"max_travel_m":0.1}"#,
+            "FORCE_MAX_N",
+        ),
+        (
+            r#"{"command":"contact","force_n":5,"direction":[0,0,0],"approach_speed_m_s":0.02,"max_travel_m":0.1}"#,
+            "non-zero",
+        ),
+        (
+            r#"{"command":"contact","force_n":5,"direction":[0,0,1],"approach_speed_m_s":3,"max_travel_m":0.1}"#,
+            "approach_speed",
+        ),
         (r#"{"command":"select_law","law":"pid"}"#, "unknown variant"),
     ] {
         let (s, v) = json(&r.app, "POST", "/api/command", body).await;
@@ -165,12 +224,18 @@ async fn malformed_and_out_of_range_commands_get_400_and_change_nothing() {
         let why = v["error"].as_str().unwrap();
         assert!(why.contains(says), "{body}: {why}");
     }
-    assert!(r.rt.requests.try_recv().is_err(), "a bad command reached the cycle");
+    assert!(
+        r.rt.requests.try_recv().is_err(),
+        "a bad command reached the cycle"
+    );
 }
 
 #[tokio::test]
 async fn a_read_only_page_refuses_every_command_with_403() {
-    let cfg = WebConfig { control: false, ..WebConfig::default() };
+    let cfg = WebConfig {
+        control: false,
+        ..WebConfig::default()
+    };
     let mut r = rig_with(cfg, OperatingState::Hold, None);
     for body in [r#"{"command":"hold"}"#, r#"{"command":"protective_stop"}"#] {
         let (s, v) = json(&r.app, "POST", "/api/command", body).await;
@@ -179,22 +244,43 @@ async fn a_read_only_page_refuses_every_command_with_403() {
     }
     assert!(r.rt.requests.try_recv().is_err());
     // reading still works
-    assert_eq!(json(&r.app, "GET", "/api/state", "").await.0, StatusCode::OK);
+    assert_eq!(
+        json(&r.app, "GET", "/api/state", "").await.0,
+        StatusCode::OK
+    );
 }
 
 #[tokio::test]
 async fn a_flood_is_rate_limited_but_a_protective_stop_always_passes() {
     // one command in a burst, one more every 5 s: the calls below come within 5 s even on
     // a loaded machine
-    let cfg = WebConfig { max_commands_per_s: 0.2, ..WebConfig::default() };
+    let cfg = WebConfig {
+        max_commands_per_s: 0.2,
+        ..WebConfig::default()
+    };
     let mut r = rig_with(cfg, OperatingState::Hold, None);
     let mut codes = Vec::new();
     for _ in 0..4 {
-        codes.push(json(&r.app, "POST", "/api/command", r#"{"command":"hold"}"#).await.0);
+        codes.push(
+            json(&r.app, "POST", "/api/command", r#"{"command":"hold"}"#)
+                .await
+                .0,
+        );
     }
     assert_eq!(codes[0], StatusCode::OK);
-    assert!(codes[1..].iter().all(|c| *c == StatusCode::TOO_MANY_REQUESTS), "{codes:?}");
-    let (s, _) = json(&r.app, "POST", "/api/command", r#"{"command":"protective_stop"}"#).await;
+    assert!(
+        codes[1..]
+            .iter()
+            .all(|c| *c == StatusCode::TOO_MANY_REQUESTS),
+        "{codes:?}"
+    );
+    let (s, _) = json(
+        &r.app,
+        "POST",
+        "/api/command",
+        r#"{"command":"protective_stop"}"#,
+    )
+    .await;
     assert_eq!(s, StatusCode::OK);
     let mut sent = Vec::new();
     while let Ok(q) = r.rt.requests.try_recv() {
@@ -205,11 +291,19 @@ async fn a_flood_is_rate_limited_but_a_protective_stop_always_passes() {
 
 #[tokio::test]
 async fn a_full_queue_is_said_not_waited_for() {
-    let cfg = WebConfig { max_commands_per_s: 100.0, ..WebConfig::default() };
+    let cfg = WebConfig {
+        max_commands_per_s: 100.0,
+        ..WebConfig::default()
+    };
     let r = rig_with(cfg, OperatingState::Hold, None);
     // the rig's queue holds 8 and nobody reads it
     for _ in 0..8 {
-        assert_eq!(json(&r.app, "POST", "/api/command", r#"{"command":"hold"}"#).await.0, StatusCode::OK);
+        assert_eq!(
+            json(&r.app, "POST", "/api/command", r#"{"command":"hold"}"#)
+                .await
+                .0,
+            StatusCode::OK
+        );
     }
     let (s, v) = json(&r.app, "POST", "/api/command", r#"{"command":"hold"}"#).await;
     assert_eq!(s, StatusCode::SERVICE_UNAVAILABLE);
@@ -238,7 +332,15 @@ async fn blueos_and_cockpit_find_the_page_and_its_actions() {
     let r = rig(OperatingState::Standby);
     let (s, v) = json(&r.app, "GET", "/register_service", "").await;
     assert_eq!(s, StatusCode::OK);
-    for k in ["name", "description", "icon", "company", "version", "webpage", "api"] {
+    for k in [
+        "name",
+        "description",
+        "icon",
+        "company",
+        "version",
+        "webpage",
+        "api",
+    ] {
         assert!(v[k].is_string(), "{k} in {v}");
     }
     assert_eq!(v["works_in_relative_paths"], true);
@@ -247,13 +349,29 @@ async fn blueos_and_cockpit_find_the_page_and_its_actions() {
     assert_eq!(s, StatusCode::OK);
     assert_eq!(x["target_system"], "Cockpit");
     let widget = x["widgets"][0]["iframe_url"].as_str().unwrap();
-    assert_eq!(call(&r.app, "GET", &format!("/{widget}"), "").await.0, StatusCode::OK);
+    assert_eq!(
+        call(&r.app, "GET", &format!("/{widget}"), "").await.0,
+        StatusCode::OK
+    );
     let actions = x["actions"].as_array().unwrap();
     let ids: Vec<&str> = actions.iter().map(|a| a["id"].as_str().unwrap()).collect();
-    assert_eq!(ids, ["mavarm_enable", "mavarm_stow", "mavarm_grab", "mavarm_release", "mavarm_hold", "mavarm_stop"]);
+    assert_eq!(
+        ids,
+        [
+            "mavarm_enable",
+            "mavarm_stow",
+            "mavarm_grab",
+            "mavarm_release",
+            "mavarm_hold",
+            "mavarm_stop"
+        ]
+    );
     for a in actions {
         assert_eq!(a["type"], "http-request");
-        assert!(a["config"]["url"].as_str().unwrap().ends_with("/extensionv2/mavarm/api/command"));
+        assert!(a["config"]["url"]
+            .as_str()
+            .unwrap()
+            .ends_with("/extensionv2/mavarm/api/command"));
         // each action's body is a command the page takes
         let body = a["config"]["body"].as_str().unwrap();
         serde_json::from_str::<command::Command>(body).unwrap();
@@ -265,7 +383,11 @@ async fn the_logs_are_listed_and_downloaded_and_nothing_else() {
     let dir = std::env::temp_dir().join(format!("mavarm-web-logs-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("run-1.tlog"), b"\xfd\x01frames").unwrap();
-    let r = rig_with(WebConfig::default(), OperatingState::Standby, Some(dir.clone()));
+    let r = rig_with(
+        WebConfig::default(),
+        OperatingState::Standby,
+        Some(dir.clone()),
+    );
     let (s, v) = json(&r.app, "GET", "/api/logs", "").await;
     assert_eq!(s, StatusCode::OK);
     assert_eq!(v["files"][0]["name"], "run-1.tlog");
@@ -273,8 +395,16 @@ async fn the_logs_are_listed_and_downloaded_and_nothing_else() {
     let (s, bytes) = call(&r.app, "GET", "/api/logs/run-1.tlog", "").await;
     assert_eq!(s, StatusCode::OK);
     assert_eq!(bytes, b"\xfd\x01frames");
-    for bad in ["/api/logs/..%2Fpasswd", "/api/logs/.hidden", "/api/logs/missing.tlog"] {
-        assert_eq!(call(&r.app, "GET", bad, "").await.0, StatusCode::NOT_FOUND, "{bad}");
+    for bad in [
+        "/api/logs/..%2Fpasswd",
+        "/api/logs/.hidden",
+        "/api/logs/missing.tlog",
+    ] {
+        assert_eq!(
+            call(&r.app, "GET", bad, "").await.0,
+            StatusCode::NOT_FOUND,
+            "{bad}"
+        );
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -286,7 +416,13 @@ async fn the_page_and_every_file_it_names_are_served_at_relative_urls() {
     assert_eq!(s, StatusCode::OK);
     let html = String::from_utf8(html).unwrap();
     assert!(html.contains("PROTECTIVE STOP"));
-    for page in ["index.html", "compact.html", "app.js", "view3d.js", "plots.js"] {
+    for page in [
+        "index.html",
+        "compact.html",
+        "app.js",
+        "view3d.js",
+        "plots.js",
+    ] {
         let text = std::str::from_utf8(files::asset(page).unwrap().bytes).unwrap();
         for pat in ["src=\"/", "href=\"/", "fetch('/", "from '/"] {
             assert!(!text.contains(pat), "{page} has an absolute URL ({pat})");
@@ -297,7 +433,10 @@ async fn the_page_and_every_file_it_names_are_served_at_relative_urls() {
         assert_eq!(s, StatusCode::OK, "{}", a.path);
         assert_eq!(body.len(), a.bytes.len());
     }
-    assert_eq!(call(&r.app, "GET", "/nothing.js", "").await.0, StatusCode::NOT_FOUND);
+    assert_eq!(
+        call(&r.app, "GET", "/nothing.js", "").await.0,
+        StatusCode::NOT_FOUND
+    );
 }
 
 #[tokio::test]
@@ -307,12 +446,25 @@ async fn reports_are_sorted_by_ticket() {
     let page = Reports::default();
     let mut mine = page.watch(WEB_TICKETS + 3);
     let task = tokio::spawn(forward_reports(rx, to_component, page.clone()));
-    tx.send(Report { ticket: 7, progress: Progress::Done }).await.unwrap();
-    tx.send(Report { ticket: WEB_TICKETS + 3, progress: Progress::Failed("no".into()) }).await.unwrap();
+    tx.send(Report {
+        ticket: 7,
+        progress: Progress::Done,
+    })
+    .await
+    .unwrap();
+    tx.send(Report {
+        ticket: WEB_TICKETS + 3,
+        progress: Progress::Failed("no".into()),
+    })
+    .await
+    .unwrap();
     drop(tx);
     task.await.unwrap();
     assert_eq!(component.recv().await.unwrap().ticket, 7);
-    assert!(component.recv().await.is_none(), "the page's report went to the component");
+    assert!(
+        component.recv().await.is_none(),
+        "the page's report went to the component"
+    );
     assert_eq!(mine.recv().await, Some(Progress::Failed("no".into())));
 }
 
@@ -329,7 +481,10 @@ async fn the_websocket_pushes_the_state_at_20_hz_or_more_and_counts_its_clients(
         bus: component.bus.clone(),
     };
     let (stop_tx, stop) = tokio::sync::watch::channel(false);
-    let cfg = WebConfig { max_clients: 1, ..WebConfig::default() };
+    let cfg = WebConfig {
+        max_clients: 1,
+        ..WebConfig::default()
+    };
     let addr: SocketAddr = "127.0.0.1:0".parse().unwrap();
     let running = serve(addr, cfg, side, Site::default(), stop).await.unwrap();
     let url = format!("ws://{}/ws", running.address);
@@ -339,13 +494,20 @@ async fn the_websocket_pushes_the_state_at_20_hz_or_more_and_counts_its_clients(
     let t0 = std::time::Instant::now();
     let mut frames = 0;
     while t0.elapsed() < Duration::from_secs(2) {
-        let m = tokio::time::timeout(Duration::from_secs(1), ws.next()).await.unwrap().unwrap().unwrap();
+        let m = tokio::time::timeout(Duration::from_secs(1), ws.next())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap();
         let v: Value = serde_json::from_str(m.to_text().unwrap()).unwrap();
         assert_eq!(v["state"], "HOLD");
         frames += 1;
     }
     let rate = f64::from(frames) / t0.elapsed().as_secs_f64();
-    eprintln!("websocket: {frames} states in {:?} ({rate:.1} a second)", t0.elapsed());
+    eprintln!(
+        "websocket: {frames} states in {:?} ({rate:.1} a second)",
+        t0.elapsed()
+    );
     // 25 a second are pushed; the bound leaves room for a loaded machine (the rate is
     // measured, not asserted: this says the state keeps coming)
     assert!(frames >= 10, "{frames} states in 2 s");

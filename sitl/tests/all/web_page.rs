@@ -85,7 +85,10 @@ fn the_page_in_a_real_browser_shows_and_drives_the_arm() {
     let err = err_reader.join().unwrap_or_default();
     let v: serde_json::Value = serde_json::from_str(text.trim())
         .unwrap_or_else(|e| panic!("web_page.py's summary ({e}), exit {status}:\n{text}\n{err}"));
-    assert!(v.get("error").is_none(), "the rig did not run: {v:#}\n{err}");
+    assert!(
+        v.get("error").is_none(),
+        "the rig did not run: {v:#}\n{err}"
+    );
     let failed: Vec<&serde_json::Value> = v["checks"]
         .as_array()
         .expect("checks")
@@ -99,11 +102,23 @@ fn the_page_in_a_real_browser_shows_and_drives_the_arm() {
         .iter()
         .filter_map(|c| c["check"].as_str())
         .collect();
-    assert_eq!(names, ["load", "view3d", "refused", "enable", "stow", "stop"]);
-    assert!(status.success(), "exit {status} with a passing summary\n{err}");
+    assert_eq!(
+        names,
+        ["load", "view3d", "refused", "enable", "stow", "stop"]
+    );
+    assert!(
+        status.success(),
+        "exit {status} with a passing summary\n{err}"
+    );
     for s in v["screenshots"].as_array().expect("screenshots") {
         let p = PathBuf::from(s.as_str().expect("a path"));
-        assert!(std::fs::metadata(&p).map(|m| m.len() > 1000).unwrap_or(false), "{}", p.display());
+        assert!(
+            std::fs::metadata(&p)
+                .map(|m| m.len() > 1000)
+                .unwrap_or(false),
+            "{}",
+            p.display()
+        );
     }
     eprintln!(
         "web page: {} states/s over the WebSocket, {} bytes, screenshots in {}",

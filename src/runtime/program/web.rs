@@ -17,7 +17,11 @@ pub(super) async fn start(
     rt: &mut RuntimeSide,
     stop: watch::Receiver<bool>,
 ) -> Result<Option<web::Running>, ProgramError> {
-    let Some(address) = cfg.web.address().map_err(|e| ProgramError::WebConfig(e.message))? else {
+    let Some(address) = cfg
+        .web
+        .address()
+        .map_err(|e| ProgramError::WebConfig(e.message))?
+    else {
         return Ok(None);
     };
     let params = arm_model(cfg)?;
@@ -48,7 +52,11 @@ pub(super) async fn start(
     log::info!(
         "operator's page on http://{}/ ({})",
         running.address,
-        if cfg.web.control { "control on" } else { "read-only" }
+        if cfg.web.control {
+            "control on"
+        } else {
+            "read-only"
+        }
     );
     Ok(Some(running))
 }
