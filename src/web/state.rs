@@ -125,7 +125,7 @@ pub fn state_json(t: &Telemetry, bus: Option<&str>, feed_seq: u64) -> Value {
             "guard_source": w.guard_source.map(|s| s.as_str()),
         },
         "link": {
-            "bus": match bus { Some(why) => why, None => "ok" },
+            "bus": bus.unwrap_or("ok"),
             "cycle_rate_hz": t.timing.cycle_rate_hz,
             "deadline_misses": t.timing.deadline_misses,
             "jitter_p99_s": t.timing.jitter_p99_s,
