@@ -13,6 +13,7 @@ pub mod connection;
 mod joint_map;
 pub mod to_model;
 pub mod vehicle;
+pub mod web;
 
 use std::path::{Path, PathBuf};
 
@@ -662,6 +663,8 @@ pub struct ConfigFile {
     /// The vehicle the arm is on: its keep-out volumes (`config/vehicles/*.toml`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vehicle: Option<vehicle::VehicleRef>,
+    #[serde(default)]
+    pub web: web::WebConfig,
 }
 
 /// The resolved configuration: the file plus the arm description it points to.
@@ -674,6 +677,7 @@ pub struct Config {
     pub mavlink: MavlinkConfig,
     pub runtime: RuntimeConfig,
     pub bus: BusConfig,
+    pub web: web::WebConfig,
     pub arm_file: PathBuf,
     /// The joint calibration applied over the arm file (`[arm] calibration`), if any.
     pub calibration_file: Option<PathBuf>,
@@ -739,6 +743,7 @@ impl Config {
         raw.supervisor.validate().map_err(|e| e.in_file(file))?;
         raw.mavlink.validate().map_err(|e| e.in_file(file))?;
         raw.runtime.validate().map_err(|e| e.in_file(file))?;
+        raw.web.validate().map_err(|e| e.in_file(file))?;
         let joint_map = JointMap::resolve(&arm, &bus, &arm_file).map_err(|e| e.in_file(file))?;
         if let Some(OneOrPerJoint::PerJoint(v)) = &raw.runtime.observer_bandwidth_rad_s {
             let n = joint_map.dof();
@@ -809,6 +814,7 @@ impl Config {
             mavlink: raw.mavlink,
             runtime: raw.runtime,
             bus,
+            web: raw.web,
             arm_file,
             calibration_file,
             arm,
