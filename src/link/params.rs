@@ -348,6 +348,7 @@ pub const PARAMS: &[ParamDef] = &[
         max: 2.0,
         default: 0.0,
         description: "A held grasp lost (the jaws closed further, or their current dropped): 0 a warning only, 1 the task ends and the arm holds where it is, 2 a protective stop",
+    },
     ParamDef {
         id: "BASE_STILL",
         ty: ParamType::Uint8,

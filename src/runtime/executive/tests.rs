@@ -1420,6 +1420,8 @@ fn a_blind_force_guard_is_said_once_per_spell_and_timed() {
     s.run(2.0);
     assert_eq!(notes(&s), 0);
     assert_eq!(s.exec.guard_blind_s(s.t), None);
+}
+
 /// A base the pilot states still (BASE_STILL, `runtime.base_still`): a surface pushed on is
 /// fixed to the base, with no vehicle velocity or position needed.
 #[test]
