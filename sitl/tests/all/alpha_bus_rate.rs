@@ -2,7 +2,7 @@
 //! plant's truth: the contact scenario's figures under smc (the targets for position
 //! and overshoot), and a HOLD pressed on the wall in the waves without a joint shaking.
 
-use std::path::{Path, PathBuf};
+use crate::peers::root;
 
 use mavarm::config::{to_model, ArmFile};
 use mavarm::control::factory::ControllerKind;
@@ -10,10 +10,6 @@ use mavarm::control::ForceSource;
 use mavarm_sitl::scenario::{run_offline, ArmName, OfflineOptions, RunOutput, Scenario, SimSetup};
 
 const RATE_HZ: f64 = 47.0;
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
 
 fn alpha() -> ArmFile {
     ArmFile::load(&root().join("config/arms/alpha5.toml")).unwrap()

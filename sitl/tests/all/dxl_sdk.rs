@@ -1,6 +1,7 @@
 //! The official dynamixel-sdk (Python) as the master against the emulator, over a pty.
 //! Fails (never skips) when the interpreter or the module is missing.
 
+use crate::peers::python;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -10,13 +11,6 @@ use mavarm::arm::dynamixel::codec;
 use mavarm_sitl::dxl_device::DxlEmulator;
 use mavarm_sitl::io::{DeviceMode, SharedArm, SimArm, SimDevice, WireFaults};
 use mavarm_sitl::pty::PtyPort;
-
-fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("MAVARM_PYTHON") {
-        return PathBuf::from(p);
-    }
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python")
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn official_sdk_pings_reads_writes_and_syncs() {

@@ -6,6 +6,7 @@
 //! timing-bound bus tests together; the light tests run alongside anything. The Python peers
 //! are in `sitl/tests/py`.
 
+mod peers;
 mod plant_common;
 mod realtime;
 

@@ -4,28 +4,12 @@
 //! move, a tool move, a 10 N contact), judged on the plant's truth: a physics engine and a
 //! codec we did not share with the controller.
 
+use crate::peers::{python, root};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn python() -> PathBuf {
-    if let Ok(p) = std::env::var("MAVARM_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let p = root().join(".venv/bin/python");
-    assert!(
-        p.exists(),
-        "no Python interpreter: set MAVARM_PYTHON or run scripts/setup-python (looked for {})",
-        p.display()
-    );
-    p
-}
 
 fn mavarm_bin() -> PathBuf {
     let p = PathBuf::from(env!("CARGO_BIN_EXE_mavarm-sitl")).with_file_name("mavarm");

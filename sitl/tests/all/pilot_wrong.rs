@@ -8,27 +8,11 @@
 //! still drives joints past their speed limit in some sequences (an open defect, in the issue's
 //! note), so it is not in this run until that is fixed.
 
+use crate::peers::{python, root};
 use std::io::Read;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn python() -> PathBuf {
-    if let Ok(p) = std::env::var("MAVARM_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let p = root().join(".venv/bin/python");
-    assert!(
-        p.exists(),
-        "no Python interpreter: set MAVARM_PYTHON or run scripts/setup-python (looked for {})",
-        p.display()
-    );
-    p
-}
 
 /// Where `mavarm-sitl` and `mavarm` are (one workspace, one target directory).
 fn bin_dir() -> PathBuf {

@@ -4,6 +4,7 @@
 //! contact, slide, retract, disable), and on SIGTERM leaves the arm in its safe mode and
 //! exits 0.
 
+use crate::peers::{python, root};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -64,23 +65,6 @@ fn wait_for(rx: &mpsc::Receiver<String>, what: &str, within: Duration, seen: &mu
         }
     }
     panic!("{what:?} not seen within {within:?}:\n{}", seen.join("\n"));
-}
-
-fn python() -> PathBuf {
-    if let Ok(p) = std::env::var("MAVARM_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let p = root().join(".venv/bin/python");
-    assert!(
-        p.exists(),
-        "no Python interpreter: set MAVARM_PYTHON or run scripts/setup-python (looked for {})",
-        p.display()
-    );
-    p
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 /// The simulator serving on fresh loopback ports, and a `mavarm run` configuration for it.

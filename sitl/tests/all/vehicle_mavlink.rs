@@ -1,6 +1,7 @@
 //! The simulated vehicle over real MAVLink on loopback: pymavlink as the ground station over
 //! UDP, the mavlink crate as a component over TCP.
 
+use crate::peers::python;
 use mavarm::link::dialect::{self as d, MavMessage};
 use mavarm_sitl::autopilot::{
     spawn_motion_publisher, Autopilot, AutopilotConfig, Clock, MonotonicClock,
@@ -13,20 +14,6 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::time::timeout;
-
-fn python() -> PathBuf {
-    if let Ok(p) = std::env::var("MAVARM_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let p = root.join(".venv/bin/python");
-    assert!(
-        p.exists(),
-        "no Python interpreter: set MAVARM_PYTHON or run scripts/setup-python (looked for {})",
-        p.display()
-    );
-    p
-}
 
 fn loopback_hub() -> HubConfig {
     HubConfig {

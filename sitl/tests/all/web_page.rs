@@ -6,27 +6,11 @@
 //! Screenshots go to `target/tmp/web_page/` (CARGO_TARGET_TMPDIR). Chromium and its driver
 //! come from `scripts/setup-browser`, selenium from `scripts/setup-python`.
 
+use crate::peers::{python, root};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn python() -> PathBuf {
-    if let Ok(p) = std::env::var("MAVARM_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let p = root().join(".venv/bin/python");
-    assert!(
-        p.exists(),
-        "no Python interpreter: set MAVARM_PYTHON or run scripts/setup-python (looked for {})",
-        p.display()
-    );
-    p
-}
 
 fn bin_dir() -> PathBuf {
     let sitl = PathBuf::from(env!("CARGO_BIN_EXE_mavarm-sitl"));
