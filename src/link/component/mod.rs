@@ -205,6 +205,8 @@ pub struct Component {
     /// The last PARAM_SET that selected or rebuilt the law: its request's ticket, the
     /// parameter's index and its value before, put back if the runtime refuses the request.
     law_param: Option<(u64, usize, f32)>,
+    /// The law in force last seen in the telemetry ([`Self::follow_law_in_force`]).
+    law_seen: Option<crate::task::ControllerKind>,
     /// The STATUSTEXT that says the arm's bus cannot be opened, rate-limited.
     bus_warn: WarnEvery,
     /// Who has control of the arm.
@@ -248,6 +250,7 @@ impl Component {
             assumed: None,
             security_reported: (0, None),
             law_param: None,
+            law_seen: None,
             bus_warn: WarnEvery::new(streams::BUS_WARN_EVERY),
             ownership: Ownership::new(OwnerPolicy {
                 timeout: Duration::from_secs(3),
@@ -335,6 +338,7 @@ impl Component {
         self.heartbeat_if_due(now);
         self.ask_autopilot(now);
         self.take_reports(now);
+        self.follow_law_in_force();
         self.expire_pending(now);
         self.teleop_watchdog(now);
         self.owner_watchdog(now);

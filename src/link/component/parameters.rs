@@ -216,11 +216,45 @@ impl Component {
         self.next_ticket += 1;
         // the runtime's refusal (the state changed meanwhile) puts the value back
         self.law_param = Some((ticket, i, before));
-        log::info!(
-            "{id} = {value}: the {} law from the next cycle",
-            kind.as_str()
-        );
+        match applies {
+            Applies::SelectsLaw => log::info!(
+                "{id} = {value}: the {} law from the next cycle",
+                kind.as_str()
+            ),
+            _ => log::info!(
+                "{id} = {value}: the {} law in force rebuilt with it from the next cycle",
+                kind.as_str()
+            ),
+        }
         Ok(())
+    }
+
+    /// CTRL_KIND follows the law in force: when the law changes by other means than the
+    /// parameter (a SELECT_CONTROLLER, a page's command), the parameter takes its number, so
+    /// a ground station reading CTRL_KIND reads the law that runs.
+    pub(super) fn follow_law_in_force(&mut self) {
+        let in_force = self.side.telemetry.borrow().controller;
+        if in_force.is_none() || in_force == self.law_seen {
+            return;
+        }
+        self.law_seen = in_force;
+        let Some(kind) = in_force else { return };
+        let value = kind as u8 as f32;
+        let Some(i) = params::index_of("CTRL_KIND") else {
+            return;
+        };
+        if self.params.get("CTRL_KIND") == value {
+            return;
+        }
+        if self.params.set("CTRL_KIND", value).is_err() {
+            return;
+        }
+        self.after_params_changed(Some("CTRL_KIND"));
+        if let Err(e) = self.params.persist() {
+            log::error!("CTRL_KIND set to the law in force but not saved: {e}");
+        }
+        self.send_param(Dest::All, i);
+        log::info!("CTRL_KIND = {value}: the {} law in force", kind.as_str());
     }
 
     pub(super) fn after_params_changed(&mut self, id: Option<&str>) {

@@ -292,3 +292,43 @@ fn an_arm_bus_that_cannot_be_opened_is_said_every_few_seconds_and_refusals_say_w
     r.bus.send_replace(None);
     assert!(!said(&mut c, t0 + Duration::from_secs(20)));
 }
+
+#[test]
+fn ctrl_kind_follows_a_law_selected_by_command() {
+    let (mut c, mut r, t0) = setup(OperatingState::Standby);
+    c.poll(t0);
+    c.take_outgoing();
+    // SELECT_CONTROLLER to impedance: once the law runs, CTRL_KIND reads it, on every link
+    c.handle(
+        0,
+        super::tests::long(
+            MavCmd::MAV_CMD_USER_5,
+            [
+                ControllerKind::Impedance as u8 as f32,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
+        ),
+        t0,
+    );
+    let _ = requests(&mut r);
+    c.take_outgoing();
+    assert_eq!(c.params().get("CTRL_KIND"), 0.0, "not before the law runs");
+    r.telemetry.send_replace(Telemetry {
+        state: OperatingState::Standby,
+        controller: Some(ControllerKind::Impedance),
+        ..Default::default()
+    });
+    c.poll(t0 + Duration::from_millis(10));
+    let (_, values, _) = answers(&mut c);
+    assert_eq!(c.params().get("CTRL_KIND"), 1.0);
+    assert_eq!(values, vec![("CTRL_KIND".to_owned(), 1.0)]);
+    // said once: the next poll sends nothing more
+    c.poll(t0 + Duration::from_millis(20));
+    let (_, values, _) = answers(&mut c);
+    assert!(values.is_empty(), "{values:?}");
+}
